@@ -1,0 +1,71 @@
+"""Path post-processing: drop the waypoints that are not needed, place the free joints.
+
+Every waypoint is a stop of the arm and costs the settle time (0.2 s on the MK2), so a
+waypoint goes whenever the straight line that skips it is free.
+"""
+
+from __future__ import annotations
+
+from typing import Callable
+
+import numpy as np
+
+from daemon.motion import MotionValidator
+
+
+def remove_waypoints(path_rad: np.ndarray, validator: MotionValidator) -> np.ndarray:
+    """Greedy: from each kept waypoint jump to the farthest later one reachable by a free line.
+
+    This drops every Theta^{k+1} for which Theta^k -> Theta^{k+2} is free, and more: the kept
+    waypoint jumps as far ahead as one line allows. Exact repeats are dropped first.
+    """
+    path = [np.asarray(path_rad[0], dtype=float)]
+    for q in path_rad[1:]:
+        if np.any(np.abs(q - path[-1]) > 1e-12):
+            path.append(np.asarray(q, dtype=float))
+    out = [path[0]]
+    i = 0
+    while i < len(path) - 1:
+        for j in range(len(path) - 1, i, -1):
+            if j == i + 1 or validator.check(path[i], path[j]).free:
+                out.append(path[j])
+                i = j
+                break
+    return np.stack(out)
+
+
+def distribute_free_joints(path_rad: np.ndarray, free: np.ndarray,
+                           motion_time: Callable[[np.ndarray], float]) -> np.ndarray:
+    """Choose the free joints' values at the via points to minimise the motion time.
+
+    A free joint (one that moves no collision capsule, like a gripper roll) can take any value at
+    the via points without changing the path's validity. The candidates are: all of its move on
+    one segment (for every segment), or spread in proportion to each segment's time; the fastest
+    by `motion_time` wins. The endpoints are kept.
+    """
+    path = np.array(path_rad, dtype=float)
+    n_seg = len(path) - 1
+    if n_seg < 2 or not np.any(free):
+        return path
+    start, goal = path[0, free], path[-1, free]
+    candidates = []
+    for k in range(n_seg):  # the whole free move on segment k
+        frac = np.zeros(n_seg + 1)
+        frac[k + 1:] = 1.0
+        candidates.append(frac)
+    other = path.copy()
+    other[:, free] = start
+    seg_time = np.array([motion_time(other[k:k + 2]) if np.any(other[k] != other[k + 1]) else 0.0
+                         for k in range(n_seg)])
+    if seg_time.sum() > 0:
+        candidates.append(np.concatenate([[0.0], np.cumsum(seg_time) / seg_time.sum()]))
+    best, best_t = path, np.inf
+    for frac in candidates:
+        trial = path.copy()
+        trial[:, free] = start + frac[:, None] * (goal - start)
+        if np.any(np.all(np.abs(np.diff(trial, axis=0)) <= 1e-12, axis=1)):
+            continue  # a segment that would not move at all
+        t = motion_time(trial)
+        if t < best_t:
+            best, best_t = trial, t
+    return best
