@@ -70,13 +70,18 @@ class IkSolution:
     elbow: str  # "up" or "down"
 
 
+# Closed-form round-off (acos near +-1 loses ~sqrt(eps)): a solution this close outside a joint
+# limit is taken as on it.
+_LIMIT_SLACK_RAD = 1e-7
+
+
 def _wrap_candidates(angle_rad: float, lo: float, hi: float) -> list[float]:
-    """All angle + 2 pi k inside [lo, hi]."""
+    """All angle + 2 pi k inside [lo, hi] (within the round-off slack, then clamped)."""
     out = []
     base = math.remainder(angle_rad, 2.0 * math.pi)
     for k in (-1, 0, 1):
         v = base + 2.0 * math.pi * k
-        if lo - 1e-9 <= v <= hi + 1e-9:
+        if lo - _LIMIT_SLACK_RAD <= v <= hi + _LIMIT_SLACK_RAD:
             out.append(min(max(v, lo), hi))
     return out
 
@@ -155,7 +160,7 @@ class PickerIk:
             dist = math.hypot(dr, dz)
             cos_e = (dist * dist - self.a2 ** 2 - self.a3 ** 2) / (2.0 * self.a2 * self.a3)
             if cos_e > 1.0 + 1e-12 or cos_e < -1.0 - 1e-12:
-                reasons.append(f"{arm} arm: wrist joint {dist:.3f} m from the shoulder, reach is "
+                reasons.append(f"{arm} arm: wrist pitch axis {dist:.3f} m from the shoulder, reach is "
                                f"[{abs(self.a2 - self.a3):.3f}, {reach:.3f}] m")
                 continue
             cos_e = max(-1.0, min(1.0, cos_e))

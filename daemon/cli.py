@@ -1,0 +1,140 @@
+"""pickctl: the command-line interface of pickd.
+
+    pickctl plan [--scene FILE] [--from DEG,...] (--to DEG,... | --to-fruit NAME | --to-xyz X,Y,Z)
+                 [--approach X,Y,Z] [--roll DEG] [--seed N] [--budget S] [--margin M] [--json]
+
+Exit codes: 0 ok, 2 bad input (reason on stderr), 3 no path found.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+
+import numpy as np
+
+from daemon.errors import InputError, PickdError
+from daemon.pick import CartesianTarget, FruitTarget, JointTarget, PickPlan, PickPlanner, degrees
+from daemon.plan import AcaSettings
+from daemon.robot import default_profile, load_profile
+from daemon.scene import default_scene, load_scene
+
+
+def _floats(text: str, n: int | None, option: str) -> list[float]:
+    parts = [p for p in text.replace(" ", "").split(",") if p != ""]
+    try:
+        values = [float(p) for p in parts]
+    except ValueError:
+        raise InputError(f"{option}: expected comma-separated numbers, got {text!r}") from None
+    if n is not None and len(values) != n:
+        raise InputError(f"{option}: expected {n} values, got {len(values)} ({text!r})")
+    if not all(math.isfinite(v) for v in values):
+        raise InputError(f"{option}: values must be finite, got {text!r}")
+    return values
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="pickctl", description="Plan and run fruit picks with the MK2.")
+    sub = parser.add_subparsers(dest="command", required=True)
+    plan = sub.add_parser("plan", help="plan a collision-free near minimum-time motion (no daemon needed)")
+    plan.add_argument("--scene", help="scene file (TOML or JSON); default: the shipped greenhouse scene")
+    plan.add_argument("--profile", help="robot profile (TOML); default: the shipped MK2 profile")
+    plan.add_argument("--from", dest="start", metavar="DEG,...", help="start joint angles in deg; default: home")
+    target = plan.add_mutually_exclusive_group(required=True)
+    target.add_argument("--to", metavar="DEG,...", help="goal joint angles in deg")
+    target.add_argument("--to-fruit", metavar="NAME", help="a fruit of the scene")
+    target.add_argument("--to-xyz", metavar="X,Y,Z", help="a TCP position in m, base frame")
+    plan.add_argument("--approach", metavar="X,Y,Z", help="gripper axis at the target; default: horizontal, away from the base")
+    plan.add_argument("--roll", type=float, default=0.0, metavar="DEG", help="gripper roll (joint 5) at the target, deg")
+    plan.add_argument("--seed", type=int, default=0, help="planner seed (deterministic per seed)")
+    plan.add_argument("--budget", type=float, default=AcaSettings.time_budget_s, metavar="S", help="planning time budget, s")
+    plan.add_argument("--margin", type=float, default=0.01, metavar="M", help="safety margin to obstacles, m")
+    plan.add_argument("--json", action="store_true", help="print the plan as one JSON object")
+    return parser
+
+
+def _target(args, dof: int):
+    approach = tuple(_floats(args.approach, 3, "--approach")) if args.approach else None
+    roll = math.radians(args.roll)
+    if args.to is not None:
+        return JointTarget(np.radians(_floats(args.to, dof, "--to")))
+    if args.to_fruit is not None:
+        return FruitTarget(args.to_fruit, approach, roll)
+    return CartesianTarget(tuple(_floats(args.to_xyz, 3, "--to-xyz")), approach, roll, "--to-xyz")
+
+
+def plan_to_json(plan: PickPlan) -> dict:
+    traj = plan.trajectory
+    return {
+        "scene": plan.scene_name,
+        "start_deg": degrees(plan.start_rad),
+        "goal_deg": degrees(plan.goal_rad),
+        "waypoints_deg": [degrees(w) for w in traj.waypoints_rad],
+        "segments": [{
+            "duration_s": seg.duration_s,
+            "limiting_joint": seg.limiting_joint + 1,
+            "profile": seg.profile,
+            "lower_bound_s": seg.lower_bound_s,
+            "line_cost_s": seg.line_cost_s,
+        } for seg in traj.segments],
+        "settle_s": traj.settle_s,
+        "motion_time_s": traj.motion_time_s,
+        "planning_time_s": plan.planning_time_s,
+        "timing_time_s": plan.timing_time_s,
+        "landmarks": plan.landmarks,
+        "line_checks": plan.line_checks,
+        "notes": list(plan.notes),
+    }
+
+
+def _print_plan(plan: PickPlan, label: str, out) -> None:
+    traj = plan.trajectory
+    fmt = lambda q: "[" + ", ".join(f"{v:8.2f}" for v in np.degrees(q)) + "]"
+    print(f"scene {plan.scene_name}: {label}", file=out)
+    print("waypoints (deg):", file=out)
+    for i, w in enumerate(traj.waypoints_rad):
+        print(f"  {i + 1:2d} {fmt(w)}", file=out)
+    print("segments:", file=out)
+    for k, seg in enumerate(traj.segments):
+        print(f"  {k + 1:2d} {seg.duration_s:7.3f} s  limiting joint {seg.limiting_joint + 1}  {seg.profile}", file=out)
+    stops = max(0, len(traj.segments) - 1)
+    print(f"motion time {traj.motion_time_s:.3f} s ({len(traj.segments)} segment(s), {stops} intermediate "
+          f"stop(s) x {traj.settle_s:.2f} s settle)", file=out)
+    print(f"computation: planning {plan.planning_time_s * 1000:.1f} ms, timing {plan.timing_time_s * 1000:.2f} ms",
+          file=out)
+    for note in plan.notes:
+        print(f"note: {note}", file=out)
+
+
+def cmd_plan(args) -> int:
+    profile = load_profile(args.profile) if args.profile else default_profile()
+    scene = load_scene(args.scene) if args.scene else default_scene()
+    if not (args.budget > 0 and math.isfinite(args.budget)):
+        raise InputError(f"--budget: expected a time > 0 s, got {args.budget}")
+    planner = PickPlanner(profile, scene, args.margin, AcaSettings(time_budget_s=args.budget))
+    start = np.radians(_floats(args.start, profile.dof, "--from")) if args.start else profile.home_rad
+    target = _target(args, profile.dof)
+    plan = planner.plan(start, target, seed=args.seed)
+    if args.json:
+        print(json.dumps(plan_to_json(plan)))
+    else:
+        label = args.to_fruit and f"fruit {args.to_fruit}" or args.to_xyz and f"TCP [{args.to_xyz}] m" or f"joints [{args.to}] deg"
+        _print_plan(plan, f"{'home' if not args.start else 'start'} -> {label}", sys.stdout)
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    try:
+        if args.command == "plan":
+            return cmd_plan(args)
+    except PickdError as exc:
+        print(f"pickctl {args.command}: error: {exc}", file=sys.stderr)
+        return exc.exit_code
+    return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,1 @@
+"""Simulated MK2 controller and mechanics (execution and serial-link issues)."""

@@ -1,0 +1,1 @@
+"""Hardware abstraction layer (execution issue): lifecycle interface and backends (sim, mk2 serial)."""

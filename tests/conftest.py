@@ -1,0 +1,39 @@
+import math
+
+import numpy as np
+import pytest
+
+from daemon.collision import CollisionWorld
+from daemon.pick import PickPlanner
+from daemon.robot import default_profile
+from daemon.scene import default_scene
+
+
+@pytest.fixture(scope="session")
+def profile():
+    return default_profile()
+
+
+@pytest.fixture(scope="session")
+def scene():
+    return default_scene()
+
+
+@pytest.fixture(scope="session")
+def planner(profile, scene):
+    return PickPlanner(profile, scene)
+
+
+def dense_min_distance(world: CollisionWorld, path_rad: np.ndarray, step_deg: float = 0.1) -> tuple[float, str]:
+    """Smallest constraint distance over a path sampled so no joint moves more than step_deg
+    between samples; returns (distance_m, description of the closest pair)."""
+    best, where = math.inf, ""
+    step = math.radians(step_deg)
+    for a, b in zip(path_rad[:-1], path_rad[1:]):
+        n = max(2, int(math.ceil(np.max(np.abs(b - a)) / step)) + 1)
+        for lam in np.linspace(0.0, 1.0, n):
+            d = world.distances(a + lam * (b - a))
+            i = int(np.argmin(d))
+            if d[i] < best:
+                best, where = float(d[i]), world.describe(i, d[i]).describe()
+    return best, where

@@ -1,0 +1,74 @@
+import json
+
+import pytest
+
+from daemon.errors import InputError
+from daemon.scene import load_scene, parse_scene, scene_from_text
+
+PLANT = {"name": "p", "polygon": [[0.6, -0.1], [0.8, -0.1], [0.8, 0.1], [0.6, 0.1]], "z": [-0.5, 1.0]}
+
+
+def test_default_scene_is_two_plants_with_fruits(scene):
+    assert [p.name for p in scene.prisms] == ["plant-a", "plant-b"]
+    assert {b.name for b in scene.boxes} == {"cart", "floor"}
+    assert len(scene.fruits) == 3
+    # The plants stand side by side in front of the robot (+x), one on each side of the x axis.
+    a, b = scene.prisms
+    assert min(x for x, _ in a.polygon_m) > 0.5 and max(y for _, y in a.polygon_m) < 0
+    assert min(y for _, y in b.polygon_m) > 0
+
+
+def test_toml_and_json_read_the_same(tmp_path, scene):
+    data = scene.to_dict()
+    path = tmp_path / "s.json"
+    path.write_text(json.dumps(data))
+    again = load_scene(path)
+    assert again.prisms == scene.prisms and again.boxes == scene.boxes and again.fruits == scene.fruits
+
+
+def test_clockwise_polygons_are_turned_counter_clockwise():
+    s = parse_scene({"obstacle": [{**PLANT, "polygon": PLANT["polygon"][::-1]}]})
+    assert s.prisms[0].polygon_m == ((0.6, -0.1), (0.8, -0.1), (0.8, 0.1), (0.6, 0.1))
+
+
+@pytest.mark.parametrize("change, message", [
+    ({"polygon": [[0.6, -0.1], [0.8, -0.1], [0.65, 0.0], [0.8, 0.1], [0.6, 0.1]]},
+     r"obstacle\[0\] \(p\)\.polygon: vertex \[0\.65, 0\.0\] is reflex \(the polygon is not convex\)"),
+    ({"polygon": [[0.6, 0.0], [0.7, 0.0], [0.8, 0.0]]}, r"\(p\)\.polygon: degenerate polygon \(zero area\)"),
+    ({"polygon": [[0.6, 0.0], [0.7, 0.0]]}, r"at least 3 vertices, got 2"),
+    ({"polygon": [[600, -100], [800, -100], [800, 100]]}, r"polygon\[0\]: 600 is beyond 20.0 m; .*mm\?"),
+    ({"z": [1.0, -0.5]}, r"\(p\)\.z: bottom 1.0 m must be below top -0.5 m"),
+    ({"z": [0.0]}, r"\(p\)\.z: expected 2 finite numbers in m, got \[0.0\]"),
+    ({"height": 2.0}, r"\(p\): unknown key\(s\) height"),
+])
+def test_bad_obstacles_name_the_item_and_field(change, message):
+    with pytest.raises(InputError, match=message):
+        parse_scene({"obstacle": [{**PLANT, **change}]})
+
+
+def test_self_intersecting_star_is_refused():
+    import math
+    star = [[0.7 + 0.1 * math.cos(math.radians(a)), 0.1 * math.sin(math.radians(a))] for a in range(0, 720, 144)]
+    with pytest.raises(InputError, match="winds more than once"):
+        parse_scene({"obstacle": [{**PLANT, "polygon": star}]})
+
+
+def test_duplicate_names_and_unknown_top_keys():
+    with pytest.raises(InputError, match=r"fruit\[0\] \(p\): name 'p' is already used by scene.obstacle\[0\] \(p\)"):
+        parse_scene({"obstacle": [PLANT], "fruit": [{"name": "p", "position": [0.5, 0, 0]}]})
+    with pytest.raises(InputError, match=r"scene: unknown key\(s\) obstacles"):
+        parse_scene({"obstacles": [PLANT]})
+
+
+def test_box_and_fruit_fields():
+    with pytest.raises(InputError, match=r"box\[0\] \(cart\)\.size: every edge must be > 0 m"):
+        parse_scene({"box": [{"name": "cart", "center": [0, 0, 0], "size": [1, 0, 1]}]})
+    with pytest.raises(InputError, match=r"fruit\[0\] \(t\): missing key 'position'"):
+        parse_scene({"fruit": [{"name": "t"}]})
+
+
+def test_malformed_file_text():
+    with pytest.raises(InputError, match=r"scene x.toml: not valid TOML"):
+        scene_from_text("[[obstacle]\nname=", "x.toml", "toml")
+    with pytest.raises(InputError, match=r"scene missing.toml: file not found"):
+        load_scene("missing.toml")
