@@ -1,0 +1,116 @@
+"""Planning benchmark: success rate, planning time, timing time and motion time.
+
+    python -m bench.plan [--scenes 40] [--seeds 5] [--budget 2.0] [--write-docs]
+
+Queries: on the default scene, home -> each fruit and fruit -> next fruit, for several planner
+seeds; on each generated greenhouse scene (`daemon.scenegen`), home -> each fruit and fruit -> next
+fruit. A query that fails within the budget is retried with 10x the budget and other seeds; if
+that finds a path, the query was solvable and counts as a failure, else it is reported as
+"unsolved" and left out of the success rate (its solvability is unknown).
+Run it on one core (`taskset -c 0`); the figures are medians and p95 over all queries.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import numpy as np  # noqa: E402
+
+from daemon.errors import NoPathError  # noqa: E402
+from daemon.pick import FruitTarget, PickPlanner  # noqa: E402
+from daemon.plan import AcaSettings  # noqa: E402
+from daemon.robot import default_profile  # noqa: E402
+from daemon.scene import default_scene  # noqa: E402
+from daemon.scenegen import greenhouse_scene  # noqa: E402
+
+
+def queries(scene):
+    """(start fruit or None for home, goal fruit) pairs: home to each fruit, then fruit to fruit."""
+    names = [f.name for f in scene.fruits]
+    return [(None, n) for n in names] + list(zip(names, names[1:]))
+
+
+def run_set(label, scenes, seeds, budget, profile):
+    rows = []
+    for scene in scenes:
+        planner = PickPlanner(profile, scene, settings=AcaSettings(time_budget_s=budget))
+        retry = PickPlanner(profile, scene, settings=AcaSettings(time_budget_s=10 * budget))
+        for start_name, goal_name in queries(scene):
+            start = profile.home_rad if start_name is None else planner.goal_for(profile.home_rad, FruitTarget(start_name))
+            for seed in seeds:
+                t0 = time.perf_counter()
+                try:
+                    plan = planner.plan(start, FruitTarget(goal_name), seed=seed)
+                except NoPathError:
+                    solved = False
+                    for s2 in range(1000, 1003):
+                        try:
+                            retry.plan(start, FruitTarget(goal_name), seed=s2)
+                            solved = True
+                            break
+                        except NoPathError:
+                            pass
+                    rows.append({"ok": False, "solvable": solved, "wall_s": time.perf_counter() - t0})
+                    continue
+                rows.append({"ok": True, "solvable": True, "planning_s": plan.planning_time_s,
+                             "timing_s": plan.timing_time_s, "motion_s": plan.trajectory.motion_time_s,
+                             "stops": len(plan.waypoints_rad) - 2})
+    solvable = [r for r in rows if r["solvable"]]
+    ok = [r for r in rows if r["ok"]]
+    plan_t = np.array([r["planning_s"] for r in ok])
+    timing_t = np.array([r["timing_s"] for r in ok])
+    motion_t = np.array([r["motion_s"] for r in ok])
+    stops = np.array([r["stops"] for r in ok])
+    return {
+        "set": label, "queries": len(rows), "solvable": len(solvable), "unsolved": len(rows) - len(solvable),
+        "success": len(ok) / max(1, len(solvable)),
+        "plan_med_ms": 1e3 * np.median(plan_t), "plan_p95_ms": 1e3 * np.percentile(plan_t, 95),
+        "plan_max_ms": 1e3 * plan_t.max(),
+        "timing_med_ms": 1e3 * np.median(timing_t), "timing_max_ms": 1e3 * timing_t.max(),
+        "motion_med_s": np.median(motion_t), "motion_p95_s": np.percentile(motion_t, 95),
+        "stops_mean": stops.mean(), "ratio_med": np.median(plan_t / motion_t),
+    }
+
+
+def table(results) -> str:
+    head = ("| set | queries | success (of solvable) | unsolved | planning median / p95 / max (ms) | "
+            "timing median / max (ms) | motion median / p95 (s) | stops (mean) | planning / motion (median) |")
+    lines = [head, "|" + "---|" * 9]
+    for r in results:
+        lines.append(
+            f"| {r['set']} | {r['queries']} | {100 * r['success']:.1f}% | {r['unsolved']} | "
+            f"{r['plan_med_ms']:.1f} / {r['plan_p95_ms']:.1f} / {r['plan_max_ms']:.0f} | "
+            f"{r['timing_med_ms']:.3f} / {r['timing_max_ms']:.3f} | {r['motion_med_s']:.2f} / {r['motion_p95_s']:.2f} | "
+            f"{r['stops_mean']:.2f} | {100 * r['ratio_med']:.2f}% |")
+    return "\n".join(lines)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--scenes", type=int, default=40, help="generated greenhouse scenes")
+    ap.add_argument("--seeds", type=int, default=5, help="planner seeds per query on the default scene")
+    ap.add_argument("--budget", type=float, default=AcaSettings.time_budget_s, help="planning budget per query, s")
+    ap.add_argument("--write-docs", action="store_true", help="update docs/benchmarks.md")
+    args = ap.parse_args()
+    profile = default_profile()
+    t0 = time.perf_counter()
+    results = [
+        run_set("default scene", [default_scene()], range(args.seeds), args.budget, profile),
+        run_set(f"{args.scenes} generated scenes", [greenhouse_scene(s) for s in range(args.scenes)], [0],
+                args.budget, profile),
+    ]
+    md = table(results)
+    print(md)
+    print(f"(bench wall time {time.perf_counter() - t0:.1f} s)")
+    if args.write_docs:
+        from bench.docs import machine, write_section
+        write_section("plan", f"Command: `taskset -c 0 python -m bench.plan --scenes {args.scenes} --seeds {args.seeds} "
+                              f"--write-docs`\n\nMachine: {machine()}\n\n{md}\n")
+
+
+if __name__ == "__main__":
+    main()

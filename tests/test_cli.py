@@ -1,0 +1,73 @@
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+PICKCTL = str(Path(sys.executable).with_name("pickctl"))
+
+
+def run(*args, timeout=60):
+    return subprocess.run([PICKCTL, *args], capture_output=True, text=True, timeout=timeout)
+
+
+def test_plan_json_on_the_default_scene():
+    r = run("plan", "--to-fruit", "tomato-1", "--json")
+    assert r.returncode == 0, r.stderr
+    out = json.loads(r.stdout)
+    assert out["waypoints_deg"][0] == [0.0, -90.0, 90.0, 90.0, 0.0]
+    assert len(out["segments"]) == len(out["waypoints_deg"]) - 1
+    for seg in out["segments"]:
+        assert seg["profile"] in {"bang-bang", "bang-off-bang", "line-limited"}
+        assert 1 <= seg["limiting_joint"] <= 5
+    total = sum(s["duration_s"] for s in out["segments"]) + 0.2 * (len(out["segments"]) - 1)
+    assert out["motion_time_s"] == pytest.approx(total)
+    assert 0 < out["planning_time_s"] < out["motion_time_s"]
+    assert 0 < out["timing_time_s"] < 0.01
+
+
+def test_plan_human_output():
+    r = run("plan", "--from", "0,-90,90,90,0", "--to", "30,-80,80,90,0")
+    assert r.returncode == 0, r.stderr
+    assert "limiting joint 1" in r.stdout and "motion time" in r.stdout and "computation: planning" in r.stdout
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--to", "200,0,0,0,0"], "goal joint 1 = 200.000 deg is outside [-152.5, 152.5] deg"),
+    (["--to", "1,2,3"], "--to: expected 5 values, got 3"),
+    (["--to-fruit", "kiwi"], "fruit 'kiwi' is not in scene 'greenhouse'"),
+    (["--to-xyz", "2,0,0"], "is unreachable"),
+    (["--to-xyz", "0.75,-0.25,0"], "in collision in every arm configuration"),
+    (["--from", "0,0,0,180,0", "--to-fruit", "tomato-1"], "start [0.00, 0.00, 0.00, 180.00, 0.00] deg is in collision"),
+])
+def test_bad_input_exits_2_with_the_reason(args, message):
+    r = run("plan", *args)
+    assert r.returncode == 2
+    assert message in r.stderr
+    assert "Traceback" not in r.stderr
+
+
+def test_bad_scene_file_exits_2(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text('[[obstacle]]\nname = "p"\npolygon = [[0.6, 0], [0.7, 0]]\nz = [0, 1]\n')
+    r = run("plan", "--scene", str(bad), "--to", "0,0,0,0,0")
+    assert r.returncode == 2
+    assert "obstacle[0] (p).polygon: a polygon needs at least 3 vertices, got 2" in r.stderr
+
+
+def test_no_path_exits_3():
+    r = run("plan", "--to-fruit", "tomato-1", "--budget", "0.000001")
+    assert r.returncode == 3
+    assert "no collision-free path within the budget" in r.stderr
+
+
+def test_json_scene_file(tmp_path):
+    scene = {"obstacle": [{"name": "post", "polygon": [[0.6, -0.05], [0.7, -0.05], [0.7, 0.05], [0.6, 0.05]],
+                           "z": [-0.5, 1.0]}], "fruit": [{"name": "f", "position": [0.5, -0.3, 0.0]}]}
+    path = tmp_path / "s.json"
+    path.write_text(json.dumps(scene))
+    r = run("plan", "--scene", str(path), "--to-fruit", "f", "--json")
+    assert r.returncode == 0, r.stderr
+    assert json.loads(r.stdout)["scene"] == "s"

@@ -1,0 +1,105 @@
+import math
+
+import numpy as np
+import pytest
+
+from daemon.errors import InputError, InvalidConfigurationError, NoPathError
+from daemon.pick import CartesianTarget, FruitTarget, JointTarget, PickPlanner
+from daemon.plan import AcaSettings, remove_waypoints
+from daemon.scenegen import greenhouse_scene
+from tests.conftest import dense_min_distance
+
+
+def _assert_dense_free(planner, path):
+    d, where = dense_min_distance(planner.world, path, step_deg=0.1)
+    assert d >= planner.validator.certified_m - 1e-9, where
+
+
+@pytest.mark.parametrize("fruit", ["tomato-1", "tomato-2", "tomato-3"])
+def test_default_scene_picks_are_free_under_dense_sampling(planner, profile, fruit):
+    plan = planner.plan(profile.home_rad, FruitTarget(fruit), seed=0)
+    wp = plan.waypoints_rad
+    assert np.allclose(wp[0], profile.home_rad)
+    tcp, approach = planner.world.kin.tcp(wp[-1])
+    assert np.allclose(tcp[0], planner.scene.fruit(fruit).position_m, atol=1e-9)
+    assert abs(approach[0, 2]) < 1e-9  # horizontal approach
+    _assert_dense_free(planner, wp)
+    traj = plan.trajectory
+    assert traj.motion_time_s == pytest.approx(sum(s.duration_s for s in traj.segments) + 0.2 * (len(wp) - 2))
+    assert plan.planning_time_s > 0 and plan.timing_time_s > 0
+
+
+def test_tomato_1_needs_a_detour_around_plant_a(planner, profile):
+    goal = planner.goal_for(profile.home_rad, FruitTarget("tomato-1"))
+    direct = planner.validator.check(profile.home_rad, goal)
+    assert not direct.free and "plant-a" in direct.contact.other
+    plan = planner.plan(profile.home_rad, FruitTarget("tomato-1"), seed=0)
+    assert len(plan.waypoints_rad) >= 3
+
+
+@pytest.mark.parametrize("seed", [1, 4, 9, 16])
+def test_generated_scenes_fruit_after_fruit(profile, seed):
+    scene = greenhouse_scene(seed)
+    planner = PickPlanner(profile, scene)
+    q = profile.home_rad
+    for fruit in scene.fruits[:3]:
+        plan = planner.plan(q, FruitTarget(fruit.name), seed=seed)
+        _assert_dense_free(planner, plan.waypoints_rad)
+        q = plan.goal_rad
+
+
+def test_deterministic_per_seed(planner, profile):
+    a = planner.plan(profile.home_rad, FruitTarget("tomato-3"), seed=5)
+    b = planner.plan(profile.home_rad, FruitTarget("tomato-3"), seed=5)
+    assert np.array_equal(a.waypoints_rad, b.waypoints_rad)
+
+
+def test_goal_nearest_the_start_is_chosen(planner, profile):
+    target = FruitTarget("tomato-2")
+    goal = planner.goal_for(profile.home_rad, target)
+    sols = [s.q_rad for s in planner.ik.solve(planner.scene.fruit("tomato-2").position_m)
+            if planner.world.contact(s.q_rad) is None]
+    times = planner.direct_time_s(profile.home_rad, np.stack(sols))
+    assert np.allclose(goal, sols[int(np.argmin(times))])
+
+
+def test_invalid_start_and_goal_are_explained(planner, profile):
+    with pytest.raises(InvalidConfigurationError, match=r"start \[0.00, 0.00, 0.00, 180.00, 0.00\] deg is in collision: "
+                                                         r".* the robot's"):
+        planner.plan(np.radians([0, 0, 0, 180, 0]), FruitTarget("tomato-1"))
+    with pytest.raises(InvalidConfigurationError, match=r"goal joint 2 = 40.000 deg is outside \[-125.0, 30.0\] deg"):
+        planner.plan(profile.home_rad, JointTarget(np.radians([0, 40, 0, 0, 0])))
+    with pytest.raises(InputError, match=r"fruit 'kiwi' is not in scene 'greenhouse' \(fruits: tomato-1, tomato-2, tomato-3\)"):
+        planner.plan(profile.home_rad, FruitTarget("kiwi"))
+
+
+def test_goal_inside_a_plant_names_the_plant(planner, profile):
+    with pytest.raises(InvalidConfigurationError, match=r"goal for --to-xyz at \[0.750, -0.250, 0.000\] m is in collision "
+                                                         r"in every arm configuration: .*plant-a"):
+        planner.plan(profile.home_rad, CartesianTarget((0.75, -0.25, 0.0), label="--to-xyz"))
+
+
+def test_no_path_within_the_budget(profile, scene):
+    tight = PickPlanner(profile, scene, settings=AcaSettings(max_landmarks=2))
+    with pytest.raises(NoPathError, match=r"no collision-free path within the budget: .* 2 landmarks"):
+        tight.plan(profile.home_rad, FruitTarget("tomato-1"))
+
+
+def test_waypoints_on_a_free_line_are_removed(planner, profile):
+    a = profile.home_rad
+    b = a + np.radians([20, 10, 0, 0, 0])
+    path = np.stack([a, a + 0.25 * (b - a), a + 0.25 * (b - a), a + 0.7 * (b - a), b])
+    out = remove_waypoints(path, planner.validator)
+    assert np.array_equal(out, np.stack([a, b]))
+
+
+def test_gripper_roll_is_moved_where_it_costs_least(planner, profile):
+    # The roll (joint 5) moves no capsule: the planner may put its change on any segment.
+    assert planner.space.free_joints.tolist() == [False, False, False, False, True]
+    plan = planner.plan(profile.home_rad, FruitTarget("tomato-1", roll_rad=math.radians(90)), seed=0)
+    traj = plan.trajectory
+    assert np.degrees(traj.waypoints_rad[-1, 4]) == pytest.approx(90)
+    naive = traj.waypoints_rad.copy()
+    naive[1:-1, 4] = naive[0, 4]  # all of the roll on the last segment
+    naive_time = planner._time(naive).motion_time_s
+    assert traj.motion_time_s <= naive_time + 1e-12
