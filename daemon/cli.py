@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import re
 import sys
 
 import numpy as np
@@ -125,8 +126,26 @@ def cmd_plan(args) -> int:
     return 0
 
 
+# Options whose values are number lists that may start with a minus sign ("--to -20,-100,...").
+_NUMBER_LIST_OPTIONS = {"--from", "--to", "--to-xyz", "--approach", "--roll"}
+_NUMBER_LIST = re.compile(r"-\.?\d[\d.eE+\-]*(,[\d.eE+\-]*)*")
+
+
+def _join_negative_values(argv: list[str]) -> list[str]:
+    """Let "--to -20,-100" mean "--to=-20,-100" (argparse would take "-20,..." for an option)."""
+    out, i = [], 0
+    while i < len(argv):
+        if argv[i] in _NUMBER_LIST_OPTIONS and i + 1 < len(argv) and _NUMBER_LIST.fullmatch(argv[i + 1]):
+            out.append(f"{argv[i]}={argv[i + 1]}")
+            i += 2
+        else:
+            out.append(argv[i])
+            i += 1
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
-    args = _parser().parse_args(argv)
+    args = _parser().parse_args(_join_negative_values(sys.argv[1:] if argv is None else argv))
     try:
         if args.command == "plan":
             return cmd_plan(args)

@@ -134,6 +134,10 @@ class CollisionWorld:
             else:
                 rho[i] = rho_caps[c.capsule]
         self.rho = rho
+        # Per constraint: the two fcl objects, and the capsules whose pose it reads.
+        self._pairs = [(self._cap_objects[c.capsule], self._cap_objects[c.other] if c.self_pair else self._obstacles[c.other])
+                       for c in constraints]
+        self._moves = [(c.capsule, c.other) if c.self_pair else (c.capsule,) for c in constraints]
 
     # --- low level -------------------------------------------------------------------------
     def _distance(self, a: fcl.CollisionObject, b: fcl.CollisionObject) -> float:
@@ -149,25 +153,31 @@ class CollisionWorld:
 
     def _place(self, q_rad: np.ndarray, capsules) -> None:
         rot, center = self.capsule_poses(q_rad)
-        for k in capsules:
-            obj = self._cap_objects[k]
-            obj.setRotation(rot[0, k])
-            obj.setTranslation(center[0, k])
+        self.place_poses(rot[0], center[0], capsules)
 
-    def _constraint_distance(self, c: Constraint) -> float:
-        other = self._cap_objects[c.other] if c.self_pair else self._obstacles[c.other]
-        return self._distance(self._cap_objects[c.capsule], other)
+    def place_poses(self, rot: np.ndarray, center: np.ndarray, capsules=None) -> None:
+        """Move the fcl capsules to poses from `capsule_poses` (one configuration's rows)."""
+        for k in range(len(self._cap_objects)) if capsules is None else capsules:
+            obj = self._cap_objects[k]
+            obj.setRotation(rot[k])
+            obj.setTranslation(center[k])
 
     # --- queries ---------------------------------------------------------------------------
     def distances(self, q_rad: np.ndarray, which=None) -> np.ndarray:
         """Distances (m, negative when penetrating) of the constraints `which` (default: all)."""
         idx = range(len(self.constraints)) if which is None else which
         self._place(np.asarray(q_rad, dtype=float)[None], range(len(self._cap_objects)))
-        return np.array([self._constraint_distance(self.constraints[i]) for i in idx], dtype=float)
+        return np.array(self.distances_at_placed(idx), dtype=float)
 
     def distances_at_placed(self, which) -> list[float]:
-        """Distances of constraints `which` with the capsules as last placed by `place`."""
-        return [self._constraint_distance(self.constraints[i]) for i in which]
+        """Distances of constraints `which` with the capsules as last placed (hot path)."""
+        req, pairs, dist, result = self._req, self._pairs, fcl.distance, fcl.DistanceResult
+        self.n_distance_calls += len(which)
+        return [dist(pairs[i][0], pairs[i][1], req, result()) for i in which]
+
+    def capsules_of(self, which) -> set[int]:
+        """The capsules that constraints `which` read."""
+        return {k for i in which for k in self._moves[i]}
 
     def place(self, q_rad: np.ndarray) -> None:
         self._place(np.asarray(q_rad, dtype=float)[None], range(len(self._cap_objects)))

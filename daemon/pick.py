@@ -18,7 +18,8 @@ import numpy as np
 from daemon.collision import DEFAULT_MARGIN_M, CollisionWorld
 from daemon.errors import InputError, InvalidConfigurationError
 from daemon.motion import MotionValidator
-from daemon.plan import AcaSettings, AriadnesClew, JointSpace, distribute_free_joints, remove_waypoints
+from daemon.plan import (AcaSettings, AriadnesClew, JointSpace, distribute_free_joints, remove_waypoints,
+                         tighten_via_points)
 from daemon.robot.kinematics import PickerIk
 from daemon.robot.profile import RobotProfile
 from daemon.scene import Scene
@@ -53,7 +54,7 @@ class PickPlan:
     start_rad: np.ndarray
     goal_rad: np.ndarray
     trajectory: Trajectory
-    planning_time_s: float  # IK, goal choice, planner, waypoint removal
+    planning_time_s: float  # IK, goal choice, planner, waypoint removal and tightening
     timing_time_s: float  # the paper's section 2 on the final path
     landmarks: int
     line_checks: int
@@ -133,8 +134,11 @@ class PickPlanner:
         else:
             result = AriadnesClew(self.space, self.validator, self.settings).solve(start, goal, seed)
             raw = result.path_rad
+            motion_time = lambda wp: self._time(wp).motion_time_s  # noqa: E731
             path = remove_waypoints(raw, self.validator)
-            path = distribute_free_joints(path, self.space.free_joints, lambda wp: self._time(wp).motion_time_s)
+            if len(path) > 2:
+                path = remove_waypoints(tighten_via_points(path, self.validator, motion_time), self.validator)
+            path = distribute_free_joints(path, self.space.free_joints, motion_time)
             result_landmarks, result_checks = result.landmarks, result.line_checks
         planning = time.perf_counter() - t0
         t1 = time.perf_counter()

@@ -29,9 +29,11 @@ def test_plan_json_on_the_default_scene():
 
 
 def test_plan_human_output():
-    r = run("plan", "--from", "0,-90,90,90,0", "--to", "30,-80,80,90,0")
+    r = run("plan", "--from", "0,-90,90,90,0", "--to", "-20,-100,90,90,0")  # a free straight line
     assert r.returncode == 0, r.stderr
-    assert "limiting joint 1" in r.stdout and "motion time" in r.stdout and "computation: planning" in r.stdout
+    assert "limiting joint 1  bang-bang" in r.stdout and "computation: planning" in r.stdout
+    # Joint 1 moves 20 deg bang-bang at 290 deg/s^2: 2 sqrt(20 / 290) = 0.525 s (eq. 12).
+    assert "motion time 0.525 s (1 segment(s), 0 intermediate stop(s)" in r.stdout
 
 
 @pytest.mark.parametrize("args, message", [

@@ -87,7 +87,7 @@ def test_no_path_within_the_budget(profile, scene):
 
 def test_waypoints_on_a_free_line_are_removed(planner, profile):
     a = profile.home_rad
-    b = a + np.radians([20, 10, 0, 0, 0])
+    b = a + np.radians([-20, -10, 0, 0, 0])
     path = np.stack([a, a + 0.25 * (b - a), a + 0.25 * (b - a), a + 0.7 * (b - a), b])
     out = remove_waypoints(path, planner.validator)
     assert np.array_equal(out, np.stack([a, b]))

@@ -34,6 +34,35 @@ def remove_waypoints(path_rad: np.ndarray, validator: MotionValidator) -> np.nda
     return np.stack(out)
 
 
+def tighten_via_points(path_rad: np.ndarray, validator: MotionValidator,
+                       motion_time: Callable[[np.ndarray], float], passes: int = 2,
+                       pulls: tuple[float, ...] = (0.5, 0.25, 0.125)) -> np.ndarray:
+    """Pull each via point towards the midpoint of its neighbours while that saves motion time.
+
+    Ariadne's Clew places landmarks as far as possible from each other, so its via points sit
+    far out; every joint's travel through a via point shrinks (triangle inequality) as the via
+    point moves towards the chord of its neighbours. For each via point the pulls are tried in
+    order, and the first one that lowers the motion time with both adjacent lines free is kept;
+    `passes` sweeps over the path, fewer when a sweep changes nothing. Deterministic.
+    """
+    path = [np.asarray(q, dtype=float) for q in path_rad]
+    best = motion_time(np.stack(path))
+    for _ in range(passes):
+        improved = False
+        for i in range(1, len(path) - 1):
+            mid = 0.5 * (path[i - 1] + path[i + 1])
+            for pull in pulls:
+                via = path[i] + pull * (mid - path[i])
+                trial = path[:i] + [via] + path[i + 1:]
+                t = motion_time(np.stack(trial))
+                if t < best - 1e-9 and validator.check(path[i - 1], via).free and validator.check(via, path[i + 1]).free:
+                    path, best, improved = trial, t, True
+                    break
+        if not improved:
+            break
+    return np.stack(path)
+
+
 def distribute_free_joints(path_rad: np.ndarray, free: np.ndarray,
                            motion_time: Callable[[np.ndarray], float]) -> np.ndarray:
     """Choose the free joints' values at the via points to minimise the motion time.
