@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
+import os
 import platform
 import re
-import subprocess
 from pathlib import Path
 
 DOC = Path(__file__).resolve().parent.parent / "docs" / "benchmarks.md"
@@ -19,14 +19,19 @@ def machine() -> str:
                 break
     except OSError:
         pass
-    try:
-        cores = subprocess.run(["nproc"], capture_output=True, text=True).stdout.strip()
-    except OSError:
-        cores = "?"
     import numpy
-    import fcl
-    return (f"{cpu}, {cores} cores, Python {platform.python_version()}, numpy {numpy.__version__}, "
-            f"python-fcl {getattr(fcl, '__version__', 'installed')}")
+    from importlib.metadata import version
+
+    pinned = len(os.sched_getaffinity(0))
+    return (f"{cpu}, {os.cpu_count()} cores ({pinned} used by this run), Python {platform.python_version()}, "
+            f"numpy {numpy.__version__}, python-fcl {version('python-fcl')}")
+
+
+def pin_to_one_core() -> int:
+    """Run on the first core this process may use (the targets are per core); returns it."""
+    core = min(os.sched_getaffinity(0))
+    os.sched_setaffinity(0, {core})
+    return core
 
 
 def write_section(name: str, markdown: str) -> None:

@@ -7,7 +7,8 @@ seeds; on each generated greenhouse scene (`daemon.scenegen`), home -> each frui
 fruit. A query that fails within the budget is retried with 10x the budget and other seeds; if
 that finds a path, the query was solvable and counts as a failure, else it is reported as
 "unsolved" and left out of the success rate (its solvability is unknown).
-Run it on one core (`taskset -c 0`); the figures are medians and p95 over all queries.
+It pins itself to one core (the targets are per core); the figures are medians and p95 over
+all queries of a set.
 """
 
 from __future__ import annotations
@@ -96,6 +97,9 @@ def main() -> None:
     ap.add_argument("--budget", type=float, default=AcaSettings.time_budget_s, help="planning budget per query, s")
     ap.add_argument("--write-docs", action="store_true", help="update docs/benchmarks.md")
     args = ap.parse_args()
+    from bench.docs import machine, pin_to_one_core, write_section
+
+    pin_to_one_core()
     profile = default_profile()
     t0 = time.perf_counter()
     results = [
@@ -107,8 +111,7 @@ def main() -> None:
     print(md)
     print(f"(bench wall time {time.perf_counter() - t0:.1f} s)")
     if args.write_docs:
-        from bench.docs import machine, write_section
-        write_section("plan", f"Command: `taskset -c 0 python -m bench.plan --scenes {args.scenes} --seeds {args.seeds} "
+        write_section("plan", f"Command: `python -m bench.plan --scenes {args.scenes} --seeds {args.seeds} "
                               f"--write-docs`\n\nMachine: {machine()}\n\n{md}\n")
 
 

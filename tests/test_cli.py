@@ -4,7 +4,10 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
+
+from tests.conftest import dense_min_distance
 
 PICKCTL = str(Path(sys.executable).with_name("pickctl"))
 
@@ -13,10 +16,13 @@ def run(*args, timeout=60):
     return subprocess.run([PICKCTL, *args], capture_output=True, text=True, timeout=timeout)
 
 
-def test_plan_json_on_the_default_scene():
+def test_plan_json_on_the_default_scene(planner):
     r = run("plan", "--to-fruit", "tomato-1", "--json")
     assert r.returncode == 0, r.stderr
     out = json.loads(r.stdout)
+    path = np.radians(out["waypoints_deg"])
+    d, where = dense_min_distance(planner.world, path, step_deg=0.1)
+    assert d >= planner.validator.certified_m - 1e-6, where
     assert out["waypoints_deg"][0] == [0.0, -90.0, 90.0, 90.0, 0.0]
     assert len(out["segments"]) == len(out["waypoints_deg"]) - 1
     for seg in out["segments"]:

@@ -35,8 +35,8 @@ from daemon.plan.space import JointSpace
 class AcaSettings:
     time_budget_s: float = 2.0
     max_landmarks: int = 500
-    candidates_per_explore: int = 4  # K of the best-of-K EXPLORE step
-    max_extension_s: float = 1.0  # longest EXPLORE line, in the metric (s of slowest-joint cruise)
+    candidates_per_explore: int = 3  # K of the best-of-K EXPLORE step
+    max_extension_s: float = 0.5  # longest EXPLORE line, in the metric (s of slowest-joint cruise)
     back_off: float = 0.85  # fraction of the free part of a line where the landmark is placed
     min_separation_s: float = 0.01  # a candidate closer than this to the landmarks adds nothing
     two_clews: bool = True
