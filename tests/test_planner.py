@@ -52,6 +52,7 @@ def test_deterministic_per_seed(planner, profile):
     a = planner.plan(profile.home_rad, FruitTarget("tomato-3"), seed=5)
     b = planner.plan(profile.home_rad, FruitTarget("tomato-3"), seed=5)
     assert np.array_equal(a.waypoints_rad, b.waypoints_rad)
+    _assert_dense_free(planner, a.waypoints_rad)
 
 
 def test_goal_nearest_the_start_is_chosen(planner, profile):
@@ -99,6 +100,7 @@ def test_gripper_roll_is_moved_where_it_costs_least(planner, profile):
     plan = planner.plan(profile.home_rad, FruitTarget("tomato-1", roll_rad=math.radians(90)), seed=0)
     traj = plan.trajectory
     assert np.degrees(traj.waypoints_rad[-1, 4]) == pytest.approx(90)
+    _assert_dense_free(planner, traj.waypoints_rad)
     naive = traj.waypoints_rad.copy()
     naive[1:-1, 4] = naive[0, 4]  # all of the roll on the last segment
     naive_time = planner._time(naive).motion_time_s
