@@ -17,10 +17,11 @@ import sys
 import numpy as np
 
 from daemon.errors import InputError, PickdError
-from daemon.pick import CartesianTarget, FruitTarget, JointTarget, PickPlan, PickPlanner, degrees
+from daemon.pick import CartesianTarget, FruitTarget, JointTarget, PickPlan, PickPlanner
 from daemon.plan import AcaSettings
 from daemon.robot import default_profile, load_profile
 from daemon.scene import default_scene, load_scene
+from daemon.wire import plan_to_dict
 
 
 def _floats(text: str, n: int | None, option: str) -> list[float]:
@@ -66,30 +67,6 @@ def _target(args, dof: int):
     return CartesianTarget(tuple(_floats(args.to_xyz, 3, "--to-xyz")), approach, roll, "--to-xyz")
 
 
-def plan_to_json(plan: PickPlan) -> dict:
-    traj = plan.trajectory
-    return {
-        "scene": plan.scene_name,
-        "start_deg": degrees(plan.start_rad),
-        "goal_deg": degrees(plan.goal_rad),
-        "waypoints_deg": [degrees(w) for w in traj.waypoints_rad],
-        "segments": [{
-            "duration_s": seg.duration_s,
-            "limiting_joint": seg.limiting_joint + 1,
-            "profile": seg.profile,
-            "lower_bound_s": seg.lower_bound_s,
-            "line_cost_s": seg.line_cost_s,
-        } for seg in traj.segments],
-        "settle_s": traj.settle_s,
-        "motion_time_s": traj.motion_time_s,
-        "planning_time_s": plan.planning_time_s,
-        "timing_time_s": plan.timing_time_s,
-        "landmarks": plan.landmarks,
-        "line_checks": plan.line_checks,
-        "notes": list(plan.notes),
-    }
-
-
 def _print_plan(plan: PickPlan, label: str, out) -> None:
     traj = plan.trajectory
     fmt = lambda q: "[" + ", ".join(f"{v:8.2f}" for v in np.degrees(q)) + "]"
@@ -119,7 +96,7 @@ def cmd_plan(args) -> int:
     target = _target(args, profile.dof)
     plan = planner.plan(start, target, seed=args.seed)
     if args.json:
-        print(json.dumps(plan_to_json(plan)))
+        print(json.dumps(plan_to_dict(plan)))
     else:
         label = args.to_fruit and f"fruit {args.to_fruit}" or args.to_xyz and f"TCP [{args.to_xyz}] m" or f"joints [{args.to}] deg"
         _print_plan(plan, f"{'home' if not args.start else 'start'} -> {label}", sys.stdout)

@@ -82,15 +82,17 @@ class SegmentTiming:
         return self.duration_s - self.lower_bound_s
 
     def sample_s(self, t_s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Path parameter s, s', s'' at times t in [0, duration] (clamped outside)."""
-        t = np.clip(np.asarray(t_s, dtype=float), 0.0, self.duration_s)
+        """Path parameter s, s', s'' at times t; at rest (s' = s'' = 0) before 0 and from the end on."""
+        raw = np.asarray(t_s, dtype=float)
+        t = np.clip(raw, 0.0, self.duration_s)
         a, ts, T, v = self.path_acceleration_1_s2, self.switch_s, self.duration_s, self.path_velocity_peak_1_s
         accel = t < ts
         decel = t > T - ts
         s = np.where(accel, 0.5 * a * t * t, np.where(decel, 1.0 - 0.5 * a * (T - t) ** 2, 0.5 * a * ts * ts + v * (t - ts)))
         sd = np.where(accel, a * t, np.where(decel, a * (T - t), v))
         sdd = np.where(accel, a, np.where(decel, -a, 0.0))
-        return s, sd, sdd
+        rest = (raw < 0.0) | (raw >= T)
+        return s, np.where(rest, 0.0, sd), np.where(rest, 0.0, sdd)
 
 
 def _trapezoid(path_acceleration: float, path_velocity_max: float) -> tuple[float, float, float]:

@@ -1,1 +1,32 @@
-"""Hardware abstraction layer (execution issue): lifecycle interface and backends (sim, mk2 serial)."""
+"""Hardware abstraction layer: one lifecycle interface, backends chosen by name (like python-can).
+
+    hw = open_hardware("sim", profile, {"rate_hz": 1000})
+    hw.configure(); hw.activate()
+    hw.write(JointCommand(...)); state = hw.read(now_ns)
+"""
+
+from __future__ import annotations
+
+from importlib import import_module
+from typing import Any
+
+from hal.base import (Hardware, HardwareError, JointCommand, JointState, Lifecycle, LifecycleError,
+                      LimitGuard, LimitViolation)
+
+# Backend name -> "module:class". Imported on demand, so a backend's own dependencies (pyserial,
+# python-can) are only needed when it is used.
+BACKENDS = {
+    "sim": "hal.sim:SimHardware",
+}
+
+
+def open_hardware(backend: str, profile, settings: dict[str, Any] | None = None) -> Hardware:
+    """Instantiate the backend named in the configuration (unconfigured)."""
+    if backend not in BACKENDS:
+        raise ValueError(f"hal.backend: unknown backend {backend!r} (known: {', '.join(sorted(BACKENDS))})")
+    module, cls = BACKENDS[backend].split(":")
+    return getattr(import_module(module), cls)(profile, **(settings or {}))
+
+
+__all__ = ["BACKENDS", "Hardware", "HardwareError", "JointCommand", "JointState", "Lifecycle", "LifecycleError",
+           "LimitGuard", "LimitViolation", "open_hardware"]

@@ -117,9 +117,10 @@ def test_path_time_adds_settle_at_intermediate_stops_only(profile):
     t1, t2 = (s.duration_s for s in traj.segments)
     assert traj.motion_time_s == pytest.approx(t1 + t2 + 0.2)
     assert traj.start_times_s[1] == pytest.approx(t1 + 0.2)
-    q, qd, _ = traj.sample([t1 + 0.1, traj.motion_time_s + 1.0, -1.0])
+    q, qd, qdd = traj.sample([t1 + 0.1, traj.motion_time_s + 1.0, -1.0, t1, traj.motion_time_s])
     assert np.allclose(q[0], wp[1]) and np.allclose(qd[0], 0)  # settling at the via point
     assert np.allclose(q[1], wp[2]) and np.allclose(q[2], wp[0])
+    assert np.all(qdd[[0, 1, 2, 3, 4]] == 0) and np.all(qd[[1, 2, 3, 4]] == 0)  # at rest: no feed-forward
 
 
 def test_zero_length_segment_is_an_error():

@@ -1,0 +1,159 @@
+"""pickd's configuration: a TOML file (default /etc/pickd/pickd.toml), every key optional.
+
+    [hal]
+    backend = "sim"                 # a name from hal.BACKENDS
+    [hal.sim]                       # settings of that backend (firmware_sim.model.SimParams)
+    [loop]
+    rate_hz = 250.0
+    max_consecutive_overruns = 5
+    [robot]
+    profile = ""                    # path to a profile TOML; "" = the shipped MK2
+    [scene]
+    file = ""                       # path to the start-up scene; "" = the shipped greenhouse
+    [planner]
+    margin_m = 0.01
+    budget_s = 2.0
+    [motion]
+    arrival_tolerance_deg = 0.05    # measured motion time ends when every joint stays this close
+    settle_timeout_s = 2.0          # a via point not reached in position within this is a fault
+    start_tolerance_deg = 0.05      # a plan is executed only from where it starts
+    [server]
+    socket = ""                     # "" = $PICKD_SOCKET or $XDG_RUNTIME_DIR/pickd.sock or /tmp/pickd-UID.sock
+    [record]
+    directory = ""                  # "" = $XDG_STATE_HOME/pickd/records (~/.local/state/pickd/records)
+
+Every error names the key, the value and what was expected (`docs/configuration.md`).
+"""
+
+from __future__ import annotations
+
+import os
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from daemon.errors import InputError
+
+DEFAULT_PATH = Path("/etc/pickd/pickd.toml")
+
+
+def default_socket_path() -> Path:
+    env = os.environ.get("PICKD_SOCKET")
+    if env:
+        return Path(env)
+    runtime = os.environ.get("XDG_RUNTIME_DIR")
+    if runtime and os.path.isdir(runtime):
+        return Path(runtime) / "pickd.sock"
+    return Path(f"/tmp/pickd-{os.getuid()}.sock")
+
+
+def default_record_dir() -> Path:
+    state = os.environ.get("XDG_STATE_HOME") or os.path.expanduser("~/.local/state")
+    return Path(state) / "pickd" / "records"
+
+
+@dataclass(frozen=True)
+class Config:
+    hal_backend: str = "sim"
+    hal_settings: dict[str, Any] = field(default_factory=dict)
+    rate_hz: float = 250.0
+    max_consecutive_overruns: int = 5
+    profile_path: Path | None = None
+    scene_path: Path | None = None
+    margin_m: float = 0.01
+    budget_s: float = 2.0
+    arrival_tolerance_deg: float = 0.05
+    settle_timeout_s: float = 2.0
+    start_tolerance_deg: float = 0.05
+    socket_path: Path = field(default_factory=default_socket_path)
+    record_dir: Path = field(default_factory=default_record_dir)
+    source: str = "defaults"
+
+
+_SCHEMA: dict[str, dict[str, tuple[type, ...]]] = {
+    "hal": {"backend": (str,)},
+    "loop": {"rate_hz": (int, float), "max_consecutive_overruns": (int,)},
+    "robot": {"profile": (str,)},
+    "scene": {"file": (str,)},
+    "planner": {"margin_m": (int, float), "budget_s": (int, float)},
+    "motion": {"arrival_tolerance_deg": (int, float), "settle_timeout_s": (int, float),
+               "start_tolerance_deg": (int, float)},
+    "server": {"socket": (str,)},
+    "record": {"directory": (str,)},
+}
+_POSITIVE = {"rate_hz", "margin_m", "budget_s", "arrival_tolerance_deg", "settle_timeout_s",
+             "start_tolerance_deg", "max_consecutive_overruns"}
+
+
+def parse_config(data: dict, source: str) -> Config:
+    unknown = sorted(set(data) - set(_SCHEMA))
+    if unknown:
+        raise InputError(f"{source}: unknown section(s) {', '.join(unknown)} (known: {', '.join(_SCHEMA)})")
+    values: dict[str, Any] = {}
+    hal_settings: dict[str, Any] = {}
+    for section, keys in _SCHEMA.items():
+        body = data.get(section, {})
+        if not isinstance(body, dict):
+            raise InputError(f"{source}: [{section}] must be a table")
+        backend = body.get("backend", "sim") if section == "hal" else None
+        for key, value in body.items():
+            where = f"{source}: {section}.{key}"
+            if section == "hal" and key == backend and isinstance(value, dict):
+                hal_settings = dict(value)
+                continue
+            if key not in keys:
+                raise InputError(f"{where}: unknown key (known: {', '.join(keys)})")
+            types = keys[key]
+            if isinstance(value, bool) or not isinstance(value, types):
+                raise InputError(f"{where}: expected {' or '.join(t.__name__ for t in types)}, got {value!r}")
+            if key in _POSITIVE and not value > 0:
+                raise InputError(f"{where}: expected a value > 0, got {value!r}")
+            values[f"{section}.{key}"] = value
+    from hal import BACKENDS
+
+    backend = values.get("hal.backend", "sim")
+    if backend not in BACKENDS:
+        raise InputError(f"{source}: hal.backend: unknown backend {backend!r} (known: {', '.join(sorted(BACKENDS))})")
+
+    def path(key: str, must_exist: bool) -> Path | None:
+        v = values.get(key, "")
+        if not v:
+            return None
+        p = Path(v)
+        if must_exist and not p.is_file():
+            raise InputError(f"{source}: {key}: file {p} does not exist")
+        return p
+
+    kwargs: dict[str, Any] = dict(
+        hal_backend=backend, hal_settings=hal_settings,
+        rate_hz=float(values.get("loop.rate_hz", 250.0)),
+        max_consecutive_overruns=int(values.get("loop.max_consecutive_overruns", 5)),
+        profile_path=path("robot.profile", True), scene_path=path("scene.file", True),
+        margin_m=float(values.get("planner.margin_m", 0.01)), budget_s=float(values.get("planner.budget_s", 2.0)),
+        arrival_tolerance_deg=float(values.get("motion.arrival_tolerance_deg", 0.05)),
+        settle_timeout_s=float(values.get("motion.settle_timeout_s", 2.0)),
+        start_tolerance_deg=float(values.get("motion.start_tolerance_deg", 0.05)),
+        source=source,
+    )
+    if values.get("server.socket"):
+        kwargs["socket_path"] = Path(values["server.socket"])
+    if values.get("record.directory"):
+        kwargs["record_dir"] = Path(values["record.directory"])
+    return Config(**kwargs)
+
+
+def load_config(path: str | Path | None) -> Config:
+    """The configuration at `path`; the defaults when path is None and the default file is absent."""
+    if path is None:
+        if not DEFAULT_PATH.is_file():
+            return Config()
+        path = DEFAULT_PATH
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise InputError(f"config {path}: file not found") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise InputError(f"config {path}: not valid TOML: {exc}") from None
+    return parse_config(data, str(path))

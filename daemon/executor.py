@@ -1,0 +1,125 @@
+"""Executes a Trajectory tick by tick: the setpoint stream of each straight line, a hold at each
+via point until the controller reports in-position (the settle the paper measured as ~0.2 s),
+and a stop that decelerates along the current line within the profile's bounds.
+
+Pure logic, no I/O: the loop gives it the time and the in-position flag, it gives back setpoints.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import Enum
+
+import numpy as np
+
+from daemon.timing import Trajectory
+
+
+class Phase(str, Enum):
+    SEGMENT = "segment"  # streaming a line
+    SETTLE = "settle"  # holding a via point (or the goal) until in position
+    STOPPING = "stopping"  # decelerating along the line after a stop request
+    DONE = "done"
+
+
+@dataclass(frozen=True)
+class Setpoint:
+    position_rad: np.ndarray
+    velocity_rad_s: np.ndarray
+    acceleration_rad_s2: np.ndarray
+    segment: int  # 0-based
+    phase: Phase
+
+
+class SettleTimeout(Exception):
+    pass
+
+
+class Executor:
+    def __init__(self, trajectory: Trajectory, settle_timeout_s: float = 2.0):
+        if not trajectory.segments:
+            raise ValueError("executor: the trajectory has no segment to execute")
+        self.traj = trajectory
+        self.settle_timeout_s = settle_timeout_s
+        self.phase = Phase.SEGMENT
+        self.segment = 0
+        self.segment_start_s = 0.0
+        self.settle_start_s = 0.0
+        self.stopped = False  # ended by a stop rather than at the goal
+        self._stop: tuple[float, float, float, float] | None = None  # t0, s0, sd0, A
+        self._zero = np.zeros(trajectory.waypoints_rad.shape[1])
+
+    def start(self, now_s: float) -> None:
+        self.segment_start_s = now_s
+
+    @property
+    def done(self) -> bool:
+        return self.phase == Phase.DONE
+
+    @property
+    def goal_rad(self) -> np.ndarray:
+        return self.traj.waypoints_rad[-1]
+
+    def _hold(self, q: np.ndarray) -> Setpoint:
+        return Setpoint(q, self._zero, self._zero, self.segment, self.phase)
+
+    def step(self, now_s: float, in_position: bool) -> Setpoint:
+        seg = self.traj.segments[self.segment]
+        if self.phase == Phase.SEGMENT:
+            tau = now_s - self.segment_start_s
+            if tau < seg.duration_s:
+                s, sd, sdd = seg.sample_s(np.array([tau]))
+                return Setpoint(seg.start_rad + s[0] * seg.delta_rad, sd[0] * seg.delta_rad, sdd[0] * seg.delta_rad,
+                                self.segment, self.phase)
+            self.phase, self.settle_start_s = Phase.SETTLE, now_s
+            return self._hold(seg.end_rad)
+        if self.phase == Phase.SETTLE:
+            if in_position:
+                if self.segment + 1 == len(self.traj.segments):
+                    self.phase = Phase.DONE
+                    return self._hold(seg.end_rad)
+                self.segment += 1
+                self.phase, self.segment_start_s = Phase.SEGMENT, now_s
+                return self.step(now_s, in_position)
+            if now_s - self.settle_start_s > self.settle_timeout_s:
+                raise SettleTimeout(f"the arm did not come in position at waypoint {self.segment + 2} within "
+                                    f"{self.settle_timeout_s:.1f} s")
+            return self._hold(seg.end_rad)
+        if self.phase == Phase.STOPPING:
+            t0, s0, sd0, acc = self._stop
+            tau = min(now_s - t0, sd0 / acc)
+            s = s0 + sd0 * tau - 0.5 * acc * tau * tau
+            sd = sd0 - acc * tau
+            if sd <= 1e-12:
+                self.phase = Phase.DONE
+                return self._hold(seg.start_rad + s * seg.delta_rad)
+            return Setpoint(seg.start_rad + s * seg.delta_rad, sd * seg.delta_rad, -acc * seg.delta_rad,
+                            self.segment, self.phase)
+        return self._hold(self._last_position())
+
+    def _last_position(self) -> np.ndarray:
+        seg = self.traj.segments[self.segment]
+        if self._stop is not None:
+            t0, s0, sd0, acc = self._stop
+            return seg.start_rad + (s0 + 0.5 * sd0 * sd0 / acc) * seg.delta_rad
+        return seg.end_rad
+
+    def stop(self, now_s: float) -> None:
+        """Decelerate along the current line at its path acceleration (within every joint's bound,
+        eq. 23) and hold where the arm comes to rest. At a via point the arm is already at rest."""
+        self.stopped = True
+        if self.phase == Phase.SEGMENT:
+            seg = self.traj.segments[self.segment]
+            tau = now_s - self.segment_start_s
+            s, sd, _ = seg.sample_s(np.array([tau]))
+            if sd[0] > 1e-12:
+                self._stop = (now_s, float(s[0]), float(sd[0]), seg.path_acceleration_1_s2)
+                self.phase = Phase.STOPPING
+                return
+            if tau >= seg.duration_s:  # reached the end of the line
+                self.phase = Phase.DONE
+                return
+            self._stop = (now_s, float(s[0]), 0.0, seg.path_acceleration_1_s2)
+            self.phase = Phase.DONE
+        elif self.phase == Phase.SETTLE:
+            self.phase = Phase.DONE

@@ -1,0 +1,91 @@
+"""The real-time loop: one thread, a fixed rate, absolute deadlines on the one monotonic clock.
+
+Deadline k is t0 + k * period, whatever the previous tick took, so lateness does not accumulate.
+A tick that ends after the next deadline is an overrun; the deadlines it covered are skipped
+(counted as missed) rather than run late in a burst. Too many consecutive overruns call
+`on_overrun_limit`, which stops the arm. The loop does no planning and no I/O but the HAL's.
+"""
+
+from __future__ import annotations
+
+import threading
+from collections import deque
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class LoopStats:
+    ticks: int
+    overruns: int
+    missed_deadlines: int
+    consecutive_overruns: int
+    lateness_p50_us: float
+    lateness_p99_us: float
+    lateness_max_us: float
+
+
+class RealTimeLoop:
+    def __init__(self, tick: Callable[[int], None], rate_hz: float, clock, max_consecutive_overruns: int = 5,
+                 on_overrun_limit: Callable[[int], None] | None = None, history: int = 60_000):
+        if not rate_hz > 0:
+            raise ValueError(f"loop.rate_hz: expected > 0 Hz, got {rate_hz}")
+        self.tick = tick
+        self.period_ns = int(round(1e9 / rate_hz))
+        self.clock = clock
+        self.max_consecutive_overruns = max_consecutive_overruns
+        self.on_overrun_limit = on_overrun_limit
+        self.ticks = 0
+        self.overruns = 0
+        self.missed = 0
+        self.consecutive = 0
+        self.lateness_ns: deque[int] = deque(maxlen=history)
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self.last_tick_ns = 0  # for watchdogs that watch the loop's own progress
+
+    def run(self, max_ticks: int | None = None) -> None:
+        """Run in the calling thread until stop() (or max_ticks)."""
+        clock, period = self.clock, self.period_ns
+        deadline = clock.now_ns() + period
+        while not self._stop.is_set():
+            clock.sleep_until(deadline)
+            start = clock.now_ns()
+            self.lateness_ns.append(start - deadline)
+            self.tick(start)
+            self.ticks += 1
+            self.last_tick_ns = start
+            end = clock.now_ns()
+            deadline += period
+            if end > deadline:
+                skipped = (end - deadline) // period + 1
+                self.overruns += 1
+                self.missed += int(skipped)
+                self.consecutive += 1
+                deadline += skipped * period
+                if self.consecutive >= self.max_consecutive_overruns and self.on_overrun_limit is not None:
+                    self.on_overrun_limit(self.consecutive)
+            else:
+                self.consecutive = 0
+            if max_ticks is not None and self.ticks >= max_ticks:
+                break
+
+    def start(self) -> None:
+        self._thread = threading.Thread(target=self.run, name="rt-loop", daemon=True)
+        self._thread.start()
+
+    def stop(self, join: bool = True) -> None:
+        self._stop.set()
+        if join and self._thread is not None and self._thread is not threading.current_thread():
+            self._thread.join(timeout=5)
+
+    @property
+    def running(self) -> bool:
+        return self._thread is not None and self._thread.is_alive()
+
+    def stats(self) -> LoopStats:
+        late = np.array(self.lateness_ns, dtype=float) / 1000.0 if self.lateness_ns else np.zeros(1)
+        return LoopStats(self.ticks, self.overruns, self.missed, self.consecutive, float(np.percentile(late, 50)),
+                         float(np.percentile(late, 99)), float(late.max()))

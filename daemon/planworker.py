@@ -1,0 +1,59 @@
+"""Planning in a worker process, so that no planning ever delays a tick (the GIL).
+
+The worker keeps one PickPlanner (fcl world) per scene version; the daemon sends the scene's
+file-format mapping with each request, and the worker rebuilds only when the version changes.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+from concurrent.futures import Future, ProcessPoolExecutor
+from pathlib import Path
+
+import numpy as np
+
+_PLANNERS: dict = {}
+_PROFILE = None
+_SETTINGS: dict = {}
+
+
+def _init(profile_path: str | None, margin_m: float, budget_s: float) -> None:
+    global _PROFILE, _SETTINGS
+    from daemon.robot import default_profile, load_profile
+
+    _PROFILE = load_profile(profile_path) if profile_path else default_profile()
+    _SETTINGS = {"margin_m": margin_m, "budget_s": budget_s}
+
+
+def _plan(scene_key: tuple[str, int], scene_dict: dict, start_rad: np.ndarray, target, seed: int):
+    from daemon.pick import PickPlanner
+    from daemon.plan import AcaSettings
+    from daemon.scene import parse_scene
+
+    planner = _PLANNERS.get(scene_key)
+    if planner is None:
+        _PLANNERS.clear()  # one scene at a time: the newest
+        planner = PickPlanner(_PROFILE, parse_scene(scene_dict, scene_key[0]), _SETTINGS["margin_m"],
+                              AcaSettings(time_budget_s=_SETTINGS["budget_s"]))
+        _PLANNERS[scene_key] = planner
+    return planner.plan(start_rad, target, seed)
+
+
+def _ping() -> bool:
+    return True
+
+
+class PlanningWorker:
+    def __init__(self, profile_path: str | Path | None, margin_m: float, budget_s: float):
+        ctx = multiprocessing.get_context("spawn")  # never fork a process that runs threads
+        self._pool = ProcessPoolExecutor(max_workers=1, mp_context=ctx, initializer=_init,
+                                         initargs=(str(profile_path) if profile_path else None, margin_m, budget_s))
+
+    def warm_up(self, timeout_s: float = 60.0) -> None:
+        self._pool.submit(_ping).result(timeout=timeout_s)
+
+    def submit(self, scene_key: tuple[str, int], scene_dict: dict, start_rad: np.ndarray, target, seed: int) -> Future:
+        return self._pool.submit(_plan, scene_key, scene_dict, np.asarray(start_rad, dtype=float), target, seed)
+
+    def shutdown(self) -> None:
+        self._pool.shutdown(wait=False, cancel_futures=True)

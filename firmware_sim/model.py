@@ -1,0 +1,231 @@
+"""The simulated MK2: per-link PID on decoupled double integrators, as the paper models the arm.
+
+Each link i is M_i theta_i'' = tau_i (eq. 1) with |tau_i| <= tau_max_i = M_i amax_i (eqs. 3-4, 6)
+and |theta_i'| <= vmax_i (eqs. 5, 7: the motor supply voltage). The controller is what an
+industrial drive does: a PID position loop per link at a fixed rate (1 kHz by default) on the
+encoder reading (quantised to the profile's counts), with velocity feed-forward from the setpoint
+stream and acceleration (torque) feed-forward, and a velocity estimate filtered from the encoder
+differences. Between two setpoints the reference is extrapolated with the setpoint's velocity and
+acceleration for at most `max_extrapolation_s`, then held. Without the acceleration feed-forward a
+feedback loop cannot follow a profile that already uses the whole torque (eq. 13 makes the limiting
+link do exactly that): it would lag by about 2 / wn, 50 ms.
+
+Gains: a critically damped PD with natural frequency wn, Kp = wn^2, Kd = 2 wn (per unit inertia),
+and an optional integral (Ki = Kp / integral_time_s, off by default: a double integrator without
+load needs none) with anti-windup. With wn = 30 rad/s the tracking error left at the end of a
+segment settles to within one encoder count and zero velocity in about 0.2 s, the MK2's settle
+time (the paper, section 3); the tests check it.
+
+Torque: the drive saturates at torque_headroom x M amax. The planner uses M amax (eq. 3: the
+continuous current that does not overheat the motor) and the limiting link of every segment uses
+all of it (eq. 13), so a drive saturating exactly there could never correct a tracking error in
+the direction of the motion: every small bias (the integration, the encoder, the velocity
+estimate's lag) would accumulate into ~50 ms of lag. Servo amplifiers have a peak current above
+the continuous one; the default 1.2 models that. With 1.0 the arm lags, as the tests show.
+
+The controller's own watchdog: when setpoints stop arriving for `watchdog_s` while the arm
+moves, it decelerates the reference to rest at the links' acceleration bounds (a protective
+stop) and reports the fault WATCHDOG until reset.
+
+Time is the model's own: `advance_to(t_s)` steps the physics at the fixed rate up to t, so a test
+can run it faster than real time and the daemon can run it against the wall clock.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from daemon.robot.profile import RobotProfile
+
+FAULT_WATCHDOG = "WATCHDOG"
+
+
+@dataclass(frozen=True)
+class SimParams:
+    rate_hz: float = 1000.0
+    torque_headroom: float = 1.2  # drive peak current / the planning bound M amax (eq. 3)
+    velocity_headroom: float = 1.0  # motor speed limit / the planning bound vmax (eq. 5)
+    inertia_kgm2: float = 1.0  # M_i, the same for every link (the dynamics scale with it)
+    natural_frequency_rad_s: float = 30.0
+    damping_ratio: float = 1.0
+    integral_time_s: float = 0.0  # 0: no integral action (a double integrator needs none)
+    velocity_filter_s: float = 0.002  # < 0: feed back the true velocity (an ideal observer)
+    max_extrapolation_s: float = 0.010
+    watchdog_s: float = 0.050
+    in_position_counts: int = 1
+    in_position_velocity_counts_s: float = 200.0
+    coulomb_friction_rad_s2: tuple[float, ...] = ()  # per link, as an acceleration; () = none
+    encoder_noise_counts: float = 0.0
+    seed: int = 0
+
+
+@dataclass
+class Injection:
+    """Faults a test can inject into the simulated arm."""
+
+    blocked: set[int] = field(default_factory=set)  # links that cannot move (a collision, a brake)
+    load_rad_s2: dict[int, float] = field(default_factory=dict)  # extra constant load, as an acceleration
+    dead_encoder: set[int] = field(default_factory=set)  # encoders that stop counting
+
+
+@dataclass(frozen=True)
+class SimState:
+    t_s: float
+    position_rad: np.ndarray  # from the encoder (quantised)
+    velocity_rad_s: np.ndarray  # filtered estimate
+    counts: np.ndarray  # encoder counts, link side
+    true_position_rad: np.ndarray
+    true_velocity_rad_s: np.ndarray
+    in_position: bool
+    moving: bool
+    protective_stop: bool
+    faults: tuple[str, ...]
+
+
+class Mk2Model:
+    def __init__(self, profile: RobotProfile, params: SimParams = SimParams(), initial_rad: np.ndarray | None = None):
+        self.profile = profile
+        self.params = params
+        n = profile.dof
+        self.dt = 1.0 / params.rate_hz
+        self.rad_per_count = profile.rad_per_count.astype(float)
+        self.amax = profile.acceleration_max_rad_s2.astype(float)
+        self.vmax = profile.velocity_max_rad_s.astype(float)
+        wn, zeta = params.natural_frequency_rad_s, params.damping_ratio
+        self.kp = wn * wn
+        self.kd = 2.0 * zeta * wn
+        self.ki = self.kp / params.integral_time_s if params.integral_time_s > 0 else 0.0
+        self.friction = np.zeros(n) if not params.coulomb_friction_rad_s2 else np.array(params.coulomb_friction_rad_s2)
+        self.rng = np.random.default_rng(params.seed)
+        q0 = profile.home_rad.copy() if initial_rad is None else np.array(initial_rad, dtype=float)
+        self.theta = q0.copy()
+        self.omega = np.zeros(n)
+        self.counts = np.round(self.theta / self.rad_per_count).astype(np.int64)
+        self.vel_est = np.zeros(n)
+        self.integral = np.zeros(n)
+        self.t = 0.0
+        # Setpoint stream: position, velocity feed-forward, arrival time.
+        self.sp_pos = self.counts * self.rad_per_count
+        self.sp_vel = np.zeros(n)
+        self.sp_acc = np.zeros(n)
+        self.sp_t = 0.0
+        self.last_setpoint_t = -math.inf
+        self.protective_stop = False
+        self.stop_ref = self.sp_pos.copy()
+        self.stop_vel = np.zeros(n)
+        self.stop_acc = np.zeros(n)
+        self.faults: list[str] = []
+        self.servo_on = True
+        self.inject = Injection()
+
+    # --- the setpoint side --------------------------------------------------------------------
+    def set_setpoint(self, position_rad: np.ndarray, velocity_rad_s: np.ndarray | None = None,
+                     acceleration_rad_s2: np.ndarray | None = None) -> bool:
+        """Accept a setpoint at the model's current time; refused (False) during a protective stop."""
+        if self.protective_stop:
+            return False
+        self.sp_pos = np.array(position_rad, dtype=float)
+        zero = np.zeros_like(self.sp_pos)
+        self.sp_vel = zero if velocity_rad_s is None else np.array(velocity_rad_s, dtype=float)
+        self.sp_acc = zero if acceleration_rad_s2 is None else np.array(acceleration_rad_s2, dtype=float)
+        self.sp_t = self.t
+        self.last_setpoint_t = self.t
+        return True
+
+    def reset(self) -> bool:
+        """Clear faults and the protective stop once the arm is at rest; hold where it is."""
+        if np.any(np.abs(self.omega) > 1e-3):
+            return False
+        self.faults.clear()
+        self.protective_stop = False
+        self.sp_pos = self.counts * self.rad_per_count
+        self.sp_vel[:] = 0.0
+        self.sp_acc[:] = 0.0
+        self.integral[:] = 0.0
+        self.last_setpoint_t = self.t
+        return True
+
+    def _reference(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Reference position, velocity and acceleration feed-forward at the model's time."""
+        if self.protective_stop:
+            return self.stop_ref, self.stop_vel, self.stop_acc
+        ahead = self.t - self.sp_t
+        if ahead > self.params.max_extrapolation_s:  # stale: hold the last extrapolated point
+            ahead = self.params.max_extrapolation_s
+            return self.sp_pos + self.sp_vel * ahead + 0.5 * self.sp_acc * ahead * ahead, self.sp_vel * 0.0, self.sp_acc * 0.0
+        return (self.sp_pos + self.sp_vel * ahead + 0.5 * self.sp_acc * ahead * ahead,
+                self.sp_vel + self.sp_acc * ahead, self.sp_acc)
+
+    def start_protective_stop(self, reason: str) -> None:
+        """Decelerate the reference to rest at the links' bounds and hold; refuse setpoints until reset."""
+        ref, vel, _ = self._reference()
+        self.stop_ref, self.stop_vel = ref.copy(), vel.copy()
+        self.protective_stop = True
+        if reason not in self.faults:
+            self.faults.append(reason)
+
+    # --- physics -------------------------------------------------------------------------------
+    def step(self) -> None:
+        dt, p = self.dt, self.params
+        if (not self.protective_stop and self.t - self.last_setpoint_t > p.watchdog_s
+                and (np.any(self.sp_vel != 0) or np.any(np.abs(self.omega) > 1e-3))):
+            self.start_protective_stop(FAULT_WATCHDOG)
+        if self.protective_stop:  # decelerate the reference to rest at each link's bound
+            dv = np.minimum(np.abs(self.stop_vel), self.amax * dt)
+            self.stop_acc = -np.sign(self.stop_vel) * dv / dt
+            self.stop_vel = self.stop_vel + self.stop_acc * dt
+            self.stop_ref = self.stop_ref + self.stop_vel * dt
+        ref, vff, aff = self._reference()
+        meas = self.counts * self.rad_per_count
+        err = ref - meas
+        m = p.inertia_kgm2
+        tau_max = p.torque_headroom * m * self.amax  # eqs. (3)-(4), symmetric (6)
+        vel_fb = self.omega if p.velocity_filter_s < 0 else self.vel_est
+        tau = m * (aff + self.kp * err + self.kd * (vff - vel_fb) + self.ki * self.integral)
+        saturated = np.abs(tau) >= tau_max
+        tau = np.clip(tau, -tau_max, tau_max)
+        self.integral += np.where(saturated, 0.0, err * dt)  # anti-windup
+        acc = tau / m
+        load = np.zeros_like(acc)
+        for i, a in self.inject.load_rad_s2.items():
+            load[i] += a
+        acc = acc - load
+        # Coulomb friction opposes motion (or holds the link when the drive cannot overcome it).
+        moving = np.abs(self.omega) > 1e-9
+        fr = np.where(moving, np.sign(self.omega) * self.friction,
+                      np.sign(acc) * np.minimum(np.abs(acc), self.friction))
+        acc = acc - fr
+        w_max = p.velocity_headroom * self.vmax
+        self.omega = np.clip(self.omega + acc * dt, -w_max, w_max)  # eq. (5): velocity bound
+        for i in self.inject.blocked:
+            self.omega[i] = 0.0
+        self.theta = self.theta + self.omega * dt
+        old = self.counts.copy()
+        fresh = np.round(self.theta / self.rad_per_count).astype(np.int64)
+        if p.encoder_noise_counts > 0:
+            fresh = fresh + np.round(self.rng.normal(0, p.encoder_noise_counts, fresh.shape)).astype(np.int64)
+        for i in self.inject.dead_encoder:
+            fresh[i] = old[i]
+        self.counts = fresh
+        raw_vel = (self.counts - old) * self.rad_per_count / dt
+        alpha = dt / (p.velocity_filter_s + dt)
+        self.vel_est = self.vel_est + alpha * (raw_vel - self.vel_est)
+        self.t += dt
+
+    def advance_to(self, t_s: float) -> None:
+        """Step the physics at its fixed rate up to time t_s (model seconds)."""
+        while self.t + self.dt <= t_s + 1e-12:
+            self.step()
+
+    def state(self) -> SimState:
+        ref, _, _ = self._reference()
+        err_counts = np.abs(np.round(ref / self.rad_per_count) - self.counts)
+        vel_counts = np.abs(self.vel_est / self.rad_per_count)
+        in_pos = bool(np.all(err_counts <= self.params.in_position_counts)
+                      and np.all(vel_counts <= self.params.in_position_velocity_counts_s))
+        return SimState(self.t, self.counts * self.rad_per_count, self.vel_est.copy(), self.counts.copy(),
+                        self.theta.copy(), self.omega.copy(), in_pos, bool(np.any(np.abs(self.omega) > 1e-4)),
+                        self.protective_stop, tuple(self.faults))

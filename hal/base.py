@@ -1,0 +1,206 @@
+"""The hardware interface every backend implements, in the spirit of ros2_control.
+
+Lifecycle: UNCONFIGURED --configure--> INACTIVE --activate--> ACTIVE (read/write every tick)
+--deactivate--> INACTIVE; any failure --> ERROR, where the hardware is left stopped (holding, or
+servo off) until `recover`. Everything above the HAL talks to this interface only.
+
+Limits are enforced here, where setpoints leave the daemon: a command outside the joint limits,
+with a velocity feed-forward above the profile's, or implying (from the previous command) a
+velocity above the profile's is refused with LimitViolation, never clipped.
+"""
+
+from __future__ import annotations
+
+import math
+from abc import ABC, abstractmethod
+from dataclasses import dataclass, field
+from enum import Enum
+
+import numpy as np
+
+from daemon.robot.profile import RobotProfile
+
+
+class Lifecycle(str, Enum):
+    UNCONFIGURED = "unconfigured"
+    INACTIVE = "inactive"
+    ACTIVE = "active"
+    ERROR = "error"
+    FINALIZED = "finalized"
+
+
+class HardwareError(Exception):
+    """The hardware failed (link lost, controller fault); the motion must stop."""
+
+
+class LimitViolation(HardwareError):
+    """A command broke a joint limit; it was not sent."""
+
+
+class LifecycleError(HardwareError):
+    """An operation was called in the wrong lifecycle state."""
+
+
+@dataclass(frozen=True)
+class JointCommand:
+    """Joint position setpoints (rad) with velocity (rad/s) and acceleration (rad/s^2) feed-forward."""
+
+    position_rad: np.ndarray
+    velocity_rad_s: np.ndarray
+    acceleration_rad_s2: np.ndarray
+    stamp_ns: int  # the daemon's monotonic clock when the command was made
+
+
+@dataclass(frozen=True)
+class JointState:
+    stamp_ns: int  # the daemon's clock at the read
+    hardware_time_s: float  # the controller's own clock
+    position_rad: np.ndarray  # from the encoders
+    velocity_rad_s: np.ndarray
+    counts: np.ndarray  # encoder counts, link side
+    in_position: bool  # every joint within the in-position band of its setpoint, at rest
+    moving: bool
+    faults: tuple[str, ...] = ()  # the controller's own fault codes (watchdog, ...)
+
+
+@dataclass
+class LimitGuard:
+    """Checks every command against the profile before it leaves the daemon."""
+
+    profile: RobotProfile
+    velocity_slack: float = 1.02  # rounding between samples of a bound-hitting profile
+    position_slack_rad: float = 1e-9
+    _last: JointCommand | None = field(default=None, init=False)
+
+    def check(self, cmd: JointCommand) -> None:
+        p = self.profile
+        q = np.asarray(cmd.position_rad, dtype=float)
+        v = np.asarray(cmd.velocity_rad_s, dtype=float)
+        if q.shape != (p.dof,) or v.shape != (p.dof,) or not (np.all(np.isfinite(q)) and np.all(np.isfinite(v))):
+            raise LimitViolation(f"setpoint: expected {p.dof} finite positions and velocities")
+        for i in range(p.dof):
+            lo, hi = p.position_min_rad[i], p.position_max_rad[i]
+            if not lo - self.position_slack_rad <= q[i] <= hi + self.position_slack_rad:
+                raise LimitViolation(f"setpoint joint {i + 1} = {math.degrees(q[i]):.3f} deg is outside "
+                                     f"[{math.degrees(lo):.1f}, {math.degrees(hi):.1f}] deg")
+            vmax = p.velocity_max_rad_s[i] * self.velocity_slack
+            if abs(v[i]) > vmax:
+                raise LimitViolation(f"setpoint joint {i + 1} velocity {math.degrees(v[i]):.2f} deg/s exceeds "
+                                     f"{math.degrees(p.velocity_max_rad_s[i]):.1f} deg/s")
+        last = self._last
+        if last is not None and cmd.stamp_ns > last.stamp_ns:
+            dt = (cmd.stamp_ns - last.stamp_ns) * 1e-9
+            implied = np.abs(q - last.position_rad) / dt
+            over = np.nonzero(implied > p.velocity_max_rad_s * self.velocity_slack)[0]
+            if over.size:
+                i = int(over[0])
+                raise LimitViolation(
+                    f"setpoint joint {i + 1} jumps {math.degrees(q[i] - last.position_rad[i]):.3f} deg in "
+                    f"{dt * 1000:.1f} ms ({math.degrees(implied[i]):.1f} deg/s, limit "
+                    f"{math.degrees(p.velocity_max_rad_s[i]):.1f} deg/s)")
+        self._last = cmd
+
+    def reset(self) -> None:
+        self._last = None
+
+
+class Hardware(ABC):
+    """A hardware component. Subclasses implement the `_on_*` hooks; the public methods keep
+    the lifecycle and the limits."""
+
+    backend = "abstract"
+
+    def __init__(self, profile: RobotProfile):
+        self.profile = profile
+        self.lifecycle = Lifecycle.UNCONFIGURED
+        self.guard = LimitGuard(profile)
+        self.error_reason: str | None = None
+
+    def _require(self, *states: Lifecycle) -> None:
+        if self.lifecycle not in states:
+            raise LifecycleError(f"{self.backend}: not allowed in state {self.lifecycle.value} "
+                                 f"(needs {', '.join(s.value for s in states)})")
+
+    def configure(self) -> None:
+        self._require(Lifecycle.UNCONFIGURED)
+        self._guarded(self._on_configure)
+        self.lifecycle = Lifecycle.INACTIVE
+
+    def activate(self) -> None:
+        self._require(Lifecycle.INACTIVE)
+        self._guarded(self._on_activate)
+        self.guard.reset()
+        self.lifecycle = Lifecycle.ACTIVE
+
+    def deactivate(self) -> None:
+        self._require(Lifecycle.ACTIVE, Lifecycle.ERROR)
+        self._on_deactivate()
+        self.lifecycle = Lifecycle.INACTIVE
+
+    def shutdown(self) -> None:
+        if self.lifecycle == Lifecycle.ACTIVE:
+            self.deactivate()
+        if self.lifecycle != Lifecycle.FINALIZED:
+            self._on_shutdown()
+        self.lifecycle = Lifecycle.FINALIZED
+
+    def read(self, now_ns: int) -> JointState:
+        self._require(Lifecycle.ACTIVE, Lifecycle.ERROR)
+        return self._guarded(self._on_read, now_ns)
+
+    def write(self, cmd: JointCommand) -> None:
+        """Send one command; LimitViolation (nothing sent) when it breaks a limit."""
+        self._require(Lifecycle.ACTIVE)
+        self.guard.check(cmd)
+        self._guarded(self._on_write, cmd)
+
+    def on_error(self, reason: str) -> None:
+        """Leave the hardware stopped (the error path of the lifecycle)."""
+        self.error_reason = reason
+        try:
+            self._on_error(reason)
+        finally:
+            self.lifecycle = Lifecycle.ERROR
+
+    def recover(self) -> bool:
+        """From ERROR back to ACTIVE, when the hardware agrees (at rest, link up)."""
+        self._require(Lifecycle.ERROR, Lifecycle.ACTIVE)
+        if not self._on_recover():
+            return False
+        self.guard.reset()
+        self.error_reason = None
+        self.lifecycle = Lifecycle.ACTIVE
+        return True
+
+    def _guarded(self, fn, *args):
+        try:
+            return fn(*args)
+        except HardwareError:
+            raise
+        except Exception as exc:  # a backend's own failure is a hardware error
+            raise HardwareError(f"{self.backend}: {type(exc).__name__}: {exc}") from exc
+
+    # --- backend hooks -------------------------------------------------------------------------
+    @abstractmethod
+    def _on_configure(self) -> None: ...
+
+    @abstractmethod
+    def _on_activate(self) -> None: ...
+
+    @abstractmethod
+    def _on_deactivate(self) -> None: ...
+
+    @abstractmethod
+    def _on_read(self, now_ns: int) -> JointState: ...
+
+    @abstractmethod
+    def _on_write(self, cmd: JointCommand) -> None: ...
+
+    @abstractmethod
+    def _on_error(self, reason: str) -> None: ...
+
+    @abstractmethod
+    def _on_recover(self) -> bool: ...
+
+    def _on_shutdown(self) -> None:
+        pass

@@ -1,0 +1,69 @@
+"""The in-process simulated MK2 (firmware_sim's model) behind the HAL interface.
+
+The model keeps its own clock: each read or write first advances the physics (at its own fixed
+rate) to the daemon's time, so the model runs against whatever clock drives the daemon, the wall
+clock in pickd or a simulated clock in tests.
+"""
+
+from __future__ import annotations
+
+from dataclasses import fields
+
+import numpy as np
+
+from firmware_sim.model import Injection, Mk2Model, SimParams
+from hal.base import Hardware, HardwareError, JointCommand, JointState
+
+
+class SimHardware(Hardware):
+    backend = "sim"
+
+    def __init__(self, profile, initial_deg=None, **params):
+        super().__init__(profile)
+        known = {f.name for f in fields(SimParams)}
+        unknown = sorted(set(params) - known)
+        if unknown:
+            raise ValueError(f"hal.sim: unknown setting(s) {', '.join(unknown)} (known: {', '.join(sorted(known))})")
+        self.params = SimParams(**params)
+        self.initial_rad = None if initial_deg is None else np.radians(np.asarray(initial_deg, dtype=float))
+        self.model: Mk2Model | None = None
+        self._t0_ns: int | None = None
+
+    @property
+    def inject(self) -> Injection:
+        """Fault injection (tests): blocked joints, added load, dead encoders."""
+        return self.model.inject
+
+    def _model_time(self, now_ns: int) -> float:
+        if self._t0_ns is None:
+            self._t0_ns = now_ns
+        return (now_ns - self._t0_ns) * 1e-9
+
+    def _on_configure(self) -> None:
+        self.model = Mk2Model(self.profile, self.params, self.initial_rad)
+
+    def _on_activate(self) -> None:
+        self.model.servo_on = True
+
+    def _on_deactivate(self) -> None:
+        pass
+
+    def _on_read(self, now_ns: int) -> JointState:
+        m = self.model
+        m.advance_to(self._model_time(now_ns))
+        s = m.state()
+        return JointState(now_ns, s.t_s, s.position_rad, s.velocity_rad_s, s.counts, s.in_position, s.moving, s.faults)
+
+    def _on_write(self, cmd: JointCommand) -> None:
+        m = self.model
+        m.advance_to(self._model_time(cmd.stamp_ns))
+        if not m.set_setpoint(cmd.position_rad, cmd.velocity_rad_s, cmd.acceleration_rad_s2):
+            raise HardwareError(f"sim: controller in protective stop ({', '.join(m.faults) or 'stopped'})")
+
+    def _on_error(self, reason: str) -> None:
+        # Hold: the controller decelerates its reference to rest on its own.
+        if self.model is not None and not self.model.protective_stop:
+            self.model.start_protective_stop("HOST_ERROR")
+
+    def _on_recover(self) -> bool:
+        return self.model.reset()
