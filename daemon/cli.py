@@ -1,9 +1,17 @@
 """pickctl: the command-line interface of pickd.
 
     pickctl plan [--scene FILE] [--from DEG,...] (--to DEG,... | --to-fruit NAME | --to-xyz X,Y,Z)
-                 [--approach X,Y,Z] [--roll DEG] [--seed N] [--budget S] [--margin M] [--json]
+                 [--approach X,Y,Z] [--roll DEG] [--seed N] [--budget S] [--margin M] [--json] [--daemon]
+    pickctl execute [PLAN_ID | --to ... | --to-fruit NAME | --to-xyz X,Y,Z] [--no-wait] [--json]
+    pickctl status | stop | reset | home [--json]
+    pickctl demo
+    pickctl log summary FILE | pickctl log plot FILE -o out.png
 
-Exit codes: 0 ok, 2 bad input (reason on stderr), 3 no path found.
+`plan` works standalone (no daemon) unless --daemon; the others talk to pickd over its control
+socket (--socket, else $PICKD_SOCKET, else the default path).
+
+Exit codes: 0 ok; 1 daemon unreachable; 2 bad input (reason on stderr); 3 no path found;
+4 refused by the daemon (busy, fault, stale plan); 5 the motion ended in a fault or was stopped.
 """
 
 from __future__ import annotations
@@ -13,6 +21,7 @@ import json
 import math
 import re
 import sys
+from pathlib import Path
 
 import numpy as np
 
@@ -54,7 +63,46 @@ def _parser() -> argparse.ArgumentParser:
     plan.add_argument("--budget", type=float, default=AcaSettings.time_budget_s, metavar="S", help="planning time budget, s")
     plan.add_argument("--margin", type=float, default=0.01, metavar="M", help="safety margin to obstacles, m")
     plan.add_argument("--json", action="store_true", help="print the plan as one JSON object")
+    plan.add_argument("--daemon", action="store_true",
+                      help="plan in the running pickd, from the arm's current position (the plan id is kept there)")
+    _socket_option(plan)
+
+    ex = sub.add_parser("execute", help="execute a plan of the running pickd, or plan and execute a target")
+    ex.add_argument("plan_id", nargs="?", help="a plan id from 'pickctl plan --daemon'")
+    tgt = ex.add_mutually_exclusive_group()
+    tgt.add_argument("--to", metavar="DEG,...")
+    tgt.add_argument("--to-fruit", metavar="NAME")
+    tgt.add_argument("--to-xyz", metavar="X,Y,Z")
+    ex.add_argument("--approach", metavar="X,Y,Z")
+    ex.add_argument("--roll", type=float, default=0.0, metavar="DEG")
+    ex.add_argument("--seed", type=int, default=0)
+    ex.add_argument("--no-wait", action="store_true", help="return once the motion has started")
+    ex.add_argument("--json", action="store_true", help="print the motion result as JSON")
+    _socket_option(ex)
+    for name, text in (("status", "the daemon's state, position and last result"), ("stop", "stop the arm along its path"),
+                       ("reset", "clear a fault (only at rest)"), ("home", "move to the home pose")):
+        p = sub.add_parser(name, help=text)
+        p.add_argument("--json", action="store_true")
+        _socket_option(p)
+
+    demo = sub.add_parser("demo", help="start a simulated pickd and pick the default scene's fruits")
+    demo.add_argument("--record-dir", help="where to keep the MCAP records (default: a new temporary directory)")
+    demo.add_argument("--seed", type=int, default=0)
+
+    log = sub.add_parser("log", help="read MCAP records")
+    logsub = log.add_subparsers(dest="log_command", required=True)
+    summary = logsub.add_parser("summary", help="channels, message counts, duration, faults")
+    summary.add_argument("file")
+    summary.add_argument("--json", action="store_true")
+    plot = logsub.add_parser("plot", help="measured vs computed joint angles and velocities (PNG)")
+    plot.add_argument("file")
+    plot.add_argument("-o", "--output", required=True, help="output PNG")
     return parser
+
+
+def _socket_option(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--socket", default=None,
+                   help="pickd's control socket (default: $PICKD_SOCKET, $XDG_RUNTIME_DIR/pickd.sock or /tmp/pickd-UID.sock)")
 
 
 def _target(args, dof: int):
@@ -87,6 +135,8 @@ def _print_plan(plan: PickPlan, label: str, out) -> None:
 
 
 def cmd_plan(args) -> int:
+    if args.daemon:
+        return _plan_in_daemon(args)
     profile = load_profile(args.profile) if args.profile else default_profile()
     scene = load_scene(args.scene) if args.scene else default_scene()
     if not (args.budget > 0 and math.isfinite(args.budget)):
@@ -121,12 +171,58 @@ def _join_negative_values(argv: list[str]) -> list[str]:
     return out
 
 
+def _plan_in_daemon(args) -> int:
+    from daemon.cli_daemon import socket_path, target_fields
+    from daemon.client import Client
+
+    fields = target_fields(args, _floats)
+    if args.start:
+        fields["from_deg"] = _floats(args.start, None, "--from")
+    with Client(socket_path(args)) as c:
+        result = c.call("plan", **fields)
+    if args.json:
+        print(json.dumps(result))
+    else:
+        print(f"plan {result['plan_id']}: {len(result['segments'])} segment(s), motion {result['motion_time_s']:.3f} s, "
+              f"planned in {result['planning_time_s'] * 1000:.1f} ms; run it with 'pickctl execute {result['plan_id']}'")
+    return 0
+
+
+def cmd_log(args) -> int:
+    from daemon import logtools
+
+    path = Path(args.file)
+    if not path.is_file():
+        raise InputError(f"log {args.log_command}: {path}: no such file")
+    if args.log_command == "summary":
+        s = logtools.summarize(path)
+        print(json.dumps(s) if args.json else logtools.format_summary(s))
+        return 0
+    try:
+        out = logtools.plot(path, args.output)
+    except ValueError as exc:
+        raise InputError(str(exc)) from None
+    print(f"wrote {out}")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(_join_negative_values(sys.argv[1:] if argv is None else argv))
+    from daemon import cli_daemon
+    from daemon.client import DaemonError, DaemonUnreachable
+
     try:
         if args.command == "plan":
             return cmd_plan(args)
-    except PickdError as exc:
+        if args.command == "execute":
+            return cli_daemon.cmd_execute(args, _floats)
+        if args.command in ("status", "stop", "reset", "home"):
+            return cli_daemon.cmd_simple(args)
+        if args.command == "demo":
+            return cli_daemon.cmd_demo(args)
+        if args.command == "log":
+            return cmd_log(args)
+    except (PickdError, DaemonError, DaemonUnreachable) as exc:
         print(f"pickctl {args.command}: error: {exc}", file=sys.stderr)
         return exc.exit_code
     return 2

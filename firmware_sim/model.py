@@ -10,6 +10,11 @@ acceleration for at most `max_extrapolation_s`, then held. Without the accelerat
 feedback loop cannot follow a profile that already uses the whole torque (eq. 13 makes the limiting
 link do exactly that): it would lag by about 2 / wn, 50 ms.
 
+Feed-forward: the acceleration feed-forward uses the drive's estimate of the link inertia, 90% of
+the true one by default (an estimate is never exact, and a fruit in the gripper changes it); the
+velocity reference goes through the same delay and filter as the velocity measurement. The small
+tracking error this leaves at the end of a line is what the controller settles out at each stop.
+
 Gains: a critically damped PD with natural frequency wn, Kp = wn^2, Kd = 2 wn (per unit inertia),
 and an optional integral (Ki = Kp / integral_time_s, off by default: a double integrator without
 load needs none) with anti-windup. With wn = 30 rad/s the tracking error left at the end of a
@@ -48,6 +53,7 @@ class SimParams:
     rate_hz: float = 1000.0
     torque_headroom: float = 1.2  # drive peak current / the planning bound M amax (eq. 3)
     velocity_headroom: float = 1.0  # motor speed limit / the planning bound vmax (eq. 5)
+    feedforward_inertia_ratio: float = 0.9  # the drive's estimate of M_i / the true M_i
     inertia_kgm2: float = 1.0  # M_i, the same for every link (the dynamics scale with it)
     natural_frequency_rad_s: float = 30.0
     damping_ratio: float = 1.0
@@ -105,6 +111,7 @@ class Mk2Model:
         self.omega = np.zeros(n)
         self.counts = np.round(self.theta / self.rad_per_count).astype(np.int64)
         self.vel_est = np.zeros(n)
+        self.vref_filt = np.zeros(n)
         self.integral = np.zeros(n)
         self.t = 0.0
         # Setpoint stream: position, velocity feed-forward, arrival time.
@@ -123,15 +130,16 @@ class Mk2Model:
 
     # --- the setpoint side --------------------------------------------------------------------
     def set_setpoint(self, position_rad: np.ndarray, velocity_rad_s: np.ndarray | None = None,
-                     acceleration_rad_s2: np.ndarray | None = None) -> bool:
-        """Accept a setpoint at the model's current time; refused (False) during a protective stop."""
+                     acceleration_rad_s2: np.ndarray | None = None, stamp_s: float | None = None) -> bool:
+        """Accept a setpoint valid at `stamp_s` (default: the model's current time, which lags the
+        caller's clock by up to one physics step); refused (False) during a protective stop."""
         if self.protective_stop:
             return False
         self.sp_pos = np.array(position_rad, dtype=float)
         zero = np.zeros_like(self.sp_pos)
         self.sp_vel = zero if velocity_rad_s is None else np.array(velocity_rad_s, dtype=float)
         self.sp_acc = zero if acceleration_rad_s2 is None else np.array(acceleration_rad_s2, dtype=float)
-        self.sp_t = self.t
+        self.sp_t = self.t if stamp_s is None else float(stamp_s)
         self.last_setpoint_t = self.t
         return True
 
@@ -183,8 +191,17 @@ class Mk2Model:
         err = ref - meas
         m = p.inertia_kgm2
         tau_max = p.torque_headroom * m * self.amax  # eqs. (3)-(4), symmetric (6)
-        vel_fb = self.omega if p.velocity_filter_s < 0 else self.vel_est
-        tau = m * (aff + self.kp * err + self.kd * (vff - vel_fb) + self.ki * self.integral)
+        if p.velocity_filter_s < 0:
+            vel_fb, vel_ref = self.omega, vff
+        else:
+            # The measured velocity is a backward difference (dt/2 old) through a low-pass; the
+            # reference velocity goes through the same delay and filter, so that the damping term
+            # compares like with like instead of braking every acceleration by Kd * a * lag.
+            alpha = dt / (p.velocity_filter_s + dt)
+            self.vref_filt = self.vref_filt + alpha * ((vff - 0.5 * dt * aff) - self.vref_filt)
+            vel_fb, vel_ref = self.vel_est, self.vref_filt
+        tau = m * (p.feedforward_inertia_ratio * aff + self.kp * err + self.kd * (vel_ref - vel_fb)
+                   + self.ki * self.integral)
         saturated = np.abs(tau) >= tau_max
         tau = np.clip(tau, -tau_max, tau_max)
         self.integral += np.where(saturated, 0.0, err * dt)  # anti-windup

@@ -56,8 +56,9 @@ class SimHardware(Hardware):
 
     def _on_write(self, cmd: JointCommand) -> None:
         m = self.model
-        m.advance_to(self._model_time(cmd.stamp_ns))
-        if not m.set_setpoint(cmd.position_rad, cmd.velocity_rad_s, cmd.acceleration_rad_s2):
+        t = self._model_time(cmd.stamp_ns)
+        m.advance_to(t)
+        if not m.set_setpoint(cmd.position_rad, cmd.velocity_rad_s, cmd.acceleration_rad_s2, stamp_s=t):
             raise HardwareError(f"sim: controller in protective stop ({', '.join(m.faults) or 'stopped'})")
 
     def _on_error(self, reason: str) -> None:

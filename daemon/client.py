@@ -1,0 +1,75 @@
+"""A client of pickd's control socket (used by pickctl and the tests)."""
+
+from __future__ import annotations
+
+import itertools
+import json
+import socket
+from pathlib import Path
+from typing import Any
+
+
+class DaemonUnreachable(Exception):
+    exit_code = 1
+
+
+class DaemonError(Exception):
+    """The daemon answered with a structured error."""
+
+    def __init__(self, code: str, message: str):
+        super().__init__(f"{message} [{code}]")
+        self.code = code
+        self.message = message
+
+    @property
+    def exit_code(self) -> int:
+        if self.code in ("bad_input", "invalid_goal", "unreachable", "unknown_op", "bad_request", "malformed"):
+            return 2
+        if self.code == "no_path":
+            return 3
+        return 4
+
+
+class Client:
+    def __init__(self, path: str | Path, timeout_s: float = 180.0):
+        self.path = Path(path)
+        self._ids = itertools.count(1)
+        self._sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        self._sock.settimeout(timeout_s)
+        try:
+            self._sock.connect(str(self.path))
+        except (FileNotFoundError, ConnectionRefusedError) as exc:
+            self._sock.close()
+            raise DaemonUnreachable(f"no pickd is listening on {self.path} ({exc.strerror}); start it with 'pickd' "
+                                    f"or give --socket / PICKD_SOCKET") from None
+        self._file = self._sock.makefile("rwb")
+
+    def request(self, op: str, **fields: Any) -> dict:
+        """The whole reply object."""
+        rid = next(self._ids)
+        self._file.write(json.dumps({"id": rid, "op": op, **fields}).encode() + b"\n")
+        self._file.flush()
+        line = self._file.readline()
+        if not line:
+            raise DaemonUnreachable(f"pickd on {self.path} closed the connection")
+        return json.loads(line)
+
+    def call(self, op: str, **fields: Any) -> Any:
+        """The result, or DaemonError with the daemon's code and message."""
+        reply = self.request(op, **fields)
+        if not reply.get("ok"):
+            err = reply.get("error") or {}
+            raise DaemonError(err.get("code", "error"), err.get("message", "unknown error"))
+        return reply["result"]
+
+    def close(self) -> None:
+        try:
+            self._file.close()
+        finally:
+            self._sock.close()
+
+    def __enter__(self) -> "Client":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
