@@ -57,3 +57,24 @@ class PlanningWorker:
 
     def shutdown(self) -> None:
         self._pool.shutdown(wait=False, cancel_futures=True)
+
+
+class InlinePlanningWorker:
+    """The same interface, planning in the calling thread (tests, benchmarks of the loop alone)."""
+
+    def __init__(self, profile_path: str | Path | None, margin_m: float, budget_s: float):
+        _init(str(profile_path) if profile_path else None, margin_m, budget_s)
+
+    def warm_up(self, timeout_s: float = 0.0) -> None:
+        pass
+
+    def submit(self, scene_key, scene_dict, start_rad, target, seed) -> Future:
+        future: Future = Future()
+        try:
+            future.set_result(_plan(scene_key, scene_dict, np.asarray(start_rad, dtype=float), target, seed))
+        except Exception as exc:  # delivered through the future, as from the process pool
+            future.set_exception(exc)
+        return future
+
+    def shutdown(self) -> None:
+        pass

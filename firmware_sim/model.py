@@ -17,8 +17,9 @@ tracking error this leaves at the end of a line is what the controller settles o
 
 Gains: a critically damped PD with natural frequency wn, Kp = wn^2, Kd = 2 wn (per unit inertia),
 and an optional integral (Ki = Kp / integral_time_s, off by default: a double integrator without
-load needs none) with anti-windup. With wn = 30 rad/s the tracking error left at the end of a
-segment settles to within one encoder count and zero velocity in about 0.2 s, the MK2's settle
+load needs none) with anti-windup. With wn = 26 rad/s the tracking error left at the end of a
+segment settles to within one encoder count and zero velocity in 0.2 s (median over random lines;
+0.16-0.24 s for 80% of them), the MK2's settle
 time (the paper, section 3); the tests check it.
 
 Torque: the drive saturates at torque_headroom x M amax. The planner uses M amax (eq. 3: the
@@ -46,6 +47,8 @@ import numpy as np
 from daemon.robot.profile import RobotProfile
 
 FAULT_WATCHDOG = "WATCHDOG"
+# Below this the arm is at rest: the encoder quantisation leaves a dither of about one count.
+MOVING_RAD_S = 1e-3
 
 
 @dataclass(frozen=True)
@@ -55,7 +58,7 @@ class SimParams:
     velocity_headroom: float = 1.0  # motor speed limit / the planning bound vmax (eq. 5)
     feedforward_inertia_ratio: float = 0.9  # the drive's estimate of M_i / the true M_i
     inertia_kgm2: float = 1.0  # M_i, the same for every link (the dynamics scale with it)
-    natural_frequency_rad_s: float = 30.0
+    natural_frequency_rad_s: float = 26.0
     damping_ratio: float = 1.0
     integral_time_s: float = 0.0  # 0: no integral action (a double integrator needs none)
     velocity_filter_s: float = 0.002  # < 0: feed back the true velocity (an ideal observer)
@@ -145,7 +148,7 @@ class Mk2Model:
 
     def reset(self) -> bool:
         """Clear faults and the protective stop once the arm is at rest; hold where it is."""
-        if np.any(np.abs(self.omega) > 1e-3):
+        if np.any(np.abs(self.omega) > MOVING_RAD_S):
             return False
         self.faults.clear()
         self.protective_stop = False
@@ -179,7 +182,7 @@ class Mk2Model:
     def step(self) -> None:
         dt, p = self.dt, self.params
         if (not self.protective_stop and self.t - self.last_setpoint_t > p.watchdog_s
-                and (np.any(self.sp_vel != 0) or np.any(np.abs(self.omega) > 1e-3))):
+                and (np.any(self.sp_vel != 0) or np.any(np.abs(self.omega) > MOVING_RAD_S))):
             self.start_protective_stop(FAULT_WATCHDOG)
         if self.protective_stop:  # decelerate the reference to rest at each link's bound
             dv = np.minimum(np.abs(self.stop_vel), self.amax * dt)
@@ -244,5 +247,5 @@ class Mk2Model:
         in_pos = bool(np.all(err_counts <= self.params.in_position_counts)
                       and np.all(vel_counts <= self.params.in_position_velocity_counts_s))
         return SimState(self.t, self.counts * self.rad_per_count, self.vel_est.copy(), self.counts.copy(),
-                        self.theta.copy(), self.omega.copy(), in_pos, bool(np.any(np.abs(self.omega) > 1e-4)),
+                        self.theta.copy(), self.omega.copy(), in_pos, bool(np.any(np.abs(self.omega) > MOVING_RAD_S)),
                         self.protective_stop, tuple(self.faults))

@@ -1,0 +1,51 @@
+"""An in-process pickd: supervisor, simulated MK2 and the real-time loop on a simulated clock,
+so execution tests run faster than real time. The planner is the real one, run inline."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+from daemon.clock import SimulatedClock
+from daemon.loop import RealTimeLoop
+from daemon.planworker import InlinePlanningWorker
+from daemon.robot import default_profile
+from daemon.scene import default_scene
+from daemon.supervisor import MotionSettings, Supervisor
+from hal import open_hardware
+
+
+class SimRig:
+    def __init__(self, record_dir: Path | None, rate_hz: float = 250.0, sim: dict | None = None, scene=None):
+        self.profile = default_profile()
+        self.scene = scene or default_scene()
+        self.hal = open_hardware("sim", self.profile, sim or {})
+        self.hal.configure()
+        self.hal.activate()
+        self.clock = SimulatedClock()
+        self.sup = Supervisor(self.profile, self.scene, self.hal, InlinePlanningWorker(None, 0.01, 2.0),
+                              MotionSettings(record_dir=record_dir))
+        self.loop = RealTimeLoop(self.sup.tick, rate_hz, self.clock, 5,
+                                 on_overrun_limit=lambda n: self.sup.fault(f"loop: {n} consecutive overruns"))
+        self.sup.loop = self.loop
+        self.loop.start()
+        self.wait(lambda: self.sup.hold_rad is not None)
+
+    @property
+    def sim_time_s(self) -> float:
+        return self.clock.now_ns() * 1e-9
+
+    def wait(self, predicate, timeout_s: float = 30.0) -> None:
+        deadline = time.monotonic() + timeout_s
+        while not predicate():
+            if time.monotonic() > deadline:
+                raise AssertionError(f"timed out waiting; supervisor state {self.sup.state}, fault {self.sup.fault_reason}")
+            time.sleep(0.001)
+
+    def wait_sim(self, seconds: float) -> None:
+        end = self.sim_time_s + seconds
+        self.wait(lambda: self.sim_time_s >= end)
+
+    def close(self) -> None:
+        self.loop.stop()
+        self.hal.shutdown()

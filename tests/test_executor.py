@@ -1,0 +1,66 @@
+import numpy as np
+import pytest
+
+from daemon.executor import Executor, Phase, SettleTimeout
+from daemon.timing import time_path
+
+
+@pytest.fixture
+def traj(profile):
+    wp = np.radians([[0, -90, 90, 90, 0], [-30, -60, 90, 90, 0], [-60, -90, 90, 90, 0]])
+    return time_path(wp, profile.velocity_max_rad_s, profile.acceleration_max_rad_s2, profile.settle_time_s)
+
+
+def test_streams_each_line_then_holds_until_in_position(traj):
+    ex = Executor(traj)
+    ex.start(10.0)
+    t1 = traj.segments[0].duration_s
+    for tau in (0.0, 0.1, t1 / 2, t1 - 0.001):
+        sp = ex.step(10.0 + tau, in_position=False)
+        q, qd, qdd = traj.sample([tau])
+        assert sp.phase == Phase.SEGMENT and np.allclose(sp.position_rad, q[0]) and np.allclose(sp.velocity_rad_s, qd[0])
+    sp = ex.step(10.0 + t1 + 0.01, in_position=False)
+    assert sp.phase == Phase.SETTLE and np.allclose(sp.position_rad, traj.waypoints_rad[1])
+    assert np.all(sp.velocity_rad_s == 0)
+    sp = ex.step(10.0 + t1 + 0.5, in_position=False)  # still settling: hold
+    assert sp.phase == Phase.SETTLE
+    sp = ex.step(10.0 + t1 + 0.6, in_position=True)  # in position: the next line starts now
+    assert sp.phase == Phase.SEGMENT and sp.segment == 1 and np.allclose(sp.position_rad, traj.waypoints_rad[1])
+    t2 = traj.segments[1].duration_s
+    ex.step(10.0 + t1 + 0.6 + t2 + 0.01, in_position=False)
+    ex.step(10.0 + t1 + 0.6 + t2 + 0.2, in_position=True)
+    assert ex.done and not ex.stopped
+
+
+def test_settle_timeout(traj):
+    ex = Executor(traj, settle_timeout_s=0.5)
+    ex.start(0.0)
+    ex.step(traj.segments[0].duration_s + 0.001, False)
+    with pytest.raises(SettleTimeout, match="did not come in position at waypoint 2 within 0.5 s"):
+        ex.step(traj.segments[0].duration_s + 0.6, False)
+
+
+def test_stop_decelerates_along_the_line_within_bounds(traj, profile):
+    ex = Executor(traj)
+    ex.start(0.0)
+    seg = traj.segments[0]
+    t_stop = seg.switch_s * 0.9  # near top speed
+    ex.step(t_stop, False)
+    ex.stop(t_stop)
+    dt = 0.001
+    t, qs = t_stop, []
+    while not ex.done:
+        sp = ex.step(t, False)
+        qs.append(sp.position_rad)
+        assert np.all(np.abs(sp.acceleration_rad_s2) <= profile.acceleration_max_rad_s2 * (1 + 1e-9))
+        assert np.all(np.abs(sp.velocity_rad_s) <= profile.velocity_max_rad_s * (1 + 1e-9))
+        t += dt
+    qs = np.array(qs)
+    # On the line, short of its end, at rest.
+    s = (qs[:, 0] - seg.start_rad[0]) / seg.delta_rad[0]
+    assert np.allclose(qs, seg.start_rad + s[:, None] * seg.delta_rad, atol=1e-12)
+    assert 0 < s[-1] < 1 and np.all(np.diff(s) >= -1e-12)
+    assert ex.stopped and np.allclose(ex.step(t + 1, False).velocity_rad_s, 0)
+    # Braking took sd0 / A, as the line's own deceleration would.
+    _, sd0, _ = seg.sample_s(np.array([t_stop]))
+    assert (t - t_stop) == pytest.approx(sd0[0] / seg.path_acceleration_1_s2, abs=2 * dt)

@@ -1,0 +1,110 @@
+import numpy as np
+import pytest
+
+from daemon.timing import time_path
+from firmware_sim.model import FAULT_WATCHDOG, Mk2Model, SimParams
+
+
+def _stream(model, traj, until_s, period_s=0.004):
+    """Feed the trajectory at period_s; returns per-sample (t, setpoint, state)."""
+    out = []
+    t = 0.0
+    while t <= until_s:
+        q, qd, qdd = traj.sample([t])
+        model.advance_to(t)
+        model.set_setpoint(q[0], qd[0], qdd[0], stamp_s=t)
+        out.append((t, q[0], model.state()))
+        t += period_s
+    return out
+
+
+SEGMENTS = [[60, 20, -30, 10, 0], [100, -30, 40, -20, 30], [-40, 10, 10, -60, 0]]
+
+
+@pytest.mark.parametrize("delta_deg", SEGMENTS)
+def test_settles_within_one_count_in_about_0_2_s(profile, delta_deg):
+    wp = np.stack([profile.home_rad, profile.home_rad + np.radians(delta_deg)])
+    traj = time_path(wp, profile.velocity_max_rad_s, profile.acceleration_max_rad_s2, 0.2)
+    model = Mk2Model(profile)
+    T = traj.motion_time_s
+    samples = _stream(model, traj, T + 0.6)
+    goal_counts = np.round(wp[-1] / model.rad_per_count)
+    settled = [t for t, _, st in samples if t >= T and np.all(np.abs(st.counts - goal_counts) <= 1)
+               and np.all(np.abs(st.velocity_rad_s) < 200 * model.rad_per_count)]
+    settle = settled[0] - T
+    assert 0.05 <= settle <= 0.35, settle
+    final = samples[-1][2]
+    assert np.all(np.abs(final.counts - goal_counts) <= 1) and not final.moving
+    # Tracking during the line: well inside the following-error tolerance.
+    err = max(np.max(np.abs(q - st.position_rad)) for t, q, st in samples if t < T)
+    assert np.degrees(err) < 0.1
+
+
+def test_bounds_of_eqs_3_to_5_hold_in_the_physics(profile):
+    wp = np.stack([profile.home_rad, profile.home_rad + np.radians([100, -30, 40, -20, 30])])
+    traj = time_path(wp, profile.velocity_max_rad_s, profile.acceleration_max_rad_s2, 0.2)
+    model = Mk2Model(profile)
+    prev = model.omega.copy()
+    worst_acc = np.zeros(5)
+    worst_vel = np.zeros(5)
+    t = 0.0
+    while t < traj.motion_time_s + 0.3:
+        q, qd, qdd = traj.sample([t])
+        model.set_setpoint(q[0], qd[0], qdd[0])
+        for _ in range(4):
+            model.step()
+            worst_acc = np.maximum(worst_acc, np.abs(model.omega - prev) / model.dt)
+            worst_vel = np.maximum(worst_vel, np.abs(model.omega))
+            prev = model.omega.copy()
+        t += 0.004
+    assert np.all(worst_vel <= profile.velocity_max_rad_s + 1e-12)
+    assert np.all(worst_acc <= model.params.torque_headroom * profile.acceleration_max_rad_s2 + 1e-9)
+
+
+def test_encoder_quantisation(profile):
+    model = Mk2Model(profile)
+    model.set_setpoint(profile.home_rad + 1e-3)
+    model.advance_to(0.5)
+    st = model.state()
+    assert np.allclose(st.position_rad / model.rad_per_count, np.round(st.position_rad / model.rad_per_count))
+    assert np.all(np.abs(st.true_position_rad - st.position_rad) <= model.rad_per_count)
+
+
+def test_watchdog_stops_the_arm_when_setpoints_stop(profile):
+    wp = np.stack([profile.home_rad, profile.home_rad + np.radians([100, 0, 0, 0, 0])])
+    traj = time_path(wp, profile.velocity_max_rad_s, profile.acceleration_max_rad_s2, 0.2)
+    model = Mk2Model(profile, SimParams(watchdog_s=0.05))
+    _stream(model, traj, 0.4)  # mid-line, moving fast
+    assert abs(model.omega[0]) > 1.0
+    t_last = model.t
+    omegas = []
+    while model.t < t_last + 1.5:  # the daemon has stopped sending
+        model.step()
+        omegas.append(model.omega[0])
+    st = model.state()
+    assert st.protective_stop and FAULT_WATCHDOG in st.faults and not st.moving
+    decel = np.abs(np.diff(omegas)) / model.dt
+    assert decel.max() <= model.params.torque_headroom * profile.acceleration_max_rad_s2[0] + 1e-9
+    assert not model.set_setpoint(st.position_rad)  # refused until reset
+    assert model.reset() and model.set_setpoint(st.position_rad)
+
+
+def test_blocked_joint_does_not_move(profile):
+    model = Mk2Model(profile)
+    model.inject.blocked.add(1)
+    model.set_setpoint(profile.home_rad + np.radians([5, 5, 0, 0, 0]))
+    model.advance_to(0.5)
+    st = model.state()
+    assert st.true_position_rad[1] == pytest.approx(profile.home_rad[1])
+    assert st.true_position_rad[0] == pytest.approx(profile.home_rad[0] + np.radians(5), abs=1e-3)
+
+
+def test_without_torque_headroom_the_arm_lags(profile):
+    wp = np.stack([profile.home_rad, profile.home_rad + np.radians([60, 20, -30, 10, 0])])
+    traj = time_path(wp, profile.velocity_max_rad_s, profile.acceleration_max_rad_s2, 0.2)
+    T = traj.motion_time_s
+    errs = {}
+    for headroom in (1.0, 1.2):
+        samples = _stream(Mk2Model(profile, SimParams(torque_headroom=headroom)), traj, T)
+        errs[headroom] = max(np.max(np.abs(q - st.position_rad)) for _, q, st in samples)
+    assert errs[1.0] > 3 * errs[1.2]

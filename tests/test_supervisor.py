@@ -1,0 +1,132 @@
+"""The supervisor, the simulated MK2 and the loop together, on a simulated clock."""
+
+import math
+
+import numpy as np
+import pytest
+
+from daemon.pick import FruitTarget, JointTarget
+from daemon.record import iter_topic, read_records
+from daemon.scene import parse_scene
+from daemon.supervisor import RequestError, State, StoredPlan
+from daemon.timing import time_path
+from tests.rig import SimRig
+
+
+@pytest.fixture
+def rig(tmp_path):
+    r = SimRig(tmp_path / "records")
+    yield r
+    r.close()
+
+
+def _run(rig, target, seed=0):
+    stored = rig.sup.plan(target, seed=seed)
+    rig.sup.execute(stored.plan_id)
+    rig.wait(lambda: rig.sup.run is None and rig.sup.last_result is not None
+             and rig.sup.last_result.plan_id == stored.plan_id)
+    return stored, rig.sup.last_result
+
+
+def test_default_pick_matches_the_computed_motion(rig):
+    stored, result = _run(rig, FruitTarget("tomato-1"))
+    assert result.outcome == "done" and result.fault is None
+    assert result.measured_s == pytest.approx(result.computed_s, rel=0.03)
+    assert max(result.final_error_counts) <= 2
+    assert rig.sup.state == State.IDLE
+    rig.wait(lambda: read_records(result.record)[1])  # the file is finished in the background
+    records, complete = read_records(result.record)
+    sp, st = list(iter_topic(records, "/setpoints")), list(iter_topic(records, "/joint_states"))
+    assert complete and len(sp) == len(st) > 0 and len(list(iter_topic(records, "/plan"))) == 1
+    events = [e["event"] for e in iter_topic(records, "/events")]
+    assert "motion_end" in events and "fault" not in events
+
+
+def test_stop_mid_motion_comes_to_rest_within_bounds_and_is_logged(rig, profile):
+    stored = rig.sup.plan(JointTarget(np.radians([100, -60, 60, 90, 0])))
+    rig.sup.execute(stored.plan_id)
+    rig.wait_sim(0.4)
+    rig.sup.stop()
+    rig.wait(lambda: rig.sup.run is None)
+    result = rig.sup.last_result
+    assert result.outcome == "stopped" and rig.sup.state == State.IDLE
+    rig.wait(lambda: read_records(result.record)[1])
+    records, _ = read_records(result.record)
+    sp = list(iter_topic(records, "/setpoints"))
+    acc = np.radians([m["acceleration_deg_s2"] for m in sp])
+    vel = np.radians([m["velocity_deg_s"] for m in sp])
+    assert np.all(np.abs(acc) <= profile.acceleration_max_rad_s2 * (1 + 1e-6))
+    assert np.all(np.abs(vel) <= profile.velocity_max_rad_s * (1 + 1e-6))
+    stopping = [m for m in sp if m["phase"] == "stopping"]
+    assert stopping and np.max(np.abs(stopping[0]["velocity_deg_s"])) > 10  # it was moving fast
+    last = list(iter_topic(records, "/joint_states"))[-1]
+    assert np.max(np.abs(last["velocity_deg_s"])) < 0.1
+    events = [e["event"] for e in iter_topic(records, "/events")]
+    assert "stop" in events
+    # The arm rests short of the goal; a new plan starts from there.
+    assert not np.allclose(rig.sup.hold_rad, stored.plan.goal_rad, atol=1e-3)
+
+
+def test_blocked_joint_trips_the_following_error(rig):
+    stored = rig.sup.plan(JointTarget(np.radians([60, -60, 60, 90, 0])))
+    rig.hal.inject.blocked.add(1)
+    rig.sup.execute(stored.plan_id)
+    rig.wait(lambda: rig.sup.state == State.FAULT)
+    assert rig.sup.fault_reason.startswith("following error: joint 2 is ")
+    assert "(limit 2.0 deg)" in rig.sup.fault_reason
+    with pytest.raises(RequestError, match=r"execute refused: .*FAULT"):
+        rig.sup.execute(stored.plan_id)
+    with pytest.raises(RequestError, match="reset refused: the arm is not at rest"):
+        rig.sup.reset()  # still decelerating along the line
+    rig.wait(lambda: rig.sup.run is None)
+    assert rig.sup.last_result.outcome == "fault"
+    rig.hal.inject.blocked.clear()
+    rig.wait(lambda: rig.sup.at_rest)
+    assert rig.sup.reset()["reset"] is True and rig.sup.state == State.IDLE
+
+
+def test_stalled_setpoints_trip_the_controllers_watchdog(rig):
+    stored = rig.sup.plan(JointTarget(np.radians([100, -90, 90, 90, 0])))
+    rig.sup.execute(stored.plan_id)
+    rig.wait_sim(0.3)
+    rig.loop.stop()  # the loop stalls: no setpoint leaves the daemon
+    t_stall = rig.clock.now_ns()
+    rig.clock.advance(500_000_000)
+    st = rig.hal.read(rig.clock.now_ns())  # what the controller did on its own
+    assert "WATCHDOG" in st.faults
+    rig.clock.advance(1_000_000_000)
+    st = rig.hal.read(rig.clock.now_ns())
+    assert not st.moving  # decelerated to rest by itself
+    rig.sup.tick(rig.clock.now_ns())  # the loop comes back and sees the fault
+    assert rig.sup.state == State.FAULT and "WATCHDOG" in rig.sup.fault_reason
+    assert rig.clock.now_ns() > t_stall
+
+
+def test_plans_for_another_scene_or_start_are_refused(rig):
+    a = rig.sup.plan(FruitTarget("tomato-2"))
+    b = rig.sup.plan(FruitTarget("tomato-3"))
+    _run(rig, FruitTarget("tomato-2"))
+    with pytest.raises(RequestError, match=r"plan p1 starts at \[0.0, -90.0, 90.0, 90.0, 0.0\] deg but the arm is at"):
+        rig.sup.execute(a.plan_id)
+    rig.sup.set_scene(parse_scene(rig.scene.to_dict()), rig.scene.to_dict())
+    with pytest.raises(RequestError, match="plan p2 was made for scene 'greenhouse' version 1; the current scene is "
+                                           "'greenhouse' version 2"):
+        rig.sup.execute(b.plan_id)
+
+
+def test_a_setpoint_beyond_a_joint_limit_faults_at_the_hal(rig, profile):
+    # A hand-made trajectory that leaves the joint range: the HAL refuses it, the motion faults.
+    start = rig.sup.hold_rad.copy()
+    beyond = start.copy()
+    beyond[1] = profile.position_max_rad[1] + math.radians(5)
+    traj = time_path(np.stack([start, beyond]), profile.velocity_max_rad_s, profile.acceleration_max_rad_s2, 0.2)
+    good = rig.sup.plan(FruitTarget("tomato-2"))
+    forged = StoredPlan("forged", type(good.plan)(**{**good.plan.__dict__, "trajectory": traj, "start_rad": start}),
+                        good.scene_key, "forged")
+    rig.sup.plans["forged"] = forged
+    rig.sup.execute("forged")
+    rig.wait(lambda: rig.sup.state == State.FAULT)
+    assert rig.sup.fault_reason.startswith("limit: setpoint joint 2 = 30.")
+    assert "is outside [-125.0, 30.0] deg" in rig.sup.fault_reason
+    rig.wait(lambda: rig.sup.run is None)
+    assert rig.hal.model.sp_pos[1] <= profile.position_max_rad[1]
