@@ -6,6 +6,7 @@
     [loop]
     rate_hz = 250.0
     max_consecutive_overruns = 5
+    realtime_priority = 50          # SCHED_FIFO priority of the loop thread; 0 = normal scheduling
     [robot]
     profile = ""                    # path to a profile TOML; "" = the shipped MK2
     [scene]
@@ -59,6 +60,7 @@ class Config:
     hal_settings: dict[str, Any] = field(default_factory=dict)
     rate_hz: float = 250.0
     max_consecutive_overruns: int = 5
+    realtime_priority: int = 50
     profile_path: Path | None = None
     scene_path: Path | None = None
     margin_m: float = 0.01
@@ -73,7 +75,7 @@ class Config:
 
 _SCHEMA: dict[str, dict[str, tuple[type, ...]]] = {
     "hal": {"backend": (str,)},
-    "loop": {"rate_hz": (int, float), "max_consecutive_overruns": (int,)},
+    "loop": {"rate_hz": (int, float), "max_consecutive_overruns": (int,), "realtime_priority": (int,)},
     "robot": {"profile": (str,)},
     "scene": {"file": (str,)},
     "planner": {"margin_m": (int, float), "budget_s": (int, float)},
@@ -129,6 +131,7 @@ def parse_config(data: dict, source: str) -> Config:
         hal_backend=backend, hal_settings=hal_settings,
         rate_hz=float(values.get("loop.rate_hz", 250.0)),
         max_consecutive_overruns=int(values.get("loop.max_consecutive_overruns", 5)),
+        realtime_priority=int(values.get("loop.realtime_priority", 50)),
         profile_path=path("robot.profile", True), scene_path=path("scene.file", True),
         margin_m=float(values.get("planner.margin_m", 0.01)), budget_s=float(values.get("planner.budget_s", 2.0)),
         arrival_tolerance_deg=float(values.get("motion.arrival_tolerance_deg", 0.05)),
@@ -136,6 +139,8 @@ def parse_config(data: dict, source: str) -> Config:
         start_tolerance_deg=float(values.get("motion.start_tolerance_deg", 0.05)),
         source=source,
     )
+    if not 0 <= kwargs["realtime_priority"] <= 99:
+        raise InputError(f"{source}: loop.realtime_priority: expected 0 (normal) to 99, got {kwargs['realtime_priority']}")
     if values.get("server.socket"):
         kwargs["socket_path"] = Path(values["server.socket"])
     if values.get("record.directory"):

@@ -8,6 +8,7 @@ A tick that ends after the next deadline is an overrun; the deadlines it covered
 
 from __future__ import annotations
 
+import os
 import threading
 from collections import deque
 from dataclasses import dataclass
@@ -29,7 +30,8 @@ class LoopStats:
 
 class RealTimeLoop:
     def __init__(self, tick: Callable[[int], None], rate_hz: float, clock, max_consecutive_overruns: int = 5,
-                 on_overrun_limit: Callable[[int], None] | None = None, history: int = 60_000):
+                 on_overrun_limit: Callable[[int], None] | None = None, history: int = 60_000,
+                 realtime_priority: int = 0):
         if not rate_hz > 0:
             raise ValueError(f"loop.rate_hz: expected > 0 Hz, got {rate_hz}")
         self.tick = tick
@@ -45,9 +47,23 @@ class RealTimeLoop:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self.last_tick_ns = 0  # for watchdogs that watch the loop's own progress
+        self.realtime_priority = realtime_priority
+        self.scheduling = "normal"  # what the loop thread got: "SCHED_FIFO n" or "normal (reason)"
+
+    def _raise_priority(self) -> None:
+        """SCHED_FIFO for this thread when configured and permitted (root, CAP_SYS_NICE, or
+        systemd's CPUSchedulingPolicy); otherwise the loop runs at normal priority and says so."""
+        if self.realtime_priority <= 0:
+            return
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self.realtime_priority))
+            self.scheduling = f"SCHED_FIFO {self.realtime_priority}"
+        except (PermissionError, OSError) as exc:
+            self.scheduling = f"normal ({exc.strerror or exc})"
 
     def run(self, max_ticks: int | None = None) -> None:
         """Run in the calling thread until stop() (or max_ticks)."""
+        self._raise_priority()
         clock, period = self.clock, self.period_ns
         deadline = clock.now_ns() + period
         while not self._stop.is_set():

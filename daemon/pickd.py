@@ -49,7 +49,8 @@ class Daemon:
                                      MotionSettings(cfg.arrival_tolerance_deg, cfg.settle_timeout_s,
                                                     cfg.start_tolerance_deg, cfg.record_dir), log)
         self.loop = RealTimeLoop(self.supervisor.tick, cfg.rate_hz, MonotonicClock(), cfg.max_consecutive_overruns,
-                                 on_overrun_limit=lambda n: self.supervisor.fault(f"loop: {n} consecutive overruns"))
+                                 on_overrun_limit=lambda n: self.supervisor.fault(f"loop: {n} consecutive overruns"),
+                                 realtime_priority=cfg.realtime_priority)
         self.supervisor.loop = self.loop
         self.server: ControlServer | None = None
         self.stop_event = threading.Event()
@@ -63,7 +64,7 @@ class Daemon:
         self.server = ControlServer(self.cfg.socket_path, ControlApi(self.supervisor, self.log))
         self.server.serve_in_thread()
         self.log.info("ready", socket=str(self.cfg.socket_path), records=str(self.cfg.record_dir),
-                      scene=self.scene.name, rate_hz=self.cfg.rate_hz)
+                      scene=self.scene.name, rate_hz=self.cfg.rate_hz, scheduling=self.loop.scheduling)
 
     def shutdown(self) -> None:
         sup = self.supervisor

@@ -7,18 +7,22 @@ file-format mapping with each request, and the worker rebuilds only when the ver
 from __future__ import annotations
 
 import multiprocessing
+import os
 from concurrent.futures import Future, ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
 
+WORKER_NICE = 10
 _PLANNERS: dict = {}
 _PROFILE = None
 _SETTINGS: dict = {}
 
 
-def _init(profile_path: str | None, margin_m: float, budget_s: float) -> None:
+def _init(profile_path: str | None, margin_m: float, budget_s: float, nice: int = 0) -> None:
     global _PROFILE, _SETTINGS
+    if nice:
+        os.nice(nice)  # planning is background work: the real-time loop comes first
     from daemon.robot import default_profile, load_profile
 
     _PROFILE = load_profile(profile_path) if profile_path else default_profile()
@@ -47,7 +51,8 @@ class PlanningWorker:
     def __init__(self, profile_path: str | Path | None, margin_m: float, budget_s: float):
         ctx = multiprocessing.get_context("spawn")  # never fork a process that runs threads
         self._pool = ProcessPoolExecutor(max_workers=1, mp_context=ctx, initializer=_init,
-                                         initargs=(str(profile_path) if profile_path else None, margin_m, budget_s))
+                                         initargs=(str(profile_path) if profile_path else None, margin_m, budget_s,
+                                                   WORKER_NICE))
 
     def warm_up(self, timeout_s: float = 60.0) -> None:
         self._pool.submit(_ping).result(timeout=timeout_s)

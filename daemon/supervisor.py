@@ -96,7 +96,7 @@ class MotionSettings:
     settle_timeout_s: float = 2.0
     start_tolerance_deg: float = 0.05
     record_dir: Path | None = None
-    at_rest_rad_s: float = 1e-3
+    at_rest_rad_s: float = 0.01
 
 
 def _deg(q) -> list[float]:
@@ -150,7 +150,10 @@ class Supervisor:
     def at_rest(self) -> bool:
         st = self.last_state
         moving = self.run is not None and not self.run.executor.done
-        return st is not None and not moving and bool(np.all(np.abs(st.velocity_rad_s) < self.settings.at_rest_rad_s))
+        # The controller's own judgement first; the measured velocity dithers by about a count per
+        # filter time at rest, so its threshold sits above that.
+        return (st is not None and not moving and not st.moving
+                and bool(np.all(np.abs(st.velocity_rad_s) < self.settings.at_rest_rad_s)))
 
     @property
     def visible_state(self) -> State:
@@ -187,7 +190,8 @@ class Supervisor:
                 out["last_result"] = self.last_result.to_dict()
             if self.loop is not None:
                 s = self.loop.stats()
-                out["loop"] = {"rate_hz": 1e9 / self.loop.period_ns, "ticks": s.ticks, "overruns": s.overruns,
+                out["loop"] = {"rate_hz": 1e9 / self.loop.period_ns, "scheduling": self.loop.scheduling,
+                               "ticks": s.ticks, "overruns": s.overruns,
                                "missed_deadlines": s.missed_deadlines, "lateness_p99_us": round(s.lateness_p99_us, 1)}
             return out
 

@@ -57,7 +57,6 @@ class SimParams:
     torque_headroom: float = 1.2  # drive peak current / the planning bound M amax (eq. 3)
     velocity_headroom: float = 1.0  # motor speed limit / the planning bound vmax (eq. 5)
     feedforward_inertia_ratio: float = 0.9  # the drive's estimate of M_i / the true M_i
-    inertia_kgm2: float = 1.0  # M_i, the same for every link (the dynamics scale with it)
     natural_frequency_rad_s: float = 26.0
     damping_ratio: float = 1.0
     integral_time_s: float = 0.0  # 0: no integral action (a double integrator needs none)
@@ -108,6 +107,13 @@ class Mk2Model:
         self.kd = 2.0 * zeta * wn
         self.ki = self.kp / params.integral_time_s if params.integral_time_s > 0 else 0.0
         self.friction = np.zeros(n) if not params.coulomb_friction_rad_s2 else np.array(params.coulomb_friction_rad_s2)
+        # Constants of the hot step, computed once.
+        self._has_friction = bool(np.any(self.friction > 0))
+        self._acc_max = params.torque_headroom * self.amax  # tau_max / M
+        self._w_max = params.velocity_headroom * self.vmax
+        self._ideal_velocity = params.velocity_filter_s < 0
+        self._alpha = self.dt / (max(params.velocity_filter_s, 0.0) + self.dt)
+        self._count_rate = self.rad_per_count / self.dt
         self.rng = np.random.default_rng(params.seed)
         q0 = profile.home_rad.copy() if initial_rad is None else np.array(initial_rad, dtype=float)
         self.theta = q0.copy()
@@ -190,49 +196,41 @@ class Mk2Model:
             self.stop_vel = self.stop_vel + self.stop_acc * dt
             self.stop_ref = self.stop_ref + self.stop_vel * dt
         ref, vff, aff = self._reference()
-        meas = self.counts * self.rad_per_count
-        err = ref - meas
-        m = p.inertia_kgm2
-        tau_max = p.torque_headroom * m * self.amax  # eqs. (3)-(4), symmetric (6)
-        if p.velocity_filter_s < 0:
+        err = ref - self.counts * self.rad_per_count
+        if self._ideal_velocity:
             vel_fb, vel_ref = self.omega, vff
         else:
             # The measured velocity is a backward difference (dt/2 old) through a low-pass; the
             # reference velocity goes through the same delay and filter, so that the damping term
             # compares like with like instead of braking every acceleration by Kd * a * lag.
-            alpha = dt / (p.velocity_filter_s + dt)
-            self.vref_filt = self.vref_filt + alpha * ((vff - 0.5 * dt * aff) - self.vref_filt)
+            self.vref_filt += self._alpha * ((vff - 0.5 * dt * aff) - self.vref_filt)
             vel_fb, vel_ref = self.vel_est, self.vref_filt
-        tau = m * (p.feedforward_inertia_ratio * aff + self.kp * err + self.kd * (vel_ref - vel_fb)
-                   + self.ki * self.integral)
-        saturated = np.abs(tau) >= tau_max
-        tau = np.clip(tau, -tau_max, tau_max)
-        self.integral += np.where(saturated, 0.0, err * dt)  # anti-windup
-        acc = tau / m
-        load = np.zeros_like(acc)
-        for i, a in self.inject.load_rad_s2.items():
-            load[i] += a
-        acc = acc - load
-        # Coulomb friction opposes motion (or holds the link when the drive cannot overcome it).
-        moving = np.abs(self.omega) > 1e-9
-        fr = np.where(moving, np.sign(self.omega) * self.friction,
-                      np.sign(acc) * np.minimum(np.abs(acc), self.friction))
-        acc = acc - fr
-        w_max = p.velocity_headroom * self.vmax
-        self.omega = np.clip(self.omega + acc * dt, -w_max, w_max)  # eq. (5): velocity bound
+        # Per unit inertia: acc = tau / M, saturated at the drive's limit (eqs. 3-4, 6).
+        acc = p.feedforward_inertia_ratio * aff + self.kp * err + self.kd * (vel_ref - vel_fb)
+        if self.ki:
+            acc += self.ki * self.integral
+            self.integral += np.where(np.abs(acc) >= self._acc_max, 0.0, err * dt)  # anti-windup
+        acc = np.minimum(np.maximum(acc, -self._acc_max), self._acc_max)
+        if self.inject.load_rad_s2:
+            for i, a in self.inject.load_rad_s2.items():
+                acc[i] -= a
+        if self._has_friction:  # Coulomb friction opposes motion, or holds a link the drive cannot move
+            moving = np.abs(self.omega) > 1e-9
+            acc -= np.where(moving, np.sign(self.omega) * self.friction,
+                            np.sign(acc) * np.minimum(np.abs(acc), self.friction))
+        omega = self.omega + acc * dt
+        self.omega = np.minimum(np.maximum(omega, -self._w_max), self._w_max)  # eq. (5): velocity bound
         for i in self.inject.blocked:
             self.omega[i] = 0.0
         self.theta = self.theta + self.omega * dt
-        old = self.counts.copy()
-        fresh = np.round(self.theta / self.rad_per_count).astype(np.int64)
+        old = self.counts
+        fresh = np.rint(self.theta / self.rad_per_count).astype(np.int64)
         if p.encoder_noise_counts > 0:
-            fresh = fresh + np.round(self.rng.normal(0, p.encoder_noise_counts, fresh.shape)).astype(np.int64)
+            fresh += np.rint(self.rng.normal(0, p.encoder_noise_counts, fresh.shape)).astype(np.int64)
         for i in self.inject.dead_encoder:
             fresh[i] = old[i]
         self.counts = fresh
-        raw_vel = (self.counts - old) * self.rad_per_count / dt
-        alpha = dt / (p.velocity_filter_s + dt)
-        self.vel_est = self.vel_est + alpha * (raw_vel - self.vel_est)
+        self.vel_est += self._alpha * ((fresh - old) * self._count_rate - self.vel_est)
         self.t += dt
 
     def advance_to(self, t_s: float) -> None:

@@ -60,7 +60,7 @@ def test_stop_mid_motion_comes_to_rest_within_bounds_and_is_logged(rig, profile)
     stopping = [m for m in sp if m["phase"] == "stopping"]
     assert stopping and np.max(np.abs(stopping[0]["velocity_deg_s"])) > 10  # it was moving fast
     last = list(iter_topic(records, "/joint_states"))[-1]
-    assert np.max(np.abs(last["velocity_deg_s"])) < 0.1
+    assert np.max(np.abs(last["velocity_deg_s"])) < 0.6
     events = [e["event"] for e in iter_topic(records, "/events")]
     assert "stop" in events
     # The arm rests short of the goal; a new plan starts from there.

@@ -1,0 +1,69 @@
+"""Run pickd as a real process for hardware-in-the-loop tests."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from daemon.client import Client, DaemonUnreachable
+
+BIN = Path(sys.executable).parent
+
+
+class DaemonProcess:
+    def __init__(self, tmp: Path, extra_args: list[str] | None = None, config: str | None = None):
+        self.tmp = Path(tmp)
+        self.socket = self.tmp / "pickd.sock"
+        self.records = self.tmp / "records"
+        self.log_path = self.tmp / "pickd.log"
+        args = [str(BIN / "pickd"), "--socket", str(self.socket), "--record-dir", str(self.records)]
+        if config is not None:
+            cfg = self.tmp / "pickd.toml"
+            cfg.write_text(config)
+            args += ["--config", str(cfg)]
+        self._log = open(self.log_path, "wb")
+        self.proc = subprocess.Popen(args + (extra_args or []), stdout=self._log, stderr=subprocess.STDOUT,
+                                     env=dict(os.environ, PICKD_SOCKET=str(self.socket)))
+        deadline = time.monotonic() + 60
+        while True:
+            if self.proc.poll() is not None:
+                raise RuntimeError(f"pickd exited with {self.proc.returncode}: {self.log_path.read_text()}")
+            try:
+                Client(self.socket, timeout_s=5).close()
+                break
+            except DaemonUnreachable:
+                if time.monotonic() > deadline:
+                    raise
+                time.sleep(0.05)
+
+    def client(self) -> Client:
+        return Client(self.socket)
+
+    def pickctl(self, *args: str, timeout: float = 120) -> subprocess.CompletedProcess:
+        return subprocess.run([str(BIN / "pickctl"), *args, "--socket", str(self.socket)], capture_output=True,
+                              text=True, timeout=timeout)
+
+    def log_events(self) -> list[dict]:
+        out = []
+        for line in self.log_path.read_text().splitlines():
+            try:
+                out.append(json.loads(line))
+            except json.JSONDecodeError:
+                pass
+        return out
+
+    def stop(self, sig: int = signal.SIGTERM, timeout: float = 30) -> int:
+        if self.proc.poll() is None:
+            self.proc.send_signal(sig)
+            try:
+                self.proc.wait(timeout=timeout)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        self._log.close()
+        return self.proc.returncode

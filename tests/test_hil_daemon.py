@@ -1,0 +1,109 @@
+"""Hardware-in-the-loop: pickd and pickctl as real processes on the simulated MK2."""
+
+import json
+import signal
+import time
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+
+from daemon.record import iter_topic, read_records
+from tests.daemon_proc import DaemonProcess
+
+
+@pytest.fixture
+def daemon(tmp_path):
+    d = DaemonProcess(tmp_path)
+    yield d
+    d.stop()
+
+
+def test_default_pick_end_to_end(daemon):
+    r = daemon.pickctl("execute", "--to-fruit", "tomato-1", "--json")
+    assert r.returncode == 0, r.stderr + daemon.log_path.read_text()
+    result = json.loads(r.stdout)
+    assert result["outcome"] == "done" and result["fault"] is None
+    assert abs(result["measured_s"] - result["computed_s"]) <= 0.03 * result["computed_s"]
+    assert max(result["final_error_counts"]) <= 2
+    # The record, read back with the mcap library's indexed reader.
+    path = result["record"]
+    deadline = time.monotonic() + 10
+    while not read_records(path)[1] and time.monotonic() < deadline:
+        time.sleep(0.05)
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        counts = {ch.topic: summary.statistics.channel_message_counts.get(cid, 0) for cid, ch in summary.channels.items()}
+        schemas = {ch.topic: summary.schemas[ch.schema_id].encoding for ch in summary.channels.values()}
+        meta = list(reader.iter_metadata())
+    assert set(counts) == {"/setpoints", "/joint_states", "/plan", "/events"}
+    assert set(schemas.values()) == {"jsonschema"}
+    assert counts["/setpoints"] == counts["/joint_states"] > 250  # one of each per 4 ms tick
+    assert counts["/plan"] == 1 and counts["/events"] >= 2
+    ticks_expected = (result["measured_s"] + 0.2) * 250  # the motion plus the final settle
+    assert abs(counts["/setpoints"] - ticks_expected) < 0.25 * ticks_expected
+    assert meta and "wall_clock_start" in meta[0].metadata
+    records, complete = read_records(path)
+    assert complete and not any(e["event"] == "fault" for e in iter_topic(records, "/events"))
+    st = daemon.pickctl("status", "--json")
+    status = json.loads(st.stdout)
+    assert status["state"] == "IDLE" and status["last_result"]["plan_id"] == result["plan_id"]
+
+
+def test_bad_requests_get_structured_errors_and_the_daemon_keeps_serving(daemon):
+    with daemon.client() as c:
+        f = c._file
+        cases = [
+            (b"{not json\n", "malformed"),
+            (b'[1, 2]\n', "malformed"),
+            (b'{"id": 1, "op": "dance"}\n', "unknown_op"),
+            (b'{"id": 2, "op": "plan", "to_deg": [200, 0, 0, 0, 0]}\n', "invalid_goal"),
+            (b'{"id": 3, "op": "plan", "to_xyz": [0.75, -0.25, 0.0]}\n', "invalid_goal"),
+            (b'{"id": 4, "op": "plan", "to_xyz": [3, 0, 0]}\n', "unreachable"),
+            (b'{"id": 5, "op": "execute", "plan_id": "p99"}\n', "unknown_plan"),
+            (b'{"id": 6, "op": "scene.set", "scene": {"obstacle": [{"name": "x"}]}}\n', "bad_input"),
+        ]
+        for line, code in cases:
+            f.write(line)
+            f.flush()
+            reply = json.loads(f.readline())
+            assert reply["ok"] is False and reply["error"]["code"] == code, reply
+        msgs = []
+        for rid in (2, 3):
+            f.write(json.dumps({"id": rid, "op": "plan", **({"to_deg": [200, 0, 0, 0, 0]} if rid == 2 else
+                                                            {"to_xyz": [0.75, -0.25, 0.0]})}).encode() + b"\n")
+            f.flush()
+            msgs.append(json.loads(f.readline())["error"]["message"])
+        assert msgs[0] == "goal joint 1 = 200.000 deg is outside [-152.5, 152.5] deg"
+        assert "in collision in every arm configuration" in msgs[1] and "plant-a" in msgs[1]
+        assert c.call("status")["state"] == "IDLE"  # still serving, on the same connection
+    assert daemon.proc.poll() is None
+
+
+def test_stop_through_pickctl(daemon):
+    r = daemon.pickctl("execute", "--to", "100,-60,60,90,0", "--no-wait")
+    assert r.returncode == 0, r.stderr
+    time.sleep(0.3)
+    assert daemon.pickctl("stop").returncode == 0
+    with daemon.client() as c:
+        deadline = time.monotonic() + 10
+        while (st := c.call("status"))["state"] != "IDLE" and time.monotonic() < deadline:
+            time.sleep(0.05)
+    assert st["last_result"]["outcome"] == "stopped"
+    assert np.max(np.abs(st["velocity_deg_s"])) < 0.6  # at rest: the estimate dithers by ~a count per 2 ms
+
+
+def test_sigkill_mid_motion_leaves_a_readable_log(daemon, tmp_path):
+    r = daemon.pickctl("execute", "--to", "100,-60,60,90,0", "--no-wait")
+    assert r.returncode == 0, r.stderr
+    time.sleep(0.8)
+    daemon.stop(signal.SIGKILL)
+    (path,) = list(daemon.records.glob("*.mcap"))
+    records, complete = read_records(path)
+    assert not complete
+    n = sum(1 for r in records if r.topic == "/setpoints")
+    assert n >= 0.8 * 250 - 0.3 * 250  # at most ~0.25 s lost (flush interval) of 0.8 s streamed
+    summary = __import__("subprocess").run([str(daemon.proc.args[0]).replace("pickd", "pickctl"), "log", "summary",
+                                            str(path)], capture_output=True, text=True)
+    assert summary.returncode == 0 and "CUT OFF" in summary.stdout and "/setpoints" in summary.stdout
