@@ -6,7 +6,7 @@ industrial drive does: a PID position loop per link at a fixed rate (1 kHz by de
 encoder reading (quantised to the profile's counts), with velocity feed-forward from the setpoint
 stream and acceleration (torque) feed-forward, and a velocity estimate filtered from the encoder
 differences. Between two setpoints the reference is extrapolated with the setpoint's velocity and
-acceleration for at most `max_extrapolation_s`, then held. Without the acceleration feed-forward a
+acceleration for at most `max_extrapolation_s`, then at constant velocity until the watchdog. Without the acceleration feed-forward a
 feedback loop cannot follow a profile that already uses the whole torque (eq. 13 makes the limiting
 link do exactly that): it would lag by about 2 / wn, 50 ms.
 
@@ -61,7 +61,7 @@ class SimParams:
     damping_ratio: float = 1.0
     integral_time_s: float = 0.0  # 0: no integral action (a double integrator needs none)
     velocity_filter_s: float = 0.002  # < 0: feed back the true velocity (an ideal observer)
-    max_extrapolation_s: float = 0.010
+    max_extrapolation_s: float = 0.010  # then constant velocity until the watchdog
     watchdog_s: float = 0.050
     in_position_counts: int = 1
     in_position_velocity_counts_s: float = 200.0
@@ -120,6 +120,7 @@ class Mk2Model:
         self.omega = np.zeros(n)
         self.counts = np.round(self.theta / self.rad_per_count).astype(np.int64)
         self.vel_est = np.zeros(n)
+        self._zero = np.zeros(n)
         self.vref_filt = np.zeros(n)
         self.integral = np.zeros(n)
         self.t = 0.0
@@ -166,15 +167,21 @@ class Mk2Model:
         return True
 
     def _reference(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Reference position, velocity and acceleration feed-forward at the model's time."""
+        """Reference position, velocity and acceleration feed-forward at the model's time.
+
+        The last setpoint is extrapolated with its velocity and acceleration for up to
+        max_extrapolation_s; past that (setpoints late) with the velocity it had reached and no
+        acceleration, until the watchdog starts the protective stop from there."""
         if self.protective_stop:
             return self.stop_ref, self.stop_vel, self.stop_acc
         ahead = self.t - self.sp_t
-        if ahead > self.params.max_extrapolation_s:  # stale: hold the last extrapolated point
-            ahead = self.params.max_extrapolation_s
-            return self.sp_pos + self.sp_vel * ahead + 0.5 * self.sp_acc * ahead * ahead, self.sp_vel * 0.0, self.sp_acc * 0.0
-        return (self.sp_pos + self.sp_vel * ahead + 0.5 * self.sp_acc * ahead * ahead,
-                self.sp_vel + self.sp_acc * ahead, self.sp_acc)
+        limit = self.params.max_extrapolation_s
+        if ahead <= limit:
+            return (self.sp_pos + self.sp_vel * ahead + 0.5 * self.sp_acc * ahead * ahead,
+                    self.sp_vel + self.sp_acc * ahead, self.sp_acc)
+        v_end = self.sp_vel + self.sp_acc * limit
+        p_end = self.sp_pos + self.sp_vel * limit + 0.5 * self.sp_acc * limit * limit
+        return p_end + v_end * (ahead - limit), v_end, self._zero
 
     def start_protective_stop(self, reason: str) -> None:
         """Decelerate the reference to rest at the links' bounds and hold; refuse setpoints until reset."""

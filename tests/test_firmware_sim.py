@@ -83,6 +83,8 @@ def test_watchdog_stops_the_arm_when_setpoints_stop(profile):
         omegas.append(model.omega[0])
     st = model.state()
     assert st.protective_stop and FAULT_WATCHDOG in st.faults and not st.moving
+    # It decelerates from the speed it had, without reversing (no overshoot back and forth).
+    assert min(omegas) > -0.01
     decel = np.abs(np.diff(omegas)) / model.dt
     assert decel.max() <= model.params.torque_headroom * profile.acceleration_max_rad_s2[0] + 1e-9
     assert not model.set_setpoint(st.position_rad)  # refused until reset
