@@ -19,15 +19,21 @@ class MonotonicClock:
 class SimulatedClock:
     """Time that jumps to each deadline: the loop runs as fast as the machine allows."""
 
-    def __init__(self, start_ns: int = 1_000_000_000):
+    def __init__(self, start_ns: int = 1_000_000_000, speedup: float | None = None):
+        """speedup None: as fast as possible; else at most that many times real time."""
         self._now = start_ns
         self._lock = threading.Lock()
+        self.speedup = speedup
 
     def now_ns(self) -> int:
         with self._lock:
             return self._now
 
     def sleep_until(self, deadline_ns: int) -> None:
+        if self.speedup:
+            ahead = (deadline_ns - self.now_ns()) * 1e-9
+            if ahead > 0:
+                time.sleep(ahead / self.speedup)
         with self._lock:
             self._now = max(self._now, deadline_ns)
 

@@ -85,6 +85,16 @@ class Daemon:
         self.log.info("stopped")
 
 
+def check_config(cfg) -> None:
+    """Everything the daemon would load, loaded: the profile, the scene, the backend's settings."""
+    profile = load_profile(cfg.profile_path) if cfg.profile_path else default_profile()
+    scene = load_scene(cfg.scene_path) if cfg.scene_path else default_scene()
+    from daemon.collision import CollisionWorld
+
+    CollisionWorld(profile, scene, cfg.margin_m)
+    open_hardware(cfg.hal_backend, profile, cfg.hal_settings)
+
+
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     log = configure_logging()
@@ -99,6 +109,7 @@ def main(argv: list[str] | None = None) -> int:
             from dataclasses import replace
             cfg = replace(cfg, **overrides)
         if args.check_config:
+            check_config(cfg)
             print(f"pickd: configuration {cfg.source} is valid")
             return 0
         daemon = Daemon(cfg, log)

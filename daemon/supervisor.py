@@ -72,6 +72,7 @@ class MotionRun:
     arrival_ns: int | None = None
     fault: str | None = None
     stop_requested: bool = False
+    done_ns: int | None = None  # when the executor finished; the run ends once the arm is at rest
 
 
 @dataclass(frozen=True)
@@ -97,6 +98,7 @@ class MotionSettings:
     start_tolerance_deg: float = 0.05
     record_dir: Path | None = None
     at_rest_rad_s: float = 0.01
+    rest_timeout_s: float = 5.0  # a run whose arm does not come to rest ends anyway (logged)
 
 
 def _deg(q) -> list[float]:
@@ -180,11 +182,12 @@ class Supervisor:
                 out["controller_faults"] = list(st.faults)
             if self.hold_rad is not None:
                 out["setpoint_deg"] = _deg(self.hold_rad if sp is None else sp.position_rad)
-            if self.run is not None:
-                ex = self.run.executor
-                out["motion"] = {"plan_id": self.run.plan.plan_id, "segment": ex.segment + 1,
+            run = self.run  # the loop thread may end it meanwhile: read it once
+            if run is not None:
+                ex = run.executor
+                out["motion"] = {"plan_id": run.plan.plan_id, "segment": ex.segment + 1,
                                  "segments": len(ex.traj.segments), "phase": ex.phase.value,
-                                 "elapsed_s": (time.monotonic_ns() - self.run.start_ns) * 1e-9,
+                                 "elapsed_s": (time.monotonic_ns() - run.start_ns) * 1e-9,
                                  "computed_s": ex.traj.motion_time_s}
             if self.last_result is not None:
                 out["last_result"] = self.last_result.to_dict()
@@ -215,7 +218,12 @@ class Supervisor:
             return {"name": scene.name, "version": self.scene_version, "warning": warning}
 
     def current_start(self) -> np.ndarray:
+        """Where the next motion will start: the goal of the motion under way (so the next pick
+        is planned while this one moves), else where the arm is held."""
         with self._lock:
+            run = self.run
+            if run is not None and run.fault is None and not run.stop_requested:
+                return run.executor.goal_rad.copy()
             if self.hold_rad is None:
                 raise RequestError("not_ready", "the hardware has not reported a position yet")
             return self.hold_rad.copy()
@@ -269,9 +277,12 @@ class Supervisor:
             if len(stored.plan.waypoints_rad) < 2:
                 raise RequestError("nothing_to_do", f"plan {plan_id} has no motion: the arm is already at its goal")
             accepted = threading.Event()
-            self._inbox.append(("execute", stored, accepted))
+            outcome: dict[str, Any] = {}
+            self._inbox.append(("execute", (stored, outcome), accepted))
         if not accepted.wait(wait_s):
             raise RequestError("timeout", "the real-time loop did not accept the motion (is it running?)")
+        if not outcome.get("started"):
+            raise RequestError("busy", f"execute refused: {outcome.get('reason', 'another motion started first')}")
         return stored
 
     def stop(self) -> dict[str, Any]:
@@ -335,8 +346,13 @@ class Supervisor:
             self._inbox.clear()
         for kind, arg, done in requests:
             if kind == "execute":
+                stored, outcome = arg
                 if self.state == State.IDLE and self.run is None:
-                    self._start_run(arg, now_ns)
+                    self._start_run(stored, now_ns)
+                    outcome["started"] = True
+                else:
+                    outcome["reason"] = f"the supervisor is {self.state.value}" + (
+                        f" with motion {self.run.plan.plan_id}" if self.run is not None else "")
                 done.set()
             elif kind == "stop":
                 if self.run is not None and self.state == State.MOVING:
@@ -423,8 +439,13 @@ class Supervisor:
             if st is not None:
                 far = np.max(np.abs(st.position_rad - run.executor.goal_rad)) > math.radians(self.settings.arrival_tolerance_deg)
                 run.arrival_ns = None if far else (run.arrival_ns or now_ns)
-            if run.executor.done and (st is None or self.at_rest or run.fault is not None and st is None):
-                self._finish_run(run, st, now_ns)
+            if run.executor.done:
+                run.done_ns = run.done_ns or now_ns
+                waited = (now_ns - run.done_ns) * 1e-9
+                if st is None or self.at_rest or waited > self.settings.rest_timeout_s:
+                    if not (st is None or self.at_rest):
+                        self._event("not_at_rest", level="warning", waited_s=round(waited, 3))
+                    self._finish_run(run, st, now_ns)
 
     def _finish_run(self, run: MotionRun, st: JointState | None, now_ns: int) -> None:
         ex = run.executor

@@ -16,13 +16,14 @@ from hal import open_hardware
 
 
 class SimRig:
-    def __init__(self, record_dir: Path | None, rate_hz: float = 250.0, sim: dict | None = None, scene=None):
+    def __init__(self, record_dir: Path | None, rate_hz: float = 250.0, sim: dict | None = None, scene=None,
+                 speedup: float | None = None):
         self.profile = default_profile()
         self.scene = scene or default_scene()
         self.hal = open_hardware("sim", self.profile, sim or {})
         self.hal.configure()
         self.hal.activate()
-        self.clock = SimulatedClock()
+        self.clock = SimulatedClock(speedup=speedup)
         self.sup = Supervisor(self.profile, self.scene, self.hal, InlinePlanningWorker(None, 0.01, 2.0),
                               MotionSettings(record_dir=record_dir))
         self.loop = RealTimeLoop(self.sup.tick, rate_hz, self.clock, 5,

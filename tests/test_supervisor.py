@@ -130,3 +130,25 @@ def test_a_setpoint_beyond_a_joint_limit_faults_at_the_hal(rig, profile):
     assert "is outside [-125.0, 30.0] deg" in rig.sup.fault_reason
     rig.wait(lambda: rig.sup.run is None)
     assert rig.hal.model.sp_pos[1] <= profile.position_max_rad[1]
+
+
+def test_the_next_pick_is_planned_while_the_arm_moves(tmp_path):
+    rig = SimRig(tmp_path, speedup=1.0)  # real time: the motion outlasts the planning
+    try:
+        _plan_next_while_moving(rig)
+    finally:
+        rig.close()
+
+
+def _plan_next_while_moving(rig):
+    first = rig.sup.plan(FruitTarget("tomato-1"))
+    rig.sup.execute(first.plan_id)
+    assert rig.sup.state == State.MOVING
+    nxt = rig.sup.plan(FruitTarget("tomato-2"))  # starts where the current motion will end
+    assert np.allclose(nxt.plan.start_rad, first.plan.goal_rad)
+    with pytest.raises(RequestError, match="execute refused: the supervisor is MOVING"):
+        rig.sup.execute(nxt.plan_id)
+    rig.wait(lambda: rig.sup.run is None)
+    rig.sup.execute(nxt.plan_id)
+    rig.wait(lambda: rig.sup.run is None)
+    assert rig.sup.last_result.plan_id == nxt.plan_id and rig.sup.last_result.outcome == "done"

@@ -1,0 +1,59 @@
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from daemon.config import load_config, parse_config
+from daemon.errors import InputError
+
+PICKD = str(Path(sys.executable).with_name("pickd"))
+
+
+def test_defaults_use_the_simulated_arm():
+    cfg = parse_config({}, "x.toml")
+    assert cfg.hal_backend == "sim" and cfg.rate_hz == 250.0 and cfg.profile_path is None
+
+
+def test_backend_settings_and_overrides(tmp_path):
+    path = tmp_path / "p.toml"
+    path.write_text('[hal]\nbackend = "sim"\n[hal.sim]\nwatchdog_s = 0.1\n[loop]\nrate_hz = 500\n'
+                    f'[record]\ndirectory = "{tmp_path}"\n')
+    cfg = load_config(path)
+    assert cfg.hal_settings == {"watchdog_s": 0.1} and cfg.rate_hz == 500.0 and cfg.record_dir == tmp_path
+
+
+@pytest.mark.parametrize("data, message", [
+    ({"loop": {"rate": 250}}, r"loop.rate: unknown key \(known: rate_hz, max_consecutive_overruns, realtime_priority\)"),
+    ({"loop": {"rate_hz": "fast"}}, r"loop.rate_hz: expected int or float, got 'fast'"),
+    ({"loop": {"rate_hz": 0}}, r"loop.rate_hz: expected a value > 0, got 0"),
+    ({"hal": {"backend": "canbus"}}, r"hal.backend: unknown backend 'canbus' \(known: sim\)"),
+    ({"robot": {"profile": "/nope/mk3.toml"}}, r"robot.profile: file /nope/mk3.toml does not exist"),
+    ({"planer": {}}, r"unknown section\(s\) planer"),
+    ({"loop": {"realtime_priority": 120}}, r"loop.realtime_priority: expected 0 \(normal\) to 99, got 120"),
+])
+def test_errors_name_the_key_and_value(data, message):
+    with pytest.raises(InputError, match=message):
+        parse_config(data, "pickd.toml")
+
+
+def test_check_config_exit_codes(tmp_path):
+    good = tmp_path / "good.toml"
+    good.write_text("[planner]\nmargin_m = 0.02\n")
+    r = subprocess.run([PICKD, "--config", str(good), "--check-config"], capture_output=True, text=True)
+    assert r.returncode == 0 and "is valid" in r.stdout
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[planner]\nmargin_m = -1\n")
+    r = subprocess.run([PICKD, "--config", str(bad), "--check-config"], capture_output=True, text=True)
+    assert r.returncode == 2 and "planner.margin_m: expected a value > 0, got -1" in r.stderr
+
+
+def test_a_bad_backend_setting_stops_pickd_before_anything_moves(tmp_path):
+    cfg = tmp_path / "c.toml"
+    cfg.write_text("[hal.sim]\nwatchdog = 1\n")
+    r = subprocess.run([PICKD, "--config", str(cfg), "--socket", str(tmp_path / "s"), "--record-dir", str(tmp_path)],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "hal.sim: unknown setting(s) watchdog" in r.stderr
+    assert not (tmp_path / "s").exists()
+    r = subprocess.run([PICKD, "--config", str(cfg), "--check-config"], capture_output=True, text=True)
+    assert r.returncode == 2 and "hal.sim: unknown setting(s) watchdog" in r.stderr
