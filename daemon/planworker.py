@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import multiprocessing
 import os
+import threading
+import time
 from concurrent.futures import Future, ProcessPoolExecutor
 from pathlib import Path
 
@@ -19,8 +21,32 @@ _PROFILE = None
 _SETTINGS: dict = {}
 
 
+def _die_with_parent() -> None:
+    """A worker must not outlive pickd (a SIGKILLed daemon cannot shut its pool down)."""
+    parent = os.getppid()
+    try:
+        import ctypes
+        import signal
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        PR_SET_PDEATHSIG = 1
+        libc.prctl(PR_SET_PDEATHSIG, signal.SIGKILL)
+    except (OSError, AttributeError):
+        pass
+    if os.getppid() != parent:  # the parent died before prctl took effect
+        os._exit(1)
+
+    def watch() -> None:  # where prctl is unavailable
+        while os.getppid() == parent:
+            time.sleep(1.0)
+        os._exit(1)
+
+    threading.Thread(target=watch, daemon=True).start()
+
+
 def _init(profile_path: str | None, margin_m: float, budget_s: float, nice: int = 0) -> None:
     global _PROFILE, _SETTINGS
+    _die_with_parent()
     if nice:
         os.nice(nice)  # planning is background work: the real-time loop comes first
     from daemon.robot import default_profile, load_profile

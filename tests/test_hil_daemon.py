@@ -98,7 +98,13 @@ def test_sigkill_mid_motion_leaves_a_readable_log(daemon, tmp_path):
     r = daemon.pickctl("execute", "--to", "100,-60,60,90,0", "--no-wait")
     assert r.returncode == 0, r.stderr
     time.sleep(0.8)
+    workers = _children(daemon.proc.pid)
+    assert workers  # the planning worker process
     daemon.stop(signal.SIGKILL)
+    deadline = time.monotonic() + 10
+    while any(_alive(p) for p in workers) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert not any(_alive(p) for p in workers), "the planning worker outlived the killed daemon"
     (path,) = list(daemon.records.glob("*.mcap"))
     records, complete = read_records(path)
     assert not complete
@@ -107,3 +113,25 @@ def test_sigkill_mid_motion_leaves_a_readable_log(daemon, tmp_path):
     summary = __import__("subprocess").run([str(daemon.proc.args[0]).replace("pickd", "pickctl"), "log", "summary",
                                             str(path)], capture_output=True, text=True)
     assert summary.returncode == 0 and "CUT OFF" in summary.stdout and "/setpoints" in summary.stdout
+
+
+def _children(pid):
+    import pathlib
+    out = []
+    for stat in pathlib.Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid:
+            out.append(int(stat.parent.name))
+    return out
+
+
+def _alive(pid):
+    import os
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except FileNotFoundError:
+        return False
