@@ -87,7 +87,7 @@ class PlanningWorker:
         return self._pool.submit(_plan, scene_key, scene_dict, np.asarray(start_rad, dtype=float), target, seed)
 
     def shutdown(self) -> None:
-        self._pool.shutdown(wait=False, cancel_futures=True)
+        self._pool.shutdown(wait=True, cancel_futures=True)  # a running plan ends within its budget
 
 
 class InlinePlanningWorker:
