@@ -135,3 +135,36 @@ def _alive(pid):
             return f.read().rsplit(")", 1)[1].split()[0] != "Z"
     except FileNotFoundError:
         return False
+
+
+def test_scene_from_a_vision_system_then_home(daemon):
+    scene = {"name": "row-7", "obstacle": [{"name": "stem", "polygon": [[0.62, -0.04], [0.68, -0.04], [0.68, 0.04],
+                                                                      [0.62, 0.04]], "z": [-0.9, 1.2]}],
+             "fruit": [{"name": "cherry", "position": [0.5, -0.3, 0.0]}]}
+    with daemon.client() as c:
+        old = c.call("plan", to_deg=[30, -80, 80, 90, 0])
+        result = c.call("scene.set", scene=scene)
+        assert result["name"] == "row-7" and result["version"] == 2 and result["warning"] is None
+        st = c.call("status")
+        assert st["scene"] == {"name": "row-7", "version": 2, "fruits": ["cherry"]}
+        reply = c.request("execute", plan_id=old["plan_id"])
+        assert reply["error"]["code"] == "stale_plan" and "version 1" in reply["error"]["message"]
+    r = daemon.pickctl("execute", "--to-fruit", "cherry", "--json")
+    assert r.returncode == 0, r.stderr
+    assert json.loads(r.stdout)["outcome"] == "done"
+    r = daemon.pickctl("home", "--json")
+    assert r.returncode == 0, r.stderr
+    with daemon.client() as c:
+        assert np.allclose(c.call("status")["setpoint_deg"], [0, -90, 90, 90, 0], atol=1e-6)
+
+
+def test_pickctl_reports_refusals_with_exit_codes(daemon):
+    r = daemon.pickctl("execute", "p42")
+    assert r.returncode == 4 and "plan 'p42' does not exist" in r.stderr
+    r = daemon.pickctl("execute", "--to", "200,0,0,0,0")
+    assert r.returncode == 2 and "goal joint 1 = 200.000 deg is outside" in r.stderr
+    r = daemon.pickctl("reset")
+    assert r.returncode == 0 and "not in FAULT" in r.stdout
+    r = __import__("subprocess").run([str(daemon.proc.args[0]).replace("pickd", "pickctl"), "status", "--socket",
+                                      str(daemon.tmp / "nobody.sock")], capture_output=True, text=True)
+    assert r.returncode == 1 and "no pickd is listening on" in r.stderr

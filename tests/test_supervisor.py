@@ -152,3 +152,36 @@ def _plan_next_while_moving(rig):
     rig.sup.execute(nxt.plan_id)
     rig.wait(lambda: rig.sup.run is None)
     assert rig.sup.last_result.plan_id == nxt.plan_id and rig.sup.last_result.outcome == "done"
+
+
+def test_dead_encoder_trips_the_following_error(rig):
+    stored = rig.sup.plan(JointTarget(np.radians([60, -60, 60, 90, 0])))
+    rig.hal.inject.dead_encoder.add(0)
+    rig.sup.execute(stored.plan_id)
+    rig.wait(lambda: rig.sup.state == State.FAULT)
+    assert rig.sup.fault_reason.startswith("following error: joint 1 is ")
+
+
+def test_a_load_the_drive_cannot_carry_trips_the_following_error(rig, profile):
+    stored = rig.sup.plan(JointTarget(np.radians([0, -60, 60, 90, 0])))
+    rig.hal.inject.load_rad_s2[1] = 2.0 * profile.acceleration_max_rad_s2[1]  # beyond the drive's peak
+    rig.sup.execute(stored.plan_id)
+    rig.wait(lambda: rig.sup.state == State.FAULT)
+    assert rig.sup.fault_reason.startswith("following error: joint 2 is ")
+
+
+def test_consecutive_overruns_stop_the_arm(tmp_path):
+    rig = SimRig(tmp_path)
+    try:
+        stored = rig.sup.plan(JointTarget(np.radians([100, -60, 60, 90, 0])))
+        rig.sup.execute(stored.plan_id)
+        rig.wait_sim(0.2)
+        tick = rig.loop.tick
+        rig.loop.tick = lambda now: (tick(now), rig.clock.advance(6_000_000))  # every tick now takes 6 ms
+        rig.wait(lambda: rig.sup.state == State.FAULT)
+        assert rig.sup.fault_reason == "loop: 5 consecutive overruns"
+        rig.loop.tick = tick
+        rig.wait(lambda: rig.sup.run is None)
+        assert rig.sup.last_result.outcome == "fault" and rig.loop.stats().overruns >= 5
+    finally:
+        rig.close()
