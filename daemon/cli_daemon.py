@@ -142,7 +142,8 @@ def cmd_demo(args) -> int:
     env = dict(os.environ, PICKD_SOCKET=str(sock))
     print(f"starting pickd (simulated MK2), log {log_path}")
     with open(log_path, "wb") as log:
-        proc = subprocess.Popen(cmd + ["--socket", str(sock), "--record-dir", str(records)], stdout=log,
+        proc = subprocess.Popen(cmd + ["--socket", str(sock), "--record-dir", str(records),
+                                       "--state-dir", str(work / "state")], stdout=log,
                                 stderr=subprocess.STDOUT, env=env)
     failed = False
     try:

@@ -20,8 +20,16 @@
     start_tolerance_deg = 0.05      # a plan is executed only from where it starts
     [server]
     socket = ""                     # "" = $PICKD_SOCKET or $XDG_RUNTIME_DIR/pickd.sock or /tmp/pickd-UID.sock
+    socket_group = ""               # group owning the socket (0660); "" = the daemon's own group
+    permitted_groups = ["pickd"]    # may execute, home, reset, scene.set (root and pickd's own user always)
+    max_clients = 16
+    idle_timeout_s = 60.0
     [record]
     directory = ""                  # "" = $XDG_STATE_HOME/pickd/records (~/.local/state/pickd/records)
+    keep_days = 30.0                # older records are deleted (at start and after each motion)
+    max_files = 2000                # and the oldest beyond this many
+    [state]
+    directory = ""                  # "" = $XDG_STATE_HOME/pickd: the marker that detects an unclean exit
 
 Every error names the key, the value and what was expected (`docs/configuration.md`).
 """
@@ -49,9 +57,13 @@ def default_socket_path() -> Path:
     return Path(f"/tmp/pickd-{os.getuid()}.sock")
 
 
-def default_record_dir() -> Path:
+def default_state_dir() -> Path:
     state = os.environ.get("XDG_STATE_HOME") or os.path.expanduser("~/.local/state")
-    return Path(state) / "pickd" / "records"
+    return Path(state) / "pickd"
+
+
+def default_record_dir() -> Path:
+    return default_state_dir() / "records"
 
 
 @dataclass(frozen=True)
@@ -69,7 +81,14 @@ class Config:
     settle_timeout_s: float = 2.0
     start_tolerance_deg: float = 0.05
     socket_path: Path = field(default_factory=default_socket_path)
+    socket_group: str = ""
+    permitted_groups: tuple[str, ...] = ("pickd",)
+    max_clients: int = 16
+    idle_timeout_s: float = 60.0
     record_dir: Path = field(default_factory=default_record_dir)
+    keep_days: float = 30.0
+    max_files: int = 2000
+    state_dir: Path = field(default_factory=default_state_dir)
     source: str = "defaults"
 
 
@@ -81,11 +100,14 @@ _SCHEMA: dict[str, dict[str, tuple[type, ...]]] = {
     "planner": {"margin_m": (int, float), "budget_s": (int, float)},
     "motion": {"arrival_tolerance_deg": (int, float), "settle_timeout_s": (int, float),
                "start_tolerance_deg": (int, float)},
-    "server": {"socket": (str,)},
-    "record": {"directory": (str,)},
+    "server": {"socket": (str,), "socket_group": (str,), "permitted_groups": (list,), "max_clients": (int,),
+               "idle_timeout_s": (int, float)},
+    "record": {"directory": (str,), "keep_days": (int, float), "max_files": (int,)},
+    "state": {"directory": (str,)},
 }
 _POSITIVE = {"rate_hz", "margin_m", "budget_s", "arrival_tolerance_deg", "settle_timeout_s",
-             "start_tolerance_deg", "max_consecutive_overruns"}
+             "start_tolerance_deg", "max_consecutive_overruns", "max_clients", "idle_timeout_s", "keep_days",
+             "max_files"}
 
 
 def parse_config(data: dict, source: str) -> Config:
@@ -109,6 +131,8 @@ def parse_config(data: dict, source: str) -> Config:
             types = keys[key]
             if isinstance(value, bool) or not isinstance(value, types):
                 raise InputError(f"{where}: expected {' or '.join(t.__name__ for t in types)}, got {value!r}")
+            if isinstance(value, list) and not all(isinstance(v, str) and v for v in value):
+                raise InputError(f"{where}: expected a list of group names, got {value!r}")
             if key in _POSITIVE and not value > 0:
                 raise InputError(f"{where}: expected a value > 0, got {value!r}")
             values[f"{section}.{key}"] = value
@@ -145,7 +169,26 @@ def parse_config(data: dict, source: str) -> Config:
         kwargs["socket_path"] = Path(values["server.socket"])
     if values.get("record.directory"):
         kwargs["record_dir"] = Path(values["record.directory"])
+    if values.get("state.directory"):
+        kwargs["state_dir"] = Path(values["state.directory"])
+    kwargs["socket_group"] = values.get("server.socket_group", "")
+    if kwargs["socket_group"]:
+        _gid(kwargs["socket_group"], f"{source}: server.socket_group")
+    kwargs["permitted_groups"] = tuple(values.get("server.permitted_groups", ["pickd"]))
+    kwargs["max_clients"] = int(values.get("server.max_clients", 16))
+    kwargs["idle_timeout_s"] = float(values.get("server.idle_timeout_s", 60.0))
+    kwargs["keep_days"] = float(values.get("record.keep_days", 30.0))
+    kwargs["max_files"] = int(values.get("record.max_files", 2000))
     return Config(**kwargs)
+
+
+def _gid(name: str, where: str) -> int:
+    import grp
+
+    try:
+        return grp.getgrnam(name).gr_gid
+    except KeyError:
+        raise InputError(f"{where}: group {name!r} does not exist") from None
 
 
 def load_config(path: str | Path | None) -> Config:

@@ -31,7 +31,7 @@ class LoopStats:
 class RealTimeLoop:
     def __init__(self, tick: Callable[[int], None], rate_hz: float, clock, max_consecutive_overruns: int = 5,
                  on_overrun_limit: Callable[[int], None] | None = None, history: int = 60_000,
-                 realtime_priority: int = 0):
+                 realtime_priority: int = 0, heartbeat: Callable[[int], None] | None = None):
         if not rate_hz > 0:
             raise ValueError(f"loop.rate_hz: expected > 0 Hz, got {rate_hz}")
         self.tick = tick
@@ -48,6 +48,7 @@ class RealTimeLoop:
         self._thread: threading.Thread | None = None
         self.last_tick_ns = 0  # for watchdogs that watch the loop's own progress
         self.realtime_priority = realtime_priority
+        self.heartbeat = heartbeat  # called after every tick (systemd's watchdog rides on it)
         self.scheduling = "normal"  # what the loop thread got: "SCHED_FIFO n" or "normal (reason)"
 
     def _raise_priority(self) -> None:
@@ -73,6 +74,8 @@ class RealTimeLoop:
             self.tick(start)
             self.ticks += 1
             self.last_tick_ns = start
+            if self.heartbeat is not None:
+                self.heartbeat(start)
             end = clock.now_ns()
             deadline += period
             if end > deadline:

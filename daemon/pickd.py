@@ -1,19 +1,27 @@
 """pickd: the real-time daemon.
 
-    pickd [--config FILE] [--socket PATH] [--record-dir DIR] [--check-config]
+    pickd [--config FILE] [--socket PATH] [--record-dir DIR] [--state-dir DIR] [--check-config]
 
 Opens the HAL named in the configuration (default: the simulated MK2), starts the planning
-worker, the real-time loop and the control socket, and serves until SIGTERM or SIGINT; then it
-brings a moving arm to rest along its path, closes the HAL and the records, and exits 0.
+worker, the real-time loop and the control socket, tells systemd READY=1, and serves until
+SIGTERM or SIGINT: then it brings a moving arm to rest along its path, finishes the MCAP records,
+closes the HAL and exits 0. SIGHUP reloads what can change without a restart (the scene file,
+the planner and motion settings, the record retention).
+
+After an unclean exit (a crash, SIGKILL, power loss) the next start comes up in FAULT: the
+arm's state is unknown until a permitted user sends `reset` with the arm at rest.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import os
 import signal
 import sys
 import threading
 import time
+from dataclasses import replace
 from pathlib import Path
 
 from daemon.clock import MonotonicClock
@@ -21,10 +29,12 @@ from daemon.config import load_config
 from daemon.errors import PickdError
 from daemon.logs import configure_logging
 from daemon.loop import RealTimeLoop
+from daemon.notify import Notifier
 from daemon.planworker import PlanningWorker
+from daemon.retention import prune_records
 from daemon.robot import default_profile, load_profile
 from daemon.scene import default_scene, load_scene
-from daemon.server import ControlApi, ControlServer
+from daemon.server import AccessPolicy, ControlApi, ControlServer
 from daemon.supervisor import MotionSettings, State, Supervisor
 from hal import HardwareError, open_hardware
 
@@ -34,46 +44,134 @@ def _parser() -> argparse.ArgumentParser:
     ap.add_argument("--config", help="configuration TOML (default /etc/pickd/pickd.toml if present)")
     ap.add_argument("--socket", help="control socket path (overrides the configuration)")
     ap.add_argument("--record-dir", help="directory for the MCAP records (overrides the configuration)")
+    ap.add_argument("--state-dir", help="directory for pickd's state (overrides the configuration)")
     ap.add_argument("--check-config", action="store_true", help="validate the configuration and exit")
     return ap
 
 
+def _motion_settings(cfg) -> MotionSettings:
+    return MotionSettings(cfg.arrival_tolerance_deg, cfg.settle_timeout_s, cfg.start_tolerance_deg, cfg.record_dir)
+
+
+class CrashMarker:
+    """A file that exists while pickd runs: found at start, it means the last run did not end cleanly."""
+
+    def __init__(self, state_dir: Path):
+        self.path = Path(state_dir) / "running.json"
+
+    def previous(self) -> str | None:
+        try:
+            data = json.loads(self.path.read_text())
+            return f"pid {data.get('pid')} started {data.get('started')}"
+        except FileNotFoundError:
+            return None
+        except (OSError, ValueError):
+            return "unknown"
+
+    def mark(self) -> None:
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.path.write_text(json.dumps({"pid": os.getpid(), "started": time.strftime("%Y-%m-%dT%H:%M:%S%z")}))
+
+    def clear(self) -> None:
+        try:
+            self.path.unlink()
+        except FileNotFoundError:
+            pass
+
+
 class Daemon:
-    def __init__(self, cfg, log):
+    def __init__(self, cfg, log, config_path: str | None = None, overrides: dict | None = None):
         self.cfg, self.log = cfg, log
+        self.config_path, self.overrides = config_path, overrides or {}
+        self.notifier = Notifier()
+        self.marker = CrashMarker(cfg.state_dir)
+        crashed = self.marker.previous()
         self.profile = load_profile(cfg.profile_path) if cfg.profile_path else default_profile()
         self.scene = load_scene(cfg.scene_path) if cfg.scene_path else default_scene()
         self.hal = open_hardware(cfg.hal_backend, self.profile, cfg.hal_settings)
         self.worker = PlanningWorker(cfg.profile_path, cfg.margin_m, cfg.budget_s)
-        self.supervisor = Supervisor(self.profile, self.scene, self.hal, self.worker,
-                                     MotionSettings(cfg.arrival_tolerance_deg, cfg.settle_timeout_s,
-                                                    cfg.start_tolerance_deg, cfg.record_dir), log)
+        fault = f"restarted after an unclean exit ({crashed}); reset once the arm is at rest" if crashed else None
+        self.supervisor = Supervisor(self.profile, self.scene, self.hal, self.worker, _motion_settings(cfg), log,
+                                     start_in_fault=fault)
+        self.supervisor.on_state = self.notifier.status
+        self.supervisor.on_record_closed = lambda path: self._prune()
         self.loop = RealTimeLoop(self.supervisor.tick, cfg.rate_hz, MonotonicClock(), cfg.max_consecutive_overruns,
                                  on_overrun_limit=lambda n: self.supervisor.fault(f"loop: {n} consecutive overruns"),
-                                 realtime_priority=cfg.realtime_priority)
+                                 realtime_priority=cfg.realtime_priority, heartbeat=self.notifier.loop_alive)
         self.supervisor.loop = self.loop
         self.server: ControlServer | None = None
-        self.stop_event = threading.Event()
+        if crashed:
+            log.warning("unclean_exit_detected", previous=crashed)
+
+    def _prune(self) -> None:
+        deleted = prune_records(self.cfg.record_dir, self.cfg.keep_days, self.cfg.max_files)
+        if deleted:
+            self.log.info("records_pruned", deleted=len(deleted))
 
     def start(self) -> None:
         self.hal.configure()
         self.hal.activate()
         self.log.info("hal_active", backend=self.cfg.hal_backend)
         self.worker.warm_up()
+        self._prune()
+        self.marker.mark()
         self.loop.start()
-        self.server = ControlServer(self.cfg.socket_path, ControlApi(self.supervisor, self.log))
+        deadline = time.monotonic() + 10
+        while (self.loop.ticks < 2 or self.supervisor.hold_rad is None) and time.monotonic() < deadline:
+            time.sleep(0.005)
+        if self.loop.ticks < 2:
+            raise HardwareError("the real-time loop did not start ticking")
+        api = ControlApi(self.supervisor, self.log, AccessPolicy(self.cfg.permitted_groups))
+        self.server = ControlServer(self.cfg.socket_path, api, group=self.cfg.socket_group,
+                                    max_clients=self.cfg.max_clients, idle_timeout_s=self.cfg.idle_timeout_s)
         self.server.serve_in_thread()
+        self.notifier.ready(self.supervisor.describe_state())
         self.log.info("ready", socket=str(self.cfg.socket_path), records=str(self.cfg.record_dir),
-                      scene=self.scene.name, rate_hz=self.cfg.rate_hz, scheduling=self.loop.scheduling)
+                      scene=self.scene.name, rate_hz=self.cfg.rate_hz, scheduling=self.loop.scheduling,
+                      state=self.supervisor.describe_state(), systemd=self.notifier.enabled,
+                      watchdog_interval_ms=self.notifier.watchdog_interval_ns / 1e6)
+
+    def reload(self) -> None:
+        """SIGHUP: the scene file, planner and motion settings, retention. The rest needs a restart."""
+        try:
+            new = load_config(self.config_path)
+            if self.overrides:
+                new = replace(new, **self.overrides)
+        except PickdError as exc:
+            self.log.error("reload_failed", error=str(exc))
+            return
+        old = self.cfg
+        for key in ("hal_backend", "hal_settings", "rate_hz", "realtime_priority", "socket_path", "profile_path",
+                    "socket_group", "permitted_groups", "max_clients", "state_dir"):
+            if getattr(new, key) != getattr(old, key):
+                self.log.warning("reload_needs_restart", key=key)
+        try:
+            scene = load_scene(new.scene_path) if new.scene_path else default_scene()
+            self.supervisor.set_scene(scene, scene.to_dict())
+        except PickdError as exc:
+            self.log.error("reload_scene_refused", error=str(exc))
+        if (new.margin_m, new.budget_s) != (old.margin_m, old.budget_s):
+            old_worker = self.worker
+            self.worker = PlanningWorker(new.profile_path, new.margin_m, new.budget_s)
+            self.supervisor.worker = self.worker
+            old_worker.shutdown()
+        self.supervisor.settings = _motion_settings(new)
+        self.cfg = replace(old, scene_path=new.scene_path, margin_m=new.margin_m, budget_s=new.budget_s,
+                           arrival_tolerance_deg=new.arrival_tolerance_deg, settle_timeout_s=new.settle_timeout_s,
+                           start_tolerance_deg=new.start_tolerance_deg, record_dir=new.record_dir,
+                           keep_days=new.keep_days, max_files=new.max_files)
+        self.log.info("reloaded", scene=self.supervisor.scene.name, version=self.supervisor.scene_version)
 
     def shutdown(self) -> None:
+        self.notifier.stopping()
         sup = self.supervisor
-        if sup.state in (State.MOVING, State.STOPPING) or sup.run is not None:
-            self.log.info("shutdown_stopping_arm")
+        if sup.run is not None:
+            self.log.info("shutdown_stopping_arm", state=sup.state.value)
             sup.stop()
-            deadline = time.monotonic() + 10.0
-            while sup.run is not None and time.monotonic() < deadline:
+            deadline = time.monotonic() + 15.0
+            while sup.run is not None and time.monotonic() < deadline and self.loop.running:
                 time.sleep(0.01)
+        sup.join_records()
         if self.server is not None:
             self.server.close()
         self.loop.stop()
@@ -82,6 +180,8 @@ class Daemon:
         except HardwareError as exc:
             self.log.error("hal_shutdown_failed", error=str(exc))
         self.worker.shutdown()
+        self.marker.clear()
+        self.notifier.close()
         self.log.info("stopped")
 
 
@@ -98,36 +198,41 @@ def check_config(cfg) -> None:
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     log = configure_logging()
+    overrides = {}
+    if args.socket:
+        overrides["socket_path"] = Path(args.socket)
+    if args.record_dir:
+        overrides["record_dir"] = Path(args.record_dir)
+    if args.state_dir:
+        overrides["state_dir"] = Path(args.state_dir)
     try:
         cfg = load_config(args.config)
-        overrides = {}
-        if args.socket:
-            overrides["socket_path"] = Path(args.socket)
-        if args.record_dir:
-            overrides["record_dir"] = Path(args.record_dir)
         if overrides:
-            from dataclasses import replace
             cfg = replace(cfg, **overrides)
         if args.check_config:
             check_config(cfg)
             print(f"pickd: configuration {cfg.source} is valid")
             return 0
-        daemon = Daemon(cfg, log)
+        daemon = Daemon(cfg, log, args.config, overrides)
     except (PickdError, ValueError) as exc:
         print(f"pickd: error: {exc}", file=sys.stderr)
         return 2
     sys.setswitchinterval(0.0005)  # let the loop thread take the GIL back quickly
     stop = threading.Event()
-    for sig in (signal.SIGTERM, signal.SIGINT):
-        signal.signal(sig, lambda *_: stop.set())
+    hup = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    signal.signal(signal.SIGHUP, lambda *_: hup.set())
     try:
         daemon.start()
     except (PickdError, HardwareError, OSError) as exc:
         log.error("start_failed", error=str(exc))
         daemon.shutdown()
         return 1
-    while not stop.wait(0.5):
-        pass
+    while not stop.wait(0.2):
+        if hup.is_set():
+            hup.clear()
+            daemon.reload()
     daemon.shutdown()
     return 0
 

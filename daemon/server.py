@@ -11,11 +11,14 @@ operations and their fields are in docs/control-api.md.
 
 from __future__ import annotations
 
+import grp
 import json
 import os
 import socket
 import socketserver
+import struct
 import threading
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
 
@@ -25,7 +28,55 @@ from daemon.supervisor import RequestError, Supervisor
 from daemon.wire import plan_to_dict, target_from_request
 
 MAX_REQUEST_BYTES = 1 << 20  # a scene from a vision system fits comfortably
-IDLE_TIMEOUT_S = 300.0
+# Operations that move the arm or change what it will do: only for permitted peers. `stop` is
+# not among them: whoever may reach the socket may stop the arm.
+MOTION_OPS = frozenset({"execute", "home", "reset", "scene.set"})
+
+
+@dataclass(frozen=True)
+class Peer:
+    """The connecting process, from SO_PEERCRED (and its supplementary groups from /proc)."""
+
+    pid: int
+    uid: int
+    gid: int
+    groups: frozenset[int]
+
+    @classmethod
+    def of(cls, sock: socket.socket) -> "Peer":
+        raw = sock.getsockopt(socket.SOL_SOCKET, socket.SO_PEERCRED, struct.calcsize("3i"))
+        pid, uid, gid = struct.unpack("3i", raw)
+        groups = {gid}
+        try:
+            for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+                if line.startswith("Groups:"):
+                    groups |= {int(g) for g in line.split()[1:]}
+        except (OSError, ValueError):
+            pass
+        return cls(pid, uid, gid, frozenset(groups))
+
+
+@dataclass(frozen=True)
+class AccessPolicy:
+    """Root and pickd's own user may do everything; others need one of the permitted groups."""
+
+    permitted_groups: tuple[str, ...] = ()
+    owner_uid: int = field(default_factory=os.getuid)
+
+    @property
+    def permitted_gids(self) -> dict[int, str]:
+        out = {}
+        for name in self.permitted_groups:
+            try:
+                out[grp.getgrnam(name).gr_gid] = name
+            except KeyError:
+                pass
+        return out
+
+    def may_command(self, peer: "Peer | None") -> bool:
+        if peer is None:  # in-process callers
+            return True
+        return peer.uid in (0, self.owner_uid) or bool(peer.groups & set(self.permitted_gids))
 
 
 class ApiError(Exception):
@@ -49,9 +100,10 @@ def _error_code(exc: Exception) -> str:
 
 
 class ControlApi:
-    def __init__(self, supervisor: Supervisor, log=None):
+    def __init__(self, supervisor: Supervisor, log=None, policy: AccessPolicy = AccessPolicy()):
         self.sup = supervisor
         self.log = log
+        self.policy = policy
         self.ops: dict[str, Callable[[dict], Any]] = {
             "status": lambda r: self.sup.status(),
             "scene.set": self._scene_set,
@@ -101,7 +153,7 @@ class ControlApi:
         stored = self.sup.home(self._seed(req))
         return {"plan_id": stored.plan_id, **plan_to_dict(stored.plan)}
 
-    def handle_line(self, line: bytes) -> dict:
+    def handle_line(self, line: bytes, peer: Peer | None = None) -> dict:
         """One request line to one reply object; never raises."""
         rid = None
         try:
@@ -120,6 +172,12 @@ class ControlApi:
                 raise ApiError("bad_request", "op: missing (one of " + ", ".join(self.ops) + ")")
             if op not in self.ops:
                 raise ApiError("unknown_op", f"op {op!r} is unknown (known: {', '.join(self.ops)})")
+            if op in MOTION_OPS and not self.policy.may_command(peer):
+                if self.log is not None:
+                    self.log.warning("request_forbidden", op=op, uid=peer.uid, gid=peer.gid, pid=peer.pid)
+                raise ApiError("forbidden", f"{op} is only for root, pickd's own user and the groups "
+                                            f"{', '.join(self.policy.permitted_groups) or '(none)'}; "
+                                            f"uid {peer.uid} is in none of them")
             result = self.ops[op](req)
             return {"id": rid, "ok": True, "result": result}
         except (PickdError, ApiError) as exc:
@@ -134,10 +192,25 @@ class ControlApi:
 
 
 class _Handler(socketserver.StreamRequestHandler):
-    timeout = IDLE_TIMEOUT_S
+    def setup(self) -> None:
+        self.timeout = self.server.idle_timeout_s  # type: ignore[attr-defined]
+        super().setup()
 
     def handle(self) -> None:
         api: ControlApi = self.server.api  # type: ignore[attr-defined]
+        try:
+            peer = Peer.of(self.connection)
+        except OSError:
+            peer = Peer(-1, -1, -1, frozenset())  # credentials unknown: read-only
+        if not self.server.admit():  # type: ignore[attr-defined]
+            self._send({"id": None, "ok": False, "error": {"code": "busy", "message": "too many clients"}})
+            return
+        try:
+            self._serve(api, peer)
+        finally:
+            self.server.leave()  # type: ignore[attr-defined]
+
+    def _serve(self, api: "ControlApi", peer: Peer) -> None:
         while True:
             try:
                 line = self.rfile.readline(MAX_REQUEST_BYTES + 1)
@@ -152,7 +225,7 @@ class _Handler(socketserver.StreamRequestHandler):
                 return
             if not line.strip():
                 continue
-            if not self._send(api.handle_line(line)):
+            if not self._send(api.handle_line(line, peer)):
                 return
 
     def _send(self, reply: dict) -> bool:
@@ -168,9 +241,14 @@ class ControlServer(socketserver.ThreadingMixIn, socketserver.UnixStreamServer):
     daemon_threads = True
     allow_reuse_address = True
 
-    def __init__(self, path: Path, api: ControlApi, mode: int = 0o660):
+    def __init__(self, path: Path, api: ControlApi, mode: int = 0o660, group: str = "", max_clients: int = 16,
+                 idle_timeout_s: float = 60.0):
         self.socket_path = Path(path)
         self.api = api
+        self.max_clients = max_clients
+        self.idle_timeout_s = idle_timeout_s
+        self._clients = 0
+        self._clients_lock = threading.Lock()
         self.socket_path.parent.mkdir(parents=True, exist_ok=True)
         if self.socket_path.exists():
             probe = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
@@ -183,7 +261,20 @@ class ControlServer(socketserver.ThreadingMixIn, socketserver.UnixStreamServer):
             finally:
                 probe.close()
         super().__init__(str(self.socket_path), _Handler)
+        if group:
+            os.chown(self.socket_path, -1, grp.getgrnam(group).gr_gid)
         os.chmod(self.socket_path, mode)
+
+    def admit(self) -> bool:
+        with self._clients_lock:
+            if self._clients >= self.max_clients:
+                return False
+            self._clients += 1
+            return True
+
+    def leave(self) -> None:
+        with self._clients_lock:
+            self._clients -= 1
 
     def serve_in_thread(self) -> threading.Thread:
         t = threading.Thread(target=self.serve_forever, kwargs={"poll_interval": 0.2}, name="control", daemon=True)

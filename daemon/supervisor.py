@@ -131,6 +131,9 @@ class Supervisor:
         self.hold_rad: np.ndarray | None = None
         self.faults_seen: set[str] = set()
         self.loop = None  # set by the daemon: for status
+        self.on_state = None  # callable(status text) on every state change (systemd STATUS=)
+        self.on_record_closed = None  # callable(path) once a record file is complete (retention)
+        self._closing: list[threading.Thread] = []
         self._zero = np.zeros(profile.dof)
         if start_in_fault:
             self.state, self.fault_reason = State.FAULT, start_in_fault
@@ -147,6 +150,17 @@ class Supervisor:
             old = self.state
             self.state = new
             self._event("state", from_state=old.value, to_state=new.value, **fields)
+            if self.on_state is not None:
+                self.on_state(self.describe_state())
+
+    def describe_state(self) -> str:
+        text = self.visible_state.value
+        return f"{text}: {self.fault_reason}" if self.state == State.FAULT and self.fault_reason else text
+
+    def join_records(self, timeout_s: float = 10.0) -> None:
+        """Wait until every record file is finished (summary and footer written)."""
+        for t in list(self._closing):
+            t.join(timeout_s)
 
     @property
     def at_rest(self) -> bool:
@@ -470,4 +484,13 @@ class Supervisor:
         if self.state in (State.MOVING, State.STOPPING):
             self._set_state(State.IDLE)
         if run.recorder is not None:  # finishing the file joins its writer: not on the loop thread
-            threading.Thread(target=run.recorder.close, name="mcap-close", daemon=True).start()
+            recorder = run.recorder
+
+            def close() -> None:
+                recorder.close()
+                if self.on_record_closed is not None:
+                    self.on_record_closed(recorder.path)
+
+            t = threading.Thread(target=close, name="mcap-close", daemon=True)
+            self._closing = [c for c in self._closing if c.is_alive()] + [t]
+            t.start()

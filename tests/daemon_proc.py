@@ -21,7 +21,9 @@ class DaemonProcess:
         self.socket = self.tmp / "pickd.sock"
         self.records = self.tmp / "records"
         self.log_path = self.tmp / "pickd.log"
-        args = [str(BIN / "pickd"), "--socket", str(self.socket), "--record-dir", str(self.records)]
+        self.state = self.tmp / "state"
+        args = [str(BIN / "pickd"), "--socket", str(self.socket), "--record-dir", str(self.records),
+                "--state-dir", str(self.state)]
         if config is not None:
             cfg = self.tmp / "pickd.toml"
             cfg.write_text(config)

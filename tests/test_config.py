@@ -51,7 +51,8 @@ def test_check_config_exit_codes(tmp_path):
 def test_a_bad_backend_setting_stops_pickd_before_anything_moves(tmp_path):
     cfg = tmp_path / "c.toml"
     cfg.write_text("[hal.sim]\nwatchdog = 1\n")
-    r = subprocess.run([PICKD, "--config", str(cfg), "--socket", str(tmp_path / "s"), "--record-dir", str(tmp_path)],
+    r = subprocess.run([PICKD, "--config", str(cfg), "--socket", str(tmp_path / "s"), "--record-dir", str(tmp_path),
+                        "--state-dir", str(tmp_path)],
                        capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and "hal.sim: unknown setting(s) watchdog" in r.stderr
     assert not (tmp_path / "s").exists()
