@@ -37,12 +37,12 @@ Every error names the key, the value and what was expected (`docs/configuration.
 from __future__ import annotations
 
 import os
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from daemon.errors import InputError
+from daemon.tomlfile import load_toml
 
 DEFAULT_PATH = Path("/etc/pickd/pickd.toml")
 
@@ -197,11 +197,4 @@ def load_config(path: str | Path | None) -> Config:
         if not DEFAULT_PATH.is_file():
             return Config()
         path = DEFAULT_PATH
-    path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise InputError(f"config {path}: file not found") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise InputError(f"config {path}: not valid TOML: {exc}") from None
-    return parse_config(data, str(path))
+    return parse_config(load_toml(path, "config"), str(path))

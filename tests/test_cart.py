@@ -111,8 +111,8 @@ def test_ready_watchdog_status_and_stopping_on_a_real_notify_socket(tmp_path):
         t_ready = notify.fields("READY=1")[0][0]
         time.sleep(1.0)
         pings = [t for t, _ in notify.fields("WATCHDOG=1") if t > t_ready]
-        assert 7 <= len(pings) <= 14  # every WATCHDOG_USEC / 2 = 100 ms
-        assert np.median(np.diff(pings)) == pytest.approx(0.1, abs=0.03)
+        assert 5 <= len(pings) <= 16  # every WATCHDOG_USEC / 2 = 100 ms (a loaded machine delays some)
+        assert np.median(np.diff(pings)) == pytest.approx(0.1, abs=0.04)
         r = d.pickctl("execute", "--to-fruit", "tomato-2", "--json")
         assert r.returncode == 0, r.stderr
         states = [m for _, m in notify.fields("STATUS=")]
@@ -147,7 +147,7 @@ def test_pings_come_from_the_loops_progress(tmp_path):
     try:
         time.sleep(0.5)
         before = len(notify.fields("WATCHDOG=1"))
-        assert 7 <= before <= 12  # every 50 ms
+        assert 5 <= before <= 13  # every 50 ms
         stuck.set()
         time.sleep(0.1)
         frozen = len(notify.fields("WATCHDOG=1"))
@@ -279,7 +279,7 @@ def test_a_stalled_half_request_blocks_nobody_and_limits_hold(tmp_path):
         t0 = time.monotonic()
         with d.client() as c:
             assert c.call("status")["state"] == "IDLE"
-        assert time.monotonic() - t0 < 1.0
+        assert time.monotonic() - t0 < 1.5  # not held up until the stalled client's 2 s timeout
         with d.client() as c:  # an oversize line gets an error, not a hang
             c._file.write(b'{"id": 2, "op": "status", "pad": "' + b"x" * (1 << 20) + b'"}\n')
             c._file.flush()

@@ -68,11 +68,9 @@ def test_stop_mid_motion_comes_to_rest_within_bounds_and_is_logged(rig, profile)
 
 
 def test_blocked_joint_trips_the_following_error(rig):
-    stored = rig.sup.plan(JointTarget(np.radians([60, -60, 60, 90, 0])))
-    rig.hal.inject.blocked.add(1)
-    rig.sup.execute(stored.plan_id)
-    rig.wait(lambda: rig.sup.state == State.FAULT)
-    assert rig.sup.fault_reason.startswith("following error: joint 2 is ")
+    assert _fault_after(rig, [60, -60, 60, 90, 0], lambda inj: inj.blocked.add(1)).startswith(
+        "following error: joint 2 is ")
+    stored = rig.sup.plans[list(rig.sup.plans)[-1]]
     assert "(limit 2.0 deg)" in rig.sup.fault_reason
     with pytest.raises(RequestError, match=r"execute refused: .*FAULT"):
         rig.sup.execute(stored.plan_id)
@@ -154,20 +152,24 @@ def _plan_next_while_moving(rig):
     assert rig.sup.last_result.plan_id == nxt.plan_id and rig.sup.last_result.outcome == "done"
 
 
-def test_dead_encoder_trips_the_following_error(rig):
-    stored = rig.sup.plan(JointTarget(np.radians([60, -60, 60, 90, 0])))
-    rig.hal.inject.dead_encoder.add(0)
+def _fault_after(rig, goal_deg, inject) -> str:
+    """Execute a motion with a fault injected into the simulated arm; the fault reason."""
+    stored = rig.sup.plan(JointTarget(np.radians(goal_deg)))
+    inject(rig.hal.inject)
     rig.sup.execute(stored.plan_id)
     rig.wait(lambda: rig.sup.state == State.FAULT)
-    assert rig.sup.fault_reason.startswith("following error: joint 1 is ")
+    return rig.sup.fault_reason
+
+
+def test_dead_encoder_trips_the_following_error(rig):
+    reason = _fault_after(rig, [60, -60, 60, 90, 0], lambda inj: inj.dead_encoder.add(0))
+    assert reason.startswith("following error: joint 1 is ")
 
 
 def test_a_load_the_drive_cannot_carry_trips_the_following_error(rig, profile):
-    stored = rig.sup.plan(JointTarget(np.radians([0, -60, 60, 90, 0])))
-    rig.hal.inject.load_rad_s2[1] = 2.0 * profile.acceleration_max_rad_s2[1]  # beyond the drive's peak
-    rig.sup.execute(stored.plan_id)
-    rig.wait(lambda: rig.sup.state == State.FAULT)
-    assert rig.sup.fault_reason.startswith("following error: joint 2 is ")
+    overload = 2.0 * profile.acceleration_max_rad_s2[1]  # beyond the drive's peak torque
+    reason = _fault_after(rig, [0, -60, 60, 90, 0], lambda inj: inj.load_rad_s2.__setitem__(1, overload))
+    assert reason.startswith("following error: joint 2 is ")
 
 
 def test_consecutive_overruns_stop_the_arm(tmp_path):

@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from daemon.errors import InputError
+from daemon.tomlfile import load_toml
 
 
 def _frozen(values: Any, dtype=float) -> np.ndarray:
@@ -233,14 +234,7 @@ def parse_profile(data: dict, source: str = "profile") -> RobotProfile:
 
 
 def load_profile(path: str | Path) -> RobotProfile:
-    path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise InputError(f"robot profile {path}: file not found") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise InputError(f"robot profile {path}: not valid TOML: {exc}") from None
-    return parse_profile(data, source=str(path))
+    return parse_profile(load_toml(path, "robot profile"), source=str(path))
 
 
 _DEFAULT: RobotProfile | None = None
