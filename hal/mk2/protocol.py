@@ -1,0 +1,244 @@
+"""The MK2 wire protocol: the contract between the serial driver and the (simulated) controller.
+
+ACL-style text lines for set-up and program mode, and compact checksummed frames for the
+setpoint stream (docs/mk2-protocol.md has the whole grammar and the byte budget).
+
+Stream frames (ASCII, fixed length, checksum = XOR of every byte before '*', two hex digits):
+
+    host -> controller   S qq pppppp x5 *hh \\r          37 bytes: setpoint, axis counts (24-bit two's complement)
+    controller -> host   R qq pppppp x5 ss ff *hh \\r\\n  42 bytes: state after setpoint qq
+    controller -> host   N qq *hh \\r\\n                    8 bytes: frame rejected; qq is the last good sequence
+    host -> controller   X *58 \\r                          leave stream mode
+
+Everything here is pure: bytes in, values out. The parsers never raise: anything malformed comes
+back as `Garbled` with the reason, and a frame is only ever returned when its checksum holds.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+
+AXES = 5
+COUNT_BITS = 24
+COUNT_MIN, COUNT_MAX = -(1 << (COUNT_BITS - 1)), (1 << (COUNT_BITS - 1)) - 1
+
+# Status bits of an R frame.
+ST_SERVO_ON = 0x01
+ST_HOMED = 0x02
+ST_MOVING = 0x04
+ST_IN_POSITION = 0x08
+ST_PROTECTIVE_STOP = 0x10
+ST_FAULT = 0x20
+
+# Fault codes of an R frame (and the *** lines of program mode).
+FAULTS = {0: None, 1: "WATCHDOG", 2: "EXCESSIVE ERROR", 3: "IMPACT", 4: "AXIS LIMIT", 5: "HOST_ERROR",
+          6: "CONTROL DISABLED"}
+FAULT_CODES = {v: k for k, v in FAULTS.items() if v}
+
+SETPOINT_BYTES = 1 + 2 + 6 * AXES + 3 + 1  # 37
+STATE_BYTES = 1 + 2 + 6 * AXES + 2 + 2 + 3 + 2  # 42
+
+
+def checksum(body: bytes) -> str:
+    cs = 0
+    for b in body:
+        cs ^= b
+    return f"{cs:02X}"
+
+
+def _hex24(v: int) -> str:
+    if not COUNT_MIN <= v <= COUNT_MAX:
+        raise ValueError(f"count {v} does not fit in {COUNT_BITS} bits")
+    return f"{v & 0xFFFFFF:06X}"
+
+
+def _signed24(text: str) -> int:
+    v = int(text, 16)
+    return v - (1 << 24) if v & 0x800000 else v
+
+
+def _frame(body: str, end: bytes) -> bytes:
+    raw = body.encode("ascii")
+    return raw + b"*" + checksum(raw).encode() + end
+
+
+# --- values ------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class SetpointFrame:
+    seq: int
+    counts: tuple[int, ...]
+
+    def encode(self) -> bytes:
+        return _frame("S" + f"{self.seq & 0xFF:02X}" + "".join(_hex24(c) for c in self.counts), b"\r")
+
+
+@dataclass(frozen=True)
+class StateFrame:
+    seq: int
+    counts: tuple[int, ...]
+    status: int
+    fault: int
+
+    def encode(self) -> bytes:
+        return _frame("R" + f"{self.seq & 0xFF:02X}" + "".join(_hex24(c) for c in self.counts)
+                      + f"{self.status & 0xFF:02X}{self.fault & 0xFF:02X}", b"\r\n")
+
+    @property
+    def fault_name(self) -> str | None:
+        return FAULTS.get(self.fault, f"FAULT {self.fault}")
+
+
+@dataclass(frozen=True)
+class Nak:
+    seq: int
+
+    def encode(self) -> bytes:
+        return _frame(f"N{self.seq & 0xFF:02X}", b"\r\n")
+
+
+@dataclass(frozen=True)
+class ExitStream:
+    def encode(self) -> bytes:
+        return _frame("X", b"\r")
+
+
+@dataclass(frozen=True)
+class Command:
+    """A program-mode command line: a verb and its arguments (ACL style)."""
+
+    verb: str
+    args: tuple[str, ...] = ()
+
+    def encode(self) -> bytes:
+        return (" ".join((self.verb, *self.args))).encode("ascii") + b"\r"
+
+
+@dataclass(frozen=True)
+class Prompt:
+    pass
+
+
+@dataclass(frozen=True)
+class Done:
+    pass
+
+
+@dataclass(frozen=True)
+class ErrorLine:
+    """A '*** ' line: the controller's error or warning, with its fault code when it is a known one."""
+
+    text: str
+
+    @property
+    def code(self) -> int | None:
+        return FAULT_CODES.get(self.text.split(":")[0].strip())
+
+
+@dataclass(frozen=True)
+class Text:
+    text: str
+
+
+@dataclass(frozen=True)
+class Garbled:
+    reason: str
+    raw: bytes
+
+
+_HEX = re.compile(rb"\A[0-9A-F]+\Z")
+_PRINTABLE = re.compile(rb"\A[\x20-\x7e]*\Z")
+
+
+def _check_frame(line: bytes, length: int) -> tuple[bytes | None, str]:
+    """The frame's body when its length, characters and checksum hold, else (None, reason)."""
+    if len(line) != length:
+        return None, f"frame of {len(line)} bytes, expected {length}"
+    body, star, cs = line[:-3], line[-3:-2], line[-2:]
+    if star != b"*" or not _HEX.match(cs):
+        return None, "no checksum"
+    if not _HEX.match(body[1:]):
+        return None, "non-hex field"
+    if checksum(body) != cs.decode():
+        return None, f"bad checksum {cs.decode()} (computed {checksum(body)})"
+    return body, ""
+
+
+def parse_controller_line(line: bytes) -> StateFrame | Nak | Prompt | Done | ErrorLine | Text | Garbled:
+    """One line from the controller (without its line end)."""
+    if not _PRINTABLE.match(line):
+        return Garbled("non-printable bytes", line)
+    if line[:1] == b"R":
+        body, why = _check_frame(line, STATE_BYTES - 2)
+        if body is None:
+            return Garbled(f"state frame: {why}", line)
+        fields = body[3:].decode()
+        counts = tuple(_signed24(fields[6 * i:6 * i + 6]) for i in range(AXES))
+        return StateFrame(int(body[1:3], 16), counts, int(fields[30:32], 16), int(fields[32:34], 16))
+    if line[:1] == b"N" and len(line) == 6:
+        body, why = _check_frame(line, 6)
+        if body is None:
+            return Garbled(f"nak: {why}", line)
+        return Nak(int(body[1:3], 16))
+    text = line.decode("ascii").strip()
+    if text == ">":
+        return Prompt()
+    if text == "Done.":
+        return Done()
+    if text.startswith("***"):
+        return ErrorLine(text[3:].strip())
+    return Text(text)
+
+
+def parse_host_line(line: bytes) -> SetpointFrame | ExitStream | Command | Garbled:
+    """One line from the host (without its CR), as the controller reads it."""
+    if not _PRINTABLE.match(line):
+        return Garbled("non-printable bytes", line)
+    if line[:1] == b"S":
+        body, why = _check_frame(line, SETPOINT_BYTES - 1)
+        if body is None:
+            return Garbled(f"setpoint frame: {why}", line)
+        fields = body[3:].decode()
+        return SetpointFrame(int(body[1:3], 16), tuple(_signed24(fields[6 * i:6 * i + 6]) for i in range(AXES)))
+    if line == b"X*58":
+        return ExitStream()
+    parts = line.decode("ascii").split()
+    if not parts:
+        return Garbled("empty line", line)
+    return Command(parts[0].upper(), tuple(parts[1:]))
+
+
+class LineSplitter:
+    """Bytes from a port, cut into lines at CR or LF; a line longer than `limit` is garbage."""
+
+    def __init__(self, limit: int = 256):
+        self.limit = limit
+        self._buf = bytearray()
+        self.overflows = 0
+
+    def feed(self, data: bytes) -> list[bytes]:
+        out = []
+        for b in data:
+            if b in (0x0D, 0x0A):
+                if self._buf:
+                    out.append(bytes(self._buf))
+                    self._buf.clear()
+            else:
+                self._buf.append(b)
+                if len(self._buf) > self.limit:
+                    self._buf.clear()
+                    self.overflows += 1
+        return out
+
+
+def byte_budget(baud: int, rate_hz: float) -> dict[str, float]:
+    """Serial bytes per tick at 8N1 (10 bits a byte) against a stream frame each way."""
+    bytes_s = baud / 10.0
+    per_tick = bytes_s / rate_hz
+    return {"bytes_per_s": bytes_s, "bytes_per_tick": per_tick,
+            "uplink_load": SETPOINT_BYTES / per_tick, "downlink_load": STATE_BYTES / per_tick}
+
+
+def max_stream_rate_hz(baud: int, utilisation: float = 0.8) -> float:
+    """The highest setpoint rate whose state replies fill at most `utilisation` of the line."""
+    return baud / 10.0 * utilisation / STATE_BYTES
