@@ -194,7 +194,7 @@ def parse_host_line(line: bytes) -> SetpointFrame | ExitStream | Command | Garbl
     """One line from the host (without its CR), as the controller reads it."""
     if not _PRINTABLE.match(line):
         return Garbled("non-printable bytes", line)
-    if line[:1] == b"S":
+    if line[:1] == b"S" and b" " not in line and (len(line) == SETPOINT_BYTES - 1 or b"*" in line):
         body, why = _check_frame(line, SETPOINT_BYTES - 1)
         if body is None:
             return Garbled(f"setpoint frame: {why}", line)
