@@ -88,7 +88,7 @@ class Daemon:
         crashed = self.marker.previous()
         self.profile = load_profile(cfg.profile_path) if cfg.profile_path else default_profile()
         self.scene = load_scene(cfg.scene_path) if cfg.scene_path else default_scene()
-        self.hal = open_hardware(cfg.hal_backend, self.profile, cfg.hal_settings)
+        self.hal = open_hardware(cfg.hal_backend, self.profile, _backend_settings(cfg))
         self.worker = PlanningWorker(cfg.profile_path, cfg.margin_m, cfg.budget_s)
         fault = f"restarted after an unclean exit ({crashed}); reset once the arm is at rest" if crashed else None
         self.supervisor = Supervisor(self.profile, self.scene, self.hal, self.worker, _motion_settings(cfg), log,
@@ -185,6 +185,17 @@ class Daemon:
         self.log.info("stopped")
 
 
+def _backend_settings(cfg) -> dict:
+    """The backend's settings; a streaming backend streams at the loop's rate."""
+    settings = dict(cfg.hal_settings)
+    if cfg.hal_backend == "mk2":
+        rate = settings.setdefault("rate_hz", cfg.rate_hz)
+        if rate != cfg.rate_hz:
+            raise ValueError(f"hal.mk2.rate_hz {rate:g} Hz must equal loop.rate_hz {cfg.rate_hz:g} Hz "
+                             "(one setpoint frame per tick)")
+    return settings
+
+
 def check_config(cfg) -> None:
     """Everything the daemon would load, loaded: the profile, the scene, the backend's settings."""
     profile = load_profile(cfg.profile_path) if cfg.profile_path else default_profile()
@@ -192,7 +203,7 @@ def check_config(cfg) -> None:
     from daemon.collision import CollisionWorld
 
     CollisionWorld(profile, scene, cfg.margin_m)
-    open_hardware(cfg.hal_backend, profile, cfg.hal_settings)
+    open_hardware(cfg.hal_backend, profile, _backend_settings(cfg))
 
 
 def main(argv: list[str] | None = None) -> int:

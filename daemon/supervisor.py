@@ -137,6 +137,8 @@ class Supervisor:
         self._zero = np.zeros(profile.dof)
         if start_in_fault:
             self.state, self.fault_reason = State.FAULT, start_in_fault
+        if hasattr(hal, "on_event"):  # link anomalies: logged and recorded, counted by the HAL
+            hal.on_event = lambda event, **fields: self._event(event, level="warning", **fields)
 
     # --- helpers --------------------------------------------------------------------------------
     def _event(self, event: str, level: str = "info", **fields: Any) -> None:
@@ -186,7 +188,8 @@ class Supervisor:
                 "scene": {"name": self.scene.name, "version": self.scene_version,
                           "fruits": [f.name for f in self.scene.fruits]},
                 "hal": {"backend": self.hal.backend, "lifecycle": self.hal.lifecycle.value,
-                        "error": self.hal.error_reason},
+                        "error": self.hal.error_reason,
+                        **({"link": self.hal.stats()} if hasattr(self.hal, "stats") else {})},
                 "at_rest": self.at_rest, "plans": list(self.plans)[-10:],
             }
             if st is not None:
@@ -396,11 +399,27 @@ class Supervisor:
                 done.set()
 
     def tick(self, now_ns: int) -> None:
+        """One tick; never raises (the loop thread must survive anything): a bug is a FAULT."""
+        try:
+            self._tick(now_ns)
+        except Exception as exc:  # noqa: BLE001 - the arm must be stopped, whatever broke
+            if self.log is not None:
+                self.log.exception("tick_failed", error=repr(exc))
+            try:
+                self.fault(f"internal: {type(exc).__name__}: {exc}", hardware=True)
+            except Exception:  # noqa: BLE001
+                pass
+
+    def _tick(self, now_ns: int) -> None:
         self._now_ns = now_ns
         self._handle_requests(now_ns)
         run = self.run
         if self.hold_rad is None:  # first tick: learn where the arm is, hold it there
-            st = self.hal.read(now_ns)
+            try:
+                st = self.hal.read(now_ns)
+            except HardwareError as exc:
+                self.fault(f"hardware: {exc}", hardware=True)
+                return
             self.last_state = st
             self.hold_rad = st.position_rad.copy()
         sp: Setpoint
@@ -438,7 +457,8 @@ class Supervisor:
                 self.faults_seen |= fresh
                 self.fault(f"controller: {', '.join(sorted(fresh))}")
             if run is not None and self.state == State.MOVING:
-                err = np.abs(sp.position_rad - st.position_rad)
+                ref = sp.position_rad if st.reference_rad is None else st.reference_rad
+                err = np.abs(ref - st.position_rad)
                 over = np.nonzero(err > self.profile.following_error_max_rad)[0]
                 if over.size:
                     i = int(over[0])

@@ -67,8 +67,11 @@ class Mk2Controller:
         return now_s - self._t0
 
     def tick(self, now_s: float) -> None:
-        """Advance the physics to now (the controller's own 1 kHz loop)."""
+        """Advance the physics to now (the controller's own 1 kHz loop); never backwards."""
         self.model.advance_to(self._model_time(now_s))
+
+    def _stamp(self, now_s: float) -> float:
+        return self._model_time(now_s)
 
     # --- output --------------------------------------------------------------------------------
     def _emit(self, now_s: float, data: bytes, frame: bool = False) -> None:

@@ -47,8 +47,9 @@ class PacedLink:
         self.in_free_s = max(self.in_free_s, now) + self.byte_time(len(data))
         self._in.append((self.in_free_s, data))
 
-    def inbound_due(self, now: float) -> bytes:
-        due = b"".join(d for t, d in self._in if t <= now)
+    def inbound_due(self, now: float) -> list[tuple[float, bytes]]:
+        """The chunks whose last byte has arrived by now, with that arrival time."""
+        due = [(t, d) for t, d in self._in if t <= now]
         self._in = [(t, d) for t, d in self._in if t > now]
         return due
 
@@ -84,9 +85,8 @@ def serve_fd(read_fd: int, write, controller: Mk2Controller, baud_of, exit_after
                     return
             link.baud = baud_of()
             link.arrived(data, now)
-        inbound = link.inbound_due(now)
-        if inbound:
-            controller.receive(inbound, now)
+        for arrived_s, chunk in link.inbound_due(now):  # each line acts at its own arrival time
+            controller.receive(chunk, arrived_s)
         controller.tick(now)
         link.send(controller.take_output(now), now)
         out = link.outbound_due(now)

@@ -17,6 +17,7 @@ from hal.base import (Hardware, HardwareError, JointCommand, JointState, Lifecyc
 # python-can) are only needed when it is used.
 BACKENDS = {
     "sim": "hal.sim:SimHardware",
+    "mk2": "hal.mk2.driver:Mk2SerialHardware",
 }
 
 

@@ -61,6 +61,9 @@ class JointState:
     in_position: bool  # every joint within the in-position band of its setpoint, at rest
     moving: bool
     faults: tuple[str, ...] = ()  # the controller's own fault codes (watchdog, ...)
+    # The setpoint this measurement answers, when the link delays states behind the setpoints
+    # (a serial controller); None: the command just written.
+    reference_rad: np.ndarray | None = None
 
 
 @dataclass

@@ -168,14 +168,14 @@ def parse_controller_line(line: bytes) -> StateFrame | Nak | Prompt | Done | Err
     """One line from the controller (without its line end)."""
     if not _PRINTABLE.match(line):
         return Garbled("non-printable bytes", line)
-    if line[:1] == b"R":
+    if line[:1] == b"R" and b"*" in line and b" " not in line:
         body, why = _check_frame(line, STATE_BYTES - 2)
         if body is None:
             return Garbled(f"state frame: {why}", line)
         fields = body[3:].decode()
         counts = tuple(_signed24(fields[6 * i:6 * i + 6]) for i in range(AXES))
         return StateFrame(int(body[1:3], 16), counts, int(fields[30:32], 16), int(fields[32:34], 16))
-    if line[:1] == b"N" and len(line) == 6:
+    if line[:1] == b"N" and b"*" in line and b" " not in line:
         body, why = _check_frame(line, 6)
         if body is None:
             return Garbled(f"nak: {why}", line)
@@ -214,19 +214,22 @@ class LineSplitter:
     def __init__(self, limit: int = 256):
         self.limit = limit
         self._buf = bytearray()
+        self._discarding = False  # after an overflow, until the next line end
         self.overflows = 0
 
     def feed(self, data: bytes) -> list[bytes]:
         out = []
         for b in data:
             if b in (0x0D, 0x0A):
-                if self._buf:
+                if self._buf and not self._discarding:
                     out.append(bytes(self._buf))
-                    self._buf.clear()
-            else:
+                self._buf.clear()
+                self._discarding = False
+            elif not self._discarding:
                 self._buf.append(b)
                 if len(self._buf) > self.limit:
                     self._buf.clear()
+                    self._discarding = True
                     self.overflows += 1
         return out
 

@@ -1,0 +1,294 @@
+"""The MK2 serial driver (pyserial): the HAL backend "mk2", stream mode.
+
+Set-up (program mode, ACL-style lines): NOECHO, VER (must name an MK2), STAT, CON, HOME when not
+homed, then STREAM <rate>. Every tick `write` sends one checksummed setpoint frame and `read`
+returns the newest state frame the reader thread has parsed. The reader thread owns the port's
+input: it splits lines, parses them (hal.mk2.protocol never raises), counts every anomaly and
+hands command replies to the set-up code.
+
+Faults, each detected, counted (`stats()`), reported through `on_event` and, when fatal, as a
+HardwareError that makes the supervisor stop the motion: a controller fault or protective stop in
+the state frames, no state frame within `reply_timeout_s`, the port vanishing (USB unplugged).
+Bad checksums, garbled lines, NAKs and sequence gaps are counted and reported, never acted on.
+After a link loss the reader reopens the port with back-off; the arm moves again only after
+`recover()` (the supervisor's reset), which redoes the set-up and clears the controller's fault.
+"""
+
+from __future__ import annotations
+
+import queue
+import threading
+import time
+from collections import Counter
+
+import numpy as np
+import serial
+
+from hal.base import Hardware, HardwareError, JointCommand, JointState
+from hal.mk2 import protocol as wire
+
+
+class Mk2SerialHardware(Hardware):
+    backend = "mk2"
+
+    def __init__(self, profile, url: str = "/dev/ttyUSB0", baud: int = 115200, mode: str = "stream",
+                 rate_hz: float = 200.0, reply_timeout_s: float = 0.1, command_timeout_s: float = 2.0,
+                 reconnect_max_s: float = 4.0):
+        super().__init__(profile)
+        if mode != "stream":
+            raise ValueError(f"hal.mk2.mode: {mode!r} is not available yet (only 'stream')")
+        limit = wire.max_stream_rate_hz(baud)
+        if rate_hz > limit:
+            raise ValueError(f"hal.mk2.rate_hz: {rate_hz:g} Hz needs more than {baud} baud carries "
+                             f"({limit:.0f} Hz at most with {wire.STATE_BYTES}-byte state frames at 80% load)")
+        self.url, self.baud, self.rate_hz = url, baud, rate_hz
+        self.reply_timeout_s, self.command_timeout_s, self.reconnect_max_s = reply_timeout_s, command_timeout_s, reconnect_max_s
+        self.counts = Counter()
+        self.on_event = None  # callable(event, **fields): the supervisor logs and records it
+        self._reported: dict[str, float] = {}
+        self._port: serial.SerialBase | None = None
+        self._lines: queue.Queue = queue.Queue()
+        self._state: wire.StateFrame | None = None
+        self._state_t = 0.0
+        self._prev: tuple[float, np.ndarray] | None = None
+        self._velocity = np.zeros(profile.dof)
+        self._seq = 0
+        self._unanswered_since: float | None = None
+        self._sent: dict[int, np.ndarray] = {}  # setpoints by sequence, to pair with the states answering them
+        self._last_state_seq: int | None = None
+        self._link_error: str | None = None
+        self._stop = threading.Event()
+        self._reader: threading.Thread | None = None
+        self._write_lock = threading.Lock()
+        self._streaming = False
+
+    # --- port and reader ------------------------------------------------------------------------
+    def _open(self) -> None:
+        try:
+            self._port = serial.serial_for_url(self.url, baudrate=self.baud, timeout=0.02, write_timeout=0.5)
+        except (serial.SerialException, OSError, ValueError) as exc:
+            raise HardwareError(f"mk2: cannot open {self.url}: {exc}") from None
+        self._link_error = None
+
+    def _report(self, event: str, **fields) -> None:
+        """Tell the supervisor, at most once a second per kind of event (with the running count)."""
+        now = time.monotonic()
+        if self.on_event is not None and now - self._reported.get(event, -1e9) >= 1.0:
+            self._reported[event] = now
+            self.on_event(f"link_{event}" if not event.startswith("link_") else event,
+                          count=self.counts.get(event, 0), **fields)
+
+    def _read_loop(self) -> None:
+        splitter = wire.LineSplitter()
+        backoff = 0.25
+        while not self._stop.is_set():
+            port = self._port
+            try:
+                if port is None:
+                    raise serial.SerialException("port closed")
+                data = port.read(1)  # blocks up to the timeout for the first byte only
+                if data and port.in_waiting:
+                    data += port.read(port.in_waiting)
+            except (serial.SerialException, OSError, TypeError, AttributeError) as exc:
+                if self._link_error is None:
+                    self._link_error = f"link lost on {self.url}: {exc}"
+                    self.counts["link_lost"] += 1
+                    self._report("link_lost", url=self.url, error=str(exc))
+                self._close_port()
+                if self._stop.wait(backoff):
+                    return
+                backoff = min(2 * backoff, self.reconnect_max_s)
+                try:
+                    self._port = serial.serial_for_url(self.url, baudrate=self.baud, timeout=0.02, write_timeout=0.5)
+                    self.counts["reconnects"] += 1
+                    self._report("link_reopened", url=self.url)
+                    backoff = 0.25
+                except (serial.SerialException, OSError, ValueError):
+                    self._port = None
+                continue
+            for line in splitter.feed(data):
+                self._dispatch(wire.parse_controller_line(line))
+            if splitter.overflows:
+                self.counts["garbled"] += splitter.overflows
+                splitter.overflows = 0
+
+    def _dispatch(self, msg) -> None:
+        if isinstance(msg, wire.StateFrame):
+            self.counts["states"] += 1
+            if self._last_state_seq is not None and msg.seq != (self._last_state_seq + 1) & 0xFF:
+                self.counts["sequence_gaps"] += 1
+                self._report("sequence_gaps", expected=(self._last_state_seq + 1) & 0xFF, got=msg.seq)
+            self._last_state_seq = msg.seq
+            self._state, self._state_t = msg, time.monotonic()
+            self._unanswered_since = None
+        elif isinstance(msg, wire.Nak):
+            self.counts["naks"] += 1
+            self._report("naks", last_good_seq=msg.seq)
+        elif isinstance(msg, wire.Garbled):
+            key = "bad_checksum" if "checksum" in msg.reason else "garbled"
+            self.counts[key] += 1
+            self._report(key, reason=msg.reason)
+        elif isinstance(msg, wire.ErrorLine):
+            self.counts["controller_errors"] += 1
+            self._report("controller_errors", text=msg.text)
+            self._lines.put(msg)
+        else:
+            self._lines.put(msg)
+
+    def _close_port(self) -> None:
+        port, self._port = self._port, None
+        if port is not None:
+            try:
+                port.close()
+            except (serial.SerialException, OSError):
+                pass
+
+    def _send(self, data: bytes) -> None:
+        port = self._port
+        if port is None or self._link_error:
+            raise HardwareError(f"mk2: {self._link_error or 'port not open'}")
+        try:
+            with self._write_lock:
+                port.write(data)
+        except (serial.SerialException, OSError) as exc:
+            self._link_error = self._link_error or f"link lost on {self.url}: {exc}"
+            raise HardwareError(f"mk2: {self._link_error}") from None
+
+    def command(self, text: str) -> list[str]:
+        """Send one program-mode command; its reply lines up to the prompt (HardwareError on *** or timeout)."""
+        while not self._lines.empty():
+            self._lines.get_nowait()
+        self._send(text.encode("ascii") + b"\r")
+        lines: list[str] = []
+        deadline = time.monotonic() + self.command_timeout_s
+        while True:
+            try:
+                msg = self._lines.get(timeout=max(0.0, deadline - time.monotonic()))
+            except queue.Empty:
+                self.counts["timeouts"] += 1
+                raise HardwareError(f"mk2: no reply to {text!r} within {self.command_timeout_s:.1f} s") from None
+            if isinstance(msg, wire.Prompt):
+                return lines
+            if isinstance(msg, wire.ErrorLine):
+                raise HardwareError(f"mk2: {text!r} refused: *** {msg.text}")
+            if isinstance(msg, wire.Text) and msg.text == text:
+                continue  # an echo
+            lines.append("Done." if isinstance(msg, wire.Done) else msg.text)
+
+    def _handshake(self) -> None:
+        self._send(b"\r")  # wake the line; its prompt is drained by the next command
+        time.sleep(0.05)
+        self.command("NOECHO")
+        version = self.command("VER")
+        if not version or "MK2" not in version[0]:
+            raise HardwareError(f"mk2: {self.url} does not answer as an MK2 controller (VER: {version!r})")
+        self.firmware = version[0]
+        stat = self.command("STAT")
+        bits = int(stat[0].split()[1], 16) if stat and stat[0].startswith("STAT") else 0
+        self.command("CON")
+        if not bits & wire.ST_HOMED:
+            self.command("HOME")
+
+    def _start_stream(self) -> None:
+        # Where the arm is, before the first setpoint: the first read reports it.
+        reply = self.command("LISTPV POSITION")
+        try:
+            counts = tuple(int(f.split(":")[1]) for f in reply[0].split())
+        except (IndexError, ValueError):
+            raise HardwareError(f"mk2: unreadable LISTPV POSITION reply {reply!r}") from None
+        if len(counts) != self.profile.dof:
+            raise HardwareError(f"mk2: LISTPV POSITION gave {len(counts)} axes, the profile has {self.profile.dof}")
+        self.command(f"STREAM {self.rate_hz:g}")
+        self._streaming = True
+        self._state = wire.StateFrame(-1, counts, wire.ST_SERVO_ON | wire.ST_HOMED | wire.ST_IN_POSITION, 0)
+        self._last_state_seq = None
+        self._prev = None
+        self._state_t = time.monotonic()
+        self._unanswered_since = None
+
+    # --- lifecycle hooks ------------------------------------------------------------------------
+    def _on_configure(self) -> None:
+        self._open()
+        self._stop.clear()
+        self._reader = threading.Thread(target=self._read_loop, name="mk2-reader", daemon=True)
+        self._reader.start()
+        self._handshake()
+
+    def _on_activate(self) -> None:
+        self._start_stream()
+
+    def _on_deactivate(self) -> None:
+        if self._streaming and not self._link_error:
+            try:
+                self._send(wire.ExitStream().encode())
+            except HardwareError:
+                pass
+        self._streaming = False
+
+    def _on_write(self, cmd: JointCommand) -> None:
+        counts = tuple(int(c) for c in np.rint(cmd.position_rad / self.profile.rad_per_count))
+        self._send(wire.SetpointFrame(self._seq, counts).encode())
+        self._sent[self._seq] = cmd.position_rad
+        self._seq = (self._seq + 1) & 0xFF
+        self.counts["frames_sent"] += 1
+        if self._unanswered_since is None:
+            self._unanswered_since = time.monotonic()
+
+    def _on_read(self, now_ns: int) -> JointState:
+        if self._link_error:
+            raise HardwareError(f"mk2: {self._link_error}")
+        st, t = self._state, self._state_t
+        # A timeout: the oldest setpoint sent since the newest state frame is too old.
+        pending = self._unanswered_since
+        if self._streaming and pending is not None and time.monotonic() - pending > self.reply_timeout_s:
+            self.counts["timeouts"] += 1
+            raise HardwareError(f"mk2: no state frame from the controller for {time.monotonic() - pending:.3f} s "
+                                f"(timeout {self.reply_timeout_s:.3f} s)")
+        if st is None:
+            raise HardwareError("mk2: no state frame yet")
+        q = np.array(st.counts, dtype=float) * self.profile.rad_per_count
+        if self._prev is not None and t > self._prev[0]:
+            self._velocity = (q - self._prev[1]) / (t - self._prev[0])
+        if self._prev is None or t > self._prev[0]:
+            self._prev = (t, q)
+        faults = []
+        if st.status & wire.ST_FAULT or st.status & wire.ST_PROTECTIVE_STOP:
+            faults.append(st.fault_name or "PROTECTIVE STOP")
+        # The controller applies setpoint k-1 when k arrives (its one-period interpolation buffer).
+        ref = self._sent.get((st.seq - 1) & 0xFF, self._sent.get(st.seq)) if st.seq >= 0 else None
+        return JointState(now_ns, t, q, self._velocity.copy(), np.array(st.counts), bool(st.status & wire.ST_IN_POSITION),
+                          bool(st.status & wire.ST_MOVING), tuple(faults), ref)
+
+    def _on_error(self, reason: str) -> None:
+        # Stop streaming: the controller's own watchdog brings a moving arm to rest.
+        self._streaming = False
+
+    def _on_recover(self) -> bool:
+        deadline = time.monotonic() + 10.0
+        while self._port is None and time.monotonic() < deadline:  # the reader reopens with back-off
+            time.sleep(0.05)
+        if self._port is None:
+            return False
+        self._link_error = None
+        try:
+            try:
+                self._send(wire.ExitStream().encode())  # if the controller still streams
+                time.sleep(0.05)
+            except HardwareError:
+                pass
+            self._handshake()
+            self.command("RESET")
+            self._start_stream()
+        except HardwareError as exc:
+            self._report("recover_failed", error=str(exc))
+            return False
+        return True
+
+    def _on_shutdown(self) -> None:
+        self._stop.set()
+        if self._reader is not None:
+            self._reader.join(timeout=2)
+        self._close_port()
+
+    def stats(self) -> dict[str, int]:
+        return dict(self.counts)

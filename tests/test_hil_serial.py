@@ -1,0 +1,95 @@
+"""pickd on the MK2 serial backend against the simulated firmware on a real pseudo-terminal
+(stream mode). Program mode and the link benchmark are still to come (see the serial-link issue)."""
+
+import json
+import subprocess
+import sys
+import time
+
+import pytest
+
+from tests.daemon_proc import DaemonProcess
+
+
+class Firmware:
+    def __init__(self, *flags):
+        self.proc = subprocess.Popen([sys.executable, "-m", "firmware_sim", "--pty", *flags], stdout=subprocess.PIPE,
+                                     stderr=subprocess.PIPE, text=True)
+        kind, self.device = self.proc.stdout.readline().split()
+        assert kind == "PTY" and self.device.startswith("/dev/")
+
+    def stop(self):
+        self.proc.kill()
+        self.proc.wait()
+
+
+def _daemon(tmp_path, fw, rate_hz=200):
+    config = (f'[hal]\nbackend = "mk2"\n[hal.mk2]\nurl = "{fw.device}"\nbaud = 115200\n'
+              f'[loop]\nrate_hz = {rate_hz}\n')
+    return DaemonProcess(tmp_path, config=config)
+
+
+def test_a_pick_over_the_pty_in_stream_mode(tmp_path):
+    fw = Firmware()
+    d = _daemon(tmp_path, fw)
+    try:
+        r = d.pickctl("execute", "--to-fruit", "tomato-2", "--json")
+        assert r.returncode == 0, r.stderr + d.log_path.read_text()[-2000:]
+        result = json.loads(r.stdout)
+        assert result["outcome"] == "done" and max(result["final_error_counts"]) <= 2
+        with d.client() as c:
+            st = c.call("status")
+        link = st["hal"]["link"]
+        assert st["hal"]["backend"] == "mk2" and link["states"] > 0.9 * link["frames_sent"] > 100
+    finally:
+        d.stop()
+        fw.stop()
+
+
+def test_corrupted_lines_are_rejected_counted_and_never_applied(tmp_path):
+    fw = Firmware("--corrupt", "0.05", "--seed", "3")
+    d = _daemon(tmp_path, fw)
+    try:
+        r = d.pickctl("execute", "--to-fruit", "tomato-2", "--json")
+        assert r.returncode == 0, r.stderr
+        assert json.loads(r.stdout)["outcome"] == "done"
+        with d.client() as c:
+            link = c.call("status")["hal"]["link"]
+        assert link.get("bad_checksum", 0) + link.get("naks", 0) > 5
+        assert any(e.get("event", "").startswith("link_") for e in d.log_events())
+    finally:
+        d.stop()
+        fw.stop()
+
+
+def test_the_firmware_dying_mid_move_faults_the_daemon(tmp_path):
+    fw = Firmware()
+    d = _daemon(tmp_path, fw)
+    try:
+        r = d.pickctl("execute", "--to", "100,-60,60,90,0", "--no-wait")
+        assert r.returncode == 0, r.stderr
+        time.sleep(0.3)
+        fw.stop()  # the controller process dies mid-move
+        with d.client() as c:
+            deadline = time.monotonic() + 10
+            while (st := c.call("status"))["state"] != "FAULT" and time.monotonic() < deadline:
+                time.sleep(0.05)
+            assert st["state"] == "FAULT"
+            assert "link lost" in st["fault"] or "no state frame from the controller" in st["fault"]
+            assert c.request("execute", to_fruit="tomato-2")["error"]["code"] == "fault"  # nothing moves before reset
+    finally:
+        d.stop()
+
+
+@pytest.mark.parametrize("rate", [250])
+def test_a_stream_rate_the_baud_cannot_carry_is_refused(tmp_path, rate):
+    fw = Firmware()
+    try:
+        cfg = tmp_path / "c.toml"
+        cfg.write_text(f'[hal]\nbackend = "mk2"\n[hal.mk2]\nurl = "{fw.device}"\nbaud = 115200\n[loop]\nrate_hz = {rate}\n')
+        r = subprocess.run([sys.executable, "-m", "daemon.pickd", "--config", str(cfg),
+                            "--check-config"], capture_output=True, text=True)
+        assert r.returncode == 2
+        assert "hal.mk2.rate_hz: 250 Hz needs more than 115200 baud carries (219 Hz at most" in r.stderr
+    finally:
+        fw.stop()

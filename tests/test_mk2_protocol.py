@@ -1,0 +1,84 @@
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from hal.mk2 import protocol as wire
+
+counts = st.tuples(*[st.integers(wire.COUNT_MIN, wire.COUNT_MAX)] * wire.AXES)
+
+
+def test_frame_bytes_are_as_documented():
+    f = wire.SetpointFrame(7, (1, -1, 203333, -640000, 0)).encode()
+    assert f == b"S07000001FFFFFF031A45F63C00000000*27\r" and len(f) == wire.SETPOINT_BYTES == 37
+    r = wire.StateFrame(255, (1, 2, 3, 4, -5), wire.ST_SERVO_ON | wire.ST_IN_POSITION, 0).encode()
+    assert r == b"RFF000001000002000003000004FFFFFB0900*5B\r\n" and len(r) == wire.STATE_BYTES == 42
+    assert wire.Nak(3).encode() == b"N03*4D\r\n" and wire.ExitStream().encode() == b"X*58\r"
+
+
+@given(st.integers(0, 255), counts)
+def test_setpoints_round_trip(seq, c):
+    frame = wire.SetpointFrame(seq, c)
+    assert wire.parse_host_line(frame.encode()[:-1]) == frame
+
+
+@given(st.integers(0, 255), counts, st.integers(0, 255), st.integers(0, 255))
+def test_states_round_trip(seq, c, status, fault):
+    frame = wire.StateFrame(seq, c, status, fault)
+    assert wire.parse_controller_line(frame.encode()[:-2]) == frame
+
+
+@settings(max_examples=500)
+@given(st.integers(0, 255), counts, st.data())
+def test_a_flipped_byte_is_never_a_frame(seq, c, data):
+    raw = bytearray(wire.SetpointFrame(seq, c).encode()[:-1])
+    i = data.draw(st.integers(0, len(raw) - 1))
+    raw[i] ^= data.draw(st.integers(1, 255))
+    parsed = wire.parse_host_line(bytes(raw))
+    assert not isinstance(parsed, wire.SetpointFrame)  # the XOR checksum catches every single-byte error
+
+
+@settings(max_examples=2000)
+@given(st.binary(max_size=80))
+def test_arbitrary_bytes_never_raise_and_frames_always_check(raw):
+    for parse in (wire.parse_controller_line, wire.parse_host_line):
+        msg = parse(raw)  # never raises
+        if isinstance(msg, (wire.StateFrame, wire.SetpointFrame, wire.Nak)):
+            body, cs = raw[:-3], raw[-2:]
+            assert raw[-3:-2] == b"*" and wire.checksum(body).encode() == cs
+
+
+def test_program_mode_lines():
+    assert wire.parse_controller_line(b">") == wire.Prompt()
+    assert wire.parse_controller_line(b"Done.") == wire.Done()
+    err = wire.parse_controller_line(b"*** IMPACT PROTECTION ACTIVATED")
+    assert isinstance(err, wire.ErrorLine) and err.text == "IMPACT PROTECTION ACTIVATED"
+    assert wire.parse_host_line(b"stream 200") == wire.Command("STREAM", ("200",))
+    assert wire.parse_host_line(b"STAT") == wire.Command("STAT")
+    assert isinstance(wire.parse_controller_line(b"NOECHO"), wire.Text)  # an echo, not a NAK
+
+
+def test_line_splitter_and_overflow():
+    sp = wire.LineSplitter(limit=10)
+    assert sp.feed(b"ab\rcd\r\n\nef") == [b"ab", b"cd"]
+    assert sp.feed(b"g\r") == [b"efg"]
+    assert sp.feed(b"x" * 20 + b"\r") == [] and sp.overflows == 1
+
+
+@pytest.mark.parametrize("baud, rate", [(9600, 18.3), (115200, 219.4), (230400, 438.9), (1_000_000, 1904.8)])
+def test_byte_budget_and_highest_safe_rate(baud, rate):
+    assert wire.max_stream_rate_hz(baud) == pytest.approx(rate, abs=0.1)
+    budget = wire.byte_budget(baud, 250.0)
+    assert budget["bytes_per_tick"] == pytest.approx(baud / 10 / 250)
+    assert (budget["downlink_load"] <= 0.8) == (rate >= 250.0)
+
+
+def test_stream_interpolator_is_exact_for_quadratics():
+    from firmware_sim.stream import StreamInterpolator
+
+    T = 0.005
+    s = StreamInterpolator(T)
+    a = np.array([3.0, -2.0])
+    outs = [s.push(0.5 * a * (k * T) ** 2) for k in range(6)]
+    p, v, acc = outs[-1]  # applies sample 4 when 5 arrives
+    assert np.allclose(p, 0.5 * a * (4 * T) ** 2) and np.allclose(v, a * 4 * T) and np.allclose(acc, a)
