@@ -27,7 +27,7 @@ def test_backend_settings_and_overrides(tmp_path):
     ({"loop": {"rate": 250}}, r"loop.rate: unknown key \(known: rate_hz, max_consecutive_overruns, realtime_priority\)"),
     ({"loop": {"rate_hz": "fast"}}, r"loop.rate_hz: expected int or float, got 'fast'"),
     ({"loop": {"rate_hz": 0}}, r"loop.rate_hz: expected a value > 0, got 0"),
-    ({"hal": {"backend": "canbus"}}, r"hal.backend: unknown backend 'canbus' \(known: sim\)"),
+    ({"hal": {"backend": "canbus"}}, r"hal.backend: unknown backend 'canbus' \(known: mk2, sim\)"),
     ({"robot": {"profile": "/nope/mk3.toml"}}, r"robot.profile: file /nope/mk3.toml does not exist"),
     ({"planer": {}}, r"unknown section\(s\) planer"),
     ({"loop": {"realtime_priority": 120}}, r"loop.realtime_priority: expected 0 \(normal\) to 99, got 120"),
@@ -58,3 +58,10 @@ def test_a_bad_backend_setting_stops_pickd_before_anything_moves(tmp_path):
     assert not (tmp_path / "s").exists()
     r = subprocess.run([PICKD, "--config", str(cfg), "--check-config"], capture_output=True, text=True)
     assert r.returncode == 2 and "hal.sim: unknown setting(s) watchdog" in r.stderr
+
+
+def test_a_missing_serial_device_is_an_error_before_anything_moves(tmp_path):
+    cfg = tmp_path / "c.toml"
+    cfg.write_text('[hal]\nbackend = "mk2"\n[hal.mk2]\nurl = "/dev/ttyUSB97"\n[loop]\nrate_hz = 200\n')
+    r = subprocess.run([PICKD, "--config", str(cfg), "--check-config"], capture_output=True, text=True)
+    assert r.returncode == 2 and "hal.mk2.url: serial device /dev/ttyUSB97 does not exist" in r.stderr

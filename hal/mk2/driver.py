@@ -16,6 +16,7 @@ After a link loss the reader reopens the port with back-off; the arm moves again
 
 from __future__ import annotations
 
+import os
 import queue
 import threading
 import time
@@ -37,6 +38,9 @@ class Mk2SerialHardware(Hardware):
         super().__init__(profile)
         if mode != "stream":
             raise ValueError(f"hal.mk2.mode: {mode!r} is not available yet (only 'stream')")
+        if "://" not in url and not os.path.exists(url):
+            raise ValueError(f"hal.mk2.url: serial device {url} does not exist (is the controller's USB "
+                             f"adapter plugged in?)")
         limit = wire.max_stream_rate_hz(baud)
         if rate_hz > limit:
             raise ValueError(f"hal.mk2.rate_hz: {rate_hz:g} Hz needs more than {baud} baud carries "
