@@ -280,18 +280,21 @@ def test_a_stalled_half_request_blocks_nobody_and_limits_hold(tmp_path):
         with d.client() as c:
             assert c.call("status")["state"] == "IDLE"
         assert time.monotonic() - t0 < 1.5  # not held up until the stalled client's 2 s timeout
-        with d.client() as c:  # an oversize line gets an error, not a hang
-            c._file.write(b'{"id": 2, "op": "status", "pad": "' + b"x" * (1 << 20) + b'"}\n')
-            c._file.flush()
-            reply = json.loads(c._file.readline())
-            assert reply["error"]["code"] == "too_large"
-        extra = [d.client() for _ in range(2)]  # 3 with the stalled one
+        extra = [d.client() for _ in range(2)]  # 3 with the stalled one, each admitted and served
+        for c in extra:
+            assert c.call("status")["state"] == "IDLE"
         refused = socket.socket(socket.AF_UNIX)
         refused.connect(str(d.socket))
         refused.settimeout(5)
         assert json.loads(refused.makefile("rb").readline())["error"]["message"] == "too many clients"
         for c in extra:
             c.close()
+        time.sleep(0.2)  # their handlers leave
+        with d.client() as c:  # an oversize line gets an error, not a hang
+            c._file.write(b'{"id": 2, "op": "status", "pad": "' + b"x" * (1 << 20) + b'"}\n')
+            c._file.flush()
+            reply = json.loads(c._file.readline())
+            assert reply["error"]["code"] == "too_large"
         stalled.settimeout(5)
         assert stalled.recv(10) == b""  # the idle timeout closed the stalled client
     finally:
