@@ -144,8 +144,9 @@ class Supervisor:
     def _event(self, event: str, level: str = "info", **fields: Any) -> None:
         if self.log is not None:
             getattr(self.log, "warning" if level == "warning" else "error" if level == "error" else "info")(event, **fields)
-        if self.run is not None and self.run.recorder is not None:
-            self.run.recorder.event(time.monotonic_ns(), event, level, **fields)
+        run = self.run  # other threads report events too (the HAL's reader, the server): read it once
+        if run is not None and run.recorder is not None:
+            run.recorder.event(time.monotonic_ns(), event, level, **fields)
 
     def _set_state(self, new: State, **fields: Any) -> None:
         if new != self.state:

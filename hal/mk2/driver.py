@@ -79,8 +79,11 @@ class Mk2SerialHardware(Hardware):
         now = time.monotonic()
         if self.on_event is not None and now - self._reported.get(event, -1e9) >= 1.0:
             self._reported[event] = now
-            self.on_event(f"link_{event}" if not event.startswith("link_") else event,
-                          count=self.counts.get(event, 0), **fields)
+            try:
+                self.on_event(f"link_{event}" if not event.startswith("link_") else event,
+                              count=self.counts.get(event, 0), **fields)
+            except Exception:  # noqa: BLE001 - a reporting failure must not kill the reader thread
+                self.counts["report_failures"] += 1
 
     def _read_loop(self) -> None:
         splitter = wire.LineSplitter()
