@@ -59,6 +59,7 @@ class Mk2Controller:
         self._out: list[tuple[float, bytes]] = []  # (release time, bytes)
         self._splitter = wire.LineSplitter()
         self._t0: float | None = None
+        self._schedule: float | None = None  # when the last stream setpoint applies
 
     # --- time ----------------------------------------------------------------------------------
     def _model_time(self, now_s: float) -> float:
@@ -141,9 +142,22 @@ class Mk2Controller:
         q = np.array(msg.counts, dtype=float) * self.model.rad_per_count
         p, v, a = self.stream.push(q)
         if self.servo:
-            self.model.set_setpoint(p, v, a, stamp_s=self._model_time(now_s))
+            self.model.set_setpoint(p, v, a, stamp_s=self._model_time(self._slot(now_s)))
         bits, code = self._status()
         self._emit(now_s, wire.StateFrame(msg.seq, self._counts(), bits, code).encode(), frame=True)
+
+    def _slot(self, arrived_s: float) -> float:
+        """The time setpoint applies at: the stream's regular schedule, not its jittery arrival.
+
+        Frames are applied every period T from the first one on (the interpolation buffer absorbs
+        the host's and the line's jitter); when a frame arrives more than two periods off the
+        schedule (the host stalled, or raced ahead), the schedule restarts from that frame."""
+        T = self.stream.period_s
+        if self._schedule is None or abs(arrived_s - (self._schedule + T)) > 2 * T:
+            self._schedule = arrived_s
+        else:
+            self._schedule += T
+        return self._schedule
 
     def _command(self, msg, raw: bytes, now_s: float) -> None:
         self.counters.commands += 1
@@ -195,6 +209,7 @@ class Mk2Controller:
                 return
             self.stream = StreamInterpolator(1.0 / rate)
             self.mode, self.last_seq, self.stream_started_s = "stream", None, now_s
+            self._schedule = None
             self._reply(now_s, "Done.")
         else:
             self._reply(now_s, f"*** UNKNOWN COMMAND {verb}")
