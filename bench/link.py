@@ -1,0 +1,99 @@
+"""Serial link benchmark over a real pseudo-terminal: round-trip latency and sustained stream rate.
+
+    python -m bench.link [--seconds 3] [--write-docs]
+
+For each baud rate, `python -m firmware_sim --pty --baud B` paces both directions of the line at B
+(8N1), and pyserial talks to it as the driver does: round trip = a setpoint frame out until the
+state frame answering it is parsed; sustained rate = state frames per second with the host keeping
+up to 8 setpoints in flight, against the protocol's budget (docs/mk2-protocol.md).
+"""
+
+from __future__ import annotations
+
+import argparse
+import subprocess
+import sys
+import time
+
+import numpy as np
+import serial
+
+from hal.mk2 import protocol as wire
+
+BAUDS = (9600, 115200, 1_000_000)
+WINDOW = 8  # setpoints in flight
+
+
+def _firmware(baud: int):
+    proc = subprocess.Popen([sys.executable, "-m", "firmware_sim", "--pty", "--baud", str(baud)], stdout=subprocess.PIPE,
+                            text=True)
+    device = proc.stdout.readline().split()[1]
+    port = serial.Serial(device, baud, timeout=0.5)
+    for cmd in (b"NOECHO\r", b"HOME\r", b"STREAM 200\r"):
+        port.write(cmd)
+        time.sleep(0.05 + 200 / baud)
+    port.reset_input_buffer()
+    return proc, port
+
+
+def _states(port, splitter, buf):
+    data = port.read(1)
+    if data and port.in_waiting:
+        data += port.read(port.in_waiting)
+    for line in splitter.feed(data):
+        msg = wire.parse_controller_line(line)
+        if isinstance(msg, wire.StateFrame):
+            buf.append((time.monotonic(), msg.seq))
+
+
+def measure(baud: int, seconds: float) -> dict:
+    proc, port = _firmware(baud)
+    counts = (0, -160000, 144000, 120000, 0)
+    splitter = wire.LineSplitter()
+    try:
+        rtt = []
+        for k in range(30 if baud < 20000 else 200):
+            got: list = []
+            t0 = time.monotonic()
+            port.write(wire.SetpointFrame(k & 0xFF, counts).encode())
+            while not any(s == (k & 0xFF) for _, s in got) and time.monotonic() - t0 < 2.0:
+                _states(port, splitter, got)
+            rtt.append(time.monotonic() - t0)
+            time.sleep(0.01)
+        sent, received, got = 0, 0, []
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < seconds:
+            if sent - len(got) < WINDOW:
+                port.write(wire.SetpointFrame(sent & 0xFF, counts).encode())
+                sent += 1
+            _states(port, splitter, got)
+        rate = len(got) / (time.monotonic() - t0)
+    finally:
+        port.close()
+        proc.kill()
+        proc.wait()
+    return {"baud": baud, "rtt_med_ms": 1e3 * np.median(rtt), "rtt_p99_ms": 1e3 * np.percentile(rtt, 99),
+            "rate_hz": rate, "budget_hz": wire.max_stream_rate_hz(baud, 1.0)}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seconds", type=float, default=3.0)
+    ap.add_argument("--write-docs", action="store_true")
+    args = ap.parse_args()
+    rows = [measure(b, args.seconds) for b in BAUDS]
+    lines = ["| baud | round trip median / p99 (ms) | sustained state frames/s | line limit (100% of the downlink) | "
+             "bytes on the wire per round trip |", "|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(f"| {r['baud']} | {r['rtt_med_ms']:.1f} / {r['rtt_p99_ms']:.1f} | {r['rate_hz']:.0f} | "
+                     f"{r['budget_hz']:.0f} | {wire.SETPOINT_BYTES} + {wire.STATE_BYTES} |")
+    md = "\n".join(lines)
+    print(md)
+    if args.write_docs:
+        from bench.docs import machine, write_section
+        write_section("link", f"Command: `python -m bench.link --seconds {args.seconds:g} --write-docs`\n\n"
+                              f"Machine: {machine()}\n\n{md}\n")
+
+
+if __name__ == "__main__":
+    main()
