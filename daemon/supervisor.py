@@ -379,25 +379,33 @@ class Supervisor:
                     self._event("stop", plan_id=self.run.plan.plan_id)
                     self._set_state(State.STOPPING)
             elif kind == "reset":
-                if self.state != State.FAULT:
-                    arg["ok"] = True
-                elif not self.at_rest:
-                    arg["ok"], arg["reason"] = False, "reset refused: the arm is not at rest"
-                else:
-                    ok = True
-                    if self.hal.lifecycle == Lifecycle.ERROR or (self.last_state and self.last_state.faults):
-                        ok = self.hal.recover()
-                    if ok:
-                        if self.last_state is not None:
-                            self.hold_rad = self.last_state.position_rad.copy()
-                        self.hal.guard.reset()
-                        self.faults_seen.clear()
-                        self.fault_reason = None
-                        self._set_state(State.IDLE, reset=True)
-                        arg["ok"] = True
-                    else:
-                        arg["ok"], arg["reason"] = False, "reset refused: the controller did not clear its fault"
+                arg.update(self._reset(now_ns))
                 done.set()
+
+    def _reset(self, now_ns: int) -> dict[str, Any]:
+        """Clear a FAULT: the hardware recovers first (link re-established, controller fault
+        cleared, which a moving arm refuses), then a fresh state must show the arm at rest, and
+        the arm is held where it really is (after a link loss, the last state is stale)."""
+        if self.state != State.FAULT:
+            return {"ok": True}
+        if self.run is not None:
+            return {"ok": False, "reason": "reset refused: the arm is not at rest"}
+        if self.hal.lifecycle == Lifecycle.ERROR or (self.last_state is not None and self.last_state.faults):
+            if not self.hal.recover():
+                return {"ok": False, "reason": "reset refused: the controller did not clear its fault "
+                                               f"({self.hal.error_reason or 'link or controller not ready'})"}
+        try:
+            self.last_state = self.hal.read(now_ns)
+        except HardwareError as exc:
+            return {"ok": False, "reason": f"reset refused: {exc}"}
+        if not self.at_rest:
+            return {"ok": False, "reason": "reset refused: the arm is not at rest"}
+        self.hold_rad = self.last_state.position_rad.copy()
+        self.hal.guard.reset()
+        self.faults_seen.clear()
+        self.fault_reason = None
+        self._set_state(State.IDLE, reset=True)
+        return {"ok": True}
 
     def tick(self, now_ns: int) -> None:
         """One tick; never raises (the loop thread must survive anything): a bug is a FAULT."""

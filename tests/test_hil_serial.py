@@ -6,6 +6,7 @@ import subprocess
 import sys
 import time
 
+import numpy as np
 import pytest
 
 from tests.daemon_proc import DaemonProcess
@@ -93,3 +94,39 @@ def test_a_stream_rate_the_baud_cannot_carry_is_refused(tmp_path, rate):
         assert "hal.mk2.rate_hz: 250 Hz needs more than 115200 baud carries (219 Hz at most" in r.stderr
     finally:
         fw.stop()
+
+
+def test_reconnect_when_the_controller_is_back_and_move_only_after_reset(tmp_path):
+    link = tmp_path / "ttyMK2"  # a stable name for the port, as udev's /dev/serial/by-id gives
+    fw = Firmware()
+    link.symlink_to(fw.device)
+    config = (f'[hal]\nbackend = "mk2"\n[hal.mk2]\nurl = "{link}"\nbaud = 115200\nreconnect_max_s = 0.5\n'
+              f'[loop]\nrate_hz = 200\n')
+    d = DaemonProcess(tmp_path, config=config)
+    fw2 = None
+    try:
+        assert d.pickctl("execute", "--to", "100,-60,60,90,0", "--no-wait").returncode == 0
+        time.sleep(0.3)
+        fw.stop()  # killed mid-move
+        with d.client() as c:
+            deadline = time.monotonic() + 10
+            while c.call("status")["state"] != "FAULT" and time.monotonic() < deadline:
+                time.sleep(0.05)
+            fw2 = Firmware()  # the controller is back, on another pty
+            link.unlink()
+            link.symlink_to(fw2.device)
+            deadline = time.monotonic() + 10
+            while c.call("status")["hal"]["link"].get("reconnects", 0) < 1 and time.monotonic() < deadline:
+                time.sleep(0.05)
+            st = c.call("status")
+            assert st["state"] == "FAULT" and st["hal"]["link"]["reconnects"] >= 1
+            assert c.request("execute", to_fruit="tomato-2")["error"]["code"] == "fault"  # not before reset
+            assert c.call("reset")["reset"] is True
+            assert np.allclose(c.call("status")["position_deg"], [0, -90, 90, 90, 0], atol=0.01)  # where it really is
+        r = d.pickctl("execute", "--to-fruit", "tomato-2", "--json")
+        assert r.returncode == 0, r.stderr
+        assert json.loads(r.stdout)["outcome"] == "done"
+    finally:
+        d.stop()
+        if fw2 is not None:
+            fw2.stop()

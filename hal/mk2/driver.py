@@ -210,6 +210,8 @@ class Mk2SerialHardware(Hardware):
         self._state = wire.StateFrame(-1, counts, wire.ST_SERVO_ON | wire.ST_HOMED | wire.ST_IN_POSITION, 0)
         self._last_state_seq = None
         self._prev = None
+        self._velocity = np.zeros(self.profile.dof)
+        self._sent.clear()
         self._state_t = time.monotonic()
         self._unanswered_since = None
 
