@@ -78,8 +78,8 @@ def test_blocked_joint_trips_the_following_error(rig):
         rig.sup.reset()  # still decelerating along the line
     rig.wait(lambda: rig.sup.run is None)
     assert rig.sup.last_result.outcome == "fault"
-    rig.hal.inject.blocked.clear()
-    rig.wait(lambda: rig.sup.at_rest)
+    rig.hal.inject.blocked.clear()  # the freed joint now catches up with its setpoint, then rests
+    rig.wait(lambda: rig.sup.at_rest and rig.sup.last_state.in_position)
     assert rig.sup.reset()["reset"] is True and rig.sup.state == State.IDLE
 
 
