@@ -60,7 +60,7 @@ def measure(baud: int, seconds: float) -> dict:
                 _states(port, splitter, got)
             rtt.append(time.monotonic() - t0)
             time.sleep(0.01)
-        sent, received, got = 0, 0, []
+        sent, got = 0, []
         t0 = time.monotonic()
         while time.monotonic() - t0 < seconds:
             if sent - len(got) < WINDOW:

@@ -298,7 +298,7 @@ def report(summaries, topp, ruck, args, wall_s) -> str:
               f"(median, max {100 * np.max(cost):.1f}%) over Ruckig's time-synchronised motion; but only the straight "
               f"line is the one the planner proved collision-free.",
               "", "The paper, for reference: planning 15 s, timing 0.03 s, motion 3.68 s computed (3.62 s measured), "
-              "on a 2004 PC.", f"", f"(bench wall time {wall_s:.0f} s)"]
+              "on a 2004 PC.", "", f"(bench wall time {wall_s:.0f} s)"]
     return "\n".join(lines)
 
 

@@ -35,7 +35,7 @@ from daemon.retention import prune_records
 from daemon.robot import default_profile, load_profile
 from daemon.scene import default_scene, load_scene
 from daemon.server import AccessPolicy, ControlApi, ControlServer
-from daemon.supervisor import MotionSettings, State, Supervisor
+from daemon.supervisor import MotionSettings, Supervisor
 from hal import HardwareError, open_hardware
 
 

@@ -161,7 +161,7 @@ def read_records(path: str | Path) -> tuple[list[Record], bool]:
     with open(path, "rb") as f:
         reader = NonSeekingReader(f)
         try:
-            for schema, channel, message in reader.iter_messages(log_time_order=False):
+            for _schema, channel, message in reader.iter_messages(log_time_order=False):
                 records.append(Record(channel.topic, message.log_time, json.loads(message.data)))
             complete = True
         except (McapError, EOFError, ValueError, struct.error):  # cut off mid-record

@@ -22,14 +22,14 @@ import threading
 import time
 from collections import OrderedDict, deque
 from concurrent.futures import Future
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from enum import Enum
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from daemon.errors import InputError, PickdError
+from daemon.errors import PickdError
 from daemon.executor import Executor, Phase, SettleTimeout, Setpoint
 from daemon.pick import JointTarget, PickPlan, Target
 from daemon.record import RunRecorder
@@ -131,6 +131,7 @@ class Supervisor:
         self.hold_rad: np.ndarray | None = None
         self.faults_seen: set[str] = set()
         self.loop = None  # set by the daemon: for status
+        self._now_ns: int | None = None  # the current tick's time (a fault's stop ramp starts there)
         self.on_state = None  # callable(status text) on every state change (systemd STATUS=)
         self.on_record_closed = None  # callable(path) once a record file is complete (retention)
         self._closing: list[threading.Thread] = []
@@ -355,8 +356,6 @@ class Supervisor:
             self._set_state(State.FAULT, reason=reason)
             if hardware and self.hal.lifecycle == Lifecycle.ACTIVE:
                 self.hal.on_error(reason)
-
-    _now_ns: int | None = None
 
     def _handle_requests(self, now_ns: int) -> None:
         with self._lock:

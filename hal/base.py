@@ -205,5 +205,5 @@ class Hardware(ABC):
     @abstractmethod
     def _on_recover(self) -> bool: ...
 
-    def _on_shutdown(self) -> None:
-        pass
+    def _on_shutdown(self) -> None:  # noqa: B027 - optional hook: most backends have nothing to release
+        """Release what configure took (ports, threads); optional."""

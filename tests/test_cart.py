@@ -23,7 +23,7 @@ from daemon.loop import RealTimeLoop
 from daemon.notify import Notifier
 from daemon.record import read_records
 from daemon.retention import prune_records
-from tests.daemon_proc import BIN, DaemonProcess
+from tests.daemon_proc import DaemonProcess
 
 REPO = Path(__file__).resolve().parent.parent
 ROOT_ONLY = pytest.mark.skipif(os.geteuid() != 0, reason="needs root to create users and groups")

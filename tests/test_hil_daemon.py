@@ -129,7 +129,6 @@ def _children(pid):
 
 
 def _alive(pid):
-    import os
     try:
         with open(f"/proc/{pid}/stat") as f:
             return f.read().rsplit(")", 1)[1].split()[0] != "Z"
