@@ -24,9 +24,14 @@ class Firmware:
         self.proc.wait()
 
 
+# The simulated controller is a Python process sharing two cores with pytest, pickd and its
+# planner; a real MK2 answers within milliseconds, so the cart keeps the 0.1 s default.
+REPLY_TIMEOUT_S = 0.3
+
+
 def _daemon(tmp_path, fw, rate_hz=200):
     config = (f'[hal]\nbackend = "mk2"\n[hal.mk2]\nurl = "{fw.device}"\nbaud = 115200\n'
-              f'[loop]\nrate_hz = {rate_hz}\n')
+              f'reply_timeout_s = {REPLY_TIMEOUT_S}\n[loop]\nrate_hz = {rate_hz}\n')
     return DaemonProcess(tmp_path, config=config)
 
 
@@ -101,7 +106,7 @@ def test_reconnect_when_the_controller_is_back_and_move_only_after_reset(tmp_pat
     fw = Firmware()
     link.symlink_to(fw.device)
     config = (f'[hal]\nbackend = "mk2"\n[hal.mk2]\nurl = "{link}"\nbaud = 115200\nreconnect_max_s = 0.5\n'
-              f'[loop]\nrate_hz = 200\n')
+              f'reply_timeout_s = {REPLY_TIMEOUT_S}\n[loop]\nrate_hz = 200\n')
     d = DaemonProcess(tmp_path, config=config)
     fw2 = None
     try:

@@ -34,7 +34,7 @@ class Mk2SerialHardware(Hardware):
 
     def __init__(self, profile, url: str = "/dev/ttyUSB0", baud: int = 115200, mode: str = "stream",
                  rate_hz: float = 200.0, reply_timeout_s: float = 0.1, command_timeout_s: float = 2.0,
-                 reconnect_max_s: float = 4.0):
+                 reconnect_max_s: float = 4.0, reader_priority: int = 49):
         super().__init__(profile)
         if mode != "stream":
             raise ValueError(f"hal.mk2.mode: {mode!r} is not available yet (only 'stream')")
@@ -46,6 +46,7 @@ class Mk2SerialHardware(Hardware):
             raise ValueError(f"hal.mk2.rate_hz: {rate_hz:g} Hz needs more than {baud} baud carries "
                              f"({limit:.0f} Hz at most with {wire.STATE_BYTES}-byte state frames at 80% load)")
         self.url, self.baud, self.rate_hz = url, baud, rate_hz
+        self.reader_priority = reader_priority
         self.reply_timeout_s, self.command_timeout_s, self.reconnect_max_s = reply_timeout_s, command_timeout_s, reconnect_max_s
         self.counts = Counter()
         self.on_event = None  # callable(event, **fields): the supervisor logs and records it
@@ -86,6 +87,13 @@ class Mk2SerialHardware(Hardware):
                 self.counts["report_failures"] += 1
 
     def _read_loop(self) -> None:
+        # The reader is part of the control path (states, timeouts): real-time like the loop when
+        # permitted (root, CAP_SYS_NICE or the unit's LimitRTPRIO), else normal scheduling.
+        if self.reader_priority > 0:
+            try:
+                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self.reader_priority))
+            except (PermissionError, OSError):
+                pass
         splitter = wire.LineSplitter()
         backoff = 0.25
         while not self._stop.is_set():
