@@ -319,7 +319,8 @@ class Supervisor:
         if not done.wait(2.0):
             raise RequestError("timeout", "the real-time loop did not handle the reset (is it running?)")
         if not result.get("ok"):
-            raise RequestError("not_at_rest", result.get("reason", "reset refused"))
+            reason = result.get("reason", "reset refused")
+            raise RequestError("not_at_rest" if "not at rest" in reason else "reset_refused", reason)
         return {"state": self.visible_state.value, "reset": True}
 
     def home(self, seed: int = 0) -> StoredPlan:

@@ -126,7 +126,13 @@ def test_reconnect_when_the_controller_is_back_and_move_only_after_reset(tmp_pat
             st = c.call("status")
             assert st["state"] == "FAULT" and st["hal"]["link"]["reconnects"] >= 1
             assert c.request("execute", to_fruit="tomato-2")["error"]["code"] == "fault"  # not before reset
-            assert c.call("reset")["reset"] is True
+            # The reader may first have reopened the dead pty; an operator's reset is refused until
+            # the set-up succeeds on the live one, and is then accepted.
+            deadline = time.monotonic() + 15
+            while (reply := c.request("reset"))["ok"] is not True and time.monotonic() < deadline:
+                assert reply["error"]["code"] == "reset_refused" and "reset refused" in reply["error"]["message"]
+                time.sleep(0.3)
+            assert reply["ok"] and reply["result"]["reset"] is True
             assert np.allclose(c.call("status")["position_deg"], [0, -90, 90, 90, 0], atol=0.01)  # where it really is
         r = d.pickctl("execute", "--to-fruit", "tomato-2", "--json")
         assert r.returncode == 0, r.stderr
