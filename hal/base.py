@@ -81,11 +81,10 @@ class LimitGuard:
         v = np.asarray(cmd.velocity_rad_s, dtype=float)
         if q.shape != (p.dof,) or v.shape != (p.dof,) or not (np.all(np.isfinite(q)) and np.all(np.isfinite(v))):
             raise LimitViolation(f"setpoint: expected {p.dof} finite positions and velocities")
+        problems = p.limit_violations(q, "setpoint", self.position_slack_rad)
+        if problems:
+            raise LimitViolation(problems[0])
         for i in range(p.dof):
-            lo, hi = p.position_min_rad[i], p.position_max_rad[i]
-            if not lo - self.position_slack_rad <= q[i] <= hi + self.position_slack_rad:
-                raise LimitViolation(f"setpoint joint {i + 1} = {math.degrees(q[i]):.3f} deg is outside "
-                                     f"[{math.degrees(lo):.1f}, {math.degrees(hi):.1f}] deg")
             vmax = p.velocity_max_rad_s[i] * self.velocity_slack
             if abs(v[i]) > vmax:
                 raise LimitViolation(f"setpoint joint {i + 1} velocity {math.degrees(v[i]):.2f} deg/s exceeds "

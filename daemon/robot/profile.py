@@ -77,13 +77,13 @@ class RobotProfile:
     def rad_per_count(self) -> np.ndarray:
         return 2.0 * math.pi / self.counts_per_link_rev
 
-    def limit_violations(self, q_rad: np.ndarray, field: str = "q") -> list[str]:
+    def limit_violations(self, q_rad: np.ndarray, field: str = "q", slack_rad: float = 1e-12) -> list[str]:
         """Human-readable joint-limit violations of one configuration (empty when within)."""
         q_rad = np.asarray(q_rad, dtype=float)
         out = []
         for i in range(self.dof):
             lo, hi = self.position_min_rad[i], self.position_max_rad[i]
-            if not (lo - 1e-12 <= q_rad[i] <= hi + 1e-12):
+            if not (lo - slack_rad <= q_rad[i] <= hi + slack_rad):
                 out.append(
                     f"{field} joint {i + 1} = {math.degrees(q_rad[i]):.3f} deg is outside "
                     f"[{math.degrees(lo):.1f}, {math.degrees(hi):.1f}] deg"
