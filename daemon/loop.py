@@ -1,6 +1,10 @@
 """The real-time loop: one thread, a fixed rate, absolute deadlines on the one monotonic clock.
 
 Deadline k is t0 + k * period, whatever the previous tick took, so lateness does not accumulate.
+The tick is handed its deadline, not the time it woke up: every sample of the trajectory lies on
+the regular grid, whatever the wake-up jitter. That matters wherever the setpoints travel without
+a time stamp (the MK2 stream: the controller applies them one period apart and differentiates
+them for its feed-forward, so 0.25 ms of jitter at 80 deg/s would read as ~30 rad/s^2).
 A tick that ends after the next deadline is an overrun; the deadlines it covered are skipped
 (counted as missed) rather than run late in a burst. Too many consecutive overruns call
 `on_overrun_limit`, which stops the arm. The loop does no planning and no I/O but the HAL's.
@@ -71,7 +75,7 @@ class RealTimeLoop:
             clock.sleep_until(deadline)
             start = clock.now_ns()
             self.lateness_ns.append(start - deadline)
-            self.tick(start)
+            self.tick(deadline)
             self.ticks += 1
             self.last_tick_ns = start
             if self.heartbeat is not None:

@@ -150,13 +150,15 @@ class Mk2Controller:
         """The time setpoint applies at: the stream's regular schedule, not its jittery arrival.
 
         Frames are applied every period T from the first one on (the interpolation buffer absorbs
-        the host's and the line's jitter); when a frame arrives more than two periods off the
-        schedule (the host stalled, or raced ahead), the schedule restarts from that frame."""
+        the host's and the line's jitter). The schedule never runs ahead of the arrivals: a frame
+        that comes early pulls it back (else a late first frame would add its lateness to every
+        setpoint's latency for the whole motion). When a frame arrives more than two periods late
+        (the host stalled), the schedule restarts from that frame."""
         T = self.stream.period_s
-        if self._schedule is None or abs(arrived_s - (self._schedule + T)) > 2 * T:
+        if self._schedule is None or arrived_s - (self._schedule + T) > 2 * T:
             self._schedule = arrived_s
         else:
-            self._schedule += T
+            self._schedule = min(self._schedule + T, arrived_s)
         return self._schedule
 
     def _command(self, msg, raw: bytes, now_s: float) -> None:

@@ -17,6 +17,28 @@ def test_absolute_deadlines_do_not_drift():
     assert st.overruns == 0 and st.missed_deadlines == 0 and st.lateness_max_us == 0
 
 
+def test_ticks_get_their_deadline_not_their_late_wake_up():
+    clock = SimulatedClock(start_ns=0)
+    seen = []
+    late = iter([0, 700_000, 0, 1_500_000, 300_000] * 4)
+
+    class LateClock:  # wakes up late by a varying amount, as a loaded kernel does
+        def now_ns(self):
+            return clock.now_ns()
+
+        def sleep_until(self, t_ns):
+            clock.sleep_until(t_ns)
+            clock.advance(next(late))
+
+    def tick(now):
+        seen.append(now)
+
+    loop = RealTimeLoop(tick, 250.0, LateClock())
+    loop.run(max_ticks=20)
+    assert [b - a for a, b in zip(seen, seen[1:])] == [4_000_000] * 19  # the sample grid is exact
+    assert loop.stats().lateness_max_us == 1500.0  # and the lateness is still measured
+
+
 def test_overruns_skip_deadlines_and_trip_the_limit():
     clock = SimulatedClock(start_ns=0)
     tripped = []
