@@ -1,21 +1,33 @@
 """The simulated MK2 controller's serial side: the protocol of hal/mk2/protocol.py on top of the
 same physics model the in-process simulation uses (firmware_sim.model.Mk2Model, one model).
 
+Two ways to move: stream mode (a setpoint frame every period, applied one period late) and
+program mode (position vectors uploaded with DIMP/SETPV, motions queued with MOVES and run by
+the controller itself, firmware_sim.program; the host polls with Q).
+
 Pure with respect to I/O: bytes and the time go in (`receive`, `tick`), bytes come out
 (`take_output`). The transports (a pseudo-terminal, TCP) are in firmware_sim.serve.
 """
 
 from __future__ import annotations
 
+import math
 import random
+import re
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from daemon.robot.profile import RobotProfile
-from firmware_sim.model import Mk2Model, SimParams
+from firmware_sim.model import FAULT_WATCHDOG, Mk2Model, SimParams
+from firmware_sim.program import MotionQueue
 from firmware_sim.stream import StreamInterpolator
 from hal.mk2 import protocol as wire
+from hal.mk2.spline import peak_rates
+
+MAX_VECTOR_POINTS = 1000
+START_TOLERANCE_COUNTS = 10  # a motion's first point vs where the arm will be when it starts
+_INDEXED = re.compile(r"\A([A-Z][A-Z0-9_]*)\[(\d+)\]\Z")
 
 FIRMWARE_VERSION = "MK2 controller, firmware_sim 1.0 (pickd)"
 
@@ -44,8 +56,10 @@ class LinkCounters:
 
 
 class Mk2Controller:
-    def __init__(self, profile: RobotProfile, params: SimParams = SimParams(), faults: LinkFaults | None = None):
+    def __init__(self, profile: RobotProfile, params: SimParams = SimParams(), faults: LinkFaults | None = None,
+                 host_timeout_s: float = 0.5):
         self.profile = profile
+        self.host_timeout_s = host_timeout_s  # program mode: host silent this long while moving -> stop
         self.model = Mk2Model(profile, params)
         self.faults = faults or LinkFaults()
         self.counters = LinkCounters()
@@ -60,6 +74,10 @@ class Mk2Controller:
         self._splitter = wire.LineSplitter()
         self._t0: float | None = None
         self._schedule: float | None = None  # when the last stream setpoint applies
+        self.vectors: dict[str, np.ndarray] = {}  # name -> (n, axes) counts, NaN where not set
+        self.queue = MotionQueue()
+        self.arrival_band_counts = np.zeros(profile.dof)
+        self._last_host_s: float | None = None
 
     # --- time ----------------------------------------------------------------------------------
     def _model_time(self, now_s: float) -> float:
@@ -68,8 +86,25 @@ class Mk2Controller:
         return now_s - self._t0
 
     def tick(self, now_s: float) -> None:
-        """Advance the physics to now (the controller's own 1 kHz loop); never backwards."""
-        self.model.advance_to(self._model_time(now_s))
+        """Advance the physics to now (the controller's own 1 kHz loop; never backwards); in
+        program mode, run the motion queue and watch the host."""
+        t = self._model_time(now_s)
+        self.model.advance_to(t)
+        if self.mode != "program" or (not self.queue.pending and self.queue.hold_rad is None):
+            return
+        if self.queue.pending and self._last_host_s is not None and now_s - self._last_host_s > self.host_timeout_s:
+            self.model.start_protective_stop(FAULT_WATCHDOG)  # the host is gone: stop on the line, latch
+        if self.model.protective_stop:
+            self.queue.abort()
+            return
+        m = self.model
+        rest = bool(np.all(np.abs(m.vel_est / m.rad_per_count) <= m.params.in_position_velocity_counts_s))
+        end = self.queue.current.end_rad if self.queue.current is not None else None
+        in_pos = end is not None and rest and bool(np.all(np.abs(np.round(end / m.rad_per_count) - m.counts)
+                                                            <= m.params.in_position_counts))
+        ref = self.queue.reference(t, m.counts * m.rad_per_count, in_pos, self.arrival_band_counts * m.rad_per_count)
+        if ref is not None:
+            m.set_setpoint(*ref, stamp_s=t)
 
     def _stamp(self, now_s: float) -> float:
         return self._model_time(now_s)
@@ -102,6 +137,7 @@ class Mk2Controller:
     def receive(self, data: bytes, now_s: float) -> None:
         self.tick(now_s)
         for line in self._splitter.feed(data):
+            self._last_host_s = now_s
             self._line(line, now_s)
 
     def _counts(self) -> tuple[int, ...]:
@@ -162,6 +198,9 @@ class Mk2Controller:
         return self._schedule
 
     def _command(self, msg, raw: bytes, now_s: float) -> None:
+        if isinstance(msg, wire.Poll):  # answered with a frame only: no echo, no prompt
+            self._poll(now_s)
+            return
         self.counters.commands += 1
         if self.echo:
             self._emit(now_s, raw + b"\r\n")
@@ -188,11 +227,17 @@ class Mk2Controller:
             self._reply(now_s, "Done.")
         elif verb == "LISTPV" and args[:1] == ("POSITION",):
             self._reply(now_s, " ".join(f"{i + 1}:{c}" for i, c in enumerate(self._counts())))
-        elif verb == "A":
-            self.model.start_protective_stop("HOST_ERROR")
+        elif verb == "A":  # abort: stop along the direction of motion, drop the queue; no fault latched
+            self.queue.abort()
+            if self.model.state().moving:
+                self.model.start_protective_stop(None)
             self._reply(now_s, "Done.")
         elif verb == "CLRBUF":
+            self.queue.clear()
             self._reply(now_s, "Done.")
+        elif verb in ("DIMP", "SETPV", "MOVES", "ARRIVAL"):
+            problem = getattr(self, f"_{verb.lower()}")(args)
+            self._reply(now_s, f"*** {problem}" if problem else "Done.")
         elif verb == "RESET":
             if self.model.reset():
                 self._reply(now_s, "Done.")
@@ -215,6 +260,99 @@ class Mk2Controller:
             self._reply(now_s, "Done.")
         else:
             self._reply(now_s, f"*** UNKNOWN COMMAND {verb}")
+
+    # --- program mode --------------------------------------------------------------------------
+    def _poll(self, now_s: float) -> None:
+        t = self._model_time(now_s)
+        m = self.queue.last
+        ms = lambda v: wire.NO_TIME if v is None else int(round(v * 1000)) % wire.MS_WRAP  # noqa: E731
+        bits, code = self._status()
+        self._emit(now_s, wire.ProgramState(m.index if m else 0, ms(t), ms(m.started_s if m else None),
+                                            ms(m.arrived_s if m else None), self._counts(), bits, code).encode(),
+                   frame=True)
+
+    def _dimp(self, args) -> str | None:
+        if len(args) != 2 or not re.fullmatch(r"[A-Z][A-Z0-9_]*", args[0].upper()) or not args[1].isdigit():
+            return "SYNTAX: DIMP name points"
+        n = int(args[1])
+        if not 2 <= n <= MAX_VECTOR_POINTS:
+            return f"BAD VECTOR SIZE {n} (2 to {MAX_VECTOR_POINTS})"
+        self.vectors[args[0].upper()] = np.full((n, self.profile.dof), np.nan)
+        return None
+
+    def _setpv(self, args) -> str | None:
+        match = _INDEXED.match(args[0].upper()) if args else None
+        if match is None or len(args) != 1 + self.profile.dof:
+            return f"SYNTAX: SETPV name[i] and {self.profile.dof} axis counts"
+        name, i = match.group(1), int(match.group(2))
+        vec = self.vectors.get(name)
+        if vec is None:
+            return f"UNDEFINED VECTOR {name}"
+        if not 1 <= i <= len(vec):
+            return f"INDEX {i} OUT OF RANGE 1..{len(vec)} OF {name}"
+        try:
+            counts = np.array([int(a) for a in args[1:]], dtype=float)
+        except ValueError:
+            return f"BAD COUNTS {' '.join(args[1:])}"
+        problems = self.profile.limit_violations(counts * self.model.rad_per_count, f"{name}[{i}]")
+        if problems:
+            return f"AXIS LIMIT: {problems[0]}"
+        vec[i - 1] = counts
+        return None
+
+    def _arrival(self, args) -> str | None:
+        try:
+            band = np.array([int(a) for a in args], dtype=float)
+        except ValueError:
+            band = np.array([])
+        if band.shape != (self.profile.dof,) or np.any(band < 0):
+            return f"SYNTAX: ARRIVAL and {self.profile.dof} counts >= 0"
+        self.arrival_band_counts = band
+        return None
+
+    def _moves(self, args) -> str | None:
+        if len(args) != 4 or not all(a.isdigit() for a in args[1:]):
+            return "SYNTAX: MOVES name first last duration_ms"
+        name = args[0].upper()
+        first, last, duration_ms = (int(a) for a in args[1:])
+        vec = self.vectors.get(name)
+        if vec is None:
+            return f"UNDEFINED VECTOR {name}"
+        if not 1 <= first < last <= len(vec):
+            return f"BAD RANGE {first}..{last} OF {name} (1..{len(vec)}, at least two points)"
+        if duration_ms < 1:
+            return "BAD DURATION"
+        pts = vec[first - 1:last]
+        unset = np.nonzero(np.isnan(pts[:, 0]))[0]
+        if unset.size:
+            return f"POINT {name}[{first + int(unset[0])}] NOT SET"
+        if not self.servo:
+            return "CONTROL DISABLED"
+        if not self.homed:
+            return "NOT HOMED"
+        if self.model.faults:
+            return f"{self.model.faults[0]}: FAULT LATCHED, RESET FIRST"
+        rpc = self.model.rad_per_count
+        start = self.queue.end_of_queue_rad if self.queue.pending else None
+        start_counts = self.model.counts if start is None else np.round(start / rpc)
+        off = np.abs(pts[0] - start_counts)
+        if np.any(off > START_TOLERANCE_COUNTS):
+            i = int(np.argmax(off))
+            return (f"NOT AT START: axis {i + 1} is {int(off[i])} counts from {name}[{first}] "
+                    f"({START_TOLERANCE_COUNTS} allowed)")
+        h = duration_ms / 1000.0 / (len(pts) - 1)
+        vel, acc = peak_rates(pts * rpc, h)
+        p = self.profile
+        slack_acc = 4 * rpc / (h * h)  # count rounding in a second difference
+        for i in range(p.dof):
+            if vel[i] > 1.02 * p.velocity_max_rad_s[i] or acc[i] > 1.02 * p.acceleration_max_rad_s2[i] + slack_acc[i]:
+                return (f"TOO FAST: axis {i + 1} needs {math.degrees(vel[i]):.1f} deg/s and "
+                        f"{math.degrees(acc[i]):.0f} deg/s2 (limits {math.degrees(p.velocity_max_rad_s[i]):.1f}, "
+                        f"{math.degrees(p.acceleration_max_rad_s2[i]):.0f})")
+        if self.queue.hold_rad is None and not self.queue.pending:
+            self.queue.hold_rad = self.model.counts * rpc
+        self.queue.append(pts * rpc, duration_ms / 1000.0)
+        return None
 
     def describe(self) -> str:
         c = self.counters

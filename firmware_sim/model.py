@@ -30,8 +30,11 @@ estimate's lag) would accumulate into ~50 ms of lag. Servo amplifiers have a pea
 the continuous one; the default 1.2 models that. With 1.0 the arm lags, as the tests show.
 
 The controller's own watchdog: when setpoints stop arriving for `watchdog_s` while the arm
-moves, it decelerates the reference to rest at the links' acceleration bounds (a protective
-stop) and reports the fault WATCHDOG until reset.
+moves, it decelerates the reference to rest (a protective stop) and reports the fault WATCHDOG
+until reset. A protective stop is synchronised: every link decelerates for the same time, the
+first to reach its acceleration bound setting it (as eq. 13 sets a segment's time), so the
+velocity keeps its direction and an arm moving along a straight line stops on that line, which
+the planner proved free. (Each link braking at its own bound would leave the line.)
 
 Time is the model's own: `advance_to(t_s)` steps the physics at the fixed rate up to t, so a test
 can run it faster than real time and the daemon can run it against the wall clock.
@@ -93,6 +96,26 @@ class SimState:
     faults: tuple[str, ...]
 
 
+def synchronised_stop(p0: np.ndarray, v0: np.ndarray, amax: np.ndarray):
+    """A stop from (p0, v0) in which every axis decelerates for the same time t_stop =
+    max_i |v0_i| / amax_i: constant deceleration -v0 / t_stop, the velocity keeps its direction.
+    Returns tau -> (position, velocity, acceleration)."""
+    t_stop = float(np.max(np.abs(v0) / amax))
+    zero = np.zeros_like(v0)
+    if t_stop <= 0:
+        return lambda tau: (p0, zero, zero)
+    acc = -v0 / t_stop
+    rest = p0 + 0.5 * v0 * t_stop
+
+    def at(tau: float):
+        if tau >= t_stop:
+            return rest, zero, zero
+        tau = max(tau, 0.0)
+        return p0 + v0 * tau + 0.5 * acc * tau * tau, v0 + acc * tau, acc
+
+    return at
+
+
 class Mk2Model:
     def __init__(self, profile: RobotProfile, params: SimParams = SimParams(), initial_rad: np.ndarray | None = None):
         self.profile = profile
@@ -134,6 +157,8 @@ class Mk2Model:
         self.stop_ref = self.sp_pos.copy()
         self.stop_vel = np.zeros(n)
         self.stop_acc = np.zeros(n)
+        self._stop_profile = None  # tau -> (p, v, a) of the protective stop
+        self._stop_t0 = 0.0
         self.faults: list[str] = []
         self.servo_on = True
         self.inject = Injection()
@@ -183,25 +208,35 @@ class Mk2Model:
         p_end = self.sp_pos + self.sp_vel * limit + 0.5 * self.sp_acc * limit * limit
         return p_end + v_end * (ahead - limit), v_end, self._zero
 
-    def start_protective_stop(self, reason: str) -> None:
-        """Decelerate the reference to rest at the links' bounds and hold; refuse setpoints until reset."""
+    def start_protective_stop(self, reason: str | None) -> None:
+        """Decelerate the reference to rest along its direction (synchronised_stop) and hold.
+
+        With a reason the fault latches and setpoints are refused until reset; without one (the
+        host's abort) setpoints are accepted again once the reference is at rest."""
+        if self.protective_stop:
+            if reason is not None and reason not in self.faults:
+                self.faults.append(reason)
+            return
         ref, vel, _ = self._reference()
         self.stop_ref, self.stop_vel = ref.copy(), vel.copy()
+        self._stop_profile, self._stop_t0 = synchronised_stop(ref, vel, self.amax), self.t
         self.protective_stop = True
-        if reason not in self.faults:
+        if reason is not None and reason not in self.faults:
             self.faults.append(reason)
 
     # --- physics -------------------------------------------------------------------------------
     def step(self) -> None:
         dt, p = self.dt, self.params
+        # Only a moving reference needs its setpoints: a held one is already safe.
         if (not self.protective_stop and self.t - self.last_setpoint_t > p.watchdog_s
-                and (np.any(self.sp_vel != 0) or np.any(np.abs(self.omega) > MOVING_RAD_S))):
+                and (np.any(self.sp_vel != 0) or np.any(self.sp_acc != 0))):
             self.start_protective_stop(FAULT_WATCHDOG)
-        if self.protective_stop:  # decelerate the reference to rest at each link's bound
-            dv = np.minimum(np.abs(self.stop_vel), self.amax * dt)
-            self.stop_acc = -np.sign(self.stop_vel) * dv / dt
-            self.stop_vel = self.stop_vel + self.stop_acc * dt
-            self.stop_ref = self.stop_ref + self.stop_vel * dt
+        if self.protective_stop:
+            self.stop_ref, self.stop_vel, self.stop_acc = self._stop_profile(self.t + dt - self._stop_t0)
+            if not self.faults and not np.any(self.stop_vel):  # an abort, at rest: hold there
+                self.protective_stop = False
+                self.sp_pos, self.sp_vel, self.sp_acc = self.stop_ref, self._zero, self._zero
+                self.sp_t = self.last_setpoint_t = self.t
         ref, vff, aff = self._reference()
         err = ref - self.counts * self.rad_per_count
         if self._ideal_velocity:

@@ -9,6 +9,10 @@ Stream frames (ASCII, fixed length, checksum = XOR of every byte before '*', two
     controller -> host   R qq pppppp x5 ss ff *hh \\r\\n  42 bytes: state after setpoint qq
     controller -> host   N qq *hh \\r\\n                    8 bytes: frame rejected; qq is the last good sequence
     host -> controller   X *58 \\r                          leave stream mode
+    host -> controller   Q \\r                               program mode: poll
+    controller -> host   P kk tttttt ssssss aaaaaa pppppp x5 ss ff *hh \\r\\n
+                                                           60 bytes: motion kk, controller clock, its
+                                                           start and arrival (ms), counts, status, fault
 
 Everything here is pure: bytes in, values out. The parsers never raise: anything malformed comes
 back as `Garbled` with the reason, and a frame is only ever returned when its checksum holds.
@@ -38,6 +42,10 @@ FAULT_CODES = {v: k for k, v in FAULTS.items() if v}
 
 SETPOINT_BYTES = 1 + 2 + 6 * AXES + 3 + 1  # 37
 STATE_BYTES = 1 + 2 + 6 * AXES + 2 + 2 + 3 + 2  # 42
+POLL_BYTES = 2  # "Q\r"
+PROGRAM_STATE_BYTES = 1 + 2 + 3 * 6 + 6 * AXES + 2 + 2 + 3 + 2  # 60
+MS_WRAP = 1 << 24  # controller milliseconds on the wire: 24 bits, about 4.7 hours
+NO_TIME = MS_WRAP - 1  # "not yet" (not started, not arrived)
 
 
 def checksum(body: bytes) -> str:
@@ -87,6 +95,37 @@ class StateFrame:
     @property
     def fault_name(self) -> str | None:
         return FAULTS.get(self.fault, f"FAULT {self.fault}")
+
+
+@dataclass(frozen=True)
+class ProgramState:
+    """Program mode's answer to a poll: the motion the controller reports on (the one running,
+    else the last one started; numbered from 0 after CLRBUF, mod 256), the controller's clock at
+    the sample and that motion's start and arrival (ms mod 2^24, NO_TIME for not yet), the axis
+    counts, status bits and fault code."""
+
+    motion: int
+    clock_ms: int
+    started_ms: int
+    arrived_ms: int
+    counts: tuple[int, ...]
+    status: int
+    fault: int
+
+    def encode(self) -> bytes:
+        return _frame("P" + f"{self.motion & 0xFF:02X}" + "".join(f"{t % MS_WRAP:06X}" for t in (
+            self.clock_ms, self.started_ms, self.arrived_ms)) + "".join(_hex24(c) for c in self.counts)
+            + f"{self.status & 0xFF:02X}{self.fault & 0xFF:02X}", b"\r\n")
+
+    @property
+    def fault_name(self) -> str | None:
+        return FAULTS.get(self.fault, f"FAULT {self.fault}")
+
+
+@dataclass(frozen=True)
+class Poll:
+    def encode(self) -> bytes:
+        return b"Q\r"
 
 
 @dataclass(frozen=True)
@@ -164,10 +203,18 @@ def _check_frame(line: bytes, length: int) -> tuple[bytes | None, str]:
     return body, ""
 
 
-def parse_controller_line(line: bytes) -> StateFrame | Nak | Prompt | Done | ErrorLine | Text | Garbled:
+def parse_controller_line(line: bytes) -> StateFrame | ProgramState | Nak | Prompt | Done | ErrorLine | Text | Garbled:
     """One line from the controller (without its line end)."""
     if not _PRINTABLE.match(line):
         return Garbled("non-printable bytes", line)
+    if line[:1] == b"P" and b"*" in line and b" " not in line:
+        body, why = _check_frame(line, PROGRAM_STATE_BYTES - 2)
+        if body is None:
+            return Garbled(f"program state: {why}", line)
+        f = body[3:].decode()
+        times = [int(f[6 * i:6 * i + 6], 16) for i in range(3)]
+        counts = tuple(_signed24(f[18 + 6 * i:24 + 6 * i]) for i in range(AXES))
+        return ProgramState(int(body[1:3], 16), *times, counts, int(f[48:50], 16), int(f[50:52], 16))
     if line[:1] == b"R" and b"*" in line and b" " not in line:
         body, why = _check_frame(line, STATE_BYTES - 2)
         if body is None:
@@ -190,7 +237,7 @@ def parse_controller_line(line: bytes) -> StateFrame | Nak | Prompt | Done | Err
     return Text(text)
 
 
-def parse_host_line(line: bytes) -> SetpointFrame | ExitStream | Command | Garbled:
+def parse_host_line(line: bytes) -> SetpointFrame | ExitStream | Poll | Command | Garbled:
     """One line from the host (without its CR), as the controller reads it."""
     if not _PRINTABLE.match(line):
         return Garbled("non-printable bytes", line)
@@ -202,6 +249,8 @@ def parse_host_line(line: bytes) -> SetpointFrame | ExitStream | Command | Garbl
         return SetpointFrame(int(body[1:3], 16), tuple(_signed24(fields[6 * i:6 * i + 6]) for i in range(AXES)))
     if line == b"X*58":
         return ExitStream()
+    if line == b"Q":
+        return Poll()
     parts = line.decode("ascii").split()
     if not parts:
         return Garbled("empty line", line)
@@ -234,6 +283,23 @@ class LineSplitter:
         return out
 
 
+# --- program-mode commands (ACL style; docs/mk2-protocol.md) ---------------------------------------
+def dimp(vector: str, points: int) -> Command:
+    """Define position vector `vector` of `points` points."""
+    return Command("DIMP", (vector, str(points)))
+
+
+def setpv(vector: str, index: int, counts) -> Command:
+    """Set point `index` (1-based, as ACL counts) of `vector`, every axis, in encoder counts."""
+    return Command("SETPV", (f"{vector}[{index}]", *(str(int(c)) for c in counts)))
+
+
+def moves(vector: str, first: int, last: int, duration_ms: int) -> Command:
+    """Queue a motion through points first..last of `vector` taking duration_ms (milliseconds:
+    our dialect; ACL's MOVES counts hundredths, too coarse for a minimum-time profile)."""
+    return Command("MOVES", (vector, str(first), str(last), str(int(duration_ms))))
+
+
 def byte_budget(baud: int, rate_hz: float) -> dict[str, float]:
     """Serial bytes per tick at 8N1 (10 bits a byte) against a stream frame each way."""
     bytes_s = baud / 10.0
@@ -245,3 +311,9 @@ def byte_budget(baud: int, rate_hz: float) -> dict[str, float]:
 def max_stream_rate_hz(baud: int, utilisation: float = 0.8) -> float:
     """The highest setpoint rate whose state replies fill at most `utilisation` of the line."""
     return baud / 10.0 * utilisation / STATE_BYTES
+
+
+def max_poll_rate_hz(baud: int, utilisation: float = 0.5) -> float:
+    """Program mode: the highest poll rate whose answers fill at most `utilisation` of the
+    downlink (the rest carries the replies to the upload)."""
+    return baud / 10.0 * utilisation / PROGRAM_STATE_BYTES

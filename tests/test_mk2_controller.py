@@ -1,0 +1,185 @@
+"""The simulated MK2 controller's protocol state machine, in-process (bytes and time in, bytes out):
+program mode (vectors, queued motions, polls), the watchdogs, and the abort."""
+
+import math
+
+import numpy as np
+import pytest
+
+from daemon.robot import default_profile
+from daemon.timing import time_path
+from firmware_sim.controller import Mk2Controller
+from hal.mk2 import protocol as wire
+
+
+class Bench:
+    """A controller driven at 1 kHz of its own time; lines in, parsed lines out."""
+
+    def __init__(self, **kw):
+        self.profile = default_profile()
+        self.ctl = Mk2Controller(self.profile, **kw)
+        self.t = 0.0
+        self.splitter = wire.LineSplitter()
+        self.cmd("NOECHO")
+        self.cmd("HOME")
+
+    def run(self, seconds: float, poll_every_s: float | None = None) -> None:
+        last = self.t
+        for _ in range(int(round(seconds * 1000))):
+            self.t += 0.001
+            self.ctl.tick(self.t)
+            if poll_every_s is not None and self.t - last >= poll_every_s:
+                self.poll()  # the host's heartbeat in program mode
+                last = self.t
+
+    def send(self, data: bytes) -> list:
+        self.ctl.receive(data, self.t)
+        return [wire.parse_controller_line(x) for x in self.splitter.feed(self.ctl.take_output(self.t))]
+
+    def cmd(self, text: str) -> list:
+        return [m for m in self.send(text.encode() + b"\r") if not isinstance(m, wire.Prompt)]
+
+    def poll(self) -> wire.ProgramState:
+        (st,) = self.send(b"Q\r")
+        assert isinstance(st, wire.ProgramState)
+        return st
+
+    def upload(self, name: str, seg, n: int) -> int:
+        """The segment sampled at n equally spaced instants, as the driver uploads it."""
+        rpc = self.profile.rad_per_count
+        t = np.linspace(0.0, seg.duration_s, n)
+        s, _, _ = seg.sample_s(t)
+        assert self.cmd(f"DIMP {name} {n}") == [wire.Done()]
+        for i, q in enumerate(seg.start_rad + s[:, None] * seg.delta_rad):
+            assert self.cmd(str(wire.setpv(name, i + 1, np.rint(q / rpc)).encode()[:-1], "ascii")) == [wire.Done()]
+        return math.ceil(seg.duration_s * 1000)
+
+
+@pytest.fixture
+def bench():
+    return Bench()
+
+
+def _path(profile, *deg):
+    wp = np.radians(np.array([profile.home_deg if hasattr(profile, "home_deg") else np.degrees(profile.home_rad),
+                              *deg], dtype=float))
+    return time_path(wp, profile.velocity_max_rad_s, profile.acceleration_max_rad_s2, 0.2)
+
+
+def test_a_programmed_motion_follows_its_profile_and_is_stamped(bench):
+    p = bench.profile
+    traj = _path(p, [40, -60, 70, 90, 0])
+    seg = traj.segments[0]
+    ms = bench.upload("A", seg, 16)
+    band = np.ceil(math.radians(0.05) / p.rad_per_count).astype(int)
+    assert bench.cmd("ARRIVAL " + " ".join(map(str, band))) == [wire.Done()]
+    assert bench.cmd(f"MOVES A 1 16 {ms}") == [wire.Done()]
+    t0 = bench.t
+    worst = 0.0
+    while bench.t - t0 < seg.duration_s:
+        bench.run(0.02)
+        st = bench.poll()
+        assert st.motion == 0 and 0 <= st.started_ms - t0 * 1000 <= 1.01 and st.clock_ms == round(bench.t * 1000)
+        q = np.array(st.counts) * p.rad_per_count
+        s, _, _ = seg.sample_s(np.array([bench.t - t0]))
+        worst = max(worst, float(np.max(np.abs(q - (seg.start_rad + s[0] * seg.delta_rad)))))
+    assert worst < math.radians(2.0)  # a tracking lag well inside the following-error limit
+    bench.run(0.5, poll_every_s=0.1)
+    st = bench.poll()
+    assert st.status & wire.ST_IN_POSITION and not st.status & wire.ST_MOVING
+    arrived_s = (st.arrived_ms - st.started_ms) / 1000
+    assert abs(arrived_s - seg.duration_s) < 0.03 * seg.duration_s  # the paper's measured-vs-computed
+    assert np.max(np.abs(np.array(st.counts) - np.rint(seg.end_rad / p.rad_per_count))) <= 1
+
+
+def test_queued_motions_run_one_after_the_other_with_a_settle_between(bench):
+    p = bench.profile
+    traj = _path(p, [40, -60, 70, 90, 0], [10, -40, 50, 60, 20])
+    for k, seg in enumerate(traj.segments):
+        ms = bench.upload(f"S{k}", seg, 12)
+        assert bench.cmd(f"MOVES S{k} 1 12 {ms}") == [wire.Done()]
+    bench.run(0.01)
+    started_0_ms = bench.poll().started_ms
+    bench.run(traj.segments[0].duration_s + 0.04, poll_every_s=0.1)
+    assert bench.poll().motion == 0  # still settling at the via point
+    bench.run(traj.segments[1].duration_s + 0.6, poll_every_s=0.1)
+    st = bench.poll()
+    assert st.motion == 1 and st.status & wire.ST_IN_POSITION
+    settle_s = (st.started_ms - started_0_ms) / 1000 - traj.segments[0].duration_s
+    assert 0.1 < settle_s < 0.35  # the controller waited until in position (~0.2 s, the paper's)
+    assert np.max(np.abs(np.array(st.counts) - np.rint(traj.segments[1].end_rad / p.rad_per_count))) <= 1
+
+
+def test_a_motion_that_does_not_start_where_the_arm_is_is_refused(bench):
+    p = bench.profile
+    far = _path(p, [40, -60, 70, 90, 0], [10, -40, 50, 60, 20]).segments[1]  # starts at the via point
+    ms = bench.upload("B", far, 10)
+    (err,) = bench.cmd(f"MOVES B 1 10 {ms}")
+    assert isinstance(err, wire.ErrorLine) and err.text.startswith("NOT AT START: axis 1 is ")
+    assert "counts from B[1] (10 allowed)" in err.text
+
+
+def test_too_fast_points_and_bad_commands_are_refused_with_the_reason(bench):
+    p = bench.profile
+    seg = _path(p, [40, -60, 70, 90, 0]).segments[0]
+    ms = bench.upload("A", seg, 16)
+    (err,) = bench.cmd(f"MOVES A 1 16 {ms // 2}")  # half the minimum time: 2x the velocity
+    assert isinstance(err, wire.ErrorLine) and err.text.startswith("TOO FAST: axis ")
+    (err,) = bench.cmd("MOVES A 1 3")
+    assert err == wire.ErrorLine("SYNTAX: MOVES name first last duration_ms")
+    (err,) = bench.cmd("MOVES Z 1 3 100")
+    assert err == wire.ErrorLine("UNDEFINED VECTOR Z")
+    (err,) = bench.cmd("SETPV A[17] 0 0 0 0 0")
+    assert err == wire.ErrorLine("INDEX 17 OUT OF RANGE 1..16 OF A")
+    (err,) = bench.cmd("SETPV A[1] 400000 0 0 0 0")
+    assert isinstance(err, wire.ErrorLine) and err.code == wire.FAULT_CODES["AXIS LIMIT"]
+    assert "A[1] joint 1 = 300.0" in err.text and "is outside [" in err.text
+    assert bench.cmd("DIMP C 3") == [wire.Done()]
+    (err,) = bench.cmd("MOVES C 1 3 500")
+    assert err == wire.ErrorLine("POINT C[1] NOT SET")
+
+
+def test_abort_stops_on_the_line_without_latching_a_fault(bench):
+    p = bench.profile
+    seg = _path(p, [40, -60, 70, 90, 0]).segments[0]
+    ms = bench.upload("A", seg, 16)
+    bench.cmd(f"MOVES A 1 16 {ms}")
+    bench.run(0.45 * seg.duration_s)  # near the peak velocity
+    assert bench.cmd("A") == [wire.Done()]
+    bench.run(0.6)
+    st = bench.poll()
+    assert not st.status & (wire.ST_MOVING | wire.ST_FAULT) and st.fault == 0
+    q = np.array(st.counts) * p.rad_per_count
+    s = float(np.dot(q - seg.start_rad, seg.delta_rad) / np.dot(seg.delta_rad, seg.delta_rad))
+    assert 0.3 < s < 0.99  # stopped part way ...
+    off_line = q - (seg.start_rad + s * seg.delta_rad)
+    assert np.max(np.abs(off_line)) < math.radians(0.1)  # ... on the straight line the planner proved free
+
+
+def test_host_silence_stops_a_programmed_motion_and_latches_the_watchdog():
+    bench = Bench(host_timeout_s=0.3)
+    seg = _path(bench.profile, [40, -60, 70, 90, 0]).segments[0]
+    ms = bench.upload("A", seg, 16)
+    bench.cmd(f"MOVES A 1 16 {ms}")
+    bench.run(seg.duration_s + 1.0)  # no poll, no command: the host is gone
+    st = bench.poll()
+    assert st.status & wire.ST_FAULT and st.fault_name == "WATCHDOG" and not st.status & wire.ST_MOVING
+    assert st.arrived_ms == wire.NO_TIME  # it never got to the end
+    (err,) = bench.cmd(f"MOVES A 1 16 {ms}")
+    assert err.text == "WATCHDOG: FAULT LATCHED, RESET FIRST"
+
+
+def test_stream_silence_stops_the_arm_and_latches_the_watchdog(bench):
+    p = bench.profile
+    assert bench.cmd("STREAM 200") == [wire.Done()]
+    rpc = p.rad_per_count
+    q = p.home_rad.copy()
+    for k in range(40):  # accelerate joint 1 at 2 rad/s^2 for 0.2 s
+        q[0] = p.home_rad[0] + 0.5 * 2.0 * (0.005 * k) ** 2
+        (st,) = bench.send(wire.SetpointFrame(k, tuple(int(c) for c in np.rint(q / rpc))).encode())
+        assert isinstance(st, wire.StateFrame) and st.seq == k
+        bench.run(0.005)
+    bench.run(0.6)  # the host goes silent mid-move
+    (st,) = bench.send(wire.SetpointFrame(40, tuple(int(c) for c in np.rint(q / rpc))).encode())
+    assert st.status & wire.ST_PROTECTIVE_STOP and st.fault_name == "WATCHDOG"
+    assert not st.status & wire.ST_MOVING
