@@ -123,3 +123,61 @@ class Executor:
             self.phase = Phase.DONE
         elif self.phase == Phase.SETTLE:
             self.phase = Phase.DONE
+
+
+class ProgramExecutor:
+    """Follows a trajectory the controller runs on its own (a program-mode HAL, the paper's MK2
+    way): nothing is streamed; each tick turns the controller's reported progress into the
+    reference of the moment (for the record, the status and the following-error check).
+
+    Same surface as Executor (phase, segment, done, stopped, goal_rad, stop), so the supervisor
+    treats both alike; the settle at each via point is the controller's."""
+
+    def __init__(self, trajectory: Trajectory, settle_timeout_s: float = 2.0):
+        if not trajectory.segments:
+            raise ValueError("executor: the trajectory has no segment to execute")
+        self.traj = trajectory
+        self.settle_timeout_s = settle_timeout_s
+        self.phase = Phase.SEGMENT
+        self.segment = 0
+        self.stopped = False
+        self._zero = np.zeros(trajectory.waypoints_rad.shape[1])
+
+    def start(self, now_s: float) -> None:
+        pass
+
+    @property
+    def done(self) -> bool:
+        return self.phase == Phase.DONE
+
+    @property
+    def goal_rad(self) -> np.ndarray:
+        return self.traj.waypoints_rad[-1]
+
+    def follow(self, now_s: float, state) -> Setpoint:
+        """The reference the controller follows now, from its last reported state."""
+        progress = None if state is None else state.program
+        if progress is not None:
+            self.segment = min(progress.segment, len(self.traj.segments) - 1)
+            if progress.finished:
+                self.phase = Phase.DONE
+            elif progress.started_ns is not None and not self.stopped:
+                elapsed = now_s - progress.started_ns * 1e-9
+                limit = self.traj.motion_time_s + self.settle_timeout_s * len(self.traj.segments)
+                if elapsed > limit:
+                    raise SettleTimeout(f"the controller did not finish the motion within {limit:.1f} s "
+                                        f"(at segment {self.segment + 1})")
+        seg = self.traj.segments[self.segment]
+        if state is not None and state.reference_rad is not None and not self.done:
+            return Setpoint(state.reference_rad, self._zero, self._zero, self.segment, self.phase)
+        hold = seg.start_rad if progress is None or progress.started_ns is None else seg.end_rad
+        if self.stopped and state is not None:
+            hold = state.position_rad
+        return Setpoint(hold, self._zero, self._zero, self.segment, self.phase)
+
+    def stop(self, now_s: float) -> None:
+        """The supervisor sends the controller its stop (Hardware.stop_trajectory); the motion
+        is done once the controller reports rest."""
+        self.stopped = True
+        if self.phase != Phase.DONE:
+            self.phase = Phase.STOPPING

@@ -188,7 +188,7 @@ class Daemon:
 def _backend_settings(cfg) -> dict:
     """The backend's settings; a streaming backend streams at the loop's rate."""
     settings = dict(cfg.hal_settings)
-    if cfg.hal_backend == "mk2":
+    if cfg.hal_backend == "mk2" and settings.get("mode", "stream") == "stream":
         rate = settings.setdefault("rate_hz", cfg.rate_hz)
         if rate != cfg.rate_hz:
             raise ValueError(f"hal.mk2.rate_hz {rate:g} Hz must equal loop.rate_hz {cfg.rate_hz:g} Hz "

@@ -30,7 +30,7 @@ from typing import Any
 import numpy as np
 
 from daemon.errors import PickdError
-from daemon.executor import Executor, Phase, SettleTimeout, Setpoint
+from daemon.executor import Executor, Phase, ProgramExecutor, SettleTimeout, Setpoint
 from daemon.pick import JointTarget, PickPlan, Target
 from daemon.record import RunRecorder
 from daemon.scene import Scene
@@ -64,7 +64,7 @@ class StoredPlan:
 @dataclass
 class MotionRun:
     plan: StoredPlan
-    executor: Executor
+    executor: Executor | ProgramExecutor  # ProgramExecutor: the controller runs the trajectory itself
     recorder: RunRecorder | None
     start_ns: int
     goal_counts: np.ndarray
@@ -330,7 +330,8 @@ class Supervisor:
     # --- the tick (loop thread) ----------------------------------------------------------------
     def _start_run(self, stored: StoredPlan, now_ns: int) -> None:
         traj = stored.plan.trajectory
-        ex = Executor(traj, self.settings.settle_timeout_s)
+        streaming = self.hal.streams_setpoints
+        ex = (Executor if streaming else ProgramExecutor)(traj, self.settings.settle_timeout_s)
         ex.start(now_ns * 1e-9)
         recorder = None
         if self.settings.record_dir is not None:
@@ -343,6 +344,15 @@ class Supervisor:
         goal_counts = np.round(traj.waypoints_rad[-1] / self.profile.rad_per_count).astype(np.int64)
         self.run = MotionRun(stored, ex, recorder, now_ns, goal_counts)
         self._set_state(State.MOVING, plan_id=stored.plan_id, computed_s=round(traj.motion_time_s, 4))
+        if not streaming:  # program mode: the whole path goes to the controller now (limits checked)
+            try:
+                self.hal.run_trajectory(traj, math.radians(self.settings.arrival_tolerance_deg))
+            except LimitViolation as exc:
+                self.fault(f"limit: {exc}")
+                ex.phase = Phase.DONE
+            except HardwareError as exc:
+                self.fault(f"hardware: {exc}", hardware=True)
+                ex.phase = Phase.DONE
 
     def fault(self, reason: str, hardware: bool = False) -> None:
         """Protective stop: decelerate along the line, FAULT with the reason, logged."""
@@ -353,10 +363,20 @@ class Supervisor:
             if self.run is not None:
                 self.run.fault = reason
                 self.run.executor.stop(time.monotonic_ns() * 1e-9 if self._now_ns is None else self._now_ns * 1e-9)
+                self._stop_program()
             self._event("fault", level="error", reason=reason)
             self._set_state(State.FAULT, reason=reason)
             if hardware and self.hal.lifecycle == Lifecycle.ACTIVE:
                 self.hal.on_error(reason)
+
+    def _stop_program(self) -> None:
+        """Program mode: the controller stops along its line (best effort: when the link is gone,
+        its own host watchdog stops it)."""
+        if not self.hal.streams_setpoints and self.hal.lifecycle in (Lifecycle.ACTIVE, Lifecycle.ERROR):
+            try:
+                self.hal.stop_trajectory()
+            except HardwareError as exc:
+                self._event("stop_not_sent", level="warning", error=str(exc))
 
     def _handle_requests(self, now_ns: int) -> None:
         with self._lock:
@@ -376,6 +396,7 @@ class Supervisor:
                 if self.run is not None and self.state == State.MOVING:
                     self.run.stop_requested = True
                     self.run.executor.stop(now_ns * 1e-9)
+                    self._stop_program()
                     self._event("stop", plan_id=self.run.plan.plan_id)
                     self._set_state(State.STOPPING)
             elif kind == "reset":
@@ -432,7 +453,10 @@ class Supervisor:
             self.last_state = st
             self.hold_rad = st.position_rad.copy()
         sp: Setpoint
-        if run is not None:
+        streaming = self.hal.streams_setpoints
+        if run is not None and not streaming:
+            sp = self.last_setpoint or Setpoint(self.hold_rad, self._zero, self._zero, 0, Phase.SEGMENT)
+        elif run is not None:
             try:
                 sp = run.executor.step(now_ns * 1e-9, self.last_state.in_position if self.last_state else False)
             except SettleTimeout as exc:
@@ -441,7 +465,7 @@ class Supervisor:
         else:
             sp = Setpoint(self.hold_rad, self._zero, self._zero, 0, Phase.DONE)
         hw_ok = self.hal.lifecycle == Lifecycle.ACTIVE
-        if hw_ok:
+        if hw_ok and streaming:
             try:
                 self.hal.write(JointCommand(sp.position_rad, sp.velocity_rad_s, sp.acceleration_rad_s2, now_ns))
                 self.last_setpoint = sp
@@ -459,6 +483,15 @@ class Supervisor:
         except HardwareError as exc:
             self.fault(f"hardware: {exc}", hardware=True)
             st = None
+        if run is not None and not streaming:  # the reference the controller follows, from its report
+            try:
+                sp = run.executor.follow(now_ns * 1e-9, st)
+            except SettleTimeout as exc:
+                self.fault(str(exc))
+                sp = run.executor.follow(now_ns * 1e-9, st)
+            self.last_setpoint = sp
+            if st is not None and st.program is not None and st.program.started_ns is not None:
+                run.start_ns = st.program.started_ns  # motion time counts from the controller's start
         if st is not None:
             self.last_state = st
             fresh = set(st.faults) - self.faults_seen
@@ -479,7 +512,9 @@ class Supervisor:
                 if st is not None:
                     run.recorder.state(now_ns, run.seq, st)
             run.seq += 1
-            if st is not None:
+            if st is not None and st.program is not None:  # the controller's own arrival stamp
+                run.arrival_ns = st.program.arrived_ns
+            elif st is not None:
                 far = np.max(np.abs(st.position_rad - run.executor.goal_rad)) > math.radians(self.settings.arrival_tolerance_deg)
                 run.arrival_ns = None if far else (run.arrival_ns or now_ns)
             if run.executor.done:

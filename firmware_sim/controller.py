@@ -61,6 +61,7 @@ class Mk2Controller:
         self.profile = profile
         self.host_timeout_s = host_timeout_s  # program mode: host silent this long while moving -> stop
         self.model = Mk2Model(profile, params)
+        self.model.reference_source = self._program_reference
         self.faults = faults or LinkFaults()
         self.counters = LinkCounters()
         self.mode = "program"
@@ -87,24 +88,29 @@ class Mk2Controller:
 
     def tick(self, now_s: float) -> None:
         """Advance the physics to now (the controller's own 1 kHz loop; never backwards); in
-        program mode, run the motion queue and watch the host."""
+        program mode, watch the host while motions run."""
         t = self._model_time(now_s)
         self.model.advance_to(t)
-        if self.mode != "program" or (not self.queue.pending and self.queue.hold_rad is None):
-            return
-        if self.queue.pending and self._last_host_s is not None and now_s - self._last_host_s > self.host_timeout_s:
+        if self.mode == "program" and self.queue.pending and self._last_host_s is not None \
+                and now_s - self._last_host_s > self.host_timeout_s:
             self.model.start_protective_stop(FAULT_WATCHDOG)  # the host is gone: stop on the line, latch
-        if self.model.protective_stop:
             self.queue.abort()
-            return
+
+    def _program_reference(self, t: float):
+        """The motion queue's reference at controller time t: the model asks at every step."""
         m = self.model
-        rest = bool(np.all(np.abs(m.vel_est / m.rad_per_count) <= m.params.in_position_velocity_counts_s))
-        end = self.queue.current.end_rad if self.queue.current is not None else None
-        in_pos = end is not None and rest and bool(np.all(np.abs(np.round(end / m.rad_per_count) - m.counts)
-                                                            <= m.params.in_position_counts))
-        ref = self.queue.reference(t, m.counts * m.rad_per_count, in_pos, self.arrival_band_counts * m.rad_per_count)
-        if ref is not None:
-            m.set_setpoint(*ref, stamp_s=t)
+        if self.mode != "program":
+            return None
+        if m.protective_stop or m.faults:
+            self.queue.abort()
+            return None
+        current = self.queue.current
+        in_pos = False
+        if current is not None:
+            rest = bool(np.all(np.abs(m.vel_est) <= m.params.in_position_velocity_counts_s * m.rad_per_count))
+            in_pos = rest and bool(np.all(np.abs(np.round(current.end_rad / m.rad_per_count) - m.counts)
+                                          <= m.params.in_position_counts))
+        return self.queue.reference(t, m.counts * m.rad_per_count, in_pos, self.arrival_band_counts * m.rad_per_count)
 
     def _stamp(self, now_s: float) -> float:
         return self._model_time(now_s)

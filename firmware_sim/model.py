@@ -162,6 +162,9 @@ class Mk2Model:
         self.faults: list[str] = []
         self.servo_on = True
         self.inject = Injection()
+        # The controller's own interpolator (program mode): t -> (p, v, a) or None, asked at every
+        # physics step, so the reference does not depend on how often the I/O side gets to run.
+        self.reference_source = None
 
     # --- the setpoint side --------------------------------------------------------------------
     def set_setpoint(self, position_rad: np.ndarray, velocity_rad_s: np.ndarray | None = None,
@@ -231,6 +234,11 @@ class Mk2Model:
         if (not self.protective_stop and self.t - self.last_setpoint_t > p.watchdog_s
                 and (np.any(self.sp_vel != 0) or np.any(self.sp_acc != 0))):
             self.start_protective_stop(FAULT_WATCHDOG)
+        if self.reference_source is not None and not self.protective_stop:
+            ref = self.reference_source(self.t)
+            if ref is not None:
+                self.sp_pos, self.sp_vel, self.sp_acc = ref
+                self.sp_t = self.last_setpoint_t = self.t
         if self.protective_stop:
             self.stop_ref, self.stop_vel, self.stop_acc = self._stop_profile(self.t + dt - self._stop_t0)
             if not self.faults and not np.any(self.stop_vel):  # an abort, at rest: hold there

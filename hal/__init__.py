@@ -11,13 +11,13 @@ from importlib import import_module
 from typing import Any
 
 from hal.base import (Hardware, HardwareError, JointCommand, JointState, Lifecycle, LifecycleError,
-                      LimitGuard, LimitViolation)
+                      LimitGuard, LimitViolation, ProgramProgress)
 
 # Backend name -> "module:class". Imported on demand, so a backend's own dependencies (pyserial,
 # python-can) are only needed when it is used.
 BACKENDS = {
     "sim": "hal.sim:SimHardware",
-    "mk2": "hal.mk2.driver:Mk2SerialHardware",
+    "mk2": "hal.mk2.program:open_mk2",  # hal.mk2.mode: "stream" or "program"
 }
 
 
@@ -30,4 +30,4 @@ def open_hardware(backend: str, profile, settings: dict[str, Any] | None = None)
 
 
 __all__ = ["BACKENDS", "Hardware", "HardwareError", "JointCommand", "JointState", "Lifecycle", "LifecycleError",
-           "LimitGuard", "LimitViolation", "open_hardware"]
+           "LimitGuard", "LimitViolation", "ProgramProgress", "open_hardware"]

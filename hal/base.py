@@ -4,9 +4,15 @@ Lifecycle: UNCONFIGURED --configure--> INACTIVE --activate--> ACTIVE (read/write
 --deactivate--> INACTIVE; any failure --> ERROR, where the hardware is left stopped (holding, or
 servo off) until `recover`. Everything above the HAL talks to this interface only.
 
+Two kinds of backend: most take a setpoint every tick (`write`); a program-mode backend
+(`streams_setpoints = False`, the MK2 at 9600 baud) takes the whole timed path at once
+(`run_trajectory`), its controller interpolates and stops at each via point, and `read` reports
+its progress (JointState.program).
+
 Limits are enforced here, where setpoints leave the daemon: a command outside the joint limits,
 with a velocity feed-forward above the profile's, or implying (from the previous command) a
-velocity above the profile's is refused with LimitViolation, never clipped.
+velocity above the profile's is refused with LimitViolation, never clipped; so is a trajectory
+with a waypoint outside the limits or a segment whose peak velocity or acceleration exceeds them.
 """
 
 from __future__ import annotations
@@ -52,6 +58,17 @@ class JointCommand:
 
 
 @dataclass(frozen=True)
+class ProgramProgress:
+    """Where a program-mode controller is in the trajectory it was given (daemon clock)."""
+
+    segment: int  # 0-based: the segment running, or the last one started
+    started_ns: int | None  # when the controller started the first segment
+    arrived_ns: int | None  # when the arm arrived at the goal (within the arrival band, and stayed)
+    finished: bool  # at rest at the goal, or at rest after an abort
+    uploading: bool  # the trajectory is still being sent
+
+
+@dataclass(frozen=True)
 class JointState:
     stamp_ns: int  # the daemon's clock at the read
     hardware_time_s: float  # the controller's own clock
@@ -64,6 +81,7 @@ class JointState:
     # The setpoint this measurement answers, when the link delays states behind the setpoints
     # (a serial controller); None: the command just written.
     reference_rad: np.ndarray | None = None
+    program: ProgramProgress | None = None  # program-mode backends only
 
 
 @dataclass
@@ -111,6 +129,7 @@ class Hardware(ABC):
     the lifecycle and the limits."""
 
     backend = "abstract"
+    streams_setpoints = True  # False: motions go through run_trajectory (program mode)
 
     def __init__(self, profile: RobotProfile):
         self.profile = profile
@@ -155,6 +174,41 @@ class Hardware(ABC):
         self._require(Lifecycle.ACTIVE)
         self.guard.check(cmd)
         self._guarded(self._on_write, cmd)
+
+    def run_trajectory(self, trajectory, arrival_tolerance_rad: float) -> None:
+        """Program mode: hand the timed path (daemon.timing.Trajectory) to the controller, which
+        runs it on its own; LimitViolation (nothing sent) when a waypoint or a segment's peak
+        velocity or acceleration breaks the profile. Returns at once; read() reports progress."""
+        self._require(Lifecycle.ACTIVE)
+        if self.streams_setpoints:
+            raise LifecycleError(f"{self.backend}: takes setpoints every tick, not whole trajectories")
+        p = self.profile
+        for k, q in enumerate(trajectory.waypoints_rad):
+            problems = p.limit_violations(q, f"waypoint {k + 1}", self.guard.position_slack_rad)
+            if problems:
+                raise LimitViolation(problems[0])
+        for k, seg in enumerate(trajectory.segments):
+            v = np.abs(seg.delta_rad) * seg.path_velocity_peak_1_s
+            a = np.abs(seg.delta_rad) * seg.path_acceleration_1_s2
+            for i in range(p.dof):
+                if v[i] > p.velocity_max_rad_s[i] * self.guard.velocity_slack \
+                        or a[i] > p.acceleration_max_rad_s2[i] * self.guard.velocity_slack:
+                    raise LimitViolation(
+                        f"segment {k + 1} joint {i + 1} needs {math.degrees(v[i]):.1f} deg/s and "
+                        f"{math.degrees(a[i]):.0f} deg/s^2 (limits {math.degrees(p.velocity_max_rad_s[i]):.1f}, "
+                        f"{math.degrees(p.acceleration_max_rad_s2[i]):.0f})")
+        self._guarded(self._on_run_trajectory, trajectory, arrival_tolerance_rad)
+
+    def stop_trajectory(self) -> None:
+        """Program mode: the controller stops along the current line and drops the rest."""
+        self._require(Lifecycle.ACTIVE, Lifecycle.ERROR)
+        self._guarded(self._on_stop_trajectory)
+
+    def _on_run_trajectory(self, trajectory, arrival_tolerance_rad: float) -> None:
+        raise LifecycleError(f"{self.backend}: no program mode")
+
+    def _on_stop_trajectory(self) -> None:
+        raise LifecycleError(f"{self.backend}: no program mode")
 
     def on_error(self, reason: str) -> None:
         """Leave the hardware stopped (the error path of the lifecycle)."""

@@ -31,21 +31,19 @@ from hal.mk2 import protocol as wire
 
 class Mk2SerialHardware(Hardware):
     backend = "mk2"
+    mode = "stream"
 
     def __init__(self, profile, url: str = "/dev/ttyUSB0", baud: int = 115200, mode: str = "stream",
                  rate_hz: float = 200.0, reply_timeout_s: float = 0.1, command_timeout_s: float = 2.0,
                  reconnect_max_s: float = 4.0, reader_priority: int = 49):
         super().__init__(profile)
-        if mode != "stream":
-            raise ValueError(f"hal.mk2.mode: {mode!r} is not available yet (only 'stream')")
+        if mode != self.mode:
+            raise ValueError(f"hal.mk2.mode: {mode!r} is not {self.mode!r} (use hal.mk2.open_mk2)")
         if "://" not in url and not os.path.exists(url):
             raise ValueError(f"hal.mk2.url: serial device {url} does not exist (is the controller's USB "
                              f"adapter plugged in?)")
-        limit = wire.max_stream_rate_hz(baud)
-        if rate_hz > limit:
-            raise ValueError(f"hal.mk2.rate_hz: {rate_hz:g} Hz needs more than {baud} baud carries "
-                             f"({limit:.0f} Hz at most with {wire.STATE_BYTES}-byte state frames at 80% load)")
         self.url, self.baud, self.rate_hz = url, baud, rate_hz
+        self._check_rate()
         self.reader_priority = reader_priority
         self.reply_timeout_s, self.command_timeout_s, self.reconnect_max_s = reply_timeout_s, command_timeout_s, reconnect_max_s
         self.counts = Counter()
@@ -65,7 +63,14 @@ class Mk2SerialHardware(Hardware):
         self._stop = threading.Event()
         self._reader: threading.Thread | None = None
         self._write_lock = threading.Lock()
+        self._command_lock = threading.RLock()  # one command and its reply at a time
         self._streaming = False
+
+    def _check_rate(self) -> None:
+        limit = wire.max_stream_rate_hz(self.baud)
+        if self.rate_hz > limit:
+            raise ValueError(f"hal.mk2.rate_hz: {self.rate_hz:g} Hz needs more than {self.baud} baud carries "
+                             f"({limit:.0f} Hz at most with {wire.STATE_BYTES}-byte state frames at 80% load)")
 
     # --- port and reader ------------------------------------------------------------------------
     def _open(self) -> None:
@@ -171,6 +176,10 @@ class Mk2SerialHardware(Hardware):
 
     def command(self, text: str) -> list[str]:
         """Send one program-mode command; its reply lines up to the prompt (HardwareError on *** or timeout)."""
+        with self._command_lock:
+            return self._command(text)
+
+    def _command(self, text: str) -> list[str]:
         while not self._lines.empty():
             self._lines.get_nowait()
         self._send(text.encode("ascii") + b"\r")
@@ -188,7 +197,8 @@ class Mk2SerialHardware(Hardware):
                 raise HardwareError(f"mk2: {text!r} refused: *** {msg.text}")
             if isinstance(msg, wire.Text) and msg.text == text:
                 continue  # an echo
-            lines.append("Done." if isinstance(msg, wire.Done) else msg.text)
+            if isinstance(msg, (wire.Done, wire.Text)):
+                lines.append("Done." if isinstance(msg, wire.Done) else msg.text)
 
     def _handshake(self) -> None:
         self._send(b"\r")  # wake the line; its prompt is drained by the next command
@@ -232,6 +242,10 @@ class Mk2SerialHardware(Hardware):
         self._handshake()
 
     def _on_activate(self) -> None:
+        self._start()
+
+    def _start(self) -> None:
+        """After the set-up (activate, recover): begin moving the way this mode does."""
         self._start_stream()
 
     def _on_deactivate(self) -> None:
@@ -295,7 +309,7 @@ class Mk2SerialHardware(Hardware):
                 pass
             self._handshake()
             self.command("RESET")
-            self._start_stream()
+            self._start()
         except HardwareError as exc:
             self._report("recover_failed", error=str(exc))
             return False

@@ -1,0 +1,294 @@
+"""The MK2 driver in program mode (the paper's way, at 9600 baud): the HAL backend "mk2" with
+`mode = "program"`.
+
+The daemon hands over the whole timed path (`run_trajectory`). A worker thread uploads every
+segment as a position vector of points equally spaced in time along its profile (DIMP, SETPV),
+then queues one MOVES per segment with its duration; the controller interpolates them
+(hal/mk2/spline.py), stops at each via point until in position and goes on. The worker polls
+(Q) at `poll_hz` throughout; each P frame carries the controller's clock, so a state that is
+up to a poll period old is compared with the reference *at the instant it was sampled* (the
+supervisor's following-error check uses JointState.reference_rad), and the motion's start and
+arrival are the controller's own timestamps (1 ms), not the poll's.
+
+Faults: a poll not answered in time, a *** reply to the upload, or the port vanishing is a
+HardwareError at the next read. A stop (the operator's or a fault's) sends A: the controller
+stops along the current line and drops the rest. If the host falls silent the controller stops
+by itself (its host watchdog, firmware_sim.controller).
+"""
+
+from __future__ import annotations
+
+import math
+import queue
+import threading
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from hal.base import HardwareError, JointCommand, JointState, LifecycleError, ProgramProgress
+from hal.mk2 import protocol as wire
+from hal.mk2.driver import Mk2SerialHardware
+from hal.mk2.spline import hermite_sample, hermite_tangents
+
+
+@dataclass
+class _Motion:
+    points_rad: np.ndarray
+    duration_s: float
+    h_s: float = field(init=False)
+    tangents: np.ndarray = field(init=False)
+
+    def __post_init__(self) -> None:
+        self.h_s = self.duration_s / (len(self.points_rad) - 1)
+        self.tangents = hermite_tangents(self.points_rad, self.h_s)
+
+    def reference(self, tau_s: float) -> np.ndarray:
+        return hermite_sample(self.points_rad, self.tangents, self.h_s, np.array([tau_s]))[0][0]
+
+
+@dataclass
+class _Program:
+    motions: list[_Motion] = field(default_factory=list)
+    live_after_s: float | None = None  # P frames received after this answer the queued motions
+    started_ns: int | None = None
+    arrived_ns: int | None = None
+    aborted: bool = False
+
+
+def segment_points(seg, rad_per_count: np.ndarray, interval_s: float, min_points: int = 5) -> np.ndarray:
+    """The segment's profile sampled at equally spaced instants, in counts: (n, axes)."""
+    n = max(min_points, math.ceil(seg.duration_s / interval_s) + 1)
+    s, _, _ = seg.sample_s(np.linspace(0.0, seg.duration_s, n))
+    return np.rint((seg.start_rad + s[:, None] * seg.delta_rad) / rad_per_count)
+
+
+class Mk2ProgramHardware(Mk2SerialHardware):
+    mode = "program"
+    streams_setpoints = False
+
+    def __init__(self, profile, url: str = "/dev/ttyUSB0", baud: int = 9600, mode: str = "program",
+                 poll_hz: float | None = None, point_interval_s: float = 0.04, **kw):
+        # Default: as fast as half the downlink carries (8 Hz at 9600 baud), at most 20 Hz.
+        self.poll_hz = min(20.0, wire.max_poll_rate_hz(baud)) if poll_hz is None else float(poll_hz)
+        self.point_interval_s = point_interval_s
+        super().__init__(profile, url=url, baud=baud, mode=mode, **kw)
+        if not point_interval_s > 0:
+            raise ValueError(f"hal.mk2.point_interval_s: expected > 0 s, got {point_interval_s}")
+        self._jobs: queue.Queue = queue.Queue()
+        self._worker: threading.Thread | None = None
+        self._program: _Program | None = None
+        self._pstate: wire.ProgramState | None = None
+        self._pstate_t = 0.0
+        self._job_error: str | None = None
+        self._next_poll = 0.0
+        self._clock_wraps = 0
+        self._last_clock_raw: int | None = None
+        self._offset_s: float | None = None  # host monotonic - controller clock, least-delayed poll
+        self._prev_sample: tuple[float, np.ndarray] | None = None
+        self.frame_s = 10.0 * wire.PROGRAM_STATE_BYTES / baud
+        self.upload_s: float | None = None
+
+    def _check_rate(self) -> None:
+        limit = wire.max_poll_rate_hz(self.baud)
+        if self.poll_hz > limit:
+            raise ValueError(f"hal.mk2.poll_hz: {self.poll_hz:g} Hz needs more than {self.baud} baud carries "
+                             f"({limit:.1f} Hz at most: {wire.PROGRAM_STATE_BYTES}-byte answers on half the line)")
+
+    @property
+    def poll_timeout_s(self) -> float:
+        """No answer to polls for this long is a lost link: the reply timeout on top of two poll
+        periods (one may wait behind an upload command) and the answer's own time on the wire."""
+        return self.reply_timeout_s + 2.0 / self.poll_hz + self.frame_s
+
+    # --- the reader's side ---------------------------------------------------------------------
+    def _dispatch(self, msg) -> None:
+        if isinstance(msg, wire.ProgramState):
+            self.counts["states"] += 1
+            self._pstate, self._pstate_t = msg, time.monotonic()
+        else:
+            super()._dispatch(msg)
+
+    # --- the worker: polls and jobs ------------------------------------------------------------
+    def _worker_loop(self) -> None:
+        while not self._stop.is_set():
+            try:
+                job = self._jobs.get(timeout=max(0.0, self._next_poll - time.monotonic()))
+            except queue.Empty:
+                job = None
+            if job is not None:
+                try:
+                    job()
+                except HardwareError as exc:
+                    self._job_error = str(exc)
+                    self._report("program_failed", error=str(exc))
+            self._maybe_poll()
+
+    def _maybe_poll(self) -> None:
+        now = time.monotonic()
+        if now < self._next_poll or self._port is None or self._link_error:
+            return
+        self._next_poll = max(self._next_poll + 1.0 / self.poll_hz, now)
+        try:
+            with self._command_lock:  # never inside another command's reply
+                self._send(wire.Poll().encode())
+            self.counts["polls"] += 1
+        except HardwareError:
+            pass  # the read reports the lost link
+
+    def _upload(self, trajectory, arrival_tolerance_rad: float, program: _Program) -> None:
+        started = time.monotonic()
+        rpc = self.profile.rad_per_count
+        band = np.ceil(arrival_tolerance_rad / rpc).astype(int)
+        self.command("CLRBUF")
+        self.command("ARRIVAL " + " ".join(str(int(b)) for b in band))
+        moves = []
+        for k, seg in enumerate(trajectory.segments):
+            pts = segment_points(seg, rpc, self.point_interval_s)
+            name = f"S{k + 1}"
+            self.command(wire.dimp(name, len(pts)).encode()[:-1].decode())
+            for i, c in enumerate(pts):
+                self.command(wire.setpv(name, i + 1, c).encode()[:-1].decode())
+                self._maybe_poll()
+            # The duration rounds up to whole ms: the profile gets at most 1 ms slower, never faster.
+            duration_ms = math.ceil(seg.duration_s * 1000.0 - 1e-6)
+            program.motions.append(_Motion(pts * rpc, duration_ms / 1000.0))
+            moves.append(wire.moves(name, 1, len(pts), duration_ms).encode()[:-1].decode())
+        for line in moves:  # all at once: the controller runs them back to back
+            self.command(line)
+        program.live_after_s = time.monotonic()
+        self.upload_s = program.live_after_s - started
+        self.counts["uploads"] += 1
+        self.counts["points_uploaded"] += sum(len(m.points_rad) for m in program.motions)
+
+    def _abort(self) -> None:
+        self.command("A")
+
+    # --- lifecycle hooks -----------------------------------------------------------------------
+    def _start(self) -> None:
+        self.command("CLRBUF")
+        self._program, self._job_error = None, None
+        while not self._jobs.empty():
+            self._jobs.get_nowait()
+        self._pstate, self._last_clock_raw, self._offset_s, self._prev_sample = None, None, None, None
+        self._clock_wraps = 0
+        if self._worker is None or not self._worker.is_alive():
+            self._worker = threading.Thread(target=self._worker_loop, name="mk2-program", daemon=True)
+            self._worker.start()
+        self._next_poll = time.monotonic()
+        deadline = time.monotonic() + self.command_timeout_s
+        while self._pstate is None and time.monotonic() < deadline:
+            time.sleep(0.005)
+        if self._pstate is None:
+            raise HardwareError(f"mk2: no answer to the first poll within {self.command_timeout_s:.1f} s")
+
+    def _on_deactivate(self) -> None:
+        pass
+
+    def _on_write(self, cmd: JointCommand) -> None:
+        raise LifecycleError("mk2 program mode: motions are whole trajectories (run_trajectory), not setpoints")
+
+    def _on_run_trajectory(self, trajectory, arrival_tolerance_rad: float) -> None:
+        program = _Program()
+        self._program, self._job_error = program, None
+        self._jobs.put(lambda: self._upload(trajectory, arrival_tolerance_rad, program))
+
+    def _on_stop_trajectory(self) -> None:
+        if self._program is not None:
+            self._program.aborted = True
+        self._jobs.put(self._abort)
+
+    def _on_error(self, reason: str) -> None:
+        # Stop the controller along its line when the link still works; when it does not, the
+        # controller's own host watchdog stops it.
+        if self._program is not None and not self._link_error:
+            self._program.aborted = True
+            self._jobs.put(self._abort)
+
+    def _on_shutdown(self) -> None:
+        self._stop.set()
+        if self._worker is not None:
+            self._worker.join(timeout=2)
+        super()._on_shutdown()
+
+    # --- reading -------------------------------------------------------------------------------
+    def _unwrap(self, raw_ms: int) -> float:
+        """The controller's clock in seconds, unwrapped (24-bit milliseconds on the wire)."""
+        if self._last_clock_raw is not None and raw_ms < self._last_clock_raw - wire.MS_WRAP // 2:
+            self._clock_wraps += 1
+        self._last_clock_raw = raw_ms
+        return (self._clock_wraps * wire.MS_WRAP + raw_ms) / 1000.0
+
+    def _finished(self, program: _Program, ps: wire.ProgramState, clock_s: float, started_s: float | None) -> bool:
+        """Whether the controller is done with the program (at the goal, or stopped)."""
+        if program.live_after_s is None or self._pstate_t <= program.live_after_s:
+            return False
+        at_rest = not ps.status & (wire.ST_MOVING | wire.ST_PROTECTIVE_STOP)
+        if program.aborted or ps.status & wire.ST_FAULT:
+            return at_rest
+        last = len(program.motions) - 1
+        return (ps.motion == last and started_s is not None and clock_s - started_s >= program.motions[last].duration_s
+                and bool(ps.status & wire.ST_IN_POSITION) and at_rest)
+
+    def _on_read(self, now_ns: int) -> JointState:
+        if self._link_error:
+            raise HardwareError(f"mk2: {self._link_error}")
+        if self._job_error:
+            raise HardwareError(f"mk2: {self._job_error}")
+        ps, t_recv = self._pstate, self._pstate_t
+        if ps is None:
+            raise HardwareError("mk2: no program-mode state yet")
+        age = time.monotonic() - t_recv
+        if age > self.poll_timeout_s:
+            self.counts["timeouts"] += 1
+            raise HardwareError(f"mk2: no answer to polls for {age:.3f} s (timeout {self.poll_timeout_s:.3f} s)")
+        clock_s = self._unwrap(ps.clock_ms)
+        offset = t_recv - self.frame_s - clock_s
+        self._offset_s = offset if self._offset_s is None else min(self._offset_s, offset)
+        to_ns = lambda c_s: int((c_s + self._offset_s) * 1e9)  # noqa: E731 - controller clock -> daemon's
+        rpc = self.profile.rad_per_count
+        q = np.array(ps.counts, dtype=float) * rpc
+        velocity = np.zeros(self.profile.dof)
+        if self._prev_sample is not None and clock_s > self._prev_sample[0]:
+            velocity = (q - self._prev_sample[1]) / (clock_s - self._prev_sample[0])
+        elif self._prev_sample is not None:
+            velocity = self._velocity
+        self._velocity = velocity
+        self._prev_sample = (clock_s, q)
+        ref, progress, program = None, None, self._program
+        if program is not None:
+            live = program.live_after_s is not None and t_recv > program.live_after_s
+            started_s = None
+            if live and ps.started_ms != wire.NO_TIME and ps.motion < len(program.motions):
+                started_s = clock_s - ((ps.clock_ms - ps.started_ms) % wire.MS_WRAP) / 1000.0
+                if not program.aborted:
+                    ref = program.motions[ps.motion].reference(clock_s - started_s)
+                if ps.motion == 0 and program.started_ns is None:
+                    program.started_ns = to_ns(started_s)
+                if ps.motion == len(program.motions) - 1 and ps.arrived_ms != wire.NO_TIME and not program.aborted:
+                    arrived_s = clock_s - ((ps.clock_ms - ps.arrived_ms) % wire.MS_WRAP) / 1000.0
+                    program.arrived_ns = to_ns(arrived_s)
+            finished = self._finished(program, ps, clock_s, started_s)
+            progress = ProgramProgress(ps.motion if live else 0, program.started_ns,
+                                       program.arrived_ns if finished else None, finished,
+                                       program.live_after_s is None)
+        faults = []
+        if ps.status & wire.ST_FAULT:
+            faults.append(ps.fault_name or "FAULT")
+        return JointState(now_ns, clock_s, q, velocity, np.array(ps.counts), bool(ps.status & wire.ST_IN_POSITION),
+                          bool(ps.status & wire.ST_MOVING), tuple(faults), ref, progress)
+
+    def stats(self) -> dict:
+        out = dict(self.counts)
+        if self.upload_s is not None:
+            out["last_upload_s"] = round(self.upload_s, 3)
+        return out
+
+
+def open_mk2(profile, mode: str = "stream", **settings):
+    """The HAL backend "mk2": `hal.mk2.mode` picks stream or program mode."""
+    if mode == "program":
+        return Mk2ProgramHardware(profile, mode=mode, **settings)
+    if mode == "stream":
+        return Mk2SerialHardware(profile, mode=mode, **settings)
+    raise ValueError(f"hal.mk2.mode: {mode!r} is not 'stream' or 'program'")
