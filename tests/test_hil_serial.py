@@ -1,14 +1,19 @@
-"""pickd on the MK2 serial backend against the simulated firmware on a real pseudo-terminal
-(stream mode). Program mode and the link benchmark are still to come (see the serial-link issue)."""
+"""pickd on the MK2 serial backend against the simulated firmware (`python -m firmware_sim --pty`)
+on a real pseudo-terminal, in stream mode (115200 baud, 200 Hz) and program mode (9600 baud)."""
 
 import json
+import math
+import signal
 import subprocess
 import sys
 import time
 
 import numpy as np
 import pytest
+import serial
 
+from daemon.robot import default_profile as d_profile
+from hal.mk2 import protocol as wire
 from tests.daemon_proc import DaemonProcess
 
 
@@ -29,24 +34,90 @@ class Firmware:
 REPLY_TIMEOUT_S = 0.3
 
 
-def _daemon(tmp_path, fw, rate_hz=200):
-    config = (f'[hal]\nbackend = "mk2"\n[hal.mk2]\nurl = "{fw.device}"\nbaud = 115200\n'
+def _daemon(tmp_path, fw, rate_hz=200, mode="stream"):
+    baud = 115200 if mode == "stream" else 9600
+    config = (f'[hal]\nbackend = "mk2"\n[hal.mk2]\nurl = "{fw.device}"\nbaud = {baud}\nmode = "{mode}"\n'
               f'reply_timeout_s = {REPLY_TIMEOUT_S}\n[loop]\nrate_hz = {rate_hz}\n')
     return DaemonProcess(tmp_path, config=config)
 
 
-def test_a_pick_over_the_pty_in_stream_mode(tmp_path):
+@pytest.mark.parametrize("mode", ["stream", "program"])
+def test_the_default_pick_over_the_pty_takes_its_computed_time(tmp_path, mode):
+    """The acceptance of the serial link: measured within 3% of computed, final error <= 2 counts."""
     fw = Firmware()
-    d = _daemon(tmp_path, fw)
+    d = _daemon(tmp_path, fw, mode=mode)
     try:
         r = d.pickctl("execute", "--to-fruit", "tomato-2", "--json")
         assert r.returncode == 0, r.stderr + d.log_path.read_text()[-2000:]
         result = json.loads(r.stdout)
         assert result["outcome"] == "done" and max(result["final_error_counts"]) <= 2
+        assert abs(result["measured_s"] / result["computed_s"] - 1) <= 0.03, result
         with d.client() as c:
             st = c.call("status")
         link = st["hal"]["link"]
-        assert st["hal"]["backend"] == "mk2" and link["states"] > 0.9 * link["frames_sent"] > 100
+        assert st["hal"]["backend"] == "mk2"
+        if mode == "stream":
+            assert link["states"] > 0.9 * link["frames_sent"] > 100
+        else:  # every point went up the 9600-baud line; the states are the polls' answers
+            assert link["uploads"] == 1 and link["points_uploaded"] >= 5 and link["states"] > 5
+            assert "frames_sent" not in link
+    finally:
+        d.stop()
+        fw.stop()
+
+
+def _ask(port, text: str, timeout_s: float = 2.0) -> list[str]:
+    """One command to the controller over the pty, its reply lines up to the prompt."""
+    splitter, lines = wire.LineSplitter(), []
+    port.write(text.encode() + b"\r")
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        for raw in splitter.feed(port.read(port.in_waiting or 1)):
+            msg = wire.parse_controller_line(raw)
+            if isinstance(msg, wire.Prompt):
+                return lines
+            lines.append(raw.decode())
+    raise AssertionError(f"no prompt after {text!r}: {lines}")
+
+
+@pytest.mark.parametrize("mode", ["stream", "program"])
+def test_host_silence_stops_the_arm_on_the_controller_side(tmp_path, mode):
+    """pickd frozen mid-move (SIGSTOP: no setpoint, no poll): the controller's own watchdog stops
+    the arm short of the goal and latches WATCHDOG (asked over the pty afterwards, as a service
+    technician would); pickd, running again, faults on the lost link."""
+    fw = Firmware()
+    d = _daemon(tmp_path, fw, mode=mode)
+    goal_deg = 100.0
+    try:
+        assert d.pickctl("execute", "--to", f"{goal_deg:g},-60,60,90,0", "--no-wait").returncode == 0
+        with d.client() as c:
+            deadline = time.monotonic() + 20
+            while c.call("status").get("position_deg", [0])[0] < 10 and time.monotonic() < deadline:
+                time.sleep(0.02)  # moving (program mode: once the upload is done)
+        d.proc.send_signal(signal.SIGSTOP)
+        time.sleep(1.0)
+        d.proc.send_signal(signal.SIGCONT)
+        with d.client() as c:
+            deadline = time.monotonic() + 10
+            while (st := c.call("status"))["state"] != "FAULT" and time.monotonic() < deadline:
+                time.sleep(0.05)
+        assert st["state"] == "FAULT"
+        assert any(w in st["fault"] for w in ("WATCHDOG", "no state frame", "no answer to polls")), st["fault"]
+        d.stop()  # frees the port
+        with serial.Serial(fw.device, 115200 if mode == "stream" else 9600, timeout=0.05) as port:
+            port.write(wire.ExitStream().encode())  # leave stream mode if the controller is still in it
+            time.sleep(0.2)
+            port.reset_input_buffer()
+            _ask(port, "NOECHO")
+            (stat,) = _ask(port, "STAT")
+            assert stat.endswith(" 01 WATCHDOG"), stat
+            bits = int(stat.split()[1], 16)
+            assert bits & wire.ST_FAULT and not bits & wire.ST_MOVING
+            first = _ask(port, "LISTPV POSITION")
+            time.sleep(0.2)
+            assert _ask(port, "LISTPV POSITION") == first  # at rest
+            joint1_deg = math.degrees(int(first[0].split()[0].split(":")[1]) * d_profile().rad_per_count[0])
+            assert 10 < joint1_deg < goal_deg - 5  # stopped part way, not at the goal
     finally:
         d.stop()
         fw.stop()
