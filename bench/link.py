@@ -1,11 +1,14 @@
-"""Serial link benchmark over a real pseudo-terminal: round-trip latency and sustained stream rate.
+"""Serial link benchmark over a real pseudo-terminal: round-trip latency and sustained stream rate
+(stream mode), poll round trip and upload rate (program mode).
 
     python -m bench.link [--seconds 3] [--write-docs]
 
 For each baud rate, `python -m firmware_sim --pty --baud B` paces both directions of the line at B
 (8N1), and pyserial talks to it as the driver does: round trip = a setpoint frame out until the
 state frame answering it is parsed; sustained rate = state frames per second with the host keeping
-up to 8 setpoints in flight, against the protocol's budget (docs/mk2-protocol.md).
+up to 8 setpoints in flight, against the protocol's budget (docs/mk2-protocol.md). Program mode:
+a poll (Q) until its P frame is parsed, and SETPV lines one at a time, each until its prompt, as
+the driver uploads a segment.
 """
 
 from __future__ import annotations
@@ -24,12 +27,12 @@ BAUDS = (9600, 115200, 1_000_000)
 WINDOW = 8  # setpoints in flight
 
 
-def _firmware(baud: int):
+def _firmware(baud: int, commands=(b"NOECHO\r", b"HOME\r", b"STREAM 200\r")):
     proc = subprocess.Popen([sys.executable, "-m", "firmware_sim", "--pty", "--baud", str(baud)], stdout=subprocess.PIPE,
                             text=True)
     device = proc.stdout.readline().split()[1]
     port = serial.Serial(device, baud, timeout=0.5)
-    for cmd in (b"NOECHO\r", b"HOME\r", b"STREAM 200\r"):
+    for cmd in commands:
         port.write(cmd)
         time.sleep(0.05 + 200 / baud)
     port.reset_input_buffer()
@@ -76,6 +79,42 @@ def measure(baud: int, seconds: float) -> dict:
             "rate_hz": rate, "budget_hz": wire.max_stream_rate_hz(baud, 1.0)}
 
 
+def _until(port, splitter, want, timeout_s: float = 2.0):
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout_s:
+        data = port.read(1)
+        if data and port.in_waiting:
+            data += port.read(port.in_waiting)
+        for line in splitter.feed(data):
+            if isinstance(wire.parse_controller_line(line), want):
+                return time.monotonic() - t0
+    raise RuntimeError(f"no {want.__name__} within {timeout_s} s")
+
+
+def measure_program(baud: int, points: int = 40) -> dict:
+    proc, port = _firmware(baud, (b"NOECHO\r", b"HOME\r", f"DIMP A {points}\r".encode()))
+    splitter = wire.LineSplitter()
+    try:
+        polls = []
+        for _ in range(20 if baud < 20000 else 100):
+            port.write(wire.Poll().encode())
+            polls.append(_until(port, splitter, wire.ProgramState))
+            time.sleep(0.01)
+        counts = (0, -160000, 144000, 120000, 0)
+        line_bytes = len(wire.setpv("A", points, counts).encode())
+        t0 = time.monotonic()
+        for i in range(points):
+            port.write(wire.setpv("A", i + 1, counts).encode())
+            _until(port, splitter, wire.Prompt)
+        per_point = (time.monotonic() - t0) / points
+    finally:
+        port.close()
+        proc.kill()
+        proc.wait()
+    return {"baud": baud, "poll_med_ms": 1e3 * np.median(polls), "poll_p99_ms": 1e3 * np.percentile(polls, 99),
+            "point_ms": 1e3 * per_point, "line_bytes": line_bytes, "poll_limit_hz": wire.max_poll_rate_hz(baud, 1.0)}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=3.0)
@@ -87,6 +126,12 @@ def main() -> None:
     for r in rows:
         lines.append(f"| {r['baud']} | {r['rtt_med_ms']:.1f} / {r['rtt_p99_ms']:.1f} | {r['rate_hz']:.0f} | "
                      f"{r['budget_hz']:.0f} | {wire.SETPOINT_BYTES} + {wire.STATE_BYTES} |")
+    prog = [measure_program(b) for b in BAUDS]
+    lines += ["", "Program mode:", "", "| baud | poll round trip median / p99 (ms) | poll line limit (Hz) | upload, ms per "
+              "point (SETPV until its prompt) | a 0.6 s segment at 40 ms per point (16 points) |", "|---|---|---|---|---|"]
+    for r in prog:
+        lines.append(f"| {r['baud']} | {r['poll_med_ms']:.1f} / {r['poll_p99_ms']:.1f} | {r['poll_limit_hz']:.0f} | "
+                     f"{r['point_ms']:.1f} ({r['line_bytes']} + 10 bytes) | {16 * r['point_ms'] / 1000:.2f} s |")
     md = "\n".join(lines)
     print(md)
     if args.write_docs:

@@ -113,10 +113,14 @@ def test_host_silence_stops_the_arm_on_the_controller_side(tmp_path, mode):
             assert stat.endswith(" 01 WATCHDOG"), stat
             bits = int(stat.split()[1], 16)
             assert bits & wire.ST_FAULT and not bits & wire.ST_MOVING
-            first = _ask(port, "LISTPV POSITION")
+            def counts():
+                (line,) = _ask(port, "LISTPV POSITION")
+                return np.array([int(f.split(":")[1]) for f in line.split()])
+
+            first = counts()
             time.sleep(0.2)
-            assert _ask(port, "LISTPV POSITION") == first  # at rest
-            joint1_deg = math.degrees(int(first[0].split()[0].split(":")[1]) * d_profile().rad_per_count[0])
+            assert np.max(np.abs(counts() - first)) <= 1  # at rest (the encoder dithers by a count)
+            joint1_deg = math.degrees(first[0] * d_profile().rad_per_count[0])
             assert 10 < joint1_deg < goal_deg - 5  # stopped part way, not at the goal
     finally:
         d.stop()
