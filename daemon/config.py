@@ -15,7 +15,7 @@
     margin_m = 0.01
     budget_s = 2.0
     [motion]
-    arrival_tolerance_deg = 0.05    # measured motion time ends when every joint stays this close
+    arrival_tolerance_deg = 0.05    # measured motion time ends when every joint stays this close (once commanded there)
     settle_timeout_s = 2.0          # a via point not reached in position within this is a fault
     start_tolerance_deg = 0.05      # a plan is executed only from where it starts
     [server]

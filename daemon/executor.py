@@ -60,6 +60,11 @@ class Executor:
     def goal_rad(self) -> np.ndarray:
         return self.traj.waypoints_rad[-1]
 
+    @property
+    def reference_at_goal(self) -> bool:
+        """The setpoints have reached the goal (the last line's profile is over)."""
+        return self.segment == len(self.traj.segments) - 1 and self.phase in (Phase.SETTLE, Phase.DONE)
+
     def _hold(self, q: np.ndarray) -> Setpoint:
         return Setpoint(q, self._zero, self._zero, self.segment, self.phase)
 
@@ -157,6 +162,10 @@ class ProgramExecutor:
     def follow(self, now_s: float, state) -> Setpoint:
         """The reference the controller follows now, from its last reported state."""
         progress = None if state is None else state.program
+        if self.stopped and state is None:
+            # Stopped with the link gone: nothing more to follow; the controller's own host
+            # watchdog brings the arm to rest on its line.
+            self.phase = Phase.DONE
         if progress is not None:
             self.segment = min(progress.segment, len(self.traj.segments) - 1)
             if progress.finished:

@@ -515,8 +515,11 @@ class Supervisor:
             if st is not None and st.program is not None:  # the controller's own arrival stamp
                 run.arrival_ns = st.program.arrived_ns
             elif st is not None:
+                # Not before the setpoints got there: the arm passing within the band while still
+                # decelerating (~19 ms early at 0.05 deg) is not an arrival.
                 far = np.max(np.abs(st.position_rad - run.executor.goal_rad)) > math.radians(self.settings.arrival_tolerance_deg)
-                run.arrival_ns = None if far else (run.arrival_ns or now_ns)
+                arrived = not far and run.executor.reference_at_goal
+                run.arrival_ns = (run.arrival_ns or now_ns) if arrived else None
             if run.executor.done:
                 run.done_ns = run.done_ns or now_ns
                 waited = (now_ns - run.done_ns) * 1e-9

@@ -115,14 +115,15 @@ class MotionQueue:
                 m.started_s = t_s
             if t_s - m.started_s < m.duration_s:
                 return m.reference(t_s)
-            # Holding the end point: arrival and the settle are the controller's to stamp.
+            # Arrival: from the end of the reference on, the first instant after which the arm
+            # stays within the band of the end point (the daemon's end of a motion, at 1 kHz).
             near = bool(np.all(np.abs(counts_rad - m.end_rad) <= band_rad))
-            m.arrived_s = (m.arrived_s or t_s) if near else None
-            if in_position:
+            m.arrived_s = (t_s if m.arrived_s is None else m.arrived_s) if near else None
+            if in_position:  # the settle is over: the next motion starts now
                 m.in_position_s = t_s
-                m.arrived_s = m.arrived_s or t_s
+                m.arrived_s = t_s if m.arrived_s is None else m.arrived_s
                 self.hold_rad = m.end_rad
-                continue  # the next motion starts now
+                continue
             zero = np.zeros_like(m.end_rad)
             return m.end_rad, zero, zero
         if self.hold_rad is None:

@@ -90,10 +90,7 @@ def test_host_silence_stops_the_arm_on_the_controller_side(tmp_path, mode):
     goal_deg = 100.0
     try:
         assert d.pickctl("execute", "--to", f"{goal_deg:g},-60,60,90,0", "--no-wait").returncode == 0
-        with d.client() as c:
-            deadline = time.monotonic() + 20
-            while c.call("status").get("position_deg", [0])[0] < 10 and time.monotonic() < deadline:
-                time.sleep(0.02)  # moving (program mode: once the upload is done)
+        _wait_moving(d)
         d.proc.send_signal(signal.SIGSTOP)
         time.sleep(1.0)
         d.proc.send_signal(signal.SIGCONT)
@@ -122,6 +119,37 @@ def test_host_silence_stops_the_arm_on_the_controller_side(tmp_path, mode):
             assert np.max(np.abs(counts() - first)) <= 1  # at rest (the encoder dithers by a count)
             joint1_deg = math.degrees(first[0] * d_profile().rad_per_count[0])
             assert 10 < joint1_deg < goal_deg - 5  # stopped part way, not at the goal
+    finally:
+        d.stop()
+        fw.stop()
+
+
+def test_a_stop_in_program_mode_halts_the_controller_on_its_line(tmp_path):
+    fw = Firmware()
+    d = _daemon(tmp_path, fw, mode="program")
+    try:
+        with d.client() as c:
+            plan = c.call("plan", to_deg=[100, -60, 60, 90, 0])
+        waypoints = np.array(plan["waypoints_deg"])
+        assert d.pickctl("execute", plan["plan_id"], "--no-wait").returncode == 0
+        _wait_moving(d, 20.0)
+        assert d.pickctl("stop").returncode == 0
+        with d.client() as c:
+            deadline = time.monotonic() + 10
+            while ((st := c.call("status")).get("motion") or st["state"] != "IDLE") and time.monotonic() < deadline:
+                time.sleep(0.05)
+            assert st["state"] == "IDLE" and st["last_result"]["outcome"] == "stopped", st
+            time.sleep(0.3)
+            q = np.array(c.call("status")["position_deg"])
+        off_line = []  # the distance to each line of the path, at the nearest point on it
+        for a, b in zip(waypoints, waypoints[1:]):
+            s = float(np.clip(np.dot(q - a, b - a) / np.dot(b - a, b - a), 0, 1))
+            off_line.append((np.max(np.abs(q - (a + s * (b - a)))), s))
+        dist, s = min(off_line)
+        assert dist < 0.1  # on a line the planner proved free
+        assert not np.allclose(q, waypoints[-1], atol=1.0)  # and short of the goal
+        r = d.pickctl("execute", "--to-fruit", "tomato-2", "--json")  # the next motion goes from there
+        assert r.returncode == 0 and json.loads(r.stdout)["outcome"] == "done", r.stderr
     finally:
         d.stop()
         fw.stop()
@@ -176,17 +204,27 @@ def test_a_stream_rate_the_baud_cannot_carry_is_refused(tmp_path, rate):
         fw.stop()
 
 
-def test_reconnect_when_the_controller_is_back_and_move_only_after_reset(tmp_path):
+def _wait_moving(d, joint1_deg: float = 10.0) -> None:
+    """Until joint 1 has left home by joint1_deg (program mode moves only after its upload)."""
+    with d.client() as c:
+        deadline = time.monotonic() + 20
+        while c.call("status").get("position_deg", [0])[0] < joint1_deg and time.monotonic() < deadline:
+            time.sleep(0.02)
+
+
+@pytest.mark.parametrize("mode", ["stream", "program"])
+def test_reconnect_when_the_controller_is_back_and_move_only_after_reset(tmp_path, mode):
     link = tmp_path / "ttyMK2"  # a stable name for the port, as udev's /dev/serial/by-id gives
     fw = Firmware()
     link.symlink_to(fw.device)
-    config = (f'[hal]\nbackend = "mk2"\n[hal.mk2]\nurl = "{link}"\nbaud = 115200\nreconnect_max_s = 0.5\n'
-              f'reply_timeout_s = {REPLY_TIMEOUT_S}\n[loop]\nrate_hz = 200\n')
+    baud = 115200 if mode == "stream" else 9600
+    config = (f'[hal]\nbackend = "mk2"\n[hal.mk2]\nurl = "{link}"\nbaud = {baud}\nmode = "{mode}"\n'
+              f'reconnect_max_s = 0.5\nreply_timeout_s = {REPLY_TIMEOUT_S}\n[loop]\nrate_hz = 200\n')
     d = DaemonProcess(tmp_path, config=config)
     fw2 = None
     try:
         assert d.pickctl("execute", "--to", "100,-60,60,90,0", "--no-wait").returncode == 0
-        time.sleep(0.3)
+        _wait_moving(d)
         fw.stop()  # killed mid-move
         with d.client() as c:
             deadline = time.monotonic() + 10
@@ -216,3 +254,39 @@ def test_reconnect_when_the_controller_is_back_and_move_only_after_reset(tmp_pat
         d.stop()
         if fw2 is not None:
             fw2.stop()
+
+
+def test_program_mode_refuses_a_trajectory_beyond_the_limits_before_sending_it():
+    """The limit check where motions leave the daemon, on the real driver against the firmware."""
+    from daemon.timing import time_path
+    from hal import LimitViolation
+    from hal.mk2.program import Mk2ProgramHardware
+
+    profile = d_profile()
+    fw = Firmware()
+    hw = Mk2ProgramHardware(profile, url=fw.device, baud=9600, reply_timeout_s=REPLY_TIMEOUT_S)
+    try:
+        hw.configure()
+        hw.activate()
+        wp = np.radians([[0, -90, 90, 90, 0], [60, -60, 60, 90, 0]])
+        fast = time_path(wp, 2 * profile.velocity_max_rad_s, 2 * profile.acceleration_max_rad_s2, 0.2)
+        with pytest.raises(LimitViolation, match=r"segment 1 joint 1 needs [\d.]+ deg/s and \d+ deg/s\^2 "
+                                                 r"\(limits 150.0, 290\)"):
+            hw.run_trajectory(fast, math.radians(0.05))
+        outside = time_path(np.radians([[0, -90, 90, 90, 0], [400, -90, 90, 90, 0]]), profile.velocity_max_rad_s,
+                            profile.acceleration_max_rad_s2, 0.2)
+        with pytest.raises(LimitViolation, match=r"waypoint 2 joint 1 = 400.000 deg is outside \["):
+            hw.run_trajectory(outside, math.radians(0.05))
+        time.sleep(0.3)
+        assert hw.stats().get("uploads", 0) == 0 and hw.read(0).program is None  # nothing went out
+        ok = time_path(wp, profile.velocity_max_rad_s, profile.acceleration_max_rad_s2, 0.2)
+        hw.run_trajectory(ok, math.radians(0.05))  # the same path within the limits is taken
+        deadline = time.monotonic() + 15
+        while not ((st := hw.read(0)).program and st.program.finished) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert st.program.finished and st.program.arrived_ns > st.program.started_ns
+        assert abs((st.program.arrived_ns - st.program.started_ns) * 1e-9 / ok.motion_time_s - 1) < 0.03
+        assert np.allclose(np.degrees(st.position_rad), [60, -60, 60, 90, 0], atol=0.01)
+    finally:
+        hw.shutdown()
+        fw.stop()

@@ -32,6 +32,13 @@ from hal.mk2.driver import Mk2SerialHardware
 from hal.mk2.spline import hermite_sample, hermite_tangents
 
 
+UPLOAD_WINDOW = 4  # program-mode commands in flight: ~160 bytes, within an ACL controller's input buffer
+
+
+def _line(cmd: wire.Command) -> str:
+    return cmd.encode()[:-1].decode("ascii")
+
+
 @dataclass
 class _Motion:
     points_rad: np.ndarray
@@ -136,26 +143,46 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         except HardwareError:
             pass  # the read reports the lost link
 
+    def _batch(self, lines: list[str]) -> None:
+        """Commands that each answer Done., with up to UPLOAD_WINDOW in flight so that the line
+        stays busy (lockstep would idle it for every reply); polls go on in between. The first
+        refusal is a HardwareError naming the command."""
+        with self._command_lock:
+            while not self._lines.empty():
+                self._lines.get_nowait()
+            sent = answered = 0
+            while answered < len(lines):
+                while sent < len(lines) and sent - answered < UPLOAD_WINDOW:
+                    self._send(lines[sent].encode("ascii") + b"\r")
+                    sent += 1
+                self._maybe_poll()
+                try:
+                    msg = self._lines.get(timeout=self.command_timeout_s)
+                except queue.Empty:
+                    self.counts["timeouts"] += 1
+                    raise HardwareError(f"mk2: no reply to {lines[answered]!r} within {self.command_timeout_s:.1f} s") from None
+                if isinstance(msg, wire.ErrorLine):
+                    raise HardwareError(f"mk2: {lines[answered]!r} refused: *** {msg.text}")
+                if isinstance(msg, wire.Prompt):
+                    answered += 1
+
     def _upload(self, trajectory, arrival_tolerance_rad: float, program: _Program) -> None:
         started = time.monotonic()
         rpc = self.profile.rad_per_count
         band = np.ceil(arrival_tolerance_rad / rpc).astype(int)
-        self.command("CLRBUF")
-        self.command("ARRIVAL " + " ".join(str(int(b)) for b in band))
+        lines = ["CLRBUF", "ARRIVAL " + " ".join(str(int(b)) for b in band)]
         moves = []
         for k, seg in enumerate(trajectory.segments):
             pts = segment_points(seg, rpc, self.point_interval_s)
             name = f"S{k + 1}"
-            self.command(wire.dimp(name, len(pts)).encode()[:-1].decode())
-            for i, c in enumerate(pts):
-                self.command(wire.setpv(name, i + 1, c).encode()[:-1].decode())
-                self._maybe_poll()
+            lines.append(_line(wire.dimp(name, len(pts))))
+            lines += [_line(wire.setpv(name, i + 1, c)) for i, c in enumerate(pts)]
             # The duration rounds up to whole ms: the profile gets at most 1 ms slower, never faster.
             duration_ms = math.ceil(seg.duration_s * 1000.0 - 1e-6)
             program.motions.append(_Motion(pts * rpc, duration_ms / 1000.0))
-            moves.append(wire.moves(name, 1, len(pts), duration_ms).encode()[:-1].decode())
-        for line in moves:  # all at once: the controller runs them back to back
-            self.command(line)
+            moves.append(_line(wire.moves(name, 1, len(pts), duration_ms)))
+        self._batch(lines)
+        self._batch(moves)  # only once every point is up: the controller runs them back to back
         program.live_after_s = time.monotonic()
         self.upload_s = program.live_after_s - started
         self.counts["uploads"] += 1
