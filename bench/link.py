@@ -7,8 +7,8 @@ For each baud rate, `python -m firmware_sim --pty --baud B` paces both direction
 (8N1), and pyserial talks to it as the driver does: round trip = a setpoint frame out until the
 state frame answering it is parsed; sustained rate = state frames per second with the host keeping
 up to 8 setpoints in flight, against the protocol's budget (docs/mk2-protocol.md). Program mode:
-a poll (Q) until its P frame is parsed, and SETPV lines one at a time, each until its prompt, as
-the driver uploads a segment.
+a poll (Q) until its P frame is parsed, and SETPV lines with 4 in flight, as the driver uploads a
+segment.
 """
 
 from __future__ import annotations
@@ -22,6 +22,7 @@ import numpy as np
 import serial
 
 from hal.mk2 import protocol as wire
+from hal.mk2.program import UPLOAD_WINDOW
 
 BAUDS = (9600, 115200, 1_000_000)
 WINDOW = 8  # setpoints in flight
@@ -79,33 +80,43 @@ def measure(baud: int, seconds: float) -> dict:
             "rate_hz": rate, "budget_hz": wire.max_stream_rate_hz(baud, 1.0)}
 
 
-def _until(port, splitter, want, timeout_s: float = 2.0):
-    t0 = time.monotonic()
-    while time.monotonic() - t0 < timeout_s:
-        data = port.read(1)
-        if data and port.in_waiting:
-            data += port.read(port.in_waiting)
-        for line in splitter.feed(data):
-            if isinstance(wire.parse_controller_line(line), want):
-                return time.monotonic() - t0
-    raise RuntimeError(f"no {want.__name__} within {timeout_s} s")
+class _Replies:
+    """Parsed controller lines, kept when one read brings several."""
+
+    def __init__(self, port):
+        self.port, self.splitter, self.pending = port, wire.LineSplitter(), []
+
+    def until(self, want, timeout_s: float = 2.0) -> float:
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < timeout_s:
+            while self.pending:
+                if isinstance(wire.parse_controller_line(self.pending.pop(0)), want):
+                    return time.monotonic() - t0
+            data = self.port.read(1)
+            if data and self.port.in_waiting:
+                data += self.port.read(self.port.in_waiting)
+            self.pending += self.splitter.feed(data)
+        raise RuntimeError(f"no {want.__name__} within {timeout_s} s")
 
 
 def measure_program(baud: int, points: int = 40) -> dict:
     proc, port = _firmware(baud, (b"NOECHO\r", b"HOME\r", f"DIMP A {points}\r".encode()))
-    splitter = wire.LineSplitter()
+    replies = _Replies(port)
     try:
         polls = []
         for _ in range(20 if baud < 20000 else 100):
             port.write(wire.Poll().encode())
-            polls.append(_until(port, splitter, wire.ProgramState))
+            polls.append(replies.until(wire.ProgramState))
             time.sleep(0.01)
         counts = (0, -160000, 144000, 120000, 0)
         line_bytes = len(wire.setpv("A", points, counts).encode())
         t0 = time.monotonic()
-        for i in range(points):
-            port.write(wire.setpv("A", i + 1, counts).encode())
-            _until(port, splitter, wire.Prompt)
+        sent = 0
+        for answered in range(points):  # as the driver uploads: UPLOAD_WINDOW lines in flight
+            while sent < points and sent - answered < UPLOAD_WINDOW:
+                port.write(wire.setpv("A", sent + 1, counts).encode())
+                sent += 1
+            replies.until(wire.Prompt)
         per_point = (time.monotonic() - t0) / points
     finally:
         port.close()
@@ -128,7 +139,7 @@ def main() -> None:
                      f"{r['budget_hz']:.0f} | {wire.SETPOINT_BYTES} + {wire.STATE_BYTES} |")
     prog = [measure_program(b) for b in BAUDS]
     lines += ["", "Program mode:", "", "| baud | poll round trip median / p99 (ms) | poll line limit (Hz) | upload, ms per "
-              "point (SETPV until its prompt) | a 0.6 s segment at 40 ms per point (16 points) |", "|---|---|---|---|---|"]
+              "point (SETPV, 4 in flight) | a 0.6 s segment at 40 ms per point (16 points) |", "|---|---|---|---|---|"]
     for r in prog:
         lines.append(f"| {r['baud']} | {r['poll_med_ms']:.1f} / {r['poll_p99_ms']:.1f} | {r['poll_limit_hz']:.0f} | "
                      f"{r['point_ms']:.1f} ({r['line_bytes']} + 10 bytes) | {16 * r['point_ms'] / 1000:.2f} s |")
