@@ -23,6 +23,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--profile", help="robot profile TOML (default: the shipped MK2)")
     ap.add_argument("--watchdog", type=float, default=SimParams.watchdog_s, help="setpoint watchdog, s")
     ap.add_argument("--corrupt", type=float, default=0.0, help="fraction of output frames with a flipped byte")
+    ap.add_argument("--corrupt-input", type=float, default=0.0,
+                    help="fraction of the host's lines with a flipped byte (refused by their checksum)")
     ap.add_argument("--drop", type=float, default=0.0, help="fraction of output frames not sent")
     ap.add_argument("--delay", type=float, default=0.0, help="extra reply delay, s")
     ap.add_argument("--silent-after", type=float, default=None, help="stop answering S s after streaming starts")
@@ -37,7 +39,7 @@ def main(argv: list[str] | None = None) -> int:
         except (PermissionError, OSError):
             pass
     profile = load_profile(args.profile) if args.profile else default_profile()
-    faults = LinkFaults(args.corrupt, args.drop, args.delay, args.silent_after, args.seed)
+    faults = LinkFaults(args.corrupt, args.corrupt_input, args.drop, args.delay, args.silent_after, args.seed)
     controller = Mk2Controller(profile, SimParams(watchdog_s=args.watchdog), faults)
     try:
         if args.pty:

@@ -37,6 +37,7 @@ class LinkFaults:
     """Fault injection on the controller's side of the link."""
 
     corrupt_fraction: float = 0.0  # of output frames, one byte flipped
+    corrupt_input_fraction: float = 0.0  # of the host's lines, one byte flipped on the way in
     drop_fraction: float = 0.0  # of output frames, not sent
     delay_s: float = 0.0  # added to every reply
     silent_after_s: float | None = None  # stop answering this long after the stream started
@@ -66,6 +67,7 @@ class Mk2Controller:
         self.counters = LinkCounters()
         self.mode = "program"
         self.echo = True
+        self.checksum_required = False  # CHECKSUM ON: refuse program-mode lines without a valid *HH
         self.servo = True
         self.homed = False
         self.stream: StreamInterpolator | None = None
@@ -142,8 +144,12 @@ class Mk2Controller:
     # --- input ---------------------------------------------------------------------------------
     def receive(self, data: bytes, now_s: float) -> None:
         self.tick(now_s)
+        f = self.faults
         for line in self._splitter.feed(data):
             self._last_host_s = now_s
+            if f.corrupt_input_fraction and f.rng.random() < f.corrupt_input_fraction:
+                i = f.rng.randrange(len(line))
+                line = line[:i] + bytes([line[i] ^ 0x01]) + line[i + 1:]
             self._line(line, now_s)
 
     def _counts(self) -> tuple[int, ...]:
@@ -204,14 +210,25 @@ class Mk2Controller:
         return self._schedule
 
     def _command(self, msg, raw: bytes, now_s: float) -> None:
-        if isinstance(msg, wire.Poll):  # answered with a frame only: no echo, no prompt
-            self._poll(now_s)
+        if isinstance(msg, wire.Poll) and (msg.checked or not self.checksum_required):
+            self._poll(now_s)  # answered with a frame only: no echo, no prompt
             return
         self.counters.commands += 1
         if self.echo:
             self._emit(now_s, raw + b"\r\n")
-        if not isinstance(msg, wire.Command):
+        if isinstance(msg, wire.Garbled) and "checksum" in msg.reason:
+            self.counters.bad_frames += 1  # never executed
+            self._reply(now_s, "*** BAD CHECKSUM")
+            return
+        if not isinstance(msg, (wire.Command, wire.Poll)):
             self._reply(now_s, "*** SYNTAX ERROR")
+            return
+        if self.checksum_required and not msg.checked:
+            self.counters.bad_frames += 1
+            self._reply(now_s, "*** CHECKSUM REQUIRED")
+            return
+        if isinstance(msg, wire.Poll):  # answered with a frame only: no echo, no prompt
+            self._poll(now_s)
             return
         verb, args = msg.verb, msg.args
         if verb == "NOECHO":
@@ -219,6 +236,9 @@ class Mk2Controller:
             self._reply(now_s, "Done.")
         elif verb == "ECHO":
             self.echo = True
+            self._reply(now_s, "Done.")
+        elif verb == "CHECKSUM" and args[:1] in (("ON",), ("OFF",)):
+            self.checksum_required = args[0] == "ON"
             self._reply(now_s, "Done.")
         elif verb == "VER":
             self._reply(now_s, FIRMWARE_VERSION)

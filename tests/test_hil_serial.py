@@ -69,7 +69,7 @@ def test_the_default_pick_over_the_pty_takes_its_computed_time(tmp_path, mode):
 def _ask(port, text: str, timeout_s: float = 2.0) -> list[str]:
     """One command to the controller over the pty, its reply lines up to the prompt."""
     splitter, lines = wire.LineSplitter(), []
-    port.write(text.encode() + b"\r")
+    port.write(wire.with_checksum(text))  # pickd left the controller refusing unchecked lines
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         for raw in splitter.feed(port.read(port.in_waiting or 1)):
@@ -117,8 +117,9 @@ def test_host_silence_stops_the_arm_on_the_controller_side(tmp_path, mode):
             first = counts()
             time.sleep(0.2)
             assert np.max(np.abs(counts() - first)) <= 1  # at rest (the encoder dithers by a count)
-            joint1_deg = math.degrees(first[0] * d_profile().rad_per_count[0])
-            assert 10 < joint1_deg < goal_deg - 5  # stopped part way, not at the goal
+            q_deg = np.degrees(first * d_profile().rad_per_count)
+            assert np.max(np.abs(q_deg - [0, -90, 90, 90, 0])) > 5  # stopped part way ...
+            assert np.max(np.abs(q_deg - [goal_deg, -60, 60, 90, 0])) > 5  # ... not at the goal
     finally:
         d.stop()
         fw.stop()
@@ -150,6 +151,26 @@ def test_a_stop_in_program_mode_halts_the_controller_on_its_line(tmp_path):
         assert not np.allclose(q, waypoints[-1], atol=1.0)  # and short of the goal
         r = d.pickctl("execute", "--to-fruit", "tomato-2", "--json")  # the next motion goes from there
         assert r.returncode == 0 and json.loads(r.stdout)["outcome"] == "done", r.stderr
+    finally:
+        d.stop()
+        fw.stop()
+
+
+def test_program_mode_lines_corrupted_on_the_way_up_are_refused_and_sent_again(tmp_path):
+    """Line noise towards the controller: a line whose *HH fails is refused (never executed) and
+    the driver sends it again; the pick is exactly what was planned."""
+    fw = Firmware("--corrupt-input", "0.04", "--seed", "5")
+    d = _daemon(tmp_path, fw, mode="program")
+    try:
+        r = d.pickctl("execute", "--to-fruit", "tomato-2", "--json")
+        assert r.returncode == 0, r.stderr + d.log_path.read_text()[-2000:]
+        result = json.loads(r.stdout)
+        assert result["outcome"] == "done" and max(result["final_error_counts"]) <= 2
+        assert abs(result["measured_s"] / result["computed_s"] - 1) <= 0.03, result
+        with d.client() as c:
+            link = c.call("status")["hal"]["link"]
+        assert link.get("checksum_retries", 0) >= 1, link
+        assert any(e.get("event") == "link_checksum_retries" for e in d.log_events())
     finally:
         d.stop()
         fw.stop()
@@ -204,12 +225,16 @@ def test_a_stream_rate_the_baud_cannot_carry_is_refused(tmp_path, rate):
         fw.stop()
 
 
-def _wait_moving(d, joint1_deg: float = 10.0) -> None:
-    """Until joint 1 has left home by joint1_deg (program mode moves only after its upload)."""
+def _wait_moving(d, away_deg: float = 10.0) -> None:
+    """Until some joint has left its start by away_deg (program mode moves only after its upload)."""
     with d.client() as c:
+        start = np.array(c.call("status")["position_deg"])
         deadline = time.monotonic() + 20
-        while c.call("status").get("position_deg", [0])[0] < joint1_deg and time.monotonic() < deadline:
+        while time.monotonic() < deadline:
+            if np.max(np.abs(np.array(c.call("status")["position_deg"]) - start)) > away_deg:
+                return
             time.sleep(0.02)
+    raise AssertionError("the arm did not move")
 
 
 @pytest.mark.parametrize("mode", ["stream", "program"])

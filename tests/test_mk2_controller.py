@@ -183,3 +183,18 @@ def test_stream_silence_stops_the_arm_and_latches_the_watchdog(bench):
     (st,) = bench.send(wire.SetpointFrame(40, tuple(int(c) for c in np.rint(q / rpc))).encode())
     assert st.status & wire.ST_PROTECTIVE_STOP and st.fault_name == "WATCHDOG"
     assert not st.status & wire.ST_MOVING
+
+
+def test_with_checksums_required_a_corrupted_or_unchecked_line_is_refused_not_executed(bench):
+    assert bench.send(wire.with_checksum("CHECKSUM ON")) == [wire.Done(), wire.Prompt()]
+    assert bench.cmd("DIMP A 3") == [wire.ErrorLine("CHECKSUM REQUIRED")]
+    assert bench.send(wire.with_checksum("DIMP A 3")) == [wire.Done(), wire.Prompt()]
+    good = wire.setpv("A", 1, (0, -160000, 144000, 120000, 0)).encode()
+    bad = good.replace(b"144000", b"144001")  # a digit changed on the line, the checksum not
+    before = bench.ctl.counters.bad_frames
+    assert bench.send(bad) == [wire.ErrorLine("BAD CHECKSUM"), wire.Prompt()]
+    assert bench.ctl.counters.bad_frames == before + 1
+    assert np.isnan(bench.ctl.vectors["A"][0]).all()  # never applied
+    assert bench.send(good) == [wire.Done(), wire.Prompt()]
+    assert bench.ctl.vectors["A"][0][2] == 144000
+    assert bench.send(b"Q\r") == [wire.ErrorLine("CHECKSUM REQUIRED"), wire.Prompt()]  # even a poll

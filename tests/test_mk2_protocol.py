@@ -43,9 +43,23 @@ def test_a_flipped_byte_is_never_a_frame(seq, c, data):
 def test_arbitrary_bytes_never_raise_and_frames_always_check(raw):
     for parse in (wire.parse_controller_line, wire.parse_host_line):
         msg = parse(raw)  # never raises
-        if isinstance(msg, (wire.StateFrame, wire.SetpointFrame, wire.Nak)):
+        if isinstance(msg, (wire.StateFrame, wire.SetpointFrame, wire.Nak, wire.ProgramState)) \
+                or getattr(msg, "checked", False):
             body, cs = raw[:-3], raw[-2:]
             assert raw[-3:-2] == b"*" and wire.checksum(body).encode() == cs
+
+
+@settings(max_examples=500)
+@given(st.integers(1, 999), counts, st.data())
+def test_a_flipped_byte_never_makes_a_checked_command(i, c, data):
+    """Program-mode lines carry *HH too: a corrupted SETPV is never a checked command."""
+    line = wire.setpv("S1", i, c).encode()[:-1]
+    assert wire.parse_host_line(line) == wire.Command("SETPV", (f"S1[{i}]", *map(str, c)), checked=True)
+    raw = bytearray(line)
+    k = data.draw(st.integers(0, len(raw) - 1))
+    raw[k] ^= data.draw(st.integers(1, 255))
+    parsed = wire.parse_host_line(bytes(raw))
+    assert not getattr(parsed, "checked", False)
 
 
 def test_program_mode_lines():
@@ -56,6 +70,16 @@ def test_program_mode_lines():
     assert wire.parse_host_line(b"stream 200") == wire.Command("STREAM", ("200",))
     assert wire.parse_host_line(b"STAT") == wire.Command("STAT")
     assert isinstance(wire.parse_controller_line(b"NOECHO"), wire.Text)  # an echo, not a NAK
+    assert wire.parse_host_line(b"STAT*" + wire.checksum(b"STAT").encode()) == wire.Command("STAT", checked=True)
+    assert wire.Poll().encode() == b"Q*51\r" and wire.parse_host_line(b"Q*51") == wire.Poll(checked=True)
+    bad = wire.parse_host_line(b"STAT*00")
+    assert isinstance(bad, wire.Garbled) and bad.reason == f"bad checksum 00 (computed {wire.checksum(b'STAT')})"
+
+
+def test_program_state_frames_round_trip_and_wrap():
+    st_ = wire.ProgramState(3, wire.MS_WRAP - 5, wire.MS_WRAP - 900, wire.NO_TIME, (1, -2, 3, -400000, 5), 0x0B, 0)
+    raw = st_.encode()
+    assert len(raw) == wire.PROGRAM_STATE_BYTES and wire.parse_controller_line(raw[:-2]) == st_
 
 
 def test_line_splitter_and_overflow():

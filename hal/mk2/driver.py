@@ -28,6 +28,8 @@ import serial
 from hal.base import Hardware, HardwareError, JointCommand, JointState
 from hal.mk2 import protocol as wire
 
+CHECKSUM_RETRIES = 3  # a command refused for its checksum was not executed: send it again, this often
+
 
 class Mk2SerialHardware(Hardware):
     backend = "mk2"
@@ -180,10 +182,25 @@ class Mk2SerialHardware(Hardware):
             return self._command(text)
 
     def _command(self, text: str) -> list[str]:
-        while not self._lines.empty():
-            self._lines.get_nowait()
-        self._send(text.encode("ascii") + b"\r")
+        for attempt in range(1 + CHECKSUM_RETRIES):
+            self._before_command()
+            while not self._lines.empty():
+                self._lines.get_nowait()
+            self._send(wire.with_checksum(text))  # a line corrupted on the way is refused, never executed
+            lines, error = self._reply_to(text)
+            if error == "BAD CHECKSUM" and attempt < CHECKSUM_RETRIES:
+                self.counts["checksum_retries"] += 1  # line noise on the way up: not executed, so send again
+                self._report("checksum_retries", command=text)
+                continue
+            if error is not None:
+                raise HardwareError(f"mk2: {text!r} refused: *** {error}")
+            return lines
+        raise AssertionError("unreachable")
+
+    def _reply_to(self, text: str) -> tuple[list[str], str | None]:
+        """The reply lines up to the prompt, and the first *** error among them."""
         lines: list[str] = []
+        error = None
         deadline = time.monotonic() + self.command_timeout_s
         while True:
             try:
@@ -192,18 +209,22 @@ class Mk2SerialHardware(Hardware):
                 self.counts["timeouts"] += 1
                 raise HardwareError(f"mk2: no reply to {text!r} within {self.command_timeout_s:.1f} s") from None
             if isinstance(msg, wire.Prompt):
-                return lines
+                return lines, error
             if isinstance(msg, wire.ErrorLine):
-                raise HardwareError(f"mk2: {text!r} refused: *** {msg.text}")
-            if isinstance(msg, wire.Text) and msg.text == text:
+                error = msg.text if error is None else error
+            elif isinstance(msg, wire.Text) and msg.text == text:
                 continue  # an echo
-            if isinstance(msg, (wire.Done, wire.Text)):
+            elif isinstance(msg, (wire.Done, wire.Text)):
                 lines.append("Done." if isinstance(msg, wire.Done) else msg.text)
+
+    def _before_command(self) -> None:
+        """Hook: program mode waits here for an outstanding poll's answer (replies must pair up)."""
 
     def _handshake(self) -> None:
         self._send(b"\r")  # wake the line; its prompt is drained by the next command
         time.sleep(0.05)
         self.command("NOECHO")
+        self.command("CHECKSUM ON")  # from now on the controller refuses any line without a valid *HH
         version = self.command("VER")
         if not version or "MK2" not in version[0]:
             raise HardwareError(f"mk2: {self.url} does not answer as an MK2 controller (VER: {version!r})")

@@ -22,13 +22,14 @@ import math
 import queue
 import threading
 import time
+from collections import Counter, deque
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from hal.base import HardwareError, JointCommand, JointState, LifecycleError, ProgramProgress
 from hal.mk2 import protocol as wire
-from hal.mk2.driver import Mk2SerialHardware
+from hal.mk2.driver import CHECKSUM_RETRIES, Mk2SerialHardware
 from hal.mk2.spline import hermite_sample, hermite_tangents
 
 
@@ -36,7 +37,7 @@ UPLOAD_WINDOW = 4  # program-mode commands in flight: ~160 bytes, within an ACL 
 
 
 def _line(cmd: wire.Command) -> str:
-    return cmd.encode()[:-1].decode("ascii")
+    return cmd.encode(checksummed=False)[:-1].decode("ascii")
 
 
 @dataclass
@@ -89,6 +90,8 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         self._pstate_t = 0.0
         self._job_error: str | None = None
         self._next_poll = 0.0
+        self._poll_sent_t: float | None = None  # a poll awaiting its answer
+        self._alive_t = 0.0  # the last prompt (a command's reply)
         self._clock_wraps = 0
         self._last_clock_raw: int | None = None
         self._offset_s: float | None = None  # host monotonic - controller clock, least-delayed poll
@@ -113,7 +116,10 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         if isinstance(msg, wire.ProgramState):
             self.counts["states"] += 1
             self._pstate, self._pstate_t = msg, time.monotonic()
+            self._poll_sent_t = None
         else:
+            if isinstance(msg, wire.Prompt):
+                self._alive_t = time.monotonic()  # an upload's replies show the link lives too
             super()._dispatch(msg)
 
     # --- the worker: polls and jobs ------------------------------------------------------------
@@ -137,34 +143,56 @@ class Mk2ProgramHardware(Mk2SerialHardware):
             return
         self._next_poll = max(self._next_poll + 1.0 / self.poll_hz, now)
         try:
-            with self._command_lock:  # never inside another command's reply
+            with self._command_lock:  # never while a command awaits its reply
+                self._poll_sent_t = time.monotonic()
                 self._send(wire.Poll().encode())
             self.counts["polls"] += 1
         except HardwareError:
             pass  # the read reports the lost link
 
-    def _batch(self, lines: list[str]) -> None:
-        """Commands that each answer Done., with up to UPLOAD_WINDOW in flight so that the line
-        stays busy (lockstep would idle it for every reply); polls go on in between. The first
-        refusal is a HardwareError naming the command."""
+    def _batch(self, lines: list[str], window: int = UPLOAD_WINDOW) -> None:
+        """Commands that each answer Done., with up to `window` in flight so that the line stays
+        busy (lockstep would idle it for every reply). Replies come in the order the lines went
+        out, so each is paired with its line: one refused for its checksum was not executed and
+        goes out again (CHECKSUM_RETRIES times); any other refusal is a HardwareError naming it.
+        No poll goes out meanwhile (its answer would not pair up); the replies show the link lives."""
         with self._command_lock:
+            self._before_command()
             while not self._lines.empty():
                 self._lines.get_nowait()
-            sent = answered = 0
-            while answered < len(lines):
-                while sent < len(lines) and sent - answered < UPLOAD_WINDOW:
-                    self._send(lines[sent].encode("ascii") + b"\r")
-                    sent += 1
-                self._maybe_poll()
+            todo = deque(lines)
+            in_flight: deque[list] = deque()  # [line, first *** error]
+            retries = Counter()
+            while todo or in_flight:
+                while todo and len(in_flight) < window:
+                    line = todo.popleft()
+                    self._send(wire.with_checksum(line))
+                    in_flight.append([line, None])
                 try:
                     msg = self._lines.get(timeout=self.command_timeout_s)
                 except queue.Empty:
                     self.counts["timeouts"] += 1
-                    raise HardwareError(f"mk2: no reply to {lines[answered]!r} within {self.command_timeout_s:.1f} s") from None
-                if isinstance(msg, wire.ErrorLine):
-                    raise HardwareError(f"mk2: {lines[answered]!r} refused: *** {msg.text}")
-                if isinstance(msg, wire.Prompt):
-                    answered += 1
+                    raise HardwareError(f"mk2: no reply to {in_flight[0][0]!r} within "
+                                        f"{self.command_timeout_s:.1f} s") from None
+                if isinstance(msg, wire.ErrorLine) and in_flight[0][1] is None:
+                    in_flight[0][1] = msg.text
+                elif isinstance(msg, wire.Prompt):
+                    line, error = in_flight.popleft()
+                    if error == "BAD CHECKSUM" and retries[line] < CHECKSUM_RETRIES:
+                        retries[line] += 1
+                        self.counts["checksum_retries"] += 1
+                        self._report("checksum_retries", command=line)
+                        todo.appendleft(line)
+                    elif error is not None:
+                        raise HardwareError(f"mk2: {line!r} refused: *** {error}")
+
+    def _before_command(self) -> None:
+        sent = self._poll_sent_t
+        if sent is not None:
+            deadline = sent + self.frame_s + self.reply_timeout_s
+            while self._poll_sent_t is not None and time.monotonic() < deadline:
+                time.sleep(0.001)
+            self._poll_sent_t = None
 
     def _upload(self, trajectory, arrival_tolerance_rad: float, program: _Program) -> None:
         started = time.monotonic()
@@ -182,7 +210,9 @@ class Mk2ProgramHardware(Mk2SerialHardware):
             program.motions.append(_Motion(pts * rpc, duration_ms / 1000.0))
             moves.append(_line(wire.moves(name, 1, len(pts), duration_ms)))
         self._batch(lines)
-        self._batch(moves)  # only once every point is up: the controller runs them back to back
+        # Only once every point is up: the controller runs them back to back. One at a time: a
+        # MOVES sent again after a checksum refusal must not overtake the next one.
+        self._batch(moves, window=1)
         program.live_after_s = time.monotonic()
         self.upload_s = program.live_after_s - started
         self.counts["uploads"] += 1
@@ -265,7 +295,7 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         ps, t_recv = self._pstate, self._pstate_t
         if ps is None:
             raise HardwareError("mk2: no program-mode state yet")
-        age = time.monotonic() - t_recv
+        age = time.monotonic() - max(t_recv, self._alive_t)
         if age > self.poll_timeout_s:
             self.counts["timeouts"] += 1
             raise HardwareError(f"mk2: no answer to polls for {age:.3f} s (timeout {self.poll_timeout_s:.3f} s)")

@@ -124,8 +124,10 @@ class ProgramState:
 
 @dataclass(frozen=True)
 class Poll:
+    checked: bool = False
+
     def encode(self) -> bytes:
-        return b"Q\r"
+        return with_checksum("Q")
 
 
 @dataclass(frozen=True)
@@ -144,13 +146,22 @@ class ExitStream:
 
 @dataclass(frozen=True)
 class Command:
-    """A program-mode command line: a verb and its arguments (ACL style)."""
+    """A program-mode command line: a verb and its arguments (ACL style). `checked`: it came with
+    a valid `*HH` checksum (the driver sends every line so; `CHECKSUM ON` makes the controller
+    refuse lines without one)."""
 
     verb: str
     args: tuple[str, ...] = ()
+    checked: bool = False
 
-    def encode(self) -> bytes:
-        return (" ".join((self.verb, *self.args))).encode("ascii") + b"\r"
+    def encode(self, checksummed: bool = True) -> bytes:
+        return with_checksum(" ".join((self.verb, *self.args)), checksummed)
+
+
+def with_checksum(text: str, checksummed: bool = True) -> bytes:
+    """A program-mode line with its `*HH` suffix (XOR of the bytes before it) and CR."""
+    raw = text.encode("ascii")
+    return (raw + b"*" + checksum(raw).encode() if checksummed else raw) + b"\r"
 
 
 @dataclass(frozen=True)
@@ -186,6 +197,7 @@ class Garbled:
 
 
 _HEX = re.compile(rb"\A[0-9A-F]+\Z")
+_CHECKSUM_SUFFIX = re.compile(rb"\*[0-9A-F]{2}\Z")
 _PRINTABLE = re.compile(rb"\A[\x20-\x7e]*\Z")
 
 
@@ -241,7 +253,8 @@ def parse_host_line(line: bytes) -> SetpointFrame | ExitStream | Poll | Command 
     """One line from the host (without its CR), as the controller reads it."""
     if not _PRINTABLE.match(line):
         return Garbled("non-printable bytes", line)
-    if line[:1] == b"S" and b" " not in line and (len(line) == SETPOINT_BYTES - 1 or b"*" in line):
+    if line[:1] == b"S" and b" " not in line and (len(line) == SETPOINT_BYTES - 1
+                                                  or (b"*" in line and _HEX.match(line[1:3] or b"-"))):
         body, why = _check_frame(line, SETPOINT_BYTES - 1)
         if body is None:
             return Garbled(f"setpoint frame: {why}", line)
@@ -249,12 +262,18 @@ def parse_host_line(line: bytes) -> SetpointFrame | ExitStream | Poll | Command 
         return SetpointFrame(int(body[1:3], 16), tuple(_signed24(fields[6 * i:6 * i + 6]) for i in range(AXES)))
     if line == b"X*58":
         return ExitStream()
+    checked = False
+    if _CHECKSUM_SUFFIX.search(line):
+        body, cs = line[:-3], line[-2:].decode()
+        if checksum(body) != cs:
+            return Garbled(f"bad checksum {cs} (computed {checksum(body)})", line)
+        line, checked = body, True
     if line == b"Q":
-        return Poll()
+        return Poll(checked)
     parts = line.decode("ascii").split()
     if not parts:
         return Garbled("empty line", line)
-    return Command(parts[0].upper(), tuple(parts[1:]))
+    return Command(parts[0].upper(), tuple(parts[1:]), checked)
 
 
 class LineSplitter:
