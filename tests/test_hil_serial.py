@@ -315,3 +315,23 @@ def test_program_mode_refuses_a_trajectory_beyond_the_limits_before_sending_it()
     finally:
         hw.shutdown()
         fw.stop()
+
+
+def test_a_stop_during_the_upload_keeps_the_arm_where_it_is(tmp_path):
+    fw = Firmware()
+    d = _daemon(tmp_path, fw, mode="program")
+    try:
+        assert d.pickctl("execute", "--to", "100,-60,60,90,0", "--no-wait").returncode == 0
+        time.sleep(0.3)  # the upload of ~40 points takes over a second at 9600 baud
+        assert d.pickctl("stop").returncode == 0
+        with d.client() as c:
+            deadline = time.monotonic() + 10
+            while ((st := c.call("status")).get("motion") or st["state"] != "IDLE") and time.monotonic() < deadline:
+                time.sleep(0.05)
+            assert st["state"] == "IDLE" and st["last_result"]["outcome"] == "stopped", st
+            time.sleep(1.5)  # long enough for any queued motion to have started
+            st = c.call("status")
+        assert np.allclose(st["position_deg"], [0, -90, 90, 90, 0], atol=0.01) and not st["hal"]["link"].get("uploads")
+    finally:
+        d.stop()
+        fw.stop()

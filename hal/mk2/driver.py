@@ -93,14 +93,17 @@ class Mk2SerialHardware(Hardware):
             except Exception:  # noqa: BLE001 - a reporting failure must not kill the reader thread
                 self.counts["report_failures"] += 1
 
-    def _read_loop(self) -> None:
-        # The reader is part of the control path (states, timeouts): real-time like the loop when
-        # permitted (root, CAP_SYS_NICE or the unit's LimitRTPRIO), else normal scheduling.
+    def _realtime(self) -> None:
+        """The link's threads are part of the control path (states, timeouts, polls): real-time
+        like the loop when permitted (root, CAP_SYS_NICE or the unit's LimitRTPRIO), else normal."""
         if self.reader_priority > 0:
             try:
                 os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self.reader_priority))
             except (PermissionError, OSError):
                 pass
+
+    def _read_loop(self) -> None:
+        self._realtime()
         splitter = wire.LineSplitter()
         backoff = 0.25
         while not self._stop.is_set():

@@ -124,6 +124,7 @@ class Mk2ProgramHardware(Mk2SerialHardware):
 
     # --- the worker: polls and jobs ------------------------------------------------------------
     def _worker_loop(self) -> None:
+        self._realtime()  # late polls would trip the controller's host watchdog
         while not self._stop.is_set():
             try:
                 job = self._jobs.get(timeout=max(0.0, self._next_poll - time.monotonic()))
@@ -210,6 +211,9 @@ class Mk2ProgramHardware(Mk2SerialHardware):
             program.motions.append(_Motion(pts * rpc, duration_ms / 1000.0))
             moves.append(_line(wire.moves(name, 1, len(pts), duration_ms)))
         self._batch(lines)
+        if program.aborted:  # stopped (or faulted) during the upload: the arm must not start
+            program.live_after_s = time.monotonic()  # the next polls tell that it is at rest
+            return
         # Only once every point is up: the controller runs them back to back. One at a time: a
         # MOVES sent again after a checksum refusal must not overtake the next one.
         self._batch(moves, window=1)
@@ -256,11 +260,9 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         self._jobs.put(self._abort)
 
     def _on_error(self, reason: str) -> None:
-        # Stop the controller along its line when the link still works; when it does not, the
-        # controller's own host watchdog stops it.
-        if self._program is not None and not self._link_error:
-            self._program.aborted = True
-            self._jobs.put(self._abort)
+        # The supervisor has already sent the stop (stop_trajectory) for a running motion; with the
+        # link gone the controller's own host watchdog stops it. Nothing is streamed to cut off.
+        pass
 
     def _on_shutdown(self) -> None:
         self._stop.set()
