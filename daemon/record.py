@@ -18,6 +18,7 @@ The loop thread only enqueues; a writer thread encodes and writes, so disk stall
 from __future__ import annotations
 
 import json
+import os
 import math
 import queue
 import struct
@@ -124,6 +125,14 @@ class RunRecorder:
         return json.dumps(out, separators=(",", ":")).encode()
 
     def _run(self) -> None:
+        # This thread shares the interpreter lock with the real-time loop: descheduled while it
+        # holds the lock (by any busy process on the cart's two cores), it would stall the loop for
+        # a scheduler time slice (measured: 30 ms, six missed deadlines). Real-time at the lowest
+        # priority when permitted, so only real-time work preempts it.
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))
+        except (PermissionError, OSError, AttributeError):
+            pass
         last_flush = time.monotonic()
         while True:
             try:

@@ -76,7 +76,8 @@ class Mk2Controller:
         self._out: list[tuple[float, bytes]] = []  # (release time, bytes)
         self._splitter = wire.LineSplitter()
         self._t0: float | None = None
-        self._schedule: float | None = None  # when the last stream setpoint applies
+        self._schedule: float | None = None  # the slot of the last stream frame
+        self._prev_slot: float | None = None
         self.vectors: dict[str, np.ndarray] = {}  # name -> (n, axes) counts, NaN where not set
         self.queue = MotionQueue()
         self.arrival_band_counts = np.zeros(profile.dof)
@@ -184,17 +185,25 @@ class Mk2Controller:
             self._emit(now_s, wire.Nak(self.last_seq if self.last_seq is not None else 0).encode(), frame=True)
             return
         self.counters.frames += 1
-        if self.last_seq is not None and msg.seq != (self.last_seq + 1) & 0xFF:
+        # Sequence numbers count the host's ticks: a gap is ticks the host skipped, so the samples
+        # are that many periods apart; the same number again is a repeat, not applied twice.
+        gap = 1 if self.last_seq is None else (msg.seq - self.last_seq) & 0xFF
+        if gap > 1:
             self.counters.sequence_gaps += 1
-        self.last_seq = msg.seq
-        q = np.array(msg.counts, dtype=float) * self.model.rad_per_count
-        p, v, a = self.stream.push(q)
-        if self.servo:
-            self.model.set_setpoint(p, v, a, stamp_s=self._model_time(self._slot(now_s)))
+        if gap:
+            self.last_seq = msg.seq
+            q = np.array(msg.counts, dtype=float) * self.model.rad_per_count
+            p, v, a = self.stream.push(q, gap)
+            slot = self._slot(now_s, gap)
+            # Sample k-1 belongs one period after its own slot (k's slot, unless the host skipped ticks).
+            applies = slot if self._prev_slot is None else min(slot, self._prev_slot + self.stream.period_s)
+            self._prev_slot = slot
+            if self.servo:
+                self.model.set_setpoint(p, v, a, stamp_s=self._model_time(applies))
         bits, code = self._status()
         self._emit(now_s, wire.StateFrame(msg.seq, self._counts(), bits, code).encode(), frame=True)
 
-    def _slot(self, arrived_s: float) -> float:
+    def _slot(self, arrived_s: float, periods: int = 1) -> float:
         """The time setpoint applies at: the stream's regular schedule, not its jittery arrival.
 
         Frames are applied every period T from the first one on (the interpolation buffer absorbs
@@ -203,10 +212,11 @@ class Mk2Controller:
         setpoint's latency for the whole motion). When a frame arrives more than two periods late
         (the host stalled), the schedule restarts from that frame."""
         T = self.stream.period_s
-        if self._schedule is None or arrived_s - (self._schedule + T) > 2 * T:
+        due = None if self._schedule is None else self._schedule + periods * T
+        if due is None or arrived_s - due > 2 * T:
             self._schedule = arrived_s
         else:
-            self._schedule = min(self._schedule + T, arrived_s)
+            self._schedule = min(due, arrived_s)
         return self._schedule
 
     def _command(self, msg, raw: bytes, now_s: float) -> None:
@@ -282,7 +292,7 @@ class Mk2Controller:
                 return
             self.stream = StreamInterpolator(1.0 / rate)
             self.mode, self.last_seq, self.stream_started_s = "stream", None, now_s
-            self._schedule = None
+            self._schedule = self._prev_slot = None
             self._reply(now_s, "Done.")
         else:
             self._reply(now_s, f"*** UNKNOWN COMMAND {verb}")

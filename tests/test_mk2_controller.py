@@ -198,3 +198,39 @@ def test_with_checksums_required_a_corrupted_or_unchecked_line_is_refused_not_ex
     assert bench.send(good) == [wire.Done(), wire.Prompt()]
     assert bench.ctl.vectors["A"][0][2] == 144000
     assert bench.send(b"Q\r") == [wire.ErrorLine("CHECKSUM REQUIRED"), wire.Prompt()]  # even a poll
+
+
+def _stream_run(ticks, seq_of):
+    """Joint 1 accelerating at 2 rad/s^2 to 1.5 rad/s, then cruising; a frame at each of `ticks`
+    (5 ms each); the arm's joint 1 (rad) after each frame, by tick."""
+    b = Bench()
+    p, rpc = b.profile, b.profile.rad_per_count
+    assert b.cmd("STREAM 200") == [wire.Done()]
+    out = {}
+    for n, k in enumerate(ticks):
+        while b.t < 0.005 * k - 1e-9:
+            b.run(0.001)
+        q = p.home_rad.copy()
+        t, t_acc = 0.005 * k, 0.75
+        q[0] += 0.5 * 2.0 * min(t, t_acc) ** 2 + 1.5 * max(0.0, t - t_acc)
+        (st,) = b.send(wire.SetpointFrame(seq_of(n, k) & 0xFF, tuple(int(c) for c in np.rint(q / rpc))).encode())
+        assert isinstance(st, wire.StateFrame) and not st.status & wire.ST_FAULT
+        out[k] = st.counts[0] * rpc[0]
+    return out, b.ctl.counters.sequence_gaps
+
+
+def test_ticks_the_host_skipped_do_not_jolt_the_stream():
+    """A host that overran skips ticks (here 170..173, a 20 ms stall at 1.5 rad/s). Its sequence numbers count
+    ticks, so the controller knows those samples are further apart: the arm stays with the motion.
+    Numbered by frame instead, the gap would read as a jump and jolt the arm."""
+    every = list(range(200))
+    skipping = [*range(0, 170), *range(174, 200)]
+    smooth, _ = _stream_run(every, lambda n, k: k)
+    by_tick, gaps = _stream_run(skipping, lambda n, k: k)
+    by_frame, _ = _stream_run(skipping, lambda n, k: n)
+    after = range(174, 200)
+    tick_dev = max(abs(by_tick[k] - smooth[k]) for k in after)
+    frame_dev = max(abs(by_frame[k] - smooth[k]) for k in after)
+    assert gaps == 1
+    assert tick_dev < math.radians(0.01), math.degrees(tick_dev)
+    assert frame_dev > math.radians(0.03), math.degrees(frame_dev)

@@ -106,3 +106,22 @@ def test_stream_interpolator_is_exact_for_quadratics():
     outs = [s.push(0.5 * a * (k * T) ** 2) for k in range(6)]
     p, v, acc = outs[-1]  # applies sample 4 when 5 arrives
     assert np.allclose(p, 0.5 * a * (4 * T) ** 2) and np.allclose(v, a * 4 * T) and np.allclose(acc, a)
+
+
+def test_stream_interpolator_is_exact_across_skipped_ticks():
+    """The host's sequence numbers count ticks: samples 1 and 4 periods apart are still exact."""
+    from firmware_sim.stream import StreamInterpolator
+
+    T = 0.005
+    s = StreamInterpolator(T)
+    a, v0 = np.array([3.0, -2.0]), np.array([0.4, 0.1])
+    ticks = [0, 1, 2, 6, 7]  # the host skipped ticks 3, 4, 5
+
+    def q(k):
+        return v0 * k * T + 0.5 * a * (k * T) ** 2
+
+    outs = [s.push(q(k), k - prev) for prev, k in zip([ticks[0] - 1] + ticks, ticks)]
+    p, v, acc = outs[3]  # sample at tick 2, with neighbours at ticks 1 and 6
+    assert np.allclose(p, q(2)) and np.allclose(v, v0 + a * 2 * T) and np.allclose(acc, a)
+    p, v, acc = outs[4]  # sample at tick 6, with neighbours at ticks 2 and 7
+    assert np.allclose(p, q(6)) and np.allclose(v, v0 + a * 6 * T) and np.allclose(acc, a)

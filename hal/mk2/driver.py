@@ -58,8 +58,12 @@ class Mk2SerialHardware(Hardware):
         self._prev: tuple[float, np.ndarray] | None = None
         self._velocity = np.zeros(profile.dof)
         self._seq = 0
+        self._stamp0_ns: int | None = None  # the first setpoint's stamp: sequence = ticks since, mod 256
+        self._last_sent_seq: int | None = None
+        self._next_sent: dict[int, int] = {}  # sequence -> the one sent after it
         self._unanswered_since: float | None = None
-        self._sent: dict[int, np.ndarray] = {}  # setpoints by sequence, to pair with the states answering them
+        # setpoints by sequence, with the sequence sent before, to pair with the states answering them
+        self._sent: dict[int, tuple[np.ndarray, int | None]] = {}
         self._last_state_seq: int | None = None
         self._link_error: str | None = None
         self._stop = threading.Event()
@@ -140,9 +144,10 @@ class Mk2SerialHardware(Hardware):
     def _dispatch(self, msg) -> None:
         if isinstance(msg, wire.StateFrame):
             self.counts["states"] += 1
-            if self._last_state_seq is not None and msg.seq != (self._last_state_seq + 1) & 0xFF:
+            expected = self._next_sent.get(self._last_state_seq) if self._last_state_seq is not None else None
+            if expected is not None and msg.seq != expected:  # a state frame lost on the way
                 self.counts["sequence_gaps"] += 1
-                self._report("sequence_gaps", expected=(self._last_state_seq + 1) & 0xFF, got=msg.seq)
+                self._report("sequence_gaps", expected=expected, got=msg.seq)
             self._last_state_seq = msg.seq
             self._state, self._state_t = msg, time.monotonic()
             self._unanswered_since = None
@@ -254,6 +259,8 @@ class Mk2SerialHardware(Hardware):
         self._prev = None
         self._velocity = np.zeros(self.profile.dof)
         self._sent.clear()
+        self._next_sent.clear()
+        self._stamp0_ns, self._last_sent_seq = None, None
         self._state_t = time.monotonic()
         self._unanswered_since = None
 
@@ -282,9 +289,21 @@ class Mk2SerialHardware(Hardware):
 
     def _on_write(self, cmd: JointCommand) -> None:
         counts = tuple(int(c) for c in np.rint(cmd.position_rad / self.profile.rad_per_count))
-        self._send(wire.SetpointFrame(self._seq, counts).encode())
-        self._sent[self._seq] = cmd.position_rad
-        self._seq = (self._seq + 1) & 0xFF
+        # The sequence number counts the loop's ticks, not the frames: a tick the loop skipped (it
+        # overran) shows as a gap, and the controller knows how far apart the samples are.
+        if self._stamp0_ns is None:
+            self._stamp0_ns = cmd.stamp_ns
+        ticks = round((cmd.stamp_ns - self._stamp0_ns) * self.rate_hz * 1e-9)
+        seq = ticks & 0xFF
+        if seq == self._last_sent_seq:
+            seq = (seq + 1) & 0xFF  # two commands in one tick (not the loop's way): keep them apart
+        self._send(wire.SetpointFrame(seq, counts).encode())
+        self._sent[seq] = (cmd.position_rad, self._last_sent_seq)
+        if self._last_sent_seq is not None:
+            if ((seq - self._last_sent_seq) & 0xFF) > 1:
+                self.counts["skipped_ticks"] += ((seq - self._last_sent_seq) & 0xFF) - 1
+            self._next_sent[self._last_sent_seq] = seq
+        self._last_sent_seq = seq
         self.counts["frames_sent"] += 1
         if self._unanswered_since is None:
             self._unanswered_since = time.monotonic()
@@ -310,7 +329,10 @@ class Mk2SerialHardware(Hardware):
         if st.status & wire.ST_FAULT or st.status & wire.ST_PROTECTIVE_STOP:
             faults.append(st.fault_name or "PROTECTIVE STOP")
         # The controller applies setpoint k-1 when k arrives (its one-period interpolation buffer).
-        ref = self._sent.get((st.seq - 1) & 0xFF, self._sent.get(st.seq)) if st.seq >= 0 else None
+        ref = None
+        if st.seq >= 0 and st.seq in self._sent:
+            position, before = self._sent[st.seq]
+            ref = self._sent[before][0] if before in self._sent else position
         return JointState(now_ns, t, q, self._velocity.copy(), np.array(st.counts), bool(st.status & wire.ST_IN_POSITION),
                           bool(st.status & wire.ST_MOVING), tuple(faults), ref)
 
