@@ -65,3 +65,16 @@ def test_a_missing_serial_device_is_an_error_before_anything_moves(tmp_path):
     cfg.write_text('[hal]\nbackend = "mk2"\n[hal.mk2]\nurl = "/dev/ttyUSB97"\n[loop]\nrate_hz = 200\n')
     r = subprocess.run([PICKD, "--config", str(cfg), "--check-config"], capture_output=True, text=True)
     assert r.returncode == 2 and "hal.mk2.url: serial device /dev/ttyUSB97 does not exist" in r.stderr
+
+
+@pytest.mark.parametrize("settings, message", [
+    ('mode = "program"\npol_hz = 5', "hal.mk2: unknown setting(s) pol_hz for mode 'program' (known: baud, "),
+    ('poll_hz = 5', "hal.mk2: unknown setting(s) poll_hz for mode 'stream'"),  # a program-mode key
+    ('mode = "programme"', "hal.mk2.mode: 'programme' is not 'stream' or 'program'"),
+    ('mode = "program"\nbaud = 9600\npoll_hz = 50', "hal.mk2.poll_hz: 50 Hz needs more than 9600 baud carries (8.0 Hz"),
+])
+def test_serial_settings_are_checked_by_mode(tmp_path, settings, message):
+    cfg = tmp_path / "c.toml"
+    cfg.write_text(f'[hal]\nbackend = "mk2"\n[hal.mk2]\nurl = "/dev/null"\n{settings}\n[loop]\nrate_hz = 200\n')
+    r = subprocess.run([PICKD, "--config", str(cfg), "--check-config"], capture_output=True, text=True)
+    assert r.returncode == 2 and message in r.stderr, r.stderr

@@ -18,6 +18,7 @@ by itself (its host watchdog, firmware_sim.controller).
 
 from __future__ import annotations
 
+import inspect
 import math
 import queue
 import threading
@@ -345,9 +346,15 @@ class Mk2ProgramHardware(Mk2SerialHardware):
 
 
 def open_mk2(profile, mode: str = "stream", **settings):
-    """The HAL backend "mk2": `hal.mk2.mode` picks stream or program mode."""
-    if mode == "program":
-        return Mk2ProgramHardware(profile, mode=mode, **settings)
-    if mode == "stream":
-        return Mk2SerialHardware(profile, mode=mode, **settings)
-    raise ValueError(f"hal.mk2.mode: {mode!r} is not 'stream' or 'program'")
+    """The HAL backend "mk2": `hal.mk2.mode` picks stream or program mode; a setting that mode
+    does not know is an error that names it and the known ones."""
+    classes = {"stream": (Mk2SerialHardware,), "program": (Mk2ProgramHardware, Mk2SerialHardware)}
+    if mode not in classes:
+        raise ValueError(f"hal.mk2.mode: {mode!r} is not 'stream' or 'program'")
+    known = {name for cls in classes[mode] for name, par in inspect.signature(cls.__init__).parameters.items()
+             if par.kind is par.POSITIONAL_OR_KEYWORD and name not in ("self", "profile", "mode")}
+    unknown = sorted(set(settings) - known)
+    if unknown:
+        raise ValueError(f"hal.mk2: unknown setting(s) {', '.join(unknown)} for mode {mode!r} "
+                         f"(known: {', '.join(sorted(known))})")
+    return classes[mode][0](profile, mode=mode, **settings)
