@@ -61,6 +61,8 @@ def test_the_default_pick_over_the_pty_takes_its_computed_time(tmp_path, mode):
         else:  # every point went up the 9600-baud line; the states are the polls' answers
             assert link["uploads"] == 1 and link["points_uploaded"] >= 5 and link["states"] > 5
             assert "frames_sent" not in link
+            (up,) = [e for e in d.log_events() if e.get("event") == "link_uploaded"]
+            assert up["points"] == link["points_uploaded"] and 0 < up["seconds"] < 5
     finally:
         d.stop()
         fw.stop()

@@ -221,7 +221,10 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         program.live_after_s = time.monotonic()
         self.upload_s = program.live_after_s - started
         self.counts["uploads"] += 1
-        self.counts["points_uploaded"] += sum(len(m.points_rad) for m in program.motions)
+        points = sum(len(m.points_rad) for m in program.motions)
+        self.counts["points_uploaded"] += points
+        self._reported.pop("uploaded", None)  # one event per upload, into the log and the record
+        self._report("uploaded", segments=len(program.motions), points=points, seconds=round(self.upload_s, 3))
 
     def _abort(self) -> None:
         self.command("A")
