@@ -108,11 +108,7 @@ class Mk2Controller:
             self.queue.abort()
             return None
         current = self.queue.current
-        in_pos = False
-        if current is not None:
-            rest = bool(np.all(np.abs(m.vel_est) <= m.params.in_position_velocity_counts_s * m.rad_per_count))
-            in_pos = rest and bool(np.all(np.abs(np.round(current.end_rad / m.rad_per_count) - m.counts)
-                                          <= m.params.in_position_counts))
+        in_pos = current is not None and m.in_position_at(current.end_rad)
         return self.queue.reference(t, m.counts * m.rad_per_count, in_pos, self.arrival_band_counts * m.rad_per_count)
 
     def _stamp(self, now_s: float) -> float:

@@ -288,12 +288,16 @@ class Mk2Model:
         while self.t + self.dt <= t_s + 1e-12:
             self.step()
 
+    def in_position_at(self, target_rad: np.ndarray) -> bool:
+        """Every encoder within in_position_counts of the target, every velocity estimate low."""
+        err_counts = np.abs(np.round(target_rad / self.rad_per_count) - self.counts)
+        vel_counts = np.abs(self.vel_est / self.rad_per_count)
+        return bool(np.all(err_counts <= self.params.in_position_counts)
+                    and np.all(vel_counts <= self.params.in_position_velocity_counts_s))
+
     def state(self) -> SimState:
         ref, _, _ = self._reference()
-        err_counts = np.abs(np.round(ref / self.rad_per_count) - self.counts)
-        vel_counts = np.abs(self.vel_est / self.rad_per_count)
-        in_pos = bool(np.all(err_counts <= self.params.in_position_counts)
-                      and np.all(vel_counts <= self.params.in_position_velocity_counts_s))
+        in_pos = self.in_position_at(ref)
         return SimState(self.t, self.counts * self.rad_per_count, self.vel_est.copy(), self.counts.copy(),
                         self.theta.copy(), self.omega.copy(), in_pos, bool(np.any(np.abs(self.omega) > MOVING_RAD_S)),
                         self.protective_stop, tuple(self.faults))

@@ -17,24 +17,21 @@ its end point, and staying there), in position.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
-from hal.mk2.spline import hermite_sample, hermite_tangents
+from hal.mk2.spline import SplineMotion
 
 
 @dataclass
 class Motion:
-    """One queued motion: points (rad) interpolated over duration_s, and its timestamps."""
+    """One queued motion (the shared SplineMotion) and the controller's timestamps."""
 
     index: int  # numbered from 0 after CLRBUF (mod 256 on the wire)
-    points_rad: np.ndarray
-    duration_s: float
-    h_s: float = field(init=False)
-    tangents: np.ndarray = field(init=False)
+    spline: SplineMotion
     started_s: float | None = None
-    arrived_s: float | None = None  # first within the arrival band of the end point, and stayed
+    arrived_s: float | None = None  # from the reference's end on, within the arrival band, and stayed
     in_position_s: float | None = None
     aborted: bool = False
 
@@ -42,17 +39,16 @@ class Motion:
     def finished(self) -> bool:
         return self.in_position_s is not None or self.aborted
 
-    def __post_init__(self) -> None:
-        self.h_s = self.duration_s / (len(self.points_rad) - 1)
-        self.tangents = hermite_tangents(self.points_rad, self.h_s)
-
-    def reference(self, t_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        p, v, a = hermite_sample(self.points_rad, self.tangents, self.h_s, np.array([t_s - self.started_s]))
-        return p[0], v[0], a[0]
+    @property
+    def duration_s(self) -> float:
+        return self.spline.duration_s
 
     @property
     def end_rad(self) -> np.ndarray:
-        return self.points_rad[-1]
+        return self.spline.end_rad
+
+    def reference(self, t_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        return self.spline.sample(t_s - self.started_s)
 
 
 class MotionQueue:
@@ -70,7 +66,7 @@ class MotionQueue:
         self.next_index = (running.index + 1) if running is not None else 0
 
     def append(self, points_rad: np.ndarray, duration_s: float) -> Motion:
-        m = Motion(self.next_index, points_rad, duration_s)
+        m = Motion(self.next_index, SplineMotion(points_rad, duration_s))
         self.next_index += 1
         self.motions.append(m)
         return m

@@ -20,7 +20,7 @@ import os
 import queue
 import threading
 import time
-from collections import Counter
+from collections import Counter, deque
 
 import numpy as np
 import serial
@@ -187,43 +187,49 @@ class Mk2SerialHardware(Hardware):
     def command(self, text: str) -> list[str]:
         """Send one program-mode command; its reply lines up to the prompt (HardwareError on *** or timeout)."""
         with self._command_lock:
-            return self._command(text)
+            return self._exchange([text])[0]
 
-    def _command(self, text: str) -> list[str]:
-        for attempt in range(1 + CHECKSUM_RETRIES):
-            self._before_command()
-            while not self._lines.empty():
-                self._lines.get_nowait()
-            self._send(wire.with_checksum(text))  # a line corrupted on the way is refused, never executed
-            lines, error = self._reply_to(text)
-            if error == "BAD CHECKSUM" and attempt < CHECKSUM_RETRIES:
-                self.counts["checksum_retries"] += 1  # line noise on the way up: not executed, so send again
-                self._report("checksum_retries", command=text)
-                continue
-            if error is not None:
-                raise HardwareError(f"mk2: {text!r} refused: *** {error}")
-            return lines
-        raise AssertionError("unreachable")
-
-    def _reply_to(self, text: str) -> tuple[list[str], str | None]:
-        """The reply lines up to the prompt, and the first *** error among them."""
-        lines: list[str] = []
-        error = None
-        deadline = time.monotonic() + self.command_timeout_s
-        while True:
+    def _exchange(self, commands: list[str], window: int = 1) -> list[list[str]]:
+        """Commands with up to `window` in flight (more keeps a slow line busy); each one's reply
+        lines up to its prompt. Every line goes out with its checksum. Replies come in the order
+        the lines went out, so each pairs with its line: one refused for its checksum was not
+        executed and goes out again (CHECKSUM_RETRIES times); any other refusal, or no reply within
+        command_timeout_s, is a HardwareError naming the command."""
+        self._before_command()
+        while not self._lines.empty():
+            self._lines.get_nowait()
+        replies: list[list[str]] = [[] for _ in commands]
+        todo, in_flight = deque(range(len(commands))), deque()  # in flight: [index, first *** error]
+        retries = Counter()
+        while todo or in_flight:
+            while todo and len(in_flight) < window:
+                i = todo.popleft()
+                self._send(wire.with_checksum(commands[i]))
+                replies[i] = []
+                in_flight.append([i, None])
             try:
-                msg = self._lines.get(timeout=max(0.0, deadline - time.monotonic()))
+                msg = self._lines.get(timeout=self.command_timeout_s)
             except queue.Empty:
                 self.counts["timeouts"] += 1
-                raise HardwareError(f"mk2: no reply to {text!r} within {self.command_timeout_s:.1f} s") from None
-            if isinstance(msg, wire.Prompt):
-                return lines, error
+                raise HardwareError(f"mk2: no reply to {commands[in_flight[0][0]]!r} within "
+                                    f"{self.command_timeout_s:.1f} s") from None
+            head = in_flight[0]
             if isinstance(msg, wire.ErrorLine):
-                error = msg.text if error is None else error
-            elif isinstance(msg, wire.Text) and msg.text == text:
+                head[1] = head[1] or msg.text
+            elif isinstance(msg, wire.Prompt):
+                i, error = in_flight.popleft()
+                if error == "BAD CHECKSUM" and retries[i] < CHECKSUM_RETRIES:
+                    retries[i] += 1  # line noise on the way up: not executed, so send it again
+                    self.counts["checksum_retries"] += 1
+                    self._report("checksum_retries", command=commands[i])
+                    todo.appendleft(i)
+                elif error is not None:
+                    raise HardwareError(f"mk2: {commands[i]!r} refused: *** {error}")
+            elif isinstance(msg, wire.Text) and msg.text == commands[head[0]]:
                 continue  # an echo
             elif isinstance(msg, (wire.Done, wire.Text)):
-                lines.append("Done." if isinstance(msg, wire.Done) else msg.text)
+                replies[head[0]].append("Done." if isinstance(msg, wire.Done) else msg.text)
+        return replies
 
     def _before_command(self) -> None:
         """Hook: program mode waits here for an outstanding poll's answer (replies must pair up)."""

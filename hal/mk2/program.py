@@ -23,15 +23,14 @@ import math
 import queue
 import threading
 import time
-from collections import Counter, deque
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from hal.base import HardwareError, JointCommand, JointState, LifecycleError, ProgramProgress
 from hal.mk2 import protocol as wire
-from hal.mk2.driver import CHECKSUM_RETRIES, Mk2SerialHardware
-from hal.mk2.spline import hermite_sample, hermite_tangents
+from hal.mk2.driver import Mk2SerialHardware
+from hal.mk2.spline import SplineMotion
 
 
 UPLOAD_WINDOW = 4  # program-mode commands in flight: ~160 bytes, within an ACL controller's input buffer
@@ -42,23 +41,8 @@ def _line(cmd: wire.Command) -> str:
 
 
 @dataclass
-class _Motion:
-    points_rad: np.ndarray
-    duration_s: float
-    h_s: float = field(init=False)
-    tangents: np.ndarray = field(init=False)
-
-    def __post_init__(self) -> None:
-        self.h_s = self.duration_s / (len(self.points_rad) - 1)
-        self.tangents = hermite_tangents(self.points_rad, self.h_s)
-
-    def reference(self, tau_s: float) -> np.ndarray:
-        return hermite_sample(self.points_rad, self.tangents, self.h_s, np.array([tau_s]))[0][0]
-
-
-@dataclass
 class _Program:
-    motions: list[_Motion] = field(default_factory=list)
+    motions: list[SplineMotion] = field(default_factory=list)
     live_after_s: float | None = None  # P frames received after this answer the queued motions
     started_ns: int | None = None
     arrived_ns: int | None = None
@@ -153,40 +137,11 @@ class Mk2ProgramHardware(Mk2SerialHardware):
             pass  # the read reports the lost link
 
     def _batch(self, lines: list[str], window: int = UPLOAD_WINDOW) -> None:
-        """Commands that each answer Done., with up to `window` in flight so that the line stays
-        busy (lockstep would idle it for every reply). Replies come in the order the lines went
-        out, so each is paired with its line: one refused for its checksum was not executed and
-        goes out again (CHECKSUM_RETRIES times); any other refusal is a HardwareError naming it.
-        No poll goes out meanwhile (its answer would not pair up); the replies show the link lives."""
+        """Commands that each answer Done., UPLOAD_WINDOW in flight (lockstep would idle the line
+        for every reply). No poll goes out meanwhile (its answer would not pair up); the replies
+        themselves show the link lives."""
         with self._command_lock:
-            self._before_command()
-            while not self._lines.empty():
-                self._lines.get_nowait()
-            todo = deque(lines)
-            in_flight: deque[list] = deque()  # [line, first *** error]
-            retries = Counter()
-            while todo or in_flight:
-                while todo and len(in_flight) < window:
-                    line = todo.popleft()
-                    self._send(wire.with_checksum(line))
-                    in_flight.append([line, None])
-                try:
-                    msg = self._lines.get(timeout=self.command_timeout_s)
-                except queue.Empty:
-                    self.counts["timeouts"] += 1
-                    raise HardwareError(f"mk2: no reply to {in_flight[0][0]!r} within "
-                                        f"{self.command_timeout_s:.1f} s") from None
-                if isinstance(msg, wire.ErrorLine) and in_flight[0][1] is None:
-                    in_flight[0][1] = msg.text
-                elif isinstance(msg, wire.Prompt):
-                    line, error = in_flight.popleft()
-                    if error == "BAD CHECKSUM" and retries[line] < CHECKSUM_RETRIES:
-                        retries[line] += 1
-                        self.counts["checksum_retries"] += 1
-                        self._report("checksum_retries", command=line)
-                        todo.appendleft(line)
-                    elif error is not None:
-                        raise HardwareError(f"mk2: {line!r} refused: *** {error}")
+            self._exchange(lines, window)
 
     def _before_command(self) -> None:
         sent = self._poll_sent_t
@@ -209,7 +164,7 @@ class Mk2ProgramHardware(Mk2SerialHardware):
             lines += [_line(wire.setpv(name, i + 1, c)) for i, c in enumerate(pts)]
             # The duration rounds up to whole ms: the profile gets at most 1 ms slower, never faster.
             duration_ms = math.ceil(seg.duration_s * 1000.0 - 1e-6)
-            program.motions.append(_Motion(pts * rpc, duration_ms / 1000.0))
+            program.motions.append(SplineMotion(pts * rpc, duration_ms / 1000.0))
             moves.append(_line(wire.moves(name, 1, len(pts), duration_ms)))
         self._batch(lines)
         if program.aborted:  # stopped (or faulted) during the upload: the arm must not start
@@ -325,7 +280,7 @@ class Mk2ProgramHardware(Mk2SerialHardware):
             if live and ps.started_ms != wire.NO_TIME and ps.motion < len(program.motions):
                 started_s = clock_s - ((ps.clock_ms - ps.started_ms) % wire.MS_WRAP) / 1000.0
                 if not program.aborted:
-                    ref = program.motions[ps.motion].reference(clock_s - started_s)
+                    ref = program.motions[ps.motion].sample(clock_s - started_s)[0]
                 if ps.motion == 0 and program.started_ns is None:
                     program.started_ns = to_ns(started_s)
                 if ps.motion == len(program.motions) - 1 and ps.arrived_ms != wire.NO_TIME and not program.aborted:

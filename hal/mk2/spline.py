@@ -52,3 +52,22 @@ def peak_rates(points: np.ndarray, h_s: float, per_interval: int = 8) -> tuple[n
     acc = np.abs(points[2:] - 2 * points[1:-1] + points[:-2]).max(axis=0) / (h_s * h_s) if n > 2 \
         else np.zeros(points.shape[1])
     return np.abs(vel).max(axis=0), acc
+
+
+class SplineMotion:
+    """One MOVES motion as both sides see it: points (rad, equally spaced in time) over a duration."""
+
+    def __init__(self, points_rad: np.ndarray, duration_s: float):
+        self.points_rad = np.asarray(points_rad, dtype=float)
+        self.duration_s = float(duration_s)
+        self.h_s = self.duration_s / (len(self.points_rad) - 1)
+        self.tangents = hermite_tangents(self.points_rad, self.h_s)
+
+    def sample(self, tau_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Position, velocity, acceleration tau seconds into the motion (held at the ends)."""
+        p, v, a = hermite_sample(self.points_rad, self.tangents, self.h_s, np.array([tau_s]))
+        return p[0], v[0], a[0]
+
+    @property
+    def end_rad(self) -> np.ndarray:
+        return self.points_rad[-1]
