@@ -138,8 +138,8 @@ class Supervisor:
         self._zero = np.zeros(profile.dof)
         if start_in_fault:
             self.state, self.fault_reason = State.FAULT, start_in_fault
-        if hasattr(hal, "on_event"):  # link anomalies: logged and recorded, counted by the HAL
-            hal.on_event = lambda event, **fields: self._event(event, level="warning", **fields)
+        if hasattr(hal, "on_event"):  # link events (mostly anomalies): logged and recorded, counted by the HAL
+            hal.on_event = lambda event, level="warning", **fields: self._event(event, level=level, **fields)
 
     # --- helpers --------------------------------------------------------------------------------
     def _event(self, event: str, level: str = "info", **fields: Any) -> None:
@@ -270,7 +270,18 @@ class Supervisor:
             self.plans[pid] = stored
             while len(self.plans) > 50:
                 self.plans.popitem(last=False)
-            return stored
+        self._stage(stored)
+        return stored
+
+    def _stage(self, stored: StoredPlan) -> None:
+        """Program mode: the plan's points go to the controller now (while the arm may still be
+        moving), so that executing it only starts it. Best effort: a refusal shows when it runs."""
+        if self.hal.streams_setpoints or self.hal.lifecycle != Lifecycle.ACTIVE:
+            return
+        try:
+            self.hal.stage_trajectory(stored.plan_id, stored.plan.trajectory)
+        except HardwareError as exc:
+            self._event("stage_refused", level="warning", plan_id=stored.plan_id, error=str(exc))
 
     def execute(self, plan_id: str, wait_s: float = 2.0) -> StoredPlan:
         """Start a stored plan; refused for another scene, another start, or when not idle."""
@@ -346,7 +357,7 @@ class Supervisor:
         self._set_state(State.MOVING, plan_id=stored.plan_id, computed_s=round(traj.motion_time_s, 4))
         if not streaming:  # program mode: the whole path goes to the controller now (limits checked)
             try:
-                self.hal.run_trajectory(traj, math.radians(self.settings.arrival_tolerance_deg))
+                self.hal.run_trajectory(traj, math.radians(self.settings.arrival_tolerance_deg), key=stored.plan_id)
             except LimitViolation as exc:
                 self.fault(f"limit: {exc}")
                 ex.phase = Phase.DONE

@@ -175,13 +175,28 @@ class Hardware(ABC):
         self.guard.check(cmd)
         self._guarded(self._on_write, cmd)
 
-    def run_trajectory(self, trajectory, arrival_tolerance_rad: float) -> None:
+    def run_trajectory(self, trajectory, arrival_tolerance_rad: float, key: str | None = None) -> None:
         """Program mode: hand the timed path (daemon.timing.Trajectory) to the controller, which
         runs it on its own; LimitViolation (nothing sent) when a waypoint or a segment's peak
-        velocity or acceleration breaks the profile. Returns at once; read() reports progress."""
+        velocity or acceleration breaks the profile. `key`: the one it was staged under, if any.
+        Returns at once; read() reports progress."""
         self._require(Lifecycle.ACTIVE)
         if self.streams_setpoints:
             raise LifecycleError(f"{self.backend}: takes setpoints every tick, not whole trajectories")
+        self._check_trajectory(trajectory)
+        self._guarded(self._on_run_trajectory, trajectory, arrival_tolerance_rad, key)
+
+    def stage_trajectory(self, key: str, trajectory) -> None:
+        """Program mode: send a planned path's points ahead (while another motion runs), so that
+        run_trajectory(..., key) only has to start it. Same limit checks; a no-op for streaming
+        backends."""
+        if self.streams_setpoints:
+            return
+        self._require(Lifecycle.ACTIVE)
+        self._check_trajectory(trajectory)
+        self._guarded(self._on_stage_trajectory, key, trajectory)
+
+    def _check_trajectory(self, trajectory) -> None:
         p = self.profile
         for k, q in enumerate(trajectory.waypoints_rad):
             problems = p.limit_violations(q, f"waypoint {k + 1}", self.guard.position_slack_rad)
@@ -197,14 +212,16 @@ class Hardware(ABC):
                         f"segment {k + 1} joint {i + 1} needs {math.degrees(v[i]):.1f} deg/s and "
                         f"{math.degrees(a[i]):.0f} deg/s^2 (limits {math.degrees(p.velocity_max_rad_s[i]):.1f}, "
                         f"{math.degrees(p.acceleration_max_rad_s2[i]):.0f})")
-        self._guarded(self._on_run_trajectory, trajectory, arrival_tolerance_rad)
 
     def stop_trajectory(self) -> None:
         """Program mode: the controller stops along the current line and drops the rest."""
         self._require(Lifecycle.ACTIVE, Lifecycle.ERROR)
         self._guarded(self._on_stop_trajectory)
 
-    def _on_run_trajectory(self, trajectory, arrival_tolerance_rad: float) -> None:
+    def _on_run_trajectory(self, trajectory, arrival_tolerance_rad: float, key: str | None) -> None:
+        raise LifecycleError(f"{self.backend}: no program mode")
+
+    def _on_stage_trajectory(self, key: str, trajectory) -> None:
         raise LifecycleError(f"{self.backend}: no program mode")
 
     def _on_stop_trajectory(self) -> None:

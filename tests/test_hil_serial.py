@@ -62,7 +62,7 @@ def test_the_default_pick_over_the_pty_takes_its_computed_time(tmp_path, mode):
             assert link["uploads"] == 1 and link["points_uploaded"] >= 5 and link["states"] > 5
             assert "frames_sent" not in link
             (up,) = [e for e in d.log_events() if e.get("event") == "link_uploaded"]
-            assert up["points"] == link["points_uploaded"] and 0 < up["seconds"] < 5
+            assert up["points"] == link["points_uploaded"] and 0 < up["points_s"] <= up["waited_s"] < 5
     finally:
         d.stop()
         fw.stop()
@@ -122,6 +122,35 @@ def test_host_silence_stops_the_arm_on_the_controller_side(tmp_path, mode):
             q_deg = np.degrees(first * d_profile().rad_per_count)
             assert np.max(np.abs(q_deg - [0, -90, 90, 90, 0])) > 5  # stopped part way ...
             assert np.max(np.abs(q_deg - [goal_deg, -60, 60, 90, 0])) > 5  # ... not at the goal
+    finally:
+        d.stop()
+        fw.stop()
+
+
+def test_the_next_pick_uploads_while_the_arm_moves(tmp_path):
+    """Program mode: a plan made while the arm moves (from where this motion ends) has its points
+    sent to the controller during the motion; executing it then only starts it."""
+    fw = Firmware()
+    d = _daemon(tmp_path, fw, mode="program")
+    try:
+        with d.client() as c:
+            first = c.call("execute", to_fruit="tomato-2")
+            _wait_moving(d, 5.0)
+            second = c.call("plan", to_fruit="tomato-1")  # from tomato-2, where the arm is going
+            assert np.allclose(second["start_deg"], first["goal_deg"])
+            deadline = time.monotonic() + 20
+            while ((st := c.call("status")).get("motion") or st["state"] != "IDLE") and time.monotonic() < deadline:
+                time.sleep(0.05)
+            assert st["last_result"]["outcome"] == "done"
+            time.sleep(1.5)  # the rest of the points, if the motion was shorter than their upload
+        r = d.pickctl("execute", second["plan_id"], "--json")
+        assert r.returncode == 0, r.stderr
+        result = json.loads(r.stdout)
+        assert result["outcome"] == "done" and max(result["final_error_counts"]) <= 2
+        assert abs(result["measured_s"] / result["computed_s"] - 1) <= 0.05, result
+        ups = [e for e in d.log_events() if e.get("event") == "link_uploaded"]
+        assert [u["staged"] for u in ups] == [True, True]
+        assert ups[1]["waited_s"] < 0.4 * ups[1]["points_s"], ups  # it waited for MOVES, not for the points
     finally:
         d.stop()
         fw.stop()

@@ -86,14 +86,14 @@ class Mk2SerialHardware(Hardware):
             raise HardwareError(f"mk2: cannot open {self.url}: {exc}") from None
         self._link_error = None
 
-    def _report(self, event: str, **fields) -> None:
+    def _report(self, event: str, level: str = "warning", **fields) -> None:
         """Tell the supervisor, at most once a second per kind of event (with the running count)."""
         now = time.monotonic()
         if self.on_event is not None and now - self._reported.get(event, -1e9) >= 1.0:
             self._reported[event] = now
             try:
-                self.on_event(f"link_{event}" if not event.startswith("link_") else event,
-                              count=self.counts.get(event, 0), **fields)
+                self.on_event(f"link_{event}" if not event.startswith("link_") else event, level=level,
+                              **{"count": self.counts.get(event, 0), **fields})
             except Exception:  # noqa: BLE001 - a reporting failure must not kill the reader thread
                 self.counts["report_failures"] += 1
 
@@ -130,7 +130,7 @@ class Mk2SerialHardware(Hardware):
                 try:
                     self._port = serial.serial_for_url(self.url, baudrate=self.baud, timeout=0.02, write_timeout=0.5)
                     self.counts["reconnects"] += 1
-                    self._report("link_reopened", url=self.url)
+                    self._report("link_reopened", level="info", url=self.url)
                     backoff = 0.25
                 except (serial.SerialException, OSError, ValueError):
                     self._port = None

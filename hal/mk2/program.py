@@ -42,7 +42,12 @@ def _line(cmd: wire.Command) -> str:
 
 @dataclass
 class _Program:
+    bank: str = "A"  # vectors A1, A2, ... or B1, B2, ...: the next program uploads beside the running one
     motions: list[SplineMotion] = field(default_factory=list)
+    moves: list[str] = field(default_factory=list)
+    points_ready: bool = False
+    upload_s: float | None = None
+    error: str | None = None
     live_after_s: float | None = None  # P frames received after this answer the queued motions
     started_ns: int | None = None
     arrived_ns: int | None = None
@@ -71,6 +76,7 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         self._jobs: queue.Queue = queue.Queue()
         self._worker: threading.Thread | None = None
         self._program: _Program | None = None
+        self._staged: dict[str, _Program] = {}  # plan key -> its points, uploaded ahead of its run
         self._pstate: wire.ProgramState | None = None
         self._pstate_t = 0.0
         self._job_error: str | None = None
@@ -151,35 +157,59 @@ class Mk2ProgramHardware(Mk2SerialHardware):
                 time.sleep(0.001)
             self._poll_sent_t = None
 
-    def _upload(self, trajectory, arrival_tolerance_rad: float, program: _Program) -> None:
-        started = time.monotonic()
-        rpc = self.profile.rad_per_count
-        band = np.ceil(arrival_tolerance_rad / rpc).astype(int)
-        lines = ["CLRBUF", "ARRIVAL " + " ".join(str(int(b)) for b in band)]
-        moves = []
-        for k, seg in enumerate(trajectory.segments):
-            pts = segment_points(seg, rpc, self.point_interval_s)
-            name = f"S{k + 1}"
-            lines.append(_line(wire.dimp(name, len(pts))))
-            lines += [_line(wire.setpv(name, i + 1, c)) for i, c in enumerate(pts)]
-            # The duration rounds up to whole ms: the profile gets at most 1 ms slower, never faster.
-            duration_ms = math.ceil(seg.duration_s * 1000.0 - 1e-6)
-            program.motions.append(SplineMotion(pts * rpc, duration_ms / 1000.0))
-            moves.append(_line(wire.moves(name, 1, len(pts), duration_ms)))
-        self._batch(lines)
+    def _send_points(self, trajectory, program: _Program) -> None:
+        """DIMP and SETPV for every segment into the program's bank of vectors. While another
+        program moves the arm (staging), a poll goes out between every few lines, so the arm
+        stays watched; otherwise the lines go back to back."""
+        try:
+            started = time.monotonic()
+            rpc = self.profile.rad_per_count
+            lines = []
+            for k, seg in enumerate(trajectory.segments):
+                pts = segment_points(seg, rpc, self.point_interval_s)
+                name = f"{program.bank}{k + 1}"
+                lines.append(_line(wire.dimp(name, len(pts))))
+                lines += [_line(wire.setpv(name, i + 1, c)) for i, c in enumerate(pts)]
+                # The duration rounds up to whole ms: the profile gets at most 1 ms slower, never faster.
+                duration_ms = math.ceil(seg.duration_s * 1000.0 - 1e-6)
+                program.motions.append(SplineMotion(pts * rpc, duration_ms / 1000.0))
+                program.moves.append(_line(wire.moves(name, 1, len(pts), duration_ms)))
+            watched = self._program is not None and self._program is not program and self._program.live_after_s
+            chunk = UPLOAD_WINDOW if watched else len(lines)
+            for i in range(0, len(lines), chunk):
+                if program.aborted:
+                    return
+                self._batch(lines[i:i + chunk])
+                if watched:
+                    self._next_poll = min(self._next_poll, time.monotonic())
+                    self._maybe_poll()
+            program.upload_s = time.monotonic() - started
+            program.points_ready = True
+            self.counts["points_uploaded"] += sum(len(m.points_rad) for m in program.motions)
+        except HardwareError as exc:
+            program.error = str(exc)  # the motion it was for fails when it runs, not the one moving now
+
+    def _run(self, trajectory, arrival_tolerance_rad: float, program: _Program, requested_s: float) -> None:
+        staged = program.points_ready
+        if not staged and program.error is None:
+            self._send_points(trajectory, program)
+        if program.error is not None:
+            raise HardwareError(program.error)
         if program.aborted:  # stopped (or faulted) during the upload: the arm must not start
             program.live_after_s = time.monotonic()  # the next polls tell that it is at rest
             return
+        band = np.ceil(arrival_tolerance_rad / self.profile.rad_per_count).astype(int)
+        self._batch(["CLRBUF", "ARRIVAL " + " ".join(str(int(b)) for b in band)])
         # Only once every point is up: the controller runs them back to back. One at a time: a
         # MOVES sent again after a checksum refusal must not overtake the next one.
-        self._batch(moves, window=1)
+        self._batch(program.moves, window=1)
         program.live_after_s = time.monotonic()
-        self.upload_s = program.live_after_s - started
+        self.upload_s = program.live_after_s - requested_s  # what the motion waited for the line
         self.counts["uploads"] += 1
-        points = sum(len(m.points_rad) for m in program.motions)
-        self.counts["points_uploaded"] += points
-        self._reported.pop("uploaded", None)  # one event per upload, into the log and the record
-        self._report("uploaded", segments=len(program.motions), points=points, seconds=round(self.upload_s, 3))
+        self.counts["staged_uploads"] += staged
+        self._reported.pop("uploaded", None)  # one event per motion, into the log and the record
+        self._report("uploaded", level="info", count=self.counts["uploads"], segments=len(program.motions), points=sum(len(m.points_rad) for m in program.motions),
+                     staged=staged, points_s=round(program.upload_s or 0.0, 3), waited_s=round(self.upload_s, 3))
 
     def _abort(self) -> None:
         self.command("A")
@@ -187,7 +217,7 @@ class Mk2ProgramHardware(Mk2SerialHardware):
     # --- lifecycle hooks -----------------------------------------------------------------------
     def _start(self) -> None:
         self.command("CLRBUF")
-        self._program, self._job_error = None, None
+        self._program, self._job_error, self._staged = None, None, {}  # a new controller has no vectors
         while not self._jobs.empty():
             self._jobs.get_nowait()
         self._pstate, self._last_clock_raw, self._offset_s, self._prev_sample = None, None, None, None
@@ -208,10 +238,25 @@ class Mk2ProgramHardware(Mk2SerialHardware):
     def _on_write(self, cmd: JointCommand) -> None:
         raise LifecycleError("mk2 program mode: motions are whole trajectories (run_trajectory), not setpoints")
 
-    def _on_run_trajectory(self, trajectory, arrival_tolerance_rad: float) -> None:
-        program = _Program()
+    def _free_bank(self) -> str:
+        """The bank of vectors the running (or last) program does not use."""
+        return "B" if self._program is not None and self._program.bank == "A" else "A"
+
+    def _on_stage_trajectory(self, key: str, trajectory) -> None:
+        for old in self._staged.values():
+            old.aborted = True  # one staged program at a time: it takes the free bank
+        program = _Program(bank=self._free_bank())
+        self._staged = {key: program}
+        self._jobs.put(lambda: self._send_points(trajectory, program))
+
+    def _on_run_trajectory(self, trajectory, arrival_tolerance_rad: float, key: str | None = None) -> None:
+        program = self._staged.pop(key, None) if key is not None else None
+        if program is None or program.aborted:
+            program = _Program(bank=self._free_bank())
+        self._staged = {}
         self._program, self._job_error = program, None
-        self._jobs.put(lambda: self._upload(trajectory, arrival_tolerance_rad, program))
+        requested = time.monotonic()
+        self._jobs.put(lambda: self._run(trajectory, arrival_tolerance_rad, program, requested))
 
     def _on_stop_trajectory(self) -> None:
         if self._program is not None:
