@@ -208,8 +208,9 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         self.counts["uploads"] += 1
         self.counts["staged_uploads"] += staged
         self._reported.pop("uploaded", None)  # one event per motion, into the log and the record
-        self._report("uploaded", level="info", count=self.counts["uploads"], segments=len(program.motions), points=sum(len(m.points_rad) for m in program.motions),
-                     staged=staged, points_s=round(program.upload_s or 0.0, 3), waited_s=round(self.upload_s, 3))
+        self._report("uploaded", level="info", count=self.counts["uploads"], segments=len(program.motions),
+                     points=sum(len(m.points_rad) for m in program.motions), staged=staged,
+                     points_s=round(program.upload_s or 0.0, 3), waited_s=round(self.upload_s, 3))
 
     def _abort(self) -> None:
         self.command("A")
@@ -253,6 +254,8 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         program = self._staged.pop(key, None) if key is not None else None
         if program is None or program.aborted:
             program = _Program(bank=self._free_bank())
+        for other in self._staged.values():
+            other.aborted = True  # its upload stops: this run may take the same bank
         self._staged = {}
         self._program, self._job_error = program, None
         requested = time.monotonic()
