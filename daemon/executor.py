@@ -35,7 +35,9 @@ class SettleTimeout(Exception):
     pass
 
 
-class Executor:
+class _Execution:
+    """What both executors share: the trajectory, where in it the motion is, and its goal."""
+
     def __init__(self, trajectory: Trajectory, settle_timeout_s: float = 2.0):
         if not trajectory.segments:
             raise ValueError("executor: the trajectory has no segment to execute")
@@ -43,14 +45,8 @@ class Executor:
         self.settle_timeout_s = settle_timeout_s
         self.phase = Phase.SEGMENT
         self.segment = 0
-        self.segment_start_s = 0.0
-        self.settle_start_s = 0.0
         self.stopped = False  # ended by a stop rather than at the goal
-        self._stop: tuple[float, float, float, float] | None = None  # t0, s0, sd0, A
         self._zero = np.zeros(trajectory.waypoints_rad.shape[1])
-
-    def start(self, now_s: float) -> None:
-        self.segment_start_s = now_s
 
     @property
     def done(self) -> bool:
@@ -59,6 +55,17 @@ class Executor:
     @property
     def goal_rad(self) -> np.ndarray:
         return self.traj.waypoints_rad[-1]
+
+
+class Executor(_Execution):
+    def __init__(self, trajectory: Trajectory, settle_timeout_s: float = 2.0):
+        super().__init__(trajectory, settle_timeout_s)
+        self.segment_start_s = 0.0
+        self.settle_start_s = 0.0
+        self._stop: tuple[float, float, float, float] | None = None  # t0, s0, sd0, A
+
+    def start(self, now_s: float) -> None:
+        self.segment_start_s = now_s
 
     @property
     def reference_at_goal(self) -> bool:
@@ -130,7 +137,7 @@ class Executor:
             self.phase = Phase.DONE
 
 
-class ProgramExecutor:
+class ProgramExecutor(_Execution):
     """Follows a trajectory the controller runs on its own (a program-mode HAL, the paper's MK2
     way): nothing is streamed; each tick turns the controller's reported progress into the
     reference of the moment (for the record, the status and the following-error check).
@@ -138,26 +145,8 @@ class ProgramExecutor:
     Same surface as Executor (phase, segment, done, stopped, goal_rad, stop), so the supervisor
     treats both alike; the settle at each via point is the controller's."""
 
-    def __init__(self, trajectory: Trajectory, settle_timeout_s: float = 2.0):
-        if not trajectory.segments:
-            raise ValueError("executor: the trajectory has no segment to execute")
-        self.traj = trajectory
-        self.settle_timeout_s = settle_timeout_s
-        self.phase = Phase.SEGMENT
-        self.segment = 0
-        self.stopped = False
-        self._zero = np.zeros(trajectory.waypoints_rad.shape[1])
-
     def start(self, now_s: float) -> None:
-        pass
-
-    @property
-    def done(self) -> bool:
-        return self.phase == Phase.DONE
-
-    @property
-    def goal_rad(self) -> np.ndarray:
-        return self.traj.waypoints_rad[-1]
+        pass  # the controller starts it once the program is up
 
     def follow(self, now_s: float, state) -> Setpoint:
         """The reference the controller follows now, from its last reported state."""

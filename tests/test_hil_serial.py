@@ -138,9 +138,7 @@ def test_the_next_pick_uploads_while_the_arm_moves(tmp_path):
             _wait_moving(d, 5.0)
             second = c.call("plan", to_fruit="tomato-1")  # from tomato-2, where the arm is going
             assert np.allclose(second["start_deg"], first["goal_deg"])
-            deadline = time.monotonic() + 20
-            while ((st := c.call("status")).get("motion") or st["state"] != "IDLE") and time.monotonic() < deadline:
-                time.sleep(0.05)
+            st = _wait_idle(c, 20)
             assert st["last_result"]["outcome"] == "done"
             time.sleep(1.5)  # the rest of the points, if the motion was shorter than their upload
         r = d.pickctl("execute", second["plan_id"], "--json")
@@ -167,9 +165,7 @@ def test_a_stop_in_program_mode_halts_the_controller_on_its_line(tmp_path):
         _wait_moving(d, 20.0)
         assert d.pickctl("stop").returncode == 0
         with d.client() as c:
-            deadline = time.monotonic() + 10
-            while ((st := c.call("status")).get("motion") or st["state"] != "IDLE") and time.monotonic() < deadline:
-                time.sleep(0.05)
+            st = _wait_idle(c)
             assert st["state"] == "IDLE" and st["last_result"]["outcome"] == "stopped", st
             time.sleep(0.3)
             q = np.array(c.call("status")["position_deg"])
@@ -254,6 +250,14 @@ def test_a_stream_rate_the_baud_cannot_carry_is_refused(tmp_path, rate):
         assert "hal.mk2.rate_hz: 250 Hz needs more than 115200 baud carries (219 Hz at most" in r.stderr
     finally:
         fw.stop()
+
+
+def _wait_idle(c, timeout_s: float = 10) -> dict:
+    """The status once the motion is over (IDLE, no motion running)."""
+    deadline = time.monotonic() + timeout_s
+    while ((st := c.call("status")).get("motion") or st["state"] != "IDLE") and time.monotonic() < deadline:
+        time.sleep(0.05)
+    return st
 
 
 def _wait_moving(d, away_deg: float = 10.0) -> None:
@@ -356,9 +360,7 @@ def test_a_stop_during_the_upload_keeps_the_arm_where_it_is(tmp_path):
         time.sleep(0.3)  # the upload of ~40 points takes over a second at 9600 baud
         assert d.pickctl("stop").returncode == 0
         with d.client() as c:
-            deadline = time.monotonic() + 10
-            while ((st := c.call("status")).get("motion") or st["state"] != "IDLE") and time.monotonic() < deadline:
-                time.sleep(0.05)
+            st = _wait_idle(c)
             assert st["state"] == "IDLE" and st["last_result"]["outcome"] == "stopped", st
             time.sleep(1.5)  # long enough for any queued motion to have started
             st = c.call("status")
