@@ -34,6 +34,16 @@ def pin_to_one_core() -> int:
     return core
 
 
+def publish(name: str, command: str, markdown: str, write_docs: bool, machine_note: str = "",
+            footer: str = "") -> None:
+    """Print a benchmark's table; with write_docs, also put it in its section with the command
+    that made it and the machine it ran on."""
+    print(markdown)
+    if write_docs:
+        note = f"; {machine_note}" if machine_note else ""
+        write_section(name, f"Command: `{command}`\n\nMachine: {machine()}{note}\n\n{markdown}\n{footer}")
+
+
 def write_section(name: str, markdown: str) -> None:
     begin, end = f"<!-- bench:{name}:begin -->", f"<!-- bench:{name}:end -->"
     text = DOC.read_text() if DOC.exists() else "# Benchmarks\n"

@@ -143,12 +143,8 @@ def main() -> None:
     for r in prog:
         lines.append(f"| {r['baud']} | {r['poll_med_ms']:.1f} / {r['poll_p99_ms']:.1f} | {r['poll_limit_hz']:.0f} | "
                      f"{r['point_ms']:.1f} ({r['line_bytes']} + 10 bytes) | {16 * r['point_ms'] / 1000:.2f} s |")
-    md = "\n".join(lines)
-    print(md)
-    if args.write_docs:
-        from bench.docs import machine, write_section
-        write_section("link", f"Command: `python -m bench.link --seconds {args.seconds:g} --write-docs`\n\n"
-                              f"Machine: {machine()}\n\n{md}\n")
+    from bench.docs import publish
+    publish("link", f"python -m bench.link --seconds {args.seconds:g} --write-docs", "\n".join(lines), args.write_docs)
 
 
 if __name__ == "__main__":

@@ -99,12 +99,9 @@ def main() -> None:
     for r in rows:
         lines.append(f"| {r['phase']} | {r['ticks']} | {r['p50']:.0f} / {r['p99']:.0f} / {r['max']:.0f} | {r['missed']} | "
                      f"{r['tick_p50']:.0f} / {r['tick_p99']:.0f} | {r['plans']} |")
-    md = "\n".join(lines)
-    print(md)
-    if args.write_docs:
-        from bench.docs import machine, write_section
-        write_section("loop", f"Command: `python -m bench.loop --seconds {args.seconds:g} --rate {args.rate:g} "
-                              f"--priority {args.priority} --write-docs`\n\nMachine: {machine()}\n\n{md}\n")
+    from bench.docs import publish
+    publish("loop", f"python -m bench.loop --seconds {args.seconds:g} --rate {args.rate:g} --priority {args.priority} "
+                    "--write-docs", "\n".join(lines), args.write_docs)
 
 
 if __name__ == "__main__":

@@ -313,7 +313,7 @@ def main() -> None:
     from ompl import util as ou
 
     ou.setLogLevel(ou.LogLevel.LOG_NONE if hasattr(ou, "LogLevel") else ou.LOG_NONE)
-    from bench.docs import DOC, machine, pin_to_one_core, write_section
+    from bench.docs import DOC, pin_to_one_core, publish
 
     pin_to_one_core()
     t0 = time.perf_counter()
@@ -323,15 +323,12 @@ def main() -> None:
     summaries = [s for label, rows, _ in sets for s in summarize(label, rows)]
     paths = [p for _, _, ps in sets for p in ps]
     topp, ruck = run_timing(paths)
-    md = report(summaries, topp, ruck, args, time.perf_counter() - t0)
-    print(md)
     if args.write_docs:
-        img = DOC.parent / "img" / "planning-times.png"
-        plot_times(summaries, img)
-        versions = f"ompl {version('ompl')}, toppra {version('toppra')}, ruckig {version('ruckig')}"
-        write_section("peers", f"Command: `python -m bench.peers --scenes {args.scenes} --seeds {args.seeds} "
-                               f"--ao-budget {args.ao_budget:g} --write-docs`\n\nMachine: {machine()}; {versions}\n\n"
-                               f"{md}\n\n![planning time per planner](img/planning-times.png)\n")
+        plot_times(summaries, DOC.parent / "img" / "planning-times.png")
+    publish("peers", f"python -m bench.peers --scenes {args.scenes} --seeds {args.seeds} --ao-budget {args.ao_budget:g} "
+                     "--write-docs", report(summaries, topp, ruck, args, time.perf_counter() - t0), args.write_docs,
+            machine_note=f"ompl {version('ompl')}, toppra {version('toppra')}, ruckig {version('ruckig')}",
+            footer="\n![planning time per planner](img/planning-times.png)\n")
     # nanobind reports OMPL's interpreter-exit reference leaks on stderr: leave without them.
     os._exit(0)
 

@@ -97,7 +97,7 @@ def main() -> None:
     ap.add_argument("--budget", type=float, default=AcaSettings.time_budget_s, help="planning budget per query, s")
     ap.add_argument("--write-docs", action="store_true", help="update docs/benchmarks.md")
     args = ap.parse_args()
-    from bench.docs import machine, pin_to_one_core, write_section
+    from bench.docs import pin_to_one_core, publish
 
     pin_to_one_core()
     profile = default_profile()
@@ -107,12 +107,9 @@ def main() -> None:
         run_set(f"{args.scenes} generated scenes", [greenhouse_scene(s) for s in range(args.scenes)], [0],
                 args.budget, profile),
     ]
-    md = table(results)
-    print(md)
+    publish("plan", f"python -m bench.plan --scenes {args.scenes} --seeds {args.seeds} --write-docs", table(results),
+            args.write_docs)
     print(f"(bench wall time {time.perf_counter() - t0:.1f} s)")
-    if args.write_docs:
-        write_section("plan", f"Command: `python -m bench.plan --scenes {args.scenes} --seeds {args.seeds} "
-                              f"--write-docs`\n\nMachine: {machine()}\n\n{md}\n")
 
 
 if __name__ == "__main__":

@@ -1,6 +1,7 @@
 """pickd on the MK2 serial backend against the simulated firmware (`python -m firmware_sim --pty`)
 on a real pseudo-terminal, in stream mode (115200 baud, 200 Hz) and program mode (9600 baud)."""
 
+import contextlib
 import json
 import math
 import signal
@@ -34,6 +35,20 @@ class Firmware:
 REPLY_TIMEOUT_S = 0.3
 
 
+@contextlib.contextmanager
+def _pickd_on_pty(tmp_path, fw_flags=(), **daemon_kw):
+    """The simulated firmware on a pty and pickd on it; both stopped afterwards, whatever happened."""
+    fw = Firmware(*fw_flags)
+    try:
+        d = _daemon(tmp_path, fw, **daemon_kw)
+        try:
+            yield fw, d
+        finally:
+            d.stop()
+    finally:
+        fw.stop()
+
+
 def _daemon(tmp_path, fw, rate_hz=200, mode="stream"):
     baud = 115200 if mode == "stream" else 9600
     config = (f'[hal]\nbackend = "mk2"\n[hal.mk2]\nurl = "{fw.device}"\nbaud = {baud}\nmode = "{mode}"\n'
@@ -44,9 +59,7 @@ def _daemon(tmp_path, fw, rate_hz=200, mode="stream"):
 @pytest.mark.parametrize("mode", ["stream", "program"])
 def test_the_default_pick_over_the_pty_takes_its_computed_time(tmp_path, mode):
     """The acceptance of the serial link: measured within 3% of computed, final error <= 2 counts."""
-    fw = Firmware()
-    d = _daemon(tmp_path, fw, mode=mode)
-    try:
+    with _pickd_on_pty(tmp_path, mode=mode) as (fw, d):
         r = d.pickctl("execute", "--to-fruit", "tomato-2", "--json")
         assert r.returncode == 0, r.stderr + d.log_path.read_text()[-2000:]
         result = json.loads(r.stdout)
@@ -63,9 +76,6 @@ def test_the_default_pick_over_the_pty_takes_its_computed_time(tmp_path, mode):
             assert "frames_sent" not in link
             (up,) = [e for e in d.log_events() if e.get("event") == "link_uploaded"]
             assert up["points"] == link["points_uploaded"] and 0 < up["points_s"] <= up["waited_s"] < 5
-    finally:
-        d.stop()
-        fw.stop()
 
 
 def _ask(port, text: str, timeout_s: float = 2.0) -> list[str]:
@@ -87,19 +97,15 @@ def test_host_silence_stops_the_arm_on_the_controller_side(tmp_path, mode):
     """pickd frozen mid-move (SIGSTOP: no setpoint, no poll): the controller's own watchdog stops
     the arm short of the goal and latches WATCHDOG (asked over the pty afterwards, as a service
     technician would); pickd, running again, faults on the lost link."""
-    fw = Firmware()
-    d = _daemon(tmp_path, fw, mode=mode)
     goal_deg = 100.0
-    try:
+    with _pickd_on_pty(tmp_path, mode=mode) as (fw, d):
         assert d.pickctl("execute", "--to", f"{goal_deg:g},-60,60,90,0", "--no-wait").returncode == 0
         _wait_moving(d)
         d.proc.send_signal(signal.SIGSTOP)
         time.sleep(1.0)
         d.proc.send_signal(signal.SIGCONT)
         with d.client() as c:
-            deadline = time.monotonic() + 10
-            while (st := c.call("status"))["state"] != "FAULT" and time.monotonic() < deadline:
-                time.sleep(0.05)
+            st = _wait_fault(c)
         assert st["state"] == "FAULT"
         assert any(w in st["fault"] for w in ("WATCHDOG", "no state frame", "no answer to polls")), st["fault"]
         d.stop()  # frees the port
@@ -122,17 +128,12 @@ def test_host_silence_stops_the_arm_on_the_controller_side(tmp_path, mode):
             q_deg = np.degrees(first * d_profile().rad_per_count)
             assert np.max(np.abs(q_deg - [0, -90, 90, 90, 0])) > 5  # stopped part way ...
             assert np.max(np.abs(q_deg - [goal_deg, -60, 60, 90, 0])) > 5  # ... not at the goal
-    finally:
-        d.stop()
-        fw.stop()
 
 
 def test_the_next_pick_uploads_while_the_arm_moves(tmp_path):
     """Program mode: a plan made while the arm moves (from where this motion ends) has its points
     sent to the controller during the motion; executing it then only starts it."""
-    fw = Firmware()
-    d = _daemon(tmp_path, fw, mode="program")
-    try:
+    with _pickd_on_pty(tmp_path, mode="program") as (fw, d):
         with d.client() as c:
             first = c.call("execute", to_fruit="tomato-2")
             _wait_moving(d, 5.0)
@@ -149,15 +150,10 @@ def test_the_next_pick_uploads_while_the_arm_moves(tmp_path):
         ups = [e for e in d.log_events() if e.get("event") == "link_uploaded"]
         assert [u["staged"] for u in ups] == [True, True]
         assert ups[1]["waited_s"] < 0.4 * ups[1]["points_s"], ups  # it waited for MOVES, not for the points
-    finally:
-        d.stop()
-        fw.stop()
 
 
 def test_a_stop_in_program_mode_halts_the_controller_on_its_line(tmp_path):
-    fw = Firmware()
-    d = _daemon(tmp_path, fw, mode="program")
-    try:
+    with _pickd_on_pty(tmp_path, mode="program") as (fw, d):
         with d.client() as c:
             plan = c.call("plan", to_deg=[100, -60, 60, 90, 0])
         waypoints = np.array(plan["waypoints_deg"])
@@ -178,17 +174,12 @@ def test_a_stop_in_program_mode_halts_the_controller_on_its_line(tmp_path):
         assert not np.allclose(q, waypoints[-1], atol=1.0)  # and short of the goal
         r = d.pickctl("execute", "--to-fruit", "tomato-2", "--json")  # the next motion goes from there
         assert r.returncode == 0 and json.loads(r.stdout)["outcome"] == "done", r.stderr
-    finally:
-        d.stop()
-        fw.stop()
 
 
 def test_program_mode_lines_corrupted_on_the_way_up_are_refused_and_sent_again(tmp_path):
     """Line noise towards the controller: a line whose *HH fails is refused (never executed) and
     the driver sends it again; the pick is exactly what was planned."""
-    fw = Firmware("--corrupt-input", "0.04", "--seed", "5")
-    d = _daemon(tmp_path, fw, mode="program")
-    try:
+    with _pickd_on_pty(tmp_path, fw_flags=("--corrupt-input", "0.04", "--seed", "5"), mode="program") as (fw, d):
         r = d.pickctl("execute", "--to-fruit", "tomato-2", "--json")
         assert r.returncode == 0, r.stderr + d.log_path.read_text()[-2000:]
         result = json.loads(r.stdout)
@@ -198,15 +189,10 @@ def test_program_mode_lines_corrupted_on_the_way_up_are_refused_and_sent_again(t
             link = c.call("status")["hal"]["link"]
         assert link.get("checksum_retries", 0) >= 1, link
         assert any(e.get("event") == "link_checksum_retries" for e in d.log_events())
-    finally:
-        d.stop()
-        fw.stop()
 
 
 def test_corrupted_lines_are_rejected_counted_and_never_applied(tmp_path):
-    fw = Firmware("--corrupt", "0.05", "--seed", "3")
-    d = _daemon(tmp_path, fw)
-    try:
+    with _pickd_on_pty(tmp_path, fw_flags=("--corrupt", "0.05", "--seed", "3")) as (fw, d):
         r = d.pickctl("execute", "--to-fruit", "tomato-2", "--json")
         assert r.returncode == 0, r.stderr
         assert json.loads(r.stdout)["outcome"] == "done"
@@ -214,28 +200,19 @@ def test_corrupted_lines_are_rejected_counted_and_never_applied(tmp_path):
             link = c.call("status")["hal"]["link"]
         assert link.get("bad_checksum", 0) + link.get("naks", 0) > 5
         assert any(e.get("event", "").startswith("link_") for e in d.log_events())
-    finally:
-        d.stop()
-        fw.stop()
 
 
 def test_the_firmware_dying_mid_move_faults_the_daemon(tmp_path):
-    fw = Firmware()
-    d = _daemon(tmp_path, fw)
-    try:
+    with _pickd_on_pty(tmp_path) as (fw, d):
         r = d.pickctl("execute", "--to", "100,-60,60,90,0", "--no-wait")
         assert r.returncode == 0, r.stderr
         time.sleep(0.3)
         fw.stop()  # the controller process dies mid-move
         with d.client() as c:
-            deadline = time.monotonic() + 10
-            while (st := c.call("status"))["state"] != "FAULT" and time.monotonic() < deadline:
-                time.sleep(0.05)
+            st = _wait_fault(c)
             assert st["state"] == "FAULT"
             assert "link lost" in st["fault"] or "no state frame from the controller" in st["fault"]
             assert c.request("execute", to_fruit="tomato-2")["error"]["code"] == "fault"  # nothing moves before reset
-    finally:
-        d.stop()
 
 
 @pytest.mark.parametrize("rate", [250])
@@ -250,6 +227,14 @@ def test_a_stream_rate_the_baud_cannot_carry_is_refused(tmp_path, rate):
         assert "hal.mk2.rate_hz: 250 Hz needs more than 115200 baud carries (219 Hz at most" in r.stderr
     finally:
         fw.stop()
+
+
+def _wait_fault(c, timeout_s: float = 10) -> dict:
+    """The status once pickd is in FAULT (or the timeout has passed)."""
+    deadline = time.monotonic() + timeout_s
+    while (st := c.call("status"))["state"] != "FAULT" and time.monotonic() < deadline:
+        time.sleep(0.05)
+    return st
 
 
 def _wait_idle(c, timeout_s: float = 10) -> dict:
@@ -287,9 +272,7 @@ def test_reconnect_when_the_controller_is_back_and_move_only_after_reset(tmp_pat
         _wait_moving(d)
         fw.stop()  # killed mid-move
         with d.client() as c:
-            deadline = time.monotonic() + 10
-            while c.call("status")["state"] != "FAULT" and time.monotonic() < deadline:
-                time.sleep(0.05)
+            _wait_fault(c)
             fw2 = Firmware()  # the controller is back, on another pty
             link.unlink()
             link.symlink_to(fw2.device)
@@ -353,9 +336,7 @@ def test_program_mode_refuses_a_trajectory_beyond_the_limits_before_sending_it()
 
 
 def test_a_stop_during_the_upload_keeps_the_arm_where_it_is(tmp_path):
-    fw = Firmware()
-    d = _daemon(tmp_path, fw, mode="program")
-    try:
+    with _pickd_on_pty(tmp_path, mode="program") as (fw, d):
         assert d.pickctl("execute", "--to", "100,-60,60,90,0", "--no-wait").returncode == 0
         time.sleep(0.3)  # the upload of ~40 points takes over a second at 9600 baud
         assert d.pickctl("stop").returncode == 0
@@ -365,6 +346,3 @@ def test_a_stop_during_the_upload_keeps_the_arm_where_it_is(tmp_path):
             time.sleep(1.5)  # long enough for any queued motion to have started
             st = c.call("status")
         assert np.allclose(st["position_deg"], [0, -90, 90, 90, 0], atol=0.01) and not st["hal"]["link"].get("uploads")
-    finally:
-        d.stop()
-        fw.stop()
