@@ -9,7 +9,7 @@ Stream frames (ASCII, fixed length, checksum = XOR of every byte before '*', two
     controller -> host   R qq pppppp x5 ss ff *hh \\r\\n  42 bytes: state after setpoint qq
     controller -> host   N qq *hh \\r\\n                    8 bytes: frame rejected; qq is the last good sequence
     host -> controller   X *58 \\r                          leave stream mode
-    host -> controller   Q \\r                               program mode: poll
+    host -> controller   Q *51 \\r                           program mode: poll (checksummed, as every line)
     controller -> host   P kk tttttt ssssss aaaaaa pppppp x5 ss ff *hh \\r\\n
                                                            60 bytes: motion kk, controller clock, its
                                                            start and arrival (ms), counts, status, fault
@@ -42,7 +42,7 @@ FAULT_CODES = {v: k for k, v in FAULTS.items() if v}
 
 SETPOINT_BYTES = 1 + 2 + 6 * AXES + 3 + 1  # 37
 STATE_BYTES = 1 + 2 + 6 * AXES + 2 + 2 + 3 + 2  # 42
-POLL_BYTES = 2  # "Q\r"
+POLL_BYTES = 5  # "Q*51\r"
 PROGRAM_STATE_BYTES = 1 + 2 + 3 * 6 + 6 * AXES + 2 + 2 + 3 + 2  # 60
 MS_WRAP = 1 << 24  # controller milliseconds on the wire: 24 bits, about 4.7 hours
 NO_TIME = MS_WRAP - 1  # "not yet" (not started, not arrived)
