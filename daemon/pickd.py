@@ -50,7 +50,10 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def _motion_settings(cfg) -> MotionSettings:
-    return MotionSettings(cfg.arrival_tolerance_deg, cfg.settle_timeout_s, cfg.start_tolerance_deg, cfg.record_dir)
+    # With a real-time loop, the MCAP writer runs real-time too (the lowest priority): it shares
+    # the interpreter lock with the loop (daemon/record.py).
+    return MotionSettings(cfg.arrival_tolerance_deg, cfg.settle_timeout_s, cfg.start_tolerance_deg, cfg.record_dir,
+                          record_realtime_priority=1 if cfg.realtime_priority > 0 else 0)
 
 
 class CrashMarker:

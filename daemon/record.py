@@ -61,6 +61,7 @@ class RunRecorder:
     path: Path
     metadata: dict[str, str] = field(default_factory=dict)
     flush_interval_s: float = 0.25
+    realtime_priority: int = 0  # SCHED_FIFO of the writer thread when permitted; 0: normal (see _run)
     counts: dict[str, int] = field(default_factory=dict, init=False)
 
     def __post_init__(self) -> None:
@@ -127,12 +128,13 @@ class RunRecorder:
     def _run(self) -> None:
         # This thread shares the interpreter lock with the real-time loop: descheduled while it
         # holds the lock (by any busy process on the cart's two cores), it would stall the loop for
-        # a scheduler time slice (measured: 30 ms, six missed deadlines). Real-time at the lowest
-        # priority when permitted, so only real-time work preempts it.
-        try:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))
-        except (PermissionError, OSError, AttributeError):
-            pass
+        # a scheduler time slice (measured: 30 ms, six missed deadlines). pickd with a real-time
+        # loop asks for the lowest real-time priority here, so only real-time work preempts it.
+        if self.realtime_priority > 0:
+            try:
+                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self.realtime_priority))
+            except (PermissionError, OSError, AttributeError):
+                pass
         last_flush = time.monotonic()
         while True:
             try:

@@ -99,6 +99,7 @@ class MotionSettings:
     record_dir: Path | None = None
     at_rest_rad_s: float = 0.01
     rest_timeout_s: float = 5.0  # a run whose arm does not come to rest ends anyway (logged)
+    record_realtime_priority: int = 0  # the MCAP writer's SCHED_FIFO priority (pickd: 1 with a real-time loop)
 
 
 def _deg(q) -> list[float]:
@@ -349,7 +350,8 @@ class Supervisor:
             name = time.strftime("%Y%m%d-%H%M%S") + f"-{stored.plan_id}.mcap"
             recorder = RunRecorder(Path(self.settings.record_dir) / name,
                                    {"plan_id": stored.plan_id, "label": stored.label, "scene": stored.scene_key[0],
-                                    "scene_version": stored.scene_key[1], "robot": self.profile.name})
+                                    "scene_version": stored.scene_key[1], "robot": self.profile.name},
+                                   realtime_priority=self.settings.record_realtime_priority)
             from daemon.wire import plan_to_dict
             recorder.plan(now_ns, {"plan_id": stored.plan_id, **plan_to_dict(stored.plan)})
         goal_counts = np.round(traj.waypoints_rad[-1] / self.profile.rad_per_count).astype(np.int64)
