@@ -3,6 +3,8 @@ via point until the controller reports in-position (the settle the paper measure
 and a stop that decelerates along the current line within the profile's bounds.
 
 Pure logic, no I/O: the loop gives it the time and the in-position flag, it gives back setpoints.
+The setpoints of each line come from its SetpointTable (daemon.rt.table), computed when the plan
+was made: a tick only looks up row round(tau / period).
 """
 
 from __future__ import annotations
@@ -12,6 +14,7 @@ from enum import Enum
 
 import numpy as np
 
+from daemon.rt.table import SetpointTable, build_table
 from daemon.timing import Trajectory
 
 
@@ -58,8 +61,14 @@ class _Execution:
 
 
 class Executor(_Execution):
-    def __init__(self, trajectory: Trajectory, settle_timeout_s: float = 2.0):
+    def __init__(self, trajectory: Trajectory, settle_timeout_s: float = 2.0, table: SetpointTable | None = None,
+                 period_s: float = 0.004):
         super().__init__(trajectory, settle_timeout_s)
+        self.table = table if table is not None else build_table(trajectory, period_s)
+        if len(self.table.segments) != len(trajectory.segments):
+            raise ValueError(f"executor: the setpoint table has {len(self.table.segments)} segments, the trajectory "
+                             f"{len(trajectory.segments)}")
+        self._period_s = self.table.period_s
         self.segment_start_s = 0.0
         self.settle_start_s = 0.0
         self._stop: tuple[float, float, float, float] | None = None  # t0, s0, sd0, A
@@ -75,14 +84,18 @@ class Executor(_Execution):
     def _hold(self, q: np.ndarray) -> Setpoint:
         return Setpoint(q, self._zero, self._zero, self.segment, self.phase)
 
+    def _row(self, now_s: float) -> int:
+        """The table row of this tick: elapsed whole periods since the line started."""
+        return int(round((now_s - self.segment_start_s) / self._period_s))
+
     def step(self, now_s: float, in_position: bool) -> Setpoint:
-        seg = self.traj.segments[self.segment]
+        seg = self.table.segments[self.segment]
         if self.phase == Phase.SEGMENT:
-            tau = now_s - self.segment_start_s
-            if tau < seg.duration_s:
-                s, sd, sdd = seg.sample_s(np.array([tau]))
-                return Setpoint(seg.start_rad + s[0] * seg.delta_rad, sd[0] * seg.delta_rad, sdd[0] * seg.delta_rad,
-                                self.segment, self.phase)
+            k = self._row(now_s)
+            if k < seg.rows:
+                k = max(k, 0)
+                return Setpoint(seg.position_rad[k], seg.velocity_rad_s[k], seg.acceleration_rad_s2[k], self.segment,
+                                self.phase)
             self.phase, self.settle_start_s = Phase.SETTLE, now_s
             return self._hold(seg.end_rad)
         if self.phase == Phase.SETTLE:
@@ -110,7 +123,7 @@ class Executor(_Execution):
         return self._hold(self._last_position())
 
     def _last_position(self) -> np.ndarray:
-        seg = self.traj.segments[self.segment]
+        seg = self.table.segments[self.segment]
         if self._stop is not None:
             t0, s0, sd0, acc = self._stop
             return seg.start_rad + (s0 + 0.5 * sd0 * sd0 / acc) * seg.delta_rad
@@ -121,18 +134,15 @@ class Executor(_Execution):
         eq. 23) and hold where the arm comes to rest. At a via point the arm is already at rest."""
         self.stopped = True
         if self.phase == Phase.SEGMENT:
-            seg = self.traj.segments[self.segment]
-            tau = now_s - self.segment_start_s
-            s, sd, _ = seg.sample_s(np.array([tau]))
-            if sd[0] > 1e-12:
-                self._stop = (now_s, float(s[0]), float(sd[0]), seg.path_acceleration_1_s2)
-                self.phase = Phase.STOPPING
-                return
-            if tau >= seg.duration_s:  # reached the end of the line
+            seg = self.table.segments[self.segment]
+            k = self._row(now_s)  # the row this tick streamed (the stop starts from its s, s')
+            if k >= seg.rows:  # reached the end of the line
                 self.phase = Phase.DONE
                 return
-            self._stop = (now_s, float(s[0]), 0.0, seg.path_acceleration_1_s2)
-            self.phase = Phase.DONE
+            k = max(k, 0)
+            s, sd = float(seg.s[k]), float(seg.sd_1_s[k])
+            self._stop = (now_s, s, sd, seg.path_acceleration_1_s2)
+            self.phase = Phase.STOPPING if sd > 1e-12 else Phase.DONE
         elif self.phase == Phase.SETTLE:
             self.phase = Phase.DONE
 

@@ -6,8 +6,11 @@ the regular grid, whatever the wake-up jitter. That matters wherever the setpoin
 a time stamp (the MK2 stream: the controller applies them one period apart and differentiates
 them for its feed-forward, so 0.25 ms of jitter at 80 deg/s would read as ~30 rad/s^2).
 A tick that ends after the next deadline is an overrun; the deadlines it covered are skipped
-(counted as missed) rather than run late in a burst. Too many consecutive overruns call
-`on_overrun_limit`, which stops the arm. The loop does no planning and no I/O but the HAL's.
+(counted as missed) rather than run late in a burst. A late tick is not a danger by itself (the
+stream's controller interpolates across a skipped tick; a program-mode controller runs the motion
+on its own): `max_consecutive_overruns` in a row call `on_overrun_limit`, which pickd logs as a
+warning. The loop does no planning and no I/O but the HAL's. `after_tick(deadline, wake, end)`
+sees every tick's timing (the real-time process sends it with the tick's sample).
 """
 
 from __future__ import annotations
@@ -35,7 +38,8 @@ class LoopStats:
 class RealTimeLoop:
     def __init__(self, tick: Callable[[int], None], rate_hz: float, clock, max_consecutive_overruns: int = 5,
                  on_overrun_limit: Callable[[int], None] | None = None, history: int = 60_000,
-                 realtime_priority: int = 0, heartbeat: Callable[[int], None] | None = None):
+                 realtime_priority: int = 0, heartbeat: Callable[[int], None] | None = None,
+                 after_tick: Callable[[int, int, int], None] | None = None):
         if not rate_hz > 0:
             raise ValueError(f"loop.rate_hz: expected > 0 Hz, got {rate_hz}")
         self.tick = tick
@@ -53,6 +57,7 @@ class RealTimeLoop:
         self.last_tick_ns = 0  # for watchdogs that watch the loop's own progress
         self.realtime_priority = realtime_priority
         self.heartbeat = heartbeat  # called after every tick (systemd's watchdog rides on it)
+        self.after_tick = after_tick
         self.scheduling = "normal"  # what the loop thread got: "SCHED_FIFO n" or "normal (reason)"
 
     def _raise_priority(self) -> None:
@@ -76,11 +81,10 @@ class RealTimeLoop:
             start = clock.now_ns()
             self.lateness_ns.append(start - deadline)
             self.tick(deadline)
+            end = clock.now_ns()
             self.ticks += 1
             self.last_tick_ns = start
-            if self.heartbeat is not None:
-                self.heartbeat(start)
-            end = clock.now_ns()
+            this_deadline = deadline
             deadline += period
             if end > deadline:
                 skipped = (end - deadline) // period + 1
@@ -88,10 +92,14 @@ class RealTimeLoop:
                 self.missed += int(skipped)
                 self.consecutive += 1
                 deadline += skipped * period
-                if self.consecutive >= self.max_consecutive_overruns and self.on_overrun_limit is not None:
+                if self.consecutive == self.max_consecutive_overruns and self.on_overrun_limit is not None:
                     self.on_overrun_limit(self.consecutive)
             else:
                 self.consecutive = 0
+            if self.after_tick is not None:
+                self.after_tick(this_deadline, start, end)
+            if self.heartbeat is not None:
+                self.heartbeat(start)
             if max_ticks is not None and self.ticks >= max_ticks:
                 break
 

@@ -24,19 +24,20 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
-from daemon.clock import MonotonicClock
 from daemon.config import load_config
 from daemon.errors import PickdError
 from daemon.logs import configure_logging
-from daemon.loop import RealTimeLoop
 from daemon.notify import Notifier
 from daemon.planworker import PlanningWorker
 from daemon.retention import prune_records
 from daemon.robot import default_profile, load_profile
+from daemon.rt import messages as m
+from daemon.rt.link import ProcessRt
 from daemon.scene import default_scene, load_scene
 from daemon.server import AccessPolicy, ControlApi, ControlServer
 from daemon.supervisor import MotionSettings, Supervisor
 from hal import HardwareError, open_hardware
+from hal.sim.fieldbus import SimulatedController
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -50,10 +51,8 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def _motion_settings(cfg) -> MotionSettings:
-    # With a real-time loop, the MCAP writer runs real-time too (the lowest priority): it shares
-    # the interpreter lock with the loop (daemon/record.py).
     return MotionSettings(cfg.arrival_tolerance_deg, cfg.settle_timeout_s, cfg.start_tolerance_deg, cfg.record_dir,
-                          record_realtime_priority=1 if cfg.realtime_priority > 0 else 0)
+                          rate_hz=cfg.rate_hz, overrun_warning=cfg.max_consecutive_overruns)
 
 
 class CrashMarker:
@@ -83,6 +82,12 @@ class CrashMarker:
 
 
 class Daemon:
+    """pickd's main process: the supervisor, the control server, the planning worker, the records;
+    beside it the real-time process (daemon.rt.process) and, for the `sim` backend, the simulated
+    controller's process (firmware_sim.fieldbus)."""
+
+    RESTART_BACKOFF_S = (0.2, 0.5, 1.0, 2.0, 5.0)
+
     def __init__(self, cfg, log, config_path: str | None = None, overrides: dict | None = None):
         self.cfg, self.log = cfg, log
         self.config_path, self.overrides = config_path, overrides or {}
@@ -91,17 +96,21 @@ class Daemon:
         crashed = self.marker.previous()
         self.profile = load_profile(cfg.profile_path) if cfg.profile_path else default_profile()
         self.scene = load_scene(cfg.scene_path) if cfg.scene_path else default_scene()
-        self.hal = open_hardware(cfg.hal_backend, self.profile, _backend_settings(cfg))
-        self.worker = PlanningWorker(cfg.profile_path, cfg.margin_m, cfg.budget_s)
+        self.backend_settings = _backend_settings(cfg)
+        open_hardware(cfg.hal_backend, self.profile, self.backend_settings)  # bad settings fail here, clearly
+        self.sim: SimulatedController | None = None
+        self.worker = PlanningWorker(cfg.profile_path, cfg.margin_m, cfg.budget_s, cfg.wall_limit_s, cfg.planner_nice)
         fault = f"restarted after an unclean exit ({crashed}); reset once the arm is at rest" if crashed else None
-        self.supervisor = Supervisor(self.profile, self.scene, self.hal, self.worker, _motion_settings(cfg), log,
+        self.supervisor = Supervisor(self.profile, self.scene, self.worker, _motion_settings(cfg), log,
                                      start_in_fault=fault)
         self.supervisor.on_state = self.notifier.status
         self.supervisor.on_record_closed = lambda path: self._prune()
-        self.loop = RealTimeLoop(self.supervisor.tick, cfg.rate_hz, MonotonicClock(), cfg.max_consecutive_overruns,
-                                 on_overrun_limit=lambda n: self.supervisor.fault(f"loop: {n} consecutive overruns"),
-                                 realtime_priority=cfg.realtime_priority, heartbeat=self.notifier.loop_alive)
-        self.supervisor.loop = self.loop
+        self.supervisor.on_tick = self.notifier.loop_alive
+        self.rt: ProcessRt | None = None
+        self._ready = threading.Event()
+        self._start_error: str | None = None
+        self._stopping = False
+        self._restarts = 0
         self.server: ControlServer | None = None
         if crashed:
             log.warning("unclean_exit_detected", previous=crashed)
@@ -111,26 +120,75 @@ class Daemon:
         if deleted:
             self.log.info("records_pruned", deleted=len(deleted))
 
+    def _init(self, start_fault: str | None) -> m.Init:
+        backend, settings = self.cfg.hal_backend, self.backend_settings
+        if self.sim is not None:
+            backend, settings = "sim-fieldbus", self.sim.hal_settings
+        return m.Init(str(self.cfg.profile_path) if self.cfg.profile_path else None, backend, settings,
+                      self.cfg.rate_hz, self.cfg.realtime_priority, self.supervisor.settings.realtime(),
+                      start_fault, self.cfg.lock_memory)
+
+    def _on_event(self, ev: m.Event) -> None:
+        if ev.name == "ready":
+            self._ready.set()
+        elif ev.name == "start_failed":
+            self._start_error = ev.fields.get("error", "unknown")
+            self._ready.set()
+        self.supervisor.on_rt_event(ev)
+
+    def _rt_exited(self, rc: int) -> None:
+        """The real-time process ended without being asked: FAULT, and another one in its place."""
+        why = f"killed by signal {-rc}" if rc < 0 else f"exit code {rc}"
+        reason = f"rt: the real-time process died ({why})"
+        self.log.error("rt_died", returncode=rc, restarts=self._restarts)
+        self.supervisor.rt_lost(reason)
+        if self._stopping or not self._ready.is_set() or self._start_error:
+            return
+        delay = self.RESTART_BACKOFF_S[min(self._restarts, len(self.RESTART_BACKOFF_S) - 1)]
+        self._restarts += 1
+
+        def restart() -> None:
+            time.sleep(delay)
+            if not self._stopping:
+                self.rt.start(self._init(reason))
+                self.log.info("rt_restarted", pid=self.rt.pid, restarts=self._restarts)
+
+        threading.Thread(target=restart, name="rt-restart", daemon=True).start()
+
+    def _rt_stalled(self, age_s: float) -> None:
+        self.log.error("rt_stalled", age_s=round(age_s, 3))
+        self.supervisor.fault(f"rt: the real-time loop has not ticked for {age_s:.2f} s")
+
     def start(self) -> None:
-        self.hal.configure()
-        self.hal.activate()
-        self.log.info("hal_active", backend=self.cfg.hal_backend)
+        if self.cfg.hal_backend == "sim":
+            self.sim = SimulatedController(str(self.cfg.profile_path) if self.cfg.profile_path else None,
+                                           self.backend_settings,
+                                           priority=min(self.cfg.realtime_priority + 10, 99) if self.cfg.realtime_priority else 0)
+        self.rt = ProcessRt(self._init(self.supervisor.fault_reason), self.supervisor.on_rt_tick, self._on_event,
+                            self._rt_exited, self._rt_stalled, self.cfg.dead_after_s,
+                            pass_fds=self.sim.pass_fds if self.sim is not None else ())
+        self.supervisor.rt = self.rt
+        self.rt.start()
         self.worker.warm_up()
+        if not self._ready.wait(30.0) or self._start_error:
+            raise HardwareError(self._start_error or "the real-time process did not start")
+        self.log.info("hal_active", backend=self.cfg.hal_backend)
         self._prune()
         self.marker.mark()
-        self.loop.start()
         deadline = time.monotonic() + 10
-        while (self.loop.ticks < 2 or self.supervisor.hold_rad is None) and time.monotonic() < deadline:
+        while self.supervisor.hold_rad is None and time.monotonic() < deadline:
             time.sleep(0.005)
-        if self.loop.ticks < 2:
+        if self.supervisor.hold_rad is None:
             raise HardwareError("the real-time loop did not start ticking")
         api = ControlApi(self.supervisor, self.log, AccessPolicy(self.cfg.permitted_groups))
         self.server = ControlServer(self.cfg.socket_path, api, group=self.cfg.socket_group,
                                     max_clients=self.cfg.max_clients, idle_timeout_s=self.cfg.idle_timeout_s)
         self.server.serve_in_thread()
         self.notifier.ready(self.supervisor.describe_state())
+        info = self.supervisor.rt_info
         self.log.info("ready", socket=str(self.cfg.socket_path), records=str(self.cfg.record_dir),
-                      scene=self.scene.name, rate_hz=self.cfg.rate_hz, scheduling=self.loop.scheduling,
+                      scene=self.scene.name, rate_hz=self.cfg.rate_hz, rt_pid=info.get("pid"),
+                      scheduling=info.get("scheduling"), memory=info.get("memory"),
                       state=self.supervisor.describe_state(), systemd=self.notifier.enabled,
                       watchdog_interval_ms=self.notifier.watchdog_interval_ns / 1e6)
 
@@ -145,7 +203,7 @@ class Daemon:
             return
         old = self.cfg
         for key in ("hal_backend", "hal_settings", "rate_hz", "realtime_priority", "socket_path", "profile_path",
-                    "socket_group", "permitted_groups", "max_clients", "state_dir"):
+                    "socket_group", "permitted_groups", "max_clients", "state_dir", "dead_after_s", "lock_memory"):
             if getattr(new, key) != getattr(old, key):
                 self.log.warning("reload_needs_restart", key=key)
         try:
@@ -153,35 +211,40 @@ class Daemon:
             self.supervisor.set_scene(scene, scene.to_dict())
         except PickdError as exc:
             self.log.error("reload_scene_refused", error=str(exc))
-        if (new.margin_m, new.budget_s) != (old.margin_m, old.budget_s):
+        planner_keys = ("margin_m", "budget_s", "wall_limit_s", "planner_nice")
+        if any(getattr(new, k) != getattr(old, k) for k in planner_keys):
             old_worker = self.worker
-            self.worker = PlanningWorker(new.profile_path, new.margin_m, new.budget_s)
+            self.worker = PlanningWorker(new.profile_path, new.margin_m, new.budget_s, new.wall_limit_s, new.planner_nice)
             self.supervisor.worker = self.worker
             old_worker.shutdown()
-        self.supervisor.settings = _motion_settings(new)
         self.cfg = replace(old, scene_path=new.scene_path, margin_m=new.margin_m, budget_s=new.budget_s,
+                           wall_limit_s=new.wall_limit_s, planner_nice=new.planner_nice,
                            arrival_tolerance_deg=new.arrival_tolerance_deg, settle_timeout_s=new.settle_timeout_s,
                            start_tolerance_deg=new.start_tolerance_deg, record_dir=new.record_dir,
-                           keep_days=new.keep_days, max_files=new.max_files)
+                           keep_days=new.keep_days, max_files=new.max_files,
+                           max_consecutive_overruns=new.max_consecutive_overruns)
+        self.supervisor.configure(_motion_settings(self.cfg))
         self.log.info("reloaded", scene=self.supervisor.scene.name, version=self.supervisor.scene_version)
 
     def shutdown(self) -> None:
         self.notifier.stopping()
+        self._stopping = True
         sup = self.supervisor
-        if sup.run is not None:
+        if sup.run is not None and self.rt is not None and self.rt.alive:
             self.log.info("shutdown_stopping_arm", state=sup.state.value)
             sup.stop()
             deadline = time.monotonic() + 15.0
-            while sup.run is not None and time.monotonic() < deadline and self.loop.running:
+            while sup.run is not None and time.monotonic() < deadline and self.rt.alive:
                 time.sleep(0.01)
-        sup.join_records()
         if self.server is not None:
             self.server.close()
-        self.loop.stop()
-        try:
-            self.hal.shutdown()
-        except HardwareError as exc:
-            self.log.error("hal_shutdown_failed", error=str(exc))
+        if self.rt is not None:
+            rc = self.rt.shutdown()
+            if rc not in (0, None):
+                self.log.error("rt_exit", returncode=rc)
+        sup.join_records()
+        if self.sim is not None:
+            self.sim.close()
         self.worker.shutdown()
         self.marker.clear()
         self.notifier.close()
@@ -206,7 +269,7 @@ def check_config(cfg) -> None:
     from daemon.collision import CollisionWorld
 
     CollisionWorld(profile, scene, cfg.margin_m)
-    open_hardware(cfg.hal_backend, profile, _backend_settings(cfg))
+    open_hardware(cfg.hal_backend, profile, _backend_settings(cfg))  # the sim backend checks its SimParams
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -231,7 +294,6 @@ def main(argv: list[str] | None = None) -> int:
     except (PickdError, ValueError) as exc:
         print(f"pickd: error: {exc}", file=sys.stderr)
         return 2
-    sys.setswitchinterval(0.0005)  # let the loop thread take the GIL back quickly
     stop = threading.Event()
     hup = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())

@@ -1,5 +1,9 @@
 """Planning in a worker process, so that no planning ever delays a tick (the GIL).
 
+The worker runs at nice 0 by default (`[planner] nice`): the cart's vision system runs beside
+pickd at normal priority, and a planner below it would starve whenever vision is busy. The
+planner's budget counts its own CPU time; `wall_limit_s` bounds the wall clock as well.
+
 The worker keeps one PickPlanner (fcl world) per scene version; the daemon sends the scene's
 file-format mapping with each request, and the worker rebuilds only when the version changes.
 """
@@ -15,7 +19,6 @@ from pathlib import Path
 
 import numpy as np
 
-WORKER_NICE = 10
 _PLANNERS: dict = {}
 _PROFILE = None
 _SETTINGS: dict = {}
@@ -44,15 +47,16 @@ def _die_with_parent() -> None:
     threading.Thread(target=watch, daemon=True).start()
 
 
-def _init(profile_path: str | None, margin_m: float, budget_s: float, nice: int = 0) -> None:
+def _init(profile_path: str | None, margin_m: float, budget_s: float, nice: int = 0,
+          wall_limit_s: float | None = None) -> None:
     global _PROFILE, _SETTINGS
     _die_with_parent()
     if nice:
-        os.nice(nice)  # planning is background work: the real-time loop comes first
+        os.nice(nice)
     from daemon.robot import default_profile, load_profile
 
     _PROFILE = load_profile(profile_path) if profile_path else default_profile()
-    _SETTINGS = {"margin_m": margin_m, "budget_s": budget_s}
+    _SETTINGS = {"margin_m": margin_m, "budget_s": budget_s, "wall_limit_s": wall_limit_s}
 
 
 def _plan(scene_key: tuple[str, int], scene_dict: dict, start_rad: np.ndarray, target, seed: int):
@@ -64,7 +68,8 @@ def _plan(scene_key: tuple[str, int], scene_dict: dict, start_rad: np.ndarray, t
     if planner is None:
         _PLANNERS.clear()  # one scene at a time: the newest
         planner = PickPlanner(_PROFILE, parse_scene(scene_dict, scene_key[0]), _SETTINGS["margin_m"],
-                              AcaSettings(time_budget_s=_SETTINGS["budget_s"]))
+                              AcaSettings(time_budget_s=_SETTINGS["budget_s"],
+                                                          wall_limit_s=_SETTINGS["wall_limit_s"]))
         _PLANNERS[scene_key] = planner
     return planner.plan(start_rad, target, seed)
 
@@ -74,11 +79,12 @@ def _ping() -> bool:
 
 
 class PlanningWorker:
-    def __init__(self, profile_path: str | Path | None, margin_m: float, budget_s: float):
+    def __init__(self, profile_path: str | Path | None, margin_m: float, budget_s: float, wall_limit_s: float | None = None,
+                 nice: int = 0):
         ctx = multiprocessing.get_context("spawn")  # never fork a process that runs threads
         self._pool = ProcessPoolExecutor(max_workers=1, mp_context=ctx, initializer=_init,
                                          initargs=(str(profile_path) if profile_path else None, margin_m, budget_s,
-                                                   WORKER_NICE))
+                                                   nice, wall_limit_s))
 
     def warm_up(self, timeout_s: float = 60.0) -> None:
         self._pool.submit(_ping).result(timeout=timeout_s)
@@ -93,8 +99,9 @@ class PlanningWorker:
 class InlinePlanningWorker:
     """The same interface, planning in the calling thread (tests, benchmarks of the loop alone)."""
 
-    def __init__(self, profile_path: str | Path | None, margin_m: float, budget_s: float):
-        _init(str(profile_path) if profile_path else None, margin_m, budget_s)
+    def __init__(self, profile_path: str | Path | None, margin_m: float, budget_s: float,
+                 wall_limit_s: float | None = None):
+        _init(str(profile_path) if profile_path else None, margin_m, budget_s, 0, wall_limit_s)
 
     def warm_up(self, timeout_s: float = 0.0) -> None:
         pass

@@ -2,7 +2,9 @@
 
 Channels (JSON message encoding, JSON schemas, so Foxglove opens the file):
 
-    /setpoints     one per tick: the computed motion as sent (deg, deg/s, deg/s^2)
+    /setpoints     one per tick: the computed motion as sent (deg, deg/s, deg/s^2), and the tick's
+                   timing: how late it woke (lateness_us), how long it worked (work_us), the
+                   deadlines missed so far (missed)
     /joint_states  one per tick: what the controller reported (deg, deg/s, counts, flags)
     /plan          once: waypoints, segment times, profiles, computed motion time
     /events        supervisor transitions, requests, faults (with their reasons), the result
@@ -12,13 +14,13 @@ the file's metadata. The file is written without chunks and flushed at least eve
 `flush_interval_s`, so a crash loses at most that much: a file cut off mid-record still reads
 back, record by record, up to the cut (`read_records` below does so).
 
-The loop thread only enqueues; a writer thread encodes and writes, so disk stalls never delay a tick.
+The recorder lives in pickd's main process, never in the real-time one: the supervisor enqueues
+each tick sample it receives, a writer thread encodes and writes, so disk stalls never reach a tick.
 """
 
 from __future__ import annotations
 
 import json
-import os
 import math
 import queue
 import struct
@@ -36,7 +38,8 @@ _VEC = {"type": "array", "items": {"type": "number"}}
 SCHEMAS: dict[str, dict] = {
     "/setpoints": {"title": "pickd.Setpoint", "type": "object", "properties": {
         "t_ns": {"type": "integer"}, "seq": {"type": "integer"}, "segment": {"type": "integer"},
-        "phase": {"type": "string"}, "position_deg": _VEC, "velocity_deg_s": _VEC, "acceleration_deg_s2": _VEC}},
+        "phase": {"type": "string"}, "position_deg": _VEC, "velocity_deg_s": _VEC, "acceleration_deg_s2": _VEC,
+        "lateness_us": {"type": "number"}, "work_us": {"type": "number"}, "missed": {"type": "integer"}}},
     "/joint_states": {"title": "pickd.JointState", "type": "object", "properties": {
         "t_ns": {"type": "integer"}, "seq": {"type": "integer"}, "hardware_time_s": {"type": "number"},
         "position_deg": _VEC, "velocity_deg_s": _VEC, "counts": {"type": "array", "items": {"type": "integer"}},
@@ -61,7 +64,6 @@ class RunRecorder:
     path: Path
     metadata: dict[str, str] = field(default_factory=dict)
     flush_interval_s: float = 0.25
-    realtime_priority: int = 0  # SCHED_FIFO of the writer thread when permitted; 0: normal (see _run)
     counts: dict[str, int] = field(default_factory=dict, init=False)
 
     def __post_init__(self) -> None:
@@ -85,11 +87,12 @@ class RunRecorder:
         self._closed = False
         self._thread.start()
 
-    # --- called from the loop thread: enqueue only ---------------------------------------------
-    def setpoint(self, t_ns: int, seq: int, sp) -> None:
+    # --- called by the supervisor: enqueue only -------------------------------------------------
+    def setpoint(self, t_ns: int, seq: int, sp, **timing: float) -> None:
+        """`timing`: the tick's lateness_us, work_us and missed, when known."""
         self._queue.put(("/setpoints", t_ns, {"seq": seq, "segment": sp.segment, "phase": sp.phase.value,
                                               "position_deg": sp.position_rad, "velocity_deg_s": sp.velocity_rad_s,
-                                              "acceleration_deg_s2": sp.acceleration_rad_s2}))
+                                              "acceleration_deg_s2": sp.acceleration_rad_s2, **timing}))
 
     def state(self, t_ns: int, seq: int, st) -> None:
         self._queue.put(("/joint_states", t_ns, {"seq": seq, "hardware_time_s": st.hardware_time_s,
@@ -126,15 +129,6 @@ class RunRecorder:
         return json.dumps(out, separators=(",", ":")).encode()
 
     def _run(self) -> None:
-        # This thread shares the interpreter lock with the real-time loop: descheduled while it
-        # holds the lock (by any busy process on the cart's two cores), it would stall the loop for
-        # a scheduler time slice (measured: 30 ms, six missed deadlines). pickd with a real-time
-        # loop asks for the lowest real-time priority here, so only real-time work preempts it.
-        if self.realtime_priority > 0:
-            try:
-                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self.realtime_priority))
-            except (PermissionError, OSError, AttributeError):
-                pass
         last_flush = time.monotonic()
         while True:
             try:

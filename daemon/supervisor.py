@@ -1,4 +1,4 @@
-"""The supervisor: pickd's state machine, and the tick the real-time loop runs.
+"""The supervisor: pickd's state machine, on the far side of the real-time hand-off.
 
 States: IDLE, PLANNING (a plan is being computed while idle), MOVING, STOPPING, FAULT.
 
@@ -6,13 +6,14 @@ States: IDLE, PLANNING (a plan is being computed while idle), MOVING, STOPPING, 
     MOVING --stop--> STOPPING --at rest--> IDLE
     any --fault--> FAULT (the arm decelerates along its line) --reset, at rest--> IDLE
 
-Control requests (execute, stop, reset) come from server threads; they are validated under the
-lock and handed to the loop thread, which applies them at the start of its next tick. Planning
-runs in the worker process, so the tick never waits for it.
+The tick itself (setpoint table -> HAL -> state -> checks, protective stops, the run's end) runs
+in the real-time process (daemon.rt.controller); the supervisor sends it commands and follows its
+tick samples and events (daemon.rt.link): it mirrors the arm's state for `status`, writes the
+MCAP records, keeps the plans and the results, and answers the control API. Nothing here can
+delay a tick: the only way to the tick is a pipe the tick reads without waiting.
 
-Each tick: sample the trajectory, write the setpoint through the HAL (which enforces the
-limits), read the state, check the controller's faults and the following error per joint,
-record both, and at each via point hold until the controller reports in-position.
+Planning runs in the worker process; the setpoint table of a plan (every tick of its motion) is
+computed here, when the plan is made.
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ import threading
 import time
 from collections import OrderedDict, deque
 from concurrent.futures import Future
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from enum import Enum
 from pathlib import Path
 from typing import Any
@@ -30,11 +31,16 @@ from typing import Any
 import numpy as np
 
 from daemon.errors import PickdError
-from daemon.executor import Executor, Phase, ProgramExecutor, SettleTimeout, Setpoint
+from daemon.executor import Phase, Setpoint
 from daemon.pick import JointTarget, PickPlan, Target
 from daemon.record import RunRecorder
+from daemon.rt import messages as m
+from daemon.rt.link import RtGone
+from daemon.rt.table import SetpointTable, build_table
 from daemon.scene import Scene
-from hal import Hardware, HardwareError, JointCommand, JointState, Lifecycle, LimitViolation
+from hal import JointState
+
+_PHASES = list(Phase)
 
 
 class State(str, Enum):
@@ -59,20 +65,25 @@ class StoredPlan:
     plan: PickPlan
     scene_key: tuple[str, int]
     label: str
+    table: SetpointTable  # every tick of the motion, at the loop's period
 
 
 @dataclass
 class MotionRun:
+    """The supervisor's side of a run: what it records, and where the tick says it is."""
+
     plan: StoredPlan
-    executor: Executor | ProgramExecutor  # ProgramExecutor: the controller runs the trajectory itself
+    run_id: int
     recorder: RunRecorder | None
     start_ns: int
-    goal_counts: np.ndarray
-    seq: int = 0
-    arrival_ns: int | None = None
-    fault: str | None = None
+    segment: int = 0
+    phase: Phase = Phase.SEGMENT
     stop_requested: bool = False
-    done_ns: int | None = None  # when the executor finished; the run ends once the arm is at rest
+    fault: str | None = None
+
+    @property
+    def goal_rad(self) -> np.ndarray:
+        return self.plan.plan.trajectory.waypoints_rad[-1]
 
 
 @dataclass(frozen=True)
@@ -99,7 +110,24 @@ class MotionSettings:
     record_dir: Path | None = None
     at_rest_rad_s: float = 0.01
     rest_timeout_s: float = 5.0  # a run whose arm does not come to rest ends anyway (logged)
-    record_realtime_priority: int = 0  # the MCAP writer's SCHED_FIFO priority (pickd: 1 with a real-time loop)
+    rate_hz: float = 250.0  # the loop's: the setpoint tables' period
+    overrun_warning: int = 5  # consecutive overruns that are logged
+
+    def realtime(self) -> m.RtSettings:
+        return m.RtSettings(1.0 / self.rate_hz, self.arrival_tolerance_deg, self.settle_timeout_s, self.at_rest_rad_s,
+                            self.rest_timeout_s, self.overrun_warning)
+
+
+@dataclass(frozen=True)
+class LoopFigures:
+    ticks: int
+    overruns: int
+    missed_deadlines: int
+    dropped_samples: int
+    lateness_p50_us: float
+    lateness_p99_us: float
+    lateness_max_us: float
+    work_p99_us: float
 
 
 def _deg(q) -> list[float]:
@@ -107,15 +135,14 @@ def _deg(q) -> list[float]:
 
 
 class Supervisor:
-    def __init__(self, profile, scene: Scene, hal: Hardware, worker, settings: MotionSettings = MotionSettings(),
-                 log=None, scene_dict: dict | None = None, start_in_fault: str | None = None):
+    def __init__(self, profile, scene: Scene, worker, settings: MotionSettings = MotionSettings(), log=None,
+                 scene_dict: dict | None = None, start_in_fault: str | None = None, history: int = 15_000):
         self.profile = profile
-        self.hal = hal
         self.worker = worker
         self.settings = settings
         self.log = log
+        self.rt = None  # daemon.rt.link.InlineRt or ProcessRt: set before the first tick
         self._lock = threading.RLock()
-        self._inbox: deque = deque()
         self.state = State.IDLE
         self.fault_reason: str | None = None
         self.scene = scene
@@ -123,6 +150,8 @@ class Supervisor:
         self.scene_version = 1
         self.plans: OrderedDict[str, StoredPlan] = OrderedDict()
         self._next_plan = 1
+        self._next_run = 1
+        self._next_request = 1
         self._planning = 0
         self.run: MotionRun | None = None
         self.last_result: MotionResult | None = None
@@ -130,25 +159,28 @@ class Supervisor:
         self.last_state: JointState | None = None
         self.last_setpoint: Setpoint | None = None
         self.hold_rad: np.ndarray | None = None
-        self.faults_seen: set[str] = set()
-        self.loop = None  # set by the daemon: for status
-        self._now_ns: int | None = None  # the current tick's time (a fault's stop ramp starts there)
+        self.hal_status: dict[str, Any] = {"backend": None, "lifecycle": "unconfigured", "error": None, "link": None,
+                                           "streams": True}
+        self.rt_info: dict[str, Any] = {}
+        self._replies: dict[int, tuple[threading.Event, dict]] = {}
+        self._late_ns: deque[int] = deque(maxlen=history)
+        self._work_ns: deque[int] = deque(maxlen=history)
+        self._counters = (0, 0, 0, 0)  # ticks, missed, overruns, dropped
+        self._last_tick_ns = 0
         self.on_state = None  # callable(status text) on every state change (systemd STATUS=)
         self.on_record_closed = None  # callable(path) once a record file is complete (retention)
+        self.on_tick = None  # callable(wake_ns) per tick sample (systemd's watchdog)
         self._closing: list[threading.Thread] = []
-        self._zero = np.zeros(profile.dof)
         if start_in_fault:
             self.state, self.fault_reason = State.FAULT, start_in_fault
-        if hasattr(hal, "on_event"):  # link events (mostly anomalies): logged and recorded, counted by the HAL
-            hal.on_event = lambda event, level="warning", **fields: self._event(event, level=level, **fields)
 
     # --- helpers --------------------------------------------------------------------------------
-    def _event(self, event: str, level: str = "info", **fields: Any) -> None:
+    def _event(self, event: str, level: str = "info", t_ns: int | None = None, **fields: Any) -> None:
         if self.log is not None:
             getattr(self.log, "warning" if level == "warning" else "error" if level == "error" else "info")(event, **fields)
-        run = self.run  # other threads report events too (the HAL's reader, the server): read it once
+        run = self.run
         if run is not None and run.recorder is not None:
-            run.recorder.event(time.monotonic_ns(), event, level, **fields)
+            run.recorder.event(t_ns or time.monotonic_ns(), event, level, **fields)
 
     def _set_state(self, new: State, **fields: Any) -> None:
         if new != self.state:
@@ -170,9 +202,7 @@ class Supervisor:
     @property
     def at_rest(self) -> bool:
         st = self.last_state
-        moving = self.run is not None and not self.run.executor.done
-        # The controller's own judgement first; the measured velocity dithers by about a count per
-        # filter time at rest, so its threshold sits above that.
+        moving = self.run is not None and self.run.phase != Phase.DONE
         return (st is not None and not moving and not st.moving
                 and bool(np.all(np.abs(st.velocity_rad_s) < self.settings.at_rest_rad_s)))
 
@@ -182,7 +212,173 @@ class Supervisor:
             return State.PLANNING
         return self.state
 
+    def _send(self, cmd) -> None:
+        if self.rt is None:
+            raise RequestError("not_ready", "the real-time loop is not running")
+        try:
+            self.rt.send(cmd)
+        except RtGone as exc:
+            raise RequestError("not_ready", str(exc)) from None
+
+    def _request(self, make, timeout_s: float, what: str) -> dict:
+        """Send a command that the tick answers; wait for its answer."""
+        with self._lock:
+            rid = self._next_request
+            self._next_request += 1
+            done, reply = threading.Event(), {}
+            self._replies[rid] = (done, reply)
+        try:
+            self._send(make(rid))
+            if not done.wait(timeout_s):
+                raise RequestError("timeout", f"the real-time loop did not {what} within {timeout_s:.1f} s "
+                                              "(is it running?)")
+        finally:
+            with self._lock:
+                self._replies.pop(rid, None)
+        return reply
+
+    # --- from the real-time side (its pump thread, or the inline loop thread) ------------------------
+    def on_rt_tick(self, rec) -> None:
+        r = rec[0]
+        flags = int(r["flags"])
+        st = None
+        if flags & m.HAS_STATE:
+            st = JointState(int(r["deadline_ns"]), float(r["hw_time_s"]), r["q"].copy(), r["v"].copy(),
+                            r["counts"].copy(), bool(flags & m.IN_POSITION), bool(flags & m.MOVING),
+                            self.last_state.faults if self.last_state is not None else (),
+                            r["ref_q"].copy() if flags & m.HAS_REFERENCE else None)
+        phase = _PHASES[int(r["phase"])]
+        sp = Setpoint(r["sp_q"].copy(), r["sp_v"].copy(), r["sp_a"].copy(), int(r["segment"]), phase)
+        with self._lock:
+            if st is not None:
+                self.last_state = st
+            self.last_setpoint = sp
+            self.hold_rad = r["hold_q"].copy()
+            self._late_ns.append(int(r["wake_ns"] - r["deadline_ns"]))
+            self._work_ns.append(int(r["work_ns"]))
+            self._counters = (int(r["ticks"]), int(r["missed"]), int(r["overruns"]), int(r["dropped"]))
+            self._last_tick_ns = int(r["wake_ns"])
+            run = self.run
+            if run is not None and int(r["run"]) == run.run_id:
+                run.segment, run.phase = int(r["segment"]), phase
+                if run.recorder is not None:
+                    t_ns, seq = int(r["deadline_ns"]), int(r["seq"])
+                    run.recorder.setpoint(t_ns, seq, sp, lateness_us=(int(r["wake_ns"]) - t_ns) / 1000.0,
+                                          work_us=int(r["work_ns"]) / 1000.0, missed=int(r["missed"]))
+                    if st is not None:
+                        run.recorder.state(t_ns, seq, st)
+        if self.on_tick is not None:
+            self.on_tick(int(r["wake_ns"]))
+
+    def on_rt_event(self, ev: m.Event) -> None:
+        f = ev.fields
+        with self._lock:
+            if ev.name == "accepted" or ev.name == "reset":
+                waiter = self._replies.get(f["request_id"])
+                if waiter is not None:
+                    waiter[1].update(f)
+                    waiter[0].set()
+                if ev.name == "reset" and f["ok"] and self.state == State.FAULT:
+                    self.fault_reason = None
+                    self._set_state(State.IDLE, reset=True)
+                return
+            if ev.name == "run_started":
+                run = self.run
+                if run is not None and run.run_id == f["run_id"]:
+                    run.start_ns = f["start_ns"]
+                    self._set_state(State.MOVING, plan_id=run.plan.plan_id,
+                                    computed_s=round(run.plan.plan.trajectory.motion_time_s, 4))
+                return
+            if ev.name == "stopping":
+                if self.run is not None:
+                    self.run.stop_requested = True
+                    self._event("stop", t_ns=ev.t_ns, plan_id=self.run.plan.plan_id)
+                if self.state == State.MOVING:
+                    self._set_state(State.STOPPING)
+                return
+            if ev.name == "fault":
+                self._fault(f["reason"], ev.t_ns)
+                return
+            if ev.name == "run_end":
+                self._finish_run(f)
+                return
+            if ev.name == "hal":
+                self.hal_status = {"backend": f["backend"], "lifecycle": f["lifecycle"], "error": f["error"],
+                                   "link": f.get("link"), "streams": f.get("streams", True)}
+                return
+            if ev.name == "controller_faults":
+                if self.last_state is not None:
+                    self.last_state = replace(self.last_state, faults=tuple(f["faults"]))
+                return
+            if ev.name == "ready":
+                self.rt_info = dict(f)
+            fields = {k: v for k, v in f.items() if k != "level"}
+            self._event(ev.name, level=f.get("level", "info"), t_ns=ev.t_ns, **fields)
+
+    def _fault(self, reason: str, t_ns: int | None = None) -> None:
+        if self.state == State.FAULT and self.fault_reason:
+            return
+        self.fault_reason = reason
+        if self.run is not None:
+            self.run.fault = reason
+        self._event("fault", level="error", t_ns=t_ns, reason=reason)
+        self._set_state(State.FAULT, reason=reason)
+
+    def fault(self, reason: str) -> None:
+        """A fault seen on this side (the real-time process died or stalled): FAULT with the reason,
+        and the tick told to stop the arm, if it still can."""
+        with self._lock:
+            self._fault(reason)
+        try:
+            self._send(m.Fault(reason))
+        except RequestError:
+            pass  # no tick to tell: the controller's own watchdog stops the arm
+
+    def rt_lost(self, reason: str) -> None:
+        """The real-time process is gone: whatever run it had ends in FAULT, its record is finished."""
+        self.fault(reason)
+        with self._lock:
+            run = self.run
+            if run is not None:
+                self._finish_run({"run_id": run.run_id, "outcome": "fault", "measured_s": None,
+                                  "final_error_counts": [], "fault": run.fault or reason})
+            self.hal_status = dict(self.hal_status, lifecycle="error", error=reason)
+
+    def _finish_run(self, f: dict) -> None:
+        run = self.run
+        if run is None or run.run_id != f["run_id"]:
+            return
+        traj = run.plan.plan.trajectory
+        result = MotionResult(run.plan.plan_id, run.plan.label, traj.motion_time_s, f["measured_s"],
+                              list(f["final_error_counts"]), f["outcome"], f["fault"],
+                              str(run.recorder.path) if run.recorder else None, len(traj.segments))
+        self._event("motion_end", **{k: v for k, v in result.to_dict().items() if k != "record"})
+        self.run = None
+        self.last_result = result
+        self.results.append(result)
+        if self.state in (State.MOVING, State.STOPPING):
+            self._set_state(State.IDLE)
+        if run.recorder is not None:  # finishing the file joins its writer: not on the pump thread
+            recorder = run.recorder
+
+            def close() -> None:
+                recorder.close()
+                if self.on_record_closed is not None:
+                    self.on_record_closed(recorder.path)
+
+            t = threading.Thread(target=close, name="mcap-close", daemon=True)
+            self._closing = [c for c in self._closing if c.is_alive()] + [t]
+            t.start()
+
     # --- requests (server threads) ------------------------------------------------------------
+    def loop_figures(self) -> LoopFigures:
+        with self._lock:
+            late = np.array(self._late_ns, dtype=float) / 1000.0 if self._late_ns else np.zeros(1)
+            work = np.array(self._work_ns, dtype=float) / 1000.0 if self._work_ns else np.zeros(1)
+            ticks, missed, overruns, dropped = self._counters
+        return LoopFigures(ticks, overruns, missed, dropped, float(np.percentile(late, 50)),
+                           float(np.percentile(late, 99)), float(late.max()), float(np.percentile(work, 99)))
+
     def status(self) -> dict[str, Any]:
         with self._lock:
             st, sp = self.last_state, self.last_setpoint
@@ -190,9 +386,9 @@ class Supervisor:
                 "state": self.visible_state.value, "fault": self.fault_reason,
                 "scene": {"name": self.scene.name, "version": self.scene_version,
                           "fruits": [f.name for f in self.scene.fruits]},
-                "hal": {"backend": self.hal.backend, "lifecycle": self.hal.lifecycle.value,
-                        "error": self.hal.error_reason,
-                        **({"link": self.hal.stats()} if hasattr(self.hal, "stats") else {})},
+                "hal": {"backend": self.hal_status["backend"], "lifecycle": self.hal_status["lifecycle"],
+                        "error": self.hal_status["error"],
+                        **({"link": self.hal_status["link"]} if self.hal_status.get("link") is not None else {})},
                 "at_rest": self.at_rest, "plans": list(self.plans)[-10:],
             }
             if st is not None:
@@ -202,21 +398,23 @@ class Supervisor:
                 out["controller_faults"] = list(st.faults)
             if self.hold_rad is not None:
                 out["setpoint_deg"] = _deg(self.hold_rad if sp is None else sp.position_rad)
-            run = self.run  # the loop thread may end it meanwhile: read it once
+            run = self.run
             if run is not None:
-                ex = run.executor
-                out["motion"] = {"plan_id": run.plan.plan_id, "segment": ex.segment + 1,
-                                 "segments": len(ex.traj.segments), "phase": ex.phase.value,
+                traj = run.plan.plan.trajectory
+                out["motion"] = {"plan_id": run.plan.plan_id, "segment": run.segment + 1,
+                                 "segments": len(traj.segments), "phase": run.phase.value,
                                  "elapsed_s": (time.monotonic_ns() - run.start_ns) * 1e-9,
-                                 "computed_s": ex.traj.motion_time_s}
+                                 "computed_s": traj.motion_time_s}
             if self.last_result is not None:
                 out["last_result"] = self.last_result.to_dict()
-            if self.loop is not None:
-                s = self.loop.stats()
-                out["loop"] = {"rate_hz": 1e9 / self.loop.period_ns, "scheduling": self.loop.scheduling,
-                               "ticks": s.ticks, "overruns": s.overruns,
-                               "missed_deadlines": s.missed_deadlines, "lateness_p99_us": round(s.lateness_p99_us, 1)}
-            return out
+        if self.rt is not None:
+            s = self.loop_figures()
+            out["loop"] = {"rate_hz": self.settings.rate_hz, "scheduling": self.rt_info.get("scheduling", "unknown"),
+                           "memory": self.rt_info.get("memory", "unknown"), "pid": self.rt_info.get("pid"),
+                           "ticks": s.ticks, "overruns": s.overruns, "missed_deadlines": s.missed_deadlines,
+                           "dropped_samples": s.dropped_samples, "lateness_p99_us": round(s.lateness_p99_us, 1),
+                           "work_p99_us": round(s.work_p99_us, 1)}
+        return out
 
     def set_scene(self, scene: Scene, scene_dict: dict) -> dict[str, Any]:
         """Replace the scene (from a vision system); plans made for the old one go stale."""
@@ -243,7 +441,7 @@ class Supervisor:
         with self._lock:
             run = self.run
             if run is not None and run.fault is None and not run.stop_requested:
-                return run.executor.goal_rad.copy()
+                return run.goal_rad.copy()
             if self.hold_rad is None:
                 raise RequestError("not_ready", "the hardware has not reported a position yet")
             return self.hold_rad.copy()
@@ -261,28 +459,26 @@ class Supervisor:
         try:
             future: Future = self.worker.submit(key, scene_dict, start, target, seed)
             plan: PickPlan = future.result(timeout=timeout_s)
+            table = build_table(plan.trajectory, 1.0 / self.settings.rate_hz) if plan.trajectory.segments else \
+                SetpointTable(1.0 / self.settings.rate_hz, ())
         finally:
             with self._lock:
                 self._planning -= 1
         with self._lock:
             pid = f"p{self._next_plan}"
             self._next_plan += 1
-            stored = StoredPlan(pid, plan, key, label or pid)
+            stored = StoredPlan(pid, plan, key, label or pid, table)
             self.plans[pid] = stored
             while len(self.plans) > 50:
                 self.plans.popitem(last=False)
-        self._stage(stored)
+        if not self.hal_status.get("streams", True) and plan.trajectory.segments:
+            # Program mode: the plan's points go to the controller now (while the arm may still be
+            # moving), so executing it only starts it. Best effort: a refusal shows when it runs.
+            try:
+                self._send(m.Stage(pid, plan.trajectory))
+            except RequestError:
+                pass
         return stored
-
-    def _stage(self, stored: StoredPlan) -> None:
-        """Program mode: the plan's points go to the controller now (while the arm may still be
-        moving), so that executing it only starts it. Best effort: a refusal shows when it runs."""
-        if self.hal.streams_setpoints or self.hal.lifecycle != Lifecycle.ACTIVE:
-            return
-        try:
-            self.hal.stage_trajectory(stored.plan_id, stored.plan.trajectory)
-        except HardwareError as exc:
-            self._event("stage_refused", level="warning", plan_id=stored.plan_id, error=str(exc))
 
     def execute(self, plan_id: str, wait_s: float = 2.0) -> StoredPlan:
         """Start a stored plan; refused for another scene, another start, or when not idle."""
@@ -290,7 +486,7 @@ class Supervisor:
             stored = self.plans.get(plan_id)
             if stored is None:
                 raise RequestError("unknown_plan", f"plan {plan_id!r} does not exist (known: {', '.join(self.plans) or 'none'})")
-            if self.state != State.IDLE:
+            if self.state != State.IDLE or self.run is not None:
                 raise RequestError("busy" if self.state != State.FAULT else "fault",
                                    f"execute refused: the supervisor is {self.state.value}"
                                    + (f" ({self.fault_reason}); reset first" if self.state == State.FAULT else ""))
@@ -307,270 +503,75 @@ class Supervisor:
                                                  f"{self.settings.start_tolerance_deg} deg)")
             if len(stored.plan.waypoints_rad) < 2:
                 raise RequestError("nothing_to_do", f"plan {plan_id} has no motion: the arm is already at its goal")
-            accepted = threading.Event()
-            outcome: dict[str, Any] = {}
-            self._inbox.append(("execute", (stored, outcome), accepted))
-        if not accepted.wait(wait_s):
-            raise RequestError("timeout", "the real-time loop did not accept the motion (is it running?)")
-        if not outcome.get("started"):
-            raise RequestError("busy", f"execute refused: {outcome.get('reason', 'another motion started first')}")
+            run_id = self._next_run
+            self._next_run += 1
+            recorder = self._open_record(stored)
+            self.run = MotionRun(stored, run_id, recorder, time.monotonic_ns())
+        try:
+            reply = self._request(lambda rid: m.Execute(rid, run_id, plan_id, stored.plan.trajectory, stored.table),
+                                  wait_s, "accept the motion")
+        except RequestError:
+            self._drop_run(run_id, "not accepted")
+            raise
+        if not reply.get("started"):
+            self._drop_run(run_id, reply.get("reason") or "refused")
+            raise RequestError("busy", f"execute refused: {reply.get('reason') or 'another motion started first'}")
         return stored
 
-    def stop(self) -> dict[str, Any]:
+    def _open_record(self, stored: StoredPlan) -> RunRecorder | None:
+        if self.settings.record_dir is None:
+            return None
+        name = time.strftime("%Y%m%d-%H%M%S") + f"-{stored.plan_id}.mcap"
+        recorder = RunRecorder(Path(self.settings.record_dir) / name,
+                               {"plan_id": stored.plan_id, "label": stored.label, "scene": stored.scene_key[0],
+                                "scene_version": stored.scene_key[1], "robot": self.profile.name,
+                                "loop_rate_hz": self.settings.rate_hz})
+        from daemon.wire import plan_to_dict
+
+        recorder.plan(time.monotonic_ns(), {"plan_id": stored.plan_id, **plan_to_dict(stored.plan)})
+        return recorder
+
+    def _drop_run(self, run_id: int, reason: str) -> None:
+        """A run the tick did not start: no result, its record finished with the reason."""
         with self._lock:
-            self._inbox.append(("stop", None, None))
+            run = self.run
+            if run is None or run.run_id != run_id:
+                return
+            self.run = None
+        if run.recorder is not None:
+            run.recorder.event(time.monotonic_ns(), "not_started", "warning", reason=reason)
+            run.recorder.close()
+
+    def stop(self) -> dict[str, Any]:
+        try:
+            self._send(m.Stop())
+        except RequestError:
+            pass
+        with self._lock:
             return {"state": self.visible_state.value}
 
     def reset(self) -> dict[str, Any]:
-        done = threading.Event()
-        result: dict[str, Any] = {}
         with self._lock:
             if self.state != State.FAULT:
                 return {"state": self.visible_state.value, "reset": False, "reason": "not in FAULT"}
-            self._inbox.append(("reset", result, done))
-        if not done.wait(2.0):
-            raise RequestError("timeout", "the real-time loop did not handle the reset (is it running?)")
-        if not result.get("ok"):
-            reason = result.get("reason", "reset refused")
+        reply = self._request(lambda rid: m.Reset(rid), 15.0, "handle the reset")
+        if not reply.get("ok"):
+            reason = reply.get("reason") or "reset refused"
             raise RequestError("not_at_rest" if "not at rest" in reason else "reset_refused", reason)
-        return {"state": self.visible_state.value, "reset": True}
+        with self._lock:
+            if self.state == State.FAULT:  # the tick's answer and its event come together
+                self.fault_reason = None
+                self._set_state(State.IDLE, reset=True)
+            return {"state": self.visible_state.value, "reset": True}
 
     def home(self, seed: int = 0) -> StoredPlan:
         stored = self.plan(JointTarget(self.profile.home_rad.copy()), seed=seed, label="home")
         return self.execute(stored.plan_id)
 
-    # --- the tick (loop thread) ----------------------------------------------------------------
-    def _start_run(self, stored: StoredPlan, now_ns: int) -> None:
-        traj = stored.plan.trajectory
-        streaming = self.hal.streams_setpoints
-        ex = (Executor if streaming else ProgramExecutor)(traj, self.settings.settle_timeout_s)
-        ex.start(now_ns * 1e-9)
-        recorder = None
-        if self.settings.record_dir is not None:
-            name = time.strftime("%Y%m%d-%H%M%S") + f"-{stored.plan_id}.mcap"
-            recorder = RunRecorder(Path(self.settings.record_dir) / name,
-                                   {"plan_id": stored.plan_id, "label": stored.label, "scene": stored.scene_key[0],
-                                    "scene_version": stored.scene_key[1], "robot": self.profile.name},
-                                   realtime_priority=self.settings.record_realtime_priority)
-            from daemon.wire import plan_to_dict
-            recorder.plan(now_ns, {"plan_id": stored.plan_id, **plan_to_dict(stored.plan)})
-        goal_counts = np.round(traj.waypoints_rad[-1] / self.profile.rad_per_count).astype(np.int64)
-        self.run = MotionRun(stored, ex, recorder, now_ns, goal_counts)
-        self._set_state(State.MOVING, plan_id=stored.plan_id, computed_s=round(traj.motion_time_s, 4))
-        if not streaming:  # program mode: the whole path goes to the controller now (limits checked)
-            try:
-                self.hal.run_trajectory(traj, math.radians(self.settings.arrival_tolerance_deg), key=stored.plan_id)
-            except LimitViolation as exc:
-                self.fault(f"limit: {exc}")
-                ex.phase = Phase.DONE
-            except HardwareError as exc:
-                self.fault(f"hardware: {exc}", hardware=True)
-                ex.phase = Phase.DONE
-
-    def fault(self, reason: str, hardware: bool = False) -> None:
-        """Protective stop: decelerate along the line, FAULT with the reason, logged."""
-        with self._lock:
-            if self.state == State.FAULT and self.fault_reason:
-                return
-            self.fault_reason = reason
-            if self.run is not None:
-                self.run.fault = reason
-                self.run.executor.stop(time.monotonic_ns() * 1e-9 if self._now_ns is None else self._now_ns * 1e-9)
-                self._stop_program()
-            self._event("fault", level="error", reason=reason)
-            self._set_state(State.FAULT, reason=reason)
-            if hardware and self.hal.lifecycle == Lifecycle.ACTIVE:
-                self.hal.on_error(reason)
-
-    def _stop_program(self) -> None:
-        """Program mode: the controller stops along its line (best effort: when the link is gone,
-        its own host watchdog stops it)."""
-        if not self.hal.streams_setpoints and self.hal.lifecycle in (Lifecycle.ACTIVE, Lifecycle.ERROR):
-            try:
-                self.hal.stop_trajectory()
-            except HardwareError as exc:
-                self._event("stop_not_sent", level="warning", error=str(exc))
-
-    def _handle_requests(self, now_ns: int) -> None:
-        with self._lock:
-            requests = list(self._inbox)
-            self._inbox.clear()
-        for kind, arg, done in requests:
-            if kind == "execute":
-                stored, outcome = arg
-                if self.state == State.IDLE and self.run is None:
-                    self._start_run(stored, now_ns)
-                    outcome["started"] = True
-                else:
-                    outcome["reason"] = f"the supervisor is {self.state.value}" + (
-                        f" with motion {self.run.plan.plan_id}" if self.run is not None else "")
-                done.set()
-            elif kind == "stop":
-                if self.run is not None and self.state == State.MOVING:
-                    self.run.stop_requested = True
-                    self.run.executor.stop(now_ns * 1e-9)
-                    self._stop_program()
-                    self._event("stop", plan_id=self.run.plan.plan_id)
-                    self._set_state(State.STOPPING)
-            elif kind == "reset":
-                arg.update(self._reset(now_ns))
-                done.set()
-
-    def _reset(self, now_ns: int) -> dict[str, Any]:
-        """Clear a FAULT: the hardware recovers first (link re-established, controller fault
-        cleared, which a moving arm refuses), then a fresh state must show the arm at rest, and
-        the arm is held where it really is (after a link loss, the last state is stale)."""
-        if self.state != State.FAULT:
-            return {"ok": True}
-        if self.run is not None:
-            return {"ok": False, "reason": "reset refused: the arm is not at rest"}
-        if self.hal.lifecycle == Lifecycle.ERROR or (self.last_state is not None and self.last_state.faults):
-            if not self.hal.recover():
-                return {"ok": False, "reason": "reset refused: the controller did not clear its fault "
-                                               f"({self.hal.error_reason or 'link or controller not ready'})"}
+    def configure(self, settings: MotionSettings) -> None:
+        """New motion settings (SIGHUP); the tick gets its part."""
+        self.settings = settings
         try:
-            self.last_state = self.hal.read(now_ns)
-        except HardwareError as exc:
-            return {"ok": False, "reason": f"reset refused: {exc}"}
-        if not self.at_rest:
-            return {"ok": False, "reason": "reset refused: the arm is not at rest"}
-        self.hold_rad = self.last_state.position_rad.copy()
-        self.hal.guard.reset()
-        self.faults_seen.clear()
-        self.fault_reason = None
-        self._set_state(State.IDLE, reset=True)
-        return {"ok": True}
-
-    def tick(self, now_ns: int) -> None:
-        """One tick; never raises (the loop thread must survive anything): a bug is a FAULT."""
-        try:
-            self._tick(now_ns)
-        except Exception as exc:  # noqa: BLE001 - the arm must be stopped, whatever broke
-            if self.log is not None:
-                self.log.exception("tick_failed", error=repr(exc))
-            try:
-                self.fault(f"internal: {type(exc).__name__}: {exc}", hardware=True)
-            except Exception:  # noqa: BLE001
-                pass
-
-    def _tick(self, now_ns: int) -> None:
-        self._now_ns = now_ns
-        self._handle_requests(now_ns)
-        run = self.run
-        if self.hold_rad is None:  # first tick: learn where the arm is, hold it there
-            try:
-                st = self.hal.read(now_ns)
-            except HardwareError as exc:
-                self.fault(f"hardware: {exc}", hardware=True)
-                return
-            self.last_state = st
-            self.hold_rad = st.position_rad.copy()
-        sp: Setpoint
-        streaming = self.hal.streams_setpoints
-        if run is not None and not streaming:
-            sp = self.last_setpoint or Setpoint(self.hold_rad, self._zero, self._zero, 0, Phase.SEGMENT)
-        elif run is not None:
-            try:
-                sp = run.executor.step(now_ns * 1e-9, self.last_state.in_position if self.last_state else False)
-            except SettleTimeout as exc:
-                self.fault(str(exc))
-                sp = run.executor.step(now_ns * 1e-9, False)
-        else:
-            sp = Setpoint(self.hold_rad, self._zero, self._zero, 0, Phase.DONE)
-        hw_ok = self.hal.lifecycle == Lifecycle.ACTIVE
-        if hw_ok and streaming:
-            try:
-                self.hal.write(JointCommand(sp.position_rad, sp.velocity_rad_s, sp.acceleration_rad_s2, now_ns))
-                self.last_setpoint = sp
-                self.hold_rad = sp.position_rad
-            except LimitViolation as exc:
-                self.fault(f"limit: {exc}")
-                if run is not None:
-                    run.executor.phase = Phase.DONE  # nothing more leaves the daemon; the controller holds
-            except HardwareError as exc:
-                self.fault(f"hardware: {exc}", hardware=True)
-                if run is not None:
-                    run.executor.phase = Phase.DONE
-        try:
-            st = self.hal.read(now_ns)
-        except HardwareError as exc:
-            self.fault(f"hardware: {exc}", hardware=True)
-            st = None
-        if run is not None and not streaming:  # the reference the controller follows, from its report
-            try:
-                sp = run.executor.follow(now_ns * 1e-9, st)
-            except SettleTimeout as exc:
-                self.fault(str(exc))
-                sp = run.executor.follow(now_ns * 1e-9, st)
-            self.last_setpoint = sp
-            if st is not None and st.program is not None and st.program.started_ns is not None:
-                run.start_ns = st.program.started_ns  # motion time counts from the controller's start
-        if st is not None:
-            self.last_state = st
-            fresh = set(st.faults) - self.faults_seen
-            if fresh:
-                self.faults_seen |= fresh
-                self.fault(f"controller: {', '.join(sorted(fresh))}")
-            if run is not None and self.state == State.MOVING:
-                ref = sp.position_rad if st.reference_rad is None else st.reference_rad
-                err = np.abs(ref - st.position_rad)
-                over = np.nonzero(err > self.profile.following_error_max_rad)[0]
-                if over.size:
-                    i = int(over[0])
-                    self.fault(f"following error: joint {i + 1} is {math.degrees(err[i]):.2f} deg from its setpoint "
-                               f"(limit {math.degrees(self.profile.following_error_max_rad[i]):.1f} deg)")
-        if run is not None:
-            if run.recorder is not None:
-                run.recorder.setpoint(now_ns, run.seq, sp)
-                if st is not None:
-                    run.recorder.state(now_ns, run.seq, st)
-            run.seq += 1
-            if st is not None and st.program is not None:  # the controller's own arrival stamp
-                run.arrival_ns = st.program.arrived_ns
-            elif st is not None:
-                # Not before the setpoints got there: the arm passing within the band while still
-                # decelerating (~19 ms early at 0.05 deg) is not an arrival.
-                far = np.max(np.abs(st.position_rad - run.executor.goal_rad)) > math.radians(self.settings.arrival_tolerance_deg)
-                arrived = not far and run.executor.reference_at_goal
-                run.arrival_ns = (run.arrival_ns or now_ns) if arrived else None
-            if run.executor.done:
-                run.done_ns = run.done_ns or now_ns
-                waited = (now_ns - run.done_ns) * 1e-9
-                if st is None or self.at_rest or waited > self.settings.rest_timeout_s:
-                    if not (st is None or self.at_rest):
-                        self._event("not_at_rest", level="warning", waited_s=round(waited, 3))
-                    self._finish_run(run, st, now_ns)
-
-    def _finish_run(self, run: MotionRun, st: JointState | None, now_ns: int) -> None:
-        ex = run.executor
-        err = [] if st is None else [int(v) for v in np.abs(run.goal_counts - st.counts)]
-        if run.fault is not None:
-            outcome = "fault"
-        elif run.stop_requested:
-            outcome = "stopped"
-        else:
-            outcome = "done"
-        measured = None
-        if outcome == "done" and run.arrival_ns is not None:
-            measured = (run.arrival_ns - run.start_ns) * 1e-9
-        result = MotionResult(run.plan.plan_id, run.plan.label, ex.traj.motion_time_s, measured, err, outcome,
-                              run.fault, str(run.recorder.path) if run.recorder else None, len(ex.traj.segments))
-        self._event("motion_end", **{k: v for k, v in result.to_dict().items() if k != "record"})
-        self.run = None
-        self.last_result = result
-        self.results.append(result)
-        if st is not None:
-            self.hold_rad = st.position_rad.copy() if outcome != "done" else ex.goal_rad.copy()
-        if self.state in (State.MOVING, State.STOPPING):
-            self._set_state(State.IDLE)
-        if run.recorder is not None:  # finishing the file joins its writer: not on the loop thread
-            recorder = run.recorder
-
-            def close() -> None:
-                recorder.close()
-                if self.on_record_closed is not None:
-                    self.on_record_closed(recorder.path)
-
-            t = threading.Thread(target=close, name="mcap-close", daemon=True)
-            self._closing = [c for c in self._closing if c.is_alive()] + [t]
-            t.start()
+            self._send(m.Configure(settings.realtime()))
+        except RequestError:
+            pass

@@ -16,13 +16,22 @@ from hal.base import (Hardware, HardwareError, JointCommand, JointState, Lifecyc
 # Backend name -> "module:class". Imported on demand, so a backend's own dependencies (pyserial,
 # python-can) are only needed when it is used.
 BACKENDS = {
-    "sim": "hal.sim:SimHardware",
+    "sim": "hal.sim:SimHardware",  # pickd runs it in a process of its own instead (hal.sim.fieldbus)
     "mk2": "hal.mk2.program:open_mk2",  # hal.mk2.mode: "stream" or "program"
+}
+
+
+# Backends pickd opens on its own behalf, never named in a configuration.
+INTERNAL_BACKENDS = {
+    "sim-fieldbus": "hal.sim.fieldbus:SimFieldbusHardware",  # the real-time process's end of the simulated MK2
 }
 
 
 def open_hardware(backend: str, profile, settings: dict[str, Any] | None = None) -> Hardware:
     """Instantiate the backend named in the configuration (unconfigured)."""
+    if backend in INTERNAL_BACKENDS:
+        module, cls = INTERNAL_BACKENDS[backend].split(":")
+        return getattr(import_module(module), cls)(profile, **(settings or {}))
     if backend not in BACKENDS:
         raise ValueError(f"hal.backend: unknown backend {backend!r} (known: {', '.join(sorted(BACKENDS))})")
     module, cls = BACKENDS[backend].split(":")

@@ -43,6 +43,11 @@ class DaemonProcess:
                     raise
                 time.sleep(0.05)
 
+    def rt_pid(self) -> int:
+        """The real-time process's pid (it runs the tick and owns the HAL)."""
+        with self.client() as c:
+            return int(c.call("status")["loop"]["pid"])
+
     def client(self) -> Client:
         return Client(self.socket)
 

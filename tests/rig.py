@@ -1,5 +1,6 @@
-"""An in-process pickd: supervisor, simulated MK2 and the real-time loop on a simulated clock,
-so execution tests run faster than real time. The planner is the real one, run inline."""
+"""An in-process pickd: supervisor, the real-time controller (run inline by a loop thread) and the
+simulated MK2 on a simulated clock, so execution tests run faster than real time. The planner is
+the real one, run inline. pickd itself runs the same controller in its own process (daemon.rt)."""
 
 from __future__ import annotations
 
@@ -10,6 +11,7 @@ from daemon.clock import SimulatedClock
 from daemon.loop import RealTimeLoop
 from daemon.planworker import InlinePlanningWorker
 from daemon.robot import default_profile
+from daemon.rt.link import InlineRt
 from daemon.scene import default_scene
 from daemon.supervisor import MotionSettings, Supervisor
 from hal import open_hardware
@@ -24,13 +26,19 @@ class SimRig:
         self.hal.configure()
         self.hal.activate()
         self.clock = SimulatedClock(speedup=speedup)
-        self.sup = Supervisor(self.profile, self.scene, self.hal, InlinePlanningWorker(None, 0.01, 2.0),
-                              MotionSettings(record_dir=record_dir))
-        self.loop = RealTimeLoop(self.sup.tick, rate_hz, self.clock, 5,
-                                 on_overrun_limit=lambda n: self.sup.fault(f"loop: {n} consecutive overruns"))
-        self.sup.loop = self.loop
+        self.sup = Supervisor(self.profile, self.scene, InlinePlanningWorker(None, 0.01, 2.0),
+                              MotionSettings(record_dir=record_dir, rate_hz=rate_hz))
+        self.rt = InlineRt(self.profile, self.hal, self.sup.settings.realtime(), self.sup.on_rt_tick,
+                           self.sup.on_rt_event)
+        self.sup.rt = self.rt
+        self.loop = RealTimeLoop(self.rt.controller.tick, rate_hz, self.clock, 5)
+        self.rt.attach(self.loop)
         self.loop.start()
         self.wait(lambda: self.sup.hold_rad is not None)
+
+    @property
+    def controller(self):
+        return self.rt.controller
 
     @property
     def sim_time_s(self) -> float:

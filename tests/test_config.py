@@ -24,7 +24,11 @@ def test_backend_settings_and_overrides(tmp_path):
 
 
 @pytest.mark.parametrize("data, message", [
-    ({"loop": {"rate": 250}}, r"loop.rate: unknown key \(known: rate_hz, max_consecutive_overruns, realtime_priority\)"),
+    ({"loop": {"rate": 250}}, r"loop.rate: unknown key \(known: rate_hz, max_consecutive_overruns, realtime_priority, "
+                                  r"dead_after_s, lock_memory\)"),
+        ({"planner": {"nice": -5}}, r"planner.nice: expected 0 \(the default\) to 19, got -5"),
+        ({"planner": {"budget_s": 3.0, "wall_limit_s": 1.0}}, r"planner.wall_limit_s: 1 s is below planner.budget_s 3 s"),
+        ({"loop": {"lock_memory": "yes"}}, r"loop.lock_memory: expected bool, got 'yes'"),
     ({"loop": {"rate_hz": "fast"}}, r"loop.rate_hz: expected int or float, got 'fast'"),
     ({"loop": {"rate_hz": 0}}, r"loop.rate_hz: expected a value > 0, got 0"),
     ({"hal": {"backend": "canbus"}}, r"hal.backend: unknown backend 'canbus' \(known: mk2, sim\)"),

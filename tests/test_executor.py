@@ -1,7 +1,10 @@
+import math
+
 import numpy as np
 import pytest
 
 from daemon.executor import Executor, Phase, SettleTimeout
+from daemon.rt.table import build_table
 from daemon.timing import time_path
 
 
@@ -12,14 +15,16 @@ def traj(profile):
 
 
 def test_streams_each_line_then_holds_until_in_position(traj):
-    ex = Executor(traj)
+    period = 0.004
+    ex = Executor(traj, period_s=period)
     ex.start(10.0)
     t1 = traj.segments[0].duration_s
-    for tau in (0.0, 0.1, t1 / 2, t1 - 0.001):
+    last_row = math.ceil(t1 / period) - 1
+    for tau in (0.0, 0.1, round(t1 / 2 / period) * period, last_row * period):  # ticks on the loop's grid
         sp = ex.step(10.0 + tau, in_position=False)
         q, qd, qdd = traj.sample([tau])
         assert sp.phase == Phase.SEGMENT and np.allclose(sp.position_rad, q[0]) and np.allclose(sp.velocity_rad_s, qd[0])
-    sp = ex.step(10.0 + t1 + 0.01, in_position=False)
+    sp = ex.step(10.0 + (last_row + 1) * period, in_position=False)  # the first tick past the line's end
     assert sp.phase == Phase.SETTLE and np.allclose(sp.position_rad, traj.waypoints_rad[1])
     assert np.all(sp.velocity_rad_s == 0)
     sp = ex.step(10.0 + t1 + 0.5, in_position=False)  # still settling: hold
@@ -33,15 +38,30 @@ def test_streams_each_line_then_holds_until_in_position(traj):
 
 
 def test_settle_timeout(traj):
-    ex = Executor(traj, settle_timeout_s=0.5)
+    ex = Executor(traj, settle_timeout_s=0.5, period_s=0.001)
     ex.start(0.0)
     ex.step(traj.segments[0].duration_s + 0.001, False)
     with pytest.raises(SettleTimeout, match="did not come in position at waypoint 2 within 0.5 s"):
         ex.step(traj.segments[0].duration_s + 0.6, False)
 
 
+def test_the_table_holds_every_tick_of_each_line_on_the_grid(traj):
+    period = 0.004
+    table = build_table(traj, period)
+    for seg, tab in zip(traj.segments, table.segments):
+        assert tab.rows == math.ceil(seg.duration_s / period)  # every tau = k period < t^k, no more
+        tau = np.arange(tab.rows) * period
+        s, sd, sdd = seg.sample_s(tau)
+        assert np.allclose(tab.position_rad, seg.start_rad + s[:, None] * seg.delta_rad, atol=1e-15)
+        assert np.allclose(tab.velocity_rad_s, sd[:, None] * seg.delta_rad)
+        assert np.allclose(tab.acceleration_rad_s2, sdd[:, None] * seg.delta_rad)
+        assert (tab.rows - 1) * period < seg.duration_s <= tab.rows * period
+    with pytest.raises(ValueError, match="period must be > 0 s"):
+        build_table(traj, 0.0)
+
+
 def test_stop_decelerates_along_the_line_within_bounds(traj, profile):
-    ex = Executor(traj)
+    ex = Executor(traj, period_s=0.001)
     ex.start(0.0)
     seg = traj.segments[0]
     t_stop = seg.switch_s * 0.9  # near top speed

@@ -4,6 +4,7 @@ on a real pseudo-terminal, in stream mode (115200 baud, 200 Hz) and program mode
 import contextlib
 import json
 import math
+import os
 import signal
 import subprocess
 import sys
@@ -94,20 +95,22 @@ def _ask(port, text: str, timeout_s: float = 2.0) -> list[str]:
 
 @pytest.mark.parametrize("mode", ["stream", "program"])
 def test_host_silence_stops_the_arm_on_the_controller_side(tmp_path, mode):
-    """pickd frozen mid-move (SIGSTOP: no setpoint, no poll): the controller's own watchdog stops
-    the arm short of the goal and latches WATCHDOG (asked over the pty afterwards, as a service
-    technician would); pickd, running again, faults on the lost link."""
+    """pickd's real-time process frozen mid-move (SIGSTOP: no setpoint, no poll): the controller's
+    own watchdog stops the arm short of the goal and latches WATCHDOG (asked over the pty
+    afterwards, as a service technician would); pickd sees its loop stop ticking and faults."""
     goal_deg = 100.0
     with _pickd_on_pty(tmp_path, mode=mode) as (fw, d):
+        rt = d.rt_pid()
         assert d.pickctl("execute", "--to", f"{goal_deg:g},-60,60,90,0", "--no-wait").returncode == 0
         _wait_moving(d)
-        d.proc.send_signal(signal.SIGSTOP)
+        os.kill(rt, signal.SIGSTOP)
         time.sleep(1.0)
-        d.proc.send_signal(signal.SIGCONT)
         with d.client() as c:
-            st = _wait_fault(c)
-        assert st["state"] == "FAULT"
-        assert any(w in st["fault"] for w in ("WATCHDOG", "no state frame", "no answer to polls")), st["fault"]
+            st = c.call("status")
+            assert st["state"] == "FAULT" and "has not ticked for" in st["fault"], st  # seen while still frozen
+        os.kill(rt, signal.SIGCONT)
+        with d.client() as c:
+            _wait_fault(c)
         d.stop()  # frees the port
         with serial.Serial(fw.device, 115200 if mode == "stream" else 9600, timeout=0.05) as port:
             port.write(wire.ExitStream().encode())  # leave stream mode if the controller is still in it

@@ -52,5 +52,5 @@ def test_overruns_skip_deadlines_and_trip_the_limit():
     st = loop.stats()
     assert st.overruns == 6
     assert st.missed_deadlines == 12  # a 9 ms tick covers the next two 4 ms deadlines
-    assert tripped == [5, 6]
+    assert tripped == [5]  # once per run of overruns (a warning; lateness alone is no fault)
     assert st.consecutive_overruns == 0  # recovered

@@ -7,6 +7,7 @@ import pytest
 
 from daemon.pick import FruitTarget, JointTarget
 from daemon.record import iter_topic, read_records
+from daemon.rt.table import build_table
 from daemon.scene import parse_scene
 from daemon.supervisor import RequestError, State, StoredPlan
 from daemon.timing import time_path
@@ -95,7 +96,7 @@ def test_stalled_setpoints_trip_the_controllers_watchdog(rig):
     rig.clock.advance(1_000_000_000)
     st = rig.hal.read(rig.clock.now_ns())
     assert not st.moving  # decelerated to rest by itself
-    rig.sup.tick(rig.clock.now_ns())  # the loop comes back and sees the fault
+    rig.controller.tick(rig.clock.now_ns())  # the loop comes back and sees the fault
     assert rig.sup.state == State.FAULT and "WATCHDOG" in rig.sup.fault_reason
     assert rig.clock.now_ns() > t_stall
 
@@ -120,7 +121,7 @@ def test_a_setpoint_beyond_a_joint_limit_faults_at_the_hal(rig, profile):
     traj = time_path(np.stack([start, beyond]), profile.velocity_max_rad_s, profile.acceleration_max_rad_s2, 0.2)
     good = rig.sup.plan(FruitTarget("tomato-2"))
     forged = StoredPlan("forged", type(good.plan)(**{**good.plan.__dict__, "trajectory": traj, "start_rad": start}),
-                        good.scene_key, "forged")
+                        good.scene_key, "forged", build_table(traj, 1.0 / rig.sup.settings.rate_hz))
     rig.sup.plans["forged"] = forged
     rig.sup.execute("forged")
     rig.wait(lambda: rig.sup.state == State.FAULT)
@@ -172,7 +173,10 @@ def test_a_load_the_drive_cannot_carry_trips_the_following_error(rig, profile):
     assert reason.startswith("following error: joint 2 is ")
 
 
-def test_consecutive_overruns_stop_the_arm(tmp_path):
+def test_late_ticks_are_recorded_not_a_fault(tmp_path):
+    """Lateness alone is no danger: the controller extrapolates across skipped ticks. Every tick
+    overruns (6 ms of work at a 4 ms period): the motion still ends done, and its record shows how
+    late each tick was."""
     rig = SimRig(tmp_path)
     try:
         stored = rig.sup.plan(JointTarget(np.radians([100, -60, 60, 90, 0])))
@@ -180,10 +184,15 @@ def test_consecutive_overruns_stop_the_arm(tmp_path):
         rig.wait_sim(0.2)
         tick = rig.loop.tick
         rig.loop.tick = lambda now: (tick(now), rig.clock.advance(6_000_000))  # every tick now takes 6 ms
-        rig.wait(lambda: rig.sup.state == State.FAULT)
-        assert rig.sup.fault_reason == "loop: 5 consecutive overruns"
-        rig.loop.tick = tick
         rig.wait(lambda: rig.sup.run is None)
-        assert rig.sup.last_result.outcome == "fault" and rig.loop.stats().overruns >= 5
+        rig.loop.tick = tick
+        result = rig.sup.last_result
+        assert result.outcome == "done" and rig.sup.state == State.IDLE, result
+        figures = rig.sup.loop_figures()
+        assert figures.overruns >= 100 and figures.missed_deadlines >= figures.overruns
+        rig.wait(lambda: read_records(result.record)[1])
+        timing = [msg for msg in iter_topic(read_records(result.record)[0], "/setpoints")]
+        late = [msg for msg in timing if msg["work_us"] >= 6000]
+        assert len(late) > len(timing) // 2 and timing[-1]["missed"] >= len(late) - 1
     finally:
         rig.close()

@@ -21,6 +21,7 @@ plants much sooner. Everything is deterministic for a given seed.
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 
@@ -33,7 +34,8 @@ from daemon.plan.space import JointSpace
 
 @dataclass(frozen=True)
 class AcaSettings:
-    time_budget_s: float = 2.0
+    time_budget_s: float = 2.0  # the planner's own CPU time (time.thread_time): other load does not spend it
+    wall_limit_s: float | None = None  # and the wall-clock time, where a caller needs a bound on that too
     max_landmarks: int = 500
     candidates_per_explore: int = 3  # K of the best-of-K EXPLORE step
     max_extension_s: float = 0.5  # longest EXPLORE line, in the metric (s of slowest-joint cruise)
@@ -48,7 +50,8 @@ class PlannerResult:
     path_rad: np.ndarray  # (n, dof) from start to goal
     landmarks: int
     line_checks: int
-    elapsed_s: float
+    elapsed_s: float  # wall clock
+    cpu_s: float = 0.0  # the planner's own CPU time
 
 
 class _Clew:
@@ -113,17 +116,20 @@ class AriadnesClew:
     def solve(self, start_rad: np.ndarray, goal_rad: np.ndarray, seed: int = 0) -> PlannerResult:
         """A collision-free path of straight lines from start to goal (both must be valid)."""
         s = self.settings
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.thread_time()
+        wall_limit = math.inf if s.wall_limit_s is None else s.wall_limit_s
         self._checks = 0
         start = np.asarray(start_rad, dtype=float)
         goal = np.asarray(goal_rad, dtype=float)
         if self._line(start, goal).free:  # SEARCH from the first landmark, the start itself
-            return PlannerResult(np.stack([start, goal]), 1, self._checks, time.perf_counter() - t0)
+            return PlannerResult(np.stack([start, goal]), 1, self._checks, time.perf_counter() - t0,
+                                 time.thread_time() - c0)
         rng = np.random.default_rng(seed)
         forward = _Clew(start, s.max_landmarks)
         backward = _Clew(goal, s.max_landmarks)
         grow_forward = True
-        while forward.n + backward.n < s.max_landmarks and time.perf_counter() - t0 < s.time_budget_s:
+        while (forward.n + backward.n < s.max_landmarks and time.thread_time() - c0 < s.time_budget_s
+               and time.perf_counter() - t0 < wall_limit):
             clew, other = (forward, backward) if grow_forward or not s.two_clews else (backward, forward)
             grow_forward = not grow_forward
             new = self._explore(clew, [other] if s.two_clews else [], rng)
@@ -141,7 +147,9 @@ class AriadnesClew:
                     head, tail = clew.chain(new), other.chain(j)
                     path = head[::-1] + tail if clew is forward else tail[::-1] + head
                     return PlannerResult(np.stack(path), forward.n + backward.n, self._checks,
-                                         time.perf_counter() - t0)
-        elapsed = time.perf_counter() - t0
-        raise NoPathError(f"no collision-free path within the budget: {elapsed:.2f} s of {s.time_budget_s:.2f} s, "
-                          f"{forward.n + backward.n} landmarks, {self._checks} line checks")
+                                         time.perf_counter() - t0, time.thread_time() - c0)
+        elapsed, cpu = time.perf_counter() - t0, time.thread_time() - c0
+        limit = (f"wall-clock limit: {elapsed:.2f} s of {wall_limit:.2f} s ({cpu:.2f} s CPU)" if elapsed >= wall_limit
+                 else f"budget: {cpu:.2f} s CPU of {s.time_budget_s:.2f} s ({elapsed:.2f} s wall clock)")
+        raise NoPathError(f"no collision-free path within the {limit}, {forward.n + backward.n} landmarks, "
+                          f"{self._checks} line checks")

@@ -1,0 +1,384 @@
+"""The tick: what the real-time process does, and all it does.
+
+Every period: apply the commands that have arrived (start a run, stop, reset, a fault from the
+supervisor), take this tick's setpoint from the run's SetpointTable (or hold), write it through
+the HAL (whose limit guard refuses anything outside the profile), read the state, check the
+controller's faults and the following error per joint, and hand one tick sample (setpoint,
+state, how late the tick woke and how long it worked) and any events to the sink. A protective
+stop, a settle timeout, a run's end and its measured time are decided here, where the state is;
+the supervisor only hears of them.
+
+Faults are danger, not lateness: a following error, a controller fault (its watchdog among
+them), a lost link, a limit violation. A late or skipped tick is recorded, not a fault: the
+stream's controller interpolates a skipped tick, a program-mode controller runs the motion
+itself, and a dead loop is caught by the controller's own watchdog and by the supervisor.
+
+The HAL's `recover` (a reset) may block for seconds on a serial link; it runs in a helper thread
+while the tick keeps ticking without touching the HAL. That is the only other Python thread of
+the real-time process besides the link's own readers, and it runs only in FAULT, with the arm at
+rest.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+
+from daemon.executor import Executor, Phase, ProgramExecutor, SettleTimeout, Setpoint
+from daemon.rt import messages as m
+from hal import Hardware, HardwareError, JointCommand, JointState, Lifecycle, LimitViolation
+
+_PHASE_INDEX = {p: i for i, p in enumerate(Phase)}
+
+
+@dataclass
+class RtRun:
+    run_id: int
+    plan_id: str
+    executor: Executor | ProgramExecutor
+    goal_counts: np.ndarray
+    start_ns: int
+    seq: int = 0
+    arrival_ns: int | None = None
+    fault: str | None = None
+    stop_requested: bool = False
+    done_ns: int | None = None
+
+
+class RtController:
+    def __init__(self, profile, hal: Hardware, settings: m.RtSettings, sink, start_fault: str | None = None):
+        self.profile = profile
+        self.hal = hal
+        self.settings = settings
+        self.sink = sink  # .tick(record_array), .event(name, **fields)
+        self.inbox: deque = deque()  # commands, appended by whoever delivers them
+        self.fault_reason: str | None = start_fault
+        self.run: RtRun | None = None
+        self.last_state: JointState | None = None
+        self.last_setpoint: Setpoint | None = None
+        self.hold_rad: np.ndarray | None = None
+        self.faults_seen: set[str] = set()
+        self._now_ns: int | None = None
+        self._zero = np.zeros(profile.dof)
+        self._recovering: threading.Thread | None = None
+        self._recover_result: list[bool] = []
+        self._reset_request: int | None = None
+        self._foreign: deque = deque()  # events reported by the HAL's own threads
+        self._events: deque = deque()  # this tick's events, sent after its sample
+        self._hal_seen: tuple = ()
+        self._faults_reported: tuple[str, ...] = ()
+        self._hal_report_ns = 0
+        self.record = np.zeros(1, dtype=m.tick_dtype(profile.dof))
+        if hasattr(hal, "on_event"):
+            hal.on_event = lambda event, level="warning", **fields: self._foreign.append(
+                (event, {"level": level, **fields}))
+
+    # --- events ---------------------------------------------------------------------------------
+    def _event(self, name: str, **fields) -> None:
+        """Events go out after the tick's sample (after_tick): the supervisor sees the tick a run
+        ended in before the run's end."""
+        self._events.append((name, fields))
+
+    def flush_events(self) -> None:
+        events = self._events
+        while events:
+            name, fields = events.popleft()
+            self.sink.event(name, **fields)
+
+    def fault(self, reason: str, hardware: bool = False) -> None:
+        """Protective stop: decelerate along the line, latch FAULT with the reason."""
+        if self.fault_reason:
+            return
+        self.fault_reason = reason
+        run = self.run
+        if run is not None:
+            run.fault = reason
+            run.executor.stop((time.monotonic_ns() if self._now_ns is None else self._now_ns) * 1e-9)
+            self._stop_program()
+        self._event("fault", reason=reason, run_id=None if run is None else run.run_id)
+        if hardware and self.hal.lifecycle == Lifecycle.ACTIVE:
+            self.hal.on_error(reason)
+
+    def _stop_program(self) -> None:
+        if not self.hal.streams_setpoints and self.hal.lifecycle in (Lifecycle.ACTIVE, Lifecycle.ERROR):
+            try:
+                self.hal.stop_trajectory()
+            except HardwareError as exc:
+                self._event("stop_not_sent", level="warning", error=str(exc))
+
+    # --- commands ---------------------------------------------------------------------------------
+    def _handle(self, cmd, now_ns: int) -> None:
+        if isinstance(cmd, m.Execute):
+            reason = None
+            if self.fault_reason:
+                reason = f"in FAULT ({self.fault_reason})"
+            elif self.run is not None:
+                reason = f"motion {self.run.plan_id} is running"
+            elif self._recovering is not None:
+                reason = "the hardware is recovering"
+            if reason is None:
+                self._start_run(cmd, now_ns)
+            self._event("accepted", request_id=cmd.request_id, started=reason is None, reason=reason)
+        elif isinstance(cmd, m.Stop):
+            run = self.run
+            if run is not None and not run.stop_requested and run.fault is None:
+                run.stop_requested = True
+                run.executor.stop(now_ns * 1e-9)
+                self._stop_program()
+                self._event("stopping", run_id=run.run_id)
+        elif isinstance(cmd, m.Reset):
+            self._begin_reset(cmd.request_id)
+        elif isinstance(cmd, m.Fault):
+            self.fault(cmd.reason, hardware=True)
+        elif isinstance(cmd, m.Stage):
+            if not self.hal.streams_setpoints and self.hal.lifecycle == Lifecycle.ACTIVE:
+                try:
+                    self.hal.stage_trajectory(cmd.plan_id, cmd.trajectory)
+                except HardwareError as exc:
+                    self._event("stage_refused", level="warning", plan_id=cmd.plan_id, error=str(exc))
+        elif isinstance(cmd, m.Configure):
+            self.settings = cmd.settings
+
+    def _start_run(self, cmd: m.Execute, now_ns: int) -> None:
+        traj = cmd.trajectory
+        streaming = self.hal.streams_setpoints
+        if streaming:
+            ex = Executor(traj, self.settings.settle_timeout_s, table=cmd.table)
+        else:
+            ex = ProgramExecutor(traj, self.settings.settle_timeout_s)
+        ex.start(now_ns * 1e-9)
+        goal_counts = np.round(traj.waypoints_rad[-1] / self.profile.rad_per_count).astype(np.int64)
+        self.run = RtRun(cmd.run_id, cmd.plan_id, ex, goal_counts, now_ns)
+        self._event("run_started", run_id=cmd.run_id, plan_id=cmd.plan_id, start_ns=now_ns)
+        if not streaming:  # program mode: the whole path goes to the controller now (limits checked)
+            try:
+                self.hal.run_trajectory(traj, math.radians(self.settings.arrival_tolerance_deg), key=cmd.plan_id)
+            except LimitViolation as exc:
+                self.fault(f"limit: {exc}")
+                ex.phase = Phase.DONE
+            except HardwareError as exc:
+                self.fault(f"hardware: {exc}", hardware=True)
+                ex.phase = Phase.DONE
+
+    # --- reset --------------------------------------------------------------------------------------
+    @property
+    def at_rest(self) -> bool:
+        st = self.last_state
+        moving = self.run is not None and not self.run.executor.done
+        # The controller's own judgement first; the measured velocity dithers by about a count per
+        # filter time at rest, so its threshold sits above that.
+        return (st is not None and not moving and not st.moving
+                and bool(np.all(np.abs(st.velocity_rad_s) < self.settings.at_rest_rad_s)))
+
+    def _begin_reset(self, request_id: int) -> None:
+        """Clear a FAULT: the hardware recovers first (link re-established, controller fault cleared,
+        which a moving arm refuses), then a fresh state must show the arm at rest, and the arm is held
+        where it really is (after a link loss, the last state is stale)."""
+        if not self.fault_reason:
+            self._event("reset", request_id=request_id, ok=True, reason=None)
+            return
+        if self.run is not None:
+            self._event("reset", request_id=request_id, ok=False, reason="reset refused: the arm is not at rest")
+            return
+        if self._recovering is not None:
+            self._event("reset", request_id=request_id, ok=False, reason="reset refused: a reset is under way")
+            return
+        self._reset_request = request_id
+        if self.hal.lifecycle == Lifecycle.ERROR or (self.last_state is not None and self.last_state.faults):
+            self._recover_result = []
+            self._recovering = threading.Thread(target=lambda: self._recover_result.append(self.hal.recover()),
+                                                name="hal-recover", daemon=True)
+            self._recovering.start()
+        else:
+            self._recover_result = [True]
+
+    def _finish_reset(self, now_ns: int) -> None:
+        request, self._reset_request = self._reset_request, None
+        ok = bool(self._recover_result and self._recover_result[0])
+        self._recovering = None
+        if not ok:
+            reason = ("reset refused: the controller did not clear its fault "
+                      f"({self.hal.error_reason or 'link or controller not ready'})")
+            self._event("reset", request_id=request, ok=False, reason=reason)
+            return
+        try:
+            self.last_state = self.hal.read(now_ns)
+        except HardwareError as exc:
+            self._event("reset", request_id=request, ok=False, reason=f"reset refused: {exc}")
+            return
+        if not self.at_rest:
+            self._event("reset", request_id=request, ok=False, reason="reset refused: the arm is not at rest")
+            return
+        self.hold_rad = self.last_state.position_rad.copy()
+        self.hal.guard.reset()
+        self.faults_seen.clear()
+        self.fault_reason = None
+        self._event("reset", request_id=request, ok=True, reason=None)
+
+    # --- the tick ---------------------------------------------------------------------------------
+    def tick(self, now_ns: int) -> None:
+        """One tick; never raises (the loop must survive anything): a bug is a FAULT."""
+        try:
+            self._tick(now_ns)
+        except Exception as exc:  # noqa: BLE001 - the arm must be stopped, whatever broke
+            try:
+                self._event("tick_failed", level="error", error=repr(exc))
+                self.fault(f"internal: {type(exc).__name__}: {exc}", hardware=True)
+            except Exception:  # noqa: BLE001
+                pass
+
+    def _tick(self, now_ns: int) -> None:
+        self._now_ns = now_ns
+        inbox = self.inbox
+        while inbox:
+            self._handle(inbox.popleft(), now_ns)
+        while self._foreign:
+            event, fields = self._foreign.popleft()
+            self._event(event if event.startswith("link_") else f"link_{event}", **fields)
+        if self._reset_request is not None:
+            if self._recovering is not None and self._recovering.is_alive():
+                self._fill(now_ns, None, None)
+                return  # the HAL is the helper's until it is back
+            self._finish_reset(now_ns)
+        run = self.run
+        if self.hold_rad is None:  # first tick: learn where the arm is, hold it there
+            try:
+                st = self.hal.read(now_ns)
+            except HardwareError as exc:
+                self.fault(f"hardware: {exc}", hardware=True)
+                self._fill(now_ns, None, None)
+                return
+            self.last_state = st
+            self.hold_rad = st.position_rad.copy()
+        streaming = self.hal.streams_setpoints
+        if run is not None and not streaming:
+            sp = self.last_setpoint or Setpoint(self.hold_rad, self._zero, self._zero, 0, Phase.SEGMENT)
+        elif run is not None:
+            try:
+                sp = run.executor.step(now_ns * 1e-9, self.last_state.in_position if self.last_state else False)
+            except SettleTimeout as exc:
+                self.fault(str(exc))
+                sp = run.executor.step(now_ns * 1e-9, False)
+        else:
+            sp = Setpoint(self.hold_rad, self._zero, self._zero, 0, Phase.DONE)
+        if self.hal.lifecycle == Lifecycle.ACTIVE and streaming:
+            try:
+                self.hal.write(JointCommand(sp.position_rad, sp.velocity_rad_s, sp.acceleration_rad_s2, now_ns))
+                self.last_setpoint = sp
+                self.hold_rad = sp.position_rad
+            except LimitViolation as exc:
+                self.fault(f"limit: {exc}")
+                if run is not None:
+                    run.executor.phase = Phase.DONE  # nothing more leaves the daemon; the controller holds
+            except HardwareError as exc:
+                self.fault(f"hardware: {exc}", hardware=True)
+                if run is not None:
+                    run.executor.phase = Phase.DONE
+        try:
+            st = self.hal.read(now_ns)
+        except HardwareError as exc:
+            self.fault(f"hardware: {exc}", hardware=True)
+            st = None
+        if run is not None and not streaming:  # the reference the controller follows, from its report
+            try:
+                sp = run.executor.follow(now_ns * 1e-9, st)
+            except SettleTimeout as exc:
+                self.fault(str(exc))
+                sp = run.executor.follow(now_ns * 1e-9, st)
+            self.last_setpoint = sp
+            if st is not None and st.program is not None and st.program.started_ns is not None:
+                run.start_ns = st.program.started_ns  # motion time counts from the controller's start
+        if st is not None:
+            self.last_state = st
+            if st.faults != self._faults_reported:
+                self._faults_reported = st.faults
+                self._event("controller_faults", faults=list(st.faults))
+            fresh = set(st.faults) - self.faults_seen
+            if fresh:
+                self.faults_seen |= fresh
+                self.fault(f"controller: {', '.join(sorted(fresh))}")
+            if run is not None and run.fault is None and not run.stop_requested:
+                ref = sp.position_rad if st.reference_rad is None else st.reference_rad
+                err = np.abs(ref - st.position_rad)
+                over = np.nonzero(err > self.profile.following_error_max_rad)[0]
+                if over.size:
+                    i = int(over[0])
+                    self.fault(f"following error: joint {i + 1} is {math.degrees(err[i]):.2f} deg from its setpoint "
+                               f"(limit {math.degrees(self.profile.following_error_max_rad[i]):.1f} deg)")
+        self._fill(now_ns, sp, st)
+        if run is not None:
+            run.seq += 1
+            if st is not None and st.program is not None:  # the controller's own arrival stamp
+                run.arrival_ns = st.program.arrived_ns
+            elif st is not None:
+                # Not before the setpoints got there: the arm passing within the band while still
+                # decelerating (~19 ms early at 0.05 deg) is not an arrival.
+                far = np.max(np.abs(st.position_rad - run.executor.goal_rad)) > math.radians(
+                    self.settings.arrival_tolerance_deg)
+                arrived = not far and run.executor.reference_at_goal
+                run.arrival_ns = (run.arrival_ns or now_ns) if arrived else None
+            if run.executor.done:
+                run.done_ns = run.done_ns or now_ns
+                waited = (now_ns - run.done_ns) * 1e-9
+                if st is None or self.at_rest or waited > self.settings.rest_timeout_s:
+                    if not (st is None or self.at_rest):
+                        self._event("not_at_rest", level="warning", waited_s=round(waited, 3))
+                    self._finish_run(run, st)
+        self._report_hal(now_ns)
+
+    def _finish_run(self, run: RtRun, st: JointState | None) -> None:
+        err = [] if st is None else [int(v) for v in np.abs(run.goal_counts - st.counts)]
+        outcome = "fault" if run.fault is not None else "stopped" if run.stop_requested else "done"
+        measured = None
+        if outcome == "done" and run.arrival_ns is not None:
+            measured = (run.arrival_ns - run.start_ns) * 1e-9
+        self.run = None
+        if st is not None:
+            self.hold_rad = st.position_rad.copy() if outcome != "done" else run.executor.goal_rad.copy()
+        self._event("run_end", run_id=run.run_id, plan_id=run.plan_id, outcome=outcome, measured_s=measured,
+                    final_error_counts=err, fault=run.fault, start_ns=run.start_ns, arrival_ns=run.arrival_ns)
+
+    def _report_hal(self, now_ns: int) -> None:
+        """The HAL's lifecycle when it changes, its link counters once a second."""
+        hal = self.hal
+        seen = (hal.lifecycle.value, hal.error_reason)
+        if seen != self._hal_seen or now_ns - self._hal_report_ns > 1_000_000_000:
+            self._hal_seen, self._hal_report_ns = seen, now_ns
+            self._event("hal", backend=hal.backend, lifecycle=seen[0], error=seen[1], streams=hal.streams_setpoints,
+                        link=hal.stats() if hasattr(hal, "stats") else None)
+
+    def _fill(self, now_ns: int, sp: Setpoint | None, st: JointState | None) -> None:
+        """This tick's sample into the record buffer (the loop adds its timing and sends it)."""
+        r = self.record[0]
+        run = self.run
+        r["deadline_ns"] = now_ns
+        r["run"] = -1 if run is None else run.run_id
+        r["seq"] = -1 if run is None else run.seq
+        flags = 0
+        if sp is not None:
+            r["sp_q"], r["sp_v"], r["sp_a"] = sp.position_rad, sp.velocity_rad_s, sp.acceleration_rad_s2
+            r["segment"], r["phase"] = sp.segment, _PHASE_INDEX[sp.phase]
+        if run is not None:
+            r["segment"], r["phase"] = run.executor.segment, _PHASE_INDEX[run.executor.phase]
+        if self.hold_rad is not None:
+            r["hold_q"] = self.hold_rad
+        if st is not None:
+            flags |= m.HAS_STATE | (m.IN_POSITION if st.in_position else 0) | (m.MOVING if st.moving else 0)
+            r["q"], r["v"], r["counts"], r["hw_time_s"] = st.position_rad, st.velocity_rad_s, st.counts, st.hardware_time_s
+            if st.reference_rad is not None:
+                flags |= m.HAS_REFERENCE
+                r["ref_q"] = st.reference_rad
+        r["flags"] = flags
+
+    def after_tick(self, deadline_ns: int, wake_ns: int, end_ns: int, ticks: int, missed: int, overruns: int) -> None:
+        """Called by the loop after each tick: timing into the sample, the sample to the sink."""
+        r = self.record[0]
+        r["deadline_ns"], r["wake_ns"], r["work_ns"] = deadline_ns, wake_ns, end_ns - wake_ns
+        r["ticks"], r["missed"], r["overruns"] = ticks, missed, overruns
+        self.sink.tick(self.record)
+        self.flush_events()

@@ -1,0 +1,150 @@
+"""The real-time process: `python -m daemon.rt.process CMD_FD OUT_FD`, started by pickd.
+
+It reads its Init from CMD_FD, then, in this order: takes SCHED_FIFO for itself when permitted
+(threads it starts inherit it), opens and activates the HAL, locks its memory (mlockall) when
+permitted, freezes and switches off the cyclic garbage collector, and runs the loop in its main
+thread. Each tick reads whatever commands have arrived (never waiting for one still on its way),
+runs the tick and writes the sample and any events to OUT_FD without blocking.
+
+No other Python code runs here: no socket server, no recorder, no planner, no simulated physics
+(the simulated MK2 is a process of its own). So nothing outside the tick can hold this
+interpreter's lock when a deadline comes.
+
+When pickd goes away (the command pipe reaches its end) the process stops the arm on its line,
+waits until it is at rest (at most the rest timeout) and exits. SIGKILLed itself, it leaves the arm
+to the controller's own watchdog; pickd sees the pipe close, goes to FAULT and starts another.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import gc
+import os
+import pickle
+import signal
+import sys
+import time
+
+from daemon.clock import MonotonicClock
+from daemon.loop import RealTimeLoop
+from daemon.rt import messages as m
+from daemon.rt.channel import KIND_EVENT, FrameReader, FrameWriter
+from daemon.rt.controller import RtController
+
+MCL_CURRENT, MCL_FUTURE = 1, 2
+IDLE_GC_S = 30.0  # with the collector off, cyclic garbage is collected only while no run is under way
+
+
+class PipeSink:
+    def __init__(self, writer: FrameWriter):
+        self.writer = writer
+
+    def tick(self, record) -> None:
+        record[0]["dropped"] = self.writer.dropped_ticks
+        self.writer.tick(record.tobytes())
+
+    def event(self, name: str, **fields) -> None:
+        self.writer.frame(KIND_EVENT, pickle.dumps(m.Event(name, fields, time.monotonic_ns()), protocol=5))
+
+
+def lock_memory() -> str:
+    """mlockall: no page of this process is ever swapped out or faulted in late."""
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        if libc.mlockall(MCL_CURRENT | MCL_FUTURE) == 0:
+            return "locked"
+        return f"not locked ({os.strerror(ctypes.get_errno())})"
+    except (OSError, AttributeError) as exc:
+        return f"not locked ({exc})"
+
+
+def set_realtime(priority: int) -> str:
+    if priority <= 0:
+        return "normal (realtime_priority = 0)"
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        return f"SCHED_FIFO {priority}"
+    except (PermissionError, OSError) as exc:
+        return f"normal ({exc.strerror or exc})"
+
+
+def _read_init(reader: FrameReader) -> m.Init:
+    while True:
+        frames = reader.read()
+        if frames:
+            return pickle.loads(frames[0][1])
+        if reader.eof:
+            sys.exit(1)
+
+
+def main(argv: list[str]) -> int:
+    cmd_fd, out_fd = int(argv[0]), int(argv[1])
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # a terminal's ^C goes to pickd, which stops us in order
+    reader = FrameReader(cmd_fd, blocking=True)
+    init = _read_init(reader)
+    os.set_blocking(cmd_fd, False)
+    writer = FrameWriter(out_fd)
+    sink = PipeSink(writer)
+    scheduling = set_realtime(init.realtime_priority)
+    sys.setswitchinterval(0.0005)  # the link's reader threads hand the interpreter back quickly
+
+    from daemon.robot import default_profile, load_profile
+    from hal import HardwareError, open_hardware
+
+    try:
+        profile = load_profile(init.profile_path) if init.profile_path else default_profile()
+        hal = open_hardware(init.backend, profile, init.hal_settings)
+        hal.configure()
+        hal.activate()
+    except (HardwareError, ValueError, OSError) as exc:
+        sink.event("start_failed", error=str(exc))
+        writer.flush()
+        return 1
+    controller = RtController(profile, hal, init.settings, sink, start_fault=init.start_fault)
+    state = {"gone": False, "gone_ns": 0, "idle_gc_ns": time.monotonic_ns()}
+
+    def tick(deadline_ns: int) -> None:
+        for kind, payload in reader.read(1 << 20):
+            cmd = pickle.loads(payload)
+            if isinstance(cmd, m.Shutdown):
+                loop.stop(join=False)
+            else:
+                controller.inbox.append(cmd)
+        if reader.eof and not state["gone"]:
+            state["gone"], state["gone_ns"] = True, deadline_ns
+            controller.fault("supervisor: pickd is gone (its command pipe closed)")
+        controller.tick(deadline_ns)
+        writer.flush()
+        if state["gone"] and (controller.run is None
+                              or deadline_ns - state["gone_ns"] > init.settings.rest_timeout_s * 1e9):
+            loop.stop(join=False)
+        if controller.run is None and deadline_ns - state["idle_gc_ns"] > IDLE_GC_S * 1e9:
+            state["idle_gc_ns"] = deadline_ns
+            gc.collect()
+
+    loop = RealTimeLoop(tick, init.rate_hz, MonotonicClock(), init.settings.overrun_warning,
+                        on_overrun_limit=lambda n: sink.event("loop_overruns", level="warning", consecutive=n),
+                        after_tick=lambda d, w, e: controller.after_tick(d, w, e, loop.ticks, loop.missed, loop.overruns))
+    memory = lock_memory() if init.lock_memory else "not locked (not asked)"
+    gc.collect()
+    gc.freeze()
+    gc.disable()
+    sink.event("ready", pid=os.getpid(), scheduling=scheduling, memory=memory, gc="frozen, off while running",
+               backend=hal.backend)
+    writer.flush()
+    try:
+        loop.run()
+    finally:
+        controller.flush_events()
+        try:
+            hal.shutdown()
+        except HardwareError as exc:
+            sink.event("hal_shutdown_failed", level="error", error=str(exc))
+        sink.event("exited")
+        os.set_blocking(out_fd, True)
+        writer.flush()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))

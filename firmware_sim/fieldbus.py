@@ -1,0 +1,144 @@
+"""The simulated MK2 on its own clock, behind the pipe fieldbus of hal.sim.fieldbus.
+
+    python -m firmware_sim.fieldbus SETPOINT_FD STATE_FD CONTROL_FD [--profile F] [--params JSON]
+                                    [--initial-deg a,b,c,d,e] [--priority N]
+
+Started by pickd for the `sim` backend, before the real-time process, and outliving it (as an
+arm's controller outlives a crashed host): a real-time process that dies leaves it without
+setpoints, and its own watchdog stops the arm. Every 1 ms: apply the control messages and the
+setpoints that have arrived (each valid at its tick's deadline: the model extrapolates from
+there), step the physics to now (firmware_sim.model, eq. 1 per link with its PID), send a state.
+It runs SCHED_FIFO when permitted (the hardware it stands for has its own CPU) and exits when
+pickd does.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import pickle
+import signal
+import socket
+import sys
+import time
+
+import numpy as np
+
+from daemon.robot import default_profile, load_profile
+from firmware_sim.model import Mk2Model, SimParams
+from hal.sim.fieldbus import SETPOINT, pack_state
+
+
+def _die_with_parent() -> None:
+    try:
+        import ctypes
+
+        ctypes.CDLL(None).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
+
+
+def serve(model: Mk2Model, setpoint_fd: int, state_fd: int, control: socket.socket) -> None:
+    os.set_blocking(setpoint_fd, False)
+    os.set_blocking(state_fd, False)
+    control.setblocking(False)
+    buf = bytearray()
+    t0 = time.monotonic_ns()
+    step_ns = int(round(model.dt * 1e9))
+    next_ns = t0
+    while True:
+        next_ns += step_ns
+        delay = (next_ns - time.monotonic_ns()) * 1e-9
+        if delay > 0:
+            time.sleep(delay)
+        else:
+            next_ns = time.monotonic_ns()  # late: no burst of steps to catch up, the physics does that
+        while True:
+            try:
+                msg = pickle.loads(control.recv(65536))
+            except (BlockingIOError, InterruptedError):
+                break
+            except (OSError, EOFError):
+                return
+            reply = None
+            if msg[0] == "quit":
+                return
+            if msg[0] == "servo_on":
+                model.servo_on, reply = True, True
+            elif msg[0] == "reset":
+                reply = model.reset()
+            elif msg[0] == "protective_stop":
+                if not model.protective_stop:
+                    model.start_protective_stop(msg[1])
+            elif msg[0] == "inject":
+                inj = model.inject
+                inj.blocked = set(msg[1].get("blocked", inj.blocked))
+                inj.dead_encoder = set(msg[1].get("dead_encoder", inj.dead_encoder))
+                inj.load_rad_s2 = {int(k): float(v) for k, v in msg[1].get("load_rad_s2", inj.load_rad_s2).items()}
+                reply = True
+            elif msg[0] == "hello":
+                reply = {"rate_hz": 1.0 / model.dt}
+            if msg[0] in ("servo_on", "reset", "inject", "hello"):
+                try:
+                    control.send(pickle.dumps((msg[0], reply)))
+                except OSError:
+                    return
+        try:
+            while True:
+                data = os.read(setpoint_fd, 65536)
+                if not data:
+                    break  # the host's end closed: no more setpoints (the watchdog acts)
+                buf += data
+                if len(data) < 65536:
+                    break
+        except BlockingIOError:
+            pass
+        n = len(buf) // SETPOINT.size
+        for i in range(n):
+            rec = SETPOINT.unpack_from(buf, i * SETPOINT.size)
+            stamp_s = (rec[0] - t0) * 1e-9
+            d = model.profile.dof
+            model.set_setpoint(np.array(rec[1:1 + d]), np.array(rec[1 + d:1 + 2 * d]), np.array(rec[1 + 2 * d:]),
+                               stamp_s=stamp_s)
+        if n:
+            del buf[:n * SETPOINT.size]
+        now = time.monotonic_ns()
+        model.advance_to((now - t0) * 1e-9)
+        s = model.state()
+        try:
+            os.write(state_fd, pack_state(now, s.t_s, s.position_rad, s.velocity_rad_s, s.counts, s.in_position,
+                                          s.moving, s.protective_stop, s.faults))
+        except BlockingIOError:
+            pass  # the host reads the newest only; a full pipe just means it is not reading now
+        except OSError:
+            return
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m firmware_sim.fieldbus")
+    ap.add_argument("setpoint_fd", type=int)
+    ap.add_argument("state_fd", type=int)
+    ap.add_argument("control_fd", type=int)
+    ap.add_argument("--profile")
+    ap.add_argument("--params", default="{}", help="firmware_sim.model.SimParams as JSON")
+    ap.add_argument("--initial-deg")
+    ap.add_argument("--priority", type=int, default=60)
+    args = ap.parse_args(argv)
+    _die_with_parent()
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if args.priority > 0:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(args.priority))
+        except (PermissionError, OSError):
+            pass
+    profile = load_profile(args.profile) if args.profile else default_profile()
+    params = SimParams(**json.loads(args.params))
+    initial = None if not args.initial_deg else np.radians([float(v) for v in args.initial_deg.split(",")])
+    model = Mk2Model(profile, params, initial)
+    serve(model, args.setpoint_fd, args.state_fd, socket.socket(fileno=args.control_fd))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

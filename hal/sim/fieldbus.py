@@ -1,0 +1,221 @@
+"""The simulated MK2 as hardware of its own: the HAL side of a fieldbus made of pipes.
+
+The simulated controller (`python -m firmware_sim.fieldbus`) runs in its own process, on its own
+1 kHz clock, like a drive with its own CPU: the physics is no part of the tick's work. Between
+the two, three channels, each a kernel object (no lock both sides share):
+
+- setpoints, HAL -> controller: one fixed-size record per tick (`SETPOINT`: the tick's deadline,
+  position, velocity and acceleration feed-forward), written without blocking;
+- states, controller -> HAL: one fixed-size record per physics step (`STATE`); `read` drains the
+  pipe and keeps the newest;
+- control, both ways (a SOCK_SEQPACKET socket pair, one pickled message per packet): servo on,
+  reset (answered), protective stop, fault injection.
+
+A controller that sends no state for `reply_timeout_s` is a lost link (HardwareError), as on the
+serial line; a setpoint pipe that stays full is too.
+"""
+
+from __future__ import annotations
+
+import os
+import pickle
+import socket
+import struct
+import time
+
+import numpy as np
+
+from hal.base import Hardware, HardwareError, JointCommand, JointState
+
+DOF = 5
+SETPOINT = struct.Struct(f"<q{3 * DOF}d")
+STATE = struct.Struct(f"<qd{2 * DOF}d{DOF}qBB")  # sent_ns, t_s, q, v, counts, flags, fault bits
+ST_IN_POSITION, ST_MOVING, ST_PROTECTIVE_STOP = 1, 2, 4
+FAULT_NAMES = ("WATCHDOG", "HOST_ERROR")  # bit i: FAULT_NAMES[i]; any other fault reads as FAULT
+
+
+def pack_state(sent_ns: int, t_s: float, q, v, counts, in_position: bool, moving: bool, protective_stop: bool,
+               faults) -> bytes:
+    bits = 0
+    for name in faults:
+        bits |= 1 << FAULT_NAMES.index(name) if name in FAULT_NAMES else 0x80
+    flags = (ST_IN_POSITION if in_position else 0) | (ST_MOVING if moving else 0) | (
+        ST_PROTECTIVE_STOP if protective_stop else 0)
+    return STATE.pack(sent_ns, t_s, *q, *v, *(int(c) for c in counts), flags, bits)
+
+
+def unpack_faults(bits: int) -> tuple[str, ...]:
+    names = tuple(name for i, name in enumerate(FAULT_NAMES) if bits & (1 << i))
+    return names + (("FAULT",) if bits & 0x80 else ())
+
+
+class SimFieldbusHardware(Hardware):
+    backend = "sim"
+
+    def __init__(self, profile, setpoint_fd: int, state_fd: int, control_fd: int, reply_timeout_s: float = 0.1,
+                 request_timeout_s: float = 2.0):
+        super().__init__(profile)
+        if profile.dof != DOF:
+            raise ValueError(f"hal.sim: the fieldbus carries {DOF} axes, the profile has {profile.dof}")
+        self.setpoint_fd, self.state_fd = setpoint_fd, state_fd
+        self.control = socket.socket(fileno=control_fd)
+        self.reply_timeout_s, self.request_timeout_s = reply_timeout_s, request_timeout_s
+        self._buf = bytearray()
+        self._state: tuple | None = None
+        self.counts = {"setpoints": 0, "states": 0, "timeouts": 0}
+
+    def _request(self, *msg):
+        """A control request and its answer (not from the tick: configure, activate, recover)."""
+        self.control.settimeout(self.request_timeout_s)
+        try:
+            self.control.send(pickle.dumps(msg))
+            while True:
+                reply = pickle.loads(self.control.recv(65536))
+                if reply[0] == msg[0]:
+                    return reply[1]
+        except (OSError, EOFError, pickle.UnpicklingError) as exc:
+            raise HardwareError(f"sim: the simulated controller does not answer {msg[0]!r} ({exc})") from None
+
+    def _notify(self, *msg) -> None:
+        """A control message without an answer (from the tick: never waits)."""
+        try:
+            self.control.send(pickle.dumps(msg), socket.MSG_DONTWAIT)
+        except OSError as exc:
+            raise HardwareError(f"sim: cannot reach the simulated controller ({exc})") from None
+
+    def inject(self, **faults) -> None:
+        """Fault injection in the simulated arm: blocked=[joint index], load_rad_s2={i: a}, dead_encoder=[i]."""
+        self._request("inject", faults)
+
+    def _on_configure(self) -> None:
+        os.set_blocking(self.setpoint_fd, False)
+        os.set_blocking(self.state_fd, False)
+        self._request("hello")
+
+    def _on_activate(self) -> None:
+        self._request("servo_on")
+        deadline = time.monotonic() + self.request_timeout_s
+        while self._state is None and time.monotonic() < deadline:
+            self._drain()
+            time.sleep(0.002)
+        if self._state is None:
+            raise HardwareError("sim: no state from the simulated controller")
+
+    def _on_deactivate(self) -> None:
+        pass
+
+    def _drain(self) -> None:
+        while True:
+            try:
+                data = os.read(self.state_fd, 65536)
+            except BlockingIOError:
+                break
+            if not data:
+                raise HardwareError("sim: the simulated controller has gone (its state pipe closed)")
+            self._buf += data
+            if len(data) < 65536:
+                break
+        n = len(self._buf) // STATE.size
+        if n:
+            self._state = STATE.unpack_from(self._buf, (n - 1) * STATE.size)
+            self.counts["states"] += n
+            del self._buf[:n * STATE.size]
+
+    def _on_read(self, now_ns: int) -> JointState:
+        self._drain()
+        s = self._state
+        age_s = (time.monotonic_ns() - s[0]) * 1e-9
+        if age_s > self.reply_timeout_s:
+            self.counts["timeouts"] += 1
+            raise HardwareError(f"sim: no state from the simulated controller for {age_s:.3f} s "
+                                f"(timeout {self.reply_timeout_s:.3f} s)")
+        n = DOF
+        q = np.array(s[2:2 + n])
+        v = np.array(s[2 + n:2 + 2 * n])
+        counts = np.array(s[2 + 2 * n:2 + 3 * n], dtype=np.int64)
+        flags, bits = s[2 + 3 * n], s[3 + 3 * n]
+        return JointState(now_ns, s[1], q, v, counts, bool(flags & ST_IN_POSITION), bool(flags & ST_MOVING),
+                          unpack_faults(bits))
+
+    def _on_write(self, cmd: JointCommand) -> None:
+        data = SETPOINT.pack(cmd.stamp_ns, *cmd.position_rad, *cmd.velocity_rad_s, *cmd.acceleration_rad_s2)
+        try:
+            os.write(self.setpoint_fd, data)
+        except BlockingIOError:
+            raise HardwareError("sim: the simulated controller takes no setpoints (its pipe is full)") from None
+        except OSError as exc:
+            raise HardwareError(f"sim: the simulated controller has gone ({exc.strerror or exc})") from None
+        self.counts["setpoints"] += 1
+
+    def _on_error(self, reason: str) -> None:
+        # Hold: the controller decelerates its reference to rest on its own.
+        self._notify("protective_stop", "HOST_ERROR")
+
+    def _on_recover(self) -> bool:
+        return bool(self._request("reset"))
+
+    def _on_shutdown(self) -> None:
+        try:
+            self.control.close()
+        except OSError:
+            pass
+
+    def stats(self) -> dict[str, int]:
+        return dict(self.counts)
+
+
+class SimulatedController:
+    """The simulated MK2's process (firmware_sim.fieldbus), started by pickd for the `sim` backend.
+
+    `hal_settings` and `pass_fds` are what the real-time process needs to open SimFieldbusHardware
+    on it; pickd keeps its own copies of those ends, so a real-time process that dies can be
+    replaced and find the arm where the controller stopped it."""
+
+    def __init__(self, profile_path: str | None, settings: dict, priority: int = 60):
+        import json
+        import subprocess
+        import sys
+        from dataclasses import fields
+
+        from firmware_sim.model import SimParams
+
+        settings = dict(settings)
+        initial = settings.pop("initial_deg", None)
+        known = {f.name for f in fields(SimParams)} | {"initial_deg"}
+        unknown = sorted(set(settings) - known)
+        if unknown:
+            raise ValueError(f"hal.sim: unknown setting(s) {', '.join(unknown)} (known: {', '.join(sorted(known))})")
+        SimParams(**settings)  # bad values fail here, before anything starts
+        sp_r, sp_w = os.pipe()
+        st_r, st_w = os.pipe()
+        ours, theirs = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
+        cmd = [sys.executable, "-m", "firmware_sim.fieldbus", str(sp_r), str(st_w), str(theirs.fileno()),
+               "--params", json.dumps(settings), "--priority", str(priority)]
+        if profile_path:
+            cmd += ["--profile", str(profile_path)]
+        if initial is not None:
+            cmd += ["--initial-deg", ",".join(str(float(v)) for v in initial)]
+        self.proc = subprocess.Popen(cmd, pass_fds=(sp_r, st_w, theirs.fileno()), stdin=subprocess.DEVNULL)
+        os.close(sp_r)
+        os.close(st_w)
+        theirs.close()
+        self._control = ours
+        self.hal_settings = {"setpoint_fd": sp_w, "state_fd": st_r, "control_fd": ours.fileno()}
+        self.pass_fds = (sp_w, st_r, ours.fileno())
+
+    def close(self, timeout_s: float = 5.0) -> None:
+        try:
+            self._control.send(pickle.dumps(("quit",)))
+        except OSError:
+            pass
+        try:
+            self.proc.wait(timeout=timeout_s)
+        except Exception:  # noqa: BLE001 - it must not outlive pickd
+            self.proc.kill()
+            self.proc.wait()
+        for fd in self.pass_fds[:2]:
+            try:
+                os.close(fd)
+            except OSError:
+                pass
+        self._control.close()
