@@ -36,11 +36,17 @@ def target_fields(args, parse_floats) -> dict:
 
 
 def wait_for_motion(client: Client, plan_id: str, out=sys.stdout, poll_s: float = 0.05, timeout_s: float = 120.0) -> dict:
-    """Show progress until the motion of plan_id has ended; its result."""
+    """Show progress until the motion of plan_id has ended; its result. A daemon that goes away
+    meanwhile is a DaemonUnreachable that says what was last seen of the motion."""
     shown = None
+    last = None
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
-        st = client.call("status")
+        try:
+            st = client.call("status")
+        except DaemonUnreachable as exc:
+            raise DaemonUnreachable(f"{exc}; motion {plan_id} last seen: {_describe(last)}") from None
+        last = st
         motion = st.get("motion")
         if motion and motion["plan_id"] == plan_id:
             key = (motion["segment"], motion["phase"])
@@ -54,6 +60,19 @@ def wait_for_motion(client: Client, plan_id: str, out=sys.stdout, poll_s: float 
                 return last
         time.sleep(poll_s)
     raise DaemonError("timeout", f"motion {plan_id} did not end within {timeout_s:.0f} s")
+
+
+def _describe(st: dict | None) -> str:
+    if st is None:
+        return "never (no status received)"
+    text = st["state"]
+    motion = st.get("motion")
+    if motion:
+        text += (f", segment {motion['segment']}/{motion['segments']} {motion['phase']}, "
+                 f"t = {motion['elapsed_s']:.2f} s of {motion['computed_s']:.2f} s")
+    if st.get("position_deg") is not None:
+        text += f", at {st['position_deg']} deg"
+    return text
 
 
 def format_result(r: dict) -> str:

@@ -45,14 +45,24 @@ class Client:
         self._file = self._sock.makefile("rwb")
 
     def request(self, op: str, **fields: Any) -> dict:
-        """The whole reply object."""
+        """The whole reply object; DaemonUnreachable (one line, never a traceback) when pickd is gone."""
         rid = next(self._ids)
-        self._file.write(json.dumps({"id": rid, "op": op, **fields}).encode() + b"\n")
-        self._file.flush()
-        line = self._file.readline()
+        try:
+            self._file.write(json.dumps({"id": rid, "op": op, **fields}).encode() + b"\n")
+            self._file.flush()
+            line = self._file.readline()
+        except TimeoutError:
+            raise DaemonUnreachable(f"pickd on {self.path} did not answer {op!r} within "
+                                    f"{self._sock.gettimeout():.0f} s") from None
+        except OSError as exc:
+            raise DaemonUnreachable(f"pickd on {self.path} went away during {op!r} "
+                                    f"({exc.strerror or type(exc).__name__})") from None
         if not line:
-            raise DaemonUnreachable(f"pickd on {self.path} closed the connection")
-        return json.loads(line)
+            raise DaemonUnreachable(f"pickd on {self.path} closed the connection during {op!r}")
+        try:
+            return json.loads(line)
+        except ValueError:
+            raise DaemonUnreachable(f"pickd on {self.path} sent a broken reply to {op!r}: {line[:80]!r}") from None
 
     def call(self, op: str, **fields: Any) -> Any:
         """The result, or DaemonError with the daemon's code and message."""
@@ -65,6 +75,8 @@ class Client:
     def close(self) -> None:
         try:
             self._file.close()
+        except OSError:
+            pass  # the peer is gone; nothing left to flush
         finally:
             self._sock.close()
 

@@ -36,6 +36,7 @@ from daemon.pick import JointTarget, PickPlan, Target
 from daemon.record import RunRecorder
 from daemon.rt import messages as m
 from daemon.rt.link import RtGone
+from daemon.rt.stats import LoopFigures, TickStats
 from daemon.rt.table import SetpointTable, build_table
 from daemon.scene import Scene
 from hal import JointState
@@ -118,25 +119,13 @@ class MotionSettings:
                             self.rest_timeout_s, self.overrun_warning)
 
 
-@dataclass(frozen=True)
-class LoopFigures:
-    ticks: int
-    overruns: int
-    missed_deadlines: int
-    dropped_samples: int
-    lateness_p50_us: float
-    lateness_p99_us: float
-    lateness_max_us: float
-    work_p99_us: float
-
-
 def _deg(q) -> list[float]:
     return [round(math.degrees(float(v)), 4) for v in q]
 
 
 class Supervisor:
     def __init__(self, profile, scene: Scene, worker, settings: MotionSettings = MotionSettings(), log=None,
-                 scene_dict: dict | None = None, start_in_fault: str | None = None, history: int = 15_000):
+                 scene_dict: dict | None = None, start_in_fault: str | None = None):
         self.profile = profile
         self.worker = worker
         self.settings = settings
@@ -163,10 +152,7 @@ class Supervisor:
                                            "streams": True}
         self.rt_info: dict[str, Any] = {}
         self._replies: dict[int, tuple[threading.Event, dict]] = {}
-        self._late_ns: deque[int] = deque(maxlen=history)
-        self._work_ns: deque[int] = deque(maxlen=history)
-        self._counters = (0, 0, 0, 0)  # ticks, missed, overruns, dropped
-        self._last_tick_ns = 0
+        self.tick_stats = TickStats()  # every tick since pickd started
         self.on_state = None  # callable(status text) on every state change (systemd STATUS=)
         self.on_record_closed = None  # callable(path) once a record file is complete (retention)
         self.on_tick = None  # callable(wake_ns) per tick sample (systemd's watchdog)
@@ -254,10 +240,8 @@ class Supervisor:
                 self.last_state = st
             self.last_setpoint = sp
             self.hold_rad = r["hold_q"].copy()
-            self._late_ns.append(int(r["wake_ns"] - r["deadline_ns"]))
-            self._work_ns.append(int(r["work_ns"]))
-            self._counters = (int(r["ticks"]), int(r["missed"]), int(r["overruns"]), int(r["dropped"]))
-            self._last_tick_ns = int(r["wake_ns"])
+            self.tick_stats.add(int(r["wake_ns"] - r["deadline_ns"]), int(r["work_ns"]))
+            self.tick_stats.counters = (int(r["ticks"]), int(r["missed"]), int(r["overruns"]), int(r["dropped"]))
             run = self.run
             if run is not None and int(r["run"]) == run.run_id:
                 run.segment, run.phase = int(r["segment"]), phase
@@ -373,11 +357,7 @@ class Supervisor:
     # --- requests (server threads) ------------------------------------------------------------
     def loop_figures(self) -> LoopFigures:
         with self._lock:
-            late = np.array(self._late_ns, dtype=float) / 1000.0 if self._late_ns else np.zeros(1)
-            work = np.array(self._work_ns, dtype=float) / 1000.0 if self._work_ns else np.zeros(1)
-            ticks, missed, overruns, dropped = self._counters
-        return LoopFigures(ticks, overruns, missed, dropped, float(np.percentile(late, 50)),
-                           float(np.percentile(late, 99)), float(late.max()), float(np.percentile(work, 99)))
+            return self.tick_stats.figures()
 
     def status(self) -> dict[str, Any]:
         with self._lock:
@@ -412,8 +392,10 @@ class Supervisor:
             out["loop"] = {"rate_hz": self.settings.rate_hz, "scheduling": self.rt_info.get("scheduling", "unknown"),
                            "memory": self.rt_info.get("memory", "unknown"), "pid": self.rt_info.get("pid"),
                            "ticks": s.ticks, "overruns": s.overruns, "missed_deadlines": s.missed_deadlines,
-                           "dropped_samples": s.dropped_samples, "lateness_p99_us": round(s.lateness_p99_us, 1),
-                           "work_p99_us": round(s.work_p99_us, 1)}
+                           "dropped_samples": s.dropped_samples, "lateness_p50_us": s.lateness_p50_us,
+                           "lateness_p99_us": s.lateness_p99_us, "lateness_max_us": round(s.lateness_max_us, 1),
+                           "work_p50_us": s.work_p50_us, "work_p99_us": s.work_p99_us,
+                           "work_max_us": round(s.work_max_us, 1)}
         return out
 
     def set_scene(self, scene: Scene, scene_dict: dict) -> dict[str, Any]:

@@ -17,10 +17,12 @@ tracking error this leaves at the end of a line is what the controller settles o
 
 Gains: a critically damped PD with natural frequency wn, Kp = wn^2, Kd = 2 wn (per unit inertia),
 and an optional integral (Ki = Kp / integral_time_s, off by default: a double integrator without
-load needs none) with anti-windup. With wn = 26 rad/s the tracking error left at the end of a
-segment settles to within one encoder count and zero velocity in 0.2 s (median over random lines;
-0.16-0.24 s for 80% of them), the MK2's settle
-time (the paper, section 3); the tests check it.
+load needs none) with anti-windup. wn = 29 rad/s is calibrated on what the MK2 does in the paper
+(section 3: about 0.2 s at every stop): on the default greenhouse's picks the stop at a via point
+plus the final approach into the 0.05 deg arrival band take what the computed 0.2 s per stop says,
+within 2.5% of the motion time. On random lines from home a line's end settles to one encoder
+count and zero velocity in 0.16 s median (0.11-0.20 s for 80% of them); with 26 rad/s it was
+0.18 s median, but the picks' via points took up to 0.29 s (+5.5% on a motion).
 
 Torque: the drive saturates at torque_headroom x M amax. The planner uses M amax (eq. 3: the
 continuous current that does not overheat the motor) and the limiting link of every segment uses
@@ -60,7 +62,7 @@ class SimParams:
     torque_headroom: float = 1.2  # drive peak current / the planning bound M amax (eq. 3)
     velocity_headroom: float = 1.0  # motor speed limit / the planning bound vmax (eq. 5)
     feedforward_inertia_ratio: float = 0.9  # the drive's estimate of M_i / the true M_i
-    natural_frequency_rad_s: float = 26.0
+    natural_frequency_rad_s: float = 29.0
     damping_ratio: float = 1.0
     integral_time_s: float = 0.0  # 0: no integral action (a double integrator needs none)
     velocity_filter_s: float = 0.002  # < 0: feed back the true velocity (an ideal observer)

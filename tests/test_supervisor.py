@@ -96,7 +96,9 @@ def test_stalled_setpoints_trip_the_controllers_watchdog(rig):
     rig.clock.advance(1_000_000_000)
     st = rig.hal.read(rig.clock.now_ns())
     assert not st.moving  # decelerated to rest by itself
-    rig.controller.tick(rig.clock.now_ns())  # the loop comes back and sees the fault
+    now = rig.clock.now_ns()
+    rig.controller.tick(now)  # the loop comes back and sees the fault ...
+    rig.controller.after_tick(now, now, now, 0, 0, 0)  # ... and hands it on with its sample
     assert rig.sup.state == State.FAULT and "WATCHDOG" in rig.sup.fault_reason
     assert rig.clock.now_ns() > t_stall
 
