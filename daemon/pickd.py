@@ -163,7 +163,7 @@ class Daemon:
         if self.cfg.hal_backend == "sim":
             self.sim = SimulatedController(str(self.cfg.profile_path) if self.cfg.profile_path else None,
                                            self.backend_settings,
-                                           priority=min(self.cfg.realtime_priority + 10, 99) if self.cfg.realtime_priority else 0)
+                                           priority=max(self.cfg.realtime_priority - 1, 0))
         self.rt = ProcessRt(self._init(self.supervisor.fault_reason), self.supervisor.on_rt_tick, self._on_event,
                             self._rt_exited, self._rt_stalled, self.cfg.dead_after_s,
                             pass_fds=self.sim.pass_fds if self.sim is not None else ())

@@ -93,7 +93,35 @@ class LimitGuard:
     position_slack_rad: float = 1e-9
     _last: JointCommand | None = field(default=None, init=False)
 
+    def __post_init__(self) -> None:
+        p = self.profile
+        self._lo = (p.position_min_rad - self.position_slack_rad).tolist()
+        self._hi = (p.position_max_rad + self.position_slack_rad).tolist()
+        self._vmax = (p.velocity_max_rad_s * self.velocity_slack).tolist()
+        self._last_q: list[float] | None = None
+
     def check(self, cmd: JointCommand) -> None:
+        """Refuse (LimitViolation, nothing sent) a command outside the profile. The test that passes
+        runs in every tick: five joints compared as plain floats (numpy's per-call overhead is
+        larger than the work here); only a failing command is taken apart for its message."""
+        q = np.asarray(cmd.position_rad, dtype=float).tolist()
+        v = np.asarray(cmd.velocity_rad_s, dtype=float).tolist()
+        lo, hi, vmax, n = self._lo, self._hi, self._vmax, len(self._lo)
+        last, last_q = self._last, self._last_q
+        ok = type(q) is list and len(q) == n and type(v) is list and len(v) == n
+        if ok:
+            dt = (cmd.stamp_ns - last.stamp_ns) * 1e-9 if last is not None and cmd.stamp_ns > last.stamp_ns else 0.0
+            for i in range(n):
+                # a NaN fails every comparison, so it fails here too
+                if not (lo[i] <= q[i] <= hi[i] and -vmax[i] <= v[i] <= vmax[i]) or (
+                        dt and not abs(q[i] - last_q[i]) <= vmax[i] * dt):
+                    ok = False
+                    break
+        if not ok:
+            self._explain(cmd)
+        self._last, self._last_q = cmd, q
+
+    def _explain(self, cmd: JointCommand) -> None:
         p = self.profile
         q = np.asarray(cmd.position_rad, dtype=float)
         v = np.asarray(cmd.velocity_rad_s, dtype=float)
@@ -103,25 +131,20 @@ class LimitGuard:
         if problems:
             raise LimitViolation(problems[0])
         for i in range(p.dof):
-            vmax = p.velocity_max_rad_s[i] * self.velocity_slack
-            if abs(v[i]) > vmax:
+            if abs(v[i]) > self._vmax[i]:
                 raise LimitViolation(f"setpoint joint {i + 1} velocity {math.degrees(v[i]):.2f} deg/s exceeds "
                                      f"{math.degrees(p.velocity_max_rad_s[i]):.1f} deg/s")
         last = self._last
-        if last is not None and cmd.stamp_ns > last.stamp_ns:
-            dt = (cmd.stamp_ns - last.stamp_ns) * 1e-9
-            implied = np.abs(q - last.position_rad) / dt
-            over = np.nonzero(implied > p.velocity_max_rad_s * self.velocity_slack)[0]
-            if over.size:
-                i = int(over[0])
-                raise LimitViolation(
-                    f"setpoint joint {i + 1} jumps {math.degrees(q[i] - last.position_rad[i]):.3f} deg in "
-                    f"{dt * 1000:.1f} ms ({math.degrees(implied[i]):.1f} deg/s, limit "
-                    f"{math.degrees(p.velocity_max_rad_s[i]):.1f} deg/s)")
-        self._last = cmd
+        dt = (cmd.stamp_ns - last.stamp_ns) * 1e-9
+        implied = np.abs(q - last.position_rad) / dt
+        i = int(np.nonzero(implied > np.array(self._vmax))[0][0])
+        raise LimitViolation(
+            f"setpoint joint {i + 1} jumps {math.degrees(q[i] - last.position_rad[i]):.3f} deg in "
+            f"{dt * 1000:.1f} ms ({math.degrees(implied[i]):.1f} deg/s, limit "
+            f"{math.degrees(p.velocity_max_rad_s[i]):.1f} deg/s)")
 
     def reset(self) -> None:
-        self._last = None
+        self._last, self._last_q = None, None
 
 
 class Hardware(ABC):

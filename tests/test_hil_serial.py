@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 import serial
 
+from bench.hogs import cpu_hogs
 from daemon.robot import default_profile as d_profile
 from hal.mk2 import protocol as wire
 from tests.daemon_proc import DaemonProcess
@@ -77,6 +78,21 @@ def test_the_default_pick_over_the_pty_takes_its_computed_time(tmp_path, mode):
             assert "frames_sent" not in link
             (up,) = [e for e in d.log_events() if e.get("event") == "link_uploaded"]
             assert up["points"] == link["points_uploaded"] and 0 < up["points_s"] <= up["waited_s"] < 5
+
+
+def test_a_stream_pick_over_the_pty_with_cpu_hogs_beside_it(tmp_path):
+    """Stream mode at 200 Hz with two CPU-bound processes at normal priority beside pickd and the
+    simulated controller: the pick is done as computed (the real-time process alone holds the
+    tick; the link's reader is its only other thread)."""
+    with cpu_hogs(2, seconds=300), _pickd_on_pty(tmp_path) as (fw, d):
+        r = d.pickctl("execute", "--to-fruit", "tomato-2", "--json")
+        assert r.returncode == 0, r.stderr + d.log_path.read_text()[-2000:]
+        result = json.loads(r.stdout)
+        with d.client() as c:
+            st = c.call("status")
+    assert result["outcome"] == "done" and max(result["final_error_counts"]) <= 2, result
+    assert abs(result["measured_s"] / result["computed_s"] - 1) <= 0.03, result
+    assert st["state"] == "IDLE" and st["hal"]["link"]["frames_sent"] > 100
 
 
 def _ask(port, text: str, timeout_s: float = 2.0) -> list[str]:

@@ -26,7 +26,10 @@ KIND_TICK = 1
 KIND_EVENT = 2
 KIND_COMMAND = 3
 F_SETPIPE_SZ = 1031  # linux/fcntl.h
-PIPE_BYTES = 1 << 20  # ~3000 tick samples: 12 s of a stalled reader at 250 Hz before one is dropped
+PIPE_BYTES = 1 << 20  # ~2600 tick samples: 10 s of a stalled reader at 250 Hz before one is dropped
+# One read's buffer: below malloc's mmap threshold (128 KiB), so an empty read allocates no fresh
+# pages (with mlockall every fresh page would be faulted in at once, in the tick).
+READ_BYTES = 1 << 16
 
 
 def widen_pipe(fd: int, size: int = PIPE_BYTES) -> int:
@@ -80,7 +83,7 @@ class FrameWriter:
             if self._pending:
                 self.dropped_ticks += 1
                 return False
-        self._write(HEADER.pack(KIND_TICK, len(payload)) + bytes(payload))
+        self._write(HEADER.pack(KIND_TICK, len(payload)) + payload)
         return True
 
     def frame(self, kind: int, payload: bytes) -> None:
@@ -98,7 +101,7 @@ class FrameReader:
         self._buf = bytearray()
         self.eof = False
 
-    def read(self, max_bytes: int = 1 << 20) -> list[tuple[int, bytes]]:
+    def read(self, max_bytes: int = READ_BYTES) -> list[tuple[int, bytes]]:
         """Complete frames that have arrived (reads once; an empty pipe gives [])."""
         try:
             data = os.read(self.fd, max_bytes)

@@ -65,6 +65,7 @@ class RtController:
         self.faults_seen: set[str] = set()
         self._now_ns: int | None = None
         self._zero = np.zeros(profile.dof)
+        self._following_max = profile.following_error_max_rad.tolist()
         self._recovering: threading.Thread | None = None
         self._recover_result: list[bool] = []
         self._reset_request: int | None = None
@@ -73,7 +74,11 @@ class RtController:
         self._hal_seen: tuple = ()
         self._faults_reported: tuple[str, ...] = ()
         self._hal_report_ns = 0
-        self.record = np.zeros(1, dtype=m.tick_dtype(profile.dof))
+        # The tick sample as bytes of messages.tick_dtype: its header, then the vectors.
+        self._header = m.TICK_HEADER
+        self._sp = Setpoint(self._zero, self._zero, self._zero, 0, Phase.DONE)
+        self._st = (self._zero, self._zero, np.zeros(profile.dof, dtype=np.int64), 0.0, None)
+        self._sample = (-1, -1, 0, _PHASE_INDEX[Phase.DONE], 0)
         if hasattr(hal, "on_event"):
             hal.on_event = lambda event, level="warning", **fields: self._foreign.append(
                 (event, {"level": level, **fields}))
@@ -298,18 +303,19 @@ class RtController:
             if st.faults != self._faults_reported:
                 self._faults_reported = st.faults
                 self._event("controller_faults", faults=list(st.faults))
-            fresh = set(st.faults) - self.faults_seen
+            fresh = set(st.faults) - self.faults_seen if st.faults else None
             if fresh:
                 self.faults_seen |= fresh
                 self.fault(f"controller: {', '.join(sorted(fresh))}")
             if run is not None and run.fault is None and not run.stop_requested:
-                ref = sp.position_rad if st.reference_rad is None else st.reference_rad
-                err = np.abs(ref - st.position_rad)
-                over = np.nonzero(err > self.profile.following_error_max_rad)[0]
-                if over.size:
-                    i = int(over[0])
-                    self.fault(f"following error: joint {i + 1} is {math.degrees(err[i]):.2f} deg from its setpoint "
-                               f"(limit {math.degrees(self.profile.following_error_max_rad[i]):.1f} deg)")
+                ref = (sp.position_rad if st.reference_rad is None else st.reference_rad).tolist()
+                q, limit = st.position_rad.tolist(), self._following_max
+                for i in range(len(q)):  # five floats: plain Python beats numpy's per-call overhead
+                    err = abs(ref[i] - q[i])
+                    if not err <= limit[i]:
+                        self.fault(f"following error: joint {i + 1} is {math.degrees(err):.2f} deg from its setpoint "
+                                   f"(limit {math.degrees(limit[i]):.1f} deg)")
+                        break
         self._fill(now_ns, sp, st)
         if run is not None:
             run.seq += 1
@@ -318,9 +324,8 @@ class RtController:
             elif st is not None:
                 # Not before the setpoints got there: the arm passing within the band while still
                 # decelerating (~19 ms early at 0.05 deg) is not an arrival.
-                far = np.max(np.abs(st.position_rad - run.executor.goal_rad)) > math.radians(
-                    self.settings.arrival_tolerance_deg)
-                arrived = not far and run.executor.reference_at_goal
+                arrived = run.executor.reference_at_goal and bool(
+                    (np.abs(st.position_rad - run.executor.goal_rad) <= math.radians(self.settings.arrival_tolerance_deg)).all())
                 run.arrival_ns = (run.arrival_ns or now_ns) if arrived else None
             if run.executor.done:
                 run.done_ns = run.done_ns or now_ns
@@ -353,32 +358,30 @@ class RtController:
                         link=hal.stats() if hasattr(hal, "stats") else None)
 
     def _fill(self, now_ns: int, sp: Setpoint | None, st: JointState | None) -> None:
-        """This tick's sample into the record buffer (the loop adds its timing and sends it)."""
-        r = self.record[0]
+        """Keep this tick's sample (the loop adds its timing and sends it, in after_tick)."""
         run = self.run
-        r["deadline_ns"] = now_ns
-        r["run"] = -1 if run is None else run.run_id
-        r["seq"] = -1 if run is None else run.seq
-        flags = 0
         if sp is not None:
-            r["sp_q"], r["sp_v"], r["sp_a"] = sp.position_rad, sp.velocity_rad_s, sp.acceleration_rad_s2
-            r["segment"], r["phase"] = sp.segment, _PHASE_INDEX[sp.phase]
-        if run is not None:
-            r["segment"], r["phase"] = run.executor.segment, _PHASE_INDEX[run.executor.phase]
-        if self.hold_rad is not None:
-            r["hold_q"] = self.hold_rad
+            self._sp = sp
         if st is not None:
-            flags |= m.HAS_STATE | (m.IN_POSITION if st.in_position else 0) | (m.MOVING if st.moving else 0)
-            r["q"], r["v"], r["counts"], r["hw_time_s"] = st.position_rad, st.velocity_rad_s, st.counts, st.hardware_time_s
-            if st.reference_rad is not None:
+            flags = m.HAS_STATE | (m.IN_POSITION if st.in_position else 0) | (m.MOVING if st.moving else 0)
+            ref = st.reference_rad
+            if ref is not None:
                 flags |= m.HAS_REFERENCE
-                r["ref_q"] = st.reference_rad
-        r["flags"] = flags
+            self._st = (st.position_rad, st.velocity_rad_s, st.counts, st.hardware_time_s, ref)
+        else:
+            flags = 0
+        segment, phase = (self._sp.segment, _PHASE_INDEX[self._sp.phase]) if run is None else (
+            run.executor.segment, _PHASE_INDEX[run.executor.phase])
+        self._sample = (-1 if run is None else run.run_id, -1 if run is None else run.seq, segment, phase, flags)
 
     def after_tick(self, deadline_ns: int, wake_ns: int, end_ns: int, ticks: int, missed: int, overruns: int) -> None:
-        """Called by the loop after each tick: timing into the sample, the sample to the sink."""
-        r = self.record[0]
-        r["deadline_ns"], r["wake_ns"], r["work_ns"] = deadline_ns, wake_ns, end_ns - wake_ns
-        r["ticks"], r["missed"], r["overruns"] = ticks, missed, overruns
-        self.sink.tick(self.record)
+        """Called by the loop after each tick: the sample, packed with the tick's timing (one struct
+        and one concatenation: the record's layout is messages.tick_dtype), then the tick's events."""
+        sp, (q, v, counts, hw_time_s, ref) = self._sp, self._st
+        hold = self.hold_rad if self.hold_rad is not None else self._zero
+        header = self._header.pack(deadline_ns, wake_ns, end_ns - wake_ns, ticks, missed, overruns,
+                                   getattr(self.sink, "dropped", 0), *self._sample, hw_time_s)
+        vectors = np.concatenate((sp.position_rad, sp.velocity_rad_s, sp.acceleration_rad_s2, hold, q, v,
+                                  self._zero if ref is None else ref))
+        self.sink.tick(header + vectors.tobytes() + counts.astype(np.int64, copy=False).tobytes())
         self.flush_events()

@@ -29,11 +29,12 @@ class RtGone(Exception):
 
 
 class _InlineSink:
-    def __init__(self, link: "InlineRt"):
+    def __init__(self, link: "InlineRt", dtype):
         self.link = link
+        self.dtype = dtype
 
-    def tick(self, record) -> None:
-        self.link.on_tick(record.copy())
+    def tick(self, sample: bytes) -> None:
+        self.link.on_tick(np.frombuffer(sample, dtype=self.dtype))
 
     def event(self, name: str, **fields) -> None:
         self.link.on_event(m.Event(name, fields, time.monotonic_ns()))
@@ -44,7 +45,7 @@ class InlineRt:
 
     def __init__(self, profile, hal, settings: m.RtSettings, on_tick, on_event, start_fault: str | None = None):
         self.on_tick, self.on_event = on_tick, on_event
-        self.controller = RtController(profile, hal, settings, _InlineSink(self), start_fault)
+        self.controller = RtController(profile, hal, settings, _InlineSink(self, m.tick_dtype(profile.dof)), start_fault)
         self.loop = None
 
     def attach(self, loop) -> None:

@@ -7,6 +7,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any
 
+import struct
+
 import numpy as np
 
 # Tick sample flags
@@ -18,8 +20,12 @@ HAS_REFERENCE = 8
 PHASES = ("segment", "settle", "stopping", "done")  # daemon.executor.Phase values, by index
 
 
+# The record's fixed header, as struct packs it (deadline .. hw_time_s of tick_dtype, no padding).
+TICK_HEADER = struct.Struct("<7q2ihBBd")
+
+
 def tick_dtype(dof: int) -> np.dtype:
-    """One tick: when it ran, what it sent, what it read."""
+    """One tick: when it ran, what it sent, what it read (TICK_HEADER, then the vectors)."""
     vec = ("<f8", (dof,))
     return np.dtype([
         ("deadline_ns", "<i8"), ("wake_ns", "<i8"), ("work_ns", "<i8"),

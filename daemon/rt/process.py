@@ -39,9 +39,12 @@ class PipeSink:
     def __init__(self, writer: FrameWriter):
         self.writer = writer
 
-    def tick(self, record) -> None:
-        record[0]["dropped"] = self.writer.dropped_ticks
-        self.writer.tick(record.tobytes())
+    @property
+    def dropped(self) -> int:
+        return self.writer.dropped_ticks
+
+    def tick(self, sample: bytes) -> None:
+        self.writer.tick(sample)
 
     def event(self, name: str, **fields) -> None:
         self.writer.frame(KIND_EVENT, pickle.dumps(m.Event(name, fields, time.monotonic_ns()), protocol=5))
@@ -104,7 +107,7 @@ def main(argv: list[str]) -> int:
     state = {"gone": False, "gone_ns": 0, "idle_gc_ns": time.monotonic_ns()}
 
     def tick(deadline_ns: int) -> None:
-        for kind, payload in reader.read(1 << 20):
+        for kind, payload in reader.read():
             cmd = pickle.loads(payload)
             if isinstance(cmd, m.Shutdown):
                 loop.stop(join=False)

@@ -29,6 +29,7 @@ from hal.base import Hardware, HardwareError, JointCommand, JointState
 
 DOF = 5
 SETPOINT = struct.Struct(f"<q{3 * DOF}d")
+_STAMP = struct.Struct("<q")  # SETPOINT's head
 STATE = struct.Struct(f"<qd{2 * DOF}d{DOF}qBB")  # sent_ns, t_s, q, v, counts, flags, fault bits
 ST_IN_POSITION, ST_MOVING, ST_PROTECTIVE_STOP = 1, 2, 4
 FAULT_NAMES = ("WATCHDOG", "HOST_ERROR")  # bit i: FAULT_NAMES[i]; any other fault reads as FAULT
@@ -45,6 +46,8 @@ def pack_state(sent_ns: int, t_s: float, q, v, counts, in_position: bool, moving
 
 
 def unpack_faults(bits: int) -> tuple[str, ...]:
+    if not bits:
+        return ()
     names = tuple(name for i, name in enumerate(FAULT_NAMES) if bits & (1 << i))
     return names + (("FAULT",) if bits & 0x80 else ())
 
@@ -58,7 +61,7 @@ class SimFieldbusHardware(Hardware):
         if profile.dof != DOF:
             raise ValueError(f"hal.sim: the fieldbus carries {DOF} axes, the profile has {profile.dof}")
         self.setpoint_fd, self.state_fd = setpoint_fd, state_fd
-        self.control = socket.socket(fileno=control_fd)
+        self.control = socket.socket(fileno=os.dup(control_fd))  # its own: closed with the HAL
         self.reply_timeout_s, self.request_timeout_s = reply_timeout_s, request_timeout_s
         self._buf = bytearray()
         self._state: tuple | None = None
@@ -138,7 +141,8 @@ class SimFieldbusHardware(Hardware):
                           unpack_faults(bits))
 
     def _on_write(self, cmd: JointCommand) -> None:
-        data = SETPOINT.pack(cmd.stamp_ns, *cmd.position_rad, *cmd.velocity_rad_s, *cmd.acceleration_rad_s2)
+        data = _STAMP.pack(cmd.stamp_ns) + np.concatenate(
+            (cmd.position_rad, cmd.velocity_rad_s, cmd.acceleration_rad_s2)).astype("<f8", copy=False).tobytes()
         try:
             os.write(self.setpoint_fd, data)
         except BlockingIOError:

@@ -1,0 +1,158 @@
+"""The real-time process on its own: what happens to the arm when it dies, when the rest of
+pickd freezes, when pickd itself dies under a pickctl, and when CPU hogs run beside it."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import time
+
+import numpy as np
+import pytest
+
+from bench.hogs import cpu_hogs
+from daemon.record import iter_topic, read_records
+from tests.daemon_proc import BIN, DaemonProcess
+
+
+def _wait(predicate, timeout_s: float = 20.0, what: str = "condition"):
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        value = predicate()
+        if value:
+            return value
+        time.sleep(0.02)
+    raise AssertionError(f"timed out waiting for {what}")
+
+
+def _status(d: DaemonProcess) -> dict:
+    with d.client() as c:
+        return c.call("status")
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    try:  # a zombie is dead too
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().split(")")[-1].split()[0] != "Z"
+    except FileNotFoundError:
+        return False
+
+
+def test_the_loop_process_killed_mid_motion_stops_the_arm_and_faults(tmp_path):
+    """SIGKILL of the real-time process mid-move: the simulated controller's own watchdog stops the
+    arm part way, pickd goes to FAULT with the reason, the record ends readable with the fault, a
+    new real-time process comes up in FAULT, and the arm moves again only after a reset."""
+    d = DaemonProcess(tmp_path)
+    try:
+        rt = d.rt_pid()
+        goal = [100.0, -60.0, 60.0, 90.0, 0.0]
+        assert d.pickctl("execute", "--to", ",".join(map(str, goal)), "--no-wait").returncode == 0
+        _wait(lambda: _status(d).get("motion", {}).get("elapsed_s", 0) > 0.3, what="the motion under way")
+        os.kill(rt, signal.SIGKILL)
+        st = _wait(lambda: (s := _status(d))["state"] == "FAULT" and s, what="FAULT")
+        assert st["fault"] == "rt: the real-time process died (killed by signal 9)", st
+        st = _wait(lambda: (s := _status(d)).get("loop", {}).get("pid") not in (None, rt)
+                   and s.get("controller_faults") and s, what="a new real-time process")
+        assert st["state"] == "FAULT" and "WATCHDOG" in st["controller_faults"]
+        result = st["last_result"]
+        assert result["outcome"] == "fault" and "real-time process died" in result["fault"]
+        records, complete = read_records(result["record"])
+        assert complete  # pickd finished the file: the real-time process never owned it
+        events = [m["event"] for m in iter_topic(records, "/events")]
+        assert "fault" in events and events[-1] == "motion_end"
+        # Stopped part way, at rest: the controller did it on its own.
+        st = _wait(lambda: (s := _status(d))["at_rest"] and s, what="the arm at rest")
+        first = np.array(st["position_deg"])
+        time.sleep(0.3)
+        here = _status(d)
+        assert np.max(np.abs(np.array(here["position_deg"]) - first)) < 0.01 and here["at_rest"]
+        assert np.max(np.abs(first - [0, -90, 90, 90, 0])) > 5 and np.max(np.abs(first - goal)) > 5
+        r = d.pickctl("home")
+        assert r.returncode == 4 and "in FAULT" in r.stderr  # refused until reset
+        assert d.pickctl("reset").returncode == 0
+        r = d.pickctl("home")
+        assert r.returncode == 0, r.stderr
+    finally:
+        d.stop()
+
+
+def test_pickd_frozen_mid_motion_does_not_delay_a_tick(tmp_path):
+    """SIGSTOP of pickd's main process (server, supervisor, recorder) for 1 s mid-move: the motion
+    ends as computed, no tick was late for it, and the record has every tick (they waited in the
+    pipe)."""
+    d = DaemonProcess(tmp_path)
+    try:
+        assert d.pickctl("execute", "--to", "100,-60,60,90,0", "--no-wait").returncode == 0
+        time.sleep(0.2)
+        d.proc.send_signal(signal.SIGSTOP)
+        time.sleep(1.0)
+        d.proc.send_signal(signal.SIGCONT)
+        st = _wait(lambda: (s := _status(d)).get("last_result") and s["state"] == "IDLE" and s, what="the end")
+        result = st["last_result"]
+        assert result["outcome"] == "done", result
+        assert abs(result["measured_s"] / result["computed_s"] - 1) <= 0.03, result
+        _wait(lambda: read_records(result["record"])[1], what="the record")
+        seq = [m["seq"] for m in iter_topic(read_records(result["record"])[0], "/setpoints")]
+        assert seq == list(range(len(seq))) and len(seq) > 250 * result["computed_s"]
+        assert st["loop"]["dropped_samples"] == 0
+    finally:
+        d.stop()
+
+
+def test_pickctl_against_a_daemon_that_dies(tmp_path):
+    """pickd SIGKILLed while `pickctl execute` waits: one line naming what was last seen, exit 1, no
+    traceback; `pickctl status` afterwards: one line, exit 1. The real-time process stops the arm
+    and exits (no orphan), the simulated controller too."""
+    d = DaemonProcess(tmp_path)
+    rt = d.rt_pid()
+    execute = subprocess.Popen([str(BIN / "pickctl"), "execute", "--to", "100,-60,60,90,0", "--socket",
+                                str(d.socket)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    _wait(lambda: _status(d).get("state") == "MOVING", what="MOVING")
+    time.sleep(0.2)
+    d.stop(signal.SIGKILL)
+    out, err = execute.communicate(timeout=30)
+    assert execute.returncode == 1, (out, err)
+    (line,) = err.strip().splitlines()
+    assert line.startswith("pickctl execute: error: pickd on ") and "last seen: MOVING, segment 1/" in line, line
+    assert "Traceback" not in err
+    r = d.pickctl("status")
+    assert r.returncode == 1 and len(r.stderr.strip().splitlines()) == 1 and "no pickd is listening" in r.stderr
+    _wait(lambda: not _alive(rt), timeout_s=15, what="the real-time process to stop the arm and exit")
+
+
+def test_a_lost_daemon_is_a_clear_error_for_every_verb(tmp_path):
+    sock = tmp_path / "none.sock"
+    for verb in (["status"], ["stop"], ["reset"], ["home"], ["execute", "p1"], ["plan", "--daemon", "--to-fruit",
+                                                                                "tomato-1"]):
+        r = subprocess.run([str(BIN / "pickctl"), *verb, "--socket", str(sock)], capture_output=True, text=True,
+                           timeout=60)
+        assert r.returncode == 1 and "Traceback" not in r.stderr, (verb, r.stderr)
+        assert len(r.stderr.strip().splitlines()) == 1 and "no pickd is listening on" in r.stderr, (verb, r.stderr)
+
+
+@pytest.mark.parametrize("hogs", [2])
+def test_picks_with_cpu_hogs_beside_pickd(tmp_path, hogs):
+    """The light form of the stress run: pickd with two CPU-bound processes at normal priority
+    beside it picks three fruits; every motion done, within 3% of computed where it is one line."""
+    with cpu_hogs(hogs, seconds=300):
+        d = DaemonProcess(tmp_path)
+        try:
+            results = []
+            for fruit in ("tomato-2", "tomato-1", "tomato-3"):
+                r = d.pickctl("execute", "--to-fruit", fruit, "--json")
+                assert r.returncode == 0, r.stderr + d.log_path.read_text()[-3000:]
+                results.append(json.loads(r.stdout))
+            st = _status(d)
+        finally:
+            d.stop()
+    assert all(r["outcome"] == "done" and max(r["final_error_counts"]) <= 2 for r in results), results
+    one_line = [r for r in results if r["segments"] == 1]
+    assert one_line and all(abs(r["measured_s"] / r["computed_s"] - 1) <= 0.03 for r in one_line), results
+    assert st["state"] == "IDLE" and st["fault"] is None
+    assert st["loop"]["dropped_samples"] == 0
