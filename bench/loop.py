@@ -33,6 +33,7 @@ import time
 from pathlib import Path
 
 from bench.hogs import cpu_hogs
+from daemon.cli_daemon import wait_for_socket
 from daemon.client import Client, DaemonError, DaemonUnreachable
 
 BIN = Path(sys.executable).parent
@@ -60,17 +61,10 @@ def pickd(work: Path, config: str, privileged: bool):
                                       "--record-dir", str(work / "records"), "--state-dir", str(work / "state")],
                             stdout=log, stderr=subprocess.STDOUT)
     try:
-        deadline = time.monotonic() + 60
-        while True:
-            if proc.poll() is not None:
-                raise RuntimeError(f"pickd exited: {(work / 'pickd.log').read_text()[-2000:]}")
-            try:
-                Client(sock, timeout_s=5).close()
-                break
-            except DaemonUnreachable:
-                if time.monotonic() > deadline:
-                    raise
-                time.sleep(0.1)
+        try:
+            wait_for_socket(sock, proc)
+        except DaemonUnreachable as exc:
+            raise RuntimeError(f"{exc}: {(work / 'pickd.log').read_text()[-2000:]}") from None
         yield sock
     finally:
         proc.terminate()

@@ -59,7 +59,8 @@ def main() -> None:
                      f"{diff:+.1f}% | {skipped} |")
     lp = st["loop"]
     footer = (f"\nTotal skipped ticks {sum(s for *_, s in rows)} in {len(rows)} picks; loop {lp['scheduling']}, "
-              f"{lp['ticks']} ticks, {lp['missed_deadlines']} missed deadlines, lateness p99 {lp['lateness_p99_us']:.0f} "
+              f"{lp['ticks']} ticks, {lp['missed_deadlines']} missed deadlines, "
+              f"lateness p99 {lp['lateness_p99_us']:.0f} "
               f"us, tick work p99 {lp['work_p99_us']:.0f} us.\n")
     from bench.docs import publish
     publish("picks", f"python -m bench.picks --picks {args.picks} --hogs {args.hogs} --rate {args.rate:g} --baud "

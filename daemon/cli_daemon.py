@@ -172,7 +172,8 @@ def cmd_demo(args) -> int:
             print(f"{'pick':10s} {'planning':>10s} {'computed':>9s} {'measured':>9s} {'diff':>6s} {'error':>6s}  log")
             for kind, name in picks:
                 plan = c.call("home") if kind == "home" else c.call("execute", to_fruit=name, seed=args.seed)
-                result = wait_for_motion(c, plan["plan_id"], out=open(os.devnull, "w"))
+                with open(os.devnull, "w") as quiet:
+                    result = wait_for_motion(c, plan["plan_id"], out=quiet)
                 label = name or "home"
                 if result["outcome"] != "done" or result["measured_s"] is None:
                     print(f"{label:10s} FAILED: {format_result(result)}")
@@ -182,6 +183,11 @@ def cmd_demo(args) -> int:
                 print(f"{label:10s} {plan['planning_time_s'] * 1000:8.1f} ms {result['computed_s']:7.3f} s "
                       f"{result['measured_s']:7.3f} s {diff:+5.1f}% {max(result['final_error_counts']):4d} ct  "
                       f"{result['record']}")
+            lp = c.call("status").get("loop")
+            if lp:
+                print(f"loop {lp['rate_hz']:.0f} Hz, {lp['scheduling']}, memory {lp['memory']}: {lp['ticks']} ticks, "
+                      f"{lp['missed_deadlines']} missed deadlines, lateness p99 {lp['lateness_p99_us']:.0f} us "
+                      f"(max {lp['lateness_max_us']:.0f}), tick work p99 {lp['work_p99_us']:.0f} us")
     except (DaemonError, DaemonUnreachable) as exc:
         print(f"pickctl demo: error: {exc}", file=sys.stderr)
         failed = True

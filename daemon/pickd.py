@@ -214,7 +214,8 @@ class Daemon:
         planner_keys = ("margin_m", "budget_s", "wall_limit_s", "planner_nice")
         if any(getattr(new, k) != getattr(old, k) for k in planner_keys):
             old_worker = self.worker
-            self.worker = PlanningWorker(new.profile_path, new.margin_m, new.budget_s, new.wall_limit_s, new.planner_nice)
+            self.worker = PlanningWorker(new.profile_path, new.margin_m, new.budget_s, new.wall_limit_s,
+                                         new.planner_nice)
             self.supervisor.worker = self.worker
             old_worker.shutdown()
         self.cfg = replace(old, scene_path=new.scene_path, margin_m=new.margin_m, budget_s=new.budget_s,

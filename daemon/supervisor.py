@@ -163,7 +163,8 @@ class Supervisor:
     # --- helpers --------------------------------------------------------------------------------
     def _event(self, event: str, level: str = "info", t_ns: int | None = None, **fields: Any) -> None:
         if self.log is not None:
-            getattr(self.log, "warning" if level == "warning" else "error" if level == "error" else "info")(event, **fields)
+            log = {"warning": self.log.warning, "error": self.log.error}.get(level, self.log.info)
+            log(event, **fields)
         run = self.run
         if run is not None and run.recorder is not None:
             run.recorder.event(t_ns or time.monotonic_ns(), event, level, **fields)

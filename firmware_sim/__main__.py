@@ -4,12 +4,12 @@ real serial-like link. Prints "PTY /dev/pts/N" or "TCP socket://127.0.0.1:PORT" 
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 
 from daemon.robot import default_profile, load_profile
 from firmware_sim.controller import LinkFaults, Mk2Controller
 from firmware_sim.model import SimParams
+from firmware_sim.realtime import take_realtime
 from firmware_sim.serve import serve_pty, serve_tcp
 
 
@@ -33,11 +33,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--realtime-priority", type=int, default=60,
                     help="SCHED_FIFO priority when permitted (the real controller has a CPU of its own); 0: normal")
     args = ap.parse_args(argv)
-    if args.realtime_priority > 0:
-        try:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(args.realtime_priority))
-        except (PermissionError, OSError):
-            pass
+    take_realtime(args.realtime_priority)
     profile = load_profile(args.profile) if args.profile else default_profile()
     faults = LinkFaults(args.corrupt, args.corrupt_input, args.drop, args.delay, args.silent_after, args.seed)
     controller = Mk2Controller(profile, SimParams(watchdog_s=args.watchdog), faults)

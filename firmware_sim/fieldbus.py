@@ -27,6 +27,7 @@ import numpy as np
 
 from daemon.robot import default_profile, load_profile
 from firmware_sim.model import Mk2Model, SimParams
+from firmware_sim.realtime import take_realtime
 from hal.sim.fieldbus import SETPOINT, pack_state
 
 
@@ -127,11 +128,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     _die_with_parent()
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    if args.priority > 0:
-        try:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(args.priority))
-        except (PermissionError, OSError):
-            pass
+    take_realtime(args.priority)
     profile = load_profile(args.profile) if args.profile else default_profile()
     params = SimParams(**json.loads(args.params))
     initial = None if not args.initial_deg else np.radians([float(v) for v in args.initial_deg.split(",")])

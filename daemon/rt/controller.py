@@ -29,7 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from daemon.executor import Executor, Phase, ProgramExecutor, SettleTimeout, Setpoint
+from daemon.executor import Executor, Phase, ProgramExecutor, Setpoint, SettleTimeout
 from daemon.rt import messages as m
 from hal import Hardware, HardwareError, JointCommand, JointState, Lifecycle, LimitViolation
 
@@ -324,8 +324,9 @@ class RtController:
             elif st is not None:
                 # Not before the setpoints got there: the arm passing within the band while still
                 # decelerating (~19 ms early at 0.05 deg) is not an arrival.
+                band_rad = math.radians(self.settings.arrival_tolerance_deg)
                 arrived = run.executor.reference_at_goal and bool(
-                    (np.abs(st.position_rad - run.executor.goal_rad) <= math.radians(self.settings.arrival_tolerance_deg)).all())
+                    (np.abs(st.position_rad - run.executor.goal_rad) <= band_rad).all())
                 run.arrival_ns = (run.arrival_ns or now_ns) if arrived else None
             if run.executor.done:
                 run.done_ns = run.done_ns or now_ns

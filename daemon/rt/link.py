@@ -45,7 +45,8 @@ class InlineRt:
 
     def __init__(self, profile, hal, settings: m.RtSettings, on_tick, on_event, start_fault: str | None = None):
         self.on_tick, self.on_event = on_tick, on_event
-        self.controller = RtController(profile, hal, settings, _InlineSink(self, m.tick_dtype(profile.dof)), start_fault)
+        sink = _InlineSink(self, m.tick_dtype(profile.dof))
+        self.controller = RtController(profile, hal, settings, sink, start_fault)
         self.loop = None
 
     def attach(self, loop) -> None:

@@ -4,10 +4,9 @@ is one fixed-layout numpy record, written straight from its buffer (no per-tick 
 
 from __future__ import annotations
 
+import struct
 from dataclasses import dataclass, field
 from typing import Any
-
-import struct
 
 import numpy as np
 

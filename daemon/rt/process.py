@@ -127,7 +127,8 @@ def main(argv: list[str]) -> int:
 
     loop = RealTimeLoop(tick, init.rate_hz, MonotonicClock(), init.settings.overrun_warning,
                         on_overrun_limit=lambda n: sink.event("loop_overruns", level="warning", consecutive=n),
-                        after_tick=lambda d, w, e: controller.after_tick(d, w, e, loop.ticks, loop.missed, loop.overruns))
+                        after_tick=lambda d, w, e: controller.after_tick(d, w, e, loop.ticks, loop.missed,
+                                                                         loop.overruns))
     memory = lock_memory() if init.lock_memory else "not locked (not asked)"
     gc.collect()
     gc.freeze()

@@ -1,0 +1,17 @@
+"""The simulated controller stands for hardware with a CPU of its own: it runs SCHED_FIFO when
+permitted (root, CAP_SYS_NICE, RLIMIT_RTPRIO), else at normal priority."""
+
+from __future__ import annotations
+
+import os
+
+
+def take_realtime(priority: int) -> bool:
+    """SCHED_FIFO `priority` for this process when permitted and asked (> 0); whether it got it."""
+    if priority <= 0:
+        return False
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        return True
+    except (PermissionError, OSError):
+        return False
