@@ -19,8 +19,9 @@ def machine() -> str:
                 break
     except OSError:
         pass
-    import numpy
     from importlib.metadata import version
+
+    import numpy
 
     pinned = len(os.sched_getaffinity(0))
     return (f"{cpu}, {os.cpu_count()} cores ({pinned} used by this run), Python {platform.python_version()}, "

@@ -21,8 +21,8 @@ import time
 import numpy as np
 import serial
 
-from hal.mk2 import protocol as wire
 from hal.mk2.program import UPLOAD_WINDOW
+from mk2spec import protocol as wire
 
 BAUDS = (9600, 115200, 1_000_000)
 WINDOW = 8  # setpoints in flight

@@ -33,8 +33,8 @@ import time
 from pathlib import Path
 
 from bench.hogs import cpu_hogs
-from daemon.cli_daemon import wait_for_socket
-from daemon.client import Client, DaemonError, DaemonUnreachable
+from daemon.cli.client import Client, DaemonError, DaemonUnreachable
+from daemon.cli.daemon_verbs import wait_for_socket
 
 BIN = Path(sys.executable).parent
 

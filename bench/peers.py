@@ -3,9 +3,9 @@
     python -m bench.peers [--scenes 20] [--seeds 3] [--ao-budget 0.5] [--write-docs]
 
 Planning: on the default scene (home -> each fruit, fruit -> next fruit, several seeds) and on
-generated greenhouse scenes (`daemon.scenegen`), every planner gets the same start and goal
+generated greenhouse scenes (`daemon.core.scenegen`), every planner gets the same start and goal
 configurations, the same joint space and bounds, and the same collision checker: our state
-validity and our certified straight-line validator (`daemon.motion`) for every edge, so no planner
+validity and our certified straight-line validator (`daemon.core.line_validator`) for every edge, so no planner
 checks edges more coarsely than another. OMPL's planners are followed by OMPL's own path
 simplification; RRTConnect stops at its first solution, PRM and BIT* (asymptotically optimal) run
 for a fixed budget. Every path is then timed by the paper's method (rest at every corner,
@@ -24,17 +24,18 @@ import math
 import os
 import time
 from importlib.metadata import version
+from itertools import pairwise
 from pathlib import Path
 
 import numpy as np
 
-from daemon.errors import NoPathError
-from daemon.pick import JointTarget, PickPlanner
-from daemon.plan import AriadnesClew, remove_waypoints
-from daemon.robot import default_profile
-from daemon.scene import default_scene
-from daemon.scenegen import greenhouse_scene
-from daemon.timing import joint_minimum_times, time_path, time_segment
+from daemon.core.errors import NoPathError
+from daemon.core.pick import JointTarget, PickPlanner
+from daemon.core.plan import AriadnesClew, remove_waypoints
+from daemon.core.robot import default_profile
+from daemon.core.scene import default_scene
+from daemon.core.scenegen import greenhouse_scene
+from daemon.core.timing import joint_minimum_times, time_path, time_segment
 
 PLANNERS = ("pickd", "pickd (ACA + removal only)", "OMPL RRTConnect", "OMPL PRM", "OMPL BIT*")
 
@@ -98,11 +99,11 @@ class OmplProblem:
 
 # --- queries and runs ---------------------------------------------------------------------------
 def queries(planner: PickPlanner):
-    from daemon.pick import FruitTarget
+    from daemon.core.pick import FruitTarget
 
     home = planner.profile.home_rad
     goals = [planner.goal_for(home, FruitTarget(f.name)) for f in planner.scene.fruits]
-    out = [(home, g) for g in goals] + list(zip(goals, goals[1:]))
+    out = [(home, g) for g in goals] + list(pairwise(goals))
     return out
 
 
@@ -174,7 +175,7 @@ def toppra_duration(profile, path, gridpoints: int = 400) -> tuple[float, float]
     vlim = np.column_stack([-profile.velocity_max_rad_s, profile.velocity_max_rad_s])
     alim = np.column_stack([-profile.acceleration_max_rad_s2, profile.acceleration_max_rad_s2])
     total, t0 = 0.0, time.perf_counter()
-    for a, b in zip(path[:-1], path[1:]):
+    for a, b in pairwise(path):
         line = ta.SplineInterpolator([0.0, 1.0], np.stack([a, b]))
         inst = algo.TOPPRA([constraint.JointVelocityConstraint(vlim), constraint.JointAccelerationConstraint(alim)],
                            line, gridpoints=np.linspace(0, 1, gridpoints + 1), parametrizer="ParametrizeConstAccel")
@@ -218,7 +219,7 @@ def random_lines(profile, n: int, seed: int = 0):
     rng = np.random.default_rng(seed)
     a = rng.uniform(profile.position_min_rad, profile.position_max_rad, (n, profile.dof))
     b = rng.uniform(profile.position_min_rad, profile.position_max_rad, (n, profile.dof))
-    return list(zip(a, b))
+    return list(zip(a, b, strict=True))
 
 
 def run_timing(paths):
@@ -226,7 +227,7 @@ def run_timing(paths):
     v, acc = profile.velocity_max_rad_s, profile.acceleration_max_rad_s2
     topp, ruck = [], []
     extra = random_lines(profile, 300)
-    lines = [(a, b) for path in paths for a, b in zip(path[:-1], path[1:])] + extra
+    lines = [(a, b) for path in paths for a, b in pairwise(path)] + extra
     for path in list(paths) + [np.stack(line) for line in extra[:60]]:  # some lines are line-limited
         if len(path) < 2:
             continue

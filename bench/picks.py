@@ -16,8 +16,8 @@ from pathlib import Path
 
 from bench.hogs import cpu_hogs
 from bench.loop import firmware_on_pty, pickd
-from daemon.cli_daemon import wait_for_motion
-from daemon.client import Client
+from daemon.cli.client import Client
+from daemon.cli.daemon_verbs import wait_for_motion
 
 
 def main() -> None:

@@ -3,7 +3,7 @@
     python -m bench.plan [--scenes 40] [--seeds 5] [--budget 2.0] [--write-docs]
 
 Queries: on the default scene, home -> each fruit and fruit -> next fruit, for several planner
-seeds; on each generated greenhouse scene (`daemon.scenegen`), home -> each fruit and fruit -> next
+seeds; on each generated greenhouse scene (`daemon.core.scenegen`), home -> each fruit and fruit -> next
 fruit. A query that fails within the budget is retried with 10x the budget and other seeds; if
 that finds a path, the query was solvable and counts as a failure, else it is reported as
 "unsolved" and left out of the success rate (its solvability is unknown).
@@ -16,23 +16,24 @@ from __future__ import annotations
 import argparse
 import os
 import time
+from itertools import pairwise
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
 
-from daemon.errors import NoPathError  # noqa: E402
-from daemon.pick import FruitTarget, PickPlanner  # noqa: E402
-from daemon.plan import AcaSettings  # noqa: E402
-from daemon.robot import default_profile  # noqa: E402
-from daemon.scene import default_scene  # noqa: E402
-from daemon.scenegen import greenhouse_scene  # noqa: E402
+from daemon.core.errors import NoPathError  # noqa: E402
+from daemon.core.pick import FruitTarget, PickPlanner  # noqa: E402
+from daemon.core.plan import AcaSettings  # noqa: E402
+from daemon.core.robot import default_profile  # noqa: E402
+from daemon.core.scene import default_scene  # noqa: E402
+from daemon.core.scenegen import greenhouse_scene  # noqa: E402
 
 
 def queries(scene):
     """(start fruit or None for home, goal fruit) pairs: home to each fruit, then fruit to fruit."""
     names = [f.name for f in scene.fruits]
-    return [(None, n) for n in names] + list(zip(names, names[1:]))
+    return [(None, n) for n in names] + list(pairwise(names))
 
 
 def run_set(label, scenes, seeds, budget, profile):

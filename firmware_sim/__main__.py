@@ -6,11 +6,11 @@ from __future__ import annotations
 import argparse
 import sys
 
-from daemon.robot import default_profile, load_profile
+from daemon.core.robot import default_profile, load_profile
 from firmware_sim.controller import LinkFaults, Mk2Controller
-from firmware_sim.model import SimParams
 from firmware_sim.realtime import take_realtime
 from firmware_sim.serve import serve_pty, serve_tcp
+from mk2spec.model import SimParams
 
 
 def main(argv: list[str] | None = None) -> int:

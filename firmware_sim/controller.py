@@ -1,5 +1,5 @@
-"""The simulated MK2 controller's serial side: the protocol of hal/mk2/protocol.py on top of the
-same physics model the in-process simulation uses (firmware_sim.model.Mk2Model, one model).
+"""The simulated MK2 controller's serial side: the protocol of mk2spec/protocol.py on top of the
+same physics model the in-process simulation uses (mk2spec.model.Mk2Model, one model).
 
 Two ways to move: stream mode (a setpoint frame every period, applied one period late) and
 program mode (position vectors uploaded with DIMP/SETPV, motions queued with MOVES and run by
@@ -18,12 +18,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from daemon.robot.profile import RobotProfile
-from firmware_sim.model import FAULT_WATCHDOG, Mk2Model, SimParams
+from daemon.core.robot.profile import RobotProfile
 from firmware_sim.program import MotionQueue
 from firmware_sim.stream import StreamInterpolator
-from hal.mk2 import protocol as wire
-from hal.mk2.spline import peak_rates
+from mk2spec import protocol as wire
+from mk2spec.model import FAULT_WATCHDOG, Mk2Model, SimParams
+from mk2spec.spline import peak_rates
 
 MAX_VECTOR_POINTS = 1000
 START_TOLERANCE_COUNTS = 10  # a motion's first point vs where the arm will be when it starts

@@ -7,7 +7,7 @@ Started by pickd for the `sim` backend, before the real-time process, and outliv
 arm's controller outlives a crashed host): a real-time process that dies leaves it without
 setpoints, and its own watchdog stops the arm. Every 1 ms: apply the control messages and the
 setpoints that have arrived (each valid at its tick's deadline: the model extrapolates from
-there), step the physics to now (firmware_sim.model, eq. 1 per link with its PID), send a state.
+there), step the physics to now (mk2spec.model, eq. 1 per link with its PID), send a state.
 It runs SCHED_FIFO when permitted (the hardware it stands for has its own CPU) and exits when
 pickd does.
 """
@@ -25,10 +25,10 @@ import time
 
 import numpy as np
 
-from daemon.robot import default_profile, load_profile
-from firmware_sim.model import Mk2Model, SimParams
+from daemon.core.robot import default_profile, load_profile
 from firmware_sim.realtime import take_realtime
-from hal.sim.fieldbus import SETPOINT, pack_state
+from mk2spec.fieldbus import SETPOINT, pack_state
+from mk2spec.model import Mk2Model, SimParams
 
 
 def _die_with_parent() -> None:
@@ -122,7 +122,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("state_fd", type=int)
     ap.add_argument("control_fd", type=int)
     ap.add_argument("--profile")
-    ap.add_argument("--params", default="{}", help="firmware_sim.model.SimParams as JSON")
+    ap.add_argument("--params", default="{}", help="mk2spec.model.SimParams as JSON")
     ap.add_argument("--initial-deg")
     ap.add_argument("--priority", type=int, default=60)
     args = ap.parse_args(argv)

@@ -6,7 +6,7 @@ robot controller interpolates between these points ... and assumes that the velo
 initial and final point should be zero. Furthermore, the robot controller is able to execute
 several of these motions, one after the other."
 
-A motion is points and a duration, interpolated as hal/mk2/spline.py says (the contract both
+A motion is points and a duration, interpolated as mk2spec/spline.py says (the contract both
 sides share).
 
 The queue runs motions one after the other; after each, the controller holds the last point until
@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from hal.mk2.spline import SplineMotion
+from mk2spec.spline import SplineMotion
 
 
 @dataclass

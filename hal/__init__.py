@@ -10,8 +10,17 @@ from __future__ import annotations
 from importlib import import_module
 from typing import Any
 
-from hal.base import (Hardware, HardwareError, JointCommand, JointState, Lifecycle, LifecycleError,
-                      LimitGuard, LimitViolation, ProgramProgress)
+from hal.base import (
+    Hardware,
+    HardwareError,
+    JointCommand,
+    JointState,
+    Lifecycle,
+    LifecycleError,
+    LimitGuard,
+    LimitViolation,
+    ProgramProgress,
+)
 
 # Backend name -> "module:class". Imported on demand, so a backend's own dependencies (pyserial,
 # python-can) are only needed when it is used.

@@ -20,14 +20,14 @@ from __future__ import annotations
 import math
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
-from enum import Enum
+from enum import StrEnum
 
 import numpy as np
 
-from daemon.robot.profile import RobotProfile
+from daemon.core.robot.profile import RobotProfile
 
 
-class Lifecycle(str, Enum):
+class Lifecycle(StrEnum):
     UNCONFIGURED = "unconfigured"
     INACTIVE = "inactive"
     ACTIVE = "active"
@@ -199,7 +199,7 @@ class Hardware(ABC):
         self._guarded(self._on_write, cmd)
 
     def run_trajectory(self, trajectory, arrival_tolerance_rad: float, key: str | None = None) -> None:
-        """Program mode: hand the timed path (daemon.timing.Trajectory) to the controller, which
+        """Program mode: hand the timed path (daemon.core.timing.Trajectory) to the controller, which
         runs it on its own; LimitViolation (nothing sent) when a waypoint or a segment's peak
         velocity or acceleration breaks the profile. `key`: the one it was staged under, if any.
         Returns at once; read() reports progress."""

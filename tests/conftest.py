@@ -1,12 +1,13 @@
 import math
+from itertools import pairwise
 
 import numpy as np
 import pytest
 
-from daemon.collision import CollisionWorld
-from daemon.pick import PickPlanner
-from daemon.robot import default_profile
-from daemon.scene import default_scene
+from daemon.core.collision import CollisionWorld
+from daemon.core.pick import PickPlanner
+from daemon.core.robot import default_profile
+from daemon.core.scene import default_scene
 
 
 @pytest.fixture(scope="session")
@@ -29,7 +30,7 @@ def dense_min_distance(world: CollisionWorld, path_rad: np.ndarray, step_deg: fl
     between samples; returns (distance_m, description of the closest pair)."""
     best, where = math.inf, ""
     step = math.radians(step_deg)
-    for a, b in zip(path_rad[:-1], path_rad[1:]):
+    for a, b in pairwise(path_rad):
         n = max(2, int(math.ceil(np.max(np.abs(b - a)) / step)) + 1)
         for lam in np.linspace(0.0, 1.0, n):
             d = world.distances(a + lam * (b - a))

@@ -10,7 +10,7 @@ import sys
 import time
 from pathlib import Path
 
-from daemon.client import Client, DaemonUnreachable
+from daemon.cli.client import Client, DaemonUnreachable
 
 BIN = Path(sys.executable).parent
 

@@ -7,13 +7,13 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
-from daemon.clock import SimulatedClock
-from daemon.loop import RealTimeLoop
-from daemon.planworker import InlinePlanningWorker
-from daemon.robot import default_profile
+from daemon.core.robot import default_profile
+from daemon.core.scene import default_scene
+from daemon.rt.clock import SimulatedClock
 from daemon.rt.link import InlineRt
-from daemon.scene import default_scene
-from daemon.supervisor import MotionSettings, Supervisor
+from daemon.rt.loop import RealTimeLoop
+from daemon.runtime.planworker import InlinePlanningWorker
+from daemon.runtime.supervisor import MotionSettings, Supervisor
 from hal import open_hardware
 
 

@@ -1,8 +1,8 @@
 import numpy as np
 import pytest
 
-from daemon.collision import CollisionWorld
-from daemon.robot.bounds import displacement_radii
+from daemon.core.collision import CollisionWorld
+from daemon.core.robot.bounds import displacement_radii
 
 
 def _segment_ends(world, q):

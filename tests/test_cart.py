@@ -18,11 +18,11 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from daemon.clock import MonotonicClock
-from daemon.loop import RealTimeLoop
-from daemon.notify import Notifier
-from daemon.record import read_records
-from daemon.retention import prune_records
+from daemon.rt.clock import MonotonicClock
+from daemon.rt.loop import RealTimeLoop
+from daemon.runtime.record import read_records
+from daemon.service.notify import Notifier
+from daemon.service.retention import prune_records
 from tests.daemon_proc import DaemonProcess
 
 REPO = Path(__file__).resolve().parent.parent
@@ -46,7 +46,7 @@ class NotifySocket:
         while not self._stop.is_set():
             try:
                 data = self.sock.recv(4096)
-            except socket.timeout:
+            except TimeoutError:
                 continue
             except OSError:
                 return

@@ -3,16 +3,16 @@ import math
 import numpy as np
 import pytest
 
-from daemon.collision import CollisionWorld
-from daemon.errors import InputError, InvalidConfigurationError
-from daemon.scene import Box, Prism, Scene, parse_scene
+from daemon.core.collision import CollisionWorld
+from daemon.core.errors import InputError, InvalidConfigurationError
+from daemon.core.scene import Box, Prism, Scene, parse_scene
 
 
 def test_distances_to_a_box_match_hand_computation(profile):
     # All zeros: wrist on the x axis from 0.70 to 0.85 m (r 0.04), gripper up from (0.85, 0, 0) (r 0.035).
     scene = Scene("wall", boxes=(Box("wall", (1.0, 0.0, 0.06), (0.1, 0.5, 0.5)),))
     world = CollisionWorld(profile, scene)
-    d = dict(zip([(world.capsule_names[c.capsule], c.self_pair) for c in world.constraints], world.distances(np.zeros(5))))
+    d = dict(zip([(world.capsule_names[c.capsule], c.self_pair) for c in world.constraints], world.distances(np.zeros(5)), strict=True))
     assert d[("wrist", False)] == pytest.approx(0.95 - 0.85 - 0.04, abs=1e-6)
     assert d[("gripper", False)] == pytest.approx(0.95 - 0.85 - 0.035, abs=1e-6)
     assert world.contact(np.zeros(5)) is None
@@ -40,7 +40,7 @@ def test_self_collision_of_a_folded_wrist(profile):
     world = CollisionWorld(profile, Scene("empty"))
     q = np.radians([0, 0, 0, 180, 0])
     d = world.distances(q)
-    hits = {(world.capsule_names[c.capsule], world.capsule_names[c.other]) for c, di in zip(world.constraints, d)
+    hits = {(world.capsule_names[c.capsule], world.capsule_names[c.other]) for c, di in zip(world.constraints, d, strict=True)
             if c.self_pair and di < 0}
     assert ("upper arm", "wrist") in hits and ("forearm", "gripper") in hits
     assert world.contact(q).other.startswith("the robot's")
@@ -80,7 +80,7 @@ def test_prism_distances_agree_with_a_reference(profile, scene):
         q = rng.uniform(profile.position_min_rad, profile.position_max_rad)
         rot, pos = world.kin.frames(q)
         d = world.distances(q)
-        for c, dist in zip(world.constraints, d):
+        for c, dist in zip(world.constraints, d, strict=True):
             if c.self_pair:
                 continue
             cap = profile.capsules[c.capsule]

@@ -4,8 +4,8 @@ from pathlib import Path
 
 import pytest
 
-from daemon.config import load_config, parse_config
-from daemon.errors import InputError
+from daemon.core.errors import InputError
+from daemon.service.config import load_config, parse_config
 
 PICKD = str(Path(sys.executable).with_name("pickd"))
 

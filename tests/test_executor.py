@@ -3,9 +3,9 @@ import math
 import numpy as np
 import pytest
 
-from daemon.executor import Executor, Phase, SettleTimeout
+from daemon.core.timing import time_path
+from daemon.rt.executor import Executor, Phase, SettleTimeout
 from daemon.rt.table import build_table
-from daemon.timing import time_path
 
 
 @pytest.fixture
@@ -48,7 +48,7 @@ def test_settle_timeout(traj):
 def test_the_table_holds_every_tick_of_each_line_on_the_grid(traj):
     period = 0.004
     table = build_table(traj, period)
-    for seg, tab in zip(traj.segments, table.segments):
+    for seg, tab in zip(traj.segments, table.segments, strict=True):
         assert tab.rows == math.ceil(seg.duration_s / period)  # every tau = k period < t^k, no more
         tau = np.arange(tab.rows) * period
         s, sd, sdd = seg.sample_s(tau)

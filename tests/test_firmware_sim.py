@@ -1,8 +1,8 @@
 import numpy as np
 import pytest
 
-from daemon.timing import time_path
-from firmware_sim.model import FAULT_WATCHDOG, Mk2Model, SimParams
+from daemon.core.timing import time_path
+from mk2spec.model import FAULT_WATCHDOG, Mk2Model, SimParams
 
 
 def _stream(model, traj, until_s, period_s=0.004):

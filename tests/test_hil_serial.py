@@ -9,14 +9,15 @@ import signal
 import subprocess
 import sys
 import time
+from itertools import pairwise
 
 import numpy as np
 import pytest
 import serial
 
 from bench.hogs import cpu_hogs
-from daemon.robot import default_profile as d_profile
-from hal.mk2 import protocol as wire
+from daemon.core.robot import default_profile as d_profile
+from mk2spec import protocol as wire
 from tests.daemon_proc import DaemonProcess
 
 
@@ -185,7 +186,7 @@ def test_a_stop_in_program_mode_halts_the_controller_on_its_line(tmp_path):
             time.sleep(0.3)
             q = np.array(c.call("status")["position_deg"])
         off_line = []  # the distance to each line of the path, at the nearest point on it
-        for a, b in zip(waypoints, waypoints[1:]):
+        for a, b in pairwise(waypoints):
             s = float(np.clip(np.dot(q - a, b - a) / np.dot(b - a, b - a), 0, 1))
             off_line.append((np.max(np.abs(q - (a + s * (b - a)))), s))
         dist, s = min(off_line)
@@ -240,7 +241,7 @@ def test_a_stream_rate_the_baud_cannot_carry_is_refused(tmp_path, rate):
     try:
         cfg = tmp_path / "c.toml"
         cfg.write_text(f'[hal]\nbackend = "mk2"\n[hal.mk2]\nurl = "{fw.device}"\nbaud = 115200\n[loop]\nrate_hz = {rate}\n')
-        r = subprocess.run([sys.executable, "-m", "daemon.pickd", "--config", str(cfg),
+        r = subprocess.run([sys.executable, "-m", "daemon.service.pickd", "--config", str(cfg),
                             "--check-config"], capture_output=True, text=True)
         assert r.returncode == 2
         assert "hal.mk2.rate_hz: 250 Hz needs more than 115200 baud carries (219 Hz at most" in r.stderr
@@ -320,7 +321,7 @@ def test_reconnect_when_the_controller_is_back_and_move_only_after_reset(tmp_pat
 
 def test_program_mode_refuses_a_trajectory_beyond_the_limits_before_sending_it():
     """The limit check where motions leave the daemon, on the real driver against the firmware."""
-    from daemon.timing import time_path
+    from daemon.core.timing import time_path
     from hal import LimitViolation
     from hal.mk2.program import Mk2ProgramHardware
 

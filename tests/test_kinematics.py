@@ -4,8 +4,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from daemon.errors import UnreachableError
-from daemon.robot.kinematics import Kinematics, PickerIk
+from daemon.core.errors import UnreachableError
+from daemon.core.robot.kinematics import Kinematics, PickerIk
 
 
 @pytest.fixture(scope="module")

@@ -1,5 +1,7 @@
-from daemon.clock import SimulatedClock
-from daemon.loop import RealTimeLoop
+from itertools import pairwise
+
+from daemon.rt.clock import SimulatedClock
+from daemon.rt.loop import RealTimeLoop
 
 
 def test_absolute_deadlines_do_not_drift():
@@ -12,7 +14,7 @@ def test_absolute_deadlines_do_not_drift():
 
     loop = RealTimeLoop(tick, 250.0, clock)
     loop.run(max_ticks=100)
-    assert [b - a for a, b in zip(seen, seen[1:])] == [4_000_000] * 99
+    assert [b - a for a, b in pairwise(seen)] == [4_000_000] * 99
     st = loop.stats()
     assert st.overruns == 0 and st.missed_deadlines == 0 and st.lateness_max_us == 0
 
@@ -35,7 +37,7 @@ def test_ticks_get_their_deadline_not_their_late_wake_up():
 
     loop = RealTimeLoop(tick, 250.0, LateClock())
     loop.run(max_ticks=20)
-    assert [b - a for a, b in zip(seen, seen[1:])] == [4_000_000] * 19  # the sample grid is exact
+    assert [b - a for a, b in pairwise(seen)] == [4_000_000] * 19  # the sample grid is exact
     assert loop.stats().lateness_max_us == 1500.0  # and the lateness is still measured
 
 

@@ -6,10 +6,10 @@ import math
 import numpy as np
 import pytest
 
-from daemon.robot import default_profile
-from daemon.timing import time_path
+from daemon.core.robot import default_profile
+from daemon.core.timing import time_path
 from firmware_sim.controller import Mk2Controller
-from hal.mk2 import protocol as wire
+from mk2spec import protocol as wire
 
 
 class Bench:

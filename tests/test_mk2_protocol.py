@@ -1,9 +1,11 @@
+from itertools import pairwise
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from hal.mk2 import protocol as wire
+from mk2spec import protocol as wire
 
 counts = st.tuples(*[st.integers(wire.COUNT_MIN, wire.COUNT_MAX)] * wire.AXES)
 
@@ -120,7 +122,7 @@ def test_stream_interpolator_is_exact_across_skipped_ticks():
     def q(k):
         return v0 * k * T + 0.5 * a * (k * T) ** 2
 
-    outs = [s.push(q(k), k - prev) for prev, k in zip([ticks[0] - 1] + ticks, ticks)]
+    outs = [s.push(q(k), k - prev) for prev, k in pairwise([ticks[0] - 1] + ticks)]
     p, v, acc = outs[3]  # sample at tick 2, with neighbours at ticks 1 and 6
     assert np.allclose(p, q(2)) and np.allclose(v, v0 + a * 2 * T) and np.allclose(acc, a)
     p, v, acc = outs[4]  # sample at tick 6, with neighbours at ticks 2 and 7

@@ -1,9 +1,9 @@
 import numpy as np
 import pytest
 
-from daemon.collision import CollisionWorld
-from daemon.motion import MotionValidator
-from daemon.scene import parse_scene
+from daemon.core.collision import CollisionWorld
+from daemon.core.line_validator import MotionValidator
+from daemon.core.scene import parse_scene
 from tests.conftest import dense_min_distance
 
 

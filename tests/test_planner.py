@@ -3,10 +3,10 @@ import math
 import numpy as np
 import pytest
 
-from daemon.errors import InputError, InvalidConfigurationError, NoPathError
-from daemon.pick import CartesianTarget, FruitTarget, JointTarget, PickPlanner
-from daemon.plan import AcaSettings, remove_waypoints
-from daemon.scenegen import greenhouse_scene
+from daemon.core.errors import InputError, InvalidConfigurationError, NoPathError
+from daemon.core.pick import CartesianTarget, FruitTarget, JointTarget, PickPlanner
+from daemon.core.plan import AcaSettings, remove_waypoints
+from daemon.core.scenegen import greenhouse_scene
 from tests.conftest import dense_min_distance
 
 

@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from daemon.logtools import summarize
-from daemon.pick import FruitTarget
-from daemon.record import SCHEMAS, iter_topic, read_records
+from daemon.cli.logtools import summarize
+from daemon.core.pick import FruitTarget
+from daemon.runtime.record import SCHEMAS, iter_topic, read_records
 from tests.rig import SimRig
 
 PICKCTL = str(Path(sys.executable).with_name("pickctl"))

@@ -13,7 +13,13 @@ import time
 import numpy as np
 import pytest
 
-from daemon.rt.channel import KIND_EVENT, KIND_TICK, FrameReader, FrameWriter, send_frame
+from daemon.rt.channel import (
+    KIND_EVENT,
+    KIND_TICK,
+    FrameReader,
+    FrameWriter,
+    send_frame,
+)
 from hal import HardwareError, JointCommand, open_hardware
 from hal.sim.fieldbus import SimulatedController
 

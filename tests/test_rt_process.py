@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from bench.hogs import cpu_hogs
-from daemon.record import iter_topic, read_records
+from daemon.runtime.record import iter_topic, read_records
 from tests.daemon_proc import BIN, DaemonProcess
 
 

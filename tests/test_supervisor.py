@@ -5,12 +5,12 @@ import math
 import numpy as np
 import pytest
 
-from daemon.pick import FruitTarget, JointTarget
-from daemon.record import iter_topic, read_records
+from daemon.core.pick import FruitTarget, JointTarget
+from daemon.core.scene import parse_scene
+from daemon.core.timing import time_path
 from daemon.rt.table import build_table
-from daemon.scene import parse_scene
-from daemon.supervisor import RequestError, State, StoredPlan
-from daemon.timing import time_path
+from daemon.runtime.record import iter_topic, read_records
+from daemon.runtime.supervisor import RequestError, State, StoredPlan
 from tests.rig import SimRig
 
 

@@ -5,7 +5,14 @@ import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
-from daemon.timing import BANG_BANG, BANG_OFF_BANG, LINE_LIMITED, joint_minimum_times, time_path, time_segment
+from daemon.core.timing import (
+    BANG_BANG,
+    BANG_OFF_BANG,
+    LINE_LIMITED,
+    joint_minimum_times,
+    time_path,
+    time_segment,
+)
 
 UNBOUNDED = np.array([1e12])
 

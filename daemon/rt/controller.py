@@ -29,9 +29,16 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from daemon.executor import Executor, Phase, ProgramExecutor, Setpoint, SettleTimeout
 from daemon.rt import messages as m
-from hal import Hardware, HardwareError, JointCommand, JointState, Lifecycle, LimitViolation
+from daemon.rt.executor import Executor, Phase, ProgramExecutor, Setpoint, SettleTimeout
+from hal import (
+    Hardware,
+    HardwareError,
+    JointCommand,
+    JointState,
+    Lifecycle,
+    LimitViolation,
+)
 
 _PHASE_INDEX = {p: i for i, p in enumerate(Phase)}
 

@@ -20,7 +20,13 @@ import time
 import numpy as np
 
 from daemon.rt import messages as m
-from daemon.rt.channel import KIND_COMMAND, KIND_EVENT, KIND_TICK, FrameReader, send_frame
+from daemon.rt.channel import (
+    KIND_COMMAND,
+    KIND_EVENT,
+    KIND_TICK,
+    FrameReader,
+    send_frame,
+)
 from daemon.rt.controller import RtController
 
 
@@ -29,7 +35,7 @@ class RtGone(Exception):
 
 
 class _InlineSink:
-    def __init__(self, link: "InlineRt", dtype):
+    def __init__(self, link: InlineRt, dtype):
         self.link = link
         self.dtype = dtype
 
@@ -82,7 +88,7 @@ class ProcessRt:
 
     def start(self, init: m.Init | None = None) -> None:
         """Start a real-time process (again, after one ended) with this Init."""
-        from daemon.robot import default_profile, load_profile
+        from daemon.core.robot import default_profile, load_profile
 
         self.init = init or self.init
         profile = load_profile(self.init.profile_path) if self.init.profile_path else default_profile()

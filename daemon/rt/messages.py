@@ -16,7 +16,7 @@ IN_POSITION = 2
 MOVING = 4
 HAS_REFERENCE = 8
 
-PHASES = ("segment", "settle", "stopping", "done")  # daemon.executor.Phase values, by index
+PHASES = ("segment", "settle", "stopping", "done")  # daemon.rt.executor.Phase values, by index
 
 
 # The record's fixed header, as struct packs it (deadline .. hw_time_s of tick_dtype, no padding).
@@ -38,7 +38,7 @@ def tick_dtype(dof: int) -> np.dtype:
 
 @dataclass(frozen=True)
 class RtSettings:
-    """The motion settings the tick needs (daemon.supervisor.MotionSettings' real-time part)."""
+    """The motion settings the tick needs (daemon.runtime.supervisor.MotionSettings' real-time part)."""
 
     period_s: float = 0.004
     arrival_tolerance_deg: float = 0.05
@@ -67,7 +67,7 @@ class Execute:
     request_id: int
     run_id: int
     plan_id: str
-    trajectory: Any  # daemon.timing.Trajectory
+    trajectory: Any  # daemon.core.timing.Trajectory
     table: Any  # daemon.rt.table.SetpointTable (None for program-mode hardware)
 
 

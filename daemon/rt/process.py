@@ -25,11 +25,11 @@ import signal
 import sys
 import time
 
-from daemon.clock import MonotonicClock
-from daemon.loop import RealTimeLoop
 from daemon.rt import messages as m
 from daemon.rt.channel import KIND_EVENT, FrameReader, FrameWriter
+from daemon.rt.clock import MonotonicClock
 from daemon.rt.controller import RtController
+from daemon.rt.loop import RealTimeLoop
 
 MCL_CURRENT, MCL_FUTURE = 1, 2
 IDLE_GC_S = 30.0  # with the collector off, cyclic garbage is collected only while no run is under way
@@ -91,7 +91,7 @@ def main(argv: list[str]) -> int:
     scheduling = set_realtime(init.realtime_priority)
     sys.setswitchinterval(0.0005)  # the link's reader threads hand the interpreter back quickly
 
-    from daemon.robot import default_profile, load_profile
+    from daemon.core.robot import default_profile, load_profile
     from hal import HardwareError, open_hardware
 
     try:
@@ -107,7 +107,7 @@ def main(argv: list[str]) -> int:
     state = {"gone": False, "gone_ns": 0, "idle_gc_ns": time.monotonic_ns()}
 
     def tick(deadline_ns: int) -> None:
-        for kind, payload in reader.read():
+        for _kind, payload in reader.read():
             cmd = pickle.loads(payload)
             if isinstance(cmd, m.Shutdown):
                 loop.stop(join=False)

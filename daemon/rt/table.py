@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from daemon.timing import Trajectory
+from daemon.core.timing import Trajectory
 
 
 @dataclass(frozen=True)

@@ -3,7 +3,7 @@
 Set-up (program mode, ACL-style lines): NOECHO, VER (must name an MK2), STAT, CON, HOME when not
 homed, then STREAM <rate>. Every tick `write` sends one checksummed setpoint frame and `read`
 returns the newest state frame the reader thread has parsed. The reader thread owns the port's
-input: it splits lines, parses them (hal.mk2.protocol never raises), counts every anomaly and
+input: it splits lines, parses them (mk2spec.protocol never raises), counts every anomaly and
 hands command replies to the set-up code.
 
 Faults, each detected, counted (`stats()`), reported through `on_event` and, when fatal, as a
@@ -26,7 +26,7 @@ import numpy as np
 import serial
 
 from hal.base import Hardware, HardwareError, JointCommand, JointState
-from hal.mk2 import protocol as wire
+from mk2spec import protocol as wire
 
 CHECKSUM_RETRIES = 3  # a command refused for its checksum was not executed: send it again, this often
 

@@ -4,7 +4,7 @@
 The daemon hands over the whole timed path (`run_trajectory`). A worker thread uploads every
 segment as a position vector of points equally spaced in time along its profile (DIMP, SETPV),
 then queues one MOVES per segment with its duration; the controller interpolates them
-(hal/mk2/spline.py), stops at each via point until in position and goes on. The worker polls
+(mk2spec/spline.py), stops at each via point until in position and goes on. The worker polls
 (Q) at `poll_hz` throughout; each P frame carries the controller's clock, so a state that is
 up to a poll period old is compared with the reference *at the instant it was sampled* (the
 supervisor's following-error check uses JointState.reference_rad), and the motion's start and
@@ -27,11 +27,16 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from hal.base import HardwareError, JointCommand, JointState, LifecycleError, ProgramProgress
-from hal.mk2 import protocol as wire
+from hal.base import (
+    HardwareError,
+    JointCommand,
+    JointState,
+    LifecycleError,
+    ProgramProgress,
+)
 from hal.mk2.driver import Mk2SerialHardware
-from hal.mk2.spline import SplineMotion
-
+from mk2spec import protocol as wire
+from mk2spec.spline import SplineMotion
 
 UPLOAD_WINDOW = 4  # program-mode commands in flight: ~160 bytes, within an ACL controller's input buffer
 

@@ -11,8 +11,8 @@ from dataclasses import fields
 
 import numpy as np
 
-from firmware_sim.model import Injection, Mk2Model, SimParams
 from hal.base import Hardware, HardwareError, JointCommand, JointState
+from mk2spec.model import Injection, Mk2Model, SimParams
 
 
 class SimHardware(Hardware):

@@ -4,8 +4,8 @@ The simulated controller (`python -m firmware_sim.fieldbus`) runs in its own pro
 1 kHz clock, like a drive with its own CPU: the physics is no part of the tick's work. Between
 the two, three channels, each a kernel object (no lock both sides share):
 
-- setpoints, HAL -> controller: one fixed-size record per tick (`SETPOINT`: the tick's deadline,
-  position, velocity and acceleration feed-forward), written without blocking;
+- setpoints, HAL -> controller: one fixed-size record per tick (`mk2spec.fieldbus.SETPOINT`: the
+  tick's deadline, position, velocity and acceleration feed-forward), written without blocking;
 - states, controller -> HAL: one fixed-size record per physics step (`STATE`); `read` drains the
   pipe and keeps the newest;
 - control, both ways (a SOCK_SEQPACKET socket pair, one pickled message per packet): servo on,
@@ -20,36 +20,19 @@ from __future__ import annotations
 import os
 import pickle
 import socket
-import struct
 import time
 
 import numpy as np
 
 from hal.base import Hardware, HardwareError, JointCommand, JointState
-
-DOF = 5
-SETPOINT = struct.Struct(f"<q{3 * DOF}d")
-_STAMP = struct.Struct("<q")  # SETPOINT's head
-STATE = struct.Struct(f"<qd{2 * DOF}d{DOF}qBB")  # sent_ns, t_s, q, v, counts, flags, fault bits
-ST_IN_POSITION, ST_MOVING, ST_PROTECTIVE_STOP = 1, 2, 4
-FAULT_NAMES = ("WATCHDOG", "HOST_ERROR")  # bit i: FAULT_NAMES[i]; any other fault reads as FAULT
-
-
-def pack_state(sent_ns: int, t_s: float, q, v, counts, in_position: bool, moving: bool, protective_stop: bool,
-               faults) -> bytes:
-    bits = 0
-    for name in faults:
-        bits |= 1 << FAULT_NAMES.index(name) if name in FAULT_NAMES else 0x80
-    flags = (ST_IN_POSITION if in_position else 0) | (ST_MOVING if moving else 0) | (
-        ST_PROTECTIVE_STOP if protective_stop else 0)
-    return STATE.pack(sent_ns, t_s, *q, *v, *(int(c) for c in counts), flags, bits)
-
-
-def unpack_faults(bits: int) -> tuple[str, ...]:
-    if not bits:
-        return ()
-    names = tuple(name for i, name in enumerate(FAULT_NAMES) if bits & (1 << i))
-    return names + (("FAULT",) if bits & 0x80 else ())
+from mk2spec.fieldbus import (
+    DOF,
+    SETPOINT_STAMP,
+    ST_IN_POSITION,
+    ST_MOVING,
+    STATE,
+    unpack_faults,
+)
 
 
 class SimFieldbusHardware(Hardware):
@@ -141,7 +124,7 @@ class SimFieldbusHardware(Hardware):
                           unpack_faults(bits))
 
     def _on_write(self, cmd: JointCommand) -> None:
-        data = _STAMP.pack(cmd.stamp_ns) + np.concatenate(
+        data = SETPOINT_STAMP.pack(cmd.stamp_ns) + np.concatenate(
             (cmd.position_rad, cmd.velocity_rad_s, cmd.acceleration_rad_s2)).astype("<f8", copy=False).tobytes()
         try:
             os.write(self.setpoint_fd, data)
@@ -181,7 +164,7 @@ class SimulatedController:
         import sys
         from dataclasses import fields
 
-        from firmware_sim.model import SimParams
+        from mk2spec.model import SimParams
 
         settings = dict(settings)
         initial = settings.pop("initial_deg", None)

@@ -1,0 +1,85 @@
+"""`pickctl log summary` and `pickctl log plot`: read MCAP records (complete or cut off)."""
+
+from __future__ import annotations
+
+from collections import Counter
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from daemon.runtime.record import iter_topic, read_records
+
+
+def summarize(path: str | Path) -> dict[str, Any]:
+    records, complete = read_records(path)
+    counts = Counter(r.topic for r in records)
+    stamps = [r.log_time_ns for r in records]
+    events = list(iter_topic(records, "/events"))
+    faults = [e.get("reason", "") for e in events if e.get("event") == "fault"]
+    result = next((e for e in events if e.get("event") == "motion_end"), None)
+    plan = next(iter_topic(records, "/plan"), None)
+    return {
+        "file": str(path),
+        "complete": complete,
+        "channels": dict(sorted(counts.items())),
+        "messages": len(records),
+        "duration_s": (max(stamps) - min(stamps)) * 1e-9 if stamps else 0.0,
+        "faults": faults,
+        "plan_id": plan.get("plan_id") if plan else None,
+        "computed_s": plan.get("motion_time_s") if plan else None,
+        "measured_s": result.get("measured_s") if result else None,
+        "outcome": result.get("outcome") if result else None,
+    }
+
+
+def format_summary(s: dict[str, Any]) -> str:
+    lines = [f"{s['file']}: {'complete' if s['complete'] else 'CUT OFF (read up to the cut)'}",
+             f"  duration {s['duration_s']:.3f} s, {s['messages']} messages"]
+    for topic, n in s["channels"].items():
+        lines.append(f"  {topic:14s} {n}")
+    if s["plan_id"]:
+        measured = f"{s['measured_s']:.3f} s" if s["measured_s"] is not None else "-"
+        lines.append(f"  plan {s['plan_id']}: computed {s['computed_s']:.3f} s, measured {measured}, "
+                     f"outcome {s['outcome'] or 'unfinished'}")
+    lines.append("  faults: " + ("; ".join(s["faults"]) if s["faults"] else "none"))
+    return "\n".join(lines)
+
+
+def plot(path: str | Path, output: str | Path) -> Path:
+    """Measured (lines) and computed (dots) joint angles and velocities, like the paper's Figs. 4-5."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    records, complete = read_records(path)
+    sp = list(iter_topic(records, "/setpoints"))
+    st = list(iter_topic(records, "/joint_states"))
+    if not sp or not st:
+        raise ValueError(f"{path}: no /setpoints or /joint_states messages to plot")
+    t0 = sp[0]["t_ns"]
+    ts = (np.array([m["t_ns"] for m in sp]) - t0) * 1e-9
+    tm = (np.array([m["t_ns"] for m in st]) - t0) * 1e-9
+    q_sp, v_sp = np.array([m["position_deg"] for m in sp]), np.array([m["velocity_deg_s"] for m in sp])
+    q_m, v_m = np.array([m["position_deg"] for m in st]), np.array([m["velocity_deg_s"] for m in st])
+    fig, axes = plt.subplots(2, 1, figsize=(9, 7), sharex=True)
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    step = max(1, len(ts) // 120)
+    for j in range(q_sp.shape[1]):
+        c = colors[j % len(colors)]
+        axes[0].plot(tm, q_m[:, j], color=c, label=f"joint {j + 1}")
+        axes[0].plot(ts[::step], q_sp[::step, j], ".", color=c, markersize=3)
+        axes[1].plot(tm, v_m[:, j], color=c)
+        axes[1].plot(ts[::step], v_sp[::step, j], ".", color=c, markersize=3)
+    axes[0].set_ylabel("joint angle (deg)")
+    axes[1].set_ylabel("joint velocity (deg/s)")
+    axes[1].set_xlabel("time (s)")
+    axes[0].legend(loc="best", fontsize=8)
+    title = f"{Path(path).name}: measured (-) and computed (.)" + ("" if complete else " [file cut off]")
+    axes[0].set_title(title)
+    fig.tight_layout()
+    out = Path(output)
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out

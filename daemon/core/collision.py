@@ -1,0 +1,212 @@
+"""The collision world: the scene's obstacles and the robot's capsules as python-fcl objects.
+
+A configuration is valid when it is within the joint limits and every robot-obstacle and
+non-neighbour robot-robot distance is at least the safety margin. The fcl objects are built
+once per scene and only their transforms change per query (the hot path of planning).
+
+Each distance the world computes is a *constraint* c with a row rho[c] of displacement radii
+(see `daemon.core.robot.bounds`): along any joint motion dq, distance c shrinks by at most
+rho[c] . |dq|. The motion validator uses these rows to prove straight lines free.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import fcl
+import numpy as np
+
+from daemon.core.errors import InputError, InvalidConfigurationError
+from daemon.core.robot.bounds import displacement_radii
+from daemon.core.robot.kinematics import Kinematics
+from daemon.core.robot.profile import RobotProfile
+from daemon.core.scene import Box, Prism, Scene
+
+DEFAULT_MARGIN_M = 0.01
+
+
+def _prism_geometry(prism: Prism) -> fcl.Convex:
+    verts = prism.vertices_m()
+    n = len(prism.polygon_m)
+    faces = [n, *range(n - 1, -1, -1)]  # bottom, seen from below: clockwise from above
+    faces += [n, *range(n, 2 * n)]  # top, counter-clockwise from above
+    for i in range(n):
+        j = (i + 1) % n
+        faces += [4, i, j, n + j, n + i]
+    return fcl.Convex(verts, n + 2, np.array(faces, dtype=np.int64))
+
+
+def _box_object(box: Box) -> fcl.CollisionObject:
+    yaw = math.radians(box.yaw_deg)
+    c, s = math.cos(yaw), math.sin(yaw)
+    rot = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    return fcl.CollisionObject(fcl.Box(*box.size_m), fcl.Transform(rot, np.array(box.center_m, dtype=float)))
+
+
+def _axis_to_z(direction: np.ndarray) -> np.ndarray:
+    """A rotation taking local +z to `direction` (unit), for fcl's z-aligned capsules."""
+    z = direction / np.linalg.norm(direction)
+    helper = np.array([1.0, 0.0, 0.0]) if abs(z[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    x = np.cross(helper, z)
+    x /= np.linalg.norm(x)
+    return np.column_stack([x, np.cross(z, x), z])
+
+
+@dataclass(frozen=True)
+class Constraint:
+    """One distance the world watches: a robot capsule against an obstacle or another capsule."""
+
+    capsule: int
+    other: int  # obstacle index, or capsule index when `self_pair`
+    self_pair: bool
+
+
+@dataclass(frozen=True)
+class Contact:
+    """The closest violation in a configuration: which link, what it hits, how deep."""
+
+    link: str
+    other: str
+    distance_m: float
+    margin_m: float
+
+    def describe(self) -> str:
+        if self.distance_m < 0:
+            return f"{self.link} collides with {self.other}"
+        return (f"{self.link} is {self.distance_m * 1000:.1f} mm from {self.other}, "
+                f"inside the {self.margin_m * 1000:.0f} mm safety margin")
+
+
+class CollisionWorld:
+    """Distances between the robot and a scene, for one configuration at a time."""
+
+    def __init__(self, profile: RobotProfile, scene: Scene, margin_m: float = DEFAULT_MARGIN_M):
+        if not (margin_m > 0 and math.isfinite(margin_m)):
+            raise InputError(f"margin_m: expected a distance > 0 m, got {margin_m!r}")
+        self.profile = profile
+        self.scene = scene
+        self.margin_m = float(margin_m)
+        self.kin = Kinematics(profile)
+        self.obstacle_names = scene.obstacle_names
+        self._obstacles = [fcl.CollisionObject(_prism_geometry(p), fcl.Transform()) for p in scene.prisms]
+        self._obstacles += [_box_object(b) for b in scene.boxes]
+
+        caps = profile.capsules
+        self.capsule_names = tuple(c.name for c in caps)
+        self._frame = np.array([c.frame for c in caps])
+        self._cap_objects = []
+        local_rot, local_center = [], []
+        for c in caps:
+            axis = c.to_m - c.from_m
+            length = float(np.linalg.norm(axis))
+            local_rot.append(_axis_to_z(axis) if length > 1e-12 else np.eye(3))
+            local_center.append((c.from_m + c.to_m) / 2.0)
+            self._cap_objects.append(fcl.CollisionObject(fcl.Capsule(c.radius_m, length), fcl.Transform()))
+        self._local_rot = np.stack(local_rot)
+        self._local_center = np.stack(local_center)
+        self._req = fcl.DistanceRequest()
+        self.n_distance_calls = 0
+
+        # Static capsules (frame 0) never move: check them against the obstacles once, here.
+        moving = [k for k, c in enumerate(caps) if c.frame > 0]
+        static = [k for k, c in enumerate(caps) if c.frame == 0]
+        if static:
+            self._place(np.zeros(profile.dof)[None], static)
+            for k in static:
+                for o, obj in enumerate(self._obstacles):
+                    d = self._distance(self._cap_objects[k], obj)
+                    if d <= 0:
+                        raise InputError(f"scene {scene.name!r}: obstacle {self.obstacle_names[o]!r} intersects the "
+                                         f"robot's {caps[k].name} (fixed to the base); move the obstacle")
+        constraints = [Constraint(k, o, False) for k in moving for o in range(len(self._obstacles))]
+        # Self-collision between capsules that are not neighbours in the chain.
+        constraints += [Constraint(k, j, True) for k in range(len(caps)) for j in range(k + 2, len(caps))
+                        if caps[k].frame != caps[j].frame]
+        self.constraints = tuple(constraints)
+        rho_caps = displacement_radii(profile)  # (n_caps, dof)
+        rho = np.zeros((len(constraints), profile.dof))
+        for i, c in enumerate(constraints):
+            if c.self_pair:
+                # Distance between two capsules depends only on their relative pose: joints between them.
+                f_lo = caps[c.capsule].frame
+                rho[i, f_lo:] = rho_caps[c.other, f_lo:]
+            else:
+                rho[i] = rho_caps[c.capsule]
+        self.rho = rho
+        # Per constraint: the two fcl objects, and the capsules whose pose it reads.
+        self._pairs = [(self._cap_objects[c.capsule], self._cap_objects[c.other] if c.self_pair else self._obstacles[c.other])
+                       for c in constraints]
+        self._moves = [(c.capsule, c.other) if c.self_pair else (c.capsule,) for c in constraints]
+
+    # --- low level -------------------------------------------------------------------------
+    def _distance(self, a: fcl.CollisionObject, b: fcl.CollisionObject) -> float:
+        self.n_distance_calls += 1
+        return fcl.distance(a, b, self._req, fcl.DistanceResult())
+
+    def capsule_poses(self, q_rad: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """World rotations (N, n_caps, 3, 3) and centres (N, n_caps, 3) of the capsules."""
+        rot, pos = self.kin.frames(q_rad)
+        r = rot[:, self._frame]  # (N, C, 3, 3)
+        centers = pos[:, self._frame] + np.einsum("ncij,cj->nci", r, self._local_center)
+        return np.matmul(r, self._local_rot[None]), centers
+
+    def _place(self, q_rad: np.ndarray, capsules) -> None:
+        rot, center = self.capsule_poses(q_rad)
+        self.place_poses(rot[0], center[0], capsules)
+
+    def place_poses(self, rot: np.ndarray, center: np.ndarray, capsules=None) -> None:
+        """Move the fcl capsules to poses from `capsule_poses` (one configuration's rows)."""
+        for k in range(len(self._cap_objects)) if capsules is None else capsules:
+            obj = self._cap_objects[k]
+            obj.setRotation(rot[k])
+            obj.setTranslation(center[k])
+
+    # --- queries ---------------------------------------------------------------------------
+    def distances(self, q_rad: np.ndarray, which=None) -> np.ndarray:
+        """Distances (m, negative when penetrating) of the constraints `which` (default: all)."""
+        idx = range(len(self.constraints)) if which is None else which
+        self._place(np.asarray(q_rad, dtype=float)[None], range(len(self._cap_objects)))
+        return np.array(self.distances_at_placed(idx), dtype=float)
+
+    def distances_at_placed(self, which) -> list[float]:
+        """Distances of constraints `which` with the capsules as last placed (hot path)."""
+        req, pairs, dist, result = self._req, self._pairs, fcl.distance, fcl.DistanceResult
+        self.n_distance_calls += len(which)
+        return [dist(pairs[i][0], pairs[i][1], req, result()) for i in which]
+
+    def capsules_of(self, which) -> set[int]:
+        """The capsules that constraints `which` read."""
+        return {k for i in which for k in self._moves[i]}
+
+    def place(self, q_rad: np.ndarray) -> None:
+        self._place(np.asarray(q_rad, dtype=float)[None], range(len(self._cap_objects)))
+
+    def describe(self, constraint_index: int, distance_m: float) -> Contact:
+        c = self.constraints[constraint_index]
+        other = (f"the robot's {self.capsule_names[c.other]}" if c.self_pair
+                 else f"obstacle {self.obstacle_names[c.other]!r}")
+        return Contact(self.capsule_names[c.capsule], other, float(distance_m), self.margin_m)
+
+    def contact(self, q_rad: np.ndarray) -> Contact | None:
+        """The worst violation of the safety margin in a configuration, or None when it is clear."""
+        d = self.distances(q_rad)
+        if d.size == 0:
+            return None
+        i = int(np.argmin(d))
+        return self.describe(i, d[i]) if d[i] < self.margin_m else None
+
+    def is_valid(self, q_rad: np.ndarray) -> bool:
+        q = np.asarray(q_rad, dtype=float)
+        return bool(self.profile.within_limits(q)) and self.contact(q) is None
+
+    def require_valid(self, q_rad: np.ndarray, what: str) -> None:
+        """Raise InvalidConfigurationError naming the joint limit or the contact."""
+        q = np.asarray(q_rad, dtype=float)
+        problems = self.profile.limit_violations(q, what)
+        if problems:
+            raise InvalidConfigurationError("; ".join(problems))
+        contact = self.contact(q)
+        if contact is not None:
+            deg = ", ".join(f"{v:.2f}" for v in np.degrees(q))
+            raise InvalidConfigurationError(f"{what} [{deg}] deg is in collision: {contact.describe()}")

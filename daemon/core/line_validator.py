@@ -1,0 +1,94 @@
+"""Straight-line validity (the paper's eq. 10), proved rather than sampled.
+
+The paper checks pi(lambda) = Theta^k + lambda (Theta^{k+1} - Theta^k), 0 <= lambda <= 1, by
+linear interpolation. Here each line is certified free by conservative advancement: at a checked
+point with distance d_c for constraint c, the bound of `daemon.core.robot.bounds` says d_c stays above
+d_c - beta_c * (lambda' - lambda), where beta_c = rho[c] . |Theta^{k+1} - Theta^k|. So the line
+is free with clearance >= margin/2 up to lambda + (d_c - margin/2) / beta_c, and the next check is
+placed exactly there. Every checked point must keep the full margin, so each step is at least
+(margin/2) / beta_c and the walk ends after at most 2 beta_c / margin steps.
+
+Constraints are advanced lazily: a distance is recomputed only when its own certified interval
+runs out, so a far obstacle costs one fcl call per line.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from daemon.core.collision import CollisionWorld, Contact
+
+# When a point is evaluated, constraints whose certificate would run out within this many
+# lambda of it are refreshed too (the capsules are already placed there, so it is cheap). It must
+# exceed one grid step so that the constraint that set the step is always refreshed.
+_REFRESH_AHEAD = 0.02
+# Capsule poses are computed for this many equal steps of lambda in one vectorised forward
+# kinematics call; the walk evaluates at the last grid point inside the certified interval, and
+# computes an exact off-grid pose only when no grid point is left inside it.
+_GRID_STEPS = 64
+assert _REFRESH_AHEAD > 1.0 / _GRID_STEPS
+
+
+@dataclass(frozen=True)
+class SegmentCheck:
+    free: bool
+    lambda_free: float  # [0, lambda_free] is certified clear by at least margin/2
+    contact: Contact | None  # what blocked the line (None when free)
+    lambda_contact: float  # where the blocking point was found (1.0 when free)
+    evaluations: int  # configurations at which distances were computed
+
+
+class MotionValidator:
+    """Certifies straight joint-space lines against a CollisionWorld."""
+
+    def __init__(self, world: CollisionWorld):
+        self.world = world
+        self.profile = world.profile
+        self.margin_m = world.margin_m
+        self.certified_m = world.margin_m / 2.0
+        self._grid = np.linspace(0.0, 1.0, _GRID_STEPS + 1)
+        self._all = np.arange(len(world.constraints))
+
+    def is_state_valid(self, q_rad: np.ndarray) -> bool:
+        return self.world.is_valid(q_rad)
+
+    def check(self, qa_rad: np.ndarray, qb_rad: np.ndarray) -> SegmentCheck:
+        """Walk from qa to qb; stop at the first point that breaks the margin.
+
+        Both ends must be within the joint limits (then the whole line is, the box being convex).
+        """
+        world = self.world
+        qa = np.asarray(qa_rad, dtype=float)
+        delta = np.asarray(qb_rad, dtype=float) - qa
+        beta = world.rho @ np.abs(delta)
+        rot, center = world.capsule_poses(qa + self._grid[:, None] * delta)
+        world.place_poses(rot[0], center[0])
+        d = np.array(world.distances_at_placed(self._all))
+        evaluations = 1
+        worst = int(np.argmin(d)) if d.size else -1
+        if d.size and d[worst] < self.margin_m:
+            return SegmentCheck(False, 0.0, world.describe(worst, d[worst]), 0.0, evaluations)
+        with np.errstate(divide="ignore"):
+            end = np.where(beta > 0, (d - self.certified_m) / beta, np.inf)
+        last = 0.0
+        while True:
+            reach = float(end.min()) if end.size else np.inf
+            if reach >= 1.0:
+                return SegmentCheck(True, 1.0, None, 1.0, evaluations)
+            g = int(reach * _GRID_STEPS)
+            on_grid = self._grid[g] > last
+            lam = float(self._grid[g]) if on_grid else reach
+            which = np.nonzero(end <= lam + _REFRESH_AHEAD)[0]
+            if on_grid:
+                world.place_poses(rot[g], center[g], world.capsules_of(which))
+            else:
+                world.place(qa + lam * delta)
+            evaluations += 1
+            fresh = np.array(world.distances_at_placed(which))
+            if np.any(fresh < self.margin_m):
+                j = int(np.argmin(fresh))
+                return SegmentCheck(False, lam, world.describe(int(which[j]), fresh[j]), lam, evaluations)
+            end[which] = lam + (fresh - self.certified_m) / beta[which]
+            last = lam

@@ -1,0 +1,162 @@
+"""Plan a pick: target -> goal configuration -> collision-free lines -> near minimum-time motion.
+
+This is the Python API behind `pickctl plan` (and, later, the daemon's planning worker):
+
+    planner = PickPlanner(default_profile(), default_scene())
+    plan = planner.plan(start_rad, FruitTarget("tomato-1"), seed=0)
+    plan.trajectory.motion_time_s, plan.trajectory.sample(t)
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from daemon.core.collision import DEFAULT_MARGIN_M, CollisionWorld
+from daemon.core.errors import InputError, InvalidConfigurationError
+from daemon.core.line_validator import MotionValidator
+from daemon.core.plan import (
+    AcaSettings,
+    AriadnesClew,
+    JointSpace,
+    distribute_free_joints,
+    remove_waypoints,
+    tighten_via_points,
+)
+from daemon.core.robot.kinematics import PickerIk
+from daemon.core.robot.profile import RobotProfile
+from daemon.core.scene import Scene
+from daemon.core.timing import Trajectory, joint_minimum_times, time_path
+
+
+@dataclass(frozen=True)
+class JointTarget:
+    q_rad: np.ndarray
+
+
+@dataclass(frozen=True)
+class CartesianTarget:
+    tcp_m: tuple[float, float, float]
+    approach: tuple[float, float, float] | None = None  # default: horizontal, away from the base
+    roll_rad: float = 0.0
+    label: str = "target"
+
+
+@dataclass(frozen=True)
+class FruitTarget:
+    name: str
+    approach: tuple[float, float, float] | None = None
+    roll_rad: float = 0.0
+
+
+Target = JointTarget | CartesianTarget | FruitTarget
+
+
+@dataclass(frozen=True)
+class PickPlan:
+    start_rad: np.ndarray
+    goal_rad: np.ndarray
+    trajectory: Trajectory
+    planning_time_s: float  # IK, goal choice, planner, waypoint removal and tightening
+    timing_time_s: float  # the paper's section 2 on the final path
+    landmarks: int
+    line_checks: int
+    raw_waypoints: int  # before waypoint removal
+    scene_name: str = ""
+    notes: tuple[str, ...] = field(default=())
+
+    @property
+    def waypoints_rad(self) -> np.ndarray:
+        return self.trajectory.waypoints_rad
+
+
+class PickPlanner:
+    """The scene's collision world, built once, and everything that plans in it."""
+
+    def __init__(self, profile: RobotProfile, scene: Scene, margin_m: float = DEFAULT_MARGIN_M,
+                 settings: AcaSettings = AcaSettings()):
+        self.profile = profile
+        self.scene = scene
+        self.world = CollisionWorld(profile, scene, margin_m)
+        self.validator = MotionValidator(self.world)
+        self.space = JointSpace.for_robot(profile.position_min_rad, profile.position_max_rad,
+                                          profile.velocity_max_rad_s, self.world.rho)
+        self.ik = PickerIk(self.world.kin)
+        self.settings = settings
+
+    def _time(self, waypoints: np.ndarray) -> Trajectory:
+        p = self.profile
+        return time_path(waypoints, p.velocity_max_rad_s, p.acceleration_max_rad_s2, p.settle_time_s)
+
+    def direct_time_s(self, a_rad: np.ndarray, b_rad: np.ndarray) -> np.ndarray:
+        """Single-joint minimum times max_i t_{i,f} (eq. 13) from a to each row of b."""
+        p = self.profile
+        delta = np.atleast_2d(b_rad) - a_rad
+        return np.array([joint_minimum_times(d, p.velocity_max_rad_s, p.acceleration_max_rad_s2).final_s.max()
+                         for d in delta])
+
+    def goal_for(self, start_rad: np.ndarray, target: Target) -> np.ndarray:
+        """The goal configuration: a joint target as given, else the valid IK solution nearest the start."""
+        if isinstance(target, JointTarget):
+            goal = np.asarray(target.q_rad, dtype=float)
+            if goal.shape != (self.profile.dof,):
+                raise InputError(f"goal: expected {self.profile.dof} joint values, got {goal.shape[0] if goal.ndim else 0}")
+            self.world.require_valid(goal, "goal")
+            return goal
+        if isinstance(target, FruitTarget):
+            fruit = self.scene.fruit(target.name)
+            target = CartesianTarget(fruit.position_m, target.approach, target.roll_rad, f"fruit {fruit.name!r}")
+        solutions = self.ik.solve(target.tcp_m, target.approach, target.roll_rad)
+        valid, blocked = [], []
+        for sol in solutions:
+            contact = self.world.contact(sol.q_rad)
+            if contact is None:
+                valid.append(sol.q_rad)
+            else:
+                blocked.append(f"{sol.arm} arm, elbow {sol.elbow}: {contact.describe()}")
+        if not valid:
+            xyz = ", ".join(f"{v:.3f}" for v in target.tcp_m)
+            raise InvalidConfigurationError(f"goal for {target.label} at [{xyz}] m is in collision in every "
+                                            f"arm configuration: " + "; ".join(blocked))
+        candidates = np.stack(valid)
+        return candidates[int(np.argmin(self.direct_time_s(start_rad, candidates)))]
+
+    def plan(self, start_rad, target: Target, seed: int = 0) -> PickPlan:
+        """Plan and time a pick; raises InputError, InvalidConfigurationError or NoPathError."""
+        t0 = time.perf_counter()
+        start = np.asarray(start_rad, dtype=float)
+        if start.shape != (self.profile.dof,) or not np.all(np.isfinite(start)):
+            raise InputError(f"start: expected {self.profile.dof} finite joint values, got {start.tolist()}")
+        self.world.require_valid(start, "start")
+        goal = self.goal_for(start, target)
+        notes = []
+        if np.allclose(start, goal, atol=1e-12):
+            raw = np.stack([start])
+            path = raw
+            result_landmarks, result_checks = 0, 0
+        else:
+            result = AriadnesClew(self.space, self.validator, self.settings).solve(start, goal, seed)
+            raw = result.path_rad
+            motion_time = lambda wp: self._time(wp).motion_time_s  # noqa: E731
+            path = remove_waypoints(raw, self.validator)
+            if len(path) > 2:
+                path = remove_waypoints(tighten_via_points(path, self.validator, motion_time), self.validator)
+            path = distribute_free_joints(path, self.space.free_joints, motion_time)
+            result_landmarks, result_checks = result.landmarks, result.line_checks
+        planning = time.perf_counter() - t0
+        t1 = time.perf_counter()
+        trajectory = self._time(path)
+        timing = time.perf_counter() - t1
+        for k, seg in enumerate(trajectory.segments):
+            if seg.line_cost_s > 1e-9:
+                notes.append(f"segment {k + 1}: staying on the line costs {seg.line_cost_s * 1000:.1f} ms "
+                             f"(eq. 23 fails: scaled bounds would exceed a joint's own)")
+        return PickPlan(start, goal, trajectory, planning, timing, result_landmarks, result_checks, len(raw),
+                        self.scene.name, tuple(notes))
+
+
+def degrees(q_rad) -> list[float]:
+    return [round(math.degrees(v), 6) for v in np.asarray(q_rad, dtype=float)]

@@ -1,0 +1,243 @@
+"""Scenes: plant obstacles, boxes (cart, floor) and fruits, read from TOML or JSON.
+
+A plant is the paper's "cylinder whose top and bottom are polygons": a vertical prism with a
+convex polygonal cross-section. All coordinates are in metres in the robot base frame (frame 0).
+
+File format (TOML shown; JSON has the same keys):
+
+    name = "greenhouse row 3"            # optional
+    [[obstacle]]
+    name = "plant-a"
+    polygon = [[0.55, -0.35], [0.75, -0.35], [0.75, -0.05], [0.55, -0.05]]
+    z = [-0.45, 1.2]                     # [bottom, top]
+    [[box]]
+    name = "floor"
+    center = [0.0, 0.0, -0.5]
+    size = [4.0, 4.0, 0.1]
+    yaw_deg = 0.0                        # optional
+    [[fruit]]
+    name = "tomato-1"
+    position = [0.5, -0.2, 0.3]
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import tomllib
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from daemon.core.errors import InputError
+
+# A coordinate beyond this is almost surely in mm (or cm), not m: the arm reaches under 1 m.
+MAX_COORDINATE_M = 20.0
+
+
+@dataclass(frozen=True)
+class Prism:
+    """A vertical prism: convex polygon (counter-clockwise, m) extruded from z_min_m to z_max_m."""
+
+    name: str
+    polygon_m: tuple[tuple[float, float], ...]
+    z_min_m: float
+    z_max_m: float
+
+    def vertices_m(self) -> np.ndarray:
+        """(2n, 3): the bottom ring then the top ring."""
+        ring = np.array(self.polygon_m, dtype=float)
+        n = ring.shape[0]
+        bottom = np.column_stack([ring, np.full(n, self.z_min_m)])
+        top = np.column_stack([ring, np.full(n, self.z_max_m)])
+        return np.vstack([bottom, top])
+
+
+@dataclass(frozen=True)
+class Box:
+    name: str
+    center_m: tuple[float, float, float]
+    size_m: tuple[float, float, float]
+    yaw_deg: float = 0.0
+
+
+@dataclass(frozen=True)
+class Fruit:
+    name: str
+    position_m: tuple[float, float, float]
+
+
+@dataclass(frozen=True)
+class Scene:
+    name: str = "scene"
+    prisms: tuple[Prism, ...] = ()
+    boxes: tuple[Box, ...] = ()
+    fruits: tuple[Fruit, ...] = ()
+    source: str = field(default="<memory>", compare=False)
+
+    def fruit(self, name: str) -> Fruit:
+        for f in self.fruits:
+            if f.name == name:
+                return f
+        known = ", ".join(f.name for f in self.fruits) or "none"
+        raise InputError(f"fruit {name!r} is not in scene {self.name!r} (fruits: {known})")
+
+    @property
+    def obstacle_names(self) -> tuple[str, ...]:
+        return tuple(p.name for p in self.prisms) + tuple(b.name for b in self.boxes)
+
+    def to_dict(self) -> dict[str, Any]:
+        """The file format as a mapping (round-trips through parse_scene)."""
+        out: dict[str, Any] = {"name": self.name}
+        out["obstacle"] = [{"name": p.name, "polygon": [list(v) for v in p.polygon_m], "z": [p.z_min_m, p.z_max_m]}
+                           for p in self.prisms]
+        out["box"] = [{"name": b.name, "center": list(b.center_m), "size": list(b.size_m), "yaw_deg": b.yaw_deg}
+                      for b in self.boxes]
+        out["fruit"] = [{"name": f.name, "position": list(f.position_m)} for f in self.fruits]
+        return out
+
+
+_TOP_KEYS = {"name", "description", "obstacle", "box", "fruit"}
+_OBSTACLE_KEYS = {"name", "polygon", "z"}
+_BOX_KEYS = {"name", "center", "size", "yaw_deg"}
+_FRUIT_KEYS = {"name", "position"}
+
+
+def _is_number(v: Any) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def _coords(value: Any, n: int, where: str) -> tuple[float, ...]:
+    if not isinstance(value, (list, tuple)) or len(value) != n or not all(_is_number(v) for v in value):
+        raise InputError(f"{where}: expected {n} finite numbers in m, got {value!r}")
+    for v in value:
+        if abs(v) > MAX_COORDINATE_M:
+            raise InputError(f"{where}: {v} is beyond {MAX_COORDINATE_M} m; coordinates are in metres "
+                             f"(was this given in mm?)")
+    return tuple(float(v) for v in value)
+
+
+def _items(data: dict, key: str, allowed: set[str], where: str) -> list[tuple[str, dict]]:
+    raw = data.get(key, [])
+    if not isinstance(raw, list):
+        raise InputError(f"{where}.{key}: expected a list of tables, got {type(raw).__name__}")
+    out = []
+    for i, item in enumerate(raw):
+        label = f"{where}.{key}[{i}]"
+        if not isinstance(item, dict):
+            raise InputError(f"{label}: expected a table, got {item!r}")
+        name = item.get("name")
+        if not isinstance(name, str) or not name.strip():
+            raise InputError(f"{label}: missing or empty 'name'")
+        label = f"{where}.{key}[{i}] ({name})"
+        unknown = sorted(set(item) - allowed)
+        if unknown:
+            raise InputError(f"{label}: unknown key(s) {', '.join(unknown)} (allowed: {', '.join(sorted(allowed))})")
+        for k in allowed - {"yaw_deg"}:
+            if k not in item:
+                raise InputError(f"{label}: missing key '{k}'")
+        out.append((label, item))
+    return out
+
+
+def convex_ccw(points: list[tuple[float, float]], where: str) -> tuple[tuple[float, float], ...]:
+    """Validate a convex polygon and return it counter-clockwise; errors name the bad vertex."""
+    if len(points) < 3:
+        raise InputError(f"{where}.polygon: a polygon needs at least 3 vertices, got {len(points)}")
+    pts = np.array(points, dtype=float)
+    area2 = float(np.sum(pts[:, 0] * np.roll(pts[:, 1], -1) - np.roll(pts[:, 0], -1) * pts[:, 1]))
+    if abs(area2) < 1e-8:
+        raise InputError(f"{where}.polygon: degenerate polygon (zero area)")
+    if area2 < 0:
+        pts = pts[::-1]
+    n = len(pts)
+    for i in range(n):
+        a, b, c = pts[i - 1], pts[i], pts[(i + 1) % n]
+        if np.linalg.norm(b - a) < 1e-6:
+            raise InputError(f"{where}.polygon: repeated vertex {b.tolist()}")
+        cross = (b[0] - a[0]) * (c[1] - b[1]) - (b[1] - a[1]) * (c[0] - b[0])
+        if cross <= 1e-10:
+            kind = "collinear" if abs(cross) <= 1e-10 else "reflex (the polygon is not convex)"
+            raise InputError(f"{where}.polygon: vertex {b.tolist()} is {kind}; polygons must be strictly convex")
+    # A strictly left-turning closed ring can still wind twice (a pentagram): total turning must be 2 pi.
+    edges = np.roll(pts, -1, axis=0) - pts
+    ang = np.arctan2(edges[:, 1], edges[:, 0])
+    turning = np.sum(np.mod(np.diff(np.append(ang, ang[0])), 2 * math.pi))
+    if abs(turning - 2 * math.pi) > 1e-6:
+        raise InputError(f"{where}.polygon: the polygon winds more than once (self-intersecting)")
+    return tuple((float(x), float(y)) for x, y in pts)
+
+
+def parse_scene(data: Any, source: str = "scene") -> Scene:
+    """Build a Scene from a parsed TOML/JSON mapping; every error names the item and field."""
+    if not isinstance(data, dict):
+        raise InputError(f"{source}: expected a table/object at the top level")
+    unknown = sorted(set(data) - _TOP_KEYS)
+    if unknown:
+        raise InputError(f"{source}: unknown key(s) {', '.join(unknown)} (allowed: {', '.join(sorted(_TOP_KEYS))})")
+    seen: dict[str, str] = {}
+
+    def unique(name: str, label: str) -> None:
+        if name in seen:
+            raise InputError(f"{label}: name {name!r} is already used by {seen[name]}")
+        seen[name] = label
+
+    prisms = []
+    for label, item in _items(data, "obstacle", _OBSTACLE_KEYS, source):
+        unique(item["name"], label)
+        poly = item["polygon"]
+        if not isinstance(poly, list):
+            raise InputError(f"{label}.polygon: expected a list of [x, y] in m, got {poly!r}")
+        pts = [_coords(v, 2, f"{label}.polygon[{j}]") for j, v in enumerate(poly)]
+        z = _coords(item["z"], 2, f"{label}.z")
+        if not z[0] < z[1]:
+            raise InputError(f"{label}.z: bottom {z[0]} m must be below top {z[1]} m")
+        prisms.append(Prism(item["name"], convex_ccw(pts, label), z[0], z[1]))
+    boxes = []
+    for label, item in _items(data, "box", _BOX_KEYS, source):
+        unique(item["name"], label)
+        center = _coords(item["center"], 3, f"{label}.center")
+        size = _coords(item["size"], 3, f"{label}.size")
+        if min(size) <= 0:
+            raise InputError(f"{label}.size: every edge must be > 0 m, got {list(size)}")
+        yaw = item.get("yaw_deg", 0.0)
+        if not _is_number(yaw):
+            raise InputError(f"{label}.yaw_deg: expected a number in deg, got {yaw!r}")
+        boxes.append(Box(item["name"], center, size, float(yaw)))
+    fruits = []
+    for label, item in _items(data, "fruit", _FRUIT_KEYS, source):
+        unique(item["name"], label)
+        fruits.append(Fruit(item["name"], _coords(item["position"], 3, f"{label}.position")))
+    name = data.get("name", Path(source).stem)
+    if not isinstance(name, str):
+        raise InputError(f"{source}.name: expected a string, got {name!r}")
+    return Scene(name, tuple(prisms), tuple(boxes), tuple(fruits), source)
+
+
+def scene_from_text(text: str, source: str, fmt: str) -> Scene:
+    try:
+        data = json.loads(text) if fmt == "json" else tomllib.loads(text)
+    except (json.JSONDecodeError, tomllib.TOMLDecodeError) as exc:
+        raise InputError(f"scene {source}: not valid {fmt.upper()}: {exc}") from None
+    return parse_scene(data, source)
+
+
+def load_scene(path: str | Path) -> Scene:
+    """Read a scene file; the format follows the suffix (.json, else TOML)."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        raise InputError(f"scene {path}: file not found") from None
+    except OSError as exc:
+        raise InputError(f"scene {path}: cannot read: {exc.strerror}") from None
+    return scene_from_text(text, str(path), "json" if path.suffix.lower() == ".json" else "toml")
+
+
+def default_scene() -> Scene:
+    """The shipped greenhouse scene (like the paper's Fig. 3): two tomato plants side by side."""
+    text = resources.files("daemon.core.scenes").joinpath("greenhouse.toml").read_text()
+    return scene_from_text(text, "greenhouse.toml", "toml")

@@ -1,0 +1,70 @@
+"""JSON shapes shared by the CLI, the control socket and the records."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from daemon.core.errors import InputError
+from daemon.core.pick import (
+    CartesianTarget,
+    FruitTarget,
+    JointTarget,
+    PickPlan,
+    Target,
+    degrees,
+)
+
+
+def plan_to_dict(plan: PickPlan) -> dict[str, Any]:
+    traj = plan.trajectory
+    return {
+        "scene": plan.scene_name,
+        "start_deg": degrees(plan.start_rad),
+        "goal_deg": degrees(plan.goal_rad),
+        "waypoints_deg": [degrees(w) for w in traj.waypoints_rad],
+        "segments": [{
+            "duration_s": seg.duration_s,
+            "limiting_joint": seg.limiting_joint + 1,
+            "profile": seg.profile,
+            "lower_bound_s": seg.lower_bound_s,
+            "line_cost_s": seg.line_cost_s,
+        } for seg in traj.segments],
+        "settle_s": traj.settle_s,
+        "motion_time_s": traj.motion_time_s,
+        "planning_time_s": plan.planning_time_s,
+        "timing_time_s": plan.timing_time_s,
+        "landmarks": plan.landmarks,
+        "line_checks": plan.line_checks,
+        "notes": list(plan.notes),
+    }
+
+
+def _numbers(value: Any, n: int, field: str) -> list[float]:
+    if (not isinstance(value, list) or len(value) != n
+            or not all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in value)):
+        raise InputError(f"{field}: expected a list of {n} finite numbers, got {value!r}")
+    return [float(v) for v in value]
+
+
+TARGET_FIELDS = ("to_deg", "to_fruit", "to_xyz")
+
+
+def target_from_request(req: dict[str, Any], dof: int) -> Target:
+    """One of to_deg (joint angles), to_fruit (a name) or to_xyz (m), with approach and roll_deg."""
+    given = [k for k in TARGET_FIELDS if k in req]
+    if len(given) != 1:
+        raise InputError(f"target: give exactly one of {', '.join(TARGET_FIELDS)} (got {', '.join(given) or 'none'})")
+    approach = tuple(_numbers(req["approach"], 3, "approach")) if req.get("approach") is not None else None
+    roll = req.get("roll_deg", 0.0)
+    if isinstance(roll, bool) or not isinstance(roll, (int, float)):
+        raise InputError(f"roll_deg: expected a number, got {roll!r}")
+    if "to_deg" in req:
+        return JointTarget(np.radians(_numbers(req["to_deg"], dof, "to_deg")))
+    if "to_fruit" in req:
+        if not isinstance(req["to_fruit"], str):
+            raise InputError(f"to_fruit: expected a fruit name, got {req['to_fruit']!r}")
+        return FruitTarget(req["to_fruit"], approach, math.radians(roll))
+    return CartesianTarget(tuple(_numbers(req["to_xyz"], 3, "to_xyz")), approach, math.radians(roll), "to_xyz")

@@ -1,5 +1,0 @@
-"""The robot as data (profile) and its kinematics (forward, inverse, displacement bounds)."""
-
-from daemon.robot.profile import Capsule, RobotProfile, default_profile, load_profile
-
-__all__ = ["Capsule", "RobotProfile", "default_profile", "load_profile"]

@@ -1,0 +1,191 @@
+"""Executes a Trajectory tick by tick: the setpoint stream of each straight line, a hold at each
+via point until the controller reports in-position (the settle the paper measured as ~0.2 s),
+and a stop that decelerates along the current line within the profile's bounds.
+
+Pure logic, no I/O: the loop gives it the time and the in-position flag, it gives back setpoints.
+The setpoints of each line come from its SetpointTable (daemon.rt.table), computed when the plan
+was made: a tick only looks up row round(tau / period).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import StrEnum
+
+import numpy as np
+
+from daemon.core.timing import Trajectory
+from daemon.rt.table import SetpointTable, build_table
+
+
+class Phase(StrEnum):
+    SEGMENT = "segment"  # streaming a line
+    SETTLE = "settle"  # holding a via point (or the goal) until in position
+    STOPPING = "stopping"  # decelerating along the line after a stop request
+    DONE = "done"
+
+
+@dataclass(frozen=True)
+class Setpoint:
+    position_rad: np.ndarray
+    velocity_rad_s: np.ndarray
+    acceleration_rad_s2: np.ndarray
+    segment: int  # 0-based
+    phase: Phase
+
+
+class SettleTimeout(Exception):
+    pass
+
+
+class _Execution:
+    """What both executors share: the trajectory, where in it the motion is, and its goal."""
+
+    def __init__(self, trajectory: Trajectory, settle_timeout_s: float = 2.0):
+        if not trajectory.segments:
+            raise ValueError("executor: the trajectory has no segment to execute")
+        self.traj = trajectory
+        self.settle_timeout_s = settle_timeout_s
+        self.phase = Phase.SEGMENT
+        self.segment = 0
+        self.stopped = False  # ended by a stop rather than at the goal
+        self._zero = np.zeros(trajectory.waypoints_rad.shape[1])
+
+    @property
+    def done(self) -> bool:
+        return self.phase == Phase.DONE
+
+    @property
+    def goal_rad(self) -> np.ndarray:
+        return self.traj.waypoints_rad[-1]
+
+
+class Executor(_Execution):
+    def __init__(self, trajectory: Trajectory, settle_timeout_s: float = 2.0, table: SetpointTable | None = None,
+                 period_s: float = 0.004):
+        super().__init__(trajectory, settle_timeout_s)
+        self.table = table if table is not None else build_table(trajectory, period_s)
+        if len(self.table.segments) != len(trajectory.segments):
+            raise ValueError(f"executor: the setpoint table has {len(self.table.segments)} segments, the trajectory "
+                             f"{len(trajectory.segments)}")
+        self._period_s = self.table.period_s
+        self.segment_start_s = 0.0
+        self.settle_start_s = 0.0
+        self._stop: tuple[float, float, float, float] | None = None  # t0, s0, sd0, A
+
+    def start(self, now_s: float) -> None:
+        self.segment_start_s = now_s
+
+    @property
+    def reference_at_goal(self) -> bool:
+        """The setpoints have reached the goal (the last line's profile is over)."""
+        return self.segment == len(self.traj.segments) - 1 and self.phase in (Phase.SETTLE, Phase.DONE)
+
+    def _hold(self, q: np.ndarray) -> Setpoint:
+        return Setpoint(q, self._zero, self._zero, self.segment, self.phase)
+
+    def _row(self, now_s: float) -> int:
+        """The table row of this tick: elapsed whole periods since the line started."""
+        return int(round((now_s - self.segment_start_s) / self._period_s))
+
+    def step(self, now_s: float, in_position: bool) -> Setpoint:
+        seg = self.table.segments[self.segment]
+        if self.phase == Phase.SEGMENT:
+            k = self._row(now_s)
+            if k < seg.rows:
+                k = max(k, 0)
+                return Setpoint(seg.position_rad[k], seg.velocity_rad_s[k], seg.acceleration_rad_s2[k], self.segment,
+                                self.phase)
+            self.phase, self.settle_start_s = Phase.SETTLE, now_s
+            return self._hold(seg.end_rad)
+        if self.phase == Phase.SETTLE:
+            if in_position:
+                if self.segment + 1 == len(self.traj.segments):
+                    self.phase = Phase.DONE
+                    return self._hold(seg.end_rad)
+                self.segment += 1
+                self.phase, self.segment_start_s = Phase.SEGMENT, now_s
+                return self.step(now_s, in_position)
+            if now_s - self.settle_start_s > self.settle_timeout_s:
+                raise SettleTimeout(f"the arm did not come in position at waypoint {self.segment + 2} within "
+                                    f"{self.settle_timeout_s:.1f} s")
+            return self._hold(seg.end_rad)
+        if self.phase == Phase.STOPPING:
+            t0, s0, sd0, acc = self._stop
+            tau = min(now_s - t0, sd0 / acc)
+            s = s0 + sd0 * tau - 0.5 * acc * tau * tau
+            sd = sd0 - acc * tau
+            if sd <= 1e-12:
+                self.phase = Phase.DONE
+                return self._hold(seg.start_rad + s * seg.delta_rad)
+            return Setpoint(seg.start_rad + s * seg.delta_rad, sd * seg.delta_rad, -acc * seg.delta_rad,
+                            self.segment, self.phase)
+        return self._hold(self._last_position())
+
+    def _last_position(self) -> np.ndarray:
+        seg = self.table.segments[self.segment]
+        if self._stop is not None:
+            t0, s0, sd0, acc = self._stop
+            return seg.start_rad + (s0 + 0.5 * sd0 * sd0 / acc) * seg.delta_rad
+        return seg.end_rad
+
+    def stop(self, now_s: float) -> None:
+        """Decelerate along the current line at its path acceleration (within every joint's bound,
+        eq. 23) and hold where the arm comes to rest. At a via point the arm is already at rest."""
+        self.stopped = True
+        if self.phase == Phase.SEGMENT:
+            seg = self.table.segments[self.segment]
+            k = self._row(now_s)  # the row this tick streamed (the stop starts from its s, s')
+            if k >= seg.rows:  # reached the end of the line
+                self.phase = Phase.DONE
+                return
+            k = max(k, 0)
+            s, sd = float(seg.s[k]), float(seg.sd_1_s[k])
+            self._stop = (now_s, s, sd, seg.path_acceleration_1_s2)
+            self.phase = Phase.STOPPING if sd > 1e-12 else Phase.DONE
+        elif self.phase == Phase.SETTLE:
+            self.phase = Phase.DONE
+
+
+class ProgramExecutor(_Execution):
+    """Follows a trajectory the controller runs on its own (a program-mode HAL, the paper's MK2
+    way): nothing is streamed; each tick turns the controller's reported progress into the
+    reference of the moment (for the record, the status and the following-error check).
+
+    Same surface as Executor (phase, segment, done, stopped, goal_rad, stop), so the supervisor
+    treats both alike; the settle at each via point is the controller's."""
+
+    def start(self, now_s: float) -> None:
+        pass  # the controller starts it once the program is up
+
+    def follow(self, now_s: float, state) -> Setpoint:
+        """The reference the controller follows now, from its last reported state."""
+        progress = None if state is None else state.program
+        if self.stopped and state is None:
+            # Stopped with the link gone: nothing more to follow; the controller's own host
+            # watchdog brings the arm to rest on its line.
+            self.phase = Phase.DONE
+        if progress is not None:
+            self.segment = min(progress.segment, len(self.traj.segments) - 1)
+            if progress.finished:
+                self.phase = Phase.DONE
+            elif progress.started_ns is not None and not self.stopped:
+                elapsed = now_s - progress.started_ns * 1e-9
+                limit = self.traj.motion_time_s + self.settle_timeout_s * len(self.traj.segments)
+                if elapsed > limit:
+                    raise SettleTimeout(f"the controller did not finish the motion within {limit:.1f} s "
+                                        f"(at segment {self.segment + 1})")
+        seg = self.traj.segments[self.segment]
+        if state is not None and state.reference_rad is not None and not self.done:
+            return Setpoint(state.reference_rad, self._zero, self._zero, self.segment, self.phase)
+        hold = seg.start_rad if progress is None or progress.started_ns is None else seg.end_rad
+        if self.stopped and state is not None:
+            hold = state.position_rad
+        return Setpoint(hold, self._zero, self._zero, self.segment, self.phase)
+
+    def stop(self, now_s: float) -> None:
+        """The supervisor sends the controller its stop (Hardware.stop_trajectory); the motion
+        is done once the controller reports rest."""
+        self.stopped = True
+        if self.phase != Phase.DONE:
+            self.phase = Phase.STOPPING

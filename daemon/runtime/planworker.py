@@ -1,0 +1,118 @@
+"""Planning in a worker process, so that no planning ever delays a tick (the GIL).
+
+The worker runs at nice 0 by default (`[planner] nice`): the cart's vision system runs beside
+pickd at normal priority, and a planner below it would starve whenever vision is busy. The
+planner's budget counts its own CPU time; `wall_limit_s` bounds the wall clock as well.
+
+The worker keeps one PickPlanner (fcl world) per scene version; the daemon sends the scene's
+file-format mapping with each request, and the worker rebuilds only when the version changes.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import os
+import threading
+import time
+from concurrent.futures import Future, ProcessPoolExecutor
+from pathlib import Path
+
+import numpy as np
+
+_PLANNERS: dict = {}
+_PROFILE = None
+_SETTINGS: dict = {}
+
+
+def _die_with_parent() -> None:
+    """A worker must not outlive pickd (a SIGKILLed daemon cannot shut its pool down)."""
+    parent = os.getppid()
+    try:
+        import ctypes
+        import signal
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        PR_SET_PDEATHSIG = 1
+        libc.prctl(PR_SET_PDEATHSIG, signal.SIGKILL)
+    except (OSError, AttributeError):
+        pass
+    if os.getppid() != parent:  # the parent died before prctl took effect
+        os._exit(1)
+
+    def watch() -> None:  # where prctl is unavailable
+        while os.getppid() == parent:
+            time.sleep(1.0)
+        os._exit(1)
+
+    threading.Thread(target=watch, daemon=True).start()
+
+
+def _init(profile_path: str | None, margin_m: float, budget_s: float, nice: int = 0,
+          wall_limit_s: float | None = None) -> None:
+    global _PROFILE, _SETTINGS
+    _die_with_parent()
+    if nice:
+        os.nice(nice)
+    from daemon.core.robot import default_profile, load_profile
+
+    _PROFILE = load_profile(profile_path) if profile_path else default_profile()
+    _SETTINGS = {"margin_m": margin_m, "budget_s": budget_s, "wall_limit_s": wall_limit_s}
+
+
+def _plan(scene_key: tuple[str, int], scene_dict: dict, start_rad: np.ndarray, target, seed: int):
+    from daemon.core.pick import PickPlanner
+    from daemon.core.plan import AcaSettings
+    from daemon.core.scene import parse_scene
+
+    planner = _PLANNERS.get(scene_key)
+    if planner is None:
+        _PLANNERS.clear()  # one scene at a time: the newest
+        planner = PickPlanner(_PROFILE, parse_scene(scene_dict, scene_key[0]), _SETTINGS["margin_m"],
+                              AcaSettings(time_budget_s=_SETTINGS["budget_s"],
+                                                          wall_limit_s=_SETTINGS["wall_limit_s"]))
+        _PLANNERS[scene_key] = planner
+    return planner.plan(start_rad, target, seed)
+
+
+def _ping() -> bool:
+    return True
+
+
+class PlanningWorker:
+    def __init__(self, profile_path: str | Path | None, margin_m: float, budget_s: float, wall_limit_s: float | None = None,
+                 nice: int = 0):
+        ctx = multiprocessing.get_context("spawn")  # never fork a process that runs threads
+        self._pool = ProcessPoolExecutor(max_workers=1, mp_context=ctx, initializer=_init,
+                                         initargs=(str(profile_path) if profile_path else None, margin_m, budget_s,
+                                                   nice, wall_limit_s))
+
+    def warm_up(self, timeout_s: float = 60.0) -> None:
+        self._pool.submit(_ping).result(timeout=timeout_s)
+
+    def submit(self, scene_key: tuple[str, int], scene_dict: dict, start_rad: np.ndarray, target, seed: int) -> Future:
+        return self._pool.submit(_plan, scene_key, scene_dict, np.asarray(start_rad, dtype=float), target, seed)
+
+    def shutdown(self) -> None:
+        self._pool.shutdown(wait=True, cancel_futures=True)  # a running plan ends within its budget
+
+
+class InlinePlanningWorker:
+    """The same interface, planning in the calling thread (tests, benchmarks of the loop alone)."""
+
+    def __init__(self, profile_path: str | Path | None, margin_m: float, budget_s: float,
+                 wall_limit_s: float | None = None):
+        _init(str(profile_path) if profile_path else None, margin_m, budget_s, 0, wall_limit_s)
+
+    def warm_up(self, timeout_s: float = 0.0) -> None:
+        pass
+
+    def submit(self, scene_key, scene_dict, start_rad, target, seed) -> Future:
+        future: Future = Future()
+        try:
+            future.set_result(_plan(scene_key, scene_dict, np.asarray(start_rad, dtype=float), target, seed))
+        except Exception as exc:  # delivered through the future, as from the process pool
+            future.set_exception(exc)
+        return future
+
+    def shutdown(self) -> None:
+        pass

@@ -1,0 +1,179 @@
+"""MCAP records of every execution, written with the `mcap` library.
+
+Channels (JSON message encoding, JSON schemas, so Foxglove opens the file):
+
+    /setpoints     one per tick: the computed motion as sent (deg, deg/s, deg/s^2), and the tick's
+                   timing: how late it woke (lateness_us), how long it worked (work_us), the
+                   deadlines missed so far (missed)
+    /joint_states  one per tick: what the controller reported (deg, deg/s, counts, flags)
+    /plan          once: waypoints, segment times, profiles, computed motion time
+    /events        supervisor transitions, requests, faults (with their reasons), the result
+
+Stamps are the daemon's one monotonic clock (`time.monotonic_ns()`); the wall-clock start is in
+the file's metadata. The file is written without chunks and flushed at least every
+`flush_interval_s`, so a crash loses at most that much: a file cut off mid-record still reads
+back, record by record, up to the cut (`read_records` below does so).
+
+The recorder lives in pickd's main process, never in the real-time one: the supervisor enqueues
+each tick sample it receives, a writer thread encodes and writes, so disk stalls never reach a tick.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import queue
+import struct
+import threading
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from mcap.exceptions import McapError
+from mcap.reader import NonSeekingReader
+from mcap.writer import CompressionType, Writer
+
+_VEC = {"type": "array", "items": {"type": "number"}}
+SCHEMAS: dict[str, dict] = {
+    "/setpoints": {"title": "pickd.Setpoint", "type": "object", "properties": {
+        "t_ns": {"type": "integer"}, "seq": {"type": "integer"}, "segment": {"type": "integer"},
+        "phase": {"type": "string"}, "position_deg": _VEC, "velocity_deg_s": _VEC, "acceleration_deg_s2": _VEC,
+        "lateness_us": {"type": "number"}, "work_us": {"type": "number"}, "missed": {"type": "integer"}}},
+    "/joint_states": {"title": "pickd.JointState", "type": "object", "properties": {
+        "t_ns": {"type": "integer"}, "seq": {"type": "integer"}, "hardware_time_s": {"type": "number"},
+        "position_deg": _VEC, "velocity_deg_s": _VEC, "counts": {"type": "array", "items": {"type": "integer"}},
+        "in_position": {"type": "boolean"}, "moving": {"type": "boolean"},
+        "faults": {"type": "array", "items": {"type": "string"}}}},
+    "/plan": {"title": "pickd.Plan", "type": "object", "properties": {
+        "t_ns": {"type": "integer"}, "plan_id": {"type": "string"}, "scene": {"type": "string"},
+        "waypoints_deg": {"type": "array", "items": _VEC},
+        "segments": {"type": "array", "items": {"type": "object"}},
+        "motion_time_s": {"type": "number"}, "settle_s": {"type": "number"}}},
+    "/events": {"title": "pickd.Event", "type": "object", "properties": {
+        "t_ns": {"type": "integer"}, "event": {"type": "string"}, "level": {"type": "string"}}},
+}
+
+
+def _deg(values) -> list[float]:
+    return [round(math.degrees(float(v)), 7) for v in values]
+
+
+@dataclass
+class RunRecorder:
+    path: Path
+    metadata: dict[str, str] = field(default_factory=dict)
+    flush_interval_s: float = 0.25
+    counts: dict[str, int] = field(default_factory=dict, init=False)
+
+    def __post_init__(self) -> None:
+        self.path = Path(self.path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._file = open(self.path, "wb")
+        self._writer = Writer(self._file, use_chunking=False, compression=CompressionType.NONE)
+        self._writer.start(profile="", library="pickd")
+        self._channels = {}
+        for topic, schema in SCHEMAS.items():
+            sid = self._writer.register_schema(name=schema["title"], encoding="jsonschema",
+                                               data=json.dumps(schema).encode())
+            self._channels[topic] = self._writer.register_channel(topic=topic, message_encoding="json", schema_id=sid)
+            self.counts[topic] = 0
+        meta = {"wall_clock_start": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "clock": "CLOCK_MONOTONIC ns",
+                **{k: str(v) for k, v in self.metadata.items()}}
+        self._writer.add_metadata("pickd", meta)
+        self._file.flush()
+        self._queue: queue.SimpleQueue = queue.SimpleQueue()
+        self._thread = threading.Thread(target=self._run, name="mcap-writer", daemon=True)
+        self._closed = False
+        self._thread.start()
+
+    # --- called by the supervisor: enqueue only -------------------------------------------------
+    def setpoint(self, t_ns: int, seq: int, sp, **timing: float) -> None:
+        """`timing`: the tick's lateness_us, work_us and missed, when known."""
+        self._queue.put(("/setpoints", t_ns, {"seq": seq, "segment": sp.segment, "phase": sp.phase.value,
+                                              "position_deg": sp.position_rad, "velocity_deg_s": sp.velocity_rad_s,
+                                              "acceleration_deg_s2": sp.acceleration_rad_s2, **timing}))
+
+    def state(self, t_ns: int, seq: int, st) -> None:
+        self._queue.put(("/joint_states", t_ns, {"seq": seq, "hardware_time_s": st.hardware_time_s,
+                                                 "position_deg": st.position_rad, "velocity_deg_s": st.velocity_rad_s,
+                                                 "counts": st.counts, "in_position": st.in_position,
+                                                 "moving": st.moving, "faults": list(st.faults)}))
+
+    def plan(self, t_ns: int, plan: dict[str, Any]) -> None:
+        self._queue.put(("/plan", t_ns, dict(plan)))
+
+    def event(self, t_ns: int, event: str, level: str = "info", **fields: Any) -> None:
+        self._queue.put(("/events", t_ns, {"event": event, "level": level, **fields}))
+
+    def close(self) -> None:
+        """Write what is queued, the summary and the footer."""
+        if self._closed:
+            return
+        self._closed = True
+        self._queue.put(None)
+        self._thread.join()
+        self._writer.finish()
+        self._file.close()
+
+    # --- the writer thread ----------------------------------------------------------------------
+    def _encode(self, topic: str, t_ns: int, body: dict) -> bytes:
+        out = {"t_ns": t_ns}
+        for k, v in body.items():
+            if k.endswith(("_deg", "_deg_s", "_deg_s2")) and not isinstance(v, list):
+                out[k] = _deg(v)
+            elif k == "counts":
+                out[k] = [int(c) for c in v]
+            else:
+                out[k] = v
+        return json.dumps(out, separators=(",", ":")).encode()
+
+    def _run(self) -> None:
+        last_flush = time.monotonic()
+        while True:
+            try:
+                item = self._queue.get(timeout=self.flush_interval_s)
+            except queue.Empty:
+                item = ()
+            if item is None:
+                break
+            if item:
+                topic, t_ns, body = item
+                self._writer.add_message(self._channels[topic], log_time=t_ns, publish_time=t_ns,
+                                         data=self._encode(topic, t_ns, body), sequence=self.counts[topic])
+                self.counts[topic] += 1
+            if time.monotonic() - last_flush >= self.flush_interval_s:
+                self._file.flush()
+                last_flush = time.monotonic()
+        self._file.flush()
+
+
+@dataclass(frozen=True)
+class Record:
+    topic: str
+    log_time_ns: int
+    message: dict
+
+
+def read_records(path: str | Path) -> tuple[list[Record], bool]:
+    """Every message of a record file, in file order, and whether the file was complete.
+
+    Reads record by record (no index needed), so a file cut off by a crash yields everything up
+    to the cut and `complete` is False.
+    """
+    records: list[Record] = []
+    complete = False
+    with open(path, "rb") as f:
+        reader = NonSeekingReader(f)
+        try:
+            for _schema, channel, message in reader.iter_messages(log_time_order=False):
+                records.append(Record(channel.topic, message.log_time, json.loads(message.data)))
+            complete = True
+        except (McapError, EOFError, ValueError, struct.error):  # cut off mid-record
+            complete = False
+    return records, complete
+
+
+def iter_topic(records: list[Record], topic: str) -> Iterator[dict]:
+    return (r.message for r in records if r.topic == topic)

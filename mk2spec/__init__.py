@@ -1,0 +1,5 @@
+"""What the host side (hal) and the simulated hardware (firmware_sim) share of the MK2, so that
+neither imports the other: the drive model (`model`: eq. 1 per link with its PID, the simulated
+arm's physics), the serial protocol (`protocol`: ACL-style lines and checksummed frames), the
+program-mode spline (`spline`) and the sim backend's fieldbus records (`fieldbus`). Imports at most
+the core's robot profile."""
