@@ -24,8 +24,10 @@ def machine() -> str:
     import numpy
 
     pinned = len(os.sched_getaffinity(0))
-    return (f"{cpu}, {os.cpu_count()} cores ({pinned} used by this run), Python {platform.python_version()}, "
-            f"numpy {numpy.__version__}, python-fcl {version('python-fcl')}")
+    return (
+        f"{cpu}, {os.cpu_count()} cores ({pinned} used by this run), Python {platform.python_version()}, "
+        f"numpy {numpy.__version__}, python-fcl {version('python-fcl')}"
+    )
 
 
 def pin_to_one_core() -> int:
@@ -35,8 +37,7 @@ def pin_to_one_core() -> int:
     return core
 
 
-def publish(name: str, command: str, markdown: str, write_docs: bool, machine_note: str = "",
-            footer: str = "") -> None:
+def publish(name: str, command: str, markdown: str, write_docs: bool, machine_note: str = "", footer: str = "") -> None:
     """Print a benchmark's table; with write_docs, also put it in its section with the command
     that made it and the machine it ran on."""
     print(markdown)

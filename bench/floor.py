@@ -54,10 +54,20 @@ def main() -> None:
             missed += int(skipped)
             deadline += skipped * period
     us = late / 1000.0
-    print(json.dumps({"scheduling": sched, "ticks": n, "missed_deadlines": missed,
-                      "lateness_p50_us": float(np.percentile(us, 50)), "lateness_p99_us": float(np.percentile(us, 99)),
-                      "lateness_max_us": float(us.max()), "late_over_1ms": int((us > 1000).sum()),
-                      "steal_s": round(steal_s() - steal0, 2)}))
+    print(
+        json.dumps(
+            {
+                "scheduling": sched,
+                "ticks": n,
+                "missed_deadlines": missed,
+                "lateness_p50_us": float(np.percentile(us, 50)),
+                "lateness_p99_us": float(np.percentile(us, 99)),
+                "lateness_max_us": float(us.max()),
+                "late_over_1ms": int((us > 1000).sum()),
+                "steal_s": round(steal_s() - steal0, 2),
+            }
+        )
+    )
 
 
 if __name__ == "__main__":

@@ -20,8 +20,9 @@ SPIN = "import time\nend = time.monotonic() + {s}\nwhile time.monotonic() < end:
 @contextlib.contextmanager
 def cpu_hogs(n: int, seconds: float = 3600.0):
     """n CPU-bound processes at normal priority for the duration of the block (bounded by seconds)."""
-    procs = [subprocess.Popen([sys.executable, "-c", SPIN.format(s=seconds)], stdin=subprocess.DEVNULL)
-             for _ in range(n)]
+    procs = [
+        subprocess.Popen([sys.executable, "-c", SPIN.format(s=seconds)], stdin=subprocess.DEVNULL) for _ in range(n)
+    ]
     try:
         yield procs
     finally:

@@ -29,8 +29,9 @@ WINDOW = 8  # setpoints in flight
 
 
 def _firmware(baud: int, commands=(b"NOECHO\r", b"HOME\r", b"STREAM 200\r")):
-    proc = subprocess.Popen([sys.executable, "-m", "firmware_sim", "--pty", "--baud", str(baud)], stdout=subprocess.PIPE,
-                            text=True)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "firmware_sim", "--pty", "--baud", str(baud)], stdout=subprocess.PIPE, text=True
+    )
     device = proc.stdout.readline().split()[1]
     port = serial.Serial(device, baud, timeout=0.5)
     for cmd in commands:
@@ -76,8 +77,13 @@ def measure(baud: int, seconds: float) -> dict:
         port.close()
         proc.kill()
         proc.wait()
-    return {"baud": baud, "rtt_med_ms": 1e3 * np.median(rtt), "rtt_p99_ms": 1e3 * np.percentile(rtt, 99),
-            "rate_hz": rate, "budget_hz": wire.max_stream_rate_hz(baud, 1.0)}
+    return {
+        "baud": baud,
+        "rtt_med_ms": 1e3 * np.median(rtt),
+        "rtt_p99_ms": 1e3 * np.percentile(rtt, 99),
+        "rate_hz": rate,
+        "budget_hz": wire.max_stream_rate_hz(baud, 1.0),
+    }
 
 
 class _Replies:
@@ -122,8 +128,14 @@ def measure_program(baud: int, points: int = 40) -> dict:
         port.close()
         proc.kill()
         proc.wait()
-    return {"baud": baud, "poll_med_ms": 1e3 * np.median(polls), "poll_p99_ms": 1e3 * np.percentile(polls, 99),
-            "point_ms": 1e3 * per_point, "line_bytes": line_bytes, "poll_limit_hz": wire.max_poll_rate_hz(baud, 1.0)}
+    return {
+        "baud": baud,
+        "poll_med_ms": 1e3 * np.median(polls),
+        "poll_p99_ms": 1e3 * np.percentile(polls, 99),
+        "point_ms": 1e3 * per_point,
+        "line_bytes": line_bytes,
+        "poll_limit_hz": wire.max_poll_rate_hz(baud, 1.0),
+    }
 
 
 def main() -> None:
@@ -132,18 +144,32 @@ def main() -> None:
     ap.add_argument("--write-docs", action="store_true")
     args = ap.parse_args()
     rows = [measure(b, args.seconds) for b in BAUDS]
-    lines = ["| baud | round trip median / p99 (ms) | sustained state frames/s | line limit (100% of the downlink) | "
-             "bytes on the wire per round trip |", "|---|---|---|---|---|"]
+    lines = [
+        "| baud | round trip median / p99 (ms) | sustained state frames/s | line limit (100% of the downlink) | "
+        "bytes on the wire per round trip |",
+        "|---|---|---|---|---|",
+    ]
     for r in rows:
-        lines.append(f"| {r['baud']} | {r['rtt_med_ms']:.1f} / {r['rtt_p99_ms']:.1f} | {r['rate_hz']:.0f} | "
-                     f"{r['budget_hz']:.0f} | {wire.SETPOINT_BYTES} + {wire.STATE_BYTES} |")
+        lines.append(
+            f"| {r['baud']} | {r['rtt_med_ms']:.1f} / {r['rtt_p99_ms']:.1f} | {r['rate_hz']:.0f} | "
+            f"{r['budget_hz']:.0f} | {wire.SETPOINT_BYTES} + {wire.STATE_BYTES} |"
+        )
     prog = [measure_program(b) for b in BAUDS]
-    lines += ["", "Program mode:", "", "| baud | poll round trip median / p99 (ms) | poll line limit (Hz) | upload, ms per "
-              "point (SETPV, 4 in flight) | a 0.6 s segment at 40 ms per point (16 points) |", "|---|---|---|---|---|"]
+    lines += [
+        "",
+        "Program mode:",
+        "",
+        "| baud | poll round trip median / p99 (ms) | poll line limit (Hz) | upload, ms per "
+        "point (SETPV, 4 in flight) | a 0.6 s segment at 40 ms per point (16 points) |",
+        "|---|---|---|---|---|",
+    ]
     for r in prog:
-        lines.append(f"| {r['baud']} | {r['poll_med_ms']:.1f} / {r['poll_p99_ms']:.1f} | {r['poll_limit_hz']:.0f} | "
-                     f"{r['point_ms']:.1f} ({r['line_bytes']} + 10 bytes) | {16 * r['point_ms'] / 1000:.2f} s |")
+        lines.append(
+            f"| {r['baud']} | {r['poll_med_ms']:.1f} / {r['poll_p99_ms']:.1f} | {r['poll_limit_hz']:.0f} | "
+            f"{r['point_ms']:.1f} ({r['line_bytes']} + 10 bytes) | {16 * r['point_ms'] / 1000:.2f} s |"
+        )
     from bench.docs import publish
+
     publish("link", f"python -m bench.link --seconds {args.seconds:g} --write-docs", "\n".join(lines), args.write_docs)
 
 

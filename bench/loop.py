@@ -41,8 +41,11 @@ BIN = Path(sys.executable).parent
 
 @contextlib.contextmanager
 def firmware_on_pty(priority: int):
-    proc = subprocess.Popen([sys.executable, "-m", "firmware_sim", "--pty", "--realtime-priority", str(priority)],
-                            stdout=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "firmware_sim", "--pty", "--realtime-priority", str(priority)],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
     try:
         kind, device = proc.stdout.readline().split()
         yield device
@@ -57,9 +60,22 @@ def pickd(work: Path, config: str, privileged: bool):
     sock = work / "pickd.sock"
     prefix = [] if privileged else ["setpriv", "--bounding-set", "-sys_nice,-ipc_lock"]
     log = open(work / "pickd.log", "wb")
-    proc = subprocess.Popen(prefix + [str(BIN / "pickd"), "--config", str(work / "pickd.toml"), "--socket", str(sock),
-                                      "--record-dir", str(work / "records"), "--state-dir", str(work / "state")],
-                            stdout=log, stderr=subprocess.STDOUT)
+    proc = subprocess.Popen(
+        prefix
+        + [
+            str(BIN / "pickd"),
+            "--config",
+            str(work / "pickd.toml"),
+            "--socket",
+            str(sock),
+            "--record-dir",
+            str(work / "records"),
+            "--state-dir",
+            str(work / "state"),
+        ],
+        stdout=log,
+        stderr=subprocess.STDOUT,
+    )
     try:
         try:
             wait_for_socket(sock, proc)
@@ -96,13 +112,36 @@ def measure_floor(sched: str, load: str, seconds: float, rate_hz: float, priorit
         if load == "load":
             stack.enter_context(cpu_hogs(hogs, seconds + 60))
         prefix = [] if sched == "fifo" else ["setpriv", "--bounding-set", "-sys_nice,-ipc_lock"]
-        out = subprocess.run(prefix + [sys.executable, "-m", "bench.floor", "--seconds", str(seconds), "--rate",
-                                       str(rate_hz), "--priority", str(priority)], capture_output=True, text=True,
-                             check=True).stdout
+        out = subprocess.run(
+            prefix
+            + [
+                sys.executable,
+                "-m",
+                "bench.floor",
+                "--seconds",
+                str(seconds),
+                "--rate",
+                str(rate_hz),
+                "--priority",
+                str(priority),
+            ],
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout
     r = json.loads(out)
-    return {"backend": f"floor (bare sleeper; steal {r['steal_s']:.2f} s)", "sched": r["scheduling"],
-            "load": "idle" if load == "idle" else f"{hogs} hogs", "all_ticks": r["ticks"], "plans": 0,
-            "work_p50_us": 0.0, "work_p99_us": 0.0, "work_max_us": 0.0, "state": "-", **r}
+    return {
+        "backend": f"floor (bare sleeper; steal {r['steal_s']:.2f} s)",
+        "sched": r["scheduling"],
+        "load": "idle" if load == "idle" else f"{hogs} hogs",
+        "all_ticks": r["ticks"],
+        "plans": 0,
+        "work_p50_us": 0.0,
+        "work_p99_us": 0.0,
+        "work_max_us": 0.0,
+        "state": "-",
+        **r,
+    }
 
 
 def measure(backend: str, sched: str, load: str, seconds: float, rate_hz: float, priority: int, hogs: int) -> dict:
@@ -135,9 +174,17 @@ def measure(backend: str, sched: str, load: str, seconds: float, rate_hz: float,
     else:
         shutil.rmtree(work, ignore_errors=True)
     lp = st["loop"]
-    return {"backend": backend, "sched": lp["scheduling"], "load": "idle" if load == "idle" else
-            f"plans back to back + {hogs} hogs", "ticks": lp["ticks"] - start["ticks"], "all_ticks": lp["ticks"], **lp,
-            **counts, "state": st["state"], "fault": st.get("fault")}
+    return {
+        "backend": backend,
+        "sched": lp["scheduling"],
+        "load": "idle" if load == "idle" else f"plans back to back + {hogs} hogs",
+        "ticks": lp["ticks"] - start["ticks"],
+        "all_ticks": lp["ticks"],
+        **lp,
+        **counts,
+        "state": st["state"],
+        "fault": st.get("fault"),
+    }
 
 
 def main() -> None:
@@ -158,22 +205,35 @@ def main() -> None:
             for load in args.loads.split(","):
                 r = measure(backend, sched, load, args.seconds, args.rate, args.priority, args.hogs)
                 rows.append(r)
-                print(f"  {backend} {r['sched']} {r['load']}: {r['all_ticks']} ticks, missed {r['missed_deadlines']}, "
-                      f"lateness p99 {r['lateness_p99_us']:.0f} us, work p99 {r['work_p99_us']:.0f} us, "
-                      f"{r['plans']} plans, state {r['state']}", file=sys.stderr, flush=True)
-    lines = ["| backend | scheduling | load | ticks | lateness p50 / p99 / max (us) | missed deadlines | "
-             "tick work p50 / p99 / max (us) | plans | state after |",
-             "|---|---|---|---|---|---|---|---|---|"]
+                print(
+                    f"  {backend} {r['sched']} {r['load']}: {r['all_ticks']} ticks, missed {r['missed_deadlines']}, "
+                    f"lateness p99 {r['lateness_p99_us']:.0f} us, work p99 {r['work_p99_us']:.0f} us, "
+                    f"{r['plans']} plans, state {r['state']}",
+                    file=sys.stderr,
+                    flush=True,
+                )
+    lines = [
+        "| backend | scheduling | load | ticks | lateness p50 / p99 / max (us) | missed deadlines | "
+        "tick work p50 / p99 / max (us) | plans | state after |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
     for r in rows:
-        lines.append(f"| {r['backend']} | {r['sched']} | {r['load']} | {r['all_ticks']} | {r['lateness_p50_us']:.0f} / "
-                     f"{r['lateness_p99_us']:.0f} / {r['lateness_max_us']:.0f} | {r['missed_deadlines']} | "
-                     f"{r['work_p50_us']:.0f} / {r['work_p99_us']:.0f} / {r['work_max_us']:.0f} | {r['plans']} | "
-                     f"{r['state']} |")
+        lines.append(
+            f"| {r['backend']} | {r['sched']} | {r['load']} | {r['all_ticks']} | {r['lateness_p50_us']:.0f} / "
+            f"{r['lateness_p99_us']:.0f} / {r['lateness_max_us']:.0f} | {r['missed_deadlines']} | "
+            f"{r['work_p50_us']:.0f} / {r['work_p99_us']:.0f} / {r['work_max_us']:.0f} | {r['plans']} | "
+            f"{r['state']} |"
+        )
     from bench.docs import publish
-    publish(args.section, f"python -m bench.loop --seconds {args.seconds:g} --rate {args.rate:g} --priority "
-                          f"{args.priority} --hogs {args.hogs} --backends {args.backends} --sched {args.sched} "
-                          f"--loads {args.loads} --write-docs" + (f" --section {args.section}" if args.section != "loop"
-                                                                  else ""), "\n".join(lines), args.write_docs)
+
+    publish(
+        args.section,
+        f"python -m bench.loop --seconds {args.seconds:g} --rate {args.rate:g} --priority "
+        f"{args.priority} --hogs {args.hogs} --backends {args.backends} --sched {args.sched} "
+        f"--loads {args.loads} --write-docs" + (f" --section {args.section}" if args.section != "loop" else ""),
+        "\n".join(lines),
+        args.write_docs,
+    )
 
 
 if __name__ == "__main__":

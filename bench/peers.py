@@ -112,7 +112,9 @@ def lower_bound_s(profile, a, b) -> float:
 
 
 def motion_time_s(profile, path) -> float:
-    return time_path(path, profile.velocity_max_rad_s, profile.acceleration_max_rad_s2, profile.settle_time_s).motion_time_s
+    return time_path(
+        path, profile.velocity_max_rad_s, profile.acceleration_max_rad_s2, profile.settle_time_s
+    ).motion_time_s
 
 
 def run_planning(label, scenes, seeds, ao_budget_s, budget_s):
@@ -127,8 +129,9 @@ def run_planning(label, scenes, seeds, ao_budget_s, budget_s):
             for seed in seeds:
                 try:
                     plan = planner.plan(start, JointTarget(goal), seed=seed)
-                    rows["pickd"].append((True, plan.planning_time_s, plan.trajectory.motion_time_s,
-                                          len(plan.waypoints_rad) - 2, bound))
+                    rows["pickd"].append(
+                        (True, plan.planning_time_s, plan.trajectory.motion_time_s, len(plan.waypoints_rad) - 2, bound)
+                    )
                     paths.append(plan.waypoints_rad)
                 except NoPathError:
                     rows["pickd"].append((False, budget_s, None, None, bound))
@@ -136,13 +139,15 @@ def run_planning(label, scenes, seeds, ao_budget_s, budget_s):
                 try:
                     raw = AriadnesClew(planner.space, planner.validator, planner.settings).solve(start, goal, seed)
                     path = remove_waypoints(raw.path_rad, planner.validator)
-                    rows["pickd (ACA + removal only)"].append((True, time.perf_counter() - t0,
-                                                               motion_time_s(profile, path), len(path) - 2, bound))
+                    rows["pickd (ACA + removal only)"].append(
+                        (True, time.perf_counter() - t0, motion_time_s(profile, path), len(path) - 2, bound)
+                    )
                 except NoPathError:
                     rows["pickd (ACA + removal only)"].append((False, time.perf_counter() - t0, None, None, bound))
                 for name in PLANNERS[2:]:
-                    path, elapsed = ompl.solve(name, start, goal, budget_s if name == "OMPL RRTConnect" else ao_budget_s,
-                                               seed)
+                    path, elapsed = ompl.solve(
+                        name, start, goal, budget_s if name == "OMPL RRTConnect" else ao_budget_s, seed
+                    )
                     if path is None:
                         rows[name].append((False, elapsed, None, None, bound))
                     else:
@@ -157,10 +162,21 @@ def summarize(label, rows):
         t = np.array([r[1] for r in ok]) * 1e3
         m = np.array([r[2] for r in ok])
         ratio = np.array([r[2] / r[4] for r in ok if r[4] > 0])
-        out.append({"set": label, "planner": name, "n": len(rs), "success": len(ok) / max(1, len(rs)),
-                    "t_med": np.median(t), "t_p95": np.percentile(t, 95), "stops": np.mean([r[3] for r in ok]),
-                    "m_med": np.median(m), "m_mean": np.mean(m), "ratio_med": np.median(ratio),
-                    "times_ms": [r[1] * 1e3 for r in rs]})
+        out.append(
+            {
+                "set": label,
+                "planner": name,
+                "n": len(rs),
+                "success": len(ok) / max(1, len(rs)),
+                "t_med": np.median(t),
+                "t_p95": np.percentile(t, 95),
+                "stops": np.mean([r[3] for r in ok]),
+                "m_med": np.median(m),
+                "m_mean": np.mean(m),
+                "ratio_med": np.median(ratio),
+                "times_ms": [r[1] * 1e3 for r in rs],
+            }
+        )
     return out
 
 
@@ -177,8 +193,12 @@ def toppra_duration(profile, path, gridpoints: int = 400) -> tuple[float, float]
     total, t0 = 0.0, time.perf_counter()
     for a, b in pairwise(path):
         line = ta.SplineInterpolator([0.0, 1.0], np.stack([a, b]))
-        inst = algo.TOPPRA([constraint.JointVelocityConstraint(vlim), constraint.JointAccelerationConstraint(alim)],
-                           line, gridpoints=np.linspace(0, 1, gridpoints + 1), parametrizer="ParametrizeConstAccel")
+        inst = algo.TOPPRA(
+            [constraint.JointVelocityConstraint(vlim), constraint.JointAccelerationConstraint(alim)],
+            line,
+            gridpoints=np.linspace(0, 1, gridpoints + 1),
+            parametrizer="ParametrizeConstAccel",
+        )
         total += inst.compute_trajectory(0.0, 0.0).duration
     return total + profile.settle_time_s * (len(path) - 2), time.perf_counter() - t0
 
@@ -268,11 +288,16 @@ def plot_times(summaries, out: Path) -> None:
 
 
 def report(summaries, topp, ruck, args, wall_s) -> str:
-    lines = ["| scene set | planner | queries | success | planning median / p95 (ms) | stops (mean) | "
-             "motion median / mean (s) | motion / physical limit (median) |", "|" + "---|" * 8]
+    lines = [
+        "| scene set | planner | queries | success | planning median / p95 (ms) | stops (mean) | "
+        "motion median / mean (s) | motion / physical limit (median) |",
+        "|" + "---|" * 8,
+    ]
     for s in summaries:
-        lines.append(f"| {s['set']} | {s['planner']} | {s['n']} | {100 * s['success']:.0f}% | {s['t_med']:.1f} / "
-                     f"{s['t_p95']:.1f} | {s['stops']:.2f} | {s['m_med']:.2f} / {s['m_mean']:.2f} | {s['ratio_med']:.2f} |")
+        lines.append(
+            f"| {s['set']} | {s['planner']} | {s['n']} | {100 * s['success']:.0f}% | {s['t_med']:.1f} / "
+            f"{s['t_p95']:.1f} | {s['stops']:.2f} | {s['m_med']:.2f} / {s['m_mean']:.2f} | {s['ratio_med']:.2f} |"
+        )
     t = np.array(topp)
     rel = np.abs(t[:, 0] - t[:, 1]) / t[:, 1]
     straight = [x for x in ruck if x[5]]
@@ -284,22 +309,29 @@ def report(summaries, topp, ruck, args, wall_s) -> str:
     lb = np.array([[x[6], x[1], x[0]] for x in left], dtype=float).reshape(-1, 3)
     lb_rel = np.abs(lb[:, 0] - lb[:, 1]) / lb[:, 1] if len(lb) else np.zeros(1)
     cost = (lb[:, 2] - lb[:, 1]) / lb[:, 1] if len(lb) else np.zeros(1)
-    lines += ["", "| timing | paths / lines | max relative difference | median | ours: median compute | peer: median compute |",
-              "|---|---|---|---|---|---|",
-              f"| ours vs TOPP-RA (our paths, rest at corners, + 60 random lines) | {len(t)} paths | {100 * rel.max():.2e}% | "
-              f"{100 * np.median(rel):.2e}% | {1e3 * np.median(t[:, 2]):.3f} ms | {1e3 * np.median(t[:, 3]):.1f} ms |",
-              f"| ours vs Ruckig, where Ruckig's phase sync stays on the line (lines of those paths + 300 random "
-              f"lines, unbounded jerk) | {len(r)} lines ({limited} line-limited) | {100 * rrel.max():.2e}% | "
-              f"{100 * np.median(rrel):.2e}% | {1e6 * np.median(r[:, 2]):.0f} us | {1e6 * np.median(r[:, 3]):.0f} us |",
-              f"| our no-line bound max_i t_i,f vs Ruckig, where Ruckig fell back to time sync (off the line) | "
-              f"{len(lb)} lines | {100 * lb_rel.max():.2e}% | {100 * np.median(lb_rel):.2e}% | | |",
-              "",
-              f"Where Ruckig leaves the line (eq. 23 fails for the scaled bounds; the MK2's roll, whose v/a differs "
-              f"most, is the usual cause), staying on the line costs our motion {100 * np.median(cost):.1f}% "
-              f"(median, max {100 * np.max(cost):.1f}%) over Ruckig's time-synchronised motion; but only the straight "
-              f"line is the one the planner proved collision-free.",
-              "", "The paper, for reference: planning 15 s, timing 0.03 s, motion 3.68 s computed (3.62 s measured), "
-              "on a 2004 PC.", "", f"(bench wall time {wall_s:.0f} s)"]
+    lines += [
+        "",
+        "| timing | paths / lines | max relative difference | median | ours: median compute | peer: median compute |",
+        "|---|---|---|---|---|---|",
+        f"| ours vs TOPP-RA (our paths, rest at corners, + 60 random lines) | {len(t)} paths | "
+        f"{100 * rel.max():.2e}% | "
+        f"{100 * np.median(rel):.2e}% | {1e3 * np.median(t[:, 2]):.3f} ms | {1e3 * np.median(t[:, 3]):.1f} ms |",
+        f"| ours vs Ruckig, where Ruckig's phase sync stays on the line (lines of those paths + 300 random "
+        f"lines, unbounded jerk) | {len(r)} lines ({limited} line-limited) | {100 * rrel.max():.2e}% | "
+        f"{100 * np.median(rrel):.2e}% | {1e6 * np.median(r[:, 2]):.0f} us | {1e6 * np.median(r[:, 3]):.0f} us |",
+        f"| our no-line bound max_i t_i,f vs Ruckig, where Ruckig fell back to time sync (off the line) | "
+        f"{len(lb)} lines | {100 * lb_rel.max():.2e}% | {100 * np.median(lb_rel):.2e}% | | |",
+        "",
+        f"Where Ruckig leaves the line (eq. 23 fails for the scaled bounds; the MK2's roll, whose v/a differs "
+        f"most, is the usual cause), staying on the line costs our motion {100 * np.median(cost):.1f}% "
+        f"(median, max {100 * np.max(cost):.1f}%) over Ruckig's time-synchronised motion; but only the straight "
+        f"line is the one the planner proved collision-free.",
+        "",
+        "The paper, for reference: planning 15 s, timing 0.03 s, motion 3.68 s computed (3.62 s measured), "
+        "on a 2004 PC.",
+        "",
+        f"(bench wall time {wall_s:.0f} s)",
+    ]
     return "\n".join(lines)
 
 
@@ -318,18 +350,30 @@ def main() -> None:
 
     pin_to_one_core()
     t0 = time.perf_counter()
-    sets = [run_planning("default scene", [default_scene()], range(args.seeds), args.ao_budget, args.budget),
-            run_planning(f"{args.scenes} generated scenes", [greenhouse_scene(s) for s in range(args.scenes)], [0],
-                         args.ao_budget, args.budget)]
+    sets = [
+        run_planning("default scene", [default_scene()], range(args.seeds), args.ao_budget, args.budget),
+        run_planning(
+            f"{args.scenes} generated scenes",
+            [greenhouse_scene(s) for s in range(args.scenes)],
+            [0],
+            args.ao_budget,
+            args.budget,
+        ),
+    ]
     summaries = [s for label, rows, _ in sets for s in summarize(label, rows)]
     paths = [p for _, _, ps in sets for p in ps]
     topp, ruck = run_timing(paths)
     if args.write_docs:
         plot_times(summaries, DOC.parent / "img" / "planning-times.png")
-    publish("peers", f"python -m bench.peers --scenes {args.scenes} --seeds {args.seeds} --ao-budget {args.ao_budget:g} "
-                     "--write-docs", report(summaries, topp, ruck, args, time.perf_counter() - t0), args.write_docs,
-            machine_note=f"ompl {version('ompl')}, toppra {version('toppra')}, ruckig {version('ruckig')}",
-            footer="\n![planning time per planner](img/planning-times.png)\n")
+    publish(
+        "peers",
+        f"python -m bench.peers --scenes {args.scenes} --seeds {args.seeds} --ao-budget {args.ao_budget:g} "
+        "--write-docs",
+        report(summaries, topp, ruck, args, time.perf_counter() - t0),
+        args.write_docs,
+        machine_note=f"ompl {version('ompl')}, toppra {version('toppra')}, ruckig {version('ruckig')}",
+        footer="\n![planning time per planner](img/planning-times.png)\n",
+    )
     # nanobind reports OMPL's interpreter-exit reference leaks on stderr: leave without them.
     os._exit(0)
 

@@ -33,8 +33,10 @@ def main() -> None:
     rows = []
     with contextlib.ExitStack() as stack:
         device = stack.enter_context(firmware_on_pty(max(args.priority - 1, 1)))
-        config = (f"[loop]\nrate_hz = {args.rate:g}\nrealtime_priority = {args.priority}\n[hal]\nbackend = \"mk2\"\n"
-                  f"[hal.mk2]\nurl = \"{device}\"\nbaud = {args.baud}\nmode = \"stream\"\n")
+        config = (
+            f'[loop]\nrate_hz = {args.rate:g}\nrealtime_priority = {args.priority}\n[hal]\nbackend = "mk2"\n'
+            f'[hal.mk2]\nurl = "{device}"\nbaud = {args.baud}\nmode = "stream"\n'
+        )
         sock = stack.enter_context(pickd(work, config, privileged=True))
         stack.enter_context(cpu_hogs(args.hogs, 3600))
         targets = ["tomato-2", "tomato-1", "tomato-3", None]  # None: home
@@ -48,23 +50,37 @@ def main() -> None:
                 skipped = link.get("skipped_ticks", 0)
                 rows.append((target or "home", result, skipped - skipped0))
                 skipped0 = skipped
-                print(f"  {target or 'home'}: {result['outcome']} computed {result['computed_s']:.3f} s measured "
-                      f"{result['measured_s'] or float('nan'):.3f} s, skipped ticks {rows[-1][2]}", file=sys.stderr)
+                print(
+                    f"  {target or 'home'}: {result['outcome']} computed {result['computed_s']:.3f} s measured "
+                    f"{result['measured_s'] or float('nan'):.3f} s, skipped ticks {rows[-1][2]}",
+                    file=sys.stderr,
+                )
             st = c.call("status")
     shutil.rmtree(work, ignore_errors=True)
     lines = ["| pick | outcome | computed (s) | measured (s) | diff | skipped ticks |", "|---|---|---|---|---|---|"]
     for name, r, skipped in rows:
         diff = 100.0 * (r["measured_s"] / r["computed_s"] - 1) if r["measured_s"] else float("nan")
-        lines.append(f"| {name} | {r['outcome']} | {r['computed_s']:.3f} | {r['measured_s'] or float('nan'):.3f} | "
-                     f"{diff:+.1f}% | {skipped} |")
+        lines.append(
+            f"| {name} | {r['outcome']} | {r['computed_s']:.3f} | {r['measured_s'] or float('nan'):.3f} | "
+            f"{diff:+.1f}% | {skipped} |"
+        )
     lp = st["loop"]
-    footer = (f"\nTotal skipped ticks {sum(s for *_, s in rows)} in {len(rows)} picks; loop {lp['scheduling']}, "
-              f"{lp['ticks']} ticks, {lp['missed_deadlines']} missed deadlines, "
-              f"lateness p99 {lp['lateness_p99_us']:.0f} "
-              f"us, tick work p99 {lp['work_p99_us']:.0f} us.\n")
+    footer = (
+        f"\nTotal skipped ticks {sum(s for *_, s in rows)} in {len(rows)} picks; loop {lp['scheduling']}, "
+        f"{lp['ticks']} ticks, {lp['missed_deadlines']} missed deadlines, "
+        f"lateness p99 {lp['lateness_p99_us']:.0f} "
+        f"us, tick work p99 {lp['work_p99_us']:.0f} us.\n"
+    )
     from bench.docs import publish
-    publish("picks", f"python -m bench.picks --picks {args.picks} --hogs {args.hogs} --rate {args.rate:g} --baud "
-                     f"{args.baud} --write-docs", "\n".join(lines), args.write_docs, footer=footer)
+
+    publish(
+        "picks",
+        f"python -m bench.picks --picks {args.picks} --hogs {args.hogs} --rate {args.rate:g} --baud "
+        f"{args.baud} --write-docs",
+        "\n".join(lines),
+        args.write_docs,
+        footer=footer,
+    )
 
 
 if __name__ == "__main__":

@@ -42,7 +42,9 @@ def run_set(label, scenes, seeds, budget, profile):
         planner = PickPlanner(profile, scene, settings=AcaSettings(time_budget_s=budget))
         retry = PickPlanner(profile, scene, settings=AcaSettings(time_budget_s=10 * budget))
         for start_name, goal_name in queries(scene):
-            start = profile.home_rad if start_name is None else planner.goal_for(profile.home_rad, FruitTarget(start_name))
+            start = (
+                profile.home_rad if start_name is None else planner.goal_for(profile.home_rad, FruitTarget(start_name))
+            )
             for seed in seeds:
                 t0 = time.perf_counter()
                 try:
@@ -58,9 +60,16 @@ def run_set(label, scenes, seeds, budget, profile):
                             pass
                     rows.append({"ok": False, "solvable": solved, "wall_s": time.perf_counter() - t0})
                     continue
-                rows.append({"ok": True, "solvable": True, "planning_s": plan.planning_time_s,
-                             "timing_s": plan.timing_time_s, "motion_s": plan.trajectory.motion_time_s,
-                             "stops": len(plan.waypoints_rad) - 2})
+                rows.append(
+                    {
+                        "ok": True,
+                        "solvable": True,
+                        "planning_s": plan.planning_time_s,
+                        "timing_s": plan.timing_time_s,
+                        "motion_s": plan.trajectory.motion_time_s,
+                        "stops": len(plan.waypoints_rad) - 2,
+                    }
+                )
     solvable = [r for r in rows if r["solvable"]]
     ok = [r for r in rows if r["ok"]]
     plan_t = np.array([r["planning_s"] for r in ok])
@@ -68,26 +77,37 @@ def run_set(label, scenes, seeds, budget, profile):
     motion_t = np.array([r["motion_s"] for r in ok])
     stops = np.array([r["stops"] for r in ok])
     return {
-        "set": label, "queries": len(rows), "solvable": len(solvable), "unsolved": len(rows) - len(solvable),
+        "set": label,
+        "queries": len(rows),
+        "solvable": len(solvable),
+        "unsolved": len(rows) - len(solvable),
         "success": len(ok) / max(1, len(solvable)),
-        "plan_med_ms": 1e3 * np.median(plan_t), "plan_p95_ms": 1e3 * np.percentile(plan_t, 95),
+        "plan_med_ms": 1e3 * np.median(plan_t),
+        "plan_p95_ms": 1e3 * np.percentile(plan_t, 95),
         "plan_max_ms": 1e3 * plan_t.max(),
-        "timing_med_ms": 1e3 * np.median(timing_t), "timing_max_ms": 1e3 * timing_t.max(),
-        "motion_med_s": np.median(motion_t), "motion_p95_s": np.percentile(motion_t, 95),
-        "stops_mean": stops.mean(), "ratio_med": np.median(plan_t / motion_t),
+        "timing_med_ms": 1e3 * np.median(timing_t),
+        "timing_max_ms": 1e3 * timing_t.max(),
+        "motion_med_s": np.median(motion_t),
+        "motion_p95_s": np.percentile(motion_t, 95),
+        "stops_mean": stops.mean(),
+        "ratio_med": np.median(plan_t / motion_t),
     }
 
 
 def table(results) -> str:
-    head = ("| set | queries | success (of solvable) | unsolved | planning median / p95 / max (ms) | "
-            "timing median / max (ms) | motion median / p95 (s) | stops (mean) | planning / motion (median) |")
+    head = (
+        "| set | queries | success (of solvable) | unsolved | planning median / p95 / max (ms) | "
+        "timing median / max (ms) | motion median / p95 (s) | stops (mean) | planning / motion (median) |"
+    )
     lines = [head, "|" + "---|" * 9]
     for r in results:
         lines.append(
             f"| {r['set']} | {r['queries']} | {100 * r['success']:.1f}% | {r['unsolved']} | "
             f"{r['plan_med_ms']:.1f} / {r['plan_p95_ms']:.1f} / {r['plan_max_ms']:.0f} | "
-            f"{r['timing_med_ms']:.3f} / {r['timing_max_ms']:.3f} | {r['motion_med_s']:.2f} / {r['motion_p95_s']:.2f} | "
-            f"{r['stops_mean']:.2f} | {100 * r['ratio_med']:.2f}% |")
+            f"{r['timing_med_ms']:.3f} / {r['timing_max_ms']:.3f} | "
+            f"{r['motion_med_s']:.2f} / {r['motion_p95_s']:.2f} | "
+            f"{r['stops_mean']:.2f} | {100 * r['ratio_med']:.2f}% |"
+        )
     return "\n".join(lines)
 
 
@@ -105,11 +125,20 @@ def main() -> None:
     t0 = time.perf_counter()
     results = [
         run_set("default scene", [default_scene()], range(args.seeds), args.budget, profile),
-        run_set(f"{args.scenes} generated scenes", [greenhouse_scene(s) for s in range(args.scenes)], [0],
-                args.budget, profile),
+        run_set(
+            f"{args.scenes} generated scenes",
+            [greenhouse_scene(s) for s in range(args.scenes)],
+            [0],
+            args.budget,
+            profile,
+        ),
     ]
-    publish("plan", f"python -m bench.plan --scenes {args.scenes} --seeds {args.seeds} --write-docs", table(results),
-            args.write_docs)
+    publish(
+        "plan",
+        f"python -m bench.plan --scenes {args.scenes} --seeds {args.seeds} --write-docs",
+        table(results),
+        args.write_docs,
+    )
     print(f"(bench wall time {time.perf_counter() - t0:.1f} s)")
 
 

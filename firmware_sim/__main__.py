@@ -18,20 +18,32 @@ def main(argv: list[str] | None = None) -> int:
     where = ap.add_mutually_exclusive_group(required=True)
     where.add_argument("--pty", action="store_true", help="open a pseudo-terminal and print its device path")
     where.add_argument("--tcp", type=int, metavar="PORT", help="listen on 127.0.0.1:PORT (0: any free port)")
-    ap.add_argument("--baud", type=int, default=None,
-                    help="line speed to emulate (default: what the host sets on the pty, else 9600; TCP: 115200)")
+    ap.add_argument(
+        "--baud",
+        type=int,
+        default=None,
+        help="line speed to emulate (default: what the host sets on the pty, else 9600; TCP: 115200)",
+    )
     ap.add_argument("--profile", help="robot profile TOML (default: the shipped MK2)")
     ap.add_argument("--watchdog", type=float, default=SimParams.watchdog_s, help="setpoint watchdog, s")
     ap.add_argument("--corrupt", type=float, default=0.0, help="fraction of output frames with a flipped byte")
-    ap.add_argument("--corrupt-input", type=float, default=0.0,
-                    help="fraction of the host's lines with a flipped byte (refused by their checksum)")
+    ap.add_argument(
+        "--corrupt-input",
+        type=float,
+        default=0.0,
+        help="fraction of the host's lines with a flipped byte (refused by their checksum)",
+    )
     ap.add_argument("--drop", type=float, default=0.0, help="fraction of output frames not sent")
     ap.add_argument("--delay", type=float, default=0.0, help="extra reply delay, s")
     ap.add_argument("--silent-after", type=float, default=None, help="stop answering S s after streaming starts")
     ap.add_argument("--exit-after", type=float, default=None, help="exit S s after streaming starts (mid-move)")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--realtime-priority", type=int, default=60,
-                    help="SCHED_FIFO priority when permitted (the real controller has a CPU of its own); 0: normal")
+    ap.add_argument(
+        "--realtime-priority",
+        type=int,
+        default=60,
+        help="SCHED_FIFO priority when permitted (the real controller has a CPU of its own); 0: normal",
+    )
     args = ap.parse_args(argv)
     take_realtime(args.realtime_priority)
     profile = load_profile(args.profile) if args.profile else default_profile()

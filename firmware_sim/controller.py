@@ -57,8 +57,13 @@ class LinkCounters:
 
 
 class Mk2Controller:
-    def __init__(self, profile: RobotProfile, params: SimParams = SimParams(), faults: LinkFaults | None = None,
-                 host_timeout_s: float = 0.5):
+    def __init__(
+        self,
+        profile: RobotProfile,
+        params: SimParams = SimParams(),
+        faults: LinkFaults | None = None,
+        host_timeout_s: float = 0.5,
+    ):
         self.profile = profile
         self.host_timeout_s = host_timeout_s  # program mode: host silent this long while moving -> stop
         self.model = Mk2Model(profile, params)
@@ -94,8 +99,12 @@ class Mk2Controller:
         program mode, watch the host while motions run."""
         t = self._model_time(now_s)
         self.model.advance_to(t)
-        if self.mode == "program" and self.queue.pending and self._last_host_s is not None \
-                and now_s - self._last_host_s > self.host_timeout_s:
+        if (
+            self.mode == "program"
+            and self.queue.pending
+            and self._last_host_s is not None
+            and now_s - self._last_host_s > self.host_timeout_s
+        ):
             self.model.start_protective_stop(FAULT_WATCHDOG)  # the host is gone: stop on the line, latch
             self.queue.abort()
 
@@ -117,14 +126,17 @@ class Mk2Controller:
     # --- output --------------------------------------------------------------------------------
     def _emit(self, now_s: float, data: bytes, frame: bool = False) -> None:
         f = self.faults
-        if f.silent_after_s is not None and self.stream_started_s is not None \
-                and now_s - self.stream_started_s > f.silent_after_s:
+        if (
+            f.silent_after_s is not None
+            and self.stream_started_s is not None
+            and now_s - self.stream_started_s > f.silent_after_s
+        ):
             return
         if frame and f.drop_fraction and f.rng.random() < f.drop_fraction:
             return
         if frame and f.corrupt_fraction and f.rng.random() < f.corrupt_fraction:
             i = f.rng.randrange(1, len(data) - 5)
-            data = data[:i] + bytes([data[i] ^ 0x01]) + data[i + 1:]
+            data = data[:i] + bytes([data[i] ^ 0x01]) + data[i + 1 :]
         self._out.append((now_s + f.delay_s, data))
 
     def _reply(self, now_s: float, *lines: str) -> None:
@@ -146,7 +158,7 @@ class Mk2Controller:
             self._last_host_s = now_s
             if f.corrupt_input_fraction and f.rng.random() < f.corrupt_input_fraction:
                 i = f.rng.randrange(len(line))
-                line = line[:i] + bytes([line[i] ^ 0x01]) + line[i + 1:]
+                line = line[:i] + bytes([line[i] ^ 0x01]) + line[i + 1 :]
             self._line(line, now_s)
 
     def _counts(self) -> tuple[int, ...]:
@@ -299,9 +311,19 @@ class Mk2Controller:
         m = self.queue.last
         ms = lambda v: wire.NO_TIME if v is None else int(round(v * 1000)) % wire.MS_WRAP  # noqa: E731
         bits, code = self._status()
-        self._emit(now_s, wire.ProgramState(m.index if m else 0, ms(t), ms(m.started_s if m else None),
-                                            ms(m.arrived_s if m else None), self._counts(), bits, code).encode(),
-                   frame=True)
+        self._emit(
+            now_s,
+            wire.ProgramState(
+                m.index if m else 0,
+                ms(t),
+                ms(m.started_s if m else None),
+                ms(m.arrived_s if m else None),
+                self._counts(),
+                bits,
+                code,
+            ).encode(),
+            frame=True,
+        )
 
     def _dimp(self, args) -> str | None:
         if len(args) != 2 or not re.fullmatch(r"[A-Z][A-Z0-9_]*", args[0].upper()) or not args[1].isdigit():
@@ -354,7 +376,7 @@ class Mk2Controller:
             return f"BAD RANGE {first}..{last} OF {name} (1..{len(vec)}, at least two points)"
         if duration_ms < 1:
             return "BAD DURATION"
-        pts = vec[first - 1:last]
+        pts = vec[first - 1 : last]
         unset = np.nonzero(np.isnan(pts[:, 0]))[0]
         if unset.size:
             return f"POINT {name}[{first + int(unset[0])}] NOT SET"
@@ -370,17 +392,21 @@ class Mk2Controller:
         off = np.abs(pts[0] - start_counts)
         if np.any(off > START_TOLERANCE_COUNTS):
             i = int(np.argmax(off))
-            return (f"NOT AT START: axis {i + 1} is {int(off[i])} counts from {name}[{first}] "
-                    f"({START_TOLERANCE_COUNTS} allowed)")
+            return (
+                f"NOT AT START: axis {i + 1} is {int(off[i])} counts from {name}[{first}] "
+                f"({START_TOLERANCE_COUNTS} allowed)"
+            )
         h = duration_ms / 1000.0 / (len(pts) - 1)
         vel, acc = peak_rates(pts * rpc, h)
         p = self.profile
         slack_acc = 4 * rpc / (h * h)  # count rounding in a second difference
         for i in range(p.dof):
             if vel[i] > 1.02 * p.velocity_max_rad_s[i] or acc[i] > 1.02 * p.acceleration_max_rad_s2[i] + slack_acc[i]:
-                return (f"TOO FAST: axis {i + 1} needs {math.degrees(vel[i]):.1f} deg/s and "
-                        f"{math.degrees(acc[i]):.0f} deg/s2 (limits {math.degrees(p.velocity_max_rad_s[i]):.1f}, "
-                        f"{math.degrees(p.acceleration_max_rad_s2[i]):.0f})")
+                return (
+                    f"TOO FAST: axis {i + 1} needs {math.degrees(vel[i]):.1f} deg/s and "
+                    f"{math.degrees(acc[i]):.0f} deg/s2 (limits {math.degrees(p.velocity_max_rad_s[i]):.1f}, "
+                    f"{math.degrees(p.acceleration_max_rad_s2[i]):.0f})"
+                )
         if self.queue.hold_rad is None and not self.queue.pending:
             self.queue.hold_rad = self.model.counts * rpc
         self.queue.append(pts * rpc, duration_ms / 1000.0)

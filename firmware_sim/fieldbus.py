@@ -100,16 +100,29 @@ def serve(model: Mk2Model, setpoint_fd: int, state_fd: int, control: socket.sock
             rec = SETPOINT.unpack_from(buf, i * SETPOINT.size)
             stamp_s = (rec[0] - t0) * 1e-9
             d = model.profile.dof
-            model.set_setpoint(np.array(rec[1:1 + d]), np.array(rec[1 + d:1 + 2 * d]), np.array(rec[1 + 2 * d:]),
-                               stamp_s=stamp_s)
+            model.set_setpoint(
+                np.array(rec[1 : 1 + d]), np.array(rec[1 + d : 1 + 2 * d]), np.array(rec[1 + 2 * d :]), stamp_s=stamp_s
+            )
         if n:
-            del buf[:n * SETPOINT.size]
+            del buf[: n * SETPOINT.size]
         now = time.monotonic_ns()
         model.advance_to((now - t0) * 1e-9)
         s = model.state()
         try:
-            os.write(state_fd, pack_state(now, s.t_s, s.position_rad, s.velocity_rad_s, s.counts, s.in_position,
-                                          s.moving, s.protective_stop, s.faults))
+            os.write(
+                state_fd,
+                pack_state(
+                    now,
+                    s.t_s,
+                    s.position_rad,
+                    s.velocity_rad_s,
+                    s.counts,
+                    s.in_position,
+                    s.moving,
+                    s.protective_stop,
+                    s.faults,
+                ),
+            )
         except BlockingIOError:
             pass  # the host reads the newest only; a full pipe just means it is not reading now
         except OSError:

@@ -100,8 +100,9 @@ class MotionQueue:
                 m.aborted, m.arrived_s = True, None
         self.hold_rad = None
 
-    def reference(self, t_s: float, counts_rad: np.ndarray, in_position: bool, band_rad: np.ndarray
-                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    def reference(
+        self, t_s: float, counts_rad: np.ndarray, in_position: bool, band_rad: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
         """The reference at controller time t, given the arm's encoder position and in-position
         flag (which end a settle); None when nothing was ever programmed."""
         for m in self.motions:

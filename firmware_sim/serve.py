@@ -16,9 +16,29 @@ import time
 
 from firmware_sim.controller import Mk2Controller
 
-_BAUDS = {getattr(termios, f"B{b}"): b for b in (1200, 2400, 4800, 9600, 19200, 38400, 57600, 115200, 230400,
-                                                    460800, 500000, 576000, 921600, 1000000, 1152000, 1500000,
-                                                    2000000) if hasattr(termios, f"B{b}")}
+_BAUDS = {
+    getattr(termios, f"B{b}"): b
+    for b in (
+        1200,
+        2400,
+        4800,
+        9600,
+        19200,
+        38400,
+        57600,
+        115200,
+        230400,
+        460800,
+        500000,
+        576000,
+        921600,
+        1000000,
+        1152000,
+        1500000,
+        2000000,
+    )
+    if hasattr(termios, f"B{b}")
+}
 
 
 def pty_baud(fd: int, default: int) -> int:
@@ -70,8 +90,11 @@ def serve_fd(read_fd: int, write, controller: Mk2Controller, baud_of, exit_after
     started = time.monotonic()
     while True:
         now = time.monotonic()
-        if exit_after_s is not None and controller.stream_started_s is not None \
-                and now - controller.stream_started_s > exit_after_s:
+        if (
+            exit_after_s is not None
+            and controller.stream_started_s is not None
+            and now - controller.stream_started_s > exit_after_s
+        ):
             os._exit(3)  # the controller dies mid-move (fault injection)
         r, _, _ = select.select([read_fd], [], [], 0.0005)
         now = time.monotonic()
@@ -107,8 +130,13 @@ def serve_pty(controller: Mk2Controller, baud: int | None, exit_after_s: float |
     print(f"PTY {name}", file=out, flush=True)
     # Keep our slave fd open, so the pty survives a host that closes and reopens it (a reconnect).
     while True:
-        serve_fd(master, lambda b: os.write(master, b), controller,
-                 (lambda: baud) if baud else (lambda: pty_baud(slave, 9600)), exit_after_s)
+        serve_fd(
+            master,
+            lambda b: os.write(master, b),
+            controller,
+            (lambda: baud) if baud else (lambda: pty_baud(slave, 9600)),
+            exit_after_s,
+        )
         time.sleep(0.05)
 
 

@@ -1,8 +1,8 @@
 """Hardware abstraction layer: one lifecycle interface, backends chosen by name (like python-can).
 
-    hw = open_hardware("sim", profile, {"rate_hz": 1000})
-    hw.configure(); hw.activate()
-    hw.write(JointCommand(...)); state = hw.read(now_ns)
+hw = open_hardware("sim", profile, {"rate_hz": 1000})
+hw.configure(); hw.activate()
+hw.write(JointCommand(...)); state = hw.read(now_ns)
 """
 
 from __future__ import annotations
@@ -47,5 +47,16 @@ def open_hardware(backend: str, profile, settings: dict[str, Any] | None = None)
     return getattr(import_module(module), cls)(profile, **(settings or {}))
 
 
-__all__ = ["BACKENDS", "Hardware", "HardwareError", "JointCommand", "JointState", "Lifecycle", "LifecycleError",
-           "LimitGuard", "LimitViolation", "ProgramProgress", "open_hardware"]
+__all__ = [
+    "BACKENDS",
+    "Hardware",
+    "HardwareError",
+    "JointCommand",
+    "JointState",
+    "Lifecycle",
+    "LifecycleError",
+    "LimitGuard",
+    "LimitViolation",
+    "ProgramProgress",
+    "open_hardware",
+]

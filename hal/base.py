@@ -114,7 +114,8 @@ class LimitGuard:
             for i in range(n):
                 # a NaN fails every comparison, so it fails here too
                 if not (lo[i] <= q[i] <= hi[i] and -vmax[i] <= v[i] <= vmax[i]) or (
-                        dt and not abs(q[i] - last_q[i]) <= vmax[i] * dt):
+                    dt and not abs(q[i] - last_q[i]) <= vmax[i] * dt
+                ):
                     ok = False
                     break
         if not ok:
@@ -132,8 +133,10 @@ class LimitGuard:
             raise LimitViolation(problems[0])
         for i in range(p.dof):
             if abs(v[i]) > self._vmax[i]:
-                raise LimitViolation(f"setpoint joint {i + 1} velocity {math.degrees(v[i]):.2f} deg/s exceeds "
-                                     f"{math.degrees(p.velocity_max_rad_s[i]):.1f} deg/s")
+                raise LimitViolation(
+                    f"setpoint joint {i + 1} velocity {math.degrees(v[i]):.2f} deg/s exceeds "
+                    f"{math.degrees(p.velocity_max_rad_s[i]):.1f} deg/s"
+                )
         last = self._last
         dt = (cmd.stamp_ns - last.stamp_ns) * 1e-9
         implied = np.abs(q - last.position_rad) / dt
@@ -141,7 +144,8 @@ class LimitGuard:
         raise LimitViolation(
             f"setpoint joint {i + 1} jumps {math.degrees(q[i] - last.position_rad[i]):.3f} deg in "
             f"{dt * 1000:.1f} ms ({math.degrees(implied[i]):.1f} deg/s, limit "
-            f"{math.degrees(p.velocity_max_rad_s[i]):.1f} deg/s)")
+            f"{math.degrees(p.velocity_max_rad_s[i]):.1f} deg/s)"
+        )
 
     def reset(self) -> None:
         self._last, self._last_q = None, None
@@ -162,8 +166,10 @@ class Hardware(ABC):
 
     def _require(self, *states: Lifecycle) -> None:
         if self.lifecycle not in states:
-            raise LifecycleError(f"{self.backend}: not allowed in state {self.lifecycle.value} "
-                                 f"(needs {', '.join(s.value for s in states)})")
+            raise LifecycleError(
+                f"{self.backend}: not allowed in state {self.lifecycle.value} "
+                f"(needs {', '.join(s.value for s in states)})"
+            )
 
     def configure(self) -> None:
         self._require(Lifecycle.UNCONFIGURED)
@@ -229,12 +235,15 @@ class Hardware(ABC):
             v = np.abs(seg.delta_rad) * seg.path_velocity_peak_1_s
             a = np.abs(seg.delta_rad) * seg.path_acceleration_1_s2
             for i in range(p.dof):
-                if v[i] > p.velocity_max_rad_s[i] * self.guard.velocity_slack \
-                        or a[i] > p.acceleration_max_rad_s2[i] * self.guard.velocity_slack:
+                if (
+                    v[i] > p.velocity_max_rad_s[i] * self.guard.velocity_slack
+                    or a[i] > p.acceleration_max_rad_s2[i] * self.guard.velocity_slack
+                ):
                     raise LimitViolation(
                         f"segment {k + 1} joint {i + 1} needs {math.degrees(v[i]):.1f} deg/s and "
                         f"{math.degrees(a[i]):.0f} deg/s^2 (limits {math.degrees(p.velocity_max_rad_s[i]):.1f}, "
-                        f"{math.degrees(p.acceleration_max_rad_s2[i]):.0f})")
+                        f"{math.degrees(p.acceleration_max_rad_s2[i]):.0f})"
+                    )
 
     def stop_trajectory(self) -> None:
         """Program mode: the controller stops along the current line and drops the rest."""

@@ -13,13 +13,17 @@ ST_IN_POSITION, ST_MOVING, ST_PROTECTIVE_STOP = 1, 2, 4
 FAULT_NAMES = ("WATCHDOG", "HOST_ERROR")  # bit i: FAULT_NAMES[i]; any other fault reads as FAULT
 
 
-def pack_state(sent_ns: int, t_s: float, q, v, counts, in_position: bool, moving: bool, protective_stop: bool,
-               faults) -> bytes:
+def pack_state(
+    sent_ns: int, t_s: float, q, v, counts, in_position: bool, moving: bool, protective_stop: bool, faults
+) -> bytes:
     bits = 0
     for name in faults:
         bits |= 1 << FAULT_NAMES.index(name) if name in FAULT_NAMES else 0x80
-    flags = (ST_IN_POSITION if in_position else 0) | (ST_MOVING if moving else 0) | (
-        ST_PROTECTIVE_STOP if protective_stop else 0)
+    flags = (
+        (ST_IN_POSITION if in_position else 0)
+        | (ST_MOVING if moving else 0)
+        | (ST_PROTECTIVE_STOP if protective_stop else 0)
+    )
     return STATE.pack(sent_ns, t_s, *q, *v, *(int(c) for c in counts), flags, bits)
 
 

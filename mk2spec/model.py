@@ -6,9 +6,10 @@ industrial drive does: a PID position loop per link at a fixed rate (1 kHz by de
 encoder reading (quantised to the profile's counts), with velocity feed-forward from the setpoint
 stream and acceleration (torque) feed-forward, and a velocity estimate filtered from the encoder
 differences. Between two setpoints the reference is extrapolated with the setpoint's velocity and
-acceleration for at most `max_extrapolation_s`, then at constant velocity until the watchdog. Without the acceleration feed-forward a
-feedback loop cannot follow a profile that already uses the whole torque (eq. 13 makes the limiting
-link do exactly that): it would lag by about 2 / wn, 50 ms.
+acceleration for at most `max_extrapolation_s`, then at constant velocity until the watchdog.
+Without the acceleration feed-forward a feedback loop cannot follow a profile that already uses
+the whole torque (eq. 13 makes the limiting link do exactly that): it would lag by about 2 / wn,
+50 ms.
 
 Feed-forward: the acceleration feed-forward uses the drive's estimate of the link inertia, 90% of
 the true one by default (an estimate is never exact, and a fruit in the gripper changes it); the
@@ -169,8 +170,13 @@ class Mk2Model:
         self.reference_source = None
 
     # --- the setpoint side --------------------------------------------------------------------
-    def set_setpoint(self, position_rad: np.ndarray, velocity_rad_s: np.ndarray | None = None,
-                     acceleration_rad_s2: np.ndarray | None = None, stamp_s: float | None = None) -> bool:
+    def set_setpoint(
+        self,
+        position_rad: np.ndarray,
+        velocity_rad_s: np.ndarray | None = None,
+        acceleration_rad_s2: np.ndarray | None = None,
+        stamp_s: float | None = None,
+    ) -> bool:
         """Accept a setpoint valid at `stamp_s` (default: the model's current time, which lags the
         caller's clock by up to one physics step); refused (False) during a protective stop."""
         if self.protective_stop:
@@ -207,8 +213,11 @@ class Mk2Model:
         ahead = self.t - self.sp_t
         limit = self.params.max_extrapolation_s
         if ahead <= limit:
-            return (self.sp_pos + self.sp_vel * ahead + 0.5 * self.sp_acc * ahead * ahead,
-                    self.sp_vel + self.sp_acc * ahead, self.sp_acc)
+            return (
+                self.sp_pos + self.sp_vel * ahead + 0.5 * self.sp_acc * ahead * ahead,
+                self.sp_vel + self.sp_acc * ahead,
+                self.sp_acc,
+            )
         v_end = self.sp_vel + self.sp_acc * limit
         p_end = self.sp_pos + self.sp_vel * limit + 0.5 * self.sp_acc * limit * limit
         return p_end + v_end * (ahead - limit), v_end, self._zero
@@ -233,8 +242,11 @@ class Mk2Model:
     def step(self) -> None:
         dt, p = self.dt, self.params
         # Only a moving reference needs its setpoints: a held one is already safe.
-        if (not self.protective_stop and self.t - self.last_setpoint_t > p.watchdog_s
-                and (np.any(self.sp_vel != 0) or np.any(self.sp_acc != 0))):
+        if (
+            not self.protective_stop
+            and self.t - self.last_setpoint_t > p.watchdog_s
+            and (np.any(self.sp_vel != 0) or np.any(self.sp_acc != 0))
+        ):
             self.start_protective_stop(FAULT_WATCHDOG)
         if self.reference_source is not None and not self.protective_stop:
             ref = self.reference_source(self.t)
@@ -268,8 +280,9 @@ class Mk2Model:
                 acc[i] -= a
         if self._has_friction:  # Coulomb friction opposes motion, or holds a link the drive cannot move
             moving = np.abs(self.omega) > 1e-9
-            acc -= np.where(moving, np.sign(self.omega) * self.friction,
-                            np.sign(acc) * np.minimum(np.abs(acc), self.friction))
+            acc -= np.where(
+                moving, np.sign(self.omega) * self.friction, np.sign(acc) * np.minimum(np.abs(acc), self.friction)
+            )
         omega = self.omega + acc * dt
         self.omega = np.minimum(np.maximum(omega, -self._w_max), self._w_max)  # eq. (5): velocity bound
         for i in self.inject.blocked:
@@ -294,12 +307,23 @@ class Mk2Model:
         """Every encoder within in_position_counts of the target, every velocity estimate low."""
         err_counts = np.abs(np.round(target_rad / self.rad_per_count) - self.counts)
         vel_counts = np.abs(self.vel_est / self.rad_per_count)
-        return bool(np.all(err_counts <= self.params.in_position_counts)
-                    and np.all(vel_counts <= self.params.in_position_velocity_counts_s))
+        return bool(
+            np.all(err_counts <= self.params.in_position_counts)
+            and np.all(vel_counts <= self.params.in_position_velocity_counts_s)
+        )
 
     def state(self) -> SimState:
         ref, _, _ = self._reference()
         in_pos = self.in_position_at(ref)
-        return SimState(self.t, self.counts * self.rad_per_count, self.vel_est.copy(), self.counts.copy(),
-                        self.theta.copy(), self.omega.copy(), in_pos, bool(np.any(np.abs(self.omega) > MOVING_RAD_S)),
-                        self.protective_stop, tuple(self.faults))
+        return SimState(
+            self.t,
+            self.counts * self.rad_per_count,
+            self.vel_est.copy(),
+            self.counts.copy(),
+            self.theta.copy(),
+            self.omega.copy(),
+            in_pos,
+            bool(np.any(np.abs(self.omega) > MOVING_RAD_S)),
+            self.protective_stop,
+            tuple(self.faults),
+        )

@@ -36,8 +36,15 @@ ST_PROTECTIVE_STOP = 0x10
 ST_FAULT = 0x20
 
 # Fault codes of an R frame (and the *** lines of program mode).
-FAULTS = {0: None, 1: "WATCHDOG", 2: "EXCESSIVE ERROR", 3: "IMPACT", 4: "AXIS LIMIT", 5: "HOST_ERROR",
-          6: "CONTROL DISABLED"}
+FAULTS = {
+    0: None,
+    1: "WATCHDOG",
+    2: "EXCESSIVE ERROR",
+    3: "IMPACT",
+    4: "AXIS LIMIT",
+    5: "HOST_ERROR",
+    6: "CONTROL DISABLED",
+}
 FAULT_CODES = {v: k for k, v in FAULTS.items() if v}
 
 SETPOINT_BYTES = 1 + 2 + 6 * AXES + 3 + 1  # 37
@@ -89,8 +96,13 @@ class StateFrame:
     fault: int
 
     def encode(self) -> bytes:
-        return _frame("R" + f"{self.seq & 0xFF:02X}" + "".join(_hex24(c) for c in self.counts)
-                      + f"{self.status & 0xFF:02X}{self.fault & 0xFF:02X}", b"\r\n")
+        return _frame(
+            "R"
+            + f"{self.seq & 0xFF:02X}"
+            + "".join(_hex24(c) for c in self.counts)
+            + f"{self.status & 0xFF:02X}{self.fault & 0xFF:02X}",
+            b"\r\n",
+        )
 
     @property
     def fault_name(self) -> str | None:
@@ -113,9 +125,14 @@ class ProgramState:
     fault: int
 
     def encode(self) -> bytes:
-        return _frame("P" + f"{self.motion & 0xFF:02X}" + "".join(f"{t % MS_WRAP:06X}" for t in (
-            self.clock_ms, self.started_ms, self.arrived_ms)) + "".join(_hex24(c) for c in self.counts)
-            + f"{self.status & 0xFF:02X}{self.fault & 0xFF:02X}", b"\r\n")
+        return _frame(
+            "P"
+            + f"{self.motion & 0xFF:02X}"
+            + "".join(f"{t % MS_WRAP:06X}" for t in (self.clock_ms, self.started_ms, self.arrived_ms))
+            + "".join(_hex24(c) for c in self.counts)
+            + f"{self.status & 0xFF:02X}{self.fault & 0xFF:02X}",
+            b"\r\n",
+        )
 
     @property
     def fault_name(self) -> str | None:
@@ -224,15 +241,15 @@ def parse_controller_line(line: bytes) -> StateFrame | ProgramState | Nak | Prom
         if body is None:
             return Garbled(f"program state: {why}", line)
         f = body[3:].decode()
-        times = [int(f[6 * i:6 * i + 6], 16) for i in range(3)]
-        counts = tuple(_signed24(f[18 + 6 * i:24 + 6 * i]) for i in range(AXES))
+        times = [int(f[6 * i : 6 * i + 6], 16) for i in range(3)]
+        counts = tuple(_signed24(f[18 + 6 * i : 24 + 6 * i]) for i in range(AXES))
         return ProgramState(int(body[1:3], 16), *times, counts, int(f[48:50], 16), int(f[50:52], 16))
     if line[:1] == b"R" and b"*" in line and b" " not in line:
         body, why = _check_frame(line, STATE_BYTES - 2)
         if body is None:
             return Garbled(f"state frame: {why}", line)
         fields = body[3:].decode()
-        counts = tuple(_signed24(fields[6 * i:6 * i + 6]) for i in range(AXES))
+        counts = tuple(_signed24(fields[6 * i : 6 * i + 6]) for i in range(AXES))
         return StateFrame(int(body[1:3], 16), counts, int(fields[30:32], 16), int(fields[32:34], 16))
     if line[:1] == b"N" and b"*" in line and b" " not in line:
         body, why = _check_frame(line, 6)
@@ -253,13 +270,16 @@ def parse_host_line(line: bytes) -> SetpointFrame | ExitStream | Poll | Command 
     """One line from the host (without its CR), as the controller reads it."""
     if not _PRINTABLE.match(line):
         return Garbled("non-printable bytes", line)
-    if line[:1] == b"S" and b" " not in line and (len(line) == SETPOINT_BYTES - 1
-                                                  or (b"*" in line and _HEX.match(line[1:3] or b"-"))):
+    if (
+        line[:1] == b"S"
+        and b" " not in line
+        and (len(line) == SETPOINT_BYTES - 1 or (b"*" in line and _HEX.match(line[1:3] or b"-")))
+    ):
         body, why = _check_frame(line, SETPOINT_BYTES - 1)
         if body is None:
             return Garbled(f"setpoint frame: {why}", line)
         fields = body[3:].decode()
-        return SetpointFrame(int(body[1:3], 16), tuple(_signed24(fields[6 * i:6 * i + 6]) for i in range(AXES)))
+        return SetpointFrame(int(body[1:3], 16), tuple(_signed24(fields[6 * i : 6 * i + 6]) for i in range(AXES)))
     if line == b"X*58":
         return ExitStream()
     checked = False
@@ -323,8 +343,12 @@ def byte_budget(baud: int, rate_hz: float) -> dict[str, float]:
     """Serial bytes per tick at 8N1 (10 bits a byte) against a stream frame each way."""
     bytes_s = baud / 10.0
     per_tick = bytes_s / rate_hz
-    return {"bytes_per_s": bytes_s, "bytes_per_tick": per_tick,
-            "uplink_load": SETPOINT_BYTES / per_tick, "downlink_load": STATE_BYTES / per_tick}
+    return {
+        "bytes_per_s": bytes_s,
+        "bytes_per_tick": per_tick,
+        "uplink_load": SETPOINT_BYTES / per_tick,
+        "downlink_load": STATE_BYTES / per_tick,
+    }
 
 
 def max_stream_rate_hz(baud: int, utilisation: float = 0.8) -> float:

@@ -24,8 +24,9 @@ def hermite_tangents(points: np.ndarray, h_s: float) -> np.ndarray:
     return m
 
 
-def hermite_sample(points: np.ndarray, tangents: np.ndarray, h_s: float, tau_s: np.ndarray
-                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def hermite_sample(
+    points: np.ndarray, tangents: np.ndarray, h_s: float, tau_s: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Position, velocity and acceleration of the spline at times tau (clamped to [0, T]).
 
     points, tangents: (n, axes); tau: (k,). Returns three (k, axes) arrays."""
@@ -49,8 +50,11 @@ def peak_rates(points: np.ndarray, h_s: float, per_interval: int = 8) -> tuple[n
     n = len(points)
     tau = np.linspace(0.0, (n - 1) * h_s, (n - 1) * per_interval + 1)
     _, vel, _ = hermite_sample(points, hermite_tangents(points, h_s), h_s, tau)
-    acc = np.abs(points[2:] - 2 * points[1:-1] + points[:-2]).max(axis=0) / (h_s * h_s) if n > 2 \
+    acc = (
+        np.abs(points[2:] - 2 * points[1:-1] + points[:-2]).max(axis=0) / (h_s * h_s)
+        if n > 2
         else np.zeros(points.shape[1])
+    )
     return np.abs(vel).max(axis=0), acc
 
 

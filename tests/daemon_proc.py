@@ -22,15 +22,26 @@ class DaemonProcess:
         self.records = self.tmp / "records"
         self.log_path = self.tmp / "pickd.log"
         self.state = self.tmp / "state"
-        args = [str(BIN / "pickd"), "--socket", str(self.socket), "--record-dir", str(self.records),
-                "--state-dir", str(self.state)]
+        args = [
+            str(BIN / "pickd"),
+            "--socket",
+            str(self.socket),
+            "--record-dir",
+            str(self.records),
+            "--state-dir",
+            str(self.state),
+        ]
         if config is not None:
             cfg = self.tmp / "pickd.toml"
             cfg.write_text(config)
             args += ["--config", str(cfg)]
         self._log = open(self.log_path, "wb")
-        self.proc = subprocess.Popen(args + (extra_args or []), stdout=self._log, stderr=subprocess.STDOUT,
-                                     env=dict(os.environ, PICKD_SOCKET=str(self.socket)))
+        self.proc = subprocess.Popen(
+            args + (extra_args or []),
+            stdout=self._log,
+            stderr=subprocess.STDOUT,
+            env=dict(os.environ, PICKD_SOCKET=str(self.socket)),
+        )
         deadline = time.monotonic() + 60
         while True:
             if self.proc.poll() is not None:
@@ -52,8 +63,9 @@ class DaemonProcess:
         return Client(self.socket)
 
     def pickctl(self, *args: str, timeout: float = 120) -> subprocess.CompletedProcess:
-        return subprocess.run([str(BIN / "pickctl"), *args, "--socket", str(self.socket)], capture_output=True,
-                              text=True, timeout=timeout)
+        return subprocess.run(
+            [str(BIN / "pickctl"), *args, "--socket", str(self.socket)], capture_output=True, text=True, timeout=timeout
+        )
 
     def log_events(self) -> list[dict]:
         out = []

@@ -18,18 +18,29 @@ from hal import open_hardware
 
 
 class SimRig:
-    def __init__(self, record_dir: Path | None, rate_hz: float = 250.0, sim: dict | None = None, scene=None,
-                 speedup: float | None = None):
+    def __init__(
+        self,
+        record_dir: Path | None,
+        rate_hz: float = 250.0,
+        sim: dict | None = None,
+        scene=None,
+        speedup: float | None = None,
+    ):
         self.profile = default_profile()
         self.scene = scene or default_scene()
         self.hal = open_hardware("sim", self.profile, sim or {})
         self.hal.configure()
         self.hal.activate()
         self.clock = SimulatedClock(speedup=speedup)
-        self.sup = Supervisor(self.profile, self.scene, InlinePlanningWorker(None, 0.01, 2.0),
-                              MotionSettings(record_dir=record_dir, rate_hz=rate_hz))
-        self.rt = InlineRt(self.profile, self.hal, self.sup.settings.realtime(), self.sup.on_rt_tick,
-                           self.sup.on_rt_event)
+        self.sup = Supervisor(
+            self.profile,
+            self.scene,
+            InlinePlanningWorker(None, 0.01, 2.0),
+            MotionSettings(record_dir=record_dir, rate_hz=rate_hz),
+        )
+        self.rt = InlineRt(
+            self.profile, self.hal, self.sup.settings.realtime(), self.sup.on_rt_tick, self.sup.on_rt_event
+        )
         self.sup.rt = self.rt
         self.loop = RealTimeLoop(self.rt.controller.tick, rate_hz, self.clock, 5)
         self.rt.attach(self.loop)
@@ -48,7 +59,9 @@ class SimRig:
         deadline = time.monotonic() + timeout_s
         while not predicate():
             if time.monotonic() > deadline:
-                raise AssertionError(f"timed out waiting; supervisor state {self.sup.state}, fault {self.sup.fault_reason}")
+                raise AssertionError(
+                    f"timed out waiting; supervisor state {self.sup.state}, fault {self.sup.fault_reason}"
+                )
             time.sleep(0.001)
 
     def wait_sim(self, seconds: float) -> None:

@@ -73,8 +73,18 @@ def _wait(pred, timeout=15.0):
 def test_unit_verifies_in_the_installed_layout(tmp_path):
     assert shutil.which("systemd-analyze"), "scripts/setup installs systemd"
     root = tmp_path / "root"
-    r = subprocess.run([str(REPO / "systemd" / "install.sh"), "--destdir", str(root), "--venv-from",
-                        str(Path(sys.executable).parent.parent), "--no-start"], capture_output=True, text=True)
+    r = subprocess.run(
+        [
+            str(REPO / "systemd" / "install.sh"),
+            "--destdir",
+            str(root),
+            "--venv-from",
+            str(Path(sys.executable).parent.parent),
+            "--no-start",
+        ],
+        capture_output=True,
+        text=True,
+    )
     assert r.returncode == 0, r.stderr
     # The rest of a system for the verifier: systemd's own units and the binary ExecReload uses.
     shutil.copytree("/usr/lib/systemd/system", root / "usr/lib/systemd/system", symlinks=True)
@@ -89,10 +99,22 @@ def test_unit_verifies_in_the_installed_layout(tmp_path):
     assert any(line.startswith("dialout:") and line.endswith("pickd") for line in group.splitlines())
     assert "pickd-operator:" in group
     unit = (REPO / "systemd/pickd.service").read_text()
-    for setting in ("Type=notify", "WatchdogSec=", "Restart=on-failure", "SupplementaryGroups=dialout",
-                    "ProtectSystem=strict", "ProtectHome=yes", "PrivateTmp=yes", "NoNewPrivileges=yes",
-                    "RuntimeDirectory=pickd", "StateDirectory=pickd", "LogsDirectory=pickd", "DevicePolicy=closed",
-                    "DeviceAllow=char-ttyUSB rw", "LimitRTPRIO="):
+    for setting in (
+        "Type=notify",
+        "WatchdogSec=",
+        "Restart=on-failure",
+        "SupplementaryGroups=dialout",
+        "ProtectSystem=strict",
+        "ProtectHome=yes",
+        "PrivateTmp=yes",
+        "NoNewPrivileges=yes",
+        "RuntimeDirectory=pickd",
+        "StateDirectory=pickd",
+        "LogsDirectory=pickd",
+        "DevicePolicy=closed",
+        "DeviceAllow=char-ttyUSB rw",
+        "LimitRTPRIO=",
+    ):
         assert setting in unit
     assert "PrivateDevices" not in unit  # it would hide the serial device
 
@@ -107,7 +129,7 @@ def test_ready_watchdog_status_and_stopping_on_a_real_notify_socket(tmp_path):
         del os.environ["NOTIFY_SOCKET"], os.environ["WATCHDOG_USEC"]
     try:
         _wait(lambda: notify.fields("READY=1"))
-        assert ("STATUS=IDLE" in [m for _, m in notify.messages])
+        assert "STATUS=IDLE" in [m for _, m in notify.messages]
         t_ready = notify.fields("READY=1")[0][0]
         time.sleep(1.0)
         pings = [t for t, _ in notify.fields("WATCHDOG=1") if t > t_ready]
@@ -142,7 +164,7 @@ def test_pings_come_from_the_loops_progress(tmp_path):
             released.wait()
             stuck.clear()
 
-    loop = RealTimeLoop(tick, 250.0, MonotonicClock(), heartbeat=notifier.loop_alive, max_consecutive_overruns=10 ** 6)
+    loop = RealTimeLoop(tick, 250.0, MonotonicClock(), heartbeat=notifier.loop_alive, max_consecutive_overruns=10**6)
     loop.start()
     try:
         time.sleep(0.5)
@@ -159,8 +181,12 @@ def test_pings_come_from_the_loops_progress(tmp_path):
         released.set()
         loop.stop()
         notify.close()
-    assert Notifier({"NOTIFY_SOCKET": str(notify.path), "WATCHDOG_USEC": "100000",
-                     "WATCHDOG_PID": "1"}).watchdog_interval_ns == 0  # the watchdog is another process's
+    assert (
+        Notifier(
+            {"NOTIFY_SOCKET": str(notify.path), "WATCHDOG_USEC": "100000", "WATCHDOG_PID": "1"}
+        ).watchdog_interval_ns
+        == 0
+    )  # the watchdog is another process's
 
 
 def _ensure_group(name):
@@ -200,8 +226,15 @@ print(json.dumps(out))
 
 def _as(user, groups, sock, requests):
     python = shutil.which("python3", path="/usr/bin:/bin")
-    r = subprocess.run([python, "-c", CLIENT, str(sock), json.dumps(requests)], capture_output=True, text=True,
-                       env={"PATH": "/usr/bin:/bin"}, user=user.pw_uid, group=user.pw_gid, extra_groups=groups)
+    r = subprocess.run(
+        [python, "-c", CLIENT, str(sock), json.dumps(requests)],
+        capture_output=True,
+        text=True,
+        env={"PATH": "/usr/bin:/bin"},
+        user=user.pw_uid,
+        group=user.pw_gid,
+        extra_groups=groups,
+    )
     assert r.returncode == 0, r.stderr
     return json.loads(r.stdout)
 
@@ -213,19 +246,29 @@ def test_a_second_uid_reads_status_but_is_refused_motion():
     operators_gid = _ensure_group(operators)
     user = _ensure_user("pickd-test-viewer", [viewers])
     work = Path(tempfile_dir())
-    config = (f'[server]\nsocket_group = "{viewers}"\npermitted_groups = ["{operators}"]\n')
+    config = f'[server]\nsocket_group = "{viewers}"\npermitted_groups = ["{operators}"]\n'
     d = DaemonProcess(work, config=config)
     try:
         mode = os.stat(d.socket)
         assert stat.S_IMODE(mode.st_mode) == 0o660 and mode.st_gid == viewers_gid
-        status, plan, execute, stop = _as(user, [viewers_gid], d.socket, [
-            {"op": "status"}, {"op": "plan", "to_fruit": "tomato-2"}, {"op": "execute", "to_fruit": "tomato-2"},
-            {"op": "stop"}])
+        status, plan, execute, stop = _as(
+            user,
+            [viewers_gid],
+            d.socket,
+            [
+                {"op": "status"},
+                {"op": "plan", "to_fruit": "tomato-2"},
+                {"op": "execute", "to_fruit": "tomato-2"},
+                {"op": "stop"},
+            ],
+        )
         assert status["ok"] and status["result"]["state"] == "IDLE"
         assert plan["ok"]  # planning is read-only
         assert not execute["ok"] and execute["error"]["code"] == "forbidden"
-        assert execute["error"]["message"] == (f"execute is only for root, pickd's own user and the groups "
-                                               f"{operators}; uid {user.pw_uid} is in none of them")
+        assert execute["error"]["message"] == (
+            f"execute is only for root, pickd's own user and the groups "
+            f"{operators}; uid {user.pw_uid} is in none of them"
+        )
         assert stop["ok"]  # anyone who may connect may stop the arm
         assert d.pickctl("execute", "--to-fruit", "tomato-2").returncode == 0  # root may
         refusal = [e for e in d.log_events() if e.get("event") == "request_forbidden"]
@@ -244,6 +287,7 @@ def test_a_second_uid_reads_status_but_is_refused_motion():
 
 def tempfile_dir():
     import tempfile
+
     path = tempfile.mkdtemp(prefix="pickd-acl-")
     os.chmod(path, 0o755)  # other users must reach the socket inside
     return path

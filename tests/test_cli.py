@@ -41,14 +41,20 @@ def test_plan_human_output():
     assert "motion time 0.525 s (1 segment(s), 0 intermediate stop(s)" in r.stdout
 
 
-@pytest.mark.parametrize("args, message", [
-    (["--to", "200,0,0,0,0"], "goal joint 1 = 200.000 deg is outside [-152.5, 152.5] deg"),
-    (["--to", "1,2,3"], "--to: expected 5 values, got 3"),
-    (["--to-fruit", "kiwi"], "fruit 'kiwi' is not in scene 'greenhouse'"),
-    (["--to-xyz", "2,0,0"], "is unreachable"),
-    (["--to-xyz", "0.75,-0.25,0"], "in collision in every arm configuration"),
-    (["--from", "0,0,0,180,0", "--to-fruit", "tomato-1"], "start [0.00, 0.00, 0.00, 180.00, 0.00] deg is in collision"),
-])
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--to", "200,0,0,0,0"], "goal joint 1 = 200.000 deg is outside [-152.5, 152.5] deg"),
+        (["--to", "1,2,3"], "--to: expected 5 values, got 3"),
+        (["--to-fruit", "kiwi"], "fruit 'kiwi' is not in scene 'greenhouse'"),
+        (["--to-xyz", "2,0,0"], "is unreachable"),
+        (["--to-xyz", "0.75,-0.25,0"], "in collision in every arm configuration"),
+        (
+            ["--from", "0,0,0,180,0", "--to-fruit", "tomato-1"],
+            "start [0.00, 0.00, 0.00, 180.00, 0.00] deg is in collision",
+        ),
+    ],
+)
 def test_bad_input_exits_2_with_the_reason(args, message):
     r = run("plan", *args)
     assert r.returncode == 2
@@ -71,8 +77,12 @@ def test_no_path_exits_3():
 
 
 def test_json_scene_file(tmp_path):
-    scene = {"obstacle": [{"name": "post", "polygon": [[0.6, -0.05], [0.7, -0.05], [0.7, 0.05], [0.6, 0.05]],
-                           "z": [-0.5, 1.0]}], "fruit": [{"name": "f", "position": [0.5, -0.3, 0.0]}]}
+    scene = {
+        "obstacle": [
+            {"name": "post", "polygon": [[0.6, -0.05], [0.7, -0.05], [0.7, 0.05], [0.6, 0.05]], "z": [-0.5, 1.0]}
+        ],
+        "fruit": [{"name": "f", "position": [0.5, -0.3, 0.0]}],
+    }
     path = tmp_path / "s.json"
     path.write_text(json.dumps(scene))
     r = run("plan", "--scene", str(path), "--to-fruit", "f", "--json")

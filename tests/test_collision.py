@@ -12,27 +12,43 @@ def test_distances_to_a_box_match_hand_computation(profile):
     # All zeros: wrist on the x axis from 0.70 to 0.85 m (r 0.04), gripper up from (0.85, 0, 0) (r 0.035).
     scene = Scene("wall", boxes=(Box("wall", (1.0, 0.0, 0.06), (0.1, 0.5, 0.5)),))
     world = CollisionWorld(profile, scene)
-    d = dict(zip([(world.capsule_names[c.capsule], c.self_pair) for c in world.constraints], world.distances(np.zeros(5)), strict=True))
+    d = dict(
+        zip(
+            [(world.capsule_names[c.capsule], c.self_pair) for c in world.constraints],
+            world.distances(np.zeros(5)),
+            strict=True,
+        )
+    )
     assert d[("wrist", False)] == pytest.approx(0.95 - 0.85 - 0.04, abs=1e-6)
     assert d[("gripper", False)] == pytest.approx(0.95 - 0.85 - 0.035, abs=1e-6)
     assert world.contact(np.zeros(5)) is None
 
 
 def test_contact_names_the_link_and_the_obstacle(profile):
-    scene = parse_scene({"obstacle": [{"name": "stem", "polygon": [[0.3, -0.02], [0.34, -0.02], [0.34, 0.02], [0.3, 0.02]],
-                                        "z": [-0.5, 0.5]}]})
+    scene = parse_scene(
+        {
+            "obstacle": [
+                {"name": "stem", "polygon": [[0.3, -0.02], [0.34, -0.02], [0.34, 0.02], [0.3, 0.02]], "z": [-0.5, 0.5]}
+            ]
+        }
+    )
     world = CollisionWorld(profile, scene)
     contact = world.contact(np.zeros(5))  # the upper arm runs through the stem
     assert contact.link == "upper arm" and contact.other == "obstacle 'stem'" and contact.distance_m < 0
-    with pytest.raises(InvalidConfigurationError, match=r"start \[0.00, 0.00, 0.00, 0.00, 0.00\] deg is in collision: "
-                                                         r"upper arm collides with obstacle 'stem'"):
+    with pytest.raises(
+        InvalidConfigurationError,
+        match=r"start \[0.00, 0.00, 0.00, 0.00, 0.00\] deg is in collision: "
+        r"upper arm collides with obstacle 'stem'",
+    ):
         world.require_valid(np.zeros(5), "start")
 
 
 def test_margin_violation_is_reported_with_its_size(profile):
     scene = Scene("wall", boxes=(Box("wall", (0.98, 0.0, 0.06), (0.1, 0.5, 0.5)),))  # face at x = 0.93 m
     world = CollisionWorld(profile, scene, margin_m=0.05)
-    assert world.contact(np.zeros(5)).describe() == "wrist is 40.0 mm from obstacle 'wall', inside the 50 mm safety margin"
+    assert (
+        world.contact(np.zeros(5)).describe() == "wrist is 40.0 mm from obstacle 'wall', inside the 50 mm safety margin"
+    )
 
 
 def test_self_collision_of_a_folded_wrist(profile):
@@ -40,8 +56,11 @@ def test_self_collision_of_a_folded_wrist(profile):
     world = CollisionWorld(profile, Scene("empty"))
     q = np.radians([0, 0, 0, 180, 0])
     d = world.distances(q)
-    hits = {(world.capsule_names[c.capsule], world.capsule_names[c.other]) for c, di in zip(world.constraints, d, strict=True)
-            if c.self_pair and di < 0}
+    hits = {
+        (world.capsule_names[c.capsule], world.capsule_names[c.other])
+        for c, di in zip(world.constraints, d, strict=True)
+        if c.self_pair and di < 0
+    }
     assert ("upper arm", "wrist") in hits and ("forearm", "gripper") in hits
     assert world.contact(q).other.startswith("the robot's")
 

@@ -17,25 +17,36 @@ def test_defaults_use_the_simulated_arm():
 
 def test_backend_settings_and_overrides(tmp_path):
     path = tmp_path / "p.toml"
-    path.write_text('[hal]\nbackend = "sim"\n[hal.sim]\nwatchdog_s = 0.1\n[loop]\nrate_hz = 500\n'
-                    f'[record]\ndirectory = "{tmp_path}"\n')
+    path.write_text(
+        '[hal]\nbackend = "sim"\n[hal.sim]\nwatchdog_s = 0.1\n[loop]\nrate_hz = 500\n'
+        f'[record]\ndirectory = "{tmp_path}"\n'
+    )
     cfg = load_config(path)
     assert cfg.hal_settings == {"watchdog_s": 0.1} and cfg.rate_hz == 500.0 and cfg.record_dir == tmp_path
 
 
-@pytest.mark.parametrize("data, message", [
-    ({"loop": {"rate": 250}}, r"loop.rate: unknown key \(known: rate_hz, max_consecutive_overruns, realtime_priority, "
-                                  r"dead_after_s, lock_memory\)"),
+@pytest.mark.parametrize(
+    "data, message",
+    [
+        (
+            {"loop": {"rate": 250}},
+            r"loop.rate: unknown key \(known: rate_hz, max_consecutive_overruns, realtime_priority, "
+            r"dead_after_s, lock_memory\)",
+        ),
         ({"planner": {"nice": -5}}, r"planner.nice: expected 0 \(the default\) to 19, got -5"),
-        ({"planner": {"budget_s": 3.0, "wall_limit_s": 1.0}}, r"planner.wall_limit_s: 1 s is below planner.budget_s 3 s"),
+        (
+            {"planner": {"budget_s": 3.0, "wall_limit_s": 1.0}},
+            r"planner.wall_limit_s: 1 s is below planner.budget_s 3 s",
+        ),
         ({"loop": {"lock_memory": "yes"}}, r"loop.lock_memory: expected bool, got 'yes'"),
-    ({"loop": {"rate_hz": "fast"}}, r"loop.rate_hz: expected int or float, got 'fast'"),
-    ({"loop": {"rate_hz": 0}}, r"loop.rate_hz: expected a value > 0, got 0"),
-    ({"hal": {"backend": "canbus"}}, r"hal.backend: unknown backend 'canbus' \(known: mk2, sim\)"),
-    ({"robot": {"profile": "/nope/mk3.toml"}}, r"robot.profile: file /nope/mk3.toml does not exist"),
-    ({"planer": {}}, r"unknown section\(s\) planer"),
-    ({"loop": {"realtime_priority": 120}}, r"loop.realtime_priority: expected 0 \(normal\) to 99, got 120"),
-])
+        ({"loop": {"rate_hz": "fast"}}, r"loop.rate_hz: expected int or float, got 'fast'"),
+        ({"loop": {"rate_hz": 0}}, r"loop.rate_hz: expected a value > 0, got 0"),
+        ({"hal": {"backend": "canbus"}}, r"hal.backend: unknown backend 'canbus' \(known: mk2, sim\)"),
+        ({"robot": {"profile": "/nope/mk3.toml"}}, r"robot.profile: file /nope/mk3.toml does not exist"),
+        ({"planer": {}}, r"unknown section\(s\) planer"),
+        ({"loop": {"realtime_priority": 120}}, r"loop.realtime_priority: expected 0 \(normal\) to 99, got 120"),
+    ],
+)
 def test_errors_name_the_key_and_value(data, message):
     with pytest.raises(InputError, match=message):
         parse_config(data, "pickd.toml")
@@ -55,9 +66,22 @@ def test_check_config_exit_codes(tmp_path):
 def test_a_bad_backend_setting_stops_pickd_before_anything_moves(tmp_path):
     cfg = tmp_path / "c.toml"
     cfg.write_text("[hal.sim]\nwatchdog = 1\n")
-    r = subprocess.run([PICKD, "--config", str(cfg), "--socket", str(tmp_path / "s"), "--record-dir", str(tmp_path),
-                        "--state-dir", str(tmp_path)],
-                       capture_output=True, text=True, timeout=60)
+    r = subprocess.run(
+        [
+            PICKD,
+            "--config",
+            str(cfg),
+            "--socket",
+            str(tmp_path / "s"),
+            "--record-dir",
+            str(tmp_path),
+            "--state-dir",
+            str(tmp_path),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert r.returncode == 2 and "hal.sim: unknown setting(s) watchdog" in r.stderr
     assert not (tmp_path / "s").exists()
     r = subprocess.run([PICKD, "--config", str(cfg), "--check-config"], capture_output=True, text=True)
@@ -71,12 +95,18 @@ def test_a_missing_serial_device_is_an_error_before_anything_moves(tmp_path):
     assert r.returncode == 2 and "hal.mk2.url: serial device /dev/ttyUSB97 does not exist" in r.stderr
 
 
-@pytest.mark.parametrize("settings, message", [
-    ('mode = "program"\npol_hz = 5', "hal.mk2: unknown setting(s) pol_hz for mode 'program' (known: baud, "),
-    ('poll_hz = 5', "hal.mk2: unknown setting(s) poll_hz for mode 'stream'"),  # a program-mode key
-    ('mode = "programme"', "hal.mk2.mode: 'programme' is not 'stream' or 'program'"),
-    ('mode = "program"\nbaud = 9600\npoll_hz = 50', "hal.mk2.poll_hz: 50 Hz needs more than 9600 baud carries (8.0 Hz"),
-])
+@pytest.mark.parametrize(
+    "settings, message",
+    [
+        ('mode = "program"\npol_hz = 5', "hal.mk2: unknown setting(s) pol_hz for mode 'program' (known: baud, "),
+        ("poll_hz = 5", "hal.mk2: unknown setting(s) poll_hz for mode 'stream'"),  # a program-mode key
+        ('mode = "programme"', "hal.mk2.mode: 'programme' is not 'stream' or 'program'"),
+        (
+            'mode = "program"\nbaud = 9600\npoll_hz = 50',
+            "hal.mk2.poll_hz: 50 Hz needs more than 9600 baud carries (8.0 Hz",
+        ),
+    ],
+)
 def test_serial_settings_are_checked_by_mode(tmp_path, settings, message):
     cfg = tmp_path / "c.toml"
     cfg.write_text(f'[hal]\nbackend = "mk2"\n[hal.mk2]\nurl = "/dev/null"\n{settings}\n[loop]\nrate_hz = 200\n')

@@ -23,7 +23,9 @@ def test_streams_each_line_then_holds_until_in_position(traj):
     for tau in (0.0, 0.1, round(t1 / 2 / period) * period, last_row * period):  # ticks on the loop's grid
         sp = ex.step(10.0 + tau, in_position=False)
         q, qd, qdd = traj.sample([tau])
-        assert sp.phase == Phase.SEGMENT and np.allclose(sp.position_rad, q[0]) and np.allclose(sp.velocity_rad_s, qd[0])
+        assert (
+            sp.phase == Phase.SEGMENT and np.allclose(sp.position_rad, q[0]) and np.allclose(sp.velocity_rad_s, qd[0])
+        )
     sp = ex.step(10.0 + (last_row + 1) * period, in_position=False)  # the first tick past the line's end
     assert sp.phase == Phase.SETTLE and np.allclose(sp.position_rad, traj.waypoints_rad[1])
     assert np.all(sp.velocity_rad_s == 0)

@@ -29,8 +29,13 @@ def test_settles_within_one_count_in_about_0_2_s(profile, delta_deg):
     T = traj.motion_time_s
     samples = _stream(model, traj, T + 0.6)
     goal_counts = np.round(wp[-1] / model.rad_per_count)
-    settled = [t for t, _, st in samples if t >= T and np.all(np.abs(st.counts - goal_counts) <= 1)
-               and np.all(np.abs(st.velocity_rad_s) < 200 * model.rad_per_count)]
+    settled = [
+        t
+        for t, _, st in samples
+        if t >= T
+        and np.all(np.abs(st.counts - goal_counts) <= 1)
+        and np.all(np.abs(st.velocity_rad_s) < 200 * model.rad_per_count)
+    ]
     settle = settled[0] - T
     assert 0.05 <= settle <= 0.35, settle
     final = samples[-1][2]

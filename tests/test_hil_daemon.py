@@ -34,7 +34,9 @@ def test_default_pick_end_to_end(daemon):
     with open(path, "rb") as f:
         reader = make_reader(f)
         summary = reader.get_summary()
-        counts = {ch.topic: summary.statistics.channel_message_counts.get(cid, 0) for cid, ch in summary.channels.items()}
+        counts = {
+            ch.topic: summary.statistics.channel_message_counts.get(cid, 0) for cid, ch in summary.channels.items()
+        }
         schemas = {ch.topic: summary.schemas[ch.schema_id].encoding for ch in summary.channels.values()}
         meta = list(reader.iter_metadata())
     assert set(counts) == {"/setpoints", "/joint_states", "/plan", "/events"}
@@ -56,7 +58,7 @@ def test_bad_requests_get_structured_errors_and_the_daemon_keeps_serving(daemon)
         f = c._file
         cases = [
             (b"{not json\n", "malformed"),
-            (b'[1, 2]\n', "malformed"),
+            (b"[1, 2]\n", "malformed"),
             (b'{"id": 1, "op": "dance"}\n', "unknown_op"),
             (b'{"id": 2, "op": "plan", "to_deg": [200, 0, 0, 0, 0]}\n', "invalid_goal"),
             (b'{"id": 3, "op": "plan", "to_xyz": [0.75, -0.25, 0.0]}\n', "invalid_goal"),
@@ -71,8 +73,16 @@ def test_bad_requests_get_structured_errors_and_the_daemon_keeps_serving(daemon)
             assert reply["ok"] is False and reply["error"]["code"] == code, reply
         msgs = []
         for rid in (2, 3):
-            f.write(json.dumps({"id": rid, "op": "plan", **({"to_deg": [200, 0, 0, 0, 0]} if rid == 2 else
-                                                            {"to_xyz": [0.75, -0.25, 0.0]})}).encode() + b"\n")
+            f.write(
+                json.dumps(
+                    {
+                        "id": rid,
+                        "op": "plan",
+                        **({"to_deg": [200, 0, 0, 0, 0]} if rid == 2 else {"to_xyz": [0.75, -0.25, 0.0]}),
+                    }
+                ).encode()
+                + b"\n"
+            )
             f.flush()
             msgs.append(json.loads(f.readline())["error"]["message"])
         assert msgs[0] == "goal joint 1 = 200.000 deg is outside [-152.5, 152.5] deg"
@@ -110,13 +120,17 @@ def test_sigkill_mid_motion_leaves_a_readable_log(daemon, tmp_path):
     assert not complete
     n = sum(1 for r in records if r.topic == "/setpoints")
     assert n >= 0.8 * 250 - 0.3 * 250  # at most ~0.25 s lost (flush interval) of 0.8 s streamed
-    summary = __import__("subprocess").run([str(daemon.proc.args[0]).replace("pickd", "pickctl"), "log", "summary",
-                                            str(path)], capture_output=True, text=True)
+    summary = __import__("subprocess").run(
+        [str(daemon.proc.args[0]).replace("pickd", "pickctl"), "log", "summary", str(path)],
+        capture_output=True,
+        text=True,
+    )
     assert summary.returncode == 0 and "CUT OFF" in summary.stdout and "/setpoints" in summary.stdout
 
 
 def _children(pid):
     import pathlib
+
     out = []
     for stat in pathlib.Path("/proc").glob("[0-9]*/stat"):
         try:
@@ -137,9 +151,13 @@ def _alive(pid):
 
 
 def test_scene_from_a_vision_system_then_home(daemon):
-    scene = {"name": "row-7", "obstacle": [{"name": "stem", "polygon": [[0.62, -0.04], [0.68, -0.04], [0.68, 0.04],
-                                                                      [0.62, 0.04]], "z": [-0.9, 1.2]}],
-             "fruit": [{"name": "cherry", "position": [0.5, -0.3, 0.0]}]}
+    scene = {
+        "name": "row-7",
+        "obstacle": [
+            {"name": "stem", "polygon": [[0.62, -0.04], [0.68, -0.04], [0.68, 0.04], [0.62, 0.04]], "z": [-0.9, 1.2]}
+        ],
+        "fruit": [{"name": "cherry", "position": [0.5, -0.3, 0.0]}],
+    }
     with daemon.cli.client() as c:
         old = c.call("plan", to_deg=[30, -80, 80, 90, 0])
         result = c.call("scene.set", scene=scene)
@@ -164,6 +182,9 @@ def test_pickctl_reports_refusals_with_exit_codes(daemon):
     assert r.returncode == 2 and "goal joint 1 = 200.000 deg is outside" in r.stderr
     r = daemon.pickctl("reset")
     assert r.returncode == 0 and "not in FAULT" in r.stdout
-    r = __import__("subprocess").run([str(daemon.proc.args[0]).replace("pickd", "pickctl"), "status", "--socket",
-                                      str(daemon.tmp / "nobody.sock")], capture_output=True, text=True)
+    r = __import__("subprocess").run(
+        [str(daemon.proc.args[0]).replace("pickd", "pickctl"), "status", "--socket", str(daemon.tmp / "nobody.sock")],
+        capture_output=True,
+        text=True,
+    )
     assert r.returncode == 1 and "no pickd is listening on" in r.stderr

@@ -23,8 +23,12 @@ from tests.daemon_proc import DaemonProcess
 
 class Firmware:
     def __init__(self, *flags):
-        self.proc = subprocess.Popen([sys.executable, "-m", "firmware_sim", "--pty", *flags], stdout=subprocess.PIPE,
-                                     stderr=subprocess.PIPE, text=True)
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "firmware_sim", "--pty", *flags],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
         kind, self.device = self.proc.stdout.readline().split()
         assert kind == "PTY" and self.device.startswith("/dev/")
 
@@ -54,8 +58,10 @@ def _pickd_on_pty(tmp_path, fw_flags=(), **daemon_kw):
 
 def _daemon(tmp_path, fw, rate_hz=200, mode="stream"):
     baud = 115200 if mode == "stream" else 9600
-    config = (f'[hal]\nbackend = "mk2"\n[hal.mk2]\nurl = "{fw.device}"\nbaud = {baud}\nmode = "{mode}"\n'
-              f'reply_timeout_s = {REPLY_TIMEOUT_S}\n[loop]\nrate_hz = {rate_hz}\n')
+    config = (
+        f'[hal]\nbackend = "mk2"\n[hal.mk2]\nurl = "{fw.device}"\nbaud = {baud}\nmode = "{mode}"\n'
+        f"reply_timeout_s = {REPLY_TIMEOUT_S}\n[loop]\nrate_hz = {rate_hz}\n"
+    )
     return DaemonProcess(tmp_path, config=config)
 
 
@@ -138,6 +144,7 @@ def test_host_silence_stops_the_arm_on_the_controller_side(tmp_path, mode):
             assert stat.endswith(" 01 WATCHDOG"), stat
             bits = int(stat.split()[1], 16)
             assert bits & wire.ST_FAULT and not bits & wire.ST_MOVING
+
             def counts():
                 (line,) = _ask(port, "LISTPV POSITION")
                 return np.array([int(f.split(":")[1]) for f in line.split()])
@@ -240,9 +247,14 @@ def test_a_stream_rate_the_baud_cannot_carry_is_refused(tmp_path, rate):
     fw = Firmware()
     try:
         cfg = tmp_path / "c.toml"
-        cfg.write_text(f'[hal]\nbackend = "mk2"\n[hal.mk2]\nurl = "{fw.device}"\nbaud = 115200\n[loop]\nrate_hz = {rate}\n')
-        r = subprocess.run([sys.executable, "-m", "daemon.service.pickd", "--config", str(cfg),
-                            "--check-config"], capture_output=True, text=True)
+        cfg.write_text(
+            f'[hal]\nbackend = "mk2"\n[hal.mk2]\nurl = "{fw.device}"\nbaud = 115200\n[loop]\nrate_hz = {rate}\n'
+        )
+        r = subprocess.run(
+            [sys.executable, "-m", "daemon.service.pickd", "--config", str(cfg), "--check-config"],
+            capture_output=True,
+            text=True,
+        )
         assert r.returncode == 2
         assert "hal.mk2.rate_hz: 250 Hz needs more than 115200 baud carries (219 Hz at most" in r.stderr
     finally:
@@ -283,8 +295,10 @@ def test_reconnect_when_the_controller_is_back_and_move_only_after_reset(tmp_pat
     fw = Firmware()
     link.symlink_to(fw.device)
     baud = 115200 if mode == "stream" else 9600
-    config = (f'[hal]\nbackend = "mk2"\n[hal.mk2]\nurl = "{link}"\nbaud = {baud}\nmode = "{mode}"\n'
-              f'reconnect_max_s = 0.5\nreply_timeout_s = {REPLY_TIMEOUT_S}\n[loop]\nrate_hz = 200\n')
+    config = (
+        f'[hal]\nbackend = "mk2"\n[hal.mk2]\nurl = "{link}"\nbaud = {baud}\nmode = "{mode}"\n'
+        f"reconnect_max_s = 0.5\nreply_timeout_s = {REPLY_TIMEOUT_S}\n[loop]\nrate_hz = 200\n"
+    )
     d = DaemonProcess(tmp_path, config=config)
     fw2 = None
     try:
@@ -333,11 +347,18 @@ def test_program_mode_refuses_a_trajectory_beyond_the_limits_before_sending_it()
         hw.activate()
         wp = np.radians([[0, -90, 90, 90, 0], [60, -60, 60, 90, 0]])
         fast = time_path(wp, 2 * profile.velocity_max_rad_s, 2 * profile.acceleration_max_rad_s2, 0.2)
-        with pytest.raises(LimitViolation, match=r"segment 1 joint 1 needs [\d.]+ deg/s and \d+ deg/s\^2 "
-                                                 r"\(limits 150.0, 290\)"):
+        with pytest.raises(
+            LimitViolation,
+            match=r"segment 1 joint 1 needs [\d.]+ deg/s and \d+ deg/s\^2 "
+            r"\(limits 150.0, 290\)",
+        ):
             hw.run_trajectory(fast, math.radians(0.05))
-        outside = time_path(np.radians([[0, -90, 90, 90, 0], [400, -90, 90, 90, 0]]), profile.velocity_max_rad_s,
-                            profile.acceleration_max_rad_s2, 0.2)
+        outside = time_path(
+            np.radians([[0, -90, 90, 90, 0], [400, -90, 90, 90, 0]]),
+            profile.velocity_max_rad_s,
+            profile.acceleration_max_rad_s2,
+            0.2,
+        )
         with pytest.raises(LimitViolation, match=r"waypoint 2 joint 1 = 400.000 deg is outside \["):
             hw.run_trajectory(outside, math.radians(0.05))
         time.sleep(0.3)

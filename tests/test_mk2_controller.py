@@ -61,8 +61,11 @@ def bench():
 
 
 def _path(profile, *deg):
-    wp = np.radians(np.array([profile.home_deg if hasattr(profile, "home_deg") else np.degrees(profile.home_rad),
-                              *deg], dtype=float))
+    wp = np.radians(
+        np.array(
+            [profile.home_deg if hasattr(profile, "home_deg") else np.degrees(profile.home_rad), *deg], dtype=float
+        )
+    )
     return time_path(wp, profile.velocity_max_rad_s, profile.acceleration_max_rad_s2, 0.2)
 
 

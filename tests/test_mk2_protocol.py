@@ -45,8 +45,9 @@ def test_a_flipped_byte_is_never_a_frame(seq, c, data):
 def test_arbitrary_bytes_never_raise_and_frames_always_check(raw):
     for parse in (wire.parse_controller_line, wire.parse_host_line):
         msg = parse(raw)  # never raises
-        if isinstance(msg, (wire.StateFrame, wire.SetpointFrame, wire.Nak, wire.ProgramState)) \
-                or getattr(msg, "checked", False):
+        if isinstance(msg, (wire.StateFrame, wire.SetpointFrame, wire.Nak, wire.ProgramState)) or getattr(
+            msg, "checked", False
+        ):
             body, cs = raw[:-3], raw[-2:]
             assert raw[-3:-2] == b"*" and wire.checksum(body).encode() == cs
 

@@ -57,8 +57,13 @@ def test_blocked_lines_name_a_real_close_approach(validator, profile):
 
 def test_a_thin_plate_between_two_samples_is_caught(profile):
     # A 5 mm plate the gripper would sweep through: both ends are clear, the line is not.
-    scene = parse_scene({"obstacle": [{"name": "plate", "polygon": [[0.3, 0.3], [0.9, 0.3], [0.9, 0.305], [0.3, 0.305]],
-                                        "z": [-0.2, 0.4]}]})
+    scene = parse_scene(
+        {
+            "obstacle": [
+                {"name": "plate", "polygon": [[0.3, 0.3], [0.9, 0.3], [0.9, 0.305], [0.3, 0.305]], "z": [-0.2, 0.4]}
+            ]
+        }
+    )
     v = MotionValidator(CollisionWorld(profile, scene))
     a, b = np.radians([0, -90, 90, 90, 0]), np.radians([60, -90, 90, 90, 0])
     assert v.is_state_valid(a) and v.is_state_valid(b)

@@ -58,25 +58,36 @@ def test_deterministic_per_seed(planner, profile):
 def test_goal_nearest_the_start_is_chosen(planner, profile):
     target = FruitTarget("tomato-2")
     goal = planner.goal_for(profile.home_rad, target)
-    sols = [s.q_rad for s in planner.ik.solve(planner.scene.fruit("tomato-2").position_m)
-            if planner.world.contact(s.q_rad) is None]
+    sols = [
+        s.q_rad
+        for s in planner.ik.solve(planner.scene.fruit("tomato-2").position_m)
+        if planner.world.contact(s.q_rad) is None
+    ]
     times = planner.direct_time_s(profile.home_rad, np.stack(sols))
     assert np.allclose(goal, sols[int(np.argmin(times))])
 
 
 def test_invalid_start_and_goal_are_explained(planner, profile):
-    with pytest.raises(InvalidConfigurationError, match=r"start \[0.00, 0.00, 0.00, 180.00, 0.00\] deg is in collision: "
-                                                         r".* the robot's"):
+    with pytest.raises(
+        InvalidConfigurationError,
+        match=r"start \[0.00, 0.00, 0.00, 180.00, 0.00\] deg is in collision: "
+        r".* the robot's",
+    ):
         planner.plan(np.radians([0, 0, 0, 180, 0]), FruitTarget("tomato-1"))
     with pytest.raises(InvalidConfigurationError, match=r"goal joint 2 = 40.000 deg is outside \[-125.0, 30.0\] deg"):
         planner.plan(profile.home_rad, JointTarget(np.radians([0, 40, 0, 0, 0])))
-    with pytest.raises(InputError, match=r"fruit 'kiwi' is not in scene 'greenhouse' \(fruits: tomato-1, tomato-2, tomato-3\)"):
+    with pytest.raises(
+        InputError, match=r"fruit 'kiwi' is not in scene 'greenhouse' \(fruits: tomato-1, tomato-2, tomato-3\)"
+    ):
         planner.plan(profile.home_rad, FruitTarget("kiwi"))
 
 
 def test_goal_inside_a_plant_names_the_plant(planner, profile):
-    with pytest.raises(InvalidConfigurationError, match=r"goal for --to-xyz at \[0.750, -0.250, 0.000\] m is in collision "
-                                                         r"in every arm configuration: .*plant-a"):
+    with pytest.raises(
+        InvalidConfigurationError,
+        match=r"goal for --to-xyz at \[0.750, -0.250, 0.000\] m is in collision "
+        r"in every arm configuration: .*plant-a",
+    ):
         planner.plan(profile.home_rad, CartesianTarget((0.75, -0.25, 0.0), label="--to-xyz"))
 
 

@@ -27,7 +27,7 @@ from hal.sim.fieldbus import SimulatedController
 def send_all(fd: int, data: bytes) -> None:
     view = memoryview(data)
     while view:
-        view = view[os.write(fd, view):]
+        view = view[os.write(fd, view) :]
 
 
 @pytest.fixture
@@ -120,8 +120,11 @@ def test_the_simulated_controller_is_hardware_of_its_own(profile):
         os.kill(sim.proc.pid, signal.SIGSTOP)
         try:
             time.sleep(0.25)
-            with pytest.raises(HardwareError, match=r"sim: no state from the simulated controller for 0\.\d+ s "
-                                                    r"\(timeout 0\.100 s\)"):
+            with pytest.raises(
+                HardwareError,
+                match=r"sim: no state from the simulated controller for 0\.\d+ s "
+                r"\(timeout 0\.100 s\)",
+            ):
                 hal.read(time.monotonic_ns())
         finally:
             os.kill(sim.proc.pid, signal.SIGCONT)

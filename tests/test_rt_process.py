@@ -57,8 +57,10 @@ def test_the_loop_process_killed_mid_motion_stops_the_arm_and_faults(tmp_path):
         os.kill(rt, signal.SIGKILL)
         st = _wait(lambda: (s := _status(d))["state"] == "FAULT" and s, what="FAULT")
         assert st["fault"] == "rt: the real-time process died (killed by signal 9)", st
-        st = _wait(lambda: (s := _status(d)).get("loop", {}).get("pid") not in (None, rt)
-                   and s.get("controller_faults") and s, what="a new real-time process")
+        st = _wait(
+            lambda: (s := _status(d)).get("loop", {}).get("pid") not in (None, rt) and s.get("controller_faults") and s,
+            what="a new real-time process",
+        )
         assert st["state"] == "FAULT" and "WATCHDOG" in st["controller_faults"]
         result = st["last_result"]
         assert result["outcome"] == "fault" and "real-time process died" in result["fault"]
@@ -111,8 +113,12 @@ def test_pickctl_against_a_daemon_that_dies(tmp_path):
     and exits (no orphan), the simulated controller too."""
     d = DaemonProcess(tmp_path)
     rt = d.rt_pid()
-    execute = subprocess.Popen([str(BIN / "pickctl"), "execute", "--to", "100,-60,60,90,0", "--socket",
-                                str(d.socket)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    execute = subprocess.Popen(
+        [str(BIN / "pickctl"), "execute", "--to", "100,-60,60,90,0", "--socket", str(d.socket)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     _wait(lambda: _status(d).get("state") == "MOVING", what="MOVING")
     time.sleep(0.2)
     d.stop(signal.SIGKILL)
@@ -128,10 +134,17 @@ def test_pickctl_against_a_daemon_that_dies(tmp_path):
 
 def test_a_lost_daemon_is_a_clear_error_for_every_verb(tmp_path):
     sock = tmp_path / "none.sock"
-    for verb in (["status"], ["stop"], ["reset"], ["home"], ["execute", "p1"], ["plan", "--daemon", "--to-fruit",
-                                                                                "tomato-1"]):
-        r = subprocess.run([str(BIN / "pickctl"), *verb, "--socket", str(sock)], capture_output=True, text=True,
-                           timeout=60)
+    for verb in (
+        ["status"],
+        ["stop"],
+        ["reset"],
+        ["home"],
+        ["execute", "p1"],
+        ["plan", "--daemon", "--to-fruit", "tomato-1"],
+    ):
+        r = subprocess.run(
+            [str(BIN / "pickctl"), *verb, "--socket", str(sock)], capture_output=True, text=True, timeout=60
+        )
         assert r.returncode == 1 and "Traceback" not in r.stderr, (verb, r.stderr)
         assert len(r.stderr.strip().splitlines()) == 1 and "no pickd is listening on" in r.stderr, (verb, r.stderr)
 

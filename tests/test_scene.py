@@ -31,16 +31,21 @@ def test_clockwise_polygons_are_turned_counter_clockwise():
     assert s.prisms[0].polygon_m == ((0.6, -0.1), (0.8, -0.1), (0.8, 0.1), (0.6, 0.1))
 
 
-@pytest.mark.parametrize("change, message", [
-    ({"polygon": [[0.6, -0.1], [0.8, -0.1], [0.65, 0.0], [0.8, 0.1], [0.6, 0.1]]},
-     r"obstacle\[0\] \(p\)\.polygon: vertex \[0\.65, 0\.0\] is reflex \(the polygon is not convex\)"),
-    ({"polygon": [[0.6, 0.0], [0.7, 0.0], [0.8, 0.0]]}, r"\(p\)\.polygon: degenerate polygon \(zero area\)"),
-    ({"polygon": [[0.6, 0.0], [0.7, 0.0]]}, r"at least 3 vertices, got 2"),
-    ({"polygon": [[600, -100], [800, -100], [800, 100]]}, r"polygon\[0\]: 600 is beyond 20.0 m; .*mm\?"),
-    ({"z": [1.0, -0.5]}, r"\(p\)\.z: bottom 1.0 m must be below top -0.5 m"),
-    ({"z": [0.0]}, r"\(p\)\.z: expected 2 finite numbers in m, got \[0.0\]"),
-    ({"height": 2.0}, r"\(p\): unknown key\(s\) height"),
-])
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        (
+            {"polygon": [[0.6, -0.1], [0.8, -0.1], [0.65, 0.0], [0.8, 0.1], [0.6, 0.1]]},
+            r"obstacle\[0\] \(p\)\.polygon: vertex \[0\.65, 0\.0\] is reflex \(the polygon is not convex\)",
+        ),
+        ({"polygon": [[0.6, 0.0], [0.7, 0.0], [0.8, 0.0]]}, r"\(p\)\.polygon: degenerate polygon \(zero area\)"),
+        ({"polygon": [[0.6, 0.0], [0.7, 0.0]]}, r"at least 3 vertices, got 2"),
+        ({"polygon": [[600, -100], [800, -100], [800, 100]]}, r"polygon\[0\]: 600 is beyond 20.0 m; .*mm\?"),
+        ({"z": [1.0, -0.5]}, r"\(p\)\.z: bottom 1.0 m must be below top -0.5 m"),
+        ({"z": [0.0]}, r"\(p\)\.z: expected 2 finite numbers in m, got \[0.0\]"),
+        ({"height": 2.0}, r"\(p\): unknown key\(s\) height"),
+    ],
+)
 def test_bad_obstacles_name_the_item_and_field(change, message):
     with pytest.raises(InputError, match=message):
         parse_scene({"obstacle": [{**PLANT, **change}]})
@@ -48,6 +53,7 @@ def test_bad_obstacles_name_the_item_and_field(change, message):
 
 def test_self_intersecting_star_is_refused():
     import math
+
     star = [[0.7 + 0.1 * math.cos(math.radians(a)), 0.1 * math.sin(math.radians(a))] for a in range(0, 720, 144)]
     with pytest.raises(InputError, match="winds more than once"):
         parse_scene({"obstacle": [{**PLANT, "polygon": star}]})

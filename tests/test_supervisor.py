@@ -24,8 +24,11 @@ def rig(tmp_path):
 def _run(rig, target, seed=0):
     stored = rig.sup.plan(target, seed=seed)
     rig.sup.execute(stored.plan_id)
-    rig.wait(lambda: rig.sup.run is None and rig.sup.last_result is not None
-             and rig.sup.last_result.plan_id == stored.plan_id)
+    rig.wait(
+        lambda: (
+            rig.sup.run is None and rig.sup.last_result is not None and rig.sup.last_result.plan_id == stored.plan_id
+        )
+    )
     return stored, rig.sup.last_result
 
 
@@ -70,7 +73,8 @@ def test_stop_mid_motion_comes_to_rest_within_bounds_and_is_logged(rig, profile)
 
 def test_blocked_joint_trips_the_following_error(rig):
     assert _fault_after(rig, [60, -60, 60, 90, 0], lambda inj: inj.blocked.add(1)).startswith(
-        "following error: joint 2 is ")
+        "following error: joint 2 is "
+    )
     stored = rig.sup.plans[list(rig.sup.plans)[-1]]
     assert "(limit 2.0 deg)" in rig.sup.fault_reason
     with pytest.raises(RequestError, match=r"execute refused: .*FAULT"):
@@ -110,8 +114,10 @@ def test_plans_for_another_scene_or_start_are_refused(rig):
     with pytest.raises(RequestError, match=r"plan p1 starts at \[0.0, -90.0, 90.0, 90.0, 0.0\] deg but the arm is at"):
         rig.sup.execute(a.plan_id)
     rig.sup.set_scene(parse_scene(rig.scene.to_dict()), rig.scene.to_dict())
-    with pytest.raises(RequestError, match="plan p2 was made for scene 'greenhouse' version 1; the current scene is "
-                                           "'greenhouse' version 2"):
+    with pytest.raises(
+        RequestError,
+        match="plan p2 was made for scene 'greenhouse' version 1; the current scene is 'greenhouse' version 2",
+    ):
         rig.sup.execute(b.plan_id)
 
 
@@ -122,8 +128,13 @@ def test_a_setpoint_beyond_a_joint_limit_faults_at_the_hal(rig, profile):
     beyond[1] = profile.position_max_rad[1] + math.radians(5)
     traj = time_path(np.stack([start, beyond]), profile.velocity_max_rad_s, profile.acceleration_max_rad_s2, 0.2)
     good = rig.sup.plan(FruitTarget("tomato-2"))
-    forged = StoredPlan("forged", type(good.plan)(**{**good.plan.__dict__, "trajectory": traj, "start_rad": start}),
-                        good.scene_key, "forged", build_table(traj, 1.0 / rig.sup.settings.rate_hz))
+    forged = StoredPlan(
+        "forged",
+        type(good.plan)(**{**good.plan.__dict__, "trajectory": traj, "start_rad": start}),
+        good.scene_key,
+        "forged",
+        build_table(traj, 1.0 / rig.sup.settings.rate_hz),
+    )
     rig.sup.plans["forged"] = forged
     rig.sup.execute("forged")
     rig.wait(lambda: rig.sup.state == State.FAULT)

@@ -73,12 +73,14 @@ def test_line_limited_when_eq_23_fails(profile):
 
 def _segments():
     dof = st.integers(1, 6)
-    return dof.flatmap(lambda n: st.tuples(
-        st.lists(st.floats(-3.0, 3.0), min_size=n, max_size=n),
-        st.lists(st.floats(-3.0, 3.0), min_size=n, max_size=n),
-        st.lists(st.floats(0.05, 10.0), min_size=n, max_size=n),
-        st.lists(st.floats(0.05, 10.0), min_size=n, max_size=n),
-    ))
+    return dof.flatmap(
+        lambda n: st.tuples(
+            st.lists(st.floats(-3.0, 3.0), min_size=n, max_size=n),
+            st.lists(st.floats(-3.0, 3.0), min_size=n, max_size=n),
+            st.lists(st.floats(0.05, 10.0), min_size=n, max_size=n),
+            st.lists(st.floats(0.05, 10.0), min_size=n, max_size=n),
+        )
+    )
 
 
 @settings(max_examples=300, deadline=None)
@@ -137,8 +139,12 @@ def test_zero_length_segment_is_an_error():
 
 def test_mk2_segment_timing_is_in_the_papers_range(profile):
     # The paper's two segments took ~1.7 s each: a large MK2 motion of ~100 deg on joint 1.
-    seg = time_segment(np.radians([0, -90, 90, 90, 0]), np.radians([100, -60, 60, 90, 0]),
-                       profile.velocity_max_rad_s, profile.acceleration_max_rad_s2)
+    seg = time_segment(
+        np.radians([0, -90, 90, 90, 0]),
+        np.radians([100, -60, 60, 90, 0]),
+        profile.velocity_max_rad_s,
+        profile.acceleration_max_rad_s2,
+    )
     assert 0.9 < seg.duration_s < 2.0
     assert seg.limiting_joint == 0
     assert seg.duration_s == pytest.approx(math.radians(100) / math.radians(150) + 150 / 290)

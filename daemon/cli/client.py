@@ -40,8 +40,10 @@ class Client:
             self._sock.connect(str(self.path))
         except (FileNotFoundError, ConnectionRefusedError) as exc:
             self._sock.close()
-            raise DaemonUnreachable(f"no pickd is listening on {self.path} ({exc.strerror}); start it with 'pickd' "
-                                    f"or give --socket / PICKD_SOCKET") from None
+            raise DaemonUnreachable(
+                f"no pickd is listening on {self.path} ({exc.strerror}); start it with 'pickd' "
+                f"or give --socket / PICKD_SOCKET"
+            ) from None
         self._file = self._sock.makefile("rwb")
 
     def request(self, op: str, **fields: Any) -> dict:
@@ -52,11 +54,13 @@ class Client:
             self._file.flush()
             line = self._file.readline()
         except TimeoutError:
-            raise DaemonUnreachable(f"pickd on {self.path} did not answer {op!r} within "
-                                    f"{self._sock.gettimeout():.0f} s") from None
+            raise DaemonUnreachable(
+                f"pickd on {self.path} did not answer {op!r} within {self._sock.gettimeout():.0f} s"
+            ) from None
         except OSError as exc:
-            raise DaemonUnreachable(f"pickd on {self.path} went away during {op!r} "
-                                    f"({exc.strerror or type(exc).__name__})") from None
+            raise DaemonUnreachable(
+                f"pickd on {self.path} went away during {op!r} ({exc.strerror or type(exc).__name__})"
+            ) from None
         if not line:
             raise DaemonUnreachable(f"pickd on {self.path} closed the connection during {op!r}")
         try:

@@ -35,7 +35,9 @@ def target_fields(args, parse_floats) -> dict:
     return fields
 
 
-def wait_for_motion(client: Client, plan_id: str, out=sys.stdout, poll_s: float = 0.05, timeout_s: float = 120.0) -> dict:
+def wait_for_motion(
+    client: Client, plan_id: str, out=sys.stdout, poll_s: float = 0.05, timeout_s: float = 120.0
+) -> dict:
     """Show progress until the motion of plan_id has ended; its result. A daemon that goes away
     meanwhile is a DaemonUnreachable that says what was last seen of the motion."""
     shown = None
@@ -51,8 +53,12 @@ def wait_for_motion(client: Client, plan_id: str, out=sys.stdout, poll_s: float 
         if motion and motion["plan_id"] == plan_id:
             key = (motion["segment"], motion["phase"])
             if key != shown:
-                print(f"  {st['state']:8s} segment {motion['segment']}/{motion['segments']} {motion['phase']:9s} "
-                      f"t = {motion['elapsed_s']:.2f} s of {motion['computed_s']:.2f} s computed", file=out, flush=True)
+                print(
+                    f"  {st['state']:8s} segment {motion['segment']}/{motion['segments']} {motion['phase']:9s} "
+                    f"t = {motion['elapsed_s']:.2f} s of {motion['computed_s']:.2f} s computed",
+                    file=out,
+                    flush=True,
+                )
                 shown = key
         else:
             last = st.get("last_result")
@@ -68,8 +74,10 @@ def _describe(st: dict | None) -> str:
     text = st["state"]
     motion = st.get("motion")
     if motion:
-        text += (f", segment {motion['segment']}/{motion['segments']} {motion['phase']}, "
-                 f"t = {motion['elapsed_s']:.2f} s of {motion['computed_s']:.2f} s")
+        text += (
+            f", segment {motion['segment']}/{motion['segments']} {motion['phase']}, "
+            f"t = {motion['elapsed_s']:.2f} s of {motion['computed_s']:.2f} s"
+        )
     if st.get("position_deg") is not None:
         text += f", at {st['position_deg']} deg"
     return text
@@ -99,8 +107,10 @@ def cmd_execute(args, parse_floats) -> int:
                 return 2
             plan = c.call("execute", **target_fields(args, parse_floats))
         if not args.json:
-            print(f"executing {plan['plan_id']}: {len(plan['segments'])} segment(s), computed "
-                  f"{plan['motion_time_s']:.3f} s, planned in {plan['planning_time_s'] * 1000:.1f} ms")
+            print(
+                f"executing {plan['plan_id']}: {len(plan['segments'])} segment(s), computed "
+                f"{plan['motion_time_s']:.3f} s, planned in {plan['planning_time_s'] * 1000:.1f} ms"
+            )
         if args.no_wait:
             return 0
         result = wait_for_motion(c, plan["plan_id"], out=sys.stderr if args.json else sys.stdout)
@@ -117,12 +127,16 @@ def cmd_simple(args) -> int:
             else:
                 print(f"state {st['state']}" + (f" ({st['fault']})" if st.get("fault") else ""))
                 print(f"position {st.get('position_deg')} deg, in position {st.get('in_position')}")
-                print(f"scene {st['scene']['name']} v{st['scene']['version']}, hal {st['hal']['backend']} "
-                      f"({st['hal']['lifecycle']})")
+                print(
+                    f"scene {st['scene']['name']} v{st['scene']['version']}, hal {st['hal']['backend']} "
+                    f"({st['hal']['lifecycle']})"
+                )
                 if "loop" in st:
                     lp = st["loop"]
-                    print(f"loop {lp['rate_hz']:.0f} Hz, {lp['ticks']} ticks, {lp['overruns']} overruns, "
-                          f"lateness p99 {lp['lateness_p99_us']} us")
+                    print(
+                        f"loop {lp['rate_hz']:.0f} Hz, {lp['ticks']} ticks, {lp['overruns']} overruns, "
+                        f"lateness p99 {lp['lateness_p99_us']} us"
+                    )
                 if st.get("last_result"):
                     print("last motion: " + format_result(st["last_result"]))
             return 0
@@ -160,9 +174,12 @@ def cmd_demo(args) -> int:
     env = dict(os.environ, PICKD_SOCKET=str(sock))
     print(f"starting pickd (simulated MK2), log {log_path}")
     with open(log_path, "wb") as log:
-        proc = subprocess.Popen(cmd + ["--socket", str(sock), "--record-dir", str(records),
-                                       "--state-dir", str(work / "state")], stdout=log,
-                                stderr=subprocess.STDOUT, env=env)
+        proc = subprocess.Popen(
+            cmd + ["--socket", str(sock), "--record-dir", str(records), "--state-dir", str(work / "state")],
+            stdout=log,
+            stderr=subprocess.STDOUT,
+            env=env,
+        )
     failed = False
     try:
         wait_for_socket(sock, proc)
@@ -180,14 +197,18 @@ def cmd_demo(args) -> int:
                     failed = True
                     break
                 diff = 100.0 * (result["measured_s"] - result["computed_s"]) / result["computed_s"]
-                print(f"{label:10s} {plan['planning_time_s'] * 1000:8.1f} ms {result['computed_s']:7.3f} s "
-                      f"{result['measured_s']:7.3f} s {diff:+5.1f}% {max(result['final_error_counts']):4d} ct  "
-                      f"{result['record']}")
+                print(
+                    f"{label:10s} {plan['planning_time_s'] * 1000:8.1f} ms {result['computed_s']:7.3f} s "
+                    f"{result['measured_s']:7.3f} s {diff:+5.1f}% {max(result['final_error_counts']):4d} ct  "
+                    f"{result['record']}"
+                )
             lp = c.call("status").get("loop")
             if lp:
-                print(f"loop {lp['rate_hz']:.0f} Hz, {lp['scheduling']}, memory {lp['memory']}: {lp['ticks']} ticks, "
-                      f"{lp['missed_deadlines']} missed deadlines, lateness p99 {lp['lateness_p99_us']:.0f} us "
-                      f"(max {lp['lateness_max_us']:.0f}), tick work p99 {lp['work_p99_us']:.0f} us")
+                print(
+                    f"loop {lp['rate_hz']:.0f} Hz, {lp['scheduling']}, memory {lp['memory']}: {lp['ticks']} ticks, "
+                    f"{lp['missed_deadlines']} missed deadlines, lateness p99 {lp['lateness_p99_us']:.0f} us "
+                    f"(max {lp['lateness_max_us']:.0f}), tick work p99 {lp['work_p99_us']:.0f} us"
+                )
     except (DaemonError, DaemonUnreachable) as exc:
         print(f"pickctl demo: error: {exc}", file=sys.stderr)
         failed = True

@@ -34,14 +34,18 @@ def summarize(path: str | Path) -> dict[str, Any]:
 
 
 def format_summary(s: dict[str, Any]) -> str:
-    lines = [f"{s['file']}: {'complete' if s['complete'] else 'CUT OFF (read up to the cut)'}",
-             f"  duration {s['duration_s']:.3f} s, {s['messages']} messages"]
+    lines = [
+        f"{s['file']}: {'complete' if s['complete'] else 'CUT OFF (read up to the cut)'}",
+        f"  duration {s['duration_s']:.3f} s, {s['messages']} messages",
+    ]
     for topic, n in s["channels"].items():
         lines.append(f"  {topic:14s} {n}")
     if s["plan_id"]:
         measured = f"{s['measured_s']:.3f} s" if s["measured_s"] is not None else "-"
-        lines.append(f"  plan {s['plan_id']}: computed {s['computed_s']:.3f} s, measured {measured}, "
-                     f"outcome {s['outcome'] or 'unfinished'}")
+        lines.append(
+            f"  plan {s['plan_id']}: computed {s['computed_s']:.3f} s, measured {measured}, "
+            f"outcome {s['outcome'] or 'unfinished'}"
+        )
     lines.append("  faults: " + ("; ".join(s["faults"]) if s["faults"] else "none"))
     return "\n".join(lines)
 

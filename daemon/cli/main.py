@@ -63,14 +63,23 @@ def _parser() -> argparse.ArgumentParser:
     target.add_argument("--to", metavar="DEG,...", help="goal joint angles in deg")
     target.add_argument("--to-fruit", metavar="NAME", help="a fruit of the scene")
     target.add_argument("--to-xyz", metavar="X,Y,Z", help="a TCP position in m, base frame")
-    plan.add_argument("--approach", metavar="X,Y,Z", help="gripper axis at the target; default: horizontal, away from the base")
-    plan.add_argument("--roll", type=float, default=0.0, metavar="DEG", help="gripper roll (joint 5) at the target, deg")
+    plan.add_argument(
+        "--approach", metavar="X,Y,Z", help="gripper axis at the target; default: horizontal, away from the base"
+    )
+    plan.add_argument(
+        "--roll", type=float, default=0.0, metavar="DEG", help="gripper roll (joint 5) at the target, deg"
+    )
     plan.add_argument("--seed", type=int, default=0, help="planner seed (deterministic per seed)")
-    plan.add_argument("--budget", type=float, default=AcaSettings.time_budget_s, metavar="S", help="planning time budget, s")
+    plan.add_argument(
+        "--budget", type=float, default=AcaSettings.time_budget_s, metavar="S", help="planning time budget, s"
+    )
     plan.add_argument("--margin", type=float, default=0.01, metavar="M", help="safety margin to obstacles, m")
     plan.add_argument("--json", action="store_true", help="print the plan as one JSON object")
-    plan.add_argument("--daemon", action="store_true",
-                      help="plan in the running pickd, from the arm's current position (the plan id is kept there)")
+    plan.add_argument(
+        "--daemon",
+        action="store_true",
+        help="plan in the running pickd, from the arm's current position (the plan id is kept there)",
+    )
     _socket_option(plan)
 
     ex = sub.add_parser("execute", help="execute a plan of the running pickd, or plan and execute a target")
@@ -85,8 +94,12 @@ def _parser() -> argparse.ArgumentParser:
     ex.add_argument("--no-wait", action="store_true", help="return once the motion has started")
     ex.add_argument("--json", action="store_true", help="print the motion result as JSON")
     _socket_option(ex)
-    for name, text in (("status", "the daemon's state, position and last result"), ("stop", "stop the arm along its path"),
-                       ("reset", "clear a fault (only at rest)"), ("home", "move to the home pose")):
+    for name, text in (
+        ("status", "the daemon's state, position and last result"),
+        ("stop", "stop the arm along its path"),
+        ("reset", "clear a fault (only at rest)"),
+        ("home", "move to the home pose"),
+    ):
         p = sub.add_parser(name, help=text)
         p.add_argument("--json", action="store_true")
         _socket_option(p)
@@ -107,8 +120,11 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def _socket_option(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--socket", default=None,
-                   help="pickd's control socket (default: $PICKD_SOCKET, $XDG_RUNTIME_DIR/pickd.sock or /tmp/pickd-UID.sock)")
+    p.add_argument(
+        "--socket",
+        default=None,
+        help="pickd's control socket (default: $PICKD_SOCKET, $XDG_RUNTIME_DIR/pickd.sock or /tmp/pickd-UID.sock)",
+    )
 
 
 def _target(args, dof: int):
@@ -135,10 +151,15 @@ def _print_plan(plan: PickPlan, label: str, out) -> None:
     for k, seg in enumerate(traj.segments):
         print(f"  {k + 1:2d} {seg.duration_s:7.3f} s  limiting joint {seg.limiting_joint + 1}  {seg.profile}", file=out)
     stops = max(0, len(traj.segments) - 1)
-    print(f"motion time {traj.motion_time_s:.3f} s ({len(traj.segments)} segment(s), {stops} intermediate "
-          f"stop(s) x {traj.settle_s:.2f} s settle)", file=out)
-    print(f"computation: planning {plan.planning_time_s * 1000:.1f} ms, timing {plan.timing_time_s * 1000:.2f} ms",
-          file=out)
+    print(
+        f"motion time {traj.motion_time_s:.3f} s ({len(traj.segments)} segment(s), {stops} intermediate "
+        f"stop(s) x {traj.settle_s:.2f} s settle)",
+        file=out,
+    )
+    print(
+        f"computation: planning {plan.planning_time_s * 1000:.1f} ms, timing {plan.timing_time_s * 1000:.2f} ms",
+        file=out,
+    )
     for note in plan.notes:
         print(f"note: {note}", file=out)
 
@@ -157,7 +178,13 @@ def cmd_plan(args) -> int:
     if args.json:
         print(json.dumps(plan_to_dict(plan)))
     else:
-        label = args.to_fruit and f"fruit {args.to_fruit}" or args.to_xyz and f"TCP [{args.to_xyz}] m" or f"joints [{args.to}] deg"
+        label = (
+            args.to_fruit
+            and f"fruit {args.to_fruit}"
+            or args.to_xyz
+            and f"TCP [{args.to_xyz}] m"
+            or f"joints [{args.to}] deg"
+        )
         _print_plan(plan, f"{'home' if not args.start else 'start'} -> {label}", sys.stdout)
     return 0
 
@@ -192,8 +219,10 @@ def _plan_in_daemon(args) -> int:
     if args.json:
         print(json.dumps(result))
     else:
-        print(f"plan {result['plan_id']}: {len(result['segments'])} segment(s), motion {result['motion_time_s']:.3f} s, "
-              f"planned in {result['planning_time_s'] * 1000:.1f} ms; run it with 'pickctl execute {result['plan_id']}'")
+        print(
+            f"plan {result['plan_id']}: {len(result['segments'])} segment(s), motion {result['motion_time_s']:.3f} s, "
+            f"planned in {result['planning_time_s'] * 1000:.1f} ms; run it with 'pickctl execute {result['plan_id']}'"
+        )
     return 0
 
 

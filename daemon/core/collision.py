@@ -74,8 +74,10 @@ class Contact:
     def describe(self) -> str:
         if self.distance_m < 0:
             return f"{self.link} collides with {self.other}"
-        return (f"{self.link} is {self.distance_m * 1000:.1f} mm from {self.other}, "
-                f"inside the {self.margin_m * 1000:.0f} mm safety margin")
+        return (
+            f"{self.link} is {self.distance_m * 1000:.1f} mm from {self.other}, "
+            f"inside the {self.margin_m * 1000:.0f} mm safety margin"
+        )
 
 
 class CollisionWorld:
@@ -117,12 +119,18 @@ class CollisionWorld:
                 for o, obj in enumerate(self._obstacles):
                     d = self._distance(self._cap_objects[k], obj)
                     if d <= 0:
-                        raise InputError(f"scene {scene.name!r}: obstacle {self.obstacle_names[o]!r} intersects the "
-                                         f"robot's {caps[k].name} (fixed to the base); move the obstacle")
+                        raise InputError(
+                            f"scene {scene.name!r}: obstacle {self.obstacle_names[o]!r} intersects the "
+                            f"robot's {caps[k].name} (fixed to the base); move the obstacle"
+                        )
         constraints = [Constraint(k, o, False) for k in moving for o in range(len(self._obstacles))]
         # Self-collision between capsules that are not neighbours in the chain.
-        constraints += [Constraint(k, j, True) for k in range(len(caps)) for j in range(k + 2, len(caps))
-                        if caps[k].frame != caps[j].frame]
+        constraints += [
+            Constraint(k, j, True)
+            for k in range(len(caps))
+            for j in range(k + 2, len(caps))
+            if caps[k].frame != caps[j].frame
+        ]
         self.constraints = tuple(constraints)
         rho_caps = displacement_radii(profile)  # (n_caps, dof)
         rho = np.zeros((len(constraints), profile.dof))
@@ -135,8 +143,10 @@ class CollisionWorld:
                 rho[i] = rho_caps[c.capsule]
         self.rho = rho
         # Per constraint: the two fcl objects, and the capsules whose pose it reads.
-        self._pairs = [(self._cap_objects[c.capsule], self._cap_objects[c.other] if c.self_pair else self._obstacles[c.other])
-                       for c in constraints]
+        self._pairs = [
+            (self._cap_objects[c.capsule], self._cap_objects[c.other] if c.self_pair else self._obstacles[c.other])
+            for c in constraints
+        ]
         self._moves = [(c.capsule, c.other) if c.self_pair else (c.capsule,) for c in constraints]
 
     # --- low level -------------------------------------------------------------------------
@@ -184,8 +194,11 @@ class CollisionWorld:
 
     def describe(self, constraint_index: int, distance_m: float) -> Contact:
         c = self.constraints[constraint_index]
-        other = (f"the robot's {self.capsule_names[c.other]}" if c.self_pair
-                 else f"obstacle {self.obstacle_names[c.other]!r}")
+        other = (
+            f"the robot's {self.capsule_names[c.other]}"
+            if c.self_pair
+            else f"obstacle {self.obstacle_names[c.other]!r}"
+        )
         return Contact(self.capsule_names[c.capsule], other, float(distance_m), self.margin_m)
 
     def contact(self, q_rad: np.ndarray) -> Contact | None:

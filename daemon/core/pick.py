@@ -76,14 +76,20 @@ class PickPlan:
 class PickPlanner:
     """The scene's collision world, built once, and everything that plans in it."""
 
-    def __init__(self, profile: RobotProfile, scene: Scene, margin_m: float = DEFAULT_MARGIN_M,
-                 settings: AcaSettings = AcaSettings()):
+    def __init__(
+        self,
+        profile: RobotProfile,
+        scene: Scene,
+        margin_m: float = DEFAULT_MARGIN_M,
+        settings: AcaSettings = AcaSettings(),
+    ):
         self.profile = profile
         self.scene = scene
         self.world = CollisionWorld(profile, scene, margin_m)
         self.validator = MotionValidator(self.world)
-        self.space = JointSpace.for_robot(profile.position_min_rad, profile.position_max_rad,
-                                          profile.velocity_max_rad_s, self.world.rho)
+        self.space = JointSpace.for_robot(
+            profile.position_min_rad, profile.position_max_rad, profile.velocity_max_rad_s, self.world.rho
+        )
         self.ik = PickerIk(self.world.kin)
         self.settings = settings
 
@@ -95,15 +101,18 @@ class PickPlanner:
         """Single-joint minimum times max_i t_{i,f} (eq. 13) from a to each row of b."""
         p = self.profile
         delta = np.atleast_2d(b_rad) - a_rad
-        return np.array([joint_minimum_times(d, p.velocity_max_rad_s, p.acceleration_max_rad_s2).final_s.max()
-                         for d in delta])
+        return np.array(
+            [joint_minimum_times(d, p.velocity_max_rad_s, p.acceleration_max_rad_s2).final_s.max() for d in delta]
+        )
 
     def goal_for(self, start_rad: np.ndarray, target: Target) -> np.ndarray:
         """The goal configuration: a joint target as given, else the valid IK solution nearest the start."""
         if isinstance(target, JointTarget):
             goal = np.asarray(target.q_rad, dtype=float)
             if goal.shape != (self.profile.dof,):
-                raise InputError(f"goal: expected {self.profile.dof} joint values, got {goal.shape[0] if goal.ndim else 0}")
+                raise InputError(
+                    f"goal: expected {self.profile.dof} joint values, got {goal.shape[0] if goal.ndim else 0}"
+                )
             self.world.require_valid(goal, "goal")
             return goal
         if isinstance(target, FruitTarget):
@@ -119,8 +128,10 @@ class PickPlanner:
                 blocked.append(f"{sol.arm} arm, elbow {sol.elbow}: {contact.describe()}")
         if not valid:
             xyz = ", ".join(f"{v:.3f}" for v in target.tcp_m)
-            raise InvalidConfigurationError(f"goal for {target.label} at [{xyz}] m is in collision in every "
-                                            f"arm configuration: " + "; ".join(blocked))
+            raise InvalidConfigurationError(
+                f"goal for {target.label} at [{xyz}] m is in collision in every "
+                f"arm configuration: " + "; ".join(blocked)
+            )
         candidates = np.stack(valid)
         return candidates[int(np.argmin(self.direct_time_s(start_rad, candidates)))]
 
@@ -152,10 +163,22 @@ class PickPlanner:
         timing = time.perf_counter() - t1
         for k, seg in enumerate(trajectory.segments):
             if seg.line_cost_s > 1e-9:
-                notes.append(f"segment {k + 1}: staying on the line costs {seg.line_cost_s * 1000:.1f} ms "
-                             f"(eq. 23 fails: scaled bounds would exceed a joint's own)")
-        return PickPlan(start, goal, trajectory, planning, timing, result_landmarks, result_checks, len(raw),
-                        self.scene.name, tuple(notes))
+                notes.append(
+                    f"segment {k + 1}: staying on the line costs {seg.line_cost_s * 1000:.1f} ms "
+                    f"(eq. 23 fails: scaled bounds would exceed a joint's own)"
+                )
+        return PickPlan(
+            start,
+            goal,
+            trajectory,
+            planning,
+            timing,
+            result_landmarks,
+            result_checks,
+            len(raw),
+            self.scene.name,
+            tuple(notes),
+        )
 
 
 def degrees(q_rad) -> list[float]:

@@ -92,10 +92,14 @@ class Scene:
     def to_dict(self) -> dict[str, Any]:
         """The file format as a mapping (round-trips through parse_scene)."""
         out: dict[str, Any] = {"name": self.name}
-        out["obstacle"] = [{"name": p.name, "polygon": [list(v) for v in p.polygon_m], "z": [p.z_min_m, p.z_max_m]}
-                           for p in self.prisms]
-        out["box"] = [{"name": b.name, "center": list(b.center_m), "size": list(b.size_m), "yaw_deg": b.yaw_deg}
-                      for b in self.boxes]
+        out["obstacle"] = [
+            {"name": p.name, "polygon": [list(v) for v in p.polygon_m], "z": [p.z_min_m, p.z_max_m]}
+            for p in self.prisms
+        ]
+        out["box"] = [
+            {"name": b.name, "center": list(b.center_m), "size": list(b.size_m), "yaw_deg": b.yaw_deg}
+            for b in self.boxes
+        ]
         out["fruit"] = [{"name": f.name, "position": list(f.position_m)} for f in self.fruits]
         return out
 
@@ -115,8 +119,9 @@ def _coords(value: Any, n: int, where: str) -> tuple[float, ...]:
         raise InputError(f"{where}: expected {n} finite numbers in m, got {value!r}")
     for v in value:
         if abs(v) > MAX_COORDINATE_M:
-            raise InputError(f"{where}: {v} is beyond {MAX_COORDINATE_M} m; coordinates are in metres "
-                             f"(was this given in mm?)")
+            raise InputError(
+                f"{where}: {v} is beyond {MAX_COORDINATE_M} m; coordinates are in metres (was this given in mm?)"
+            )
     return tuple(float(v) for v in value)
 
 

@@ -24,8 +24,11 @@ def _hull(points: np.ndarray) -> np.ndarray:
     def half(seq):
         out: list[tuple[float, float]] = []
         for p in seq:
-            while len(out) >= 2 and ((out[-1][0] - out[-2][0]) * (p[1] - out[-2][1])
-                                     - (out[-1][1] - out[-2][1]) * (p[0] - out[-2][0])) <= 1e-9:
+            while (
+                len(out) >= 2
+                and ((out[-1][0] - out[-2][0]) * (p[1] - out[-2][1]) - (out[-1][1] - out[-2][1]) * (p[0] - out[-2][0]))
+                <= 1e-9
+            ):
                 out.pop()
             out.append(p)
         return out
@@ -69,8 +72,15 @@ def greenhouse_scene(seed: int, profile: RobotProfile | None = None) -> Scene:
         plants.append(_plant(rng, f"plant-{i + 1}", row_x + rng.uniform(-0.05, 0.05), y, radius))
         y += radius + float(rng.uniform(0.12, 0.25))
     for i in range(int(rng.integers(1, 4))):  # the next row, behind: mostly out of reach
-        plants.append(_plant(rng, f"back-{i + 1}", row_x + rng.uniform(0.45, 0.6), rng.uniform(-0.6, 0.6),
-                             float(rng.uniform(0.1, 0.2))))
+        plants.append(
+            _plant(
+                rng,
+                f"back-{i + 1}",
+                row_x + rng.uniform(0.45, 0.6),
+                rng.uniform(-0.6, 0.6),
+                float(rng.uniform(0.1, 0.2)),
+            )
+        )
     boxes = (Box("cart", (-0.10, 0.0, -0.65), (0.80, 0.60, 0.50)), Box("floor", (0.5, 0.0, -0.95), (3.0, 3.0, 0.10)))
     while True:  # push the rows away until the robot's home pose is clear of them
         base = Scene(f"greenhouse-{seed}", tuple(plants), boxes, ())

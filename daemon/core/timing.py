@@ -44,7 +44,9 @@ class JointMinimumTimes:
     bang_bang: np.ndarray  # True where (16) holds
 
 
-def joint_minimum_times(delta_rad: np.ndarray, velocity_max: np.ndarray, acceleration_max: np.ndarray) -> JointMinimumTimes:
+def joint_minimum_times(
+    delta_rad: np.ndarray, velocity_max: np.ndarray, acceleration_max: np.ndarray
+) -> JointMinimumTimes:
     """Eqs. (12), (16)-(18) for every joint of one segment (any consistent angle unit)."""
     dist = np.abs(np.asarray(delta_rad, dtype=float))
     v, a = np.asarray(velocity_max, dtype=float), np.asarray(acceleration_max, dtype=float)
@@ -88,7 +90,9 @@ class SegmentTiming:
         a, ts, T, v = self.path_acceleration_1_s2, self.switch_s, self.duration_s, self.path_velocity_peak_1_s
         accel = t < ts
         decel = t > T - ts
-        s = np.where(accel, 0.5 * a * t * t, np.where(decel, 1.0 - 0.5 * a * (T - t) ** 2, 0.5 * a * ts * ts + v * (t - ts)))
+        s = np.where(
+            accel, 0.5 * a * t * t, np.where(decel, 1.0 - 0.5 * a * (T - t) ** 2, 0.5 * a * ts * ts + v * (t - ts))
+        )
         sd = np.where(accel, a * t, np.where(decel, a * (T - t), v))
         sdd = np.where(accel, a, np.where(decel, -a, 0.0))
         rest = (raw < 0.0) | (raw >= T)
@@ -128,8 +132,7 @@ def time_segment(start_rad, end_rad, velocity_max, acceleration_max) -> SegmentT
         path_vel = float(np.min(v[moving] / dist[moving]))
         switch, line_duration, peak = _trapezoid(path_acc, path_vel)
         duration, profile = max(line_duration, duration), LINE_LIMITED
-    return SegmentTiming(start, delta, duration, switch, float(path_acc), float(peak), profile, j,
-                         float(jt.final_s[j]))
+    return SegmentTiming(start, delta, duration, switch, float(path_acc), float(peak), profile, j, float(jt.final_s[j]))
 
 
 @dataclass(frozen=True)

@@ -25,13 +25,16 @@ def plan_to_dict(plan: PickPlan) -> dict[str, Any]:
         "start_deg": degrees(plan.start_rad),
         "goal_deg": degrees(plan.goal_rad),
         "waypoints_deg": [degrees(w) for w in traj.waypoints_rad],
-        "segments": [{
-            "duration_s": seg.duration_s,
-            "limiting_joint": seg.limiting_joint + 1,
-            "profile": seg.profile,
-            "lower_bound_s": seg.lower_bound_s,
-            "line_cost_s": seg.line_cost_s,
-        } for seg in traj.segments],
+        "segments": [
+            {
+                "duration_s": seg.duration_s,
+                "limiting_joint": seg.limiting_joint + 1,
+                "profile": seg.profile,
+                "lower_bound_s": seg.lower_bound_s,
+                "line_cost_s": seg.line_cost_s,
+            }
+            for seg in traj.segments
+        ],
         "settle_s": traj.settle_s,
         "motion_time_s": traj.motion_time_s,
         "planning_time_s": plan.planning_time_s,
@@ -43,8 +46,11 @@ def plan_to_dict(plan: PickPlan) -> dict[str, Any]:
 
 
 def _numbers(value: Any, n: int, field: str) -> list[float]:
-    if (not isinstance(value, list) or len(value) != n
-            or not all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in value)):
+    if (
+        not isinstance(value, list)
+        or len(value) != n
+        or not all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in value)
+    ):
         raise InputError(f"{field}: expected a list of {n} finite numbers, got {value!r}")
     return [float(v) for v in value]
 

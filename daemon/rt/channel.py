@@ -121,7 +121,7 @@ class FrameReader:
             kind, length = HEADER.unpack_from(buf, pos)
             if len(buf) - pos - size < length:
                 break
-            out.append((kind, bytes(buf[pos + size:pos + size + length])))
+            out.append((kind, bytes(buf[pos + size : pos + size + length])))
             pos += size + length
         if pos:
             del buf[:pos]

@@ -88,7 +88,8 @@ class RtController:
         self._sample = (-1, -1, 0, _PHASE_INDEX[Phase.DONE], 0)
         if hasattr(hal, "on_event"):
             hal.on_event = lambda event, level="warning", **fields: self._foreign.append(
-                (event, {"level": level, **fields}))
+                (event, {"level": level, **fields})
+            )
 
     # --- events ---------------------------------------------------------------------------------
     def _event(self, name: str, **fields) -> None:
@@ -184,8 +185,12 @@ class RtController:
         moving = self.run is not None and not self.run.executor.done
         # The controller's own judgement first; the measured velocity dithers by about a count per
         # filter time at rest, so its threshold sits above that.
-        return (st is not None and not moving and not st.moving
-                and bool(np.all(np.abs(st.velocity_rad_s) < self.settings.at_rest_rad_s)))
+        return (
+            st is not None
+            and not moving
+            and not st.moving
+            and bool(np.all(np.abs(st.velocity_rad_s) < self.settings.at_rest_rad_s))
+        )
 
     def _begin_reset(self, request_id: int) -> None:
         """Clear a FAULT: the hardware recovers first (link re-established, controller fault cleared,
@@ -203,8 +208,9 @@ class RtController:
         self._reset_request = request_id
         if self.hal.lifecycle == Lifecycle.ERROR or (self.last_state is not None and self.last_state.faults):
             self._recover_result = []
-            self._recovering = threading.Thread(target=lambda: self._recover_result.append(self.hal.recover()),
-                                                name="hal-recover", daemon=True)
+            self._recovering = threading.Thread(
+                target=lambda: self._recover_result.append(self.hal.recover()), name="hal-recover", daemon=True
+            )
             self._recovering.start()
         else:
             self._recover_result = [True]
@@ -214,8 +220,10 @@ class RtController:
         ok = bool(self._recover_result and self._recover_result[0])
         self._recovering = None
         if not ok:
-            reason = ("reset refused: the controller did not clear its fault "
-                      f"({self.hal.error_reason or 'link or controller not ready'})")
+            reason = (
+                "reset refused: the controller did not clear its fault "
+                f"({self.hal.error_reason or 'link or controller not ready'})"
+            )
             self._event("reset", request_id=request, ok=False, reason=reason)
             return
         try:
@@ -320,8 +328,10 @@ class RtController:
                 for i in range(len(q)):  # five floats: plain Python beats numpy's per-call overhead
                     err = abs(ref[i] - q[i])
                     if not err <= limit[i]:
-                        self.fault(f"following error: joint {i + 1} is {math.degrees(err):.2f} deg from its setpoint "
-                                   f"(limit {math.degrees(limit[i]):.1f} deg)")
+                        self.fault(
+                            f"following error: joint {i + 1} is {math.degrees(err):.2f} deg from its setpoint "
+                            f"(limit {math.degrees(limit[i]):.1f} deg)"
+                        )
                         break
         self._fill(now_ns, sp, st)
         if run is not None:
@@ -333,7 +343,8 @@ class RtController:
                 # decelerating (~19 ms early at 0.05 deg) is not an arrival.
                 band_rad = math.radians(self.settings.arrival_tolerance_deg)
                 arrived = run.executor.reference_at_goal and bool(
-                    (np.abs(st.position_rad - run.executor.goal_rad) <= band_rad).all())
+                    (np.abs(st.position_rad - run.executor.goal_rad) <= band_rad).all()
+                )
                 run.arrival_ns = (run.arrival_ns or now_ns) if arrived else None
             if run.executor.done:
                 run.done_ns = run.done_ns or now_ns
@@ -353,8 +364,17 @@ class RtController:
         self.run = None
         if st is not None:
             self.hold_rad = st.position_rad.copy() if outcome != "done" else run.executor.goal_rad.copy()
-        self._event("run_end", run_id=run.run_id, plan_id=run.plan_id, outcome=outcome, measured_s=measured,
-                    final_error_counts=err, fault=run.fault, start_ns=run.start_ns, arrival_ns=run.arrival_ns)
+        self._event(
+            "run_end",
+            run_id=run.run_id,
+            plan_id=run.plan_id,
+            outcome=outcome,
+            measured_s=measured,
+            final_error_counts=err,
+            fault=run.fault,
+            start_ns=run.start_ns,
+            arrival_ns=run.arrival_ns,
+        )
 
     def _report_hal(self, now_ns: int) -> None:
         """The HAL's lifecycle when it changes, its link counters once a second."""
@@ -362,8 +382,14 @@ class RtController:
         seen = (hal.lifecycle.value, hal.error_reason)
         if seen != self._hal_seen or now_ns - self._hal_report_ns > 1_000_000_000:
             self._hal_seen, self._hal_report_ns = seen, now_ns
-            self._event("hal", backend=hal.backend, lifecycle=seen[0], error=seen[1], streams=hal.streams_setpoints,
-                        link=hal.stats() if hasattr(hal, "stats") else None)
+            self._event(
+                "hal",
+                backend=hal.backend,
+                lifecycle=seen[0],
+                error=seen[1],
+                streams=hal.streams_setpoints,
+                link=hal.stats() if hasattr(hal, "stats") else None,
+            )
 
     def _fill(self, now_ns: int, sp: Setpoint | None, st: JointState | None) -> None:
         """Keep this tick's sample (the loop adds its timing and sends it, in after_tick)."""
@@ -378,8 +404,11 @@ class RtController:
             self._st = (st.position_rad, st.velocity_rad_s, st.counts, st.hardware_time_s, ref)
         else:
             flags = 0
-        segment, phase = (self._sp.segment, _PHASE_INDEX[self._sp.phase]) if run is None else (
-            run.executor.segment, _PHASE_INDEX[run.executor.phase])
+        segment, phase = (
+            (self._sp.segment, _PHASE_INDEX[self._sp.phase])
+            if run is None
+            else (run.executor.segment, _PHASE_INDEX[run.executor.phase])
+        )
         self._sample = (-1 if run is None else run.run_id, -1 if run is None else run.seq, segment, phase, flags)
 
     def after_tick(self, deadline_ns: int, wake_ns: int, end_ns: int, ticks: int, missed: int, overruns: int) -> None:
@@ -387,9 +416,19 @@ class RtController:
         and one concatenation: the record's layout is messages.tick_dtype), then the tick's events."""
         sp, (q, v, counts, hw_time_s, ref) = self._sp, self._st
         hold = self.hold_rad if self.hold_rad is not None else self._zero
-        header = self._header.pack(deadline_ns, wake_ns, end_ns - wake_ns, ticks, missed, overruns,
-                                   getattr(self.sink, "dropped", 0), *self._sample, hw_time_s)
-        vectors = np.concatenate((sp.position_rad, sp.velocity_rad_s, sp.acceleration_rad_s2, hold, q, v,
-                                  self._zero if ref is None else ref))
+        header = self._header.pack(
+            deadline_ns,
+            wake_ns,
+            end_ns - wake_ns,
+            ticks,
+            missed,
+            overruns,
+            getattr(self.sink, "dropped", 0),
+            *self._sample,
+            hw_time_s,
+        )
+        vectors = np.concatenate(
+            (sp.position_rad, sp.velocity_rad_s, sp.acceleration_rad_s2, hold, q, v, self._zero if ref is None else ref)
+        )
         self.sink.tick(header + vectors.tobytes() + counts.astype(np.int64, copy=False).tobytes())
         self.flush_events()

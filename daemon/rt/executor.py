@@ -61,13 +61,20 @@ class _Execution:
 
 
 class Executor(_Execution):
-    def __init__(self, trajectory: Trajectory, settle_timeout_s: float = 2.0, table: SetpointTable | None = None,
-                 period_s: float = 0.004):
+    def __init__(
+        self,
+        trajectory: Trajectory,
+        settle_timeout_s: float = 2.0,
+        table: SetpointTable | None = None,
+        period_s: float = 0.004,
+    ):
         super().__init__(trajectory, settle_timeout_s)
         self.table = table if table is not None else build_table(trajectory, period_s)
         if len(self.table.segments) != len(trajectory.segments):
-            raise ValueError(f"executor: the setpoint table has {len(self.table.segments)} segments, the trajectory "
-                             f"{len(trajectory.segments)}")
+            raise ValueError(
+                f"executor: the setpoint table has {len(self.table.segments)} segments, the trajectory "
+                f"{len(trajectory.segments)}"
+            )
         self._period_s = self.table.period_s
         self.segment_start_s = 0.0
         self.settle_start_s = 0.0
@@ -94,8 +101,9 @@ class Executor(_Execution):
             k = self._row(now_s)
             if k < seg.rows:
                 k = max(k, 0)
-                return Setpoint(seg.position_rad[k], seg.velocity_rad_s[k], seg.acceleration_rad_s2[k], self.segment,
-                                self.phase)
+                return Setpoint(
+                    seg.position_rad[k], seg.velocity_rad_s[k], seg.acceleration_rad_s2[k], self.segment, self.phase
+                )
             self.phase, self.settle_start_s = Phase.SETTLE, now_s
             return self._hold(seg.end_rad)
         if self.phase == Phase.SETTLE:
@@ -107,8 +115,10 @@ class Executor(_Execution):
                 self.phase, self.segment_start_s = Phase.SEGMENT, now_s
                 return self.step(now_s, in_position)
             if now_s - self.settle_start_s > self.settle_timeout_s:
-                raise SettleTimeout(f"the arm did not come in position at waypoint {self.segment + 2} within "
-                                    f"{self.settle_timeout_s:.1f} s")
+                raise SettleTimeout(
+                    f"the arm did not come in position at waypoint {self.segment + 2} within "
+                    f"{self.settle_timeout_s:.1f} s"
+                )
             return self._hold(seg.end_rad)
         if self.phase == Phase.STOPPING:
             t0, s0, sd0, acc = self._stop
@@ -118,8 +128,9 @@ class Executor(_Execution):
             if sd <= 1e-12:
                 self.phase = Phase.DONE
                 return self._hold(seg.start_rad + s * seg.delta_rad)
-            return Setpoint(seg.start_rad + s * seg.delta_rad, sd * seg.delta_rad, -acc * seg.delta_rad,
-                            self.segment, self.phase)
+            return Setpoint(
+                seg.start_rad + s * seg.delta_rad, sd * seg.delta_rad, -acc * seg.delta_rad, self.segment, self.phase
+            )
         return self._hold(self._last_position())
 
     def _last_position(self) -> np.ndarray:
@@ -173,8 +184,9 @@ class ProgramExecutor(_Execution):
                 elapsed = now_s - progress.started_ns * 1e-9
                 limit = self.traj.motion_time_s + self.settle_timeout_s * len(self.traj.segments)
                 if elapsed > limit:
-                    raise SettleTimeout(f"the controller did not finish the motion within {limit:.1f} s "
-                                        f"(at segment {self.segment + 1})")
+                    raise SettleTimeout(
+                        f"the controller did not finish the motion within {limit:.1f} s (at segment {self.segment + 1})"
+                    )
         seg = self.traj.segments[self.segment]
         if state is not None and state.reference_rad is not None and not self.done:
             return Setpoint(state.reference_rad, self._zero, self._zero, self.segment, self.phase)

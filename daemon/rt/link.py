@@ -70,8 +70,16 @@ class InlineRt:
 
 
 class ProcessRt:
-    def __init__(self, init: m.Init, on_tick, on_event, on_exit, on_stall=None, dead_after_s: float = 0.5,
-                 pass_fds: tuple[int, ...] = ()):
+    def __init__(
+        self,
+        init: m.Init,
+        on_tick,
+        on_event,
+        on_exit,
+        on_stall=None,
+        dead_after_s: float = 0.5,
+        pass_fds: tuple[int, ...] = (),
+    ):
         self.init = init
         self.on_tick, self.on_event, self.on_exit, self.on_stall = on_tick, on_event, on_exit, on_stall
         self.dead_after_s = dead_after_s
@@ -96,8 +104,12 @@ class ProcessRt:
         cmd_r, cmd_w = os.pipe()
         out_r, out_w = os.pipe()
         env = dict(os.environ)
-        self.proc = subprocess.Popen([sys.executable, "-m", "daemon.rt.process", str(cmd_r), str(out_w)],
-                                     pass_fds=(cmd_r, out_w, *self.pass_fds), env=env, stdin=subprocess.DEVNULL)
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "daemon.rt.process", str(cmd_r), str(out_w)],
+            pass_fds=(cmd_r, out_w, *self.pass_fds),
+            env=env,
+            stdin=subprocess.DEVNULL,
+        )
         os.close(cmd_r)
         os.close(out_w)
         self._cmd_fd, self._out_fd = cmd_w, out_r
@@ -144,8 +156,13 @@ class ProcessRt:
                 break
             # Only after the pipe was drained: a pump that was itself starved sees the ticks it missed.
             age = (time.monotonic_ns() - self.last_wake_ns) * 1e-9
-            if (not frames and not stalled and self.last_wake_ns and age > self.dead_after_s
-                    and self.on_stall is not None):
+            if (
+                not frames
+                and not stalled
+                and self.last_wake_ns
+                and age > self.dead_after_s
+                and self.on_stall is not None
+            ):
                 stalled = True
                 self.on_stall(age)
         rc = proc.wait()

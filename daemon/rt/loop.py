@@ -36,10 +36,18 @@ class LoopStats:
 
 
 class RealTimeLoop:
-    def __init__(self, tick: Callable[[int], None], rate_hz: float, clock, max_consecutive_overruns: int = 5,
-                 on_overrun_limit: Callable[[int], None] | None = None, history: int = 60_000,
-                 realtime_priority: int = 0, heartbeat: Callable[[int], None] | None = None,
-                 after_tick: Callable[[int, int, int], None] | None = None):
+    def __init__(
+        self,
+        tick: Callable[[int], None],
+        rate_hz: float,
+        clock,
+        max_consecutive_overruns: int = 5,
+        on_overrun_limit: Callable[[int], None] | None = None,
+        history: int = 60_000,
+        realtime_priority: int = 0,
+        heartbeat: Callable[[int], None] | None = None,
+        after_tick: Callable[[int, int, int], None] | None = None,
+    ):
         if not rate_hz > 0:
             raise ValueError(f"loop.rate_hz: expected > 0 Hz, got {rate_hz}")
         self.tick = tick
@@ -118,5 +126,12 @@ class RealTimeLoop:
 
     def stats(self) -> LoopStats:
         late = np.array(self.lateness_ns, dtype=float) / 1000.0 if self.lateness_ns else np.zeros(1)
-        return LoopStats(self.ticks, self.overruns, self.missed, self.consecutive, float(np.percentile(late, 50)),
-                         float(np.percentile(late, 99)), float(late.max()))
+        return LoopStats(
+            self.ticks,
+            self.overruns,
+            self.missed,
+            self.consecutive,
+            float(np.percentile(late, 50)),
+            float(np.percentile(late, 99)),
+            float(late.max()),
+        )

@@ -26,14 +26,31 @@ TICK_HEADER = struct.Struct("<7q2ihBBd")
 def tick_dtype(dof: int) -> np.dtype:
     """One tick: when it ran, what it sent, what it read (TICK_HEADER, then the vectors)."""
     vec = ("<f8", (dof,))
-    return np.dtype([
-        ("deadline_ns", "<i8"), ("wake_ns", "<i8"), ("work_ns", "<i8"),
-        ("ticks", "<i8"), ("missed", "<i8"), ("overruns", "<i8"), ("dropped", "<i8"),
-        ("run", "<i4"), ("seq", "<i4"), ("segment", "<i2"), ("phase", "u1"), ("flags", "u1"),
-        ("hw_time_s", "<f8"),
-        ("sp_q", *vec), ("sp_v", *vec), ("sp_a", *vec), ("hold_q", *vec),
-        ("q", *vec), ("v", *vec), ("ref_q", *vec), ("counts", "<i8", (dof,)),
-    ])
+    return np.dtype(
+        [
+            ("deadline_ns", "<i8"),
+            ("wake_ns", "<i8"),
+            ("work_ns", "<i8"),
+            ("ticks", "<i8"),
+            ("missed", "<i8"),
+            ("overruns", "<i8"),
+            ("dropped", "<i8"),
+            ("run", "<i4"),
+            ("seq", "<i4"),
+            ("segment", "<i2"),
+            ("phase", "u1"),
+            ("flags", "u1"),
+            ("hw_time_s", "<f8"),
+            ("sp_q", *vec),
+            ("sp_v", *vec),
+            ("sp_a", *vec),
+            ("hold_q", *vec),
+            ("q", *vec),
+            ("v", *vec),
+            ("ref_q", *vec),
+            ("counts", "<i8", (dof,)),
+        ]
+    )
 
 
 @dataclass(frozen=True)

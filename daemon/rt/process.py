@@ -118,23 +118,34 @@ def main(argv: list[str]) -> int:
             controller.fault("supervisor: pickd is gone (its command pipe closed)")
         controller.tick(deadline_ns)
         writer.flush()
-        if state["gone"] and (controller.run is None
-                              or deadline_ns - state["gone_ns"] > init.settings.rest_timeout_s * 1e9):
+        if state["gone"] and (
+            controller.run is None or deadline_ns - state["gone_ns"] > init.settings.rest_timeout_s * 1e9
+        ):
             loop.stop(join=False)
         if controller.run is None and deadline_ns - state["idle_gc_ns"] > IDLE_GC_S * 1e9:
             state["idle_gc_ns"] = deadline_ns
             gc.collect()
 
-    loop = RealTimeLoop(tick, init.rate_hz, MonotonicClock(), init.settings.overrun_warning,
-                        on_overrun_limit=lambda n: sink.event("loop_overruns", level="warning", consecutive=n),
-                        after_tick=lambda d, w, e: controller.after_tick(d, w, e, loop.ticks, loop.missed,
-                                                                         loop.overruns))
+    loop = RealTimeLoop(
+        tick,
+        init.rate_hz,
+        MonotonicClock(),
+        init.settings.overrun_warning,
+        on_overrun_limit=lambda n: sink.event("loop_overruns", level="warning", consecutive=n),
+        after_tick=lambda d, w, e: controller.after_tick(d, w, e, loop.ticks, loop.missed, loop.overruns),
+    )
     memory = lock_memory() if init.lock_memory else "not locked (not asked)"
     gc.collect()
     gc.freeze()
     gc.disable()
-    sink.event("ready", pid=os.getpid(), scheduling=scheduling, memory=memory, gc="frozen, off while running",
-               backend=hal.backend)
+    sink.event(
+        "ready",
+        pid=os.getpid(),
+        scheduling=scheduling,
+        memory=memory,
+        gc="frozen, off while running",
+        backend=hal.backend,
+    )
     writer.flush()
     try:
         loop.run()

@@ -52,6 +52,15 @@ class TickStats:
     def figures(self) -> LoopFigures:
         ticks, missed, overruns, dropped = self.counters
         p = self._percentile_us
-        return LoopFigures(ticks, overruns, missed, dropped, p(self.lateness, 0.5), p(self.lateness, 0.99),
-                           self.max_lateness_ns / 1000.0, p(self.work, 0.5), p(self.work, 0.99),
-                           self.max_work_ns / 1000.0)
+        return LoopFigures(
+            ticks,
+            overruns,
+            missed,
+            dropped,
+            p(self.lateness, 0.5),
+            p(self.lateness, 0.99),
+            self.max_lateness_ns / 1000.0,
+            p(self.work, 0.5),
+            p(self.work, 0.99),
+            self.max_work_ns / 1000.0,
+        )

@@ -51,8 +51,11 @@ class SetpointTable:
 
     @property
     def nbytes(self) -> int:
-        return sum(a.nbytes for seg in self.segments
-                   for a in (seg.position_rad, seg.velocity_rad_s, seg.acceleration_rad_s2, seg.s, seg.sd_1_s))
+        return sum(
+            a.nbytes
+            for seg in self.segments
+            for a in (seg.position_rad, seg.velocity_rad_s, seg.acceleration_rad_s2, seg.s, seg.sd_1_s)
+        )
 
 
 def build_table(trajectory: Trajectory, period_s: float) -> SetpointTable:
@@ -65,10 +68,23 @@ def build_table(trajectory: Trajectory, period_s: float) -> SetpointTable:
         tau = np.arange(rows) * period_s
         s, sd, sdd = seg.sample_s(tau)
         delta = seg.delta_rad
-        arrays = [np.ascontiguousarray(s[:, None] * delta + seg.start_rad), np.ascontiguousarray(sd[:, None] * delta),
-                  np.ascontiguousarray(sdd[:, None] * delta), s.copy(), sd.copy()]
+        arrays = [
+            np.ascontiguousarray(s[:, None] * delta + seg.start_rad),
+            np.ascontiguousarray(sd[:, None] * delta),
+            np.ascontiguousarray(sdd[:, None] * delta),
+            s.copy(),
+            sd.copy(),
+        ]
         for a in arrays:
             a.setflags(write=False)
-        out.append(SegmentTable(*arrays, seg.start_rad.copy(), delta.copy(), seg.end_rad.copy(), float(seg.duration_s),
-                                float(seg.path_acceleration_1_s2)))
+        out.append(
+            SegmentTable(
+                *arrays,
+                seg.start_rad.copy(),
+                delta.copy(),
+                seg.end_rad.copy(),
+                float(seg.duration_s),
+                float(seg.path_acceleration_1_s2),
+            )
+        )
     return SetpointTable(float(period_s), tuple(out))

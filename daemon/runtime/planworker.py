@@ -47,8 +47,9 @@ def _die_with_parent() -> None:
     threading.Thread(target=watch, daemon=True).start()
 
 
-def _init(profile_path: str | None, margin_m: float, budget_s: float, nice: int = 0,
-          wall_limit_s: float | None = None) -> None:
+def _init(
+    profile_path: str | None, margin_m: float, budget_s: float, nice: int = 0, wall_limit_s: float | None = None
+) -> None:
     global _PROFILE, _SETTINGS
     _die_with_parent()
     if nice:
@@ -67,9 +68,12 @@ def _plan(scene_key: tuple[str, int], scene_dict: dict, start_rad: np.ndarray, t
     planner = _PLANNERS.get(scene_key)
     if planner is None:
         _PLANNERS.clear()  # one scene at a time: the newest
-        planner = PickPlanner(_PROFILE, parse_scene(scene_dict, scene_key[0]), _SETTINGS["margin_m"],
-                              AcaSettings(time_budget_s=_SETTINGS["budget_s"],
-                                                          wall_limit_s=_SETTINGS["wall_limit_s"]))
+        planner = PickPlanner(
+            _PROFILE,
+            parse_scene(scene_dict, scene_key[0]),
+            _SETTINGS["margin_m"],
+            AcaSettings(time_budget_s=_SETTINGS["budget_s"], wall_limit_s=_SETTINGS["wall_limit_s"]),
+        )
         _PLANNERS[scene_key] = planner
     return planner.plan(start_rad, target, seed)
 
@@ -79,12 +83,21 @@ def _ping() -> bool:
 
 
 class PlanningWorker:
-    def __init__(self, profile_path: str | Path | None, margin_m: float, budget_s: float, wall_limit_s: float | None = None,
-                 nice: int = 0):
+    def __init__(
+        self,
+        profile_path: str | Path | None,
+        margin_m: float,
+        budget_s: float,
+        wall_limit_s: float | None = None,
+        nice: int = 0,
+    ):
         ctx = multiprocessing.get_context("spawn")  # never fork a process that runs threads
-        self._pool = ProcessPoolExecutor(max_workers=1, mp_context=ctx, initializer=_init,
-                                         initargs=(str(profile_path) if profile_path else None, margin_m, budget_s,
-                                                   nice, wall_limit_s))
+        self._pool = ProcessPoolExecutor(
+            max_workers=1,
+            mp_context=ctx,
+            initializer=_init,
+            initargs=(str(profile_path) if profile_path else None, margin_m, budget_s, nice, wall_limit_s),
+        )
 
     def warm_up(self, timeout_s: float = 60.0) -> None:
         self._pool.submit(_ping).result(timeout=timeout_s)
@@ -99,8 +112,9 @@ class PlanningWorker:
 class InlinePlanningWorker:
     """The same interface, planning in the calling thread (tests, benchmarks of the loop alone)."""
 
-    def __init__(self, profile_path: str | Path | None, margin_m: float, budget_s: float,
-                 wall_limit_s: float | None = None):
+    def __init__(
+        self, profile_path: str | Path | None, margin_m: float, budget_s: float, wall_limit_s: float | None = None
+    ):
         _init(str(profile_path) if profile_path else None, margin_m, budget_s, 0, wall_limit_s)
 
     def warm_up(self, timeout_s: float = 0.0) -> None:

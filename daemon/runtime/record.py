@@ -37,22 +37,55 @@ from mcap.writer import CompressionType, Writer
 
 _VEC = {"type": "array", "items": {"type": "number"}}
 SCHEMAS: dict[str, dict] = {
-    "/setpoints": {"title": "pickd.Setpoint", "type": "object", "properties": {
-        "t_ns": {"type": "integer"}, "seq": {"type": "integer"}, "segment": {"type": "integer"},
-        "phase": {"type": "string"}, "position_deg": _VEC, "velocity_deg_s": _VEC, "acceleration_deg_s2": _VEC,
-        "lateness_us": {"type": "number"}, "work_us": {"type": "number"}, "missed": {"type": "integer"}}},
-    "/joint_states": {"title": "pickd.JointState", "type": "object", "properties": {
-        "t_ns": {"type": "integer"}, "seq": {"type": "integer"}, "hardware_time_s": {"type": "number"},
-        "position_deg": _VEC, "velocity_deg_s": _VEC, "counts": {"type": "array", "items": {"type": "integer"}},
-        "in_position": {"type": "boolean"}, "moving": {"type": "boolean"},
-        "faults": {"type": "array", "items": {"type": "string"}}}},
-    "/plan": {"title": "pickd.Plan", "type": "object", "properties": {
-        "t_ns": {"type": "integer"}, "plan_id": {"type": "string"}, "scene": {"type": "string"},
-        "waypoints_deg": {"type": "array", "items": _VEC},
-        "segments": {"type": "array", "items": {"type": "object"}},
-        "motion_time_s": {"type": "number"}, "settle_s": {"type": "number"}}},
-    "/events": {"title": "pickd.Event", "type": "object", "properties": {
-        "t_ns": {"type": "integer"}, "event": {"type": "string"}, "level": {"type": "string"}}},
+    "/setpoints": {
+        "title": "pickd.Setpoint",
+        "type": "object",
+        "properties": {
+            "t_ns": {"type": "integer"},
+            "seq": {"type": "integer"},
+            "segment": {"type": "integer"},
+            "phase": {"type": "string"},
+            "position_deg": _VEC,
+            "velocity_deg_s": _VEC,
+            "acceleration_deg_s2": _VEC,
+            "lateness_us": {"type": "number"},
+            "work_us": {"type": "number"},
+            "missed": {"type": "integer"},
+        },
+    },
+    "/joint_states": {
+        "title": "pickd.JointState",
+        "type": "object",
+        "properties": {
+            "t_ns": {"type": "integer"},
+            "seq": {"type": "integer"},
+            "hardware_time_s": {"type": "number"},
+            "position_deg": _VEC,
+            "velocity_deg_s": _VEC,
+            "counts": {"type": "array", "items": {"type": "integer"}},
+            "in_position": {"type": "boolean"},
+            "moving": {"type": "boolean"},
+            "faults": {"type": "array", "items": {"type": "string"}},
+        },
+    },
+    "/plan": {
+        "title": "pickd.Plan",
+        "type": "object",
+        "properties": {
+            "t_ns": {"type": "integer"},
+            "plan_id": {"type": "string"},
+            "scene": {"type": "string"},
+            "waypoints_deg": {"type": "array", "items": _VEC},
+            "segments": {"type": "array", "items": {"type": "object"}},
+            "motion_time_s": {"type": "number"},
+            "settle_s": {"type": "number"},
+        },
+    },
+    "/events": {
+        "title": "pickd.Event",
+        "type": "object",
+        "properties": {"t_ns": {"type": "integer"}, "event": {"type": "string"}, "level": {"type": "string"}},
+    },
 }
 
 
@@ -75,12 +108,16 @@ class RunRecorder:
         self._writer.start(profile="", library="pickd")
         self._channels = {}
         for topic, schema in SCHEMAS.items():
-            sid = self._writer.register_schema(name=schema["title"], encoding="jsonschema",
-                                               data=json.dumps(schema).encode())
+            sid = self._writer.register_schema(
+                name=schema["title"], encoding="jsonschema", data=json.dumps(schema).encode()
+            )
             self._channels[topic] = self._writer.register_channel(topic=topic, message_encoding="json", schema_id=sid)
             self.counts[topic] = 0
-        meta = {"wall_clock_start": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "clock": "CLOCK_MONOTONIC ns",
-                **{k: str(v) for k, v in self.metadata.items()}}
+        meta = {
+            "wall_clock_start": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+            "clock": "CLOCK_MONOTONIC ns",
+            **{k: str(v) for k, v in self.metadata.items()},
+        }
         self._writer.add_metadata("pickd", meta)
         self._file.flush()
         self._queue: queue.SimpleQueue = queue.SimpleQueue()
@@ -91,15 +128,39 @@ class RunRecorder:
     # --- called by the supervisor: enqueue only -------------------------------------------------
     def setpoint(self, t_ns: int, seq: int, sp, **timing: float) -> None:
         """`timing`: the tick's lateness_us, work_us and missed, when known."""
-        self._queue.put(("/setpoints", t_ns, {"seq": seq, "segment": sp.segment, "phase": sp.phase.value,
-                                              "position_deg": sp.position_rad, "velocity_deg_s": sp.velocity_rad_s,
-                                              "acceleration_deg_s2": sp.acceleration_rad_s2, **timing}))
+        self._queue.put(
+            (
+                "/setpoints",
+                t_ns,
+                {
+                    "seq": seq,
+                    "segment": sp.segment,
+                    "phase": sp.phase.value,
+                    "position_deg": sp.position_rad,
+                    "velocity_deg_s": sp.velocity_rad_s,
+                    "acceleration_deg_s2": sp.acceleration_rad_s2,
+                    **timing,
+                },
+            )
+        )
 
     def state(self, t_ns: int, seq: int, st) -> None:
-        self._queue.put(("/joint_states", t_ns, {"seq": seq, "hardware_time_s": st.hardware_time_s,
-                                                 "position_deg": st.position_rad, "velocity_deg_s": st.velocity_rad_s,
-                                                 "counts": st.counts, "in_position": st.in_position,
-                                                 "moving": st.moving, "faults": list(st.faults)}))
+        self._queue.put(
+            (
+                "/joint_states",
+                t_ns,
+                {
+                    "seq": seq,
+                    "hardware_time_s": st.hardware_time_s,
+                    "position_deg": st.position_rad,
+                    "velocity_deg_s": st.velocity_rad_s,
+                    "counts": st.counts,
+                    "in_position": st.in_position,
+                    "moving": st.moving,
+                    "faults": list(st.faults),
+                },
+            )
+        )
 
     def plan(self, t_ns: int, plan: dict[str, Any]) -> None:
         self._queue.put(("/plan", t_ns, dict(plan)))
@@ -140,8 +201,13 @@ class RunRecorder:
                 break
             if item:
                 topic, t_ns, body = item
-                self._writer.add_message(self._channels[topic], log_time=t_ns, publish_time=t_ns,
-                                         data=self._encode(topic, t_ns, body), sequence=self.counts[topic])
+                self._writer.add_message(
+                    self._channels[topic],
+                    log_time=t_ns,
+                    publish_time=t_ns,
+                    data=self._encode(topic, t_ns, body),
+                    sequence=self.counts[topic],
+                )
                 self.counts[topic] += 1
             if time.monotonic() - last_flush >= self.flush_interval_s:
                 self._file.flush()

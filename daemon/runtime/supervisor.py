@@ -115,8 +115,14 @@ class MotionSettings:
     overrun_warning: int = 5  # consecutive overruns that are logged
 
     def realtime(self) -> m.RtSettings:
-        return m.RtSettings(1.0 / self.rate_hz, self.arrival_tolerance_deg, self.settle_timeout_s, self.at_rest_rad_s,
-                            self.rest_timeout_s, self.overrun_warning)
+        return m.RtSettings(
+            1.0 / self.rate_hz,
+            self.arrival_tolerance_deg,
+            self.settle_timeout_s,
+            self.at_rest_rad_s,
+            self.rest_timeout_s,
+            self.overrun_warning,
+        )
 
 
 def _deg(q) -> list[float]:
@@ -124,8 +130,16 @@ def _deg(q) -> list[float]:
 
 
 class Supervisor:
-    def __init__(self, profile, scene: Scene, worker, settings: MotionSettings = MotionSettings(), log=None,
-                 scene_dict: dict | None = None, start_in_fault: str | None = None):
+    def __init__(
+        self,
+        profile,
+        scene: Scene,
+        worker,
+        settings: MotionSettings = MotionSettings(),
+        log=None,
+        scene_dict: dict | None = None,
+        start_in_fault: str | None = None,
+    ):
         self.profile = profile
         self.worker = worker
         self.settings = settings
@@ -148,8 +162,13 @@ class Supervisor:
         self.last_state: JointState | None = None
         self.last_setpoint: Setpoint | None = None
         self.hold_rad: np.ndarray | None = None
-        self.hal_status: dict[str, Any] = {"backend": None, "lifecycle": "unconfigured", "error": None, "link": None,
-                                           "streams": True}
+        self.hal_status: dict[str, Any] = {
+            "backend": None,
+            "lifecycle": "unconfigured",
+            "error": None,
+            "link": None,
+            "streams": True,
+        }
         self.rt_info: dict[str, Any] = {}
         self._replies: dict[int, tuple[threading.Event, dict]] = {}
         self.tick_stats = TickStats()  # every tick since pickd started
@@ -190,8 +209,12 @@ class Supervisor:
     def at_rest(self) -> bool:
         st = self.last_state
         moving = self.run is not None and self.run.phase != Phase.DONE
-        return (st is not None and not moving and not st.moving
-                and bool(np.all(np.abs(st.velocity_rad_s) < self.settings.at_rest_rad_s)))
+        return (
+            st is not None
+            and not moving
+            and not st.moving
+            and bool(np.all(np.abs(st.velocity_rad_s) < self.settings.at_rest_rad_s))
+        )
 
     @property
     def visible_state(self) -> State:
@@ -217,8 +240,9 @@ class Supervisor:
         try:
             self._send(make(rid))
             if not done.wait(timeout_s):
-                raise RequestError("timeout", f"the real-time loop did not {what} within {timeout_s:.1f} s "
-                                              "(is it running?)")
+                raise RequestError(
+                    "timeout", f"the real-time loop did not {what} within {timeout_s:.1f} s (is it running?)"
+                )
         finally:
             with self._lock:
                 self._replies.pop(rid, None)
@@ -230,10 +254,17 @@ class Supervisor:
         flags = int(r["flags"])
         st = None
         if flags & m.HAS_STATE:
-            st = JointState(int(r["deadline_ns"]), float(r["hw_time_s"]), r["q"].copy(), r["v"].copy(),
-                            r["counts"].copy(), bool(flags & m.IN_POSITION), bool(flags & m.MOVING),
-                            self.last_state.faults if self.last_state is not None else (),
-                            r["ref_q"].copy() if flags & m.HAS_REFERENCE else None)
+            st = JointState(
+                int(r["deadline_ns"]),
+                float(r["hw_time_s"]),
+                r["q"].copy(),
+                r["v"].copy(),
+                r["counts"].copy(),
+                bool(flags & m.IN_POSITION),
+                bool(flags & m.MOVING),
+                self.last_state.faults if self.last_state is not None else (),
+                r["ref_q"].copy() if flags & m.HAS_REFERENCE else None,
+            )
         phase = _PHASES[int(r["phase"])]
         sp = Setpoint(r["sp_q"].copy(), r["sp_v"].copy(), r["sp_a"].copy(), int(r["segment"]), phase)
         with self._lock:
@@ -248,8 +279,14 @@ class Supervisor:
                 run.segment, run.phase = int(r["segment"]), phase
                 if run.recorder is not None:
                     t_ns, seq = int(r["deadline_ns"]), int(r["seq"])
-                    run.recorder.setpoint(t_ns, seq, sp, lateness_us=(int(r["wake_ns"]) - t_ns) / 1000.0,
-                                          work_us=int(r["work_ns"]) / 1000.0, missed=int(r["missed"]))
+                    run.recorder.setpoint(
+                        t_ns,
+                        seq,
+                        sp,
+                        lateness_us=(int(r["wake_ns"]) - t_ns) / 1000.0,
+                        work_us=int(r["work_ns"]) / 1000.0,
+                        missed=int(r["missed"]),
+                    )
                     if st is not None:
                         run.recorder.state(t_ns, seq, st)
         if self.on_tick is not None:
@@ -271,8 +308,11 @@ class Supervisor:
                 run = self.run
                 if run is not None and run.run_id == f["run_id"]:
                     run.start_ns = f["start_ns"]
-                    self._set_state(State.MOVING, plan_id=run.plan.plan_id,
-                                    computed_s=round(run.plan.plan.trajectory.motion_time_s, 4))
+                    self._set_state(
+                        State.MOVING,
+                        plan_id=run.plan.plan_id,
+                        computed_s=round(run.plan.plan.trajectory.motion_time_s, 4),
+                    )
                 return
             if ev.name == "stopping":
                 if self.run is not None:
@@ -288,8 +328,13 @@ class Supervisor:
                 self._finish_run(f)
                 return
             if ev.name == "hal":
-                self.hal_status = {"backend": f["backend"], "lifecycle": f["lifecycle"], "error": f["error"],
-                                   "link": f.get("link"), "streams": f.get("streams", True)}
+                self.hal_status = {
+                    "backend": f["backend"],
+                    "lifecycle": f["lifecycle"],
+                    "error": f["error"],
+                    "link": f.get("link"),
+                    "streams": f.get("streams", True),
+                }
                 return
             if ev.name == "controller_faults":
                 if self.last_state is not None:
@@ -325,8 +370,15 @@ class Supervisor:
         with self._lock:
             run = self.run
             if run is not None:
-                self._finish_run({"run_id": run.run_id, "outcome": "fault", "measured_s": None,
-                                  "final_error_counts": [], "fault": run.fault or reason})
+                self._finish_run(
+                    {
+                        "run_id": run.run_id,
+                        "outcome": "fault",
+                        "measured_s": None,
+                        "final_error_counts": [],
+                        "fault": run.fault or reason,
+                    }
+                )
             self.hal_status = dict(self.hal_status, lifecycle="error", error=reason)
 
     def _finish_run(self, f: dict) -> None:
@@ -334,9 +386,17 @@ class Supervisor:
         if run is None or run.run_id != f["run_id"]:
             return
         traj = run.plan.plan.trajectory
-        result = MotionResult(run.plan.plan_id, run.plan.label, traj.motion_time_s, f["measured_s"],
-                              list(f["final_error_counts"]), f["outcome"], f["fault"],
-                              str(run.recorder.path) if run.recorder else None, len(traj.segments))
+        result = MotionResult(
+            run.plan.plan_id,
+            run.plan.label,
+            traj.motion_time_s,
+            f["measured_s"],
+            list(f["final_error_counts"]),
+            f["outcome"],
+            f["fault"],
+            str(run.recorder.path) if run.recorder else None,
+            len(traj.segments),
+        )
         self._event("motion_end", **{k: v for k, v in result.to_dict().items() if k != "record"})
         self.run = None
         self.last_result = result
@@ -364,13 +424,21 @@ class Supervisor:
         with self._lock:
             st, sp = self.last_state, self.last_setpoint
             out: dict[str, Any] = {
-                "state": self.visible_state.value, "fault": self.fault_reason,
-                "scene": {"name": self.scene.name, "version": self.scene_version,
-                          "fruits": [f.name for f in self.scene.fruits]},
-                "hal": {"backend": self.hal_status["backend"], "lifecycle": self.hal_status["lifecycle"],
-                        "error": self.hal_status["error"],
-                        **({"link": self.hal_status["link"]} if self.hal_status.get("link") is not None else {})},
-                "at_rest": self.at_rest, "plans": list(self.plans)[-10:],
+                "state": self.visible_state.value,
+                "fault": self.fault_reason,
+                "scene": {
+                    "name": self.scene.name,
+                    "version": self.scene_version,
+                    "fruits": [f.name for f in self.scene.fruits],
+                },
+                "hal": {
+                    "backend": self.hal_status["backend"],
+                    "lifecycle": self.hal_status["lifecycle"],
+                    "error": self.hal_status["error"],
+                    **({"link": self.hal_status["link"]} if self.hal_status.get("link") is not None else {}),
+                },
+                "at_rest": self.at_rest,
+                "plans": list(self.plans)[-10:],
             }
             if st is not None:
                 out["position_deg"] = _deg(st.position_rad)
@@ -382,21 +450,34 @@ class Supervisor:
             run = self.run
             if run is not None:
                 traj = run.plan.plan.trajectory
-                out["motion"] = {"plan_id": run.plan.plan_id, "segment": run.segment + 1,
-                                 "segments": len(traj.segments), "phase": run.phase.value,
-                                 "elapsed_s": (time.monotonic_ns() - run.start_ns) * 1e-9,
-                                 "computed_s": traj.motion_time_s}
+                out["motion"] = {
+                    "plan_id": run.plan.plan_id,
+                    "segment": run.segment + 1,
+                    "segments": len(traj.segments),
+                    "phase": run.phase.value,
+                    "elapsed_s": (time.monotonic_ns() - run.start_ns) * 1e-9,
+                    "computed_s": traj.motion_time_s,
+                }
             if self.last_result is not None:
                 out["last_result"] = self.last_result.to_dict()
         if self.rt is not None:
             s = self.loop_figures()
-            out["loop"] = {"rate_hz": self.settings.rate_hz, "scheduling": self.rt_info.get("scheduling", "unknown"),
-                           "memory": self.rt_info.get("memory", "unknown"), "pid": self.rt_info.get("pid"),
-                           "ticks": s.ticks, "overruns": s.overruns, "missed_deadlines": s.missed_deadlines,
-                           "dropped_samples": s.dropped_samples, "lateness_p50_us": s.lateness_p50_us,
-                           "lateness_p99_us": s.lateness_p99_us, "lateness_max_us": round(s.lateness_max_us, 1),
-                           "work_p50_us": s.work_p50_us, "work_p99_us": s.work_p99_us,
-                           "work_max_us": round(s.work_max_us, 1)}
+            out["loop"] = {
+                "rate_hz": self.settings.rate_hz,
+                "scheduling": self.rt_info.get("scheduling", "unknown"),
+                "memory": self.rt_info.get("memory", "unknown"),
+                "pid": self.rt_info.get("pid"),
+                "ticks": s.ticks,
+                "overruns": s.overruns,
+                "missed_deadlines": s.missed_deadlines,
+                "dropped_samples": s.dropped_samples,
+                "lateness_p50_us": s.lateness_p50_us,
+                "lateness_p99_us": s.lateness_p99_us,
+                "lateness_max_us": round(s.lateness_max_us, 1),
+                "work_p50_us": s.work_p50_us,
+                "work_p99_us": s.work_p99_us,
+                "work_max_us": round(s.work_max_us, 1),
+            }
         return out
 
     def set_scene(self, scene: Scene, scene_dict: dict) -> dict[str, Any]:
@@ -409,8 +490,13 @@ class Supervisor:
                 raise RequestError("busy", f"scene.set refused: the arm is {self.state.value}")
             self.scene, self._scene_dict = scene, scene_dict
             self.scene_version += 1
-            self._event("scene", name=scene.name, version=self.scene_version, obstacles=len(scene.obstacle_names),
-                        fruits=len(scene.fruits))
+            self._event(
+                "scene",
+                name=scene.name,
+                version=self.scene_version,
+                obstacles=len(scene.obstacle_names),
+                fruits=len(scene.fruits),
+            )
             warning = None
             if self.hold_rad is not None:
                 contact = world.contact(self.hold_rad)
@@ -429,8 +515,14 @@ class Supervisor:
                 raise RequestError("not_ready", "the hardware has not reported a position yet")
             return self.hold_rad.copy()
 
-    def plan(self, target: Target, start_rad: np.ndarray | None = None, seed: int = 0, label: str = "",
-             timeout_s: float = 120.0) -> StoredPlan:
+    def plan(
+        self,
+        target: Target,
+        start_rad: np.ndarray | None = None,
+        seed: int = 0,
+        label: str = "",
+        timeout_s: float = 120.0,
+    ) -> StoredPlan:
         """Plan in the worker process (blocks this server thread, never the loop)."""
         with self._lock:
             if self.state == State.FAULT:
@@ -442,8 +534,11 @@ class Supervisor:
         try:
             future: Future = self.worker.submit(key, scene_dict, start, target, seed)
             plan: PickPlan = future.result(timeout=timeout_s)
-            table = build_table(plan.trajectory, 1.0 / self.settings.rate_hz) if plan.trajectory.segments else \
-                SetpointTable(1.0 / self.settings.rate_hz, ())
+            table = (
+                build_table(plan.trajectory, 1.0 / self.settings.rate_hz)
+                if plan.trajectory.segments
+                else SetpointTable(1.0 / self.settings.rate_hz, ())
+            )
         finally:
             with self._lock:
                 self._planning -= 1
@@ -468,22 +563,32 @@ class Supervisor:
         with self._lock:
             stored = self.plans.get(plan_id)
             if stored is None:
-                raise RequestError("unknown_plan", f"plan {plan_id!r} does not exist (known: {', '.join(self.plans) or 'none'})")
+                raise RequestError(
+                    "unknown_plan", f"plan {plan_id!r} does not exist (known: {', '.join(self.plans) or 'none'})"
+                )
             if self.state != State.IDLE or self.run is not None:
-                raise RequestError("busy" if self.state != State.FAULT else "fault",
-                                   f"execute refused: the supervisor is {self.state.value}"
-                                   + (f" ({self.fault_reason}); reset first" if self.state == State.FAULT else ""))
+                raise RequestError(
+                    "busy" if self.state != State.FAULT else "fault",
+                    f"execute refused: the supervisor is {self.state.value}"
+                    + (f" ({self.fault_reason}); reset first" if self.state == State.FAULT else ""),
+                )
             key = (self.scene.name, self.scene_version)
             if stored.scene_key != key:
-                raise RequestError("stale_plan", f"plan {plan_id} was made for scene {stored.scene_key[0]!r} version "
-                                                 f"{stored.scene_key[1]}; the current scene is {key[0]!r} version {key[1]}")
+                raise RequestError(
+                    "stale_plan",
+                    f"plan {plan_id} was made for scene {stored.scene_key[0]!r} version "
+                    f"{stored.scene_key[1]}; the current scene is {key[0]!r} version {key[1]}",
+                )
             start = stored.plan.start_rad
             here = self.hold_rad
             tol = math.radians(self.settings.start_tolerance_deg)
             if here is None or np.max(np.abs(start - here)) > tol:
-                raise RequestError("stale_plan", f"plan {plan_id} starts at {_deg(start)} deg but the arm is at "
-                                                 f"{_deg(here) if here is not None else 'unknown'} deg (tolerance "
-                                                 f"{self.settings.start_tolerance_deg} deg)")
+                raise RequestError(
+                    "stale_plan",
+                    f"plan {plan_id} starts at {_deg(start)} deg but the arm is at "
+                    f"{_deg(here) if here is not None else 'unknown'} deg (tolerance "
+                    f"{self.settings.start_tolerance_deg} deg)",
+                )
             if len(stored.plan.waypoints_rad) < 2:
                 raise RequestError("nothing_to_do", f"plan {plan_id} has no motion: the arm is already at its goal")
             run_id = self._next_run
@@ -491,8 +596,11 @@ class Supervisor:
             recorder = self._open_record(stored)
             self.run = MotionRun(stored, run_id, recorder, time.monotonic_ns())
         try:
-            reply = self._request(lambda rid: m.Execute(rid, run_id, plan_id, stored.plan.trajectory, stored.table),
-                                  wait_s, "accept the motion")
+            reply = self._request(
+                lambda rid: m.Execute(rid, run_id, plan_id, stored.plan.trajectory, stored.table),
+                wait_s,
+                "accept the motion",
+            )
         except RequestError:
             self._drop_run(run_id, "not accepted")
             raise
@@ -505,10 +613,17 @@ class Supervisor:
         if self.settings.record_dir is None:
             return None
         name = time.strftime("%Y%m%d-%H%M%S") + f"-{stored.plan_id}.mcap"
-        recorder = RunRecorder(Path(self.settings.record_dir) / name,
-                               {"plan_id": stored.plan_id, "label": stored.label, "scene": stored.scene_key[0],
-                                "scene_version": stored.scene_key[1], "robot": self.profile.name,
-                                "loop_rate_hz": self.settings.rate_hz})
+        recorder = RunRecorder(
+            Path(self.settings.record_dir) / name,
+            {
+                "plan_id": stored.plan_id,
+                "label": stored.label,
+                "scene": stored.scene_key[0],
+                "scene_version": stored.scene_key[1],
+                "robot": self.profile.name,
+                "loop_rate_hz": self.settings.rate_hz,
+            },
+        )
         from daemon.core.wire import plan_to_dict
 
         recorder.plan(time.monotonic_ns(), {"plan_id": stored.plan_id, **plan_to_dict(stored.plan)})

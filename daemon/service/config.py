@@ -98,21 +98,46 @@ class Config:
 
 _SCHEMA: dict[str, dict[str, tuple[type, ...]]] = {
     "hal": {"backend": (str,)},
-    "loop": {"rate_hz": (int, float), "max_consecutive_overruns": (int,), "realtime_priority": (int,),
-             "dead_after_s": (int, float), "lock_memory": (bool,)},
+    "loop": {
+        "rate_hz": (int, float),
+        "max_consecutive_overruns": (int,),
+        "realtime_priority": (int,),
+        "dead_after_s": (int, float),
+        "lock_memory": (bool,),
+    },
     "robot": {"profile": (str,)},
     "scene": {"file": (str,)},
     "planner": {"margin_m": (int, float), "budget_s": (int, float), "wall_limit_s": (int, float), "nice": (int,)},
-    "motion": {"arrival_tolerance_deg": (int, float), "settle_timeout_s": (int, float),
-               "start_tolerance_deg": (int, float)},
-    "server": {"socket": (str,), "socket_group": (str,), "permitted_groups": (list,), "max_clients": (int,),
-               "idle_timeout_s": (int, float)},
+    "motion": {
+        "arrival_tolerance_deg": (int, float),
+        "settle_timeout_s": (int, float),
+        "start_tolerance_deg": (int, float),
+    },
+    "server": {
+        "socket": (str,),
+        "socket_group": (str,),
+        "permitted_groups": (list,),
+        "max_clients": (int,),
+        "idle_timeout_s": (int, float),
+    },
     "record": {"directory": (str,), "keep_days": (int, float), "max_files": (int,)},
     "state": {"directory": (str,)},
 }
-_POSITIVE = {"rate_hz", "dead_after_s", "wall_limit_s", "margin_m", "budget_s", "arrival_tolerance_deg", "settle_timeout_s",
-             "start_tolerance_deg", "max_consecutive_overruns", "max_clients", "idle_timeout_s", "keep_days",
-             "max_files"}
+_POSITIVE = {
+    "rate_hz",
+    "dead_after_s",
+    "wall_limit_s",
+    "margin_m",
+    "budget_s",
+    "arrival_tolerance_deg",
+    "settle_timeout_s",
+    "start_tolerance_deg",
+    "max_consecutive_overruns",
+    "max_clients",
+    "idle_timeout_s",
+    "keep_days",
+    "max_files",
+}
 
 
 def parse_config(data: dict, source: str) -> Config:
@@ -157,26 +182,35 @@ def parse_config(data: dict, source: str) -> Config:
         return p
 
     kwargs: dict[str, Any] = dict(
-        hal_backend=backend, hal_settings=hal_settings,
+        hal_backend=backend,
+        hal_settings=hal_settings,
         rate_hz=float(values.get("loop.rate_hz", 250.0)),
         max_consecutive_overruns=int(values.get("loop.max_consecutive_overruns", 5)),
         realtime_priority=int(values.get("loop.realtime_priority", 50)),
-        profile_path=path("robot.profile", True), scene_path=path("scene.file", True),
-        dead_after_s=float(values.get("loop.dead_after_s", 0.5)), lock_memory=bool(values.get("loop.lock_memory", True)),
-        margin_m=float(values.get("planner.margin_m", 0.01)), budget_s=float(values.get("planner.budget_s", 2.0)),
-        wall_limit_s=float(values.get("planner.wall_limit_s", 10.0)), planner_nice=int(values.get("planner.nice", 0)),
+        profile_path=path("robot.profile", True),
+        scene_path=path("scene.file", True),
+        dead_after_s=float(values.get("loop.dead_after_s", 0.5)),
+        lock_memory=bool(values.get("loop.lock_memory", True)),
+        margin_m=float(values.get("planner.margin_m", 0.01)),
+        budget_s=float(values.get("planner.budget_s", 2.0)),
+        wall_limit_s=float(values.get("planner.wall_limit_s", 10.0)),
+        planner_nice=int(values.get("planner.nice", 0)),
         arrival_tolerance_deg=float(values.get("motion.arrival_tolerance_deg", 0.05)),
         settle_timeout_s=float(values.get("motion.settle_timeout_s", 2.0)),
         start_tolerance_deg=float(values.get("motion.start_tolerance_deg", 0.05)),
         source=source,
     )
     if not 0 <= kwargs["realtime_priority"] <= 99:
-        raise InputError(f"{source}: loop.realtime_priority: expected 0 (normal) to 99, got {kwargs['realtime_priority']}")
+        raise InputError(
+            f"{source}: loop.realtime_priority: expected 0 (normal) to 99, got {kwargs['realtime_priority']}"
+        )
     if not 0 <= kwargs["planner_nice"] <= 19:
         raise InputError(f"{source}: planner.nice: expected 0 (the default) to 19, got {kwargs['planner_nice']}")
     if kwargs["wall_limit_s"] < kwargs["budget_s"]:
-        raise InputError(f"{source}: planner.wall_limit_s: {kwargs['wall_limit_s']:g} s is below planner.budget_s "
-                         f"{kwargs['budget_s']:g} s (the wall-clock limit bounds the CPU budget from above)")
+        raise InputError(
+            f"{source}: planner.wall_limit_s: {kwargs['wall_limit_s']:g} s is below planner.budget_s "
+            f"{kwargs['budget_s']:g} s (the wall-clock limit bounds the CPU budget from above)"
+        )
     if values.get("server.socket"):
         kwargs["socket_path"] = Path(values["server.socket"])
     if values.get("record.directory"):

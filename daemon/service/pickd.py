@@ -51,8 +51,14 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def _motion_settings(cfg) -> MotionSettings:
-    return MotionSettings(cfg.arrival_tolerance_deg, cfg.settle_timeout_s, cfg.start_tolerance_deg, cfg.record_dir,
-                          rate_hz=cfg.rate_hz, overrun_warning=cfg.max_consecutive_overruns)
+    return MotionSettings(
+        cfg.arrival_tolerance_deg,
+        cfg.settle_timeout_s,
+        cfg.start_tolerance_deg,
+        cfg.record_dir,
+        rate_hz=cfg.rate_hz,
+        overrun_warning=cfg.max_consecutive_overruns,
+    )
 
 
 class CrashMarker:
@@ -101,8 +107,9 @@ class Daemon:
         self.sim: SimulatedController | None = None
         self.worker = PlanningWorker(cfg.profile_path, cfg.margin_m, cfg.budget_s, cfg.wall_limit_s, cfg.planner_nice)
         fault = f"restarted after an unclean exit ({crashed}); reset once the arm is at rest" if crashed else None
-        self.supervisor = Supervisor(self.profile, self.scene, self.worker, _motion_settings(cfg), log,
-                                     start_in_fault=fault)
+        self.supervisor = Supervisor(
+            self.profile, self.scene, self.worker, _motion_settings(cfg), log, start_in_fault=fault
+        )
         self.supervisor.on_state = self.notifier.status
         self.supervisor.on_record_closed = lambda path: self._prune()
         self.supervisor.on_tick = self.notifier.loop_alive
@@ -124,9 +131,16 @@ class Daemon:
         backend, settings = self.cfg.hal_backend, self.backend_settings
         if self.sim is not None:
             backend, settings = "sim-fieldbus", self.sim.hal_settings
-        return m.Init(str(self.cfg.profile_path) if self.cfg.profile_path else None, backend, settings,
-                      self.cfg.rate_hz, self.cfg.realtime_priority, self.supervisor.settings.realtime(),
-                      start_fault, self.cfg.lock_memory)
+        return m.Init(
+            str(self.cfg.profile_path) if self.cfg.profile_path else None,
+            backend,
+            settings,
+            self.cfg.rate_hz,
+            self.cfg.realtime_priority,
+            self.supervisor.settings.realtime(),
+            start_fault,
+            self.cfg.lock_memory,
+        )
 
     def _on_event(self, ev: m.Event) -> None:
         if ev.name == "ready":
@@ -161,12 +175,20 @@ class Daemon:
 
     def start(self) -> None:
         if self.cfg.hal_backend == "sim":
-            self.sim = SimulatedController(str(self.cfg.profile_path) if self.cfg.profile_path else None,
-                                           self.backend_settings,
-                                           priority=max(self.cfg.realtime_priority - 1, 0))
-        self.rt = ProcessRt(self._init(self.supervisor.fault_reason), self.supervisor.on_rt_tick, self._on_event,
-                            self._rt_exited, self._rt_stalled, self.cfg.dead_after_s,
-                            pass_fds=self.sim.pass_fds if self.sim is not None else ())
+            self.sim = SimulatedController(
+                str(self.cfg.profile_path) if self.cfg.profile_path else None,
+                self.backend_settings,
+                priority=max(self.cfg.realtime_priority - 1, 0),
+            )
+        self.rt = ProcessRt(
+            self._init(self.supervisor.fault_reason),
+            self.supervisor.on_rt_tick,
+            self._on_event,
+            self._rt_exited,
+            self._rt_stalled,
+            self.cfg.dead_after_s,
+            pass_fds=self.sim.pass_fds if self.sim is not None else (),
+        )
         self.supervisor.rt = self.rt
         self.rt.start()
         self.worker.warm_up()
@@ -181,16 +203,29 @@ class Daemon:
         if self.supervisor.hold_rad is None:
             raise HardwareError("the real-time loop did not start ticking")
         api = ControlApi(self.supervisor, self.log, AccessPolicy(self.cfg.permitted_groups))
-        self.server = ControlServer(self.cfg.socket_path, api, group=self.cfg.socket_group,
-                                    max_clients=self.cfg.max_clients, idle_timeout_s=self.cfg.idle_timeout_s)
+        self.server = ControlServer(
+            self.cfg.socket_path,
+            api,
+            group=self.cfg.socket_group,
+            max_clients=self.cfg.max_clients,
+            idle_timeout_s=self.cfg.idle_timeout_s,
+        )
         self.server.serve_in_thread()
         self.notifier.ready(self.supervisor.describe_state())
         info = self.supervisor.rt_info
-        self.log.info("ready", socket=str(self.cfg.socket_path), records=str(self.cfg.record_dir),
-                      scene=self.scene.name, rate_hz=self.cfg.rate_hz, rt_pid=info.get("pid"),
-                      scheduling=info.get("scheduling"), memory=info.get("memory"),
-                      state=self.supervisor.describe_state(), systemd=self.notifier.enabled,
-                      watchdog_interval_ms=self.notifier.watchdog_interval_ns / 1e6)
+        self.log.info(
+            "ready",
+            socket=str(self.cfg.socket_path),
+            records=str(self.cfg.record_dir),
+            scene=self.scene.name,
+            rate_hz=self.cfg.rate_hz,
+            rt_pid=info.get("pid"),
+            scheduling=info.get("scheduling"),
+            memory=info.get("memory"),
+            state=self.supervisor.describe_state(),
+            systemd=self.notifier.enabled,
+            watchdog_interval_ms=self.notifier.watchdog_interval_ns / 1e6,
+        )
 
     def reload(self) -> None:
         """SIGHUP: the scene file, planner and motion settings, retention. The rest needs a restart."""
@@ -202,8 +237,20 @@ class Daemon:
             self.log.error("reload_failed", error=str(exc))
             return
         old = self.cfg
-        for key in ("hal_backend", "hal_settings", "rate_hz", "realtime_priority", "socket_path", "profile_path",
-                    "socket_group", "permitted_groups", "max_clients", "state_dir", "dead_after_s", "lock_memory"):
+        for key in (
+            "hal_backend",
+            "hal_settings",
+            "rate_hz",
+            "realtime_priority",
+            "socket_path",
+            "profile_path",
+            "socket_group",
+            "permitted_groups",
+            "max_clients",
+            "state_dir",
+            "dead_after_s",
+            "lock_memory",
+        ):
             if getattr(new, key) != getattr(old, key):
                 self.log.warning("reload_needs_restart", key=key)
         try:
@@ -214,16 +261,26 @@ class Daemon:
         planner_keys = ("margin_m", "budget_s", "wall_limit_s", "planner_nice")
         if any(getattr(new, k) != getattr(old, k) for k in planner_keys):
             old_worker = self.worker
-            self.worker = PlanningWorker(new.profile_path, new.margin_m, new.budget_s, new.wall_limit_s,
-                                         new.planner_nice)
+            self.worker = PlanningWorker(
+                new.profile_path, new.margin_m, new.budget_s, new.wall_limit_s, new.planner_nice
+            )
             self.supervisor.worker = self.worker
             old_worker.shutdown()
-        self.cfg = replace(old, scene_path=new.scene_path, margin_m=new.margin_m, budget_s=new.budget_s,
-                           wall_limit_s=new.wall_limit_s, planner_nice=new.planner_nice,
-                           arrival_tolerance_deg=new.arrival_tolerance_deg, settle_timeout_s=new.settle_timeout_s,
-                           start_tolerance_deg=new.start_tolerance_deg, record_dir=new.record_dir,
-                           keep_days=new.keep_days, max_files=new.max_files,
-                           max_consecutive_overruns=new.max_consecutive_overruns)
+        self.cfg = replace(
+            old,
+            scene_path=new.scene_path,
+            margin_m=new.margin_m,
+            budget_s=new.budget_s,
+            wall_limit_s=new.wall_limit_s,
+            planner_nice=new.planner_nice,
+            arrival_tolerance_deg=new.arrival_tolerance_deg,
+            settle_timeout_s=new.settle_timeout_s,
+            start_tolerance_deg=new.start_tolerance_deg,
+            record_dir=new.record_dir,
+            keep_days=new.keep_days,
+            max_files=new.max_files,
+            max_consecutive_overruns=new.max_consecutive_overruns,
+        )
         self.supervisor.configure(_motion_settings(self.cfg))
         self.log.info("reloaded", scene=self.supervisor.scene.name, version=self.supervisor.scene_version)
 
@@ -258,8 +315,9 @@ def _backend_settings(cfg) -> dict:
     if cfg.hal_backend == "mk2" and settings.get("mode", "stream") == "stream":
         rate = settings.setdefault("rate_hz", cfg.rate_hz)
         if rate != cfg.rate_hz:
-            raise ValueError(f"hal.mk2.rate_hz {rate:g} Hz must equal loop.rate_hz {cfg.rate_hz:g} Hz "
-                             "(one setpoint frame per tick)")
+            raise ValueError(
+                f"hal.mk2.rate_hz {rate:g} Hz must equal loop.rate_hz {cfg.rate_hz:g} Hz (one setpoint frame per tick)"
+            )
     return settings
 
 

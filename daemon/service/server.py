@@ -133,6 +133,7 @@ class ControlApi:
         import numpy as np
 
         from daemon.core.wire import _numbers
+
         return np.radians(_numbers(req["from_deg"], self.sup.profile.dof, "from_deg"))
 
     def _scene_set(self, req: dict) -> dict:
@@ -182,9 +183,12 @@ class ControlApi:
             if op in MOTION_OPS and not self.policy.may_command(peer):
                 if self.log is not None:
                     self.log.warning("request_forbidden", op=op, uid=peer.uid, gid=peer.gid, pid=peer.pid)
-                raise ApiError("forbidden", f"{op} is only for root, pickd's own user and the groups "
-                                            f"{', '.join(self.policy.permitted_groups) or '(none)'}; "
-                                            f"uid {peer.uid} is in none of them")
+                raise ApiError(
+                    "forbidden",
+                    f"{op} is only for root, pickd's own user and the groups "
+                    f"{', '.join(self.policy.permitted_groups) or '(none)'}; "
+                    f"uid {peer.uid} is in none of them",
+                )
             result = self.ops[op](req)
             return {"id": rid, "ok": True, "result": result}
         except (PickdError, ApiError) as exc:
@@ -226,8 +230,11 @@ class _Handler(socketserver.StreamRequestHandler):
             if not line:
                 return
             if len(line) > MAX_REQUEST_BYTES and not line.endswith(b"\n"):
-                reply = {"id": None, "ok": False,
-                         "error": {"code": "too_large", "message": f"request exceeds {MAX_REQUEST_BYTES} bytes"}}
+                reply = {
+                    "id": None,
+                    "ok": False,
+                    "error": {"code": "too_large", "message": f"request exceeds {MAX_REQUEST_BYTES} bytes"},
+                }
                 self._send(reply)
                 return
             if not line.strip():
@@ -248,8 +255,15 @@ class ControlServer(socketserver.ThreadingMixIn, socketserver.UnixStreamServer):
     daemon_threads = True
     allow_reuse_address = True
 
-    def __init__(self, path: Path, api: ControlApi, mode: int = 0o660, group: str = "", max_clients: int = 16,
-                 idle_timeout_s: float = 60.0):
+    def __init__(
+        self,
+        path: Path,
+        api: ControlApi,
+        mode: int = 0o660,
+        group: str = "",
+        max_clients: int = 16,
+        idle_timeout_s: float = 60.0,
+    ):
         self.socket_path = Path(path)
         self.api = api
         self.max_clients = max_clients

@@ -35,19 +35,33 @@ class Mk2SerialHardware(Hardware):
     backend = "mk2"
     mode = "stream"
 
-    def __init__(self, profile, url: str = "/dev/ttyUSB0", baud: int = 115200, mode: str = "stream",
-                 rate_hz: float = 200.0, reply_timeout_s: float = 0.1, command_timeout_s: float = 2.0,
-                 reconnect_max_s: float = 4.0, reader_priority: int = 49):
+    def __init__(
+        self,
+        profile,
+        url: str = "/dev/ttyUSB0",
+        baud: int = 115200,
+        mode: str = "stream",
+        rate_hz: float = 200.0,
+        reply_timeout_s: float = 0.1,
+        command_timeout_s: float = 2.0,
+        reconnect_max_s: float = 4.0,
+        reader_priority: int = 49,
+    ):
         super().__init__(profile)
         if mode != self.mode:
             raise ValueError(f"hal.mk2.mode: {mode!r} is not {self.mode!r} (use hal.mk2.open_mk2)")
         if "://" not in url and not os.path.exists(url):
-            raise ValueError(f"hal.mk2.url: serial device {url} does not exist (is the controller's USB "
-                             f"adapter plugged in?)")
+            raise ValueError(
+                f"hal.mk2.url: serial device {url} does not exist (is the controller's USB adapter plugged in?)"
+            )
         self.url, self.baud, self.rate_hz = url, baud, rate_hz
         self._check_rate()
         self.reader_priority = reader_priority
-        self.reply_timeout_s, self.command_timeout_s, self.reconnect_max_s = reply_timeout_s, command_timeout_s, reconnect_max_s
+        self.reply_timeout_s, self.command_timeout_s, self.reconnect_max_s = (
+            reply_timeout_s,
+            command_timeout_s,
+            reconnect_max_s,
+        )
         self.counts = Counter()
         self.on_event = None  # callable(event, **fields): the supervisor logs and records it
         self._reported: dict[str, float] = {}
@@ -75,8 +89,10 @@ class Mk2SerialHardware(Hardware):
     def _check_rate(self) -> None:
         limit = wire.max_stream_rate_hz(self.baud)
         if self.rate_hz > limit:
-            raise ValueError(f"hal.mk2.rate_hz: {self.rate_hz:g} Hz needs more than {self.baud} baud carries "
-                             f"({limit:.0f} Hz at most with {wire.STATE_BYTES}-byte state frames at 80% load)")
+            raise ValueError(
+                f"hal.mk2.rate_hz: {self.rate_hz:g} Hz needs more than {self.baud} baud carries "
+                f"({limit:.0f} Hz at most with {wire.STATE_BYTES}-byte state frames at 80% load)"
+            )
 
     # --- port and reader ------------------------------------------------------------------------
     def _open(self) -> None:
@@ -92,8 +108,11 @@ class Mk2SerialHardware(Hardware):
         if self.on_event is not None and now - self._reported.get(event, -1e9) >= 1.0:
             self._reported[event] = now
             try:
-                self.on_event(f"link_{event}" if not event.startswith("link_") else event, level=level,
-                              **{"count": self.counts.get(event, 0), **fields})
+                self.on_event(
+                    f"link_{event}" if not event.startswith("link_") else event,
+                    level=level,
+                    **{"count": self.counts.get(event, 0), **fields},
+                )
             except Exception:  # noqa: BLE001 - a reporting failure must not kill the reader thread
                 self.counts["report_failures"] += 1
 
@@ -211,8 +230,9 @@ class Mk2SerialHardware(Hardware):
                 msg = self._lines.get(timeout=self.command_timeout_s)
             except queue.Empty:
                 self.counts["timeouts"] += 1
-                raise HardwareError(f"mk2: no reply to {commands[in_flight[0][0]]!r} within "
-                                    f"{self.command_timeout_s:.1f} s") from None
+                raise HardwareError(
+                    f"mk2: no reply to {commands[in_flight[0][0]]!r} within {self.command_timeout_s:.1f} s"
+                ) from None
             head = in_flight[0]
             if isinstance(msg, wire.ErrorLine):
                 head[1] = head[1] or msg.text
@@ -322,8 +342,10 @@ class Mk2SerialHardware(Hardware):
         pending = self._unanswered_since
         if self._streaming and pending is not None and time.monotonic() - pending > self.reply_timeout_s:
             self.counts["timeouts"] += 1
-            raise HardwareError(f"mk2: no state frame from the controller for {time.monotonic() - pending:.3f} s "
-                                f"(timeout {self.reply_timeout_s:.3f} s)")
+            raise HardwareError(
+                f"mk2: no state frame from the controller for {time.monotonic() - pending:.3f} s "
+                f"(timeout {self.reply_timeout_s:.3f} s)"
+            )
         if st is None:
             raise HardwareError("mk2: no state frame yet")
         q = np.array(st.counts, dtype=float) * self.profile.rad_per_count
@@ -339,8 +361,17 @@ class Mk2SerialHardware(Hardware):
         if st.seq >= 0 and st.seq in self._sent:
             position, before = self._sent[st.seq]
             ref = self._sent[before][0] if before in self._sent else position
-        return JointState(now_ns, t, q, self._velocity.copy(), np.array(st.counts), bool(st.status & wire.ST_IN_POSITION),
-                          bool(st.status & wire.ST_MOVING), tuple(faults), ref)
+        return JointState(
+            now_ns,
+            t,
+            q,
+            self._velocity.copy(),
+            np.array(st.counts),
+            bool(st.status & wire.ST_IN_POSITION),
+            bool(st.status & wire.ST_MOVING),
+            tuple(faults),
+            ref,
+        )
 
     def _on_error(self, reason: str) -> None:
         # Stop streaming: the controller's own watchdog brings a moving arm to rest.

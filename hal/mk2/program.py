@@ -70,8 +70,16 @@ class Mk2ProgramHardware(Mk2SerialHardware):
     mode = "program"
     streams_setpoints = False
 
-    def __init__(self, profile, url: str = "/dev/ttyUSB0", baud: int = 9600, mode: str = "program",
-                 poll_hz: float | None = None, point_interval_s: float = 0.04, **kw):
+    def __init__(
+        self,
+        profile,
+        url: str = "/dev/ttyUSB0",
+        baud: int = 9600,
+        mode: str = "program",
+        poll_hz: float | None = None,
+        point_interval_s: float = 0.04,
+        **kw,
+    ):
         # Default: as fast as half the downlink carries (8 Hz at 9600 baud), at most 20 Hz.
         self.poll_hz = min(20.0, wire.max_poll_rate_hz(baud)) if poll_hz is None else float(poll_hz)
         self.point_interval_s = point_interval_s
@@ -98,8 +106,10 @@ class Mk2ProgramHardware(Mk2SerialHardware):
     def _check_rate(self) -> None:
         limit = wire.max_poll_rate_hz(self.baud)
         if self.poll_hz > limit:
-            raise ValueError(f"hal.mk2.poll_hz: {self.poll_hz:g} Hz needs more than {self.baud} baud carries "
-                             f"({limit:.1f} Hz at most: {wire.PROGRAM_STATE_BYTES}-byte answers on half the line)")
+            raise ValueError(
+                f"hal.mk2.poll_hz: {self.poll_hz:g} Hz needs more than {self.baud} baud carries "
+                f"({limit:.1f} Hz at most: {wire.PROGRAM_STATE_BYTES}-byte answers on half the line)"
+            )
 
     @property
     def poll_timeout_s(self) -> float:
@@ -184,7 +194,7 @@ class Mk2ProgramHardware(Mk2SerialHardware):
             for i in range(0, len(lines), chunk):
                 if program.aborted:
                     return
-                self._batch(lines[i:i + chunk])
+                self._batch(lines[i : i + chunk])
                 if watched:
                     self._next_poll = min(self._next_poll, time.monotonic())
                     self._maybe_poll()
@@ -213,9 +223,16 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         self.counts["uploads"] += 1
         self.counts["staged_uploads"] += staged
         self._reported.pop("uploaded", None)  # one event per motion, into the log and the record
-        self._report("uploaded", level="info", count=self.counts["uploads"], segments=len(program.motions),
-                     points=sum(len(m.points_rad) for m in program.motions), staged=staged,
-                     points_s=round(program.upload_s or 0.0, 3), waited_s=round(self.upload_s, 3))
+        self._report(
+            "uploaded",
+            level="info",
+            count=self.counts["uploads"],
+            segments=len(program.motions),
+            points=sum(len(m.points_rad) for m in program.motions),
+            staged=staged,
+            points_s=round(program.upload_s or 0.0, 3),
+            waited_s=round(self.upload_s, 3),
+        )
 
     def _abort(self) -> None:
         self.command("A")
@@ -298,8 +315,13 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         if program.aborted or ps.status & wire.ST_FAULT:
             return at_rest
         last = len(program.motions) - 1
-        return (ps.motion == last and started_s is not None and clock_s - started_s >= program.motions[last].duration_s
-                and bool(ps.status & wire.ST_IN_POSITION) and at_rest)
+        return (
+            ps.motion == last
+            and started_s is not None
+            and clock_s - started_s >= program.motions[last].duration_s
+            and bool(ps.status & wire.ST_IN_POSITION)
+            and at_rest
+        )
 
     def _on_read(self, now_ns: int) -> JointState:
         if self._link_error:
@@ -340,14 +362,28 @@ class Mk2ProgramHardware(Mk2SerialHardware):
                     arrived_s = clock_s - ((ps.clock_ms - ps.arrived_ms) % wire.MS_WRAP) / 1000.0
                     program.arrived_ns = to_ns(arrived_s)
             finished = self._finished(program, ps, clock_s, started_s)
-            progress = ProgramProgress(ps.motion if live else 0, program.started_ns,
-                                       program.arrived_ns if finished else None, finished,
-                                       program.live_after_s is None)
+            progress = ProgramProgress(
+                ps.motion if live else 0,
+                program.started_ns,
+                program.arrived_ns if finished else None,
+                finished,
+                program.live_after_s is None,
+            )
         faults = []
         if ps.status & wire.ST_FAULT:
             faults.append(ps.fault_name or "FAULT")
-        return JointState(now_ns, clock_s, q, velocity, np.array(ps.counts), bool(ps.status & wire.ST_IN_POSITION),
-                          bool(ps.status & wire.ST_MOVING), tuple(faults), ref, progress)
+        return JointState(
+            now_ns,
+            clock_s,
+            q,
+            velocity,
+            np.array(ps.counts),
+            bool(ps.status & wire.ST_IN_POSITION),
+            bool(ps.status & wire.ST_MOVING),
+            tuple(faults),
+            ref,
+            progress,
+        )
 
     def stats(self) -> dict:
         out = dict(self.counts)
@@ -362,10 +398,15 @@ def open_mk2(profile, mode: str = "stream", **settings):
     classes = {"stream": (Mk2SerialHardware,), "program": (Mk2ProgramHardware, Mk2SerialHardware)}
     if mode not in classes:
         raise ValueError(f"hal.mk2.mode: {mode!r} is not 'stream' or 'program'")
-    known = {name for cls in classes[mode] for name, par in inspect.signature(cls.__init__).parameters.items()
-             if par.kind is par.POSITIONAL_OR_KEYWORD and name not in ("self", "profile", "mode")}
+    known = {
+        name
+        for cls in classes[mode]
+        for name, par in inspect.signature(cls.__init__).parameters.items()
+        if par.kind is par.POSITIONAL_OR_KEYWORD and name not in ("self", "profile", "mode")
+    }
     unknown = sorted(set(settings) - known)
     if unknown:
-        raise ValueError(f"hal.mk2: unknown setting(s) {', '.join(unknown)} for mode {mode!r} "
-                         f"(known: {', '.join(sorted(known))})")
+        raise ValueError(
+            f"hal.mk2: unknown setting(s) {', '.join(unknown)} for mode {mode!r} (known: {', '.join(sorted(known))})"
+        )
     return classes[mode][0](profile, mode=mode, **settings)

@@ -38,8 +38,15 @@ from mk2spec.fieldbus import (
 class SimFieldbusHardware(Hardware):
     backend = "sim"
 
-    def __init__(self, profile, setpoint_fd: int, state_fd: int, control_fd: int, reply_timeout_s: float = 0.1,
-                 request_timeout_s: float = 2.0):
+    def __init__(
+        self,
+        profile,
+        setpoint_fd: int,
+        state_fd: int,
+        control_fd: int,
+        reply_timeout_s: float = 0.1,
+        request_timeout_s: float = 2.0,
+    ):
         super().__init__(profile)
         if profile.dof != DOF:
             raise ValueError(f"hal.sim: the fieldbus carries {DOF} axes, the profile has {profile.dof}")
@@ -105,7 +112,7 @@ class SimFieldbusHardware(Hardware):
         if n:
             self._state = STATE.unpack_from(self._buf, (n - 1) * STATE.size)
             self.counts["states"] += n
-            del self._buf[:n * STATE.size]
+            del self._buf[: n * STATE.size]
 
     def _on_read(self, now_ns: int) -> JointState:
         self._drain()
@@ -113,19 +120,25 @@ class SimFieldbusHardware(Hardware):
         age_s = (time.monotonic_ns() - s[0]) * 1e-9
         if age_s > self.reply_timeout_s:
             self.counts["timeouts"] += 1
-            raise HardwareError(f"sim: no state from the simulated controller for {age_s:.3f} s "
-                                f"(timeout {self.reply_timeout_s:.3f} s)")
+            raise HardwareError(
+                f"sim: no state from the simulated controller for {age_s:.3f} s (timeout {self.reply_timeout_s:.3f} s)"
+            )
         n = DOF
-        q = np.array(s[2:2 + n])
-        v = np.array(s[2 + n:2 + 2 * n])
-        counts = np.array(s[2 + 2 * n:2 + 3 * n], dtype=np.int64)
+        q = np.array(s[2 : 2 + n])
+        v = np.array(s[2 + n : 2 + 2 * n])
+        counts = np.array(s[2 + 2 * n : 2 + 3 * n], dtype=np.int64)
         flags, bits = s[2 + 3 * n], s[3 + 3 * n]
-        return JointState(now_ns, s[1], q, v, counts, bool(flags & ST_IN_POSITION), bool(flags & ST_MOVING),
-                          unpack_faults(bits))
+        return JointState(
+            now_ns, s[1], q, v, counts, bool(flags & ST_IN_POSITION), bool(flags & ST_MOVING), unpack_faults(bits)
+        )
 
     def _on_write(self, cmd: JointCommand) -> None:
-        data = SETPOINT_STAMP.pack(cmd.stamp_ns) + np.concatenate(
-            (cmd.position_rad, cmd.velocity_rad_s, cmd.acceleration_rad_s2)).astype("<f8", copy=False).tobytes()
+        data = (
+            SETPOINT_STAMP.pack(cmd.stamp_ns)
+            + np.concatenate((cmd.position_rad, cmd.velocity_rad_s, cmd.acceleration_rad_s2))
+            .astype("<f8", copy=False)
+            .tobytes()
+        )
         try:
             os.write(self.setpoint_fd, data)
         except BlockingIOError:
@@ -176,8 +189,18 @@ class SimulatedController:
         sp_r, sp_w = os.pipe()
         st_r, st_w = os.pipe()
         ours, theirs = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
-        cmd = [sys.executable, "-m", "firmware_sim.fieldbus", str(sp_r), str(st_w), str(theirs.fileno()),
-               "--params", json.dumps(settings), "--priority", str(priority)]
+        cmd = [
+            sys.executable,
+            "-m",
+            "firmware_sim.fieldbus",
+            str(sp_r),
+            str(st_w),
+            str(theirs.fileno()),
+            "--params",
+            json.dumps(settings),
+            "--priority",
+            str(priority),
+        ]
         if profile_path:
             cmd += ["--profile", str(profile_path)]
         if initial is not None:

@@ -8,11 +8,18 @@
 
 from daemon.core.plan.aca import AcaSettings, AriadnesClew, PlannerResult
 from daemon.core.plan.simplify import (
-           distribute_free_joints,
-           remove_waypoints,
-           tighten_via_points,
+    distribute_free_joints,
+    remove_waypoints,
+    tighten_via_points,
 )
 from daemon.core.plan.space import JointSpace
 
-__all__ = ["AcaSettings", "AriadnesClew", "JointSpace", "PlannerResult", "distribute_free_joints", "remove_waypoints",
-           "tighten_via_points"]
+__all__ = [
+    "AcaSettings",
+    "AriadnesClew",
+    "JointSpace",
+    "PlannerResult",
+    "distribute_free_joints",
+    "remove_waypoints",
+    "tighten_via_points",
+]

@@ -122,14 +122,18 @@ class AriadnesClew:
         start = np.asarray(start_rad, dtype=float)
         goal = np.asarray(goal_rad, dtype=float)
         if self._line(start, goal).free:  # SEARCH from the first landmark, the start itself
-            return PlannerResult(np.stack([start, goal]), 1, self._checks, time.perf_counter() - t0,
-                                 time.thread_time() - c0)
+            return PlannerResult(
+                np.stack([start, goal]), 1, self._checks, time.perf_counter() - t0, time.thread_time() - c0
+            )
         rng = np.random.default_rng(seed)
         forward = _Clew(start, s.max_landmarks)
         backward = _Clew(goal, s.max_landmarks)
         grow_forward = True
-        while (forward.n + backward.n < s.max_landmarks and time.thread_time() - c0 < s.time_budget_s
-               and time.perf_counter() - t0 < wall_limit):
+        while (
+            forward.n + backward.n < s.max_landmarks
+            and time.thread_time() - c0 < s.time_budget_s
+            and time.perf_counter() - t0 < wall_limit
+        ):
             clew, other = (forward, backward) if grow_forward or not s.two_clews else (backward, forward)
             grow_forward = not grow_forward
             new = self._explore(clew, [other] if s.two_clews else [], rng)
@@ -146,10 +150,19 @@ class AriadnesClew:
                 if self._line(q, other.q[j]).free:
                     head, tail = clew.chain(new), other.chain(j)
                     path = head[::-1] + tail if clew is forward else tail[::-1] + head
-                    return PlannerResult(np.stack(path), forward.n + backward.n, self._checks,
-                                         time.perf_counter() - t0, time.thread_time() - c0)
+                    return PlannerResult(
+                        np.stack(path),
+                        forward.n + backward.n,
+                        self._checks,
+                        time.perf_counter() - t0,
+                        time.thread_time() - c0,
+                    )
         elapsed, cpu = time.perf_counter() - t0, time.thread_time() - c0
-        limit = (f"wall-clock limit: {elapsed:.2f} s of {wall_limit:.2f} s ({cpu:.2f} s CPU)" if elapsed >= wall_limit
-                 else f"budget: {cpu:.2f} s CPU of {s.time_budget_s:.2f} s ({elapsed:.2f} s wall clock)")
-        raise NoPathError(f"no collision-free path within the {limit}, {forward.n + backward.n} landmarks, "
-                          f"{self._checks} line checks")
+        limit = (
+            f"wall-clock limit: {elapsed:.2f} s of {wall_limit:.2f} s ({cpu:.2f} s CPU)"
+            if elapsed >= wall_limit
+            else f"budget: {cpu:.2f} s CPU of {s.time_budget_s:.2f} s ({elapsed:.2f} s wall clock)"
+        )
+        raise NoPathError(
+            f"no collision-free path within the {limit}, {forward.n + backward.n} landmarks, {self._checks} line checks"
+        )

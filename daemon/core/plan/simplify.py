@@ -34,9 +34,13 @@ def remove_waypoints(path_rad: np.ndarray, validator: MotionValidator) -> np.nda
     return np.stack(out)
 
 
-def tighten_via_points(path_rad: np.ndarray, validator: MotionValidator,
-                       motion_time: Callable[[np.ndarray], float], passes: int = 2,
-                       pulls: tuple[float, ...] = (0.5, 0.25, 0.125)) -> np.ndarray:
+def tighten_via_points(
+    path_rad: np.ndarray,
+    validator: MotionValidator,
+    motion_time: Callable[[np.ndarray], float],
+    passes: int = 2,
+    pulls: tuple[float, ...] = (0.5, 0.25, 0.125),
+) -> np.ndarray:
     """Pull each via point towards the midpoint of its neighbours while that saves motion time.
 
     Ariadne's Clew places landmarks as far as possible from each other, so its via points sit
@@ -53,9 +57,13 @@ def tighten_via_points(path_rad: np.ndarray, validator: MotionValidator,
             mid = 0.5 * (path[i - 1] + path[i + 1])
             for pull in pulls:
                 via = path[i] + pull * (mid - path[i])
-                trial = path[:i] + [via] + path[i + 1:]
+                trial = path[:i] + [via] + path[i + 1 :]
                 t = motion_time(np.stack(trial))
-                if t < best - 1e-9 and validator.check(path[i - 1], via).free and validator.check(via, path[i + 1]).free:
+                if (
+                    t < best - 1e-9
+                    and validator.check(path[i - 1], via).free
+                    and validator.check(via, path[i + 1]).free
+                ):
                     path, best, improved = trial, t, True
                     break
         if not improved:
@@ -63,8 +71,9 @@ def tighten_via_points(path_rad: np.ndarray, validator: MotionValidator,
     return np.stack(path)
 
 
-def distribute_free_joints(path_rad: np.ndarray, free: np.ndarray,
-                           motion_time: Callable[[np.ndarray], float]) -> np.ndarray:
+def distribute_free_joints(
+    path_rad: np.ndarray, free: np.ndarray, motion_time: Callable[[np.ndarray], float]
+) -> np.ndarray:
     """Choose the free joints' values at the via points to minimise the motion time.
 
     A free joint (one that moves no collision capsule, like a gripper roll) can take any value at
@@ -80,12 +89,13 @@ def distribute_free_joints(path_rad: np.ndarray, free: np.ndarray,
     candidates = []
     for k in range(n_seg):  # the whole free move on segment k
         frac = np.zeros(n_seg + 1)
-        frac[k + 1:] = 1.0
+        frac[k + 1 :] = 1.0
         candidates.append(frac)
     other = path.copy()
     other[:, free] = start
-    seg_time = np.array([motion_time(other[k:k + 2]) if np.any(other[k] != other[k + 1]) else 0.0
-                         for k in range(n_seg)])
+    seg_time = np.array(
+        [motion_time(other[k : k + 2]) if np.any(other[k] != other[k + 1]) else 0.0 for k in range(n_seg)]
+    )
     if seg_time.sum() > 0:
         candidates.append(np.concatenate([[0.0], np.cumsum(seg_time) / seg_time.sum()]))
     best, best_t = path, np.inf

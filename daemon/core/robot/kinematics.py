@@ -28,8 +28,9 @@ class Kinematics:
         self.dof = profile.dof
         # Constant parts of each joint transform: RotX(alpha[i-1]) and the origin offset RotX(alpha) (a, 0, d).
         self._rx = np.stack([_rot_x(a) for a in profile.alpha_rad])  # (dof, 3, 3)
-        self._offset = np.einsum("ijk,ik->ij", self._rx, np.stack(
-            [profile.a_m, np.zeros(self.dof), profile.d_m], axis=1))  # (dof, 3)
+        self._offset = np.einsum(
+            "ijk,ik->ij", self._rx, np.stack([profile.a_m, np.zeros(self.dof), profile.d_m], axis=1)
+        )  # (dof, 3)
 
     def frames(self, q_rad: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """World rotations (N, dof+1, 3, 3) and origins (N, dof+1, 3) of frames 0..dof."""
@@ -99,8 +100,13 @@ class PickerIk:
     def __init__(self, kinematics: Kinematics):
         p = kinematics.profile
         expected = np.radians([0.0, -90.0, 0.0, 0.0, 90.0])
-        if p.dof != 5 or not np.allclose(p.alpha_rad, expected) or np.any(p.d_m != 0) or np.any(p.tcp_m[:2] != 0) \
-                or p.a_m[0] != 0:
+        if (
+            p.dof != 5
+            or not np.allclose(p.alpha_rad, expected)
+            or np.any(p.d_m != 0)
+            or np.any(p.tcp_m[:2] != 0)
+            or p.a_m[0] != 0
+        ):
             raise ValueError(f"closed-form IK supports the MK2 kinematic class only, not profile {p.name!r}")
         self.kin = kinematics
         self.profile = p
@@ -119,8 +125,10 @@ class PickerIk:
         horiz = math.hypot(p[0], p[1])
         if approach is None:
             if horiz < 1e-6:
-                raise UnreachableError("target is on the base axis: the default approach (horizontal, away from "
-                                       "the base) is undefined there; give an approach")
+                raise UnreachableError(
+                    "target is on the base axis: the default approach (horizontal, away from "
+                    "the base) is undefined there; give an approach"
+                )
             u = np.array([p[0] / horiz, p[1] / horiz, 0.0])
         else:
             u = np.asarray(approach, dtype=float)
@@ -135,14 +143,18 @@ class PickerIk:
         elif math.hypot(u[0], u[1]) > 1e-9:
             yaw = math.atan2(u[1], u[0])
         else:
-            raise UnreachableError("target: the wrist centre lies on the base axis with a vertical approach "
-                                   "(a singular pose); move the target off the axis")
+            raise UnreachableError(
+                "target: the wrist centre lies on the base axis with a vertical approach "
+                "(a singular pose); move the target off the axis"
+            )
         normal = np.array([-math.sin(yaw), math.cos(yaw), 0.0])
         off_plane = float(u @ normal)
         if abs(off_plane) > 1e-6:
             raise UnreachableError(
-                f"approach {np.round(u, 4).tolist()} leaves the arm plane by {math.degrees(math.asin(min(1.0, abs(off_plane)))):.2f} deg: "
-                "a 5-DOF arm needs the approach in the vertical plane through the base axis and the target")
+                f"approach {np.round(u, 4).tolist()} leaves the arm plane by "
+                f"{math.degrees(math.asin(min(1.0, abs(off_plane)))):.2f} deg: "
+                "a 5-DOF arm needs the approach in the vertical plane through the base axis and the target"
+            )
 
         lo, hi = self.profile.position_min_rad, self.profile.position_max_rad
         solutions: list[IkSolution] = []
@@ -158,10 +170,12 @@ class PickerIk:
             r4, z4 = r_w - self.a4 * math.cos(phi4), z_w - self.a4 * math.sin(phi4)
             dr, dz = r4 - self.a1, z4
             dist = math.hypot(dr, dz)
-            cos_e = (dist * dist - self.a2 ** 2 - self.a3 ** 2) / (2.0 * self.a2 * self.a3)
+            cos_e = (dist * dist - self.a2**2 - self.a3**2) / (2.0 * self.a2 * self.a3)
             if cos_e > 1.0 + 1e-12 or cos_e < -1.0 - 1e-12:
-                reasons.append(f"{arm} arm: wrist pitch axis {dist:.3f} m from the shoulder, reach is "
-                               f"[{abs(self.a2 - self.a3):.3f}, {reach:.3f}] m")
+                reasons.append(
+                    f"{arm} arm: wrist pitch axis {dist:.3f} m from the shoulder, reach is "
+                    f"[{abs(self.a2 - self.a3):.3f}, {reach:.3f}] m"
+                )
                 continue
             cos_e = max(-1.0, min(1.0, cos_e))
             for elbow, sign in (("up", 1.0), ("down", -1.0)):
@@ -174,8 +188,10 @@ class PickerIk:
                 if missing:
                     i = missing[0]
                     reasons.append(
-                        f"{arm} arm, elbow {elbow}: joint {i + 1} would be {math.degrees(math.remainder(raw[i], 2 * math.pi)):.1f} deg, "
-                        f"outside [{math.degrees(lo[i]):.1f}, {math.degrees(hi[i]):.1f}] deg")
+                        f"{arm} arm, elbow {elbow}: joint {i + 1} would be "
+                        f"{math.degrees(math.remainder(raw[i], 2 * math.pi)):.1f} deg, "
+                        f"outside [{math.degrees(lo[i]):.1f}, {math.degrees(hi[i]):.1f}] deg"
+                    )
                     continue
                 for combo in np.array(np.meshgrid(*options, indexing="ij")).reshape(5, -1).T:
                     solutions.append(IkSolution(combo.copy(), arm, elbow))

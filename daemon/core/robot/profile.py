@@ -100,8 +100,13 @@ _TOP_KEYS = {"name", "kinematics", "limits", "drive", "poses", "capsule"}
 _SECTION_KEYS = {
     "kinematics": {"alpha_deg", "a_m", "d_m", "tcp_m"},
     "limits": {"position_min_deg", "position_max_deg", "velocity_max_deg_s", "acceleration_max_deg_s2"},
-    "drive": {"gear_ratio", "encoder_counts_per_motor_rev", "encoder_quadrature", "settle_time_s",
-              "following_error_max_deg"},
+    "drive": {
+        "gear_ratio",
+        "encoder_counts_per_motor_rev",
+        "encoder_quadrature",
+        "settle_time_s",
+        "following_error_max_deg",
+    },
     "poses": {"home_deg"},
 }
 _CAPSULE_KEYS = {"name", "frame", "radius_m", "from", "to"}
@@ -147,7 +152,9 @@ def _capsule_end(value: Any, frame: int, dof: int, alpha, a, d, tcp, where: str)
         if len(parts) == 2 and parts[0] == "origin" and parts[1].isdigit():
             n = int(parts[1])
             if n not in (frame, frame + 1) or n > dof:
-                raise InputError(f"{where}: 'origin {n}' is not rigid in frame {frame} (use origin {frame} or {frame + 1})")
+                raise InputError(
+                    f"{where}: 'origin {n}' is not rigid in frame {frame} (use origin {frame} or {frame + 1})"
+                )
             if n == frame:
                 return np.zeros(3)
             return _origin_in_frame(alpha, a, d, frame, n)
@@ -177,7 +184,10 @@ def parse_profile(data: dict, source: str = "profile") -> RobotProfile:
     bad = np.nonzero(qmin >= qmax)[0]
     if bad.size:
         i = int(bad[0])
-        raise InputError(f"{source}.limits: joint {i + 1} position_min_deg {math.degrees(qmin[i])} must be below position_max_deg {math.degrees(qmax[i])}")
+        raise InputError(
+            f"{source}.limits: joint {i + 1} position_min_deg {math.degrees(qmin[i])} must be below "
+            f"position_max_deg {math.degrees(qmax[i])}"
+        )
     vmax = np.radians(_vector(lim, "velocity_max_deg_s", f"{source}.limits", n))
     amax = np.radians(_vector(lim, "acceleration_max_deg_s2", f"{source}.limits", n))
     for key, arr in (("velocity_max_deg_s", vmax), ("acceleration_max_deg_s2", amax)):
@@ -224,11 +234,20 @@ def parse_profile(data: dict, source: str = "profile") -> RobotProfile:
 
     return RobotProfile(
         name=str(data.get("name", source)),
-        alpha_rad=_frozen(alpha), a_m=_frozen(a), d_m=_frozen(d), tcp_m=_frozen(tcp),
-        position_min_rad=_frozen(qmin), position_max_rad=_frozen(qmax),
-        velocity_max_rad_s=_frozen(vmax), acceleration_max_rad_s2=_frozen(amax),
-        gear_ratio=_frozen(gear), encoder_counts_per_motor_rev=counts, encoder_quadrature=quad,
-        settle_time_s=float(settle), following_error_max_rad=_frozen(ferr), home_rad=_frozen(home),
+        alpha_rad=_frozen(alpha),
+        a_m=_frozen(a),
+        d_m=_frozen(d),
+        tcp_m=_frozen(tcp),
+        position_min_rad=_frozen(qmin),
+        position_max_rad=_frozen(qmax),
+        velocity_max_rad_s=_frozen(vmax),
+        acceleration_max_rad_s2=_frozen(amax),
+        gear_ratio=_frozen(gear),
+        encoder_counts_per_motor_rev=counts,
+        encoder_quadrature=quad,
+        settle_time_s=float(settle),
+        following_error_max_rad=_frozen(ferr),
+        home_rad=_frozen(home),
         capsules=tuple(capsules),
     )
 
