@@ -54,7 +54,7 @@ def test_default_pick_end_to_end(daemon):
 
 
 def test_bad_requests_get_structured_errors_and_the_daemon_keeps_serving(daemon):
-    with daemon.cli.client() as c:
+    with daemon.client() as c:
         f = c._file
         cases = [
             (b"{not json\n", "malformed"),
@@ -96,7 +96,7 @@ def test_stop_through_pickctl(daemon):
     assert r.returncode == 0, r.stderr
     time.sleep(0.3)
     assert daemon.pickctl("stop").returncode == 0
-    with daemon.cli.client() as c:
+    with daemon.client() as c:
         deadline = time.monotonic() + 10
         while (st := c.call("status"))["state"] != "IDLE" and time.monotonic() < deadline:
             time.sleep(0.05)
@@ -158,7 +158,7 @@ def test_scene_from_a_vision_system_then_home(daemon):
         ],
         "fruit": [{"name": "cherry", "position": [0.5, -0.3, 0.0]}],
     }
-    with daemon.cli.client() as c:
+    with daemon.client() as c:
         old = c.call("plan", to_deg=[30, -80, 80, 90, 0])
         result = c.call("scene.set", scene=scene)
         assert result["name"] == "row-7" and result["version"] == 2 and result["warning"] is None
@@ -171,7 +171,7 @@ def test_scene_from_a_vision_system_then_home(daemon):
     assert json.loads(r.stdout)["outcome"] == "done"
     r = daemon.pickctl("home", "--json")
     assert r.returncode == 0, r.stderr
-    with daemon.cli.client() as c:
+    with daemon.client() as c:
         assert np.allclose(c.call("status")["setpoint_deg"], [0, -90, 90, 90, 0], atol=1e-6)
 
 

@@ -1,8 +1,10 @@
 import math
+import re
 
 import numpy as np
 import pytest
 
+from bench.hogs import cpu_hogs
 from daemon.core.errors import InputError, InvalidConfigurationError, NoPathError
 from daemon.core.pick import CartesianTarget, FruitTarget, JointTarget, PickPlanner
 from daemon.core.plan import AcaSettings, remove_waypoints
@@ -95,6 +97,42 @@ def test_no_path_within_the_budget(profile, scene):
     tight = PickPlanner(profile, scene, settings=AcaSettings(max_landmarks=2))
     with pytest.raises(NoPathError, match=r"no collision-free path within the budget: .* 2 landmarks"):
         tight.plan(profile.home_rad, FruitTarget("tomato-1"))
+
+
+def _failures(planner, profile, seeds=20) -> list[str]:
+    out = []
+    for seed in range(seeds):
+        try:
+            planner.plan(profile.home_rad, FruitTarget("tomato-1"), seed)
+        except NoPathError as exc:
+            out.append(str(exc))
+    return out
+
+
+def test_the_budget_counts_the_planners_own_cpu_time(profile, scene):
+    """Four CPU hogs take most of both cores: a budget of CPU time is spent by the planner alone,
+    however long the wall clock runs meanwhile."""
+    planner = PickPlanner(profile, scene, settings=AcaSettings(time_budget_s=0.02, max_landmarks=10**6))
+    with cpu_hogs(4, seconds=120):
+        failures = _failures(planner, profile)
+    assert failures  # 20 ms of CPU is too little for some seeds of this query
+    for msg in failures:
+        m = re.search(r"budget: ([\d.]+) s CPU of 0\.020 s \(([\d.]+) s wall clock\)", msg)
+        assert m, msg
+        cpu, wall = float(m.group(1)), float(m.group(2))
+        assert 0.02 <= cpu < 0.1 and wall > 1.2 * cpu, msg
+
+
+def test_a_wall_clock_limit_bounds_the_plan_as_well(profile, scene):
+    planner = PickPlanner(profile, scene, settings=AcaSettings(time_budget_s=10.0, wall_limit_s=0.02))
+    with cpu_hogs(4, seconds=120):
+        failures = _failures(planner, profile)
+    assert failures
+    for msg in failures:
+        m = re.search(r"within the wall-clock limit: ([\d.]+) s of 0\.020 s \(([\d.]+) s CPU\)", msg)
+        assert m, msg
+        wall, cpu = float(m.group(1)), float(m.group(2))
+        assert 0.02 <= wall < 0.5 and cpu <= wall, msg
 
 
 def test_waypoints_on_a_free_line_are_removed(planner, profile):

@@ -30,6 +30,15 @@ def send_all(fd: int, data: bytes) -> None:
         view = view[os.write(fd, view) :]
 
 
+def _until(predicate, timeout_s: float = 2.0) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(0.005)
+    return False
+
+
 @pytest.fixture
 def pipe():
     r, w = os.pipe()
@@ -116,14 +125,15 @@ def test_the_simulated_controller_is_hardware_of_its_own(profile):
         time.sleep(0.3)  # no setpoint for 300 ms while moving: the controller's watchdog
         st = hal.read(time.monotonic_ns())
         assert "WATCHDOG" in st.faults and not st.moving
-        assert hal.recover() is True and not hal.read(time.monotonic_ns()).faults
+        assert hal.recover() is True  # at rest: the controller clears its fault
+        assert _until(lambda: not hal.read(time.monotonic_ns()).faults)  # in the states that follow
         os.kill(sim.proc.pid, signal.SIGSTOP)
         try:
-            time.sleep(0.25)
+            time.sleep(0.45)
             with pytest.raises(
                 HardwareError,
                 match=r"sim: no state from the simulated controller for 0\.\d+ s "
-                r"\(timeout 0\.100 s\)",
+                r"\(timeout 0\.300 s\)",
             ):
                 hal.read(time.monotonic_ns())
         finally:

@@ -55,7 +55,7 @@ def tick_dtype(dof: int) -> np.dtype:
 
 @dataclass(frozen=True)
 class RtSettings:
-    """The motion settings the tick needs (daemon.runtime.supervisor.MotionSettings' real-time part)."""
+    """The motion settings the tick needs (daemon.runtime.state.MotionSettings' real-time part)."""
 
     period_s: float = 0.004
     arrival_tolerance_deg: float = 0.05

@@ -23,113 +23,30 @@ import threading
 import time
 from collections import OrderedDict, deque
 from concurrent.futures import Future
-from dataclasses import dataclass, replace
-from enum import StrEnum
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from daemon.core.errors import PickdError
 from daemon.core.pick import JointTarget, PickPlan, Target
 from daemon.core.scene import Scene
 from daemon.rt import messages as m
 from daemon.rt.executor import Phase, Setpoint
 from daemon.rt.link import RtGone
-from daemon.rt.stats import LoopFigures, TickStats
+from daemon.rt.stats import TickStats
 from daemon.rt.table import SetpointTable, build_table
-from daemon.runtime.record import RunRecorder
+from daemon.runtime.follow import RtFollower
+from daemon.runtime.runs import MotionResult, MotionRun, StoredPlan, open_record
+from daemon.runtime.state import MotionSettings, RequestError, State
 from hal import JointState
 
-_PHASES = list(Phase)
-
-
-class State(StrEnum):
-    IDLE = "IDLE"
-    PLANNING = "PLANNING"
-    MOVING = "MOVING"
-    STOPPING = "STOPPING"
-    FAULT = "FAULT"
-
-
-class RequestError(PickdError):
-    """A request the supervisor refuses now (busy, fault, stale plan); `code` for the API."""
-
-    def __init__(self, code: str, message: str):
-        super().__init__(message)
-        self.code = code
-
-
-@dataclass(frozen=True)
-class StoredPlan:
-    plan_id: str
-    plan: PickPlan
-    scene_key: tuple[str, int]
-    label: str
-    table: SetpointTable  # every tick of the motion, at the loop's period
-
-
-@dataclass
-class MotionRun:
-    """The supervisor's side of a run: what it records, and where the tick says it is."""
-
-    plan: StoredPlan
-    run_id: int
-    recorder: RunRecorder | None
-    start_ns: int
-    segment: int = 0
-    phase: Phase = Phase.SEGMENT
-    stop_requested: bool = False
-    fault: str | None = None
-
-    @property
-    def goal_rad(self) -> np.ndarray:
-        return self.plan.plan.trajectory.waypoints_rad[-1]
-
-
-@dataclass(frozen=True)
-class MotionResult:
-    plan_id: str
-    label: str
-    computed_s: float
-    measured_s: float | None  # start to arrival (None when stopped or faulted before arriving)
-    final_error_counts: list[int]
-    outcome: str  # "done", "stopped", "fault"
-    fault: str | None
-    record: str | None
-    segments: int
-
-    def to_dict(self) -> dict[str, Any]:
-        return dict(self.__dict__)
-
-
-@dataclass(frozen=True)
-class MotionSettings:
-    arrival_tolerance_deg: float = 0.05
-    settle_timeout_s: float = 2.0
-    start_tolerance_deg: float = 0.05
-    record_dir: Path | None = None
-    at_rest_rad_s: float = 0.01
-    rest_timeout_s: float = 5.0  # a run whose arm does not come to rest ends anyway (logged)
-    rate_hz: float = 250.0  # the loop's: the setpoint tables' period
-    overrun_warning: int = 5  # consecutive overruns that are logged
-
-    def realtime(self) -> m.RtSettings:
-        return m.RtSettings(
-            1.0 / self.rate_hz,
-            self.arrival_tolerance_deg,
-            self.settle_timeout_s,
-            self.at_rest_rad_s,
-            self.rest_timeout_s,
-            self.overrun_warning,
-        )
+__all__ = ["MotionResult", "MotionRun", "MotionSettings", "RequestError", "State", "StoredPlan", "Supervisor"]
 
 
 def _deg(q) -> list[float]:
     return [round(math.degrees(float(v)), 4) for v in q]
 
 
-class Supervisor:
+class Supervisor(RtFollower):
     def __init__(
         self,
         profile,
@@ -249,177 +166,6 @@ class Supervisor:
         return reply
 
     # --- from the real-time side (its pump thread, or the inline loop thread) ------------------------
-    def on_rt_tick(self, rec) -> None:
-        r = rec[0]
-        flags = int(r["flags"])
-        st = None
-        if flags & m.HAS_STATE:
-            st = JointState(
-                int(r["deadline_ns"]),
-                float(r["hw_time_s"]),
-                r["q"].copy(),
-                r["v"].copy(),
-                r["counts"].copy(),
-                bool(flags & m.IN_POSITION),
-                bool(flags & m.MOVING),
-                self.last_state.faults if self.last_state is not None else (),
-                r["ref_q"].copy() if flags & m.HAS_REFERENCE else None,
-            )
-        phase = _PHASES[int(r["phase"])]
-        sp = Setpoint(r["sp_q"].copy(), r["sp_v"].copy(), r["sp_a"].copy(), int(r["segment"]), phase)
-        with self._lock:
-            if st is not None:
-                self.last_state = st
-            self.last_setpoint = sp
-            self.hold_rad = r["hold_q"].copy()
-            self.tick_stats.add(int(r["wake_ns"] - r["deadline_ns"]), int(r["work_ns"]))
-            self.tick_stats.counters = (int(r["ticks"]), int(r["missed"]), int(r["overruns"]), int(r["dropped"]))
-            run = self.run
-            if run is not None and int(r["run"]) == run.run_id:
-                run.segment, run.phase = int(r["segment"]), phase
-                if run.recorder is not None:
-                    t_ns, seq = int(r["deadline_ns"]), int(r["seq"])
-                    run.recorder.setpoint(
-                        t_ns,
-                        seq,
-                        sp,
-                        lateness_us=(int(r["wake_ns"]) - t_ns) / 1000.0,
-                        work_us=int(r["work_ns"]) / 1000.0,
-                        missed=int(r["missed"]),
-                    )
-                    if st is not None:
-                        run.recorder.state(t_ns, seq, st)
-        if self.on_tick is not None:
-            self.on_tick(int(r["wake_ns"]))
-
-    def on_rt_event(self, ev: m.Event) -> None:
-        f = ev.fields
-        with self._lock:
-            if ev.name == "accepted" or ev.name == "reset":
-                waiter = self._replies.get(f["request_id"])
-                if waiter is not None:
-                    waiter[1].update(f)
-                    waiter[0].set()
-                if ev.name == "reset" and f["ok"] and self.state == State.FAULT:
-                    self.fault_reason = None
-                    self._set_state(State.IDLE, reset=True)
-                return
-            if ev.name == "run_started":
-                run = self.run
-                if run is not None and run.run_id == f["run_id"]:
-                    run.start_ns = f["start_ns"]
-                    self._set_state(
-                        State.MOVING,
-                        plan_id=run.plan.plan_id,
-                        computed_s=round(run.plan.plan.trajectory.motion_time_s, 4),
-                    )
-                return
-            if ev.name == "stopping":
-                if self.run is not None:
-                    self.run.stop_requested = True
-                    self._event("stop", t_ns=ev.t_ns, plan_id=self.run.plan.plan_id)
-                if self.state == State.MOVING:
-                    self._set_state(State.STOPPING)
-                return
-            if ev.name == "fault":
-                self._fault(f["reason"], ev.t_ns)
-                return
-            if ev.name == "run_end":
-                self._finish_run(f)
-                return
-            if ev.name == "hal":
-                self.hal_status = {
-                    "backend": f["backend"],
-                    "lifecycle": f["lifecycle"],
-                    "error": f["error"],
-                    "link": f.get("link"),
-                    "streams": f.get("streams", True),
-                }
-                return
-            if ev.name == "controller_faults":
-                if self.last_state is not None:
-                    self.last_state = replace(self.last_state, faults=tuple(f["faults"]))
-                return
-            if ev.name == "ready":
-                self.rt_info = dict(f)
-            fields = {k: v for k, v in f.items() if k != "level"}
-            self._event(ev.name, level=f.get("level", "info"), t_ns=ev.t_ns, **fields)
-
-    def _fault(self, reason: str, t_ns: int | None = None) -> None:
-        if self.state == State.FAULT and self.fault_reason:
-            return
-        self.fault_reason = reason
-        if self.run is not None:
-            self.run.fault = reason
-        self._event("fault", level="error", t_ns=t_ns, reason=reason)
-        self._set_state(State.FAULT, reason=reason)
-
-    def fault(self, reason: str) -> None:
-        """A fault seen on this side (the real-time process died or stalled): FAULT with the reason,
-        and the tick told to stop the arm, if it still can."""
-        with self._lock:
-            self._fault(reason)
-        try:
-            self._send(m.Fault(reason))
-        except RequestError:
-            pass  # no tick to tell: the controller's own watchdog stops the arm
-
-    def rt_lost(self, reason: str) -> None:
-        """The real-time process is gone: whatever run it had ends in FAULT, its record is finished."""
-        self.fault(reason)
-        with self._lock:
-            run = self.run
-            if run is not None:
-                self._finish_run(
-                    {
-                        "run_id": run.run_id,
-                        "outcome": "fault",
-                        "measured_s": None,
-                        "final_error_counts": [],
-                        "fault": run.fault or reason,
-                    }
-                )
-            self.hal_status = dict(self.hal_status, lifecycle="error", error=reason)
-
-    def _finish_run(self, f: dict) -> None:
-        run = self.run
-        if run is None or run.run_id != f["run_id"]:
-            return
-        traj = run.plan.plan.trajectory
-        result = MotionResult(
-            run.plan.plan_id,
-            run.plan.label,
-            traj.motion_time_s,
-            f["measured_s"],
-            list(f["final_error_counts"]),
-            f["outcome"],
-            f["fault"],
-            str(run.recorder.path) if run.recorder else None,
-            len(traj.segments),
-        )
-        self._event("motion_end", **{k: v for k, v in result.to_dict().items() if k != "record"})
-        self.run = None
-        self.last_result = result
-        self.results.append(result)
-        if self.state in (State.MOVING, State.STOPPING):
-            self._set_state(State.IDLE)
-        if run.recorder is not None:  # finishing the file joins its writer: not on the pump thread
-            recorder = run.recorder
-
-            def close() -> None:
-                recorder.close()
-                if self.on_record_closed is not None:
-                    self.on_record_closed(recorder.path)
-
-            t = threading.Thread(target=close, name="mcap-close", daemon=True)
-            self._closing = [c for c in self._closing if c.is_alive()] + [t]
-            t.start()
-
-    # --- requests (server threads) ------------------------------------------------------------
-    def loop_figures(self) -> LoopFigures:
-        with self._lock:
-            return self.tick_stats.figures()
-
     def status(self) -> dict[str, Any]:
         with self._lock:
             st, sp = self.last_state, self.last_setpoint
@@ -593,7 +339,7 @@ class Supervisor:
                 raise RequestError("nothing_to_do", f"plan {plan_id} has no motion: the arm is already at its goal")
             run_id = self._next_run
             self._next_run += 1
-            recorder = self._open_record(stored)
+            recorder = open_record(stored, self.settings.record_dir, self.profile.name, self.settings.rate_hz)
             self.run = MotionRun(stored, run_id, recorder, time.monotonic_ns())
         try:
             reply = self._request(
@@ -608,26 +354,6 @@ class Supervisor:
             self._drop_run(run_id, reply.get("reason") or "refused")
             raise RequestError("busy", f"execute refused: {reply.get('reason') or 'another motion started first'}")
         return stored
-
-    def _open_record(self, stored: StoredPlan) -> RunRecorder | None:
-        if self.settings.record_dir is None:
-            return None
-        name = time.strftime("%Y%m%d-%H%M%S") + f"-{stored.plan_id}.mcap"
-        recorder = RunRecorder(
-            Path(self.settings.record_dir) / name,
-            {
-                "plan_id": stored.plan_id,
-                "label": stored.label,
-                "scene": stored.scene_key[0],
-                "scene_version": stored.scene_key[1],
-                "robot": self.profile.name,
-                "loop_rate_hz": self.settings.rate_hz,
-            },
-        )
-        from daemon.core.wire import plan_to_dict
-
-        recorder.plan(time.monotonic_ns(), {"plan_id": stored.plan_id, **plan_to_dict(stored.plan)})
-        return recorder
 
     def _drop_run(self, run_id: int, reason: str) -> None:
         """A run the tick did not start: no result, its record finished with the reason."""

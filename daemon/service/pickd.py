@@ -2,11 +2,13 @@
 
     pickd [--config FILE] [--socket PATH] [--record-dir DIR] [--state-dir DIR] [--check-config]
 
-Opens the HAL named in the configuration (default: the simulated MK2), starts the planning
-worker, the real-time loop and the control socket, tells systemd READY=1, and serves until
-SIGTERM or SIGINT: then it brings a moving arm to rest along its path, finishes the MCAP records,
-closes the HAL and exits 0. SIGHUP reloads what can change without a restart (the scene file,
-the planner and motion settings, the record retention).
+Starts the simulated MK2's process (the `sim` backend, the default), the real-time process
+(daemon.rt.process: it opens the HAL named in the configuration and runs the tick), the planning
+worker and the control socket, tells systemd READY=1, and serves until SIGTERM or SIGINT: then it
+brings a moving arm to rest along its path, finishes the MCAP records, has the real-time process
+close the HAL and exits 0. A real-time process that dies is a FAULT and is replaced. SIGHUP
+reloads what can change without a restart (the scene file, the planner and motion settings, the
+record retention).
 
 After an unclean exit (a crash, SIGKILL, power loss) the next start comes up in FAULT: the
 arm's state is unknown until a permitted user sends `reset` with the arm at rest.

@@ -11,8 +11,10 @@ the two, three channels, each a kernel object (no lock both sides share):
 - control, both ways (a SOCK_SEQPACKET socket pair, one pickled message per packet): servo on,
   reset (answered), protective stop, fault injection.
 
-A controller that sends no state for `reply_timeout_s` is a lost link (HardwareError), as on the
-serial line; a setpoint pipe that stays full is too.
+A controller that sends no state for `reply_timeout_s` (0.3 s) is a lost link (HardwareError), as
+on the serial line; a setpoint pipe that stays full is too. The simulated controller shares the
+machine's cores (a real one has its own CPU): without real-time privileges, beside CPU hogs, it
+was seen starved for just over 0.1 s, so its timeout is the one the serial HIL tests use for it.
 """
 
 from __future__ import annotations
@@ -44,7 +46,7 @@ class SimFieldbusHardware(Hardware):
         setpoint_fd: int,
         state_fd: int,
         control_fd: int,
-        reply_timeout_s: float = 0.1,
+        reply_timeout_s: float = 0.3,
         request_timeout_s: float = 2.0,
     ):
         super().__init__(profile)

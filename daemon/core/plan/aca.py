@@ -159,9 +159,9 @@ class AriadnesClew:
                     )
         elapsed, cpu = time.perf_counter() - t0, time.thread_time() - c0
         limit = (
-            f"wall-clock limit: {elapsed:.2f} s of {wall_limit:.2f} s ({cpu:.2f} s CPU)"
+            f"wall-clock limit: {elapsed:.3f} s of {wall_limit:.3f} s ({cpu:.3f} s CPU)"
             if elapsed >= wall_limit
-            else f"budget: {cpu:.2f} s CPU of {s.time_budget_s:.2f} s ({elapsed:.2f} s wall clock)"
+            else f"budget: {cpu:.3f} s CPU of {s.time_budget_s:.3f} s ({elapsed:.3f} s wall clock)"
         )
         raise NoPathError(
             f"no collision-free path within the {limit}, {forward.n + backward.n} landmarks, {self._checks} line checks"

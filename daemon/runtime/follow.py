@@ -1,0 +1,173 @@
+"""The supervisor's side of the real-time hand-off: it follows the tick's samples and events
+(the arm's mirrored state, the records, the state machine's transitions) and handles the faults
+seen on either side (a fault the tick reports, a real-time process that died or stalled).
+
+A mixin of Supervisor: these methods run on the real-time link's pump thread (or, inline, on the
+loop thread of the tests' rig) and take the supervisor's lock for what they change.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+from daemon.rt import messages as m
+from daemon.rt.executor import Phase, Setpoint
+from daemon.rt.stats import LoopFigures
+from daemon.runtime.runs import close_in_background, result_of
+from daemon.runtime.state import RequestError, State
+from hal import JointState
+
+_PHASES = list(Phase)
+
+
+class RtFollower:
+    def on_rt_tick(self, rec) -> None:
+        r = rec[0]
+        flags = int(r["flags"])
+        st = None
+        if flags & m.HAS_STATE:
+            st = JointState(
+                int(r["deadline_ns"]),
+                float(r["hw_time_s"]),
+                r["q"].copy(),
+                r["v"].copy(),
+                r["counts"].copy(),
+                bool(flags & m.IN_POSITION),
+                bool(flags & m.MOVING),
+                self.last_state.faults if self.last_state is not None else (),
+                r["ref_q"].copy() if flags & m.HAS_REFERENCE else None,
+            )
+        phase = _PHASES[int(r["phase"])]
+        sp = Setpoint(r["sp_q"].copy(), r["sp_v"].copy(), r["sp_a"].copy(), int(r["segment"]), phase)
+        with self._lock:
+            if st is not None:
+                self.last_state = st
+            self.last_setpoint = sp
+            self.hold_rad = r["hold_q"].copy()
+            self.tick_stats.add(int(r["wake_ns"] - r["deadline_ns"]), int(r["work_ns"]))
+            self.tick_stats.counters = (int(r["ticks"]), int(r["missed"]), int(r["overruns"]), int(r["dropped"]))
+            run = self.run
+            if run is not None and int(r["run"]) == run.run_id:
+                run.segment, run.phase = int(r["segment"]), phase
+                if run.recorder is not None:
+                    t_ns, seq = int(r["deadline_ns"]), int(r["seq"])
+                    run.recorder.setpoint(
+                        t_ns,
+                        seq,
+                        sp,
+                        lateness_us=(int(r["wake_ns"]) - t_ns) / 1000.0,
+                        work_us=int(r["work_ns"]) / 1000.0,
+                        missed=int(r["missed"]),
+                    )
+                    if st is not None:
+                        run.recorder.state(t_ns, seq, st)
+        if self.on_tick is not None:
+            self.on_tick(int(r["wake_ns"]))
+
+    def on_rt_event(self, ev: m.Event) -> None:
+        f = ev.fields
+        with self._lock:
+            if ev.name == "accepted" or ev.name == "reset":
+                waiter = self._replies.get(f["request_id"])
+                if waiter is not None:
+                    waiter[1].update(f)
+                    waiter[0].set()
+                if ev.name == "reset" and f["ok"] and self.state == State.FAULT:
+                    self.fault_reason = None
+                    self._set_state(State.IDLE, reset=True)
+                return
+            if ev.name == "run_started":
+                run = self.run
+                if run is not None and run.run_id == f["run_id"]:
+                    run.start_ns = f["start_ns"]
+                    self._set_state(
+                        State.MOVING,
+                        plan_id=run.plan.plan_id,
+                        computed_s=round(run.plan.plan.trajectory.motion_time_s, 4),
+                    )
+                return
+            if ev.name == "stopping":
+                if self.run is not None:
+                    self.run.stop_requested = True
+                    self._event("stop", t_ns=ev.t_ns, plan_id=self.run.plan.plan_id)
+                if self.state == State.MOVING:
+                    self._set_state(State.STOPPING)
+                return
+            if ev.name == "fault":
+                self._fault(f["reason"], ev.t_ns)
+                return
+            if ev.name == "run_end":
+                self._finish_run(f)
+                return
+            if ev.name == "hal":
+                self.hal_status = {
+                    "backend": f["backend"],
+                    "lifecycle": f["lifecycle"],
+                    "error": f["error"],
+                    "link": f.get("link"),
+                    "streams": f.get("streams", True),
+                }
+                return
+            if ev.name == "controller_faults":
+                if self.last_state is not None:
+                    self.last_state = replace(self.last_state, faults=tuple(f["faults"]))
+                return
+            if ev.name == "ready":
+                self.rt_info = dict(f)
+            fields = {k: v for k, v in f.items() if k != "level"}
+            self._event(ev.name, level=f.get("level", "info"), t_ns=ev.t_ns, **fields)
+
+    def _fault(self, reason: str, t_ns: int | None = None) -> None:
+        if self.state == State.FAULT and self.fault_reason:
+            return
+        self.fault_reason = reason
+        if self.run is not None:
+            self.run.fault = reason
+        self._event("fault", level="error", t_ns=t_ns, reason=reason)
+        self._set_state(State.FAULT, reason=reason)
+
+    def fault(self, reason: str) -> None:
+        """A fault seen on this side (the real-time process died or stalled): FAULT with the reason,
+        and the tick told to stop the arm, if it still can."""
+        with self._lock:
+            self._fault(reason)
+        try:
+            self._send(m.Fault(reason))
+        except RequestError:
+            pass  # no tick to tell: the controller's own watchdog stops the arm
+
+    def rt_lost(self, reason: str) -> None:
+        """The real-time process is gone: whatever run it had ends in FAULT, its record is finished."""
+        self.fault(reason)
+        with self._lock:
+            run = self.run
+            if run is not None:
+                self._finish_run(
+                    {
+                        "run_id": run.run_id,
+                        "outcome": "fault",
+                        "measured_s": None,
+                        "final_error_counts": [],
+                        "fault": run.fault or reason,
+                    }
+                )
+            self.hal_status = dict(self.hal_status, lifecycle="error", error=reason)
+
+    def _finish_run(self, f: dict) -> None:
+        run = self.run
+        if run is None or run.run_id != f["run_id"]:
+            return
+        result = result_of(run, f)
+        self._event("motion_end", **{k: v for k, v in result.to_dict().items() if k != "record"})
+        self.run = None
+        self.last_result = result
+        self.results.append(result)
+        if self.state in (State.MOVING, State.STOPPING):
+            self._set_state(State.IDLE)
+        if run.recorder is not None:
+            t = close_in_background(run.recorder, self.on_record_closed)
+            self._closing = [c for c in self._closing if c.is_alive()] + [t]
+
+    def loop_figures(self) -> LoopFigures:
+        with self._lock:
+            return self.tick_stats.figures()

@@ -1,0 +1,48 @@
+"""The supervisor's states, its refusals and its settings (plain values, shared by its parts)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import StrEnum
+from pathlib import Path
+
+from daemon.core.errors import PickdError
+from daemon.rt import messages as m
+
+
+class State(StrEnum):
+    IDLE = "IDLE"
+    PLANNING = "PLANNING"
+    MOVING = "MOVING"
+    STOPPING = "STOPPING"
+    FAULT = "FAULT"
+
+
+class RequestError(PickdError):
+    """A request the supervisor refuses now (busy, fault, stale plan); `code` for the API."""
+
+    def __init__(self, code: str, message: str):
+        super().__init__(message)
+        self.code = code
+
+
+@dataclass(frozen=True)
+class MotionSettings:
+    arrival_tolerance_deg: float = 0.05
+    settle_timeout_s: float = 2.0
+    start_tolerance_deg: float = 0.05
+    record_dir: Path | None = None
+    at_rest_rad_s: float = 0.01
+    rest_timeout_s: float = 5.0  # a run whose arm does not come to rest ends anyway (logged)
+    rate_hz: float = 250.0  # the loop's: the setpoint tables' period
+    overrun_warning: int = 5  # consecutive overruns that are logged
+
+    def realtime(self) -> m.RtSettings:
+        return m.RtSettings(
+            1.0 / self.rate_hz,
+            self.arrival_tolerance_deg,
+            self.settle_timeout_s,
+            self.at_rest_rad_s,
+            self.rest_timeout_s,
+            self.overrun_warning,
+        )
