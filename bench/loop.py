@@ -103,6 +103,8 @@ def plan_back_to_back(sock: Path, stop: threading.Event, counts: dict) -> None:
             except DaemonError as exc:
                 counts["failed"] += 1
                 counts["last_error"] = str(exc)
+            except DaemonUnreachable:
+                return  # pickd is being stopped at the end of the row
             i += 1
 
 
@@ -164,7 +166,8 @@ def measure(backend: str, sched: str, load: str, seconds: float, rate_hz: float,
             planner.start()
         with Client(sock) as c:
             start = c.call("status")["loop"]
-            time.sleep(seconds)
+        time.sleep(seconds)
+        with Client(sock) as c:  # a fresh connection: pickd closes one idle for server.idle_timeout_s
             st = c.call("status")
         stop.set()
         if planner:
