@@ -209,3 +209,12 @@ def test_late_ticks_are_recorded_not_a_fault(tmp_path):
         assert len(late) > len(timing) // 2 and timing[-1]["missed"] >= len(late) - 1
     finally:
         rig.close()
+
+
+def test_a_setpoint_table_at_another_period_is_refused_by_the_tick(rig):
+    good = rig.sup.plan(FruitTarget("tomato-2"))
+    other = StoredPlan("other", good.plan, good.scene_key, "other", build_table(good.plan.trajectory, 0.002))
+    rig.sup.plans["other"] = other
+    with pytest.raises(RequestError, match=r"its setpoint table has a row every 2 ms, the loop ticks every 4 ms"):
+        rig.sup.execute("other")
+    assert rig.sup.state == State.IDLE and rig.sup.run is None

@@ -134,6 +134,11 @@ class RtController:
                 reason = f"motion {self.run.plan_id} is running"
             elif self._recovering is not None:
                 reason = "the hardware is recovering"
+            elif self.hal.streams_setpoints and abs(cmd.table.period_s - self.settings.period_s) > 1e-12:
+                reason = (
+                    f"its setpoint table has a row every {cmd.table.period_s * 1000:g} ms, the loop ticks "
+                    f"every {self.settings.period_s * 1000:g} ms"
+                )
             if reason is None:
                 self._start_run(cmd, now_ns)
             self._event("accepted", request_id=cmd.request_id, started=reason is None, reason=reason)

@@ -48,6 +48,7 @@ class Mk2SerialHardware(Hardware):
         reader_priority: int = 49,
     ):
         super().__init__(profile)
+        self._rpc = profile.rad_per_count  # rad per encoder count: computed once, used every tick
         if mode != self.mode:
             raise ValueError(f"hal.mk2.mode: {mode!r} is not {self.mode!r} (use hal.mk2.open_mk2)")
         if "://" not in url and not os.path.exists(url):
@@ -314,7 +315,7 @@ class Mk2SerialHardware(Hardware):
         self._streaming = False
 
     def _on_write(self, cmd: JointCommand) -> None:
-        counts = tuple(int(c) for c in np.rint(cmd.position_rad / self.profile.rad_per_count))
+        counts = tuple(np.rint(cmd.position_rad / self._rpc).astype(np.int64).tolist())
         # The sequence number counts the loop's ticks, not the frames: a tick the loop skipped (it
         # overran) shows as a gap, and the controller knows how far apart the samples are.
         if self._stamp0_ns is None:
@@ -348,7 +349,7 @@ class Mk2SerialHardware(Hardware):
             )
         if st is None:
             raise HardwareError("mk2: no state frame yet")
-        q = np.array(st.counts, dtype=float) * self.profile.rad_per_count
+        q = np.array(st.counts, dtype=float) * self._rpc
         if self._prev is not None and t > self._prev[0]:
             self._velocity = (q - self._prev[1]) / (t - self._prev[0])
         if self._prev is None or t > self._prev[0]:
