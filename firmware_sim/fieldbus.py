@@ -100,6 +100,10 @@ def serve(model: Mk2Model, setpoint_fd: int, state_fd: int, control: socket.sock
             rec = SETPOINT.unpack_from(buf, i * SETPOINT.size)
             stamp_s = (rec[0] - t0) * 1e-9
             d = model.profile.dof
+            # A controller with a CPU of its own would have taken each setpoint when it came; this
+            # process may have been starved: catch the physics up to each setpoint's time first,
+            # so neither the motion nor the watchdog sees a gap the host did not leave.
+            model.advance_to(stamp_s)
             model.set_setpoint(
                 np.array(rec[1 : 1 + d]), np.array(rec[1 + d : 1 + 2 * d]), np.array(rec[1 + 2 * d :]), stamp_s=stamp_s
             )
@@ -116,6 +120,7 @@ def serve(model: Mk2Model, setpoint_fd: int, state_fd: int, control: socket.sock
                     s.t_s,
                     s.position_rad,
                     s.velocity_rad_s,
+                    s.reference_rad,
                     s.counts,
                     s.in_position,
                     s.moving,

@@ -97,6 +97,7 @@ class SimState:
     moving: bool
     protective_stop: bool
     faults: tuple[str, ...]
+    reference_rad: np.ndarray | None = None  # what the controller followed at this instant
 
 
 def synchronised_stop(p0: np.ndarray, v0: np.ndarray, amax: np.ndarray):
@@ -326,4 +327,5 @@ class Mk2Model:
             bool(np.any(np.abs(self.omega) > MOVING_RAD_S)),
             self.protective_stop,
             tuple(self.faults),
+            np.array(ref, dtype=float),
         )

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 import zipfile
@@ -13,8 +14,16 @@ REPO = Path(__file__).resolve().parent.parent
 
 
 def test_a_wheel_installs_and_plans_on_its_own(tmp_path):
+    src = tmp_path / "src"  # a copy: setuptools writes build/ beside the sources it builds
+    shutil.copytree(
+        REPO,
+        src,
+        ignore=shutil.ignore_patterns(
+            ".git", ".venv", "build", "dist", "*.egg-info", "__pycache__", ".pytest_cache", ".hypothesis"
+        ),
+    )
     out = subprocess.run(
-        [sys.executable, "-m", "build", "--wheel", "--outdir", str(tmp_path / "dist"), str(REPO)],
+        [sys.executable, "-m", "build", "--wheel", "--outdir", str(tmp_path / "dist"), str(src)],
         capture_output=True,
         text=True,
         timeout=600,

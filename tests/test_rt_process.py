@@ -169,3 +169,41 @@ def test_picks_with_cpu_hogs_beside_pickd(tmp_path, hogs):
     assert one_line and all(abs(r["measured_s"] / r["computed_s"] - 1) <= 0.03 for r in one_line), results
     assert st["state"] == "IDLE" and st["fault"] is None
     assert st["loop"]["dropped_samples"] == 0
+
+
+def _children(pid: int) -> list[int]:
+    out = []
+    for stat in os.listdir("/proc"):
+        if stat.isdigit():
+            try:
+                with open(f"/proc/{stat}/stat") as f:
+                    fields = f.read().rsplit(")", 1)[1].split()
+            except (FileNotFoundError, ProcessLookupError):
+                continue
+            if int(fields[1]) == pid:
+                out.append(int(stat))
+    return out
+
+
+def _cmdline(pid: int) -> str:
+    with open(f"/proc/{pid}/cmdline", "rb") as f:
+        return f.read().replace(b"\0", b" ").decode()
+
+
+def test_a_stalled_simulated_controller_is_no_following_error(tmp_path):
+    """The simulated controller frozen for 80 ms mid-motion (as a starved process is): its states
+    are that old when it runs again, and each carries the reference it followed, so the following
+    error compares like with like; the motion ends done (a stale state against the newest setpoint
+    read as an 8 deg error)."""
+    d = DaemonProcess(tmp_path)
+    try:
+        (sim,) = [p for p in _children(d.proc.pid) if "firmware_sim.fieldbus" in _cmdline(p)]
+        assert d.pickctl("execute", "--to", "100,-60,60,90,0", "--no-wait").returncode == 0
+        _wait(lambda: _status(d).get("motion", {}).get("elapsed_s", 0) > 0.4, what="the motion at speed")
+        os.kill(sim, signal.SIGSTOP)
+        time.sleep(0.08)
+        os.kill(sim, signal.SIGCONT)
+        st = _wait(lambda: (s := _status(d)).get("last_result") and s["state"] != "MOVING" and s, what="the end")
+        assert st["last_result"]["outcome"] == "done" and st["state"] == "IDLE", st
+    finally:
+        d.stop()

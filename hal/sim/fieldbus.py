@@ -128,10 +128,21 @@ class SimFieldbusHardware(Hardware):
         n = DOF
         q = np.array(s[2 : 2 + n])
         v = np.array(s[2 + n : 2 + 2 * n])
-        counts = np.array(s[2 + 2 * n : 2 + 3 * n], dtype=np.int64)
-        flags, bits = s[2 + 3 * n], s[3 + 3 * n]
+        # What the controller followed when it measured q: the following error compares like with
+        # like even when this state is a few milliseconds (or, starved, a hundred) old.
+        ref = np.array(s[2 + 2 * n : 2 + 3 * n])
+        counts = np.array(s[2 + 3 * n : 2 + 4 * n], dtype=np.int64)
+        flags, bits = s[2 + 4 * n], s[3 + 4 * n]
         return JointState(
-            now_ns, s[1], q, v, counts, bool(flags & ST_IN_POSITION), bool(flags & ST_MOVING), unpack_faults(bits)
+            now_ns,
+            s[1],
+            q,
+            v,
+            counts,
+            bool(flags & ST_IN_POSITION),
+            bool(flags & ST_MOVING),
+            unpack_faults(bits),
+            ref,
         )
 
     def _on_write(self, cmd: JointCommand) -> None:
