@@ -6,14 +6,18 @@
     [loop]
     rate_hz = 250.0
     max_consecutive_overruns = 5
-    realtime_priority = 50          # SCHED_FIFO priority of the loop thread; 0 = normal scheduling
+    realtime_priority = 50          # SCHED_FIFO priority of the real-time process; 0 = normal scheduling
+    dead_after_s = 0.5              # a real-time process that has not ticked for this long: FAULT
+    lock_memory = true              # mlockall in the real-time process, when permitted
     [robot]
     profile = ""                    # path to a profile TOML; "" = the shipped MK2
     [scene]
     file = ""                       # path to the start-up scene; "" = the shipped greenhouse
     [planner]
     margin_m = 0.01
-    budget_s = 2.0
+    budget_s = 2.0                  # the planner's own CPU time per plan, s
+    wall_limit_s = 10.0             # and the wall clock, s
+    nice = 0                        # the planning worker's nice value (0-19)
     [motion]
     arrival_tolerance_deg = 0.05    # measured motion time ends when every joint stays this close (once commanded there)
     settle_timeout_s = 2.0          # a via point not reached in position within this is a fault

@@ -63,7 +63,7 @@ class Notifier:
         self.send("STOPPING=1", "STATUS=stopping")
 
     def loop_alive(self, now_ns: int) -> None:
-        """Called by the loop thread after each tick: a ping when one is due."""
+        """Called for every tick sample that reaches pickd: a ping when one is due."""
         if self.watchdog_interval_ns and now_ns >= self._next_ping_ns:
             self._next_ping_ns = now_ns + self.watchdog_interval_ns
             self.send("WATCHDOG=1")

@@ -1,8 +1,9 @@
-"""The in-process simulated MK2 (firmware_sim's model) behind the HAL interface.
+"""The in-process simulated MK2 (mk2spec's drive model) behind the HAL interface, for tests.
 
 The model keeps its own clock: each read or write first advances the physics (at its own fixed
-rate) to the daemon's time, so the model runs against whatever clock drives the daemon, the wall
-clock in pickd or a simulated clock in tests.
+rate) to the caller's time, so it runs against whatever clock drives the loop: a simulated clock
+in the tests that run faster than real time. pickd runs the same model as a process of its own
+instead (hal.sim.fieldbus, firmware_sim.fieldbus), so its physics is no part of the tick.
 """
 
 from __future__ import annotations
