@@ -406,6 +406,8 @@ class RtController:
             ref = st.reference_rad
             if ref is not None:
                 flags |= m.HAS_REFERENCE
+            if self.at_rest:
+                flags |= m.AT_REST
             self._st = (st.position_rad, st.velocity_rad_s, st.counts, st.hardware_time_s, ref)
         else:
             flags = 0

@@ -73,6 +73,7 @@ class ProcessRt:
     def __init__(
         self,
         init: m.Init,
+        dof: int,
         on_tick,
         on_event,
         on_exit,
@@ -84,7 +85,7 @@ class ProcessRt:
         self.on_tick, self.on_event, self.on_exit, self.on_stall = on_tick, on_event, on_exit, on_stall
         self.dead_after_s = dead_after_s
         self.pass_fds = pass_fds
-        self.dtype = None
+        self.dtype = m.tick_dtype(dof)
         self.proc: subprocess.Popen | None = None
         self._cmd_fd: int | None = None
         self._out_fd: int | None = None
@@ -96,18 +97,12 @@ class ProcessRt:
 
     def start(self, init: m.Init | None = None) -> None:
         """Start a real-time process (again, after one ended) with this Init."""
-        from daemon.core.robot import default_profile, load_profile
-
         self.init = init or self.init
-        profile = load_profile(self.init.profile_path) if self.init.profile_path else default_profile()
-        self.dtype = m.tick_dtype(profile.dof)
         cmd_r, cmd_w = os.pipe()
         out_r, out_w = os.pipe()
-        env = dict(os.environ)
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "daemon.rt.process", str(cmd_r), str(out_w)],
             pass_fds=(cmd_r, out_w, *self.pass_fds),
-            env=env,
             stdin=subprocess.DEVNULL,
         )
         os.close(cmd_r)

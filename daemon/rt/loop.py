@@ -24,6 +24,19 @@ from dataclasses import dataclass
 import numpy as np
 
 
+def take_realtime(priority: int) -> str:
+    """SCHED_FIFO `priority` for the calling thread (and the threads it starts after) when asked
+    (> 0) and permitted (root, CAP_SYS_NICE, RLIMIT_RTPRIO as systemd's LimitRTPRIO sets it); what
+    it got, as "SCHED_FIFO n" or "normal (reason)"."""
+    if priority <= 0:
+        return "normal (realtime_priority = 0)"
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        return f"SCHED_FIFO {priority}"
+    except (PermissionError, OSError) as exc:
+        return f"normal ({exc.strerror or exc})"
+
+
 @dataclass(frozen=True)
 class LoopStats:
     ticks: int
@@ -71,13 +84,8 @@ class RealTimeLoop:
     def _raise_priority(self) -> None:
         """SCHED_FIFO for this thread when configured and permitted (root, CAP_SYS_NICE, or
         systemd's CPUSchedulingPolicy); otherwise the loop runs at normal priority and says so."""
-        if self.realtime_priority <= 0:
-            return
-        try:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self.realtime_priority))
-            self.scheduling = f"SCHED_FIFO {self.realtime_priority}"
-        except (PermissionError, OSError) as exc:
-            self.scheduling = f"normal ({exc.strerror or exc})"
+        if self.realtime_priority > 0:
+            self.scheduling = take_realtime(self.realtime_priority)
 
     def run(self, max_ticks: int | None = None) -> None:
         """Run in the calling thread until stop() (or max_ticks)."""

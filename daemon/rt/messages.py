@@ -15,6 +15,7 @@ HAS_STATE = 1
 IN_POSITION = 2
 MOVING = 4
 HAS_REFERENCE = 8
+AT_REST = 16  # the tick's judgement (RtController.at_rest), the one pickd reports
 
 PHASES = ("segment", "settle", "stopping", "done")  # daemon.rt.executor.Phase values, by index
 

@@ -29,7 +29,7 @@ from daemon.rt import messages as m
 from daemon.rt.channel import KIND_EVENT, FrameReader, FrameWriter
 from daemon.rt.clock import MonotonicClock
 from daemon.rt.controller import RtController
-from daemon.rt.loop import RealTimeLoop
+from daemon.rt.loop import RealTimeLoop, take_realtime
 
 MCL_CURRENT, MCL_FUTURE = 1, 2
 IDLE_GC_S = 30.0  # with the collector off, cyclic garbage is collected only while no run is under way
@@ -61,16 +61,6 @@ def lock_memory() -> str:
         return f"not locked ({exc})"
 
 
-def set_realtime(priority: int) -> str:
-    if priority <= 0:
-        return "normal (realtime_priority = 0)"
-    try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
-        return f"SCHED_FIFO {priority}"
-    except (PermissionError, OSError) as exc:
-        return f"normal ({exc.strerror or exc})"
-
-
 def _read_init(reader: FrameReader) -> m.Init:
     while True:
         frames = reader.read()
@@ -88,7 +78,7 @@ def main(argv: list[str]) -> int:
     os.set_blocking(cmd_fd, False)
     writer = FrameWriter(out_fd)
     sink = PipeSink(writer)
-    scheduling = set_realtime(init.realtime_priority)
+    scheduling = take_realtime(init.realtime_priority)
     sys.setswitchinterval(0.0005)  # the link's reader threads hand the interpreter back quickly
 
     from daemon.core.robot import default_profile, load_profile

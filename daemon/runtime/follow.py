@@ -44,6 +44,7 @@ class RtFollower:
                 self.last_state = st
             self.last_setpoint = sp
             self.hold_rad = r["hold_q"].copy()
+            self._at_rest = bool(flags & m.AT_REST)
             self.tick_stats.add(int(r["wake_ns"] - r["deadline_ns"]), int(r["work_ns"]))
             self.tick_stats.counters = (int(r["ticks"]), int(r["missed"]), int(r["overruns"]), int(r["dropped"]))
             run = self.run

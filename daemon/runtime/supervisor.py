@@ -30,10 +30,10 @@ import numpy as np
 from daemon.core.pick import JointTarget, PickPlan, Target
 from daemon.core.scene import Scene
 from daemon.rt import messages as m
-from daemon.rt.executor import Phase, Setpoint
+from daemon.rt.executor import Setpoint
 from daemon.rt.link import RtGone
 from daemon.rt.stats import TickStats
-from daemon.rt.table import SetpointTable, build_table
+from daemon.rt.table import build_table
 from daemon.runtime.follow import RtFollower
 from daemon.runtime.runs import MotionResult, MotionRun, StoredPlan, open_record
 from daemon.runtime.state import MotionSettings, RequestError, State
@@ -79,6 +79,7 @@ class Supervisor(RtFollower):
         self.last_state: JointState | None = None
         self.last_setpoint: Setpoint | None = None
         self.hold_rad: np.ndarray | None = None
+        self._at_rest = False
         self.hal_status: dict[str, Any] = {
             "backend": None,
             "lifecycle": "unconfigured",
@@ -124,14 +125,8 @@ class Supervisor(RtFollower):
 
     @property
     def at_rest(self) -> bool:
-        st = self.last_state
-        moving = self.run is not None and self.run.phase != Phase.DONE
-        return (
-            st is not None
-            and not moving
-            and not st.moving
-            and bool(np.all(np.abs(st.velocity_rad_s) < self.settings.at_rest_rad_s))
-        )
+        """The tick's judgement in its latest sample (RtController.at_rest)."""
+        return self._at_rest
 
     @property
     def visible_state(self) -> State:
@@ -165,7 +160,7 @@ class Supervisor(RtFollower):
                 self._replies.pop(rid, None)
         return reply
 
-    # --- from the real-time side (its pump thread, or the inline loop thread) ------------------------
+    # --- requests (server threads); what the real-time side reports is in RtFollower (follow.py) ---
     def status(self) -> dict[str, Any]:
         with self._lock:
             st, sp = self.last_state, self.last_setpoint
@@ -280,11 +275,7 @@ class Supervisor(RtFollower):
         try:
             future: Future = self.worker.submit(key, scene_dict, start, target, seed)
             plan: PickPlan = future.result(timeout=timeout_s)
-            table = (
-                build_table(plan.trajectory, 1.0 / self.settings.rate_hz)
-                if plan.trajectory.segments
-                else SetpointTable(1.0 / self.settings.rate_hz, ())
-            )
+            table = build_table(plan.trajectory, 1.0 / self.settings.rate_hz)
         finally:
             with self._lock:
                 self._planning -= 1
@@ -382,10 +373,7 @@ class Supervisor(RtFollower):
         if not reply.get("ok"):
             reason = reply.get("reason") or "reset refused"
             raise RequestError("not_at_rest" if "not at rest" in reason else "reset_refused", reason)
-        with self._lock:
-            if self.state == State.FAULT:  # the tick's answer and its event come together
-                self.fault_reason = None
-                self._set_state(State.IDLE, reset=True)
+        with self._lock:  # the tick's answer made the state IDLE before it woke us (on_rt_event)
             return {"state": self.visible_state.value, "reset": True}
 
     def home(self, seed: int = 0) -> StoredPlan:

@@ -184,6 +184,7 @@ class Daemon:
             )
         self.rt = ProcessRt(
             self._init(self.supervisor.fault_reason),
+            self.profile.dof,
             self.supervisor.on_rt_tick,
             self._on_event,
             self._rt_exited,

@@ -16,16 +16,22 @@ from hal.base import Hardware, HardwareError, JointCommand, JointState
 from mk2spec.model import Injection, Mk2Model, SimParams
 
 
+def sim_params(settings: dict) -> SimParams:
+    """The `[hal.sim]` settings (initial_deg aside) as SimParams; an unknown key or a bad value is a
+    ValueError naming it."""
+    known = {f.name for f in fields(SimParams)}
+    unknown = sorted(set(settings) - known)
+    if unknown:
+        raise ValueError(f"hal.sim: unknown setting(s) {', '.join(unknown)} (known: {', '.join(sorted(known))})")
+    return SimParams(**settings)
+
+
 class SimHardware(Hardware):
     backend = "sim"
 
     def __init__(self, profile, initial_deg=None, **params):
         super().__init__(profile)
-        known = {f.name for f in fields(SimParams)}
-        unknown = sorted(set(params) - known)
-        if unknown:
-            raise ValueError(f"hal.sim: unknown setting(s) {', '.join(unknown)} (known: {', '.join(sorted(known))})")
-        self.params = SimParams(**params)
+        self.params = sim_params(params)
         self.initial_rad = None if initial_deg is None else np.radians(np.asarray(initial_deg, dtype=float))
         self.model: Mk2Model | None = None
         self._t0_ns: int | None = None

@@ -19,14 +19,18 @@ was seen starved for just over 0.1 s, so its timeout is the one the serial HIL t
 
 from __future__ import annotations
 
+import json
 import os
 import pickle
 import socket
+import subprocess
+import sys
 import time
 
 import numpy as np
 
 from hal.base import Hardware, HardwareError, JointCommand, JointState
+from hal.sim import sim_params
 from mk2spec.fieldbus import (
     DOF,
     SETPOINT_STAMP,
@@ -185,20 +189,9 @@ class SimulatedController:
     replaced and find the arm where the controller stopped it."""
 
     def __init__(self, profile_path: str | None, settings: dict, priority: int = 60):
-        import json
-        import subprocess
-        import sys
-        from dataclasses import fields
-
-        from mk2spec.model import SimParams
-
         settings = dict(settings)
         initial = settings.pop("initial_deg", None)
-        known = {f.name for f in fields(SimParams)} | {"initial_deg"}
-        unknown = sorted(set(settings) - known)
-        if unknown:
-            raise ValueError(f"hal.sim: unknown setting(s) {', '.join(unknown)} (known: {', '.join(sorted(known))})")
-        SimParams(**settings)  # bad values fail here, before anything starts
+        sim_params(settings)  # bad settings fail here, before anything starts
         sp_r, sp_w = os.pipe()
         st_r, st_w = os.pipe()
         ours, theirs = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
