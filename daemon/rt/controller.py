@@ -190,12 +190,10 @@ class RtController:
         moving = self.run is not None and not self.run.executor.done
         # The controller's own judgement first; the measured velocity dithers by about a count per
         # filter time at rest, so its threshold sits above that.
-        return (
-            st is not None
-            and not moving
-            and not st.moving
-            and bool(np.all(np.abs(st.velocity_rad_s) < self.settings.at_rest_rad_s))
-        )
+        if st is None or moving or st.moving:
+            return False
+        limit = self.settings.at_rest_rad_s  # five floats, every idle tick: plain Python, no numpy call
+        return all(-limit < v < limit for v in st.velocity_rad_s.tolist())
 
     def _begin_reset(self, request_id: int) -> None:
         """Clear a FAULT: the hardware recovers first (link re-established, controller fault cleared,
