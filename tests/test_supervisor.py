@@ -46,7 +46,17 @@ def test_default_pick_matches_the_computed_motion(rig):
     assert "motion_end" in events and "fault" not in events
 
 
-def test_stop_mid_motion_comes_to_rest_within_bounds_and_is_logged(rig, profile):
+@pytest.fixture
+def paced_rig(tmp_path):
+    """A rig whose clock runs at most 4x real time: a flat-out clock can race through the rest of
+    the line before the test thread gets to send its stop (seen on a loaded CI machine)."""
+    r = SimRig(tmp_path / "records", speedup=4.0)
+    yield r
+    r.close()
+
+
+def test_stop_mid_motion_comes_to_rest_within_bounds_and_is_logged(paced_rig, profile):
+    rig = paced_rig
     stored = rig.sup.plan(JointTarget(np.radians([100, -60, 60, 90, 0])))
     rig.sup.execute(stored.plan_id)
     rig.wait_sim(0.4)
