@@ -10,8 +10,9 @@ PLANT = {"name": "p", "polygon": [[0.6, -0.1], [0.8, -0.1], [0.8, 0.1], [0.6, 0.
 
 def test_default_scene_is_two_plants_with_fruits(scene):
     assert [p.name for p in scene.prisms] == ["plant-a", "plant-b"]
-    assert {b.name for b in scene.boxes} == {"cart", "floor"}
-    assert len(scene.fruits) == 3
+    assert {b.name for b in scene.boxes} == {"cart", "crate", "floor"}
+    assert len(scene.fruits) == 3 and all(f.radius_m == 0.035 and f.approach is None for f in scene.fruits)
+    assert scene.drop is not None and scene.drop.approach == (0.0, 0.0, -1.0)
     # The plants stand side by side in front of the robot (+x), one on each side of the x axis.
     a, b = scene.prisms
     assert min(x for x, _ in a.polygon_m) > 0.5 and max(y for _, y in a.polygon_m) < 0
@@ -24,6 +25,7 @@ def test_toml_and_json_read_the_same(tmp_path, scene):
     path.write_text(json.dumps(data))
     again = load_scene(path)
     assert again.prisms == scene.prisms and again.boxes == scene.boxes and again.fruits == scene.fruits
+    assert again.drop == scene.drop
 
 
 def test_clockwise_polygons_are_turned_counter_clockwise():
@@ -78,3 +80,40 @@ def test_malformed_file_text():
         scene_from_text("[[obstacle]\nname=", "x.toml", "toml")
     with pytest.raises(InputError, match=r"scene missing.toml: file not found"):
         load_scene("missing.toml")
+
+
+@pytest.mark.parametrize(
+    ("fruit", "message"),
+    [
+        ({"radius": 0.0}, r"fruit\[0\] \(f\)\.radius: expected a radius in m in \(0, 0.25\], got 0.0"),
+        ({"radius": 35}, r"\.radius: expected a radius in m in \(0, 0.25\], got 35"),
+        ({"approach": [0, 0, 0]}, r"fruit\[0\] \(f\)\.approach: the direction \[0, 0, 0\] has zero length"),
+        ({"approach": [1, 0]}, r"\.approach: expected a direction \[x, y, z\] of 3 finite numbers, got \[1, 0\]"),
+        ({"colour": "red"}, r"unknown key\(s\) colour \(allowed: approach, name, position, radius\)"),
+    ],
+)
+def test_fruit_radius_and_approach_are_checked(fruit, message):
+    with pytest.raises(InputError, match=message):
+        parse_scene({"fruit": [{"name": "f", "position": [0.5, 0, 0.2], **fruit}]})
+
+
+def test_fruit_approach_is_normalised_and_drop_defaults_to_pointing_down():
+    s = parse_scene(
+        {"fruit": [{"name": "f", "position": [0.5, 0, 0.2], "approach": [2, 0, 0]}], "drop": {"position": [0, -0.4, 0]}}
+    )
+    assert s.fruits[0].approach == (1.0, 0.0, 0.0)
+    assert s.drop.position_m == (0.0, -0.4, 0.0) and s.drop.approach == (0.0, 0.0, -1.0)
+
+
+@pytest.mark.parametrize(
+    ("drop", "message"),
+    [
+        ({}, r"scene\.drop: missing key 'position'"),
+        ({"position": [0, 0, 0], "height": 1}, r"scene\.drop: unknown key\(s\) height \(allowed: approach, position\)"),
+        ({"position": [0, 0, 400]}, r"scene\.drop\.position: 400 is beyond 20.0 m"),
+        ([0, 0, 0], r"scene\.drop: expected a table with position"),
+    ],
+)
+def test_bad_drop_tables_name_the_field(drop, message):
+    with pytest.raises(InputError, match=message):
+        parse_scene({"drop": drop})

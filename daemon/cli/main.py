@@ -1,6 +1,6 @@
 """pickctl: the command-line interface of pickd.
 
-    pickctl plan [--scene FILE] [--from DEG,...] (--to DEG,... | --to-fruit NAME | --to-xyz X,Y,Z)
+    pickctl plan [--scene FILE] [--from DEG,...] (--to DEG,... | --to-fruit NAME | --to-xyz X,Y,Z | --cycle)
                  [--approach X,Y,Z] [--roll DEG] [--seed N] [--budget S] [--margin M] [--json] [--daemon]
     pickctl execute [PLAN_ID | --to ... | --to-fruit NAME | --to-xyz X,Y,Z] [--no-wait] [--json]
     pickctl status | stop | reset | home [--json]
@@ -63,6 +63,19 @@ def _parser() -> argparse.ArgumentParser:
     target.add_argument("--to", metavar="DEG,...", help="goal joint angles in deg")
     target.add_argument("--to-fruit", metavar="NAME", help="a fruit of the scene")
     target.add_argument("--to-xyz", metavar="X,Y,Z", help="a TCP position in m, base frame")
+    target.add_argument(
+        "--cycle", action="store_true", help="the pick cycle of every fruit of the scene: order, motions, gripper"
+    )
+    plan.add_argument(
+        "--detach", choices=("pull", "twist"), default="pull", help="--cycle: how the gripper detaches a fruit"
+    )
+    plan.add_argument(
+        "--rate",
+        type=float,
+        default=250.0,
+        metavar="HZ",
+        help="--cycle --json: the trajectory samples' rate (the loop's)",
+    )
     plan.add_argument(
         "--approach", metavar="X,Y,Z", help="gripper axis at the target; default: horizontal, away from the base"
     )
@@ -171,8 +184,10 @@ def cmd_plan(args) -> int:
     scene = load_scene(args.scene) if args.scene else default_scene()
     if not (args.budget > 0 and math.isfinite(args.budget)):
         raise InputError(f"--budget: expected a time > 0 s, got {args.budget}")
-    planner = PickPlanner(profile, scene, args.margin, AcaSettings(time_budget_s=args.budget))
     start = np.radians(_floats(args.start, profile.dof, "--from")) if args.start else profile.home_rad
+    if args.cycle:
+        return _plan_cycle(args, profile, scene, start)
+    planner = PickPlanner(profile, scene, args.margin, AcaSettings(time_budget_s=args.budget))
     target = _target(args, profile.dof)
     plan = planner.plan(start, target, seed=args.seed)
     if args.json:
@@ -187,6 +202,39 @@ def cmd_plan(args) -> int:
         )
         _print_plan(plan, f"{'home' if not args.start else 'start'} -> {label}", sys.stdout)
     return 0
+
+
+def _plan_cycle(args, profile, scene, start) -> int:
+    from daemon.core.cycle import CyclePlanner, CycleSettings
+    from daemon.core.wire import cycle_to_dict
+
+    if args.daemon:
+        raise InputError("--cycle --daemon: the daemon runs cycles with 'pickctl pick'")
+    if not (args.rate > 0 and math.isfinite(args.rate)):
+        raise InputError(f"--rate: expected a rate > 0 Hz, got {args.rate}")
+    planner = CyclePlanner(
+        profile, scene, args.margin, AcaSettings(time_budget_s=args.budget), CycleSettings(detach=args.detach)
+    )
+    if scene.drop is None:
+        raise InputError(f"scene {scene.name!r}: --cycle needs a [drop] table (where the gripper opens over the crate)")
+    cycle = planner.plan_cycle(start, seed=args.seed)
+    if args.json:
+        print(json.dumps(cycle_to_dict(cycle, 1.0 / args.rate)))
+        return 0 if cycle.fruits else 3
+    print(f"scene {scene.name}: pick cycle of {len(scene.fruits)} fruit(s), order {' -> '.join(cycle.sequence) or '-'}")
+    for fc in cycle.fruits:
+        parts = ", ".join(f"{s.kind} {s.duration_s:.2f}" for s in fc.steps)
+        print(f"  {fc.fruit}: {fc.time_s:6.2f} s  ({parts}; planned in {fc.planning_time_s * 1000:.0f} ms)")
+    for s in cycle.skipped:
+        print(f"  {s.fruit}: skipped: {s.reason}")
+    if cycle.fruits:
+        print(
+            f"cycle {cycle.cycle_time_s:.2f} s, {cycle.seconds_per_fruit:.2f} s per fruit, "
+            f"{3600.0 / cycle.seconds_per_fruit:.0f} fruits per hour; planning {cycle.planning_time_s * 1000:.0f} ms"
+        )
+        return 0
+    print("no fruit can be picked")
+    return 3
 
 
 # Options whose values are number lists that may start with a minus sign ("--to -20,-100,...").

@@ -7,12 +7,16 @@ once per scene and only their transforms change per query (the hot path of plann
 Each distance the world computes is a *constraint* c with a row rho[c] of displacement radii
 (see `daemon.core.robot.bounds`): along any joint motion dq, distance c shrinks by at most
 rho[c] . |dq|. The motion validator uses these rows to prove straight lines free.
+
+For the pick cycle the world can hold fruits as sphere obstacles (the ones not being picked) and
+a fruit attached to the gripper (MoveIt's attached collision object): a ball at the TCP that is
+one more robot capsule, on the last frame, checked against every obstacle and the arm's links.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import fcl
 import numpy as np
@@ -20,8 +24,8 @@ import numpy as np
 from daemon.core.errors import InputError, InvalidConfigurationError
 from daemon.core.robot.bounds import displacement_radii
 from daemon.core.robot.kinematics import Kinematics
-from daemon.core.robot.profile import RobotProfile
-from daemon.core.scene import Box, Prism, Scene
+from daemon.core.robot.profile import Capsule, RobotProfile
+from daemon.core.scene import Box, Fruit, Prism, Scene
 
 DEFAULT_MARGIN_M = 0.01
 
@@ -42,6 +46,18 @@ def _box_object(box: Box) -> fcl.CollisionObject:
     c, s = math.cos(yaw), math.sin(yaw)
     rot = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
     return fcl.CollisionObject(fcl.Box(*box.size_m), fcl.Transform(rot, np.array(box.center_m, dtype=float)))
+
+
+def _sphere_object(fruit: Fruit) -> fcl.CollisionObject:
+    return fcl.CollisionObject(fcl.Sphere(fruit.radius_m), fcl.Transform(np.array(fruit.position_m, dtype=float)))
+
+
+def with_attached(profile: RobotProfile, fruit: Fruit) -> RobotProfile:
+    """The profile with a grasped fruit as one more capsule: a ball of its radius at the TCP."""
+    tcp = np.array(profile.tcp_m, dtype=float)
+    tcp.flags.writeable = False
+    ball = Capsule(f"attached {fruit.name}", profile.dof, fruit.radius_m, tcp, tcp)
+    return replace(profile, capsules=(*profile.capsules, ball))
 
 
 def _axis_to_z(direction: np.ndarray) -> np.ndarray:
@@ -83,16 +99,28 @@ class Contact:
 class CollisionWorld:
     """Distances between the robot and a scene, for one configuration at a time."""
 
-    def __init__(self, profile: RobotProfile, scene: Scene, margin_m: float = DEFAULT_MARGIN_M):
+    def __init__(
+        self,
+        profile: RobotProfile,
+        scene: Scene,
+        margin_m: float = DEFAULT_MARGIN_M,
+        fruit_obstacles: tuple[Fruit, ...] = (),
+        attached: Fruit | None = None,
+    ):
+        """`fruit_obstacles`: fruits that are obstacles (spheres); `attached`: the fruit in the
+        gripper (its own ball at the TCP, checked against everything but the gripper and wrist)."""
         if not (margin_m > 0 and math.isfinite(margin_m)):
             raise InputError(f"margin_m: expected a distance > 0 m, got {margin_m!r}")
+        if attached is not None:
+            profile = with_attached(profile, attached)
         self.profile = profile
         self.scene = scene
         self.margin_m = float(margin_m)
         self.kin = Kinematics(profile)
-        self.obstacle_names = scene.obstacle_names
+        self.obstacle_names = scene.obstacle_names + tuple(f"fruit {f.name}" for f in fruit_obstacles)
         self._obstacles = [fcl.CollisionObject(_prism_geometry(p), fcl.Transform()) for p in scene.prisms]
         self._obstacles += [_box_object(b) for b in scene.boxes]
+        self._obstacles += [_sphere_object(f) for f in fruit_obstacles]
 
         caps = profile.capsules
         self.capsule_names = tuple(c.name for c in caps)
@@ -104,7 +132,8 @@ class CollisionWorld:
             length = float(np.linalg.norm(axis))
             local_rot.append(_axis_to_z(axis) if length > 1e-12 else np.eye(3))
             local_center.append((c.from_m + c.to_m) / 2.0)
-            self._cap_objects.append(fcl.CollisionObject(fcl.Capsule(c.radius_m, length), fcl.Transform()))
+            shape = fcl.Capsule(c.radius_m, length) if length > 1e-12 else fcl.Sphere(c.radius_m)
+            self._cap_objects.append(fcl.CollisionObject(shape, fcl.Transform()))
         self._local_rot = np.stack(local_rot)
         self._local_center = np.stack(local_center)
         self._req = fcl.DistanceRequest()

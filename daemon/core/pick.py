@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from daemon.core.collision import DEFAULT_MARGIN_M, CollisionWorld
-from daemon.core.errors import InputError, InvalidConfigurationError
+from daemon.core.errors import InputError, InvalidConfigurationError, NoPathError
 from daemon.core.line_validator import MotionValidator
 from daemon.core.plan import (
     AcaSettings,
@@ -28,7 +28,7 @@ from daemon.core.plan import (
 )
 from daemon.core.robot.kinematics import PickerIk
 from daemon.core.robot.profile import RobotProfile
-from daemon.core.scene import Scene
+from daemon.core.scene import Fruit, Scene
 from daemon.core.timing import Trajectory, joint_minimum_times, time_path
 
 
@@ -82,10 +82,13 @@ class PickPlanner:
         scene: Scene,
         margin_m: float = DEFAULT_MARGIN_M,
         settings: AcaSettings = AcaSettings(),
+        fruit_obstacles: tuple[Fruit, ...] = (),
+        attached: Fruit | None = None,
     ):
+        """`fruit_obstacles` and `attached`: the pick cycle's worlds (daemon.core.collision)."""
         self.profile = profile
         self.scene = scene
-        self.world = CollisionWorld(profile, scene, margin_m)
+        self.world = CollisionWorld(profile, scene, margin_m, fruit_obstacles, attached)
         self.validator = MotionValidator(self.world)
         self.space = JointSpace.for_robot(
             profile.position_min_rad, profile.position_max_rad, profile.velocity_max_rad_s, self.world.rho
@@ -134,6 +137,27 @@ class PickPlanner:
             )
         candidates = np.stack(valid)
         return candidates[int(np.argmin(self.direct_time_s(start_rad, candidates)))]
+
+    def plan_lines(self, waypoints_rad: np.ndarray) -> PickPlan:
+        """Time a given path of straight lines (no search) after certifying every line in this
+        world (eq. 10); NoPathError names the line and what blocks it."""
+        t0 = time.perf_counter()
+        wp = np.atleast_2d(np.asarray(waypoints_rad, dtype=float))
+        for k, q in enumerate(wp):
+            self.world.require_valid(q, f"waypoint {k + 1}")
+        for k in range(len(wp) - 1):
+            check = self.validator.check(wp[k], wp[k + 1])
+            if not check.free:
+                raise NoPathError(
+                    f"line {k + 1} of {len(wp) - 1} is blocked at {check.lambda_contact:.2f} of its length: "
+                    f"{check.contact.describe()}"
+                )
+        planning = time.perf_counter() - t0
+        t1 = time.perf_counter()
+        trajectory = self._time(wp)
+        return PickPlan(
+            wp[0], wp[-1], trajectory, planning, time.perf_counter() - t1, 0, len(wp) - 1, len(wp), self.scene.name
+        )
 
     def plan(self, start_rad, target: Target, seed: int = 0) -> PickPlan:
         """Plan and time a pick; raises InputError, InvalidConfigurationError or NoPathError."""

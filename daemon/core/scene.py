@@ -18,6 +18,15 @@ File format (TOML shown; JSON has the same keys):
     [[fruit]]
     name = "tomato-1"
     position = [0.5, -0.2, 0.3]
+    radius = 0.035                       # optional, m
+    approach = [1.0, 0.0, 0.0]           # optional: gripper axis at the grasp (default horizontal,
+                                         # away from the base)
+    [drop]                               # optional: where the gripper opens over the crate
+    position = [0.0, -0.42, 0.05]        # TCP, m
+    approach = [0.0, 0.0, -1.0]          # optional, default pointing down
+
+Fruits are spheres: in the pick cycle (daemon.core.cycle) every fruit not being picked is an
+obstacle, and a grasped fruit travels with the gripper until it is released at the drop.
 """
 
 from __future__ import annotations
@@ -64,10 +73,25 @@ class Box:
     yaw_deg: float = 0.0
 
 
+DEFAULT_FRUIT_RADIUS_M = 0.035
+DEFAULT_DROP_APPROACH = (0.0, 0.0, -1.0)
+MAX_FRUIT_RADIUS_M = 0.25
+
+
 @dataclass(frozen=True)
 class Fruit:
     name: str
     position_m: tuple[float, float, float]
+    radius_m: float = DEFAULT_FRUIT_RADIUS_M
+    approach: tuple[float, float, float] | None = None  # None: horizontal, away from the base
+
+
+@dataclass(frozen=True)
+class Drop:
+    """Where the gripper opens over the crate: the TCP position and the gripper axis there."""
+
+    position_m: tuple[float, float, float]
+    approach: tuple[float, float, float] = DEFAULT_DROP_APPROACH
 
 
 @dataclass(frozen=True)
@@ -77,6 +101,7 @@ class Scene:
     boxes: tuple[Box, ...] = ()
     fruits: tuple[Fruit, ...] = ()
     source: str = field(default="<memory>", compare=False)
+    drop: Drop | None = None
 
     def fruit(self, name: str) -> Fruit:
         for f in self.fruits:
@@ -100,14 +125,23 @@ class Scene:
             {"name": b.name, "center": list(b.center_m), "size": list(b.size_m), "yaw_deg": b.yaw_deg}
             for b in self.boxes
         ]
-        out["fruit"] = [{"name": f.name, "position": list(f.position_m)} for f in self.fruits]
+        out["fruit"] = []
+        for f in self.fruits:
+            item: dict[str, Any] = {"name": f.name, "position": list(f.position_m), "radius": f.radius_m}
+            if f.approach is not None:
+                item["approach"] = list(f.approach)
+            out["fruit"].append(item)
+        if self.drop is not None:
+            out["drop"] = {"position": list(self.drop.position_m), "approach": list(self.drop.approach)}
         return out
 
 
-_TOP_KEYS = {"name", "description", "obstacle", "box", "fruit"}
+_TOP_KEYS = {"name", "description", "obstacle", "box", "fruit", "drop"}
 _OBSTACLE_KEYS = {"name", "polygon", "z"}
 _BOX_KEYS = {"name", "center", "size", "yaw_deg"}
-_FRUIT_KEYS = {"name", "position"}
+_FRUIT_KEYS = {"name", "position", "radius", "approach"}
+_DROP_KEYS = {"position", "approach"}
+_OPTIONAL_KEYS = {"yaw_deg", "radius", "approach"}
 
 
 def _is_number(v: Any) -> bool:
@@ -141,7 +175,7 @@ def _items(data: dict, key: str, allowed: set[str], where: str) -> list[tuple[st
         unknown = sorted(set(item) - allowed)
         if unknown:
             raise InputError(f"{label}: unknown key(s) {', '.join(unknown)} (allowed: {', '.join(sorted(allowed))})")
-        for k in allowed - {"yaw_deg"}:
+        for k in allowed - _OPTIONAL_KEYS:
             if k not in item:
                 raise InputError(f"{label}: missing key '{k}'")
         out.append((label, item))
@@ -215,11 +249,39 @@ def parse_scene(data: Any, source: str = "scene") -> Scene:
     fruits = []
     for label, item in _items(data, "fruit", _FRUIT_KEYS, source):
         unique(item["name"], label)
-        fruits.append(Fruit(item["name"], _coords(item["position"], 3, f"{label}.position")))
+        radius = item.get("radius", DEFAULT_FRUIT_RADIUS_M)
+        if not _is_number(radius) or not 0 < radius <= MAX_FRUIT_RADIUS_M:
+            raise InputError(f"{label}.radius: expected a radius in m in (0, {MAX_FRUIT_RADIUS_M}], got {radius!r}")
+        approach = _direction(item["approach"], f"{label}.approach") if "approach" in item else None
+        fruits.append(Fruit(item["name"], _coords(item["position"], 3, f"{label}.position"), float(radius), approach))
+    drop = _drop(data["drop"], f"{source}.drop") if "drop" in data else None
     name = data.get("name", Path(source).stem)
     if not isinstance(name, str):
         raise InputError(f"{source}.name: expected a string, got {name!r}")
-    return Scene(name, tuple(prisms), tuple(boxes), tuple(fruits), source)
+    return Scene(name, tuple(prisms), tuple(boxes), tuple(fruits), source, drop)
+
+
+def _direction(value: Any, where: str) -> tuple[float, float, float]:
+    """A direction: three finite numbers, not all zero; returned as a unit vector."""
+    if not isinstance(value, (list, tuple)) or len(value) != 3 or not all(_is_number(v) for v in value):
+        raise InputError(f"{where}: expected a direction [x, y, z] of 3 finite numbers, got {value!r}")
+    norm = math.sqrt(sum(float(v) ** 2 for v in value))
+    if norm < 1e-9:
+        raise InputError(f"{where}: the direction {list(value)} has zero length")
+    return tuple(float(v) / norm for v in value)
+
+
+def _drop(value: Any, where: str) -> Drop:
+    if not isinstance(value, dict):
+        raise InputError(f"{where}: expected a table with position (and approach), got {value!r}")
+    unknown = sorted(set(value) - _DROP_KEYS)
+    if unknown:
+        raise InputError(f"{where}: unknown key(s) {', '.join(unknown)} (allowed: {', '.join(sorted(_DROP_KEYS))})")
+    if "position" not in value:
+        raise InputError(f"{where}: missing key 'position'")
+    position = _coords(value["position"], 3, f"{where}.position")
+    approach = _direction(value["approach"], f"{where}.approach") if "approach" in value else DEFAULT_DROP_APPROACH
+    return Drop(position, approach)
 
 
 def scene_from_text(text: str, source: str, fmt: str) -> Scene:

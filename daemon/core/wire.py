@@ -74,3 +74,57 @@ def target_from_request(req: dict[str, Any], dof: int) -> Target:
             raise InputError(f"to_fruit: expected a fruit name, got {req['to_fruit']!r}")
         return FruitTarget(req["to_fruit"], approach, math.radians(roll))
     return CartesianTarget(tuple(_numbers(req["to_xyz"], 3, "to_xyz")), approach, math.radians(roll), "to_xyz")
+
+
+def trajectory_samples(plan: PickPlan, dt_s: float) -> dict[str, Any]:
+    """The motion sampled from its start to its end at the loop period (full float precision)."""
+    traj = plan.trajectory
+    n = int(math.floor(traj.motion_time_s / dt_s + 1e-9)) + 1
+    t = np.arange(n) * dt_s
+    if t[-1] < traj.motion_time_s - 1e-12:
+        t = np.append(t, traj.motion_time_s)
+    q, _, _ = traj.sample(t)
+    return {"dt_s": dt_s, "positions_deg": np.degrees(q).tolist()}
+
+
+def cycle_to_dict(cycle, dt_s: float) -> dict[str, Any]:
+    """A daemon.core.cycle.CyclePlan as the JSON of `pickctl plan --cycle --json`."""
+    motions, actions = [], []
+    for fc in cycle.fruits:
+        for step in fc.steps:
+            if step.kind in ("close", "detach", "open"):
+                action = {"fruit": step.fruit, "kind": step.kind, "duration_s": step.duration_s}
+                if step.plan is not None:  # the detach's own motion (pull or twist)
+                    action["waypoints_deg"] = [degrees(w) for w in step.plan.waypoints_rad]
+                    action["trajectory"] = trajectory_samples(step.plan, dt_s)
+                actions.append(action)
+            else:
+                motions.append(
+                    {
+                        "fruit": step.fruit,
+                        "kind": step.kind,
+                        "waypoints_deg": [degrees(w) for w in step.plan.waypoints_rad],
+                        "motion_time_s": step.plan.trajectory.motion_time_s,
+                        "trajectory": trajectory_samples(step.plan, dt_s),
+                    }
+                )
+    return {
+        "sequence": list(cycle.sequence),
+        "skipped": [{"fruit": s.fruit, "reason": s.reason} for s in cycle.skipped],
+        "motions": motions,
+        "actions": actions,
+        "cycle_time_s": cycle.cycle_time_s,
+        "seconds_per_fruit": cycle.seconds_per_fruit,
+        "fruits_per_hour": 3600.0 / cycle.seconds_per_fruit if cycle.seconds_per_fruit else 0.0,
+        "estimate_s": cycle.estimate_s,
+        "planning_time_s": cycle.planning_time_s,
+        "fruits": [
+            {
+                "fruit": fc.fruit,
+                "time_s": fc.time_s,
+                "planning_time_s": fc.planning_time_s,
+                "max_tcp_deviation_m": fc.max_tcp_deviation_m,
+            }
+            for fc in cycle.fruits
+        ],
+    }

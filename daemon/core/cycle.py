@@ -1,0 +1,405 @@
+"""The pick cycle: approach, grasp, detach, retreat, drop, for every fruit of a plant.
+
+One fruit, in execution order (each motion planned and timed by the existing pipeline: the
+paper's lines (eq. 10) timed by eqs. 11-23, the arm stopping at each via point):
+
+    transfer  current pose -> pre-grasp (`standoff_m` back along the approach)
+    approach  pre-grasp -> grasp, the TCP within `tcp_tolerance_m` of the straight Cartesian line
+    close     the gripper closes on the fruit
+    detach    twist the gripper's roll joint (`twist_deg`) or pull back along the approach (`pull_m`)
+    retreat   back out to the pre-grasp along the same Cartesian line, the fruit attached
+    to-drop   pre-grasp -> drop pose over the crate, the fruit attached
+    open      the gripper opens: the fruit falls into the crate
+
+Worlds (daemon.core.collision): every fruit not yet picked, other than the one being picked, is
+an obstacle; from the grasp to the drop the fruit is a ball attached at the TCP. The fruit being
+picked is no obstacle for its own transfer and approach: at the default 8 cm standoff the
+gripper at the pre-grasp is exactly one 10 mm margin from a 35 mm fruit.
+
+The Cartesian tolerance is proved, not sampled: along a joint-space line the TCP moves at most
+rho_tcp . |dq| (daemon.core.robot.bounds), so between grid points s apart it is within
+rho_tcp . |dq| s / 2 of one of them; the deviation bound is the grid's worst plus that. A line
+whose bound exceeds the tolerance is split at the Cartesian midpoint (IK on the same branch).
+
+Many fruits: the order minimises the estimated cycle time (daemon.core.ordering) from the
+straight-line lower bounds (eq. 13 per motion, the gripper's times, the drop trips); each fruit
+is then planned for real from where the previous one ended. A fruit that cannot be picked
+(unreachable, blocked, no path) is skipped with its reason and the others continue.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections import OrderedDict
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from daemon.core.collision import DEFAULT_MARGIN_M, with_attached
+from daemon.core.errors import InputError, PickdError
+from daemon.core.ordering import best_order
+from daemon.core.pick import CartesianTarget, JointTarget, PickPlan, PickPlanner
+from daemon.core.plan import AcaSettings
+from daemon.core.robot.bounds import displacement_radii
+from daemon.core.robot.profile import RobotProfile
+from daemon.core.scene import Fruit, Scene
+
+MOTION_KINDS = ("transfer", "approach", "retreat", "to-drop")
+ACTION_KINDS = ("close", "detach", "open")
+DETACH_MODES = ("twist", "pull")
+_SPLIT_DEPTH = 6  # a Cartesian line is split at most this deep (64 pieces)
+_GRID = 32  # points per joint-space line in the deviation bound
+
+
+@dataclass(frozen=True)
+class CycleSettings:
+    standoff_m: float = 0.08
+    tcp_tolerance_m: float = 0.005
+    # "pull": 3 cm back along the approach, 0.4 s. "twist": the MK2's roll joint accelerates at
+    # only 100 deg/s^2 (Table 2), so a 90 deg twist alone takes 1.9 s.
+    detach: str = "pull"
+    twist_deg: float = 90.0
+    pull_m: float = 0.03
+    close_time_s: float = 0.25  # the gripper's, for the computed cycle (the HAL reports the real one)
+    open_time_s: float = 0.15
+
+    def __post_init__(self) -> None:
+        positive = {
+            "standoff_m": (self.standoff_m, 0.5),
+            "tcp_tolerance_m": (self.tcp_tolerance_m, 0.1),
+            "twist_deg": (self.twist_deg, 180.0),
+            "pull_m": (self.pull_m, 0.2),
+            "close_time_s": (self.close_time_s, 10.0),
+            "open_time_s": (self.open_time_s, 10.0),
+        }
+        for name, (value, limit) in positive.items():
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and 0 < value <= limit):
+                raise InputError(f"cycle.{name}: expected a number in (0, {limit}], got {value!r}")
+        if self.detach not in DETACH_MODES:
+            raise InputError(f"cycle.detach: {self.detach!r} is not one of {', '.join(DETACH_MODES)}")
+        if self.detach == "pull" and self.pull_m >= self.standoff_m:
+            raise InputError(f"cycle.pull_m: {self.pull_m} m must be less than standoff_m {self.standoff_m} m")
+
+
+@dataclass(frozen=True)
+class CycleMotion:
+    fruit: str
+    kind: str  # MOTION_KINDS
+    plan: PickPlan
+
+    @property
+    def duration_s(self) -> float:
+        return self.plan.trajectory.motion_time_s
+
+
+@dataclass(frozen=True)
+class CycleAction:
+    fruit: str
+    kind: str  # ACTION_KINDS
+    duration_s: float
+    plan: PickPlan | None = None  # detach: the arm's own motion (twist or pull)
+
+
+Step = CycleMotion | CycleAction
+
+
+@dataclass(frozen=True)
+class FruitCycle:
+    """One fruit's steps in execution order, planned from `start_rad`."""
+
+    fruit: str
+    start_rad: np.ndarray
+    steps: tuple[Step, ...]
+    planning_time_s: float
+    max_tcp_deviation_m: float  # the proved bound over the approach and the retreat
+
+    @property
+    def end_rad(self) -> np.ndarray:
+        motions = [s.plan for s in self.steps if s.plan is not None]
+        return motions[-1].goal_rad
+
+    @property
+    def time_s(self) -> float:
+        return float(sum(s.duration_s for s in self.steps))
+
+    @property
+    def motions(self) -> tuple[CycleMotion, ...]:
+        return tuple(s for s in self.steps if isinstance(s, CycleMotion))
+
+    @property
+    def actions(self) -> tuple[CycleAction, ...]:
+        return tuple(s for s in self.steps if isinstance(s, CycleAction))
+
+
+@dataclass(frozen=True)
+class Skipped:
+    fruit: str
+    reason: str
+
+
+@dataclass(frozen=True)
+class CyclePlan:
+    fruits: tuple[FruitCycle, ...]  # in pick order
+    skipped: tuple[Skipped, ...]
+    planning_time_s: float  # ordering and every fruit's plans
+    estimate_s: float = 0.0  # the order's lower-bound estimate of the cycle
+    notes: tuple[str, ...] = field(default=())
+
+    @property
+    def sequence(self) -> tuple[str, ...]:
+        return tuple(f.fruit for f in self.fruits)
+
+    @property
+    def cycle_time_s(self) -> float:
+        return float(sum(f.time_s for f in self.fruits))
+
+    @property
+    def seconds_per_fruit(self) -> float | None:
+        return self.cycle_time_s / len(self.fruits) if self.fruits else None
+
+
+class CycleError(PickdError):
+    """A fruit cannot be picked (the reason is the skip reason)."""
+
+
+@dataclass(frozen=True)
+class _Grasp:
+    """A grasp and its pre-grasp on one IK branch."""
+
+    grasp_rad: np.ndarray
+    pregrasp_rad: np.ndarray
+    approach: np.ndarray  # the gripper axis at the grasp (unit)
+    branch: str
+
+
+class CyclePlanner:
+    """Plans pick cycles in one scene; keeps a PickPlanner per world (fruits left, fruit attached)."""
+
+    def __init__(
+        self,
+        profile: RobotProfile,
+        scene: Scene,
+        margin_m: float = DEFAULT_MARGIN_M,
+        settings: AcaSettings = AcaSettings(),
+        cycle: CycleSettings = CycleSettings(),
+    ):
+        self.profile, self.scene, self.margin_m, self.settings, self.cycle = profile, scene, margin_m, settings, cycle
+        self._planners: OrderedDict[tuple, PickPlanner] = OrderedDict()
+        # how far the TCP can move per rad of each joint: the row of a ball at the TCP
+        probe = with_attached(profile, Fruit("tcp", (0.0, 0.0, 0.0), 1e-3))
+        self._rho_tcp = displacement_radii(probe)[-1]
+        base = self.planner((), None)
+        self.kin, self.ik = base.world.kin, base.ik
+
+    # --- worlds ------------------------------------------------------------------------------
+    def planner(self, obstacle_fruits: tuple[str, ...], attached: str | None) -> PickPlanner:
+        key = (tuple(sorted(obstacle_fruits)), attached)
+        planner = self._planners.get(key)
+        if planner is None:
+            fruits = tuple(f for f in self.scene.fruits if f.name in key[0])
+            grasped = self.scene.fruit(attached) if attached else None
+            planner = PickPlanner(self.profile, self.scene, self.margin_m, self.settings, fruits, grasped)
+            self._planners[key] = planner
+            while len(self._planners) > 32:
+                self._planners.popitem(last=False)
+        else:
+            self._planners.move_to_end(key)
+        return planner
+
+    # --- geometry ----------------------------------------------------------------------------
+    def tcp_deviation_m(self, qa: np.ndarray, qb: np.ndarray, pa: np.ndarray, pb: np.ndarray) -> float:
+        """A proved upper bound on the TCP's distance from segment pa-pb along the joint line qa-qb."""
+        s = np.linspace(0.0, 1.0, _GRID + 1)
+        tcp, _ = self.kin.tcp(qa + s[:, None] * (qb - qa))
+        seg = pb - pa
+        length2 = float(seg @ seg)
+        u = np.clip(((tcp - pa) @ seg) / length2, 0.0, 1.0) if length2 > 0 else np.zeros(len(s))
+        worst = float(np.max(np.linalg.norm(tcp - (pa + u[:, None] * seg), axis=1)))
+        return worst + float(self._rho_tcp @ np.abs(qb - qa)) / (2 * _GRID)
+
+    def _ik_near(self, p: np.ndarray, approach: np.ndarray, near_rad: np.ndarray, branch: str | None) -> np.ndarray:
+        sols = self.ik.solve(p, approach, float(near_rad[-1]))
+        same = [s for s in sols if f"{s.arm}/{s.elbow}" == branch] or sols
+        return min(same, key=lambda s: float(np.max(np.abs(s.q_rad - near_rad)))).q_rad
+
+    def cartesian_line(
+        self, qa: np.ndarray, qb: np.ndarray, pa: np.ndarray, pb: np.ndarray, approach: np.ndarray, branch: str
+    ) -> tuple[np.ndarray, float]:
+        """Joint waypoints from qa to qb whose TCP stays within the tolerance of segment pa-pb,
+        and the proved deviation bound; CycleError when the tolerance cannot be met."""
+        tol = self.cycle.tcp_tolerance_m
+
+        def walk(qa, qb, pa, pb, depth):
+            dev = self.tcp_deviation_m(qa, qb, pa, pb)
+            if dev <= tol:
+                return [qa, qb], dev
+            if depth == 0:
+                raise CycleError(
+                    f"the TCP leaves the straight line by up to {dev * 1000:.1f} mm "
+                    f"(tcp_tolerance {tol * 1000:.1f} mm) even in {2**_SPLIT_DEPTH} pieces"
+                )
+            pm = (pa + pb) / 2
+            qm = self._ik_near(pm, approach, (qa + qb) / 2, branch)
+            left, d1 = walk(qa, qm, pa, pm, depth - 1)
+            right, d2 = walk(qm, qb, pm, pb, depth - 1)
+            return left[:-1] + right, max(d1, d2)
+
+        points, dev = walk(qa, qb, pa, pb, _SPLIT_DEPTH)
+        return np.stack(points), dev
+
+    def grasps(self, fruit: Fruit, near_rad: np.ndarray, left: tuple[str, ...]) -> list[_Grasp]:
+        """Grasp and pre-grasp pairs, free in the approach world, nearest first."""
+        free = self.planner(left, None).world
+        carry = self.planner(left, fruit.name).world
+        sols = self.ik.solve(fruit.position_m, fruit.approach, 0.0)  # UnreachableError says why not
+        out, blocked = [], []
+        for sol in sols:
+            branch = f"{sol.arm}/{sol.elbow}"
+            contact = free.contact(sol.q_rad) or carry.contact(sol.q_rad)
+            if contact is not None:
+                blocked.append(f"{branch}: grasp: {contact.describe()}")
+                continue
+            tcp, axis = self.kin.tcp(sol.q_rad)
+            u = axis[0]
+            try:
+                pre = self._ik_near(tcp[0] - self.cycle.standoff_m * u, u, sol.q_rad, branch)
+            except InputError as exc:
+                blocked.append(f"{branch}: pre-grasp: {exc}")
+                continue
+            contact = free.contact(pre)
+            if contact is not None or not self.profile.within_limits(pre):
+                blocked.append(f"{branch}: pre-grasp: {contact.describe() if contact else 'joint limits'}")
+                continue
+            out.append(_Grasp(sol.q_rad, pre, u, branch))
+        if not out:
+            raise CycleError(f"no free grasp for fruit {fruit.name!r}: " + "; ".join(blocked))
+        out.sort(key=lambda g: float(np.max(np.abs(g.pregrasp_rad - near_rad))))
+        return out
+
+    def drop_rad(self, near_rad: np.ndarray, fruit: str, left: tuple[str, ...]) -> np.ndarray:
+        drop = self.scene.drop
+        if drop is None:
+            raise InputError(f"scene {self.scene.name!r} has no [drop]: where the gripper opens over the crate")
+        return self.planner(left, fruit).goal_for(near_rad, CartesianTarget(drop.position_m, drop.approach))
+
+    # --- one fruit ---------------------------------------------------------------------------
+    def _detach(self, grasp: _Grasp, fruit: Fruit) -> np.ndarray:
+        """The pose after the detach: the roll joint twisted (the side the limits allow), or pulled back."""
+        q = grasp.grasp_rad.copy()
+        if self.cycle.detach == "twist":
+            twist = math.radians(self.cycle.twist_deg)
+            for sign in (1.0, -1.0):
+                cand = q.copy()
+                cand[-1] += sign * twist
+                if self.profile.within_limits(cand):
+                    return cand
+            raise CycleError(f"the roll joint cannot twist {self.cycle.twist_deg:g} deg either way within its limits")
+        p = np.asarray(fruit.position_m) - self.cycle.pull_m * grasp.approach
+        return self._ik_near(p, grasp.approach, q, grasp.branch)
+
+    def plan_fruit(self, start_rad, fruit_name: str, left: tuple[str, ...], seed: int = 0) -> FruitCycle:
+        """Every step of one fruit from `start_rad`; `left`: the other fruits still on the plant.
+        CycleError (or another PickdError) with the reason when it cannot be picked."""
+        t0 = time.perf_counter()
+        start = np.asarray(start_rad, dtype=float)
+        fruit = self.scene.fruit(fruit_name)
+        others = tuple(n for n in left if n != fruit_name)
+        free, carry = self.planner(others, None), self.planner(others, fruit_name)
+        errors = []
+        for grasp in self.grasps(fruit, start, others):
+            try:
+                return self._plan_grasp(start, fruit, grasp, free, carry, others, seed, t0)
+            except PickdError as exc:
+                errors.append(f"{grasp.branch}: {exc}")
+        raise CycleError(f"fruit {fruit_name!r}: " + "; ".join(errors))
+
+    def _plan_grasp(self, start, fruit, grasp, free, carry, others, seed, t0) -> FruitCycle:
+        c = self.cycle
+        p_grasp = np.asarray(self.kin.tcp(grasp.grasp_rad)[0][0])
+        p_pre = p_grasp - c.standoff_m * grasp.approach
+        path, dev_in = self.cartesian_line(
+            grasp.pregrasp_rad, grasp.grasp_rad, p_pre, p_grasp, grasp.approach, grasp.branch
+        )
+        approach = free.plan_lines(path)
+        detached = self._detach(grasp, fruit)
+        detach = carry.plan_lines(np.stack([grasp.grasp_rad, detached]))
+        if c.detach == "twist":
+            back = path[::-1].copy()
+            back[:, -1] += detached[-1] - grasp.grasp_rad[-1]
+            dev_out = dev_in
+        else:
+            p_pull = p_grasp - c.pull_m * grasp.approach
+            pre_out = self._ik_near(p_pre, grasp.approach, grasp.pregrasp_rad, grasp.branch)
+            back, dev_out = self.cartesian_line(detached, pre_out, p_pull, p_pre, grasp.approach, grasp.branch)
+        retreat = carry.plan_lines(back)
+        transfer = free.plan(start, JointTarget(grasp.pregrasp_rad), seed)
+        drop = self.drop_rad(retreat.goal_rad, fruit.name, others)
+        to_drop = carry.plan(retreat.goal_rad, JointTarget(drop), seed + 1)
+        n = fruit.name
+        steps = (
+            CycleMotion(n, "transfer", transfer),
+            CycleMotion(n, "approach", approach),
+            CycleAction(n, "close", c.close_time_s),
+            CycleAction(n, "detach", detach.trajectory.motion_time_s, detach),
+            CycleMotion(n, "retreat", retreat),
+            CycleMotion(n, "to-drop", to_drop),
+            CycleAction(n, "open", c.open_time_s),
+        )
+        return FruitCycle(n, start, steps, time.perf_counter() - t0, max(dev_in, dev_out))
+
+    # --- many fruits -------------------------------------------------------------------------
+    def estimate(self, start_rad, names: tuple[str, ...]) -> tuple[list[str], list[Skipped], float]:
+        """The pick order from lower bounds (eq. 13 per motion, gripper times, drop trips), the
+        fruits that cannot be picked at all, and the order's estimated cycle time."""
+        start = np.asarray(start_rad, dtype=float)
+        lb = self.planner((), None).direct_time_s
+        ok, skipped, pre, post, body = [], [], [], [], []
+        drop = None
+        for name in names:
+            others = tuple(n for n in names if n != name)
+            try:
+                fruit = self.scene.fruit(name)
+                g = self.grasps(fruit, start, others)[0]
+                if drop is None:
+                    drop = self.drop_rad(g.pregrasp_rad, name, others)
+            except PickdError as exc:
+                skipped.append(Skipped(name, str(exc)))
+                continue
+            inout = float(lb(g.pregrasp_rad, g.grasp_rad[None])[0])
+            c = self.cycle
+            detach = math.radians(c.twist_deg) / self.profile.velocity_max_rad_s[-1] if c.detach == "twist" else 0.0
+            ok.append(name)
+            pre.append(g.pregrasp_rad)
+            post.append(g.pregrasp_rad)
+            body.append(2 * inout + c.close_time_s + c.open_time_s + detach)
+        if not ok:
+            return [], skipped, 0.0
+        pre_a, body_a = np.stack(pre), np.array(body)
+        to_drop = np.array([float(lb(q, drop[None])[0]) for q in post])
+        first = lb(start, pre_a) + body_a + to_drop
+        after = np.array([lb(drop, pre_a) + body_a + to_drop for _ in ok])
+        order = best_order(first, after)
+        est = float(first[order[0]] + sum(after[a, b] for a, b in zip(order, order[1:], strict=False)))
+        return [ok[i] for i in order], skipped, est
+
+    def plan_cycle(self, start_rad, names: tuple[str, ...] | None = None, seed: int = 0) -> CyclePlan:
+        """Order the fruits, then plan each from where the last one ended."""
+        t0 = time.perf_counter()
+        names = tuple(f.name for f in self.scene.fruits) if names is None else tuple(names)
+        for n in names:
+            self.scene.fruit(n)  # an unknown name is an InputError naming the fruits there are
+        order, skipped, estimate = self.estimate(start_rad, names)
+        left = list(names)
+        here = np.asarray(start_rad, dtype=float)
+        fruits = []
+        for k, name in enumerate(order):
+            try:
+                fc = self.plan_fruit(here, name, tuple(n for n in left if n != name), seed + 10 * k)
+            except PickdError as exc:
+                skipped.append(Skipped(name, str(exc)))
+                continue
+            fruits.append(fc)
+            left.remove(name)
+            here = fc.end_rad
+        return CyclePlan(tuple(fruits), tuple(skipped), time.perf_counter() - t0, estimate)
