@@ -38,6 +38,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--silent-after", type=float, default=None, help="stop answering S s after streaming starts")
     ap.add_argument("--exit-after", type=float, default=None, help="exit S s after streaming starts (mid-move)")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--gripper-miss", type=float, default=0.0, help="fraction of grasps that close on nothing (seeded)")
+    ap.add_argument("--gripper-close", type=float, default=SimParams.gripper_close_s, help="gripper closing time, s")
+    ap.add_argument("--gripper-open", type=float, default=SimParams.gripper_open_s, help="gripper opening time, s")
     ap.add_argument(
         "--realtime-priority",
         type=int,
@@ -48,7 +51,18 @@ def main(argv: list[str] | None = None) -> int:
     take_realtime(args.realtime_priority)
     profile = load_profile(args.profile) if args.profile else default_profile()
     faults = LinkFaults(args.corrupt, args.corrupt_input, args.drop, args.delay, args.silent_after, args.seed)
-    controller = Mk2Controller(profile, SimParams(watchdog_s=args.watchdog), faults)
+    params = SimParams(
+        watchdog_s=args.watchdog,
+        seed=args.seed,
+        gripper_close_s=args.gripper_close,
+        gripper_open_s=args.gripper_open,
+        gripper_miss_rate=args.gripper_miss,
+    )
+    try:
+        controller = Mk2Controller(profile, params, faults)
+    except ValueError as exc:
+        print(f"firmware_sim: error: {exc}", file=sys.stderr)
+        return 2
     try:
         if args.pty:
             serve_pty(controller, args.baud, args.exit_after)

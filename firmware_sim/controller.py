@@ -188,6 +188,9 @@ class Mk2Controller:
             self.model.set_setpoint(self.model.counts * self.model.rad_per_count, stamp_s=self._model_time(now_s))
             self._reply(now_s, "Done.")
             return
+        if isinstance(msg, wire.GripperFrame):
+            self.model.gripper.command(msg.close, self.model.t)  # the state frames report it
+            return
         if not isinstance(msg, wire.SetpointFrame):
             self.counters.bad_frames += 1  # never executed: answered with the last good sequence
             self._emit(now_s, wire.Nak(self.last_seq if self.last_seq is not None else 0).encode(), frame=True)
@@ -209,7 +212,8 @@ class Mk2Controller:
             if self.servo:
                 self.model.set_setpoint(p, v, a, stamp_s=self._model_time(applies))
         bits, code = self._status()
-        self._emit(now_s, wire.StateFrame(msg.seq, self._counts(), bits, code).encode(), frame=True)
+        gripper = self.model.gripper.code
+        self._emit(now_s, wire.StateFrame(msg.seq, self._counts(), bits, code, gripper).encode(), frame=True)
 
     def _slot(self, arrived_s: float, periods: int = 1) -> float:
         """The time setpoint applies at: the stream's regular schedule, not its jittery arrival.
@@ -266,6 +270,9 @@ class Mk2Controller:
         elif verb in ("CON", "COFF"):
             self.servo = verb == "CON"
             self._reply(now_s, "Done.")
+        elif verb in ("OPEN", "CLOSE"):  # the gripper: it moves on its own, the polls report it
+            self.model.gripper.command(verb == "CLOSE", self.model.t)
+            self._reply(now_s, "Done.")
         elif verb == "HOME":
             self.homed = True  # the simulated arm starts at its home marks
             self._reply(now_s, "Done.")
@@ -321,6 +328,7 @@ class Mk2Controller:
                 self._counts(),
                 bits,
                 code,
+                self.model.gripper.code,
             ).encode(),
             frame=True,
         )

@@ -77,7 +77,12 @@ def serve(model: Mk2Model, setpoint_fd: int, state_fd: int, control: socket.sock
                 inj.blocked = set(msg[1].get("blocked", inj.blocked))
                 inj.dead_encoder = set(msg[1].get("dead_encoder", inj.dead_encoder))
                 inj.load_rad_s2 = {int(k): float(v) for k, v in msg[1].get("load_rad_s2", inj.load_rad_s2).items()}
+                model.gripper.miss_next(*msg[1].get("gripper_miss", ()))
+                if msg[1].get("gripper_fault"):
+                    model.gripper.inject_fault(msg[1]["gripper_fault"])
                 reply = True
+            elif msg[0] == "gripper":  # a command from the tick: no answer, the state records carry it
+                model.gripper.command(msg[1] == "close", model.t)  # at the last step's time, <= 1 ms ago
             elif msg[0] == "hello":
                 reply = {"rate_hz": 1.0 / model.dt}
             if msg[0] in ("servo_on", "reset", "inject", "hello"):
@@ -126,6 +131,7 @@ def serve(model: Mk2Model, setpoint_fd: int, state_fd: int, control: socket.sock
                     s.moving,
                     s.protective_stop,
                     s.faults,
+                    model.gripper.code,
                 ),
             )
         except BlockingIOError:

@@ -21,6 +21,7 @@ from hal.base import (
     LimitViolation,
     ProgramProgress,
 )
+from hal.end_effector import COMPLETES, EndEffector, GripperState
 
 # Backend name -> "module:class". Imported on demand, so a backend's own dependencies (pyserial,
 # python-can) are only needed when it is used.
@@ -49,6 +50,9 @@ def open_hardware(backend: str, profile, settings: dict[str, Any] | None = None)
 
 __all__ = [
     "BACKENDS",
+    "COMPLETES",
+    "EndEffector",
+    "GripperState",
     "Hardware",
     "HardwareError",
     "JointCommand",

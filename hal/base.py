@@ -157,6 +157,7 @@ class Hardware(ABC):
 
     backend = "abstract"
     streams_setpoints = True  # False: motions go through run_trajectory (program mode)
+    end_effector = None  # hal.end_effector.EndEffector where the backend drives a gripper
 
     def __init__(self, profile: RobotProfile):
         self.profile = profile

@@ -8,14 +8,25 @@ import struct
 DOF = 5
 SETPOINT = struct.Struct(f"<q{3 * DOF}d")
 SETPOINT_STAMP = struct.Struct("<q")  # SETPOINT's head (the HAL packs the vectors with numpy)
-# sent_ns, t_s, q, v, the reference the controller followed at t_s, counts, flags, fault bits
-STATE = struct.Struct(f"<qd{3 * DOF}d{DOF}qBB")
+# sent_ns, t_s, q, v, the reference the controller followed at t_s, counts, flags, fault bits,
+# the gripper's state (mk2spec.gripper code)
+STATE = struct.Struct(f"<qd{3 * DOF}d{DOF}qBBB")
 ST_IN_POSITION, ST_MOVING, ST_PROTECTIVE_STOP = 1, 2, 4
 FAULT_NAMES = ("WATCHDOG", "HOST_ERROR")  # bit i: FAULT_NAMES[i]; any other fault reads as FAULT
 
 
 def pack_state(
-    sent_ns: int, t_s: float, q, v, ref, counts, in_position: bool, moving: bool, protective_stop: bool, faults
+    sent_ns: int,
+    t_s: float,
+    q,
+    v,
+    ref,
+    counts,
+    in_position: bool,
+    moving: bool,
+    protective_stop: bool,
+    faults,
+    gripper: int = 0,
 ) -> bytes:
     bits = 0
     for name in faults:
@@ -25,7 +36,7 @@ def pack_state(
         | (ST_MOVING if moving else 0)
         | (ST_PROTECTIVE_STOP if protective_stop else 0)
     )
-    return STATE.pack(sent_ns, t_s, *q, *v, *ref, *(int(c) for c in counts), flags, bits)
+    return STATE.pack(sent_ns, t_s, *q, *v, *ref, *(int(c) for c in counts), flags, bits, gripper)
 
 
 def unpack_faults(bits: int) -> tuple[str, ...]:

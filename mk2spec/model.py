@@ -51,6 +51,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from daemon.core.robot.profile import RobotProfile
+from mk2spec.gripper import GripperModel
 
 FAULT_WATCHDOG = "WATCHDOG"
 # Below this the arm is at rest: the encoder quantisation leaves a dither of about one count.
@@ -74,6 +75,9 @@ class SimParams:
     coulomb_friction_rad_s2: tuple[float, ...] = ()  # per link, as an acceleration; () = none
     encoder_noise_counts: float = 0.0
     seed: int = 0
+    gripper_close_s: float = 0.25  # the gripper (mk2spec.gripper): closing and opening times
+    gripper_open_s: float = 0.15
+    gripper_miss_rate: float = 0.0  # fault injection: this fraction of grasps closes on nothing
 
 
 @dataclass
@@ -98,6 +102,7 @@ class SimState:
     protective_stop: bool
     faults: tuple[str, ...]
     reference_rad: np.ndarray | None = None  # what the controller followed at this instant
+    gripper: str = "open"  # mk2spec.gripper.GRIPPER_STATES
 
 
 def synchronised_stop(p0: np.ndarray, v0: np.ndarray, amax: np.ndarray):
@@ -166,6 +171,9 @@ class Mk2Model:
         self.faults: list[str] = []
         self.servo_on = True
         self.inject = Injection()
+        self.gripper = GripperModel(
+            params.gripper_close_s, params.gripper_open_s, params.gripper_miss_rate, seed=params.seed
+        )
         # The controller's own interpolator (program mode): t -> (p, v, a) or None, asked at every
         # physics step, so the reference does not depend on how often the I/O side gets to run.
         self.reference_source = None
@@ -196,6 +204,7 @@ class Mk2Model:
             return False
         self.faults.clear()
         self.protective_stop = False
+        self.gripper.reset()
         self.sp_pos = self.counts * self.rad_per_count
         self.sp_vel[:] = 0.0
         self.sp_acc[:] = 0.0
@@ -303,6 +312,7 @@ class Mk2Model:
         """Step the physics at its fixed rate up to time t_s (model seconds)."""
         while self.t + self.dt <= t_s + 1e-12:
             self.step()
+        self.gripper.advance_to(self.t)
 
     def in_position_at(self, target_rad: np.ndarray) -> bool:
         """Every encoder within in_position_counts of the target, every velocity estimate low."""
@@ -328,4 +338,5 @@ class Mk2Model:
             self.protective_stop,
             tuple(self.faults),
             np.array(ref, dtype=float),
+            self.gripper.state,
         )

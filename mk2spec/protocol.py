@@ -6,13 +6,19 @@ setpoint stream (docs/mk2-protocol.md has the whole grammar and the byte budget)
 Stream frames (ASCII, fixed length, checksum = XOR of every byte before '*', two hex digits):
 
     host -> controller   S qq pppppp x5 *hh \\r          37 bytes: setpoint, axis counts (24-bit two's complement)
-    controller -> host   R qq pppppp x5 ss ff *hh \\r\\n  42 bytes: state after setpoint qq
+    controller -> host   R qq pppppp x5 ss ff gg *hh \\r\\n  44 bytes: state after setpoint qq (gg: gripper)
+    host -> controller   G c *hh \\r                       6 bytes: gripper, c = C (close) or O (open)
     controller -> host   N qq *hh \\r\\n                    8 bytes: frame rejected; qq is the last good sequence
     host -> controller   X *58 \\r                          leave stream mode
     host -> controller   Q *51 \\r                           program mode: poll (checksummed, as every line)
-    controller -> host   P kk tttttt ssssss aaaaaa pppppp x5 ss ff *hh \\r\\n
-                                                           60 bytes: motion kk, controller clock, its
-                                                           start and arrival (ms), counts, status, fault
+    controller -> host   P kk tttttt ssssss aaaaaa pppppp x5 ss ff gg *hh \\r\\n
+                                                           62 bytes: motion kk, controller clock, its
+                                                           start and arrival (ms), counts, status, fault,
+                                                           gripper
+
+The gripper's state gg is mk2spec.gripper's code (0 open, 1 closing, 2 holding, 3 empty, 4 opening,
+5 fault). In program mode the gripper takes the ACL commands OPEN and CLOSE (answered Done. at
+once; the fingers move on their own and the polls report them).
 
 Everything here is pure: bytes in, values out. The parsers never raise: anything malformed comes
 back as `Garbled` with the reason, and a frame is only ever returned when its checksum holds.
@@ -48,9 +54,9 @@ FAULTS = {
 FAULT_CODES = {v: k for k, v in FAULTS.items() if v}
 
 SETPOINT_BYTES = 1 + 2 + 6 * AXES + 3 + 1  # 37
-STATE_BYTES = 1 + 2 + 6 * AXES + 2 + 2 + 3 + 2  # 42
+STATE_BYTES = 1 + 2 + 6 * AXES + 2 + 2 + 2 + 3 + 2  # 44
 POLL_BYTES = 5  # "Q*51\r"
-PROGRAM_STATE_BYTES = 1 + 2 + 3 * 6 + 6 * AXES + 2 + 2 + 3 + 2  # 60
+PROGRAM_STATE_BYTES = 1 + 2 + 3 * 6 + 6 * AXES + 2 + 2 + 2 + 3 + 2  # 62
 MS_WRAP = 1 << 24  # controller milliseconds on the wire: 24 bits, about 4.7 hours
 NO_TIME = MS_WRAP - 1  # "not yet" (not started, not arrived)
 
@@ -94,13 +100,14 @@ class StateFrame:
     counts: tuple[int, ...]
     status: int
     fault: int
+    gripper: int = 0
 
     def encode(self) -> bytes:
         return _frame(
             "R"
             + f"{self.seq & 0xFF:02X}"
             + "".join(_hex24(c) for c in self.counts)
-            + f"{self.status & 0xFF:02X}{self.fault & 0xFF:02X}",
+            + f"{self.status & 0xFF:02X}{self.fault & 0xFF:02X}{self.gripper & 0xFF:02X}",
             b"\r\n",
         )
 
@@ -123,6 +130,7 @@ class ProgramState:
     counts: tuple[int, ...]
     status: int
     fault: int
+    gripper: int = 0
 
     def encode(self) -> bytes:
         return _frame(
@@ -130,7 +138,7 @@ class ProgramState:
             + f"{self.motion & 0xFF:02X}"
             + "".join(f"{t % MS_WRAP:06X}" for t in (self.clock_ms, self.started_ms, self.arrived_ms))
             + "".join(_hex24(c) for c in self.counts)
-            + f"{self.status & 0xFF:02X}{self.fault & 0xFF:02X}",
+            + f"{self.status & 0xFF:02X}{self.fault & 0xFF:02X}{self.gripper & 0xFF:02X}",
             b"\r\n",
         )
 
@@ -159,6 +167,16 @@ class Nak:
 class ExitStream:
     def encode(self) -> bytes:
         return _frame("X", b"\r")
+
+
+@dataclass(frozen=True)
+class GripperFrame:
+    """Stream mode: close (True) or open the gripper; the state frames report its progress."""
+
+    close: bool
+
+    def encode(self) -> bytes:
+        return _frame("G" + ("C" if self.close else "O"), b"\r")
 
 
 @dataclass(frozen=True)
@@ -243,14 +261,16 @@ def parse_controller_line(line: bytes) -> StateFrame | ProgramState | Nak | Prom
         f = body[3:].decode()
         times = [int(f[6 * i : 6 * i + 6], 16) for i in range(3)]
         counts = tuple(_signed24(f[18 + 6 * i : 24 + 6 * i]) for i in range(AXES))
-        return ProgramState(int(body[1:3], 16), *times, counts, int(f[48:50], 16), int(f[50:52], 16))
+        return ProgramState(int(body[1:3], 16), *times, counts, int(f[48:50], 16), int(f[50:52], 16), int(f[52:54], 16))
     if line[:1] == b"R" and b"*" in line and b" " not in line:
         body, why = _check_frame(line, STATE_BYTES - 2)
         if body is None:
             return Garbled(f"state frame: {why}", line)
         fields = body[3:].decode()
         counts = tuple(_signed24(fields[6 * i : 6 * i + 6]) for i in range(AXES))
-        return StateFrame(int(body[1:3], 16), counts, int(fields[30:32], 16), int(fields[32:34], 16))
+        return StateFrame(
+            int(body[1:3], 16), counts, int(fields[30:32], 16), int(fields[32:34], 16), int(fields[34:36], 16)
+        )
     if line[:1] == b"N" and b"*" in line and b" " not in line:
         body, why = _check_frame(line, 6)
         if body is None:
@@ -266,7 +286,7 @@ def parse_controller_line(line: bytes) -> StateFrame | ProgramState | Nak | Prom
     return Text(text)
 
 
-def parse_host_line(line: bytes) -> SetpointFrame | ExitStream | Poll | Command | Garbled:
+def parse_host_line(line: bytes) -> SetpointFrame | ExitStream | GripperFrame | Poll | Command | Garbled:
     """One line from the host (without its CR), as the controller reads it."""
     if not _PRINTABLE.match(line):
         return Garbled("non-printable bytes", line)
@@ -282,6 +302,8 @@ def parse_host_line(line: bytes) -> SetpointFrame | ExitStream | Poll | Command 
         return SetpointFrame(int(body[1:3], 16), tuple(_signed24(fields[6 * i : 6 * i + 6]) for i in range(AXES)))
     if line == b"X*58":
         return ExitStream()
+    if line in (b"GC*04", b"GO*08"):
+        return GripperFrame(line == b"GC*04")
     checked = False
     if _CHECKSUM_SUFFIX.search(line):
         body, cs = line[:-3], line[-2:].decode()

@@ -42,6 +42,7 @@ class SimRig:
             self.profile, self.hal, self.sup.settings.realtime(), self.sup.on_rt_tick, self.sup.on_rt_event
         )
         self.sup.rt = self.rt
+        self.sup.now_ns = self.clock.now_ns
         self.loop = RealTimeLoop(self.rt.controller.tick, rate_hz, self.clock, 5)
         self.rt.attach(self.loop)
         self.loop.start()

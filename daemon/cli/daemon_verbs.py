@@ -164,7 +164,8 @@ def wait_for_socket(path: Path, proc: subprocess.Popen, timeout_s: float = 60.0)
 
 
 def cmd_demo(args) -> int:
-    """Start pickd on the simulated HAL, pick every fruit of the default scene, go home."""
+    """Start pickd on the simulated HAL, pick every fruit of the default scene (the whole cycle:
+    approach, grasp, detach, drop), go home."""
     work = Path(tempfile.mkdtemp(prefix="pickd-demo-"))
     records = Path(args.record_dir) if args.record_dir else work / "records"
     sock = work / "pickd.sock"
@@ -184,24 +185,19 @@ def cmd_demo(args) -> int:
     try:
         wait_for_socket(sock, proc)
         with Client(sock) as c:
-            fruits = c.call("status")["scene"]["fruits"]
-            picks = [("to_fruit", f) for f in fruits] + [("home", None)]
-            print(f"{'pick':10s} {'planning':>10s} {'computed':>9s} {'measured':>9s} {'diff':>6s} {'error':>6s}  log")
-            for kind, name in picks:
-                plan = c.call("home") if kind == "home" else c.call("execute", to_fruit=name, seed=args.seed)
+            started = c.call("pick", fruits="all")
+            print(f"pick cycle {started['cycle_id']}: {', '.join(started['fruits'])}")
+            print(FRUIT_HEADER)
+            cyc = wait_for_cycle(c, started["cycle_id"])
+            print(format_cycle(cyc))
+            if cyc["state"] != "done" or cyc["picked"] != len(started["fruits"]):
+                failed = True
+            else:
+                plan = c.call("home")
                 with open(os.devnull, "w") as quiet:
                     result = wait_for_motion(c, plan["plan_id"], out=quiet)
-                label = name or "home"
-                if result["outcome"] != "done" or result["measured_s"] is None:
-                    print(f"{label:10s} FAILED: {format_result(result)}")
-                    failed = True
-                    break
-                diff = 100.0 * (result["measured_s"] - result["computed_s"]) / result["computed_s"]
-                print(
-                    f"{label:10s} {plan['planning_time_s'] * 1000:8.1f} ms {result['computed_s']:7.3f} s "
-                    f"{result['measured_s']:7.3f} s {diff:+5.1f}% {max(result['final_error_counts']):4d} ct  "
-                    f"{result['record']}"
-                )
+                print(f"{'home':10s} {format_result(result)}")
+                failed = result["outcome"] != "done"
             lp = c.call("status").get("loop")
             if lp:
                 print(
@@ -224,3 +220,72 @@ def cmd_demo(args) -> int:
             failed = True
     print(f"records in {records}; 'pickctl log summary FILE' and 'pickctl log plot FILE -o out.png' read them")
     return 1 if failed else 0
+
+
+def wait_for_cycle(client: Client, cycle_id: int, out=sys.stdout, poll_s: float = 0.1, timeout_s: float = 900.0):
+    """Print each fruit as it ends (picked or skipped) until the cycle has ended; its progress.
+    A daemon that goes away meanwhile is a DaemonUnreachable naming what was last seen."""
+    shown: set[str] = set()
+    last = None
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        try:
+            st = client.call("status")
+        except DaemonUnreachable as exc:
+            seen = "never" if last is None else f"{last['state']}, {last['picked']} picked, at {last['current']}"
+            raise DaemonUnreachable(f"{exc}; cycle {cycle_id} last seen: {seen}") from None
+        cyc = st.get("cycle")
+        if cyc is None or cyc["cycle_id"] != cycle_id:
+            raise DaemonError("lost_cycle", f"cycle {cycle_id} is no longer reported by pickd")
+        last = cyc
+        for f in cyc["fruits"]:
+            if f["fruit"] not in shown and f["outcome"] in ("picked", "skipped", "fault"):
+                shown.add(f["fruit"])
+                print(format_fruit(f), file=out, flush=True)
+        if cyc["state"] not in ("planning", "running"):
+            return cyc
+        time.sleep(poll_s)
+    raise DaemonError("timeout", f"cycle {cycle_id} did not end within {timeout_s:.0f} s")
+
+
+def format_fruit(f: dict) -> str:
+    if f["outcome"] != "picked":
+        return f"{f['fruit']:10s} {f['outcome'].upper()}: {f['reason']}"
+    mc, mm = f["motions_computed_s"], f["motions_measured_s"]
+    diff = 100.0 * (mm - mc) / mc if mc else 0.0
+    return (
+        f"{f['fruit']:10s} {f['exposed_planning_s'] * 1000:7.1f} ms {f['exposed_upload_s'] * 1000:7.1f} ms "
+        f"{mc:7.3f} s {mm:7.3f} s {diff:+5.1f}% {f['gripper_s']:6.3f} s {f['measured_s']:7.3f} s"
+        + (f"  ({f['attempts']} grasps)" if f["attempts"] > 1 else "")
+    )
+
+
+FRUIT_HEADER = (
+    f"{'fruit':10s} {'planning':>10s} {'upload':>10s} {'computed':>9s} {'measured':>9s} {'diff':>6s} "
+    f"{'gripper':>8s} {'fruit':>9s}"
+)
+
+
+def format_cycle(cyc: dict) -> str:
+    line = f"cycle {cyc['cycle_id']} {cyc['state']}"
+    if cyc.get("reason"):
+        line += f" ({cyc['reason']})"
+    line += f": {cyc['picked']} picked, {len(cyc['skipped'])} skipped"
+    if cyc.get("seconds_per_fruit"):
+        line += (
+            f"; {cyc['seconds_per_fruit']:.2f} s per fruit ({cyc['fruits_per_hour']:.0f} fruits per hour), "
+            f"measured {cyc['measured_s']:.2f} s vs computed {cyc['computed_s']:.2f} s "
+            f"({100.0 * (cyc['measured_s'] - cyc['computed_s']) / cyc['computed_s']:+.1f}%)"
+        )
+    return line
+
+
+def cmd_pick(args) -> int:
+    with Client(socket_path(args)) as c:
+        started = c.call("pick", fruits="all" if args.all or not args.fruits else list(args.fruits))
+        out = sys.stderr if args.json else sys.stdout
+        print(f"cycle {started['cycle_id']}: {', '.join(started['fruits'])}", file=out)
+        print(FRUIT_HEADER, file=out)
+        cyc = wait_for_cycle(c, started["cycle_id"], out=out)
+    print(json.dumps(cyc) if args.json else format_cycle(cyc))
+    return 0 if cyc["state"] == "done" and cyc["picked"] else EXIT_MOTION_FAILED

@@ -3,6 +3,7 @@
     pickctl plan [--scene FILE] [--from DEG,...] (--to DEG,... | --to-fruit NAME | --to-xyz X,Y,Z | --cycle)
                  [--approach X,Y,Z] [--roll DEG] [--seed N] [--budget S] [--margin M] [--json] [--daemon]
     pickctl execute [PLAN_ID | --to ... | --to-fruit NAME | --to-xyz X,Y,Z] [--no-wait] [--json]
+    pickctl pick (--all | NAME ...) [--json]
     pickctl status | stop | reset | home [--json]
     pickctl demo
     pickctl log summary FILE | pickctl log plot FILE -o out.png
@@ -116,6 +117,13 @@ def _parser() -> argparse.ArgumentParser:
         p = sub.add_parser(name, help=text)
         p.add_argument("--json", action="store_true")
         _socket_option(p)
+
+    pick = sub.add_parser("pick", help="pick fruits with the running pickd: approach, grasp, detach, drop")
+    which = pick.add_mutually_exclusive_group(required=True)
+    which.add_argument("--all", action="store_true", help="every fruit of the daemon's scene, in the best order")
+    which.add_argument("fruits", nargs="*", default=[], metavar="NAME")
+    pick.add_argument("--json", action="store_true", help="print the cycle's figures as JSON")
+    _socket_option(pick)
 
     demo = sub.add_parser("demo", help="start a simulated pickd and pick the default scene's fruits")
     demo.add_argument("--record-dir", help="where to keep the MCAP records (default: a new temporary directory)")
@@ -304,6 +312,8 @@ def main(argv: list[str] | None = None) -> int:
             return cli_daemon.cmd_execute(args, _floats)
         if args.command in ("status", "stop", "reset", "home"):
             return cli_daemon.cmd_simple(args)
+        if args.command == "pick":
+            return cli_daemon.cmd_pick(args)
         if args.command == "demo":
             return cli_daemon.cmd_demo(args)
         if args.command == "log":

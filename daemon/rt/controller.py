@@ -13,6 +13,11 @@ them), a lost link, a limit violation. A late or skipped tick is recorded, not a
 stream's controller interpolates a skipped tick, a program-mode controller runs the motion
 itself, and a dead loop is caught by the controller's own watchdog and by the supervisor.
 
+The gripper (the HAL's end effector) takes a Grip command only with the arm at rest and no
+motion running; the tick watches it every tick until it completes (closed holding or empty,
+open), faults, or overruns `gripper_timeout_s` (both protective stops). A held object that is
+lost (holding -> empty) is reported, not a fault.
+
 The HAL's `recover` (a reset) may block for seconds on a serial link; it runs in a helper thread
 while the tick keeps ticking without touching the HAL. That is the only other Python thread of
 the real-time process besides the link's own readers, and it runs only in FAULT, with the arm at
@@ -32,6 +37,8 @@ import numpy as np
 from daemon.rt import messages as m
 from daemon.rt.executor import Executor, Phase, ProgramExecutor, Setpoint, SettleTimeout
 from hal import (
+    COMPLETES,
+    GripperState,
     Hardware,
     HardwareError,
     JointCommand,
@@ -41,6 +48,14 @@ from hal import (
 )
 
 _PHASE_INDEX = {p: i for i, p in enumerate(Phase)}
+
+
+@dataclass
+class RtGrip:
+    request_id: int
+    action: str
+    start_ns: int
+    deadline_ns: int
 
 
 @dataclass
@@ -77,6 +92,8 @@ class RtController:
         self._recover_result: list[bool] = []
         self._reset_request: int | None = None
         self._foreign: deque = deque()  # events reported by the HAL's own threads
+        self.grip: RtGrip | None = None
+        self.gripper_state: GripperState | None = None
         self._events: deque = deque()  # this tick's events, sent after its sample
         self._hal_seen: tuple = ()
         self._faults_reported: tuple[str, ...] = ()
@@ -134,6 +151,8 @@ class RtController:
                 reason = f"motion {self.run.plan_id} is running"
             elif self._recovering is not None:
                 reason = "the hardware is recovering"
+            elif self.grip is not None:
+                reason = f"the gripper is busy ({self.grip.action})"
             elif self.hal.streams_setpoints and abs(cmd.table.period_s - self.settings.period_s) > 1e-12:
                 reason = (
                     f"its setpoint table has a row every {cmd.table.period_s * 1000:g} ms, the loop ticks "
@@ -149,6 +168,8 @@ class RtController:
                 run.executor.stop(now_ns * 1e-9)
                 self._stop_program()
                 self._event("stopping", run_id=run.run_id)
+        elif isinstance(cmd, m.Grip):
+            self._start_grip(cmd, now_ns)
         elif isinstance(cmd, m.Reset):
             self._begin_reset(cmd.request_id)
         elif isinstance(cmd, m.Fault):
@@ -161,6 +182,66 @@ class RtController:
                     self._event("stage_refused", level="warning", plan_id=cmd.plan_id, error=str(exc))
         elif isinstance(cmd, m.Configure):
             self.settings = cmd.settings
+
+    def _start_grip(self, cmd: m.Grip, now_ns: int) -> None:
+        ee = self.hal.end_effector
+        reason = None
+        if ee is None:
+            reason = f"the {self.hal.backend} backend has no gripper"
+        elif cmd.action not in COMPLETES:
+            reason = f"unknown gripper action {cmd.action!r} (open, close)"
+        elif self.fault_reason:
+            reason = f"in FAULT ({self.fault_reason})"
+        elif self.run is not None:
+            reason = f"motion {self.run.plan_id} is running"
+        elif self.grip is not None:
+            reason = f"the gripper is busy ({self.grip.action})"
+        elif self.hal.lifecycle != Lifecycle.ACTIVE:
+            reason = f"the hardware is {self.hal.lifecycle.value}"
+        elif not self.at_rest:
+            reason = "the arm is not at rest"
+        if reason is None:
+            try:
+                ee.open() if cmd.action == "open" else ee.close()
+            except HardwareError as exc:
+                self.fault(f"gripper: {exc}", hardware=True)
+                reason = f"gripper: {exc}"
+        if reason is None:
+            timeout_ns = int(self.settings.gripper_timeout_s * 1e9)
+            self.grip = RtGrip(cmd.request_id, cmd.action, now_ns, now_ns + timeout_ns)
+        self._event("grip", request_id=cmd.request_id, action=cmd.action, accepted=reason is None, reason=reason)
+
+    def _watch_gripper(self, now_ns: int) -> None:
+        """Every tick while there is a gripper: its state, the running command's end or timeout."""
+        ee = self.hal.end_effector
+        state = ee.read()
+        before, self.gripper_state = self.gripper_state, state
+        if state != before:
+            self._event("gripper", state=state.value)
+        grip = self.grip
+        if state == GripperState.FAULT and not self.fault_reason:
+            self.fault(f"gripper: fault ({ee.fault_reason or 'reported by the gripper'})", hardware=True)
+        if before == GripperState.HOLDING and state == GripperState.EMPTY and grip is None:
+            self._event("gripper_lost_object", level="warning")
+        if grip is None:
+            return
+        done = state in COMPLETES[grip.action]
+        if done or state == GripperState.FAULT or now_ns > grip.deadline_ns:
+            self.grip = None
+            outcome = state.value if done else "fault" if state == GripperState.FAULT else "timeout"
+            if outcome == "timeout":
+                self.fault(
+                    f"gripper: did not {grip.action} within {self.settings.gripper_timeout_s:.2f} s "
+                    f"(it is {state.value})",
+                    hardware=True,
+                )
+            self._event(
+                "grip_end",
+                request_id=grip.request_id,
+                action=grip.action,
+                outcome=outcome,
+                duration_s=(now_ns - grip.start_ns) * 1e-9,
+            )
 
     def _start_run(self, cmd: m.Execute, now_ns: int) -> None:
         traj = cmd.trajectory
@@ -336,6 +417,8 @@ class RtController:
                             f"(limit {math.degrees(limit[i]):.1f} deg)"
                         )
                         break
+        if self.hal.end_effector is not None and st is not None:
+            self._watch_gripper(now_ns)
         self._fill(now_ns, sp, st)
         if run is not None:
             run.seq += 1

@@ -64,6 +64,7 @@ class RtSettings:
     at_rest_rad_s: float = 0.01
     rest_timeout_s: float = 5.0
     overrun_warning: int = 5  # consecutive overruns that are logged (a warning, not a fault)
+    gripper_timeout_s: float = 1.0  # an open or close not completed by then is a fault
 
 
 @dataclass(frozen=True)
@@ -92,6 +93,15 @@ class Execute:
 @dataclass(frozen=True)
 class Stop:
     pass
+
+
+@dataclass(frozen=True)
+class Grip:
+    """Open or close the gripper (only with the arm at rest and no motion running); answered by
+    the event "grip" (accepted or not), then "grip_end" with the state it ended in."""
+
+    request_id: int
+    action: str  # "open" | "close"
 
 
 @dataclass(frozen=True)

@@ -68,7 +68,7 @@ class RtFollower:
     def on_rt_event(self, ev: m.Event) -> None:
         f = ev.fields
         with self._lock:
-            if ev.name == "accepted" or ev.name == "reset":
+            if ev.name in ("accepted", "reset", "grip"):
                 waiter = self._replies.get(f["request_id"])
                 if waiter is not None:
                     waiter[1].update(f)
@@ -97,6 +97,11 @@ class RtFollower:
             if ev.name == "fault":
                 self._fault(f["reason"], ev.t_ns)
                 return
+            if ev.name == "grip_end":
+                self._grips_done[f["request_id"]] = dict(f)
+                self._run_ended.notify_all()
+            elif ev.name == "gripper":
+                self.gripper_state = f["state"]
             if ev.name == "run_end":
                 self._finish_run(f)
                 return
@@ -163,6 +168,7 @@ class RtFollower:
         self.run = None
         self.last_result = result
         self.results.append(result)
+        self._run_ended.notify_all()
         if self.state in (State.MOVING, State.STOPPING):
             self._set_state(State.IDLE)
         if run.recorder is not None:

@@ -78,6 +78,39 @@ def _plan(scene_key: tuple[str, int], scene_dict: dict, start_rad: np.ndarray, t
     return planner.plan(start_rad, target, seed)
 
 
+_CYCLE_PLANNERS: dict = {}
+
+
+def _cycle_planner(scene_key: tuple[str, int], scene_dict: dict, cycle):
+    """One CyclePlanner (its worlds: fruits left, fruit attached) per scene version and settings:
+    the picks of one plant reuse its worlds and planners."""
+    from daemon.core.cycle import CyclePlanner
+    from daemon.core.plan import AcaSettings
+    from daemon.core.scene import parse_scene
+
+    key = (scene_key, cycle)
+    planner = _CYCLE_PLANNERS.get(key)
+    if planner is None:
+        _CYCLE_PLANNERS.clear()
+        planner = CyclePlanner(
+            _PROFILE,
+            parse_scene(scene_dict, scene_key[0]),
+            _SETTINGS["margin_m"],
+            AcaSettings(time_budget_s=_SETTINGS["budget_s"], wall_limit_s=_SETTINGS["wall_limit_s"]),
+            cycle,
+        )
+        _CYCLE_PLANNERS[key] = planner
+    return planner
+
+
+def _cycle_order(scene_key, scene_dict, cycle, start_rad, names):
+    return _cycle_planner(scene_key, scene_dict, cycle).estimate(start_rad, tuple(names))
+
+
+def _plan_fruit(scene_key, scene_dict, cycle, start_rad, name, left, seed):
+    return _cycle_planner(scene_key, scene_dict, cycle).plan_fruit(start_rad, name, tuple(left), seed)
+
+
 def _ping() -> bool:
     return True
 
@@ -105,6 +138,16 @@ class PlanningWorker:
     def submit(self, scene_key: tuple[str, int], scene_dict: dict, start_rad: np.ndarray, target, seed: int) -> Future:
         return self._pool.submit(_plan, scene_key, scene_dict, np.asarray(start_rad, dtype=float), target, seed)
 
+    def submit_order(self, scene_key, scene_dict, cycle, start_rad, names) -> Future:
+        """The pick cycle's order: (names in order, skipped, estimate_s) (daemon.core.cycle)."""
+        return self._pool.submit(_cycle_order, scene_key, scene_dict, cycle, np.asarray(start_rad, float), names)
+
+    def submit_fruit(self, scene_key, scene_dict, cycle, start_rad, name, left, seed) -> Future:
+        """One fruit's cycle (daemon.core.cycle.FruitCycle) from start_rad, `left` still on the plant."""
+        return self._pool.submit(
+            _plan_fruit, scene_key, scene_dict, cycle, np.asarray(start_rad, float), name, tuple(left), seed
+        )
+
     def shutdown(self) -> None:
         self._pool.shutdown(wait=True, cancel_futures=True)  # a running plan ends within its budget
 
@@ -120,13 +163,23 @@ class InlinePlanningWorker:
     def warm_up(self, timeout_s: float = 0.0) -> None:
         pass
 
-    def submit(self, scene_key, scene_dict, start_rad, target, seed) -> Future:
+    @staticmethod
+    def _call(fn, *args) -> Future:
         future: Future = Future()
         try:
-            future.set_result(_plan(scene_key, scene_dict, np.asarray(start_rad, dtype=float), target, seed))
+            future.set_result(fn(*args))
         except Exception as exc:  # delivered through the future, as from the process pool
             future.set_exception(exc)
         return future
+
+    def submit(self, scene_key, scene_dict, start_rad, target, seed) -> Future:
+        return self._call(_plan, scene_key, scene_dict, np.asarray(start_rad, dtype=float), target, seed)
+
+    def submit_order(self, scene_key, scene_dict, cycle, start_rad, names) -> Future:
+        return self._call(_cycle_order, scene_key, scene_dict, cycle, np.asarray(start_rad, float), names)
+
+    def submit_fruit(self, scene_key, scene_dict, cycle, start_rad, name, left, seed) -> Future:
+        return self._call(_plan_fruit, scene_key, scene_dict, cycle, np.asarray(start_rad, float), name, left, seed)
 
     def shutdown(self) -> None:
         pass

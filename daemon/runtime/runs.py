@@ -39,6 +39,10 @@ class MotionRun:
     phase: Phase = Phase.SEGMENT
     stop_requested: bool = False
     fault: str | None = None
+    requested_ns: int = 0  # when execute asked for it (start_ns: when it started)
+
+    def __post_init__(self) -> None:
+        self.requested_ns = self.requested_ns or self.start_ns
 
     @property
     def goal_rad(self) -> np.ndarray:
@@ -56,6 +60,7 @@ class MotionResult:
     fault: str | None
     record: str | None
     segments: int
+    start_latency_s: float | None = None  # from the execute request to the motion's start (program mode: the upload)
 
     def to_dict(self) -> dict[str, Any]:
         return dict(self.__dict__)
@@ -94,6 +99,7 @@ def result_of(run: MotionRun, ended: dict[str, Any]) -> MotionResult:
         ended["fault"],
         str(run.recorder.path) if run.recorder else None,
         len(traj.segments),
+        (ended["start_ns"] - run.requested_ns) * 1e-9 if ended.get("start_ns") else None,
     )
 
 

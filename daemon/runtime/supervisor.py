@@ -27,6 +27,7 @@ from typing import Any
 
 import numpy as np
 
+from daemon.core.errors import InputError
 from daemon.core.pick import JointTarget, PickPlan, Target
 from daemon.core.scene import Scene
 from daemon.rt import messages as m
@@ -34,6 +35,7 @@ from daemon.rt.executor import Setpoint
 from daemon.rt.link import RtGone
 from daemon.rt.stats import TickStats
 from daemon.rt.table import build_table
+from daemon.runtime.cycle import CycleRunner, CycleRunSettings
 from daemon.runtime.follow import RtFollower
 from daemon.runtime.runs import MotionResult, MotionRun, StoredPlan, open_record
 from daemon.runtime.state import MotionSettings, RequestError, State
@@ -89,6 +91,13 @@ class Supervisor(RtFollower):
         }
         self.rt_info: dict[str, Any] = {}
         self._replies: dict[int, tuple[threading.Event, dict]] = {}
+        self._run_ended = threading.Condition(self._lock)  # notified at every run's and grip's end
+        self._grips_done: dict[int, dict] = {}
+        self.gripper_state: str | None = None
+        self.cycle = None  # daemon.runtime.cycle.CycleRunner: the pick cycle under way, or the last one
+        self.cycle_settings = CycleRunSettings()
+        self.now_ns = time.monotonic_ns  # the tick's clock (a test rig's simulated one)
+        self._next_cycle = 0
         self.tick_stats = TickStats()  # every tick since pickd started
         self.on_state = None  # callable(status text) on every state change (systemd STATUS=)
         self.on_record_closed = None  # callable(path) once a record file is complete (retention)
@@ -105,6 +114,9 @@ class Supervisor(RtFollower):
         run = self.run
         if run is not None and run.recorder is not None:
             run.recorder.event(t_ns or time.monotonic_ns(), event, level, **fields)
+        cycle = self.cycle
+        if cycle is not None and cycle.recording:
+            cycle.recorder.event(t_ns or time.monotonic_ns(), event, level, **fields)
 
     def _set_state(self, new: State, **fields: Any) -> None:
         if new != self.state:
@@ -201,6 +213,11 @@ class Supervisor(RtFollower):
                 }
             if self.last_result is not None:
                 out["last_result"] = self.last_result.to_dict()
+            if self.gripper_state is not None:
+                out["gripper"] = self.gripper_state
+        cycle = self.cycle
+        if cycle is not None:
+            out["cycle"] = cycle.progress()
         if self.rt is not None:
             s = self.loop_figures()
             out["loop"] = {
@@ -275,25 +292,70 @@ class Supervisor(RtFollower):
         try:
             future: Future = self.worker.submit(key, scene_dict, start, target, seed)
             plan: PickPlan = future.result(timeout=timeout_s)
-            table = build_table(plan.trajectory, 1.0 / self.settings.rate_hz)
         finally:
             with self._lock:
                 self._planning -= 1
+        stored = self.store_plan(plan, key, label)
+        self.stage(stored)
+        return stored
+
+    def store_plan(self, plan: PickPlan, scene_key: tuple[str, int], label: str = "") -> StoredPlan:
+        """Keep a plan (with its setpoint table) under a new id, for execute."""
+        table = build_table(plan.trajectory, 1.0 / self.settings.rate_hz)
         with self._lock:
             pid = f"p{self._next_plan}"
             self._next_plan += 1
-            stored = StoredPlan(pid, plan, key, label or pid, table)
+            stored = StoredPlan(pid, plan, scene_key, label or pid, table)
             self.plans[pid] = stored
             while len(self.plans) > 50:
                 self.plans.popitem(last=False)
-        if not self.hal_status.get("streams", True) and plan.trajectory.segments:
-            # Program mode: the plan's points go to the controller now (while the arm may still be
-            # moving), so executing it only starts it. Best effort: a refusal shows when it runs.
+        return stored
+
+    def stage(self, stored: StoredPlan) -> None:
+        """Program mode: the plan's points go to the controller now (while the arm may still be
+        moving), so executing it only starts it. Best effort: a refusal shows when it runs."""
+        if not self.hal_status.get("streams", True) and stored.plan.trajectory.segments:
             try:
-                self._send(m.Stage(pid, plan.trajectory))
+                self._send(m.Stage(stored.plan_id, stored.plan.trajectory))
             except RequestError:
                 pass
-        return stored
+
+    @property
+    def scene_key(self) -> tuple[str, int]:
+        with self._lock:
+            return (self.scene.name, self.scene_version)
+
+    def wait_result(self, plan_id: str, timeout_s: float) -> MotionResult:
+        """Block until the run of `plan_id` has ended; its result."""
+        deadline = time.monotonic() + timeout_s
+        with self._run_ended:
+            while True:
+                for r in reversed(self.results):
+                    if r.plan_id == plan_id:
+                        return r
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    raise RequestError("timeout", f"motion {plan_id} did not end within {timeout_s:.1f} s")
+                self._run_ended.wait(min(left, 0.5))
+
+    def grip(self, action: str, timeout_s: float = 5.0) -> dict[str, Any]:
+        """Open or close the gripper and wait for the outcome: {"outcome": holding | empty | open |
+        fault | timeout, "duration_s"}; RequestError when the tick refuses it."""
+        with self._lock:
+            if self.state == State.FAULT:
+                raise RequestError("fault", f"gripper {action} refused: in FAULT ({self.fault_reason}); reset first")
+        reply = self._request(lambda rid: m.Grip(rid, action), 2.0, f"accept the gripper's {action}")
+        if not reply.get("accepted"):
+            raise RequestError("busy", f"gripper {action} refused: {reply.get('reason')}")
+        rid = reply["request_id"]
+        deadline = time.monotonic() + timeout_s
+        with self._run_ended:
+            while rid not in self._grips_done:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    raise RequestError("timeout", f"the gripper's {action} did not end within {timeout_s:.1f} s")
+                self._run_ended.wait(min(left, 0.5))
+            return self._grips_done.pop(rid)
 
     def execute(self, plan_id: str, wait_s: float = 2.0) -> StoredPlan:
         """Start a stored plan; refused for another scene, another start, or when not idle."""
@@ -331,7 +393,7 @@ class Supervisor(RtFollower):
             run_id = self._next_run
             self._next_run += 1
             recorder = open_record(stored, self.settings.record_dir, self.profile.name, self.settings.rate_hz)
-            self.run = MotionRun(stored, run_id, recorder, time.monotonic_ns())
+            self.run = MotionRun(stored, run_id, recorder, self.now_ns())
         try:
             reply = self._request(
                 lambda rid: m.Execute(rid, run_id, plan_id, stored.plan.trajectory, stored.table),
@@ -358,6 +420,9 @@ class Supervisor(RtFollower):
             run.recorder.close()
 
     def stop(self) -> dict[str, Any]:
+        cycle = self.cycle
+        if cycle is not None:
+            cycle.cancel("stopped by the operator")
         try:
             self._send(m.Stop())
         except RequestError:
@@ -375,6 +440,29 @@ class Supervisor(RtFollower):
             raise RequestError("not_at_rest" if "not at rest" in reason else "reset_refused", reason)
         with self._lock:  # the tick's answer made the state IDLE before it woke us (on_rt_event)
             return {"state": self.visible_state.value, "reset": True}
+
+    def pick(self, names: list[str] | None = None, settings: CycleRunSettings | None = None) -> CycleRunner:
+        """Start the pick cycle of `names` (default: every fruit of the scene) in its own thread."""
+        with self._lock:
+            if self.state == State.FAULT:
+                raise RequestError("fault", f"pick refused: in FAULT ({self.fault_reason}); reset first")
+            if self.cycle is not None and not self.cycle.finished:
+                raise RequestError("busy", f"pick refused: cycle {self.cycle.cycle_id} is running")
+            if self.state != State.IDLE or self.run is not None:
+                raise RequestError("busy", f"pick refused: the supervisor is {self.state.value}")
+            scene = self.scene
+            if scene.drop is None:
+                raise InputError(f"pick: scene {scene.name!r} has no [drop] (where the gripper opens over the crate)")
+            if not scene.fruits:
+                raise InputError(f"pick: scene {scene.name!r} has no fruits")
+            chosen = [f.name for f in scene.fruits] if not names else list(dict.fromkeys(names))
+            for n in chosen:
+                scene.fruit(n)  # InputError naming the fruits there are
+            self._next_cycle += 1
+            runner = CycleRunner(self, tuple(chosen), self._next_cycle, settings or self.cycle_settings)
+            self.cycle = runner
+        runner.start()
+        return runner
 
     def home(self, seed: int = 0) -> StoredPlan:
         stored = self.plan(JointTarget(self.profile.home_rad.copy()), seed=seed, label="home")

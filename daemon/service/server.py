@@ -37,7 +37,7 @@ from daemon.runtime.supervisor import RequestError, Supervisor
 MAX_REQUEST_BYTES = 1 << 20  # a scene from a vision system fits comfortably
 # Operations that move the arm or change what it will do: only for permitted peers. `stop` is
 # not among them: whoever may reach the socket may stop the arm.
-MOTION_OPS = frozenset({"execute", "home", "reset", "scene.set"})
+MOTION_OPS = frozenset({"execute", "home", "reset", "scene.set", "pick"})
 
 
 @dataclass(frozen=True)
@@ -119,6 +119,7 @@ class ControlApi:
             "stop": lambda r: self.sup.stop(),
             "reset": lambda r: self.sup.reset(),
             "home": self._home,
+            "pick": self._pick,
         }
 
     def _seed(self, req: dict) -> int:
@@ -156,6 +157,18 @@ class ControlApi:
             target = target_from_request(req, self.sup.profile.dof)
             stored = self.sup.execute(self.sup.plan(target, None, self._seed(req)).plan_id)
         return {"plan_id": stored.plan_id, **plan_to_dict(stored.plan)}
+
+    def _pick(self, req: dict) -> dict:
+        """{"op": "pick", "fruits": ["tomato-1", ...]} or "fruits": "all" (the default)."""
+        fruits = req.get("fruits", "all")
+        if fruits == "all":
+            names = None
+        elif isinstance(fruits, list) and fruits and all(isinstance(f, str) and f for f in fruits):
+            names = fruits
+        else:
+            raise InputError(f'fruits: expected "all" or a list of fruit names, got {fruits!r}')
+        runner = self.sup.pick(names)
+        return {"cycle_id": runner.cycle_id, "fruits": list(runner.names)}
 
     def _home(self, req: dict) -> dict:
         stored = self.sup.home(self._seed(req))

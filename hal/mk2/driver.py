@@ -26,9 +26,29 @@ import numpy as np
 import serial
 
 from hal.base import Hardware, HardwareError, JointCommand, JointState
+from hal.end_effector import EndEffector, GripperState
 from mk2spec import protocol as wire
 
 CHECKSUM_RETRIES = 3  # a command refused for its checksum was not executed: send it again, this often
+
+
+class Mk2Gripper(EndEffector):
+    """The MK2 controller's gripper output: a G frame in stream mode, OPEN / CLOSE in program
+    mode; its state (the `gg` field) comes in every state frame and poll answer."""
+
+    def __init__(self, hal: Mk2SerialHardware):
+        self._hal = hal
+
+    def open(self) -> None:
+        self._hal._gripper_command(False)
+
+    def close(self) -> None:
+        self._hal._gripper_command(True)
+
+    def read(self) -> GripperState:
+        state = GripperState.from_code(self._hal._gripper_code())
+        self.fault_reason = "GRIPPER" if state == GripperState.FAULT else None
+        return state
 
 
 class Mk2SerialHardware(Hardware):
@@ -86,6 +106,7 @@ class Mk2SerialHardware(Hardware):
         self._write_lock = threading.Lock()
         self._command_lock = threading.RLock()  # one command and its reply at a time
         self._streaming = False
+        self.end_effector = Mk2Gripper(self)
 
     def _check_rate(self) -> None:
         limit = wire.max_stream_rate_hz(self.baud)
@@ -373,6 +394,15 @@ class Mk2SerialHardware(Hardware):
             tuple(faults),
             ref,
         )
+
+    def _gripper_command(self, close: bool) -> None:
+        """From the tick: one G frame between two setpoints (6 bytes, never waits for a reply)."""
+        self._send(wire.GripperFrame(close).encode())
+        self.counts["gripper_commands"] += 1
+
+    def _gripper_code(self) -> int:
+        st = self._state
+        return 0 if st is None else st.gripper
 
     def _on_error(self, reason: str) -> None:
         # Stop streaming: the controller's own watchdog brings a moving arm to rest.

@@ -283,6 +283,16 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         requested = time.monotonic()
         self._jobs.put(lambda: self._run(trajectory, arrival_tolerance_rad, program, requested))
 
+    def _gripper_command(self, close: bool) -> None:
+        """OPEN / CLOSE go out from the worker, between polls and uploads (the tick never waits)."""
+        verb = "CLOSE" if close else "OPEN"
+        self._jobs.put(lambda: self.command(verb))
+        self.counts["gripper_commands"] += 1
+
+    def _gripper_code(self) -> int:
+        ps = self._pstate
+        return 0 if ps is None else ps.gripper
+
     def _on_stop_trajectory(self) -> None:
         if self._program is not None:
             self._program.aborted = True

@@ -13,6 +13,7 @@ from dataclasses import fields
 import numpy as np
 
 from hal.base import Hardware, HardwareError, JointCommand, JointState
+from hal.end_effector import EndEffector, GripperState
 from mk2spec.model import Injection, Mk2Model, SimParams
 
 
@@ -26,6 +27,26 @@ def sim_params(settings: dict) -> SimParams:
     return SimParams(**settings)
 
 
+class ModelGripper(EndEffector):
+    """The model's gripper (mk2spec.gripper), on the model's clock."""
+
+    def __init__(self, hal: SimHardware):
+        self._hal = hal
+
+    def open(self) -> None:
+        m = self._hal.model
+        m.gripper.command(False, m.t)
+
+    def close(self) -> None:
+        m = self._hal.model
+        m.gripper.command(True, m.t)
+
+    def read(self) -> GripperState:
+        g = self._hal.model.gripper
+        self.fault_reason = g.fault
+        return GripperState(g.state)
+
+
 class SimHardware(Hardware):
     backend = "sim"
 
@@ -35,6 +56,7 @@ class SimHardware(Hardware):
         self.initial_rad = None if initial_deg is None else np.radians(np.asarray(initial_deg, dtype=float))
         self.model: Mk2Model | None = None
         self._t0_ns: int | None = None
+        self.end_effector = ModelGripper(self)
 
     @property
     def inject(self) -> Injection:

@@ -9,7 +9,8 @@ the two, three channels, each a kernel object (no lock both sides share):
 - states, controller -> HAL: one fixed-size record per physics step (`STATE`); `read` drains the
   pipe and keeps the newest;
 - control, both ways (a SOCK_SEQPACKET socket pair, one pickled message per packet): servo on,
-  reset (answered), protective stop, fault injection.
+  reset (answered), protective stop, the gripper's open and close (not answered: its state is
+  in every state record), fault injection.
 
 A controller that sends no state for `reply_timeout_s` (0.3 s) is a lost link (HardwareError), as
 on the serial line; a setpoint pipe that stays full is too. The simulated controller shares the
@@ -30,6 +31,7 @@ import time
 import numpy as np
 
 from hal.base import Hardware, HardwareError, JointCommand, JointState
+from hal.end_effector import EndEffector, GripperState
 from hal.sim import sim_params
 from mk2spec.fieldbus import (
     DOF,
@@ -39,6 +41,25 @@ from mk2spec.fieldbus import (
     STATE,
     unpack_faults,
 )
+
+
+class FieldbusGripper(EndEffector):
+    """The simulated controller's gripper: commands on the control socket, state in the records."""
+
+    def __init__(self, hal: SimFieldbusHardware):
+        self._hal = hal
+
+    def open(self) -> None:
+        self._hal._notify("gripper", "open")
+
+    def close(self) -> None:
+        self._hal._notify("gripper", "close")
+
+    def read(self) -> GripperState:
+        s = self._hal._state
+        state = GripperState.OPEN if s is None else GripperState.from_code(s[-1])
+        self.fault_reason = "GRIPPER" if state == GripperState.FAULT else None
+        return state
 
 
 class SimFieldbusHardware(Hardware):
@@ -62,6 +83,7 @@ class SimFieldbusHardware(Hardware):
         self._buf = bytearray()
         self._state: tuple | None = None
         self.counts = {"setpoints": 0, "states": 0, "timeouts": 0}
+        self.end_effector = FieldbusGripper(self)
 
     def _request(self, *msg):
         """A control request and its answer (not from the tick: configure, activate, recover)."""
@@ -83,7 +105,8 @@ class SimFieldbusHardware(Hardware):
             raise HardwareError(f"sim: cannot reach the simulated controller ({exc})") from None
 
     def inject(self, **faults) -> None:
-        """Fault injection in the simulated arm: blocked=[joint index], load_rad_s2={i: a}, dead_encoder=[i]."""
+        """Fault injection in the simulated arm: blocked=[joint index], load_rad_s2={i: a}, dead_encoder=[i],
+        gripper_miss=[True, ...] (the next closes miss), gripper_fault="reason"."""
         self._request("inject", faults)
 
     def _on_configure(self) -> None:
@@ -136,7 +159,7 @@ class SimFieldbusHardware(Hardware):
         # like even when this state is a few milliseconds (or, starved, a hundred) old.
         ref = np.array(s[2 + 2 * n : 2 + 3 * n])
         counts = np.array(s[2 + 3 * n : 2 + 4 * n], dtype=np.int64)
-        flags, bits = s[2 + 4 * n], s[3 + 4 * n]
+        flags, bits = s[2 + 4 * n], s[3 + 4 * n]  # s[4 + 4 * n]: the gripper (FieldbusGripper)
         return JointState(
             now_ns,
             s[1],

@@ -1,0 +1,333 @@
+"""The pick cycle on the running arm: every fruit's motions and gripper actions, in order, with
+the planning of the next fruit hidden behind the motions of this one.
+
+    order (worker: lower bounds, daemon.core.cycle.CyclePlanner.estimate)
+    plan fruit 1 (exposed: the arm waits for it)
+    for each fruit k:
+        plan fruit k+1 in the worker, from fruit k's drop, fruit k gone from the plant (pipelined)
+        transfer, approach                     (motions: Supervisor.execute, each awaited)
+        close  -> holding: go on / empty: open, close again (grasp_attempts in all), then give up
+        detach, retreat, to-drop               (the fruit in the gripper)
+        open over the crate
+    (program mode: each motion's points are staged on the controller while the one before runs)
+
+A fruit missed `grasp_attempts` times is skipped with the reason: the arm still backs out and
+goes to the drop (the plans made with the fruit attached are conservative without it), and the
+next fruit is planned again with the missed fruit still on the plant. A fruit whose plan fails
+is skipped with the planner's reason. A fault (a motion's, the gripper's) ends the cycle: the
+arm is stopped by the tick, the cycle reports where it stopped and why; the operator resets.
+
+Measured per fruit: the planning the arm waited for (`exposed_planning_s`), the time its motions
+waited to start after being asked (`exposed_upload_s`: the upload in program mode), each motion
+computed and measured, the gripper's own times. A record (MCAP, /events) per cycle carries the
+cycle's steps and the gripper's events; each motion keeps its own record as before.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from concurrent.futures import Future
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from daemon.core.cycle import CycleSettings, FruitCycle
+from daemon.core.errors import PickdError
+from daemon.runtime.record import RunRecorder
+from daemon.runtime.state import RequestError
+
+
+@dataclass(frozen=True)
+class CycleRunSettings:
+    cycle: CycleSettings = CycleSettings()
+    grasp_attempts: int = 2
+    plan_timeout_s: float = 60.0
+    motion_timeout_s: float = 60.0
+    gripper_timeout_s: float = 5.0  # the wait for the tick's answer (the tick has its own, shorter)
+
+
+@dataclass
+class FruitReport:
+    fruit: str
+    outcome: str = "pending"  # pending | picking | picked | skipped | fault
+    reason: str | None = None
+    exposed_planning_s: float = 0.0
+    exposed_upload_s: float = 0.0
+    computed_s: float = 0.0  # motions and actions, as planned
+    measured_s: float = 0.0  # motions as measured plus the gripper's actual times
+    gripper_s: float = 0.0
+    motions_computed_s: float = 0.0  # the arm's motions alone (detach included), planned and measured
+    motions_measured_s: float = 0.0
+    attempts: int = 0
+    steps: list[dict[str, Any]] = field(default_factory=list)
+
+    def to_dict(self) -> dict[str, Any]:
+        return dict(self.__dict__)
+
+
+class CycleCancelled(Exception):
+    pass
+
+
+class CycleRunner:
+    def __init__(self, sup, names: tuple[str, ...], cycle_id: int, settings: CycleRunSettings = CycleRunSettings()):
+        self.sup = sup
+        self.names = tuple(names)
+        self.cycle_id = cycle_id
+        self.settings = settings
+        self.state = "planning"  # planning | running | done | fault | stopped
+        self.reason: str | None = None
+        self.order: list[str] = []
+        self.reports: dict[str, FruitReport] = {n: FruitReport(n) for n in self.names}
+        self.current: tuple[str, str] | None = None  # (fruit, step kind)
+        self.started_s = time.monotonic()
+        self.ended_s: float | None = None
+        self.estimate_s = 0.0
+        self._cancel: str | None = None
+        self.recorder: RunRecorder | None = None
+        self.recording = False
+        self._thread: threading.Thread | None = None
+        self._done = threading.Event()
+        self._prestored = None  # the next fruit's first motion, stored (and staged) ahead
+
+    # --- control -------------------------------------------------------------------------------
+    def start(self) -> None:
+        record_dir = self.sup.settings.record_dir
+        if record_dir is not None:
+            name = time.strftime("%Y%m%d-%H%M%S") + f"-cycle{self.cycle_id}.mcap"
+            self.recorder = RunRecorder(
+                Path(record_dir) / name,
+                {"cycle_id": str(self.cycle_id), "fruits": ",".join(self.names), "robot": self.sup.profile.name},
+            )
+            self.recording = True
+        self._thread = threading.Thread(target=self._run, name=f"cycle-{self.cycle_id}", daemon=True)
+        self._thread.start()
+
+    def cancel(self, reason: str) -> None:
+        self._cancel = self._cancel or reason
+
+    def wait(self, timeout_s: float | None = None) -> bool:
+        return self._done.wait(timeout_s)
+
+    @property
+    def finished(self) -> bool:
+        return self._done.is_set()
+
+    def progress(self) -> dict[str, Any]:
+        picked = [r for r in self.reports.values() if r.outcome == "picked"]
+        elapsed = (self.ended_s or time.monotonic()) - self.started_s
+        out: dict[str, Any] = {
+            "cycle_id": self.cycle_id,
+            "state": self.state,
+            "reason": self.reason,
+            "order": list(self.order),
+            "current": None if self.current is None else {"fruit": self.current[0], "step": self.current[1]},
+            "picked": len(picked),
+            "skipped": [
+                {"fruit": r.fruit, "reason": r.reason} for r in self.reports.values() if r.outcome == "skipped"
+            ],
+            "fruits": [self.reports[n].to_dict() for n in (self.order or self.names) if n in self.reports],
+            "elapsed_s": elapsed,
+            "estimate_s": self.estimate_s,
+        }
+        if picked:
+            measured = sum(r.measured_s for r in picked)
+            out["seconds_per_fruit"] = measured / len(picked)
+            out["fruits_per_hour"] = 3600.0 * len(picked) / measured if measured > 0 else None
+            out["computed_s"] = sum(r.computed_s for r in picked)
+            out["measured_s"] = measured
+        return out
+
+    # --- the cycle -----------------------------------------------------------------------------
+    def _record(self, event: str, **fields: Any) -> None:
+        self.sup._event(event, cycle_id=self.cycle_id, **fields)
+
+    def _check(self) -> None:
+        if self._cancel:
+            raise CycleCancelled(self._cancel)
+
+    def _submit(self, start_rad, name: str, left: list[str], seed: int) -> Future:
+        sup = self.sup
+        return sup.worker.submit_fruit(
+            sup.scene_key, sup._scene_dict, self.settings.cycle, start_rad, name, tuple(left), seed
+        )
+
+    def _await_plan(self, future: Future, report: FruitReport) -> FruitCycle | None:
+        t0 = time.monotonic()
+        try:
+            fc = future.result(timeout=self.settings.plan_timeout_s)
+        except PickdError as exc:
+            report.outcome, report.reason = "skipped", str(exc)
+            self._record("fruit_skipped", fruit=report.fruit, reason=report.reason)
+            return None
+        finally:
+            report.exposed_planning_s += time.monotonic() - t0
+        return fc
+
+    def _first_of(self, pending: Future | None):
+        """The next fruit's first motion, stored for execution, if its plan is ready by then."""
+
+        def first():
+            if pending is None or not pending.done() or pending.exception() is not None:
+                return None
+            fc = pending.result()
+            plan = next(s.plan for s in fc.steps if s.plan is not None)
+            self._prestored = self.sup.store_plan(plan, self.sup.scene_key, f"{fc.fruit} {fc.steps[0].kind}")
+            return self._prestored
+
+        return first
+
+    def _run(self) -> None:
+        try:
+            self._cycle()
+            self.state = "stopped" if self._cancel else "done"
+        except CycleCancelled as exc:
+            self.state, self.reason = "stopped", str(exc)
+        except RequestError as exc:
+            self.state, self.reason = "fault", str(exc)
+        except Exception as exc:  # noqa: BLE001 - a cycle's bug must end the cycle, not pickd
+            self.state, self.reason = "fault", f"internal: {type(exc).__name__}: {exc}"
+        finally:
+            self.current = None
+            self.ended_s = time.monotonic()
+            for r in self.reports.values():
+                if r.outcome in ("pending", "picking") and self.state != "done":
+                    r.outcome, r.reason = ("fault" if r.outcome == "picking" else "pending"), self.reason
+            self._record("cycle_end", state=self.state, reason=self.reason, progress=self.progress())
+            if self.recorder is not None:
+                self.recording = False
+                self.recorder.close()
+            self._done.set()
+
+    def _cycle(self) -> None:
+        sup = self.sup
+        start = sup.current_start()
+        t0 = time.monotonic()
+        order, skipped, self.estimate_s = sup.worker.submit_order(
+            sup.scene_key, sup._scene_dict, self.settings.cycle, start, self.names
+        ).result(timeout=self.settings.plan_timeout_s)
+        ordering_s = time.monotonic() - t0
+        for s in skipped:
+            self.reports[s.fruit].outcome, self.reports[s.fruit].reason = "skipped", s.reason
+            self._record("fruit_skipped", fruit=s.fruit, reason=s.reason)
+        self.order = list(order) + [s.fruit for s in skipped]
+        self._record("cycle_start", order=list(order), skipped=[s.fruit for s in skipped], estimate_s=self.estimate_s)
+        self.state = "running"
+        left = list(self.names)  # still on the plant
+        queue = list(order)
+        here = start
+        pending: Future | None = None
+        first = True
+        while queue:
+            self._check()
+            name = queue.pop(0)
+            report = self.reports[name]
+            if first:
+                report.exposed_planning_s += ordering_s
+                first = False
+            future = pending or self._submit(here, name, [n for n in left if n != name], len(self.order) - len(queue))
+            pending = None
+            fc = self._await_plan(future, report)
+            if fc is None:
+                continue
+            report.outcome = "picking"
+            report.computed_s = fc.time_s
+            self._record("fruit_start", fruit=name, computed_s=fc.time_s, planning_s=fc.planning_time_s)
+            after = [n for n in left if n != name]
+            if queue:  # the next fruit, planned while this one moves: this one gone from the plant
+                seed = len(self.order) - len(queue) + 1
+                pending = self._submit(fc.end_rad, queue[0], [n for n in after if n != queue[0]], seed)
+            picked = self._pick(fc, report, self._first_of(pending))
+            here = fc.end_rad
+            if picked:
+                left.remove(name)
+                report.outcome = "picked"
+                self._record("fruit_picked", fruit=name, measured_s=report.measured_s, computed_s=report.computed_s)
+            elif pending is not None:  # the missed fruit is still there: the next plan must see it
+                pending = None
+
+    def _pick(self, fc: FruitCycle, report: FruitReport, next_first=None) -> bool:
+        """Run one fruit's steps; False when the grasp missed every attempt (skipped).
+        `next_first()`: the next fruit's first motion, stored, once its plan is ready (staged
+        during this fruit's last motion)."""
+        sup = self.sup
+        pre, self._prestored = self._prestored, None
+        stored = {
+            i: pre
+            if pre is not None and pre.plan is step.plan  # staged during the last fruit's last motion
+            else sup.store_plan(step.plan, sup.scene_key, f"{step.fruit} {step.kind}")
+            for i, step in enumerate(fc.steps)
+            if step.plan is not None
+        }
+        moving = sorted(stored)
+        missed = False
+        for i, step in enumerate(fc.steps):
+            self._check()
+            self.current = (fc.fruit, step.kind)
+            if step.kind == "close":
+                missed = not self._grasp(report)
+                if missed:
+                    report.outcome = "skipped"
+                    report.reason = f"missed {self.settings.grasp_attempts} time(s): the gripper closed empty"
+                    self._record("fruit_skipped", fruit=fc.fruit, reason=report.reason)
+            elif step.kind == "open":
+                if not missed:  # after a miss the gripper is open already
+                    self._gripper("open", report, step.duration_s)
+            else:
+                later = [k for k in moving if k > i]
+                nxt = stored[later[0]] if later else (next_first() if next_first is not None else None)
+                self._motion(step, stored[i], report, nxt)
+        return not missed
+
+    def _motion(self, step, stored, report: FruitReport, nxt) -> None:
+        """Execute one motion and wait for its end; `nxt` (program mode) is staged meanwhile."""
+        sup = self.sup
+        result = None
+        try:
+            sup.execute(stored.plan_id)
+            if nxt is not None:
+                sup.stage(nxt)
+            result = sup.wait_result(stored.plan_id, self.settings.motion_timeout_s)
+        except RequestError as exc:
+            if exc.code != "nothing_to_do":  # a zero-length step (the arm is there already)
+                raise
+        report.steps.append(
+            {
+                "step": step.kind,
+                "plan_id": stored.plan_id,
+                "computed_s": step.plan.trajectory.motion_time_s,
+                "measured_s": None if result is None else result.measured_s,
+                "start_latency_s": None if result is None else result.start_latency_s,
+            }
+        )
+        if result is not None:
+            if result.outcome != "done":
+                raise RequestError(
+                    "fault", f"{step.fruit} {step.kind}: the motion ended {result.outcome} ({result.fault})"
+                )
+            measured = result.measured_s or step.plan.trajectory.motion_time_s
+            report.measured_s += measured
+            report.motions_measured_s += measured
+            report.motions_computed_s += step.plan.trajectory.motion_time_s
+            report.exposed_upload_s += result.start_latency_s or 0.0
+
+    def _gripper(self, action: str, report: FruitReport, computed_s: float) -> str:
+        result = self.sup.grip(action, self.settings.gripper_timeout_s)
+        outcome, duration = result.get("outcome"), float(result.get("duration_s") or 0.0)
+        report.steps.append({"step": action, "outcome": outcome, "duration_s": duration, "computed_s": computed_s})
+        report.measured_s += duration
+        report.gripper_s += duration
+        if outcome in ("fault", "timeout"):
+            raise RequestError("fault", f"{report.fruit}: the gripper's {action} ended in {outcome}")
+        return outcome
+
+    def _grasp(self, report: FruitReport) -> bool:
+        for attempt in range(1, self.settings.grasp_attempts + 1):
+            report.attempts = attempt
+            outcome = self._gripper("close", report, self.settings.cycle.close_time_s)
+            if outcome == "holding":
+                return True
+            self._record("grasp_missed", fruit=report.fruit, attempt=attempt)
+            self._gripper("open", report, self.settings.cycle.open_time_s)
+        return False

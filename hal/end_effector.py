@@ -1,0 +1,46 @@
+"""The end-effector interface beside the arm: a gripper that opens and closes, and says whether
+it closed on something.
+
+Small on purpose, so that a serial controller's gripper output, a simulated gripper and a CANopen
+gripper node all fit it: `open()` and `close()` start a movement and return at once (they are
+called from the tick: they never wait for the fingers or for a reply), `read()` returns the
+state the backend last heard. Timeouts are the caller's (the real-time controller gives each
+movement `gripper_timeout_s`); a fault is a state, with its reason in `fault_reason`.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from enum import StrEnum
+
+
+class GripperState(StrEnum):
+    OPEN = "open"
+    CLOSING = "closing"
+    HOLDING = "holding"  # closed on an object
+    EMPTY = "empty"  # closed on nothing: a missed grasp, or the object slipped out
+    OPENING = "opening"
+    FAULT = "fault"
+
+    @classmethod
+    def from_code(cls, code: int) -> GripperState:
+        """The wire code (mk2spec.gripper: the index in this order); an unknown one is a fault."""
+        states = list(cls)
+        return states[code] if 0 <= code < len(states) else cls.FAULT
+
+
+# What each command ends in: the states that complete it.
+COMPLETES = {"close": (GripperState.HOLDING, GripperState.EMPTY), "open": (GripperState.OPEN,)}
+
+
+class EndEffector(ABC):
+    fault_reason: str | None = None
+
+    @abstractmethod
+    def open(self) -> None: ...
+
+    @abstractmethod
+    def close(self) -> None: ...
+
+    @abstractmethod
+    def read(self) -> GripperState: ...
