@@ -329,6 +329,7 @@ class Mk2Controller:
                 bits,
                 code,
                 self.model.gripper.code,
+                ms(self.model.gripper.changed_s),
             ).encode(),
             frame=True,
         )

@@ -35,6 +35,11 @@ COMPLETES = {"close": (GripperState.HOLDING, GripperState.EMPTY), "open": (Gripp
 
 class EndEffector(ABC):
     fault_reason: str | None = None
+    # Where the backend knows them (the hardware's own stamps, on the daemon's clock): when the
+    # gripper began its last movement and when it entered its current state. A slow link
+    # (program mode's polls) reports a state late; these say when it really happened.
+    moved_ns: int | None = None
+    changed_ns: int | None = None
 
     @abstractmethod
     def open(self) -> None: ...

@@ -29,6 +29,7 @@ class GripperModel:
     seed: int = 0
     state: str = "open"
     fault: str | None = None
+    changed_s: float | None = None  # when the current state began (model time); None: never changed
     _until_s: float = 0.0
     _miss_next: list[bool] = field(default_factory=list)  # forced outcomes (tests): True = miss
     _rng: random.Random = field(init=False)
@@ -50,20 +51,22 @@ class GripperModel:
         if self.state == "fault":
             return
         if close and self.state in ("open", "opening"):
-            self.state, self._until_s = "closing", t_s + self.close_s
+            self.state, self._until_s, self.changed_s = "closing", t_s + self.close_s, t_s
         elif not close and self.state in ("closing", "holding", "empty"):
-            self.state, self._until_s = "opening", t_s + self.open_s
+            self.state, self._until_s, self.changed_s = "opening", t_s + self.open_s, t_s
 
     def advance_to(self, t_s: float) -> None:
         if self.state in ("closing", "opening") and t_s >= self._until_s:
+            self.changed_s = self._until_s
             if self.state == "opening":
                 self.state = "open"
             else:
                 miss = self._miss_next.pop(0) if self._miss_next else self._rng.random() < self.miss_rate
                 self.state = "empty" if miss else "holding"
 
-    def inject_fault(self, reason: str = "GRIPPER") -> None:
+    def inject_fault(self, reason: str = "GRIPPER", t_s: float | None = None) -> None:
         self.state, self.fault = "fault", reason
+        self.changed_s = t_s if t_s is not None else self.changed_s
 
     def miss_next(self, *outcomes: bool) -> None:
         """Force the outcome of the next closes (True: it misses)."""

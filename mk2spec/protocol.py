@@ -11,10 +11,10 @@ Stream frames (ASCII, fixed length, checksum = XOR of every byte before '*', two
     controller -> host   N qq *hh \\r\\n                    8 bytes: frame rejected; qq is the last good sequence
     host -> controller   X *58 \\r                          leave stream mode
     host -> controller   Q *51 \\r                           program mode: poll (checksummed, as every line)
-    controller -> host   P kk tttttt ssssss aaaaaa pppppp x5 ss ff gg *hh \\r\\n
-                                                           62 bytes: motion kk, controller clock, its
+    controller -> host   P kk tttttt ssssss aaaaaa pppppp x5 ss ff gg cccccc *hh \\r\\n
+                                                           68 bytes: motion kk, controller clock, its
                                                            start and arrival (ms), counts, status, fault,
-                                                           gripper
+                                                           gripper and when it entered that state (ms)
 
 The gripper's state gg is mk2spec.gripper's code (0 open, 1 closing, 2 holding, 3 empty, 4 opening,
 5 fault). In program mode the gripper takes the ACL commands OPEN and CLOSE (answered Done. at
@@ -56,7 +56,7 @@ FAULT_CODES = {v: k for k, v in FAULTS.items() if v}
 SETPOINT_BYTES = 1 + 2 + 6 * AXES + 3 + 1  # 37
 STATE_BYTES = 1 + 2 + 6 * AXES + 2 + 2 + 2 + 3 + 2  # 44
 POLL_BYTES = 5  # "Q*51\r"
-PROGRAM_STATE_BYTES = 1 + 2 + 3 * 6 + 6 * AXES + 2 + 2 + 2 + 3 + 2  # 62
+PROGRAM_STATE_BYTES = 1 + 2 + 3 * 6 + 6 * AXES + 2 + 2 + 2 + 6 + 3 + 2  # 68
 MS_WRAP = 1 << 24  # controller milliseconds on the wire: 24 bits, about 4.7 hours
 NO_TIME = MS_WRAP - 1  # "not yet" (not started, not arrived)
 
@@ -131,6 +131,7 @@ class ProgramState:
     status: int
     fault: int
     gripper: int = 0
+    gripper_ms: int = NO_TIME  # when the gripper entered its state (controller clock), NO_TIME: never
 
     def encode(self) -> bytes:
         return _frame(
@@ -138,7 +139,8 @@ class ProgramState:
             + f"{self.motion & 0xFF:02X}"
             + "".join(f"{t % MS_WRAP:06X}" for t in (self.clock_ms, self.started_ms, self.arrived_ms))
             + "".join(_hex24(c) for c in self.counts)
-            + f"{self.status & 0xFF:02X}{self.fault & 0xFF:02X}{self.gripper & 0xFF:02X}",
+            + f"{self.status & 0xFF:02X}{self.fault & 0xFF:02X}{self.gripper & 0xFF:02X}"
+            + f"{self.gripper_ms % MS_WRAP:06X}",
             b"\r\n",
         )
 
@@ -261,7 +263,15 @@ def parse_controller_line(line: bytes) -> StateFrame | ProgramState | Nak | Prom
         f = body[3:].decode()
         times = [int(f[6 * i : 6 * i + 6], 16) for i in range(3)]
         counts = tuple(_signed24(f[18 + 6 * i : 24 + 6 * i]) for i in range(AXES))
-        return ProgramState(int(body[1:3], 16), *times, counts, int(f[48:50], 16), int(f[50:52], 16), int(f[52:54], 16))
+        return ProgramState(
+            int(body[1:3], 16),
+            *times,
+            counts,
+            int(f[48:50], 16),
+            int(f[50:52], 16),
+            int(f[52:54], 16),
+            int(f[54:60], 16),
+        )
     if line[:1] == b"R" and b"*" in line and b" " not in line:
         body, why = _check_frame(line, STATE_BYTES - 2)
         if body is None:

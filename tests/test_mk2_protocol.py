@@ -14,8 +14,13 @@ def test_frame_bytes_are_as_documented():
     f = wire.SetpointFrame(7, (1, -1, 203333, -640000, 0)).encode()
     assert f == b"S07000001FFFFFF031A45F63C00000000*27\r" and len(f) == wire.SETPOINT_BYTES == 37
     r = wire.StateFrame(255, (1, 2, 3, 4, -5), wire.ST_SERVO_ON | wire.ST_IN_POSITION, 0).encode()
-    assert r == b"RFF000001000002000003000004FFFFFB0900*5B\r\n" and len(r) == wire.STATE_BYTES == 42
+    assert r == b"RFF000001000002000003000004FFFFFB090000*5B\r\n" and len(r) == wire.STATE_BYTES == 44
+    held = wire.StateFrame(255, (1, 2, 3, 4, -5), wire.ST_SERVO_ON | wire.ST_IN_POSITION, 0, 2).encode()
+    assert held == b"RFF000001000002000003000004FFFFFB090002*59\r\n"  # gripper 2: holding
     assert wire.Nak(3).encode() == b"N03*4D\r\n" and wire.ExitStream().encode() == b"X*58\r"
+    assert wire.GripperFrame(True).encode() == b"GC*04\r" and wire.GripperFrame(False).encode() == b"GO*08\r"
+    assert wire.parse_host_line(b"GC*04") == wire.GripperFrame(True)
+    assert isinstance(wire.parse_host_line(b"GC*05"), wire.Garbled)
 
 
 @given(st.integers(0, 255), counts)
@@ -24,9 +29,9 @@ def test_setpoints_round_trip(seq, c):
     assert wire.parse_host_line(frame.encode()[:-1]) == frame
 
 
-@given(st.integers(0, 255), counts, st.integers(0, 255), st.integers(0, 255))
-def test_states_round_trip(seq, c, status, fault):
-    frame = wire.StateFrame(seq, c, status, fault)
+@given(st.integers(0, 255), counts, st.integers(0, 255), st.integers(0, 255), st.integers(0, 5))
+def test_states_round_trip(seq, c, status, fault, gripper):
+    frame = wire.StateFrame(seq, c, status, fault, gripper)
     assert wire.parse_controller_line(frame.encode()[:-2]) == frame
 
 
@@ -92,7 +97,7 @@ def test_line_splitter_and_overflow():
     assert sp.feed(b"x" * 20 + b"\r") == [] and sp.overflows == 1
 
 
-@pytest.mark.parametrize("baud, rate", [(9600, 18.3), (115200, 219.4), (230400, 438.9), (1_000_000, 1904.8)])
+@pytest.mark.parametrize("baud, rate", [(9600, 17.5), (115200, 209.5), (230400, 418.9), (1_000_000, 1818.2)])
 def test_byte_budget_and_highest_safe_rate(baud, rate):
     assert wire.max_stream_rate_hz(baud) == pytest.approx(rate, abs=0.1)
     budget = wire.byte_budget(baud, 250.0)

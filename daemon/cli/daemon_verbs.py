@@ -255,14 +255,14 @@ def format_fruit(f: dict) -> str:
     diff = 100.0 * (mm - mc) / mc if mc else 0.0
     return (
         f"{f['fruit']:10s} {f['exposed_planning_s'] * 1000:7.1f} ms {f['exposed_upload_s'] * 1000:7.1f} ms "
-        f"{mc:7.3f} s {mm:7.3f} s {diff:+5.1f}% {f['gripper_s']:6.3f} s {f['measured_s']:7.3f} s"
+        f"{mc:7.3f} s {mm:7.3f} s {diff:+5.1f}% {f['gripper_s']:6.3f} s {f['measured_s']:7.3f} s {f['wall_s']:7.3f} s"
         + (f"  ({f['attempts']} grasps)" if f["attempts"] > 1 else "")
     )
 
 
 FRUIT_HEADER = (
     f"{'fruit':10s} {'planning':>10s} {'upload':>10s} {'computed':>9s} {'measured':>9s} {'diff':>6s} "
-    f"{'gripper':>8s} {'fruit':>9s}"
+    f"{'gripper':>8s} {'fruit':>9s} {'wall':>9s}"
 )
 
 
@@ -275,7 +275,9 @@ def format_cycle(cyc: dict) -> str:
         line += (
             f"; {cyc['seconds_per_fruit']:.2f} s per fruit ({cyc['fruits_per_hour']:.0f} fruits per hour), "
             f"measured {cyc['measured_s']:.2f} s vs computed {cyc['computed_s']:.2f} s "
-            f"({100.0 * (cyc['measured_s'] - cyc['computed_s']) / cyc['computed_s']:+.1f}%)"
+            f"({100.0 * (cyc['measured_s'] - cyc['computed_s']) / cyc['computed_s']:+.1f}%); wall clock "
+            f"{cyc['wall_seconds_per_fruit']:.2f} s per fruit, exposed planning {cyc['exposed_planning_s']:.3f} s, "
+            f"upload {cyc['exposed_upload_s']:.3f} s"
         )
     return line
 

@@ -84,13 +84,17 @@ class CycleSettings:
 
 @dataclass(frozen=True)
 class CycleMotion:
+    """A motion of the cycle. The arm stops at its end, and settles there as at every via point
+    (the paper's ~0.2 s, section 3) before the next step: its duration counts that settle."""
+
     fruit: str
     kind: str  # MOTION_KINDS
     plan: PickPlan
 
     @property
     def duration_s(self) -> float:
-        return self.plan.trajectory.motion_time_s
+        traj = self.plan.trajectory
+        return traj.motion_time_s + (traj.settle_s if traj.segments else 0.0)
 
 
 @dataclass(frozen=True)
@@ -337,11 +341,12 @@ class CyclePlanner:
         drop = self.drop_rad(retreat.goal_rad, fruit.name, others)
         to_drop = carry.plan(retreat.goal_rad, JointTarget(drop), seed + 1)
         n = fruit.name
+        settle = detach.trajectory.settle_s
         steps = (
             CycleMotion(n, "transfer", transfer),
             CycleMotion(n, "approach", approach),
             CycleAction(n, "close", c.close_time_s),
-            CycleAction(n, "detach", detach.trajectory.motion_time_s, detach),
+            CycleAction(n, "detach", detach.trajectory.motion_time_s + settle, detach),
             CycleMotion(n, "retreat", retreat),
             CycleMotion(n, "to-drop", to_drop),
             CycleAction(n, "open", c.open_time_s),

@@ -229,6 +229,9 @@ class RtController:
         if done or state == GripperState.FAULT or now_ns > grip.deadline_ns:
             self.grip = None
             outcome = state.value if done else "fault" if state == GripperState.FAULT else "timeout"
+            # The gripper's own time where the backend stamps it (a slow link reports late), else the tick's.
+            t0 = ee.moved_ns if ee.moved_ns is not None and ee.moved_ns >= grip.start_ns else grip.start_ns
+            t1 = ee.changed_ns if done and ee.changed_ns is not None and ee.changed_ns >= t0 else now_ns
             if outcome == "timeout":
                 self.fault(
                     f"gripper: did not {grip.action} within {self.settings.gripper_timeout_s:.2f} s "
@@ -240,7 +243,8 @@ class RtController:
                 request_id=grip.request_id,
                 action=grip.action,
                 outcome=outcome,
-                duration_s=(now_ns - grip.start_ns) * 1e-9,
+                duration_s=(t1 - t0) * 1e-9,
+                reported_after_s=(now_ns - grip.start_ns) * 1e-9,
             )
 
     def _start_run(self, cmd: m.Execute, now_ns: int) -> None:
@@ -460,6 +464,7 @@ class RtController:
             fault=run.fault,
             start_ns=run.start_ns,
             arrival_ns=run.arrival_ns,
+            end_ns=self._now_ns,
         )
 
     def _report_hal(self, now_ns: int) -> None:

@@ -59,6 +59,7 @@ class FruitReport:
     gripper_s: float = 0.0
     motions_computed_s: float = 0.0  # the arm's motions alone (detach included), planned and measured
     motions_measured_s: float = 0.0
+    wall_s: float = 0.0  # the wall clock from its first step to its last: everything exposed included
     attempts: int = 0
     steps: list[dict[str, Any]] = field(default_factory=list)
 
@@ -137,6 +138,10 @@ class CycleRunner:
             out["fruits_per_hour"] = 3600.0 * len(picked) / measured if measured > 0 else None
             out["computed_s"] = sum(r.computed_s for r in picked)
             out["measured_s"] = measured
+            # what the cart really spends: planning, uploads and link latency the arm waited for included
+            out["wall_seconds_per_fruit"] = elapsed / len(picked)
+            out["exposed_planning_s"] = sum(r.exposed_planning_s for r in self.reports.values())
+            out["exposed_upload_s"] = sum(r.exposed_upload_s for r in self.reports.values())
         return out
 
     # --- the cycle -----------------------------------------------------------------------------
@@ -262,6 +267,7 @@ class CycleRunner:
         }
         moving = sorted(stored)
         missed = False
+        t_start = time.monotonic()
         for i, step in enumerate(fc.steps):
             self._check()
             self.current = (fc.fruit, step.kind)
@@ -278,6 +284,7 @@ class CycleRunner:
                 later = [k for k in moving if k > i]
                 nxt = stored[later[0]] if later else (next_first() if next_first is not None else None)
                 self._motion(step, stored[i], report, nxt)
+            report.wall_s = time.monotonic() - t_start
         return not missed
 
     def _motion(self, step, stored, report: FruitReport, nxt) -> None:
@@ -298,6 +305,7 @@ class CycleRunner:
                 "plan_id": stored.plan_id,
                 "computed_s": step.plan.trajectory.motion_time_s,
                 "measured_s": None if result is None else result.measured_s,
+                "settled_s": None if result is None else result.settled_s,
                 "start_latency_s": None if result is None else result.start_latency_s,
             }
         )
@@ -306,10 +314,12 @@ class CycleRunner:
                 raise RequestError(
                     "fault", f"{step.fruit} {step.kind}: the motion ended {result.outcome} ({result.fault})"
                 )
-            measured = result.measured_s or step.plan.trajectory.motion_time_s
+            traj = step.plan.trajectory
+            # the motion to its arrival, then its stop until at rest (computed: the profile's settle)
+            measured = (result.measured_s or traj.motion_time_s) + (result.settled_s or 0.0)
             report.measured_s += measured
             report.motions_measured_s += measured
-            report.motions_computed_s += step.plan.trajectory.motion_time_s
+            report.motions_computed_s += traj.motion_time_s + traj.settle_s
             report.exposed_upload_s += result.start_latency_s or 0.0
 
     def _gripper(self, action: str, report: FruitReport, computed_s: float) -> str:

@@ -61,6 +61,7 @@ class MotionResult:
     record: str | None
     segments: int
     start_latency_s: float | None = None  # from the execute request to the motion's start (program mode: the upload)
+    settled_s: float | None = None  # from the arrival to the end of the run (the arm at rest)
 
     def to_dict(self) -> dict[str, Any]:
         return dict(self.__dict__)
@@ -100,6 +101,7 @@ def result_of(run: MotionRun, ended: dict[str, Any]) -> MotionResult:
         str(run.recorder.path) if run.recorder else None,
         len(traj.segments),
         (ended["start_ns"] - run.requested_ns) * 1e-9 if ended.get("start_ns") else None,
+        (ended["end_ns"] - ended["arrival_ns"]) * 1e-9 if ended.get("end_ns") and ended.get("arrival_ns") else None,
     )
 
 

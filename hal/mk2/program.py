@@ -286,7 +286,14 @@ class Mk2ProgramHardware(Mk2SerialHardware):
     def _gripper_command(self, close: bool) -> None:
         """OPEN / CLOSE go out from the worker, between polls and uploads (the tick never waits)."""
         verb = "CLOSE" if close else "OPEN"
-        self._jobs.put(lambda: self.command(verb))
+        self.end_effector.moved_ns = None  # until a poll shows the movement and its stamp
+
+        def send() -> None:
+            self.command(verb)
+            if self.end_effector.moved_ns is None:  # the answer came back: it began at most this long ago
+                self.end_effector.moved_ns = time.monotonic_ns()
+
+        self._jobs.put(send)
         self.counts["gripper_commands"] += 1
 
     def _gripper_code(self) -> int:
@@ -379,6 +386,11 @@ class Mk2ProgramHardware(Mk2SerialHardware):
                 finished,
                 program.live_after_s is None,
             )
+        if ps.gripper_ms != wire.NO_TIME:  # the gripper's own stamp, for its measured times
+            ee = self.end_effector
+            ee.changed_ns = to_ns(clock_s - ((ps.clock_ms - ps.gripper_ms) % wire.MS_WRAP) / 1000.0)
+            if ps.gripper in (1, 4):  # closing, opening: the movement began then
+                ee.moved_ns = ee.changed_ns
         faults = []
         if ps.status & wire.ST_FAULT:
             faults.append(ps.fault_name or "FAULT")
