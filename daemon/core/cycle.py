@@ -23,8 +23,9 @@ whose bound exceeds the tolerance is split at the Cartesian midpoint (IK on the 
 
 Many fruits: the order minimises the estimated cycle time (daemon.core.ordering) from the
 straight-line lower bounds (eq. 13 per motion, the gripper's times, the drop trips); each fruit
-is then planned for real from where the previous one ended. A fruit that cannot be picked
-(unreachable, blocked, no path) is skipped with its reason and the others continue.
+is then planned for real from where the previous one ended. A fruit whose plan fails is tried
+once more after the others (a neighbour may have been in the way); a fruit that cannot be
+picked (unreachable, blocked, no path) is skipped with its reason and the others continue.
 """
 
 from __future__ import annotations
@@ -362,12 +363,12 @@ class CyclePlanner:
         ok, skipped, pre, post, body = [], [], [], [], []
         drop = None
         for name in names:
-            others = tuple(n for n in names if n != name)
             try:
                 fruit = self.scene.fruit(name)
-                g = self.grasps(fruit, start, others)[0]
+                # Feasible once the other fruits are gone: one blocked by a neighbour is picked after it.
+                g = self.grasps(fruit, start, ())[0]
                 if drop is None:
-                    drop = self.drop_rad(g.pregrasp_rad, name, others)
+                    drop = self.drop_rad(g.pregrasp_rad, name, ())
             except PickdError as exc:
                 skipped.append(Skipped(name, str(exc)))
                 continue
@@ -398,12 +399,20 @@ class CyclePlanner:
         left = list(names)
         here = np.asarray(start_rad, dtype=float)
         fruits = []
-        for k, name in enumerate(order):
+        queue, deferred = list(order), set()
+        k = 0
+        while queue:
+            name = queue.pop(0)
             try:
                 fc = self.plan_fruit(here, name, tuple(n for n in left if n != name), seed + 10 * k)
             except PickdError as exc:
-                skipped.append(Skipped(name, str(exc)))
+                if name not in deferred and len(queue) > 0:  # perhaps blocked by a fruit still to be picked
+                    deferred.add(name)
+                    queue.append(name)
+                else:
+                    skipped.append(Skipped(name, str(exc)))
                 continue
+            k += 1
             fruits.append(fc)
             left.remove(name)
             here = fc.end_rad

@@ -14,7 +14,7 @@ import numpy as np
 
 from daemon.core.errors import UnreachableError
 from daemon.core.robot.profile import RobotProfile
-from daemon.core.scene import Box, Fruit, Prism, Scene
+from daemon.core.scene import Box, Drop, Fruit, Prism, Scene
 
 
 def _hull(points: np.ndarray) -> np.ndarray:
@@ -127,3 +127,35 @@ def _inside(p: np.ndarray, ring: np.ndarray) -> bool:
     edges = np.roll(ring, -1, axis=0) - ring
     rel = p - ring
     return bool(np.all(edges[:, 0] * rel[:, 1] - edges[:, 1] * rel[:, 0] >= 0))
+
+
+CRATE = Box("crate", (0.0, -0.45, -0.47), (0.32, 0.22, 0.26))
+DROP = Drop((0.0, -0.40, -0.20))
+
+
+def plant_scene(seed: int, profile: RobotProfile | None = None, min_fruits: int = 4, max_fruits: int = 8) -> Scene:
+    """A greenhouse scene for the pick cycle: min_fruits to max_fruits fruits that can each be
+    grasped from the standoff on their own (neighbours may still be in each other's way), and the
+    default scene's crate with its drop pose beside the cart. Seeds whose scene has too few
+    fruits are skipped deterministically (seed, seed + 1000, ...)."""
+    from daemon.core.cycle import CyclePlanner
+    from daemon.core.errors import PickdError
+    from daemon.core.robot.profile import default_profile
+
+    profile = profile or default_profile()
+    for attempt in range(50):
+        s = greenhouse_scene(seed + 1000 * attempt, profile)
+        alone = CyclePlanner(profile, Scene(s.name, s.prisms, (*s.boxes, CRATE), s.fruits, drop=DROP))
+        kept: list[Fruit] = []  # no two fruits through each other (2 cm apart at least)
+        for f in s.fruits:
+            p = np.array(f.position_m)
+            if any(np.linalg.norm(p - np.array(k.position_m)) < f.radius_m + k.radius_m + 0.02 for k in kept):
+                continue
+            try:
+                alone.grasps(f, profile.home_rad, ())
+            except PickdError:
+                continue
+            kept.append(f)
+        if len(kept) >= min_fruits:
+            return Scene(f"plant-{seed}", s.prisms, (*s.boxes, CRATE), tuple(kept[:max_fruits]), drop=DROP)
+    raise ValueError(f"no scene with {min_fruits} fruits near seed {seed}")

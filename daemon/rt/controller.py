@@ -464,7 +464,9 @@ class RtController:
             fault=run.fault,
             start_ns=run.start_ns,
             arrival_ns=run.arrival_ns,
-            end_ns=self._now_ns,
+            # the stop until at rest, as the tick saw it every period (program mode: seen through the
+            # polls only, so it is link latency more than the arm's; not reported)
+            end_ns=self._now_ns if self.hal.streams_setpoints else None,
         )
 
     def _report_hal(self, now_ns: int) -> None:

@@ -315,11 +315,15 @@ class CycleRunner:
                     "fault", f"{step.fruit} {step.kind}: the motion ended {result.outcome} ({result.fault})"
                 )
             traj = step.plan.trajectory
-            # the motion to its arrival, then its stop until at rest (computed: the profile's settle)
-            measured = (result.measured_s or traj.motion_time_s) + (result.settled_s or 0.0)
+            # The motion to its arrival, then its stop until at rest (computed: the profile's settle).
+            # Program mode stamps only start and arrival on the controller: the stop is in the wall clock.
+            settled = result.settled_s is not None
+            measured = (result.measured_s or traj.motion_time_s) + (result.settled_s if settled else 0.0)
+            computed = traj.motion_time_s + (traj.settle_s if settled else 0.0)
             report.measured_s += measured
             report.motions_measured_s += measured
-            report.motions_computed_s += traj.motion_time_s + traj.settle_s
+            report.motions_computed_s += computed
+            report.computed_s += computed - step.duration_s  # the plan counted the settle
             report.exposed_upload_s += result.start_latency_s or 0.0
 
     def _gripper(self, action: str, report: FruitReport, computed_s: float) -> str:

@@ -1,0 +1,125 @@
+"""Seconds per fruit: the whole pick cycle (transfer, approach, grasp, detach, retreat, drop) run by
+pickd, on the default scene and on generated plant scenes with 4-8 fruits and a crate, in the sim
+backend and in program mode over the simulated MK2 on a pty (9600 baud).
+
+    python -m bench.cycle [--scenes 20] [--program-scenes 5] [--write-docs]
+
+Per scene: fruits picked and skipped, seconds per fruit (computed, measured by the arm's and the
+gripper's own clocks, and the wall clock), what the arm waited for (exposed planning and upload,
+as a share of the cycle), fruits per hour. Medians over the scenes below each table.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import shutil
+import statistics
+import sys
+import tempfile
+from pathlib import Path
+
+from bench.loop import firmware_on_pty, pickd
+from daemon.cli.client import Client
+from daemon.cli.daemon_verbs import wait_for_cycle
+from daemon.core.scene import default_scene
+from daemon.core.scenegen import plant_scene
+
+
+def run_scene(scene, backend: str, work: Path) -> dict:
+    path = work / f"{scene.name}.json"
+    path.write_text(json.dumps(scene.to_dict()))
+    with contextlib.ExitStack() as stack:
+        if backend == "program":
+            device = stack.enter_context(firmware_on_pty(49))
+            hal = (
+                f'[hal]\nbackend = "mk2"\n[hal.mk2]\nurl = "{device}"\nbaud = 9600\nmode = "program"\n'
+                "reply_timeout_s = 0.3\n"
+            )
+        else:
+            hal = '[hal]\nbackend = "sim"\n'
+        sock = stack.enter_context(pickd(work, f'{hal}[scene]\nfile = "{path}"\n', privileged=True))
+        with Client(sock, timeout_s=30) as c:
+            started = c.call("pick", fruits="all")
+            with open("/dev/null", "w") as quiet:
+                cyc = wait_for_cycle(c, started["cycle_id"], out=quiet, poll_s=0.2)
+    cyc["fruits_in_scene"] = len(scene.fruits)
+    return cyc
+
+
+def table(rows: list[tuple[str, dict]]) -> str:
+    lines = [
+        "| scene | fruits | picked | skipped | computed (s/fruit) | measured (s/fruit) | diff | wall (s/fruit) "
+        "| exposed planning | exposed upload | fruits/hour (wall) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    med: dict[str, list[float]] = {k: [] for k in ("computed", "measured", "wall", "diff", "plan", "upload", "fph")}
+    for name, c in rows:
+        n = c["picked"]
+        if not n:
+            lines.append(f"| {name} | {c['fruits_in_scene']} | 0 | {len(c['skipped'])} | - | - | - | - | - | - | - |")
+            continue
+        comp, meas = c["computed_s"] / n, c["measured_s"] / n
+        wall = c["wall_seconds_per_fruit"]
+        total = wall * n
+        diff = 100.0 * (meas / comp - 1)
+        plan, upload = 100.0 * c["exposed_planning_s"] / total, 100.0 * c["exposed_upload_s"] / total
+        for k, v in zip(med, (comp, meas, wall, diff, plan, upload, 3600.0 / wall), strict=True):
+            med[k].append(v)
+        lines.append(
+            f"| {name} | {c['fruits_in_scene']} | {n} | {len(c['skipped'])} | {comp:.2f} | {meas:.2f} | {diff:+.1f}% "
+            f"| {wall:.2f} | {plan:.2f}% | {upload:.2f}% | {3600.0 / wall:.0f} |"
+        )
+    if med["wall"]:
+        m = {k: statistics.median(v) for k, v in med.items()}
+        lines.append(
+            f"| **median** | | | | {m['computed']:.2f} | {m['measured']:.2f} | {m['diff']:+.1f}% | {m['wall']:.2f} "
+            f"| {m['plan']:.2f}% | {m['upload']:.2f}% | {m['fph']:.0f} |"
+        )
+    return "\n".join(lines)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--scenes", type=int, default=20, help="generated plant scenes (seeds 0..N-1)")
+    ap.add_argument("--program-scenes", type=int, default=5, help="of them, also run in program mode at 9600 baud")
+    ap.add_argument("--write-docs", action="store_true")
+    args = ap.parse_args()
+    scenes = [default_scene()] + [plant_scene(s) for s in range(args.scenes)]
+    sections = []
+    for backend, subset in (("sim", scenes), ("program", scenes[: args.program_scenes + 1])):
+        rows = []
+        for scene in subset:
+            work = Path(tempfile.mkdtemp(prefix="bench-cycle-"))
+            try:
+                cyc = run_scene(scene, backend, work)
+            finally:
+                shutil.rmtree(work, ignore_errors=True)
+            rows.append((scene.name, cyc))
+            print(
+                f"  {backend} {scene.name}: {cyc['state']} {cyc['picked']}/{cyc['fruits_in_scene']} picked, "
+                f"{cyc.get('seconds_per_fruit') or 0:.2f} s/fruit measured, {cyc.get('wall_seconds_per_fruit') or 0:.2f} "
+                "wall",
+                file=sys.stderr,
+            )
+        title = "sim backend (pickd, simulated MK2 process)" if backend == "sim" else "program mode, 9600 baud, pty"
+        sections.append(f"#### {title}\n\n{table(rows)}\n")
+    from bench.docs import publish
+
+    publish(
+        "cycle",
+        f"python -m bench.cycle --scenes {args.scenes} --program-scenes {args.program_scenes} --write-docs",
+        "\n".join(sections),
+        args.write_docs,
+        footer=(
+            "\nMeasured: the arm's motions start to arrival plus their stop until at rest, and the gripper's "
+            "own times (program mode: the controller's stamps in its poll answers). Wall: from the cycle's "
+            "start to its end, divided by the fruits picked: everything the arm waited for included. "
+            "Exposed planning and upload are shares of the wall clock.\n"
+        ),
+    )
+
+
+if __name__ == "__main__":
+    main()
