@@ -188,3 +188,29 @@ def test_pickctl_reports_refusals_with_exit_codes(daemon):
         text=True,
     )
     assert r.returncode == 1 and "no pickd is listening on" in r.stderr
+
+
+def test_pick_all_end_to_end(daemon):
+    """The pick cycle's acceptance in the sim backend: every fruit picked and released at the
+    drop, measured within 3% of computed, the cycle and every motion in readable records."""
+    r = daemon.pickctl("pick", "--all", "--json", timeout=300)
+    assert r.returncode == 0, r.stderr + daemon.log_path.read_text()[-3000:]
+    cyc = json.loads(r.stdout)
+    assert cyc["state"] == "done" and cyc["picked"] == 3 and cyc["skipped"] == []
+    assert abs(cyc["measured_s"] / cyc["computed_s"] - 1) <= 0.03, cyc
+    assert "fruit" in r.stderr and all(f"{f} " in r.stderr for f in cyc["order"])  # per-fruit progress
+    for f in cyc["fruits"]:
+        assert [s["step"] for s in f["steps"]][-1] == "open" and f["steps"][-1]["outcome"] == "open"
+    # the cycle's own record: its steps and the gripper's events
+    daemon.stop()
+    (path,) = daemon.records.glob("*-cycle1.mcap")
+    records, complete = read_records(path)
+    assert complete
+    events = list(iter_topic(records, "/events"))
+    names = [e["event"] for e in events]
+    assert names.count("fruit_picked") == 3 and names[-1] == "cycle_end"
+    grips = [(e["action"], e["outcome"]) for e in events if e["event"] == "grip_end"]
+    assert grips == [("close", "holding"), ("open", "open")] * 3
+    # and every motion its own record, complete
+    motions = [p for p in daemon.records.glob("*.mcap") if "cycle" not in p.name]
+    assert len(motions) == 15 and all(read_records(p)[1] for p in motions)

@@ -387,3 +387,22 @@ def test_a_stop_during_the_upload_keeps_the_arm_where_it_is(tmp_path):
             time.sleep(1.5)  # long enough for any queued motion to have started
             st = c.call("status")
         assert np.allclose(st["position_deg"], [0, -90, 90, 90, 0], atol=0.01) and not st["hal"]["link"].get("uploads")
+
+
+def test_pick_all_in_program_mode_over_the_pty(tmp_path):
+    """The pick cycle at 9600 baud: motions uploaded (the next staged while one runs), the
+    gripper's OPEN/CLOSE and its state in the polls; measured by the controller's stamps."""
+    with _pickd_on_pty(tmp_path, mode="program") as (fw, d):
+        r = d.pickctl("pick", "--all", "--json", timeout=300)
+        assert r.returncode == 0, r.stderr + d.log_path.read_text()[-3000:]
+        cyc = json.loads(r.stdout)
+        assert cyc["state"] == "done" and cyc["picked"] == 3
+        assert abs(cyc["measured_s"] / cyc["computed_s"] - 1) <= 0.03, cyc
+        deadline = time.monotonic() + 5  # the link's counters come with the tick's report, once a second
+        with d.client() as c:
+            while (link := c.call("status")["hal"]["link"])["gripper_commands"] < 6 and time.monotonic() < deadline:
+                time.sleep(0.1)
+        assert link["gripper_commands"] == 6 and link["uploads"] == 15 and link["staged_uploads"] >= 3
+        for f in cyc["fruits"]:
+            closes = [s["duration_s"] for s in f["steps"] if s["step"] == "close"]
+            assert closes and all(abs(t - 0.25) < 0.02 for t in closes), f["steps"]
