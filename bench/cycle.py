@@ -97,10 +97,10 @@ def main() -> None:
             finally:
                 shutil.rmtree(work, ignore_errors=True)
             rows.append((scene.name, cyc))
+            measured, wall = cyc.get("seconds_per_fruit") or 0.0, cyc.get("wall_seconds_per_fruit") or 0.0
             print(
                 f"  {backend} {scene.name}: {cyc['state']} {cyc['picked']}/{cyc['fruits_in_scene']} picked, "
-                f"{cyc.get('seconds_per_fruit') or 0:.2f} s/fruit measured, {cyc.get('wall_seconds_per_fruit') or 0:.2f} "
-                "wall",
+                f"{measured:.2f} s/fruit measured, {wall:.2f} wall",
                 file=sys.stderr,
             )
         title = "sim backend (pickd, simulated MK2 process)" if backend == "sim" else "program mode, 9600 baud, pty"

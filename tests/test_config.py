@@ -103,7 +103,7 @@ def test_a_missing_serial_device_is_an_error_before_anything_moves(tmp_path):
         ('mode = "programme"', "hal.mk2.mode: 'programme' is not 'stream' or 'program'"),
         (
             'mode = "program"\nbaud = 9600\npoll_hz = 50',
-            "hal.mk2.poll_hz: 50 Hz needs more than 9600 baud carries (8.0 Hz",
+            "hal.mk2.poll_hz: 50 Hz needs more than 9600 baud carries (7.1 Hz",
         ),
     ],
 )
@@ -112,3 +112,23 @@ def test_serial_settings_are_checked_by_mode(tmp_path, settings, message):
     cfg.write_text(f'[hal]\nbackend = "mk2"\n[hal.mk2]\nurl = "/dev/null"\n{settings}\n[loop]\nrate_hz = 200\n')
     r = subprocess.run([PICKD, "--config", str(cfg), "--check-config"], capture_output=True, text=True)
     assert r.returncode == 2 and message in r.stderr, r.stderr
+
+
+@pytest.mark.parametrize(
+    ("cycle", "message"),
+    [
+        ({"detach": "yank"}, r"t\.toml: cycle\.detach: 'yank' is not one of twist, pull"),
+        ({"standoff_m": -1}, r"t\.toml: cycle\.standoff_m: expected a number in \(0, 0\.5\], got -1"),
+        ({"grasp_attempts": 0}, r"t\.toml: cycle\.grasp_attempts: expected a value > 0, got 0"),
+        ({"pull_m": 0.1}, r"t\.toml: cycle\.pull_m: 0\.1 m must be less than standoff_m 0\.08 m"),
+        ({"reach_m": 1}, r"t\.toml: cycle\.reach_m: unknown key \(known: standoff_m, tcp_tolerance_m, detach"),
+    ],
+)
+def test_bad_cycle_settings_name_the_key(cycle, message):
+    with pytest.raises(InputError, match=message):
+        parse_config({"cycle": cycle}, "t.toml")
+
+
+def test_cycle_settings_reach_the_cycle():
+    cfg = parse_config({"cycle": {"standoff_m": 0.1, "detach": "twist", "grasp_attempts": 3}}, "t.toml")
+    assert cfg.cycle == {"standoff_m": 0.1, "detach": "twist"} and cfg.grasp_attempts == 3

@@ -139,6 +139,13 @@ def cmd_simple(args) -> int:
                     )
                 if st.get("last_result"):
                     print("last motion: " + format_result(st["last_result"]))
+                if st.get("gripper"):
+                    print(f"gripper {st['gripper']}")
+                cyc = st.get("cycle")
+                if cyc:
+                    at = cyc.get("current")
+                    where = f", at {at['fruit']} {at['step']}" if at else ""
+                    print(f"{format_cycle(cyc)}{where}; order {', '.join(cyc['order']) or '-'}")
             return 0
         if args.command == "home":
             plan = c.call("home")

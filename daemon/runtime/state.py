@@ -36,6 +36,7 @@ class MotionSettings:
     rest_timeout_s: float = 5.0  # a run whose arm does not come to rest ends anyway (logged)
     rate_hz: float = 250.0  # the loop's: the setpoint tables' period
     overrun_warning: int = 5  # consecutive overruns that are logged
+    gripper_timeout_s: float = 1.0  # an open or close not done by then: protective stop
 
     def realtime(self) -> m.RtSettings:
         return m.RtSettings(
@@ -45,4 +46,5 @@ class MotionSettings:
             self.at_rest_rad_s,
             self.rest_timeout_s,
             self.overrun_warning,
+            self.gripper_timeout_s,
         )

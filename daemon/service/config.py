@@ -22,6 +22,14 @@
     arrival_tolerance_deg = 0.05    # measured motion time ends when every joint stays this close (once commanded there)
     settle_timeout_s = 2.0          # a via point not reached in position within this is a fault
     start_tolerance_deg = 0.05      # a plan is executed only from where it starts
+    [cycle]                         # the pick cycle (daemon.core.cycle, daemon.runtime.cycle)
+    standoff_m = 0.08               # pre-grasp: this far back along the approach
+    tcp_tolerance_m = 0.005         # the approach's TCP stays this close to its straight line
+    detach = "pull"                 # "pull" (back along the approach) or "twist" (the roll joint)
+    pull_m = 0.03
+    twist_deg = 90.0
+    grasp_attempts = 2              # closes that find nothing before the fruit is skipped
+    gripper_timeout_s = 1.0         # an open or close not done by then is a fault
     [server]
     socket = ""                     # "" = $PICKD_SOCKET or $XDG_RUNTIME_DIR/pickd.sock or /tmp/pickd-UID.sock
     socket_group = ""               # group owning the socket (0660); "" = the daemon's own group
@@ -97,6 +105,9 @@ class Config:
     keep_days: float = 30.0
     max_files: int = 2000
     state_dir: Path = field(default_factory=default_state_dir)
+    cycle: dict[str, Any] = field(default_factory=dict)  # [cycle] as given (checked by CycleSettings)
+    grasp_attempts: int = 2
+    gripper_timeout_s: float = 1.0
     source: str = "defaults"
 
 
@@ -117,6 +128,15 @@ _SCHEMA: dict[str, dict[str, tuple[type, ...]]] = {
         "settle_timeout_s": (int, float),
         "start_tolerance_deg": (int, float),
     },
+    "cycle": {
+        "standoff_m": (int, float),
+        "tcp_tolerance_m": (int, float),
+        "detach": (str,),
+        "pull_m": (int, float),
+        "twist_deg": (int, float),
+        "grasp_attempts": (int,),
+        "gripper_timeout_s": (int, float),
+    },
     "server": {
         "socket": (str,),
         "socket_group": (str,),
@@ -128,6 +148,8 @@ _SCHEMA: dict[str, dict[str, tuple[type, ...]]] = {
     "state": {"directory": (str,)},
 }
 _POSITIVE = {
+    "grasp_attempts",
+    "gripper_timeout_s",
     "rate_hz",
     "dead_after_s",
     "wall_limit_s",
@@ -229,6 +251,19 @@ def parse_config(data: dict, source: str) -> Config:
     kwargs["idle_timeout_s"] = float(values.get("server.idle_timeout_s", 60.0))
     kwargs["keep_days"] = float(values.get("record.keep_days", 30.0))
     kwargs["max_files"] = int(values.get("record.max_files", 2000))
+    kwargs["grasp_attempts"] = int(values.get("cycle.grasp_attempts", 2))
+    kwargs["gripper_timeout_s"] = float(values.get("cycle.gripper_timeout_s", 1.0))
+    kwargs["cycle"] = {
+        k.split(".", 1)[1]: v
+        for k, v in values.items()
+        if k.startswith("cycle.") and k not in ("cycle.grasp_attempts", "cycle.gripper_timeout_s")
+    }
+    from daemon.core.cycle import CycleSettings
+
+    try:
+        CycleSettings(**kwargs["cycle"])
+    except InputError as exc:
+        raise InputError(f"{source}: {exc}") from None
     return Config(**kwargs)
 
 

@@ -26,11 +26,13 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
+from daemon.core.cycle import CycleSettings
 from daemon.core.errors import PickdError
 from daemon.core.robot import default_profile, load_profile
 from daemon.core.scene import default_scene, load_scene
 from daemon.rt import messages as m
 from daemon.rt.link import ProcessRt
+from daemon.runtime.cycle import CycleRunSettings
 from daemon.runtime.planworker import PlanningWorker
 from daemon.runtime.supervisor import MotionSettings, Supervisor
 from daemon.service.config import load_config
@@ -60,7 +62,12 @@ def _motion_settings(cfg) -> MotionSettings:
         cfg.record_dir,
         rate_hz=cfg.rate_hz,
         overrun_warning=cfg.max_consecutive_overruns,
+        gripper_timeout_s=cfg.gripper_timeout_s,
     )
+
+
+def _cycle_settings(cfg) -> CycleRunSettings:
+    return CycleRunSettings(CycleSettings(**cfg.cycle), grasp_attempts=cfg.grasp_attempts)
 
 
 class CrashMarker:
@@ -112,6 +119,7 @@ class Daemon:
         self.supervisor = Supervisor(
             self.profile, self.scene, self.worker, _motion_settings(cfg), log, start_in_fault=fault
         )
+        self.supervisor.cycle_settings = _cycle_settings(cfg)
         self.supervisor.on_state = self.notifier.status
         self.supervisor.on_record_closed = lambda path: self._prune()
         self.supervisor.on_tick = self.notifier.loop_alive
@@ -283,8 +291,12 @@ class Daemon:
             keep_days=new.keep_days,
             max_files=new.max_files,
             max_consecutive_overruns=new.max_consecutive_overruns,
+            cycle=new.cycle,
+            grasp_attempts=new.grasp_attempts,
+            gripper_timeout_s=new.gripper_timeout_s,
         )
         self.supervisor.configure(_motion_settings(self.cfg))
+        self.supervisor.cycle_settings = _cycle_settings(self.cfg)  # from the next cycle on
         self.log.info("reloaded", scene=self.supervisor.scene.name, version=self.supervisor.scene_version)
 
     def shutdown(self) -> None:
