@@ -191,7 +191,8 @@ def test_cycle_json_carries_every_sample(default_cycle):
     assert d["sequence"] == list(default_cycle.sequence)
     assert [m["kind"] for m in d["motions"][:4]] == ["transfer", "approach", "retreat", "to-drop"]
     assert [a["kind"] for a in d["actions"][:3]] == ["close", "detach", "open"]
-    total = sum(m["motion_time_s"] for m in d["motions"]) + sum(a["duration_s"] for a in d["actions"])
+    assert all(m["settle_s"] == pytest.approx(0.2) for m in d["motions"])  # every motion ends in a stop
+    total = sum(m["motion_time_s"] + m["settle_s"] for m in d["motions"]) + sum(a["duration_s"] for a in d["actions"])
     assert d["cycle_time_s"] == pytest.approx(total)
     for m in d["motions"]:
         pos = m["trajectory"]["positions_deg"]

@@ -201,6 +201,8 @@ def test_pick_all_end_to_end(daemon):
     assert "fruit" in r.stderr and all(f"{f} " in r.stderr for f in cyc["order"])  # per-fruit progress
     for f in cyc["fruits"]:
         assert [s["step"] for s in f["steps"]][-1] == "open" and f["steps"][-1]["outcome"] == "open"
+    st = daemon.pickctl("status")
+    assert st.returncode == 0 and "cycle 1 done: 3 picked, 0 skipped" in st.stdout and "gripper open" in st.stdout
     # the cycle's own record: its steps and the gripper's events
     daemon.stop()
     (path,) = daemon.records.glob("*-cycle1.mcap")

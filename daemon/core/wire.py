@@ -105,6 +105,8 @@ def cycle_to_dict(cycle, dt_s: float) -> dict[str, Any]:
                         "kind": step.kind,
                         "waypoints_deg": [degrees(w) for w in step.plan.waypoints_rad],
                         "motion_time_s": step.plan.trajectory.motion_time_s,
+                        # the stop at its end (as at a via point): cycle_time_s counts it
+                        "settle_s": step.duration_s - step.plan.trajectory.motion_time_s,
                         "trajectory": trajectory_samples(step.plan, dt_s),
                     }
                 )
