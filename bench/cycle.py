@@ -50,15 +50,18 @@ def run_scene(scene, backend: str, work: Path) -> dict:
 
 def table(rows: list[tuple[str, dict]]) -> str:
     lines = [
-        "| scene | fruits | picked | skipped | computed (s/fruit) | measured (s/fruit) | diff | wall (s/fruit) "
+        "| scene | cycle | fruits | picked | skipped | computed (s/fruit) | measured (s/fruit) | diff | wall (s/fruit) "
         "| exposed planning | exposed upload | fruits/hour (wall) |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     med: dict[str, list[float]] = {k: [] for k in ("computed", "measured", "wall", "diff", "plan", "upload", "fph")}
     for name, c in rows:
         n = c["picked"]
+        state = c["state"] if c["state"] == "done" else f"{c['state']}: {c['reason']}"
         if not n:
-            lines.append(f"| {name} | {c['fruits_in_scene']} | 0 | {len(c['skipped'])} | - | - | - | - | - | - | - |")
+            lines.append(
+                f"| {name} | {state} | {c['fruits_in_scene']} | 0 | {len(c['skipped'])} | - | - | - | - | - | - | - |"
+            )
             continue
         comp, meas = c["computed_s"] / n, c["measured_s"] / n
         wall = c["wall_seconds_per_fruit"]
@@ -68,13 +71,13 @@ def table(rows: list[tuple[str, dict]]) -> str:
         for k, v in zip(med, (comp, meas, wall, diff, plan, upload, 3600.0 / wall), strict=True):
             med[k].append(v)
         lines.append(
-            f"| {name} | {c['fruits_in_scene']} | {n} | {len(c['skipped'])} | {comp:.2f} | {meas:.2f} | {diff:+.1f}% "
-            f"| {wall:.2f} | {plan:.2f}% | {upload:.2f}% | {3600.0 / wall:.0f} |"
+            f"| {name} | {state} | {c['fruits_in_scene']} | {n} | {len(c['skipped'])} | {comp:.2f} | {meas:.2f} "
+            f"| {diff:+.1f}% | {wall:.2f} | {plan:.2f}% | {upload:.2f}% | {3600.0 / wall:.0f} |"
         )
     if med["wall"]:
         m = {k: statistics.median(v) for k, v in med.items()}
         lines.append(
-            f"| **median** | | | | {m['computed']:.2f} | {m['measured']:.2f} | {m['diff']:+.1f}% | {m['wall']:.2f} "
+            f"| **median** | | | | | {m['computed']:.2f} | {m['measured']:.2f} | {m['diff']:+.1f}% | {m['wall']:.2f} "
             f"| {m['plan']:.2f}% | {m['upload']:.2f}% | {m['fph']:.0f} |"
         )
     return "\n".join(lines)
@@ -92,10 +95,11 @@ def main() -> None:
         rows = []
         for scene in subset:
             work = Path(tempfile.mkdtemp(prefix="bench-cycle-"))
-            try:
-                cyc = run_scene(scene, backend, work)
-            finally:
+            cyc = run_scene(scene, backend, work)
+            if cyc["state"] == "done":
                 shutil.rmtree(work, ignore_errors=True)
+            else:  # keep pickd's log and the records of a cycle that did not complete
+                print(f"  {backend} {scene.name}: {cyc['state']}: {cyc['reason']} (kept {work})", file=sys.stderr)
             rows.append((scene.name, cyc))
             measured, wall = cyc.get("seconds_per_fruit") or 0.0, cyc.get("wall_seconds_per_fruit") or 0.0
             print(

@@ -45,6 +45,7 @@ class CycleRunSettings:
     plan_timeout_s: float = 60.0
     motion_timeout_s: float = 60.0
     gripper_timeout_s: float = 5.0  # the wait for the tick's answer (the tick has its own, shorter)
+    rest_wait_s: float = 1.0  # a grip refused because the arm is not yet at rest is asked again this long
 
 
 @dataclass
@@ -327,7 +328,17 @@ class CycleRunner:
             report.exposed_upload_s += result.start_latency_s or 0.0
 
     def _gripper(self, action: str, report: FruitReport, computed_s: float) -> str:
-        result = self.sup.grip(action, self.settings.gripper_timeout_s)
+        deadline = time.monotonic() + self.settings.rest_wait_s
+        while True:
+            try:
+                result = self.sup.grip(action, self.settings.gripper_timeout_s)
+                break
+            except RequestError as exc:
+                # A run ends at rest, but the velocity estimate dithers by a count: the tick may
+                # judge the next tick "not at rest" for a moment. Only that is waited out.
+                if "not at rest" not in str(exc) or time.monotonic() > deadline:
+                    raise
+                time.sleep(0.02)
         outcome, duration = result.get("outcome"), float(result.get("duration_s") or 0.0)
         report.steps.append({"step": action, "outcome": outcome, "duration_s": duration, "computed_s": computed_s})
         report.measured_s += duration
