@@ -23,6 +23,7 @@ import math
 import queue
 import threading
 import time
+from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -87,6 +88,9 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         if not point_interval_s > 0:
             raise ValueError(f"hal.mk2.point_interval_s: expected > 0 s, got {point_interval_s}")
         self._jobs: queue.Queue = queue.Queue()
+        # The gripper's commands: sent before any queued job and between the chunks of an upload
+        # (a staged upload can keep the line busy for seconds; the tick times the gripper).
+        self._urgent: deque = deque()
         self._worker: threading.Thread | None = None
         self._program: _Program | None = None
         self._staged: dict[str, _Program] = {}  # plan key -> its points, uploaded ahead of its run
@@ -136,13 +140,23 @@ class Mk2ProgramHardware(Mk2SerialHardware):
                 job = self._jobs.get(timeout=max(0.0, self._next_poll - time.monotonic()))
             except queue.Empty:
                 job = None
+            self._run_urgent()
             if job is not None:
                 try:
                     job()
                 except HardwareError as exc:
                     self._job_error = str(exc)
                     self._report("program_failed", error=str(exc))
+            self._run_urgent()
             self._maybe_poll()
+
+    def _run_urgent(self) -> None:
+        while self._urgent:
+            try:
+                self._urgent.popleft()()
+            except HardwareError as exc:
+                self._job_error = str(exc)
+                self._report("program_failed", error=str(exc))
 
     def _maybe_poll(self) -> None:
         now = time.monotonic()
@@ -194,6 +208,7 @@ class Mk2ProgramHardware(Mk2SerialHardware):
             for i in range(0, len(lines), chunk):
                 if program.aborted:
                     return
+                self._run_urgent()
                 self._batch(lines[i : i + chunk])
                 if watched:
                     self._next_poll = min(self._next_poll, time.monotonic())
@@ -293,7 +308,8 @@ class Mk2ProgramHardware(Mk2SerialHardware):
             if self.end_effector.moved_ns is None:  # the answer came back: it began at most this long ago
                 self.end_effector.moved_ns = time.monotonic_ns()
 
-        self._jobs.put(send)
+        self._urgent.append(send)
+        self._jobs.put(lambda: None)  # wake the worker
         self.counts["gripper_commands"] += 1
 
     def _gripper_code(self) -> int:
