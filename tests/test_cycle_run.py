@@ -108,3 +108,15 @@ def test_pick_refuses_bad_requests_with_the_reason(rig):
     rig.sup.set_scene(no_drop, no_drop.to_dict())
     with pytest.raises(InputError, match=r"pick: scene 'bare' has no \[drop\]"):
         rig.sup.pick()
+
+
+def test_a_fruit_that_slips_out_on_the_way_is_not_counted_as_picked(rig):
+    model = rig.hal.model
+    runner = rig.sup.pick(["tomato-1", "tomato-2"])
+    rig.wait(lambda: runner.current is not None and runner.current[1] == "to-drop")
+    model.gripper.state = "empty"  # the fruit falls out of the closed fingers
+    assert runner.wait(60)
+    p = runner.progress()
+    lost = p["fruits"][0]
+    assert lost["outcome"] == "skipped" and lost["reason"] == "lost on the way to the drop: the gripper was empty there"
+    assert p["fruits"][1]["outcome"] == "picked" and p["picked"] == 1

@@ -237,3 +237,37 @@ def test_ticks_the_host_skipped_do_not_jolt_the_stream():
     assert gaps == 1
     assert tick_dev < math.radians(0.01), math.degrees(tick_dev)
     assert frame_dev > math.radians(0.03), math.degrees(frame_dev)
+
+
+def test_the_gripper_in_program_mode_reports_its_state_and_when_it_entered_it(bench):
+    assert bench.cmd("CLOSE") == [wire.Done()]
+    t_cmd_ms = round(bench.t * 1000)
+    st = bench.poll()
+    assert st.gripper == 1 and st.gripper_ms == t_cmd_ms  # closing, since the command
+    bench.run(0.3)
+    st = bench.poll()
+    assert st.gripper == 2 and st.gripper_ms == t_cmd_ms + 250  # holding, 0.25 s later
+    bench.ctl.model.gripper.miss_next(True)
+    bench.cmd("OPEN")
+    bench.run(0.2)
+    assert bench.poll().gripper == 0
+    bench.cmd("CLOSE")
+    bench.run(0.3)
+    assert bench.poll().gripper == 3  # closed on nothing
+    assert bench.cmd("STAT")[0].text.startswith("STAT")  # and the line is still the line
+
+
+def test_the_gripper_in_stream_mode_takes_g_frames_and_reports_in_r_frames(bench):
+    assert bench.cmd("STREAM 200") == [wire.Done()]
+    counts = tuple(int(c) for c in bench.ctl.model.counts)
+
+    def step(seq):
+        bench.run(0.005)
+        (r,) = bench.send(wire.SetpointFrame(seq, counts).encode())
+        return r
+
+    assert step(0).gripper == 0
+    assert bench.send(wire.GripperFrame(True).encode()) == []  # no reply of its own
+    states = [step(k).gripper for k in range(1, 60)]
+    assert states[0] == 1 and states[-1] == 2 and states.index(2) in range(48, 53)  # 0.25 s at 5 ms a frame
+    assert bench.ctl.counters.bad_frames == 0

@@ -280,6 +280,11 @@ class CycleRunner:
                     self._record("fruit_skipped", fruit=fc.fruit, reason=report.reason)
             elif step.kind == "open":
                 if not missed:  # after a miss the gripper is open already
+                    if sup.gripper_state == "empty":  # it slipped out on the way (the tick reported it)
+                        missed = True
+                        report.outcome = "skipped"
+                        report.reason = "lost on the way to the drop: the gripper was empty there"
+                        self._record("fruit_lost", fruit=fc.fruit)
                     self._gripper("open", report, step.duration_s)
             else:
                 later = [k for k in moving if k > i]
