@@ -233,8 +233,11 @@ class Hardware(ABC):
             if problems:
                 raise LimitViolation(problems[0])
         for k, seg in enumerate(trajectory.segments):
-            v = np.abs(seg.delta_rad) * seg.path_velocity_peak_1_s
-            a = np.abs(seg.delta_rad) * seg.path_acceleration_1_s2
+            if hasattr(seg, "peak_velocity_rad_s"):  # a smooth motion: its peaks along the path
+                v, a = np.asarray(seg.peak_velocity_rad_s), np.asarray(seg.peak_acceleration_rad_s2)
+            else:
+                v = np.abs(seg.delta_rad) * seg.path_velocity_peak_1_s
+                a = np.abs(seg.delta_rad) * seg.path_acceleration_1_s2
             for i in range(p.dof):
                 if (
                     v[i] > p.velocity_max_rad_s[i] * self.guard.velocity_slack

@@ -21,7 +21,7 @@ def socket_path(args) -> Path:
 
 
 def target_fields(args, parse_floats) -> dict:
-    fields: dict = {"seed": args.seed}
+    fields: dict = {"seed": args.seed, "motion": getattr(args, "motion", "smooth")}
     if args.to is not None:
         fields["to_deg"] = parse_floats(args.to, None, "--to")
     elif args.to_fruit is not None:

@@ -85,6 +85,12 @@ def _parser() -> argparse.ArgumentParser:
     )
     plan.add_argument("--seed", type=int, default=0, help="planner seed (deterministic per seed)")
     plan.add_argument(
+        "--motion",
+        choices=("smooth", "stops"),
+        default="smooth",
+        help="smooth: corners blended and timed along the path (default); stops: the paper's, stopping at via points",
+    )
+    plan.add_argument(
         "--budget", type=float, default=AcaSettings.time_budget_s, metavar="S", help="planning time budget, s"
     )
     plan.add_argument("--margin", type=float, default=0.01, metavar="M", help="safety margin to obstacles, m")
@@ -105,6 +111,7 @@ def _parser() -> argparse.ArgumentParser:
     ex.add_argument("--approach", metavar="X,Y,Z")
     ex.add_argument("--roll", type=float, default=0.0, metavar="DEG")
     ex.add_argument("--seed", type=int, default=0)
+    ex.add_argument("--motion", choices=("smooth", "stops"), default="smooth")
     ex.add_argument("--no-wait", action="store_true", help="return once the motion has started")
     ex.add_argument("--json", action="store_true", help="print the motion result as JSON")
     _socket_option(ex)
@@ -168,15 +175,28 @@ def _print_plan(plan: PickPlan, label: str, out) -> None:
     print("waypoints (deg):", file=out)
     for i, w in enumerate(traj.waypoints_rad):
         print(f"  {i + 1:2d} {fmt(w)}", file=out)
-    print("segments:", file=out)
-    for k, seg in enumerate(traj.segments):
-        print(f"  {k + 1:2d} {seg.duration_s:7.3f} s  limiting joint {seg.limiting_joint + 1}  {seg.profile}", file=out)
-    stops = max(0, len(traj.segments) - 1)
-    print(
-        f"motion time {traj.motion_time_s:.3f} s ({len(traj.segments)} segment(s), {stops} intermediate "
-        f"stop(s) x {traj.settle_s:.2f} s settle)",
-        file=out,
-    )
+    if hasattr(traj, "stops"):  # smooth: one motion through the via points
+        path = traj.segments[0].path
+        radii = ", ".join(f"{r:.3f}" for r in path.radii[1:-1])
+        print(
+            f"smooth through {len(traj.waypoints_rad) - 2} via point(s) (blend half-lengths {radii} rad), "
+            f"stopping at {len(traj.stops)}",
+            file=out,
+        )
+        print(f"motion time {traj.motion_time_s:.3f} s, time-optimal along the path", file=out)
+    else:
+        print("segments:", file=out)
+        for k, seg in enumerate(traj.segments):
+            print(
+                f"  {k + 1:2d} {seg.duration_s:7.3f} s  limiting joint {seg.limiting_joint + 1}  {seg.profile}",
+                file=out,
+            )
+        stops = max(0, len(traj.segments) - 1)
+        print(
+            f"motion time {traj.motion_time_s:.3f} s ({len(traj.segments)} segment(s), {stops} intermediate "
+            f"stop(s) x {traj.settle_s:.2f} s settle)",
+            file=out,
+        )
     print(
         f"computation: planning {plan.planning_time_s * 1000:.1f} ms, timing {plan.timing_time_s * 1000:.2f} ms",
         file=out,
@@ -197,9 +217,9 @@ def cmd_plan(args) -> int:
         return _plan_cycle(args, profile, scene, start)
     planner = PickPlanner(profile, scene, args.margin, AcaSettings(time_budget_s=args.budget))
     target = _target(args, profile.dof)
-    plan = planner.plan(start, target, seed=args.seed)
+    plan = planner.plan(start, target, seed=args.seed, motion=args.motion)
     if args.json:
-        print(json.dumps(plan_to_dict(plan)))
+        print(json.dumps(plan_to_dict(plan, 1.0 / args.rate)))
     else:
         label = (
             args.to_fruit

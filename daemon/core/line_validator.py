@@ -59,11 +59,18 @@ class MotionValidator:
 
         Both ends must be within the joint limits (then the whole line is, the box being convex).
         """
-        world = self.world
         qa = np.asarray(qa_rad, dtype=float)
         delta = np.asarray(qb_rad, dtype=float) - qa
-        beta = world.rho @ np.abs(delta)
-        rot, center = world.capsule_poses(qa + self._grid[:, None] * delta)
+        return self.check_curve(lambda lam: qa + np.asarray(lam, dtype=float)[..., None] * delta, np.abs(delta))
+
+    def check_curve(self, points, speed: np.ndarray) -> SegmentCheck:
+        """Walk any path q(lambda), lambda in [0, 1], along which joint j moves at most speed[j]
+        per unit of lambda (a line: |delta|; a parabolic blend: its parameter length times its
+        largest |q_j'|). The same certificate as for lines: distance c shrinks by at most
+        rho[c] . speed per unit of lambda. `points(lams)` -> (len(lams), dof)."""
+        world = self.world
+        beta = world.rho @ np.asarray(speed, dtype=float)
+        rot, center = world.capsule_poses(points(self._grid))
         world.place_poses(rot[0], center[0])
         d = np.array(world.distances_at_placed(self._all))
         evaluations = 1
@@ -84,7 +91,7 @@ class MotionValidator:
             if on_grid:
                 world.place_poses(rot[g], center[g], world.capsules_of(which))
             else:
-                world.place(qa + lam * delta)
+                world.place(points(np.array([lam]))[0])
             evaluations += 1
             fresh = np.array(world.distances_at_placed(which))
             if np.any(fresh < self.margin_m):
@@ -92,3 +99,9 @@ class MotionValidator:
                 return SegmentCheck(False, lam, world.describe(int(which[j]), fresh[j]), lam, evaluations)
             end[which] = lam + (fresh - self.certified_m) / beta[which]
             last = lam
+
+    def check_piece(self, piece) -> SegmentCheck:
+        """A piece of a blended path (daemon.core.smooth.Piece) on its parameter [s0, s1]."""
+        length = piece.s1 - piece.s0
+        speed = length * np.maximum(np.abs(piece.dq0), np.abs(piece.dq0 + piece.ddq * length))
+        return self.check_curve(lambda lam: piece.at(piece.s0 + np.asarray(lam, dtype=float) * length)[0], speed)

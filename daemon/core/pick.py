@@ -29,6 +29,7 @@ from daemon.core.plan import (
 from daemon.core.robot.kinematics import PickerIk
 from daemon.core.robot.profile import RobotProfile
 from daemon.core.scene import Fruit, Scene
+from daemon.core.smooth import SmoothTrajectory, blend_corners, time_smooth
 from daemon.core.timing import Trajectory, joint_minimum_times, time_path
 
 
@@ -67,6 +68,7 @@ class PickPlan:
     raw_waypoints: int  # before waypoint removal
     scene_name: str = ""
     notes: tuple[str, ...] = field(default=())
+    motion: str = "stops"  # "smooth": blended and timed along the path (daemon.core.smooth); "stops": the paper's
 
     @property
     def waypoints_rad(self) -> np.ndarray:
@@ -159,8 +161,30 @@ class PickPlanner:
             wp[0], wp[-1], trajectory, planning, time.perf_counter() - t1, 0, len(wp) - 1, len(wp), self.scene.name
         )
 
-    def plan(self, start_rad, target: Target, seed: int = 0) -> PickPlan:
-        """Plan and time a pick; raises InputError, InvalidConfigurationError or NoPathError."""
+    def smooth(self, path: np.ndarray) -> tuple[Trajectory | SmoothTrajectory, str, list[str]]:
+        """The path with its corners blended where the blends certify, timed along it; the
+        stopping trajectory instead when it is not faster (a single line is the same either way)."""
+        stops = self._time(path)
+        if len(path) <= 2:
+            return stops, "smooth", []
+        p = self.profile
+        blended = blend_corners(path, lambda piece: self.validator.check_piece(piece).free)
+        smooth = time_smooth(blended, p.velocity_max_rad_s, p.acceleration_max_rad_s2, p.settle_time_s)
+        notes = []
+        if blended.stops:
+            notes.append(
+                f"no blend certified at via point(s) {', '.join(str(k + 1) for k in blended.stops)}: "
+                "the arm stops there"
+            )
+        if smooth.motion_time_s > stops.motion_time_s:
+            return stops, "stops", notes + ["the smoothed path was not faster than stopping: the arm stops"]
+        return smooth, "smooth", notes
+
+    def plan(self, start_rad, target: Target, seed: int = 0, motion: str = "smooth") -> PickPlan:
+        """Plan and time a pick; raises InputError, InvalidConfigurationError or NoPathError.
+        `motion`: "smooth" (the default: corners blended, timed along the path) or "stops"."""
+        if motion not in ("smooth", "stops"):
+            raise InputError(f"motion: {motion!r} is not one of smooth, stops")
         t0 = time.perf_counter()
         start = np.asarray(start_rad, dtype=float)
         if start.shape != (self.profile.dof,) or not np.all(np.isfinite(start)):
@@ -183,7 +207,11 @@ class PickPlanner:
             result_landmarks, result_checks = result.landmarks, result.line_checks
         planning = time.perf_counter() - t0
         t1 = time.perf_counter()
-        trajectory = self._time(path)
+        if motion == "smooth":
+            trajectory, motion, smooth_notes = self.smooth(path)
+            notes += smooth_notes
+        else:
+            trajectory = self._time(path)
         timing = time.perf_counter() - t1
         for k, seg in enumerate(trajectory.segments):
             if seg.line_cost_s > 1e-9:
@@ -202,6 +230,7 @@ class PickPlanner:
             len(raw),
             self.scene.name,
             tuple(notes),
+            motion,
         )
 
 

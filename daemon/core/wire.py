@@ -18,17 +18,19 @@ from daemon.core.pick import (
 )
 
 
-def plan_to_dict(plan: PickPlan) -> dict[str, Any]:
+def plan_to_dict(plan: PickPlan, dt_s: float | None = None) -> dict[str, Any]:
+    """A plan as JSON; with dt_s, its `trajectory` sampled at that period too."""
     traj = plan.trajectory
-    return {
+    out = {
         "scene": plan.scene_name,
+        "motion": plan.motion,
         "start_deg": degrees(plan.start_rad),
         "goal_deg": degrees(plan.goal_rad),
         "waypoints_deg": [degrees(w) for w in traj.waypoints_rad],
         "segments": [
             {
                 "duration_s": seg.duration_s,
-                "limiting_joint": seg.limiting_joint + 1,
+                "limiting_joint": seg.limiting_joint + 1 if seg.limiting_joint >= 0 else None,
                 "profile": seg.profile,
                 "lower_bound_s": seg.lower_bound_s,
                 "line_cost_s": seg.line_cost_s,
@@ -43,6 +45,9 @@ def plan_to_dict(plan: PickPlan) -> dict[str, Any]:
         "line_checks": plan.line_checks,
         "notes": list(plan.notes),
     }
+    if dt_s is not None:
+        out["trajectory"] = trajectory_samples(plan, dt_s)
+    return out
 
 
 def _numbers(value: Any, n: int, field: str) -> list[float]:

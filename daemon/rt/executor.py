@@ -79,6 +79,7 @@ class Executor(_Execution):
         self.segment_start_s = 0.0
         self.settle_start_s = 0.0
         self._stop: tuple[float, float, float, float] | None = None  # t0, s0, sd0, A
+        self._stopped_at: np.ndarray | None = None  # where a stop on a curve came to rest
 
     def start(self, now_s: float) -> None:
         self.segment_start_s = now_s
@@ -120,6 +121,8 @@ class Executor(_Execution):
                     f"{self.settle_timeout_s:.1f} s"
                 )
             return self._hold(seg.end_rad)
+        if self.phase == Phase.STOPPING and seg.curve is not None:
+            return self._curve_stop(seg, now_s)
         if self.phase == Phase.STOPPING:
             t0, s0, sd0, acc = self._stop
             tau = min(now_s - t0, sd0 / acc)
@@ -133,8 +136,30 @@ class Executor(_Execution):
             )
         return self._hold(self._last_position())
 
+    def _curve_stop(self, seg, now_s: float) -> Setpoint:
+        """One tick of a stop on a smooth motion's path: s'' at the bound every joint admits."""
+        t_last, s, sd, _ = self._stop
+        curve = seg.curve
+        dt = now_s - t_last
+        if dt > 0:
+            dec = curve.deceleration(s, sd * sd)
+            if sd - dec * dt <= 0.0:
+                s, sd = min(s + 0.5 * sd * sd / dec, curve.length), 0.0
+            else:
+                s, sd = min(s + sd * dt - 0.5 * dec * dt * dt, curve.length), sd - dec * dt
+            self._stop = (now_s, s, sd, dec)
+        dec = self._stop[3]
+        q, qd, qdd = curve.point(s, sd, -dec if sd > 0 else 0.0)
+        if sd <= 1e-12:
+            self.phase = Phase.DONE
+            self._stopped_at = q
+            return self._hold(q)
+        return Setpoint(q, qd, qdd, self.segment, self.phase)
+
     def _last_position(self) -> np.ndarray:
         seg = self.table.segments[self.segment]
+        if seg.curve is not None and self._stop is not None:
+            return self._stopped_at if self._stopped_at is not None else seg.curve.point(self._stop[1], 0.0, 0.0)[0]
         if self._stop is not None:
             t0, s0, sd0, acc = self._stop
             return seg.start_rad + (s0 + 0.5 * sd0 * sd0 / acc) * seg.delta_rad
@@ -153,6 +178,8 @@ class Executor(_Execution):
             k = max(k, 0)
             s, sd = float(seg.s[k]), float(seg.sd_1_s[k])
             self._stop = (now_s, s, sd, seg.path_acceleration_1_s2)
+            if seg.curve is not None:  # a smooth motion: its own path, from this tick's s and s'
+                self._stop = (now_s, s, sd, seg.curve.deceleration(s, sd * sd))
             self.phase = Phase.STOPPING if sd > 1e-12 else Phase.DONE
         elif self.phase == Phase.SETTLE:
             self.phase = Phase.DONE

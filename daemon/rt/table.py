@@ -12,12 +12,54 @@ Besides q, q' and q'' the table keeps the path parameter s and s' of each row: a
 
 from __future__ import annotations
 
+import bisect
 import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from daemon.core.timing import Trajectory
+
+
+class CurveStop:
+    """A protective stop on a smooth motion's own path: from (s, s') the tick decelerates at the
+    greatest rate every joint's bound admits there (the lower bound of s'' in daemon.core.topp,
+    a few float operations per tick from tables made at plan time), and evaluates the path at the
+    new s, so the arm stays on the path that was proved free."""
+
+    def __init__(self, path, grid_s, lower_slope, lower_intercept):
+        self.path = path
+        self._s = grid_s.tolist()
+        self._ls = [row.tolist() for row in lower_slope]
+        self._li = [row.tolist() for row in lower_intercept]
+        self._pieces = [(p.s0, p.q0, p.dq0, p.ddq) for p in path.pieces]
+        self._starts = [p.s0 for p in path.pieces]
+        self.length = path.length
+
+    @classmethod
+    def of(cls, seg) -> CurveStop:
+        from daemon.core.topp import deceleration_bounds
+
+        grid = seg.path.grid(0.005)
+        ls, li = deceleration_bounds(grid, seg.amax_rad_s2)
+        return cls(seg.path, grid.s, ls, li)
+
+    def deceleration(self, s: float, x: float) -> float:
+        """The most negative admissible s'' at (s, s'^2), as a positive number."""
+        i = min(max(bisect.bisect_right(self._s, s) - 1, 0), len(self._ls) - 1)
+        best = -math.inf
+        for a, b in zip(self._ls[i], self._li[i], strict=True):
+            v = a * x + b
+            if v > best:
+                best = v
+        return max(-best, 1e-6) if best > -math.inf else 1e-6
+
+    def point(self, s: float, sd: float, sdd: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        k = min(max(bisect.bisect_right(self._starts, s) - 1, 0), len(self._pieces) - 1)
+        s0, q0, dq0, ddq = self._pieces[k]
+        t = s - s0
+        dq = dq0 + ddq * t
+        return q0 + dq0 * t + 0.5 * ddq * t * t, dq * sd, dq * sdd + ddq * (sd * sd)
 
 
 @dataclass(frozen=True)
@@ -34,6 +76,7 @@ class SegmentTable:
     end_rad: np.ndarray
     duration_s: float
     path_acceleration_1_s2: float
+    curve: CurveStop | None = None  # a smooth motion: how to stop on its path (s, s' are its arc length)
 
     @property
     def rows(self) -> int:
@@ -66,15 +109,19 @@ def build_table(trajectory: Trajectory, period_s: float) -> SetpointTable:
     for seg in trajectory.segments:
         rows = max(1, math.ceil(seg.duration_s / period_s - 1e-9))  # every tau = k * period < t^k
         tau = np.arange(rows) * period_s
-        s, sd, sdd = seg.sample_s(tau)
         delta = seg.delta_rad
-        arrays = [
-            np.ascontiguousarray(s[:, None] * delta + seg.start_rad),
-            np.ascontiguousarray(sd[:, None] * delta),
-            np.ascontiguousarray(sdd[:, None] * delta),
-            s.copy(),
-            sd.copy(),
-        ]
+        if hasattr(seg, "sample_q"):  # a smooth motion (daemon.core.smooth): sampled along its path
+            q, qd, qdd, s, sd = seg.sample_q(tau)
+            arrays = [np.ascontiguousarray(q), np.ascontiguousarray(qd), np.ascontiguousarray(qdd), s, sd]
+        else:
+            s, sd, sdd = seg.sample_s(tau)
+            arrays = [
+                np.ascontiguousarray(s[:, None] * delta + seg.start_rad),
+                np.ascontiguousarray(sd[:, None] * delta),
+                np.ascontiguousarray(sdd[:, None] * delta),
+                s.copy(),
+                sd.copy(),
+            ]
         for a in arrays:
             a.setflags(write=False)
         out.append(
@@ -84,7 +131,8 @@ def build_table(trajectory: Trajectory, period_s: float) -> SetpointTable:
                 delta.copy(),
                 seg.end_rad.copy(),
                 float(seg.duration_s),
-                float(seg.path_acceleration_1_s2),
+                float(getattr(seg, "path_acceleration_1_s2", 0.0)),
+                CurveStop.of(seg) if hasattr(seg, "sample_q") else None,
             )
         )
     return SetpointTable(float(period_s), tuple(out))

@@ -60,7 +60,7 @@ def _init(
     _SETTINGS = {"margin_m": margin_m, "budget_s": budget_s, "wall_limit_s": wall_limit_s}
 
 
-def _plan(scene_key: tuple[str, int], scene_dict: dict, start_rad: np.ndarray, target, seed: int):
+def _plan(scene_key: tuple[str, int], scene_dict: dict, start_rad: np.ndarray, target, seed: int, motion="smooth"):
     from daemon.core.pick import PickPlanner
     from daemon.core.plan import AcaSettings
     from daemon.core.scene import parse_scene
@@ -75,7 +75,7 @@ def _plan(scene_key: tuple[str, int], scene_dict: dict, start_rad: np.ndarray, t
             AcaSettings(time_budget_s=_SETTINGS["budget_s"], wall_limit_s=_SETTINGS["wall_limit_s"]),
         )
         _PLANNERS[scene_key] = planner
-    return planner.plan(start_rad, target, seed)
+    return planner.plan(start_rad, target, seed, motion)
 
 
 _CYCLE_PLANNERS: dict = {}
@@ -135,8 +135,8 @@ class PlanningWorker:
     def warm_up(self, timeout_s: float = 60.0) -> None:
         self._pool.submit(_ping).result(timeout=timeout_s)
 
-    def submit(self, scene_key: tuple[str, int], scene_dict: dict, start_rad: np.ndarray, target, seed: int) -> Future:
-        return self._pool.submit(_plan, scene_key, scene_dict, np.asarray(start_rad, dtype=float), target, seed)
+    def submit(self, scene_key, scene_dict, start_rad, target, seed: int, motion: str = "smooth") -> Future:
+        return self._pool.submit(_plan, scene_key, scene_dict, np.asarray(start_rad, dtype=float), target, seed, motion)
 
     def submit_order(self, scene_key, scene_dict, cycle, start_rad, names) -> Future:
         """The pick cycle's order: (names in order, skipped, estimate_s) (daemon.core.cycle)."""
@@ -172,8 +172,8 @@ class InlinePlanningWorker:
             future.set_exception(exc)
         return future
 
-    def submit(self, scene_key, scene_dict, start_rad, target, seed) -> Future:
-        return self._call(_plan, scene_key, scene_dict, np.asarray(start_rad, dtype=float), target, seed)
+    def submit(self, scene_key, scene_dict, start_rad, target, seed, motion: str = "smooth") -> Future:
+        return self._call(_plan, scene_key, scene_dict, np.asarray(start_rad, dtype=float), target, seed, motion)
 
     def submit_order(self, scene_key, scene_dict, cycle, start_rad, names) -> Future:
         return self._call(_cycle_order, scene_key, scene_dict, cycle, np.asarray(start_rad, float), names)

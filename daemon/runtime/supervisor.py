@@ -280,6 +280,7 @@ class Supervisor(RtFollower):
         seed: int = 0,
         label: str = "",
         timeout_s: float = 120.0,
+        motion: str = "smooth",
     ) -> StoredPlan:
         """Plan in the worker process (blocks this server thread, never the loop)."""
         with self._lock:
@@ -290,7 +291,7 @@ class Supervisor(RtFollower):
             scene_dict = self._scene_dict
             self._planning += 1
         try:
-            future: Future = self.worker.submit(key, scene_dict, start, target, seed)
+            future: Future = self.worker.submit(key, scene_dict, start, target, seed, motion)
             plan: PickPlan = future.result(timeout=timeout_s)
         finally:
             with self._lock:

@@ -143,9 +143,15 @@ class ControlApi:
         scene = parse_scene(req["scene"], "scene")
         return self.sup.set_scene(scene, req["scene"])
 
+    def _motion(self, req: dict) -> str:
+        motion = req.get("motion", "smooth")
+        if motion not in ("smooth", "stops"):
+            raise InputError(f'motion: expected "smooth" or "stops", got {motion!r}')
+        return motion
+
     def _plan(self, req: dict) -> dict:
         target = target_from_request(req, self.sup.profile.dof)
-        stored = self.sup.plan(target, self._start(req), self._seed(req))
+        stored = self.sup.plan(target, self._start(req), self._seed(req), motion=self._motion(req))
         return {"plan_id": stored.plan_id, **plan_to_dict(stored.plan)}
 
     def _execute(self, req: dict) -> dict:
@@ -155,7 +161,7 @@ class ControlApi:
             stored = self.sup.execute(req["plan_id"])
         else:
             target = target_from_request(req, self.sup.profile.dof)
-            stored = self.sup.execute(self.sup.plan(target, None, self._seed(req)).plan_id)
+            stored = self.sup.execute(self.sup.plan(target, None, self._seed(req), motion=self._motion(req)).plan_id)
         return {"plan_id": stored.plan_id, **plan_to_dict(stored.plan)}
 
     def _pick(self, req: dict) -> dict:

@@ -63,7 +63,10 @@ class _Program:
 def segment_points(seg, rad_per_count: np.ndarray, interval_s: float, min_points: int = 5) -> np.ndarray:
     """The segment's profile sampled at equally spaced instants, in counts: (n, axes)."""
     n = max(min_points, math.ceil(seg.duration_s / interval_s) + 1)
-    s, _, _ = seg.sample_s(np.linspace(0.0, seg.duration_s, n))
+    t = np.linspace(0.0, seg.duration_s, n)
+    if hasattr(seg, "sample_q"):  # a smooth motion: one continuous motion through its points
+        return np.rint(seg.sample_q(t)[0] / rad_per_count)
+    s, _, _ = seg.sample_s(t)
     return np.rint((seg.start_rad + s[:, None] * seg.delta_rad) / rad_per_count)
 
 
