@@ -16,9 +16,10 @@ def run(*args, timeout=60):
 
 
 def test_plan_json_on_the_default_scene(planner):
-    r = run("plan", "--to-fruit", "tomato-1", "--json")
+    r = run("plan", "--to-fruit", "tomato-1", "--json", "--motion", "stops")
     assert r.returncode == 0, r.stderr
     out = json.loads(r.stdout)
+    assert out["motion"] == "stops"
     path = np.radians(out["waypoints_deg"])
     d, where = dense_min_distance(planner.world, path, step_deg=0.1)
     assert d >= planner.validator.certified_m - 1e-6, where
@@ -31,6 +32,25 @@ def test_plan_json_on_the_default_scene(planner):
     assert out["motion_time_s"] == pytest.approx(total)
     assert 0 < out["planning_time_s"] < out["motion_time_s"]
     assert 0 < out["timing_time_s"] < 0.01
+
+
+def test_plan_json_smooth_by_default_with_its_samples(planner):
+    r = run("plan", "--to-fruit", "tomato-1", "--json")
+    assert r.returncode == 0, r.stderr
+    out = json.loads(r.stdout)
+    assert out["motion"] == "smooth" and len(out["segments"]) == 1 and out["segments"][0]["profile"] == "smooth"
+    traj = out["trajectory"]
+    q = np.radians(traj["positions_deg"])
+    assert traj["dt_s"] == 0.004 and len(q) in (
+        int(out["motion_time_s"] / 0.004) + 1,
+        int(out["motion_time_s"] / 0.004) + 2,
+    )
+    np.testing.assert_allclose(q[0], np.radians(out["waypoints_deg"][0]), atol=1e-9)
+    np.testing.assert_allclose(q[-1], np.radians(out["waypoints_deg"][-1]), atol=1e-9)
+    d, where = dense_min_distance(planner.world, q, step_deg=0.1)
+    assert d >= planner.validator.certified_m - 1e-6, where
+    stops = json.loads(run("plan", "--to-fruit", "tomato-1", "--json", "--motion", "stops").stdout)
+    assert out["motion_time_s"] < stops["motion_time_s"]  # the same path, without its stop
 
 
 def test_plan_human_output():

@@ -26,8 +26,12 @@ def test_default_scene_picks_are_free_under_dense_sampling(planner, profile, fru
     assert np.allclose(tcp[0], planner.scene.fruit(fruit).position_m, atol=1e-9)
     assert abs(approach[0, 2]) < 1e-9  # horizontal approach
     _assert_dense_free(planner, wp)
-    traj = plan.trajectory
-    assert traj.motion_time_s == pytest.approx(sum(s.duration_s for s in traj.segments) + 0.2 * (len(wp) - 2))
+    stops = planner.plan(profile.home_rad, FruitTarget(fruit), seed=0, motion="stops").trajectory
+    assert stops.motion_time_s == pytest.approx(sum(s.duration_s for s in stops.segments) + 0.2 * (len(wp) - 2))
+    traj = plan.trajectory  # smooth (the default): never slower than stopping, and free itself
+    assert plan.motion == "smooth" and traj.motion_time_s <= stops.motion_time_s + 1e-12
+    q, _, _ = traj.sample(np.linspace(0.0, traj.motion_time_s, 600))
+    _assert_dense_free(planner, q)
     assert plan.planning_time_s > 0 and plan.timing_time_s > 0
 
 

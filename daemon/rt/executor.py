@@ -138,17 +138,16 @@ class Executor(_Execution):
 
     def _curve_stop(self, seg, now_s: float) -> Setpoint:
         """One tick of a stop on a smooth motion's path: s'' at the bound every joint admits."""
-        t_last, s, sd, _ = self._stop
+        t_last, s, sd, dec = self._stop
         curve = seg.curve
         dt = now_s - t_last
-        if dt > 0:
-            dec = curve.deceleration(s, sd * sd)
+        if dt > 0:  # the step at the rate admitted where it began, then the rate admitted here
             if sd - dec * dt <= 0.0:
                 s, sd = min(s + 0.5 * sd * sd / dec, curve.length), 0.0
             else:
                 s, sd = min(s + sd * dt - 0.5 * dec * dt * dt, curve.length), sd - dec * dt
+            dec = curve.deceleration(s, sd * sd)
             self._stop = (now_s, s, sd, dec)
-        dec = self._stop[3]
         q, qd, qdd = curve.point(s, sd, -dec if sd > 0 else 0.0)
         if sd <= 1e-12:
             self.phase = Phase.DONE

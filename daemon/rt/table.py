@@ -23,43 +23,55 @@ from daemon.core.timing import Trajectory
 
 class CurveStop:
     """A protective stop on a smooth motion's own path: from (s, s') the tick decelerates at the
-    greatest rate every joint's bound admits there (the lower bound of s'' in daemon.core.topp,
-    a few float operations per tick from tables made at plan time), and evaluates the path at the
-    new s, so the arm stays on the path that was proved free."""
+    greatest rate every joint's acceleration bound admits at that point of the path (q' s'' +
+    q'' s'^2 within 97% of the bound: the rest covers the tick's step), and evaluates the path at
+    the new s, so the arm stays on the path that was proved free. A few float operations per
+    tick; the pieces come from the plan."""
 
-    def __init__(self, path, grid_s, lower_slope, lower_intercept):
-        self.path = path
-        self._s = grid_s.tolist()
-        self._ls = [row.tolist() for row in lower_slope]
-        self._li = [row.tolist() for row in lower_intercept]
-        self._pieces = [(p.s0, p.q0, p.dq0, p.ddq) for p in path.pieces]
-        self._starts = [p.s0 for p in path.pieces]
+    MARGIN = 0.97
+
+    def __init__(self, path, acceleration_max):
         self.length = path.length
+        self._pieces = [(p.s0, p.q0.tolist(), p.dq0.tolist(), p.ddq.tolist()) for p in path.pieces]
+        self._starts = [p.s0 for p in path.pieces]
+        self._amax = [float(a) for a in acceleration_max]
+        self._path = path
 
     @classmethod
     def of(cls, seg) -> CurveStop:
-        from daemon.core.topp import deceleration_bounds
+        return cls(seg.path, seg.amax_rad_s2)
 
-        grid = seg.path.grid(0.005)
-        ls, li = deceleration_bounds(grid, seg.amax_rad_s2)
-        return cls(seg.path, grid.s, ls, li)
+    def _piece(self, s: float):
+        k = min(max(bisect.bisect_right(self._starts, s) - 1, 0), len(self._pieces) - 1)
+        return self._pieces[k]
 
     def deceleration(self, s: float, x: float) -> float:
-        """The most negative admissible s'' at (s, s'^2), as a positive number."""
-        i = min(max(bisect.bisect_right(self._s, s) - 1, 0), len(self._ls) - 1)
-        best = -math.inf
-        for a, b in zip(self._ls[i], self._li[i], strict=True):
-            v = a * x + b
-            if v > best:
-                best = v
-        return max(-best, 1e-6) if best > -math.inf else 1e-6
+        """The greatest admissible deceleration (> 0) at s with s'^2 = x."""
+        s0, _, dq0, ddq = self._piece(s)
+        t = s - s0
+        best = None
+        for factor in (self.MARGIN, 1.0):
+            lo, hi = -math.inf, math.inf
+            for j, a in enumerate(self._amax):
+                d1 = dq0[j] + ddq[j] * t
+                c = ddq[j] * x
+                a *= factor
+                if abs(d1) > 1e-12:
+                    u1, u2 = (-a - c) / d1, (a - c) / d1
+                    lo, hi = max(lo, min(u1, u2)), min(hi, max(u1, u2))
+            if lo <= hi:
+                best = lo
+                break
+        if best is None:
+            best = lo
+        return max(-best, 1e-6)
 
     def point(self, s: float, sd: float, sdd: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        k = min(max(bisect.bisect_right(self._starts, s) - 1, 0), len(self._pieces) - 1)
-        s0, q0, dq0, ddq = self._pieces[k]
+        s0, q0, dq0, ddq = self._piece(s)
         t = s - s0
-        dq = dq0 + ddq * t
-        return q0 + dq0 * t + 0.5 * ddq * t * t, dq * sd, dq * sdd + ddq * (sd * sd)
+        q = np.array([q0[j] + dq0[j] * t + 0.5 * ddq[j] * t * t for j in range(len(q0))])
+        dq = np.array([dq0[j] + ddq[j] * t for j in range(len(q0))])
+        return q, dq * sd, dq * sdd + np.array(ddq) * (sd * sd)
 
 
 @dataclass(frozen=True)
