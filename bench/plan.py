@@ -60,6 +60,8 @@ def run_set(label, scenes, seeds, budget, profile):
                             pass
                     rows.append({"ok": False, "solvable": solved, "wall_s": time.perf_counter() - t0})
                     continue
+                bound = float(planner.direct_time_s(plan.start_rad, plan.goal_rad[None])[0])
+                with_stops = planner._time(plan.waypoints_rad).motion_time_s  # the same path, the paper's way
                 rows.append(
                     {
                         "ok": True,
@@ -67,6 +69,8 @@ def run_set(label, scenes, seeds, budget, profile):
                         "planning_s": plan.planning_time_s,
                         "timing_s": plan.timing_time_s,
                         "motion_s": plan.trajectory.motion_time_s,
+                        "stops_motion_s": with_stops,
+                        "bound_s": bound,
                         "stops": len(plan.waypoints_rad) - 2,
                     }
                 )
@@ -76,7 +80,12 @@ def run_set(label, scenes, seeds, budget, profile):
     timing_t = np.array([r["timing_s"] for r in ok])
     motion_t = np.array([r["motion_s"] for r in ok])
     stops = np.array([r["stops"] for r in ok])
+    stops_t = np.array([r["stops_motion_s"] for r in ok])
+    bound = np.array([max(r["bound_s"], 1e-9) for r in ok])
     return {
+        "smooth_ratio_med": np.median(motion_t / bound),
+        "stops_ratio_med": np.median(stops_t / bound),
+        "stops_motion_med_s": np.median(stops_t),
         "set": label,
         "queries": len(rows),
         "solvable": len(solvable),
@@ -97,16 +106,18 @@ def run_set(label, scenes, seeds, budget, profile):
 def table(results) -> str:
     head = (
         "| set | queries | success (of solvable) | unsolved | planning median / p95 / max (ms) | "
-        "timing median / max (ms) | motion median / p95 (s) | stops (mean) | planning / motion (median) |"
+        "timing median / max (ms) | motion median / p95 (s) | via points (mean) | planning / motion (median) "
+        "| motion / lower bound, smooth vs stops (median) |"
     )
-    lines = [head, "|" + "---|" * 9]
+    lines = [head, "|" + "---|" * 10]
     for r in results:
         lines.append(
             f"| {r['set']} | {r['queries']} | {100 * r['success']:.1f}% | {r['unsolved']} | "
             f"{r['plan_med_ms']:.1f} / {r['plan_p95_ms']:.1f} / {r['plan_max_ms']:.0f} | "
             f"{r['timing_med_ms']:.3f} / {r['timing_max_ms']:.3f} | "
             f"{r['motion_med_s']:.2f} / {r['motion_p95_s']:.2f} | "
-            f"{r['stops_mean']:.2f} | {100 * r['ratio_med']:.2f}% |"
+            f"{r['stops_mean']:.2f} | {100 * r['ratio_med']:.2f}% | "
+            f"{r['smooth_ratio_med']:.2f} vs {r['stops_ratio_med']:.2f} |"
         )
     return "\n".join(lines)
 

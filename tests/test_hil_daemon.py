@@ -216,3 +216,17 @@ def test_pick_all_end_to_end(daemon):
     # and every motion its own record, complete
     motions = [p for p in daemon.records.glob("*.mcap") if "cycle" not in p.name]
     assert len(motions) == 15 and all(read_records(p)[1] for p in motions)
+
+
+def test_a_smooth_multi_segment_pick_takes_its_computed_time(daemon):
+    """#13's acceptance in the sim backend: a pick through via points without stopping, measured
+    within 1% of computed (only the final stop settles)."""
+    plan = json.loads(daemon.pickctl("plan", "--daemon", "--to-fruit", "tomato-1", "--json").stdout)
+    assert plan["motion"] == "smooth" and len(plan["waypoints_deg"]) >= 3 and len(plan["segments"]) == 1
+    r = daemon.pickctl("execute", plan["plan_id"], "--json")
+    assert r.returncode == 0, r.stderr + daemon.log_path.read_text()[-2000:]
+    result = json.loads(r.stdout)
+    assert result["outcome"] == "done" and abs(result["measured_s"] / result["computed_s"] - 1) <= 0.01, result
+    # the stops the paper needed are gone: the same path with stops takes longer
+    stops = json.loads(daemon.pickctl("plan", "--to-fruit", "tomato-1", "--motion", "stops", "--json").stdout)
+    assert result["computed_s"] < stops["motion_time_s"] - 0.2

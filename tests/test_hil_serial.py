@@ -406,3 +406,19 @@ def test_pick_all_in_program_mode_over_the_pty(tmp_path):
         for f in cyc["fruits"]:
             closes = [s["duration_s"] for s in f["steps"] if s["step"] == "close"]
             assert closes and all(abs(t - 0.25) < 0.02 for t in closes), f["steps"]
+
+
+def test_a_smooth_pick_in_program_mode_runs_as_one_motion(tmp_path):
+    """Program mode: the smooth motion goes up as one vector of points and one MOVES, the
+    controller runs it without stopping; measured within 1% of computed."""
+    with _pickd_on_pty(tmp_path, mode="program") as (fw, d):
+        for fruit in ("tomato-1", "tomato-2"):  # 3 and 4 waypoints from where the arm is
+            plan = json.loads(d.pickctl("plan", "--daemon", "--to-fruit", fruit, "--json").stdout)
+            assert plan["motion"] == "smooth" and len(plan["waypoints_deg"]) >= 3
+            r = d.pickctl("execute", plan["plan_id"], "--json")
+            assert r.returncode == 0, r.stderr + d.log_path.read_text()[-2000:]
+            result = json.loads(r.stdout)
+            assert result["outcome"] == "done", result
+            assert abs(result["measured_s"] / result["computed_s"] - 1) <= 0.01, result
+        moves = [e for e in d.log_events() if e.get("event") == "link_uploaded"]
+        assert moves and all(e["segments"] == 1 for e in moves)
