@@ -28,6 +28,7 @@ def summarize(path: str | Path) -> dict[str, Any]:
         "faults": faults,
         "plan_id": plan.get("plan_id") if plan else None,
         "computed_s": plan.get("motion_time_s") if plan else None,
+        "motion": plan.get("motion", "stops") if plan else None,  # records before smooth motions: stops
         "measured_s": result.get("measured_s") if result else None,
         "outcome": result.get("outcome") if result else None,
     }
@@ -43,7 +44,7 @@ def format_summary(s: dict[str, Any]) -> str:
     if s["plan_id"]:
         measured = f"{s['measured_s']:.3f} s" if s["measured_s"] is not None else "-"
         lines.append(
-            f"  plan {s['plan_id']}: computed {s['computed_s']:.3f} s, measured {measured}, "
+            f"  plan {s['plan_id']} ({s['motion']}): computed {s['computed_s']:.3f} s, measured {measured}, "
             f"outcome {s['outcome'] or 'unfinished'}"
         )
     lines.append("  faults: " + ("; ".join(s["faults"]) if s["faults"] else "none"))
@@ -80,7 +81,9 @@ def plot(path: str | Path, output: str | Path) -> Path:
     axes[1].set_ylabel("joint velocity (deg/s)")
     axes[1].set_xlabel("time (s)")
     axes[0].legend(loc="best", fontsize=8)
-    title = f"{Path(path).name}: measured (-) and computed (.)" + ("" if complete else " [file cut off]")
+    plan = next(iter_topic(records, "/plan"), None)
+    kind = f", {plan.get('motion', 'stops')} motion" if plan else ""
+    title = f"{Path(path).name}{kind}: measured (-) and computed (.)" + ("" if complete else " [file cut off]")
     axes[0].set_title(title)
     fig.tight_layout()
     out = Path(output)
