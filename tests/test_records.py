@@ -81,7 +81,7 @@ def test_log_summary_and_plot(record, tmp_path):
     assert s["complete"] and s["faults"] == [] and s["outcome"] == "done"
     assert s["measured_s"] == pytest.approx(result.measured_s)
     r = subprocess.run([PICKCTL, "log", "summary", str(path)], capture_output=True, text=True)
-    assert r.returncode == 0 and "plan p1: computed" in r.stdout and "faults: none" in r.stdout
+    assert r.returncode == 0 and "plan p1 (smooth): computed" in r.stdout and "faults: none" in r.stdout
     out = tmp_path / "fig.png"
     r = subprocess.run([PICKCTL, "log", "plot", str(path), "-o", str(out)], capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
