@@ -63,7 +63,9 @@ def test_every_motion_is_free_in_its_world(default_cycle, cycle_planner, profile
                 continue
             attached = fc.fruit if step.kind in ("detach", "retreat", "to-drop") else None
             world = cycle_planner.planner(others, attached).world
-            d, where = dense_min_distance(world, step.plan.waypoints_rad, step_deg=0.5)
+            traj = step.plan.trajectory  # its samples: a smooth motion leaves the polygon at its corners
+            q, _, _ = traj.sample(np.linspace(0.0, traj.motion_time_s, 300))
+            d, where = dense_min_distance(world, q, step_deg=0.5)
             assert d >= world.margin_m / 2, f"{fc.fruit} {step.kind}: {where}"
         left.remove(fc.fruit)
 
