@@ -29,8 +29,9 @@ from daemon.core.plan import (
 from daemon.core.robot.kinematics import PickerIk
 from daemon.core.robot.profile import RobotProfile
 from daemon.core.scene import Fruit, Scene
-from daemon.core.smooth import SmoothTrajectory, blend_corners, time_smooth
+from daemon.core.smooth import SmoothTrajectory, blend_corners, build_path, time_smooth
 from daemon.core.timing import Trajectory, joint_minimum_times, time_path
+from daemon.core.topp import parameterize
 
 
 @dataclass(frozen=True)
@@ -54,6 +55,8 @@ class FruitTarget:
 
 
 Target = JointTarget | CartesianTarget | FruitTarget
+
+_PULLS = (0.5, 0.25, 0.125, 0.0625)  # via-point pulls tried for smooth motions
 
 
 @dataclass(frozen=True)
@@ -161,6 +164,16 @@ class PickPlanner:
             wp[0], wp[-1], trajectory, planning, time.perf_counter() - t1, 0, len(wp) - 1, len(wp), self.scene.name
         )
 
+    def _smooth_time_estimate(self, path: np.ndarray) -> float:
+        """The smooth motion time with the widest blends (not certified) on a coarse grid: a
+        cost for placing via points (the final motion is certified and timed finely)."""
+        lengths = np.linalg.norm(np.diff(path, axis=0), axis=1)
+        radii = np.concatenate([[0.0], 0.5 * np.minimum(lengths[:-1], lengths[1:]) * (1 - 1e-9), [0.0]])
+        p = self.profile
+        return parameterize(
+            build_path(path, radii).grid(0.02), p.velocity_max_rad_s, p.acceleration_max_rad_s2
+        ).duration_s
+
     def smooth(self, path: np.ndarray) -> tuple[Trajectory | SmoothTrajectory, str, list[str]]:
         """The path with its corners blended where the blends certify, timed along it; the
         stopping trajectory instead when it is not faster (a single line is the same either way)."""
@@ -204,6 +217,10 @@ class PickPlanner:
             if len(path) > 2:
                 path = remove_waypoints(tighten_via_points(path, self.validator, motion_time), self.validator)
             path = distribute_free_joints(path, self.space.free_joints, motion_time)
+            if motion == "smooth" and len(path) > 2:
+                # The via points were placed for a motion that stops at them; a smooth one gains
+                # from pulling them in further: the same search, with the smooth time as its cost.
+                path = tighten_via_points(path, self.validator, self._smooth_time_estimate, passes=3, pulls=_PULLS)
             result_landmarks, result_checks = result.landmarks, result.line_checks
         planning = time.perf_counter() - t0
         t1 = time.perf_counter()
