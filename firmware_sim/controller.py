@@ -278,10 +278,10 @@ class Mk2Controller:
             self._reply(now_s, "Done.")
         elif verb == "LISTPV" and args[:1] == ("POSITION",):
             self._reply(now_s, " ".join(f"{i + 1}:{c}" for i, c in enumerate(self._counts())))
-        elif verb == "A":  # abort: stop along the direction of motion, drop the queue; no fault latched
-            self.queue.abort()
-            if self.model.state().moving:
-                self.model.start_protective_stop(None)
+        elif verb == "A":  # abort: stop on the running motion's path, drop the rest; no fault latched
+            t = self._model_time(now_s)
+            if not self.queue.stop_on_path(t, self.profile.acceleration_max_rad_s2) and self.model.state().moving:
+                self.model.start_protective_stop(None)  # settling: stop where it is
             self._reply(now_s, "Done.")
         elif verb == "CLRBUF":
             self.queue.clear()

@@ -34,6 +34,11 @@ class Motion:
     arrived_s: float | None = None  # from the reference's end on, within the arrival band, and stayed
     in_position_s: float | None = None
     aborted: bool = False
+    # A stop on the motion's own path (A while it runs): its time slows from rate 1 to 0 as fast
+    # as every axis's acceleration bound allows, so the arm stops on the interpolated path (a
+    # straight line for the paper's segments, the blended curve for a smooth motion).
+    stop: list | None = None  # [last t, tau, rate], and the bounds
+    stop_amax: np.ndarray | None = None
 
     @property
     def finished(self) -> bool:
@@ -48,7 +53,39 @@ class Motion:
         return self.spline.end_rad
 
     def reference(self, t_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        if self.stop is not None:
+            return self._stopping(t_s)
         return self.spline.sample(t_s - self.started_s)
+
+    def _stopping(self, t_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        last, tau, rate = self.stop
+        dt = t_s - last
+        p, v, a = self.spline.sample(tau)
+        dec = 0.0
+        if rate > 0:  # the greatest rate^ (< 0) with |a rate^2 + v rate^| <= 97% of every bound
+            lo, hi = -np.inf, np.inf
+            for j, amax in enumerate(0.97 * self.stop_amax):
+                c = a[j] * rate * rate
+                if abs(v[j]) > 1e-12:
+                    u1, u2 = (-amax - c) / v[j], (amax - c) / v[j]
+                    lo, hi = max(lo, min(u1, u2)), min(hi, max(u1, u2))
+            dec = min(lo, 0.0) if lo <= hi else min(hi, 0.0)
+            if dt > 0:
+                new_rate = max(rate + dec * dt, 0.0)
+                tau = min(tau + 0.5 * (rate + new_rate) * dt, self.duration_s)
+                rate = new_rate
+                p, v, a = self.spline.sample(tau)
+        self.stop = [t_s, tau, rate]
+        if rate <= 0.0:
+            self.aborted, self.arrived_s = True, None
+            self.stopped_rad = p
+            zero = np.zeros_like(p)
+            return p, zero, zero
+        return p, v * rate, a * rate * rate + v * dec
+
+    def stop_on_path(self, t_s: float, amax: np.ndarray) -> None:
+        if self.started_s is not None and self.stop is None and not self.finished:
+            self.stop, self.stop_amax = [t_s, t_s - self.started_s, 1.0], np.asarray(amax, dtype=float)
 
 
 class MotionQueue:
@@ -93,6 +130,19 @@ class MotionQueue:
     def end_of_queue_rad(self) -> np.ndarray | None:
         return self.motions[-1].end_rad if self.motions else self.hold_rad
 
+    def stop_on_path(self, t_s: float, amax: np.ndarray) -> bool:
+        """A: the running motion stops on its path (Motion.stop_on_path), the rest is dropped;
+        False when none runs (then nothing moves: drop the queue)."""
+        running = self.current
+        for m in self.motions:
+            if not m.finished and m is not running:
+                m.aborted, m.arrived_s = True, None
+        if running is None or t_s - running.started_s >= running.duration_s:
+            self.abort()
+            return False
+        running.stop_on_path(t_s, amax)
+        return True
+
     def abort(self) -> None:
         """Drop every unfinished motion (the model's protective stop brings the arm to rest)."""
         for m in self.motions:
@@ -106,6 +156,11 @@ class MotionQueue:
         """The reference at controller time t, given the arm's encoder position and in-position
         flag (which end a settle); None when nothing was ever programmed."""
         for m in self.motions:
+            if m.stop is not None:  # stopping on its path, until at rest there
+                ref = m.reference(t_s)
+                if m.aborted:
+                    self.hold_rad = m.stopped_rad
+                return ref
             if m.finished:
                 continue
             if m.started_s is None:

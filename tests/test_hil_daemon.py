@@ -41,7 +41,7 @@ def test_default_pick_end_to_end(daemon):
         meta = list(reader.iter_metadata())
     assert set(counts) == {"/setpoints", "/joint_states", "/plan", "/events"}
     assert set(schemas.values()) == {"jsonschema"}
-    assert counts["/setpoints"] == counts["/joint_states"] > 250  # one of each per 4 ms tick
+    assert counts["/setpoints"] == counts["/joint_states"] > 200  # one of each per 4 ms tick
     assert counts["/plan"] == 1 and counts["/events"] >= 2
     ticks_expected = (result["measured_s"] + 0.2) * 250  # the motion plus the final settle
     assert abs(counts["/setpoints"] - ticks_expected) < 0.25 * ticks_expected

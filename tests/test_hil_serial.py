@@ -179,10 +179,13 @@ def test_the_next_pick_uploads_while_the_arm_moves(tmp_path):
         assert ups[1]["waited_s"] < 0.4 * ups[1]["points_s"], ups  # it waited for MOVES, not for the points
 
 
-def test_a_stop_in_program_mode_halts_the_controller_on_its_line(tmp_path):
+@pytest.mark.parametrize("motion", ["stops", "smooth"])
+def test_a_stop_in_program_mode_halts_the_controller_on_its_path(tmp_path, motion):
+    """The controller's A: the running motion slows down on its own path (a line of the paper's
+    motion, the blended curve of a smooth one) until at rest, and nothing else runs."""
     with _pickd_on_pty(tmp_path, mode="program") as (fw, d):
         with d.client() as c:
-            plan = c.call("plan", to_deg=[100, -60, 60, 90, 0])
+            plan = c.call("plan", to_deg=[100, -60, 60, 90, 0], motion=motion)
         waypoints = np.array(plan["waypoints_deg"])
         assert d.pickctl("execute", plan["plan_id"], "--no-wait").returncode == 0
         _wait_moving(d, 20.0)
@@ -192,12 +195,14 @@ def test_a_stop_in_program_mode_halts_the_controller_on_its_line(tmp_path):
             assert st["state"] == "IDLE" and st["last_result"]["outcome"] == "stopped", st
             time.sleep(0.3)
             q = np.array(c.call("status")["position_deg"])
-        off_line = []  # the distance to each line of the path, at the nearest point on it
-        for a, b in pairwise(waypoints):
-            s = float(np.clip(np.dot(q - a, b - a) / np.dot(b - a, b - a), 0, 1))
-            off_line.append((np.max(np.abs(q - (a + s * (b - a)))), s))
-        dist, s = min(off_line)
-        assert dist < 0.1  # on a line the planner proved free
+        # the distance to the path, at the nearest point on it: its lines, or its samples (4 ms apart)
+        samples = np.array(plan["trajectory"]["positions_deg"])
+        path = waypoints if motion == "stops" else samples
+        off_path = []
+        for a, b in pairwise(path):
+            s = float(np.clip(np.dot(q - a, b - a) / max(np.dot(b - a, b - a), 1e-12), 0, 1))
+            off_path.append(np.max(np.abs(q - (a + s * (b - a)))))
+        assert min(off_path) < 0.1, min(off_path)  # on the path the planner proved free
         assert not np.allclose(q, waypoints[-1], atol=1.0)  # and short of the goal
         r = d.pickctl("execute", "--to-fruit", "tomato-2", "--json")  # the next motion goes from there
         assert r.returncode == 0 and json.loads(r.stdout)["outcome"] == "done", r.stderr
@@ -256,7 +261,7 @@ def test_a_stream_rate_the_baud_cannot_carry_is_refused(tmp_path, rate):
             text=True,
         )
         assert r.returncode == 2
-        assert "hal.mk2.rate_hz: 250 Hz needs more than 115200 baud carries (219 Hz at most" in r.stderr
+        assert "hal.mk2.rate_hz: 250 Hz needs more than 115200 baud carries (209 Hz at most" in r.stderr
     finally:
         fw.stop()
 

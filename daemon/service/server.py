@@ -152,7 +152,7 @@ class ControlApi:
     def _plan(self, req: dict) -> dict:
         target = target_from_request(req, self.sup.profile.dof)
         stored = self.sup.plan(target, self._start(req), self._seed(req), motion=self._motion(req))
-        return {"plan_id": stored.plan_id, **plan_to_dict(stored.plan)}
+        return {"plan_id": stored.plan_id, **plan_to_dict(stored.plan, 1.0 / self.sup.settings.rate_hz)}
 
     def _execute(self, req: dict) -> dict:
         if "plan_id" in req:
