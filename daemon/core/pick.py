@@ -56,7 +56,7 @@ class FruitTarget:
 
 Target = JointTarget | CartesianTarget | FruitTarget
 
-_PULLS = (0.5, 0.25, 0.125, 0.0625)  # via-point pulls tried for smooth motions
+_PULLS = (0.5, 0.25, 0.125)  # via-point pulls tried for smooth motions
 
 
 @dataclass(frozen=True)
@@ -220,7 +220,7 @@ class PickPlanner:
             if motion == "smooth" and len(path) > 2:
                 # The via points were placed for a motion that stops at them; a smooth one gains
                 # from pulling them in further: the same search, with the smooth time as its cost.
-                path = tighten_via_points(path, self.validator, self._smooth_time_estimate, passes=3, pulls=_PULLS)
+                path = tighten_via_points(path, self.validator, self._smooth_time_estimate, passes=2, pulls=_PULLS)
             result_landmarks, result_checks = result.landmarks, result.line_checks
         planning = time.perf_counter() - t0
         t1 = time.perf_counter()

@@ -218,18 +218,19 @@ class SmoothTrajectory:
         return q, qd, qdd
 
 
-def time_smooth(path: BlendedPath, velocity_max, acceleration_max, settle_s: float, step: float = 0.005):
+def time_smooth(path: BlendedPath, velocity_max, acceleration_max, settle_s: float, step: float = 0.01):
     """The time-optimal parameterisation of a blended path (daemon.core.topp) as a trajectory."""
     from daemon.core.timing import joint_minimum_times
     from daemon.core.topp import parameterize
 
-    timing = parameterize(path.grid(step), velocity_max, acceleration_max)
-    t = np.linspace(0.0, timing.duration_s, max(64, int(timing.duration_s / 0.001)))
-    s, sd, sdd = timing.at(t)
-    _, dq = path.evaluate(s)
-    ddq = path.second_derivative(s)
-    v = np.abs(dq * sd[:, None]).max(axis=0)
-    a = np.abs(dq * sdd[:, None] + ddq * (sd * sd)[:, None]).max(axis=0)
+    grid = path.grid(step)
+    timing = parameterize(grid, velocity_max, acceleration_max)
+    # Peaks per joint: on each interval velocity and acceleration are extreme at its ends (topp).
+    sq, u = np.sqrt(timing.x), timing.u[:, None]
+    v = np.maximum(np.abs(grid.dq_start) * sq[:-1, None], np.abs(grid.dq_end) * sq[1:, None]).max(axis=0)
+    a_start = grid.dq_start * u + grid.ddq * timing.x[:-1, None]
+    a_end = grid.dq_end * u + grid.ddq * timing.x[1:, None]
+    a = np.maximum(np.abs(a_start), np.abs(a_end)).max(axis=0)
     wp = path.waypoints_rad
     bound = float(joint_minimum_times(wp[-1] - wp[0], velocity_max, acceleration_max).final_s.max())
     seg = CurveSegment(path, timing, bound, v, a, np.asarray(acceleration_max, dtype=float))
