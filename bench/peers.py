@@ -117,6 +117,12 @@ def motion_time_s(profile, path) -> float:
     ).motion_time_s
 
 
+def smooth_time_s(planner: PickPlanner, path) -> float:
+    """The path smoothed and timed our way (blends certified in the same checker, time-optimal
+    along the path; never slower than with stops): every planner's path gets the same."""
+    return planner.smooth(np.asarray(path))[0].motion_time_s
+
+
 def run_planning(label, scenes, seeds, ao_budget_s, budget_s):
     profile = default_profile()
     rows = {name: [] for name in PLANNERS}
@@ -128,30 +134,40 @@ def run_planning(label, scenes, seeds, ao_budget_s, budget_s):
             bound = lower_bound_s(profile, start, goal)
             for seed in seeds:
                 try:
-                    plan = planner.plan(start, JointTarget(goal), seed=seed)
+                    plan = planner.plan(start, JointTarget(goal), seed=seed)  # smooth, the default
+                    stops = motion_time_s(profile, plan.waypoints_rad)
                     rows["pickd"].append(
-                        (True, plan.planning_time_s, plan.trajectory.motion_time_s, len(plan.waypoints_rad) - 2, bound)
+                        (
+                            True,
+                            plan.planning_time_s,
+                            stops,
+                            len(plan.waypoints_rad) - 2,
+                            bound,
+                            plan.trajectory.motion_time_s,
+                        )
                     )
                     paths.append(plan.waypoints_rad)
                 except NoPathError:
-                    rows["pickd"].append((False, budget_s, None, None, bound))
+                    rows["pickd"].append((False, budget_s, None, None, bound, None))
                 t0 = time.perf_counter()
                 try:
                     raw = AriadnesClew(planner.space, planner.validator, planner.settings).solve(start, goal, seed)
                     path = remove_waypoints(raw.path_rad, planner.validator)
-                    rows["pickd (ACA + removal only)"].append(
-                        (True, time.perf_counter() - t0, motion_time_s(profile, path), len(path) - 2, bound)
-                    )
+                    elapsed = time.perf_counter() - t0
+                    stops, smooth = motion_time_s(profile, path), smooth_time_s(planner, path)
+                    rows["pickd (ACA + removal only)"].append((True, elapsed, stops, len(path) - 2, bound, smooth))
                 except NoPathError:
-                    rows["pickd (ACA + removal only)"].append((False, time.perf_counter() - t0, None, None, bound))
+                    row = (False, time.perf_counter() - t0, None, None, bound, None)
+                    rows["pickd (ACA + removal only)"].append(row)
                 for name in PLANNERS[2:]:
                     path, elapsed = ompl.solve(
                         name, start, goal, budget_s if name == "OMPL RRTConnect" else ao_budget_s, seed
                     )
                     if path is None:
-                        rows[name].append((False, elapsed, None, None, bound))
+                        rows[name].append((False, elapsed, None, None, bound, None))
                     else:
-                        rows[name].append((True, elapsed, motion_time_s(profile, path), len(path) - 2, bound))
+                        smooth = smooth_time_s(planner, path)
+                        rows[name].append((True, elapsed, motion_time_s(profile, path), len(path) - 2, bound, smooth))
     return label, rows, paths
 
 
@@ -162,6 +178,7 @@ def summarize(label, rows):
         t = np.array([r[1] for r in ok]) * 1e3
         m = np.array([r[2] for r in ok])
         ratio = np.array([r[2] / r[4] for r in ok if r[4] > 0])
+        smooth_ratio = np.array([r[5] / r[4] for r in ok if r[4] > 0])
         out.append(
             {
                 "set": label,
@@ -174,6 +191,8 @@ def summarize(label, rows):
                 "m_med": np.median(m),
                 "m_mean": np.mean(m),
                 "ratio_med": np.median(ratio),
+                "smooth_ratio_med": np.median(smooth_ratio),
+                "sm_med": np.median([r[5] for r in ok]),
                 "times_ms": [r[1] * 1e3 for r in rs],
             }
         )
@@ -289,14 +308,16 @@ def plot_times(summaries, out: Path) -> None:
 
 def report(summaries, topp, ruck, args, wall_s) -> str:
     lines = [
-        "| scene set | planner | queries | success | planning median / p95 (ms) | stops (mean) | "
-        "motion median / mean (s) | motion / physical limit (median) |",
-        "|" + "---|" * 8,
+        "| scene set | planner | queries | success | planning median / p95 (ms) | via points (mean) | "
+        "motion with stops median / mean (s) | smooth motion median (s) | motion / physical limit, stops "
+        "vs smooth (median) |",
+        "|" + "---|" * 9,
     ]
     for s in summaries:
         lines.append(
             f"| {s['set']} | {s['planner']} | {s['n']} | {100 * s['success']:.0f}% | {s['t_med']:.1f} / "
-            f"{s['t_p95']:.1f} | {s['stops']:.2f} | {s['m_med']:.2f} / {s['m_mean']:.2f} | {s['ratio_med']:.2f} |"
+            f"{s['t_p95']:.1f} | {s['stops']:.2f} | {s['m_med']:.2f} / {s['m_mean']:.2f} | {s['sm_med']:.2f} | "
+            f"{s['ratio_med']:.2f} vs {s['smooth_ratio_med']:.2f} |"
         )
     t = np.array(topp)
     rel = np.abs(t[:, 0] - t[:, 1]) / t[:, 1]
