@@ -117,6 +117,7 @@ class CollisionWorld:
         self.scene = scene
         self.margin_m = float(margin_m)
         self.kin = Kinematics(profile)
+        self.fruit_obstacles = tuple(fruit_obstacles)
         self.obstacle_names = scene.obstacle_names + tuple(f"fruit {f.name}" for f in fruit_obstacles)
         self._obstacles = [fcl.CollisionObject(_prism_geometry(p), fcl.Transform()) for p in scene.prisms]
         self._obstacles += [_box_object(b) for b in scene.boxes]
@@ -126,16 +127,19 @@ class CollisionWorld:
         self.capsule_names = tuple(c.name for c in caps)
         self._frame = np.array([c.frame for c in caps])
         self._cap_objects = []
-        local_rot, local_center = [], []
+        local_rot, local_center, half = [], [], []
         for c in caps:
             axis = c.to_m - c.from_m
             length = float(np.linalg.norm(axis))
+            half.append(length / 2)
             local_rot.append(_axis_to_z(axis) if length > 1e-12 else np.eye(3))
             local_center.append((c.from_m + c.to_m) / 2.0)
             shape = fcl.Capsule(c.radius_m, length) if length > 1e-12 else fcl.Sphere(c.radius_m)
             self._cap_objects.append(fcl.CollisionObject(shape, fcl.Transform()))
         self._local_rot = np.stack(local_rot)
         self._local_center = np.stack(local_center)
+        self._half_length = np.array(half)
+        self._kernel = None
         self._req = fcl.DistanceRequest()
         self.n_distance_calls = 0
 
@@ -189,6 +193,25 @@ class CollisionWorld:
         r = rot[:, self._frame]  # (N, C, 3, 3)
         centers = pos[:, self._frame] + np.einsum("ncij,cj->nci", r, self._local_center)
         return np.matmul(r, self._local_rot[None]), centers
+
+    def segments(self, q_rad: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The capsules' axes for configurations (N, dof): end points a, b (N, n_caps, 3)."""
+        rot, center = self.capsule_poses(np.atleast_2d(q_rad))
+        axis = rot[..., :, 2] * self._half_length[None, :, None]
+        return center - axis, center + axis
+
+    @property
+    def kernel(self):
+        """The compiled distance kernel on this world (daemon.core.kernel), built on first use."""
+        if self._kernel is None:
+            from daemon.core.kernel import KernelScene
+
+            self._kernel = KernelScene(self)
+        return self._kernel
+
+    def kernel_distances(self, q_rad: np.ndarray) -> np.ndarray:
+        """(N, constraints) lower bounds of the distances (never above fcl's), batched."""
+        return self.kernel.distances_at(q_rad)
 
     def _place(self, q_rad: np.ndarray, capsules) -> None:
         rot, center = self.capsule_poses(q_rad)

@@ -29,6 +29,10 @@ _REFRESH_AHEAD = 0.02
 # computes an exact off-grid pose only when no grid point is left inside it.
 _GRID_STEPS = 64
 assert _REFRESH_AHEAD > 1.0 / _GRID_STEPS
+# The kernel's batched check: a first grid of this many intervals, then halving where needed,
+# down to this width of lambda (below it a line that still does not certify counts as blocked).
+_COARSE = 4
+_MIN_STEP = 1.0 / 4096
 
 
 @dataclass(frozen=True)
@@ -43,7 +47,12 @@ class SegmentCheck:
 class MotionValidator:
     """Certifies straight joint-space lines against a CollisionWorld."""
 
-    def __init__(self, world: CollisionWorld):
+    def __init__(self, world: CollisionWorld, engine: str = "kernel"):
+        """`engine`: "kernel" (daemon.core.kernel, batched and compiled: the planner's hot path)
+        or "fcl" (python-fcl, the reference that re-certifies every path the planner returns)."""
+        if engine not in ("kernel", "fcl"):
+            raise ValueError(f"engine: {engine!r} is not kernel or fcl")
+        self.engine = engine
         self.world = world
         self.profile = world.profile
         self.margin_m = world.margin_m
@@ -68,6 +77,59 @@ class MotionValidator:
         per unit of lambda (a line: |delta|; a parabolic blend: its parameter length times its
         largest |q_j'|). The same certificate as for lines: distance c shrinks by at most
         rho[c] . speed per unit of lambda. `points(lams)` -> (len(lams), dof)."""
+        if self.engine == "kernel":
+            return self._check_batched(points, speed)
+        return self._check_walk(points, speed)
+
+    def _check_batched(self, points, speed: np.ndarray) -> SegmentCheck:
+        """The certificate on an interval [l, r] whose end points keep the margin: every
+        constraint c satisfies d_c(l) + d_c(r) - beta_c (r - l) >= 2 certified (both ends' bounds
+        cross above half the margin). Checked for the whole line at once from a coarse grid; the
+        intervals that fail it split in two, level by level (each level one batched kernel call);
+        the first sample inside the margin blocks the line."""
+        world = self.world
+        beta = world.rho @ np.asarray(speed, dtype=float)
+        need = 2.0 * self.certified_m
+        lam = np.linspace(0.0, 1.0, _COARSE + 1)
+        dist = world.kernel_distances(points(lam))
+        evaluations = len(lam)
+        left, right = np.arange(_COARSE), np.arange(1, _COARSE + 1)
+        blocked_at = np.inf
+        low = dist.min(axis=1) < self.margin_m if dist.size else np.zeros(len(lam), dtype=bool)
+        if low.any():
+            blocked_at = float(lam[np.argmax(low)])
+        while True:
+            keep = lam[right] <= blocked_at  # only what lies before the first blocked sample matters
+            left, right = left[keep], right[keep]
+            width = lam[right] - lam[left]
+            slack = dist[left] + dist[right] - beta[None, :] * width[:, None]
+            fail = (slack < need).any(axis=1) if slack.size else np.zeros(len(left), dtype=bool)
+            if not fail.any():
+                break
+            left, right, width = left[fail], right[fail], width[fail]
+            if width.min() < _MIN_STEP:  # cannot be certified: blocked at its start
+                k = int(left[np.argmin(lam[left])])
+                return SegmentCheck(False, float(lam[k]), self._closest(dist[k]), float(lam[k]), evaluations)
+            mids = 0.5 * (lam[left] + lam[right])
+            dm = world.kernel_distances(points(mids))
+            evaluations += len(mids)
+            new = np.arange(len(lam), len(lam) + len(mids))
+            lam, dist = np.concatenate([lam, mids]), np.concatenate([dist, dm])
+            low = dm.min(axis=1) < self.margin_m if dm.size else np.zeros(len(mids), dtype=bool)
+            if low.any():
+                blocked_at = min(blocked_at, float(mids[low].min()))
+            left, right = np.concatenate([left, new]), np.concatenate([new, right])
+        if np.isfinite(blocked_at):
+            k = int(np.nonzero(lam == blocked_at)[0][0])
+            before = float(lam[lam < blocked_at].max()) if np.any(lam < blocked_at) else 0.0
+            return SegmentCheck(False, before, self._closest(dist[k]), blocked_at, evaluations)
+        return SegmentCheck(True, 1.0, None, 1.0, evaluations)
+
+    def _closest(self, d: np.ndarray):
+        i = int(np.argmin(d))
+        return self.world.describe(i, float(d[i]))
+
+    def _check_walk(self, points, speed: np.ndarray) -> SegmentCheck:
         world = self.world
         beta = world.rho @ np.asarray(speed, dtype=float)
         rot, center = world.capsule_poses(points(self._grid))

@@ -94,7 +94,8 @@ class PickPlanner:
         self.profile = profile
         self.scene = scene
         self.world = CollisionWorld(profile, scene, margin_m, fruit_obstacles, attached)
-        self.validator = MotionValidator(self.world)
+        self.validator = MotionValidator(self.world)  # the compiled kernel: the search's hot path
+        self.reference = MotionValidator(self.world, "fcl")  # python-fcl: every returned path, again
         self.space = JointSpace.for_robot(
             profile.position_min_rad, profile.position_max_rad, profile.velocity_max_rad_s, self.world.rho
         )
@@ -151,7 +152,7 @@ class PickPlanner:
         for k, q in enumerate(wp):
             self.world.require_valid(q, f"waypoint {k + 1}")
         for k in range(len(wp) - 1):
-            check = self.validator.check(wp[k], wp[k + 1])
+            check = self.reference.check(wp[k], wp[k + 1])  # few lines, given: the reference checks them
             if not check.free:
                 raise NoPathError(
                     f"line {k + 1} of {len(wp) - 1} is blocked at {check.lambda_contact:.2f} of its length: "
@@ -173,6 +174,25 @@ class PickPlanner:
         return parameterize(
             build_path(path, radii).grid(0.02), p.velocity_max_rad_s, p.acceleration_max_rad_s2
         ).duration_s
+
+    def _recertify(self, trajectory) -> None:
+        """Every line and blend of a returned motion proved free again with python-fcl, the
+        reference the kernel is tested against (the kernel's distances are lower bounds: what it
+        certifies, fcl certifies too; a failure here is a bug, and no path leaves with it)."""
+        if hasattr(trajectory, "stops"):
+            path = trajectory.segments[0].path
+            for piece in path.pieces:
+                check = self.reference.check_piece(piece)
+                if not check.free:
+                    raise NoPathError(
+                        f"re-certification with fcl failed on a blended piece: {check.contact.describe()}"
+                    )
+            return
+        wp = trajectory.waypoints_rad
+        for k in range(len(wp) - 1):
+            check = self.reference.check(wp[k], wp[k + 1])
+            if not check.free:
+                raise NoPathError(f"re-certification with fcl failed on line {k + 1}: {check.contact.describe()}")
 
     def smooth(self, path: np.ndarray) -> tuple[Trajectory | SmoothTrajectory, str, list[str]]:
         """The path with its corners blended where the blends certify, timed along it; the
@@ -229,6 +249,7 @@ class PickPlanner:
             notes += smooth_notes
         else:
             trajectory = self._time(path)
+        self._recertify(trajectory)
         timing = time.perf_counter() - t1
         for k, seg in enumerate(trajectory.segments):
             if seg.line_cost_s > 1e-9:

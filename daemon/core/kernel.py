@@ -1,0 +1,330 @@
+"""The certified distance kernel: the robot's capsules against the scene's convex obstacles,
+spheres and each other, for many configurations per call (compiled with numba).
+
+Every distance it reports is a lower bound of the true one (never above python-fcl's), and it is
+exact wherever it matters: between a segment (a capsule's axis) and a convex polytope the
+distance is max over unit directions u of  min_x u.x - max_y u.y  (x on the segment, y in the
+polytope; separating-plane duality), and any single u gives a lower bound. The kernel tries the
+polytope's face normals first; when that already shows the pair farther than `exact_beyond_m`
+it stops there (a far pair needs no exact value, only a valid one). Otherwise it also tries, for
+every edge of the polytope, the direction between the closest points of the segment and that
+edge: the true closest pair lies on a face (a face normal) or on an edge or vertex (that edge's
+direction), so the maximum is the exact distance. Spheres and capsule pairs are exact in closed
+form (point-segment and segment-segment distances).
+
+Scene data are flat arrays built once per collision world (`KernelScene`); the robot's capsule
+axes come from forward kinematics for a whole batch of configurations (`segments`).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+_EPS = 1e-12
+
+
+@njit(cache=True, fastmath=False)
+def _closest_params(p0, d0, p1, d1):
+    """Parameters s, t in [0, 1] of the closest points of segments p0 + s d0 and p1 + t d1."""
+    r0 = p0[0] - p1[0]
+    r1 = p0[1] - p1[1]
+    r2 = p0[2] - p1[2]
+    a = d0[0] * d0[0] + d0[1] * d0[1] + d0[2] * d0[2]
+    e = d1[0] * d1[0] + d1[1] * d1[1] + d1[2] * d1[2]
+    f = d1[0] * r0 + d1[1] * r1 + d1[2] * r2
+    if a <= _EPS and e <= _EPS:
+        return 0.0, 0.0
+    if a <= _EPS:
+        return 0.0, min(max(f / e, 0.0), 1.0)
+    c = d0[0] * r0 + d0[1] * r1 + d0[2] * r2
+    if e <= _EPS:
+        return min(max(-c / a, 0.0), 1.0), 0.0
+    b = d0[0] * d1[0] + d0[1] * d1[1] + d0[2] * d1[2]
+    denom = a * e - b * b
+    s = min(max((b * f - c * e) / denom, 0.0), 1.0) if denom > _EPS else 0.0
+    t = (b * s + f) / e
+    if t < 0.0:
+        t = 0.0
+        s = min(max(-c / a, 0.0), 1.0)
+    elif t > 1.0:
+        t = 1.0
+        s = min(max((b - c) / a, 0.0), 1.0)
+    return s, t
+
+
+@njit(cache=True)
+def _segment_segment(p0, d0, p1, d1) -> float:
+    s, t = _closest_params(p0, d0, p1, d1)
+    x = p0[0] + s * d0[0] - p1[0] - t * d1[0]
+    y = p0[1] + s * d0[1] - p1[1] - t * d1[1]
+    z = p0[2] + s * d0[2] - p1[2] - t * d1[2]
+    return math.sqrt(x * x + y * y + z * z)
+
+
+@njit(cache=True)
+def _direction_bound(ux, uy, uz, a, b, verts, v0, v1) -> float:
+    """min over the segment [a, b] of u.x minus the polytope's support in u (u need not be unit:
+    the caller divides by |u|)."""
+    sa = ux * a[0] + uy * a[1] + uz * a[2]
+    sb = ux * b[0] + uy * b[1] + uz * b[2]
+    lo = sa if sa < sb else sb
+    h = -1e300
+    for i in range(v0, v1):
+        w = ux * verts[i, 0] + uy * verts[i, 1] + uz * verts[i, 2]
+        if w > h:
+            h = w
+    return lo - h
+
+
+@njit(cache=True)
+def _segment_polytope(a, b, verts, v0, v1, planes, f0, f1, edges, e0, e1, exact_beyond) -> float:
+    best = -1e300
+    for f in range(f0, f1):
+        n0, n1, n2, off = planes[f, 0], planes[f, 1], planes[f, 2], planes[f, 3]
+        sa = n0 * a[0] + n1 * a[1] + n2 * a[2] - off
+        sb = n0 * b[0] + n1 * b[1] + n2 * b[2] - off
+        s = sa if sa < sb else sb
+        if s > best:
+            best = s
+    if best > exact_beyond:
+        return best
+    d = np.empty(3)
+    de = np.empty(3)
+    pe = np.empty(3)
+    d[0], d[1], d[2] = b[0] - a[0], b[1] - a[1], b[2] - a[2]
+    for k in range(e0, e1):
+        i, j = edges[k, 0], edges[k, 1]
+        pe[0], pe[1], pe[2] = verts[i, 0], verts[i, 1], verts[i, 2]
+        de[0], de[1], de[2] = verts[j, 0] - pe[0], verts[j, 1] - pe[1], verts[j, 2] - pe[2]
+        s, t = _closest_params(a, d, pe, de)
+        ux = a[0] + s * d[0] - pe[0] - t * de[0]
+        uy = a[1] + s * d[1] - pe[1] - t * de[1]
+        uz = a[2] + s * d[2] - pe[2] - t * de[2]
+        norm = math.sqrt(ux * ux + uy * uy + uz * uz)
+        if norm < 1e-12:
+            continue
+        val = _direction_bound(ux, uy, uz, a, b, verts, v0, v1) / norm
+        if val > best:
+            best = val
+    return best
+
+
+@njit(cache=True)
+def _distances(
+    seg_a, seg_b, cap_r, kind, cap, other, verts, vrange, planes, frange, edges, erange, spheres, exact_beyond, out
+):
+    """out[n, m]: the distance of constraint m in configuration n (m: kind 0 capsule-polytope,
+    1 capsule-sphere, 2 capsule-capsule)."""
+    n_cfg = seg_a.shape[0]
+    n_con = kind.shape[0]
+    d0 = np.empty(3)
+    d1 = np.empty(3)
+    for n in range(n_cfg):
+        for m in range(n_con):
+            k = cap[m]
+            a = seg_a[n, k]
+            b = seg_b[n, k]
+            if kind[m] == 0:
+                o = other[m]
+                dist = _segment_polytope(
+                    a,
+                    b,
+                    verts,
+                    vrange[o, 0],
+                    vrange[o, 1],
+                    planes,
+                    frange[o, 0],
+                    frange[o, 1],
+                    edges,
+                    erange[o, 0],
+                    erange[o, 1],
+                    exact_beyond + cap_r[k],
+                )
+                out[n, m] = dist - cap_r[k]
+            elif kind[m] == 1:
+                o = other[m]
+                d0[0], d0[1], d0[2] = b[0] - a[0], b[1] - a[1], b[2] - a[2]
+                d1[0], d1[1], d1[2] = 0.0, 0.0, 0.0
+                out[n, m] = _segment_segment(a, d0, spheres[o, :3], d1) - cap_r[k] - spheres[o, 3]
+            else:
+                j = other[m]
+                d0[0], d0[1], d0[2] = b[0] - a[0], b[1] - a[1], b[2] - a[2]
+                c = seg_a[n, j]
+                e = seg_b[n, j]
+                d1[0], d1[1], d1[2] = e[0] - c[0], e[1] - c[1], e[2] - c[2]
+                out[n, m] = _segment_segment(a, d0, c, d1) - cap_r[k] - cap_r[j]
+    return out
+
+
+@njit(cache=True)
+def _segments(q, rx, offset, cap_frame, cap_from, cap_to, seg_a, seg_b):
+    """Forward kinematics (modified DH, daemon.core.robot.kinematics) straight to the capsules'
+    axes: frame i = frame i-1 . RotX(alpha) TransX(a) RotZ(theta) TransZ(d), `rx` the constant
+    RotX(alpha) per joint, `offset` RotX(alpha) (a, 0, d)."""
+    n_cfg, dof = q.shape
+    rot = np.empty((dof + 1, 3, 3))
+    pos = np.empty((dof + 1, 3))
+    for n in range(n_cfg):
+        for r in range(3):
+            pos[0, r] = 0.0
+            for c in range(3):
+                rot[0, r, c] = 1.0 if r == c else 0.0
+        for i in range(dof):
+            ct, st = math.cos(q[n, i]), math.sin(q[n, i])
+            for r in range(3):
+                pos[i + 1, r] = (
+                    pos[i, r] + rot[i, r, 0] * offset[i, 0] + rot[i, r, 1] * offset[i, 1] + rot[i, r, 2] * offset[i, 2]
+                )
+            for r in range(3):
+                # local = rx[i] . RotZ(theta): columns (rx[:,0] ct + rx[:,1] st, -rx[:,0] st + rx[:,1] ct, rx[:,2])
+                l0 = rx[i, r, 0] * ct + rx[i, r, 1] * st
+                l1 = -rx[i, r, 0] * st + rx[i, r, 1] * ct
+                l2 = rx[i, r, 2]
+                rot[i + 1, r, 0] = l0  # the local rotation, for the product below
+                rot[i + 1, r, 1] = l1
+                rot[i + 1, r, 2] = l2
+            # rot[i+1] = rot[i] . local (local held in rot[i+1])
+            m00, m01, m02 = rot[i + 1, 0, 0], rot[i + 1, 0, 1], rot[i + 1, 0, 2]
+            m10, m11, m12 = rot[i + 1, 1, 0], rot[i + 1, 1, 1], rot[i + 1, 1, 2]
+            m20, m21, m22 = rot[i + 1, 2, 0], rot[i + 1, 2, 1], rot[i + 1, 2, 2]
+            for r in range(3):
+                a0, a1, a2 = rot[i, r, 0], rot[i, r, 1], rot[i, r, 2]
+                rot[i + 1, r, 0] = a0 * m00 + a1 * m10 + a2 * m20
+                rot[i + 1, r, 1] = a0 * m01 + a1 * m11 + a2 * m21
+                rot[i + 1, r, 2] = a0 * m02 + a1 * m12 + a2 * m22
+        for k in range(cap_frame.shape[0]):
+            f = cap_frame[k]
+            for r in range(3):
+                seg_a[n, k, r] = (
+                    pos[f, r]
+                    + rot[f, r, 0] * cap_from[k, 0]
+                    + rot[f, r, 1] * cap_from[k, 1]
+                    + rot[f, r, 2] * cap_from[k, 2]
+                )
+                seg_b[n, k, r] = (
+                    pos[f, r] + rot[f, r, 0] * cap_to[k, 0] + rot[f, r, 1] * cap_to[k, 1] + rot[f, r, 2] * cap_to[k, 2]
+                )
+
+
+def _polytope_of_prism(prism) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    ring = np.array(prism.polygon_m, dtype=float)  # counter-clockwise
+    n = len(ring)
+    verts = np.vstack(
+        [np.column_stack([ring, np.full(n, prism.z_min_m)]), np.column_stack([ring, np.full(n, prism.z_max_m)])]
+    )
+    planes = [np.array([0.0, 0.0, -1.0, -prism.z_min_m]), np.array([0.0, 0.0, 1.0, prism.z_max_m])]
+    for i in range(n):
+        e = ring[(i + 1) % n] - ring[i]
+        normal = np.array([e[1], -e[0], 0.0]) / np.hypot(e[0], e[1])  # outward for a CCW ring
+        planes.append(np.append(normal, normal[:2] @ ring[i]))
+    edges = [(i, (i + 1) % n) for i in range(n)] + [(n + i, n + (i + 1) % n) for i in range(n)]
+    edges += [(i, n + i) for i in range(n)]
+    return verts, np.array(planes), np.array(edges, dtype=np.int64)
+
+
+def _polytope_of_box(box) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    yaw = math.radians(box.yaw_deg)
+    c, s = math.cos(yaw), math.sin(yaw)
+    rot = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    half = np.array(box.size_m) / 2
+    signs = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], dtype=float)
+    verts = (signs * half) @ rot.T + np.array(box.center_m)
+    planes = []
+    for axis in range(3):
+        for sign in (-1.0, 1.0):
+            normal = sign * rot[:, axis]
+            planes.append(np.append(normal, normal @ np.array(box.center_m) + half[axis]))
+    edges = [(i, j) for i in range(8) for j in range(i + 1, 8) if np.sum(signs[i] != signs[j]) == 1]
+    return verts, np.array(planes), np.array(edges, dtype=np.int64)
+
+
+class KernelScene:
+    """A collision world's obstacles and constraints as the kernel's flat arrays."""
+
+    def __init__(self, world, exact_beyond_m: float = 0.05):
+        from daemon.core.scene import Box, Prism
+
+        polys = [_polytope_of_prism(p) for p in world.scene.prisms] + [_polytope_of_box(b) for b in world.scene.boxes]
+        self.exact_beyond_m = float(exact_beyond_m)
+        verts, planes, edges, vrange, frange, erange = [], [], [], [], [], []
+        nv = nf = ne = 0
+        for v, p, e in polys:
+            vrange.append((nv, nv + len(v)))
+            frange.append((nf, nf + len(p)))
+            erange.append((ne, ne + len(e)))
+            verts.append(v)
+            planes.append(p)
+            edges.append(e + nv)
+            nv, nf, ne = nv + len(v), nf + len(p), ne + len(e)
+        self.verts = np.vstack(verts) if verts else np.zeros((0, 3))
+        self.planes = np.vstack(planes) if planes else np.zeros((0, 4))
+        self.edges = np.vstack(edges) if edges else np.zeros((0, 2), dtype=np.int64)
+        self.vrange = np.array(vrange, dtype=np.int64).reshape(-1, 2)
+        self.frange = np.array(frange, dtype=np.int64).reshape(-1, 2)
+        self.erange = np.array(erange, dtype=np.int64).reshape(-1, 2)
+        n_poly = len(polys)
+        fruits = world.fruit_obstacles
+        self.spheres = (
+            np.array([[*f.position_m, f.radius_m] for f in fruits], dtype=float) if fruits else np.zeros((0, 4))
+        )
+        kind, cap, other = [], [], []
+        for c in world.constraints:
+            cap.append(c.capsule)
+            if c.self_pair:
+                kind.append(2)
+                other.append(c.other)
+            elif c.other < n_poly:
+                kind.append(0)
+                other.append(c.other)
+            else:
+                kind.append(1)
+                other.append(c.other - n_poly)
+        self.kind = np.array(kind, dtype=np.int64)
+        self.cap = np.array(cap, dtype=np.int64)
+        self.other = np.array(other, dtype=np.int64)
+        caps = world.profile.capsules
+        self.cap_r = np.array([c.radius_m for c in caps], dtype=float)
+        self._rx = np.ascontiguousarray(world.kin._rx)
+        self._offset = np.ascontiguousarray(world.kin._offset)
+        self._frame = np.array([c.frame for c in caps], dtype=np.int64)
+        self._from = np.array([c.from_m for c in caps], dtype=float)
+        self._to = np.array([c.to_m for c in caps], dtype=float)
+        assert len(world.scene.prisms) + len(world.scene.boxes) == n_poly and Box and Prism
+
+    def segments(self, q_rad: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The capsules' axes (N, capsules, 3) for configurations (N, dof), compiled."""
+        q = np.ascontiguousarray(np.atleast_2d(q_rad), dtype=float)
+        a = np.empty((q.shape[0], len(self._frame), 3))
+        b = np.empty_like(a)
+        _segments(q, self._rx, self._offset, self._frame, self._from, self._to, a, b)
+        return a, b
+
+    def distances_at(self, q_rad: np.ndarray) -> np.ndarray:
+        """(N, constraints) lower bounds of the distances at configurations (N, dof)."""
+        return self.distances(*self.segments(q_rad))
+
+    def distances(self, seg_a: np.ndarray, seg_b: np.ndarray) -> np.ndarray:
+        """(N, constraints) lower bounds of the distances, capsule axes (N, capsules, 3) given."""
+        out = np.empty((seg_a.shape[0], self.kind.shape[0]))
+        _distances(
+            np.ascontiguousarray(seg_a),
+            np.ascontiguousarray(seg_b),
+            self.cap_r,
+            self.kind,
+            self.cap,
+            self.other,
+            self.verts,
+            self.vrange,
+            self.planes,
+            self.frange,
+            self.edges,
+            self.erange,
+            self.spheres,
+            self.exact_beyond_m,
+            out,
+        )
+        out -= 1e-12  # float round-off: a lower bound stays one
+        return out
