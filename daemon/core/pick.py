@@ -249,8 +249,10 @@ class PickPlanner:
             notes += smooth_notes
         else:
             trajectory = self._time(path)
-        self._recertify(trajectory)
         timing = time.perf_counter() - t1
+        t2 = time.perf_counter()
+        self._recertify(trajectory)
+        planning += time.perf_counter() - t2  # certifying is planning's part
         for k, seg in enumerate(trajectory.segments):
             if seg.line_cost_s > 1e-9:
                 notes.append(
