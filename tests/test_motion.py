@@ -46,8 +46,9 @@ def test_blocked_lines_name_a_real_close_approach(validator, profile):
             continue
         q = a + res.lambda_contact * (b - a)
         d = validator.world.distances(q)
-        assert np.min(d) < validator.margin_m
-        assert res.contact.distance_m == pytest.approx(np.min(d))
+        assert np.min(d) < validator.margin_m + 1e-3
+        # the kernel's distance: a lower bound of fcl's, equal to it within 1 mm
+        assert np.min(d) - 1e-3 <= res.contact.distance_m <= np.min(d) + 1e-9
         # Everything before the blocking point is certified.
         d_before, _ = dense_min_distance(validator.world, np.stack([a, a + res.lambda_free * (b - a)]), step_deg=0.5)
         assert d_before >= validator.certified_m - 1e-9

@@ -209,6 +209,10 @@ class CollisionWorld:
             self._kernel = KernelScene(self)
         return self._kernel
 
+    def distances_batch(self, q_rad: np.ndarray) -> np.ndarray:
+        """(N, constraints) with python-fcl, one configuration after another (the reference)."""
+        return np.stack([self.distances(q) for q in np.atleast_2d(q_rad)])
+
     def kernel_distances(self, q_rad: np.ndarray) -> np.ndarray:
         """(N, constraints) lower bounds of the distances (never above fcl's), batched."""
         return self.kernel.distances_at(q_rad)

@@ -10,6 +10,14 @@ placed exactly there. Every checked point must keep the full margin, so each ste
 
 Constraints are advanced lazily: a distance is recomputed only when its own certified interval
 runs out, so a far obstacle costs one fcl call per line.
+
+That walk is the `method="walk"`. The planner's hot path is `method="grid"` with the compiled
+kernel (daemon.core.kernel): the same bound, applied to a whole line at once. Between two samples
+l < r that keep the full margin, d_c >= max(d_c(l) - beta_c (x - l), d_c(r) - beta_c (r - x)),
+whose minimum over [l, r] is (d_c(l) + d_c(r) - beta_c (r - l)) / 2: the interval is certified
+(clearance >= margin/2) when that is at least margin/2 for every constraint. Five samples first
+(one batched kernel call), then only the intervals that fail are halved, a level at a time. The
+reference that re-certifies every returned path is the same grid with python-fcl's distances.
 """
 
 from __future__ import annotations
@@ -47,16 +55,24 @@ class SegmentCheck:
 class MotionValidator:
     """Certifies straight joint-space lines against a CollisionWorld."""
 
-    def __init__(self, world: CollisionWorld, engine: str = "kernel"):
-        """`engine`: "kernel" (daemon.core.kernel, batched and compiled: the planner's hot path)
-        or "fcl" (python-fcl, the reference that re-certifies every path the planner returns)."""
+    def __init__(self, world: CollisionWorld, engine: str = "kernel", method: str = "grid", tolerance_m: float = 0.0):
+        """`engine`: the distances, "kernel" (daemon.core.kernel, batched and compiled: the
+        planner's hot path) or "fcl" (python-fcl, the reference that re-certifies every path the
+        planner returns). `method`: "grid" (the whole line's samples at once, halving where the
+        certificate needs it) or "walk" (conservative advancement, fcl only: each step as long as
+        the distances allow, every checked point keeping the full margin)."""
         if engine not in ("kernel", "fcl"):
             raise ValueError(f"engine: {engine!r} is not kernel or fcl")
-        self.engine = engine
+        if method not in ("grid", "walk") or (method == "walk" and engine != "fcl"):
+            raise ValueError(f"method: {method!r} with engine {engine!r} (grid, or walk with fcl)")
+        self.engine, self.method = engine, method
+        # A reference check against another engine's certificate allows for its own precision
+        # (fcl's GJK: about a micrometre either way at the margin's edge).
+        self._distances = world.kernel_distances if engine == "kernel" else world.distances_batch
         self.world = world
         self.profile = world.profile
-        self.margin_m = world.margin_m
-        self.certified_m = world.margin_m / 2.0
+        self.margin_m = world.margin_m - tolerance_m
+        self.certified_m = world.margin_m / 2.0 - tolerance_m
         self._grid = np.linspace(0.0, 1.0, _GRID_STEPS + 1)
         self._all = np.arange(len(world.constraints))
 
@@ -77,7 +93,7 @@ class MotionValidator:
         per unit of lambda (a line: |delta|; a parabolic blend: its parameter length times its
         largest |q_j'|). The same certificate as for lines: distance c shrinks by at most
         rho[c] . speed per unit of lambda. `points(lams)` -> (len(lams), dof)."""
-        if self.engine == "kernel":
+        if self.method == "grid":
             return self._check_batched(points, speed)
         return self._check_walk(points, speed)
 
@@ -91,7 +107,7 @@ class MotionValidator:
         beta = world.rho @ np.asarray(speed, dtype=float)
         need = 2.0 * self.certified_m
         lam = np.linspace(0.0, 1.0, _COARSE + 1)
-        dist = world.kernel_distances(points(lam))
+        dist = self._distances(points(lam))
         evaluations = len(lam)
         left, right = np.arange(_COARSE), np.arange(1, _COARSE + 1)
         blocked_at = np.inf
@@ -111,7 +127,7 @@ class MotionValidator:
                 k = int(left[np.argmin(lam[left])])
                 return SegmentCheck(False, float(lam[k]), self._closest(dist[k]), float(lam[k]), evaluations)
             mids = 0.5 * (lam[left] + lam[right])
-            dm = world.kernel_distances(points(mids))
+            dm = self._distances(points(mids))
             evaluations += len(mids)
             new = np.arange(len(lam), len(lam) + len(mids))
             lam, dist = np.concatenate([lam, mids]), np.concatenate([dist, dm])

@@ -95,7 +95,9 @@ class PickPlanner:
         self.scene = scene
         self.world = CollisionWorld(profile, scene, margin_m, fruit_obstacles, attached)
         self.validator = MotionValidator(self.world)  # the compiled kernel: the search's hot path
-        self.reference = MotionValidator(self.world, "fcl")  # python-fcl: every returned path, again
+        # python-fcl re-certifies every returned path (to its GJK's precision, 10 um)
+        self.reference = MotionValidator(self.world, "fcl", tolerance_m=1e-5)
+        self.world.kernel_distances(profile.home_rad[None])  # compiled (or loaded) now, not in a plan
         self.space = JointSpace.for_robot(
             profile.position_min_rad, profile.position_max_rad, profile.velocity_max_rad_s, self.world.rho
         )

@@ -58,6 +58,12 @@ def _init(
 
     _PROFILE = load_profile(profile_path) if profile_path else default_profile()
     _SETTINGS = {"margin_m": margin_m, "budget_s": budget_s, "wall_limit_s": wall_limit_s}
+    from daemon.core.collision import CollisionWorld
+    from daemon.core.scene import default_scene
+
+    # The compiled kernel loads (or compiles, the first time on a machine) here, at start-up,
+    # not in the first plan's budget.
+    CollisionWorld(_PROFILE, default_scene()).kernel_distances(_PROFILE.home_rad[None])
 
 
 def _plan(scene_key: tuple[str, int], scene_dict: dict, start_rad: np.ndarray, target, seed: int, motion="smooth"):
