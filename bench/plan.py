@@ -103,6 +103,42 @@ def run_set(label, scenes, seeds, budget, profile):
     }
 
 
+def line_checks(profile, scenes, per_scene: int = 60) -> str:
+    """The same lines checked by the kernel (grid) and by python-fcl (its conservative-advancement
+    walk, the checker before the kernel, and the grid with fcl's distances): median and p95 in us."""
+    from daemon.core.line_validator import MotionValidator
+
+    rng = np.random.default_rng(0)
+    times = {"kernel (grid)": [], "fcl (walk)": [], "fcl (grid)": []}
+    agree = n = 0
+    for scene in scenes:
+        planner = PickPlanner(profile, scene)
+        checkers = {
+            "kernel (grid)": planner.validator,
+            "fcl (walk)": MotionValidator(planner.world, "fcl", "walk"),
+            "fcl (grid)": planner.reference,
+        }
+        lines = 0
+        while lines < per_scene:
+            a = rng.uniform(profile.position_min_rad, profile.position_max_rad)
+            b = np.clip(a + rng.uniform(-0.8, 0.8, profile.dof), profile.position_min_rad, profile.position_max_rad)
+            if not planner.world.is_valid(a):
+                continue
+            lines += 1
+            verdict = []
+            for name, checker in checkers.items():
+                t0 = time.perf_counter()
+                verdict.append(checker.check(a, b).free)
+                times[name].append(time.perf_counter() - t0)
+            n += 1
+            agree += verdict[0] == verdict[2]
+    rows = ["| line check | lines | median (us) | p95 (us) |", "|---|---|---|---|"]
+    for name, t in times.items():
+        us = np.array(t) * 1e6
+        rows.append(f"| {name} | {len(us)} | {np.median(us):.0f} | {np.percentile(us, 95):.0f} |")
+    return "\n".join(rows) + f"\n\nKernel and fcl (grid) agree on {agree} of {n} lines (free or blocked)."
+
+
 def table(results) -> str:
     head = (
         "| set | queries | success (of solvable) | unsolved | planning median / p95 / max (ms) | "
@@ -147,7 +183,7 @@ def main() -> None:
     publish(
         "plan",
         f"python -m bench.plan --scenes {args.scenes} --seeds {args.seeds} --write-docs",
-        table(results),
+        table(results) + "\n\n" + line_checks(profile, [default_scene()] + [greenhouse_scene(s) for s in range(10)]),
         args.write_docs,
     )
     print(f"(bench wall time {time.perf_counter() - t0:.1f} s)")
