@@ -34,7 +34,7 @@ from daemon.core.pick import JointTarget, PickPlanner
 from daemon.core.plan import AriadnesClew, remove_waypoints
 from daemon.core.robot import default_profile
 from daemon.core.scene import default_scene
-from daemon.core.scenegen import greenhouse_scene
+from daemon.core.scenegen import aisle_scene, greenhouse_scene
 from daemon.core.timing import joint_minimum_times, time_path, time_segment
 
 PLANNERS = ("pickd", "pickd (ACA + removal only)", "OMPL RRTConnect", "OMPL PRM", "OMPL BIT*")
@@ -360,6 +360,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenes", type=int, default=20)
     ap.add_argument("--seeds", type=int, default=3, help="seeds per query on the default scene")
+    ap.add_argument("--aisles", type=int, default=10, help="harder scenes (direct lines blocked)")
     ap.add_argument("--ao-budget", type=float, default=0.5, help="time budget of PRM and BIT*, s")
     ap.add_argument("--budget", type=float, default=2.0, help="budget of pickd and RRTConnect, s")
     ap.add_argument("--write-docs", action="store_true")
@@ -380,6 +381,13 @@ def main() -> None:
             args.ao_budget,
             args.budget,
         ),
+        run_planning(
+            f"{args.aisles} aisle scenes",
+            [aisle_scene(s) for s in range(args.aisles)],
+            [0],
+            args.ao_budget,
+            args.budget,
+        ),
     ]
     summaries = [s for label, rows, _ in sets for s in summarize(label, rows)]
     paths = [p for _, _, ps in sets for p in ps]
@@ -388,7 +396,8 @@ def main() -> None:
         plot_times(summaries, DOC.parent / "img" / "planning-times.png")
     publish(
         "peers",
-        f"python -m bench.peers --scenes {args.scenes} --seeds {args.seeds} --ao-budget {args.ao_budget:g} "
+        f"python -m bench.peers --scenes {args.scenes} --seeds {args.seeds} --aisles {args.aisles} "
+        f"--ao-budget {args.ao_budget:g} "
         "--write-docs",
         report(summaries, topp, ruck, args, time.perf_counter() - t0),
         args.write_docs,

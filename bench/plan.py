@@ -27,7 +27,7 @@ from daemon.core.pick import FruitTarget, PickPlanner  # noqa: E402
 from daemon.core.plan import AcaSettings  # noqa: E402
 from daemon.core.robot import default_profile  # noqa: E402
 from daemon.core.scene import default_scene  # noqa: E402
-from daemon.core.scenegen import greenhouse_scene  # noqa: E402
+from daemon.core.scenegen import aisle_scene, greenhouse_scene  # noqa: E402
 
 
 def queries(scene):
@@ -162,6 +162,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenes", type=int, default=40, help="generated greenhouse scenes")
     ap.add_argument("--seeds", type=int, default=5, help="planner seeds per query on the default scene")
+    ap.add_argument("--aisles", type=int, default=30, help="harder generated scenes (daemon.core.scenegen.aisle_scene)")
     ap.add_argument("--budget", type=float, default=AcaSettings.time_budget_s, help="planning budget per query, s")
     ap.add_argument("--write-docs", action="store_true", help="update docs/benchmarks.md")
     args = ap.parse_args()
@@ -179,10 +180,17 @@ def main() -> None:
             args.budget,
             profile,
         ),
+        run_set(
+            f"{args.aisles} aisle scenes (direct lines blocked)",
+            [aisle_scene(s) for s in range(args.aisles)],
+            [0],
+            args.budget,
+            profile,
+        ),
     ]
     publish(
         "plan",
-        f"python -m bench.plan --scenes {args.scenes} --seeds {args.seeds} --write-docs",
+        f"python -m bench.plan --scenes {args.scenes} --seeds {args.seeds} --aisles {args.aisles} --write-docs",
         table(results) + "\n\n" + line_checks(profile, [default_scene()] + [greenhouse_scene(s) for s in range(10)]),
         args.write_docs,
     )

@@ -159,3 +159,58 @@ def plant_scene(seed: int, profile: RobotProfile | None = None, min_fruits: int 
         if len(kept) >= min_fruits:
             return Scene(f"plant-{seed}", s.prisms, (*s.boxes, CRATE), tuple(kept[:max_fruits]), drop=DROP)
     raise ValueError(f"no scene with {min_fruits} fruits near seed {seed}")
+
+
+def aisle_scene(seed: int, profile: RobotProfile | None = None) -> Scene:
+    """A harder scene: the robot in an aisle, a row of 4-6 plants in front with narrow gaps, the
+    aisle's side rows left and right, fruits in the gaps between the plants and deeper than the
+    row's face. A fruit is kept only when it can be reached and the direct line from home to it
+    is blocked (so every query needs a path around or between the plants)."""
+    from daemon.core.collision import CollisionWorld
+    from daemon.core.line_validator import MotionValidator
+    from daemon.core.robot.kinematics import PickerIk
+    from daemon.core.robot.profile import default_profile
+
+    profile = profile or default_profile()
+    rng = np.random.default_rng(10_000 + seed)
+    front_x = float(rng.uniform(0.56, 0.66))
+    plants: list[Prism] = []
+    gaps: list[tuple[float, float]] = []
+    y = -float(rng.uniform(0.55, 0.7))
+    for i in range(int(rng.integers(4, 7))):
+        radius = float(rng.uniform(0.07, 0.11))
+        y += radius
+        plants.append(_plant(rng, f"plant-{i + 1}", front_x + radius, y, radius))
+        gap = float(rng.uniform(0.10, 0.16))
+        gaps.append((y + radius + gap / 2, gap))
+        y += radius + gap
+    gaps = gaps[:-1]
+    for side in (-1, 1):  # the aisle's side rows
+        for i in range(2):
+            plants.append(
+                _plant(rng, f"side-{'lr'[side > 0]}{i + 1}", rng.uniform(0.05, 0.45), side * rng.uniform(0.6, 0.7), 0.1)
+            )
+    boxes = (Box("cart", (-0.10, 0.0, -0.65), (0.80, 0.60, 0.50)), Box("floor", (0.5, 0.0, -0.95), (3.0, 3.0, 0.10)))
+    while True:
+        base = Scene(f"aisle-{seed}", tuple(plants), boxes, ())
+        world = CollisionWorld(profile, base)
+        if world.contact(profile.home_rad) is None and min(world.distances(profile.home_rad)) > 0.05:
+            break
+        plants = [_shifted(p, 0.02) if p.name.startswith("plant") else p for p in plants]
+    ik, validator = PickerIk(world.kin), MotionValidator(world)
+    fruits: list[Fruit] = []
+    for gy, _ in gaps:
+        for _ in range(2):
+            pos = (
+                front_x + float(rng.uniform(0.02, 0.10)),
+                gy + float(rng.uniform(-0.02, 0.02)),
+                float(rng.uniform(-0.3, 0.3)),
+            )
+            try:
+                sols = [s.q_rad for s in ik.solve(pos) if world.contact(s.q_rad) is None]
+            except UnreachableError:
+                continue
+            if sols and not any(validator.check(profile.home_rad, q).free for q in sols):
+                fruits.append(Fruit(f"fruit-{len(fruits) + 1}", tuple(round(v, 4) for v in pos)))
+                break
+    return Scene(base.name, base.prisms, base.boxes, tuple(fruits))
