@@ -23,6 +23,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 
 @dataclass(frozen=True)
@@ -61,6 +62,41 @@ class PathTiming:
         s = self.s[i] + sd0 * tau + 0.5 * u * tau * tau
         sd = np.maximum(sd0 + u * tau, 0.0)
         return np.minimum(s, self.s[-1]), sd, np.where(t >= self.duration_s, 0.0, u)
+
+
+@njit(cache=True)
+def _passes(static, Q, R, us, ui, ls, li, ds):
+    """TOPP-RA's two passes (compiled): backward, x_max_i = min(static_i, min_k (x_max_{i+1} +
+    R_ik) / Q_ik); forward, from rest, the greatest admissible u that stays controllable."""
+    n = ds.shape[0]
+    k_rows = Q.shape[1]
+    hi = np.zeros(n + 1)
+    for i in range(n - 1, -1, -1):
+        h = static[i]
+        nxt = hi[i + 1]
+        for k in range(k_rows):
+            v = (nxt + R[i, k]) / Q[i, k]
+            if v < h:
+                h = v
+        hi[i] = h if h > 0.0 else 0.0
+    x = np.zeros(n + 1)
+    for i in range(n):
+        xi = x[i]
+        d2 = 2.0 * ds[i]
+        u_best = (hi[i + 1] - xi) / d2
+        floor = -xi / d2
+        for k in range(k_rows):
+            v = us[i, k] * xi + ui[i, k]  # +inf where the row is no upper bound
+            if v < u_best:
+                u_best = v
+            w = ls[i, k] * xi + li[i, k]  # -inf where the row is no lower bound
+            if w > floor:
+                floor = w
+        if u_best < floor:  # round-off only: the backward pass made the set controllable
+            u_best = floor
+        nx = xi + d2 * u_best
+        x[i + 1] = min(max(nx, 0.0), hi[i + 1])
+    return x
 
 
 def _acceleration_rows(grid: PathGrid, amax: np.ndarray):
@@ -133,41 +169,9 @@ def parameterize(grid: PathGrid, velocity_max: np.ndarray, acceleration_max: np.
     Q = np.where(lo, 1.0 + 2.0 * ds[:, None] * ls, 0.0)
     R = np.where(lo, -2.0 * ds[:, None] * li, 0.0)
     reach = Q > 1e-15
-    Qs, Rs = Q.tolist(), R.tolist()
-    reach_rows = [np.nonzero(r)[0].tolist() for r in reach]
-    static_l = np.maximum(static, 0.0).tolist()
-    hi = [0.0] * (n + 1)
-    for i in range(n - 1, -1, -1):
-        h, nxt, q, r = static_l[i], hi[i + 1], Qs[i], Rs[i]
-        for k in reach_rows[i]:
-            v = (nxt + r[k]) / q[k]
-            if v < h:
-                h = v
-        hi[i] = h if h > 0.0 else 0.0
-    # Forward: the greatest admissible u that stays controllable.
-    x = [0.0] * (n + 1)
-    us_l, ui_l, ls_l, li_l, ds_l = us.tolist(), ui.tolist(), ls.tolist(), li.tolist(), ds.tolist()
-    up_rows = [np.nonzero(r)[0].tolist() for r in up]
-    lo_rows = [np.nonzero(r)[0].tolist() for r in lo]
-    for i in range(n):
-        xi, d2 = x[i], 2.0 * ds_l[i]
-        u_best = (hi[i + 1] - xi) / d2
-        a_, b_ = us_l[i], ui_l[i]
-        for k in up_rows[i]:
-            v = a_[k] * xi + b_[k]
-            if v < u_best:
-                u_best = v
-        a_, b_ = ls_l[i], li_l[i]
-        floor = -xi / d2
-        for k in lo_rows[i]:
-            v = a_[k] * xi + b_[k]
-            if v > floor:
-                floor = v
-        if u_best < floor:  # round-off only: the backward pass made the set controllable
-            u_best = floor
-        nx = xi + d2 * u_best
-        x[i + 1] = min(max(nx, 0.0), hi[i + 1])
-    xa = np.array(x)
+    Qm = np.where(reach, Q, 1.0)
+    Rm = np.where(reach, R, np.inf)  # rows that bound nothing: +inf
+    xa = _passes(np.maximum(static, 0.0), Qm, Rm, us, ui, ls, li, ds)
     u = (xa[1:] - xa[:-1]) / (2.0 * ds)
     sq = np.sqrt(xa)
     denom = sq[:-1] + sq[1:]
