@@ -23,7 +23,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
 
 
 @dataclass(frozen=True)
@@ -64,8 +63,7 @@ class PathTiming:
         return np.minimum(s, self.s[-1]), sd, np.where(t >= self.duration_s, 0.0, u)
 
 
-@njit(cache=True)
-def _passes(static, Q, R, us, ui, ls, li, ds):
+def _passes_py(static, Q, R, us, ui, ls, li, ds):
     """TOPP-RA's two passes (compiled): backward, x_max_i = min(static_i, min_k (x_max_{i+1} +
     R_ik) / Q_ik); forward, from rest, the greatest admissible u that stays controllable."""
     n = ds.shape[0]
@@ -97,6 +95,19 @@ def _passes(static, Q, R, us, ui, ls, li, ds):
         nx = xi + d2 * u_best
         x[i + 1] = min(max(nx, 0.0), hi[i + 1])
     return x
+
+
+_COMPILED = []
+
+
+def _passes():
+    """The passes compiled on first use (numba is imported here, not when this module is: the
+    real-time process loads the trajectory classes without it)."""
+    if not _COMPILED:
+        from numba import njit
+
+        _COMPILED.append(njit(cache=True)(_passes_py))
+    return _COMPILED[0]
 
 
 def _acceleration_rows(grid: PathGrid, amax: np.ndarray):
@@ -171,7 +182,7 @@ def parameterize(grid: PathGrid, velocity_max: np.ndarray, acceleration_max: np.
     reach = Q > 1e-15
     Qm = np.where(reach, Q, 1.0)
     Rm = np.where(reach, R, np.inf)  # rows that bound nothing: +inf
-    xa = _passes(np.maximum(static, 0.0), Qm, Rm, us, ui, ls, li, ds)
+    xa = _passes()(np.maximum(static, 0.0), Qm, Rm, us, ui, ls, li, ds)
     u = (xa[1:] - xa[:-1]) / (2.0 * ds)
     sq = np.sqrt(xa)
     denom = sq[:-1] + sq[1:]

@@ -25,6 +25,7 @@ import signal
 import sys
 import time
 
+import daemon.core.smooth  # noqa: F401 - the classes Execute carries, loaded before the loop, never by a tick
 from daemon.rt import messages as m
 from daemon.rt.channel import KIND_EVENT, FrameReader, FrameWriter
 from daemon.rt.clock import MonotonicClock
