@@ -7,6 +7,7 @@ from daemon.core.errors import InputError
 from daemon.core.pick import FruitTarget
 from daemon.core.robot.kinematics import Kinematics
 from daemon.core.scene import Scene
+from daemon.runtime.record import iter_topic, read_records
 from daemon.runtime.state import RequestError, State
 from tests.rig import SimRig
 
@@ -120,3 +121,27 @@ def test_a_fruit_that_slips_out_on_the_way_is_not_counted_as_picked(rig):
     lost = p["fruits"][0]
     assert lost["outcome"] == "skipped" and lost["reason"] == "lost on the way to the drop: the gripper was empty there"
     assert p["fruits"][1]["outcome"] == "picked" and p["picked"] == 1
+
+
+def test_a_fruit_behind_another_is_picked_once_the_other_is_gone(tmp_path):
+    """Two fruits one behind the other on the approach line: the order's lower bounds put the far
+    one first, but it cannot be reached while the near one hangs there; pickd defers it and picks
+    it after the near one."""
+    from daemon.core.scene import Drop, Fruit
+
+    scene = Scene(
+        "row",
+        fruits=(Fruit("far", (0.5349, 0.1189, 0.2)), Fruit("near", (0.45, 0.1, 0.2))),
+        drop=Drop((0.0, -0.40, -0.20)),
+    )
+    rig = SimRig(tmp_path, speedup=8, scene=scene)
+    try:
+        p = _run(rig)
+        assert p["state"] == "done" and p["picked"] == 2, p
+        assert p["order"][0] == "far"  # what the lower bounds chose
+        events = [e for path in tmp_path.glob("*cycle*.mcap") for e in iter_topic(read_records(path)[0], "/events")]
+        picked = [e["fruit"] for e in events if e["event"] == "fruit_picked"]
+        assert [e["fruit"] for e in events if e["event"] == "fruit_deferred"] == ["far"]
+        assert picked == ["near", "far"]
+    finally:
+        rig.close()

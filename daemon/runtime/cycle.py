@@ -159,13 +159,19 @@ class CycleRunner:
             sup.scene_key, sup._scene_dict, self.settings.cycle, start_rad, name, tuple(left), seed
         )
 
-    def _await_plan(self, future: Future, report: FruitReport) -> FruitCycle | None:
+    def _await_plan(self, future: Future, report: FruitReport, final: bool) -> FruitCycle | None:
+        """The fruit's plan; None when it failed: skipped with the reason when `final`, else
+        left pending (it is tried again after the others: a neighbour may have been in the way)."""
         t0 = time.monotonic()
         try:
             fc = future.result(timeout=self.settings.plan_timeout_s)
         except PickdError as exc:
-            report.outcome, report.reason = "skipped", str(exc)
-            self._record("fruit_skipped", fruit=report.fruit, reason=report.reason)
+            report.reason = str(exc)
+            if final:
+                report.outcome = "skipped"
+                self._record("fruit_skipped", fruit=report.fruit, reason=report.reason)
+            else:
+                self._record("fruit_deferred", fruit=report.fruit, reason=report.reason)
             return None
         finally:
             report.exposed_planning_s += time.monotonic() - t0
@@ -225,6 +231,7 @@ class CycleRunner:
         here = start
         pending: Future | None = None
         first = True
+        deferred: set[str] = set()
         while queue:
             self._check()
             name = queue.pop(0)
@@ -234,8 +241,12 @@ class CycleRunner:
                 first = False
             future = pending or self._submit(here, name, [n for n in left if n != name], len(self.order) - len(queue))
             pending = None
-            fc = self._await_plan(future, report)
+            final = name in deferred or not queue
+            fc = self._await_plan(future, report, final)
             if fc is None:
+                if not final:
+                    deferred.add(name)
+                    queue.append(name)
                 continue
             report.outcome = "picking"
             report.computed_s = fc.time_s
