@@ -192,7 +192,18 @@ class SimFieldbusHardware(Hardware):
         self._notify("protective_stop", "HOST_ERROR")
 
     def _on_recover(self) -> bool:
-        return bool(self._request("reset"))
+        if not self._request("reset"):
+            return False
+        # States already in the pipe may have been measured before the reset (its fault still
+        # latched): the first read after a recover must be one sent after the answer came.
+        answered_ns = time.monotonic_ns()
+        deadline = time.monotonic() + self.request_timeout_s
+        while time.monotonic() < deadline:
+            self._drain()
+            if self._state is not None and self._state[0] > answered_ns:
+                return True
+            time.sleep(0.002)
+        return False
 
     def _on_shutdown(self) -> None:
         try:
