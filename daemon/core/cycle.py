@@ -360,7 +360,7 @@ class CyclePlanner:
         fruits that cannot be picked at all, and the order's estimated cycle time."""
         start = np.asarray(start_rad, dtype=float)
         lb = self.planner((), None).direct_time_s
-        ok, skipped, pre, post, body = [], [], [], [], []
+        ok, skipped, pre, body = [], [], [], []
         drop = None
         for name in names:
             try:
@@ -376,13 +376,12 @@ class CyclePlanner:
             c = self.cycle
             detach = math.radians(c.twist_deg) / self.profile.velocity_max_rad_s[-1] if c.detach == "twist" else 0.0
             ok.append(name)
-            pre.append(g.pregrasp_rad)
-            post.append(g.pregrasp_rad)
+            pre.append(g.pregrasp_rad)  # where the fruit's steps start and end (the retreat comes back)
             body.append(2 * inout + c.close_time_s + c.open_time_s + detach)
         if not ok:
             return [], skipped, 0.0
         pre_a, body_a = np.stack(pre), np.array(body)
-        to_drop = np.array([float(lb(q, drop[None])[0]) for q in post])
+        to_drop = np.array([float(lb(q, drop[None])[0]) for q in pre])
         first = lb(start, pre_a) + body_a + to_drop
         after = np.array([lb(drop, pre_a) + body_a + to_drop for _ in ok])
         order = best_order(first, after)

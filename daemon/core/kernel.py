@@ -245,8 +245,6 @@ class KernelScene:
     """A collision world's obstacles and constraints as the kernel's flat arrays."""
 
     def __init__(self, world, exact_beyond_m: float = 0.05):
-        from daemon.core.scene import Box, Prism
-
         polys = [_polytope_of_prism(p) for p in world.scene.prisms] + [_polytope_of_box(b) for b in world.scene.boxes]
         self.exact_beyond_m = float(exact_beyond_m)
         verts, planes, edges, vrange, frange, erange = [], [], [], [], [], []
@@ -292,7 +290,6 @@ class KernelScene:
         self._frame = np.array([c.frame for c in caps], dtype=np.int64)
         self._from = np.array([c.from_m for c in caps], dtype=float)
         self._to = np.array([c.to_m for c in caps], dtype=float)
-        assert len(world.scene.prisms) + len(world.scene.boxes) == n_poly and Box and Prism
 
     def segments(self, q_rad: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The capsules' axes (N, capsules, 3) for configurations (N, dof), compiled."""

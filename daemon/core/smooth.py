@@ -60,11 +60,15 @@ class BlendedPath:
         """Interior waypoints where the arm still stops (no blend)."""
         return tuple(k for k in range(1, len(self.waypoints_rad) - 1) if self.radii[k] <= 0)
 
-    def evaluate(self, s) -> tuple[np.ndarray, np.ndarray]:
-        """q(s) and q'(s) (vectorised)."""
+    def _index(self, s) -> tuple[np.ndarray, np.ndarray]:
+        """s clipped to the path, and the piece each value falls on."""
         s = np.clip(np.atleast_1d(np.asarray(s, dtype=float)), 0.0, self.length)
         starts = np.array([p.s0 for p in self.pieces])
-        idx = np.clip(np.searchsorted(starts, s, side="right") - 1, 0, len(self.pieces) - 1)
+        return s, np.clip(np.searchsorted(starts, s, side="right") - 1, 0, len(self.pieces) - 1)
+
+    def evaluate(self, s) -> tuple[np.ndarray, np.ndarray]:
+        """q(s) and q'(s) (vectorised)."""
+        s, idx = self._index(s)
         dof = self.waypoints_rad.shape[1]
         q, dq = np.empty((s.size, dof)), np.empty((s.size, dof))
         for k in np.unique(idx):
@@ -73,9 +77,7 @@ class BlendedPath:
         return q, dq
 
     def second_derivative(self, s) -> np.ndarray:
-        s = np.clip(np.atleast_1d(np.asarray(s, dtype=float)), 0.0, self.length)
-        starts = np.array([p.s0 for p in self.pieces])
-        idx = np.clip(np.searchsorted(starts, s, side="right") - 1, 0, len(self.pieces) - 1)
+        _, idx = self._index(s)
         return np.stack([self.pieces[k].ddq for k in idx])
 
     def grid(self, step: float) -> PathGrid:
@@ -114,8 +116,7 @@ def build_path(waypoints_rad: np.ndarray, radii: np.ndarray) -> BlendedPath:
         a = r[k]
         b = r[k + 1]
         if a > 0:  # the blend at waypoint k, before line k
-            d0, d1 = dirs[k - 1], dirs[k]
-            pieces.append(Piece(s, s + 2 * a, wp[k] - d0 * a, d0, (d1 - d0) / (2 * a), True))
+            pieces.append(_blend(wp[k], dirs[k - 1], dirs[k], a, s))
             s += 2 * a
         line = lengths[k] - a - b
         if line > 1e-12:
@@ -124,12 +125,17 @@ def build_path(waypoints_rad: np.ndarray, radii: np.ndarray) -> BlendedPath:
     return BlendedPath(wp, r, tuple(pieces))
 
 
+def _blend(corner: np.ndarray, d0: np.ndarray, d1: np.ndarray, r: float, s0: float) -> Piece:
+    """The blend of half-length r at a corner between unit directions d0 and d1, from s0."""
+    return Piece(s0, s0 + 2 * r, corner - d0 * r, d0, (d1 - d0) / (2 * r), True)
+
+
 def blend_piece(waypoints_rad: np.ndarray, k: int, r: float) -> Piece:
     """The blend of half-length r at interior waypoint k, on its own parameter [0, 2 r]."""
     wp = waypoints_rad
     d0 = (wp[k] - wp[k - 1]) / np.linalg.norm(wp[k] - wp[k - 1])
     d1 = (wp[k + 1] - wp[k]) / np.linalg.norm(wp[k + 1] - wp[k])
-    return Piece(0.0, 2 * r, wp[k] - d0 * r, d0, (d1 - d0) / (2 * r), True)
+    return _blend(wp[k], d0, d1, r, 0.0)
 
 
 def blend_corners(waypoints_rad: np.ndarray, certify) -> BlendedPath:

@@ -134,13 +134,6 @@ def _acceleration_rows(grid: PathGrid, amax: np.ndarray):
     return up, lo, pure, us, ui, ls, li, B, C
 
 
-def deceleration_bounds(grid: PathGrid, acceleration_max) -> tuple[np.ndarray, np.ndarray]:
-    """Per interval, the lower bounds of s'' as slope and intercept in x = s'^2 (a protective
-    stop on the path decelerates at max_k(ls_k x + li_k))."""
-    _, _, _, _, _, ls, li, _, _ = _acceleration_rows(grid, np.asarray(acceleration_max, dtype=float))
-    return ls, li
-
-
 def parameterize(grid: PathGrid, velocity_max: np.ndarray, acceleration_max: np.ndarray) -> PathTiming:
     """The time-optimal x(s) from rest to rest on the grid (TOPP-RA: backward then forward)."""
     s, dq0, dq1 = grid.s, grid.dq_start, grid.dq_end
