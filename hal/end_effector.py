@@ -24,9 +24,12 @@ class GripperState(StrEnum):
 
     @classmethod
     def from_code(cls, code: int) -> GripperState:
-        """The wire code (mk2spec.gripper: the index in this order); an unknown one is a fault."""
-        states = list(cls)
-        return states[code] if 0 <= code < len(states) else cls.FAULT
+        """The wire code (mk2spec.gripper: the index in this order); an unknown one is a fault.
+        Read every tick: a lookup in a tuple made once."""
+        return _BY_CODE[code] if 0 <= code < len(_BY_CODE) else cls.FAULT
+
+
+_BY_CODE = tuple(GripperState)
 
 
 # What each command ends in: the states that complete it.

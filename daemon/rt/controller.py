@@ -215,7 +215,10 @@ class RtController:
         """Every tick while there is a gripper: its state, the running command's end or timeout."""
         ee = self.hal.end_effector
         state = ee.read()
-        before, self.gripper_state = self.gripper_state, state
+        before = self.gripper_state
+        if state is before and self.grip is None and state is not GripperState.FAULT:
+            return  # the idle tick's case: nothing changed, nothing running, no fault to latch
+        self.gripper_state = state
         if state != before:
             self._event("gripper", state=state.value)
         grip = self.grip
