@@ -1,5 +1,6 @@
-"""python -m firmware_sim (--pty | --tcp PORT) [--baud N] [fault injection]: a simulated MK2 on a
-real serial-like link. Prints "PTY /dev/pts/N" or "TCP socket://127.0.0.1:PORT" on its first line."""
+"""python -m firmware_sim (--pty | --tcp PORT | --can-slcan) [--baud N] [fault injection]: a simulated
+MK2 on a real serial-like link. Prints "PTY /dev/pts/N", "TCP socket://127.0.0.1:PORT" or
+"SLCAN /dev/pts/N" (the CANopen arm behind a simulated SLCAN adapter) on its first line."""
 
 from __future__ import annotations
 
@@ -18,6 +19,11 @@ def main(argv: list[str] | None = None) -> int:
     where = ap.add_mutually_exclusive_group(required=True)
     where.add_argument("--pty", action="store_true", help="open a pseudo-terminal and print its device path")
     where.add_argument("--tcp", type=int, metavar="PORT", help="listen on 127.0.0.1:PORT (0: any free port)")
+    where.add_argument(
+        "--can-slcan",
+        action="store_true",
+        help="the arm as CANopen nodes (CiA 402 drives 1-5, gripper 6) behind an SLCAN adapter on a pty",
+    )
     ap.add_argument(
         "--baud",
         type=int,
@@ -38,6 +44,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--silent-after", type=float, default=None, help="stop answering S s after streaming starts")
     ap.add_argument("--exit-after", type=float, default=None, help="exit S s after streaming starts (mid-move)")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--bitrate", type=int, default=1_000_000, help="CAN bit rate the SLCAN bridge paces at")
+    ap.add_argument(
+        "--can-fault",
+        action="append",
+        default=[],
+        metavar="KIND[:NODE]@S[+D]",
+        help="CAN fault S s after the first motion (heartbeat:N, emcy:N, reboot:N, bus-off, gripper; +D its duration)",
+    )
+    ap.add_argument("--can-drop", type=float, default=0.0, help="fraction of PDOs and SYNCs lost on the bus")
+    ap.add_argument("--heartbeat-ms", type=int, default=None, help="the nodes' heartbeat producer time at boot")
     ap.add_argument("--gripper-miss", type=float, default=0.0, help="fraction of grasps that close on nothing (seeded)")
     ap.add_argument("--gripper-close", type=float, default=SimParams.gripper_close_s, help="gripper closing time, s")
     ap.add_argument("--gripper-open", type=float, default=SimParams.gripper_open_s, help="gripper opening time, s")
@@ -58,6 +74,8 @@ def main(argv: list[str] | None = None) -> int:
         gripper_open_s=args.gripper_open,
         gripper_miss_rate=args.gripper_miss,
     )
+    if args.can_slcan:
+        return _serve_can(args, profile, params)
     try:
         controller = Mk2Controller(profile, params, faults)
     except ValueError as exc:
@@ -68,6 +86,48 @@ def main(argv: list[str] | None = None) -> int:
             serve_pty(controller, args.baud, args.exit_after)
         else:
             serve_tcp(controller, args.tcp, args.baud or 115200, args.exit_after)
+    except KeyboardInterrupt:
+        pass
+    return 0
+
+
+def _serve_can(args, profile, params) -> int:
+    import os
+    import time
+
+    import can
+
+    from firmware_sim.canopen.drives import SimulatedCanopenArm
+    from firmware_sim.canopen.faults import CanFault
+    from firmware_sim.canopen.slcan import BITRATE_CODES, SlcanBridge
+
+    try:
+        faults = tuple(CanFault.parse(f) for f in args.can_fault)
+        if args.bitrate not in BITRATE_CODES.values():
+            raise ValueError(f"--bitrate {args.bitrate}: not an SLCAN bit rate ({sorted(BITRATE_CODES.values())})")
+        if not 0.0 <= args.can_drop < 1.0:
+            raise ValueError(f"--can-drop {args.can_drop}: expected a fraction in [0, 1)")
+    except ValueError as exc:
+        print(f"firmware_sim: error: {exc}", file=sys.stderr)
+        return 2
+    channel = f"firmware_sim-{os.getpid()}"
+    arm = SimulatedCanopenArm(
+        profile,
+        can.Bus(interface="virtual", channel=channel),
+        params,
+        faults=faults,
+        drop_fraction=args.can_drop,
+        seed=args.seed,
+        heartbeat_ms=args.heartbeat_ms,
+    )
+    bridge = SlcanBridge(can.Bus(interface="virtual", channel=channel), args.bitrate, bus_off=arm.is_bus_off)
+
+    def vanish() -> bool:
+        started = arm.motion_started_s
+        return args.exit_after is not None and started is not None and time.monotonic() - started > args.exit_after
+
+    try:
+        bridge.serve_pty(exit_when=vanish)
     except KeyboardInterrupt:
         pass
     return 0

@@ -20,7 +20,7 @@ import numpy as np
 
 from daemon.core.robot.profile import RobotProfile
 from firmware_sim.program import MotionQueue
-from firmware_sim.stream import StreamInterpolator
+from firmware_sim.stream import SlotSchedule, StreamInterpolator
 from mk2spec import protocol as wire
 from mk2spec.model import FAULT_WATCHDOG, Mk2Model, SimParams
 from mk2spec.spline import peak_rates
@@ -81,8 +81,7 @@ class Mk2Controller:
         self._out: list[tuple[float, bytes]] = []  # (release time, bytes)
         self._splitter = wire.LineSplitter()
         self._t0: float | None = None
-        self._schedule: float | None = None  # the slot of the last stream frame
-        self._prev_slot: float | None = None
+        self.slots: SlotSchedule | None = None
         self.vectors: dict[str, np.ndarray] = {}  # name -> (n, axes) counts, NaN where not set
         self.queue = MotionQueue()
         self.arrival_band_counts = np.zeros(profile.dof)
@@ -205,31 +204,12 @@ class Mk2Controller:
             self.last_seq = msg.seq
             q = np.array(msg.counts, dtype=float) * self.model.rad_per_count
             p, v, a = self.stream.push(q, gap)
-            slot = self._slot(now_s, gap)
-            # Sample k-1 belongs one period after its own slot (k's slot, unless the host skipped ticks).
-            applies = slot if self._prev_slot is None else min(slot, self._prev_slot + self.stream.period_s)
-            self._prev_slot = slot
+            applies = self.slots.applies_at(now_s, gap)
             if self.servo:
                 self.model.set_setpoint(p, v, a, stamp_s=self._model_time(applies))
         bits, code = self._status()
         gripper = self.model.gripper.code
         self._emit(now_s, wire.StateFrame(msg.seq, self._counts(), bits, code, gripper).encode(), frame=True)
-
-    def _slot(self, arrived_s: float, periods: int = 1) -> float:
-        """The time setpoint applies at: the stream's regular schedule, not its jittery arrival.
-
-        Frames are applied every period T from the first one on (the interpolation buffer absorbs
-        the host's and the line's jitter). The schedule never runs ahead of the arrivals: a frame
-        that comes early pulls it back (else a late first frame would add its lateness to every
-        setpoint's latency for the whole motion). When a frame arrives more than two periods late
-        (the host stalled), the schedule restarts from that frame."""
-        T = self.stream.period_s
-        due = None if self._schedule is None else self._schedule + periods * T
-        if due is None or arrived_s - due > 2 * T:
-            self._schedule = arrived_s
-        else:
-            self._schedule = min(due, arrived_s)
-        return self._schedule
 
     def _command(self, msg, raw: bytes, now_s: float) -> None:
         if isinstance(msg, wire.Poll) and (msg.checked or not self.checksum_required):
@@ -307,7 +287,7 @@ class Mk2Controller:
                 return
             self.stream = StreamInterpolator(1.0 / rate)
             self.mode, self.last_seq, self.stream_started_s = "stream", None, now_s
-            self._schedule = self._prev_slot = None
+            self.slots = SlotSchedule(1.0 / rate)
             self._reply(now_s, "Done.")
         else:
             self._reply(now_s, f"*** UNKNOWN COMMAND {verb}")

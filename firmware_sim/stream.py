@@ -11,6 +11,9 @@ skipped ticks (its sequence numbers count ticks, so the gap says by how many):
 
 (with h1 = h2 = T: the central differences (p_k - p_{k-2}) / 2T and (p_k - 2 p_{k-1} + p_{k-2}) / T^2).
 The price is one period of latency.
+
+When a sample applies (`SlotSchedule`): on the stream's regular schedule, not at its jittery
+arrival, so the host's and the link's jitter do not reach the reference.
 """
 
 from __future__ import annotations
@@ -41,3 +44,35 @@ class StreamInterpolator:
         h1, h2 = self._h
         d1, d2 = (p1 - p0) / h1, (p2 - p1) / h2
         return p1, (h1 * d2 + h2 * d1) / (h1 + h2), 2.0 * (d2 - d1) / (h1 + h2)
+
+
+class SlotSchedule:
+    """The time each stream sample applies at: the stream's regular schedule, not its jittery
+    arrival.
+
+    Samples are applied every period T from the first one on (the interpolation buffer absorbs
+    the host's and the line's jitter). The schedule never runs ahead of the arrivals: a sample
+    that comes early pulls it back (else a late first one would add its lateness to every
+    setpoint's latency for the whole motion). When a sample arrives more than two periods late
+    (the host stalled), the schedule restarts from that sample. Sample k-1 (the one the
+    interpolator hands out when k arrives) applies one period after its own slot."""
+
+    def __init__(self, period_s: float):
+        self.period_s = period_s
+        self._schedule: float | None = None
+        self._prev_slot: float | None = None
+
+    def reset(self) -> None:
+        self._schedule = self._prev_slot = None
+
+    def applies_at(self, arrived_s: float, periods: int = 1) -> float:
+        T = self.period_s
+        due = None if self._schedule is None else self._schedule + periods * T
+        if due is None or arrived_s - due > 2 * T:
+            self._schedule = arrived_s
+        else:
+            self._schedule = min(due, arrived_s)
+        slot = self._schedule
+        applies = slot if self._prev_slot is None else min(slot, self._prev_slot + T)
+        self._prev_slot = slot
+        return applies

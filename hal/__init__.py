@@ -28,6 +28,7 @@ from hal.end_effector import COMPLETES, EndEffector, GripperState
 BACKENDS = {
     "sim": "hal.sim:SimHardware",  # pickd runs it in a process of its own instead (hal.sim.fieldbus)
     "mk2": "hal.mk2.program:open_mk2",  # hal.mk2.mode: "stream" or "program"
+    "canopen": "hal.canopen:CanopenHardware",  # CiA 402 drives and the gripper on a CAN bus
 }
 
 

@@ -1,0 +1,514 @@
+"""The CANopen master: the HAL backend "canopen" (python-can for the bus, the canopen package for
+the object dictionaries, SDO, PDO mapping, NMT, EMCY and the CiA 402 state machine).
+
+Set-up (configure, and again at every recover): each node to pre-operational and its heartbeat
+awaited; its device type (0x1000) must be a CiA 402 servo drive; SDO writes of the cycle period
+(0x1006), the SYNC counter's overflow (0x1019), the drive's SYNC watchdog (0x2000), the heartbeat
+producer (0x1017), the software position limits from the robot profile (0x607D) and the mode
+(0x6060: 8 for the axes, 1 for the gripper); the PDO mapping (RPDO1: controlword, target position;
+TPDO1: statusword, position actual; both synchronous); NMT start; each target set to where the
+axis is; then canopen's 402 state machine to Operation enabled (a fault reset first where a
+drive is in FAULT). While set-up runs, a keeper thread sends the RPDOs and SYNC at the loop's
+rate (the 402 state machine needs the cyclic exchange); the loop's first write takes over.
+
+Every tick `write` sets each RPDO's target and sends the RPDOs, then the SYNC with its counter
+(1..240, the loop's tick count, so a drive knows how many periods a gap was); `read` returns the
+positions the TPDOs of the last SYNC brought. A receive thread (SCHED_FIFO when permitted) owns
+the bus's input and hands each frame to canopen.
+
+Faults: an EMCY from any node (HardwareError with the node, the joint and the code), a node's
+heartbeat older than the consumer time, every node silent at once (bus-off, or the adapter
+gone), no TPDO from an axis within `reply_timeout_s`, the bus's own error (the port vanishing):
+the supervisor stops the motion and `_on_error` quick-stops every drive. After a link loss the
+receive thread reopens the bus with back-off; the arm moves again only after `recover()`.
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+import time
+from collections import Counter
+
+import can
+import canopen
+import numpy as np
+from canopen.profiles.p402 import BaseNode402
+
+from hal.base import Hardware, HardwareError, JointCommand, JointState
+from hal.canopen.gripper import CanopenGripper
+from hal.canopen.settings import CanopenSettings
+from mk2spec import canopen as co
+
+SYNC_COUNTER_OVERFLOW = 240
+IN_POSITION_COUNTS = 1
+IN_POSITION_VELOCITY_COUNTS_S = 200.0
+
+
+class _Axis:
+    """What the receive thread hears of one node, written there and read by the tick."""
+
+    __slots__ = ("node", "label", "statusword", "position", "sync", "t", "heartbeat_t", "nmt_state")
+
+    def __init__(self, node: BaseNode402, label: str):
+        self.node, self.label = node, label
+        self.statusword = 0
+        self.position = 0
+        self.sync = -1  # the index of the SYNC this TPDO answered (the last one sent before it came)
+        self.t = 0.0
+        self.heartbeat_t = 0.0
+        self.nmt_state = 0
+
+
+class CanopenHardware(Hardware):
+    backend = "canopen"
+
+    def __init__(self, profile, **settings):
+        super().__init__(profile)
+        self.s = CanopenSettings.from_settings(settings, profile.dof)
+        self._rpc = profile.rad_per_count
+        self.counts = Counter()
+        self.on_event = None
+        self._reported: dict[str, float] = {}
+        self.bus: can.BusABC | None = None
+        self.network: canopen.Network | None = None
+        self.axes: list[_Axis] = []
+        self.gripper_node: _Axis | None = None
+        self._nodes: dict[int, _Axis] = {}
+        self._state_machines: set[int] = set()
+        self._link_error: str | None = None
+        self._emcy: list[tuple[int, int]] = []  # (node id, code) not yet reported
+        self._stop = threading.Event()
+        self._reader: threading.Thread | None = None
+        self._keeper: threading.Thread | None = None
+        self._keeper_stop = threading.Event()
+        self._send_lock = threading.Lock()
+        self._streaming = False
+        self._sync_index = 0  # SYNCs sent since the stream began
+        self._tick0_ns: int | None = None
+        self._targets: dict[int, np.ndarray] = {}  # sync index -> the counts sent with it
+        self._prev: tuple[float, np.ndarray] | None = None
+        self._velocity = np.zeros(profile.dof)
+        self._last_counts: np.ndarray | None = None
+        self.end_effector = CanopenGripper(self) if self.s.gripper_node else None
+
+    def _label(self, node_id: int) -> str:
+        if node_id in self.s.node_ids:
+            return f"node {node_id} (joint {self.s.node_ids.index(node_id) + 1})"
+        return f"node {node_id} (gripper)" if node_id == self.s.gripper_node else f"node {node_id}"
+
+    # --- the bus ------------------------------------------------------------------------------------
+    def _open_bus(self) -> can.BusABC:
+        kw = {"interface": self.s.interface, "channel": self.s.channel, "bitrate": self.s.bitrate}
+        if self.s.interface == "slcan":
+            kw.update(tty_baudrate=self.s.tty_baudrate, sleep_after_open=self.s.open_delay_s)
+        if self.s.interface == "virtual":
+            kw.pop("bitrate")
+        try:
+            return can.Bus(**kw)
+        except (can.CanError, OSError, ValueError) as exc:
+            raise HardwareError(f"canopen: cannot open {self.s.interface} {self.s.channel}: {exc}") from None
+
+    def _report(self, event: str, level: str = "warning", **fields) -> None:
+        now = time.monotonic()
+        if self.on_event is not None and now - self._reported.get(event, -1e9) >= 1.0:
+            self._reported[event] = now
+            try:
+                self.on_event(f"link_{event}", level=level, **{"count": self.counts.get(event, 0), **fields})
+            except Exception:  # noqa: BLE001 - a reporting failure must not kill the receive thread
+                self.counts["report_failures"] += 1
+
+    def _read_loop(self) -> None:
+        if self.s.reader_priority > 0:
+            try:
+                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self.s.reader_priority))
+            except (PermissionError, OSError):
+                pass
+        backoff = 0.25
+        while not self._stop.is_set():
+            bus = self.bus
+            try:
+                if bus is None:
+                    raise can.CanOperationError("bus closed")
+                msg = bus.recv(0.05)
+            except (can.CanError, OSError, ValueError, AttributeError, TypeError) as exc:
+                if self._link_error is None:
+                    self._link_error = f"link lost on {self.s.interface} {self.s.channel}: {exc}"
+                    self.counts["link_lost"] += 1
+                    self._report("link_lost", channel=self.s.channel, error=str(exc))
+                self._close_bus()
+                if self._stop.wait(backoff):
+                    return
+                backoff = min(2 * backoff, self.s.reconnect_max_s)
+                try:
+                    self.bus = self._open_bus()
+                    self.network.bus = self.bus
+                    self.counts["reconnects"] += 1
+                    self._report("link_reopened", level="info", channel=self.s.channel)
+                    backoff = 0.25
+                except HardwareError:
+                    self.bus = None
+                continue
+            if msg is None:
+                continue
+            if msg.is_error_frame:
+                self.counts["error_frames"] += 1
+                if msg.arbitration_id & 0x40:  # CAN_ERR_BUSOFF (socketcan)
+                    self._link_error = self._link_error or f"bus off on {self.s.channel}"
+                    self._report("bus_off", channel=self.s.channel)
+                continue
+            if msg.is_remote_frame:
+                continue
+            self.counts["frames_received"] += 1
+            try:
+                self.network.notify(msg.arbitration_id, msg.data, time.monotonic())
+            except Exception as exc:  # noqa: BLE001 - a bad frame is counted, never fatal here
+                self.counts["bad_frames"] += 1
+                self._report("bad_frames", error=f"{type(exc).__name__}: {exc}")
+
+    def _close_bus(self) -> None:
+        bus, self.bus = self.bus, None
+        if bus is not None:
+            try:
+                bus.shutdown()
+            except (can.CanError, OSError):
+                pass
+
+    def _send_cycle(self, counter: int | None) -> None:
+        """The RPDOs, then the SYNC: the drives take the targets at this SYNC."""
+        with self._send_lock:
+            for ax in self.axes:
+                ax.node.rpdo[1].transmit()
+            if self.gripper_node is not None:
+                self.gripper_node.node.rpdo[1].transmit()
+            self.network.sync.transmit(counter)
+
+    def _keep(self) -> None:
+        """During set-up: the cyclic exchange at the loop's rate, until the loop's first write."""
+        period = 1.0 / self.s.rate_hz
+        next_t = time.monotonic()
+        while not self._keeper_stop.is_set():
+            try:
+                with self._send_lock:
+                    if self._keeper_stop.is_set():
+                        return
+                    for ax in self.axes:
+                        ax.node.rpdo[1].transmit()
+                    if self.gripper_node is not None:
+                        self.gripper_node.node.rpdo[1].transmit()
+                    self.network.sync.transmit()
+                    self._sync_index += 1
+            except (can.CanError, OSError, RuntimeError, AttributeError):
+                pass  # the receive thread reports a lost link
+            next_t += period
+            self._keeper_stop.wait(max(0.0, next_t - time.monotonic()))
+
+    def _start_keeper(self) -> None:
+        self._stop_keeper()
+        self._keeper_stop.clear()
+        self._keeper = threading.Thread(target=self._keep, name="canopen-keeper", daemon=True)
+        self._keeper.start()
+
+    def _stop_keeper(self) -> None:
+        """Non-blocking: the keeper checks the flag under the send lock before each cycle."""
+        self._keeper_stop.set()
+        self._keeper = None
+
+    # --- set-up -------------------------------------------------------------------------------------
+    def _on_tpdo(self, entry: _Axis):
+        def on_tpdo(pdo) -> None:
+            entry.statusword = pdo[co.STATUSWORD].raw
+            entry.position = pdo[co.POSITION_ACTUAL].raw
+            entry.sync = self._sync_index
+            entry.t = time.monotonic()
+            self.counts["tpdos"] += 1
+
+        return on_tpdo
+
+    def _on_heartbeat(self, entry: _Axis):
+        def on_heartbeat(can_id: int, data: bytes, timestamp: float) -> None:
+            entry.heartbeat_t = time.monotonic()
+            entry.nmt_state = data[0] & 0x7F if data else 0
+
+        return on_heartbeat
+
+    def _on_emcy(self, node_id: int):
+        def on_emcy(err) -> None:
+            if err.code & 0xFF00 == 0:
+                return  # error reset / no error
+            self.counts["emcy"] += 1
+            self._emcy.append((node_id, err.code))
+            self._report("emcy", node=node_id, code=f"0x{err.code:04X}", error=co.emcy_name(err.code))
+
+        return on_emcy
+
+    def _build_network(self) -> None:
+        self.network = canopen.Network(self.bus)
+        self.axes = []
+        for node_id in self.s.node_ids:
+            self.axes.append(self._add_node(node_id, co.AXIS_EDS))
+        self.gripper_node = self._add_node(self.s.gripper_node, co.GRIPPER_EDS) if self.s.gripper_node else None
+
+    def _add_node(self, node_id: int, eds: str) -> _Axis:
+        node = BaseNode402(node_id, co.eds_path(eds))
+        node.sdo.RESPONSE_TIMEOUT = self.s.sdo_timeout_s
+        self.network.add_node(node)
+        entry = _Axis(node, self._label(node_id))
+        node.tpdo[1].add_callback(self._on_tpdo(entry))
+        self.network.subscribe(0x700 + node_id, self._on_heartbeat(entry))
+        node.emcy.add_callback(self._on_emcy(node_id))
+        self._nodes[node_id] = entry
+        return entry
+
+    def _set_up_node(self, entry: _Axis, axis: int | None) -> None:
+        node, label = entry.node, entry.label
+        node.nmt.state = "PRE-OPERATIONAL"
+        deadline = time.monotonic() + self.s.boot_timeout_s
+        while entry.heartbeat_t == 0.0 or time.monotonic() - entry.heartbeat_t > self.s.heartbeat_timeout_s:
+            if time.monotonic() > deadline:
+                raise HardwareError(
+                    f"canopen: {label} does not answer on {self.s.interface} {self.s.channel} "
+                    f"(no heartbeat within {self.s.boot_timeout_s:g} s)"
+                )
+            time.sleep(0.01)
+        device_type = node.sdo[co.DEVICE_TYPE].raw
+        if device_type != co.DEVICE_TYPE_402_SERVO:
+            raise HardwareError(
+                f"canopen: {label} is device type 0x{device_type:08X}, not a CiA 402 servo drive "
+                f"(0x{co.DEVICE_TYPE_402_SERVO:08X})"
+            )
+        sdo = node.sdo
+        sdo[co.CYCLE_PERIOD_US].raw = round(1e6 / self.s.rate_hz)
+        sdo[co.SYNC_COUNTER_OVERFLOW].raw = SYNC_COUNTER_OVERFLOW
+        sdo[co.HEARTBEAT_PRODUCER_MS].raw = self.s.heartbeat_ms
+        if axis is not None:
+            sdo[co.SYNC_WATCHDOG_PERIODS].raw = self.s.sync_watchdog_periods
+            p = self.profile
+            lo = int(np.ceil(p.position_min_rad[axis] / self._rpc[axis]))
+            hi = int(np.floor(p.position_max_rad[axis] / self._rpc[axis]))
+            sdo[co.SOFTWARE_POSITION_LIMIT][1].raw = lo
+            sdo[co.SOFTWARE_POSITION_LIMIT][2].raw = hi
+            sdo[co.MODES_OF_OPERATION].raw = co.MODE_CSP
+        else:
+            sdo[co.MODES_OF_OPERATION].raw = co.MODE_PROFILE_POSITION
+        for pdo, objects in (
+            (node.rpdo[1], (co.CONTROLWORD, co.TARGET_POSITION)),
+            (node.tpdo[1], (co.STATUSWORD, co.POSITION_ACTUAL)),
+        ):
+            pdo.read()
+            pdo.clear()
+            for index in objects:
+                pdo.add_variable(index)
+            pdo.trans_type = 1  # synchronous, every SYNC
+            pdo.enabled = True
+            pdo.save()
+        if node.id not in self._state_machines:  # its TPDO callback once, however often we recover
+            node.setup_402_state_machine(read_pdos=False)
+            self._state_machines.add(node.id)
+        start, statusword = node.sdo[co.POSITION_ACTUAL].raw, node.sdo[co.STATUSWORD].raw
+        state = co.state_of(statusword)
+        node.tpdo_values[co.STATUSWORD] = statusword
+        node.rpdo[1][co.TARGET_POSITION].raw = start  # hold where it is when enabled
+        # The controlword that keeps the state it is in (a FAULT's reset needs a rising edge later).
+        node.rpdo[1][co.CONTROLWORD].raw = {
+            "FAULT": co.CW_DISABLE_VOLTAGE,
+            "OPERATION ENABLED": co.CW_ENABLE_OPERATION,
+            "SWITCHED ON": co.CW_SWITCH_ON,
+        }.get(state, co.CW_SHUTDOWN)
+        entry.position, entry.statusword = start, statusword
+        node.nmt.state = "OPERATIONAL"
+
+    def _enable(self, entry: _Axis, target: str = "OPERATION ENABLED") -> None:
+        """canopen's CiA 402 state machine, step by step to `target` (a FAULT via its reset)."""
+        try:
+            entry.node.state = target
+        except (RuntimeError, ValueError) as exc:
+            state = co.state_of(entry.statusword)
+            raise HardwareError(f"canopen: {entry.label} did not reach {target} ({exc}; it is {state})") from None
+
+    def _set_up(self) -> None:
+        """The whole set-up (module docstring): every node, then the state machines, then hold."""
+        self._stop_keeper()
+        self._emcy.clear()
+        try:
+            for axis, entry in enumerate(self.axes):
+                self._set_up_node(entry, axis)
+            if self.gripper_node is not None:
+                self._set_up_node(self.gripper_node, None)
+                self.end_effector.reset_targets()
+            self._start_keeper()
+            nodes = [*self.axes, *([self.gripper_node] if self.gripper_node else [])]
+            for entry in nodes:  # every fault reset first: an axis is enabled only once none is in FAULT
+                if co.state_of(entry.statusword) == "FAULT":
+                    self._enable(entry, "SWITCH ON DISABLED")
+            for entry in nodes:
+                self._enable(entry)
+        except canopen.SdoCommunicationError as exc:
+            raise HardwareError(f"canopen: SDO: {exc}") from None
+        except canopen.SdoAbortedError as exc:
+            raise HardwareError(f"canopen: SDO refused: {exc}") from None
+        except canopen.nmt.NmtError as exc:
+            raise HardwareError(f"canopen: NMT: {exc}") from None
+        self._emcy.clear()  # what the nodes said while being reset is not a fault of this run
+        counts = np.array([ax.position for ax in self.axes], dtype=np.int64)
+        self._last_counts = counts
+        self._targets = {self._sync_index: counts}
+        self._prev = None
+        self._velocity = np.zeros(self.profile.dof)
+        now = time.monotonic()
+        for ax in self.axes:
+            ax.t = max(ax.t, now)
+        self._tick0_ns = None
+        self._streaming = True
+
+    # --- lifecycle hooks ----------------------------------------------------------------------------
+    def _on_configure(self) -> None:
+        self.bus = self._open_bus()
+        self._build_network()
+        self._stop.clear()
+        self._link_error = None
+        self._reader = threading.Thread(target=self._read_loop, name="canopen-reader", daemon=True)
+        self._reader.start()
+
+    def _on_activate(self) -> None:
+        self._set_up()
+
+    def _on_deactivate(self) -> None:
+        self._stop_keeper()
+        if self._streaming and not self._link_error:
+            for ax in self.axes:
+                ax.node.rpdo[1][co.CONTROLWORD].raw = co.CW_SHUTDOWN  # power off, holding on the brake
+            try:
+                self._send_cycle(None)
+            except (can.CanError, OSError):
+                pass
+        self._streaming = False
+
+    def _on_write(self, cmd: JointCommand) -> None:
+        if self._link_error:
+            raise HardwareError(f"canopen: {self._link_error}")
+        if self._keeper is not None or not self._keeper_stop.is_set():
+            with self._send_lock:
+                self._stop_keeper()
+        counts = np.rint(cmd.position_rad / self._rpc).astype(np.int64)
+        if self._tick0_ns is None:
+            self._tick0_ns = cmd.stamp_ns
+        ticks = round((cmd.stamp_ns - self._tick0_ns) * self.s.rate_hz * 1e-9)
+        for ax, c in zip(self.axes, counts.tolist(), strict=True):
+            ax.node.rpdo[1][co.TARGET_POSITION].raw = c
+            ax.node.rpdo[1][co.CONTROLWORD].raw = co.CW_ENABLE_OPERATION
+        if self.end_effector is not None:
+            self.end_effector.before_sync()
+        # Counted before it goes out: a TPDO answering this SYNC may come back before send returns.
+        self._sync_index += 1
+        self._targets[self._sync_index] = counts
+        self._targets.pop(self._sync_index - 8, None)
+        try:
+            self._send_cycle(ticks % SYNC_COUNTER_OVERFLOW + 1)
+        except (can.CanError, OSError, RuntimeError) as exc:
+            self._link_error = self._link_error or f"send failed on {self.s.channel}: {exc}"
+            raise HardwareError(f"canopen: {self._link_error}") from None
+        self.counts["syncs"] += 1
+
+    def _on_read(self, now_ns: int) -> JointState:
+        if self._link_error:
+            raise HardwareError(f"canopen: {self._link_error}")
+        if self._emcy and self._streaming:
+            node_id, code = self._emcy.pop(0)
+            self._emcy.clear()
+            raise HardwareError(f"canopen: EMCY from {self._label(node_id)}: 0x{code:04X} {co.emcy_name(code)}")
+        now = time.monotonic()
+        if self._streaming:
+            self._check_alive(now)
+        counts = np.array([ax.position for ax in self.axes], dtype=np.int64)
+        t = max(ax.t for ax in self.axes)
+        q = counts * self._rpc
+        if self._prev is not None and t > self._prev[0]:
+            self._velocity = (q - self._prev[1]) / (t - self._prev[0])
+        if self._prev is None or t > self._prev[0]:
+            self._prev = (t, q)
+        faults = tuple(
+            f"{ax.label}: {co.state_of(ax.statusword)}"
+            for ax in self.axes
+            if self._streaming and co.state_of(ax.statusword) != "OPERATION ENABLED"
+        )
+        answered = min(ax.sync for ax in self.axes)
+        ref_counts = self._targets.get(answered - 1)
+        ref = None if ref_counts is None else ref_counts * self._rpc
+        last = self._targets.get(self._sync_index, counts)
+        vel_counts = np.abs(self._velocity / self._rpc)
+        in_position = bool(
+            np.all(np.abs(last - counts) <= IN_POSITION_COUNTS) and np.all(vel_counts <= IN_POSITION_VELOCITY_COUNTS_S)
+        )
+        return JointState(
+            now_ns,
+            t,
+            q,
+            self._velocity.copy(),
+            counts,
+            in_position,
+            bool(np.any(vel_counts > IN_POSITION_VELOCITY_COUNTS_S)),
+            faults,
+            ref,
+        )
+
+    def _check_alive(self, now: float) -> None:
+        nodes = [*self.axes, *([self.gripper_node] if self.gripper_node else [])]
+        limit = self.s.heartbeat_timeout_s
+        stale = [n for n in nodes if now - n.heartbeat_t > limit]
+        if stale and len(stale) == len(nodes):
+            silent = now - max(n.heartbeat_t for n in nodes)
+            self.counts["bus_silent"] += 1
+            raise HardwareError(
+                f"canopen: bus silent: no heartbeat from any node for {silent:.3f} s "
+                f"(bus off, or the adapter unplugged; consumer time {limit:g} s)"
+            )
+        if stale:
+            n = stale[0]
+            self.counts["heartbeats_lost"] += 1
+            raise HardwareError(
+                f"canopen: heartbeat of {n.label} lost: none for {now - n.heartbeat_t:.3f} s "
+                f"(consumer time {limit:g} s)"
+            )
+        for ax in self.axes:
+            if now - ax.t > self.s.reply_timeout_s:
+                self.counts["timeouts"] += 1
+                raise HardwareError(
+                    f"canopen: no TPDO from {ax.label} for {now - ax.t:.3f} s (timeout {self.s.reply_timeout_s:g} s)"
+                )
+
+    def _on_error(self, reason: str) -> None:
+        """Quick-stop every drive: the keeper sends the quick-stop controlword with the SYNC from
+        now on, so the positions keep coming while the arm stops (the record shows it). A lost
+        link sends nothing: the drives' own SYNC watchdog stops them."""
+        self._streaming = False
+        self._emcy.clear()
+        if self.network is not None and not self._link_error:
+            for ax in self.axes:
+                ax.node.rpdo[1][co.CONTROLWORD].raw = co.CW_QUICK_STOP
+            self._start_keeper()
+
+    def _on_recover(self) -> bool:
+        deadline = time.monotonic() + 10.0
+        while self.bus is None and time.monotonic() < deadline:  # the receive thread reopens with back-off
+            time.sleep(0.05)
+        if self.bus is None:
+            return False
+        self._link_error = None
+        try:
+            self._set_up()
+        except HardwareError as exc:
+            self.error_reason = str(exc)
+            self._report("recover_failed", error=str(exc))
+            return False
+        return True
+
+    def _on_shutdown(self) -> None:
+        self._stop_keeper()
+        self._stop.set()
+        if self._reader is not None:
+            self._reader.join(timeout=2)
+        self._close_bus()
+
+    def stats(self) -> dict[str, int | float]:
+        return {**self.counts, "bus_load": round(self.s.bus_load(), 3)}

@@ -1,0 +1,104 @@
+"""The `[hal.canopen]` settings, checked when pickd starts: every error names the key, the value
+and the limit."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+
+from mk2spec import canopen as co
+
+BITRATES = (10_000, 20_000, 50_000, 100_000, 125_000, 250_000, 500_000, 800_000, 1_000_000)
+MAX_BUS_LOAD = 0.8
+
+
+def cycle_bits(axes: int, gripper: bool) -> int:
+    """One SYNC period's frames: an RPDO and a TPDO per node (6 bytes each: controlword or
+    statusword, and a position), and the SYNC with its counter (1 byte)."""
+    nodes = axes + (1 if gripper else 0)
+    return 2 * nodes * co.frame_bits(6) + co.frame_bits(1)
+
+
+@dataclass(frozen=True)
+class CanopenSettings:
+    interface: str = "socketcan"  # python-can's interface name: socketcan, slcan, virtual, ...
+    channel: str = "can0"  # socketcan: the netdev; slcan: the serial device; virtual: any name
+    bitrate: int = 1_000_000
+    node_ids: tuple[int, ...] = co.AXIS_NODE_IDS
+    gripper_node: int = co.GRIPPER_NODE_ID  # 0: no gripper on the bus
+    rate_hz: float = 250.0  # SYNC rate: one SYNC per tick of the loop
+    heartbeat_ms: int = 50  # written to every node's 0x1017
+    heartbeat_timeout_s: float = 0.15  # the consumer time: no heartbeat for this long is a lost node
+    reply_timeout_s: float = 0.1  # no TPDO from an axis for this long is a lost link
+    sync_watchdog_periods: int = 12  # written to every drive's 0x2000
+    sdo_timeout_s: float = 0.5
+    boot_timeout_s: float = 2.0  # a node's heartbeat at start-up and after a reset
+    reconnect_max_s: float = 4.0
+    reader_priority: int = 49  # SCHED_FIFO of the receive thread when permitted; 0: normal
+    tty_baudrate: int = 115200  # slcan: the adapter's serial speed
+    open_delay_s: float = 0.0  # slcan: wait after opening the port (2.0 for adapters that reset on open)
+
+    @classmethod
+    def from_settings(cls, settings: dict, dof: int) -> CanopenSettings:
+        known = {f.name: f for f in fields(cls)}
+        unknown = sorted(set(settings) - set(known))
+        if unknown:
+            raise ValueError(f"hal.canopen: unknown setting(s) {', '.join(unknown)} (known: {', '.join(known)})")
+        values = dict(settings)
+        if "node_ids" in values:
+            ids = values["node_ids"]
+            if not isinstance(ids, (list, tuple)) or not all(isinstance(i, int) for i in ids):
+                raise ValueError(f"hal.canopen.node_ids: expected a list of {dof} node ids, got {ids!r}")
+            values["node_ids"] = tuple(ids)
+        for name, value in values.items():
+            default = known[name].default
+            if isinstance(default, float) and isinstance(value, int) and not isinstance(value, bool):
+                values[name] = value = float(value)
+            if type(value) is not type(default):
+                raise ValueError(f"hal.canopen.{name}: expected {type(default).__name__}, got {value!r}")
+        s = cls(**values)
+        s.check(dof)
+        return s
+
+    def check(self, dof: int) -> None:
+        import can
+
+        if self.interface not in can.interfaces.VALID_INTERFACES:
+            raise ValueError(
+                f"hal.canopen.interface: unknown python-can interface {self.interface!r} "
+                f"(e.g. socketcan, slcan, virtual)"
+            )
+        if self.bitrate not in BITRATES:
+            raise ValueError(
+                f"hal.canopen.bitrate: {self.bitrate} bit/s is not a CANopen bit rate ({', '.join(map(str, BITRATES))})"
+            )
+        if len(self.node_ids) != dof:
+            raise ValueError(f"hal.canopen.node_ids: {len(self.node_ids)} ids for a {dof}-axis arm")
+        ids = [*self.node_ids, *([self.gripper_node] if self.gripper_node else [])]
+        for i in ids:
+            if not 1 <= i <= 127:
+                raise ValueError(f"hal.canopen: node id {i} is outside 1..127")
+        if len(set(ids)) != len(ids):
+            raise ValueError(f"hal.canopen: node ids {ids} are not distinct (axes and gripper)")
+        for name in ("rate_hz", "heartbeat_timeout_s", "reply_timeout_s", "sdo_timeout_s", "boot_timeout_s"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"hal.canopen.{name}: expected a value > 0, got {getattr(self, name)!r}")
+        if not 1 <= self.heartbeat_ms <= 65535:
+            raise ValueError(f"hal.canopen.heartbeat_ms: expected 1..65535 ms, got {self.heartbeat_ms}")
+        if self.heartbeat_timeout_s * 1000 <= self.heartbeat_ms:
+            raise ValueError(
+                f"hal.canopen.heartbeat_timeout_s: {self.heartbeat_timeout_s:g} s must exceed the heartbeat "
+                f"period heartbeat_ms = {self.heartbeat_ms} ms"
+            )
+        if not 2 <= self.sync_watchdog_periods <= 255:
+            raise ValueError(f"hal.canopen.sync_watchdog_periods: expected 2..255, got {self.sync_watchdog_periods}")
+        load = self.bus_load()
+        if load > MAX_BUS_LOAD:
+            raise ValueError(
+                f"hal.canopen.rate_hz: {self.rate_hz:g} Hz loads the {self.bitrate} bit/s bus {100 * load:.0f}% "
+                f"(limit {100 * MAX_BUS_LOAD:.0f}%: {cycle_bits(len(self.node_ids), bool(self.gripper_node))} bits "
+                f"per SYNC period)"
+            )
+
+    def bus_load(self) -> float:
+        """The cyclic frames' share of the bus, worst-case stuffing (heartbeats add < 1%)."""
+        return cycle_bits(len(self.node_ids), bool(self.gripper_node)) * self.rate_hz / self.bitrate
