@@ -333,6 +333,12 @@ def _backend_settings(cfg) -> dict:
             raise ValueError(
                 f"hal.mk2.rate_hz {rate:g} Hz must equal loop.rate_hz {cfg.rate_hz:g} Hz (one setpoint frame per tick)"
             )
+    if cfg.hal_backend == "canopen":
+        rate = settings.setdefault("rate_hz", cfg.rate_hz)
+        if rate != cfg.rate_hz:
+            raise ValueError(
+                f"hal.canopen.rate_hz {rate:g} Hz must equal loop.rate_hz {cfg.rate_hz:g} Hz (one SYNC per tick)"
+            )
     return settings
 
 

@@ -25,6 +25,7 @@ receive thread reopens the bus with back-off; the arm moves again only after `re
 
 from __future__ import annotations
 
+import contextlib
 import os
 import threading
 import time
@@ -38,6 +39,7 @@ from canopen.profiles.p402 import BaseNode402
 from hal.base import Hardware, HardwareError, JointCommand, JointState
 from hal.canopen.gripper import CanopenGripper
 from hal.canopen.settings import CanopenSettings
+from hal.canopen.slcan import SlcanBus
 from mk2spec import canopen as co
 
 SYNC_COUNTER_OVERFLOW = 240
@@ -48,7 +50,7 @@ IN_POSITION_VELOCITY_COUNTS_S = 200.0
 class _Axis:
     """What the receive thread hears of one node, written there and read by the tick."""
 
-    __slots__ = ("node", "label", "statusword", "position", "sync", "t", "heartbeat_t", "nmt_state")
+    __slots__ = ("node", "label", "statusword", "position", "sync", "t", "heartbeat_t", "nmt_state", "decoders")
 
     def __init__(self, node: BaseNode402, label: str):
         self.node, self.label = node, label
@@ -58,6 +60,7 @@ class _Axis:
         self.t = 0.0
         self.heartbeat_t = 0.0
         self.nmt_state = 0
+        self.decoders = None  # ((byte offset, bytes, OD variable) of the statusword, of the position)
 
 
 class CanopenHardware(Hardware):
@@ -100,11 +103,16 @@ class CanopenHardware(Hardware):
     # --- the bus ------------------------------------------------------------------------------------
     def _open_bus(self) -> can.BusABC:
         kw = {"interface": self.s.interface, "channel": self.s.channel, "bitrate": self.s.bitrate}
-        if self.s.interface == "slcan":
-            kw.update(tty_baudrate=self.s.tty_baudrate, sleep_after_open=self.s.open_delay_s)
         if self.s.interface == "virtual":
             kw.pop("bitrate")
         try:
+            if self.s.interface == "slcan":  # python-can's, writing a cycle at once (hal.canopen.slcan)
+                return SlcanBus(
+                    self.s.channel,
+                    tty_baudrate=self.s.tty_baudrate,
+                    bitrate=self.s.bitrate,
+                    sleep_after_open=self.s.open_delay_s,
+                )
             return can.Bus(**kw)
         except (can.CanError, OSError, ValueError) as exc:
             raise HardwareError(f"canopen: cannot open {self.s.interface} {self.s.channel}: {exc}") from None
@@ -174,14 +182,22 @@ class CanopenHardware(Hardware):
             except (can.CanError, OSError):
                 pass
 
-    def _send_cycle(self, counter: int | None) -> None:
-        """The RPDOs, then the SYNC: the drives take the targets at this SYNC."""
-        with self._send_lock:
+    def _send_cycle(self, counter: int | None, unless_stopped: bool = False) -> None:
+        """The RPDOs, then the SYNC: the drives take the targets at this SYNC. `unless_stopped`:
+        the keeper's cycle, not sent once the loop has taken over."""
+        with self._send_lock, self._batch():
+            if unless_stopped and self._keeper_stop.is_set():
+                return
             for ax in self.axes:
                 ax.node.rpdo[1].transmit()
             if self.gripper_node is not None:
                 self.gripper_node.node.rpdo[1].transmit()
             self.network.sync.transmit(counter)
+
+    def _batch(self):
+        """One write for the cycle's frames where the bus can (slcan), else each on its own."""
+        batch = getattr(self.bus, "batch", None)
+        return batch() if batch is not None else contextlib.nullcontext()
 
     def _keep(self) -> None:
         """During set-up: the cyclic exchange at the loop's rate, until the loop's first write."""
@@ -189,15 +205,10 @@ class CanopenHardware(Hardware):
         next_t = time.monotonic()
         while not self._keeper_stop.is_set():
             try:
-                with self._send_lock:
-                    if self._keeper_stop.is_set():
-                        return
-                    for ax in self.axes:
-                        ax.node.rpdo[1].transmit()
-                    if self.gripper_node is not None:
-                        self.gripper_node.node.rpdo[1].transmit()
-                    self.network.sync.transmit()
-                    self._sync_index += 1
+                if self._keeper_stop.is_set():
+                    return
+                self._sync_index += 1
+                self._send_cycle(None, unless_stopped=True)
             except (can.CanError, OSError, RuntimeError, AttributeError):
                 pass  # the receive thread reports a lost link
             next_t += period
@@ -217,8 +228,13 @@ class CanopenHardware(Hardware):
     # --- set-up -------------------------------------------------------------------------------------
     def _on_tpdo(self, entry: _Axis):
         def on_tpdo(pdo) -> None:
-            entry.statusword = pdo[co.STATUSWORD].raw
-            entry.position = pdo[co.POSITION_ACTUAL].raw
+            # Each TPDO decoded once, by the object dictionary's own types; canopen's 402 cache
+            # (tpdo_values, which its state machine reads) is kept here instead of by its callback.
+            (o1, n1, sw_od), (o2, n2, pos_od) = entry.decoders
+            data = pdo.data
+            entry.statusword = sw = sw_od.decode_raw(data[o1 : o1 + n1])
+            entry.position = pos_od.decode_raw(data[o2 : o2 + n2])
+            entry.node.tpdo_values[co.STATUSWORD] = sw
             entry.sync = self._sync_index
             entry.t = time.monotonic()
             self.counts["tpdos"] += 1
@@ -302,8 +318,13 @@ class CanopenHardware(Hardware):
             pdo.trans_type = 1  # synchronous, every SYNC
             pdo.enabled = True
             pdo.save()
-        if node.id not in self._state_machines:  # its TPDO callback once, however often we recover
+        tpdo = node.tpdo[1]
+        entry.decoders = tuple(
+            (var.offset // 8, var.length // 8, var.od) for var in (tpdo[co.STATUSWORD], tpdo[co.POSITION_ACTUAL])
+        )
+        if node.id not in self._state_machines:
             node.setup_402_state_machine(read_pdos=False)
+            tpdo.callbacks.remove(node.on_TPDOs_update_callback)  # on_tpdo keeps its cache
             self._state_machines.add(node.id)
         start, statusword = node.sdo[co.POSITION_ACTUAL].raw, node.sdo[co.STATUSWORD].raw
         state = co.state_of(statusword)
@@ -420,25 +441,23 @@ class CanopenHardware(Hardware):
         now = time.monotonic()
         if self._streaming:
             self._check_alive(now)
-        counts = np.array([ax.position for ax in self.axes], dtype=np.int64)
-        t = max(ax.t for ax in self.axes)
+        axes = self.axes
+        counts = np.array([ax.position for ax in axes], dtype=np.int64)
+        t = max(ax.t for ax in axes)
         q = counts * self._rpc
         if self._prev is not None and t > self._prev[0]:
             self._velocity = (q - self._prev[1]) / (t - self._prev[0])
         if self._prev is None or t > self._prev[0]:
             self._prev = (t, q)
-        faults = tuple(
-            f"{ax.label}: {co.state_of(ax.statusword)}"
-            for ax in self.axes
-            if self._streaming and co.state_of(ax.statusword) != "OPERATION ENABLED"
-        )
-        answered = min(ax.sync for ax in self.axes)
-        ref_counts = self._targets.get(answered - 1)
+        faults = ()
+        if self._streaming and not all(ax.statusword & 0x6F == 0x27 for ax in axes):  # OPERATION ENABLED
+            faults = tuple(f"{ax.label}: {co.state_of(ax.statusword)}" for ax in axes if ax.statusword & 0x6F != 0x27)
+        ref_counts = self._targets.get(min(ax.sync for ax in axes) - 1)
         ref = None if ref_counts is None else ref_counts * self._rpc
         last = self._targets.get(self._sync_index, counts)
-        vel_counts = np.abs(self._velocity / self._rpc)
-        in_position = bool(
-            np.all(np.abs(last - counts) <= IN_POSITION_COUNTS) and np.all(vel_counts <= IN_POSITION_VELOCITY_COUNTS_S)
+        speed = float(np.max(np.abs(self._velocity) / self._rpc))
+        in_position = (
+            speed <= IN_POSITION_VELOCITY_COUNTS_S and int(np.max(np.abs(last - counts))) <= IN_POSITION_COUNTS
         )
         return JointState(
             now_ns,
@@ -447,7 +466,7 @@ class CanopenHardware(Hardware):
             self._velocity.copy(),
             counts,
             in_position,
-            bool(np.any(vel_counts > IN_POSITION_VELOCITY_COUNTS_S)),
+            speed > IN_POSITION_VELOCITY_COUNTS_S,
             faults,
             ref,
         )
