@@ -26,6 +26,7 @@ receive thread reopens the bus with back-off; the arm moves again only after `re
 from __future__ import annotations
 
 import contextlib
+import logging
 import os
 import threading
 import time
@@ -43,7 +44,12 @@ from hal.canopen.slcan import SlcanBus
 from mk2spec import canopen as co
 
 SYNC_COUNTER_OVERFLOW = 240
+
+# canopen's 402 helper warns, for every node, that the mode of operation is not in a PDO: it is set
+# once by SDO at set-up on purpose (a CSP drive never changes mode while it runs).
+logging.getLogger("canopen.profiles.p402").setLevel(logging.ERROR)
 IN_POSITION_COUNTS = 1
+STOP_CAUSE_SYNCS = 3
 IN_POSITION_VELOCITY_COUNTS_S = 200.0
 
 
@@ -81,6 +87,7 @@ class CanopenHardware(Hardware):
         self._state_machines: set[int] = set()
         self._link_error: str | None = None
         self._emcy: list[tuple[int, int]] = []  # (node id, code) not yet reported
+        self._stopped_at_sync: int | None = None  # a 0xFF00 seen, its cause not yet
         self._stop = threading.Event()
         self._reader: threading.Thread | None = None
         self._keeper: threading.Thread | None = None
@@ -339,6 +346,24 @@ class CanopenHardware(Hardware):
         entry.position, entry.statusword = start, statusword
         node.nmt.state = "OPERATIONAL"
 
+    def _reset_fault(self, entry: _Axis, attempts: int = 5) -> None:
+        """Fault reset: a rising edge of controlword bit 7, again while the drive refuses (its
+        fault still present, the arm still settling), each answered by a fresh statusword."""
+        node = entry.node
+        for _ in range(attempts):
+            node.controlword = co.CW_DISABLE_VOLTAGE
+            node.check_statusword(timeout=0.2)
+            node.controlword = co.CW_FAULT_RESET
+            for _ in range(5):
+                node.check_statusword(timeout=0.2)
+                if co.state_of(entry.statusword) != "FAULT":
+                    return
+        code = node.sdo[co.ERROR_CODE].raw
+        raise HardwareError(
+            f"canopen: {entry.label} refused its fault reset {attempts} times (error code 0x{code:04X} "
+            f"{co.emcy_name(code)})"
+        )
+
     def _enable(self, entry: _Axis, target: str = "OPERATION ENABLED") -> None:
         """canopen's CiA 402 state machine, step by step to `target` (a FAULT via its reset)."""
         try:
@@ -361,7 +386,7 @@ class CanopenHardware(Hardware):
             nodes = [*self.axes, *([self.gripper_node] if self.gripper_node else [])]
             for entry in nodes:  # every fault reset first: an axis is enabled only once none is in FAULT
                 if co.state_of(entry.statusword) == "FAULT":
-                    self._enable(entry, "SWITCH ON DISABLED")
+                    self._reset_fault(entry)
             for entry in nodes:
                 self._enable(entry)
         except canopen.SdoCommunicationError as exc:
@@ -435,9 +460,7 @@ class CanopenHardware(Hardware):
         if self._link_error:
             raise HardwareError(f"canopen: {self._link_error}")
         if self._emcy and self._streaming:
-            node_id, code = self._emcy.pop(0)
-            self._emcy.clear()
-            raise HardwareError(f"canopen: EMCY from {self._label(node_id)}: 0x{code:04X} {co.emcy_name(code)}")
+            self._raise_emcy()
         now = time.monotonic()
         if self._streaming:
             self._check_alive(now)
@@ -471,30 +494,53 @@ class CanopenHardware(Hardware):
             ref,
         )
 
-    def _check_alive(self, now: float) -> None:
+    def _raise_emcy(self) -> None:
+        """A drive's own EMCY names the fault. The drives that stopped only because another did
+        (0xFF00) do not: then the cause is sought for up to STOP_CAUSE_SYNCS more SYNCs, a node
+        whose TPDOs stopped coming (it fell silent) being the usual one."""
+        causes = [e for e in self._emcy if e[1] != co.EMCY_STOPPED_BY_ARM]
+        if causes:
+            node_id, code = causes[0]
+            self._emcy.clear()
+            raise HardwareError(f"canopen: EMCY from {self._label(node_id)}: 0x{code:04X} {co.emcy_name(code)}")
+        if self._stopped_at_sync is None:
+            self._stopped_at_sync = self._sync_index
         nodes = [*self.axes, *([self.gripper_node] if self.gripper_node else [])]
-        limit = self.s.heartbeat_timeout_s
-        stale = [n for n in nodes if now - n.heartbeat_t > limit]
-        if stale and len(stale) == len(nodes):
-            silent = now - max(n.heartbeat_t for n in nodes)
+        silent = [n for n in nodes if n.sync < self._sync_index - 2]
+        if silent or self._sync_index - self._stopped_at_sync >= STOP_CAUSE_SYNCS:
+            reporter = self._label(self._emcy[0][0])
+            self._emcy.clear()
+            self._stopped_at_sync = None
+            cause = (
+                f"{silent[0].label} fell silent (no TPDO for {self._sync_index - silent[0].sync} SYNCs)"
+                if silent
+                else "no node named a cause"
+            )
+            raise HardwareError(f"canopen: the drives stopped the arm (EMCY 0xFF00 from {reporter}): {cause}")
+
+    def _check_alive(self, now: float) -> None:
+        """No TPDO from any axis: the bus (bus-off, the adapter gone); else a node's heartbeat
+        older than the consumer time; else one axis's TPDOs stopped."""
+        timeout = self.s.reply_timeout_s
+        stale = [ax for ax in self.axes if now - ax.t > timeout]
+        if stale and len(stale) == len(self.axes):
             self.counts["bus_silent"] += 1
             raise HardwareError(
-                f"canopen: bus silent: no heartbeat from any node for {silent:.3f} s "
-                f"(bus off, or the adapter unplugged; consumer time {limit:g} s)"
+                f"canopen: bus silent: no frame from any node for {now - max(ax.t for ax in self.axes):.3f} s "
+                f"(bus off, or the adapter unplugged; timeout {timeout:g} s)"
             )
-        if stale:
-            n = stale[0]
-            self.counts["heartbeats_lost"] += 1
-            raise HardwareError(
-                f"canopen: heartbeat of {n.label} lost: none for {now - n.heartbeat_t:.3f} s "
-                f"(consumer time {limit:g} s)"
-            )
-        for ax in self.axes:
-            if now - ax.t > self.s.reply_timeout_s:
-                self.counts["timeouts"] += 1
+        limit = self.s.heartbeat_timeout_s
+        for n in [*self.axes, *([self.gripper_node] if self.gripper_node else [])]:
+            if now - n.heartbeat_t > limit:
+                self.counts["heartbeats_lost"] += 1
                 raise HardwareError(
-                    f"canopen: no TPDO from {ax.label} for {now - ax.t:.3f} s (timeout {self.s.reply_timeout_s:g} s)"
+                    f"canopen: heartbeat of {n.label} lost: none for {now - n.heartbeat_t:.3f} s "
+                    f"(consumer time {limit:g} s)"
                 )
+        if stale:
+            self.counts["timeouts"] += 1
+            ax = stale[0]
+            raise HardwareError(f"canopen: no TPDO from {ax.label} for {now - ax.t:.3f} s (timeout {timeout:g} s)")
 
     def _on_error(self, reason: str) -> None:
         """Quick-stop every drive: the keeper sends the quick-stop controlword with the SYNC from
@@ -502,6 +548,7 @@ class CanopenHardware(Hardware):
         link sends nothing: the drives' own SYNC watchdog stops them."""
         self._streaming = False
         self._emcy.clear()
+        self._stopped_at_sync = None
         if self.network is not None and not self._link_error:
             for ax in self.axes:
                 ax.node.rpdo[1][co.CONTROLWORD].raw = co.CW_QUICK_STOP

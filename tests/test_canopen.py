@@ -1,0 +1,328 @@
+"""The CANopen backend against the simulated drives on python-can's virtual bus (in-process, real
+canopen nodes on both sides, real time at 250 Hz)."""
+
+from __future__ import annotations
+
+import math
+import re
+import struct
+import time
+import uuid
+
+import can
+import numpy as np
+import pytest
+
+from firmware_sim.canopen.drives import SimulatedCanopenArm
+from firmware_sim.canopen.faults import CanFault
+from firmware_sim.canopen.slcan import SlcanBridge, decode_frame, encode_frame
+from hal import GripperState, HardwareError, JointCommand, open_hardware
+from hal.canopen.settings import CanopenSettings
+from mk2spec import canopen as co
+from mk2spec.model import SimParams
+
+RATE_HZ = 250.0
+
+
+class Bench:
+    """The simulated arm and the master on one virtual channel; ticks paced by the wall clock."""
+
+    def __init__(self, profile, sim: dict | None = None, hal: dict | None = None, params=SimParams()):
+        self.profile = profile
+        channel = f"test-{uuid.uuid4().hex[:8]}"
+        self.arm = SimulatedCanopenArm(profile, can.Bus(interface="virtual", channel=channel), params, **(sim or {}))
+        self.hw = open_hardware(
+            "canopen", profile, {"interface": "virtual", "channel": channel, "rate_hz": RATE_HZ, **(hal or {})}
+        )
+        self.t0_ns = time.monotonic_ns()
+        self.k = 0
+
+    def start(self):
+        self.hw.configure()
+        self.hw.activate()
+        self.q0 = self.hw.read(time.monotonic_ns()).position_rad.copy()
+        return self
+
+    def tick(self, q) -> object:
+        """One tick at its deadline: write then read (the loop's order); the state, or the error."""
+        self.k += 1
+        deadline = self.t0_ns + int(self.k * 1e9 / RATE_HZ)
+        while time.monotonic_ns() < deadline:
+            time.sleep(0.0003)
+        now = deadline  # the loop stamps a tick with its deadline
+        try:
+            self.hw.write(JointCommand(np.asarray(q, float), np.zeros(5), np.zeros(5), now))
+            return self.hw.read(now)
+        except HardwareError as exc:
+            return exc
+
+    def move(self, delta_rad, seconds: float, then_s: float = 0.3):
+        """A smoothstep from q0 by delta over `seconds`, then hold; every tick's result."""
+        self.t0_ns, self.k = time.monotonic_ns(), 0
+        out = []
+        n = int((seconds + then_s) * RATE_HZ)
+        for i in range(n):
+            s = min(i / (seconds * RATE_HZ), 1.0)
+            out.append(self.tick(self.q0 + np.asarray(delta_rad) * s * s * (3 - 2 * s)))
+            if isinstance(out[-1], Exception):
+                break
+        return out
+
+    def wait_at_rest(self, timeout_s: float = 3.0) -> None:
+        deadline = time.monotonic() + timeout_s
+        while self.arm.moving():
+            assert time.monotonic() < deadline, "the simulated arm did not come to rest"
+            time.sleep(0.01)
+
+    def close(self):
+        self.hw.shutdown()
+        self.arm.close()
+
+
+@pytest.fixture
+def bench(profile):
+    b = Bench(profile).start()
+    yield b
+    b.close()
+
+
+def _sdo(drive, index, sub=0):
+    """The simulated node's own object dictionary, through its SDO server's local access."""
+    obj = drive.node.sdo[index]
+    return obj.raw if hasattr(obj, "raw") else obj[sub].raw
+
+
+def test_set_up_configures_every_node_by_sdo_and_enables_it(bench, profile):
+    arm = bench.arm
+    for j, ax in enumerate(arm.axes):
+        assert ax.state == "OPERATION ENABLED" and ax.mode == co.MODE_CSP
+        assert _sdo(ax, co.CYCLE_PERIOD_US) == 4000 and _sdo(ax, co.SYNC_COUNTER_OVERFLOW) == 240
+        assert _sdo(ax, co.SYNC_WATCHDOG_PERIODS) == 12 and _sdo(ax, co.HEARTBEAT_PRODUCER_MS) == 50
+        lo, hi = _sdo(ax, co.SOFTWARE_POSITION_LIMIT, 1), _sdo(ax, co.SOFTWARE_POSITION_LIMIT, 2)
+        rpc = profile.rad_per_count[j]
+        assert lo * rpc >= profile.position_min_rad[j] - 1e-12 and (lo - 1) * rpc < profile.position_min_rad[j]
+        assert hi * rpc <= profile.position_max_rad[j] + 1e-12 and (hi + 1) * rpc > profile.position_max_rad[j]
+        # the PDO mapping the master wrote: RPDO1 controlword + target, TPDO1 statusword + position
+        assert [_sdo(ax, 0x1600, s) for s in (0, 1, 2)] == [2, 0x60400010, 0x607A0020]
+        assert [_sdo(ax, 0x1A00, s) for s in (0, 1, 2)] == [2, 0x60410010, 0x60640020]
+        assert _sdo(ax, 0x1800, 2) == 1 and _sdo(ax, 0x1400, 2) == 1  # synchronous
+    assert arm.gripper.state == "OPERATION ENABLED" and arm.gripper.mode == co.MODE_PROFILE_POSITION
+    st = bench.tick(bench.q0)
+    assert st.faults == () and st.in_position and not st.moving
+    assert np.allclose(st.position_rad, profile.home_rad, atol=profile.rad_per_count.max())
+
+
+def test_a_motion_over_the_bus_follows_its_targets_and_settles_to_a_count(bench, profile):
+    delta = np.radians([20.0, -10.0, 0.0, 5.0, 0.0])
+    out = bench.move(delta, 1.0)
+    assert not any(isinstance(s, Exception) for s in out), out[-1]
+    final = out[-1]
+    goal_counts = np.rint((bench.q0 + delta) / profile.rad_per_count)
+    assert np.max(np.abs(final.counts - goal_counts)) <= 1
+    # Mid-move the measurement trails its reference (the target of the SYNC before the one it
+    # answers) by far less than it trails the newest target.
+    mid = out[int(0.5 * RATE_HZ)]
+    assert mid.reference_rad is not None and mid.moving
+    lag_ref = np.abs(mid.reference_rad - mid.position_rad)[0]
+    assert math.degrees(lag_ref) < 0.1
+    assert bench.arm.counters["sync_gaps"] == 0 and bench.hw.stats()["syncs"] >= len(out)
+
+
+def _moving_then(bench, fault: CanFault, delta_deg=(30.0, 15.0, 0.0, 0.0, 0.0), seconds=1.2):
+    """Start a motion, inject the fault a third of the way, tick until the master reports it."""
+    delta = np.radians(delta_deg)
+    bench.t0_ns, bench.k = time.monotonic_ns(), 0
+    n = int(seconds * RATE_HZ)
+    for i in range(3 * n):
+        s = min(i / n, 1.0)
+        if i == n // 3:
+            bench.arm.inject(fault)
+        r = bench.tick(bench.q0 + delta * s * s * (3 - 2 * s))
+        if isinstance(r, Exception):
+            return r, i
+    raise AssertionError("the master never reported the fault")
+
+
+def _stopped_on_the_line(bench, delta_deg):
+    """The arm stopped along the direction it was moving (the synchronised stop)."""
+    moved = bench.arm.model.theta - bench.q0
+    d = np.radians(delta_deg)
+    assert moved[0] > 0
+    assert moved[1] / moved[0] == pytest.approx(d[1] / d[0], abs=0.02)
+    return moved
+
+
+def test_an_emcy_mid_move_faults_names_node_joint_and_code_and_the_arm_stops_on_its_line(bench):
+    err, i = _moving_then(bench, CanFault("emcy", 0.0, node=3))
+    assert re.search(r"EMCY from node 3 \(joint 3\): 0x2310 continuous over-current", str(err)), err
+    bench.hw.on_error(str(err))
+    bench.wait_at_rest()
+    _stopped_on_the_line(bench, (30.0, 15.0, 0.0, 0.0, 0.0))
+    assert bench.arm.axes[2].state == "FAULT" and bench.arm.axes[2].error_code == co.EMCY_OVER_CURRENT
+    assert {bench.arm.axes[k].state for k in (0, 1, 3, 4)} == {"QUICK STOP ACTIVE"}
+    # motion only after the reset: the master's recover resets the fault and enables every drive
+    assert bench.hw.recover()
+    assert all(ax.state == "OPERATION ENABLED" for ax in bench.arm.axes)
+    bench.q0 = bench.hw.read(time.monotonic_ns()).position_rad.copy()
+    out = bench.move(np.radians([-5.0, 0, 0, 0, 0]), 0.5)
+    assert not isinstance(out[-1], Exception) and out[-1].faults == ()
+
+
+def test_a_node_whose_heartbeat_stops_faults_the_master_and_must_reboot_before_a_reset(profile):
+    bench = Bench(profile, hal={"boot_timeout_s": 0.4}).start()
+    try:
+        err, _ = _moving_then(bench, CanFault("heartbeat", 0.0, node=2, duration_s=2.0))
+        assert re.search(r"node 2 \(joint 2\) fell silent|heartbeat of node 2 \(joint 2\) lost", str(err)), err
+        silent_at = time.monotonic()
+        bench.hw.on_error(str(err))
+        bench.wait_at_rest()
+        assert not bench.hw.recover()  # node 2 is still silent: no reset
+        assert "node 2 (joint 2) does not answer" in bench.hw.error_reason
+        time.sleep(max(0.0, 2.2 - (time.monotonic() - silent_at)))  # it reboots: its EDS defaults again
+        assert bench.hw.recover()
+        assert _sdo(bench.arm.axes[1], co.CYCLE_PERIOD_US) == 4000  # configured again
+        assert all(ax.state == "OPERATION ENABLED" for ax in bench.arm.axes)
+    finally:
+        bench.close()
+
+
+def test_bus_off_mid_move_stops_the_arm_on_the_drives_watchdog(bench):
+    err, _ = _moving_then(bench, CanFault("bus-off", 0.0, duration_s=0.5))
+    assert "bus silent: no frame from any node" in str(err), err
+    bench.hw.on_error(str(err))
+    bench.wait_at_rest()
+    _stopped_on_the_line(bench, (30.0, 15.0, 0.0, 0.0, 0.0))
+    time.sleep(0.6)
+    assert any(ax.error_code == co.EMCY_RPDO_TIMEOUT for ax in bench.arm.axes)  # the SYNC watchdog
+    assert bench.hw.recover()
+    assert all(ax.state == "OPERATION ENABLED" for ax in bench.arm.axes)
+
+
+def test_a_master_that_stops_sending_syncs_mid_move_is_stopped_by_the_drives(bench, profile):
+    delta = np.radians([30.0, 0, 0, 0, 0])
+    bench.t0_ns, bench.k = time.monotonic_ns(), 0
+    for i in range(int(0.4 * RATE_HZ)):  # accelerating: then the loop dies
+        s = i / RATE_HZ
+        bench.tick(bench.q0 + delta * s * s)
+    t_dead = time.monotonic()
+    while not any(ax.state == "FAULT" for ax in bench.arm.axes):
+        assert time.monotonic() - t_dead < 0.5
+        time.sleep(0.002)
+    detected = time.monotonic() - t_dead
+    assert detected <= 12 / RATE_HZ + 0.03  # the 0x2000 watchdog: 12 periods of 4 ms
+    assert bench.arm.axes[0].error_code == co.EMCY_RPDO_TIMEOUT
+    bench.wait_at_rest()
+    with pytest.raises(HardwareError, match="EMCY from node 1 \\(joint 1\\): 0x8250"):
+        bench.hw.read(time.monotonic_ns())
+
+
+def test_the_gripper_node_closes_on_a_fruit_or_on_nothing_and_opens(profile):
+    b = Bench(profile, params=SimParams(gripper_close_s=0.25, gripper_open_s=0.15)).start()
+    try:
+        ee = b.hw.end_effector
+        assert ee.read() == GripperState.OPEN
+
+        def until(states, limit_s):
+            t = time.monotonic()
+            seen = []
+            while True:
+                b.tick(b.q0)
+                s = ee.read()
+                if not seen or seen[-1] != s:
+                    seen.append(s)
+                if s in states:
+                    return time.monotonic() - t, seen
+                assert time.monotonic() - t < limit_s, seen
+
+        ee.close()
+        took, seen = until((GripperState.HOLDING, GripperState.EMPTY), 1.0)
+        assert seen[0] == GripperState.CLOSING and seen[-1] == GripperState.HOLDING
+        assert 0.25 <= took <= 0.25 + 0.05
+        ee.open()
+        took, seen = until((GripperState.OPEN,), 1.0)
+        assert GripperState.OPENING in seen and 0.15 <= took <= 0.2
+        b.arm.model.gripper.miss_next(True)
+        ee.close()
+        _, seen = until((GripperState.HOLDING, GripperState.EMPTY), 1.0)
+        assert seen[-1] == GripperState.EMPTY
+        b.arm.inject(CanFault("gripper", 0.0))
+        with pytest.raises(HardwareError, match=r"EMCY from node 6 \(gripper\): 0x5000"):
+            for _ in range(20):
+                r = b.tick(b.q0)
+                if isinstance(r, Exception):
+                    raise r
+        assert ee.read() == GripperState.FAULT
+    finally:
+        b.close()
+
+
+def test_lost_frames_are_survived_and_counted(profile):
+    b = Bench(profile, sim={"drop_fraction": 0.01, "seed": 3}).start()
+    try:
+        delta = np.radians([15.0, 0, 0, 0, 0])
+        out = b.move(delta, 0.8)
+        assert not any(isinstance(s, Exception) for s in out), out[-1]
+        assert b.arm.counters["frames_dropped"] > 0 and b.arm.counters["sync_gaps"] > 0
+        goal = np.rint((b.q0 + delta) / profile.rad_per_count)
+        assert np.max(np.abs(out[-1].counts - goal)) <= 1
+    finally:
+        b.close()
+
+
+def test_a_node_that_is_not_a_402_drive_is_refused_at_set_up(profile):
+    b = Bench(profile)
+    try:
+        b.arm.axes[2].node.data_store[co.DEVICE_TYPE] = {0: struct.pack("<I", 0x000F0191)}
+        with pytest.raises(HardwareError, match=r"node 3 \(joint 3\) is device type 0x000F0191, not a CiA 402"):
+            b.start()
+    finally:
+        b.close()
+
+
+def test_a_missing_node_is_named(profile):
+    b = Bench(profile, hal={"gripper_node": 9, "boot_timeout_s": 0.3})
+    try:
+        with pytest.raises(HardwareError, match=r"node 9 \(gripper\) does not answer on virtual .* within 0.3 s"):
+            b.start()
+    finally:
+        b.close()
+
+
+@pytest.mark.parametrize(
+    "settings, message",
+    [
+        ({"bitrat": 500000}, r"hal.canopen: unknown setting\(s\) bitrat"),
+        ({"bitrate": 300000}, r"hal.canopen.bitrate: 300000 bit/s is not a CANopen bit rate"),
+        ({"node_ids": [1, 2, 3, 4, 4]}, r"node ids \[1, 2, 3, 4, 4, 6\] are not distinct"),
+        ({"node_ids": [1, 2, 3]}, r"hal.canopen.node_ids: 3 ids for a 5-axis arm"),
+        ({"bitrate": 125000, "rate_hz": 250.0}, r"hal.canopen.rate_hz: 250 Hz loads the 125000 bit/s bus 289%"),
+        ({"interface": "carrier-pigeon"}, r"unknown python-can interface 'carrier-pigeon'"),
+        ({"heartbeat_timeout_s": 0.04}, r"heartbeat_timeout_s: 0.04 s must exceed the heartbeat period"),
+        ({"rate_hz": "fast"}, r"hal.canopen.rate_hz: expected float, got 'fast'"),
+    ],
+)
+def test_bad_settings_name_the_key_the_value_and_the_limit(profile, settings, message):
+    with pytest.raises(ValueError, match=message):
+        CanopenSettings.from_settings(settings, profile.dof)
+
+
+def test_bus_load_is_the_worst_case_bits_of_a_cycle():
+    s = CanopenSettings(rate_hz=250.0, bitrate=500_000)
+    # 6 nodes x (RPDO + TPDO) of 6 bytes (115 bits each) + a 1-byte SYNC (65 bits)
+    assert co.frame_bits(6) == 115 and co.frame_bits(1) == 65 and co.frame_bits(8) == 135
+    assert s.bus_load() == pytest.approx((12 * 115 + 65) * 250 / 500_000)
+
+
+def test_slcan_frames_and_commands_round_trip():
+    msg = can.Message(arbitration_id=0x203, data=bytes([0x0F, 0, 0x10, 0x27, 0, 0]), is_extended_id=False)
+    assert encode_frame(msg) == b"t20360F0010270000\r"
+    back = decode_frame("t20360F0010270000")
+    assert back.arbitration_id == 0x203 and bytes(back.data) == bytes(msg.data) and back.dlc == 6
+    assert decode_frame("t2039") is None and decode_frame("t20320F") is None
+    channel = f"test-{uuid.uuid4().hex[:8]}"
+    bridge = SlcanBridge(can.Bus(interface="virtual", channel=channel))
+    assert bridge.command("t0800") == b"\a"  # a frame on a closed channel
+    assert bridge.command("S6") == b"\r" and bridge.bitrate == 500_000
+    assert bridge.command("O") == b"\r" and bridge.command("S8") == b"\a"  # no bit rate change while open
+    assert bridge.command("t0800") == b"z\r" and bridge.command("V") == b"V1013\r"
+    assert bridge.command("Q") == b"\a"
