@@ -97,6 +97,9 @@ class CanopenHardware(Hardware):
         self._sync_index = 0  # SYNCs sent since the stream began
         self._tick0_ns: int | None = None
         self._targets: dict[int, np.ndarray] = {}  # sync index -> the counts sent with it
+        # As many as the TPDO timeout spans: a state that old still pairs with the target it answers
+        # (stale positions against stale targets), so the timeout, not a following error, names it.
+        self._kept_targets = int(self.s.reply_timeout_s * self.s.rate_hz) + 8
         self._prev: tuple[float, np.ndarray] | None = None
         self._velocity = np.zeros(profile.dof)
         self._last_counts: np.ndarray | None = None
@@ -448,7 +451,7 @@ class CanopenHardware(Hardware):
         # Counted before it goes out: a TPDO answering this SYNC may come back before send returns.
         self._sync_index += 1
         self._targets[self._sync_index] = counts
-        self._targets.pop(self._sync_index - 8, None)
+        self._targets.pop(self._sync_index - self._kept_targets, None)
         try:
             self._send_cycle(ticks % SYNC_COUNTER_OVERFLOW + 1)
         except (can.CanError, OSError, RuntimeError) as exc:
@@ -459,10 +462,10 @@ class CanopenHardware(Hardware):
     def _on_read(self, now_ns: int) -> JointState:
         if self._link_error:
             raise HardwareError(f"canopen: {self._link_error}")
-        if self._emcy and self._streaming:
-            self._raise_emcy()
         now = time.monotonic()
         if self._streaming:
+            if any(code != co.EMCY_STOPPED_BY_ARM for _, code in self._emcy):
+                self._diagnose([])  # a node's own EMCY names the fault before any silence it causes
             self._check_alive(now)
         axes = self.axes
         counts = np.array([ax.position for ax in axes], dtype=np.int64)
@@ -472,9 +475,8 @@ class CanopenHardware(Hardware):
             self._velocity = (q - self._prev[1]) / (t - self._prev[0])
         if self._prev is None or t > self._prev[0]:
             self._prev = (t, q)
-        faults = ()
-        if self._streaming and not all(ax.statusword & 0x6F == 0x27 for ax in axes):  # OPERATION ENABLED
-            faults = tuple(f"{ax.label}: {co.state_of(ax.statusword)}" for ax in axes if ax.statusword & 0x6F != 0x27)
+        if self._streaming and (self._emcy or not all(ax.statusword & 0x6F == 0x27 for ax in axes)):
+            self._diagnose([ax for ax in axes if ax.statusword & 0x6F != 0x27])  # 0x27: OPERATION ENABLED
         ref_counts = self._targets.get(min(ax.sync for ax in axes) - 1)
         ref = None if ref_counts is None else ref_counts * self._rpc
         last = self._targets.get(self._sync_index, counts)
@@ -490,57 +492,67 @@ class CanopenHardware(Hardware):
             counts,
             in_position,
             speed > IN_POSITION_VELOCITY_COUNTS_S,
-            faults,
+            (),
             ref,
         )
 
-    def _raise_emcy(self) -> None:
-        """A drive's own EMCY names the fault. The drives that stopped only because another did
-        (0xFF00) do not: then the cause is sought for up to STOP_CAUSE_SYNCS more SYNCs, a node
-        whose TPDOs stopped coming (it fell silent) being the usual one."""
+    def _diagnose(self, not_enabled: list[_Axis]) -> None:
+        """A drive left Operation enabled, or a node sent an EMCY: a HardwareError naming the
+        cause. A drive's own EMCY or FAULT names it. The drives that stopped only because another
+        did (QUICK STOP ACTIVE, EMCY 0xFF00) do not: then the cause is sought for up to
+        STOP_CAUSE_SYNCS more SYNCs, a node whose TPDOs stopped coming (it fell silent) being the
+        usual one."""
         causes = [e for e in self._emcy if e[1] != co.EMCY_STOPPED_BY_ARM]
         if causes:
             node_id, code = causes[0]
             self._emcy.clear()
             raise HardwareError(f"canopen: EMCY from {self._label(node_id)}: 0x{code:04X} {co.emcy_name(code)}")
-        if self._stopped_at_sync is None:
-            self._stopped_at_sync = self._sync_index
+        faulted = [ax for ax in not_enabled if co.state_of(ax.statusword) == "FAULT"]
         nodes = [*self.axes, *([self.gripper_node] if self.gripper_node else [])]
         silent = [n for n in nodes if n.sync < self._sync_index - 2]
-        if silent or self._sync_index - self._stopped_at_sync >= STOP_CAUSE_SYNCS:
-            reporter = self._label(self._emcy[0][0])
+        if self._stopped_at_sync is None:
+            self._stopped_at_sync = self._sync_index
+        if faulted or silent or self._sync_index - self._stopped_at_sync >= STOP_CAUSE_SYNCS:
             self._emcy.clear()
             self._stopped_at_sync = None
-            cause = (
-                f"{silent[0].label} fell silent (no TPDO for {self._sync_index - silent[0].sync} SYNCs)"
-                if silent
-                else "no node named a cause"
-            )
-            raise HardwareError(f"canopen: the drives stopped the arm (EMCY 0xFF00 from {reporter}): {cause}")
+            if faulted:
+                raise HardwareError(f"canopen: {faulted[0].label} is in FAULT")
+            stopped = sorted({co.state_of(ax.statusword) for ax in not_enabled}) or ["EMCY 0xFF00"]
+            others = f"the others stopped the arm ({', '.join(stopped)})"
+            if silent:
+                n = silent[0]
+                raise HardwareError(
+                    f"canopen: {n.label} fell silent (no TPDO for {self._sync_index - n.sync} SYNCs); {others}"
+                )
+            raise HardwareError(f"canopen: the drives stopped the arm ({', '.join(stopped)}); no node named a cause")
 
     def _check_alive(self, now: float) -> None:
-        """No TPDO from any axis: the bus (bus-off, the adapter gone); else a node's heartbeat
-        older than the consumer time; else one axis's TPDOs stopped."""
-        timeout = self.s.reply_timeout_s
+        """A node's heartbeat older than the consumer time, or an axis's TPDOs older than the
+        reply timeout; when no axis has answered the last SYNCs either, the bus itself is silent
+        (bus-off, the adapter gone), not one node."""
+        timeout, limit = self.s.reply_timeout_s, self.s.heartbeat_timeout_s
+        lost = [
+            n for n in (*self.axes, *([self.gripper_node] if self.gripper_node else [])) if now - n.heartbeat_t > limit
+        ]
         stale = [ax for ax in self.axes if now - ax.t > timeout]
-        if stale and len(stale) == len(self.axes):
+        if not (lost or stale):
+            return
+        if not any(ax.sync >= self._sync_index - 3 for ax in self.axes):
             self.counts["bus_silent"] += 1
             raise HardwareError(
                 f"canopen: bus silent: no frame from any node for {now - max(ax.t for ax in self.axes):.3f} s "
-                f"(bus off, or the adapter unplugged; timeout {timeout:g} s)"
+                f"(bus off, or the adapter unplugged)"
             )
-        limit = self.s.heartbeat_timeout_s
-        for n in [*self.axes, *([self.gripper_node] if self.gripper_node else [])]:
-            if now - n.heartbeat_t > limit:
-                self.counts["heartbeats_lost"] += 1
-                raise HardwareError(
-                    f"canopen: heartbeat of {n.label} lost: none for {now - n.heartbeat_t:.3f} s "
-                    f"(consumer time {limit:g} s)"
-                )
-        if stale:
-            self.counts["timeouts"] += 1
-            ax = stale[0]
-            raise HardwareError(f"canopen: no TPDO from {ax.label} for {now - ax.t:.3f} s (timeout {timeout:g} s)")
+        if lost:
+            n = lost[0]
+            self.counts["heartbeats_lost"] += 1
+            raise HardwareError(
+                f"canopen: heartbeat of {n.label} lost: none for {now - n.heartbeat_t:.3f} s "
+                f"(consumer time {limit:g} s)"
+            )
+        self.counts["timeouts"] += 1
+        ax = stale[0]
+        raise HardwareError(f"canopen: no TPDO from {ax.label} for {now - ax.t:.3f} s (timeout {timeout:g} s)")
 
     def _on_error(self, reason: str) -> None:
         """Quick-stop every drive: the keeper sends the quick-stop controlword with the SYNC from

@@ -4,38 +4,51 @@ python-can frames and parses the SLCAN protocol; two of its habits cost a 250 Hz
 on a slow machine (measured: ~2 ms of tick work per cycle of six RPDOs and a SYNC): every frame is
 its own serial write followed by a drain (tcdrain waits until the adapter has taken the bytes),
 and the receive side reads the port one byte per system call. Here a cycle's frames go out in one
-write (`batch()`), no write waits for the drain, a write that cannot complete within
-`write_timeout_s` is an error (the loop never blocks on a hung adapter), and the receive side
+write (`batch()`) that never waits: what the port cannot take now waits for the next write, and a
+backlog past `max_backlog_bytes` is an error (an adapter that takes nothing); the receive side
 takes whatever has arrived in one read and hands python-can one line at a time.
 """
 
 from __future__ import annotations
 
 import contextlib
+import os
 import re
 import time
 
-from can.exceptions import error_check
+from can.exceptions import CanOperationError, error_check
 from can.interfaces.slcan import slcanBus
 
 _LINE_END = re.compile(rb"[\r\a]")
 
 
 class SlcanBus(slcanBus):
-    def __init__(self, *args, write_timeout_s: float = 0.005, **kwargs):
+    def __init__(self, *args, max_backlog_bytes: int = 4096, **kwargs):
         self._batch: bytearray | None = None
         self._rx = bytearray()
-        self.write_timeout_s = write_timeout_s
+        self._tx = bytearray()  # bytes the port did not take yet (sent first, before anything new)
+        self.max_backlog_bytes = max_backlog_bytes
         super().__init__(*args, **kwargs)
-        self.serialPortOrig.write_timeout = write_timeout_s
 
     def _write(self, string: str) -> None:
         data = string.encode() + self.LINE_TERMINATOR
         if self._batch is not None:
             self._batch += data
-            return
+        else:
+            self._push(data)
+
+    def _push(self, data: bytes) -> None:
+        """Never waits: what the port does not take now waits in the backlog for the next write;
+        a backlog past max_backlog_bytes is an adapter that takes nothing (a CanOperationError)."""
+        self._tx += data
         with error_check("Could not write to serial device"):
-            self.serialPortOrig.write(data)
+            try:
+                n = os.write(self.serialPortOrig.fd, self._tx)
+            except BlockingIOError:
+                n = 0
+        del self._tx[:n]
+        if len(self._tx) > self.max_backlog_bytes:
+            raise CanOperationError(f"the adapter takes no frames: {len(self._tx)} bytes waiting to be written")
 
     @contextlib.contextmanager
     def batch(self):
@@ -46,12 +59,7 @@ class SlcanBus(slcanBus):
         finally:
             data, self._batch = self._batch, None
             if data:
-                with error_check("Could not write to serial device"):
-                    self.serialPortOrig.write(bytes(data))
-
-    def send(self, msg, timeout: float | None = None) -> None:
-        # The same timeout every time: python-can reconfigures the port when it changes.
-        super().send(msg, self.write_timeout_s)
+                self._push(bytes(data))
 
     def _read(self, timeout: float | None) -> str | None:
         deadline = None if timeout is None else time.monotonic() + timeout

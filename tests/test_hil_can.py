@@ -1,0 +1,155 @@
+"""pickd on the CANopen backend against the simulated drives behind a simulated SLCAN adapter
+(`python -m firmware_sim --can-slcan`, a real pseudo-terminal, python-can's slcan interface,
+1 Mbit/s paced, 250 Hz SYNC)."""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from bench.hogs import cpu_hogs
+from tests.daemon_proc import BIN, DaemonProcess
+
+
+class CanFirmware:
+    def __init__(self, *flags):
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "firmware_sim", "--can-slcan", *flags],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        kind, self.device = self.proc.stdout.readline().split()
+        assert kind == "SLCAN" and self.device.startswith("/dev/")
+
+    def stop(self):
+        self.proc.kill()
+        self.proc.wait()
+
+
+def _config(device, extra: str = "") -> str:
+    # The simulated drives are a Python process sharing two cores with pytest, pickd and its
+    # planner: the TPDO timeout is wider than the cart's 0.1 s default.
+    return (
+        f'[hal]\nbackend = "canopen"\n[hal.canopen]\ninterface = "slcan"\nchannel = "{device}"\n'
+        f"reply_timeout_s = 0.3\nheartbeat_timeout_s = 0.3\n{extra}"
+    )
+
+
+@contextlib.contextmanager
+def _pickd_on_can(tmp_path, fw_flags=(), extra: str = ""):
+    fw = CanFirmware(*fw_flags)
+    try:
+        d = DaemonProcess(tmp_path, config=_config(fw.device, extra))
+        try:
+            yield fw, d
+        finally:
+            d.stop()
+    finally:
+        fw.stop()
+
+
+def _wait(c, predicate, timeout_s: float = 10.0) -> dict:
+    deadline = time.monotonic() + timeout_s
+    while not predicate(st := c.call("status")):
+        assert time.monotonic() < deadline, st
+        time.sleep(0.05)
+    return st
+
+
+def test_the_default_pick_over_slcan_takes_its_computed_time(tmp_path):
+    with _pickd_on_can(tmp_path) as (fw, d):
+        r = d.pickctl("execute", "--to-fruit", "tomato-2", "--json")
+        assert r.returncode == 0, r.stderr + d.log_path.read_text()[-2000:]
+        result = json.loads(r.stdout)
+        with d.client() as c:
+            st = c.call("status")
+    assert result["outcome"] == "done" and max(result["final_error_counts"]) <= 2, result
+    assert abs(result["measured_s"] / result["computed_s"] - 1) <= 0.03, result
+    link = st["hal"]["link"]
+    assert st["hal"]["backend"] == "canopen" and link["bus_load"] == pytest.approx(0.361, abs=0.001)
+    assert link["tpdos"] > 0.9 * 5 * link["syncs"] > 500  # five axes answer every SYNC
+    assert link.get("emcy", 0) == 0 and link.get("timeouts", 0) == 0
+
+
+def test_the_pick_cycle_over_slcan_with_the_gripper_node_and_cpu_hogs(tmp_path):
+    """Every default fruit picked through the CANopen gripper (node 6), two CPU hogs beside it."""
+    with cpu_hogs(2, seconds=300), _pickd_on_can(tmp_path) as (fw, d):
+        r = d.pickctl("pick", "--all", "--json", timeout=240)
+        assert r.returncode == 0, r.stderr + d.log_path.read_text()[-3000:]
+        cycle = json.loads(r.stdout)
+    assert cycle["state"] == "done" and cycle["picked"] == 3, cycle
+    assert abs(cycle["measured_s"] / cycle["computed_s"] - 1) <= 0.03, cycle
+    assert all(f["outcome"] == "picked" for f in cycle["fruits"])
+
+
+@pytest.mark.parametrize(
+    "fault, reason",
+    [
+        ("emcy:3@0.3", "EMCY from node 3 (joint 3): 0x2310 continuous over-current"),
+        ("heartbeat:2@0.3+1.5", "node 2 (joint 2)"),
+        ("bus-off@0.3+0.8", "bus silent"),
+    ],
+)
+def test_a_can_fault_mid_move_ends_at_rest_in_fault_with_a_readable_record(tmp_path, fault, reason):
+    with _pickd_on_can(tmp_path, ("--can-fault", fault)) as (fw, d):
+        r = d.pickctl("execute", "--to", "100,-60,60,90,0", "--json")
+        assert r.returncode != 0
+        result = json.loads(r.stdout)
+        assert result["outcome"] == "fault" and reason in result["fault"], result
+        with d.client() as c:
+            st = _wait(c, lambda s: s["state"] == "FAULT")
+            assert reason in st["fault"]
+            first = np.array(st["position_deg"])
+            assert np.max(np.abs(first - [0, -90, 90, 90, 0])) > 5  # it had moved ...
+            assert np.max(np.abs(first - [100, -60, 60, 90, 0])) > 5  # ... and stopped short
+            assert c.request("execute", to_fruit="tomato-2")["error"]["code"] == "fault"  # nothing before reset
+            deadline = time.monotonic() + 20  # a silent node or the bus comes back; then the reset holds
+            while (reply := c.request("reset"))["ok"] is not True:
+                assert time.monotonic() < deadline, reply
+                assert reply["error"]["code"] == "reset_refused", reply
+                time.sleep(0.3)
+        summary = subprocess.run(
+            [str(BIN / "pickctl"), "log", "summary", result["record"]], capture_output=True, text=True
+        )
+        assert summary.returncode == 0 and "fault" in summary.stdout, summary.stdout + summary.stderr
+        r = d.pickctl("execute", "--to-fruit", "tomato-2", "--json")
+        assert r.returncode == 0 and json.loads(r.stdout)["outcome"] == "done", r.stdout + r.stderr
+
+
+def test_the_adapter_vanishing_mid_move_then_coming_back(tmp_path):
+    """The simulated adapter's process exits mid-move (a USB plug pulled): FAULT, the bus is reopened
+    with back-off on the same device name once it is back, motion only after the reset."""
+    link = tmp_path / "ttyCAN"  # a stable name, as udev's /dev/serial/by-id gives
+    fw = CanFirmware("--exit-after", "0.3")
+    link.symlink_to(fw.device)
+    d = DaemonProcess(tmp_path, config=_config(link, "reconnect_max_s = 0.5\n"))
+    fw2 = None
+    try:
+        r = d.pickctl("execute", "--to", "100,-60,60,90,0", "--json")
+        result = json.loads(r.stdout)
+        assert result["outcome"] == "fault", result
+        assert any(s in result["fault"] for s in ("link lost", "bus silent")), result
+        with d.client() as c:
+            fw2 = CanFirmware()
+            link.unlink()
+            link.symlink_to(fw2.device)
+            deadline = time.monotonic() + 20
+            while (reply := c.request("reset"))["ok"] is not True:
+                assert time.monotonic() < deadline, reply
+                time.sleep(0.3)
+            st = c.call("status")
+            assert st["state"] == "IDLE" and st["hal"]["link"]["reconnects"] >= 1, st
+        r = d.pickctl("execute", "--to-fruit", "tomato-2", "--json")
+        assert r.returncode == 0 and json.loads(r.stdout)["outcome"] == "done", r.stdout + r.stderr
+    finally:
+        d.stop()
+        fw.stop()
+        if fw2 is not None:
+            fw2.stop()
