@@ -1,7 +1,7 @@
 """Serial link benchmark over a real pseudo-terminal: round-trip latency and sustained stream rate
 (stream mode), poll round trip and upload rate (program mode).
 
-    python -m bench.link [--seconds 3] [--write-docs]
+    python -m bench.link [--seconds 3] [--only serial|can] [--write-docs]
 
 For each baud rate, `python -m firmware_sim --pty --baud B` paces both directions of the line at B
 (8N1), and pyserial talks to it as the driver does: round trip = a setpoint frame out until the
@@ -9,6 +9,12 @@ state frame answering it is parsed; sustained rate = state frames per second wit
 up to 8 setpoints in flight, against the protocol's budget (docs/mk2-protocol.md). Program mode:
 a poll (Q) until its P frame is parsed, and SETPV lines with 4 in flight, as the driver uploads a
 segment.
+
+CAN (the canopen backend, 250 Hz): the bus load of one SYNC period's frames (five drives and the
+gripper: an RPDO and a TPDO each, and the SYNC) at 500 kbit/s and 1 Mbit/s, worst-case stuffing;
+and, over `python -m firmware_sim --can-slcan --bitrate B` with python-can's slcan interface as
+pickd uses it (hal.canopen), the SYNC-to-state round trip (the SYNC sent until every axis's TPDO
+answering it is decoded) and the host's work per tick (write: six RPDOs and the SYNC; read).
 """
 
 from __future__ import annotations
@@ -138,11 +144,108 @@ def measure_program(baud: int, points: int = 40) -> dict:
     }
 
 
+CAN_BITRATES = (500_000, 1_000_000)
+CAN_RATE_HZ = 250.0
+
+
+def measure_can(bitrate: int, seconds: float) -> dict:
+    """The canopen backend over the SLCAN pty at `bitrate`: round trips and the host's tick work."""
+    from daemon.core.robot import default_profile
+    from hal import JointCommand, open_hardware
+
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "firmware_sim", "--can-slcan", "--bitrate", str(bitrate)],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    device = proc.stdout.readline().split()[1]
+    profile = default_profile()
+    hw = open_hardware(
+        "canopen", profile, {"interface": "slcan", "channel": device, "bitrate": bitrate, "rate_hz": CAN_RATE_HZ}
+    )
+    try:
+        hw.configure()
+        hw.activate()
+        q = hw.read(time.monotonic_ns()).position_rad
+        zero = np.zeros(profile.dof)
+        period_ns = int(1e9 / CAN_RATE_HZ)
+        # Each TPDO's arrival, with the index of the SYNC it answers (the last one sent).
+        arrivals: list[list[tuple[int, float]]] = [[] for _ in hw.axes]
+        for j, ax in enumerate(hw.axes):
+            ax.node.tpdo[1].add_callback(lambda pdo, j=j: arrivals[j].append((hw._sync_index, time.monotonic())))
+        sent: dict[int, float] = {}
+        work = []
+        t0 = time.monotonic_ns()
+        frames0 = hw.stats().get("frames_received", 0)
+        k = 0
+        while time.monotonic_ns() - t0 < seconds * 1e9:
+            k += 1
+            deadline = t0 + k * period_ns
+            while time.monotonic_ns() < deadline:
+                time.sleep(0.0002)
+            a = time.perf_counter()
+            sent[hw._sync_index + 1] = time.monotonic()  # the write's SYNC carries the next index
+            hw.write(JointCommand(q, zero, zero, deadline))
+            hw.read(deadline)
+            work.append(time.perf_counter() - a)
+        time.sleep(0.05)
+        first: list[dict[int, float]] = [{} for _ in hw.axes]
+        for j, log in enumerate(arrivals):
+            for index, t in log:
+                first[j].setdefault(index, t)
+        rtt = [max(f[i] for f in first) - t for i, t in sent.items() if all(i in f for f in first)]
+        elapsed = (time.monotonic_ns() - t0) * 1e-9
+        frames = hw.stats().get("frames_received", 0) - frames0
+    finally:
+        hw.shutdown()
+        proc.kill()
+        proc.wait()
+    rtt_ms, work_us = np.array(rtt) * 1e3, np.array(work) * 1e6
+    return {
+        "bitrate": bitrate,
+        "load": hw.s.bus_load(),
+        "cycles": k,
+        "answered": len(rtt) / len(sent),
+        "rtt_med_ms": float(np.median(rtt_ms)),
+        "rtt_p99_ms": float(np.percentile(rtt_ms, 99)),
+        "work_med_us": float(np.median(work_us)),
+        "work_p99_us": float(np.percentile(work_us, 99)),
+        "rx_frames_s": frames / elapsed,
+    }
+
+
+def can_lines(seconds: float) -> list[str]:
+    from hal.canopen.settings import cycle_bits
+    from mk2spec import canopen as co
+
+    bits = cycle_bits(5, True)
+    lines = [
+        f"CAN at {CAN_RATE_HZ:g} Hz, five drives and the gripper: {bits} bits per SYNC period worst case "
+        f"(12 PDOs of 6 bytes, {co.frame_bits(6)} bits each, and a 1-byte SYNC, {co.frame_bits(1)} bits).",
+        "",
+        "| bit rate | bus load (worst case) | SYNC-to-state round trip median / p99 (ms) | SYNCs answered "
+        "by every axis | host work per tick median / p99 (us) | frames received per s |",
+        "|---|---|---|---|---|---|",
+    ]
+    for r in (measure_can(b, seconds) for b in CAN_BITRATES):
+        lines.append(
+            f"| {r['bitrate'] // 1000} kbit/s | {100 * r['load']:.0f}% | "
+            f"{r['rtt_med_ms']:.2f} / {r['rtt_p99_ms']:.2f} | "
+            f"{100 * r['answered']:.1f}% of {r['cycles']} | {r['work_med_us']:.0f} / {r['work_p99_us']:.0f} | "
+            f"{r['rx_frames_s']:.0f} |"
+        )
+    return lines
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=3.0)
+    ap.add_argument("--only", choices=("serial", "can"), default=None)
     ap.add_argument("--write-docs", action="store_true")
     args = ap.parse_args()
+    if args.only == "can":
+        print("\n".join(can_lines(args.seconds)))
+        return
     rows = [measure(b, args.seconds) for b in BAUDS]
     lines = [
         "| baud | round trip median / p99 (ms) | sustained state frames/s | line limit (100% of the downlink) | "
@@ -168,6 +271,8 @@ def main() -> None:
             f"| {r['baud']} | {r['poll_med_ms']:.1f} / {r['poll_p99_ms']:.1f} | {r['poll_limit_hz']:.0f} | "
             f"{r['point_ms']:.1f} ({r['line_bytes']} + 10 bytes) | {16 * r['point_ms'] / 1000:.2f} s |"
         )
+    if args.only is None:
+        lines += ["", *can_lines(args.seconds)]
     from bench.docs import publish
 
     publish("link", f"python -m bench.link --seconds {args.seconds:g} --write-docs", "\n".join(lines), args.write_docs)

@@ -112,6 +112,16 @@ def test_set_up_configures_every_node_by_sdo_and_enables_it(bench, profile):
     assert np.allclose(st.position_rad, profile.home_rad, atol=profile.rad_per_count.max())
 
 
+def test_the_drives_hold_a_target_beyond_the_software_limits_the_master_wrote(bench, profile):
+    """The master's LimitGuard refuses such a setpoint; the drive is the second line (0x607D)."""
+    ax = bench.arm.axes[0]
+    hi = _sdo(ax, co.SOFTWARE_POSITION_LIMIT, 2)
+    ax.on_target(hi + 1000)
+    assert ax.target_counts == hi and ax.statusword() & co.SW_INTERNAL_LIMIT
+    ax.on_target(hi - 5)
+    assert ax.target_counts == hi - 5 and not ax.statusword() & co.SW_INTERNAL_LIMIT
+
+
 def test_a_motion_over_the_bus_follows_its_targets_and_settles_to_a_count(bench, profile):
     delta = np.radians([20.0, -10.0, 0.0, 5.0, 0.0])
     out = bench.move(delta, 1.0)

@@ -234,12 +234,23 @@ class AxisDrive(_Drive):
         self.target_counts: int | None = None
         self.hold_counts = int(arm.model.counts[joint])
         self.missed_periods = 0
+        self.limited = False
 
     def position_counts(self) -> int:
         return int(self.arm.model.counts[self.joint])
 
+    def _limits(self) -> tuple[int, int]:
+        """0x607D, as the master wrote it (else the EDS default: no limit)."""
+        store = self.node.data_store.get(co.SOFTWARE_POSITION_LIMIT, {})
+        od = self.node.object_dictionary[co.SOFTWARE_POSITION_LIMIT]
+        lo, hi = (_I32.unpack(store[k])[0] if k in store else int(od[k].default) for k in (1, 2))
+        return lo, hi
+
     def on_target(self, target: int) -> None:
-        self.target_counts = target
+        """A target beyond the software position limits is held at the limit (statusword bit 11)."""
+        lo, hi = self._limits()
+        self.limited = not lo <= target <= hi
+        self.target_counts = min(max(target, lo), hi)
 
     def can_enable(self) -> bool:
         """An axis follows targets again only once the arm's stop is cleared (at rest, no FAULT)."""
@@ -265,6 +276,8 @@ class AxisDrive(_Drive):
         sw = super().statusword()
         if self.state == "OPERATION ENABLED":
             sw |= co.SW_TARGET_IGNORED  # in CSP: 1 = following the targets
+        if self.limited:
+            sw |= co.SW_INTERNAL_LIMIT
         return sw
 
 

@@ -8,7 +8,9 @@ from dataclasses import dataclass, fields
 from mk2spec import canopen as co
 
 BITRATES = (10_000, 20_000, 50_000, 100_000, 125_000, 250_000, 500_000, 800_000, 1_000_000)
-MAX_BUS_LOAD = 0.8
+# The cycle must leave the bus time for the answers to come back within the period: the TPDOs of
+# a SYNC are paired with it by arriving before the next one (hal.canopen.driver).
+MAX_BUS_LOAD = 0.6
 
 
 def cycle_bits(axes: int, gripper: bool) -> int:
