@@ -120,13 +120,19 @@ def serve_fd(read_fd: int, write, controller: Mk2Controller, baud_of, exit_after
                 return
 
 
-def serve_pty(controller: Mk2Controller, baud: int | None, exit_after_s: float | None, out=sys.stdout) -> None:
+def open_raw_pty() -> tuple[int, int, str]:
+    """A pseudo-terminal in raw mode (no echo, no line editing, no CR/LF translation): its master
+    and slave fds and the slave's path, the device a host opens."""
     master, slave = os.openpty()
-    name = os.ttyname(slave)
-    attrs = termios.tcgetattr(slave)  # raw: no echo, no line editing, no CR/LF translation
+    attrs = termios.tcgetattr(slave)
     attrs[0] = attrs[1] = attrs[3] = 0
     attrs[2] = termios.CS8 | termios.CREAD | termios.CLOCAL
     termios.tcsetattr(slave, termios.TCSANOW, attrs)
+    return master, slave, os.ttyname(slave)
+
+
+def serve_pty(controller: Mk2Controller, baud: int | None, exit_after_s: float | None, out=sys.stdout) -> None:
+    master, slave, name = open_raw_pty()
     print(f"PTY {name}", file=out, flush=True)
     # Keep our slave fd open, so the pty survives a host that closes and reopens it (a reconnect).
     while True:

@@ -86,3 +86,22 @@ class DaemonProcess:
                 self.proc.wait()
         self._log.close()
         return self.proc.returncode
+
+
+class FirmwareProcess:
+    """`python -m firmware_sim TRANSPORT FLAGS...` as a real process; `device` is the path it prints
+    on its first line (`PTY /dev/pts/N`, `SLCAN /dev/pts/N`)."""
+
+    def __init__(self, transport: str, kind: str, *flags: str):
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "firmware_sim", transport, *flags],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        printed, self.device = self.proc.stdout.readline().split()
+        assert printed == kind and self.device.startswith("/dev/")
+
+    def stop(self) -> None:
+        self.proc.kill()
+        self.proc.wait()

@@ -41,7 +41,7 @@ def test_backend_settings_and_overrides(tmp_path):
         ({"loop": {"lock_memory": "yes"}}, r"loop.lock_memory: expected bool, got 'yes'"),
         ({"loop": {"rate_hz": "fast"}}, r"loop.rate_hz: expected int or float, got 'fast'"),
         ({"loop": {"rate_hz": 0}}, r"loop.rate_hz: expected a value > 0, got 0"),
-        ({"hal": {"backend": "canbus"}}, r"hal.backend: unknown backend 'canbus' \(known: mk2, sim\)"),
+        ({"hal": {"backend": "canbus"}}, r"hal.backend: unknown backend 'canbus' \(known: canopen, mk2, sim\)"),
         ({"robot": {"profile": "/nope/mk3.toml"}}, r"robot.profile: file /nope/mk3.toml does not exist"),
         ({"planer": {}}, r"unknown section\(s\) planer"),
         ({"loop": {"realtime_priority": 120}}, r"loop.realtime_priority: expected 0 \(normal\) to 99, got 120"),

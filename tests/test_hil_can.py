@@ -7,30 +7,18 @@ from __future__ import annotations
 import contextlib
 import json
 import subprocess
-import sys
 import time
 
 import numpy as np
 import pytest
 
 from bench.hogs import cpu_hogs
-from tests.daemon_proc import BIN, DaemonProcess
+from tests.daemon_proc import BIN, DaemonProcess, FirmwareProcess
 
 
-class CanFirmware:
+class CanFirmware(FirmwareProcess):
     def __init__(self, *flags):
-        self.proc = subprocess.Popen(
-            [sys.executable, "-m", "firmware_sim", "--can-slcan", *flags],
-            stdout=subprocess.PIPE,
-            stderr=subprocess.PIPE,
-            text=True,
-        )
-        kind, self.device = self.proc.stdout.readline().split()
-        assert kind == "SLCAN" and self.device.startswith("/dev/")
-
-    def stop(self):
-        self.proc.kill()
-        self.proc.wait()
+        super().__init__("--can-slcan", "SLCAN", *flags)
 
 
 def _config(device, extra: str = "") -> str:
@@ -106,7 +94,10 @@ def test_a_can_fault_mid_move_ends_at_rest_in_fault_with_a_readable_record(tmp_p
         with d.client() as c:
             st = _wait(c, lambda s: s["state"] == "FAULT")
             assert reason in st["fault"]
-            first = np.array(st["position_deg"])
+            time.sleep(0.5)  # the quick stop takes at most ~0.4 s from full speed
+            first = np.array(c.call("status")["position_deg"])
+            time.sleep(0.3)
+            assert np.max(np.abs(np.array(c.call("status")["position_deg"]) - first)) < 0.01  # at rest
             assert np.max(np.abs(first - [0, -90, 90, 90, 0])) > 5  # it had moved ...
             assert np.max(np.abs(first - [100, -60, 60, 90, 0])) > 5  # ... and stopped short
             assert c.request("execute", to_fruit="tomato-2")["error"]["code"] == "fault"  # nothing before reset

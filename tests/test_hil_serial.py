@@ -18,23 +18,12 @@ import serial
 from bench.hogs import cpu_hogs
 from daemon.core.robot import default_profile as d_profile
 from mk2spec import protocol as wire
-from tests.daemon_proc import DaemonProcess
+from tests.daemon_proc import DaemonProcess, FirmwareProcess
 
 
-class Firmware:
+class Firmware(FirmwareProcess):
     def __init__(self, *flags):
-        self.proc = subprocess.Popen(
-            [sys.executable, "-m", "firmware_sim", "--pty", *flags],
-            stdout=subprocess.PIPE,
-            stderr=subprocess.PIPE,
-            text=True,
-        )
-        kind, self.device = self.proc.stdout.readline().split()
-        assert kind == "PTY" and self.device.startswith("/dev/")
-
-    def stop(self):
-        self.proc.kill()
-        self.proc.wait()
+        super().__init__("--pty", "PTY", *flags)
 
 
 # The simulated controller is a Python process sharing two cores with pytest, pickd and its

@@ -21,12 +21,12 @@ import itertools
 import os
 import select
 import sys
-import termios
 import threading
 import time
 
 import can
 
+from firmware_sim.serve import open_raw_pty
 from mk2spec.canopen import frame_bits
 
 BITRATE_CODES = {
@@ -160,12 +160,7 @@ class SlcanBridge:
         """Open a pseudo-terminal, print `SLCAN /dev/pts/N`, serve until killed. The slave end stays
         open here, so a host that closes and reopens it (a reconnect) finds it again. `exit_when`:
         a callable, true when the simulated adapter should vanish (fault injection)."""
-        master, slave = os.openpty()
-        name = os.ttyname(slave)
-        attrs = termios.tcgetattr(slave)  # raw: no echo, no line editing, no CR/LF translation
-        attrs[0] = attrs[1] = attrs[3] = 0
-        attrs[2] = termios.CS8 | termios.CREAD | termios.CLOCAL
-        termios.tcsetattr(slave, termios.TCSANOW, attrs)
+        master, _slave, name = open_raw_pty()
         os.set_blocking(master, False)
         print(f"SLCAN {name}", file=out, flush=True)
         threading.Thread(target=self._from_bus, name="slcan-from-bus", daemon=True).start()

@@ -27,10 +27,8 @@ from __future__ import annotations
 
 import contextlib
 import logging
-import os
 import threading
 import time
-from collections import Counter
 
 import can
 import canopen
@@ -41,6 +39,7 @@ from hal.base import Hardware, HardwareError, JointCommand, JointState
 from hal.canopen.gripper import CanopenGripper
 from hal.canopen.settings import CanopenSettings
 from hal.canopen.slcan import SlcanBus
+from hal.link_events import LinkEvents
 from mk2spec import canopen as co
 
 SYNC_COUNTER_OVERFLOW = 240
@@ -69,16 +68,15 @@ class _Axis:
         self.decoders = None  # ((byte offset, bytes, OD variable) of the statusword, of the position)
 
 
-class CanopenHardware(Hardware):
+class CanopenHardware(LinkEvents, Hardware):
     backend = "canopen"
 
     def __init__(self, profile, **settings):
         super().__init__(profile)
         self.s = CanopenSettings.from_settings(settings, profile.dof)
         self._rpc = profile.rad_per_count
-        self.counts = Counter()
-        self.on_event = None
-        self._reported: dict[str, float] = {}
+        self._init_link_events()
+        self.reader_priority = self.s.reader_priority
         self.bus: can.BusABC | None = None
         self.network: canopen.Network | None = None
         self.axes: list[_Axis] = []
@@ -127,21 +125,8 @@ class CanopenHardware(Hardware):
         except (can.CanError, OSError, ValueError) as exc:
             raise HardwareError(f"canopen: cannot open {self.s.interface} {self.s.channel}: {exc}") from None
 
-    def _report(self, event: str, level: str = "warning", **fields) -> None:
-        now = time.monotonic()
-        if self.on_event is not None and now - self._reported.get(event, -1e9) >= 1.0:
-            self._reported[event] = now
-            try:
-                self.on_event(f"link_{event}", level=level, **{"count": self.counts.get(event, 0), **fields})
-            except Exception:  # noqa: BLE001 - a reporting failure must not kill the receive thread
-                self.counts["report_failures"] += 1
-
     def _read_loop(self) -> None:
-        if self.s.reader_priority > 0:
-            try:
-                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self.s.reader_priority))
-            except (PermissionError, OSError):
-                pass
+        self._realtime()
         backoff = 0.25
         while not self._stop.is_set():
             bus = self.bus
@@ -286,17 +271,23 @@ class CanopenHardware(Hardware):
         self._nodes[node_id] = entry
         return entry
 
-    def _set_up_node(self, entry: _Axis, axis: int | None) -> None:
-        node, label = entry.node, entry.label
-        node.nmt.state = "PRE-OPERATIONAL"
-        deadline = time.monotonic() + self.s.boot_timeout_s
-        while entry.heartbeat_t == 0.0 or time.monotonic() - entry.heartbeat_t > self.s.heartbeat_timeout_s:
+    def _await_heartbeats(self, nodes: list[_Axis]) -> None:
+        """Every node to pre-operational, then a heartbeat from each sent after that: one heard
+        before may be a node's last (it fell silent since)."""
+        asked = time.monotonic()
+        for entry in nodes:
+            entry.node.nmt.state = "PRE-OPERATIONAL"
+        deadline = asked + self.s.boot_timeout_s
+        while missing := [n for n in nodes if n.heartbeat_t <= asked]:
             if time.monotonic() > deadline:
                 raise HardwareError(
-                    f"canopen: {label} does not answer on {self.s.interface} {self.s.channel} "
+                    f"canopen: {missing[0].label} does not answer on {self.s.interface} {self.s.channel} "
                     f"(no heartbeat within {self.s.boot_timeout_s:g} s)"
                 )
-            time.sleep(0.01)
+            time.sleep(0.005)
+
+    def _set_up_node(self, entry: _Axis, axis: int | None) -> None:
+        node, label = entry.node, entry.label
         device_type = node.sdo[co.DEVICE_TYPE].raw
         if device_type != co.DEVICE_TYPE_402_SERVO:
             raise HardwareError(
@@ -379,25 +370,23 @@ class CanopenHardware(Hardware):
         """The whole set-up (module docstring): every node, then the state machines, then hold."""
         self._stop_keeper()
         self._emcy.clear()
-        try:
-            for axis, entry in enumerate(self.axes):
-                self._set_up_node(entry, axis)
-            if self.gripper_node is not None:
-                self._set_up_node(self.gripper_node, None)
-                self.end_effector.reset_targets()
-            self._start_keeper()
-            nodes = [*self.axes, *([self.gripper_node] if self.gripper_node else [])]
-            for entry in nodes:  # every fault reset first: an axis is enabled only once none is in FAULT
-                if co.state_of(entry.statusword) == "FAULT":
-                    self._reset_fault(entry)
-            for entry in nodes:
-                self._enable(entry)
-        except canopen.SdoCommunicationError as exc:
-            raise HardwareError(f"canopen: SDO: {exc}") from None
-        except canopen.SdoAbortedError as exc:
-            raise HardwareError(f"canopen: SDO refused: {exc}") from None
-        except canopen.nmt.NmtError as exc:
-            raise HardwareError(f"canopen: NMT: {exc}") from None
+        nodes = [*self.axes, *([self.gripper_node] if self.gripper_node else [])]
+        self._await_heartbeats(nodes)
+        for axis, entry in enumerate(nodes):
+            try:
+                self._set_up_node(entry, axis if axis < len(self.axes) else None)
+            except canopen.SdoCommunicationError as exc:
+                raise HardwareError(f"canopen: {entry.label}: SDO: {exc}") from None
+            except canopen.SdoAbortedError as exc:
+                raise HardwareError(f"canopen: {entry.label}: SDO refused: {exc}") from None
+        if self.gripper_node is not None:
+            self.end_effector.reset_targets()
+        self._start_keeper()
+        for entry in nodes:  # every fault reset first: an axis is enabled only once none is in FAULT
+            if co.state_of(entry.statusword) == "FAULT":
+                self._reset_fault(entry)
+        for entry in nodes:
+            self._enable(entry)
         self._emcy.clear()  # what the nodes said while being reset is not a fault of this run
         counts = np.array([ax.position for ax in self.axes], dtype=np.int64)
         self._last_counts = counts

@@ -27,6 +27,7 @@ import serial
 
 from hal.base import Hardware, HardwareError, JointCommand, JointState
 from hal.end_effector import EndEffector, GripperState
+from hal.link_events import LinkEvents
 from mk2spec import protocol as wire
 
 CHECKSUM_RETRIES = 3  # a command refused for its checksum was not executed: send it again, this often
@@ -51,7 +52,7 @@ class Mk2Gripper(EndEffector):
         return state
 
 
-class Mk2SerialHardware(Hardware):
+class Mk2SerialHardware(LinkEvents, Hardware):
     backend = "mk2"
     mode = "stream"
 
@@ -83,9 +84,7 @@ class Mk2SerialHardware(Hardware):
             command_timeout_s,
             reconnect_max_s,
         )
-        self.counts = Counter()
-        self.on_event = None  # callable(event, **fields): the supervisor logs and records it
-        self._reported: dict[str, float] = {}
+        self._init_link_events()
         self._port: serial.SerialBase | None = None
         self._lines: queue.Queue = queue.Queue()
         self._state: wire.StateFrame | None = None
@@ -123,29 +122,6 @@ class Mk2SerialHardware(Hardware):
         except (serial.SerialException, OSError, ValueError) as exc:
             raise HardwareError(f"mk2: cannot open {self.url}: {exc}") from None
         self._link_error = None
-
-    def _report(self, event: str, level: str = "warning", **fields) -> None:
-        """Tell the supervisor, at most once a second per kind of event (with the running count)."""
-        now = time.monotonic()
-        if self.on_event is not None and now - self._reported.get(event, -1e9) >= 1.0:
-            self._reported[event] = now
-            try:
-                self.on_event(
-                    f"link_{event}" if not event.startswith("link_") else event,
-                    level=level,
-                    **{"count": self.counts.get(event, 0), **fields},
-                )
-            except Exception:  # noqa: BLE001 - a reporting failure must not kill the reader thread
-                self.counts["report_failures"] += 1
-
-    def _realtime(self) -> None:
-        """The link's threads are part of the control path (states, timeouts, polls): real-time
-        like the loop when permitted (root, CAP_SYS_NICE or the unit's LimitRTPRIO), else normal."""
-        if self.reader_priority > 0:
-            try:
-                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self.reader_priority))
-            except (PermissionError, OSError):
-                pass
 
     def _read_loop(self) -> None:
         self._realtime()
