@@ -148,8 +148,9 @@ CAN_BITRATES = (500_000, 1_000_000)
 CAN_RATE_HZ = 250.0
 
 
-def measure_can(bitrate: int, seconds: float) -> dict:
-    """The canopen backend over the SLCAN pty at `bitrate`: round trips and the host's tick work."""
+def measure_can(bitrate: int, seconds: float, rate_hz: float = CAN_RATE_HZ) -> dict:
+    """The canopen backend over the SLCAN pty at `bitrate` and `rate_hz`: round trips and the host's
+    tick work."""
     from daemon.core.robot import default_profile
     from hal import JointCommand, open_hardware
 
@@ -160,15 +161,15 @@ def measure_can(bitrate: int, seconds: float) -> dict:
     )
     device = proc.stdout.readline().split()[1]
     profile = default_profile()
-    hw = open_hardware(
-        "canopen", profile, {"interface": "slcan", "channel": device, "bitrate": bitrate, "rate_hz": CAN_RATE_HZ}
-    )
     try:
+        hw = open_hardware(
+            "canopen", profile, {"interface": "slcan", "channel": device, "bitrate": bitrate, "rate_hz": rate_hz}
+        )
         hw.configure()
         hw.activate()
         q = hw.read(time.monotonic_ns()).position_rad
         zero = np.zeros(profile.dof)
-        period_ns = int(1e9 / CAN_RATE_HZ)
+        period_ns = int(1e9 / rate_hz)
         # Each TPDO's arrival, with the index of the SYNC it answers (the last one sent).
         arrivals: list[list[tuple[int, float]]] = [[] for _ in hw.axes]
         for j, ax in enumerate(hw.axes):
@@ -196,13 +197,14 @@ def measure_can(bitrate: int, seconds: float) -> dict:
         rtt = [max(f[i] for f in first) - t for i, t in sent.items() if all(i in f for f in first)]
         elapsed = (time.monotonic_ns() - t0) * 1e-9
         frames = hw.stats().get("frames_received", 0) - frames0
-    finally:
         hw.shutdown()
+    finally:
         proc.kill()
         proc.wait()
     rtt_ms, work_us = np.array(rtt) * 1e3, np.array(work) * 1e6
     return {
         "bitrate": bitrate,
+        "rate_hz": rate_hz,
         "load": hw.s.bus_load(),
         "cycles": k,
         "answered": len(rtt) / len(sent),
@@ -215,21 +217,30 @@ def measure_can(bitrate: int, seconds: float) -> dict:
 
 
 def can_lines(seconds: float) -> list[str]:
-    from hal.canopen.settings import cycle_bits
+    from hal.canopen.settings import MAX_BUS_LOAD, CanopenSettings, cycle_bits
     from mk2spec import canopen as co
 
     bits = cycle_bits(5, True)
     lines = [
-        f"CAN at {CAN_RATE_HZ:g} Hz, five drives and the gripper: {bits} bits per SYNC period worst case "
-        f"(12 PDOs of 6 bytes, {co.frame_bits(6)} bits each, and a 1-byte SYNC, {co.frame_bits(1)} bits).",
+        f"CAN, five drives and the gripper: {bits} bits per SYNC period worst case (12 PDOs of 6 bytes, "
+        f"{co.frame_bits(6)} bits each, and a 1-byte SYNC, {co.frame_bits(1)} bits). At {CAN_RATE_HZ:g} Hz: "
+        + ", ".join(
+            f"{100 * CanopenSettings(bitrate=b, rate_hz=CAN_RATE_HZ).bus_load():.0f}% of {b // 1000} kbit/s"
+            for b in CAN_BITRATES
+        )
+        + f" (pickd refuses a cycle above {100 * MAX_BUS_LOAD:.0f}%: the answers must be back within the period).",
         "",
-        "| bit rate | bus load (worst case) | SYNC-to-state round trip median / p99 (ms) | SYNCs answered "
-        "by every axis | host work per tick median / p99 (us) | frames received per s |",
-        "|---|---|---|---|---|---|",
+        "| bit rate | SYNC rate | bus load (worst case) | SYNC-to-state round trip median / p99 (ms) | "
+        "SYNCs answered by every axis | host work per tick median / p99 (us) | frames received per s |",
+        "|---|---|---|---|---|---|---|",
     ]
-    for r in (measure_can(b, seconds) for b in CAN_BITRATES):
+    for bitrate in CAN_BITRATES:
+        rate = CAN_RATE_HZ
+        while CanopenSettings(bitrate=bitrate, rate_hz=rate).bus_load() > MAX_BUS_LOAD:
+            rate -= 50.0
+        r = measure_can(bitrate, seconds, rate)
         lines.append(
-            f"| {r['bitrate'] // 1000} kbit/s | {100 * r['load']:.0f}% | "
+            f"| {r['bitrate'] // 1000} kbit/s | {r['rate_hz']:g} Hz | {100 * r['load']:.0f}% | "
             f"{r['rtt_med_ms']:.2f} / {r['rtt_p99_ms']:.2f} | "
             f"{100 * r['answered']:.1f}% of {r['cycles']} | {r['work_med_us']:.0f} / {r['work_p99_us']:.0f} | "
             f"{r['rx_frames_s']:.0f} |"
