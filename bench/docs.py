@@ -37,21 +37,23 @@ def pin_to_one_core() -> int:
     return core
 
 
-def publish(name: str, command: str, markdown: str, write_docs: bool, machine_note: str = "", footer: str = "") -> None:
+def publish(
+    name: str, command: str, markdown: str, write_docs: bool, machine_note: str = "", footer: str = "", doc: Path = DOC
+) -> None:
     """Print a benchmark's table; with write_docs, also put it in its section with the command
     that made it and the machine it ran on."""
     print(markdown)
     if write_docs:
         note = f"; {machine_note}" if machine_note else ""
-        write_section(name, f"Command: `{command}`\n\nMachine: {machine()}{note}\n\n{markdown}\n{footer}")
+        write_section(name, f"Command: `{command}`\n\nMachine: {machine()}{note}\n\n{markdown}\n{footer}", doc)
 
 
-def write_section(name: str, markdown: str) -> None:
+def write_section(name: str, markdown: str, doc: Path = DOC) -> None:
     begin, end = f"<!-- bench:{name}:begin -->", f"<!-- bench:{name}:end -->"
-    text = DOC.read_text() if DOC.exists() else "# Benchmarks\n"
+    text = doc.read_text() if doc.exists() else "# Benchmarks\n"
     block = f"{begin}\n{markdown.rstrip()}\n{end}"
     if begin in text:
         text = re.sub(re.escape(begin) + r".*?" + re.escape(end), lambda _: block, text, flags=re.S)
     else:
         text = text.rstrip() + "\n\n" + block + "\n"
-    DOC.write_text(text)
+    doc.write_text(text)

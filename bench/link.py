@@ -170,10 +170,10 @@ def measure_can(bitrate: int, seconds: float, rate_hz: float = CAN_RATE_HZ) -> d
         q = hw.read(time.monotonic_ns()).position_rad
         zero = np.zeros(profile.dof)
         period_ns = int(1e9 / rate_hz)
-        # Each TPDO's arrival, with the index of the SYNC it answers (the last one sent).
+        # Each TPDO's arrival, with the index of the SYNC it answers (its 0x2002 counter, as the driver pairs it).
         arrivals: list[list[tuple[int, float]]] = [[] for _ in hw.axes]
         for j, ax in enumerate(hw.axes):
-            ax.node.tpdo[1].add_callback(lambda pdo, j=j: arrivals[j].append((hw._sync_index, time.monotonic())))
+            ax.node.tpdo[1].add_callback(lambda pdo, j=j: arrivals[j].append((hw.axes[j].sync, time.monotonic())))
         sent: dict[int, float] = {}
         work = []
         t0 = time.monotonic_ns()
@@ -222,8 +222,9 @@ def can_lines(seconds: float) -> list[str]:
 
     bits = cycle_bits(5, True)
     lines = [
-        f"CAN, five drives and the gripper: {bits} bits per SYNC period worst case (12 PDOs of 6 bytes, "
-        f"{co.frame_bits(6)} bits each, and a 1-byte SYNC, {co.frame_bits(1)} bits). At {CAN_RATE_HZ:g} Hz: "
+        f"CAN, five drives and the gripper: {bits} bits per SYNC period worst case (7 PDOs of 6 bytes, "
+        f"{co.frame_bits(6)} bits each, the axes' 5 TPDOs of 7, {co.frame_bits(7)} bits, and a 1-byte SYNC, "
+        f"{co.frame_bits(1)} bits). At {CAN_RATE_HZ:g} Hz: "
         + ", ".join(
             f"{100 * CanopenSettings(bitrate=b, rate_hz=CAN_RATE_HZ).bus_load():.0f}% of {b // 1000} kbit/s"
             for b in CAN_BITRATES

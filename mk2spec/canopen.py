@@ -38,6 +38,7 @@ HEARTBEAT_PRODUCER_MS = 0x1017
 SYNC_COUNTER_OVERFLOW = 0x1019
 SYNC_WATCHDOG_PERIODS = 0x2000  # manufacturer: SYNC periods without SYNC or target before a quick stop
 FINGER_STROKE_UM = 0x2001  # gripper, manufacturer: the fully open finger opening
+SAMPLE_SYNC_COUNTER = 0x2002  # axes, manufacturer: the counter of the SYNC the TPDO's position was sampled at
 ERROR_CODE = 0x603F
 CONTROLWORD = 0x6040
 STATUSWORD = 0x6041

@@ -104,7 +104,7 @@ def test_set_up_configures_every_node_by_sdo_and_enables_it(bench, profile):
         assert hi * rpc <= profile.position_max_rad[j] + 1e-12 and (hi + 1) * rpc > profile.position_max_rad[j]
         # the PDO mapping the master wrote: RPDO1 controlword + target, TPDO1 statusword + position
         assert [_sdo(ax, 0x1600, s) for s in (0, 1, 2)] == [2, 0x60400010, 0x607A0020]
-        assert [_sdo(ax, 0x1A00, s) for s in (0, 1, 2)] == [2, 0x60410010, 0x60640020]
+        assert [_sdo(ax, 0x1A00, s) for s in (0, 1, 2, 3)] == [3, 0x60410010, 0x60640020, 0x20020008]
         assert _sdo(ax, 0x1800, 2) == 1 and _sdo(ax, 0x1400, 2) == 1  # synchronous
     assert arm.gripper.state == "OPERATION ENABLED" and arm.gripper.mode == co.MODE_PROFILE_POSITION
     st = bench.tick(bench.q0)
@@ -305,7 +305,7 @@ def test_a_missing_node_is_named(profile):
         ({"bitrate": 300000}, r"hal.canopen.bitrate: 300000 bit/s is not a CANopen bit rate"),
         ({"node_ids": [1, 2, 3, 4, 4]}, r"node ids \[1, 2, 3, 4, 4, 6\] are not distinct"),
         ({"node_ids": [1, 2, 3]}, r"hal.canopen.node_ids: 3 ids for a 5-axis arm"),
-        ({"bitrate": 125000, "rate_hz": 250.0}, r"hal.canopen.rate_hz: 250 Hz loads the 125000 bit/s bus 289%"),
+        ({"bitrate": 125000, "rate_hz": 250.0}, r"hal.canopen.rate_hz: 250 Hz loads the 125000 bit/s bus 299%"),
         ({"interface": "carrier-pigeon"}, r"unknown python-can interface 'carrier-pigeon'"),
         ({"heartbeat_timeout_s": 0.04}, r"heartbeat_timeout_s: 0.04 s must exceed the heartbeat period"),
         ({"rate_hz": "fast"}, r"hal.canopen.rate_hz: expected float, got 'fast'"),
@@ -318,9 +318,9 @@ def test_bad_settings_name_the_key_the_value_and_the_limit(profile, settings, me
 
 def test_bus_load_is_the_worst_case_bits_of_a_cycle():
     s = CanopenSettings(rate_hz=250.0, bitrate=500_000)
-    # 6 nodes x (RPDO + TPDO) of 6 bytes (115 bits each) + a 1-byte SYNC (65 bits)
-    assert co.frame_bits(6) == 115 and co.frame_bits(1) == 65 and co.frame_bits(8) == 135
-    assert s.bus_load() == pytest.approx((12 * 115 + 65) * 250 / 500_000)
+    # 6 RPDOs of 6 bytes (115 bits), 5 axis TPDOs of 7 (125 bits), the gripper's of 6, a 1-byte SYNC (65 bits)
+    assert co.frame_bits(6) == 115 and co.frame_bits(7) == 125 and co.frame_bits(1) == 65 and co.frame_bits(8) == 135
+    assert s.bus_load() == pytest.approx((7 * 115 + 5 * 125 + 65) * 250 / 500_000)
 
 
 def test_slcan_frames_and_commands_round_trip():

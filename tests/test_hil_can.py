@@ -61,7 +61,7 @@ def test_the_default_pick_over_slcan_takes_its_computed_time(tmp_path):
     assert result["outcome"] == "done" and max(result["final_error_counts"]) <= 2, result
     assert abs(result["measured_s"] / result["computed_s"] - 1) <= 0.03, result
     link = st["hal"]["link"]
-    assert st["hal"]["backend"] == "canopen" and link["bus_load"] == pytest.approx(0.361, abs=0.001)
+    assert st["hal"]["backend"] == "canopen" and link["bus_load"] == pytest.approx(0.374, abs=0.001)
     assert link["tpdos"] > 0.9 * 5 * link["syncs"] > 500  # five axes answer every SYNC
     assert link.get("emcy", 0) == 0 and link.get("timeouts", 0) == 0
 

@@ -15,9 +15,12 @@ import os
 import threading
 import time
 from concurrent.futures import Future, ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
 
 import numpy as np
+
+from daemon.runtime.state import RequestError
 
 _PLANNERS: dict = {}
 _PROFILE = None
@@ -122,6 +125,10 @@ def _ping() -> bool:
 
 
 class PlanningWorker:
+    """The worker process behind a future per request. A worker that dies (killed, out of
+    memory) fails the requests it had with RequestError `planner_failed`, and the next request
+    starts a new one: pickd keeps planning."""
+
     def __init__(
         self,
         profile_path: str | Path | None,
@@ -130,29 +137,59 @@ class PlanningWorker:
         wall_limit_s: float | None = None,
         nice: int = 0,
     ):
+        self._initargs = (str(profile_path) if profile_path else None, margin_m, budget_s, nice, wall_limit_s)
+        self._lock = threading.Lock()
+        self.restarts = 0
+        self._pool = self._new_pool()
+
+    def _new_pool(self) -> ProcessPoolExecutor:
         ctx = multiprocessing.get_context("spawn")  # never fork a process that runs threads
-        self._pool = ProcessPoolExecutor(
-            max_workers=1,
-            mp_context=ctx,
-            initializer=_init,
-            initargs=(str(profile_path) if profile_path else None, margin_m, budget_s, nice, wall_limit_s),
-        )
+        return ProcessPoolExecutor(max_workers=1, mp_context=ctx, initializer=_init, initargs=self._initargs)
+
+    def _submit(self, fn, *args) -> Future:
+        with self._lock:
+            try:
+                inner = self._pool.submit(fn, *args)
+            except BrokenProcessPool:
+                self._pool.shutdown(wait=False, cancel_futures=True)
+                self._pool = self._new_pool()
+                self.restarts += 1
+                inner = self._pool.submit(fn, *args)
+        outer: Future = Future()
+
+        def relay(f: Future) -> None:
+            exc = f.exception()
+            if isinstance(exc, BrokenProcessPool):
+                outer.set_exception(
+                    RequestError("planner_failed", "the planning worker died during this request; ask again")
+                )
+            elif exc is not None:
+                outer.set_exception(exc)
+            else:
+                outer.set_result(f.result())
+
+        inner.add_done_callback(relay)
+        return outer
 
     def warm_up(self, timeout_s: float = 60.0) -> None:
-        self._pool.submit(_ping).result(timeout=timeout_s)
+        self._submit(_ping).result(timeout=timeout_s)
 
     def submit(self, scene_key, scene_dict, start_rad, target, seed: int, motion: str = "smooth") -> Future:
-        return self._pool.submit(_plan, scene_key, scene_dict, np.asarray(start_rad, dtype=float), target, seed, motion)
+        return self._submit(_plan, scene_key, scene_dict, np.asarray(start_rad, dtype=float), target, seed, motion)
 
     def submit_order(self, scene_key, scene_dict, cycle, start_rad, names) -> Future:
         """The pick cycle's order: (names in order, skipped, estimate_s) (daemon.core.cycle)."""
-        return self._pool.submit(_cycle_order, scene_key, scene_dict, cycle, np.asarray(start_rad, float), names)
+        return self._submit(_cycle_order, scene_key, scene_dict, cycle, np.asarray(start_rad, float), names)
 
     def submit_fruit(self, scene_key, scene_dict, cycle, start_rad, name, left, seed) -> Future:
         """One fruit's cycle (daemon.core.cycle.FruitCycle) from start_rad, `left` still on the plant."""
-        return self._pool.submit(
+        return self._submit(
             _plan_fruit, scene_key, scene_dict, cycle, np.asarray(start_rad, float), name, tuple(left), seed
         )
+
+    def worker_pids(self) -> list[int]:
+        """The worker processes now (for the reliability campaign's checks)."""
+        return [p.pid for p in (self._pool._processes or {}).values()]  # noqa: SLF001
 
     def shutdown(self) -> None:
         self._pool.shutdown(wait=True, cancel_futures=True)  # a running plan ends within its budget

@@ -128,6 +128,8 @@ class _Drive:
             return self.error_code
         if index == co.MODES_DISPLAY:
             return self.mode
+        if index == co.SAMPLE_SYNC_COUNTER:
+            return self.arm.sample_counter
         return None
 
     def _on_write(self, index: int, subindex: int, od, data: bytes) -> None:
@@ -388,6 +390,7 @@ class SimulatedCanopenArm:
         self._interp: StreamInterpolator | None = None
         self._slots: SlotSchedule | None = None
         self._last_counter: int | None = None
+        self.sample_counter = 0
         self._last_sync_s: float | None = None
         self._last_targets: list[int] | None = None
         self.network = _SimNetwork(bus, self)
@@ -450,6 +453,7 @@ class SimulatedCanopenArm:
                 if gap > 1:
                     self.counters["sync_gaps"] += 1
             self._last_counter = counter
+            self.sample_counter = counter or 0  # 0x2002 of the TPDOs this SYNC sends
             for d in self.drives:
                 if d.operational:
                     d.transmit_tpdo()

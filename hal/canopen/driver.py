@@ -98,6 +98,7 @@ class CanopenHardware(LinkEvents, Hardware):
         # As many as the TPDO timeout spans: a state that old still pairs with the target it answers
         # (stale positions against stale targets), so the timeout, not a following error, names it.
         self._kept_targets = int(self.s.reply_timeout_s * self.s.rate_hz) + 8
+        self._index_of_counter: dict[int, int] = {}  # the SYNC counter (1..240) -> its sync index
         self._prev: tuple[float, np.ndarray] | None = None
         self._velocity = np.zeros(profile.dof)
         self._last_counts: np.ndarray | None = None
@@ -225,12 +226,18 @@ class CanopenHardware(LinkEvents, Hardware):
         def on_tpdo(pdo) -> None:
             # Each TPDO decoded once, by the object dictionary's own types; canopen's 402 cache
             # (tpdo_values, which its state machine reads) is kept here instead of by its callback.
-            (o1, n1, sw_od), (o2, n2, pos_od) = entry.decoders
+            (o1, n1, sw_od), (o2, n2, pos_od), *sample = entry.decoders
             data = pdo.data
             entry.statusword = sw = sw_od.decode_raw(data[o1 : o1 + n1])
             entry.position = pos_od.decode_raw(data[o2 : o2 + n2])
             entry.node.tpdo_values[co.STATUSWORD] = sw
-            entry.sync = self._sync_index
+            # The SYNC it answers: the one whose counter the drive sampled at (0x2002), else the
+            # last one sent before it came (a TPDO late by a period is then paired one off).
+            index = None
+            if sample:
+                ((o3, n3, c_od),) = sample
+                index = self._index_of_counter.get(c_od.decode_raw(data[o3 : o3 + n3]))
+            entry.sync = self._sync_index if index is None else index
             entry.t = time.monotonic()
             self.counts["tpdos"] += 1
 
@@ -308,9 +315,10 @@ class CanopenHardware(LinkEvents, Hardware):
             sdo[co.MODES_OF_OPERATION].raw = co.MODE_CSP
         else:
             sdo[co.MODES_OF_OPERATION].raw = co.MODE_PROFILE_POSITION
+        sample = (co.SAMPLE_SYNC_COUNTER,) if co.SAMPLE_SYNC_COUNTER in node.object_dictionary else ()
         for pdo, objects in (
             (node.rpdo[1], (co.CONTROLWORD, co.TARGET_POSITION)),
-            (node.tpdo[1], (co.STATUSWORD, co.POSITION_ACTUAL)),
+            (node.tpdo[1], (co.STATUSWORD, co.POSITION_ACTUAL, *sample)),
         ):
             pdo.read()
             pdo.clear()
@@ -319,9 +327,15 @@ class CanopenHardware(LinkEvents, Hardware):
             pdo.trans_type = 1  # synchronous, every SYNC
             pdo.enabled = True
             pdo.save()
+            taken = pdo.map_array[0].raw
+            if taken != len(objects):  # read back: a drive may refuse a mapping without an abort
+                raise HardwareError(
+                    f"canopen: {label} took {taken} of the {len(objects)} objects mapped to its {pdo.name}"
+                )
         tpdo = node.tpdo[1]
         entry.decoders = tuple(
-            (var.offset // 8, var.length // 8, var.od) for var in (tpdo[co.STATUSWORD], tpdo[co.POSITION_ACTUAL])
+            (var.offset // 8, var.length // 8, var.od)
+            for var in (tpdo[co.STATUSWORD], tpdo[co.POSITION_ACTUAL], *(tpdo[i] for i in sample))
         )
         if node.id not in self._state_machines:
             node.setup_402_state_machine(read_pdos=False)
@@ -441,8 +455,10 @@ class CanopenHardware(LinkEvents, Hardware):
         self._sync_index += 1
         self._targets[self._sync_index] = counts
         self._targets.pop(self._sync_index - self._kept_targets, None)
+        counter = ticks % SYNC_COUNTER_OVERFLOW + 1
+        self._index_of_counter[counter] = self._sync_index  # unique over 240 SYNCs, ~1 s
         try:
-            self._send_cycle(ticks % SYNC_COUNTER_OVERFLOW + 1)
+            self._send_cycle(counter)
         except (can.CanError, OSError, RuntimeError) as exc:
             self._link_error = self._link_error or f"send failed on {self.s.channel}: {exc}"
             raise HardwareError(f"canopen: {self._link_error}") from None

@@ -14,10 +14,13 @@ MAX_BUS_LOAD = 0.6
 
 
 def cycle_bits(axes: int, gripper: bool) -> int:
-    """One SYNC period's frames: an RPDO and a TPDO per node (6 bytes each: controlword or
-    statusword, and a position), and the SYNC with its counter (1 byte)."""
+    """One SYNC period's frames: an RPDO per node (6 bytes: controlword, target), a TPDO per axis
+    (7 bytes: statusword, position, the SYNC counter it was sampled at) and the gripper's (6
+    bytes), and the SYNC with its counter (1 byte)."""
     nodes = axes + (1 if gripper else 0)
-    return 2 * nodes * co.frame_bits(6) + co.frame_bits(1)
+    return (
+        nodes * co.frame_bits(6) + axes * co.frame_bits(7) + (1 if gripper else 0) * co.frame_bits(6) + co.frame_bits(1)
+    )
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,108 @@
+"""pickd and the simulated hardware as real processes, as the hardware-in-the-loop tests and the
+reliability campaign (bench/soak.py) run them."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from daemon.cli.client import Client, DaemonUnreachable
+
+BIN = Path(sys.executable).parent
+
+
+class DaemonProcess:
+    def __init__(self, tmp: Path, extra_args: list[str] | None = None, config: str | None = None):
+        self.tmp = Path(tmp)
+        self.socket = self.tmp / "pickd.sock"
+        self.records = self.tmp / "records"
+        self.log_path = self.tmp / "pickd.log"
+        self.state = self.tmp / "state"
+        args = [
+            str(BIN / "pickd"),
+            "--socket",
+            str(self.socket),
+            "--record-dir",
+            str(self.records),
+            "--state-dir",
+            str(self.state),
+        ]
+        if config is not None:
+            cfg = self.tmp / "pickd.toml"
+            cfg.write_text(config)
+            args += ["--config", str(cfg)]
+        self._log = open(self.log_path, "ab")  # a restarted pickd (bench.soak) appends
+        self.proc = subprocess.Popen(
+            args + (extra_args or []),
+            stdout=self._log,
+            stderr=subprocess.STDOUT,
+            env=dict(os.environ, PICKD_SOCKET=str(self.socket)),
+        )
+        deadline = time.monotonic() + 60
+        while True:
+            if self.proc.poll() is not None:
+                raise RuntimeError(f"pickd exited with {self.proc.returncode}: {self.log_path.read_text()}")
+            try:
+                Client(self.socket, timeout_s=5).close()
+                break
+            except DaemonUnreachable:
+                if time.monotonic() > deadline:
+                    raise
+                time.sleep(0.05)
+
+    def rt_pid(self) -> int:
+        """The real-time process's pid (it runs the tick and owns the HAL)."""
+        with self.client() as c:
+            return int(c.call("status")["loop"]["pid"])
+
+    def client(self) -> Client:
+        return Client(self.socket)
+
+    def pickctl(self, *args: str, timeout: float = 120) -> subprocess.CompletedProcess:
+        return subprocess.run(
+            [str(BIN / "pickctl"), *args, "--socket", str(self.socket)], capture_output=True, text=True, timeout=timeout
+        )
+
+    def log_events(self) -> list[dict]:
+        out = []
+        for line in self.log_path.read_text().splitlines():
+            try:
+                out.append(json.loads(line))
+            except json.JSONDecodeError:
+                pass
+        return out
+
+    def stop(self, sig: int = signal.SIGTERM, timeout: float = 30) -> int:
+        if self.proc.poll() is None:
+            self.proc.send_signal(sig)
+            try:
+                self.proc.wait(timeout=timeout)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        self._log.close()
+        return self.proc.returncode
+
+
+class FirmwareProcess:
+    """`python -m firmware_sim TRANSPORT FLAGS...` as a real process; `device` is the path it prints
+    on its first line (`PTY /dev/pts/N`, `SLCAN /dev/pts/N`)."""
+
+    def __init__(self, transport: str, kind: str, *flags: str):
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "firmware_sim", transport, *flags],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        printed, self.device = self.proc.stdout.readline().split()
+        assert printed == kind and self.device.startswith("/dev/")
+
+    def stop(self) -> None:
+        self.proc.kill()
+        self.proc.wait()

@@ -1,0 +1,490 @@
+"""Reliability campaign: picks one after another with faults injected at random from a seeded
+schedule, and invariants checked from the MCAP records and the processes, not from pickd's word.
+
+    python -m bench.soak [--picks 1000] [--mode sim|program] [--seed 0] [--fault-every 6] [--write-docs]
+
+A pick here is one motion to a fruit of the default greenhouse (or home again), planned and
+executed by pickd: `execute --to-fruit` / `home` over the control socket, as pickctl does. Modes:
+`sim` (the simulated MK2 as pickd's own process, 250 Hz) and `program` (the MK2 serial backend in
+program mode over `python -m firmware_sim --pty` at 9600 baud, with line noise all along: 6.6% of
+the controller's frames and 4% of the host's lines with a flipped byte, 1e-3 per byte on frames of
+68 and lines of 41 bytes, and 1% of the frames dropped).
+
+Faults (one pick in `--fault-every`, the kind drawn from the seeded generator):
+
+    sigkill      pickd SIGKILLed mid-move, started again as systemd would (it comes up in FAULT)
+    sigterm      pickd SIGTERMed mid-move (it stops the arm and exits), started again
+    worker_kill  the planning worker SIGKILLed before the pick is planned
+    rt_stall     the real-time process SIGSTOPped for 0.3 s mid-move
+    hostile_api  200 hostile requests (bench.fuzzing) on a second connection while the arm moves
+    cpu_hog      two CPU-bound processes at normal priority through the pick
+    sim_exit     (sim) the simulated controller's process SIGKILLed mid-move
+    controller_exit (program) the simulated controller exits mid-move; a new one on the same name
+    link_silence (program) the simulated controller SIGSTOPped for 1 s mid-move
+
+After each fault an operator's reset (`pickctl reset`, again until accepted). Invariants:
+
+- every setpoint of every record within the joint limits, and |v|, |a| within the profile (+2%);
+- every fault's record ends at rest, the last state within 1 deg/s, and the arm came to rest within
+  the deceleration bound of the velocity it had (max_i |v_i| / a_max_i, plus 0.5 s to settle);
+- every record readable: complete, or cut off only by a SIGKILL and readable up to the cut;
+- no orphan: every process of a killed pickd (its real-time process, its simulated controller, its
+  planning worker) gone within 10 s;
+- pickd's memory (RSS) and open file descriptors flat over its longest life;
+- every pick without a fault measured within 3% of computed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import os
+import random
+import signal
+import socket
+import subprocess
+import tempfile
+import time
+from collections import Counter, defaultdict
+from pathlib import Path
+
+import numpy as np
+
+from bench.fuzzing import hostile_request
+from bench.hogs import cpu_hogs
+from bench.processes import BIN, DaemonProcess, FirmwareProcess
+from daemon.cli.client import Client, DaemonUnreachable
+from daemon.core.robot import default_profile
+from daemon.runtime.record import iter_topic, read_records
+
+TARGETS = ("tomato-1", "tomato-2", "tomato-3", "home")
+COMMON = ("sigkill", "sigterm", "worker_kill", "rt_stall", "hostile_api", "cpu_hog")
+FAULTS = {"sim": (*COMMON, "sim_exit"), "program": (*COMMON, "controller_exit", "link_silence")}
+MID_MOVE = {"sigkill", "sigterm", "rt_stall", "sim_exit", "controller_exit", "link_silence"}
+NOISE = ("--corrupt", "0.066", "--corrupt-input", "0.04", "--drop", "0.01")
+
+
+def children(pid: int) -> list[int]:
+    """Every descendant of pid (from /proc), deepest last."""
+    out, todo = [], [pid]
+    while todo:
+        p = todo.pop()
+        try:
+            for task in os.listdir(f"/proc/{p}/task"):
+                with open(f"/proc/{p}/task/{task}/children") as f:
+                    kids = [int(k) for k in f.read().split()]
+                out += kids
+                todo += kids
+        except OSError:
+            continue
+    return out
+
+
+def alive(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().split(") ", 1)[1][0] != "Z"
+    except OSError:
+        return False
+
+
+def rss_kb(pid: int) -> int:
+    with open(f"/proc/{pid}/status") as f:
+        for line in f:
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1])
+    return 0
+
+
+def fd_count(pid: int) -> int:
+    return len(os.listdir(f"/proc/{pid}/fd"))
+
+
+class Campaign:
+    def __init__(self, mode: str, seed: int, fault_every: int, work: Path):
+        self.mode, self.work = mode, work
+        self.rng = random.Random(seed)
+        self.fault_every = fault_every
+        self.profile = default_profile()
+        self.vmax_deg = np.degrees(self.profile.velocity_max_rad_s)
+        self.amax_deg = np.degrees(self.profile.acceleration_max_rad_s2)
+        self.lo_deg = np.degrees(self.profile.position_min_rad)
+        self.hi_deg = np.degrees(self.profile.position_max_rad)
+        self.injected, self.survived, self.lost = Counter(), Counter(), Counter()
+        self.violations: list[str] = []
+        self.picks = Counter()
+        self.errors: list[float] = []
+        self.orphans = 0
+        self.samples: dict[int, list[tuple[int, int]]] = defaultdict(list)  # pickd pid -> (rss kB, fds)
+        self.records_checked = 0
+        self.firmware: FirmwareProcess | None = None
+        self.link = work / "ttyMK2"
+        if mode == "program":
+            self._new_firmware()
+        self.d = self._start_pickd()
+
+    # --- processes --------------------------------------------------------------------------------
+    def _config(self) -> str | None:
+        if self.mode == "sim":
+            return None
+        return (
+            f'[hal]\nbackend = "mk2"\n[hal.mk2]\nurl = "{self.link}"\nbaud = 9600\nmode = "program"\n'
+            "reply_timeout_s = 0.3\nreconnect_max_s = 0.5\n[loop]\nrate_hz = 200\n"
+        )
+
+    def _new_firmware(self) -> None:
+        if self.firmware is not None:
+            self.firmware.stop()
+        self.firmware = FirmwareProcess("--pty", "PTY", "--seed", str(self.rng.randrange(1 << 30)), *NOISE)
+        with contextlib.suppress(FileNotFoundError):
+            self.link.unlink()
+        self.link.symlink_to(self.firmware.device)
+
+    def _start_pickd(self) -> DaemonProcess:
+        self.work.mkdir(parents=True, exist_ok=True)
+        return DaemonProcess(self.work, config=self._config())
+
+    def _restart(self, killed_pids: list[int]) -> None:
+        """As systemd: pickd started again; the dead one's processes must be gone within 10 s."""
+        self.d.stop()
+        deadline = time.monotonic() + 10
+        while any(alive(p) for p in killed_pids) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        left = [p for p in killed_pids if alive(p)]
+        if left:
+            self.orphans += len(left)
+            self.violations.append(f"orphans after a killed pickd: {left}")
+            for p in left:
+                with contextlib.suppress(ProcessLookupError):
+                    os.kill(p, signal.SIGKILL)
+        self.d = self._start_pickd()
+
+    def _status(self) -> dict | None:
+        try:
+            with Client(self.d.socket, timeout_s=10) as c:
+                return c.call("status")
+        except (DaemonUnreachable, OSError, ValueError):
+            return None
+
+    def _reset(self, timeout_s: float = 40.0) -> bool:
+        """The operator's reset, as pickctl does it, again until accepted."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            r = subprocess.run(
+                [str(BIN / "pickctl"), "reset", "--socket", str(self.d.socket)], capture_output=True, text=True
+            )
+            st = self._status()
+            if r.returncode == 0 and st is not None and st["state"] == "IDLE":
+                return True
+            time.sleep(0.5)
+        return False
+
+    # --- one pick ---------------------------------------------------------------------------------
+    def pick(self, i: int) -> None:
+        target = TARGETS[i % len(TARGETS)]
+        fault = self.rng.choice(FAULTS[self.mode]) if i % self.fault_every == self.fault_every - 1 else None
+        st = self._status()
+        if st is None or st["state"] != "IDLE":
+            self._reset()
+        before = set(Path(self.d.records).glob("*.mcap")) if Path(self.d.records).exists() else set()
+        if fault:
+            self.injected[fault] += 1
+        hogs = cpu_hogs(2, seconds=120) if fault == "cpu_hog" else contextlib.nullcontext()
+        killed: list[int] = []
+        with hogs:
+            if fault == "worker_kill":
+                workers = [p for p in children(self.d.proc.pid) if "multiprocessing" in _cmdline(p)]
+                for p in workers:
+                    os.kill(p, signal.SIGKILL)
+            reply = self._start(target)
+            if fault == "worker_kill" and reply is not None and not reply.get("ok"):
+                reply = self._start(target)  # the request the dead worker had fails clearly; ask again
+            if fault in MID_MOVE and reply is not None and reply.get("ok"):
+                time.sleep(self.rng.uniform(0.1, 0.4))
+                killed = self._inject_mid_move(fault)
+            elif fault == "hostile_api":
+                self._hostile(200)
+            self._wait_motion_end()
+        if fault in ("sigkill", "sigterm"):
+            self._restart(killed)
+        self._check_records(before, fault)
+        st = self._status()
+        if st is not None:
+            self.samples[self.d.proc.pid].append((rss_kb(self.d.proc.pid), fd_count(self.d.proc.pid)))
+        result = (st or {}).get("last_result") or {}
+        if fault is None:
+            if result.get("outcome") == "done" and result.get("computed_s"):
+                self.picks["done"] += 1
+                err = result["measured_s"] / result["computed_s"] - 1
+                self.errors.append(err)
+                if abs(err) > 0.03:
+                    self.violations.append(f"pick {i} ({target}): measured {100 * err:+.1f}% of computed")
+            else:
+                self.picks["failed"] += 1
+                self.violations.append(
+                    f"pick {i} ({target}) without a fault: {result.get('outcome')} {result.get('fault')}"
+                )
+        recovered = (st is not None and st["state"] == "IDLE") or self._reset()
+        if fault:
+            if recovered:
+                self.survived[fault] += 1
+            else:
+                self.violations.append(f"pick {i}: no recovery after {fault}: {(self._status() or {}).get('fault')}")
+                self._restart(children(self.d.proc.pid))
+
+    def _start(self, target: str) -> dict | None:
+        try:
+            with Client(self.d.socket, timeout_s=120) as c:
+                if target == "home":
+                    return c.request("home")
+                return c.request("execute", to_fruit=target)
+        except (DaemonUnreachable, OSError, ValueError):
+            return None
+
+    def _inject_mid_move(self, fault: str) -> list[int]:
+        pid = self.d.proc.pid
+        st = self._status() or {}
+        if fault == "sigkill":
+            kids = children(pid)
+            os.kill(pid, signal.SIGKILL)
+            self.d.proc.wait()
+            return kids
+        if fault == "sigterm":
+            kids = children(pid)
+            self.d.proc.send_signal(signal.SIGTERM)
+            self.d.proc.wait(timeout=30)
+            return kids
+        if fault == "rt_stall":
+            rt = int(st.get("loop", {}).get("pid") or 0)
+            if rt:
+                os.kill(rt, signal.SIGSTOP)
+                time.sleep(0.3)
+                os.kill(rt, signal.SIGCONT)
+        elif fault == "sim_exit":
+            sims = [p for p in children(pid) if "firmware_sim" in _cmdline(p)]
+            for p in sims:
+                os.kill(p, signal.SIGKILL)
+        elif fault == "controller_exit":
+            self.firmware.proc.kill()
+            self.firmware.proc.wait()
+            time.sleep(0.5)
+            self._new_firmware()
+        elif fault == "link_silence":
+            self.firmware.proc.send_signal(signal.SIGSTOP)
+            time.sleep(1.0)
+            self.firmware.proc.send_signal(signal.SIGCONT)
+        return []
+
+    def _hostile(self, n: int) -> None:
+        """Hostile requests on a connection of their own while the arm moves: every reply
+        well-formed, nothing that is not an error code of the API."""
+        s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        try:
+            s.connect(str(self.d.socket))
+            s.settimeout(30)
+            f = s.makefile("rb")
+            for k in range(n):
+                line = hostile_request(self.rng, k)
+                if b'"op": "stop"' in line or b'"op": "scene.set"' in line:
+                    continue  # a valid stop would end the pick: that is the API working, not a fault
+                s.sendall(line)
+                reply = json.loads(f.readline())
+                if not isinstance(reply.get("ok"), bool) or (
+                    not reply["ok"] and reply.get("error", {}).get("code") == "internal"
+                ):
+                    self.violations.append(f"hostile request {line[:80]!r}: reply {reply}")
+        except (OSError, ValueError) as exc:
+            self.violations.append(f"hostile requests: {type(exc).__name__}: {exc}")
+        finally:
+            s.close()
+
+    def _wait_motion_end(self, timeout_s: float = 60.0) -> None:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            st = self._status()
+            if st is None and self.d.proc.poll() is not None:
+                return
+            if st is not None and not st.get("motion") and st["state"] in ("IDLE", "FAULT"):
+                return
+            time.sleep(0.05)
+        self.violations.append("a motion did not end within 60 s")
+
+    # --- the records ------------------------------------------------------------------------------
+    def _check_records(self, before: set[Path], fault: str | None) -> None:
+        time.sleep(0.3)  # the recorder's last flush
+        for path in sorted(set(Path(self.d.records).glob("*.mcap")) - before):
+            self.records_checked += 1
+            try:
+                records, complete = read_records(path)
+            except Exception as exc:  # noqa: BLE001 - an unreadable record is the finding
+                self.lost[fault or "none"] += 1
+                self.violations.append(f"{path.name}: unreadable: {type(exc).__name__}: {exc}")
+                continue
+            if not complete and fault != "sigkill":
+                self.lost[fault or "none"] += 1
+                self.violations.append(f"{path.name}: cut off without a SIGKILL ({fault})")
+            self._check_setpoints(path.name, records)
+            if fault not in (None, "sigkill", "cpu_hog", "hostile_api", "worker_kill"):
+                self._check_stop(path.name, records)
+
+    def _check_setpoints(self, name: str, records) -> None:
+        for sp in iter_topic(records, "/setpoints"):
+            q, v, a = (np.asarray(sp[k]) for k in ("position_deg", "velocity_deg_s", "acceleration_deg_s2"))
+            if np.any(q < self.lo_deg - 1e-6) or np.any(q > self.hi_deg + 1e-6):
+                self.violations.append(f"{name}: setpoint {q.round(3).tolist()} deg outside the joint limits")
+                return
+            if np.any(np.abs(v) > self.vmax_deg * 1.02) or np.any(np.abs(a) > self.amax_deg * 1.02 + 1e-6):
+                self.violations.append(f"{name}: setpoint rates {v.round(1).tolist()} / {a.round(0).tolist()} too high")
+                return
+
+    def _check_stop(self, name: str, records) -> None:
+        states = list(iter_topic(records, "/joint_states"))
+        faults = [r for r in records if r.topic == "/events" and r.message.get("event") == "fault"]
+        if not states or not faults:
+            return  # a fault before the motion's record began (the run never started)
+        t_fault = faults[0].log_time
+        at = [s for s in states if s["t_ns"] >= t_fault]
+        v0 = np.abs(np.asarray(at[0]["velocity_deg_s"])) if at else np.zeros(5)
+        bound_s = float(np.max(v0 / self.amax_deg)) + 0.5
+        last = states[-1]
+        if np.max(np.abs(last["velocity_deg_s"])) > 1.0:
+            self.violations.append(f"{name}: the record ends with the arm moving ({last['velocity_deg_s']})")
+            return
+        rest = [s for s in at if np.max(np.abs(s["velocity_deg_s"])) <= 1.0]
+        if rest and (rest[0]["t_ns"] - t_fault) * 1e-9 > bound_s:
+            self.violations.append(
+                f"{name}: at rest {(rest[0]['t_ns'] - t_fault) * 1e-9:.2f} s after the fault (bound {bound_s:.2f} s)"
+            )
+
+    # --- the end ----------------------------------------------------------------------------------
+    def close(self) -> None:
+        pid = self.d.proc.pid
+        kids = children(pid)
+        self.d.stop()
+        time.sleep(1.0)
+        left = [p for p in kids if alive(p)]
+        self.orphans += len(left)
+        if left:
+            self.violations.append(f"orphans after pickd stopped: {left}")
+        if self.firmware is not None:
+            self.firmware.stop()
+
+    def memory(self) -> dict:
+        """Over pickd's longest life: RSS and fds, the first tenth against the last."""
+        pid, samples = max(self.samples.items(), key=lambda kv: len(kv[1]), default=(0, []))
+        if len(samples) < 10:
+            return {"samples": len(samples)}
+        k = max(1, len(samples) // 10)
+        first, last = np.median(samples[:k], axis=0), np.median(samples[-k:], axis=0)
+        return {
+            "samples": len(samples),
+            "rss_first_mb": first[0] / 1024,
+            "rss_last_mb": last[0] / 1024,
+            "fds_first": int(first[1]),
+            "fds_last": int(last[1]),
+        }
+
+
+def _cmdline(pid: int) -> str:
+    try:
+        with open(f"/proc/{pid}/cmdline", "rb") as f:
+            return f.read().replace(b"\0", b" ").decode(errors="replace")
+    except OSError:
+        return ""
+
+
+def run(picks: int, mode: str, seed: int, fault_every: int, work: Path | None = None) -> dict:
+    work = work or Path(tempfile.mkdtemp(prefix=f"pickd-soak-{mode}-"))
+    c = Campaign(mode, seed, fault_every, work)
+    started = time.monotonic()
+    try:
+        for i in range(picks):
+            c.pick(i)
+    finally:
+        c.close()
+    errors = np.abs(np.array(c.errors)) if c.errors else np.zeros(1)
+    mem = c.memory()
+    if mem.get("samples", 0) >= 10:
+        if mem["rss_last_mb"] - mem["rss_first_mb"] > max(10.0, 0.1 * mem["rss_first_mb"]):
+            c.violations.append(f"RSS grew {mem['rss_first_mb']:.1f} -> {mem['rss_last_mb']:.1f} MB")
+        if mem["fds_last"] > mem["fds_first"] + 5:
+            c.violations.append(f"open fds grew {mem['fds_first']} -> {mem['fds_last']}")
+    return {
+        "mode": mode,
+        "picks": picks,
+        "seed": seed,
+        "wall_s": time.monotonic() - started,
+        "injected": dict(c.injected),
+        "survived": dict(c.survived),
+        "lost": dict(c.lost),
+        "done": c.picks["done"],
+        "failed": c.picks["failed"],
+        "error_p50": float(np.median(errors)),
+        "error_max": float(np.max(errors)),
+        "records": c.records_checked,
+        "orphans": c.orphans,
+        "memory": mem,
+        "violations": c.violations,
+        "work": str(work),
+    }
+
+
+def table(r: dict) -> list[str]:
+    lines = [
+        f"{r['mode']}: {r['picks']} picks (seed {r['seed']}) in {r['wall_s'] / 60:.1f} min; {r['done']} without a "
+        f"fault done, |measured / computed - 1| median {100 * r['error_p50']:.2f}%, max {100 * r['error_max']:.2f}%; "
+        f"{r['records']} records read; {r['orphans']} orphan processes.",
+        "",
+        "| fault | injected | survived (reset, next pick done) | records lost |",
+        "|---|---|---|---|",
+    ]
+    for kind in FAULTS[r["mode"]]:
+        lines.append(
+            f"| {kind} | {r['injected'].get(kind, 0)} | {r['survived'].get(kind, 0)} | {r['lost'].get(kind, 0)} |"
+        )
+    m = r["memory"]
+    if m.get("samples", 0) >= 10:
+        lines += [
+            "",
+            f"pickd over its longest life ({m['samples']} picks): RSS {m['rss_first_mb']:.1f} -> "
+            f"{m['rss_last_mb']:.1f} MB, open fds {m['fds_first']} -> {m['fds_last']} (first tenth -> last tenth).",
+        ]
+    lines += ["", f"Invariant violations: {len(r['violations'])}"]
+    lines += [f"- {v}" for v in r["violations"][:20]]
+    return lines
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--picks", type=int, default=1000)
+    ap.add_argument("--mode", choices=("sim", "program", "both"), default="both")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--fault-every", type=int, default=6)
+    ap.add_argument("--json", action="store_true", help="print the figures as JSON")
+    ap.add_argument("--write-docs", action="store_true")
+    args = ap.parse_args()
+    modes = ("sim", "program") if args.mode == "both" else (args.mode,)
+    results = [run(args.picks, m, args.seed, args.fault_every) for m in modes]
+    if args.json:
+        print(json.dumps(results, indent=1))
+    lines = []
+    for r in results:
+        lines += [*table(r), ""]
+    if args.write_docs:
+        from bench.docs import DOC, publish
+
+        publish(
+            f"soak-{args.mode}",
+            f"python -m bench.soak --picks {args.picks} --mode {args.mode} --seed {args.seed} --write-docs",
+            "\n".join(lines),
+            True,
+            doc=DOC.parent / "reliability.md",
+        )
+    elif not args.json:
+        print("\n".join(lines))
+    return 0 if all(not r["violations"] for r in results) else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,53 @@
+"""The planning worker process: a worker that dies is replaced, and pickd keeps planning."""
+
+from __future__ import annotations
+
+import os
+import signal
+
+import numpy as np
+import pytest
+
+from daemon.core.pick import FruitTarget
+from daemon.core.robot import default_profile
+from daemon.core.scene import default_scene
+from daemon.runtime.planworker import PlanningWorker
+from daemon.runtime.state import RequestError
+
+
+def test_a_killed_worker_fails_its_request_clearly_and_the_next_one_plans():
+    worker = PlanningWorker(None, 0.01, 2.0)
+    try:
+        worker.warm_up()
+        (pid,) = worker.worker_pids()
+        scene = default_scene()
+        key, scene_dict = (scene.name, 1), scene.to_dict()
+        home = default_profile().home_rad
+        os.kill(pid, signal.SIGKILL)
+        outcomes = []
+        for _ in range(3):
+            try:
+                plan = worker.submit(key, scene_dict, home, FruitTarget("tomato-2"), 0).result(timeout=60)
+                outcomes.append(plan)
+                break
+            except RequestError as exc:
+                assert exc.code == "planner_failed" and "ask again" in str(exc)
+                outcomes.append(exc)
+        assert not isinstance(outcomes[-1], Exception) and np.isfinite(outcomes[-1].trajectory.motion_time_s)
+        assert worker.restarts == 1 and worker.worker_pids() and worker.worker_pids()[0] != pid
+    finally:
+        worker.shutdown()
+
+
+def test_a_bad_request_is_its_own_error_not_a_dead_worker():
+    worker = PlanningWorker(None, 0.01, 2.0)
+    try:
+        scene = default_scene()
+        with pytest.raises(Exception) as info:
+            worker.submit((scene.name, 1), scene.to_dict(), default_profile().home_rad, FruitTarget("x"), 0).result(
+                timeout=60
+            )
+        assert not isinstance(info.value, RequestError) or info.value.code != "planner_failed"
+        assert worker.restarts == 0
+    finally:
+        worker.shutdown()
