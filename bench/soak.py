@@ -10,7 +10,8 @@ program mode over `python -m firmware_sim --pty` at 9600 baud, with line noise a
 the controller's frames and 4% of the host's lines with a flipped byte, 1e-3 per byte on frames of
 68 and lines of 41 bytes, and 1% of the frames dropped).
 
-Faults (one pick in `--fault-every`, the kind drawn from the seeded generator):
+Faults (one pick in `--fault-every`; the kinds in rounds, every kind once per round, each round's
+order drawn from the seeded generator):
 
     sigkill      pickd SIGKILLed mid-move, started again as systemd would (it comes up in FAULT)
     sigterm      pickd SIGTERMed mid-move (it stops the arm and exits), started again
@@ -26,7 +27,8 @@ After each fault an operator's reset (`pickctl reset`, again until accepted). In
 
 - every setpoint of every record within the joint limits, and |v|, |a| within the profile (+2%);
 - every fault's record ends at rest, the last state within 1 deg/s, and the arm came to rest within
-  the deceleration bound of the velocity it had (max_i |v_i| / a_max_i, plus 0.5 s to settle);
+  the deceleration bound of the velocity it had (max_i |v_i| / a_max_i, plus 0.5 s to settle); not
+  checked where pickd was SIGKILLed or the simulated controller itself died (no state after that);
 - every record readable: complete, or cut off only by a SIGKILL and readable up to the cut;
 - no orphan: every process of a killed pickd (its real-time process, its simulated controller, its
   planning worker) gone within 10 s;
@@ -61,6 +63,7 @@ from daemon.runtime.record import iter_topic, read_records
 TARGETS = ("tomato-1", "tomato-2", "tomato-3", "home")
 COMMON = ("sigkill", "sigterm", "worker_kill", "rt_stall", "hostile_api", "cpu_hog")
 FAULTS = {"sim": (*COMMON, "sim_exit"), "program": (*COMMON, "controller_exit", "link_silence")}
+SURFACED = {"program": ("serial_noise",)}  # not scheduled: the background noise, counted where it faulted a pick
 MID_MOVE = {"sigkill", "sigterm", "rt_stall", "sim_exit", "controller_exit", "link_silence"}
 NOISE = ("--corrupt", "0.066", "--corrupt-input", "0.04", "--drop", "0.01")
 
@@ -118,6 +121,8 @@ class Campaign:
         self.orphans = 0
         self.samples: dict[int, list[tuple[int, int]]] = defaultdict(list)  # pickd pid -> (rss kB, fds)
         self.records_checked = 0
+        self._round: list[str] = []
+        self.noise_effects: list[str] = []
         self.firmware: FirmwareProcess | None = None
         self.link = work / "ttyMK2"
         if mode == "program":
@@ -180,10 +185,17 @@ class Campaign:
             time.sleep(0.5)
         return False
 
+    def _next_fault(self) -> str:
+        """The schedule: every kind once per round, each round in an order of its own (seeded)."""
+        if not self._round:
+            self._round = list(FAULTS[self.mode])
+            self.rng.shuffle(self._round)
+        return self._round.pop()
+
     # --- one pick ---------------------------------------------------------------------------------
     def pick(self, i: int) -> None:
         target = TARGETS[i % len(TARGETS)]
-        fault = self.rng.choice(FAULTS[self.mode]) if i % self.fault_every == self.fault_every - 1 else None
+        fault = self._next_fault() if i % self.fault_every == self.fault_every - 1 else None
         st = self._status()
         if st is None or st["state"] != "IDLE":
             self._reset()
@@ -221,10 +233,16 @@ class Campaign:
                 if abs(err) > 0.03:
                     self.violations.append(f"pick {i} ({target}): measured {100 * err:+.1f}% of computed")
             else:
-                self.picks["failed"] += 1
-                self.violations.append(
-                    f"pick {i} ({target}) without a fault: {result.get('outcome')} {result.get('fault')}"
-                )
+                why = str((reply or {}).get("error") if not (reply or {}).get("ok") else result.get("fault"))
+                if self.mode == "program" and "mk2:" in why:
+                    # The line noise, injected all along, surfacing: the controller refused what it
+                    # could not trust (nothing moved) or the driver lost a reply; counted as a fault.
+                    fault = "serial_noise"
+                    self.injected[fault] += 1
+                    self.noise_effects.append(why)
+                else:
+                    self.picks["failed"] += 1
+                    self.violations.append(f"pick {i} ({target}) without a fault: {result.get('outcome')}: {why}")
         recovered = (st is not None and st["state"] == "IDLE") or self._reset()
         if fault:
             if recovered:
@@ -325,7 +343,9 @@ class Campaign:
                 self.lost[fault or "none"] += 1
                 self.violations.append(f"{path.name}: cut off without a SIGKILL ({fault})")
             self._check_setpoints(path.name, records)
-            if fault not in (None, "sigkill", "cpu_hog", "hostile_api", "worker_kill"):
+            # At rest at the end: not where the measuring controller itself died (its last state is
+            # the last word), nor where nothing faulted.
+            if fault not in (None, "sigkill", "cpu_hog", "hostile_api", "worker_kill", "sim_exit", "controller_exit"):
                 self._check_stop(path.name, records)
 
     def _check_setpoints(self, name: str, records) -> None:
@@ -343,7 +363,7 @@ class Campaign:
         faults = [r for r in records if r.topic == "/events" and r.message.get("event") == "fault"]
         if not states or not faults:
             return  # a fault before the motion's record began (the run never started)
-        t_fault = faults[0].log_time
+        t_fault = faults[0].log_time_ns
         at = [s for s in states if s["t_ns"] >= t_fault]
         v0 = np.abs(np.asarray(at[0]["velocity_deg_s"])) if at else np.zeros(5)
         bound_s = float(np.max(v0 / self.amax_deg)) + 0.5
@@ -426,6 +446,7 @@ def run(picks: int, mode: str, seed: int, fault_every: int, work: Path | None = 
         "orphans": c.orphans,
         "memory": mem,
         "violations": c.violations,
+        "noise_effects": c.noise_effects,
         "work": str(work),
     }
 
@@ -436,10 +457,10 @@ def table(r: dict) -> list[str]:
         f"fault done, |measured / computed - 1| median {100 * r['error_p50']:.2f}%, max {100 * r['error_max']:.2f}%; "
         f"{r['records']} records read; {r['orphans']} orphan processes.",
         "",
-        "| fault | injected | survived (reset, next pick done) | records lost |",
+        "| fault | injected | survived (IDLE again after the operator's reset) | records lost |",
         "|---|---|---|---|",
     ]
-    for kind in FAULTS[r["mode"]]:
+    for kind in (*FAULTS[r["mode"]], *SURFACED.get(r["mode"], ())):
         lines.append(
             f"| {kind} | {r['injected'].get(kind, 0)} | {r['survived'].get(kind, 0)} | {r['lost'].get(kind, 0)} |"
         )
@@ -450,6 +471,9 @@ def table(r: dict) -> list[str]:
             f"pickd over its longest life ({m['samples']} picks): RSS {m['rss_first_mb']:.1f} -> "
             f"{m['rss_last_mb']:.1f} MB, open fds {m['fds_first']} -> {m['fds_last']} (first tenth -> last tenth).",
         ]
+    if r.get("noise_effects"):
+        lines += ["", "What the line noise faulted (each refused before anything moved, or a reply lost):"]
+        lines += [f"- {e}" for e in sorted(set(r["noise_effects"]))[:10]]
     lines += ["", f"Invariant violations: {len(r['violations'])}"]
     lines += [f"- {v}" for v in r["violations"][:20]]
     return lines

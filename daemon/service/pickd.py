@@ -128,6 +128,7 @@ class Daemon:
         self._start_error: str | None = None
         self._stopping = False
         self._restarts = 0
+        self._replace_rt = False
         self.server: ControlServer | None = None
         if crashed:
             log.warning("unclean_exit_detected", previous=crashed)
@@ -169,7 +170,10 @@ class Daemon:
         if self._stopping or not self._ready.is_set() or self._start_error:
             return
         delay = self.RESTART_BACKOFF_S[min(self._restarts, len(self.RESTART_BACKOFF_S) - 1)]
-        self._restarts += 1
+        if self._replace_rt:  # replaced on purpose (a new simulated controller): at once
+            self._replace_rt, delay = False, 0.0
+        else:
+            self._restarts += 1
 
         def restart() -> None:
             time.sleep(delay)
@@ -183,13 +187,45 @@ class Daemon:
         self.log.error("rt_stalled", age_s=round(age_s, 3))
         self.supervisor.fault(f"rt: the real-time loop has not ticked for {age_s:.2f} s")
 
+    def _new_sim(self, initial_deg=None) -> SimulatedController:
+        settings = dict(self.backend_settings)
+        if initial_deg is not None:
+            settings["initial_deg"] = list(initial_deg)
+        return SimulatedController(
+            str(self.cfg.profile_path) if self.cfg.profile_path else None,
+            settings,
+            priority=max(self.cfg.realtime_priority - 1, 0),
+        )
+
+    def _watch_sim(self) -> None:
+        """The simulated controller's process dying (killed, crashed) is a controller power-cycled:
+        the real-time process has already faulted on the lost link; a new controller starts where
+        the arm was last measured, and a new real-time process on its link, still in FAULT, so the
+        operator's reset (and nothing else) lets the arm move again."""
+        while not self._stopping:
+            time.sleep(0.2)
+            sim = self.sim
+            if sim is None or sim.proc.poll() is None or self._stopping:
+                continue
+            self.log.error("sim_exited", returncode=sim.proc.returncode)
+            where = self.supervisor.status().get("position_deg")
+            self.sim = self._new_sim(where)
+            self.rt.pass_fds = self.sim.pass_fds
+            reason = "sim: the simulated controller's process died; it was started again"
+            self.supervisor.fault(reason)
+            self._replace_rt = True
+            old = self.rt.proc
+            if old is not None and old.poll() is None:
+                old.terminate()  # _rt_exited starts its successor on the new controller's link
+            else:
+                self.rt.start(self._init(reason))
+            sim.close(timeout_s=0.5)
+            self.log.info("sim_restarted", pid=self.sim.proc.pid)
+
     def start(self) -> None:
         if self.cfg.hal_backend == "sim":
-            self.sim = SimulatedController(
-                str(self.cfg.profile_path) if self.cfg.profile_path else None,
-                self.backend_settings,
-                priority=max(self.cfg.realtime_priority - 1, 0),
-            )
+            self.sim = self._new_sim()
+            threading.Thread(target=self._watch_sim, name="sim-watch", daemon=True).start()
         self.rt = ProcessRt(
             self._init(self.supervisor.fault_reason),
             self.profile.dof,

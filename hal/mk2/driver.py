@@ -236,7 +236,9 @@ class Mk2SerialHardware(LinkEvents, Hardware):
                 head[1] = head[1] or msg.text
             elif isinstance(msg, wire.Prompt):
                 i, error = in_flight.popleft()
-                if error == "BAD CHECKSUM" and retries[i] < CHECKSUM_RETRIES:
+                # Refused for its checksum (noise on the way up, or noise that took the '*' off
+                # the line): never executed, so it goes out again.
+                if error in ("BAD CHECKSUM", "CHECKSUM REQUIRED") and retries[i] < CHECKSUM_RETRIES:
                     retries[i] += 1  # line noise on the way up: not executed, so send it again
                     self.counts["checksum_retries"] += 1
                     self._report("checksum_retries", command=commands[i])

@@ -244,7 +244,7 @@ class SimulatedController:
         if profile_path:
             cmd += ["--profile", str(profile_path)]
         if initial is not None:
-            cmd += ["--initial-deg", ",".join(str(float(v)) for v in initial)]
+            cmd.append("--initial-deg=" + ",".join(str(float(v)) for v in initial))  # "=": a value may be negative
         self.proc = subprocess.Popen(cmd, pass_fds=(sp_r, st_w, theirs.fileno()), stdin=subprocess.DEVNULL)
         os.close(sp_r)
         os.close(st_w)
