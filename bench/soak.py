@@ -124,6 +124,7 @@ class Campaign:
         self._round: list[str] = []
         self.noise_effects: list[str] = []
         self.firmware: FirmwareProcess | None = None
+        work.mkdir(parents=True, exist_ok=True)
         self.link = work / "ttyMK2"
         if mode == "program":
             self._new_firmware()
@@ -342,11 +343,12 @@ class Campaign:
             if not complete and fault != "sigkill":
                 self.lost[fault or "none"] += 1
                 self.violations.append(f"{path.name}: cut off without a SIGKILL ({fault})")
-            self._check_setpoints(path.name, records)
+            name = f"{path.name} ({fault or 'no fault'})"
+            self._check_setpoints(name, records)
             # At rest at the end: not where the measuring controller itself died (its last state is
             # the last word), nor where nothing faulted.
             if fault not in (None, "sigkill", "cpu_hog", "hostile_api", "worker_kill", "sim_exit", "controller_exit"):
-                self._check_stop(path.name, records)
+                self._check_stop(name, records)
 
     def _check_setpoints(self, name: str, records) -> None:
         for sp in iter_topic(records, "/setpoints"):

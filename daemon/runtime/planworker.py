@@ -139,6 +139,7 @@ class PlanningWorker:
     ):
         self._initargs = (str(profile_path) if profile_path else None, margin_m, budget_s, nice, wall_limit_s)
         self._lock = threading.Lock()
+        self._keep = threading.Event()  # set at shutdown: the respawned workers' parent threads end
         self.restarts = 0
         self._pool = self._new_pool()
 
@@ -146,14 +147,28 @@ class PlanningWorker:
         ctx = multiprocessing.get_context("spawn")  # never fork a process that runs threads
         return ProcessPoolExecutor(max_workers=1, mp_context=ctx, initializer=_init, initargs=self._initargs)
 
+    def _respawn(self) -> None:
+        """A new pool, its worker started from a thread that lives as long as pickd: a worker dies
+        with the thread that started it (PR_SET_PDEATHSIG), and requests come on threads that end."""
+        self._pool.shutdown(wait=False, cancel_futures=True)
+        self._pool = self._new_pool()
+        self.restarts += 1
+        started = threading.Event()
+
+        def start() -> None:
+            self._pool.submit(_ping)
+            started.set()
+            self._keep.wait()  # until shutdown: the worker's parent thread
+
+        threading.Thread(target=start, name="planner-worker-parent", daemon=True).start()
+        started.wait(10.0)
+
     def _submit(self, fn, *args) -> Future:
         with self._lock:
             try:
                 inner = self._pool.submit(fn, *args)
             except BrokenProcessPool:
-                self._pool.shutdown(wait=False, cancel_futures=True)
-                self._pool = self._new_pool()
-                self.restarts += 1
+                self._respawn()
                 inner = self._pool.submit(fn, *args)
         outer: Future = Future()
 
@@ -192,7 +207,8 @@ class PlanningWorker:
         return [p.pid for p in (self._pool._processes or {}).values()]  # noqa: SLF001
 
     def shutdown(self) -> None:
-        self._pool.shutdown(wait=True, cancel_futures=True)  # a running plan ends within its budget
+        self._pool.shutdown(wait=True, cancel_futures=True)
+        self._keep.set()  # a running plan ends within its budget
 
 
 class InlinePlanningWorker:

@@ -129,6 +129,7 @@ class Daemon:
         self._stopping = False
         self._restarts = 0
         self._replace_rt = False
+        self._sim_closed = False
         self.server: ControlServer | None = None
         if crashed:
             log.warning("unclean_exit_detected", previous=crashed)
@@ -202,7 +203,9 @@ class Daemon:
         the real-time process has already faulted on the lost link; a new controller starts where
         the arm was last measured, and a new real-time process on its link, still in FAULT, so the
         operator's reset (and nothing else) lets the arm move again."""
-        while not self._stopping:
+        # This thread lives until the controller is closed: a simulated controller dies with the
+        # thread that started it (PR_SET_PDEATHSIG), and this one starts its replacements.
+        while not self._sim_closed:
             time.sleep(0.2)
             sim = self.sim
             if sim is None or sim.proc.poll() is None or self._stopping:
@@ -354,6 +357,7 @@ class Daemon:
         sup.join_records()
         if self.sim is not None:
             self.sim.close()
+        self._sim_closed = True
         self.worker.shutdown()
         self.marker.clear()
         self.notifier.close()

@@ -1,0 +1,20 @@
+"""A short reliability campaign in CI (issue #16): bench.soak's picks with every kind of fault,
+invariants from the records and the processes. The full campaign and its figures:
+docs/reliability.md."""
+
+from __future__ import annotations
+
+import pytest
+
+from bench.soak import FAULTS, run
+
+
+@pytest.mark.parametrize("mode, picks", [("sim", 28), ("program", 16)])
+def test_a_short_soak_with_every_kind_of_fault(tmp_path, mode, picks):
+    r = run(picks, mode, seed=7, fault_every=2, work=tmp_path / mode)
+    assert r["violations"] == [], r["violations"]
+    for kind in FAULTS[mode]:
+        assert r["injected"].get(kind, 0) >= 1, (kind, r["injected"])
+        assert r["survived"].get(kind, 0) == r["injected"][kind], (kind, r)
+    assert r["orphans"] == 0 and r["records"] >= picks - 2
+    assert r["done"] >= picks // 2 - 2 and r["error_max"] <= 0.03
