@@ -33,7 +33,8 @@ After each fault an operator's reset (`pickctl reset`, again until accepted). In
 - no orphan: every process of a killed pickd (its real-time process, its simulated controller, its
   planning worker) gone within 10 s;
 - pickd's memory (RSS) and open file descriptors flat over its longest life;
-- every pick without a fault measured within 3% of computed.
+- every pick without a fault, or with one beside it (cpu_hog, hostile_api, worker_kill), measured
+  within 3% of computed.
 """
 
 from __future__ import annotations
@@ -64,6 +65,7 @@ TARGETS = ("tomato-1", "tomato-2", "tomato-3", "home")
 COMMON = ("sigkill", "sigterm", "worker_kill", "rt_stall", "hostile_api", "cpu_hog")
 FAULTS = {"sim": (*COMMON, "sim_exit"), "program": (*COMMON, "controller_exit", "link_silence")}
 SURFACED = {"program": ("serial_noise",)}  # not scheduled: the background noise, counted where it faulted a pick
+UNDISTURBED = ("cpu_hog", "hostile_api", "worker_kill")  # faults beside the pick: it must still be done within 3%
 MID_MOVE = {"sigkill", "sigterm", "rt_stall", "sim_exit", "controller_exit", "link_silence"}
 NOISE = ("--corrupt", "0.066", "--corrupt-input", "0.04", "--drop", "0.01")
 
@@ -226,7 +228,7 @@ class Campaign:
         if st is not None:
             self.samples[self.d.proc.pid].append((rss_kb(self.d.proc.pid), fd_count(self.d.proc.pid)))
         result = (st or {}).get("last_result") or {}
-        if fault is None:
+        if fault in (None, *UNDISTURBED):  # the pick itself must be done as computed
             if result.get("outcome") == "done" and result.get("computed_s"):
                 self.picks["done"] += 1
                 err = result["measured_s"] / result["computed_s"] - 1
@@ -235,7 +237,7 @@ class Campaign:
                     self.violations.append(f"pick {i} ({target}): measured {100 * err:+.1f}% of computed")
             else:
                 why = str((reply or {}).get("error") if not (reply or {}).get("ok") else result.get("fault"))
-                if self.mode == "program" and "mk2:" in why:
+                if fault is None and self.mode == "program" and "mk2:" in why:
                     # The line noise, injected all along, surfacing: the controller refused what it
                     # could not trust (nothing moved) or the driver lost a reply; counted as a fault.
                     fault = "serial_noise"
@@ -243,7 +245,9 @@ class Campaign:
                     self.noise_effects.append(why)
                 else:
                     self.picks["failed"] += 1
-                    self.violations.append(f"pick {i} ({target}) without a fault: {result.get('outcome')}: {why}")
+                    self.violations.append(
+                        f"pick {i} ({target}, {fault or 'no fault'}): {result.get('outcome')}: {why}"
+                    )
         recovered = (st is not None and st["state"] == "IDLE") or self._reset()
         if fault:
             if recovered:
@@ -455,8 +459,9 @@ def run(picks: int, mode: str, seed: int, fault_every: int, work: Path | None = 
 
 def table(r: dict) -> list[str]:
     lines = [
-        f"{r['mode']}: {r['picks']} picks (seed {r['seed']}) in {r['wall_s'] / 60:.1f} min; {r['done']} without a "
-        f"fault done, |measured / computed - 1| median {100 * r['error_p50']:.2f}%, max {100 * r['error_max']:.2f}%; "
+        f"{r['mode']}: {r['picks']} picks (seed {r['seed']}) in {r['wall_s'] / 60:.1f} min; {r['done']} done "
+        f"without a fault or beside one, |measured / computed - 1| median {100 * r['error_p50']:.2f}%, "
+        f"max {100 * r['error_max']:.2f}%; "
         f"{r['records']} records read; {r['orphans']} orphan processes.",
         "",
         "| fault | injected | survived (IDLE again after the operator's reset) | records lost |",
