@@ -34,7 +34,8 @@ After each fault an operator's reset (`pickctl reset`, again until accepted). In
   planning worker) gone within 10 s;
 - pickd's memory (RSS) and open file descriptors flat over its longest life;
 - every pick without a fault, or with one beside it (cpu_hog, hostile_api, worker_kill), measured
-  within 3% of computed.
+  within 3% of computed and ended within 2 encoder counts of its goal (the HAL's counts: under the
+  line noise, no corrupted point or setpoint was run).
 """
 
 from __future__ import annotations
@@ -235,6 +236,9 @@ class Campaign:
                 self.errors.append(err)
                 if abs(err) > 0.03:
                     self.violations.append(f"pick {i} ({target}): measured {100 * err:+.1f}% of computed")
+                final = result.get("final_error_counts") or []
+                if final and max(final) > 2:  # the encoders at the plan's goal: no corrupted point ran
+                    self.violations.append(f"pick {i} ({target}): ended {max(final)} counts from its goal")
             else:
                 why = str((reply or {}).get("error") if not (reply or {}).get("ok") else result.get("fault"))
                 if fault is None and self.mode == "program" and "mk2:" in why:

@@ -207,8 +207,8 @@ class PlanningWorker:
         return [p.pid for p in (self._pool._processes or {}).values()]  # noqa: SLF001
 
     def shutdown(self) -> None:
-        self._pool.shutdown(wait=True, cancel_futures=True)
-        self._keep.set()  # a running plan ends within its budget
+        self._pool.shutdown(wait=True, cancel_futures=True)  # a running plan ends within its budget
+        self._keep.set()
 
 
 class InlinePlanningWorker:

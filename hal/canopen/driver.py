@@ -81,7 +81,6 @@ class CanopenHardware(LinkEvents, Hardware):
         self.network: canopen.Network | None = None
         self.axes: list[_Axis] = []
         self.gripper_node: _Axis | None = None
-        self._nodes: dict[int, _Axis] = {}
         self._state_machines: set[int] = set()
         self._link_error: str | None = None
         self._emcy: list[tuple[int, int]] = []  # (node id, code) not yet reported
@@ -101,7 +100,6 @@ class CanopenHardware(LinkEvents, Hardware):
         self._index_of_counter: dict[int, int] = {}  # the SYNC counter (1..240) -> its sync index
         self._prev: tuple[float, np.ndarray] | None = None
         self._velocity = np.zeros(profile.dof)
-        self._last_counts: np.ndarray | None = None
         self.end_effector = CanopenGripper(self) if self.s.gripper_node else None
 
     def _label(self, node_id: int) -> str:
@@ -275,7 +273,6 @@ class CanopenHardware(LinkEvents, Hardware):
         node.tpdo[1].add_callback(self._on_tpdo(entry))
         self.network.subscribe(0x700 + node_id, self._on_heartbeat(entry))
         node.emcy.add_callback(self._on_emcy(node_id))
-        self._nodes[node_id] = entry
         return entry
 
     def _await_heartbeats(self, nodes: list[_Axis]) -> None:
@@ -403,7 +400,6 @@ class CanopenHardware(LinkEvents, Hardware):
             self._enable(entry)
         self._emcy.clear()  # what the nodes said while being reset is not a fault of this run
         counts = np.array([ax.position for ax in self.axes], dtype=np.int64)
-        self._last_counts = counts
         self._targets = {self._sync_index: counts}
         self._prev = None
         self._velocity = np.zeros(self.profile.dof)
