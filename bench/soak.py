@@ -108,8 +108,9 @@ def fd_count(pid: int) -> int:
 
 
 class Campaign:
-    def __init__(self, mode: str, seed: int, fault_every: int, work: Path):
+    def __init__(self, mode: str, seed: int, fault_every: int, work: Path, kinds: tuple[str, ...] = ()):
         self.mode, self.work = mode, work
+        self.kinds = kinds or FAULTS[mode]
         self.rng = random.Random(seed)
         self.fault_every = fault_every
         self.profile = default_profile()
@@ -192,7 +193,7 @@ class Campaign:
     def _next_fault(self) -> str:
         """The schedule: every kind once per round, each round in an order of its own (seeded)."""
         if not self._round:
-            self._round = list(FAULTS[self.mode])
+            self._round = list(self.kinds)
             self.rng.shuffle(self._round)
         return self._round.pop()
 
@@ -424,9 +425,9 @@ def _cmdline(pid: int) -> str:
         return ""
 
 
-def run(picks: int, mode: str, seed: int, fault_every: int, work: Path | None = None) -> dict:
+def run(picks: int, mode: str, seed: int, fault_every: int, work: Path | None = None, kinds=()) -> dict:
     work = work or Path(tempfile.mkdtemp(prefix=f"pickd-soak-{mode}-"))
-    c = Campaign(mode, seed, fault_every, work)
+    c = Campaign(mode, seed, fault_every, work, tuple(kinds))
     started = time.monotonic()
     try:
         for i in range(picks):
@@ -496,11 +497,18 @@ def main() -> int:
     ap.add_argument("--mode", choices=("sim", "program", "both"), default="both")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--fault-every", type=int, default=6)
+    ap.add_argument("--only", nargs="+", default=(), metavar="KIND", help="inject only these kinds of fault")
     ap.add_argument("--json", action="store_true", help="print the figures as JSON")
     ap.add_argument("--write-docs", action="store_true")
     args = ap.parse_args()
     modes = ("sim", "program") if args.mode == "both" else (args.mode,)
-    results = [run(args.picks, m, args.seed, args.fault_every) for m in modes]
+    for kind in args.only:
+        if not any(kind in FAULTS[m] for m in modes):
+            known = ", ".join(sorted(set().union(*FAULTS.values())))
+            ap.error(f"--only {kind}: not a fault of mode {args.mode} (known: {known})")
+    results = [
+        run(args.picks, m, args.seed, args.fault_every, kinds=[k for k in args.only if k in FAULTS[m]]) for m in modes
+    ]
     if args.json:
         print(json.dumps(results, indent=1))
     lines = []
