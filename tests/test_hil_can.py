@@ -23,10 +23,11 @@ class CanFirmware(FirmwareProcess):
 
 def _config(device, extra: str = "") -> str:
     # The simulated drives are a Python process sharing two cores with pytest, pickd and its
-    # planner: the TPDO timeout is wider than the cart's 0.1 s default.
+    # planner: the TPDO timeout and the drives' SYNC watchdog (12 periods, 48 ms, on the cart)
+    # are wider here (a loaded CI run once saw a drive's watchdog trip right after a reset).
     return (
         f'[hal]\nbackend = "canopen"\n[hal.canopen]\ninterface = "slcan"\nchannel = "{device}"\n'
-        f"reply_timeout_s = 0.3\nheartbeat_timeout_s = 0.3\n{extra}"
+        f"reply_timeout_s = 0.3\nheartbeat_timeout_s = 0.3\nsync_watchdog_periods = 25\n{extra}"
     )
 
 
