@@ -364,20 +364,19 @@ class Daemon:
         self.log.info("stopped")
 
 
+# Backends that take one message per tick: their rate is the loop's (what one tick sends).
+_PER_TICK = {"mk2": "one setpoint frame per tick", "canopen": "one SYNC per tick"}
+
+
 def _backend_settings(cfg) -> dict:
     """The backend's settings; a streaming backend streams at the loop's rate."""
     settings = dict(cfg.hal_settings)
-    if cfg.hal_backend == "mk2" and settings.get("mode", "stream") == "stream":
+    per_tick = _PER_TICK.get(cfg.hal_backend)
+    if per_tick and (cfg.hal_backend != "mk2" or settings.get("mode", "stream") == "stream"):
         rate = settings.setdefault("rate_hz", cfg.rate_hz)
         if rate != cfg.rate_hz:
             raise ValueError(
-                f"hal.mk2.rate_hz {rate:g} Hz must equal loop.rate_hz {cfg.rate_hz:g} Hz (one setpoint frame per tick)"
-            )
-    if cfg.hal_backend == "canopen":
-        rate = settings.setdefault("rate_hz", cfg.rate_hz)
-        if rate != cfg.rate_hz:
-            raise ValueError(
-                f"hal.canopen.rate_hz {rate:g} Hz must equal loop.rate_hz {cfg.rate_hz:g} Hz (one SYNC per tick)"
+                f"hal.{cfg.hal_backend}.rate_hz {rate:g} Hz must equal loop.rate_hz {cfg.rate_hz:g} Hz ({per_tick})"
             )
     return settings
 
