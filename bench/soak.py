@@ -231,7 +231,7 @@ class Campaign:
             self.samples[self.d.proc.pid].append((rss_kb(self.d.proc.pid), fd_count(self.d.proc.pid)))
         result = (st or {}).get("last_result") or {}
         if fault in (None, *UNDISTURBED):  # the pick itself must be done as computed
-            if result.get("outcome") == "done" and result.get("computed_s"):
+            if result.get("outcome") == "done" and result.get("computed_s") and result.get("measured_s") is not None:
                 self.picks["done"] += 1
                 err = result["measured_s"] / result["computed_s"] - 1
                 self.errors.append(err)

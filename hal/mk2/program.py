@@ -351,11 +351,15 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         if program.aborted or ps.status & wire.ST_FAULT:
             return at_rest
         last = len(program.motions) - 1
+        # The arrival stamp too: a poll can catch the in-position bit a controller step before the
+        # motion's own arrival stamp (two readings of one instant); without it the motion would end
+        # with no measured time. The next poll has both.
         return (
             ps.motion == last
             and started_s is not None
             and clock_s - started_s >= program.motions[last].duration_s
             and bool(ps.status & wire.ST_IN_POSITION)
+            and ps.arrived_ms != wire.NO_TIME
             and at_rest
         )
 
