@@ -18,6 +18,7 @@ order drawn from the seeded generator):
     worker_kill  the planning worker SIGKILLed before the pick is planned
     rt_stall     the real-time process SIGSTOPped for 0.3 s mid-move
     hostile_api  200 hostile requests (bench.fuzzing) on a second connection while the arm moves
+                 (less those the API would carry out: a stop, a scene, a home, a pick, a valid execute)
     cpu_hog      two CPU-bound processes at normal priority through the pick
     sim_exit     (sim) the simulated controller's process SIGKILLed mid-move
     controller_exit (program) the simulated controller exits mid-move; a new one on the same name
@@ -59,7 +60,9 @@ from bench.fuzzing import hostile_request
 from bench.hogs import cpu_hogs
 from bench.processes import BIN, DaemonProcess, FirmwareProcess
 from daemon.cli.client import Client, DaemonUnreachable
+from daemon.core.errors import PickdError
 from daemon.core.robot import default_profile
+from daemon.core.wire import target_from_request
 from daemon.runtime.record import iter_topic, read_records
 
 TARGETS = ("tomato-1", "tomato-2", "tomato-3", "home")
@@ -314,8 +317,8 @@ class Campaign:
             f = s.makefile("rb")
             for k in range(n):
                 line = hostile_request(self.rng, k)
-                if b'"op": "stop"' in line or b'"op": "scene.set"' in line:
-                    continue  # a valid stop would end the pick: that is the API working, not a fault
+                if _would_command(line, self.profile.dof):
+                    continue  # the API working, not a fault: see _would_command
                 s.sendall(line)
                 reply = json.loads(f.readline())
                 if not isinstance(reply.get("ok"), bool) or (
@@ -415,6 +418,28 @@ class Campaign:
             "fds_first": int(first[1]),
             "fds_last": int(last[1]),
         }
+
+
+def _would_command(line: bytes, dof: int) -> bool:
+    """Whether a hostile line is in fact a request the API would carry out: a stop or a scene
+    (they would end the pick), a home or a pick cycle (valid with their defaults), an execute with
+    a valid target. Once the pick has ended such a line starts a motion of its own; the fuzzer's
+    own test (tests/test_fuzz.py) sends them all to an idle pickd."""
+    try:
+        req = json.loads(line)
+    except (ValueError, UnicodeDecodeError):
+        return False
+    if not isinstance(req, dict) or req.get("op") not in ("stop", "scene.set", "home", "pick", "execute"):
+        return False
+    if req["op"] != "execute":
+        return True
+    if "plan_id" in req:
+        return False  # the fuzzer's plan ids are never ones pickd gave
+    try:
+        target_from_request(req, dof)
+    except PickdError:
+        return False
+    return True
 
 
 def _cmdline(pid: int) -> str:

@@ -39,6 +39,12 @@ def main(argv: list[str] | None = None) -> int:
         default=0.0,
         help="fraction of the host's lines with a flipped byte (refused by their checksum)",
     )
+    ap.add_argument(
+        "--join-line",
+        default=None,
+        metavar="TEXT",
+        help="the first host line containing TEXT loses its CR to the noise: it joins the next one (once)",
+    )
     ap.add_argument("--drop", type=float, default=0.0, help="fraction of output frames not sent")
     ap.add_argument("--delay", type=float, default=0.0, help="extra reply delay, s")
     ap.add_argument("--silent-after", type=float, default=None, help="stop answering S s after streaming starts")
@@ -66,7 +72,9 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     take_realtime(args.realtime_priority)
     profile = load_profile(args.profile) if args.profile else default_profile()
-    faults = LinkFaults(args.corrupt, args.corrupt_input, args.drop, args.delay, args.silent_after, args.seed)
+    faults = LinkFaults(
+        args.corrupt, args.corrupt_input, args.drop, args.delay, args.silent_after, args.seed, args.join_line
+    )
     params = SimParams(
         watchdog_s=args.watchdog,
         seed=args.seed,

@@ -42,6 +42,7 @@ class LinkFaults:
     delay_s: float = 0.0  # added to every reply
     silent_after_s: float | None = None  # stop answering this long after the stream started
     seed: int = 0
+    join_line: str | None = None  # the first host line containing this loses its CR (joins the next)
     rng: random.Random = field(init=False)
 
     def __post_init__(self) -> None:
@@ -86,6 +87,7 @@ class Mk2Controller:
         self.queue = MotionQueue()
         self.arrival_band_counts = np.zeros(profile.dof)
         self._last_host_s: float | None = None
+        self._held_line: bytes | None = None  # LinkFaults.join_line: awaiting the line it joins
 
     # --- time ----------------------------------------------------------------------------------
     def _model_time(self, now_s: float) -> float:
@@ -155,6 +157,11 @@ class Mk2Controller:
         f = self.faults
         for line in self._splitter.feed(data):
             self._last_host_s = now_s
+            if self._held_line is not None:  # the line whose CR the noise took, and this one: one line
+                line, self._held_line = self._held_line + b"\x0c" + line, None
+            elif f.join_line and f.join_line.encode() in line:
+                f.join_line, self._held_line = None, line
+                continue
             if f.corrupt_input_fraction and f.rng.random() < f.corrupt_input_fraction:
                 i = f.rng.randrange(len(line))
                 line = line[:i] + bytes([line[i] ^ 0x01]) + line[i + 1 :]

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from daemon.core.timing import time_path
-from daemon.rt.executor import Executor, Phase, SettleTimeout
+from daemon.rt.executor import Executor, Phase, ProgramExecutor, SettleTimeout
 from daemon.rt.table import build_table
 
 
@@ -45,6 +45,34 @@ def test_settle_timeout(traj):
     ex.step(traj.segments[0].duration_s + 0.001, False)
     with pytest.raises(SettleTimeout, match="did not come in position at waypoint 2 within 0.5 s"):
         ex.step(traj.segments[0].duration_s + 0.6, False)
+
+
+def _program_state(q, uploading=False, finished=False):
+    from hal.base import JointState, ProgramProgress
+
+    progress = ProgramProgress(0, None if uploading else 1_000_000_000, None, finished, uploading)
+    return JointState(0, 0.0, q, np.zeros(5), np.zeros(5), False, True, (), None, progress)
+
+
+def test_a_program_mode_stop_the_controller_never_confirms_ends_in_a_timeout(traj):
+    """The soak found a run kept open for ever: the controller faulted, its protective stop latched,
+    and the stop waited for a rest it never reported. The stop is bounded like a settle; the bound
+    counts from the end of an upload the stop cut short."""
+    q = traj.waypoints_rad[0]
+    ex = ProgramExecutor(traj, settle_timeout_s=0.5)
+    ex.stop(10.0)
+    ex.follow(10.4, _program_state(q, uploading=True))  # still uploading: nothing moved yet
+    ex.follow(10.8, _program_state(q))  # 0.4 s after the upload ended
+    assert ex.phase == Phase.STOPPING
+    with pytest.raises(SettleTimeout, match="did not report the arm at rest within 0.5 s of the stop"):
+        ex.follow(11.0, _program_state(q))
+    assert ex.done and ex.stopped
+    ex.follow(11.1, _program_state(q))  # done: no second fault
+
+    confirmed = ProgramExecutor(traj, settle_timeout_s=0.5)
+    confirmed.stop(10.0)
+    confirmed.follow(10.2, _program_state(q, finished=True))
+    assert confirmed.done
 
 
 def test_the_table_holds_every_tick_of_each_line_on_the_grid(traj):

@@ -168,6 +168,29 @@ def test_the_next_pick_uploads_while_the_arm_moves(tmp_path):
         assert ups[1]["waited_s"] < 0.4 * ups[1]["points_s"], ups  # it waited for MOVES, not for the points
 
 
+def test_an_upload_beside_the_moving_arm_refused_by_the_noise_goes_again_when_its_motion_runs(tmp_path):
+    """The next motion's points, sent while the arm moves, meet a line the noise joined with the
+    next one (its CR lost: one garbled line, refused): the running motion is not disturbed, and the
+    next one uploads again once it is asked to run, then takes its computed time."""
+    with _pickd_on_pty(tmp_path, fw_flags=("--join-line", "SETPV B1[3] "), mode="program") as (fw, d):
+        with d.client() as c:
+            c.call("execute", to_fruit="tomato-2")  # its points go into bank A
+            _wait_moving(d, 5.0)
+            second = c.call("plan", to_fruit="tomato-1")  # staged into bank B while the arm moves
+            st = _wait_idle(c, 20)
+            assert st["state"] == "IDLE" and st["last_result"]["outcome"] == "done", st
+        r = d.pickctl("execute", second["plan_id"], "--json")
+        assert r.returncode == 0, r.stderr
+        result = json.loads(r.stdout)
+        assert result["outcome"] == "done" and max(result["final_error_counts"]) <= 2, result
+        assert abs(result["measured_s"] / result["computed_s"] - 1) <= 0.05, result
+        events = d.log_events()
+        retried = [e for e in events if e.get("event") == "link_upload_retries"]
+        assert len(retried) == 1 and "SETPV B1[3]" in retried[0]["error"], retried
+        assert [u["staged"] for u in events if u.get("event") == "link_uploaded"] == [True, False]
+        assert not [e for e in events if e.get("event") == "fault"]
+
+
 @pytest.mark.parametrize("motion", ["stops", "smooth"])
 def test_a_stop_in_program_mode_halts_the_controller_on_its_path(tmp_path, motion):
     """The controller's A: the running motion slows down on its own path (a line of the paper's
@@ -386,6 +409,12 @@ def test_a_program_is_finished_only_with_the_controllers_arrival_stamp():
         assert hw._finished(program, ps, clock_ms / 1000, started_ms / 1000) is finished
     moving = wire.ProgramState(0, clock_ms, started_ms, 2_400, (0,) * 5, at_goal | wire.ST_MOVING, 0)
     assert not hw._finished(program, moving, clock_ms / 1000, started_ms / 1000)
+    # Faulted (the host watchdog): the protective stop stays latched until the reset; at rest is
+    # the end of it, arrival or not.
+    latched = wire.ST_SERVO_ON | wire.ST_PROTECTIVE_STOP | wire.ST_FAULT
+    for status, finished in ((latched | wire.ST_MOVING, False), (latched, True)):
+        ps = wire.ProgramState(0, 1_700, started_ms, wire.NO_TIME, (0,) * 5, status, 1)
+        assert hw._finished(program, ps, 1.7, started_ms / 1000) is finished
 
 
 def test_a_stop_during_the_upload_keeps_the_arm_where_it_is(tmp_path):

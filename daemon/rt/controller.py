@@ -430,7 +430,10 @@ class RtController:
         if run is not None:
             run.seq += 1
             if st is not None and st.program is not None:  # the controller's own arrival stamp
-                run.arrival_ns = st.program.arrived_ns
+                if not run.executor.done or run.arrival_ns is None:
+                    # Kept once the motion is over: a later poll may not show it finished (the
+                    # in-position bit flickers while the arm comes to rest) and reports no stamp.
+                    run.arrival_ns = st.program.arrived_ns
             elif st is not None:
                 # Not before the setpoints got there: the arm passing within the band while still
                 # decelerating (~19 ms early at 0.05 deg) is not an arrival.

@@ -195,6 +195,8 @@ class ProgramExecutor(_Execution):
     def start(self, now_s: float) -> None:
         pass  # the controller starts it once the program is up
 
+    _stopped_s = 0.0  # when the stop was sent (stop())
+
     def follow(self, now_s: float, state) -> Setpoint:
         """The reference the controller follows now, from its last reported state."""
         progress = None if state is None else state.program
@@ -206,6 +208,18 @@ class ProgramExecutor(_Execution):
             self.segment = min(progress.segment, len(self.traj.segments) - 1)
             if progress.finished:
                 self.phase = Phase.DONE
+            elif self.stopped and self.phase != Phase.DONE:
+                # A stop is bounded too: a controller that never reports rest ends the run in a
+                # fault rather than keeping it (and the arm's state) open for ever. The bound counts
+                # from the stop or from the end of an upload it cut short (nothing moved meanwhile).
+                if progress.uploading:
+                    self._stopped_s = now_s
+                elif now_s - self._stopped_s > self.settle_timeout_s:
+                    self.phase = Phase.DONE
+                    raise SettleTimeout(
+                        f"the controller did not report the arm at rest within {self.settle_timeout_s:.1f} s "
+                        "of the stop"
+                    )
             elif progress.started_ns is not None and not self.stopped:
                 elapsed = now_s - progress.started_ns * 1e-9
                 limit = self.traj.motion_time_s + self.settle_timeout_s * len(self.traj.segments)
@@ -224,6 +238,6 @@ class ProgramExecutor(_Execution):
     def stop(self, now_s: float) -> None:
         """The supervisor sends the controller its stop (Hardware.stop_trajectory); the motion
         is done once the controller reports rest."""
-        self.stopped = True
+        self.stopped, self._stopped_s = True, now_s
         if self.phase != Phase.DONE:
             self.phase = Phase.STOPPING

@@ -104,6 +104,7 @@ class Mk2SerialHardware(LinkEvents, Hardware):
         self._reader: threading.Thread | None = None
         self._write_lock = threading.Lock()
         self._command_lock = threading.RLock()  # one command and its reply at a time
+        self._late_replies = 0  # prompts still owed by commands that timed out (they may yet come)
         self._streaming = False
         self.end_effector = Mk2Gripper(self)
 
@@ -206,12 +207,13 @@ class Mk2SerialHardware(LinkEvents, Hardware):
         with self._command_lock:
             return self._exchange([text])[0]
 
-    def _exchange(self, commands: list[str], window: int = 1) -> list[list[str]]:
+    def _exchange(self, commands: list[str], window: int = 1, timeout_s: float | None = None) -> list[list[str]]:
         """Commands with up to `window` in flight (more keeps a slow line busy); each one's reply
         lines up to its prompt. Every line goes out with its checksum. Replies come in the order
         the lines went out, so each pairs with its line: one refused for its checksum was not
         executed and goes out again (CHECKSUM_RETRIES times); any other refusal, or no reply within
-        command_timeout_s, is a HardwareError naming the command."""
+        `timeout_s` (default command_timeout_s), is a HardwareError naming the command."""
+        timeout_s = self.command_timeout_s if timeout_s is None else timeout_s
         self._before_command()
         while not self._lines.empty():
             self._lines.get_nowait()
@@ -225,12 +227,12 @@ class Mk2SerialHardware(LinkEvents, Hardware):
                 replies[i] = []
                 in_flight.append([i, None])
             try:
-                msg = self._lines.get(timeout=self.command_timeout_s)
+                msg = self._lines.get(timeout=timeout_s)
             except queue.Empty:
                 self.counts["timeouts"] += 1
-                raise HardwareError(
-                    f"mk2: no reply to {commands[in_flight[0][0]]!r} within {self.command_timeout_s:.1f} s"
-                ) from None
+                self._late_replies = len(in_flight)
+                late = commands[in_flight[0][0]]
+                raise HardwareError(f"mk2: no reply to {late!r} within {timeout_s:.1f} s") from None
             head = in_flight[0]
             if isinstance(msg, wire.ErrorLine):
                 head[1] = head[1] or msg.text

@@ -130,10 +130,23 @@ class Mk2ProgramHardware(Mk2SerialHardware):
             self.counts["states"] += 1
             self._pstate, self._pstate_t = msg, time.monotonic()
             self._poll_sent_t = None
-        else:
-            if isinstance(msg, wire.Prompt):
-                self._alive_t = time.monotonic()  # an upload's replies show the link lives too
-            super()._dispatch(msg)
+            self._late_replies = 0  # the controller answers in order: whatever was owed came before this
+            return
+        if isinstance(msg, wire.Prompt):
+            self._alive_t = time.monotonic()  # an upload's replies show the link lives too
+        super()._dispatch(msg)
+        # The poll's answer came but was not readable (a state frame the noise garbled), or the poll
+        # itself was refused for its checksum (a prompt no command owes; its lines are drained
+        # before the next command). Either way nothing more answers it: the next command need not
+        # wait out the reply timeout, a silence the controller's host watchdog (0.5 s on an MK2)
+        # would count on top of the upload's own.
+        if isinstance(msg, wire.Garbled) and msg.reason.startswith("program state"):
+            self._poll_sent_t, self._late_replies = None, 0
+        elif isinstance(msg, wire.Prompt):
+            if self._late_replies:
+                self._late_replies -= 1  # a reply to a command that timed out, come late
+            else:
+                self._poll_sent_t = None
 
     # --- the worker: polls and jobs ------------------------------------------------------------
     def _worker_loop(self) -> None:
@@ -166,6 +179,9 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         if now < self._next_poll or self._port is None or self._link_error:
             return
         self._next_poll = max(self._next_poll + 1.0 / self.poll_hz, now)
+        self._send_poll()
+
+    def _send_poll(self) -> None:
         try:
             with self._command_lock:  # never while a command awaits its reply
                 self._poll_sent_t = time.monotonic()
@@ -174,14 +190,18 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         except HardwareError:
             pass  # the read reports the lost link
 
-    def _batch(self, lines: list[str], window: int = UPLOAD_WINDOW) -> None:
+    def _batch(self, lines: list[str], window: int = UPLOAD_WINDOW, timeout_s: float | None = None) -> None:
         """Commands that each answer Done., UPLOAD_WINDOW in flight (lockstep would idle the line
         for every reply). No poll goes out meanwhile (its answer would not pair up); the replies
         themselves show the link lives."""
         with self._command_lock:
-            self._exchange(lines, window)
+            self._exchange(lines, window, timeout_s)
 
     def _before_command(self) -> None:
+        if self._late_replies and self._poll_sent_t is None:
+            # A command timed out and its replies may yet come: they would pair with this one's
+            # lines. A poll's answer comes after them all; the exchange drains them once it is in.
+            self._send_poll()
         sent = self._poll_sent_t
         if sent is not None:
             deadline = sent + self.frame_s + self.reply_timeout_s
@@ -208,11 +228,15 @@ class Mk2ProgramHardware(Mk2SerialHardware):
                 program.moves.append(_line(wire.moves(name, 1, len(pts), duration_ms)))
             watched = self._program is not None and self._program is not program and self._program.live_after_s
             chunk = UPLOAD_WINDOW if watched else len(lines)
+            # Beside a moving arm a reply is awaited no longer than a poll answer: a line the noise
+            # joined with the next (one reply for two) must not keep the host silent past the
+            # controller's watchdog. The upload fails then, and goes again when its motion runs.
+            timeout_s = self.reply_timeout_s + 10.0 * len(lines[0]) / self.baud if watched else None
             for i in range(0, len(lines), chunk):
                 if program.aborted:
                     return
                 self._run_urgent()
-                self._batch(lines[i : i + chunk])
+                self._batch(lines[i : i + chunk], timeout_s=timeout_s)
                 if watched:
                     self._next_poll = min(self._next_poll, time.monotonic())
                     self._maybe_poll()
@@ -224,7 +248,12 @@ class Mk2ProgramHardware(Mk2SerialHardware):
 
     def _run(self, trajectory, arrival_tolerance_rad: float, program: _Program, requested_s: float) -> None:
         staged = program.points_ready
-        if not staged and program.error is None:
+        if program.error is not None and not program.aborted:
+            # Its upload beside the last motion failed (the line noise); the arm is at rest now.
+            self.counts["upload_retries"] += 1
+            self._report("upload_retries", level="info", error=program.error)
+            program.error, program.motions, program.moves = None, [], []
+        if not staged:
             self._send_points(trajectory, program)
         if program.error is not None:
             raise HardwareError(program.error)
@@ -322,7 +351,10 @@ class Mk2ProgramHardware(Mk2SerialHardware):
     def _on_stop_trajectory(self) -> None:
         if self._program is not None:
             self._program.aborted = True
-        self._jobs.put(self._abort)
+        for staged in self._staged.values():
+            staged.aborted = True  # the next motion's upload stops too: nothing runs after a stop
+        self._urgent.append(self._abort)  # ahead of any queued upload, between its chunks at worst
+        self._jobs.put(lambda: None)  # wake the worker
 
     def _on_error(self, reason: str) -> None:
         # The supervisor has already sent the stop (stop_trajectory) for a running motion; with the
@@ -347,8 +379,10 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         """Whether the controller is done with the program (at the goal, or stopped)."""
         if program.live_after_s is None or self._pstate_t <= program.live_after_s:
             return False
+        if ps.status & wire.ST_FAULT:  # its protective stop stays latched until the reset
+            return not ps.status & wire.ST_MOVING
         at_rest = not ps.status & (wire.ST_MOVING | wire.ST_PROTECTIVE_STOP)
-        if program.aborted or ps.status & wire.ST_FAULT:
+        if program.aborted:
             return at_rest
         last = len(program.motions) - 1
         # The arrival stamp too: a poll can catch the in-position bit a controller step before the
