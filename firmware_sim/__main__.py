@@ -45,6 +45,12 @@ def main(argv: list[str] | None = None) -> int:
         metavar="TEXT",
         help="the first host line containing TEXT loses its CR to the noise: it joins the next one (once)",
     )
+    ap.add_argument(
+        "--corrupt-line",
+        default=None,
+        metavar="TEXT",
+        help="the first host line containing TEXT gets a byte flipped on the way in (refused by its checksum)",
+    )
     ap.add_argument("--drop", type=float, default=0.0, help="fraction of output frames not sent")
     ap.add_argument("--delay", type=float, default=0.0, help="extra reply delay, s")
     ap.add_argument("--silent-after", type=float, default=None, help="stop answering S s after streaming starts")
@@ -73,7 +79,14 @@ def main(argv: list[str] | None = None) -> int:
     take_realtime(args.realtime_priority)
     profile = load_profile(args.profile) if args.profile else default_profile()
     faults = LinkFaults(
-        args.corrupt, args.corrupt_input, args.drop, args.delay, args.silent_after, args.seed, args.join_line
+        args.corrupt,
+        args.corrupt_input,
+        args.drop,
+        args.delay,
+        args.silent_after,
+        args.seed,
+        args.join_line,
+        args.corrupt_line,
     )
     params = SimParams(
         watchdog_s=args.watchdog,

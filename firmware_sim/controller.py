@@ -43,6 +43,7 @@ class LinkFaults:
     silent_after_s: float | None = None  # stop answering this long after the stream started
     seed: int = 0
     join_line: str | None = None  # the first host line containing this loses its CR (joins the next)
+    corrupt_line: str | None = None  # the first host line containing this gets a byte flipped
     rng: random.Random = field(init=False)
 
     def __post_init__(self) -> None:
@@ -162,7 +163,9 @@ class Mk2Controller:
             elif f.join_line and f.join_line.encode() in line:
                 f.join_line, self._held_line = None, line
                 continue
-            if f.corrupt_input_fraction and f.rng.random() < f.corrupt_input_fraction:
+            if f.corrupt_line and f.corrupt_line.encode() in line:
+                f.corrupt_line, line = None, line[:1] + bytes([line[1] ^ 0x01]) + line[2:]
+            elif f.corrupt_input_fraction and f.rng.random() < f.corrupt_input_fraction:
                 i = f.rng.randrange(len(line))
                 line = line[:i] + bytes([line[i] ^ 0x01]) + line[i + 1 :]
             self._line(line, now_s)

@@ -191,6 +191,23 @@ def test_an_upload_beside_the_moving_arm_refused_by_the_noise_goes_again_when_it
         assert not [e for e in events if e.get("event") == "fault"]
 
 
+def test_a_dimp_refused_for_its_checksum_goes_again_before_its_points(tmp_path):
+    """The first upload's DIMP refused by the noise: sent again behind the points already in flight
+    it would have found them refused (UNDEFINED VECTOR) or, on a vector left from before, cleared
+    them (POINT NOT SET at MOVES; the CI soak found it). A DIMP goes alone, so the motion runs."""
+    with _pickd_on_pty(tmp_path, fw_flags=("--corrupt-line", "DIMP A1 "), mode="program") as (fw, d):
+        r = d.pickctl("execute", "--to-fruit", "tomato-2", "--json")
+        assert r.returncode == 0, r.stderr
+        result = json.loads(r.stdout)
+        assert result["outcome"] == "done" and max(result["final_error_counts"]) <= 2, result
+        events = d.log_events()
+        retries = [e for e in events if e.get("event") == "link_checksum_retries"]
+        assert retries and retries[0]["command"].startswith("DIMP A1 "), retries
+        # the upload itself went through: no second one when the motion ran
+        assert [u["staged"] for u in events if u.get("event") == "link_uploaded"] == [True]
+        assert not [e for e in events if e.get("event") == "link_upload_retries"]
+
+
 @pytest.mark.parametrize("motion", ["stops", "smooth"])
 def test_a_stop_in_program_mode_halts_the_controller_on_its_path(tmp_path, motion):
     """The controller's A: the running motion slows down on its own path (a line of the paper's

@@ -212,31 +212,34 @@ class Mk2ProgramHardware(Mk2SerialHardware):
     def _send_points(self, trajectory, program: _Program) -> None:
         """DIMP and SETPV for every segment into the program's bank of vectors. While another
         program moves the arm (staging), a poll goes out between every few lines, so the arm
-        stays watched; otherwise the lines go back to back."""
+        stays watched; otherwise the lines go back to back. A DIMP goes alone: resent after a
+        checksum refusal behind points already in flight, it would clear them."""
         try:
             started = time.monotonic()
             rpc = self.profile.rad_per_count
-            lines = []
+            watched = self._program is not None and self._program is not program and self._program.live_after_s
+            batches: list[tuple[list[str], int]] = []  # (lines, in flight)
             for k, seg in enumerate(trajectory.segments):
                 pts = segment_points(seg, rpc, self.point_interval_s)
                 name = f"{program.bank}{k + 1}"
-                lines.append(_line(wire.dimp(name, len(pts))))
-                lines += [_line(wire.setpv(name, i + 1, c)) for i, c in enumerate(pts)]
+                batches.append(([_line(wire.dimp(name, len(pts)))], 1))
+                setpv = [_line(wire.setpv(name, i + 1, c)) for i, c in enumerate(pts)]
+                chunk = UPLOAD_WINDOW if watched else len(setpv)
+                batches += [(setpv[i : i + chunk], UPLOAD_WINDOW) for i in range(0, len(setpv), chunk)]
                 # The duration rounds up to whole ms: the profile gets at most 1 ms slower, never faster.
                 duration_ms = math.ceil(seg.duration_s * 1000.0 - 1e-6)
                 program.motions.append(SplineMotion(pts * rpc, duration_ms / 1000.0))
                 program.moves.append(_line(wire.moves(name, 1, len(pts), duration_ms)))
-            watched = self._program is not None and self._program is not program and self._program.live_after_s
-            chunk = UPLOAD_WINDOW if watched else len(lines)
-            # Beside a moving arm a reply is awaited no longer than a poll answer: a line the noise
-            # joined with the next (one reply for two) must not keep the host silent past the
-            # controller's watchdog. The upload fails then, and goes again when its motion runs.
-            timeout_s = self.reply_timeout_s + 10.0 * len(lines[0]) / self.baud if watched else None
-            for i in range(0, len(lines), chunk):
+            # Beside a moving arm a reply is awaited no longer than a poll answer: a reply lost or
+            # late must not keep the host silent past the controller's host watchdog. The upload
+            # fails then, and goes again when its motion runs.
+            line_s = 10.0 * max(len(b[0][0]) for b in batches) / self.baud
+            timeout_s = self.reply_timeout_s + line_s if watched else None
+            for lines, window in batches:
                 if program.aborted:
                     return
                 self._run_urgent()
-                self._batch(lines[i : i + chunk], timeout_s=timeout_s)
+                self._batch(lines, window, timeout_s)
                 if watched:
                     self._next_poll = min(self._next_poll, time.monotonic())
                     self._maybe_poll()
