@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import os
 import signal
+import threading
+import time
 
 import numpy as np
 import pytest
@@ -51,3 +53,35 @@ def test_a_bad_request_is_its_own_error_not_a_dead_worker():
         assert worker.restarts == 0
     finally:
         worker.shutdown()
+
+
+def test_replaced_workers_leave_no_thread_behind():
+    """Each replacement starts its worker from a thread that must live as long as that worker
+    (PR_SET_PDEATHSIG); once the worker is replaced the thread ends. One thread per killed worker
+    was the campaign's memory growth (~300 kB per worker_kill)."""
+    worker = PlanningWorker(None, 0.01, 2.0)
+    try:
+        worker.warm_up()
+
+        def parents() -> int:
+            return sum(t.name == "planner-worker-parent" and t.is_alive() for t in threading.enumerate())
+
+        for k in range(4):
+            (pid,) = worker.worker_pids()
+            os.kill(pid, signal.SIGKILL)
+            for _ in range(3):
+                try:
+                    worker.warm_up()
+                    break
+                except RequestError as exc:
+                    assert exc.code == "planner_failed"
+            deadline = time.monotonic() + 5
+            while parents() > 1 and time.monotonic() < deadline:
+                time.sleep(0.05)
+            assert worker.restarts == k + 1 and parents() == 1, (worker.restarts, parents())
+    finally:
+        worker.shutdown()
+    deadline = time.monotonic() + 5
+    while any(t.name == "planner-worker-parent" and t.is_alive() for t in threading.enumerate()):
+        assert time.monotonic() < deadline, "a worker's parent thread outlived the shutdown"
+        time.sleep(0.05)

@@ -139,7 +139,9 @@ class PlanningWorker:
     ):
         self._initargs = (str(profile_path) if profile_path else None, margin_m, budget_s, nice, wall_limit_s)
         self._lock = threading.Lock()
-        self._keep = threading.Event()  # set at shutdown: the respawned workers' parent threads end
+        # Set when the pool it belongs to is replaced or shut down: that worker's parent thread ends
+        # (one thread per worker that ever lived was the campaign's ~300 kB per killed worker).
+        self._pool_over = threading.Event()
         self.restarts = 0
         self._pool = self._new_pool()
 
@@ -151,14 +153,16 @@ class PlanningWorker:
         """A new pool, its worker started from a thread that lives as long as pickd: a worker dies
         with the thread that started it (PR_SET_PDEATHSIG), and requests come on threads that end."""
         self._pool.shutdown(wait=False, cancel_futures=True)
-        self._pool = self._new_pool()
+        self._pool_over.set()  # the dead worker's parent thread, if it had one, ends
+        pool, over = self._new_pool(), threading.Event()
+        self._pool, self._pool_over = pool, over
         self.restarts += 1
         started = threading.Event()
 
         def start() -> None:
-            self._pool.submit(_ping)
+            pool.submit(_ping)
             started.set()
-            self._keep.wait()  # until shutdown: the worker's parent thread
+            over.wait()  # the new worker's parent thread, until its pool is replaced or shut down
 
         threading.Thread(target=start, name="planner-worker-parent", daemon=True).start()
         started.wait(10.0)
@@ -208,7 +212,7 @@ class PlanningWorker:
 
     def shutdown(self) -> None:
         self._pool.shutdown(wait=True, cancel_futures=True)  # a running plan ends within its budget
-        self._keep.set()
+        self._pool_over.set()
 
 
 class InlinePlanningWorker:
