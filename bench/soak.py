@@ -411,10 +411,14 @@ class Campaign:
             return {"samples": len(samples)}
         k = max(1, len(samples) // 10)
         first, last = np.median(samples[:k], axis=0), np.median(samples[-k:], axis=0)
+        # The curve too, each tenth's median: a plateau (the 50 kept plans, allocator arenas) and
+        # a leak differ only in their shape.
+        tenths = [float(np.median([s[0] for s in samples[i * k : (i + 1) * k]])) / 1024 for i in range(10)]
         return {
             "samples": len(samples),
             "rss_first_mb": first[0] / 1024,
             "rss_last_mb": last[0] / 1024,
+            "rss_tenths_mb": tenths,
             "fds_first": int(first[1]),
             "fds_last": int(last[1]),
         }
@@ -506,7 +510,8 @@ def table(r: dict) -> list[str]:
         lines += [
             "",
             f"pickd over its longest life ({m['samples']} picks): RSS {m['rss_first_mb']:.1f} -> "
-            f"{m['rss_last_mb']:.1f} MB, open fds {m['fds_first']} -> {m['fds_last']} (first tenth -> last tenth).",
+            f"{m['rss_last_mb']:.1f} MB, open fds {m['fds_first']} -> {m['fds_last']} (first tenth -> last tenth); "
+            f"RSS by tenth of that life: {', '.join(f'{v:.1f}' for v in m.get('rss_tenths_mb', []))} MB.",
         ]
     if r.get("noise_effects"):
         lines += ["", "What the line noise faulted (each refused before anything moved, or a reply lost):"]
