@@ -359,7 +359,7 @@ class Campaign:
             self._check_setpoints(name, records)
             # At rest at the end: not where the measuring controller itself died (its last state is
             # the last word), nor where nothing faulted.
-            if fault not in (None, "sigkill", "cpu_hog", "hostile_api", "worker_kill", "sim_exit", "controller_exit"):
+            if fault not in (None, *UNDISTURBED, "sigkill", "sim_exit", "controller_exit"):
                 self._check_stop(name, records)
 
     def _check_setpoints(self, name: str, records) -> None:
