@@ -125,9 +125,10 @@ def test_the_adapter_vanishing_mid_move_then_coming_back(tmp_path):
     fw2 = None
     try:
         r = d.pickctl("execute", "--to", "100,-60,60,90,0", "--json")
+        assert r.stdout, r.stderr
         result = json.loads(r.stdout)
         assert result["outcome"] == "fault", result
-        assert any(s in result["fault"] for s in ("link lost", "bus silent")), result
+        assert any(s in result["fault"] for s in ("link lost", "bus silent")), result["fault"]
         with d.client() as c:
             fw2 = CanFirmware()
             link.unlink()
@@ -137,7 +138,7 @@ def test_the_adapter_vanishing_mid_move_then_coming_back(tmp_path):
                 assert time.monotonic() < deadline, reply
                 time.sleep(0.3)
             st = c.call("status")
-            assert st["state"] == "IDLE" and st["hal"]["link"]["reconnects"] >= 1, st
+            assert st["state"] == "IDLE" and st["hal"]["link"].get("reconnects", 0) >= 1, st
         r = d.pickctl("execute", "--to-fruit", "tomato-2", "--json")
         assert r.returncode == 0 and json.loads(r.stdout)["outcome"] == "done", r.stdout + r.stderr
     finally:

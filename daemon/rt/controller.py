@@ -329,6 +329,8 @@ class RtController:
         self.hal.guard.reset()
         self.faults_seen.clear()
         self.fault_reason = None
+        self._hal_seen = ()  # the recovered HAL's state goes out before the reset's answer
+        self._report_hal(now_ns)
         self._event("reset", request_id=request, ok=True, reason=None)
 
     # --- the tick ---------------------------------------------------------------------------------

@@ -456,7 +456,9 @@ class CanopenHardware(LinkEvents, Hardware):
         try:
             self._send_cycle(counter)
         except (can.CanError, OSError, RuntimeError) as exc:
-            self._link_error = self._link_error or f"send failed on {self.s.channel}: {exc}"
+            if self._link_error is None:  # the adapter gone: the write may notice before the reader does
+                self._link_error = f"link lost on {self.s.interface} {self.s.channel}: send failed: {exc}"
+                self.counts["link_lost"] += 1
             raise HardwareError(f"canopen: {self._link_error}") from None
         self.counts["syncs"] += 1
 
