@@ -59,6 +59,7 @@ import numpy as np
 from bench.fuzzing import hostile_request
 from bench.hogs import cpu_hogs
 from bench.processes import BIN, DaemonProcess, FirmwareProcess
+from bench.steal import StealSampler
 from daemon.cli.client import Client, DaemonUnreachable
 from daemon.core.errors import PickdError
 from daemon.core.robot import default_profile
@@ -69,6 +70,7 @@ TARGETS = ("tomato-1", "tomato-2", "tomato-3", "home")
 COMMON = ("sigkill", "sigterm", "worker_kill", "rt_stall", "hostile_api", "cpu_hog")
 FAULTS = {"sim": (*COMMON, "sim_exit"), "program": (*COMMON, "controller_exit", "link_silence")}
 SURFACED = {"program": ("serial_noise",)}  # not scheduled: the background noise, counted where it faulted a pick
+STALL_MS = 10.0  # a tick this late is reported with the machine's steal around it
 UNDISTURBED = ("cpu_hog", "hostile_api", "worker_kill")  # faults beside the pick: it must still be done within 3%
 MID_MOVE = {"sigkill", "sigterm", "rt_stall", "sim_exit", "controller_exit", "link_silence"}
 NOISE = ("--corrupt", "0.066", "--corrupt-input", "0.04", "--drop", "0.01")
@@ -111,8 +113,16 @@ def fd_count(pid: int) -> int:
 
 
 class Campaign:
-    def __init__(self, mode: str, seed: int, fault_every: int, work: Path, kinds: tuple[str, ...] = ()):
-        self.mode, self.work = mode, work
+    def __init__(
+        self,
+        mode: str,
+        seed: int,
+        fault_every: int,
+        work: Path,
+        kinds: tuple[str, ...] = (),
+        steal: StealSampler | None = None,
+    ):
+        self.mode, self.work, self.steal = mode, work, steal
         self.kinds = kinds or FAULTS[mode]
         self.rng = random.Random(seed)
         self.fault_every = fault_every
@@ -128,6 +138,7 @@ class Campaign:
         self.orphans = 0
         self.samples: dict[int, list[tuple[int, int]]] = defaultdict(list)  # pickd pid -> (rss kB, fds)
         self.records_checked = 0
+        self.stalls: list[tuple[float, float]] = []  # ticks > STALL_MS late: (lateness, steal) ms
         self._round: list[str] = []
         self.noise_effects: list[str] = []
         self.firmware: FirmwareProcess | None = None
@@ -228,7 +239,7 @@ class Campaign:
             self._wait_motion_end()
         if fault in ("sigkill", "sigterm"):
             self._restart(killed)
-        self._check_records(before, fault)
+        worst = self._check_records(before, fault)
         st = self._status()
         if st is not None:
             self.samples[self.d.proc.pid].append((rss_kb(self.d.proc.pid), fd_count(self.d.proc.pid)))
@@ -239,7 +250,7 @@ class Campaign:
                 err = result["measured_s"] / result["computed_s"] - 1
                 self.errors.append(err)
                 if abs(err) > 0.03:
-                    self.violations.append(f"pick {i} ({target}): measured {100 * err:+.1f}% of computed")
+                    self.violations.append(f"pick {i} ({target}): measured {100 * err:+.1f}% of computed{worst}")
                 final = result.get("final_error_counts") or []
                 if final and max(final) > 2:  # the encoders at the plan's goal: no corrupted point ran
                     self.violations.append(f"pick {i} ({target}): ended {max(final)} counts from its goal")
@@ -342,8 +353,10 @@ class Campaign:
         self.violations.append("a motion did not end within 60 s")
 
     # --- the records ------------------------------------------------------------------------------
-    def _check_records(self, before: set[Path], fault: str | None) -> None:
+    def _check_records(self, before: set[Path], fault: str | None) -> str:
+        """Every new record's invariants; what its latest tick was (for a pick off its time)."""
         time.sleep(0.3)  # the recorder's last flush
+        worst = (0.0, 0.0, 0.0)
         for path in sorted(set(Path(self.d.records).glob("*.mcap")) - before):
             self.records_checked += 1
             try:
@@ -357,10 +370,33 @@ class Campaign:
                 self.violations.append(f"{path.name}: cut off without a SIGKILL ({fault})")
             name = f"{path.name} ({fault or 'no fault'})"
             self._check_setpoints(name, records)
+            worst = max(worst, self._stalls(records))
             # At rest at the end: not where the measuring controller itself died (its last state is
             # the last word), nor where nothing faulted.
             if fault not in (None, *UNDISTURBED, "sigkill", "sim_exit", "controller_exit"):
                 self._check_stop(name, records)
+        late_ms, stolen_ms, window_ms = worst
+        if late_ms < STALL_MS:
+            return f" (no tick more than {STALL_MS:g} ms late)"
+        return (
+            f" (its latest tick woke {late_ms:.1f} ms late; the hypervisor's steal on one CPU in "
+            f"that {window_ms:.0f} ms: {stolen_ms:.0f} ms)"
+        )
+
+    def _stalls(self, records) -> tuple[float, float, float]:
+        """Ticks woken more than STALL_MS late, each with the steal a CPU saw around it; the
+        latest (lateness, steal, window) ms."""
+        worst = (0.0, 0.0, 0.0)
+        for r in records:
+            if r.topic != "/setpoints" or r.message.get("lateness_us", 0) < STALL_MS * 1e3:
+                continue
+            late_ms = r.message["lateness_us"] * 1e-3
+            stolen_s, window_s = (0.0, 0.0)
+            if self.steal is not None:
+                stolen_s, window_s = self.steal.in_window(r.log_time_ns - 4_000_000, r.log_time_ns + int(late_ms * 1e6))
+            self.stalls.append((late_ms, stolen_s * 1e3))
+            worst = max(worst, (late_ms, stolen_s * 1e3, window_s * 1e3))
+        return worst
 
     def _check_setpoints(self, name: str, records) -> None:
         for sp in iter_topic(records, "/setpoints"):
@@ -456,13 +492,14 @@ def _cmdline(pid: int) -> str:
 
 def run(picks: int, mode: str, seed: int, fault_every: int, work: Path | None = None, kinds=()) -> dict:
     work = work or Path(tempfile.mkdtemp(prefix=f"pickd-soak-{mode}-"))
-    c = Campaign(mode, seed, fault_every, work, tuple(kinds))
-    started = time.monotonic()
-    try:
-        for i in range(picks):
-            c.pick(i)
-    finally:
-        c.close()
+    with StealSampler() as steal:
+        c = Campaign(mode, seed, fault_every, work, tuple(kinds), steal)
+        started = time.monotonic()
+        try:
+            for i in range(picks):
+                c.pick(i)
+        finally:
+            c.close()
     errors = np.abs(np.array(c.errors)) if c.errors else np.zeros(1)
     mem = c.memory()
     if mem.get("samples", 0) >= 10:
@@ -484,6 +521,7 @@ def run(picks: int, mode: str, seed: int, fault_every: int, work: Path | None = 
         "error_max": float(np.max(errors)),
         "records": c.records_checked,
         "orphans": c.orphans,
+        "stalls_ms": c.stalls,
         "memory": mem,
         "violations": c.violations,
         "noise_effects": c.noise_effects,
@@ -505,6 +543,15 @@ def table(r: dict) -> list[str]:
         lines.append(
             f"| {kind} | {r['injected'].get(kind, 0)} | {r['survived'].get(kind, 0)} | {r['lost'].get(kind, 0)} |"
         )
+    stalls = r.get("stalls_ms", [])
+    if stalls:
+        stolen = sum(1 for late, steal in stalls if steal >= 0.5 * late)
+        lines += [
+            "",
+            f"Ticks of the real-time loop woken over {STALL_MS:g} ms late: {len(stalls)} (worst "
+            f"{max(late for late, _ in stalls):.1f} ms); of them {stolen} with at least half their "
+            f"lateness stolen by the hypervisor from one CPU around them (/proc/stat).",
+        ]
     m = r["memory"]
     if m.get("samples", 0) >= 10:
         lines += [
