@@ -108,3 +108,23 @@ def test_json_scene_file(tmp_path):
     r = run("plan", "--scene", str(path), "--to-fruit", "f", "--json")
     assert r.returncode == 0, r.stderr
     assert json.loads(r.stdout)["scene"] == "s"
+
+
+def test_scene_show_draws_the_scene_the_arm_and_the_tcp_path(tmp_path):
+    import matplotlib.image
+
+    out = tmp_path / "scene.png"
+    r = run("scene", "show", "--to-fruit", "tomato-1", "-o", str(out))
+    assert r.returncode == 0 and "wrote" in r.stdout, r.stderr
+    img = matplotlib.image.imread(out)
+    assert img.shape[0] > 600 and img.shape[1] > 600
+    rgb = img[..., :3].reshape(-1, 3)
+    orange = np.all(np.abs(rgb - [1.0, 0.498, 0.055]) < 0.06, axis=1).sum()  # the goal pose (tab:orange)
+    red = ((rgb[:, 0] > 0.6) & (rgb[:, 1] < 0.3) & (rgb[:, 2] < 0.3)).sum()  # the fruits
+    assert orange > 200 and red > 50, (orange, red)
+    bare = tmp_path / "bare.png"
+    assert run("scene", "show", "-o", str(bare)).returncode == 0
+    rgb = matplotlib.image.imread(bare)[..., :3].reshape(-1, 3)
+    assert np.all(np.abs(rgb - [1.0, 0.498, 0.055]) < 0.06, axis=1).sum() < 20  # no goal drawn without a plan
+    r = run("scene", "show", "--to-fruit", "banana", "-o", str(tmp_path / "x.png"))
+    assert r.returncode == 2 and "banana" in r.stderr and "Traceback" not in r.stderr, r.stderr

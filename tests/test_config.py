@@ -45,6 +45,10 @@ def test_backend_settings_and_overrides(tmp_path):
         ({"robot": {"profile": "/nope/mk3.toml"}}, r"robot.profile: file /nope/mk3.toml does not exist"),
         ({"planer": {}}, r"unknown section\(s\) planer"),
         ({"loop": {"realtime_priority": 120}}, r"loop.realtime_priority: expected 0 \(normal\) to 99, got 120"),
+        ({"viz": {"port": 70000}}, r"viz.port: expected 0 \(any free port\) to 65535, got 70000"),
+        ({"viz": {"enabled": 1}}, r"viz.enabled: expected bool, got 1"),
+        ({"viz": {"rate_hz": 500}}, r"viz.rate_hz: 500 Hz is above loop.rate_hz 250 Hz"),
+        ({"viz": {"bind": "0.0.0.0"}}, r"viz.bind: unknown key \(known: enabled, host, port, rate_hz\)"),
     ],
 )
 def test_errors_name_the_key_and_value(data, message):

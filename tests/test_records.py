@@ -1,16 +1,27 @@
 import json
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
 import pytest
+from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
+from foxglove_schemas_protobuf.Log_pb2 import Log
+from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 from mcap.reader import make_reader
+from mcap.writer import Writer
 
 from daemon.cli.logtools import summarize
 from daemon.core.pick import FruitTarget
+from daemon.core.robot import default_profile
+from daemon.core.robot.kinematics import Kinematics
+from daemon.core.scene import default_scene
 from daemon.runtime.record import SCHEMAS, iter_topic, read_records
 from tests.rig import SimRig
+
+PROFILE = default_profile()
+FOXGLOVE = {"/tf": FrameTransforms, "/scene": SceneUpdate, "/log": Log}
 
 PICKCTL = str(Path(sys.executable).with_name("pickctl"))
 
@@ -36,16 +47,117 @@ def test_channels_schemas_and_counts_through_the_mcap_index(record):
         summary = reader.get_summary()
         topics = {ch.topic: ch for ch in summary.channels.values()}
         counts = {t: summary.statistics.channel_message_counts.get(ch.id, 0) for t, ch in topics.items()}
-        assert set(topics) == set(SCHEMAS)
+        assert set(topics) == set(SCHEMAS) | set(FOXGLOVE)
         for t, ch in topics.items():
             schema = summary.schemas[ch.schema_id]
-            assert ch.message_encoding == "json" and schema.encoding == "jsonschema"
-            assert json.loads(schema.data)["title"] == SCHEMAS[t]["title"]
+            if t in FOXGLOVE:
+                assert ch.message_encoding == "protobuf" and schema.encoding == "protobuf"
+                assert schema.name == f"foxglove.{FOXGLOVE[t].__name__}"
+            else:
+                assert ch.message_encoding == "json" and schema.encoding == "jsonschema"
+                assert json.loads(schema.data)["title"] == SCHEMAS[t]["title"]
         first = next(reader.iter_messages(topics=["/joint_states"]))
-    assert counts["/setpoints"] == counts["/joint_states"] and counts["/plan"] == 1
+        offset = int(next(m for m in reader.iter_metadata() if m.name == "pickd").metadata["epoch_offset_ns"])
+    assert counts["/setpoints"] == counts["/joint_states"] == counts["/tf"] and counts["/plan"] == 1
+    assert counts["/scene"] == 1 and counts["/log"] == counts["/events"] > 0
     msg = json.loads(first[2].data)
     assert set(msg) >= {"t_ns", "position_deg", "velocity_deg_s", "counts", "in_position"}
-    assert first[2].log_time == msg["t_ns"]
+    # log_time is the epoch clock: the monotonic stamp plus the record's one offset
+    assert first[2].log_time == msg["t_ns"] + offset
+    assert abs(first[2].log_time - time.time_ns()) < 3600e9
+
+
+def test_tf_carries_every_link_frame_of_every_joint_state(record):
+    """Decoded with Foxglove's own protobuf schema: composing /tf gives our forward kinematics."""
+    path, _ = record
+    records, _ = read_records(path)
+    states = list(iter_topic(records, "/joint_states"))
+    tfs = [r for r in records if r.topic == "/tf"]
+    assert len(tfs) == len(states) and all(r.schema == "foxglove.FrameTransforms" for r in tfs)
+    kin = Kinematics(PROFILE)
+    for k in range(0, len(states), max(1, len(states) // 25)):
+        msg = FrameTransforms.FromString(tfs[k].data)
+        names = [(t.parent_frame_id, t.child_frame_id) for t in msg.transforms]
+        assert names == [("base_link", "link1"), *[(f"link{i}", f"link{i + 1}") for i in range(1, 5)], ("link5", "tcp")]
+        assert msg.transforms[0].timestamp.ToNanoseconds() == tfs[k].log_time_ns
+        rot, pos = np.eye(3), np.zeros(3)
+        q_rad = np.radians(states[k]["position_deg"])
+        want_rot, want_pos = kin.frames(q_rad)
+        for i, t in enumerate(msg.transforms[:-1]):
+            x, y, z, w = t.rotation.x, t.rotation.y, t.rotation.z, t.rotation.w
+            r = np.array(
+                [
+                    [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                    [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                    [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+                ]
+            )
+            pos = pos + rot @ [t.translation.x, t.translation.y, t.translation.z]
+            rot = rot @ r
+            # the JSON state is rounded to 1e-7 deg: ~2e-9 m over the arm's reach
+            assert np.abs(pos - want_pos[0, i + 1]).max() < 1e-8 and np.abs(rot - want_rot[0, i + 1]).max() < 1e-8
+        tcp = pos + rot @ [
+            msg.transforms[-1].translation.x,
+            msg.transforms[-1].translation.y,
+            msg.transforms[-1].translation.z,
+        ]
+        assert np.abs(tcp - kin.tcp(q_rad)[0][0]).max() < 1e-8
+
+
+def test_scene_and_log_in_foxglove_s_schemas(record):
+    path, _ = record
+    records, _ = read_records(path)
+    (scene_rec,) = [r for r in records if r.topic == "/scene"]
+    update = SceneUpdate.FromString(scene_rec.data)
+    ids = {e.id: e for e in update.entities}
+    scene = default_scene()
+    want = {f"plant/{p.name}" for p in scene.prisms} | {f"box/{b.name}" for b in scene.boxes}
+    want |= {f"fruit/{f.name}" for f in scene.fruits} | {"crate"}
+    want |= {f"arm/{k}/{c.name}" for k, c in enumerate(PROFILE.capsules)}
+    assert set(ids) == want
+    for f in scene.fruits:
+        (sphere,) = ids[f"fruit/{f.name}"].spheres
+        assert sphere.size.x == pytest.approx(2 * f.radius_m)
+        assert [sphere.pose.position.x, sphere.pose.position.y, sphere.pose.position.z] == pytest.approx(f.position_m)
+    for k, c in enumerate(PROFILE.capsules):
+        e = ids[f"arm/{k}/{c.name}"]
+        assert e.frame_locked and e.frame_id == ("base_link" if c.frame == 0 else f"link{c.frame}")
+        assert e.cylinders[0].size.z == pytest.approx(c.length_m) and e.cylinders[0].size.x == pytest.approx(
+            2 * c.radius_m
+        )
+    for p in scene.prisms:  # the prism's faces: 2 (n - 2) cap triangles and 2 n side triangles
+        n = len(p.polygon_m)
+        assert len(ids[f"plant/{p.name}"].triangles[0].points) == 3 * (2 * (n - 2) + 2 * n)
+    logs = [Log.FromString(r.data) for r in records if r.topic == "/log"]
+    events = list(iter_topic(records, "/events"))
+    assert [m.message.split()[0] for m in logs] == [e["event"] for e in events]
+    assert all(m.name == "pickd" and m.level == Log.INFO for m in logs if "level=" not in m.message)
+
+
+def test_summary_and_plot_read_a_record_of_the_old_format(record, tmp_path):
+    """Before the Foxglove channels: JSON only, log_time the monotonic stamp."""
+    path, result = record
+    records, _ = read_records(path)
+    old = tmp_path / "old.mcap"
+    with open(old, "wb") as f:
+        w = Writer(f)
+        w.start(profile="", library="pickd")
+        ids = {}
+        for topic, schema in SCHEMAS.items():
+            sid = w.register_schema(name=schema["title"], encoding="jsonschema", data=json.dumps(schema).encode())
+            ids[topic] = w.register_channel(topic=topic, message_encoding="json", schema_id=sid)
+        for r in records:
+            if r.topic in ids:
+                t = r.message["t_ns"]
+                w.add_message(ids[r.topic], log_time=t, publish_time=t, data=json.dumps(r.message).encode())
+        w.finish()
+    s, new = summarize(old), summarize(path)
+    assert s["complete"] and s["outcome"] == "done" and s["measured_s"] == pytest.approx(result.measured_s)
+    assert s["duration_s"] == pytest.approx(new["duration_s"], abs=1e-6) and "/tf" not in s["channels"]
+    r = subprocess.run(
+        [PICKCTL, "log", "plot", str(old), "-o", str(tmp_path / "old.png")], capture_output=True, text=True
+    )
+    assert r.returncode == 0 and (tmp_path / "old.png").stat().st_size > 10_000, r.stderr
 
 
 def test_setpoints_are_the_computed_motion(record):

@@ -7,6 +7,9 @@
     pickctl status | stop | reset | home [--json]
     pickctl demo
     pickctl log summary FILE | pickctl log plot FILE -o out.png
+    pickctl robot urdf [--profile FILE] [-o FILE]
+    pickctl scene show [--scene FILE] [--from DEG,...] [--to ... | --to-fruit NAME | --to-xyz X,Y,Z | --cycle]
+                       -o scene.png
 
 `plan` works standalone (no daemon) unless --daemon; the others talk to pickd over its control
 socket (--socket, else $PICKD_SOCKET, else the default path).
@@ -144,6 +147,31 @@ def _parser() -> argparse.ArgumentParser:
     plot = logsub.add_parser("plot", help="measured vs computed joint angles and velocities (PNG)")
     plot.add_argument("file")
     plot.add_argument("-o", "--output", required=True, help="output PNG")
+
+    robot = sub.add_parser("robot", help="the robot model for other tools")
+    robotsub = robot.add_subparsers(dest="robot_command", required=True)
+    urdf = robotsub.add_parser("urdf", help="the profile as URDF (links, joints, limits, capsule geometry)")
+    urdf.add_argument("--profile", help="robot profile (TOML); default: the shipped MK2 profile")
+    urdf.add_argument("-o", "--output", help="output file (default: standard output)")
+
+    scene = sub.add_parser("scene", help="look at a scene")
+    scenesub = scene.add_subparsers(dest="scene_command", required=True)
+    show = scenesub.add_parser(
+        "show", help="a 3D picture: plants, boxes, fruits, the arm at start and goal, the TCP path"
+    )
+    show.add_argument("--scene", help="scene file (TOML or JSON); default: the shipped greenhouse scene")
+    show.add_argument("--profile", help="robot profile (TOML); default: the shipped MK2 profile")
+    show.add_argument("--from", dest="start", metavar="DEG,...", help="start joint angles in deg; default: home")
+    shown = show.add_mutually_exclusive_group()
+    shown.add_argument("--to", metavar="DEG,...", help="plan to these joint angles and draw the motion")
+    shown.add_argument("--to-fruit", metavar="NAME", help="plan to a fruit and draw the motion")
+    shown.add_argument("--to-xyz", metavar="X,Y,Z", help="plan to a TCP position and draw the motion")
+    shown.add_argument("--cycle", action="store_true", help="plan the pick cycle and draw every motion of it")
+    show.add_argument("--approach", metavar="X,Y,Z", help="gripper axis at the target")
+    show.add_argument("--roll", type=float, default=0.0, metavar="DEG", help="gripper roll at the target, deg")
+    show.add_argument("--seed", type=int, default=0, help="planner seed")
+    show.add_argument("--motion", choices=("smooth", "stops"), default="smooth")
+    show.add_argument("-o", "--output", required=True, help="output PNG")
     return parser
 
 
@@ -320,6 +348,46 @@ def cmd_log(args) -> int:
     return 0
 
 
+def cmd_robot(args) -> int:
+    from daemon.core.robot.urdf import urdf
+
+    text = urdf(load_profile(args.profile) if args.profile else default_profile())
+    if args.output:
+        Path(args.output).write_text(text)
+        print(f"wrote {args.output}")
+    else:
+        sys.stdout.write(text)
+    return 0
+
+
+def cmd_scene(args) -> int:
+    from daemon.cli import scene_picture
+
+    profile = load_profile(args.profile) if args.profile else default_profile()
+    scene = load_scene(args.scene) if args.scene else default_scene()
+    start = np.radians(_floats(args.start, profile.dof, "--from")) if args.start else profile.home_rad
+    violations = profile.limit_violations(start, "--from")
+    if violations:
+        raise InputError("; ".join(violations))
+    goal, paths, title = None, [], f"scene {scene.name}"
+    if args.cycle:
+        from daemon.core.cycle import CyclePlanner
+
+        if scene.drop is None:
+            raise InputError(f"scene {scene.name!r}: --cycle needs a [drop] table")
+        cycle = CyclePlanner(profile, scene).plan_cycle(start, seed=args.seed)
+        plans = [s.plan for fc in cycle.fruits for s in fc.steps if getattr(s, "plan", None) is not None]
+        paths = [scene_picture.tcp_path(profile, p.trajectory) for p in plans]
+        title += f": pick cycle {' -> '.join(cycle.sequence) or '-'}"
+    elif args.to or args.to_fruit or args.to_xyz:
+        plan = PickPlanner(profile, scene).plan(start, _target(args, profile.dof), seed=args.seed, motion=args.motion)
+        goal, paths = plan.goal_rad, [scene_picture.tcp_path(profile, plan.trajectory)]
+        title += f": {args.to_fruit or args.to_xyz or args.to} in {plan.trajectory.motion_time_s:.2f} s ({args.motion})"
+    out = scene_picture.draw(scene, profile, args.output, start, goal, paths, title)
+    print(f"wrote {out}")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(_join_negative_values(sys.argv[1:] if argv is None else argv))
     from daemon.cli import daemon_verbs as cli_daemon
@@ -338,6 +406,10 @@ def main(argv: list[str] | None = None) -> int:
             return cli_daemon.cmd_demo(args)
         if args.command == "log":
             return cmd_log(args)
+        if args.command == "robot":
+            return cmd_robot(args)
+        if args.command == "scene":
+            return cmd_scene(args)
     except (PickdError, DaemonError, DaemonUnreachable) as exc:
         print(f"pickctl {args.command}: error: {exc}", file=sys.stderr)
         return exc.exit_code

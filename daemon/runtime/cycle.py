@@ -101,6 +101,9 @@ class CycleRunner:
             self.recorder = RunRecorder(
                 Path(record_dir) / name,
                 {"cycle_id": str(self.cycle_id), "fruits": ",".join(self.names), "robot": self.sup.profile.name},
+                profile=self.sup.profile,
+                scene=self.sup.scene,
+                now_ns=self.sup.now_ns,
             )
             self.recording = True
         self._thread = threading.Thread(target=self._run, name=f"cycle-{self.cycle_id}", daemon=True)

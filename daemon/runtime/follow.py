@@ -62,6 +62,8 @@ class RtFollower:
                     )
                     if st is not None:
                         run.recorder.state(t_ns, seq, st)
+        if self.observer is not None:
+            self.observer.sample(int(r["deadline_ns"]), int(r["seq"]), sp, st)
         if self.on_tick is not None:
             self.on_tick(int(r["wake_ns"]))
 

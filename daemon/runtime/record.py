@@ -9,10 +9,21 @@ Channels (JSON message encoding, JSON schemas, so Foxglove opens the file):
     /plan          once: waypoints, segment times, profiles, computed motion time
     /events        supervisor transitions, requests, faults (with their reasons), the result
 
-Stamps are the daemon's one monotonic clock (`time.monotonic_ns()`); the wall-clock start is in
-the file's metadata. The file is written without chunks and flushed at least every
-`flush_interval_s`, so a crash loses at most that much: a file cut off mid-record still reads
-back, record by record, up to the cut (`read_records` below does so).
+and, in Foxglove's well-known schemas (protobuf, from foxglove-sdk; daemon.runtime.foxglove_msgs),
+when the recorder knows the robot and the scene:
+
+    /tf            foxglove.FrameTransforms: every link frame of every joint state
+    /scene         foxglove.SceneUpdate, once at the start: plants, boxes, fruits, crate, the arm's capsules
+    /log           foxglove.Log: every event, for Foxglove's Log panel
+
+Every message's log_time is the epoch clock (ns): the daemon's monotonic clock
+(`time.monotonic_ns()`, the `t_ns` field of every JSON message) plus one offset taken when the
+record opened, so intervals within a record are exactly the monotonic ones. Records written
+before this had log_time = t_ns (metadata `clock` says which).
+
+The file is written without chunks and flushed at least every `flush_interval_s`, so a crash
+loses at most that much: a file cut off mid-record still reads back, record by record, up to the
+cut (`read_records` below does so).
 
 The recorder lives in pickd's main process, never in the real-time one: the supervisor enqueues
 each tick sample it receives, a writer thread encodes and writes, so disk stalls never reach a tick.
@@ -34,6 +45,10 @@ from typing import Any
 from mcap.exceptions import McapError
 from mcap.reader import NonSeekingReader
 from mcap.writer import CompressionType, Writer
+
+from daemon.core.robot.frames import joint_origins
+from daemon.core.robot.profile import RobotProfile
+from daemon.core.scene import Scene
 
 _VEC = {"type": "array", "items": {"type": "number"}}
 SCHEMAS: dict[str, dict] = {
@@ -93,11 +108,52 @@ def _deg(values) -> list[float]:
     return [round(math.degrees(float(v)), 7) for v in values]
 
 
+def json_message(t_ns: int, body: dict) -> bytes:
+    """A JSON channel's message: `t_ns` first, angles (given in rad under *_deg keys) in deg."""
+    out = {"t_ns": t_ns}
+    for k, v in body.items():
+        if k.endswith(("_deg", "_deg_s", "_deg_s2")) and not isinstance(v, list):
+            out[k] = _deg(v)
+        elif k == "counts":
+            out[k] = [int(c) for c in v]
+        else:
+            out[k] = v
+    return json.dumps(out, separators=(",", ":")).encode()
+
+
+def setpoint_body(seq: int, sp, **timing: float) -> dict:
+    return {
+        "seq": seq,
+        "segment": sp.segment,
+        "phase": sp.phase.value,
+        "position_deg": sp.position_rad,
+        "velocity_deg_s": sp.velocity_rad_s,
+        "acceleration_deg_s2": sp.acceleration_rad_s2,
+        **timing,
+    }
+
+
+def state_body(seq: int, st) -> dict:
+    return {
+        "seq": seq,
+        "hardware_time_s": st.hardware_time_s,
+        "position_deg": st.position_rad,
+        "velocity_deg_s": st.velocity_rad_s,
+        "counts": st.counts,
+        "in_position": st.in_position,
+        "moving": st.moving,
+        "faults": list(st.faults),
+    }
+
+
 @dataclass
 class RunRecorder:
     path: Path
     metadata: dict[str, str] = field(default_factory=dict)
     flush_interval_s: float = 0.25
+    profile: RobotProfile | None = None  # with it: /tf (and with the scene too: /scene)
+    scene: Scene | None = None
+    now_ns: Any = time.monotonic_ns  # the clock of the stamps given (a test rig's simulated one)
     counts: dict[str, int] = field(default_factory=dict, init=False)
 
     def __post_init__(self) -> None:
@@ -113,9 +169,25 @@ class RunRecorder:
             )
             self._channels[topic] = self._writer.register_channel(topic=topic, message_encoding="json", schema_id=sid)
             self.counts[topic] = 0
+        self._epoch_offset_ns = time.time_ns() - self.now_ns()
+        self._fox = None
+        if self.profile is not None:
+            from daemon.runtime import foxglove_msgs
+
+            self._fox = foxglove_msgs
+            self._origins = joint_origins(self.profile)
+            kinds = {"/tf": "FrameTransforms", "/log": "Log"} | ({"/scene": "SceneUpdate"} if self.scene else {})
+            for topic, kind in kinds.items():
+                schema = getattr(foxglove_msgs.fm, kind).get_schema()
+                sid = self._writer.register_schema(name=schema.name, encoding=schema.encoding, data=schema.data)
+                self._channels[topic] = self._writer.register_channel(
+                    topic=topic, message_encoding=schema.encoding, schema_id=sid
+                )
+                self.counts[topic] = 0
         meta = {
             "wall_clock_start": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
-            "clock": "CLOCK_MONOTONIC ns",
+            "clock": "log_time: epoch ns (CLOCK_MONOTONIC + one offset); t_ns fields: CLOCK_MONOTONIC ns",
+            "epoch_offset_ns": str(self._epoch_offset_ns),
             **{k: str(v) for k, v in self.metadata.items()},
         }
         self._writer.add_metadata("pickd", meta)
@@ -124,43 +196,16 @@ class RunRecorder:
         self._thread = threading.Thread(target=self._run, name="mcap-writer", daemon=True)
         self._closed = False
         self._thread.start()
+        if self._fox is not None and self.scene is not None:
+            self._queue.put(("/scene", self.now_ns(), None))
 
     # --- called by the supervisor: enqueue only -------------------------------------------------
     def setpoint(self, t_ns: int, seq: int, sp, **timing: float) -> None:
         """`timing`: the tick's lateness_us, work_us and missed, when known."""
-        self._queue.put(
-            (
-                "/setpoints",
-                t_ns,
-                {
-                    "seq": seq,
-                    "segment": sp.segment,
-                    "phase": sp.phase.value,
-                    "position_deg": sp.position_rad,
-                    "velocity_deg_s": sp.velocity_rad_s,
-                    "acceleration_deg_s2": sp.acceleration_rad_s2,
-                    **timing,
-                },
-            )
-        )
+        self._queue.put(("/setpoints", t_ns, setpoint_body(seq, sp, **timing)))
 
     def state(self, t_ns: int, seq: int, st) -> None:
-        self._queue.put(
-            (
-                "/joint_states",
-                t_ns,
-                {
-                    "seq": seq,
-                    "hardware_time_s": st.hardware_time_s,
-                    "position_deg": st.position_rad,
-                    "velocity_deg_s": st.velocity_rad_s,
-                    "counts": st.counts,
-                    "in_position": st.in_position,
-                    "moving": st.moving,
-                    "faults": list(st.faults),
-                },
-            )
-        )
+        self._queue.put(("/joint_states", t_ns, state_body(seq, st)))
 
     def plan(self, t_ns: int, plan: dict[str, Any]) -> None:
         self._queue.put(("/plan", t_ns, dict(plan)))
@@ -179,16 +224,14 @@ class RunRecorder:
         self._file.close()
 
     # --- the writer thread ----------------------------------------------------------------------
-    def _encode(self, topic: str, t_ns: int, body: dict) -> bytes:
-        out = {"t_ns": t_ns}
-        for k, v in body.items():
-            if k.endswith(("_deg", "_deg_s", "_deg_s2")) and not isinstance(v, list):
-                out[k] = _deg(v)
-            elif k == "counts":
-                out[k] = [int(c) for c in v]
-            else:
-                out[k] = v
-        return json.dumps(out, separators=(",", ":")).encode()
+    def _epoch(self, t_ns: int) -> int:
+        return t_ns + self._epoch_offset_ns
+
+    def _add(self, topic: str, t_ns: int, data: bytes) -> None:
+        t = self._epoch(t_ns)
+        seq = self.counts[topic]
+        self._writer.add_message(self._channels[topic], log_time=t, publish_time=t, data=data, sequence=seq)
+        self.counts[topic] += 1
 
     def _run(self) -> None:
         last_flush = time.monotonic()
@@ -201,14 +244,22 @@ class RunRecorder:
                 break
             if item:
                 topic, t_ns, body = item
-                self._writer.add_message(
-                    self._channels[topic],
-                    log_time=t_ns,
-                    publish_time=t_ns,
-                    data=self._encode(topic, t_ns, body),
-                    sequence=self.counts[topic],
-                )
-                self.counts[topic] += 1
+                fox = self._fox
+                if topic == "/scene":
+                    self._add("/scene", t_ns, fox.scene_update(self.scene, self.profile, self._epoch(t_ns)).encode())
+                else:
+                    self._add(topic, t_ns, json_message(t_ns, body))
+                if fox is not None and topic == "/joint_states":
+                    q_rad = body["position_deg"]  # still in rad: json_message converts a copy
+                    self._add(
+                        "/tf",
+                        t_ns,
+                        fox.frame_transforms(self.profile, q_rad, self._epoch(t_ns), self._origins).encode(),
+                    )
+                elif fox is not None and topic == "/events":
+                    fields = {k: v for k, v in body.items() if k not in ("event", "level")}
+                    msg = fox.log(self._epoch(t_ns), body["event"], body.get("level", "info"), **fields)
+                    self._add("/log", t_ns, msg.encode())
             if time.monotonic() - last_flush >= self.flush_interval_s:
                 self._file.flush()
                 last_flush = time.monotonic()
@@ -217,9 +268,13 @@ class RunRecorder:
 
 @dataclass(frozen=True)
 class Record:
+    """One message. `message`: a JSON channel's message ({} for others, whose bytes are `data`)."""
+
     topic: str
     log_time_ns: int
     message: dict
+    data: bytes = b""
+    schema: str = ""
 
 
 def read_records(path: str | Path) -> tuple[list[Record], bool]:
@@ -233,8 +288,12 @@ def read_records(path: str | Path) -> tuple[list[Record], bool]:
     with open(path, "rb") as f:
         reader = NonSeekingReader(f)
         try:
-            for _schema, channel, message in reader.iter_messages(log_time_order=False):
-                records.append(Record(channel.topic, message.log_time, json.loads(message.data)))
+            for schema, channel, message in reader.iter_messages(log_time_order=False):
+                if channel.message_encoding == "json":
+                    records.append(Record(channel.topic, message.log_time, json.loads(message.data)))
+                else:
+                    name = schema.name if schema is not None else ""
+                    records.append(Record(channel.topic, message.log_time, {}, bytes(message.data), name))
             complete = True
         except (McapError, EOFError, ValueError, struct.error):  # cut off mid-record
             complete = False

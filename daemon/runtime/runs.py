@@ -12,6 +12,8 @@ from typing import Any
 import numpy as np
 
 from daemon.core.pick import PickPlan
+from daemon.core.robot.profile import RobotProfile
+from daemon.core.scene import Scene
 from daemon.core.wire import plan_to_dict
 from daemon.rt.executor import Phase
 from daemon.rt.table import SetpointTable
@@ -67,8 +69,16 @@ class MotionResult:
         return dict(self.__dict__)
 
 
-def open_record(stored: StoredPlan, record_dir: Path | None, robot: str, rate_hz: float) -> RunRecorder | None:
-    """The run's MCAP file, with its plan, before anything moves (None: no record directory)."""
+def open_record(
+    stored: StoredPlan,
+    record_dir: Path | None,
+    profile: RobotProfile,
+    scene: Scene | None,
+    rate_hz: float,
+    now_ns=time.monotonic_ns,
+) -> RunRecorder | None:
+    """The run's MCAP file, with its plan, before anything moves (None: no record directory).
+    With the profile (and the scene) it carries the Foxglove channels too (/tf, /scene, /log)."""
     if record_dir is None:
         return None
     name = time.strftime("%Y%m%d-%H%M%S") + f"-{stored.plan_id}.mcap"
@@ -79,11 +89,14 @@ def open_record(stored: StoredPlan, record_dir: Path | None, robot: str, rate_hz
             "label": stored.label,
             "scene": stored.scene_key[0],
             "scene_version": stored.scene_key[1],
-            "robot": robot,
+            "robot": profile.name,
             "loop_rate_hz": rate_hz,
         },
+        profile=profile,
+        scene=scene,
+        now_ns=now_ns,
     )
-    recorder.plan(time.monotonic_ns(), {"plan_id": stored.plan_id, **plan_to_dict(stored.plan)})
+    recorder.plan(now_ns(), {"plan_id": stored.plan_id, **plan_to_dict(stored.plan)})
     return recorder
 
 

@@ -102,6 +102,9 @@ class Supervisor(RtFollower):
         self.on_state = None  # callable(status text) on every state change (systemd STATUS=)
         self.on_record_closed = None  # callable(path) once a record file is complete (retention)
         self.on_tick = None  # callable(wake_ns) per tick sample (systemd's watchdog)
+        # An observer of every tick sample and event (the live view): .sample(t_ns, seq, sp, st)
+        # and .event(t_ns, event, level, fields), both cheap and never blocking.
+        self.observer = None
         self._closing: list[threading.Thread] = []
         if start_in_fault:
             self.state, self.fault_reason = State.FAULT, start_in_fault
@@ -114,6 +117,8 @@ class Supervisor(RtFollower):
         run = self.run
         if run is not None and run.recorder is not None:
             run.recorder.event(t_ns or time.monotonic_ns(), event, level, **fields)
+        if self.observer is not None:
+            self.observer.event(t_ns or time.monotonic_ns(), event, level, fields)
         cycle = self.cycle
         if cycle is not None and cycle.recording:
             cycle.recorder.event(t_ns or time.monotonic_ns(), event, level, **fields)
@@ -393,7 +398,9 @@ class Supervisor(RtFollower):
                 raise RequestError("nothing_to_do", f"plan {plan_id} has no motion: the arm is already at its goal")
             run_id = self._next_run
             self._next_run += 1
-            recorder = open_record(stored, self.settings.record_dir, self.profile.name, self.settings.rate_hz)
+            recorder = open_record(
+                stored, self.settings.record_dir, self.profile, self.scene, self.settings.rate_hz, self.now_ns
+            )
             self.run = MotionRun(stored, run_id, recorder, self.now_ns())
         try:
             reply = self._request(

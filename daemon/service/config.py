@@ -108,6 +108,10 @@ class Config:
     cycle: dict[str, Any] = field(default_factory=dict)  # [cycle] as given (checked by CycleSettings)
     grasp_attempts: int = 2
     gripper_timeout_s: float = 1.0
+    viz_enabled: bool = False  # the live view (daemon.service.viz): a Foxglove WebSocket server
+    viz_host: str = "127.0.0.1"
+    viz_port: int = 8765
+    viz_rate_hz: float = 30.0
     source: str = "defaults"
 
 
@@ -146,6 +150,7 @@ _SCHEMA: dict[str, dict[str, tuple[type, ...]]] = {
     },
     "record": {"directory": (str,), "keep_days": (int, float), "max_files": (int,)},
     "state": {"directory": (str,)},
+    "viz": {"enabled": (bool,), "host": (str,), "port": (int,), "rate_hz": (int, float)},
 }
 _POSITIVE = {
     "grasp_attempts",
@@ -251,6 +256,17 @@ def parse_config(data: dict, source: str) -> Config:
     kwargs["idle_timeout_s"] = float(values.get("server.idle_timeout_s", 60.0))
     kwargs["keep_days"] = float(values.get("record.keep_days", 30.0))
     kwargs["max_files"] = int(values.get("record.max_files", 2000))
+    kwargs["viz_enabled"] = bool(values.get("viz.enabled", False))
+    kwargs["viz_host"] = values.get("viz.host", "127.0.0.1")
+    kwargs["viz_port"] = int(values.get("viz.port", 8765))
+    if not 0 <= kwargs["viz_port"] <= 65535:
+        raise InputError(f"{source}: viz.port: expected 0 (any free port) to 65535, got {kwargs['viz_port']}")
+    kwargs["viz_rate_hz"] = float(values.get("viz.rate_hz", 30.0))
+    if kwargs["viz_rate_hz"] > kwargs["rate_hz"]:
+        raise InputError(
+            f"{source}: viz.rate_hz: {kwargs['viz_rate_hz']:g} Hz is above loop.rate_hz {kwargs['rate_hz']:g} Hz "
+            "(the view is fed by the loop's samples)"
+        )
     kwargs["grasp_attempts"] = int(values.get("cycle.grasp_attempts", 2))
     kwargs["gripper_timeout_s"] = float(values.get("cycle.gripper_timeout_s", 1.0))
     kwargs["cycle"] = {

@@ -131,6 +131,7 @@ class Daemon:
         self._replace_rt = False
         self._sim_closed = False
         self.server: ControlServer | None = None
+        self.view = None  # the live view (daemon.service.viz), when [viz] enabled
         if crashed:
             log.warning("unclean_exit_detected", previous=crashed)
 
@@ -252,6 +253,8 @@ class Daemon:
             time.sleep(0.005)
         if self.supervisor.hold_rad is None:
             raise HardwareError("the real-time loop did not start ticking")
+        if self.cfg.viz_enabled:
+            self._start_live_view()
         api = ControlApi(self.supervisor, self.log, AccessPolicy(self.cfg.permitted_groups))
         self.server = ControlServer(
             self.cfg.socket_path,
@@ -338,6 +341,19 @@ class Daemon:
         self.supervisor.cycle_settings = _cycle_settings(self.cfg)  # from the next cycle on
         self.log.info("reloaded", scene=self.supervisor.scene.name, version=self.supervisor.scene_version)
 
+    def _start_live_view(self) -> None:
+        from daemon.service.viz import LiveView
+
+        cfg = self.cfg
+        try:
+            self.view = LiveView(
+                self.profile, lambda: self.supervisor.scene, cfg.viz_host, cfg.viz_port, cfg.viz_rate_hz, self.log
+            )
+        except Exception as exc:  # noqa: BLE001 - the SDK's own error type (a port in use, a bad host)
+            raise HardwareError(f"viz: cannot serve on {cfg.viz_host}:{cfg.viz_port}: {exc}") from None
+        self.supervisor.observer = self.view
+        self.log.info("live_view", url=f"ws://{cfg.viz_host}:{self.view.port}", rate_hz=cfg.viz_rate_hz)
+
     def shutdown(self) -> None:
         self.notifier.stopping()
         self._stopping = True
@@ -350,6 +366,9 @@ class Daemon:
                 time.sleep(0.01)
         if self.server is not None:
             self.server.close()
+        if self.view is not None:
+            self.supervisor.observer = None
+            self.view.close()
         if self.rt is not None:
             rc = self.rt.shutdown()
             if rc not in (0, None):

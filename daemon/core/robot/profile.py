@@ -63,6 +63,9 @@ class RobotProfile:
     following_error_max_rad: np.ndarray
     home_rad: np.ndarray
     capsules: tuple[Capsule, ...]
+    # Peak link-side torque per joint, N m, for the tools that need one (URDF's efforts); the
+    # planner does not use it (its bound is the acceleration, eq. 3). None: not given.
+    effort_max_nm: np.ndarray | None = None
 
     @property
     def dof(self) -> int:
@@ -99,7 +102,13 @@ class RobotProfile:
 _TOP_KEYS = {"name", "kinematics", "limits", "drive", "poses", "capsule"}
 _SECTION_KEYS = {
     "kinematics": {"alpha_deg", "a_m", "d_m", "tcp_m"},
-    "limits": {"position_min_deg", "position_max_deg", "velocity_max_deg_s", "acceleration_max_deg_s2"},
+    "limits": {
+        "position_min_deg",
+        "position_max_deg",
+        "velocity_max_deg_s",
+        "acceleration_max_deg_s2",
+        "effort_max_nm",
+    },
     "drive": {
         "gear_ratio",
         "encoder_counts_per_motor_rev",
@@ -193,6 +202,11 @@ def parse_profile(data: dict, source: str = "profile") -> RobotProfile:
     for key, arr in (("velocity_max_deg_s", vmax), ("acceleration_max_deg_s2", amax)):
         if np.any(arr <= 0):
             raise InputError(f"{source}.limits.{key}: every value must be > 0, got {np.degrees(arr).tolist()}")
+    effort = None
+    if "effort_max_nm" in lim:
+        effort = _vector(lim, "effort_max_nm", f"{source}.limits", n)
+        if np.any(effort <= 0):
+            raise InputError(f"{source}.limits.effort_max_nm: every value must be > 0 N m, got {effort.tolist()}")
     gear = _vector(drv, "gear_ratio", f"{source}.drive", n)
     if np.any(gear <= 0):
         raise InputError(f"{source}.drive.gear_ratio: every value must be > 0, got {gear.tolist()}")
@@ -249,6 +263,7 @@ def parse_profile(data: dict, source: str = "profile") -> RobotProfile:
         following_error_max_rad=_frozen(ferr),
         home_rad=_frozen(home),
         capsules=tuple(capsules),
+        effort_max_nm=None if effort is None else _frozen(effort),
     )
 
 
