@@ -126,5 +126,14 @@ def test_scene_show_draws_the_scene_the_arm_and_the_tcp_path(tmp_path):
     assert run("scene", "show", "-o", str(bare)).returncode == 0
     rgb = matplotlib.image.imread(bare)[..., :3].reshape(-1, 3)
     assert np.all(np.abs(rgb - [1.0, 0.498, 0.055]) < 0.06, axis=1).sum() < 20  # no goal drawn without a plan
+    saved = tmp_path / "plan.json"
+    saved.write_text(run("plan", "--to-fruit", "tomato-3", "--json").stdout)
+    r = run("scene", "show", "--plan", str(saved), "-o", str(tmp_path / "saved.png"))
+    assert r.returncode == 0, r.stderr
+    rgb = matplotlib.image.imread(tmp_path / "saved.png")[..., :3].reshape(-1, 3)
+    assert np.all(np.abs(rgb - [1.0, 0.498, 0.055]) < 0.06, axis=1).sum() > 200  # its goal drawn
+    saved.write_text('{"waypoints_deg": [[0, 0]]}')
+    r = run("scene", "show", "--plan", str(saved), "-o", str(tmp_path / "x.png"))
+    assert r.returncode == 2 and "waypoints_deg with 5 angles per row" in r.stderr, r.stderr
     r = run("scene", "show", "--to-fruit", "banana", "-o", str(tmp_path / "x.png"))
     assert r.returncode == 2 and "banana" in r.stderr and "Traceback" not in r.stderr, r.stderr

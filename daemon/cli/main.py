@@ -8,8 +8,8 @@
     pickctl demo
     pickctl log summary FILE | pickctl log plot FILE -o out.png
     pickctl robot urdf [--profile FILE] [-o FILE]
-    pickctl scene show [--scene FILE] [--from DEG,...] [--to ... | --to-fruit NAME | --to-xyz X,Y,Z | --cycle]
-                       -o scene.png
+    pickctl scene show [--scene FILE] [--from DEG,...] [--to ... | --to-fruit NAME | --to-xyz X,Y,Z | --cycle |
+                        --plan FILE] -o scene.png
 
 `plan` works standalone (no daemon) unless --daemon; the others talk to pickd over its control
 socket (--socket, else $PICKD_SOCKET, else the default path).
@@ -167,6 +167,9 @@ def _parser() -> argparse.ArgumentParser:
     shown.add_argument("--to-fruit", metavar="NAME", help="plan to a fruit and draw the motion")
     shown.add_argument("--to-xyz", metavar="X,Y,Z", help="plan to a TCP position and draw the motion")
     shown.add_argument("--cycle", action="store_true", help="plan the pick cycle and draw every motion of it")
+    shown.add_argument(
+        "--plan", metavar="FILE", help="draw a plan saved from 'pickctl plan --json' (or --daemon --json)"
+    )
     show.add_argument("--approach", metavar="X,Y,Z", help="gripper axis at the target")
     show.add_argument("--roll", type=float, default=0.0, metavar="DEG", help="gripper roll at the target, deg")
     show.add_argument("--seed", type=int, default=0, help="planner seed")
@@ -360,6 +363,24 @@ def cmd_robot(args) -> int:
     return 0
 
 
+def _saved_plan(path: str, profile) -> tuple[np.ndarray, np.ndarray, list[np.ndarray]]:
+    """Start, goal and TCP path of a plan saved as `pickctl plan --json` prints it."""
+    from daemon.core.robot.kinematics import Kinematics
+
+    try:
+        data = json.loads(Path(path).read_text())
+    except (OSError, ValueError) as exc:
+        raise InputError(f"--plan {path}: cannot read a plan's JSON: {exc}") from None
+    samples = (data.get("trajectory") or {}).get("positions_deg") if isinstance(data, dict) else None
+    samples = samples or (data.get("waypoints_deg") if isinstance(data, dict) else None)
+    q = np.radians(np.asarray(samples, dtype=float)) if samples else np.zeros((0, profile.dof))
+    if q.ndim != 2 or q.shape[0] < 2 or q.shape[1] != profile.dof:
+        raise InputError(
+            f"--plan {path}: expected trajectory.positions_deg or waypoints_deg with {profile.dof} angles per row"
+        )
+    return q[0], q[-1], [Kinematics(profile).tcp(q)[0]]
+
+
 def cmd_scene(args) -> int:
     from daemon.cli import scene_picture
 
@@ -370,7 +391,10 @@ def cmd_scene(args) -> int:
     if violations:
         raise InputError("; ".join(violations))
     goal, paths, title = None, [], f"scene {scene.name}"
-    if args.cycle:
+    if args.plan:
+        start, goal, paths = _saved_plan(args.plan, profile)
+        title += f": plan {Path(args.plan).name}"
+    elif args.cycle:
         from daemon.core.cycle import CyclePlanner
 
         if scene.drop is None:
