@@ -19,6 +19,7 @@ from daemon.core.robot.kinematics import Kinematics
 from daemon.core.scene import default_scene
 from daemon.runtime.record import SCHEMAS, iter_topic, read_records
 from tests.rig import SimRig
+from tests.tf_chain import chain
 
 PROFILE = default_profile()
 FOXGLOVE = {"/tf": FrameTransforms, "/scene": SceneUpdate, "/log": Log}
@@ -80,27 +81,13 @@ def test_tf_carries_every_link_frame_of_every_joint_state(record):
         names = [(t.parent_frame_id, t.child_frame_id) for t in msg.transforms]
         assert names == [("base_link", "link1"), *[(f"link{i}", f"link{i + 1}") for i in range(1, 5)], ("link5", "tcp")]
         assert msg.transforms[0].timestamp.ToNanoseconds() == tfs[k].log_time_ns
-        rot, pos = np.eye(3), np.zeros(3)
         q_rad = np.radians(states[k]["position_deg"])
         want_rot, want_pos = kin.frames(q_rad)
-        for i, t in enumerate(msg.transforms[:-1]):
-            x, y, z, w = t.rotation.x, t.rotation.y, t.rotation.z, t.rotation.w
-            r = np.array(
-                [
-                    [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-                    [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-                    [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-                ]
-            )
-            pos = pos + rot @ [t.translation.x, t.translation.y, t.translation.z]
-            rot = rot @ r
+        frames = chain(msg)
+        for i, (rot, pos) in enumerate(frames[:-1]):
             # the JSON state is rounded to 1e-7 deg: ~2e-9 m over the arm's reach
             assert np.abs(pos - want_pos[0, i + 1]).max() < 1e-8 and np.abs(rot - want_rot[0, i + 1]).max() < 1e-8
-        tcp = pos + rot @ [
-            msg.transforms[-1].translation.x,
-            msg.transforms[-1].translation.y,
-            msg.transforms[-1].translation.z,
-        ]
+        tcp = frames[-1][1]
         assert np.abs(tcp - kin.tcp(q_rad)[0][0]).max() < 1e-8
 
 

@@ -15,6 +15,7 @@ from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 from daemon.core.robot import default_profile
 from daemon.core.robot.kinematics import Kinematics
 from tests.daemon_proc import DaemonProcess
+from tests.tf_chain import chain
 
 PROFILE = default_profile()
 
@@ -30,18 +31,7 @@ def _port(d: DaemonProcess) -> int:
 
 
 def _tcp_of(msg: FrameTransforms) -> np.ndarray:
-    rot, pos = np.eye(3), np.zeros(3)
-    for t in msg.transforms:
-        x, y, z, w = t.rotation.x, t.rotation.y, t.rotation.z, t.rotation.w
-        pos = pos + rot @ [t.translation.x, t.translation.y, t.translation.z]
-        rot = rot @ np.array(
-            [
-                [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-                [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-                [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-            ]
-        )
-    return pos
+    return chain(msg)[-1][1]
 
 
 async def _watch(port: int, d: DaemonProcess) -> dict:
