@@ -138,6 +138,7 @@ class Campaign:
         self.orphans = 0
         self.samples: dict[int, list[tuple[int, int]]] = defaultdict(list)  # pickd pid -> (rss kB, fds)
         self.records_checked = 0
+        self.stops_s: list[float] = []  # fault -> at rest, of every stop checked from its record
         self.stalls: list[tuple[float, float]] = []  # ticks > STALL_MS late: (lateness, steal) ms
         self._round: list[str] = []
         self.noise_effects: list[str] = []
@@ -393,7 +394,8 @@ class Campaign:
             late_ms = r.message["lateness_us"] * 1e-3
             stolen_s, window_s = (0.0, 0.0)
             if self.steal is not None:
-                stolen_s, window_s = self.steal.in_window(r.log_time_ns - 4_000_000, r.log_time_ns + int(late_ms * 1e6))
+                t_ns = r.message["t_ns"]  # the tick's deadline, CLOCK_MONOTONIC (log_time is the epoch)
+                stolen_s, window_s = self.steal.in_window(t_ns - 4_000_000, t_ns + int(late_ms * 1e6))
             self.stalls.append((late_ms, stolen_s * 1e3))
             worst = max(worst, (late_ms, stolen_s * 1e3, window_s * 1e3))
         return worst
@@ -413,7 +415,7 @@ class Campaign:
         faults = [r for r in records if r.topic == "/events" and r.message.get("event") == "fault"]
         if not states or not faults:
             return  # a fault before the motion's record began (the run never started)
-        t_fault = faults[0].log_time_ns
+        t_fault = faults[0].message["t_ns"]  # monotonic, as the states' t_ns (log_time is the epoch)
         at = [s for s in states if s["t_ns"] >= t_fault]
         v0 = np.abs(np.asarray(at[0]["velocity_deg_s"])) if at else np.zeros(5)
         bound_s = float(np.max(v0 / self.amax_deg)) + 0.5
@@ -422,6 +424,8 @@ class Campaign:
             self.violations.append(f"{name}: the record ends with the arm moving ({last['velocity_deg_s']})")
             return
         rest = [s for s in at if np.max(np.abs(s["velocity_deg_s"])) <= 1.0]
+        if rest:
+            self.stops_s.append((rest[0]["t_ns"] - t_fault) * 1e-9)  # the check ran (its figures)
         if rest and (rest[0]["t_ns"] - t_fault) * 1e-9 > bound_s:
             self.violations.append(
                 f"{name}: at rest {(rest[0]['t_ns'] - t_fault) * 1e-9:.2f} s after the fault (bound {bound_s:.2f} s)"
@@ -522,6 +526,8 @@ def run(picks: int, mode: str, seed: int, fault_every: int, work: Path | None = 
         "records": c.records_checked,
         "orphans": c.orphans,
         "stalls_ms": c.stalls,
+        "stops_checked": len(c.stops_s),
+        "stop_s_max": max(c.stops_s, default=0.0),
         "memory": mem,
         "violations": c.violations,
         "noise_effects": c.noise_effects,
@@ -534,7 +540,8 @@ def table(r: dict) -> list[str]:
         f"{r['mode']}: {r['picks']} picks (seed {r['seed']}) in {r['wall_s'] / 60:.1f} min; {r['done']} done "
         f"without a fault or beside one, |measured / computed - 1| median {100 * r['error_p50']:.2f}%, "
         f"max {100 * r['error_max']:.2f}%; "
-        f"{r['records']} records read; {r['orphans']} orphan processes.",
+        f"{r['records']} records read; {r['orphans']} orphan processes; {r.get('stops_checked', 0)} stops "
+        f"checked from their records (fault to rest at most {r.get('stop_s_max', 0.0):.2f} s).",
         "",
         "| fault | injected | survived (IDLE again after the operator's reset) | records lost |",
         "|---|---|---|---|",

@@ -17,4 +17,6 @@ def test_a_short_soak_with_every_kind_of_fault(tmp_path, mode, picks):
         assert r["injected"].get(kind, 0) >= 1, (kind, r["injected"])
         assert r["survived"].get(kind, 0) == r["injected"][kind], (kind, r)
     assert r["orphans"] == 0 and r["records"] >= picks - 2
+    if mode == "sim":  # the stop invariant did run (program mode: a lost link leaves no state after the fault)
+        assert r["stops_checked"] >= 1 and 0 < r["stop_s_max"] < 2.0, r
     assert r["done"] >= picks // 2 - 2 and r["error_max"] <= 0.03

@@ -49,6 +49,7 @@ from mcap.writer import CompressionType, Writer
 from daemon.core.robot.frames import joint_origins
 from daemon.core.robot.profile import RobotProfile
 from daemon.core.scene import Scene
+from daemon.runtime import foxglove_msgs  # loads foxglove-sdk (~10 MB, once) at start, not at the first motion
 
 _VEC = {"type": "array", "items": {"type": "number"}}
 SCHEMAS: dict[str, dict] = {
@@ -172,8 +173,6 @@ class RunRecorder:
         self._epoch_offset_ns = time.time_ns() - self.now_ns()
         self._fox = None
         if self.profile is not None:
-            from daemon.runtime import foxglove_msgs
-
             self._fox = foxglove_msgs
             self._origins = joint_origins(self.profile)
             kinds = {"/tf": "FrameTransforms", "/log": "Log"} | ({"/scene": "SceneUpdate"} if self.scene else {})
