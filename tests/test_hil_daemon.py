@@ -39,9 +39,11 @@ def test_default_pick_end_to_end(daemon):
         }
         schemas = {ch.topic: summary.schemas[ch.schema_id].encoding for ch in summary.channels.values()}
         meta = list(reader.iter_metadata())
-    assert set(counts) == {"/setpoints", "/joint_states", "/plan", "/events"}
-    assert set(schemas.values()) == {"jsonschema"}
-    assert counts["/setpoints"] == counts["/joint_states"] > 200  # one of each per 4 ms tick
+    assert set(counts) == {"/setpoints", "/joint_states", "/plan", "/events", "/tf", "/scene", "/log"}
+    assert {schemas[t] for t in ("/setpoints", "/joint_states", "/plan", "/events")} == {"jsonschema"}
+    assert {schemas[t] for t in ("/tf", "/scene", "/log")} == {"protobuf"}  # Foxglove's schemas (docs/records.md)
+    assert counts["/setpoints"] == counts["/joint_states"] == counts["/tf"] > 200  # one of each per 4 ms tick
+    assert counts["/scene"] == 1 and counts["/log"] == counts["/events"]
     assert counts["/plan"] == 1 and counts["/events"] >= 2
     ticks_expected = (result["measured_s"] + 0.2) * 250  # the motion plus the final settle
     assert abs(counts["/setpoints"] - ticks_expected) < 0.25 * ticks_expected
