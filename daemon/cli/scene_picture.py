@@ -16,8 +16,6 @@ from daemon.core.robot.kinematics import Kinematics
 from daemon.core.robot.profile import RobotProfile
 from daemon.core.scene import Prism, Scene
 
-CRATE_SIZE_M = (0.40, 0.30, 0.25)  # drawn only: the scene gives the drop point, not the crate
-
 
 def _prism_faces(p: Prism) -> list[np.ndarray]:
     poly = np.asarray(p.polygon_m, dtype=float)
@@ -86,7 +84,8 @@ def draw(
     if goal_rad is not None:
         pts.append(kin.origins(np.asarray(goal_rad))[0])
     if scene.drop is not None:
-        pts.append(np.asarray([scene.drop.position_m]) - [0, 0, CRATE_SIZE_M[2] + 0.05])
+        crate = scene.drop.crate()
+        pts.append(np.asarray([crate.center_m]) - [0, 0, 0.5 * crate.size_m[2]])
     allp = np.concatenate([p.reshape(-1, 3) for p in pts])
     mid = 0.5 * (allp.min(axis=0) + allp.max(axis=0))
     half = 0.5 * float(np.max(allp.max(axis=0) - allp.min(axis=0))) + 0.15
@@ -108,8 +107,9 @@ def draw(
         ax.text(*(np.asarray(f.position_m) + [0, 0, f.radius_m + 0.02]), f.name, fontsize=7)
     if scene.drop is not None:
         d = np.asarray(scene.drop.position_m, dtype=float)
-        crate = _box_faces(d - [0, 0, 0.5 * CRATE_SIZE_M[2] + 0.05], CRATE_SIZE_M)
-        ax.add_collection3d(Poly3DCollection(crate, facecolor="tab:brown", alpha=0.2))
+        crate = scene.drop.crate()
+        faces = _box_faces(crate.center_m, crate.size_m)
+        ax.add_collection3d(Poly3DCollection(faces, facecolor="tab:brown", alpha=0.2))
         ax.scatter(*d, color="tab:brown", marker="v", s=40, label="drop")
     _arm(ax, kin, profile, start, "tab:blue", "start")
     if goal_rad is not None:

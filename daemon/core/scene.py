@@ -76,6 +76,7 @@ class Box:
 DEFAULT_FRUIT_RADIUS_M = 0.035
 DEFAULT_DROP_APPROACH = (0.0, 0.0, -1.0)
 MAX_FRUIT_RADIUS_M = 0.25
+CRATE_SIZE_M = (0.40, 0.30, 0.25)  # drawn only (Drop.crate)
 
 
 @dataclass(frozen=True)
@@ -92,6 +93,12 @@ class Drop:
 
     position_m: tuple[float, float, float]
     approach: tuple[float, float, float] = DEFAULT_DROP_APPROACH
+
+    def crate(self) -> Box:
+        """The crate as pictures and viewers draw it: the scene gives only the drop point, so a box
+        of CRATE_SIZE_M whose top is 5 cm below it (not an obstacle: the planner never sees it)."""
+        x, y, z = self.position_m
+        return Box("crate", (x, y, z - 0.5 * CRATE_SIZE_M[2] - 0.05), CRATE_SIZE_M)
 
 
 @dataclass(frozen=True)

@@ -21,7 +21,6 @@ from daemon.core.robot.frames import BASE_FRAME, JointOrigin, link_name, link_tr
 from daemon.core.robot.profile import RobotProfile
 from daemon.core.scene import Scene
 
-CRATE_SIZE_M = (0.40, 0.30, 0.25)  # drawn under the drop point: the scene does not give the crate
 _LEVELS = {"debug": fm.LogLevel.Debug, "info": fm.LogLevel.Info, "warning": fm.LogLevel.Warning}
 _LEVELS |= {"error": fm.LogLevel.Error, "critical": fm.LogLevel.Fatal}
 
@@ -123,10 +122,12 @@ def scene_update(scene: Scene, profile: RobotProfile, t_epoch_ns: int) -> fm.Sce
             spheres=[fm.SpherePrimitive(pose=_pose(f.position_m), size=_v((d, d, d)), color=_color(0.85, 0.1, 0.1))],
         )
     if scene.drop is not None:
-        c = np.asarray(scene.drop.position_m, dtype=float) - [0.0, 0.0, 0.5 * CRATE_SIZE_M[2] + 0.05]
+        crate = scene.drop.crate()
         entity(
             "crate",
-            cubes=[fm.CubePrimitive(pose=_pose(c), size=_v(CRATE_SIZE_M), color=_color(0.55, 0.35, 0.15, 0.4))],
+            cubes=[
+                fm.CubePrimitive(pose=_pose(crate.center_m), size=_v(crate.size_m), color=_color(0.55, 0.35, 0.15, 0.4))
+            ],
         )
     blue = _color(0.15, 0.4, 0.8, 0.6)
     for k, cap in enumerate(profile.capsules):
