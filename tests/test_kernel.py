@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from daemon.core.collision import CollisionWorld
-from daemon.core.line_validator import MotionValidator
+from daemon.core.line_validator import Curve, MotionValidator
 from daemon.core.scene import default_scene
 from daemon.core.scenegen import greenhouse_scene, plant_scene
 
@@ -121,3 +121,55 @@ def test_an_unknown_engine_is_refused_and_known_ones_run(profile, engine):
     assert MotionValidator(world, engine).check(profile.home_rad, profile.home_rad + 0.05).evaluations >= 1
     with pytest.raises(ValueError, match="engine: 'gpu' is not kernel or fcl"):
         MotionValidator(world, "gpu")
+
+
+def _free_lines(profile, world, kernel, rng, n):
+    out = []
+    while len(out) < n:
+        a = rng.uniform(profile.position_min_rad, profile.position_max_rad)
+        b = np.clip(a + rng.uniform(-0.6, 0.6, profile.dof), profile.position_min_rad, profile.position_max_rad)
+        if world.is_valid(a) and kernel.check(a, b).free:
+            out.append(Curve.line(a, b))
+    return out
+
+
+def test_fcl_confirms_the_kernels_certificates_with_fewer_distances_than_its_own_grid(profile):
+    """The kernel certifies lazily (a constraint certified on an interval is not evaluated inside
+    it); fcl re-checks exactly that certificate with its own distances: every free line's
+    certificate holds with fcl's, and it needs a fraction of the distances fcl's own grid takes."""
+    world = next(_worlds(profile))
+    kernel, fcl = MotionValidator(world), MotionValidator(world, "fcl", tolerance_m=1e-5)
+    rng = np.random.default_rng(11)
+    lazy = full = 0
+    for curve in _free_lines(profile, world, kernel, rng, 40):
+        check, lams, used = kernel.certificate(curve)
+        assert check.free and lams[0] == 0.0 and lams[1] == 1.0 and used[:2].all()
+        n0 = world.n_distance_calls
+        assert fcl.confirm(curve, lams, used).free
+        lazy += world.n_distance_calls - n0
+        n0 = world.n_distance_calls
+        assert fcl.check_curve(curve).free
+        full += world.n_distance_calls - n0
+        # far constraints: evaluated at the two ends only
+        assert (used.sum(axis=0) == 2).any()
+    assert lazy < 0.5 * full, (lazy, full)
+
+
+def test_a_certificate_with_too_few_samples_or_too_little_clearance_is_refused(profile):
+    """confirm checks the bound itself: the kernel's samples without their midpoints, or a
+    margin the samples do not keep, fail with the constraint that breaks."""
+    world = CollisionWorld(profile, default_scene())
+    kernel, fcl = MotionValidator(world), MotionValidator(world, "fcl", tolerance_m=1e-5)
+    rng = np.random.default_rng(12)
+    thinned = 0
+    for curve in _free_lines(profile, world, kernel, rng, 40):
+        _, lams, used = kernel.certificate(curve)
+        if len(lams) <= 2:
+            continue
+        res = fcl.confirm(curve, lams[:2], used[:2])  # the two ends alone: no interior certificate
+        assert not res.free and res.contact is not None
+        thinned += 1
+    assert thinned >= 5
+    strict = MotionValidator(CollisionWorld(profile, default_scene(), margin_m=0.5), "fcl")
+    res = strict.confirm(curve, lams, used)
+    assert not res.free and "inside the 500 mm safety margin" in res.contact.describe()

@@ -103,13 +103,14 @@ def test_no_path_within_the_budget(profile, scene):
         tight.plan(profile.home_rad, FruitTarget("tomato-1"))
 
 
-def _failures(planner, profile, seeds=20) -> list[str]:
+def _failures(planner, profile, seeds=10) -> list[str]:
     out = []
-    for seed in range(seeds):
-        try:
-            planner.plan(profile.home_rad, FruitTarget("tomato-1"), seed)
-        except NoPathError as exc:
-            out.append(str(exc))
+    for fruit in planner.scene.fruits:
+        for seed in range(seeds):
+            try:
+                planner.plan(profile.home_rad, FruitTarget(fruit.name), seed)
+            except NoPathError as exc:
+                out.append(str(exc))
     return out
 
 
@@ -137,8 +138,9 @@ def test_the_budget_counts_the_planners_own_cpu_time(profile):
     assert sum(walls) > 1.2 * 0.02 * len(failures)
 
 
-def test_a_wall_clock_limit_bounds_the_plan_as_well(profile, scene):
-    planner = PickPlanner(profile, scene, settings=AcaSettings(time_budget_s=10.0, wall_limit_s=0.02))
+def test_a_wall_clock_limit_bounds_the_plan_as_well(profile):
+    # an aisle scene (every direct line blocked): some of its plans need more than 20 ms of CPU
+    planner = PickPlanner(profile, aisle_scene(2), settings=AcaSettings(time_budget_s=10.0, wall_limit_s=0.02))
     with cpu_hogs(4, seconds=120):
         failures = _failures(planner, profile)
     assert failures

@@ -113,50 +113,152 @@ def _segment_polytope(a, b, verts, v0, v1, planes, f0, f1, edges, e0, e1, exact_
 
 
 @njit(cache=True)
-def _distances(
-    seg_a, seg_b, cap_r, kind, cap, other, verts, vrange, planes, frange, edges, erange, spheres, exact_beyond, out
-):
-    """out[n, m]: the distance of constraint m in configuration n (m: kind 0 capsule-polytope,
-    1 capsule-sphere, 2 capsule-capsule)."""
-    n_cfg = seg_a.shape[0]
-    n_con = kind.shape[0]
+def _constraint_distance(m, a_all, b_all, geometry, exact_beyond, d0, d1) -> float:
+    """The distance of constraint m (kind 0 capsule-polytope, 1 capsule-sphere, 2 capsule-capsule)
+    for one configuration's capsule axes a_all, b_all (capsules, 3); d0, d1 scratch (3,)."""
+    cap_r, kind, cap, other, verts, vrange, planes, frange, edges, erange, spheres = geometry
+    k = cap[m]
+    a = a_all[k]
+    b = b_all[k]
+    if kind[m] == 0:
+        o = other[m]
+        dist = _segment_polytope(
+            a,
+            b,
+            verts,
+            vrange[o, 0],
+            vrange[o, 1],
+            planes,
+            frange[o, 0],
+            frange[o, 1],
+            edges,
+            erange[o, 0],
+            erange[o, 1],
+            exact_beyond + cap_r[k],
+        )
+        return dist - cap_r[k] - 1e-12  # float round-off: a lower bound stays one
+    d0[0], d0[1], d0[2] = b[0] - a[0], b[1] - a[1], b[2] - a[2]
+    if kind[m] == 1:
+        o = other[m]
+        d1[0], d1[1], d1[2] = 0.0, 0.0, 0.0
+        return _segment_segment(a, d0, spheres[o, :3], d1) - cap_r[k] - spheres[o, 3] - 1e-12
+    j = other[m]
+    c = a_all[j]
+    e = b_all[j]
+    d1[0], d1[1], d1[2] = e[0] - c[0], e[1] - c[1], e[2] - c[2]
+    return _segment_segment(a, d0, c, d1) - cap_r[k] - cap_r[j] - 1e-12
+
+
+@njit(cache=True)
+def _distances(seg_a, seg_b, geometry, exact_beyond, out):
+    """out[n, m]: the distance of constraint m in configuration n."""
     d0 = np.empty(3)
     d1 = np.empty(3)
-    for n in range(n_cfg):
-        for m in range(n_con):
-            k = cap[m]
-            a = seg_a[n, k]
-            b = seg_b[n, k]
-            if kind[m] == 0:
-                o = other[m]
-                dist = _segment_polytope(
-                    a,
-                    b,
-                    verts,
-                    vrange[o, 0],
-                    vrange[o, 1],
-                    planes,
-                    frange[o, 0],
-                    frange[o, 1],
-                    edges,
-                    erange[o, 0],
-                    erange[o, 1],
-                    exact_beyond + cap_r[k],
-                )
-                out[n, m] = dist - cap_r[k]
-            elif kind[m] == 1:
-                o = other[m]
-                d0[0], d0[1], d0[2] = b[0] - a[0], b[1] - a[1], b[2] - a[2]
-                d1[0], d1[1], d1[2] = 0.0, 0.0, 0.0
-                out[n, m] = _segment_segment(a, d0, spheres[o, :3], d1) - cap_r[k] - spheres[o, 3]
-            else:
-                j = other[m]
-                d0[0], d0[1], d0[2] = b[0] - a[0], b[1] - a[1], b[2] - a[2]
-                c = seg_a[n, j]
-                e = seg_b[n, j]
-                d1[0], d1[1], d1[2] = e[0] - c[0], e[1] - c[1], e[2] - c[2]
-                out[n, m] = _segment_segment(a, d0, c, d1) - cap_r[k] - cap_r[j]
+    for n in range(seg_a.shape[0]):
+        for m in range(out.shape[1]):
+            out[n, m] = _constraint_distance(m, seg_a[n], seg_b[n], geometry, exact_beyond, d0, d1)
     return out
+
+
+@njit(cache=True)
+def _certify(c0, c1, c2, beta, margin, need, min_step, chain, geometry, exact_beyond, lams, used, dists):
+    """The grid certificate of the curve q(lam) = c0 + c1 lam + c2 lam^2, lam in [0, 1]
+    (daemon.core.line_validator), depth first from lam = 0, lazily per constraint.
+
+    An interval [l, r] is certified for constraint c when d_c(l) + d_c(r) - beta_c (r - l) >= need;
+    a constraint certified on an interval is not evaluated again inside it; an interval with a
+    constraint left is halved (until `min_step`), its midpoint evaluated for those constraints
+    only. A sample inside `margin` for an evaluated constraint blocks the curve there (the part
+    before it is still certified, to report how far the curve is free).
+
+    Returns (free, lambda_free, lambda_contact, contact constraint, its distance, samples): the
+    samples are lams[:samples], used[s, c] whether constraint c was evaluated at sample s and
+    dists[s, c] its distance: for every c, consecutive samples where it was evaluated are the
+    ends of the intervals that certify it (the certificate a reference engine can check again).
+    """
+    rx, offset, cap_frame, cap_from, cap_to = chain
+    n_con = beta.shape[0]
+    dof = c0.shape[0]
+    cap = lams.shape[0]
+    q = np.empty((1, dof))
+    seg_a = np.empty((1, cap_frame.shape[0], 3))
+    seg_b = np.empty((1, cap_frame.shape[0], 3))
+    d0 = np.empty(3)
+    d1 = np.empty(3)
+    depth = 64
+    st_r = np.empty(depth, dtype=np.int64)  # pending intervals: right end's sample, active set
+    st_act = np.empty((depth, n_con), dtype=np.bool_)
+    act = np.ones(n_con, dtype=np.bool_)
+    sp = 0
+    n = 0
+    for lam in (0.0, 1.0):
+        for j in range(dof):
+            q[0, j] = c0[j] + lam * (c1[j] + lam * c2[j])
+        _segments(q, rx, offset, cap_frame, cap_from, cap_to, seg_a, seg_b)
+        lams[n] = lam
+        for m in range(n_con):
+            used[n, m] = True
+            dists[n, m] = _constraint_distance(m, seg_a[0], seg_b[0], geometry, exact_beyond, d0, d1)
+        n += 1
+    worst = -1
+    for m in range(n_con):
+        if dists[0, m] < margin and (worst < 0 or dists[0, m] < dists[0, worst]):
+            worst = m
+    if worst >= 0:
+        return False, 0.0, 0.0, worst, dists[0, worst], n
+    blocked = -1  # the first sample found inside the margin
+    block_c = -1
+    for m in range(n_con):
+        if dists[1, m] < margin and (block_c < 0 or dists[1, m] < dists[1, block_c]):
+            block_c = m
+    if block_c >= 0:
+        blocked = 1
+    left, right = 0, 1
+    while True:
+        width = lams[right] - lams[left]
+        any_left = False
+        for m in range(n_con):
+            if act[m]:
+                if dists[left, m] + dists[right, m] - beta[m] * width >= need:
+                    act[m] = False
+                else:
+                    any_left = True
+        if not any_left:  # [left, right] certified
+            if right == blocked:
+                return False, lams[left], lams[blocked], block_c, dists[blocked, block_c], n
+            if sp == 0:
+                return True, 1.0, 1.0, -1, 0.0, n
+            sp -= 1
+            left, right = right, st_r[sp]
+            act[:] = st_act[sp]
+            continue
+        if 0.5 * width < min_step or n >= cap or sp >= depth:  # cannot be certified: blocked at its start
+            worst = -1
+            for m in range(n_con):
+                if act[m] and (worst < 0 or dists[left, m] < dists[left, worst]):
+                    worst = m
+            return False, lams[left], lams[left], worst, dists[left, worst], n
+        mid = 0.5 * (lams[left] + lams[right])
+        for j in range(dof):
+            q[0, j] = c0[j] + mid * (c1[j] + mid * c2[j])
+        _segments(q, rx, offset, cap_frame, cap_from, cap_to, seg_a, seg_b)
+        lams[n] = mid
+        low = -1
+        for m in range(n_con):
+            used[n, m] = act[m]
+            if act[m]:
+                d = _constraint_distance(m, seg_a[0], seg_b[0], geometry, exact_beyond, d0, d1)
+                dists[n, m] = d
+                if d < margin and (low < 0 or d < dists[n, low]):
+                    low = m
+        if low >= 0:  # blocked here: only what lies before it matters now
+            blocked, block_c, sp = n, low, 0
+        else:
+            st_r[sp] = right
+            st_act[sp] = act
+            sp += 1
+        right = n
+        n += 1
 
 
 @njit(cache=True)
@@ -290,6 +392,24 @@ class KernelScene:
         self._frame = np.array([c.frame for c in caps], dtype=np.int64)
         self._from = np.array([c.from_m for c in caps], dtype=float)
         self._to = np.array([c.to_m for c in caps], dtype=float)
+        self._chain = (self._rx, self._offset, self._frame, self._from, self._to)
+        self._geometry = (
+            self.cap_r,
+            self.kind,
+            self.cap,
+            self.other,
+            self.verts,
+            self.vrange,
+            self.planes,
+            self.frange,
+            self.edges,
+            self.erange,
+            self.spheres,
+        )
+        # The certifier's buffers: a line halved down to 1/4096 everywhere has 4097 samples.
+        self._lams = np.empty(4097)
+        self._used = np.empty((4097, len(self.kind)), dtype=np.bool_)
+        self._dists = np.empty((4097, len(self.kind)))
 
     def segments(self, q_rad: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The capsules' axes (N, capsules, 3) for configurations (N, dof), compiled."""
@@ -306,22 +426,27 @@ class KernelScene:
     def distances(self, seg_a: np.ndarray, seg_b: np.ndarray) -> np.ndarray:
         """(N, constraints) lower bounds of the distances, capsule axes (N, capsules, 3) given."""
         out = np.empty((seg_a.shape[0], self.kind.shape[0]))
-        _distances(
-            np.ascontiguousarray(seg_a),
-            np.ascontiguousarray(seg_b),
-            self.cap_r,
-            self.kind,
-            self.cap,
-            self.other,
-            self.verts,
-            self.vrange,
-            self.planes,
-            self.frange,
-            self.edges,
-            self.erange,
-            self.spheres,
-            self.exact_beyond_m,
-            out,
+        return _distances(
+            np.ascontiguousarray(seg_a), np.ascontiguousarray(seg_b), self._geometry, self.exact_beyond_m, out
         )
-        out -= 1e-12  # float round-off: a lower bound stays one
-        return out
+
+    def certify(self, c0, c1, c2, beta, margin_m: float, need_m: float, min_step: float):
+        """The certificate of q(lam) = c0 + c1 lam + c2 lam^2 (`_certify`): (free, lambda_free,
+        lambda_contact, contact constraint, its distance, lams, used, dists); the last three are
+        views of buffers the next call overwrites."""
+        free, lam_free, lam_contact, worst, dist, n = _certify(
+            np.ascontiguousarray(c0, dtype=float),
+            np.ascontiguousarray(c1, dtype=float),
+            np.ascontiguousarray(c2, dtype=float),
+            np.ascontiguousarray(beta, dtype=float),
+            margin_m,
+            need_m,
+            min_step,
+            self._chain,
+            self._geometry,
+            self.exact_beyond_m,
+            self._lams,
+            self._used,
+            self._dists,
+        )
+        return free, lam_free, lam_contact, worst, dist, self._lams[:n], self._used[:n], self._dists[:n]

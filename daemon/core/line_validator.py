@@ -15,9 +15,16 @@ That walk is the `method="walk"`. The planner's hot path is `method="grid"` with
 kernel (daemon.core.kernel): the same bound, applied to a whole line at once. Between two samples
 l < r that keep the full margin, d_c >= max(d_c(l) - beta_c (x - l), d_c(r) - beta_c (r - x)),
 whose minimum over [l, r] is (d_c(l) + d_c(r) - beta_c (r - l)) / 2: the interval is certified
-(clearance >= margin/2) when that is at least margin/2 for every constraint. Five samples first
-(one batched kernel call), then only the intervals that fail are halved, a level at a time. The
-reference that re-certifies every returned path is the same grid with python-fcl's distances.
+for c (clearance >= margin/2) when that is at least margin/2. Both ends first, then the
+intervals where some constraint fails are halved, and only the constraints that failed are
+evaluated at the midpoint (a far obstacle costs its two end samples); the kernel does this in
+one compiled call per line (`KernelScene.certify`). The certificate is the samples and, per
+constraint, those where it was evaluated: python-fcl re-checks that same certificate with its
+own distances for every path the planner returns (`MotionValidator.confirm`). With python-fcl
+alone (the bench's reference) the same halving runs a level at a time in numpy.
+
+Lines and the parabolic blends of daemon.core.smooth are both `Curve`s: q(lambda) = c0 + c1
+lambda + c2 lambda^2 with a bound on each joint's speed per unit of lambda.
 """
 
 from __future__ import annotations
@@ -37,9 +44,8 @@ _REFRESH_AHEAD = 0.02
 # computes an exact off-grid pose only when no grid point is left inside it.
 _GRID_STEPS = 64
 assert _REFRESH_AHEAD > 1.0 / _GRID_STEPS
-# The kernel's batched check: a first grid of this many intervals, then halving where needed,
-# down to this width of lambda (below it a line that still does not certify counts as blocked).
-_COARSE = 4
+# The grid check halves intervals down to this width of lambda (a line that still does not
+# certify there counts as blocked at the interval's start).
 _MIN_STEP = 1.0 / 4096
 
 
@@ -50,6 +56,36 @@ class SegmentCheck:
     contact: Contact | None  # what blocked the line (None when free)
     lambda_contact: float  # where the blocking point was found (1.0 when free)
     evaluations: int  # configurations at which distances were computed
+
+
+@dataclass(frozen=True)
+class Curve:
+    """q(lambda) = c0 + c1 lambda + c2 lambda^2, lambda in [0, 1], along which joint j moves at
+    most speed[j] per unit of lambda (a line: |delta|; a parabolic blend: its parameter length
+    times its largest |q_j'|)."""
+
+    c0: np.ndarray
+    c1: np.ndarray
+    c2: np.ndarray
+    speed: np.ndarray
+
+    @classmethod
+    def line(cls, qa_rad, qb_rad) -> Curve:
+        qa = np.asarray(qa_rad, dtype=float)
+        delta = np.asarray(qb_rad, dtype=float) - qa
+        return cls(qa, delta, np.zeros_like(qa), np.abs(delta))
+
+    @classmethod
+    def of_piece(cls, piece) -> Curve:
+        """A piece of a blended path (daemon.core.smooth.Piece) on its parameter [s0, s1]."""
+        length = piece.s1 - piece.s0
+        speed = length * np.maximum(np.abs(piece.dq0), np.abs(piece.dq0 + piece.ddq * length))
+        return cls(piece.q0, piece.dq0 * length, 0.5 * piece.ddq * length * length, speed)
+
+    def points(self, lam) -> np.ndarray:
+        """(len(lam), dof) configurations."""
+        lam = np.asarray(lam, dtype=float)[..., None]
+        return self.c0 + lam * (self.c1 + lam * self.c2)
 
 
 class MotionValidator:
@@ -77,68 +113,138 @@ class MotionValidator:
         self._all = np.arange(len(world.constraints))
 
     def is_state_valid(self, q_rad: np.ndarray) -> bool:
-        return self.world.is_valid(q_rad)
+        """Within the joint limits and the full margin of everything (the kernel's lower bounds,
+        or fcl's distances)."""
+        if self.engine == "fcl":
+            return self.world.is_valid(q_rad)
+        q = np.asarray(q_rad, dtype=float)
+        d = self.world.kernel_distances(q[None])
+        return bool(self.profile.within_limits(q)) and bool(d.size == 0 or d.min() >= self.margin_m)
 
     def check(self, qa_rad: np.ndarray, qb_rad: np.ndarray) -> SegmentCheck:
-        """Walk from qa to qb; stop at the first point that breaks the margin.
+        """Certify the line from qa to qb; stop at the first point that breaks the margin.
 
         Both ends must be within the joint limits (then the whole line is, the box being convex).
         """
-        qa = np.asarray(qa_rad, dtype=float)
-        delta = np.asarray(qb_rad, dtype=float) - qa
-        return self.check_curve(lambda lam: qa + np.asarray(lam, dtype=float)[..., None] * delta, np.abs(delta))
+        return self.check_curve(Curve.line(qa_rad, qb_rad))
 
-    def check_curve(self, points, speed: np.ndarray) -> SegmentCheck:
-        """Walk any path q(lambda), lambda in [0, 1], along which joint j moves at most speed[j]
-        per unit of lambda (a line: |delta|; a parabolic blend: its parameter length times its
-        largest |q_j'|). The same certificate as for lines: distance c shrinks by at most
-        rho[c] . speed per unit of lambda. `points(lams)` -> (len(lams), dof)."""
+    def check_piece(self, piece) -> SegmentCheck:
+        """A piece of a blended path (daemon.core.smooth.Piece)."""
+        return self.check_curve(Curve.of_piece(piece))
+
+    def check_curve(self, curve: Curve) -> SegmentCheck:
+        """The same certificate as for lines on any curve of bounded joint speed: distance c
+        shrinks by at most rho[c] . speed per unit of lambda."""
+        if self.engine == "kernel":
+            return self.certificate(curve)[0]
         if self.method == "grid":
-            return self._check_batched(points, speed)
-        return self._check_walk(points, speed)
+            return self._check_batched(curve.points, curve.speed)
+        return self._check_walk(curve.points, curve.speed)
+
+    def certificate(self, curve: Curve) -> tuple[SegmentCheck, np.ndarray, np.ndarray]:
+        """The kernel's check and its certificate: the samples (lambda) and, per sample, the
+        constraints evaluated there (daemon.core.kernel._certify)."""
+        if self.engine != "kernel":
+            raise ValueError("certificate: the kernel engine's (fcl checks certificates: confirm)")
+        beta = self.world.rho @ np.asarray(curve.speed, dtype=float)
+        free, lam_free, lam_contact, worst, dist, lams, used, _ = self.world.kernel.certify(
+            curve.c0, curve.c1, curve.c2, beta, self.margin_m, 2.0 * self.certified_m, _MIN_STEP
+        )
+        contact = None if free else self.world.describe(int(worst), float(dist))
+        check = SegmentCheck(bool(free), float(lam_free), contact, float(lam_contact), len(lams))
+        return check, lams.copy(), used.copy()
+
+    def confirm(self, curve: Curve, lams: np.ndarray, used: np.ndarray) -> SegmentCheck:
+        """Check another engine's certificate of `curve` with this engine's distances: every
+        evaluated (sample, constraint) keeps the margin, and for every constraint the intervals
+        between consecutive samples where it was evaluated satisfy the bound. Only those
+        distances are computed (the certificate's own, nothing more)."""
+        world = self.world
+        order = np.argsort(lams, kind="stable")
+        lams, used = lams[order], used[order]
+        if len(lams) < 2 or lams[0] != 0.0 or lams[-1] != 1.0 or not (used[0].all() and used[-1].all()):
+            raise ValueError("confirm: a certificate starts and ends with every constraint evaluated")
+        rot, center = world.capsule_poses(curve.points(lams))
+        dist = np.full(used.shape, np.inf)
+        for k in range(len(lams)):
+            which = np.nonzero(used[k])[0]
+            world.place_poses(rot[k], center[k], world.capsules_of(which))
+            dist[k, which] = world.distances_at_placed(which)
+        low = used & (dist < self.margin_m)
+        if low.any():
+            k, c = np.argwhere(low)[0]
+            return SegmentCheck(
+                False, float(lams[max(k - 1, 0)]), world.describe(int(c), dist[k, c]), float(lams[k]), len(lams)
+            )
+        # The previous sample where each constraint was evaluated (forward fill of the indices).
+        index = np.where(used, np.arange(len(lams))[:, None], -1)
+        prev = np.maximum.accumulate(index, axis=0)[:-1]  # prev[k - 1]: last sample <= k - 1
+        rows, cols = np.nonzero(used[1:])
+        k, p = rows + 1, prev[rows, cols]
+        beta = world.rho @ np.asarray(curve.speed, dtype=float)
+        slack = dist[k, cols] + dist[p, cols] - beta[cols] * (lams[k] - lams[p])
+        bad = slack < 2.0 * self.certified_m
+        if bad.any():
+            j = int(np.argmax(bad))
+            c = int(cols[j])
+            return SegmentCheck(
+                False, float(lams[p[j]]), world.describe(c, dist[p[j], c]), float(lams[p[j]]), len(lams)
+            )
+        return SegmentCheck(True, 1.0, None, 1.0, len(lams))
 
     def _check_batched(self, points, speed: np.ndarray) -> SegmentCheck:
-        """The certificate on an interval [l, r] whose end points keep the margin: every
-        constraint c satisfies d_c(l) + d_c(r) - beta_c (r - l) >= 2 certified (both ends' bounds
-        cross above half the margin). Checked for the whole line at once from a coarse grid; the
-        intervals that fail it split in two, level by level (each level one batched kernel call);
-        the first sample inside the margin blocks the line."""
+        """The kernel's certificate (daemon.core.kernel._certify) a level at a time: from the
+        two ends, the intervals where some constraint fails split in two (each level one batch
+        of distances), a constraint certified on an interval is done inside it (its distances at
+        later samples are not looked at); the first sample inside the margin for a constraint
+        still open blocks the curve."""
         world = self.world
         beta = world.rho @ np.asarray(speed, dtype=float)
         need = 2.0 * self.certified_m
-        lam = np.linspace(0.0, 1.0, _COARSE + 1)
+        lam = np.array([0.0, 1.0])
         dist = self._distances(points(lam))
-        evaluations = len(lam)
-        left, right = np.arange(_COARSE), np.arange(1, _COARSE + 1)
-        blocked_at = np.inf
-        low = dist.min(axis=1) < self.margin_m if dist.size else np.zeros(len(lam), dtype=bool)
-        if low.any():
-            blocked_at = float(lam[np.argmax(low)])
+        evaluations = 2
+        if dist.size and dist[0].min() < self.margin_m:
+            return SegmentCheck(False, 0.0, self._closest(dist[0]), 0.0, evaluations)
+        left, right = np.array([0]), np.array([1])
+        active = np.ones((1, dist.shape[1]), dtype=bool)
+        blocked_at = 1.0 if dist.size and dist[1].min() < self.margin_m else np.inf
+        block_d = dist[1]
         while True:
             keep = lam[right] <= blocked_at  # only what lies before the first blocked sample matters
-            left, right = left[keep], right[keep]
+            left, right, active = left[keep], right[keep], active[keep]
             width = lam[right] - lam[left]
             slack = dist[left] + dist[right] - beta[None, :] * width[:, None]
-            fail = (slack < need).any(axis=1) if slack.size else np.zeros(len(left), dtype=bool)
+            active &= slack < need
+            fail = active.any(axis=1)
             if not fail.any():
                 break
-            left, right, width = left[fail], right[fail], width[fail]
-            if width.min() < _MIN_STEP:  # cannot be certified: blocked at its start
-                k = int(left[np.argmin(lam[left])])
-                return SegmentCheck(False, float(lam[k]), self._closest(dist[k]), float(lam[k]), evaluations)
+            left, right, width, active = left[fail], right[fail], width[fail], active[fail]
+            if 0.5 * width.min() < _MIN_STEP:  # cannot be certified: blocked at its start
+                j = int(np.argmin(lam[left]))
+                k = int(left[j])
+                return SegmentCheck(
+                    False,
+                    float(lam[k]),
+                    self._closest(np.where(active[j], dist[k], np.inf)),
+                    float(lam[k]),
+                    evaluations,
+                )
             mids = 0.5 * (lam[left] + lam[right])
             dm = self._distances(points(mids))
             evaluations += len(mids)
+            low = (active & (dm < self.margin_m)).any(axis=1)
+            if low.any():
+                j = int(np.argmin(np.where(low, mids, np.inf)))
+                if mids[j] < blocked_at:
+                    blocked_at, block_d = float(mids[j]), np.where(active[j], dm[j], np.inf)
             new = np.arange(len(lam), len(lam) + len(mids))
             lam, dist = np.concatenate([lam, mids]), np.concatenate([dist, dm])
-            low = dm.min(axis=1) < self.margin_m if dm.size else np.zeros(len(mids), dtype=bool)
-            if low.any():
-                blocked_at = min(blocked_at, float(mids[low].min()))
             left, right = np.concatenate([left, new]), np.concatenate([new, right])
+            active = np.concatenate([active, active])
         if np.isfinite(blocked_at):
-            k = int(np.nonzero(lam == blocked_at)[0][0])
-            before = float(lam[lam < blocked_at].max()) if np.any(lam < blocked_at) else 0.0
-            return SegmentCheck(False, before, self._closest(dist[k]), blocked_at, evaluations)
+            before = float(lam[lam < blocked_at].max())
+            return SegmentCheck(False, before, self._closest(block_d), blocked_at, evaluations)
         return SegmentCheck(True, 1.0, None, 1.0, evaluations)
 
     def _closest(self, d: np.ndarray):
@@ -177,9 +283,3 @@ class MotionValidator:
                 return SegmentCheck(False, lam, world.describe(int(which[j]), fresh[j]), lam, evaluations)
             end[which] = lam + (fresh - self.certified_m) / beta[which]
             last = lam
-
-    def check_piece(self, piece) -> SegmentCheck:
-        """A piece of a blended path (daemon.core.smooth.Piece) on its parameter [s0, s1]."""
-        length = piece.s1 - piece.s0
-        speed = length * np.maximum(np.abs(piece.dq0), np.abs(piece.dq0 + piece.ddq * length))
-        return self.check_curve(lambda lam: piece.at(piece.s0 + np.asarray(lam, dtype=float) * length)[0], speed)

@@ -17,7 +17,7 @@ import numpy as np
 
 from daemon.core.collision import DEFAULT_MARGIN_M, CollisionWorld
 from daemon.core.errors import InputError, InvalidConfigurationError, NoPathError
-from daemon.core.line_validator import MotionValidator
+from daemon.core.line_validator import Curve, MotionValidator
 from daemon.core.plan import (
     AcaSettings,
     AriadnesClew,
@@ -179,22 +179,25 @@ class PickPlanner:
 
     def _recertify(self, trajectory) -> None:
         """Every line and blend of a returned motion proved free again with python-fcl, the
-        reference the kernel is tested against (the kernel's distances are lower bounds: what it
-        certifies, fcl certifies too; a failure here is a bug, and no path leaves with it)."""
+        reference the kernel is tested against: the kernel's certificate of each (its samples and
+        the constraints evaluated at each) checked with fcl's distances. The kernel's distances
+        are lower bounds, so what it certifies, fcl certifies too; a failure here is a bug, and
+        no path leaves with it."""
+        wp = trajectory.waypoints_rad
+        # A blended path's straight pieces are parts of the polygon's lines: the whole lines are
+        # what the planner certified (a part's ends need not keep the full margin, the line's do).
+        curves = [(f"line {k + 1}", Curve.line(wp[k], wp[k + 1])) for k in range(len(wp) - 1)]
         if hasattr(trajectory, "stops"):
             path = trajectory.segments[0].path
-            for piece in path.pieces:
-                check = self.reference.check_piece(piece)
-                if not check.free:
-                    raise NoPathError(
-                        f"re-certification with fcl failed on a blended piece: {check.contact.describe()}"
-                    )
-            return
-        wp = trajectory.waypoints_rad
-        for k in range(len(wp) - 1):
-            check = self.reference.check(wp[k], wp[k + 1])
+            blended = [k for k in range(1, len(wp) - 1) if path.radii[k] > 0]  # in the order of the blends
+            blends = [piece for piece in path.pieces if piece.blend]
+            curves += [(f"the blend at via point {k}", Curve.of_piece(b)) for k, b in zip(blended, blends, strict=True)]
+        for what, curve in curves:
+            check, lams, used = self.validator.certificate(curve)
+            if check.free:
+                check = self.reference.confirm(curve, lams, used)
             if not check.free:
-                raise NoPathError(f"re-certification with fcl failed on line {k + 1}: {check.contact.describe()}")
+                raise NoPathError(f"re-certification with fcl failed on {what}: {check.contact.describe()}")
 
     def smooth(self, path: np.ndarray) -> tuple[Trajectory | SmoothTrajectory, str, list[str]]:
         """The path with its corners blended where the blends certify, timed along it; the
