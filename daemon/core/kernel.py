@@ -161,15 +161,16 @@ def _distances(seg_a, seg_b, geometry, exact_beyond, out):
 
 
 @njit(cache=True)
-def _certify(c0, c1, c2, beta, margin, need, min_step, chain, geometry, exact_beyond, lams, used, dists):
+def _certify(c0, c1, c2, beta, margin, need, min_step, early, chain, geometry, exact_beyond, lams, used, dists):
     """The grid certificate of the curve q(lam) = c0 + c1 lam + c2 lam^2, lam in [0, 1]
     (daemon.core.line_validator), depth first from lam = 0, lazily per constraint.
 
     An interval [l, r] is certified for constraint c when d_c(l) + d_c(r) - beta_c (r - l) >= need;
     a constraint certified on an interval is not evaluated again inside it; an interval with a
     constraint left is halved (until `min_step`), its midpoint evaluated for those constraints
-    only. A sample inside `margin` for an evaluated constraint blocks the curve there (the part
-    before it is still certified, to report how far the curve is free).
+    only. A sample inside `margin` for an evaluated constraint blocks the curve there; the part
+    before it is then still certified, to report how far the curve is free, unless `early` (the
+    answer is "blocked" at once, lambda_free the certified part so far).
 
     Returns (free, lambda_free, lambda_contact, contact constraint, its distance, samples): the
     samples are lams[:samples], used[s, c] whether constraint c was evaluated at sample s and
@@ -251,6 +252,8 @@ def _certify(c0, c1, c2, beta, margin, need, min_step, chain, geometry, exact_be
                 dists[n, m] = d
                 if d < margin and (low < 0 or d < dists[n, low]):
                     low = m
+        if low >= 0 and early:
+            return False, lams[left], mid, low, dists[n, low], n + 1
         if low >= 0:  # blocked here: only what lies before it matters now
             blocked, block_c, sp = n, low, 0
         else:
@@ -430,7 +433,7 @@ class KernelScene:
             np.ascontiguousarray(seg_a), np.ascontiguousarray(seg_b), self._geometry, self.exact_beyond_m, out
         )
 
-    def certify(self, c0, c1, c2, beta, margin_m: float, need_m: float, min_step: float):
+    def certify(self, c0, c1, c2, beta, margin_m: float, need_m: float, min_step: float, early: bool = False):
         """The certificate of q(lam) = c0 + c1 lam + c2 lam^2 (`_certify`): (free, lambda_free,
         lambda_contact, contact constraint, its distance, lams, used, dists); the last three are
         views of buffers the next call overwrites."""
@@ -442,6 +445,7 @@ class KernelScene:
             margin_m,
             need_m,
             min_step,
+            early,
             self._chain,
             self._geometry,
             self.exact_beyond_m,

@@ -118,8 +118,13 @@ class MotionValidator:
         if self.engine == "fcl":
             return self.world.is_valid(q_rad)
         q = np.asarray(q_rad, dtype=float)
-        d = self.world.kernel_distances(q[None])
-        return bool(self.profile.within_limits(q)) and bool(d.size == 0 or d.min() >= self.margin_m)
+        return bool(self.profile.within_limits(q)) and self.keeps_margin(q)
+
+    def keeps_margin(self, q_rad: np.ndarray) -> bool:
+        """Every distance at least the margin (the kernel's lower bounds: when they keep it, the
+        true distances do; when they do not, ask fcl before calling the configuration blocked)."""
+        d = self.world.kernel_distances(np.asarray(q_rad, dtype=float)[None])
+        return bool(d.size == 0 or d.min() >= self.margin_m)
 
     def check(self, qa_rad: np.ndarray, qb_rad: np.ndarray) -> SegmentCheck:
         """Certify the line from qa to qb; stop at the first point that breaks the margin.
@@ -141,14 +146,24 @@ class MotionValidator:
             return self._check_batched(curve.points, curve.speed)
         return self._check_walk(curve.points, curve.speed)
 
-    def certificate(self, curve: Curve) -> tuple[SegmentCheck, np.ndarray, np.ndarray]:
+    def is_free(self, qa_rad: np.ndarray, qb_rad: np.ndarray) -> bool:
+        """Whether the line certifies; a blocked one is answered at its first conflict found
+        (no search for how far it is free: SEARCH, shortcuts and blends need only the verdict)."""
+        return self.curve_is_free(Curve.line(qa_rad, qb_rad))
+
+    def curve_is_free(self, curve: Curve) -> bool:
+        if self.engine != "kernel":
+            return self.check_curve(curve).free
+        return self.certificate(curve, early=True)[0].free
+
+    def certificate(self, curve: Curve, early: bool = False) -> tuple[SegmentCheck, np.ndarray, np.ndarray]:
         """The kernel's check and its certificate: the samples (lambda) and, per sample, the
         constraints evaluated there (daemon.core.kernel._certify)."""
         if self.engine != "kernel":
             raise ValueError("certificate: the kernel engine's (fcl checks certificates: confirm)")
         beta = self.world.rho @ np.asarray(curve.speed, dtype=float)
         free, lam_free, lam_contact, worst, dist, lams, used, _ = self.world.kernel.certify(
-            curve.c0, curve.c1, curve.c2, beta, self.margin_m, 2.0 * self.certified_m, _MIN_STEP
+            curve.c0, curve.c1, curve.c2, beta, self.margin_m, 2.0 * self.certified_m, _MIN_STEP, early
         )
         contact = None if free else self.world.describe(int(worst), float(dist))
         check = SegmentCheck(bool(free), float(lam_free), contact, float(lam_contact), len(lams))

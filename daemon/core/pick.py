@@ -57,6 +57,7 @@ class FruitTarget:
 Target = JointTarget | CartesianTarget | FruitTarget
 
 _PULLS = (0.5, 0.25, 0.125)  # via-point pulls tried for smooth motions
+_GOALS_KEPT = 256  # targets whose IK solutions a planner keeps
 
 
 @dataclass(frozen=True)
@@ -103,6 +104,9 @@ class PickPlanner:
         )
         self.ik = PickerIk(self.world.kin)
         self.settings = settings
+        # Reuse across the queries of this world (the scene does not change under a planner: a
+        # new scene or fruit set is a new planner): each target's valid IK solutions.
+        self._goals: dict[CartesianTarget | FruitTarget, np.ndarray] = {}
 
     def _time(self, waypoints: np.ndarray) -> Trajectory:
         p = self.profile
@@ -126,13 +130,30 @@ class PickPlanner:
                 )
             self.world.require_valid(goal, "goal")
             return goal
+        try:
+            candidates = self._goals.get(target)
+            keep = True
+        except TypeError:  # an approach given as a list or an array: not a key
+            candidates, keep = None, False
+        if candidates is None:
+            candidates = self._valid_ik(target)
+            if keep:
+                if len(self._goals) >= _GOALS_KEPT:
+                    self._goals.pop(next(iter(self._goals)))
+                self._goals[target] = candidates
+        return candidates[int(np.argmin(self.direct_time_s(start_rad, candidates)))]
+
+    def _valid_ik(self, target: CartesianTarget | FruitTarget) -> np.ndarray:
+        """The target's IK solutions clear of everything in this world (n, dof); raises
+        InvalidConfigurationError naming what blocks each when none is."""
         if isinstance(target, FruitTarget):
             fruit = self.scene.fruit(target.name)
             target = CartesianTarget(fruit.position_m, target.approach, target.roll_rad, f"fruit {fruit.name!r}")
         solutions = self.ik.solve(target.tcp_m, target.approach, target.roll_rad)
         valid, blocked = [], []
         for sol in solutions:
-            contact = self.world.contact(sol.q_rad)
+            # the kernel first (its distances are lower bounds), fcl to confirm and name a contact
+            contact = None if self.validator.keeps_margin(sol.q_rad) else self.world.contact(sol.q_rad)
             if contact is None:
                 valid.append(sol.q_rad)
             else:
@@ -143,8 +164,7 @@ class PickPlanner:
                 f"goal for {target.label} at [{xyz}] m is in collision in every "
                 f"arm configuration: " + "; ".join(blocked)
             )
-        candidates = np.stack(valid)
-        return candidates[int(np.argmin(self.direct_time_s(start_rad, candidates)))]
+        return np.stack(valid)
 
     def plan_lines(self, waypoints_rad: np.ndarray) -> PickPlan:
         """Time a given path of straight lines (no search) after certifying every line in this
@@ -206,7 +226,7 @@ class PickPlanner:
         if len(path) <= 2:
             return stops, "smooth", []
         p = self.profile
-        blended = blend_corners(path, lambda piece: self.validator.check_piece(piece).free)
+        blended = blend_corners(path, lambda piece: self.validator.curve_is_free(Curve.of_piece(piece)))
         smooth = time_smooth(blended, p.velocity_max_rad_s, p.acceleration_max_rad_s2, p.settle_time_s)
         notes = []
         if blended.stops:

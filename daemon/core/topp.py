@@ -63,19 +63,63 @@ class PathTiming:
         return np.minimum(s, self.s[-1]), sd, np.where(t >= self.duration_s, 0.0, u)
 
 
-def _passes_py(static, Q, R, us, ui, ls, li, ds):
-    """TOPP-RA's two passes (compiled): backward, x_max_i = min(static_i, min_k (x_max_{i+1} +
-    R_ik) / Q_ik); forward, from rest, the greatest admissible u that stays controllable."""
-    n = ds.shape[0]
-    k_rows = Q.shape[1]
+def _solve_py(cap, ds, dq0, dq1, ddq, amax):
+    """x = s'^2 at the grid points (compiled): per interval the bounds that do not depend on the
+    next set (the velocity cap, the pure-x rows, every lower row below every upper row, some
+    admissible u keeping x >= 0); TOPP-RA's backward pass, x_max_i = min(static_i, min over the
+    lower rows of x with x + 2 ds u_lower(x) <= x_max_{i+1}); then the forward pass from rest, the
+    greatest admissible u that stays controllable.
+
+    Interval i's 4 dof acceleration rows a u + b x <= c, at its start and at its end:
+
+        start: q'(s_i) u + q'' x_i                   in [-a, a]
+        end:   q'(s_i+1^-) u + q'' (x_i + 2 ds u)    in [-a, a]
+
+    a > 0: an upper bound on u, u <= us x + ui; a < 0: a lower one, u >= ls x + li; a = 0: a
+    bound on x alone."""
+    n, dof = dq0.shape
+    rows = 4 * dof
+    A, B, C = np.empty(rows), np.empty(rows), np.empty(rows)
+    us, ui, ls, li = np.empty((n, rows)), np.empty((n, rows)), np.empty((n, rows)), np.empty((n, rows))
+    static = np.empty(n)
+    for i in range(n):
+        for j in range(dof):
+            a_end = dq1[i, j] + 2.0 * ds[i] * ddq[i, j]
+            A[j], B[j], C[j] = dq0[i, j], ddq[i, j], amax[j]
+            A[dof + j], B[dof + j], C[dof + j] = -dq0[i, j], -ddq[i, j], amax[j]
+            A[2 * dof + j], B[2 * dof + j], C[2 * dof + j] = a_end, ddq[i, j], amax[j]
+            A[3 * dof + j], B[3 * dof + j], C[3 * dof + j] = -a_end, -ddq[i, j], amax[j]
+        h = cap[i]
+        d2 = 2.0 * ds[i]
+        for r in range(rows):
+            a = A[r]
+            us[i, r], ui[i, r], ls[i, r], li[i, r] = 0.0, np.inf, 0.0, -np.inf  # a row that bounds nothing
+            if a > 1e-12:
+                us[i, r], ui[i, r] = -B[r] / a, C[r] / a
+                coef = -(1.0 + d2 * us[i, r])  # x + 2 ds u_upper(x) >= 0
+                if coef > 1e-15:
+                    h = min(h, d2 * ui[i, r] / coef)
+            elif a < -1e-12:
+                ls[i, r], li[i, r] = -B[r] / a, C[r] / a
+            elif B[r] > 1e-15:
+                h = min(h, C[r] / B[r])
+        for lr in range(rows):
+            if A[lr] < -1e-12:
+                for ur in range(rows):
+                    if A[ur] > 1e-12:
+                        coef = ls[i, lr] - us[i, ur]
+                        if coef > 1e-15:
+                            h = min(h, (ui[i, ur] - li[i, lr]) / coef)
+        static[i] = max(h, 0.0)
     hi = np.zeros(n + 1)
     for i in range(n - 1, -1, -1):
         h = static[i]
-        nxt = hi[i + 1]
-        for k in range(k_rows):
-            v = (nxt + R[i, k]) / Q[i, k]
-            if v < h:
-                h = v
+        d2 = 2.0 * ds[i]
+        for r in range(rows):
+            if li[i, r] > -np.inf:  # a lower row
+                q = 1.0 + d2 * ls[i, r]
+                if q > 1e-15:
+                    h = min(h, (hi[i + 1] - d2 * li[i, r]) / q)
         hi[i] = h if h > 0.0 else 0.0
     x = np.zeros(n + 1)
     for i in range(n):
@@ -83,55 +127,30 @@ def _passes_py(static, Q, R, us, ui, ls, li, ds):
         d2 = 2.0 * ds[i]
         u_best = (hi[i + 1] - xi) / d2
         floor = -xi / d2
-        for k in range(k_rows):
-            v = us[i, k] * xi + ui[i, k]  # +inf where the row is no upper bound
+        for r in range(rows):
+            v = us[i, r] * xi + ui[i, r]  # +inf where the row is no upper bound
             if v < u_best:
                 u_best = v
-            w = ls[i, k] * xi + li[i, k]  # -inf where the row is no lower bound
+            w = ls[i, r] * xi + li[i, r]  # -inf where the row is no lower bound
             if w > floor:
                 floor = w
         if u_best < floor:  # round-off only: the backward pass made the set controllable
             u_best = floor
-        nx = xi + d2 * u_best
-        x[i + 1] = min(max(nx, 0.0), hi[i + 1])
+        x[i + 1] = min(max(xi + d2 * u_best, 0.0), hi[i + 1])
     return x
 
 
 _COMPILED = []
 
 
-def _passes():
-    """The passes compiled on first use (numba is imported here, not when this module is: the
+def _solve():
+    """`_solve_py` compiled on first use (numba is imported here, not when this module is: the
     real-time process loads the trajectory classes without it)."""
     if not _COMPILED:
         from numba import njit
 
-        _COMPILED.append(njit(cache=True)(_passes_py))
+        _COMPILED.append(njit(cache=True)(_solve_py))
     return _COMPILED[0]
-
-
-def _acceleration_rows(grid: PathGrid, amax: np.ndarray):
-    """Per interval, 4 dof constraints a u + b x <= c: the acceleration at its start and its end
-
-        start: q'(s_i) u + q'' x_i                   in [-a, a]
-        end:   q'(s_i+1^-) u + q'' (x_i + 2 ds u)    in [-a, a]
-
-    as bounds on u: u <= us x + ui (rows with a > 0), u >= ls x + li (a < 0); absent rows bound
-    nothing (ui = +inf, li = -inf); rows with a = 0 bound x alone (b x <= c)."""
-    ds = np.diff(grid.s)
-    n = len(ds)
-    a_end = grid.dq_end + 2.0 * ds[:, None] * grid.ddq
-    A = np.concatenate([grid.dq_start, -grid.dq_start, a_end, -a_end], axis=1)  # (n, 4 dof)
-    B = np.concatenate([grid.ddq, -grid.ddq, grid.ddq, -grid.ddq], axis=1)
-    C = np.tile(np.concatenate([amax, amax, amax, amax]), (n, 1))
-    up, lo = A > 1e-12, A < -1e-12
-    pure = ~(up | lo)
-    safe = np.where(up | lo, A, 1.0)
-    us = np.where(up, -B / safe, 0.0)
-    ui = np.where(up, C / safe, np.inf)
-    ls = np.where(lo, -B / safe, 0.0)
-    li = np.where(lo, C / safe, -np.inf)
-    return up, lo, pure, us, ui, ls, li, B, C
 
 
 def parameterize(grid: PathGrid, velocity_max: np.ndarray, acceleration_max: np.ndarray) -> PathTiming:
@@ -153,29 +172,7 @@ def parameterize(grid: PathGrid, velocity_max: np.ndarray, acceleration_max: np.
     cap[0] = cap[-1] = 0.0  # at rest at both ends
     cap[np.asarray(grid.rest, dtype=bool)] = 0.0
 
-    up, lo, pure, us, ui, ls, li, B, C = _acceleration_rows(grid, amax)
-
-    def x_below(coef: np.ndarray, rhs: np.ndarray) -> np.ndarray:
-        """Per interval, the largest x with coef x <= rhs on every row (rows with coef <= 0 hold
-        for every x >= 0 here: x = 0 is always admissible)."""
-        pos = coef > 1e-15
-        bound = np.divide(rhs, coef, out=np.full_like(rhs, np.inf), where=pos)
-        return np.min(np.where(pos, bound, np.inf), axis=1)
-
-    # What does not depend on the next set: the pure-x rows, lower <= upper for every pair, and
-    # some admissible u keeping x >= 0 (x + 2 ds u_upper(x) >= 0).
-    static = np.minimum(cap[:-1], x_below(np.where(pure, B, 0.0), np.where(pure, C, np.inf)))
-    pair_coef = (ls[:, :, None] - us[:, None, :]).reshape(n, -1)
-    pair_rhs = (ui[:, None, :] - li[:, :, None]).reshape(n, -1)
-    static = np.minimum(static, x_below(pair_coef, pair_rhs))
-    static = np.minimum(static, x_below(-(1.0 + 2.0 * ds[:, None] * us), 2.0 * ds[:, None] * ui))
-    # The next set: x + 2 ds u_lower(x) <= hi_{i+1} for every lower row: x <= (hi + R_k) / Q_k.
-    Q = np.where(lo, 1.0 + 2.0 * ds[:, None] * ls, 0.0)
-    R = np.where(lo, -2.0 * ds[:, None] * li, 0.0)
-    reach = Q > 1e-15
-    Qm = np.where(reach, Q, 1.0)
-    Rm = np.where(reach, R, np.inf)  # rows that bound nothing: +inf
-    xa = _passes()(np.maximum(static, 0.0), Qm, Rm, us, ui, ls, li, ds)
+    xa = _solve()(cap, ds, np.ascontiguousarray(dq0), np.ascontiguousarray(dq1), np.ascontiguousarray(grid.ddq), amax)
     u = (xa[1:] - xa[:-1]) / (2.0 * ds)
     sq = np.sqrt(xa)
     denom = sq[:-1] + sq[1:]

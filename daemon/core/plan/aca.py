@@ -85,8 +85,14 @@ class AriadnesClew:
         self.settings = settings
 
     def _line(self, a: np.ndarray, b: np.ndarray):
+        """An EXPLORE line: how far it is free."""
         self._checks += 1
         return self.validator.check(a, b)
+
+    def _connects(self, a: np.ndarray, b: np.ndarray) -> bool:
+        """A SEARCH line: free or not (answered at its first conflict)."""
+        self._checks += 1
+        return self.validator.is_free(a, b)
 
     def _explore(self, clew: _Clew, others: list[_Clew], rng: np.random.Generator) -> int | None:
         """EXPLORE: add the best of K candidate landmarks to `clew`; None when none is useful."""
@@ -121,7 +127,7 @@ class AriadnesClew:
         self._checks = 0
         start = np.asarray(start_rad, dtype=float)
         goal = np.asarray(goal_rad, dtype=float)
-        if self._line(start, goal).free:  # SEARCH from the first landmark, the start itself
+        if self._connects(start, goal):  # SEARCH from the first landmark, the start itself
             return PlannerResult(
                 np.stack([start, goal]), 1, self._checks, time.perf_counter() - t0, time.thread_time() - c0
             )
@@ -147,7 +153,7 @@ class AriadnesClew:
                 near = np.argsort(self.space.distance(q, other.q[: other.n]))
                 targets += [int(i) for i in near[: s.connect_nearest] if i != 0]
             for j in targets:
-                if self._line(q, other.q[j]).free:
+                if self._connects(q, other.q[j]):
                     head, tail = clew.chain(new), other.chain(j)
                     path = head[::-1] + tail if clew is forward else tail[::-1] + head
                     return PlannerResult(

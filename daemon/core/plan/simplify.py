@@ -27,7 +27,7 @@ def remove_waypoints(path_rad: np.ndarray, validator: MotionValidator) -> np.nda
     i = 0
     while i < len(path) - 1:
         for j in range(len(path) - 1, i, -1):
-            if j == i + 1 or validator.check(path[i], path[j]).free:
+            if j == i + 1 or validator.is_free(path[i], path[j]):
                 out.append(path[j])
                 i = j
                 break
@@ -59,11 +59,7 @@ def tighten_via_points(
                 via = path[i] + pull * (mid - path[i])
                 trial = path[:i] + [via] + path[i + 1 :]
                 t = motion_time(np.stack(trial))
-                if (
-                    t < best - 1e-9
-                    and validator.check(path[i - 1], via).free
-                    and validator.check(via, path[i + 1]).free
-                ):
+                if t < best - 1e-9 and validator.is_free(path[i - 1], via) and validator.is_free(via, path[i + 1]):
                     path, best, improved = trial, t, True
                     break
         if not improved:
