@@ -31,13 +31,13 @@ import numpy as np
 
 from daemon.core.errors import NoPathError
 from daemon.core.pick import JointTarget, PickPlanner
-from daemon.core.plan import AriadnesClew, remove_waypoints
+from daemon.core.plan import AcaSettings, AriadnesClew, remove_waypoints
 from daemon.core.robot import default_profile
 from daemon.core.scene import default_scene
 from daemon.core.scenegen import aisle_scene, greenhouse_scene
 from daemon.core.timing import joint_minimum_times, time_path, time_segment
 
-PLANNERS = ("pickd", "pickd (ACA + removal only)", "OMPL RRTConnect", "OMPL PRM", "OMPL BIT*")
+PLANNERS = ("pickd", "pickd (first answer)", "pickd (ACA + removal only)", "OMPL RRTConnect", "OMPL PRM", "OMPL BIT*")
 
 
 # --- OMPL on our checker -----------------------------------------------------------------------
@@ -128,27 +128,30 @@ def run_planning(label, scenes, seeds, ao_budget_s, budget_s):
     rows = {name: [] for name in PLANNERS}
     paths = []
     for scene in scenes:
-        planner = PickPlanner(profile, scene)
+        planner = PickPlanner(profile, scene)  # with its time optimization, the default
+        first = PickPlanner(profile, scene, settings=AcaSettings(optimize_rounds=0))
         ompl = OmplProblem(planner)
         for start, goal in queries(planner):
             bound = lower_bound_s(profile, start, goal)
             for seed in seeds:
-                try:
-                    plan = planner.plan(start, JointTarget(goal), seed=seed)  # smooth, the default
-                    stops = motion_time_s(profile, plan.waypoints_rad)
-                    rows["pickd"].append(
-                        (
-                            True,
-                            plan.planning_time_s,
-                            stops,
-                            len(plan.waypoints_rad) - 2,
-                            bound,
-                            plan.trajectory.motion_time_s,
+                for name, p in (("pickd", planner), ("pickd (first answer)", first)):
+                    try:
+                        plan = p.plan(start, JointTarget(goal), seed=seed)  # smooth, the default
+                        stops = motion_time_s(profile, plan.waypoints_rad)
+                        rows[name].append(
+                            (
+                                True,
+                                plan.planning_time_s,
+                                stops,
+                                len(plan.waypoints_rad) - 2,
+                                bound,
+                                plan.trajectory.motion_time_s,
+                            )
                         )
-                    )
-                    paths.append(plan.waypoints_rad)
-                except NoPathError:
-                    rows["pickd"].append((False, budget_s, None, None, bound, None))
+                        if p is planner:
+                            paths.append(plan.waypoints_rad)
+                    except NoPathError:
+                        rows[name].append((False, budget_s, None, None, bound, None))
                 t0 = time.perf_counter()
                 try:
                     raw = AriadnesClew(planner.space, planner.validator, planner.settings).solve(start, goal, seed)
@@ -159,7 +162,7 @@ def run_planning(label, scenes, seeds, ao_budget_s, budget_s):
                 except NoPathError:
                     row = (False, time.perf_counter() - t0, None, None, bound, None)
                     rows["pickd (ACA + removal only)"].append(row)
-                for name in PLANNERS[2:]:
+                for name in PLANNERS[3:]:
                     path, elapsed = ompl.solve(
                         name, start, goal, budget_s if name == "OMPL RRTConnect" else ao_budget_s, seed
                     )

@@ -8,7 +8,10 @@ fruit. A query that fails within the budget is retried with 10x the budget and o
 that finds a path, the query was solvable and counts as a failure, else it is reported as
 "unsolved" and left out of the success rate (its solvability is unknown).
 It pins itself to one core (the targets are per core); the figures are medians and p95 over
-all queries of a set.
+all queries of a set. One planner per scene, as pickd keeps one per world: a target's IK
+solutions are computed once. "First answer" is the planner's first certified motion (IK, Ariadne's
+Clew, post-processing, timing, python-fcl's re-certification); "with time optimization" adds the
+rounds that look for a faster motion from other seeds (`planner.optimize_rounds`, the default).
 """
 
 from __future__ import annotations
@@ -67,6 +70,9 @@ def run_set(label, scenes, seeds, budget, profile):
                         "ok": True,
                         "solvable": True,
                         "planning_s": plan.planning_time_s,
+                        "first_s": plan.optimization.first_solution_s,
+                        "first_motion_s": plan.optimization.first_motion_time_s,
+                        "rounds": plan.optimization.rounds,
                         "timing_s": plan.timing_time_s,
                         "motion_s": plan.trajectory.motion_time_s,
                         "stops_motion_s": with_stops,
@@ -77,6 +83,9 @@ def run_set(label, scenes, seeds, budget, profile):
     solvable = [r for r in rows if r["solvable"]]
     ok = [r for r in rows if r["ok"]]
     plan_t = np.array([r["planning_s"] for r in ok])
+    first_t = np.array([r["first_s"] for r in ok])
+    first_motion = np.array([r["first_motion_s"] for r in ok])
+    rounds = np.array([r["rounds"] for r in ok])
     timing_t = np.array([r["timing_s"] for r in ok])
     motion_t = np.array([r["motion_s"] for r in ok])
     stops = np.array([r["stops"] for r in ok])
@@ -84,6 +93,11 @@ def run_set(label, scenes, seeds, budget, profile):
     bound = np.array([max(r["bound_s"], 1e-9) for r in ok])
     return {
         "smooth_ratio_med": np.median(motion_t / bound),
+        "first_ratio_med": np.median(first_motion / bound),
+        "first_med_ms": 1e3 * np.median(first_t),
+        "first_p95_ms": 1e3 * np.percentile(first_t, 95),
+        "first_max_ms": 1e3 * first_t.max(),
+        "rounds_med": np.median(rounds),
         "stops_ratio_med": np.median(stops_t / bound),
         "stops_motion_med_s": np.median(stops_t),
         "set": label,
@@ -141,19 +155,21 @@ def line_checks(profile, scenes, per_scene: int = 60) -> str:
 
 def table(results) -> str:
     head = (
-        "| set | queries | success (of solvable) | unsolved | planning median / p95 / max (ms) | "
+        "| set | queries | success (of solvable) | unsolved | first answer: planning median / p95 / max (ms) | "
+        "with time optimization: planning median / p95 / max (ms), rounds (median) | "
         "timing median / max (ms) | motion median / p95 (s) | via points (mean) | planning / motion (median) "
-        "| motion / lower bound, smooth vs stops (median) |"
+        "| motion / lower bound (median): smooth, first answer -> optimized; the optimized path with stops |"
     )
     lines = [head, "|" + "---|" * 10]
     for r in results:
         lines.append(
             f"| {r['set']} | {r['queries']} | {100 * r['success']:.1f}% | {r['unsolved']} | "
-            f"{r['plan_med_ms']:.1f} / {r['plan_p95_ms']:.1f} / {r['plan_max_ms']:.0f} | "
+            f"{r['first_med_ms']:.1f} / {r['first_p95_ms']:.1f} / {r['first_max_ms']:.0f} | "
+            f"{r['plan_med_ms']:.1f} / {r['plan_p95_ms']:.1f} / {r['plan_max_ms']:.0f}, {r['rounds_med']:.0f} | "
             f"{r['timing_med_ms']:.3f} / {r['timing_max_ms']:.3f} | "
             f"{r['motion_med_s']:.2f} / {r['motion_p95_s']:.2f} | "
             f"{r['stops_mean']:.2f} | {100 * r['ratio_med']:.2f}% | "
-            f"{r['smooth_ratio_med']:.2f} vs {r['stops_ratio_med']:.2f} |"
+            f"{r['first_ratio_med']:.2f} -> {r['smooth_ratio_med']:.2f}; {r['stops_ratio_med']:.2f} |"
         )
     return "\n".join(lines)
 

@@ -51,6 +51,11 @@ def test_plan_json_smooth_by_default_with_its_samples(planner):
     assert d >= planner.validator.certified_m - 1e-6, where
     stops = json.loads(run("plan", "--to-fruit", "tomato-1", "--json", "--motion", "stops").stdout)
     assert out["motion_time_s"] < stops["motion_time_s"]  # the same path, without its stop
+    o = out["optimization"]  # what the rounds after the first answer bought
+    assert o["rounds"] == len(o["best_motion_time_s"]) - 1 and o["best_motion_time_s"][-1] == out["motion_time_s"]
+    assert o["first_motion_time_s"] == o["best_motion_time_s"][0] >= out["motion_time_s"]
+    first = json.loads(run("plan", "--to-fruit", "tomato-1", "--json", "--optimize-rounds", "0").stdout)
+    assert first["optimization"]["rounds"] == 0 and first["motion_time_s"] == o["first_motion_time_s"]
 
 
 def test_plan_human_output():
@@ -68,6 +73,7 @@ def test_plan_human_output():
         (["--to", "1,2,3"], "--to: expected 5 values, got 3"),
         (["--to-fruit", "kiwi"], "fruit 'kiwi' is not in scene 'greenhouse'"),
         (["--to-xyz", "2,0,0"], "is unreachable"),
+        (["--to-fruit", "tomato-1", "--optimize-rounds", "-2"], "--optimize-rounds: expected a count >= 0, got -2"),
         (["--to-xyz", "0.75,-0.25,0"], "in collision in every arm configuration"),
         (
             ["--from", "0,0,0,180,0", "--to-fruit", "tomato-1"],

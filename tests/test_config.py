@@ -35,6 +35,10 @@ def test_backend_settings_and_overrides(tmp_path):
         ),
         ({"planner": {"nice": -5}}, r"planner.nice: expected 0 \(the default\) to 19, got -5"),
         (
+            {"planner": {"optimize_rounds": -1}},
+            r"planner.optimize_rounds: expected 0 \(the first answer only\) to 1000, got -1",
+        ),
+        (
             {"planner": {"budget_s": 3.0, "wall_limit_s": 1.0}},
             r"planner.wall_limit_s: 1 s is below planner.budget_s 3 s",
         ),

@@ -170,3 +170,30 @@ def test_gripper_roll_is_moved_where_it_costs_least(planner, profile):
     naive[1:-1, 4] = naive[0, 4]  # all of the roll on the last segment
     naive_time = planner._time(naive).motion_time_s
     assert traj.motion_time_s <= naive_time + 1e-12
+
+
+def test_time_optimization_keeps_the_fastest_certified_answer_and_is_deterministic(profile):
+    """More answers from other seeds after the first: the motion time never gets worse, each
+    round's best is recorded, the answer is free under dense sampling, and the same seed gives
+    the same answer (rounds stop on motion-time gains, not on the clock)."""
+    scene = aisle_scene(0)
+    base = PickPlanner(profile, scene, settings=AcaSettings(optimize_rounds=0))
+    planner = PickPlanner(profile, scene)
+    gained = 0
+    for fruit in scene.fruits:
+        for seed in (0, 1):
+            first = base.plan(profile.home_rad, FruitTarget(fruit.name), seed=seed)
+            plan = planner.plan(profile.home_rad, FruitTarget(fruit.name), seed=seed)
+            o = plan.optimization
+            assert first.optimization.rounds == 0
+            assert o.first_motion_time_s == pytest.approx(first.trajectory.motion_time_s, abs=1e-12)
+            assert list(o.best_motion_time_s) == sorted(o.best_motion_time_s, reverse=True)
+            assert len(o.best_motion_time_s) == o.rounds + 1
+            assert plan.trajectory.motion_time_s == pytest.approx(o.best_motion_time_s[-1], abs=1e-12)
+            assert plan.trajectory.motion_time_s <= first.trajectory.motion_time_s + 1e-12
+            assert o.first_solution_s <= plan.planning_time_s + plan.timing_time_s
+            _assert_dense_free(planner, plan.waypoints_rad)
+            again = planner.plan(profile.home_rad, FruitTarget(fruit.name), seed=seed)
+            assert np.array_equal(again.waypoints_rad, plan.waypoints_rad)
+            gained += plan.trajectory.motion_time_s < first.trajectory.motion_time_s - 0.01
+    assert gained >= 1  # it pays on an aisle scene

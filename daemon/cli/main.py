@@ -1,7 +1,8 @@
 """pickctl: the command-line interface of pickd.
 
     pickctl plan [--scene FILE] [--from DEG,...] (--to DEG,... | --to-fruit NAME | --to-xyz X,Y,Z | --cycle)
-                 [--approach X,Y,Z] [--roll DEG] [--seed N] [--budget S] [--margin M] [--json] [--daemon]
+                 [--approach X,Y,Z] [--roll DEG] [--seed N] [--budget S] [--margin M] [--optimize-rounds N]
+                 [--json] [--daemon]
     pickctl execute [PLAN_ID | --to ... | --to-fruit NAME | --to-xyz X,Y,Z] [--no-wait] [--json]
     pickctl pick (--all | NAME ...) [--json]
     pickctl status | stop | reset | home [--json]
@@ -97,6 +98,13 @@ def _parser() -> argparse.ArgumentParser:
         "--budget", type=float, default=AcaSettings.time_budget_s, metavar="S", help="planning time budget, s"
     )
     plan.add_argument("--margin", type=float, default=0.01, metavar="M", help="safety margin to obstacles, m")
+    plan.add_argument(
+        "--optimize-rounds",
+        type=int,
+        default=AcaSettings.optimize_rounds,
+        metavar="N",
+        help="after the first answer, up to N more (other seeds) while they pay; the fastest motion wins (0: none)",
+    )
     plan.add_argument("--json", action="store_true", help="print the plan as one JSON object")
     plan.add_argument(
         "--daemon",
@@ -232,6 +240,13 @@ def _print_plan(plan: PickPlan, label: str, out) -> None:
         f"computation: planning {plan.planning_time_s * 1000:.1f} ms, timing {plan.timing_time_s * 1000:.2f} ms",
         file=out,
     )
+    o = plan.optimization
+    if o is not None and o.rounds:
+        print(
+            f"optimization: first answer in {o.first_solution_s * 1000:.1f} ms with {o.first_motion_time_s:.3f} s "
+            f"of motion; {o.rounds} more round(s): {traj.motion_time_s:.3f} s",
+            file=out,
+        )
     for note in plan.notes:
         print(f"note: {note}", file=out)
 
@@ -246,7 +261,10 @@ def cmd_plan(args) -> int:
     start = np.radians(_floats(args.start, profile.dof, "--from")) if args.start else profile.home_rad
     if args.cycle:
         return _plan_cycle(args, profile, scene, start)
-    planner = PickPlanner(profile, scene, args.margin, AcaSettings(time_budget_s=args.budget))
+    if args.optimize_rounds < 0:
+        raise InputError(f"--optimize-rounds: expected a count >= 0, got {args.optimize_rounds}")
+    settings = AcaSettings(time_budget_s=args.budget, optimize_rounds=args.optimize_rounds)
+    planner = PickPlanner(profile, scene, args.margin, settings)
     target = _target(args, profile.dof)
     plan = planner.plan(start, target, seed=args.seed, motion=args.motion)
     if args.json:

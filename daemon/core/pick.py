@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -61,11 +61,21 @@ _GOALS_KEPT = 256  # targets whose IK solutions a planner keeps
 
 
 @dataclass(frozen=True)
+class Optimization:
+    """What spending planning on motion time bought (PickPlanner._optimize)."""
+
+    first_solution_s: float  # wall time to the first certified answer (IK, search, post-processing, fcl)
+    first_motion_time_s: float  # that answer's motion time
+    rounds: int  # further answers tried
+    best_motion_time_s: tuple[float, ...]  # the best motion time after the first answer and each round
+
+
+@dataclass(frozen=True)
 class PickPlan:
     start_rad: np.ndarray
     goal_rad: np.ndarray
     trajectory: Trajectory
-    planning_time_s: float  # IK, goal choice, planner, waypoint removal and tightening
+    planning_time_s: float  # IK, goal choice, planner, waypoint removal and tightening, optimization
     timing_time_s: float  # the paper's section 2 on the final path
     landmarks: int
     line_checks: int
@@ -73,6 +83,7 @@ class PickPlan:
     scene_name: str = ""
     notes: tuple[str, ...] = field(default=())
     motion: str = "stops"  # "smooth": blended and timed along the path (daemon.core.smooth); "stops": the paper's
+    optimization: Optimization | None = None
 
     @property
     def waypoints_rad(self) -> np.ndarray:
@@ -238,24 +249,13 @@ class PickPlanner:
             return stops, "stops", notes + ["the smoothed path was not faster than stopping: the arm stops"]
         return smooth, "smooth", notes
 
-    def plan(self, start_rad, target: Target, seed: int = 0, motion: str = "smooth") -> PickPlan:
-        """Plan and time a pick; raises InputError, InvalidConfigurationError or NoPathError.
-        `motion`: "smooth" (the default: corners blended, timed along the path) or "stops"."""
-        if motion not in ("smooth", "stops"):
-            raise InputError(f"motion: {motion!r} is not one of smooth, stops")
-        t0 = time.perf_counter()
-        start = np.asarray(start_rad, dtype=float)
-        if start.shape != (self.profile.dof,) or not np.all(np.isfinite(start)):
-            raise InputError(f"start: expected {self.profile.dof} finite joint values, got {start.tolist()}")
-        self.world.require_valid(start, "start")
-        goal = self.goal_for(start, target)
-        notes = []
+    def _candidate(self, start: np.ndarray, goal: np.ndarray, seed, motion: str, settings: AcaSettings) -> _Candidate:
+        """One answer: Ariadne's Clew with this seed, its path post-processed and timed."""
         if np.allclose(start, goal, atol=1e-12):
             raw = np.stack([start])
-            path = raw
-            result_landmarks, result_checks = 0, 0
+            path, landmarks, checks = raw, 0, 0
         else:
-            result = AriadnesClew(self.space, self.validator, self.settings).solve(start, goal, seed)
+            result = AriadnesClew(self.space, self.validator, settings).solve(start, goal, seed)
             raw = result.path_rad
             motion_time = lambda wp: self._time(wp).motion_time_s  # noqa: E731
             path = remove_waypoints(raw, self.validator)
@@ -266,19 +266,64 @@ class PickPlanner:
                 # The via points were placed for a motion that stops at them; a smooth one gains
                 # from pulling them in further: the same search, with the smooth time as its cost.
                 path = tighten_via_points(path, self.validator, self._smooth_time_estimate, passes=2, pulls=_PULLS)
-            result_landmarks, result_checks = result.landmarks, result.line_checks
-        planning = time.perf_counter() - t0
+            landmarks, checks = result.landmarks, result.line_checks
         t1 = time.perf_counter()
         if motion == "smooth":
-            trajectory, motion, smooth_notes = self.smooth(path)
-            notes += smooth_notes
+            trajectory, kind, notes = self.smooth(path)
         else:
-            trajectory = self._time(path)
-        timing = time.perf_counter() - t1
-        t2 = time.perf_counter()
-        self._recertify(trajectory)
-        planning += time.perf_counter() - t2  # certifying is planning's part
-        for k, seg in enumerate(trajectory.segments):
+            trajectory, kind, notes = self._time(path), "stops", []
+        return _Candidate(path, len(raw), landmarks, checks, trajectory, kind, tuple(notes), time.perf_counter() - t1)
+
+    def _optimize(self, start, goal, seed: int, motion: str, first: _Candidate, c0: float, t0: float):
+        """Spend planning on motion time while it pays: more answers from other seeds (Ariadne's
+        Clew is a random search; its answers differ by far more than post-processing recovers),
+        the fastest kept. Rounds stop at `optimize_rounds`, when the last `optimize_window`
+        rounds together saved less than `optimize_min_gain_s` each (deterministic: the answer
+        depends on the seed, not on the machine), or at the CPU cap `optimize_s` (and the
+        wall-clock limit). Returns (best, rounds, [best motion time after each round])."""
+        s = self.settings
+        best, history = first, [first.trajectory.motion_time_s]
+        wall_limit = math.inf if s.wall_limit_s is None else s.wall_limit_s
+        for k in range(1, s.optimize_rounds + 1):
+            spent = time.thread_time() - c0
+            if spent >= s.optimize_s or time.perf_counter() - t0 >= wall_limit:
+                break
+            left = replace(s, time_budget_s=min(s.time_budget_s, s.optimize_s - spent))
+            try:
+                cand = self._candidate(start, goal, [seed, k], motion, left)
+            except NoPathError:
+                cand = None
+            if cand is not None and cand.trajectory.motion_time_s < best.trajectory.motion_time_s - 1e-9:
+                best = cand
+            history.append(best.trajectory.motion_time_s)
+            w = s.optimize_window
+            if k >= w and history[-1 - w] - history[-1] < w * s.optimize_min_gain_s:
+                break
+        return best, len(history) - 1, history
+
+    def plan(self, start_rad, target: Target, seed: int = 0, motion: str = "smooth") -> PickPlan:
+        """Plan and time a pick; raises InputError, InvalidConfigurationError or NoPathError.
+        `motion`: "smooth" (the default: corners blended, timed along the path) or "stops".
+        The first certified answer, then (settings.optimize_*) faster ones while they pay."""
+        if motion not in ("smooth", "stops"):
+            raise InputError(f"motion: {motion!r} is not one of smooth, stops")
+        t0 = time.perf_counter()
+        start = np.asarray(start_rad, dtype=float)
+        if start.shape != (self.profile.dof,) or not np.all(np.isfinite(start)):
+            raise InputError(f"start: expected {self.profile.dof} finite joint values, got {start.tolist()}")
+        self.world.require_valid(start, "start")
+        goal = self.goal_for(start, target)
+        first = self._candidate(start, goal, seed, motion, self.settings)
+        self._recertify(first.trajectory)
+        first_s = time.perf_counter() - t0
+        best, rounds, history = first, 0, [first.trajectory.motion_time_s]
+        if len(first.path) > 2 and self.settings.optimize_rounds > 0:  # a single line is already the fastest
+            c1 = time.thread_time()
+            best, rounds, history = self._optimize(start, goal, seed, motion, first, c1, t0)
+            if best is not first:
+                self._recertify(best.trajectory)
+        notes = list(best.notes)
+        for k, seg in enumerate(best.trajectory.segments):
             if seg.line_cost_s > 1e-9:
                 notes.append(
                     f"segment {k + 1}: staying on the line costs {seg.line_cost_s * 1000:.1f} ms "
@@ -287,16 +332,29 @@ class PickPlanner:
         return PickPlan(
             start,
             goal,
-            trajectory,
-            planning,
-            timing,
-            result_landmarks,
-            result_checks,
-            len(raw),
+            best.trajectory,
+            time.perf_counter() - t0 - best.timing_s,
+            best.timing_s,
+            best.landmarks,
+            best.line_checks,
+            best.raw_waypoints,
             self.scene.name,
             tuple(notes),
-            motion,
+            best.motion,
+            Optimization(first_s, first.trajectory.motion_time_s, rounds, tuple(history)),
         )
+
+
+@dataclass(frozen=True)
+class _Candidate:
+    path: np.ndarray  # the certified polygon
+    raw_waypoints: int
+    landmarks: int
+    line_checks: int
+    trajectory: Trajectory | SmoothTrajectory
+    motion: str
+    notes: tuple[str, ...]
+    timing_s: float
 
 
 def degrees(q_rad) -> list[float]:

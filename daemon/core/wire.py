@@ -45,6 +45,14 @@ def plan_to_dict(plan: PickPlan, dt_s: float | None = None) -> dict[str, Any]:
         "line_checks": plan.line_checks,
         "notes": list(plan.notes),
     }
+    if plan.optimization is not None:
+        o = plan.optimization
+        out["optimization"] = {
+            "first_solution_s": o.first_solution_s,
+            "first_motion_time_s": o.first_motion_time_s,
+            "rounds": o.rounds,
+            "best_motion_time_s": list(o.best_motion_time_s),
+        }
     if dt_s is not None:
         out["trajectory"] = trajectory_samples(plan, dt_s)
     return out

@@ -51,7 +51,12 @@ def _die_with_parent() -> None:
 
 
 def _init(
-    profile_path: str | None, margin_m: float, budget_s: float, nice: int = 0, wall_limit_s: float | None = None
+    profile_path: str | None,
+    margin_m: float,
+    budget_s: float,
+    nice: int = 0,
+    wall_limit_s: float | None = None,
+    optimize_rounds: int = 16,
 ) -> None:
     global _PROFILE, _SETTINGS
     _die_with_parent()
@@ -60,7 +65,7 @@ def _init(
     from daemon.core.robot import default_profile, load_profile
 
     _PROFILE = load_profile(profile_path) if profile_path else default_profile()
-    _SETTINGS = {"margin_m": margin_m, "budget_s": budget_s, "wall_limit_s": wall_limit_s}
+    _SETTINGS = {"margin_m": margin_m, "budget_s": budget_s, "wall_limit_s": wall_limit_s, "rounds": optimize_rounds}
     from daemon.core.collision import CollisionWorld
     from daemon.core.scene import default_scene
 
@@ -69,9 +74,16 @@ def _init(
     CollisionWorld(_PROFILE, default_scene()).kernel_distances(_PROFILE.home_rad[None])
 
 
+def _aca_settings():
+    """The planner's settings from the worker's start-up arguments."""
+    from daemon.core.plan import AcaSettings
+
+    s = _SETTINGS
+    return AcaSettings(time_budget_s=s["budget_s"], wall_limit_s=s["wall_limit_s"], optimize_rounds=s["rounds"])
+
+
 def _plan(scene_key: tuple[str, int], scene_dict: dict, start_rad: np.ndarray, target, seed: int, motion="smooth"):
     from daemon.core.pick import PickPlanner
-    from daemon.core.plan import AcaSettings
     from daemon.core.scene import parse_scene
 
     planner = _PLANNERS.get(scene_key)
@@ -81,7 +93,7 @@ def _plan(scene_key: tuple[str, int], scene_dict: dict, start_rad: np.ndarray, t
             _PROFILE,
             parse_scene(scene_dict, scene_key[0]),
             _SETTINGS["margin_m"],
-            AcaSettings(time_budget_s=_SETTINGS["budget_s"], wall_limit_s=_SETTINGS["wall_limit_s"]),
+            _aca_settings(),
         )
         _PLANNERS[scene_key] = planner
     return planner.plan(start_rad, target, seed, motion)
@@ -94,7 +106,6 @@ def _cycle_planner(scene_key: tuple[str, int], scene_dict: dict, cycle):
     """One CyclePlanner (its worlds: fruits left, fruit attached) per scene version and settings:
     the picks of one plant reuse its worlds and planners."""
     from daemon.core.cycle import CyclePlanner
-    from daemon.core.plan import AcaSettings
     from daemon.core.scene import parse_scene
 
     key = (scene_key, cycle)
@@ -105,7 +116,7 @@ def _cycle_planner(scene_key: tuple[str, int], scene_dict: dict, cycle):
             _PROFILE,
             parse_scene(scene_dict, scene_key[0]),
             _SETTINGS["margin_m"],
-            AcaSettings(time_budget_s=_SETTINGS["budget_s"], wall_limit_s=_SETTINGS["wall_limit_s"]),
+            _aca_settings(),
             cycle,
         )
         _CYCLE_PLANNERS[key] = planner
@@ -136,8 +147,16 @@ class PlanningWorker:
         budget_s: float,
         wall_limit_s: float | None = None,
         nice: int = 0,
+        optimize_rounds: int = 16,
     ):
-        self._initargs = (str(profile_path) if profile_path else None, margin_m, budget_s, nice, wall_limit_s)
+        self._initargs = (
+            str(profile_path) if profile_path else None,
+            margin_m,
+            budget_s,
+            nice,
+            wall_limit_s,
+            optimize_rounds,
+        )
         self._lock = threading.Lock()
         # Set when the pool it belongs to is replaced or shut down: that worker's parent thread ends
         # (one thread per worker that ever lived was the campaign's ~300 kB per killed worker).

@@ -18,6 +18,7 @@
     budget_s = 2.0                  # the planner's own CPU time per plan, s
     wall_limit_s = 10.0             # and the wall clock, s
     nice = 0                        # the planning worker's nice value (0-19)
+    optimize_rounds = 16            # after the first answer, up to this many more while they pay (0: none)
     [motion]
     arrival_tolerance_deg = 0.05    # measured motion time ends when every joint stays this close (once commanded there)
     settle_timeout_s = 2.0          # a via point not reached in position within this is a fault
@@ -93,6 +94,7 @@ class Config:
     budget_s: float = 2.0  # the planner's own CPU time
     wall_limit_s: float = 10.0  # and the wall-clock time a plan may take, however busy the cores
     planner_nice: int = 0  # the planning worker's nice value: never below the vision system's
+    optimize_rounds: int = 16  # answers from more seeds after the first, the fastest motion kept
     arrival_tolerance_deg: float = 0.05
     settle_timeout_s: float = 2.0
     start_tolerance_deg: float = 0.05
@@ -126,7 +128,13 @@ _SCHEMA: dict[str, dict[str, tuple[type, ...]]] = {
     },
     "robot": {"profile": (str,)},
     "scene": {"file": (str,)},
-    "planner": {"margin_m": (int, float), "budget_s": (int, float), "wall_limit_s": (int, float), "nice": (int,)},
+    "planner": {
+        "margin_m": (int, float),
+        "budget_s": (int, float),
+        "wall_limit_s": (int, float),
+        "nice": (int,),
+        "optimize_rounds": (int,),
+    },
     "motion": {
         "arrival_tolerance_deg": (int, float),
         "settle_timeout_s": (int, float),
@@ -226,6 +234,7 @@ def parse_config(data: dict, source: str) -> Config:
         budget_s=float(values.get("planner.budget_s", 2.0)),
         wall_limit_s=float(values.get("planner.wall_limit_s", 10.0)),
         planner_nice=int(values.get("planner.nice", 0)),
+        optimize_rounds=int(values.get("planner.optimize_rounds", 16)),
         arrival_tolerance_deg=float(values.get("motion.arrival_tolerance_deg", 0.05)),
         settle_timeout_s=float(values.get("motion.settle_timeout_s", 2.0)),
         start_tolerance_deg=float(values.get("motion.start_tolerance_deg", 0.05)),
@@ -237,6 +246,11 @@ def parse_config(data: dict, source: str) -> Config:
         )
     if not 0 <= kwargs["planner_nice"] <= 19:
         raise InputError(f"{source}: planner.nice: expected 0 (the default) to 19, got {kwargs['planner_nice']}")
+    if not 0 <= kwargs["optimize_rounds"] <= 1000:
+        raise InputError(
+            f"{source}: planner.optimize_rounds: expected 0 (the first answer only) to 1000, "
+            f"got {kwargs['optimize_rounds']}"
+        )
     if kwargs["wall_limit_s"] < kwargs["budget_s"]:
         raise InputError(
             f"{source}: planner.wall_limit_s: {kwargs['wall_limit_s']:g} s is below planner.budget_s "

@@ -114,7 +114,9 @@ class Daemon:
         self.backend_settings = _backend_settings(cfg)
         open_hardware(cfg.hal_backend, self.profile, self.backend_settings)  # bad settings fail here, clearly
         self.sim: SimulatedController | None = None
-        self.worker = PlanningWorker(cfg.profile_path, cfg.margin_m, cfg.budget_s, cfg.wall_limit_s, cfg.planner_nice)
+        self.worker = PlanningWorker(
+            cfg.profile_path, cfg.margin_m, cfg.budget_s, cfg.wall_limit_s, cfg.planner_nice, cfg.optimize_rounds
+        )
         fault = f"restarted after an unclean exit ({crashed}); reset once the arm is at rest" if crashed else None
         self.supervisor = Supervisor(
             self.profile, self.scene, self.worker, _motion_settings(cfg), log, start_in_fault=fault
@@ -311,11 +313,11 @@ class Daemon:
             self.supervisor.set_scene(scene, scene.to_dict())
         except PickdError as exc:
             self.log.error("reload_scene_refused", error=str(exc))
-        planner_keys = ("margin_m", "budget_s", "wall_limit_s", "planner_nice")
+        planner_keys = ("margin_m", "budget_s", "wall_limit_s", "planner_nice", "optimize_rounds")
         if any(getattr(new, k) != getattr(old, k) for k in planner_keys):
             old_worker = self.worker
             self.worker = PlanningWorker(
-                new.profile_path, new.margin_m, new.budget_s, new.wall_limit_s, new.planner_nice
+                new.profile_path, new.margin_m, new.budget_s, new.wall_limit_s, new.planner_nice, new.optimize_rounds
             )
             self.supervisor.worker = self.worker
             old_worker.shutdown()
@@ -326,6 +328,7 @@ class Daemon:
             budget_s=new.budget_s,
             wall_limit_s=new.wall_limit_s,
             planner_nice=new.planner_nice,
+            optimize_rounds=new.optimize_rounds,
             arrival_tolerance_deg=new.arrival_tolerance_deg,
             settle_timeout_s=new.settle_timeout_s,
             start_tolerance_deg=new.start_tolerance_deg,

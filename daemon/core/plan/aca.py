@@ -43,6 +43,13 @@ class AcaSettings:
     min_separation_s: float = 0.01  # a candidate closer than this to the landmarks adds nothing
     two_clews: bool = True
     connect_nearest: int = 2  # SEARCH lines to the other clew's nearest landmarks
+    # After the first answer (daemon.core.pick.PickPlanner._optimize): answers from more seeds,
+    # the fastest motion kept, while the last `optimize_window` rounds saved at least
+    # `optimize_min_gain_s` of motion each, at most `optimize_rounds`, within `optimize_s` CPU.
+    optimize_rounds: int = 16
+    optimize_window: int = 4
+    optimize_min_gain_s: float = 0.01
+    optimize_s: float = 0.3
 
 
 @dataclass(frozen=True)
