@@ -90,6 +90,16 @@ class PickPlan:
         return self.trajectory.waypoints_rad
 
 
+def compile_hot_paths(validator: MotionValidator) -> None:
+    """Run the compiled kernel's line certificate and the TOPP passes once (numba compiles them
+    on a machine's first run, seconds; later runs load them from its cache in milliseconds)."""
+    q = validator.profile.home_rad
+    validator.check(q, q + 1e-3)
+    build = build_path(np.stack([q, q + 1e-3, q + 2e-3]), np.array([0.0, 1e-4, 0.0])).grid(1e-3)
+    p = validator.profile
+    parameterize(build, p.velocity_max_rad_s, p.acceleration_max_rad_s2)
+
+
 class PickPlanner:
     """The scene's collision world, built once, and everything that plans in it."""
 
@@ -109,7 +119,7 @@ class PickPlanner:
         self.validator = MotionValidator(self.world)  # the compiled kernel: the search's hot path
         # python-fcl re-certifies every returned path (to its GJK's precision, 10 um)
         self.reference = MotionValidator(self.world, "fcl", tolerance_m=1e-5)
-        self.world.kernel_distances(profile.home_rad[None])  # compiled (or loaded) now, not in a plan
+        compile_hot_paths(self.validator)  # compiled (or loaded) now, not in a plan's budget
         self.space = JointSpace.for_robot(
             profile.position_min_rad, profile.position_max_rad, profile.velocity_max_rad_s, self.world.rho
         )

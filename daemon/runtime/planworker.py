@@ -67,11 +67,13 @@ def _init(
     _PROFILE = load_profile(profile_path) if profile_path else default_profile()
     _SETTINGS = {"margin_m": margin_m, "budget_s": budget_s, "wall_limit_s": wall_limit_s, "rounds": optimize_rounds}
     from daemon.core.collision import CollisionWorld
+    from daemon.core.line_validator import MotionValidator
+    from daemon.core.pick import compile_hot_paths
     from daemon.core.scene import default_scene
 
-    # The compiled kernel loads (or compiles, the first time on a machine) here, at start-up,
-    # not in the first plan's budget.
-    CollisionWorld(_PROFILE, default_scene()).kernel_distances(_PROFILE.home_rad[None])
+    # The compiled kernel and TOPP passes load (or compile, the first time on a machine) here, at
+    # start-up, not in the first plan's budget.
+    compile_hot_paths(MotionValidator(CollisionWorld(_PROFILE, default_scene())))
 
 
 def _aca_settings():
