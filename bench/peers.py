@@ -128,8 +128,9 @@ def run_planning(label, scenes, seeds, ao_budget_s, budget_s):
     rows = {name: [] for name in PLANNERS}
     paths = []
     for scene in scenes:
-        planner = PickPlanner(profile, scene)  # with its time optimization, the default
-        first = PickPlanner(profile, scene, settings=AcaSettings(optimize_rounds=0))
+        # every query afresh, as the OMPL planners plan it (no experience from the queries before)
+        planner = PickPlanner(profile, scene, reuse=False)  # with its time optimization, the default
+        first = PickPlanner(profile, scene, settings=AcaSettings(optimize_rounds=0), reuse=False)
         ompl = OmplProblem(planner)
         for start, goal in queries(planner):
             bound = lower_bound_s(profile, start, goal)

@@ -9,9 +9,12 @@ that finds a path, the query was solvable and counts as a failure, else it is re
 "unsolved" and left out of the success rate (its solvability is unknown).
 It pins itself to one core (the targets are per core); the figures are medians and p95 over
 all queries of a set. One planner per scene, as pickd keeps one per world: a target's IK
-solutions are computed once. "First answer" is the planner's first certified motion (IK, Ariadne's
-Clew, post-processing, timing, python-fcl's re-certification); "with time optimization" adds the
-rounds that look for a faster motion from other seeds (`planner.optimize_rounds`, the default).
+solutions are computed once. Each query searches afresh (`reuse=False`), except in the "second
+pass" row: a planner that has planned the scene's queries once plans them again (another seed),
+answering from its experience where it connects (daemon.core.plan.experience). "First answer" is
+the planner's first certified motion (IK, search, post-processing, timing, python-fcl's
+re-certification); "with time optimization" adds the rounds that look for a faster motion from
+other seeds (`planner.optimize_rounds`, the default).
 """
 
 from __future__ import annotations
@@ -39,11 +42,21 @@ def queries(scene):
     return [(None, n) for n in names] + list(pairwise(names))
 
 
-def run_set(label, scenes, seeds, budget, profile):
+def run_set(label, scenes, seeds, budget, profile, reuse=False):
+    """Every query planned afresh (no experience), or, with `reuse`, the scene's queries once to
+    gain experience and then measured a second time (the picks of a plant planned again)."""
     rows = []
     for scene in scenes:
-        planner = PickPlanner(profile, scene, settings=AcaSettings(time_budget_s=budget))
-        retry = PickPlanner(profile, scene, settings=AcaSettings(time_budget_s=10 * budget))
+        planner = PickPlanner(profile, scene, settings=AcaSettings(time_budget_s=budget), reuse=reuse)
+        retry = PickPlanner(profile, scene, settings=AcaSettings(time_budget_s=10 * budget), reuse=False)
+        if reuse:
+            for start_name, goal_name in queries(scene):
+                start = (
+                    profile.home_rad
+                    if start_name is None
+                    else planner.goal_for(profile.home_rad, FruitTarget(start_name))
+                )
+                planner.plan(start, FruitTarget(goal_name), seed=0)
         for start_name, goal_name in queries(scene):
             start = (
                 profile.home_rad if start_name is None else planner.goal_for(profile.home_rad, FruitTarget(start_name))
@@ -202,6 +215,14 @@ def main() -> None:
             [0],
             args.budget,
             profile,
+        ),
+        run_set(
+            f"{args.aisles} aisle scenes, second pass (reuse)",
+            [aisle_scene(s) for s in range(args.aisles)],
+            [1],
+            args.budget,
+            profile,
+            reuse=True,
         ),
     ]
     publish(

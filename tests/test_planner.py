@@ -54,11 +54,46 @@ def test_generated_scenes_fruit_after_fruit(profile, seed):
         q = plan.goal_rad
 
 
-def test_deterministic_per_seed(planner, profile):
-    a = planner.plan(profile.home_rad, FruitTarget("tomato-3"), seed=5)
+def test_deterministic_per_seed(profile, scene):
+    a = PickPlanner(profile, scene).plan(profile.home_rad, FruitTarget("tomato-3"), seed=5)
+    planner = PickPlanner(profile, scene)
     b = planner.plan(profile.home_rad, FruitTarget("tomato-3"), seed=5)
     assert np.array_equal(a.waypoints_rad, b.waypoints_rad)
     _assert_dense_free(planner, a.waypoints_rad)
+
+
+def test_later_queries_are_answered_from_the_lines_of_earlier_ones(profile):
+    """Experience: a planner that has answered the picks of an aisle scene once answers them again
+    with fewer line checks (routes through its earlier certified lines), never slower for its
+    first answer, and every answer still free under dense sampling; without reuse, the second
+    pass searches as the first did."""
+    scene = aisle_scene(1)
+    settings = AcaSettings(optimize_rounds=0)
+    warm, cold = (
+        PickPlanner(profile, scene, settings=settings),
+        PickPlanner(profile, scene, settings=settings, reuse=False),
+    )
+    names = [f.name for f in scene.fruits]
+    pairs = [(None, n) for n in names] + list(zip(names, names[1:], strict=False))
+    for planner in (warm, cold):
+        for a, b in pairs:
+            start = profile.home_rad if a is None else planner.goal_for(profile.home_rad, FruitTarget(a))
+            planner.plan(start, FruitTarget(b), seed=0)
+    assert warm.experience.n >= 2 and cold.experience is None
+    fewer = 0
+    for a, b in pairs:
+        start = profile.home_rad if a is None else warm.goal_for(profile.home_rad, FruitTarget(a))
+        again = warm.plan(start, FruitTarget(b), seed=1)
+        fresh = cold.plan(start, FruitTarget(b), seed=1)
+        assert (
+            fresh.line_checks
+            == PickPlanner(profile, scene, settings=settings, reuse=False)
+            .plan(start, FruitTarget(b), seed=1)
+            .line_checks
+        )  # no state carried without reuse
+        _assert_dense_free(warm, again.trajectory.sample(np.linspace(0, again.trajectory.motion_time_s, 400))[0])
+        fewer += again.line_checks < fresh.line_checks
+    assert fewer >= len(pairs) // 2
 
 
 def test_goal_nearest_the_start_is_chosen(planner, profile):
@@ -118,7 +153,7 @@ def test_the_budget_counts_the_planners_own_cpu_time(profile):
     """Four CPU hogs take most of both cores: a budget of CPU time is spent by the planner alone,
     however long the wall clock runs meanwhile (an aisle scene: every direct line blocked)."""
     scene = aisle_scene(2)
-    planner = PickPlanner(profile, scene, settings=AcaSettings(time_budget_s=0.02, max_landmarks=10**6))
+    planner = PickPlanner(profile, scene, settings=AcaSettings(time_budget_s=0.02, max_landmarks=10**6), reuse=False)
     failures = []
     with cpu_hogs(4, seconds=120):
         for fruit in scene.fruits:
@@ -140,7 +175,9 @@ def test_the_budget_counts_the_planners_own_cpu_time(profile):
 
 def test_a_wall_clock_limit_bounds_the_plan_as_well(profile):
     # an aisle scene (every direct line blocked): some of its plans need more than 20 ms of CPU
-    planner = PickPlanner(profile, aisle_scene(2), settings=AcaSettings(time_budget_s=10.0, wall_limit_s=0.02))
+    planner = PickPlanner(
+        profile, aisle_scene(2), settings=AcaSettings(time_budget_s=10.0, wall_limit_s=0.02), reuse=False
+    )
     with cpu_hogs(4, seconds=120):
         failures = _failures(planner, profile)
     assert failures
@@ -177,8 +214,8 @@ def test_time_optimization_keeps_the_fastest_certified_answer_and_is_determinist
     round's best is recorded, the answer is free under dense sampling, and the same seed gives
     the same answer (rounds stop on motion-time gains, not on the clock)."""
     scene = aisle_scene(0)
-    base = PickPlanner(profile, scene, settings=AcaSettings(optimize_rounds=0))
-    planner = PickPlanner(profile, scene)
+    base = PickPlanner(profile, scene, settings=AcaSettings(optimize_rounds=0), reuse=False)
+    planner = PickPlanner(profile, scene, reuse=False)
     gained = 0
     for fruit in scene.fruits:
         for seed in (0, 1):

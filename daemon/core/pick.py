@@ -21,7 +21,9 @@ from daemon.core.line_validator import Curve, MotionValidator
 from daemon.core.plan import (
     AcaSettings,
     AriadnesClew,
+    Experience,
     JointSpace,
+    PlannerResult,
     distribute_free_joints,
     remove_waypoints,
     tighten_via_points,
@@ -111,8 +113,11 @@ class PickPlanner:
         settings: AcaSettings = AcaSettings(),
         fruit_obstacles: tuple[Fruit, ...] = (),
         attached: Fruit | None = None,
+        reuse: bool = True,
     ):
-        """`fruit_obstacles` and `attached`: the pick cycle's worlds (daemon.core.collision)."""
+        """`fruit_obstacles` and `attached`: the pick cycle's worlds (daemon.core.collision).
+        `reuse`: answer later queries from the lines of earlier ones where they connect
+        (daemon.core.plan.experience); False: every query searches afresh."""
         self.profile = profile
         self.scene = scene
         self.world = CollisionWorld(profile, scene, margin_m, fruit_obstacles, attached)
@@ -128,6 +133,8 @@ class PickPlanner:
         # Reuse across the queries of this world (the scene does not change under a planner: a
         # new scene or fruit set is a new planner): each target's valid IK solutions.
         self._goals: dict[CartesianTarget | FruitTarget, np.ndarray] = {}
+        # ... and the certified lines of its answers
+        self.experience = Experience(self.space) if reuse else None
 
     def _time(self, waypoints: np.ndarray) -> Trajectory:
         p = self.profile
@@ -259,13 +266,34 @@ class PickPlanner:
             return stops, "stops", notes + ["the smoothed path was not faster than stopping: the arm stops"]
         return smooth, "smooth", notes
 
-    def _candidate(self, start: np.ndarray, goal: np.ndarray, seed, motion: str, settings: AcaSettings) -> _Candidate:
-        """One answer: Ariadne's Clew with this seed, its path post-processed and timed."""
+    def _route(self, start: np.ndarray, goal: np.ndarray) -> tuple[np.ndarray | None, int]:
+        """A path through the lines of earlier answers (None without one), and its line checks."""
+        checks = 0
+
+        def is_free(a, b):
+            nonlocal checks
+            checks += 1
+            return self.validator.is_free(a, b)
+
+        if self.experience is None or self.experience.n == 0 or self.validator.is_free(start, goal):
+            return None, checks  # no experience, or the direct line: the search's first answer
+        return self.experience.route(start, goal, is_free), checks + 1
+
+    def _candidate(
+        self, start: np.ndarray, goal: np.ndarray, seed, motion: str, settings: AcaSettings, reuse: bool = False
+    ) -> _Candidate:
+        """One answer: a route through earlier answers (`reuse`, where one connects), else
+        Ariadne's Clew with this seed; its path post-processed and timed."""
+        route, route_checks = self._route(start, goal) if reuse else (None, 0)
         if np.allclose(start, goal, atol=1e-12):
             raw = np.stack([start])
             path, landmarks, checks = raw, 0, 0
         else:
-            result = AriadnesClew(self.space, self.validator, settings).solve(start, goal, seed)
+            if route is not None:
+                result = PlannerResult(route, 0, route_checks, 0.0)
+            else:
+                result = AriadnesClew(self.space, self.validator, settings).solve(start, goal, seed)
+                result = replace(result, line_checks=result.line_checks + route_checks)
             raw = result.path_rad
             motion_time = lambda wp: self._time(wp).motion_time_s  # noqa: E731
             path = remove_waypoints(raw, self.validator)
@@ -323,7 +351,7 @@ class PickPlanner:
             raise InputError(f"start: expected {self.profile.dof} finite joint values, got {start.tolist()}")
         self.world.require_valid(start, "start")
         goal = self.goal_for(start, target)
-        first = self._candidate(start, goal, seed, motion, self.settings)
+        first = self._candidate(start, goal, seed, motion, self.settings, reuse=True)
         self._recertify(first.trajectory)
         first_s = time.perf_counter() - t0
         best, rounds, history = first, 0, [first.trajectory.motion_time_s]
@@ -332,6 +360,8 @@ class PickPlanner:
             best, rounds, history = self._optimize(start, goal, seed, motion, first, c1, t0)
             if best is not first:
                 self._recertify(best.trajectory)
+        if self.experience is not None:
+            self.experience.add_path(best.path)  # certified (and re-certified with fcl): later queries may use it
         notes = list(best.notes)
         for k, seg in enumerate(best.trajectory.segments):
             if seg.line_cost_s > 1e-9:
