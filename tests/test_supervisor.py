@@ -216,7 +216,10 @@ def test_late_ticks_are_recorded_not_a_fault(tmp_path):
         rig.wait(lambda: read_records(result.record)[1])
         timing = [msg for msg in iter_topic(read_records(result.record)[0], "/setpoints")]
         late = [msg for msg in timing if msg["work_us"] >= 6000]
-        assert len(late) > len(timing) // 2 and timing[-1]["missed"] >= len(late) - 1
+        first = next(k for k, msg in enumerate(timing) if msg["work_us"] >= 6000)
+        # from the first slow tick on, every tick is recorded late, and the motion still ran on
+        assert len(late) >= 20 and all(msg["work_us"] >= 6000 for msg in timing[first:-1])
+        assert timing[-1]["missed"] >= len(late) - 1
     finally:
         rig.close()
 
