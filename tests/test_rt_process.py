@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from bench.hogs import cpu_hogs
+from bench.steal import StealSampler
 from daemon.runtime.record import iter_topic, read_records
 from tests.daemon_proc import BIN, DaemonProcess
 
@@ -149,17 +150,32 @@ def test_a_lost_daemon_is_a_clear_error_for_every_verb(tmp_path):
         assert len(r.stderr.strip().splitlines()) == 1 and "no pickd is listening on" in r.stderr, (verb, r.stderr)
 
 
+def _latest_tick(d: DaemonProcess, steal: StealSampler) -> str:
+    """The latest tick in pickd's records, and the hypervisor's steal around it (a stall that
+    the host's hypervisor took is no fault of the loop's: the reader should know which it was)."""
+    late_us, t_ns = 0.0, 0
+    for path in sorted(d.records.glob("*.mcap")):
+        for m in iter_topic(read_records(path)[0], "/setpoints"):
+            if m["lateness_us"] > late_us:
+                late_us, t_ns = m["lateness_us"], m["t_ns"]
+    stolen_s, window_s = steal.in_window(t_ns - int(late_us * 1e3), t_ns)
+    return (
+        f"latest tick {late_us / 1e3:.1f} ms late; the hypervisor's steal on one CPU in that "
+        f"{window_s * 1e3:.0f} ms: {stolen_s * 1e3:.0f} ms\n"
+    )
+
+
 @pytest.mark.parametrize("hogs", [2])
 def test_picks_with_cpu_hogs_beside_pickd(tmp_path, hogs):
     """The light form of the stress run: pickd with two CPU-bound processes at normal priority
     beside it picks three fruits; every motion done, within 3% of computed where it is one line."""
-    with cpu_hogs(hogs, seconds=300):
+    with cpu_hogs(hogs, seconds=300), StealSampler() as steal:
         d = DaemonProcess(tmp_path)
         try:
             results = []
             for fruit in ("tomato-2", "tomato-1", "tomato-3"):
                 r = d.pickctl("execute", "--to-fruit", fruit, "--json")
-                assert r.returncode == 0, r.stderr + d.log_path.read_text()[-3000:]
+                assert r.returncode == 0, _latest_tick(d, steal) + r.stderr + d.log_path.read_text()[-3000:]
                 results.append(json.loads(r.stdout))
             st = _status(d)
         finally:
