@@ -141,7 +141,7 @@ class MotionValidator:
         """The same certificate as for lines on any curve of bounded joint speed: distance c
         shrinks by at most rho[c] . speed per unit of lambda."""
         if self.engine == "kernel":
-            return self.certificate(curve)[0]
+            return self._kernel_check(curve, early=False)[0]
         if self.method == "grid":
             return self._check_batched(curve.points, curve.speed)
         return self._check_walk(curve.points, curve.speed)
@@ -154,20 +154,25 @@ class MotionValidator:
     def curve_is_free(self, curve: Curve) -> bool:
         if self.engine != "kernel":
             return self.check_curve(curve).free
-        return self.certificate(curve, early=True)[0].free
+        return self._kernel_check(curve, early=True)[0].free
 
-    def certificate(self, curve: Curve, early: bool = False) -> tuple[SegmentCheck, np.ndarray, np.ndarray]:
+    def certificate(self, curve: Curve) -> tuple[SegmentCheck, np.ndarray, np.ndarray]:
         """The kernel's check and its certificate: the samples (lambda) and, per sample, the
-        constraints evaluated there (daemon.core.kernel._certify)."""
+        constraints evaluated there (daemon.core.kernel._certify), copied out of its buffers."""
         if self.engine != "kernel":
             raise ValueError("certificate: the kernel engine's (fcl checks certificates: confirm)")
+        check, lams, used = self._kernel_check(curve, early=False)
+        return check, lams.copy(), used.copy()
+
+    def _kernel_check(self, curve: Curve, early: bool) -> tuple[SegmentCheck, np.ndarray, np.ndarray]:
+        """The compiled certificate; lams and used are views the next call overwrites."""
         beta = self.world.rho @ np.asarray(curve.speed, dtype=float)
         free, lam_free, lam_contact, worst, dist, lams, used, _ = self.world.kernel.certify(
             curve.c0, curve.c1, curve.c2, beta, self.margin_m, 2.0 * self.certified_m, _MIN_STEP, early
         )
         contact = None if free else self.world.describe(int(worst), float(dist))
         check = SegmentCheck(bool(free), float(lam_free), contact, float(lam_contact), len(lams))
-        return check, lams.copy(), used.copy()
+        return check, lams, used
 
     def confirm(self, curve: Curve, lams: np.ndarray, used: np.ndarray) -> SegmentCheck:
         """Check another engine's certificate of `curve` with this engine's distances: every

@@ -267,7 +267,8 @@ class PickPlanner:
         return smooth, "smooth", notes
 
     def _route(self, start: np.ndarray, goal: np.ndarray) -> tuple[np.ndarray | None, int]:
-        """A path through the lines of earlier answers (None without one), and its line checks."""
+        """A path through the lines of earlier answers (None without one), and its line checks.
+        The direct line first, as Ariadne's Clew's SEARCH would: when it is free it is the answer."""
         checks = 0
 
         def is_free(a, b):
@@ -275,23 +276,26 @@ class PickPlanner:
             checks += 1
             return self.validator.is_free(a, b)
 
-        if self.experience is None or self.experience.n == 0 or self.validator.is_free(start, goal):
-            return None, checks  # no experience, or the direct line: the search's first answer
-        return self.experience.route(start, goal, is_free), checks + 1
+        if is_free(start, goal):
+            return np.stack([start, goal]), checks
+        return self.experience.route(start, goal, is_free), checks
 
     def _candidate(
         self, start: np.ndarray, goal: np.ndarray, seed, motion: str, settings: AcaSettings, reuse: bool = False
     ) -> _Candidate:
         """One answer: a route through earlier answers (`reuse`, where one connects), else
         Ariadne's Clew with this seed; its path post-processed and timed."""
-        route, route_checks = self._route(start, goal) if reuse else (None, 0)
         if np.allclose(start, goal, atol=1e-12):
             raw = np.stack([start])
             path, landmarks, checks = raw, 0, 0
         else:
+            route, route_checks = None, 0
+            if reuse and self.experience is not None and self.experience.n:
+                route, route_checks = self._route(start, goal)
             if route is not None:
-                result = PlannerResult(route, 0, route_checks, 0.0)
+                result = PlannerResult(route, 1 if len(route) == 2 else 0, route_checks, 0.0)
             else:
+                # the search tries the direct line again: known blocked here, one check (~0.1 ms)
                 result = AriadnesClew(self.space, self.validator, settings).solve(start, goal, seed)
                 result = replace(result, line_checks=result.line_checks + route_checks)
             raw = result.path_rad

@@ -80,8 +80,8 @@ class Experience:
         exits = self._joined(goal, is_free, to_node=True)
         if not exits:
             return None
-        # Dijkstra from the start (index -1) over the nodes to the goal (index -2).
-        best = {k: c for k, c in entry.items()}
+        # Dijkstra from the start (parent -1) over the nodes, closed by the cheapest exit to the goal.
+        best = dict(entry)
         parent = {k: -1 for k in entry}
         heap = [(c, k) for k, c in entry.items()]
         heapq.heapify(heap)
