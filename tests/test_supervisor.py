@@ -204,7 +204,9 @@ def test_late_ticks_are_recorded_not_a_fault(tmp_path):
     try:
         stored = rig.sup.plan(JointTarget(np.radians([100, -60, 60, 90, 0])))
         rig.sup.execute(stored.plan_id)
-        rig.wait_sim(0.2)
+        # the motion under way, then slow ticks for the rest of it (the planner's time optimization
+        # made this motion ~0.75 s: from 0.2 s on it left 92 slow ticks, under the 100 asserted)
+        rig.wait_sim(0.05)
         tick = rig.loop.tick
         rig.loop.tick = lambda now: (tick(now), rig.clock.advance(6_000_000))  # every tick now takes 6 ms
         rig.wait(lambda: rig.sup.run is None)
