@@ -70,7 +70,8 @@ def test_ten_thousand_hostile_requests_get_well_formed_replies_and_pickd_keeps_s
         sock.close()
         with d.client() as c:
             st = c.call("status")
-            assert st["state"] in ("IDLE", "MOVING", "PLANNING", "FAULT")
+            # a fuzzed stop may have caught a fuzzed motion: the arm can still be decelerating
+            assert st["state"] in ("IDLE", "MOVING", "PLANNING", "STOPPING", "FAULT")
             events = d.log_events()
         assert not [e for e in events if e.get("event") == "request_failed" or e.get("code") == "internal"], codes
         assert codes.get("malformed", 0) > 300 and codes.get("bad_input", 0) > 1000, codes
