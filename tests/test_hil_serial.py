@@ -469,11 +469,11 @@ def test_pick_all_in_program_mode_over_the_pty(tmp_path):
 
 def test_a_smooth_pick_in_program_mode_runs_as_one_motion(tmp_path):
     """Program mode: the smooth motion goes up as one vector of points and one MOVES, the
-    controller runs it without stopping; measured within 1% of computed. The planner's first
-    answers (optimize_rounds = 0): its time optimization often finds a shorter motion that ends in
-    joint 4's full-bound braking, which the simulated drive settles into the arrival band 15-25 ms
-    late (+2-3%, the drive's 90% feed-forward: docs/motion-core.md, "The final settle")."""
-    with _pickd_on_pty(tmp_path, mode="program", planner="optimize_rounds = 0") as (fw, d):
+    controller runs it without stopping; measured within 1% of computed. The default planner
+    (time optimization on): its shorter motions often end in joint 4's hard braking, which the
+    profile's drive arrival keeps inside what the drive tracks into the arrival band
+    (docs/motion-core.md, "The final settle")."""
+    with _pickd_on_pty(tmp_path, mode="program") as (fw, d):
         for fruit in ("tomato-1", "tomato-2"):  # 3 and 4 waypoints from where the arm is
             plan = json.loads(d.pickctl("plan", "--daemon", "--to-fruit", fruit, "--json").stdout)
             assert plan["motion"] == "smooth" and len(plan["waypoints_deg"]) >= 3

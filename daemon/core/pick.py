@@ -138,7 +138,7 @@ class PickPlanner:
 
     def _time(self, waypoints: np.ndarray) -> Trajectory:
         p = self.profile
-        return time_path(waypoints, p.velocity_max_rad_s, p.acceleration_max_rad_s2, p.settle_time_s)
+        return time_path(waypoints, p.velocity_max_rad_s, p.acceleration_max_rad_s2, p.settle_time_s, p.arrival)
 
     def direct_time_s(self, a_rad: np.ndarray, b_rad: np.ndarray) -> np.ndarray:
         """Single-joint minimum times max_i t_{i,f} (eq. 13) from a to each row of b."""
@@ -255,7 +255,9 @@ class PickPlanner:
             return stops, "smooth", []
         p = self.profile
         blended = blend_corners(path, lambda piece: self.validator.curve_is_free(Curve.of_piece(piece)))
-        smooth = time_smooth(blended, p.velocity_max_rad_s, p.acceleration_max_rad_s2, p.settle_time_s)
+        smooth = time_smooth(
+            blended, p.velocity_max_rad_s, p.acceleration_max_rad_s2, p.settle_time_s, arrival=p.arrival
+        )
         notes = []
         if blended.stops:
             notes.append(

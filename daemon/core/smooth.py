@@ -224,13 +224,16 @@ class SmoothTrajectory:
         return q, qd, qdd
 
 
-def time_smooth(path: BlendedPath, velocity_max, acceleration_max, settle_s: float, step: float = 0.01):
-    """The time-optimal parameterisation of a blended path (daemon.core.topp) as a trajectory."""
+def time_smooth(
+    path: BlendedPath, velocity_max, acceleration_max, settle_s: float, step: float = 0.01, arrival=None
+):
+    """The time-optimal parameterisation of a blended path (daemon.core.topp) as a trajectory;
+    with `arrival` (the robot profile's) its end at the drive's arrival bounds."""
     from daemon.core.timing import joint_minimum_times
     from daemon.core.topp import parameterize
 
     grid = path.grid(step)
-    timing = parameterize(grid, velocity_max, acceleration_max)
+    timing = parameterize(grid, velocity_max, acceleration_max, arrival)
     # Peaks per joint: on each interval velocity and acceleration are extreme at its ends (topp).
     sq, u = np.sqrt(timing.x), timing.u[:, None]
     v = np.maximum(np.abs(grid.dq_start) * sq[:-1, None], np.abs(grid.dq_end) * sq[1:, None]).max(axis=0)

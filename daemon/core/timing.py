@@ -18,12 +18,18 @@ Every profile is written in the path parameter: theta(t) = Theta^k + s(t) (Theta
 with s'' = +A on [0, t_s], 0 on [t_s, t^k - t_s] and -A on [t^k - t_s, t^k].
 The arm stops at each via point and the controller settles there (0.2 s on the MK2), so
 motion time = sum_k t^k + settle * (number of intermediate stops).
+
+The drive's arrival (not in the paper; docs/motion-core.md, "The final settle"): a motion's last
+line may be given per-joint bounds for its final seconds (the robot profile's arrival), so that a
+drive that trails its reference while braking arrives when its setpoints end. The last line then
+brakes at A up to s' = A_a z and at A_a = min_i a_arrival_i / |Delta_i| for the final z seconds;
+without it (or where A_a >= A) the profile is the paper's.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -73,6 +79,9 @@ class SegmentTiming:
     profile: str  # BANG_BANG, BANG_OFF_BANG or LINE_LIMITED
     limiting_joint: int  # j of eq. (13), 0-based
     lower_bound_s: float  # max_i t_{i,f}: what the segment would take with no line to follow
+    arrival_s: float = 0.0  # the final phase at the drive's arrival bound (0: the paper's profile)
+    arrival_acceleration_1_s2: float = 0.0  # A_a, its s''
+    arrival_cost_s: float = 0.0  # what the arrival phase added to the paper's t^k
 
     @property
     def end_rad(self) -> np.ndarray:
@@ -81,11 +90,13 @@ class SegmentTiming:
     @property
     def line_cost_s(self) -> float:
         """Time lost to keeping the motion on the line (zero unless LINE_LIMITED)."""
-        return self.duration_s - self.lower_bound_s
+        return self.duration_s - self.arrival_cost_s - self.lower_bound_s
 
     def sample_s(self, t_s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Path parameter s, s', s'' at times t; at rest (s' = s'' = 0) before 0 and from the end on."""
         raw = np.asarray(t_s, dtype=float)
+        if self.arrival_s > 0:
+            return self._sample_with_arrival(raw)
         t = np.clip(raw, 0.0, self.duration_s)
         a, ts, T, v = self.path_acceleration_1_s2, self.switch_s, self.duration_s, self.path_velocity_peak_1_s
         accel = t < ts
@@ -95,6 +106,28 @@ class SegmentTiming:
         )
         sd = np.where(accel, a * t, np.where(decel, a * (T - t), v))
         sdd = np.where(accel, a, np.where(decel, -a, 0.0))
+        rest = (raw < 0.0) | (raw >= T)
+        return s, np.where(rest, 0.0, sd), np.where(rest, 0.0, sdd)
+
+    def _sample_with_arrival(self, raw: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """s'' = A to s' = v, coast, -A down to v_a = A_a z, then -A_a for the last z seconds."""
+        a, ts, T, v = self.path_acceleration_1_s2, self.switch_s, self.duration_s, self.path_velocity_peak_1_s
+        aa, z = self.arrival_acceleration_1_s2, self.arrival_s
+        va = aa * z
+        t3 = T - z  # start of the arrival phase
+        t2 = t3 - (v - va) / a  # start of the braking at A
+        s1 = 0.5 * a * ts * ts
+        s2 = s1 + v * (t2 - ts)
+        t = np.clip(raw, 0.0, T)
+        tb = t - t2
+        sigma = T - t
+        s = np.select(
+            [t < ts, t < t2, t < t3],
+            [0.5 * a * t * t, s1 + v * (t - ts), s2 + v * tb - 0.5 * a * tb * tb],
+            1.0 - 0.5 * aa * sigma * sigma,
+        )
+        sd = np.select([t < ts, t < t2, t < t3], [a * t, np.full_like(t, v), v - a * tb], aa * sigma)
+        sdd = np.select([t < ts, t < t2, t < t3], [np.full_like(t, a), np.zeros_like(t), np.full_like(t, -a)], -aa)
         rest = (raw < 0.0) | (raw >= T)
         return s, np.where(rest, 0.0, sd), np.where(rest, 0.0, sdd)
 
@@ -108,8 +141,44 @@ def _trapezoid(path_acceleration: float, path_velocity_max: float) -> tuple[floa
     return ts, 1.0 / path_velocity_max + ts, path_velocity_max
 
 
-def time_segment(start_rad, end_rad, velocity_max, acceleration_max) -> SegmentTiming:
-    """The minimum-time rest-to-rest motion along one straight line (eqs. 11-23)."""
+def _with_arrival(seg: SegmentTiming, velocity_max, arrival: tuple[np.ndarray, float]) -> SegmentTiming:
+    """The line's profile with its last z seconds at the drive's arrival bound A_a (module
+    docstring), or the paper's where that bound does not bind. Over s in [0, 1]:
+    s'^2 / A (accelerating and braking at A to v) - v_a^2 / (2 A) + v_a^2 / (2 A_a) = 1 without a
+    coast; with a coast at the line's speed limit the rest is covered at it. When even the whole
+    braking at A_a takes less than z, the line brakes at A_a throughout."""
+    acc, z = arrival
+    dist = np.abs(seg.delta_rad)
+    moving = dist > _MOVING_RAD
+    aa = float(np.min(np.asarray(acc, dtype=float)[moving] / dist[moving]))
+    a = seg.path_acceleration_1_s2
+    if aa >= a * (1 - _TOLERANCE) or z <= 0:
+        return seg
+    vmax = float(np.min(np.asarray(velocity_max, dtype=float)[moving] / dist[moving]))
+    va = aa * z
+    v = math.sqrt(a + 0.5 * va * va - 0.5 * a * va * va / aa)
+    if v < va:  # the braking is shorter than z: all of it at A_a
+        v = math.sqrt(2.0 * a * aa / (a + aa))
+        va = v
+    v = min(v, vmax)
+    va = min(va, v)
+    covered = v * v / (2 * a) + (v * v - va * va) / (2 * a) + va * va / (2 * aa)
+    coast = max(0.0, 1.0 - covered) / v
+    duration = v / a + coast + (v - va) / a + va / aa
+    return replace(
+        seg,
+        duration_s=float(duration),
+        switch_s=float(v / a),
+        path_velocity_peak_1_s=float(v),
+        arrival_s=float(va / aa),
+        arrival_acceleration_1_s2=aa,
+        arrival_cost_s=float(duration - seg.duration_s),
+    )
+
+
+def time_segment(start_rad, end_rad, velocity_max, acceleration_max, arrival=None) -> SegmentTiming:
+    """The minimum-time rest-to-rest motion along one straight line (eqs. 11-23); with
+    `arrival` (per-joint bounds, seconds: the robot profile's) its end at the drive's arrival."""
     start = np.asarray(start_rad, dtype=float)
     delta = np.asarray(end_rad, dtype=float) - start
     v, a = np.asarray(velocity_max, dtype=float), np.asarray(acceleration_max, dtype=float)
@@ -132,7 +201,8 @@ def time_segment(start_rad, end_rad, velocity_max, acceleration_max) -> SegmentT
         path_vel = float(np.min(v[moving] / dist[moving]))
         switch, line_duration, peak = _trapezoid(path_acc, path_vel)
         duration, profile = max(line_duration, duration), LINE_LIMITED
-    return SegmentTiming(start, delta, duration, switch, float(path_acc), float(peak), profile, j, float(jt.final_s[j]))
+    seg = SegmentTiming(start, delta, duration, switch, float(path_acc), float(peak), profile, j, float(jt.final_s[j]))
+    return seg if arrival is None else _with_arrival(seg, v, arrival)
 
 
 @dataclass(frozen=True)
@@ -179,10 +249,15 @@ class Trajectory:
         return q, qd, qdd
 
 
-def time_path(waypoints_rad, velocity_max, acceleration_max, settle_s: float) -> Trajectory:
-    """Time every line of a path Theta^1..Theta^n (eq. 9); the arm stops at each via point."""
+def time_path(waypoints_rad, velocity_max, acceleration_max, settle_s: float, arrival=None) -> Trajectory:
+    """Time every line of a path Theta^1..Theta^n (eq. 9); the arm stops at each via point. The
+    drive's `arrival` applies to the last line only: at a via point the settle dwell waits for it."""
     wp = np.atleast_2d(np.asarray(waypoints_rad, dtype=float))
-    segments = tuple(time_segment(wp[k], wp[k + 1], velocity_max, acceleration_max) for k in range(len(wp) - 1))
+    last = len(wp) - 2
+    segments = tuple(
+        time_segment(wp[k], wp[k + 1], velocity_max, acceleration_max, arrival if k == last else None)
+        for k in range(len(wp) - 1)
+    )
     starts = np.zeros(len(segments))
     for k in range(1, len(segments)):
         starts[k] = starts[k - 1] + segments[k - 1].duration_s + settle_s

@@ -76,7 +76,7 @@ def _solve_py(cap, ds, dq0, dq1, ddq, amax):
         end:   q'(s_i+1^-) u + q'' (x_i + 2 ds u)    in [-a, a]
 
     a > 0: an upper bound on u, u <= us x + ui; a < 0: a lower one, u >= ls x + li; a = 0: a
-    bound on x alone."""
+    bound on x alone. amax is per interval (n, dof)."""
     n, dof = dq0.shape
     rows = 4 * dof
     A, B, C = np.empty(rows), np.empty(rows), np.empty(rows)
@@ -85,10 +85,10 @@ def _solve_py(cap, ds, dq0, dq1, ddq, amax):
     for i in range(n):
         for j in range(dof):
             a_end = dq1[i, j] + 2.0 * ds[i] * ddq[i, j]
-            A[j], B[j], C[j] = dq0[i, j], ddq[i, j], amax[j]
-            A[dof + j], B[dof + j], C[dof + j] = -dq0[i, j], -ddq[i, j], amax[j]
-            A[2 * dof + j], B[2 * dof + j], C[2 * dof + j] = a_end, ddq[i, j], amax[j]
-            A[3 * dof + j], B[3 * dof + j], C[3 * dof + j] = -a_end, -ddq[i, j], amax[j]
+            A[j], B[j], C[j] = dq0[i, j], ddq[i, j], amax[i, j]
+            A[dof + j], B[dof + j], C[dof + j] = -dq0[i, j], -ddq[i, j], amax[i, j]
+            A[2 * dof + j], B[2 * dof + j], C[2 * dof + j] = a_end, ddq[i, j], amax[i, j]
+            A[3 * dof + j], B[3 * dof + j], C[3 * dof + j] = -a_end, -ddq[i, j], amax[i, j]
         h = cap[i]
         d2 = 2.0 * ds[i]
         for r in range(rows):
@@ -153,12 +153,31 @@ def _solve():
     return _COMPILED[0]
 
 
-def parameterize(grid: PathGrid, velocity_max: np.ndarray, acceleration_max: np.ndarray) -> PathTiming:
-    """The time-optimal x(s) from rest to rest on the grid (TOPP-RA: backward then forward)."""
+def parameterize(
+    grid: PathGrid,
+    velocity_max: np.ndarray,
+    acceleration_max: np.ndarray,
+    arrival: tuple[np.ndarray, float] | None = None,
+) -> PathTiming:
+    """The time-optimal x(s) from rest to rest on the grid (TOPP-RA: backward then forward).
+
+    With `arrival` (per-joint bounds, seconds: the robot profile's drive arrival, as
+    daemon.core.timing) the intervals of the last z seconds of the optimum are solved again with
+    the arrival bounds; the end is then slower, so they cover at least those z seconds."""
+    timing = _parameterize(grid, velocity_max, np.asarray(acceleration_max, dtype=float))
+    if arrival is None or arrival[1] <= 0 or np.all(np.asarray(arrival[0]) >= acceleration_max):
+        return timing
+    amax = np.repeat(np.asarray(acceleration_max, dtype=float)[None, :], len(grid.s) - 1, axis=0)
+    first = max(int(np.searchsorted(timing.t, timing.duration_s - arrival[1], side="right")) - 1, 0)
+    amax[first:] = np.minimum(amax[first:], np.asarray(arrival[0], dtype=float))
+    return _parameterize(grid, velocity_max, amax)
+
+
+def _parameterize(grid: PathGrid, velocity_max: np.ndarray, acceleration_max: np.ndarray) -> PathTiming:
     s, dq0, dq1 = grid.s, grid.dq_start, grid.dq_end
     n = len(s) - 1
     vmax = np.asarray(velocity_max, dtype=float)
-    amax = np.asarray(acceleration_max, dtype=float)
+    amax = np.ascontiguousarray(np.broadcast_to(np.asarray(acceleration_max, dtype=float), (n, dq0.shape[1])))
     ds = np.diff(s)
     # Velocity caps: x <= (v_j / |q_j'|)^2 with the largest |q'| of the intervals touching the
     # point (q' is linear on an interval, x too: their product's bound holds between the points).

@@ -66,6 +66,19 @@ class RobotProfile:
     # Peak link-side torque per joint, N m, for the tools that need one (URDF's efforts); the
     # planner does not use it (its bound is the acceleration, eq. 3). None: not given.
     effort_max_nm: np.ndarray | None = None
+    # The drive's arrival (docs/motion-core.md, "The final settle"): over the last
+    # `arrival_time_s` of a motion no joint accelerates harder than this, so that the drive's
+    # tracking lag at the end of the setpoints is inside the arrival band. None: no such limit
+    # (the paper's timing to the end).
+    arrival_acceleration_max_rad_s2: np.ndarray | None = None
+    arrival_time_s: float = 0.0
+
+    @property
+    def arrival(self) -> tuple[np.ndarray, float] | None:
+        """(per-joint acceleration bound, seconds) of the motion's end, or None without one."""
+        if self.arrival_acceleration_max_rad_s2 is None or self.arrival_time_s <= 0:
+            return None
+        return self.arrival_acceleration_max_rad_s2, self.arrival_time_s
 
     @property
     def dof(self) -> int:
@@ -115,6 +128,8 @@ _SECTION_KEYS = {
         "encoder_quadrature",
         "settle_time_s",
         "following_error_max_deg",
+        "arrival_acceleration_max_deg_s2",
+        "arrival_time_s",
     },
     "poses": {"home_deg"},
 }
@@ -219,6 +234,7 @@ def parse_profile(data: dict, source: str = "profile") -> RobotProfile:
     if not isinstance(settle, (int, float)) or settle < 0:
         raise InputError(f"{source}.drive.settle_time_s: expected a number >= 0 s, got {settle!r}")
     ferr = np.radians(_vector(drv, "following_error_max_deg", f"{source}.drive", n))
+    arrival_acc, arrival_s = _arrival(drv, amax, f"{source}.drive", n)
     home = np.radians(_vector(poses, "home_deg", f"{source}.poses", n))
     if np.any(home < qmin) or np.any(home > qmax):
         raise InputError(f"{source}.poses.home_deg: {np.degrees(home).tolist()} is outside the joint limits")
@@ -264,7 +280,31 @@ def parse_profile(data: dict, source: str = "profile") -> RobotProfile:
         home_rad=_frozen(home),
         capsules=tuple(capsules),
         effort_max_nm=None if effort is None else _frozen(effort),
+        arrival_acceleration_max_rad_s2=arrival_acc,
+        arrival_time_s=arrival_s,
     )
+
+
+def _arrival(drv: dict, amax_rad_s2: np.ndarray, where: str, n: int) -> tuple[np.ndarray | None, float]:
+    """`[drive] arrival_acceleration_max_deg_s2` (0 < value <= the joint's acceleration bound)
+    and `arrival_time_s` (0..1 s): both or neither."""
+    has_acc, has_time = "arrival_acceleration_max_deg_s2" in drv, "arrival_time_s" in drv
+    if has_acc != has_time:
+        missing = "arrival_time_s" if has_acc else "arrival_acceleration_max_deg_s2"
+        raise InputError(f"{where}.{missing}: needed with the other arrival key (both or neither)")
+    if not has_acc:
+        return None, 0.0
+    seconds = drv["arrival_time_s"]
+    if not isinstance(seconds, (int, float)) or isinstance(seconds, bool) or not 0 <= seconds <= 1:
+        raise InputError(f"{where}.arrival_time_s: expected a number in [0, 1] s, got {seconds!r}")
+    acc = np.radians(_vector(drv, "arrival_acceleration_max_deg_s2", where, n))
+    for i in range(n):
+        if not 0 < acc[i] <= amax_rad_s2[i] * (1 + 1e-9):
+            raise InputError(
+                f"{where}.arrival_acceleration_max_deg_s2: joint {i + 1} = {math.degrees(acc[i]):g} deg/s^2 "
+                f"is outside (0, {math.degrees(amax_rad_s2[i]):g}] (its acceleration_max_deg_s2)"
+            )
+    return _frozen(np.minimum(acc, amax_rad_s2)), float(seconds)
 
 
 def load_profile(path: str | Path) -> RobotProfile:
