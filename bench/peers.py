@@ -9,8 +9,10 @@ validity and our certified straight-line validator (`daemon.core.line_validator`
 checks edges more coarsely than another. OMPL's planners are followed by OMPL's own path
 simplification; RRTConnect stops at its first solution, PRM and BIT* (asymptotically optimal) run
 for a fixed budget. Every path is then timed by the paper's method (rest at every corner,
-0.2 s settle per intermediate stop), so path quality is compared in seconds of robot motion.
-The physical limit of a query is its direct line ignoring obstacles: max_i t_i,f (eq. 13).
+0.2 s settle per intermediate stop, the last line at the drive's arrival), so path quality is
+compared in seconds of robot motion. The physical limit of a query is its direct line ignoring
+obstacles: max_i t_i,f (eq. 13), each joint alone ending at the drive's arrival (the robot
+profile's, docs/motion-core.md "The final settle") as every timed motion here does.
 
 Timing: on our final paths, our timing against TOPP-RA (rest at every corner, so each line is a
 rest-to-rest problem) and, per line, against Ruckig with phase synchronisation (a straight line in
@@ -35,7 +37,7 @@ from daemon.core.plan import AcaSettings, AriadnesClew, remove_waypoints
 from daemon.core.robot import default_profile
 from daemon.core.scene import default_scene
 from daemon.core.scenegen import aisle_scene, greenhouse_scene
-from daemon.core.timing import joint_minimum_times, time_path, time_segment
+from daemon.core.timing import direct_lower_bound_s, time_path, time_segment
 
 PLANNERS = ("pickd", "pickd (first answer)", "pickd (ACA + removal only)", "OMPL RRTConnect", "OMPL PRM", "OMPL BIT*")
 
@@ -108,12 +110,14 @@ def queries(planner: PickPlanner):
 
 
 def lower_bound_s(profile, a, b) -> float:
-    return float(joint_minimum_times(b - a, profile.velocity_max_rad_s, profile.acceleration_max_rad_s2).final_s.max())
+    """The direct line ignoring obstacles, each joint alone (eq. 13), ending at the drive's arrival."""
+    return direct_lower_bound_s(b - a, profile.velocity_max_rad_s, profile.acceleration_max_rad_s2, profile.arrival)
 
 
 def motion_time_s(profile, path) -> float:
+    """The path with stops, timed our way (eqs. 11-23, the last line at the drive's arrival)."""
     return time_path(
-        path, profile.velocity_max_rad_s, profile.acceleration_max_rad_s2, profile.settle_time_s
+        path, profile.velocity_max_rad_s, profile.acceleration_max_rad_s2, profile.settle_time_s, profile.arrival
     ).motion_time_s
 
 

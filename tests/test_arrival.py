@@ -31,18 +31,18 @@ def _same(a, b) -> bool:
 
 
 def _check_shape(traj, vmax, amax, arrival, dt=2e-4):
-    """Bounds at dense samples and between them (finite differences), the last z seconds within
-    the arrival bounds, at rest at both ends, and the goal reached."""
+    """Bounds at dense samples and between them (finite differences), the braking of the last z
+    seconds within the arrival bounds, at rest at both ends, and the goal reached."""
     acc_arrival, z = arrival
     T = traj.motion_time_s
     t = np.arange(0.0, T + dt, dt)
     q, qd, qdd = traj.sample(t)
     assert np.all(np.abs(qd) <= vmax * (1 + 1e-6) + 1e-9)
     assert np.all(np.abs(qdd) <= amax * (1 + 1e-6) + 1e-9)
-    end = t > T - z + dt
-    assert np.all(np.abs(qdd[end]) <= acc_arrival * (1 + 1e-6) + 1e-9)
+    end = (t > T - z + dt)[:, None] & (qdd * qd < 0)  # braking in the last z seconds
+    assert np.all(np.abs(qdd) <= np.where(end, acc_arrival * (1 + 1e-6) + 1e-9, np.inf))
     fd = np.diff(qd, axis=0) / dt  # between the samples too
-    assert np.all(np.abs(fd[end[1:]]) <= acc_arrival * (1 + 1e-3) + 1e-6)
+    assert np.all(np.abs(fd) <= np.where(end[1:] & end[:-1], acc_arrival * (1 + 1e-3) + 1e-6, np.inf))
     assert np.allclose(q[0], traj.waypoints_rad[0]) and np.allclose(q[-1], traj.waypoints_rad[-1], atol=1e-9)
     assert np.allclose(qd[[0, -1]], 0.0, atol=1e-9)
     assert np.max(np.abs(np.diff(q, axis=0))) <= np.max(vmax) * dt * (1 + 1e-6)  # continuous
@@ -123,6 +123,23 @@ def test_lines_end_within_the_arrival_bounds(profile, delta, vias):
             assert s[0] == pytest.approx(1.0, abs=1e-12)
     last = replace(traj, waypoints_rad=wp[-2:], segments=traj.segments[-1:], start_times_s=np.zeros(1))
     _check_shape(last, v, a, profile.arrival)
+
+
+@pytest.mark.parametrize("delta_rad", [1e-4, 1e-3, 0.01, 0.05, 0.3])
+def test_short_lines_brake_at_the_arrival_bound_throughout(profile, delta_rad):
+    """A line whose whole braking is shorter than z brakes at A_a from its peak (no A phase); its
+    acceleration is not limited (the lag it leaves is undone by the braking that follows)."""
+    v, a = profile.velocity_max_rad_s, profile.acceleration_max_rad_s2
+    wp = np.stack([profile.home_rad, profile.home_rad + [0.0, 0.0, 0.0, delta_rad, 0.0]])
+    traj = time_path(wp, v, a, 0.2, profile.arrival)
+    seg = traj.segments[0]
+    aa = profile.arrival[0][3]
+    # accelerate at a, brake at aa: delta = v^2 / 2 (1/a + 1/aa)
+    peak = math.sqrt(2 * delta_rad / (1 / a[3] + 1 / aa))
+    if peak / aa <= 0.08:
+        assert seg.arrival_s == pytest.approx(peak / aa)
+        assert seg.duration_s == pytest.approx(peak / a[3] + peak / aa)
+    _check_shape(traj, v, a, profile.arrival, dt=min(2e-4, seg.duration_s / 200))
 
 
 def test_the_arrival_costs_a_joint_4_line_about_15_ms(profile):

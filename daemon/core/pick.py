@@ -32,7 +32,7 @@ from daemon.core.robot.kinematics import PickerIk
 from daemon.core.robot.profile import RobotProfile
 from daemon.core.scene import Fruit, Scene
 from daemon.core.smooth import SmoothTrajectory, blend_corners, build_path, time_smooth
-from daemon.core.timing import Trajectory, joint_minimum_times, time_path
+from daemon.core.timing import Trajectory, direct_lower_bound_s, time_path
 from daemon.core.topp import parameterize
 
 
@@ -141,11 +141,12 @@ class PickPlanner:
         return time_path(waypoints, p.velocity_max_rad_s, p.acceleration_max_rad_s2, p.settle_time_s, p.arrival)
 
     def direct_time_s(self, a_rad: np.ndarray, b_rad: np.ndarray) -> np.ndarray:
-        """Single-joint minimum times max_i t_{i,f} (eq. 13) from a to each row of b."""
+        """Single-joint minimum times max_i t_{i,f} (eq. 13) from a to each row of b, each
+        joint ending at the drive's arrival (the profile's) as a motion does."""
         p = self.profile
         delta = np.atleast_2d(b_rad) - a_rad
         return np.array(
-            [joint_minimum_times(d, p.velocity_max_rad_s, p.acceleration_max_rad_s2).final_s.max() for d in delta]
+            [direct_lower_bound_s(d, p.velocity_max_rad_s, p.acceleration_max_rad_s2, p.arrival) for d in delta]
         )
 
     def goal_for(self, start_rad: np.ndarray, target: Target) -> np.ndarray:

@@ -224,9 +224,7 @@ class SmoothTrajectory:
         return q, qd, qdd
 
 
-def time_smooth(
-    path: BlendedPath, velocity_max, acceleration_max, settle_s: float, step: float = 0.01, arrival=None
-):
+def time_smooth(path: BlendedPath, velocity_max, acceleration_max, settle_s: float, step: float = 0.01, arrival=None):
     """The time-optimal parameterisation of a blended path (daemon.core.topp) as a trajectory;
     with `arrival` (the robot profile's) its end at the drive's arrival bounds."""
     from daemon.core.timing import joint_minimum_times

@@ -20,10 +20,11 @@ The arm stops at each via point and the controller settles there (0.2 s on the M
 motion time = sum_k t^k + settle * (number of intermediate stops).
 
 The drive's arrival (not in the paper; docs/motion-core.md, "The final settle"): a motion's last
-line may be given per-joint bounds for its final seconds (the robot profile's arrival), so that a
-drive that trails its reference while braking arrives when its setpoints end. The last line then
-brakes at A up to s' = A_a z and at A_a = min_i a_arrival_i / |Delta_i| for the final z seconds;
-without it (or where A_a >= A) the profile is the paper's.
+line may be given per-joint bounds for its braking in its final seconds (the robot profile's
+arrival), so that a drive that trails its reference while braking arrives when its setpoints end.
+The last line then brakes at A down to s' = A_a z and at A_a = min_i a_arrival_i / |Delta_i| for
+the final z seconds (a line so short that all of its braking fits in z brakes at A_a from its
+peak); without it (or where A_a >= A) the profile is the paper's.
 """
 
 from __future__ import annotations
@@ -64,6 +65,20 @@ def joint_minimum_times(
     final = np.where(dist > _MOVING_RAD, final, 0.0)
     switch = np.where(dist > _MOVING_RAD, switch, 0.0)
     return JointMinimumTimes(switch, final, bang_bang)
+
+
+def direct_lower_bound_s(delta_rad: np.ndarray, velocity_max, acceleration_max, arrival=None) -> float:
+    """No motion from a to a + delta is faster: max_i t_{i,f} (eq. 13), each joint alone; with
+    the drive's `arrival` each joint alone ends in its arrival phase as a last line does."""
+    delta = np.asarray(delta_rad, dtype=float)
+    if arrival is None:
+        return float(joint_minimum_times(delta, velocity_max, acceleration_max).final_s.max())
+    best = 0.0
+    for i in np.flatnonzero(np.abs(delta) > _MOVING_RAD):
+        alone = np.zeros_like(delta)
+        alone[i] = delta[i]
+        best = max(best, time_segment(np.zeros_like(delta), alone, velocity_max, acceleration_max, arrival).duration_s)
+    return best
 
 
 @dataclass(frozen=True)
@@ -156,7 +171,8 @@ def _with_arrival(seg: SegmentTiming, velocity_max, arrival: tuple[np.ndarray, f
         return seg
     vmax = float(np.min(np.asarray(velocity_max, dtype=float)[moving] / dist[moving]))
     va = aa * z
-    v = math.sqrt(a + 0.5 * va * va - 0.5 * a * va * va / aa)
+    v2 = a + 0.5 * va * va - 0.5 * a * va * va / aa  # < 0: the z seconds alone would overshoot
+    v = math.sqrt(v2) if v2 > 0 else 0.0
     if v < va:  # the braking is shorter than z: all of it at A_a
         v = math.sqrt(2.0 * a * aa / (a + aa))
         va = v

@@ -67,7 +67,7 @@ class RobotProfile:
     # planner does not use it (its bound is the acceleration, eq. 3). None: not given.
     effort_max_nm: np.ndarray | None = None
     # The drive's arrival (docs/motion-core.md, "The final settle"): over the last
-    # `arrival_time_s` of a motion no joint accelerates harder than this, so that the drive's
+    # `arrival_time_s` of a motion no joint brakes harder than this, so that the drive's
     # tracking lag at the end of the setpoints is inside the arrival band. None: no such limit
     # (the paper's timing to the end).
     arrival_acceleration_max_rad_s2: np.ndarray | None = None
