@@ -111,7 +111,9 @@ def queries(planner: PickPlanner):
 
 def lower_bound_s(profile, a, b) -> float:
     """The direct line ignoring obstacles, each joint alone (eq. 13), ending at the drive's arrival."""
-    return direct_lower_bound_s(b - a, profile.velocity_max_rad_s, profile.acceleration_max_rad_s2, profile.arrival)
+    return float(
+        direct_lower_bound_s(b - a, profile.velocity_max_rad_s, profile.acceleration_max_rad_s2, profile.arrival)
+    )
 
 
 def motion_time_s(profile, path) -> float:

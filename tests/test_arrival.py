@@ -15,7 +15,7 @@ from hypothesis import strategies as st
 from daemon.core.errors import InputError
 from daemon.core.robot.profile import parse_profile
 from daemon.core.smooth import build_path, time_smooth
-from daemon.core.timing import time_path, time_segment
+from daemon.core.timing import direct_lower_bound_s, time_path, time_segment
 from mk2spec.model import Mk2Model, SimParams
 
 BAND_RAD = math.radians(0.05)  # pickd's default motion.arrival_tolerance_deg
@@ -152,6 +152,23 @@ def test_the_arrival_costs_a_joint_4_line_about_15_ms(profile):
     # A line that joint 4 does not limit hard enough is the paper's.
     slow = np.stack([profile.home_rad, profile.home_rad + [1.0, 0.0, 0.0, 0.2, 0.0]])
     assert _same(time_path(slow, v, a, 0.2, profile.arrival).segments[0], time_path(slow, v, a, 0.2).segments[0])
+
+
+def test_the_direct_bound_is_each_joint_alone_timed_with_its_arrival(profile):
+    """direct_lower_bound_s (vectorised, closed form) = the longest one-joint line's duration."""
+    v, a = profile.velocity_max_rad_s, profile.acceleration_max_rad_s2
+    rng = np.random.default_rng(7)
+    deltas = rng.uniform(-3, 3, (200, 5)) * rng.uniform(0, 1, (200, 1)) ** 3
+    deltas[:5] = np.diag([0.0, 0.2, 1e-4, 2.5, 0.7])  # rows with one joint at rest
+    bounds = direct_lower_bound_s(deltas, v, a, profile.arrival)
+    for d, bound in zip(deltas, bounds, strict=True):
+        alone = []
+        for i in np.flatnonzero(np.abs(d) > 1e-12):
+            e = np.zeros(5)
+            e[i] = d[i]
+            alone.append(time_segment(np.zeros(5), e, v, a, profile.arrival).duration_s)
+        assert bound == pytest.approx(max(alone, default=0.0), rel=1e-12, abs=1e-15)
+    assert np.all(bounds >= direct_lower_bound_s(deltas, v, a) - 1e-15)  # never below eq. 13
 
 
 def test_smooth_motions_end_within_the_arrival_bounds(profile):

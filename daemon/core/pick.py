@@ -145,9 +145,7 @@ class PickPlanner:
         joint ending at the drive's arrival (the profile's) as a motion does."""
         p = self.profile
         delta = np.atleast_2d(b_rad) - a_rad
-        return np.array(
-            [direct_lower_bound_s(d, p.velocity_max_rad_s, p.acceleration_max_rad_s2, p.arrival) for d in delta]
-        )
+        return direct_lower_bound_s(delta, p.velocity_max_rad_s, p.acceleration_max_rad_s2, p.arrival)
 
     def goal_for(self, start_rad: np.ndarray, target: Target) -> np.ndarray:
         """The goal configuration: a joint target as given, else the valid IK solution nearest the start."""

@@ -30,7 +30,7 @@ peak); without it (or where A_a >= A) the profile is the paper's.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -67,18 +67,53 @@ def joint_minimum_times(
     return JointMinimumTimes(switch, final, bang_bang)
 
 
-def direct_lower_bound_s(delta_rad: np.ndarray, velocity_max, acceleration_max, arrival=None) -> float:
+def arrival_profile(dist, velocity_max, acceleration_max, arrival_acceleration, arrival_s):
+    """Rest to rest over `dist` at `acceleration_max`, braking at `arrival_acceleration` for the
+    last `arrival_s` (module docstring), elementwise: (peak velocity, velocity where the arrival
+    phase starts, duration). Distance: v^2 / a - v_a^2 / (2 a) + v_a^2 / (2 b) = dist without a
+    coast; with a coast at the speed limit the rest is covered at it; a braking that fits in z
+    runs at b from the peak."""
+    d, vmax, a, b = (np.asarray(x, dtype=float) for x in (dist, velocity_max, acceleration_max, arrival_acceleration))
+    va = b * arrival_s
+    v2 = a * d + 0.5 * va * va - 0.5 * a * va * va / b  # < 0: the z seconds alone would overshoot
+    v = np.sqrt(np.maximum(v2, 0.0))
+    short = v < va
+    v = np.where(short, np.sqrt(2.0 * d * a * b / (a + b)), v)
+    v = np.minimum(v, vmax)
+    va = np.minimum(np.where(short, v, va), v)
+    covered = v * v / (2 * a) + (v * v - va * va) / (2 * a) + va * va / (2 * b)
+    coast = np.maximum(0.0, d - covered) / np.where(v > 0, v, 1.0)
+    return v, va, v / a + coast + (v - va) / a + va / b
+
+
+def _arrival_profile_1(v_max: float, a: float, b: float, z: float) -> tuple[float, float, float]:
+    """`arrival_profile` for one line over s in [0, 1] in plain floats: a line is timed hundreds
+    of times per plan, where numpy's per-call cost on scalars is most of the work.
+    tests/test_arrival.py checks the two agree."""
+    va = b * z
+    v2 = a + 0.5 * va * va - 0.5 * a * va * va / b
+    v = math.sqrt(v2) if v2 > 0 else 0.0
+    if v < va:
+        v = va = math.sqrt(2.0 * a * b / (a + b))
+    v = min(v, v_max)
+    va = min(va, v)
+    covered = v * v / (2 * a) + (v * v - va * va) / (2 * a) + va * va / (2 * b)
+    coast = max(0.0, 1.0 - covered) / v if v > 0 else 0.0
+    return v, va, v / a + coast + (v - va) / a + va / b
+
+
+def direct_lower_bound_s(delta_rad: np.ndarray, velocity_max, acceleration_max, arrival=None) -> np.ndarray:
     """No motion from a to a + delta is faster: max_i t_{i,f} (eq. 13), each joint alone; with
-    the drive's `arrival` each joint alone ends in its arrival phase as a last line does."""
+    the drive's `arrival` each joint alone ends in its arrival phase as a last line does.
+    Vectorised over the leading axes of delta (..., dof)."""
     delta = np.asarray(delta_rad, dtype=float)
-    if arrival is None:
-        return float(joint_minimum_times(delta, velocity_max, acceleration_max).final_s.max())
-    best = 0.0
-    for i in np.flatnonzero(np.abs(delta) > _MOVING_RAD):
-        alone = np.zeros_like(delta)
-        alone[i] = delta[i]
-        best = max(best, time_segment(np.zeros_like(delta), alone, velocity_max, acceleration_max, arrival).duration_s)
-    return best
+    final = joint_minimum_times(delta, velocity_max, acceleration_max).final_s
+    if arrival is not None and arrival[1] > 0:
+        b = np.minimum(np.asarray(arrival[0], dtype=float), acceleration_max)
+        dist = np.abs(delta)
+        _, _, t = arrival_profile(dist, velocity_max, acceleration_max, b, arrival[1])
+        final = np.where((dist > _MOVING_RAD) & (b < np.asarray(acceleration_max) * (1 - _TOLERANCE)), t, final)
+    return final.max(axis=-1)
 
 
 @dataclass(frozen=True)
@@ -158,37 +193,27 @@ def _trapezoid(path_acceleration: float, path_velocity_max: float) -> tuple[floa
 
 def _with_arrival(seg: SegmentTiming, velocity_max, arrival: tuple[np.ndarray, float]) -> SegmentTiming:
     """The line's profile with its last z seconds at the drive's arrival bound A_a (module
-    docstring), or the paper's where that bound does not bind. Over s in [0, 1]:
-    s'^2 / A (accelerating and braking at A to v) - v_a^2 / (2 A) + v_a^2 / (2 A_a) = 1 without a
-    coast; with a coast at the line's speed limit the rest is covered at it. When even the whole
-    braking at A_a takes less than z, the line brakes at A_a throughout."""
+    docstring; `arrival_profile` over s in [0, 1]), or the paper's where that bound does not bind."""
     acc, z = arrival
-    dist = np.abs(seg.delta_rad)
-    moving = dist > _MOVING_RAD
-    aa = float(np.min(np.asarray(acc, dtype=float)[moving] / dist[moving]))
+    inv = 1.0 / np.maximum(np.abs(seg.delta_rad), _MOVING_RAD)  # a joint at rest bounds nothing
+    aa = float((acc * inv).min())
     a = seg.path_acceleration_1_s2
     if aa >= a * (1 - _TOLERANCE) or z <= 0:
         return seg
-    vmax = float(np.min(np.asarray(velocity_max, dtype=float)[moving] / dist[moving]))
-    va = aa * z
-    v2 = a + 0.5 * va * va - 0.5 * a * va * va / aa  # < 0: the z seconds alone would overshoot
-    v = math.sqrt(v2) if v2 > 0 else 0.0
-    if v < va:  # the braking is shorter than z: all of it at A_a
-        v = math.sqrt(2.0 * a * aa / (a + aa))
-        va = v
-    v = min(v, vmax)
-    va = min(va, v)
-    covered = v * v / (2 * a) + (v * v - va * va) / (2 * a) + va * va / (2 * aa)
-    coast = max(0.0, 1.0 - covered) / v
-    duration = v / a + coast + (v - va) / a + va / aa
-    return replace(
-        seg,
-        duration_s=float(duration),
-        switch_s=float(v / a),
-        path_velocity_peak_1_s=float(v),
-        arrival_s=float(va / aa),
-        arrival_acceleration_1_s2=aa,
-        arrival_cost_s=float(duration - seg.duration_s),
+    v, va, duration = _arrival_profile_1(float((velocity_max * inv).min()), a, aa, z)
+    return SegmentTiming(
+        seg.start_rad,
+        seg.delta_rad,
+        duration,
+        v / a,
+        a,
+        v,
+        seg.profile,
+        seg.limiting_joint,
+        seg.lower_bound_s,
+        va / aa,
+        aa,
+        duration - seg.duration_s,
     )
 
 
