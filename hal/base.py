@@ -122,6 +122,12 @@ class LimitGuard:
             self._explain(cmd)
         self._last, self._last_q = cmd, q
 
+    @property
+    def last_checked_q(self) -> list[float]:
+        """The positions of the command check() passed last, as floats (the backend's encoder
+        takes them from here instead of converting the array again)."""
+        return self._last_q
+
     def _explain(self, cmd: JointCommand) -> None:
         p = self.profile
         q = np.asarray(cmd.position_rad, dtype=float)

@@ -61,11 +61,18 @@ MS_WRAP = 1 << 24  # controller milliseconds on the wire: 24 bits, about 4.7 hou
 NO_TIME = MS_WRAP - 1  # "not yet" (not started, not arrived)
 
 
+def _xor_bytes(body: bytes) -> int:
+    """The XOR of all bytes: the body read as one integer, folded in halves down to 8 bits
+    (a handful of integer operations instead of one Python step per byte: it runs every tick)."""
+    x, width = int.from_bytes(body, "little"), 8 << (len(body) - 1).bit_length() if body else 8
+    while width > 8:
+        width //= 2
+        x = (x >> width) ^ (x & ((1 << width) - 1))
+    return x
+
+
 def checksum(body: bytes) -> str:
-    cs = 0
-    for b in body:
-        cs ^= b
-    return f"{cs:02X}"
+    return f"{_xor_bytes(body):02X}"
 
 
 def _hex24(v: int) -> str:
@@ -75,8 +82,14 @@ def _hex24(v: int) -> str:
 
 
 def _signed24(text: str) -> int:
-    v = int(text, 16)
+    return _signed(int(text, 16))
+
+
+def _signed(v: int) -> int:
     return v - (1 << 24) if v & 0x800000 else v
+
+
+_SETPOINT_FORMAT = b"S%02X" + b"%06X" * AXES
 
 
 def _frame(body: str, end: bytes) -> bytes:
@@ -91,7 +104,15 @@ class SetpointFrame:
     counts: tuple[int, ...]
 
     def encode(self) -> bytes:
-        return _frame("S" + f"{self.seq & 0xFF:02X}" + "".join(_hex24(c) for c in self.counts), b"\r")
+        return encode_setpoint(self.seq, self.counts)
+
+
+def encode_setpoint(seq: int, counts) -> bytes:
+    """SetpointFrame(seq, counts).encode() without the frame object: the stream's every tick."""
+    if len(counts) == AXES and COUNT_MIN <= min(counts) and max(counts) <= COUNT_MAX:
+        raw = _SETPOINT_FORMAT % (seq & 0xFF, *[v & 0xFFFFFF for v in counts])
+        return raw + b"*%02X\r" % _xor_bytes(raw)
+    return _frame("S" + f"{seq & 0xFF:02X}" + "".join(_hex24(v) for v in counts), b"\r")
 
 
 @dataclass(frozen=True)
@@ -236,6 +257,9 @@ class Garbled:
 _HEX = re.compile(rb"\A[0-9A-F]+\Z")
 _CHECKSUM_SUFFIX = re.compile(rb"\*[0-9A-F]{2}\Z")
 _PRINTABLE = re.compile(rb"\A[\x20-\x7e]*\Z")
+_STATE_FRAME = re.compile(
+    rb"\AR([0-9A-F]{2})([0-9A-F]{%d})([0-9A-F]{2})([0-9A-F]{2})([0-9A-F]{2})\*([0-9A-F]{2})\Z" % (6 * AXES)
+)
 
 
 def _check_frame(line: bytes, length: int) -> tuple[bytes | None, str]:
@@ -272,7 +296,17 @@ def parse_controller_line(line: bytes) -> StateFrame | ProgramState | Nak | Prom
             int(f[52:54], 16),
             int(f[54:60], 16),
         )
-    if line[:1] == b"R" and b"*" in line and b" " not in line:
+    good = _STATE_FRAME.match(line)  # the stream's every frame: one match, then the checksum
+    if good is not None and _xor_bytes(line[:-3]) == int(good[6], 16):
+        counts = int(good[2], 16)
+        return StateFrame(
+            int(good[1], 16),
+            tuple(_signed(counts >> (24 * (AXES - 1 - i)) & 0xFFFFFF) for i in range(AXES)),
+            int(good[3], 16),
+            int(good[4], 16),
+            int(good[5], 16),
+        )
+    if line[:1] == b"R" and b"*" in line and b" " not in line:  # not a good frame: why not
         body, why = _check_frame(line, STATE_BYTES - 2)
         if body is None:
             return Garbled(f"state frame: {why}", line)
@@ -338,19 +372,27 @@ class LineSplitter:
         self.overflows = 0
 
     def feed(self, data: bytes) -> list[bytes]:
+        """The lines completed by `data` (empty ones dropped). Cut with bytes methods, not byte by
+        byte: the tick feeds every state frame through here."""
+        parts = data.replace(b"\n", b"\r").split(b"\r")
+        tail = parts.pop()  # after the last line end: the start of a line still to come
         out = []
-        for b in data:
-            if b in (0x0D, 0x0A):
-                if self._buf and not self._discarding:
-                    out.append(bytes(self._buf))
-                self._buf.clear()
+        for part in parts:
+            if self._discarding:  # the rest of a line already counted as an overflow
                 self._discarding = False
-            elif not self._discarding:
-                self._buf.append(b)
-                if len(self._buf) > self.limit:
-                    self._buf.clear()
-                    self._discarding = True
+            else:
+                line = bytes(self._buf) + part if self._buf else part
+                if len(line) > self.limit:
                     self.overflows += 1
+                elif line:
+                    out.append(line)
+            self._buf.clear()
+        if tail and not self._discarding:
+            self._buf += tail
+            if len(self._buf) > self.limit:
+                self._buf.clear()
+                self._discarding = True
+                self.overflows += 1
         return out
 
 

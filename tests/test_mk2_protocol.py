@@ -90,6 +90,61 @@ def test_program_state_frames_round_trip_and_wrap():
     assert len(raw) == wire.PROGRAM_STATE_BYTES and wire.parse_controller_line(raw[:-2]) == st_
 
 
+@settings(max_examples=1000)
+@given(st.binary(max_size=120))
+def test_checksum_is_the_xor_of_the_bytes(raw):
+    x = 0
+    for b in raw:
+        x ^= b
+    assert wire.checksum(raw) == f"{x:02X}"
+
+
+@settings(max_examples=500)
+@given(st.integers(0, 255), counts, st.integers(0, 255), st.integers(0, 255), st.data())
+def test_a_flipped_byte_is_never_a_state_frame(seq, c, status, fault, data):
+    raw = bytearray(wire.StateFrame(seq, c, status, fault).encode()[:-2])
+    i = data.draw(st.integers(0, len(raw) - 1))
+    raw[i] ^= data.draw(st.integers(1, 255))
+    assert not isinstance(wire.parse_controller_line(bytes(raw)), wire.StateFrame)
+
+
+class _ByteAtATimeSplitter:
+    """The splitter's specification, one byte at a time: lines end at CR or LF, empty ones are
+    dropped, a line over `limit` bytes is counted once and dropped up to its end."""
+
+    def __init__(self, limit):
+        self.limit, self.buf, self.discarding, self.overflows = limit, bytearray(), False, 0
+
+    def feed(self, data):
+        out = []
+        for b in data:
+            if b in (0x0D, 0x0A):
+                if self.buf and not self.discarding:
+                    out.append(bytes(self.buf))
+                self.buf.clear()
+                self.discarding = False
+            elif not self.discarding:
+                self.buf.append(b)
+                if len(self.buf) > self.limit:
+                    self.buf.clear()
+                    self.discarding = True
+                    self.overflows += 1
+        return out
+
+
+@settings(max_examples=1000)
+@given(st.lists(st.sampled_from([b"\r", b"\n", b"\r\n", b"x", b"R0A1B", b"*5C", b"y" * 7]), max_size=40), st.data())
+def test_line_splitter_matches_its_byte_at_a_time_specification(pieces, data):
+    stream = b"".join(pieces)
+    cuts = sorted(data.draw(st.lists(st.integers(0, len(stream)), max_size=8)))
+    fast, ref = wire.LineSplitter(limit=10), _ByteAtATimeSplitter(limit=10)
+    got, want = [], []
+    for a, b in zip([0, *cuts], [*cuts, len(stream)], strict=True):
+        got += fast.feed(stream[a:b])
+        want += ref.feed(stream[a:b])
+    assert got == want and fast.overflows == ref.overflows
+
+
 def test_line_splitter_and_overflow():
     sp = wire.LineSplitter(limit=10)
     assert sp.feed(b"ab\rcd\r\n\nef") == [b"ab", b"cd"]

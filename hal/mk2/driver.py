@@ -2,9 +2,16 @@
 
 Set-up (program mode, ACL-style lines): NOECHO, VER (must name an MK2), STAT, CON, HOME when not
 homed, then STREAM <rate>. Every tick `write` sends one checksummed setpoint frame and `read`
-returns the newest state frame the reader thread has parsed. The reader thread owns the port's
-input: it splits lines, parses them (mk2spec.protocol never raises), counts every anomaly and
-hands command replies to the set-up code.
+returns the newest state frame.
+
+Who reads the port: outside streaming (set-up, commands, recovery, reconnection) the reader thread
+owns the port's input: it splits lines, parses them (mk2spec.protocol never raises), counts every
+anomaly and hands command replies to the set-up code. Once streaming, the reader thread parks and
+hands the input to the tick: `read` takes whatever bytes have arrived (one non-blocking os.read,
+never a wait) and parses them itself. So while the arm streams, no other thread of the real-time
+process wants the interpreter lock: a state frame arriving mid-tick (the controller answers each
+setpoint within ~0.1 ms) no longer wakes a thread that takes the lock from the tick. Any end of
+streaming (an error, deactivate, recover, shutdown) hands the input back to the reader first.
 
 Faults, each detected, counted (`stats()`), reported through `on_event` and, when fatal, as a
 HardwareError that makes the supervisor stop the motion: a controller fault or protective stop in
@@ -30,6 +37,7 @@ from hal.end_effector import EndEffector, GripperState
 from hal.link_events import LinkEvents
 from mk2spec import protocol as wire
 
+OUT_BACKLOG_MAX = 4 * wire.SETPOINT_BYTES  # bytes the tick may be behind the port before the link counts as lost
 CHECKSUM_RETRIES = 3  # a command refused for its checksum was not executed: send it again, this often
 
 
@@ -70,6 +78,7 @@ class Mk2SerialHardware(LinkEvents, Hardware):
     ):
         super().__init__(profile)
         self._rpc = profile.rad_per_count  # rad per encoder count: computed once, used every tick
+        self._rpc_list = self._rpc.tolist()
         if mode != self.mode:
             raise ValueError(f"hal.mk2.mode: {mode!r} is not {self.mode!r} (use hal.mk2.open_mk2)")
         if "://" not in url and not os.path.exists(url):
@@ -89,7 +98,7 @@ class Mk2SerialHardware(LinkEvents, Hardware):
         self._lines: queue.Queue = queue.Queue()
         self._state: wire.StateFrame | None = None
         self._state_t = 0.0
-        self._prev: tuple[float, np.ndarray] | None = None
+        self._prev: tuple[float, np.ndarray, int] | None = None
         self._velocity = np.zeros(profile.dof)
         self._seq = 0
         self._stamp0_ns: int | None = None  # the first setpoint's stamp: sequence = ticks since, mod 256
@@ -102,7 +111,13 @@ class Mk2SerialHardware(LinkEvents, Hardware):
         self._link_error: str | None = None
         self._stop = threading.Event()
         self._reader: threading.Thread | None = None
+        self._splitter = wire.LineSplitter()  # the port's input, split into lines: the reader's or the tick's
+        self._input_lock = threading.Lock()  # taken only when the input changes hands, never by a steady tick
+        self._tick_reads_wanted = False
+        self._tick_reads = threading.Event()  # set: the reader has parked, the tick reads the port
+        self._reader_wake = threading.Event()
         self._write_lock = threading.Lock()
+        self._out_backlog = b""  # bytes of a tick's frame the port's buffer did not take yet
         self._command_lock = threading.RLock()  # one command and its reply at a time
         self._late_replies = 0  # prompts still owed by commands that timed out (they may yet come)
         self._streaming = False
@@ -126,9 +141,11 @@ class Mk2SerialHardware(LinkEvents, Hardware):
 
     def _read_loop(self) -> None:
         self._realtime()
-        splitter = wire.LineSplitter()
         backoff = 0.25
         while not self._stop.is_set():
+            if self._tick_reads_wanted:
+                self._park()
+                continue
             port = self._port
             try:
                 if port is None:
@@ -153,11 +170,64 @@ class Mk2SerialHardware(LinkEvents, Hardware):
                 except (serial.SerialException, OSError, ValueError):
                     self._port = None
                 continue
-            for line in splitter.feed(data):
-                self._dispatch(wire.parse_controller_line(line))
-            if splitter.overflows:
-                self.counts["garbled"] += splitter.overflows
-                splitter.overflows = 0
+            self._feed(data)
+
+    def _feed(self, data: bytes) -> None:
+        splitter = self._splitter
+        for line in splitter.feed(data):
+            self._dispatch(wire.parse_controller_line(line))
+        if splitter.overflows:
+            self.counts["garbled"] += splitter.overflows
+            splitter.overflows = 0
+
+    # --- the input changing hands (reader thread <-> tick) ------------------------------------
+    def _park(self) -> None:
+        """The reader thread: hand the input to the tick and sleep until it is handed back."""
+        with self._input_lock:
+            if not self._tick_reads_wanted:
+                return
+            self._tick_reads.set()
+        while self._tick_reads_wanted and not self._stop.is_set():
+            self._reader_wake.wait(1.0)
+            self._reader_wake.clear()
+
+    def _hand_input_to_tick(self) -> None:
+        """Streaming has begun: the reader parks at its next turn (within its 20 ms read timeout);
+        until then the tick keeps taking the states the reader parses."""
+        with self._input_lock:
+            self._tick_reads_wanted = True
+        self._reader_wake.set()
+
+    def _hand_input_to_reader(self) -> None:
+        """Streaming has ended (or is about to): the tick stops reading, the reader takes over."""
+        with self._input_lock:
+            self._tick_reads_wanted = False
+            self._tick_reads.clear()
+        self._reader_wake.set()
+
+    def _poll_input(self) -> None:
+        """The tick's read of the port: what has arrived, without waiting (os.read on the
+        non-blocking descriptor pyserial opened; ports without one, e.g. socket://, through
+        in_waiting). A failure is the link lost: the reader takes the port back to reconnect."""
+        port = self._port
+        try:
+            fd = getattr(port, "fd", None)
+            if fd is not None:
+                data = os.read(fd, 4096)
+            else:
+                waiting = port.in_waiting
+                data = port.read(waiting) if waiting else b""
+        except BlockingIOError:
+            return
+        except (serial.SerialException, OSError, TypeError, AttributeError) as exc:
+            if self._link_error is None:
+                self._link_error = f"link lost on {self.url}: {exc}"
+                self.counts["link_lost"] += 1
+                self._report("link_lost", url=self.url, error=str(exc))
+            self._hand_input_to_reader()
+            return
+        if data:
+            self._feed(data)
 
     def _dispatch(self, msg) -> None:
         if isinstance(msg, wire.StateFrame):
@@ -185,6 +255,7 @@ class Mk2SerialHardware(LinkEvents, Hardware):
 
     def _close_port(self) -> None:
         port, self._port = self._port, None
+        self._out_backlog = b""  # never the rest of an old frame on a new link
         if port is not None:
             try:
                 port.close()
@@ -197,10 +268,40 @@ class Mk2SerialHardware(LinkEvents, Hardware):
             raise HardwareError(f"mk2: {self._link_error or 'port not open'}")
         try:
             with self._write_lock:
+                if self._out_backlog:  # what the tick's last write left, first
+                    data, self._out_backlog = self._out_backlog + data, b""
                 port.write(data)
         except (serial.SerialException, OSError) as exc:
             self._link_error = self._link_error or f"link lost on {self.url}: {exc}"
             raise HardwareError(f"mk2: {self._link_error}") from None
+
+    def _send_from_tick(self, data: bytes) -> None:
+        """The tick's frames: one write on the non-blocking descriptor, never a wait. pyserial's
+        write would wait (up to its write timeout) for the port to drain; a tick must not. What
+        the kernel's buffer did not take goes first next time; more than OUT_BACKLOG_MAX bytes
+        behind is a controller that no longer reads: a lost link."""
+        port = self._port
+        fd = getattr(port, "fd", None)
+        if fd is None or self._link_error:
+            self._send(data)
+            return
+        with self._write_lock:
+            if self._out_backlog:
+                data, self._out_backlog = self._out_backlog + data, b""
+            try:
+                n = os.write(fd, data)
+            except BlockingIOError:
+                n = 0
+            except OSError as exc:
+                self._link_error = self._link_error or f"link lost on {self.url}: {exc}"
+                raise HardwareError(f"mk2: {self._link_error}") from None
+            if n < len(data):
+                self._out_backlog = data[n:]
+                self.counts["write_backlog"] += 1
+                if len(self._out_backlog) > OUT_BACKLOG_MAX:
+                    waiting = len(self._out_backlog)
+                    self._link_error = f"the controller takes no more bytes ({waiting} waiting to go out)"
+                    raise HardwareError(f"mk2: {self._link_error}")
 
     def command(self, text: str) -> list[str]:
         """Send one program-mode command; its reply lines up to the prompt (HardwareError on *** or timeout)."""
@@ -291,6 +392,7 @@ class Mk2SerialHardware(LinkEvents, Hardware):
         self._stamp0_ns, self._last_sent_seq = None, None
         self._state_t = time.monotonic()
         self._unanswered_since = None
+        self._hand_input_to_tick()
 
     # --- lifecycle hooks ------------------------------------------------------------------------
     def _on_configure(self) -> None:
@@ -308,6 +410,7 @@ class Mk2SerialHardware(LinkEvents, Hardware):
         self._start_stream()
 
     def _on_deactivate(self) -> None:
+        self._hand_input_to_reader()
         if self._streaming and not self._link_error:
             try:
                 self._send(wire.ExitStream().encode())
@@ -316,7 +419,10 @@ class Mk2SerialHardware(LinkEvents, Hardware):
         self._streaming = False
 
     def _on_write(self, cmd: JointCommand) -> None:
-        counts = tuple(np.rint(cmd.position_rad / self._rpc).astype(np.int64).tolist())
+        # five floats: plain Python (round() rounds half to even, as np.rint) beats numpy's per-call
+        # cost; the positions as the limit guard just checked them (a list)
+        q = self.guard.last_checked_q
+        counts = [round(x / r) for x, r in zip(q, self._rpc_list, strict=True)]
         # The sequence number counts the loop's ticks, not the frames: a tick the loop skipped (it
         # overran) shows as a gap, and the controller knows how far apart the samples are.
         if self._stamp0_ns is None:
@@ -325,7 +431,7 @@ class Mk2SerialHardware(LinkEvents, Hardware):
         seq = ticks & 0xFF
         if seq == self._last_sent_seq:
             seq = (seq + 1) & 0xFF  # two commands in one tick (not the loop's way): keep them apart
-        self._send(wire.SetpointFrame(seq, counts).encode())
+        self._send_from_tick(wire.encode_setpoint(seq, counts))
         self._sent[seq] = (cmd.position_rad, self._last_sent_seq)
         if self._last_sent_seq is not None:
             if ((seq - self._last_sent_seq) & 0xFF) > 1:
@@ -337,6 +443,8 @@ class Mk2SerialHardware(LinkEvents, Hardware):
             self._unanswered_since = time.monotonic()
 
     def _on_read(self, now_ns: int) -> JointState:
+        if self._tick_reads.is_set():
+            self._poll_input()
         if self._link_error:
             raise HardwareError(f"mk2: {self._link_error}")
         st, t = self._state, self._state_t
@@ -350,11 +458,18 @@ class Mk2SerialHardware(LinkEvents, Hardware):
             )
         if st is None:
             raise HardwareError("mk2: no state frame yet")
-        q = np.array(st.counts, dtype=float) * self._rpc
-        if self._prev is not None and t > self._prev[0]:
-            self._velocity = (q - self._prev[1]) / (t - self._prev[0])
-        if self._prev is None or t > self._prev[0]:
-            self._prev = (t, q)
+        counts = np.array(st.counts)
+        q = counts * self._rpc
+        prev = self._prev
+        if prev is not None and t > prev[0]:
+            # The controller answers setpoint k when it arrives, one stream period after k-1: the
+            # sequence numbers say how far apart two states were taken (the time they were read
+            # says only when the tick got to them).
+            periods = (st.seq - prev[2]) & 0xFF if st.seq >= 0 and prev[2] >= 0 else 0
+            dt = periods / self.rate_hz if periods else t - prev[0]
+            self._velocity = (q - prev[1]) / dt
+        if prev is None or t > prev[0]:
+            self._prev = (t, q, st.seq)
         faults = []
         if st.status & wire.ST_FAULT or st.status & wire.ST_PROTECTIVE_STOP:
             faults.append(st.fault_name or "PROTECTIVE STOP")
@@ -368,7 +483,7 @@ class Mk2SerialHardware(LinkEvents, Hardware):
             t,
             q,
             self._velocity.copy(),
-            np.array(st.counts),
+            counts,
             bool(st.status & wire.ST_IN_POSITION),
             bool(st.status & wire.ST_MOVING),
             tuple(faults),
@@ -377,7 +492,7 @@ class Mk2SerialHardware(LinkEvents, Hardware):
 
     def _gripper_command(self, close: bool) -> None:
         """From the tick: one G frame between two setpoints (6 bytes, never waits for a reply)."""
-        self._send(wire.GripperFrame(close).encode())
+        self._send_from_tick(wire.GripperFrame(close).encode())
         self.counts["gripper_commands"] += 1
 
     def _gripper_code(self) -> int:
@@ -387,8 +502,10 @@ class Mk2SerialHardware(LinkEvents, Hardware):
     def _on_error(self, reason: str) -> None:
         # Stop streaming: the controller's own watchdog brings a moving arm to rest.
         self._streaming = False
+        self._hand_input_to_reader()
 
     def _on_recover(self) -> bool:
+        self._hand_input_to_reader()  # the set-up's replies are the reader's to take
         deadline = time.monotonic() + 10.0
         while self._port is None and time.monotonic() < deadline:  # the reader reopens with back-off
             time.sleep(0.05)
@@ -411,6 +528,7 @@ class Mk2SerialHardware(LinkEvents, Hardware):
 
     def _on_shutdown(self) -> None:
         self._stop.set()
+        self._hand_input_to_reader()
         if self._reader is not None:
             self._reader.join(timeout=2)
         self._close_port()

@@ -1,0 +1,134 @@
+"""The MK2 stream driver's I/O from the tick (hal/mk2/driver.py): while the arm streams, the tick
+reads the port itself and the reader thread is parked, so no other thread of the real-time process
+wants the interpreter lock mid-tick; the tick's writes never wait. Against the simulated firmware on
+a real pty, and a real pty that nobody reads."""
+
+import os
+import sys
+import time
+
+import numpy as np
+import pytest
+import serial
+
+from hal import HardwareError, JointCommand
+from hal.mk2.driver import OUT_BACKLOG_MAX, Mk2SerialHardware
+from mk2spec import protocol as wire
+from tests.daemon_proc import FirmwareProcess
+
+PERIOD_S = 1 / 200
+
+
+def _reader_function(hal) -> str:
+    """The function the reader thread's innermost Python frame is in."""
+    frame = sys._current_frames()[hal._reader.ident]
+    names = []
+    while frame is not None:
+        names.append(frame.f_code.co_name)
+        frame = frame.f_back
+    return "/".join(names)
+
+
+def _ticks(hal, n: int, q) -> list:
+    z = np.zeros(len(q))
+    states = []
+    for _ in range(n):
+        now = time.monotonic_ns()
+        hal.write(JointCommand(q, z, z, now))
+        states.append(hal.read(now))
+        time.sleep(PERIOD_S)
+    return states
+
+
+@pytest.fixture
+def streaming(profile):
+    fw = FirmwareProcess("--pty", "PTY")
+    hal = Mk2SerialHardware(profile, url=fw.device, baud=115200, rate_hz=200, reply_timeout_s=0.3)
+    try:
+        hal.configure()
+        hal.activate()
+        yield hal
+    finally:
+        hal.shutdown()
+        fw.stop()
+
+
+def _wait(predicate, timeout_s: float = 2.0) -> bool:
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        if predicate():
+            return True
+        time.sleep(0.005)
+    return predicate()
+
+
+def test_while_streaming_the_tick_reads_and_the_reader_waits(streaming):
+    hal = streaming
+    q = hal.read(time.monotonic_ns()).position_rad.copy()
+    assert _wait(hal._tick_reads.is_set), "the reader never handed the port's input to the tick"
+    before = hal.stats().get("states", 0)
+    states = _ticks(hal, 100, q)
+    # every setpoint answered, read by the tick itself (the reader is parked: no state on its own)
+    assert hal.stats()["states"] - before >= 95
+    assert "_park" in _reader_function(hal)
+    assert max(abs(s.position_rad - q).max() for s in states[10:]) < 1e-3
+    answered = [s for s in states[10:] if s.reference_rad is not None]
+    assert len(answered) >= 80  # states pair with the setpoints they answer, by sequence number
+
+    # an error hands the input back: the reader runs again, and recovery's commands get their replies
+    hal.on_error("test")
+    assert not hal._tick_reads.is_set()
+    assert _wait(lambda: "_park" not in _reader_function(hal))
+    assert hal.recover()
+    assert _wait(hal._tick_reads.is_set)
+    q = hal.read(time.monotonic_ns()).position_rad.copy()
+    before = hal.stats()["states"]
+    _ticks(hal, 40, q)
+    assert hal.stats()["states"] - before >= 35
+
+
+def _drain(fd: int) -> bytes:
+    """Everything the pty's master side has to give, until it stays empty for 0.1 s."""
+    os.set_blocking(fd, False)
+    got, quiet_since = b"", time.monotonic()
+    while time.monotonic() - quiet_since < 0.1:
+        try:
+            got += os.read(fd, 1 << 16)
+            quiet_since = time.monotonic()
+        except BlockingIOError:
+            time.sleep(0.005)
+    return got
+
+
+def test_a_tick_write_never_waits_for_a_port_nobody_reads(profile):
+    """A controller that stopped reading: the tick's writes return at once; once more than
+    OUT_BACKLOG_MAX bytes wait to go out, the link counts as lost (pyserial's own write would
+    have blocked the tick for its write timeout)."""
+    master, slave = os.openpty()
+    port = serial.Serial(os.ttyname(slave), 115200, timeout=0.02, write_timeout=0.5)
+    hal = Mk2SerialHardware(profile, url=os.ttyname(slave), baud=115200, rate_hz=200)
+    hal._port = port
+    frame = wire.SetpointFrame(1, (0,) * wire.AXES).encode()
+    worst_s, sent = 0.0, 0
+    try:
+        with pytest.raises(HardwareError, match=r"mk2: the controller takes no more bytes \(\d+ waiting to go out\)"):
+            for _ in range(1_000_000):
+                t0 = time.perf_counter()
+                try:
+                    hal._send_from_tick(frame)
+                finally:
+                    worst_s = max(worst_s, time.perf_counter() - t0)
+                sent += 1
+        assert sent * len(frame) > 1000  # the kernel's buffer took what it could first
+        assert len(hal._out_backlog) > OUT_BACKLOG_MAX
+        assert worst_s < 0.05  # never pyserial's 0.5 s write timeout
+        # what is left goes first once the port drains: the next frame is not cut into it
+        _drain(master)
+        hal._link_error = None
+        backlog = hal._out_backlog
+        hal._send_from_tick(frame)
+        assert hal._out_backlog == b""
+        assert _drain(master).endswith(backlog + frame)
+    finally:
+        port.close()
+        os.close(master)
