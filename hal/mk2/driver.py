@@ -187,8 +187,10 @@ class Mk2SerialHardware(LinkEvents, Hardware):
             if not self._tick_reads_wanted:
                 return
             self._tick_reads.set()
-        while self._tick_reads_wanted and not self._stop.is_set():
-            self._reader_wake.wait(1.0)
+        # Until handed back (_tick_reads cleared, even if the tick is wanted again since: then the
+        # read loop parks anew and sets it again).
+        while self._tick_reads.is_set() and not self._stop.is_set():
+            self._reader_wake.wait()  # no timeout: a periodic wake would take the lock from a tick
             self._reader_wake.clear()
 
     def _hand_input_to_tick(self) -> None:
