@@ -1,7 +1,8 @@
 """Real-time loop benchmark: pickd's tick timing, idle and under load, as pickd runs it.
 
     python -m bench.loop [--seconds 60] [--rate 250] [--priority 50] [--hogs 2]
-                         [--backends floor,sim,mk2-stream] [--sched fifo,normal] [--loads idle,load] [--write-docs]
+                         [--backends floor,sim,mk2-stream] [--sched fifo,normal] [--loads idle,load]
+                         [--cpu auto,none] [--write-docs]
 
 Every row starts a real pickd (its real-time process, the simulated MK2 as a process of its own
 for `sim`, or `python -m firmware_sim --pty` behind the `mk2` stream backend at 230400 baud) and
@@ -10,6 +11,10 @@ back through the control socket (the planning worker at nice 0) while `--hogs` C
 processes at normal priority run beside it (the cart's vision system). "fifo" asks for
 SCHED_FIFO `--priority` (as the systemd unit permits); "normal" runs pickd without real-time
 privileges (setpriv drops CAP_SYS_NICE and CAP_IPC_LOCK), as an unprivileged user would.
+
+`--cpu` runs each pickd row with those `[loop] cpu` settings (daemon/rt/cpus.py): "auto" (the
+default: the real-time process and the simulated controller on the last CPU, the rest of pickd off
+it), "none" (the kernel places everything), or a CPU number.
 
 Backend "floor" is no pickd at all: bench.floor's bare SCHED_FIFO sleeper beside the same hogs,
 what the machine does to any real-time wake-up (on a virtual machine: the hypervisor's steal).
@@ -146,12 +151,15 @@ def measure_floor(sched: str, load: str, seconds: float, rate_hz: float, priorit
     }
 
 
-def measure(backend: str, sched: str, load: str, seconds: float, rate_hz: float, priority: int, hogs: int) -> dict:
+def measure(
+    backend: str, sched: str, load: str, seconds: float, rate_hz: float, priority: int, hogs: int, cpu: str = "auto"
+) -> dict:
     if backend == "floor":
         return measure_floor(sched, load, seconds, rate_hz, priority, hogs)
     work = Path(tempfile.mkdtemp(prefix="bench-loop-"))
     prio = priority if sched == "fifo" else 0
-    config = f"[loop]\nrate_hz = {rate_hz:g}\nrealtime_priority = {prio}\n"
+    cpu_value = cpu if cpu.isdigit() else f'"{cpu}"'
+    config = f"[loop]\nrate_hz = {rate_hz:g}\nrealtime_priority = {prio}\ncpu = {cpu_value}\n"
     with contextlib.ExitStack() as stack:
         if backend == "mk2-stream":
             device = stack.enter_context(firmware_on_pty(max(priority - 1, 1)))
@@ -177,9 +185,10 @@ def measure(backend: str, sched: str, load: str, seconds: float, rate_hz: float,
     else:
         shutil.rmtree(work, ignore_errors=True)
     lp = st["loop"]
+    placed = "" if cpu == "none" else f", on CPU {','.join(map(str, lp.get('cpus') or []))}"
     return {
         "backend": backend,
-        "sched": lp["scheduling"],
+        "sched": lp["scheduling"] + placed,
         "load": "idle" if load == "idle" else f"plans back to back + {hogs} hogs",
         "ticks": lp["ticks"] - start["ticks"],
         "all_ticks": lp["ticks"],
@@ -188,6 +197,16 @@ def measure(backend: str, sched: str, load: str, seconds: float, rate_hz: float,
         "state": st["state"],
         "fault": st.get("fault"),
     }
+
+
+def _print_row(backend: str, r: dict) -> None:
+    print(
+        f"  {backend} {r['sched']} {r['load']}: {r['all_ticks']} ticks, missed {r['missed_deadlines']}, "
+        f"lateness p99 {r['lateness_p99_us']:.0f} us (max {r['lateness_max_us']:.0f}), "
+        f"work p99 {r['work_p99_us']:.0f} us, {r['plans']} plans, state {r['state']}",
+        file=sys.stderr,
+        flush=True,
+    )
 
 
 def main() -> None:
@@ -199,6 +218,7 @@ def main() -> None:
     ap.add_argument("--backends", default="floor,sim,mk2-stream", help="floor: the platform's own (bench.floor)")
     ap.add_argument("--sched", default="fifo,normal")
     ap.add_argument("--loads", default="idle,load")
+    ap.add_argument("--cpu", default="auto", help="[loop] cpu settings to run each row with: auto, none, a CPU")
     ap.add_argument("--write-docs", action="store_true")
     ap.add_argument("--section", default="loop", help="the docs/benchmarks.md section to write")
     args = ap.parse_args()
@@ -206,15 +226,10 @@ def main() -> None:
     for backend in args.backends.split(","):
         for sched in args.sched.split(","):
             for load in args.loads.split(","):
-                r = measure(backend, sched, load, args.seconds, args.rate, args.priority, args.hogs)
-                rows.append(r)
-                print(
-                    f"  {backend} {r['sched']} {r['load']}: {r['all_ticks']} ticks, missed {r['missed_deadlines']}, "
-                    f"lateness p99 {r['lateness_p99_us']:.0f} us, work p99 {r['work_p99_us']:.0f} us, "
-                    f"{r['plans']} plans, state {r['state']}",
-                    file=sys.stderr,
-                    flush=True,
-                )
+                for cpu in ["-"] if backend == "floor" else args.cpu.split(","):
+                    r = measure(backend, sched, load, args.seconds, args.rate, args.priority, args.hogs, cpu)
+                    rows.append(r)
+                    _print_row(backend, r)
     lines = [
         "| backend | scheduling | load | ticks | lateness p50 / p99 / max (us) | missed deadlines | "
         "tick work p50 / p99 / max (us) | plans | state after |",
@@ -233,7 +248,10 @@ def main() -> None:
         args.section,
         f"python -m bench.loop --seconds {args.seconds:g} --rate {args.rate:g} --priority "
         f"{args.priority} --hogs {args.hogs} --backends {args.backends} --sched {args.sched} "
-        f"--loads {args.loads} --write-docs" + (f" --section {args.section}" if args.section != "loop" else ""),
+        f"--loads {args.loads}"
+        + (f" --cpu {args.cpu}" if args.cpu != "auto" else "")
+        + " --write-docs"
+        + (f" --section {args.section}" if args.section != "loop" else ""),
         "\n".join(lines),
         args.write_docs,
     )

@@ -149,9 +149,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--params", default="{}", help="mk2spec.model.SimParams as JSON")
     ap.add_argument("--initial-deg")
     ap.add_argument("--priority", type=int, default=60)
+    ap.add_argument("--cpu", type=int, help="run on this CPU only")
     args = ap.parse_args(argv)
     _die_with_parent()
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if args.cpu is not None:
+        os.sched_setaffinity(0, {args.cpu})
     take_realtime(args.priority)
     profile = load_profile(args.profile) if args.profile else default_profile()
     params = SimParams(**json.loads(args.params))

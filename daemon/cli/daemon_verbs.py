@@ -208,7 +208,9 @@ def cmd_demo(args) -> int:
             lp = c.call("status").get("loop")
             if lp:
                 print(
-                    f"loop {lp['rate_hz']:.0f} Hz, {lp['scheduling']}, memory {lp['memory']}: {lp['ticks']} ticks, "
+                    f"loop {lp['rate_hz']:.0f} Hz, {lp['scheduling']}, memory {lp['memory']}"
+                    + (f", CPU {','.join(map(str, lp['cpus']))}" if lp.get("cpus") else "")
+                    + f": {lp['ticks']} ticks, "
                     f"{lp['missed_deadlines']} missed deadlines, lateness p99 {lp['lateness_p99_us']:.0f} us "
                     f"(max {lp['lateness_max_us']:.0f}), tick work p99 {lp['work_p99_us']:.0f} us"
                 )

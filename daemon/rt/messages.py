@@ -79,6 +79,7 @@ class Init:
     settings: RtSettings
     start_fault: str | None = None  # come up in FAULT with this reason
     lock_memory: bool = True
+    cpu: int | None = None  # run on this CPU only (daemon.rt.cpus); None: wherever pickd runs
 
 
 @dataclass(frozen=True)

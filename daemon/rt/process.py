@@ -1,6 +1,7 @@
 """The real-time process: `python -m daemon.rt.process CMD_FD OUT_FD`, started by pickd.
 
-It reads its Init from CMD_FD, then, in this order: takes SCHED_FIFO for itself when permitted
+It reads its Init from CMD_FD, then, in this order: moves to its own CPU when pickd gave it one
+(daemon/rt/cpus.py), takes SCHED_FIFO for itself when permitted
 (threads it starts inherit it), opens and activates the HAL, locks its memory (mlockall) when
 permitted, freezes and switches off the cyclic garbage collector, and runs the loop in its main
 thread. Each tick reads whatever commands have arrived (never waiting for one still on its way),
@@ -30,6 +31,7 @@ from daemon.rt import messages as m
 from daemon.rt.channel import KIND_EVENT, FrameReader, FrameWriter
 from daemon.rt.clock import MonotonicClock
 from daemon.rt.controller import RtController
+from daemon.rt.cpus import run_on
 from daemon.rt.loop import RealTimeLoop, take_realtime
 
 MCL_CURRENT, MCL_FUTURE = 1, 2
@@ -79,6 +81,8 @@ def main(argv: list[str]) -> int:
     os.set_blocking(cmd_fd, False)
     writer = FrameWriter(out_fd)
     sink = PipeSink(writer)
+    if init.cpu is not None:
+        run_on(init.cpu)  # before the HAL starts its threads: they inherit it
     scheduling = take_realtime(init.realtime_priority)
     sys.setswitchinterval(0.0005)  # the link's reader threads hand the interpreter back quickly
 
@@ -134,6 +138,7 @@ def main(argv: list[str]) -> int:
         pid=os.getpid(),
         scheduling=scheduling,
         memory=memory,
+        cpus=sorted(os.sched_getaffinity(0)),
         gc="frozen, off while running",
         backend=hal.backend,
     )

@@ -230,6 +230,7 @@ class Supervisor(RtFollower):
                 "scheduling": self.rt_info.get("scheduling", "unknown"),
                 "memory": self.rt_info.get("memory", "unknown"),
                 "pid": self.rt_info.get("pid"),
+                "cpus": self.rt_info.get("cpus"),  # where the real-time process runs
                 "ticks": s.ticks,
                 "overruns": s.overruns,
                 "missed_deadlines": s.missed_deadlines,

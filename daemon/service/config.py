@@ -9,6 +9,7 @@
     realtime_priority = 50          # SCHED_FIFO priority of the real-time process; 0 = normal scheduling
     dead_after_s = 0.5              # a real-time process that has not ticked for this long: FAULT
     lock_memory = true              # mlockall in the real-time process, when permitted
+    cpu = "auto"                    # the real-time process's own CPU: "auto" (the last one), "none" or a number
     [robot]
     profile = ""                    # path to a profile TOML; "" = the shipped MK2
     [scene]
@@ -56,6 +57,7 @@ from typing import Any
 
 from daemon.core.errors import InputError
 from daemon.core.tomlfile import load_toml
+from daemon.rt.cpus import real_time_cpu
 
 DEFAULT_PATH = Path("/etc/pickd/pickd.toml")
 
@@ -88,6 +90,7 @@ class Config:
     realtime_priority: int = 50
     dead_after_s: float = 0.5  # no tick for this long while the real-time process lives: FAULT
     lock_memory: bool = True
+    rt_cpu: int | str = "auto"  # daemon.rt.cpus.real_time_cpu's setting
     profile_path: Path | None = None
     scene_path: Path | None = None
     margin_m: float = 0.01
@@ -125,6 +128,7 @@ _SCHEMA: dict[str, dict[str, tuple[type, ...]]] = {
         "realtime_priority": (int,),
         "dead_after_s": (int, float),
         "lock_memory": (bool,),
+        "cpu": (int, str),
     },
     "robot": {"profile": (str,)},
     "scene": {"file": (str,)},
@@ -230,6 +234,7 @@ def parse_config(data: dict, source: str) -> Config:
         scene_path=path("scene.file", True),
         dead_after_s=float(values.get("loop.dead_after_s", 0.5)),
         lock_memory=bool(values.get("loop.lock_memory", True)),
+        rt_cpu=values.get("loop.cpu", "auto"),
         margin_m=float(values.get("planner.margin_m", 0.01)),
         budget_s=float(values.get("planner.budget_s", 2.0)),
         wall_limit_s=float(values.get("planner.wall_limit_s", 10.0)),
@@ -244,6 +249,10 @@ def parse_config(data: dict, source: str) -> Config:
         raise InputError(
             f"{source}: loop.realtime_priority: expected 0 (normal) to 99, got {kwargs['realtime_priority']}"
         )
+    try:
+        real_time_cpu(kwargs["rt_cpu"], os.sched_getaffinity(0))
+    except ValueError as exc:
+        raise InputError(f"{source}: {exc}") from None
     if not 0 <= kwargs["planner_nice"] <= 19:
         raise InputError(f"{source}: planner.nice: expected 0 (the default) to 19, got {kwargs['planner_nice']}")
     if not 0 <= kwargs["optimize_rounds"] <= 1000:

@@ -31,6 +31,7 @@ from daemon.core.errors import PickdError
 from daemon.core.robot import default_profile, load_profile
 from daemon.core.scene import default_scene, load_scene
 from daemon.rt import messages as m
+from daemon.rt.cpus import keep_off, real_time_cpu
 from daemon.rt.link import ProcessRt
 from daemon.runtime.cycle import CycleRunSettings
 from daemon.runtime.planworker import PlanningWorker
@@ -106,6 +107,9 @@ class Daemon:
     def __init__(self, cfg, log, config_path: str | None = None, overrides: dict | None = None):
         self.cfg, self.log = cfg, log
         self.config_path, self.overrides = config_path, overrides or {}
+        # Before any thread or child starts (they inherit it): the rest of pickd off the real-time CPU.
+        self.rt_cpu = real_time_cpu(cfg.rt_cpu, os.sched_getaffinity(0))
+        self.cpus = keep_off(self.rt_cpu) if self.rt_cpu is not None else os.sched_getaffinity(0)
         self.notifier = Notifier()
         self.marker = CrashMarker(cfg.state_dir)
         crashed = self.marker.previous()
@@ -155,6 +159,7 @@ class Daemon:
             self.supervisor.settings.realtime(),
             start_fault,
             self.cfg.lock_memory,
+            self.rt_cpu,
         )
 
     def _on_event(self, ev: m.Event) -> None:
@@ -199,6 +204,7 @@ class Daemon:
             str(self.cfg.profile_path) if self.cfg.profile_path else None,
             settings,
             priority=max(self.cfg.realtime_priority - 1, 0),
+            cpu=self.rt_cpu,
         )
 
     def _watch_sim(self) -> None:
@@ -277,6 +283,8 @@ class Daemon:
             rt_pid=info.get("pid"),
             scheduling=info.get("scheduling"),
             memory=info.get("memory"),
+            rt_cpu=self.rt_cpu,
+            pickd_cpus=sorted(self.cpus),
             state=self.supervisor.describe_state(),
             systemd=self.notifier.enabled,
             watchdog_interval_ms=self.notifier.watchdog_interval_ns / 1e6,
@@ -305,6 +313,7 @@ class Daemon:
             "state_dir",
             "dead_after_s",
             "lock_memory",
+            "rt_cpu",
         ):
             if getattr(new, key) != getattr(old, key):
                 self.log.warning("reload_needs_restart", key=key)

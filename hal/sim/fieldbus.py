@@ -222,7 +222,7 @@ class SimulatedController:
     on it; pickd keeps its own copies of those ends, so a real-time process that dies can be
     replaced and find the arm where the controller stopped it."""
 
-    def __init__(self, profile_path: str | None, settings: dict, priority: int = 60):
+    def __init__(self, profile_path: str | None, settings: dict, priority: int = 60, cpu: int | None = None):
         settings = dict(settings)
         initial = settings.pop("initial_deg", None)
         sim_params(settings)  # bad settings fail here, before anything starts
@@ -243,6 +243,8 @@ class SimulatedController:
         ]
         if profile_path:
             cmd += ["--profile", str(profile_path)]
+        if cpu is not None:  # beside the real-time process, on its CPU: a drive's own CPU, as near as we get
+            cmd += ["--cpu", str(cpu)]
         if initial is not None:
             cmd.append("--initial-deg=" + ",".join(str(float(v)) for v in initial))  # "=": a value may be negative
         self.proc = subprocess.Popen(cmd, pass_fds=(sp_r, st_w, theirs.fileno()), stdin=subprocess.DEVNULL)

@@ -1,0 +1,67 @@
+"""Which CPU the real-time side runs on: one core of its own, the rest of pickd kept off it.
+
+On this kind of machine (a VM: docs/benchmarks.md) a real-time wake-up is late when the vCPU its
+timer fires on is busy with the host's work for another process of ours, for example the memory
+a plan allocates. With `[loop] cpu`, the real-time process (and the simulated controller, which
+stands for hardware with a CPU of its own) run on that CPU only; pickd's main process and its
+planning worker run on the others. Other programs (the vision system) are not ours to place:
+SCHED_FIFO puts the tick ahead of them on its CPU. On the cart, the systemd unit can give the
+real-time CPU to pickd alone (CPUAffinity=, or isolcpus on the kernel's command line).
+"""
+
+from __future__ import annotations
+
+import os
+
+AUTO, NONE = "auto", "none"
+
+
+def real_time_cpu(setting: int | str, allowed: set[int], field: str = "loop.cpu") -> int | None:
+    """The CPU for the real-time side, or None for no placement.
+
+    `setting`: "auto" (the highest-numbered of the allowed CPUs, when there are two or more),
+    "none", or a CPU number, which must be one of `allowed` (this process's affinity) and leave
+    another for the rest of pickd."""
+    if setting == NONE:
+        return None
+    if setting == AUTO:
+        return max(allowed) if len(allowed) >= 2 else None
+    if isinstance(setting, bool) or not isinstance(setting, int):
+        raise ValueError(f'{field}: expected "auto", "none" or a CPU number, got {setting!r}')
+    if setting not in allowed:
+        raise ValueError(f"{field}: CPU {setting} is not one pickd may run on (allowed: {_cpus(allowed)})")
+    if len(allowed) < 2:
+        raise ValueError(f"{field}: CPU {setting} would leave no CPU for the rest of pickd (allowed: {_cpus(allowed)})")
+    return setting
+
+
+def _cpus(cpus: set[int]) -> str:
+    return ", ".join(str(c) for c in sorted(cpus))
+
+
+def keep_off(cpu: int) -> set[int]:
+    """Move every thread of this process off `cpu` (threads started later inherit it); the set it
+    runs on now."""
+    rest = os.sched_getaffinity(0) - {cpu}
+    for tid in _threads():
+        try:
+            os.sched_setaffinity(tid, rest)
+        except OSError:  # a thread that ended meanwhile
+            pass
+    return rest
+
+
+def run_on(cpu: int) -> None:
+    """This process (all its threads, and those it starts later) on `cpu` only."""
+    for tid in _threads():
+        try:
+            os.sched_setaffinity(tid, {cpu})
+        except OSError:
+            pass
+
+
+def _threads() -> list[int]:
+    try:
+        return [int(t) for t in os.listdir("/proc/self/task")]
+    except OSError:
+        return [0]
