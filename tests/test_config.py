@@ -31,8 +31,10 @@ def test_backend_settings_and_overrides(tmp_path):
         (
             {"loop": {"rate": 250}},
             r"loop.rate: unknown key \(known: rate_hz, max_consecutive_overruns, realtime_priority, "
-            r"dead_after_s, lock_memory\)",
+            r"dead_after_s, lock_memory, cpu\)",
         ),
+        ({"loop": {"cpu": "fast"}}, r"loop.cpu: expected \"auto\", \"none\" or a CPU number, got 'fast'"),
+        ({"loop": {"cpu": 4096}}, r"loop.cpu: CPU 4096 is not one pickd may run on \(allowed: "),
         ({"planner": {"nice": -5}}, r"planner.nice: expected 0 \(the default\) to 19, got -5"),
         (
             {"planner": {"optimize_rounds": -1}},

@@ -5,7 +5,9 @@ a real pty, and a real pty that nobody reads."""
 
 import os
 import sys
+import threading
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -13,6 +15,7 @@ import serial
 
 from hal import HardwareError, JointCommand
 from hal.mk2.driver import OUT_BACKLOG_MAX, Mk2SerialHardware
+from hal.mk2.program import open_mk2
 from mk2spec import protocol as wire
 from tests.daemon_proc import FirmwareProcess
 
@@ -132,3 +135,30 @@ def test_a_tick_write_never_waits_for_a_port_nobody_reads(profile):
     finally:
         port.close()
         os.close(master)
+
+
+def _thread_cpu_s(tid: int) -> float:
+    """A thread's CPU time (user + system) from /proc, in seconds."""
+    fields = Path(f"/proc/self/task/{tid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def test_program_mode_threads_sleep_while_the_link_is_down(profile):
+    """The controller gone: the poller waits for its next poll time instead of spinning (a
+    SCHED_FIFO thread spinning starves the reader that would reconnect, on a CPU they share)."""
+    fw = FirmwareProcess("--pty", "PTY")
+    hal = open_mk2(profile, mode="program", url=fw.device, baud=9600, reply_timeout_s=0.3)
+    try:
+        hal.configure()
+        hal.activate()
+        fw.stop()
+        assert _wait(lambda: hal.stats().get("link_lost", 0) >= 1, 5.0)
+        time.sleep(0.3)
+        threads = {t.name: t.native_id for t in threading.enumerate() if t.name in ("mk2-reader", "mk2-program")}
+        assert set(threads) == {"mk2-reader", "mk2-program"}
+        before = {name: _thread_cpu_s(tid) for name, tid in threads.items()}
+        time.sleep(1.0)
+        used = {name: _thread_cpu_s(tid) - before[name] for name, tid in threads.items()}
+        assert all(s < 0.2 for s in used.values()), used
+    finally:
+        hal.shutdown()

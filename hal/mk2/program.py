@@ -176,9 +176,14 @@ class Mk2ProgramHardware(Mk2SerialHardware):
 
     def _maybe_poll(self) -> None:
         now = time.monotonic()
-        if now < self._next_poll or self._port is None or self._link_error:
+        if now < self._next_poll:
             return
+        # The next poll's time moves on even while the link is down: left in the past, it made the
+        # worker's wait for jobs time out at once, a SCHED_FIFO thread spinning (on a CPU shared
+        # with the link's reader, which then never ran to reconnect).
         self._next_poll = max(self._next_poll + 1.0 / self.poll_hz, now)
+        if self._port is None or self._link_error:
+            return
         self._send_poll()
 
     def _send_poll(self) -> None:
