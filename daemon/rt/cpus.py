@@ -1,8 +1,9 @@
 """Which CPU the real-time side runs on: one core of its own, the rest of pickd kept off it.
 
-On this kind of machine (a VM: docs/benchmarks.md) a real-time wake-up is late when the vCPU its
-timer fires on is busy with the host's work for another process of ours, for example the memory
-a plan allocates. With `[loop] cpu`, the real-time process (and the simulated controller, which
+On this kind of machine (a VM: docs/benchmarks.md) the loop is seen waking late again and again
+for ~150 ms, its own work normal and no steal counted; what holds its CPU then is not known from
+inside the guest, but keeping pickd's own heavy work (planning, records, the server) off that CPU
+halved the missed deadlines, measured. With `[loop] cpu`, the real-time process (and the simulated controller, which
 stands for hardware with a CPU of its own) run on that CPU only; pickd's main process and its
 planning worker run on the others. Other programs (the vision system) are not ours to place:
 SCHED_FIFO puts the tick ahead of them on its CPU. On the cart, the systemd unit can give the
@@ -43,25 +44,23 @@ def keep_off(cpu: int) -> set[int]:
     """Move every thread of this process off `cpu` (threads started later inherit it); the set it
     runs on now."""
     rest = os.sched_getaffinity(0) - {cpu}
-    for tid in _threads():
-        try:
-            os.sched_setaffinity(tid, rest)
-        except OSError:  # a thread that ended meanwhile
-            pass
+    _place_every_thread(rest)
     return rest
 
 
 def run_on(cpu: int) -> None:
     """This process (all its threads, and those it starts later) on `cpu` only."""
-    for tid in _threads():
-        try:
-            os.sched_setaffinity(tid, {cpu})
-        except OSError:
-            pass
+    _place_every_thread({cpu})
 
 
-def _threads() -> list[int]:
+def _place_every_thread(cpus: set[int]) -> None:
+    """sched_setaffinity acts on one thread: every thread of this process, each in turn."""
     try:
-        return [int(t) for t in os.listdir("/proc/self/task")]
+        tids = [int(t) for t in os.listdir("/proc/self/task")]
     except OSError:
-        return [0]
+        tids = [0]
+    for tid in tids:
+        try:
+            os.sched_setaffinity(tid, cpus)
+        except OSError:  # a thread that ended meanwhile
+            pass

@@ -154,10 +154,7 @@ class Mk2SerialHardware(LinkEvents, Hardware):
                 if data and port.in_waiting:
                     data += port.read(port.in_waiting)
             except (serial.SerialException, OSError, TypeError, AttributeError) as exc:
-                if self._link_error is None:
-                    self._link_error = f"link lost on {self.url}: {exc}"
-                    self.counts["link_lost"] += 1
-                    self._report("link_lost", url=self.url, error=str(exc))
+                self._lose_link(exc)
                 self._close_port()
                 if self._stop.wait(backoff):
                     return
@@ -171,6 +168,14 @@ class Mk2SerialHardware(LinkEvents, Hardware):
                     self._port = None
                 continue
             self._feed(data)
+
+    def _lose_link(self, exc: Exception) -> None:
+        """The port failed under a read (the reader's or the tick's): the link is lost, counted and
+        reported once, until a reconnect or a recover clears it."""
+        if self._link_error is None:
+            self._link_error = f"link lost on {self.url}: {exc}"
+            self.counts["link_lost"] += 1
+            self._report("link_lost", url=self.url, error=str(exc))
 
     def _feed(self, data: bytes) -> None:
         splitter = self._splitter
@@ -222,10 +227,7 @@ class Mk2SerialHardware(LinkEvents, Hardware):
         except BlockingIOError:
             return
         except (serial.SerialException, OSError, TypeError, AttributeError) as exc:
-            if self._link_error is None:
-                self._link_error = f"link lost on {self.url}: {exc}"
-                self.counts["link_lost"] += 1
-                self._report("link_lost", url=self.url, error=str(exc))
+            self._lose_link(exc)
             self._hand_input_to_reader()
             return
         if data:
