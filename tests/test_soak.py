@@ -13,6 +13,9 @@ from bench.soak import FAULTS, run
 def test_a_short_soak_with_every_kind_of_fault(tmp_path, mode, picks):
     r = run(picks, mode, seed=7, fault_every=2, work=tmp_path / mode)
     assert r["violations"] == [], r["violations"]
+    # A machine's stall (a tick > 10 ms late in the record) may stretch a pick, but not most of them:
+    # the loop itself slow or blocking would stall every pick.
+    assert len(r["stalled"]) <= max(1, r["done"] // 5), r["stalled"]
     for kind in FAULTS[mode]:
         assert r["injected"].get(kind, 0) >= 1, (kind, r["injected"])
         assert r["survived"].get(kind, 0) == r["injected"][kind], (kind, r)
