@@ -6,10 +6,10 @@
 Started by pickd for the `sim` backend, before the real-time process, and outliving it (as an
 arm's controller outlives a crashed host): a real-time process that dies leaves it without
 setpoints, and its own watchdog stops the arm. Every 1 ms: apply the control messages and the
-setpoints that have arrived (each valid at its tick's deadline: the model extrapolates from
-there), step the physics to now (mk2spec.model, eq. 1 per link with its PID), send a state.
-It runs SCHED_FIFO when permitted (the hardware it stands for has its own CPU) and exits when
-pickd does.
+setpoints that have arrived (each valid at its tick's deadline, with the look-ahead rows that
+follow it: the model's buffer runs them, then extrapolates), step the physics to now
+(mk2spec.model, eq. 1 per link with its PID), send a state. It runs SCHED_FIFO when permitted
+(the hardware it stands for has its own CPU) and exits when pickd does.
 """
 
 from __future__ import annotations
@@ -27,7 +27,7 @@ import numpy as np
 
 from daemon.core.robot import default_profile, load_profile
 from firmware_sim.realtime import take_realtime
-from mk2spec.fieldbus import SETPOINT, pack_state
+from mk2spec.fieldbus import SETPOINT_HEAD, SETPOINT_ROW_BYTES, pack_state
 from mk2spec.model import Mk2Model, SimParams
 
 
@@ -100,20 +100,31 @@ def serve(model: Mk2Model, setpoint_fd: int, state_fd: int, control: socket.sock
                     break
         except BlockingIOError:
             pass
-        n = len(buf) // SETPOINT.size
-        for i in range(n):
-            rec = SETPOINT.unpack_from(buf, i * SETPOINT.size)
-            stamp_s = (rec[0] - t0) * 1e-9
-            d = model.profile.dof
+        used = 0
+        d = model.profile.dof
+        while len(buf) - used >= SETPOINT_HEAD.size:
+            stamp_ns, ahead_step_ns, n_ahead = SETPOINT_HEAD.unpack_from(buf, used)
+            end = used + SETPOINT_HEAD.size + (1 + n_ahead) * SETPOINT_ROW_BYTES
+            if len(buf) < end:
+                break  # the rest of this record is still on its way
+            # bytes(): a view into buf would keep it from shrinking below
+            rows = np.frombuffer(bytes(buf[used + SETPOINT_HEAD.size : end]), "<f8").reshape(1 + n_ahead, 3 * d)
+            used = end
+            stamp_s = (stamp_ns - t0) * 1e-9
             # A controller with a CPU of its own would have taken each setpoint when it came; this
             # process may have been starved: catch the physics up to each setpoint's time first,
             # so neither the motion nor the watchdog sees a gap the host did not leave.
             model.advance_to(stamp_s)
             model.set_setpoint(
-                np.array(rec[1 : 1 + d]), np.array(rec[1 + d : 1 + 2 * d]), np.array(rec[1 + 2 * d :]), stamp_s=stamp_s
+                rows[0, :d],
+                rows[0, d : 2 * d],
+                rows[0, 2 * d :],
+                stamp_s=stamp_s,
+                ahead=rows[1:] if n_ahead else None,
+                ahead_step_s=ahead_step_ns * 1e-9,
             )
-        if n:
-            del buf[: n * SETPOINT.size]
+        if used:
+            del buf[:used]
         now = time.monotonic_ns()
         model.advance_to((now - t0) * 1e-9)
         s = model.state()

@@ -55,6 +55,10 @@ class JointCommand:
     velocity_rad_s: np.ndarray
     acceleration_rad_s2: np.ndarray
     stamp_ns: int  # the daemon's monotonic clock when the command was made
+    # The setpoints that follow, ahead_step_ns apart (row j at stamp_ns + (j + 1) * ahead_step_ns),
+    # each [q, q', q''] (daemon.rt.table): a backend with a buffer sends them; checked like the rest
+    ahead: np.ndarray | None = None
+    ahead_step_ns: int = 0
 
 
 @dataclass(frozen=True)
@@ -99,6 +103,10 @@ class LimitGuard:
         self._hi = (p.position_max_rad + self.position_slack_rad).tolist()
         self._vmax = (p.velocity_max_rad_s * self.velocity_slack).tolist()
         self._last_q: list[float] | None = None
+        # The look-ahead's bounds, a row [q, q', q''] at a time (q'' is bounded by the plan's check)
+        n = p.dof
+        self._row_lo = np.concatenate((self._lo, -np.array(self._vmax), np.full(n, -np.inf)))
+        self._row_hi = np.concatenate((self._hi, self._vmax, np.full(n, np.inf)))
 
     def check(self, cmd: JointCommand) -> None:
         """Refuse (LimitViolation, nothing sent) a command outside the profile. The test that passes
@@ -120,7 +128,44 @@ class LimitGuard:
                     break
         if not ok:
             self._explain(cmd)
+        if cmd.ahead is not None and len(cmd.ahead):
+            self._check_ahead(cmd)
         self._last, self._last_q = cmd, q
+
+    def _check_ahead(self, cmd: JointCommand) -> None:
+        """The look-ahead rows: each within the bounds, none implying (from the row before it, the
+        first from the command itself) a velocity above the profile's. Vectorised: ~5 us a tick."""
+        rows = cmd.ahead
+        n = self.profile.dof
+        if rows.ndim != 2 or rows.shape[1] != 3 * n or not cmd.ahead_step_ns > 0:
+            raise LimitViolation(f"setpoint look-ahead: expected rows of {3 * n} values a positive step apart")
+        inside = (rows >= self._row_lo) & (rows <= self._row_hi)  # NaN: False
+        q = rows[:, :n]
+        steps = np.abs(np.diff(q, axis=0, prepend=np.asarray(cmd.position_rad, dtype=float)[None, :]))
+        slow = steps <= np.asarray(self._vmax) * (cmd.ahead_step_ns * 1e-9)
+        if inside.all() and slow.all():
+            return
+        outside = np.argwhere(~inside)
+        if not len(outside):
+            j, i = (int(v) for v in np.argwhere(~slow)[0])
+            what = f"jumps {math.degrees(steps[j, i]):.3f} deg in {cmd.ahead_step_ns * 1e-6:.1f} ms"
+        else:
+            j, col = (int(v) for v in outside[0])
+            i = col % n
+            p = self.profile
+            if col < n:
+                what = (
+                    f"position {math.degrees(rows[j, col]):.3f} deg is outside "
+                    f"[{math.degrees(p.position_min_rad[i]):.1f}, {math.degrees(p.position_max_rad[i]):.1f}] deg"
+                )
+            else:
+                what = (
+                    f"velocity {math.degrees(rows[j, col]):.2f} deg/s exceeds "
+                    f"{math.degrees(p.velocity_max_rad_s[i]):.1f} deg/s"
+                )
+        raise LimitViolation(
+            f"setpoint look-ahead row {j + 1} (+{(j + 1) * cmd.ahead_step_ns * 1e-6:.0f} ms): joint {i + 1} {what}"
+        )
 
     @property
     def last_checked_q(self) -> list[float]:
@@ -163,6 +208,7 @@ class Hardware(ABC):
 
     backend = "abstract"
     streams_setpoints = True  # False: motions go through run_trajectory (program mode)
+    takes_ahead = False  # True: the controller buffers the setpoints that follow (JointCommand.ahead)
     end_effector = None  # hal.end_effector.EndEffector where the backend drives a gripper
 
     def __init__(self, profile: RobotProfile):

@@ -1,13 +1,19 @@
 """The records of the sim backend's fieldbus (hal.sim.fieldbus <-> firmware_sim.fieldbus): one
-fixed-size setpoint record per tick, one fixed-size state record per physics step."""
+setpoint record per tick, one fixed-size state record per physics step.
+
+A setpoint record: SETPOINT_HEAD (the tick's deadline, the step between look-ahead rows, their
+number n), then 1 + n rows of 3 DOF little-endian doubles [q, q', q'']: the setpoint valid at the
+deadline, then the n that follow it (row j at deadline + j * step), which the controller's buffer
+follows if the next record is late."""
 
 from __future__ import annotations
 
 import struct
 
 DOF = 5
-SETPOINT = struct.Struct(f"<q{3 * DOF}d")
-SETPOINT_STAMP = struct.Struct("<q")  # SETPOINT's head (the HAL packs the vectors with numpy)
+SETPOINT_HEAD = struct.Struct("<qqH")  # stamp_ns, step_ns, look-ahead rows (the rows: numpy)
+SETPOINT_ROW_BYTES = 3 * DOF * 8
+AHEAD_ROWS_MAX = 64  # a record is at most 64 rows of look-ahead (a controller's buffer is finite)
 # sent_ns, t_s, q, v, the reference the controller followed at t_s, counts, flags, fault bits,
 # the gripper's state (mk2spec.gripper code)
 STATE = struct.Struct(f"<qd{3 * DOF}d{DOF}qBBB")

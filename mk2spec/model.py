@@ -5,8 +5,11 @@ and |theta_i'| <= vmax_i (eqs. 5, 7: the motor supply voltage). The controller i
 industrial drive does: a PID position loop per link at a fixed rate (1 kHz by default) on the
 encoder reading (quantised to the profile's counts), with velocity feed-forward from the setpoint
 stream and acceleration (torque) feed-forward, and a velocity estimate filtered from the encoder
-differences. Between two setpoints the reference is extrapolated with the setpoint's velocity and
-acceleration for at most `max_extrapolation_s`, then at constant velocity until the watchdog.
+differences. A setpoint may come with look-ahead rows (the setpoints that follow it, one step
+apart: a drive's interpolation buffer); between two setpoints the reference runs through them, and
+from the last row it has (the setpoint itself without look-ahead) it is extrapolated with that
+row's velocity and acceleration for at most `max_extrapolation_s`, then at constant velocity until
+the watchdog. So a host that stalls for less than its look-ahead leaves the motion as planned.
 Without the acceleration feed-forward a feedback loop cannot follow a profile that already uses
 the whole torque (eq. 13 makes the limiting link do exactly that): it would lag by about 2 / wn,
 50 ms.
@@ -161,6 +164,8 @@ class Mk2Model:
         self.sp_vel = np.zeros(n)
         self.sp_acc = np.zeros(n)
         self.sp_t = 0.0
+        self.sp_ahead: np.ndarray | None = None  # (n, 3 dof) rows after the setpoint, sp_step_s apart
+        self.sp_step_s = 0.0
         self.last_setpoint_t = -math.inf
         self.protective_stop = False
         self.stop_ref = self.sp_pos.copy()
@@ -185,11 +190,18 @@ class Mk2Model:
         velocity_rad_s: np.ndarray | None = None,
         acceleration_rad_s2: np.ndarray | None = None,
         stamp_s: float | None = None,
+        ahead: np.ndarray | None = None,
+        ahead_step_s: float = 0.0,
     ) -> bool:
         """Accept a setpoint valid at `stamp_s` (default: the model's current time, which lags the
-        caller's clock by up to one physics step); refused (False) during a protective stop."""
+        caller's clock by up to one physics step), with the look-ahead rows [q, q', q''] that
+        follow it `ahead_step_s` apart; refused (False) during a protective stop."""
         if self.protective_stop:
             return False
+        if ahead is not None and len(ahead) and ahead_step_s > 0:
+            self.sp_ahead, self.sp_step_s = np.array(ahead, dtype=float), float(ahead_step_s)
+        else:
+            self.sp_ahead = None
         self.sp_pos = np.array(position_rad, dtype=float)
         zero = np.zeros_like(self.sp_pos)
         self.sp_vel = zero if velocity_rad_s is None else np.array(velocity_rad_s, dtype=float)
@@ -208,6 +220,7 @@ class Mk2Model:
         self.sp_pos = self.counts * self.rad_per_count
         self.sp_vel[:] = 0.0
         self.sp_acc[:] = 0.0
+        self.sp_ahead = None
         self.integral[:] = 0.0
         self.last_setpoint_t = self.t
         return True
@@ -221,15 +234,19 @@ class Mk2Model:
         if self.protective_stop:
             return self.stop_ref, self.stop_vel, self.stop_acc
         ahead = self.t - self.sp_t
+        p0, v0, a0 = self.sp_pos, self.sp_vel, self.sp_acc
+        rows = self.sp_ahead
+        if rows is not None and ahead >= self.sp_step_s:  # the buffer's row j - 1 is at sp_t + j * step
+            j = min(int(ahead / self.sp_step_s + 1e-9), len(rows))
+            d = p0.shape[0]
+            row = rows[j - 1]
+            p0, v0, a0 = row[:d], row[d : 2 * d], row[2 * d :]
+            ahead -= j * self.sp_step_s
         limit = self.params.max_extrapolation_s
         if ahead <= limit:
-            return (
-                self.sp_pos + self.sp_vel * ahead + 0.5 * self.sp_acc * ahead * ahead,
-                self.sp_vel + self.sp_acc * ahead,
-                self.sp_acc,
-            )
-        v_end = self.sp_vel + self.sp_acc * limit
-        p_end = self.sp_pos + self.sp_vel * limit + 0.5 * self.sp_acc * limit * limit
+            return p0 + v0 * ahead + 0.5 * a0 * ahead * ahead, v0 + a0 * ahead, a0
+        v_end = v0 + a0 * limit
+        p_end = p0 + v0 * limit + 0.5 * a0 * limit * limit
         return p_end + v_end * (ahead - limit), v_end, self._zero
 
     def start_protective_stop(self, reason: str | None) -> None:
@@ -262,12 +279,14 @@ class Mk2Model:
             ref = self.reference_source(self.t)
             if ref is not None:
                 self.sp_pos, self.sp_vel, self.sp_acc = ref
+                self.sp_ahead = None
                 self.sp_t = self.last_setpoint_t = self.t
         if self.protective_stop:
             self.stop_ref, self.stop_vel, self.stop_acc = self._stop_profile(self.t + dt - self._stop_t0)
             if not self.faults and not np.any(self.stop_vel):  # an abort, at rest: hold there
                 self.protective_stop = False
                 self.sp_pos, self.sp_vel, self.sp_acc = self.stop_ref, self._zero, self._zero
+                self.sp_ahead = None
                 self.sp_t = self.last_setpoint_t = self.t
         ref, vff, aff = self._reference()
         err = ref - self.counts * self.rad_per_count

@@ -90,6 +90,32 @@ def test_the_table_holds_every_tick_of_each_line_on_the_grid(traj):
         build_table(traj, 0.0)
 
 
+def test_each_tick_hands_on_the_rows_that_follow_it(traj):
+    """The look-ahead: a tick streaming row k hands on rows k+1 .. k+n ([q, q', q''] each), and past
+    a line's end the end held at rest, which is what the setpoints do there."""
+    period = 0.004
+    table = build_table(traj, period, ahead_s=0.040)
+    assert table.ahead_rows == 10
+    ex = Executor(traj, table=table)
+    ex.start(0.0)
+    seg = table.segments[0]
+    for k in (0, 7, seg.rows - 3):
+        sp = ex.step(k * period, False)
+        assert sp.phase == Phase.SEGMENT and sp.ahead.shape == (10, 15)
+        for j in range(10):
+            row = k + 1 + j
+            if row < seg.rows:
+                want = np.concatenate((seg.position_rad[row], seg.velocity_rad_s[row], seg.acceleration_rad_s2[row]))
+            else:
+                want = np.concatenate((seg.end_rad, np.zeros(10)))
+            assert np.array_equal(sp.ahead[j], want), (k, j)
+    sp = ex.step(seg.rows * period, False)  # the line is over: a hold, nothing ahead
+    assert sp.phase == Phase.SETTLE and sp.ahead is None
+    assert build_table(traj, period, ahead_s=0.0).ahead_rows == 0
+    with pytest.raises(ValueError, match="ahead_s must be >= 0 s"):
+        build_table(traj, period, ahead_s=-0.01)
+
+
 def test_stop_decelerates_along_the_line_within_bounds(traj, profile):
     ex = Executor(traj, period_s=0.001)
     ex.start(0.0)

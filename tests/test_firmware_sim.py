@@ -115,3 +115,41 @@ def test_without_torque_headroom_the_arm_lags(profile):
         samples = _stream(Mk2Model(profile, SimParams(torque_headroom=headroom)), traj, T)
         errs[headroom] = max(np.max(np.abs(q - st.position_rad)) for _, q, st in samples)
     assert errs[1.0] > 3 * errs[1.2]
+
+
+def _stream_table(model, table, gap_s: tuple[float, float], with_ahead: bool, period_s=0.004):
+    """Stream one line's table rows, none in the gap [t0, t1) (the host stalled); the true
+    positions at every tick."""
+    seg = table.segments[0]
+    out = []
+    for k in range(seg.rows + 60):
+        t = k * period_s
+        model.advance_to(t)
+        if not gap_s[0] <= t < gap_s[1]:
+            r = min(k, seg.rows)
+            row = seg.packed[r]
+            ahead = seg.packed[r + 1 : r + 1 + table.ahead_rows] if with_ahead and k < seg.rows else None
+            model.set_setpoint(row[:5], row[5:10], row[10:], stamp_s=t, ahead=ahead, ahead_step_s=period_s)
+        out.append(model.state().true_position_rad)
+    return np.array(out)
+
+
+@pytest.mark.parametrize("gap_at", [0.25, 0.5, 0.8])
+def test_a_host_stall_shorter_than_the_look_ahead_leaves_the_motion_as_planned(profile, gap_at):
+    """The host sends nothing for 32 ms (a stalled loop): with the look-ahead rows the drive runs
+    the line as if it had streamed on; without them it extrapolates the last setpoint and the arm
+    leaves the planned motion (and needs time to settle back)."""
+    from daemon.rt.table import build_table
+
+    wp = np.stack([profile.home_rad, profile.home_rad + np.radians([40, -25, 30, 50, 20])])
+    traj = time_path(wp, profile.velocity_max_rad_s, profile.acceleration_max_rad_s2, 0.2, profile.arrival)
+    table = build_table(traj, 0.004, ahead_s=0.040)
+    t0 = round(gap_at * traj.motion_time_s / 0.004) * 0.004
+    gap = (t0, t0 + 0.032)
+    plain = _stream_table(Mk2Model(profile), table, (-1.0, -1.0), True)
+    ahead = _stream_table(Mk2Model(profile), table, gap, True)
+    extrapolated = _stream_table(Mk2Model(profile), table, gap, False)
+    dev_ahead_deg = np.degrees(np.abs(ahead - plain).max())
+    dev_extrapolated_deg = np.degrees(np.abs(extrapolated - plain).max())
+    assert dev_ahead_deg < 1e-6, dev_ahead_deg  # the same motion, to rounding
+    assert dev_extrapolated_deg > 0.1, dev_extrapolated_deg  # 0.18-0.46 deg, two encoder counts and more

@@ -63,6 +63,40 @@ def test_a_jump_implying_excess_velocity_is_refused(hw, profile):
         hw.write(_cmd(jump, t=5_000_000))
 
 
+def test_every_look_ahead_row_is_checked_like_the_setpoint(hw, profile):
+    """The rows a command hands on leave the daemon too: one outside a joint's range, one with a
+    velocity above the profile's, one jumping from the row before: refused, named, nothing sent."""
+    home = profile.home_rad
+    hw.write(_cmd(home, t=1_000_000))
+
+    def ahead(q_deg_offsets, v=None):
+        rows = np.zeros((len(q_deg_offsets), 15))
+        rows[:, :5] = home + np.radians(q_deg_offsets)
+        if v is not None:
+            rows[:, 5:10] = v
+        return rows
+
+    step = [[0.0, 0.0, 0.1 * j, 0.0, 0.0] for j in range(1, 5)]  # 0.1 deg per 4 ms = 25 deg/s
+    good = JointCommand(home, np.zeros(5), np.zeros(5), 5_000_000, ahead(step), 4_000_000)
+    hw.write(good)
+    out = ahead(step)
+    out[2, 1] = np.radians(31.0)  # joint 2 tops out at 30 deg
+    with pytest.raises(LimitViolation, match=r"row 3 \(\+12 ms\): joint 2 position 31.000 deg is outside \[-125.0, 30"):
+        hw.write(JointCommand(home, np.zeros(5), np.zeros(5), 9_000_000, out, 4_000_000))
+    fast = np.zeros(5)
+    fast[0] = np.radians(160.0)
+    with pytest.raises(LimitViolation, match=r"row 1 \(\+4 ms\): joint 1 velocity 160.00 deg/s exceeds 150.0 deg/s"):
+        hw.write(JointCommand(home, np.zeros(5), np.zeros(5), 9_000_000, ahead(step, fast), 4_000_000))
+    jump = ahead(step)
+    jump[3, 2] += np.radians(1.0)  # 1 deg in 4 ms = 250 deg/s > 140
+    with pytest.raises(LimitViolation, match=r"row 4 \(\+16 ms\): joint 3 jumps 1.100 deg in 4.0 ms"):
+        hw.write(JointCommand(home, np.zeros(5), np.zeros(5), 9_000_000, jump, 4_000_000))
+    nan = ahead(step)
+    nan[0, 4] = np.nan
+    with pytest.raises(LimitViolation, match=r"row 1 \(\+4 ms\): joint 5 position nan"):
+        hw.write(JointCommand(home, np.zeros(5), np.zeros(5), 9_000_000, nan, 4_000_000))
+
+
 def test_error_path_leaves_the_arm_stopped_and_recover_needs_rest(hw, profile):
     hw.write(_cmd(profile.home_rad, t=1_000_000))
     hw.on_error("test")
@@ -72,3 +106,36 @@ def test_error_path_leaves_the_arm_stopped_and_recover_needs_rest(hw, profile):
     st = hw.read(500_000_000)
     assert "HOST_ERROR" in st.faults and not st.moving
     assert hw.recover() and hw.lifecycle.value == "active"
+
+
+def test_the_model_runs_the_look_ahead_it_was_handed(hw, profile):
+    """Setpoints that stop coming after one with look-ahead: the simulated drive's reference runs
+    through the rows it was handed, one every 4 ms (here: braking to rest), not on at the last
+    setpoint's velocity as it would without them."""
+    home = profile.home_rad
+    hw.write(_cmd(home, t=1_000_000))
+    v0 = np.radians(20.0)  # joint 1 at 20 deg/s, braking at 1000 deg/s^2: at rest after 20 ms
+    a = -np.radians(1000.0)
+    rows = np.zeros((8, 15))
+    for j in range(8):
+        tau = min(0.004 * (j + 1), 0.020)
+        rows[j, 0] = home[0] + v0 * tau + 0.5 * a * tau * tau
+        rows[j, 1:5] = home[1:]
+        rows[j, 5] = v0 + a * tau
+        rows[j, 10] = a if tau < 0.020 else 0.0
+    v = np.zeros(5)
+    v[0] = v0
+    acc = np.zeros(5)
+    acc[0] = a
+    hw.write(JointCommand(home, v, acc, 5_000_000, rows, 4_000_000))
+    m = hw.model
+    t_sp = m.sp_t
+    for j in range(1, 9):
+        m.advance_to(t_sp + 0.004 * j)
+        ref, vel, _ = m._reference()
+        assert abs(m.t - (t_sp + 0.004 * j)) < 1e-9
+        assert np.allclose(ref, rows[j - 1, :5], atol=1e-12) and np.allclose(vel, rows[j - 1, 5:10]), j
+    rest_deg = np.degrees(rows[-1, 0] - home[0])
+    assert abs(rest_deg - 0.2) < 1e-9  # v0^2 / 2|a|: where the rows bring it to rest
+    hw.write(JointCommand(rows[-1, :5], np.zeros(5), np.zeros(5), 45_000_000))
+    assert m.sp_ahead is None  # a setpoint without look-ahead clears the buffer

@@ -1,6 +1,7 @@
 """Hardware-in-the-loop: pickd and pickctl as real processes on the simulated MK2."""
 
 import json
+import os
 import signal
 import time
 
@@ -104,6 +105,38 @@ def test_stop_through_pickctl(daemon):
             time.sleep(0.05)
     assert st["last_result"]["outcome"] == "stopped"
     assert np.max(np.abs(st["velocity_deg_s"])) < 0.6  # at rest: the estimate dithers by ~a count per 2 ms
+
+
+def test_a_real_time_process_stalled_mid_move_leaves_the_motion_as_computed(daemon):
+    """The loop stood still for 25 ms mid-move (SIGSTOP: what a loaded machine did to it, docs/
+    execution.md): the simulated drive ran the look-ahead rows it had been handed, the loop took
+    the line up again where the clock was, and the pick is done in its computed time."""
+    rt = daemon.rt_pid()
+    with daemon.client() as c:
+        plan = c.call("execute", to_deg=[40, -115, 60, 140, 20])  # one line, 0.89 s
+        started = time.monotonic()
+        # Late in its braking, where a drive extrapolating the last setpoint overshoots the most
+        # (+7.8% without the look-ahead) but ending well before the arrival, which a stalled loop
+        # would see late whatever the drive did.
+        time.sleep(max(0.0, plan["motion_time_s"] - 0.085 - (time.monotonic() - started)))
+        os.kill(rt, signal.SIGSTOP)
+        time.sleep(0.025)
+        os.kill(rt, signal.SIGCONT)
+        deadline = time.monotonic() + 10
+        while (st := c.call("status"))["state"] != "IDLE" and time.monotonic() < deadline:
+            time.sleep(0.05)
+    result = st["last_result"]
+    assert result["outcome"] == "done" and result["fault"] is None, result
+    late_ms = max(s["lateness_us"] for s in iter_topic(_record(daemon, result), "/setpoints")) * 1e-3
+    assert late_ms >= 15.0, late_ms  # the stall is in the record
+    assert abs(result["measured_s"] / result["computed_s"] - 1) <= 0.03, (result, late_ms)
+
+
+def _record(daemon, result):
+    deadline = time.monotonic() + 10
+    while not (got := read_records(result["record"]))[1] and time.monotonic() < deadline:
+        time.sleep(0.05)
+    return got[0]
 
 
 def test_sigkill_mid_motion_leaves_a_readable_log(daemon, tmp_path):

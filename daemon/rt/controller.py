@@ -87,6 +87,8 @@ class RtController:
         self.faults_seen: set[str] = set()
         self._now_ns: int | None = None
         self._zero = np.zeros(profile.dof)
+        self._takes_ahead = bool(getattr(hal, "takes_ahead", False))
+        self._period_ns = int(round(settings.period_s * 1e9))
         self._following_max = profile.following_error_max_rad.tolist()
         self._recovering: threading.Thread | None = None
         self._recover_result: list[bool] = []
@@ -381,7 +383,12 @@ class RtController:
             sp = Setpoint(self.hold_rad, self._zero, self._zero, 0, Phase.DONE)
         if self.hal.lifecycle == Lifecycle.ACTIVE and streaming:
             try:
-                self.hal.write(JointCommand(sp.position_rad, sp.velocity_rad_s, sp.acceleration_rad_s2, now_ns))
+                ahead = sp.ahead if self._takes_ahead else None
+                self.hal.write(
+                    JointCommand(
+                        sp.position_rad, sp.velocity_rad_s, sp.acceleration_rad_s2, now_ns, ahead, self._period_ns
+                    )
+                )
                 self.last_setpoint = sp
                 self.hold_rad = sp.position_rad
             except LimitViolation as exc:

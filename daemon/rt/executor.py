@@ -32,6 +32,9 @@ class Setpoint:
     acceleration_rad_s2: np.ndarray
     segment: int  # 0-based
     phase: Phase
+    # The rows after this one, one period apart ([q, q', q''] each; SegmentTable.packed), for a
+    # controller that buffers them; None where what follows is not known (a hold, a stop)
+    ahead: np.ndarray | None = None
 
 
 class SettleTimeout(Exception):
@@ -102,8 +105,14 @@ class Executor(_Execution):
             k = self._row(now_s)
             if k < seg.rows:
                 k = max(k, 0)
+                ahead = seg.packed[k + 1 : k + 1 + self.table.ahead_rows] if self.table.ahead_rows else None
                 return Setpoint(
-                    seg.position_rad[k], seg.velocity_rad_s[k], seg.acceleration_rad_s2[k], self.segment, self.phase
+                    seg.position_rad[k],
+                    seg.velocity_rad_s[k],
+                    seg.acceleration_rad_s2[k],
+                    self.segment,
+                    self.phase,
+                    ahead,
                 )
             self.phase, self.settle_start_s = Phase.SETTLE, now_s
             return self._hold(seg.end_rad)

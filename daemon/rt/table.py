@@ -8,6 +8,12 @@ time in whole periods, so the grid never drifts.
 
 Besides q, q' and q'' the table keeps the path parameter s and s' of each row: a stop on the line
 (`Executor.stop`) starts from them.
+
+The look-ahead: each line's rows are also kept packed, one row [q, q', q''] after another, followed
+by `ahead_rows` rows holding the line's end at rest (what the setpoints do there: hold it until the
+arm is in position). A tick that streams row k can hand the controller rows k+1 .. k+ahead_rows in
+one slice, so a controller with a buffer (the simulated MK2's fieldbus: a drive's interpolation
+buffer) follows the line itself through a stall of the host up to `ahead_s` long.
 """
 
 from __future__ import annotations
@@ -89,6 +95,8 @@ class SegmentTable:
     duration_s: float
     path_acceleration_1_s2: float
     curve: CurveStop | None = None  # a smooth motion: how to stop on its path (s, s' are its arc length)
+    # (rows + ahead_rows, 3 dof): row k is [q, q', q''] at tau = k * period, then the end held
+    packed: np.ndarray | None = None
 
     @property
     def rows(self) -> int:
@@ -99,6 +107,7 @@ class SegmentTable:
 class SetpointTable:
     period_s: float
     segments: tuple[SegmentTable, ...]
+    ahead_rows: int = 0  # rows of look-ahead each tick can hand on (SegmentTable.packed)
 
     @property
     def rows(self) -> int:
@@ -109,14 +118,22 @@ class SetpointTable:
         return sum(
             a.nbytes
             for seg in self.segments
-            for a in (seg.position_rad, seg.velocity_rad_s, seg.acceleration_rad_s2, seg.s, seg.sd_1_s)
+            for a in (seg.position_rad, seg.velocity_rad_s, seg.acceleration_rad_s2, seg.s, seg.sd_1_s, seg.packed)
+            if a is not None
         )
 
 
-def build_table(trajectory: Trajectory, period_s: float) -> SetpointTable:
-    """Sample every segment of the trajectory on the loop's grid (vectorised, once per plan)."""
+AHEAD_S = 0.040  # the look-ahead: under the simulated MK2's 50 ms watchdog, over the stalls seen (~33 ms)
+
+
+def build_table(trajectory: Trajectory, period_s: float, ahead_s: float = AHEAD_S) -> SetpointTable:
+    """Sample every segment of the trajectory on the loop's grid (vectorised, once per plan), with
+    `ahead_s` of look-ahead rows after each line's end."""
     if not period_s > 0:
         raise ValueError(f"setpoint table: period must be > 0 s, got {period_s}")
+    if not ahead_s >= 0:
+        raise ValueError(f"setpoint table: ahead_s must be >= 0 s, got {ahead_s}")
+    ahead_rows = math.ceil(ahead_s / period_s - 1e-9)
     out = []
     for seg in trajectory.segments:
         rows = max(1, math.ceil(seg.duration_s / period_s - 1e-9))  # every tau = k * period < t^k
@@ -134,7 +151,11 @@ def build_table(trajectory: Trajectory, period_s: float) -> SetpointTable:
                 s.copy(),
                 sd.copy(),
             ]
-        for a in arrays:
+        dof = delta.shape[0]
+        held = np.zeros((ahead_rows, 3 * dof))
+        held[:, :dof] = seg.end_rad
+        packed = np.concatenate((np.hstack(arrays[:3]), held))
+        for a in (*arrays, packed):
             a.setflags(write=False)
         out.append(
             SegmentTable(
@@ -145,6 +166,7 @@ def build_table(trajectory: Trajectory, period_s: float) -> SetpointTable:
                 float(seg.duration_s),
                 float(getattr(seg, "path_acceleration_1_s2", 0.0)),
                 CurveStop.of(seg) if hasattr(seg, "sample_q") else None,
+                packed,
             )
         )
-    return SetpointTable(float(period_s), tuple(out))
+    return SetpointTable(float(period_s), tuple(out), ahead_rows)

@@ -49,6 +49,7 @@ class ModelGripper(EndEffector):
 
 class SimHardware(Hardware):
     backend = "sim"
+    takes_ahead = True  # the model buffers the look-ahead, as the fieldbus's controller does
 
     def __init__(self, profile, initial_deg=None, **params):
         super().__init__(profile)
@@ -87,7 +88,14 @@ class SimHardware(Hardware):
         m = self.model
         t = self._model_time(cmd.stamp_ns)
         m.advance_to(t)
-        if not m.set_setpoint(cmd.position_rad, cmd.velocity_rad_s, cmd.acceleration_rad_s2, stamp_s=t):
+        if not m.set_setpoint(
+            cmd.position_rad,
+            cmd.velocity_rad_s,
+            cmd.acceleration_rad_s2,
+            stamp_s=t,
+            ahead=cmd.ahead,
+            ahead_step_s=cmd.ahead_step_ns * 1e-9,
+        ):
             raise HardwareError(f"sim: controller in protective stop ({', '.join(m.faults) or 'stopped'})")
 
     def _on_error(self, reason: str) -> None:

@@ -4,8 +4,9 @@ The simulated controller (`python -m firmware_sim.fieldbus`) runs in its own pro
 1 kHz clock, like a drive with its own CPU: the physics is no part of the tick's work. Between
 the two, three channels, each a kernel object (no lock both sides share):
 
-- setpoints, HAL -> controller: one fixed-size record per tick (`mk2spec.fieldbus.SETPOINT`: the
-  tick's deadline, position, velocity and acceleration feed-forward), written without blocking;
+- setpoints, HAL -> controller: one record per tick (`mk2spec.fieldbus.SETPOINT_HEAD` and rows:
+  the tick's deadline, position, velocity and acceleration feed-forward, and the look-ahead rows
+  that follow it, which the controller buffers), written without blocking;
 - states, controller -> HAL: one fixed-size record per physics step (`STATE`); `read` drains the
   pipe and keeps the newest;
 - control, both ways (a SOCK_SEQPACKET socket pair, one pickled message per packet): servo on,
@@ -20,6 +21,7 @@ was seen starved for just over 0.1 s, so its timeout is the one the serial HIL t
 
 from __future__ import annotations
 
+import fcntl
 import json
 import os
 import pickle
@@ -34,13 +36,16 @@ from hal.base import Hardware, HardwareError, JointCommand, JointState
 from hal.end_effector import EndEffector, GripperState
 from hal.sim import sim_params
 from mk2spec.fieldbus import (
+    AHEAD_ROWS_MAX,
     DOF,
-    SETPOINT_STAMP,
+    SETPOINT_HEAD,
     ST_IN_POSITION,
     ST_MOVING,
     STATE,
     unpack_faults,
 )
+
+SETPOINT_PIPE_BYTES = 1 << 20  # the unprivileged maximum (fs.pipe-max-size) by default
 
 
 class FieldbusGripper(EndEffector):
@@ -64,6 +69,7 @@ class FieldbusGripper(EndEffector):
 
 class SimFieldbusHardware(Hardware):
     backend = "sim"
+    takes_ahead = True  # the simulated drive buffers the look-ahead: a stalled host does not stop the line
 
     def __init__(
         self,
@@ -173,12 +179,16 @@ class SimFieldbusHardware(Hardware):
         )
 
     def _on_write(self, cmd: JointCommand) -> None:
+        ahead = cmd.ahead[:AHEAD_ROWS_MAX] if cmd.ahead is not None else None
+        n = 0 if ahead is None else len(ahead)
         data = (
-            SETPOINT_STAMP.pack(cmd.stamp_ns)
+            SETPOINT_HEAD.pack(cmd.stamp_ns, cmd.ahead_step_ns if n else 0, n)
             + np.concatenate((cmd.position_rad, cmd.velocity_rad_s, cmd.acceleration_rad_s2))
             .astype("<f8", copy=False)
             .tobytes()
         )
+        if n:
+            data += ahead.astype("<f8", copy=False).tobytes()
         try:
             os.write(self.setpoint_fd, data)
         except BlockingIOError:
@@ -227,6 +237,10 @@ class SimulatedController:
         initial = settings.pop("initial_deg", None)
         sim_params(settings)  # bad settings fail here, before anything starts
         sp_r, sp_w = os.pipe()
+        try:  # room for ~3 s of records with their look-ahead (64 KiB by default: ~0.2 s)
+            fcntl.fcntl(sp_w, fcntl.F_SETPIPE_SZ, SETPOINT_PIPE_BYTES)
+        except OSError:
+            pass  # above /proc/sys/fs/pipe-max-size: the default, a shorter stall fills it
         st_r, st_w = os.pipe()
         ours, theirs = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
         cmd = [
