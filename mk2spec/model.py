@@ -35,12 +35,14 @@ the direction of the motion: every small bias (the integration, the encoder, the
 estimate's lag) would accumulate into ~50 ms of lag. Servo amplifiers have a peak current above
 the continuous one; the default 1.2 models that. With 1.0 the arm lags, as the tests show.
 
-The controller's own watchdog: when setpoints stop arriving for `watchdog_s` while the arm
-moves, it decelerates the reference to rest (a protective stop) and reports the fault WATCHDOG
-until reset. A protective stop is synchronised: every link decelerates for the same time, the
-first to reach its acceleration bound setting it (as eq. 13 sets a segment's time), so the
-velocity keeps its direction and an arm moving along a straight line stops on that line, which
-the planner proved free. (Each link braking at its own bound would leave the line.)
+The controller's own watchdog: when setpoints stop arriving for `watchdog_s` while the arm moves
+(counted from the last look-ahead row it was handed, if later: the buffer is what the host
+commanded; off the plan, the arm extrapolates no longer than without one), it decelerates the
+reference to rest (a protective stop) and reports the fault WATCHDOG until reset. A protective
+stop is synchronised: every link decelerates for the same time, the first to reach its
+acceleration bound setting it (as eq. 13 sets a segment's time), so the velocity keeps its
+direction and an arm moving along a straight line stops on that line, which the planner proved
+free. (Each link braking at its own bound would leave the line.)
 
 Time is the model's own: `advance_to(t_s)` steps the physics at the fixed rate up to t, so a test
 can run it faster than real time and the daemon can run it against the wall clock.
@@ -268,10 +270,15 @@ class Mk2Model:
     # --- physics -------------------------------------------------------------------------------
     def step(self) -> None:
         dt, p = self.dt, self.params
-        # Only a moving reference needs its setpoints: a held one is already safe.
+        # Only a moving reference needs its setpoints: a held one is already safe. The host is
+        # silent from the later of its last setpoint and the last row of look-ahead it handed on:
+        # while the buffer runs, the arm does what it was told.
+        heard = self.last_setpoint_t
+        if self.sp_ahead is not None:
+            heard = max(heard, self.sp_t + len(self.sp_ahead) * self.sp_step_s)
         if (
             not self.protective_stop
-            and self.t - self.last_setpoint_t > p.watchdog_s
+            and self.t - heard > p.watchdog_s
             and (np.any(self.sp_vel != 0) or np.any(self.sp_acc != 0))
         ):
             self.start_protective_stop(FAULT_WATCHDOG)

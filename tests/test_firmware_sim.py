@@ -153,3 +153,24 @@ def test_a_host_stall_shorter_than_the_look_ahead_leaves_the_motion_as_planned(p
     dev_extrapolated_deg = np.degrees(np.abs(extrapolated - plain).max())
     assert dev_ahead_deg < 1e-6, dev_ahead_deg  # the same motion, to rounding
     assert dev_extrapolated_deg > 0.1, dev_extrapolated_deg  # 0.18-0.46 deg, two encoder counts and more
+
+
+def test_the_watchdog_counts_from_the_last_row_of_look_ahead(profile):
+    """Setpoints stop after one with 40 ms of look-ahead: the arm runs the rows, and the watchdog
+    stops it 50 ms after the last of them (90 ms after the setpoint), not 50 ms after the setpoint."""
+    from daemon.rt.table import build_table
+
+    wp = np.stack([profile.home_rad, profile.home_rad + np.radians([100, 0, 0, 0, 0])])
+    traj = time_path(wp, profile.velocity_max_rad_s, profile.acceleration_max_rad_s2, 0.2)
+    seg = build_table(traj, 0.004, ahead_s=0.040).segments[0]
+    model = Mk2Model(profile, SimParams(watchdog_s=0.05))
+    k = 100  # 0.4 s: mid-line, moving fast
+    for j in range(k + 1):
+        model.advance_to(j * 0.004)
+        row = seg.packed[j]
+        model.set_setpoint(row[:5], row[5:10], row[10:], j * 0.004, seg.packed[j + 1 : j + 11], 0.004)
+    t_last = model.t
+    while not model.protective_stop and model.t < t_last + 0.5:
+        model.step()
+    assert FAULT_WATCHDOG in model.faults
+    assert 0.089 <= model.t - t_last <= 0.092, model.t - t_last

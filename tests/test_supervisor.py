@@ -1,6 +1,7 @@
 """The supervisor, the simulated MK2 and the loop together, on a simulated clock."""
 
 import math
+import re
 
 import numpy as np
 import pytest
@@ -148,7 +149,8 @@ def test_a_setpoint_beyond_a_joint_limit_faults_at_the_hal(rig, profile):
     rig.sup.plans["forged"] = forged
     rig.sup.execute("forged")
     rig.wait(lambda: rig.sup.state == State.FAULT)
-    assert rig.sup.fault_reason.startswith("limit: setpoint joint 2 = 30.")
+    # Refused 40 ms before the setpoint itself would have been: in the look-ahead it came with.
+    assert re.match(r"limit: setpoint look-ahead row \d+ \(\+\d+ ms\): joint 2 position 30\.", rig.sup.fault_reason)
     assert "is outside [-125.0, 30.0] deg" in rig.sup.fault_reason
     rig.wait(lambda: rig.sup.run is None)
     assert rig.hal.model.sp_pos[1] <= profile.position_max_rad[1]
