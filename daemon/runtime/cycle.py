@@ -9,7 +9,7 @@ the planning of the next fruit hidden behind the motions of this one.
         close  -> holding: go on / empty: open, close again (grasp_attempts in all), then give up
         detach, retreat, to-drop               (the fruit in the gripper)
         open over the crate
-    (program mode: each motion's points are staged on the controller while the one before runs)
+    (program mode: every motion to come is staged on the controller, in order, while one runs)
 
 A fruit missed `grasp_attempts` times is skipped with the reason: the arm still backs out and
 goes to the drop (the plans made with the fruit attached are conservative without it), and the
@@ -184,6 +184,8 @@ class CycleRunner:
         """The next fruit's first motion, stored for execution, if its plan is ready by then."""
 
         def first():
+            if self._prestored is not None:
+                return self._prestored  # stored (and staged) already
             if pending is None or not pending.done() or pending.exception() is not None:
                 return None
             fc = pending.result()
@@ -281,6 +283,7 @@ class CycleRunner:
             if step.plan is not None
         }
         moving = sorted(stored)
+        staged = {pre.plan_id} if pre is not None and any(v is pre for v in stored.values()) else set()
         missed = False
         t_start = time.monotonic()
         for i, step in enumerate(fc.steps):
@@ -301,19 +304,27 @@ class CycleRunner:
                         self._record("fruit_lost", fruit=fc.fruit)
                     self._gripper("open", report, step.duration_s)
             else:
-                later = [k for k in moving if k > i]
-                nxt = stored[later[0]] if later else (next_first() if next_first is not None else None)
+                # Program mode: every motion to come goes up while this one runs, in the order they
+                # will run, the next fruit's first too once its plan is ready (the line at 9600
+                # baud needs about a motion's time for its points: it must not idle).
+                ahead = [stored[k] for k in moving if k > i]
+                first_next = next_first() if next_first is not None else None
+                ahead += [first_next] if first_next is not None else []
+                nxt = [a for a in ahead if a.plan_id not in staged]
+                staged.update(a.plan_id for a in nxt)
+                staged.add(stored[i].plan_id)
                 self._motion(step, stored[i], report, nxt)
             report.wall_s = time.monotonic() - t_start
         return not missed
 
-    def _motion(self, step, stored, report: FruitReport, nxt) -> None:
-        """Execute one motion and wait for its end; `nxt` (program mode) is staged meanwhile."""
+    def _motion(self, step, stored, report: FruitReport, ahead: list) -> None:
+        """Execute one motion and wait for its end; the motions `ahead` (program mode) are staged
+        meanwhile, in order."""
         sup = self.sup
         result = None
         try:
             sup.execute(stored.plan_id)
-            if nxt is not None:
+            for nxt in ahead:
                 sup.stage(nxt)
             result = sup.wait_result(stored.plan_id, self.settings.motion_timeout_s)
         except RequestError as exc:

@@ -40,6 +40,10 @@ from mk2spec import protocol as wire
 from mk2spec.spline import SplineMotion
 
 UPLOAD_WINDOW = 4  # program-mode commands in flight: ~160 bytes, within an ACL controller's input buffer
+# Banks of vectors (A1, A2, ... B1, ...): the running program's and up to seven staged ahead of it,
+# so the line keeps uploading the motions to come while the arm runs (at 9600 baud a motion's
+# points take about as long to send as the motion takes to run).
+STAGE_BANKS = "ABCDEFGH"
 
 
 def _line(cmd: wire.Command) -> str:
@@ -58,6 +62,8 @@ class _Program:
     started_ns: int | None = None
     arrived_ns: int | None = None
     aborted: bool = False
+    uploading: bool = False  # the worker is sending its points now
+    run_when_uploaded: object = None  # its run, asked for while its points were going up
 
 
 def segment_points(seg, rad_per_count: np.ndarray, interval_s: float, min_points: int = 5) -> np.ndarray:
@@ -214,22 +220,30 @@ class Mk2ProgramHardware(Mk2SerialHardware):
                 time.sleep(0.001)
             self._poll_sent_t = None
 
-    def _send_points(self, trajectory, program: _Program) -> None:
+    def _send_points(self, trajectory, program: _Program, for_run: bool = False) -> None:
         """DIMP and SETPV for every segment into the program's bank of vectors. While another
         program moves the arm (staging), a poll goes out between every few lines, so the arm
-        stays watched; otherwise the lines go back to back. A DIMP goes alone: resent after a
-        checksum refusal behind points already in flight, it would clear them."""
+        stays watched. A staged upload goes in chunks of a few lines, so that a run asked for
+        meanwhile (urgent) goes out between them; the points of the run itself go back to back.
+        A DIMP goes alone: resent after a checksum refusal behind points already in flight, it
+        would clear them."""
+        if program.points_ready or program.aborted:
+            return  # a staged job whose run sent its points already, or a program dropped
+        program.uploading = True
         try:
             started = time.monotonic()
             rpc = self.profile.rad_per_count
-            watched = self._program is not None and self._program is not program and self._program.live_after_s
+
+            def watched() -> bool:  # another program has the arm: asked again for every batch
+                return bool(self._program is not None and self._program is not program and self._program.live_after_s)
+
             batches: list[tuple[list[str], int]] = []  # (lines, in flight)
             for k, seg in enumerate(trajectory.segments):
                 pts = segment_points(seg, rpc, self.point_interval_s)
                 name = f"{program.bank}{k + 1}"
                 batches.append(([_line(wire.dimp(name, len(pts)))], 1))
                 setpv = [_line(wire.setpv(name, i + 1, c)) for i, c in enumerate(pts)]
-                chunk = UPLOAD_WINDOW if watched else len(setpv)
+                chunk = len(setpv) if for_run and not watched() else UPLOAD_WINDOW
                 batches += [(setpv[i : i + chunk], UPLOAD_WINDOW) for i in range(0, len(setpv), chunk)]
                 # The duration rounds up to whole ms: the profile gets at most 1 ms slower, never faster.
                 duration_ms = math.ceil(seg.duration_s * 1000.0 - 1e-6)
@@ -239,13 +253,13 @@ class Mk2ProgramHardware(Mk2SerialHardware):
             # late must not keep the host silent past the controller's host watchdog. The upload
             # fails then, and goes again when its motion runs.
             line_s = 10.0 * max(len(b[0][0]) for b in batches) / self.baud
-            timeout_s = self.reply_timeout_s + line_s if watched else None
             for lines, window in batches:
                 if program.aborted:
                     return
-                self._run_urgent()
-                self._batch(lines, window, timeout_s)
-                if watched:
+                self._run_urgent()  # a run asked for meanwhile may have started the arm
+                beside = watched()
+                self._batch(lines, window, self.reply_timeout_s + line_s if beside else None)
+                if beside:
                     self._next_poll = min(self._next_poll, time.monotonic())
                     self._maybe_poll()
             program.upload_s = time.monotonic() - started
@@ -253,8 +267,16 @@ class Mk2ProgramHardware(Mk2SerialHardware):
             self.counts["points_uploaded"] += sum(len(m.points_rad) for m in program.motions)
         except HardwareError as exc:
             program.error = str(exc)  # the motion it was for fails when it runs, not the one moving now
+        finally:  # also after a return on abort: a run deferred to the upload's end must still end
+            program.uploading = False
+            run, program.run_when_uploaded = program.run_when_uploaded, None
+            if run is not None:
+                run()
 
     def _run(self, trajectory, arrival_tolerance_rad: float, program: _Program, requested_s: float) -> None:
+        if program.uploading:  # asked for between the chunks of its own upload: once it is up
+            program.run_when_uploaded = lambda: self._run(trajectory, arrival_tolerance_rad, program, requested_s)
+            return
         staged = program.points_ready
         if program.error is not None and not program.aborted:
             # Its upload beside the last motion failed (the line noise); the arm is at rest now.
@@ -262,7 +284,7 @@ class Mk2ProgramHardware(Mk2SerialHardware):
             self._report("upload_retries", level="info", error=program.error)
             program.error, program.motions, program.moves = None, [], []
         if not staged:
-            self._send_points(trajectory, program)
+            self._send_points(trajectory, program, for_run=True)
         if program.error is not None:
             raise HardwareError(program.error)
         if program.aborted:  # stopped (or faulted) during the upload: the arm must not start
@@ -317,26 +339,44 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         raise LifecycleError("mk2 program mode: motions are whole trajectories (run_trajectory), not setpoints")
 
     def _free_bank(self) -> str:
-        """The bank of vectors the running (or last) program does not use."""
-        return "B" if self._program is not None and self._program.bank == "A" else "A"
+        """A bank of vectors neither the running (or last) program nor a staged one uses; with
+        every bank taken, the oldest staged program is dropped for it."""
+        while True:
+            used = {p.bank for p in self._staged.values()}
+            if self._program is not None:
+                used.add(self._program.bank)
+            free = [b for b in STAGE_BANKS if b not in used]
+            if free:
+                return free[0]
+            oldest = next(iter(self._staged))
+            self._staged.pop(oldest).aborted = True
 
     def _on_stage_trajectory(self, key: str, trajectory) -> None:
-        for old in self._staged.values():
-            old.aborted = True  # one staged program at a time: it takes the free bank
+        """Upload the points of a motion to come, behind those staged before it (in order: the
+        line keeps busy while the arm runs)."""
+        if key in self._staged:
+            return
         program = _Program(bank=self._free_bank())
-        self._staged = {key: program}
+        self._staged[key] = program
         self._jobs.put(lambda: self._send_points(trajectory, program))
 
     def _on_run_trajectory(self, trajectory, arrival_tolerance_rad: float, key: str | None = None) -> None:
-        program = self._staged.pop(key, None) if key is not None else None
+        program = None
+        if key in self._staged:
+            # Staged before it and not run: motions that will not run now (a fruit skipped, a plan
+            # made again); their uploads stop and their banks go back. Those staged after it stay.
+            for other in list(self._staged):
+                if other == key:
+                    break
+                self._staged.pop(other).aborted = True
+            program = self._staged.pop(key)
         if program is None or program.aborted:
             program = _Program(bank=self._free_bank())
-        for other in self._staged.values():
-            other.aborted = True  # its upload stops: this run may take the same bank
-        self._staged = {}
         self._program, self._job_error = program, None
         requested = time.monotonic()
-        self._jobs.put(lambda: self._run(trajectory, arrival_tolerance_rad, program, requested))
+        # Ahead of the staged uploads queued for the worker: between two of their chunks at worst.
+        self._urgent.append(lambda: self._run(trajectory, arrival_tolerance_rad, program, requested))
+        self._jobs.put(lambda: None)  # wake the worker
 
     def _gripper_command(self, close: bool) -> None:
         """OPEN / CLOSE go out from the worker, between polls and uploads (the tick never waits)."""
