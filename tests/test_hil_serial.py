@@ -453,7 +453,7 @@ def test_a_stop_during_the_upload_keeps_the_arm_where_it_is(tmp_path):
 
 
 def test_pick_all_in_program_mode_over_the_pty(tmp_path):
-    """The pick cycle at 9600 baud: motions uploaded (the next staged while one runs), the
+    """The pick cycle at 9600 baud: motions uploaded (every one to come staged while one runs), the
     gripper's OPEN/CLOSE and its state in the polls; measured by the controller's stamps."""
     with _pickd_on_pty(tmp_path, mode="program") as (fw, d):
         r = d.pickctl("pick", "--all", "--json", timeout=300)
@@ -465,7 +465,9 @@ def test_pick_all_in_program_mode_over_the_pty(tmp_path):
         with d.client() as c:
             while (link := c.call("status")["hal"]["link"])["gripper_commands"] < 6 and time.monotonic() < deadline:
                 time.sleep(0.1)
-        assert link["gripper_commands"] == 6 and link["uploads"] == 15 and link["staged_uploads"] >= 3
+        # Every motion to come staged while one runs: all but the first (14 of 15 seen; the next
+        # fruit's first motion may not be planned in time once).
+        assert link["gripper_commands"] == 6 and link["uploads"] == 15 and link["staged_uploads"] >= 13, link
         for f in cyc["fruits"]:
             closes = [s["duration_s"] for s in f["steps"] if s["step"] == "close"]
             assert closes and all(abs(t - 0.25) < 0.02 for t in closes), f["steps"]
