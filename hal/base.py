@@ -107,6 +107,7 @@ class LimitGuard:
         n = p.dof
         self._row_lo = np.concatenate((self._lo, -np.array(self._vmax), np.full(n, -np.inf)))
         self._row_hi = np.concatenate((self._hi, self._vmax, np.full(n, np.inf)))
+        self._vmax_np = np.array(self._vmax)
 
     def check(self, cmd: JointCommand) -> None:
         """Refuse (LimitViolation, nothing sent) a command outside the profile. The test that passes
@@ -142,7 +143,7 @@ class LimitGuard:
         inside = (rows >= self._row_lo) & (rows <= self._row_hi)  # NaN: False
         q = rows[:, :n]
         steps = np.abs(np.diff(q, axis=0, prepend=np.asarray(cmd.position_rad, dtype=float)[None, :]))
-        slow = steps <= np.asarray(self._vmax) * (cmd.ahead_step_ns * 1e-9)
+        slow = steps <= self._vmax_np * (cmd.ahead_step_ns * 1e-9)
         if inside.all() and slow.all():
             return
         outside = np.argwhere(~inside)
