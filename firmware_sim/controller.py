@@ -85,7 +85,7 @@ class Mk2Controller:
         self._t0: float | None = None
         self.slots: SlotSchedule | None = None
         self.vectors: dict[str, np.ndarray] = {}  # name -> (n, axes) counts, NaN where not set
-        self.queue = MotionQueue()
+        self.queue = MotionQueue(self.model.gripper)
         self.arrival_band_counts = np.zeros(profile.dof)
         self._last_host_s: float | None = None
         self._held_line: bytes | None = None  # LinkFaults.join_line: awaiting the line it joins
@@ -263,6 +263,10 @@ class Mk2Controller:
         elif verb in ("OPEN", "CLOSE"):  # the gripper: it moves on its own, the polls report it
             self.model.gripper.command(verb == "CLOSE", self.model.t)
             self._reply(now_s, "Done.")
+        elif verb == "QGRIP":  # a gripper action queued after the motions (firmware_sim.program)
+            self._reply(now_s, *self._qgrip(args))
+        elif verb == "MSTAT":  # a queued item's stamps, for a host whose polls missed them
+            self._reply(now_s, *self._mstat(args, now_s))
         elif verb == "HOME":
             self.homed = True  # the simulated arm starts at its home marks
             self._reply(now_s, "Done.")
@@ -323,6 +327,30 @@ class Mk2Controller:
             ).encode(),
             frame=True,
         )
+
+    def _qgrip(self, args) -> tuple[str, ...]:
+        if args not in (("CLOSE",), ("OPEN",)):
+            return ("*** SYNTAX: QGRIP CLOSE or QGRIP OPEN",)
+        if self.model.gripper.state == "fault":
+            return (f"*** GRIPPER FAULT ({self.model.gripper.fault}): RESET FIRST",)
+        if self.model.faults:
+            return (f"*** {self.model.faults[0]}: FAULT LATCHED, RESET FIRST",)
+        if self.queue.end_of_queue_rad is None:
+            self.queue.hold_rad = self.model.counts * self.model.rad_per_count
+        self.queue.append_grip(args[0] == "CLOSE")
+        return ("Done.",)
+
+    def _mstat(self, args, now_s: float) -> tuple[str, ...]:
+        """`MSTAT k` -> `MSTAT kk ssssss aaaaaa`: item k's start and arrival (ms mod 2^24, FFFFFF:
+        not yet or dropped), k mod 256 as the poll's kk."""
+        if len(args) != 1 or not args[0].isdigit():
+            return ("*** SYNTAX: MSTAT index",)
+        k = int(args[0]) % 256
+        item = self.queue.item(k)
+        if item is None:
+            return (f"*** NO QUEUED ITEM {k}",)
+        ms = lambda v: wire.NO_TIME if v is None else int(round(v * 1000)) % wire.MS_WRAP  # noqa: E731
+        return (f"MSTAT {k:02X} {ms(item.started_s):06X} {ms(item.arrived_s):06X}",)
 
     def _dimp(self, args) -> str | None:
         if len(args) != 2 or not re.fullmatch(r"[A-Z][A-Z0-9_]*", args[0].upper()) or not args[1].isdigit():

@@ -13,6 +13,13 @@ The queue runs motions one after the other; after each, the controller holds the
 the arm is in position (the ~0.2 s settle the paper measured), then starts the next. Each motion
 is timestamped with the controller's clock: started, arrived (first within the arrival band of
 its end point, and staying there), in position.
+
+Gripper actions queue beside the motions (`QGRIP CLOSE`, `QGRIP OPEN`): one starts when the
+motion before it is in position, the arm holds meanwhile, and the next item starts once the
+fingers are done. A close that ends empty (nothing grasped) halts the queue: everything after it
+is dropped and the arm holds where it is, as a robot program that checks its grasp before it
+pulls. So a host can queue a whole pick ahead (approach, close, retreat, drop, open) and the
+controller runs it without waiting for the line between its steps.
 """
 
 from __future__ import annotations
@@ -88,11 +95,38 @@ class Motion:
             self.stop, self.stop_amax = [t_s, t_s - self.started_s, 1.0], np.asarray(amax, dtype=float)
 
 
-class MotionQueue:
-    """Motions run one after the other; after each the end point is held until in position."""
+@dataclass
+class GripAction:
+    """A queued gripper action: it starts when the item before it is done, the arm holds
+    `end_rad` meanwhile; done (arrived and in position at once) when the fingers are."""
 
-    def __init__(self):
-        self.motions: list[Motion] = []  # everything since CLRBUF, in order
+    index: int
+    close: bool
+    end_rad: np.ndarray  # where the arm is held meanwhile: the end of the item before it
+    started_s: float | None = None
+    arrived_s: float | None = None  # the fingers done: closed (holding or empty) or open
+    in_position_s: float | None = None
+    aborted: bool = False
+    outcome: str | None = None  # the gripper's state when done
+    stop = None  # never stopped on a path: the arm does not move
+    duration_s = 0.0  # an A while it runs drops it (the fingers finish on their own)
+
+    @property
+    def finished(self) -> bool:
+        return self.in_position_s is not None or self.aborted
+
+    def reference(self, t_s: float):
+        zero = np.zeros_like(self.end_rad)
+        return self.end_rad, zero, zero
+
+
+class MotionQueue:
+    """Motions (and gripper actions) run one after the other; after each motion the end point is
+    held until in position."""
+
+    def __init__(self, gripper=None):
+        self.gripper = gripper  # mk2spec.gripper.GripperModel: what a queued gripper action moves
+        self.motions: list[Motion | GripAction] = []  # everything since CLRBUF, in order
         self.next_index = 0
         self.hold_rad: np.ndarray | None = None  # the reference when no motion runs
 
@@ -107,6 +141,20 @@ class MotionQueue:
         self.next_index += 1
         self.motions.append(m)
         return m
+
+    def append_grip(self, close: bool) -> GripAction:
+        """QGRIP: a gripper action after everything queued (the arm held at the queue's end)."""
+        g = GripAction(self.next_index, close, np.array(self.end_of_queue_rad, dtype=float))
+        self.next_index += 1
+        self.motions.append(g)
+        return g
+
+    def item(self, index_mod_256: int) -> Motion | GripAction | None:
+        """The latest item numbered so (the wire carries indices mod 256)."""
+        for m in reversed(self.motions):
+            if m.index % 256 == index_mod_256:
+                return m
+        return None
 
     @property
     def current(self) -> Motion | None:
@@ -165,6 +213,12 @@ class MotionQueue:
                 continue
             if m.started_s is None:
                 m.started_s = t_s
+                if isinstance(m, GripAction):
+                    self.gripper.command(m.close, t_s)
+            if isinstance(m, GripAction):
+                if not self._grip_done(m, t_s):
+                    return m.reference(t_s)
+                continue
             if t_s - m.started_s < m.duration_s:
                 return m.reference(t_s)
             # Arrival: from the end of the reference on, the first instant after which the arm
@@ -182,3 +236,23 @@ class MotionQueue:
             return None
         zero = np.zeros_like(self.hold_rad)
         return self.hold_rad, zero, zero
+
+    def _grip_done(self, g: GripAction, t_s: float) -> bool:
+        """Whether the queued gripper action is over; a close that ends empty halts the queue (the
+        rest dropped: nothing was grasped), a gripper fault drops it all."""
+        self.gripper.advance_to(t_s)  # at the controller's step, not its next I/O
+        state = self.gripper.state
+        done = state in ("holding", "empty") if g.close else state == "open"
+        if state == "fault":
+            self.abort()
+            return True
+        if not done:
+            return False
+        g.outcome = state
+        g.arrived_s = g.in_position_s = max(self.gripper.changed_s or t_s, g.started_s)
+        self.hold_rad = g.end_rad
+        if g.close and state == "empty":
+            for m in self.motions:
+                if m.index > g.index and not m.finished:
+                    m.aborted, m.arrived_s = True, None
+        return True

@@ -413,6 +413,27 @@ def moves(vector: str, first: int, last: int, duration_ms: int) -> Command:
     return Command("MOVES", (vector, str(first), str(last), str(int(duration_ms))))
 
 
+def qgrip(close: bool) -> Command:
+    """Queue a gripper action after the queued motions (a close that ends empty halts the queue)."""
+    return Command("QGRIP", ("CLOSE" if close else "OPEN",))
+
+
+def mstat(index: int) -> Command:
+    """Ask for queued item `index`'s start and arrival stamps."""
+    return Command("MSTAT", (str(int(index) % 256),))
+
+
+def parse_mstat(text: str) -> tuple[int, int, int] | None:
+    """`MSTAT kk ssssss aaaaaa` -> (kk, started_ms, arrived_ms); None when it is not one."""
+    parts = text.split()
+    if len(parts) != 4 or parts[0] != "MSTAT":
+        return None
+    try:
+        return int(parts[1], 16), int(parts[2], 16), int(parts[3], 16)
+    except ValueError:
+        return None
+
+
 def byte_budget(baud: int, rate_hz: float) -> dict[str, float]:
     """Serial bytes per tick at 8N1 (10 bits a byte) against a stream frame each way."""
     bytes_s = baud / 10.0

@@ -10,6 +10,7 @@ from daemon.core.robot import default_profile
 from daemon.core.timing import time_path
 from firmware_sim.controller import Mk2Controller
 from mk2spec import protocol as wire
+from mk2spec.gripper import GRIPPER_STATES
 
 
 class Bench:
@@ -271,3 +272,53 @@ def test_the_gripper_in_stream_mode_takes_g_frames_and_reports_in_r_frames(bench
     states = [step(k).gripper for k in range(1, 60)]
     assert states[0] == 1 and states[-1] == 2 and states.index(2) in range(48, 53)  # 0.25 s at 5 ms a frame
     assert bench.ctl.counters.bad_frames == 0
+
+
+def _queue_pick(bench, miss: bool):
+    """approach (segment 0), QGRIP CLOSE, retreat (segment 1), QGRIP OPEN: queued at once."""
+    p = bench.profile
+    traj = _path(p, [40, -60, 70, 90, 0], [10, -40, 50, 60, 20])
+    bench.ctl.model.gripper.miss_next(miss)
+    for k, seg in enumerate(traj.segments):
+        ms = bench.upload(f"S{k}", seg, 12)
+        assert bench.cmd(f"MOVES S{k} 1 12 {ms}") == [wire.Done()]
+        assert bench.cmd("QGRIP CLOSE" if k == 0 else "QGRIP OPEN") == [wire.Done()]
+    return traj
+
+
+def test_queued_gripper_actions_run_between_the_motions_without_the_host(bench):
+    traj = _queue_pick(bench, miss=False)
+    polls = []
+    bench.run(0.001)
+    t0 = bench.t
+    while bench.t - t0 < traj.motion_time_s + 2.0:
+        bench.run(0.05)
+        polls.append(bench.poll())
+    st = polls[-1]
+    assert st.motion == 3 and GRIPPER_STATES[st.gripper] == "open" and st.status & wire.ST_IN_POSITION
+    stamps = {}
+    for k in range(4):
+        (line,) = bench.cmd(f"MSTAT {k}")
+        kk, started, arrived = wire.parse_mstat(line.text)
+        assert kk == k and started != wire.NO_TIME and arrived != wire.NO_TIME
+        stamps[k] = (started / 1000, arrived / 1000)
+    # The close starts when the approach is in position, takes the gripper's 0.25 s, and the
+    # retreat starts the same millisecond it is done; the open after the retreat takes 0.15 s.
+    assert 0.0 <= stamps[1][0] - stamps[0][1] < 0.35
+    assert stamps[1][1] - stamps[1][0] == pytest.approx(0.25, abs=0.0015)
+    assert stamps[2][0] - stamps[1][1] == pytest.approx(0.0, abs=0.0015)
+    assert stamps[3][1] - stamps[3][0] == pytest.approx(0.15, abs=0.0015)
+    assert np.max(np.abs(np.array(st.counts) - np.rint(traj.segments[1].end_rad / bench.profile.rad_per_count))) <= 1
+
+
+def test_a_queued_close_that_ends_empty_halts_the_queue_where_the_arm_is(bench):
+    traj = _queue_pick(bench, miss=True)
+    bench.run(traj.motion_time_s + 2.0, poll_every_s=0.1)
+    st = bench.poll()
+    assert st.motion == 1 and GRIPPER_STATES[st.gripper] == "empty"  # the retreat never started
+    end0 = np.rint(traj.segments[0].end_rad / bench.profile.rad_per_count)
+    assert np.max(np.abs(np.array(st.counts) - end0)) <= 1 and not st.status & wire.ST_MOVING
+    (line,) = bench.cmd("MSTAT 2")
+    assert wire.parse_mstat(line.text)[1:] == (wire.NO_TIME, wire.NO_TIME)  # dropped, never started
+    assert bench.cmd("QGRIP SHUT") == [wire.ErrorLine("SYNTAX: QGRIP CLOSE or QGRIP OPEN")]
+    assert bench.cmd("MSTAT 9") == [wire.ErrorLine("NO QUEUED ITEM 9")]
