@@ -341,8 +341,9 @@ class Mk2Controller:
         return ("Done.",)
 
     def _mstat(self, args, now_s: float) -> tuple[str, ...]:
-        """`MSTAT k` -> `MSTAT kk ssssss aaaaaa`: item k's start and arrival (ms mod 2^24, FFFFFF:
-        not yet or dropped), k mod 256 as the poll's kk."""
+        """`MSTAT k` -> `MSTAT kk ssssss aaaaaa ffffff`: item k's start, arrival and end (in position;
+        a gripper action: the fingers done), ms mod 2^24, FFFFFF: not yet or dropped; k mod 256 as
+        the poll's kk."""
         if len(args) != 1 or not args[0].isdigit():
             return ("*** SYNTAX: MSTAT index",)
         k = int(args[0]) % 256
@@ -350,7 +351,7 @@ class Mk2Controller:
         if item is None:
             return (f"*** NO QUEUED ITEM {k}",)
         ms = lambda v: wire.NO_TIME if v is None else int(round(v * 1000)) % wire.MS_WRAP  # noqa: E731
-        return (f"MSTAT {k:02X} {ms(item.started_s):06X} {ms(item.arrived_s):06X}",)
+        return (f"MSTAT {k:02X} {ms(item.started_s):06X} {ms(item.arrived_s):06X} {ms(item.in_position_s):06X}",)
 
     def _dimp(self, args) -> str | None:
         if len(args) != 2 or not re.fullmatch(r"[A-Z][A-Z0-9_]*", args[0].upper()) or not args[1].isdigit():

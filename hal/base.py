@@ -210,6 +210,7 @@ class Hardware(ABC):
     backend = "abstract"
     streams_setpoints = True  # False: motions go through run_trajectory (program mode)
     takes_ahead = False  # True: the controller buffers the setpoints that follow (JointCommand.ahead)
+    queues_steps = False  # True: motions and gripper actions queue on the controller (run_trajectory(queued=True))
     end_effector = None  # hal.end_effector.EndEffector where the backend drives a gripper
 
     def __init__(self, profile: RobotProfile):
@@ -258,16 +259,34 @@ class Hardware(ABC):
         self.guard.check(cmd)
         self._guarded(self._on_write, cmd)
 
-    def run_trajectory(self, trajectory, arrival_tolerance_rad: float, key: str | None = None) -> None:
+    def run_trajectory(
+        self, trajectory, arrival_tolerance_rad: float, key: str | None = None, queued: bool = False
+    ) -> None:
         """Program mode: hand the timed path (daemon.core.timing.Trajectory) to the controller, which
         runs it on its own; LimitViolation (nothing sent) when a waypoint or a segment's peak
         velocity or acceleration breaks the profile. `key`: the one it was staged under, if any.
-        Returns at once; read() reports progress."""
+        `queued` (backends that `queues_steps`): after everything queued on the controller, which
+        starts it the moment the item before it is done, with no word from the host; read()
+        reports on it once `follow_trajectory(key)` says so. Returns at once; read() reports
+        progress."""
         self._require(Lifecycle.ACTIVE)
         if self.streams_setpoints:
             raise LifecycleError(f"{self.backend}: takes setpoints every tick, not whole trajectories")
+        if queued and not self.queues_steps:
+            raise LifecycleError(f"{self.backend}: its controller does not queue motions")
         self._check_trajectory(trajectory)
-        self._guarded(self._on_run_trajectory, trajectory, arrival_tolerance_rad, key)
+        if queued:
+            self._guarded(self._on_queue_trajectory, trajectory, arrival_tolerance_rad, key)
+        else:
+            self._guarded(self._on_run_trajectory, trajectory, arrival_tolerance_rad, key)
+
+    def follow_trajectory(self, key: str) -> None:
+        """A queued motion is the daemon's current one now: read() reports its progress."""
+        self._guarded(self._on_follow_trajectory, key)
+
+    def drop_queued(self) -> None:
+        """The controller dropped what was queued (a close that ended empty halts its queue)."""
+        self._guarded(self._on_drop_queued)
 
     def stage_trajectory(self, key: str, trajectory) -> None:
         """Program mode: send a planned path's points ahead (while another motion runs), so that
@@ -312,6 +331,15 @@ class Hardware(ABC):
 
     def _on_stage_trajectory(self, key: str, trajectory) -> None:
         raise LifecycleError(f"{self.backend}: no program mode")
+
+    def _on_queue_trajectory(self, trajectory, arrival_tolerance_rad: float, key: str | None) -> None:
+        raise LifecycleError(f"{self.backend}: its controller does not queue motions")
+
+    def _on_follow_trajectory(self, key: str) -> None:
+        raise LifecycleError(f"{self.backend}: its controller does not queue motions")
+
+    def _on_drop_queued(self) -> None:
+        raise LifecycleError(f"{self.backend}: its controller does not queue motions")
 
     def _on_stop_trajectory(self) -> None:
         raise LifecycleError(f"{self.backend}: no program mode")

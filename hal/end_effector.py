@@ -52,3 +52,8 @@ class EndEffector(ABC):
 
     @abstractmethod
     def read(self) -> GripperState: ...
+
+    def queue(self, close: bool) -> None:
+        """Close or open after everything queued on the arm's controller (a controller that
+        queues steps, Hardware.queues_steps): it starts there with no word from the host."""
+        raise NotImplementedError(f"{type(self).__name__}: no queue of its own")

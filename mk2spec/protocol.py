@@ -423,13 +423,14 @@ def mstat(index: int) -> Command:
     return Command("MSTAT", (str(int(index) % 256),))
 
 
-def parse_mstat(text: str) -> tuple[int, int, int] | None:
-    """`MSTAT kk ssssss aaaaaa` -> (kk, started_ms, arrived_ms); None when it is not one."""
+def parse_mstat(text: str) -> tuple[int, int, int, int] | None:
+    """`MSTAT kk ssssss aaaaaa ffffff` -> (kk, started_ms, arrived_ms, finished_ms); None when it
+    is not one."""
     parts = text.split()
-    if len(parts) != 4 or parts[0] != "MSTAT":
+    if len(parts) != 5 or parts[0] != "MSTAT":
         return None
     try:
-        return int(parts[1], 16), int(parts[2], 16), int(parts[3], 16)
+        return int(parts[1], 16), int(parts[2], 16), int(parts[3], 16), int(parts[4], 16)
     except ValueError:
         return None
 

@@ -299,12 +299,12 @@ def test_queued_gripper_actions_run_between_the_motions_without_the_host(bench):
     stamps = {}
     for k in range(4):
         (line,) = bench.cmd(f"MSTAT {k}")
-        kk, started, arrived = wire.parse_mstat(line.text)
-        assert kk == k and started != wire.NO_TIME and arrived != wire.NO_TIME
-        stamps[k] = (started / 1000, arrived / 1000)
+        kk, started, arrived, finished = wire.parse_mstat(line.text)
+        assert kk == k and wire.NO_TIME not in (started, arrived, finished) and started <= arrived <= finished
+        stamps[k] = (started / 1000, arrived / 1000, finished / 1000)
     # The close starts when the approach is in position, takes the gripper's 0.25 s, and the
     # retreat starts the same millisecond it is done; the open after the retreat takes 0.15 s.
-    assert 0.0 <= stamps[1][0] - stamps[0][1] < 0.35
+    assert stamps[1][0] == stamps[0][2] >= stamps[0][1]  # the close starts when the approach is in position
     assert stamps[1][1] - stamps[1][0] == pytest.approx(0.25, abs=0.0015)
     assert stamps[2][0] - stamps[1][1] == pytest.approx(0.0, abs=0.0015)
     assert stamps[3][1] - stamps[3][0] == pytest.approx(0.15, abs=0.0015)
@@ -319,6 +319,6 @@ def test_a_queued_close_that_ends_empty_halts_the_queue_where_the_arm_is(bench):
     end0 = np.rint(traj.segments[0].end_rad / bench.profile.rad_per_count)
     assert np.max(np.abs(np.array(st.counts) - end0)) <= 1 and not st.status & wire.ST_MOVING
     (line,) = bench.cmd("MSTAT 2")
-    assert wire.parse_mstat(line.text)[1:] == (wire.NO_TIME, wire.NO_TIME)  # dropped, never started
+    assert wire.parse_mstat(line.text)[1:] == (wire.NO_TIME,) * 3  # dropped, never started
     assert bench.cmd("QGRIP SHUT") == [wire.ErrorLine("SYNTAX: QGRIP CLOSE or QGRIP OPEN")]
     assert bench.cmd("MSTAT 9") == [wire.ErrorLine("NO QUEUED ITEM 9")]

@@ -54,6 +54,9 @@ class Mk2Gripper(EndEffector):
     def close(self) -> None:
         self._hal._gripper_command(True)
 
+    def queue(self, close: bool) -> None:
+        self._hal._gripper_command(close, queued=True)
+
     def read(self) -> GripperState:
         state = GripperState.from_code(self._hal._gripper_code())
         self.fault_reason = "GRIPPER" if state == GripperState.FAULT else None
