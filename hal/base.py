@@ -70,6 +70,7 @@ class ProgramProgress:
     arrived_ns: int | None  # when the arm arrived at the goal (within the arrival band, and stayed)
     finished: bool  # at rest at the goal, or at rest after an abort
     uploading: bool  # the trajectory is still being sent
+    waited_s: float | None = None  # queued: how long the controller held its start for the line
 
 
 @dataclass(frozen=True)

@@ -64,6 +64,24 @@ class _Program:
     aborted: bool = False
     uploading: bool = False  # the worker is sending its points now
     run_when_uploaded: object = None  # its run, asked for while its points were going up
+    # The controller's queue (docs/mk2-protocol.md, "Chaining"): the number of its first MOVES
+    # since the last CLRBUF, whether its lines are out, and the items queued behind it, sent once
+    # they are (the controller runs its queue in the order it came).
+    first_index: int | None = None
+    sent: bool = False
+    then: list = field(default_factory=list)
+    waited_s: float | None = None  # queued: how long the controller held it ready and idle (its stamps)
+
+
+@dataclass
+class _QueuedGrip:
+    """A gripper action queued on the controller after the motions before it (QGRIP)."""
+
+    close: bool
+    index: int | None = None
+    sent: bool = False
+    aborted: bool = False
+    then: list = field(default_factory=list)
 
 
 def segment_points(seg, rad_per_count: np.ndarray, interval_s: float, min_points: int = 5) -> np.ndarray:
@@ -79,6 +97,7 @@ def segment_points(seg, rad_per_count: np.ndarray, interval_s: float, min_points
 class Mk2ProgramHardware(Mk2SerialHardware):
     mode = "program"
     streams_setpoints = False
+    queues_steps = True  # motions and gripper actions queue on the controller (QGRIP, "Chaining")
 
     def __init__(
         self,
@@ -115,6 +134,15 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         self._prev_sample: tuple[float, np.ndarray] | None = None
         self.frame_s = 10.0 * wire.PROGRAM_STATE_BYTES / baud
         self.upload_s: float | None = None
+        # The controller's queue, as sent: its next item's number, the last item (whatever is
+        # queued next goes out after it), the motions queued and not yet followed, the grips.
+        self._next_index = 0
+        self._tail: _Program | _QueuedGrip | None = None
+        self._chain: dict[str, _Program] = {}
+        self._qgrips: list[_QueuedGrip] = []
+        self._stamps: dict[int, tuple[int, int, int]] = {}  # item -> MSTAT (started, arrived, finished) ms
+        self._asked: set[int] = set()  # items whose MSTAT went out
+        self._passed = 0  # every item below this one is over and has its stamps
 
     def _check_rate(self) -> None:
         limit = wire.max_poll_rate_hz(self.baud)
@@ -273,31 +301,52 @@ class Mk2ProgramHardware(Mk2SerialHardware):
             if run is not None:
                 run()
 
-    def _run(self, trajectory, arrival_tolerance_rad: float, program: _Program, requested_s: float) -> None:
+    def _run(
+        self, trajectory, arrival_tolerance_rad: float, program: _Program, requested_s: float, queued: bool = False
+    ) -> None:
         if program.uploading:  # asked for between the chunks of its own upload: once it is up
-            program.run_when_uploaded = lambda: self._run(trajectory, arrival_tolerance_rad, program, requested_s)
+            program.run_when_uploaded = lambda: self._run(
+                trajectory, arrival_tolerance_rad, program, requested_s, queued
+            )
             return
         staged = program.points_ready
         if program.error is not None and not program.aborted:
-            # Its upload beside the last motion failed (the line noise); the arm is at rest now.
+            # Its upload beside the last motion failed (the line noise); the arm is at rest now
+            # (queued: the upload goes again, whole, beside the motion before it).
             self.counts["upload_retries"] += 1
             self._report("upload_retries", level="info", error=program.error)
             program.error, program.motions, program.moves = None, [], []
         if not staged:
             self._send_points(trajectory, program, for_run=True)
         if program.error is not None:
+            self._sent(program, ok=False)
             raise HardwareError(program.error)
         if program.aborted:  # stopped (or faulted) during the upload: the arm must not start
             program.live_after_s = time.monotonic()  # the next polls tell that it is at rest
+            self._sent(program)
             return
-        band = np.ceil(arrival_tolerance_rad / self.profile.rad_per_count).astype(int)
-        self._batch(["CLRBUF", "ARRIVAL " + " ".join(str(int(b)) for b in band)])
+        if not queued:
+            band = np.ceil(arrival_tolerance_rad / self.profile.rad_per_count).astype(int)
+            self._batch(["CLRBUF", "ARRIVAL " + " ".join(str(int(b)) for b in band)])
+            self._next_index, self._passed = 0, 0  # the controller numbers its queue from 0 again
+            self._stamps.clear()
+            self._asked.clear()
         # Only once every point is up: the controller runs them back to back. One at a time: a
         # MOVES sent again after a checksum refusal must not overtake the next one.
-        self._batch(program.moves, window=1)
+        program.first_index = self._next_index
+        try:
+            self._batch(program.moves, window=1)
+        except HardwareError:
+            self._sent(program, ok=False)
+            raise
+        self._next_index += len(program.moves)
         program.live_after_s = time.monotonic()
-        self.upload_s = program.live_after_s - requested_s  # what the motion waited for the line
+        self._sent(program)
+        waited = program.live_after_s - requested_s
+        if not queued:
+            self.upload_s = waited  # what the motion waited for the line
         self.counts["uploads"] += 1
+        self.counts["queued_uploads"] += queued
         self.counts["staged_uploads"] += staged
         self._reported.pop("uploaded", None)  # one event per motion, into the log and the record
         self._report(
@@ -307,9 +356,96 @@ class Mk2ProgramHardware(Mk2SerialHardware):
             segments=len(program.motions),
             points=sum(len(m.points_rad) for m in program.motions),
             staged=staged,
+            queued=queued,
             points_s=round(program.upload_s or 0.0, 3),
-            waited_s=round(self.upload_s, 3),
+            waited_s=round(waited, 3),
         )
+
+    # --- the controller's queue ------------------------------------------------------------------
+    def _after_tail(self, item, send) -> None:
+        """Send `item` after the last item queued (at once when that one is out already)."""
+        prev, self._tail = self._tail, item
+        if prev is None or prev.sent:
+            self._urgent.append(send)
+        else:
+            prev.then.append(send)
+        self._jobs.put(lambda: None)  # wake the worker
+
+    def _sent(self, item, ok: bool = True) -> None:
+        """The item's lines are out (or it was dropped): what was queued behind it goes now. Not
+        `ok` (refused, not sent): what waits behind it is dropped, never sent (a close must not
+        run where a motion that did not go up would have taken the arm)."""
+        if not ok:
+            for other in (*self._chain.values(), *self._qgrips):
+                if other is not item and not other.sent:
+                    other.aborted = True
+        item.sent = True
+        self._urgent.extend(item.then)
+        item.then = []
+
+    def _send_qgrip(self, grip: _QueuedGrip) -> None:
+        ok = False
+        try:
+            if not grip.aborted:
+                self.command(_line(wire.qgrip(grip.close)))
+                grip.index = self._next_index
+                self._next_index += 1
+            ok = True
+        finally:
+            self._sent(grip, ok)
+
+    def _ask_stamps(self, index: int) -> None:
+        """MSTAT: an item the polls saw pass without all of its stamps."""
+        for line in self.command(_line(wire.mstat(index))):
+            got = wire.parse_mstat(line)
+            if got is not None:
+                self._stamps[index] = got[1:]
+
+    def _full_index(self, kk: int) -> int:
+        """The poll's kk (mod 256) as the number of the item near the ones queued."""
+        base = self._program.first_index if self._program is not None and self._program.first_index is not None else 0
+        return base + ((kk - base + 128) % 256) - 128
+
+    def _watch_queue(self, current: int) -> None:
+        """Ask for the stamps of every item the controller is past (from the worker, in turn)."""
+        while self._passed < current:
+            k = self._passed
+            st = self._stamps.get(k)
+            if st is not None and wire.NO_TIME not in st:
+                self._passed += 1
+                continue
+            if k not in self._asked:
+                self._asked.add(k)
+                self._urgent.append(lambda k=k: self._ask_stamps(k))
+                self._jobs.put(lambda: None)
+            if st is not None and st[0] == wire.NO_TIME:  # dropped (never started): nothing to wait for
+                self._passed += 1
+                continue
+            break
+
+    def _on_queue_trajectory(self, trajectory, arrival_tolerance_rad: float, key: str | None) -> None:
+        program = self._staged.pop(key, None) if key is not None else None
+        if program is None or program.aborted:
+            program = _Program(bank=self._free_bank())
+        key = key if key is not None else f"queued-{id(program)}"
+        self._chain[key] = program
+        requested = time.monotonic()
+        self._after_tail(program, lambda: self._run(trajectory, arrival_tolerance_rad, program, requested, queued=True))
+
+    def _on_follow_trajectory(self, key: str) -> None:
+        program = self._chain.pop(key, None)
+        if program is None:
+            raise HardwareError(f"mk2: no motion {key!r} is queued on the controller")
+        self._program, self._job_error = program, None
+
+    def _on_drop_queued(self) -> None:
+        for program in self._chain.values():
+            program.aborted = True
+        for grip in self._qgrips:
+            grip.aborted = True
+        self._chain.clear()
+        self._qgrips = []
+        self._tail = None
 
     def _abort(self) -> None:
         self.command("A")
@@ -318,6 +454,10 @@ class Mk2ProgramHardware(Mk2SerialHardware):
     def _start(self) -> None:
         self.command("CLRBUF")
         self._program, self._job_error, self._staged = None, None, {}  # a new controller has no vectors
+        self._on_drop_queued()  # nor a queue
+        self._next_index, self._passed = 0, 0
+        self._stamps.clear()
+        self._asked.clear()
         while not self._jobs.empty():
             self._jobs.get_nowait()
         self._pstate, self._last_clock_raw, self._offset_s, self._prev_sample = None, None, None, None
@@ -342,12 +482,14 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         """A bank of vectors neither the running (or last) program nor a staged one uses; with
         every bank taken, the oldest staged program is dropped for it."""
         while True:
-            used = {p.bank for p in self._staged.values()}
+            used = {p.bank for p in (*self._staged.values(), *self._chain.values())}
             if self._program is not None:
                 used.add(self._program.bank)
             free = [b for b in STAGE_BANKS if b not in used]
             if free:
                 return free[0]
+            if not self._staged:
+                raise HardwareError(f"mk2: every bank of vectors ({STAGE_BANKS}) holds a motion queued to run")
             oldest = next(iter(self._staged))
             self._staged.pop(oldest).aborted = True
 
@@ -378,8 +520,16 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         self._urgent.append(lambda: self._run(trajectory, arrival_tolerance_rad, program, requested))
         self._jobs.put(lambda: None)  # wake the worker
 
-    def _gripper_command(self, close: bool) -> None:
-        """OPEN / CLOSE go out from the worker, between polls and uploads (the tick never waits)."""
+    def _gripper_command(self, close: bool, queued: bool = False) -> None:
+        """OPEN / CLOSE go out from the worker, between polls and uploads (the tick never waits).
+        Queued: QGRIP after everything queued on the controller, which runs it when the motion
+        before it is in position."""
+        if queued:
+            grip = _QueuedGrip(close)
+            self._qgrips.append(grip)
+            self._after_tail(grip, lambda: self._send_qgrip(grip))
+            self.counts["gripper_commands"] += 1
+            return
         verb = "CLOSE" if close else "OPEN"
         self.end_effector.moved_ns = None  # until a poll shows the movement and its stamp
 
@@ -401,6 +551,7 @@ class Mk2ProgramHardware(Mk2SerialHardware):
             self._program.aborted = True
         for staged in self._staged.values():
             staged.aborted = True  # the next motion's upload stops too: nothing runs after a stop
+        self._on_drop_queued()  # A drops the controller's queue
         self._urgent.append(self._abort)  # ahead of any queued upload, between its chunks at worst
         self._jobs.put(lambda: None)  # wake the worker
 
@@ -423,8 +574,11 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         self._last_clock_raw = raw_ms
         return (self._clock_wraps * wire.MS_WRAP + raw_ms) / 1000.0
 
-    def _finished(self, program: _Program, ps: wire.ProgramState, clock_s: float, started_s: float | None) -> bool:
-        """Whether the controller is done with the program (at the goal, or stopped)."""
+    def _finished(
+        self, program: _Program, ps: wire.ProgramState, clock_s: float, started_s: float | None, local: int | None
+    ) -> bool:
+        """Whether the controller is done with the program (at the goal, or stopped); `local`: the
+        motion the poll reports on, numbered in the program (past its end: a queued item runs)."""
         if program.live_after_s is None or self._pstate_t <= program.live_after_s:
             return False
         if ps.status & wire.ST_FAULT:  # its protective stop stays latched until the reset
@@ -433,17 +587,30 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         if program.aborted:
             return at_rest
         last = len(program.motions) - 1
+        if local is not None and local > last:  # the controller went on: over once its arrival is known
+            return program.arrived_ns is not None
         # The arrival stamp too: a poll can catch the in-position bit a controller step before the
         # motion's own arrival stamp (two readings of one instant); without it the motion would end
         # with no measured time. The next poll has both.
         return (
-            ps.motion == last
+            local == last
             and started_s is not None
             and clock_s - started_s >= program.motions[last].duration_s
             and bool(ps.status & wire.ST_IN_POSITION)
             and ps.arrived_ms != wire.NO_TIME
             and at_rest
         )
+
+    def _queued_reference(self, full: int, ps: wire.ProgramState, clock_s: float) -> np.ndarray | None:
+        """The reference of the queued motion the controller runs now (None in a gripper action:
+        the arm holds the end of the motion before it)."""
+        if ps.started_ms == wire.NO_TIME:
+            return None
+        for program in self._chain.values():
+            if program.first_index is not None and 0 <= full - program.first_index < len(program.motions):
+                started_s = clock_s - ((ps.clock_ms - ps.started_ms) % wire.MS_WRAP) / 1000.0
+                return program.motions[full - program.first_index].sample(clock_s - started_s)[0]
+        return None
 
     def _on_read(self, now_ns: int) -> JointState:
         if self._link_error:
@@ -471,31 +638,59 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         self._velocity = velocity
         self._prev_sample = (clock_s, q)
         ref, progress, program = None, None, self._program
+        full = self._full_index(ps.motion)
+        if self._chain or self._qgrips or (program is not None and self._passed < (program.first_index or 0)):
+            self._watch_queue(full)  # the stamps of what the controller is past, for the runs behind
+        stamp_s = lambda ms: clock_s - ((ps.clock_ms - ms) % wire.MS_WRAP) / 1000.0  # noqa: E731
         if program is not None:
             live = program.live_after_s is not None and t_recv > program.live_after_s
             started_s = None
-            if live and ps.started_ms != wire.NO_TIME and ps.motion < len(program.motions):
-                started_s = clock_s - ((ps.clock_ms - ps.started_ms) % wire.MS_WRAP) / 1000.0
+            n = len(program.motions)
+            local = None if program.first_index is None else full - program.first_index
+            if live and local is not None and 0 <= local < n and ps.started_ms != wire.NO_TIME:
+                started_s = stamp_s(ps.started_ms)
                 if not program.aborted:
-                    ref = program.motions[ps.motion].sample(clock_s - started_s)[0]
-                if ps.motion == 0 and program.started_ns is None:
+                    ref = program.motions[local].sample(clock_s - started_s)[0]
+                if local == 0 and program.started_ns is None:
                     program.started_ns = to_ns(started_s)
-                if ps.motion == len(program.motions) - 1 and ps.arrived_ms != wire.NO_TIME and not program.aborted:
-                    arrived_s = clock_s - ((ps.clock_ms - ps.arrived_ms) % wire.MS_WRAP) / 1000.0
-                    program.arrived_ns = to_ns(arrived_s)
-            finished = self._finished(program, ps, clock_s, started_s)
+                if local == n - 1 and ps.arrived_ms != wire.NO_TIME and not program.aborted:
+                    program.arrived_ns = to_ns(stamp_s(ps.arrived_ms))
+            elif live and local is not None and local >= n and not program.aborted:
+                # The controller is past it (a queued item runs): its stamps come by MSTAT, and the
+                # reference is that of the item running now.
+                first, last = self._stamps.get(program.first_index), self._stamps.get(program.first_index + n - 1)
+                if program.started_ns is None and first is not None and first[0] != wire.NO_TIME:
+                    program.started_ns = to_ns(stamp_s(first[0]))
+                if last is not None and last[1] != wire.NO_TIME:
+                    program.arrived_ns = to_ns(stamp_s(last[1]))
+                ref = self._queued_reference(full, ps, clock_s)
+            if program.waited_s is None and program.first_index and live and local is not None and local >= 0:
+                before, mine = self._stamps.get(program.first_index - 1), self._stamps.get(program.first_index)
+                start_ms = mine[0] if mine is not None else ps.started_ms if local == 0 else wire.NO_TIME
+                if before is not None and before[2] != wire.NO_TIME and start_ms != wire.NO_TIME:
+                    # queued: how long the controller held the motion's start for its lines
+                    program.waited_s = max(0.0, ((start_ms - before[2]) % wire.MS_WRAP) / 1000.0)
+            finished = self._finished(program, ps, clock_s, started_s, local)
             progress = ProgramProgress(
-                ps.motion if live else 0,
+                min(max(local, 0), n - 1) if live and local is not None and n else 0,
                 program.started_ns,
                 program.arrived_ns if finished else None,
                 finished,
                 program.live_after_s is None,
+                program.waited_s,
             )
+        ee = self.end_effector
         if ps.gripper_ms != wire.NO_TIME:  # the gripper's own stamp, for its measured times
-            ee = self.end_effector
-            ee.changed_ns = to_ns(clock_s - ((ps.clock_ms - ps.gripper_ms) % wire.MS_WRAP) / 1000.0)
+            ee.changed_ns = to_ns(stamp_s(ps.gripper_ms))
             if ps.gripper in (1, 4):  # closing, opening: the movement began then
                 ee.moved_ns = ee.changed_ns
+        if self._qgrips:  # a queued action's start, from its MSTAT where the polls missed the movement
+            for grip in self._qgrips:
+                st = self._stamps.get(grip.index) if grip.index is not None else None
+                if st is not None and st[0] != wire.NO_TIME:
+                    began = to_ns(stamp_s(st[0]))
+                    ee.moved_ns = began if ee.moved_ns is None else max(ee.moved_ns, began)
+            self._qgrips = [g for g in self._qgrips if g.index is None or g.index >= self._passed - 2]
         faults = []
         if ps.status & wire.ST_FAULT:
             faults.append(ps.fault_name or "FAULT")
