@@ -428,15 +428,15 @@ def test_a_program_is_finished_only_with_the_controllers_arrival_stamp():
     started_ms, clock_ms = 1_000, 2_500  # 1.5 s into a 1 s motion
     for arrived_ms, finished in ((wire.NO_TIME, False), (2_400, True)):
         ps = wire.ProgramState(0, clock_ms, started_ms, arrived_ms, (0,) * 5, at_goal, 0)
-        assert hw._finished(program, ps, clock_ms / 1000, started_ms / 1000) is finished
+        assert hw._finished(program, ps, clock_ms / 1000, started_ms / 1000, 0) is finished
     moving = wire.ProgramState(0, clock_ms, started_ms, 2_400, (0,) * 5, at_goal | wire.ST_MOVING, 0)
-    assert not hw._finished(program, moving, clock_ms / 1000, started_ms / 1000)
+    assert not hw._finished(program, moving, clock_ms / 1000, started_ms / 1000, 0)
     # Faulted (the host watchdog): the protective stop stays latched until the reset; at rest is
     # the end of it, arrival or not.
     latched = wire.ST_SERVO_ON | wire.ST_PROTECTIVE_STOP | wire.ST_FAULT
     for status, finished in ((latched | wire.ST_MOVING, False), (latched, True)):
         ps = wire.ProgramState(0, 1_700, started_ms, wire.NO_TIME, (0,) * 5, status, 1)
-        assert hw._finished(program, ps, 1.7, started_ms / 1000) is finished
+        assert hw._finished(program, ps, 1.7, started_ms / 1000, 0) is finished
 
 
 def test_a_stop_during_the_upload_keeps_the_arm_where_it_is(tmp_path):

@@ -319,11 +319,11 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         if not staged:
             self._send_points(trajectory, program, for_run=True)
         if program.error is not None:
-            self._sent(program, ok=False)
+            self._item_sent(program, ok=False)
             raise HardwareError(program.error)
         if program.aborted:  # stopped (or faulted) during the upload: the arm must not start
             program.live_after_s = time.monotonic()  # the next polls tell that it is at rest
-            self._sent(program)
+            self._item_sent(program)
             return
         if not queued:
             band = np.ceil(arrival_tolerance_rad / self.profile.rad_per_count).astype(int)
@@ -337,11 +337,11 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         try:
             self._batch(program.moves, window=1)
         except HardwareError:
-            self._sent(program, ok=False)
+            self._item_sent(program, ok=False)
             raise
         self._next_index += len(program.moves)
         program.live_after_s = time.monotonic()
-        self._sent(program)
+        self._item_sent(program)
         waited = program.live_after_s - requested_s
         if not queued:
             self.upload_s = waited  # what the motion waited for the line
@@ -371,7 +371,7 @@ class Mk2ProgramHardware(Mk2SerialHardware):
             prev.then.append(send)
         self._jobs.put(lambda: None)  # wake the worker
 
-    def _sent(self, item, ok: bool = True) -> None:
+    def _item_sent(self, item, ok: bool = True) -> None:
         """The item's lines are out (or it was dropped): what was queued behind it goes now. Not
         `ok` (refused, not sent): what waits behind it is dropped, never sent (a close must not
         run where a motion that did not go up would have taken the arm)."""
@@ -392,7 +392,7 @@ class Mk2ProgramHardware(Mk2SerialHardware):
                 self._next_index += 1
             ok = True
         finally:
-            self._sent(grip, ok)
+            self._item_sent(grip, ok)
 
     def _ask_stamps(self, index: int) -> None:
         """MSTAT: an item the polls saw pass without all of its stamps."""
