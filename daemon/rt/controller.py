@@ -18,6 +18,15 @@ motion running; the tick watches it every tick until it completes (closed holdin
 open), faults, or overruns `gripper_timeout_s` (both protective stops). A held object that is
 lost (holding -> empty) is reported, not a fault.
 
+Queued steps (a program-mode controller that queues motions and gripper actions,
+`Hardware.queues_steps`): an Execute or a Grip marked `queued` that comes while a step runs goes
+to the controller at once, behind the steps before it, and waits here in `queued`; the
+controller starts it the moment the step before it is done, with no word from the host between
+them (no line latency, no upload, in the cycle). The tick follows the steps in their order: when
+one ends, the next is current (its start and arrival are the controller's stamps). A fault or a
+stop drops them (the controller's abort drops its queue too); a queued close that ends empty
+drops them (the controller halts its queue: nothing was grasped), each reported "dropped".
+
 The HAL's `recover` (a reset) may block for seconds on a serial link; it runs in a helper thread
 while the tick keeps ticking without touching the HAL. That is the only other Python thread of
 the real-time process besides the link's own readers, and it runs only in FAULT, with the arm at
@@ -56,6 +65,7 @@ class RtGrip:
     action: str
     start_ns: int
     deadline_ns: int
+    queued: bool = False  # on the controller's queue: it starts there when the step before it is done
 
 
 @dataclass
@@ -70,6 +80,8 @@ class RtRun:
     fault: str | None = None
     stop_requested: bool = False
     done_ns: int | None = None
+    queued: bool = False
+    waited_s: float | None = None  # queued: how long the controller held its start for the line
 
 
 class RtController:
@@ -96,6 +108,8 @@ class RtController:
         self._foreign: deque = deque()  # events reported by the HAL's own threads
         self.grip: RtGrip | None = None
         self.gripper_state: GripperState | None = None
+        self.queued: deque = deque()  # RtRun | RtGrip on the controller's queue, after the current step
+        self._queue_end_ns = 0  # when the last step ended (a queued grip's movement starts after it)
         self._events: deque = deque()  # this tick's events, sent after its sample
         self._hal_seen: tuple = ()
         self._faults_reported: tuple[str, ...] = ()
@@ -132,6 +146,9 @@ class RtController:
             run.fault = reason
             run.executor.stop((time.monotonic_ns() if self._now_ns is None else self._now_ns) * 1e-9)
             self._stop_program()
+        elif self.queued:
+            self._stop_program()
+        self._drop_queued(f"in FAULT ({reason})")
         self._event("fault", reason=reason, run_id=None if run is None else run.run_id)
         if hardware and self.hal.lifecycle == Lifecycle.ACTIVE:
             self.hal.on_error(reason)
@@ -144,8 +161,29 @@ class RtController:
                 self._event("stop_not_sent", level="warning", error=str(exc))
 
     # --- commands ---------------------------------------------------------------------------------
+    def _busy(self) -> bool:
+        return self.run is not None or self.grip is not None or bool(self.queued)
+
+    def _queue_refused(self) -> str | None:
+        """Why a queued step cannot go behind the current ones, or None."""
+        if not self.hal.queues_steps:
+            return f"the {self.hal.backend} backend's controller does not queue steps"
+        if self.fault_reason:
+            return f"in FAULT ({self.fault_reason})"
+        run = self.run
+        if run is not None and (run.stop_requested or run.fault is not None):
+            return f"motion {run.plan_id} is stopping"
+        if self.hal.lifecycle != Lifecycle.ACTIVE:
+            return f"the hardware is {self.hal.lifecycle.value}"
+        return None
+
     def _handle(self, cmd, now_ns: int) -> None:
-        if isinstance(cmd, m.Execute):
+        if isinstance(cmd, m.Execute) and cmd.queued and self._busy():
+            reason = self._queue_refused()
+            if reason is None:
+                self._queue_run(cmd, now_ns)
+            self._event("accepted", request_id=cmd.request_id, started=reason is None, reason=reason, queued=True)
+        elif isinstance(cmd, m.Execute):
             reason = None
             if self.fault_reason:
                 reason = f"in FAULT ({self.fault_reason})"
@@ -155,6 +193,8 @@ class RtController:
                 reason = "the hardware is recovering"
             elif self.grip is not None:
                 reason = f"the gripper is busy ({self.grip.action})"
+            elif self.queued:
+                reason = f"{len(self.queued)} step(s) are queued"
             elif self.hal.streams_setpoints and abs(cmd.table.period_s - self.settings.period_s) > 1e-12:
                 reason = (
                     f"its setpoint table has a row every {cmd.table.period_s * 1000:g} ms, the loop ticks "
@@ -170,6 +210,9 @@ class RtController:
                 run.executor.stop(now_ns * 1e-9)
                 self._stop_program()
                 self._event("stopping", run_id=run.run_id)
+            elif run is None and self.queued:
+                self._stop_program()  # a gripper action runs: the steps after it must not
+            self._drop_queued("stopped")
         elif isinstance(cmd, m.Grip):
             self._start_grip(cmd, now_ns)
         elif isinstance(cmd, m.Reset):
@@ -188,6 +231,24 @@ class RtController:
     def _start_grip(self, cmd: m.Grip, now_ns: int) -> None:
         ee = self.hal.end_effector
         reason = None
+        if cmd.queued and self._busy() and ee is not None and cmd.action in COMPLETES:
+            reason = self._queue_refused()
+            if reason is None:
+                try:
+                    ee.queue(cmd.action == "close")
+                except HardwareError as exc:
+                    reason = f"gripper: {exc}"
+            if reason is None:
+                self.queued.append(RtGrip(cmd.request_id, cmd.action, now_ns, now_ns, queued=True))
+            self._event(
+                "grip",
+                request_id=cmd.request_id,
+                action=cmd.action,
+                accepted=reason is None,
+                reason=reason,
+                queued=True,
+            )
+            return
         if ee is None:
             reason = f"the {self.hal.backend} backend has no gripper"
         elif cmd.action not in COMPLETES:
@@ -198,6 +259,8 @@ class RtController:
             reason = f"motion {self.run.plan_id} is running"
         elif self.grip is not None:
             reason = f"the gripper is busy ({self.grip.action})"
+        elif self.queued:
+            reason = f"{len(self.queued)} step(s) are queued"
         elif self.hal.lifecycle != Lifecycle.ACTIVE:
             reason = f"the hardware is {self.hal.lifecycle.value}"
         elif not self.at_rest:
@@ -231,6 +294,8 @@ class RtController:
         if grip is None:
             return
         done = state in COMPLETES[grip.action]
+        if done and grip.queued:  # the controller's own movement, not a state from before it began
+            done = ee.moved_ns is not None and ee.moved_ns >= grip.start_ns and (ee.changed_ns or 0) >= ee.moved_ns
         if done or state == GripperState.FAULT or now_ns > grip.deadline_ns:
             self.grip = None
             outcome = state.value if done else "fault" if state == GripperState.FAULT else "timeout"
@@ -250,7 +315,17 @@ class RtController:
                 outcome=outcome,
                 duration_s=(t1 - t0) * 1e-9,
                 reported_after_s=(now_ns - grip.start_ns) * 1e-9,
+                queued=grip.queued,
             )
+            self._queue_end_ns = t1
+            if grip.queued and grip.action == "close" and outcome == "empty" and self.queued:
+                # The controller halted its queue: nothing was grasped, nothing after it runs.
+                self._drop_queued("the close ended empty: the controller halted its queue")
+                try:
+                    self.hal.drop_queued()
+                except HardwareError as exc:
+                    self._event("drop_not_taken", level="warning", error=str(exc))
+            self._promote(now_ns)
 
     def _start_run(self, cmd: m.Execute, now_ns: int) -> None:
         traj = cmd.trajectory
@@ -272,6 +347,76 @@ class RtController:
             except HardwareError as exc:
                 self.fault(f"hardware: {exc}", hardware=True)
                 ex.phase = Phase.DONE
+
+    def _queue_run(self, cmd: m.Execute, now_ns: int) -> None:
+        """A motion behind the current steps: to the controller's queue now, current here later."""
+        traj = cmd.trajectory
+        ex = ProgramExecutor(traj, self.settings.settle_timeout_s)
+        goal_counts = np.round(traj.waypoints_rad[-1] / self.profile.rad_per_count).astype(np.int64)
+        run = RtRun(cmd.run_id, cmd.plan_id, ex, goal_counts, now_ns, queued=True)
+        try:
+            self.hal.run_trajectory(
+                traj, math.radians(self.settings.arrival_tolerance_deg), key=cmd.plan_id, queued=True
+            )
+        except LimitViolation as exc:
+            self.fault(f"limit: {exc}")
+            return
+        except HardwareError as exc:
+            self.fault(f"hardware: {exc}", hardware=True)
+            return
+        self.queued.append(run)
+        self._event("run_queued", run_id=cmd.run_id, plan_id=cmd.plan_id, behind=len(self.queued))
+
+    def _promote(self, now_ns: int) -> None:
+        """The current step is over: the next queued one is current (the controller runs it already,
+        or starts it the moment the line has it)."""
+        if self.run is not None or self.grip is not None or not self.queued or self.fault_reason:
+            return
+        item = self.queued.popleft()
+        if isinstance(item, RtGrip):
+            item.start_ns = min(self._queue_end_ns or now_ns, now_ns)
+            item.deadline_ns = now_ns + int(self.settings.gripper_timeout_s * 1e9)
+            self.grip = item
+            self._event("grip_started", request_id=item.request_id, action=item.action)
+            return
+        item.executor.start(now_ns * 1e-9)
+        item.start_ns = now_ns
+        self.run = item
+        try:
+            self.hal.follow_trajectory(item.plan_id)
+        except HardwareError as exc:
+            self.fault(f"hardware: {exc}", hardware=True)
+        self._event("run_started", run_id=item.run_id, plan_id=item.plan_id, start_ns=now_ns, queued=True)
+
+    def _drop_queued(self, reason: str) -> None:
+        """The queued steps will not run (a fault, a stop, a close that ended empty): each ends
+        "dropped", with the reason."""
+        while self.queued:
+            item = self.queued.popleft()
+            if isinstance(item, RtGrip):
+                self._event(
+                    "grip_end",
+                    request_id=item.request_id,
+                    action=item.action,
+                    outcome="dropped",
+                    duration_s=0.0,
+                    reported_after_s=0.0,
+                    reason=reason,
+                    queued=True,
+                )
+            else:
+                self._event(
+                    "run_end",
+                    run_id=item.run_id,
+                    plan_id=item.plan_id,
+                    outcome="dropped",
+                    measured_s=None,
+                    final_error_counts=[],
+                    fault=reason,
+                    start_ns=None,
+                    arrival_ns=None,
+                    end_ns=None,
+                )
 
     # --- reset --------------------------------------------------------------------------------------
     @property
@@ -443,6 +588,8 @@ class RtController:
                     # Kept once the motion is over: a later poll may not show it finished (the
                     # in-position bit flickers while the arm comes to rest) and reports no stamp.
                     run.arrival_ns = st.program.arrived_ns
+                if run.queued and st.program.waited_s is not None:
+                    run.waited_s = st.program.waited_s
             elif st is not None:
                 # Not before the setpoints got there: the arm passing within the band while still
                 # decelerating (~19 ms early at 0.05 deg) is not an arrival.
@@ -454,8 +601,10 @@ class RtController:
             if run.executor.done:
                 run.done_ns = run.done_ns or now_ns
                 waited = (now_ns - run.done_ns) * 1e-9
-                if st is None or self.at_rest or waited > self.settings.rest_timeout_s:
-                    if not (st is None or self.at_rest):
+                # With a step queued behind it the arm goes on at once: the controller's in-position
+                # ended the motion (its arrival stamp is in), there is no rest to wait for.
+                if st is None or self.at_rest or waited > self.settings.rest_timeout_s or self.queued:
+                    if not (st is None or self.at_rest or self.queued):
                         self._event("not_at_rest", level="warning", waited_s=round(waited, 3))
                     self._finish_run(run, st)
         self._report_hal(now_ns)
@@ -482,7 +631,13 @@ class RtController:
             # the stop until at rest, as the tick saw it every period (program mode: seen through the
             # polls only, so it is link latency more than the arm's; not reported)
             end_ns=self._now_ns if self.hal.streams_setpoints else None,
+            waited_s=run.waited_s,
+            queued=run.queued,
         )
+        self._queue_end_ns = run.arrival_ns or self._now_ns or 0
+        if outcome != "done":
+            self._drop_queued(f"motion {run.plan_id} ended {outcome}")
+        self._promote(self._now_ns or time.monotonic_ns())
 
     def _report_hal(self, now_ns: int) -> None:
         """The HAL's lifecycle when it changes, its link counters once a second."""
@@ -496,6 +651,7 @@ class RtController:
                 lifecycle=seen[0],
                 error=seen[1],
                 streams=hal.streams_setpoints,
+                queues=hal.queues_steps,
                 link=hal.stats() if hasattr(hal, "stats") else None,
             )
 

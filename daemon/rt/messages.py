@@ -89,6 +89,9 @@ class Execute:
     plan_id: str
     trajectory: Any  # daemon.core.timing.Trajectory
     table: Any  # daemon.rt.table.SetpointTable (None for program-mode hardware)
+    # After whatever runs or is queued (a HAL whose controller queues steps): its controller starts
+    # it the moment the step before it is done, with no word from the host between them.
+    queued: bool = False
 
 
 @dataclass(frozen=True)
@@ -103,6 +106,7 @@ class Grip:
 
     request_id: int
     action: str  # "open" | "close"
+    queued: bool = False  # after whatever runs or is queued, as Execute.queued
 
 
 @dataclass(frozen=True)

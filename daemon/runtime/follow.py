@@ -80,6 +80,8 @@ class RtFollower:
                     self._set_state(State.IDLE, reset=True)
                 return
             if ev.name == "run_started":
+                if self.run is None and self.queued_runs and self.queued_runs[0].run_id == f["run_id"]:
+                    self.run = self.queued_runs.popleft()  # the controller went on to it
                 run = self.run
                 if run is not None and run.run_id == f["run_id"]:
                     run.start_ns = f["start_ns"]
@@ -114,6 +116,7 @@ class RtFollower:
                     "error": f["error"],
                     "link": f.get("link"),
                     "streams": f.get("streams", True),
+                    "queues": f.get("queues", False),
                 }
                 return
             if ev.name == "controller_faults":
@@ -148,12 +151,11 @@ class RtFollower:
         """The real-time process is gone: whatever run it had ends in FAULT, its record is finished."""
         self.fault(reason)
         with self._lock:
-            run = self.run
-            if run is not None:
+            for run in [r for r in (self.run, *self.queued_runs) if r is not None]:
                 self._finish_run(
                     {
                         "run_id": run.run_id,
-                        "outcome": "fault",
+                        "outcome": "fault" if run is self.run else "dropped",
                         "measured_s": None,
                         "final_error_counts": [],
                         "fault": run.fault or reason,
@@ -163,15 +165,20 @@ class RtFollower:
 
     def _finish_run(self, f: dict) -> None:
         run = self.run
-        if run is None or run.run_id != f["run_id"]:
+        queued = [r for r in self.queued_runs if r.run_id == f["run_id"]]
+        if queued:  # a queued run dropped before it was current (a fault, a stop, a missed grasp)
+            run = queued[0]
+            self.queued_runs.remove(run)
+        elif run is None or run.run_id != f["run_id"]:
             return
+        else:
+            self.run = None
         result = result_of(run, f)
         self._event("motion_end", **{k: v for k, v in result.to_dict().items() if k != "record"})
-        self.run = None
         self.last_result = result
         self.results.append(result)
         self._run_ended.notify_all()
-        if self.state in (State.MOVING, State.STOPPING):
+        if self.state in (State.MOVING, State.STOPPING) and self.run is None and not self.queued_runs:
             self._set_state(State.IDLE)
         if run.recorder is not None:
             t = close_in_background(run.recorder, self.on_record_closed)

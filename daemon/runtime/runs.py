@@ -113,7 +113,13 @@ def result_of(run: MotionRun, ended: dict[str, Any]) -> MotionResult:
         ended["fault"],
         str(run.recorder.path) if run.recorder else None,
         len(traj.segments),
-        (ended["start_ns"] - run.requested_ns) * 1e-9 if ended.get("start_ns") else None,
+        # queued: how long the controller held its start for the line (its own stamps), not the
+        # time since it was asked for (that was while the steps before it ran)
+        ended.get("waited_s")
+        if ended.get("queued")
+        else (ended["start_ns"] - run.requested_ns) * 1e-9
+        if ended.get("start_ns")
+        else None,
         (ended["end_ns"] - ended["arrival_ns"]) * 1e-9 if ended.get("end_ns") and ended.get("arrival_ns") else None,
     )
 

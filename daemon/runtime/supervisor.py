@@ -76,6 +76,7 @@ class Supervisor(RtFollower):
         self._next_request = 1
         self._planning = 0
         self.run: MotionRun | None = None
+        self.queued_runs: deque[MotionRun] = deque()  # on the controller's queue, behind self.run
         self.last_result: MotionResult | None = None
         self.results: deque[MotionResult] = deque(maxlen=20)
         self.last_state: JointState | None = None
@@ -88,6 +89,7 @@ class Supervisor(RtFollower):
             "error": None,
             "link": None,
             "streams": True,
+            "queues": False,
         }
         self.rt_info: dict[str, Any] = {}
         self._replies: dict[int, tuple[threading.Event, dict]] = {}
@@ -348,31 +350,52 @@ class Supervisor(RtFollower):
     def grip(self, action: str, timeout_s: float = 5.0) -> dict[str, Any]:
         """Open or close the gripper and wait for the outcome: {"outcome": holding | empty | open |
         fault | timeout, "duration_s"}; RequestError when the tick refuses it."""
+        return self.wait_grip(self.grip_request(action), action, timeout_s)
+
+    def grip_request(self, action: str, queued: bool = False) -> int:
+        """Open or close the gripper (`queued`: after the steps running or queued on the controller,
+        see execute); the request id to wait on (wait_grip). RequestError when refused."""
         with self._lock:
             if self.state == State.FAULT:
                 raise RequestError("fault", f"gripper {action} refused: in FAULT ({self.fault_reason}); reset first")
-        reply = self._request(lambda rid: m.Grip(rid, action), 2.0, f"accept the gripper's {action}")
+        reply = self._request(lambda rid: m.Grip(rid, action, queued), 2.0, f"accept the gripper's {action}")
         if not reply.get("accepted"):
             raise RequestError("busy", f"gripper {action} refused: {reply.get('reason')}")
-        rid = reply["request_id"]
+        return reply["request_id"]
+
+    def wait_grip(self, request_id: int, action: str, timeout_s: float) -> dict[str, Any]:
+        """The outcome of a grip request (grip_end: holding | empty | open | fault | timeout |
+        dropped, duration_s)."""
         deadline = time.monotonic() + timeout_s
         with self._run_ended:
-            while rid not in self._grips_done:
+            while request_id not in self._grips_done:
                 left = deadline - time.monotonic()
                 if left <= 0:
                     raise RequestError("timeout", f"the gripper's {action} did not end within {timeout_s:.1f} s")
                 self._run_ended.wait(min(left, 0.5))
-            return self._grips_done.pop(rid)
+            return self._grips_done.pop(request_id)
 
-    def execute(self, plan_id: str, wait_s: float = 2.0) -> StoredPlan:
-        """Start a stored plan; refused for another scene, another start, or when not idle."""
+    @property
+    def queues_steps(self) -> bool:
+        """The HAL's controller queues motions and gripper actions (program mode on the MK2)."""
+        return bool(self.hal_status.get("queues"))
+
+    def execute(self, plan_id: str, wait_s: float = 2.0, queued: bool = False) -> StoredPlan:
+        """Start a stored plan; refused for another scene, another start, or when not idle.
+        `queued` (a HAL whose controller queues steps): behind the motion running or queued, from
+        where that one ends; the controller starts it the moment the step before it is done."""
         with self._lock:
             stored = self.plans.get(plan_id)
             if stored is None:
                 raise RequestError(
                     "unknown_plan", f"plan {plan_id!r} does not exist (known: {', '.join(self.plans) or 'none'})"
                 )
-            if self.state != State.IDLE or self.run is not None:
+            behind = None
+            if queued and (self.run is not None or self.queued_runs):
+                behind = self.queued_runs[-1] if self.queued_runs else self.run
+            if behind is not None and self.state == State.FAULT:
+                raise RequestError("fault", f"execute refused: in FAULT ({self.fault_reason}); reset first")
+            if behind is None and (self.state != State.IDLE or self.run is not None):
                 raise RequestError(
                     "busy" if self.state != State.FAULT else "fault",
                     f"execute refused: the supervisor is {self.state.value}"
@@ -386,7 +409,7 @@ class Supervisor(RtFollower):
                     f"{stored.scene_key[1]}; the current scene is {key[0]!r} version {key[1]}",
                 )
             start = stored.plan.start_rad
-            here = self.hold_rad
+            here = self.hold_rad if behind is None else behind.plan.plan.waypoints_rad[-1]
             tol = math.radians(self.settings.start_tolerance_deg)
             if here is None or np.max(np.abs(start - here)) > tol:
                 raise RequestError(
@@ -402,10 +425,14 @@ class Supervisor(RtFollower):
             recorder = open_record(
                 stored, self.settings.record_dir, self.profile, self.scene, self.settings.rate_hz, self.now_ns
             )
-            self.run = MotionRun(stored, run_id, recorder, self.now_ns())
+            run = MotionRun(stored, run_id, recorder, self.now_ns())
+            if behind is None:
+                self.run = run
+            else:
+                self.queued_runs.append(run)
         try:
             reply = self._request(
-                lambda rid: m.Execute(rid, run_id, plan_id, stored.plan.trajectory, stored.table),
+                lambda rid: m.Execute(rid, run_id, plan_id, stored.plan.trajectory, stored.table, behind is not None),
                 wait_s,
                 "accept the motion",
             )
@@ -421,9 +448,14 @@ class Supervisor(RtFollower):
         """A run the tick did not start: no result, its record finished with the reason."""
         with self._lock:
             run = self.run
-            if run is None or run.run_id != run_id:
+            queued = [r for r in self.queued_runs if r.run_id == run_id]
+            if queued:
+                run = queued[0]
+                self.queued_runs.remove(run)
+            elif run is None or run.run_id != run_id:
                 return
-            self.run = None
+            else:
+                self.run = None
         if run.recorder is not None:
             run.recorder.event(time.monotonic_ns(), "not_started", "warning", reason=reason)
             run.recorder.close()
