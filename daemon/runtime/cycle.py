@@ -34,6 +34,7 @@ from typing import Any
 
 from daemon.core.cycle import CycleSettings, FruitCycle
 from daemon.core.errors import PickdError
+from daemon.runtime.cycle_chain import ChainedPick
 from daemon.runtime.record import RunRecorder
 from daemon.runtime.state import RequestError
 
@@ -46,6 +47,9 @@ class CycleRunSettings:
     motion_timeout_s: float = 60.0
     gripper_timeout_s: float = 5.0  # the wait for the tick's answer (the tick has its own, shorter)
     rest_wait_s: float = 1.0  # a grip refused because the arm is not yet at rest is asked again this long
+    # On a controller that queues steps (program mode): every step of a fruit, and the next fruit's,
+    # on its queue ahead (daemon.runtime.cycle_chain); False: one step at a time, each awaited.
+    chain: bool = True
 
 
 @dataclass
@@ -72,7 +76,7 @@ class CycleCancelled(Exception):
     pass
 
 
-class CycleRunner:
+class CycleRunner(ChainedPick):
     def __init__(self, sup, names: tuple[str, ...], cycle_id: int, settings: CycleRunSettings = CycleRunSettings()):
         self.sup = sup
         self.names = tuple(names)
@@ -92,6 +96,8 @@ class CycleRunner:
         self._thread: threading.Thread | None = None
         self._done = threading.Event()
         self._prestored = None  # the next fruit's first motion, stored (and staged) ahead
+        self._tail = None  # chained: the last fruit's open, still running (cycle_chain)
+        self._ahead = None  # chained: the next fruit, queued on the controller already
 
     # --- control -------------------------------------------------------------------------------
     def start(self) -> None:
@@ -237,6 +243,7 @@ class CycleRunner:
         pending: Future | None = None
         first = True
         deferred: set[str] = set()
+        chained = self.settings.chain and sup.queues_steps
         while queue:
             self._check()
             name = queue.pop(0)
@@ -244,30 +251,64 @@ class CycleRunner:
             if first:
                 report.exposed_planning_s += ordering_s
                 first = False
-            future = pending or self._submit(here, name, [n for n in left if n != name], len(self.order) - len(queue))
-            pending = None
-            final = name in deferred or not queue
-            fc = self._await_plan(future, report, final)
-            if fc is None:
-                if not final:
-                    deferred.add(name)
-                    queue.append(name)
-                continue
-            report.outcome = "picking"
-            report.computed_s = fc.time_s
-            self._record("fruit_start", fruit=name, computed_s=fc.time_s, planning_s=fc.planning_time_s)
+            ahead, self._ahead = (self._ahead, None) if self._ahead is not None else (None, None)
+            if ahead is not None and ahead.fc.fruit == name:  # queued while the last fruit moved
+                fc, pending = ahead.fc, None
+            else:
+                future = pending or self._submit(
+                    here, name, [n for n in left if n != name], len(self.order) - len(queue)
+                )
+                pending = None
+                final = name in deferred or not queue
+                fc = self._await_plan(future, report, final)
+                if fc is None:
+                    if not final:
+                        deferred.add(name)
+                        queue.append(name)
+                    continue
+                self._fruit_start(fc, report)
             after = [n for n in left if n != name]
             if queue:  # the next fruit, planned while this one moves: this one gone from the plant
                 seed = len(self.order) - len(queue) + 1
                 pending = self._submit(fc.end_rad, queue[0], [n for n in after if n != queue[0]], seed)
-            picked = self._pick(fc, report, self._first_of(pending))
+            if chained:
+                fruit = ahead if ahead is not None and ahead.fc is fc else self._queue_fruit(fc, report)
+                self._finish_tail()  # the last fruit's open: this fruit's steps are queued behind it
+                picked = self._pick_queued(fruit, self._next_when_planned(pending, queue))
+            else:
+                picked = self._pick(fc, report, self._first_of(pending))
             here = fc.end_rad
             if picked:
                 left.remove(name)
-                report.outcome = "picked"
-                self._record("fruit_picked", fruit=name, measured_s=report.measured_s, computed_s=report.computed_s)
+                if not chained:  # chained: picked once its open is done (_finish_tail)
+                    report.outcome = "picked"
+                    self._record("fruit_picked", fruit=name, measured_s=report.measured_s, computed_s=report.computed_s)
             elif pending is not None:  # the missed fruit is still there: the next plan must see it
                 pending = None
+        self._finish_tail()
+
+    def _fruit_start(self, fc: FruitCycle, report: FruitReport) -> None:
+        report.outcome = "picking"
+        report.computed_s = fc.time_s
+        self._record("fruit_start", fruit=fc.fruit, computed_s=fc.time_s, planning_s=fc.planning_time_s)
+
+    def _next_when_planned(self, pending: Future | None, queue: list[str]):
+        """Chained: queue the next fruit's steps as soon as its plan is ready (called while this
+        fruit's steps after its grasp run), so the controller goes on to it with no pause."""
+
+        def queue_next() -> None:
+            if self._ahead is not None or pending is None or not queue or not pending.done():
+                return
+            if pending.exception() is not None:
+                return  # the loop reports it when it gets there
+            fc = pending.result()
+            if fc.fruit != queue[0]:
+                return
+            report = self.reports[fc.fruit]
+            self._fruit_start(fc, report)
+            self._ahead = self._queue_fruit(fc, report)
+
+        return queue_next
 
     def _pick(self, fc: FruitCycle, report: FruitReport, next_first=None) -> bool:
         """Run one fruit's steps; False when the grasp missed every attempt (skipped).
@@ -330,6 +371,10 @@ class CycleRunner:
         except RequestError as exc:
             if exc.code != "nothing_to_do":  # a zero-length step (the arm is there already)
                 raise
+        self._note_motion(step, stored, report, result)
+
+    def _note_motion(self, step, stored, report: FruitReport, result) -> None:
+        """A motion's result into the fruit's report (None: a zero-length step, nothing ran)."""
         report.steps.append(
             {
                 "step": step.kind,
@@ -369,6 +414,10 @@ class CycleRunner:
                 if "not at rest" not in str(exc) or time.monotonic() > deadline:
                     raise
                 time.sleep(0.02)
+        return self._note_grip(report, action, result, computed_s)
+
+    def _note_grip(self, report: FruitReport, action: str, result: dict, computed_s: float) -> str:
+        """A gripper action's result into the fruit's report; a fault or a timeout ends the cycle."""
         outcome, duration = result.get("outcome"), float(result.get("duration_s") or 0.0)
         report.steps.append({"step": action, "outcome": outcome, "duration_s": duration, "computed_s": computed_s})
         report.measured_s += duration

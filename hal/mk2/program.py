@@ -37,7 +37,7 @@ from hal.base import (
 )
 from hal.mk2.driver import Mk2SerialHardware
 from mk2spec import protocol as wire
-from mk2spec.spline import SplineMotion
+from mk2spec.spline import SplineMotion, hermite_sample, peak_rates
 
 UPLOAD_WINDOW = 4  # program-mode commands in flight: ~160 bytes, within an ACL controller's input buffer
 # Banks of vectors (A1, A2, ... B1, ...): the running program's and up to seven staged ahead of it,
@@ -84,14 +84,60 @@ class _QueuedGrip:
     then: list = field(default_factory=list)
 
 
-def segment_points(seg, rad_per_count: np.ndarray, interval_s: float, min_points: int = 5) -> np.ndarray:
-    """The segment's profile sampled at equally spaced instants, in counts: (n, axes)."""
-    n = max(min_points, math.ceil(seg.duration_s / interval_s) + 1)
-    t = np.linspace(0.0, seg.duration_s, n)
+def _profile_q(seg, t: np.ndarray) -> np.ndarray:
+    """The planned position at times t: (k, axes) rad."""
     if hasattr(seg, "sample_q"):  # a smooth motion: one continuous motion through its points
-        return np.rint(seg.sample_q(t)[0] / rad_per_count)
+        return seg.sample_q(t)[0]
     s, _, _ = seg.sample_s(t)
-    return np.rint((seg.start_rad + s[:, None] * seg.delta_rad) / rad_per_count)
+    return seg.start_rad + s[:, None] * seg.delta_rad
+
+
+def _points_at(seg, rad_per_count: np.ndarray, n: int) -> np.ndarray:
+    return np.rint(_profile_q(seg, np.linspace(0.0, seg.duration_s, n)) / rad_per_count)
+
+
+def spline_error_rad(seg, points_counts: np.ndarray, rad_per_count: np.ndarray, step_s: float = 0.002) -> np.ndarray:
+    """Per axis: how far the controller's spline through the points (mk2spec.spline, the contract
+    it follows) strays from the planned profile at the same instant, sampled every `step_s`."""
+    t = np.arange(0.0, seg.duration_s + step_s / 2, step_s)
+    spline = SplineMotion(points_counts * rad_per_count, seg.duration_s)
+    pos, _, _ = hermite_sample(spline.points_rad, spline.tangents, spline.h_s, t)
+    return np.abs(pos - _profile_q(seg, t)).max(axis=0)
+
+
+def segment_points(
+    seg,
+    rad_per_count: np.ndarray,
+    interval_s: float,
+    min_points: int = 5,
+    tolerance_rad: np.ndarray | None = None,
+    max_interval_s: float | None = None,
+    velocity_max=None,
+    acceleration_max=None,
+) -> np.ndarray:
+    """The segment's profile sampled at equally spaced instants, in counts: (n, axes).
+
+    With a `tolerance_rad`: the fewest points, `interval_s` to `max_interval_s` apart, whose
+    spline (the controller's, computed here as it will) stays within the tolerance of the planned
+    profile on every axis and within the velocity and acceleration bounds the controller checks
+    (MOVES' TOO FAST); else every `interval_s`. At 9600 baud a point costs 41 bytes: sparser points
+    where the profile allows keep the line ahead of the arm."""
+    dense = max(min_points, math.ceil(seg.duration_s / interval_s) + 1)
+    if tolerance_rad is None or max_interval_s is None or max_interval_s <= interval_s:
+        return _points_at(seg, rad_per_count, dense)
+    sparsest = max(min_points, math.ceil(seg.duration_s / max_interval_s) + 1)
+    for n in sorted({int(round(x)) for x in np.geomspace(sparsest, dense, 6)}):
+        if n >= dense:
+            break
+        pts = _points_at(seg, rad_per_count, n)
+        if np.any(spline_error_rad(seg, pts, rad_per_count) > tolerance_rad):
+            continue
+        if velocity_max is not None:  # what MOVES checks (firmware_sim.controller): within 2% of the bounds
+            vel, acc = peak_rates(pts * rad_per_count, seg.duration_s / (n - 1))
+            if np.any(vel > 1.02 * velocity_max) or np.any(acc > 1.02 * acceleration_max):
+                continue
+        return pts
+    return _points_at(seg, rad_per_count, dense)
 
 
 class Mk2ProgramHardware(Mk2SerialHardware):
@@ -107,14 +153,25 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         mode: str = "program",
         poll_hz: float | None = None,
         point_interval_s: float = 0.04,
+        max_point_interval_s: float = 0.12,
+        point_tolerance_deg: float = 0.05,
         **kw,
     ):
         # Default: as fast as half the downlink carries (8 Hz at 9600 baud), at most 20 Hz.
         self.poll_hz = min(20.0, wire.max_poll_rate_hz(baud)) if poll_hz is None else float(poll_hz)
         self.point_interval_s = point_interval_s
+        self.max_point_interval_s = max_point_interval_s
+        self.point_tolerance_deg = point_tolerance_deg
         super().__init__(profile, url=url, baud=baud, mode=mode, **kw)
         if not point_interval_s > 0:
             raise ValueError(f"hal.mk2.point_interval_s: expected > 0 s, got {point_interval_s}")
+        if not point_interval_s <= max_point_interval_s <= 1.0:
+            raise ValueError(
+                f"hal.mk2.max_point_interval_s: expected {point_interval_s} (point_interval_s) to 1.0 s, "
+                f"got {max_point_interval_s}"
+            )
+        if not 0 < point_tolerance_deg <= 1.0:
+            raise ValueError(f"hal.mk2.point_tolerance_deg: expected (0, 1] deg, got {point_tolerance_deg}")
         self._jobs: queue.Queue = queue.Queue()
         # The gripper's commands: sent before any queued job and between the chunks of an upload
         # (a staged upload can keep the line busy for seconds; the tick times the gripper).
@@ -267,7 +324,15 @@ class Mk2ProgramHardware(Mk2SerialHardware):
 
             batches: list[tuple[list[str], int]] = []  # (lines, in flight)
             for k, seg in enumerate(trajectory.segments):
-                pts = segment_points(seg, rpc, self.point_interval_s)
+                pts = segment_points(
+                    seg,
+                    rpc,
+                    self.point_interval_s,
+                    tolerance_rad=math.radians(self.point_tolerance_deg),
+                    max_interval_s=self.max_point_interval_s,
+                    velocity_max=self.profile.velocity_max_rad_s,
+                    acceleration_max=self.profile.acceleration_max_rad_s2,
+                )
                 name = f"{program.bank}{k + 1}"
                 batches.append(([_line(wire.dimp(name, len(pts)))], 1))
                 setpv = [_line(wire.setpv(name, i + 1, c)) for i, c in enumerate(pts)]
@@ -515,6 +580,7 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         if program is None or program.aborted:
             program = _Program(bank=self._free_bank())
         self._program, self._job_error = program, None
+        self._tail = program  # what is queued next goes out after its MOVES
         requested = time.monotonic()
         # Ahead of the staged uploads queued for the worker: between two of their chunks at worst.
         self._urgent.append(lambda: self._run(trajectory, arrival_tolerance_rad, program, requested))
@@ -687,6 +753,8 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         if self._qgrips:  # a queued action's start, from its MSTAT where the polls missed the movement
             for grip in self._qgrips:
                 st = self._stamps.get(grip.index) if grip.index is not None else None
+                if grip.index == full:  # the one running or last started: this poll's own stamps
+                    st = (ps.started_ms,)
                 if st is not None and st[0] != wire.NO_TIME:
                     began = to_ns(stamp_s(st[0]))
                     ee.moved_ns = began if ee.moved_ns is None else max(ee.moved_ns, began)

@@ -1,0 +1,179 @@
+"""The pick cycle on a controller that queues steps (program mode on the MK2, `queues_steps`):
+every step of a fruit goes onto the controller's queue at once, and the next fruit's too as soon
+as its plan is ready and this fruit is grasped, so the controller runs transfer, approach,
+close, detach, retreat, to-drop, open and the next transfer back to back, with no word from the
+host between them (docs/mk2-protocol.md, "Chaining").
+
+The host follows: it takes each step's result in order, as the tick reports it (a poll late,
+which no longer holds anything up). What the arm waited for is what the controller stamps: the
+time it held a queued motion ready and idle because its points were not up yet
+(`exposed_upload_s`).
+
+A queued close that ends empty halts the controller's queue (nothing after it runs; the tick
+reports those steps "dropped"). The cycle opens, closes again (the arm is at rest at the grasp:
+no queue then), and on a grasp queues the rest of the fruit again; missed every attempt, it
+queues the way out (detach, retreat, to-drop) without the open. A fruit's open is left running
+when its steps are collected: the next fruit's steps go behind it, and it is collected after them
+(`_finish_tail`), when the fruit counts as picked.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+from daemon.runtime.state import RequestError
+
+
+@dataclass
+class QueuedStep:
+    index: int  # in FruitCycle.steps
+    kind: str
+    handle: Any  # a motion's StoredPlan, a grip's request id
+
+
+@dataclass
+class QueuedFruit:
+    fc: Any  # daemon.core.cycle.FruitCycle
+    report: Any  # daemon.runtime.cycle.FruitReport
+    stored: dict[int, Any]
+    t_start_s: float
+    steps: list[QueuedStep] = field(default_factory=list)
+    missed: bool = False
+
+
+class ChainedPick:
+    """A mixin of CycleRunner: `_pick_queued` and its helpers."""
+
+    _WAIT_SLICE_S = 0.02  # between two looks at the next fruit's plan while a step runs
+
+    def _queue_fruit(self, fc, report) -> QueuedFruit:
+        sup = self.sup
+        stored = {
+            i: sup.store_plan(step.plan, sup.scene_key, f"{step.fruit} {step.kind}")
+            for i, step in enumerate(fc.steps)
+            if step.plan is not None
+        }
+        fruit = QueuedFruit(fc, report, stored, time.monotonic())
+        self._queue_steps(fruit, range(len(fc.steps)))
+        return fruit
+
+    def _queue_steps(self, fruit: QueuedFruit, indices) -> None:
+        """Each step behind the ones queued (the first of all starts at once: nothing runs)."""
+        sup = self.sup
+        for i in indices:
+            step = fruit.fc.steps[i]
+            if step.kind in ("close", "open"):
+                fruit.steps.append(QueuedStep(i, step.kind, sup.grip_request(step.kind, queued=True)))
+                continue
+            try:
+                sup.execute(fruit.stored[i].plan_id, queued=True)
+            except RequestError as exc:
+                if exc.code != "nothing_to_do":  # a zero-length step (the arm is there already)
+                    raise
+                self._note_motion(step, fruit.stored[i], fruit.report, None)
+                continue
+            fruit.steps.append(QueuedStep(i, step.kind, fruit.stored[i]))
+
+    def _waiting(self, wait, on_wait=None):
+        """wait(timeout) until it answers, looking at `on_wait` (the next fruit's plan) between."""
+        deadline = time.monotonic() + self.settings.motion_timeout_s
+        while True:
+            self._check()
+            if on_wait is not None:
+                on_wait()
+            try:
+                return wait(self._WAIT_SLICE_S)
+            except RequestError as exc:
+                if exc.code != "timeout" or time.monotonic() > deadline:
+                    raise
+
+    def _result_of(self, q: QueuedStep, on_wait=None):
+        sup = self.sup
+        if q.kind in ("close", "open"):
+            return self._waiting(lambda t: sup.wait_grip(q.handle, q.kind, t), on_wait)
+        return self._waiting(lambda t: sup.wait_result(q.handle.plan_id, t), on_wait)
+
+    def _pick_queued(self, fruit: QueuedFruit, queue_next) -> bool:
+        """Follow one queued fruit's steps to its open (left running: the tail); False when the
+        grasp missed every attempt. `queue_next()`: queue the next fruit if its plan is ready
+        (called while this fruit's steps after its grasp run)."""
+        sup = self.sup
+        report, steps = fruit.report, fruit.fc.steps
+        grasped = False
+        k = 0
+        while k < len(fruit.steps):
+            q = fruit.steps[k]
+            step = steps[q.index]
+            self.current = (fruit.fc.fruit, step.kind)
+            if q.kind == "open" and k == len(fruit.steps) - 1:
+                self._tail = (fruit, q)  # collected behind the next fruit's steps
+                return not fruit.missed
+            on_wait = queue_next if grasped else None
+            result = self._result_of(q, on_wait)
+            if q.kind == "close":
+                report.attempts = 1
+                outcome = self._note_grip(report, "close", result, self.settings.cycle.close_time_s)
+                if outcome != "holding":
+                    self._regrasp(fruit, k)
+                grasped = not fruit.missed
+            elif q.kind == "open":
+                self._note_grip(report, "open", result, self.settings.cycle.open_time_s)
+            else:
+                self._note_motion(step, q.handle, report, result)
+                if step.kind == "to-drop" and grasped and sup.gripper_state == "empty":
+                    fruit.missed = True  # it slipped out on the way (the tick reported it)
+                    report.outcome = "skipped"
+                    report.reason = "lost on the way to the drop: the gripper was empty there"
+                    self._record("fruit_lost", fruit=fruit.fc.fruit)
+            report.wall_s = time.monotonic() - fruit.t_start_s
+            k += 1
+        return not fruit.missed
+
+    def _regrasp(self, fruit: QueuedFruit, k: int) -> None:
+        """The queued close ended empty: the controller dropped what followed it. Open, close
+        again (at rest: no queue) up to grasp_attempts in all, then queue the rest again."""
+        report, name = fruit.report, fruit.fc.fruit
+        for q in fruit.steps[k + 1 :]:  # their "dropped" ends, so none is left waiting
+            result = self._result_of(q)
+            outcome = result.get("outcome") if isinstance(result, dict) else result.outcome
+            if outcome != "dropped":
+                raise RequestError("fault", f"{name} {q.kind}: expected dropped after the missed grasp, got {outcome}")
+        del fruit.steps[k + 1 :]
+        self._record("grasp_missed", fruit=name, attempt=1)
+        self._gripper("open", report, self.settings.cycle.open_time_s)
+        held = False
+        for attempt in range(2, self.settings.grasp_attempts + 1):
+            report.attempts = attempt
+            if self._gripper("close", report, self.settings.cycle.close_time_s) == "holding":
+                held = True
+                break
+            self._record("grasp_missed", fruit=name, attempt=attempt)
+            self._gripper("open", report, self.settings.cycle.open_time_s)
+        later = range(fruit.steps[k].index + 1, len(fruit.fc.steps))
+        if not held:
+            fruit.missed = True
+            report.outcome = "skipped"
+            report.reason = f"missed {self.settings.grasp_attempts} time(s): the gripper closed empty"
+            self._record("fruit_skipped", fruit=name, reason=report.reason)
+            later = [i for i in later if fruit.fc.steps[i].kind != "open"]  # open already
+        self._queue_steps(fruit, later)
+
+    def _finish_tail(self) -> None:
+        """The last fruit's open, left running: its result, and the fruit picked."""
+        tail, self._tail = self._tail, None
+        if tail is None:
+            return
+        fruit, q = tail
+        self.current = (fruit.fc.fruit, "open")
+        self._note_grip(fruit.report, "open", self._result_of(q), self.settings.cycle.open_time_s)
+        fruit.report.wall_s = time.monotonic() - fruit.t_start_s
+        if not fruit.missed:
+            fruit.report.outcome = "picked"
+            self._record(
+                "fruit_picked",
+                fruit=fruit.fc.fruit,
+                measured_s=fruit.report.measured_s,
+                computed_s=fruit.report.computed_s,
+            )
