@@ -88,6 +88,8 @@ class Mk2Controller:
         self.queue = MotionQueue(self.model.gripper)
         self.arrival_band_counts = np.zeros(profile.dof)
         self._last_host_s: float | None = None
+        self.report_period_s: float | None = None  # REPORT: a P frame this often, unasked (program mode)
+        self._next_report_s = 0.0
         self._held_line: bytes | None = None  # LinkFaults.join_line: awaiting the line it joins
 
     # --- time ----------------------------------------------------------------------------------
@@ -109,6 +111,9 @@ class Mk2Controller:
         ):
             self.model.start_protective_stop(FAULT_WATCHDOG)  # the host is gone: stop on the line, latch
             self.queue.abort()
+        if self.report_period_s is not None and self.mode == "program" and now_s >= self._next_report_s:
+            self._next_report_s = max(self._next_report_s + self.report_period_s, now_s)
+            self._poll(now_s)
 
     def _program_reference(self, t: float):
         """The motion queue's reference at controller time t: the model asks at every step."""
@@ -265,6 +270,14 @@ class Mk2Controller:
             self._reply(now_s, "Done.")
         elif verb == "QGRIP":  # a gripper action queued after the motions (firmware_sim.program)
             self._reply(now_s, *self._qgrip(args))
+        elif verb == "REPORT":  # a P frame every period, unasked: the host's line stays free for its commands
+            if len(args) != 1 or not args[0].isdigit() or not (int(args[0]) == 0 or 20 <= int(args[0]) <= 1000):
+                self._reply(now_s, "*** SYNTAX: REPORT ms (20 to 1000, 0: off)")
+                return
+            period_ms = int(args[0])
+            self.report_period_s = period_ms / 1000.0 if period_ms else None
+            self._next_report_s = now_s
+            self._reply(now_s, "Done.")
         elif verb == "MSTAT":  # a queued item's stamps, for a host whose polls missed them
             self._reply(now_s, *self._mstat(args, now_s))
         elif verb == "HOME":

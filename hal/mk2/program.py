@@ -155,6 +155,7 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         point_interval_s: float = 0.04,
         max_point_interval_s: float = 0.12,
         point_tolerance_deg: float = 0.05,
+        reports: bool = True,
         **kw,
     ):
         # Default: as fast as half the downlink carries (8 Hz at 9600 baud), at most 20 Hz.
@@ -162,6 +163,10 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         self.point_interval_s = point_interval_s
         self.max_point_interval_s = max_point_interval_s
         self.point_tolerance_deg = point_tolerance_deg
+        # The controller sends its state every poll period unasked (REPORT): no poll then waits
+        # between the upload's lines, so the uplink carries points only. False: the host polls.
+        self.reports = bool(reports)
+        self._last_line_s = 0.0
         super().__init__(profile, url=url, baud=baud, mode=mode, **kw)
         if not point_interval_s > 0:
             raise ValueError(f"hal.mk2.point_interval_s: expected > 0 s, got {point_interval_s}")
@@ -269,6 +274,10 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         now = time.monotonic()
         if now < self._next_poll:
             return
+        if self.reports and now - self._pstate_t < 1.5 / self.poll_hz and now - self._last_line_s < 0.2:
+            # The controller reports on its own and heard the host lately (its host watchdog): no poll.
+            self._next_poll = now + 1.0 / self.poll_hz
+            return
         # The next poll's time moves on even while the link is down: left in the past, it made the
         # worker's wait for jobs time out at once, a SCHED_FIFO thread spinning (on a CPU shared
         # with the link's reader, which then never ran to reconnect).
@@ -280,7 +289,7 @@ class Mk2ProgramHardware(Mk2SerialHardware):
     def _send_poll(self) -> None:
         try:
             with self._command_lock:  # never while a command awaits its reply
-                self._poll_sent_t = time.monotonic()
+                self._poll_sent_t = self._last_line_s = time.monotonic()
                 self._send(wire.Poll().encode())
             self.counts["polls"] += 1
         except HardwareError:
@@ -294,6 +303,7 @@ class Mk2ProgramHardware(Mk2SerialHardware):
             self._exchange(lines, window, timeout_s)
 
     def _before_command(self) -> None:
+        self._last_line_s = time.monotonic()
         if self._late_replies and self._poll_sent_t is None:
             # A command timed out and its replies may yet come: they would pair with this one's
             # lines. A poll's answer comes after them all; the exchange drains them once it is in.
@@ -352,7 +362,7 @@ class Mk2ProgramHardware(Mk2SerialHardware):
                 self._run_urgent()  # a run asked for meanwhile may have started the arm
                 beside = watched()
                 self._batch(lines, window, self.reply_timeout_s + line_s if beside else None)
-                if beside:
+                if beside and not self.reports:  # the arm stays watched: a poll between the chunks
                     self._next_poll = min(self._next_poll, time.monotonic())
                     self._maybe_poll()
             program.upload_s = time.monotonic() - started
@@ -518,6 +528,7 @@ class Mk2ProgramHardware(Mk2SerialHardware):
     # --- lifecycle hooks -----------------------------------------------------------------------
     def _start(self) -> None:
         self.command("CLRBUF")
+        self.command(f"REPORT {round(1000.0 / self.poll_hz) if self.reports else 0}")
         self._program, self._job_error, self._staged = None, None, {}  # a new controller has no vectors
         self._on_drop_queued()  # nor a queue
         self._next_index, self._passed = 0, 0
