@@ -315,20 +315,30 @@ class Mk2SerialHardware(LinkEvents, Hardware):
         with self._command_lock:
             return self._exchange([text])[0]
 
-    def _exchange(self, commands: list[str], window: int = 1, timeout_s: float | None = None) -> list[list[str]]:
+    def _exchange(
+        self, commands: list[str], window: int = 1, timeout_s: float | None = None, stop_when=None
+    ) -> list[list[str] | None]:
         """Commands with up to `window` in flight (more keeps a slow line busy); each one's reply
         lines up to its prompt. Every line goes out with its checksum. Replies come in the order
         the lines went out, so each pairs with its line: one refused for its checksum was not
         executed and goes out again (CHECKSUM_RETRIES times); any other refusal, or no reply within
-        `timeout_s` (default command_timeout_s), is a HardwareError naming the command."""
+        `timeout_s` (default command_timeout_s), is a HardwareError naming the command.
+        `stop_when()`, asked before each line: true, no more lines go out; those in flight are
+        answered, and the ones never sent have None for their reply."""
         timeout_s = self.command_timeout_s if timeout_s is None else timeout_s
         self._before_command()
         while not self._lines.empty():
             self._lines.get_nowait()
-        replies: list[list[str]] = [[] for _ in commands]
+        replies: list[list[str] | None] = [[] for _ in commands]
         todo, in_flight = deque(range(len(commands))), deque()  # in flight: [index, first *** error]
         retries = Counter()
         while todo or in_flight:
+            if todo and stop_when is not None and stop_when():
+                for i in todo:
+                    replies[i] = None
+                todo.clear()
+                if not in_flight:
+                    break
             while todo and len(in_flight) < window:
                 i = todo.popleft()
                 self._send(wire.with_checksum(commands[i]))

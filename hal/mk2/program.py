@@ -203,7 +203,8 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         self._chain: dict[str, _Program] = {}
         self._qgrips: list[_QueuedGrip] = []
         self._stamps: dict[int, tuple[int, int, int]] = {}  # item -> MSTAT (started, arrived, finished) ms
-        self._asked: set[int] = set()  # items whose MSTAT went out
+        self._asked: set[int] = set()  # items whose MSTAT was asked for
+        self._asks: deque = deque()  # items whose MSTAT is to go out
         self._passed = 0  # every item below this one is over and has its stamps
 
     def _check_rate(self) -> None:
@@ -260,6 +261,7 @@ class Mk2ProgramHardware(Mk2SerialHardware):
                     self._job_error = str(exc)
                     self._report("program_failed", error=str(exc))
             self._run_urgent()
+            self._run_asks()
             self._maybe_poll()
 
     def _run_urgent(self) -> None:
@@ -301,6 +303,48 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         themselves show the link lives."""
         with self._command_lock:
             self._exchange(lines, window, timeout_s)
+
+    def _upload(self, lines: list[str], timeout_s: float | None) -> None:
+        """SETPV lines with the window kept full (the controller reports on its own: no poll goes
+        between them). A run or a stop asked for meanwhile (urgent) goes between two lines; the
+        stamps asked for (MSTAT: read only, so it may share the window) go along with the points."""
+        rest = list(lines)
+        while rest:
+            self._run_urgent()
+            asks = list(self._asks)
+            self._asks.clear()
+            batch = [_line(wire.mstat(k)) for k in asks] + rest
+            with self._command_lock:
+                replies = self._exchange(
+                    batch, UPLOAD_WINDOW, timeout_s, stop_when=lambda: bool(self._urgent) or bool(self._asks)
+                )
+            for k, reply in zip(asks, replies[: len(asks)], strict=True):
+                if reply is None:
+                    self._asks.append(k)  # not sent: next time
+                else:
+                    self._note_stamps(k, reply)
+            rest = [line for line, reply in zip(rest, replies[len(asks) :], strict=True) if reply is None]
+
+    def _run_asks(self) -> None:
+        """The stamps asked for, when nothing is uploading."""
+        if not self._asks:
+            return
+        asks = list(self._asks)
+        self._asks.clear()
+        try:
+            with self._command_lock:
+                replies = self._exchange([_line(wire.mstat(k)) for k in asks], UPLOAD_WINDOW)
+        except HardwareError as exc:
+            self._job_error = str(exc)
+            return
+        for k, reply in zip(asks, replies, strict=True):
+            self._note_stamps(k, reply)
+
+    def _note_stamps(self, index: int, reply: list[str]) -> None:
+        for line in reply:
+            got = wire.parse_mstat(line)
+            if got is not None:
+                self._stamps[index] = got[1:]
 
     def _before_command(self) -> None:
         self._last_line_s = time.monotonic()
@@ -346,7 +390,7 @@ class Mk2ProgramHardware(Mk2SerialHardware):
                 name = f"{program.bank}{k + 1}"
                 batches.append(([_line(wire.dimp(name, len(pts)))], 1))
                 setpv = [_line(wire.setpv(name, i + 1, c)) for i, c in enumerate(pts)]
-                chunk = len(setpv) if for_run and not watched() else UPLOAD_WINDOW
+                chunk = len(setpv) if self.reports or (for_run and not watched()) else UPLOAD_WINDOW
                 batches += [(setpv[i : i + chunk], UPLOAD_WINDOW) for i in range(0, len(setpv), chunk)]
                 # The duration rounds up to whole ms: the profile gets at most 1 ms slower, never faster.
                 duration_ms = math.ceil(seg.duration_s * 1000.0 - 1e-6)
@@ -361,7 +405,11 @@ class Mk2ProgramHardware(Mk2SerialHardware):
                     return
                 self._run_urgent()  # a run asked for meanwhile may have started the arm
                 beside = watched()
-                self._batch(lines, window, self.reply_timeout_s + line_s if beside else None)
+                timeout_s = self.reply_timeout_s + line_s if beside else None
+                if self.reports and window > 1:
+                    self._upload(lines, timeout_s)
+                else:
+                    self._batch(lines, window, timeout_s)
                 if beside and not self.reports:  # the arm stays watched: a poll between the chunks
                     self._next_poll = min(self._next_poll, time.monotonic())
                     self._maybe_poll()
@@ -469,13 +517,6 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         finally:
             self._item_sent(grip, ok)
 
-    def _ask_stamps(self, index: int) -> None:
-        """MSTAT: an item the polls saw pass without all of its stamps."""
-        for line in self.command(_line(wire.mstat(index))):
-            got = wire.parse_mstat(line)
-            if got is not None:
-                self._stamps[index] = got[1:]
-
     def _full_index(self, kk: int) -> int:
         """The poll's kk (mod 256) as the number of the item near the ones queued."""
         base = self._program.first_index if self._program is not None and self._program.first_index is not None else 0
@@ -491,7 +532,7 @@ class Mk2ProgramHardware(Mk2SerialHardware):
                 continue
             if k not in self._asked:
                 self._asked.add(k)
-                self._urgent.append(lambda k=k: self._ask_stamps(k))
+                self._asks.append(k)
                 self._jobs.put(lambda: None)
             if st is not None and st[0] == wire.NO_TIME:  # dropped (never started): nothing to wait for
                 self._passed += 1
