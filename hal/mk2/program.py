@@ -39,6 +39,9 @@ from hal.mk2.driver import Mk2SerialHardware
 from mk2spec import protocol as wire
 from mk2spec.spline import SplineMotion, hermite_sample, peak_rates
 
+# A vector is defined this large at least (DIMP), so that the motions after reuse it without one
+# (a DIMP costs a round trip on the line; MOVES names the points it runs, 1..n).
+VECTOR_POINTS = 48
 UPLOAD_WINDOW = 4  # program-mode commands in flight: ~160 bytes, within an ACL controller's input buffer
 # Banks of vectors (A1, A2, ... B1, ...): the running program's and up to seven staged ahead of it,
 # so the line keeps uploading the motions to come while the arm runs (at 9600 baud a motion's
@@ -205,6 +208,10 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         self._stamps: dict[int, tuple[int, int, int]] = {}  # item -> MSTAT (started, arrived, finished) ms
         self._asked: set[int] = set()  # items whose MSTAT was asked for
         self._asks: deque = deque()  # items whose MSTAT is to go out
+        self._vector_points: dict[str, int] = {}  # vectors the controller has (DIMP), and their size
+        self._idle = False  # the controller has nothing to run (the followed program finished, none queued)
+        self._prepared = False  # CLRBUF and ARRIVAL sent since the last MOVES (_prepare)
+        self._band = ""  # the last ARRIVAL line
         self._passed = 0  # every item below this one is over and has its stamps
 
     def _check_rate(self) -> None:
@@ -262,6 +269,8 @@ class Mk2ProgramHardware(Mk2SerialHardware):
                     self._report("program_failed", error=str(exc))
             self._run_urgent()
             self._run_asks()
+            if self._idle and not self._prepared and self._jobs.empty() and not self._urgent:
+                self._prepare()
             self._maybe_poll()
 
     def _run_urgent(self) -> None:
@@ -276,8 +285,9 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         now = time.monotonic()
         if now < self._next_poll:
             return
-        if self.reports and now - self._pstate_t < 1.5 / self.poll_hz and now - self._last_line_s < 0.2:
-            # The controller reports on its own and heard the host lately (its host watchdog): no poll.
+        if self.reports and now - self._pstate_t < 1.5 / self.poll_hz and (self._idle or now - self._last_line_s < 0.2):
+            # The controller reports on its own, and either has nothing to run or heard the host
+            # lately (its host watchdog counts only while motions are queued): no poll.
             self._next_poll = now + 1.0 / self.poll_hz
             return
         # The next poll's time moves on even while the link is down: left in the past, it made the
@@ -377,6 +387,7 @@ class Mk2ProgramHardware(Mk2SerialHardware):
                 return bool(self._program is not None and self._program is not program and self._program.live_after_s)
 
             batches: list[tuple[list[str], int]] = []  # (lines, in flight)
+            defined: list[tuple[str, int]] = []
             for k, seg in enumerate(trajectory.segments):
                 pts = segment_points(
                     seg,
@@ -388,7 +399,10 @@ class Mk2ProgramHardware(Mk2SerialHardware):
                     acceleration_max=self.profile.acceleration_max_rad_s2,
                 )
                 name = f"{program.bank}{k + 1}"
-                batches.append(([_line(wire.dimp(name, len(pts)))], 1))
+                if self._vector_points.get(name, 0) < len(pts):  # else the vector is there: MOVES uses 1..n
+                    size = max(len(pts), VECTOR_POINTS)
+                    batches.append(([_line(wire.dimp(name, size))], 1))
+                    defined.append((name, size))
                 setpv = [_line(wire.setpv(name, i + 1, c)) for i, c in enumerate(pts)]
                 chunk = len(setpv) if self.reports or (for_run and not watched()) else UPLOAD_WINDOW
                 batches += [(setpv[i : i + chunk], UPLOAD_WINDOW) for i in range(0, len(setpv), chunk)]
@@ -415,6 +429,7 @@ class Mk2ProgramHardware(Mk2SerialHardware):
                     self._maybe_poll()
             program.upload_s = time.monotonic() - started
             program.points_ready = True
+            self._vector_points.update(defined)
             self.counts["points_uploaded"] += sum(len(m.points_rad) for m in program.motions)
         except HardwareError as exc:
             program.error = str(exc)  # the motion it was for fails when it runs, not the one moving now
@@ -449,11 +464,13 @@ class Mk2ProgramHardware(Mk2SerialHardware):
             self._item_sent(program)
             return
         if not queued:
-            band = np.ceil(arrival_tolerance_rad / self.profile.rad_per_count).astype(int)
-            self._batch(["CLRBUF", "ARRIVAL " + " ".join(str(int(b)) for b in band)])
-            self._next_index, self._passed = 0, 0  # the controller numbers its queue from 0 again
-            self._stamps.clear()
-            self._asked.clear()
+            band = "ARRIVAL " + " ".join(
+                str(int(b)) for b in np.ceil(arrival_tolerance_rad / self.profile.rad_per_count)
+            )
+            if not (self._prepared and band == self._band):  # else done while the line was idle
+                self._band = band
+                self._clear_queue()
+        self._prepared = False
         # Only once every point is up: the controller runs them back to back. One at a time: a
         # MOVES sent again after a checksum refusal must not overtake the next one.
         program.first_index = self._next_index
@@ -485,6 +502,22 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         )
 
     # --- the controller's queue ------------------------------------------------------------------
+    def _clear_queue(self) -> None:
+        """CLRBUF and the arrival band: the controller numbers its queue from 0 again."""
+        self._batch(["CLRBUF"] + ([self._band] if self._band else []))
+        self._next_index, self._passed = 0, 0
+        self._stamps.clear()
+        self._asked.clear()
+
+    def _prepare(self) -> None:
+        """While the arm is at rest and the line idle: the next motion's CLRBUF and ARRIVAL go
+        now, so that it has only its points and its MOVES to send (the cycle's first motion)."""
+        try:
+            self._clear_queue()
+            self._prepared = True
+        except HardwareError:
+            pass  # the next run sends them itself
+
     def _after_tail(self, item, send) -> None:
         """Send `item` after the last item queued (at once when that one is out already)."""
         prev, self._tail = self._tail, item
@@ -545,6 +578,7 @@ class Mk2ProgramHardware(Mk2SerialHardware):
             program = _Program(bank=self._free_bank())
         key = key if key is not None else f"queued-{id(program)}"
         self._chain[key] = program
+        self._idle = False
         requested = time.monotonic()
         self._after_tail(program, lambda: self._run(trajectory, arrival_tolerance_rad, program, requested, queued=True))
 
@@ -572,6 +606,8 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         self.command(f"REPORT {round(1000.0 / self.poll_hz) if self.reports else 0}")
         self._program, self._job_error, self._staged = None, None, {}  # a new controller has no vectors
         self._on_drop_queued()  # nor a queue
+        self._vector_points.clear()
+        self._idle, self._prepared = False, False
         self._next_index, self._passed = 0, 0
         self._stamps.clear()
         self._asked.clear()
@@ -583,6 +619,7 @@ class Mk2ProgramHardware(Mk2SerialHardware):
             self._worker = threading.Thread(target=self._worker_loop, name="mk2-program", daemon=True)
             self._worker.start()
         self._next_poll = time.monotonic()
+        self._idle = True
         deadline = time.monotonic() + self.command_timeout_s
         while self._pstate is None and time.monotonic() < deadline:
             time.sleep(0.005)
@@ -631,7 +668,7 @@ class Mk2ProgramHardware(Mk2SerialHardware):
             program = self._staged.pop(key)
         if program is None or program.aborted:
             program = _Program(bank=self._free_bank())
-        self._program, self._job_error = program, None
+        self._program, self._job_error, self._idle = program, None, False
         self._tail = program  # what is queued next goes out after its MOVES
         requested = time.monotonic()
         # Ahead of the staged uploads queued for the worker: between two of their chunks at worst.
@@ -789,6 +826,7 @@ class Mk2ProgramHardware(Mk2SerialHardware):
                     # queued: how long the controller held the motion's start for its lines
                     program.waited_s = max(0.0, ((start_ms - before[2]) % wire.MS_WRAP) / 1000.0)
             finished = self._finished(program, ps, clock_s, started_s, local)
+            self._idle = finished and not self._chain and not (ps.status & wire.ST_MOVING)
             progress = ProgramProgress(
                 min(max(local, 0), n - 1) if live and local is not None and n else 0,
                 program.started_ns,
