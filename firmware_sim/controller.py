@@ -111,6 +111,10 @@ class Mk2Controller:
         ):
             self.model.start_protective_stop(FAULT_WATCHDOG)  # the host is gone: stop on the line, latch
             self.queue.abort()
+        if self.report_period_s is not None and (
+            self._last_host_s is None or now_s - self._last_host_s > self.host_timeout_s
+        ):
+            self.report_period_s = None  # reports last while the host speaks (a terminal after it stays quiet)
         if self.report_period_s is not None and self.mode == "program" and now_s >= self._next_report_s:
             self._next_report_s = max(self._next_report_s + self.report_period_s, now_s)
             self._poll(now_s)
@@ -348,6 +352,8 @@ class Mk2Controller:
             return (f"*** GRIPPER FAULT ({self.model.gripper.fault}): RESET FIRST",)
         if self.model.faults:
             return (f"*** {self.model.faults[0]}: FAULT LATCHED, RESET FIRST",)
+        if self.queue.halted:
+            return ("*** QUEUE HALTED: CLRBUF FIRST",)
         if self.queue.end_of_queue_rad is None:
             self.queue.hold_rad = self.model.counts * self.model.rad_per_count
         self.queue.append_grip(args[0] == "CLOSE")
@@ -360,11 +366,12 @@ class Mk2Controller:
         if len(args) != 1 or not args[0].isdigit():
             return ("*** SYNTAX: MSTAT index",)
         k = int(args[0]) % 256
-        item = self.queue.item(k)
-        if item is None:
-            return (f"*** NO QUEUED ITEM {k}",)
+        item = self.queue.item(k)  # None: never queued since CLRBUF, as good as dropped
         ms = lambda v: wire.NO_TIME if v is None else int(round(v * 1000)) % wire.MS_WRAP  # noqa: E731
-        return (f"MSTAT {k:02X} {ms(item.started_s):06X} {ms(item.arrived_s):06X} {ms(item.in_position_s):06X}",)
+        started, arrived, ended = (
+            (None, None, None) if item is None else (item.started_s, item.arrived_s, item.in_position_s)
+        )
+        return (f"MSTAT {k:02X} {ms(started):06X} {ms(arrived):06X} {ms(ended):06X}",)
 
     def _dimp(self, args) -> str | None:
         if len(args) != 2 or not re.fullmatch(r"[A-Z][A-Z0-9_]*", args[0].upper()) or not args[1].isdigit():
@@ -427,6 +434,8 @@ class Mk2Controller:
             return "NOT HOMED"
         if self.model.faults:
             return f"{self.model.faults[0]}: FAULT LATCHED, RESET FIRST"
+        if self.queue.halted:
+            return "QUEUE HALTED: CLRBUF FIRST"
         rpc = self.model.rad_per_count
         start = self.queue.end_of_queue_rad if self.queue.pending else None
         start_counts = self.model.counts if start is None else np.round(start / rpc)

@@ -17,9 +17,10 @@ its end point, and staying there), in position.
 Gripper actions queue beside the motions (`QGRIP CLOSE`, `QGRIP OPEN`): one starts when the
 motion before it is in position, the arm holds meanwhile, and the next item starts once the
 fingers are done. A close that ends empty (nothing grasped) halts the queue: everything after it
-is dropped and the arm holds where it is, as a robot program that checks its grasp before it
-pulls. So a host can queue a whole pick ahead (approach, close, retreat, drop, open) and the
-controller runs it without waiting for the line between its steps.
+is dropped, the arm holds where it is, and MOVES and QGRIP are refused until CLRBUF, as a robot
+program that checks its grasp before it pulls. So a host can queue a whole pick ahead (approach,
+close, retreat, drop, open) and the controller runs it without waiting for the line between its
+steps.
 """
 
 from __future__ import annotations
@@ -129,10 +130,14 @@ class MotionQueue:
         self.motions: list[Motion | GripAction] = []  # everything since CLRBUF, in order
         self.next_index = 0
         self.hold_rad: np.ndarray | None = None  # the reference when no motion runs
+        # A queued close ended empty: the queue takes nothing more until CLRBUF (a host that queued
+        # ahead learns of the miss a poll late; what it sends meanwhile must not run either).
+        self.halted = False
 
     def clear(self) -> None:
         """CLRBUF: forget motions not started (a running one finishes)."""
         running = self.current
+        self.halted = False
         self.motions = [running] if running is not None else []
         self.next_index = (running.index + 1) if running is not None else 0
 
@@ -252,6 +257,7 @@ class MotionQueue:
         g.arrived_s = g.in_position_s = max(self.gripper.changed_s or t_s, g.started_s)
         self.hold_rad = g.end_rad
         if g.close and state == "empty":
+            self.halted = True
             for m in self.motions:
                 if m.index > g.index and not m.finished:
                     m.aborted, m.arrived_s = True, None

@@ -465,12 +465,49 @@ def test_pick_all_in_program_mode_over_the_pty(tmp_path):
         with d.client() as c:
             while (link := c.call("status")["hal"]["link"])["gripper_commands"] < 6 and time.monotonic() < deadline:
                 time.sleep(0.1)
-        # Every motion to come staged while one runs: all but the first (14 of 15 seen; the next
-        # fruit's first motion may not be planned in time once).
-        assert link["gripper_commands"] == 6 and link["uploads"] == 15 and link["staged_uploads"] >= 13, link
+        # Chained: every motion after the cycle's first one went onto the controller's queue behind
+        # the step before it, the gripper actions too (docs/mk2-protocol.md, "Chaining").
+        assert link["gripper_commands"] == 6 and link["uploads"] == 15 and link["queued_uploads"] == 14, link
+        waits = [s["start_latency_s"] for f in cyc["fruits"] for s in f["steps"] if "plan_id" in s]
+        assert len(waits) == 15 and all(w is not None and w >= 0 for w in waits), waits
         for f in cyc["fruits"]:
             closes = [s["duration_s"] for s in f["steps"] if s["step"] == "close"]
             assert closes and all(abs(t - 0.25) < 0.02 for t in closes), f["steps"]
+
+
+@pytest.mark.parametrize(
+    ("seed", "picked", "attempts"),
+    [
+        (1, 3, [2, 1, 2]),  # grasps: miss, hold | hold | miss, hold
+        (22, 2, [1, 2, 1]),  # hold | miss, miss: skipped | hold
+    ],
+)
+def test_a_missed_grasp_halts_the_controllers_queue_and_the_cycle_goes_on(tmp_path, seed, picked, attempts):
+    """Chained: a queued close that ends empty halts the controller's queue (the retreat must not
+    start); the cycle opens and closes again, then queues the rest, or skips the fruit after the
+    second miss and goes on with the others."""
+    flags = ("--gripper-miss", "0.3", "--seed", str(seed))
+    with _pickd_on_pty(tmp_path, fw_flags=flags, mode="program") as (fw, d):
+        r = d.pickctl("pick", "--all", "--json", timeout=300)
+        assert r.returncode == 0, r.stderr + d.log_path.read_text()[-3000:]
+        cyc = json.loads(r.stdout)
+        assert cyc["state"] == "done" and cyc["picked"] == picked, cyc
+        assert [f["attempts"] for f in cyc["fruits"]] == attempts, cyc["fruits"]
+        for f in cyc["fruits"]:
+            kinds = [s["step"] for s in f["steps"]]
+            # After every miss the gripper opened before the next close; the motions after a
+            # missed close ran once, after the grasp (or, skipped, without the open at the drop).
+            assert kinds.count("close") == f["attempts"] and kinds.count("retreat") == 1, kinds
+            if f["outcome"] == "skipped":
+                assert f["reason"] == "missed 2 time(s): the gripper closed empty" and kinds[-1] == "to-drop"
+            else:
+                assert f["outcome"] == "picked" and kinds[-1] == "open"
+            # the motions as the controller stamped them (the retries' gripper time is on top of the plan)
+            assert abs(f["motions_measured_s"] / f["motions_computed_s"] - 1) <= 0.03, f
+        dropped = [e for e in d.log_events() if e.get("event") == "motion_end" and e.get("outcome") == "dropped"]
+        # Each first close that missed dropped the three motions queued behind it (detach,
+        # retreat, to-drop); a second close goes with the arm at rest, nothing behind it.
+        assert len(dropped) == 3 * sum(a > 1 for a in attempts), dropped
 
 
 def test_a_smooth_pick_in_program_mode_runs_as_one_motion(tmp_path):

@@ -320,5 +320,53 @@ def test_a_queued_close_that_ends_empty_halts_the_queue_where_the_arm_is(bench):
     assert np.max(np.abs(np.array(st.counts) - end0)) <= 1 and not st.status & wire.ST_MOVING
     (line,) = bench.cmd("MSTAT 2")
     assert wire.parse_mstat(line.text)[1:] == (wire.NO_TIME,) * 3  # dropped, never started
+    # What the host queued meanwhile, a poll late, does not run either: refused until CLRBUF.
+    assert bench.cmd(f"MOVES S1 1 12 {math.ceil(traj.segments[1].duration_s * 1000)}") == [
+        wire.ErrorLine("QUEUE HALTED: CLRBUF FIRST")
+    ]
+    assert bench.cmd("QGRIP OPEN") == [wire.ErrorLine("QUEUE HALTED: CLRBUF FIRST")]
+    assert bench.cmd("CLRBUF") == [wire.Done()] and bench.cmd("QGRIP OPEN") == [wire.Done()]
     assert bench.cmd("QGRIP SHUT") == [wire.ErrorLine("SYNTAX: QGRIP CLOSE or QGRIP OPEN")]
-    assert bench.cmd("MSTAT 9") == [wire.ErrorLine("NO QUEUED ITEM 9")]
+    (line,) = bench.cmd("MSTAT 9")  # never queued since CLRBUF: as good as dropped
+    assert wire.parse_mstat(line.text) == (9, wire.NO_TIME, wire.NO_TIME, wire.NO_TIME)
+
+
+def test_the_drivers_sparse_points_stay_within_tolerance_and_pass_the_controllers_checks(bench):
+    """hal.mk2.program.segment_points: the fewest points whose spline (the controller's, computed
+    by the driver as the controller will) stays within 0.05 deg of the plan; MOVES takes them."""
+    from hal.mk2.program import segment_points, spline_error_rad
+
+    p = bench.profile
+    rpc = p.rad_per_count
+    rng = np.random.default_rng(7)
+    dense_total = sparse_total = 0
+    lo, hi = np.degrees(p.position_min_rad) + 5, np.degrees(p.position_max_rad) - 5
+    for k in range(12):
+        a, b = rng.uniform(lo, hi), rng.uniform(lo, hi)
+        seg = _path(p, a.tolist(), (a + np.clip(b - a, -40, 40)).tolist()).segments[1]
+        dense = segment_points(seg, rpc, 0.04)
+        sparse = segment_points(
+            seg,
+            rpc,
+            0.04,
+            tolerance_rad=math.radians(0.05),
+            max_interval_s=0.12,
+            velocity_max=p.velocity_max_rad_s,
+            acceleration_max=p.acceleration_max_rad_s2,
+        )
+        assert np.degrees(spline_error_rad(seg, sparse, rpc)).max() <= 0.05
+        dense_total, sparse_total = dense_total + len(dense), sparse_total + len(sparse)
+        # The controller takes them: the first point where the arm is, within its rate bounds.
+        bench.ctl.queue.hold_rad = None
+        bench.ctl.model.theta = sparse[0] * rpc
+        bench.ctl.model.counts = sparse[0].astype(np.int64)
+        assert bench.cmd(f"DIMP V{k} {len(sparse)}") == [wire.Done()]
+        for i, c in enumerate(sparse):
+            assert bench.cmd(_strip(wire.setpv(f"V{k}", i + 1, c))) == [wire.Done()]
+        assert bench.cmd(f"MOVES V{k} 1 {len(sparse)} {math.ceil(seg.duration_s * 1000)}") == [wire.Done()]
+        assert bench.cmd("CLRBUF") == [wire.Done()]
+    assert sparse_total <= 0.7 * dense_total  # the line's bytes per second of motion
+
+
+def _strip(cmd) -> str:
+    return cmd.encode(checksummed=False)[:-1].decode("ascii")

@@ -610,7 +610,10 @@ class RtController:
         self._report_hal(now_ns)
 
     def _finish_run(self, run: RtRun, st: JointState | None) -> None:
-        err = [] if st is None else [int(v) for v in np.abs(run.goal_counts - st.counts)]
+        # Chained, the arm may be on its next motion already: its end error is not this state's
+        # (its arrival within the band is the controller's own stamp).
+        went_on = bool(self.queued) and st is not None and st.moving
+        err = [] if st is None or went_on else [int(v) for v in np.abs(run.goal_counts - st.counts)]
         outcome = "fault" if run.fault is not None else "stopped" if run.stop_requested else "done"
         measured = None
         if outcome == "done" and run.arrival_ns is not None:

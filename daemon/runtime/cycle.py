@@ -212,6 +212,8 @@ class CycleRunner(ChainedPick):
         except Exception as exc:  # noqa: BLE001 - a cycle's bug must end the cycle, not pickd
             self.state, self.reason = "fault", f"internal: {type(exc).__name__}: {exc}"
         finally:
+            if self.state != "done" and self._chained_steps_left():
+                self.sup.stop()  # what this cycle queued on the controller must not run on unwatched
             self.current = None
             self.ended_s = time.monotonic()
             for r in self.reports.values():
@@ -286,6 +288,10 @@ class CycleRunner(ChainedPick):
             elif pending is not None:  # the missed fruit is still there: the next plan must see it
                 pending = None
         self._finish_tail()
+
+    def _chained_steps_left(self) -> bool:
+        sup = self.sup
+        return bool(self._tail or self._ahead or sup.run is not None or sup.queued_runs)
 
     def _fruit_start(self, fc: FruitCycle, report: FruitReport) -> None:
         report.outcome = "picking"

@@ -59,14 +59,18 @@ class ChainedPick:
         self._queue_steps(fruit, range(len(fc.steps)))
         return fruit
 
-    def _queue_steps(self, fruit: QueuedFruit, indices) -> None:
-        """Each step behind the ones queued (the first of all starts at once: nothing runs)."""
+    def _queue_steps(self, fruit: QueuedFruit, indices, again: bool = False) -> None:
+        """Each step behind the ones queued (the first of all starts at once: nothing runs).
+        `again` (after a missed grasp): each motion under a new plan id, its own result apart
+        from the dropped one."""
         sup = self.sup
         for i in indices:
             step = fruit.fc.steps[i]
             if step.kind in ("close", "open"):
                 fruit.steps.append(QueuedStep(i, step.kind, sup.grip_request(step.kind, queued=True)))
                 continue
+            if again:
+                fruit.stored[i] = sup.store_plan(step.plan, sup.scene_key, f"{step.fruit} {step.kind}")
             try:
                 sup.execute(fruit.stored[i].plan_id, queued=True)
             except RequestError as exc:
@@ -158,7 +162,7 @@ class ChainedPick:
             report.reason = f"missed {self.settings.grasp_attempts} time(s): the gripper closed empty"
             self._record("fruit_skipped", fruit=name, reason=report.reason)
             later = [i for i in later if fruit.fc.steps[i].kind != "open"]  # open already
-        self._queue_steps(fruit, later)
+        self._queue_steps(fruit, later, again=True)
 
     def _finish_tail(self) -> None:
         """The last fruit's open, left running: its result, and the fruit picked."""

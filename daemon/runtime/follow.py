@@ -8,6 +8,7 @@ loop thread of the tests' rig) and take the supervisor's lock for what they chan
 
 from __future__ import annotations
 
+import time
 from dataclasses import replace
 
 from daemon.rt import messages as m
@@ -166,15 +167,20 @@ class RtFollower:
     def _finish_run(self, f: dict) -> None:
         run = self.run
         queued = [r for r in self.queued_runs if r.run_id == f["run_id"]]
+        if not queued and (run is None or run.run_id != f["run_id"]):
+            return
+        result = result_of(queued[0] if queued else run, f)
+        fields = {k: v for k, v in result.to_dict().items() if k != "record"}
         if queued:  # a queued run dropped before it was current (a fault, a stop, a missed grasp)
             run = queued[0]
             self.queued_runs.remove(run)
-        elif run is None or run.run_id != f["run_id"]:
-            return
+            if run.recorder is not None:
+                run.recorder.event(time.monotonic_ns(), "motion_end", "info", **fields)
+            if self.log is not None:
+                self.log.info("motion_end", **fields)
         else:
+            self._event("motion_end", **fields)  # into the run's own record too
             self.run = None
-        result = result_of(run, f)
-        self._event("motion_end", **{k: v for k, v in result.to_dict().items() if k != "record"})
         self.last_result = result
         self.results.append(result)
         self._run_ended.notify_all()

@@ -42,6 +42,7 @@ from mk2spec.spline import SplineMotion, hermite_sample, peak_rates
 # A vector is defined this large at least (DIMP), so that the motions after reuse it without one
 # (a DIMP costs a round trip on the line; MOVES names the points it runs, 1..n).
 VECTOR_POINTS = 48
+HALTED = "QUEUE HALTED"  # the controller's refusal after a queued close ended empty, until CLRBUF
 UPLOAD_WINDOW = 4  # program-mode commands in flight: ~160 bytes, within an ACL controller's input buffer
 # Banks of vectors (A1, A2, ... B1, ...): the running program's and up to seven staged ahead of it,
 # so the line keeps uploading the motions to come while the arm runs (at 9600 baud a motion's
@@ -213,6 +214,7 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         self._prepared = False  # CLRBUF and ARRIVAL sent since the last MOVES (_prepare)
         self._band = ""  # the last ARRIVAL line
         self._passed = 0  # every item below this one is over and has its stamps
+        self._cleared_t = 0.0  # the last CLRBUF's answer
 
     def _check_rate(self) -> None:
         limit = wire.max_poll_rate_hz(self.baud)
@@ -285,9 +287,9 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         now = time.monotonic()
         if now < self._next_poll:
             return
-        if self.reports and now - self._pstate_t < 1.5 / self.poll_hz and (self._idle or now - self._last_line_s < 0.2):
-            # The controller reports on its own, and either has nothing to run or heard the host
-            # lately (its host watchdog counts only while motions are queued): no poll.
+        if self.reports and now - self._pstate_t < 1.5 / self.poll_hz and now - self._last_line_s < 0.2:
+            # The controller reports on its own and heard the host lately (its host watchdog, and
+            # its reports, which stop after 0.5 s of silence): no poll.
             self._next_poll = now + 1.0 / self.poll_hz
             return
         # The next poll's time moves on even while the link is down: left in the past, it made the
@@ -476,8 +478,12 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         program.first_index = self._next_index
         try:
             self._batch(program.moves, window=1)
-        except HardwareError:
+        except HardwareError as exc:
             self._item_sent(program, ok=False)
+            if queued and HALTED in str(exc):  # a queued close ended empty: the daemon drops it too
+                program.aborted = True
+                self._report("queue_halted", level="info", refused="MOVES")
+                return
             raise
         self._next_index += len(program.moves)
         program.live_after_s = time.monotonic()
@@ -508,6 +514,8 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         self._next_index, self._passed = 0, 0
         self._stamps.clear()
         self._asked.clear()
+        self._asks.clear()
+        self._cleared_t = time.monotonic()  # the P frames before this number the old queue
 
     def _prepare(self) -> None:
         """While the arm is at rest and the line idle: the next motion's CLRBUF and ARRIVAL go
@@ -547,6 +555,11 @@ class Mk2ProgramHardware(Mk2SerialHardware):
                 grip.index = self._next_index
                 self._next_index += 1
             ok = True
+        except HardwareError as exc:
+            if HALTED not in str(exc):
+                raise
+            grip.aborted = True  # a queued close ended empty: the daemon drops it too
+            self._report("queue_halted", level="info", refused="QGRIP")
         finally:
             self._item_sent(grip, ok)
 
@@ -556,21 +569,24 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         return base + ((kk - base + 128) % 256) - 128
 
     def _watch_queue(self, current: int) -> None:
-        """Ask for the stamps of every item the controller is past (from the worker, in turn)."""
-        while self._passed < current:
-            k = self._passed
+        """Ask for the stamps of every item the controller is past, all at once (the worker sends
+        them between, or along with, the upload's lines)."""
+        for k in range(self._passed, current):
             st = self._stamps.get(k)
-            if st is not None and wire.NO_TIME not in st:
-                self._passed += 1
-                continue
+            if st is not None and (st[0] == wire.NO_TIME or wire.NO_TIME not in st):
+                continue  # dropped (never started), or over with all its stamps
+            if st is not None:  # asked before it was over: again
+                self._asked.discard(k)
+                del self._stamps[k]
             if k not in self._asked:
                 self._asked.add(k)
                 self._asks.append(k)
                 self._jobs.put(lambda: None)
-            if st is not None and st[0] == wire.NO_TIME:  # dropped (never started): nothing to wait for
-                self._passed += 1
-                continue
-            break
+        while self._passed < current:
+            st = self._stamps.get(self._passed)
+            if st is None or (st[0] != wire.NO_TIME and wire.NO_TIME in st):
+                break
+            self._passed += 1
 
     def _on_queue_trajectory(self, trajectory, arrival_tolerance_rad: float, key: str | None) -> None:
         program = self._staged.pop(key, None) if key is not None else None
@@ -589,6 +605,7 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         self._program, self._job_error = program, None
 
     def _on_drop_queued(self) -> None:
+        self._prepared = False  # the next run clears the controller's queue (a halted one too)
         for program in self._chain.values():
             program.aborted = True
         for grip in self._qgrips:
@@ -742,8 +759,8 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         if program.aborted:
             return at_rest
         last = len(program.motions) - 1
-        if local is not None and local > last:  # the controller went on: over once its arrival is known
-            return program.arrived_ns is not None
+        if local is not None and local > last:  # the controller went on: over once its stamps are in
+            return program.arrived_ns is not None and (program.waited_s is not None or not program.first_index)
         # The arrival stamp too: a poll can catch the in-position bit a controller step before the
         # motion's own arrival stamp (two readings of one instant); without it the motion would end
         # with no measured time. The next poll has both.
@@ -794,7 +811,8 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         self._prev_sample = (clock_s, q)
         ref, progress, program = None, None, self._program
         full = self._full_index(ps.motion)
-        if self._chain or self._qgrips or (program is not None and self._passed < (program.first_index or 0)):
+        watching = self._chain or self._qgrips or (program is not None and self._passed < (program.first_index or 0))
+        if watching and t_recv > self._cleared_t:
             self._watch_queue(full)  # the stamps of what the controller is past, for the runs behind
         stamp_s = lambda ms: clock_s - ((ps.clock_ms - ms) % wire.MS_WRAP) / 1000.0  # noqa: E731
         if program is not None:
@@ -826,7 +844,15 @@ class Mk2ProgramHardware(Mk2SerialHardware):
                     # queued: how long the controller held the motion's start for its lines
                     program.waited_s = max(0.0, ((start_ms - before[2]) % wire.MS_WRAP) / 1000.0)
             finished = self._finished(program, ps, clock_s, started_s, local)
-            self._idle = finished and not self._chain and not (ps.status & wire.ST_MOVING)
+            # Nothing left to run: the last item sent (a queued open, maybe) is over too. Not before:
+            # a CLRBUF then would renumber the queue under a gripper action still running.
+            self._idle = (
+                finished
+                and not self._chain
+                and not (ps.status & wire.ST_MOVING)
+                and full >= self._next_index - 1
+                and ps.arrived_ms != wire.NO_TIME
+            )
             progress = ProgramProgress(
                 min(max(local, 0), n - 1) if live and local is not None and n else 0,
                 program.started_ns,
