@@ -510,6 +510,54 @@ def test_a_missed_grasp_halts_the_controllers_queue_and_the_cycle_goes_on(tmp_pa
         assert len(dropped) == 3 * sum(a > 1 for a in attempts), dropped
 
 
+def test_the_chained_cycle_through_line_noise_both_ways_and_cpu_hogs(tmp_path):
+    """The chained cycle on a noisy line (2% of the controller's frames garbled, 2% of the host's
+    lines refused for their checksum: points, MOVES, QGRIP and MSTAT sent again) on a busy
+    machine: every fruit picked, the motions as the controller stamped them within 3%."""
+    flags = ("--corrupt", "0.02", "--corrupt-input", "0.02", "--seed", "4")
+    with cpu_hogs(2, seconds=300), _pickd_on_pty(tmp_path, fw_flags=flags, mode="program") as (fw, d):
+        r = d.pickctl("pick", "--all", "--json", timeout=300)
+        assert r.returncode == 0, r.stderr + d.log_path.read_text()[-3000:]
+        cyc = json.loads(r.stdout)
+        assert cyc["state"] == "done" and cyc["picked"] == 3, cyc
+        assert abs(cyc["measured_s"] / cyc["computed_s"] - 1) <= 0.03, cyc
+        with d.client() as c:
+            link = c.call("status")["hal"]["link"]
+        assert link["checksum_retries"] > 0 and link["garbled"] > 0 and link["queued_uploads"] >= 12, link
+
+
+def test_a_stop_mid_cycle_drops_what_was_queued_on_the_controller(tmp_path):
+    """Chained: a stop while the first fruit's retreat runs (its to-drop, open and maybe the next
+    fruit queued behind it on the controller) stops the arm on its path, and nothing queued runs
+    after: the arm stays where it stopped, every queued motion ends dropped."""
+    with _pickd_on_pty(tmp_path, mode="program") as (fw, d):
+        with d.client() as c:
+            cycle_id = c.call("pick", fruits="all")["cycle_id"]
+            deadline = time.monotonic() + 60
+            while time.monotonic() < deadline:
+                cur = (c.call("status").get("cycle") or {}).get("current") or {}
+                if cur.get("step") == "retreat":
+                    break
+                time.sleep(0.02)
+            assert cur.get("step") == "retreat", cur
+            c.call("stop")
+            st = _wait_idle(c, 15)
+            assert st["state"] == "IDLE" and st["cycle"]["cycle_id"] == cycle_id, st
+            deadline = time.monotonic() + 5
+            while st["cycle"]["state"] not in ("stopped", "fault") and time.monotonic() < deadline:
+                time.sleep(0.05)
+                st = c.call("status")
+            assert st["cycle"]["state"] == "stopped", st["cycle"]
+            here = np.array(st["position_deg"])
+            time.sleep(1.5)  # long enough for anything still queued to have started
+            st = c.call("status")
+        assert np.max(np.abs(np.array(st["position_deg"]) - here)) < 0.01 and st["state"] == "IDLE", st
+        ends = [e for e in d.log_events() if e.get("event") == "motion_end"]
+        outcomes = {e["label"]: e["outcome"] for e in ends}
+        first = st["cycle"]["order"][0]
+        assert outcomes[f"{first} retreat"] == "stopped" and outcomes[f"{first} to-drop"] == "dropped", outcomes
+
+
 def test_a_smooth_pick_in_program_mode_runs_as_one_motion(tmp_path):
     """Program mode: the smooth motion goes up as one vector of points and one MOVES, the
     controller runs it without stopping; measured within 1% of computed. The default planner

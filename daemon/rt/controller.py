@@ -181,7 +181,7 @@ class RtController:
         if isinstance(cmd, m.Execute) and cmd.queued and self._busy():
             reason = self._queue_refused()
             if reason is None:
-                self._queue_run(cmd, now_ns)
+                reason = self._queue_run(cmd, now_ns)
             self._event("accepted", request_id=cmd.request_id, started=reason is None, reason=reason, queued=True)
         elif isinstance(cmd, m.Execute):
             reason = None
@@ -348,8 +348,9 @@ class RtController:
                 self.fault(f"hardware: {exc}", hardware=True)
                 ex.phase = Phase.DONE
 
-    def _queue_run(self, cmd: m.Execute, now_ns: int) -> None:
-        """A motion behind the current steps: to the controller's queue now, current here later."""
+    def _queue_run(self, cmd: m.Execute, now_ns: int) -> str | None:
+        """A motion behind the current steps: to the controller's queue now, current here later;
+        the reason when the HAL refused it (a fault then)."""
         traj = cmd.trajectory
         ex = ProgramExecutor(traj, self.settings.settle_timeout_s)
         goal_counts = np.round(traj.waypoints_rad[-1] / self.profile.rad_per_count).astype(np.int64)
@@ -360,12 +361,13 @@ class RtController:
             )
         except LimitViolation as exc:
             self.fault(f"limit: {exc}")
-            return
+            return f"limit: {exc}"
         except HardwareError as exc:
             self.fault(f"hardware: {exc}", hardware=True)
-            return
+            return f"hardware: {exc}"
         self.queued.append(run)
         self._event("run_queued", run_id=cmd.run_id, plan_id=cmd.plan_id, behind=len(self.queued))
+        return None
 
     def _promote(self, now_ns: int) -> None:
         """The current step is over: the next queued one is current (the controller runs it already,
