@@ -18,6 +18,7 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
+from daemon.cli.client import DaemonError, DaemonUnreachable
 from daemon.rt.clock import MonotonicClock
 from daemon.rt.loop import RealTimeLoop
 from daemon.runtime.record import read_records
@@ -314,6 +315,23 @@ def test_sigterm_mid_motion_ends_at_rest_with_a_complete_record(tmp_path):
     assert "shutdown_stopping_arm" in log and log[-1] == "stopped"
 
 
+def _admitted(d, within_s: float = 3.0):
+    """A client, once the server has let go of the ones just closed (their handlers leave on their
+    own thread): "too many clients" until then, never past `within_s`."""
+    deadline = time.monotonic() + within_s
+    while True:
+        c = d.client()
+        try:
+            c.call("status")  # a refused client hears so at its first request
+            return c
+        except (DaemonError, DaemonUnreachable) as exc:  # the refusal, or the socket it closed
+            c.close()
+            refused = "too many clients" in str(exc) or isinstance(exc, DaemonUnreachable)
+            if not refused or time.monotonic() > deadline:
+                raise
+            time.sleep(0.05)
+
+
 def test_a_stalled_half_request_blocks_nobody_and_limits_hold(tmp_path):
     d = DaemonProcess(tmp_path, config="[server]\nmax_clients = 3\nidle_timeout_s = 2.0\n")
     try:
@@ -324,7 +342,7 @@ def test_a_stalled_half_request_blocks_nobody_and_limits_hold(tmp_path):
         with d.client() as c:
             assert c.call("status")["state"] == "IDLE"
         assert time.monotonic() - t0 < 1.5  # not held up until the stalled client's 2 s timeout
-        extra = [d.client() for _ in range(2)]  # 3 with the stalled one, each admitted and served
+        extra = [_admitted(d) for _ in range(2)]  # 3 with the stalled one, each admitted and served
         for c in extra:
             assert c.call("status")["state"] == "IDLE"
         refused = socket.socket(socket.AF_UNIX)
@@ -333,8 +351,7 @@ def test_a_stalled_half_request_blocks_nobody_and_limits_hold(tmp_path):
         assert json.loads(refused.makefile("rb").readline())["error"]["message"] == "too many clients"
         for c in extra:
             c.close()
-        time.sleep(0.2)  # their handlers leave
-        with d.client() as c:  # an oversize line gets an error, not a hang
+        with _admitted(d) as c:  # an oversize line gets an error, not a hang
             c._file.write(b'{"id": 2, "op": "status", "pad": "' + b"x" * (1 << 20) + b'"}\n')
             c._file.flush()
             reply = json.loads(c._file.readline())

@@ -422,7 +422,7 @@ def test_a_program_is_finished_only_with_the_controllers_arrival_stamp():
     from mk2spec.spline import SplineMotion
 
     hw = Mk2ProgramHardware(d_profile(), url="loop://", baud=9600)
-    program = _Program(motions=[SplineMotion(np.zeros((5, 5)), 1.0)], live_after_s=0.0)
+    program = _Program(motions=[SplineMotion(np.zeros((5, 5)), 1.0)], live_after_s=0.0, started_ns=1)
     hw._pstate_t = 1.0  # a poll answered after the program went live
     at_goal = wire.ST_SERVO_ON | wire.ST_HOMED | wire.ST_IN_POSITION
     started_ms, clock_ms = 1_000, 2_500  # 1.5 s into a 1 s motion
@@ -460,7 +460,7 @@ def test_pick_all_in_program_mode_over_the_pty(tmp_path):
         assert r.returncode == 0, r.stderr + d.log_path.read_text()[-3000:]
         cyc = json.loads(r.stdout)
         assert cyc["state"] == "done" and cyc["picked"] == 3
-        assert abs(cyc["measured_s"] / cyc["computed_s"] - 1) <= 0.03, cyc
+        assert abs(cyc["measured_s"] / cyc["computed_s"] - 1) <= 0.03, [f["steps"] for f in cyc["fruits"]]
         deadline = time.monotonic() + 5  # the link's counters come with the tick's report, once a second
         with d.client() as c:
             while (link := c.call("status")["hal"]["link"])["gripper_commands"] < 6 and time.monotonic() < deadline:

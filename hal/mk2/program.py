@@ -759,8 +759,12 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         if program.aborted:
             return at_rest
         last = len(program.motions) - 1
-        if local is not None and local > last:  # the controller went on: over once its stamps are in
-            return program.arrived_ns is not None and (program.waited_s is not None or not program.first_index)
+        # Over only with its start known (a queued program followed late, past its first segment:
+        # from MSTAT) and, queued, the controller's wait before it.
+        if program.started_ns is None or (program.first_index and program.waited_s is None):
+            return False
+        if local is not None and local > last:  # the controller went on: over once its arrival is in
+            return program.arrived_ns is not None
         # The arrival stamp too: a poll can catch the in-position bit a controller step before the
         # motion's own arrival stamp (two readings of one instant); without it the motion would end
         # with no measured time. The next poll has both.
@@ -811,8 +815,7 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         self._prev_sample = (clock_s, q)
         ref, progress, program = None, None, self._program
         full = self._full_index(ps.motion)
-        watching = self._chain or self._qgrips or (program is not None and self._passed < (program.first_index or 0))
-        if watching and t_recv > self._cleared_t:
+        if program is not None and t_recv > self._cleared_t:
             self._watch_queue(full)  # the stamps of what the controller is past, for the runs behind
         stamp_s = lambda ms: clock_s - ((ps.clock_ms - ms) % wire.MS_WRAP) / 1000.0  # noqa: E731
         if program is not None:
@@ -826,6 +829,10 @@ class Mk2ProgramHardware(Mk2SerialHardware):
                     ref = program.motions[local].sample(clock_s - started_s)[0]
                 if local == 0 and program.started_ns is None:
                     program.started_ns = to_ns(started_s)
+                elif program.started_ns is None:  # followed late (queued): its first segment's MSTAT
+                    first = self._stamps.get(program.first_index)
+                    if first is not None and first[0] != wire.NO_TIME:
+                        program.started_ns = to_ns(stamp_s(first[0]))
                 if local == n - 1 and ps.arrived_ms != wire.NO_TIME and not program.aborted:
                     program.arrived_ns = to_ns(stamp_s(ps.arrived_ms))
             elif live and local is not None and local >= n and not program.aborted:
