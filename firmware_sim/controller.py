@@ -23,13 +23,18 @@ from firmware_sim.program import MotionQueue
 from firmware_sim.stream import SlotSchedule, StreamInterpolator
 from mk2spec import protocol as wire
 from mk2spec.model import FAULT_WATCHDOG, Mk2Model, SimParams
-from mk2spec.spline import peak_rates
+from mk2spec.spline import RATE_MARGIN, peak_rates
 
 MAX_VECTOR_POINTS = 1000
 START_TOLERANCE_COUNTS = 10  # a motion's first point vs where the arm will be when it starts
 _INDEXED = re.compile(r"\A([A-Z][A-Z0-9_]*)\[(\d+)\]\Z")
 
 FIRMWARE_VERSION = "MK2 controller, firmware_sim 1.0 (pickd)"
+
+
+def _ms(t_s: float | None) -> int:
+    """A controller time on the wire: ms mod 2^24, NO_TIME for none."""
+    return wire.NO_TIME if t_s is None else int(round(t_s * 1000)) % wire.MS_WRAP
 
 
 @dataclass
@@ -327,20 +332,19 @@ class Mk2Controller:
     def _poll(self, now_s: float) -> None:
         t = self._model_time(now_s)
         m = self.queue.last
-        ms = lambda v: wire.NO_TIME if v is None else int(round(v * 1000)) % wire.MS_WRAP  # noqa: E731
         bits, code = self._status()
         self._emit(
             now_s,
             wire.ProgramState(
                 m.index if m else 0,
-                ms(t),
-                ms(m.started_s if m else None),
-                ms(m.arrived_s if m else None),
+                _ms(t),
+                _ms(m.started_s if m else None),
+                _ms(m.arrived_s if m else None),
                 self._counts(),
                 bits,
                 code,
                 self.model.gripper.code,
-                ms(self.model.gripper.changed_s),
+                _ms(self.model.gripper.changed_s),
             ).encode(),
             frame=True,
         )
@@ -367,11 +371,10 @@ class Mk2Controller:
             return ("*** SYNTAX: MSTAT index",)
         k = int(args[0]) % 256
         item = self.queue.item(k)  # None: never queued since CLRBUF, as good as dropped
-        ms = lambda v: wire.NO_TIME if v is None else int(round(v * 1000)) % wire.MS_WRAP  # noqa: E731
         started, arrived, ended = (
             (None, None, None) if item is None else (item.started_s, item.arrived_s, item.in_position_s)
         )
-        return (f"MSTAT {k:02X} {ms(started):06X} {ms(arrived):06X} {ms(ended):06X}",)
+        return (f"MSTAT {k:02X} {_ms(started):06X} {_ms(arrived):06X} {_ms(ended):06X}",)
 
     def _dimp(self, args) -> str | None:
         if len(args) != 2 or not re.fullmatch(r"[A-Z][A-Z0-9_]*", args[0].upper()) or not args[1].isdigit():
@@ -451,7 +454,8 @@ class Mk2Controller:
         p = self.profile
         slack_acc = 4 * rpc / (h * h)  # count rounding in a second difference
         for i in range(p.dof):
-            if vel[i] > 1.02 * p.velocity_max_rad_s[i] or acc[i] > 1.02 * p.acceleration_max_rad_s2[i] + slack_acc[i]:
+            too_fast = vel[i] > RATE_MARGIN * p.velocity_max_rad_s[i]
+            if too_fast or acc[i] > RATE_MARGIN * p.acceleration_max_rad_s2[i] + slack_acc[i]:
                 return (
                     f"TOO FAST: axis {i + 1} needs {math.degrees(vel[i]):.1f} deg/s and "
                     f"{math.degrees(acc[i]):.0f} deg/s2 (limits {math.degrees(p.velocity_max_rad_s[i]):.1f}, "

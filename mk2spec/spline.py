@@ -15,6 +15,10 @@ from __future__ import annotations
 
 import numpy as np
 
+# MOVES takes a motion whose spline velocity and mean accelerations are within this factor of the
+# profile's bounds (the controller's TOO FAST check; the driver picks its points to pass it).
+RATE_MARGIN = 1.02
+
 
 def hermite_tangents(points: np.ndarray, h_s: float) -> np.ndarray:
     """Central-difference tangents, zero at both ends (the controller's rest-to-rest rule)."""

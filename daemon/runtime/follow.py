@@ -8,7 +8,6 @@ loop thread of the tests' rig) and take the supervisor's lock for what they chan
 
 from __future__ import annotations
 
-import time
 from dataclasses import replace
 
 from daemon.rt import messages as m
@@ -165,21 +164,15 @@ class RtFollower:
             self.hal_status = dict(self.hal_status, lifecycle="error", error=reason)
 
     def _finish_run(self, f: dict) -> None:
-        run = self.run
-        queued = [r for r in self.queued_runs if r.run_id == f["run_id"]]
-        if not queued and (run is None or run.run_id != f["run_id"]):
+        queued = self._queued_run(f["run_id"])  # dropped before it was current (a fault, a stop, a missed grasp)
+        run = self.run if queued is None else queued
+        if run is None or run.run_id != f["run_id"]:
             return
-        result = result_of(queued[0] if queued else run, f)
-        fields = {k: v for k, v in result.to_dict().items() if k != "record"}
-        if queued:  # a queued run dropped before it was current (a fault, a stop, a missed grasp)
-            run = queued[0]
+        result = result_of(run, f)
+        self._event("motion_end", record_of=run, **{k: v for k, v in result.to_dict().items() if k != "record"})
+        if queued is not None:
             self.queued_runs.remove(run)
-            if run.recorder is not None:
-                run.recorder.event(time.monotonic_ns(), "motion_end", "info", **fields)
-            if self.log is not None:
-                self.log.info("motion_end", **fields)
         else:
-            self._event("motion_end", **fields)  # into the run's own record too
             self.run = None
         self.last_result = result
         self.results.append(result)

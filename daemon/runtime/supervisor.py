@@ -112,11 +112,13 @@ class Supervisor(RtFollower):
             self.state, self.fault_reason = State.FAULT, start_in_fault
 
     # --- helpers --------------------------------------------------------------------------------
-    def _event(self, event: str, level: str = "info", t_ns: int | None = None, **fields: Any) -> None:
+    def _event(self, event: str, level: str = "info", t_ns: int | None = None, record_of=None, **fields: Any) -> None:
+        """Into the log, the live view, the cycle's record and the record of `record_of` (default:
+        the run under way)."""
         if self.log is not None:
             log = {"warning": self.log.warning, "error": self.log.error}.get(level, self.log.info)
             log(event, **fields)
-        run = self.run
+        run = self.run if record_of is None else record_of
         if run is not None and run.recorder is not None:
             run.recorder.event(t_ns or time.monotonic_ns(), event, level, **fields)
         if self.observer is not None:
@@ -375,6 +377,10 @@ class Supervisor(RtFollower):
                 self._run_ended.wait(min(left, 0.5))
             return self._grips_done.pop(request_id)
 
+    def _queued_run(self, run_id: int) -> MotionRun | None:
+        """The run of that id queued behind the current one, if any."""
+        return next((r for r in self.queued_runs if r.run_id == run_id), None)
+
     @property
     def queues_steps(self) -> bool:
         """The HAL's controller queues motions and gripper actions (program mode on the MK2)."""
@@ -448,9 +454,9 @@ class Supervisor(RtFollower):
         """A run the tick did not start: no result, its record finished with the reason."""
         with self._lock:
             run = self.run
-            queued = [r for r in self.queued_runs if r.run_id == run_id]
-            if queued:
-                run = queued[0]
+            queued = self._queued_run(run_id)
+            if queued is not None:
+                run = queued
                 self.queued_runs.remove(run)
             elif run is None or run.run_id != run_id:
                 return

@@ -37,7 +37,7 @@ from hal.base import (
 )
 from hal.mk2.driver import Mk2SerialHardware
 from mk2spec import protocol as wire
-from mk2spec.spline import SplineMotion, hermite_sample, peak_rates
+from mk2spec.spline import RATE_MARGIN, SplineMotion, hermite_sample, peak_rates
 
 # A vector is defined this large at least (DIMP), so that the motions after reuse it without one
 # (a DIMP costs a round trip on the line; MOVES names the points it runs, 1..n).
@@ -136,9 +136,9 @@ def segment_points(
         pts = _points_at(seg, rad_per_count, n)
         if np.any(spline_error_rad(seg, pts, rad_per_count) > tolerance_rad):
             continue
-        if velocity_max is not None:  # what MOVES checks (firmware_sim.controller): within 2% of the bounds
+        if velocity_max is not None:  # what MOVES checks (firmware_sim.controller)
             vel, acc = peak_rates(pts * rad_per_count, seg.duration_s / (n - 1))
-            if np.any(vel > 1.02 * velocity_max) or np.any(acc > 1.02 * acceleration_max):
+            if np.any(vel > RATE_MARGIN * velocity_max) or np.any(acc > RATE_MARGIN * acceleration_max):
                 continue
         return pts
     return _points_at(seg, rad_per_count, dense)
