@@ -23,7 +23,7 @@ from firmware_sim.program import MotionQueue
 from firmware_sim.stream import SlotSchedule, StreamInterpolator
 from mk2spec import protocol as wire
 from mk2spec.model import FAULT_WATCHDOG, Mk2Model, SimParams
-from mk2spec.spline import RATE_MARGIN, peak_rates
+from mk2spec.spline import RATE_MARGIN, StreamedSplineMotion, hermite_sample, peak_rates
 
 MAX_VECTOR_POINTS = 1000
 START_TOLERANCE_COUNTS = 10  # a motion's first point vs where the arm will be when it starts
@@ -91,6 +91,7 @@ class Mk2Controller:
         self.slots: SlotSchedule | None = None
         self.vectors: dict[str, np.ndarray] = {}  # name -> (n, axes) counts, NaN where not set
         self.queue = MotionQueue(self.model.gripper)
+        self.streams: dict[str, tuple[int, object]] = {}  # vector -> (first point, its streamed motion)
         self.arrival_band_counts = np.zeros(profile.dof)
         self._last_host_s: float | None = None
         self.report_period_s: float | None = None  # REPORT: a P frame this often, unasked (program mode)
@@ -134,7 +135,16 @@ class Mk2Controller:
             return None
         current = self.queue.current
         in_pos = current is not None and m.in_position_at(current.end_rad)
-        return self.queue.reference(t, m.counts * m.rad_per_count, in_pos, self.arrival_band_counts * m.rad_per_count)
+        ref = self.queue.reference(t, m.counts * m.rad_per_count, in_pos, self.arrival_band_counts * m.rad_per_count)
+        if self.queue.late is not None or self.queue.ran_out:
+            # A streamed motion reached the end of the points it holds: stop (synchronised, along
+            # the direction of motion, as for the host watchdog) and latch LATE POINT. A stop on
+            # its path (A) that got there: the rest of the stop the same way, no fault.
+            m.start_protective_stop(wire.FAULT_LATE_POINT if self.queue.late is not None else None)
+            self.queue.late, self.queue.ran_out = None, False
+            self.queue.abort()
+            return None
+        return ref
 
     def _stamp(self, now_s: float) -> float:
         return self._model_time(now_s)
@@ -402,7 +412,37 @@ class Mk2Controller:
         problems = self.profile.limit_violations(counts * self.model.rad_per_count, f"{name}[{i}]")
         if problems:
             return f"AXIS LIMIT: {problems[0]}"
+        first, motion = self.streams.get(name, (0, None))
+        if motion is not None and not motion.finished and first <= i < first + len(motion.spline.points_rad):
+            problem = self._stream_point(name, i, counts, first, motion)
+            if problem:
+                return problem
         vec[i - 1] = counts
+        return None
+
+    def _stream_point(self, name: str, i: int, counts: np.ndarray, first: int, motion) -> str | None:
+        """A point of a streamed motion (MOVES ... STREAM): taken unless the spline is past it; the
+        stretch of spline it completes is checked as MOVES checks a whole motion (TOO FAST), and
+        refused, it and the points after it are not taken (the motion then runs late)."""
+        spline, rpc = motion.spline, self.model.rad_per_count
+        if i - first < spline.held:
+            return f"POINT {name}[{i}] IN USE BY A RUNNING MOTION"
+        before, t0 = spline.held, spline.defined_until_s
+        spline.put(i - first, counts * rpc)
+        if spline.held == before:
+            return None
+        t1 = spline.defined_until_s
+        tau = np.linspace(t0, t1, max(2, int(8 * (t1 - t0) / spline.h_s) + 1))
+        _, vel, _ = hermite_sample(spline.points_rad, spline.tangents, spline.h_s, tau)
+        pts = spline.points_rad[max(0, before - 3) : spline.held]
+        problem = self._too_fast(
+            np.abs(vel).max(axis=0), np.abs(np.diff(pts, 2, axis=0)).max(axis=0) / spline.h_s**2, spline.h_s
+        )
+        if problem:
+            spline.take_back(before)
+            return problem
+        if spline.complete:
+            del self.streams[name]
         return None
 
     def _arrival(self, args) -> str | None:
@@ -416,10 +456,11 @@ class Mk2Controller:
         return None
 
     def _moves(self, args) -> str | None:
-        if len(args) != 4 or not all(a.isdigit() for a in args[1:]):
-            return "SYNTAX: MOVES name first last duration_ms"
+        streamed = len(args) == 6 and args[4].upper() == "STREAM"
+        if (len(args) != 4 and not streamed) or not all(a.isdigit() for a in (*args[1:4], *args[5:])):
+            return "SYNTAX: MOVES name first last duration_ms [STREAM points_held]"
         name = args[0].upper()
-        first, last, duration_ms = (int(a) for a in args[1:])
+        first, last, duration_ms = (int(a) for a in args[1:4])
         vec = self.vectors.get(name)
         if vec is None:
             return f"UNDEFINED VECTOR {name}"
@@ -428,7 +469,10 @@ class Mk2Controller:
         if duration_ms < 1:
             return "BAD DURATION"
         pts = vec[first - 1 : last]
-        unset = np.nonzero(np.isnan(pts[:, 0]))[0]
+        held = int(args[5]) if streamed else len(pts)
+        if not 3 <= held <= len(pts):
+            return f"BAD STREAM: {held} points held of {len(pts)} (3 at least: the first interval needs them)"
+        unset = np.nonzero(np.isnan(pts[:held, 0]))[0]
         if unset.size:
             return f"POINT {name}[{first + int(unset[0])}] NOT SET"
         if not self.servo:
@@ -450,9 +494,31 @@ class Mk2Controller:
                 f"({START_TOLERANCE_COUNTS} allowed)"
             )
         h = duration_ms / 1000.0 / (len(pts) - 1)
-        vel, acc = peak_rates(pts * rpc, h)
+        if streamed:  # the points after the held ones come while it runs; stale ones are forgotten
+            vec[first - 1 + held : last] = np.nan
+            spline = StreamedSplineMotion(pts * rpc, held, duration_ms / 1000.0)
+            tau = np.linspace(0.0, spline.defined_until_s, 8 * (held - 2) + 1)
+            _, vel, _ = hermite_sample(spline.points_rad, spline.tangents, h, tau)
+            vel = np.abs(vel).max(axis=0)
+            acc = np.abs(np.diff(pts[:held] * rpc, 2, axis=0)).max(axis=0) / (h * h)
+        else:
+            spline = None
+            vel, acc = peak_rates(pts * rpc, h)
+        problem = self._too_fast(vel, acc, h)
+        if problem:
+            return problem
+        if self.queue.hold_rad is None and not self.queue.pending:
+            self.queue.hold_rad = self.model.counts * rpc
+        motion = self.queue.append(pts * rpc, duration_ms / 1000.0, spline)
+        if streamed and not spline.complete:
+            self.streams[name] = (first, motion)
+        return None
+
+    def _too_fast(self, vel: np.ndarray, acc: np.ndarray, h_s: float) -> str | None:
+        """MOVES' rate check: the spline's peak velocity and the points' second differences / h^2
+        within RATE_MARGIN of the profile's bounds (acc with the slack of count rounding)."""
         p = self.profile
-        slack_acc = 4 * rpc / (h * h)  # count rounding in a second difference
+        slack_acc = 4 * self.model.rad_per_count / (h_s * h_s)  # count rounding in a second difference
         for i in range(p.dof):
             too_fast = vel[i] > RATE_MARGIN * p.velocity_max_rad_s[i]
             if too_fast or acc[i] > RATE_MARGIN * p.acceleration_max_rad_s2[i] + slack_acc[i]:
@@ -461,9 +527,6 @@ class Mk2Controller:
                     f"{math.degrees(acc[i]):.0f} deg/s2 (limits {math.degrees(p.velocity_max_rad_s[i]):.1f}, "
                     f"{math.degrees(p.acceleration_max_rad_s2[i]):.0f})"
                 )
-        if self.queue.hold_rad is None and not self.queue.pending:
-            self.queue.hold_rad = self.model.counts * rpc
-        self.queue.append(pts * rpc, duration_ms / 1000.0)
         return None
 
     def describe(self) -> str:

@@ -47,6 +47,7 @@ class Motion:
     # straight line for the paper's segments, the blended curve for a smooth motion).
     stop: list | None = None  # [last t, tau, rate], and the bounds
     stop_amax: np.ndarray | None = None
+    ran_out: bool = False  # the stop reached the end of a streamed motion's points before rest
 
     @property
     def finished(self) -> bool:
@@ -80,8 +81,11 @@ class Motion:
             dec = min(lo, 0.0) if lo <= hi else min(hi, 0.0)
             if dt > 0:
                 new_rate = max(rate + dec * dt, 0.0)
-                tau = min(tau + 0.5 * (rate + new_rate) * dt, self.duration_s)
-                rate = new_rate
+                new_tau = min(tau + 0.5 * (rate + new_rate) * dt, self.duration_s)
+                if new_tau >= self.spline.defined_until_s:  # streamed: the path ahead is not here
+                    self.ran_out = True
+                    return p, v * rate, a * rate * rate + v * dec
+                tau, rate = new_tau, new_rate
                 p, v, a = self.spline.sample(tau)
         self.stop = [t_s, tau, rate]
         if rate <= 0.0:
@@ -133,6 +137,8 @@ class MotionQueue:
         # A queued close ended empty: the queue takes nothing more until CLRBUF (a host that queued
         # ahead learns of the miss a poll late; what it sends meanwhile must not run either).
         self.halted = False
+        self.late: Motion | None = None  # a streamed motion that reached a point it does not hold
+        self.ran_out = False  # a stop on a streamed motion's path reached the end of its points
 
     def clear(self) -> None:
         """CLRBUF: forget motions not started (a running one finishes)."""
@@ -141,8 +147,10 @@ class MotionQueue:
         self.motions = [running] if running is not None else []
         self.next_index = (running.index + 1) if running is not None else 0
 
-    def append(self, points_rad: np.ndarray, duration_s: float) -> Motion:
-        m = Motion(self.next_index, SplineMotion(points_rad, duration_s))
+    def append(self, points_rad: np.ndarray, duration_s: float, spline: SplineMotion | None = None) -> Motion:
+        """MOVES: a motion after everything queued (`spline`: a StreamedSplineMotion, whose points
+        come while it runs)."""
+        m = Motion(self.next_index, spline if spline is not None else SplineMotion(points_rad, duration_s))
         self.next_index += 1
         self.motions.append(m)
         return m
@@ -185,7 +193,9 @@ class MotionQueue:
 
     def stop_on_path(self, t_s: float, amax: np.ndarray) -> bool:
         """A: the running motion stops on its path (Motion.stop_on_path), the rest is dropped;
-        False when none runs (then nothing moves: drop the queue)."""
+        False when none runs (then nothing moves: drop the queue). A streamed motion stops on the
+        path its points define; if that ends before the arm is at rest, `ran_out` is set and the
+        controller's synchronised stop takes over there."""
         running = self.current
         for m in self.motions:
             if not m.finished and m is not running:
@@ -211,6 +221,9 @@ class MotionQueue:
         for m in self.motions:
             if m.stop is not None:  # stopping on its path, until at rest there
                 ref = m.reference(t_s)
+                if m.ran_out:
+                    self.ran_out = True
+                    return None
                 if m.aborted:
                     self.hold_rad = m.stopped_rad
                 return ref
@@ -225,6 +238,9 @@ class MotionQueue:
                     return m.reference(t_s)
                 continue
             if t_s - m.started_s < m.duration_s:
+                if t_s - m.started_s >= m.spline.defined_until_s:
+                    self.late = m  # streamed, and its next point is not here: the controller stops
+                    return None
                 return m.reference(t_s)
             # Arrival: from the end of the reference on, the first instant after which the arm
             # stays within the band of the end point (the daemon's end of a motion, at 1 kHz).

@@ -50,7 +50,9 @@ FAULTS = {
     4: "AXIS LIMIT",
     5: "HOST_ERROR",
     6: "CONTROL DISABLED",
+    7: "LATE POINT",  # a streamed motion reached a point not yet on the controller
 }
+FAULT_LATE_POINT = FAULTS[7]
 FAULT_CODES = {v: k for k, v in FAULTS.items() if v}
 
 SETPOINT_BYTES = 1 + 2 + 6 * AXES + 3 + 1  # 37
@@ -407,10 +409,13 @@ def setpv(vector: str, index: int, counts) -> Command:
     return Command("SETPV", (f"{vector}[{index}]", *(str(int(c)) for c in counts)))
 
 
-def moves(vector: str, first: int, last: int, duration_ms: int) -> Command:
+def moves(vector: str, first: int, last: int, duration_ms: int, stream_held: int | None = None) -> Command:
     """Queue a motion through points first..last of `vector` taking duration_ms (milliseconds:
-    our dialect; ACL's MOVES counts hundredths, too coarse for a minimum-time profile)."""
-    return Command("MOVES", (vector, str(first), str(last), str(int(duration_ms))))
+    our dialect; ACL's MOVES counts hundredths, too coarse for a minimum-time profile). With
+    `stream_held`: only the first that many points are set now, the others come while it runs
+    (docs/mk2-protocol.md, "Streamed start")."""
+    args = (vector, str(first), str(last), str(int(duration_ms)))
+    return Command("MOVES", args if stream_held is None else (*args, "STREAM", str(int(stream_held))))
 
 
 def qgrip(close: bool) -> Command:

@@ -79,3 +79,61 @@ class SplineMotion:
     @property
     def end_rad(self) -> np.ndarray:
         return self.points_rad[-1]
+
+    complete = True  # every point is there (a streamed motion's come while it runs)
+
+    @property
+    def defined_until_s(self) -> float:
+        """The spline time up to which the points define the reference: all of it."""
+        return self.duration_s
+
+
+def needed_at_s(index: int, h_s: float) -> float:
+    """When the spline first uses point `index` (0-based) of a motion: the interval from k h to
+    (k + 1) h joins points k and k + 1 with central-difference tangents, so it needs the points
+    k - 1 .. k + 2, and point q is needed from (q - 2) h on (the first three at the start)."""
+    return max(0.0, (index - 2) * h_s)
+
+
+class StreamedSplineMotion(SplineMotion):
+    """A motion whose first points are on the controller when it is queued and whose others come
+    while it runs (`MOVES name i j ms STREAM k`, docs/mk2-protocol.md "Streamed start"). Points may
+    come in any order; the spline is defined as far as the points held from the first on allow
+    (needed_at_s), and a motion that reaches the end of that is late."""
+
+    def __init__(self, points_rad: np.ndarray, held: int, duration_s: float):
+        full = np.array(points_rad, dtype=float)
+        full[held:] = np.nan
+        super().__init__(full, duration_s)
+        self.held = 0
+        self._advance()
+
+    @property
+    def complete(self) -> bool:
+        return self.held == len(self.points_rad)
+
+    @property
+    def defined_until_s(self) -> float:
+        """The spline time up to which the points held define the reference."""
+        return self.duration_s if self.complete else max(0.0, (self.held - 2) * self.h_s)
+
+    def put(self, index: int, point_rad: np.ndarray) -> int:
+        """Point `index` (0-based, not yet taken): stored; returns how many points the spline
+        holds from the first on now."""
+        if index < self.held:
+            raise ValueError(f"point {index} is in use")
+        self.points_rad[index] = point_rad
+        self._advance()
+        return self.held
+
+    def take_back(self, held: int) -> None:
+        """Forget every point from `held` on (a point the controller refused, and those after it)."""
+        self.points_rad[held:] = np.nan
+        self.held = held
+        self.tangents = hermite_tangents(self.points_rad, self.h_s)
+
+    def _advance(self) -> None:
+        n = len(self.points_rad)
+        while self.held < n and not np.isnan(self.points_rad[self.held, 0]):
+            self.held += 1
+        self.tangents = hermite_tangents(self.points_rad, self.h_s)

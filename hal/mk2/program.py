@@ -37,7 +37,7 @@ from hal.base import (
 )
 from hal.mk2.driver import Mk2SerialHardware
 from mk2spec import protocol as wire
-from mk2spec.spline import RATE_MARGIN, SplineMotion, hermite_sample, peak_rates
+from mk2spec.spline import RATE_MARGIN, SplineMotion, hermite_sample, needed_at_s, peak_rates
 
 # A vector is defined this large at least (DIMP), so that the motions after reuse it without one
 # (a DIMP costs a round trip on the line; MOVES names the points it runs, 1..n).
@@ -48,6 +48,11 @@ UPLOAD_WINDOW = 4  # program-mode commands in flight: ~160 bytes, within an ACL 
 # so the line keeps uploading the motions to come while the arm runs (at 9600 baud a motion's
 # points take about as long to send as the motion takes to run).
 STAGE_BANKS = "ABCDEFGH"
+# A streamed start plans with the line's measured rate (Mk2ProgramHardware.line_factor): uploads of
+# this many lines at least are measured; before any, points are taken to go up this much slower
+# than the baud rate says (at 9600 baud, against firmware_sim on a pty, 1.05-1.3 was measured).
+LINE_RATE_SAMPLE = 6
+LINE_FACTOR_UNMEASURED = 1.3
 
 
 def _line(cmd: wire.Command) -> str:
@@ -75,6 +80,8 @@ class _Program:
     sent: bool = False
     then: list = field(default_factory=list)
     waited_s: float | None = None  # queued: how long the controller held it ready and idle (its stamps)
+    streamed: int | None = None  # segments whose MOVES went before their last points (MOVES ... STREAM)
+    halted: bool = False  # its MOVES was refused behind a queued close that ended empty
 
 
 @dataclass
@@ -144,6 +151,31 @@ def segment_points(
     return _points_at(seg, rad_per_count, dense)
 
 
+def stream_prefix(
+    line_bytes: list[int], h_s: float, byte_s: float, lead_s: float, reply_s: float = 0.0, earliest_s: float = 0.0
+) -> int:
+    """How many of a motion's points go up before its `MOVES ... STREAM`; len(line_bytes): all of
+    them, a streamed start gains nothing.
+
+    Times from the first point's line on; the line carries a byte every `byte_s`, c[q] is when
+    point q is through. The motion starts at the earliest when its MOVES is in (c[k - 1], k points
+    first) and when the controller is done with what is queued before it (`earliest_s`); the points
+    after it go once the MOVES is answered (`reply_s`: its line and its answer). Each must be there
+    `lead_s` before the spline needs it (mk2spec.spline.needed_at_s), so k must satisfy, for every
+    q >= k: c[q] + reply_s + lead_s - needed(q) <= max(c[k - 1], earliest_s), a suffix maximum.
+    Of the k that do, the largest whose MOVES is still in by `earliest_s`: as few points as
+    possible come while the arm runs (a line that falters then can make one late)."""
+    n = len(line_bytes)
+    c = np.cumsum(np.asarray(line_bytes, dtype=float) * byte_s)
+    need = np.array([needed_at_s(q, h_s) for q in range(n)])
+    suffix = np.maximum.accumulate((c + reply_s + lead_s - need)[::-1])[::-1]
+    fits = int(np.searchsorted(c, earliest_s, side="right"))  # points through by earliest_s
+    for k in range(3, n):  # 3 at least: the first interval needs them
+        if max(c[k - 1], earliest_s) >= suffix[k]:
+            return min(max(k, fits), n)
+    return n
+
+
 class Mk2ProgramHardware(Mk2SerialHardware):
     mode = "program"
     streams_setpoints = False
@@ -160,6 +192,8 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         max_point_interval_s: float = 0.12,
         point_tolerance_deg: float = 0.05,
         reports: bool = True,
+        streamed_start: bool = True,
+        stream_lead_s: float = 0.25,
         **kw,
     ):
         # Default: as fast as half the downlink carries (8 Hz at 9600 baud), at most 20 Hz.
@@ -170,7 +204,16 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         # The controller sends its state every poll period unasked (REPORT): no poll then waits
         # between the upload's lines, so the uplink carries points only. False: the host polls.
         self.reports = bool(reports)
+        # A motion the arm waits for starts before its last points are up (MOVES ... STREAM), each
+        # point due stream_lead_s before the controller's spline needs it; a late one stops the arm
+        # (the controller latches LATE POINT). Needs the reports: the arm moves while the line uploads.
+        self.streamed_start = bool(streamed_start)
+        self.stream_lead_s = stream_lead_s
         self._last_line_s = 0.0
+        # The earliest the controller can be done with what is queued on it (host monotonic s): a
+        # motion queued behind starts no sooner (every MOVES went out before its motion started).
+        self._queue_free_s: float | None = None
+        self._line_factors: deque = deque(maxlen=5)  # the last uploads' time / nominal time
         super().__init__(profile, url=url, baud=baud, mode=mode, **kw)
         if not point_interval_s > 0:
             raise ValueError(f"hal.mk2.point_interval_s: expected > 0 s, got {point_interval_s}")
@@ -181,6 +224,8 @@ class Mk2ProgramHardware(Mk2SerialHardware):
             )
         if not 0 < point_tolerance_deg <= 1.0:
             raise ValueError(f"hal.mk2.point_tolerance_deg: expected (0, 1] deg, got {point_tolerance_deg}")
+        if not 0.05 <= stream_lead_s <= 2.0:
+            raise ValueError(f"hal.mk2.stream_lead_s: expected 0.05 to 2.0 s, got {stream_lead_s}")
         self._jobs: queue.Queue = queue.Queue()
         # The gripper's commands: sent before any queued job and between the chunks of an upload
         # (a staged upload can keep the line busy for seconds; the tick times the gripper).
@@ -321,6 +366,7 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         between them). A run or a stop asked for meanwhile (urgent) goes between two lines; the
         stamps asked for (MSTAT: read only, so it may share the window) go along with the points."""
         rest = list(lines)
+        began, nominal_s = time.monotonic(), 10.0 * sum(len(line) + 4 for line in lines) / self.baud  # "*HH" CR
         while rest:
             self._run_urgent()
             asks = list(self._asks)
@@ -336,6 +382,15 @@ class Mk2ProgramHardware(Mk2SerialHardware):
                 else:
                     self._note_stamps(k, reply)
             rest = [line for line, reply in zip(rest, replies[len(asks) :], strict=True) if reply is None]
+        if len(lines) >= LINE_RATE_SAMPLE:  # what the line carried, as a share of its nominal rate
+            self._line_factors.append((time.monotonic() - began) / nominal_s)
+
+    @property
+    def line_factor(self) -> float:
+        """How much longer points take to go up than the baud rate says (replies waited for, the
+        controller's reports on the downlink, the host's own scheduling): the worst of the last
+        uploads, LINE_FACTOR_UNMEASURED before any; a streamed start plans with it."""
+        return max(self._line_factors, default=LINE_FACTOR_UNMEASURED)
 
     def _run_asks(self) -> None:
         """The stamps asked for, when nothing is uploading."""
@@ -371,13 +426,19 @@ class Mk2ProgramHardware(Mk2SerialHardware):
                 time.sleep(0.001)
             self._poll_sent_t = None
 
-    def _send_points(self, trajectory, program: _Program, for_run: bool = False) -> None:
+    def _send_points(self, trajectory, program: _Program, for_run: bool = False, start=None) -> None:
         """DIMP and SETPV for every segment into the program's bank of vectors. While another
         program moves the arm (staging), a poll goes out between every few lines, so the arm
         stays watched. A staged upload goes in chunks of a few lines, so that a run asked for
         meanwhile (urgent) goes out between them; the points of the run itself go back to back.
         A DIMP goes alone: resent after a checksum refusal behind points already in flight, it
-        would clear them."""
+        would clear them.
+
+        `start(line)` sends a MOVES: each segment's goes out as soon as its motion can run (the
+        run's MOVES go one by one behind their points, not all after the last point), and as a
+        streamed start (`MOVES ... STREAM`) when the arm would otherwise wait for the line: once
+        the points it must hold are up (stream_prefix, given when the controller can be done with
+        what is queued before it), the rest after."""
         if program.points_ready or program.aborted:
             return  # a staged job whose run sent its points already, or a program dropped
         program.uploading = True
@@ -385,10 +446,12 @@ class Mk2ProgramHardware(Mk2SerialHardware):
             started = time.monotonic()
             rpc = self.profile.rad_per_count
 
-            def watched() -> bool:  # another program has the arm: asked again for every batch
-                return bool(self._program is not None and self._program is not program and self._program.live_after_s)
+            def watched() -> bool:  # the arm moves (another program, or this one started): per batch
+                return program.live_after_s is not None or bool(
+                    self._program is not None and self._program is not program and self._program.live_after_s
+                )
 
-            batches: list[tuple[list[str], int]] = []  # (lines, in flight)
+            segments = []  # (vector, its DIMP or None, its SETPV lines, duration ms)
             defined: list[tuple[str, int]] = []
             for k, seg in enumerate(trajectory.segments):
                 pts = segment_points(
@@ -401,34 +464,65 @@ class Mk2ProgramHardware(Mk2SerialHardware):
                     acceleration_max=self.profile.acceleration_max_rad_s2,
                 )
                 name = f"{program.bank}{k + 1}"
+                dimp = None
                 if self._vector_points.get(name, 0) < len(pts):  # else the vector is there: MOVES uses 1..n
                     size = max(len(pts), VECTOR_POINTS)
-                    batches.append(([_line(wire.dimp(name, size))], 1))
+                    dimp = _line(wire.dimp(name, size))
                     defined.append((name, size))
                 setpv = [_line(wire.setpv(name, i + 1, c)) for i, c in enumerate(pts)]
-                chunk = len(setpv) if self.reports or (for_run and not watched()) else UPLOAD_WINDOW
-                batches += [(setpv[i : i + chunk], UPLOAD_WINDOW) for i in range(0, len(setpv), chunk)]
                 # The duration rounds up to whole ms: the profile gets at most 1 ms slower, never faster.
                 duration_ms = math.ceil(seg.duration_s * 1000.0 - 1e-6)
+                segments.append((name, dimp, setpv, duration_ms))
                 program.motions.append(SplineMotion(pts * rpc, duration_ms / 1000.0))
-                program.moves.append(_line(wire.moves(name, 1, len(pts), duration_ms)))
+                if start is None:
+                    program.moves.append(_line(wire.moves(name, 1, len(pts), duration_ms)))
             # Beside a moving arm a reply is awaited no longer than a poll answer: a reply lost or
             # late must not keep the host silent past the controller's host watchdog. The upload
-            # fails then, and goes again when its motion runs.
-            line_s = 10.0 * max(len(b[0][0]) for b in batches) / self.baud
-            for lines, window in batches:
+            # fails then, and goes again when its motion runs (once the arm moves: the arm stops).
+            line_s = 10.0 * max(len(sg[2][0]) for sg in segments) / self.baud
+
+            def send(lines: list[str], window: int = UPLOAD_WINDOW) -> None:
+                if not lines:
+                    return
+                chunk = len(lines) if self.reports or (for_run and not watched()) or window == 1 else UPLOAD_WINDOW
+                for i in range(0, len(lines), chunk):
+                    if program.aborted:
+                        return
+                    self._run_urgent()  # a run asked for meanwhile may have started the arm
+                    beside = watched()
+                    timeout_s = self.reply_timeout_s + line_s if beside else None
+                    if self.reports and window > 1:
+                        self._upload(lines[i : i + chunk], timeout_s)
+                    else:
+                        self._batch(lines[i : i + chunk], window, timeout_s)
+                    if beside and not self.reports:  # the arm stays watched: a poll between the chunks
+                        self._next_poll = min(self._next_poll, time.monotonic())
+                        self._maybe_poll()
+
+            for name, dimp, setpv, duration_ms in segments:
+                if dimp is not None:
+                    send([dimp], 1)
+                held = len(setpv)
+                if start is not None:
+                    held = stream_prefix(
+                        [len(wire.with_checksum(line)) for line in setpv],
+                        duration_ms / 1000.0 / (len(setpv) - 1),
+                        10.0 * self.line_factor / self.baud,
+                        self.stream_lead_s,
+                        # the MOVES' line, and its answer ("Done.", the prompt) maybe behind a P frame
+                        reply_s=self.frame_s + 10.0 * (len(setpv[0]) + 10) / self.baud,
+                        earliest_s=max(0.0, (self._queue_free_s or 0.0) - time.monotonic()),
+                    )
+                send(setpv[:held])
+                if start is not None and not program.aborted:
+                    line = _line(wire.moves(name, 1, len(setpv), duration_ms, None if held == len(setpv) else held))
+                    program.moves.append(line)
+                    if held < len(setpv):
+                        program.streamed = (program.streamed or 0) + 1
+                    start(line)
+                    send(setpv[held:])
                 if program.aborted:
                     return
-                self._run_urgent()  # a run asked for meanwhile may have started the arm
-                beside = watched()
-                timeout_s = self.reply_timeout_s + line_s if beside else None
-                if self.reports and window > 1:
-                    self._upload(lines, timeout_s)
-                else:
-                    self._batch(lines, window, timeout_s)
-                if beside and not self.reports:  # the arm stays watched: a poll between the chunks
-                    self._next_poll = min(self._next_poll, time.monotonic())
-                    self._maybe_poll()
             program.upload_s = time.monotonic() - started
             program.points_ready = True
             self._vector_points.update(defined)
@@ -441,8 +535,37 @@ class Mk2ProgramHardware(Mk2SerialHardware):
             if run is not None:
                 run()
 
+    def _send_moves(self, program: _Program, lines: list[str], queued: bool) -> bool:
+        """The program's MOVES, one at a time (one sent again after a checksum refusal must not
+        overtake the next); False when refused behind a queued close that ended empty."""
+        if program.first_index is None:
+            program.first_index = self._next_index
+        sent_s = time.monotonic()
+        try:
+            self._batch(lines, window=1)
+        except HardwareError as exc:
+            if queued and HALTED in str(exc):  # a queued close ended empty: the daemon drops it too
+                program.aborted = program.halted = True
+                self._report("queue_halted", level="info", refused="MOVES")
+                return False
+            raise
+        if lines:  # each motion starts once its MOVES is in and what is before it is over
+            first = program.moves.index(lines[0])
+            durations_s = sum(m.duration_s for m in program.motions[first : first + len(lines)])
+            self._queue_free_s = max(sent_s, self._queue_free_s or 0.0) + durations_s
+        self._next_index += len(lines)
+        if program.live_after_s is None:
+            program.live_after_s = time.monotonic()
+        return True
+
     def _run(
-        self, trajectory, arrival_tolerance_rad: float, program: _Program, requested_s: float, queued: bool = False
+        self,
+        trajectory,
+        arrival_tolerance_rad: float,
+        program: _Program,
+        requested_s: float,
+        queued: bool = False,
+        stream: bool = False,
     ) -> None:
         if program.uploading:  # asked for between the chunks of its own upload: once it is up
             program.run_when_uploaded = lambda: self._run(
@@ -455,16 +578,7 @@ class Mk2ProgramHardware(Mk2SerialHardware):
             # (queued: the upload goes again, whole, beside the motion before it).
             self.counts["upload_retries"] += 1
             self._report("upload_retries", level="info", error=program.error)
-            program.error, program.motions, program.moves = None, [], []
-        if not staged:
-            self._send_points(trajectory, program, for_run=True)
-        if program.error is not None:
-            self._item_sent(program, ok=False)
-            raise HardwareError(program.error)
-        if program.aborted:  # stopped (or faulted) during the upload: the arm must not start
-            program.live_after_s = time.monotonic()  # the next polls tell that it is at rest
-            self._item_sent(program)
-            return
+            program.error, program.motions, program.moves, program.streamed = None, [], [], None
         if not queued:
             band = "ARRIVAL " + " ".join(
                 str(int(b)) for b in np.ceil(arrival_tolerance_rad / self.profile.rad_per_count)
@@ -473,27 +587,39 @@ class Mk2ProgramHardware(Mk2SerialHardware):
                 self._band = band
                 self._clear_queue()
         self._prepared = False
-        # Only once every point is up: the controller runs them back to back. One at a time: a
-        # MOVES sent again after a checksum refusal must not overtake the next one.
-        program.first_index = self._next_index
-        try:
-            self._batch(program.moves, window=1)
-        except HardwareError as exc:
+        start = None
+        if not staged:
+            # Streamed: from rest (the arm would wait for the whole upload), or queued behind
+            # motions whose earliest end is known (the line may not be through by then).
+            behind = queued and self.streamed_start and self.reports and self._queue_free_s is not None
+            start = (lambda line: self._send_moves(program, [line], queued)) if stream or behind else None
+            self._send_points(trajectory, program, for_run=True, start=start)
+        if program.error is not None:
             self._item_sent(program, ok=False)
-            if queued and HALTED in str(exc):  # a queued close ended empty: the daemon drops it too
-                program.aborted = True
-                self._report("queue_halted", level="info", refused="MOVES")
-                return
+            raise HardwareError(program.error)
+        if program.aborted:  # stopped (or faulted) during the upload: the arm must not start
+            program.live_after_s = time.monotonic()  # the next polls tell that it is at rest
+            self._item_sent(program, ok=not program.halted)
+            return
+        # Only once every point is up: the controller runs them back to back (with `start`, each
+        # went behind its own points, or streamed before its last ones).
+        started = program.live_after_s
+        try:
+            ok = start is not None or self._send_moves(program, program.moves, queued)
+        except HardwareError:
+            self._item_sent(program, ok=False)
             raise
-        self._next_index += len(program.moves)
-        program.live_after_s = time.monotonic()
+        if not ok:
+            self._item_sent(program, ok=False)
+            return
         self._item_sent(program)
-        waited = program.live_after_s - requested_s
+        waited = (started or program.live_after_s) - requested_s
         if not queued:
             self.upload_s = waited  # what the motion waited for the line
         self.counts["uploads"] += 1
         self.counts["queued_uploads"] += queued
         self.counts["staged_uploads"] += staged
+        self.counts["streamed_starts"] += program.streamed is not None
         self._reported.pop("uploaded", None)  # one event per motion, into the log and the record
         self._report(
             "uploaded",
@@ -503,6 +629,7 @@ class Mk2ProgramHardware(Mk2SerialHardware):
             points=sum(len(m.points_rad) for m in program.motions),
             staged=staged,
             queued=queued,
+            streamed=program.streamed,
             points_s=round(program.upload_s or 0.0, 3),
             waited_s=round(waited, 3),
         )
@@ -511,7 +638,7 @@ class Mk2ProgramHardware(Mk2SerialHardware):
     def _clear_queue(self) -> None:
         """CLRBUF and the arrival band: the controller numbers its queue from 0 again."""
         self._batch(["CLRBUF"] + ([self._band] if self._band else []))
-        self._next_index, self._passed = 0, 0
+        self._next_index, self._passed, self._queue_free_s = 0, 0, None
         self._stamps.clear()
         self._asked.clear()
         self._asks.clear()
@@ -593,10 +720,17 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         if program is None or program.aborted:
             program = _Program(bank=self._free_bank())
         key = key if key is not None else f"queued-{id(program)}"
+        stream = self._streams_next() and not self._chain
         self._chain[key] = program
         self._idle = False
         requested = time.monotonic()
-        self._after_tail(program, lambda: self._run(trajectory, arrival_tolerance_rad, program, requested, queued=True))
+        run = lambda: self._run(trajectory, arrival_tolerance_rad, program, requested, queued=True, stream=stream)  # noqa: E731
+        self._after_tail(program, run)
+
+    def _streams_next(self) -> bool:
+        """Whether the motion asked for now starts streamed: the controller has nothing to run
+        (the arm would wait for the whole upload) and its reports watch the arm meanwhile."""
+        return self.streamed_start and self.reports and self._idle and (self._tail is None or self._tail.sent)
 
     def _on_follow_trajectory(self, key: str) -> None:
         program = self._chain.pop(key, None)
@@ -625,7 +759,7 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         self._on_drop_queued()  # nor a queue
         self._vector_points.clear()
         self._idle, self._prepared = False, False
-        self._next_index, self._passed = 0, 0
+        self._next_index, self._passed, self._queue_free_s = 0, 0, None
         self._stamps.clear()
         self._asked.clear()
         while not self._jobs.empty():
@@ -685,11 +819,12 @@ class Mk2ProgramHardware(Mk2SerialHardware):
             program = self._staged.pop(key)
         if program is None or program.aborted:
             program = _Program(bank=self._free_bank())
+        stream = self._streams_next()
         self._program, self._job_error, self._idle = program, None, False
         self._tail = program  # what is queued next goes out after its MOVES
         requested = time.monotonic()
         # Ahead of the staged uploads queued for the worker: between two of their chunks at worst.
-        self._urgent.append(lambda: self._run(trajectory, arrival_tolerance_rad, program, requested))
+        self._urgent.append(lambda: self._run(trajectory, arrival_tolerance_rad, program, requested, stream=stream))
         self._jobs.put(lambda: None)  # wake the worker
 
     def _gripper_command(self, close: bool, queued: bool = False) -> None:

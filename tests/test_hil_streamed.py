@@ -1,0 +1,98 @@
+"""The streamed start over a real pseudo-terminal at 9600 baud: the program-mode driver
+(hal/mk2/program.py) against the simulated controller (python -m firmware_sim --pty)."""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+import pytest
+
+from daemon.core.robot import default_profile
+from daemon.core.timing import time_path
+from hal.mk2.program import Mk2ProgramHardware, stream_prefix
+from mk2spec.spline import needed_at_s
+from tests.test_hil_serial import REPLY_TIMEOUT_S, Firmware
+
+MOVE_DEG = [100, 20, -30, 60, 90]  # from home: 1.9 s, 49 points 40 ms apart
+
+
+def _run(fw, line_factor=None):
+    """One long straight motion from home; the driver's events and its last state. `line_factor`:
+    what the driver takes its line to be, in place of what it measured."""
+    profile = default_profile()
+    hw = Mk2ProgramHardware(
+        profile, url=fw.device, baud=9600, reply_timeout_s=REPLY_TIMEOUT_S, max_point_interval_s=0.04
+    )
+    if line_factor is not None:
+        hw._line_factors.extend([line_factor] * hw._line_factors.maxlen)
+    events = []
+    hw.on_event = lambda event, **fields: events.append((event, fields))
+    try:
+        hw.configure()
+        hw.activate()
+        home = np.degrees(profile.home_rad)
+        traj = time_path(
+            np.radians([home, home + MOVE_DEG]), profile.velocity_max_rad_s, profile.acceleration_max_rad_s2, 0.2
+        )
+        hw.run_trajectory(traj, math.radians(0.05))
+        deadline = time.monotonic() + 10
+        while time.monotonic() < deadline:
+            st = hw.read(0)
+            if st.faults or (st.program and st.program.finished):
+                break
+            time.sleep(0.02)
+        time.sleep(1.0)  # at rest, whatever happened
+        return traj, events, st, hw.read(0), hw.stats()
+    finally:
+        hw.shutdown()
+
+
+def test_a_long_motion_starts_before_its_points_are_all_up():
+    fw = Firmware()
+    try:
+        traj, events, st, rest, stats = _run(fw)
+    finally:
+        fw.stop()
+    assert not st.faults and st.program.finished and stats["streamed_starts"] == 1
+    (up,) = [f for e, f in events if e == "link_uploaded"]
+    assert up["points"] == 49 and up["streamed"] == 1
+    assert up["waited_s"] < 0.75 * up["points_s"]  # it moved while a quarter of its points went up, at least
+    measured_s = (st.program.arrived_ns - st.program.started_ns) * 1e-9
+    assert abs(measured_s / traj.motion_time_s - 1) < 0.03
+    goal = np.degrees(default_profile().home_rad) + MOVE_DEG
+    assert np.allclose(np.degrees(rest.position_rad), goal, atol=0.01)
+
+
+def test_a_line_slower_than_the_driver_planned_for_stops_the_arm_with_late_point():
+    """The driver plans the start with a line three times as fast as it is: the controller stops the arm
+    at the first point it lacks and latches LATE POINT, and the driver reads that fault. (Here the
+    points fall behind in the motion's braking, which is at the bound: the stop, at the bound too,
+    ends about where the motion would have; on the straight line, with no arrival stamp.)"""
+    fw = Firmware()
+    try:
+        traj, events, st, rest, _ = _run(fw, line_factor=0.3)
+    finally:
+        fw.stop()
+    assert "LATE POINT" in st.faults and "LATE POINT" in rest.faults and not rest.moving
+    assert st.program.started_ns is not None and st.program.arrived_ns is None
+    moved_deg = np.degrees(rest.position_rad - default_profile().home_rad)
+    s = moved_deg[0] / MOVE_DEG[0]
+    assert 0.1 < s and np.max(np.abs(moved_deg - s * np.array(MOVE_DEG))) < 0.1
+
+
+@pytest.mark.parametrize("line_s, motion_s", [(0.045, 0.03), (0.03, 0.045)])
+def test_the_streamed_prefix_makes_every_later_point_in_time(line_s, motion_s):
+    """stream_prefix against a walk through the schedule it promises: a line slower than the
+    motion needs its points (the last point binds) and a faster one (the first ones bind)."""
+    n, lead, reply = 40, 0.257, 0.083
+    k = stream_prefix([10] * n, motion_s, line_s / 10, lead, reply)
+    assert 3 <= k < n
+    arrival = reply + np.arange(1, n - k + 1) * line_s  # after the motion's start
+    need = np.array([needed_at_s(q, motion_s) for q in range(k, n)])
+    assert np.all(arrival + lead <= need + 1e-9)
+    earlier = reply + np.arange(1, n - k + 2) * line_s  # one point fewer held: one is late
+    assert np.any(earlier + lead > np.array([needed_at_s(q, motion_s) for q in range(k - 1, n)]) + 1e-9)
+    # Queued behind motions that end 1 s from now: as many points as go up by then are held.
+    assert stream_prefix([10] * n, motion_s, line_s / 10, lead, reply, earliest_s=1.0) == max(k, int(1.0 / line_s))
