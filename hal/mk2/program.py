@@ -214,6 +214,7 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         # motion queued behind starts no sooner (every MOVES went out before its motion started).
         self._queue_free_s: float | None = None
         self._line_factors: deque = deque(maxlen=5)  # the last uploads' time / nominal time
+        self._abort_answered_s = 0.0  # the last A's answer (inf: an A on its way)
         super().__init__(profile, url=url, baud=baud, mode=mode, **kw)
         if not point_interval_s > 0:
             raise ValueError(f"hal.mk2.point_interval_s: expected > 0 s, got {point_interval_s}")
@@ -750,6 +751,10 @@ class Mk2ProgramHardware(Mk2SerialHardware):
 
     def _abort(self) -> None:
         self.command("A")
+        # The P frames after its answer were sampled after the controller took it (one downlink, in
+        # order); one sent before, in a pause between two segments, shows an arm at rest that the
+        # controller then moves on.
+        self._abort_answered_s = time.monotonic()
 
     # --- lifecycle hooks -----------------------------------------------------------------------
     def _start(self) -> None:
@@ -760,6 +765,7 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         self._vector_points.clear()
         self._idle, self._prepared = False, False
         self._next_index, self._passed, self._queue_free_s = 0, 0, None
+        self._abort_answered_s = 0.0  # a new controller: no stop of ours pending on it
         self._stamps.clear()
         self._asked.clear()
         while not self._jobs.empty():
@@ -859,6 +865,7 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         for staged in self._staged.values():
             staged.aborted = True  # the next motion's upload stops too: nothing runs after a stop
         self._on_drop_queued()  # A drops the controller's queue
+        self._abort_answered_s = math.inf  # until its answer: no state shows the arm stopped
         self._urgent.append(self._abort)  # ahead of any queued upload, between its chunks at worst
         self._jobs.put(lambda: None)  # wake the worker
 
@@ -892,7 +899,7 @@ class Mk2ProgramHardware(Mk2SerialHardware):
             return not ps.status & wire.ST_MOVING
         at_rest = not ps.status & (wire.ST_MOVING | wire.ST_PROTECTIVE_STOP)
         if program.aborted:
-            return at_rest
+            return at_rest and self._pstate_t > self._abort_answered_s
         last = len(program.motions) - 1
         # Over only with its start known (a queued program followed late, past its first segment:
         # from MSTAT) and, queued, the controller's wait before it.
