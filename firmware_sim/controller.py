@@ -311,6 +311,8 @@ class Mk2Controller:
             self._reply(now_s, "Done.")
         elif verb == "CLRBUF":
             self.queue.clear()
+            # a streamed motion dropped before it started takes no more points
+            self.streams = {k: v for k, v in self.streams.items() if any(v[1] is m for m in self.queue.motions)}
             self._reply(now_s, "Done.")
         elif verb in ("DIMP", "SETPV", "MOVES", "ARRIVAL"):
             problem = getattr(self, f"_{verb.lower()}")(args)
@@ -393,6 +395,7 @@ class Mk2Controller:
         if not 2 <= n <= MAX_VECTOR_POINTS:
             return f"BAD VECTOR SIZE {n} (2 to {MAX_VECTOR_POINTS})"
         self.vectors[args[0].upper()] = np.full((n, self.profile.dof), np.nan)
+        self.streams.pop(args[0].upper(), None)  # a new vector: a streamed motion keeps the points it took
         return None
 
     def _setpv(self, args) -> str | None:

@@ -133,3 +133,26 @@ def test_bad_streamed_moves_are_refused_with_the_reason(seg):
     ):
         (err,) = bench.cmd(line)
         assert isinstance(err, wire.ErrorLine) and err.text == text
+
+
+def test_a_streamed_motion_dropped_before_it_started_takes_no_more_points(seg):
+    """Queued behind a motion and cleared (CLRBUF) before it began: its vector is a plain vector
+    again, whose points a later upload sets."""
+    bench = Bench()
+    pts = _points(bench, seg)
+    ms = math.ceil(seg.duration_s * 1000)
+    assert bench.cmd(f"DIMP B {N}") == [wire.Done()]
+    for i, c in enumerate(pts):
+        assert bench.cmd(_strip(wire.setpv("B", i + 1, c))) == [wire.Done()]
+    assert bench.cmd(f"MOVES B 1 {N} {ms}") == [wire.Done()]  # runs now
+    back = pts[::-1]
+    assert bench.cmd(f"DIMP A {N}") == [wire.Done()]
+    for i in range(4):
+        assert _setpv(bench, i, back[i]) == [wire.Done()]
+    assert bench.cmd(_strip(wire.moves("A", 1, N, ms, stream_held=4))) == [wire.Done()]  # queued behind
+    bench.run(0.1)
+    assert bench.cmd("CLRBUF") == [wire.Done()]
+    assert _setpv(bench, 2, back[2]) == [wire.Done()]  # not a point in use: the motion is gone
+    bench.run(seg.duration_s + 0.5, poll_every_s=0.1)
+    st = bench.poll()
+    assert st.motion == 0 and st.fault == 0 and not st.status & wire.ST_MOVING  # B ran; nothing after it
