@@ -82,7 +82,7 @@ class Motion:
             if dt > 0:
                 new_rate = max(rate + dec * dt, 0.0)
                 new_tau = min(tau + 0.5 * (rate + new_rate) * dt, self.duration_s)
-                if new_tau >= self.spline.defined_until_s:  # streamed: the path ahead is not here
+                if not self.spline.complete and new_tau >= self.spline.defined_until_s:  # streamed: not here yet
                     self.ran_out = True
                     return p, v * rate, a * rate * rate + v * dec
                 tau, rate = new_tau, new_rate
