@@ -32,6 +32,7 @@ def _run(fw, line_factor=None):
     try:
         hw.configure()
         hw.activate()
+        time.sleep(1.0)  # idle: the driver measures its line
         home = np.degrees(profile.home_rad)
         traj = time_path(
             np.radians([home, home + MOVE_DEG]), profile.velocity_max_rad_s, profile.acceleration_max_rad_s2, 0.2
@@ -56,6 +57,7 @@ def test_a_long_motion_starts_before_its_points_are_all_up():
     finally:
         fw.stop()
     assert not st.faults and st.program.finished and stats["streamed_starts"] == 1
+    assert 0.9 < stats["line_factor"] < 2.0  # measured while idle, and by the motion's own upload
     (up,) = [f for e, f in events if e == "link_uploaded"]
     assert up["points"] == 49 and up["streamed"] == 1
     assert up["waited_s"] < 0.75 * up["points_s"]  # it moved while a quarter of its points went up, at least

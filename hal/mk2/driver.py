@@ -316,7 +316,7 @@ class Mk2SerialHardware(LinkEvents, Hardware):
             return self._exchange([text])[0]
 
     def _exchange(
-        self, commands: list[str], window: int = 1, timeout_s: float | None = None, stop_when=None
+        self, commands: list[str], window: int = 1, timeout_s: float | None = None, stop_when=None, prompt_times=None
     ) -> list[list[str] | None]:
         """Commands with up to `window` in flight (more keeps a slow line busy); each one's reply
         lines up to its prompt. Every line goes out with its checksum. Replies come in the order
@@ -324,7 +324,8 @@ class Mk2SerialHardware(LinkEvents, Hardware):
         executed and goes out again (CHECKSUM_RETRIES times); any other refusal, or no reply within
         `timeout_s` (default command_timeout_s), is a HardwareError naming the command.
         `stop_when()`, asked before each line: true, no more lines go out; those in flight are
-        answered, and the ones never sent have None for their reply."""
+        answered, and the ones never sent have None for their reply. `prompt_times`: a list that
+        gets the time each command's answer was complete (the line's measured rate)."""
         timeout_s = self.command_timeout_s if timeout_s is None else timeout_s
         self._before_command()
         while not self._lines.empty():
@@ -356,6 +357,8 @@ class Mk2SerialHardware(LinkEvents, Hardware):
                 head[1] = head[1] or msg.text
             elif isinstance(msg, wire.Prompt):
                 i, error = in_flight.popleft()
+                if prompt_times is not None:
+                    prompt_times.append(time.monotonic())
                 # Refused for its checksum (noise on the way up, or noise that took the '*' off
                 # the line): never executed, so it goes out again.
                 if error in ("BAD CHECKSUM", "CHECKSUM REQUIRED") and retries[i] < CHECKSUM_RETRIES:

@@ -51,8 +51,9 @@ STAGE_BANKS = "ABCDEFGH"
 # A streamed start plans with the line's measured rate (Mk2ProgramHardware.line_factor): uploads of
 # this many lines at least are measured; before any, points are taken to go up this much slower
 # than the baud rate says (at 9600 baud, against firmware_sim on a pty, 1.05-1.3 was measured).
-LINE_RATE_SAMPLE = 6
+LINE_RATE_SAMPLE = 8
 LINE_FACTOR_UNMEASURED = 1.3
+SCRATCH_VECTOR = "Z1"  # the points that measure the line (Mk2ProgramHardware._measure_line)
 
 
 def _line(cmd: wire.Command) -> str:
@@ -137,17 +138,30 @@ def segment_points(
     if tolerance_rad is None or max_interval_s is None or max_interval_s <= interval_s:
         return _points_at(seg, rad_per_count, dense)
     sparsest = max(min_points, math.ceil(seg.duration_s / max_interval_s) + 1)
-    for n in sorted({int(round(x)) for x in np.geomspace(sparsest, dense, 6)}):
-        if n >= dense:
-            break
+
+    def passing(n: int) -> np.ndarray | None:
         pts = _points_at(seg, rad_per_count, n)
         if np.any(spline_error_rad(seg, pts, rad_per_count) > tolerance_rad):
-            continue
+            return None
         if velocity_max is not None:  # what MOVES checks (firmware_sim.controller)
             vel, acc = peak_rates(pts * rad_per_count, seg.duration_s / (n - 1))
             if np.any(vel > RATE_MARGIN * velocity_max) or np.any(acc > RATE_MARGIN * acceleration_max):
-                continue
+                return None
         return pts
+
+    # Bisection over the count (the spline's error falls about as h^2): about five candidates, and
+    # the count it lands on is one that passed. (A ladder of six fixed counts, before, kept a
+    # smooth transfer at 35 points where 28 passed.)
+    best, lo, hi = None, sparsest, dense
+    while lo < hi:
+        mid = (lo + hi) // 2
+        pts = passing(mid)
+        if pts is None:
+            lo = mid + 1
+        else:
+            best, hi = pts, mid
+    if best is not None:
+        return best
     return _points_at(seg, rad_per_count, dense)
 
 
@@ -319,6 +333,7 @@ class Mk2ProgramHardware(Mk2SerialHardware):
             self._run_asks()
             if self._idle and not self._prepared and self._jobs.empty() and not self._urgent:
                 self._prepare()
+                self._measure_line()
             self._maybe_poll()
 
     def _run_urgent(self) -> None:
@@ -366,8 +381,7 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         """SETPV lines with the window kept full (the controller reports on its own: no poll goes
         between them). A run or a stop asked for meanwhile (urgent) goes between two lines; the
         stamps asked for (MSTAT: read only, so it may share the window) go along with the points."""
-        rest = list(lines)
-        began, nominal_s = time.monotonic(), 10.0 * sum(len(line) + 4 for line in lines) / self.baud  # "*HH" CR
+        rest, prompts, first = list(lines), [], True
         while rest:
             self._run_urgent()
             asks = list(self._asks)
@@ -375,22 +389,52 @@ class Mk2ProgramHardware(Mk2SerialHardware):
             batch = [_line(wire.mstat(k)) for k in asks] + rest
             with self._command_lock:
                 replies = self._exchange(
-                    batch, UPLOAD_WINDOW, timeout_s, stop_when=lambda: bool(self._urgent) or bool(self._asks)
+                    batch,
+                    UPLOAD_WINDOW,
+                    timeout_s,
+                    stop_when=lambda: bool(self._urgent) or bool(self._asks),
+                    prompt_times=prompts if first and not asks else None,
                 )
+            first = False
             for k, reply in zip(asks, replies[: len(asks)], strict=True):
                 if reply is None:
                     self._asks.append(k)  # not sent: next time
                 else:
                     self._note_stamps(k, reply)
             rest = [line for line, reply in zip(rest, replies[len(asks) :], strict=True) if reply is None]
-        if len(lines) >= LINE_RATE_SAMPLE:  # what the line carried, as a share of its nominal rate
-            self._line_factors.append((time.monotonic() - began) / nominal_s)
+        self._note_line_rate(lines, prompts)
+
+    def _note_line_rate(self, lines: list[str], prompts: list[float]) -> None:
+        """What the line carried, as a share of its nominal rate: the spacing of the replies to
+        lines sent back to back (all of them answered, none stopped for)."""
+        if len(prompts) == len(lines) >= LINE_RATE_SAMPLE:
+            nominal_s = 10.0 * sum(len(line) + 4 for line in lines[1:]) / self.baud  # "*HH" CR
+            self._line_factors.append((prompts[-1] - prompts[0]) / nominal_s)
+
+    def _measure_line(self) -> None:
+        """Idle, before any upload was measured: LINE_RATE_SAMPLE points of where the arm is into
+        a scratch vector, so that the first streamed start plans with the line as it is."""
+        ps = self._pstate
+        if self._line_factors or ps is None or self._port is None or self._link_error:
+            return
+        try:
+            if self._vector_points.get(SCRATCH_VECTOR, 0) < LINE_RATE_SAMPLE:
+                self.command(_line(wire.dimp(SCRATCH_VECTOR, LINE_RATE_SAMPLE)))
+                self._vector_points[SCRATCH_VECTOR] = LINE_RATE_SAMPLE
+            lines = [_line(wire.setpv(SCRATCH_VECTOR, i + 1, ps.counts)) for i in range(LINE_RATE_SAMPLE)]
+            prompts: list[float] = []
+            with self._command_lock:
+                self._exchange(lines, UPLOAD_WINDOW, stop_when=lambda: bool(self._urgent), prompt_times=prompts)
+            self._note_line_rate(lines, prompts)
+        except HardwareError:
+            pass  # the first streamed start plans with LINE_FACTOR_UNMEASURED
 
     @property
     def line_factor(self) -> float:
         """How much longer points take to go up than the baud rate says (replies waited for, the
         controller's reports on the downlink, the host's own scheduling): the worst of the last
-        uploads, LINE_FACTOR_UNMEASURED before any; a streamed start plans with it."""
+        uploads (the first measured while idle, _measure_line), LINE_FACTOR_UNMEASURED before any; a
+        streamed start plans with it."""
         return max(self._line_factors, default=LINE_FACTOR_UNMEASURED)
 
     def _run_asks(self) -> None:
@@ -631,6 +675,7 @@ class Mk2ProgramHardware(Mk2SerialHardware):
             staged=staged,
             queued=queued,
             streamed=program.streamed,
+            line_factor=round(self.line_factor, 3),
             points_s=round(program.upload_s or 0.0, 3),
             waited_s=round(waited, 3),
         )
@@ -1044,6 +1089,8 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         out = dict(self.counts)
         if self.upload_s is not None:
             out["last_upload_s"] = round(self.upload_s, 3)
+        if self._line_factors:
+            out["line_factor"] = round(self.line_factor, 3)
         return out
 
 
