@@ -90,6 +90,8 @@ class Mk2Controller:
         self._t0: float | None = None
         self.slots: SlotSchedule | None = None
         self.vectors: dict[str, np.ndarray] = {}  # name -> (n, axes) counts, NaN where not set
+        # name -> per point: set since the vector's last MOVES (what a streamed MOVES may run on)
+        self.fresh: dict[str, np.ndarray] = {}
         self.queue = MotionQueue(self.model.gripper)
         self.streams: dict[str, tuple[int, object]] = {}  # vector -> (first point, its streamed motion)
         self.arrival_band_counts = np.zeros(profile.dof)
@@ -395,6 +397,7 @@ class Mk2Controller:
         if not 2 <= n <= MAX_VECTOR_POINTS:
             return f"BAD VECTOR SIZE {n} (2 to {MAX_VECTOR_POINTS})"
         self.vectors[args[0].upper()] = np.full((n, self.profile.dof), np.nan)
+        self.fresh[args[0].upper()] = np.zeros(n, dtype=bool)
         self.streams.pop(args[0].upper(), None)  # a new vector: a streamed motion keeps the points it took
         return None
 
@@ -418,9 +421,10 @@ class Mk2Controller:
         first, motion = self.streams.get(name, (0, None))
         if motion is not None and not motion.finished and first <= i < first + len(motion.spline.points_rad):
             problem = self._stream_point(name, i, counts, first, motion)
-            if problem:
-                return problem
+            vec[i - 1] = vec[i - 1] if problem else counts
+            return problem  # taken by the motion: not fresh for the next one
         vec[i - 1] = counts
+        self.fresh[name][i - 1] = True
         return None
 
     def _stream_point(self, name: str, i: int, counts: np.ndarray, first: int, motion) -> str | None:
@@ -459,9 +463,9 @@ class Mk2Controller:
         return None
 
     def _moves(self, args) -> str | None:
-        streamed = len(args) == 6 and args[4].upper() == "STREAM"
-        if (len(args) != 4 and not streamed) or not all(a.isdigit() for a in (*args[1:4], *args[5:])):
-            return "SYNTAX: MOVES name first last duration_ms [STREAM points_held]"
+        streamed = len(args) == 5 and args[4].upper() == "STREAM"
+        if (len(args) != 4 and not streamed) or not all(a.isdigit() for a in args[1:4]):
+            return "SYNTAX: MOVES name first last duration_ms [STREAM]"
         name = args[0].upper()
         first, last, duration_ms = (int(a) for a in args[1:4])
         vec = self.vectors.get(name)
@@ -472,11 +476,15 @@ class Mk2Controller:
         if duration_ms < 1:
             return "BAD DURATION"
         pts = vec[first - 1 : last]
-        held = int(args[5]) if streamed else len(pts)
-        if not 3 <= held <= len(pts):
-            return f"BAD STREAM: {held} points held of {len(pts)} (3 at least: the first interval needs them)"
-        unset = np.nonzero(np.isnan(pts[:held, 0]))[0]
-        if unset.size:
+        if streamed:  # its points: those set since the vector's last MOVES (the others are stale)
+            pts = np.where(self.fresh[name][first - 1 : last, None], pts, np.nan)
+        unset = np.nonzero(np.isnan(pts[:, 0]))[0]
+        if streamed and (unset.size and unset[0] < 3):
+            return (
+                f"POINT {name}[{first + int(unset[0])}] NOT SET SINCE THE LAST MOVES "
+                "(a streamed motion needs its first 3)"
+            )
+        if unset.size and not streamed:
             return f"POINT {name}[{first + int(unset[0])}] NOT SET"
         if not self.servo:
             return "CONTROL DISABLED"
@@ -497,10 +505,10 @@ class Mk2Controller:
                 f"({START_TOLERANCE_COUNTS} allowed)"
             )
         h = duration_ms / 1000.0 / (len(pts) - 1)
-        if streamed:  # the points after the held ones come while it runs; stale ones are forgotten
-            vec[first - 1 + held : last] = np.nan
-            spline = StreamedSplineMotion(pts * rpc, held, duration_ms / 1000.0)
-            tau = np.linspace(0.0, spline.defined_until_s, 8 * (held - 2) + 1)
+        if streamed:  # the points after the ones held come while it runs
+            spline = StreamedSplineMotion(pts * rpc, duration_ms / 1000.0)
+            held = spline.held
+            tau = np.linspace(0.0, spline.defined_until_s, 8 * max(held - 2, 1) + 1)
             _, vel, _ = hermite_sample(spline.points_rad, spline.tangents, h, tau)
             vel = np.abs(vel).max(axis=0)
             acc = np.abs(np.diff(pts[:held] * rpc, 2, axis=0)).max(axis=0) / (h * h)
@@ -513,6 +521,7 @@ class Mk2Controller:
         if self.queue.hold_rad is None and not self.queue.pending:
             self.queue.hold_rad = self.model.counts * rpc
         motion = self.queue.append(pts * rpc, duration_ms / 1000.0, spline)
+        self.fresh[name][first - 1 : last] = False  # used: the next streamed MOVES needs them set again
         if streamed and not spline.complete:
             self.streams[name] = (first, motion)
         return None

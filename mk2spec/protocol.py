@@ -409,13 +409,13 @@ def setpv(vector: str, index: int, counts) -> Command:
     return Command("SETPV", (f"{vector}[{index}]", *(str(int(c)) for c in counts)))
 
 
-def moves(vector: str, first: int, last: int, duration_ms: int, stream_held: int | None = None) -> Command:
+def moves(vector: str, first: int, last: int, duration_ms: int, stream: bool = False) -> Command:
     """Queue a motion through points first..last of `vector` taking duration_ms (milliseconds:
-    our dialect; ACL's MOVES counts hundredths, too coarse for a minimum-time profile). With
-    `stream_held`: only the first that many points are set now, the others come while it runs
+    our dialect; ACL's MOVES counts hundredths, too coarse for a minimum-time profile). `stream`:
+    it runs on the points set since the vector's last MOVES, the others come while it runs
     (docs/mk2-protocol.md, "Streamed start")."""
     args = (vector, str(first), str(last), str(int(duration_ms)))
-    return Command("MOVES", args if stream_held is None else (*args, "STREAM", str(int(stream_held))))
+    return Command("MOVES", (*args, "STREAM") if stream else args)
 
 
 def qgrip(close: bool) -> Command:

@@ -97,14 +97,13 @@ def needed_at_s(index: int, h_s: float) -> float:
 
 class StreamedSplineMotion(SplineMotion):
     """A motion whose first points are on the controller when it is queued and whose others come
-    while it runs (`MOVES name i j ms STREAM k`, docs/mk2-protocol.md "Streamed start"). Points may
-    come in any order; the spline is defined as far as the points held from the first on allow
-    (needed_at_s), and a motion that reaches the end of that is late."""
+    while it runs (`MOVES name i j ms STREAM`, docs/mk2-protocol.md "Streamed start"): the points
+    not there yet are NaN. Points may come in any order; the spline is defined as far as the
+    points held from the first on allow (needed_at_s), and a motion that reaches the end of that
+    is late."""
 
-    def __init__(self, points_rad: np.ndarray, held: int, duration_s: float):
-        full = np.array(points_rad, dtype=float)
-        full[held:] = np.nan
-        super().__init__(full, duration_s)
+    def __init__(self, points_rad: np.ndarray, duration_s: float):
+        super().__init__(np.array(points_rad, dtype=float), duration_s)
         self.held = 0
         self._advance()
 

@@ -130,7 +130,7 @@ def test_too_fast_points_and_bad_commands_are_refused_with_the_reason(bench):
     (err,) = bench.cmd(f"MOVES A 1 16 {ms // 2}")  # half the minimum time: 2x the velocity
     assert isinstance(err, wire.ErrorLine) and err.text.startswith("TOO FAST: axis ")
     (err,) = bench.cmd("MOVES A 1 3")
-    assert err == wire.ErrorLine("SYNTAX: MOVES name first last duration_ms [STREAM points_held]")
+    assert err == wire.ErrorLine("SYNTAX: MOVES name first last duration_ms [STREAM]")
     (err,) = bench.cmd("MOVES Z 1 3 100")
     assert err == wire.ErrorLine("UNDEFINED VECTOR Z")
     (err,) = bench.cmd("SETPV A[17] 0 0 0 0 0")

@@ -1,4 +1,4 @@
-"""The controller's streamed start (`MOVES name i j ms STREAM k`, docs/mk2-protocol.md): a motion
+"""The controller's streamed start (`MOVES name i j ms STREAM`, docs/mk2-protocol.md): a motion
 runs while its later points are still coming, and a point that comes too late stops the arm."""
 
 from __future__ import annotations
@@ -31,7 +31,7 @@ def _start(bench, seg, held: int) -> tuple[np.ndarray, int]:
     for i in range(held):
         assert _setpv(bench, i, pts[i]) == [wire.Done()]
     ms = math.ceil(seg.duration_s * 1000)
-    assert bench.cmd(_strip(wire.moves("A", 1, N, ms, stream_held=held))) == [wire.Done()]
+    assert bench.cmd(_strip(wire.moves("A", 1, N, ms, stream=True))) == [wire.Done()]
     return pts, ms
 
 
@@ -117,22 +117,29 @@ def test_a_point_in_use_or_too_fast_is_refused_and_a_stop_ends_where_the_points_
     assert not st.status & (wire.ST_MOVING | wire.ST_FAULT) and st.fault == 0
 
 
-def test_bad_streamed_moves_are_refused_with_the_reason(seg):
+def test_a_streamed_motion_runs_on_the_points_set_since_the_last_moves_only(seg):
+    """A vector reused without a DIMP holds the last motion's points: a streamed MOVES takes only
+    those set since its last MOVES (whatever the order they came in: a MOVES resent after a
+    checksum refusal comes behind points sent after it), and wants its first three."""
     bench = Bench()
-    pts = _points(bench, seg)
-    bench.cmd(f"DIMP A {N}")
-    for i in range(3):
-        _setpv(bench, i, pts[i])
-    for line, text in (
-        (
-            f"MOVES A 1 {N} 900 STREAM 2",
-            f"BAD STREAM: 2 points held of {N} (3 at least: the first interval needs them)",
-        ),  # noqa: E501
-        (f"MOVES A 1 {N} 900 STREAM 4", "POINT A[4] NOT SET"),
-        (f"MOVES A 1 {N} 900 STREAMS 3", "SYNTAX: MOVES name first last duration_ms [STREAM points_held]"),
-    ):
-        (err,) = bench.cmd(line)
-        assert isinstance(err, wire.ErrorLine) and err.text == text
+    pts, ms = _points(bench, seg), math.ceil(seg.duration_s * 1000)
+    assert bench.cmd(f"DIMP A {N}") == [wire.Done()]
+    for i, c in enumerate(pts):
+        assert _setpv(bench, i, c) == [wire.Done()]
+    assert bench.cmd(f"MOVES A 1 {N} {ms}") == [wire.Done()]  # every point used: none fresh now
+    bench.run(seg.duration_s + 0.6, poll_every_s=0.1)
+    back = pts[::-1]
+    for i in (0, 1, 3):  # the third missing: the first interval is not defined
+        assert _setpv(bench, i, back[i]) == [wire.Done()]
+    (err,) = bench.cmd(_strip(wire.moves("A", 1, N, ms, stream=True)))
+    assert isinstance(err, wire.ErrorLine)
+    assert err.text == "POINT A[3] NOT SET SINCE THE LAST MOVES (a streamed motion needs its first 3)"
+    assert _setpv(bench, 2, back[2]) == [wire.Done()] and _setpv(bench, 5, back[5]) == [wire.Done()]
+    assert bench.cmd(_strip(wire.moves("A", 1, N, ms, stream=True))) == [wire.Done()]
+    spline = bench.ctl.queue.motions[-1].spline
+    assert spline.held == 4 and not np.isnan(spline.points_rad[5, 0]) and np.isnan(spline.points_rad[6:, 0]).all()
+    (err,) = bench.cmd(f"MOVES A 1 {N} 900 STREAMS")
+    assert isinstance(err, wire.ErrorLine) and err.text == "SYNTAX: MOVES name first last duration_ms [STREAM]"
 
 
 def test_a_streamed_motion_dropped_before_it_started_takes_no_more_points(seg):
@@ -149,7 +156,7 @@ def test_a_streamed_motion_dropped_before_it_started_takes_no_more_points(seg):
     assert bench.cmd(f"DIMP A {N}") == [wire.Done()]
     for i in range(4):
         assert _setpv(bench, i, back[i]) == [wire.Done()]
-    assert bench.cmd(_strip(wire.moves("A", 1, N, ms, stream_held=4))) == [wire.Done()]  # queued behind
+    assert bench.cmd(_strip(wire.moves("A", 1, N, ms, stream=True))) == [wire.Done()]  # queued behind
     bench.run(0.1)
     assert bench.cmd("CLRBUF") == [wire.Done()]
     assert _setpv(bench, 2, back[2]) == [wire.Done()]  # not a point in use: the motion is gone

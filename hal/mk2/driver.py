@@ -316,7 +316,13 @@ class Mk2SerialHardware(LinkEvents, Hardware):
             return self._exchange([text])[0]
 
     def _exchange(
-        self, commands: list[str], window: int = 1, timeout_s: float | None = None, stop_when=None, prompt_times=None
+        self,
+        commands: list[str],
+        window: int = 1,
+        timeout_s: float | None = None,
+        stop_when=None,
+        prompt_times=None,
+        answered=None,
     ) -> list[list[str] | None]:
         """Commands with up to `window` in flight (more keeps a slow line busy); each one's reply
         lines up to its prompt. Every line goes out with its checksum. Replies come in the order
@@ -325,7 +331,10 @@ class Mk2SerialHardware(LinkEvents, Hardware):
         `timeout_s` (default command_timeout_s), is a HardwareError naming the command.
         `stop_when()`, asked before each line: true, no more lines go out; those in flight are
         answered, and the ones never sent have None for their reply. `prompt_times`: a list that
-        gets the time each command's answer was complete (the line's measured rate)."""
+        gets the time each command's answer was complete (the line's measured rate); `answered`:
+        command -> callable, called once that command is taken (a MOVES among the points). A refusal
+        raises once the lines in flight behind it are answered (their replies would pair with the
+        next command's lines), and none goes out after it."""
         timeout_s = self.command_timeout_s if timeout_s is None else timeout_s
         self._before_command()
         while not self._lines.empty():
@@ -333,7 +342,14 @@ class Mk2SerialHardware(LinkEvents, Hardware):
         replies: list[list[str] | None] = [[] for _ in commands]
         todo, in_flight = deque(range(len(commands))), deque()  # in flight: [index, first *** error]
         retries = Counter()
+        refused: str | None = None
         while todo or in_flight:
+            if refused is not None:
+                for i in todo:
+                    replies[i] = None
+                todo.clear()
+                if not in_flight:
+                    break
             if todo and stop_when is not None and stop_when():
                 for i in todo:
                     replies[i] = None
@@ -367,11 +383,15 @@ class Mk2SerialHardware(LinkEvents, Hardware):
                     self._report("checksum_retries", command=commands[i])
                     todo.appendleft(i)
                 elif error is not None:
-                    raise HardwareError(f"mk2: {commands[i]!r} refused: *** {error}")
+                    refused = refused or f"mk2: {commands[i]!r} refused: *** {error}"
+                elif answered is not None and commands[i] in answered:
+                    answered[commands[i]]()
             elif isinstance(msg, wire.Text) and msg.text == commands[head[0]]:
                 continue  # an echo
             elif isinstance(msg, (wire.Done, wire.Text)):
                 replies[head[0]].append("Done." if isinstance(msg, wire.Done) else msg.text)
+        if refused is not None:
+            raise HardwareError(refused)
         return replies
 
     def _before_command(self) -> None:

@@ -207,7 +207,7 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         point_tolerance_deg: float = 0.05,
         reports: bool = True,
         streamed_start: bool = True,
-        stream_lead_s: float = 0.25,
+        stream_lead_s: float = 0.2,
         **kw,
     ):
         # Default: as fast as half the downlink carries (8 Hz at 9600 baud), at most 20 Hz.
@@ -377,10 +377,11 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         with self._command_lock:
             self._exchange(lines, window, timeout_s)
 
-    def _upload(self, lines: list[str], timeout_s: float | None) -> None:
+    def _upload(self, lines: list[str], timeout_s: float | None, answered=None) -> None:
         """SETPV lines with the window kept full (the controller reports on its own: no poll goes
         between them). A run or a stop asked for meanwhile (urgent) goes between two lines; the
-        stamps asked for (MSTAT: read only, so it may share the window) go along with the points."""
+        stamps asked for (MSTAT: read only, so it may share the window) go along with the points.
+        `answered`: as for _exchange (a streamed MOVES among the points)."""
         rest, prompts, first = list(lines), [], True
         while rest:
             self._run_urgent()
@@ -394,6 +395,7 @@ class Mk2ProgramHardware(Mk2SerialHardware):
                     timeout_s,
                     stop_when=lambda: bool(self._urgent) or bool(self._asks),
                     prompt_times=prompts if first and not asks else None,
+                    answered=answered,
                 )
             first = False
             for k, reply in zip(asks, replies[: len(asks)], strict=True):
@@ -435,7 +437,9 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         controller's reports on the downlink, the host's own scheduling): the worst of the last
         uploads (the first measured while idle, _measure_line), LINE_FACTOR_UNMEASURED before any; a
         streamed start plans with it."""
-        return max(self._line_factors, default=LINE_FACTOR_UNMEASURED)
+        # Never below 1: no line carries more than its baud rate (replies read in one chunk can
+        # space closer than their lines did: firmware_sim takes what the pty hands it at once).
+        return max(1.0, max(self._line_factors, default=LINE_FACTOR_UNMEASURED))
 
     def _run_asks(self) -> None:
         """The stamps asked for, when nothing is uploading."""
@@ -471,7 +475,9 @@ class Mk2ProgramHardware(Mk2SerialHardware):
                 time.sleep(0.001)
             self._poll_sent_t = None
 
-    def _send_points(self, trajectory, program: _Program, for_run: bool = False, start=None) -> None:
+    def _send_points(
+        self, trajectory, program: _Program, for_run: bool = False, start=None, queued: bool = False
+    ) -> None:
         """DIMP and SETPV for every segment into the program's bank of vectors. While another
         program moves the arm (staging), a poll goes out between every few lines, so the arm
         stays watched. A staged upload goes in chunks of a few lines, so that a run asked for
@@ -481,9 +487,11 @@ class Mk2ProgramHardware(Mk2SerialHardware):
 
         `start(line)` sends a MOVES: each segment's goes out as soon as its motion can run (the
         run's MOVES go one by one behind their points, not all after the last point), and as a
-        streamed start (`MOVES ... STREAM`) when the arm would otherwise wait for the line: once
-        the points it must hold are up (stream_prefix, given when the controller can be done with
-        what is queued before it), the rest after."""
+        streamed start (`MOVES ... STREAM`) when the arm would otherwise wait for the line: in the
+        stream of its points, once those it must hold are out (stream_prefix, given when the
+        controller can be done with what is queued before it), the rest right behind it.
+        `queued`: behind what is queued on the controller (a MOVES refused there as halted drops
+        the program)."""
         if program.points_ready or program.aborted:
             return  # a staged job whose run sent its points already, or a program dropped
         program.uploading = True
@@ -548,24 +556,38 @@ class Mk2ProgramHardware(Mk2SerialHardware):
                 if dimp is not None:
                     send([dimp], 1)
                 held = len(setpv)
+                streamed = _line(wire.moves(name, 1, len(setpv), duration_ms, stream=True))
                 if start is not None:
                     held = stream_prefix(
                         [len(wire.with_checksum(line)) for line in setpv],
                         duration_ms / 1000.0 / (len(setpv) - 1),
                         10.0 * self.line_factor / self.baud,
                         self.stream_lead_s,
-                        # the MOVES' line, and its answer ("Done.", the prompt) maybe behind a P frame
-                        reply_s=self.frame_s + 10.0 * (len(setpv[0]) + 10) / self.baud,
+                        reply_s=10.0 * len(wire.with_checksum(streamed)) / self.baud,  # the MOVES' own line
                         earliest_s=max(0.0, (self._queue_free_s or 0.0) - time.monotonic()),
                     )
-                send(setpv[:held])
+                if held < len(setpv):
+                    # The MOVES among its points, no reply awaited (the controller takes the points
+                    # set since the vector's last MOVES, whatever their order): the arm moves from
+                    # its answer on, so every reply is awaited as beside a moving arm.
+                    program.moves.append(streamed)
+                    program.streamed = (program.streamed or 0) + 1
+                    sent_s = self._moves_going(program)
+                    taken = {streamed: lambda line=streamed, t=sent_s: self._moves_taken(program, [line], t)}
+                    self._run_urgent()
+                    try:
+                        self._upload(setpv[:held] + [streamed] + setpv[held:], self.reply_timeout_s + line_s, taken)
+                    except HardwareError as exc:
+                        if not self._halted(program, exc, queued):
+                            raise
+                    if program.aborted:
+                        return
+                    continue
+                send(setpv)
                 if start is not None and not program.aborted:
-                    line = _line(wire.moves(name, 1, len(setpv), duration_ms, None if held == len(setpv) else held))
+                    line = _line(wire.moves(name, 1, len(setpv), duration_ms))
                     program.moves.append(line)
-                    if held < len(setpv):
-                        program.streamed = (program.streamed or 0) + 1
                     start(line)
-                    send(setpv[held:])
                 if program.aborted:
                     return
             program.upload_s = time.monotonic() - started
@@ -583,17 +605,24 @@ class Mk2ProgramHardware(Mk2SerialHardware):
     def _send_moves(self, program: _Program, lines: list[str], queued: bool) -> bool:
         """The program's MOVES, one at a time (one sent again after a checksum refusal must not
         overtake the next); False when refused behind a queued close that ended empty."""
-        if program.first_index is None:
-            program.first_index = self._next_index
-        sent_s = time.monotonic()
+        sent_s = self._moves_going(program)
         try:
             self._batch(lines, window=1)
         except HardwareError as exc:
-            if queued and HALTED in str(exc):  # a queued close ended empty: the daemon drops it too
-                program.aborted = program.halted = True
-                self._report("queue_halted", level="info", refused="MOVES")
+            if self._halted(program, exc, queued):
                 return False
             raise
+        self._moves_taken(program, lines, sent_s)
+        return True
+
+    def _moves_going(self, program: _Program) -> float:
+        """A MOVES of the program goes out now: its number on the controller's queue, and when."""
+        if program.first_index is None:
+            program.first_index = self._next_index
+        return time.monotonic()
+
+    def _moves_taken(self, program: _Program, lines: list[str], sent_s: float) -> None:
+        """The controller took the program's MOVES `lines`, sent from `sent_s` on."""
         if lines:  # each motion starts once its MOVES is in and what is before it is over
             first = program.moves.index(lines[0])
             durations_s = sum(m.duration_s for m in program.motions[first : first + len(lines)])
@@ -601,6 +630,14 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         self._next_index += len(lines)
         if program.live_after_s is None:
             program.live_after_s = time.monotonic()
+
+    def _halted(self, program: _Program, exc: HardwareError, queued: bool) -> bool:
+        """Whether `exc` is a queued MOVES refused behind a close that ended empty: then the
+        program is dropped (the daemon drops it too)."""
+        if not (queued and HALTED in str(exc)):
+            return False
+        program.aborted = program.halted = True
+        self._report("queue_halted", level="info", refused="MOVES")
         return True
 
     def _run(
@@ -638,7 +675,7 @@ class Mk2ProgramHardware(Mk2SerialHardware):
             # motions whose earliest end is known (the line may not be through by then).
             behind = queued and self.streamed_start and self.reports and self._queue_free_s is not None
             start = (lambda line: self._send_moves(program, [line], queued)) if stream or behind else None
-            self._send_points(trajectory, program, for_run=True, start=start)
+            self._send_points(trajectory, program, for_run=True, start=start, queued=queued)
         if program.error is not None:
             self._item_sent(program, ok=False)
             raise HardwareError(program.error)
