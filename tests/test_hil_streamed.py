@@ -18,21 +18,21 @@ from tests.test_hil_serial import REPLY_TIMEOUT_S, Firmware
 MOVE_DEG = [100, 20, -30, 60, 90]  # from home: 1.9 s, 49 points 40 ms apart
 
 
-def _run(fw, line_factor=None):
-    """One long straight motion from home; the driver's events and its last state. `line_factor`:
-    what the driver takes its line to be, in place of what it measured."""
+def _run(fw, believed_baud=None):
+    """One long straight motion from home; the driver's events and its last state.
+    `believed_baud`: what the driver takes its line for once it has measured it."""
     profile = default_profile()
     hw = Mk2ProgramHardware(
         profile, url=fw.device, baud=9600, reply_timeout_s=REPLY_TIMEOUT_S, max_point_interval_s=0.04
     )
-    if line_factor is not None:
-        hw._line_factors.extend([line_factor] * hw._line_factors.maxlen)
     events = []
     hw.on_event = lambda event, **fields: events.append((event, fields))
     try:
         hw.configure()
         hw.activate()
         time.sleep(1.0)  # idle: the driver measures its line
+        if believed_baud is not None:
+            hw.baud = believed_baud
         home = np.degrees(profile.home_rad)
         traj = time_path(
             np.radians([home, home + MOVE_DEG]), profile.velocity_max_rad_s, profile.acceleration_max_rad_s2, 0.2
@@ -67,6 +67,23 @@ def test_a_long_motion_starts_before_its_points_are_all_up():
     assert np.allclose(np.degrees(rest.position_rad), goal, atol=0.01)
 
 
+def test_a_streamed_moves_resent_behind_its_points_still_runs_on_them():
+    """The MOVES ... STREAM line corrupted on the way up: refused for its checksum, it goes again
+    behind the points that were in flight after it, and the controller takes those too (set since
+    the vector's last MOVES): the motion runs to its goal, no fault."""
+    fw = Firmware("--corrupt-line", "STREAM")
+    try:
+        traj, events, st, rest, stats = _run(fw)
+    finally:
+        fw.stop()
+    assert not st.faults and st.program.finished and stats["checksum_retries"] == 1
+    assert stats["streamed_starts"] == 1
+    measured_s = (st.program.arrived_ns - st.program.started_ns) * 1e-9
+    assert abs(measured_s / traj.motion_time_s - 1) < 0.03
+    goal = np.degrees(default_profile().home_rad) + MOVE_DEG
+    assert np.allclose(np.degrees(rest.position_rad), goal, atol=0.01)
+
+
 def test_a_line_slower_than_the_driver_planned_for_stops_the_arm_with_late_point():
     """The driver plans the start with a line three times as fast as it is: the controller stops the arm
     at the first point it lacks and latches LATE POINT, and the driver reads that fault. (Here the
@@ -74,7 +91,7 @@ def test_a_line_slower_than_the_driver_planned_for_stops_the_arm_with_late_point
     ends about where the motion would have; on the straight line, with no arrival stamp.)"""
     fw = Firmware()
     try:
-        traj, events, st, rest, _ = _run(fw, line_factor=0.3)
+        traj, events, st, rest, _ = _run(fw, believed_baud=3 * 9600)
     finally:
         fw.stop()
     assert "LATE POINT" in st.faults and "LATE POINT" in rest.faults and not rest.moving

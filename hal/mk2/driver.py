@@ -366,6 +366,8 @@ class Mk2SerialHardware(LinkEvents, Hardware):
             except queue.Empty:
                 self.counts["timeouts"] += 1
                 self._late_replies = len(in_flight)
+                if refused is not None:  # a line joined to the refused one owes no answer of its own
+                    raise HardwareError(refused) from None
                 late = commands[in_flight[0][0]]
                 raise HardwareError(f"mk2: no reply to {late!r} within {timeout_s:.1f} s") from None
             head = in_flight[0]
