@@ -18,9 +18,10 @@ from tests.test_hil_serial import REPLY_TIMEOUT_S, Firmware
 MOVE_DEG = [100, 20, -30, 60, 90]  # from home: 1.9 s, 49 points 40 ms apart
 
 
-def _run(fw, believed_baud=None):
+def _run(fw, believed_baud=None, stop_after_s=None):
     """One long straight motion from home; the driver's events and its last state.
-    `believed_baud`: what the driver takes its line for once it has measured it."""
+    `believed_baud`: what the driver takes its line for once it has measured it; `stop_after_s`:
+    a stop asked for this long after the motion."""
     profile = default_profile()
     hw = Mk2ProgramHardware(
         profile, url=fw.device, baud=9600, reply_timeout_s=REPLY_TIMEOUT_S, max_point_interval_s=0.04
@@ -38,6 +39,9 @@ def _run(fw, believed_baud=None):
             np.radians([home, home + MOVE_DEG]), profile.velocity_max_rad_s, profile.acceleration_max_rad_s2, 0.2
         )
         hw.run_trajectory(traj, math.radians(0.05))
+        if stop_after_s is not None:
+            time.sleep(stop_after_s)
+            hw.stop_trajectory()
         deadline = time.monotonic() + 10
         while time.monotonic() < deadline:
             st = hw.read(0)
@@ -99,6 +103,21 @@ def test_a_line_slower_than_the_driver_planned_for_stops_the_arm_with_late_point
     moved_deg = np.degrees(rest.position_rad - default_profile().home_rad)
     s = moved_deg[0] / MOVE_DEG[0]
     assert 0.1 < s and np.max(np.abs(moved_deg - s * np.array(MOVE_DEG))) < 0.1
+
+
+@pytest.mark.parametrize("stop_after_s", [0.1, 0.3])
+def test_a_stop_while_a_streamed_start_goes_up_keeps_the_arm_at_rest(stop_after_s):
+    """A stop while the points the MOVES waits for go up (0.1 s) or as it goes out (0.3 s): the
+    MOVES among the points is not sent after the stop's A, or the A stops it; the arm stays
+    within a few degrees of where it was."""
+    fw = Firmware()
+    try:
+        traj, events, st, rest, _ = _run(fw, stop_after_s=stop_after_s)
+    finally:
+        fw.stop()
+    assert not rest.moving and not rest.faults
+    moved_deg = np.degrees(rest.position_rad - default_profile().home_rad)
+    assert np.max(np.abs(moved_deg)) < 5.0, moved_deg
 
 
 @pytest.mark.parametrize("line_s, motion_s", [(0.045, 0.03), (0.03, 0.045)])

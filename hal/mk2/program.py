@@ -377,14 +377,17 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         with self._command_lock:
             self._exchange(lines, window, timeout_s)
 
-    def _upload(self, lines: list[str], timeout_s: float | None, answered=None) -> None:
+    def _upload(self, lines: list[str], timeout_s: float | None, answered=None, dropped=None) -> None:
         """SETPV lines with the window kept full (the controller reports on its own: no poll goes
         between them). A run or a stop asked for meanwhile (urgent) goes between two lines; the
         stamps asked for (MSTAT: read only, so it may share the window) go along with the points.
-        `answered`: as for _exchange (a streamed MOVES among the points)."""
+        `answered`: as for _exchange (a streamed MOVES among the points); `dropped()`: true once a
+        stop went out between two lines, the rest does not (a MOVES among them must not run)."""
         rest, prompts, first = list(lines), [], True
         while rest:
             self._run_urgent()
+            if dropped is not None and dropped():
+                return
             asks = list(self._asks)
             self._asks.clear()
             batch = [_line(wire.mstat(k)) for k in asks] + rest
@@ -574,9 +577,13 @@ class Mk2ProgramHardware(Mk2SerialHardware):
                     program.streamed = (program.streamed or 0) + 1
                     sent_s = self._moves_going(program)
                     taken = {streamed: lambda line=streamed, t=sent_s: self._moves_taken(program, [line], t)}
-                    self._run_urgent()
                     try:
-                        self._upload(setpv[:held] + [streamed] + setpv[held:], self.reply_timeout_s + line_s, taken)
+                        self._upload(
+                            setpv[:held] + [streamed] + setpv[held:],
+                            self.reply_timeout_s + line_s,
+                            taken,
+                            dropped=lambda: program.aborted,
+                        )
                     except HardwareError as exc:
                         if not self._halted(program, exc, queued):
                             raise
