@@ -479,7 +479,13 @@ class Mk2ProgramHardware(Mk2SerialHardware):
             self._poll_sent_t = None
 
     def _send_points(
-        self, trajectory, program: _Program, for_run: bool = False, start=None, queued: bool = False
+        self,
+        trajectory,
+        program: _Program,
+        for_run: bool = False,
+        start=None,
+        queued: bool = False,
+        from_rest: bool = False,
     ) -> None:
         """DIMP and SETPV for every segment into the program's bank of vectors. While another
         program moves the arm (staging), a poll goes out between every few lines, so the arm
@@ -493,8 +499,8 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         streamed start (`MOVES ... STREAM`) when the arm would otherwise wait for the line: in the
         stream of its points, once those it must hold are out (stream_prefix, given when the
         controller can be done with what is queued before it), the rest right behind it.
-        `queued`: behind what is queued on the controller (a MOVES refused there as halted drops
-        the program)."""
+        `queued`: on the controller's queue (a MOVES refused there as halted drops the program);
+        `from_rest`: nothing runs before it."""
         if program.points_ready or program.aborted:
             return  # a staged job whose run sent its points already, or a program dropped
         program.uploading = True
@@ -560,15 +566,32 @@ class Mk2ProgramHardware(Mk2SerialHardware):
                     send([dimp], 1)
                 held = len(setpv)
                 streamed = _line(wire.moves(name, 1, len(setpv), duration_ms, stream=True))
+                # From rest the MOVES goes among its points; queued behind other motions, alone once
+                # the points before it are answered (among them there, 2 of 21 bench cycles faulted:
+                # the retreat before a streamed to-drop never ended in the driver's view; the cause
+                # is not found yet).
+                among = start is not None and from_rest
                 if start is not None:
+                    moves_s = 10.0 * len(wire.with_checksum(streamed)) / self.baud  # the MOVES' own line
                     held = stream_prefix(
                         [len(wire.with_checksum(line)) for line in setpv],
                         duration_ms / 1000.0 / (len(setpv) - 1),
                         10.0 * self.line_factor / self.baud,
                         self.stream_lead_s,
-                        reply_s=10.0 * len(wire.with_checksum(streamed)) / self.baud,  # the MOVES' own line
+                        # alone: its answer ("Done.", the prompt) too, maybe behind a P frame
+                        reply_s=moves_s if among else moves_s + self.frame_s + 100.0 / self.baud,
                         earliest_s=max(0.0, (self._queue_free_s or 0.0) - time.monotonic()),
                     )
+                if held < len(setpv) and not among:
+                    program.moves.append(streamed)
+                    program.streamed = (program.streamed or 0) + 1
+                    send(setpv[:held])
+                    if not program.aborted:
+                        start(streamed)
+                        send(setpv[held:])
+                    if program.aborted:
+                        return
+                    continue
                 if held < len(setpv):
                     # The MOVES among its points, no reply awaited (the controller takes the points
                     # set since the vector's last MOVES, whatever their order): the arm moves from
@@ -682,7 +705,7 @@ class Mk2ProgramHardware(Mk2SerialHardware):
             # motions whose earliest end is known (the line may not be through by then).
             behind = queued and self.streamed_start and self.reports and self._queue_free_s is not None
             start = (lambda line: self._send_moves(program, [line], queued)) if stream or behind else None
-            self._send_points(trajectory, program, for_run=True, start=start, queued=queued)
+            self._send_points(trajectory, program, for_run=True, start=start, queued=queued, from_rest=stream)
         if program.error is not None:
             self._item_sent(program, ok=False)
             raise HardwareError(program.error)
