@@ -74,8 +74,10 @@ def test_the_default_pick_over_the_pty_takes_its_computed_time(tmp_path, mode):
             assert link["uploads"] == 1 and link["points_uploaded"] >= 5 and link["states"] > 5
             assert "frames_sent" not in link
             (up,) = [e for e in d.log_events() if e.get("event") == "link_uploaded"]
-            # staged when planned: its upload may begin a moment before the run is asked for
-            assert up["points"] == link["points_uploaded"] and 0 < up["points_s"] <= up["waited_s"] + 0.1 < 5
+            # Staged when planned, its upload began before the run was asked for (0.2 s before, in a
+            # CI run): the points took the line's time (35 bytes a point at least), the run waited less.
+            assert up["points"] == link["points_uploaded"] and 0 < up["waited_s"] < 5
+            assert up["points_s"] >= 0.9 * up["points"] * 35 * 10 / 9600
 
 
 def test_a_stream_pick_over_the_pty_with_cpu_hogs_beside_it(tmp_path):
