@@ -582,34 +582,30 @@ class Mk2ProgramHardware(Mk2SerialHardware):
                         reply_s=moves_s if among else moves_s + self.frame_s + 100.0 / self.baud,
                         earliest_s=max(0.0, (self._queue_free_s or 0.0) - time.monotonic()),
                     )
-                if held < len(setpv) and not among:
-                    program.moves.append(streamed)
-                    program.streamed = (program.streamed or 0) + 1
-                    send(setpv[:held])
-                    if not program.aborted:
-                        start(streamed)
-                        send(setpv[held:])
-                    if program.aborted:
-                        return
-                    continue
                 if held < len(setpv):
-                    # The MOVES among its points, no reply awaited (the controller takes the points
-                    # set since the vector's last MOVES, whatever their order): the arm moves from
-                    # its answer on, so every reply is awaited as beside a moving arm.
                     program.moves.append(streamed)
                     program.streamed = (program.streamed or 0) + 1
-                    sent_s = self._moves_going(program)
-                    taken = {streamed: lambda line=streamed, t=sent_s: self._moves_taken(program, [line], t)}
-                    try:
-                        self._upload(
-                            setpv[:held] + [streamed] + setpv[held:],
-                            self.reply_timeout_s + line_s,
-                            taken,
-                            dropped=lambda: program.aborted,
-                        )
-                    except HardwareError as exc:
-                        if not self._halted(program, exc, queued):
-                            raise
+                    if among:
+                        # The MOVES among its points, no reply awaited (the controller takes the
+                        # points set since the vector's last MOVES, whatever their order): the arm
+                        # moves from its answer on, so every reply is awaited as beside a moving arm.
+                        sent_s = self._moves_going(program)
+                        taken = {streamed: lambda line=streamed, t=sent_s: self._moves_taken(program, [line], t)}
+                        try:
+                            self._upload(
+                                setpv[:held] + [streamed] + setpv[held:],
+                                self.reply_timeout_s + line_s,
+                                taken,
+                                dropped=lambda: program.aborted,
+                            )
+                        except HardwareError as exc:
+                            if not self._halted(program, exc, queued):
+                                raise
+                    else:
+                        send(setpv[:held])
+                        if not program.aborted:
+                            start(streamed)
+                            send(setpv[held:])
                     if program.aborted:
                         return
                     continue
