@@ -578,3 +578,77 @@ def test_a_smooth_pick_in_program_mode_runs_as_one_motion(tmp_path):
             assert abs(result["measured_s"] / result["computed_s"] - 1) <= 0.01, result
         moves = [e for e in d.log_events() if e.get("event") == "link_uploaded"]
         assert moves and all(e["segments"] == 1 for e in moves)
+
+
+def test_an_upload_cut_by_a_new_controller_does_not_outlive_the_recovery(tmp_path):
+    """The controller replaced in the middle of a staged upload whose run was already asked for
+    (bench.soak's controller_exit, 3 in 8 under CPU load before the fix): the old upload must not go
+    on against the new controller after the recovery (its vectors were never defined there, every
+    SETPV refused) and latch its failure into the recovered driver, which refused every reset."""
+    from daemon.core.timing import time_path
+    from hal.mk2.program import Mk2ProgramHardware
+
+    profile = d_profile()
+    link = tmp_path / "ttyMK2"
+    fw = Firmware()
+    link.symlink_to(fw.device)
+    hw = Mk2ProgramHardware(
+        profile,
+        url=str(link),
+        baud=9600,
+        reply_timeout_s=REPLY_TIMEOUT_S,
+        reconnect_max_s=0.25,
+        max_point_interval_s=0.04,
+        streamed_start=False,  # the run waits for the whole upload: it is asked for mid-upload
+    )
+    events = []
+    hw.on_event = lambda event, **fields: events.append((event, fields))
+    fw2 = None
+    try:
+        hw.configure()
+        hw.activate()
+        home = np.degrees(profile.home_rad)
+        far = time_path(
+            np.radians([home, home + [100, 20, -30, 60, 90], home]),
+            profile.velocity_max_rad_s,
+            profile.acceleration_max_rad_s2,
+            0.2,
+        )
+        hw.stage_trajectory("far", far)  # ~100 points: 4 s of line at 9600 baud
+        time.sleep(0.3)
+        hw.run_trajectory(far, math.radians(0.05), key="far")
+        time.sleep(0.5)
+        fw.stop()  # mid-upload, the arm still at rest
+        fw2 = Firmware()
+        link.unlink()
+        link.symlink_to(fw2.device)
+        hw.on_error("the controller went away")
+        deadline = time.monotonic() + 15
+        while not hw.recover() and time.monotonic() < deadline:
+            time.sleep(0.3)
+        assert hw.lifecycle.value == "active"
+        time.sleep(4.0)  # as long as the old upload would have gone on
+        # Before the fix: the old upload's next lines went to the new controller ("SETPV A1[14] ...
+        # refused: *** SYNTAX ERROR"), and, the run it owed failing, latched into the driver.
+        talked = [(e, f) for e, f in events if e in ("link_program_failed", "link_upload_retries")]
+        st = hw.read(0)
+        assert talked == [] and not st.faults
+        # One refusal at most: the recovery's own ExitStream, which a controller not streaming
+        # answers "*** SYNTAX ERROR"
+        assert hw.stats().get("controller_errors", 0) <= 1, hw.stats()
+        near = time_path(
+            np.radians([home, home + [20, 0, 0, 0, 0]]),
+            profile.velocity_max_rad_s,
+            profile.acceleration_max_rad_s2,
+            0.2,
+        )
+        hw.run_trajectory(near, math.radians(0.05))
+        deadline = time.monotonic() + 15
+        while not ((st := hw.read(0)).program and st.program.finished) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert st.program.finished and np.allclose(np.degrees(st.position_rad), home + [20, 0, 0, 0, 0], atol=0.01)
+    finally:
+        hw.shutdown()
+        fw.stop()
+        if fw2 is not None:
+            fw2.stop()

@@ -12,6 +12,7 @@ from daemon.core.timing import time_path
 from daemon.rt.table import build_table
 from daemon.runtime.record import iter_topic, read_records
 from daemon.runtime.supervisor import RequestError, State, StoredPlan
+from hal import HardwareError
 from tests.rig import SimRig
 
 
@@ -235,3 +236,29 @@ def test_a_setpoint_table_at_another_period_is_refused_by_the_tick(rig):
     with pytest.raises(RequestError, match=r"its setpoint table has a row every 2 ms, the loop ticks every 4 ms"):
         rig.sup.execute("other")
     assert rig.sup.state == State.IDLE and rig.sup.run is None
+
+
+def test_a_hardware_failure_while_in_fault_is_recovered_by_the_reset(rig, monkeypatch):
+    """Latched in FAULT by something that was not the hardware's (a following error here), then
+    the HAL fails every read until it is recovered (the program driver with an upload failure
+    latched): the reset must recover the HAL. Left ACTIVE, it refused every reset (bench.soak)."""
+    reason = _fault_after(rig, [60, -60, 60, 90, 0], lambda inj: inj.blocked.add(1))
+    rig.wait(lambda: rig.sup.run is None)
+    rig.hal.inject.blocked.clear()
+    rig.wait(lambda: rig.sup.at_rest and rig.sup.last_state.in_position)
+    read, recover, recovered = rig.hal._on_read, rig.hal._on_recover, []
+
+    def failing_read(now_ns):
+        if not recovered:
+            raise HardwareError("sim: injected: every read fails until the HAL is recovered")
+        return read(now_ns)
+
+    def counted_recover():
+        recovered.append(True)
+        return recover()
+
+    monkeypatch.setattr(rig.hal, "_on_read", failing_read)
+    monkeypatch.setattr(rig.hal, "_on_recover", counted_recover)
+    rig.wait(lambda: rig.hal.lifecycle.value == "error")  # the tick's read failed: the HAL is in ERROR
+    assert rig.sup.state == State.FAULT and rig.sup.fault_reason == reason  # the first fault stays the reason
+    assert rig.sup.reset()["reset"] is True and recovered and rig.sup.state == State.IDLE

@@ -137,8 +137,14 @@ class RtController:
             self.sink.event(name, **fields)
 
     def fault(self, reason: str, hardware: bool = False) -> None:
-        """Protective stop: decelerate along the line, latch FAULT with the reason."""
+        """Protective stop: decelerate along the line, latch FAULT with the reason. A hardware
+        failure while latched (the first fault was not the hardware's, or a recovery's set-up
+        failed after it) still leaves the HAL in ERROR: the reset then recovers it, where a HAL
+        left ACTIVE and failing every read would refuse every reset."""
         if self.fault_reason:
+            if hardware and self.hal.lifecycle == Lifecycle.ACTIVE:
+                self._event("hardware_failed", level="warning", reason=reason)
+                self.hal.on_error(reason)
             return
         self.fault_reason = reason
         run = self.run

@@ -251,6 +251,10 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         self._pstate: wire.ProgramState | None = None
         self._pstate_t = 0.0
         self._job_error: str | None = None
+        # A recovery takes the link from the worker: no job starts meanwhile, and the one under way
+        # (for the controller that went away) is dropped before the set-up talks to the new one.
+        self._recovering = False
+        self._in_turn = False  # the worker runs a job, an urgent item, the stamps or the idle set-up
         self._next_poll = 0.0
         self._poll_sent_t: float | None = None  # a poll awaiting its answer
         self._alive_t = 0.0  # the last prompt (a command's reply)
@@ -322,27 +326,43 @@ class Mk2ProgramHardware(Mk2SerialHardware):
                 job = self._jobs.get(timeout=max(0.0, self._next_poll - time.monotonic()))
             except queue.Empty:
                 job = None
-            self._run_urgent()
-            if job is not None:
-                try:
-                    job()
-                except HardwareError as exc:
-                    self._job_error = str(exc)
-                    self._report("program_failed", error=str(exc))
-            self._run_urgent()
-            self._run_asks()
-            if self._idle and not self._prepared and self._jobs.empty() and not self._urgent:
-                self._prepare()
-                self._measure_line()
+            self._in_turn = True
+            try:
+                if not self._recovering:  # else the job was for the controller that went away
+                    self._run_jobs(job)
+            finally:
+                self._in_turn = False
             self._maybe_poll()
 
+    def _run_jobs(self, job) -> None:
+        """The worker's turn: the urgent items, the job, the stamps asked for, the idle set-up."""
+        self._run_urgent()
+        if job is not None:
+            try:
+                job()
+            except HardwareError as exc:
+                self._job_failed(exc)
+        self._run_urgent()
+        self._run_asks()
+        if self._idle and not self._prepared and self._jobs.empty() and not self._urgent:
+            self._prepare()
+            self._measure_line()
+
+    def _job_failed(self, exc: HardwareError) -> None:
+        """A job's failure: the next read raises it (the motion it was for faults), unless a
+        recovery took the link meanwhile (it was for the controller that went away)."""
+        if self._recovering:
+            self._report("program_dropped", level="info", error=str(exc))
+            return
+        self._job_error = str(exc)
+        self._report("program_failed", error=str(exc))
+
     def _run_urgent(self) -> None:
-        while self._urgent:
+        while self._urgent and not self._recovering:
             try:
                 self._urgent.popleft()()
             except HardwareError as exc:
-                self._job_error = str(exc)
-                self._report("program_failed", error=str(exc))
+                self._job_failed(exc)
 
     def _maybe_poll(self) -> None:
         now = time.monotonic()
@@ -386,7 +406,7 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         rest, prompts, first = list(lines), [], True
         while rest:
             self._run_urgent()
-            if dropped is not None and dropped():
+            if self._recovering or (dropped is not None and dropped()):
                 return
             asks = list(self._asks)
             self._asks.clear()
@@ -396,7 +416,7 @@ class Mk2ProgramHardware(Mk2SerialHardware):
                     batch,
                     UPLOAD_WINDOW,
                     timeout_s,
-                    stop_when=lambda: bool(self._urgent) or bool(self._asks),
+                    stop_when=lambda: bool(self._urgent) or bool(self._asks) or self._recovering,
                     prompt_times=prompts if first and not asks else None,
                     answered=answered,
                 )
@@ -681,7 +701,7 @@ class Mk2ProgramHardware(Mk2SerialHardware):
             )
             return
         staged = program.points_ready
-        if program.error is not None and not program.aborted:
+        if program.error is not None and not program.aborted and not self._recovering:
             # Its upload beside the last motion failed (the line noise); the arm is at rest now
             # (queued: the upload goes again, whole, beside the motion before it).
             self.counts["upload_retries"] += 1
@@ -702,13 +722,15 @@ class Mk2ProgramHardware(Mk2SerialHardware):
             behind = queued and self.streamed_start and self.reports and self._queue_free_s is not None
             start = (lambda line: self._send_moves(program, [line], queued)) if stream or behind else None
             self._send_points(trajectory, program, for_run=True, start=start, queued=queued, from_rest=stream)
-        if program.error is not None:
-            self._item_sent(program, ok=False)
-            raise HardwareError(program.error)
-        if program.aborted:  # stopped (or faulted) during the upload: the arm must not start
+        # Stopped (or faulted, or the link recovered) during the upload: the arm must not start,
+        # and an upload error of the motion dropped is no one's fault to raise.
+        if program.aborted or self._recovering:
             program.live_after_s = time.monotonic()  # the next polls tell that it is at rest
             self._item_sent(program, ok=not program.halted)
             return
+        if program.error is not None:
+            self._item_sent(program, ok=False)
+            raise HardwareError(program.error)
         # Only once every point is up: the controller runs them back to back (with `start`, each
         # went behind its own points, or streamed before its last ones).
         started = program.live_after_s
@@ -981,6 +1003,28 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         # The supervisor has already sent the stop (stop_trajectory) for a running motion; with the
         # link gone the controller's own host watchdog stops it. Nothing is streamed to cut off.
         pass
+
+    def _on_recover(self) -> bool:
+        """The link and the controller set up again, the worker kept off the line meanwhile: what
+        it had under way or queued was for the controller before the fault (maybe another one, on
+        the same port, with none of its vectors) and is dropped, never sent to the new one."""
+        self._recovering = True
+        try:
+            for program in (self._program, *self._staged.values()):
+                if program is not None:
+                    program.aborted = True
+                    program.run_when_uploaded = None  # its run faulted with the link
+            self._on_drop_queued()
+            self._urgent.clear()
+            deadline = time.monotonic() + self.command_timeout_s + self.reply_timeout_s + 1.0
+            while self._in_turn and time.monotonic() < deadline:  # its lines in flight answered, or timed out
+                time.sleep(0.01)
+            if self._in_turn:
+                self._report("recover_failed", error="the link's worker is still busy with the last job")
+                return False
+            return super()._on_recover()
+        finally:
+            self._recovering = False
 
     def _on_shutdown(self) -> None:
         self._stop.set()
