@@ -629,6 +629,9 @@ class RtController:
         self.run = None
         if st is not None:
             self.hold_rad = st.position_rad.copy() if outcome != "done" else run.executor.goal_rad.copy()
+        # The link's counters as they are at the run's end, ahead of it: a status asked for once the
+        # run is over shows what it did (an upload within the last second did not show before).
+        self._report_hal(self._now_ns or time.monotonic_ns(), force=True)
         self._event(
             "run_end",
             run_id=run.run_id,
@@ -650,11 +653,11 @@ class RtController:
             self._drop_queued(f"motion {run.plan_id} ended {outcome}")
         self._promote(self._now_ns or time.monotonic_ns())
 
-    def _report_hal(self, now_ns: int) -> None:
-        """The HAL's lifecycle when it changes, its link counters once a second."""
+    def _report_hal(self, now_ns: int, force: bool = False) -> None:
+        """The HAL's lifecycle when it changes, its link counters once a second (and when forced)."""
         hal = self.hal
         seen = (hal.lifecycle.value, hal.error_reason)
-        if seen != self._hal_seen or now_ns - self._hal_report_ns > 1_000_000_000:
+        if force or seen != self._hal_seen or now_ns - self._hal_report_ns > 1_000_000_000:
             self._hal_seen, self._hal_report_ns = seen, now_ns
             self._event(
                 "hal",
