@@ -55,24 +55,33 @@ class SlotSchedule:
     that comes early pulls it back (else a late first one would add its lateness to every
     setpoint's latency for the whole motion). When a sample arrives more than two periods late
     (the host stalled), the schedule restarts from that sample. Sample k-1 (the one the
-    interpolator hands out when k arrives) applies one period after its own slot."""
+    interpolator hands out when k arrives) applies one period after its own slot.
 
-    def __init__(self, period_s: float):
+    `restart_periods`: how late (in periods) a sample may come before the schedule restarts from it.
+    Two for the serial stream, whose sequence numbers wrap every 256 ticks. A CANopen drive keeps its
+    schedule longer (the SYNC counter tells the periods between two SYNCs; later than its SYNC
+    watchdog it has faulted anyway): a SYNC that was sent on time but read late (the simulated
+    drives' process not scheduled) then still applies on the host's schedule, as it does on a
+    drive that is never kept from its input. `slot` is the last sample's own slot."""
+
+    def __init__(self, period_s: float, restart_periods: float = 2.0):
         self.period_s = period_s
+        self.restart_periods = restart_periods
         self._schedule: float | None = None
         self._prev_slot: float | None = None
+        self.slot: float | None = None
 
     def reset(self) -> None:
-        self._schedule = self._prev_slot = None
+        self._schedule = self._prev_slot = self.slot = None
 
     def applies_at(self, arrived_s: float, periods: int = 1) -> float:
         T = self.period_s
         due = None if self._schedule is None else self._schedule + periods * T
-        if due is None or arrived_s - due > 2 * T:
+        if due is None or arrived_s - due > self.restart_periods * T:
             self._schedule = arrived_s
         else:
             self._schedule = min(due, arrived_s)
-        slot = self._schedule
+        slot = self.slot = self._schedule
         applies = slot if self._prev_slot is None else min(slot, self._prev_slot + T)
         self._prev_slot = slot
         return applies

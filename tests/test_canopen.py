@@ -138,6 +138,37 @@ def test_a_motion_over_the_bus_follows_its_targets_and_settles_to_a_count(bench,
     assert bench.arm.counters["sync_gaps"] == 0 and bench.hw.stats()["syncs"] >= len(out)
 
 
+def test_a_late_tick_and_the_ticks_it_skipped_are_no_following_error(bench, profile):
+    """One tick 14 ms late mid-motion, the next three deadlines skipped (the loop's way after an
+    overrun; CI's loaded runs): its SYNC leaves late and the counter jumps. The drives apply it on
+    their schedule and sample at the SYNC's slot; the master extrapolates the target before a gap
+    as the drives do. Before: about (lateness + skipped periods) x speed against the reference (in
+    pickd at 144 deg/s: 2.2-2.4 deg, a following error fault; here 60 deg/s)."""
+    delta = np.radians([40.0, 0.0, 0.0, 0.0, 0.0])  # peak 60 deg/s, 240 deg/s^2: within the profile
+    seconds, n_late = 1.0, int(0.5 * RATE_HZ)
+    bench.t0_ns, bench.k = time.monotonic_ns(), 0
+    gaps = []
+    for i in range(int((seconds + 0.3) * RATE_HZ)):
+        bench.k += 1
+        s = min(bench.k / (seconds * RATE_HZ), 1.0)  # the plan at the tick's deadline
+        q = bench.q0 + delta * s * s * (3 - 2 * s)
+        v = delta * 6 * s * (1 - s) / seconds
+        a = delta * 6 * (1 - 2 * s) / seconds**2 if s < 1 else np.zeros(5)
+        deadline = bench.t0_ns + int(bench.k * 1e9 / RATE_HZ)
+        while time.monotonic_ns() < deadline + (14_000_000 if i == n_late else 0):
+            time.sleep(0.0003)
+        bench.hw.write(JointCommand(q, v, a, deadline))
+        st = bench.hw.read(deadline)
+        if i == n_late:
+            bench.k += 3  # the deadlines the late tick overran
+        if st.reference_rad is not None and i > 10:
+            gaps.append((i, math.degrees(np.max(np.abs(st.reference_rad - st.position_rad)))))
+    worst_after = max(g for i, g in gaps if i >= n_late)
+    worst_before = max(g for i, g in gaps if i < n_late)
+    assert worst_before < 0.1 and worst_after < 0.3, (worst_before, worst_after)
+    assert bench.arm.counters["sync_gaps"] >= 1  # the drives saw the counter jump
+
+
 def _moving_then(bench, fault: CanFault, delta_deg=(30.0, 15.0, 0.0, 0.0, 0.0), seconds=1.2):
     """Start a motion, inject the fault a third of the way, tick until the master reports it."""
     delta = np.radians(delta_deg)

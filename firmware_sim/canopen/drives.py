@@ -46,6 +46,9 @@ from mk2spec.model import MOVING_RAD_S, Mk2Model, SimParams
 
 PHYSICS_PERIOD_S = 0.001
 DEFAULT_CYCLE_US = 4000  # until the master writes 0x1006
+# A SYNC read this many periods after its slot restarts the drives' schedule from it (the SYNC
+# watchdog of the cart: 12 periods; later than that the drive has faulted anyway).
+SCHEDULE_RESTART_PERIODS = 12
 SDO_ABORT_VALUE_RANGE = 0x06090030
 
 _I32 = struct.Struct("<i")
@@ -239,7 +242,11 @@ class AxisDrive(_Drive):
         self.limited = False
 
     def position_counts(self) -> int:
-        return int(self.arm.model.counts[self.joint])
+        """The encoder; in a SYNC's TPDO, as it was at the SYNC's slot (sample_lag_s before now)."""
+        m, lag = self.arm.model, self.arm.sample_lag_s
+        if not lag:
+            return int(m.counts[self.joint])
+        return int(round(m.counts[self.joint] - m.omega[self.joint] * lag / m.rad_per_count[self.joint]))
 
     def _limits(self) -> tuple[int, int]:
         """0x607D, as the master wrote it (else the EDS default: no limit)."""
@@ -391,6 +398,7 @@ class SimulatedCanopenArm:
         self._slots: SlotSchedule | None = None
         self._last_counter: int | None = None
         self.sample_counter = 0
+        self.sample_lag_s = 0.0  # while a SYNC's TPDOs go out: how long after its slot it is read
         self._last_sync_s: float | None = None
         self._last_targets: list[int] | None = None
         self.network = _SimNetwork(bus, self)
@@ -454,21 +462,30 @@ class SimulatedCanopenArm:
                     self.counters["sync_gaps"] += 1
             self._last_counter = counter
             self.sample_counter = counter or 0  # 0x2002 of the TPDOs this SYNC sends
-            for d in self.drives:
-                if d.operational:
-                    d.transmit_tpdo()
-                    self.counters["tpdos"] += 1
+            cycle = self._cycle_s()
+            if self._interp is None or abs(self._interp.period_s - cycle) > 1e-9:
+                self._interp = StreamInterpolator(cycle)
+                self._slots = SlotSchedule(cycle, restart_periods=SCHEDULE_RESTART_PERIODS)
+            applies_s = self._slots.applies_at(t, gap)
+            # A drive samples its encoder at the SYNC. This process may read the SYNC late (not
+            # scheduled on a loaded machine: the frames wait in the adapter's pty): its TPDOs then
+            # carry the position as it was at the SYNC's slot, not as it is when it got to it.
+            self.sample_lag_s = max(0.0, t - self._slots.slot)
+            try:
+                for d in self.drives:
+                    if d.operational:
+                        d.transmit_tpdo()
+                        self.counters["tpdos"] += 1
+            finally:
+                self.sample_lag_s = 0.0
             self._watch_targets(gap)
             targets = [ax.command_counts() for ax in self.axes]
             if self._last_targets is not None and self.motion_started_s is None and targets != self._last_targets:
                 self.motion_started_s = now
             self._last_targets = targets
-            cycle = self._cycle_s()
-            if self._interp is None or abs(self._interp.period_s - cycle) > 1e-9:
-                self._interp, self._slots = StreamInterpolator(cycle), SlotSchedule(cycle)
             q = np.array(targets, dtype=float) * self.model.rad_per_count
             p, v, a = self._interp.push(q, gap)
-            self.model.set_setpoint(p, v, a, stamp_s=self._slots.applies_at(t, gap))
+            self.model.set_setpoint(p, v, a, stamp_s=applies_s)
 
     def _watch_targets(self, gap: int) -> None:
         """Every enabled axis must have had its target since the last SYNC."""

@@ -94,6 +94,8 @@ class CanopenHardware(LinkEvents, Hardware):
         self._sync_index = 0  # SYNCs sent since the stream began
         self._tick0_ns: int | None = None
         self._targets: dict[int, np.ndarray] = {}  # sync index -> the counts sent with it
+        # sync index -> (its tick's stamp ns, the velocity and acceleration feed-forward sent with it)
+        self._target_motion: dict[int, tuple[int, np.ndarray, np.ndarray]] = {}
         # As many as the TPDO timeout spans: a state that old still pairs with the target it answers
         # (stale positions against stale targets), so the timeout, not a following error, names it.
         self._kept_targets = int(self.s.reply_timeout_s * self.s.rate_hz) + 8
@@ -401,6 +403,7 @@ class CanopenHardware(LinkEvents, Hardware):
         self._emcy.clear()  # what the nodes said while being reset is not a fault of this run
         counts = np.array([ax.position for ax in self.axes], dtype=np.int64)
         self._targets = {self._sync_index: counts}
+        self._target_motion = {}
         self._prev = None
         self._velocity = np.zeros(self.profile.dof)
         now = time.monotonic()
@@ -450,7 +453,9 @@ class CanopenHardware(LinkEvents, Hardware):
         # Counted before it goes out: a TPDO answering this SYNC may come back before send returns.
         self._sync_index += 1
         self._targets[self._sync_index] = counts
+        self._target_motion[self._sync_index] = (cmd.stamp_ns, cmd.velocity_rad_s, cmd.acceleration_rad_s2)
         self._targets.pop(self._sync_index - self._kept_targets, None)
+        self._target_motion.pop(self._sync_index - self._kept_targets, None)
         counter = ticks % SYNC_COUNTER_OVERFLOW + 1
         self._index_of_counter[counter] = self._sync_index  # unique over 240 SYNCs, ~1 s
         try:
@@ -480,8 +485,15 @@ class CanopenHardware(LinkEvents, Hardware):
             self._prev = (t, q)
         if self._streaming and (self._emcy or not all(ax.statusword & 0x6F == 0x27 for ax in axes)):
             self._diagnose([ax for ax in axes if ax.statusword & 0x6F != 0x27])  # 0x27: OPERATION ENABLED
-        ref_counts = self._targets.get(min(ax.sync for ax in axes) - 1)
-        ref = None if ref_counts is None else ref_counts * self._rpc
+        # Each axis against what it followed at the SYNC its own TPDO answered: read mid-burst, some
+        # axes' TPDOs may be of the newest SYNC and others of the one before.
+        refs = {}
+        for ax in axes:
+            if ax.sync not in refs:
+                refs[ax.sync] = self._reference(ax.sync)
+        ref = None
+        if all(r is not None for r in refs.values()):
+            ref = np.array([refs[ax.sync][j] for j, ax in enumerate(axes)]) if len(refs) > 1 else refs[axes[0].sync]
         last = self._targets.get(self._sync_index, counts)
         speed = float(np.max(np.abs(self._velocity) / self._rpc))
         in_position = (
@@ -498,6 +510,25 @@ class CanopenHardware(LinkEvents, Hardware):
             (),
             ref,
         )
+
+    def _reference(self, index: int) -> np.ndarray | None:
+        """What the drives followed at SYNC `index`, to compare its TPDOs' positions with: the
+        target sent before it (a CSP drive applies each target one period on). Where the loop
+        skipped ticks between the two (a late tick: the SYNC counter jumps by the gap), the drives
+        went on along that target's motion for the periods skipped (firmware_sim.stream: they
+        extrapolate over the gap the counter shows): the target carried on with its velocity and
+        acceleration feed-forward over them. Without that, a late tick showed as a following error
+        of the skipped periods times the speed (2.4 deg at 144 deg/s, 3 periods skipped)."""
+        counts = self._targets.get(index - 1)
+        if counts is None:
+            return None
+        ref = counts * self._rpc
+        before, after = self._target_motion.get(index - 1), self._target_motion.get(index)
+        if before is not None and after is not None:
+            skipped_s = (after[0] - before[0]) * 1e-9 - 1.0 / self.s.rate_hz
+            if skipped_s > 0.5 / self.s.rate_hz:
+                ref = ref + before[1] * skipped_s + 0.5 * before[2] * skipped_s * skipped_s
+        return ref
 
     def _diagnose(self, not_enabled: list[_Axis]) -> None:
         """A drive left Operation enabled, or a node sent an EMCY: a HardwareError naming the
