@@ -7,6 +7,12 @@ backend and in program mode over the simulated MK2 on a pty (9600 baud).
 Per scene: fruits picked and skipped, seconds per fruit (computed, measured by the arm's and the
 gripper's own clocks, and the wall clock), what the arm waited for (exposed planning and upload,
 as a share of the cycle), fruits per hour. Medians over the scenes below each table.
+
+Each scene's cycle starts once pickd is ready as it is on the cart between two plants: in program
+mode, once the driver's idle set-up is done (the controller's queue cleared, the first vectors
+defined, the line's rate measured: `line_factor` in the link's status, about a second after pickd
+starts). A cycle asked for earlier waits behind that set-up (measured up to ~0.3 s: the lines in
+flight then are answered first).
 """
 
 from __future__ import annotations
@@ -18,6 +24,7 @@ import shutil
 import statistics
 import sys
 import tempfile
+import time
 from pathlib import Path
 
 from bench.loop import firmware_on_pty, pickd
@@ -41,11 +48,22 @@ def run_scene(scene, backend: str, work: Path) -> dict:
             hal = '[hal]\nbackend = "sim"\n'
         sock = stack.enter_context(pickd(work, f'{hal}[scene]\nfile = "{path}"\n', privileged=True))
         with Client(sock, timeout_s=30) as c:
+            if backend == "program":
+                _wait_idle_setup(c)
             started = c.call("pick", fruits="all")
             with open("/dev/null", "w") as quiet:
                 cyc = wait_for_cycle(c, started["cycle_id"], out=quiet, poll_s=0.2)
     cyc["fruits_in_scene"] = len(scene.fruits)
     return cyc
+
+
+def _wait_idle_setup(c, timeout_s: float = 15.0) -> None:
+    """Until the program-mode driver has measured its line (its idle set-up is then done)."""
+    deadline = time.monotonic() + timeout_s
+    while "line_factor" not in (c.call("status")["hal"].get("link") or {}):
+        if time.monotonic() > deadline:
+            raise RuntimeError(f"the mk2 driver did not finish its idle set-up within {timeout_s:g} s")
+        time.sleep(0.1)
 
 
 def table(rows: list[tuple[str, dict]]) -> str:

@@ -18,7 +18,7 @@ from tests.test_hil_serial import REPLY_TIMEOUT_S, Firmware
 MOVE_DEG = [100, 20, -30, 60, 90]  # from home: 1.9 s, 49 points 40 ms apart
 
 
-def _run(fw, believed_baud=None, stop_after_s=None):
+def _run(fw, believed_baud=None, stop_after_s=None, move_deg=MOVE_DEG):
     """One long straight motion from home; the driver's events and its last state.
     `believed_baud`: what the driver takes its line for once it has measured it; `stop_after_s`:
     a stop asked for this long after the motion."""
@@ -36,7 +36,7 @@ def _run(fw, believed_baud=None, stop_after_s=None):
             hw.baud = believed_baud
         home = np.degrees(profile.home_rad)
         traj = time_path(
-            np.radians([home, home + MOVE_DEG]), profile.velocity_max_rad_s, profile.acceleration_max_rad_s2, 0.2
+            np.radians([home, home + move_deg]), profile.velocity_max_rad_s, profile.acceleration_max_rad_s2, 0.2
         )
         hw.run_trajectory(traj, math.radians(0.05))
         if stop_after_s is not None:
@@ -69,6 +69,22 @@ def test_a_long_motion_starts_before_its_points_are_all_up():
     assert abs(measured_s / traj.motion_time_s - 1) < 0.03
     goal = np.degrees(default_profile().home_rad) + MOVE_DEG
     assert np.allclose(np.degrees(rest.position_rad), goal, atol=0.01)
+
+
+def test_the_first_motion_after_idle_sends_only_its_points_and_its_moves():
+    """Idle, the driver cleared the queue and defined the first vectors of the next banks: the
+    first motion's upload needs no DIMP (a round trip of the line each, before its first point), and
+    its ARRIVAL went among its points: the controller's arrival stamp is there, the motion on time."""
+    fw = Firmware()
+    try:
+        traj, events, st, rest, stats = _run(fw, move_deg=[60, 10, -20, 40, 60])  # 1.55 s, 40 points
+    finally:
+        fw.stop()
+    (up,) = [f for e, f in events if e == "link_uploaded"]
+    assert up["points"] <= 48 and up["defined"] == 0 and up["streamed"] == 1, up
+    assert st.program.finished and st.program.arrived_ns is not None
+    measured_s = (st.program.arrived_ns - st.program.started_ns) * 1e-9
+    assert abs(measured_s / traj.motion_time_s - 1) < 0.03
 
 
 def test_a_streamed_moves_resent_behind_its_points_still_runs_on_them():

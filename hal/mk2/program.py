@@ -42,6 +42,7 @@ from mk2spec.spline import RATE_MARGIN, SplineMotion, hermite_sample, needed_at_
 # A vector is defined this large at least (DIMP), so that the motions after reuse it without one
 # (a DIMP costs a round trip on the line; MOVES names the points it runs, 1..n).
 VECTOR_POINTS = 48
+IDLE_VECTORS = 2  # vectors of a bank defined while idle (a motion's first segments)
 HALTED = "QUEUE HALTED"  # the controller's refusal after a queued close ended empty, until CLRBUF
 UPLOAD_WINDOW = 4  # program-mode commands in flight: ~160 bytes, within an ACL controller's input buffer
 # Banks of vectors (A1, A2, ... B1, ...): the running program's and up to seven staged ahead of it,
@@ -82,6 +83,7 @@ class _Program:
     then: list = field(default_factory=list)
     waited_s: float | None = None  # queued: how long the controller held it ready and idle (its stamps)
     streamed: int | None = None  # segments whose MOVES went before their last points (MOVES ... STREAM)
+    defined: int = 0  # vectors its upload had to define (DIMP): none where they were defined while idle
     halted: bool = False  # its MOVES was refused behind a queued close that ended empty
 
 
@@ -364,13 +366,20 @@ class Mk2ProgramHardware(Mk2SerialHardware):
             except HardwareError as exc:
                 self._job_failed(exc)
 
+    def _send(self, data: bytes) -> None:
+        super()._send(data)
+        self._last_line_s = time.monotonic()  # any line feeds the controller's host watchdog
+
     def _maybe_poll(self) -> None:
         now = time.monotonic()
-        if now < self._next_poll:
+        if now < self._next_poll or self._urgent:
+            # (A run or a stop asked for goes first: a poll's answer, 49 bytes on the downlink,
+            # would hold its first command back ~80 ms at 9600 baud.)
             return
         if self.reports and now - self._pstate_t < 1.5 / self.poll_hz and now - self._last_line_s < 0.2:
             # The controller reports on its own and heard the host lately (its host watchdog, and
-            # its reports, which stop after 0.5 s of silence): no poll.
+            # its reports, which stop after 0.5 s of silence): no poll. Any line counts (an upload's
+            # too: a keep-alive poll right after one held the next run's first line back).
             self._next_poll = now + 1.0 / self.poll_hz
             return
         # The next poll's time moves on even while the link is down: left in the past, it made the
@@ -506,6 +515,7 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         start=None,
         queued: bool = False,
         from_rest: bool = False,
+        band: str | None = None,
     ) -> None:
         """DIMP and SETPV for every segment into the program's bank of vectors. While another
         program moves the arm (staging), a poll goes out between every few lines, so the arm
@@ -520,7 +530,8 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         stream of its points, once those it must hold are out (stream_prefix, given when the
         controller can be done with what is queued before it), the rest right behind it.
         `queued`: on the controller's queue (a MOVES refused there as halted drops the program);
-        `from_rest`: nothing runs before it."""
+        `from_rest`: nothing runs before it; `band`: an ARRIVAL line to go with the first
+        segment's points (after its MOVES when streamed: the band is read when a motion ends)."""
         if program.points_ready or program.aborted:
             return  # a staged job whose run sent its points already, or a program dropped
         program.uploading = True
@@ -581,6 +592,7 @@ class Mk2ProgramHardware(Mk2SerialHardware):
                         self._next_poll = min(self._next_poll, time.monotonic())
                         self._maybe_poll()
 
+            extra = [] if band is None else [band]  # with the first segment's points
             for name, dimp, setpv, duration_ms in segments:
                 if dimp is not None:
                     send([dimp], 1)
@@ -599,7 +611,9 @@ class Mk2ProgramHardware(Mk2SerialHardware):
                         10.0 * self.line_factor / self.baud,
                         self.stream_lead_s,
                         # alone: its answer ("Done.", the prompt) too, maybe behind a P frame
-                        reply_s=moves_s if among else moves_s + self.frame_s + 100.0 / self.baud,
+                        # (and the ARRIVAL behind it)
+                        reply_s=(moves_s if among else moves_s + self.frame_s + 100.0 / self.baud)
+                        + sum(10.0 * len(wire.with_checksum(line)) / self.baud for line in extra),
                         earliest_s=max(0.0, (self._queue_free_s or 0.0) - time.monotonic()),
                     )
                 if held < len(setpv):
@@ -613,7 +627,7 @@ class Mk2ProgramHardware(Mk2SerialHardware):
                         taken = {streamed: lambda line=streamed, t=sent_s: self._moves_taken(program, [line], t)}
                         try:
                             self._upload(
-                                setpv[:held] + [streamed] + setpv[held:],
+                                setpv[:held] + [streamed] + extra + setpv[held:],
                                 self.reply_timeout_s + line_s,
                                 taken,
                                 dropped=lambda: program.aborted,
@@ -625,11 +639,13 @@ class Mk2ProgramHardware(Mk2SerialHardware):
                         send(setpv[:held])
                         if not program.aborted:
                             start(streamed)
-                            send(setpv[held:])
+                            send(extra + setpv[held:])
+                    extra = []
                     if program.aborted:
                         return
                     continue
-                send(setpv)
+                send(extra + setpv)
+                extra = []
                 if start is not None and not program.aborted:
                     line = _line(wire.moves(name, 1, len(setpv), duration_ms))
                     program.moves.append(line)
@@ -639,6 +655,7 @@ class Mk2ProgramHardware(Mk2SerialHardware):
             program.upload_s = time.monotonic() - started
             program.points_ready = True
             self._vector_points.update(defined)
+            program.defined = len(defined)
             self.counts["points_uploaded"] += sum(len(m.points_rad) for m in program.motions)
         except HardwareError as exc:
             program.error = str(exc)  # the motion it was for fails when it runs, not the one moving now
@@ -701,6 +718,7 @@ class Mk2ProgramHardware(Mk2SerialHardware):
             )
             return
         staged = program.points_ready
+        band_line = None  # an ARRIVAL still to go for this run
         if program.error is not None and not program.aborted and not self._recovering:
             # Its upload beside the last motion failed (the line noise); the arm is at rest now
             # (queued: the upload goes again, whole, beside the motion before it).
@@ -711,17 +729,25 @@ class Mk2ProgramHardware(Mk2SerialHardware):
             band = "ARRIVAL " + " ".join(
                 str(int(b)) for b in np.ceil(arrival_tolerance_rad / self.profile.rad_per_count)
             )
-            if not (self._prepared and band == self._band):  # else done while the line was idle
+            if not self._prepared:
                 self._band = band
                 self._clear_queue()
+            elif band != self._band:
+                # Cleared while the line was idle, but with another band (none before the first
+                # run): the ARRIVAL alone goes, among the points (it is read when a motion ends).
+                self._band, band_line = band, band
         self._prepared = False
         start = None
+        if band_line is not None and staged:
+            self._batch([band_line])
         if not staged:
             # Streamed: from rest (the arm would wait for the whole upload), or queued behind
             # motions whose earliest end is known (the line may not be through by then).
             behind = queued and self.streamed_start and self.reports and self._queue_free_s is not None
             start = (lambda line: self._send_moves(program, [line], queued)) if stream or behind else None
-            self._send_points(trajectory, program, for_run=True, start=start, queued=queued, from_rest=stream)
+            self._send_points(
+                trajectory, program, for_run=True, start=start, queued=queued, from_rest=stream, band=band_line
+            )
         # Stopped (or faulted, or the link recovered) during the upload: the arm must not start,
         # and an upload error of the motion dropped is no one's fault to raise.
         if program.aborted or self._recovering:
@@ -760,6 +786,7 @@ class Mk2ProgramHardware(Mk2SerialHardware):
             staged=staged,
             queued=queued,
             streamed=program.streamed,
+            defined=program.defined,
             line_factor=round(self.line_factor, 3),
             points_s=round(program.upload_s or 0.0, 3),
             waited_s=round(waited, 3),
@@ -777,12 +804,31 @@ class Mk2ProgramHardware(Mk2SerialHardware):
 
     def _prepare(self) -> None:
         """While the arm is at rest and the line idle: the next motion's CLRBUF and ARRIVAL go
-        now, so that it has only its points and its MOVES to send (the cycle's first motion)."""
+        now, and the first vectors of the banks the next motions take are defined, so that the
+        cycle's first motion has only its points and its MOVES to send (each of those was a
+        round trip of the line before its first point: 0.1 and 0.08 s at 9600 baud)."""
         try:
             self._clear_queue()
             self._prepared = True
+            self._define_ahead()
         except HardwareError:
             pass  # the next run sends them itself
+
+    def _define_ahead(self) -> None:
+        """DIMP the first IDLE_VECTORS vectors of the next two free banks (VECTOR_POINTS points
+        each), one at a time, stopping for a run asked for meanwhile."""
+        used = {p.bank for p in (*self._staged.values(), *self._chain.values())}
+        if self._program is not None:
+            used.add(self._program.bank)
+        for bank in [b for b in STAGE_BANKS if b not in used][:2]:
+            for k in range(1, IDLE_VECTORS + 1):
+                name = f"{bank}{k}"
+                if self._urgent or self._recovering:
+                    return
+                if self._vector_points.get(name, 0) >= VECTOR_POINTS:
+                    continue
+                self.command(_line(wire.dimp(name, VECTOR_POINTS)))
+                self._vector_points[name] = VECTOR_POINTS
 
     def _after_tail(self, item, send) -> None:
         """Send `item` after the last item queued (at once when that one is out already)."""
