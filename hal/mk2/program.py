@@ -393,7 +393,7 @@ class Mk2ProgramHardware(Mk2SerialHardware):
     def _send_poll(self) -> None:
         try:
             with self._command_lock:  # never while a command awaits its reply
-                self._poll_sent_t = self._last_line_s = time.monotonic()
+                self._poll_sent_t = time.monotonic()
                 self._send(wire.Poll().encode())
             self.counts["polls"] += 1
         except HardwareError:
@@ -495,7 +495,6 @@ class Mk2ProgramHardware(Mk2SerialHardware):
                 self._stamps[index] = got[1:]
 
     def _before_command(self) -> None:
-        self._last_line_s = time.monotonic()
         if self._late_replies and self._poll_sent_t is None:
             # A command timed out and its replies may yet come: they would pair with this one's
             # lines. A poll's answer comes after them all; the exchange drains them once it is in.
@@ -817,10 +816,7 @@ class Mk2ProgramHardware(Mk2SerialHardware):
     def _define_ahead(self) -> None:
         """DIMP the first IDLE_VECTORS vectors of the next two free banks (VECTOR_POINTS points
         each), one at a time, stopping for a run asked for meanwhile."""
-        used = {p.bank for p in (*self._staged.values(), *self._chain.values())}
-        if self._program is not None:
-            used.add(self._program.bank)
-        for bank in [b for b in STAGE_BANKS if b not in used][:2]:
+        for bank in self._free_banks()[:2]:
             for k in range(1, IDLE_VECTORS + 1):
                 name = f"{bank}{k}"
                 if self._urgent or self._recovering:
@@ -965,14 +961,18 @@ class Mk2ProgramHardware(Mk2SerialHardware):
     def _on_write(self, cmd: JointCommand) -> None:
         raise LifecycleError("mk2 program mode: motions are whole trajectories (run_trajectory), not setpoints")
 
+    def _free_banks(self) -> list[str]:
+        """The banks neither the running (or last) program nor a staged or queued one uses."""
+        used = {p.bank for p in (*self._staged.values(), *self._chain.values())}
+        if self._program is not None:
+            used.add(self._program.bank)
+        return [b for b in STAGE_BANKS if b not in used]
+
     def _free_bank(self) -> str:
         """A bank of vectors neither the running (or last) program nor a staged one uses; with
         every bank taken, the oldest staged program is dropped for it."""
         while True:
-            used = {p.bank for p in (*self._staged.values(), *self._chain.values())}
-            if self._program is not None:
-                used.add(self._program.bank)
-            free = [b for b in STAGE_BANKS if b not in used]
+            free = self._free_banks()
             if free:
                 return free[0]
             if not self._staged:
@@ -1035,12 +1035,16 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         ps = self._pstate
         return 0 if ps is None else ps.gripper
 
+    def _abort_programs(self) -> None:
+        """The running program, the staged ones (their uploads stop: nothing runs after a stop)
+        and the queued ones (A drops the controller's queue) are all dropped."""
+        for program in (self._program, *self._staged.values()):
+            if program is not None:
+                program.aborted = True
+        self._on_drop_queued()
+
     def _on_stop_trajectory(self) -> None:
-        if self._program is not None:
-            self._program.aborted = True
-        for staged in self._staged.values():
-            staged.aborted = True  # the next motion's upload stops too: nothing runs after a stop
-        self._on_drop_queued()  # A drops the controller's queue
+        self._abort_programs()
         self._abort_answered_s = math.inf  # until its answer: no state shows the arm stopped
         self._urgent.append(self._abort)  # ahead of any queued upload, between its chunks at worst
         self._jobs.put(lambda: None)  # wake the worker
@@ -1056,11 +1060,10 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         the same port, with none of its vectors) and is dropped, never sent to the new one."""
         self._recovering = True
         try:
+            self._abort_programs()
             for program in (self._program, *self._staged.values()):
                 if program is not None:
-                    program.aborted = True
                     program.run_when_uploaded = None  # its run faulted with the link
-            self._on_drop_queued()
             self._urgent.clear()
             deadline = time.monotonic() + self.command_timeout_s + self.reply_timeout_s + 1.0
             while self._in_turn and time.monotonic() < deadline:  # its lines in flight answered, or timed out
