@@ -64,8 +64,10 @@ class PacedLink:
         return 10.0 * n / self.baud
 
     def arrived(self, data: bytes, now: float) -> None:
-        self.in_free_s = max(self.in_free_s, now) + self.byte_time(len(data))
-        self._in.append((self.in_free_s, data))
+        """Bytes the host wrote at `now`. They come in at the line's pace, each line whole once its
+        CR is in: a controller acts on a line then, not once the rest of the host's write is in
+        too (four lines written at once held the first one's reply back ~140 ms at 9600 baud)."""
+        self.in_free_s = self._queue(self._in, data, b"\r", max(self.in_free_s, now))
 
     def inbound_due(self, now: float) -> list[tuple[float, bytes]]:
         """The chunks whose last byte has arrived by now, with that arrival time."""
@@ -74,9 +76,20 @@ class PacedLink:
         return due
 
     def send(self, data: bytes, now: float) -> None:
+        """The controller's output at `now`, line by line at the line's pace (a reply behind a P
+        frame comes once its own last byte is through, not the last byte of everything sent)."""
         if data:
-            self.out_free_s = max(self.out_free_s, now) + self.byte_time(len(data))
-            self._out.append((self.out_free_s, data))
+            self.out_free_s = self._queue(self._out, data, b"\n", max(self.out_free_s, now))
+
+    def _queue(self, pending: list[tuple[float, bytes]], data: bytes, end: bytes, t: float) -> float:
+        """data cut after each `end` byte, each piece due when its last byte is through; returns
+        when the line is free again."""
+        parts = data.split(end)
+        pieces = [part + end for part in parts[:-1]] + ([parts[-1]] if parts[-1] else [])
+        for piece in pieces:
+            t += self.byte_time(len(piece))
+            pending.append((t, piece))
+        return t
 
     def outbound_due(self, now: float) -> bytes:
         due = b"".join(d for t, d in self._out if t <= now)

@@ -218,6 +218,7 @@ class Hardware(ABC):
         self.profile = profile
         self.lifecycle = Lifecycle.UNCONFIGURED
         self.guard = LimitGuard(profile)
+        self.expected_arrival_tolerance_rad: float | None = None  # expect_arrival_tolerance
         self.error_reason: str | None = None
 
     def _require(self, *states: Lifecycle) -> None:
@@ -280,6 +281,13 @@ class Hardware(ABC):
             self._guarded(self._on_queue_trajectory, trajectory, arrival_tolerance_rad, key)
         else:
             self._guarded(self._on_run_trajectory, trajectory, arrival_tolerance_rad, key)
+
+    def expect_arrival_tolerance(self, arrival_tolerance_rad: float) -> None:
+        """The band the daemon's motions will end in (run_trajectory's `arrival_tolerance_rad`),
+        told ahead: a controller that keeps a band can have it set while the line is idle. A
+        hint: each run still carries its own. Streaming backends and controllers without a band
+        only keep it."""
+        self.expected_arrival_tolerance_rad = float(arrival_tolerance_rad)
 
     def follow_trajectory(self, key: str) -> None:
         """A queued motion is the daemon's current one now: read() reports its progress."""

@@ -174,3 +174,28 @@ def test_the_watchdog_counts_from_the_last_row_of_look_ahead(profile):
         model.step()
     assert FAULT_WATCHDOG in model.faults
     assert 0.089 <= model.t - t_last <= 0.092, model.t - t_last
+
+
+def test_the_paced_line_hands_over_each_line_once_its_own_bytes_are_through():
+    """firmware_sim.serve.PacedLink at 9600 baud (1.04 ms a byte): lines written at once arrive one
+    after another, each whole when its CR is through (the controller answers the first before the
+    rest are in); output behind output waits for the line, each line due at its own last byte."""
+    from firmware_sim.serve import PacedLink
+
+    link = PacedLink(9600)
+    first, second = b"SETPV A1[2] 0 -159071 143746 119515 0*2D\r", b"MOVES A1 1 6 303*05\r"
+    link.arrived(first + second + b"SET", 10.0)  # a write cut mid-line: the rest comes later
+    byte_s = 10.0 / 9600
+    assert link.inbound_due(10.0 + len(first) * byte_s - 1e-6) == []
+    assert link.inbound_due(10.0 + len(first) * byte_s) == [(pytest.approx(10.0 + len(first) * byte_s), first)]
+    t2 = 10.0 + (len(first) + len(second)) * byte_s
+    assert link.inbound_due(t2) == [(pytest.approx(t2), second)]
+    link.arrived(b"PV A1[3] 0 0 0 0 0\r", t2)  # the line is still busy with b"SET" until then
+    (_, tail), (t_rest, rest) = link.inbound_due(t2 + 1.0)
+    assert tail == b"SET" and rest == b"PV A1[3] 0 0 0 0 0\r"
+    assert t_rest == pytest.approx(t2 + (3 + len(rest)) * byte_s)
+    frame, done = b"P" + b"0" * 46 + b"\r\n", b"Done.\r\n>\r\n"
+    link.send(frame + done, 20.0)
+    assert link.outbound_due(20.0 + len(frame) * byte_s) == frame
+    assert link.outbound_due(20.0 + (len(frame) + 6) * byte_s) == b""  # "Done." once its LF is through
+    assert link.outbound_due(20.0 + (len(frame) + len(done)) * byte_s) == done

@@ -18,19 +18,34 @@ from tests.test_hil_serial import REPLY_TIMEOUT_S, Firmware
 MOVE_DEG = [100, 20, -30, 60, 90]  # from home: 1.9 s, 49 points 40 ms apart
 
 
-def _run(fw, believed_baud=None, stop_after_s=None, move_deg=MOVE_DEG):
+class _LinesSeen(Mk2ProgramHardware):
+    """The driver as it is, keeping every line it writes to the pty (and where a run was asked for)."""
+
+    def __init__(self, *args, **kw):
+        self.lines: list[str] = []
+        super().__init__(*args, **kw)
+
+    def _send(self, data: bytes) -> None:
+        self.lines.append(data.decode("ascii").rstrip("\r"))
+        super()._send(data)
+
+    def run_trajectory(self, *args, **kw) -> None:
+        self.lines.append("# run")
+        super().run_trajectory(*args, **kw)
+
+
+def _run(fw, believed_baud=None, stop_after_s=None, move_deg=MOVE_DEG, hardware=Mk2ProgramHardware):
     """One long straight motion from home; the driver's events and its last state.
     `believed_baud`: what the driver takes its line for once it has measured it; `stop_after_s`:
     a stop asked for this long after the motion."""
     profile = default_profile()
-    hw = Mk2ProgramHardware(
-        profile, url=fw.device, baud=9600, reply_timeout_s=REPLY_TIMEOUT_S, max_point_interval_s=0.04
-    )
+    hw = hardware(profile, url=fw.device, baud=9600, reply_timeout_s=REPLY_TIMEOUT_S, max_point_interval_s=0.04)
     events = []
     hw.on_event = lambda event, **fields: events.append((event, fields))
     try:
         hw.configure()
         hw.activate()
+        hw.expect_arrival_tolerance(math.radians(0.05))  # as the daemon's loop does, at its start
         time.sleep(1.0)  # idle: the driver measures its line
         if believed_baud is not None:
             hw.baud = believed_baud
@@ -49,7 +64,10 @@ def _run(fw, believed_baud=None, stop_after_s=None, move_deg=MOVE_DEG):
                 break
             time.sleep(0.02)
         time.sleep(1.0)  # at rest, whatever happened
-        return traj, events, st, hw.read(0), hw.stats()
+        stats = hw.stats()
+        if isinstance(hw, _LinesSeen):
+            stats["lines"] = list(hw.lines)
+        return traj, events, st, hw.read(0), stats
     finally:
         hw.shutdown()
 
@@ -72,19 +90,34 @@ def test_a_long_motion_starts_before_its_points_are_all_up():
 
 
 def test_the_first_motion_after_idle_sends_only_its_points_and_its_moves():
-    """Idle, the driver cleared the queue and defined the first vectors of the next banks: the
-    first motion's upload needs no DIMP (a round trip of the line each, before its first point), and
-    its ARRIVAL went among its points: the controller's arrival stamp is there, the motion on time."""
+    """Idle, the driver cleared the queue with the band the daemon said to expect, defined the first
+    vectors of the next banks and set their point 1 to where the arm rests: the first motion's
+    upload has no DIMP, no ARRIVAL and no point 1 (each a round trip of the line, or a line's worth
+    of bytes, before its first point). The controller ran it from that point 1, on time, and
+    stamped its arrival in that band."""
     fw = Firmware()
     try:
-        traj, events, st, rest, stats = _run(fw, move_deg=[60, 10, -20, 40, 60])  # 1.55 s, 40 points
+        traj, events, st, rest, stats = _run(fw, move_deg=[60, 10, -20, 40, 60], hardware=_LinesSeen)
+        lines = stats["lines"]
     finally:
         fw.stop()
     (up,) = [f for e, f in events if e == "link_uploaded"]
     assert up["points"] <= 48 and up["defined"] == 0 and up["streamed"] == 1, up
+    lines = [line.split("*")[0] for line in lines]  # without the checksums
+    run = lines.index("# run")
+    last = max(i for i, line in enumerate(lines) if line.startswith(("SETPV A1[", "MOVES A1 ")))
+    idle, upload = lines[:run], lines[run + 1 : last + 1]  # before the run; its upload
+    home_counts = " ".join(str(int(c)) for c in np.rint(default_profile().home_rad / default_profile().rad_per_count))
+    assert f"SETPV A1[1] {home_counts}" in idle and any(line.startswith("ARRIVAL ") for line in idle), idle
+    first = [line for line in upload if line.startswith(("SETPV A1[", "MOVES A1 ", "DIMP", "ARRIVAL", "CLRBUF"))]
+    assert first[0] == "SETPV A1[2]" or first[0].startswith("SETPV A1[2] "), first[:3]
+    assert not any(line.startswith(("SETPV A1[1] ", "DIMP", "ARRIVAL", "CLRBUF")) for line in first), first
+    assert sum(line.startswith("SETPV A1[") for line in first) == up["points"] - 1
     assert st.program.finished and st.program.arrived_ns is not None
     measured_s = (st.program.arrived_ns - st.program.started_ns) * 1e-9
     assert abs(measured_s / traj.motion_time_s - 1) < 0.03
+    goal = np.degrees(default_profile().home_rad) + [60, 10, -20, 40, 60]
+    assert np.allclose(np.degrees(rest.position_rad), goal, atol=0.01)
 
 
 def test_a_streamed_moves_resent_behind_its_points_still_runs_on_them():

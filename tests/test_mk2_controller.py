@@ -11,6 +11,7 @@ from daemon.core.timing import time_path
 from firmware_sim.controller import Mk2Controller
 from mk2spec import protocol as wire
 from mk2spec.gripper import GRIPPER_STATES
+from mk2spec.spline import RATE_MARGIN, peak_rates
 
 
 class Bench:
@@ -366,6 +367,49 @@ def test_the_drivers_sparse_points_stay_within_tolerance_and_pass_the_controller
         assert bench.cmd(f"MOVES V{k} 1 {len(sparse)} {math.ceil(seg.duration_s * 1000)}") == [wire.Done()]
         assert bench.cmd("CLRBUF") == [wire.Done()]
     assert sparse_total <= 0.7 * dense_total  # the line's bytes per second of motion
+
+
+def test_the_drivers_point_count_is_the_fewest_that_passes_though_the_error_is_not_monotone_in_it():
+    """The spline's error is not monotone in the point count (a rest-to-rest triangle is followed
+    closer with its switch instant between two points than at one): the count segment_points
+    returns is the fewest from the sparsest up that passes, as trying every count says, and for a
+    short triangle that is fewer than a bisection over the count lands on."""
+    from hal.mk2.program import _points_at, segment_points, spline_error_rad
+
+    p = default_profile()
+    rpc = p.rad_per_count
+    tol = np.full(p.dof, math.radians(0.05))
+    kw = dict(
+        tolerance_rad=tol,
+        max_interval_s=0.12,
+        velocity_max=p.velocity_max_rad_s,
+        acceleration_max=p.acceleration_max_rad_s2,
+    )
+
+    def passes(seg, n: int) -> bool:
+        pts = _points_at(seg, rpc, n)  # the profile at n equally spaced instants, in counts
+        vel, acc = peak_rates(pts * rpc, seg.duration_s / (n - 1))
+        return bool(
+            np.all(spline_error_rad(seg, pts, rpc) <= tol)
+            and np.all(vel <= RATE_MARGIN * p.velocity_max_rad_s)
+            and np.all(acc <= RATE_MARGIN * p.acceleration_max_rad_s2)
+        )
+
+    fewer_than_bisection = 0
+    rng = np.random.default_rng(3)
+    moves = [[8, -6, 5, 4, 0]] + [rng.uniform(-40, 40, p.dof).tolist() for _ in range(8)]
+    for move in moves:
+        seg = _path(p, (np.degrees(p.home_rad) + move).tolist()).segments[0]
+        got = len(segment_points(seg, rpc, 0.04, **kw))
+        sparsest = max(5, math.ceil(seg.duration_s / 0.12) + 1)
+        assert passes(seg, got), move
+        assert not any(passes(seg, n) for n in range(sparsest, got)), (move, got)
+        lo, hi = sparsest, max(5, math.ceil(seg.duration_s / 0.04) + 1)
+        while lo < hi:  # what a bisection alone lands on
+            mid = (lo + hi) // 2
+            lo, hi = (lo, mid) if passes(seg, mid) else (mid + 1, hi)
+        fewer_than_bisection += got < lo
+    assert fewer_than_bisection >= 1  # the short triangle: 6 points where the bisection takes 8
 
 
 def _strip(cmd) -> str:

@@ -123,6 +123,8 @@ class RtController:
             hal.on_event = lambda event, level="warning", **fields: self._foreign.append(
                 (event, {"level": level, **fields})
             )
+        # The band every motion will end in, ahead of the first: set while the line is idle.
+        hal.expect_arrival_tolerance(math.radians(settings.arrival_tolerance_deg))
 
     # --- events ---------------------------------------------------------------------------------
     def _event(self, name: str, **fields) -> None:
@@ -233,6 +235,7 @@ class RtController:
                     self._event("stage_refused", level="warning", plan_id=cmd.plan_id, error=str(exc))
         elif isinstance(cmd, m.Configure):
             self.settings = cmd.settings
+            self.hal.expect_arrival_tolerance(math.radians(cmd.settings.arrival_tolerance_deg))
 
     def _start_grip(self, cmd: m.Grip, now_ns: int) -> None:
         ee = self.hal.end_effector

@@ -74,6 +74,27 @@ def _init(
     # The compiled kernel and TOPP passes load (or compile, the first time on a machine) here, at
     # start-up, not in the first plan's budget.
     compile_hot_paths(MotionValidator(CollisionWorld(_PROFILE, default_scene())))
+    _warm_cycle_planning()
+
+
+def _warm_cycle_planning() -> None:
+    """One pick cycle's ordering and first fruit on the default scene, at start-up: the first
+    calls of the cycle's planning (its worlds, the IK, the ordering, the search) cost ~30 ms more
+    than later ones (plant-0: 67 -> 41 ms of ordering and first fruit), and a cycle's first plan
+    is the one the arm waits for. A profile that cannot pick the default scene skips it."""
+    from daemon.core.cycle import CyclePlanner
+    from daemon.core.errors import PickdError
+    from daemon.core.scene import default_scene
+
+    scene = default_scene()
+    names = tuple(f.name for f in scene.fruits)
+    try:
+        planner = CyclePlanner(_PROFILE, scene, _SETTINGS["margin_m"], _aca_settings())
+        order, _, _ = planner.estimate(_PROFILE.home_rad, names)
+        if order:
+            planner.plan_fruit(_PROFILE.home_rad, order[0], tuple(n for n in names if n != order[0]))
+    except PickdError:
+        pass
 
 
 def _aca_settings():

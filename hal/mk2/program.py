@@ -153,7 +153,11 @@ def segment_points(
 
     # Bisection over the count (the spline's error falls about as h^2): about five candidates, and
     # the count it lands on is one that passed. (A ladder of six fixed counts, before, kept a
-    # smooth transfer at 35 points where 28 passed.)
+    # smooth transfer at 35 points where 28 passed.) The error is not monotone in the count,
+    # though: it depends on where the profile's switch instants fall between the points (a
+    # rest-to-rest triangle is followed about 3x closer with its switch mid-interval than at a
+    # point), so the counts below the one found are tried from the sparsest up, and the first that
+    # passes is kept (the greenhouse's first transfer, 0.3 s: 8 -> 6 points, 0.09 s less line).
     best, lo, hi = None, sparsest, dense
     while lo < hi:
         mid = (lo + hi) // 2
@@ -162,9 +166,13 @@ def segment_points(
             lo = mid + 1
         else:
             best, hi = pts, mid
-    if best is not None:
-        return best
-    return _points_at(seg, rad_per_count, dense)
+    if best is None:
+        return _points_at(seg, rad_per_count, dense)
+    for n in range(sparsest, len(best) - 1):  # len(best) - 1 failed in the bisection already
+        pts = passing(n)
+        if pts is not None:
+            return pts
+    return best
 
 
 def stream_prefix(
@@ -279,6 +287,10 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         self._idle = False  # the controller has nothing to run (the followed program finished, none queued)
         self._prepared = False  # CLRBUF and ARRIVAL sent since the last MOVES (_prepare)
         self._band = ""  # the last ARRIVAL line
+        self._expected_band = ""  # the one the daemon said its motions will end in (sent while idle)
+        # Vectors whose point 1 was set while idle to where the next motion from rest starts (and
+        # not used or redefined since): that motion need not send it (_define_ahead).
+        self._preset: dict[str, tuple[int, ...]] = {}
         self._passed = 0  # every item below this one is over and has its stamps
         self._cleared_t = 0.0  # the last CLRBUF's answer
 
@@ -346,7 +358,8 @@ class Mk2ProgramHardware(Mk2SerialHardware):
                 self._job_failed(exc)
         self._run_urgent()
         self._run_asks()
-        if self._idle and not self._prepared and self._jobs.empty() and not self._urgent:
+        stale_band = bool(self._expected_band) and self._band != self._expected_band
+        if self._idle and (not self._prepared or stale_band) and self._jobs.empty() and not self._urgent:
             self._prepare()
             self._measure_line()
 
@@ -562,9 +575,12 @@ class Mk2ProgramHardware(Mk2SerialHardware):
                     dimp = _line(wire.dimp(name, size))
                     defined.append((name, size))
                 setpv = [_line(wire.setpv(name, i + 1, c)) for i, c in enumerate(pts)]
+                # Point 1 set while idle (where the arm rests): the controller has it, fresh.
+                skip = int(dimp is None and self._preset.get(name) == tuple(int(c) for c in pts[0]))
+                self._preset.pop(name, None)  # used now, or overwritten
                 # The duration rounds up to whole ms: the profile gets at most 1 ms slower, never faster.
                 duration_ms = math.ceil(seg.duration_s * 1000.0 - 1e-6)
-                segments.append((name, dimp, setpv, duration_ms))
+                segments.append((name, dimp, setpv[skip:], len(pts), duration_ms))
                 program.motions.append(SplineMotion(pts * rpc, duration_ms / 1000.0))
                 if start is None:
                     program.moves.append(_line(wire.moves(name, 1, len(pts), duration_ms)))
@@ -592,11 +608,12 @@ class Mk2ProgramHardware(Mk2SerialHardware):
                         self._maybe_poll()
 
             extra = [] if band is None else [band]  # with the first segment's points
-            for name, dimp, setpv, duration_ms in segments:
+            for name, dimp, setpv, n, duration_ms in segments:
                 if dimp is not None:
                     send([dimp], 1)
-                held = len(setpv)
-                streamed = _line(wire.moves(name, 1, len(setpv), duration_ms, stream=True))
+                skip = n - len(setpv)  # points the controller has already (point 1, set while idle)
+                held = n
+                streamed = _line(wire.moves(name, 1, n, duration_ms, stream=True))
                 # From rest the MOVES goes among its points; queued behind other motions, alone once
                 # the points before it are answered (among them there, 2 of 21 bench cycles faulted:
                 # the retreat before a streamed to-drop never ended in the driver's view; the cause
@@ -605,8 +622,8 @@ class Mk2ProgramHardware(Mk2SerialHardware):
                 if start is not None:
                     moves_s = 10.0 * len(wire.with_checksum(streamed)) / self.baud  # the MOVES' own line
                     held = stream_prefix(
-                        [len(wire.with_checksum(line)) for line in setpv],
-                        duration_ms / 1000.0 / (len(setpv) - 1),
+                        [0] * skip + [len(wire.with_checksum(line)) for line in setpv],
+                        duration_ms / 1000.0 / (n - 1),
                         10.0 * self.line_factor / self.baud,
                         self.stream_lead_s,
                         # alone: its answer ("Done.", the prompt) too, maybe behind a P frame
@@ -615,7 +632,8 @@ class Mk2ProgramHardware(Mk2SerialHardware):
                         + sum(10.0 * len(wire.with_checksum(line)) / self.baud for line in extra),
                         earliest_s=max(0.0, (self._queue_free_s or 0.0) - time.monotonic()),
                     )
-                if held < len(setpv):
+                if held < n:
+                    held -= skip  # in lines to send
                     program.moves.append(streamed)
                     program.streamed = (program.streamed or 0) + 1
                     if among:
@@ -646,7 +664,7 @@ class Mk2ProgramHardware(Mk2SerialHardware):
                 send(extra + setpv)
                 extra = []
                 if start is not None and not program.aborted:
-                    line = _line(wire.moves(name, 1, len(setpv), duration_ms))
+                    line = _line(wire.moves(name, 1, n, duration_ms))
                     program.moves.append(line)
                     start(line)
                 if program.aborted:
@@ -725,9 +743,7 @@ class Mk2ProgramHardware(Mk2SerialHardware):
             self._report("upload_retries", level="info", error=program.error)
             program.error, program.motions, program.moves, program.streamed = None, [], [], None
         if not queued:
-            band = "ARRIVAL " + " ".join(
-                str(int(b)) for b in np.ceil(arrival_tolerance_rad / self.profile.rad_per_count)
-            )
+            band = self._band_line(arrival_tolerance_rad)
             if not self._prepared:
                 self._band = band
                 self._clear_queue()
@@ -803,10 +819,14 @@ class Mk2ProgramHardware(Mk2SerialHardware):
 
     def _prepare(self) -> None:
         """While the arm is at rest and the line idle: the next motion's CLRBUF and ARRIVAL go
-        now, and the first vectors of the banks the next motions take are defined, so that the
-        cycle's first motion has only its points and its MOVES to send (each of those was a
-        round trip of the line before its first point: 0.1 and 0.08 s at 9600 baud)."""
+        now (the band the daemon said to expect, before its first run), and the first vectors of
+        the banks the next motions take are defined, their point 1 set to where the arm rests, so
+        that the cycle's first motion has only the rest of its points and its MOVES to send (each
+        of those was a round trip of the line before its first point: 0.1 and 0.08 s at 9600 baud;
+        the ARRIVAL and point 1, 0.07 s of line)."""
         try:
+            if self._expected_band:
+                self._band = self._expected_band
             self._clear_queue()
             self._prepared = True
             self._define_ahead()
@@ -815,7 +835,9 @@ class Mk2ProgramHardware(Mk2SerialHardware):
 
     def _define_ahead(self) -> None:
         """DIMP the first IDLE_VECTORS vectors of the next two free banks (VECTOR_POINTS points
-        each), one at a time, stopping for a run asked for meanwhile."""
+        each) and set point 1 of each bank's first vector to where the arm rests, one line at a
+        time, stopping for a run asked for meanwhile."""
+        rest = self._rest_counts()
         for bank in self._free_banks()[:2]:
             for k in range(1, IDLE_VECTORS + 1):
                 name = f"{bank}{k}"
@@ -825,6 +847,34 @@ class Mk2ProgramHardware(Mk2SerialHardware):
                     continue
                 self.command(_line(wire.dimp(name, VECTOR_POINTS)))
                 self._vector_points[name] = VECTOR_POINTS
+                self._preset.pop(name, None)  # a new vector has no points
+            name = f"{bank}1"
+            if rest is None or self._preset.get(name) == rest or self._urgent or self._recovering:
+                continue
+            self.command(_line(wire.setpv(name, 1, rest)))
+            self._preset[name] = rest
+
+    def _rest_counts(self) -> tuple[int, ...] | None:
+        """Where the next motion from rest starts, as the daemon will plan it: the last motion's
+        goal when it ended there (the daemon holds the goal), else where the arm is."""
+        program = self._program
+        if program is not None and program.motions and program.points_ready and not program.aborted:
+            last = program.motions[-1].points_rad[-1] / self.profile.rad_per_count
+            return tuple(int(c) for c in np.rint(last))
+        ps = self._pstate
+        return None if ps is None else tuple(int(c) for c in ps.counts)
+
+    def expect_arrival_tolerance(self, arrival_tolerance_rad: float) -> None:
+        super().expect_arrival_tolerance(arrival_tolerance_rad)
+        band = self._band_line(arrival_tolerance_rad)
+        if band == self._expected_band:
+            return
+        self._expected_band = band
+        self._jobs.put(lambda: None)  # idle, the worker sends it (a run asked for first sends its own)
+
+    def _band_line(self, arrival_tolerance_rad: float) -> str:
+        """ARRIVAL with the band in counts per axis."""
+        return "ARRIVAL " + " ".join(str(int(b)) for b in np.ceil(arrival_tolerance_rad / self.profile.rad_per_count))
 
     def _after_tail(self, item, send) -> None:
         """Send `item` after the last item queued (at once when that one is out already)."""
@@ -935,6 +985,7 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         self._program, self._job_error, self._staged = None, None, {}  # a new controller has no vectors
         self._on_drop_queued()  # nor a queue
         self._vector_points.clear()
+        self._preset.clear()
         self._idle, self._prepared = False, False
         self._next_index, self._passed, self._queue_free_s = 0, 0, None
         self._abort_answered_s = 0.0  # a new controller: no stop of ours pending on it
