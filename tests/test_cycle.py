@@ -52,6 +52,31 @@ def test_the_default_scene_is_picked_whole(default_cycle, scene):
     assert default_cycle.cycle_time_s >= default_cycle.estimate_s
 
 
+@pytest.mark.parametrize("seed", [None, 6])  # the default scene; a plant whose transfer and to-drop search
+def test_a_fruit_planned_in_two_parts_is_the_fruit_planned_whole(profile, scene, seed):
+    """plan_fruit_start (every step up to the retreat) and finish_fruit (the to-drop) give the
+    FruitCycle plan_fruit does: the same grasp, the same motions (two planners, fresh each: a
+    planner's earlier answers shape its later ones)."""
+    from daemon.core.scenegen import plant_scene
+
+    world = scene if seed is None else plant_scene(seed)
+    names = tuple(f.name for f in world.fruits)
+    order, _, _ = CyclePlanner(profile, world).estimate(profile.home_rad, names)
+    left = tuple(n for n in names if n != order[0])
+    whole = CyclePlanner(profile, world).plan_fruit(profile.home_rad, order[0], left, 3)
+    parts = CyclePlanner(profile, world)
+    begun = parts.plan_fruit_start(profile.home_rad, order[0], left, 3)
+    split = parts.finish_fruit(begun, left)
+    np.testing.assert_allclose(split.steps[5].plan.start_rad, begun.retreat.goal_rad, atol=1e-12)  # the to-drop
+    assert [s.kind for s in split.steps] == [s.kind for s in whole.steps]
+    for a, b in zip(whole.steps, split.steps, strict=True):
+        assert a.duration_s == pytest.approx(b.duration_s, abs=1e-12), a.kind
+        if a.plan is not None:
+            np.testing.assert_allclose(a.plan.waypoints_rad, b.plan.waypoints_rad, atol=1e-12)
+    assert split.steps[0].plan is begun.transfer and split.max_tcp_deviation_m == whole.max_tcp_deviation_m
+    np.testing.assert_allclose(split.end_rad, whole.end_rad, atol=1e-12)
+
+
 def test_every_motion_is_free_in_its_world(default_cycle, cycle_planner, profile, scene):
     """Re-checked densely with fcl: the fruits left on the plant are obstacles, the picked one
     travels in the gripper from the detach to the drop."""

@@ -145,3 +145,26 @@ def test_a_fruit_behind_another_is_picked_once_the_other_is_gone(tmp_path):
         assert picked == ["near", "far"]
     finally:
         rig.close()
+
+
+def test_a_fruit_not_asked_for_is_still_an_obstacle(tmp_path):
+    """Picking only the far fruit of two one behind the other: the near one is still on the plant
+    and in the way, so the far one is skipped with the reason, not picked through its neighbour;
+    asked for in turn, both are picked (the near one is gone from the plant once picked)."""
+    from daemon.core.scene import Drop, Fruit
+
+    scene = Scene(
+        "row",
+        fruits=(Fruit("far", (0.5349, 0.1189, 0.2)), Fruit("near", (0.45, 0.1, 0.2))),
+        drop=Drop((0.0, -0.40, -0.20)),
+    )
+    rig = SimRig(tmp_path, speedup=8, scene=scene)
+    try:
+        p = _run(rig, ["far"])
+        assert p["state"] == "done" and p["picked"] == 0, p
+        (skipped,) = p["skipped"]
+        assert skipped["fruit"] == "far" and "fruit near" in skipped["reason"], skipped
+        assert _run(rig, ["near"])["picked"] == 1
+        assert _run(rig, ["far"])["picked"] == 1  # the near one is gone now
+    finally:
+        rig.close()

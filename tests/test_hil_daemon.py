@@ -238,6 +238,12 @@ def test_pick_all_end_to_end(daemon):
         assert [s["step"] for s in f["steps"]][-1] == "open" and f["steps"][-1]["outcome"] == "open"
     st = daemon.pickctl("status")
     assert st.returncode == 0 and "cycle 1 done: 3 picked, 0 skipped" in st.stdout and "gripper open" in st.stdout
+    # The first fruit's transfer starts once its steps up to the retreat are planned: before its
+    # to-drop is, which the planning worker (a process of its own) plans meanwhile.
+    log = daemon.log_events()
+    started = next(i for i, e in enumerate(log) if e.get("event") == "state" and e.get("to_state") == "MOVING")
+    planned = next(i for i, e in enumerate(log) if e.get("event") == "fruit_start")
+    assert log[planned]["fruit"] == cyc["order"][0] and started < planned, log[started : planned + 1]
     # the cycle's own record: its steps and the gripper's events
     daemon.stop()
     (path,) = daemon.records.glob("*-cycle1.mcap")

@@ -169,6 +169,23 @@ class CycleError(PickdError):
 
 
 @dataclass(frozen=True)
+class FruitStart:
+    """A fruit's steps up to its retreat, planned for one grasp: everything but the to-drop (the
+    one motion of a fruit that searches long, up to ~0.15 s). The cycle's first fruit is planned
+    so: the arm starts its transfer while the to-drop is planned (CyclePlanner.finish_fruit)."""
+
+    fruit: str
+    start_rad: np.ndarray
+    transfer: PickPlan
+    approach: PickPlan
+    detach: PickPlan
+    retreat: PickPlan
+    max_tcp_deviation_m: float
+    planning_time_s: float
+    seed: int
+
+
+@dataclass(frozen=True)
 class _Grasp:
     """A grasp and its pre-grasp on one IK branch."""
 
@@ -306,6 +323,24 @@ class CyclePlanner:
     def plan_fruit(self, start_rad, fruit_name: str, left: tuple[str, ...], seed: int = 0) -> FruitCycle:
         """Every step of one fruit from `start_rad`; `left`: the other fruits still on the plant.
         CycleError (or another PickdError) with the reason when it cannot be picked."""
+        return self._plan_grasps(start_rad, fruit_name, left, seed, whole=True)
+
+    def plan_fruit_start(self, start_rad, fruit_name: str, left: tuple[str, ...], seed: int = 0) -> FruitStart:
+        """The fruit's steps up to its retreat for the first grasp they plan for (the grasps in the
+        order plan_fruit tries them); finish_fruit plans the rest. CycleError as plan_fruit."""
+        return self._plan_grasps(start_rad, fruit_name, left, seed, whole=False)
+
+    def finish_fruit(self, start: FruitStart, left: tuple[str, ...]) -> FruitCycle:
+        """The rest of a fruit begun with plan_fruit_start (the to-drop, the fruit attached): the
+        same FruitCycle plan_fruit gives when this grasp is the first that plans whole. CycleError
+        (or another PickdError) when the to-drop does not plan from this grasp."""
+        others = tuple(n for n in left if n != start.fruit)
+        try:
+            return self._finish(start, others)
+        except PickdError as exc:
+            raise CycleError(f"fruit {start.fruit!r}: {exc}") from None
+
+    def _plan_grasps(self, start_rad, fruit_name: str, left: tuple[str, ...], seed: int, whole: bool):
         t0 = time.perf_counter()
         start = np.asarray(start_rad, dtype=float)
         fruit = self.scene.fruit(fruit_name)
@@ -314,12 +349,13 @@ class CyclePlanner:
         errors = []
         for grasp in self.grasps(fruit, start, others):
             try:
-                return self._plan_grasp(start, fruit, grasp, free, carry, others, seed, t0)
+                begun = self._plan_start(start, fruit, grasp, free, carry, seed, t0)
+                return self._finish(begun, others) if whole else begun
             except PickdError as exc:
                 errors.append(f"{grasp.branch}: {exc}")
         raise CycleError(f"fruit {fruit_name!r}: " + "; ".join(errors))
 
-    def _plan_grasp(self, start, fruit, grasp, free, carry, others, seed, t0) -> FruitCycle:
+    def _plan_start(self, start, fruit, grasp, free, carry, seed, t0) -> FruitStart:
         c = self.cycle
         p_grasp = np.asarray(self.kin.tcp(grasp.grasp_rad)[0][0])
         p_pre = p_grasp - c.standoff_m * grasp.approach
@@ -339,20 +375,26 @@ class CyclePlanner:
             back, dev_out = self.cartesian_line(detached, pre_out, p_pull, p_pre, grasp.approach, grasp.branch)
         retreat = carry.plan_lines(back)
         transfer = free.plan(start, JointTarget(grasp.pregrasp_rad), seed)
-        drop = self.drop_rad(retreat.goal_rad, fruit.name, others)
-        to_drop = carry.plan(retreat.goal_rad, JointTarget(drop), seed + 1)
-        n = fruit.name
-        settle = detach.trajectory.settle_s
+        dev = max(dev_in, dev_out)
+        return FruitStart(fruit.name, start, transfer, approach, detach, retreat, dev, time.perf_counter() - t0, seed)
+
+    def _finish(self, begun: FruitStart, others: tuple[str, ...]) -> FruitCycle:
+        t0 = time.perf_counter()
+        c, n = self.cycle, begun.fruit
+        drop = self.drop_rad(begun.retreat.goal_rad, n, others)
+        to_drop = self.planner(others, n).plan(begun.retreat.goal_rad, JointTarget(drop), begun.seed + 1)
+        detach = begun.detach
         steps = (
-            CycleMotion(n, "transfer", transfer),
-            CycleMotion(n, "approach", approach),
+            CycleMotion(n, "transfer", begun.transfer),
+            CycleMotion(n, "approach", begun.approach),
             CycleAction(n, "close", c.close_time_s),
-            CycleAction(n, "detach", detach.trajectory.motion_time_s + settle, detach),
-            CycleMotion(n, "retreat", retreat),
+            CycleAction(n, "detach", detach.trajectory.motion_time_s + detach.trajectory.settle_s, detach),
+            CycleMotion(n, "retreat", begun.retreat),
             CycleMotion(n, "to-drop", to_drop),
             CycleAction(n, "open", c.open_time_s),
         )
-        return FruitCycle(n, start, steps, time.perf_counter() - t0, max(dev_in, dev_out))
+        planning_s = begun.planning_time_s + time.perf_counter() - t0
+        return FruitCycle(n, begun.start_rad, steps, planning_s, begun.max_tcp_deviation_m)
 
     # --- many fruits -------------------------------------------------------------------------
     def estimate(self, start_rad, names: tuple[str, ...]) -> tuple[list[str], list[Skipped], float]:
@@ -389,13 +431,14 @@ class CyclePlanner:
         return [ok[i] for i in order], skipped, est
 
     def plan_cycle(self, start_rad, names: tuple[str, ...] | None = None, seed: int = 0) -> CyclePlan:
-        """Order the fruits, then plan each from where the last one ended."""
+        """Order the fruits, then plan each from where the last one ended; every fruit of the
+        scene not yet picked is an obstacle, whether `names` asks for it or not."""
         t0 = time.perf_counter()
         names = tuple(f.name for f in self.scene.fruits) if names is None else tuple(names)
         for n in names:
             self.scene.fruit(n)  # an unknown name is an InputError naming the fruits there are
         order, skipped, estimate = self.estimate(start_rad, names)
-        left = list(names)
+        left = [f.name for f in self.scene.fruits]  # on the plant, asked for or not: obstacles
         here = np.asarray(start_rad, dtype=float)
         fruits = []
         queue, deferred = list(order), set()

@@ -28,7 +28,7 @@ from __future__ import annotations
 import threading
 import time
 from concurrent.futures import Future
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -50,6 +50,9 @@ class CycleRunSettings:
     # On a controller that queues steps (program mode): every step of a fruit, and the next fruit's,
     # on its queue ahead (daemon.runtime.cycle_chain); False: one step at a time, each awaited.
     chain: bool = True
+    # A plan the arm waits for (the cycle's first, one after a skip) in two parts: the transfer
+    # starts once the fruit's steps up to its retreat are planned, the to-drop is planned meanwhile.
+    transfer_first: bool = True
 
 
 @dataclass
@@ -76,10 +79,38 @@ class CycleCancelled(Exception):
     pass
 
 
+@dataclass
+class _Early:
+    """A fruit's transfer started before the rest of its plan was there (_plan_while_moving)."""
+
+    plan: Any  # the transfer's PickPlan (the FruitCycle's transfer step is this very plan)
+    stored: Any  # its StoredPlan, executing
+    asked_s: float  # when its execution was asked for (host monotonic)
+    rest_ready_s: float | None = None  # when the rest of the fruit's plan was there
+
+    def idle_s(self, result) -> float:
+        """How long the arm waited at the transfer's goal for the rest of the plan: from the
+        transfer's computed end (its start, as measured, plus its motion time) to the rest."""
+        if self.rest_ready_s is None or result is None:
+            return 0.0
+        ended_s = self.asked_s + (result.start_latency_s or 0.0) + self.plan.trajectory.motion_time_s
+        return max(0.0, self.rest_ready_s - ended_s)
+
+
 class CycleRunner(ChainedPick):
-    def __init__(self, sup, names: tuple[str, ...], cycle_id: int, settings: CycleRunSettings = CycleRunSettings()):
+    def __init__(
+        self,
+        sup,
+        names: tuple[str, ...],
+        cycle_id: int,
+        settings: CycleRunSettings = CycleRunSettings(),
+        on_plant: tuple[str, ...] | None = None,
+    ):
+        """`names`: the fruits to pick, `on_plant`: every fruit still there (obstacles while the
+        others are picked; default: `names`)."""
         self.sup = sup
         self.names = tuple(names)
+        self.on_plant = tuple(self.names if on_plant is None else on_plant)
         self.cycle_id = cycle_id
         self.settings = settings
         self.state = "planning"  # planning | running | done | fault | stopped
@@ -98,6 +129,7 @@ class CycleRunner(ChainedPick):
         self._prestored = None  # the next fruit's first motion, stored (and staged) ahead
         self._tail = None  # chained: the last fruit's open, still running (cycle_chain)
         self._ahead = None  # chained: the next fruit, queued on the controller already
+        self._early: _Early | None = None  # the fruit's transfer, started before the rest of its plan
 
     # --- control -------------------------------------------------------------------------------
     def start(self) -> None:
@@ -168,9 +200,10 @@ class CycleRunner(ChainedPick):
             sup.scene_key, sup._scene_dict, self.settings.cycle, start_rad, name, tuple(left), seed
         )
 
-    def _await_plan(self, future: Future, report: FruitReport, final: bool) -> FruitCycle | None:
+    def _await_plan(self, future: Future, report: FruitReport, final: bool, exposed: bool = True):
         """The fruit's plan; None when it failed: skipped with the reason when `final`, else
-        left pending (it is tried again after the others: a neighbour may have been in the way)."""
+        left pending (it is tried again after the others: a neighbour may have been in the way).
+        `exposed`: the wait counts as exposed planning (not while the arm runs the early transfer)."""
         t0 = time.monotonic()
         try:
             fc = future.result(timeout=self.settings.plan_timeout_s)
@@ -183,8 +216,49 @@ class CycleRunner(ChainedPick):
                 self._record("fruit_deferred", fruit=report.fruit, reason=report.reason)
             return None
         finally:
-            report.exposed_planning_s += time.monotonic() - t0
+            if exposed:
+                report.exposed_planning_s += time.monotonic() - t0
         return fc
+
+    def _plan_while_moving(self, here, name: str, others: list[str], seed: int, report: FruitReport, final: bool):
+        """A plan the arm waits for, in two parts (daemon.core.cycle.FruitStart): the fruit's steps
+        up to its retreat, and its transfer started at once; then the to-drop, planned while the
+        transfer uploads and runs (the one motion of a fruit that searches long: up to ~0.15 s of
+        the first fruit's plan, before). The arm waits for the first part only, and for the rest
+        if it comes after the transfer is over (counted when the transfer's result is noted).
+        Returns (the FruitCycle or None when either part fails, as _await_plan) and where the arm
+        is then: the transfer runs to its goal even when the rest fails."""
+        sup, cycle = self.sup, self.settings.cycle
+        begun = self._await_plan(
+            sup.worker.submit_fruit_start(sup.scene_key, sup._scene_dict, cycle, here, name, tuple(others), seed),
+            report,
+            final,
+        )
+        if begun is None:
+            return None, here
+        rest = sup.worker.submit_fruit_finish(sup.scene_key, sup._scene_dict, cycle, begun, tuple(others))
+        early = None
+        stored = sup.store_plan(begun.transfer, sup.scene_key, f"{name} transfer")
+        try:
+            asked_s = time.monotonic()
+            sup.execute(stored.plan_id, queued=self.settings.chain and sup.queues_steps)
+            early = _Early(begun.transfer, stored, asked_s)
+        except RequestError as exc:
+            if exc.code != "nothing_to_do":  # a zero-length transfer (the arm is there already)
+                raise
+        fc = self._await_plan(rest, report, final, exposed=early is None)
+        if early is None:
+            return fc, here
+        early.rest_ready_s = time.monotonic()
+        if fc is None:  # the fruit waits (or is skipped): the transfer still ends, at its pre-grasp
+            result = self._waiting(lambda t: sup.wait_result(stored.plan_id, t))
+            if result.outcome != "done":
+                raise RequestError("fault", f"{name} transfer: the motion ended {result.outcome} ({result.fault})")
+            self._record("transfer_without_fruit", fruit=name, plan_id=stored.plan_id, reason=report.reason)
+            return None, begun.transfer.goal_rad
+        # The worker's FruitCycle holds a copy of the transfer: the step is the plan that runs.
+        self._early = early
+        return replace(fc, steps=(replace(fc.steps[0], plan=begun.transfer), *fc.steps[1:])), here
 
     def _first_of(self, pending: Future | None):
         """The next fruit's first motion, stored for execution, if its plan is ready by then."""
@@ -239,7 +313,7 @@ class CycleRunner(ChainedPick):
         self.order = list(order) + [s.fruit for s in skipped]
         self._record("cycle_start", order=list(order), skipped=[s.fruit for s in skipped], estimate_s=self.estimate_s)
         self.state = "running"
-        left = list(self.names)  # still on the plant
+        left = list(self.on_plant)  # still on the plant: obstacles
         queue = list(order)
         here = start
         pending: Future | None = None
@@ -257,12 +331,13 @@ class CycleRunner(ChainedPick):
             if ahead is not None and ahead.fc.fruit == name:  # queued while the last fruit moved
                 fc, pending = ahead.fc, None
             else:
-                future = pending or self._submit(
-                    here, name, [n for n in left if n != name], len(self.order) - len(queue)
-                )
-                pending = None
                 final = name in deferred or not queue
-                fc = self._await_plan(future, report, final)
+                others, seed = [n for n in left if n != name], len(self.order) - len(queue)
+                if pending is None and self.settings.transfer_first:  # the arm waits for this plan
+                    fc, here = self._plan_while_moving(here, name, others, seed, report, final)
+                else:
+                    fc = self._await_plan(pending or self._submit(here, name, others, seed), report, final)
+                pending = None
                 if fc is None:
                     if not final:
                         deferred.add(name)
@@ -282,6 +357,7 @@ class CycleRunner(ChainedPick):
             here = fc.end_rad
             if picked:
                 left.remove(name)
+                sup.picked_fruits.add(name)
                 if not chained:  # chained: picked once its open is done (_finish_tail)
                     report.outcome = "picked"
                     self._record("fruit_picked", fruit=name, measured_s=report.measured_s, computed_s=report.computed_s)
@@ -325,7 +401,7 @@ class CycleRunner(ChainedPick):
         stored = {
             i: pre
             if pre is not None and pre.plan is step.plan  # staged during the last fruit's last motion
-            else sup.store_plan(step.plan, sup.scene_key, f"{step.fruit} {step.kind}")
+            else self._stored(step)
             for i, step in enumerate(fc.steps)
             if step.plan is not None
         }
@@ -360,17 +436,25 @@ class CycleRunner(ChainedPick):
                 nxt = [a for a in ahead if a.plan_id not in staged]
                 staged.update(a.plan_id for a in nxt)
                 staged.add(stored[i].plan_id)
-                self._motion(step, stored[i], report, nxt)
+                running = self._early is not None and stored[i] is self._early.stored
+                self._motion(step, stored[i], report, nxt, running)
             report.wall_s = time.monotonic() - t_start
         return not missed
 
-    def _motion(self, step, stored, report: FruitReport, ahead: list) -> None:
-        """Execute one motion and wait for its end; the motions `ahead` (program mode) are staged
-        meanwhile, in order."""
+    def _stored(self, step):
+        """The step's plan stored for execution: the early transfer's as it was (it runs)."""
+        if self._early is not None and step.plan is self._early.plan:
+            return self._early.stored
+        return self.sup.store_plan(step.plan, self.sup.scene_key, f"{step.fruit} {step.kind}")
+
+    def _motion(self, step, stored, report: FruitReport, ahead: list, running: bool = False) -> None:
+        """Execute one motion (`running`: it was, the early transfer) and wait for its end; the
+        motions `ahead` (program mode) are staged meanwhile, in order."""
         sup = self.sup
         result = None
         try:
-            sup.execute(stored.plan_id)
+            if not running:
+                sup.execute(stored.plan_id)
             for nxt in ahead:
                 sup.stage(nxt)
             result = sup.wait_result(stored.plan_id, self.settings.motion_timeout_s)
@@ -380,7 +464,11 @@ class CycleRunner(ChainedPick):
         self._note_motion(step, stored, report, result)
 
     def _note_motion(self, step, stored, report: FruitReport, result) -> None:
-        """A motion's result into the fruit's report (None: a zero-length step, nothing ran)."""
+        """A motion's result into the fruit's report (None: a zero-length step, nothing ran); the
+        early transfer's with the time the arm then waited for the rest of the plan."""
+        if self._early is not None and stored is self._early.stored:
+            report.exposed_planning_s += self._early.idle_s(result)
+            self._early = None
         report.steps.append(
             {
                 "step": step.kind,

@@ -49,14 +49,13 @@ class ChainedPick:
     _WAIT_SLICE_S = 0.02  # between two looks at the next fruit's plan while a step runs
 
     def _queue_fruit(self, fc, report) -> QueuedFruit:
-        sup = self.sup
-        stored = {
-            i: sup.store_plan(step.plan, sup.scene_key, f"{step.fruit} {step.kind}")
-            for i, step in enumerate(fc.steps)
-            if step.plan is not None
-        }
+        stored = {i: self._stored(step) for i, step in enumerate(fc.steps) if step.plan is not None}
         fruit = QueuedFruit(fc, report, stored, time.monotonic())
-        self._queue_steps(fruit, range(len(fc.steps)))
+        first = 0
+        if self._early is not None and stored.get(0) is self._early.stored:  # on the controller's queue already
+            fruit.steps.append(QueuedStep(0, fc.steps[0].kind, stored[0]))
+            first = 1
+        self._queue_steps(fruit, range(first, len(fc.steps)))
         return fruit
 
     def _queue_steps(self, fruit: QueuedFruit, indices, again: bool = False) -> None:

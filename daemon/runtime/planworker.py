@@ -154,6 +154,14 @@ def _plan_fruit(scene_key, scene_dict, cycle, start_rad, name, left, seed):
     return _cycle_planner(scene_key, scene_dict, cycle).plan_fruit(start_rad, name, tuple(left), seed)
 
 
+def _plan_fruit_start(scene_key, scene_dict, cycle, start_rad, name, left, seed):
+    return _cycle_planner(scene_key, scene_dict, cycle).plan_fruit_start(start_rad, name, tuple(left), seed)
+
+
+def _finish_fruit(scene_key, scene_dict, cycle, begun, left):
+    return _cycle_planner(scene_key, scene_dict, cycle).finish_fruit(begun, tuple(left))
+
+
 def _ping() -> bool:
     return True
 
@@ -248,6 +256,16 @@ class PlanningWorker:
             _plan_fruit, scene_key, scene_dict, cycle, np.asarray(start_rad, float), name, tuple(left), seed
         )
 
+    def submit_fruit_start(self, scene_key, scene_dict, cycle, start_rad, name, left, seed) -> Future:
+        """A fruit's steps up to its retreat (daemon.core.cycle.FruitStart); submit_fruit_finish the rest."""
+        return self._submit(
+            _plan_fruit_start, scene_key, scene_dict, cycle, np.asarray(start_rad, float), name, tuple(left), seed
+        )
+
+    def submit_fruit_finish(self, scene_key, scene_dict, cycle, begun, left) -> Future:
+        """The rest of a fruit begun with submit_fruit_start: its FruitCycle."""
+        return self._submit(_finish_fruit, scene_key, scene_dict, cycle, begun, tuple(left))
+
     def worker_pids(self) -> list[int]:
         """The worker processes now (for the reliability campaign's checks)."""
         return [p.pid for p in (self._pool._processes or {}).values()]  # noqa: SLF001
@@ -285,6 +303,14 @@ class InlinePlanningWorker:
 
     def submit_fruit(self, scene_key, scene_dict, cycle, start_rad, name, left, seed) -> Future:
         return self._call(_plan_fruit, scene_key, scene_dict, cycle, np.asarray(start_rad, float), name, left, seed)
+
+    def submit_fruit_start(self, scene_key, scene_dict, cycle, start_rad, name, left, seed) -> Future:
+        return self._call(
+            _plan_fruit_start, scene_key, scene_dict, cycle, np.asarray(start_rad, float), name, left, seed
+        )
+
+    def submit_fruit_finish(self, scene_key, scene_dict, cycle, begun, left) -> Future:
+        return self._call(_finish_fruit, scene_key, scene_dict, cycle, begun, left)
 
     def shutdown(self) -> None:
         pass

@@ -100,6 +100,7 @@ class Supervisor(RtFollower):
         self.cycle_settings = CycleRunSettings()
         self.now_ns = time.monotonic_ns  # the tick's clock (a test rig's simulated one)
         self._next_cycle = 0
+        self.picked_fruits: set[str] = set()  # picked since the scene was set: no longer on the plant
         self.tick_stats = TickStats()  # every tick since pickd started
         self.on_state = None  # callable(status text) on every state change (systemd STATUS=)
         self.on_record_closed = None  # callable(path) once a record file is complete (retention)
@@ -258,6 +259,7 @@ class Supervisor(RtFollower):
                 raise RequestError("busy", f"scene.set refused: the arm is {self.state.value}")
             self.scene, self._scene_dict = scene, scene_dict
             self.scene_version += 1
+            self.picked_fruits.clear()  # the new scene is the plant as it is now
             self._event(
                 "scene",
                 name=scene.name,
@@ -506,7 +508,12 @@ class Supervisor(RtFollower):
             for n in chosen:
                 scene.fruit(n)  # InputError naming the fruits there are
             self._next_cycle += 1
-            runner = CycleRunner(self, tuple(chosen), self._next_cycle, settings or self.cycle_settings)
+            # Every fruit still on the plant is an obstacle, asked for or not (those picked since the
+            # scene was set are gone).
+            on_plant = tuple(f.name for f in scene.fruits if f.name in chosen or f.name not in self.picked_fruits)
+            runner = CycleRunner(
+                self, tuple(chosen), self._next_cycle, settings or self.cycle_settings, on_plant=on_plant
+            )
             self.cycle = runner
         runner.start()
         return runner
