@@ -123,18 +123,22 @@ def test_a_fruit_that_slips_out_on_the_way_is_not_counted_as_picked(rig):
     assert p["fruits"][1]["outcome"] == "picked" and p["picked"] == 1
 
 
-def test_a_fruit_behind_another_is_picked_once_the_other_is_gone(tmp_path):
-    """Two fruits one behind the other on the approach line: the order's lower bounds put the far
-    one first, but it cannot be reached while the near one hangs there; pickd defers it and picks
-    it after the near one."""
+def _row() -> Scene:
+    """Two fruits one behind the other on the far one's approach line."""
     from daemon.core.scene import Drop, Fruit
 
-    scene = Scene(
+    return Scene(
         "row",
         fruits=(Fruit("far", (0.5349, 0.1189, 0.2)), Fruit("near", (0.45, 0.1, 0.2))),
         drop=Drop((0.0, -0.40, -0.20)),
     )
-    rig = SimRig(tmp_path, speedup=8, scene=scene)
+
+
+def test_a_fruit_behind_another_is_picked_once_the_other_is_gone(tmp_path):
+    """Two fruits one behind the other on the approach line: the order's lower bounds put the far
+    one first, but it cannot be reached while the near one hangs there; pickd defers it and picks
+    it after the near one."""
+    rig = SimRig(tmp_path, speedup=8, scene=_row())
     try:
         p = _run(rig)
         assert p["state"] == "done" and p["picked"] == 2, p
@@ -151,14 +155,7 @@ def test_a_fruit_not_asked_for_is_still_an_obstacle(tmp_path):
     """Picking only the far fruit of two one behind the other: the near one is still on the plant
     and in the way, so the far one is skipped with the reason, not picked through its neighbour;
     asked for in turn, both are picked (the near one is gone from the plant once picked)."""
-    from daemon.core.scene import Drop, Fruit
-
-    scene = Scene(
-        "row",
-        fruits=(Fruit("far", (0.5349, 0.1189, 0.2)), Fruit("near", (0.45, 0.1, 0.2))),
-        drop=Drop((0.0, -0.40, -0.20)),
-    )
-    rig = SimRig(tmp_path, speedup=8, scene=scene)
+    rig = SimRig(tmp_path, speedup=8, scene=_row())
     try:
         p = _run(rig, ["far"])
         assert p["state"] == "done" and p["picked"] == 0, p

@@ -2,7 +2,8 @@
 the planning of the next fruit hidden behind the motions of this one.
 
     order (worker: lower bounds, daemon.core.cycle.CyclePlanner.estimate)
-    plan fruit 1 (exposed: the arm waits for it)
+    plan fruit 1 up to its retreat (exposed: the arm waits for it), start its transfer,
+        plan its to-drop meanwhile (_plan_while_moving)
     for each fruit k:
         plan fruit k+1 in the worker, from fruit k's drop, fruit k gone from the plant (pipelined)
         transfer, approach                     (motions: Supervisor.execute, each awaited)
