@@ -51,6 +51,13 @@ def main(argv: list[str] | None = None) -> int:
         metavar="TEXT",
         help="the first host line containing TEXT gets a byte flipped on the way in (refused by its checksum)",
     )
+    ap.add_argument(
+        "--corrupt-frame",
+        type=int,
+        default=None,
+        metavar="N",
+        help="the N-th output frame (from 1) gets a byte flipped, whatever --corrupt draws (once)",
+    )
     ap.add_argument("--drop", type=float, default=0.0, help="fraction of output frames not sent")
     ap.add_argument("--delay", type=float, default=0.0, help="extra reply delay, s")
     ap.add_argument("--silent-after", type=float, default=None, help="stop answering S s after streaming starts")
@@ -87,6 +94,7 @@ def main(argv: list[str] | None = None) -> int:
         args.seed,
         args.join_line,
         args.corrupt_line,
+        args.corrupt_frame,
     )
     params = SimParams(
         watchdog_s=args.watchdog,

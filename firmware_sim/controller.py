@@ -49,7 +49,9 @@ class LinkFaults:
     seed: int = 0
     join_line: str | None = None  # the first host line containing this loses its CR (joins the next)
     corrupt_line: str | None = None  # the first host line containing this gets a byte flipped
+    corrupt_frame: int | None = None  # the output frame of this number (from 1) gets a byte flipped
     rng: random.Random = field(init=False)
+    frames_out: int = field(init=False, default=0)
 
     def __post_init__(self) -> None:
         self.rng = random.Random(self.seed)
@@ -162,7 +164,8 @@ class Mk2Controller:
             return
         if frame and f.drop_fraction and f.rng.random() < f.drop_fraction:
             return
-        if frame and f.corrupt_fraction and f.rng.random() < f.corrupt_fraction:
+        f.frames_out += frame
+        if frame and (f.frames_out == f.corrupt_frame or (f.corrupt_fraction and f.rng.random() < f.corrupt_fraction)):
             i = f.rng.randrange(1, len(data) - 5)
             data = data[:i] + bytes([data[i] ^ 0x01]) + data[i + 1 :]
         self._out.append((now_s + f.delay_s, data))

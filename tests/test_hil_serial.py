@@ -516,8 +516,13 @@ def test_a_missed_grasp_halts_the_controllers_queue_and_the_cycle_goes_on(tmp_pa
 def test_the_chained_cycle_through_line_noise_both_ways_and_cpu_hogs(tmp_path):
     """The chained cycle on a noisy line (2% of the controller's frames garbled, 2% of the host's
     lines refused for their checksum: points, MOVES, QGRIP and MSTAT sent again) on a busy
-    machine: every fruit picked, the motions as the controller stamped them within 3%."""
-    flags = ("--corrupt", "0.02", "--corrupt-input", "0.02", "--seed", "4")
+    machine: every fruit picked, the motions as the controller stamped them within 3%. At 2% a
+    cycle's ~150 frames and ~200 lines can come through clean (3-4 retries, 1-2 garbled frames in
+    most runs, none in one CI run): the first QGRIP and the 40th frame are hit whatever the draws."""
+    flags = (
+        *("--corrupt", "0.02", "--corrupt-input", "0.02", "--seed", "4"),
+        *("--corrupt-line", "QGRIP", "--corrupt-frame", "40"),
+    )
     with cpu_hogs(2, seconds=300), _pickd_on_pty(tmp_path, fw_flags=flags, mode="program") as (fw, d):
         r = d.pickctl("pick", "--all", "--json", timeout=300)
         assert r.returncode == 0, r.stderr + d.log_path.read_text()[-3000:]

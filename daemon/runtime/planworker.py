@@ -80,10 +80,10 @@ def _init(
 def _warm_cycle_planning() -> None:
     """One pick cycle's ordering and first fruit on the default scene, at start-up: the first
     calls of the cycle's planning (its worlds, the IK, the ordering, the search) cost ~30 ms more
-    than later ones (plant-0: 67 -> 41 ms of ordering and first fruit), and a cycle's first plan
-    is the one the arm waits for. A profile that cannot pick the default scene skips it."""
+    than later ones (plant-0, two runs: 67 and 82 ms of ordering and first fruit cold, 36 and 53
+    warm), and a cycle's first plan is the one the arm waits for. A profile that cannot pick the
+    default scene skips it: a warm-up never keeps the worker from starting."""
     from daemon.core.cycle import CyclePlanner
-    from daemon.core.errors import PickdError
     from daemon.core.scene import default_scene
 
     scene = default_scene()
@@ -93,7 +93,7 @@ def _warm_cycle_planning() -> None:
         order, _, _ = planner.estimate(_PROFILE.home_rad, names)
         if order:
             planner.plan_fruit(_PROFILE.home_rad, order[0], tuple(n for n in names if n != order[0]))
-    except PickdError:
+    except Exception:  # noqa: BLE001 - what it warms is planned again when asked for, with its own errors
         pass
 
 
