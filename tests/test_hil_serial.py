@@ -45,11 +45,11 @@ def _pickd_on_pty(tmp_path, fw_flags=(), **daemon_kw):
         fw.stop()
 
 
-def _daemon(tmp_path, fw, rate_hz=200, mode="stream", planner=""):
+def _daemon(tmp_path, fw, rate_hz=200, mode="stream", planner="", mk2=""):
     baud = 115200 if mode == "stream" else 9600
     config = (
         f'[hal]\nbackend = "mk2"\n[hal.mk2]\nurl = "{fw.device}"\nbaud = {baud}\nmode = "{mode}"\n'
-        f"reply_timeout_s = {REPLY_TIMEOUT_S}\n[loop]\nrate_hz = {rate_hz}\n"
+        f"reply_timeout_s = {REPLY_TIMEOUT_S}\n{mk2}[loop]\nrate_hz = {rate_hz}\n"
         + (f"[planner]\n{planner}\n" if planner else "")
     )
     return DaemonProcess(tmp_path, config=config)
@@ -443,7 +443,11 @@ def test_a_program_is_finished_only_with_the_controllers_arrival_stamp():
 
 
 def test_a_stop_during_the_upload_keeps_the_arm_where_it_is(tmp_path):
-    with _pickd_on_pty(tmp_path, mode="program") as (fw, d):
+    """A stop while a motion's points go up, before its MOVES: the arm never moves. (Without the
+    streamed start, which moves the arm before the last points are up: with point 1 set while idle
+    and the fewest points, a long motion from rest starts ~0.3 s after it is asked for;
+    tests/test_hil_streamed.py stops one of those.)"""
+    with _pickd_on_pty(tmp_path, mode="program", mk2="streamed_start = false\n") as (fw, d):
         assert d.pickctl("execute", "--to", "100,-60,60,90,0", "--no-wait").returncode == 0
         time.sleep(0.3)  # the upload of ~40 points takes over a second at 9600 baud
         assert d.pickctl("stop").returncode == 0
