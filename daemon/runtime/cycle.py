@@ -437,8 +437,7 @@ class CycleRunner(ChainedPick):
                 nxt = [a for a in ahead if a.plan_id not in staged]
                 staged.update(a.plan_id for a in nxt)
                 staged.add(stored[i].plan_id)
-                running = self._early is not None and stored[i] is self._early.stored
-                self._motion(step, stored[i], report, nxt, running)
+                self._motion(step, stored[i], report, nxt)
             report.wall_s = time.monotonic() - t_start
         return not missed
 
@@ -448,13 +447,17 @@ class CycleRunner(ChainedPick):
             return self._early.stored
         return self.sup.store_plan(step.plan, self.sup.scene_key, f"{step.fruit} {step.kind}")
 
-    def _motion(self, step, stored, report: FruitReport, ahead: list, running: bool = False) -> None:
-        """Execute one motion (`running`: it was, the early transfer) and wait for its end; the
+    def _is_early(self, stored) -> bool:
+        """Whether `stored` is the early transfer (executing since _plan_while_moving)."""
+        return self._early is not None and stored is self._early.stored
+
+    def _motion(self, step, stored, report: FruitReport, ahead: list) -> None:
+        """Execute one motion (the early transfer runs already) and wait for its end; the
         motions `ahead` (program mode) are staged meanwhile, in order."""
         sup = self.sup
         result = None
         try:
-            if not running:
+            if not self._is_early(stored):
                 sup.execute(stored.plan_id)
             for nxt in ahead:
                 sup.stage(nxt)
@@ -467,7 +470,7 @@ class CycleRunner(ChainedPick):
     def _note_motion(self, step, stored, report: FruitReport, result) -> None:
         """A motion's result into the fruit's report (None: a zero-length step, nothing ran); the
         early transfer's with the time the arm then waited for the rest of the plan."""
-        if self._early is not None and stored is self._early.stored:
+        if self._is_early(stored):
             report.exposed_planning_s += self._early.idle_s(result)
             self._early = None
         report.steps.append(

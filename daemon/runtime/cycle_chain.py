@@ -52,7 +52,7 @@ class ChainedPick:
         stored = {i: self._stored(step) for i, step in enumerate(fc.steps) if step.plan is not None}
         fruit = QueuedFruit(fc, report, stored, time.monotonic())
         first = 0
-        if self._early is not None and stored.get(0) is self._early.stored:  # on the controller's queue already
+        if self._is_early(stored.get(0)):  # on the controller's queue already
             fruit.steps.append(QueuedStep(0, fc.steps[0].kind, stored[0]))
             first = 1
         self._queue_steps(fruit, range(first, len(fc.steps)))
