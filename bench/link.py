@@ -151,8 +151,8 @@ CAN_RATE_HZ = 250.0
 def measure_can(bitrate: int, seconds: float, rate_hz: float = CAN_RATE_HZ) -> dict:
     """The canopen backend over the SLCAN pty at `bitrate` and `rate_hz`: round trips and the host's
     tick work."""
-    from daemon.core.robot import default_profile
     from hal import JointCommand, open_hardware
+    from mk2spec.robot import default_profile
 
     proc = subprocess.Popen(
         [sys.executable, "-m", "firmware_sim", "--can-slcan", "--bitrate", str(bitrate)],

@@ -31,13 +31,13 @@ from pathlib import Path
 
 import numpy as np
 
-from daemon.core.errors import NoPathError
 from daemon.core.pick import JointTarget, PickPlanner
 from daemon.core.plan import AcaSettings, AriadnesClew, remove_waypoints
-from daemon.core.robot import default_profile
 from daemon.core.scene import default_scene
 from daemon.core.scenegen import aisle_scene, greenhouse_scene
 from daemon.core.timing import direct_lower_bound_s, time_path, time_segment
+from mk2spec.errors import NoPathError
+from mk2spec.robot import default_profile
 
 PLANNERS = ("pickd", "pickd (first answer)", "pickd (ACA + removal only)", "OMPL RRTConnect", "OMPL PRM", "OMPL BIT*")
 

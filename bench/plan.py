@@ -28,12 +28,12 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
 
-from daemon.core.errors import NoPathError  # noqa: E402
 from daemon.core.pick import FruitTarget, PickPlanner  # noqa: E402
 from daemon.core.plan import AcaSettings  # noqa: E402
-from daemon.core.robot import default_profile  # noqa: E402
 from daemon.core.scene import default_scene  # noqa: E402
 from daemon.core.scenegen import aisle_scene, greenhouse_scene  # noqa: E402
+from mk2spec.errors import NoPathError  # noqa: E402
+from mk2spec.robot import default_profile  # noqa: E402
 
 
 def queries(scene):

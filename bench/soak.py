@@ -63,10 +63,10 @@ from bench.hogs import cpu_hogs
 from bench.processes import BIN, DaemonProcess, FirmwareProcess
 from bench.steal import StealSampler
 from daemon.cli.client import Client, DaemonUnreachable
-from daemon.core.errors import PickdError
-from daemon.core.robot import default_profile
 from daemon.core.wire import target_from_request
 from daemon.runtime.record import iter_topic, read_records
+from mk2spec.errors import PickdError
+from mk2spec.robot import default_profile
 
 TARGETS = ("tomato-1", "tomato-2", "tomato-3", "home")
 COMMON = ("sigkill", "sigterm", "worker_kill", "rt_stall", "hostile_api", "cpu_hog")

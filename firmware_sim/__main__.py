@@ -7,11 +7,11 @@ from __future__ import annotations
 import argparse
 import sys
 
-from daemon.core.robot import default_profile, load_profile
 from firmware_sim.controller import LinkFaults, Mk2Controller
 from firmware_sim.realtime import take_realtime
 from firmware_sim.serve import serve_pty, serve_tcp
 from mk2spec.model import SimParams
+from mk2spec.robot import default_profile, load_profile
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -18,11 +18,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from daemon.core.robot.profile import RobotProfile
 from firmware_sim.program import MotionQueue
 from firmware_sim.stream import SlotSchedule, StreamInterpolator
 from mk2spec import protocol as wire
 from mk2spec.model import FAULT_WATCHDOG, Mk2Model, SimParams
+from mk2spec.robot.profile import RobotProfile
 from mk2spec.spline import RATE_MARGIN, StreamedSplineMotion, hermite_sample, peak_rates
 
 MAX_VECTOR_POINTS = 1000

@@ -25,10 +25,10 @@ import time
 
 import numpy as np
 
-from daemon.core.robot import default_profile, load_profile
 from firmware_sim.realtime import take_realtime
 from mk2spec.fieldbus import SETPOINT_HEAD, SETPOINT_ROW_BYTES, pack_state
 from mk2spec.model import Mk2Model, SimParams
+from mk2spec.robot import default_profile, load_profile
 
 
 def _die_with_parent() -> None:

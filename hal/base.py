@@ -24,7 +24,7 @@ from enum import StrEnum
 
 import numpy as np
 
-from daemon.core.robot.profile import RobotProfile
+from mk2spec.robot.profile import RobotProfile
 
 
 class Lifecycle(StrEnum):

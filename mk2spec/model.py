@@ -55,8 +55,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from daemon.core.robot.profile import RobotProfile
 from mk2spec.gripper import GripperModel
+from mk2spec.robot.profile import RobotProfile
 
 FAULT_WATCHDOG = "WATCHDOG"
 # Below this the arm is at rest: the encoder quantisation leaves a dither of about one count.

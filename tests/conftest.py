@@ -6,8 +6,8 @@ import pytest
 
 from daemon.core.collision import CollisionWorld
 from daemon.core.pick import PickPlanner
-from daemon.core.robot import default_profile
 from daemon.core.scene import default_scene
+from mk2spec.robot import default_profile
 
 
 @pytest.fixture(scope="session")

@@ -7,7 +7,6 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
-from daemon.core.robot import default_profile
 from daemon.core.scene import default_scene
 from daemon.rt.clock import SimulatedClock
 from daemon.rt.link import InlineRt
@@ -15,6 +14,7 @@ from daemon.rt.loop import RealTimeLoop
 from daemon.runtime.planworker import InlinePlanningWorker
 from daemon.runtime.supervisor import MotionSettings, Supervisor
 from hal import open_hardware
+from mk2spec.robot import default_profile
 
 
 class SimRig:

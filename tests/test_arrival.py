@@ -12,17 +12,17 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from daemon.core.errors import InputError
-from daemon.core.robot.profile import parse_profile
 from daemon.core.smooth import build_path, time_smooth
 from daemon.core.timing import direct_lower_bound_s, time_path, time_segment
+from mk2spec.errors import InputError
 from mk2spec.model import Mk2Model, SimParams
+from mk2spec.robot.profile import parse_profile
 
 BAND_RAD = math.radians(0.05)  # pickd's default motion.arrival_tolerance_deg
 
 
 def _mk2():
-    return tomllib.loads(resources.files("daemon.core.robot").joinpath("mk2.toml").read_text())
+    return tomllib.loads(resources.files("mk2spec.robot").joinpath("mk2.toml").read_text())
 
 
 def _same(a, b) -> bool:

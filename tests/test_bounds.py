@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from daemon.core.collision import CollisionWorld
-from daemon.core.robot.bounds import displacement_radii
+from mk2spec.robot.bounds import displacement_radii
 
 
 def _segment_ends(world, q):

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from daemon.core.collision import CollisionWorld
-from daemon.core.errors import InputError, InvalidConfigurationError
 from daemon.core.scene import Box, Prism, Scene, parse_scene
+from mk2spec.errors import InputError, InvalidConfigurationError
 
 
 def test_distances_to_a_box_match_hand_computation(profile):

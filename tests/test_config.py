@@ -4,8 +4,8 @@ from pathlib import Path
 
 import pytest
 
-from daemon.core.errors import InputError
 from daemon.service.config import load_config, parse_config
+from mk2spec.errors import InputError
 
 PICKD = str(Path(sys.executable).with_name("pickd"))
 

@@ -13,9 +13,9 @@ import pytest
 from daemon.core.collision import CollisionWorld
 from daemon.core.cycle import CycleError, CyclePlanner, CycleSettings
 from daemon.core.ordering import best_order, exact_order, heuristic_order, order_time_s
-from daemon.core.robot.kinematics import PickerIk
 from daemon.core.scene import Box, Drop, Fruit, Scene
 from daemon.core.wire import cycle_to_dict
+from mk2spec.robot.kinematics import PickerIk
 from tests.conftest import dense_min_distance
 
 

@@ -3,12 +3,12 @@ in-process rig: the real controller, model and planner on a simulated clock)."""
 
 import pytest
 
-from daemon.core.errors import InputError
 from daemon.core.pick import FruitTarget
-from daemon.core.robot.kinematics import Kinematics
 from daemon.core.scene import Scene
 from daemon.runtime.record import iter_topic, read_records
 from daemon.runtime.state import RequestError, State
+from mk2spec.errors import InputError
+from mk2spec.robot.kinematics import Kinematics
 from tests.rig import SimRig
 
 

@@ -13,9 +13,9 @@ import time
 import numpy as np
 
 from bench.fuzzing import hostile_request, mutate, request_id
-from daemon.core.robot import default_profile
 from firmware_sim.controller import Mk2Controller
 from mk2spec import protocol as wire
+from mk2spec.robot import default_profile
 from tests.daemon_proc import DaemonProcess
 
 ERROR_CODES = {

@@ -16,8 +16,8 @@ import pytest
 import serial
 
 from bench.hogs import cpu_hogs
-from daemon.core.robot import default_profile as d_profile
 from mk2spec import protocol as wire
+from mk2spec.robot import default_profile as d_profile
 from tests.daemon_proc import DaemonProcess, FirmwareProcess
 
 

@@ -9,9 +9,9 @@ import time
 import numpy as np
 import pytest
 
-from daemon.core.robot import default_profile
 from daemon.core.timing import time_path
 from hal.mk2.program import Mk2ProgramHardware, stream_prefix
+from mk2spec.robot import default_profile
 from mk2spec.spline import needed_at_s
 from tests.test_hil_serial import REPLY_TIMEOUT_S, Firmware
 

@@ -3,8 +3,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from daemon.core.errors import UnreachableError
-from daemon.core.robot.kinematics import Kinematics, PickerIk
+from mk2spec.errors import UnreachableError
+from mk2spec.robot.kinematics import Kinematics, PickerIk
 
 
 @pytest.fixture(scope="module")

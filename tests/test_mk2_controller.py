@@ -6,11 +6,11 @@ import math
 import numpy as np
 import pytest
 
-from daemon.core.robot import default_profile
 from daemon.core.timing import time_path
 from firmware_sim.controller import Mk2Controller
 from mk2spec import protocol as wire
 from mk2spec.gripper import GRIPPER_STATES
+from mk2spec.robot import default_profile
 from mk2spec.spline import RATE_MARGIN, peak_rates
 
 

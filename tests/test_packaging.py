@@ -32,7 +32,7 @@ def test_a_wheel_installs_and_plans_on_its_own(tmp_path):
     (wheel,) = (tmp_path / "dist").glob("pickd-*.whl")
     names = set(zipfile.ZipFile(wheel).namelist())
     for needed in (
-        "daemon/core/robot/mk2.toml",
+        "mk2spec/robot/mk2.toml",
         "daemon/core/scenes/greenhouse.toml",
         "daemon/rt/process.py",
         "daemon/service/pickd.py",

@@ -5,10 +5,10 @@ import numpy as np
 import pytest
 
 from bench.hogs import cpu_hogs
-from daemon.core.errors import InputError, InvalidConfigurationError, NoPathError
 from daemon.core.pick import CartesianTarget, FruitTarget, JointTarget, PickPlanner
 from daemon.core.plan import AcaSettings, remove_waypoints
 from daemon.core.scenegen import aisle_scene, greenhouse_scene
+from mk2spec.errors import InputError, InvalidConfigurationError, NoPathError
 from tests.conftest import dense_min_distance
 
 

@@ -11,10 +11,10 @@ import numpy as np
 import pytest
 
 from daemon.core.pick import FruitTarget
-from daemon.core.robot import default_profile
 from daemon.core.scene import default_scene
 from daemon.runtime.planworker import PlanningWorker
 from daemon.runtime.state import RequestError
+from mk2spec.robot import default_profile
 
 
 def test_a_killed_worker_fails_its_request_clearly_and_the_next_one_plans():

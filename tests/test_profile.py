@@ -5,12 +5,12 @@ from importlib import resources
 import numpy as np
 import pytest
 
-from daemon.core.errors import InputError
-from daemon.core.robot.profile import parse_profile
+from mk2spec.errors import InputError
+from mk2spec.robot.profile import parse_profile
 
 
 def _mk2():
-    return tomllib.loads(resources.files("daemon.core.robot").joinpath("mk2.toml").read_text())
+    return tomllib.loads(resources.files("mk2spec.robot").joinpath("mk2.toml").read_text())
 
 
 def test_table_2_is_read_as_link_side_degrees(profile):

@@ -14,10 +14,10 @@ from mcap.writer import Writer
 
 from daemon.cli.logtools import summarize
 from daemon.core.pick import FruitTarget
-from daemon.core.robot import default_profile
-from daemon.core.robot.kinematics import Kinematics
 from daemon.core.scene import default_scene
 from daemon.runtime.record import SCHEMAS, iter_topic, read_records
+from mk2spec.robot import default_profile
+from mk2spec.robot.kinematics import Kinematics
 from tests.rig import SimRig
 from tests.tf_chain import chain
 

@@ -2,8 +2,8 @@ import json
 
 import pytest
 
-from daemon.core.errors import InputError
 from daemon.core.scene import load_scene, parse_scene, scene_from_text
+from mk2spec.errors import InputError
 
 PLANT = {"name": "p", "polygon": [[0.6, -0.1], [0.8, -0.1], [0.8, 0.1], [0.6, 0.1]], "z": [-0.5, 1.0]}
 

@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 import yourdfpy
 
-from daemon.core.robot import default_profile
-from daemon.core.robot.kinematics import Kinematics
-from daemon.core.robot.urdf import urdf
+from mk2spec.robot import default_profile
+from mk2spec.robot.kinematics import Kinematics
+from mk2spec.robot.urdf import urdf
 
 PICKCTL = str(Path(sys.executable).with_name("pickctl"))
 PROFILE = default_profile()
@@ -71,7 +71,7 @@ def test_pickctl_robot_urdf_writes_the_file_and_refuses_a_profile_without_effort
     r = subprocess.run([PICKCTL, "robot", "urdf", "-o", str(out)], capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
     assert yourdfpy.URDF.load(str(out), load_meshes=False).actuated_joint_names[-1] == "joint5"
-    shipped = Path(__file__).parents[1] / "daemon/core/robot/mk2.toml"
+    shipped = Path(__file__).parents[1] / "mk2spec/robot/mk2.toml"
     bare = tmp_path / "bare.toml"
     bare.write_text("\n".join(line for line in shipped.read_text().splitlines() if not line.startswith("effort_max")))
     r = subprocess.run([PICKCTL, "robot", "urdf", "--profile", str(bare)], capture_output=True, text=True)

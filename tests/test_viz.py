@@ -12,8 +12,8 @@ from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
 from foxglove_schemas_protobuf.Log_pb2 import Log
 from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 
-from daemon.core.robot import default_profile
-from daemon.core.robot.kinematics import Kinematics
+from mk2spec.robot import default_profile
+from mk2spec.robot.kinematics import Kinematics
 from tests.daemon_proc import DaemonProcess
 from tests.tf_chain import chain
 

@@ -30,7 +30,6 @@ from pathlib import Path
 
 import numpy as np
 
-from daemon.core.errors import InputError, PickdError
 from daemon.core.pick import (
     CartesianTarget,
     FruitTarget,
@@ -39,9 +38,10 @@ from daemon.core.pick import (
     PickPlanner,
 )
 from daemon.core.plan import AcaSettings
-from daemon.core.robot import default_profile, load_profile
 from daemon.core.scene import default_scene, load_scene
 from daemon.core.wire import plan_to_dict
+from mk2spec.errors import InputError, PickdError
+from mk2spec.robot import default_profile, load_profile
 
 
 def _floats(text: str, n: int | None, option: str) -> list[float]:
@@ -370,7 +370,7 @@ def cmd_log(args) -> int:
 
 
 def cmd_robot(args) -> int:
-    from daemon.core.robot.urdf import urdf
+    from mk2spec.robot.urdf import urdf
 
     text = urdf(load_profile(args.profile) if args.profile else default_profile())
     if args.output:
@@ -383,7 +383,7 @@ def cmd_robot(args) -> int:
 
 def _saved_plan(path: str, profile) -> tuple[np.ndarray, np.ndarray, list[np.ndarray]]:
     """Start, goal and TCP path of a plan saved as `pickctl plan --json` prints it."""
-    from daemon.core.robot.kinematics import Kinematics
+    from mk2spec.robot.kinematics import Kinematics
 
     try:
         data = json.loads(Path(path).read_text())

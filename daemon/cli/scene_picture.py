@@ -12,9 +12,9 @@ from pathlib import Path
 
 import numpy as np
 
-from daemon.core.robot.kinematics import Kinematics
-from daemon.core.robot.profile import RobotProfile
 from daemon.core.scene import Prism, Scene
+from mk2spec.robot.kinematics import Kinematics
+from mk2spec.robot.profile import RobotProfile
 
 
 def _prism_faces(p: Prism) -> list[np.ndarray]:

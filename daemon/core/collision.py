@@ -5,7 +5,7 @@ non-neighbour robot-robot distance is at least the safety margin. The fcl object
 once per scene and only their transforms change per query (the hot path of planning).
 
 Each distance the world computes is a *constraint* c with a row rho[c] of displacement radii
-(see `daemon.core.robot.bounds`): along any joint motion dq, distance c shrinks by at most
+(see `mk2spec.robot.bounds`): along any joint motion dq, distance c shrinks by at most
 rho[c] . |dq|. The motion validator uses these rows to prove straight lines free.
 
 For the pick cycle the world can hold fruits as sphere obstacles (the ones not being picked) and
@@ -21,11 +21,11 @@ from dataclasses import dataclass, replace
 import fcl
 import numpy as np
 
-from daemon.core.errors import InputError, InvalidConfigurationError
-from daemon.core.robot.bounds import displacement_radii
-from daemon.core.robot.kinematics import Kinematics
-from daemon.core.robot.profile import Capsule, RobotProfile
 from daemon.core.scene import Box, Fruit, Prism, Scene
+from mk2spec.errors import InputError, InvalidConfigurationError
+from mk2spec.robot.bounds import displacement_radii
+from mk2spec.robot.kinematics import Kinematics
+from mk2spec.robot.profile import Capsule, RobotProfile
 
 DEFAULT_MARGIN_M = 0.01
 

@@ -17,7 +17,7 @@ picked is no obstacle for its own transfer and approach: at the default 8 cm sta
 gripper at the pre-grasp is exactly one 10 mm margin from a 35 mm fruit.
 
 The Cartesian tolerance is proved, not sampled: along a joint-space line the TCP moves at most
-rho_tcp . |dq| (daemon.core.robot.bounds), so between grid points s apart it is within
+rho_tcp . |dq| (mk2spec.robot.bounds), so between grid points s apart it is within
 rho_tcp . |dq| s / 2 of one of them; the deviation bound is the grid's worst plus that. A line
 whose bound exceeds the tolerance is split at the Cartesian midpoint (IK on the same branch).
 
@@ -38,13 +38,13 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from daemon.core.collision import DEFAULT_MARGIN_M, with_attached
-from daemon.core.errors import InputError, PickdError
 from daemon.core.ordering import best_order
 from daemon.core.pick import CartesianTarget, JointTarget, PickPlan, PickPlanner
 from daemon.core.plan import AcaSettings
-from daemon.core.robot.bounds import displacement_radii
-from daemon.core.robot.profile import RobotProfile
 from daemon.core.scene import Fruit, Scene
+from mk2spec.errors import InputError, PickdError
+from mk2spec.robot.bounds import displacement_radii
+from mk2spec.robot.profile import RobotProfile
 
 MOTION_KINDS = ("transfer", "approach", "retreat", "to-drop")
 ACTION_KINDS = ("close", "detach", "open")

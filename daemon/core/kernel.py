@@ -266,7 +266,7 @@ def _certify(c0, c1, c2, beta, margin, need, min_step, early, chain, geometry, e
 
 @njit(cache=True)
 def _segments(q, rx, offset, cap_frame, cap_from, cap_to, seg_a, seg_b):
-    """Forward kinematics (modified DH, daemon.core.robot.kinematics) straight to the capsules'
+    """Forward kinematics (modified DH, mk2spec.robot.kinematics) straight to the capsules'
     axes: frame i = frame i-1 . RotX(alpha) TransX(a) RotZ(theta) TransZ(d), `rx` the constant
     RotX(alpha) per joint, `offset` RotX(alpha) (a, 0, d)."""
     n_cfg, dof = q.shape

@@ -2,7 +2,7 @@
 
 The paper checks pi(lambda) = Theta^k + lambda (Theta^{k+1} - Theta^k), 0 <= lambda <= 1, by
 linear interpolation. Here each line is certified free by conservative advancement: at a checked
-point with distance d_c for constraint c, the bound of `daemon.core.robot.bounds` says d_c stays above
+point with distance d_c for constraint c, the bound of `mk2spec.robot.bounds` says d_c stays above
 d_c - beta_c * (lambda' - lambda), where beta_c = rho[c] . |Theta^{k+1} - Theta^k|. So the line
 is free with clearance >= margin/2 up to lambda + (d_c - margin/2) / beta_c, and the next check is
 placed exactly there. Every checked point must keep the full margin, so each step is at least

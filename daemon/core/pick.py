@@ -16,7 +16,6 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from daemon.core.collision import DEFAULT_MARGIN_M, CollisionWorld
-from daemon.core.errors import InputError, InvalidConfigurationError, NoPathError
 from daemon.core.line_validator import Curve, MotionValidator
 from daemon.core.plan import (
     AcaSettings,
@@ -28,12 +27,13 @@ from daemon.core.plan import (
     remove_waypoints,
     tighten_via_points,
 )
-from daemon.core.robot.kinematics import PickerIk
-from daemon.core.robot.profile import RobotProfile
 from daemon.core.scene import Fruit, Scene
 from daemon.core.smooth import SmoothTrajectory, blend_corners, build_path, time_smooth
 from daemon.core.timing import Trajectory, direct_lower_bound_s, time_path
 from daemon.core.topp import parameterize
+from mk2spec.errors import InputError, InvalidConfigurationError, NoPathError
+from mk2spec.robot.kinematics import PickerIk
+from mk2spec.robot.profile import RobotProfile
 
 
 @dataclass(frozen=True)

@@ -41,7 +41,7 @@ from typing import Any
 
 import numpy as np
 
-from daemon.core.errors import InputError
+from mk2spec.errors import InputError
 
 # A coordinate beyond this is almost surely in mm (or cm), not m: the arm reaches under 1 m.
 MAX_COORDINATE_M = 20.0

@@ -12,9 +12,9 @@ from itertools import pairwise
 
 import numpy as np
 
-from daemon.core.errors import UnreachableError
-from daemon.core.robot.profile import RobotProfile
 from daemon.core.scene import Box, Drop, Fruit, Prism, Scene
+from mk2spec.errors import UnreachableError
+from mk2spec.robot.profile import RobotProfile
 
 
 def _hull(points: np.ndarray) -> np.ndarray:
@@ -57,8 +57,8 @@ def greenhouse_scene(seed: int, profile: RobotProfile | None = None) -> Scene:
     on the plants' robot-facing sides and in the gaps. Reachability is checked with `profile`
     (the default MK2 when None)."""
     from daemon.core.collision import CollisionWorld
-    from daemon.core.robot.kinematics import PickerIk
-    from daemon.core.robot.profile import default_profile
+    from mk2spec.robot.kinematics import PickerIk
+    from mk2spec.robot.profile import default_profile
 
     profile = profile or default_profile()
     rng = np.random.default_rng(seed)
@@ -139,8 +139,8 @@ def plant_scene(seed: int, profile: RobotProfile | None = None, min_fruits: int 
     default scene's crate with its drop pose beside the cart. Seeds whose scene has too few
     fruits are skipped deterministically (seed, seed + 1000, ...)."""
     from daemon.core.cycle import CyclePlanner
-    from daemon.core.errors import PickdError
-    from daemon.core.robot.profile import default_profile
+    from mk2spec.errors import PickdError
+    from mk2spec.robot.profile import default_profile
 
     profile = profile or default_profile()
     for attempt in range(50):
@@ -168,8 +168,8 @@ def aisle_scene(seed: int, profile: RobotProfile | None = None) -> Scene:
     is blocked (so every query needs a path around or between the plants)."""
     from daemon.core.collision import CollisionWorld
     from daemon.core.line_validator import MotionValidator
-    from daemon.core.robot.kinematics import PickerIk
-    from daemon.core.robot.profile import default_profile
+    from mk2spec.robot.kinematics import PickerIk
+    from mk2spec.robot.profile import default_profile
 
     profile = profile or default_profile()
     rng = np.random.default_rng(10_000 + seed)

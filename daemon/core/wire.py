@@ -7,7 +7,6 @@ from typing import Any
 
 import numpy as np
 
-from daemon.core.errors import InputError
 from daemon.core.pick import (
     CartesianTarget,
     FruitTarget,
@@ -16,6 +15,7 @@ from daemon.core.pick import (
     Target,
     degrees,
 )
+from mk2spec.errors import InputError
 
 
 def plan_to_dict(plan: PickPlan, dt_s: float | None = None) -> dict[str, Any]:

@@ -86,8 +86,8 @@ def main(argv: list[str]) -> int:
     scheduling = take_realtime(init.realtime_priority)
     sys.setswitchinterval(0.0005)  # the link's reader threads hand the interpreter back quickly
 
-    from daemon.core.robot import default_profile, load_profile
     from hal import HardwareError, open_hardware
+    from mk2spec.robot import default_profile, load_profile
 
     try:
         profile = load_profile(init.profile_path) if init.profile_path else default_profile()

@@ -34,10 +34,10 @@ from pathlib import Path
 from typing import Any
 
 from daemon.core.cycle import CycleSettings, FruitCycle
-from daemon.core.errors import PickdError
 from daemon.runtime.cycle_chain import ChainedPick
 from daemon.runtime.record import RunRecorder
 from daemon.runtime.state import RequestError
+from mk2spec.errors import PickdError
 
 
 @dataclass(frozen=True)

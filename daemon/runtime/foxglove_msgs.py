@@ -1,7 +1,7 @@
 """Foxglove's well-known schemas for what pickd records and shows live (foxglove-sdk's messages).
 
 - `frame_transforms`: foxglove.FrameTransforms, every link frame of one joint state
-  (daemon.core.robot.frames: base_link -> link1 .. link5 -> tcp), for Foxglove's 3D panel.
+  (mk2spec.robot.frames: base_link -> link1 .. link5 -> tcp), for Foxglove's 3D panel.
 - `scene_update`: foxglove.SceneUpdate, the scene's plants (triangle lists: convex prisms), boxes
   (cubes), fruits (spheres), the crate under the drop point, and the arm's capsules (a cylinder
   and two spheres each, frame-locked to their link, so they move with /tf).
@@ -17,9 +17,9 @@ import math
 import numpy as np
 from foxglove import messages as fm
 
-from daemon.core.robot.frames import BASE_FRAME, JointOrigin, link_name, link_transforms
-from daemon.core.robot.profile import RobotProfile
 from daemon.core.scene import Scene
+from mk2spec.robot.frames import BASE_FRAME, JointOrigin, link_name, link_transforms
+from mk2spec.robot.profile import RobotProfile
 
 _LEVELS = {"debug": fm.LogLevel.Debug, "info": fm.LogLevel.Info, "warning": fm.LogLevel.Warning}
 _LEVELS |= {"error": fm.LogLevel.Error, "critical": fm.LogLevel.Fatal}

@@ -62,7 +62,7 @@ def _init(
     _die_with_parent()
     if nice:
         os.nice(nice)
-    from daemon.core.robot import default_profile, load_profile
+    from mk2spec.robot import default_profile, load_profile
 
     _PROFILE = load_profile(profile_path) if profile_path else default_profile()
     _SETTINGS = {"margin_m": margin_m, "budget_s": budget_s, "wall_limit_s": wall_limit_s, "rounds": optimize_rounds}

@@ -46,10 +46,10 @@ from mcap.exceptions import McapError
 from mcap.reader import NonSeekingReader
 from mcap.writer import CompressionType, Writer
 
-from daemon.core.robot.frames import joint_origins
-from daemon.core.robot.profile import RobotProfile
 from daemon.core.scene import Scene
 from daemon.runtime import foxglove_msgs  # loads foxglove-sdk (~10 MB, once) at start, not at the first motion
+from mk2spec.robot.frames import joint_origins
+from mk2spec.robot.profile import RobotProfile
 
 _VEC = {"type": "array", "items": {"type": "number"}}
 SCHEMAS: dict[str, dict] = {

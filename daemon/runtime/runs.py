@@ -12,12 +12,12 @@ from typing import Any
 import numpy as np
 
 from daemon.core.pick import PickPlan
-from daemon.core.robot.profile import RobotProfile
 from daemon.core.scene import Scene
 from daemon.core.wire import plan_to_dict
 from daemon.rt.executor import Phase
 from daemon.rt.table import SetpointTable
 from daemon.runtime.record import RunRecorder
+from mk2spec.robot.profile import RobotProfile
 
 
 @dataclass(frozen=True)

@@ -6,8 +6,8 @@ from dataclasses import dataclass
 from enum import StrEnum
 from pathlib import Path
 
-from daemon.core.errors import PickdError
 from daemon.rt import messages as m
+from mk2spec.errors import PickdError
 
 
 class State(StrEnum):

@@ -27,7 +27,6 @@ from typing import Any
 
 import numpy as np
 
-from daemon.core.errors import InputError
 from daemon.core.pick import JointTarget, PickPlan, Target
 from daemon.core.scene import Scene
 from daemon.rt import messages as m
@@ -40,6 +39,7 @@ from daemon.runtime.follow import RtFollower
 from daemon.runtime.runs import MotionResult, MotionRun, StoredPlan, open_record
 from daemon.runtime.state import MotionSettings, RequestError, State
 from hal import JointState
+from mk2spec.errors import InputError
 
 __all__ = ["MotionResult", "MotionRun", "MotionSettings", "RequestError", "State", "StoredPlan", "Supervisor"]
 

@@ -55,9 +55,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from daemon.core.errors import InputError
-from daemon.core.tomlfile import load_toml
 from daemon.rt.cpus import real_time_cpu
+from mk2spec.errors import InputError
+from mk2spec.tomlfile import load_toml
 
 DEFAULT_PATH = Path("/etc/pickd/pickd.toml")
 

@@ -27,8 +27,6 @@ from dataclasses import replace
 from pathlib import Path
 
 from daemon.core.cycle import CycleSettings
-from daemon.core.errors import PickdError
-from daemon.core.robot import default_profile, load_profile
 from daemon.core.scene import default_scene, load_scene
 from daemon.rt import messages as m
 from daemon.rt.cpus import keep_off, real_time_cpu
@@ -43,6 +41,8 @@ from daemon.service.retention import prune_records
 from daemon.service.server import AccessPolicy, ControlApi, ControlServer
 from hal import HardwareError, open_hardware
 from hal.sim.fieldbus import SimulatedController
+from mk2spec.errors import PickdError
+from mk2spec.robot import default_profile, load_profile
 
 
 def _parser() -> argparse.ArgumentParser:

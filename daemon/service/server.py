@@ -23,16 +23,16 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from daemon.core.errors import (
+from daemon.core.scene import parse_scene
+from daemon.core.wire import plan_to_dict, target_from_request
+from daemon.runtime.supervisor import RequestError, Supervisor
+from mk2spec.errors import (
     InputError,
     InvalidConfigurationError,
     NoPathError,
     PickdError,
     UnreachableError,
 )
-from daemon.core.scene import parse_scene
-from daemon.core.wire import plan_to_dict, target_from_request
-from daemon.runtime.supervisor import RequestError, Supervisor
 
 MAX_REQUEST_BYTES = 1 << 20  # a scene from a vision system fits comfortably
 # Operations that move the arm or change what it will do: only for permitted peers. `stop` is

@@ -20,10 +20,10 @@ import time
 import foxglove
 from foxglove import channels as fch
 
-from daemon.core.robot.frames import joint_origins
-from daemon.core.robot.profile import RobotProfile
 from daemon.runtime import foxglove_msgs
 from daemon.runtime.record import SCHEMAS, json_message, setpoint_body, state_body
+from mk2spec.robot.frames import joint_origins
+from mk2spec.robot.profile import RobotProfile
 
 SCENE_EVERY_S = 2.0
 QUEUE_MAX = 256  # samples waiting for the view's thread; beyond, new ones are dropped (counted)

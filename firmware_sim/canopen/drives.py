@@ -38,11 +38,11 @@ import canopen
 import numpy as np
 from canopen.sdo import SdoAbortedError
 
-from daemon.core.robot.profile import RobotProfile
 from firmware_sim.canopen.faults import CanFault
 from firmware_sim.stream import SlotSchedule, StreamInterpolator
 from mk2spec import canopen as co
 from mk2spec.model import MOVING_RAD_S, Mk2Model, SimParams
+from mk2spec.robot.profile import RobotProfile
 
 PHYSICS_PERIOD_S = 0.001
 DEFAULT_CYCLE_US = 4000  # until the master writes 0x1006

@@ -27,9 +27,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from daemon.core.errors import NoPathError
 from daemon.core.line_validator import MotionValidator
 from daemon.core.plan.space import JointSpace
+from mk2spec.errors import NoPathError
 
 
 @dataclass(frozen=True)

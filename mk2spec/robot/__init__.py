@@ -1,6 +1,6 @@
 """The robot as data (profile) and its kinematics (forward, inverse, displacement bounds)."""
 
-from daemon.core.robot.profile import (
+from mk2spec.robot.profile import (
     Capsule,
     RobotProfile,
     default_profile,

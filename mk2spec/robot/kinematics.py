@@ -11,8 +11,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from daemon.core.errors import UnreachableError
-from daemon.core.robot.profile import RobotProfile
+from mk2spec.errors import UnreachableError
+from mk2spec.robot.profile import RobotProfile
 
 
 def _rot_x(angle_rad: float) -> np.ndarray:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import tomllib
 from pathlib import Path
 
-from daemon.core.errors import InputError
+from mk2spec.errors import InputError
 
 
 def load_toml(path: str | Path, what: str) -> dict:

@@ -1,7 +1,7 @@
 """The robot profile as URDF, for the tools of the field (RViz, Foxglove's URDF layer, yourdfpy, MoveIt).
 
 Links `base_link`, `link1`..`link{dof}` and `tcp`; revolute joints `joint1`..`joint{dof}` whose
-origins are the modified-DH transforms (daemon.core.robot.frames), so link i's frame is DH frame i;
+origins are the modified-DH transforms (mk2spec.robot.frames), so link i's frame is DH frame i;
 a fixed joint `tcp_joint` places the tool centre point. Limits: the profile's position bounds (rad),
 Table 2's velocities (rad/s) and the profile's efforts (N m, `limits.effort_max_nm`).
 URDF has no capsule: each capsule is a cylinder plus a sphere at each end, as collision and as
@@ -15,9 +15,9 @@ import xml.etree.ElementTree as ET
 
 import numpy as np
 
-from daemon.core.errors import InputError
-from daemon.core.robot.frames import TCP_FRAME, joint_origins, link_name
-from daemon.core.robot.profile import Capsule, RobotProfile
+from mk2spec.errors import InputError
+from mk2spec.robot.frames import TCP_FRAME, joint_origins, link_name
+from mk2spec.robot.profile import Capsule, RobotProfile
 
 
 def _f(v: float) -> str:

@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from daemon.core.robot.profile import RobotProfile
+from mk2spec.robot.profile import RobotProfile
 
 BASE_FRAME = "base_link"
 TCP_FRAME = "tcp"

@@ -16,8 +16,8 @@ from typing import Any
 
 import numpy as np
 
-from daemon.core.errors import InputError
-from daemon.core.tomlfile import load_toml
+from mk2spec.errors import InputError
+from mk2spec.tomlfile import load_toml
 
 
 def _frozen(values: Any, dtype=float) -> np.ndarray:
@@ -318,6 +318,6 @@ def default_profile() -> RobotProfile:
     """The shipped Eshed Robotec MK2 profile (parsed once)."""
     global _DEFAULT
     if _DEFAULT is None:
-        text = resources.files("daemon.core.robot").joinpath("mk2.toml").read_text()
+        text = resources.files("mk2spec.robot").joinpath("mk2.toml").read_text()
         _DEFAULT = parse_profile(tomllib.loads(text), source="mk2.toml")
     return _DEFAULT

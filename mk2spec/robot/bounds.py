@@ -23,7 +23,7 @@ import math
 
 import numpy as np
 
-from daemon.core.robot.profile import RobotProfile, _origin_in_frame
+from mk2spec.robot.profile import RobotProfile, _origin_in_frame
 
 
 def displacement_radii(profile: RobotProfile) -> np.ndarray:
