@@ -143,3 +143,67 @@ def test_scene_show_draws_the_scene_the_arm_and_the_tcp_path(tmp_path):
     assert r.returncode == 2 and "waypoints_deg with 5 angles per row" in r.stderr, r.stderr
     r = run("scene", "show", "--to-fruit", "banana", "-o", str(tmp_path / "x.png"))
     assert r.returncode == 2 and "banana" in r.stderr and "Traceback" not in r.stderr, r.stderr
+
+
+def _pickctl_as_nobody(*args: str) -> tuple[int, str]:
+    """pickctl's main() in a forked child that dropped root for nobody (uid/gid 65534, no extra
+    groups): root opens any socket, and a fresh interpreter as nobody could not reach this one's
+    installation under /root. The child has pickctl's modules loaded before it drops."""
+    import os
+
+    from daemon.cli import client, daemon_verbs, main  # noqa: F401 - loaded before the fork
+
+    read_fd, write_fd = os.pipe()
+    pid = os.fork()
+    if pid == 0:  # the child: never returns into pytest
+        rc = 99
+        try:
+            sys.stderr = os.fdopen(write_fd, "w")
+            os.setgroups([])
+            os.setgid(65534)
+            os.setuid(65534)
+            rc = main.main(list(args))
+        finally:
+            sys.stderr.flush()
+            os._exit(rc)
+    os.close(write_fd)
+    with os.fdopen(read_fd) as f:
+        err = f.read()
+    _, status = os.waitpid(pid, 0)
+    return os.waitstatus_to_exitcode(status), err
+
+
+def test_a_user_outside_the_sockets_group_gets_one_line_naming_the_socket_and_group():
+    """A real Unix socket, 0660, its group one the caller is not in: one line naming the socket,
+    its group and how to join it, exit 1 (as for a daemon that is not there)."""
+    import grp
+    import os
+    import shutil
+    import socket
+    import tempfile
+
+    where = Path(tempfile.mkdtemp(prefix="pickd-perm-"))  # searchable by all, as /run/pickd is
+    os.chmod(where, 0o755)
+    path = where / "pickd.sock"
+    srv = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    srv.bind(str(path))
+    srv.listen(1)
+    try:
+        if os.geteuid() == 0:
+            group = grp.getgrnam("root")
+            os.chown(path, 0, group.gr_gid)
+            os.chmod(path, 0o660)
+            rc, err = _pickctl_as_nobody("status", "--socket", str(path))
+        else:
+            os.chmod(path, 0o000)
+            group = grp.getgrgid(os.stat(path).st_gid)
+            r = run("status", "--socket", str(path))
+            rc, err = r.returncode, r.stderr
+    finally:
+        srv.close()
+        shutil.rmtree(where)
+    assert rc == 1, err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in err, err
+    assert f"may not open pickd's socket {path} (permission denied)" in lines[0]
+    assert f"group {group.gr_name!r}" in lines[0] and "usermod -aG" in lines[0]

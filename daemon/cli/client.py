@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import grp
 import itertools
 import json
+import os
 import socket
 from pathlib import Path
 from typing import Any
@@ -30,6 +32,20 @@ class DaemonError(Exception):
         return 4
 
 
+def _permission_denied(path: Path) -> str:
+    """One line: which socket, which group may open it, how to join (the socket is 0660, its
+    group `server.socket_group`, by default the daemon's own)."""
+    try:
+        gid = os.stat(path).st_gid
+        group = grp.getgrgid(gid).gr_name
+    except (OSError, KeyError):
+        return f"may not open pickd's socket {path} (permission denied; its directory is closed to you too)"
+    return (
+        f"may not open pickd's socket {path} (permission denied): it is open to the group {group!r}; "
+        f"join it (sudo usermod -aG {group} $USER, then log in again)"
+    )
+
+
 class Client:
     def __init__(self, path: str | Path, timeout_s: float = 180.0):
         self.path = Path(path)
@@ -44,6 +60,9 @@ class Client:
                 f"no pickd is listening on {self.path} ({exc.strerror}); start it with 'pickd' "
                 f"or give --socket / PICKD_SOCKET"
             ) from None
+        except PermissionError:
+            self._sock.close()
+            raise DaemonUnreachable(_permission_denied(self.path)) from None
         self._file = self._sock.makefile("rwb")
 
     def request(self, op: str, **fields: Any) -> dict:
