@@ -257,7 +257,7 @@ class Mk2Controller:
         self.counters.commands += 1
         if self.echo:
             self._emit(now_s, raw + b"\r\n")
-        if isinstance(msg, wire.Garbled) and "checksum" in msg.reason:
+        if isinstance(msg, wire.Garbled) and msg.bad_checksum:
             self.counters.bad_frames += 1  # never executed
             self._reply(now_s, "*** BAD CHECKSUM")
             return

@@ -22,6 +22,7 @@ from hal.base import (
     ProgramProgress,
 )
 from hal.end_effector import COMPLETES, EndEffector, GripperState
+from hal.parts import SetpointSink, TrajectoryQueue
 
 # Backend name -> "module:class". Imported on demand, so a backend's own dependencies (pyserial,
 # python-can) are only needed when it is used.
@@ -63,5 +64,7 @@ __all__ = [
     "LimitGuard",
     "LimitViolation",
     "ProgramProgress",
+    "SetpointSink",
+    "TrajectoryQueue",
     "open_hardware",
 ]

@@ -4,10 +4,11 @@ Lifecycle: UNCONFIGURED --configure--> INACTIVE --activate--> ACTIVE (read/write
 --deactivate--> INACTIVE; any failure --> ERROR, where the hardware is left stopped (holding, or
 servo off) until `recover`. Everything above the HAL talks to this interface only.
 
-Two kinds of backend: most take a setpoint every tick (`write`); a program-mode backend
-(`streams_setpoints = False`, the MK2 at 9600 baud) takes the whole timed path at once
-(`run_trajectory`), its controller interpolates and stops at each via point, and `read` reports
-its progress (JointState.program).
+What a backend can do are parts it has (hal/parts.py): most have a `setpoint_sink` and take a
+setpoint every tick (`write`); a program-mode backend (the MK2 at 9600 baud) has a
+`trajectory_queue` instead and takes whole timed motions (`trajectory_queue.run`), its
+controller interpolates and stops at each via point, and `read` reports its progress
+(JointState.program). A gripper is the `end_effector` part.
 
 Limits are enforced here, where setpoints leave the daemon: a command outside the joint limits,
 with a velocity feed-forward above the profile's, or implying (from the previous command) a
@@ -20,31 +21,25 @@ from __future__ import annotations
 import math
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
-from enum import StrEnum
 
 import numpy as np
 
+from hal.lifecycle import HardwareError, Lifecycle, LifecycleError, LimitViolation
+from hal.parts import SetpointSink, TrajectoryQueue
+from mk2spec.motion import Motion
 from mk2spec.robot.profile import RobotProfile
 
-
-class Lifecycle(StrEnum):
-    UNCONFIGURED = "unconfigured"
-    INACTIVE = "inactive"
-    ACTIVE = "active"
-    ERROR = "error"
-    FINALIZED = "finalized"
-
-
-class HardwareError(Exception):
-    """The hardware failed (link lost, controller fault); the motion must stop."""
-
-
-class LimitViolation(HardwareError):
-    """A command broke a joint limit; it was not sent."""
-
-
-class LifecycleError(HardwareError):
-    """An operation was called in the wrong lifecycle state."""
+__all__ = [
+    "Hardware",
+    "HardwareError",
+    "JointCommand",
+    "JointState",
+    "Lifecycle",
+    "LifecycleError",
+    "LimitGuard",
+    "LimitViolation",
+    "ProgramProgress",
+]
 
 
 @dataclass(frozen=True)
@@ -206,13 +201,13 @@ class LimitGuard:
 
 class Hardware(ABC):
     """A hardware component. Subclasses implement the `_on_*` hooks; the public methods keep
-    the lifecycle and the limits."""
+    the lifecycle and the limits. Its parts (hal/parts.py) say what it can do."""
 
     backend = "abstract"
-    streams_setpoints = True  # False: motions go through run_trajectory (program mode)
-    takes_ahead = False  # True: the controller buffers the setpoints that follow (JointCommand.ahead)
-    queues_steps = False  # True: motions and gripper actions queue on the controller (run_trajectory(queued=True))
+    setpoint_sink: SetpointSink | None = SetpointSink()  # None: a program-mode controller
+    trajectory_queue: TrajectoryQueue | None = None  # program mode: the controller runs whole motions
     end_effector = None  # hal.end_effector.EndEffector where the backend drives a gripper
+    on_event = None  # the real-time side's callable(event, level=..., **fields), for the link's own threads
 
     def __init__(self, profile: RobotProfile):
         self.profile = profile
@@ -261,64 +256,27 @@ class Hardware(ABC):
         self.guard.check(cmd)
         self._guarded(self._on_write, cmd)
 
-    def run_trajectory(
-        self, trajectory, arrival_tolerance_rad: float, key: str | None = None, queued: bool = False
-    ) -> None:
-        """Program mode: hand the timed path (daemon.core.timing.Trajectory) to the controller, which
-        runs it on its own; LimitViolation (nothing sent) when a waypoint or a segment's peak
-        velocity or acceleration breaks the profile. `key`: the one it was staged under, if any.
-        `queued` (backends that `queues_steps`): after everything queued on the controller, which
-        starts it the moment the item before it is done, with no word from the host; read()
-        reports on it once `follow_trajectory(key)` says so. Returns at once; read() reports
-        progress."""
-        self._require(Lifecycle.ACTIVE)
-        if self.streams_setpoints:
-            raise LifecycleError(f"{self.backend}: takes setpoints every tick, not whole trajectories")
-        if queued and not self.queues_steps:
-            raise LifecycleError(f"{self.backend}: its controller does not queue motions")
-        self._check_trajectory(trajectory)
-        if queued:
-            self._guarded(self._on_queue_trajectory, trajectory, arrival_tolerance_rad, key)
-        else:
-            self._guarded(self._on_run_trajectory, trajectory, arrival_tolerance_rad, key)
+    def stats(self) -> dict | None:
+        """The link's counters (what happened, by kind), where the backend has a link."""
+        return None
 
     def expect_arrival_tolerance(self, arrival_tolerance_rad: float) -> None:
-        """The band the daemon's motions will end in (run_trajectory's `arrival_tolerance_rad`),
-        told ahead: a controller that keeps a band can have it set while the line is idle. A
-        hint: each run still carries its own. Streaming backends and controllers without a band
-        only keep it."""
+        """The band the daemon's motions will end in (a run's `arrival_tolerance_rad`), told
+        ahead: a controller that keeps a band can have it set while the line is idle. A hint:
+        each run still carries its own. Streaming backends and controllers without a band only
+        keep it."""
         self.expected_arrival_tolerance_rad = float(arrival_tolerance_rad)
 
-    def follow_trajectory(self, key: str) -> None:
-        """A queued motion is the daemon's current one now: read() reports its progress."""
-        self._guarded(self._on_follow_trajectory, key)
-
-    def drop_queued(self) -> None:
-        """The controller dropped what was queued (a close that ended empty halts its queue)."""
-        self._guarded(self._on_drop_queued)
-
-    def stage_trajectory(self, key: str, trajectory) -> None:
-        """Program mode: send a planned path's points ahead (while another motion runs), so that
-        run_trajectory(..., key) only has to start it. Same limit checks; a no-op for streaming
-        backends."""
-        if self.streams_setpoints:
-            return
-        self._require(Lifecycle.ACTIVE)
-        self._check_trajectory(trajectory)
-        self._guarded(self._on_stage_trajectory, key, trajectory)
-
-    def _check_trajectory(self, trajectory) -> None:
+    def check_motion(self, trajectory: Motion) -> None:
+        """LimitViolation when a waypoint, or a segment's peak velocity or acceleration, breaks
+        the profile (a motion handed over whole is checked whole, before anything is sent)."""
         p = self.profile
         for k, q in enumerate(trajectory.waypoints_rad):
             problems = p.limit_violations(q, f"waypoint {k + 1}", self.guard.position_slack_rad)
             if problems:
                 raise LimitViolation(problems[0])
         for k, seg in enumerate(trajectory.segments):
-            if hasattr(seg, "peak_velocity_rad_s"):  # a smooth motion: its peaks along the path
-                v, a = np.asarray(seg.peak_velocity_rad_s), np.asarray(seg.peak_acceleration_rad_s2)
-            else:
-                v = np.abs(seg.delta_rad) * seg.path_velocity_peak_1_s
-                a = np.abs(seg.delta_rad) * seg.path_acceleration_1_s2
+            v, a = np.asarray(seg.peak_velocity_rad_s), np.asarray(seg.peak_acceleration_rad_s2)
             for i in range(p.dof):
                 if (
                     v[i] > p.velocity_max_rad_s[i] * self.guard.velocity_slack
@@ -329,29 +287,6 @@ class Hardware(ABC):
                         f"{math.degrees(a[i]):.0f} deg/s^2 (limits {math.degrees(p.velocity_max_rad_s[i]):.1f}, "
                         f"{math.degrees(p.acceleration_max_rad_s2[i]):.0f})"
                     )
-
-    def stop_trajectory(self) -> None:
-        """Program mode: the controller stops along the current line and drops the rest."""
-        self._require(Lifecycle.ACTIVE, Lifecycle.ERROR)
-        self._guarded(self._on_stop_trajectory)
-
-    def _on_run_trajectory(self, trajectory, arrival_tolerance_rad: float, key: str | None) -> None:
-        raise LifecycleError(f"{self.backend}: no program mode")
-
-    def _on_stage_trajectory(self, key: str, trajectory) -> None:
-        raise LifecycleError(f"{self.backend}: no program mode")
-
-    def _on_queue_trajectory(self, trajectory, arrival_tolerance_rad: float, key: str | None) -> None:
-        raise LifecycleError(f"{self.backend}: its controller does not queue motions")
-
-    def _on_follow_trajectory(self, key: str) -> None:
-        raise LifecycleError(f"{self.backend}: its controller does not queue motions")
-
-    def _on_drop_queued(self) -> None:
-        raise LifecycleError(f"{self.backend}: its controller does not queue motions")
-
-    def _on_stop_trajectory(self) -> None:
-        raise LifecycleError(f"{self.backend}: no program mode")
 
     def on_error(self, reason: str) -> None:
         """Leave the hardware stopped (the error path of the lifecycle)."""

@@ -55,5 +55,5 @@ class EndEffector(ABC):
 
     def queue(self, close: bool) -> None:
         """Close or open after everything queued on the arm's controller (a controller that
-        queues steps, Hardware.queues_steps): it starts there with no word from the host."""
+        queues steps, Hardware.trajectory_queue): it starts there with no word from the host."""
         raise NotImplementedError(f"{type(self).__name__}: no queue of its own")

@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import re
 from dataclasses import dataclass
+from enum import StrEnum
 
 AXES = 5
 COUNT_BITS = 24
@@ -234,6 +235,15 @@ class Done:
     pass
 
 
+class Refusal(StrEnum):
+    """What a '*** ' reply to a command says, as far as the host acts on it."""
+
+    BAD_CHECKSUM = "BAD CHECKSUM"  # the line arrived garbled: never executed, send it again
+    CHECKSUM_REQUIRED = "CHECKSUM REQUIRED"  # the same, its '*' lost on the way
+    QUEUE_HALTED = "QUEUE HALTED"  # a queued close ended empty: nothing more is queued until CLRBUF
+    OTHER = "other"  # any other refusal: the command was not taken
+
+
 @dataclass(frozen=True)
 class ErrorLine:
     """A '*** ' line: the controller's error or warning, with its fault code when it is a known one."""
@@ -244,16 +254,34 @@ class ErrorLine:
     def code(self) -> int | None:
         return FAULT_CODES.get(self.text.split(":")[0].strip())
 
+    @property
+    def refusal(self) -> Refusal:
+        head = self.text.split(":")[0].strip()
+        return Refusal(head) if head in Refusal._value2member_map_ else Refusal.OTHER
+
 
 @dataclass(frozen=True)
 class Text:
     text: str
 
 
+class LineKind(StrEnum):
+    """What a garbled line was taken for (by its first byte and shape)."""
+
+    PROGRAM_STATE = "program state"
+    STATE_FRAME = "state frame"
+    NAK = "nak"
+    SETPOINT_FRAME = "setpoint frame"
+    COMMAND = "command"
+    UNKNOWN = "unknown"
+
+
 @dataclass(frozen=True)
 class Garbled:
     reason: str
     raw: bytes
+    looks_like: LineKind = LineKind.UNKNOWN
+    bad_checksum: bool = False  # its checksum failed or is missing: line noise, never executed
 
 
 _HEX = re.compile(rb"\A[0-9A-F]+\Z")
@@ -264,18 +292,18 @@ _STATE_FRAME = re.compile(
 )
 
 
-def _check_frame(line: bytes, length: int) -> tuple[bytes | None, str]:
-    """The frame's body when its length, characters and checksum hold, else (None, reason)."""
+def _check_frame(line: bytes, length: int, kind: LineKind) -> tuple[bytes | None, Garbled | None]:
+    """The frame's body when its length, characters and checksum hold, else (None, why)."""
     if len(line) != length:
-        return None, f"frame of {len(line)} bytes, expected {length}"
+        return None, Garbled(f"{kind}: frame of {len(line)} bytes, expected {length}", line, kind)
     body, star, cs = line[:-3], line[-3:-2], line[-2:]
     if star != b"*" or not _HEX.match(cs):
-        return None, "no checksum"
+        return None, Garbled(f"{kind}: no checksum", line, kind, True)
     if not _HEX.match(body[1:]):
-        return None, "non-hex field"
+        return None, Garbled(f"{kind}: non-hex field", line, kind)
     if checksum(body) != cs.decode():
-        return None, f"bad checksum {cs.decode()} (computed {checksum(body)})"
-    return body, ""
+        return None, Garbled(f"{kind}: bad checksum {cs.decode()} (computed {checksum(body)})", line, kind, True)
+    return body, None
 
 
 def parse_controller_line(line: bytes) -> StateFrame | ProgramState | Nak | Prompt | Done | ErrorLine | Text | Garbled:
@@ -283,9 +311,9 @@ def parse_controller_line(line: bytes) -> StateFrame | ProgramState | Nak | Prom
     if not _PRINTABLE.match(line):
         return Garbled("non-printable bytes", line)
     if line[:1] == b"P" and b"*" in line and b" " not in line:
-        body, why = _check_frame(line, PROGRAM_STATE_BYTES - 2)
+        body, why = _check_frame(line, PROGRAM_STATE_BYTES - 2, LineKind.PROGRAM_STATE)
         if body is None:
-            return Garbled(f"program state: {why}", line)
+            return why
         f = body[3:].decode()
         times = [int(f[6 * i : 6 * i + 6], 16) for i in range(3)]
         counts = tuple(_signed24(f[18 + 6 * i : 24 + 6 * i]) for i in range(AXES))
@@ -309,18 +337,18 @@ def parse_controller_line(line: bytes) -> StateFrame | ProgramState | Nak | Prom
             int(good[5], 16),
         )
     if line[:1] == b"R" and b"*" in line and b" " not in line:  # not a good frame: why not
-        body, why = _check_frame(line, STATE_BYTES - 2)
+        body, why = _check_frame(line, STATE_BYTES - 2, LineKind.STATE_FRAME)
         if body is None:
-            return Garbled(f"state frame: {why}", line)
+            return why
         fields = body[3:].decode()
         counts = tuple(_signed24(fields[6 * i : 6 * i + 6]) for i in range(AXES))
         return StateFrame(
             int(body[1:3], 16), counts, int(fields[30:32], 16), int(fields[32:34], 16), int(fields[34:36], 16)
         )
     if line[:1] == b"N" and b"*" in line and b" " not in line:
-        body, why = _check_frame(line, 6)
+        body, why = _check_frame(line, 6, LineKind.NAK)
         if body is None:
-            return Garbled(f"nak: {why}", line)
+            return why
         return Nak(int(body[1:3], 16))
     text = line.decode("ascii").strip()
     if text == ">":
@@ -341,9 +369,9 @@ def parse_host_line(line: bytes) -> SetpointFrame | ExitStream | GripperFrame | 
         and b" " not in line
         and (len(line) == SETPOINT_BYTES - 1 or (b"*" in line and _HEX.match(line[1:3] or b"-")))
     ):
-        body, why = _check_frame(line, SETPOINT_BYTES - 1)
+        body, why = _check_frame(line, SETPOINT_BYTES - 1, LineKind.SETPOINT_FRAME)
         if body is None:
-            return Garbled(f"setpoint frame: {why}", line)
+            return why
         fields = body[3:].decode()
         return SetpointFrame(int(body[1:3], 16), tuple(_signed24(fields[6 * i : 6 * i + 6]) for i in range(AXES)))
     if line == b"X*58":
@@ -354,7 +382,7 @@ def parse_host_line(line: bytes) -> SetpointFrame | ExitStream | GripperFrame | 
     if _CHECKSUM_SUFFIX.search(line):
         body, cs = line[:-3], line[-2:].decode()
         if checksum(body) != cs:
-            return Garbled(f"bad checksum {cs} (computed {checksum(body)})", line)
+            return Garbled(f"bad checksum {cs} (computed {checksum(body)})", line, LineKind.COMMAND, True)
         line, checked = body, True
     if line == b"Q":
         return Poll(checked)

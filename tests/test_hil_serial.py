@@ -394,7 +394,7 @@ def test_program_mode_refuses_a_trajectory_beyond_the_limits_before_sending_it()
             match=r"segment 1 joint 1 needs [\d.]+ deg/s and \d+ deg/s\^2 "
             r"\(limits 150.0, 290\)",
         ):
-            hw.run_trajectory(fast, math.radians(0.05))
+            hw.trajectory_queue.run(fast, math.radians(0.05))
         outside = time_path(
             np.radians([[0, -90, 90, 90, 0], [400, -90, 90, 90, 0]]),
             profile.velocity_max_rad_s,
@@ -402,11 +402,11 @@ def test_program_mode_refuses_a_trajectory_beyond_the_limits_before_sending_it()
             0.2,
         )
         with pytest.raises(LimitViolation, match=r"waypoint 2 joint 1 = 400.000 deg is outside \["):
-            hw.run_trajectory(outside, math.radians(0.05))
+            hw.trajectory_queue.run(outside, math.radians(0.05))
         time.sleep(0.3)
         assert hw.stats().get("uploads", 0) == 0 and hw.read(0).program is None  # nothing went out
         ok = time_path(wp, profile.velocity_max_rad_s, profile.acceleration_max_rad_s2, 0.2)
-        hw.run_trajectory(ok, math.radians(0.05))  # the same path within the limits is taken
+        hw.trajectory_queue.run(ok, math.radians(0.05))  # the same path within the limits is taken
         deadline = time.monotonic() + 15
         while not ((st := hw.read(0)).program and st.program.finished) and time.monotonic() < deadline:
             time.sleep(0.05)
@@ -623,9 +623,9 @@ def test_an_upload_cut_by_a_new_controller_does_not_outlive_the_recovery(tmp_pat
             profile.acceleration_max_rad_s2,
             0.2,
         )
-        hw.stage_trajectory("far", far)  # ~100 points: 4 s of line at 9600 baud
+        hw.trajectory_queue.stage("far", far)  # ~100 points: 4 s of line at 9600 baud
         time.sleep(0.3)
-        hw.run_trajectory(far, math.radians(0.05), key="far")
+        hw.trajectory_queue.run(far, math.radians(0.05), key="far")
         time.sleep(0.5)
         fw.stop()  # mid-upload, the arm still at rest
         fw2 = Firmware()
@@ -651,7 +651,7 @@ def test_an_upload_cut_by_a_new_controller_does_not_outlive_the_recovery(tmp_pat
             profile.acceleration_max_rad_s2,
             0.2,
         )
-        hw.run_trajectory(near, math.radians(0.05))
+        hw.trajectory_queue.run(near, math.radians(0.05))
         deadline = time.monotonic() + 15
         while not ((st := hw.read(0)).program and st.program.finished) and time.monotonic() < deadline:
             time.sleep(0.05)

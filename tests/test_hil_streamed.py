@@ -29,9 +29,9 @@ class _LinesSeen(Mk2ProgramHardware):
         self.lines.append(data.decode("ascii").rstrip("\r"))
         super()._send(data)
 
-    def run_trajectory(self, *args, **kw) -> None:
+    def _on_run_trajectory(self, *args, **kw) -> None:
         self.lines.append("# run")
-        super().run_trajectory(*args, **kw)
+        super()._on_run_trajectory(*args, **kw)
 
 
 def _run(fw, believed_baud=None, stop_after_s=None, move_deg=MOVE_DEG, hardware=Mk2ProgramHardware):
@@ -53,10 +53,10 @@ def _run(fw, believed_baud=None, stop_after_s=None, move_deg=MOVE_DEG, hardware=
         traj = time_path(
             np.radians([home, home + move_deg]), profile.velocity_max_rad_s, profile.acceleration_max_rad_s2, 0.2
         )
-        hw.run_trajectory(traj, math.radians(0.05))
+        hw.trajectory_queue.run(traj, math.radians(0.05))
         if stop_after_s is not None:
             time.sleep(stop_after_s)
-            hw.stop_trajectory()
+            hw.trajectory_queue.stop()
         deadline = time.monotonic() + 10
         while time.monotonic() < deadline:
             st = hw.read(0)

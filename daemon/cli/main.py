@@ -41,6 +41,7 @@ from daemon.core.plan import AcaSettings
 from daemon.core.scene import default_scene, load_scene
 from daemon.core.wire import plan_to_dict
 from mk2spec.errors import InputError, PickdError
+from mk2spec.motion import MotionKind
 from mk2spec.robot import default_profile, load_profile
 
 
@@ -214,7 +215,7 @@ def _print_plan(plan: PickPlan, label: str, out) -> None:
     print("waypoints (deg):", file=out)
     for i, w in enumerate(traj.waypoints_rad):
         print(f"  {i + 1:2d} {fmt(w)}", file=out)
-    if hasattr(traj, "stops"):  # smooth: one motion through the via points
+    if traj.kind is MotionKind.SMOOTH:  # one motion through the via points
         path = traj.segments[0].path
         radii = ", ".join(f"{r:.3f}" for r in path.radii[1:-1])
         print(

@@ -32,6 +32,7 @@ from daemon.core.smooth import SmoothTrajectory, blend_corners, build_path, time
 from daemon.core.timing import Trajectory, direct_lower_bound_s, time_path
 from daemon.core.topp import parameterize
 from mk2spec.errors import InputError, InvalidConfigurationError, NoPathError
+from mk2spec.motion import MotionKind
 from mk2spec.robot.kinematics import PickerIk
 from mk2spec.robot.profile import RobotProfile
 
@@ -234,7 +235,7 @@ class PickPlanner:
         # A blended path's straight pieces are parts of the polygon's lines: the whole lines are
         # what the planner certified (a part's ends need not keep the full margin, the line's do).
         curves = [(f"line {k + 1}", Curve.line(wp[k], wp[k + 1])) for k in range(len(wp) - 1)]
-        if hasattr(trajectory, "stops"):
+        if trajectory.kind is MotionKind.SMOOTH:
             path = trajectory.segments[0].path
             blended = [k for k in range(1, len(wp) - 1) if path.radii[k] > 0]  # in the order of the blends
             blends = [piece for piece in path.pieces if piece.blend]

@@ -24,6 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from daemon.core.topp import PathGrid, PathTiming
+from mk2spec.motion import MotionKind
 
 _MIN_RADIUS = 1e-3  # rad of arc length: below this a blend buys nothing; the arm stops at the corner
 _HALVINGS = 6
@@ -206,6 +207,7 @@ class SmoothTrajectory:
     segments: tuple[CurveSegment, ...]
     settle_s: float
     start_times_s: np.ndarray
+    kind = MotionKind.SMOOTH  # mk2spec.motion.Motion
 
     @property
     def motion_time_s(self) -> float:

@@ -34,6 +34,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from mk2spec.motion import MotionKind
+
 BANG_BANG = "bang-bang"
 BANG_OFF_BANG = "bang-off-bang"
 LINE_LIMITED = "line-limited"
@@ -136,6 +138,21 @@ class SegmentTiming:
     @property
     def end_rad(self) -> np.ndarray:
         return self.start_rad + self.delta_rad
+
+    @property
+    def peak_velocity_rad_s(self) -> np.ndarray:
+        """Per joint: |delta| s'max (eq. 10: every joint moves in proportion along the line)."""
+        return np.abs(self.delta_rad) * self.path_velocity_peak_1_s
+
+    @property
+    def peak_acceleration_rad_s2(self) -> np.ndarray:
+        return np.abs(self.delta_rad) * self.path_acceleration_1_s2
+
+    def sample_q(self, t_s) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """q, q', q'' (k, dof) at times t (eq. 10: Theta^k + s(t) delta), and s, s' there."""
+        s, sd, sdd = self.sample_s(np.atleast_1d(np.asarray(t_s, dtype=float)))
+        d = self.delta_rad
+        return self.start_rad + s[:, None] * d, sd[:, None] * d, sdd[:, None] * d, s, sd
 
     @property
     def line_cost_s(self) -> float:
@@ -254,6 +271,12 @@ class Trajectory:
     segments: tuple[SegmentTiming, ...]
     settle_s: float
     start_times_s: np.ndarray  # start of each segment
+    kind = MotionKind.STOPS  # mk2spec.motion.Motion
+
+    @property
+    def stops(self) -> tuple[int, ...]:
+        """Every via point: the paper's arm comes to rest at each."""
+        return tuple(range(1, len(self.waypoints_rad) - 1))
 
     @property
     def motion_time_s(self) -> float:

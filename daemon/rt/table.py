@@ -24,7 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from daemon.core.timing import Trajectory
+from mk2spec.motion import Motion, MotionKind
 
 
 class CurveStop:
@@ -126,7 +126,7 @@ class SetpointTable:
 AHEAD_S = 0.040  # the look-ahead: under the simulated MK2's 50 ms watchdog, over the stalls seen (~33 ms)
 
 
-def build_table(trajectory: Trajectory, period_s: float, ahead_s: float = AHEAD_S) -> SetpointTable:
+def build_table(trajectory: Motion, period_s: float, ahead_s: float = AHEAD_S) -> SetpointTable:
     """Sample every segment of the trajectory on the loop's grid (vectorised, once per plan), with
     `ahead_s` of look-ahead rows after each line's end."""
     if not period_s > 0:
@@ -135,22 +135,13 @@ def build_table(trajectory: Trajectory, period_s: float, ahead_s: float = AHEAD_
         raise ValueError(f"setpoint table: ahead_s must be >= 0 s, got {ahead_s}")
     ahead_rows = math.ceil(ahead_s / period_s - 1e-9)
     out = []
+    smooth = trajectory.kind is MotionKind.SMOOTH  # its stop runs on its curve (CurveStop)
     for seg in trajectory.segments:
         rows = max(1, math.ceil(seg.duration_s / period_s - 1e-9))  # every tau = k * period < t^k
         tau = np.arange(rows) * period_s
         delta = seg.delta_rad
-        if hasattr(seg, "sample_q"):  # a smooth motion (daemon.core.smooth): sampled along its path
-            q, qd, qdd, s, sd = seg.sample_q(tau)
-            arrays = [np.ascontiguousarray(q), np.ascontiguousarray(qd), np.ascontiguousarray(qdd), s, sd]
-        else:
-            s, sd, sdd = seg.sample_s(tau)
-            arrays = [
-                np.ascontiguousarray(s[:, None] * delta + seg.start_rad),
-                np.ascontiguousarray(sd[:, None] * delta),
-                np.ascontiguousarray(sdd[:, None] * delta),
-                s.copy(),
-                sd.copy(),
-            ]
+        q, qd, qdd, s, sd = seg.sample_q(tau)
+        arrays = [np.ascontiguousarray(q), np.ascontiguousarray(qd), np.ascontiguousarray(qdd), s.copy(), sd.copy()]
         dof = delta.shape[0]
         held = np.zeros((ahead_rows, 3 * dof))
         held[:, :dof] = seg.end_rad
@@ -164,8 +155,8 @@ def build_table(trajectory: Trajectory, period_s: float, ahead_s: float = AHEAD_
                 delta.copy(),
                 seg.end_rad.copy(),
                 float(seg.duration_s),
-                float(getattr(seg, "path_acceleration_1_s2", 0.0)),
-                CurveStop.of(seg) if hasattr(seg, "sample_q") else None,
+                0.0 if smooth else float(seg.path_acceleration_1_s2),
+                CurveStop.of(seg) if smooth else None,
                 packed,
             )
         )

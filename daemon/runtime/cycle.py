@@ -34,6 +34,7 @@ from pathlib import Path
 from typing import Any
 
 from daemon.core.cycle import CycleSettings, FruitCycle
+from daemon.rt.outcomes import Refusal
 from daemon.runtime.cycle_chain import ChainedPick
 from daemon.runtime.record import RunRecorder
 from daemon.runtime.state import RequestError
@@ -509,7 +510,7 @@ class CycleRunner(ChainedPick):
             except RequestError as exc:
                 # A run ends at rest, but the velocity estimate dithers by a count: the tick may
                 # judge the next tick "not at rest" for a moment. Only that is waited out.
-                if "not at rest" not in str(exc) or time.monotonic() > deadline:
+                if exc.refusal is not Refusal.NOT_AT_REST or time.monotonic() > deadline:
                     raise
                 time.sleep(0.02)
         return self._note_grip(report, action, result, computed_s)

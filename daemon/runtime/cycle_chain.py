@@ -1,4 +1,4 @@
-"""The pick cycle on a controller that queues steps (program mode on the MK2, `queues_steps`):
+"""The pick cycle on a controller that queues steps (program mode on the MK2, `Hardware.trajectory_queue`):
 every step of a fruit goes onto the controller's queue at once, and the next fruit's too as soon
 as its plan is ready and this fruit is grasped, so the controller runs transfer, approach,
 close, detach, retreat, to-drop, open and the next transfer back to back, with no word from the

@@ -7,6 +7,7 @@ from enum import StrEnum
 from pathlib import Path
 
 from daemon.rt import messages as m
+from daemon.rt.outcomes import Refusal
 from mk2spec.errors import PickdError
 
 
@@ -21,9 +22,10 @@ class State(StrEnum):
 class RequestError(PickdError):
     """A request the supervisor refuses now (busy, fault, stale plan); `code` for the API."""
 
-    def __init__(self, code: str, message: str):
+    def __init__(self, code: str, message: str, refusal: Refusal | None = None):
         super().__init__(message)
         self.code = code
+        self.refusal = refusal  # the tick's own code, where the tick refused it
 
 
 @dataclass(frozen=True)

@@ -32,6 +32,7 @@ from daemon.core.scene import Scene
 from daemon.rt import messages as m
 from daemon.rt.executor import Setpoint
 from daemon.rt.link import RtGone
+from daemon.rt.outcomes import Refusal
 from daemon.rt.stats import TickStats
 from daemon.rt.table import build_table
 from daemon.runtime.cycle import CycleRunner, CycleRunSettings
@@ -364,7 +365,7 @@ class Supervisor(RtFollower):
                 raise RequestError("fault", f"gripper {action} refused: in FAULT ({self.fault_reason}); reset first")
         reply = self._request(lambda rid: m.Grip(rid, action, queued), 2.0, f"accept the gripper's {action}")
         if not reply.get("accepted"):
-            raise RequestError("busy", f"gripper {action} refused: {reply.get('reason')}")
+            raise RequestError("busy", f"gripper {action} refused: {reply.get('reason')}", reply.get("code"))
         return reply["request_id"]
 
     def wait_grip(self, request_id: int, action: str, timeout_s: float) -> dict[str, Any]:
@@ -486,7 +487,8 @@ class Supervisor(RtFollower):
         reply = self._request(lambda rid: m.Reset(rid), 15.0, "handle the reset")
         if not reply.get("ok"):
             reason = reply.get("reason") or "reset refused"
-            raise RequestError("not_at_rest" if "not at rest" in reason else "reset_refused", reason)
+            code = reply.get("code")
+            raise RequestError("not_at_rest" if code is Refusal.NOT_AT_REST else "reset_refused", reason, code)
         with self._lock:  # the tick's answer made the state IDLE before it woke us (on_rt_event)
             return {"state": self.visible_state.value, "reset": True}
 

@@ -41,6 +41,14 @@ OUT_BACKLOG_MAX = 4 * wire.SETPOINT_BYTES  # bytes the tick may be behind the po
 CHECKSUM_RETRIES = 3  # a command refused for its checksum was not executed: send it again, this often
 
 
+class ControllerRefused(HardwareError):
+    """The controller answered a command '*** ...': it was not taken; `refusal` says what kind."""
+
+    def __init__(self, message: str, refusal: wire.Refusal):
+        super().__init__(message)
+        self.refusal = refusal
+
+
 class Mk2Gripper(EndEffector):
     """The MK2 controller's gripper output: a G frame in stream mode, OPEN / CLOSE in program
     mode; its state (the `gg` field) comes in every state frame and poll answer."""
@@ -250,7 +258,7 @@ class Mk2SerialHardware(LinkEvents, Hardware):
             self.counts["naks"] += 1
             self._report("naks", last_good_seq=msg.seq)
         elif isinstance(msg, wire.Garbled):
-            key = "bad_checksum" if "checksum" in msg.reason else "garbled"
+            key = "bad_checksum" if msg.bad_checksum else "garbled"
             self.counts[key] += 1
             self._report(key, reason=msg.reason)
         elif isinstance(msg, wire.ErrorLine):
@@ -342,7 +350,7 @@ class Mk2SerialHardware(LinkEvents, Hardware):
         replies: list[list[str] | None] = [[] for _ in commands]
         todo, in_flight = deque(range(len(commands))), deque()  # in flight: [index, first *** error]
         retries = Counter()
-        refused: str | None = None
+        refused: ControllerRefused | None = None
         while todo or in_flight:
             if refused is not None:
                 for i in todo:
@@ -367,25 +375,31 @@ class Mk2SerialHardware(LinkEvents, Hardware):
                 self.counts["timeouts"] += 1
                 self._late_replies = len(in_flight)
                 if refused is not None:  # a line joined to the refused one owes no answer of its own
-                    raise HardwareError(refused) from None
+                    raise refused from None
                 late = commands[in_flight[0][0]]
                 raise HardwareError(f"mk2: no reply to {late!r} within {timeout_s:.1f} s") from None
             head = in_flight[0]
             if isinstance(msg, wire.ErrorLine):
-                head[1] = head[1] or msg.text
+                head[1] = head[1] or msg
             elif isinstance(msg, wire.Prompt):
                 i, error = in_flight.popleft()
                 if prompt_times is not None:
                     prompt_times.append(time.monotonic())
                 # Refused for its checksum (noise on the way up, or noise that took the '*' off
                 # the line): never executed, so it goes out again.
-                if error in ("BAD CHECKSUM", "CHECKSUM REQUIRED") and retries[i] < CHECKSUM_RETRIES:
+                retry = error is not None and error.refusal in (
+                    wire.Refusal.BAD_CHECKSUM,
+                    wire.Refusal.CHECKSUM_REQUIRED,
+                )
+                if retry and retries[i] < CHECKSUM_RETRIES:
                     retries[i] += 1  # line noise on the way up: not executed, so send it again
                     self.counts["checksum_retries"] += 1
                     self._report("checksum_retries", command=commands[i])
                     todo.appendleft(i)
                 elif error is not None:
-                    refused = refused or f"mk2: {commands[i]!r} refused: *** {error}"
+                    refused = refused or ControllerRefused(
+                        f"mk2: {commands[i]!r} refused: *** {error.text}", error.refusal
+                    )
                 elif answered is not None and commands[i] in answered:
                     answered[commands[i]]()
             elif isinstance(msg, wire.Text) and msg.text == commands[head[0]]:
@@ -393,7 +407,7 @@ class Mk2SerialHardware(LinkEvents, Hardware):
             elif isinstance(msg, (wire.Done, wire.Text)):
                 replies[head[0]].append("Done." if isinstance(msg, wire.Done) else msg.text)
         if refused is not None:
-            raise HardwareError(refused)
+            raise refused
         return replies
 
     def _before_command(self) -> None:

@@ -35,7 +35,8 @@ from hal.base import (
     LifecycleError,
     ProgramProgress,
 )
-from hal.mk2.driver import Mk2SerialHardware
+from hal.mk2.driver import ControllerRefused, Mk2SerialHardware
+from hal.parts import TrajectoryQueue
 from mk2spec import protocol as wire
 from mk2spec.spline import RATE_MARGIN, SplineMotion, hermite_sample, needed_at_s, peak_rates
 
@@ -43,7 +44,6 @@ from mk2spec.spline import RATE_MARGIN, SplineMotion, hermite_sample, needed_at_
 # (a DIMP costs a round trip on the line; MOVES names the points it runs, 1..n).
 VECTOR_POINTS = 48
 IDLE_VECTORS = 2  # vectors of a bank defined while idle (a motion's first segments)
-HALTED = "QUEUE HALTED"  # the controller's refusal after a queued close ended empty, until CLRBUF
 UPLOAD_WINDOW = 4  # program-mode commands in flight: ~160 bytes, within an ACL controller's input buffer
 # Banks of vectors (A1, A2, ... B1, ...): the running program's and up to seven staged ahead of it,
 # so the line keeps uploading the motions to come while the arm runs (at 9600 baud a motion's
@@ -100,10 +100,7 @@ class _QueuedGrip:
 
 def _profile_q(seg, t: np.ndarray) -> np.ndarray:
     """The planned position at times t: (k, axes) rad."""
-    if hasattr(seg, "sample_q"):  # a smooth motion: one continuous motion through its points
-        return seg.sample_q(t)[0]
-    s, _, _ = seg.sample_s(t)
-    return seg.start_rad + s[:, None] * seg.delta_rad
+    return seg.sample_q(t)[0]
 
 
 def _points_at(seg, rad_per_count: np.ndarray, n: int) -> np.ndarray:
@@ -202,8 +199,7 @@ def stream_prefix(
 
 class Mk2ProgramHardware(Mk2SerialHardware):
     mode = "program"
-    streams_setpoints = False
-    queues_steps = True  # motions and gripper actions queue on the controller (QGRIP, "Chaining")
+    setpoint_sink = None  # the controller runs the motions: its trajectory_queue (QGRIP, "Chaining")
 
     def __init__(
         self,
@@ -240,6 +236,7 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         self._line_factors: deque = deque(maxlen=5)  # the last uploads' time / nominal time
         self._abort_answered_s = 0.0  # the last A's answer (inf: an A on its way)
         super().__init__(profile, url=url, baud=baud, mode=mode, **kw)
+        self.trajectory_queue = TrajectoryQueue(self)
         if not point_interval_s > 0:
             raise ValueError(f"hal.mk2.point_interval_s: expected > 0 s, got {point_interval_s}")
         if not point_interval_s <= max_point_interval_s <= 1.0:
@@ -324,7 +321,7 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         # before the next command). Either way nothing more answers it: the next command need not
         # wait out the reply timeout, a silence the controller's host watchdog (0.5 s on an MK2)
         # would count on top of the upload's own.
-        if isinstance(msg, wire.Garbled) and msg.reason.startswith("program state"):
+        if isinstance(msg, wire.Garbled) and msg.looks_like is wire.LineKind.PROGRAM_STATE:
             self._poll_sent_t, self._late_replies = None, 0
         elif isinstance(msg, wire.Prompt):
             if self._late_replies:
@@ -714,7 +711,7 @@ class Mk2ProgramHardware(Mk2SerialHardware):
     def _halted(self, program: _Program, exc: HardwareError, queued: bool) -> bool:
         """Whether `exc` is a queued MOVES refused behind a close that ended empty: then the
         program is dropped (the daemon drops it too)."""
-        if not (queued and HALTED in str(exc)):
+        if not (queued and isinstance(exc, ControllerRefused) and exc.refusal is wire.Refusal.QUEUE_HALTED):
             return False
         program.aborted = program.halted = True
         self._report("queue_halted", level="info", refused="MOVES")
@@ -906,7 +903,7 @@ class Mk2ProgramHardware(Mk2SerialHardware):
                 self._next_index += 1
             ok = True
         except HardwareError as exc:
-            if HALTED not in str(exc):
+            if not (isinstance(exc, ControllerRefused) and exc.refusal is wire.Refusal.QUEUE_HALTED):
                 raise
             grip.aborted = True  # a queued close ended empty: the daemon drops it too
             self._report("queue_halted", level="info", refused="QGRIP")

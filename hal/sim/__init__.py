@@ -14,6 +14,7 @@ import numpy as np
 
 from hal.base import Hardware, HardwareError, JointCommand, JointState
 from hal.end_effector import EndEffector, GripperState
+from hal.parts import SetpointSink
 from mk2spec.model import Injection, Mk2Model, SimParams
 
 
@@ -49,7 +50,8 @@ class ModelGripper(EndEffector):
 
 class SimHardware(Hardware):
     backend = "sim"
-    takes_ahead = True  # the model buffers the look-ahead, as the fieldbus's controller does
+    # the model buffers the look-ahead rows (40 ms), as the fieldbus's controller does
+    setpoint_sink = SetpointSink(span_s=0.040)
 
     def __init__(self, profile, initial_deg=None, **params):
         super().__init__(profile)

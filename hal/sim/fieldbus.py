@@ -34,6 +34,7 @@ import numpy as np
 
 from hal.base import Hardware, HardwareError, JointCommand, JointState
 from hal.end_effector import EndEffector, GripperState
+from hal.parts import SetpointSink
 from hal.sim import sim_params
 from mk2spec.fieldbus import (
     AHEAD_ROWS_MAX,
@@ -69,7 +70,8 @@ class FieldbusGripper(EndEffector):
 
 class SimFieldbusHardware(Hardware):
     backend = "sim"
-    takes_ahead = True  # the simulated drive buffers the look-ahead: a stalled host does not stop the line
+    # the simulated drive buffers the look-ahead rows (40 ms): a stalled host does not stop the line
+    setpoint_sink = SetpointSink(span_s=0.040)
 
     def __init__(
         self,

@@ -1,0 +1,148 @@
+"""How the tick drives a motion, one strategy per kind of hardware:
+
+- `StreamingRuns` (a hardware with a setpoint sink): every tick takes its row of the run's
+  setpoint table (or the hold position) and writes it, with the look-ahead rows the sink holds;
+  the run has arrived when its setpoints are at the goal and the measured arm within the band.
+- `ProgramRuns` (a hardware with a trajectory queue, the MK2 in program mode): the whole motion
+  goes to the controller at the start (limits checked there, before anything is sent); each tick
+  reads the latest polled state, whose reference is what the controller was to follow at the
+  instant of the sample, and whose progress stamps say when the motion started and arrived.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from daemon.rt import messages as m
+from daemon.rt.executor import Executor, Phase, ProgramExecutor, Setpoint, SettleTimeout
+from daemon.rt.steps import RtRun, goal_counts
+from hal import HardwareError, JointCommand, JointState, Lifecycle, LimitViolation
+
+if TYPE_CHECKING:
+    from daemon.rt.controller import RtController
+
+
+class StreamingRuns:
+    reports_end = True  # the stop until at rest was seen every period
+
+    def __init__(self, ctrl: RtController):
+        self._ctrl = ctrl
+        sink = ctrl.hal.setpoint_sink
+        self._takes_ahead = sink is not None and sink.takes_ahead
+        self._period_ns = int(round(ctrl.settings.period_s * 1e9))
+
+    def make(self, cmd: m.Execute, now_ns: int) -> RtRun:
+        ctrl = self._ctrl
+        ex = Executor(cmd.trajectory, ctrl.settings.settle_timeout_s, table=cmd.table)
+        ex.start(now_ns * 1e-9)
+        return RtRun(cmd.run_id, cmd.plan_id, ex, goal_counts(ctrl.profile, cmd.trajectory), now_ns)
+
+    def begin(self, run: RtRun, cmd: m.Execute) -> None:
+        """Nothing: the run's first row goes out with this tick's write."""
+
+    def setpoint(self, run: RtRun, now_ns: int) -> Setpoint:
+        ctrl = self._ctrl
+        in_position = ctrl.last_state.in_position if ctrl.last_state else False
+        try:
+            return run.executor.step(now_ns * 1e-9, in_position)
+        except SettleTimeout as exc:
+            ctrl.fault(str(exc))
+            return run.executor.step(now_ns * 1e-9, False)
+
+    def write(self, run: RtRun | None, sp: Setpoint, now_ns: int) -> None:
+        ctrl = self._ctrl
+        if ctrl.hal.lifecycle != Lifecycle.ACTIVE:
+            return
+        try:
+            ahead = sp.ahead if self._takes_ahead else None
+            ctrl.hal.write(
+                JointCommand(sp.position_rad, sp.velocity_rad_s, sp.acceleration_rad_s2, now_ns, ahead, self._period_ns)
+            )
+            ctrl.last_setpoint = sp
+            ctrl.hold_rad = sp.position_rad
+        except LimitViolation as exc:
+            ctrl.fault(f"limit: {exc}")
+            if run is not None:
+                run.executor.phase = Phase.DONE  # nothing more leaves the daemon; the controller holds
+        except HardwareError as exc:
+            ctrl.fault(f"hardware: {exc}", hardware=True)
+            if run is not None:
+                run.executor.phase = Phase.DONE
+
+    def follow(self, run: RtRun, st: JointState | None, sp: Setpoint, now_ns: int) -> Setpoint:
+        return sp  # the setpoint written is the reference
+
+    def arrival(self, run: RtRun, st: JointState, now_ns: int) -> None:
+        band_arrival(self._ctrl, run, st, now_ns)
+
+
+def band_arrival(ctrl: RtController, run: RtRun, st: JointState, now_ns: int) -> None:
+    """Arrived: the setpoints at the goal and the measured arm within the band. Not before the
+    setpoints got there: the arm passing within the band while still decelerating (~19 ms early
+    at 0.05 deg) is not an arrival."""
+    band_rad = math.radians(ctrl.settings.arrival_tolerance_deg)
+    arrived = run.executor.reference_at_goal and bool(
+        (np.abs(st.position_rad - run.executor.goal_rad) <= band_rad).all()
+    )
+    run.arrival_ns = (run.arrival_ns or now_ns) if arrived else None
+
+
+class ProgramRuns:
+    reports_end = False  # seen through the polls only: link latency more than the arm's
+
+    def __init__(self, ctrl: RtController):
+        self._ctrl = ctrl
+        self._queue = ctrl.hal.trajectory_queue
+
+    def make(self, cmd: m.Execute, now_ns: int) -> RtRun:
+        ctrl = self._ctrl
+        ex = ProgramExecutor(cmd.trajectory, ctrl.settings.settle_timeout_s)
+        ex.start(now_ns * 1e-9)
+        return RtRun(cmd.run_id, cmd.plan_id, ex, goal_counts(ctrl.profile, cmd.trajectory), now_ns)
+
+    def begin(self, run: RtRun, cmd: m.Execute) -> None:
+        """The whole path goes to the controller now (limits checked: a refusal is a fault)."""
+        ctrl = self._ctrl
+        try:
+            self._queue.run(cmd.trajectory, math.radians(ctrl.settings.arrival_tolerance_deg), key=cmd.plan_id)
+        except LimitViolation as exc:
+            ctrl.fault(f"limit: {exc}")
+            run.executor.phase = Phase.DONE
+        except HardwareError as exc:
+            ctrl.fault(f"hardware: {exc}", hardware=True)
+            run.executor.phase = Phase.DONE
+
+    def setpoint(self, run: RtRun, now_ns: int) -> Setpoint:
+        ctrl = self._ctrl
+        return ctrl.last_setpoint or Setpoint(ctrl.hold_rad, ctrl.zero, ctrl.zero, 0, Phase.SEGMENT)
+
+    def write(self, run: RtRun | None, sp: Setpoint, now_ns: int) -> None:
+        """Nothing: the controller runs the motion itself."""
+
+    def follow(self, run: RtRun, st: JointState | None, sp: Setpoint, now_ns: int) -> Setpoint:
+        """The reference the controller follows, from its report."""
+        ctrl = self._ctrl
+        try:
+            sp = run.executor.follow(now_ns * 1e-9, st)
+        except SettleTimeout as exc:
+            ctrl.fault(str(exc))
+            sp = run.executor.follow(now_ns * 1e-9, st)
+        ctrl.last_setpoint = sp
+        if st is not None and st.program is not None and st.program.started_ns is not None:
+            run.start_ns = st.program.started_ns  # motion time counts from the controller's start
+        return sp
+
+    def arrival(self, run: RtRun, st: JointState, now_ns: int) -> None:
+        """The controller's own arrival stamp (the band, for a state that carries no progress)."""
+        if st.program is None:
+            band_arrival(self._ctrl, run, st, now_ns)
+            return
+        if not run.executor.done or run.arrival_ns is None:
+            # Kept once the motion is over: a later poll may not show it finished (the in-position
+            # bit flickers while the arm comes to rest) and reports no stamp.
+            run.arrival_ns = st.program.arrived_ns
+        if run.queued and st.program.waited_s is not None:
+            run.waited_s = st.program.waited_s

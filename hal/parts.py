@@ -1,0 +1,94 @@
+"""What a hardware can do, as parts it has (ros2_control's exported interfaces; python-can's
+optional `BusABC` features): the real-time side asks `hw.setpoint_sink is None`,
+`hw.trajectory_queue is None`, `hw.end_effector is None`, never a flag or `hasattr`.
+
+- `SetpointSink`: the hardware takes a setpoint every tick (`Hardware.write`), and its controller
+  holds `span_s` of the future after it (the rows of `JointCommand.ahead`; 0: the setpoint alone).
+- `TrajectoryQueue`: program mode. The controller runs whole timed motions itself (the MK2 at
+  9600 baud, as in the paper), and queues them, with gripper actions, behind each other: it
+  starts an item the moment the one before it is done, with no word from the host. The part
+  checks the lifecycle and the limits of every motion before the backend's hooks send anything.
+
+A hardware has exactly one of the first two: a controller either follows the tick's setpoints or
+runs the motions it was given.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Protocol
+
+from hal.lifecycle import Lifecycle
+
+if TYPE_CHECKING:
+    from hal.base import Hardware
+    from mk2spec.motion import Motion
+
+
+@dataclass(frozen=True)
+class SetpointSink:
+    """A controller that follows a setpoint every tick and holds `span_s` of the rows after it."""
+
+    span_s: float = 0.0
+
+    @property
+    def takes_ahead(self) -> bool:
+        return self.span_s > 0.0
+
+
+class ProgramController(Protocol):
+    """What a program-mode backend implements; the TrajectoryQueue calls it only after its checks."""
+
+    def _on_run_trajectory(self, trajectory: Motion, arrival_tolerance_rad: float, key: str | None) -> None: ...
+    def _on_queue_trajectory(self, trajectory: Motion, arrival_tolerance_rad: float, key: str | None) -> None: ...
+    def _on_stage_trajectory(self, key: str, trajectory: Motion) -> None: ...
+    def _on_follow_trajectory(self, key: str) -> None: ...
+    def _on_drop_queued(self) -> None: ...
+    def _on_stop_trajectory(self) -> None: ...
+
+
+class TrajectoryQueue:
+    """The program-mode part of a hardware. Every call returns at once; `Hardware.read` reports
+    the progress of the motion the daemon follows (`JointState.program`)."""
+
+    def __init__(self, hw: Hardware):
+        self._hw = hw
+
+    def run(self, trajectory: Motion, arrival_tolerance_rad: float, key: str | None = None) -> None:
+        """Hand the timed motion to the controller, which runs it on its own; LimitViolation
+        (nothing sent) when a waypoint or a segment's peak velocity or acceleration breaks the
+        profile. `key`: the one it was staged under, if any."""
+        hw = self._checked(trajectory)
+        hw._guarded(hw._on_run_trajectory, trajectory, arrival_tolerance_rad, key)
+
+    def queue(self, trajectory: Motion, arrival_tolerance_rad: float, key: str | None = None) -> None:
+        """Behind everything queued on the controller, which starts it the moment the item
+        before it is done; read() reports on it once `follow(key)` says so. Same checks as run."""
+        hw = self._checked(trajectory)
+        hw._guarded(hw._on_queue_trajectory, trajectory, arrival_tolerance_rad, key)
+
+    def stage(self, key: str, trajectory: Motion) -> None:
+        """Send a planned motion's points ahead (while another runs), so that run(..., key) only
+        has to start it. Same checks as run."""
+        hw = self._checked(trajectory)
+        hw._guarded(hw._on_stage_trajectory, key, trajectory)
+
+    def follow(self, key: str) -> None:
+        """A queued motion is the daemon's current one now: read() reports its progress."""
+        self._hw._guarded(self._hw._on_follow_trajectory, key)
+
+    def drop_queued(self) -> None:
+        """The controller dropped what was queued (a close that ended empty halts its queue)."""
+        self._hw._guarded(self._hw._on_drop_queued)
+
+    def stop(self) -> None:
+        """The controller stops along the current line and drops the rest of its queue."""
+        hw = self._hw
+        hw._require(Lifecycle.ACTIVE, Lifecycle.ERROR)
+        hw._guarded(hw._on_stop_trajectory)
+
+    def _checked(self, trajectory: Motion) -> Hardware:
+        hw = self._hw
+        hw._require(Lifecycle.ACTIVE)
+        hw.check_motion(trajectory)
+        return hw
