@@ -18,7 +18,7 @@ import time
 
 import numpy as np
 
-from bench.steal import TICK_S, steal_s, steal_ticks
+from tests.support.steal import TICK_S, steal_s, steal_ticks
 
 
 def main() -> None:

@@ -37,9 +37,9 @@ import threading
 import time
 from pathlib import Path
 
-from bench.hogs import cpu_hogs
 from daemon.cli.client import Client, DaemonError, DaemonUnreachable
 from daemon.cli.daemon_verbs import wait_for_socket
+from tests.support.hogs import cpu_hogs
 
 BIN = Path(sys.executable).parent
 

@@ -14,10 +14,10 @@ import sys
 import tempfile
 from pathlib import Path
 
-from bench.hogs import cpu_hogs
 from bench.loop import firmware_on_pty, pickd
 from daemon.cli.client import Client
 from daemon.cli.daemon_verbs import wait_for_motion
+from tests.support.hogs import cpu_hogs
 
 
 def main() -> None:

@@ -23,10 +23,10 @@ import threading
 import time
 from pathlib import Path
 
-from bench.hogs import cpu_hogs
 from bench.loop import pickd
 from daemon.cli.client import Client, DaemonError
 from daemon.cli.daemon_verbs import wait_for_motion
+from tests.support.hogs import cpu_hogs
 
 
 def _client(port: int, stop: threading.Event, counts: dict) -> None:

@@ -24,10 +24,14 @@ from daemon.rt.loop import RealTimeLoop
 from daemon.runtime.record import read_records
 from daemon.service.notify import Notifier
 from daemon.service.retention import prune_records
-from tests.daemon_proc import DaemonProcess
+from tests.support.processes import DaemonProcess
+
+pytestmark = pytest.mark.hil
 
 REPO = Path(__file__).resolve().parent.parent
-ROOT_ONLY = pytest.mark.skipif(os.geteuid() != 0, reason="needs root to create users and groups")
+def ROOT_ONLY(test):  # noqa: N802 - a marker
+    """Needs root to create users and groups: marked `root`, skipped for anyone else."""
+    return pytest.mark.root(pytest.mark.skipif(os.geteuid() != 0, reason="needs root to create users and groups")(test))
 
 
 class NotifySocket:

@@ -9,7 +9,7 @@ from daemon.runtime.record import iter_topic, read_records
 from daemon.runtime.state import RequestError, State
 from mk2spec.errors import InputError
 from mk2spec.robot.kinematics import Kinematics
-from tests.rig import SimRig
+from tests.support.rig import SimRig
 
 
 @pytest.fixture

@@ -11,12 +11,15 @@ import socket
 import time
 
 import numpy as np
+import pytest
 
-from bench.fuzzing import hostile_request, mutate, request_id
 from firmware_sim.controller import Mk2Controller
 from mk2spec import protocol as wire
 from mk2spec.robot import default_profile
-from tests.daemon_proc import DaemonProcess
+from tests.support.fuzzing import hostile_request, mutate, request_id
+from tests.support.processes import DaemonProcess
+
+pytestmark = pytest.mark.hil
 
 ERROR_CODES = {
     "malformed",

@@ -12,8 +12,10 @@ import time
 import numpy as np
 import pytest
 
-from bench.hogs import cpu_hogs
-from tests.daemon_proc import BIN, DaemonProcess, FirmwareProcess
+from tests.support.hogs import cpu_hogs
+from tests.support.processes import BIN, DaemonProcess, FirmwareProcess
+
+pytestmark = pytest.mark.hil
 
 
 class CanFirmware(FirmwareProcess):

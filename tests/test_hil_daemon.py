@@ -10,7 +10,9 @@ import pytest
 from mcap.reader import make_reader
 
 from daemon.runtime.record import iter_topic, read_records
-from tests.daemon_proc import DaemonProcess
+from tests.support.processes import DaemonProcess
+
+pytestmark = pytest.mark.hil
 
 
 @pytest.fixture

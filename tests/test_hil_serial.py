@@ -15,10 +15,12 @@ import numpy as np
 import pytest
 import serial
 
-from bench.hogs import cpu_hogs
 from mk2spec import protocol as wire
 from mk2spec.robot import default_profile as d_profile
-from tests.daemon_proc import DaemonProcess, FirmwareProcess
+from tests.support.hogs import cpu_hogs
+from tests.support.processes import DaemonProcess, FirmwareProcess
+
+pytestmark = pytest.mark.hil
 
 
 class Firmware(FirmwareProcess):

@@ -15,6 +15,8 @@ from mk2spec.robot import default_profile
 from mk2spec.spline import needed_at_s
 from tests.test_hil_serial import REPLY_TIMEOUT_S, Firmware
 
+pytestmark = pytest.mark.hil
+
 MOVE_DEG = [100, 20, -30, 60, 90]  # from home: 1.9 s, 49 points 40 ms apart
 
 

@@ -17,7 +17,9 @@ from hal import HardwareError, JointCommand
 from hal.mk2.driver import OUT_BACKLOG_MAX, Mk2SerialHardware
 from hal.mk2.program import open_mk2
 from mk2spec import protocol as wire
-from tests.daemon_proc import FirmwareProcess
+from tests.support.processes import FirmwareProcess
+
+pytestmark = pytest.mark.hil
 
 PERIOD_S = 1 / 200
 

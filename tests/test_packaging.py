@@ -10,6 +10,10 @@ import sys
 import zipfile
 from pathlib import Path
 
+import pytest
+
+pytestmark = pytest.mark.packaging
+
 REPO = Path(__file__).resolve().parent.parent
 
 

@@ -4,12 +4,12 @@ import re
 import numpy as np
 import pytest
 
-from bench.hogs import cpu_hogs
 from daemon.core.pick import CartesianTarget, FruitTarget, JointTarget, PickPlanner
 from daemon.core.plan import AcaSettings, remove_waypoints
 from daemon.core.scenegen import aisle_scene, greenhouse_scene
 from mk2spec.errors import InputError, InvalidConfigurationError, NoPathError
 from tests.conftest import dense_min_distance
+from tests.support.hogs import cpu_hogs
 
 
 def _assert_dense_free(planner, path):
@@ -149,6 +149,7 @@ def _failures(planner, profile, seeds=10) -> list[str]:
     return out
 
 
+@pytest.mark.realtime
 def test_the_budget_counts_the_planners_own_cpu_time(profile):
     """Four CPU hogs take most of both cores: a budget of CPU time is spent by the planner alone,
     however long the wall clock runs meanwhile (an aisle scene: every direct line blocked)."""

@@ -18,8 +18,8 @@ from daemon.core.scene import default_scene
 from daemon.runtime.record import SCHEMAS, iter_topic, read_records
 from mk2spec.robot import default_profile
 from mk2spec.robot.kinematics import Kinematics
-from tests.rig import SimRig
-from tests.tf_chain import chain
+from tests.support.rig import SimRig
+from tests.support.tf_chain import chain
 
 PROFILE = default_profile()
 FOXGLOVE = {"/tf": FrameTransforms, "/scene": SceneUpdate, "/log": Log}

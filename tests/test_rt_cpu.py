@@ -10,7 +10,9 @@ from pathlib import Path
 import pytest
 
 from daemon.rt.cpus import real_time_cpu
-from tests.daemon_proc import DaemonProcess
+from tests.support.processes import DaemonProcess
+
+pytestmark = pytest.mark.realtime
 
 CPUS = os.sched_getaffinity(0)
 

@@ -12,10 +12,12 @@ import time
 import numpy as np
 import pytest
 
-from bench.hogs import cpu_hogs
-from bench.steal import StealSampler
 from daemon.runtime.record import iter_topic, read_records
-from tests.daemon_proc import BIN, DaemonProcess
+from tests.support.hogs import cpu_hogs
+from tests.support.processes import BIN, DaemonProcess
+from tests.support.steal import StealSampler
+
+pytestmark = pytest.mark.hil
 
 
 def _wait(predicate, timeout_s: float = 20.0, what: str = "condition"):

@@ -6,7 +6,9 @@ from __future__ import annotations
 
 import pytest
 
-from bench.soak import FAULTS, run
+from tests.support.soak import FAULTS, run
+
+pytestmark = pytest.mark.soak
 
 
 @pytest.mark.parametrize("mode, picks", [("sim", 28), ("program", 16)])

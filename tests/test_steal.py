@@ -1,8 +1,8 @@
-"""bench.steal: the hypervisor's steal read per CPU from /proc/stat, and weighed over a window."""
+"""tests.support.steal: the hypervisor's steal read per CPU from /proc/stat, and weighed over a window."""
 
 import time
 
-from bench.steal import TICK_S, StealSampler, steal_s, steal_ticks
+from tests.support.steal import TICK_S, StealSampler, steal_s, steal_ticks
 
 
 def test_steal_is_read_per_cpu_and_never_goes_back():

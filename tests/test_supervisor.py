@@ -13,7 +13,7 @@ from daemon.rt.table import build_table
 from daemon.runtime.record import iter_topic, read_records
 from daemon.runtime.supervisor import RequestError, State, StoredPlan
 from hal import HardwareError
-from tests.rig import SimRig
+from tests.support.rig import SimRig
 
 
 @pytest.fixture

@@ -7,6 +7,7 @@ import struct
 import time
 
 import numpy as np
+import pytest
 import websockets
 from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
 from foxglove_schemas_protobuf.Log_pb2 import Log
@@ -14,8 +15,10 @@ from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 
 from mk2spec.robot import default_profile
 from mk2spec.robot.kinematics import Kinematics
-from tests.daemon_proc import DaemonProcess
-from tests.tf_chain import chain
+from tests.support.processes import DaemonProcess
+from tests.support.tf_chain import chain
+
+pytestmark = pytest.mark.hil
 
 PROFILE = default_profile()
 

@@ -1,6 +1,6 @@
 """CPU hogs: processes that spin at normal priority, a stand-in for the cart's vision system.
 
-    python -m bench.hogs N [--seconds S]      # N hogs until killed (or for S seconds)
+    python -m tests.support.hogs N [--seconds S]      # N hogs until killed (or for S seconds)
 
 Used by scripts/stress, bench.loop and the tests under load (`with cpu_hogs(2): ...`).
 """
