@@ -38,7 +38,9 @@ def main() -> int:
     for line in found:
         print(f"check_sizes: {line}", file=sys.stderr)
     if found:
-        print(f"check_sizes: {len(found)} over the limits (scripts/check_sizes.py says why they matter)", file=sys.stderr)
+        print(
+            f"check_sizes: {len(found)} over the limits (scripts/check_sizes.py says why they matter)", file=sys.stderr
+        )
     return 1 if found else 0
 
 

@@ -21,6 +21,9 @@ from hal.canopen.settings import CanopenSettings
 from mk2spec import canopen as co
 from mk2spec.model import SimParams
 
+# The drives run in threads on the real clock, the ticks on deadlines: a timing property.
+pytestmark = pytest.mark.realtime
+
 RATE_HZ = 250.0
 
 

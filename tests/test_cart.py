@@ -29,6 +29,8 @@ from tests.support.processes import DaemonProcess
 pytestmark = pytest.mark.hil
 
 REPO = Path(__file__).resolve().parent.parent
+
+
 def ROOT_ONLY(test):  # noqa: N802 - a marker
     """Needs root to create users and groups: marked `root`, skipped for anyone else."""
     return pytest.mark.root(pytest.mark.skipif(os.geteuid() != 0, reason="needs root to create users and groups")(test))

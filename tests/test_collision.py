@@ -1,4 +1,3 @@
-import math
 
 import numpy as np
 import pytest
@@ -77,17 +76,18 @@ def test_obstacle_through_the_fixed_base_is_refused(profile):
         CollisionWorld(profile, scene)
 
 
-def _point_prism_distance(p, prism: Prism) -> float:
+def _points_prism_distance(p: np.ndarray, prism: Prism) -> np.ndarray:
+    """The distance of each point (k, 3) to the prism: to its polygon's nearest edge in xy (0
+    inside it, the ring counter-clockwise), combined with the distance outside its z range."""
     ring = np.array(prism.polygon_m)
-    a, b = ring, np.roll(ring, -1, axis=0)
-    ab = b - a
-    t = np.clip(np.einsum("ij,ij->i", p[:2] - a, ab) / np.einsum("ij,ij->i", ab, ab), 0, 1)
-    d_xy = float(np.min(np.linalg.norm(a + t[:, None] * ab - p[:2], axis=1)))
-    cross = ab[:, 0] * (p[1] - a[:, 1]) - ab[:, 1] * (p[0] - a[:, 0])
-    if np.all(cross >= 0):
-        d_xy = 0.0
-    d_z = max(0.0, prism.z_min_m - p[2], p[2] - prism.z_max_m)
-    return math.hypot(d_xy, d_z)
+    a, ab = ring, np.roll(ring, -1, axis=0) - ring  # (e, 2) each
+    rel = p[:, None, :2] - a[None]  # (k, e, 2)
+    t = np.clip(np.einsum("kej,ej->ke", rel, ab) / np.einsum("ej,ej->e", ab, ab), 0, 1)
+    d_xy = np.min(np.linalg.norm(rel - t[..., None] * ab[None], axis=2), axis=1)
+    cross = ab[None, :, 0] * rel[..., 1] - ab[None, :, 1] * rel[..., 0]
+    d_xy = np.where(np.all(cross >= 0, axis=1), 0.0, d_xy)
+    d_z = np.maximum(0.0, np.maximum(prism.z_min_m - p[:, 2], p[:, 2] - prism.z_max_m))
+    return np.hypot(d_xy, d_z)
 
 
 def test_prism_distances_agree_with_a_reference(profile, scene):
@@ -104,8 +104,8 @@ def test_prism_distances_agree_with_a_reference(profile, scene):
                 continue
             cap = profile.capsules[c.capsule]
             ends = [pos[0, cap.frame] + rot[0, cap.frame] @ e for e in (cap.from_m, cap.to_m)]
-            pts = [ends[0] + s * (ends[1] - ends[0]) for s in np.linspace(0, 1, 400)]
-            ref = min(_point_prism_distance(p, scene.prisms[c.other]) for p in pts) - cap.radius_m
+            pts = ends[0] + np.linspace(0, 1, 400)[:, None] * (ends[1] - ends[0])
+            ref = float(_points_prism_distance(pts, scene.prisms[c.other]).min()) - cap.radius_m
             if ref > 0.002:
                 assert dist == pytest.approx(ref, abs=1e-3)
                 checked += 1

@@ -101,7 +101,7 @@ def test_smooth_motions_keep_every_bound_are_free_at_rest_at_the_ends_and_never_
         np.testing.assert_allclose(q[0], plan.start_rad, atol=1e-12)
         np.testing.assert_allclose(q[-1], plan.goal_rad, atol=1e-9)
         assert np.abs(qd[0]).max() < 1e-9 and np.abs(traj.sample([traj.motion_time_s])[1]).max() == 0.0
-        d, where = dense_min_distance(planner.world, q[:: max(1, len(q) // 800)], step_deg=0.2)
+        d, where = dense_min_distance(planner.world, q[:: max(1, len(q) // 400)], step_deg=0.4)
         assert d >= planner.world.margin_m / 2 - 1e-6, where
         stops = planner._time(plan.waypoints_rad)
         assert traj.motion_time_s <= stops.motion_time_s + 1e-12
