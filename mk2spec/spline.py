@@ -13,7 +13,11 @@ combination of the uploaded points, so points on a straight line give a referenc
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
+
+from mk2spec.motion import MotionSegment
 
 # MOVES takes a motion whose spline velocity and mean accelerations are within this factor of the
 # profile's bounds (the controller's TOO FAST check; the driver picks its points to pass it).
@@ -136,3 +140,101 @@ class StreamedSplineMotion(SplineMotion):
         while self.held < n and not np.isnan(self.points_rad[self.held, 0]):
             self.held += 1
         self.tangents = hermite_tangents(self.points_rad, self.h_s)
+
+
+# --- the host's side: which points to send for a planned segment, and when -------------------
+def points_at(seg: MotionSegment, rad_per_count: np.ndarray, n: int) -> np.ndarray:
+    """The segment's planned position at n equally spaced instants, in counts: (n, axes)."""
+    return np.rint(seg.sample_q(np.linspace(0.0, seg.duration_s, n))[0] / rad_per_count)
+
+
+def spline_error_rad(
+    seg: MotionSegment, points_counts: np.ndarray, rad_per_count: np.ndarray, step_s: float = 0.002
+) -> np.ndarray:
+    """Per axis: how far the controller's spline through the points (mk2spec.spline, the contract
+    it follows) strays from the planned profile at the same instant, sampled every `step_s`."""
+    t = np.arange(0.0, seg.duration_s + step_s / 2, step_s)
+    spline = SplineMotion(points_counts * rad_per_count, seg.duration_s)
+    pos, _, _ = hermite_sample(spline.points_rad, spline.tangents, spline.h_s, t)
+    return np.abs(pos - seg.sample_q(t)[0]).max(axis=0)
+
+
+def segment_points(
+    seg: MotionSegment,
+    rad_per_count: np.ndarray,
+    interval_s: float,
+    min_points: int = 5,
+    tolerance_rad: np.ndarray | None = None,
+    max_interval_s: float | None = None,
+    velocity_max=None,
+    acceleration_max=None,
+) -> np.ndarray:
+    """The segment's profile sampled at equally spaced instants, in counts: (n, axes).
+
+    With a `tolerance_rad`: the fewest points, `interval_s` to `max_interval_s` apart, whose
+    spline (the controller's, computed here as it will) stays within the tolerance of the planned
+    profile on every axis and within the velocity and acceleration bounds the controller checks
+    (MOVES' TOO FAST); else every `interval_s`. At 9600 baud a point costs 41 bytes: sparser points
+    where the profile allows keep the line ahead of the arm."""
+    dense = max(min_points, math.ceil(seg.duration_s / interval_s) + 1)
+    if tolerance_rad is None or max_interval_s is None or max_interval_s <= interval_s:
+        return points_at(seg, rad_per_count, dense)
+    sparsest = max(min_points, math.ceil(seg.duration_s / max_interval_s) + 1)
+
+    def passing(n: int) -> np.ndarray | None:
+        pts = points_at(seg, rad_per_count, n)
+        if np.any(spline_error_rad(seg, pts, rad_per_count) > tolerance_rad):
+            return None
+        if velocity_max is not None:  # what MOVES checks (firmware_sim.controller)
+            vel, acc = peak_rates(pts * rad_per_count, seg.duration_s / (n - 1))
+            if np.any(vel > RATE_MARGIN * velocity_max) or np.any(acc > RATE_MARGIN * acceleration_max):
+                return None
+        return pts
+
+    # Bisection over the count (the spline's error falls about as h^2): about five candidates, and
+    # the count it lands on is one that passed. (A ladder of six fixed counts, before, kept a
+    # smooth transfer at 35 points where 28 passed.) The error is not monotone in the count,
+    # though: it depends on where the profile's switch instants fall between the points (a
+    # rest-to-rest triangle is followed about 3x closer with its switch mid-interval than at a
+    # point), so the counts below the one found are tried from the sparsest up, and the first that
+    # passes is kept (the greenhouse's first transfer, 0.3 s: 8 -> 6 points, 0.09 s less line).
+    best, lo, hi = None, sparsest, dense
+    while lo < hi:
+        mid = (lo + hi) // 2
+        pts = passing(mid)
+        if pts is None:
+            lo = mid + 1
+        else:
+            best, hi = pts, mid
+    if best is None:
+        return points_at(seg, rad_per_count, dense)
+    for n in range(sparsest, len(best) - 1):  # len(best) - 1 failed in the bisection already
+        pts = passing(n)
+        if pts is not None:
+            return pts
+    return best
+
+
+def stream_prefix(
+    line_bytes: list[int], h_s: float, byte_s: float, lead_s: float, reply_s: float = 0.0, earliest_s: float = 0.0
+) -> int:
+    """How many of a motion's points go up before its `MOVES ... STREAM`; len(line_bytes): all of
+    them, a streamed start gains nothing.
+
+    Times from the first point's line on; the line carries a byte every `byte_s`, c[q] is when
+    point q is through. The motion starts at the earliest when its MOVES is in (c[k - 1], k points
+    first) and when the controller is done with what is queued before it (`earliest_s`); the points
+    after it go once the MOVES is answered (`reply_s`: its line and its answer). Each must be there
+    `lead_s` before the spline needs it (mk2spec.spline.needed_at_s), so k must satisfy, for every
+    q >= k: c[q] + reply_s + lead_s - needed(q) <= max(c[k - 1], earliest_s), a suffix maximum.
+    Of the k that do, the largest whose MOVES is still in by `earliest_s`: as few points as
+    possible come while the arm runs (a line that falters then can make one late)."""
+    n = len(line_bytes)
+    c = np.cumsum(np.asarray(line_bytes, dtype=float) * byte_s)
+    need = np.array([needed_at_s(q, h_s) for q in range(n)])
+    suffix = np.maximum.accumulate((c + reply_s + lead_s - need)[::-1])[::-1]
+    fits = int(np.searchsorted(c, earliest_s, side="right"))  # points through by earliest_s
+    for k in range(3, n):  # 3 at least: the first interval needs them
+        if max(c[k - 1], earliest_s) >= suffix[k]:
+            return min(max(k, fits), n)
+    return n

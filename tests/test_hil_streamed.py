@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 
 from daemon.core.timing import time_path
-from hal.mk2.program import Mk2ProgramHardware, stream_prefix
+from hal.mk2.program import Mk2ProgramHardware
 from mk2spec.robot import default_profile
-from mk2spec.spline import needed_at_s
+from mk2spec.spline import needed_at_s, stream_prefix
 from tests.test_hil_serial import REPLY_TIMEOUT_S, Firmware
 
 pytestmark = pytest.mark.hil

@@ -333,9 +333,9 @@ def test_a_queued_close_that_ends_empty_halts_the_queue_where_the_arm_is(bench):
 
 
 def test_the_drivers_sparse_points_stay_within_tolerance_and_pass_the_controllers_checks(bench):
-    """hal.mk2.program.segment_points: the fewest points whose spline (the controller's, computed
+    """mk2spec.spline.segment_points: the fewest points whose spline (the controller's, computed
     by the driver as the controller will) stays within 0.05 deg of the plan; MOVES takes them."""
-    from hal.mk2.program import segment_points, spline_error_rad
+    from mk2spec.spline import segment_points, spline_error_rad
 
     p = bench.profile
     rpc = p.rad_per_count
@@ -374,7 +374,7 @@ def test_the_drivers_point_count_is_the_fewest_that_passes_though_the_error_is_n
     closer with its switch instant between two points than at one): the count segment_points
     returns is the fewest from the sparsest up that passes, as trying every count says, and for a
     short triangle that is fewer than a bisection over the count lands on."""
-    from hal.mk2.program import _points_at, segment_points, spline_error_rad
+    from mk2spec.spline import points_at, segment_points, spline_error_rad
 
     p = default_profile()
     rpc = p.rad_per_count
@@ -387,7 +387,7 @@ def test_the_drivers_point_count_is_the_fewest_that_passes_though_the_error_is_n
     )
 
     def passes(seg, n: int) -> bool:
-        pts = _points_at(seg, rpc, n)  # the profile at n equally spaced instants, in counts
+        pts = points_at(seg, rpc, n)  # the profile at n equally spaced instants, in counts
         vel, acc = peak_rates(pts * rpc, seg.duration_s / (n - 1))
         return bool(
             np.all(spline_error_rad(seg, pts, rpc) <= tol)

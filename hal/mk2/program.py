@@ -35,10 +35,12 @@ from hal.base import (
     LifecycleError,
     ProgramProgress,
 )
+from hal.mk2.clock import ControllerClock, FrameVelocity
+from hal.mk2.clock import stamp_s as frame_stamp_s
 from hal.mk2.driver import ControllerRefused, Mk2SerialHardware
 from hal.parts import TrajectoryQueue
 from mk2spec import protocol as wire
-from mk2spec.spline import RATE_MARGIN, SplineMotion, hermite_sample, needed_at_s, peak_rates
+from mk2spec.spline import SplineMotion, segment_points, stream_prefix
 
 # A vector is defined this large at least (DIMP), so that the motions after reuse it without one
 # (a DIMP costs a round trip on the line; MOVES names the points it runs, 1..n).
@@ -96,105 +98,6 @@ class _QueuedGrip:
     sent: bool = False
     aborted: bool = False
     then: list = field(default_factory=list)
-
-
-def _profile_q(seg, t: np.ndarray) -> np.ndarray:
-    """The planned position at times t: (k, axes) rad."""
-    return seg.sample_q(t)[0]
-
-
-def _points_at(seg, rad_per_count: np.ndarray, n: int) -> np.ndarray:
-    return np.rint(_profile_q(seg, np.linspace(0.0, seg.duration_s, n)) / rad_per_count)
-
-
-def spline_error_rad(seg, points_counts: np.ndarray, rad_per_count: np.ndarray, step_s: float = 0.002) -> np.ndarray:
-    """Per axis: how far the controller's spline through the points (mk2spec.spline, the contract
-    it follows) strays from the planned profile at the same instant, sampled every `step_s`."""
-    t = np.arange(0.0, seg.duration_s + step_s / 2, step_s)
-    spline = SplineMotion(points_counts * rad_per_count, seg.duration_s)
-    pos, _, _ = hermite_sample(spline.points_rad, spline.tangents, spline.h_s, t)
-    return np.abs(pos - _profile_q(seg, t)).max(axis=0)
-
-
-def segment_points(
-    seg,
-    rad_per_count: np.ndarray,
-    interval_s: float,
-    min_points: int = 5,
-    tolerance_rad: np.ndarray | None = None,
-    max_interval_s: float | None = None,
-    velocity_max=None,
-    acceleration_max=None,
-) -> np.ndarray:
-    """The segment's profile sampled at equally spaced instants, in counts: (n, axes).
-
-    With a `tolerance_rad`: the fewest points, `interval_s` to `max_interval_s` apart, whose
-    spline (the controller's, computed here as it will) stays within the tolerance of the planned
-    profile on every axis and within the velocity and acceleration bounds the controller checks
-    (MOVES' TOO FAST); else every `interval_s`. At 9600 baud a point costs 41 bytes: sparser points
-    where the profile allows keep the line ahead of the arm."""
-    dense = max(min_points, math.ceil(seg.duration_s / interval_s) + 1)
-    if tolerance_rad is None or max_interval_s is None or max_interval_s <= interval_s:
-        return _points_at(seg, rad_per_count, dense)
-    sparsest = max(min_points, math.ceil(seg.duration_s / max_interval_s) + 1)
-
-    def passing(n: int) -> np.ndarray | None:
-        pts = _points_at(seg, rad_per_count, n)
-        if np.any(spline_error_rad(seg, pts, rad_per_count) > tolerance_rad):
-            return None
-        if velocity_max is not None:  # what MOVES checks (firmware_sim.controller)
-            vel, acc = peak_rates(pts * rad_per_count, seg.duration_s / (n - 1))
-            if np.any(vel > RATE_MARGIN * velocity_max) or np.any(acc > RATE_MARGIN * acceleration_max):
-                return None
-        return pts
-
-    # Bisection over the count (the spline's error falls about as h^2): about five candidates, and
-    # the count it lands on is one that passed. (A ladder of six fixed counts, before, kept a
-    # smooth transfer at 35 points where 28 passed.) The error is not monotone in the count,
-    # though: it depends on where the profile's switch instants fall between the points (a
-    # rest-to-rest triangle is followed about 3x closer with its switch mid-interval than at a
-    # point), so the counts below the one found are tried from the sparsest up, and the first that
-    # passes is kept (the greenhouse's first transfer, 0.3 s: 8 -> 6 points, 0.09 s less line).
-    best, lo, hi = None, sparsest, dense
-    while lo < hi:
-        mid = (lo + hi) // 2
-        pts = passing(mid)
-        if pts is None:
-            lo = mid + 1
-        else:
-            best, hi = pts, mid
-    if best is None:
-        return _points_at(seg, rad_per_count, dense)
-    for n in range(sparsest, len(best) - 1):  # len(best) - 1 failed in the bisection already
-        pts = passing(n)
-        if pts is not None:
-            return pts
-    return best
-
-
-def stream_prefix(
-    line_bytes: list[int], h_s: float, byte_s: float, lead_s: float, reply_s: float = 0.0, earliest_s: float = 0.0
-) -> int:
-    """How many of a motion's points go up before its `MOVES ... STREAM`; len(line_bytes): all of
-    them, a streamed start gains nothing.
-
-    Times from the first point's line on; the line carries a byte every `byte_s`, c[q] is when
-    point q is through. The motion starts at the earliest when its MOVES is in (c[k - 1], k points
-    first) and when the controller is done with what is queued before it (`earliest_s`); the points
-    after it go once the MOVES is answered (`reply_s`: its line and its answer). Each must be there
-    `lead_s` before the spline needs it (mk2spec.spline.needed_at_s), so k must satisfy, for every
-    q >= k: c[q] + reply_s + lead_s - needed(q) <= max(c[k - 1], earliest_s), a suffix maximum.
-    Of the k that do, the largest whose MOVES is still in by `earliest_s`: as few points as
-    possible come while the arm runs (a line that falters then can make one late)."""
-    n = len(line_bytes)
-    c = np.cumsum(np.asarray(line_bytes, dtype=float) * byte_s)
-    need = np.array([needed_at_s(q, h_s) for q in range(n)])
-    suffix = np.maximum.accumulate((c + reply_s + lead_s - need)[::-1])[::-1]
-    fits = int(np.searchsorted(c, earliest_s, side="right"))  # points through by earliest_s
-    for k in range(3, n):  # 3 at least: the first interval needs them
-        if max(c[k - 1], earliest_s) >= suffix[k]:
-            return min(max(k, fits), n)
-    return n
 
 
 class Mk2ProgramHardware(Mk2SerialHardware):
@@ -265,10 +168,8 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         self._next_poll = 0.0
         self._poll_sent_t: float | None = None  # a poll awaiting its answer
         self._alive_t = 0.0  # the last prompt (a command's reply)
-        self._clock_wraps = 0
-        self._last_clock_raw: int | None = None
-        self._offset_s: float | None = None  # host monotonic - controller clock, least-delayed poll
-        self._prev_sample: tuple[float, np.ndarray] | None = None
+        self._clock = ControllerClock()
+        self._frame_velocity = FrameVelocity(profile.dof)
         self.frame_s = 10.0 * wire.PROGRAM_STATE_BYTES / baud
         self.upload_s: float | None = None
         # The controller's queue, as sent: its next item's number, the last item (whatever is
@@ -990,8 +891,9 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         self._asked.clear()
         while not self._jobs.empty():
             self._jobs.get_nowait()
-        self._pstate, self._last_clock_raw, self._offset_s, self._prev_sample = None, None, None, None
-        self._clock_wraps = 0
+        self._pstate = None
+        self._clock.reset()
+        self._frame_velocity.reset()
         if self._worker is None or not self._worker.is_alive():
             self._worker = threading.Thread(target=self._worker_loop, name="mk2-program", daemon=True)
             self._worker.start()
@@ -1130,13 +1032,6 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         super()._on_shutdown()
 
     # --- reading -------------------------------------------------------------------------------
-    def _unwrap(self, raw_ms: int) -> float:
-        """The controller's clock in seconds, unwrapped (24-bit milliseconds on the wire)."""
-        if self._last_clock_raw is not None and raw_ms < self._last_clock_raw - wire.MS_WRAP // 2:
-            self._clock_wraps += 1
-        self._last_clock_raw = raw_ms
-        return (self._clock_wraps * wire.MS_WRAP + raw_ms) / 1000.0
-
     def _finished(
         self, program: _Program, ps: wire.ProgramState, clock_s: float, started_s: float | None, local: int | None
     ) -> bool:
@@ -1175,7 +1070,7 @@ class Mk2ProgramHardware(Mk2SerialHardware):
             return None
         for program in self._chain.values():
             if program.first_index is not None and 0 <= full - program.first_index < len(program.motions):
-                started_s = clock_s - ((ps.clock_ms - ps.started_ms) % wire.MS_WRAP) / 1000.0
+                started_s = frame_stamp_s(clock_s, ps.clock_ms, ps.started_ms)
                 return program.motions[full - program.first_index].sample(clock_s - started_s)[0]
         return None
 
@@ -1191,24 +1086,15 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         if age > self.poll_timeout_s:
             self.counts["timeouts"] += 1
             raise HardwareError(f"mk2: no answer to polls for {age:.3f} s (timeout {self.poll_timeout_s:.3f} s)")
-        clock_s = self._unwrap(ps.clock_ms)
-        offset = t_recv - self.frame_s - clock_s
-        self._offset_s = offset if self._offset_s is None else min(self._offset_s, offset)
-        to_ns = lambda c_s: int((c_s + self._offset_s) * 1e9)  # noqa: E731 - controller clock -> daemon's
-        rpc = self.profile.rad_per_count
-        q = np.array(ps.counts, dtype=float) * rpc
-        velocity = np.zeros(self.profile.dof)
-        if self._prev_sample is not None and clock_s > self._prev_sample[0]:
-            velocity = (q - self._prev_sample[1]) / (clock_s - self._prev_sample[0])
-        elif self._prev_sample is not None:
-            velocity = self._velocity
-        self._velocity = velocity
-        self._prev_sample = (clock_s, q)
+        clock_s = self._clock.observe(ps.clock_ms, t_recv, self.frame_s)
+        to_ns = self._clock.to_ns
+        q = np.array(ps.counts, dtype=float) * self.profile.rad_per_count
+        velocity = self._frame_velocity.update(clock_s, q)
         ref, progress, program = None, None, self._program
         full = self._full_index(ps.motion)
         if program is not None and t_recv > self._cleared_t:
             self._watch_queue(full)  # the stamps of what the controller is past, for the runs behind
-        stamp_s = lambda ms: clock_s - ((ps.clock_ms - ms) % wire.MS_WRAP) / 1000.0  # noqa: E731
+        stamp_s = lambda ms: frame_stamp_s(clock_s, ps.clock_ms, ms)  # noqa: E731
         if program is not None:
             live = program.live_after_s is not None and t_recv > program.live_after_s
             started_s = None
