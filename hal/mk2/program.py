@@ -24,7 +24,6 @@ import queue
 import threading
 import time
 from collections import deque
-from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -38,6 +37,7 @@ from hal.base import (
 from hal.mk2.clock import ControllerClock, FrameVelocity
 from hal.mk2.clock import stamp_s as frame_stamp_s
 from hal.mk2.driver import ControllerRefused, Mk2SerialHardware
+from hal.mk2.queue_mirror import Program, QueuedGrip, QueueMirror
 from hal.parts import TrajectoryQueue
 from mk2spec import protocol as wire
 from mk2spec.spline import SplineMotion, segment_points, stream_prefix
@@ -61,43 +61,6 @@ SCRATCH_VECTOR = "Z1"  # the points that measure the line (Mk2ProgramHardware._m
 
 def _line(cmd: wire.Command) -> str:
     return cmd.encode(checksummed=False)[:-1].decode("ascii")
-
-
-@dataclass
-class _Program:
-    bank: str = "A"  # vectors A1, A2, ... or B1, B2, ...: the next program uploads beside the running one
-    motions: list[SplineMotion] = field(default_factory=list)
-    moves: list[str] = field(default_factory=list)
-    points_ready: bool = False
-    upload_s: float | None = None
-    error: str | None = None
-    live_after_s: float | None = None  # P frames received after this answer the queued motions
-    started_ns: int | None = None
-    arrived_ns: int | None = None
-    aborted: bool = False
-    uploading: bool = False  # the worker is sending its points now
-    run_when_uploaded: object = None  # its run, asked for while its points were going up
-    # The controller's queue (docs/mk2-protocol.md, "Chaining"): the number of its first MOVES
-    # since the last CLRBUF, whether its lines are out, and the items queued behind it, sent once
-    # they are (the controller runs its queue in the order it came).
-    first_index: int | None = None
-    sent: bool = False
-    then: list = field(default_factory=list)
-    waited_s: float | None = None  # queued: how long the controller held it ready and idle (its stamps)
-    streamed: int | None = None  # segments whose MOVES went before their last points (MOVES ... STREAM)
-    defined: int = 0  # vectors its upload had to define (DIMP): none where they were defined while idle
-    halted: bool = False  # its MOVES was refused behind a queued close that ended empty
-
-
-@dataclass
-class _QueuedGrip:
-    """A gripper action queued on the controller after the motions before it (QGRIP)."""
-
-    close: bool
-    index: int | None = None
-    sent: bool = False
-    aborted: bool = False
-    then: list = field(default_factory=list)
 
 
 class Mk2ProgramHardware(Mk2SerialHardware):
@@ -135,7 +98,7 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         self._last_line_s = 0.0
         # The earliest the controller can be done with what is queued on it (host monotonic s): a
         # motion queued behind starts no sooner (every MOVES went out before its motion started).
-        self._queue_free_s: float | None = None
+        self._mirror = QueueMirror()
         self._line_factors: deque = deque(maxlen=5)  # the last uploads' time / nominal time
         self._abort_answered_s = 0.0  # the last A's answer (inf: an A on its way)
         super().__init__(profile, url=url, baud=baud, mode=mode, **kw)
@@ -156,8 +119,8 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         # (a staged upload can keep the line busy for seconds; the tick times the gripper).
         self._urgent: deque = deque()
         self._worker: threading.Thread | None = None
-        self._program: _Program | None = None
-        self._staged: dict[str, _Program] = {}  # plan key -> its points, uploaded ahead of its run
+        self._program: Program | None = None
+        self._staged: dict[str, Program] = {}  # plan key -> its points, uploaded ahead of its run
         self._pstate: wire.ProgramState | None = None
         self._pstate_t = 0.0
         self._job_error: str | None = None
@@ -172,15 +135,6 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         self._frame_velocity = FrameVelocity(profile.dof)
         self.frame_s = 10.0 * wire.PROGRAM_STATE_BYTES / baud
         self.upload_s: float | None = None
-        # The controller's queue, as sent: its next item's number, the last item (whatever is
-        # queued next goes out after it), the motions queued and not yet followed, the grips.
-        self._next_index = 0
-        self._tail: _Program | _QueuedGrip | None = None
-        self._chain: dict[str, _Program] = {}
-        self._qgrips: list[_QueuedGrip] = []
-        self._stamps: dict[int, tuple[int, int, int]] = {}  # item -> MSTAT (started, arrived, finished) ms
-        self._asked: set[int] = set()  # items whose MSTAT was asked for
-        self._asks: deque = deque()  # items whose MSTAT is to go out
         self._vector_points: dict[str, int] = {}  # vectors the controller has (DIMP), and their size
         self._idle = False  # the controller has nothing to run (the followed program finished, none queued)
         self._prepared = False  # CLRBUF and ARRIVAL sent since the last MOVES (_prepare)
@@ -189,8 +143,6 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         # Vectors whose point 1 was set while idle to where the next motion from rest starts (and
         # not used or redefined since): that motion need not send it (_define_ahead).
         self._preset: dict[str, tuple[int, ...]] = {}
-        self._passed = 0  # every item below this one is over and has its stamps
-        self._cleared_t = 0.0  # the last CLRBUF's answer
 
     def _check_rate(self) -> None:
         limit = wire.max_poll_rate_hz(self.baud)
@@ -231,6 +183,14 @@ class Mk2ProgramHardware(Mk2SerialHardware):
                 self._poll_sent_t = None
 
     # --- the worker: polls and jobs ------------------------------------------------------------
+    def _wake(self) -> None:
+        """The worker looks at its queues now (not at the next poll's time)."""
+        self._jobs.put(lambda: None)
+
+    def _wake_if(self, needed: bool) -> None:
+        if needed:
+            self._wake()
+
     def _worker_loop(self) -> None:
         self._realtime()  # late polls would trip the controller's host watchdog
         while not self._stop.is_set():
@@ -328,24 +288,24 @@ class Mk2ProgramHardware(Mk2SerialHardware):
             self._run_urgent()
             if self._recovering or (dropped is not None and dropped()):
                 return
-            asks = list(self._asks)
-            self._asks.clear()
+            asks = list(self._mirror.asks)
+            self._mirror.asks.clear()
             batch = [_line(wire.mstat(k)) for k in asks] + rest
             with self._command_lock:
                 replies = self._exchange(
                     batch,
                     UPLOAD_WINDOW,
                     timeout_s,
-                    stop_when=lambda: bool(self._urgent) or bool(self._asks) or self._recovering,
+                    stop_when=lambda: bool(self._urgent) or bool(self._mirror.asks) or self._recovering,
                     prompt_times=prompts if first and not asks else None,
                     answered=answered,
                 )
             first = False
             for k, reply in zip(asks, replies[: len(asks)], strict=True):
                 if reply is None:
-                    self._asks.append(k)  # not sent: next time
+                    self._mirror.asks.append(k)  # not sent: next time
                 else:
-                    self._note_stamps(k, reply)
+                    self._mirror.note_stamps(k, reply)
             rest = [line for line, reply in zip(rest, replies[len(asks) :], strict=True) if reply is None]
         self._note_line_rate(lines, prompts)
 
@@ -386,10 +346,10 @@ class Mk2ProgramHardware(Mk2SerialHardware):
 
     def _run_asks(self) -> None:
         """The stamps asked for, when nothing is uploading."""
-        if not self._asks:
+        if not self._mirror.asks:
             return
-        asks = list(self._asks)
-        self._asks.clear()
+        asks = list(self._mirror.asks)
+        self._mirror.asks.clear()
         try:
             with self._command_lock:
                 replies = self._exchange([_line(wire.mstat(k)) for k in asks], UPLOAD_WINDOW)
@@ -397,13 +357,7 @@ class Mk2ProgramHardware(Mk2SerialHardware):
             self._job_error = str(exc)
             return
         for k, reply in zip(asks, replies, strict=True):
-            self._note_stamps(k, reply)
-
-    def _note_stamps(self, index: int, reply: list[str]) -> None:
-        for line in reply:
-            got = wire.parse_mstat(line)
-            if got is not None:
-                self._stamps[index] = got[1:]
+            self._mirror.note_stamps(k, reply)
 
     def _before_command(self) -> None:
         if self._late_replies and self._poll_sent_t is None:
@@ -420,7 +374,7 @@ class Mk2ProgramHardware(Mk2SerialHardware):
     def _send_points(
         self,
         trajectory,
-        program: _Program,
+        program: Program,
         for_run: bool = False,
         start=None,
         queued: bool = False,
@@ -528,7 +482,7 @@ class Mk2ProgramHardware(Mk2SerialHardware):
                         # (and the ARRIVAL behind it)
                         reply_s=(moves_s if among else moves_s + self.frame_s + 100.0 / self.baud)
                         + sum(10.0 * len(wire.with_checksum(line)) / self.baud for line in extra),
-                        earliest_s=max(0.0, (self._queue_free_s or 0.0) - time.monotonic()),
+                        earliest_s=max(0.0, (self._mirror.queue_free_s or 0.0) - time.monotonic()),
                     )
                 if held < n:
                     held -= skip  # in lines to send
@@ -538,8 +492,8 @@ class Mk2ProgramHardware(Mk2SerialHardware):
                         # The MOVES among its points, no reply awaited (the controller takes the
                         # points set since the vector's last MOVES, whatever their order): the arm
                         # moves from its answer on, so every reply is awaited as beside a moving arm.
-                        sent_s = self._moves_going(program)
-                        taken = {streamed: lambda line=streamed, t=sent_s: self._moves_taken(program, [line], t)}
+                        sent_s = self._mirror.moves_going(program)
+                        taken = {streamed: lambda line=streamed, t=sent_s: self._mirror.moves_taken(program, [line], t)}
                         try:
                             self._upload(
                                 setpv[:held] + [streamed] + extra + setpv[held:],
@@ -580,36 +534,20 @@ class Mk2ProgramHardware(Mk2SerialHardware):
             if run is not None:
                 run()
 
-    def _send_moves(self, program: _Program, lines: list[str], queued: bool) -> bool:
+    def _send_moves(self, program: Program, lines: list[str], queued: bool) -> bool:
         """The program's MOVES, one at a time (one sent again after a checksum refusal must not
         overtake the next); False when refused behind a queued close that ended empty."""
-        sent_s = self._moves_going(program)
+        sent_s = self._mirror.moves_going(program)
         try:
             self._batch(lines, window=1)
         except HardwareError as exc:
             if self._halted(program, exc, queued):
                 return False
             raise
-        self._moves_taken(program, lines, sent_s)
+        self._mirror.moves_taken(program, lines, sent_s)
         return True
 
-    def _moves_going(self, program: _Program) -> float:
-        """A MOVES of the program goes out now: its number on the controller's queue, and when."""
-        if program.first_index is None:
-            program.first_index = self._next_index
-        return time.monotonic()
-
-    def _moves_taken(self, program: _Program, lines: list[str], sent_s: float) -> None:
-        """The controller took the program's MOVES `lines`, sent from `sent_s` on."""
-        if lines:  # each motion starts once its MOVES is in and what is before it is over
-            first = program.moves.index(lines[0])
-            durations_s = sum(m.duration_s for m in program.motions[first : first + len(lines)])
-            self._queue_free_s = max(sent_s, self._queue_free_s or 0.0) + durations_s
-        self._next_index += len(lines)
-        if program.live_after_s is None:
-            program.live_after_s = time.monotonic()
-
-    def _halted(self, program: _Program, exc: HardwareError, queued: bool) -> bool:
+    def _halted(self, program: Program, exc: HardwareError, queued: bool) -> bool:
         """Whether `exc` is a queued MOVES refused behind a close that ended empty: then the
         program is dropped (the daemon drops it too)."""
         if not (queued and isinstance(exc, ControllerRefused) and exc.refusal is wire.Refusal.QUEUE_HALTED):
@@ -622,7 +560,7 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         self,
         trajectory,
         arrival_tolerance_rad: float,
-        program: _Program,
+        program: Program,
         requested_s: float,
         queued: bool = False,
         stream: bool = False,
@@ -656,7 +594,7 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         if not staged:
             # Streamed: from rest (the arm would wait for the whole upload), or queued behind
             # motions whose earliest end is known (the line may not be through by then).
-            behind = queued and self.streamed_start and self.reports and self._queue_free_s is not None
+            behind = queued and self.streamed_start and self.reports and self._mirror.queue_free_s is not None
             start = (lambda line: self._send_moves(program, [line], queued)) if stream or behind else None
             self._send_points(
                 trajectory, program, for_run=True, start=start, queued=queued, from_rest=stream, band=band_line
@@ -665,10 +603,10 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         # and an upload error of the motion dropped is no one's fault to raise.
         if program.aborted or self._recovering:
             program.live_after_s = time.monotonic()  # the next polls tell that it is at rest
-            self._item_sent(program, ok=not program.halted)
+            self._mirror.item_sent(program, self._urgent, ok=not program.halted)
             return
         if program.error is not None:
-            self._item_sent(program, ok=False)
+            self._mirror.item_sent(program, self._urgent, ok=False)
             raise HardwareError(program.error)
         # Only once every point is up: the controller runs them back to back (with `start`, each
         # went behind its own points, or streamed before its last ones).
@@ -676,12 +614,12 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         try:
             ok = start is not None or self._send_moves(program, program.moves, queued)
         except HardwareError:
-            self._item_sent(program, ok=False)
+            self._mirror.item_sent(program, self._urgent, ok=False)
             raise
         if not ok:
-            self._item_sent(program, ok=False)
+            self._mirror.item_sent(program, self._urgent, ok=False)
             return
-        self._item_sent(program)
+        self._mirror.item_sent(program, self._urgent)
         waited = (started or program.live_after_s) - requested_s
         if not queued:
             self.upload_s = waited  # what the motion waited for the line
@@ -709,11 +647,7 @@ class Mk2ProgramHardware(Mk2SerialHardware):
     def _clear_queue(self) -> None:
         """CLRBUF and the arrival band: the controller numbers its queue from 0 again."""
         self._batch(["CLRBUF"] + ([self._band] if self._band else []))
-        self._next_index, self._passed, self._queue_free_s = 0, 0, None
-        self._stamps.clear()
-        self._asked.clear()
-        self._asks.clear()
-        self._cleared_t = time.monotonic()  # the P frames before this number the old queue
+        self._mirror.cleared()
 
     def _prepare(self) -> None:
         """While the arm is at rest and the line idle: the next motion's CLRBUF and ARRIVAL go
@@ -774,34 +708,13 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         """ARRIVAL with the band in counts per axis."""
         return "ARRIVAL " + " ".join(str(int(b)) for b in np.ceil(arrival_tolerance_rad / self.profile.rad_per_count))
 
-    def _after_tail(self, item, send) -> None:
-        """Send `item` after the last item queued (at once when that one is out already)."""
-        prev, self._tail = self._tail, item
-        if prev is None or prev.sent:
-            self._urgent.append(send)
-        else:
-            prev.then.append(send)
-        self._jobs.put(lambda: None)  # wake the worker
-
-    def _item_sent(self, item, ok: bool = True) -> None:
-        """The item's lines are out (or it was dropped): what was queued behind it goes now. Not
-        `ok` (refused, not sent): what waits behind it is dropped, never sent (a close must not
-        run where a motion that did not go up would have taken the arm)."""
-        if not ok:
-            for other in (*self._chain.values(), *self._qgrips):
-                if other is not item and not other.sent:
-                    other.aborted = True
-        item.sent = True
-        self._urgent.extend(item.then)
-        item.then = []
-
-    def _send_qgrip(self, grip: _QueuedGrip) -> None:
+    def _send_qgrip(self, grip: QueuedGrip) -> None:
         ok = False
         try:
             if not grip.aborted:
                 self.command(_line(wire.qgrip(grip.close)))
-                grip.index = self._next_index
-                self._next_index += 1
+                grip.index = self._mirror.next_index
+                self._mirror.next_index += 1
             ok = True
         except HardwareError as exc:
             if not (isinstance(exc, ControllerRefused) and exc.refusal is wire.Refusal.QUEUE_HALTED):
@@ -809,65 +722,40 @@ class Mk2ProgramHardware(Mk2SerialHardware):
             grip.aborted = True  # a queued close ended empty: the daemon drops it too
             self._report("queue_halted", level="info", refused="QGRIP")
         finally:
-            self._item_sent(grip, ok)
-
-    def _full_index(self, kk: int) -> int:
-        """The poll's kk (mod 256) as the number of the item near the ones queued."""
-        base = self._program.first_index if self._program is not None and self._program.first_index is not None else 0
-        return base + ((kk - base + 128) % 256) - 128
-
-    def _watch_queue(self, current: int) -> None:
-        """Ask for the stamps of every item the controller is past, all at once (the worker sends
-        them between, or along with, the upload's lines)."""
-        for k in range(self._passed, current):
-            st = self._stamps.get(k)
-            if st is not None and (st[0] == wire.NO_TIME or wire.NO_TIME not in st):
-                continue  # dropped (never started), or over with all its stamps
-            if st is not None:  # asked before it was over: again
-                self._asked.discard(k)
-                del self._stamps[k]
-            if k not in self._asked:
-                self._asked.add(k)
-                self._asks.append(k)
-                self._jobs.put(lambda: None)
-        while self._passed < current:
-            st = self._stamps.get(self._passed)
-            if st is None or (st[0] != wire.NO_TIME and wire.NO_TIME in st):
-                break
-            self._passed += 1
+            self._mirror.item_sent(grip, self._urgent, ok)
 
     def _on_queue_trajectory(self, trajectory, arrival_tolerance_rad: float, key: str | None) -> None:
         program = self._staged.pop(key, None) if key is not None else None
         if program is None or program.aborted:
-            program = _Program(bank=self._free_bank())
+            program = Program(bank=self._free_bank())
         key = key if key is not None else f"queued-{id(program)}"
-        stream = self._streams_next() and not self._chain
-        self._chain[key] = program
+        stream = self._streams_next() and not self._mirror.chain
+        self._mirror.chain[key] = program
         self._idle = False
         requested = time.monotonic()
         run = lambda: self._run(trajectory, arrival_tolerance_rad, program, requested, queued=True, stream=stream)  # noqa: E731
-        self._after_tail(program, run)
+        self._mirror.after_tail(program, run, self._urgent)
+        self._wake()
 
     def _streams_next(self) -> bool:
         """Whether the motion asked for now starts streamed: the controller has nothing to run
         (the arm would wait for the whole upload) and its reports watch the arm meanwhile."""
-        return self.streamed_start and self.reports and self._idle and (self._tail is None or self._tail.sent)
+        return (
+            self.streamed_start
+            and self.reports
+            and self._idle
+            and (self._mirror.tail is None or self._mirror.tail.sent)
+        )
 
     def _on_follow_trajectory(self, key: str) -> None:
-        program = self._chain.pop(key, None)
+        program = self._mirror.chain.pop(key, None)
         if program is None:
             raise HardwareError(f"mk2: no motion {key!r} is queued on the controller")
         self._program, self._job_error = program, None
 
     def _on_drop_queued(self) -> None:
         self._prepared = False  # the next run clears the controller's queue (a halted one too)
-        for program in self._chain.values():
-            program.aborted = True
-        for grip in self._qgrips:
-            grip.aborted = True
-        self._chain.clear()
-        self._qgrips = []
-        self._tail = None
+        self._mirror.drop()
 
     def _abort(self) -> None:
         self.command("A")
@@ -885,10 +773,10 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         self._vector_points.clear()
         self._preset.clear()
         self._idle, self._prepared = False, False
-        self._next_index, self._passed, self._queue_free_s = 0, 0, None
+        self._mirror.next_index, self._mirror.passed, self._mirror.queue_free_s = 0, 0, None
         self._abort_answered_s = 0.0  # a new controller: no stop of ours pending on it
-        self._stamps.clear()
-        self._asked.clear()
+        self._mirror.stamps.clear()
+        self._mirror.asked.clear()
         while not self._jobs.empty():
             self._jobs.get_nowait()
         self._pstate = None
@@ -913,7 +801,7 @@ class Mk2ProgramHardware(Mk2SerialHardware):
 
     def _free_banks(self) -> list[str]:
         """The banks neither the running (or last) program nor a staged or queued one uses."""
-        used = {p.bank for p in (*self._staged.values(), *self._chain.values())}
+        used = {p.bank for p in (*self._staged.values(), *self._mirror.chain.values())}
         if self._program is not None:
             used.add(self._program.bank)
         return [b for b in STAGE_BANKS if b not in used]
@@ -935,7 +823,7 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         line keeps busy while the arm runs)."""
         if key in self._staged:
             return
-        program = _Program(bank=self._free_bank())
+        program = Program(bank=self._free_bank())
         self._staged[key] = program
         self._jobs.put(lambda: self._send_points(trajectory, program))
 
@@ -950,23 +838,24 @@ class Mk2ProgramHardware(Mk2SerialHardware):
                 self._staged.pop(other).aborted = True
             program = self._staged.pop(key)
         if program is None or program.aborted:
-            program = _Program(bank=self._free_bank())
+            program = Program(bank=self._free_bank())
         stream = self._streams_next()
         self._program, self._job_error, self._idle = program, None, False
-        self._tail = program  # what is queued next goes out after its MOVES
+        self._mirror.tail = program  # what is queued next goes out after its MOVES
         requested = time.monotonic()
         # Ahead of the staged uploads queued for the worker: between two of their chunks at worst.
         self._urgent.append(lambda: self._run(trajectory, arrival_tolerance_rad, program, requested, stream=stream))
-        self._jobs.put(lambda: None)  # wake the worker
+        self._wake()
 
     def _gripper_command(self, close: bool, queued: bool = False) -> None:
         """OPEN / CLOSE go out from the worker, between polls and uploads (the tick never waits).
         Queued: QGRIP after everything queued on the controller, which runs it when the motion
         before it is in position."""
         if queued:
-            grip = _QueuedGrip(close)
-            self._qgrips.append(grip)
-            self._after_tail(grip, lambda: self._send_qgrip(grip))
+            grip = QueuedGrip(close)
+            self._mirror.qgrips.append(grip)
+            self._mirror.after_tail(grip, lambda: self._send_qgrip(grip), self._urgent)
+            self._wake()
             self.counts["gripper_commands"] += 1
             return
         verb = "CLOSE" if close else "OPEN"
@@ -978,7 +867,7 @@ class Mk2ProgramHardware(Mk2SerialHardware):
                 self.end_effector.moved_ns = time.monotonic_ns()
 
         self._urgent.append(send)
-        self._jobs.put(lambda: None)  # wake the worker
+        self._wake()
         self.counts["gripper_commands"] += 1
 
     def _gripper_code(self) -> int:
@@ -997,7 +886,7 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         self._abort_programs()
         self._abort_answered_s = math.inf  # until its answer: no state shows the arm stopped
         self._urgent.append(self._abort)  # ahead of any queued upload, between its chunks at worst
-        self._jobs.put(lambda: None)  # wake the worker
+        self._wake()
 
     def _on_error(self, reason: str) -> None:
         # The supervisor has already sent the stop (stop_trajectory) for a running motion; with the
@@ -1033,7 +922,7 @@ class Mk2ProgramHardware(Mk2SerialHardware):
 
     # --- reading -------------------------------------------------------------------------------
     def _finished(
-        self, program: _Program, ps: wire.ProgramState, clock_s: float, started_s: float | None, local: int | None
+        self, program: Program, ps: wire.ProgramState, clock_s: float, started_s: float | None, local: int | None
     ) -> bool:
         """Whether the controller is done with the program (at the goal, or stopped); `local`: the
         motion the poll reports on, numbered in the program (past its end: a queued item runs)."""
@@ -1068,7 +957,7 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         the arm holds the end of the motion before it)."""
         if ps.started_ms == wire.NO_TIME:
             return None
-        for program in self._chain.values():
+        for program in self._mirror.chain.values():
             if program.first_index is not None and 0 <= full - program.first_index < len(program.motions):
                 started_s = frame_stamp_s(clock_s, ps.clock_ms, ps.started_ms)
                 return program.motions[full - program.first_index].sample(clock_s - started_s)[0]
@@ -1091,9 +980,9 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         q = np.array(ps.counts, dtype=float) * self.profile.rad_per_count
         velocity = self._frame_velocity.update(clock_s, q)
         ref, progress, program = None, None, self._program
-        full = self._full_index(ps.motion)
-        if program is not None and t_recv > self._cleared_t:
-            self._watch_queue(full)  # the stamps of what the controller is past, for the runs behind
+        full = self._mirror.full_index(ps.motion, self._program)
+        if program is not None and t_recv > self._mirror.cleared_t:
+            self._wake_if(self._mirror.watch(full))  # the stamps of what the controller is past, for the runs behind
         stamp_s = lambda ms: frame_stamp_s(clock_s, ps.clock_ms, ms)  # noqa: E731
         if program is not None:
             live = program.live_after_s is not None and t_recv > program.live_after_s
@@ -1107,7 +996,7 @@ class Mk2ProgramHardware(Mk2SerialHardware):
                 if local == 0 and program.started_ns is None:
                     program.started_ns = to_ns(started_s)
                 elif program.started_ns is None:  # followed late (queued): its first segment's MSTAT
-                    first = self._stamps.get(program.first_index)
+                    first = self._mirror.stamps.get(program.first_index)
                     if first is not None and first[0] != wire.NO_TIME:
                         program.started_ns = to_ns(stamp_s(first[0]))
                 if local == n - 1 and ps.arrived_ms != wire.NO_TIME and not program.aborted:
@@ -1115,14 +1004,20 @@ class Mk2ProgramHardware(Mk2SerialHardware):
             elif live and local is not None and local >= n and not program.aborted:
                 # The controller is past it (a queued item runs): its stamps come by MSTAT, and the
                 # reference is that of the item running now.
-                first, last = self._stamps.get(program.first_index), self._stamps.get(program.first_index + n - 1)
+                first, last = (
+                    self._mirror.stamps.get(program.first_index),
+                    self._mirror.stamps.get(program.first_index + n - 1),
+                )
                 if program.started_ns is None and first is not None and first[0] != wire.NO_TIME:
                     program.started_ns = to_ns(stamp_s(first[0]))
                 if last is not None and last[1] != wire.NO_TIME:
                     program.arrived_ns = to_ns(stamp_s(last[1]))
                 ref = self._queued_reference(full, ps, clock_s)
             if program.waited_s is None and program.first_index and live and local is not None and local >= 0:
-                before, mine = self._stamps.get(program.first_index - 1), self._stamps.get(program.first_index)
+                before, mine = (
+                    self._mirror.stamps.get(program.first_index - 1),
+                    self._mirror.stamps.get(program.first_index),
+                )
                 start_ms = mine[0] if mine is not None else ps.started_ms if local == 0 else wire.NO_TIME
                 if before is not None and before[2] != wire.NO_TIME and start_ms != wire.NO_TIME:
                     # queued: how long the controller held the motion's start for its lines
@@ -1132,9 +1027,9 @@ class Mk2ProgramHardware(Mk2SerialHardware):
             # a CLRBUF then would renumber the queue under a gripper action still running.
             self._idle = (
                 finished
-                and not self._chain
+                and not self._mirror.chain
                 and not (ps.status & wire.ST_MOVING)
-                and full >= self._next_index - 1
+                and full >= self._mirror.next_index - 1
                 and ps.arrived_ms != wire.NO_TIME
             )
             progress = ProgramProgress(
@@ -1150,15 +1045,17 @@ class Mk2ProgramHardware(Mk2SerialHardware):
             ee.changed_ns = to_ns(stamp_s(ps.gripper_ms))
             if ps.gripper in (1, 4):  # closing, opening: the movement began then
                 ee.moved_ns = ee.changed_ns
-        if self._qgrips:  # a queued action's start, from its MSTAT where the polls missed the movement
-            for grip in self._qgrips:
-                st = self._stamps.get(grip.index) if grip.index is not None else None
+        if self._mirror.qgrips:  # a queued action's start, from its MSTAT where the polls missed the movement
+            for grip in self._mirror.qgrips:
+                st = self._mirror.stamps.get(grip.index) if grip.index is not None else None
                 if grip.index == full:  # the one running or last started: this poll's own stamps
                     st = (ps.started_ms,)
                 if st is not None and st[0] != wire.NO_TIME:
                     began = to_ns(stamp_s(st[0]))
                     ee.moved_ns = began if ee.moved_ns is None else max(ee.moved_ns, began)
-            self._qgrips = [g for g in self._qgrips if g.index is None or g.index >= self._passed - 2]
+            self._mirror.qgrips = [
+                g for g in self._mirror.qgrips if g.index is None or g.index >= self._mirror.passed - 2
+            ]
         faults = []
         if ps.status & wire.ST_FAULT:
             faults.append(ps.fault_name or "FAULT")

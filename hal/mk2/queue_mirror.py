@@ -1,0 +1,156 @@
+"""The controller's queue as the host mirrors it (docs/mk2-protocol.md, "Chaining"): the programs
+(a motion's segments, uploaded into a bank of vectors, each segment one MOVES on the queue) and
+the queued gripper actions (QGRIP), in the order they went to the controller; the number of the
+next item since the last CLRBUF; the stamps (MSTAT) of the items the controller is past; and the
+earliest the controller can be done with what is queued on it.
+
+Plain state and the bookkeeping on it: the driver's worker sends the lines, this records what
+they did."""
+
+from __future__ import annotations
+
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+from mk2spec import protocol as wire
+from mk2spec.spline import SplineMotion
+
+
+@dataclass
+class Program:
+    bank: str = "A"  # vectors A1, A2, ... or B1, B2, ...: the next program uploads beside the running one
+    motions: list[SplineMotion] = field(default_factory=list)
+    moves: list[str] = field(default_factory=list)
+    points_ready: bool = False
+    upload_s: float | None = None
+    error: str | None = None
+    live_after_s: float | None = None  # P frames received after this answer the queued motions
+    started_ns: int | None = None
+    arrived_ns: int | None = None
+    aborted: bool = False
+    uploading: bool = False  # the worker is sending its points now
+    run_when_uploaded: Callable[[], None] | None = None  # its run, asked for while its points were going up
+    # On the controller's queue: the number of its first MOVES since the last CLRBUF, whether its
+    # lines are out, and the items queued behind it, sent once they are (the controller runs its
+    # queue in the order it came).
+    first_index: int | None = None
+    sent: bool = False
+    then: list = field(default_factory=list)
+    waited_s: float | None = None  # queued: how long the controller held it ready and idle (its stamps)
+    streamed: int | None = None  # segments whose MOVES went before their last points (MOVES ... STREAM)
+    defined: int = 0  # vectors its upload had to define (DIMP): none where they were defined while idle
+    halted: bool = False  # its MOVES was refused behind a queued close that ended empty
+
+
+@dataclass
+class QueuedGrip:
+    """A gripper action queued on the controller after the motions before it (QGRIP)."""
+
+    close: bool
+    index: int | None = None
+    sent: bool = False
+    aborted: bool = False
+    then: list = field(default_factory=list)
+
+
+class QueueMirror:
+    def __init__(self) -> None:
+        self.tail: Program | QueuedGrip | None = None  # the last item sent: what is queued next goes after it
+        self.chain: dict[str, Program] = {}  # the motions queued and not yet followed, by key
+        self.qgrips: list[QueuedGrip] = []
+        self.stamps: dict[int, tuple[int, int, int]] = {}  # item -> MSTAT (started, arrived, finished) ms
+        self.asked: set[int] = set()  # items whose MSTAT was asked for
+        self.asks: deque[int] = deque()  # items whose MSTAT is to go out
+        self.cleared()
+        self.cleared_t = 0.0  # the last CLRBUF's answer
+
+    def cleared(self) -> None:
+        """CLRBUF answered: the controller numbers its queue from 0 again."""
+        self.next_index = 0  # the next item's number
+        self.passed = 0  # every item below this one is over and has its stamps
+        self.queue_free_s: float | None = None  # host monotonic s: the earliest the queue can be done
+        self.stamps.clear()
+        self.asked.clear()
+        self.asks.clear()
+        self.cleared_t = time.monotonic()  # the P frames before this number the old queue
+
+    def drop(self) -> None:
+        """The controller dropped its queue (an abort, a halted queue, a new controller)."""
+        for program in self.chain.values():
+            program.aborted = True
+        for grip in self.qgrips:
+            grip.aborted = True
+        self.chain.clear()
+        self.qgrips = []
+        self.tail = None
+
+    def after_tail(self, item: Program | QueuedGrip, send: Callable[[], None], urgent: deque) -> None:
+        """`send` goes after the last item queued (into `urgent` at once when that one is out)."""
+        prev, self.tail = self.tail, item
+        if prev is None or prev.sent:
+            urgent.append(send)
+        else:
+            prev.then.append(send)
+
+    def item_sent(self, item: Program | QueuedGrip, urgent: deque, ok: bool = True) -> None:
+        """The item's lines are out (or it was dropped): what was queued behind it goes now. Not
+        `ok` (refused, not sent): what waits behind it is dropped, never sent (a close must not
+        run where a motion that did not go up would have taken the arm)."""
+        if not ok:
+            for other in (*self.chain.values(), *self.qgrips):
+                if other is not item and not other.sent:
+                    other.aborted = True
+        item.sent = True
+        urgent.extend(item.then)
+        item.then = []
+
+    def moves_going(self, program: Program) -> float:
+        """A MOVES of the program goes out now: its number on the controller's queue, and when."""
+        if program.first_index is None:
+            program.first_index = self.next_index
+        return time.monotonic()
+
+    def moves_taken(self, program: Program, lines: list[str], sent_s: float) -> None:
+        """The controller took the program's MOVES `lines`, sent from `sent_s` on."""
+        if lines:  # each motion starts once its MOVES is in and what is before it is over
+            first = program.moves.index(lines[0])
+            durations_s = sum(m.duration_s for m in program.motions[first : first + len(lines)])
+            self.queue_free_s = max(sent_s, self.queue_free_s or 0.0) + durations_s
+        self.next_index += len(lines)
+        if program.live_after_s is None:
+            program.live_after_s = time.monotonic()
+
+    def full_index(self, kk: int, program: Program | None) -> int:
+        """A poll's kk (mod 256) as the number of the item near the ones queued."""
+        base = program.first_index if program is not None and program.first_index is not None else 0
+        return base + ((kk - base + 128) % 256) - 128
+
+    def note_stamps(self, index: int, reply: list[str]) -> None:
+        for line in reply:
+            got = wire.parse_mstat(line)
+            if got is not None:
+                self.stamps[index] = got[1:]
+
+    def watch(self, current: int) -> bool:
+        """Ask for the stamps of every item the controller is past, all at once (the worker sends
+        them between, or along with, the upload's lines); True when one was asked for."""
+        asked = False
+        for k in range(self.passed, current):
+            st = self.stamps.get(k)
+            if st is not None and (st[0] == wire.NO_TIME or wire.NO_TIME not in st):
+                continue  # dropped (never started), or over with all its stamps
+            if st is not None:  # asked before it was over: again
+                self.asked.discard(k)
+                del self.stamps[k]
+            if k not in self.asked:
+                self.asked.add(k)
+                self.asks.append(k)
+                asked = True
+        while self.passed < current:
+            st = self.stamps.get(self.passed)
+            if st is None or (st[0] != wire.NO_TIME and wire.NO_TIME in st):
+                break
+            self.passed += 1
+        return asked
