@@ -32,19 +32,17 @@ from hal.base import (
     JointCommand,
     JointState,
     LifecycleError,
-    ProgramProgress,
 )
 from hal.mk2.clock import ControllerClock, FrameVelocity
-from hal.mk2.clock import stamp_s as frame_stamp_s
 from hal.mk2.driver import ControllerRefused, Mk2SerialHardware
+from hal.mk2.follow import Frame, ProgramFollower
 from hal.mk2.queue_mirror import Program, QueuedGrip, QueueMirror
+from hal.mk2.upload import VECTOR_POINTS, PointSettings, SegmentUpload, line_time_s, plan_upload
+from hal.mk2.upload import line as _line
 from hal.parts import TrajectoryQueue
 from mk2spec import protocol as wire
-from mk2spec.spline import SplineMotion, segment_points, stream_prefix
+from mk2spec.spline import stream_prefix
 
-# A vector is defined this large at least (DIMP), so that the motions after reuse it without one
-# (a DIMP costs a round trip on the line; MOVES names the points it runs, 1..n).
-VECTOR_POINTS = 48
 IDLE_VECTORS = 2  # vectors of a bank defined while idle (a motion's first segments)
 UPLOAD_WINDOW = 4  # program-mode commands in flight: ~160 bytes, within an ACL controller's input buffer
 # Banks of vectors (A1, A2, ... B1, ...): the running program's and up to seven staged ahead of it,
@@ -57,10 +55,6 @@ STAGE_BANKS = "ABCDEFGH"
 LINE_RATE_SAMPLE = 8
 LINE_FACTOR_UNMEASURED = 1.3
 SCRATCH_VECTOR = "Z1"  # the points that measure the line (Mk2ProgramHardware._measure_line)
-
-
-def _line(cmd: wire.Command) -> str:
-    return cmd.encode(checksummed=False)[:-1].decode("ascii")
 
 
 class Mk2ProgramHardware(Mk2SerialHardware):
@@ -114,6 +108,7 @@ class Mk2ProgramHardware(Mk2SerialHardware):
             raise ValueError(f"hal.mk2.point_tolerance_deg: expected (0, 1] deg, got {point_tolerance_deg}")
         if not 0.05 <= stream_lead_s <= 2.0:
             raise ValueError(f"hal.mk2.stream_lead_s: expected 0.05 to 2.0 s, got {stream_lead_s}")
+        self._point_settings = PointSettings(point_interval_s, max_point_interval_s, math.radians(point_tolerance_deg))
         self._jobs: queue.Queue = queue.Queue()
         # The gripper's commands: sent before any queued job and between the chunks of an upload
         # (a staged upload can keep the line busy for seconds; the tick times the gripper).
@@ -132,6 +127,7 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         self._poll_sent_t: float | None = None  # a poll awaiting its answer
         self._alive_t = 0.0  # the last prompt (a command's reply)
         self._clock = ControllerClock()
+        self._follower = ProgramFollower(self._mirror, self._clock)
         self._frame_velocity = FrameVelocity(profile.dof)
         self.frame_s = 10.0 * wire.PROGRAM_STATE_BYTES / baud
         self.upload_s: float | None = None
@@ -401,126 +397,23 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         program.uploading = True
         try:
             started = time.monotonic()
-            rpc = self.profile.rad_per_count
-
-            def watched() -> bool:  # the arm moves (another program, or this one started): per batch
-                return program.live_after_s is not None or bool(
-                    self._program is not None and self._program is not program and self._program.live_after_s
-                )
-
-            segments = []  # (vector, its DIMP or None, its SETPV lines, duration ms)
-            defined: list[tuple[str, int]] = []
-            for k, seg in enumerate(trajectory.segments):
-                pts = segment_points(
-                    seg,
-                    rpc,
-                    self.point_interval_s,
-                    tolerance_rad=math.radians(self.point_tolerance_deg),
-                    max_interval_s=self.max_point_interval_s,
-                    velocity_max=self.profile.velocity_max_rad_s,
-                    acceleration_max=self.profile.acceleration_max_rad_s2,
-                )
-                name = f"{program.bank}{k + 1}"
-                dimp = None
-                if self._vector_points.get(name, 0) < len(pts):  # else the vector is there: MOVES uses 1..n
-                    size = max(len(pts), VECTOR_POINTS)
-                    dimp = _line(wire.dimp(name, size))
-                    defined.append((name, size))
-                setpv = [_line(wire.setpv(name, i + 1, c)) for i, c in enumerate(pts)]
-                # Point 1 set while idle (where the arm rests): the controller has it, fresh.
-                skip = int(dimp is None and self._preset.get(name) == tuple(int(c) for c in pts[0]))
-                self._preset.pop(name, None)  # used now, or overwritten
-                # The duration rounds up to whole ms: the profile gets at most 1 ms slower, never faster.
-                duration_ms = math.ceil(seg.duration_s * 1000.0 - 1e-6)
-                segments.append((name, dimp, setpv[skip:], len(pts), duration_ms))
-                program.motions.append(SplineMotion(pts * rpc, duration_ms / 1000.0))
+            segments, defined = plan_upload(
+                trajectory, program.bank, self.profile, self._point_settings, self._vector_points, self._preset
+            )
+            for sg in segments:
+                self._preset.pop(sg.vector, None)  # used now, or overwritten
+                program.motions.append(sg.motion)
                 if start is None:
-                    program.moves.append(_line(wire.moves(name, 1, len(pts), duration_ms)))
+                    program.moves.append(sg.moves())
             # Beside a moving arm a reply is awaited no longer than a poll answer: a reply lost or
             # late must not keep the host silent past the controller's host watchdog. The upload
             # fails then, and goes again when its motion runs (once the arm moves: the arm stops).
-            line_s = 10.0 * max(len(sg[2][0]) for sg in segments) / self.baud
-
-            def send(lines: list[str], window: int = UPLOAD_WINDOW) -> None:
-                if not lines:
-                    return
-                chunk = len(lines) if self.reports or (for_run and not watched()) or window == 1 else UPLOAD_WINDOW
-                for i in range(0, len(lines), chunk):
-                    if program.aborted:
-                        return
-                    self._run_urgent()  # a run asked for meanwhile may have started the arm
-                    beside = watched()
-                    timeout_s = self.reply_timeout_s + line_s if beside else None
-                    if self.reports and window > 1:
-                        self._upload(lines[i : i + chunk], timeout_s)
-                    else:
-                        self._batch(lines[i : i + chunk], window, timeout_s)
-                    if beside and not self.reports:  # the arm stays watched: a poll between the chunks
-                        self._next_poll = min(self._next_poll, time.monotonic())
-                        self._maybe_poll()
-
+            line_s = 10.0 * max(len(sg.setpv[0]) for sg in segments) / self.baud
             extra = [] if band is None else [band]  # with the first segment's points
-            for name, dimp, setpv, n, duration_ms in segments:
-                if dimp is not None:
-                    send([dimp], 1)
-                skip = n - len(setpv)  # points the controller has already (point 1, set while idle)
-                held = n
-                streamed = _line(wire.moves(name, 1, n, duration_ms, stream=True))
-                # From rest the MOVES goes among its points; queued behind other motions, alone once
-                # the points before it are answered (among them there, 2 of 21 bench cycles faulted:
-                # the retreat before a streamed to-drop never ended in the driver's view; the cause
-                # is not found yet).
-                among = start is not None and from_rest
-                if start is not None:
-                    moves_s = 10.0 * len(wire.with_checksum(streamed)) / self.baud  # the MOVES' own line
-                    held = stream_prefix(
-                        [0] * skip + [len(wire.with_checksum(line)) for line in setpv],
-                        duration_ms / 1000.0 / (n - 1),
-                        10.0 * self.line_factor / self.baud,
-                        self.stream_lead_s,
-                        # alone: its answer ("Done.", the prompt) too, maybe behind a P frame
-                        # (and the ARRIVAL behind it)
-                        reply_s=(moves_s if among else moves_s + self.frame_s + 100.0 / self.baud)
-                        + sum(10.0 * len(wire.with_checksum(line)) / self.baud for line in extra),
-                        earliest_s=max(0.0, (self._mirror.queue_free_s or 0.0) - time.monotonic()),
-                    )
-                if held < n:
-                    held -= skip  # in lines to send
-                    program.moves.append(streamed)
-                    program.streamed = (program.streamed or 0) + 1
-                    if among:
-                        # The MOVES among its points, no reply awaited (the controller takes the
-                        # points set since the vector's last MOVES, whatever their order): the arm
-                        # moves from its answer on, so every reply is awaited as beside a moving arm.
-                        sent_s = self._mirror.moves_going(program)
-                        taken = {streamed: lambda line=streamed, t=sent_s: self._mirror.moves_taken(program, [line], t)}
-                        try:
-                            self._upload(
-                                setpv[:held] + [streamed] + extra + setpv[held:],
-                                self.reply_timeout_s + line_s,
-                                taken,
-                                dropped=lambda: program.aborted,
-                            )
-                        except HardwareError as exc:
-                            if not self._halted(program, exc, queued):
-                                raise
-                    else:
-                        send(setpv[:held])
-                        if not program.aborted:
-                            start(streamed)
-                            send(extra + setpv[held:])
-                    extra = []
-                    if program.aborted:
-                        return
-                    continue
-                send(extra + setpv)
-                extra = []
-                if start is not None and not program.aborted:
-                    line = _line(wire.moves(name, 1, n, duration_ms))
-                    program.moves.append(line)
-                    start(line)
-                if program.aborted:
+            for sg in segments:
+                if not self._send_segment(program, sg, start, queued, from_rest, for_run, line_s, extra):
                     return
+                extra = []
             program.upload_s = time.monotonic() - started
             program.points_ready = True
             self._vector_points.update(defined)
@@ -533,6 +426,105 @@ class Mk2ProgramHardware(Mk2SerialHardware):
             run, program.run_when_uploaded = program.run_when_uploaded, None
             if run is not None:
                 run()
+
+    def _send_segment(
+        self,
+        program: Program,
+        sg: SegmentUpload,
+        start,
+        queued: bool,
+        from_rest: bool,
+        for_run: bool,
+        line_s: float,
+        extra: list[str],
+    ) -> bool:
+        """One segment's DIMP, points and (with `start`) MOVES, streamed where that starts the
+        arm sooner; False once the program was dropped."""
+        if sg.dimp is not None:
+            self._send_lines(program, [sg.dimp], for_run, line_s, window=1)
+        setpv = list(sg.setpv)
+        # From rest the MOVES goes among its points; queued behind other motions, alone once the
+        # points before it are answered (docs/reliability.md: a known limit there).
+        among = start is not None and from_rest
+        held = sg.points if start is None else self._streamed_prefix(sg, among, extra)
+        if held < sg.points:
+            held -= sg.preset  # in lines to send
+            streamed = sg.moves(stream=True)
+            program.moves.append(streamed)
+            program.streamed = (program.streamed or 0) + 1
+            if among:
+                # The MOVES among its points, no reply awaited (the controller takes the points set
+                # since the vector's last MOVES, whatever their order): the arm moves from its
+                # answer on, so every reply is awaited as beside a moving arm.
+                sent_s = self._mirror.moves_going(program)
+                taken = {streamed: lambda: self._mirror.moves_taken(program, [streamed], sent_s)}
+                try:
+                    self._upload(
+                        setpv[:held] + [streamed] + extra + setpv[held:],
+                        self.reply_timeout_s + line_s,
+                        taken,
+                        dropped=lambda: program.aborted,
+                    )
+                except HardwareError as exc:
+                    if not self._halted(program, exc, queued):
+                        raise
+            else:
+                self._send_lines(program, setpv[:held], for_run, line_s)
+                if not program.aborted:
+                    start(streamed)
+                    self._send_lines(program, extra + setpv[held:], for_run, line_s)
+            return not program.aborted
+        self._send_lines(program, extra + setpv, for_run, line_s)
+        if start is not None and not program.aborted:
+            moves = sg.moves()
+            program.moves.append(moves)
+            start(moves)
+        return not program.aborted
+
+    def _streamed_prefix(self, sg: SegmentUpload, among: bool, extra: list[str]) -> int:
+        """How many of the segment's points go before its MOVES ... STREAM (mk2spec.spline.
+        stream_prefix, with the line's measured rate); all of them: no streamed start."""
+        moves_s = line_time_s(sg.moves(stream=True), self.baud)  # the MOVES' own line
+        # alone: its answer ("Done.", the prompt) too, maybe behind a P frame (and the ARRIVAL behind it)
+        reply_s = moves_s if among else moves_s + self.frame_s + 100.0 / self.baud
+        return stream_prefix(
+            [0] * sg.preset + [len(wire.with_checksum(text)) for text in sg.setpv],
+            sg.duration_ms / 1000.0 / (sg.points - 1),
+            10.0 * self.line_factor / self.baud,
+            self.stream_lead_s,
+            reply_s=reply_s + sum(line_time_s(text, self.baud) for text in extra),
+            earliest_s=max(0.0, (self._mirror.queue_free_s or 0.0) - time.monotonic()),
+        )
+
+    def _watched(self, program: Program) -> bool:
+        """The arm moves (another program, or this one started): per batch."""
+        running = self._program
+        return program.live_after_s is not None or bool(
+            running is not None and running is not program and running.live_after_s
+        )
+
+    def _send_lines(
+        self, program: Program, lines: list[str], for_run: bool, line_s: float, window: int = UPLOAD_WINDOW
+    ) -> None:
+        """Lines of the program's upload, in chunks (a run asked for meanwhile goes between two);
+        beside a moving arm with replies awaited no longer than a line and a reply, and, where the
+        controller does not report on its own, a poll between the chunks."""
+        if not lines:
+            return
+        chunk = len(lines) if self.reports or (for_run and not self._watched(program)) or window == 1 else UPLOAD_WINDOW
+        for i in range(0, len(lines), chunk):
+            if program.aborted:
+                return
+            self._run_urgent()  # a run asked for meanwhile may have started the arm
+            beside = self._watched(program)
+            timeout_s = self.reply_timeout_s + line_s if beside else None
+            if self.reports and window > 1:
+                self._upload(lines[i : i + chunk], timeout_s)
+            else:
+                self._batch(lines[i : i + chunk], window, timeout_s)
+            if beside and not self.reports:  # the arm stays watched: a poll between the chunks
+                self._next_poll = min(self._next_poll, time.monotonic())
+                self._maybe_poll()
 
     def _send_moves(self, program: Program, lines: list[str], queued: bool) -> bool:
         """The program's MOVES, one at a time (one sent again after a checksum refusal must not
@@ -921,48 +913,6 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         super()._on_shutdown()
 
     # --- reading -------------------------------------------------------------------------------
-    def _finished(
-        self, program: Program, ps: wire.ProgramState, clock_s: float, started_s: float | None, local: int | None
-    ) -> bool:
-        """Whether the controller is done with the program (at the goal, or stopped); `local`: the
-        motion the poll reports on, numbered in the program (past its end: a queued item runs)."""
-        if program.live_after_s is None or self._pstate_t <= program.live_after_s:
-            return False
-        if ps.status & wire.ST_FAULT:  # its protective stop stays latched until the reset
-            return not ps.status & wire.ST_MOVING
-        at_rest = not ps.status & (wire.ST_MOVING | wire.ST_PROTECTIVE_STOP)
-        if program.aborted:
-            return at_rest and self._pstate_t > self._abort_answered_s
-        last = len(program.motions) - 1
-        # Over only with its start known (a queued program followed late, past its first segment:
-        # from MSTAT) and, queued, the controller's wait before it.
-        if program.started_ns is None or (program.first_index and program.waited_s is None):
-            return False
-        if local is not None and local > last:  # the controller went on: over once its arrival is in
-            return program.arrived_ns is not None
-        # The arrival stamp too: a poll can catch the in-position bit a controller step before the
-        # motion's own arrival stamp (two readings of one instant); without it the motion would end
-        # with no measured time. The next poll has both.
-        return (
-            local == last
-            and started_s is not None
-            and clock_s - started_s >= program.motions[last].duration_s
-            and bool(ps.status & wire.ST_IN_POSITION)
-            and ps.arrived_ms != wire.NO_TIME
-            and at_rest
-        )
-
-    def _queued_reference(self, full: int, ps: wire.ProgramState, clock_s: float) -> np.ndarray | None:
-        """The reference of the queued motion the controller runs now (None in a gripper action:
-        the arm holds the end of the motion before it)."""
-        if ps.started_ms == wire.NO_TIME:
-            return None
-        for program in self._mirror.chain.values():
-            if program.first_index is not None and 0 <= full - program.first_index < len(program.motions):
-                started_s = frame_stamp_s(clock_s, ps.clock_ms, ps.started_ms)
-                return program.motions[full - program.first_index].sample(clock_s - started_s)[0]
-        return None
-
     def _on_read(self, now_ns: int) -> JointState:
         if self._link_error:
             raise HardwareError(f"mk2: {self._link_error}")
@@ -976,89 +926,18 @@ class Mk2ProgramHardware(Mk2SerialHardware):
             self.counts["timeouts"] += 1
             raise HardwareError(f"mk2: no answer to polls for {age:.3f} s (timeout {self.poll_timeout_s:.3f} s)")
         clock_s = self._clock.observe(ps.clock_ms, t_recv, self.frame_s)
-        to_ns = self._clock.to_ns
         q = np.array(ps.counts, dtype=float) * self.profile.rad_per_count
         velocity = self._frame_velocity.update(clock_s, q)
-        ref, progress, program = None, None, self._program
-        full = self._mirror.full_index(ps.motion, self._program)
+        program = self._program
+        frame = Frame(ps, t_recv, clock_s, self._mirror.full_index(ps.motion, program))
         if program is not None and t_recv > self._mirror.cleared_t:
-            self._wake_if(self._mirror.watch(full))  # the stamps of what the controller is past, for the runs behind
-        stamp_s = lambda ms: frame_stamp_s(clock_s, ps.clock_ms, ms)  # noqa: E731
+            self._wake_if(self._mirror.watch(frame.full))  # the stamps of what the controller is past
+        ref, progress = None, None
         if program is not None:
-            live = program.live_after_s is not None and t_recv > program.live_after_s
-            started_s = None
-            n = len(program.motions)
-            local = None if program.first_index is None else full - program.first_index
-            if live and local is not None and 0 <= local < n and ps.started_ms != wire.NO_TIME:
-                started_s = stamp_s(ps.started_ms)
-                if not program.aborted:
-                    ref = program.motions[local].sample(clock_s - started_s)[0]
-                if local == 0 and program.started_ns is None:
-                    program.started_ns = to_ns(started_s)
-                elif program.started_ns is None:  # followed late (queued): its first segment's MSTAT
-                    first = self._mirror.stamps.get(program.first_index)
-                    if first is not None and first[0] != wire.NO_TIME:
-                        program.started_ns = to_ns(stamp_s(first[0]))
-                if local == n - 1 and ps.arrived_ms != wire.NO_TIME and not program.aborted:
-                    program.arrived_ns = to_ns(stamp_s(ps.arrived_ms))
-            elif live and local is not None and local >= n and not program.aborted:
-                # The controller is past it (a queued item runs): its stamps come by MSTAT, and the
-                # reference is that of the item running now.
-                first, last = (
-                    self._mirror.stamps.get(program.first_index),
-                    self._mirror.stamps.get(program.first_index + n - 1),
-                )
-                if program.started_ns is None and first is not None and first[0] != wire.NO_TIME:
-                    program.started_ns = to_ns(stamp_s(first[0]))
-                if last is not None and last[1] != wire.NO_TIME:
-                    program.arrived_ns = to_ns(stamp_s(last[1]))
-                ref = self._queued_reference(full, ps, clock_s)
-            if program.waited_s is None and program.first_index and live and local is not None and local >= 0:
-                before, mine = (
-                    self._mirror.stamps.get(program.first_index - 1),
-                    self._mirror.stamps.get(program.first_index),
-                )
-                start_ms = mine[0] if mine is not None else ps.started_ms if local == 0 else wire.NO_TIME
-                if before is not None and before[2] != wire.NO_TIME and start_ms != wire.NO_TIME:
-                    # queued: how long the controller held the motion's start for its lines
-                    program.waited_s = max(0.0, ((start_ms - before[2]) % wire.MS_WRAP) / 1000.0)
-            finished = self._finished(program, ps, clock_s, started_s, local)
-            # Nothing left to run: the last item sent (a queued open, maybe) is over too. Not before:
-            # a CLRBUF then would renumber the queue under a gripper action still running.
-            self._idle = (
-                finished
-                and not self._mirror.chain
-                and not (ps.status & wire.ST_MOVING)
-                and full >= self._mirror.next_index - 1
-                and ps.arrived_ms != wire.NO_TIME
-            )
-            progress = ProgramProgress(
-                min(max(local, 0), n - 1) if live and local is not None and n else 0,
-                program.started_ns,
-                program.arrived_ns if finished else None,
-                finished,
-                program.live_after_s is None,
-                program.waited_s,
-            )
-        ee = self.end_effector
-        if ps.gripper_ms != wire.NO_TIME:  # the gripper's own stamp, for its measured times
-            ee.changed_ns = to_ns(stamp_s(ps.gripper_ms))
-            if ps.gripper in (1, 4):  # closing, opening: the movement began then
-                ee.moved_ns = ee.changed_ns
-        if self._mirror.qgrips:  # a queued action's start, from its MSTAT where the polls missed the movement
-            for grip in self._mirror.qgrips:
-                st = self._mirror.stamps.get(grip.index) if grip.index is not None else None
-                if grip.index == full:  # the one running or last started: this poll's own stamps
-                    st = (ps.started_ms,)
-                if st is not None and st[0] != wire.NO_TIME:
-                    began = to_ns(stamp_s(st[0]))
-                    ee.moved_ns = began if ee.moved_ns is None else max(ee.moved_ns, began)
-            self._mirror.qgrips = [
-                g for g in self._mirror.qgrips if g.index is None or g.index >= self._mirror.passed - 2
-            ]
-        faults = []
-        if ps.status & wire.ST_FAULT:
-            faults.append(ps.fault_name or "FAULT")
+            followed = self._follower.follow(program, frame, self._abort_answered_s)
+            ref, progress, self._idle = followed.reference_rad, followed.progress, followed.idle
+        self._follower.gripper_stamps(self.end_effector, frame)
+        faults = (ps.fault_name or "FAULT",) if ps.status & wire.ST_FAULT else ()
         return JointState(
             now_ns,
             clock_s,
@@ -1067,7 +946,7 @@ class Mk2ProgramHardware(Mk2SerialHardware):
             np.array(ps.counts),
             bool(ps.status & wire.ST_IN_POSITION),
             bool(ps.status & wire.ST_MOVING),
-            tuple(faults),
+            faults,
             ref,
             progress,
         )
