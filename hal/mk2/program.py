@@ -37,14 +37,13 @@ from hal.mk2.clock import ControllerClock, FrameVelocity
 from hal.mk2.driver import ControllerRefused, Mk2SerialHardware
 from hal.mk2.follow import Frame, ProgramFollower
 from hal.mk2.queue_mirror import Program, QueuedGrip, QueueMirror
-from hal.mk2.upload import VECTOR_POINTS, PointSettings, SegmentUpload, line_time_s, plan_upload
+from hal.mk2.upload import VECTOR_POINTS, PointSettings
 from hal.mk2.upload import line as _line
+from hal.mk2.uploader import UPLOAD_WINDOW, ProgramUploader
 from hal.parts import TrajectoryQueue
 from mk2spec import protocol as wire
-from mk2spec.spline import stream_prefix
 
 IDLE_VECTORS = 2  # vectors of a bank defined while idle (a motion's first segments)
-UPLOAD_WINDOW = 4  # program-mode commands in flight: ~160 bytes, within an ACL controller's input buffer
 # Banks of vectors (A1, A2, ... B1, ...): the running program's and up to seven staged ahead of it,
 # so the line keeps uploading the motions to come while the arm runs (at 9600 baud a motion's
 # points take about as long to send as the motion takes to run).
@@ -128,6 +127,7 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         self._alive_t = 0.0  # the last prompt (a command's reply)
         self._clock = ControllerClock()
         self._follower = ProgramFollower(self._mirror, self._clock)
+        self._uploader = ProgramUploader(self)
         self._frame_velocity = FrameVelocity(profile.dof)
         self.frame_s = 10.0 * wire.PROGRAM_STATE_BYTES / baud
         self.upload_s: float | None = None
@@ -367,274 +367,6 @@ class Mk2ProgramHardware(Mk2SerialHardware):
                 time.sleep(0.001)
             self._poll_sent_t = None
 
-    def _send_points(
-        self,
-        trajectory,
-        program: Program,
-        for_run: bool = False,
-        start=None,
-        queued: bool = False,
-        from_rest: bool = False,
-        band: str | None = None,
-    ) -> None:
-        """DIMP and SETPV for every segment into the program's bank of vectors. While another
-        program moves the arm (staging), a poll goes out between every few lines, so the arm
-        stays watched. A staged upload goes in chunks of a few lines, so that a run asked for
-        meanwhile (urgent) goes out between them; the points of the run itself go back to back.
-        A DIMP goes alone: resent after a checksum refusal behind points already in flight, it
-        would clear them.
-
-        `start(line)` sends a MOVES: each segment's goes out as soon as its motion can run (the
-        run's MOVES go one by one behind their points, not all after the last point), and as a
-        streamed start (`MOVES ... STREAM`) when the arm would otherwise wait for the line: in the
-        stream of its points, once those it must hold are out (stream_prefix, given when the
-        controller can be done with what is queued before it), the rest right behind it.
-        `queued`: on the controller's queue (a MOVES refused there as halted drops the program);
-        `from_rest`: nothing runs before it; `band`: an ARRIVAL line to go with the first
-        segment's points (after its MOVES when streamed: the band is read when a motion ends)."""
-        if program.points_ready or program.aborted:
-            return  # a staged job whose run sent its points already, or a program dropped
-        program.uploading = True
-        try:
-            started = time.monotonic()
-            segments, defined = plan_upload(
-                trajectory, program.bank, self.profile, self._point_settings, self._vector_points, self._preset
-            )
-            for sg in segments:
-                self._preset.pop(sg.vector, None)  # used now, or overwritten
-                program.motions.append(sg.motion)
-                if start is None:
-                    program.moves.append(sg.moves())
-            # Beside a moving arm a reply is awaited no longer than a poll answer: a reply lost or
-            # late must not keep the host silent past the controller's host watchdog. The upload
-            # fails then, and goes again when its motion runs (once the arm moves: the arm stops).
-            line_s = 10.0 * max(len(sg.setpv[0]) for sg in segments) / self.baud
-            extra = [] if band is None else [band]  # with the first segment's points
-            for sg in segments:
-                if not self._send_segment(program, sg, start, queued, from_rest, for_run, line_s, extra):
-                    return
-                extra = []
-            program.upload_s = time.monotonic() - started
-            program.points_ready = True
-            self._vector_points.update(defined)
-            program.defined = len(defined)
-            self.counts["points_uploaded"] += sum(len(m.points_rad) for m in program.motions)
-        except HardwareError as exc:
-            program.error = str(exc)  # the motion it was for fails when it runs, not the one moving now
-        finally:  # also after a return on abort: a run deferred to the upload's end must still end
-            program.uploading = False
-            run, program.run_when_uploaded = program.run_when_uploaded, None
-            if run is not None:
-                run()
-
-    def _send_segment(
-        self,
-        program: Program,
-        sg: SegmentUpload,
-        start,
-        queued: bool,
-        from_rest: bool,
-        for_run: bool,
-        line_s: float,
-        extra: list[str],
-    ) -> bool:
-        """One segment's DIMP, points and (with `start`) MOVES, streamed where that starts the
-        arm sooner; False once the program was dropped."""
-        if sg.dimp is not None:
-            self._send_lines(program, [sg.dimp], for_run, line_s, window=1)
-        setpv = list(sg.setpv)
-        # From rest the MOVES goes among its points; queued behind other motions, alone once the
-        # points before it are answered (docs/reliability.md: a known limit there).
-        among = start is not None and from_rest
-        held = sg.points if start is None else self._streamed_prefix(sg, among, extra)
-        if held < sg.points:
-            held -= sg.preset  # in lines to send
-            streamed = sg.moves(stream=True)
-            program.moves.append(streamed)
-            program.streamed = (program.streamed or 0) + 1
-            if among:
-                # The MOVES among its points, no reply awaited (the controller takes the points set
-                # since the vector's last MOVES, whatever their order): the arm moves from its
-                # answer on, so every reply is awaited as beside a moving arm.
-                sent_s = self._mirror.moves_going(program)
-                taken = {streamed: lambda: self._mirror.moves_taken(program, [streamed], sent_s)}
-                try:
-                    self._upload(
-                        setpv[:held] + [streamed] + extra + setpv[held:],
-                        self.reply_timeout_s + line_s,
-                        taken,
-                        dropped=lambda: program.aborted,
-                    )
-                except HardwareError as exc:
-                    if not self._halted(program, exc, queued):
-                        raise
-            else:
-                self._send_lines(program, setpv[:held], for_run, line_s)
-                if not program.aborted:
-                    start(streamed)
-                    self._send_lines(program, extra + setpv[held:], for_run, line_s)
-            return not program.aborted
-        self._send_lines(program, extra + setpv, for_run, line_s)
-        if start is not None and not program.aborted:
-            moves = sg.moves()
-            program.moves.append(moves)
-            start(moves)
-        return not program.aborted
-
-    def _streamed_prefix(self, sg: SegmentUpload, among: bool, extra: list[str]) -> int:
-        """How many of the segment's points go before its MOVES ... STREAM (mk2spec.spline.
-        stream_prefix, with the line's measured rate); all of them: no streamed start."""
-        moves_s = line_time_s(sg.moves(stream=True), self.baud)  # the MOVES' own line
-        # alone: its answer ("Done.", the prompt) too, maybe behind a P frame (and the ARRIVAL behind it)
-        reply_s = moves_s if among else moves_s + self.frame_s + 100.0 / self.baud
-        return stream_prefix(
-            [0] * sg.preset + [len(wire.with_checksum(text)) for text in sg.setpv],
-            sg.duration_ms / 1000.0 / (sg.points - 1),
-            10.0 * self.line_factor / self.baud,
-            self.stream_lead_s,
-            reply_s=reply_s + sum(line_time_s(text, self.baud) for text in extra),
-            earliest_s=max(0.0, (self._mirror.queue_free_s or 0.0) - time.monotonic()),
-        )
-
-    def _watched(self, program: Program) -> bool:
-        """The arm moves (another program, or this one started): per batch."""
-        running = self._program
-        return program.live_after_s is not None or bool(
-            running is not None and running is not program and running.live_after_s
-        )
-
-    def _send_lines(
-        self, program: Program, lines: list[str], for_run: bool, line_s: float, window: int = UPLOAD_WINDOW
-    ) -> None:
-        """Lines of the program's upload, in chunks (a run asked for meanwhile goes between two);
-        beside a moving arm with replies awaited no longer than a line and a reply, and, where the
-        controller does not report on its own, a poll between the chunks."""
-        if not lines:
-            return
-        chunk = len(lines) if self.reports or (for_run and not self._watched(program)) or window == 1 else UPLOAD_WINDOW
-        for i in range(0, len(lines), chunk):
-            if program.aborted:
-                return
-            self._run_urgent()  # a run asked for meanwhile may have started the arm
-            beside = self._watched(program)
-            timeout_s = self.reply_timeout_s + line_s if beside else None
-            if self.reports and window > 1:
-                self._upload(lines[i : i + chunk], timeout_s)
-            else:
-                self._batch(lines[i : i + chunk], window, timeout_s)
-            if beside and not self.reports:  # the arm stays watched: a poll between the chunks
-                self._next_poll = min(self._next_poll, time.monotonic())
-                self._maybe_poll()
-
-    def _send_moves(self, program: Program, lines: list[str], queued: bool) -> bool:
-        """The program's MOVES, one at a time (one sent again after a checksum refusal must not
-        overtake the next); False when refused behind a queued close that ended empty."""
-        sent_s = self._mirror.moves_going(program)
-        try:
-            self._batch(lines, window=1)
-        except HardwareError as exc:
-            if self._halted(program, exc, queued):
-                return False
-            raise
-        self._mirror.moves_taken(program, lines, sent_s)
-        return True
-
-    def _halted(self, program: Program, exc: HardwareError, queued: bool) -> bool:
-        """Whether `exc` is a queued MOVES refused behind a close that ended empty: then the
-        program is dropped (the daemon drops it too)."""
-        if not (queued and isinstance(exc, ControllerRefused) and exc.refusal is wire.Refusal.QUEUE_HALTED):
-            return False
-        program.aborted = program.halted = True
-        self._report("queue_halted", level="info", refused="MOVES")
-        return True
-
-    def _run(
-        self,
-        trajectory,
-        arrival_tolerance_rad: float,
-        program: Program,
-        requested_s: float,
-        queued: bool = False,
-        stream: bool = False,
-    ) -> None:
-        if program.uploading:  # asked for between the chunks of its own upload: once it is up
-            program.run_when_uploaded = lambda: self._run(
-                trajectory, arrival_tolerance_rad, program, requested_s, queued
-            )
-            return
-        staged = program.points_ready
-        band_line = None  # an ARRIVAL still to go for this run
-        if program.error is not None and not program.aborted and not self._recovering:
-            # Its upload beside the last motion failed (the line noise); the arm is at rest now
-            # (queued: the upload goes again, whole, beside the motion before it).
-            self.counts["upload_retries"] += 1
-            self._report("upload_retries", level="info", error=program.error)
-            program.error, program.motions, program.moves, program.streamed = None, [], [], None
-        if not queued:
-            band = self._band_line(arrival_tolerance_rad)
-            if not self._prepared:
-                self._band = band
-                self._clear_queue()
-            elif band != self._band:
-                # Cleared while the line was idle, but with another band (none before the first
-                # run): the ARRIVAL alone goes, among the points (it is read when a motion ends).
-                self._band, band_line = band, band
-        self._prepared = False
-        start = None
-        if band_line is not None and staged:
-            self._batch([band_line])
-        if not staged:
-            # Streamed: from rest (the arm would wait for the whole upload), or queued behind
-            # motions whose earliest end is known (the line may not be through by then).
-            behind = queued and self.streamed_start and self.reports and self._mirror.queue_free_s is not None
-            start = (lambda line: self._send_moves(program, [line], queued)) if stream or behind else None
-            self._send_points(
-                trajectory, program, for_run=True, start=start, queued=queued, from_rest=stream, band=band_line
-            )
-        # Stopped (or faulted, or the link recovered) during the upload: the arm must not start,
-        # and an upload error of the motion dropped is no one's fault to raise.
-        if program.aborted or self._recovering:
-            program.live_after_s = time.monotonic()  # the next polls tell that it is at rest
-            self._mirror.item_sent(program, self._urgent, ok=not program.halted)
-            return
-        if program.error is not None:
-            self._mirror.item_sent(program, self._urgent, ok=False)
-            raise HardwareError(program.error)
-        # Only once every point is up: the controller runs them back to back (with `start`, each
-        # went behind its own points, or streamed before its last ones).
-        started = program.live_after_s
-        try:
-            ok = start is not None or self._send_moves(program, program.moves, queued)
-        except HardwareError:
-            self._mirror.item_sent(program, self._urgent, ok=False)
-            raise
-        if not ok:
-            self._mirror.item_sent(program, self._urgent, ok=False)
-            return
-        self._mirror.item_sent(program, self._urgent)
-        waited = (started or program.live_after_s) - requested_s
-        if not queued:
-            self.upload_s = waited  # what the motion waited for the line
-        self.counts["uploads"] += 1
-        self.counts["queued_uploads"] += queued
-        self.counts["staged_uploads"] += staged
-        self.counts["streamed_starts"] += program.streamed is not None
-        self._reported.pop("uploaded", None)  # one event per motion, into the log and the record
-        self._report(
-            "uploaded",
-            level="info",
-            count=self.counts["uploads"],
-            segments=len(program.motions),
-            points=sum(len(m.points_rad) for m in program.motions),
-            staged=staged,
-            queued=queued,
-            streamed=program.streamed,
-            defined=program.defined,
-            line_factor=round(self.line_factor, 3),
-            points_s=round(program.upload_s or 0.0, 3),
-            waited_s=round(waited, 3),
-        )
-
     # --- the controller's queue ------------------------------------------------------------------
     def _clear_queue(self) -> None:
         """CLRBUF and the arrival band: the controller numbers its queue from 0 again."""
@@ -725,8 +457,12 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         self._mirror.chain[key] = program
         self._idle = False
         requested = time.monotonic()
-        run = lambda: self._run(trajectory, arrival_tolerance_rad, program, requested, queued=True, stream=stream)  # noqa: E731
-        self._mirror.after_tail(program, run, self._urgent)
+        up = self._uploader
+        self._mirror.after_tail(
+            program,
+            lambda: up.run(trajectory, arrival_tolerance_rad, program, requested, queued=True, stream=stream),
+            self._urgent,
+        )
         self._wake()
 
     def _streams_next(self) -> bool:
@@ -817,7 +553,7 @@ class Mk2ProgramHardware(Mk2SerialHardware):
             return
         program = Program(bank=self._free_bank())
         self._staged[key] = program
-        self._jobs.put(lambda: self._send_points(trajectory, program))
+        self._jobs.put(lambda: self._uploader.send_points(trajectory, program))
 
     def _on_run_trajectory(self, trajectory, arrival_tolerance_rad: float, key: str | None = None) -> None:
         program = None
@@ -836,7 +572,9 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         self._mirror.tail = program  # what is queued next goes out after its MOVES
         requested = time.monotonic()
         # Ahead of the staged uploads queued for the worker: between two of their chunks at worst.
-        self._urgent.append(lambda: self._run(trajectory, arrival_tolerance_rad, program, requested, stream=stream))
+        self._urgent.append(
+            lambda: self._uploader.run(trajectory, arrival_tolerance_rad, program, requested, stream=stream)
+        )
         self._wake()
 
     def _gripper_command(self, close: bool, queued: bool = False) -> None:

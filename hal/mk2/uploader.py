@@ -1,0 +1,302 @@
+"""The program-mode upload, sent: a run's or a staged motion's points into its bank of vectors
+and its MOVES onto the controller's queue (docs/mk2-protocol.md, "Program mode", "Streamed
+start", "Chaining"). The driver (hal.mk2.program) owns the link, its worker and the mirror of the
+controller's queue; this is what its worker does for one motion."""
+
+from __future__ import annotations
+
+import time
+from typing import TYPE_CHECKING
+
+from hal.base import HardwareError
+from hal.mk2.driver import ControllerRefused
+from hal.mk2.queue_mirror import Program
+from hal.mk2.upload import SegmentUpload, line_time_s, plan_upload
+from mk2spec import protocol as wire
+from mk2spec.spline import stream_prefix
+
+if TYPE_CHECKING:
+    from hal.mk2.program import Mk2ProgramHardware
+
+UPLOAD_WINDOW = 4  # program-mode commands in flight: ~160 bytes, within an ACL controller's input buffer
+
+
+class ProgramUploader:
+    def __init__(self, hw: Mk2ProgramHardware):
+        self._hw = hw
+
+    def send_points(
+        self,
+        trajectory,
+        program: Program,
+        for_run: bool = False,
+        start=None,
+        queued: bool = False,
+        from_rest: bool = False,
+        band: str | None = None,
+    ) -> None:
+        """DIMP and SETPV for every segment into the program's bank of vectors. While another
+        program moves the arm (staging), a poll goes out between every few lines, so the arm
+        stays watched. A staged upload goes in chunks of a few lines, so that a run asked for
+        meanwhile (urgent) goes out between them; the points of the run itself go back to back.
+        A DIMP goes alone: resent after a checksum refusal behind points already in flight, it
+        would clear them.
+
+        `start(line)` sends a MOVES: each segment's goes out as soon as its motion can run (the
+        run's MOVES go one by one behind their points, not all after the last point), and as a
+        streamed start (`MOVES ... STREAM`) when the arm would otherwise wait for the line: in the
+        stream of its points, once those it must hold are out (stream_prefix, given when the
+        controller can be done with what is queued before it), the rest right behind it.
+        `queued`: on the controller's queue (a MOVES refused there as halted drops the program);
+        `from_rest`: nothing runs before it; `band`: an ARRIVAL line to go with the first
+        segment's points (after its MOVES when streamed: the band is read when a motion ends)."""
+        hw = self._hw
+        if program.points_ready or program.aborted:
+            return  # a staged job whose run sent its points already, or a program dropped
+        program.uploading = True
+        try:
+            started = time.monotonic()
+            segments, defined = plan_upload(
+                trajectory, program.bank, hw.profile, hw._point_settings, hw._vector_points, hw._preset
+            )
+            for sg in segments:
+                hw._preset.pop(sg.vector, None)  # used now, or overwritten
+                program.motions.append(sg.motion)
+                if start is None:
+                    program.moves.append(sg.moves())
+            # Beside a moving arm a reply is awaited no longer than a poll answer: a reply lost or
+            # late must not keep the host silent past the controller's host watchdog. The upload
+            # fails then, and goes again when its motion runs (once the arm moves: the arm stops).
+            line_s = 10.0 * max(len(sg.setpv[0]) for sg in segments) / hw.baud
+            extra = [] if band is None else [band]  # with the first segment's points
+            for sg in segments:
+                if not self.send_segment(program, sg, start, queued, from_rest, for_run, line_s, extra):
+                    return
+                extra = []
+            program.upload_s = time.monotonic() - started
+            program.points_ready = True
+            hw._vector_points.update(defined)
+            program.defined = len(defined)
+            hw.counts["points_uploaded"] += sum(len(m.points_rad) for m in program.motions)
+        except HardwareError as exc:
+            program.error = str(exc)  # the motion it was for fails when it runs, not the one moving now
+        finally:  # also after a return on abort: a run deferred to the upload's end must still end
+            program.uploading = False
+            run, program.run_when_uploaded = program.run_when_uploaded, None
+            if run is not None:
+                run()
+
+    def send_segment(
+        self,
+        program: Program,
+        sg: SegmentUpload,
+        start,
+        queued: bool,
+        from_rest: bool,
+        for_run: bool,
+        line_s: float,
+        extra: list[str],
+    ) -> bool:
+        """One segment's DIMP, points and (with `start`) MOVES, streamed where that starts the
+        arm sooner; False once the program was dropped."""
+        hw = self._hw
+        if sg.dimp is not None:
+            self.send_lines(program, [sg.dimp], for_run, line_s, window=1)
+        setpv = list(sg.setpv)
+        # From rest the MOVES goes among its points; queued behind other motions, alone once the
+        # points before it are answered (docs/reliability.md: a known limit there).
+        among = start is not None and from_rest
+        held = sg.points if start is None else self.streamed_prefix(sg, among, extra)
+        if held < sg.points:
+            held -= sg.preset  # in lines to send
+            streamed = sg.moves(stream=True)
+            program.moves.append(streamed)
+            program.streamed = (program.streamed or 0) + 1
+            if among:
+                # The MOVES among its points, no reply awaited (the controller takes the points set
+                # since the vector's last MOVES, whatever their order): the arm moves from its
+                # answer on, so every reply is awaited as beside a moving arm.
+                sent_s = hw._mirror.moves_going(program)
+                taken = {streamed: lambda: hw._mirror.moves_taken(program, [streamed], sent_s)}
+                try:
+                    hw._upload(
+                        setpv[:held] + [streamed] + extra + setpv[held:],
+                        hw.reply_timeout_s + line_s,
+                        taken,
+                        dropped=lambda: program.aborted,
+                    )
+                except HardwareError as exc:
+                    if not self.halted(program, exc, queued):
+                        raise
+            else:
+                self.send_lines(program, setpv[:held], for_run, line_s)
+                if not program.aborted:
+                    start(streamed)
+                    self.send_lines(program, extra + setpv[held:], for_run, line_s)
+            return not program.aborted
+        self.send_lines(program, extra + setpv, for_run, line_s)
+        if start is not None and not program.aborted:
+            moves = sg.moves()
+            program.moves.append(moves)
+            start(moves)
+        return not program.aborted
+
+    def streamed_prefix(self, sg: SegmentUpload, among: bool, extra: list[str]) -> int:
+        """How many of the segment's points go before its MOVES ... STREAM (mk2spec.spline.
+        stream_prefix, with the line's measured rate); all of them: no streamed start."""
+        hw = self._hw
+        moves_s = line_time_s(sg.moves(stream=True), hw.baud)  # the MOVES' own line
+        # alone: its answer ("Done.", the prompt) too, maybe behind a P frame (and the ARRIVAL behind it)
+        reply_s = moves_s if among else moves_s + hw.frame_s + 100.0 / hw.baud
+        return stream_prefix(
+            [0] * sg.preset + [len(wire.with_checksum(text)) for text in sg.setpv],
+            sg.duration_ms / 1000.0 / (sg.points - 1),
+            10.0 * hw.line_factor / hw.baud,
+            hw.stream_lead_s,
+            reply_s=reply_s + sum(line_time_s(text, hw.baud) for text in extra),
+            earliest_s=max(0.0, (hw._mirror.queue_free_s or 0.0) - time.monotonic()),
+        )
+
+    def watched(self, program: Program) -> bool:
+        """The arm moves (another program, or this one started): per batch."""
+        hw = self._hw
+        running = hw._program
+        return program.live_after_s is not None or bool(
+            running is not None and running is not program and running.live_after_s
+        )
+
+    def send_lines(
+        self, program: Program, lines: list[str], for_run: bool, line_s: float, window: int = UPLOAD_WINDOW
+    ) -> None:
+        """Lines of the program's upload, in chunks (a run asked for meanwhile goes between two);
+        beside a moving arm with replies awaited no longer than a line and a reply, and, where the
+        controller does not report on its own, a poll between the chunks."""
+        hw = self._hw
+        if not lines:
+            return
+        chunk = len(lines) if hw.reports or (for_run and not self.watched(program)) or window == 1 else UPLOAD_WINDOW
+        for i in range(0, len(lines), chunk):
+            if program.aborted:
+                return
+            hw._run_urgent()  # a run asked for meanwhile may have started the arm
+            beside = self.watched(program)
+            timeout_s = hw.reply_timeout_s + line_s if beside else None
+            if hw.reports and window > 1:
+                hw._upload(lines[i : i + chunk], timeout_s)
+            else:
+                hw._batch(lines[i : i + chunk], window, timeout_s)
+            if beside and not hw.reports:  # the arm stays watched: a poll between the chunks
+                hw._next_poll = min(hw._next_poll, time.monotonic())
+                hw._maybe_poll()
+
+    def send_moves(self, program: Program, lines: list[str], queued: bool) -> bool:
+        """The program's MOVES, one at a time (one sent again after a checksum refusal must not
+        overtake the next); False when refused behind a queued close that ended empty."""
+        hw = self._hw
+        sent_s = hw._mirror.moves_going(program)
+        try:
+            hw._batch(lines, window=1)
+        except HardwareError as exc:
+            if self.halted(program, exc, queued):
+                return False
+            raise
+        hw._mirror.moves_taken(program, lines, sent_s)
+        return True
+
+    def halted(self, program: Program, exc: HardwareError, queued: bool) -> bool:
+        """Whether `exc` is a queued MOVES refused behind a close that ended empty: then the
+        program is dropped (the daemon drops it too)."""
+        hw = self._hw
+        if not (queued and isinstance(exc, ControllerRefused) and exc.refusal is wire.Refusal.QUEUE_HALTED):
+            return False
+        program.aborted = program.halted = True
+        hw._report("queue_halted", level="info", refused="MOVES")
+        return True
+
+    def run(
+        self,
+        trajectory,
+        arrival_tolerance_rad: float,
+        program: Program,
+        requested_s: float,
+        queued: bool = False,
+        stream: bool = False,
+    ) -> None:
+        hw = self._hw
+        if program.uploading:  # asked for between the chunks of its own upload: once it is up
+            program.run_when_uploaded = lambda: self.run(
+                trajectory, arrival_tolerance_rad, program, requested_s, queued
+            )
+            return
+        staged = program.points_ready
+        band_line = None  # an ARRIVAL still to go for this run
+        if program.error is not None and not program.aborted and not hw._recovering:
+            # Its upload beside the last motion failed (the line noise); the arm is at rest now
+            # (queued: the upload goes again, whole, beside the motion before it).
+            hw.counts["upload_retries"] += 1
+            hw._report("upload_retries", level="info", error=program.error)
+            program.error, program.motions, program.moves, program.streamed = None, [], [], None
+        if not queued:
+            band = hw._band_line(arrival_tolerance_rad)
+            if not hw._prepared:
+                hw._band = band
+                hw._clear_queue()
+            elif band != hw._band:
+                # Cleared while the line was idle, but with another band (none before the first
+                # run): the ARRIVAL alone goes, among the points (it is read when a motion ends).
+                hw._band, band_line = band, band
+        hw._prepared = False
+        start = None
+        if band_line is not None and staged:
+            hw._batch([band_line])
+        if not staged:
+            # Streamed: from rest (the arm would wait for the whole upload), or queued behind
+            # motions whose earliest end is known (the line may not be through by then).
+            behind = queued and hw.streamed_start and hw.reports and hw._mirror.queue_free_s is not None
+            start = (lambda line: self.send_moves(program, [line], queued)) if stream or behind else None
+            self.send_points(
+                trajectory, program, for_run=True, start=start, queued=queued, from_rest=stream, band=band_line
+            )
+        # Stopped (or faulted, or the link recovered) during the upload: the arm must not start,
+        # and an upload error of the motion dropped is no one's fault to raise.
+        if program.aborted or hw._recovering:
+            program.live_after_s = time.monotonic()  # the next polls tell that it is at rest
+            hw._mirror.item_sent(program, hw._urgent, ok=not program.halted)
+            return
+        if program.error is not None:
+            hw._mirror.item_sent(program, hw._urgent, ok=False)
+            raise HardwareError(program.error)
+        # Only once every point is up: the controller runs them back to back (with `start`, each
+        # went behind its own points, or streamed before its last ones).
+        started = program.live_after_s
+        try:
+            ok = start is not None or self.send_moves(program, program.moves, queued)
+        except HardwareError:
+            hw._mirror.item_sent(program, hw._urgent, ok=False)
+            raise
+        if not ok:
+            hw._mirror.item_sent(program, hw._urgent, ok=False)
+            return
+        hw._mirror.item_sent(program, hw._urgent)
+        waited = (started or program.live_after_s) - requested_s
+        if not queued:
+            hw.upload_s = waited  # what the motion waited for the line
+        hw.counts["uploads"] += 1
+        hw.counts["queued_uploads"] += queued
+        hw.counts["staged_uploads"] += staged
+        hw.counts["streamed_starts"] += program.streamed is not None
+        hw._reported.pop("uploaded", None)  # one event per motion, into the log and the record
+        hw._report(
+            "uploaded",
+            level="info",
+            count=hw.counts["uploads"],
+            segments=len(program.motions),
+            points=sum(len(m.points_rad) for m in program.motions),
+            staged=staged,
+            queued=queued,
+            streamed=program.streamed,
+            defined=program.defined,
+            line_factor=round(hw.line_factor, 3),
+            points_s=round(program.upload_s or 0.0, 3),
+            waited_s=round(waited, 3),
+        )
