@@ -190,7 +190,7 @@ class CycleRunner(ChainedPick):
 
     # --- the cycle -----------------------------------------------------------------------------
     def _record(self, event: str, **fields: Any) -> None:
-        self.sup._event(event, cycle_id=self.cycle_id, **fields)
+        self.sup.record_event(event, cycle_id=self.cycle_id, **fields)
 
     def _check(self) -> None:
         if self._cancel:
@@ -199,7 +199,7 @@ class CycleRunner(ChainedPick):
     def _submit(self, start_rad, name: str, left: list[str], seed: int) -> Future:
         sup = self.sup
         return sup.worker.submit_fruit(
-            sup.scene_key, sup._scene_dict, self.settings.cycle, start_rad, name, tuple(left), seed
+            sup.scene_key, sup.scene_dict, self.settings.cycle, start_rad, name, tuple(left), seed
         )
 
     def _await_plan(self, future: Future, report: FruitReport, final: bool, exposed: bool = True):
@@ -232,13 +232,13 @@ class CycleRunner(ChainedPick):
         is then: the transfer runs to its goal even when the rest fails."""
         sup, cycle = self.sup, self.settings.cycle
         begun = self._await_plan(
-            sup.worker.submit_fruit_start(sup.scene_key, sup._scene_dict, cycle, here, name, tuple(others), seed),
+            sup.worker.submit_fruit_start(sup.scene_key, sup.scene_dict, cycle, here, name, tuple(others), seed),
             report,
             final,
         )
         if begun is None:
             return None, here
-        rest = sup.worker.submit_fruit_finish(sup.scene_key, sup._scene_dict, cycle, begun, tuple(others))
+        rest = sup.worker.submit_fruit_finish(sup.scene_key, sup.scene_dict, cycle, begun, tuple(others))
         early = None
         stored = sup.store_plan(begun.transfer, sup.scene_key, f"{name} transfer")
         try:
@@ -306,7 +306,7 @@ class CycleRunner(ChainedPick):
         start = sup.current_start()
         t0 = time.monotonic()
         order, skipped, self.estimate_s = sup.worker.submit_order(
-            sup.scene_key, sup._scene_dict, self.settings.cycle, start, self.names
+            sup.scene_key, sup.scene_dict, self.settings.cycle, start, self.names
         ).result(timeout=self.settings.plan_timeout_s)
         ordering_s = time.monotonic() - t0
         for s in skipped:

@@ -21,23 +21,28 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING
 
+from daemon.runtime.runs import StoredPlan
 from daemon.runtime.state import RequestError
+
+if TYPE_CHECKING:
+    from daemon.core.cycle import FruitCycle
+    from daemon.runtime.cycle import FruitReport
 
 
 @dataclass
 class QueuedStep:
     index: int  # in FruitCycle.steps
     kind: str
-    handle: Any  # a motion's StoredPlan, a grip's request id
+    handle: StoredPlan | int  # a motion's stored plan, a grip's request id
 
 
 @dataclass
 class QueuedFruit:
-    fc: Any  # daemon.core.cycle.FruitCycle
-    report: Any  # daemon.runtime.cycle.FruitReport
-    stored: dict[int, Any]
+    fc: FruitCycle
+    report: FruitReport
+    stored: dict[int, StoredPlan]  # a motion step's index -> its plan, stored for execution
     t_start_s: float
     steps: list[QueuedStep] = field(default_factory=list)
     missed: bool = False

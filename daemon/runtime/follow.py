@@ -94,7 +94,7 @@ class RtFollower:
             if ev.name == "stopping":
                 if self.run is not None:
                     self.run.stop_requested = True
-                    self._event("stop", t_ns=ev.t_ns, plan_id=self.run.plan.plan_id)
+                    self.record_event("stop", t_ns=ev.t_ns, plan_id=self.run.plan.plan_id)
                 if self.state == State.MOVING:
                     self._set_state(State.STOPPING)
                 return
@@ -126,7 +126,7 @@ class RtFollower:
             if ev.name == "ready":
                 self.rt_info = dict(f)
             fields = {k: v for k, v in f.items() if k != "level"}
-            self._event(ev.name, level=f.get("level", "info"), t_ns=ev.t_ns, **fields)
+            self.record_event(ev.name, level=f.get("level", "info"), t_ns=ev.t_ns, **fields)
 
     def _fault(self, reason: str, t_ns: int | None = None) -> None:
         if self.state == State.FAULT and self.fault_reason:
@@ -134,7 +134,7 @@ class RtFollower:
         self.fault_reason = reason
         if self.run is not None:
             self.run.fault = reason
-        self._event("fault", level="error", t_ns=t_ns, reason=reason)
+        self.record_event("fault", level="error", t_ns=t_ns, reason=reason)
         self._set_state(State.FAULT, reason=reason)
 
     def fault(self, reason: str) -> None:
@@ -169,7 +169,7 @@ class RtFollower:
         if run is None or run.run_id != f["run_id"]:
             return
         result = result_of(run, f)
-        self._event("motion_end", record_of=run, **{k: v for k, v in result.to_dict().items() if k != "record"})
+        self.record_event("motion_end", record_of=run, **{k: v for k, v in result.to_dict().items() if k != "record"})
         if queued is not None:
             self.queued_runs.remove(run)
         else:

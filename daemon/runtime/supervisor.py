@@ -69,7 +69,7 @@ class Supervisor(RtFollower):
         self.state = State.IDLE
         self.fault_reason: str | None = None
         self.scene = scene
-        self._scene_dict = scene_dict if scene_dict is not None else scene.to_dict()
+        self.scene_dict = scene_dict if scene_dict is not None else scene.to_dict()
         self.scene_version = 1
         self.plans: OrderedDict[str, StoredPlan] = OrderedDict()
         self._next_plan = 1
@@ -114,7 +114,9 @@ class Supervisor(RtFollower):
             self.state, self.fault_reason = State.FAULT, start_in_fault
 
     # --- helpers --------------------------------------------------------------------------------
-    def _event(self, event: str, level: str = "info", t_ns: int | None = None, record_of=None, **fields: Any) -> None:
+    def record_event(
+        self, event: str, level: str = "info", t_ns: int | None = None, record_of=None, **fields: Any
+    ) -> None:
         """Into the log, the live view, the cycle's record and the record of `record_of` (default:
         the run under way)."""
         if self.log is not None:
@@ -133,7 +135,7 @@ class Supervisor(RtFollower):
         if new != self.state:
             old = self.state
             self.state = new
-            self._event("state", from_state=old.value, to_state=new.value, **fields)
+            self.record_event("state", from_state=old.value, to_state=new.value, **fields)
             if self.on_state is not None:
                 self.on_state(self.describe_state())
 
@@ -258,10 +260,10 @@ class Supervisor(RtFollower):
         with self._lock:
             if self.state in (State.MOVING, State.STOPPING):
                 raise RequestError("busy", f"scene.set refused: the arm is {self.state.value}")
-            self.scene, self._scene_dict = scene, scene_dict
+            self.scene, self.scene_dict = scene, scene_dict
             self.scene_version += 1
             self.picked_fruits.clear()  # the new scene is the plant as it is now
-            self._event(
+            self.record_event(
                 "scene",
                 name=scene.name,
                 version=self.scene_version,
@@ -301,7 +303,7 @@ class Supervisor(RtFollower):
                 raise RequestError("fault", f"plan refused: in FAULT ({self.fault_reason}); reset first")
             start = self.current_start() if start_rad is None else np.asarray(start_rad, dtype=float)
             key = (self.scene.name, self.scene_version)
-            scene_dict = self._scene_dict
+            scene_dict = self.scene_dict
             self._planning += 1
         try:
             future: Future = self.worker.submit(key, scene_dict, start, target, seed, motion)
