@@ -420,30 +420,6 @@ def test_program_mode_refuses_a_trajectory_beyond_the_limits_before_sending_it()
         fw.stop()
 
 
-def test_a_program_is_finished_only_with_the_controllers_arrival_stamp():
-    """A poll can catch the in-position bit a controller step before the motion's arrival stamp
-    (the soak found a motion ended with no measured time so): finished waits for the stamp."""
-    from hal.mk2.program import Mk2ProgramHardware, _Program
-    from mk2spec.spline import SplineMotion
-
-    hw = Mk2ProgramHardware(d_profile(), url="loop://", baud=9600)
-    program = _Program(motions=[SplineMotion(np.zeros((5, 5)), 1.0)], live_after_s=0.0, started_ns=1)
-    hw._pstate_t = 1.0  # a poll answered after the program went live
-    at_goal = wire.ST_SERVO_ON | wire.ST_HOMED | wire.ST_IN_POSITION
-    started_ms, clock_ms = 1_000, 2_500  # 1.5 s into a 1 s motion
-    for arrived_ms, finished in ((wire.NO_TIME, False), (2_400, True)):
-        ps = wire.ProgramState(0, clock_ms, started_ms, arrived_ms, (0,) * 5, at_goal, 0)
-        assert hw._finished(program, ps, clock_ms / 1000, started_ms / 1000, 0) is finished
-    moving = wire.ProgramState(0, clock_ms, started_ms, 2_400, (0,) * 5, at_goal | wire.ST_MOVING, 0)
-    assert not hw._finished(program, moving, clock_ms / 1000, started_ms / 1000, 0)
-    # Faulted (the host watchdog): the protective stop stays latched until the reset; at rest is
-    # the end of it, arrival or not.
-    latched = wire.ST_SERVO_ON | wire.ST_PROTECTIVE_STOP | wire.ST_FAULT
-    for status, finished in ((latched | wire.ST_MOVING, False), (latched, True)):
-        ps = wire.ProgramState(0, 1_700, started_ms, wire.NO_TIME, (0,) * 5, status, 1)
-        assert hw._finished(program, ps, 1.7, started_ms / 1000, 0) is finished
-
-
 def test_a_stop_during_the_upload_keeps_the_arm_where_it_is(tmp_path):
     """A stop while a motion's points go up, before its MOVES: the arm never moves. (Without the
     streamed start, which moves the arm before the last points are up: with point 1 set while idle

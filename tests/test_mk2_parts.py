@@ -1,0 +1,137 @@
+"""The MK2 program driver's parts, each on its own, without a pty or a thread: the controller's
+clock, the queue's mirror, the follower of a state frame, the upload's plan."""
+
+from __future__ import annotations
+
+from collections import deque
+
+import numpy as np
+import pytest
+
+from daemon.core.timing import time_path
+from hal.mk2.clock import ControllerClock, FrameVelocity, stamp_s
+from hal.mk2.follow import Frame, ProgramFollower
+from hal.mk2.queue_mirror import Program, QueuedGrip, QueueMirror
+from hal.mk2.upload import VECTOR_POINTS, PointSettings, plan_upload
+from mk2spec import protocol as wire
+from mk2spec.spline import SplineMotion
+
+AT_GOAL = wire.ST_SERVO_ON | wire.ST_HOMED | wire.ST_IN_POSITION
+
+
+def test_the_controller_clock_unwraps_its_24_bits_and_keeps_the_least_delayed_offset():
+    clock = ControllerClock()
+    frame_s = 0.05
+    assert clock.observe(wire.MS_WRAP - 10, 100.0, frame_s) == pytest.approx((wire.MS_WRAP - 10) / 1000, abs=1e-9)
+    first_offset = clock.offset_s
+    after_wrap = clock.observe(5, 100.02, frame_s)  # 15 ms later on the controller's clock, wrapped
+    assert after_wrap == pytest.approx((wire.MS_WRAP + 5) / 1000, abs=1e-9)
+    # it came 20 ms after the first: 5 ms more on its way, so the first frame's offset stays
+    assert clock.offset_s == first_offset
+    clock.observe(20, 100.025, frame_s)  # 15 ms after the last on the controller's clock, 5 ms on the host's
+    assert clock.offset_s == pytest.approx(first_offset - 0.005, abs=1e-9)  # the least delayed so far
+    assert abs(clock.to_ns(after_wrap) - (after_wrap + first_offset - 0.005) * 1e9) <= 2  # ns: float rounding
+    assert stamp_s(after_wrap, 5, wire.MS_WRAP - 10) == pytest.approx(
+        after_wrap - 0.015, abs=1e-9
+    )  # a stamp before the wrap
+    clock.reset()
+    assert clock.observe(5, 0.0, frame_s) == pytest.approx(0.005)  # a new controller: no wraps carried
+
+
+def test_the_frames_velocity_keeps_its_last_value_while_the_clock_stands_still():
+    v = FrameVelocity(2)
+    assert np.all(v.update(1.0, np.array([0.0, 0.0])) == 0)
+    np.testing.assert_allclose(v.update(1.1, np.array([0.1, -0.2])), [1.0, -2.0])
+    np.testing.assert_allclose(v.update(1.1, np.array([0.3, 0.3])), [1.0, -2.0])  # the same clock
+
+
+def test_the_mirror_numbers_a_poll_near_the_queue_and_asks_each_passed_item_once():
+    mirror = QueueMirror()
+    program = Program(first_index=250)
+    assert mirror.full_index(252 % 256, program) == 252
+    assert mirror.full_index(3, program) == 259  # past 255: the poll's kk wrapped
+    assert mirror.full_index(249, program) == 249
+    assert mirror.watch(3) is True and list(mirror.asks) == [0, 1, 2]
+    assert mirror.watch(3) is False  # asked already
+    mirror.note_stamps(0, ["MSTAT 00 000064 0000C8 00012C"])
+    mirror.note_stamps(1, [f"MSTAT 01 {wire.NO_TIME:06X} {wire.NO_TIME:06X} {wire.NO_TIME:06X}"])  # dropped
+    mirror.watch(3)
+    assert mirror.passed == 2 and mirror.stamps[0] == (100, 200, 300)
+    mirror.cleared()
+    assert mirror.next_index == 0 and mirror.passed == 0 and not mirror.stamps and not mirror.asks
+
+
+def test_an_item_refused_drops_everything_queued_behind_it_and_its_followers_go_out_in_order():
+    mirror, urgent = QueueMirror(), deque()
+    first, grip, second = Program(), QueuedGrip(close=True), Program(bank="B")
+    mirror.chain.update(first=first, second=second)
+    mirror.qgrips.append(grip)
+    sent = []
+    mirror.after_tail(first, lambda: sent.append("first"), urgent)
+    mirror.after_tail(grip, lambda: sent.append("grip"), urgent)  # behind the first, not yet out
+    assert len(urgent) == 1 and first.then
+    urgent.popleft()()
+    mirror.item_sent(first, urgent, ok=False)  # refused: nothing behind it may run
+    assert grip.aborted and second.aborted and first.sent
+    while urgent:
+        urgent.popleft()()
+    assert sent == ["first", "grip"]  # the grip's send runs, and finds itself aborted (the driver's check)
+
+
+def _frame(ps: wire.ProgramState, received_s: float = 1.0) -> Frame:
+    return Frame(ps, received_s, ps.clock_ms / 1000.0, ps.motion)
+
+
+def test_a_program_is_finished_only_with_the_controllers_arrival_stamp():
+    """A poll can catch the in-position bit a controller step before the motion's arrival stamp
+    (the soak found a motion ended with no measured time so): finished waits for the stamp."""
+    clock = ControllerClock()
+    clock.observe(0, 0.0, 0.0)
+    follower = ProgramFollower(QueueMirror(), clock)
+    program = Program(motions=[SplineMotion(np.zeros((5, 5)), 1.0)], live_after_s=0.0, started_ns=1, first_index=0)
+    started_ms, clock_ms = 1_000, 2_500  # 1.5 s into a 1 s motion
+    for arrived_ms, finished in ((wire.NO_TIME, False), (2_400, True)):
+        ps = wire.ProgramState(0, clock_ms, started_ms, arrived_ms, (0,) * 5, AT_GOAL, 0)
+        assert follower.follow(program, _frame(ps), 0.0).progress.finished is finished
+    moving = wire.ProgramState(0, clock_ms, started_ms, 2_400, (0,) * 5, AT_GOAL | wire.ST_MOVING, 0)
+    assert not follower.follow(program, _frame(moving), 0.0).progress.finished
+    # Faulted (the host watchdog): the protective stop stays latched until the reset; at rest is
+    # the end of it, arrival or not.
+    latched = wire.ST_SERVO_ON | wire.ST_PROTECTIVE_STOP | wire.ST_FAULT
+    for status, finished in ((latched | wire.ST_MOVING, False), (latched, True)):
+        ps = wire.ProgramState(0, 1_700, started_ms, wire.NO_TIME, (0,) * 5, status, 1)
+        assert follower.follow(program, _frame(ps), 0.0).progress.finished is finished
+
+
+def test_the_follower_reports_the_reference_at_the_frames_instant_and_the_stamps_on_the_daemons_clock():
+    clock = ControllerClock()
+    clock.observe(0, 10.0, 0.0)  # host 10 s = controller 0
+    follower = ProgramFollower(QueueMirror(), clock)
+    points = np.linspace(0.0, 1.0, 5)[:, None] * np.ones((1, 5))
+    program = Program(motions=[SplineMotion(points, 1.0)], live_after_s=0.5, first_index=0)
+    ps = wire.ProgramState(0, 1_500, 1_000, wire.NO_TIME, (0,) * 5, wire.ST_SERVO_ON | wire.ST_MOVING, 0)
+    out = follower.follow(program, _frame(ps, received_s=11.5), 0.0)
+    np.testing.assert_allclose(out.reference_rad, program.motions[0].sample(0.5)[0])
+    assert program.started_ns == int(11.0 * 1e9) and out.progress.started_ns == program.started_ns
+    assert not out.progress.finished and not out.idle and out.progress.arrived_ns is None
+
+
+def test_the_upload_skips_a_preset_point_and_defines_only_the_vectors_the_controller_lacks(profile):
+    home = profile.home_rad
+    traj = time_path(
+        np.stack([home, home + np.radians([20, 0, 0, 0, 0]), home + np.radians([20, 15, 0, 0, 0])]),
+        profile.velocity_max_rad_s,
+        profile.acceleration_max_rad_s2,
+        0.2,
+    )
+    settings = PointSettings(0.04, 0.12, np.radians(0.05))
+    fresh, defined = plan_upload(traj, "B", profile, settings, {}, {})
+    assert [s.vector for s in fresh] == ["B1", "B2"] and all(s.dimp is not None for s in fresh)
+    assert defined == [("B1", max(VECTOR_POINTS, fresh[0].points)), ("B2", max(VECTOR_POINTS, fresh[1].points))]
+    rest = tuple(int(c) for c in np.rint(home / profile.rad_per_count))
+    again, defined = plan_upload(traj, "B", profile, settings, dict(defined), {"B1": rest})
+    assert defined == [] and all(s.dimp is None for s in again)
+    assert again[0].preset == 1 and len(again[0].setpv) == fresh[0].points - 1  # point 1 is there
+    assert again[1].preset == 0
+    assert again[0].moves() == f"MOVES B1 1 {fresh[0].points} {again[0].duration_ms}"
+    assert again[0].duration_ms >= traj.segments[0].duration_s * 1000 > again[0].duration_ms - 1
