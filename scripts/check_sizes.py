@@ -11,25 +11,51 @@ from pathlib import Path
 MAX_FILE_LINES = 400
 MAX_FUNCTION_LINES = 60
 ROOTS = ("daemon/rt", "hal", "daemon/runtime")
-# path (or path::function) -> why it is over, for now
-EXCEPTIONS: dict[str, str] = {}
+# path (or path::function) -> why it is over, for now. Each is a split still to make (issue #28's
+# note says which and why they were left); a new file or function over the limits fails.
+EXCEPTIONS: dict[str, str] = {
+    "hal/mk2/program.py": "the HAL class still holds the link's worker (jobs, polls, line rate) and the "
+    "controller's queue hooks; issue #30 rewrites exactly these (sequence-tagged lines, queue ids)",
+    "hal/mk2/program.py::__init__": "its settings and the parts' state; goes with the split above",
+    "hal/mk2/driver.py": "the link (port, reader, windowed exchange) and stream mode in one class; the "
+    "program driver inherits the link from it: to be a part both compose (issues #29/#30 change both)",
+    "hal/mk2/driver.py::_exchange": "the windowed exchange: #30 replaces its pairing by order with sequence numbers",
+    "hal/canopen/driver.py": "CSP and the CANopen set-up in one class; issue #29 adds interpolated position "
+    "mode beside CSP, and the split into set-up, cyclic exchange and modes goes with it",
+    "daemon/runtime/cycle.py": "the step-by-step cycle and the cycle runner in one class with the chained "
+    "cycle as a mixin (cycle_chain.py): two strategies behind a runner still to be made",
+    "daemon/runtime/cycle.py::_cycle": "goes with the strategies above",
+    "daemon/runtime/supervisor.py": "the state machine, its requests and the RtFollower mixin's state",
+    "daemon/runtime/supervisor.py::__init__": "goes with the split above",
+    "daemon/runtime/supervisor.py::status": "goes with the split above",
+    "daemon/runtime/supervisor.py::execute": "goes with the split above",
+    "daemon/runtime/foxglove_msgs.py::scene_update": "one Foxglove SceneUpdate message built field by field",
+    "daemon/rt/process.py::main": "the real-time process's start-up, one step after the other",
+}
 
 
 def oversized(root: Path) -> list[str]:
-    found = []
+    """Every file and function over the limits that is not an exception, and every exception that
+    is no longer over them (the list stays true)."""
+    found, over = [], set()
     for base in ROOTS:
         for path in sorted((root / base).rglob("*.py")):
             rel = path.relative_to(root).as_posix()
             text = path.read_text()
             n = text.count("\n")
-            if n > MAX_FILE_LINES and rel not in EXCEPTIONS:
-                found.append(f"{rel}: {n} lines (limit {MAX_FILE_LINES})")
+            if n > MAX_FILE_LINES:
+                over.add(rel)
+                if rel not in EXCEPTIONS:
+                    found.append(f"{rel}: {n} lines (limit {MAX_FILE_LINES})")
             for node in ast.walk(ast.parse(text)):
                 if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef):
                     length = node.end_lineno - node.lineno + 1
                     key = f"{rel}::{node.name}"
-                    if length > MAX_FUNCTION_LINES and key not in EXCEPTIONS:
-                        found.append(f"{key}: {length} lines (limit {MAX_FUNCTION_LINES})")
+                    if length > MAX_FUNCTION_LINES:
+                        over.add(key)
+                        if key not in EXCEPTIONS:
+                            found.append(f"{key}: {length} lines (limit {MAX_FUNCTION_LINES})")
+    found += [f"{key}: within the limits now; take it off EXCEPTIONS" for key in sorted(set(EXCEPTIONS) - over)]
     return found
 
 

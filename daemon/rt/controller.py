@@ -21,16 +21,12 @@ them), a lost link, a limit violation. A late or skipped tick is recorded, not a
 stream's controller interpolates a skipped tick, a program-mode controller runs the motion
 itself, and a dead loop is caught by the controller's own watchdog and by the supervisor.
 
-The HAL's `recover` (a reset) may block for seconds on a serial link; it runs in a helper thread
-while the tick keeps ticking without touching the HAL. That is the only other Python thread of
-the real-time process besides the link's own readers, and it runs only in FAULT, with the arm at
-rest.
+A reset (`reset.Reset`) clears a FAULT once the hardware has recovered and the arm is at rest.
 """
 
 from __future__ import annotations
 
 import math
-import threading
 import time
 from collections import deque
 
@@ -39,8 +35,9 @@ import numpy as np
 from daemon.rt import messages as m
 from daemon.rt.executor import Phase, Setpoint
 from daemon.rt.gripper_watch import GripperWatch
-from daemon.rt.outcomes import Refusal, RunOutcome
+from daemon.rt.outcomes import RunOutcome
 from daemon.rt.refusal import refusal
+from daemon.rt.reset import Reset
 from daemon.rt.runs import ProgramRuns, StreamingRuns
 from daemon.rt.sample import TickSample
 from daemon.rt.steps import RtGrip, RtRun, StepQueue
@@ -68,12 +65,10 @@ class RtController:
         self.sample = TickSample(profile.dof)
         self._now_ns: int | None = None
         self._following_max = profile.following_error_max_rad.tolist()
-        self._recovering: threading.Thread | None = None
-        self._recover_result: list[bool] = []
-        self._reset_request: int | None = None
+        self.reset = Reset(self)
         self._foreign: deque = deque()  # events reported by the HAL's own threads
         self._events: deque = deque()  # this tick's events, sent after its sample
-        self._hal_seen: tuple = ()
+        self.hal_seen: tuple = ()
         self._faults_reported: tuple[str, ...] = ()
         self._hal_report_ns = 0
         hal.on_event = lambda event, level="warning", **fields: self._foreign.append(
@@ -88,7 +83,7 @@ class RtController:
 
     @property
     def recovering(self) -> bool:
-        return self._recovering is not None
+        return self.reset.recovering
 
     @property
     def busy(self) -> bool:
@@ -146,7 +141,7 @@ class RtController:
         elif isinstance(cmd, m.Grip):
             self.gripper.start(cmd, now_ns)
         elif isinstance(cmd, m.Reset):
-            self._begin_reset(cmd.request_id)
+            self.reset.begin(cmd.request_id)
         elif isinstance(cmd, m.Fault):
             self.fault(cmd.reason, hardware=True)
         elif isinstance(cmd, m.Stage):
@@ -191,7 +186,6 @@ class RtController:
             self._stop_program()  # a gripper action runs: the steps after it must not
         self.steps.drop("stopped")
 
-    # --- reset --------------------------------------------------------------------------------------
     @property
     def at_rest(self) -> bool:
         st = self.last_state
@@ -202,59 +196,6 @@ class RtController:
             return False
         limit = self.settings.at_rest_rad_s  # five floats, every idle tick: plain Python, no numpy call
         return all(-limit < v < limit for v in st.velocity_rad_s.tolist())
-
-    def _reset_answer(self, request_id: int | None, code: Refusal | None, reason: str | None = None) -> None:
-        self.event("reset", request_id=request_id, ok=code is None, reason=reason, code=code)
-
-    def _begin_reset(self, request_id: int) -> None:
-        """Clear a FAULT: the hardware recovers first (link re-established, controller fault cleared,
-        which a moving arm refuses), then a fresh state must show the arm at rest, and the arm is held
-        where it really is (after a link loss, the last state is stale)."""
-        if not self.fault_reason:
-            self._reset_answer(request_id, None)
-            return
-        if self.run is not None:
-            self._reset_answer(request_id, Refusal.NOT_AT_REST, "reset refused: the arm is not at rest")
-            return
-        if self._recovering is not None:
-            self._reset_answer(request_id, Refusal.RESET_UNDER_WAY, "reset refused: a reset is under way")
-            return
-        self._reset_request = request_id
-        if self.hal.lifecycle == Lifecycle.ERROR or (self.last_state is not None and self.last_state.faults):
-            self._recover_result = []
-            self._recovering = threading.Thread(
-                target=lambda: self._recover_result.append(self.hal.recover()), name="hal-recover", daemon=True
-            )
-            self._recovering.start()
-        else:
-            self._recover_result = [True]
-
-    def _finish_reset(self, now_ns: int) -> None:
-        request, self._reset_request = self._reset_request, None
-        ok = bool(self._recover_result and self._recover_result[0])
-        self._recovering = None
-        if not ok:
-            reason = (
-                "reset refused: the controller did not clear its fault "
-                f"({self.hal.error_reason or 'link or controller not ready'})"
-            )
-            self._reset_answer(request, Refusal.NOT_CLEARED, reason)
-            return
-        try:
-            self.last_state = self.hal.read(now_ns)
-        except HardwareError as exc:
-            self._reset_answer(request, Refusal.HARDWARE, f"reset refused: {exc}")
-            return
-        if not self.at_rest:
-            self._reset_answer(request, Refusal.NOT_AT_REST, "reset refused: the arm is not at rest")
-            return
-        self.hold_rad = self.last_state.position_rad.copy()
-        self.hal.guard.reset()
-        self.faults_seen.clear()
-        self.fault_reason = None
-        self._hal_seen = ()  # the recovered HAL's state goes out before the reset's answer
-        self._report_hal(now_ns)
-        self._reset_answer(request, None)
 
     # --- the tick ---------------------------------------------------------------------------------
     def tick(self, now_ns: int) -> None:
@@ -276,11 +217,11 @@ class RtController:
         while self._foreign:
             event, fields = self._foreign.popleft()
             self.event(event if event.startswith("link_") else f"link_{event}", **fields)
-        if self._reset_request is not None:
-            if self._recovering is not None and self._recovering.is_alive():
+        if self.reset.pending:
+            if self.reset.hardware_busy:
                 self.sample.fill(self.run, None, None, False)
                 return  # the HAL is the helper's until it is back
-            self._finish_reset(now_ns)
+            self.reset.finish(now_ns)
         if self.hold_rad is None and not self._learn_position(now_ns):
             return
         run, runs = self.run, self.runs
@@ -307,7 +248,7 @@ class RtController:
                 runs.arrival(run, st, now_ns)
             if run.executor.done:
                 self._maybe_finish(run, st, now_ns)
-        self._report_hal(now_ns)
+        self.report_hal(now_ns)
 
     def _learn_position(self, now_ns: int) -> bool:
         """The first tick: where the arm is, held there."""
@@ -372,7 +313,7 @@ class RtController:
         now_ns = self._now_ns or time.monotonic_ns()
         # The link's counters as they are at the run's end, ahead of it: a status asked for once the
         # run is over shows what it did.
-        self._report_hal(now_ns, force=True)
+        self.report_hal(now_ns, force=True)
         self.event(
             "run_end",
             run_id=run.run_id,
@@ -394,12 +335,12 @@ class RtController:
             self.steps.drop(f"motion {run.plan_id} ended {outcome}")
         self.steps.promote(now_ns)
 
-    def _report_hal(self, now_ns: int, force: bool = False) -> None:
+    def report_hal(self, now_ns: int, force: bool = False) -> None:
         """The HAL's lifecycle when it changes, its link counters once a second (and when forced)."""
         hal = self.hal
         seen = (hal.lifecycle.value, hal.error_reason)
-        if force or seen != self._hal_seen or now_ns - self._hal_report_ns > 1_000_000_000:
-            self._hal_seen, self._hal_report_ns = seen, now_ns
+        if force or seen != self.hal_seen or now_ns - self._hal_report_ns > 1_000_000_000:
+            self.hal_seen, self._hal_report_ns = seen, now_ns
             self.event(
                 "hal",
                 backend=hal.backend,

@@ -56,6 +56,23 @@ LINE_FACTOR_UNMEASURED = 1.3
 SCRATCH_VECTOR = "Z1"  # the points that measure the line (Mk2ProgramHardware._measure_line)
 
 
+def _check_settings(
+    point_interval_s: float, max_point_interval_s: float, point_tolerance_deg: float, stream_lead_s: float
+) -> None:
+    """ValueError naming the setting, its value and its range."""
+    if not point_interval_s > 0:
+        raise ValueError(f"hal.mk2.point_interval_s: expected > 0 s, got {point_interval_s}")
+    if not point_interval_s <= max_point_interval_s <= 1.0:
+        raise ValueError(
+            f"hal.mk2.max_point_interval_s: expected {point_interval_s} (point_interval_s) to 1.0 s, "
+            f"got {max_point_interval_s}"
+        )
+    if not 0 < point_tolerance_deg <= 1.0:
+        raise ValueError(f"hal.mk2.point_tolerance_deg: expected (0, 1] deg, got {point_tolerance_deg}")
+    if not 0.05 <= stream_lead_s <= 2.0:
+        raise ValueError(f"hal.mk2.stream_lead_s: expected 0.05 to 2.0 s, got {stream_lead_s}")
+
+
 class Mk2ProgramHardware(Mk2SerialHardware):
     mode = "program"
     setpoint_sink = None  # the controller runs the motions: its trajectory_queue (QGRIP, "Chaining")
@@ -89,24 +106,12 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         self.streamed_start = bool(streamed_start)
         self.stream_lead_s = stream_lead_s
         self._last_line_s = 0.0
-        # The earliest the controller can be done with what is queued on it (host monotonic s): a
-        # motion queued behind starts no sooner (every MOVES went out before its motion started).
         self._mirror = QueueMirror()
         self._line_factors: deque = deque(maxlen=5)  # the last uploads' time / nominal time
         self._abort_answered_s = 0.0  # the last A's answer (inf: an A on its way)
         super().__init__(profile, url=url, baud=baud, mode=mode, **kw)
         self.trajectory_queue = TrajectoryQueue(self)
-        if not point_interval_s > 0:
-            raise ValueError(f"hal.mk2.point_interval_s: expected > 0 s, got {point_interval_s}")
-        if not point_interval_s <= max_point_interval_s <= 1.0:
-            raise ValueError(
-                f"hal.mk2.max_point_interval_s: expected {point_interval_s} (point_interval_s) to 1.0 s, "
-                f"got {max_point_interval_s}"
-            )
-        if not 0 < point_tolerance_deg <= 1.0:
-            raise ValueError(f"hal.mk2.point_tolerance_deg: expected (0, 1] deg, got {point_tolerance_deg}")
-        if not 0.05 <= stream_lead_s <= 2.0:
-            raise ValueError(f"hal.mk2.stream_lead_s: expected 0.05 to 2.0 s, got {stream_lead_s}")
+        _check_settings(point_interval_s, max_point_interval_s, point_tolerance_deg, stream_lead_s)
         self._point_settings = PointSettings(point_interval_s, max_point_interval_s, math.radians(point_tolerance_deg))
         self._jobs: queue.Queue = queue.Queue()
         # The gripper's commands: sent before any queued job and between the chunks of an upload

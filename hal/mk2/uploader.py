@@ -229,22 +229,13 @@ class ProgramUploader:
             )
             return
         staged = program.points_ready
-        band_line = None  # an ARRIVAL still to go for this run
         if program.error is not None and not program.aborted and not hw._recovering:
             # Its upload beside the last motion failed (the line noise); the arm is at rest now
             # (queued: the upload goes again, whole, beside the motion before it).
             hw.counts["upload_retries"] += 1
             hw._report("upload_retries", level="info", error=program.error)
             program.error, program.motions, program.moves, program.streamed = None, [], [], None
-        if not queued:
-            band = hw._band_line(arrival_tolerance_rad)
-            if not hw._prepared:
-                hw._band = band
-                hw._clear_queue()
-            elif band != hw._band:
-                # Cleared while the line was idle, but with another band (none before the first
-                # run): the ARRIVAL alone goes, among the points (it is read when a motion ends).
-                hw._band, band_line = band, band
+        band_line = None if queued else self._band_for_run(arrival_tolerance_rad)  # an ARRIVAL still to go
         hw._prepared = False
         start = None
         if band_line is not None and staged:
@@ -281,6 +272,25 @@ class ProgramUploader:
         waited = (started or program.live_after_s) - requested_s
         if not queued:
             hw.upload_s = waited  # what the motion waited for the line
+        self._count_upload(program, staged, queued, waited)
+
+    def _band_for_run(self, arrival_tolerance_rad: float) -> str | None:
+        """A run from rest: CLRBUF (with the band) where the idle set-up has not sent it; the
+        ARRIVAL still to go with the run's points where it was sent with another band."""
+        hw = self._hw
+        band = hw._band_line(arrival_tolerance_rad)
+        if not hw._prepared:
+            hw._band = band
+            hw._clear_queue()
+        elif band != hw._band:
+            # Cleared while the line was idle, but with another band (none before the first run):
+            # the ARRIVAL alone goes, among the points (it is read when a motion ends).
+            hw._band = band
+            return band
+        return None
+
+    def _count_upload(self, program: Program, staged: bool, queued: bool, waited: float) -> None:
+        hw = self._hw
         hw.counts["uploads"] += 1
         hw.counts["queued_uploads"] += queued
         hw.counts["staged_uploads"] += staged
