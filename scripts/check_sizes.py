@@ -22,9 +22,6 @@ EXCEPTIONS: dict[str, str] = {
     "hal/mk2/driver.py::_exchange": "the windowed exchange: #30 replaces its pairing by order with sequence numbers",
     "hal/canopen/driver.py": "CSP and the CANopen set-up in one class; issue #29 adds interpolated position "
     "mode beside CSP, and the split into set-up, cyclic exchange and modes goes with it",
-    "daemon/runtime/cycle.py": "the step-by-step cycle and the cycle runner in one class with the chained "
-    "cycle as a mixin (cycle_chain.py): two strategies behind a runner still to be made",
-    "daemon/runtime/cycle.py::_cycle": "goes with the strategies above",
     "daemon/runtime/supervisor.py": "the state machine, its requests and the RtFollower mixin's state",
     "daemon/runtime/supervisor.py::__init__": "goes with the split above",
     "daemon/runtime/supervisor.py::status": "goes with the split above",

@@ -10,7 +10,9 @@ the planning of the next fruit hidden behind the motions of this one.
         close  -> holding: go on / empty: open, close again (grasp_attempts in all), then give up
         detach, retreat, to-drop               (the fruit in the gripper)
         open over the crate
-    (program mode: every motion to come is staged on the controller, in order, while one runs)
+    (how a fruit's steps run is a strategy: cycle_steps.StepByStep, each awaited, every motion
+    to come staged on a program-mode controller while one runs; or cycle_chain.Chained, all of
+    them on the controller's queue at once, in program mode)
 
 A fruit missed `grasp_attempts` times is skipped with the reason: the arm still backs out and
 goes to the drop (the plans made with the fruit attached are conservative without it), and the
@@ -29,77 +31,23 @@ from __future__ import annotations
 import threading
 import time
 from concurrent.futures import Future
-from dataclasses import dataclass, field, replace
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
-from daemon.core.cycle import CycleSettings, FruitCycle
+from daemon.core.cycle import FruitCycle
 from daemon.rt.outcomes import Refusal
-from daemon.runtime.cycle_chain import ChainedPick
+from daemon.runtime.cycle_chain import Chained
+from daemon.runtime.cycle_report import CycleCancelled, CycleRunSettings, EarlyTransfer, FruitReport
+from daemon.runtime.cycle_steps import StepByStep
 from daemon.runtime.record import RunRecorder
 from daemon.runtime.state import RequestError
 from mk2spec.errors import PickdError
 
 
-@dataclass(frozen=True)
-class CycleRunSettings:
-    cycle: CycleSettings = CycleSettings()
-    grasp_attempts: int = 2
-    plan_timeout_s: float = 60.0
-    motion_timeout_s: float = 60.0
-    gripper_timeout_s: float = 5.0  # the wait for the tick's answer (the tick has its own, shorter)
-    rest_wait_s: float = 1.0  # a grip refused because the arm is not yet at rest is asked again this long
-    # On a controller that queues steps (program mode): every step of a fruit, and the next fruit's,
-    # on its queue ahead (daemon.runtime.cycle_chain); False: one step at a time, each awaited.
-    chain: bool = True
-    # A plan the arm waits for (the cycle's first, one after a skip) in two parts: the transfer
-    # starts once the fruit's steps up to its retreat are planned, the to-drop is planned meanwhile.
-    transfer_first: bool = True
+class CycleRunner:
+    _WAIT_SLICE_S = 0.02  # between two looks at the next fruit's plan while a step runs
 
-
-@dataclass
-class FruitReport:
-    fruit: str
-    outcome: str = "pending"  # pending | picking | picked | skipped | fault
-    reason: str | None = None
-    exposed_planning_s: float = 0.0
-    exposed_upload_s: float = 0.0
-    computed_s: float = 0.0  # motions and actions, as planned
-    measured_s: float = 0.0  # motions as measured plus the gripper's actual times
-    gripper_s: float = 0.0
-    motions_computed_s: float = 0.0  # the arm's motions alone (detach included), planned and measured
-    motions_measured_s: float = 0.0
-    wall_s: float = 0.0  # the wall clock from its first step to its last: everything exposed included
-    attempts: int = 0
-    steps: list[dict[str, Any]] = field(default_factory=list)
-
-    def to_dict(self) -> dict[str, Any]:
-        return dict(self.__dict__)
-
-
-class CycleCancelled(Exception):
-    pass
-
-
-@dataclass
-class _Early:
-    """A fruit's transfer started before the rest of its plan was there (_plan_while_moving)."""
-
-    plan: Any  # the transfer's PickPlan (the FruitCycle's transfer step is this very plan)
-    stored: Any  # its StoredPlan, executing
-    asked_s: float  # when its execution was asked for (host monotonic)
-    rest_ready_s: float | None = None  # when the rest of the fruit's plan was there
-
-    def idle_s(self, result) -> float:
-        """How long the arm waited at the transfer's goal for the rest of the plan: from the
-        transfer's computed end (its start, as measured, plus its motion time) to the rest."""
-        if self.rest_ready_s is None or result is None:
-            return 0.0
-        ended_s = self.asked_s + (result.start_latency_s or 0.0) + self.plan.trajectory.motion_time_s
-        return max(0.0, self.rest_ready_s - ended_s)
-
-
-class CycleRunner(ChainedPick):
     def __init__(
         self,
         sup,
@@ -128,10 +76,10 @@ class CycleRunner(ChainedPick):
         self.recording = False
         self._thread: threading.Thread | None = None
         self._done = threading.Event()
-        self._prestored = None  # the next fruit's first motion, stored (and staged) ahead
-        self._tail = None  # chained: the last fruit's open, still running (cycle_chain)
-        self._ahead = None  # chained: the next fruit, queued on the controller already
-        self._early: _Early | None = None  # the fruit's transfer, started before the rest of its plan
+        # How a fruit's steps run, chosen at the cycle's start: one after the other, each awaited
+        # (StepByStep), or all on the controller's queue ahead (Chained: program mode).
+        self.picking: StepByStep | Chained = StepByStep(self)
+        self._early: EarlyTransfer | None = None  # the fruit's transfer, started before the rest of its plan
 
     # --- control -------------------------------------------------------------------------------
     def start(self) -> None:
@@ -189,10 +137,10 @@ class CycleRunner(ChainedPick):
         return out
 
     # --- the cycle -----------------------------------------------------------------------------
-    def _record(self, event: str, **fields: Any) -> None:
+    def record(self, event: str, **fields: Any) -> None:
         self.sup.record_event(event, cycle_id=self.cycle_id, **fields)
 
-    def _check(self) -> None:
+    def check(self) -> None:
         if self._cancel:
             raise CycleCancelled(self._cancel)
 
@@ -213,9 +161,9 @@ class CycleRunner(ChainedPick):
             report.reason = str(exc)
             if final:
                 report.outcome = "skipped"
-                self._record("fruit_skipped", fruit=report.fruit, reason=report.reason)
+                self.record("fruit_skipped", fruit=report.fruit, reason=report.reason)
             else:
-                self._record("fruit_deferred", fruit=report.fruit, reason=report.reason)
+                self.record("fruit_deferred", fruit=report.fruit, reason=report.reason)
             return None
         finally:
             if exposed:
@@ -243,8 +191,8 @@ class CycleRunner(ChainedPick):
         stored = sup.store_plan(begun.transfer, sup.scene_key, f"{name} transfer")
         try:
             asked_s = time.monotonic()
-            sup.execute(stored.plan_id, queued=self.settings.chain and sup.queues_steps)
-            early = _Early(begun.transfer, stored, asked_s)
+            sup.execute(stored.plan_id, queued=self.settings.chain and sup.queues_steps)  # as the picking will
+            early = EarlyTransfer(begun.transfer, stored, asked_s)
         except RequestError as exc:
             if exc.code != "nothing_to_do":  # a zero-length transfer (the arm is there already)
                 raise
@@ -253,29 +201,14 @@ class CycleRunner(ChainedPick):
             return fc, here
         early.rest_ready_s = time.monotonic()
         if fc is None:  # the fruit waits (or is skipped): the transfer still ends, at its pre-grasp
-            result = self._waiting(lambda t: sup.wait_result(stored.plan_id, t))
+            result = self.waiting(lambda t: sup.wait_result(stored.plan_id, t))
             if result.outcome != "done":
                 raise RequestError("fault", f"{name} transfer: the motion ended {result.outcome} ({result.fault})")
-            self._record("transfer_without_fruit", fruit=name, plan_id=stored.plan_id, reason=report.reason)
+            self.record("transfer_without_fruit", fruit=name, plan_id=stored.plan_id, reason=report.reason)
             return None, begun.transfer.goal_rad
         # The worker's FruitCycle holds a copy of the transfer: the step is the plan that runs.
         self._early = early
         return replace(fc, steps=(replace(fc.steps[0], plan=begun.transfer), *fc.steps[1:])), here
-
-    def _first_of(self, pending: Future | None):
-        """The next fruit's first motion, stored for execution, if its plan is ready by then."""
-
-        def first():
-            if self._prestored is not None:
-                return self._prestored  # stored (and staged) already
-            if pending is None or not pending.done() or pending.exception() is not None:
-                return None
-            fc = pending.result()
-            plan = next(s.plan for s in fc.steps if s.plan is not None)
-            self._prestored = self.sup.store_plan(plan, self.sup.scene_key, f"{fc.fruit} {fc.steps[0].kind}")
-            return self._prestored
-
-        return first
 
     def _run(self) -> None:
         try:
@@ -288,14 +221,15 @@ class CycleRunner(ChainedPick):
         except Exception as exc:  # noqa: BLE001 - a cycle's bug must end the cycle, not pickd
             self.state, self.reason = "fault", f"internal: {type(exc).__name__}: {exc}"
         finally:
-            if self.state != "done" and self._chained_steps_left():
+            sup = self.sup
+            if self.state != "done" and (self.picking.steps_left() or sup.run is not None or sup.queued_runs):
                 self.sup.stop()  # what this cycle queued on the controller must not run on unwatched
             self.current = None
             self.ended_s = time.monotonic()
             for r in self.reports.values():
                 if r.outcome in ("pending", "picking") and self.state != "done":
                     r.outcome, r.reason = ("fault" if r.outcome == "picking" else "pending"), self.reason
-            self._record("cycle_end", state=self.state, reason=self.reason, progress=self.progress())
+            self.record("cycle_end", state=self.state, reason=self.reason, progress=self.progress())
             if self.recorder is not None:
                 self.recording = False
                 self.recorder.close()
@@ -311,9 +245,9 @@ class CycleRunner(ChainedPick):
         ordering_s = time.monotonic() - t0
         for s in skipped:
             self.reports[s.fruit].outcome, self.reports[s.fruit].reason = "skipped", s.reason
-            self._record("fruit_skipped", fruit=s.fruit, reason=s.reason)
+            self.record("fruit_skipped", fruit=s.fruit, reason=s.reason)
         self.order = list(order) + [s.fruit for s in skipped]
-        self._record("cycle_start", order=list(order), skipped=[s.fruit for s in skipped], estimate_s=self.estimate_s)
+        self.record("cycle_start", order=list(order), skipped=[s.fruit for s in skipped], estimate_s=self.estimate_s)
         self.state = "running"
         left = list(self.on_plant)  # still on the plant: obstacles
         queue = list(order)
@@ -321,17 +255,17 @@ class CycleRunner(ChainedPick):
         pending: Future | None = None
         first = True
         deferred: set[str] = set()
-        chained = self.settings.chain and sup.queues_steps
+        picking = self.picking = Chained(self) if self.settings.chain and sup.queues_steps else StepByStep(self)
         while queue:
-            self._check()
+            self.check()
             name = queue.pop(0)
             report = self.reports[name]
             if first:
                 report.exposed_planning_s += ordering_s
                 first = False
-            ahead, self._ahead = (self._ahead, None) if self._ahead is not None else (None, None)
-            if ahead is not None and ahead.fc.fruit == name:  # queued while the last fruit moved
-                fc, pending = ahead.fc, None
+            fc = picking.take_ahead(name)  # queued while the last fruit moved
+            if fc is not None:
+                pending = None
             else:
                 final = name in deferred or not queue
                 others, seed = [n for n in left if n != name], len(self.order) - len(queue)
@@ -345,133 +279,55 @@ class CycleRunner(ChainedPick):
                         deferred.add(name)
                         queue.append(name)
                     continue
-                self._fruit_start(fc, report)
+                self.fruit_start(fc, report)
             after = [n for n in left if n != name]
             if queue:  # the next fruit, planned while this one moves: this one gone from the plant
                 seed = len(self.order) - len(queue) + 1
                 pending = self._submit(fc.end_rad, queue[0], [n for n in after if n != queue[0]], seed)
-            if chained:
-                fruit = ahead if ahead is not None and ahead.fc is fc else self._queue_fruit(fc, report)
-                self._finish_tail()  # the last fruit's open: this fruit's steps are queued behind it
-                picked = self._pick_queued(fruit, self._next_when_planned(pending, queue))
-            else:
-                picked = self._pick(fc, report, self._first_of(pending))
+            picked = picking.pick(fc, report, pending, queue)
             here = fc.end_rad
             if picked:
                 left.remove(name)
                 sup.picked_fruits.add(name)
-                if not chained:  # chained: picked once its open is done (_finish_tail)
+                if picking.picked_at_once:  # chained: picked once its open is done
                     report.outcome = "picked"
-                    self._record("fruit_picked", fruit=name, measured_s=report.measured_s, computed_s=report.computed_s)
+                    self.record("fruit_picked", fruit=name, measured_s=report.measured_s, computed_s=report.computed_s)
             elif pending is not None:  # the missed fruit is still there: the next plan must see it
                 pending = None
-        self._finish_tail()
+        picking.finish()
 
-    def _chained_steps_left(self) -> bool:
-        sup = self.sup
-        return bool(self._tail or self._ahead or sup.run is not None or sup.queued_runs)
-
-    def _fruit_start(self, fc: FruitCycle, report: FruitReport) -> None:
+    def fruit_start(self, fc: FruitCycle, report: FruitReport) -> None:
         report.outcome = "picking"
         report.computed_s = fc.time_s
-        self._record("fruit_start", fruit=fc.fruit, computed_s=fc.time_s, planning_s=fc.planning_time_s)
+        self.record("fruit_start", fruit=fc.fruit, computed_s=fc.time_s, planning_s=fc.planning_time_s)
 
-    def _next_when_planned(self, pending: Future | None, queue: list[str]):
-        """Chained: queue the next fruit's steps as soon as its plan is ready (called while this
-        fruit's steps after its grasp run), so the controller goes on to it with no pause."""
-
-        def queue_next() -> None:
-            if self._ahead is not None or pending is None or not queue or not pending.done():
-                return
-            if pending.exception() is not None:
-                return  # the loop reports it when it gets there
-            fc = pending.result()
-            if fc.fruit != queue[0]:
-                return
-            report = self.reports[fc.fruit]
-            self._fruit_start(fc, report)
-            self._ahead = self._queue_fruit(fc, report)
-
-        return queue_next
-
-    def _pick(self, fc: FruitCycle, report: FruitReport, next_first=None) -> bool:
-        """Run one fruit's steps; False when the grasp missed every attempt (skipped).
-        `next_first()`: the next fruit's first motion, stored, once its plan is ready (staged
-        during this fruit's last motion)."""
-        sup = self.sup
-        pre, self._prestored = self._prestored, None
-        stored = {
-            i: pre
-            if pre is not None and pre.plan is step.plan  # staged during the last fruit's last motion
-            else self._stored(step)
-            for i, step in enumerate(fc.steps)
-            if step.plan is not None
-        }
-        moving = sorted(stored)
-        staged = {pre.plan_id} if pre is not None and any(v is pre for v in stored.values()) else set()
-        missed = False
-        t_start = time.monotonic()
-        for i, step in enumerate(fc.steps):
-            self._check()
-            self.current = (fc.fruit, step.kind)
-            if step.kind == "close":
-                missed = not self._grasp(report)
-                if missed:
-                    report.outcome = "skipped"
-                    report.reason = f"missed {self.settings.grasp_attempts} time(s): the gripper closed empty"
-                    self._record("fruit_skipped", fruit=fc.fruit, reason=report.reason)
-            elif step.kind == "open":
-                if not missed:  # after a miss the gripper is open already
-                    if sup.gripper_state == "empty":  # it slipped out on the way (the tick reported it)
-                        missed = True
-                        report.outcome = "skipped"
-                        report.reason = "lost on the way to the drop: the gripper was empty there"
-                        self._record("fruit_lost", fruit=fc.fruit)
-                    self._gripper("open", report, step.duration_s)
-            else:
-                # Program mode: every motion to come goes up while this one runs, in the order they
-                # will run, the next fruit's first too once its plan is ready (the line at 9600
-                # baud needs about a motion's time for its points: it must not idle).
-                ahead = [stored[k] for k in moving if k > i]
-                first_next = next_first() if next_first is not None else None
-                ahead += [first_next] if first_next is not None else []
-                nxt = [a for a in ahead if a.plan_id not in staged]
-                staged.update(a.plan_id for a in nxt)
-                staged.add(stored[i].plan_id)
-                self._motion(step, stored[i], report, nxt)
-            report.wall_s = time.monotonic() - t_start
-        return not missed
-
-    def _stored(self, step):
+    def stored(self, step):
         """The step's plan stored for execution: the early transfer's as it was (it runs)."""
         if self._early is not None and step.plan is self._early.plan:
             return self._early.stored
         return self.sup.store_plan(step.plan, self.sup.scene_key, f"{step.fruit} {step.kind}")
 
-    def _is_early(self, stored) -> bool:
+    def is_early(self, stored) -> bool:
         """Whether `stored` is the early transfer (executing since _plan_while_moving)."""
         return self._early is not None and stored is self._early.stored
 
-    def _motion(self, step, stored, report: FruitReport, ahead: list) -> None:
-        """Execute one motion (the early transfer runs already) and wait for its end; the
-        motions `ahead` (program mode) are staged meanwhile, in order."""
-        sup = self.sup
-        result = None
-        try:
-            if not self._is_early(stored):
-                sup.execute(stored.plan_id)
-            for nxt in ahead:
-                sup.stage(nxt)
-            result = sup.wait_result(stored.plan_id, self.settings.motion_timeout_s)
-        except RequestError as exc:
-            if exc.code != "nothing_to_do":  # a zero-length step (the arm is there already)
-                raise
-        self._note_motion(step, stored, report, result)
+    def waiting(self, wait, on_wait=None):
+        """wait(timeout) until it answers, looking at `on_wait` (the next fruit's plan) between."""
+        deadline = time.monotonic() + self.settings.motion_timeout_s
+        while True:
+            self.check()
+            if on_wait is not None:
+                on_wait()
+            try:
+                return wait(self._WAIT_SLICE_S)
+            except RequestError as exc:
+                if exc.code != "timeout" or time.monotonic() > deadline:
+                    raise
 
-    def _note_motion(self, step, stored, report: FruitReport, result) -> None:
+    def note_motion(self, step, stored, report: FruitReport, result) -> None:
         """A motion's result into the fruit's report (None: a zero-length step, nothing ran); the
         early transfer's with the time the arm then waited for the rest of the plan."""
-        if self._is_early(stored):
+        if self.is_early(stored):
             report.exposed_planning_s += self._early.idle_s(result)
             self._early = None
         report.steps.append(
@@ -501,7 +357,7 @@ class CycleRunner(ChainedPick):
             report.computed_s += computed - step.duration_s  # the plan counted the settle
             report.exposed_upload_s += result.start_latency_s or 0.0
 
-    def _gripper(self, action: str, report: FruitReport, computed_s: float) -> str:
+    def gripper(self, action: str, report: FruitReport, computed_s: float) -> str:
         deadline = time.monotonic() + self.settings.rest_wait_s
         while True:
             try:
@@ -513,9 +369,9 @@ class CycleRunner(ChainedPick):
                 if exc.refusal is not Refusal.NOT_AT_REST or time.monotonic() > deadline:
                     raise
                 time.sleep(0.02)
-        return self._note_grip(report, action, result, computed_s)
+        return self.note_grip(report, action, result, computed_s)
 
-    def _note_grip(self, report: FruitReport, action: str, result: dict, computed_s: float) -> str:
+    def note_grip(self, report: FruitReport, action: str, result: dict, computed_s: float) -> str:
         """A gripper action's result into the fruit's report; a fault or a timeout ends the cycle."""
         outcome, duration = result.get("outcome"), float(result.get("duration_s") or 0.0)
         report.steps.append({"step": action, "outcome": outcome, "duration_s": duration, "computed_s": computed_s})
@@ -525,12 +381,12 @@ class CycleRunner(ChainedPick):
             raise RequestError("fault", f"{report.fruit}: the gripper's {action} ended in {outcome}")
         return outcome
 
-    def _grasp(self, report: FruitReport) -> bool:
+    def grasp(self, report: FruitReport) -> bool:
         for attempt in range(1, self.settings.grasp_attempts + 1):
             report.attempts = attempt
-            outcome = self._gripper("close", report, self.settings.cycle.close_time_s)
+            outcome = self.gripper("close", report, self.settings.cycle.close_time_s)
             if outcome == "holding":
                 return True
-            self._record("grasp_missed", fruit=report.fruit, attempt=attempt)
-            self._gripper("open", report, self.settings.cycle.open_time_s)
+            self.record("grasp_missed", fruit=report.fruit, attempt=attempt)
+            self.gripper("open", report, self.settings.cycle.open_time_s)
         return False

@@ -20,15 +20,17 @@ when its steps are collected: the next fruit's steps go behind it, and it is col
 from __future__ import annotations
 
 import time
+from concurrent.futures import Future
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
+from daemon.core.cycle import FruitCycle
 from daemon.runtime.runs import StoredPlan
 from daemon.runtime.state import RequestError
 
 if TYPE_CHECKING:
-    from daemon.core.cycle import FruitCycle
-    from daemon.runtime.cycle import FruitReport
+    from daemon.runtime.cycle import CycleRunner
+    from daemon.runtime.cycle_report import FruitReport
 
 
 @dataclass
@@ -48,16 +50,42 @@ class QueuedFruit:
     missed: bool = False
 
 
-class ChainedPick:
-    """A mixin of CycleRunner: `_pick_queued` and its helpers."""
+class Chained:
+    """All of a fruit's steps on the controller's queue at once, the next fruit's behind them as
+    soon as its plan is ready and this fruit is grasped; the results taken in order."""
 
-    _WAIT_SLICE_S = 0.02  # between two looks at the next fruit's plan while a step runs
+    queues = True
+    picked_at_once = False  # picked once its open is done (collected behind the next fruit)
+
+    def __init__(self, runner: CycleRunner):
+        self._runner = runner
+        self._tail: tuple[QueuedFruit, QueuedStep] | None = None  # the last fruit's open, still running
+        self._ahead: QueuedFruit | None = None  # the next fruit, queued on the controller already
+        self._taken: QueuedFruit | None = None  # the one take_ahead returned
+
+    def take_ahead(self, name: str) -> FruitCycle | None:
+        ahead, self._ahead = self._ahead, None
+        self._taken = ahead if ahead is not None and ahead.fc.fruit == name else None
+        return None if self._taken is None else self._taken.fc
+
+    def pick(self, fc: FruitCycle, report: FruitReport, pending: Future | None, queue: list[str]) -> bool:
+        taken, self._taken = self._taken, None
+        fruit = taken if taken is not None and taken.fc is fc else self._queue_fruit(fc, report)
+        self._finish_tail()  # the last fruit's open: this fruit's steps are queued behind it
+        return self._pick_queued(fruit, self._next_when_planned(pending, queue))
+
+    def finish(self) -> None:
+        self._finish_tail()
+
+    def steps_left(self) -> bool:
+        return bool(self._tail or self._ahead)
 
     def _queue_fruit(self, fc, report) -> QueuedFruit:
-        stored = {i: self._stored(step) for i, step in enumerate(fc.steps) if step.plan is not None}
+        r = self._runner
+        stored = {i: r.stored(step) for i, step in enumerate(fc.steps) if step.plan is not None}
         fruit = QueuedFruit(fc, report, stored, time.monotonic())
         first = 0
-        if self._is_early(stored.get(0)):  # on the controller's queue already
+        if r.is_early(stored.get(0)):  # on the controller's queue already
             fruit.steps.append(QueuedStep(0, fc.steps[0].kind, stored[0]))
             first = 1
         self._queue_steps(fruit, range(first, len(fc.steps)))
@@ -67,7 +95,8 @@ class ChainedPick:
         """Each step behind the ones queued (the first of all starts at once: nothing runs).
         `again` (after a missed grasp): each motion under a new plan id, its own result apart
         from the dropped one."""
-        sup = self.sup
+        r = self._runner
+        sup = r.sup
         for i in indices:
             step = fruit.fc.steps[i]
             if step.kind in ("close", "open"):
@@ -80,41 +109,30 @@ class ChainedPick:
             except RequestError as exc:
                 if exc.code != "nothing_to_do":  # a zero-length step (the arm is there already)
                     raise
-                self._note_motion(step, fruit.stored[i], fruit.report, None)
+                r.note_motion(step, fruit.stored[i], fruit.report, None)
                 continue
             fruit.steps.append(QueuedStep(i, step.kind, fruit.stored[i]))
 
-    def _waiting(self, wait, on_wait=None):
-        """wait(timeout) until it answers, looking at `on_wait` (the next fruit's plan) between."""
-        deadline = time.monotonic() + self.settings.motion_timeout_s
-        while True:
-            self._check()
-            if on_wait is not None:
-                on_wait()
-            try:
-                return wait(self._WAIT_SLICE_S)
-            except RequestError as exc:
-                if exc.code != "timeout" or time.monotonic() > deadline:
-                    raise
-
     def _result_of(self, q: QueuedStep, on_wait=None):
-        sup = self.sup
+        r = self._runner
+        sup = r.sup
         if q.kind in ("close", "open"):
-            return self._waiting(lambda t: sup.wait_grip(q.handle, q.kind, t), on_wait)
-        return self._waiting(lambda t: sup.wait_result(q.handle.plan_id, t), on_wait)
+            return r.waiting(lambda t: sup.wait_grip(q.handle, q.kind, t), on_wait)
+        return r.waiting(lambda t: sup.wait_result(q.handle.plan_id, t), on_wait)
 
     def _pick_queued(self, fruit: QueuedFruit, queue_next) -> bool:
         """Follow one queued fruit's steps to its open (left running: the tail); False when the
         grasp missed every attempt. `queue_next()`: queue the next fruit if its plan is ready
         (called while this fruit's steps after its grasp run)."""
-        sup = self.sup
+        r = self._runner
+        sup = r.sup
         report, steps = fruit.report, fruit.fc.steps
         grasped = False
         k = 0
         while k < len(fruit.steps):
             q = fruit.steps[k]
             step = steps[q.index]
-            self.current = (fruit.fc.fruit, step.kind)
+            r.current = (fruit.fc.fruit, step.kind)
             if q.kind == "open" and k == len(fruit.steps) - 1:
                 self._tail = (fruit, q)  # collected behind the next fruit's steps
                 return not fruit.missed
@@ -122,19 +140,19 @@ class ChainedPick:
             result = self._result_of(q, on_wait)
             if q.kind == "close":
                 report.attempts = 1
-                outcome = self._note_grip(report, "close", result, self.settings.cycle.close_time_s)
+                outcome = r.note_grip(report, "close", result, r.settings.cycle.close_time_s)
                 if outcome != "holding":
                     self._regrasp(fruit, k)
                 grasped = not fruit.missed
             elif q.kind == "open":
-                self._note_grip(report, "open", result, self.settings.cycle.open_time_s)
+                r.note_grip(report, "open", result, r.settings.cycle.open_time_s)
             else:
-                self._note_motion(step, q.handle, report, result)
+                r.note_motion(step, q.handle, report, result)
                 if step.kind == "to-drop" and grasped and sup.gripper_state == "empty":
                     fruit.missed = True  # it slipped out on the way (the tick reported it)
                     report.outcome = "skipped"
                     report.reason = "lost on the way to the drop: the gripper was empty there"
-                    self._record("fruit_lost", fruit=fruit.fc.fruit)
+                    r.record("fruit_lost", fruit=fruit.fc.fruit)
             report.wall_s = time.monotonic() - fruit.t_start_s
             k += 1
         return not fruit.missed
@@ -142,6 +160,7 @@ class ChainedPick:
     def _regrasp(self, fruit: QueuedFruit, k: int) -> None:
         """The queued close ended empty: the controller dropped what followed it. Open, close
         again (at rest: no queue) up to grasp_attempts in all, then queue the rest again."""
+        r = self._runner
         report, name = fruit.report, fruit.fc.fruit
         for q in fruit.steps[k + 1 :]:  # their "dropped" ends, so none is left waiting
             result = self._result_of(q)
@@ -149,39 +168,59 @@ class ChainedPick:
             if outcome != "dropped":
                 raise RequestError("fault", f"{name} {q.kind}: expected dropped after the missed grasp, got {outcome}")
         del fruit.steps[k + 1 :]
-        self._record("grasp_missed", fruit=name, attempt=1)
-        self._gripper("open", report, self.settings.cycle.open_time_s)
+        r.record("grasp_missed", fruit=name, attempt=1)
+        r.gripper("open", report, r.settings.cycle.open_time_s)
         held = False
-        for attempt in range(2, self.settings.grasp_attempts + 1):
+        for attempt in range(2, r.settings.grasp_attempts + 1):
             report.attempts = attempt
-            if self._gripper("close", report, self.settings.cycle.close_time_s) == "holding":
+            if r.gripper("close", report, r.settings.cycle.close_time_s) == "holding":
                 held = True
                 break
-            self._record("grasp_missed", fruit=name, attempt=attempt)
-            self._gripper("open", report, self.settings.cycle.open_time_s)
+            r.record("grasp_missed", fruit=name, attempt=attempt)
+            r.gripper("open", report, r.settings.cycle.open_time_s)
         later = range(fruit.steps[k].index + 1, len(fruit.fc.steps))
         if not held:
             fruit.missed = True
             report.outcome = "skipped"
-            report.reason = f"missed {self.settings.grasp_attempts} time(s): the gripper closed empty"
-            self._record("fruit_skipped", fruit=name, reason=report.reason)
+            report.reason = f"missed {r.settings.grasp_attempts} time(s): the gripper closed empty"
+            r.record("fruit_skipped", fruit=name, reason=report.reason)
             later = [i for i in later if fruit.fc.steps[i].kind != "open"]  # open already
         self._queue_steps(fruit, later, again=True)
 
     def _finish_tail(self) -> None:
         """The last fruit's open, left running: its result, and the fruit picked."""
+        r = self._runner
         tail, self._tail = self._tail, None
         if tail is None:
             return
         fruit, q = tail
-        self.current = (fruit.fc.fruit, "open")
-        self._note_grip(fruit.report, "open", self._result_of(q), self.settings.cycle.open_time_s)
+        r.current = (fruit.fc.fruit, "open")
+        r.note_grip(fruit.report, "open", self._result_of(q), r.settings.cycle.open_time_s)
         fruit.report.wall_s = time.monotonic() - fruit.t_start_s
         if not fruit.missed:
             fruit.report.outcome = "picked"
-            self._record(
+            r.record(
                 "fruit_picked",
                 fruit=fruit.fc.fruit,
                 measured_s=fruit.report.measured_s,
                 computed_s=fruit.report.computed_s,
             )
+
+    def _next_when_planned(self, pending: Future | None, queue: list[str]):
+        """Chained: queue the next fruit's steps as soon as its plan is ready (called while this
+        fruit's steps after its grasp run), so the controller goes on to it with no pause."""
+        r = self._runner
+
+        def queue_next() -> None:
+            if self._ahead is not None or pending is None or not queue or not pending.done():
+                return
+            if pending.exception() is not None:
+                return  # the loop reports it when it gets there
+            fc = pending.result()
+            if fc.fruit != queue[0]:
+                return
+            report = r.reports[fc.fruit]
+            r.fruit_start(fc, report)
+            self._ahead = self._queue_fruit(fc, report)
+
+        return queue_next
