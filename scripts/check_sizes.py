@@ -22,10 +22,9 @@ EXCEPTIONS: dict[str, str] = {
     "hal/mk2/driver.py::_exchange": "the windowed exchange: #30 replaces its pairing by order with sequence numbers",
     "hal/canopen/driver.py": "CSP and the CANopen set-up in one class; issue #29 adds interpolated position "
     "mode beside CSP, and the split into set-up, cyclic exchange and modes goes with it",
-    "daemon/runtime/supervisor.py": "the state machine, its requests and the RtFollower mixin's state",
+    "daemon/runtime/supervisor.py": "the state machine and its requests, with the RtFollower mixin (follow.py) "
+    "sharing its state: a follower part of its own is still to be made",
     "daemon/runtime/supervisor.py::__init__": "goes with the split above",
-    "daemon/runtime/supervisor.py::status": "goes with the split above",
-    "daemon/runtime/supervisor.py::execute": "goes with the split above",
     "daemon/runtime/foxglove_msgs.py::scene_update": "one Foxglove SceneUpdate message built field by field",
     "daemon/rt/process.py::main": "the real-time process's start-up, one step after the other",
 }

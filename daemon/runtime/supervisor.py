@@ -39,14 +39,11 @@ from daemon.runtime.cycle import CycleRunner, CycleRunSettings
 from daemon.runtime.follow import RtFollower
 from daemon.runtime.runs import MotionResult, MotionRun, StoredPlan, open_record
 from daemon.runtime.state import MotionSettings, RequestError, State
+from daemon.runtime.status import arm_status, deg, with_cycle_and_loop
 from hal import JointState
 from mk2spec.errors import InputError
 
 __all__ = ["MotionResult", "MotionRun", "MotionSettings", "RequestError", "State", "StoredPlan", "Supervisor"]
-
-
-def _deg(q) -> list[float]:
-    return [round(math.degrees(float(v)), 4) for v in q]
 
 
 class Supervisor(RtFollower):
@@ -187,70 +184,10 @@ class Supervisor(RtFollower):
 
     # --- requests (server threads); what the real-time side reports is in RtFollower (follow.py) ---
     def status(self) -> dict[str, Any]:
+        """What `pickctl status` shows (daemon/runtime/status.py)."""
         with self._lock:
-            st, sp = self.last_state, self.last_setpoint
-            out: dict[str, Any] = {
-                "state": self.visible_state.value,
-                "fault": self.fault_reason,
-                "scene": {
-                    "name": self.scene.name,
-                    "version": self.scene_version,
-                    "fruits": [f.name for f in self.scene.fruits],
-                },
-                "hal": {
-                    "backend": self.hal_status["backend"],
-                    "lifecycle": self.hal_status["lifecycle"],
-                    "error": self.hal_status["error"],
-                    **({"link": self.hal_status["link"]} if self.hal_status.get("link") is not None else {}),
-                },
-                "at_rest": self.at_rest,
-                "plans": list(self.plans)[-10:],
-            }
-            if st is not None:
-                out["position_deg"] = _deg(st.position_rad)
-                out["velocity_deg_s"] = _deg(st.velocity_rad_s)
-                out["in_position"] = st.in_position
-                out["controller_faults"] = list(st.faults)
-            if self.hold_rad is not None:
-                out["setpoint_deg"] = _deg(self.hold_rad if sp is None else sp.position_rad)
-            run = self.run
-            if run is not None:
-                traj = run.plan.plan.trajectory
-                out["motion"] = {
-                    "plan_id": run.plan.plan_id,
-                    "segment": run.segment + 1,
-                    "segments": len(traj.segments),
-                    "phase": run.phase.value,
-                    "elapsed_s": (time.monotonic_ns() - run.start_ns) * 1e-9,
-                    "computed_s": traj.motion_time_s,
-                }
-            if self.last_result is not None:
-                out["last_result"] = self.last_result.to_dict()
-            if self.gripper_state is not None:
-                out["gripper"] = self.gripper_state
-        cycle = self.cycle
-        if cycle is not None:
-            out["cycle"] = cycle.progress()
-        if self.rt is not None:
-            s = self.loop_figures()
-            out["loop"] = {
-                "rate_hz": self.settings.rate_hz,
-                "scheduling": self.rt_info.get("scheduling", "unknown"),
-                "memory": self.rt_info.get("memory", "unknown"),
-                "pid": self.rt_info.get("pid"),
-                "cpus": self.rt_info.get("cpus"),  # where the real-time process runs
-                "ticks": s.ticks,
-                "overruns": s.overruns,
-                "missed_deadlines": s.missed_deadlines,
-                "dropped_samples": s.dropped_samples,
-                "lateness_p50_us": s.lateness_p50_us,
-                "lateness_p99_us": s.lateness_p99_us,
-                "lateness_max_us": round(s.lateness_max_us, 1),
-                "work_p50_us": s.work_p50_us,
-                "work_p99_us": s.work_p99_us,
-                "work_max_us": round(s.work_max_us, 1),
-            }
-        return out
+            out = arm_status(self)
+        return with_cycle_and_loop(self, out)
 
     def set_scene(self, scene: Scene, scene_dict: dict) -> dict[str, Any]:
         """Replace the scene (from a vision system); plans made for the old one go stale."""
@@ -412,25 +349,7 @@ class Supervisor(RtFollower):
                     f"execute refused: the supervisor is {self.state.value}"
                     + (f" ({self.fault_reason}); reset first" if self.state == State.FAULT else ""),
                 )
-            key = (self.scene.name, self.scene_version)
-            if stored.scene_key != key:
-                raise RequestError(
-                    "stale_plan",
-                    f"plan {plan_id} was made for scene {stored.scene_key[0]!r} version "
-                    f"{stored.scene_key[1]}; the current scene is {key[0]!r} version {key[1]}",
-                )
-            start = stored.plan.start_rad
-            here = self.hold_rad if behind is None else behind.plan.plan.waypoints_rad[-1]
-            tol = math.radians(self.settings.start_tolerance_deg)
-            if here is None or np.max(np.abs(start - here)) > tol:
-                raise RequestError(
-                    "stale_plan",
-                    f"plan {plan_id} starts at {_deg(start)} deg but the arm is at "
-                    f"{_deg(here) if here is not None else 'unknown'} deg (tolerance "
-                    f"{self.settings.start_tolerance_deg} deg)",
-                )
-            if len(stored.plan.waypoints_rad) < 2:
-                raise RequestError("nothing_to_do", f"plan {plan_id} has no motion: the arm is already at its goal")
+            self._check_start(plan_id, stored, behind)
             run_id = self._next_run
             self._next_run += 1
             recorder = open_record(
@@ -454,6 +373,29 @@ class Supervisor(RtFollower):
             self._drop_run(run_id, reply.get("reason") or "refused")
             raise RequestError("busy", f"execute refused: {reply.get('reason') or 'another motion started first'}")
         return stored
+
+    def _check_start(self, plan_id: str, stored: StoredPlan, behind: MotionRun | None) -> None:
+        """RequestError unless the plan is for the scene as it is and starts where the arm is (or
+        where the motion it goes behind ends), and moves at all."""
+        key = (self.scene.name, self.scene_version)
+        if stored.scene_key != key:
+            raise RequestError(
+                "stale_plan",
+                f"plan {plan_id} was made for scene {stored.scene_key[0]!r} version "
+                f"{stored.scene_key[1]}; the current scene is {key[0]!r} version {key[1]}",
+            )
+        start = stored.plan.start_rad
+        here = self.hold_rad if behind is None else behind.plan.plan.waypoints_rad[-1]
+        tol = math.radians(self.settings.start_tolerance_deg)
+        if here is None or np.max(np.abs(start - here)) > tol:
+            raise RequestError(
+                "stale_plan",
+                f"plan {plan_id} starts at {deg(start)} deg but the arm is at "
+                f"{deg(here) if here is not None else 'unknown'} deg (tolerance "
+                f"{self.settings.start_tolerance_deg} deg)",
+            )
+        if len(stored.plan.waypoints_rad) < 2:
+            raise RequestError("nothing_to_do", f"plan {plan_id} has no motion: the arm is already at its goal")
 
     def _drop_run(self, run_id: int, reason: str) -> None:
         """A run the tick did not start: no result, its record finished with the reason."""
