@@ -235,3 +235,19 @@ def test_time_optimization_keeps_the_fastest_certified_answer_and_is_determinist
             assert np.array_equal(again.waypoints_rad, plan.waypoints_rad)
             gained += plan.trajectory.motion_time_s < first.trajectory.motion_time_s - 0.01
     assert gained >= 1  # it pays on an aisle scene
+
+
+def test_a_plan_compiles_nothing_once_the_planner_is_built(profile, scene):
+    """Every compiled kernel runs with one type of argument (float64, C order, writable), so the
+    planner's warm-up compiles (or loads) all there is before a plan's budget starts: a fresh
+    install's first plan spent 2.8 s CPU of its 2 s budget compiling the certificate again for a
+    writable start, after the warm-up had used the profile's read-only home pose."""
+    from daemon.core import kernel, topp
+
+    planner = PickPlanner(profile, scene)
+    compiled = (kernel._certify, kernel._distances, kernel._segments, topp._solve())
+    home = profile.home_rad
+    assert not home.flags.writeable  # the case that compiled twice
+    planner.plan(home, FruitTarget("tomato-1"), seed=0)
+    planner.plan(home.copy(), FruitTarget("tomato-2"), seed=0)
+    assert [len(f.signatures) for f in compiled] == [1, 1, 1, 1]

@@ -346,6 +346,13 @@ def _polytope_of_box(box) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return verts, np.array(planes), np.array(edges, dtype=np.int64)
 
 
+def _arg(a) -> np.ndarray:
+    """A kernel's array argument as the one type its compiled code was made for: float64, C order,
+    writable. numba compiles anew for each type it meets, a read-only array among them (the
+    profile's home pose is one): a second compile inside a plan cost it ~2 s of its budget."""
+    return np.require(a, dtype=float, requirements=("C", "W"))
+
+
 class KernelScene:
     """A collision world's obstacles and constraints as the kernel's flat arrays."""
 
@@ -416,7 +423,7 @@ class KernelScene:
 
     def segments(self, q_rad: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The capsules' axes (N, capsules, 3) for configurations (N, dof), compiled."""
-        q = np.ascontiguousarray(np.atleast_2d(q_rad), dtype=float)
+        q = _arg(np.atleast_2d(q_rad))
         a = np.empty((q.shape[0], len(self._frame), 3))
         b = np.empty_like(a)
         _segments(q, self._rx, self._offset, self._frame, self._from, self._to, a, b)
@@ -429,19 +436,17 @@ class KernelScene:
     def distances(self, seg_a: np.ndarray, seg_b: np.ndarray) -> np.ndarray:
         """(N, constraints) lower bounds of the distances, capsule axes (N, capsules, 3) given."""
         out = np.empty((seg_a.shape[0], self.kind.shape[0]))
-        return _distances(
-            np.ascontiguousarray(seg_a), np.ascontiguousarray(seg_b), self._geometry, self.exact_beyond_m, out
-        )
+        return _distances(_arg(seg_a), _arg(seg_b), self._geometry, self.exact_beyond_m, out)
 
     def certify(self, c0, c1, c2, beta, margin_m: float, need_m: float, min_step: float, early: bool = False):
         """The certificate of q(lam) = c0 + c1 lam + c2 lam^2 (`_certify`): (free, lambda_free,
         lambda_contact, contact constraint, its distance, lams, used, dists); the last three are
         views of buffers the next call overwrites."""
         free, lam_free, lam_contact, worst, dist, n = _certify(
-            np.ascontiguousarray(c0, dtype=float),
-            np.ascontiguousarray(c1, dtype=float),
-            np.ascontiguousarray(c2, dtype=float),
-            np.ascontiguousarray(beta, dtype=float),
+            _arg(c0),
+            _arg(c1),
+            _arg(c2),
+            _arg(beta),
             margin_m,
             need_m,
             min_step,

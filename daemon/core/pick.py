@@ -94,9 +94,12 @@ class PickPlan:
 
 
 def compile_hot_paths(validator: MotionValidator) -> None:
-    """Run the compiled kernel's line certificate and the TOPP passes once (numba compiles them
-    on a machine's first run, seconds; later runs load them from its cache in milliseconds)."""
+    """Run every compiled kernel once: a configuration's distances (the search's landmarks), the
+    line certificate and the TOPP passes. numba compiles them on a machine's first run (seconds;
+    a fresh install's first plan charged ~2.8 s CPU of its 2 s budget to them) and loads them from
+    its cache later (milliseconds): either way before a plan's budget starts."""
     q = validator.profile.home_rad
+    validator.keeps_margin(q)
     validator.check(q, q + 1e-3)
     build = build_path(np.stack([q, q + 1e-3, q + 2e-3]), np.array([0.0, 1e-4, 0.0])).grid(1e-3)
     p = validator.profile

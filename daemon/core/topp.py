@@ -191,7 +191,9 @@ def _parameterize(grid: PathGrid, velocity_max: np.ndarray, acceleration_max: np
     cap[0] = cap[-1] = 0.0  # at rest at both ends
     cap[np.asarray(grid.rest, dtype=bool)] = 0.0
 
-    xa = _solve()(cap, ds, np.ascontiguousarray(dq0), np.ascontiguousarray(dq1), np.ascontiguousarray(grid.ddq), amax)
+    # One argument type for the compiled pass (float64, C order, writable: a read-only array is a
+    # type of its own, compiled again, inside a plan's budget): daemon.core.kernel._arg.
+    xa = _solve()(*(np.require(a, dtype=float, requirements=("C", "W")) for a in (cap, ds, dq0, dq1, grid.ddq, amax)))
     u = (xa[1:] - xa[:-1]) / (2.0 * ds)
     sq = np.sqrt(xa)
     denom = sq[:-1] + sq[1:]
