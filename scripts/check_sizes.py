@@ -26,7 +26,6 @@ EXCEPTIONS: dict[str, str] = {
     "sharing its state: a follower part of its own is still to be made",
     "daemon/runtime/supervisor.py::__init__": "goes with the split above",
     "daemon/runtime/foxglove_msgs.py::scene_update": "one Foxglove SceneUpdate message built field by field",
-    "daemon/rt/process.py::main": "the real-time process's start-up, one step after the other",
 }
 
 

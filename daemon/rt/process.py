@@ -93,12 +93,48 @@ def main(argv: list[str]) -> int:
         profile = load_profile(init.profile_path) if init.profile_path else default_profile()
         hal = open_hardware(init.backend, profile, init.hal_settings)
         hal.configure()
+        # Everything slow before the hardware goes live: from activate on (a CANopen drive's
+        # SYNC watchdog counts) nothing may stand between its set-up and the first tick. mlockall
+        # and a full collection take the interpreter for tens of milliseconds, which the set-up's
+        # keeper thread (SYNC and targets until the first tick) must not wait out.
+        memory = lock_memory() if init.lock_memory else "not locked (not asked)"
+        gc.collect()
+        gc.freeze()
+        gc.disable()
         hal.activate()
     except (HardwareError, ValueError, OSError) as exc:
         sink.event("start_failed", error=str(exc))
         writer.flush()
         return 1
     controller = RtController(profile, hal, init.settings, sink, start_fault=init.start_fault)
+    loop = _loop(init, reader, writer, sink, controller)
+    sink.event(
+        "ready",
+        pid=os.getpid(),
+        scheduling=scheduling,
+        memory=memory,
+        cpus=sorted(os.sched_getaffinity(0)),
+        gc="frozen, off while running",
+        backend=hal.backend,
+    )
+    writer.flush()
+    try:
+        loop.run()
+    finally:
+        controller.flush_events()
+        try:
+            hal.shutdown()
+        except HardwareError as exc:
+            sink.event("hal_shutdown_failed", level="error", error=str(exc))
+        sink.event("exited")
+        os.set_blocking(out_fd, True)
+        writer.flush()
+    return 0
+
+
+def _loop(init: m.Init, reader: FrameReader, writer: FrameWriter, sink: PipeSink, controller: RtController):
+    """The fixed-rate loop around the controller's tick: the commands in, the tick, the sample
+    out; a pickd that went away stops the arm, then the loop; garbage collected only at rest."""
     state = {"gone": False, "gone_ns": 0, "idle_gc_ns": time.monotonic_ns()}
 
     def tick(deadline_ns: int) -> None:
@@ -129,32 +165,7 @@ def main(argv: list[str]) -> int:
         on_overrun_limit=lambda n: sink.event("loop_overruns", level="warning", consecutive=n),
         after_tick=lambda d, w, e: controller.after_tick(d, w, e, loop.ticks, loop.missed, loop.overruns),
     )
-    memory = lock_memory() if init.lock_memory else "not locked (not asked)"
-    gc.collect()
-    gc.freeze()
-    gc.disable()
-    sink.event(
-        "ready",
-        pid=os.getpid(),
-        scheduling=scheduling,
-        memory=memory,
-        cpus=sorted(os.sched_getaffinity(0)),
-        gc="frozen, off while running",
-        backend=hal.backend,
-    )
-    writer.flush()
-    try:
-        loop.run()
-    finally:
-        controller.flush_events()
-        try:
-            hal.shutdown()
-        except HardwareError as exc:
-            sink.event("hal_shutdown_failed", level="error", error=str(exc))
-        sink.event("exited")
-        os.set_blocking(out_fd, True)
-        writer.flush()
-    return 0
+    return loop
 
 
 if __name__ == "__main__":
