@@ -217,10 +217,30 @@ class Mk2ProgramHardware(Mk2SerialHardware):
                 self._job_failed(exc)
         self._run_urgent()
         self._run_asks()
-        stale_band = bool(self._expected_band) and self._band != self._expected_band
-        if self._idle and (not self._prepared or stale_band) and self._jobs.empty() and not self._urgent:
-            self._prepare()
-            self._measure_line()
+        if self._idle and self._jobs.empty() and not self._urgent:
+            if not self._prepared:
+                self._prepare()
+            elif self._band_stale():
+                self._send_expected_band()
+            elif self._line_factors:
+                return
+            self._measure_line()  # at once when measured (or nothing to measure with)
+
+    def _band_stale(self) -> bool:
+        return bool(self._expected_band) and self._band != self._expected_band
+
+    def _send_expected_band(self) -> None:
+        """Idle and cleared, with another band than the daemon now expects (none, when the idle
+        set-up ran before the daemon said it): the ARRIVAL alone (a line measurement under way
+        stops for it, and goes again after). Not while anything runs or is queued: the controller
+        reads the band when a motion ends; a run sends its own."""
+        if not (self._idle and self._prepared and self._band_stale() and not self._mirror.chain):
+            return
+        try:
+            self.command(self._expected_band)
+            self._band = self._expected_band
+        except HardwareError:
+            self._prepared = False  # the next idle turn clears and sends it again
 
     def _job_failed(self, exc: HardwareError) -> None:
         """A job's failure: the next read raises it (the motion it was for faults), unless a
@@ -330,7 +350,12 @@ class Mk2ProgramHardware(Mk2SerialHardware):
             lines = [_line(wire.setpv(SCRATCH_VECTOR, i + 1, ps.counts)) for i in range(LINE_RATE_SAMPLE)]
             prompts: list[float] = []
             with self._command_lock:
-                self._exchange(lines, UPLOAD_WINDOW, stop_when=lambda: bool(self._urgent), prompt_times=prompts)
+                self._exchange(
+                    lines,
+                    UPLOAD_WINDOW,
+                    stop_when=lambda: bool(self._urgent) or self._band_stale(),
+                    prompt_times=prompts,
+                )
             self._note_line_rate(lines, prompts)
         except HardwareError:
             pass  # the first streamed start plans with LINE_FACTOR_UNMEASURED
@@ -431,7 +456,7 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         if band == self._expected_band:
             return
         self._expected_band = band
-        self._jobs.put(lambda: None)  # idle, the worker sends it (a run asked for first sends its own)
+        self._wake()  # idle, the worker sends it next, alone (a run asked for first sends its own)
 
     def _band_line(self, arrival_tolerance_rad: float) -> str:
         """ARRIVAL with the band in counts per axis."""
