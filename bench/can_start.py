@@ -31,14 +31,14 @@ def one_start(work: Path, hold_s: float, pick: bool) -> dict:
         try:
             t0 = time.monotonic()
             with d.client() as c:
-                while (st := c.call("status"))["state"] not in ("idle", "fault") and time.monotonic() - t0 < 30:
+                while (st := c.call("status"))["state"] not in ("IDLE", "FAULT") and time.monotonic() - t0 < 30:
                     time.sleep(0.05)
-                if st["state"] != "idle":
+                if st["state"] != "IDLE":
                     return {"outcome": st["state"], "fault": st.get("fault"), "after_s": time.monotonic() - t0}
                 reached_s = time.monotonic() - t0
                 while time.monotonic() - t0 < reached_s + hold_s:
                     st = c.call("status")
-                    if st["state"] != "idle":
+                    if st["state"] != "IDLE":
                         return {"outcome": "lost idle", "fault": st.get("fault"), "after_s": time.monotonic() - t0}
                     time.sleep(0.2)
             out = {"outcome": "idle held", "reached_s": round(reached_s, 3)}
