@@ -24,22 +24,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from hal.lifecycle import HardwareError, Lifecycle, LifecycleError, LimitViolation
+# The lifecycle and its errors, re-exported: the backends import them from here with the rest.
+from hal.lifecycle import HardwareError as HardwareError
+from hal.lifecycle import Lifecycle as Lifecycle
+from hal.lifecycle import LifecycleError as LifecycleError
+from hal.lifecycle import LimitViolation as LimitViolation
 from hal.parts import SetpointSink, TrajectoryQueue
 from mk2spec.motion import Motion
 from mk2spec.robot.profile import RobotProfile
-
-__all__ = [
-    "Hardware",
-    "HardwareError",
-    "JointCommand",
-    "JointState",
-    "Lifecycle",
-    "LifecycleError",
-    "LimitGuard",
-    "LimitViolation",
-    "ProgramProgress",
-]
 
 
 @dataclass(frozen=True)
