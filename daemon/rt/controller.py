@@ -78,10 +78,6 @@ class RtController:
         hal.expect_arrival_tolerance(math.radians(settings.arrival_tolerance_deg))
 
     @property
-    def gripper_state(self):
-        return self.gripper.state
-
-    @property
     def recovering(self) -> bool:
         return self.reset.recovering
 
