@@ -16,7 +16,7 @@ runs the motions it was given.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Protocol
+from typing import TYPE_CHECKING
 
 from hal.lifecycle import Lifecycle
 
@@ -36,20 +36,11 @@ class SetpointSink:
         return self.span_s > 0.0
 
 
-class ProgramController(Protocol):
-    """What a program-mode backend implements; the TrajectoryQueue calls it only after its checks."""
-
-    def _on_run_trajectory(self, trajectory: Motion, arrival_tolerance_rad: float, key: str | None) -> None: ...
-    def _on_queue_trajectory(self, trajectory: Motion, arrival_tolerance_rad: float, key: str | None) -> None: ...
-    def _on_stage_trajectory(self, key: str, trajectory: Motion) -> None: ...
-    def _on_follow_trajectory(self, key: str) -> None: ...
-    def _on_drop_queued(self) -> None: ...
-    def _on_stop_trajectory(self) -> None: ...
-
-
 class TrajectoryQueue:
     """The program-mode part of a hardware. Every call returns at once; `Hardware.read` reports
-    the progress of the motion the daemon follows (`JointState.program`)."""
+    the progress of the motion the daemon follows (`JointState.program`). The backend implements
+    `_on_run_trajectory`, `_on_queue_trajectory`, `_on_stage_trajectory`, `_on_follow_trajectory`,
+    `_on_drop_queued` and `_on_stop_trajectory`; this part calls them only after its checks."""
 
     def __init__(self, hw: Hardware):
         self._hw = hw

@@ -35,7 +35,7 @@ import numpy as np
 from daemon.rt import messages as m
 from daemon.rt.executor import Phase, Setpoint
 from daemon.rt.gripper_watch import GripperWatch
-from daemon.rt.outcomes import RunOutcome
+from daemon.rt.outcomes import RunOutcome, answer_fields
 from daemon.rt.refusal import refusal
 from daemon.rt.reset import Reset
 from daemon.rt.runs import ProgramRuns, StreamingRuns
@@ -166,8 +166,7 @@ class RtController:
             "accepted",
             request_id=cmd.request_id,
             started=refused is None,
-            reason=None if refused is None else refused.reason,
-            code=None if refused is None else refused.code,
+            **answer_fields(refused),
             **({"queued": True} if queued else {}),
         )
 

@@ -9,7 +9,7 @@ from __future__ import annotations
 from typing import TYPE_CHECKING
 
 from daemon.rt import messages as m
-from daemon.rt.outcomes import GripOutcome, Refusal, Refused
+from daemon.rt.outcomes import GripOutcome, Refusal, Refused, answer_fields
 from daemon.rt.refusal import refusal
 from daemon.rt.steps import RtGrip
 from hal import COMPLETES, GripperState, HardwareError
@@ -48,8 +48,7 @@ class GripperWatch:
             request_id=cmd.request_id,
             action=cmd.action,
             accepted=refused is None,
-            reason=None if refused is None else refused.reason,
-            code=None if refused is None else refused.code,
+            **answer_fields(refused),
             **fields,
         )
 

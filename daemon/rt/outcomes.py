@@ -48,3 +48,8 @@ class Refusal(StrEnum):
 class Refused:
     code: Refusal
     reason: str  # for people: names what is in the way
+
+
+def answer_fields(refused: Refused | None) -> dict:
+    """An answering event's verdict fields: `reason` and `code`, None when it was taken."""
+    return {"reason": None, "code": None} if refused is None else {"reason": refused.reason, "code": refused.code}
