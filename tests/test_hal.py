@@ -139,3 +139,27 @@ def test_the_model_runs_the_look_ahead_it_was_handed(hw, profile):
     assert abs(rest_deg - 0.2) < 1e-9  # v0^2 / 2|a|: where the rows bring it to rest
     hw.write(JointCommand(rows[-1, :5], np.zeros(5), np.zeros(5), 45_000_000))
     assert m.sp_ahead is None  # a setpoint without look-ahead clears the buffer
+
+
+def test_link_events_reported_before_anyone_listens_are_told_when_someone_does():
+    """A link's anomalies during activate() (before the real-time controller exists and listens)
+    reach the log when it starts listening, in order, each kind at most once a second."""
+    from hal.link_events import HELD_EVENTS, LinkEvents
+
+    link = LinkEvents()
+    link._init_link_events()
+    link.counts["checksum_retries"] += 1
+    link._report("checksum_retries", command="CHECKSUM ON")
+    link._report("checksum_retries", command="again")  # within the second: not told twice
+    link._report("link_lost", url="/dev/pty")
+    heard = []
+    link.on_event = lambda event, level="warning", **fields: heard.append((event, level, fields))
+    assert heard == [
+        ("link_checksum_retries", "warning", {"count": 1, "command": "CHECKSUM ON"}),
+        ("link_lost", "warning", {"count": 0, "url": "/dev/pty"}),
+    ]
+    quiet = LinkEvents()
+    quiet._init_link_events()
+    for i in range(HELD_EVENTS + 5):
+        quiet._report(f"kind_{i}")
+    assert quiet.counts["events_not_held"] == 5
