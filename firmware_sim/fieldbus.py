@@ -5,9 +5,10 @@
 
 Started by pickd for the `sim` backend, before the real-time process, and outliving it (as an
 arm's controller outlives a crashed host): a real-time process that dies leaves it without
-setpoints, and its own watchdog stops the arm. Every 1 ms: apply the control messages and the
-setpoints that have arrived (each valid at its tick's deadline, with the look-ahead rows that
-follow it: the model's buffer runs them, then extrapolates), step the physics to now
+setpoints, and its own buffer or watchdog stops the arm. Every 1 ms: apply the control messages
+and the setpoint records that have arrived (rows into the model's interpolation buffer, which
+runs them on this clock and stops on their path when they run out; or a setpoint alone, which it
+extrapolates until its watchdog), step the physics to now
 (mk2spec.model, eq. 1 per link with its PID), send a state. It runs SCHED_FIFO when permitted
 (the hardware it stands for has its own CPU) and exits when pickd does.
 """
@@ -103,26 +104,21 @@ def serve(model: Mk2Model, setpoint_fd: int, state_fd: int, control: socket.sock
         used = 0
         d = model.profile.dof
         while len(buf) - used >= SETPOINT_HEAD.size:
-            stamp_ns, ahead_step_ns, n_ahead = SETPOINT_HEAD.unpack_from(buf, used)
-            end = used + SETPOINT_HEAD.size + (1 + n_ahead) * SETPOINT_ROW_BYTES
+            deadline_ns, first_ns, row_step_ns, n = SETPOINT_HEAD.unpack_from(buf, used)
+            end = used + SETPOINT_HEAD.size + n * SETPOINT_ROW_BYTES
             if len(buf) < end:
                 break  # the rest of this record is still on its way
             # bytes(): a view into buf would keep it from shrinking below
-            rows = np.frombuffer(bytes(buf[used + SETPOINT_HEAD.size : end]), "<f8").reshape(1 + n_ahead, 3 * d)
+            rows = np.frombuffer(bytes(buf[used + SETPOINT_HEAD.size : end]), "<f8").reshape(n, 3 * d)
             used = end
-            stamp_s = (stamp_ns - t0) * 1e-9
-            # A controller with a CPU of its own would have taken each setpoint when it came; this
-            # process may have been starved: catch the physics up to each setpoint's time first,
+            # A controller with a CPU of its own would have taken each record when it came; this
+            # process may have been starved: catch the physics up to each record's tick first,
             # so neither the motion nor the watchdog sees a gap the host did not leave.
-            model.advance_to(stamp_s)
-            model.set_setpoint(
-                rows[0, :d],
-                rows[0, d : 2 * d],
-                rows[0, 2 * d :],
-                stamp_s=stamp_s,
-                ahead=rows[1:] if n_ahead else None,
-                ahead_step_s=ahead_step_ns * 1e-9,
-            )
+            model.advance_to((deadline_ns - t0) * 1e-9)
+            if row_step_ns:
+                model.write_rows((first_ns - t0) * 1e-9, row_step_ns * 1e-9, rows)
+            elif n:
+                model.set_setpoint(rows[0, :d], rows[0, d : 2 * d], rows[0, 2 * d :], stamp_s=(first_ns - t0) * 1e-9)
         if used:
             del buf[:used]
         now = time.monotonic_ns()

@@ -3,7 +3,8 @@ optional `BusABC` features): the real-time side asks `hw.setpoint_sink is None`,
 `hw.trajectory_queue is None`, `hw.end_effector is None`, never a flag or `hasattr`.
 
 - `SetpointSink`: the hardware takes a setpoint every tick (`Hardware.write`), and its controller
-  holds `span_s` of the future after it (the rows of `JointCommand.ahead`; 0: the setpoint alone).
+  holds up to `span_s` of the future after it (the rows of `JointCommand.ahead`, in an
+  interpolation buffer that stops on their path when it runs dry; 0: the setpoint alone).
 - `TrajectoryQueue`: program mode. The controller runs whole timed motions itself (the MK2 at
   9600 baud, as in the paper), and queues them, with gripper actions, behind each other: it
   starts an item the moment the one before it is done, with no word from the host. The part
@@ -27,7 +28,8 @@ if TYPE_CHECKING:
 
 @dataclass(frozen=True)
 class SetpointSink:
-    """A controller that follows a setpoint every tick and holds `span_s` of the rows after it."""
+    """A controller that follows a setpoint every tick and holds up to `span_s` of the rows after it
+    (its buffer's capacity: the tick hands it at most that much)."""
 
     span_s: float = 0.0
 

@@ -1,24 +1,26 @@
-"""The records of the sim backend's fieldbus (hal.sim.fieldbus <-> firmware_sim.fieldbus): one
-setpoint record per tick, one fixed-size state record per physics step.
+"""The records of the sim backend's fieldbus (hal.sim.fieldbus <-> firmware_sim.fieldbus): setpoint
+records each tick, one fixed-size state record per physics step.
 
-A setpoint record: SETPOINT_HEAD (the tick's deadline, the step between look-ahead rows, their
-number n), then 1 + n rows of 3 DOF little-endian doubles [q, q', q'']: the setpoint valid at the
-deadline, then the n that follow it (row j at deadline + j * step), which the controller's buffer
-follows if the next record is late."""
+A setpoint record: SETPOINT_HEAD (the tick's deadline, the stamp of the first row, the step between
+rows, their number n), then n rows of 3 DOF little-endian doubles [q, q', q'']. With a step, the
+rows go into the controller's interpolation buffer (mk2spec.row_buffer), replacing what it held
+from the first stamp on (hal.row_feed sends only what is new; n = 0: nothing new, the host is
+alive). Without one (step 0, n = 1), the row is a setpoint alone, valid at the deadline, which the
+controller extrapolates until the next (its watchdog counting)."""
 
 from __future__ import annotations
 
 import struct
 
 DOF = 5
-SETPOINT_HEAD = struct.Struct("<qqH")  # stamp_ns, step_ns, look-ahead rows (the rows: numpy)
+SETPOINT_HEAD = struct.Struct("<qqqH")  # deadline_ns, first_stamp_ns, step_ns, rows (the rows: numpy)
 SETPOINT_ROW_BYTES = 3 * DOF * 8
-AHEAD_ROWS_MAX = 64  # a record is at most 64 rows of look-ahead (a controller's buffer is finite)
+RECORD_ROWS_MAX = 64  # rows in one record; more go in the records after it
 # sent_ns, t_s, q, v, the reference the controller followed at t_s, counts, flags, fault bits,
 # the gripper's state (mk2spec.gripper code)
 STATE = struct.Struct(f"<qd{3 * DOF}d{DOF}qBBB")
 ST_IN_POSITION, ST_MOVING, ST_PROTECTIVE_STOP = 1, 2, 4
-FAULT_NAMES = ("WATCHDOG", "HOST_ERROR")  # bit i: FAULT_NAMES[i]; any other fault reads as FAULT
+FAULT_NAMES = ("WATCHDOG", "HOST_ERROR", "UNDERRUN")  # bit i: FAULT_NAMES[i]; any other fault reads as FAULT
 
 
 def pack_state(

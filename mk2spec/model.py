@@ -6,10 +6,12 @@ industrial drive does: a PID position loop per link at a fixed rate (1 kHz by de
 encoder reading (quantised to the profile's counts), with velocity feed-forward from the setpoint
 stream and acceleration (torque) feed-forward, and a velocity estimate filtered from the encoder
 differences. A setpoint may come with look-ahead rows (the setpoints that follow it, one step
-apart: a drive's interpolation buffer); between two setpoints the reference runs through them, and
-from the last row it has (the setpoint itself without look-ahead) it is extrapolated with that
-row's velocity and acceleration for at most `max_extrapolation_s`, then at constant velocity until
-the watchdog. So a host that stalls for less than its look-ahead leaves the motion as planned.
+apart), or rows alone (`write_rows`): they go into the drive's interpolation buffer
+(mk2spec.row_buffer), which the reference runs through on the drive's own clock. A host that
+stalls for less than the future it handed on leaves the motion as planned; a buffer that runs dry
+while the arm moves is a stop along its rows' path, the fault UNDERRUN. A setpoint without
+look-ahead (a stream without a buffer) is extrapolated with its velocity and acceleration for at
+most `max_extrapolation_s`, then at constant velocity until the watchdog.
 Without the acceleration feed-forward a feedback loop cannot follow a profile that already uses
 the whole torque (eq. 13 makes the limiting link do exactly that): it would lag by about 2 / wn,
 50 ms.
@@ -35,10 +37,11 @@ the direction of the motion: every small bias (the integration, the encoder, the
 estimate's lag) would accumulate into ~50 ms of lag. Servo amplifiers have a peak current above
 the continuous one; the default 1.2 models that. With 1.0 the arm lags, as the tests show.
 
-The controller's own watchdog: when setpoints stop arriving for `watchdog_s` while the arm moves
-(counted from the last look-ahead row it was handed, if later: the buffer is what the host
-commanded; off the plan, the arm extrapolates no longer than without one), it decelerates the
-reference to rest (a protective stop) and reports the fault WATCHDOG until reset. A protective
+The controller's own watchdog (setpoints without look-ahead): when they stop arriving for
+`watchdog_s` while the arm moves, it decelerates the reference to rest (a protective stop) and
+reports the fault WATCHDOG until reset. With a buffer, its rows are what the host commanded: the
+watchdog counts from the last of them, and running out of them while moving is the UNDERRUN stop,
+which brakes along the rows' own path (a smooth motion's curve too) within the joint bounds. A protective
 stop is synchronised: every link decelerates for the same time, the first to reach its
 acceleration bound setting it (as eq. 13 sets a segment's time), so the velocity keeps its
 direction and an arm moving along a straight line stops on that line, which the planner proved
@@ -57,8 +60,10 @@ import numpy as np
 
 from mk2spec.gripper import GripperModel
 from mk2spec.robot.profile import RobotProfile
+from mk2spec.row_buffer import RowBuffer
 
 FAULT_WATCHDOG = "WATCHDOG"
+FAULT_UNDERRUN = "UNDERRUN"
 # Below this the arm is at rest: the encoder quantisation leaves a dither of about one count.
 MOVING_RAD_S = 1e-3
 
@@ -166,8 +171,10 @@ class Mk2Model:
         self.sp_vel = np.zeros(n)
         self.sp_acc = np.zeros(n)
         self.sp_t = 0.0
-        self.sp_ahead: np.ndarray | None = None  # (n, 3 dof) rows after the setpoint, sp_step_s apart
-        self.sp_step_s = 0.0
+        # The interpolation buffer (rows with look-ahead); `buffered` while the host uses it.
+        self.buffer = RowBuffer(self.amax)
+        self.buffered = False
+        self._buffer_ref: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self.last_setpoint_t = -math.inf
         self.protective_stop = False
         self.stop_ref = self.sp_pos.copy()
@@ -200,17 +207,38 @@ class Mk2Model:
         follow it `ahead_step_s` apart; refused (False) during a protective stop."""
         if self.protective_stop:
             return False
-        if ahead is not None and len(ahead) and ahead_step_s > 0:
-            self.sp_ahead, self.sp_step_s = np.array(ahead, dtype=float), float(ahead_step_s)
-        else:
-            self.sp_ahead = None
         self.sp_pos = np.array(position_rad, dtype=float)
         zero = np.zeros_like(self.sp_pos)
         self.sp_vel = zero if velocity_rad_s is None else np.array(velocity_rad_s, dtype=float)
         self.sp_acc = zero if acceleration_rad_s2 is None else np.array(acceleration_rad_s2, dtype=float)
         self.sp_t = self.t if stamp_s is None else float(stamp_s)
         self.last_setpoint_t = self.t
+        if ahead is not None and len(ahead) and ahead_step_s > 0:
+            rows = np.vstack((np.concatenate((self.sp_pos, self.sp_vel, self.sp_acc)), ahead))
+            return self.write_rows(self.sp_t, float(ahead_step_s), rows)
+        self.buffered, self._buffer_ref = False, None
+        self.buffer.clear()
         return True
+
+    def write_rows(self, first_stamp_s: float, step_s: float, rows: np.ndarray) -> bool:
+        """Rows [q, q', q''] `step_s` apart from `first_stamp_s` into the buffer, replacing what it
+        held from that stamp on; refused (False) during a protective stop. No rows: the host is
+        alive and has nothing new."""
+        if self.protective_stop:
+            return False
+        self.last_setpoint_t = self.t
+        if len(rows):
+            if not self.buffered:  # from a held setpoint: the buffer starts where the stream stands
+                self.buffer.clear()
+            self.buffer.write(first_stamp_s, step_s, rows, self.t)
+            self.buffered = True
+            self._buffer_ref = None
+        return True
+
+    @property
+    def buffer_fill_s(self) -> float:
+        """The future the drive holds (s), 0 without a buffer."""
+        return self.buffer.fill_s(self.t) if self.buffered else 0.0
 
     def reset(self) -> bool:
         """Clear faults and the protective stop once the arm is at rest; hold where it is."""
@@ -222,7 +250,8 @@ class Mk2Model:
         self.sp_pos = self.counts * self.rad_per_count
         self.sp_vel[:] = 0.0
         self.sp_acc[:] = 0.0
-        self.sp_ahead = None
+        self.buffered, self._buffer_ref = False, None
+        self.buffer.clear()
         self.integral[:] = 0.0
         self.last_setpoint_t = self.t
         return True
@@ -235,15 +264,12 @@ class Mk2Model:
         acceleration, until the watchdog starts the protective stop from there."""
         if self.protective_stop:
             return self.stop_ref, self.stop_vel, self.stop_acc
+        if self.buffered:
+            if self._buffer_ref is None:
+                self._buffer_ref = self.buffer.reference(self.t, 0.0)
+            return self._buffer_ref
         ahead = self.t - self.sp_t
         p0, v0, a0 = self.sp_pos, self.sp_vel, self.sp_acc
-        rows = self.sp_ahead
-        if rows is not None and ahead >= self.sp_step_s:  # the buffer's row j - 1 is at sp_t + j * step
-            j = min(int(ahead / self.sp_step_s + 1e-9), len(rows))
-            d = p0.shape[0]
-            row = rows[j - 1]
-            p0, v0, a0 = row[:d], row[d : 2 * d], row[2 * d :]
-            ahead -= j * self.sp_step_s
         limit = self.params.max_extrapolation_s
         if ahead <= limit:
             return p0 + v0 * ahead + 0.5 * a0 * ahead * ahead, v0 + a0 * ahead, a0
@@ -267,18 +293,32 @@ class Mk2Model:
         if reason is not None and reason not in self.faults:
             self.faults.append(reason)
 
+    def _start_underrun(self) -> None:
+        """The buffer ran dry while moving: brake along its rows (RowBuffer.reference does), latch
+        UNDERRUN, refuse setpoints until reset."""
+        self.stop_ref, self.stop_vel, self.stop_acc = self._buffer_ref
+        self.protective_stop = True
+        self._stop_t0 = self.t
+        self._stop_profile = self._underrun_brake
+        if FAULT_UNDERRUN not in self.faults:
+            self.faults.append(FAULT_UNDERRUN)
+
+    def _underrun_brake(self, tau_s: float):
+        return self.buffer.reference(self._stop_t0 + tau_s, self.dt)
+
     # --- physics -------------------------------------------------------------------------------
     def step(self) -> None:
         dt, p = self.dt, self.params
-        # Only a moving reference needs its setpoints: a held one is already safe. The host is
-        # silent from the later of its last setpoint and the last row of look-ahead it handed on:
-        # while the buffer runs, the arm does what it was told.
-        heard = self.last_setpoint_t
-        if self.sp_ahead is not None:
-            heard = max(heard, self.sp_t + len(self.sp_ahead) * self.sp_step_s)
-        if (
+        # Only a moving reference needs its setpoints: a held one is already safe. A buffer's rows
+        # are what the host commanded: while they run the arm does what it was told, and running
+        # out of them while moving is the UNDERRUN stop on their path.
+        if self.buffered and not self.protective_stop:
+            self._buffer_ref = self.buffer.reference(self.t + dt, dt)
+            if self.buffer.braking:
+                self._start_underrun()
+        elif (
             not self.protective_stop
-            and self.t - heard > p.watchdog_s
+            and self.t - self.last_setpoint_t > p.watchdog_s
             and (np.any(self.sp_vel != 0) or np.any(self.sp_acc != 0))
         ):
             self.start_protective_stop(FAULT_WATCHDOG)
@@ -286,14 +326,14 @@ class Mk2Model:
             ref = self.reference_source(self.t)
             if ref is not None:
                 self.sp_pos, self.sp_vel, self.sp_acc = ref
-                self.sp_ahead = None
+                self.buffered = False
                 self.sp_t = self.last_setpoint_t = self.t
         if self.protective_stop:
             self.stop_ref, self.stop_vel, self.stop_acc = self._stop_profile(self.t + dt - self._stop_t0)
             if not self.faults and not np.any(self.stop_vel):  # an abort, at rest: hold there
                 self.protective_stop = False
                 self.sp_pos, self.sp_vel, self.sp_acc = self.stop_ref, self._zero, self._zero
-                self.sp_ahead = None
+                self.buffered = False
                 self.sp_t = self.last_setpoint_t = self.t
         ref, vff, aff = self._reference()
         err = ref - self.counts * self.rad_per_count

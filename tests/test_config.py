@@ -30,7 +30,7 @@ def test_backend_settings_and_overrides(tmp_path):
     [
         (
             {"loop": {"rate": 250}},
-            r"loop.rate: unknown key \(known: rate_hz, max_consecutive_overruns, realtime_priority, "
+            r"loop.rate: unknown key \(known: rate_hz, span_s, max_consecutive_overruns, realtime_priority, "
             r"dead_after_s, lock_memory, cpu\)",
         ),
         ({"loop": {"cpu": "fast"}}, r"loop.cpu: expected \"auto\", \"none\" or a CPU number, got 'fast'"),

@@ -92,17 +92,21 @@ def test_the_table_holds_every_tick_of_each_line_on_the_grid(traj):
 
 def test_each_tick_hands_on_the_rows_that_follow_it(traj):
     """The look-ahead: a tick streaming row k hands on rows k+1 .. k+n ([q, q', q''] each), and past
-    a line's end the end held at rest, which is what the setpoints do there."""
+    a line's end the end held at rest, which is what the setpoints do there. n covers the span and
+    the stop along the rows beyond it: a min-time line brakes at its bound, so a stop from the
+    planned speed needs the whole of its braking (mk2spec.row_buffer.rows_to_brake)."""
     period = 0.004
     table = build_table(traj, period, ahead_s=0.040)
-    assert table.ahead_rows == 10
+    seg = table.segments[0]
+    assert 0.4 * seg.duration_s < table.brake_s <= seg.duration_s
+    assert table.ahead_rows == math.ceil((0.040 + table.brake_s) / period - 1e-9)
+    n = table.ahead_rows
     ex = Executor(traj, table=table)
     ex.start(0.0)
-    seg = table.segments[0]
     for k in (0, 7, seg.rows - 3):
         sp = ex.step(k * period, False)
-        assert sp.phase == Phase.SEGMENT and sp.ahead.shape == (10, 15)
-        for j in range(10):
+        assert sp.phase == Phase.SEGMENT and sp.ahead.shape == (min(n, seg.rows - k), 15)
+        for j in range(sp.ahead.shape[0]):
             row = k + 1 + j
             if row < seg.rows:
                 want = np.concatenate((seg.position_rad[row], seg.velocity_rad_s[row], seg.acceleration_rad_s2[row]))

@@ -155,25 +155,41 @@ def test_a_host_stall_shorter_than_the_look_ahead_leaves_the_motion_as_planned(p
     assert dev_extrapolated_deg > 0.1, dev_extrapolated_deg  # 0.18-0.46 deg, two encoder counts and more
 
 
-def test_the_watchdog_counts_from_the_last_row_of_look_ahead(profile):
-    """Setpoints stop after one with 40 ms of look-ahead: the arm runs the rows, and the watchdog
-    stops it 50 ms after the last of them (90 ms after the setpoint), not 50 ms after the setpoint."""
+def test_a_host_silent_mid_line_is_an_underrun_stop_on_the_line(profile):
+    """Setpoints stop mid-line, at full speed: the drive runs the rows it holds as planned, then
+    brakes along them (the rows the table added for it beyond the span) and reports UNDERRUN, not
+    WATCHDOG; the arm is at rest on the line, short of its end, having tracked the plan exactly
+    until the span had passed."""
     from daemon.rt.table import build_table
 
-    wp = np.stack([profile.home_rad, profile.home_rad + np.radians([100, 0, 0, 0, 0])])
+    wp = np.stack([profile.home_rad, profile.home_rad + np.radians([100, -40, 60, 0, 0])])
     traj = time_path(wp, profile.velocity_max_rad_s, profile.acceleration_max_rad_s2, 0.2)
-    seg = build_table(traj, 0.004, ahead_s=0.040).segments[0]
-    model = Mk2Model(profile, SimParams(watchdog_s=0.05))
-    k = 100  # 0.4 s: mid-line, moving fast
+    table = build_table(traj, 0.004, ahead_s=0.040)
+    seg, n = table.segments[0], table.ahead_rows
+    model, planned = Mk2Model(profile), Mk2Model(profile)
+    k = 60  # 0.24 s: mid-line, at speed
+
+    def send(m, j):
+        m.advance_to(j * 0.004)
+        row = seg.packed[min(j, seg.rows)]
+        m.set_setpoint(row[:5], row[5:10], row[10:], j * 0.004, seg.packed[j + 1 : j + 1 + n], 0.004)
+
     for j in range(k + 1):
+        send(model, j)
+        send(planned, j)
+    t_last, same = model.t, []
+    for j in range(k + 1, k + 250):  # 1 s more: the planned arm streams on, the other hears nothing
         model.advance_to(j * 0.004)
-        row = seg.packed[j]
-        model.set_setpoint(row[:5], row[5:10], row[10:], j * 0.004, seg.packed[j + 1 : j + 11], 0.004)
-    t_last = model.t
-    while not model.protective_stop and model.t < t_last + 0.5:
-        model.step()
-    assert FAULT_WATCHDOG in model.faults
-    assert 0.089 <= model.t - t_last <= 0.092, model.t - t_last
+        send(planned, j)
+        if model.t <= t_last + 0.040:
+            same.append(np.abs(model.theta - planned.theta).max())
+    assert model.faults == ["UNDERRUN"] and model.protective_stop
+    assert max(same) < 1e-12  # the span: nothing the arm did changed
+    direction = seg.delta_rad / np.linalg.norm(seg.delta_rad)
+    off = model.theta - seg.start_rad
+    assert np.abs(off - (off @ direction) * direction).max() < np.radians(0.05)  # on the line
+    assert np.abs(model.omega).max() < 1e-3  # at rest
+    assert 0 < off @ direction < seg.delta_rad @ direction  # short of the end
 
 
 def test_the_paced_line_hands_over_each_line_once_its_own_bytes_are_through():

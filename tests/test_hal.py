@@ -138,7 +138,7 @@ def test_the_model_runs_the_look_ahead_it_was_handed(hw, profile):
     rest_deg = np.degrees(rows[-1, 0] - home[0])
     assert abs(rest_deg - 0.2) < 1e-9  # v0^2 / 2|a|: where the rows bring it to rest
     hw.write(JointCommand(rows[-1, :5], np.zeros(5), np.zeros(5), 45_000_000))
-    assert m.sp_ahead is None  # a setpoint without look-ahead clears the buffer
+    assert not m.buffered  # a setpoint without look-ahead clears the buffer
 
 
 def test_link_events_reported_before_anyone_listens_are_told_when_someone_does():

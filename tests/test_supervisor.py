@@ -100,22 +100,30 @@ def test_blocked_joint_trips_the_following_error(rig):
     assert rig.sup.reset()["reset"] is True and rig.sup.state == State.IDLE
 
 
-def test_stalled_setpoints_trip_the_controllers_watchdog(rig):
-    stored = rig.sup.plan(JointTarget(np.radians([100, -90, 90, 90, 0])))
+def test_a_stall_past_the_span_is_the_controllers_underrun_stop_on_the_path(rig):
+    """The loop stalls mid-motion for longer than the span (0.2 s by default): the simulated drive
+    runs what it holds, then stops along the path (UNDERRUN, not a watchdog's extrapolation), and
+    the loop that comes back sees the fault."""
+    stored = rig.sup.plan(JointTarget(np.radians([150, -90, 90, 90, 0])))  # 1.5 s, a second at full speed
     rig.sup.execute(stored.plan_id)
     rig.wait_sim(0.3)
     rig.loop.stop()  # the loop stalls: no setpoint leaves the daemon
     t_stall = rig.clock.now_ns()
-    rig.clock.advance(500_000_000)
+    rig.clock.advance(150_000_000)
+    assert not rig.hal.read(rig.clock.now_ns()).faults  # within the span: the drive runs on
+    rig.clock.advance(1_000_000_000)
     st = rig.hal.read(rig.clock.now_ns())  # what the controller did on its own
-    assert "WATCHDOG" in st.faults
+    assert st.faults == ("UNDERRUN",)
     rig.clock.advance(1_000_000_000)
     st = rig.hal.read(rig.clock.now_ns())
-    assert not st.moving  # decelerated to rest by itself
+    assert not st.moving  # braked to rest by itself ...
+    path = stored.plan.trajectory.sample(np.arange(0.0, stored.plan.trajectory.motion_time_s, 0.001))[0]
+    off_deg = np.degrees(np.abs(path - rig.hal.model.theta).max(axis=1).min())
+    assert off_deg < 0.5, off_deg  # ... on the path the planner proved free
     now = rig.clock.now_ns()
     rig.controller.tick(now)  # the loop comes back and sees the fault ...
     rig.controller.after_tick(now, now, now, 0, 0, 0)  # ... and hands it on with its sample
-    assert rig.sup.state == State.FAULT and "WATCHDOG" in rig.sup.fault_reason
+    assert rig.sup.state == State.FAULT and "UNDERRUN" in rig.sup.fault_reason
     assert rig.clock.now_ns() > t_stall
 
 

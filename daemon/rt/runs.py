@@ -33,6 +33,8 @@ class StreamingRuns:
         sink = ctrl.hal.setpoint_sink
         self._takes_ahead = sink is not None and sink.takes_ahead
         self._period_ns = int(round(ctrl.settings.period_s * 1e9))
+        # no more rows than the controller's buffer holds (a table's span and stop beyond it)
+        self._ahead_max = int(sink.span_s / ctrl.settings.period_s) if self._takes_ahead else 0
 
     def make(self, cmd: m.Execute, now_ns: int) -> RtRun:
         ctrl = self._ctrl
@@ -57,7 +59,7 @@ class StreamingRuns:
         if ctrl.hal.lifecycle != Lifecycle.ACTIVE:
             return
         try:
-            ahead = sp.ahead if self._takes_ahead else None
+            ahead = sp.ahead[: self._ahead_max] if self._takes_ahead and sp.ahead is not None else None
             ctrl.hal.write(
                 JointCommand(sp.position_rad, sp.velocity_rad_s, sp.acceleration_rad_s2, now_ns, ahead, self._period_ns)
             )

@@ -10,10 +10,14 @@ Besides q, q' and q'' the table keeps the path parameter s and s' of each row: a
 (`Executor.stop`) starts from them.
 
 The look-ahead: each line's rows are also kept packed, one row [q, q', q''] after another, followed
-by `ahead_rows` rows holding the line's end at rest (what the setpoints do there: hold it until the
-arm is in position). A tick that streams row k can hand the controller rows k+1 .. k+ahead_rows in
-one slice, so a controller with a buffer (the simulated MK2's fieldbus: a drive's interpolation
-buffer) follows the line itself through a stall of the host up to `ahead_s` long.
+by one row holding the line's end at rest (what the setpoints do there: hold it until the arm is in
+position). A tick that streams row k can hand the controller rows k+1 .. k+ahead_rows in one slice,
+so a controller with a buffer (a drive's interpolation buffer, mk2spec.row_buffer) follows the line
+itself through a stall of the host up to `ahead_s` long (the span). `ahead_rows` covers the span
+and, beyond it, the stretch of path a stop along the rows needs from the planned speed
+(`brake_s`, mk2spec.row_buffer.rows_to_brake at the motion's own peak accelerations, which the
+drive's bounds are at least): a stall up to the span never reaches the arm, a longer one is the
+drive's UNDERRUN stop on the path.
 """
 
 from __future__ import annotations
@@ -25,6 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from mk2spec.motion import Motion, MotionKind
+from mk2spec.row_buffer import rows_to_brake
 
 
 class CurveStop:
@@ -108,6 +113,8 @@ class SetpointTable:
     period_s: float
     segments: tuple[SegmentTable, ...]
     ahead_rows: int = 0  # rows of look-ahead each tick can hand on (SegmentTable.packed)
+    span_s: float = 0.0  # the host stall the look-ahead rides through
+    brake_s: float = 0.0  # the path beyond the span a stop along the rows needs
 
     @property
     def rows(self) -> int:
@@ -123,17 +130,16 @@ class SetpointTable:
         )
 
 
-AHEAD_S = 0.040  # the look-ahead: under the simulated MK2's 50 ms watchdog, over the stalls seen (~33 ms)
+SPAN_S = 0.200  # the default span: every backend holds this much of the future (issue: host stalls)
 
 
-def build_table(trajectory: Motion, period_s: float, ahead_s: float = AHEAD_S) -> SetpointTable:
+def build_table(trajectory: Motion, period_s: float, ahead_s: float = SPAN_S) -> SetpointTable:
     """Sample every segment of the trajectory on the loop's grid (vectorised, once per plan), with
-    `ahead_s` of look-ahead rows after each line's end."""
+    the look-ahead for a span of `ahead_s` and the stop beyond it."""
     if not period_s > 0:
         raise ValueError(f"setpoint table: period must be > 0 s, got {period_s}")
     if not ahead_s >= 0:
         raise ValueError(f"setpoint table: ahead_s must be >= 0 s, got {ahead_s}")
-    ahead_rows = math.ceil(ahead_s / period_s - 1e-9)
     out = []
     smooth = trajectory.kind is MotionKind.SMOOTH  # its stop runs on its curve (CurveStop)
     for seg in trajectory.segments:
@@ -143,7 +149,7 @@ def build_table(trajectory: Motion, period_s: float, ahead_s: float = AHEAD_S) -
         q, qd, qdd, s, sd = seg.sample_q(tau)
         arrays = [np.ascontiguousarray(q), np.ascontiguousarray(qd), np.ascontiguousarray(qdd), s.copy(), sd.copy()]
         dof = delta.shape[0]
-        held = np.zeros((ahead_rows, 3 * dof))
+        held = np.zeros((1, 3 * dof))
         held[:, :dof] = seg.end_rad
         packed = np.concatenate((np.hstack(arrays[:3]), held))
         for a in (*arrays, packed):
@@ -160,4 +166,9 @@ def build_table(trajectory: Motion, period_s: float, ahead_s: float = AHEAD_S) -
                 packed,
             )
         )
-    return SetpointTable(float(period_s), tuple(out), ahead_rows)
+    if ahead_s == 0:
+        return SetpointTable(float(period_s), tuple(out))
+    peaks = np.max([seg.peak_acceleration_rad_s2 for seg in trajectory.segments], axis=0)
+    brake_s = max(rows_to_brake(seg.packed, period_s, peaks) for seg in out)
+    ahead_rows = math.ceil((ahead_s + brake_s) / period_s - 1e-9)
+    return SetpointTable(float(period_s), tuple(out), ahead_rows, float(ahead_s), brake_s)

@@ -8,6 +8,7 @@ from pathlib import Path
 
 from daemon.rt import messages as m
 from daemon.rt.outcomes import Refusal
+from daemon.rt.table import SPAN_S
 from mk2spec.errors import PickdError
 
 
@@ -37,6 +38,7 @@ class MotionSettings:
     at_rest_rad_s: float = 0.01
     rest_timeout_s: float = 5.0  # a run whose arm does not come to rest ends anyway (logged)
     rate_hz: float = 250.0  # the loop's: the setpoint tables' period
+    span_s: float = SPAN_S  # the host stall the tables' look-ahead rides through
     overrun_warning: int = 5  # consecutive overruns that are logged
     gripper_timeout_s: float = 1.0  # an open or close not done by then: protective stop
 

@@ -254,7 +254,7 @@ class Supervisor(RtFollower):
 
     def store_plan(self, plan: PickPlan, scene_key: tuple[str, int], label: str = "") -> StoredPlan:
         """Keep a plan (with its setpoint table) under a new id, for execute."""
-        table = build_table(plan.trajectory, 1.0 / self.settings.rate_hz)
+        table = build_table(plan.trajectory, 1.0 / self.settings.rate_hz, self.settings.span_s)
         with self._lock:
             pid = f"p{self._next_plan}"
             self._next_plan += 1

@@ -5,6 +5,7 @@
     [hal.sim]                       # settings of that backend (mk2spec.model.SimParams)
     [loop]
     rate_hz = 250.0
+    span_s = 0.2                    # the future each tick hands a buffered drive (a host stall it rides through)
     max_consecutive_overruns = 5
     realtime_priority = 50          # SCHED_FIFO priority of the real-time process; 0 = normal scheduling
     dead_after_s = 0.5              # a real-time process that has not ticked for this long: FAULT
@@ -56,8 +57,11 @@ from pathlib import Path
 from typing import Any
 
 from daemon.rt.cpus import real_time_cpu
+from daemon.rt.table import SPAN_S
 from mk2spec.errors import InputError
 from mk2spec.tomlfile import load_toml
+
+SPAN_MAX_S = 2.0  # the simulated drive's buffer (hal.sim.fieldbus.BUFFER_S)
 
 DEFAULT_PATH = Path("/etc/pickd/pickd.toml")
 
@@ -86,6 +90,7 @@ class Config:
     hal_backend: str = "sim"
     hal_settings: dict[str, Any] = field(default_factory=dict)
     rate_hz: float = 250.0
+    span_s: float = SPAN_S  # the host stall a buffered drive rides through (daemon.rt.table)
     max_consecutive_overruns: int = 5
     realtime_priority: int = 50
     dead_after_s: float = 0.5  # no tick for this long while the real-time process lives: FAULT
@@ -124,6 +129,7 @@ _SCHEMA: dict[str, dict[str, tuple[type, ...]]] = {
     "hal": {"backend": (str,)},
     "loop": {
         "rate_hz": (int, float),
+        "span_s": (int, float),
         "max_consecutive_overruns": (int,),
         "realtime_priority": (int,),
         "dead_after_s": (int, float),
@@ -228,6 +234,7 @@ def parse_config(data: dict, source: str) -> Config:
         hal_backend=backend,
         hal_settings=hal_settings,
         rate_hz=float(values.get("loop.rate_hz", 250.0)),
+        span_s=float(values.get("loop.span_s", SPAN_S)),
         max_consecutive_overruns=int(values.get("loop.max_consecutive_overruns", 5)),
         realtime_priority=int(values.get("loop.realtime_priority", 50)),
         profile_path=path("robot.profile", True),
@@ -245,6 +252,11 @@ def parse_config(data: dict, source: str) -> Config:
         start_tolerance_deg=float(values.get("motion.start_tolerance_deg", 0.05)),
         source=source,
     )
+    if not 0 <= kwargs["span_s"] <= SPAN_MAX_S:
+        raise InputError(
+            f"{source}: loop.span_s: expected 0 (no look-ahead) to {SPAN_MAX_S:g} s (a drive's buffer is "
+            f"finite), got {kwargs['span_s']:g}"
+        )
     if not 0 <= kwargs["realtime_priority"] <= 99:
         raise InputError(
             f"{source}: loop.realtime_priority: expected 0 (normal) to 99, got {kwargs['realtime_priority']}"

@@ -62,6 +62,7 @@ def _motion_settings(cfg) -> MotionSettings:
         cfg.start_tolerance_deg,
         cfg.record_dir,
         rate_hz=cfg.rate_hz,
+        span_s=cfg.span_s,
         overrun_warning=cfg.max_consecutive_overruns,
         gripper_timeout_s=cfg.gripper_timeout_s,
     )

@@ -50,8 +50,8 @@ class ModelGripper(EndEffector):
 
 class SimHardware(Hardware):
     backend = "sim"
-    # the model buffers the look-ahead rows (40 ms), as the fieldbus's controller does
-    setpoint_sink = SetpointSink(span_s=0.040)
+    # the model buffers the look-ahead rows (mk2spec.row_buffer), as the fieldbus's controller does
+    setpoint_sink = SetpointSink(span_s=2.0)
 
     def __init__(self, profile, initial_deg=None, **params):
         super().__init__(profile)

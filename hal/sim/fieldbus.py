@@ -4,9 +4,10 @@ The simulated controller (`python -m firmware_sim.fieldbus`) runs in its own pro
 1 kHz clock, like a drive with its own CPU: the physics is no part of the tick's work. Between
 the two, three channels, each a kernel object (no lock both sides share):
 
-- setpoints, HAL -> controller: one record per tick (`mk2spec.fieldbus.SETPOINT_HEAD` and rows:
-  the tick's deadline, position, velocity and acceleration feed-forward, and the look-ahead rows
-  that follow it, which the controller buffers), written without blocking;
+- setpoints, HAL -> controller: records each tick (`mk2spec.fieldbus.SETPOINT_HEAD` and rows
+  [q, q', q'']: the tick's setpoint and the look-ahead that follows it, of which hal.row_feed
+  sends only what the controller's interpolation buffer does not hold yet), written without
+  blocking;
 - states, controller -> HAL: one fixed-size record per physics step (`STATE`); `read` drains the
   pipe and keeps the newest;
 - control, both ways (a SOCK_SEQPACKET socket pair, one pickled message per packet): servo on,
@@ -35,10 +36,11 @@ import numpy as np
 from hal.base import Hardware, HardwareError, JointCommand, JointState
 from hal.end_effector import EndEffector, GripperState
 from hal.parts import SetpointSink
+from hal.row_feed import RowFeed
 from hal.sim import sim_params
 from mk2spec.fieldbus import (
-    AHEAD_ROWS_MAX,
     DOF,
+    RECORD_ROWS_MAX,
     SETPOINT_HEAD,
     ST_IN_POSITION,
     ST_MOVING,
@@ -68,10 +70,13 @@ class FieldbusGripper(EndEffector):
         return state
 
 
+BUFFER_S = 2.0  # the future the simulated drive holds at most (loop.span_s is at most this)
+
+
 class SimFieldbusHardware(Hardware):
     backend = "sim"
-    # the simulated drive buffers the look-ahead rows (40 ms): a stalled host does not stop the line
-    setpoint_sink = SetpointSink(span_s=0.040)
+    # the simulated drive's interpolation buffer (mk2spec.row_buffer): a stalled host does not stop the line
+    setpoint_sink = SetpointSink(span_s=BUFFER_S)
 
     def __init__(
         self,
@@ -91,6 +96,7 @@ class SimFieldbusHardware(Hardware):
         self._buf = bytearray()
         self._state: tuple | None = None
         self.counts = {"setpoints": 0, "states": 0, "timeouts": 0}
+        self._feed = RowFeed()  # what the controller's buffer holds
         self.end_effector = FieldbusGripper(self)
 
     def _request(self, *msg):
@@ -181,16 +187,13 @@ class SimFieldbusHardware(Hardware):
         )
 
     def _on_write(self, cmd: JointCommand) -> None:
-        ahead = cmd.ahead[:AHEAD_ROWS_MAX] if cmd.ahead is not None else None
-        n = 0 if ahead is None else len(ahead)
-        data = (
-            SETPOINT_HEAD.pack(cmd.stamp_ns, cmd.ahead_step_ns if n else 0, n)
-            + np.concatenate((cmd.position_rad, cmd.velocity_rad_s, cmd.acceleration_rad_s2))
-            .astype("<f8", copy=False)
-            .tobytes()
-        )
-        if n:
-            data += ahead.astype("<f8", copy=False).tobytes()
+        update = self._feed.update(cmd)
+        rows = update.rows.astype("<f8", copy=False)
+        data = b""
+        for i in range(0, max(len(rows), 1), RECORD_ROWS_MAX):  # n = 0: one record, nothing new
+            chunk = rows[i : i + RECORD_ROWS_MAX]
+            first_ns = update.first_stamp_ns + i * update.step_ns
+            data += SETPOINT_HEAD.pack(cmd.stamp_ns, first_ns, update.step_ns, len(chunk)) + chunk.tobytes()
         try:
             os.write(self.setpoint_fd, data)
         except BlockingIOError:
@@ -206,6 +209,7 @@ class SimFieldbusHardware(Hardware):
     def _on_recover(self) -> bool:
         if not self._request("reset"):
             return False
+        self._feed.forget()  # the reset emptied the controller's buffer
         # States already in the pipe may have been measured before the reset (its fault still
         # latched): the first read after a recover must be one sent after the answer came.
         answered_ns = time.monotonic_ns()

@@ -1,0 +1,118 @@
+"""The drive's interpolation buffer (mk2spec.row_buffer): rows in, the reference out on the
+drive's clock, and a stop along the rows' path when it runs dry."""
+
+import math
+
+import numpy as np
+import pytest
+
+from mk2spec.row_buffer import RowBuffer, brake_rates, rows_to_brake
+
+AMAX = np.radians([290.0, 285.0, 304.0, 476.0, 100.0])
+STEP = 0.004
+
+
+def _line_rows(v_deg_s, seconds, q0=None):
+    """Rows of a line cruising at v (no acceleration), STEP apart."""
+    v = np.radians(np.asarray(v_deg_s, dtype=float))
+    q0 = np.zeros(5) if q0 is None else q0
+    n = int(round(seconds / STEP))
+    tau = np.arange(n)[:, None] * STEP
+    return np.hstack((q0 + v * tau, np.tile(v, (n, 1)), np.zeros((n, 5))))
+
+
+def _arc_rows(seconds, radius_rad=0.6, w=2.0):
+    """Joints 1 and 2 on a circle at angular rate w: a curved path, as a smooth motion has."""
+    n = int(round(seconds / STEP))
+    t = np.arange(n) * STEP
+    rows = np.zeros((n, 15))
+    rows[:, 0], rows[:, 1] = radius_rad * np.cos(w * t), radius_rad * np.sin(w * t)
+    rows[:, 5], rows[:, 6] = -radius_rad * w * np.sin(w * t), radius_rad * w * np.cos(w * t)
+    rows[:, 10], rows[:, 11] = -radius_rad * w * w * np.cos(w * t), -radius_rad * w * w * np.sin(w * t)
+    return rows
+
+
+def _run(buf, until_s, dt=0.001):
+    out, t = [], 0.0
+    while t <= until_s + 1e-12:
+        out.append((t, *buf.reference(t, dt)))
+        t += dt
+    return out
+
+
+def test_rows_play_back_on_the_drives_clock_and_a_write_replaces_the_future():
+    rows = _line_rows([20, 0, 0, 0, 0], 0.1)
+    buf = RowBuffer(AMAX)
+    buf.write(0.0, STEP, rows, now_s=0.0)
+    q, v, a = buf.reference(0.006, 0.001)  # half way between rows 1 and 2: carried by row 1's q'
+    assert np.allclose(q[0], math.radians(20) * 0.006) and not q[1:].any() and np.allclose(v, rows[0, 5:10])
+    assert buf.fill_s(0.0) == pytest.approx(0.1 - STEP)
+    faster = _line_rows([40, 0, 0, 0, 0], 0.3, q0=rows[5, :5])
+    buf.write(5 * STEP, STEP, faster, now_s=0.004)  # from row 5 on: the new rows
+    assert buf.rows.shape[0] == 5 + len(faster) - 1  # row 0 is past (t = 4 ms is in row 1)
+    q, v, _ = buf.reference(0.030, 0.001)
+    assert np.allclose(v[0], math.radians(40)) and buf.restarts == 0
+    buf.write(0.5, 0.002, rows, now_s=0.01)  # another step: does not join, starts over (counted)
+    assert buf.restarts == 1 and buf.t0_s == 0.5
+
+
+def test_a_tail_at_rest_holds_it_when_the_rows_run_out():
+    rows = _line_rows([20, 0, 0, 0, 0], 0.05)
+    rows[-1, 5:] = 0.0
+    buf = RowBuffer(AMAX)
+    buf.write(0.0, STEP, rows, now_s=0.0)
+    samples = _run(buf, 0.5)
+    assert not buf.braking
+    assert np.allclose(samples[-1][1], rows[-1, :5]) and not samples[-1][2].any()
+
+
+def test_running_dry_on_a_line_stops_on_it_before_the_last_row_within_the_bounds():
+    """A cruising line whose rows stop coming: the reference runs as planned while the rows left
+    suffice to stop, then brakes along the line (every joint in proportion), at rest by the last
+    row, no joint past its acceleration bound."""
+    v = np.array([120.0, -60.0, 100.0, 50.0, 30.0])
+    rows = _line_rows(v, 0.5)
+    buf = RowBuffer(AMAX)
+    buf.write(0.0, STEP, rows, now_s=0.0)
+    samples = _run(buf, 0.8)
+    assert buf.braking and buf.at_rest
+    t = np.array([s[0] for s in samples])
+    q = np.array([s[1] for s in samples])
+    qd = np.array([s[2] for s in samples])
+    direction = np.radians(v) / np.linalg.norm(np.radians(v))
+    off_line = q - np.outer(q @ direction, direction)
+    assert np.abs(off_line).max() < 1e-9
+    assert np.all(q @ direction <= rows[-1, :5] @ direction + 1e-12)  # never past the rows held
+    acc = np.diff(qd, axis=0) / 0.001
+    assert np.all(np.abs(acc) <= AMAX * 1.001 + 1e-9)
+    # the brake begins as late as the rows allow: what braking needs, from the end
+    start = t[np.argmax(np.any(np.abs(qd - np.radians(v)) > 1e-9, axis=1))]
+    need = rows_to_brake(rows, STEP, AMAX)
+    assert need == pytest.approx(np.max(np.radians(np.abs(v)) / (2 * AMAX)), abs=2 * STEP)
+    assert abs((rows.shape[0] - 1) * STEP - start - need) < 3 * STEP
+
+
+def test_running_dry_on_a_curve_stops_on_the_curve():
+    """A smooth motion's curve (an arc here): the brake slows along the rows, not along the
+    tangent, so the arm comes to rest on the path that was proved free."""
+    rows = _arc_rows(0.6)
+    buf = RowBuffer(AMAX)
+    buf.write(0.0, STEP, rows, now_s=0.0)
+    samples = _run(buf, 1.2)
+    assert buf.braking and buf.at_rest
+    q = np.array([s[1] for s in samples])
+    radius = np.hypot(q[:, 0], q[:, 1])
+    assert np.abs(radius - 0.6).max() < 1e-3  # within ~0.06 deg of the arc (the rows' own pieces)
+    qd = np.array([s[2] for s in samples])
+    acc = np.diff(qd, axis=0) / 0.001
+    assert np.all(np.abs(acc[:, :2]) <= AMAX[:2] * 1.05)
+
+
+def test_brake_rates_leave_no_room_where_the_plan_already_brakes_at_the_bound():
+    rows = np.zeros((2, 15))
+    rows[:, 0] = 0.0
+    rows[:, 5] = 1.0  # joint 1 moving at 1 rad/s
+    rows[0, 10] = -AMAX[0]  # braking at its bound: nothing left to brake harder with
+    rows[1, 10] = 0.0
+    rates = brake_rates(rows, AMAX)
+    assert rates[0] == pytest.approx(0.0) and rates[1] == pytest.approx(AMAX[0])
