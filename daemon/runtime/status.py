@@ -76,6 +76,7 @@ def _loop_status(sup: Supervisor) -> dict[str, Any]:
 
     return {
         "rate_hz": sup.settings.rate_hz,
+        "span_s": sup.settings.span_s,  # the host stall the drive's buffer rides through (streamed backends)
         "scheduling": sup.rt_info.get("scheduling", "unknown"),
         "memory": sup.rt_info.get("memory", "unknown"),
         "pid": sup.rt_info.get("pid"),

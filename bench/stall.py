@@ -1,0 +1,189 @@
+"""Host stalls against the arm: pickd's real-time process SIGSTOPped at a random point of a motion,
+for each duration, N times, on one backend; every run compared with the same motion without a stall.
+
+    python -m bench.stall [--backend sim|mk2-stream|mk2-program|canopen] [--runs 20]
+                          [--durations-ms 20,50,100,150,200,400] [--idle] [--seed 0]
+
+Each run: `execute --to-fruit tomato-1` (the default scene's smooth motion), the stall at a random
+instant of it, then home. Printed per duration: how the runs ended (done, or the fault's reason),
+measured over computed, and how far the arm's measured joint states strayed from the unstalled
+run's at the same instant of the motion (hardware time from the motion's onset, interpolated):
+what a stall within the span must leave unchanged (0.05 deg), and where a stop beyond it ended
+relative to the path (the nearest sample of the unstalled run). After a fault: a reset and the next
+run. `--idle`: the same stalls with the arm at rest (no fault may follow).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import random
+import signal
+import statistics
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from daemon.runtime.record import iter_topic, read_records
+from tests.support.processes import DaemonProcess, FirmwareProcess
+
+FRUIT = "tomato-1"
+
+
+def _config(backend: str, fw: FirmwareProcess | None) -> str | None:
+    if backend == "sim":
+        return None
+    if backend == "mk2-stream":
+        return f'[hal]\nbackend = "mk2"\n[hal.mk2]\nurl = "{fw.device}"\nbaud = 115200\nmode = "stream"\n[loop]\nrate_hz = 200\n'
+    if backend == "mk2-program":
+        return f'[hal]\nbackend = "mk2"\n[hal.mk2]\nurl = "{fw.device}"\nbaud = 9600\nmode = "program"\n'
+    return f'[hal]\nbackend = "canopen"\n[hal.canopen]\ninterface = "slcan"\nchannel = "{fw.device}"\n'
+
+
+def _firmware(backend: str) -> FirmwareProcess | None:
+    if backend == "sim":
+        return None
+    if backend == "canopen":
+        return FirmwareProcess("--can-slcan", "SLCAN")
+    return FirmwareProcess("--pty", "PTY", *(("--baud", "9600") if backend == "mk2-program" else ()))
+
+
+def _states(record_path: str) -> tuple[np.ndarray, np.ndarray]:
+    """(hardware time from the motion's onset (s), joint positions (deg)) of a record."""
+    deadline = time.monotonic() + 10
+    while not (got := read_records(record_path))[1] and time.monotonic() < deadline:
+        time.sleep(0.05)
+    states = list(iter_topic(got[0], "/joint_states"))
+    t = np.array([s["hardware_time_s"] for s in states])
+    q = np.array([s["position_deg"] for s in states])
+    moved = np.flatnonzero(np.abs(q - q[0]).max(axis=1) > 0.02)
+    t0 = t[moved[0]] if len(moved) else t[0]
+    return t - t0, q
+
+
+def _deviation_deg(run: tuple, ref: tuple) -> float:
+    """The largest distance (deg, over joints) between a run's states and the unstalled run's at
+    the same instant of the motion, over the instants both cover. The onsets are found to a state
+    sample (the drive's 1 ms); the clocks are aligned within +-5 ms by the offset that fits best."""
+    t, q = run
+    rt, rq = ref
+    best = float("inf")
+    for offset_s in np.arange(-0.005, 0.005 + 1e-9, 0.0002):
+        tt = t + offset_s
+        keep = (tt >= 0) & (tt <= rt[-1])
+        if keep.any():
+            at = np.column_stack([np.interp(tt[keep], rt, rq[:, j]) for j in range(rq.shape[1])])
+            best = min(best, float(np.abs(q[keep] - at).max()))
+    return best
+
+
+def _off_path_deg(run: tuple, ref: tuple) -> float:
+    """Where the arm ended, from the nearest state of the unstalled run (deg, over joints)."""
+    return float(np.abs(ref[1] - run[1][-1]).max(axis=1).min())
+
+
+def _wait_idle(c, timeout_s: float = 30.0) -> dict:
+    deadline = time.monotonic() + timeout_s
+    while (st := c.call("status"))["state"] not in ("IDLE", "FAULT") and time.monotonic() < deadline:
+        time.sleep(0.02)
+    return st
+
+
+def _stall(pid: int, seconds: float) -> None:
+    os.kill(pid, signal.SIGSTOP)
+    time.sleep(seconds)
+    os.kill(pid, signal.SIGCONT)
+
+
+def one_run(d: DaemonProcess, stall_s: float, rng: random.Random, idle: bool) -> dict:
+    """A pick with (or, stall_s = 0, without) a stall; then home again."""
+    rt = d.rt_pid()
+    with d.client() as c:
+        if idle:
+            time.sleep(rng.uniform(0.05, 0.5))
+            _stall(rt, stall_s)
+            time.sleep(0.3)
+            st = c.call("status")
+            return {"outcome": "idle held" if st["state"] == "IDLE" else st["state"], "fault": st.get("fault")}
+        plan = c.call("execute", to_fruit=FRUIT)
+        if stall_s:
+            time.sleep(rng.uniform(0.0, plan["motion_time_s"]))
+            _stall(rt, stall_s)
+        st = _wait_idle(c)
+        result = st.get("last_result") or {}
+        out = {"outcome": result.get("outcome", st["state"]), "fault": st.get("fault") or result.get("fault")}
+        if result.get("computed_s") and result.get("measured_s"):
+            out["ratio"] = result["measured_s"] / result["computed_s"]
+        out["record"] = result.get("record")
+        if st["state"] == "FAULT":
+            time.sleep(0.5)
+            c.call("reset")
+            _wait_idle(c)
+        c.call("home")
+        _wait_idle(c)
+    return out
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--backend", default="sim", choices=("sim", "mk2-stream", "mk2-program", "canopen"))
+    ap.add_argument("--runs", type=int, default=20)
+    ap.add_argument("--durations-ms", default="20,50,100,150,200,400")
+    ap.add_argument("--idle", action="store_true")
+    ap.add_argument("--seed", type=int, default=0)
+    args = ap.parse_args()
+    rng = random.Random(args.seed)
+    durations = [float(v) * 1e-3 for v in args.durations_ms.split(",")]
+    fw = _firmware(args.backend)
+    work = Path(tempfile.mkdtemp(prefix="bench-stall-"))
+    try:
+        d = DaemonProcess(work, config=_config(args.backend, fw))
+        try:
+            with d.client() as c:
+                _wait_idle(c)
+                span_s = c.call("status").get("loop", {}).get("span_s")
+            print(f"backend {args.backend}, span {span_s} s, {args.runs} runs per duration")
+            ref = None
+            if not args.idle:
+                base = one_run(d, 0.0, rng, False)
+                ref = _states(base["record"])
+                print(f"unstalled: {base['outcome']}, measured/computed {base.get('ratio', float('nan')):.4f}")
+            for stall_s in durations:
+                runs = [one_run(d, stall_s, rng, args.idle) for _ in range(args.runs)]
+                tally: dict[str, int] = {}
+                for r in runs:
+                    key = r["outcome"] if not r.get("fault") else f"{r['outcome']}: {r['fault']}"
+                    tally[key] = tally.get(key, 0) + 1
+                line = f"{stall_s * 1e3:5.0f} ms  " + "; ".join(f"{n}x {k}" for k, n in sorted(tally.items()))
+                ratios = [r["ratio"] for r in runs if "ratio" in r and r["outcome"] == "done"]
+                if ratios:
+                    line += f"  | done: measured/computed median {statistics.median(ratios):.4f} max {max(ratios):.4f}"
+                if ref is not None:
+                    devs = [_deviation_deg(_states(r["record"]), ref) for r in runs if r["outcome"] == "done"]
+                    if devs:
+                        line += f", states off the unstalled run max {max(devs):.3f} deg"
+                    ends = [_off_path_deg(_states(r["record"]), ref) for r in runs if r["outcome"] == "fault"]
+                    if ends:
+                        line += f" | faults: at rest {max(ends):.3f} deg from the path at most"
+                print(line, flush=True)
+                print(
+                    json.dumps(
+                        {
+                            "stall_ms": stall_s * 1e3,
+                            "runs": [{k: v for k, v in r.items() if k != "record"} for r in runs],
+                        }
+                    )
+                )
+        finally:
+            d.stop()
+    finally:
+        if fw is not None:
+            fw.stop()
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
