@@ -37,7 +37,8 @@ def _config(backend: str, fw: FirmwareProcess | None) -> str | None:
     if backend == "sim":
         return None
     if backend == "mk2-stream":
-        return f'[hal]\nbackend = "mk2"\n[hal.mk2]\nurl = "{fw.device}"\nbaud = 115200\nmode = "stream"\n[loop]\nrate_hz = 200\n'
+        mk2 = f'[hal.mk2]\nurl = "{fw.device}"\nbaud = 115200\nmode = "stream"\n'
+        return f'[hal]\nbackend = "mk2"\n{mk2}[loop]\nrate_hz = 200\n'
     if backend == "mk2-program":
         return f'[hal]\nbackend = "mk2"\n[hal.mk2]\nurl = "{fw.device}"\nbaud = 9600\nmode = "program"\n'
     return f'[hal]\nbackend = "canopen"\n[hal.canopen]\ninterface = "slcan"\nchannel = "{fw.device}"\n'
