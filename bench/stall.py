@@ -67,18 +67,22 @@ def _states(record_path: str) -> tuple[np.ndarray, np.ndarray]:
 
 def _deviation_deg(run: tuple, ref: tuple) -> float:
     """The largest distance (deg, over joints) between a run's states and the unstalled run's at
-    the same instant of the motion, over the instants both cover. The onsets are found to a state
-    sample (the drive's 1 ms); the clocks are aligned within +-5 ms by the offset that fits best."""
+    the same instant of the motion, over the instants both cover. The onsets (the first state
+    0.02 deg from the start) are found to a state sample, and a stall may fall on one: the clocks
+    are aligned by the offset that fits best, searched over +-0.3 s by 1 ms, then by 0.05 ms."""
     t, q = run
     rt, rq = ref
-    best = float("inf")
-    for offset_s in np.arange(-0.005, 0.005 + 1e-9, 0.0002):
+
+    def worst(offset_s: float) -> float:
         tt = t + offset_s
         keep = (tt >= 0) & (tt <= rt[-1])
-        if keep.any():
-            at = np.column_stack([np.interp(tt[keep], rt, rq[:, j]) for j in range(rq.shape[1])])
-            best = min(best, float(np.abs(q[keep] - at).max()))
-    return best
+        if keep.sum() < len(t) // 2:
+            return float("inf")
+        at = np.column_stack([np.interp(tt[keep], rt, rq[:, j]) for j in range(rq.shape[1])])
+        return float(np.abs(q[keep] - at).max())
+
+    coarse = min(np.arange(-0.3, 0.3, 0.001), key=worst)
+    return min(worst(o) for o in np.arange(coarse - 0.001, coarse + 0.001, 0.00005))
 
 
 def _off_path_deg(run: tuple, ref: tuple) -> float:
