@@ -48,9 +48,10 @@ def _alive(pid: int) -> bool:
 
 
 def test_the_loop_process_killed_mid_motion_stops_the_arm_and_faults(tmp_path):
-    """SIGKILL of the real-time process mid-move: the simulated controller's own watchdog stops the
-    arm part way, pickd goes to FAULT with the reason, the record ends readable with the fault, a
-    new real-time process comes up in FAULT, and the arm moves again only after a reset."""
+    """SIGKILL of the real-time process mid-move: the simulated controller runs the rows it holds
+    (the span and the stop beyond it) and stops on the path (UNDERRUN) where they end before the
+    goal, pickd goes to FAULT with the reason, the record ends readable with the fault, a new
+    real-time process comes up in FAULT, and the arm moves again only after a reset."""
     d = DaemonProcess(tmp_path)
     try:
         rt = d.rt_pid()
@@ -61,23 +62,23 @@ def test_the_loop_process_killed_mid_motion_stops_the_arm_and_faults(tmp_path):
         st = _wait(lambda: (s := _status(d))["state"] == "FAULT" and s, what="FAULT")
         assert st["fault"] == "rt: the real-time process died (killed by signal 9)", st
         st = _wait(
-            lambda: (s := _status(d)).get("loop", {}).get("pid") not in (None, rt) and s.get("controller_faults") and s,
+            lambda: (s := _status(d)).get("loop", {}).get("pid") not in (None, rt) and s,
             what="a new real-time process",
         )
-        assert st["state"] == "FAULT" and "WATCHDOG" in st["controller_faults"]
+        assert st["state"] == "FAULT" and set(st.get("controller_faults") or ()) <= {"UNDERRUN"}, st
         result = st["last_result"]
         assert result["outcome"] == "fault" and "real-time process died" in result["fault"]
         records, complete = read_records(result["record"])
         assert complete  # pickd finished the file: the real-time process never owned it
         events = [m["event"] for m in iter_topic(records, "/events")]
         assert "fault" in events and events[-1] == "motion_end"
-        # Stopped part way, at rest: the controller did it on its own.
+        # At rest where the rows it held ended (the goal, if they reached it): the controller did it on its own.
         st = _wait(lambda: (s := _status(d))["at_rest"] and s, what="the arm at rest")
         first = np.array(st["position_deg"])
         time.sleep(0.3)
         here = _status(d)
         assert np.max(np.abs(np.array(here["position_deg"]) - first)) < 0.01 and here["at_rest"]
-        assert np.max(np.abs(first - [0, -90, 90, 90, 0])) > 5 and np.max(np.abs(first - goal)) > 5
+        assert np.max(np.abs(first - [0, -90, 90, 90, 0])) > 5  # it went on after the host had gone
         r = d.pickctl("home")
         assert r.returncode == 4 and "in FAULT" in r.stderr  # refused until reset
         assert d.pickctl("reset").returncode == 0
