@@ -1,3 +1,4 @@
+import dataclasses
 import math
 
 import numpy as np
@@ -116,6 +117,7 @@ def test_each_tick_hands_on_the_rows_that_follow_it(traj):
     sp = ex.step(seg.rows * period, False)  # the line is over: a hold, nothing ahead
     assert sp.phase == Phase.SETTLE and sp.ahead is None
     assert build_table(traj, period, ahead_s=0.0).ahead_rows == 0
+    assert build_table(dataclasses.replace(traj, segments=()), period).ahead_rows == 0  # home from home
     with pytest.raises(ValueError, match="ahead_s must be >= 0 s"):
         build_table(traj, period, ahead_s=-0.01)
 

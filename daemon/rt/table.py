@@ -166,7 +166,7 @@ def build_table(trajectory: Motion, period_s: float, ahead_s: float = SPAN_S) ->
                 packed,
             )
         )
-    if ahead_s == 0:
+    if ahead_s == 0 or not out:  # no look-ahead, or nothing to move (a plan to where the arm is)
         return SetpointTable(float(period_s), tuple(out))
     peaks = np.max([seg.peak_acceleration_rad_s2 for seg in trajectory.segments], axis=0)
     brake_s = max(rows_to_brake(seg.packed, period_s, peaks) for seg in out)
