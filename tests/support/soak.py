@@ -16,7 +16,8 @@ order drawn from the seeded generator):
     sigkill      pickd SIGKILLed mid-move, started again as systemd would (it comes up in FAULT)
     sigterm      pickd SIGTERMed mid-move (it stops the arm and exits), started again
     worker_kill  the planning worker SIGKILLed before the pick is planned
-    rt_stall     the real-time process SIGSTOPped for 0.3 s mid-move
+    rt_stall     the real-time process SIGSTOPped for 0.7 s mid-move (past loop.dead_after_s: the
+                 drive rides out shorter stalls on its buffer, which is no fault)
     hostile_api  200 hostile requests (tests.support.fuzzing) on a second connection while the arm moves
                  (less those the API would carry out: a stop, a scene, a home, a pick, a valid execute)
     cpu_hog      two CPU-bound processes at normal priority through the pick
@@ -311,7 +312,7 @@ class Campaign:
             rt = int(st.get("loop", {}).get("pid") or 0)
             if rt:
                 os.kill(rt, signal.SIGSTOP)
-                time.sleep(0.3)
+                time.sleep(0.7)
                 os.kill(rt, signal.SIGCONT)
         elif fault == "sim_exit":
             sims = [p for p in children(pid) if "firmware_sim" in _cmdline(p)]
