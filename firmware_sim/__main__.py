@@ -73,6 +73,11 @@ def main(argv: list[str] | None = None) -> int:
     )
     ap.add_argument("--can-drop", type=float, default=0.0, help="fraction of PDOs and SYNCs lost on the bus")
     ap.add_argument("--heartbeat-ms", type=int, default=None, help="the nodes' heartbeat producer time at boot")
+    ap.add_argument(
+        "--can-csp-only",
+        action="store_true",
+        help="drives without interpolated position mode (0x6502 says CSP alone): pickd falls back to CSP",
+    )
     ap.add_argument("--gripper-miss", type=float, default=0.0, help="fraction of grasps that close on nothing (seeded)")
     ap.add_argument("--gripper-close", type=float, default=SimParams.gripper_close_s, help="gripper closing time, s")
     ap.add_argument("--gripper-open", type=float, default=SimParams.gripper_open_s, help="gripper opening time, s")
@@ -148,6 +153,7 @@ def _serve_can(args, profile, params) -> int:
         drop_fraction=args.can_drop,
         seed=args.seed,
         heartbeat_ms=args.heartbeat_ms,
+        ip_supported=not args.can_csp_only,
     )
     bridge = SlcanBridge(can.Bus(interface="virtual", channel=channel), args.bitrate, bus_off=arm.is_bus_off)
 

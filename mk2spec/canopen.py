@@ -2,8 +2,9 @@
 EDS files, the node ids, the objects and bits of CiA 301 / CiA 402 this arm uses, the EMCY codes of
 its faults, and the gripper's units. docs/can.md is the prose of this module.
 
-Axes: one CiA 402 servo drive per MK2 joint (node ids 1-5), in cyclic synchronous position mode,
-positions in the link-side encoder counts of the robot profile (the same counts as the serial
+Axes: one CiA 402 servo drive per MK2 joint (node ids 1-5), in interpolated position mode (its
+buffer holds the future: a host stall does not reach the arm) or, on drives without it, cyclic
+synchronous position mode, positions in the link-side encoder counts of the robot profile (the same counts as the serial
 protocol). Gripper: node 6, a CiA 402 drive for the two fingers in profile position mode, its
 positions the finger opening in micrometres.
 """
@@ -39,6 +40,8 @@ SYNC_COUNTER_OVERFLOW = 0x1019
 SYNC_WATCHDOG_PERIODS = 0x2000  # manufacturer: SYNC periods without SYNC or target before a quick stop
 FINGER_STROKE_UM = 0x2001  # gripper, manufacturer: the fully open finger opening
 SAMPLE_SYNC_COUNTER = 0x2002  # axes, manufacturer: the counter of the SYNC the TPDO's position was sampled at
+IP_FILL_RECORDS = 0x2003  # axes, manufacturer: records the interpolation buffer holds beyond now (TPDO)
+IP_RECORD_SYNC = 0x2004  # axes, manufacturer: the counter of the SYNC tick a data record belongs to (RPDO)
 ERROR_CODE = 0x603F
 CONTROLWORD = 0x6040
 STATUSWORD = 0x6041
@@ -47,8 +50,25 @@ MODES_DISPLAY = 0x6061
 POSITION_ACTUAL = 0x6064
 TARGET_POSITION = 0x607A
 SOFTWARE_POSITION_LIMIT = 0x607D
+IP_SUBMODE = 0x60C0  # interpolation sub-mode select
+IP_DATA_RECORD = 0x60C1  # interpolation data record: sub 1, the target position (counts)
+IP_TIME_PERIOD = 0x60C2  # interpolation time period: sub 1 value, sub 2 index (value x 10^index s)
+IP_DATA_CONFIG = 0x60C4  # interpolation data configuration (subs below)
+IP_CONFIG_MAX_SIZE, IP_CONFIG_ACTUAL_SIZE, IP_CONFIG_ORGANISATION = 1, 2, 3
+IP_CONFIG_POSITION, IP_CONFIG_RECORD_SIZE, IP_CONFIG_CLEAR = 4, 5, 6
+SUPPORTED_DRIVE_MODES = 0x6502
 MODE_PROFILE_POSITION = 1
+MODE_IP = 7
 MODE_CSP = 8
+SUPPORTS_PP, SUPPORTS_IP, SUPPORTS_CSP = 1 << 0, 1 << 6, 1 << 7  # bits of 0x6502
+# Sub-mode (manufacturer, negative): Catmull-Rom through the records, exact on quadratic pieces.
+IP_SUBMODE_CATMULL_ROM = -1
+IP_ORGANISATION_RING = 1  # records written at their tick's place (0x2004), the future replaced from there
+SYNC_COUNTER_MAX = 240  # 0x1019: the counter counts 1..240
+# A record's tick is read from its SYNC counter within [now - behind, now - behind + 240): records
+# may lie up to IP_AHEAD_TICKS ahead (0.8 s at 250 Hz), the sink's span (hal.canopen) less.
+IP_BEHIND_TICKS = 40
+IP_AHEAD_TICKS = SYNC_COUNTER_MAX - IP_BEHIND_TICKS
 
 # --- controlword (CiA 402) -------------------------------------------------------------------------
 CW_DISABLE_VOLTAGE = 0x0000
@@ -57,6 +77,7 @@ CW_SHUTDOWN = 0x0006
 CW_SWITCH_ON = 0x0007
 CW_ENABLE_OPERATION = 0x000F
 CW_FAULT_RESET = 0x0080
+CW_ENABLE_IP = 0x0010  # interpolated position: 1 = follow the buffer (0: hold)
 CW_NEW_SET_POINT = 0x0010  # profile position: a rising edge takes the new target
 CW_CHANGE_IMMEDIATELY = 0x0020  # profile position: the new target replaces the running one
 
@@ -74,6 +95,7 @@ SW_TARGET_REACHED = 0x0400
 SW_INTERNAL_LIMIT = 0x0800
 SW_SET_POINT_ACK = 0x1000  # profile position: the new target was taken
 SW_TARGET_IGNORED = 0x1000  # cyclic synchronous position: 1 = the drive follows the targets
+SW_IP_ACTIVE = 0x1000  # interpolated position: 1 = following the buffer
 SW_FOLLOWING_ERROR = 0x2000
 
 # The states' statusword patterns: (mask, value), as CiA 402 (and canopen's State402) define them.
@@ -104,6 +126,7 @@ EMCY_HEARTBEAT = 0x8130  # life guard or heartbeat error
 EMCY_BUS_OFF_RECOVERED = 0x8140
 EMCY_RPDO_TIMEOUT = 0x8250  # no SYNC or no target for the watchdog's periods: the drive quick-stopped
 EMCY_STOPPED_BY_ARM = 0xFF00  # manufacturer: another axis faulted, this one stopped with the arm
+EMCY_IP_UNDERRUN = 0xFF10  # manufacturer: the interpolation buffer ran dry while moving
 
 EMCY_NAMES = {
     EMCY_OVER_CURRENT: "continuous over-current",
@@ -112,6 +135,7 @@ EMCY_NAMES = {
     EMCY_BUS_OFF_RECOVERED: "recovered from bus off",
     EMCY_RPDO_TIMEOUT: "no SYNC or target within the watchdog (quick stop)",
     EMCY_STOPPED_BY_ARM: "stopped with the arm (another node faulted)",
+    EMCY_IP_UNDERRUN: "UNDERRUN: the interpolation buffer ran dry, the arm stopped on its path",
 }
 
 

@@ -54,6 +54,7 @@ can run it faster than real time and the daemon can run it against the wall cloc
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -66,6 +67,9 @@ FAULT_WATCHDOG = "WATCHDOG"
 FAULT_UNDERRUN = "UNDERRUN"
 # Below this the arm is at rest: the encoder quantisation leaves a dither of about one count.
 MOVING_RAD_S = 1e-3
+# The encoder readings kept (physics steps): a drive that reads a SYNC late still samples the
+# position the SYNC's slot saw (`counts_at`).
+HISTORY_STEPS = 256
 
 
 @dataclass(frozen=True)
@@ -162,6 +166,7 @@ class Mk2Model:
         self.omega = np.zeros(n)
         self.counts = np.round(self.theta / self.rad_per_count).astype(np.int64)
         self.vel_est = np.zeros(n)
+        self._history: deque[tuple[float, np.ndarray]] = deque(maxlen=HISTORY_STEPS)
         self._zero = np.zeros(n)
         self.vref_filt = np.zeros(n)
         self.integral = np.zeros(n)
@@ -373,6 +378,16 @@ class Mk2Model:
         self.counts = fresh
         self.vel_est += self._alpha * ((fresh - old) * self._count_rate - self.vel_est)
         self.t += dt
+        self._history.append((self.t, fresh))
+
+    def counts_at(self, t_s: float) -> np.ndarray:
+        """The encoder as it read at model time t_s (the step at or before it), within the last
+        HISTORY_STEPS steps; the oldest kept before that, the newest after now."""
+        h = self._history
+        if not h or t_s >= self.t:
+            return self.counts
+        back = min(int((self.t - t_s) / self.dt + 1e-9), len(h) - 1)
+        return h[-1 - back][1]
 
     def advance_to(self, t_s: float) -> None:
         """Step the physics at its fixed rate up to time t_s (model seconds)."""

@@ -1,5 +1,7 @@
 """The CANopen backend against the simulated drives on python-can's virtual bus (in-process, real
-canopen nodes on both sides, real time at 250 Hz)."""
+canopen nodes on both sides, real time at 250 Hz), in cyclic synchronous position mode: the mode
+pickd falls back to on drives without interpolated position mode (0x6502), and where it is asked
+for (`mode = "csp"`). Interpolated position mode: tests/test_canopen_ip.py."""
 
 from __future__ import annotations
 
@@ -35,7 +37,9 @@ class Bench:
         channel = f"test-{uuid.uuid4().hex[:8]}"
         self.arm = SimulatedCanopenArm(profile, can.Bus(interface="virtual", channel=channel), params, **(sim or {}))
         self.hw = open_hardware(
-            "canopen", profile, {"interface": "virtual", "channel": channel, "rate_hz": RATE_HZ, **(hal or {})}
+            "canopen",
+            profile,
+            {"interface": "virtual", "channel": channel, "rate_hz": RATE_HZ, "mode": "csp", **(hal or {})},
         )
         self.t0_ns = time.monotonic_ns()
         self.k = 0

@@ -36,12 +36,13 @@ import time
 
 import canopen
 import numpy as np
-from canopen.sdo import SdoAbortedError
 
 from firmware_sim.canopen.faults import CanFault
+from firmware_sim.canopen.ip_buffer import IpBuffer
+from firmware_sim.canopen.nodes import AxisDrive, GripperDrive, _Drive
 from firmware_sim.stream import SlotSchedule, StreamInterpolator
 from mk2spec import canopen as co
-from mk2spec.model import MOVING_RAD_S, Mk2Model, SimParams
+from mk2spec.model import FAULT_UNDERRUN, MOVING_RAD_S, Mk2Model, SimParams
 from mk2spec.robot.profile import RobotProfile
 
 PHYSICS_PERIOD_S = 0.001
@@ -49,10 +50,6 @@ DEFAULT_CYCLE_US = 4000  # until the master writes 0x1006
 # A SYNC read this many periods after its slot restarts the drives' schedule from it (the SYNC
 # watchdog of the cart: 12 periods; later than that the drive has faulted anyway).
 SCHEDULE_RESTART_PERIODS = 12
-SDO_ABORT_VALUE_RANGE = 0x06090030
-
-_I32 = struct.Struct("<i")
-_U16 = struct.Struct("<H")
 
 
 class _SimNetwork(canopen.Network):
@@ -71,295 +68,6 @@ class _SimNetwork(canopen.Network):
             super().send_message(can_id, data, remote)
 
 
-class _Drive:
-    """One node: its LocalNode, its CiA 402 state machine, its PDOs."""
-
-    eds = co.AXIS_EDS
-
-    def __init__(self, arm: SimulatedCanopenArm, node_id: int):
-        self.arm = arm
-        self.id = node_id
-        self.node = canopen.LocalNode(node_id, co.eds_path(self.eds))
-        self.state = "SWITCH ON DISABLED"
-        self.controlword = 0
-        self.error_code = 0
-        self.mode = 0
-        self.silent_until: float | None = None  # a node fallen silent (heartbeat fault)
-        self.node.add_read_callback(self._on_read)
-        self.node.add_write_callback(self._on_write)
-        self.node.rpdo[1].add_callback(self._on_rpdo)
-        self.rpdo_seen = False
-
-    # --- NMT -------------------------------------------------------------------------------------
-    @property
-    def operational(self) -> bool:
-        return self.node.nmt.state == "OPERATIONAL" and self.silent_until is None
-
-    def boot(self) -> None:
-        """Power-up or reset: the EDS defaults, a boot-up message, pre-operational, heartbeat on."""
-        self.node.data_store.clear()
-        self.state, self.controlword, self.error_code = "SWITCH ON DISABLED", 0, 0
-        self.node.tpdo.read(from_od=True)
-        self.node.rpdo.read(from_od=True)
-        if self.arm.heartbeat_ms is not None:
-            self.node.data_store.setdefault(co.HEARTBEAT_PRODUCER_MS, {})[0] = _U16.pack(self.arm.heartbeat_ms)
-        self.node.nmt.send_command(0x81)  # INITIALISING: the boot-up message
-        self.node.nmt.send_command(0x80)  # PRE-OPERATIONAL: the heartbeat producer starts
-
-    def on_start(self) -> None:
-        """NMT start: the PDO configuration the master wrote takes effect."""
-        self.node.tpdo.read(from_od=False)
-        self.node.rpdo.read(from_od=False)
-
-    # --- object dictionary --------------------------------------------------------------------------
-    def statusword(self) -> int:
-        mask_value = co.STATE_PATTERNS.get(self.state, (0, 0))[1]
-        sw = mask_value | co.SW_REMOTE
-        if self.state in ("READY TO SWITCH ON", "SWITCHED ON", "OPERATION ENABLED", "QUICK STOP ACTIVE"):
-            sw |= co.SW_VOLTAGE_ENABLED
-        return sw
-
-    def position_counts(self) -> int:
-        raise NotImplementedError
-
-    def _on_read(self, index: int, subindex: int, od):
-        if index == co.STATUSWORD:
-            return self.statusword()
-        if index == co.POSITION_ACTUAL:
-            return self.position_counts()
-        if index == co.ERROR_CODE:
-            return self.error_code
-        if index == co.MODES_DISPLAY:
-            return self.mode
-        if index == co.SAMPLE_SYNC_COUNTER:
-            return self.arm.sample_counter
-        return None
-
-    def _on_write(self, index: int, subindex: int, od, data: bytes) -> None:
-        if index == co.CONTROLWORD:
-            self.arm._locked(self.apply_controlword, _U16.unpack(data)[0])
-        elif index == co.MODES_OF_OPERATION:
-            mode = struct.unpack("<b", data)[0]
-            if mode != self.supported_mode:
-                raise SdoAbortedError(SDO_ABORT_VALUE_RANGE)
-            self.mode = mode
-
-    def _on_rpdo(self, pdo) -> None:
-        if not self.operational:
-            return
-        values = {var.index: var.raw for var in pdo}
-        with self.arm.lock:
-            self.rpdo_seen = True
-            if co.TARGET_POSITION in values:
-                self.on_target(int(values[co.TARGET_POSITION]))
-            if co.CONTROLWORD in values:
-                self.apply_controlword(int(values[co.CONTROLWORD]))
-
-    def transmit_tpdo(self) -> None:
-        pdo = self.node.tpdo[1]
-        if not pdo.enabled:
-            return
-        for var in pdo:
-            value = self._on_read(var.index, var.subindex, None)
-            if value is not None:
-                var.raw = value
-        pdo.transmit()
-
-    # --- CiA 402 ------------------------------------------------------------------------------------
-    def apply_controlword(self, cw: int) -> None:
-        prev, self.controlword = self.controlword, cw
-        s = self.state
-        if s == "FAULT":
-            if cw & co.CW_FAULT_RESET and not prev & co.CW_FAULT_RESET:
-                self.fault_reset()
-            return
-        if s in ("NOT READY TO SWITCH ON", "FAULT REACTION ACTIVE"):
-            return
-        new = s
-        if cw & 0x82 == 0x00:  # disable voltage (transitions 7, 9, 10, 12)
-            new = "SWITCH ON DISABLED"
-        elif cw & 0x86 == 0x02:  # quick stop (11; 7 and 10 from the states without power)
-            new = "QUICK STOP ACTIVE" if s == "OPERATION ENABLED" else "SWITCH ON DISABLED"
-            if s == "QUICK STOP ACTIVE":
-                new = s
-        elif cw & 0x87 == 0x06:  # shutdown (2, 6, 8)
-            if s in ("SWITCH ON DISABLED", "SWITCHED ON", "OPERATION ENABLED"):
-                new = "READY TO SWITCH ON"
-        elif cw & 0x8F == 0x07:  # switch on, or disable operation (3, 5)
-            if s in ("READY TO SWITCH ON", "OPERATION ENABLED"):
-                new = "SWITCHED ON"
-        elif cw & 0x8F == 0x0F:  # enable operation (4, 16; 3 and 4 at once)
-            if s in ("SWITCHED ON", "READY TO SWITCH ON", "QUICK STOP ACTIVE") and self.can_enable():
-                new = "OPERATION ENABLED"
-        if new != s:
-            self.enter(new)
-
-    def enter(self, state: str) -> None:
-        was = self.state
-        self.state = state
-        if was == "OPERATION ENABLED" and state != "OPERATION ENABLED":
-            self.on_disabled(quick_stop=state == "QUICK STOP ACTIVE")
-        if state == "OPERATION ENABLED" and was != state:
-            self.on_enabled()
-
-    def fault(self, code: int) -> None:
-        """The drive faults: FAULT with its error code, EMCY; the arm stops with it."""
-        if self.state == "FAULT":
-            return
-        self.error_code = code
-        self.enter("FAULT")
-        self.node.emcy.send(code, 0x01)
-        self.arm.stop_arm(self)
-
-    def fault_reset(self) -> None:
-        if self.arm.at_rest():
-            self.error_code = 0
-            self.state = "SWITCH ON DISABLED"
-            self.arm.release()
-
-    # hooks
-    supported_mode = co.MODE_CSP
-
-    def can_enable(self) -> bool:
-        return True
-
-    def on_target(self, target: int) -> None: ...
-
-    def on_enabled(self) -> None: ...
-
-    def on_disabled(self, quick_stop: bool) -> None: ...
-
-
-class AxisDrive(_Drive):
-    """One MK2 joint behind a CiA 402 drive in cyclic synchronous position mode."""
-
-    def __init__(self, arm: SimulatedCanopenArm, joint: int, node_id: int):
-        super().__init__(arm, node_id)
-        self.joint = joint
-        self.target_counts: int | None = None
-        self.hold_counts = int(arm.model.counts[joint])
-        self.missed_periods = 0
-        self.limited = False
-
-    def position_counts(self) -> int:
-        """The encoder; in a SYNC's TPDO, as it was at the SYNC's slot (sample_lag_s before now)."""
-        m, lag = self.arm.model, self.arm.sample_lag_s
-        if not lag:
-            return int(m.counts[self.joint])
-        return int(round(m.counts[self.joint] - m.omega[self.joint] * lag / m.rad_per_count[self.joint]))
-
-    def _limits(self) -> tuple[int, int]:
-        """0x607D, as the master wrote it (else the EDS default: no limit)."""
-        store = self.node.data_store.get(co.SOFTWARE_POSITION_LIMIT, {})
-        od = self.node.object_dictionary[co.SOFTWARE_POSITION_LIMIT]
-        lo, hi = (_I32.unpack(store[k])[0] if k in store else int(od[k].default) for k in (1, 2))
-        return lo, hi
-
-    def on_target(self, target: int) -> None:
-        """A target beyond the software position limits is held at the limit (statusword bit 11)."""
-        lo, hi = self._limits()
-        self.limited = not lo <= target <= hi
-        self.target_counts = min(max(target, lo), hi)
-
-    def can_enable(self) -> bool:
-        """An axis follows targets again only once the arm's stop is cleared (at rest, no FAULT)."""
-        return self.arm.release()
-
-    def on_enabled(self) -> None:
-        self.missed_periods = 0
-        if self.target_counts is None:
-            self.target_counts = self.position_counts()
-
-    def on_disabled(self, quick_stop: bool) -> None:
-        self.hold_counts = self.position_counts()
-        if self.arm.moving():
-            self.arm.stop_arm(None)  # a drive disabled mid-move halts the arm
-
-    def command_counts(self) -> int:
-        """What this axis follows from this SYNC on."""
-        if self.state == "OPERATION ENABLED" and self.target_counts is not None:
-            return self.target_counts
-        return self.hold_counts
-
-    def statusword(self) -> int:
-        sw = super().statusword()
-        if self.state == "OPERATION ENABLED":
-            sw |= co.SW_TARGET_IGNORED  # in CSP: 1 = following the targets
-        if self.limited:
-            sw |= co.SW_INTERNAL_LIMIT
-        return sw
-
-
-class GripperDrive(_Drive):
-    """The fingers behind a CiA 402 drive in profile position mode; the model's gripper times them."""
-
-    eds = co.GRIPPER_EDS
-    supported_mode = co.MODE_PROFILE_POSITION
-
-    def __init__(self, arm: SimulatedCanopenArm, node_id: int):
-        super().__init__(arm, node_id)
-        self.target_um = co.FINGERS_OPEN_UM
-        self.acknowledged = False
-        self._from_um = co.FINGERS_OPEN_UM
-
-    @property
-    def model(self):
-        return self.arm.model.gripper
-
-    def position_counts(self) -> int:
-        g, t = self.model, self.arm.model.t
-        if g.state == "open":
-            return co.FINGERS_OPEN_UM
-        if g.state == "holding":
-            return co.OBJECT_WIDTH_UM
-        if g.state == "empty":
-            return co.FINGERS_CLOSED_UM
-        if g.state in ("closing", "opening") and g.changed_s is not None:
-            span = g.close_s if g.state == "closing" else g.open_s
-            frac = min(max((t - g.changed_s) / span, 0.0), 1.0)
-            end = co.OBJECT_WIDTH_UM if g.state == "closing" else co.FINGERS_OPEN_UM
-            return int(round(self._from_um + (end - self._from_um) * frac))
-        return self._from_um
-
-    def apply_controlword(self, cw: int) -> None:
-        rising = cw & co.CW_NEW_SET_POINT and not self.controlword & co.CW_NEW_SET_POINT
-        super().apply_controlword(cw)
-        if not cw & co.CW_NEW_SET_POINT:
-            self.acknowledged = False
-        elif rising and self.state == "OPERATION ENABLED":
-            opening = self.position_counts()
-            close = self.target_um < opening
-            self._from_um = opening
-            self.model.command(close, self.arm.model.t)
-            self.acknowledged = True
-
-    def on_target(self, target: int) -> None:
-        self.target_um = target
-
-    def statusword(self) -> int:
-        sw = super().statusword()
-        if self.acknowledged:
-            sw |= co.SW_SET_POINT_ACK
-        if self.model.state in ("open", "holding", "empty"):
-            sw |= co.SW_TARGET_REACHED
-        return sw
-
-    def fault_reset(self) -> None:
-        if self.model.state == "fault":
-            self.model.reset()
-        self.error_code = 0
-        self.state = "SWITCH ON DISABLED"
-
-    def fault(self, code: int) -> None:
-        """A gripper fault stops the fingers, not the arm."""
-        if self.state == "FAULT":
-            return
-        self.model.inject_fault("GRIPPER", self.arm.model.t)
-        self.error_code = code
-        self.enter("FAULT")
-        self.node.emcy.send(code, 0x01)
-
-
 class SimulatedCanopenArm:
     """The arm's six nodes on `bus` (python-can), the physics stepped by a thread of its own."""
 
@@ -375,10 +83,15 @@ class SimulatedCanopenArm:
         node_ids: tuple[int, ...] = co.AXIS_NODE_IDS,
         gripper_id: int | None = co.GRIPPER_NODE_ID,
         clock=time.monotonic,
+        ip_supported: bool = True,
     ):
         if len(node_ids) != profile.dof:
             raise ValueError(f"canopen sim: {len(node_ids)} axis node ids for a {profile.dof}-axis profile")
         self.lock = threading.RLock()
+        self.ip_supported = ip_supported  # 0x6502 bit 6: off, the drives offer CSP alone
+        self.ip: IpBuffer | None = None  # the interpolated position mode buffer, from its first enable
+        self._ip_was_active = False
+        self._underrun_told = False
         self.model = Mk2Model(profile, params)
         self.clock = clock
         self._t0 = clock()
@@ -456,41 +169,99 @@ class SimulatedCanopenArm:
             counter = data[0] if data else None
             if counter is not None and self._last_counter is not None:
                 raw = self.axes[0].node.data_store.get(co.SYNC_COUNTER_OVERFLOW, {}).get(0)
-                overflow = raw[0] if raw else 240
+                overflow = raw[0] if raw else co.SYNC_COUNTER_MAX
                 gap = (counter - self._last_counter) % overflow or overflow
                 if gap > 1:
                     self.counters["sync_gaps"] += 1
             self._last_counter = counter
             self.sample_counter = counter or 0  # 0x2002 of the TPDOs this SYNC sends
-            cycle = self._cycle_s()
-            if self._interp is None or abs(self._interp.period_s - cycle) > 1e-9:
-                self._interp = StreamInterpolator(cycle)
-                self._slots = SlotSchedule(cycle, restart_periods=SCHEDULE_RESTART_PERIODS)
-            applies_s = self._slots.applies_at(t, gap)
-            # A drive samples its encoder at the SYNC. This process may read the SYNC late (not
-            # scheduled on a loaded machine: the frames wait in the adapter's pty): its TPDOs then
-            # carry the position as it was at the SYNC's slot, not as it is when it got to it.
-            self.sample_lag_s = max(0.0, t - self._slots.slot)
-            try:
-                for d in self.drives:
-                    if d.operational:
-                        d.transmit_tpdo()
-                        self.counters["tpdos"] += 1
-            finally:
-                self.sample_lag_s = 0.0
-            self._watch_targets(gap)
-            targets = [ax.command_counts() for ax in self.axes]
-            if self._last_targets is not None and self.motion_started_s is None and targets != self._last_targets:
-                self.motion_started_s = now
-            self._last_targets = targets
-            q = np.array(targets, dtype=float) * self.model.rad_per_count
-            p, v, a = self._interp.push(q, gap)
-            self.model.set_setpoint(p, v, a, stamp_s=applies_s)
+            if self.ip is not None and all(ax.mode == co.MODE_IP for ax in self.axes):
+                self._ip_sync(counter, t)
+            else:
+                self._csp_sync(gap, t, now)
+
+    def _transmit_tpdos(self, lag_s: float) -> None:
+        """Every operational node's TPDO1. A drive samples its encoder at the SYNC. This process
+        may read the SYNC late (not scheduled on a loaded machine: the frames wait in the adapter's
+        pty): its TPDOs then carry the position as it was at the SYNC's slot (`lag_s` ago)."""
+        self.sample_lag_s = max(0.0, lag_s)
+        try:
+            for d in self.drives:
+                if d.operational:
+                    d.transmit_tpdo()
+                    self.counters["tpdos"] += 1
+        finally:
+            self.sample_lag_s = 0.0
+
+    def _csp_sync(self, gap: int, t: float, now: float) -> None:
+        """Cyclic synchronous position: the targets since the last SYNC, one period on (module
+        docstring)."""
+        cycle = self._cycle_s()
+        if self._interp is None or abs(self._interp.period_s - cycle) > 1e-9:
+            self._interp = StreamInterpolator(cycle)
+            self._slots = SlotSchedule(cycle, restart_periods=SCHEDULE_RESTART_PERIODS)
+        applies_s = self._slots.applies_at(t, gap)
+        self._transmit_tpdos(t - self._slots.slot)
+        self._watch_targets(gap)
+        targets = [ax.command_counts() for ax in self.axes]
+        if self._last_targets is not None and self.motion_started_s is None and targets != self._last_targets:
+            self.motion_started_s = now
+        self._last_targets = targets
+        q = np.array(targets, dtype=float) * self.model.rad_per_count
+        p, v, a = self._interp.push(q, gap)
+        self.model.set_setpoint(p, v, a, stamp_s=applies_s)
+
+    def _ip_sync(self, counter: int | None, t: float) -> None:
+        """Interpolated position: the SYNC locks the buffer's clock (and its TPDOs sample the arm);
+        the records staged since the last SYNC take effect; the rows run on the clock, SYNC or not."""
+        ip = self.ip
+        tick = ip.clock.on_tick(counter, t) if counter is not None else None
+        lag = t - ip.clock.time_of(tick) if tick is not None else 0.0
+        self._transmit_tpdos(lag)
+        active = all(ax.ip_active for ax in self.axes)
+        if active:
+            if self.motion_started_s is None and self.moving():
+                self.motion_started_s = self.clock()
+            ip.commit(t, self.model.write_rows)
+        elif self._ip_was_active or not self.model.buffered:
+            # Not following the buffer (yet, or any more): hold where the arm is.
+            for ax in self.axes:
+                ax.target_counts = ax.hold_counts = ax.position_counts()
+            ip.clear()
+            self.model.set_setpoint(self.model.counts * self.model.rad_per_count)
+        self._ip_was_active = active
+
+    def ip_enable(self, axis: int, enabled: bool) -> None:
+        """0x60C4 sub 6 of an axis: 1 takes records (the buffer made for the periods the master set),
+        0 clears its records and refuses more."""
+        cycle = self._cycle_s()
+        record_s = self._ip_period_s()
+        ticks = max(1, round(record_s / cycle))
+        if self.ip is None or abs(self.ip.period_s - cycle) > 1e-9 or self.ip.record_ticks != ticks:
+            self.ip = IpBuffer(len(self.axes), cycle, ticks, self.model.rad_per_count)
+        self.ip.enabled[axis] = enabled
+        self.ip.clear(axis)
+
+    def _ip_period_s(self) -> float:
+        store = self.axes[0].node.data_store.get(co.IP_TIME_PERIOD, {})
+        od = self.axes[0].node.object_dictionary[co.IP_TIME_PERIOD]
+        value = store[1][0] if 1 in store else int(od[1].default)
+        index = struct.unpack("<b", store[2])[0] if 2 in store else int(od[2].default)
+        return value * 10.0**index
+
+    def ip_stage(self, axis: int, counter: int, counts: int) -> None:
+        if self.ip is not None:
+            self.ip.stage(axis, counter, counts)
+
+    def ip_fill_records(self) -> int:
+        if self.ip is None:
+            return 0
+        return min(self.ip.fill_records(self.clock() - self._t0), 255)
 
     def _watch_targets(self, gap: int) -> None:
         """Every enabled axis must have had its target since the last SYNC."""
         for ax in self.axes:
-            if ax.state == "OPERATION ENABLED":
+            if ax.state == "OPERATION ENABLED" and ax.mode != co.MODE_IP:
                 ax.missed_periods = 0 if ax.rpdo_seen else ax.missed_periods + gap
                 if ax.missed_periods > self._watchdog_periods(ax):
                     ax.fault(co.EMCY_RPDO_TIMEOUT)
@@ -593,6 +364,7 @@ class SimulatedCanopenArm:
                 now = self.clock()
                 self.model.advance_to(now - self._t0)
                 self._check_sync(now)
+                self._check_underrun()
                 for d in self.drives:
                     if d.silent_until is not None and now >= d.silent_until:
                         d.silent_until = None
@@ -604,11 +376,25 @@ class SimulatedCanopenArm:
                         break
                     self._fire(self.faults.pop(0))
 
+    def _check_underrun(self) -> None:
+        """The buffer ran dry while the arm moved (the model brakes it along the rows): the first
+        axis following the buffer faults with EMCY 0xFF10, the others stop with the arm."""
+        if FAULT_UNDERRUN not in self.model.faults:
+            self._underrun_told = False
+            return
+        if not self._underrun_told:
+            self._underrun_told = True
+            following = [ax for ax in self.axes if ax.ip_active]
+            if following:
+                following[0].fault(co.EMCY_IP_UNDERRUN)
+
     def _check_sync(self, now: float) -> None:
         if self._last_sync_s is None:
             return
         silent_s = now - self._last_sync_s
         for ax in self.axes:
+            if ax.mode == co.MODE_IP:
+                continue  # its buffer holds the future: running dry is UNDERRUN, not a lost SYNC
             if ax.state == "OPERATION ENABLED" and silent_s > self._watchdog_periods(ax) * self._cycle_s():
                 ax.fault(co.EMCY_RPDO_TIMEOUT)
 

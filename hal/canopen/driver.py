@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import struct
 import threading
 import time
 
@@ -38,11 +39,21 @@ from canopen.profiles.p402 import BaseNode402
 from hal.base import Hardware, HardwareError, JointCommand, JointState
 from hal.canopen.gripper import CanopenGripper
 from hal.canopen.settings import CanopenSettings
+from hal.canopen.setup import NodeLink, NodeSetup
 from hal.canopen.slcan import SlcanBus
 from hal.link_events import LinkEvents
+from hal.parts import SetpointSink
+from hal.record_queue import RecordQueue
+from hal.row_feed import RowFeed
 from mk2spec import canopen as co
 
-SYNC_COUNTER_OVERFLOW = 240
+SYNC_COUNTER_OVERFLOW = co.SYNC_COUNTER_MAX
+# An interpolated position record as RPDO1 carries it: controlword, 0x60C1 sub 1, 0x2004.
+_RECORD = struct.Struct("<HiB")
+CW_FOLLOW_BUFFER = co.CW_ENABLE_OPERATION | co.CW_ENABLE_IP
+# A tick this much later than the one before is the host's own stall: the liveness checks count
+# from the end of it (the receive thread stood still too, and must first read what came).
+HOST_STALL_PERIODS = 5
 
 # canopen's 402 helper warns, for every node, that the mode of operation is not in a PDO: it is set
 # once by SDO at set-up on purpose (a CSP drive never changes mode while it runs).
@@ -52,36 +63,20 @@ STOP_CAUSE_SYNCS = 3
 IN_POSITION_VELOCITY_COUNTS_S = 200.0
 
 
-class _Axis:
-    """What the receive thread hears of one node, written there and read by the tick."""
-
-    __slots__ = ("node", "label", "statusword", "position", "sync", "t", "heartbeat_t", "nmt_state", "decoders")
-
-    def __init__(self, node: BaseNode402, label: str):
-        self.node, self.label = node, label
-        self.statusword = 0
-        self.position = 0
-        self.sync = -1  # the index of the SYNC this TPDO answered (the last one sent before it came)
-        self.t = 0.0
-        self.heartbeat_t = 0.0
-        self.nmt_state = 0
-        self.decoders = None  # ((byte offset, bytes, OD variable) of the statusword, of the position)
-
-
 class CanopenHardware(LinkEvents, Hardware):
     backend = "canopen"
 
     def __init__(self, profile, **settings):
         super().__init__(profile)
         self.s = CanopenSettings.from_settings(settings, profile.dof)
+        self._setup = NodeSetup(self.s, profile)
         self._rpc = profile.rad_per_count
         self._init_link_events()
         self.reader_priority = self.s.reader_priority
         self.bus: can.BusABC | None = None
         self.network: canopen.Network | None = None
-        self.axes: list[_Axis] = []
-        self.gripper_node: _Axis | None = None
-        self._state_machines: set[int] = set()
+        self.axes: list[NodeLink] = []
+        self.gripper_node: NodeLink | None = None
         self._link_error: str | None = None
         self._emcy: list[tuple[int, int]] = []  # (node id, code) not yet reported
         self._stopped_at_sync: int | None = None  # a 0xFF00 seen, its cause not yet
@@ -103,6 +98,17 @@ class CanopenHardware(LinkEvents, Hardware):
         self._prev: tuple[float, np.ndarray] | None = None
         self._velocity = np.zeros(profile.dof)
         self.end_effector = CanopenGripper(self) if self.s.gripper_node else None
+        # Interpolated position mode (chosen at set-up from 0x6502 unless `mode` says): the drives
+        # hold the future, up to what a record's SYNC counter can name ahead (mk2spec.canopen).
+        r = self.s.ip_record_ticks
+        self.ip_mode = False
+        span_s = (co.IP_AHEAD_TICKS - 3 * r) / self.s.rate_hz
+        self.setpoint_sink = SetpointSink(span_s=0.0 if self.s.mode == "csp" else span_s)
+        self._feed = RowFeed()
+        self._records = RecordQueue(r, int(round(1e9 / self.s.rate_hz)), profile.dof)
+        self._records_per_tick = self.s.ip_records_per_tick()
+        self._last_read_t: float | None = None
+        self._listen_from = 0.0  # the end of the host's last stall: liveness counts from here
 
     def _label(self, node_id: int) -> str:
         if node_id in self.s.node_ids:
@@ -222,11 +228,14 @@ class CanopenHardware(LinkEvents, Hardware):
         self._keeper = None
 
     # --- set-up -------------------------------------------------------------------------------------
-    def _on_tpdo(self, entry: _Axis):
+    def _on_tpdo(self, entry: NodeLink):
         def on_tpdo(pdo) -> None:
             # Each TPDO decoded once, by the object dictionary's own types; canopen's 402 cache
             # (tpdo_values, which its state machine reads) is kept here instead of by its callback.
             (o1, n1, sw_od), (o2, n2, pos_od), *sample = entry.decoders
+            if len(sample) > 1:
+                o4, n4, fill_od = sample.pop()
+                entry.fill = fill_od.decode_raw(pdo.data[o4 : o4 + n4])
             data = pdo.data
             entry.statusword = sw = sw_od.decode_raw(data[o1 : o1 + n1])
             entry.position = pos_od.decode_raw(data[o2 : o2 + n2])
@@ -243,7 +252,7 @@ class CanopenHardware(LinkEvents, Hardware):
 
         return on_tpdo
 
-    def _on_heartbeat(self, entry: _Axis):
+    def _on_heartbeat(self, entry: NodeLink):
         def on_heartbeat(can_id: int, data: bytes, timestamp: float) -> None:
             entry.heartbeat_t = time.monotonic()
             entry.nmt_state = data[0] & 0x7F if data else 0
@@ -267,127 +276,30 @@ class CanopenHardware(LinkEvents, Hardware):
             self.axes.append(self._add_node(node_id, co.AXIS_EDS))
         self.gripper_node = self._add_node(self.s.gripper_node, co.GRIPPER_EDS) if self.s.gripper_node else None
 
-    def _add_node(self, node_id: int, eds: str) -> _Axis:
+    def _add_node(self, node_id: int, eds: str) -> NodeLink:
         node = BaseNode402(node_id, co.eds_path(eds))
         node.sdo.RESPONSE_TIMEOUT = self.s.sdo_timeout_s
         self.network.add_node(node)
-        entry = _Axis(node, self._label(node_id))
+        entry = NodeLink(node, self._label(node_id))
         node.tpdo[1].add_callback(self._on_tpdo(entry))
         self.network.subscribe(0x700 + node_id, self._on_heartbeat(entry))
         node.emcy.add_callback(self._on_emcy(node_id))
         return entry
-
-    def _await_heartbeats(self, nodes: list[_Axis]) -> None:
-        """Every node to pre-operational, then a heartbeat from each sent after that: one heard
-        before may be a node's last (it fell silent since)."""
-        asked = time.monotonic()
-        for entry in nodes:
-            entry.node.nmt.state = "PRE-OPERATIONAL"
-        deadline = asked + self.s.boot_timeout_s
-        while missing := [n for n in nodes if n.heartbeat_t <= asked]:
-            if time.monotonic() > deadline:
-                raise HardwareError(
-                    f"canopen: {missing[0].label} does not answer on {self.s.interface} {self.s.channel} "
-                    f"(no heartbeat within {self.s.boot_timeout_s:g} s)"
-                )
-            time.sleep(0.005)
-
-    def _set_up_node(self, entry: _Axis, axis: int | None) -> None:
-        node, label = entry.node, entry.label
-        device_type = node.sdo[co.DEVICE_TYPE].raw
-        if device_type != co.DEVICE_TYPE_402_SERVO:
-            raise HardwareError(
-                f"canopen: {label} is device type 0x{device_type:08X}, not a CiA 402 servo drive "
-                f"(0x{co.DEVICE_TYPE_402_SERVO:08X})"
-            )
-        sdo = node.sdo
-        sdo[co.CYCLE_PERIOD_US].raw = round(1e6 / self.s.rate_hz)
-        sdo[co.SYNC_COUNTER_OVERFLOW].raw = SYNC_COUNTER_OVERFLOW
-        sdo[co.HEARTBEAT_PRODUCER_MS].raw = self.s.heartbeat_ms
-        if axis is not None:
-            sdo[co.SYNC_WATCHDOG_PERIODS].raw = self.s.sync_watchdog_periods
-            p = self.profile
-            lo = int(np.ceil(p.position_min_rad[axis] / self._rpc[axis]))
-            hi = int(np.floor(p.position_max_rad[axis] / self._rpc[axis]))
-            sdo[co.SOFTWARE_POSITION_LIMIT][1].raw = lo
-            sdo[co.SOFTWARE_POSITION_LIMIT][2].raw = hi
-            sdo[co.MODES_OF_OPERATION].raw = co.MODE_CSP
-        else:
-            sdo[co.MODES_OF_OPERATION].raw = co.MODE_PROFILE_POSITION
-        sample = (co.SAMPLE_SYNC_COUNTER,) if co.SAMPLE_SYNC_COUNTER in node.object_dictionary else ()
-        for pdo, objects in (
-            (node.rpdo[1], (co.CONTROLWORD, co.TARGET_POSITION)),
-            (node.tpdo[1], (co.STATUSWORD, co.POSITION_ACTUAL, *sample)),
-        ):
-            pdo.read()
-            pdo.clear()
-            for index in objects:
-                pdo.add_variable(index)
-            pdo.trans_type = 1  # synchronous, every SYNC
-            pdo.enabled = True
-            pdo.save()
-            taken = pdo.map_array[0].raw
-            if taken != len(objects):  # read back: a drive may refuse a mapping without an abort
-                raise HardwareError(
-                    f"canopen: {label} took {taken} of the {len(objects)} objects mapped to its {pdo.name}"
-                )
-        tpdo = node.tpdo[1]
-        entry.decoders = tuple(
-            (var.offset // 8, var.length // 8, var.od)
-            for var in (tpdo[co.STATUSWORD], tpdo[co.POSITION_ACTUAL], *(tpdo[i] for i in sample))
-        )
-        if node.id not in self._state_machines:
-            node.setup_402_state_machine(read_pdos=False)
-            tpdo.callbacks.remove(node.on_TPDOs_update_callback)  # on_tpdo keeps its cache
-            self._state_machines.add(node.id)
-        start, statusword = node.sdo[co.POSITION_ACTUAL].raw, node.sdo[co.STATUSWORD].raw
-        state = co.state_of(statusword)
-        node.tpdo_values[co.STATUSWORD] = statusword
-        node.rpdo[1][co.TARGET_POSITION].raw = start  # hold where it is when enabled
-        # The controlword that keeps the state it is in (a FAULT's reset needs a rising edge later).
-        node.rpdo[1][co.CONTROLWORD].raw = {
-            "FAULT": co.CW_DISABLE_VOLTAGE,
-            "OPERATION ENABLED": co.CW_ENABLE_OPERATION,
-            "SWITCHED ON": co.CW_SWITCH_ON,
-        }.get(state, co.CW_SHUTDOWN)
-        entry.position, entry.statusword = start, statusword
-        node.nmt.state = "OPERATIONAL"
-
-    def _reset_fault(self, entry: _Axis, attempts: int = 5) -> None:
-        """Fault reset: a rising edge of controlword bit 7, again while the drive refuses (its
-        fault still present, the arm still settling), each answered by a fresh statusword."""
-        node = entry.node
-        for _ in range(attempts):
-            node.controlword = co.CW_DISABLE_VOLTAGE
-            node.check_statusword(timeout=0.2)
-            node.controlword = co.CW_FAULT_RESET
-            for _ in range(5):
-                node.check_statusword(timeout=0.2)
-                if co.state_of(entry.statusword) != "FAULT":
-                    return
-        code = node.sdo[co.ERROR_CODE].raw
-        raise HardwareError(
-            f"canopen: {entry.label} refused its fault reset {attempts} times (error code 0x{code:04X} "
-            f"{co.emcy_name(code)})"
-        )
-
-    def _enable(self, entry: _Axis, target: str = "OPERATION ENABLED") -> None:
-        """canopen's CiA 402 state machine, step by step to `target` (a FAULT via its reset)."""
-        try:
-            entry.node.state = target
-        except (RuntimeError, ValueError) as exc:
-            state = co.state_of(entry.statusword)
-            raise HardwareError(f"canopen: {entry.label} did not reach {target} ({exc}; it is {state})") from None
 
     def _set_up(self) -> None:
         """The whole set-up (module docstring): every node, then the state machines, then hold."""
         self._stop_keeper()
         self._emcy.clear()
         nodes = [*self.axes, *([self.gripper_node] if self.gripper_node else [])]
-        self._await_heartbeats(nodes)
+        self._setup.await_heartbeats(nodes)
+        try:
+            self.ip_mode, why = self._setup.choose_mode(self.axes)
+        except canopen.SdoCommunicationError as exc:
+            raise HardwareError(f"canopen: reading 0x6502: SDO: {exc}") from None
+        self._report("canopen_mode", level="info", mode="ip" if self.ip_mode else "csp", reason=why)
         for axis, entry in enumerate(nodes):
             try:
-                self._set_up_node(entry, axis if axis < len(self.axes) else None)
+                self._setup.set_up_node(entry, axis if axis < len(self.axes) else None, self.ip_mode)
             except canopen.SdoCommunicationError as exc:
                 raise HardwareError(f"canopen: {entry.label}: SDO: {exc}") from None
             except canopen.SdoAbortedError as exc:
@@ -397,9 +309,9 @@ class CanopenHardware(LinkEvents, Hardware):
         self._start_keeper()
         for entry in nodes:  # every fault reset first: an axis is enabled only once none is in FAULT
             if co.state_of(entry.statusword) == "FAULT":
-                self._reset_fault(entry)
+                self._setup.reset_fault(entry)
         for entry in nodes:
-            self._enable(entry)
+            self._setup.enable(entry)
         self._emcy.clear()  # what the nodes said while being reset is not a fault of this run
         counts = np.array([ax.position for ax in self.axes], dtype=np.int64)
         self._targets = {self._sync_index: counts}
@@ -410,6 +322,8 @@ class CanopenHardware(LinkEvents, Hardware):
         for ax in self.axes:
             ax.t = max(ax.t, now)
         self._tick0_ns = None
+        self._feed.forget()  # the drives' buffers were cleared (0x60C4 sub 6)
+        self._records.clear()
         self._streaming = True
 
     # --- lifecycle hooks ----------------------------------------------------------------------------
@@ -445,9 +359,10 @@ class CanopenHardware(LinkEvents, Hardware):
         if self._tick0_ns is None:
             self._tick0_ns = cmd.stamp_ns
         ticks = round((cmd.stamp_ns - self._tick0_ns) * self.s.rate_hz * 1e-9)
-        for ax, c in zip(self.axes, counts.tolist(), strict=True):
-            ax.node.rpdo[1][co.TARGET_POSITION].raw = c
-            ax.node.rpdo[1][co.CONTROLWORD].raw = co.CW_ENABLE_OPERATION
+        if not self.ip_mode:
+            for ax, c in zip(self.axes, counts.tolist(), strict=True):
+                ax.node.rpdo[1][co.TARGET_POSITION].raw = c
+                ax.node.rpdo[1][co.CONTROLWORD].raw = co.CW_ENABLE_OPERATION
         if self.end_effector is not None:
             self.end_effector.before_sync()
         # Counted before it goes out: a TPDO answering this SYNC may come back before send returns.
@@ -459,7 +374,10 @@ class CanopenHardware(LinkEvents, Hardware):
         counter = ticks % SYNC_COUNTER_OVERFLOW + 1
         self._index_of_counter[counter] = self._sync_index  # unique over 240 SYNCs, ~1 s
         try:
-            self._send_cycle(counter)
+            if self.ip_mode:
+                self._send_records(cmd, counter)
+            else:
+                self._send_cycle(counter)
         except (can.CanError, OSError, RuntimeError) as exc:
             if self._link_error is None:  # the adapter gone: the write may notice before the reader does
                 self._link_error = f"link lost on {self.s.interface} {self.s.channel}: send failed: {exc}"
@@ -467,10 +385,29 @@ class CanopenHardware(LinkEvents, Hardware):
             raise HardwareError(f"canopen: {self._link_error}") from None
         self.counts["syncs"] += 1
 
+    def _send_records(self, cmd: JointCommand, counter: int) -> None:
+        """Interpolated position: the window's new rows as records (hal.record_queue), the nearest
+        first and no more than the bus carries in a tick, then the gripper's RPDO and the SYNC."""
+        update = self._feed.update(cmd)
+        self._records.put(update, self._tick0_ns, whole=update.first_stamp_ns == cmd.stamp_ns)
+        with self._send_lock, self._batch():
+            for tick, q in self._records.take(self._records_per_tick):
+                c = tick % SYNC_COUNTER_OVERFLOW + 1
+                for ax, counts in zip(self.axes, np.rint(q / self._rpc).astype(np.int64).tolist(), strict=True):
+                    self.network.send_message(ax.node.rpdo[1].cob_id, _RECORD.pack(CW_FOLLOW_BUFFER, counts, c))
+                self.counts["records"] += 1
+            if self.gripper_node is not None:
+                self.gripper_node.node.rpdo[1].transmit()
+            self.network.sync.transmit(counter)
+
     def _on_read(self, now_ns: int) -> JointState:
         if self._link_error:
             raise HardwareError(f"canopen: {self._link_error}")
         now = time.monotonic()
+        if self._last_read_t is not None and now - self._last_read_t > HOST_STALL_PERIODS / self.s.rate_hz:
+            self._listen_from = now  # this process stood still: what the nodes sent is still to be read
+            self.counts["host_stalls"] += 1
+        self._last_read_t = now
         if self._streaming:
             if any(code != co.EMCY_STOPPED_BY_ARM for _, code in self._emcy):
                 self._diagnose([])  # a node's own EMCY names the fault before any silence it causes
@@ -519,6 +456,9 @@ class CanopenHardware(LinkEvents, Hardware):
         extrapolate over the gap the counter shows): the target carried on with its velocity and
         acceleration feed-forward over them. Without that, a late tick showed as a following error
         of the skipped periods times the speed (2.4 deg at 144 deg/s, 3 periods skipped)."""
+        if self.ip_mode:  # the drive follows the row of the SYNC's own tick (its buffer held it)
+            counts = self._targets.get(index)
+            return None if counts is None else counts * self._rpc
         counts = self._targets.get(index - 1)
         if counts is None:
             return None
@@ -530,7 +470,7 @@ class CanopenHardware(LinkEvents, Hardware):
                 ref = ref + before[1] * skipped_s + 0.5 * before[2] * skipped_s * skipped_s
         return ref
 
-    def _diagnose(self, not_enabled: list[_Axis]) -> None:
+    def _diagnose(self, not_enabled: list[NodeLink]) -> None:
         """A drive left Operation enabled, or a node sent an EMCY: a HardwareError naming the
         cause. A drive's own EMCY or FAULT names it. The drives that stopped only because another
         did (QUICK STOP ACTIVE, EMCY 0xFF00) do not: then the cause is sought for up to
@@ -565,10 +505,10 @@ class CanopenHardware(LinkEvents, Hardware):
         reply timeout; when no axis has answered the last SYNCs either, the bus itself is silent
         (bus-off, the adapter gone), not one node."""
         timeout, limit = self.s.reply_timeout_s, self.s.heartbeat_timeout_s
-        lost = [
-            n for n in (*self.axes, *([self.gripper_node] if self.gripper_node else [])) if now - n.heartbeat_t > limit
-        ]
-        stale = [ax for ax in self.axes if now - ax.t > timeout]
+        since = self._listen_from
+        nodes = (*self.axes, *([self.gripper_node] if self.gripper_node else []))
+        lost = [n for n in nodes if now - max(n.heartbeat_t, since) > limit]
+        stale = [ax for ax in self.axes if now - max(ax.t, since) > timeout]
         if not (lost or stale):
             return
         if not any(ax.sync >= self._sync_index - 3 for ax in self.axes):
@@ -622,5 +562,8 @@ class CanopenHardware(LinkEvents, Hardware):
             self._reader.join(timeout=2)
         self._close_bus()
 
-    def stats(self) -> dict[str, int | float]:
-        return {**self.counts, "bus_load": round(self.s.bus_load(), 3)}
+    def stats(self) -> dict[str, int | float | str]:
+        out = {**self.counts, "bus_load": round(self.s.bus_load(), 3), "drive_mode": "ip" if self.ip_mode else "csp"}
+        if self.ip_mode and self.axes:
+            out["buffer_fill_s"] = round(min(ax.fill for ax in self.axes) * self.s.ip_record_ticks / self.s.rate_hz, 3)
+        return out

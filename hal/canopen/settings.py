@@ -11,6 +11,10 @@ BITRATES = (10_000, 20_000, 50_000, 100_000, 125_000, 250_000, 500_000, 800_000,
 # The cycle must leave the bus time for the answers to come back within the period: the TPDOs of
 # a SYNC are paired with it by arriving before the next one (hal.canopen.driver).
 MAX_BUS_LOAD = 0.6
+# Interpolated position: records (RPDOs, lower priority than SYNC and the TPDOs on a real bus) may
+# fill the bus to this share of a period while a motion's future goes out.
+MAX_RECORD_LOAD = 0.9
+MODES = ("auto", "ip", "csp")
 
 
 def cycle_bits(axes: int, gripper: bool) -> int:
@@ -21,6 +25,12 @@ def cycle_bits(axes: int, gripper: bool) -> int:
     return (
         nodes * co.frame_bits(6) + axes * co.frame_bits(7) + (1 if gripper else 0) * co.frame_bits(6) + co.frame_bits(1)
     )
+
+
+def ip_base_bits(axes: int, gripper: bool) -> int:
+    """One SYNC period in interpolated position mode without records: the axes' TPDOs (8 bytes: the
+    buffer's fill added), the gripper's RPDO and TPDO, the SYNC."""
+    return axes * co.frame_bits(8) + (co.frame_bits(6) + co.frame_bits(6) if gripper else 0) + co.frame_bits(1)
 
 
 @dataclass(frozen=True)
@@ -41,6 +51,8 @@ class CanopenSettings:
     reader_priority: int = 49  # SCHED_FIFO of the receive thread when permitted; 0: normal
     tty_baudrate: int = 115200  # slcan: the adapter's serial speed
     open_delay_s: float = 0.0  # slcan: wait after opening the port (2.0 for adapters that reset on open)
+    mode: str = "auto"  # auto: interpolated position where every axis offers it (0x6502), else CSP
+    ip_record_ticks: int = 4  # interpolated position: a record every this many SYNC periods (0x60C2)
 
     @classmethod
     def from_settings(cls, settings: dict, dof: int) -> CanopenSettings:
@@ -96,6 +108,13 @@ class CanopenSettings:
             )
         if not 2 <= self.sync_watchdog_periods <= 255:
             raise ValueError(f"hal.canopen.sync_watchdog_periods: expected 2..255, got {self.sync_watchdog_periods}")
+        if self.mode not in MODES:
+            raise ValueError(f"hal.canopen.mode: {self.mode!r} is not one of {', '.join(MODES)}")
+        if not 1 <= self.ip_record_ticks <= 12 or co.SYNC_COUNTER_MAX % self.ip_record_ticks:
+            raise ValueError(
+                f"hal.canopen.ip_record_ticks: expected 1..12 dividing the SYNC counter's 240, "
+                f"got {self.ip_record_ticks}"
+            )
         load = self.bus_load()
         if load > MAX_BUS_LOAD:
             raise ValueError(
@@ -103,6 +122,12 @@ class CanopenSettings:
                 f"(limit {100 * MAX_BUS_LOAD:.0f}%: {cycle_bits(len(self.node_ids), bool(self.gripper_node))} bits "
                 f"per SYNC period)"
             )
+
+    def ip_records_per_tick(self) -> int:
+        """Records per axis a tick may send (the nearest first) while the future goes out: what the
+        bus carries in MAX_RECORD_LOAD of a period beside the cycle's own frames, at least one."""
+        room = MAX_RECORD_LOAD * self.bitrate / self.rate_hz - ip_base_bits(len(self.node_ids), bool(self.gripper_node))
+        return max(1, int(room // (len(self.node_ids) * co.frame_bits(7))))
 
     def bus_load(self) -> float:
         """The cyclic frames' share of the bus, worst-case stuffing (heartbeats add < 1%)."""

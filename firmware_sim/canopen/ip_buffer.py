@@ -1,0 +1,126 @@
+"""The simulated arm's interpolated position mode buffer (CiA 402, 0x6060 = 7): the records the
+host's RPDOs bring, per axis, turned into the arm's rows on the drives' own clock.
+
+A record is one axis's target position (0x60C1 sub 1, counts) and the counter of the SYNC whose
+tick it belongs to (0x2004). Records lie on a grid of every `record_ticks`-th SYNC tick (0x60C2,
+the interpolation period, a multiple of the cycle 0x1006); the drives make rows one cycle apart
+from them (mk2spec.records: Catmull-Rom, exact on the paper's quadratic pieces). A record replaces
+its axis's records from its tick on (a positioned write into the ring, 0x60C4 sub 4), so a host
+sends only what is new, or the future again when it changes its mind. Records are staged as they
+arrive and committed at the next SYNC, as synchronous RPDOs are, so the axes' records of one burst
+take effect together. A record lost on the bus, alone between two that came, is bridged by the
+mean of its neighbours; more missing ends the rows there.
+
+The drives share one buffer clock (mk2spec.tick_clock, locked to SYNC) and one row buffer
+(mk2spec.row_buffer, in the model), as one multi-axis controller's axes do: the arm's rows advance
+on that clock when SYNC stalls, and a buffer that runs dry brakes the arm along its rows (UNDERRUN).
+Separate drives would each need the arm's brake law to do the same (docs/can.md).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from mk2spec import canopen as co
+from mk2spec.records import rows_from_records
+from mk2spec.tick_clock import TickClock
+
+
+class IpBuffer:
+    def __init__(self, axes: int, period_s: float, record_ticks: int, rad_per_count: np.ndarray):
+        if co.SYNC_COUNTER_MAX % record_ticks:
+            raise ValueError(f"ip buffer: {record_ticks} ticks a record does not divide the SYNC counter's 240")
+        self.axes, self.period_s, self.record_ticks = axes, period_s, record_ticks
+        self.rad_per_count = np.asarray(rad_per_count, dtype=float)
+        self.clock = TickClock(period_s, co.SYNC_COUNTER_MAX, offset=1)
+        self._records: list[dict[int, int]] = [{} for _ in range(axes)]
+        self._staged: list[list[tuple[int, int]]] = [[] for _ in range(axes)]
+        self._written_origin_s: float | None = None  # the clock's phase the rows held were written at
+        self.enabled = [False] * axes  # 0x60C4 sub 6 per axis: 1 takes records, 0 clears and refuses them
+        self.counters = {"records": 0, "records_late": 0, "records_beyond": 0, "records_off_grid": 0}
+
+    def clear(self, axis: int | None = None) -> None:
+        for a in range(self.axes) if axis is None else (axis,):
+            self._records[a].clear()
+            self._staged[a].clear()
+
+    def stage(self, axis: int, counter: int, counts: int) -> None:
+        """An RPDO's record (from the receive side): taken at the next SYNC."""
+        if self.enabled[axis]:
+            self._staged[axis].append((counter, counts))
+
+    def _tick(self, counter: int, now_s: float) -> int:
+        return self.clock.unwrap(counter, now_s, behind=co.IP_BEHIND_TICKS)
+
+    def commit(self, now_s: float, write_rows) -> None:
+        """At a SYNC: the staged records into the axes' rings, the rows they change to
+        `write_rows(first_stamp_s, step_s, rows)` on the drive's clock."""
+        if not self.clock.locked:
+            return
+        now = int(np.floor(self.clock.tick_at(now_s)))
+        r = self.record_ticks
+        changed = None
+        for axis, staged in enumerate(self._staged):
+            ring = self._records[axis]
+            for counter, counts in staged:
+                tick = self._tick(counter, now_s)
+                if tick % r:
+                    self.counters["records_off_grid"] += 1
+                elif tick > now + co.IP_AHEAD_TICKS:
+                    self.counters["records_beyond"] += 1
+                else:
+                    if ring and tick <= max(ring):  # a positioned write: the axis's future from here on
+                        for k in [k for k in ring if k >= tick]:
+                            del ring[k]
+                    ring[tick] = counts
+                    self.counters["records"] += 1
+                    changed = tick if changed is None else min(changed, tick)
+            staged.clear()
+            for k in [k for k in ring if k < now - 4 * r]:
+                del ring[k]
+        if changed is None:
+            return
+        # A record moves the Catmull-Rom segments up to two records before it; a clock whose phase
+        # moved (an earlier SYNC) moves every row held: then all of them from now on.
+        held = (now // r) * r
+        first = max(min(ring) for ring in self._records) if all(self._records) else changed
+        moved = self.clock.origin_s != self._written_origin_s
+        start = max(held if moved else changed - 2 * r, held, first)
+        self._written_origin_s = self.clock.origin_s
+        rows, before = self._arm_records(start)
+        if rows is not None:
+            q = rows * self.rad_per_count
+            prev = None if before is None else before * self.rad_per_count
+            write_rows(self.clock.time_of(start), self.period_s, rows_from_records(q, r * self.period_s, r, prev))
+
+    def _arm_records(self, start: int):
+        """The arm's records on the grid from `start` to where every axis has one (a single hole
+        bridged), and the record before `start` where every axis has it."""
+        r = self.record_ticks
+        columns = []
+        for ring in self._records:
+            if not ring:
+                return None, None
+            last, col, k = max(ring), [], start
+            while k <= last:
+                if k in ring:
+                    col.append(ring[k])
+                elif k - r in ring and k + r in ring:
+                    col.append((ring[k - r] + ring[k + r]) / 2.0)
+                else:
+                    break
+                k += r
+            columns.append(col)
+        n = min(len(col) for col in columns)
+        if n == 0:
+            return None, None
+        rows = np.array([col[:n] for col in columns], dtype=float).T
+        before = [ring.get(start - r) for ring in self._records]
+        return rows, None if any(b is None for b in before) else np.array(before, dtype=float)
+
+    def fill_records(self, now_s: float) -> int:
+        """Records held beyond now, the fewest of any axis (0x60C4 sub 2, 0x2003)."""
+        if not self.clock.locked or not all(self._records):
+            return 0
+        ahead = min(max(ring) for ring in self._records) - self.clock.tick_at(now_s)
+        return max(0, int(ahead // self.record_ticks))
