@@ -7,12 +7,14 @@ tick of the grid (every `record_ticks`-th tick, the drive's interpolation period
 fall on the grid become records, and a record replaces the drive's records from its tick on.
 Records wait here until the link has room for them (`take`: the nearest first), so a motion's
 start or a change of mind reaches the drive over a few ticks, the nearest part first, without a
-burst the bus cannot carry.
+burst the bus cannot carry. Records the drive holds already (a hold repeated every tick, a window
+that only slid on) are not sent again.
 
 At rest, the grid extends to the rows' ends: a whole window whose first row is at rest (a hold, a
 motion starting from rest) puts that row on the grid tick at or before it, and a window whose last
-row is at rest puts that row on the grid tick after it, so the drive's records reach where the arm
-stands still (a tail at rest, which its buffer holds). A change of mind while moving keeps the
+row is at rest puts that row on the two grid ticks after it, so the drive's records end where the
+arm stands still, the last two equal: a tail at rest, which its buffer holds (a motion's end falls
+between records; the difference of the last two is the tail's velocity). A change of mind while moving keeps the
 drive's record before it: the drive blends into the new rows over one interpolation period.
 """
 
@@ -30,11 +32,14 @@ class RecordQueue:
         self.record_ticks, self.step_ns, self.dof = record_ticks, step_ns, dof
         self._ticks: list[int] = []
         self._rows: list[np.ndarray] = []  # positions (rad), one per tick in _ticks
+        self._known: dict[int, np.ndarray] = {}  # what the drive holds once the queue is out
         self.replaced = 0  # records queued and replaced before they went out
 
     def clear(self) -> None:
+        """The drive's buffer was cleared: nothing is known to be there."""
         self._ticks.clear()
         self._rows.clear()
+        self._known.clear()
 
     def __len__(self) -> int:
         return len(self._ticks)
@@ -54,12 +59,30 @@ class RecordQueue:
         if whole and start != first and np.all(np.abs(rows[0, d : 2 * d]) < REST_RAD_S):
             ticks.insert(0, start - r)
             positions.insert(0, rows[0, :d])
-        end = first + n - 1
-        if (not ticks or ticks[-1] < end) and np.all(np.abs(rows[-1, d : 2 * d]) < REST_RAD_S):
-            ticks.append(ticks[-1] + r if ticks else start)
-            positions.append(rows[-1, :d])
-        if not ticks:
-            return
+        if np.all(np.abs(rows[-1, d : 2 * d]) < REST_RAD_S):
+            # The tail at rest: its position on the next two grid ticks, so the drive's last two
+            # records are equal and its last row at rest (its tangent is their difference).
+            for _ in range(2):
+                ticks.append(ticks[-1] + r if ticks else start)
+                positions.append(rows[-1, :d])
+        if ticks:
+            self._replace(ticks, positions, first)
+
+    def _replace(self, ticks: list[int], positions: list[np.ndarray], now: int) -> None:
+        """Queue the records from the first that the drive does not hold already; where the
+        drive holds more beyond the window's end, the window's last record cuts it there."""
+        known = self._known
+        skip = 0
+        while skip < len(ticks) and ticks[skip] in known and np.array_equal(known[ticks[skip]], positions[skip]):
+            skip += 1
+        if skip == len(ticks):
+            if max(known) <= ticks[-1]:
+                return  # nothing new (a hold, a window that only slid)
+            skip -= 1
+        ticks, positions = ticks[skip:], positions[skip:]
+        for k in [k for k in known if k >= ticks[0] or k < now - 8 * self.record_ticks]:
+            del known[k]
+        known.update(zip(ticks, positions, strict=True))
         keep = 0
         while keep < len(self._ticks) and self._ticks[keep] < ticks[0]:
             keep += 1
