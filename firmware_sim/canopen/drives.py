@@ -241,6 +241,8 @@ class SimulatedCanopenArm:
             self.ip = IpBuffer(len(self.axes), cycle, ticks, self.model.rad_per_count)
         self.ip.enabled[axis] = enabled
         self.ip.clear(axis)
+        if not enabled:
+            self.ip.restart_clock()  # the master starts its ticks again (its set-up): lock afresh
 
     def _ip_period_s(self) -> float:
         store = self.axes[0].node.data_store.get(co.IP_TIME_PERIOD, {})

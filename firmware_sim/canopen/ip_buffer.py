@@ -25,6 +25,8 @@ from mk2spec import canopen as co
 from mk2spec.records import rows_from_records
 from mk2spec.tick_clock import TickClock
 
+PHASE_RESTAMP_S = 20e-6  # the buffer's rows follow the clock's phase once it has moved this far
+
 
 class IpBuffer:
     def __init__(self, axes: int, period_s: float, record_ticks: int, rad_per_count: np.ndarray):
@@ -37,12 +39,20 @@ class IpBuffer:
         self._staged: list[list[tuple[int, int]]] = [[] for _ in range(axes)]
         self._written_origin_s: float | None = None  # the clock's phase the rows held were written at
         self.enabled = [False] * axes  # 0x60C4 sub 6 per axis: 1 takes records, 0 clears and refuses them
-        self.counters = {"records": 0, "records_late": 0, "records_beyond": 0, "records_off_grid": 0}
+        # A record's tick is read from its SYNC counter within [now - 40, now + 200) (mk2spec.canopen):
+        # one stamped further ahead reads as one far behind, and is refused as late.
+        self.counters = {"records": 0, "records_late": 0, "records_off_grid": 0}
 
     def clear(self, axis: int | None = None) -> None:
         for a in range(self.axes) if axis is None else (axis,):
             self._records[a].clear()
             self._staged[a].clear()
+
+    def restart_clock(self) -> None:
+        """The master's ticks start again (a cleared buffer: its set-up): the phase locks afresh on
+        the next SYNC, the rows are stamped on it."""
+        self.clock.reset()
+        self._written_origin_s = None
 
     def stage(self, axis: int, counter: int, counts: int) -> None:
         """An RPDO's record (from the receive side): taken at the next SYNC."""
@@ -66,8 +76,8 @@ class IpBuffer:
                 tick = self._tick(counter, now_s)
                 if tick % r:
                     self.counters["records_off_grid"] += 1
-                elif tick > now + co.IP_AHEAD_TICKS:
-                    self.counters["records_beyond"] += 1
+                elif tick < now - 2 * r:  # behind the segment the drive runs in: too late to use
+                    self.counters["records_late"] += 1
                 else:
                     if ring and tick <= max(ring):  # a positioned write: the axis's future from here on
                         for k in [k for k in ring if k >= tick]:
@@ -80,18 +90,23 @@ class IpBuffer:
                 del ring[k]
         if changed is None:
             return
-        # A record moves the Catmull-Rom segments up to two records before it; a clock whose phase
-        # moved (an earlier SYNC) moves every row held: then all of them from now on.
+        # A record moves the Catmull-Rom segments up to two records before it. The rows are stamped
+        # on the clock's phase as it was when they were first written, so each write lands on the
+        # rows held; a phase that has moved further (an earlier SYNC, the creep) moves every row:
+        # then all of them from now on, on the new phase.
         held = (now // r) * r
         first = max(min(ring) for ring in self._records) if all(self._records) else changed
-        moved = self.clock.origin_s != self._written_origin_s
+        origin = self._written_origin_s
+        moved = origin is None or abs(self.clock.origin_s - origin) > PHASE_RESTAMP_S
+        if moved:
+            origin = self._written_origin_s = self.clock.origin_s
         start = max(held if moved else changed - 2 * r, held, first)
-        self._written_origin_s = self.clock.origin_s
         rows, before = self._arm_records(start)
         if rows is not None:
             q = rows * self.rad_per_count
             prev = None if before is None else before * self.rad_per_count
-            write_rows(self.clock.time_of(start), self.period_s, rows_from_records(q, r * self.period_s, r, prev))
+            rows = rows_from_records(q, r * self.period_s, r, prev)
+            write_rows(origin + start * self.period_s, self.period_s, rows)
 
     def _arm_records(self, start: int):
         """The arm's records on the grid from `start` to where every axis has one (a single hole
