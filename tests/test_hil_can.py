@@ -12,6 +12,7 @@ import time
 import numpy as np
 import pytest
 
+from tests.support.cycle_time import check_cycle_time
 from tests.support.hogs import cpu_hogs
 from tests.support.processes import BIN, DaemonProcess, FirmwareProcess
 
@@ -24,13 +25,10 @@ class CanFirmware(FirmwareProcess):
 
 
 def _config(device, extra: str = "") -> str:
-    # The simulated drives are a Python process sharing two cores with pytest, pickd and its
-    # planner: the TPDO timeout and the drives' SYNC watchdog (12 periods, 48 ms, on the cart)
-    # are wider here (a loaded CI run once saw a drive's watchdog trip right after a reset).
-    return (
-        f'[hal]\nbackend = "canopen"\n[hal.canopen]\ninterface = "slcan"\nchannel = "{device}"\n'
-        f"reply_timeout_s = 0.3\nheartbeat_timeout_s = 0.3\nsync_watchdog_periods = 25\n{extra}"
-    )
+    # The shipped defaults: the drives run interpolated position mode (their buffer holds the
+    # future, so a late tick of this loaded machine does not reach them), the TPDO timeout and the
+    # heartbeat consumer time are the cart's.
+    return f'[hal]\nbackend = "canopen"\n[hal.canopen]\ninterface = "slcan"\nchannel = "{device}"\n{extra}'
 
 
 @contextlib.contextmanager
@@ -76,7 +74,7 @@ def test_the_pick_cycle_over_slcan_with_the_gripper_node_and_cpu_hogs(tmp_path):
         assert r.returncode == 0, r.stderr + d.log_path.read_text()[-3000:]
         cycle = json.loads(r.stdout)
     assert cycle["state"] == "done" and cycle["picked"] == 3, cycle
-    assert abs(cycle["measured_s"] / cycle["computed_s"] - 1) <= 0.03, cycle
+    assert check_cycle_time(cycle) is None, (check_cycle_time(cycle), cycle)
     assert all(f["outcome"] == "picked" for f in cycle["fruits"])
 
 

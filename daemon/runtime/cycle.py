@@ -338,6 +338,9 @@ class CycleRunner:
                 "measured_s": None if result is None else result.measured_s,
                 "settled_s": None if result is None else result.settled_s,
                 "start_latency_s": None if result is None else result.start_latency_s,
+                # where the arm stops (its via points and its end), each planned at the profile's settle
+                "stops": len(step.plan.trajectory.segments),
+                "planned_stop_s": step.plan.trajectory.settle_s,
             }
         )
         if result is not None:
