@@ -414,7 +414,11 @@ class CanopenHardware(LinkEvents, Hardware):
             self._check_alive(now)
         axes = self.axes
         counts = np.array([ax.position for ax in axes], dtype=np.int64)
-        t = max(ax.t for ax in axes)
+        # When the drives sampled: at the SYNC the newest TPDO answered (its 0x2002 counter names
+        # it), that SYNC's own tick; before the first tick, when the TPDOs came.
+        newest = max(ax.sync for ax in axes)
+        sent = self._target_motion.get(newest)
+        t = sent[0] * 1e-9 if sent is not None else max(ax.t for ax in axes)
         q = counts * self._rpc
         if self._prev is not None and t > self._prev[0]:
             self._velocity = (q - self._prev[1]) / (t - self._prev[0])
