@@ -175,10 +175,17 @@ class NodeSetup:
         )
 
     @staticmethod
-    def enable(entry: NodeLink, target: str = "OPERATION ENABLED") -> None:
-        """canopen's CiA 402 state machine, step by step to `target` (a FAULT via its reset)."""
-        try:
-            entry.node.state = target
-        except (RuntimeError, ValueError) as exc:
-            state = co.state_of(entry.statusword)
-            raise HardwareError(f"canopen: {entry.label} did not reach {target} ({exc}; it is {state})") from None
+    def enable(entry: NodeLink, target: str = "OPERATION ENABLED", attempts: int = 3) -> None:
+        """canopen's CiA 402 state machine, step by step to `target` (a FAULT via its reset). Its
+        wait for each step's statusword is 0.2 s: a drive slower than that once (a busy machine's
+        simulated drives, a node that just booted) is asked again, from the state it reached."""
+        for attempt in range(attempts):
+            try:
+                entry.node.state = target
+                return
+            except (RuntimeError, ValueError) as exc:
+                if "Timeout" not in str(exc) or attempt == attempts - 1:
+                    state = co.state_of(entry.statusword)
+                    raise HardwareError(
+                        f"canopen: {entry.label} did not reach {target} ({exc}; it is {state})"
+                    ) from None
