@@ -183,8 +183,8 @@ class NodeSetup:
             try:
                 entry.node.state = target
                 return
-            except (RuntimeError, ValueError) as exc:
-                if "Timeout" not in str(exc) or attempt == attempts - 1:
+            except (RuntimeError, ValueError) as exc:  # canopen: RuntimeError, a timeout; ValueError, refused
+                if isinstance(exc, ValueError) or attempt == attempts - 1:
                     state = co.state_of(entry.statusword)
                     raise HardwareError(
                         f"canopen: {entry.label} did not reach {target} ({exc}; it is {state})"
