@@ -54,6 +54,7 @@ CW_FOLLOW_BUFFER = co.CW_ENABLE_OPERATION | co.CW_ENABLE_IP
 # A tick this much later than the one before is the host's own stall: the liveness checks count
 # from the end of it (the receive thread stood still too, and must first read what came).
 HOST_STALL_PERIODS = 5
+SAMPLE_RING = 64  # the last SYNCs' TPDO positions, per axis: a state is one SYNC's sample of every axis
 
 # canopen's 402 helper warns, for every node, that the mode of operation is not in a PDO: it is set
 # once by SDO at set-up on purpose (a CSP drive never changes mode while it runs).
@@ -109,6 +110,9 @@ class CanopenHardware(LinkEvents, Hardware):
         self._records_per_tick = self.s.ip_records_per_tick()
         self._last_read_t: float | None = None
         self._listen_from = 0.0  # the end of the host's last stall: liveness counts from here
+        # written by the receive thread (one row per SYNC index, one column per axis), read by the tick
+        self._ring_counts = np.zeros((SAMPLE_RING, profile.dof), dtype=np.int64)
+        self._ring_index = np.full((SAMPLE_RING, profile.dof), -1, dtype=np.int64)
 
     def _label(self, node_id: int) -> str:
         if node_id in self.s.node_ids:
@@ -228,7 +232,7 @@ class CanopenHardware(LinkEvents, Hardware):
         self._keeper = None
 
     # --- set-up -------------------------------------------------------------------------------------
-    def _on_tpdo(self, entry: NodeLink):
+    def _on_tpdo(self, entry: NodeLink, axis: int | None):
         def on_tpdo(pdo) -> None:
             # Each TPDO decoded once, by the object dictionary's own types; canopen's 402 cache
             # (tpdo_values, which its state machine reads) is kept here instead of by its callback.
@@ -247,6 +251,10 @@ class CanopenHardware(LinkEvents, Hardware):
                 ((o3, n3, c_od),) = sample
                 index = self._index_of_counter.get(c_od.decode_raw(data[o3 : o3 + n3]))
             entry.sync = self._sync_index if index is None else index
+            if axis is not None and index is not None:
+                row = index % SAMPLE_RING
+                self._ring_counts[row, axis] = entry.position
+                self._ring_index[row, axis] = index
             entry.t = time.monotonic()
             self.counts["tpdos"] += 1
 
@@ -272,16 +280,16 @@ class CanopenHardware(LinkEvents, Hardware):
     def _build_network(self) -> None:
         self.network = canopen.Network(self.bus)
         self.axes = []
-        for node_id in self.s.node_ids:
-            self.axes.append(self._add_node(node_id, co.AXIS_EDS))
+        for axis, node_id in enumerate(self.s.node_ids):
+            self.axes.append(self._add_node(node_id, co.AXIS_EDS, axis))
         self.gripper_node = self._add_node(self.s.gripper_node, co.GRIPPER_EDS) if self.s.gripper_node else None
 
-    def _add_node(self, node_id: int, eds: str) -> NodeLink:
+    def _add_node(self, node_id: int, eds: str, axis: int | None = None) -> NodeLink:
         node = BaseNode402(node_id, co.eds_path(eds))
         node.sdo.RESPONSE_TIMEOUT = self.s.sdo_timeout_s
         self.network.add_node(node)
         entry = NodeLink(node, self._label(node_id))
-        node.tpdo[1].add_callback(self._on_tpdo(entry))
+        node.tpdo[1].add_callback(self._on_tpdo(entry, axis))
         self.network.subscribe(0x700 + node_id, self._on_heartbeat(entry))
         node.emcy.add_callback(self._on_emcy(node_id))
         return entry
@@ -413,11 +421,15 @@ class CanopenHardware(LinkEvents, Hardware):
                 self._diagnose([])  # a node's own EMCY names the fault before any silence it causes
             self._check_alive(now)
         axes = self.axes
-        counts = np.array([ax.position for ax in axes], dtype=np.int64)
-        # When the drives sampled: at the SYNC the newest TPDO answered (its 0x2002 counter names
-        # it), that SYNC's own tick; before the first tick, when the TPDOs came.
-        newest = max(ax.sync for ax in axes)
-        sent = self._target_motion.get(newest)
+        # One SYNC's sample of every axis (read mid-burst, some axes' TPDOs are of the newest SYNC
+        # and others of the one before), at that SYNC's tick: the drives sample at the SYNC, and
+        # its 0x2002 counter names it. Without one (the first SYNCs), the newest of each axis.
+        index = self._complete_sample(max(ax.sync for ax in axes))
+        if index is not None:
+            counts = self._ring_counts[index % SAMPLE_RING].copy()
+        else:
+            counts = np.array([ax.position for ax in axes], dtype=np.int64)
+        sent = self._target_motion.get(index) if index is not None else None
         t = sent[0] * 1e-9 if sent is not None else max(ax.t for ax in axes)
         q = counts * self._rpc
         if self._prev is not None and t > self._prev[0]:
@@ -426,15 +438,15 @@ class CanopenHardware(LinkEvents, Hardware):
             self._prev = (t, q)
         if self._streaming and (self._emcy or not all(ax.statusword & 0x6F == 0x27 for ax in axes)):
             self._diagnose([ax for ax in axes if ax.statusword & 0x6F != 0x27])  # 0x27: OPERATION ENABLED
-        # Each axis against what it followed at the SYNC its own TPDO answered: read mid-burst, some
-        # axes' TPDOs may be of the newest SYNC and others of the one before.
-        refs = {}
-        for ax in axes:
-            if ax.sync not in refs:
-                refs[ax.sync] = self._reference(ax.sync)
-        ref = None
-        if all(r is not None for r in refs.values()):
-            ref = np.array([refs[ax.sync][j] for j, ax in enumerate(axes)]) if len(refs) > 1 else refs[axes[0].sync]
+        # Against what the drives followed at the SYNC the sample answers; without one, each axis
+        # against what it followed at the SYNC its own TPDO answered.
+        if index is not None:
+            ref = self._reference(index)
+        else:
+            refs = {ax.sync: self._reference(ax.sync) for ax in axes}
+            ref = None
+            if all(r is not None for r in refs.values()):
+                ref = np.array([refs[ax.sync][j] for j, ax in enumerate(axes)])
         last = self._targets.get(self._sync_index, counts)
         speed = float(np.max(np.abs(self._velocity) / self._rpc))
         in_position = (
@@ -451,6 +463,13 @@ class CanopenHardware(LinkEvents, Hardware):
             (),
             ref,
         )
+
+    def _complete_sample(self, newest: int) -> int | None:
+        """The newest SYNC index, from `newest` back over a few, that every axis's TPDO answered."""
+        for index in range(newest, max(newest - 8, -1), -1):
+            if (self._ring_index[index % SAMPLE_RING] == index).all():
+                return index
+        return None
 
     def _reference(self, index: int) -> np.ndarray | None:
         """What the drives followed at SYNC `index`, to compare its TPDOs' positions with: the
