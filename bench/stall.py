@@ -125,7 +125,7 @@ def one_run(d: DaemonProcess, stall_s: float, rng: random.Random, idle: bool) ->
         out["record"] = result.get("record")
         if st["state"] == "FAULT":
             deadline = time.monotonic() + 10.0  # a stop along the path may take a while to rest
-            while (reply := c.request("reset"))["ok"] is not True and time.monotonic() < deadline:
+            while c.request("reset")["ok"] is not True and time.monotonic() < deadline:
                 time.sleep(0.2)
             _wait_idle(c)
         c.call("home")

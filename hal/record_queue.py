@@ -1,5 +1,5 @@
 """The host's side of a drive's interpolated position buffer that takes position records on a grid
-of ticks (CiA 402 IP mode: hal.canopen; the drive's side: firmware_sim.canopen.ip_buffer).
+of ticks (CiA 402 IP mode: hal.canopen; the drive's side: firmware_sim.record_ring).
 
 Each tick's command is a window of rows one tick apart (hal.base.JointCommand); `RowFeed` says from
 which tick the drive's rows must be replaced and with what. A record is the joints' positions at a

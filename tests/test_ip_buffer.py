@@ -1,6 +1,6 @@
 """Interpolated position mode's pieces, pure: position records to rows (mk2spec.records), the
 drive's clock locked to the host's ticks (mk2spec.tick_clock), the host's record queue
-(hal.record_queue) and the simulated drives' ring of records (firmware_sim.canopen.ip_buffer)."""
+(hal.record_queue) and the simulated drives' ring of records (firmware_sim.record_ring)."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import math
 import numpy as np
 import pytest
 
-from firmware_sim.canopen.ip_buffer import IpBuffer
+from firmware_sim.record_ring import RecordRing
 from hal.record_queue import RecordQueue
 from hal.row_feed import RowUpdate
 from mk2spec import canopen as co
@@ -128,7 +128,7 @@ def test_a_hold_repeated_every_tick_is_not_sent_again_and_a_shorter_window_cuts_
 
 def test_the_drives_ring_turns_records_into_rows_replaces_from_a_record_and_bridges_one_hole():
     rpc = np.array([1e-4, 1e-4])
-    b = IpBuffer(2, 0.004, 4, rpc)
+    b = RecordRing(2, 0.004, 4, rpc)
     b.enabled = [True, True]
     written = []
     b.clock.on_tick(1, 100.0)  # tick 0 at t = 100 s
@@ -160,11 +160,11 @@ def test_the_drives_ring_turns_records_into_rows_replaces_from_a_record_and_brid
 
 
 def test_records_of_an_axis_whose_buffer_is_cleared_are_refused():
-    b = IpBuffer(1, 0.004, 4, np.array([1e-4]))
+    b = RecordRing(1, 0.004, 4, np.array([1e-4]))
     b.clock.on_tick(1, 0.0)
     b.stage(0, 1, 5)  # not enabled (0x60C4 sub 6 = 0): refused
     b.commit(0.0, lambda *a: pytest.fail("no rows from a cleared buffer"))
     assert b.fill_records(0.0) == 0
     with pytest.raises(ValueError, match="does not divide the SYNC counter's 240"):
-        IpBuffer(1, 0.004, 7, np.array([1e-4]))
+        RecordRing(1, 0.004, 7, np.array([1e-4]))
     assert co.IP_AHEAD_TICKS + co.IP_BEHIND_TICKS == co.SYNC_COUNTER_MAX and math.isclose(H, 4 * 0.004)

@@ -38,8 +38,8 @@ import canopen
 import numpy as np
 
 from firmware_sim.canopen.faults import CanFault
-from firmware_sim.canopen.ip_buffer import IpBuffer
 from firmware_sim.canopen.nodes import AxisDrive, GripperDrive, _Drive
+from firmware_sim.record_ring import RecordRing
 from firmware_sim.stream import SlotSchedule, StreamInterpolator
 from mk2spec import canopen as co
 from mk2spec.model import FAULT_UNDERRUN, MOVING_RAD_S, Mk2Model, SimParams
@@ -89,7 +89,7 @@ class SimulatedCanopenArm:
             raise ValueError(f"canopen sim: {len(node_ids)} axis node ids for a {profile.dof}-axis profile")
         self.lock = threading.RLock()
         self.ip_supported = ip_supported  # 0x6502 bit 6: off, the drives offer CSP alone
-        self.ip: IpBuffer | None = None  # the interpolated position mode buffer, from its first enable
+        self.ip: RecordRing | None = None  # the interpolated position mode buffer, from its first enable
         self._ip_was_active = False
         self._underrun_told = False
         self.model = Mk2Model(profile, params)
@@ -238,7 +238,7 @@ class SimulatedCanopenArm:
         record_s = self._ip_period_s()
         ticks = max(1, round(record_s / cycle))
         if self.ip is None or abs(self.ip.period_s - cycle) > 1e-9 or self.ip.record_ticks != ticks:
-            self.ip = IpBuffer(len(self.axes), cycle, ticks, self.model.rad_per_count)
+            self.ip = RecordRing(len(self.axes), cycle, ticks, self.model.rad_per_count)
         self.ip.enabled[axis] = enabled
         self.ip.clear(axis)
         if not enabled:

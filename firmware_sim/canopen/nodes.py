@@ -1,5 +1,5 @@
 """The simulated arm's nodes: a CiA 402 servo drive per axis, in interpolated position mode (0x6060
-= 7, its buffer in firmware_sim.canopen.ip_buffer) or cyclic synchronous position (8), and the
+= 7, its buffer in firmware_sim.record_ring) or cyclic synchronous position (8), and the
 gripper's finger drive in profile position mode (1). Each is a canopen LocalNode (object dictionary
 from the shipped EDS, SDO server, NMT slave with its heartbeat producer, EMCY producer) over the arm
 they belong to (firmware_sim.canopen.drives), which holds the one physics model and the clock.
@@ -192,7 +192,7 @@ class _Drive:
 
 class AxisDrive(_Drive):
     """One MK2 joint behind a CiA 402 drive: interpolated position mode (its records into the arm's
-    buffer, firmware_sim.canopen.ip_buffer) where the arm offers it, else cyclic synchronous."""
+    buffer, firmware_sim.record_ring) where the arm offers it, else cyclic synchronous."""
 
     def __init__(self, arm: SimulatedCanopenArm, joint: int, node_id: int):
         super().__init__(arm, node_id)

@@ -1,20 +1,21 @@
-"""The simulated arm's interpolated position mode buffer (CiA 402, 0x6060 = 7): the records the
-host's RPDOs bring, per axis, turned into the arm's rows on the drives' own clock.
+"""A simulated controller's ring of position records, turned into the arm's rows on its own clock:
+the CANopen drives' interpolated position mode (CiA 402, 0x6060 = 7: firmware_sim.canopen) and the
+serial controller's buffered stream (docs/mk2-protocol.md, "Buffered stream").
 
-A record is one axis's target position (0x60C1 sub 1, counts) and the counter of the SYNC whose
-tick it belongs to (0x2004). Records lie on a grid of every `record_ticks`-th SYNC tick (0x60C2,
-the interpolation period, a multiple of the cycle 0x1006); the drives make rows one cycle apart
-from them (mk2spec.records: Catmull-Rom, exact on the paper's quadratic pieces). A record replaces
-its axis's records from its tick on (a positioned write into the ring, 0x60C4 sub 4), so a host
-sends only what is new, or the future again when it changes its mind. Records are staged as they
-arrive and committed at the next SYNC, as synchronous RPDOs are, so the axes' records of one burst
-take effect together. A record lost on the bus, alone between two that came, is bridged by the
-mean of its neighbours; more missing ends the rows there.
+A record is one axis's position (counts) and the counter of the host's tick it belongs to (a SYNC
+counter 1..240 on CAN: 0x60C1 sub 1 and 0x2004; a frame's tick mod 256 on the serial line).
+Records lie on a grid of every `record_ticks`-th tick (0x60C2, the interpolation period); the
+controller makes rows one tick apart from them (mk2spec.records: Catmull-Rom, exact on the paper's
+quadratic pieces). A record replaces its axis's records from its tick on (a positioned write into
+the ring, 0x60C4 sub 4), so a host sends only what is new, or the future again when it changes its
+mind. Records are staged as they arrive and committed at the next tick, as synchronous RPDOs are,
+so the axes' records of one burst take effect together. A record lost on the way, alone between two
+that came, is bridged by the mean of its neighbours; more missing ends the rows there.
 
-The drives share one buffer clock (mk2spec.tick_clock, locked to SYNC) and one row buffer
-(mk2spec.row_buffer, in the model), as one multi-axis controller's axes do: the arm's rows advance
-on that clock when SYNC stalls, and a buffer that runs dry brakes the arm along its rows (UNDERRUN).
-Separate drives would each need the arm's brake law to do the same (docs/can.md).
+The axes share one clock (mk2spec.tick_clock, locked to the host's ticks) and one row buffer
+(mk2spec.row_buffer, in the model), as one multi-axis controller's do: the arm's rows advance on
+that clock when the host stalls, and a buffer that runs dry brakes the arm along its rows
+(UNDERRUN). Separate CAN drives would each need the arm's brake law to do the same (docs/can.md).
 """
 
 from __future__ import annotations
@@ -28,19 +29,31 @@ from mk2spec.tick_clock import TickClock
 PHASE_RESTAMP_S = 20e-6  # the buffer's rows follow the clock's phase once it has moved this far
 
 
-class IpBuffer:
-    def __init__(self, axes: int, period_s: float, record_ticks: int, rad_per_count: np.ndarray):
-        if co.SYNC_COUNTER_MAX % record_ticks:
-            raise ValueError(f"ip buffer: {record_ticks} ticks a record does not divide the SYNC counter's 240")
+class RecordRing:
+    def __init__(
+        self,
+        axes: int,
+        period_s: float,
+        record_ticks: int,
+        rad_per_count: np.ndarray,
+        modulus: int = co.SYNC_COUNTER_MAX,
+        offset: int = 1,
+        behind: int = co.IP_BEHIND_TICKS,
+    ):
+        """`modulus`, `offset`: how the host's counter names a tick (a SYNC counter: 240, from 1);
+        a record's tick is read within [now - behind, now - behind + modulus)."""
+        if modulus % record_ticks:
+            raise ValueError(f"record ring: {record_ticks} ticks a record does not divide the counter's {modulus}")
         self.axes, self.period_s, self.record_ticks = axes, period_s, record_ticks
+        self.behind = behind
         self.rad_per_count = np.asarray(rad_per_count, dtype=float)
-        self.clock = TickClock(period_s, co.SYNC_COUNTER_MAX, offset=1)
+        self.clock = TickClock(period_s, modulus, offset=offset)
         self._records: list[dict[int, int]] = [{} for _ in range(axes)]
         self._staged: list[list[tuple[int, int]]] = [[] for _ in range(axes)]
         self._written_origin_s: float | None = None  # the clock's phase the rows held were written at
         self.enabled = [False] * axes  # 0x60C4 sub 6 per axis: 1 takes records, 0 clears and refuses them
-        # A record's tick is read from its SYNC counter within [now - 40, now + 200) (mk2spec.canopen):
-        # one stamped further ahead reads as one far behind, and is refused as late.
+        # A record's tick is read from its counter within [now - behind, now - behind + modulus): one
+        # stamped further ahead reads as one far behind, and is refused as late.
         self.counters = {"records": 0, "records_late": 0, "records_off_grid": 0}
 
     def clear(self, axis: int | None = None) -> None:
@@ -60,7 +73,7 @@ class IpBuffer:
             self._staged[axis].append((counter, counts))
 
     def _tick(self, counter: int, now_s: float) -> int:
-        return self.clock.unwrap(counter, now_s, behind=co.IP_BEHIND_TICKS)
+        return self.clock.unwrap(counter, now_s, behind=self.behind)
 
     def commit(self, now_s: float, write_rows) -> None:
         """At a SYNC: the staged records into the axes' rings, the rows they change to
