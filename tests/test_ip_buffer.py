@@ -165,6 +165,6 @@ def test_records_of_an_axis_whose_buffer_is_cleared_are_refused():
     b.stage(0, 1, 5)  # not enabled (0x60C4 sub 6 = 0): refused
     b.commit(0.0, lambda *a: pytest.fail("no rows from a cleared buffer"))
     assert b.fill_records(0.0) == 0
-    with pytest.raises(ValueError, match="does not divide the SYNC counter's 240"):
+    with pytest.raises(ValueError, match="7 ticks a record does not divide the counter's 240"):
         RecordRing(1, 0.004, 7, np.array([1e-4]))
     assert co.IP_AHEAD_TICKS + co.IP_BEHIND_TICKS == co.SYNC_COUNTER_MAX and math.isclose(H, 4 * 0.004)
