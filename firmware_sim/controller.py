@@ -19,7 +19,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from firmware_sim.program import MotionQueue
+from firmware_sim.record_ring import RecordRing
 from firmware_sim.stream import SlotSchedule, StreamInterpolator
+from mk2spec import buffered_stream as bs
 from mk2spec import protocol as wire
 from mk2spec.model import FAULT_WATCHDOG, Mk2Model, SimParams
 from mk2spec.robot.profile import RobotProfile
@@ -85,6 +87,7 @@ class Mk2Controller:
         self.servo = True
         self.homed = False
         self.stream: StreamInterpolator | None = None
+        self.ring: RecordRing | None = None  # the buffered stream's records (STREAM rate BUFFER n)
         self.last_seq: int | None = None
         self.stream_started_s: float | None = None
         self._out: list[tuple[float, bytes]] = []  # (release time, bytes)
@@ -214,15 +217,47 @@ class Mk2Controller:
         return bits, code
 
     def _line(self, line: bytes, now_s: float) -> None:
+        if self.mode == "stream" and self.ring is not None:
+            msg = bs.parse_buffered_host_line(line)
+            if msg is not None:
+                self._buffered_line(msg, now_s)
+                return
         msg = wire.parse_host_line(line)
         if self.mode == "stream":
             self._stream_line(msg, now_s)
         else:
             self._command(msg, line, now_s)
 
+    def _buffered_line(self, msg, now_s: float) -> None:
+        """The buffered stream (mk2spec.buffered_stream): records staged, committed at the next tick
+        frame, which locks the controller's clock and asks for the state sampled at its tick."""
+        ring, m = self.ring, self.model
+        t = self._model_time(now_s)
+        if isinstance(msg, bs.RecordFrame):
+            self.counters.frames += 1
+            for axis, c in enumerate(msg.counts):
+                ring.stage(axis, msg.tick, c)
+            return
+        if isinstance(msg, wire.Garbled):
+            self.counters.bad_frames += 1  # never executed; the host sends its window again
+            self._emit(now_s, wire.Nak(self.last_seq if self.last_seq is not None else 0).encode(), frame=True)
+            return
+        self.counters.frames += 1
+        if self.last_seq is not None and (msg.tick - self.last_seq) & 0xFF > 1:
+            self.counters.sequence_gaps += 1
+        self.last_seq = msg.tick
+        tick = ring.clock.on_tick(msg.tick, t)
+        if self.servo:
+            ring.commit(t, m.write_rows)
+        lag = max(0.0, t - ring.clock.time_of(tick))  # read late (this process not scheduled): the tick's sample
+        counts = tuple(int(c) for c in m.counts_at(m.t - lag))
+        bits, code = self._status()
+        state = bs.BufferedState(msg.tick, counts, bits, code, m.gripper.code, ring.fill_records(t))
+        self._emit(now_s, state.encode(), frame=True)
+
     def _stream_line(self, msg, now_s: float) -> None:
         if isinstance(msg, wire.ExitStream):
-            self.mode, self.stream = "program", None
+            self.mode, self.stream, self.ring = "program", None, None
             self.model.set_setpoint(self.model.counts * self.model.rad_per_count, stamp_s=self._model_time(now_s))
             self._reply(now_s, "Done.")
             return
@@ -338,6 +373,16 @@ class Mk2Controller:
             if not self.homed:
                 self._reply(now_s, "*** NOT HOMED")
                 return
+            self.ring = None
+            if len(args) >= 3 and args[1].upper() == "BUFFER":
+                ticks = int(args[2]) if args[2].isdigit() else 0
+                if not 1 <= ticks <= 16 or bs.TICK_MODULUS % ticks:
+                    self._reply(now_s, "*** BAD BUFFER (records every 1 to 16 ticks, dividing 256)")
+                    return
+                m = self.model
+                self.ring = RecordRing(m.profile.dof, 1.0 / rate, ticks, m.rad_per_count, bs.TICK_MODULUS, 0, 40)
+                self.ring.enabled = [True] * m.profile.dof
+                m.set_setpoint(m.counts * m.rad_per_count, stamp_s=self._model_time(now_s))  # hold until rows come
             self.stream = StreamInterpolator(1.0 / rate)
             self.mode, self.last_seq, self.stream_started_s = "stream", None, now_s
             self.slots = SlotSchedule(1.0 / rate)

@@ -52,6 +52,7 @@ FAULTS = {
     5: "HOST_ERROR",
     6: "CONTROL DISABLED",
     7: "LATE POINT",  # a streamed motion reached a point not yet on the controller
+    8: "UNDERRUN",  # the buffered stream ran dry while moving: stopped along its rows' path
 }
 FAULT_LATE_POINT = FAULTS[7]
 FAULT_CODES = {v: k for k, v in FAULTS.items() if v}
@@ -272,6 +273,7 @@ class LineKind(StrEnum):
     STATE_FRAME = "state frame"
     NAK = "nak"
     SETPOINT_FRAME = "setpoint frame"
+    BUFFERED_FRAME = "buffered stream frame"  # mk2spec.buffered_stream
     COMMAND = "command"
     UNKNOWN = "unknown"
 

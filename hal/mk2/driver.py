@@ -437,7 +437,8 @@ class Mk2SerialHardware(LinkEvents, Hardware):
             raise HardwareError(f"mk2: unreadable LISTPV POSITION reply {reply!r}") from None
         if len(counts) != self.profile.dof:
             raise HardwareError(f"mk2: LISTPV POSITION gave {len(counts)} axes, the profile has {self.profile.dof}")
-        self.command(f"STREAM {self.rate_hz:g}")
+        self.command(self._stream_command())
+        self._stream_started()
         self._streaming = True
         self._state = wire.StateFrame(-1, counts, wire.ST_SERVO_ON | wire.ST_HOMED | wire.ST_IN_POSITION, 0)
         self._last_state_seq = None
@@ -449,6 +450,13 @@ class Mk2SerialHardware(LinkEvents, Hardware):
         self._state_t = time.monotonic()
         self._unanswered_since = None
         self._hand_input_to_tick()
+
+    def _stream_command(self) -> str:
+        """The command that starts the stream (the buffered stream's asks for its buffer)."""
+        return f"STREAM {self.rate_hz:g}"
+
+    def _stream_started(self) -> None:
+        """The controller streams from a clean start: what the host knew of it is void."""
 
     # --- lifecycle hooks ------------------------------------------------------------------------
     def _on_configure(self) -> None:

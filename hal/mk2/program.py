@@ -33,6 +33,7 @@ from hal.base import (
     JointState,
     LifecycleError,
 )
+from hal.mk2.buffered import Mk2BufferedStream
 from hal.mk2.clock import ControllerClock, FrameVelocity
 from hal.mk2.driver import ControllerRefused, Mk2SerialHardware
 from hal.mk2.follow import Frame, ProgramFollower
@@ -731,9 +732,13 @@ class Mk2ProgramHardware(Mk2SerialHardware):
 def open_mk2(profile, mode: str = "stream", **settings):
     """The HAL backend "mk2": `hal.mk2.mode` picks stream or program mode; a setting that mode
     does not know is an error that names it and the known ones."""
-    classes = {"stream": (Mk2SerialHardware,), "program": (Mk2ProgramHardware, Mk2SerialHardware)}
+    buffered = mode == "stream" and settings.get("buffer", True)
+    stream = (Mk2BufferedStream, Mk2SerialHardware) if buffered else (Mk2SerialHardware, Mk2BufferedStream)
+    classes = {"stream": stream, "program": (Mk2ProgramHardware, Mk2SerialHardware)}
     if mode not in classes:
         raise ValueError(f"hal.mk2.mode: {mode!r} is not 'stream' or 'program'")
+    if mode == "stream" and not buffered:
+        settings = {k: v for k, v in settings.items() if k not in ("buffer", "record_ticks")}
     known = {
         name
         for cls in classes[mode]

@@ -1,0 +1,128 @@
+"""The MK2 stream's buffered form (docs/mk2-protocol.md, "Buffered stream"): the controller holds
+the future the host sent and runs it on its own clock, so a host stall within it never reaches the
+arm. Frames, as the plain stream's: ASCII, fixed length, checksum = XOR of the bytes before '*'.
+
+    host -> controller   T qq *hh \\r                        7 bytes: the host's tick qq (mod 256)
+    host -> controller   B qq pppppp x5 *hh \\r              37 bytes: a record, the axes' counts at tick qq
+    controller -> host   W qq pppppp x5 ss ff gg ll *hh \\r\\n 46 bytes: the state at tick qq, and the
+                                                            records ll (hex) held beyond it
+
+Started by `STREAM <rate_hz> BUFFER <record_ticks>`: records lie on every record_ticks-th tick of
+the host's numbering; a record replaces the controller's records from its tick on. A tick frame is
+the clock (the controller locks its own to them, mk2spec.tick_clock) and asks for the state,
+sampled at the tick; G (gripper) and X (leave) are the plain stream's, and a line refused for its
+checksum is answered N with the last tick heard (the host then sends its window again).
+Everything here is pure: bytes in, values out; the parser never raises.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+
+from mk2spec.protocol import AXES, COUNT_MAX, COUNT_MIN, Garbled, LineKind, _signed, _xor_bytes
+
+_KIND = LineKind.BUFFERED_FRAME
+
+TICK_BYTES = 1 + 2 + 3 + 1  # 7
+RECORD_BYTES = 1 + 2 + 6 * AXES + 3 + 1  # 37
+BUFFERED_STATE_BYTES = 1 + 2 + 6 * AXES + 2 + 2 + 2 + 2 + 3 + 2  # 46
+TICK_MODULUS = 256  # a frame's tick: two hex digits
+FILL_MAX = 0xFF
+
+_RECORD = re.compile(rb"B([0-9A-F]{2})([0-9A-F]{30})\*([0-9A-F]{2})")
+_TICK = re.compile(rb"T([0-9A-F]{2})\*([0-9A-F]{2})")
+_STATE = re.compile(rb"W([0-9A-F]{2})([0-9A-F]{30})([0-9A-F]{2})([0-9A-F]{2})([0-9A-F]{2})([0-9A-F]{2})\*([0-9A-F]{2})")
+
+
+def _counts_hex(counts) -> bytes:
+    if len(counts) != AXES or min(counts) < COUNT_MIN or max(counts) > COUNT_MAX:
+        raise ValueError(f"buffered stream: {AXES} counts within 24 bits expected, got {counts!r}")
+    return b"%06X" * AXES % tuple(int(c) & 0xFFFFFF for c in counts)
+
+
+def _counts(field: bytes) -> tuple[int, ...]:
+    v = int(field, 16)
+    return tuple(_signed(v >> (24 * (AXES - 1 - i)) & 0xFFFFFF) for i in range(AXES))
+
+
+def _framed(raw: bytes, end: bytes) -> bytes:
+    return raw + b"*%02X" % _xor_bytes(raw) + end
+
+
+@dataclass(frozen=True)
+class TickFrame:
+    tick: int
+
+    def encode(self) -> bytes:
+        return _framed(b"T%02X" % (self.tick & 0xFF), b"\r")
+
+
+@dataclass(frozen=True)
+class RecordFrame:
+    tick: int
+    counts: tuple[int, ...]
+
+    def encode(self) -> bytes:
+        return _framed(b"B%02X" % (self.tick & 0xFF) + _counts_hex(self.counts), b"\r")
+
+
+@dataclass(frozen=True)
+class BufferedState:
+    tick: int
+    counts: tuple[int, ...]
+    status: int
+    fault: int
+    gripper: int
+    fill_records: int
+
+    def encode(self) -> bytes:
+        tail = b"%02X%02X%02X%02X" % (
+            self.status & 0xFF,
+            self.fault & 0xFF,
+            self.gripper & 0xFF,
+            min(self.fill_records, FILL_MAX),
+        )
+        return _framed(b"W%02X" % (self.tick & 0xFF) + _counts_hex(self.counts) + tail, b"\r\n")
+
+
+def parse_buffered_host_line(line: bytes) -> TickFrame | RecordFrame | Garbled | None:
+    """A tick or record frame (without its CR); None: not one of them (the plain stream's parser
+    takes it); Garbled: one of them whose checksum or length fails."""
+    head = line[:1]
+    if head not in (b"T", b"B") or b" " in line:
+        return None
+    if head == b"T" and (m := _TICK.fullmatch(line)) is not None:
+        if _xor_bytes(line[:-3]) == int(m[2], 16):
+            return TickFrame(int(m[1], 16))
+        return Garbled("tick frame: bad checksum", line, _KIND, True)
+    if head == b"B" and (m := _RECORD.fullmatch(line)) is not None:
+        if _xor_bytes(line[:-3]) == int(m[3], 16):
+            return RecordFrame(int(m[1], 16), _counts(m[2]))
+        return Garbled("record frame: bad checksum", line, _KIND, True)
+    if head == b"B" and len(line) == RECORD_BYTES - 1 or head == b"T" and len(line) == TICK_BYTES - 1:
+        return Garbled(f"{'record' if head == b'B' else 'tick'} frame: malformed", line, _KIND, True)
+    return None
+
+
+def parse_buffered_state(line: bytes) -> BufferedState | Garbled | None:
+    """A W frame (without its CR LF); None: not one."""
+    if line[:1] != b"W":
+        return None
+    m = _STATE.fullmatch(line)
+    if m is None:
+        return Garbled(f"buffered state: frame of {len(line)} bytes", line, _KIND)
+    if _xor_bytes(line[:-3]) != int(m[7], 16):
+        return Garbled("buffered state: bad checksum", line, _KIND, True)
+    return BufferedState(int(m[1], 16), _counts(m[2]), int(m[3], 16), int(m[4], 16), int(m[5], 16), int(m[6], 16))
+
+
+def records_per_tick(baud: int, rate_hz: float, share: float = 0.85) -> int:
+    """Records a tick may send beside its tick frame within `share` of the uplink (at least one)."""
+    room = share * baud / 10.0 / rate_hz - TICK_BYTES
+    return max(1, int(room // RECORD_BYTES))
+
+
+def max_buffered_rate_hz(baud: int, utilisation: float = 0.8) -> float:
+    """The highest tick rate whose state frames fill at most `utilisation` of the downlink."""
+    return baud / 10.0 * utilisation / BUFFERED_STATE_BYTES
