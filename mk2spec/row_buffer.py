@@ -140,8 +140,15 @@ class RowBuffer:
         it). Starts the UNDERRUN brake when the rows left are fewer than a stop needs."""
         if not self.braking:
             k = self._index(now_s)
-            # a row early: the brake begins while sigma' = 1 is still within reach of the rows left
-            if self._room2[min(k + 1, len(self._room2) - 1)] < 1.0 and now_s >= self.t0_s:
+            # The room left from now (room2 at this row less what the part of it already run gave):
+            # the brake begins while sigma' = 1 is still within reach of the rows left. (Judged a
+            # row early instead, a moving tail one row ahead was a stop even from a crawl: a
+            # motion's first record, 2 ticks ahead on a line that carries one a tick, was UNDERRUN.)
+            room = self._room2[k]
+            if room < np.inf and k + 1 < len(self._room2):
+                passed = min(max((now_s - (self.t0_s + k * self.step_s)) / self.step_s, 0.0), 1.0)
+                room -= passed * (room - self._room2[k + 1])
+            if room < 1.0 and now_s >= self.t0_s:
                 self.braking, self._sigma_s, self._sigma_rate = True, now_s - dt_s, 1.0
             else:
                 return self._at(now_s, 1.0, 0.0)
