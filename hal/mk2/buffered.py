@@ -44,6 +44,7 @@ class Mk2BufferedStream(Mk2SerialHardware):
         self._records = RecordQueue(record_ticks, int(round(1e9 / self.rate_hz)), profile.dof)
         self._records_per_tick = bs.records_per_tick(self.baud, self.rate_hz)
         self._fill_records = 0
+        self._tick_stamps: dict[int, int] = {}  # a tick's number mod 256 -> its stamp (ns)
 
     def _check_rate(self) -> None:
         limit = bs.max_buffered_rate_hz(self.baud)
@@ -78,6 +79,8 @@ class Mk2BufferedStream(Mk2SerialHardware):
             self._feed_rows.forget()
             self._records.clear()
         super()._dispatch(msg)
+        if isinstance(msg, wire.StateFrame) and (stamp := self._tick_stamps.get(msg.seq)) is not None:
+            self._state_t = stamp * 1e-9  # sampled at its tick (the controller's clock is locked to them)
 
     def _on_write(self, cmd: JointCommand) -> None:
         if self._stamp0_ns is None:
@@ -97,6 +100,7 @@ class Mk2BufferedStream(Mk2SerialHardware):
         # tick's own row (the pair (position, this seq) makes the plain stream's lookup of "the
         # setpoint before" land on it).
         self._sent[seq] = (cmd.position_rad, seq)
+        self._tick_stamps[seq] = cmd.stamp_ns
         if self._last_sent_seq is not None:
             if ((seq - self._last_sent_seq) & 0xFF) > 1:
                 self.counts["skipped_ticks"] += ((seq - self._last_sent_seq) & 0xFF) - 1
