@@ -113,9 +113,11 @@ def _ask(port, text: str, timeout_s: float = 2.0) -> list[str]:
 
 @pytest.mark.parametrize("mode", ["stream", "program"])
 def test_host_silence_stops_the_arm_on_the_controller_side(tmp_path, mode):
-    """pickd's real-time process frozen mid-move (SIGSTOP: no setpoint, no poll): the controller's
-    own watchdog stops the arm short of the goal and latches WATCHDOG (asked over the pty
-    afterwards, as a service technician would); pickd sees its loop stop ticking and faults."""
+    """pickd's real-time process frozen mid-move (SIGSTOP: no setpoint, no poll) for longer than any
+    buffer: the controller stops the arm short of the goal by itself and latches why (asked over the
+    pty afterwards, as a service technician would): in program mode its host watchdog (WATCHDOG), on
+    the buffered stream its rows running dry (UNDERRUN, a stop along their path); pickd sees its
+    loop stop ticking and faults."""
     goal_deg = 100.0
     with _pickd_on_pty(tmp_path, mode=mode) as (fw, d):
         rt = d.rt_pid()
@@ -136,7 +138,7 @@ def test_host_silence_stops_the_arm_on_the_controller_side(tmp_path, mode):
             port.reset_input_buffer()
             _ask(port, "NOECHO")
             (stat,) = _ask(port, "STAT")
-            assert stat.endswith(" 01 WATCHDOG"), stat
+            assert stat.endswith(" 08 UNDERRUN" if mode == "stream" else " 01 WATCHDOG"), stat
             bits = int(stat.split()[1], 16)
             assert bits & wire.ST_FAULT and not bits & wire.ST_MOVING
 
@@ -286,13 +288,20 @@ def test_the_firmware_dying_mid_move_faults_the_daemon(tmp_path):
             assert c.request("execute", to_fruit="tomato-2")["error"]["code"] == "fault"  # nothing moves before reset
 
 
-@pytest.mark.parametrize("rate", [250])
-def test_a_stream_rate_the_baud_cannot_carry_is_refused(tmp_path, rate):
+@pytest.mark.parametrize(
+    "rate, buffer, message",
+    [
+        (250, "true", "(200 Hz at most with 46-byte state frames at 80% load)"),  # the buffered stream
+        (250, "false", "(209 Hz at most with 44-byte state frames at 80% load)"),  # the plain one
+    ],
+)
+def test_a_stream_rate_the_baud_cannot_carry_is_refused(tmp_path, rate, buffer, message):
     fw = Firmware()
     try:
         cfg = tmp_path / "c.toml"
         cfg.write_text(
-            f'[hal]\nbackend = "mk2"\n[hal.mk2]\nurl = "{fw.device}"\nbaud = 115200\n[loop]\nrate_hz = {rate}\n'
+            f'[hal]\nbackend = "mk2"\n[hal.mk2]\nurl = "{fw.device}"\nbaud = 115200\nbuffer = {buffer}\n'
+            f"[loop]\nrate_hz = {rate}\n"
         )
         r = subprocess.run(
             [sys.executable, "-m", "daemon.service.pickd", "--config", str(cfg), "--check-config"],
@@ -300,7 +309,7 @@ def test_a_stream_rate_the_baud_cannot_carry_is_refused(tmp_path, rate):
             text=True,
         )
         assert r.returncode == 2
-        assert "hal.mk2.rate_hz: 250 Hz needs more than 115200 baud carries (209 Hz at most" in r.stderr
+        assert f"hal.mk2.rate_hz: 250 Hz needs more than 115200 baud carries {message}" in r.stderr
     finally:
         fw.stop()
 
