@@ -1,0 +1,63 @@
+"""The buffered stream's frames (mk2spec/buffered_stream.py) against docs/mk2-protocol.md,
+"Buffered stream": their bytes, round trips, and that line noise never makes one."""
+
+from __future__ import annotations
+
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from mk2spec import buffered_stream as bs
+from mk2spec import protocol as wire
+
+counts = st.tuples(*[st.integers(wire.COUNT_MIN, wire.COUNT_MAX)] * wire.AXES)
+
+
+def test_frame_bytes_are_as_documented():
+    t = bs.TickFrame(0x3F).encode()
+    assert t == b"T3F*21\r" and len(t) == bs.TICK_BYTES == 7
+    b = bs.RecordFrame(0x104, (1, -1, 203333, -640000, 0)).encode()  # the tick goes mod 256
+    assert b == b"B04000001FFFFFF031A45F63C00000000*35\r" and len(b) == bs.RECORD_BYTES == 37
+    w = bs.BufferedState(255, (1, 2, 3, 4, -5), wire.ST_SERVO_ON | wire.ST_IN_POSITION, 8, 2, 300).encode()
+    assert w == b"WFF000001000002000003000004FFFFFB090802FF*54\r\n" and len(w) == bs.BUFFERED_STATE_BYTES == 46
+    assert wire.FAULTS[8] == "UNDERRUN"  # the fault code of a buffer that ran dry
+    # the byte budget of the doc: 200 Hz at 115200 baud, one record a tick beside its tick frame
+    assert int(bs.max_buffered_rate_hz(115200)) == 200 and bs.records_per_tick(115200, 200.0) == 1
+    assert bs.records_per_tick(230400, 200.0) == 2
+
+
+@given(st.integers(0, 255), counts)
+def test_records_and_ticks_round_trip(tick, c):
+    rec = bs.RecordFrame(tick, c)
+    assert bs.parse_buffered_host_line(rec.encode()[:-1]) == rec
+    assert bs.parse_buffered_host_line(bs.TickFrame(tick).encode()[:-1]) == bs.TickFrame(tick)
+
+
+@given(st.integers(0, 255), counts, st.integers(0, 255), st.integers(0, 8), st.integers(0, 5), st.integers(0, 255))
+def test_states_round_trip(tick, c, status, fault, gripper, fill):
+    frame = bs.BufferedState(tick, c, status, fault, gripper, fill)
+    assert bs.parse_buffered_state(frame.encode()[:-2]) == frame
+
+
+@settings(max_examples=500)
+@given(st.integers(0, 255), counts, st.data())
+def test_a_flipped_byte_is_never_a_record_a_tick_or_a_state(tick, c, data):
+    for raw, parse, kind in (
+        (bs.RecordFrame(tick, c).encode()[:-1], bs.parse_buffered_host_line, bs.RecordFrame),
+        (bs.TickFrame(tick).encode()[:-1], bs.parse_buffered_host_line, bs.TickFrame),
+        (bs.BufferedState(tick, c, 1, 0, 0, 7).encode()[:-2], bs.parse_buffered_state, bs.BufferedState),
+    ):
+        raw = bytearray(raw)
+        i = data.draw(st.integers(0, len(raw) - 1))
+        raw[i] ^= data.draw(st.integers(1, 255))
+        assert not isinstance(parse(bytes(raw)), kind)  # the XOR checksum catches every single-byte error
+
+
+@settings(max_examples=1000)
+@given(st.binary(max_size=60))
+def test_arbitrary_bytes_never_raise_and_frames_always_check(raw):
+    for parse in (bs.parse_buffered_host_line, bs.parse_buffered_state):
+        msg = parse(raw)
+        if isinstance(msg, (bs.RecordFrame, bs.TickFrame, bs.BufferedState)):
+            assert raw[-3:-2] == b"*" and wire.checksum(raw[:-3]).encode() == raw[-2:]
+        else:
+            assert msg is None or isinstance(msg, wire.Garbled)
