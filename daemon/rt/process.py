@@ -32,6 +32,7 @@ from daemon.rt.channel import KIND_EVENT, FrameReader, FrameWriter
 from daemon.rt.clock import MonotonicClock
 from daemon.rt.controller import RtController
 from daemon.rt.cpus import run_on
+from daemon.rt.latency import CpuLatencyHold
 from daemon.rt.loop import RealTimeLoop, take_realtime
 
 MCL_CURRENT, MCL_FUTURE = 1, 2
@@ -84,6 +85,7 @@ def main(argv: list[str]) -> int:
     if init.cpu is not None:
         run_on(init.cpu)  # before the HAL starts its threads: they inherit it
     scheduling = take_realtime(init.realtime_priority)
+    cpu_latency = CpuLatencyHold()  # kept open while the process runs (daemon/rt/latency.py)
     sys.setswitchinterval(0.0005)  # the link's reader threads hand the interpreter back quickly
 
     from hal import HardwareError, open_hardware
@@ -113,6 +115,7 @@ def main(argv: list[str]) -> int:
         pid=os.getpid(),
         scheduling=scheduling,
         memory=memory,
+        cpu_latency=cpu_latency.describe,
         cpus=sorted(os.sched_getaffinity(0)),
         gc="frozen, off while running",
         backend=hal.backend,
@@ -126,6 +129,7 @@ def main(argv: list[str]) -> int:
             hal.shutdown()
         except HardwareError as exc:
             sink.event("hal_shutdown_failed", level="error", error=str(exc))
+        cpu_latency.release()
         sink.event("exited")
         os.set_blocking(out_fd, True)
         writer.flush()

@@ -79,6 +79,7 @@ def _loop_status(sup: Supervisor) -> dict[str, Any]:
         "span_s": sup.settings.span_s,  # the host stall the drive's buffer rides through (streamed backends)
         "scheduling": sup.rt_info.get("scheduling", "unknown"),
         "memory": sup.rt_info.get("memory", "unknown"),
+        "cpu_latency": sup.rt_info.get("cpu_latency", "unknown"),  # /dev/cpu_dma_latency held at 0, or why not
         "pid": sup.rt_info.get("pid"),
         "cpus": sup.rt_info.get("cpus"),  # where the real-time process runs
         "ticks": s.ticks,

@@ -284,6 +284,7 @@ class Daemon:
             rt_pid=info.get("pid"),
             scheduling=info.get("scheduling"),
             memory=info.get("memory"),
+            cpu_latency=info.get("cpu_latency"),
             rt_cpu=self.rt_cpu,
             pickd_cpus=sorted(self.cpus),
             state=self.supervisor.describe_state(),
