@@ -20,8 +20,9 @@ EXCEPTIONS: dict[str, str] = {
     "hal/mk2/driver.py": "the link (port, reader, windowed exchange) and stream mode in one class; the "
     "program driver inherits the link from it: to be a part both compose (issues #29/#30 change both)",
     "hal/mk2/driver.py::_exchange": "the windowed exchange: #30 replaces its pairing by order with sequence numbers",
-    "hal/canopen/driver.py": "CSP and the CANopen set-up in one class; issue #29 adds interpolated position "
-    "mode beside CSP, and the split into set-up, cyclic exchange and modes goes with it",
+    "hal/canopen/driver.py": "the receive side, the cyclic exchange of both modes (CSP's targets, IP's records) "
+    "and the diagnosis in one class; the node set-up is its own (hal/canopen/setup.py); the exchange and the "
+    "diagnosis are parts still to make",
     "daemon/runtime/supervisor.py": "the state machine and its requests, with the RtFollower mixin (follow.py) "
     "sharing its state: a follower part of its own is still to be made",
     "daemon/runtime/supervisor.py::__init__": "goes with the split above",

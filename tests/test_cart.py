@@ -120,6 +120,7 @@ def test_unit_verifies_in_the_installed_layout(tmp_path):
         "LogsDirectory=pickd",
         "DevicePolicy=closed",
         "DeviceAllow=char-ttyUSB rw",
+        "DeviceAllow=/dev/cpu_dma_latency rw",  # the real-time process's PM QoS request (daemon/rt/latency.py)
         "LimitRTPRIO=",
     ):
         assert setting in unit
