@@ -107,6 +107,11 @@ def one_run(d: DaemonProcess, stall_s: float, rng: random.Random, idle: bool) ->
     """A pick with (or, stall_s = 0, without) a stall; then home again."""
     rt = d.rt_pid()
     with d.client() as c:
+        if c.call("status")["state"] == "FAULT":  # a reset the last run could not get
+            c.request("reset")
+            _wait_idle(c)
+            c.request("home")
+            _wait_idle(c)
         if idle:
             time.sleep(rng.uniform(0.05, 0.5))
             _stall(rt, stall_s)
@@ -125,8 +130,11 @@ def one_run(d: DaemonProcess, stall_s: float, rng: random.Random, idle: bool) ->
         out["record"] = result.get("record")
         if st["state"] == "FAULT":
             deadline = time.monotonic() + 10.0  # a stop along the path may take a while to rest
-            while c.request("reset")["ok"] is not True and time.monotonic() < deadline:
+            while (reply := c.request("reset"))["ok"] is not True and time.monotonic() < deadline:
                 time.sleep(0.2)
+            if reply["ok"] is not True:
+                out["reset"] = reply["error"]["message"]  # said in the table; the next run tries again
+                return out
             _wait_idle(c)
         c.call("home")
         _wait_idle(c)
@@ -162,6 +170,7 @@ def main() -> int:
                 tally: dict[str, int] = {}
                 for r in runs:
                     key = r["outcome"] if not r.get("fault") else f"{r['outcome']}: {r['fault']}"
+                    key += f" (reset refused: {r['reset']})" if r.get("reset") else ""
                     tally[key] = tally.get(key, 0) + 1
                 line = f"{stall_s * 1e3:5.0f} ms  " + "; ".join(f"{n}x {k}" for k, n in sorted(tally.items()))
                 ratios = [r["ratio"] for r in runs if "ratio" in r and r["outcome"] == "done"]
