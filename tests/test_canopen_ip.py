@@ -14,7 +14,7 @@ import pytest
 from hal import HardwareError, JointCommand
 from mk2spec import canopen as co
 from mk2spec.row_buffer import rows_to_brake
-from tests.test_canopen import RATE_HZ, Bench
+from tests.test_canopen import RATE_HZ, Bench, _sdo
 
 pytestmark = pytest.mark.realtime
 
@@ -96,11 +96,6 @@ def ip_bench(profile):
     b = IpBench(profile).start()
     yield b
     b.close()
-
-
-def _sdo(drive, index, sub=0):
-    obj = drive.node.sdo[index]
-    return obj.raw if hasattr(obj, "raw") else obj[sub].raw
 
 
 def test_set_up_chooses_interpolated_position_from_0x6502_and_configures_the_buffer(ip_bench):

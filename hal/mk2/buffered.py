@@ -15,8 +15,6 @@ the controller's UNDERRUN: a stop along the rows' path, reported in the state fr
 
 from __future__ import annotations
 
-import time
-
 import numpy as np
 
 from hal.base import JointCommand
@@ -47,12 +45,7 @@ class Mk2BufferedStream(Mk2SerialHardware):
         self._tick_stamps: dict[int, int] = {}  # a tick's number mod 256 -> its stamp (ns)
 
     def _check_rate(self) -> None:
-        limit = bs.max_buffered_rate_hz(self.baud)
-        if self.rate_hz > limit:
-            raise ValueError(
-                f"hal.mk2.rate_hz: {self.rate_hz:g} Hz needs more than {self.baud} baud carries "
-                f"({limit:.0f} Hz at most with {bs.BUFFERED_STATE_BYTES}-byte state frames at 80% load)"
-            )
+        self._refuse_rate_over(bs.max_buffered_rate_hz(self.baud), bs.BUFFERED_STATE_BYTES)
 
     def _stream_command(self) -> str:
         return f"STREAM {self.rate_hz:g} BUFFER {self.record_ticks}"
@@ -97,18 +90,9 @@ class Mk2BufferedStream(Mk2SerialHardware):
         self._send_from_tick(b"".join(frames) + bs.TickFrame(tick).encode())
         self.counts["records"] += len(frames)
         # The W frame of this tick answers it with the state at this tick: its reference is this
-        # tick's own row (the pair (position, this seq) makes the plain stream's lookup of "the
-        # setpoint before" land on it).
-        self._sent[seq] = (cmd.position_rad, seq)
+        # tick's own row (no period of latency, as the plain stream has).
+        self._note_sent(seq, cmd.position_rad, seq)
         self._tick_stamps[seq] = cmd.stamp_ns
-        if self._last_sent_seq is not None:
-            if ((seq - self._last_sent_seq) & 0xFF) > 1:
-                self.counts["skipped_ticks"] += ((seq - self._last_sent_seq) & 0xFF) - 1
-            self._next_sent[self._last_sent_seq] = seq
-        self._last_sent_seq = seq
-        self.counts["frames_sent"] += 1
-        if self._unanswered_since is None:
-            self._unanswered_since = time.monotonic()
 
     def stats(self) -> dict[str, int | float]:
         return {**super().stats(), "buffer_fill_s": round(self._fill_records * self.record_ticks / self.rate_hz, 3)}

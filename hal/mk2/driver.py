@@ -135,11 +135,13 @@ class Mk2SerialHardware(LinkEvents, Hardware):
         self.end_effector = Mk2Gripper(self)
 
     def _check_rate(self) -> None:
-        limit = wire.max_stream_rate_hz(self.baud)
-        if self.rate_hz > limit:
+        self._refuse_rate_over(wire.max_stream_rate_hz(self.baud), wire.STATE_BYTES)
+
+    def _refuse_rate_over(self, limit_hz: float, state_bytes: int) -> None:
+        if self.rate_hz > limit_hz:
             raise ValueError(
                 f"hal.mk2.rate_hz: {self.rate_hz:g} Hz needs more than {self.baud} baud carries "
-                f"({limit:.0f} Hz at most with {wire.STATE_BYTES}-byte state frames at 80% load)"
+                f"({limit_hz:.0f} Hz at most with {state_bytes}-byte state frames at 80% load)"
             )
 
     # --- port and reader ------------------------------------------------------------------------
@@ -496,7 +498,12 @@ class Mk2SerialHardware(LinkEvents, Hardware):
         if seq == self._last_sent_seq:
             seq = (seq + 1) & 0xFF  # two commands in one tick (not the loop's way): keep them apart
         self._send_from_tick(wire.encode_setpoint(seq, counts))
-        self._sent[seq] = (cmd.position_rad, self._last_sent_seq)
+        self._note_sent(seq, cmd.position_rad, self._last_sent_seq)
+
+    def _note_sent(self, seq: int, position_rad: np.ndarray, reference_seq: int | None) -> None:
+        """A tick's frame went out: what its state frame will answer (the setpoint of
+        `reference_seq` is the reference), the ticks skipped since the last, the reply awaited."""
+        self._sent[seq] = (position_rad, reference_seq)
         if self._last_sent_seq is not None:
             if ((seq - self._last_sent_seq) & 0xFF) > 1:
                 self.counts["skipped_ticks"] += ((seq - self._last_sent_seq) & 0xFF) - 1
