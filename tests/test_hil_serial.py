@@ -230,8 +230,10 @@ def test_a_stop_in_program_mode_halts_the_controller_on_its_path(tmp_path, motio
         waypoints = np.array(plan["waypoints_deg"])
         assert d.pickctl("execute", plan["plan_id"], "--no-wait").returncode == 0
         _wait_moving(d, 20.0)
-        assert d.pickctl("stop").returncode == 0
         with d.client() as c:
+            # at once through the socket: `pickctl stop` is a fresh Python process, and on a loaded
+            # machine its start outlasted the rest of the motion (CI: the arm at its goal, "stopped")
+            c.call("stop")
             st = _wait_idle(c)
             assert st["state"] == "IDLE" and st["last_result"]["outcome"] == "stopped", st
             time.sleep(0.3)
