@@ -380,7 +380,9 @@ class Mk2Controller:
                     self._reply(now_s, "*** BAD BUFFER (records every 1 to 16 ticks, dividing 256)")
                     return
                 m = self.model
-                self.ring = RecordRing(m.profile.dof, 1.0 / rate, ticks, m.rad_per_count, bs.TICK_MODULUS, 0, 40)
+                self.ring = RecordRing(
+                    m.profile.dof, 1.0 / rate, ticks, m.rad_per_count, bs.TICK_MODULUS, 0, bs.RECORD_BEHIND_TICKS
+                )
                 self.ring.enabled = [True] * m.profile.dof
                 m.set_setpoint(m.counts * m.rad_per_count, stamp_s=self._model_time(now_s))  # hold until rows come
             self.stream = StreamInterpolator(1.0 / rate)

@@ -38,7 +38,6 @@ class RecordQueue:
         self._rows: list[np.ndarray] = []  # positions (rad), one per tick in _ticks
         self._known: dict[int, np.ndarray] = {}  # what the drive holds once the queue is out
         self._whole_until = -(1 << 62)  # records up to this tick replace a future the drive holds
-        self.replaced = 0  # records queued and replaced before they went out
 
     def clear(self) -> None:
         """The drive's buffer was cleared: nothing is known to be there."""
@@ -98,7 +97,6 @@ class RecordQueue:
         keep = 0
         while keep < len(self._ticks) and self._ticks[keep] < ticks[0]:
             keep += 1
-        self.replaced += len(self._ticks) - keep
         self._ticks[keep:] = ticks
         self._rows[keep:] = positions
 

@@ -29,6 +29,9 @@ RECORD_BYTES = 1 + 2 + 6 * AXES + 3 + 1  # 37
 BUFFERED_STATE_BYTES = 1 + 2 + 6 * AXES + 2 + 2 + 2 + 2 + 3 + 2  # 46
 TICK_MODULUS = 256  # a frame's tick: two hex digits
 FILL_MAX = 0xFF
+# A record's tick is read within [now - RECORD_BEHIND_TICKS, now - RECORD_BEHIND_TICKS + 256) of the
+# controller's clock: the host may send records up to 216 ticks ahead.
+RECORD_BEHIND_TICKS = 40
 
 _RECORD = re.compile(rb"B([0-9A-F]{2})([0-9A-F]{30})\*([0-9A-F]{2})")
 _TICK = re.compile(rb"T([0-9A-F]{2})\*([0-9A-F]{2})")

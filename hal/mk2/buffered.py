@@ -25,8 +25,6 @@ from hal.row_feed import RowFeed
 from mk2spec import buffered_stream as bs
 from mk2spec import protocol as wire
 
-BEHIND_TICKS = 40  # the controller reads a record's tick within [now - 40, now + 216) (firmware_sim)
-
 
 class Mk2BufferedStream(Mk2SerialHardware):
     def __init__(self, profile, record_ticks: int = 4, buffer: bool = True, **settings):
@@ -36,7 +34,7 @@ class Mk2BufferedStream(Mk2SerialHardware):
             raise ValueError(f"hal.mk2.record_ticks: expected 1..16 dividing 256, got {record_ticks}")
         self.record_ticks = record_ticks
         super().__init__(profile, **settings)
-        span_s = (bs.TICK_MODULUS - BEHIND_TICKS - 3 * record_ticks) / self.rate_hz
+        span_s = (bs.TICK_MODULUS - bs.RECORD_BEHIND_TICKS - 3 * record_ticks) / self.rate_hz
         self.setpoint_sink = SetpointSink(span_s=span_s)
         self._feed_rows = RowFeed()
         self._records = RecordQueue(record_ticks, int(round(1e9 / self.rate_hz)), profile.dof)
