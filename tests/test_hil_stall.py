@@ -63,3 +63,38 @@ def test_a_stall_within_the_span_leaves_the_motion_done_on_its_computed_time(tmp
             d.stop()
     finally:
         fw.stop()
+
+
+def test_a_stall_past_the_dead_loop_limit_ends_in_fault_with_the_arm_at_rest_in_the_record(tmp_path):
+    """The simulated controller's own process, pickd's real-time process SIGSTOPped 0.7 s from 0.2 s
+    into a 0.7 s motion: a dead loop (FAULT), the controller brakes on its own when its buffer runs
+    dry, and the tick that wakes after the motion's end must still read a live state to end the run
+    on, so the record ends with the arm at rest (the 1 kHz controller's state pipe once filled in
+    0.36 s and dropped the newest states: the host read a 0.35 s old one, took it for a lost link
+    and closed the record on the last state before the stall, at speed)."""
+    from daemon.runtime.record import iter_topic, read_records
+
+    d = DaemonProcess(tmp_path)
+    try:
+        with d.client() as c:
+            _wait(c, lambda s: s["state"] == "IDLE")
+            plan = c.call("execute", to_fruit="tomato-1")
+            time.sleep(0.2)
+            os.kill(d.rt_pid(), signal.SIGSTOP)
+            time.sleep(max(0.7, plan["motion_time_s"]))
+            os.kill(d.rt_pid(), signal.SIGCONT)
+            st = _wait(c, lambda s: s["state"] == "FAULT" and s.get("last_result"))
+            assert "has not ticked" in st["fault"], st["fault"]
+            # the first tick after the stall read a live state: the link was never taken for lost
+            assert st["hal"]["link"]["timeouts"] == 0, st["hal"]["link"]
+            time.sleep(0.5)  # the record is closed in the background
+    finally:
+        d.stop()
+    (path,) = sorted(d.records.glob("*.mcap"))
+    records, complete = read_records(path)
+    assert complete
+    states = list(iter_topic(records, "/joint_states"))
+    last = states[-1]
+    assert max(abs(v) for v in last["velocity_deg_s"]) <= 1.0, last
+    fault_ns = next(r.message["t_ns"] for r in records if r.topic == "/events" and r.message.get("event") == "fault")
+    assert last["t_ns"] > fault_ns  # a state read after the stall, not the last one before it

@@ -48,7 +48,7 @@ from mk2spec.fieldbus import (
     unpack_faults,
 )
 
-SETPOINT_PIPE_BYTES = 1 << 20  # the unprivileged maximum (fs.pipe-max-size) by default
+PIPE_BYTES = 1 << 20  # the unprivileged maximum (fs.pipe-max-size) by default
 
 
 class FieldbusGripper(EndEffector):
@@ -243,11 +243,16 @@ class SimulatedController:
         initial = settings.pop("initial_deg", None)
         sim_params(settings)  # bad settings fail here, before anything starts
         sp_r, sp_w = os.pipe()
-        try:  # room for ~3 s of records with their look-ahead (64 KiB by default: ~0.2 s)
-            fcntl.fcntl(sp_w, fcntl.F_SETPIPE_SZ, SETPOINT_PIPE_BYTES)
-        except OSError:
-            pass  # above /proc/sys/fs/pipe-max-size: the default, a shorter stall fills it
         st_r, st_w = os.pipe()
+        # Setpoints: room for ~3 s of records with their look-ahead (64 KiB by default: ~0.2 s).
+        # States: the controller writes one a millisecond and drops the *newest* when the pipe is
+        # full, so a host that stalled past the default's 0.36 s would read only states that old
+        # and take a live link for a lost one; 1 MiB holds 5.8 s.
+        for fd in (sp_w, st_w):
+            try:
+                fcntl.fcntl(fd, fcntl.F_SETPIPE_SZ, PIPE_BYTES)
+            except OSError:
+                pass  # above /proc/sys/fs/pipe-max-size: the default, a shorter stall fills it
         ours, theirs = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
         cmd = [
             sys.executable,
