@@ -4,7 +4,8 @@ optional `BusABC` features): the real-time side asks `hw.setpoint_sink is None`,
 
 - `SetpointSink`: the hardware takes a setpoint every tick (`Hardware.write`), and its controller
   holds up to `span_s` of the future after it (the rows of `JointCommand.ahead`, in an
-  interpolation buffer that stops on their path when it runs dry; 0: the setpoint alone).
+  interpolation buffer that stops on their path when it runs dry; 0: the setpoint alone), and its
+  link carries `rows_per_tick` of those rows to it a tick (a slow link: a full window takes ticks).
 - `TrajectoryQueue`: program mode. The controller runs whole timed motions itself (the MK2 at
   9600 baud, as in the paper), and queues them, with gripper actions, behind each other: it
   starts an item the moment the one before it is done, with no word from the host. The part
@@ -16,6 +17,7 @@ runs the motions it was given.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -29,13 +31,27 @@ if TYPE_CHECKING:
 @dataclass(frozen=True)
 class SetpointSink:
     """A controller that follows a setpoint every tick and holds up to `span_s` of the rows after it
-    (its buffer's capacity: the tick hands it at most that much)."""
+    (its buffer's capacity: the tick hands it at most that much). `rows_per_tick`: how many rows of
+    future the link puts in the buffer a tick (a record stands for the rows it spans; inf: any
+    window in one write), so a window of n rows reaches the buffer in `fill_ticks(n)` ticks."""
 
     span_s: float = 0.0
+    rows_per_tick: float = math.inf
 
     @property
     def takes_ahead(self) -> bool:
         return self.span_s > 0.0
+
+    def fill_ticks(self, rows: int) -> int:
+        """The ticks of a wait at rest after which the buffer holds `rows` of future beyond it: 0
+        where one write carries any window; else the wait's own rows go out too, so the buffer
+        gains `rows_per_tick` less the one it runs a tick (and one tick more for the record at rest
+        the window's head goes on). 0 where the link carries no more than the buffer runs: no wait
+        fills it."""
+        gain = self.rows_per_tick - 1
+        if rows <= 0 or math.isinf(gain) or gain <= 0:
+            return 0
+        return math.ceil(rows / gain) + 1
 
 
 class TrajectoryQueue:

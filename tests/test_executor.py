@@ -122,6 +122,34 @@ def test_each_tick_hands_on_the_rows_that_follow_it(traj):
         build_table(traj, period, ahead_s=-0.01)
 
 
+def test_the_ticks_of_a_start_lead_hold_the_first_row_and_hand_on_the_motion_to_come(traj):
+    """A motion started a few ticks ahead (the link fills the drive's buffer meanwhile:
+    StreamingRuns.lead_ticks): each tick before the start holds row 0 at rest, and its rows ahead
+    are that rest up to the start, then the line's own rows from row 0, so the tick at the start
+    hands the drive nothing it did not have; a stop then ends at once, where the arm stands."""
+    period = 0.004
+    table = build_table(traj, period, ahead_s=0.040)
+    seg, n = table.segments[0], table.ahead_rows
+    ex = Executor(traj, table=table)
+    ex.start(5 * period)
+    for tick in range(5):
+        sp = ex.step(tick * period, False)
+        wait = 4 - tick  # rows at rest between this tick and the start
+        assert sp.phase == Phase.SEGMENT and np.array_equal(sp.position_rad, seg.position_rad[0])
+        assert not sp.velocity_rad_s.any() and not sp.acceleration_rad_s2.any()
+        assert sp.ahead.shape == (n, 15)
+        assert np.array_equal(sp.ahead[:wait, :5], np.repeat(seg.position_rad[:1], wait, axis=0))
+        assert not sp.ahead[:wait, 5:].any()
+        assert np.array_equal(sp.ahead[wait:], seg.packed[: n - wait]), tick
+    sp = ex.step(5 * period, False)  # the start: row 0, then the rows the ticks before handed on
+    assert np.array_equal(sp.ahead, seg.packed[1 : 1 + n])
+    ex = Executor(traj, table=table)
+    ex.start(5 * period)
+    ex.stop(2 * period)
+    sp = ex.step(2 * period, False)
+    assert ex.done and np.array_equal(sp.position_rad, seg.start_rad)
+
+
 def test_stop_decelerates_along_the_line_within_bounds(traj, profile):
     ex = Executor(traj, period_s=0.001)
     ex.start(0.0)

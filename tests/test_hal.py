@@ -163,3 +163,20 @@ def test_link_events_reported_before_anyone_listens_are_told_when_someone_does()
     for i in range(HELD_EVENTS + 5):
         quiet._report(f"kind_{i}")
     assert quiet.counts["events_not_held"] == 5
+
+
+def test_a_sink_says_how_many_ticks_its_link_needs_to_fill_a_span():
+    """The start's lead (daemon.rt.runs.StreamingRuns.lead_ticks) comes from here. The wait's own
+    ticks need records too, and the drive runs one row a tick: the MK2 stream at 115200 baud
+    carries one record of 4 ticks a tick, a gain of 3, so a 0.2 s span at 200 Hz (40 rows) takes 14
+    ticks and one for the record at rest at its head; CAN at 1 Mbit/s four a tick per axis (16
+    rows, a gain of 15): 50 rows at 250 Hz take 4 + 1. A link that carries any window in one write
+    needs none; one that carries a row a tick never gets ahead (no wait helps); nothing to fill
+    needs none."""
+    from hal.parts import SetpointSink
+
+    assert SetpointSink(span_s=1.0, rows_per_tick=4).fill_ticks(40) == 15
+    assert SetpointSink(span_s=0.75, rows_per_tick=16).fill_ticks(50) == 5
+    assert SetpointSink(span_s=0.2).fill_ticks(50) == 0
+    assert SetpointSink(span_s=1.0, rows_per_tick=1).fill_ticks(40) == 0
+    assert SetpointSink(span_s=1.0, rows_per_tick=4).fill_ticks(0) == 0

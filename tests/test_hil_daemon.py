@@ -117,11 +117,12 @@ def test_a_real_time_process_stalled_mid_move_leaves_the_motion_as_computed(daem
     rt = daemon.rt_pid()
     with daemon.client() as c:
         plan = c.call("execute", to_deg=[40, -115, 60, 140, 20])  # one line, 0.89 s
-        started = time.monotonic()
         # Late in its braking, where a drive extrapolating the last setpoint overshoots the most
         # (+7.8% without the look-ahead) but ending well before the arrival, which a stalled loop
-        # would see late whatever the drive did.
-        time.sleep(max(0.0, plan["motion_time_s"] - 0.085 - (time.monotonic() - started)))
+        # would see late whatever the drive did. Timed from the motion's own clock (its elapsed
+        # time in status), not from the reply: on a loaded machine the reply itself comes late.
+        motion = c.call("status")["motion"]
+        time.sleep(max(0.0, plan["motion_time_s"] - 0.085 - motion["elapsed_s"]))
         os.kill(rt, signal.SIGSTOP)
         time.sleep(0.025)
         os.kill(rt, signal.SIGCONT)

@@ -28,6 +28,12 @@ CONFIGS = {
     ),
 }
 
+# A stall from a motion's first ticks: the drive holds what the start's lead put there, and must
+# then also hold the braking the arm needs at the speed it has when the stall ends. CAN refills
+# at 15 rows a tick and rides out 150 ms; the MK2 stream at 115200 baud gains 3 rows a tick, so
+# from its start it rides out 100 ms (150 ms there was the UNDERRUN stop, docs/execution.md).
+START_STALL_S = {"canopen": 0.15, "mk2-stream": 0.1}
+
 
 def _wait(c, done, timeout_s=20.0):
     deadline = time.monotonic() + timeout_s
@@ -37,8 +43,11 @@ def _wait(c, done, timeout_s=20.0):
     return st
 
 
+@pytest.mark.parametrize("at", ["mid-motion", "start"])
 @pytest.mark.parametrize("backend", sorted(CONFIGS))
-def test_a_stall_within_the_span_leaves_the_motion_done_on_its_computed_time(tmp_path, backend):
+def test_a_stall_within_the_span_leaves_the_motion_done_on_its_computed_time(tmp_path, backend, at):
+    """`start`: the stall from the motion's first ticks, when the drive holds only what the link put
+    there during the start's lead (status loop.start_lead_s: the span's records at the link's rate)."""
     transport, kind, config = CONFIGS[backend]
     fw = FirmwareProcess(transport, kind)
     try:
@@ -46,13 +55,17 @@ def test_a_stall_within_the_span_leaves_the_motion_done_on_its_computed_time(tmp
         try:
             with d.client() as c:
                 _wait(c, lambda s: s["state"] == "IDLE")
-                assert c.call("status")["loop"]["span_s"] == 0.2  # the shipped default
+                loop = c.call("status")["loop"]
+                assert loop["span_s"] == 0.2  # the shipped default
+                assert 0 < loop["start_lead_s"] <= 0.08, loop  # 0.075 s on the MK2 stream, 0.02 on CAN
                 plan = c.call("execute", to_fruit="tomato-1")
-                time.sleep(0.4 * plan["motion_time_s"])  # mid-motion, at speed
+                # mid-motion at speed, or just after the lead (the reply comes as the tick accepts it)
+                time.sleep(0.4 * plan["motion_time_s"] if at == "mid-motion" else loop["start_lead_s"] + 0.005)
                 os.kill(d.rt_pid(), signal.SIGSTOP)
-                time.sleep(0.15)
+                time.sleep(START_STALL_S[backend] if at == "start" else 0.15)
                 os.kill(d.rt_pid(), signal.SIGCONT)
-                st = _wait(c, lambda s: s["state"] in ("IDLE", "FAULT"))
+                # the motion's own end (a stall from its first ticks may hold back its start's event)
+                st = _wait(c, lambda s: s.get("last_result", {}).get("plan_id") == plan["plan_id"])
                 result = st["last_result"]
                 assert st["state"] == "IDLE" and result["outcome"] == "done", (st.get("fault"), result)
                 assert max(result["final_error_counts"]) <= 2, result

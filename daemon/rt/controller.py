@@ -160,7 +160,7 @@ class RtController:
             if refused is None:
                 run = self.runs.make(cmd, now_ns)
                 self.run = run
-                self.event("run_started", run_id=cmd.run_id, plan_id=cmd.plan_id, start_ns=now_ns)
+                self.event("run_started", run_id=cmd.run_id, plan_id=cmd.plan_id, start_ns=run.start_ns)
                 self.runs.begin(run, cmd)
         self.event(
             "accepted",

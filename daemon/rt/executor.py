@@ -92,6 +92,19 @@ class Executor(_Execution):
         """The setpoints have reached the goal (the last line's profile is over)."""
         return self.segment == len(self.traj.segments) - 1 and self.phase in (Phase.SETTLE, Phase.DONE)
 
+    def _waiting(self, seg, ticks_to_start: int) -> Setpoint:
+        """A tick before the line's start: its first row (at rest: a motion starts from rest), and
+        the rows ahead the start's own (that row again up to the start, then the line's), so the
+        drive's buffer holds the motion's beginning before it begins."""
+        n = self.table.ahead_rows
+        ahead = None
+        if n:
+            wait = min(ticks_to_start - 1, n)
+            rest = seg.packed[:1].copy()
+            rest[:, 2 * len(self._zero) :] = 0.0  # still: no acceleration yet
+            ahead = np.concatenate((np.repeat(rest, wait, axis=0), seg.packed[: n - wait]))
+        return Setpoint(seg.position_rad[0], self._zero, self._zero, self.segment, self.phase, ahead)
+
     def _hold(self, q: np.ndarray) -> Setpoint:
         return Setpoint(q, self._zero, self._zero, self.segment, self.phase)
 
@@ -103,8 +116,9 @@ class Executor(_Execution):
         seg = self.table.segments[self.segment]
         if self.phase == Phase.SEGMENT:
             k = self._row(now_s)
+            if k < 0:  # the start's lead (StreamingRuns.lead_ticks): at rest on row 0 until the start
+                return self._waiting(seg, -k)
             if k < seg.rows:
-                k = max(k, 0)
                 ahead = seg.packed[k + 1 : k + 1 + self.table.ahead_rows] if self.table.ahead_rows else None
                 return Setpoint(
                     seg.position_rad[k],

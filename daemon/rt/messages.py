@@ -65,6 +65,7 @@ class RtSettings:
     rest_timeout_s: float = 5.0
     overrun_warning: int = 5  # consecutive overruns that are logged (a warning, not a fault)
     gripper_timeout_s: float = 1.0  # an open or close not completed by then is a fault
+    span_s: float = 0.2  # the look-ahead the tables hand a buffered drive (daemon.rt.table)
 
 
 @dataclass(frozen=True)

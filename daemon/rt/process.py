@@ -74,6 +74,20 @@ def _read_init(reader: FrameReader) -> m.Init:
             sys.exit(1)
 
 
+def _ready_fields(init: m.Init, controller, scheduling: str, memory: str, cpu_latency) -> dict:
+    """How the process runs, for pickd's log and status (`loop`)."""
+    return {
+        "pid": os.getpid(),
+        "scheduling": scheduling,
+        "memory": memory,
+        "cpu_latency": cpu_latency.describe,
+        "cpus": sorted(os.sched_getaffinity(0)),
+        "gc": "frozen, off while running",
+        "backend": controller.hal.backend,
+        "start_lead_s": controller.runs.lead_ticks(init.settings.span_s) * init.settings.period_s,
+    }
+
+
 def main(argv: list[str]) -> int:
     cmd_fd, out_fd = int(argv[0]), int(argv[1])
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # a terminal's ^C goes to pickd, which stops us in order
@@ -110,16 +124,7 @@ def main(argv: list[str]) -> int:
         return 1
     controller = RtController(profile, hal, init.settings, sink, start_fault=init.start_fault)
     loop = _loop(init, reader, writer, sink, controller)
-    sink.event(
-        "ready",
-        pid=os.getpid(),
-        scheduling=scheduling,
-        memory=memory,
-        cpu_latency=cpu_latency.describe,
-        cpus=sorted(os.sched_getaffinity(0)),
-        gc="frozen, off while running",
-        backend=hal.backend,
-    )
+    sink.event("ready", **_ready_fields(init, controller, scheduling, memory, cpu_latency))
     writer.flush()
     try:
         loop.run()

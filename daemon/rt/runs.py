@@ -35,12 +35,26 @@ class StreamingRuns:
         self._period_ns = int(round(ctrl.settings.period_s * 1e9))
         # no more rows than the controller's buffer holds (a table's span and stop beyond it)
         self._ahead_max = int(sink.span_s / ctrl.settings.period_s) if self._takes_ahead else 0
+        self._sink = sink
+
+    def lead_ticks(self, span_s: float) -> int:
+        """How long a motion from rest waits at its start while the link fills the drive's buffer
+        with `span_s` of it (SetpointSink.fill_ticks): a stall from the motion's very start then
+        finds the whole span held, as one later on does. 0 where a write carries the whole window
+        (the simulated controller) or nothing is buffered. A stall within the lead itself may
+        find the drive holding the motion's first records only: it runs dry at low speed, an
+        UNDERRUN stop on the path (docs/execution.md)."""
+        if not self._takes_ahead or span_s <= 0:
+            return 0
+        return self._sink.fill_ticks(min(round(span_s / self._ctrl.settings.period_s), self._ahead_max))
 
     def make(self, cmd: m.Execute, now_ns: int) -> RtRun:
         ctrl = self._ctrl
         ex = Executor(cmd.trajectory, ctrl.settings.settle_timeout_s, table=cmd.table)
-        ex.start(now_ns * 1e-9)
-        return RtRun(cmd.run_id, cmd.plan_id, ex, goal_counts(ctrl.profile, cmd.trajectory), now_ns)
+        lead = self.lead_ticks(cmd.table.span_s) if cmd.table is not None and cmd.table.ahead_rows else 0
+        start_ns = now_ns + lead * self._period_ns
+        ex.start(start_ns * 1e-9)
+        return RtRun(cmd.run_id, cmd.plan_id, ex, goal_counts(ctrl.profile, cmd.trajectory), start_ns)
 
     def begin(self, run: RtRun, cmd: m.Execute) -> None:
         """Nothing: the run's first row goes out with this tick's write."""
@@ -104,6 +118,10 @@ class ProgramRuns:
         ex = ProgramExecutor(cmd.trajectory, ctrl.settings.settle_timeout_s)
         ex.start(now_ns * 1e-9)
         return RtRun(cmd.run_id, cmd.plan_id, ex, goal_counts(ctrl.profile, cmd.trajectory), now_ns)
+
+    def lead_ticks(self, span_s: float) -> int:
+        """None: the controller starts the motion once it has it whole (the upload)."""
+        return 0
 
     def begin(self, run: RtRun, cmd: m.Execute) -> None:
         """The whole path goes to the controller now (limits checked: a refusal is a fault)."""

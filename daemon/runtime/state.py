@@ -51,4 +51,5 @@ class MotionSettings:
             self.rest_timeout_s,
             self.overrun_warning,
             self.gripper_timeout_s,
+            self.span_s,
         )

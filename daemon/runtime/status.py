@@ -77,6 +77,8 @@ def _loop_status(sup: Supervisor) -> dict[str, Any]:
     return {
         "rate_hz": sup.settings.rate_hz,
         "span_s": sup.settings.span_s,  # the host stall the drive's buffer rides through (streamed backends)
+        # a motion from rest starts this long after it is accepted: the link fills the drive's buffer
+        "start_lead_s": sup.rt_info.get("start_lead_s"),
         "scheduling": sup.rt_info.get("scheduling", "unknown"),
         "memory": sup.rt_info.get("memory", "unknown"),
         "cpu_latency": sup.rt_info.get("cpu_latency", "unknown"),  # /dev/cpu_dma_latency held at 0, or why not

@@ -104,10 +104,12 @@ class CanopenHardware(LinkEvents, Hardware):
         r = self.s.ip_record_ticks
         self.ip_mode = False
         span_s = (co.IP_AHEAD_TICKS - 3 * r) / self.s.rate_hz
-        self.setpoint_sink = SetpointSink(span_s=0.0 if self.s.mode == "csp" else span_s)
+        self._records_per_tick = self.s.ip_records_per_tick()
+        self.setpoint_sink = SetpointSink(
+            span_s=0.0 if self.s.mode == "csp" else span_s, rows_per_tick=self._records_per_tick * r
+        )
         self._feed = RowFeed()
         self._records = RecordQueue(r, int(round(1e9 / self.s.rate_hz)), profile.dof)
-        self._records_per_tick = self.s.ip_records_per_tick()
         self._last_read_t: float | None = None
         self._listen_from = 0.0  # the end of the host's last stall: liveness counts from here
         # written by the receive thread (one row per SYNC index, one column per axis), read by the tick
@@ -305,6 +307,8 @@ class CanopenHardware(LinkEvents, Hardware):
         except canopen.SdoCommunicationError as exc:
             raise HardwareError(f"canopen: reading 0x6502: SDO: {exc}") from None
         self._report("canopen_mode", level="info", mode="ip" if self.ip_mode else "csp", reason=why)
+        if not self.ip_mode:
+            self.setpoint_sink = SetpointSink()  # a CSP drive follows the target alone
         for axis, entry in enumerate(nodes):
             try:
                 self._setup.set_up_node(entry, axis if axis < len(self.axes) else None, self.ip_mode)

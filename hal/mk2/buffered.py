@@ -35,10 +35,10 @@ class Mk2BufferedStream(Mk2SerialHardware):
         self.record_ticks = record_ticks
         super().__init__(profile, **settings)
         span_s = (bs.TICK_MODULUS - bs.RECORD_BEHIND_TICKS - 3 * record_ticks) / self.rate_hz
-        self.setpoint_sink = SetpointSink(span_s=span_s)
+        self._records_per_tick = bs.records_per_tick(self.baud, self.rate_hz)
+        self.setpoint_sink = SetpointSink(span_s=span_s, rows_per_tick=self._records_per_tick * record_ticks)
         self._feed_rows = RowFeed()
         self._records = RecordQueue(record_ticks, int(round(1e9 / self.rate_hz)), profile.dof)
-        self._records_per_tick = bs.records_per_tick(self.baud, self.rate_hz)
         self._fill_records = 0
         self._tick_stamps: dict[int, int] = {}  # a tick's number mod 256 -> its stamp (ns)
 
