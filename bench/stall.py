@@ -122,7 +122,13 @@ def one_run(d: DaemonProcess, stall_s: float, rng: random.Random, idle: bool) ->
         if stall_s:
             time.sleep(rng.uniform(0.0, plan["motion_time_s"]))
             _stall(rt, stall_s)
-        st = _wait_idle(c)
+        # This motion's own end: a stall from its first ticks may hold its start's event back, and
+        # the state still IDLE then is the last motion's.
+        deadline = time.monotonic() + 30
+        while (st := c.call("status")).get("last_result", {}).get("plan_id") != plan["plan_id"]:
+            if time.monotonic() > deadline:
+                break
+            time.sleep(0.02)
         result = st.get("last_result") or {}
         out = {"outcome": result.get("outcome", st["state"]), "fault": st.get("fault") or result.get("fault")}
         if result.get("computed_s") and result.get("measured_s"):
