@@ -142,7 +142,9 @@ def one_run(d: DaemonProcess, stall_s: float, rng: random.Random, idle: bool) ->
                 out["reset"] = reply["error"]["message"]  # said in the table; the next run tries again
                 return out
             _wait_idle(c)
-        c.call("home")
+        home = c.request("home")
+        if not home["ok"] and home["error"]["code"] != "nothing_to_do":  # already home: the motion never left
+            out["home"] = home["error"]["message"]
         _wait_idle(c)
     return out
 

@@ -67,9 +67,13 @@ FAULT_WATCHDOG = "WATCHDOG"
 FAULT_UNDERRUN = "UNDERRUN"
 # Below this the arm is at rest: the encoder quantisation leaves a dither of about one count.
 MOVING_RAD_S = 1e-3
-# The encoder readings kept (physics steps): a drive that reads a SYNC late still samples the
-# position the SYNC's slot saw (`counts_at`).
-HISTORY_STEPS = 256
+# The encoder readings kept: a drive that reads a SYNC or tick frame late still samples the position
+# its slot saw (`counts_at`). A host that stalled sends its late tick when it wakes, naming a slot
+# up to the stall ago (the tick clock names a counter within half its modulus: 0.64 s at 200 Hz on
+# the MK2 stream, 0.48 s at 250 Hz on CAN; beyond 0.5 s pickd's own dead-loop FAULT acts). With
+# 256 ms kept, a 400 ms stall's late tick read the oldest kept, a position from mid-stall, which
+# the host set against its slot's row: a false following error of ~10 deg (docs/benchmarks.md).
+HISTORY_S = 1.0
 
 
 @dataclass(frozen=True)
@@ -166,7 +170,7 @@ class Mk2Model:
         self.omega = np.zeros(n)
         self.counts = np.round(self.theta / self.rad_per_count).astype(np.int64)
         self.vel_est = np.zeros(n)
-        self._history: deque[tuple[float, np.ndarray]] = deque(maxlen=HISTORY_STEPS)
+        self._history: deque[tuple[float, np.ndarray]] = deque(maxlen=math.ceil(HISTORY_S / self.dt) + 1)
         self._zero = np.zeros(n)
         self.vref_filt = np.zeros(n)
         self.integral = np.zeros(n)
@@ -382,7 +386,7 @@ class Mk2Model:
 
     def counts_at(self, t_s: float) -> np.ndarray:
         """The encoder as it read at model time t_s (the step at or before it), within the last
-        HISTORY_STEPS steps; the oldest kept before that, the newest after now."""
+        last HISTORY_S; the oldest kept before that, the newest after now."""
         h = self._history
         if not h or t_s >= self.t:
             return self.counts
