@@ -119,8 +119,9 @@ def one_run(d: DaemonProcess, stall_s: float, rng: random.Random, idle: bool) ->
             st = c.call("status")
             return {"outcome": "idle held" if st["state"] == "IDLE" else st["state"], "fault": st.get("fault")}
         plan = c.call("execute", to_fruit=FRUIT)
+        at_s = rng.uniform(0.0, plan["motion_time_s"]) if stall_s else None
         if stall_s:
-            time.sleep(rng.uniform(0.0, plan["motion_time_s"]))
+            time.sleep(at_s)
             _stall(rt, stall_s)
         # This motion's own end: a stall from its first ticks may hold its start's event back, and
         # the state still IDLE then is the last motion's.
@@ -131,6 +132,8 @@ def one_run(d: DaemonProcess, stall_s: float, rng: random.Random, idle: bool) ->
             time.sleep(0.02)
         result = st.get("last_result") or {}
         out = {"outcome": result.get("outcome", st["state"]), "fault": st.get("fault") or result.get("fault")}
+        if at_s is not None:
+            out["stall_at_s"] = round(at_s, 3)  # after the execute reply (the start's lead included)
         if result.get("computed_s") and result.get("measured_s"):
             out["ratio"] = result["measured_s"] / result["computed_s"]
         out["record"] = result.get("record")
@@ -191,6 +194,8 @@ def main() -> int:
                     ends = [_off_path_deg(_states(r["record"]), ref) for r in runs if r["outcome"] == "fault"]
                     if ends:
                         line += f" | faults: at rest {max(ends):.3f} deg from the path at most"
+                        at = [r["stall_at_s"] for r in runs if r["outcome"] == "fault" and "stall_at_s" in r]
+                        line += f", stalled at {', '.join(f'{a:.3f}' for a in at)} s"
                 print(line, flush=True)
                 print(
                     json.dumps(
