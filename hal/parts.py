@@ -33,7 +33,7 @@ class SetpointSink:
     """A controller that follows a setpoint every tick and holds up to `span_s` of the rows after it
     (its buffer's capacity: the tick hands it at most that much). `rows_per_tick`: how many rows of
     future the link puts in the buffer a tick (a record stands for the rows it spans; inf: any
-    window in one write), so a window of n rows reaches the buffer in `fill_ticks(n)` ticks."""
+    window in one write); `fill_ticks(n)`: how long a wait at rest fills n rows beyond it."""
 
     span_s: float = 0.0
     rows_per_tick: float = math.inf

@@ -386,7 +386,7 @@ class Mk2Model:
 
     def counts_at(self, t_s: float) -> np.ndarray:
         """The encoder as it read at model time t_s (the step at or before it), within the last
-        last HISTORY_S; the oldest kept before that, the newest after now."""
+        HISTORY_S; the oldest kept before that, the newest after now."""
         h = self._history
         if not h or t_s >= self.t:
             return self.counts

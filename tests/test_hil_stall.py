@@ -111,3 +111,33 @@ def test_a_stall_past_the_dead_loop_limit_ends_in_fault_with_the_arm_at_rest_in_
     assert max(abs(v) for v in last["velocity_deg_s"]) <= 1.0, last
     fault_ns = next(r.message["t_ns"] for r in records if r.topic == "/events" and r.message.get("event") == "fault")
     assert last["t_ns"] > fault_ns  # a state read after the stall, not the last one before it
+
+
+@pytest.mark.parametrize("backend", sorted(CONFIGS))
+def test_a_stall_twice_the_span_is_ridden_through_or_an_underrun_never_a_following_error(tmp_path, backend):
+    """400 ms mid-motion: the drive runs the span and the braking rows beyond it, and stops on the
+    path only where the rows left are fewer than a stop needs (UNDERRUN). The host's late tick
+    after the stall asks for its slot's sample: the drive answers from its encoder history (1 s
+    kept; with 256 ms it answered with a position from mid-stall and the host saw a following
+    error of 5-11 deg that the arm never had)."""
+    transport, kind, config = CONFIGS[backend]
+    fw = FirmwareProcess(transport, kind)
+    try:
+        d = DaemonProcess(tmp_path, config=config.format(dev=fw.device))
+        try:
+            with d.client() as c:
+                _wait(c, lambda s: s["state"] == "IDLE")
+                plan = c.call("execute", to_fruit="tomato-1")
+                time.sleep(0.35 * plan["motion_time_s"])
+                os.kill(d.rt_pid(), signal.SIGSTOP)
+                time.sleep(0.4)
+                os.kill(d.rt_pid(), signal.SIGCONT)
+                st = _wait(c, lambda s: s.get("last_result", {}).get("plan_id") == plan["plan_id"])
+                if st["state"] == "IDLE":
+                    assert st["last_result"]["outcome"] == "done", st["last_result"]
+                else:
+                    assert "UNDERRUN" in st["fault"], st["fault"]
+        finally:
+            d.stop()
+    finally:
+        fw.stop()

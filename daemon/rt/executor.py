@@ -94,8 +94,8 @@ class Executor(_Execution):
 
     def _waiting(self, seg, ticks_to_start: int) -> Setpoint:
         """A tick before the line's start: its first row (at rest: a motion starts from rest), and
-        the rows ahead the start's own (that row again up to the start, then the line's), so the
-        drive's buffer holds the motion's beginning before it begins."""
+        as the rows ahead that row again up to the start, then the line's own rows, so the drive's
+        buffer holds the motion's beginning before it begins."""
         n = self.table.ahead_rows
         ahead = None
         if n:

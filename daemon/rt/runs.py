@@ -120,7 +120,7 @@ class ProgramRuns:
         return RtRun(cmd.run_id, cmd.plan_id, ex, goal_counts(ctrl.profile, cmd.trajectory), now_ns)
 
     def lead_ticks(self, span_s: float) -> int:
-        """None: the controller starts the motion once it has it whole (the upload)."""
+        """No lead: the controller starts the motion once it has it whole (the upload)."""
         return 0
 
     def begin(self, run: RtRun, cmd: m.Execute) -> None:
