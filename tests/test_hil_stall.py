@@ -5,6 +5,7 @@ duration, 20 times each (docs/benchmarks.md)."""
 
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 import time
@@ -43,11 +44,9 @@ def _wait(c, done, timeout_s=20.0):
     return st
 
 
-@pytest.mark.parametrize("at", ["mid-motion", "start"])
-@pytest.mark.parametrize("backend", sorted(CONFIGS))
-def test_a_stall_within_the_span_leaves_the_motion_done_on_its_computed_time(tmp_path, backend, at):
-    """`start`: the stall from the motion's first ticks, when the drive holds only what the link put
-    there during the start's lead (status loop.start_lead_s: the span's records at the link's rate)."""
+@contextlib.contextmanager
+def _pickd(tmp_path, backend: str):
+    """pickd on the backend's simulated firmware, shipped defaults, IDLE: (the daemon, a client)."""
     transport, kind, config = CONFIGS[backend]
     fw = FirmwareProcess(transport, kind)
     try:
@@ -55,27 +54,46 @@ def test_a_stall_within_the_span_leaves_the_motion_done_on_its_computed_time(tmp
         try:
             with d.client() as c:
                 _wait(c, lambda s: s["state"] == "IDLE")
-                loop = c.call("status")["loop"]
-                assert loop["span_s"] == 0.2  # the shipped default
-                assert 0 < loop["start_lead_s"] <= 0.08, loop  # 0.075 s on the MK2 stream, 0.02 on CAN
-                plan = c.call("execute", to_fruit="tomato-1")
-                # mid-motion at speed, or just after the lead (the reply comes as the tick accepts it)
-                time.sleep(0.4 * plan["motion_time_s"] if at == "mid-motion" else loop["start_lead_s"] + 0.005)
-                os.kill(d.rt_pid(), signal.SIGSTOP)
-                time.sleep(START_STALL_S[backend] if at == "start" else 0.15)
-                os.kill(d.rt_pid(), signal.SIGCONT)
-                # the motion's own end (a stall from its first ticks may hold back its start's event)
-                st = _wait(c, lambda s: s.get("last_result", {}).get("plan_id") == plan["plan_id"])
-                result = st["last_result"]
-                assert st["state"] == "IDLE" and result["outcome"] == "done", (st.get("fault"), result)
-                assert max(result["final_error_counts"]) <= 2, result
-                # the arm did not pause: the motion took its time, but where the stall hid its arrival
-                assert result["measured_s"] <= result["computed_s"] * 1.03 + 0.15, result
-                assert st["hal"]["link"]["buffer_fill_s"] > 0  # the controller holds the goal at rest
+                yield d, c
         finally:
             d.stop()
     finally:
         fw.stop()
+
+
+def _stall_at(d, c, plan, at_s: float, stall_s: float) -> dict:
+    """The real-time process SIGSTOPped `stall_s` from `at_s` after the execute reply; the status
+    once this motion has ended (a stall from its first ticks may hold back its start's event)."""
+    time.sleep(at_s)
+    os.kill(d.rt_pid(), signal.SIGSTOP)
+    time.sleep(stall_s)
+    os.kill(d.rt_pid(), signal.SIGCONT)
+    return _wait(c, lambda s: s.get("last_result", {}).get("plan_id") == plan["plan_id"])
+
+
+@pytest.mark.parametrize("at", ["mid-motion", "start"])
+@pytest.mark.parametrize("backend", sorted(CONFIGS))
+def test_a_stall_within_the_span_leaves_the_motion_done_on_its_computed_time(tmp_path, backend, at):
+    """`start`: the stall from the motion's first ticks, when the drive holds only what the link put
+    there during the start's lead (status loop.start_lead_s: the span's records at the link's rate)."""
+    with _pickd(tmp_path, backend) as (d, c):
+        loop = c.call("status")["loop"]
+        assert loop["span_s"] == 0.2  # the shipped default
+        assert 0 < loop["start_lead_s"] <= 0.08, loop  # 0.075 s on the MK2 stream, 0.02 on CAN
+        plan = c.call("execute", to_fruit="tomato-1")
+        # mid-motion at speed, or just after the lead (the reply comes as the tick accepts it)
+        if at == "mid-motion":
+            st = _stall_at(d, c, plan, 0.4 * plan["motion_time_s"], 0.15)
+        else:
+            st = _stall_at(d, c, plan, loop["start_lead_s"] + 0.005, START_STALL_S[backend])
+        result = st["last_result"]
+        assert st["state"] == "IDLE" and result["outcome"] == "done", (st.get("fault"), result)
+        assert max(result["final_error_counts"]) <= 2, result
+        # the arm did not pause: the motion took its time, but where the stall hid its arrival
+        assert result["measured_s"] <= result["computed_s"] * 1.03 + 0.15, result
+        # status shows the drive's buffer; at rest it holds its tail at rest, 0 to 2 records beyond
+        # the tick (a fill > 0 was asserted here, and was 0 in 2 runs of ~40: a report between them)
+        assert 0 <= st["hal"]["link"]["buffer_fill_s"] <= 2 * 4 / 200 + 1e-9, st["hal"]["link"]
 
 
 def test_a_stall_past_the_dead_loop_limit_ends_in_fault_with_the_arm_at_rest_in_the_record(tmp_path):
@@ -120,24 +138,10 @@ def test_a_stall_twice_the_span_is_ridden_through_or_an_underrun_never_a_followi
     after the stall asks for its slot's sample: the drive answers from its encoder history (1 s
     kept; with 256 ms it answered with a position from mid-stall and the host saw a following
     error of 5-11 deg that the arm never had)."""
-    transport, kind, config = CONFIGS[backend]
-    fw = FirmwareProcess(transport, kind)
-    try:
-        d = DaemonProcess(tmp_path, config=config.format(dev=fw.device))
-        try:
-            with d.client() as c:
-                _wait(c, lambda s: s["state"] == "IDLE")
-                plan = c.call("execute", to_fruit="tomato-1")
-                time.sleep(0.35 * plan["motion_time_s"])
-                os.kill(d.rt_pid(), signal.SIGSTOP)
-                time.sleep(0.4)
-                os.kill(d.rt_pid(), signal.SIGCONT)
-                st = _wait(c, lambda s: s.get("last_result", {}).get("plan_id") == plan["plan_id"])
-                if st["state"] == "IDLE":
-                    assert st["last_result"]["outcome"] == "done", st["last_result"]
-                else:
-                    assert "UNDERRUN" in st["fault"], st["fault"]
-        finally:
-            d.stop()
-    finally:
-        fw.stop()
+    with _pickd(tmp_path, backend) as (d, c):
+        plan = c.call("execute", to_fruit="tomato-1")
+        st = _stall_at(d, c, plan, 0.35 * plan["motion_time_s"], 0.4)
+        if st["state"] == "IDLE":
+            assert st["last_result"]["outcome"] == "done", st["last_result"]
+        else:
+            assert "UNDERRUN" in st["fault"], st["fault"]
