@@ -9,21 +9,24 @@ constant-acceleration pieces of the paper's profiles, eqs. 11-12, 15-18).
 
 Running dry is a stop on the path, not an extrapolation. The buffer's rows are samples of a path
 in time: a reference that slows down along them stays on the path the planner proved free. With
-sigma the buffer's own time (sigma' = 1 while it runs as planned), joint j's acceleration is
-q'_j sigma'' + q''_j sigma'^2; braking (sigma'' = -A) keeps it within the bound when
+sigma the buffer's own time (sigma' = 1 while it runs as planned) and x = sigma'^2, joint j's
+acceleration is q'_j sigma'' + q''_j x; braking (sigma'' = -A) keeps it within the bound when
 
-    |q'_j| A <= amax_j + min(u_j, 0)    for every j, u_j = sign(q'_j) q''_j,
+    |q'_j| A <= amax_j + u_j x    for every j, u_j = sign(q'_j) q''_j
 
-for every sigma' in [0, 1] (`brake_rates`: A per row, eq. 13's bound applied to the path's own
-parameter). The greatest sigma' from which the arm still stops before the last row is then
-sigma'_max(k)^2 = 2 step sum_{i >= k} A_i (a reverse cumulative sum, computed once per write).
-While sigma'_max >= 1 the buffer runs as planned; when a moving tail comes closer than that (the
-host stalled longer than it provided for), the drive brakes along the rows at the greatest A each
-row admits, at rest by the last row at the latest, and reports UNDERRUN. A tail at rest (the motion's end) never
-runs dry: the reference holds it.
+(eq. 13's bound applied to the path's own parameter, the way TOPP-RA bounds s''): the greatest
+deceleration at row k and speed x is A_k(x) = min_j (amax_j + u_j x) / |q'_j| (`brake_rate`),
+larger at low speed where the plan itself was decelerating (u_j < 0: at x = 1 a row the plan
+brakes through at the bound leaves no room, at x < 1 it does). Along the brake x falls by
+2 step A per row. The greatest x from which the arm still stops before the last row, x_max(k), is
+a backward pass from the last row (x = 0 there; `stop_room`); while x_max >= 1 the buffer runs as
+planned; when a moving tail comes closer than that (the host stalled longer than it provided for),
+the drive brakes along the rows at A_k(x), at rest by the last row at the latest, and reports
+UNDERRUN. A tail at rest (the motion's end) never runs dry: the reference holds it.
 
-`rows_to_brake`: how much of the path beyond now that stop needs from each row, so the host can
-send that much more than the stall it means to ride through (the span).
+`brake_rows`: how many rows beyond each row a stop from the planned speed needs (the forward
+pass), so the host can send that much more than the stall it means to ride through (the span),
+and fill that much before a motion's start (the start's lead).
 """
 
 from __future__ import annotations
@@ -36,30 +39,81 @@ REST_RAD_S = 1e-9  # a row slower than this is at rest
 
 
 def brake_rates(rows: np.ndarray, amax_rad_s2: np.ndarray) -> np.ndarray:
-    """A_k (1/s^2): the deceleration of the buffer's own time every joint's bound admits at row k,
-    for any sigma' <= 1 (the module docstring's inequality). inf where the arm is at rest."""
+    """A_k (1/s^2): the deceleration of the buffer's own time every joint's bound admits at row k
+    for any sigma' <= 1 (the least of A_k(x) over x in [0, 1]). inf where the arm is at rest."""
+    p, r = rate_terms(rows, amax_rad_s2)
+    return np.maximum(np.minimum(p, p + r).min(axis=1), 0.0)
+
+
+def rate_terms(rows: np.ndarray, amax_rad_s2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(p, r) per row and joint: A_kj(x) = p_kj + r_kj x (1/s^2); a joint at rest bounds nothing
+    (p = inf, r = 0)."""
     d = amax_rad_s2.shape[0]
     v = np.abs(rows[:, d : 2 * d])
     u = np.sign(rows[:, d : 2 * d]) * rows[:, 2 * d :]
-    room = np.maximum(amax_rad_s2 + np.minimum(u, 0.0), 0.0)
+    moving = v > REST_RAD_S
     with np.errstate(divide="ignore", invalid="ignore"):
-        rate = np.where(v > REST_RAD_S, room / v, np.inf)
-    return rate.min(axis=1)
+        p = np.where(moving, amax_rad_s2 / v, np.inf)
+        r = np.where(moving, u / v, 0.0)
+    return p, r
+
+
+def brake_rate(p: np.ndarray, r: np.ndarray, x: float) -> float:
+    """A_k(x) of one row's terms: the greatest deceleration at sigma'^2 = x."""
+    return max(float(np.min(p + r * x)), 0.0)
+
+
+def stop_room(rows: np.ndarray, step_s: float, amax_rad_s2: np.ndarray) -> np.ndarray:
+    """x_max per row: the greatest sigma'^2 from which a brake along the rows stops by the last
+    one (inf everywhere when the last row is at rest; capped once it reaches 1, since only
+    whether the planned speed can still stop matters). Over a row x is taken at both ends and
+    the smaller rate kept (A_k is concave in x): the pass never promises a stop the brake
+    cannot make."""
+    n = rows.shape[0]
+    if n == 0:
+        return np.zeros(0)
+    d = amax_rad_s2.shape[0]
+    if np.all(np.abs(rows[-1, d:]) <= REST_RAD_S):
+        return np.full(n, np.inf)
+    p, r = rate_terms(rows, amax_rad_s2)
+    p_rows, r_rows = p.tolist(), r.tolist()
+    room = np.empty(n)
+    room[-1] = x = 0.0
+    two_step = 2.0 * step_s
+    for i in range(n - 2, -1, -1):
+        pi, ri = p_rows[i], r_rows[i]
+        a = min(pj + rj * x for pj, rj in zip(pi, ri, strict=True))
+        guess = min(x + two_step * max(a, 0.0), 1.0)
+        a = min(a, min(pj + rj * guess for pj, rj in zip(pi, ri, strict=True)))
+        x += two_step * min(max(a, 0.0), 1.0 / step_s**2)
+        room[i] = x
+        if x >= 1.0:
+            room[:i] = x
+            break
+    return room
+
+
+def brake_rows(rows: np.ndarray, step_s: float, amax_rad_s2: np.ndarray) -> np.ndarray:
+    """Per row k, the rows beyond it a stop from the planned speed (x = 1 at row k) needs: the
+    brake's forward pass (x falls by 2 step A per row, A also taken at the row's far end, as
+    `stop_room` does). A stop that runs into the end at rest needs no more than the rest of the
+    motion; at rest, one row. The host's side (a table per plan; compiled, mk2spec.brake_kernel:
+    every row's brake is a loop of its own)."""
+    from mk2spec.brake_kernel import forward_brake_rows  # numba: the host's side only
+
+    n = rows.shape[0]
+    if n < 2:
+        return np.zeros(n, dtype=np.int64)
+    p, r = rate_terms(rows, amax_rad_s2)
+    return forward_brake_rows(p, r, float(step_s))
 
 
 def rows_to_brake(rows: np.ndarray, step_s: float, amax_rad_s2: np.ndarray) -> float:
     """The longest stretch of the path (s of the buffer's time) a stop along it needs, from any
-    row of `rows` at the planned speed: the look-ahead beyond the span a host must send. A stop
-    from row k needs rows k..k+L with 2 step sum A_i >= 1; rows that run into the end at rest
-    need no more than the rest of the motion."""
-    n = rows.shape[0]
-    if n < 2:
+    row of `rows` at the planned speed: the look-ahead beyond the span a host must send."""
+    if rows.shape[0] < 2:
         return 0.0
-    rates = np.minimum(brake_rates(rows, amax_rad_s2), 1.0 / step_s**2)  # at rest: one row stops it
-    prefix = np.concatenate(([0.0], np.cumsum(2.0 * step_s * rates)))
-    ends = np.searchsorted(prefix, prefix[:-1] + 1.0, side="left")  # first index where the sum >= 1
-    need = np.minimum(ends, n) - np.arange(n)
-    return float(need.max() * step_s)
+    return float(brake_rows(rows, step_s, amax_rad_s2).max() * step_s)
 
 
 class RowBuffer:
@@ -73,8 +127,8 @@ class RowBuffer:
         self.t0_s = 0.0
         self.step_s = 0.0
         self.rows = np.zeros((0, 3 * self.dof))
-        self._rates = np.zeros(0)  # brake_rates per row
-        self._room2 = np.zeros(0)  # sigma'_max^2 per row (inf: a tail at rest)
+        self._terms = (np.zeros((0, self.dof)), np.zeros((0, self.dof)))  # rate_terms per row
+        self._room2 = np.zeros(0)  # x_max = sigma'_max^2 per row (stop_room; inf: a tail at rest)
         self.overflows = 0  # rows refused: more than the capacity
         self.restarts = 0  # writes that did not join the rows held (a gap, another step)
         self.braking = False  # UNDERRUN: slowing along the rows
@@ -104,19 +158,8 @@ class RowBuffer:
             self.overflows += merged.shape[0] - self.capacity
             merged = merged[: self.capacity]
         self.rows = merged
-        self._rates = brake_rates(merged, self.amax) if merged.shape[0] else np.zeros(0)
-        self._room2 = self._room(merged)
-
-    def _room(self, rows: np.ndarray) -> np.ndarray:
-        n = rows.shape[0]
-        if n == 0:
-            return np.zeros(0)
-        d = self.dof
-        tail = rows[-1]
-        if np.all(np.abs(tail[d:]) <= REST_RAD_S):
-            return np.full(n, np.inf)
-        gain = 2.0 * self.step_s * self._rates[:-1]  # braking from row i to i + 1
-        return np.concatenate((np.cumsum(gain[::-1])[::-1], [0.0]))
+        self._terms = rate_terms(merged, self.amax)
+        self._room2 = stop_room(merged, self.step_s, self.amax)
 
     @property
     def end_s(self) -> float:
@@ -129,7 +172,7 @@ class RowBuffer:
 
     def clear(self) -> None:
         self.rows = np.zeros((0, 3 * self.dof))
-        self._rates = np.zeros(0)
+        self._terms = (np.zeros((0, self.dof)), np.zeros((0, self.dof)))
         self._room2 = np.zeros(0)
         self.braking = False
         self._braked = None
@@ -157,7 +200,8 @@ class RowBuffer:
         # The greatest deceleration the bounds admit at this row (the one room2 was summed from):
         # at rest by the last row at the latest, sooner where the rows leave more room.
         k = self._index(self._sigma_s)
-        accel = -min(self._rates[k], 1e6)
+        p, r = self._terms
+        accel = -min(brake_rate(p[k], r[k], self._sigma_rate**2), 1e6)
         rate = max(self._sigma_rate + accel * dt_s, 0.0)
         if rate == 0.0 and dt_s > 0:
             accel = -self._sigma_rate / dt_s

@@ -265,33 +265,39 @@ def test_a_master_that_stops_sending_syncs_mid_move_is_stopped_by_the_drives(ben
 
 
 def test_the_gripper_node_closes_on_a_fruit_or_on_nothing_and_opens(profile):
+    """The fingers' times are the drive's own (its model clock); the master shows each state the
+    drive reached within two SYNCs of it (a TPDO at the next SYNC, read at the tick after). Counted in
+    ticks, not wall seconds: a host stall delays the ticks and the drive's report alike."""
     b = Bench(profile, params=SimParams(gripper_close_s=0.25, gripper_open_s=0.15)).start()
     try:
-        ee = b.hw.end_effector
+        ee, fingers = b.hw.end_effector, b.arm.model.gripper
         assert ee.read() == GripperState.OPEN
 
         def until(states, limit_s):
+            """Tick until the master reads one of `states`: the states it read on the way, the host
+            seconds it took, and the ticks it trailed the drive by."""
             t = time.monotonic()
-            seen = []
+            seen, trailed = [], 0
             while True:
                 b.tick(b.q0)
                 s = ee.read()
                 if not seen or seen[-1] != s:
                     seen.append(s)
                 if s in states:
-                    return time.monotonic() - t, seen
+                    return seen, time.monotonic() - t, trailed
+                trailed += GripperState(fingers.state) in states
                 assert time.monotonic() - t < limit_s, seen
 
         ee.close()
-        took, seen = until((GripperState.HOLDING, GripperState.EMPTY), 1.0)
+        seen, took_s, trailed = until((GripperState.HOLDING, GripperState.EMPTY), 1.0)
         assert seen[0] == GripperState.CLOSING and seen[-1] == GripperState.HOLDING
-        assert 0.25 <= took <= 0.25 + 0.05
+        assert took_s >= 0.25 and trailed <= 2, (took_s, trailed)
         ee.open()
-        took, seen = until((GripperState.OPEN,), 1.0)
-        assert GripperState.OPENING in seen and 0.15 <= took <= 0.2
+        seen, took_s, trailed = until((GripperState.OPEN,), 1.0)
+        assert GripperState.OPENING in seen and took_s >= 0.15 and trailed <= 2, (seen, took_s, trailed)
         b.arm.model.gripper.miss_next(True)
         ee.close()
-        _, seen = until((GripperState.HOLDING, GripperState.EMPTY), 1.0)
+        seen, _, _ = until((GripperState.HOLDING, GripperState.EMPTY), 1.0)
         assert seen[-1] == GripperState.EMPTY
         b.arm.inject(CanFault("gripper", 0.0))
         with pytest.raises(HardwareError, match=r"EMCY from node 6 \(gripper\): 0x5000"):

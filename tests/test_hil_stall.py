@@ -29,11 +29,9 @@ CONFIGS = {
     ),
 }
 
-# A stall from a motion's first ticks: the drive holds what the start's lead put there, and must
-# then also hold the braking the arm needs at the speed it has when the stall ends. CAN refills
-# at 15 rows a tick and rides out 150 ms; the MK2 stream at 115200 baud gains 3 rows a tick, so
-# from its start it rides out 100 ms (150 ms there was the UNDERRUN stop, docs/execution.md).
-START_STALL_S = {"canopen": 0.15, "mk2-stream": 0.1}
+# A stall from a motion's first ticks: the drive holds what the start's lead put there (the table's
+# lead_rows: for a stall of the span from the start, the braking the arm needs when it ends too).
+START_STALL_S = 0.15
 
 
 def _wait(c, done, timeout_s=20.0):
@@ -79,13 +77,14 @@ def test_a_stall_within_the_span_leaves_the_motion_done_on_its_computed_time(tmp
     with _pickd(tmp_path, backend) as (d, c):
         loop = c.call("status")["loop"]
         assert loop["span_s"] == 0.2  # the shipped default
-        assert 0 < loop["start_lead_s"] <= 0.08, loop  # 0.075 s on the MK2 stream, 0.02 on CAN
+        assert 0 < loop["start_lead_s"] <= 0.08, loop  # the span's alone: 0.075 s on the MK2 stream, 0.02 on CAN
         plan = c.call("execute", to_fruit="tomato-1")
         # mid-motion at speed, or just after the lead (the reply comes as the tick accepts it)
         if at == "mid-motion":
             st = _stall_at(d, c, plan, 0.4 * plan["motion_time_s"], 0.15)
-        else:
-            st = _stall_at(d, c, plan, loop["start_lead_s"] + 0.005, START_STALL_S[backend])
+        else:  # this motion's own lead: its start lies ahead of the status's clock until then
+            lead_s = max(-c.call("status")["motion"]["elapsed_s"], 0.0)
+            st = _stall_at(d, c, plan, lead_s + 0.005, START_STALL_S)
         result = st["last_result"]
         assert st["state"] == "IDLE" and result["outcome"] == "done", (st.get("fault"), result)
         assert max(result["final_error_counts"]) <= 2, result

@@ -6,7 +6,7 @@ import math
 import numpy as np
 import pytest
 
-from mk2spec.row_buffer import RowBuffer, brake_rates, rows_to_brake
+from mk2spec.row_buffer import RowBuffer, brake_rates, brake_rows, rows_to_brake, stop_room
 
 AMAX = np.radians([290.0, 285.0, 304.0, 476.0, 100.0])
 STEP = 0.004
@@ -116,3 +116,52 @@ def test_brake_rates_leave_no_room_where_the_plan_already_brakes_at_the_bound():
     rows[1, 10] = 0.0
     rates = brake_rates(rows, AMAX)
     assert rates[0] == pytest.approx(0.0) and rates[1] == pytest.approx(AMAX[0])
+
+
+def _bang_bang_rows(a_deg_s2, half_s):
+    """A rest-to-rest line: joint 1 accelerates at a for half_s, then decelerates at a (eqs. 11-12)."""
+    a = math.radians(a_deg_s2)
+    n = int(round(2 * half_s / STEP))
+    t = np.arange(n + 1) * STEP
+    acc = np.where(t < half_s, a, -a)
+    vel = np.where(t < half_s, a * t, a * (2 * half_s - t))
+    pos = np.where(t < half_s, 0.5 * a * t * t, a * half_s**2 - 0.5 * a * (2 * half_s - t) ** 2)
+    rows = np.zeros((n + 1, 15))
+    rows[:, 0], rows[:, 5], rows[:, 10] = pos, vel, acc
+    rows[-1, 5:] = 0.0
+    return rows
+
+
+def test_a_stop_where_the_plan_already_decelerates_at_the_bound_uses_the_room_a_lower_speed_leaves():
+    """Braking from the switch of a bang-bang line at the bound: at sigma' = 1 its rows leave no
+    room (the plan brakes at the bound), but the brake lowers sigma' first, and at sigma'^2 = x the
+    plan's own deceleration takes only x of the bound. The stop needs much less than the rest of
+    the motion, and the drive, its rows cut there, stops on the line within the bound."""
+    amax = AMAX[0]
+    rows = _bang_bang_rows(math.degrees(amax) * 0.9, 0.3)
+    switch = int(round(0.3 / STEP))
+    need = brake_rows(rows, STEP, AMAX)
+    assert need[switch] < 0.8 * (rows.shape[0] - switch), need[switch]  # 53 of the 76 rows left
+    assert need[5] <= 4  # slow near the start: a short stop
+    cut = rows[: switch + need[switch] + 2].copy()  # the rows the stop from the switch needs, and a row
+    buf = RowBuffer(AMAX)
+    buf.write(0.0, STEP, cut, now_s=0.0)
+    samples = _run(buf, 1.0)
+    assert buf.braking and buf.at_rest
+    q = np.array([s[1] for s in samples])
+    qd = np.array([s[2] for s in samples])
+    assert np.all(q[:, 0] <= cut[-1, 0] + 1e-12) and not q[:, 1:].any()  # on the line, never past it
+    acc = np.diff(qd[:, 0]) / 0.001
+    assert np.all(np.abs(acc) <= amax * 1.001 + 1e-9)
+
+
+def test_the_drive_holds_its_rows_through_a_stall_of_what_the_host_said_a_stop_needs():
+    """The host's forward pass (brake_rows) and the drive's backward one (stop_room) agree: rows up
+    to k + need[k] let the drive run row k at the planned speed, fewer make it brake there."""
+    rows = _bang_bang_rows(250.0, 0.3)
+    need = brake_rows(rows, STEP, AMAX)
+    for k in (10, 40, 75, 100):
+        held = rows[: k + need[k] + 1]
+        assert stop_room(held, STEP, AMAX)[k] >= 1.0 - 1e-9, k
+        short = rows[: k + need[k] - 2]
+        assert stop_room(short, STEP, AMAX)[k] < 1.0, k

@@ -84,7 +84,9 @@ def _ready_fields(init: m.Init, controller, scheduling: str, memory: str, cpu_la
         "cpus": sorted(os.sched_getaffinity(0)),
         "gc": "frozen, off while running",
         "backend": controller.hal.backend,
-        "start_lead_s": controller.runs.lead_ticks(init.settings.span_s) * init.settings.period_s,
+        # the least a motion's lead can be: the span alone (a motion's own is its table's lead_rows)
+        "start_lead_s": controller.runs.lead_ticks(round(init.settings.span_s / init.settings.period_s))
+        * init.settings.period_s,
     }
 
 

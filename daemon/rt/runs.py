@@ -37,21 +37,21 @@ class StreamingRuns:
         self._ahead_max = int(sink.span_s / ctrl.settings.period_s) if self._takes_ahead else 0
         self._sink = sink
 
-    def lead_ticks(self, span_s: float) -> int:
+    def lead_ticks(self, rows: int) -> int:
         """How long a motion from rest waits at its start while the link fills the drive's buffer
-        with `span_s` of it (SetpointSink.fill_ticks): a stall from the motion's very start then
-        finds the whole span held, as one later on does. 0 where a write carries the whole window
-        (the simulated controller) or nothing is buffered. A stall within the lead itself may
-        find the drive holding the motion's first records only: it runs dry at low speed, an
-        UNDERRUN stop on the path (docs/execution.md)."""
-        if not self._takes_ahead or span_s <= 0:
+        with `rows` of it (SetpointSink.fill_ticks; a table's `lead_rows`: a stall of the span from
+        the motion's very start then ends with the brake the arm needs held, as one later on
+        does). 0 where a write carries the whole window (the simulated controller) or nothing is
+        buffered. A stall within the lead itself may find the drive holding the motion's first
+        records only: it runs dry at low speed, an UNDERRUN stop on the path (docs/execution.md)."""
+        if not self._takes_ahead or rows <= 0:
             return 0
-        return self._sink.fill_ticks(min(round(span_s / self._ctrl.settings.period_s), self._ahead_max))
+        return self._sink.fill_ticks(min(rows, self._ahead_max))
 
     def make(self, cmd: m.Execute, now_ns: int) -> RtRun:
         ctrl = self._ctrl
         ex = Executor(cmd.trajectory, ctrl.settings.settle_timeout_s, table=cmd.table)
-        lead = self.lead_ticks(cmd.table.span_s) if cmd.table is not None and cmd.table.ahead_rows else 0
+        lead = self.lead_ticks(cmd.table.lead_rows) if cmd.table is not None and cmd.table.ahead_rows else 0
         start_ns = now_ns + lead * self._period_ns
         ex.start(start_ns * 1e-9)
         return RtRun(cmd.run_id, cmd.plan_id, ex, goal_counts(ctrl.profile, cmd.trajectory), start_ns)
@@ -119,7 +119,7 @@ class ProgramRuns:
         ex.start(now_ns * 1e-9)
         return RtRun(cmd.run_id, cmd.plan_id, ex, goal_counts(ctrl.profile, cmd.trajectory), now_ns)
 
-    def lead_ticks(self, span_s: float) -> int:
+    def lead_ticks(self, rows: int) -> int:
         """No lead: the controller starts the motion once it has it whole (the upload)."""
         return 0
 

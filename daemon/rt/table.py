@@ -15,7 +15,7 @@ position). A tick that streams row k can hand the controller rows k+1 .. k+ahead
 so a controller with a buffer (a drive's interpolation buffer, mk2spec.row_buffer) follows the line
 itself through a stall of the host up to `ahead_s` long (the span). `ahead_rows` covers the span
 and, beyond it, the stretch of path a stop along the rows needs from the planned speed
-(`brake_s`, mk2spec.row_buffer.rows_to_brake at the motion's own peak accelerations, which the
+(`brake_s`, mk2spec.row_buffer.brake_rows at the motion's own peak accelerations, which the
 drive's bounds are at least): a stall up to the span never reaches the arm, a longer one is the
 drive's UNDERRUN stop on the path.
 """
@@ -29,7 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from mk2spec.motion import Motion, MotionKind
-from mk2spec.row_buffer import rows_to_brake
+from mk2spec.row_buffer import brake_rows
 
 
 class CurveStop:
@@ -115,6 +115,7 @@ class SetpointTable:
     ahead_rows: int = 0  # rows of look-ahead each tick can hand on (SegmentTable.packed)
     span_s: float = 0.0  # the host stall the look-ahead rides through
     brake_s: float = 0.0  # the path beyond the span a stop along the rows needs
+    lead_rows: int = 0  # what the drive must hold at the start for a stall of the span from there
 
     @property
     def rows(self) -> int:
@@ -169,6 +170,26 @@ def build_table(trajectory: Motion, period_s: float, ahead_s: float = SPAN_S) ->
     if ahead_s == 0 or not out:  # no look-ahead, or nothing to move (a plan to where the arm is)
         return SetpointTable(float(period_s), tuple(out))
     peaks = np.max([seg.peak_acceleration_rad_s2 for seg in trajectory.segments], axis=0)
-    brake_s = max(rows_to_brake(seg.packed, period_s, peaks) for seg in out)
+    needs = [brake_rows(seg.packed, period_s, peaks) for seg in out]
+    brake_s = max(int(need.max()) for need in needs) * period_s
     ahead_rows = math.ceil((ahead_s + brake_s) / period_s - 1e-9)
-    return SetpointTable(float(period_s), tuple(out), ahead_rows, float(ahead_s), brake_s)
+    return SetpointTable(
+        float(period_s), tuple(out), ahead_rows, float(ahead_s), brake_s, lead_rows(needs[0], ahead_s, period_s)
+    )
+
+
+def lead_rows(need: np.ndarray, span_s: float, period_s: float) -> int:
+    """The rows from a motion's start the drive must hold so that a stall of up to the span from
+    its very first row still ends with the brake the arm then needs held: max over k <= the span's
+    rows of k + need[k] (the first segment's brake_rows), and the span itself at least. Less than
+    span + brake_s: the arm is slow near the start, and its stop short."""
+    span_rows = math.ceil(span_s / period_s - 1e-9)
+    k = np.arange(min(span_rows + 1, need.shape[0]))
+    return int(max(span_rows, int(np.max(k + need[k]))))
+
+
+def warm_up() -> None:
+    """Compile the brake's kernel (or load it compiled) now, before the first plan's table."""
+    rows = np.zeros((2, 15))
+    rows[0, 5] = 1.0
+    brake_rows(rows, 0.004, np.ones(5))

@@ -31,6 +31,7 @@ from daemon.core.scene import default_scene, load_scene
 from daemon.rt import messages as m
 from daemon.rt.cpus import keep_off, real_time_cpu
 from daemon.rt.link import ProcessRt
+from daemon.rt.table import warm_up as warm_tables
 from daemon.runtime.cycle import CycleRunSettings
 from daemon.runtime.planworker import PlanningWorker
 from daemon.runtime.supervisor import MotionSettings, Supervisor
@@ -252,6 +253,7 @@ class Daemon:
         self.supervisor.rt = self.rt
         self.rt.start()
         self.worker.warm_up()
+        warm_tables()
         if not self._ready.wait(30.0) or self._start_error:
             raise HardwareError(self._start_error or "the real-time process did not start")
         self.log.info("hal_active", backend=self.cfg.hal_backend)

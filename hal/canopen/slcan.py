@@ -14,6 +14,7 @@ from __future__ import annotations
 import contextlib
 import os
 import re
+import threading
 import time
 
 from can.exceptions import CanOperationError, error_check
@@ -27,6 +28,9 @@ class SlcanBus(slcanBus):
         self._batch: bytearray | None = None
         self._rx = bytearray()
         self._tx = bytearray()  # bytes the port did not take yet (sent first, before anything new)
+        # The loop's cycles and set-up's SDOs (another thread) both write: one at a time, or the
+        # backlog is resized while the other's os.write holds it (BufferError, seen at set-up).
+        self._tx_lock = threading.Lock()
         self.max_backlog_bytes = max_backlog_bytes
         super().__init__(*args, **kwargs)
 
@@ -40,15 +44,17 @@ class SlcanBus(slcanBus):
     def _push(self, data: bytes) -> None:
         """Never waits: what the port does not take now waits in the backlog for the next write;
         a backlog past max_backlog_bytes is an adapter that takes nothing (a CanOperationError)."""
-        self._tx += data
-        with error_check("Could not write to serial device"):
-            try:
-                n = os.write(self.serialPortOrig.fd, self._tx)
-            except BlockingIOError:
-                n = 0
-        del self._tx[:n]
-        if len(self._tx) > self.max_backlog_bytes:
-            raise CanOperationError(f"the adapter takes no frames: {len(self._tx)} bytes waiting to be written")
+        with self._tx_lock:  # held for one non-blocking write
+            self._tx += data
+            with error_check("Could not write to serial device"):
+                try:
+                    n = os.write(self.serialPortOrig.fd, self._tx)
+                except BlockingIOError:
+                    n = 0
+            del self._tx[:n]
+            waiting = len(self._tx)
+        if waiting > self.max_backlog_bytes:
+            raise CanOperationError(f"the adapter takes no frames: {waiting} bytes waiting to be written")
 
     @contextlib.contextmanager
     def batch(self):
