@@ -40,6 +40,14 @@ def main(argv: list[str] | None = None) -> int:
         help="fraction of the host's lines with a flipped byte (refused by their checksum)",
     )
     ap.add_argument(
+        "--drop-input", type=float, default=0.0, help="fraction of the host's lines lost on the way in (never read)"
+    )
+    ap.add_argument(
+        "--noisy-replies",
+        action="store_true",
+        help="numbered reply lines take --corrupt and --drop as the frames do (unnumbered ones never do)",
+    )
+    ap.add_argument(
         "--join-line",
         default=None,
         metavar="TEXT",
@@ -100,6 +108,8 @@ def main(argv: list[str] | None = None) -> int:
         args.join_line,
         args.corrupt_line,
         args.corrupt_frame,
+        args.drop_input,
+        args.noisy_replies,
     )
     params = SimParams(
         watchdog_s=args.watchdog,

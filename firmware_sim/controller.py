@@ -14,15 +14,17 @@ from __future__ import annotations
 import math
 import random
 import re
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from firmware_sim.program import MotionQueue
 from firmware_sim.record_ring import RecordRing
+from firmware_sim.replies import ReplyLog
 from firmware_sim.stream import SlotSchedule, StreamInterpolator
 from mk2spec import buffered_stream as bs
 from mk2spec import protocol as wire
+from mk2spec import tagged
 from mk2spec.model import FAULT_WATCHDOG, Mk2Model, SimParams
 from mk2spec.robot.profile import RobotProfile
 from mk2spec.spline import RATE_MARGIN, StreamedSplineMotion, hermite_sample, peak_rates
@@ -31,7 +33,7 @@ MAX_VECTOR_POINTS = 1000
 START_TOLERANCE_COUNTS = 10  # a motion's first point vs where the arm will be when it starts
 _INDEXED = re.compile(r"\A([A-Z][A-Z0-9_]*)\[(\d+)\]\Z")
 
-FIRMWARE_VERSION = "MK2 controller, firmware_sim 1.0 (pickd)"
+FIRMWARE_VERSION = "MK2 controller, firmware_sim 1.1 (pickd) lines 1 2"  # mk2spec.tagged
 
 
 def _ms(t_s: float | None) -> int:
@@ -52,6 +54,8 @@ class LinkFaults:
     join_line: str | None = None  # the first host line containing this loses its CR (joins the next)
     corrupt_line: str | None = None  # the first host line containing this gets a byte flipped
     corrupt_frame: int | None = None  # the output frame of this number (from 1) gets a byte flipped
+    drop_input_fraction: float = 0.0  # of the host's lines, lost on the way in (never read)
+    noisy_replies: bool = False  # numbered reply lines (checksummed) take the frames' corruption and drops too
     rng: random.Random = field(init=False)
     frames_out: int = field(init=False, default=0)
 
@@ -65,6 +69,7 @@ class LinkCounters:
     bad_frames: int = 0
     sequence_gaps: int = 0
     commands: int = 0
+    untagged_refused: int = 0  # numbered lines: a command line without its number (never executed)
 
 
 class Mk2Controller:
@@ -104,6 +109,10 @@ class Mk2Controller:
         self.report_period_s: float | None = None  # REPORT: a P frame this often, unasked (program mode)
         self._next_report_s = 0.0
         self._held_line: bytes | None = None  # LinkFaults.join_line: awaiting the line it joins
+        self.line_version = 1  # LINES 2: numbered lines and replies (mk2spec.tagged)
+        self.replies = ReplyLog()
+        self._answering: int | None = None  # numbered lines: the number of the line being answered
+        self._answer: list[str] = []
 
     # --- time ----------------------------------------------------------------------------------
     def _model_time(self, now_s: float) -> float:
@@ -174,9 +183,38 @@ class Mk2Controller:
         self._out.append((now_s + f.delay_s, data))
 
     def _reply(self, now_s: float, *lines: str) -> None:
+        if self._answering is not None:  # numbered lines: checksummed (as noisy as a frame, if told)
+            self._answer.extend(lines)
+            for data in tagged.tag_answer(self._answering, lines):
+                self._emit(now_s, data, frame=self.faults.noisy_replies)
+            return
         for line in lines:
             self._emit(now_s, line.encode("ascii") + b"\r\n")
         self._emit(now_s, b">\r\n")
+
+    def _tagged_line(self, line: bytes, now_s: float) -> None:
+        """A numbered line, executed once; sent again, answered from the reply log."""
+        seq, body = tagged.split_tagged_line(line)
+        if body is None:
+            self.counters.bad_frames += 1  # never executed, never remembered: sent again, it runs
+            if seq is not None:
+                self._answering = seq
+                self._reply(now_s, "*** BAD CHECKSUM")
+                self._answering = None
+            return
+        again = self.replies.replay(seq, body)
+        self._answering, self._answer = seq, []
+        try:
+            if again is not None:
+                self._reply(now_s, *again)
+                return
+            msg = wire.parse_host_line(body)
+            if isinstance(msg, (wire.Command, wire.Poll)):
+                msg = replace(msg, checked=True)  # the tag's checksum held
+            self._command(msg, line, now_s)
+            self.replies.remember(seq, body, tuple(self._answer))
+        finally:
+            self._answering = None
 
     def take_output(self, now_s: float) -> bytes:
         """The bytes due by now, in order."""
@@ -189,6 +227,8 @@ class Mk2Controller:
         self.tick(now_s)
         f = self.faults
         for line in self._splitter.feed(data):
+            if f.drop_input_fraction and f.rng.random() < f.drop_input_fraction:
+                continue  # lost on the way in: never read (nor heard by the host watchdog)
             self._last_host_s = now_s
             if self._held_line is not None:  # the line whose CR the noise took, and this one: one line
                 line, self._held_line = self._held_line + b"\x0c" + line, None
@@ -196,7 +236,8 @@ class Mk2Controller:
                 f.join_line, self._held_line = None, line
                 continue
             if f.corrupt_line and f.corrupt_line.encode() in line:
-                f.corrupt_line, line = None, line[:1] + bytes([line[1] ^ 0x01]) + line[2:]
+                i = 5 if line[:1] == b"#" else 1  # in the command, not a numbered line's tag
+                f.corrupt_line, line = None, line[:i] + bytes([line[i] ^ 0x01]) + line[i + 1 :]
             elif f.corrupt_input_fraction and f.rng.random() < f.corrupt_input_fraction:
                 i = f.rng.randrange(len(line))
                 line = line[:i] + bytes([line[i] ^ 0x01]) + line[i + 1 :]
@@ -222,9 +263,23 @@ class Mk2Controller:
             if msg is not None:
                 self._buffered_line(msg, now_s)
                 return
+        if self.line_version == 2 and line[:1] == b"#":
+            if self.mode == "program":
+                self._tagged_line(line, now_s)
+                return
+            seq, body = tagged.split_tagged_line(line)
+            again = self.replies.replay(seq, body) if body is not None else None
+            if again is not None:  # the STREAM line again (its answer lost): streaming, answered from the log
+                for data in tagged.tag_answer(seq, again):
+                    self._emit(now_s, data, frame=self.faults.noisy_replies)
+                return
         msg = wire.parse_host_line(line)
         if self.mode == "stream":
             self._stream_line(msg, now_s)
+        elif self.line_version == 2 and not isinstance(msg, wire.Poll) and getattr(msg, "verb", None) != "LINES":
+            # (LINES goes untagged too: a host that (re)connects chooses the version first)
+            self.counters.untagged_refused += 1  # the host's numbering is on: this line is none of it
+            self._reply(now_s, "*** SEQUENCE REQUIRED")
         else:
             self._command(msg, line, now_s)
 
@@ -318,6 +373,10 @@ class Mk2Controller:
             self._reply(now_s, "Done.")
         elif verb == "VER":
             self._reply(now_s, FIRMWARE_VERSION)
+        elif verb == "LINES" and args in (("1",), ("2",)):
+            self.line_version = int(args[0])
+            self.replies.clear()  # a new numbering: what was answered before is no line of it
+            self._reply(now_s, "Done.")
         elif verb == "STAT":
             bits, code = self._status()
             self._reply(now_s, f"STAT {bits:02X} {code:02X} {wire.FAULTS.get(code) or 'NONE'}")

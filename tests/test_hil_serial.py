@@ -136,6 +136,7 @@ def test_host_silence_stops_the_arm_on_the_controller_side(tmp_path, mode):
             port.write(wire.ExitStream().encode())  # leave stream mode if the controller is still in it
             time.sleep(0.2)
             port.reset_input_buffer()
+            _ask(port, "LINES 1")  # pickd left it on numbered lines: a technician turns them off first
             _ask(port, "NOECHO")
             (stat,) = _ask(port, "STAT")
             assert stat.endswith(" 08 UNDERRUN" if mode == "stream" else " 01 WATCHDOG"), stat
@@ -178,10 +179,13 @@ def test_the_next_pick_uploads_while_the_arm_moves(tmp_path):
         assert ups[1]["waited_s"] < 0.4 * ups[1]["points_s"], ups  # it waited for MOVES, not for the points
 
 
-def test_an_upload_beside_the_moving_arm_refused_by_the_noise_goes_again_when_its_motion_runs(tmp_path):
+def test_an_upload_beside_the_moving_arm_through_a_joined_line_stands_and_runs_as_staged(tmp_path):
     """The next motion's points, sent while the arm moves, meet a line the noise joined with the
-    next one (its CR lost: one garbled line, refused): the running motion is not disturbed, and the
-    next one uploads again once it is asked to run, then takes its computed time."""
+    next one (its CR lost: one garbled line). On numbered lines the controller refuses it by the
+    first line's number (a checksum refusal: sent again) and the second, unanswered, goes again on
+    its timeout with its own number: the staged upload stands, the running motion is not
+    disturbed, and the next one runs on the staged points (its MOVES only) in its computed time.
+    (Unnumbered, the upload failed and went again, whole, when its motion ran.)"""
     with _pickd_on_pty(tmp_path, fw_flags=("--join-line", "SETPV B1[3] "), mode="program") as (fw, d):
         with d.client() as c:
             c.call("execute", to_fruit="tomato-2")  # its points go into bank A
@@ -195,11 +199,11 @@ def test_an_upload_beside_the_moving_arm_refused_by_the_noise_goes_again_when_it
         assert result["outcome"] == "done" and max(result["final_error_counts"]) <= 2, result
         assert abs(result["measured_s"] / result["computed_s"] - 1) <= 0.05, result
         events = d.log_events()
-        retried = [e for e in events if e.get("event") == "link_upload_retries"]
-        assert len(retried) == 1 and "SETPV B1[3]" in retried[0]["error"], retried
-        # The first staged by its plan, and run at once (its points up for the run or just before);
-        # the second sent again, whole, when it ran.
-        assert [u["staged"] for u in events if u.get("event") == "link_uploaded"][1:] == [False]
+        refused = [e for e in events if e.get("event") == "link_checksum_retries"]
+        assert refused and refused[0]["command"].startswith("SETPV B1[3] "), refused
+        assert [e for e in events if e.get("event") == "link_line_resends"], "the joined second line"
+        assert not [e for e in events if e.get("event") == "link_upload_retries"]
+        assert [u["staged"] for u in events if u.get("event") == "link_uploaded"][1:] == [True]
         assert not [e for e in events if e.get("event") == "fault"]
 
 

@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import math
+import re
 import time
 
 import numpy as np
@@ -48,7 +49,10 @@ def _run(fw, believed_baud=None, stop_after_s=None, move_deg=MOVE_DEG, hardware=
         hw.configure()
         hw.activate()
         hw.expect_arrival_tolerance(math.radians(0.05))  # as the daemon's loop does, at its start
-        time.sleep(1.0)  # idle: the driver measures its line
+        deadline = time.monotonic() + 5.0  # idle: the driver measures its line (with the real baud)
+        while "line_factor" not in hw.stats():
+            assert time.monotonic() < deadline, hw.stats()
+            time.sleep(0.02)
         if believed_baud is not None:
             hw.baud = believed_baud
         home = np.degrees(profile.home_rad)
@@ -105,7 +109,7 @@ def test_the_first_motion_after_idle_sends_only_its_points_and_its_moves():
         fw.stop()
     (up,) = [f for e, f in events if e == "link_uploaded"]
     assert up["points"] <= 48 and up["defined"] == 0 and up["streamed"] == 1, up
-    lines = [line.split("*")[0] for line in lines]  # without the checksums
+    lines = [re.sub(r"\A#[0-9A-F]{2} ", "", line.split("*")[0]) for line in lines]  # without numbers, checksums
     run = lines.index("# run")
     last = max(i for i, line in enumerate(lines) if line.startswith(("SETPV A1[", "MOVES A1 ")))
     idle, upload = lines[:run], lines[run + 1 : last + 1]  # before the run; its upload

@@ -59,7 +59,7 @@ class Mk2BufferedStream(Mk2SerialHardware):
             if isinstance(state, bs.BufferedState):
                 self._fill_records = state.fill_records
                 state = wire.StateFrame(state.tick, state.counts, state.status, state.fault, state.gripper)
-            self._dispatch(state if state is not None else wire.parse_controller_line(line))
+            self._dispatch(state if state is not None else self._parse(line))
         if splitter.overflows:
             self.counts["garbled"] += splitter.overflows
             splitter.overflows = 0

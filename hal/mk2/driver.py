@@ -35,7 +35,9 @@ import serial
 from hal.base import Hardware, HardwareError, JointCommand, JointState
 from hal.end_effector import EndEffector, GripperState
 from hal.link_events import LinkEvents
+from hal.mk2.tagged_exchange import exchange_tagged
 from mk2spec import protocol as wire
+from mk2spec import tagged
 
 OUT_BACKLOG_MAX = 4 * wire.SETPOINT_BYTES  # bytes the tick may be behind the port before the link counts as lost
 CHECKSUM_RETRIES = 3  # a command refused for its checksum was not executed: send it again, this often
@@ -131,6 +133,8 @@ class Mk2SerialHardware(LinkEvents, Hardware):
         self._out_backlog = b""  # bytes of a tick's frame the port's buffer did not take yet
         self._command_lock = threading.RLock()  # one command and its reply at a time
         self._late_replies = 0  # prompts still owed by commands that timed out (they may yet come)
+        self.line_version = 1  # of the command lines: 2 (numbered, mk2spec.tagged) when the controller has it
+        self._line_number = -1  # numbered lines: the last number given (from 0 at every handshake)
         self._streaming = False
         self.end_effector = Mk2Gripper(self)
 
@@ -193,10 +197,15 @@ class Mk2SerialHardware(LinkEvents, Hardware):
     def _feed(self, data: bytes) -> None:
         splitter = self._splitter
         for line in splitter.feed(data):
-            self._dispatch(wire.parse_controller_line(line))
+            self._dispatch(self._parse(line))
         if splitter.overflows:
             self.counts["garbled"] += splitter.overflows
             splitter.overflows = 0
+
+    @staticmethod
+    def _parse(line: bytes):
+        """A controller line: a numbered reply (mk2spec.tagged) or anything else (mk2spec.protocol)."""
+        return tagged.parse_tagged_reply(line) if line[:1] == b"#" else wire.parse_controller_line(line)
 
     # --- the input changing hands (reader thread <-> tick) ------------------------------------
     def _park(self) -> None:
@@ -263,9 +272,9 @@ class Mk2SerialHardware(LinkEvents, Hardware):
             key = "bad_checksum" if msg.bad_checksum else "garbled"
             self.counts[key] += 1
             self._report(key, reason=msg.reason)
-        elif isinstance(msg, wire.ErrorLine):
+        elif isinstance(error := msg.msg if isinstance(msg, tagged.Tagged) else msg, wire.ErrorLine):
             self.counts["controller_errors"] += 1
-            self._report("controller_errors", text=msg.text)
+            self._report("controller_errors", text=error.text)
             self._lines.put(msg)
         else:
             self._lines.put(msg)
@@ -349,6 +358,8 @@ class Mk2SerialHardware(LinkEvents, Hardware):
         self._before_command()
         while not self._lines.empty():
             self._lines.get_nowait()
+        if self.line_version == 2:
+            return exchange_tagged(self, commands, window, timeout_s, stop_when, prompt_times, answered)
         replies: list[list[str] | None] = [[] for _ in commands]
         todo, in_flight = deque(range(len(commands))), deque()  # in flight: [index, first *** error]
         retries = Counter()
@@ -415,15 +426,29 @@ class Mk2SerialHardware(LinkEvents, Hardware):
     def _before_command(self) -> None:
         """Hook: program mode waits here for an outstanding poll's answer (replies must pair up)."""
 
+    def next_line_number(self) -> int:
+        """Numbered lines: the number of the next line sent (mod 256)."""
+        self._line_number = (self._line_number + 1) & 0xFF
+        return self._line_number
+
     def _handshake(self) -> None:
         self._send(b"\r")  # wake the line; its prompt is drained by the next command
         time.sleep(0.05)
+        self.line_version = 1
+        try:  # a controller left on numbered lines (the host restarted) takes only this unnumbered
+            self.command("LINES 1")
+        except ControllerRefused:
+            pass  # a controller that has unnumbered lines only
         self.command("NOECHO")
         self.command("CHECKSUM ON")  # from now on the controller refuses any line without a valid *HH
         version = self.command("VER")
         if not version or "MK2" not in version[0]:
             raise HardwareError(f"mk2: {self.url} does not answer as an MK2 controller (VER: {version!r})")
         self.firmware = version[0]
+        if tagged.LINES in tagged.line_versions_of(version[0]):
+            self.command(f"LINES {tagged.LINES}")
+            self.line_version, self._line_number = tagged.LINES, -1
+        self._report("link_lines", level="info", version=self.line_version, firmware=self.firmware)
         stat = self.command("STAT")
         bits = int(stat[0].split()[1], 16) if stat and stat[0].startswith("STAT") else 0
         self.command("CON")
@@ -605,4 +630,4 @@ class Mk2SerialHardware(LinkEvents, Hardware):
         self._close_port()
 
     def stats(self) -> dict[str, int]:
-        return dict(self.counts)
+        return {**self.counts, "line_version": self.line_version}

@@ -43,6 +43,7 @@ from hal.mk2.upload import line as _line
 from hal.mk2.uploader import UPLOAD_WINDOW, ProgramUploader
 from hal.parts import TrajectoryQueue
 from mk2spec import protocol as wire
+from mk2spec.tagged import Tagged
 
 IDLE_VECTORS = 2  # vectors of a bank defined while idle (a motion's first segments)
 # Banks of vectors (A1, A2, ... B1, ...): the running program's and up to seven staged ahead of it,
@@ -168,7 +169,7 @@ class Mk2ProgramHardware(Mk2SerialHardware):
             self._poll_sent_t = None
             self._late_replies = 0  # the controller answers in order: whatever was owed came before this
             return
-        if isinstance(msg, wire.Prompt):
+        if isinstance(msg, wire.Prompt) or (isinstance(msg, Tagged) and isinstance(msg.msg, wire.Prompt)):
             self._alive_t = time.monotonic()  # an upload's replies show the link lives too
         super()._dispatch(msg)
         # The poll's answer came but was not readable (a state frame the noise garbled), or the poll
@@ -721,7 +722,7 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         )
 
     def stats(self) -> dict:
-        out = dict(self.counts)
+        out = super().stats()
         if self.upload_s is not None:
             out["last_upload_s"] = round(self.upload_s, 3)
         if self._line_factors:

@@ -1,0 +1,172 @@
+"""Commands and their replies on numbered lines (mk2spec.tagged): every line goes out with its
+number, and a reply belongs to the line its number names, never to the one its order suggests.
+
+- A reply whose number is not among the lines in flight (one that timed out and was answered
+  late, a duplicate, one the noise renumbered) is discarded and counted, never paired.
+- No whole reply to a line (none within the link's reply time, or its prompt counts more reply
+  lines than came with a good checksum): it goes out again with the same number, until the
+  command's timeout is spent (RESENDS times at least). The
+  controller answers a line it has already answered with the reply it gave, so a line sent
+  again is never applied twice; a line it never received runs now.
+- A line refused for its checksum was not executed: it goes out again at once (CHECKSUM_RETRIES).
+
+Lines may run in another order than they were sent only where one was sent again (a point whose
+first copy was lost runs after the next): the callers send order-dependent lines (MOVES, DIMP) one
+at a time, as on unnumbered lines.
+"""
+
+from __future__ import annotations
+
+import math
+import queue
+import time
+from collections import Counter
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+from hal.base import HardwareError
+from mk2spec import protocol as wire
+from mk2spec.tagged import Tagged, tag_line
+
+if TYPE_CHECKING:
+    from hal.mk2.driver import Mk2SerialHardware
+
+CHECKSUM_RETRIES = 3  # a line refused for its checksum was not executed: send it again, this often
+RESENDS = 3  # a line whose answer did not come whole (a timeout, a reply line garbled): again, at least this often
+
+
+@dataclass
+class _Pending:
+    index: int  # the command's
+    error: wire.ErrorLine | None = None  # its first *** line
+    lines: int = 0  # reply lines heard (each with a good checksum)
+    resends: int = 0
+    sent: int = 0  # the exchange's count of lines sent, at this one's last sending
+
+
+def exchange_tagged(
+    hw: Mk2SerialHardware,
+    commands: list[str],
+    window: int,
+    timeout_s: float,
+    stop_when=None,
+    prompt_times=None,
+    answered=None,
+) -> list[list[str] | None]:
+    """Mk2SerialHardware._exchange's contract (its docstring), on numbered lines."""
+    return _Exchange(hw, commands, prompt_times, answered).run(window, timeout_s, stop_when)
+
+
+class _Exchange:
+    def __init__(self, hw: Mk2SerialHardware, commands: list[str], prompt_times, answered):
+        self.hw, self.commands = hw, commands
+        self.prompt_times, self.answered = prompt_times, answered
+        self.replies: list[list[str] | None] = [[] for _ in commands]
+        self.todo = list(range(len(commands)))[::-1]  # a stack: the next to send last
+        self.in_flight: dict[int, _Pending] = {}  # by number
+        self.checksum_retries = Counter()
+        self.refused = None  # the first ControllerRefused
+        self.resends = RESENDS
+        self.sends = 0
+
+    def _send(self, seq: int, p: _Pending) -> None:
+        self.sends += 1
+        p.sent = self.sends
+        self.hw._send(tag_line(seq, self.commands[p.index]))
+
+    def run(self, window: int, timeout_s: float, stop_when) -> list[list[str] | None]:
+        # A lost answer is asked for again after the link's reply time, not after the command's
+        # whole patience: a host silent for that (2 s at set-up) starved the polls and the
+        # controller's reports, a lost link (the program soak). Sending again is harmless (the
+        # controller answers a line it ran from its log), so the patience is spent in resends.
+        wait_s = min(timeout_s, max(getattr(self.hw, "reply_timeout_s", timeout_s), 0.05))
+        self.resends = max(RESENDS, math.ceil(timeout_s / wait_s - 1e-9) - 1)
+        while self.todo or self.in_flight:
+            if self.todo and (self.refused is not None or (stop_when is not None and stop_when())):
+                for i in self.todo:
+                    self.replies[i] = None
+                self.todo.clear()
+            if not self.todo and not self.in_flight:
+                break
+            while self.todo and len(self.in_flight) < window:
+                i = self.todo.pop()
+                seq = self.hw.next_line_number()
+                self.replies[i] = []
+                self.in_flight[seq] = _Pending(i)
+                self._send(seq, self.in_flight[seq])
+            try:
+                msg = self.hw._lines.get(timeout=wait_s)
+            except queue.Empty:
+                self._timed_out(wait_s)
+                continue
+            self._heard(msg)
+        if self.refused is not None:
+            raise self.refused
+        return self.replies
+
+    def _again(self, seq: int, p: _Pending, why: str) -> None:
+        """The line once more with its number: the controller answers from its log if it ran."""
+        if p.resends >= self.resends:
+            raise HardwareError(f"mk2: no whole reply to {self.commands[p.index]!r} ({why}, {self.resends} times)")
+        p.resends += 1
+        p.error, p.lines, self.replies[p.index] = None, 0, []
+        self.hw.counts["line_resends"] += 1
+        self.hw._report("line_resends", command=self.commands[p.index], why=why)
+        self._send(seq, p)
+
+    def _timed_out(self, timeout_s: float) -> None:
+        self.hw.counts["timeouts"] += 1
+        if self.refused is not None:  # lines behind a refused one: their answers no longer matter
+            raise self.refused from None
+        for seq, p in list(self.in_flight.items()):
+            self._again(seq, p, f"no reply within {timeout_s:.1f} s")
+
+    def _heard(self, msg) -> None:
+        counts = self.hw.counts
+        if not isinstance(msg, Tagged):
+            if not isinstance(msg, wire.Garbled):
+                counts["replies_untagged"] += 1  # an answer of no numbered line: never paired
+            return
+        p = self.in_flight.get(msg.seq)
+        if p is None:
+            counts["replies_discarded"] += 1  # late, repeated or renumbered: never paired
+            return
+        inner = msg.msg
+        if not isinstance(inner, wire.Prompt):
+            p.lines += 1
+            if isinstance(inner, wire.ErrorLine):
+                p.error = p.error or inner
+            else:
+                self.replies[p.index].append("Done." if isinstance(inner, wire.Done) else inner.text)
+        elif msg.count != p.lines:  # a reply line lost or garbled on the way: not the whole answer
+            counts["replies_incomplete"] += 1
+            self._again(msg.seq, p, f"{p.lines} of its {msg.count} reply lines")
+        else:
+            del self.in_flight[msg.seq]
+            if msg.done:
+                self.replies[p.index].append("Done.")
+            # The controller answers lines in the order they reach it: one sent before this line
+            # and still unanswered had its answer lost (or was lost itself). Again now, not after
+            # the reply time: a window held by a lost answer starved a streamed start's points.
+            for seq, q in list(self.in_flight.items()):
+                if q.sent < p.sent:
+                    self._again(seq, q, "a later line was answered first")
+            self._answered(p)
+
+    def _answered(self, p: _Pending) -> None:
+        from hal.mk2.driver import ControllerRefused  # the driver imports this module
+
+        i, error, hw = p.index, p.error, self.hw
+        if self.prompt_times is not None:
+            self.prompt_times.append(time.monotonic())
+        noise = error is not None and error.refusal is wire.Refusal.BAD_CHECKSUM
+        if noise and self.checksum_retries[i] < CHECKSUM_RETRIES:
+            self.checksum_retries[i] += 1  # noise on the way up: not executed, so again (a new number)
+            hw.counts["checksum_retries"] += 1
+            hw._report("checksum_retries", command=self.commands[i])
+            self.todo.append(i)
+        elif error is not None:
+            msg = f"mk2: {self.commands[i]!r} refused: *** {error.text}"
+            self.refused = self.refused or ControllerRefused(msg, error.refusal)
+        elif self.answered is not None and self.commands[i] in self.answered:
+            self.answered[self.commands[i]]()

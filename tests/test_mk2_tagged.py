@@ -1,0 +1,191 @@
+"""Numbered lines (mk2spec.tagged, issue #30): the driver's exchange (hal.mk2.tagged_exchange) against
+the simulated controller, in-process on a simulated clock, through a line that loses, repeats,
+delays and garbles the controller's reply lines. Each case ends with the host's view equal to the
+controller's: every command applied once, no reply paired with another line."""
+
+from __future__ import annotations
+
+import queue
+from collections import Counter
+
+import pytest
+
+from firmware_sim.controller import FIRMWARE_VERSION, Mk2Controller
+from hal.base import HardwareError
+from hal.mk2.tagged_exchange import exchange_tagged
+from mk2spec import protocol as wire
+from mk2spec import tagged
+from mk2spec.robot import default_profile
+
+STEP_S = 0.001
+
+
+class SimulatedLine:
+    """The host's side of a line to a real Mk2Controller on a simulated clock: what the exchange
+    needs of a driver (`_send`, `_lines`, `counts`, `_report`, `next_line_number`). `downlink(line)`
+    decides each reply line's fate: a list of (delay_s, bytes) to deliver (empty: lost)."""
+
+    def __init__(self, downlink=None):
+        self.ctl = Mk2Controller(default_profile())
+        self.t = 0.0
+        self.counts: Counter = Counter()
+        self.reports: list[tuple[str, dict]] = []
+        self.sent: list[bytes] = []
+        self._downlink = downlink or (lambda line: [(0.0, line)])
+        self._splitter = wire.LineSplitter()
+        self._due: list[tuple[float, bytes]] = []
+        self._number = -1
+        self._lines = self  # the exchange reads `hw._lines.get(timeout=...)`
+        for text in ("NOECHO", "HOME", "LINES 2"):
+            self.ctl.receive(text.encode() + b"\r", self.t)
+        self.ctl.take_output(self.t)
+        assert self.ctl.line_version == 2
+
+    def next_line_number(self) -> int:
+        self._number = (self._number + 1) & 0xFF
+        return self._number
+
+    def _send(self, data: bytes) -> None:
+        self.sent.append(data)
+        self.ctl.receive(data, self.t)
+
+    def _report(self, event: str, **fields) -> None:
+        self.reports.append((event, fields))
+
+    def get(self, timeout: float):
+        """The next reply line due, advancing the clock; queue.Empty after `timeout` of silence."""
+        until = self.t + timeout
+        while True:
+            self.ctl.tick(self.t)
+            for line in self._splitter.feed(self.ctl.take_output(self.t)):
+                self._due.extend((self.t + d, b) for d, b in self._downlink(line))
+            self._due.sort(key=lambda x: x[0])
+            if self._due and self._due[0][0] <= self.t:
+                _, line = self._due.pop(0)
+                return tagged.parse_tagged_reply(line) if line[:1] == b"#" else wire.parse_controller_line(line)
+            if self.t >= until:
+                raise queue.Empty
+            self.t += STEP_S
+
+    def exchange(self, commands, window=4, timeout_s=0.1):
+        return exchange_tagged(self, commands, window, timeout_s)
+
+
+def _fate_of(match: bytes, fate):
+    """A downlink that gives the first reply line containing `match` the `fate` (a list of
+    (delay_s, bytes)), and delivers every other line at once."""
+    state = {"done": False}
+
+    def downlink(line: bytes):
+        if not state["done"] and match in line:
+            state["done"] = True
+            return fate(line)
+        return [(0.0, line)]
+
+    return downlink
+
+
+def _queued_grips(line: SimulatedLine) -> int:
+    """Items the controller's queue has numbered since its last CLRBUF."""
+    return line.ctl.queue.next_index
+
+
+def test_numbered_lines_are_answered_by_number_with_a_count_in_each_prompt():
+    """And `Done.` alone in one line with its prompt: 10 bytes, as on protocol 1."""
+    line = SimulatedLine()
+    line.ctl.receive(tagged.tag_line(7, "LISTPV POSITION"), line.t)
+    out = line.ctl.take_output(line.t).split(b"\r\n")
+    assert out[0].startswith(b"#07 1:") and out[1].startswith(b"#07 >1*") and out[2] == b""
+    line.ctl.receive(tagged.tag_line(8, "DIMP A1 4"), line.t)
+    assert line.ctl.take_output(line.t) == b"#08 .*" + wire.checksum(b"#08 .").encode() + b"\r\n"
+    line = SimulatedLine()
+    replies = line.exchange(["DIMP A1 4", "LISTPV POSITION", "VER"])
+    assert replies[0] == ["Done."] and replies[1][0].startswith("1:") and replies[2] == [FIRMWARE_VERSION]
+    assert [s[:4] for s in line.sent] == [b"#00 ", b"#01 ", b"#02 "]
+    assert line.counts["replies_discarded"] == 0 and line.ctl.replies.replays == 0
+
+
+def test_an_untagged_command_is_refused_once_the_numbering_is_on_and_never_executed():
+    line = SimulatedLine()
+    line.ctl.receive(wire.with_checksum("QGRIP CLOSE"), line.t)
+    out = line.ctl.take_output(line.t)
+    assert b"*** SEQUENCE REQUIRED" in out and _queued_grips(line) == 0
+    assert line.ctl.counters.untagged_refused == 1
+
+
+def test_a_lost_prompt_sends_the_line_again_and_the_controller_answers_from_its_log_not_twice():
+    """QGRIP queues an item each time it runs: a line applied twice would queue two."""
+    line = SimulatedLine(_fate_of(b"#00 .", lambda b: []))  # its answer (Done. and prompt in one line): lost
+    replies = line.exchange(["QGRIP CLOSE"])
+    assert replies == [["Done."]]
+    assert _queued_grips(line) == 1  # applied once
+    assert line.ctl.replies.replays == 1 and line.counts["line_resends"] == 1
+    assert line.sent[0] == line.sent[1]  # the same number, the same line
+
+
+def test_a_duplicated_reply_is_discarded_not_paired_with_the_next_line():
+    line = SimulatedLine(_fate_of(b"#00 .", lambda b: [(0.0, b), (0.0, b)]))
+    replies = line.exchange(["QGRIP CLOSE", "QGRIP OPEN"], window=1)
+    assert replies == [["Done."], ["Done."]]
+    assert line.counts["replies_discarded"] == 1 and _queued_grips(line) == 2
+
+
+def test_a_reply_delayed_past_the_next_command_never_pairs_with_it():
+    """Line 0's answer comes 0.3 s late: after its resend was answered, while line 1 (whose own
+    answer takes 0.25 s) awaits its reply. Discarded by number; unnumbered, it would have been line
+    1's reply."""
+    late = {"first": True}
+
+    def downlink(b: bytes):
+        if b.startswith(b"#00 .") and late["first"]:
+            late["first"] = False
+            return [(0.3, b)]
+        return [(0.25 if b.startswith(b"#01 ") else 0.0, b)]
+
+    line = SimulatedLine(downlink)
+    line.exchange(["QGRIP CLOSE"], window=1)
+    replies = line.exchange(["MSTAT 0"], window=1, timeout_s=0.5)
+    assert replies[0][0].startswith("MSTAT 00"), replies
+    assert line.counts["replies_discarded"] == 1 and _queued_grips(line) == 1
+
+
+def test_a_garbled_reply_line_makes_its_answer_incomplete_and_the_line_goes_again():
+    def flip(b: bytes):
+        return [(0.0, b[:5] + bytes([b[5] ^ 0x01]) + b[6:])]
+
+    line = SimulatedLine(_fate_of(b"MSTAT 00", flip))
+    line.exchange(["QGRIP CLOSE"], window=1)
+    replies = line.exchange(["MSTAT 0"], window=1)
+    assert replies[0][0].startswith("MSTAT 00") and len(replies[0]) == 1
+    assert line.counts["replies_incomplete"] == 1 and line.ctl.replies.replays == 1
+
+
+def test_a_line_garbled_on_the_way_up_is_refused_by_number_and_sent_again_as_a_new_line():
+    line = SimulatedLine()
+    bad = bytearray(tagged.tag_line(0, "QGRIP CLOSE"))
+    bad[6] ^= 0x01
+    line.ctl.receive(bytes(bad), line.t)
+    out = line.ctl.take_output(line.t)
+    assert out.startswith(b"#00 *** BAD CHECKSUM") and _queued_grips(line) == 0
+    assert line.ctl.replies.replay(0, b"QGRIP CLOSE") is None  # never remembered: sent again, it runs
+
+
+def test_a_controller_that_never_answers_is_an_error_naming_the_line():
+    line = SimulatedLine(lambda b: [])
+    with pytest.raises(HardwareError, match=r"no whole reply to 'VER' \(no reply within 0.1 s, 3 times\)"):
+        line.exchange(["VER"], window=1)
+    assert line.counts["line_resends"] == 3
+
+
+def test_the_reply_log_forgets_numbers_older_than_its_window():
+    line = SimulatedLine()
+    for _ in range(tagged.REPLAY_WINDOW + 2):
+        line.exchange(["VER"], window=1)
+    assert line.ctl.replies.replay(0, b"VER") is None  # number 0 is a new line now
+    newest = (line._number) & 0xFF
+    assert line.ctl.replies.replay(newest, b"VER") is not None
+
+
+def test_a_version_reply_names_the_line_versions():
+    assert tagged.line_versions_of("MK2 controller, firmware_sim 1.1 (pickd) lines 1 2") == (1, 2)
+    assert tagged.line_versions_of("MK2 controller, firmware_sim 1.0 (pickd)") == (1,)
