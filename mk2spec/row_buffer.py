@@ -68,29 +68,18 @@ def stop_room(rows: np.ndarray, step_s: float, amax_rad_s2: np.ndarray) -> np.nd
     one (inf everywhere when the last row is at rest; capped once it reaches 1, since only
     whether the planned speed can still stop matters). Over a row x is taken at both ends and
     the smaller rate kept (A_k is concave in x): the pass never promises a stop the brake
-    cannot make."""
+    cannot make. Compiled (mk2spec.brake_kernel): a drive writes its rows every tick, and the
+    pass in Python cost the in-process simulated drive ~0.3 ms a tick."""
     n = rows.shape[0]
     if n == 0:
         return np.zeros(0)
     d = amax_rad_s2.shape[0]
     if np.all(np.abs(rows[-1, d:]) <= REST_RAD_S):
         return np.full(n, np.inf)
+    from mk2spec.brake_kernel import backward_stop_room  # compiled: once per write, every drive tick
+
     p, r = rate_terms(rows, amax_rad_s2)
-    p_rows, r_rows = p.tolist(), r.tolist()
-    room = np.empty(n)
-    room[-1] = x = 0.0
-    two_step = 2.0 * step_s
-    for i in range(n - 2, -1, -1):
-        pi, ri = p_rows[i], r_rows[i]
-        a = min(pj + rj * x for pj, rj in zip(pi, ri, strict=True))
-        guess = min(x + two_step * max(a, 0.0), 1.0)
-        a = min(a, min(pj + rj * guess for pj, rj in zip(pi, ri, strict=True)))
-        x += two_step * min(max(a, 0.0), 1.0 / step_s**2)
-        room[i] = x
-        if x >= 1.0:
-            room[:i] = x
-            break
-    return room
+    return backward_stop_room(p, r, float(step_s))
 
 
 def brake_rows(rows: np.ndarray, step_s: float, amax_rad_s2: np.ndarray) -> np.ndarray:
@@ -99,7 +88,7 @@ def brake_rows(rows: np.ndarray, step_s: float, amax_rad_s2: np.ndarray) -> np.n
     `stop_room` does). A stop that runs into the end at rest needs no more than the rest of the
     motion; at rest, one row. The host's side (a table per plan; compiled, mk2spec.brake_kernel:
     every row's brake is a loop of its own)."""
-    from mk2spec.brake_kernel import forward_brake_rows  # numba: the host's side only
+    from mk2spec.brake_kernel import forward_brake_rows
 
     n = rows.shape[0]
     if n < 2:
@@ -121,6 +110,9 @@ class RowBuffer:
     rows' path when a moving tail comes too close. Holds at most `capacity` rows."""
 
     def __init__(self, amax_rad_s2: np.ndarray, capacity: int = 4096):
+        from mk2spec.brake_kernel import warm_up
+
+        warm_up()  # the backward pass compiled before the first write, not in a tick
         self.amax = np.asarray(amax_rad_s2, dtype=float)
         self.dof = self.amax.shape[0]
         self.capacity = capacity

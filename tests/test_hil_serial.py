@@ -629,10 +629,15 @@ def test_an_upload_cut_by_a_new_controller_does_not_outlive_the_recovery(tmp_pat
         while not hw.recover() and time.monotonic() < deadline:
             time.sleep(0.3)
         assert hw.lifecycle.value == "active"
+        # Before the recovery the upload may have failed on the lost link (numbered lines ask a lost
+        # answer again within the reply time, and the dead port refuses): said, and no more.
+        before = [f["error"] for e, f in events if e == "link_program_failed"]
+        assert all("link lost" in why for why in before), before
+        recovered = len(events)
         time.sleep(4.0)  # as long as the old upload would have gone on
         # Before the fix: the old upload's next lines went to the new controller ("SETPV A1[14] ...
         # refused: *** SYNTAX ERROR"), and, the run it owed failing, latched into the driver.
-        talked = [(e, f) for e, f in events if e in ("link_program_failed", "link_upload_retries")]
+        talked = [(e, f) for e, f in events[recovered:] if e in ("link_program_failed", "link_upload_retries")]
         st = hw.read(0)
         assert talked == [] and not st.faults
         # One refusal at most: the recovery's own ExitStream, which a controller not streaming

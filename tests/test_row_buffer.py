@@ -40,6 +40,16 @@ def _run(buf, until_s, dt=0.001):
     return out
 
 
+def _run_dry(rows, until_s):
+    """The rows written at once and nothing more: run until `until_s`; the drive must have braked to
+    rest. (t, q, q') of every 1 ms sample."""
+    buf = RowBuffer(AMAX)
+    buf.write(0.0, STEP, rows, now_s=0.0)
+    samples = _run(buf, until_s)
+    assert buf.braking and buf.at_rest
+    return tuple(np.array([s[i] for s in samples]) for i in range(3))
+
+
 def test_rows_play_back_on_the_drives_clock_and_a_write_replaces_the_future():
     rows = _line_rows([20, 0, 0, 0, 0], 0.1)
     buf = RowBuffer(AMAX)
@@ -72,13 +82,7 @@ def test_running_dry_on_a_line_stops_on_it_before_the_last_row_within_the_bounds
     row, no joint past its acceleration bound."""
     v = np.array([120.0, -60.0, 100.0, 50.0, 30.0])
     rows = _line_rows(v, 0.5)
-    buf = RowBuffer(AMAX)
-    buf.write(0.0, STEP, rows, now_s=0.0)
-    samples = _run(buf, 0.8)
-    assert buf.braking and buf.at_rest
-    t = np.array([s[0] for s in samples])
-    q = np.array([s[1] for s in samples])
-    qd = np.array([s[2] for s in samples])
+    t, q, qd = _run_dry(rows, 0.8)
     direction = np.radians(v) / np.linalg.norm(np.radians(v))
     off_line = q - np.outer(q @ direction, direction)
     assert np.abs(off_line).max() < 1e-9
@@ -95,15 +99,9 @@ def test_running_dry_on_a_line_stops_on_it_before_the_last_row_within_the_bounds
 def test_running_dry_on_a_curve_stops_on_the_curve():
     """A smooth motion's curve (an arc here): the brake slows along the rows, not along the
     tangent, so the arm comes to rest on the path that was proved free."""
-    rows = _arc_rows(0.6)
-    buf = RowBuffer(AMAX)
-    buf.write(0.0, STEP, rows, now_s=0.0)
-    samples = _run(buf, 1.2)
-    assert buf.braking and buf.at_rest
-    q = np.array([s[1] for s in samples])
+    _, q, qd = _run_dry(_arc_rows(0.6), 1.2)
     radius = np.hypot(q[:, 0], q[:, 1])
     assert np.abs(radius - 0.6).max() < 1e-3  # within ~0.06 deg of the arc (the rows' own pieces)
-    qd = np.array([s[2] for s in samples])
     acc = np.diff(qd, axis=0) / 0.001
     assert np.all(np.abs(acc[:, :2]) <= AMAX[:2] * 1.05)
 
@@ -144,12 +142,7 @@ def test_a_stop_where_the_plan_already_decelerates_at_the_bound_uses_the_room_a_
     assert need[switch] < 0.8 * (rows.shape[0] - switch), need[switch]  # 53 of the 76 rows left
     assert need[5] <= 4  # slow near the start: a short stop
     cut = rows[: switch + need[switch] + 2].copy()  # the rows the stop from the switch needs, and a row
-    buf = RowBuffer(AMAX)
-    buf.write(0.0, STEP, cut, now_s=0.0)
-    samples = _run(buf, 1.0)
-    assert buf.braking and buf.at_rest
-    q = np.array([s[1] for s in samples])
-    qd = np.array([s[2] for s in samples])
+    _, q, qd = _run_dry(cut, 1.0)
     assert np.all(q[:, 0] <= cut[-1, 0] + 1e-12) and not q[:, 1:].any()  # on the line, never past it
     acc = np.diff(qd[:, 0]) / 0.001
     assert np.all(np.abs(acc) <= amax * 1.001 + 1e-9)

@@ -189,7 +189,7 @@ def lead_rows(need: np.ndarray, span_s: float, period_s: float) -> int:
 
 
 def warm_up() -> None:
-    """Compile the brake's kernel (or load it compiled) now, before the first plan's table."""
-    rows = np.zeros((2, 15))
-    rows[0, 5] = 1.0
-    brake_rows(rows, 0.004, np.ones(5))
+    """Compile the brake's kernels (or load them compiled) now, before the first plan's table."""
+    from mk2spec.brake_kernel import warm_up as warm_brakes
+
+    warm_brakes()

@@ -426,6 +426,10 @@ class Mk2SerialHardware(LinkEvents, Hardware):
     def _before_command(self) -> None:
         """Hook: program mode waits here for an outstanding poll's answer (replies must pair up)."""
 
+    def line_bytes(self, text: str) -> int:
+        """What a command line costs on the wire: its checksum and CR, and its number when numbered."""
+        return len(text) + 4 + (tagged.TAG_BYTES - 3 if self.line_version == 2 else 0)
+
     def next_line_number(self) -> int:
         """Numbered lines: the number of the next line sent (mod 256)."""
         self._line_number = (self._line_number + 1) & 0xFF

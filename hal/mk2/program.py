@@ -336,7 +336,7 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         """What the line carried, as a share of its nominal rate: the spacing of the replies to
         lines sent back to back (all of them answered, none stopped for)."""
         if len(prompts) == len(lines) >= LINE_RATE_SAMPLE:
-            nominal_s = 10.0 * sum(len(line) + 4 for line in lines[1:]) / self.baud  # "*HH" CR
+            nominal_s = 10.0 * sum(self.line_bytes(line) for line in lines[1:]) / self.baud
             self._line_factors.append((prompts[-1] - prompts[0]) / nominal_s)
 
     def _measure_line(self) -> None:

@@ -84,8 +84,3 @@ def plan_upload(
         motion = SplineMotion(pts * rpc, duration_ms / 1000.0)
         segments.append(SegmentUpload(name, dimp, tuple(setpv[skip:]), len(pts), duration_ms, motion))
     return segments, defined
-
-
-def line_time_s(text: str, baud: int) -> float:
-    """A line's time on the wire, with its checksum and CR (10 bits a byte)."""
-    return 10.0 * len(wire.with_checksum(text)) / baud

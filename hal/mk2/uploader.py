@@ -11,7 +11,7 @@ from typing import TYPE_CHECKING
 from hal.base import HardwareError
 from hal.mk2.driver import ControllerRefused
 from hal.mk2.queue_mirror import Program
-from hal.mk2.upload import SegmentUpload, line_time_s, plan_upload
+from hal.mk2.upload import SegmentUpload, plan_upload
 from mk2spec import protocol as wire
 from mk2spec.spline import stream_prefix
 
@@ -145,15 +145,15 @@ class ProgramUploader:
         """How many of the segment's points go before its MOVES ... STREAM (mk2spec.spline.
         stream_prefix, with the line's measured rate); all of them: no streamed start."""
         hw = self._hw
-        moves_s = line_time_s(sg.moves(stream=True), hw.baud)  # the MOVES' own line
+        moves_s = 10.0 * hw.line_bytes(sg.moves(stream=True)) / hw.baud  # the MOVES' own line
         # alone: its answer ("Done.", the prompt) too, maybe behind a P frame (and the ARRIVAL behind it)
         reply_s = moves_s if among else moves_s + hw.frame_s + 100.0 / hw.baud
         return stream_prefix(
-            [0] * sg.preset + [len(wire.with_checksum(text)) for text in sg.setpv],
+            [0] * sg.preset + [hw.line_bytes(text) for text in sg.setpv],
             sg.duration_ms / 1000.0 / (sg.points - 1),
             10.0 * hw.line_factor / hw.baud,
             hw.stream_lead_s,
-            reply_s=reply_s + sum(line_time_s(text, hw.baud) for text in extra),
+            reply_s=reply_s + sum(10.0 * hw.line_bytes(text) / hw.baud for text in extra),
             earliest_s=max(0.0, (hw._mirror.queue_free_s or 0.0) - time.monotonic()),
         )
 
