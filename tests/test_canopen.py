@@ -305,7 +305,9 @@ def test_the_gripper_node_closes_on_a_fruit_or_on_nothing_and_opens(profile):
                 r = b.tick(b.q0)
                 if isinstance(r, Exception):
                     raise r
-        assert ee.read() == GripperState.FAULT
+        # the EMCY may come a SYNC before the TPDO that shows the fault: within two ticks of the drive
+        _, _, trailed = until((GripperState.FAULT,), 1.0)
+        assert trailed <= 2, trailed
     finally:
         b.close()
 
