@@ -183,14 +183,18 @@ class Mk2Controller:
         self._out.append((now_s + f.delay_s, data))
 
     def _reply(self, now_s: float, *lines: str) -> None:
-        if self._answering is not None:  # numbered lines: checksummed (as noisy as a frame, if told)
+        if self._answering is not None:
             self._answer.extend(lines)
-            for data in tagged.tag_answer(self._answering, lines):
-                self._emit(now_s, data, frame=self.faults.noisy_replies)
+            self._emit_answer(now_s, self._answering, lines)
             return
         for line in lines:
             self._emit(now_s, line.encode("ascii") + b"\r\n")
         self._emit(now_s, b">\r\n")
+
+    def _emit_answer(self, now_s: float, seq: int, lines: tuple[str, ...]) -> None:
+        """A numbered answer: checksummed lines (as noisy as a frame, if told)."""
+        for data in tagged.tag_answer(seq, lines):
+            self._emit(now_s, data, frame=self.faults.noisy_replies)
 
     def _tagged_line(self, line: bytes, now_s: float) -> None:
         """A numbered line, executed once; sent again, answered from the reply log."""
@@ -270,8 +274,7 @@ class Mk2Controller:
             seq, body = tagged.split_tagged_line(line)
             again = self.replies.replay(seq, body) if body is not None else None
             if again is not None:  # the STREAM line again (its answer lost): streaming, answered from the log
-                for data in tagged.tag_answer(seq, again):
-                    self._emit(now_s, data, frame=self.faults.noisy_replies)
+                self._emit_answer(now_s, seq, again)
                 return
         msg = wire.parse_host_line(line)
         if self.mode == "stream":
