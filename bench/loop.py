@@ -45,9 +45,10 @@ BIN = Path(sys.executable).parent
 
 
 @contextlib.contextmanager
-def firmware_on_pty(priority: int):
+def firmware_on_pty(priority: int, *flags: str):
+    """`python -m firmware_sim --pty` at a real-time priority, with any further flags; its device."""
     proc = subprocess.Popen(
-        [sys.executable, "-m", "firmware_sim", "--pty", "--realtime-priority", str(priority)],
+        [sys.executable, "-m", "firmware_sim", "--pty", "--realtime-priority", str(priority), *flags],
         stdout=subprocess.PIPE,
         text=True,
     )

@@ -13,14 +13,13 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
 
 from bench.cycle import _wait_idle_setup
-from bench.loop import pickd
+from bench.loop import firmware_on_pty, pickd
 from daemon.cli.client import Client
 from daemon.cli.daemon_verbs import wait_for_cycle
 from tests.support.hogs import cpu_hogs
@@ -28,17 +27,12 @@ from tests.support.hogs import cpu_hogs
 LINK_KEYS = ("replies_discarded", "replies_incomplete", "line_resends", "checksum_retries", "timeouts", "garbled")
 
 
-@contextlib.contextmanager
-def noisy_firmware(corrupt: float, drop: float, seed: int):
-    flags = ["--corrupt", str(corrupt), "--corrupt-input", str(corrupt), "--drop", str(drop)]
-    flags += ["--drop-input", str(drop), "--noisy-replies", "--seed", str(seed), "--realtime-priority", "49"]
-    proc = subprocess.Popen([sys.executable, "-m", "firmware_sim", "--pty", *flags], stdout=subprocess.PIPE, text=True)
-    try:
-        _, device = proc.stdout.readline().split()
-        yield device
-    finally:
-        proc.kill()
-        proc.wait()
+def noisy_flags(corrupt: float, drop: float, seed: int) -> tuple[str, ...]:
+    """firmware_sim's noise, both ways, numbered reply lines included."""
+    return (
+        *("--corrupt", str(corrupt), "--corrupt-input", str(corrupt), "--drop", str(drop)),
+        *("--drop-input", str(drop), "--noisy-replies", "--seed", str(seed)),
+    )
 
 
 def campaign(cycles: int, corrupt: float, drop: float, hogs: int, seed: int) -> dict:
@@ -46,7 +40,7 @@ def campaign(cycles: int, corrupt: float, drop: float, hogs: int, seed: int) -> 
     done = 0
     started = time.monotonic()
     with tempfile.TemporaryDirectory() as tmp, contextlib.ExitStack() as stack:
-        device = stack.enter_context(noisy_firmware(corrupt, drop, seed))
+        device = stack.enter_context(firmware_on_pty(49, *noisy_flags(corrupt, drop, seed)))
         hal = f'[hal]\nbackend = "mk2"\n[hal.mk2]\nurl = "{device}"\nbaud = 9600\nmode = "program"\n'
         sock = stack.enter_context(pickd(Path(tmp), hal, privileged=True))
         if hogs:

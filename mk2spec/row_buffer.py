@@ -38,13 +38,6 @@ import numpy as np
 REST_RAD_S = 1e-9  # a row slower than this is at rest
 
 
-def brake_rates(rows: np.ndarray, amax_rad_s2: np.ndarray) -> np.ndarray:
-    """A_k (1/s^2): the deceleration of the buffer's own time every joint's bound admits at row k
-    for any sigma' <= 1 (the least of A_k(x) over x in [0, 1]). inf where the arm is at rest."""
-    p, r = rate_terms(rows, amax_rad_s2)
-    return np.maximum(np.minimum(p, p + r).min(axis=1), 0.0)
-
-
 def rate_terms(rows: np.ndarray, amax_rad_s2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(p, r) per row and joint: A_kj(x) = p_kj + r_kj x (1/s^2); a joint at rest bounds nothing
     (p = inf, r = 0)."""

@@ -6,7 +6,7 @@ import math
 import numpy as np
 import pytest
 
-from mk2spec.row_buffer import RowBuffer, brake_rates, brake_rows, rows_to_brake, stop_room
+from mk2spec.row_buffer import RowBuffer, brake_rate, brake_rows, rate_terms, rows_to_brake, stop_room
 
 AMAX = np.radians([290.0, 285.0, 304.0, 476.0, 100.0])
 STEP = 0.004
@@ -106,14 +106,16 @@ def test_running_dry_on_a_curve_stops_on_the_curve():
     assert np.all(np.abs(acc[:, :2]) <= AMAX[:2] * 1.05)
 
 
-def test_brake_rates_leave_no_room_where_the_plan_already_brakes_at_the_bound():
+def test_at_full_speed_no_room_is_left_where_the_plan_already_brakes_at_the_bound():
     rows = np.zeros((2, 15))
     rows[:, 0] = 0.0
     rows[:, 5] = 1.0  # joint 1 moving at 1 rad/s
     rows[0, 10] = -AMAX[0]  # braking at its bound: nothing left to brake harder with
     rows[1, 10] = 0.0
-    rates = brake_rates(rows, AMAX)
+    p, r = rate_terms(rows, AMAX)
+    rates = [brake_rate(p[k], r[k], 1.0) for k in range(2)]  # at sigma' = 1
     assert rates[0] == pytest.approx(0.0) and rates[1] == pytest.approx(AMAX[0])
+    assert brake_rate(p[0], r[0], 0.25) == pytest.approx(0.75 * AMAX[0])  # slower: room again
 
 
 def _bang_bang_rows(a_deg_s2, half_s):
