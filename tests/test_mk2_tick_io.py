@@ -58,6 +58,17 @@ def streaming(profile):
         fw.stop()
 
 
+def _answers_since(hal, before: int, n: int) -> int:
+    """The state frames read since `before`, once the last of n setpoints had the reply time to be
+    answered: the tick reads only what has arrived, so the last ticks' answers come after the loop
+    (later still when the firmware's process was descheduled for a while on a busy machine)."""
+    end = time.monotonic() + hal.reply_timeout_s
+    while hal.stats()["states"] - before < n and time.monotonic() < end:
+        hal.read(time.monotonic_ns())
+        time.sleep(0.002)
+    return hal.stats()["states"] - before
+
+
 def _wait(predicate, timeout_s: float = 2.0) -> bool:
     end = time.monotonic() + timeout_s
     while time.monotonic() < end:
@@ -74,7 +85,7 @@ def test_while_streaming_the_tick_reads_and_the_reader_waits(streaming):
     before = hal.stats().get("states", 0)
     states = _ticks(hal, 100, q)
     # every setpoint answered, read by the tick itself (the reader is parked: no state on its own)
-    assert hal.stats()["states"] - before >= 95
+    assert _answers_since(hal, before, 100) == 100
     assert "_park" in _reader_function(hal)
     assert max(abs(s.position_rad - q).max() for s in states[10:]) < 1e-3
     answered = [s for s in states[10:] if s.reference_rad is not None]
@@ -89,7 +100,7 @@ def test_while_streaming_the_tick_reads_and_the_reader_waits(streaming):
     q = hal.read(time.monotonic_ns()).position_rad.copy()
     before = hal.stats()["states"]
     _ticks(hal, 40, q)
-    assert hal.stats()["states"] - before >= 35
+    assert _answers_since(hal, before, 40) == 40
 
 
 def _drain(fd: int) -> bytes:
