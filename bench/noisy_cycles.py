@@ -24,7 +24,17 @@ from daemon.cli.client import Client
 from daemon.cli.daemon_verbs import wait_for_cycle
 from tests.support.hogs import cpu_hogs
 
-LINK_KEYS = ("replies_discarded", "replies_incomplete", "line_resends", "checksum_retries", "timeouts", "garbled")
+LINK_KEYS = (
+    "replies_discarded",
+    "replies_incomplete",
+    "line_resends",
+    "checksum_retries",
+    "timeouts",
+    "garbled",
+    "answers_recovered",
+    "lines_lost",
+    "unknown_items",
+)
 
 
 def noisy_flags(corrupt: float, drop: float, seed: int) -> tuple[str, ...]:

@@ -66,6 +66,12 @@ def main(argv: list[str] | None = None) -> int:
         metavar="N",
         help="the N-th output frame (from 1) gets a byte flipped, whatever --corrupt draws (once)",
     )
+    ap.add_argument(
+        "--mute-line",
+        default=None,
+        metavar="TEXT",
+        help="the first numbered host line containing TEXT runs, but its answer never goes out (nor its replays)",
+    )
     ap.add_argument("--drop", type=float, default=0.0, help="fraction of output frames not sent")
     ap.add_argument("--delay", type=float, default=0.0, help="extra reply delay, s")
     ap.add_argument("--silent-after", type=float, default=None, help="stop answering S s after streaming starts")
@@ -110,6 +116,7 @@ def main(argv: list[str] | None = None) -> int:
         args.corrupt_frame,
         args.drop_input,
         args.noisy_replies,
+        args.mute_line,
     )
     params = SimParams(
         watchdog_s=args.watchdog,

@@ -18,7 +18,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from firmware_sim.program import MotionQueue
+from firmware_sim.program import MotionQueue, item_state
 from firmware_sim.record_ring import RecordRing
 from firmware_sim.replies import ReplyLog
 from firmware_sim.stream import SlotSchedule, StreamInterpolator
@@ -34,6 +34,16 @@ START_TOLERANCE_COUNTS = 10  # a motion's first point vs where the arm will be w
 _INDEXED = re.compile(r"\A([A-Z][A-Z0-9_]*)\[(\d+)\]\Z")
 
 FIRMWARE_VERSION = "MK2 controller, firmware_sim 1.1 (pickd) lines 1 2"  # mk2spec.tagged
+
+
+def _split_item_id(args: tuple[str, ...]) -> tuple[tuple[str, ...], int | None, str | None]:
+    """A queued item's trailing `ID kk` (the host's id for it, 2 hex digits): the other arguments,
+    the id (None: not given), and the problem with it."""
+    if len(args) < 2 or args[-2].upper() != "ID":
+        return args, None, None
+    if not re.fullmatch(r"[0-9A-Fa-f]{2}", args[-1]):
+        return args, None, f"BAD ID {args[-1]} (2 hex digits)"
+    return args[:-2], int(args[-1], 16), None
 
 
 def _ms(t_s: float | None) -> int:
@@ -56,6 +66,7 @@ class LinkFaults:
     corrupt_frame: int | None = None  # the output frame of this number (from 1) gets a byte flipped
     drop_input_fraction: float = 0.0  # of the host's lines, lost on the way in (never read)
     noisy_replies: bool = False  # numbered reply lines (checksummed) take the frames' corruption and drops too
+    mute_line: str | None = None  # the first numbered host line containing this runs, but no answer to it ever goes out
     rng: random.Random = field(init=False)
     frames_out: int = field(init=False, default=0)
 
@@ -109,6 +120,7 @@ class Mk2Controller:
         self.report_period_s: float | None = None  # REPORT: a P frame this often, unasked (program mode)
         self._next_report_s = 0.0
         self._held_line: bytes | None = None  # LinkFaults.join_line: awaiting the line it joins
+        self._muted: tuple[int, bytes] | None = None  # LinkFaults.mute_line: the number and line never answered
         self.line_version = 1  # LINES 2: numbered lines and replies (mk2spec.tagged)
         self.replies = ReplyLog()
         self._answering: int | None = None  # numbered lines: the number of the line being answered
@@ -192,7 +204,10 @@ class Mk2Controller:
         self._emit(now_s, b">\r\n")
 
     def _emit_answer(self, now_s: float, seq: int, lines: tuple[str, ...]) -> None:
-        """A numbered answer: checksummed lines (as noisy as a frame, if told)."""
+        """A numbered answer: checksummed lines (as noisy as a frame, if told; none for the line
+        LinkFaults.mute_line picked, however often it is sent again)."""
+        if self._muted is not None and self._muted[0] == seq:
+            return
         for data in tagged.tag_answer(seq, lines):
             self._emit(now_s, data, frame=self.faults.noisy_replies)
 
@@ -207,6 +222,11 @@ class Mk2Controller:
                 self._answering = None
             return
         again = self.replies.replay(seq, body)
+        f = self.faults
+        if self._muted is not None and self._muted[0] == seq and self._muted[1] != body:
+            self._muted = None  # the number is another line's now
+        if f.mute_line and f.mute_line.encode() in body:
+            f.mute_line, self._muted = None, (seq, body)
         self._answering, self._answer = seq, []
         try:
             if again is not None:
@@ -390,7 +410,8 @@ class Mk2Controller:
             self.model.gripper.command(verb == "CLOSE", self.model.t)
             self._reply(now_s, "Done.")
         elif verb == "QGRIP":  # a gripper action queued after the motions (firmware_sim.program)
-            self._reply(now_s, *self._qgrip(args))
+            args, item_id, problem = _split_item_id(args)
+            self._reply(now_s, *((f"*** {problem}",) if problem else self._qgrip(args, item_id)))
         elif verb == "REPORT":  # a P frame every period, unasked: the host's line stays free for its commands
             if len(args) != 1 or not args[0].isdigit() or not (int(args[0]) == 0 or 20 <= int(args[0]) <= 1000):
                 self._reply(now_s, "*** SYNTAX: REPORT ms (20 to 1000, 0: off)")
@@ -416,7 +437,11 @@ class Mk2Controller:
             # a streamed motion dropped before it started takes no more points
             self.streams = {k: v for k, v in self.streams.items() if any(v[1] is m for m in self.queue.motions)}
             self._reply(now_s, "Done.")
-        elif verb in ("DIMP", "SETPV", "MOVES", "ARRIVAL"):
+        elif verb == "MOVES":
+            args, item_id, problem = _split_item_id(args)
+            problem = problem or self._moves(args, item_id)
+            self._reply(now_s, f"*** {problem}" if problem else "Done.")
+        elif verb in ("DIMP", "SETPV", "ARRIVAL"):
             problem = getattr(self, f"_{verb.lower()}")(args)
             self._reply(now_s, f"*** {problem}" if problem else "Done.")
         elif verb == "RESET":
@@ -462,7 +487,7 @@ class Mk2Controller:
         self._emit(
             now_s,
             wire.ProgramState(
-                m.index if m else 0,
+                m.wire_id if m else 0,
                 _ms(t),
                 _ms(m.started_s if m else None),
                 _ms(m.arrived_s if m else None),
@@ -475,9 +500,9 @@ class Mk2Controller:
             frame=True,
         )
 
-    def _qgrip(self, args) -> tuple[str, ...]:
+    def _qgrip(self, args, item_id: int | None = None) -> tuple[str, ...]:
         if args not in (("CLOSE",), ("OPEN",)):
-            return ("*** SYNTAX: QGRIP CLOSE or QGRIP OPEN",)
+            return ("*** SYNTAX: QGRIP CLOSE or QGRIP OPEN [ID kk]",)
         if self.model.gripper.state == "fault":
             return (f"*** GRIPPER FAULT ({self.model.gripper.fault}): RESET FIRST",)
         if self.model.faults:
@@ -486,13 +511,14 @@ class Mk2Controller:
             return ("*** QUEUE HALTED: CLRBUF FIRST",)
         if self.queue.end_of_queue_rad is None:
             self.queue.hold_rad = self.model.counts * self.model.rad_per_count
-        self.queue.append_grip(args[0] == "CLOSE")
+        self.queue.append_grip(args[0] == "CLOSE", item_id)
         return ("Done.",)
 
     def _mstat(self, args, now_s: float) -> tuple[str, ...]:
         """`MSTAT k` -> `MSTAT kk ssssss aaaaaa ffffff`: item k's start, arrival and end (in position;
         a gripper action: the fingers done), ms mod 2^24, FFFFFF: not yet or dropped; k mod 256 as
-        the poll's kk."""
+        the poll's kk. On numbered lines with its state letter after kk (`MSTAT kk S ...`, S one of
+        mk2spec.protocol.ITEM_STATES) and k the host's id for it where it gave one."""
         if len(args) != 1 or not args[0].isdigit():
             return ("*** SYNTAX: MSTAT index",)
         k = int(args[0]) % 256
@@ -500,7 +526,8 @@ class Mk2Controller:
         started, arrived, ended = (
             (None, None, None) if item is None else (item.started_s, item.arrived_s, item.in_position_s)
         )
-        return (f"MSTAT {k:02X} {_ms(started):06X} {_ms(arrived):06X} {_ms(ended):06X}",)
+        state = f" {item_state(item)}" if self.line_version == 2 else ""
+        return (f"MSTAT {k:02X}{state} {_ms(started):06X} {_ms(arrived):06X} {_ms(ended):06X}",)
 
     def _dimp(self, args) -> str | None:
         if len(args) != 2 or not re.fullmatch(r"[A-Z][A-Z0-9_]*", args[0].upper()) or not args[1].isdigit():
@@ -574,10 +601,10 @@ class Mk2Controller:
         self.arrival_band_counts = band
         return None
 
-    def _moves(self, args) -> str | None:
+    def _moves(self, args, item_id: int | None = None) -> str | None:
         streamed = len(args) == 5 and args[4].upper() == "STREAM"
         if (len(args) != 4 and not streamed) or not all(a.isdigit() for a in args[1:4]):
-            return "SYNTAX: MOVES name first last duration_ms [STREAM]"
+            return "SYNTAX: MOVES name first last duration_ms [STREAM] [ID kk]"
         name = args[0].upper()
         first, last, duration_ms = (int(a) for a in args[1:4])
         vec = self.vectors.get(name)
@@ -632,7 +659,7 @@ class Mk2Controller:
             return problem
         if self.queue.hold_rad is None and not self.queue.pending:
             self.queue.hold_rad = self.model.counts * rpc
-        motion = self.queue.append(pts * rpc, duration_ms / 1000.0, spline)
+        motion = self.queue.append(pts * rpc, duration_ms / 1000.0, spline, item_id)
         self.fresh[name][first - 1 : last] = False  # used: the next streamed MOVES needs them set again
         if streamed and not spline.complete:
             self.streams[name] = (first, motion)

@@ -21,6 +21,11 @@ is dropped, the arm holds where it is, and MOVES and QGRIP are refused until CLR
 program that checks its grasp before it pulls. So a host can queue a whole pick ahead (approach,
 close, retreat, drop, open) and the controller runs it without waiting for the line between its
 steps.
+
+Each item has the controller's own number (from 0 after CLRBUF) and, on numbered lines, the
+host's id for it (`MOVES ... ID kk`, `QGRIP ... ID kk`): the P frame and MSTAT name an item by
+the host's id where it gave one, and MSTAT tells its state (queued, running, done, aborted, or no
+such item: item_state), so a host that lost an answer asks instead of guessing.
 """
 
 from __future__ import annotations
@@ -32,12 +37,29 @@ import numpy as np
 from mk2spec.spline import SplineMotion
 
 
+def item_wire_id(item) -> int:
+    """What the wire calls a queued item (P frame, MSTAT): the host's id, else its own number."""
+    return item.item_id if item.item_id is not None else item.index % 256
+
+
+def item_state(item) -> str:
+    """An item's state letter in an MSTAT reply (mk2spec.protocol.ITEM_STATES); None: no such item."""
+    if item is None:
+        return "U"
+    if item.aborted:
+        return "A"
+    if item.in_position_s is not None:
+        return "D"
+    return "Q" if item.started_s is None else "R"
+
+
 @dataclass
 class Motion:
     """One queued motion (the shared SplineMotion) and the controller's timestamps."""
 
     index: int  # numbered from 0 after CLRBUF (mod 256 on the wire)
     spline: SplineMotion
+    item_id: int | None = None  # the host's id for it (numbered lines: MOVES ... ID kk), mod 256
     started_s: float | None = None
     arrived_s: float | None = None  # from the reference's end on, within the arrival band, and stayed
     in_position_s: float | None = None
@@ -52,6 +74,10 @@ class Motion:
     @property
     def finished(self) -> bool:
         return self.in_position_s is not None or self.aborted
+
+    @property
+    def wire_id(self) -> int:
+        return item_wire_id(self)
 
     @property
     def duration_s(self) -> float:
@@ -108,6 +134,7 @@ class GripAction:
     index: int
     close: bool
     end_rad: np.ndarray  # where the arm is held meanwhile: the end of the item before it
+    item_id: int | None = None  # the host's id for it (QGRIP ... ID kk), mod 256
     started_s: float | None = None
     arrived_s: float | None = None  # the fingers done: closed (holding or empty) or open
     in_position_s: float | None = None
@@ -119,6 +146,10 @@ class GripAction:
     @property
     def finished(self) -> bool:
         return self.in_position_s is not None or self.aborted
+
+    @property
+    def wire_id(self) -> int:
+        return item_wire_id(self)
 
     def reference(self, t_s: float):
         zero = np.zeros_like(self.end_rad)
@@ -147,25 +178,32 @@ class MotionQueue:
         self.motions = [running] if running is not None else []
         self.next_index = (running.index + 1) if running is not None else 0
 
-    def append(self, points_rad: np.ndarray, duration_s: float, spline: SplineMotion | None = None) -> Motion:
+    def append(
+        self,
+        points_rad: np.ndarray,
+        duration_s: float,
+        spline: SplineMotion | None = None,
+        item_id: int | None = None,
+    ) -> Motion:
         """MOVES: a motion after everything queued (`spline`: a StreamedSplineMotion, whose points
-        come while it runs)."""
-        m = Motion(self.next_index, spline if spline is not None else SplineMotion(points_rad, duration_s))
+        come while it runs; `item_id`: the host's id for it)."""
+        m = Motion(self.next_index, spline if spline is not None else SplineMotion(points_rad, duration_s), item_id)
         self.next_index += 1
         self.motions.append(m)
         return m
 
-    def append_grip(self, close: bool) -> GripAction:
+    def append_grip(self, close: bool, item_id: int | None = None) -> GripAction:
         """QGRIP: a gripper action after everything queued (the arm held at the queue's end)."""
-        g = GripAction(self.next_index, close, np.array(self.end_of_queue_rad, dtype=float))
+        g = GripAction(self.next_index, close, np.array(self.end_of_queue_rad, dtype=float), item_id)
         self.next_index += 1
         self.motions.append(g)
         return g
 
     def item(self, index_mod_256: int) -> Motion | GripAction | None:
-        """The latest item numbered so (the wire carries indices mod 256)."""
+        """The latest item numbered so on the wire (the host's id where it gave one, else the
+        controller's own number; both mod 256)."""
         for m in reversed(self.motions):
-            if m.index % 256 == index_mod_256:
+            if m.wire_id == index_mod_256:
                 return m
         return None
 
@@ -274,7 +312,7 @@ class MotionQueue:
         self.hold_rad = g.end_rad
         if g.close and state == "empty":
             self.halted = True
-            for m in self.motions:
-                if m.index > g.index and not m.finished:
+            for m in self.motions[self.motions.index(g) + 1 :]:
+                if not m.finished:
                     m.aborted, m.arrived_s = True, None
         return True

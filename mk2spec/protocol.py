@@ -439,35 +439,78 @@ def setpv(vector: str, index: int, counts) -> Command:
     return Command("SETPV", (f"{vector}[{index}]", *(str(int(c)) for c in counts)))
 
 
-def moves(vector: str, first: int, last: int, duration_ms: int, stream: bool = False) -> Command:
+def moves(
+    vector: str, first: int, last: int, duration_ms: int, stream: bool = False, item: int | None = None
+) -> Command:
     """Queue a motion through points first..last of `vector` taking duration_ms (milliseconds:
     our dialect; ACL's MOVES counts hundredths, too coarse for a minimum-time profile). `stream`:
     it runs on the points set since the vector's last MOVES, the others come while it runs
-    (docs/mk2-protocol.md, "Streamed start")."""
+    (docs/mk2-protocol.md, "Streamed start"). `item`: the host's id for it on the queue (`ID kk`,
+    mod 256, numbered lines only: "Queue items with ids")."""
     args = (vector, str(first), str(last), str(int(duration_ms)))
-    return Command("MOVES", (*args, "STREAM") if stream else args)
+    args = (*args, "STREAM") if stream else args
+    return Command("MOVES", args if item is None else (*args, "ID", f"{item & 0xFF:02X}"))
 
 
-def qgrip(close: bool) -> Command:
-    """Queue a gripper action after the queued motions (a close that ends empty halts the queue)."""
-    return Command("QGRIP", ("CLOSE" if close else "OPEN",))
+def qgrip(close: bool, item: int | None = None) -> Command:
+    """Queue a gripper action after the queued motions (a close that ends empty halts the queue);
+    `item`: the host's id for it, as for MOVES."""
+    args = ("CLOSE" if close else "OPEN",)
+    return Command("QGRIP", args if item is None else (*args, "ID", f"{item & 0xFF:02X}"))
 
 
 def mstat(index: int) -> Command:
-    """Ask for queued item `index`'s start and arrival stamps."""
+    """Ask for queued item `index`'s state and stamps (`index` mod 256: the controller's number
+    for it, or the host's id on numbered lines)."""
     return Command("MSTAT", (str(int(index) % 256),))
 
 
-def parse_mstat(text: str) -> tuple[int, int, int, int] | None:
-    """`MSTAT kk ssssss aaaaaa ffffff` -> (kk, started_ms, arrived_ms, finished_ms); None when it
-    is not one."""
+ITEM_STATES = {
+    "Q": "queued",  # not started
+    "R": "running",  # started, not in position yet (a gripper action: the fingers not done)
+    "D": "done",  # in position (the fingers done)
+    "A": "aborted",  # dropped or stopped: it will not run (on)
+    "U": "unknown",  # no item with this id since the last CLRBUF
+}
+
+
+@dataclass(frozen=True)
+class ItemReport:
+    """`MSTAT kk [S] ssssss aaaaaa ffffff`: queued item kk's state (None from a controller without
+    ids: only the stamps say) and its start, arrival and end stamps (ms mod 2^24, NO_TIME: not yet,
+    or never)."""
+
+    item: int
+    state: str | None
+    started_ms: int
+    arrived_ms: int
+    finished_ms: int
+
+    @property
+    def stamps(self) -> tuple[int, int, int]:
+        return self.started_ms, self.arrived_ms, self.finished_ms
+
+    @property
+    def final(self) -> bool:
+        """Nothing about it will change: over with its stamps, dropped, or never queued."""
+        if self.state is not None:
+            return self.state in ("D", "A", "U")
+        return self.started_ms == NO_TIME or NO_TIME not in self.stamps
+
+
+def parse_mstat(text: str) -> ItemReport | None:
+    """An MSTAT reply (with its state letter or without), None when the line is not one."""
     parts = text.split()
-    if len(parts) != 5 or parts[0] != "MSTAT":
+    if len(parts) not in (5, 6) or parts[0] != "MSTAT":
+        return None
+    state = parts[2] if len(parts) == 6 else None
+    if state is not None and state not in ITEM_STATES:
         return None
     try:
-        return int(parts[1], 16), int(parts[2], 16), int(parts[3], 16), int(parts[4], 16)
+        kk, started, arrived, finished = (int(x, 16) for x in (parts[1], *parts[-3:]))
     except ValueError:
         return None
+    return ItemReport(kk, state, started, arrived, finished)
 
 
 def byte_budget(baud: int, rate_hz: float) -> dict[str, float]:

@@ -131,7 +131,7 @@ def test_too_fast_points_and_bad_commands_are_refused_with_the_reason(bench):
     (err,) = bench.cmd(f"MOVES A 1 16 {ms // 2}")  # half the minimum time: 2x the velocity
     assert isinstance(err, wire.ErrorLine) and err.text.startswith("TOO FAST: axis ")
     (err,) = bench.cmd("MOVES A 1 3")
-    assert err == wire.ErrorLine("SYNTAX: MOVES name first last duration_ms [STREAM]")
+    assert err == wire.ErrorLine("SYNTAX: MOVES name first last duration_ms [STREAM] [ID kk]")
     (err,) = bench.cmd("MOVES Z 1 3 100")
     assert err == wire.ErrorLine("UNDEFINED VECTOR Z")
     (err,) = bench.cmd("SETPV A[17] 0 0 0 0 0")
@@ -300,8 +300,15 @@ def test_queued_gripper_actions_run_between_the_motions_without_the_host(bench):
     stamps = {}
     for k in range(4):
         (line,) = bench.cmd(f"MSTAT {k}")
-        kk, started, arrived, finished = wire.parse_mstat(line.text)
-        assert kk == k and wire.NO_TIME not in (started, arrived, finished) and started <= arrived <= finished
+        report = wire.parse_mstat(line.text)
+        (started, arrived, finished), kk = report.stamps, report.item
+        assert (
+            kk == k
+            and report.state is None
+            and report.final
+            and wire.NO_TIME not in (started, arrived, finished)
+            and started <= arrived <= finished
+        )
         stamps[k] = (started / 1000, arrived / 1000, finished / 1000)
     # The close starts when the approach is in position, takes the gripper's 0.25 s, and the
     # retreat starts the same millisecond it is done; the open after the retreat takes 0.15 s.
@@ -320,16 +327,16 @@ def test_a_queued_close_that_ends_empty_halts_the_queue_where_the_arm_is(bench):
     end0 = np.rint(traj.segments[0].end_rad / bench.profile.rad_per_count)
     assert np.max(np.abs(np.array(st.counts) - end0)) <= 1 and not st.status & wire.ST_MOVING
     (line,) = bench.cmd("MSTAT 2")
-    assert wire.parse_mstat(line.text)[1:] == (wire.NO_TIME,) * 3  # dropped, never started
+    assert wire.parse_mstat(line.text).stamps == (wire.NO_TIME,) * 3  # dropped, never started
     # What the host queued meanwhile, a poll late, does not run either: refused until CLRBUF.
     assert bench.cmd(f"MOVES S1 1 12 {math.ceil(traj.segments[1].duration_s * 1000)}") == [
         wire.ErrorLine("QUEUE HALTED: CLRBUF FIRST")
     ]
     assert bench.cmd("QGRIP OPEN") == [wire.ErrorLine("QUEUE HALTED: CLRBUF FIRST")]
     assert bench.cmd("CLRBUF") == [wire.Done()] and bench.cmd("QGRIP OPEN") == [wire.Done()]
-    assert bench.cmd("QGRIP SHUT") == [wire.ErrorLine("SYNTAX: QGRIP CLOSE or QGRIP OPEN")]
+    assert bench.cmd("QGRIP SHUT") == [wire.ErrorLine("SYNTAX: QGRIP CLOSE or QGRIP OPEN [ID kk]")]
     (line,) = bench.cmd("MSTAT 9")  # never queued since CLRBUF: as good as dropped
-    assert wire.parse_mstat(line.text) == (9, wire.NO_TIME, wire.NO_TIME, wire.NO_TIME)
+    assert wire.parse_mstat(line.text) == wire.ItemReport(9, None, wire.NO_TIME, wire.NO_TIME, wire.NO_TIME)
 
 
 def test_the_drivers_sparse_points_stay_within_tolerance_and_pass_the_controllers_checks(bench):

@@ -139,7 +139,7 @@ def test_a_streamed_motion_runs_on_the_points_set_since_the_last_moves_only(seg)
     spline = bench.ctl.queue.motions[-1].spline
     assert spline.held == 4 and not np.isnan(spline.points_rad[5, 0]) and np.isnan(spline.points_rad[6:, 0]).all()
     (err,) = bench.cmd(f"MOVES A 1 {N} 900 STREAMS")
-    assert isinstance(err, wire.ErrorLine) and err.text == "SYNTAX: MOVES name first last duration_ms [STREAM]"
+    assert isinstance(err, wire.ErrorLine) and err.text == "SYNTAX: MOVES name first last duration_ms [STREAM] [ID kk]"
 
 
 def test_a_streamed_motion_dropped_before_it_started_takes_no_more_points(seg):

@@ -5,70 +5,13 @@ controller's: every command applied once, no reply paired with another line."""
 
 from __future__ import annotations
 
-import queue
-from collections import Counter
-
 import pytest
 
-from firmware_sim.controller import FIRMWARE_VERSION, Mk2Controller
+from firmware_sim.controller import FIRMWARE_VERSION
 from hal.base import HardwareError
-from hal.mk2.tagged_exchange import exchange_tagged
 from mk2spec import protocol as wire
 from mk2spec import tagged
-from mk2spec.robot import default_profile
-
-STEP_S = 0.001
-
-
-class SimulatedLine:
-    """The host's side of a line to a real Mk2Controller on a simulated clock: what the exchange
-    needs of a driver (`_send`, `_lines`, `counts`, `_report`, `next_line_number`). `downlink(line)`
-    decides each reply line's fate: a list of (delay_s, bytes) to deliver (empty: lost)."""
-
-    def __init__(self, downlink=None):
-        self.ctl = Mk2Controller(default_profile())
-        self.t = 0.0
-        self.counts: Counter = Counter()
-        self.reports: list[tuple[str, dict]] = []
-        self.sent: list[bytes] = []
-        self._downlink = downlink or (lambda line: [(0.0, line)])
-        self._splitter = wire.LineSplitter()
-        self._due: list[tuple[float, bytes]] = []
-        self._number = -1
-        self._lines = self  # the exchange reads `hw._lines.get(timeout=...)`
-        for text in ("NOECHO", "HOME", "LINES 2"):
-            self.ctl.receive(text.encode() + b"\r", self.t)
-        self.ctl.take_output(self.t)
-        assert self.ctl.line_version == 2
-
-    def next_line_number(self) -> int:
-        self._number = (self._number + 1) & 0xFF
-        return self._number
-
-    def _send(self, data: bytes) -> None:
-        self.sent.append(data)
-        self.ctl.receive(data, self.t)
-
-    def _report(self, event: str, **fields) -> None:
-        self.reports.append((event, fields))
-
-    def get(self, timeout: float):
-        """The next reply line due, advancing the clock; queue.Empty after `timeout` of silence."""
-        until = self.t + timeout
-        while True:
-            self.ctl.tick(self.t)
-            for line in self._splitter.feed(self.ctl.take_output(self.t)):
-                self._due.extend((self.t + d, b) for d, b in self._downlink(line))
-            self._due.sort(key=lambda x: x[0])
-            if self._due and self._due[0][0] <= self.t:
-                _, line = self._due.pop(0)
-                return tagged.parse_tagged_reply(line) if line[:1] == b"#" else wire.parse_controller_line(line)
-            if self.t >= until:
-                raise queue.Empty
-            self.t += STEP_S
-
-    def exchange(self, commands, window=4, timeout_s=0.1):
-        return exchange_tagged(self, commands, window, timeout_s)
+from tests.support.simulated_line import SimulatedLine
 
 
 def _fate_of(match: bytes, fate):

@@ -45,7 +45,7 @@ class ProgramFollower:
 
     def follow(self, program: Program, f: Frame, abort_answered_s: float) -> Followed:
         ps, mirror = f.ps, self._mirror
-        live = program.live_after_s is not None and f.received_s > program.live_after_s
+        live = self._live(program, f)
         n = len(program.motions)
         local = None if program.first_index is None else f.full - program.first_index
         started_s, ref = None, None
@@ -59,16 +59,16 @@ class ProgramFollower:
             # reference is that of the item running now.
             self._stamps_passed(program, f)
             ref = self._queued_reference(f)
-        if program.waited_s is None and program.first_index and live and local is not None and local >= 0:
+        if program.waited_s is None and program.after_id is not None and live and local is not None and local >= 0:
             self._note_wait(program, f, local)
-        finished = self._finished(program, f, started_s, local, abort_answered_s)
+        finished = live and self._finished(program, f, started_s, local, abort_answered_s)
         # Nothing left to run: the last item sent (a queued open, maybe) is over too. Not before:
         # a CLRBUF then would renumber the queue under a gripper action still running.
         idle = (
             finished
             and not mirror.chain
             and not (ps.status & wire.ST_MOVING)
-            and f.full >= mirror.next_index - 1
+            and (mirror.last_id is None or f.full >= mirror.last_id)
             and ps.arrived_ms != wire.NO_TIME
         )
         progress = ProgramProgress(
@@ -76,10 +76,25 @@ class ProgramFollower:
             program.started_ns,
             program.arrived_ns if finished else None,
             finished,
-            program.live_after_s is None,
+            program.live_after_s is None and not live,
             program.waited_s,
         )
         return Followed(ref, progress, idle)
+
+    def _live(self, program: Program, f: Frame) -> bool:
+        """Whether the frame answers the program: sent after its MOVES was answered, or (ids) it
+        reports an item of the program or one after it, started: what runs is known by its id,
+        whenever the MOVES' answer came (one lost and sent again came after the motion started,
+        and the host held the arm's reference at the start: a following error of 4 deg)."""
+        if program.live_after_s is not None and f.received_s > program.live_after_s:
+            return True
+        return (
+            self._mirror.ids
+            and program.first_index is not None
+            and f.full >= program.first_index
+            and f.ps.started_ms != wire.NO_TIME
+            and f.received_s > self._mirror.cleared_t
+        )
 
     def _stamps_running(self, program: Program, f: Frame, local: int, started_s: float) -> None:
         """The frame reports on one of the program's own segments."""
@@ -104,7 +119,7 @@ class ProgramFollower:
     def _note_wait(self, program: Program, f: Frame, local: int) -> None:
         """Queued: how long the controller held the motion's start for its lines."""
         stamps = self._mirror.stamps
-        before, mine = stamps.get(program.first_index - 1), stamps.get(program.first_index)
+        before, mine = stamps.get(program.after_id), stamps.get(program.first_index)
         start_ms = mine[0] if mine is not None else f.ps.started_ms if local == 0 else wire.NO_TIME
         if before is not None and before[2] != wire.NO_TIME and start_ms != wire.NO_TIME:
             program.waited_s = max(0.0, ((start_ms - before[2]) % wire.MS_WRAP) / 1000.0)
@@ -115,8 +130,6 @@ class ProgramFollower:
         """Whether the controller is done with the program (at the goal, or stopped); `local`: the
         motion the frame reports on, numbered in the program (past its end: a queued item runs)."""
         ps = f.ps
-        if program.live_after_s is None or f.received_s <= program.live_after_s:
-            return False
         if ps.status & wire.ST_FAULT:  # its protective stop stays latched until the reset
             return not ps.status & wire.ST_MOVING
         at_rest = not ps.status & (wire.ST_MOVING | wire.ST_PROTECTIVE_STOP)
@@ -125,7 +138,7 @@ class ProgramFollower:
         last = len(program.motions) - 1
         # Over only with its start known (a queued program followed late, past its first segment:
         # from MSTAT) and, queued, the controller's wait before it.
-        if program.started_ns is None or (program.first_index and program.waited_s is None):
+        if program.started_ns is None or (program.after_id is not None and program.waited_s is None):
             return False
         if local is not None and local > last:  # the controller went on: over once its arrival is in
             return program.arrived_ns is not None

@@ -468,9 +468,13 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         ok = False
         try:
             if not grip.aborted:
-                self.command(_line(wire.qgrip(grip.close)))
-                grip.index = self._mirror.next_index
-                self._mirror.next_index += 1
+                item = self._mirror.grip_going(grip)
+                try:
+                    self.command(_line(wire.qgrip(grip.close, item)))
+                except HardwareError as exc:
+                    if not self.taken_anyway(exc, item):
+                        raise
+                self._mirror.grip_taken(grip)
             ok = True
         except HardwareError as exc:
             if not (isinstance(exc, ControllerRefused) and exc.refusal is wire.Refusal.QUEUE_HALTED):
@@ -479,6 +483,18 @@ class Mk2ProgramHardware(Mk2SerialHardware):
             self._report("queue_halted", level="info", refused="QGRIP")
         finally:
             self._mirror.item_sent(grip, self._urgent, ok)
+
+    def taken_anyway(self, exc: HardwareError, item: int | None) -> bool:
+        """A queued item's line got no answer (every copy's lost, `exc`): with ids, whether the
+        controller took it all the same, from its MSTAT (the controller's report, never the
+        host's guess); False also without ids, or for a refusal."""
+        if item is None or isinstance(exc, ControllerRefused) or self._link_error:
+            return False
+        report = self._mirror.note_stamps(item, self.command(_line(wire.mstat(item))))
+        taken = report is not None and report.state != "U"
+        self.counts["answers_recovered" if taken else "lines_lost"] += 1
+        self._report("queue_item_checked", level="info", item=item, state=report and report.state, error=str(exc))
+        return taken
 
     def _on_queue_trajectory(self, trajectory, arrival_tolerance_rad: float, key: str | None) -> None:
         program = self._staged.pop(key, None) if key is not None else None
@@ -533,10 +549,8 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         self._vector_points.clear()
         self._preset.clear()
         self._idle, self._prepared = False, False
-        self._mirror.next_index, self._mirror.passed, self._mirror.queue_free_s = 0, 0, None
+        self._mirror.reset(ids=self.line_version == 2)  # a new controller's queue, numbered by us or by it
         self._abort_answered_s = 0.0  # a new controller: no stop of ours pending on it
-        self._mirror.stamps.clear()
-        self._mirror.asked.clear()
         while not self._jobs.empty():
             self._jobs.get_nowait()
         self._pstate = None
@@ -700,7 +714,8 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         velocity = self._frame_velocity.update(clock_s, q)
         program = self._program
         frame = Frame(ps, t_recv, clock_s, self._mirror.full_index(ps.motion, program))
-        if program is not None and t_recv > self._mirror.cleared_t:
+        if program is not None and t_recv > self._mirror.cleared_t and ps.started_ms != wire.NO_TIME:
+            self._check_known(frame.full)
             self._wake_if(self._mirror.watch(frame.full))  # the stamps of what the controller is past
         ref, progress = None, None
         if program is not None:
@@ -720,6 +735,16 @@ class Mk2ProgramHardware(Mk2SerialHardware):
             ref,
             progress,
         )
+
+    def _check_known(self, item: int) -> None:
+        """With ids the host knows what the arm executes: an item it never gave an id to is a
+        protective stop naming it (never followed as if it were another)."""
+        if self._mirror.ids and item >= self._mirror.next_index:
+            self.counts["unknown_items"] += 1
+            raise HardwareError(
+                f"mk2: the controller runs queue item {item} (id {item & 0xFF:02X}), which this host never queued "
+                f"(its last: {self._mirror.next_index - 1})"
+            )
 
     def stats(self) -> dict:
         out = super().stats()

@@ -1,8 +1,16 @@
 """The controller's queue as the host mirrors it (docs/mk2-protocol.md, "Chaining"): the programs
 (a motion's segments, uploaded into a bank of vectors, each segment one MOVES on the queue) and
 the queued gripper actions (QGRIP), in the order they went to the controller; the number of the
-next item since the last CLRBUF; the stamps (MSTAT) of the items the controller is past; and the
-earliest the controller can be done with what is queued on it.
+next item; the state and stamps (MSTAT) of the items the controller is past; and the earliest
+the controller can be done with what is queued on it.
+
+On numbered lines (docs/mk2-protocol.md, "Queue items with ids") the numbers are the host's: each
+MOVES and QGRIP carries its item's id (`ID kk`), taken when the line goes out, so what the
+controller runs is known by its id whether or not the line's answer came back, and an id's MSTAT
+says whether the controller ever took it (a lost answer). Ids count on over CLRBUF (a P frame
+after one names an item of this link, never one of a queue numbered again). Without numbered
+lines the controller numbers its queue from 0 after CLRBUF by arrival, and the mirror counts the
+MOVES and QGRIP it took, as before.
 
 Plain state and the bookkeeping on it: the driver's worker sends the lines, this records what
 they did."""
@@ -27,6 +35,7 @@ class Program:
     upload_s: float | None = None
     error: str | None = None
     live_after_s: float | None = None  # P frames received after this answer the queued motions
+    after_id: int | None = None  # the item queued before its first MOVES, since the last CLRBUF
     started_ns: int | None = None
     arrived_ns: int | None = None
     aborted: bool = False
@@ -61,20 +70,36 @@ class QueueMirror:
         self.chain: dict[str, Program] = {}  # the motions queued and not yet followed, by key
         self.qgrips: list[QueuedGrip] = []
         self.stamps: dict[int, tuple[int, int, int]] = {}  # item -> MSTAT (started, arrived, finished) ms
+        self.reports: dict[int, wire.ItemReport] = {}  # item -> its last MSTAT
+        self.ids = False  # numbered lines: the host's ids on the queue's items
         self.asked: set[int] = set()  # items whose MSTAT was asked for
         self.asks: deque[int] = deque()  # items whose MSTAT is to go out
         self.cleared()
         self.cleared_t = 0.0  # the last CLRBUF's answer
 
+    def reset(self, ids: bool) -> None:
+        """A new controller (the link set up again): nothing queued, ids (numbered lines) or not."""
+        self.ids = ids
+        self.next_index = 0
+        self.cleared()
+
     def cleared(self) -> None:
-        """CLRBUF answered: the controller numbers its queue from 0 again."""
-        self.next_index = 0  # the next item's number
-        self.passed = 0  # every item below this one is over and has its stamps
+        """CLRBUF answered: the controller's queue is empty (without ids it numbers it from 0 again)."""
+        if not self.ids:
+            self.next_index = 0  # the next item's number
+        self.last_id: int | None = None  # the last item taken since
+        self.passed = self.next_index  # every item below this one is over and has its stamps
         self.queue_free_s: float | None = None  # host monotonic s: the earliest the queue can be done
         self.stamps.clear()
+        self.reports.clear()
         self.asked.clear()
         self.asks.clear()
         self.cleared_t = time.monotonic()  # the P frames before this number the old queue
+
+    def take_id(self) -> int:
+        """With ids: the next item's, taken now (its line carries it, answered or not)."""
+        item, self.next_index = self.next_index, self.next_index + 1
+        return item
 
     def drop(self) -> None:
         """The controller dropped its queue (an abort, a halted queue, a new controller)."""
@@ -106,11 +131,19 @@ class QueueMirror:
         urgent.extend(item.then)
         item.then = []
 
-    def moves_going(self, program: Program) -> float:
-        """A MOVES of the program goes out now: its number on the controller's queue, and when."""
+    def moves_going(self, program: Program, lines: list[str]) -> tuple[float, list[str]]:
+        """MOVES of the program go out now: when, and the lines as they go (with ids, each with
+        its item's, `ID kk`: the program's items are numbered from its first MOVES on)."""
         if program.first_index is None:
-            program.first_index = self.next_index
-        return time.monotonic()
+            program.first_index, program.after_id = self.next_index, self.last_id
+        if not self.ids:
+            return time.monotonic(), list(lines)
+        out = []
+        for line in lines:
+            item = program.first_index + program.moves.index(line)
+            self.next_index = max(self.next_index, item + 1)
+            out.append(f"{line} ID {item & 0xFF:02X}")
+        return time.monotonic(), out
 
     def moves_taken(self, program: Program, lines: list[str], sent_s: float) -> None:
         """The controller took the program's MOVES `lines`, sent from `sent_s` on."""
@@ -118,39 +151,55 @@ class QueueMirror:
             first = program.moves.index(lines[0])
             durations_s = sum(m.duration_s for m in program.motions[first : first + len(lines)])
             self.queue_free_s = max(sent_s, self.queue_free_s or 0.0) + durations_s
-        self.next_index += len(lines)
+            self.last_id = program.first_index + first + len(lines) - 1
+        if not self.ids:
+            self.next_index += len(lines)
         if program.live_after_s is None:
             program.live_after_s = time.monotonic()
 
+    def grip_going(self, grip: QueuedGrip) -> int | None:
+        """A QGRIP goes out now: with ids, its item's (taken now)."""
+        if self.ids:
+            grip.index = self.take_id()
+            return grip.index
+        return None
+
+    def grip_taken(self, grip: QueuedGrip) -> None:
+        if not self.ids:
+            grip.index, self.next_index = self.next_index, self.next_index + 1
+        self.last_id = grip.index
+
     def full_index(self, kk: int, program: Program | None) -> int:
         """A poll's kk (mod 256) as the number of the item near the ones queued."""
-        base = program.first_index if program is not None and program.first_index is not None else 0
+        base = program.first_index if program is not None and program.first_index is not None else self.passed
         return base + ((kk - base + 128) % 256) - 128
 
-    def note_stamps(self, index: int, reply: list[str]) -> None:
+    def note_stamps(self, index: int, reply: list[str]) -> wire.ItemReport | None:
         for line in reply:
             got = wire.parse_mstat(line)
-            if got is not None:
-                self.stamps[index] = got[1:]
+            if got is not None and got.item == index & 0xFF:
+                self.stamps[index], self.reports[index] = got.stamps, got
+                return got
+        return None
 
     def watch(self, current: int) -> bool:
         """Ask for the stamps of every item the controller is past, all at once (the worker sends
         them between, or along with, the upload's lines); True when one was asked for."""
         asked = False
         for k in range(self.passed, current):
-            st = self.stamps.get(k)
-            if st is not None and (st[0] == wire.NO_TIME or wire.NO_TIME not in st):
-                continue  # dropped (never started), or over with all its stamps
-            if st is not None:  # asked before it was over: again
+            report = self.reports.get(k)
+            if report is not None and report.final:
+                continue  # over with all its stamps, dropped, or (ids) never taken
+            if report is not None:  # asked before it was over (with ids: queued or running): again
                 self.asked.discard(k)
-                del self.stamps[k]
+                del self.reports[k], self.stamps[k]
             if k not in self.asked:
                 self.asked.add(k)
                 self.asks.append(k)
                 asked = True
         while self.passed < current:
-            st = self.stamps.get(self.passed)
-            if st is None or (st[0] != wire.NO_TIME and wire.NO_TIME in st):
+            report = self.reports.get(self.passed)
+            if report is None or not report.final:
                 break
             self.passed += 1
         return asked

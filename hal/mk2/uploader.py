@@ -116,11 +116,11 @@ class ProgramUploader:
                 # The MOVES among its points, no reply awaited (the controller takes the points set
                 # since the vector's last MOVES, whatever their order): the arm moves from its
                 # answer on, so every reply is awaited as beside a moving arm.
-                sent_s = hw._mirror.moves_going(program)
-                taken = {streamed: lambda: hw._mirror.moves_taken(program, [streamed], sent_s)}
+                sent_s, (line,) = hw._mirror.moves_going(program, [streamed])
+                taken = {line: lambda: hw._mirror.moves_taken(program, [streamed], sent_s)}
                 try:
                     hw._upload(
-                        setpv[:held] + [streamed] + extra + setpv[held:],
+                        setpv[:held] + [line] + extra + setpv[held:],
                         hw.reply_timeout_s + line_s,
                         taken,
                         dropped=lambda: program.aborted,
@@ -193,13 +193,16 @@ class ProgramUploader:
         """The program's MOVES, one at a time (one sent again after a checksum refusal must not
         overtake the next); False when refused behind a queued close that ended empty."""
         hw = self._hw
-        sent_s = hw._mirror.moves_going(program)
-        try:
-            hw._batch(lines, window=1)
-        except HardwareError as exc:
-            if self.halted(program, exc, queued):
-                return False
-            raise
+        sent_s, going = hw._mirror.moves_going(program, lines)
+        first = program.first_index + program.moves.index(lines[0])
+        for i, line in enumerate(going):
+            try:
+                hw._batch([line], window=1)
+            except HardwareError as exc:
+                if self.halted(program, exc, queued):
+                    return False
+                if not hw.taken_anyway(exc, first + i if hw._mirror.ids else None):
+                    raise
         hw._mirror.moves_taken(program, lines, sent_s)
         return True
 
