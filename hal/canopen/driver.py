@@ -501,8 +501,8 @@ class CanopenHardware(LinkEvents, Hardware):
         """A drive left Operation enabled, or a node sent an EMCY: a HardwareError naming the
         cause. A drive's own EMCY or FAULT names it. The drives that stopped only because another
         did (QUICK STOP ACTIVE, EMCY 0xFF00) do not: then the cause is sought for up to
-        STOP_CAUSE_SYNCS more SYNCs, a node whose TPDOs stopped coming (it fell silent) being the
-        usual one."""
+        STOP_CAUSE_SYNCS more SYNCs answered, a node whose TPDOs stopped coming (it fell silent)
+        being the usual one (a bus that answers nothing at all is _check_alive's)."""
         causes = [e for e in self._emcy if e[1] != co.EMCY_STOPPED_BY_ARM]
         if causes:
             node_id, code = causes[0]
@@ -510,10 +510,16 @@ class CanopenHardware(LinkEvents, Hardware):
             raise HardwareError(f"canopen: EMCY from {self._label(node_id)}: 0x{code:04X} {co.emcy_name(code)}")
         faulted = [ax for ax in not_enabled if co.state_of(ax.statusword) == "FAULT"]
         nodes = [*self.axes, *([self.gripper_node] if self.gripper_node else [])]
-        silent = [n for n in nodes if n.sync < self._sync_index - 2]
+        # Silent against the freshest answer, not the host's SYNC counter: every TPDO comes a
+        # transport's latency after its SYNC (an adapter's process descheduled on a busy host delays
+        # them all alike), so a node is silent only when another answered 3 SYNCs it did not; the
+        # longest silent is named (in a CI run, node 1, lagging the counter by its latency, was
+        # named for node 2, silent since the fault).
+        freshest = max(n.sync for n in nodes)
+        silent = sorted((n for n in nodes if n.sync < freshest - 2), key=lambda n: n.sync)
         if self._stopped_at_sync is None:
-            self._stopped_at_sync = self._sync_index
-        if faulted or silent or self._sync_index - self._stopped_at_sync >= STOP_CAUSE_SYNCS:
+            self._stopped_at_sync = freshest
+        if faulted or silent or freshest - self._stopped_at_sync >= STOP_CAUSE_SYNCS:
             self._emcy.clear()
             self._stopped_at_sync = None
             if faulted:
