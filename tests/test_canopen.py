@@ -166,8 +166,10 @@ def test_a_late_tick_and_the_ticks_it_skipped_are_no_following_error(bench, prof
             time.sleep(0.0003)
         bench.hw.write(JointCommand(q, v, a, deadline))
         st = bench.hw.read(deadline)
-        if i == n_late:
-            bench.k += 3  # the deadlines the late tick overran
+        # The deadlines this tick overran are skipped, as the loop skips them: the one made late
+        # here (14 ms: three periods), and any this process was stalled past on a busy host (a
+        # stall the loop did not skip showed as a following error before the late tick, 1.2 deg).
+        bench.k += (time.monotonic_ns() - deadline) * RATE_HZ // 1_000_000_000
         if st.reference_rad is not None and i > 10:
             gaps.append((i, math.degrees(np.max(np.abs(st.reference_rad - st.position_rad)))))
     worst_after = max(g for i, g in gaps if i >= n_late)
