@@ -15,6 +15,7 @@ import pytest
 from tests.support.cycle_time import check_cycle_time
 from tests.support.hogs import cpu_hogs
 from tests.support.processes import BIN, DaemonProcess, FirmwareProcess
+from tests.support.settle import settled
 
 pytestmark = pytest.mark.hil
 
@@ -59,7 +60,7 @@ def test_the_default_pick_over_slcan_takes_its_computed_time(tmp_path):
         result = json.loads(r.stdout)
         with d.client() as c:
             st = c.call("status")
-    assert result["outcome"] == "done" and max(result["final_error_counts"]) <= 2, result
+    assert result["outcome"] == "done" and settled(result["final_error_counts"]), result
     assert abs(result["measured_s"] / result["computed_s"] - 1) <= 0.03, result
     link = st["hal"]["link"]
     assert st["hal"]["backend"] == "canopen" and link["bus_load"] == pytest.approx(0.374, abs=0.001)

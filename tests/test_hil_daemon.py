@@ -12,6 +12,7 @@ from mcap.reader import make_reader
 from daemon.runtime.record import iter_topic, read_records
 from tests.support.cycle_time import check_cycle_time
 from tests.support.processes import DaemonProcess
+from tests.support.settle import settled
 
 pytestmark = pytest.mark.hil
 
@@ -29,7 +30,7 @@ def test_default_pick_end_to_end(daemon):
     result = json.loads(r.stdout)
     assert result["outcome"] == "done" and result["fault"] is None
     assert abs(result["measured_s"] - result["computed_s"]) <= 0.03 * result["computed_s"]
-    assert max(result["final_error_counts"]) <= 2
+    assert settled(result["final_error_counts"])
     # The record, read back with the mcap library's indexed reader.
     path = result["record"]
     deadline = time.monotonic() + 10

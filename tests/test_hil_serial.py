@@ -19,6 +19,7 @@ from mk2spec import protocol as wire
 from mk2spec.robot import default_profile as d_profile
 from tests.support.hogs import cpu_hogs
 from tests.support.processes import DaemonProcess, FirmwareProcess
+from tests.support.settle import settled
 
 pytestmark = pytest.mark.hil
 
@@ -65,7 +66,7 @@ def test_the_default_pick_over_the_pty_takes_its_computed_time(tmp_path, mode):
         r = d.pickctl("execute", "--to-fruit", "tomato-2", "--json")
         assert r.returncode == 0, r.stderr + d.log_path.read_text()[-2000:]
         result = json.loads(r.stdout)
-        assert result["outcome"] == "done" and max(result["final_error_counts"]) <= 2
+        assert result["outcome"] == "done" and settled(result["final_error_counts"])
         assert abs(result["measured_s"] / result["computed_s"] - 1) <= 0.03, result
         with d.client() as c:
             st = c.call("status")
@@ -93,7 +94,7 @@ def test_a_stream_pick_over_the_pty_with_cpu_hogs_beside_it(tmp_path):
         result = json.loads(r.stdout)
         with d.client() as c:
             st = c.call("status")
-    assert result["outcome"] == "done" and max(result["final_error_counts"]) <= 2, result
+    assert result["outcome"] == "done" and settled(result["final_error_counts"]), result
     assert abs(result["measured_s"] / result["computed_s"] - 1) <= 0.03, result
     assert st["state"] == "IDLE" and st["hal"]["link"]["frames_sent"] > 100
 
@@ -171,7 +172,7 @@ def test_the_next_pick_uploads_while_the_arm_moves(tmp_path):
         r = d.pickctl("execute", second["plan_id"], "--json")
         assert r.returncode == 0, r.stderr
         result = json.loads(r.stdout)
-        assert result["outcome"] == "done" and max(result["final_error_counts"]) <= 2
+        assert result["outcome"] == "done" and settled(result["final_error_counts"])
         assert abs(result["measured_s"] / result["computed_s"] - 1) <= 0.05, result
         ups = [e for e in d.log_events() if e.get("event") == "link_uploaded"]
         # (The first: staged by its plan, but run at once: its points went up for the run or just
@@ -197,7 +198,7 @@ def test_an_upload_beside_the_moving_arm_through_a_joined_line_stands_and_runs_a
         r = d.pickctl("execute", second["plan_id"], "--json")
         assert r.returncode == 0, r.stderr
         result = json.loads(r.stdout)
-        assert result["outcome"] == "done" and max(result["final_error_counts"]) <= 2, result
+        assert result["outcome"] == "done" and settled(result["final_error_counts"]), result
         assert abs(result["measured_s"] / result["computed_s"] - 1) <= 0.05, result
         events = d.log_events()
         refused = [e for e in events if e.get("event") == "link_checksum_retries"]
@@ -216,7 +217,7 @@ def test_a_dimp_refused_for_its_checksum_goes_again_before_its_points(tmp_path):
         r = d.pickctl("execute", "--to-fruit", "tomato-2", "--json")
         assert r.returncode == 0, r.stderr
         result = json.loads(r.stdout)
-        assert result["outcome"] == "done" and max(result["final_error_counts"]) <= 2, result
+        assert result["outcome"] == "done" and settled(result["final_error_counts"]), result
         events = d.log_events()
         retries = [e for e in events if e.get("event") == "link_checksum_retries"]
         assert retries and retries[0]["command"].startswith("DIMP A1 "), retries
@@ -263,7 +264,7 @@ def test_program_mode_lines_corrupted_on_the_way_up_are_refused_and_sent_again(t
         r = d.pickctl("execute", "--to-fruit", "tomato-2", "--json")
         assert r.returncode == 0, r.stderr + d.log_path.read_text()[-2000:]
         result = json.loads(r.stdout)
-        assert result["outcome"] == "done" and max(result["final_error_counts"]) <= 2
+        assert result["outcome"] == "done" and settled(result["final_error_counts"])
         assert abs(result["measured_s"] / result["computed_s"] - 1) <= 0.03, result
         with d.client() as c:
             link = c.call("status")["hal"]["link"]

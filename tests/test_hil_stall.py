@@ -13,6 +13,7 @@ import time
 import pytest
 
 from tests.support.processes import DaemonProcess, FirmwareProcess
+from tests.support.settle import settled
 
 pytestmark = pytest.mark.hil
 
@@ -87,7 +88,7 @@ def test_a_stall_within_the_span_leaves_the_motion_done_on_its_computed_time(tmp
             st = _stall_at(d, c, plan, lead_s + 0.005, START_STALL_S)
         result = st["last_result"]
         assert st["state"] == "IDLE" and result["outcome"] == "done", (st.get("fault"), result)
-        assert max(result["final_error_counts"]) <= 2, result
+        assert settled(result["final_error_counts"]), result
         # the arm did not pause: the motion took its time, but where the stall hid its arrival
         assert result["measured_s"] <= result["computed_s"] * 1.03 + 0.15, result
         # status shows the drive's buffer; at rest it holds its tail at rest, 0 to 2 records beyond

@@ -15,6 +15,7 @@ import pytest
 from daemon.runtime.record import iter_topic, read_records
 from tests.support.hogs import cpu_hogs
 from tests.support.processes import BIN, DaemonProcess
+from tests.support.settle import settled
 from tests.support.steal import StealSampler
 
 pytestmark = pytest.mark.hil
@@ -183,7 +184,7 @@ def test_picks_with_cpu_hogs_beside_pickd(tmp_path, hogs):
             st = _status(d)
         finally:
             d.stop()
-    assert all(r["outcome"] == "done" and max(r["final_error_counts"]) <= 2 for r in results), results
+    assert all(r["outcome"] == "done" and settled(r["final_error_counts"]) for r in results), results
     one_line = [r for r in results if r["segments"] == 1]
     assert one_line and all(abs(r["measured_s"] / r["computed_s"] - 1) <= 0.03 for r in one_line), results
     assert st["state"] == "IDLE" and st["fault"] is None
