@@ -45,6 +45,15 @@ def noisy_flags(corrupt: float, drop: float, seed: int) -> tuple[str, ...]:
     )
 
 
+def _reset(c: Client, patience_s: float = 20.0) -> None:
+    """The reset, asked again while refused (the link recovering, the arm not yet at rest)."""
+    deadline = time.monotonic() + patience_s
+    while not (reply := c.request("reset"))["ok"]:
+        if time.monotonic() > deadline or reply["error"]["code"] != "reset_refused":
+            raise RuntimeError(f"reset refused for {patience_s:g} s: {reply['error']['message']}")
+        time.sleep(0.3)
+
+
 def campaign(cycles: int, corrupt: float, drop: float, hogs: int, seed: int) -> dict:
     faults: list[str] = []
     done = 0
@@ -66,7 +75,7 @@ def campaign(cycles: int, corrupt: float, drop: float, hogs: int, seed: int) -> 
                     faults.append(f"cycle {k}: {cyc['state']}: {cyc.get('reason')}")
                     print(faults[-1], file=sys.stderr, flush=True)
                     if c.call("status")["state"] == "FAULT":
-                        c.call("reset")
+                        _reset(c)
                 if (k + 1) % 10 == 0:
                     print(f"{k + 1} cycles, {len(faults)} faulted, {time.monotonic() - started:.0f} s", file=sys.stderr)
             link = c.call("status")["hal"].get("link") or {}

@@ -103,7 +103,7 @@ def test_a_garbled_reply_line_makes_its_answer_incomplete_and_the_line_goes_agai
     assert line.counts["replies_incomplete"] == 1 and line.ctl.replies.replays == 1
 
 
-def test_a_line_garbled_on_the_way_up_is_refused_by_number_and_sent_again_as_a_new_line():
+def test_a_line_garbled_on_the_way_up_is_refused_by_number_and_runs_when_sent_again():
     line = SimulatedLine()
     bad = bytearray(tagged.tag_line(0, "QGRIP CLOSE"))
     bad[6] ^= 0x01
@@ -111,6 +111,33 @@ def test_a_line_garbled_on_the_way_up_is_refused_by_number_and_sent_again_as_a_n
     out = line.ctl.take_output(line.t)
     assert out.startswith(b"#00 *** BAD CHECKSUM") and _queued_grips(line) == 0
     assert line.ctl.replies.replay(0, b"QGRIP CLOSE") is None  # never remembered: sent again, it runs
+    line = SimulatedLine(uplink=_garble_copies({1}))  # the exchange: its first copy garbled
+    assert line.exchange(["QGRIP CLOSE"], window=1) == [["Done."]]
+    assert _queued_grips(line) == 1 and line.counts["checksum_retries"] == 1
+    assert [s[:4] for s in line.sent] == [b"#00 ", b"#00 "]  # the same number again
+
+
+def _garble_copies(which: set[int]):
+    """An uplink that flips a byte of the body in the host's copies numbered `which` (from 1)."""
+    sent = {"n": 0}
+
+    def uplink(data: bytes) -> bytes:
+        sent["n"] += 1
+        return data[:6] + bytes([data[6] ^ 0x01]) + data[7:] if sent["n"] in which else data
+
+    return uplink
+
+
+def test_a_copy_sent_again_and_refused_for_its_checksum_is_not_run_twice():
+    """The first copy ran and its answer was lost; the copy sent again was garbled on the way up
+    (BAD CHECKSUM: that copy did not run). Sent once more with the same number, it is answered
+    from the log: one item queued. With a new number it ran twice (the program soak under noise:
+    a streamed motion's point refused IN USE BY A RUNNING MOTION)."""
+    line = SimulatedLine(_fate_of(b"#00 .", lambda b: []), uplink=_garble_copies({2}))
+    assert line.exchange(["QGRIP CLOSE"], window=1) == [["Done."]]
+    assert _queued_grips(line) == 1 and line.ctl.replies.replays == 1
+    assert line.counts["checksum_retries"] == 1 and line.counts["line_resends"] == 1
+    assert [s[:4] for s in line.sent] == [b"#00 "] * 3
 
 
 def test_a_controller_that_never_answers_is_an_error_naming_the_line():

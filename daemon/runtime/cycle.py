@@ -235,8 +235,23 @@ class CycleRunner:
                 self.recorder.close()
             self._done.set()
 
+    def _open_first(self) -> None:
+        """A cycle starts with the gripper open: one left closed by a stopped or faulted cycle (on
+        a fruit, or on nothing) opens where the arm stands, before anything is planned. Queued on
+        the controller a close from closed never moves the fingers, so it never completed: every
+        cycle after one that faulted holding a fruit ended in the close's timeout (the program
+        soak under line noise, bench.noisy_cycles)."""
+        was = self.sup.gripper_state
+        if was in (None, "open", "opening"):
+            return
+        got = self.sup.grip("open")
+        self.record("gripper_opened_at_start", was=was, outcome=got["outcome"])
+        if got["outcome"] != "open":
+            raise RequestError("fault", f"the gripper did not open at the cycle's start ({was} -> {got['outcome']})")
+
     def _cycle(self) -> None:
         sup = self.sup
+        self._open_first()
         start = sup.current_start()
         t0 = time.monotonic()
         order, skipped, self.estimate_s = sup.worker.submit_order(

@@ -40,6 +40,7 @@ from mk2spec import protocol as wire
 from mk2spec import tagged
 
 OUT_BACKLOG_MAX = 4 * wire.SETPOINT_BYTES  # bytes the tick may be behind the port before the link counts as lost
+RECOVER_ATTEMPTS = 3  # a recovery's set-up, tried again whole when a line of it went unanswered
 CHECKSUM_RETRIES = 3  # a command refused for its checksum was not executed: send it again, this often
 
 
@@ -612,19 +613,24 @@ class Mk2SerialHardware(LinkEvents, Hardware):
         if self._port is None:
             return False
         self._link_error = None
-        try:
+        # The set-up goes on unnumbered lines until LINES 2, where a line lost on a noisy link is
+        # a timeout: every step of it is harmless to repeat, so a failed one is tried again whole.
+        for attempt in range(1, RECOVER_ATTEMPTS + 1):
             try:
-                self._send(wire.ExitStream().encode())  # if the controller still streams
-                time.sleep(0.05)
-            except HardwareError:
-                pass
-            self._handshake()
-            self.command("RESET")
-            self._start()
-        except HardwareError as exc:
-            self._report("recover_failed", error=str(exc))
-            return False
-        return True
+                try:
+                    self._send(wire.ExitStream().encode())  # if the controller still streams
+                    time.sleep(0.05)
+                except HardwareError:
+                    pass
+                self._handshake()
+                self.command("RESET")
+                self._start()
+                return True
+            except HardwareError as exc:
+                self._report("recover_failed", error=str(exc), attempt=attempt)
+                if self._port is None or isinstance(exc, ControllerRefused):
+                    return False  # the link gone again, or the controller said no
+        return False
 
     def _on_shutdown(self) -> None:
         self._stop.set()

@@ -3,12 +3,15 @@ number, and a reply belongs to the line its number names, never to the one its o
 
 - A reply whose number is not among the lines in flight (one that timed out and was answered
   late, a duplicate, one the noise renumbered) is discarded and counted, never paired.
-- No whole reply to a line (none within the link's reply time, or its prompt counts more reply
-  lines than came with a good checksum): it goes out again with the same number, until the
-  command's timeout is spent (RESENDS times at least). The
+- No whole reply to a line (none within the link's reply time, its prompt counts more reply
+  lines than came with a good checksum, or a line sent after it was answered first): it goes out
+  again with the same number, until the command's timeout is spent since its first sending, and
+  RESENDS times at least. The
   controller answers a line it has already answered with the reply it gave, so a line sent
   again is never applied twice; a line it never received runs now.
-- A line refused for its checksum was not executed: it goes out again at once (CHECKSUM_RETRIES).
+- A line refused for its checksum was not executed: it goes out again at once, with the same
+  number (an earlier copy of it may have run: then it is answered from the log), CHECKSUM_RETRIES
+  times at most.
 
 Lines may run in another order than they were sent only where one was sent again (a point whose
 first copy was lost runs after the next): the callers send order-dependent lines (MOVES, DIMP) one
@@ -26,12 +29,16 @@ from typing import TYPE_CHECKING
 
 from hal.base import HardwareError
 from mk2spec import protocol as wire
-from mk2spec.tagged import Tagged, tag_line
+from mk2spec.tagged import TAG_BYTES, Tagged, tag_line
 
 if TYPE_CHECKING:
     from hal.mk2.driver import Mk2SerialHardware
 
-CHECKSUM_RETRIES = 3  # a line refused for its checksum was not executed: send it again, this often
+# A line refused for its checksum was not executed: send it again, this often. At 5% of lines
+# corrupted on the way up (the program soak's noise) 4 refusals in a row come once in 160,000
+# lines, a few times in a 1000-cycle soak; 8 in a row once in 4e10.
+CHECKSUM_RETRIES = 7
+ANSWER_BYTES = 10  # `#ss .*HH` CR LF: a Done. alone
 RESENDS = 3  # a line whose answer did not come whole (a timeout, a reply line garbled): again, at least this often
 
 
@@ -42,6 +49,7 @@ class _Pending:
     lines: int = 0  # reply lines heard (each with a good checksum)
     resends: int = 0
     sent: int = 0  # the exchange's count of lines sent, at this one's last sending
+    first_s: float | None = None  # when it first went out (the exchange's clock)
 
 
 def exchange_tagged(
@@ -67,11 +75,15 @@ class _Exchange:
         self.checksum_retries = Counter()
         self.refused = None  # the first ControllerRefused
         self.resends = RESENDS
+        self.timeout_s = 0.0
         self.sends = 0
+        self.clock = getattr(hw, "monotonic", time.monotonic)  # a simulated line's clock, in tests
 
     def _send(self, seq: int, p: _Pending) -> None:
         self.sends += 1
         p.sent = self.sends
+        if p.first_s is None:
+            p.first_s = self.clock()
         self.hw._send(tag_line(seq, self.commands[p.index]))
 
     def run(self, window: int, timeout_s: float, stop_when) -> list[list[str] | None]:
@@ -79,8 +91,9 @@ class _Exchange:
         # whole patience: a host silent for that (2 s at set-up) starved the polls and the
         # controller's reports, a lost link (the program soak). Sending again is harmless (the
         # controller answers a line it ran from its log), so the patience is spent in resends.
-        wait_s = min(timeout_s, max(getattr(self.hw, "reply_timeout_s", timeout_s), 0.05))
+        wait_s = min(timeout_s, max(getattr(self.hw, "reply_timeout_s", timeout_s), 0.05) + self._wire_s())
         self.resends = max(RESENDS, math.ceil(timeout_s / wait_s - 1e-9) - 1)
+        self.timeout_s = timeout_s
         while self.todo or self.in_flight:
             if self.todo and (self.refused is not None or (stop_when is not None and stop_when())):
                 for i in self.todo:
@@ -104,10 +117,25 @@ class _Exchange:
             raise self.refused
         return self.replies
 
+    def _wire_s(self) -> float:
+        """What the line itself takes before an answer can be heard: the longest line up, its
+        answer down, and a P frame the controller may send ahead of it (at 9600 baud 47 + 10 +
+        71 ms: more than the 0.1 s reply time, so with that alone every window at 9600 baud was
+        sent again for nothing, 274 resends in 3 clean cycles)."""
+        baud = getattr(self.hw, "baud", None)
+        if not baud:
+            return 0.0
+        longest = max((len(c) for c in self.commands), default=0) + TAG_BYTES + 2
+        return 10.0 * (longest + ANSWER_BYTES) / baud + getattr(self.hw, "frame_s", 0.0)
+
     def _again(self, seq: int, p: _Pending, why: str) -> None:
-        """The line once more with its number: the controller answers from its log if it ran."""
-        if p.resends >= self.resends:
-            raise HardwareError(f"mk2: no whole reply to {self.commands[p.index]!r} ({why}, {self.resends} times)")
+        """The line once more with its number: the controller answers from its log if it ran.
+        Given up once it went RESENDS times more and the command's timeout is spent: a line
+        sent again at once, each time a later one was answered first, spent a count of 3 in a
+        fraction of its timeout (5% of frames garbled, 2% lost both ways: once in a cycle's ~300
+        lines; bench.noisy_cycles)."""
+        if p.resends >= self.resends and self.clock() - p.first_s >= self.timeout_s:
+            raise HardwareError(f"mk2: no whole reply to {self.commands[p.index]!r} ({why}, {p.resends} times)")
         p.resends += 1
         p.error, p.lines, self.replies[p.index] = None, 0, []
         self.hw.counts["line_resends"] += 1
@@ -141,6 +169,17 @@ class _Exchange:
         elif msg.count != p.lines:  # a reply line lost or garbled on the way: not the whole answer
             counts["replies_incomplete"] += 1
             self._again(msg.seq, p, f"{p.lines} of its {msg.count} reply lines")
+        elif self._checksum_refused(p):
+            # Noise on the way up: this copy was not executed, so again, with the same number:
+            # an earlier copy may have run (its answer lost), and then the controller answers
+            # from its log instead of running it twice. With a new number it ran twice: a
+            # streamed motion's point set again was refused IN USE BY A RUNNING MOTION
+            # (bench.noisy_cycles), a QGRIP would have queued two.
+            self.checksum_retries[p.index] += 1
+            counts["checksum_retries"] += 1
+            self.hw._report("checksum_retries", command=self.commands[p.index])
+            p.error, p.lines, self.replies[p.index] = None, 0, []
+            self._send(msg.seq, p)
         else:
             del self.in_flight[msg.seq]
             if msg.done:
@@ -153,19 +192,19 @@ class _Exchange:
                     self._again(seq, q, "a later line was answered first")
             self._answered(p)
 
+    def _checksum_refused(self, p: _Pending) -> bool:
+        """The whole answer is `*** BAD CHECKSUM`, and the line has retries left."""
+        error = p.error
+        noise = error is not None and error.refusal is wire.Refusal.BAD_CHECKSUM
+        return noise and self.checksum_retries[p.index] < CHECKSUM_RETRIES
+
     def _answered(self, p: _Pending) -> None:
         from hal.mk2.driver import ControllerRefused  # the driver imports this module
 
-        i, error, hw = p.index, p.error, self.hw
+        i, error = p.index, p.error
         if self.prompt_times is not None:
             self.prompt_times.append(time.monotonic())
-        noise = error is not None and error.refusal is wire.Refusal.BAD_CHECKSUM
-        if noise and self.checksum_retries[i] < CHECKSUM_RETRIES:
-            self.checksum_retries[i] += 1  # noise on the way up: not executed, so again (a new number)
-            hw.counts["checksum_retries"] += 1
-            hw._report("checksum_retries", command=self.commands[i])
-            self.todo.append(i)
-        elif error is not None:
+        if error is not None:
             msg = f"mk2: {self.commands[i]!r} refused: *** {error.text}"
             self.refused = self.refused or ControllerRefused(msg, error.refusal)
         elif self.answered is not None and self.commands[i] in self.answered:

@@ -28,13 +28,14 @@ class SimulatedLine:
     needs of a driver (`_send`, `_lines`, `counts`, `_report`, `next_line_number`). `downlink(line)`
     decides each reply line's fate: a list of (delay_s, bytes) to deliver (empty: lost)."""
 
-    def __init__(self, downlink=None):
+    def __init__(self, downlink=None, uplink=None):
         self.ctl = Mk2Controller(default_profile())
         self.t = 0.0
         self.counts: Counter = Counter()
         self.reports: list[tuple[str, dict]] = []
         self.sent: list[bytes] = []
         self._downlink = downlink or (lambda line: [(0.0, line)])
+        self._uplink = uplink or (lambda data: data)  # what a host line becomes on the way up
         self._splitter = wire.LineSplitter()
         self._due: list[tuple[float, bytes]] = []
         self._number = -1
@@ -44,13 +45,17 @@ class SimulatedLine:
         self.ctl.take_output(self.t)
         assert self.ctl.line_version == 2
 
+    def monotonic(self) -> float:
+        """The exchange's clock: the simulated one."""
+        return self.t
+
     def next_line_number(self) -> int:
         self._number = (self._number + 1) & 0xFF
         return self._number
 
     def _send(self, data: bytes) -> None:
         self.sent.append(data)
-        self.ctl.receive(data, self.t)
+        self.ctl.receive(self._uplink(data), self.t)
 
     def _report(self, event: str, **fields) -> None:
         self.reports.append((event, fields))
