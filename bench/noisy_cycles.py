@@ -2,7 +2,7 @@
 pickd on `python -m firmware_sim --pty` at 9600 baud, the default scene's cycle again and again,
 the controller corrupting and dropping frames and lines both ways.
 
-    python -m bench.noisy_cycles [--cycles 500] [--corrupt 0.05] [--drop 0.02] [--hogs 2] [--seed 0]
+    python -m bench.noisy_cycles [--cycles 500] [--corrupt 0.05] [--drop 0.02] [--hogs 2] [--seed 0] [--keep DIR]
 
 Per run: cycles done and faulted (each fault's reason), and the driver's link counters at the end
 (replies discarded by number, answers incomplete, lines sent again, checksum refusals, timeouts).
@@ -54,11 +54,13 @@ def _reset(c: Client, patience_s: float = 20.0) -> None:
         time.sleep(0.3)
 
 
-def campaign(cycles: int, corrupt: float, drop: float, hogs: int, seed: int) -> dict:
+def campaign(cycles: int, corrupt: float, drop: float, hogs: int, seed: int, keep: Path | None = None) -> dict:
     faults: list[str] = []
     done = 0
     started = time.monotonic()
-    with tempfile.TemporaryDirectory() as tmp, contextlib.ExitStack() as stack:
+    with contextlib.ExitStack() as stack:
+        tmp = str(keep) if keep is not None else stack.enter_context(tempfile.TemporaryDirectory())
+        Path(tmp).mkdir(parents=True, exist_ok=True)
         device = stack.enter_context(firmware_on_pty(49, *noisy_flags(corrupt, drop, seed)))
         hal = f'[hal]\nbackend = "mk2"\n[hal.mk2]\nurl = "{device}"\nbaud = 9600\nmode = "program"\n'
         sock = stack.enter_context(pickd(Path(tmp), hal, privileged=True))
@@ -96,8 +98,9 @@ def main() -> int:
     ap.add_argument("--drop", type=float, default=0.02, help="fraction of frames and lines dropped, each way")
     ap.add_argument("--hogs", type=int, default=2)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--keep", type=Path, default=None, help="keep pickd's log and records in this directory")
     args = ap.parse_args()
-    r = campaign(args.cycles, args.corrupt, args.drop, args.hogs, args.seed)
+    r = campaign(args.cycles, args.corrupt, args.drop, args.hogs, args.seed, args.keep)
     print(f"{r['done']} of {r['cycles']} chained cycles done in {r['elapsed_s']} s (line version {r['line_version']})")
     print("link: " + ", ".join(f"{k} {v}" for k, v in r["link"].items()))
     for f in r["faults"]:

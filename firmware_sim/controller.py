@@ -648,6 +648,10 @@ class Mk2Controller:
             spline = StreamedSplineMotion(pts * rpc, duration_ms / 1000.0)
             held = spline.held
             tau = np.linspace(0.0, spline.defined_until_s, 8 * max(held - 2, 1) + 1)
+            # The last instant as the end of the segment before it: at the start of the next
+            # one the velocity takes 0 x the tangent of a point not yet there, NaN (a streamed
+            # MOVES was refused "TOO FAST: ... needs nan deg/s" under the soak's noise).
+            tau[-1] = np.nextafter(tau[-1], 0.0)
             _, vel, _ = hermite_sample(spline.points_rad, spline.tangents, h, tau)
             vel = np.abs(vel).max(axis=0)
             acc = np.abs(np.diff(pts[:held] * rpc, 2, axis=0)).max(axis=0) / (h * h)

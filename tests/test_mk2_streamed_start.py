@@ -163,3 +163,20 @@ def test_a_streamed_motion_dropped_before_it_started_takes_no_more_points(seg):
     bench.run(seg.duration_s + 0.5, poll_every_s=0.1)
     st = bench.poll()
     assert st.motion == 0 and st.fault == 0 and not st.status & wire.ST_MOVING  # B ran; nothing after it
+
+
+def test_a_streamed_moves_checks_the_velocity_of_the_points_it_holds(seg):
+    """The check sampled the spline to the end of what the held points define, where the next
+    segment begins and its velocity took 0 x the tangent of a point not there (NaN): every
+    streamed MOVES passed its velocity check unseen (`TOO FAST: ... needs nan deg/s` showed it
+    when the acceleration failed). Three held points 10 ms apart over 40 deg: refused by name."""
+    bench = Bench()
+    pts = _points(bench, seg)
+    assert bench.cmd(f"DIMP A {N}") == [wire.Done()]
+    far = pts[0] + np.array([0, 0, math.radians(20) / bench.profile.rad_per_count[2], 0, 0])
+    for i, counts in enumerate((pts[0], np.rint((pts[0] + far) / 2), np.rint(far))):
+        assert _setpv(bench, i, counts) == [wire.Done()]
+    (err,) = bench.cmd(_strip(wire.moves("A", 1, N, 150, stream=True)))
+    assert isinstance(err, wire.ErrorLine) and err.text.startswith("TOO FAST: axis 3 needs "), err
+    needs = float(err.text.split("needs ")[1].split(" deg/s")[0])
+    assert math.isfinite(needs) and needs > 150.0, err.text

@@ -38,6 +38,7 @@ from typing import Any
 from daemon.core.cycle import FruitCycle
 from daemon.rt.outcomes import Refusal
 from daemon.runtime.cycle_chain import Chained
+from daemon.runtime.cycle_gripper import open_first
 from daemon.runtime.cycle_report import CycleCancelled, CycleRunSettings, EarlyTransfer, FruitReport
 from daemon.runtime.cycle_steps import StepByStep
 from daemon.runtime.record import RunRecorder
@@ -212,6 +213,7 @@ class CycleRunner:
 
     def _run(self) -> None:
         try:
+            open_first(self)
             self._cycle()
             self.state = "stopped" if self._cancel else "done"
         except CycleCancelled as exc:
@@ -235,23 +237,8 @@ class CycleRunner:
                 self.recorder.close()
             self._done.set()
 
-    def _open_first(self) -> None:
-        """A cycle starts with the gripper open: one left closed by a stopped or faulted cycle (on
-        a fruit, or on nothing) opens where the arm stands, before anything is planned. Queued on
-        the controller a close from closed never moves the fingers, so it never completed: every
-        cycle after one that faulted holding a fruit ended in the close's timeout (the program
-        soak under line noise, bench.noisy_cycles)."""
-        was = self.sup.gripper_state
-        if was in (None, "open", "opening"):
-            return
-        got = self.sup.grip("open")
-        self.record("gripper_opened_at_start", was=was, outcome=got["outcome"])
-        if got["outcome"] != "open":
-            raise RequestError("fault", f"the gripper did not open at the cycle's start ({was} -> {got['outcome']})")
-
     def _cycle(self) -> None:
         sup = self.sup
-        self._open_first()
         start = sup.current_start()
         t0 = time.monotonic()
         order, skipped, self.estimate_s = sup.worker.submit_order(
