@@ -152,7 +152,9 @@ def test_a_motion_follows_the_drives_buffer_and_settles_to_a_count(ip_bench):
     assert not any(isinstance(st, Exception) for _, st in out), out[-1]
     assert np.max(np.abs(out[-1][1].counts - _goal_counts(ip_bench))) <= 1
     assert _following(out) < 0.2
-    i = next(i for i, (k, _) in enumerate(out) if k == 25 + int(0.5 * ip_bench.duration_s * RATE_HZ))
+    # mid-motion: the first state at or after that tick (a late tick skips the ones it overran,
+    # so that very tick may have none: StopIteration in one run here)
+    i = next(i for i, (k, _) in enumerate(out) if k >= 25 + int(0.5 * ip_bench.duration_s * RATE_HZ))
     assert out[i][1].moving and ip_bench.hw.stats()["records"] > 0
     # mid-motion the drives hold the window's future (the TPDOs' 0x2003), less a record or two
     ahead_s = ip_bench.ahead_s(0.2)

@@ -544,7 +544,11 @@ class CanopenHardware(LinkEvents, Hardware):
         stale = [ax for ax in self.axes if now - max(ax.t, since) > timeout]
         if not (lost or stale):
             return
-        if not any(ax.sync >= self._sync_index - 3 for ax in self.axes):
+        # The bus, not a node, once no axis has answered for the reply time: judged by the clock,
+        # not by the SYNC counter (every TPDO comes a transport's latency after its SYNC; beside
+        # four hogs that lag passed 3 SYNCs and a lost heartbeat was called "bus silent: no frame
+        # from any node for 0.002 s").
+        if now - max(max(ax.t, since) for ax in self.axes) > timeout:
             self.counts["bus_silent"] += 1
             raise HardwareError(
                 f"canopen: bus silent: no frame from any node for {now - max(ax.t for ax in self.axes):.3f} s "
