@@ -8,7 +8,7 @@ import argparse
 import sys
 
 from firmware_sim.controller import LinkFaults, Mk2Controller
-from firmware_sim.realtime import take_realtime
+from firmware_sim.realtime import drop_realtime, take_realtime
 from firmware_sim.serve import serve_pty, serve_tcp
 from mk2spec.model import SimParams
 from mk2spec.robot import default_profile, load_profile
@@ -102,7 +102,9 @@ def main(argv: list[str] | None = None) -> int:
         help="SCHED_FIFO priority when permitted (the real controller has a CPU of its own); 0: normal",
     )
     args = ap.parse_args(argv)
-    take_realtime(args.realtime_priority)
+    # SCHED_FIFO only once the slow start (imports, the model) is done: taken before it, a start
+    # at the real-time priority held the CPU from every other real-time thread on it for up to a
+    # second (two rigs starting side by side faulted each other's loops and links).
     profile = load_profile(args.profile) if args.profile else default_profile()
     faults = LinkFaults(
         args.corrupt,
@@ -132,6 +134,7 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as exc:
         print(f"firmware_sim: error: {exc}", file=sys.stderr)
         return 2
+    take_realtime(args.realtime_priority)
     try:
         if args.pty:
             serve_pty(controller, args.baud, args.exit_after)
@@ -139,6 +142,8 @@ def main(argv: list[str] | None = None) -> int:
             serve_tcp(controller, args.tcp, args.baud or 115200, args.exit_after)
     except KeyboardInterrupt:
         pass
+    finally:
+        drop_realtime()
     return 0
 
 
@@ -161,6 +166,7 @@ def _serve_can(args, profile, params) -> int:
     except ValueError as exc:
         print(f"firmware_sim: error: {exc}", file=sys.stderr)
         return 2
+    take_realtime(args.realtime_priority)  # the drives' threads, started next, inherit it
     channel = f"firmware_sim-{os.getpid()}"
     arm = SimulatedCanopenArm(
         profile,
@@ -182,6 +188,8 @@ def _serve_can(args, profile, params) -> int:
         bridge.serve_pty(exit_when=vanish)
     except KeyboardInterrupt:
         pass
+    finally:
+        drop_realtime()
     return 0
 
 

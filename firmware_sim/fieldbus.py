@@ -26,7 +26,7 @@ import time
 
 import numpy as np
 
-from firmware_sim.realtime import take_realtime
+from firmware_sim.realtime import drop_realtime, take_realtime
 from mk2spec.fieldbus import SETPOINT_HEAD, SETPOINT_ROW_BYTES, pack_state
 from mk2spec.model import Mk2Model, SimParams
 from mk2spec.robot import default_profile, load_profile
@@ -162,12 +162,15 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     if args.cpu is not None:
         os.sched_setaffinity(0, {args.cpu})
-    take_realtime(args.priority)
     profile = load_profile(args.profile) if args.profile else default_profile()
     params = SimParams(**json.loads(args.params))
     initial = None if not args.initial_deg else np.radians([float(v) for v in args.initial_deg.split(",")])
     model = Mk2Model(profile, params, initial)
-    serve(model, args.setpoint_fd, args.state_fd, socket.socket(fileno=args.control_fd))
+    take_realtime(args.priority)  # after the slow start: never at the real-time priority (firmware_sim/__main__.py)
+    try:
+        serve(model, args.setpoint_fd, args.state_fd, socket.socket(fileno=args.control_fd))
+    finally:
+        drop_realtime()
     return 0
 
 

@@ -15,3 +15,14 @@ def take_realtime(priority: int) -> bool:
         return True
     except (PermissionError, OSError):
         return False
+
+
+def drop_realtime() -> None:
+    """Every thread of this process back to normal priority: before the interpreter's teardown,
+    which at SCHED_FIFO held the CPU from the other real-time threads on it (a rig stopped beside
+    a running one starved that one's simulated controller past its 0.3 s)."""
+    for tid in os.listdir("/proc/self/task"):
+        try:
+            os.sched_setscheduler(int(tid), os.SCHED_OTHER, os.sched_param(0))
+        except (PermissionError, OSError):
+            pass  # a thread that ended meanwhile

@@ -105,3 +105,29 @@ def test_cpu_none_leaves_the_placement_to_the_kernel(tmp_path):
         assert os.sched_getaffinity(d.rt_pid()) == CPUS
     finally:
         d.stop()
+
+
+@pytest.mark.skipif(len(CPUS) < 2, reason="needs two CPUs")
+def test_a_pickd_started_and_stopped_beside_a_running_one_never_faults_it(tmp_path):
+    """Two pickds (sim backend) on one machine: both real-time processes and both simulated
+    controllers run at SCHED_FIFO on the same CPU. The second one's start and stop must not
+    starve the first: each process does its slow start at normal priority and goes back to it
+    before its teardown. (A process's exit at SCHED_FIFO held that CPU from the first one's
+    simulated controller: 'no state from the simulated controller for 0.302 s' in 1 of 5 stops,
+    in each of two campaigns; 0 in 26 since.)"""
+    (tmp_path / "a").mkdir()
+    (tmp_path / "b").mkdir()
+    a = DaemonProcess(tmp_path / "a")
+    try:
+        for _ in range(4):
+            b = DaemonProcess(tmp_path / "b")
+            with b.client() as c:
+                assert c.call("status")["state"] == "IDLE"
+            assert b.stop() == 0
+        with a.client() as c:
+            st = c.call("status")
+        faults = [e for e in a.log_events() if e.get("event") in ("fault", "start_failed", "rt_died")]
+        assert st["state"] == "IDLE" and not faults, (st["state"], faults)
+        assert st["loop"]["cpus"] == [max(CPUS)], st["loop"]
+    finally:
+        a.stop()

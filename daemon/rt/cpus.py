@@ -53,13 +53,27 @@ def run_on(cpu: int) -> None:
     _place_every_thread({cpu})
 
 
+def drop_realtime() -> None:
+    """Every thread of this process back to normal priority (SCHED_OTHER): before the process's
+    teardown, which at SCHED_FIFO held the CPU from the other real-time threads on it (a pickd
+    stopped beside a running one starved that one's simulated controller past its 0.3 s)."""
+    for tid in _threads():
+        try:
+            os.sched_setscheduler(tid, os.SCHED_OTHER, os.sched_param(0))
+        except OSError:  # a thread that ended meanwhile
+            pass
+
+
+def _threads() -> list[int]:
+    try:
+        return [int(t) for t in os.listdir("/proc/self/task")]
+    except OSError:
+        return [0]
+
+
 def _place_every_thread(cpus: set[int]) -> None:
     """sched_setaffinity acts on one thread: every thread of this process, each in turn."""
-    try:
-        tids = [int(t) for t in os.listdir("/proc/self/task")]
-    except OSError:
-        tids = [0]
-    for tid in tids:
+    for tid in _threads():
         try:
             os.sched_setaffinity(tid, cpus)
         except OSError:  # a thread that ended meanwhile

@@ -1,11 +1,12 @@
 """The real-time process: `python -m daemon.rt.process CMD_FD OUT_FD`, started by pickd.
 
 It reads its Init from CMD_FD, then, in this order: moves to its own CPU when pickd gave it one
-(daemon/rt/cpus.py), takes SCHED_FIFO for itself when permitted
-(threads it starts inherit it), opens and activates the HAL, locks its memory (mlockall) when
-permitted, freezes and switches off the cyclic garbage collector, and runs the loop in its main
-thread. Each tick reads whatever commands have arrived (never waiting for one still on its way),
-runs the tick and writes the sample and any events to OUT_FD without blocking.
+(daemon/rt/cpus.py), opens and configures the HAL, locks its memory (mlockall) when permitted,
+freezes and switches off the cyclic garbage collector, takes SCHED_FIFO for itself when permitted
+(threads it starts after inherit it), activates the HAL and runs the loop in its main thread.
+Each tick reads whatever commands have arrived (never waiting for one still on its way), runs
+the tick and writes the sample and any events to OUT_FD without blocking. At the end, every
+thread goes back to normal priority before the teardown.
 
 No other Python code runs here: no socket server, no recorder, no planner, no simulated physics
 (the simulated MK2 is a process of its own). So nothing outside the tick can hold this
@@ -31,7 +32,7 @@ from daemon.rt import messages as m
 from daemon.rt.channel import KIND_EVENT, FrameReader, FrameWriter
 from daemon.rt.clock import MonotonicClock
 from daemon.rt.controller import RtController
-from daemon.rt.cpus import run_on
+from daemon.rt.cpus import drop_realtime, run_on
 from daemon.rt.latency import CpuLatencyHold
 from daemon.rt.loop import RealTimeLoop, take_realtime
 
@@ -100,7 +101,6 @@ def main(argv: list[str]) -> int:
     sink = PipeSink(writer)
     if init.cpu is not None:
         run_on(init.cpu)  # before the HAL starts its threads: they inherit it
-    scheduling = take_realtime(init.realtime_priority)
     cpu_latency = CpuLatencyHold()  # kept open while the process runs (daemon/rt/latency.py)
     sys.setswitchinterval(0.0005)  # the link's reader threads hand the interpreter back quickly
 
@@ -119,6 +119,11 @@ def main(argv: list[str]) -> int:
         gc.collect()
         gc.freeze()
         gc.disable()
+        # SCHED_FIFO from here on (the threads the HAL starts when it goes live inherit it; the
+        # link's own threads take theirs as they start). Not before: the slow set-up above at the
+        # real-time priority held this CPU from every other real-time thread on it, for up to a
+        # second (two pickds started side by side faulted each other's loops and simulated links).
+        scheduling = take_realtime(init.realtime_priority)
         hal.activate()
     except (HardwareError, ValueError, OSError) as exc:
         sink.event("start_failed", error=str(exc))
@@ -137,6 +142,7 @@ def main(argv: list[str]) -> int:
         except HardwareError as exc:
             sink.event("hal_shutdown_failed", level="error", error=str(exc))
         cpu_latency.release()
+        drop_realtime()  # the teardown from here at normal priority (daemon/rt/cpus.py)
         sink.event("exited")
         os.set_blocking(out_fd, True)
         writer.flush()

@@ -240,8 +240,13 @@ class PlanningWorker:
         inner.add_done_callback(relay)
         return outer
 
+    def start_warm_up(self) -> Future:
+        """The worker's kernels compiled or loaded from the cache, in its process: done when the
+        future is (pickd's start overlaps it with its own warm-up)."""
+        return self._submit(_ping)
+
     def warm_up(self, timeout_s: float = 60.0) -> None:
-        self._submit(_ping).result(timeout=timeout_s)
+        self.start_warm_up().result(timeout=timeout_s)
 
     def submit(self, scene_key, scene_dict, start_rad, target, seed: int, motion: str = "smooth") -> Future:
         return self._submit(_plan, scene_key, scene_dict, np.asarray(start_rad, dtype=float), target, seed, motion)
@@ -282,6 +287,9 @@ class InlinePlanningWorker:
         self, profile_path: str | Path | None, margin_m: float, budget_s: float, wall_limit_s: float | None = None
     ):
         _init(str(profile_path) if profile_path else None, margin_m, budget_s, 0, wall_limit_s)
+
+    def start_warm_up(self) -> Future:
+        return self._call(_ping)
 
     def warm_up(self, timeout_s: float = 0.0) -> None:
         pass

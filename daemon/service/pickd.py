@@ -252,8 +252,11 @@ class Daemon:
         )
         self.supervisor.rt = self.rt
         self.rt.start()
-        self.worker.warm_up()
+        # The planning worker's kernels load in its process while this one loads the tables'
+        # (side by side: each ~1-2 s on a slow machine's cold start, none charged to a plan).
+        warming = self.worker.start_warm_up()
         warm_tables()
+        warming.result(timeout=60.0)
         if not self._ready.wait(30.0) or self._start_error:
             raise HardwareError(self._start_error or "the real-time process did not start")
         self.log.info("hal_active", backend=self.cfg.hal_backend)

@@ -49,6 +49,10 @@ from mk2spec.fieldbus import (
 )
 
 PIPE_BYTES = 1 << 20  # the unprivileged maximum (fs.pipe-max-size) by default
+# The simulated controller's boot: its process imports and builds its model before it answers
+# 'hello'. On a loaded 2-core machine (two rigs starting at once: ~10 processes importing numpy
+# and numba) that took over the 2 s a request waits; a real drive's boot is the same kind of wait.
+BOOT_TIMEOUT_S = 20.0
 
 
 class FieldbusGripper(EndEffector):
@@ -99,9 +103,9 @@ class SimFieldbusHardware(Hardware):
         self._feed = RowFeed()  # what the controller's buffer holds
         self.end_effector = FieldbusGripper(self)
 
-    def _request(self, *msg):
+    def _request(self, *msg, timeout_s: float | None = None):
         """A control request and its answer (not from the tick: configure, activate, recover)."""
-        self.control.settimeout(self.request_timeout_s)
+        self.control.settimeout(self.request_timeout_s if timeout_s is None else timeout_s)
         try:
             self.control.send(pickle.dumps(msg))
             while True:
@@ -126,7 +130,7 @@ class SimFieldbusHardware(Hardware):
     def _on_configure(self) -> None:
         os.set_blocking(self.setpoint_fd, False)
         os.set_blocking(self.state_fd, False)
-        self._request("hello")
+        self._request("hello", timeout_s=max(self.request_timeout_s, BOOT_TIMEOUT_S))
 
     def _on_activate(self) -> None:
         self._request("servo_on")
