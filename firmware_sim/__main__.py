@@ -166,7 +166,6 @@ def _serve_can(args, profile, params) -> int:
     except ValueError as exc:
         print(f"firmware_sim: error: {exc}", file=sys.stderr)
         return 2
-    take_realtime(args.realtime_priority)  # the drives' threads, started next, inherit it
     channel = f"firmware_sim-{os.getpid()}"
     arm = SimulatedCanopenArm(
         profile,
@@ -179,6 +178,7 @@ def _serve_can(args, profile, params) -> int:
         ip_supported=not args.can_csp_only,
     )
     bridge = SlcanBridge(can.Bus(interface="virtual", channel=channel), args.bitrate, bus_off=arm.is_bus_off)
+    take_realtime(args.realtime_priority)  # the drives' threads too, started above
 
     def vanish() -> bool:
         started = arm.motion_started_s

@@ -1,5 +1,6 @@
 """The MK2 program driver's parts, each on its own, without a pty or a thread: the controller's
-clock, the queue's mirror, the follower of a state frame, the upload's plan."""
+clock, the queue's mirror, the follower of a state frame, the upload's plan, the vector banks,
+the line's measured rate."""
 
 from __future__ import annotations
 
@@ -9,8 +10,11 @@ import numpy as np
 import pytest
 
 from daemon.core.timing import time_path
+from hal.base import HardwareError
+from hal.mk2.banks import STAGE_BANKS, VectorBanks
 from hal.mk2.clock import ControllerClock, FrameVelocity, stamp_s
 from hal.mk2.follow import Frame, ProgramFollower
+from hal.mk2.line_rate import SAMPLE_LINES, UNMEASURED_FACTOR, LineRate
 from hal.mk2.queue_mirror import Program, QueuedGrip, QueueMirror
 from hal.mk2.upload import VECTOR_POINTS, PointSettings, plan_upload
 from mk2spec import protocol as wire
@@ -135,3 +139,52 @@ def test_the_upload_skips_a_preset_point_and_defines_only_the_vectors_the_contro
     assert again[1].preset == 0
     assert again[0].moves() == f"MOVES B1 1 {fresh[0].points} {again[0].duration_ms}"
     assert again[0].duration_ms >= traj.segments[0].duration_s * 1000 > again[0].duration_ms - 1
+
+
+def test_a_bank_is_taken_from_the_free_ones_and_with_none_free_the_oldest_staged_motion_gives_its_up():
+    banks = VectorBanks()
+    running = Program(bank="A")
+    assert banks.take([running]) == "B"
+    for key, bank in zip("123456", "BCDEFG", strict=True):
+        banks.staged[key] = Program(bank=bank)
+    queued = Program(bank="H")
+    oldest = banks.staged["1"]
+    assert banks.free([running, queued]) == []
+    assert banks.take([running, queued]) == "B" and oldest.aborted and "1" not in banks.staged
+    # a run of the third staged motion drops the one staged before it, keeps those after
+    second, third = banks.staged["2"], banks.staged["3"]
+    assert banks.take_staged("3") is third and second.aborted and list(banks.staged) == ["4", "5", "6"]
+    assert banks.take_staged("nothing staged") is None and banks.take_staged(None) is None
+    every = [Program(bank=b) for b in STAGE_BANKS]
+    banks.staged.clear()
+    with pytest.raises(HardwareError, match=r"every bank of vectors \(ABCDEFGH\) holds a motion queued to run"):
+        banks.take(every)
+
+
+def test_a_vector_defined_again_loses_its_preset_point_and_a_new_controller_forgets_them_all():
+    banks = VectorBanks()
+    banks.defined("A1", 40)
+    banks.preset["A1"] = (1, 2, 3, 4, 5)
+    banks.defined("A1", 40)
+    assert banks.points == {"A1": 40} and "A1" not in banks.preset
+    banks.preset["A1"] = (1, 2, 3, 4, 5)
+    banks.staged["k"] = Program(bank="B")
+    banks.forget()
+    assert not banks.points and not banks.preset and not banks.staged
+
+
+def test_the_lines_rate_is_the_worst_of_the_last_whole_uploads_and_never_above_the_baud_rate():
+    rate = LineRate(9600)
+    assert not rate.measured and rate.factor == UNMEASURED_FACTOR
+    line_bytes = [40] * SAMPLE_LINES
+    wire_s = 10.0 * 40 / 9600  # one 40-byte line at 9600 baud: 41.7 ms
+    rate.note(line_bytes, [i * wire_s * 1.2 for i in range(SAMPLE_LINES)])
+    assert rate.measured and rate.factor == pytest.approx(1.2)
+    rate.note(line_bytes[:-1], [i * wire_s * 3 for i in range(SAMPLE_LINES - 1)])  # too few lines: not measured
+    rate.note(line_bytes, [i * wire_s * 2 for i in range(SAMPLE_LINES - 1)])  # one line unanswered: not either
+    assert rate.factor == pytest.approx(1.2)
+    rate.note(line_bytes, [i * wire_s * 1.5 for i in range(SAMPLE_LINES)])
+    assert rate.factor == pytest.approx(1.5)
+    for _ in range(5):  # the 1.5 upload is no longer one of the last five
+        rate.note(line_bytes, [i * wire_s * 0.8 for i in range(SAMPLE_LINES)])
+    assert rate.factor == 1.0  # replies read in one chunk: closer than the line can carry, taken as 1

@@ -33,10 +33,12 @@ from hal.base import (
     JointState,
     LifecycleError,
 )
+from hal.mk2.banks import VectorBanks
 from hal.mk2.buffered import Mk2BufferedStream
 from hal.mk2.clock import ControllerClock, FrameVelocity
 from hal.mk2.driver import ControllerRefused, Mk2SerialHardware
 from hal.mk2.follow import Frame, ProgramFollower
+from hal.mk2.line_rate import SAMPLE_LINES, LineRate
 from hal.mk2.queue_mirror import Program, QueuedGrip, QueueMirror
 from hal.mk2.upload import VECTOR_POINTS, PointSettings
 from hal.mk2.upload import line as _line
@@ -46,15 +48,6 @@ from mk2spec import protocol as wire
 from mk2spec.tagged import Tagged
 
 IDLE_VECTORS = 2  # vectors of a bank defined while idle (a motion's first segments)
-# Banks of vectors (A1, A2, ... B1, ...): the running program's and up to seven staged ahead of it,
-# so the line keeps uploading the motions to come while the arm runs (at 9600 baud a motion's
-# points take about as long to send as the motion takes to run).
-STAGE_BANKS = "ABCDEFGH"
-# A streamed start plans with the line's measured rate (Mk2ProgramHardware.line_factor): uploads of
-# this many lines at least are measured; before any, points are taken to go up this much slower
-# than the baud rate says (at 9600 baud, against firmware_sim on a pty, 1.05-1.3 was measured).
-LINE_RATE_SAMPLE = 8
-LINE_FACTOR_UNMEASURED = 1.3
 SCRATCH_VECTOR = "Z1"  # the points that measure the line (Mk2ProgramHardware._measure_line)
 
 
@@ -109,7 +102,6 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         self.stream_lead_s = stream_lead_s
         self._last_line_s = 0.0
         self._mirror = QueueMirror()
-        self._line_factors: deque = deque(maxlen=5)  # the last uploads' time / nominal time
         self._abort_answered_s = 0.0  # the last A's answer (inf: an A on its way)
         super().__init__(profile, url=url, baud=baud, mode=mode, **kw)
         self.trajectory_queue = TrajectoryQueue(self)
@@ -121,7 +113,7 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         self._urgent: deque = deque()
         self._worker: threading.Thread | None = None
         self._program: Program | None = None
-        self._staged: dict[str, Program] = {}  # plan key -> its points, uploaded ahead of its run
+        self.banks = VectorBanks()
         self._pstate: wire.ProgramState | None = None
         self._pstate_t = 0.0
         self._job_error: str | None = None
@@ -135,17 +127,14 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         self._clock = ControllerClock()
         self._follower = ProgramFollower(self._mirror, self._clock)
         self._uploader = ProgramUploader(self)
+        self._line_rate = LineRate(baud)
         self._frame_velocity = FrameVelocity(profile.dof)
         self.frame_s = 10.0 * wire.PROGRAM_STATE_BYTES / baud
         self.upload_s: float | None = None
-        self._vector_points: dict[str, int] = {}  # vectors the controller has (DIMP), and their size
         self._idle = False  # the controller has nothing to run (the followed program finished, none queued)
         self._prepared = False  # CLRBUF and ARRIVAL sent since the last MOVES (_prepare)
         self._band = ""  # the last ARRIVAL line
         self._expected_band = ""  # the one the daemon said its motions will end in (sent while idle)
-        # Vectors whose point 1 was set while idle to where the next motion from rest starts (and
-        # not used or redefined since): that motion need not send it (_define_ahead).
-        self._preset: dict[str, tuple[int, ...]] = {}
 
     def _check_rate(self) -> None:
         limit = wire.max_poll_rate_hz(self.baud)
@@ -224,7 +213,7 @@ class Mk2ProgramHardware(Mk2SerialHardware):
                 self._prepare()
             elif self._band_stale():
                 self._send_expected_band()
-            elif self._line_factors:
+            elif self._line_rate.measured:
                 return
             self._measure_line()  # at once when measured (or nothing to measure with)
 
@@ -333,23 +322,19 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         self._note_line_rate(lines, prompts)
 
     def _note_line_rate(self, lines: list[str], prompts: list[float]) -> None:
-        """What the line carried, as a share of its nominal rate: the spacing of the replies to
-        lines sent back to back (all of them answered, none stopped for)."""
-        if len(prompts) == len(lines) >= LINE_RATE_SAMPLE:
-            nominal_s = 10.0 * sum(self.line_bytes(line) for line in lines[1:]) / self.baud
-            self._line_factors.append((prompts[-1] - prompts[0]) / nominal_s)
+        self._line_rate.note([self.line_bytes(line) for line in lines], prompts)
 
     def _measure_line(self) -> None:
-        """Idle, before any upload was measured: LINE_RATE_SAMPLE points of where the arm is into
+        """Idle, before any upload was measured: SAMPLE_LINES points of where the arm is into
         a scratch vector, so that the first streamed start plans with the line as it is."""
         ps = self._pstate
-        if self._line_factors or ps is None or self._port is None or self._link_error:
+        if self._line_rate.measured or ps is None or self._port is None or self._link_error:
             return
         try:
-            if self._vector_points.get(SCRATCH_VECTOR, 0) < LINE_RATE_SAMPLE:
-                self.command(_line(wire.dimp(SCRATCH_VECTOR, LINE_RATE_SAMPLE)))
-                self._vector_points[SCRATCH_VECTOR] = LINE_RATE_SAMPLE
-            lines = [_line(wire.setpv(SCRATCH_VECTOR, i + 1, ps.counts)) for i in range(LINE_RATE_SAMPLE)]
+            if self.banks.points.get(SCRATCH_VECTOR, 0) < SAMPLE_LINES:
+                self.command(_line(wire.dimp(SCRATCH_VECTOR, SAMPLE_LINES)))
+                self.banks.defined(SCRATCH_VECTOR, SAMPLE_LINES)
+            lines = [_line(wire.setpv(SCRATCH_VECTOR, i + 1, ps.counts)) for i in range(SAMPLE_LINES)]
             prompts: list[float] = []
             with self._command_lock:
                 self._exchange(
@@ -360,17 +345,13 @@ class Mk2ProgramHardware(Mk2SerialHardware):
                 )
             self._note_line_rate(lines, prompts)
         except HardwareError:
-            pass  # the first streamed start plans with LINE_FACTOR_UNMEASURED
+            pass  # the first streamed start plans with line_rate.UNMEASURED_FACTOR
 
     @property
     def line_factor(self) -> float:
-        """How much longer points take to go up than the baud rate says (replies waited for, the
-        controller's reports on the downlink, the host's own scheduling): the worst of the last
-        uploads (the first measured while idle, _measure_line), LINE_FACTOR_UNMEASURED before any; a
-        streamed start plans with it."""
-        # Never below 1: no line carries more than its baud rate (replies read in one chunk can
-        # space closer than their lines did: firmware_sim takes what the pty hands it at once).
-        return max(1.0, max(self._line_factors, default=LINE_FACTOR_UNMEASURED))
+        """How much longer points take to go up than the baud rate says (hal/mk2/line_rate.py),
+        the first measured while idle (_measure_line); a streamed start plans with it."""
+        return self._line_rate.factor
 
     def _run_asks(self) -> None:
         """The stamps asked for, when nothing is uploading."""
@@ -431,16 +412,15 @@ class Mk2ProgramHardware(Mk2SerialHardware):
                 name = f"{bank}{k}"
                 if self._urgent or self._recovering:
                     return
-                if self._vector_points.get(name, 0) >= VECTOR_POINTS:
+                if self.banks.points.get(name, 0) >= VECTOR_POINTS:
                     continue
                 self.command(_line(wire.dimp(name, VECTOR_POINTS)))
-                self._vector_points[name] = VECTOR_POINTS
-                self._preset.pop(name, None)  # a new vector has no points
+                self.banks.defined(name, VECTOR_POINTS)
             name = f"{bank}1"
-            if rest is None or self._preset.get(name) == rest or self._urgent or self._recovering:
+            if rest is None or self.banks.preset.get(name) == rest or self._urgent or self._recovering:
                 continue
             self.command(_line(wire.setpv(name, 1, rest)))
-            self._preset[name] = rest
+            self.banks.preset[name] = rest
 
     def _rest_counts(self) -> tuple[int, ...] | None:
         """Where the next motion from rest starts, as the daemon will plan it: the last motion's
@@ -497,7 +477,7 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         return taken
 
     def _on_queue_trajectory(self, trajectory, arrival_tolerance_rad: float, key: str | None) -> None:
-        program = self._staged.pop(key, None) if key is not None else None
+        program = self.banks.staged.pop(key, None) if key is not None else None
         if program is None or program.aborted:
             program = Program(bank=self._free_bank())
         key = key if key is not None else f"queued-{id(program)}"
@@ -544,10 +524,9 @@ class Mk2ProgramHardware(Mk2SerialHardware):
     def _start(self) -> None:
         self.command("CLRBUF")
         self.command(f"REPORT {round(1000.0 / self.poll_hz) if self.reports else 0}")
-        self._program, self._job_error, self._staged = None, None, {}  # a new controller has no vectors
+        self._program, self._job_error = None, None
+        self.banks.forget()  # a new controller has no vectors
         self._on_drop_queued()  # nor a queue
-        self._vector_points.clear()
-        self._preset.clear()
         self._idle, self._prepared = False, False
         self._mirror.reset(ids=self.line_version == 2)  # a new controller's queue, numbered by us or by it
         self._abort_answered_s = 0.0  # a new controller: no stop of ours pending on it
@@ -573,44 +552,27 @@ class Mk2ProgramHardware(Mk2SerialHardware):
     def _on_write(self, cmd: JointCommand) -> None:
         raise LifecycleError("mk2 program mode: motions are whole trajectories (run_trajectory), not setpoints")
 
+    def _in_use(self) -> tuple[Program | None, ...]:
+        """The running (or last) program and the queued ones: their banks are not free."""
+        return (self._program, *self._mirror.chain.values())
+
     def _free_banks(self) -> list[str]:
-        """The banks neither the running (or last) program nor a staged or queued one uses."""
-        used = {p.bank for p in (*self._staged.values(), *self._mirror.chain.values())}
-        if self._program is not None:
-            used.add(self._program.bank)
-        return [b for b in STAGE_BANKS if b not in used]
+        return self.banks.free(self._in_use())
 
     def _free_bank(self) -> str:
-        """A bank of vectors neither the running (or last) program nor a staged one uses; with
-        every bank taken, the oldest staged program is dropped for it."""
-        while True:
-            free = self._free_banks()
-            if free:
-                return free[0]
-            if not self._staged:
-                raise HardwareError(f"mk2: every bank of vectors ({STAGE_BANKS}) holds a motion queued to run")
-            oldest = next(iter(self._staged))
-            self._staged.pop(oldest).aborted = True
+        return self.banks.take(self._in_use())
 
     def _on_stage_trajectory(self, key: str, trajectory) -> None:
         """Upload the points of a motion to come, behind those staged before it (in order: the
         line keeps busy while the arm runs)."""
-        if key in self._staged:
+        if key in self.banks.staged:
             return
         program = Program(bank=self._free_bank())
-        self._staged[key] = program
+        self.banks.staged[key] = program
         self._jobs.put(lambda: self._uploader.send_points(trajectory, program))
 
     def _on_run_trajectory(self, trajectory, arrival_tolerance_rad: float, key: str | None = None) -> None:
-        program = None
-        if key in self._staged:
-            # Staged before it and not run: motions that will not run now (a fruit skipped, a plan
-            # made again); their uploads stop and their banks go back. Those staged after it stay.
-            for other in list(self._staged):
-                if other == key:
-                    break
-                self._staged.pop(other).aborted = True
-            program = self._staged.pop(key)
+        program = self.banks.take_staged(key)
         if program is None or program.aborted:
             program = Program(bank=self._free_bank())
         stream = self._streams_next()
@@ -653,7 +615,7 @@ class Mk2ProgramHardware(Mk2SerialHardware):
     def _abort_programs(self) -> None:
         """The running program, the staged ones (their uploads stop: nothing runs after a stop)
         and the queued ones (A drops the controller's queue) are all dropped."""
-        for program in (self._program, *self._staged.values()):
+        for program in (self._program, *self.banks.staged.values()):
             if program is not None:
                 program.aborted = True
         self._on_drop_queued()
@@ -676,7 +638,7 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         self._recovering = True
         try:
             self._abort_programs()
-            for program in (self._program, *self._staged.values()):
+            for program in (self._program, *self.banks.staged.values()):
                 if program is not None:
                     program.run_when_uploaded = None  # its run faulted with the link
             self._urgent.clear()
@@ -750,7 +712,7 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         out = super().stats()
         if self.upload_s is not None:
             out["last_upload_s"] = round(self.upload_s, 3)
-        if self._line_factors:
+        if self._line_rate.measured:
             out["line_factor"] = round(self.line_factor, 3)
         return out
 

@@ -137,9 +137,13 @@ class _Exchange:
         if p.resends >= self.resends and self.clock() - p.first_s >= self.timeout_s:
             raise HardwareError(f"mk2: no whole reply to {self.commands[p.index]!r} ({why}, {p.resends} times)")
         p.resends += 1
-        p.error, p.lines, self.replies[p.index] = None, 0, []
         self.hw.counts["line_resends"] += 1
         self.hw._report("line_resends", command=self.commands[p.index], why=why)
+        self._send_afresh(seq, p)
+
+    def _send_afresh(self, seq: int, p: _Pending) -> None:
+        """The line once more, with its number, its earlier copies' answer forgotten."""
+        p.error, p.lines, self.replies[p.index] = None, 0, []
         self._send(seq, p)
 
     def _timed_out(self, timeout_s: float) -> None:
@@ -178,8 +182,7 @@ class _Exchange:
             self.checksum_retries[p.index] += 1
             counts["checksum_retries"] += 1
             self.hw._report("checksum_retries", command=self.commands[p.index])
-            p.error, p.lines, self.replies[p.index] = None, 0, []
-            self._send(msg.seq, p)
+            self._send_afresh(msg.seq, p)
         else:
             del self.in_flight[msg.seq]
             if msg.done:

@@ -57,10 +57,10 @@ class ProgramUploader:
         try:
             started = time.monotonic()
             segments, defined = plan_upload(
-                trajectory, program.bank, hw.profile, hw._point_settings, hw._vector_points, hw._preset
+                trajectory, program.bank, hw.profile, hw._point_settings, hw.banks.points, hw.banks.preset
             )
             for sg in segments:
-                hw._preset.pop(sg.vector, None)  # used now, or overwritten
+                hw.banks.preset.pop(sg.vector, None)  # used now, or overwritten
                 program.motions.append(sg.motion)
                 if start is None:
                     program.moves.append(sg.moves())
@@ -75,7 +75,7 @@ class ProgramUploader:
                 extra = []
             program.upload_s = time.monotonic() - started
             program.points_ready = True
-            hw._vector_points.update(defined)
+            hw.banks.points.update(defined)
             program.defined = len(defined)
             hw.counts["points_uploaded"] += sum(len(m.points_rad) for m in program.motions)
         except HardwareError as exc:
