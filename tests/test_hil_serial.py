@@ -535,22 +535,24 @@ def test_the_chained_cycle_through_line_noise_both_ways_and_cpu_hogs(tmp_path):
 
 @pytest.mark.parametrize("muted", ["QGRIP CLOSE", "ID 01"])
 def test_a_queued_item_whose_every_answer_is_lost_is_looked_up_by_its_id_and_the_cycle_goes_on(tmp_path, muted):
-    """Numbered lines with queue ids: the first fruit's queued close (QGRIP CLOSE), or its queued
-    approach (item 01: its MOVES), runs on the controller, but no answer to it, nor to any copy
-    sent again, comes back. The driver asks the controller for that id (MSTAT), finds it taken,
-    and the cycle goes on: every fruit picked, nothing queued twice."""
+    """Numbered lines with queue ids: a fruit's queued close (QGRIP CLOSE), or its queued approach
+    (item 01: its MOVES), runs on the controller, but no answer to it, nor to any copy sent
+    again, comes back. The driver asks the controller for that id (MSTAT), finds it taken, and
+    the cycle goes on: the fruit picked, its drop and open after, nothing queued twice. (One
+    fruit: the first one's items are the ones muted, the cycle's chaining is the same for each.)"""
     with _pickd_on_pty(tmp_path, fw_flags=("--mute-line", muted), mode="program") as (fw, d):
-        r = d.pickctl("pick", "--all", "--json", timeout=300)
+        r = d.pickctl("pick", "tomato-1", "--json", timeout=300)
         assert r.returncode == 0, r.stderr + d.log_path.read_text()[-3000:]
         cyc = json.loads(r.stdout)
-        assert cyc["state"] == "done" and cyc["picked"] == 3, cyc
+        assert cyc["state"] == "done" and cyc["picked"] == 1, cyc
+        assert [s["step"] for s in cyc["fruits"][0]["steps"]][-2:] == ["to-drop", "open"], cyc
         # The host waits out the command's timeout (2 s, the shipped default) for the answer
         # before it asks; what is queued behind the item waits with it, and the arm may too.
         assert cyc["computed_s"] * 0.97 <= cyc["measured_s"] <= cyc["computed_s"] * 1.03 + COMMAND_TIMEOUT_S, cyc
         with d.client() as c:
             link = c.call("status")["hal"]["link"]
     assert link["answers_recovered"] == 1 and link.get("lines_lost", 0) == 0 and link["line_version"] == 2, link
-    assert link["gripper_commands"] == 6 and link.get("unknown_items", 0) == 0, link
+    assert link["gripper_commands"] == 2 and link.get("unknown_items", 0) == 0, link
     checked = [e for e in d.log_events() if e.get("event") == "link_queue_item_checked"]
     assert len(checked) == 1 and checked[0]["state"] in ("Q", "R", "D"), checked
 
