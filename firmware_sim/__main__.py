@@ -102,9 +102,9 @@ def main(argv: list[str] | None = None) -> int:
         help="SCHED_FIFO priority when permitted (the real controller has a CPU of its own); 0: normal",
     )
     args = ap.parse_args(argv)
-    # SCHED_FIFO only once the slow start (imports, the model) is done: taken before it, a start
-    # at the real-time priority held the CPU from every other real-time thread on it for up to a
-    # second (two rigs starting side by side faulted each other's loops and links).
+    # SCHED_FIFO only once the slow start (the controller's model, the CAN arm) is done: at the
+    # real-time priority a start holds its CPU from every other real-time thread there for as
+    # long as it computes (firmware_sim/realtime.py).
     profile = load_profile(args.profile) if args.profile else default_profile()
     faults = LinkFaults(
         args.corrupt,

@@ -120,9 +120,9 @@ def main(argv: list[str]) -> int:
         gc.freeze()
         gc.disable()
         # SCHED_FIFO from here on (the threads the HAL starts when it goes live inherit it; the
-        # link's own threads take theirs as they start). Not before: the slow set-up above at the
-        # real-time priority held this CPU from every other real-time thread on it, for up to a
-        # second (two pickds started side by side faulted each other's loops and simulated links).
+        # link's own threads take theirs as they start). Not before: at the real-time priority the
+        # slow set-up above holds this CPU from every other real-time thread on it for as long as
+        # it computes (tests/test_rt_cpu.py: a pickd started and stopped beside a running one).
         scheduling = take_realtime(init.realtime_priority)
         hal.activate()
     except (HardwareError, ValueError, OSError) as exc:
