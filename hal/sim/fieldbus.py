@@ -49,9 +49,10 @@ from mk2spec.fieldbus import (
 )
 
 PIPE_BYTES = 1 << 20  # the unprivileged maximum (fs.pipe-max-size) by default
-# The simulated controller's boot: its process imports and builds its model before it answers
-# 'hello'. On a loaded 2-core machine (two rigs starting at once: ~10 processes importing numpy
-# and numba) that took over the 2 s a request waits; a real drive's boot is the same kind of wait.
+# The simulated controller's boot: its process imports and builds its model, at normal priority,
+# before it answers 'hello'. With other real-time processes on its CPU that was seen to take over
+# the 2 s a request waits (this session's side-by-side runs); a real drive's boot is the same
+# kind of wait, longer than any request's.
 BOOT_TIMEOUT_S = 20.0
 
 
