@@ -51,7 +51,7 @@ from mk2spec.fieldbus import (
 PIPE_BYTES = 1 << 20  # the unprivileged maximum (fs.pipe-max-size) by default
 # The simulated controller's boot: its process imports and builds its model, at normal priority,
 # before it answers 'hello'. With other real-time processes on its CPU that was seen to take over
-# the 2 s a request waits (this session's side-by-side runs); a real drive's boot is the same
+# the 2 s a request waits (docs/reliability.md); a real drive's boot is the same
 # kind of wait, longer than any request's.
 BOOT_TIMEOUT_S = 20.0
 
