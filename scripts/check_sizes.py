@@ -25,9 +25,6 @@ EXCEPTIONS: dict[str, str] = {
     "hal/canopen/driver.py": "the receive side, the cyclic exchange of both modes (CSP's targets, IP's records) "
     "and the diagnosis in one class; the node set-up is its own (hal/canopen/setup.py); the exchange and the "
     "diagnosis are parts still to make",
-    "daemon/runtime/supervisor.py": "the state machine and its requests, with the RtFollower mixin (follow.py) "
-    "sharing its state: a follower part of its own is still to be made",
-    "daemon/runtime/supervisor.py::__init__": "goes with the split above",
     "daemon/runtime/foxglove_msgs.py::scene_update": "one Foxglove SceneUpdate message built field by field",
 }
 

@@ -87,7 +87,7 @@ def test_blocked_joint_trips_the_following_error(rig):
     assert _fault_after(rig, [60, -60, 60, 90, 0], lambda inj: inj.blocked.add(1)).startswith(
         "following error: joint 2 is "
     )
-    stored = rig.sup.plans[list(rig.sup.plans)[-1]]
+    stored = rig.sup.plans.get(rig.sup.plans.newest(1)[0])
     assert "(limit 2.0 deg)" in rig.sup.fault_reason
     with pytest.raises(RequestError, match=r"execute refused: .*FAULT"):
         rig.sup.execute(stored.plan_id)
@@ -155,7 +155,7 @@ def test_a_setpoint_beyond_a_joint_limit_faults_at_the_hal(rig, profile):
         "forged",
         build_table(traj, 1.0 / rig.sup.settings.rate_hz),
     )
-    rig.sup.plans["forged"] = forged
+    rig.sup.plans.keep(forged)
     rig.sup.execute("forged")
     rig.wait(lambda: rig.sup.state == State.FAULT)
     # Refused 40 ms before the setpoint itself would have been: in the look-ahead it came with.
@@ -240,7 +240,7 @@ def test_late_ticks_are_recorded_not_a_fault(tmp_path):
 def test_a_setpoint_table_at_another_period_is_refused_by_the_tick(rig):
     good = rig.sup.plan(FruitTarget("tomato-2"))
     other = StoredPlan("other", good.plan, good.scene_key, "other", build_table(good.plan.trajectory, 0.002))
-    rig.sup.plans["other"] = other
+    rig.sup.plans.keep(other)
     with pytest.raises(RequestError, match=r"its setpoint table has a row every 2 ms, the loop ticks every 4 ms"):
         rig.sup.execute("other")
     assert rig.sup.state == State.IDLE and rig.sup.run is None

@@ -117,6 +117,20 @@ class Scene:
         known = ", ".join(f.name for f in self.fruits) or "none"
         raise InputError(f"fruit {name!r} is not in scene {self.name!r} (fruits: {known})")
 
+    def cycle_fruits(self, names: list[str] | None, picked: set[str]) -> tuple[tuple[str, ...], tuple[str, ...]]:
+        """The fruits a pick cycle picks (`names`, default every fruit; InputError without a drop or
+        fruits, or for a name not here) and those still on the plant, obstacles to it whether asked
+        for or not (the ones `picked` since the scene was set are gone)."""
+        if self.drop is None:
+            raise InputError(f"pick: scene {self.name!r} has no [drop] (where the gripper opens over the crate)")
+        if not self.fruits:
+            raise InputError(f"pick: scene {self.name!r} has no fruits")
+        chosen = [f.name for f in self.fruits] if not names else list(dict.fromkeys(names))
+        for n in chosen:
+            self.fruit(n)  # InputError naming the fruits there are
+        on_plant = tuple(f.name for f in self.fruits if f.name in chosen or f.name not in picked)
+        return tuple(chosen), on_plant
+
     @property
     def obstacle_names(self) -> tuple[str, ...]:
         return tuple(p.name for p in self.prisms) + tuple(b.name for b in self.boxes)

@@ -71,10 +71,7 @@ class RtFollower:
         f = ev.fields
         with self._lock:
             if ev.name in ("accepted", "reset", "grip"):
-                waiter = self._replies.get(f["request_id"])
-                if waiter is not None:
-                    waiter[1].update(f)
-                    waiter[0].set()
+                self.requests.answer(f["request_id"], f)
                 if ev.name == "reset" and f["ok"] and self.state == State.FAULT:
                     self.fault_reason = None
                     self._set_state(State.IDLE, reset=True)
@@ -102,8 +99,7 @@ class RtFollower:
                 self._fault(f["reason"], ev.t_ns)
                 return
             if ev.name == "grip_end":
-                self._grips_done[f["request_id"]] = dict(f)
-                self._run_ended.notify_all()
+                self.grip_endings.end(f["request_id"], f)
             elif ev.name == "gripper":
                 self.gripper_state = f["state"]
             if ev.name == "run_end":

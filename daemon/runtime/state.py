@@ -53,3 +53,14 @@ class MotionSettings:
             self.gripper_timeout_s,
             self.span_s,
         )
+
+
+# The HAL's status until the real-time process reports it.
+HAL_NOT_REPORTED = {
+    "backend": None,
+    "lifecycle": "unconfigured",
+    "error": None,
+    "link": None,
+    "streams": True,
+    "queues": False,
+}

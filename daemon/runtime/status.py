@@ -33,7 +33,7 @@ def arm_status(sup: Supervisor) -> dict[str, Any]:
             **({"link": sup.hal_status["link"]} if sup.hal_status.get("link") is not None else {}),
         },
         "at_rest": sup.at_rest,
-        "plans": list(sup.plans)[-10:],
+        "plans": sup.plans.newest(10),
     }
     if st is not None:
         out["position_deg"] = deg(st.position_rad)

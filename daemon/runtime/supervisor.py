@@ -18,10 +18,9 @@ computed here, when the plan is made.
 
 from __future__ import annotations
 
-import math
 import threading
 import time
-from collections import OrderedDict, deque
+from collections import deque
 from concurrent.futures import Future
 from typing import Any
 
@@ -37,11 +36,12 @@ from daemon.rt.stats import TickStats
 from daemon.rt.table import build_table
 from daemon.runtime.cycle import CycleRunner, CycleRunSettings
 from daemon.runtime.follow import RtFollower
+from daemon.runtime.plans import PlanStore, check_start
+from daemon.runtime.requests import GripEndings, TickRequests
 from daemon.runtime.runs import MotionResult, MotionRun, StoredPlan, open_record
-from daemon.runtime.state import MotionSettings, RequestError, State
-from daemon.runtime.status import arm_status, deg, with_cycle_and_loop
+from daemon.runtime.state import HAL_NOT_REPORTED, MotionSettings, RequestError, State
+from daemon.runtime.status import arm_status, with_cycle_and_loop
 from hal import JointState
-from mk2spec.errors import InputError
 
 __all__ = ["MotionResult", "MotionRun", "MotionSettings", "RequestError", "State", "StoredPlan", "Supervisor"]
 
@@ -68,10 +68,8 @@ class Supervisor(RtFollower):
         self.scene = scene
         self.scene_dict = scene_dict if scene_dict is not None else scene.to_dict()
         self.scene_version = 1
-        self.plans: OrderedDict[str, StoredPlan] = OrderedDict()
-        self._next_plan = 1
+        self.plans = PlanStore()
         self._next_run = 1
-        self._next_request = 1
         self._planning = 0
         self.run: MotionRun | None = None
         self.queued_runs: deque[MotionRun] = deque()  # on the controller's queue, behind self.run
@@ -81,18 +79,11 @@ class Supervisor(RtFollower):
         self.last_setpoint: Setpoint | None = None
         self.hold_rad: np.ndarray | None = None
         self._at_rest = False
-        self.hal_status: dict[str, Any] = {
-            "backend": None,
-            "lifecycle": "unconfigured",
-            "error": None,
-            "link": None,
-            "streams": True,
-            "queues": False,
-        }
+        self.hal_status: dict[str, Any] = dict(HAL_NOT_REPORTED)  # the tick's "hal" events replace it
         self.rt_info: dict[str, Any] = {}
-        self._replies: dict[int, tuple[threading.Event, dict]] = {}
-        self._run_ended = threading.Condition(self._lock)  # notified at every run's and grip's end
-        self._grips_done: dict[int, dict] = {}
+        self.requests = TickRequests(self._send)  # what the tick answers, by request id
+        self._run_ended = threading.Condition(self._lock)  # notified at every run's end
+        self.grip_endings = GripEndings()
         self.gripper_state: str | None = None
         self.cycle = None  # daemon.runtime.cycle.CycleRunner: the pick cycle under way, or the last one
         self.cycle_settings = CycleRunSettings()
@@ -163,24 +154,6 @@ class Supervisor(RtFollower):
             self.rt.send(cmd)
         except RtGone as exc:
             raise RequestError("not_ready", str(exc)) from None
-
-    def _request(self, make, timeout_s: float, what: str) -> dict:
-        """Send a command that the tick answers; wait for its answer."""
-        with self._lock:
-            rid = self._next_request
-            self._next_request += 1
-            done, reply = threading.Event(), {}
-            self._replies[rid] = (done, reply)
-        try:
-            self._send(make(rid))
-            if not done.wait(timeout_s):
-                raise RequestError(
-                    "timeout", f"the real-time loop did not {what} within {timeout_s:.1f} s (is it running?)"
-                )
-        finally:
-            with self._lock:
-                self._replies.pop(rid, None)
-        return reply
 
     # --- requests (server threads); what the real-time side reports is in RtFollower (follow.py) ---
     def status(self) -> dict[str, Any]:
@@ -255,14 +228,7 @@ class Supervisor(RtFollower):
     def store_plan(self, plan: PickPlan, scene_key: tuple[str, int], label: str = "") -> StoredPlan:
         """Keep a plan (with its setpoint table) under a new id, for execute."""
         table = build_table(plan.trajectory, 1.0 / self.settings.rate_hz, self.settings.span_s)
-        with self._lock:
-            pid = f"p{self._next_plan}"
-            self._next_plan += 1
-            stored = StoredPlan(pid, plan, scene_key, label or pid, table)
-            self.plans[pid] = stored
-            while len(self.plans) > 50:
-                self.plans.popitem(last=False)
-        return stored
+        return self.plans.add(plan, scene_key, label, table)
 
     def stage(self, stored: StoredPlan) -> None:
         """Program mode: the plan's points go to the controller now (while the arm may still be
@@ -302,22 +268,14 @@ class Supervisor(RtFollower):
         with self._lock:
             if self.state == State.FAULT:
                 raise RequestError("fault", f"gripper {action} refused: in FAULT ({self.fault_reason}); reset first")
-        reply = self._request(lambda rid: m.Grip(rid, action, queued), 2.0, f"accept the gripper's {action}")
+        reply = self.requests.ask(lambda rid: m.Grip(rid, action, queued), 2.0, f"accept the gripper's {action}")
         if not reply.get("accepted"):
             raise RequestError("busy", f"gripper {action} refused: {reply.get('reason')}", reply.get("code"))
         return reply["request_id"]
 
     def wait_grip(self, request_id: int, action: str, timeout_s: float) -> dict[str, Any]:
-        """The outcome of a grip request (grip_end: holding | empty | open | fault | timeout |
-        dropped, duration_s)."""
-        deadline = time.monotonic() + timeout_s
-        with self._run_ended:
-            while request_id not in self._grips_done:
-                left = deadline - time.monotonic()
-                if left <= 0:
-                    raise RequestError("timeout", f"the gripper's {action} did not end within {timeout_s:.1f} s")
-                self._run_ended.wait(min(left, 0.5))
-            return self._grips_done.pop(request_id)
+        """The outcome of a grip request (GripEndings)."""
+        return self.grip_endings.wait(request_id, action, timeout_s)
 
     def _queued_run(self, run_id: int) -> MotionRun | None:
         """The run of that id queued behind the current one, if any."""
@@ -334,10 +292,6 @@ class Supervisor(RtFollower):
         where that one ends; the controller starts it the moment the step before it is done."""
         with self._lock:
             stored = self.plans.get(plan_id)
-            if stored is None:
-                raise RequestError(
-                    "unknown_plan", f"plan {plan_id!r} does not exist (known: {', '.join(self.plans) or 'none'})"
-                )
             behind = None
             if queued and (self.run is not None or self.queued_runs):
                 behind = self.queued_runs[-1] if self.queued_runs else self.run
@@ -349,7 +303,8 @@ class Supervisor(RtFollower):
                     f"execute refused: the supervisor is {self.state.value}"
                     + (f" ({self.fault_reason}); reset first" if self.state == State.FAULT else ""),
                 )
-            self._check_start(plan_id, stored, behind)
+            here = self.hold_rad if behind is None else behind.plan.plan.waypoints_rad[-1]
+            check_start(stored, (self.scene.name, self.scene_version), here, self.settings.start_tolerance_deg)
             run_id = self._next_run
             self._next_run += 1
             recorder = open_record(
@@ -361,7 +316,7 @@ class Supervisor(RtFollower):
             else:
                 self.queued_runs.append(run)
         try:
-            reply = self._request(
+            reply = self.requests.ask(
                 lambda rid: m.Execute(rid, run_id, plan_id, stored.plan.trajectory, stored.table, behind is not None),
                 wait_s,
                 "accept the motion",
@@ -373,29 +328,6 @@ class Supervisor(RtFollower):
             self._drop_run(run_id, reply.get("reason") or "refused")
             raise RequestError("busy", f"execute refused: {reply.get('reason') or 'another motion started first'}")
         return stored
-
-    def _check_start(self, plan_id: str, stored: StoredPlan, behind: MotionRun | None) -> None:
-        """RequestError unless the plan is for the scene as it is and starts where the arm is (or
-        where the motion it goes behind ends), and moves at all."""
-        key = (self.scene.name, self.scene_version)
-        if stored.scene_key != key:
-            raise RequestError(
-                "stale_plan",
-                f"plan {plan_id} was made for scene {stored.scene_key[0]!r} version "
-                f"{stored.scene_key[1]}; the current scene is {key[0]!r} version {key[1]}",
-            )
-        start = stored.plan.start_rad
-        here = self.hold_rad if behind is None else behind.plan.plan.waypoints_rad[-1]
-        tol = math.radians(self.settings.start_tolerance_deg)
-        if here is None or np.max(np.abs(start - here)) > tol:
-            raise RequestError(
-                "stale_plan",
-                f"plan {plan_id} starts at {deg(start)} deg but the arm is at "
-                f"{deg(here) if here is not None else 'unknown'} deg (tolerance "
-                f"{self.settings.start_tolerance_deg} deg)",
-            )
-        if len(stored.plan.waypoints_rad) < 2:
-            raise RequestError("nothing_to_do", f"plan {plan_id} has no motion: the arm is already at its goal")
 
     def _drop_run(self, run_id: int, reason: str) -> None:
         """A run the tick did not start: no result, its record finished with the reason."""
@@ -428,7 +360,7 @@ class Supervisor(RtFollower):
         with self._lock:
             if self.state != State.FAULT:
                 return {"state": self.visible_state.value, "reset": False, "reason": "not in FAULT"}
-        reply = self._request(lambda rid: m.Reset(rid), 15.0, "handle the reset")
+        reply = self.requests.ask(lambda rid: m.Reset(rid), 15.0, "handle the reset")
         if not reply.get("ok"):
             reason = reply.get("reason") or "reset refused"
             code = reply.get("code")
@@ -445,21 +377,9 @@ class Supervisor(RtFollower):
                 raise RequestError("busy", f"pick refused: cycle {self.cycle.cycle_id} is running")
             if self.state != State.IDLE or self.run is not None:
                 raise RequestError("busy", f"pick refused: the supervisor is {self.state.value}")
-            scene = self.scene
-            if scene.drop is None:
-                raise InputError(f"pick: scene {scene.name!r} has no [drop] (where the gripper opens over the crate)")
-            if not scene.fruits:
-                raise InputError(f"pick: scene {scene.name!r} has no fruits")
-            chosen = [f.name for f in scene.fruits] if not names else list(dict.fromkeys(names))
-            for n in chosen:
-                scene.fruit(n)  # InputError naming the fruits there are
+            chosen, on_plant = self.scene.cycle_fruits(names, self.picked_fruits)
             self._next_cycle += 1
-            # Every fruit still on the plant is an obstacle, asked for or not (those picked since the
-            # scene was set are gone).
-            on_plant = tuple(f.name for f in scene.fruits if f.name in chosen or f.name not in self.picked_fruits)
-            runner = CycleRunner(
-                self, tuple(chosen), self._next_cycle, settings or self.cycle_settings, on_plant=on_plant
-            )
+            runner = CycleRunner(self, chosen, self._next_cycle, settings or self.cycle_settings, on_plant=on_plant)
             self.cycle = runner
         runner.start()
         return runner
