@@ -22,9 +22,6 @@ EXCEPTIONS: dict[str, str] = {
     "hal/mk2/driver.py": "the link (port, reader, windowed exchange) and stream mode in one class; the "
     "program driver inherits the link from it: to be a part both compose (issues #29/#30 change both)",
     "hal/mk2/driver.py::_exchange": "the windowed exchange: #30 replaces its pairing by order with sequence numbers",
-    "hal/canopen/driver.py": "the receive side, the cyclic exchange of both modes (CSP's targets, IP's records) "
-    "and the diagnosis in one class; the node set-up is its own (hal/canopen/setup.py); the exchange and the "
-    "diagnosis are parts still to make",
     "daemon/runtime/foxglove_msgs.py::scene_update": "one Foxglove SceneUpdate message built field by field",
 }
 

@@ -25,7 +25,6 @@ receive thread reopens the bus with back-off; the arm moves again only after `re
 
 from __future__ import annotations
 
-import contextlib
 import logging
 import struct
 import threading
@@ -37,10 +36,13 @@ import numpy as np
 from canopen.profiles.p402 import BaseNode402
 
 from hal.base import Hardware, HardwareError, JointCommand, JointState
+from hal.canopen.bus_link import BusLink
+from hal.canopen.diagnosis import Diagnosis
 from hal.canopen.gripper import CanopenGripper
+from hal.canopen.keeper import CycleKeeper
 from hal.canopen.settings import CanopenSettings
 from hal.canopen.setup import NodeLink, NodeSetup
-from hal.canopen.slcan import SlcanBus
+from hal.canopen.sync_ledger import SyncLedger
 from hal.link_events import LinkEvents
 from hal.parts import SetpointSink
 from hal.record_queue import RecordQueue
@@ -54,13 +56,11 @@ CW_FOLLOW_BUFFER = co.CW_ENABLE_OPERATION | co.CW_ENABLE_IP
 # A tick this much later than the one before is the host's own stall: the liveness checks count
 # from the end of it (the receive thread stood still too, and must first read what came).
 HOST_STALL_PERIODS = 5
-SAMPLE_RING = 64  # the last SYNCs' TPDO positions, per axis: a state is one SYNC's sample of every axis
 
 # canopen's 402 helper warns, for every node, that the mode of operation is not in a PDO: it is set
 # once by SDO at set-up on purpose (a CSP drive never changes mode while it runs).
 logging.getLogger("canopen.profiles.p402").setLevel(logging.ERROR)
 IN_POSITION_COUNTS = 1
-STOP_CAUSE_SYNCS = 3
 IN_POSITION_VELOCITY_COUNTS_S = 200.0
 
 
@@ -74,28 +74,17 @@ class CanopenHardware(LinkEvents, Hardware):
         self._rpc = profile.rad_per_count
         self._init_link_events()
         self.reader_priority = self.s.reader_priority
-        self.bus: can.BusABC | None = None
+        self._link = BusLink(self.s, self.counts, self._report, self._realtime)
         self.network: canopen.Network | None = None
         self.axes: list[NodeLink] = []
         self.gripper_node: NodeLink | None = None
-        self._link_error: str | None = None
-        self._emcy: list[tuple[int, int]] = []  # (node id, code) not yet reported
-        self._stopped_at_sync: int | None = None  # a 0xFF00 seen, its cause not yet
-        self._stop = threading.Event()
-        self._reader: threading.Thread | None = None
-        self._keeper: threading.Thread | None = None
-        self._keeper_stop = threading.Event()
+        self._diagnosis = Diagnosis(self.counts, self._label)
+        self._keeper = CycleKeeper(self.s.rate_hz, self._keeper_cycle)
         self._send_lock = threading.Lock()
         self._streaming = False
         self._sync_index = 0  # SYNCs sent since the stream began
         self._tick0_ns: int | None = None
-        self._targets: dict[int, np.ndarray] = {}  # sync index -> the counts sent with it
-        # sync index -> (its tick's stamp ns, the velocity and acceleration feed-forward sent with it)
-        self._target_motion: dict[int, tuple[int, np.ndarray, np.ndarray]] = {}
-        # As many as the TPDO timeout spans: a state that old still pairs with the target it answers
-        # (stale positions against stale targets), so the timeout, not a following error, names it.
-        self._kept_targets = int(self.s.reply_timeout_s * self.s.rate_hz) + 8
-        self._index_of_counter: dict[int, int] = {}  # the SYNC counter (1..240) -> its sync index
+        self._ledger = SyncLedger(profile.dof, kept=int(self.s.reply_timeout_s * self.s.rate_hz) + 8)
         self._prev: tuple[float, np.ndarray] | None = None
         self._velocity = np.zeros(profile.dof)
         self.end_effector = CanopenGripper(self) if self.s.gripper_node else None
@@ -112,89 +101,17 @@ class CanopenHardware(LinkEvents, Hardware):
         self._records = RecordQueue(r, int(round(1e9 / self.s.rate_hz)), profile.dof)
         self._last_read_t: float | None = None
         self._listen_from = 0.0  # the end of the host's last stall: liveness counts from here
-        # written by the receive thread (one row per SYNC index, one column per axis), read by the tick
-        self._ring_counts = np.zeros((SAMPLE_RING, profile.dof), dtype=np.int64)
-        self._ring_index = np.full((SAMPLE_RING, profile.dof), -1, dtype=np.int64)
 
     def _label(self, node_id: int) -> str:
         if node_id in self.s.node_ids:
             return f"node {node_id} (joint {self.s.node_ids.index(node_id) + 1})"
         return f"node {node_id} (gripper)" if node_id == self.s.gripper_node else f"node {node_id}"
 
-    # --- the bus ------------------------------------------------------------------------------------
-    def _open_bus(self) -> can.BusABC:
-        kw = {"interface": self.s.interface, "channel": self.s.channel, "bitrate": self.s.bitrate}
-        if self.s.interface == "virtual":
-            kw.pop("bitrate")
-        try:
-            if self.s.interface == "slcan":  # python-can's, writing a cycle at once (hal.canopen.slcan)
-                return SlcanBus(
-                    self.s.channel,
-                    tty_baudrate=self.s.tty_baudrate,
-                    bitrate=self.s.bitrate,
-                    sleep_after_open=self.s.open_delay_s,
-                )
-            return can.Bus(**kw)
-        except (can.CanError, OSError, ValueError) as exc:
-            raise HardwareError(f"canopen: cannot open {self.s.interface} {self.s.channel}: {exc}") from None
-
-    def _read_loop(self) -> None:
-        self._realtime()
-        backoff = 0.25
-        while not self._stop.is_set():
-            bus = self.bus
-            try:
-                if bus is None:
-                    raise can.CanOperationError("bus closed")
-                msg = bus.recv(0.05)
-            except (can.CanError, OSError, ValueError, AttributeError, TypeError) as exc:
-                if self._link_error is None:
-                    self._link_error = f"link lost on {self.s.interface} {self.s.channel}: {exc}"
-                    self.counts["link_lost"] += 1
-                    self._report("link_lost", channel=self.s.channel, error=str(exc))
-                self._close_bus()
-                if self._stop.wait(backoff):
-                    return
-                backoff = min(2 * backoff, self.s.reconnect_max_s)
-                try:
-                    self.bus = self._open_bus()
-                    self.network.bus = self.bus
-                    self.counts["reconnects"] += 1
-                    self._report("link_reopened", level="info", channel=self.s.channel)
-                    backoff = 0.25
-                except HardwareError:
-                    self.bus = None
-                continue
-            if msg is None:
-                continue
-            if msg.is_error_frame:
-                self.counts["error_frames"] += 1
-                if msg.arbitration_id & 0x40:  # CAN_ERR_BUSOFF (socketcan)
-                    self._link_error = self._link_error or f"bus off on {self.s.channel}"
-                    self._report("bus_off", channel=self.s.channel)
-                continue
-            if msg.is_remote_frame:
-                continue
-            self.counts["frames_received"] += 1
-            try:
-                self.network.notify(msg.arbitration_id, msg.data, time.monotonic())
-            except Exception as exc:  # noqa: BLE001 - a bad frame is counted, never fatal here
-                self.counts["bad_frames"] += 1
-                self._report("bad_frames", error=f"{type(exc).__name__}: {exc}")
-
-    def _close_bus(self) -> None:
-        bus, self.bus = self.bus, None
-        if bus is not None:
-            try:
-                bus.shutdown()
-            except (can.CanError, OSError):
-                pass
-
-    def _send_cycle(self, counter: int | None, unless_stopped: bool = False) -> None:
-        """The RPDOs, then the SYNC: the drives take the targets at this SYNC. `unless_stopped`:
-        the keeper's cycle, not sent once the loop has taken over."""
-        with self._send_lock, self._batch():
-            if unless_stopped and self._keeper_stop.is_set():
+    def _send_cycle(self, counter: int | None, stopped: threading.Event | None = None) -> None:
+        """The RPDOs, then the SYNC: the drives take the targets at this SYNC. `stopped`: the
+        keeper's flag; its cycle is not sent once the loop has taken over."""
+        with self._send_lock, self._link.batch():
+            if stopped is not None and stopped.is_set():
                 return
             for ax in self.axes:
                 ax.node.rpdo[1].transmit()
@@ -202,36 +119,9 @@ class CanopenHardware(LinkEvents, Hardware):
                 self.gripper_node.node.rpdo[1].transmit()
             self.network.sync.transmit(counter)
 
-    def _batch(self):
-        """One write for the cycle's frames where the bus can (slcan), else each on its own."""
-        batch = getattr(self.bus, "batch", None)
-        return batch() if batch is not None else contextlib.nullcontext()
-
-    def _keep(self) -> None:
-        """During set-up: the cyclic exchange at the loop's rate, until the loop's first write."""
-        period = 1.0 / self.s.rate_hz
-        next_t = time.monotonic()
-        while not self._keeper_stop.is_set():
-            try:
-                if self._keeper_stop.is_set():
-                    return
-                self._sync_index += 1
-                self._send_cycle(None, unless_stopped=True)
-            except (can.CanError, OSError, RuntimeError, AttributeError):
-                pass  # the receive thread reports a lost link
-            next_t += period
-            self._keeper_stop.wait(max(0.0, next_t - time.monotonic()))
-
-    def _start_keeper(self) -> None:
-        self._stop_keeper()
-        self._keeper_stop.clear()
-        self._keeper = threading.Thread(target=self._keep, name="canopen-keeper", daemon=True)
-        self._keeper.start()
-
-    def _stop_keeper(self) -> None:
-        """Non-blocking: the keeper checks the flag under the send lock before each cycle."""
-        self._keeper_stop.set()
-        self._keeper = None
+    def _keeper_cycle(self, stopped: threading.Event) -> None:
+        self._sync_index += 1
+        self._send_cycle(None, stopped)
 
     # --- set-up -------------------------------------------------------------------------------------
     def _on_tpdo(self, entry: NodeLink, axis: int | None):
@@ -251,12 +141,10 @@ class CanopenHardware(LinkEvents, Hardware):
             index = None
             if sample:
                 ((o3, n3, c_od),) = sample
-                index = self._index_of_counter.get(c_od.decode_raw(data[o3 : o3 + n3]))
+                index = self._ledger.index_of(c_od.decode_raw(data[o3 : o3 + n3]))
             entry.sync = self._sync_index if index is None else index
             if axis is not None and index is not None:
-                row = index % SAMPLE_RING
-                self._ring_counts[row, axis] = entry.position
-                self._ring_index[row, axis] = index
+                self._ledger.sampled(index, axis, entry.position)
             entry.t = time.monotonic()
             self.counts["tpdos"] += 1
 
@@ -274,13 +162,13 @@ class CanopenHardware(LinkEvents, Hardware):
             if err.code & 0xFF00 == 0:
                 return  # error reset / no error
             self.counts["emcy"] += 1
-            self._emcy.append((node_id, err.code))
+            self._diagnosis.emcy_received(node_id, err.code)
             self._report("emcy", node=node_id, code=f"0x{err.code:04X}", error=co.emcy_name(err.code))
 
         return on_emcy
 
     def _build_network(self) -> None:
-        self.network = canopen.Network(self.bus)
+        self.network = self._link.open_network()
         self.axes = []
         for axis, node_id in enumerate(self.s.node_ids):
             self.axes.append(self._add_node(node_id, co.AXIS_EDS, axis))
@@ -298,8 +186,8 @@ class CanopenHardware(LinkEvents, Hardware):
 
     def _set_up(self) -> None:
         """The whole set-up (module docstring): every node, then the state machines, then hold."""
-        self._stop_keeper()
-        self._emcy.clear()
+        self._keeper.stop()
+        self._diagnosis.clear()
         nodes = [*self.axes, *([self.gripper_node] if self.gripper_node else [])]
         self._setup.await_heartbeats(nodes)
         try:
@@ -318,16 +206,14 @@ class CanopenHardware(LinkEvents, Hardware):
                 raise HardwareError(f"canopen: {entry.label}: SDO refused: {exc}") from None
         if self.gripper_node is not None:
             self.end_effector.reset_targets()
-        self._start_keeper()
+        self._keeper.start()
         for entry in nodes:  # every fault reset first: an axis is enabled only once none is in FAULT
             if co.state_of(entry.statusword) == "FAULT":
                 self._setup.reset_fault(entry)
         for entry in nodes:
             self._setup.enable(entry)
-        self._emcy.clear()  # what the nodes said while being reset is not a fault of this run
-        counts = np.array([ax.position for ax in self.axes], dtype=np.int64)
-        self._targets = {self._sync_index: counts}
-        self._target_motion = {}
+        self._diagnosis.clear()  # what the nodes said while being reset is not a fault of this run
+        self._ledger.restart(self._sync_index, np.array([ax.position for ax in self.axes], dtype=np.int64))
         self._prev = None
         self._velocity = np.zeros(self.profile.dof)
         now = time.monotonic()
@@ -340,19 +226,15 @@ class CanopenHardware(LinkEvents, Hardware):
 
     # --- lifecycle hooks ----------------------------------------------------------------------------
     def _on_configure(self) -> None:
-        self.bus = self._open_bus()
         self._build_network()
-        self._stop.clear()
-        self._link_error = None
-        self._reader = threading.Thread(target=self._read_loop, name="canopen-reader", daemon=True)
-        self._reader.start()
+        self._link.start_receiving()
 
     def _on_activate(self) -> None:
         self._set_up()
 
     def _on_deactivate(self) -> None:
-        self._stop_keeper()
-        if self._streaming and not self._link_error:
+        self._keeper.stop()
+        if self._streaming and not self._link.error:
             for ax in self.axes:
                 ax.node.rpdo[1][co.CONTROLWORD].raw = co.CW_SHUTDOWN  # power off, holding on the brake
             try:
@@ -362,11 +244,11 @@ class CanopenHardware(LinkEvents, Hardware):
         self._streaming = False
 
     def _on_write(self, cmd: JointCommand) -> None:
-        if self._link_error:
-            raise HardwareError(f"canopen: {self._link_error}")
-        if self._keeper is not None or not self._keeper_stop.is_set():
+        if self._link.error:
+            raise HardwareError(f"canopen: {self._link.error}")
+        if self._keeper.running:
             with self._send_lock:
-                self._stop_keeper()
+                self._keeper.stop()
         counts = np.rint(cmd.position_rad / self._rpc).astype(np.int64)
         if self._tick0_ns is None:
             self._tick0_ns = cmd.stamp_ns
@@ -379,22 +261,16 @@ class CanopenHardware(LinkEvents, Hardware):
             self.end_effector.before_sync()
         # Counted before it goes out: a TPDO answering this SYNC may come back before send returns.
         self._sync_index += 1
-        self._targets[self._sync_index] = counts
-        self._target_motion[self._sync_index] = (cmd.stamp_ns, cmd.velocity_rad_s, cmd.acceleration_rad_s2)
-        self._targets.pop(self._sync_index - self._kept_targets, None)
-        self._target_motion.pop(self._sync_index - self._kept_targets, None)
         counter = ticks % SYNC_COUNTER_OVERFLOW + 1
-        self._index_of_counter[counter] = self._sync_index  # unique over 240 SYNCs, ~1 s
+        self._ledger.sent(self._sync_index, counter, counts, cmd.stamp_ns, cmd.velocity_rad_s, cmd.acceleration_rad_s2)
         try:
             if self.ip_mode:
                 self._send_records(cmd, counter)
             else:
                 self._send_cycle(counter)
         except (can.CanError, OSError, RuntimeError) as exc:
-            if self._link_error is None:  # the adapter gone: the write may notice before the reader does
-                self._link_error = f"link lost on {self.s.interface} {self.s.channel}: send failed: {exc}"
-                self.counts["link_lost"] += 1
-            raise HardwareError(f"canopen: {self._link_error}") from None
+            self._link.lost(f"send failed: {exc}")  # the adapter gone: the write may notice before the reader
+            raise HardwareError(f"canopen: {self._link.error}") from None
         self.counts["syncs"] += 1
 
     def _send_records(self, cmd: JointCommand, counter: int) -> None:
@@ -402,7 +278,7 @@ class CanopenHardware(LinkEvents, Hardware):
         first and no more than the bus carries in a tick, then the gripper's RPDO and the SYNC."""
         update = self._feed.update(cmd)
         self._records.put(update, self._tick0_ns, whole=update.first_stamp_ns == cmd.stamp_ns)
-        with self._send_lock, self._batch():
+        with self._send_lock, self._link.batch():
             for tick, q in self._records.take(self._records_per_tick):
                 c = tick % SYNC_COUNTER_OVERFLOW + 1
                 for ax, counts in zip(self.axes, np.rint(q / self._rpc).astype(np.int64).tolist(), strict=True):
@@ -413,34 +289,34 @@ class CanopenHardware(LinkEvents, Hardware):
             self.network.sync.transmit(counter)
 
     def _on_read(self, now_ns: int) -> JointState:
-        if self._link_error:
-            raise HardwareError(f"canopen: {self._link_error}")
+        if self._link.error:
+            raise HardwareError(f"canopen: {self._link.error}")
         now = time.monotonic()
         if self._last_read_t is not None and now - self._last_read_t > HOST_STALL_PERIODS / self.s.rate_hz:
             self._listen_from = now  # this process stood still: what the nodes sent is still to be read
             self.counts["host_stalls"] += 1
         self._last_read_t = now
         if self._streaming:
-            if any(code != co.EMCY_STOPPED_BY_ARM for _, code in self._emcy):
+            if self._diagnosis.has_cause:
                 self._diagnose([])  # a node's own EMCY names the fault before any silence it causes
             self._check_alive(now)
         axes = self.axes
         # One SYNC's sample of every axis (read mid-burst, some axes' TPDOs are of the newest SYNC
         # and others of the one before), at that SYNC's tick: the drives sample at the SYNC, and
         # its 0x2002 counter names it. Without one (the first SYNCs), the newest of each axis.
-        index = self._complete_sample(max(ax.sync for ax in axes))
+        index = self._ledger.complete_sample(max(ax.sync for ax in axes))
         if index is not None:
-            counts = self._ring_counts[index % SAMPLE_RING].copy()
+            counts = self._ledger.counts_at(index)
         else:
             counts = np.array([ax.position for ax in axes], dtype=np.int64)
-        sent = self._target_motion.get(index) if index is not None else None
-        t = sent[0] * 1e-9 if sent is not None else max(ax.t for ax in axes)
+        stamp_ns = self._ledger.stamp_ns(index) if index is not None else None
+        t = stamp_ns * 1e-9 if stamp_ns is not None else max(ax.t for ax in axes)
         q = counts * self._rpc
         if self._prev is not None and t > self._prev[0]:
             self._velocity = (q - self._prev[1]) / (t - self._prev[0])
         if self._prev is None or t > self._prev[0]:
             self._prev = (t, q)
-        if self._streaming and (self._emcy or not all(ax.statusword & 0x6F == 0x27 for ax in axes)):
+        if self._streaming and (self._diagnosis.emcy or not all(ax.statusword & 0x6F == 0x27 for ax in axes)):
             self._diagnose([ax for ax in axes if ax.statusword & 0x6F != 0x27])  # 0x27: OPERATION ENABLED
         # Against what the drives followed at the SYNC the sample answers; without one, each axis
         # against what it followed at the SYNC its own TPDO answered.
@@ -451,7 +327,8 @@ class CanopenHardware(LinkEvents, Hardware):
             ref = None
             if all(r is not None for r in refs.values()):
                 ref = np.array([refs[ax.sync][j] for j, ax in enumerate(axes)])
-        last = self._targets.get(self._sync_index, counts)
+        last = self._ledger.target(self._sync_index)
+        last = counts if last is None else last
         speed = float(np.max(np.abs(self._velocity) / self._rpc))
         in_position = (
             speed <= IN_POSITION_VELOCITY_COUNTS_S and int(np.max(np.abs(last - counts))) <= IN_POSITION_COUNTS
@@ -468,122 +345,39 @@ class CanopenHardware(LinkEvents, Hardware):
             ref,
         )
 
-    def _complete_sample(self, newest: int) -> int | None:
-        """The newest SYNC index, from `newest` back over a few, that every axis's TPDO answered."""
-        for index in range(newest, max(newest - 8, -1), -1):
-            if (self._ring_index[index % SAMPLE_RING] == index).all():
-                return index
-        return None
-
     def _reference(self, index: int) -> np.ndarray | None:
-        """What the drives followed at SYNC `index`, to compare its TPDOs' positions with: the
-        target sent before it (a CSP drive applies each target one period on). Where the loop
-        skipped ticks between the two (a late tick: the SYNC counter jumps by the gap), the drives
-        went on along that target's motion for the periods skipped (firmware_sim.stream: they
-        extrapolate over the gap the counter shows): the target carried on with its velocity and
-        acceleration feed-forward over them. Without that, a late tick showed as a following error
-        of the skipped periods times the speed (2.4 deg at 144 deg/s, 3 periods skipped)."""
-        if self.ip_mode:  # the drive follows the row of the SYNC's own tick (its buffer held it)
-            counts = self._targets.get(index)
-            return None if counts is None else counts * self._rpc
-        counts = self._targets.get(index - 1)
-        if counts is None:
-            return None
-        ref = counts * self._rpc
-        before, after = self._target_motion.get(index - 1), self._target_motion.get(index)
-        if before is not None and after is not None:
-            skipped_s = (after[0] - before[0]) * 1e-9 - 1.0 / self.s.rate_hz
-            if skipped_s > 0.5 / self.s.rate_hz:
-                ref = ref + before[1] * skipped_s + 0.5 * before[2] * skipped_s * skipped_s
-        return ref
+        """What the drives followed at SYNC `index` (SyncLedger.reference)."""
+        return self._ledger.reference(index, self.ip_mode, 1.0 / self.s.rate_hz, self._rpc)
+
+    def _nodes(self) -> list[NodeLink]:
+        return [*self.axes, *([self.gripper_node] if self.gripper_node else [])]
 
     def _diagnose(self, not_enabled: list[NodeLink]) -> None:
-        """A drive left Operation enabled, or a node sent an EMCY: a HardwareError naming the
-        cause. A drive's own EMCY or FAULT names it. The drives that stopped only because another
-        did (QUICK STOP ACTIVE, EMCY 0xFF00) do not: then the cause is sought for up to
-        STOP_CAUSE_SYNCS more SYNCs answered, a node whose TPDOs stopped coming (it fell silent)
-        being the usual one (a bus that answers nothing at all is _check_alive's)."""
-        causes = [e for e in self._emcy if e[1] != co.EMCY_STOPPED_BY_ARM]
-        if causes:
-            node_id, code = causes[0]
-            self._emcy.clear()
-            raise HardwareError(f"canopen: EMCY from {self._label(node_id)}: 0x{code:04X} {co.emcy_name(code)}")
-        faulted = [ax for ax in not_enabled if co.state_of(ax.statusword) == "FAULT"]
-        nodes = [*self.axes, *([self.gripper_node] if self.gripper_node else [])]
-        # Silent against the freshest answer, not the host's SYNC counter: every TPDO comes a
-        # transport's latency after its SYNC (an adapter's process descheduled on a busy host delays
-        # them all alike), so a node is silent only when another answered 3 SYNCs it did not; the
-        # longest silent is named (in a CI run, node 1, lagging the counter by its latency, was
-        # named for node 2, silent since the fault).
-        freshest = max(n.sync for n in nodes)
-        silent = sorted((n for n in nodes if n.sync < freshest - 2), key=lambda n: n.sync)
-        if self._stopped_at_sync is None:
-            self._stopped_at_sync = freshest
-        if faulted or silent or freshest - self._stopped_at_sync >= STOP_CAUSE_SYNCS:
-            self._emcy.clear()
-            self._stopped_at_sync = None
-            if faulted:
-                raise HardwareError(f"canopen: {faulted[0].label} is in FAULT")
-            stopped = sorted({co.state_of(ax.statusword) for ax in not_enabled}) or ["EMCY 0xFF00"]
-            others = f"the others stopped the arm ({', '.join(stopped)})"
-            if silent:
-                n = silent[0]
-                raise HardwareError(
-                    f"canopen: {n.label} fell silent (no TPDO for {self._sync_index - n.sync} SYNCs); {others}"
-                )
-            raise HardwareError(f"canopen: the drives stopped the arm ({', '.join(stopped)}); no node named a cause")
+        """A HardwareError naming why the drives stopped, once a cause is known (Diagnosis)."""
+        self._diagnosis.diagnose(not_enabled, self._nodes(), self._sync_index)
 
     def _check_alive(self, now: float) -> None:
-        """A node's heartbeat older than the consumer time, or an axis's TPDOs older than the
-        reply timeout; when no axis has answered the last SYNCs either, the bus itself is silent
-        (bus-off, the adapter gone), not one node."""
-        timeout, limit = self.s.reply_timeout_s, self.s.heartbeat_timeout_s
-        since = self._listen_from
-        nodes = (*self.axes, *([self.gripper_node] if self.gripper_node else []))
-        lost = [n for n in nodes if now - max(n.heartbeat_t, since) > limit]
-        stale = [ax for ax in self.axes if now - max(ax.t, since) > timeout]
-        if not (lost or stale):
-            return
-        # The bus, not a node, once no axis has answered for the reply time: judged by the clock,
-        # not by the SYNC counter (every TPDO comes a transport's latency after its SYNC; beside
-        # four hogs that lag passed 3 SYNCs and a lost heartbeat was called "bus silent: no frame
-        # from any node for 0.002 s").
-        if now - max(max(ax.t, since) for ax in self.axes) > timeout:
-            self.counts["bus_silent"] += 1
-            raise HardwareError(
-                f"canopen: bus silent: no frame from any node for {now - max(ax.t for ax in self.axes):.3f} s "
-                f"(bus off, or the adapter unplugged)"
-            )
-        if lost:
-            n = lost[0]
-            self.counts["heartbeats_lost"] += 1
-            raise HardwareError(
-                f"canopen: heartbeat of {n.label} lost: none for {now - n.heartbeat_t:.3f} s "
-                f"(consumer time {limit:g} s)"
-            )
-        self.counts["timeouts"] += 1
-        ax = stale[0]
-        raise HardwareError(f"canopen: no TPDO from {ax.label} for {now - ax.t:.3f} s (timeout {timeout:g} s)")
+        """Heartbeats, TPDOs and the bus itself alive, counted from the host's last stall (Diagnosis)."""
+        s = self.s
+        self._diagnosis.check_alive(
+            now, self.axes, self._nodes(), self._listen_from, s.reply_timeout_s, s.heartbeat_timeout_s
+        )
 
     def _on_error(self, reason: str) -> None:
         """Quick-stop every drive: the keeper sends the quick-stop controlword with the SYNC from
         now on, so the positions keep coming while the arm stops (the record shows it). A lost
         link sends nothing: the drives' own SYNC watchdog stops them."""
         self._streaming = False
-        self._emcy.clear()
-        self._stopped_at_sync = None
-        if self.network is not None and not self._link_error:
+        self._diagnosis.clear()
+        if self.network is not None and not self._link.error:
             for ax in self.axes:
                 ax.node.rpdo[1][co.CONTROLWORD].raw = co.CW_QUICK_STOP
-            self._start_keeper()
+            self._keeper.start()
 
     def _on_recover(self) -> bool:
-        deadline = time.monotonic() + 10.0
-        while self.bus is None and time.monotonic() < deadline:  # the receive thread reopens with back-off
-            time.sleep(0.05)
-        if self.bus is None:
+        if not self._link.wait_reopened(10.0):
             return False
-        self._link_error = None
+        self._link.error = None
         try:
             self._set_up()
         except HardwareError as exc:
@@ -593,11 +387,8 @@ class CanopenHardware(LinkEvents, Hardware):
         return True
 
     def _on_shutdown(self) -> None:
-        self._stop_keeper()
-        self._stop.set()
-        if self._reader is not None:
-            self._reader.join(timeout=2)
-        self._close_bus()
+        self._keeper.stop()
+        self._link.stop()
 
     def stats(self) -> dict[str, int | float | str]:
         out = {**self.counts, "bus_load": round(self.s.bus_load(), 3), "drive_mode": "ip" if self.ip_mode else "csp"}
