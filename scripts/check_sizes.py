@@ -19,9 +19,10 @@ EXCEPTIONS: dict[str, str] = {
     "rate (line_rate.py), the upload, the queue's mirror, the follower and the clock are parts already; the "
     "worker is the part still to make",
     "hal/mk2/program.py::__init__": "its settings and the parts' state; goes with the split above",
-    "hal/mk2/driver.py": "the link (port, reader, windowed exchange) and stream mode in one class; the "
-    "program driver inherits the link from it: to be a part both compose (issues #29/#30 change both)",
-    "hal/mk2/driver.py::_exchange": "the windowed exchange: #30 replaces its pairing by order with sequence numbers",
+    "hal/mk2/driver.py": "the link (port, reader, the input handed between reader and tick, the writes) and "
+    "stream mode in one class; the program driver inherits the link from it, and tests reach into the link's "
+    "state: to be a part both compose (issues #29/#30 change both); the exchanges are parts already "
+    "(ordered_exchange.py, tagged_exchange.py)",
     "daemon/runtime/foxglove_msgs.py::scene_update": "one Foxglove SceneUpdate message built field by field",
 }
 

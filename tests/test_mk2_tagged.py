@@ -9,6 +9,7 @@ import pytest
 
 from firmware_sim.controller import FIRMWARE_VERSION
 from hal.base import HardwareError
+from hal.mk2.ordered_exchange import exchange_ordered
 from mk2spec import protocol as wire
 from mk2spec import tagged
 from tests.support.simulated_line import SimulatedLine
@@ -159,3 +160,21 @@ def test_the_reply_log_forgets_numbers_older_than_its_window():
 def test_a_version_reply_names_the_line_versions():
     assert tagged.line_versions_of("MK2 controller, firmware_sim 1.1 (pickd) lines 1 2") == (1, 2)
     assert tagged.line_versions_of("MK2 controller, firmware_sim 1.0 (pickd)") == (1,)
+
+
+def test_unnumbered_lines_pair_by_order_and_a_line_refused_for_its_checksum_goes_again():
+    """Line version 1 (hal.mk2.ordered_exchange, the handshake's and old controllers'): each reply
+    pairs with the line sent in its place; the first copy of STAT, its checksum broken on the way
+    up, was refused and never executed, so it went again and its reply is STAT's."""
+    broken = {"first": True}
+
+    def uplink(data: bytes) -> bytes:
+        if data.startswith(b"STAT") and broken.pop("first", False):
+            return data.replace(b"STAT", b"STAU", 1)  # a bit flipped: its checksum no longer matches
+        return data
+
+    line = SimulatedLine(uplink=uplink, numbered=False)
+    replies = exchange_ordered(line, ["VER", "STAT", "VER"], window=1, timeout_s=0.2)
+    assert replies[0] == replies[2] and "MK2" in replies[0][0]
+    assert replies[1] and replies[1] != replies[0]
+    assert line.counts["checksum_retries"] == 1 and sum(d.startswith(b"STAT") for d in line.sent) == 2

@@ -27,7 +27,6 @@ import os
 import queue
 import threading
 import time
-from collections import Counter, deque
 
 import numpy as np
 import serial
@@ -35,21 +34,14 @@ import serial
 from hal.base import Hardware, HardwareError, JointCommand, JointState
 from hal.end_effector import EndEffector, GripperState
 from hal.link_events import LinkEvents
+from hal.mk2.errors import ControllerRefused
+from hal.mk2.ordered_exchange import exchange_ordered
 from hal.mk2.tagged_exchange import exchange_tagged
 from mk2spec import protocol as wire
 from mk2spec import tagged
 
 OUT_BACKLOG_MAX = 4 * wire.SETPOINT_BYTES  # bytes the tick may be behind the port before the link counts as lost
 RECOVER_ATTEMPTS = 3  # a recovery's set-up, tried again whole when a line of it went unanswered
-CHECKSUM_RETRIES = 3  # a command refused for its checksum was not executed: send it again, this often
-
-
-class ControllerRefused(HardwareError):
-    """The controller answered a command '*** ...': it was not taken; `refusal` says what kind."""
-
-    def __init__(self, message: str, refusal: wire.Refusal):
-        super().__init__(message)
-        self.refusal = refusal
 
 
 class Mk2Gripper(EndEffector):
@@ -361,68 +353,7 @@ class Mk2SerialHardware(LinkEvents, Hardware):
             self._lines.get_nowait()
         if self.line_version == 2:
             return exchange_tagged(self, commands, window, timeout_s, stop_when, prompt_times, answered)
-        replies: list[list[str] | None] = [[] for _ in commands]
-        todo, in_flight = deque(range(len(commands))), deque()  # in flight: [index, first *** error]
-        retries = Counter()
-        refused: ControllerRefused | None = None
-        while todo or in_flight:
-            if refused is not None:
-                for i in todo:
-                    replies[i] = None
-                todo.clear()
-                if not in_flight:
-                    break
-            if todo and stop_when is not None and stop_when():
-                for i in todo:
-                    replies[i] = None
-                todo.clear()
-                if not in_flight:
-                    break
-            while todo and len(in_flight) < window:
-                i = todo.popleft()
-                self._send(wire.with_checksum(commands[i]))
-                replies[i] = []
-                in_flight.append([i, None])
-            try:
-                msg = self._lines.get(timeout=timeout_s)
-            except queue.Empty:
-                self.counts["timeouts"] += 1
-                self._late_replies = len(in_flight)
-                if refused is not None:  # a line joined to the refused one owes no answer of its own
-                    raise refused from None
-                late = commands[in_flight[0][0]]
-                raise HardwareError(f"mk2: no reply to {late!r} within {timeout_s:.1f} s") from None
-            head = in_flight[0]
-            if isinstance(msg, wire.ErrorLine):
-                head[1] = head[1] or msg
-            elif isinstance(msg, wire.Prompt):
-                i, error = in_flight.popleft()
-                if prompt_times is not None:
-                    prompt_times.append(time.monotonic())
-                # Refused for its checksum (noise on the way up, or noise that took the '*' off
-                # the line): never executed, so it goes out again.
-                retry = error is not None and error.refusal in (
-                    wire.Refusal.BAD_CHECKSUM,
-                    wire.Refusal.CHECKSUM_REQUIRED,
-                )
-                if retry and retries[i] < CHECKSUM_RETRIES:
-                    retries[i] += 1  # line noise on the way up: not executed, so send it again
-                    self.counts["checksum_retries"] += 1
-                    self._report("checksum_retries", command=commands[i])
-                    todo.appendleft(i)
-                elif error is not None:
-                    refused = refused or ControllerRefused(
-                        f"mk2: {commands[i]!r} refused: *** {error.text}", error.refusal
-                    )
-                elif answered is not None and commands[i] in answered:
-                    answered[commands[i]]()
-            elif isinstance(msg, wire.Text) and msg.text == commands[head[0]]:
-                continue  # an echo
-            elif isinstance(msg, (wire.Done, wire.Text)):
-                replies[head[0]].append("Done." if isinstance(msg, wire.Done) else msg.text)
-        if refused is not None:
-            raise refused
-        return replies
+        return exchange_ordered(self, commands, window, timeout_s, stop_when, prompt_times, answered)
 
     def _before_command(self) -> None:
         """Hook: program mode waits here for an outstanding poll's answer (replies must pair up)."""

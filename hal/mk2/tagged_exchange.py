@@ -28,6 +28,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 from hal.base import HardwareError
+from hal.mk2.errors import ControllerRefused
 from mk2spec import protocol as wire
 from mk2spec.tagged import TAG_BYTES, Tagged, tag_line
 
@@ -202,8 +203,6 @@ class _Exchange:
         return noise and self.checksum_retries[p.index] < CHECKSUM_RETRIES
 
     def _answered(self, p: _Pending) -> None:
-        from hal.mk2.driver import ControllerRefused  # the driver imports this module
-
         i, error = p.index, p.error
         if self.prompt_times is not None:
             self.prompt_times.append(time.monotonic())

@@ -9,7 +9,7 @@ import time
 from typing import TYPE_CHECKING
 
 from hal.base import HardwareError
-from hal.mk2.driver import ControllerRefused
+from hal.mk2.errors import ControllerRefused
 from hal.mk2.queue_mirror import Program
 from hal.mk2.upload import SegmentUpload, plan_upload
 from mk2spec import protocol as wire

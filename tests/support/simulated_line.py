@@ -1,5 +1,6 @@
 """The host's side of a numbered line (mk2spec.tagged) to a real simulated controller, in-process on
-a simulated clock, for the exchange (hal.mk2.tagged_exchange) and the queue's ids."""
+a simulated clock, for the exchanges (hal.mk2.tagged_exchange; unnumbered, hal.mk2.ordered_exchange)
+and the queue's ids."""
 
 from __future__ import annotations
 
@@ -28,7 +29,7 @@ class SimulatedLine:
     needs of a driver (`_send`, `_lines`, `counts`, `_report`, `next_line_number`). `downlink(line)`
     decides each reply line's fate: a list of (delay_s, bytes) to deliver (empty: lost)."""
 
-    def __init__(self, downlink=None, uplink=None):
+    def __init__(self, downlink=None, uplink=None, numbered: bool = True):
         self.ctl = Mk2Controller(default_profile())
         self.t = 0.0
         self.counts: Counter = Counter()
@@ -40,10 +41,10 @@ class SimulatedLine:
         self._due: list[tuple[float, bytes]] = []
         self._number = -1
         self._lines = self  # the exchange reads `hw._lines.get(timeout=...)`
-        for text in ("NOECHO", "HOME", "LINES 2"):
+        for text in ("NOECHO", "HOME", *(["LINES 2"] if numbered else [])):
             self.ctl.receive(text.encode() + b"\r", self.t)
         self.ctl.take_output(self.t)
-        assert self.ctl.line_version == 2
+        assert self.ctl.line_version == (2 if numbered else 1)
 
     def monotonic(self) -> float:
         """The exchange's clock: the simulated one."""
