@@ -38,17 +38,15 @@ from hal.mk2.buffered import Mk2BufferedStream
 from hal.mk2.clock import ControllerClock, FrameVelocity
 from hal.mk2.driver import ControllerRefused, Mk2SerialHardware
 from hal.mk2.follow import Frame, ProgramFollower
-from hal.mk2.line_rate import SAMPLE_LINES, LineRate
+from hal.mk2.idle_setup import IdleSetup
+from hal.mk2.line_rate import LineRate
 from hal.mk2.queue_mirror import Program, QueuedGrip, QueueMirror
-from hal.mk2.upload import VECTOR_POINTS, PointSettings
+from hal.mk2.upload import PointSettings
 from hal.mk2.upload import line as _line
 from hal.mk2.uploader import UPLOAD_WINDOW, ProgramUploader
 from hal.parts import TrajectoryQueue
 from mk2spec import protocol as wire
 from mk2spec.tagged import Tagged
-
-IDLE_VECTORS = 2  # vectors of a bank defined while idle (a motion's first segments)
-SCRATCH_VECTOR = "Z1"  # the points that measure the line (Mk2ProgramHardware._measure_line)
 
 
 def _check_settings(
@@ -132,9 +130,7 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         self.frame_s = 10.0 * wire.PROGRAM_STATE_BYTES / baud
         self.upload_s: float | None = None
         self._idle = False  # the controller has nothing to run (the followed program finished, none queued)
-        self._prepared = False  # CLRBUF and ARRIVAL sent since the last MOVES (_prepare)
-        self._band = ""  # the last ARRIVAL line
-        self._expected_band = ""  # the one the daemon said its motions will end in (sent while idle)
+        self.idle_setup = IdleSetup(self)  # what the controller is told while the arm rests
 
     def _check_rate(self) -> None:
         limit = wire.max_poll_rate_hz(self.baud)
@@ -209,29 +205,7 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         self._run_urgent()
         self._run_asks()
         if self._idle and self._jobs.empty() and not self._urgent:
-            if not self._prepared:
-                self._prepare()
-            elif self._band_stale():
-                self._send_expected_band()
-            elif self._line_rate.measured:
-                return
-            self._measure_line()  # at once when measured (or nothing to measure with)
-
-    def _band_stale(self) -> bool:
-        return bool(self._expected_band) and self._band != self._expected_band
-
-    def _send_expected_band(self) -> None:
-        """Idle and cleared, with another band than the daemon now expects (none, when the idle
-        set-up ran before the daemon said it): the ARRIVAL alone (a line measurement under way
-        stops for it, and goes again after). Not while anything runs or is queued: the controller
-        reads the band when a motion ends; a run sends its own."""
-        if not (self._idle and self._prepared and self._band_stale() and not self._mirror.chain):
-            return
-        try:
-            self.command(self._expected_band)
-            self._band = self._expected_band
-        except HardwareError:
-            self._prepared = False  # the next idle turn clears and sends it again
+            self.idle_setup.turn()
 
     def _job_failed(self, exc: HardwareError) -> None:
         """A job's failure: the next read raises it (the motion it was for faults), unless a
@@ -324,33 +298,10 @@ class Mk2ProgramHardware(Mk2SerialHardware):
     def _note_line_rate(self, lines: list[str], prompts: list[float]) -> None:
         self._line_rate.note([self.line_bytes(line) for line in lines], prompts)
 
-    def _measure_line(self) -> None:
-        """Idle, before any upload was measured: SAMPLE_LINES points of where the arm is into
-        a scratch vector, so that the first streamed start plans with the line as it is."""
-        ps = self._pstate
-        if self._line_rate.measured or ps is None or self._port is None or self._link_error:
-            return
-        try:
-            if self.banks.points.get(SCRATCH_VECTOR, 0) < SAMPLE_LINES:
-                self.command(_line(wire.dimp(SCRATCH_VECTOR, SAMPLE_LINES)))
-                self.banks.defined(SCRATCH_VECTOR, SAMPLE_LINES)
-            lines = [_line(wire.setpv(SCRATCH_VECTOR, i + 1, ps.counts)) for i in range(SAMPLE_LINES)]
-            prompts: list[float] = []
-            with self._command_lock:
-                self._exchange(
-                    lines,
-                    UPLOAD_WINDOW,
-                    stop_when=lambda: bool(self._urgent) or self._band_stale(),
-                    prompt_times=prompts,
-                )
-            self._note_line_rate(lines, prompts)
-        except HardwareError:
-            pass  # the first streamed start plans with line_rate.UNMEASURED_FACTOR
-
     @property
     def line_factor(self) -> float:
         """How much longer points take to go up than the baud rate says (hal/mk2/line_rate.py),
-        the first measured while idle (_measure_line); a streamed start plans with it."""
+        the first measured while idle (IdleSetup.measure_line); a streamed start plans with it."""
         return self._line_rate.factor
 
     def _run_asks(self) -> None:
@@ -380,70 +331,11 @@ class Mk2ProgramHardware(Mk2SerialHardware):
                 time.sleep(0.001)
             self._poll_sent_t = None
 
-    # --- the controller's queue ------------------------------------------------------------------
-    def _clear_queue(self) -> None:
-        """CLRBUF and the arrival band: the controller numbers its queue from 0 again."""
-        self._batch(["CLRBUF"] + ([self._band] if self._band else []))
-        self._mirror.cleared()
-
-    def _prepare(self) -> None:
-        """While the arm is at rest and the line idle: the next motion's CLRBUF and ARRIVAL go
-        now (the band the daemon said to expect, before its first run), and the first vectors of
-        the banks the next motions take are defined, their point 1 set to where the arm rests, so
-        that the cycle's first motion has only the rest of its points and its MOVES to send (each
-        of those was a round trip of the line before its first point: 0.1 and 0.08 s at 9600 baud;
-        the ARRIVAL and point 1, 0.07 s of line)."""
-        try:
-            if self._expected_band:
-                self._band = self._expected_band
-            self._clear_queue()
-            self._prepared = True
-            self._define_ahead()
-        except HardwareError:
-            pass  # the next run sends them itself
-
-    def _define_ahead(self) -> None:
-        """DIMP the first IDLE_VECTORS vectors of the next two free banks (VECTOR_POINTS points
-        each) and set point 1 of each bank's first vector to where the arm rests, one line at a
-        time, stopping for a run asked for meanwhile."""
-        rest = self._rest_counts()
-        for bank in self._free_banks()[:2]:
-            for k in range(1, IDLE_VECTORS + 1):
-                name = f"{bank}{k}"
-                if self._urgent or self._recovering:
-                    return
-                if self.banks.points.get(name, 0) >= VECTOR_POINTS:
-                    continue
-                self.command(_line(wire.dimp(name, VECTOR_POINTS)))
-                self.banks.defined(name, VECTOR_POINTS)
-            name = f"{bank}1"
-            if rest is None or self.banks.preset.get(name) == rest or self._urgent or self._recovering:
-                continue
-            self.command(_line(wire.setpv(name, 1, rest)))
-            self.banks.preset[name] = rest
-
-    def _rest_counts(self) -> tuple[int, ...] | None:
-        """Where the next motion from rest starts, as the daemon will plan it: the last motion's
-        goal when it ended there (the daemon holds the goal), else where the arm is."""
-        program = self._program
-        if program is not None and program.motions and program.points_ready and not program.aborted:
-            last = program.motions[-1].points_rad[-1] / self.profile.rad_per_count
-            return tuple(int(c) for c in np.rint(last))
-        ps = self._pstate
-        return None if ps is None else tuple(int(c) for c in ps.counts)
-
     def expect_arrival_tolerance(self, arrival_tolerance_rad: float) -> None:
         super().expect_arrival_tolerance(arrival_tolerance_rad)
-        band = self._band_line(arrival_tolerance_rad)
-        if band == self._expected_band:
-            return
-        self._expected_band = band
-        self._wake()  # idle, the worker sends it next, alone (a run asked for first sends its own)
+        self._wake_if(self.idle_setup.expect(arrival_tolerance_rad))
 
-    def _band_line(self, arrival_tolerance_rad: float) -> str:
-        """ARRIVAL with the band in counts per axis."""
-        return "ARRIVAL " + " ".join(str(int(b)) for b in np.ceil(arrival_tolerance_rad / self.profile.rad_per_count))
-
+    # --- the controller's queue ------------------------------------------------------------------
     def _send_qgrip(self, grip: QueuedGrip) -> None:
         ok = False
         try:
@@ -510,7 +402,7 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         self._program, self._job_error = program, None
 
     def _on_drop_queued(self) -> None:
-        self._prepared = False  # the next run clears the controller's queue (a halted one too)
+        self.idle_setup.prepared = False  # the next run clears the controller's queue (a halted one too)
         self._mirror.drop()
 
     def _abort(self) -> None:
@@ -527,7 +419,7 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         self._program, self._job_error = None, None
         self.banks.forget()  # a new controller has no vectors
         self._on_drop_queued()  # nor a queue
-        self._idle, self._prepared = False, False
+        self._idle, self.idle_setup.prepared = False, False
         self._mirror.reset(ids=self.line_version == 2)  # a new controller's queue, numbered by us or by it
         self._abort_answered_s = 0.0  # a new controller: no stop of ours pending on it
         while not self._jobs.empty():

@@ -238,8 +238,8 @@ class ProgramUploader:
             hw.counts["upload_retries"] += 1
             hw._report("upload_retries", level="info", error=program.error)
             program.error, program.motions, program.moves, program.streamed = None, [], [], None
-        band_line = None if queued else self._band_for_run(arrival_tolerance_rad)  # an ARRIVAL still to go
-        hw._prepared = False
+        band_line = None if queued else hw.idle_setup.band_for_run(arrival_tolerance_rad)  # an ARRIVAL still to go
+        hw.idle_setup.prepared = False
         start = None
         if band_line is not None and staged:
             hw._batch([band_line])
@@ -276,21 +276,6 @@ class ProgramUploader:
         if not queued:
             hw.upload_s = waited  # what the motion waited for the line
         self._count_upload(program, staged, queued, waited)
-
-    def _band_for_run(self, arrival_tolerance_rad: float) -> str | None:
-        """A run from rest: CLRBUF (with the band) where the idle set-up has not sent it; the
-        ARRIVAL still to go with the run's points where it was sent with another band."""
-        hw = self._hw
-        band = hw._band_line(arrival_tolerance_rad)
-        if not hw._prepared:
-            hw._band = band
-            hw._clear_queue()
-        elif band != hw._band:
-            # Cleared while the line was idle, but with another band (none before the first run):
-            # the ARRIVAL alone goes, among the points (it is read when a motion ends).
-            hw._band = band
-            return band
-        return None
 
     def _count_upload(self, program: Program, staged: bool, queued: bool, waited: float) -> None:
         hw = self._hw
