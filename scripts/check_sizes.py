@@ -14,11 +14,10 @@ ROOTS = ("daemon/rt", "hal", "daemon/runtime")
 # path (or path::function) -> why it is over, for now. Each is a split still to make (issue #28's
 # note says which and why they were left); a new file or function over the limits fails.
 EXCEPTIONS: dict[str, str] = {
-    "hal/mk2/program.py": "the HAL class still holds the link's worker (its jobs, the urgent items, "
-    "the polls, the idle set-up) beside the lifecycle and the queue hooks; the banks (banks.py), the line's "
-    "rate (line_rate.py), the upload, the queue's mirror, the follower and the clock are parts already; the "
-    "worker is the part still to make",
-    "hal/mk2/program.py::__init__": "its settings and the parts' state; goes with the split above",
+    "hal/mk2/program.py": "program mode's HAL class: the trajectory_queue hooks (run, queue, stage, follow, drop, "
+    "stop), the queued gripper steps, the recovery and the reading; its parts (worker.py, idle_setup.py, "
+    "uploader.py, banks.py, queue_mirror.py, follow.py, clock.py, line_rate.py) are split out; what is left "
+    "shares the driver's link state by inheritance (Mk2SerialHardware), which goes with driver.py's split",
     "hal/mk2/driver.py": "the link (port, reader, the input handed between reader and tick, the writes) and "
     "stream mode in one class; the program driver inherits the link from it, and tests reach into the link's "
     "state: to be a part both compose (issues #29/#30 change both); the exchanges are parts already "

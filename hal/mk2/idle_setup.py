@@ -117,14 +117,14 @@ class IdleSetup:
         for bank in hw._free_banks()[:2]:
             for k in range(1, IDLE_VECTORS + 1):
                 name = f"{bank}{k}"
-                if hw._urgent or hw._recovering:
+                if hw.worker.urgent or hw.worker.recovering:
                     return
                 if hw.banks.points.get(name, 0) >= VECTOR_POINTS:
                     continue
                 hw.command(_line(wire.dimp(name, VECTOR_POINTS)))
                 hw.banks.defined(name, VECTOR_POINTS)
             name = f"{bank}1"
-            if rest is None or hw.banks.preset.get(name) == rest or hw._urgent or hw._recovering:
+            if rest is None or hw.banks.preset.get(name) == rest or hw.worker.urgent or hw.worker.recovering:
                 continue
             hw.command(_line(wire.setpv(name, 1, rest)))
             hw.banks.preset[name] = rest
@@ -155,7 +155,10 @@ class IdleSetup:
             prompts: list[float] = []
             with hw._command_lock:
                 hw._exchange(
-                    lines, UPLOAD_WINDOW, stop_when=lambda: bool(hw._urgent) or self.band_stale(), prompt_times=prompts
+                    lines,
+                    UPLOAD_WINDOW,
+                    stop_when=lambda: bool(hw.worker.urgent) or self.band_stale(),
+                    prompt_times=prompts,
                 )
             hw._note_line_rate(lines, prompts)
         except HardwareError:

@@ -20,10 +20,7 @@ from __future__ import annotations
 
 import inspect
 import math
-import queue
-import threading
 import time
-from collections import deque
 
 import numpy as np
 
@@ -44,6 +41,7 @@ from hal.mk2.queue_mirror import Program, QueuedGrip, QueueMirror
 from hal.mk2.upload import PointSettings
 from hal.mk2.upload import line as _line
 from hal.mk2.uploader import UPLOAD_WINDOW, ProgramUploader
+from hal.mk2.worker import ProgramWorker
 from hal.parts import TrajectoryQueue
 from mk2spec import protocol as wire
 from mk2spec.tagged import Tagged
@@ -105,22 +103,12 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         self.trajectory_queue = TrajectoryQueue(self)
         _check_settings(point_interval_s, max_point_interval_s, point_tolerance_deg, stream_lead_s)
         self._point_settings = PointSettings(point_interval_s, max_point_interval_s, math.radians(point_tolerance_deg))
-        self._jobs: queue.Queue = queue.Queue()
-        # The gripper's commands: sent before any queued job and between the chunks of an upload
-        # (a staged upload can keep the line busy for seconds; the tick times the gripper).
-        self._urgent: deque = deque()
-        self._worker: threading.Thread | None = None
+        self.worker = ProgramWorker(self)  # the link's jobs, urgent items and polls, in its thread
         self._program: Program | None = None
         self.banks = VectorBanks()
         self._pstate: wire.ProgramState | None = None
         self._pstate_t = 0.0
         self._job_error: str | None = None
-        # A recovery takes the link from the worker: no job starts meanwhile, and the one under way
-        # (for the controller that went away) is dropped before the set-up talks to the new one.
-        self._recovering = False
-        self._in_turn = False  # the worker runs a job, an urgent item, the stamps or the idle set-up
-        self._next_poll = 0.0
-        self._poll_sent_t: float | None = None  # a poll awaiting its answer
         self._alive_t = 0.0  # the last prompt (a command's reply)
         self._clock = ControllerClock()
         self._follower = ProgramFollower(self._mirror, self._clock)
@@ -151,7 +139,7 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         if isinstance(msg, wire.ProgramState):
             self.counts["states"] += 1
             self._pstate, self._pstate_t = msg, time.monotonic()
-            self._poll_sent_t = None
+            self.worker.poll_sent_t = None
             self._late_replies = 0  # the controller answers in order: whatever was owed came before this
             return
         if isinstance(msg, wire.Prompt) or (isinstance(msg, Tagged) and isinstance(msg.msg, wire.Prompt)):
@@ -163,98 +151,19 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         # wait out the reply timeout, a silence the controller's host watchdog (0.5 s on an MK2)
         # would count on top of the upload's own.
         if isinstance(msg, wire.Garbled) and msg.looks_like is wire.LineKind.PROGRAM_STATE:
-            self._poll_sent_t, self._late_replies = None, 0
+            self.worker.poll_sent_t, self._late_replies = None, 0
         elif isinstance(msg, wire.Prompt):
             if self._late_replies:
                 self._late_replies -= 1  # a reply to a command that timed out, come late
             else:
-                self._poll_sent_t = None
+                self.worker.poll_sent_t = None
 
-    # --- the worker: polls and jobs ------------------------------------------------------------
-    def _wake(self) -> None:
-        """The worker looks at its queues now (not at the next poll's time)."""
-        self._jobs.put(lambda: None)
-
-    def _wake_if(self, needed: bool) -> None:
-        if needed:
-            self._wake()
-
-    def _worker_loop(self) -> None:
-        self._realtime()  # late polls would trip the controller's host watchdog
-        while not self._stop.is_set():
-            try:
-                job = self._jobs.get(timeout=max(0.0, self._next_poll - time.monotonic()))
-            except queue.Empty:
-                job = None
-            self._in_turn = True
-            try:
-                if not self._recovering:  # else the job was for the controller that went away
-                    self._run_jobs(job)
-            finally:
-                self._in_turn = False
-            self._maybe_poll()
-
-    def _run_jobs(self, job) -> None:
-        """The worker's turn: the urgent items, the job, the stamps asked for, the idle set-up."""
-        self._run_urgent()
-        if job is not None:
-            try:
-                job()
-            except HardwareError as exc:
-                self._job_failed(exc)
-        self._run_urgent()
-        self._run_asks()
-        if self._idle and self._jobs.empty() and not self._urgent:
-            self.idle_setup.turn()
-
-    def _job_failed(self, exc: HardwareError) -> None:
-        """A job's failure: the next read raises it (the motion it was for faults), unless a
-        recovery took the link meanwhile (it was for the controller that went away)."""
-        if self._recovering:
-            self._report("program_dropped", level="info", error=str(exc))
-            return
-        self._job_error = str(exc)
-        self._report("program_failed", error=str(exc))
-
-    def _run_urgent(self) -> None:
-        while self._urgent and not self._recovering:
-            try:
-                self._urgent.popleft()()
-            except HardwareError as exc:
-                self._job_failed(exc)
+    def _before_command(self) -> None:
+        self.worker.fence_poll()  # a poll's answer in first: replies must pair up
 
     def _send(self, data: bytes) -> None:
         super()._send(data)
         self._last_line_s = time.monotonic()  # any line feeds the controller's host watchdog
-
-    def _maybe_poll(self) -> None:
-        now = time.monotonic()
-        if now < self._next_poll or self._urgent:
-            # (A run or a stop asked for goes first: a poll's answer, 49 bytes on the downlink,
-            # would hold its first command back ~80 ms at 9600 baud.)
-            return
-        if self.reports and now - self._pstate_t < 1.5 / self.poll_hz and now - self._last_line_s < 0.2:
-            # The controller reports on its own and heard the host lately (its host watchdog, and
-            # its reports, which stop after 0.5 s of silence): no poll. Any line counts (an upload's
-            # too: a keep-alive poll right after one held the next run's first line back).
-            self._next_poll = now + 1.0 / self.poll_hz
-            return
-        # The next poll's time moves on even while the link is down: left in the past, it made the
-        # worker's wait for jobs time out at once, a SCHED_FIFO thread spinning (on a CPU shared
-        # with the link's reader, which then never ran to reconnect).
-        self._next_poll = max(self._next_poll + 1.0 / self.poll_hz, now)
-        if self._port is None or self._link_error:
-            return
-        self._send_poll()
-
-    def _send_poll(self) -> None:
-        try:
-            with self._command_lock:  # never while a command awaits its reply
-                self._poll_sent_t = time.monotonic()
-                self._send(wire.Poll().encode())
-            self.counts["polls"] += 1
-        except HardwareError:
-            pass  # the read reports the lost link
 
     def _batch(self, lines: list[str], window: int = UPLOAD_WINDOW, timeout_s: float | None = None) -> None:
         """Commands that each answer Done., UPLOAD_WINDOW in flight (lockstep would idle the line
@@ -271,8 +180,8 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         stop went out between two lines, the rest does not (a MOVES among them must not run)."""
         rest, prompts, first = list(lines), [], True
         while rest:
-            self._run_urgent()
-            if self._recovering or (dropped is not None and dropped()):
+            self.worker.run_urgent()
+            if self.worker.recovering or (dropped is not None and dropped()):
                 return
             asks = list(self._mirror.asks)
             self._mirror.asks.clear()
@@ -282,7 +191,7 @@ class Mk2ProgramHardware(Mk2SerialHardware):
                     batch,
                     UPLOAD_WINDOW,
                     timeout_s,
-                    stop_when=lambda: bool(self._urgent) or bool(self._mirror.asks) or self._recovering,
+                    stop_when=lambda: bool(self.worker.urgent) or bool(self._mirror.asks) or self.worker.recovering,
                     prompt_times=prompts if first and not asks else None,
                     answered=answered,
                 )
@@ -319,21 +228,9 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         for k, reply in zip(asks, replies, strict=True):
             self._mirror.note_stamps(k, reply)
 
-    def _before_command(self) -> None:
-        if self._late_replies and self._poll_sent_t is None:
-            # A command timed out and its replies may yet come: they would pair with this one's
-            # lines. A poll's answer comes after them all; the exchange drains them once it is in.
-            self._send_poll()
-        sent = self._poll_sent_t
-        if sent is not None:
-            deadline = sent + self.frame_s + self.reply_timeout_s
-            while self._poll_sent_t is not None and time.monotonic() < deadline:
-                time.sleep(0.001)
-            self._poll_sent_t = None
-
     def expect_arrival_tolerance(self, arrival_tolerance_rad: float) -> None:
         super().expect_arrival_tolerance(arrival_tolerance_rad)
-        self._wake_if(self.idle_setup.expect(arrival_tolerance_rad))
+        self.worker.wake_if(self.idle_setup.expect(arrival_tolerance_rad))
 
     # --- the controller's queue ------------------------------------------------------------------
     def _send_qgrip(self, grip: QueuedGrip) -> None:
@@ -354,7 +251,7 @@ class Mk2ProgramHardware(Mk2SerialHardware):
             grip.aborted = True  # a queued close ended empty: the daemon drops it too
             self._report("queue_halted", level="info", refused="QGRIP")
         finally:
-            self._mirror.item_sent(grip, self._urgent, ok)
+            self._mirror.item_sent(grip, self.worker.urgent, ok)
 
     def taken_anyway(self, exc: HardwareError, item: int | None) -> bool:
         """A queued item's line got no answer (every copy's lost, `exc`): with ids, whether the
@@ -381,9 +278,9 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         self._mirror.after_tail(
             program,
             lambda: up.run(trajectory, arrival_tolerance_rad, program, requested, queued=True, stream=stream),
-            self._urgent,
+            self.worker.urgent,
         )
-        self._wake()
+        self.worker.wake()
 
     def _streams_next(self) -> bool:
         """Whether the motion asked for now starts streamed: the controller has nothing to run
@@ -422,15 +319,10 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         self._idle, self.idle_setup.prepared = False, False
         self._mirror.reset(ids=self.line_version == 2)  # a new controller's queue, numbered by us or by it
         self._abort_answered_s = 0.0  # a new controller: no stop of ours pending on it
-        while not self._jobs.empty():
-            self._jobs.get_nowait()
         self._pstate = None
         self._clock.reset()
         self._frame_velocity.reset()
-        if self._worker is None or not self._worker.is_alive():
-            self._worker = threading.Thread(target=self._worker_loop, name="mk2-program", daemon=True)
-            self._worker.start()
-        self._next_poll = time.monotonic()
+        self.worker.start()
         self._idle = True
         deadline = time.monotonic() + self.command_timeout_s
         while self._pstate is None and time.monotonic() < deadline:
@@ -461,7 +353,7 @@ class Mk2ProgramHardware(Mk2SerialHardware):
             return
         program = Program(bank=self._free_bank())
         self.banks.staged[key] = program
-        self._jobs.put(lambda: self._uploader.send_points(trajectory, program))
+        self.worker.jobs.put(lambda: self._uploader.send_points(trajectory, program))
 
     def _on_run_trajectory(self, trajectory, arrival_tolerance_rad: float, key: str | None = None) -> None:
         program = self.banks.take_staged(key)
@@ -472,10 +364,10 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         self._mirror.tail = program  # what is queued next goes out after its MOVES
         requested = time.monotonic()
         # Ahead of the staged uploads queued for the worker: between two of their chunks at worst.
-        self._urgent.append(
+        self.worker.urgent.append(
             lambda: self._uploader.run(trajectory, arrival_tolerance_rad, program, requested, stream=stream)
         )
-        self._wake()
+        self.worker.wake()
 
     def _gripper_command(self, close: bool, queued: bool = False) -> None:
         """OPEN / CLOSE go out from the worker, between polls and uploads (the tick never waits).
@@ -484,8 +376,8 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         if queued:
             grip = QueuedGrip(close)
             self._mirror.qgrips.append(grip)
-            self._mirror.after_tail(grip, lambda: self._send_qgrip(grip), self._urgent)
-            self._wake()
+            self._mirror.after_tail(grip, lambda: self._send_qgrip(grip), self.worker.urgent)
+            self.worker.wake()
             self.counts["gripper_commands"] += 1
             return
         verb = "CLOSE" if close else "OPEN"
@@ -496,8 +388,8 @@ class Mk2ProgramHardware(Mk2SerialHardware):
             if self.end_effector.moved_ns is None:  # the answer came back: it began at most this long ago
                 self.end_effector.moved_ns = time.monotonic_ns()
 
-        self._urgent.append(send)
-        self._wake()
+        self.worker.urgent.append(send)
+        self.worker.wake()
         self.counts["gripper_commands"] += 1
 
     def _gripper_code(self) -> int:
@@ -515,8 +407,8 @@ class Mk2ProgramHardware(Mk2SerialHardware):
     def _on_stop_trajectory(self) -> None:
         self._abort_programs()
         self._abort_answered_s = math.inf  # until its answer: no state shows the arm stopped
-        self._urgent.append(self._abort)  # ahead of any queued upload, between its chunks at worst
-        self._wake()
+        self.worker.urgent.append(self._abort)  # ahead of any queued upload, between its chunks at worst
+        self.worker.wake()
 
     def _on_error(self, reason: str) -> None:
         # The supervisor has already sent the stop (stop_trajectory) for a running motion; with the
@@ -527,27 +419,26 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         """The link and the controller set up again, the worker kept off the line meanwhile: what
         it had under way or queued was for the controller before the fault (maybe another one, on
         the same port, with none of its vectors) and is dropped, never sent to the new one."""
-        self._recovering = True
+        self.worker.recovering = True
         try:
             self._abort_programs()
             for program in (self._program, *self.banks.staged.values()):
                 if program is not None:
                     program.run_when_uploaded = None  # its run faulted with the link
-            self._urgent.clear()
+            self.worker.urgent.clear()
             deadline = time.monotonic() + self.command_timeout_s + self.reply_timeout_s + 1.0
-            while self._in_turn and time.monotonic() < deadline:  # its lines in flight answered, or timed out
+            while self.worker.in_turn and time.monotonic() < deadline:  # its lines in flight answered, or timed out
                 time.sleep(0.01)
-            if self._in_turn:
+            if self.worker.in_turn:
                 self._report("recover_failed", error="the link's worker is still busy with the last job")
                 return False
             return super()._on_recover()
         finally:
-            self._recovering = False
+            self.worker.recovering = False
 
     def _on_shutdown(self) -> None:
         self._stop.set()
-        if self._worker is not None:
-            self._worker.join(timeout=2)
+        self.worker.join(timeout_s=2)
         super()._on_shutdown()
 
     # --- reading -------------------------------------------------------------------------------
@@ -570,7 +461,7 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         frame = Frame(ps, t_recv, clock_s, self._mirror.full_index(ps.motion, program))
         if program is not None and t_recv > self._mirror.cleared_t and ps.started_ms != wire.NO_TIME:
             self._check_known(frame.full)
-            self._wake_if(self._mirror.watch(frame.full))  # the stamps of what the controller is past
+            self.worker.wake_if(self._mirror.watch(frame.full))  # the stamps of what the controller is past
         ref, progress = None, None
         if program is not None:
             followed = self._follower.follow(program, frame, self._abort_answered_s)

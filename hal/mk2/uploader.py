@@ -178,7 +178,7 @@ class ProgramUploader:
         for i in range(0, len(lines), chunk):
             if program.aborted:
                 return
-            hw._run_urgent()  # a run asked for meanwhile may have started the arm
+            hw.worker.run_urgent()  # a run asked for meanwhile may have started the arm
             beside = self.watched(program)
             timeout_s = hw.reply_timeout_s + line_s if beside else None
             if hw.reports and window > 1:
@@ -186,8 +186,8 @@ class ProgramUploader:
             else:
                 hw._batch(lines[i : i + chunk], window, timeout_s)
             if beside and not hw.reports:  # the arm stays watched: a poll between the chunks
-                hw._next_poll = min(hw._next_poll, time.monotonic())
-                hw._maybe_poll()
+                hw.worker.next_poll = min(hw.worker.next_poll, time.monotonic())
+                hw.worker.maybe_poll()
 
     def send_moves(self, program: Program, lines: list[str], queued: bool) -> bool:
         """The program's MOVES, one at a time (one sent again after a checksum refusal must not
@@ -232,7 +232,7 @@ class ProgramUploader:
             )
             return
         staged = program.points_ready
-        if program.error is not None and not program.aborted and not hw._recovering:
+        if program.error is not None and not program.aborted and not hw.worker.recovering:
             # Its upload beside the last motion failed (the line noise); the arm is at rest now
             # (queued: the upload goes again, whole, beside the motion before it).
             hw.counts["upload_retries"] += 1
@@ -253,12 +253,12 @@ class ProgramUploader:
             )
         # Stopped (or faulted, or the link recovered) during the upload: the arm must not start,
         # and an upload error of the motion dropped is no one's fault to raise.
-        if program.aborted or hw._recovering:
+        if program.aborted or hw.worker.recovering:
             program.live_after_s = time.monotonic()  # the next polls tell that it is at rest
-            hw._mirror.item_sent(program, hw._urgent, ok=not program.halted)
+            hw._mirror.item_sent(program, hw.worker.urgent, ok=not program.halted)
             return
         if program.error is not None:
-            hw._mirror.item_sent(program, hw._urgent, ok=False)
+            hw._mirror.item_sent(program, hw.worker.urgent, ok=False)
             raise HardwareError(program.error)
         # Only once every point is up: the controller runs them back to back (with `start`, each
         # went behind its own points, or streamed before its last ones).
@@ -266,12 +266,12 @@ class ProgramUploader:
         try:
             ok = start is not None or self.send_moves(program, program.moves, queued)
         except HardwareError:
-            hw._mirror.item_sent(program, hw._urgent, ok=False)
+            hw._mirror.item_sent(program, hw.worker.urgent, ok=False)
             raise
         if not ok:
-            hw._mirror.item_sent(program, hw._urgent, ok=False)
+            hw._mirror.item_sent(program, hw.worker.urgent, ok=False)
             return
-        hw._mirror.item_sent(program, hw._urgent)
+        hw._mirror.item_sent(program, hw.worker.urgent)
         waited = (started or program.live_after_s) - requested_s
         if not queued:
             hw.upload_s = waited  # what the motion waited for the line
