@@ -27,7 +27,7 @@ import time
 import numpy as np
 import serial
 
-from hal.mk2.program import UPLOAD_WINDOW
+from hal.mk2.uploader import UPLOAD_WINDOW
 from mk2spec import protocol as wire
 
 BAUDS = (9600, 115200, 1_000_000)

@@ -28,7 +28,7 @@ from hal.parts import SetpointSink, TrajectoryQueue
 # python-can) are only needed when it is used.
 BACKENDS = {
     "sim": "hal.sim:SimHardware",  # pickd runs it in a process of its own instead (hal.sim.fieldbus)
-    "mk2": "hal.mk2.program:open_mk2",  # hal.mk2.mode: "stream" or "program"
+    "mk2": "hal.mk2.backend:open_mk2",  # hal.mk2.mode: "stream" or "program"
     "canopen": "hal.canopen:CanopenHardware",  # CiA 402 drives and the gripper on a CAN bus
 }
 

@@ -17,11 +17,8 @@ EXCEPTIONS: dict[str, str] = {
     "hal/mk2/program.py": "program mode's HAL class: the trajectory_queue hooks (run, queue, stage, follow, drop, "
     "stop), the queued gripper steps, the recovery and the reading; its parts (worker.py, idle_setup.py, "
     "uploader.py, banks.py, queue_mirror.py, follow.py, clock.py, line_rate.py) are split out; what is left "
-    "shares the driver's link state by inheritance (Mk2SerialHardware), which goes with driver.py's split",
-    "hal/mk2/driver.py": "the link (port, reader, the input handed between reader and tick, the writes) and "
-    "stream mode in one class; the program driver inherits the link from it, and tests reach into the link's "
-    "state: to be a part both compose (issues #29/#30 change both); the exchanges are parts already "
-    "(ordered_exchange.py, tagged_exchange.py)",
+    "inherits the stream driver (Mk2SerialHardware: its link part, the handshake, the exchanges); composing "
+    "the two modes from the link instead of inheriting is still to be done",
     "daemon/runtime/foxglove_msgs.py::scene_update": "one Foxglove SceneUpdate message built field by field",
 }
 

@@ -14,8 +14,9 @@ import pytest
 import serial
 
 from hal import HardwareError, JointCommand
-from hal.mk2.driver import OUT_BACKLOG_MAX, Mk2SerialHardware
-from hal.mk2.program import open_mk2
+from hal.mk2.backend import open_mk2
+from hal.mk2.driver import Mk2SerialHardware
+from hal.mk2.serial_link import OUT_BACKLOG_MAX
 from mk2spec import protocol as wire
 from tests.support.processes import FirmwareProcess
 
@@ -26,7 +27,7 @@ PERIOD_S = 1 / 200
 
 def _reader_function(hal) -> str:
     """The function the reader thread's innermost Python frame is in."""
-    frame = sys._current_frames()[hal._reader.ident]
+    frame = sys._current_frames()[hal.link._reader.ident]
     names = []
     while frame is not None:
         names.append(frame.f_code.co_name)
@@ -81,7 +82,7 @@ def _wait(predicate, timeout_s: float = 2.0) -> bool:
 def test_while_streaming_the_tick_reads_and_the_reader_waits(streaming):
     hal = streaming
     q = hal.read(time.monotonic_ns()).position_rad.copy()
-    assert _wait(hal._tick_reads.is_set), "the reader never handed the port's input to the tick"
+    assert _wait(hal.link.tick_reads.is_set), "the reader never handed the port's input to the tick"
     before = hal.stats().get("states", 0)
     states = _ticks(hal, 100, q)
     # every setpoint answered, read by the tick itself (the reader is parked: no state on its own)
@@ -93,10 +94,10 @@ def test_while_streaming_the_tick_reads_and_the_reader_waits(streaming):
 
     # an error hands the input back: the reader runs again, and recovery's commands get their replies
     hal.on_error("test")
-    assert not hal._tick_reads.is_set()
+    assert not hal.link.tick_reads.is_set()
     assert _wait(lambda: "_park" not in _reader_function(hal))
     assert hal.recover()
-    assert _wait(hal._tick_reads.is_set)
+    assert _wait(hal.link.tick_reads.is_set)
     q = hal.read(time.monotonic_ns()).position_rad.copy()
     before = hal.stats()["states"]
     _ticks(hal, 40, q)
@@ -123,7 +124,7 @@ def test_a_tick_write_never_waits_for_a_port_nobody_reads(profile):
     master, slave = os.openpty()
     port = serial.Serial(os.ttyname(slave), 115200, timeout=0.02, write_timeout=0.5)
     hal = Mk2SerialHardware(profile, url=os.ttyname(slave), baud=115200, rate_hz=200)
-    hal._port = port
+    hal.link.port = port
     frame = wire.SetpointFrame(1, (0,) * wire.AXES).encode()
     worst_s, sent = 0.0, 0
     try:
@@ -131,19 +132,19 @@ def test_a_tick_write_never_waits_for_a_port_nobody_reads(profile):
             for _ in range(1_000_000):
                 t0 = time.perf_counter()
                 try:
-                    hal._send_from_tick(frame)
+                    hal.link.send_from_tick(frame)
                 finally:
                     worst_s = max(worst_s, time.perf_counter() - t0)
                 sent += 1
         assert sent * len(frame) > 1000  # the kernel's buffer took what it could first
-        assert len(hal._out_backlog) > OUT_BACKLOG_MAX
+        assert len(hal.link.out_backlog) > OUT_BACKLOG_MAX
         assert worst_s < 0.05  # never pyserial's 0.5 s write timeout
         # what is left goes first once the port drains: the next frame is not cut into it
         _drain(master)
-        hal._link_error = None
-        backlog = hal._out_backlog
-        hal._send_from_tick(frame)
-        assert hal._out_backlog == b""
+        hal.link.error = None
+        backlog = hal.link.out_backlog
+        hal.link.send_from_tick(frame)
+        assert hal.link.out_backlog == b""
         assert _drain(master).endswith(backlog + frame)
     finally:
         port.close()

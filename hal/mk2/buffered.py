@@ -52,17 +52,12 @@ class Mk2BufferedStream(Mk2SerialHardware):
         self._feed_rows.forget()  # the controller's ring starts empty
         self._records.clear()
 
-    def _feed(self, data: bytes) -> None:
-        splitter = self._splitter
-        for line in splitter.feed(data):
-            state = bs.parse_buffered_state(line) if self._streaming else None
-            if isinstance(state, bs.BufferedState):
-                self._fill_records = state.fill_records
-                state = wire.StateFrame(state.tick, state.counts, state.status, state.fault, state.gripper)
-            self._dispatch(state if state is not None else self._parse(line))
-        if splitter.overflows:
-            self.counts["garbled"] += splitter.overflows
-            splitter.overflows = 0
+    def _on_line(self, line: bytes) -> None:
+        state = bs.parse_buffered_state(line) if self._streaming else None
+        if isinstance(state, bs.BufferedState):
+            self._fill_records = state.fill_records
+            state = wire.StateFrame(state.tick, state.counts, state.status, state.fault, state.gripper)
+        self._dispatch(state if state is not None else self._parse(line))
 
     def _dispatch(self, msg) -> None:
         if isinstance(msg, wire.Nak) and self._streaming:

@@ -4,14 +4,9 @@ Set-up (program mode, ACL-style lines): NOECHO, VER (must name an MK2), STAT, CO
 homed, then STREAM <rate>. Every tick `write` sends one checksummed setpoint frame and `read`
 returns the newest state frame.
 
-Who reads the port: outside streaming (set-up, commands, recovery, reconnection) the reader thread
-owns the port's input: it splits lines, parses them (mk2spec.protocol never raises), counts every
-anomaly and hands command replies to the set-up code. Once streaming, the reader thread parks and
-hands the input to the tick: `read` takes whatever bytes have arrived (one non-blocking os.read,
-never a wait) and parses them itself. So while the arm streams, no other thread of the real-time
-process wants the interpreter lock: a state frame arriving mid-tick (the controller answers each
-setpoint within ~0.1 ms) no longer wakes a thread that takes the lock from the tick. Any end of
-streaming (an error, deactivate, recover, shutdown) hands the input back to the reader first.
+The line itself (the port, the reader thread, the input handed to the tick while streaming, the
+writes) is hal/mk2/serial_link.py; this driver parses each line it hands over (mk2spec.protocol
+never raises), counts every anomaly and hands command replies to the set-up code.
 
 Faults, each detected, counted (`stats()`), reported through `on_event` and, when fatal, as a
 HardwareError that makes the supervisor stop the motion: a controller fault or protective stop in
@@ -29,41 +24,18 @@ import threading
 import time
 
 import numpy as np
-import serial
 
 from hal.base import Hardware, HardwareError, JointCommand, JointState
-from hal.end_effector import EndEffector, GripperState
 from hal.link_events import LinkEvents
 from hal.mk2.errors import ControllerRefused
+from hal.mk2.gripper import Mk2Gripper
 from hal.mk2.ordered_exchange import exchange_ordered
+from hal.mk2.serial_link import SerialLink
 from hal.mk2.tagged_exchange import exchange_tagged
 from mk2spec import protocol as wire
 from mk2spec import tagged
 
-OUT_BACKLOG_MAX = 4 * wire.SETPOINT_BYTES  # bytes the tick may be behind the port before the link counts as lost
 RECOVER_ATTEMPTS = 3  # a recovery's set-up, tried again whole when a line of it went unanswered
-
-
-class Mk2Gripper(EndEffector):
-    """The MK2 controller's gripper output: a G frame in stream mode, OPEN / CLOSE in program
-    mode; its state (the `gg` field) comes in every state frame and poll answer."""
-
-    def __init__(self, hal: Mk2SerialHardware):
-        self._hal = hal
-
-    def open(self) -> None:
-        self._hal._gripper_command(False)
-
-    def close(self) -> None:
-        self._hal._gripper_command(True)
-
-    def queue(self, close: bool) -> None:
-        self._hal._gripper_command(close, queued=True)
-
-    def read(self) -> GripperState:
-        state = GripperState.from_code(self._hal._gripper_code())
-        self.fault_reason = "GRIPPER" if state == GripperState.FAULT else None
-        return state
 
 
 class Mk2SerialHardware(LinkEvents, Hardware):
@@ -100,7 +72,8 @@ class Mk2SerialHardware(LinkEvents, Hardware):
             reconnect_max_s,
         )
         self._init_link_events()
-        self._port: serial.SerialBase | None = None
+        # the port, its reader, the input handed to the tick, the writes
+        self.link = SerialLink(url, baud, reconnect_max_s, self.counts, self._report, self._realtime, self._on_line)
         self._lines: queue.Queue = queue.Queue()
         self._state: wire.StateFrame | None = None
         self._state_t = 0.0
@@ -114,16 +87,6 @@ class Mk2SerialHardware(LinkEvents, Hardware):
         # setpoints by sequence, with the sequence sent before, to pair with the states answering them
         self._sent: dict[int, tuple[np.ndarray, int | None]] = {}
         self._last_state_seq: int | None = None
-        self._link_error: str | None = None
-        self._stop = threading.Event()
-        self._reader: threading.Thread | None = None
-        self._splitter = wire.LineSplitter()  # the port's input, split into lines: the reader's or the tick's
-        self._input_lock = threading.Lock()  # taken only when the input changes hands, never by a steady tick
-        self._tick_reads_wanted = False
-        self._tick_reads = threading.Event()  # set: the reader has parked, the tick reads the port
-        self._reader_wake = threading.Event()
-        self._write_lock = threading.Lock()
-        self._out_backlog = b""  # bytes of a tick's frame the port's buffer did not take yet
         self._command_lock = threading.RLock()  # one command and its reply at a time
         self._late_replies = 0  # prompts still owed by commands that timed out (they may yet come)
         self.line_version = 1  # of the command lines: 2 (numbered, mk2spec.tagged) when the controller has it
@@ -141,112 +104,14 @@ class Mk2SerialHardware(LinkEvents, Hardware):
                 f"({limit_hz:.0f} Hz at most with {state_bytes}-byte state frames at 80% load)"
             )
 
-    # --- port and reader ------------------------------------------------------------------------
-    def _open(self) -> None:
-        try:
-            self._port = serial.serial_for_url(self.url, baudrate=self.baud, timeout=0.02, write_timeout=0.5)
-        except (serial.SerialException, OSError, ValueError) as exc:
-            raise HardwareError(f"mk2: cannot open {self.url}: {exc}") from None
-        self._link_error = None
-
-    def _read_loop(self) -> None:
-        self._realtime()
-        backoff = 0.25
-        while not self._stop.is_set():
-            if self._tick_reads_wanted:
-                self._park()
-                continue
-            port = self._port
-            try:
-                if port is None:
-                    raise serial.SerialException("port closed")
-                data = port.read(1)  # blocks up to the timeout for the first byte only
-                if data and port.in_waiting:
-                    data += port.read(port.in_waiting)
-            except (serial.SerialException, OSError, TypeError, AttributeError) as exc:
-                self._lose_link(exc)
-                self._close_port()
-                if self._stop.wait(backoff):
-                    return
-                backoff = min(2 * backoff, self.reconnect_max_s)
-                try:
-                    self._port = serial.serial_for_url(self.url, baudrate=self.baud, timeout=0.02, write_timeout=0.5)
-                    self.counts["reconnects"] += 1
-                    self._report("link_reopened", level="info", url=self.url)
-                    backoff = 0.25
-                except (serial.SerialException, OSError, ValueError):
-                    self._port = None
-                continue
-            self._feed(data)
-
-    def _lose_link(self, exc: Exception) -> None:
-        """The port failed under a read (the reader's or the tick's): the link is lost, counted and
-        reported once, until a reconnect or a recover clears it."""
-        if self._link_error is None:
-            self._link_error = f"link lost on {self.url}: {exc}"
-            self.counts["link_lost"] += 1
-            self._report("link_lost", url=self.url, error=str(exc))
-
-    def _feed(self, data: bytes) -> None:
-        splitter = self._splitter
-        for line in splitter.feed(data):
-            self._dispatch(self._parse(line))
-        if splitter.overflows:
-            self.counts["garbled"] += splitter.overflows
-            splitter.overflows = 0
+    def _on_line(self, line: bytes) -> None:
+        """A line from the port (the reader's or the tick's), parsed and handled."""
+        self._dispatch(self._parse(line))
 
     @staticmethod
     def _parse(line: bytes):
         """A controller line: a numbered reply (mk2spec.tagged) or anything else (mk2spec.protocol)."""
         return tagged.parse_tagged_reply(line) if line[:1] == b"#" else wire.parse_controller_line(line)
-
-    # --- the input changing hands (reader thread <-> tick) ------------------------------------
-    def _park(self) -> None:
-        """The reader thread: hand the input to the tick and sleep until it is handed back."""
-        with self._input_lock:
-            if not self._tick_reads_wanted:
-                return
-            self._tick_reads.set()
-        # Until handed back (_tick_reads cleared, even if the tick is wanted again since: then the
-        # read loop parks anew and sets it again).
-        while self._tick_reads.is_set() and not self._stop.is_set():
-            self._reader_wake.wait()  # no timeout: a periodic wake would take the lock from a tick
-            self._reader_wake.clear()
-
-    def _hand_input_to_tick(self) -> None:
-        """Streaming has begun: the reader parks at its next turn (within its 20 ms read timeout);
-        until then the tick keeps taking the states the reader parses."""
-        with self._input_lock:
-            self._tick_reads_wanted = True
-        self._reader_wake.set()
-
-    def _hand_input_to_reader(self) -> None:
-        """Streaming has ended (or is about to): the tick stops reading, the reader takes over."""
-        with self._input_lock:
-            self._tick_reads_wanted = False
-            self._tick_reads.clear()
-        self._reader_wake.set()
-
-    def _poll_input(self) -> None:
-        """The tick's read of the port: what has arrived, without waiting (os.read on the
-        non-blocking descriptor pyserial opened; ports without one, e.g. socket://, through
-        in_waiting). A failure is the link lost: the reader takes the port back to reconnect."""
-        port = self._port
-        try:
-            fd = getattr(port, "fd", None)
-            if fd is not None:
-                data = os.read(fd, 4096)
-            else:
-                waiting = port.in_waiting
-                data = port.read(waiting) if waiting else b""
-        except BlockingIOError:
-            return
-        except (serial.SerialException, OSError, TypeError, AttributeError) as exc:
-            self._lose_link(exc)
-            self._hand_input_to_reader()
-            return
-        if data:
-            self._feed(data)
 
     def _dispatch(self, msg) -> None:
         if isinstance(msg, wire.StateFrame):
@@ -272,55 +137,11 @@ class Mk2SerialHardware(LinkEvents, Hardware):
         else:
             self._lines.put(msg)
 
-    def _close_port(self) -> None:
-        port, self._port = self._port, None
-        self._out_backlog = b""  # never the rest of an old frame on a new link
-        if port is not None:
-            try:
-                port.close()
-            except (serial.SerialException, OSError):
-                pass
-
     def _send(self, data: bytes) -> None:
-        port = self._port
-        if port is None or self._link_error:
-            raise HardwareError(f"mk2: {self._link_error or 'port not open'}")
-        try:
-            with self._write_lock:
-                if self._out_backlog:  # what the tick's last write left, first
-                    data, self._out_backlog = self._out_backlog + data, b""
-                port.write(data)
-        except (serial.SerialException, OSError) as exc:
-            self._link_error = self._link_error or f"link lost on {self.url}: {exc}"
-            raise HardwareError(f"mk2: {self._link_error}") from None
+        self.link.send(data)
 
     def _send_from_tick(self, data: bytes) -> None:
-        """The tick's frames: one write on the non-blocking descriptor, never a wait. pyserial's
-        write would wait (up to its write timeout) for the port to drain; a tick must not. What
-        the kernel's buffer did not take goes first next time; more than OUT_BACKLOG_MAX bytes
-        behind is a controller that no longer reads: a lost link."""
-        port = self._port
-        fd = getattr(port, "fd", None)
-        if fd is None or self._link_error:
-            self._send(data)
-            return
-        with self._write_lock:
-            if self._out_backlog:
-                data, self._out_backlog = self._out_backlog + data, b""
-            try:
-                n = os.write(fd, data)
-            except BlockingIOError:
-                n = 0
-            except OSError as exc:
-                self._link_error = self._link_error or f"link lost on {self.url}: {exc}"
-                raise HardwareError(f"mk2: {self._link_error}") from None
-            if n < len(data):
-                self._out_backlog = data[n:]
-                self.counts["write_backlog"] += 1
-                if len(self._out_backlog) > OUT_BACKLOG_MAX:
-                    waiting = len(self._out_backlog)
-                    self._link_error = f"the controller takes no more bytes ({waiting} waiting to go out)"
-                    raise HardwareError(f"mk2: {self._link_error}")
+        self.link.send_from_tick(data)
 
     def command(self, text: str) -> list[str]:
         """Send one program-mode command; its reply lines up to the prompt (HardwareError on *** or timeout)."""
@@ -412,7 +233,7 @@ class Mk2SerialHardware(LinkEvents, Hardware):
         self._stamp0_ns, self._last_sent_seq = None, None
         self._state_t = time.monotonic()
         self._unanswered_since = None
-        self._hand_input_to_tick()
+        self.link.hand_input_to_tick()
 
     def _stream_command(self) -> str:
         """The command that starts the stream (the buffered stream's asks for its buffer)."""
@@ -423,10 +244,8 @@ class Mk2SerialHardware(LinkEvents, Hardware):
 
     # --- lifecycle hooks ------------------------------------------------------------------------
     def _on_configure(self) -> None:
-        self._open()
-        self._stop.clear()
-        self._reader = threading.Thread(target=self._read_loop, name="mk2-reader", daemon=True)
-        self._reader.start()
+        self.link.open()
+        self.link.start_reader()
         self._handshake()
 
     def _on_activate(self) -> None:
@@ -437,8 +256,8 @@ class Mk2SerialHardware(LinkEvents, Hardware):
         self._start_stream()
 
     def _on_deactivate(self) -> None:
-        self._hand_input_to_reader()
-        if self._streaming and not self._link_error:
+        self.link.hand_input_to_reader()
+        if self._streaming and not self.link.error:
             try:
                 self._send(wire.ExitStream().encode())
             except HardwareError:
@@ -475,10 +294,10 @@ class Mk2SerialHardware(LinkEvents, Hardware):
             self._unanswered_since = time.monotonic()
 
     def _on_read(self, now_ns: int) -> JointState:
-        if self._tick_reads.is_set():
-            self._poll_input()
-        if self._link_error:
-            raise HardwareError(f"mk2: {self._link_error}")
+        if self.link.tick_reads.is_set():
+            self.link.poll_input()
+        if self.link.error:
+            raise HardwareError(f"mk2: {self.link.error}")
         st, t = self._state, self._state_t
         # A timeout: the oldest setpoint sent since the newest state frame is too old.
         pending = self._unanswered_since
@@ -534,16 +353,13 @@ class Mk2SerialHardware(LinkEvents, Hardware):
     def _on_error(self, reason: str) -> None:
         # Stop streaming: the controller's own watchdog brings a moving arm to rest.
         self._streaming = False
-        self._hand_input_to_reader()
+        self.link.hand_input_to_reader()
 
     def _on_recover(self) -> bool:
-        self._hand_input_to_reader()  # the set-up's replies are the reader's to take
-        deadline = time.monotonic() + 10.0
-        while self._port is None and time.monotonic() < deadline:  # the reader reopens with back-off
-            time.sleep(0.05)
-        if self._port is None:
+        self.link.hand_input_to_reader()  # the set-up's replies are the reader's to take
+        if not self.link.wait_reopened(10.0):
             return False
-        self._link_error = None
+        self.link.error = None
         # The set-up goes on unnumbered lines until LINES 2, where a line lost on a noisy link is
         # a timeout: every step of it is harmless to repeat, so a failed one is tried again whole.
         for attempt in range(1, RECOVER_ATTEMPTS + 1):
@@ -559,16 +375,12 @@ class Mk2SerialHardware(LinkEvents, Hardware):
                 return True
             except HardwareError as exc:
                 self._report("recover_failed", error=str(exc), attempt=attempt)
-                if self._port is None or isinstance(exc, ControllerRefused):
+                if self.link.port is None or isinstance(exc, ControllerRefused):
                     return False  # the link gone again, or the controller said no
         return False
 
     def _on_shutdown(self) -> None:
-        self._stop.set()
-        self._hand_input_to_reader()
-        if self._reader is not None:
-            self._reader.join(timeout=2)
-        self._close_port()
+        self.link.stop()
 
     def stats(self) -> dict[str, int]:
         return {**self.counts, "line_version": self.line_version}

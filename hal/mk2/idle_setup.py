@@ -145,7 +145,7 @@ class IdleSetup:
         vector, so that the first streamed start plans with the line as it is."""
         hw = self._hw
         ps = hw._pstate
-        if hw._line_rate.measured or ps is None or hw._port is None or hw._link_error:
+        if hw._line_rate.measured or ps is None or hw.link.port is None or hw.link.error:
             return
         try:
             if hw.banks.points.get(SCRATCH_VECTOR, 0) < SAMPLE_LINES:

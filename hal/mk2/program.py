@@ -18,7 +18,6 @@ by itself (its host watchdog, firmware_sim.controller).
 
 from __future__ import annotations
 
-import inspect
 import math
 import time
 
@@ -31,9 +30,8 @@ from hal.base import (
     LifecycleError,
 )
 from hal.mk2.banks import VectorBanks
-from hal.mk2.buffered import Mk2BufferedStream
 from hal.mk2.clock import ControllerClock, FrameVelocity
-from hal.mk2.driver import ControllerRefused, Mk2SerialHardware
+from hal.mk2.driver import Mk2SerialHardware
 from hal.mk2.follow import Frame, ProgramFollower
 from hal.mk2.idle_setup import IdleSetup
 from hal.mk2.line_rate import LineRate
@@ -233,38 +231,6 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         self.worker.wake_if(self.idle_setup.expect(arrival_tolerance_rad))
 
     # --- the controller's queue ------------------------------------------------------------------
-    def _send_qgrip(self, grip: QueuedGrip) -> None:
-        ok = False
-        try:
-            if not grip.aborted:
-                item = self._mirror.grip_going(grip)
-                try:
-                    self.command(_line(wire.qgrip(grip.close, item)))
-                except HardwareError as exc:
-                    if not self.taken_anyway(exc, item):
-                        raise
-                self._mirror.grip_taken(grip)
-            ok = True
-        except HardwareError as exc:
-            if not (isinstance(exc, ControllerRefused) and exc.refusal is wire.Refusal.QUEUE_HALTED):
-                raise
-            grip.aborted = True  # a queued close ended empty: the daemon drops it too
-            self._report("queue_halted", level="info", refused="QGRIP")
-        finally:
-            self._mirror.item_sent(grip, self.worker.urgent, ok)
-
-    def taken_anyway(self, exc: HardwareError, item: int | None) -> bool:
-        """A queued item's line got no answer (every copy's lost, `exc`): with ids, whether the
-        controller took it all the same, from its MSTAT (the controller's report, never the
-        host's guess); False also without ids, or for a refusal."""
-        if item is None or isinstance(exc, ControllerRefused) or self._link_error:
-            return False
-        report = self._mirror.note_stamps(item, self.command(_line(wire.mstat(item))))
-        taken = report is not None and report.state != "U"
-        self.counts["answers_recovered" if taken else "lines_lost"] += 1
-        self._report("queue_item_checked", level="info", item=item, state=report and report.state, error=str(exc))
-        return taken
-
     def _on_queue_trajectory(self, trajectory, arrival_tolerance_rad: float, key: str | None) -> None:
         program = self.banks.staged.pop(key, None) if key is not None else None
         if program is None or program.aborted:
@@ -376,7 +342,7 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         if queued:
             grip = QueuedGrip(close)
             self._mirror.qgrips.append(grip)
-            self._mirror.after_tail(grip, lambda: self._send_qgrip(grip), self.worker.urgent)
+            self._mirror.after_tail(grip, lambda: self._uploader.send_qgrip(grip), self.worker.urgent)
             self.worker.wake()
             self.counts["gripper_commands"] += 1
             return
@@ -437,14 +403,14 @@ class Mk2ProgramHardware(Mk2SerialHardware):
             self.worker.recovering = False
 
     def _on_shutdown(self) -> None:
-        self._stop.set()
+        self.link.closing.set()
         self.worker.join(timeout_s=2)
         super()._on_shutdown()
 
     # --- reading -------------------------------------------------------------------------------
     def _on_read(self, now_ns: int) -> JointState:
-        if self._link_error:
-            raise HardwareError(f"mk2: {self._link_error}")
+        if self.link.error:
+            raise HardwareError(f"mk2: {self.link.error}")
         if self._job_error:
             raise HardwareError(f"mk2: {self._job_error}")
         ps, t_recv = self._pstate, self._pstate_t
@@ -498,27 +464,3 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         if self._line_rate.measured:
             out["line_factor"] = round(self.line_factor, 3)
         return out
-
-
-def open_mk2(profile, mode: str = "stream", **settings):
-    """The HAL backend "mk2": `hal.mk2.mode` picks stream or program mode; a setting that mode
-    does not know is an error that names it and the known ones."""
-    buffered = mode == "stream" and settings.get("buffer", True)
-    stream = (Mk2BufferedStream, Mk2SerialHardware) if buffered else (Mk2SerialHardware, Mk2BufferedStream)
-    classes = {"stream": stream, "program": (Mk2ProgramHardware, Mk2SerialHardware)}
-    if mode not in classes:
-        raise ValueError(f"hal.mk2.mode: {mode!r} is not 'stream' or 'program'")
-    if mode == "stream" and not buffered:
-        settings = {k: v for k, v in settings.items() if k not in ("buffer", "record_ticks")}
-    known = {
-        name
-        for cls in classes[mode]
-        for name, par in inspect.signature(cls.__init__).parameters.items()
-        if par.kind is par.POSITIONAL_OR_KEYWORD and name not in ("self", "profile", "mode")
-    }
-    unknown = sorted(set(settings) - known)
-    if unknown:
-        raise ValueError(
-            f"hal.mk2: unknown setting(s) {', '.join(unknown)} for mode {mode!r} (known: {', '.join(sorted(known))})"
-        )
-    return classes[mode][0](profile, mode=mode, **settings)

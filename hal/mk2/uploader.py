@@ -10,8 +10,9 @@ from typing import TYPE_CHECKING
 
 from hal.base import HardwareError
 from hal.mk2.errors import ControllerRefused
-from hal.mk2.queue_mirror import Program
+from hal.mk2.queue_mirror import Program, QueuedGrip
 from hal.mk2.upload import SegmentUpload, plan_upload
+from hal.mk2.upload import line as _line
 from mk2spec import protocol as wire
 from mk2spec.spline import stream_prefix
 
@@ -201,7 +202,7 @@ class ProgramUploader:
             except HardwareError as exc:
                 if self.halted(program, exc, queued):
                     return False
-                if not hw.taken_anyway(exc, first + i if hw._mirror.ids else None):
+                if not self.taken_anyway(exc, first + i if hw._mirror.ids else None):
                     raise
         hw._mirror.moves_taken(program, lines, sent_s)
         return True
@@ -276,6 +277,43 @@ class ProgramUploader:
         if not queued:
             hw.upload_s = waited  # what the motion waited for the line
         self._count_upload(program, staged, queued, waited)
+
+    def send_qgrip(self, grip: QueuedGrip) -> None:
+        """A queued gripper step (QGRIP) after what is queued on the controller; with ids, an
+        unanswered one is looked up (taken_anyway); refused behind a queued close that ended empty,
+        it is dropped."""
+        hw = self._hw
+        ok = False
+        try:
+            if not grip.aborted:
+                item = hw._mirror.grip_going(grip)
+                try:
+                    hw.command(_line(wire.qgrip(grip.close, item)))
+                except HardwareError as exc:
+                    if not self.taken_anyway(exc, item):
+                        raise
+                hw._mirror.grip_taken(grip)
+            ok = True
+        except HardwareError as exc:
+            if not (isinstance(exc, ControllerRefused) and exc.refusal is wire.Refusal.QUEUE_HALTED):
+                raise
+            grip.aborted = True  # a queued close ended empty: the daemon drops it too
+            hw._report("queue_halted", level="info", refused="QGRIP")
+        finally:
+            hw._mirror.item_sent(grip, hw.worker.urgent, ok)
+
+    def taken_anyway(self, exc: HardwareError, item: int | None) -> bool:
+        """A queued item's line got no answer (every copy's lost, `exc`): with ids, whether the
+        controller took it all the same, from its MSTAT (the controller's report, never the
+        host's guess); False also without ids, or for a refusal."""
+        hw = self._hw
+        if item is None or isinstance(exc, ControllerRefused) or hw.link.error:
+            return False
+        report = hw._mirror.note_stamps(item, hw.command(_line(wire.mstat(item))))
+        taken = report is not None and report.state != "U"
+        hw.counts["answers_recovered" if taken else "lines_lost"] += 1
+        hw._report("queue_item_checked", level="info", item=item, state=report and report.state, error=str(exc))
+        return taken
 
     def _count_upload(self, program: Program, staged: bool, queued: bool, waited: float) -> None:
         hw = self._hw

@@ -60,7 +60,7 @@ class ProgramWorker:
     def _loop(self) -> None:
         hw = self._hw
         hw._realtime()  # late polls would trip the controller's host watchdog
-        while not hw._stop.is_set():
+        while not hw.link.closing.is_set():
             try:
                 job = self.jobs.get(timeout=max(0.0, self.next_poll - time.monotonic()))
             except queue.Empty:
@@ -122,7 +122,7 @@ class ProgramWorker:
         # jobs would time out at once, a SCHED_FIFO thread spinning (on a CPU shared with the
         # link's reader, which then never ran to reconnect).
         self.next_poll = max(self.next_poll + 1.0 / hw.poll_hz, now)
-        if hw._port is None or hw._link_error:
+        if hw.link.port is None or hw.link.error:
             return
         self.send_poll()
 
