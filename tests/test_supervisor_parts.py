@@ -27,7 +27,7 @@ def test_the_store_forgets_the_oldest_beyond_its_limit_and_names_the_ids_it_has(
     store, plan = PlanStore(), _plan([0, 0, 0, 0, 0], [10, 0, 0, 0, 0])
     table = build_table(plan.trajectory, 0.004)
     ids = [store.add(plan, ("s", 1), "", table).plan_id for _ in range(PlanStore.LIMIT + 2)]
-    assert ids[:3] == ["p1", "p2", "p3"] and list(store) == ids[2:]
+    assert ids[:3] == ["p1", "p2", "p3"] and store.newest(PlanStore.LIMIT) == ids[2:]
     assert store.get("p52").label == "p52" and store.newest(2) == ["p51", "p52"]
     with pytest.raises(RequestError, match=r"plan 'p1' does not exist \(known: p3, p4, .*p52\)") as e:
         store.get("p1")

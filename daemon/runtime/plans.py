@@ -6,7 +6,6 @@ from __future__ import annotations
 import math
 import threading
 from collections import OrderedDict
-from collections.abc import Iterator
 
 import numpy as np
 
@@ -57,10 +56,6 @@ class PlanStore:
         """The ids of the n newest plans, oldest first."""
         with self._lock:
             return list(self._plans)[-n:]
-
-    def __iter__(self) -> Iterator[str]:
-        with self._lock:
-            return iter(list(self._plans))
 
 
 def check_start(

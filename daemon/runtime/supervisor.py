@@ -304,7 +304,7 @@ class Supervisor(RtFollower):
                     + (f" ({self.fault_reason}); reset first" if self.state == State.FAULT else ""),
                 )
             here = self.hold_rad if behind is None else behind.plan.plan.waypoints_rad[-1]
-            check_start(stored, (self.scene.name, self.scene_version), here, self.settings.start_tolerance_deg)
+            check_start(stored, self.scene_key, here, self.settings.start_tolerance_deg)
             run_id = self._next_run
             self._next_run += 1
             recorder = open_record(

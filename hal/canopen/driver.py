@@ -188,7 +188,7 @@ class CanopenHardware(LinkEvents, Hardware):
         """The whole set-up (module docstring): every node, then the state machines, then hold."""
         self._keeper.stop()
         self._diagnosis.clear()
-        nodes = [*self.axes, *([self.gripper_node] if self.gripper_node else [])]
+        nodes = self._nodes()
         self._setup.await_heartbeats(nodes)
         try:
             self.ip_mode, why = self._setup.choose_mode(self.axes)
