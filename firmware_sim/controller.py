@@ -299,6 +299,8 @@ class Mk2Controller:
         msg = wire.parse_host_line(line)
         if self.mode == "stream":
             self._stream_line(msg, now_s)
+        elif isinstance(msg, wire.Garbled) and msg.bad_checksum:
+            self._command(msg, line, now_s)  # garbled on the way in: BAD CHECKSUM, whatever it was meant to be
         elif self.line_version == 2 and not isinstance(msg, wire.Poll) and getattr(msg, "verb", None) != "LINES":
             # (LINES goes untagged too: a host that (re)connects chooses the version first)
             self.counters.untagged_refused += 1  # the host's numbering is on: this line is none of it

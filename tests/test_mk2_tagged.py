@@ -57,6 +57,17 @@ def test_an_untagged_command_is_refused_once_the_numbering_is_on_and_never_execu
     assert line.ctl.counters.untagged_refused == 1
 
 
+def test_a_garbled_untagged_line_is_refused_for_its_checksum_not_its_number():
+    """The checksum is read first: a host's `LINES 1` garbled on the way is line noise (sent again),
+    not a line without its number (which a restarted host takes for a controller without LINES)."""
+    line = SimulatedLine()
+    good = wire.with_checksum("LINES 1")
+    line.ctl.receive(good[:1] + bytes([good[1] ^ 0x01]) + good[2:], line.t)
+    assert b"*** BAD CHECKSUM" in line.ctl.take_output(line.t) and line.ctl.line_version == 2
+    line.ctl.receive(good, line.t)
+    assert b"Done." in line.ctl.take_output(line.t) and line.ctl.line_version == 1
+
+
 def test_a_lost_prompt_sends_the_line_again_and_the_controller_answers_from_its_log_not_twice():
     """QGRIP queues an item each time it runs: a line applied twice would queue two."""
     line = SimulatedLine(_fate_of(b"#00 .", lambda b: []))  # its answer (Done. and prompt in one line): lost

@@ -170,11 +170,13 @@ class RtFollower:
             self.queued_runs.remove(run)
         else:
             self.run = None
-        self.last_result = result
-        self.results.append(result)
-        self._run_ended.notify_all()
         if self.state in (State.MOVING, State.STOPPING) and self.run is None and not self.queued_runs:
             self._set_state(State.IDLE)
+        # the result is published last: whoever sees it (a waiter, a reader without the lock) sees
+        # the state it left behind, never MOVING with no run
+        self.results.append(result)
+        self.last_result = result
+        self._run_ended.notify_all()
         if run.recorder is not None:
             t = close_in_background(run.recorder, self.on_record_closed)
             self._closing = [c for c in self._closing if c.is_alive()] + [t]

@@ -36,6 +36,7 @@ from mk2spec import protocol as wire
 from mk2spec import tagged
 
 RECOVER_ATTEMPTS = 3  # a recovery's set-up, tried again whole when a line of it went unanswered
+SETUP_ATTEMPTS = 3  # the handshake, tried again whole when a line of it was lost or garbled
 
 
 class Mk2SerialHardware(LinkEvents, Hardware):
@@ -188,6 +189,19 @@ class Mk2SerialHardware(LinkEvents, Hardware):
         self._line_number = (self._line_number + 1) & 0xFF
         return self._line_number
 
+    def _set_up(self) -> None:
+        """The handshake, tried again whole (each step is harmless to repeat) when noise cost a line
+        of it: a timeout, or a refusal (a numbered controller that misread `LINES 1` refuses NOECHO)."""
+        for attempt in range(1, SETUP_ATTEMPTS + 1):
+            try:
+                self._handshake()
+                return
+            except HardwareError as exc:
+                if self.link.port is None or attempt == SETUP_ATTEMPTS:
+                    raise
+                self.counts["setup_retries"] += 1
+                self._report("setup_retried", error=str(exc), attempt=attempt)
+
     def _handshake(self) -> None:
         self._send(b"\r")  # wake the line; its prompt is drained by the next command
         time.sleep(0.05)
@@ -246,7 +260,7 @@ class Mk2SerialHardware(LinkEvents, Hardware):
     def _on_configure(self) -> None:
         self.link.open()
         self.link.start_reader()
-        self._handshake()
+        self._set_up()
 
     def _on_activate(self) -> None:
         self._start()
@@ -369,7 +383,7 @@ class Mk2SerialHardware(LinkEvents, Hardware):
                     time.sleep(0.05)
                 except HardwareError:
                     pass
-                self._handshake()
+                self._set_up()
                 self.command("RESET")
                 self._start()
                 return True
