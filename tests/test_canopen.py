@@ -6,6 +6,7 @@ for (`mode = "csp"`). Interpolated position mode: tests/test_canopen_ip.py."""
 from __future__ import annotations
 
 import math
+import os
 import re
 import struct
 import time
@@ -17,7 +18,8 @@ import pytest
 
 from firmware_sim.canopen.drives import SimulatedCanopenArm
 from firmware_sim.canopen.faults import CanFault
-from firmware_sim.canopen.slcan import SlcanBridge, decode_frame, encode_frame
+from firmware_sim.canopen.slcan import HOST_BACKLOG_FRAMES, SlcanBridge, decode_frame, encode_frame
+from firmware_sim.serve import open_raw_pty
 from hal import GripperState, HardwareError, JointCommand, open_hardware
 from hal.canopen.settings import CanopenSettings
 from mk2spec import canopen as co
@@ -369,6 +371,43 @@ def test_bus_load_is_the_worst_case_bits_of_a_cycle():
     # 6 RPDOs of 6 bytes (115 bits), 5 axis TPDOs of 7 (125 bits), the gripper's of 6, a 1-byte SYNC (65 bits)
     assert co.frame_bits(6) == 115 and co.frame_bits(7) == 125 and co.frame_bits(1) == 65 and co.frame_bits(8) == 135
     assert s.bus_load() == pytest.approx((7 * 115 + 5 * 125 + 65) * 250 / 500_000)
+
+
+def test_the_simulated_adapter_sends_a_host_that_stops_reading_whole_frames_and_drops_whole_ones():
+    """A real pty nobody reads fills; what it does not take waits in the adapter (a write it takes
+    part of never cuts a frame), and past the adapter's buffer frames are dropped whole, counted."""
+    master, slave, _ = open_raw_pty()
+    try:
+        os.set_blocking(master, False)
+        bridge = SlcanBridge(can.Bus(interface="virtual", channel=f"test-{uuid.uuid4().hex[:8]}"))
+        frames = [
+            encode_frame(can.Message(arbitration_id=0x181, data=struct.pack("<HiH", 0x27, i, 7), is_extended_id=False))
+            for i in range(3000)  # ~66 KB: past any pty's buffer and the adapter's
+        ]
+        for f in frames:
+            bridge._write(master, f)
+        dropped = bridge.counters["host_dropped"]
+        assert dropped > 0 and len(bridge._to_host) == HOST_BACKLOG_FRAMES
+        got = bytearray()
+        os.set_blocking(slave, False)
+        while True:
+            try:
+                chunk = os.read(slave, 65536)
+            except BlockingIOError:
+                chunk = b""
+            if not chunk and not bridge._to_host:
+                break
+            got += chunk
+            bridge._write(master)  # the pty has room again: what waited goes out
+        lines = bytes(got).split(b"\r")[:-1]
+        decoded = [decode_frame(line.decode()) for line in lines]
+        assert all(m is not None for m in decoded)  # no frame cut or joined
+        positions = [struct.unpack("<HiH", bytes(m.data))[1] for m in decoded]
+        assert positions == sorted(positions) and len(positions) + dropped == len(frames)
+        assert positions[: HOST_BACKLOG_FRAMES // 2] == list(range(HOST_BACKLOG_FRAMES // 2))  # the oldest first
+    finally:
+        os.close(master)
+        os.close(slave)
 
 
 def test_slcan_frames_and_commands_round_trip():

@@ -72,7 +72,7 @@ def test_the_pick_cycle_over_slcan_with_the_gripper_node_and_cpu_hogs(tmp_path):
     """Every default fruit picked through the CANopen gripper (node 6), two CPU hogs beside it."""
     with cpu_hogs(2, seconds=300), _pickd_on_can(tmp_path) as (fw, d):
         r = d.pickctl("pick", "--all", "--json", timeout=240)
-        assert r.returncode == 0, r.stderr + d.log_path.read_text()[-3000:]
+        assert r.returncode == 0, r.stderr + d.log_path.read_text()[-3000:] + fw.stderr_text()[-2000:]
         cycle = json.loads(r.stdout)
     assert cycle["state"] == "done" and cycle["picked"] == 3, cycle
     assert check_cycle_time(cycle) is None, (check_cycle_time(cycle), cycle)

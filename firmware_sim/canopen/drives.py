@@ -39,6 +39,7 @@ import numpy as np
 
 from firmware_sim.canopen.faults import CanFault
 from firmware_sim.canopen.nodes import AxisDrive, GripperDrive, _Drive
+from firmware_sim.punctuality import StallWatch
 from firmware_sim.record_ring import RecordRing
 from firmware_sim.stream import SlotSchedule, StreamInterpolator
 from mk2spec import canopen as co
@@ -113,6 +114,7 @@ class SimulatedCanopenArm:
         self.sample_counter = 0
         self.sample_lag_s = 0.0  # while a SYNC's TPDOs go out: how long after its slot it is read
         self._last_sync_s: float | None = None
+        self._sync_watch = StallWatch("SYNCs read", 0.03)
         self._last_targets: list[int] | None = None
         self.network = _SimNetwork(bus, self)
         for d in self.drives:
@@ -164,6 +166,7 @@ class SimulatedCanopenArm:
             t = now - self._t0
             self.model.advance_to(t)
             self.counters["syncs"] += 1
+            self._sync_watch.beat()
             self._last_sync_s = now
             gap = 1
             counter = data[0] if data else None
@@ -361,7 +364,9 @@ class SimulatedCanopenArm:
             self.gripper.fault(co.EMCY_GRIPPER)
 
     def _run_physics(self) -> None:
+        watch = StallWatch("canopen physics", 0.02)
         while not self._stop.wait(PHYSICS_PERIOD_S):
+            watch.beat()
             with self.lock:
                 now = self.clock()
                 self.model.advance_to(now - self._t0)

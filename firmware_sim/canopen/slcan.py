@@ -23,9 +23,11 @@ import select
 import sys
 import threading
 import time
+from collections import deque
 
 import can
 
+from firmware_sim.punctuality import StallWatch
 from firmware_sim.serve import open_raw_pty
 from mk2spec.canopen import frame_bits
 
@@ -41,6 +43,7 @@ BITRATE_CODES = {
     "S8": 1_000_000,
 }
 OK, ERROR = b"\r", b"\a"
+HOST_BACKLOG_FRAMES = 256  # the adapter's buffer toward a host that is not reading (~5.6 KB)
 
 
 def encode_frame(msg: can.Message) -> bytes:
@@ -84,6 +87,7 @@ class SlcanBridge:
         self._n = itertools.count()
         self._lock = threading.Lock()
         self._wake_r, self._wake_w = os.pipe()
+        self._to_host: deque[bytes] = deque()  # bytes for the host the pty has not taken yet
         self._stop = threading.Event()
 
     # --- the wire -------------------------------------------------------------------------------
@@ -124,12 +128,14 @@ class SlcanBridge:
             return (b"Z" if c in "TR" else b"z") + OK
         if c == "O":
             self.open = True
+            self._to_host.clear()  # frames from before the channel was opened are no host's
             return OK
         if c == "L":
             self.open = True  # listen-only: accepted as open
             return OK
         if c == "C":
             self.open = False
+            self._to_host.clear()
             return OK
         if line in BITRATE_CODES:
             if self.open:
@@ -165,10 +171,15 @@ class SlcanBridge:
         print(f"SLCAN {name}", file=out, flush=True)
         threading.Thread(target=self._from_bus, name="slcan-from-bus", daemon=True).start()
         pending = b""
+        watch = StallWatch("slcan bridge loop", 0.06)  # it waits 50 ms at most for work
         while not self._stop.is_set():
+            watch.beat()
             if exit_when is not None and exit_when():
                 os._exit(3)
-            r, _, _ = select.select([master, self._wake_r], [], [], min(self._next_due_s(), 0.05))
+            waiting = [master] if self._to_host else []
+            r, w, _ = select.select([master, self._wake_r], waiting, [], min(self._next_due_s(), 0.05))
+            if w:
+                self._write(master)
             if self._wake_r in r:
                 os.read(self._wake_r, 4096)
             if master in r:
@@ -195,11 +206,28 @@ class SlcanBridge:
                     self._write(master, encode_frame(payload))
                     self.counters["to_host"] += 1
 
-    def _write(self, fd: int, data: bytes) -> None:
-        try:
-            os.write(fd, data)
-        except (BlockingIOError, OSError):
-            self.counters["host_dropped"] += 1  # the host is not reading: a real adapter drops too
+    def _write(self, fd: int, data: bytes | None = None) -> None:
+        """Whole frames and answers to the host, in order: what the pty does not take now waits
+        (a partial write never cuts a frame); past the adapter's own buffer (HOST_BACKLOG_FRAMES
+        frames) a new frame is dropped whole, as a real adapter's full receive FIFO drops it."""
+        if data is not None:
+            if len(self._to_host) >= HOST_BACKLOG_FRAMES:
+                self.counters["host_dropped"] += 1  # the host is not reading
+            else:
+                self._to_host.append(data)
+        while self._to_host:
+            head = self._to_host[0]
+            try:
+                n = os.write(fd, head)
+            except BlockingIOError:
+                return
+            except OSError:  # EIO: no host has the pty open; what waited is gone with it
+                self._to_host.clear()
+                return
+            if n < len(head):
+                self._to_host[0] = head[n:]
+                return
+            self._to_host.popleft()
 
     def stop(self) -> None:
         self._stop.set()

@@ -8,6 +8,7 @@ import os
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -94,15 +95,24 @@ class FirmwareProcess:
     on its first line (`PTY /dev/pts/N`, `SLCAN /dev/pts/N`)."""
 
     def __init__(self, transport: str, kind: str, *flags: str):
+        # Its stderr to a file, not a pipe nobody reads (a full pipe would block it mid-run): a
+        # test's failure message can quote it (stderr_text) before `stop` removes it.
+        self._err = tempfile.NamedTemporaryFile(prefix="firmware_sim-", suffix=".err", delete=False)
+        self.stderr_path = Path(self._err.name)
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "firmware_sim", transport, *flags],
             stdout=subprocess.PIPE,
-            stderr=subprocess.PIPE,
+            stderr=self._err,
             text=True,
         )
         printed, self.device = self.proc.stdout.readline().split()
-        assert printed == kind and self.device.startswith("/dev/")
+        assert printed == kind and self.device.startswith("/dev/"), self.stderr_path.read_text()
+
+    def stderr_text(self) -> str:
+        return self.stderr_path.read_text(errors="replace") if self.stderr_path.exists() else ""
 
     def stop(self) -> None:
         self.proc.kill()
         self.proc.wait()
+        self._err.close()
+        self.stderr_path.unlink(missing_ok=True)

@@ -229,7 +229,10 @@ class Campaign:
         killed: list[int] = []
         with hogs:
             if fault == "worker_kill":
-                workers = [p for p in children(self.d.proc.pid) if "multiprocessing" in _cmdline(p)]
+                # the worker (spawn_main), not multiprocessing's resource tracker beside it
+                workers = [p for p in children(self.d.proc.pid) if "spawn_main" in _cmdline(p)]
+                if not workers:
+                    self.violations.append("worker_kill: pickd has no planning worker to kill")
                 for p in workers:
                     os.kill(p, signal.SIGKILL)
             reply = self._start(target)
