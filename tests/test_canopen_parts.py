@@ -1,6 +1,7 @@
 """The CANopen master's parts on their own, without a bus: the SYNC ledger, the diagnosis of a
-stop, and the keeper of the cyclic exchange."""
+stop, the keeper of the cyclic exchange, and the SLCAN receive side on a real pty."""
 
+import os
 import threading
 import time
 from collections import Counter
@@ -8,10 +9,12 @@ from collections import Counter
 import numpy as np
 import pytest
 
+from firmware_sim.serve import open_raw_pty
 from hal.base import HardwareError
 from hal.canopen.diagnosis import STOP_CAUSE_SYNCS, Diagnosis
 from hal.canopen.keeper import CycleKeeper
 from hal.canopen.setup import NodeLink
+from hal.canopen.slcan import SlcanBus
 from hal.canopen.sync_ledger import SAMPLE_RING, SyncLedger
 from mk2spec import canopen as co
 
@@ -141,3 +144,21 @@ def test_a_keeper_started_again_leaves_one_running_and_a_stopped_one_sends_no_mo
         n = len(sent)
     time.sleep(0.05)
     assert not keeper.running and len(sent) == n
+
+
+def test_a_line_from_the_adapter_that_is_no_frame_is_dropped_and_told_and_the_frames_around_it_count():
+    """On a real pty, the test as the adapter: a frame cut short (python-can's parse raised
+    IndexError on it, which ended the receive thread) and two joined (ValueError) between good ones."""
+    master, slave, name = open_raw_pty()
+    garbled: list[str] = []
+    bus = SlcanBus(name, tty_baudrate=115200, bitrate=1_000_000, sleep_after_open=0, on_garbled=garbled.append)
+    try:
+        os.write(master, b"t1812270A\rt18\rt1812270t18227\rt1812270C\r")
+        got = [bus.recv(0.5) for _ in range(2)]
+        assert [bytes(m.data) for m in got] == [b"\x27\x0a", b"\x27\x0c"]
+        assert all(m.arbitration_id == 0x181 for m in got)
+        assert len(garbled) == 2 and "index out of range" in garbled[0] and "hex" in garbled[1], garbled
+    finally:
+        bus.shutdown()
+        os.close(master)
+        os.close(slave)

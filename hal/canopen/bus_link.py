@@ -42,10 +42,15 @@ class BusLink:
                     tty_baudrate=self.s.tty_baudrate,
                     bitrate=self.s.bitrate,
                     sleep_after_open=self.s.open_delay_s,
+                    on_garbled=self._garbled,
                 )
             return can.Bus(**kw)
         except (can.CanError, OSError, ValueError) as exc:
             raise HardwareError(f"canopen: cannot open {self.s.interface} {self.s.channel}: {exc}") from None
+
+    def _garbled(self, why: str) -> None:
+        self.counts["garbled_lines"] += 1
+        self._report("garbled", channel=self.s.channel, reason=why)
 
     def open_network(self) -> canopen.Network:
         """Open the bus and a network on it, for the nodes to be added before `start_receiving`."""
@@ -100,9 +105,10 @@ class BusLink:
                 if bus is None:
                     raise can.CanOperationError("bus closed")
                 msg = bus.recv(RECEIVE_WAIT_S)
-            except (can.CanError, OSError, ValueError, AttributeError, TypeError) as exc:
+            except Exception as exc:  # noqa: BLE001 - whatever the interface raises is a link loss that
+                # names it, never a receiver that silently stops (which the tick would call a silent bus)
                 if self.error is None:
-                    self.lost(str(exc))
+                    self.lost(str(exc) if isinstance(exc, (can.CanError, OSError)) else f"{type(exc).__name__}: {exc}")
                     self._report("link_lost", channel=self.s.channel, error=str(exc))
                 self._close()
                 if self._stop.wait(backoff):

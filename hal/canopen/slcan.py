@@ -6,7 +6,8 @@ its own serial write followed by a drain (tcdrain waits until the adapter has ta
 and the receive side reads the port one byte per system call. Here a cycle's frames go out in one
 write (`batch()`) that never waits: what the port cannot take now waits for the next write, and a
 backlog past `max_backlog_bytes` is an error (an adapter that takes nothing); the receive side
-takes whatever has arrived in one read and hands python-can one line at a time.
+takes whatever has arrived in one read and hands python-can one line at a time, and a line that is
+no frame is dropped and told rather than raised.
 """
 
 from __future__ import annotations
@@ -24,8 +25,9 @@ _LINE_END = re.compile(rb"[\r\a]")
 
 
 class SlcanBus(slcanBus):
-    def __init__(self, *args, max_backlog_bytes: int = 4096, **kwargs):
+    def __init__(self, *args, max_backlog_bytes: int = 4096, on_garbled=None, **kwargs):
         self._batch: bytearray | None = None
+        self.on_garbled = on_garbled  # callable(line): a line from the adapter that is no frame
         self._rx = bytearray()
         self._tx = bytearray()  # bytes the port did not take yet (sent first, before anything new)
         # The loop's cycles and set-up's SDOs (another thread) both write: one at a time, or the
@@ -55,6 +57,17 @@ class SlcanBus(slcanBus):
             waiting = len(self._tx)
         if waiting > self.max_backlog_bytes:
             raise CanOperationError(f"the adapter takes no frames: {waiting} bytes waiting to be written")
+
+    def _recv_internal(self, timeout):
+        """python-can's parse, but a line it cannot read (a frame cut or two joined on the USB-serial
+        line: it raised IndexError or ValueError, which killed or reset the receiver) is dropped
+        and told, like a CAN frame with a bad CRC: the frames around it still count."""
+        try:
+            return super()._recv_internal(timeout)
+        except (IndexError, ValueError) as exc:
+            if self.on_garbled is not None:
+                self.on_garbled(f"{exc}")
+            return None, False
 
     @contextlib.contextmanager
     def batch(self):
