@@ -11,7 +11,7 @@ import time
 from pathlib import Path
 
 from daemon.cli.client import Client, DaemonError, DaemonUnreachable
-from daemon.service.config import default_socket_path
+from daemon.service.paths import default_socket_path
 
 EXIT_MOTION_FAILED = 5
 

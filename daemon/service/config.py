@@ -58,31 +58,13 @@ from typing import Any
 
 from daemon.rt.cpus import real_time_cpu
 from daemon.rt.table import SPAN_S
+from daemon.service.paths import default_record_dir, default_socket_path, default_state_dir
 from mk2spec.errors import InputError
 from mk2spec.tomlfile import load_toml
 
 SPAN_MAX_S = 2.0  # the simulated drive's buffer (hal.sim.fieldbus.BUFFER_S)
 
 DEFAULT_PATH = Path("/etc/pickd/pickd.toml")
-
-
-def default_socket_path() -> Path:
-    env = os.environ.get("PICKD_SOCKET")
-    if env:
-        return Path(env)
-    runtime = os.environ.get("XDG_RUNTIME_DIR")
-    if runtime and os.path.isdir(runtime):
-        return Path(runtime) / "pickd.sock"
-    return Path(f"/tmp/pickd-{os.getuid()}.sock")
-
-
-def default_state_dir() -> Path:
-    state = os.environ.get("XDG_STATE_HOME") or os.path.expanduser("~/.local/state")
-    return Path(state) / "pickd"
-
-
-def default_record_dir() -> Path:
-    return default_state_dir() / "records"
 
 
 @dataclass(frozen=True)
