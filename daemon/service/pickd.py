@@ -17,6 +17,7 @@ arm's state is unknown until a permitted user sends `reset` with the arm at rest
 from __future__ import annotations
 
 import argparse
+import atexit
 import json
 import os
 import signal
@@ -388,18 +389,31 @@ class Daemon:
         if self.view is not None:
             self.supervisor.observer = None
             self.view.close()
+        # No request comes any more: the planning worker's process ends beside the rest (its
+        # interpreter's teardown is most of a stop's time otherwise).
+        took: dict[str, float] = {}
+        worker_done = threading.Thread(target=_timed, args=(self.worker.shutdown, took, "worker_s"), name="worker-stop")
+        worker_done.start()
+        t = time.monotonic()
         if self.rt is not None:
             rc = self.rt.shutdown()
             if rc not in (0, None):
                 self.log.error("rt_exit", returncode=rc)
         sup.join_records()
+        took["rt_and_records_s"] = time.monotonic() - t
         if self.sim is not None:
-            self.sim.close()
+            _timed(self.sim.close, took, "sim_s")
         self._sim_closed = True
-        self.worker.shutdown()
+        worker_done.join()
         self.marker.clear()
         self.notifier.close()
-        self.log.info("stopped")
+        self.log.info("stopped", **{k: round(v, 3) for k, v in took.items()})
+
+
+def _timed(fn, took: dict[str, float], name: str) -> None:
+    t = time.monotonic()
+    fn()
+    took[name] = time.monotonic() - t
 
 
 # Backends that take one message per tick: their rate is the loop's (what one tick sends).
@@ -467,7 +481,25 @@ def main(argv: list[str] | None = None) -> int:
             hup.clear()
             daemon.reload()
     daemon.shutdown()
+    _exit_without_teardown(0)
     return 0
+
+
+def _exit_without_teardown(rc: int) -> None:
+    """Everything is closed by here. The threads that are not daemons are waited for and the atexit
+    handlers run (multiprocessing's among them: they remove the planning pool's semaphores), as a
+    normal exit would; then the process ends without the interpreter's own teardown of its modules
+    (~0.45 s here, numba's and fcl's objects), which a restart by systemd would wait out."""
+    for t in threading.enumerate():
+        if t is not threading.current_thread() and not t.daemon:
+            t.join(5.0)
+    atexit._run_exitfuncs()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):
+            pass
+    os._exit(rc)
 
 
 if __name__ == "__main__":

@@ -317,7 +317,7 @@ class ControlServer(socketserver.ThreadingMixIn, socketserver.UnixStreamServer):
             self._clients -= 1
 
     def serve_in_thread(self) -> threading.Thread:
-        t = threading.Thread(target=self.serve_forever, kwargs={"poll_interval": 0.2}, name="control", daemon=True)
+        t = threading.Thread(target=self.serve_forever, kwargs={"poll_interval": 0.05}, name="control", daemon=True)
         t.start()
         return t
 
