@@ -1,12 +1,16 @@
 import dataclasses
 import math
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
 
 from daemon.core.timing import time_path
 from daemon.rt.executor import Executor, Phase, ProgramExecutor, SettleTimeout
+from daemon.rt.runs import band_arrival
+from daemon.rt.steps import RtRun
 from daemon.rt.table import build_table
+from hal import JointState
 
 
 @pytest.fixture
@@ -174,3 +178,49 @@ def test_stop_decelerates_along_the_line_within_bounds(traj, profile):
     # Braking took sd0 / A, as the line's own deceleration would.
     _, sd0, _ = seg.sample_s(np.array([t_stop]))
     assert (t - t_stop) == pytest.approx(sd0[0] / seg.path_acceleration_1_s2, abs=2 * dt)
+
+
+def _state(q, sampled_ns=None, earlier=()):
+    z = np.zeros(len(q))
+    return JointState(
+        0, 0.0, np.asarray(q, dtype=float), z, z.astype(int), True, False, (), None, None, sampled_ns, tuple(earlier)
+    )
+
+
+def test_an_arrival_seen_late_is_dated_by_the_samples_the_drive_took_meanwhile(profile):
+    """A tick that woke late (the host stalled while the drive ran its buffer) reads the states the
+    drive sampled meanwhile: the arrival is the earliest of them that, with every later one, is in
+    the band, not before the reference reached the goal; a hardware without sample times keeps
+    the tick's own time."""
+    wp = np.radians([[0, -90, 90, 90, 0], [-30, -60, 90, 90, 0]])
+    traj = time_path(wp, profile.velocity_max_rad_s, profile.acceleration_max_rad_s2, profile.settle_time_s)
+    ex = Executor(traj, period_s=0.004)
+    ex.start(1.0)
+    end_ns = int(ex.reference_end_s * 1e9)
+    assert ex.reference_end_s == pytest.approx(1.0 + traj.segments[0].duration_s)
+    late_ns = end_ns + 150_000_000  # the tick that sees the arm 150 ms after its reference ended
+    ex.step(late_ns * 1e-9, in_position=False)
+    assert ex.reference_at_goal
+    ctrl = SimpleNamespace(settings=SimpleNamespace(arrival_tolerance_deg=0.05))
+    goal = ex.goal_rad.tolist()
+    off = [g + math.radians(0.2) for g in goal]  # outside the 0.05 deg band
+    near = [g + math.radians(0.03) for g in goal]  # inside it
+    samples = [
+        (end_ns - 2_000_000, off),
+        (end_ns + 20_000_000, near),
+        (end_ns + 21_000_000, off),
+        (end_ns + 40_000_000, near),
+        (end_ns + 41_000_000, goal),
+    ]
+
+    def arrival(st):
+        run = RtRun(1, "p1", ex, np.zeros(5, dtype=int), 1_000_000_000)
+        band_arrival(ctrl, run, st, late_ns, end_ns)
+        return run.arrival_ns
+
+    # the last time the arm came into the band and stayed (the excursion at +21 ms does not count)
+    assert arrival(_state(goal, late_ns - 1_000_000, samples)) == end_ns + 40_000_000
+    # in the band from before the reference's end: the end, never earlier
+    assert arrival(_state(goal, late_ns - 1_000_000, [(end_ns - 5_000_000, goal)])) == end_ns
+    assert arrival(_state(goal)) == late_ns  # no sample times: the tick's
+    assert arrival(_state(off, late_ns - 1_000_000, samples)) is None  # not in the band now: not arrived

@@ -92,6 +92,12 @@ class Executor(_Execution):
         """The setpoints have reached the goal (the last line's profile is over)."""
         return self.segment == len(self.traj.segments) - 1 and self.phase in (Phase.SETTLE, Phase.DONE)
 
+    @property
+    def reference_end_s(self) -> float:
+        """When the current line's reference reaches its end (its profile's duration after its
+        start), on the tick's clock."""
+        return self.segment_start_s + self.traj.segments[self.segment].duration_s
+
     def _waiting(self, seg, ticks_to_start: int) -> Setpoint:
         """A tick before the line's start: its first row (at rest: a motion starts from rest), and
         as the rows ahead that row again up to the start, then the line's own rows, so the drive's

@@ -92,18 +92,37 @@ class StreamingRuns:
         return sp  # the setpoint written is the reference
 
     def arrival(self, run: RtRun, st: JointState, now_ns: int) -> None:
-        band_arrival(self._ctrl, run, st, now_ns)
+        band_arrival(self._ctrl, run, st, now_ns, int(run.executor.reference_end_s * 1e9))
 
 
-def band_arrival(ctrl: RtController, run: RtRun, st: JointState, now_ns: int) -> None:
+def band_arrival(
+    ctrl: RtController, run: RtRun, st: JointState, now_ns: int, reference_end_ns: int | None = None
+) -> None:
     """Arrived: the setpoints at the goal and the measured arm within the band. Not before the
     setpoints got there: the arm passing within the band while still decelerating (~19 ms early
-    at 0.05 deg) is not an arrival."""
+    at 0.05 deg) is not an arrival. The instant is the hardware's sample where it has one: the
+    earliest of the states sampled since the last read that, with every one after it, is within
+    the band, and not before the reference reached the goal (a tick that woke late, the host stalled
+    while the drive ran its buffer, still measures the arm's arrival, not its own)."""
     band_rad = math.radians(ctrl.settings.arrival_tolerance_deg)
-    arrived = run.executor.reference_at_goal and bool(
-        (np.abs(st.position_rad - run.executor.goal_rad) <= band_rad).all()
-    )
-    run.arrival_ns = (run.arrival_ns or now_ns) if arrived else None
+    goal = run.executor.goal_rad
+    arrived = run.executor.reference_at_goal and bool((np.abs(st.position_rad - goal) <= band_rad).all())
+    if not arrived:
+        run.arrival_ns = None
+    elif run.arrival_ns is None:
+        if st.sampled_ns is None or reference_end_ns is None:
+            run.arrival_ns = now_ns  # the tick's own time: the state is as fresh as the read
+        else:
+            run.arrival_ns = max(_first_in_band_ns(st, goal.tolist(), band_rad), reference_end_ns)
+
+
+def _first_in_band_ns(st: JointState, goal: list[float], band_rad: float) -> int:
+    first = st.sampled_ns
+    for sampled_ns, q in reversed(st.earlier):
+        if any(abs(a - b) > band_rad for a, b in zip(q, goal, strict=True)):
+            break
+        first = sampled_ns
+    return first
 
 
 class ProgramRuns:

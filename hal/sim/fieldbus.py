@@ -54,6 +54,7 @@ PIPE_BYTES = 1 << 20  # the unprivileged maximum (fs.pipe-max-size) by default
 # the 2 s a request waits (docs/reliability.md); a real drive's boot is the same
 # kind of wait, longer than any request's.
 BOOT_TIMEOUT_S = 20.0
+EARLIER_KEPT = 500  # the states sampled before the newest one a read hands on (0.5 s of them)
 
 
 class FieldbusGripper(EndEffector):
@@ -99,6 +100,7 @@ class SimFieldbusHardware(Hardware):
         self.control = socket.socket(fileno=os.dup(control_fd))  # its own: closed with the HAL
         self.reply_timeout_s, self.request_timeout_s = reply_timeout_s, request_timeout_s
         self._buf = bytearray()
+        self._earlier: list[tuple[int, tuple[float, ...]]] = []  # the states drained before the newest
         self._state: tuple | None = None
         self.counts = {"setpoints": 0, "states": 0, "timeouts": 0}
         self._feed = RowFeed()  # what the controller's buffer holds
@@ -158,11 +160,16 @@ class SimFieldbusHardware(Hardware):
                 break
         n = len(self._buf) // STATE.size
         if n:
+            dof = DOF
+            for i in range(n - 1):  # what the controller sampled while this process was away
+                s = STATE.unpack_from(self._buf, i * STATE.size)
+                self._earlier.append((s[0], s[2 : 2 + dof]))
             self._state = STATE.unpack_from(self._buf, (n - 1) * STATE.size)
             self.counts["states"] += n
             del self._buf[: n * STATE.size]
 
     def _on_read(self, now_ns: int) -> JointState:
+        self._earlier = []
         self._drain()
         s = self._state
         age_s = (time.monotonic_ns() - s[0]) * 1e-9
@@ -189,6 +196,8 @@ class SimFieldbusHardware(Hardware):
             bool(flags & ST_MOVING),
             unpack_faults(bits),
             ref,
+            sampled_ns=s[0],
+            earlier=tuple(self._earlier[-EARLIER_KEPT:]),
         )
 
     def _on_write(self, cmd: JointCommand) -> None:

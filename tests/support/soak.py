@@ -37,9 +37,11 @@ After each fault an operator's reset (`pickctl reset`, again until accepted). In
 - pickd's memory (RSS) and open file descriptors flat over its longest life;
 - every pick without a fault, or with one beside it (cpu_hog, hostile_api, worker_kill), measured
   within 3% of computed and ended within 2 encoder counts of its goal (the HAL's counts: under the
-  line noise, no corrupted point or setpoint was run). A pick over 3% whose record shows a tick
-  woken more than STALL_MS late is the machine's stall, not a fault of the controller: it is
-  counted and listed apart (`stalled`), with the lateness and the steal around it, not hidden.
+  line noise, no corrupted point or setpoint was run). In program mode, a pick over 3% whose
+  record shows a tick woken more than STALL_MS late is the machine's stall, not a fault of the
+  controller: it is counted and listed apart (`stalled`), with the lateness and the steal around
+  it, not hidden. The sim backend has no such exemption (its drive holds the span and stamps its
+  samples, so a stall changes neither the motion nor its measured time).
 """
 
 from __future__ import annotations
@@ -256,10 +258,12 @@ class Campaign:
                 self.picks["done"] += 1
                 err = result["measured_s"] / result["computed_s"] - 1
                 late_ms, why_late = worst
-                if abs(err) > 0.03 and late_ms >= STALL_MS:
-                    # The machine stood the loop (or the controller beside it) still mid-pick: the
-                    # setpoints stopped for that long and the drive extrapolated. Not the
-                    # controller's fault, and not hidden either: counted and reported apart.
+                if abs(err) > 0.03 and late_ms >= STALL_MS and self.mode != "sim":
+                    # The machine stood the loop (or the controller beside it) still mid-pick.
+                    # The simulated drive holds the span and stamps its samples: a stall there
+                    # changes neither the arm nor its measured time, so the sim has no exemption.
+                    # Program mode's polls at 9600 baud still see an arrival late: counted and
+                    # reported apart, not hidden.
                     self.stalled.append(f"pick {i} ({target}): measured {100 * err:+.1f}% of computed{why_late}")
                 else:
                     self.errors.append(err)
