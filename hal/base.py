@@ -75,8 +75,9 @@ class JointState:
     reference_rad: np.ndarray | None = None
     program: ProgramProgress | None = None  # program-mode backends only
     # When the hardware sampled this state, on the daemon's clock (None: not known, take stamp_ns),
-    # and the states it sampled since the previous read, oldest first, as (sampled_ns, positions):
-    # a tick that woke late still sees when the arm came into its band (daemon/rt/runs.py).
+    # and the states it sampled before it (a backend's recent ones, oldest first, as (sampled_ns,
+    # positions)): a tick that woke late still sees when the arm came into its band
+    # (daemon/rt/runs.py).
     sampled_ns: int | None = None
     earlier: tuple[tuple[int, tuple[float, ...]], ...] = ()
 

@@ -96,6 +96,26 @@ def test_a_stall_within_the_span_leaves_the_motion_done_on_its_computed_time(tmp
         assert 0 <= st["hal"]["link"]["buffer_fill_s"] <= 2 * 4 / 200 + 1e-9, st["hal"]["link"]
 
 
+@pytest.mark.parametrize("at_fraction", [0.4, 0.9])
+def test_a_stall_on_the_sim_backend_changes_neither_the_motion_nor_its_measured_time(tmp_path, at_fraction):
+    """The simulated drive holds the span and stamps its samples: a 150 ms stall mid-motion, or
+    over the arrival itself (0.9 of the motion: the tick that sees the arm arrive wakes ~0.1 s
+    after it did), leaves the measured time within 1% of computed (issue #29's acceptance; the
+    stall hid the arrival before, up to +19%)."""
+    d = DaemonProcess(tmp_path)
+    try:
+        with d.client() as c:
+            _wait(c, lambda s: s["state"] == "IDLE")
+            plan = c.call("execute", to_fruit="tomato-1")
+            st = _stall_at(d, c, plan, at_fraction * plan["motion_time_s"], 0.15)
+            result = st["last_result"]
+            assert st["state"] == "IDLE" and result["outcome"] == "done", (st.get("fault"), result)
+            assert settled(result["final_error_counts"]), result
+            assert abs(result["measured_s"] / result["computed_s"] - 1) <= 0.01, result
+    finally:
+        d.stop()
+
+
 def test_a_stall_past_the_dead_loop_limit_ends_in_fault_with_the_arm_at_rest_in_the_record(tmp_path):
     """The simulated controller's own process, pickd's real-time process SIGSTOPped 0.7 s from 0.2 s
     into a 0.7 s motion: a dead loop (FAULT), the controller brakes on its own when its buffer runs

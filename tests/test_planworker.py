@@ -66,7 +66,7 @@ def test_replaced_workers_leave_no_thread_behind():
         def parents() -> int:
             return sum(t.name == "planner-worker-parent" and t.is_alive() for t in threading.enumerate())
 
-        for k in range(4):
+        for k in range(2):  # a thread left per replacement shows as two after the second
             (pid,) = worker.worker_pids()
             os.kill(pid, signal.SIGKILL)
             for _ in range(3):

@@ -30,6 +30,7 @@ import socket
 import subprocess
 import sys
 import time
+from collections import deque
 
 import numpy as np
 
@@ -54,7 +55,7 @@ PIPE_BYTES = 1 << 20  # the unprivileged maximum (fs.pipe-max-size) by default
 # the 2 s a request waits (docs/reliability.md); a real drive's boot is the same
 # kind of wait, longer than any request's.
 BOOT_TIMEOUT_S = 20.0
-EARLIER_KEPT = 500  # the states sampled before the newest one a read hands on (0.5 s of them)
+EARLIER_KEPT = 500  # the states sampled before the newest a read hands on: 0.5 s of them at 1 kHz
 
 
 class FieldbusGripper(EndEffector):
@@ -100,7 +101,8 @@ class SimFieldbusHardware(Hardware):
         self.control = socket.socket(fileno=os.dup(control_fd))  # its own: closed with the HAL
         self.reply_timeout_s, self.request_timeout_s = reply_timeout_s, request_timeout_s
         self._buf = bytearray()
-        self._earlier: list[tuple[int, tuple[float, ...]]] = []  # the states drained before the newest
+        # the states sampled before the newest, the last EARLIER_KEPT of them
+        self._earlier: deque[tuple[int, tuple[float, ...]]] = deque(maxlen=EARLIER_KEPT)
         self._state: tuple | None = None
         self.counts = {"setpoints": 0, "states": 0, "timeouts": 0}
         self._feed = RowFeed()  # what the controller's buffer holds
@@ -160,16 +162,17 @@ class SimFieldbusHardware(Hardware):
                 break
         n = len(self._buf) // STATE.size
         if n:
-            dof = DOF
+            dof, earlier = DOF, self._earlier
+            if self._state is not None:
+                earlier.append((self._state[0], self._state[2 : 2 + dof]))
             for i in range(n - 1):  # what the controller sampled while this process was away
                 s = STATE.unpack_from(self._buf, i * STATE.size)
-                self._earlier.append((s[0], s[2 : 2 + dof]))
+                earlier.append((s[0], s[2 : 2 + dof]))
             self._state = STATE.unpack_from(self._buf, (n - 1) * STATE.size)
             self.counts["states"] += n
             del self._buf[: n * STATE.size]
 
     def _on_read(self, now_ns: int) -> JointState:
-        self._earlier = []
         self._drain()
         s = self._state
         age_s = (time.monotonic_ns() - s[0]) * 1e-9
@@ -197,7 +200,7 @@ class SimFieldbusHardware(Hardware):
             unpack_faults(bits),
             ref,
             sampled_ns=s[0],
-            earlier=tuple(self._earlier[-EARLIER_KEPT:]),
+            earlier=tuple(self._earlier),
         )
 
     def _on_write(self, cmd: JointCommand) -> None:
