@@ -10,6 +10,7 @@ import tempfile
 import time
 from pathlib import Path
 
+from daemon.cli.args import floats
 from daemon.cli.client import Client, DaemonError, DaemonUnreachable
 from daemon.service.paths import default_socket_path
 
@@ -20,16 +21,16 @@ def socket_path(args) -> Path:
     return Path(args.socket) if getattr(args, "socket", None) else default_socket_path()
 
 
-def target_fields(args, parse_floats) -> dict:
+def target_fields(args) -> dict:
     fields: dict = {"seed": args.seed, "motion": getattr(args, "motion", "smooth")}
     if args.to is not None:
-        fields["to_deg"] = parse_floats(args.to, None, "--to")
+        fields["to_deg"] = floats(args.to, None, "--to")
     elif args.to_fruit is not None:
         fields["to_fruit"] = args.to_fruit
     elif args.to_xyz is not None:
-        fields["to_xyz"] = parse_floats(args.to_xyz, 3, "--to-xyz")
+        fields["to_xyz"] = floats(args.to_xyz, 3, "--to-xyz")
     if getattr(args, "approach", None):
-        fields["approach"] = parse_floats(args.approach, 3, "--approach")
+        fields["approach"] = floats(args.approach, 3, "--approach")
     if getattr(args, "roll", 0.0):
         fields["roll_deg"] = args.roll
     return fields
@@ -97,7 +98,7 @@ def format_result(r: dict) -> str:
     return line
 
 
-def cmd_execute(args, parse_floats) -> int:
+def cmd_execute(args) -> int:
     with Client(socket_path(args)) as c:
         if args.plan_id:
             plan = c.call("execute", plan_id=args.plan_id)
@@ -105,7 +106,7 @@ def cmd_execute(args, parse_floats) -> int:
             if args.to is None and args.to_fruit is None and args.to_xyz is None:
                 print("pickctl execute: error: give a plan id or one of --to, --to-fruit, --to-xyz", file=sys.stderr)
                 return 2
-            plan = c.call("execute", **target_fields(args, parse_floats))
+            plan = c.call("execute", **target_fields(args))
         if not args.json:
             print(
                 f"executing {plan['plan_id']}: {len(plan['segments'])} segment(s), computed "

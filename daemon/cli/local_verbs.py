@@ -154,7 +154,7 @@ def _plan_in_daemon(args) -> int:
     from daemon.cli.client import Client
     from daemon.cli.daemon_verbs import socket_path, target_fields
 
-    fields = target_fields(args, _floats)
+    fields = target_fields(args)
     if args.start:
         fields["from_deg"] = _floats(args.start, None, "--from")
     with Client(socket_path(args)) as c:

@@ -25,7 +25,6 @@ import argparse
 import re
 import sys
 
-from daemon.cli.args import floats as _floats
 from mk2spec.errors import PickdError
 
 # Nothing heavy here: a verb that talks to pickd (status, execute, pick) loads the client alone;
@@ -200,7 +199,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "plan":
             return local.cmd_plan(args)
         if args.command == "execute":
-            return cli_daemon.cmd_execute(args, _floats)
+            return cli_daemon.cmd_execute(args)
         if args.command in ("status", "stop", "reset", "home"):
             return cli_daemon.cmd_simple(args)
         if args.command == "pick":

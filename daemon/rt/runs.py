@@ -101,7 +101,7 @@ def band_arrival(
     """Arrived: the setpoints at the goal and the measured arm within the band. Not before the
     setpoints got there: the arm passing within the band while still decelerating (~19 ms early
     at 0.05 deg) is not an arrival. The instant is the hardware's sample where it has one: the
-    earliest of the states sampled since the last read that, with every one after it, is within
+    earliest of its recent samples (JointState.earlier) that, with every one after it, is within
     the band, and not before the reference reached the goal (a tick that woke late, the host stalled
     while the drive ran its buffer, still measures the arm's arrival, not its own)."""
     band_rad = math.radians(ctrl.settings.arrival_tolerance_deg)
