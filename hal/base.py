@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import math
 from abc import ABC, abstractmethod
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -79,7 +80,7 @@ class JointState:
     # positions)): a tick that woke late still sees when the arm came into its band
     # (daemon/rt/runs.py).
     sampled_ns: int | None = None
-    earlier: tuple[tuple[int, tuple[float, ...]], ...] = ()
+    earlier: Sequence[tuple[int, Sequence[float]]] = ()
 
 
 @dataclass

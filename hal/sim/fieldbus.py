@@ -200,7 +200,7 @@ class SimFieldbusHardware(Hardware):
             unpack_faults(bits),
             ref,
             sampled_ns=s[0],
-            earlier=tuple(self._earlier),
+            earlier=self._earlier,  # not copied: read within the tick that read it (the next read appends)
         )
 
     def _on_write(self, cmd: JointCommand) -> None:
