@@ -262,8 +262,9 @@ class Campaign:
                     # The machine stood the loop (or the controller beside it) still mid-pick.
                     # The simulated drive holds the span and stamps its samples: a stall there
                     # changes neither the arm nor its measured time, so the sim has no exemption.
-                    # Program mode's polls at 9600 baud still see an arrival late: counted and
-                    # reported apart, not hidden.
+                    # Program mode keeps it (not examined there since: its arrival is the
+                    # controller's own stamp, but a stall can hold back what the host sends it):
+                    # counted and reported apart, not hidden.
                     self.stalled.append(f"pick {i} ({target}): measured {100 * err:+.1f}% of computed{why_late}")
                 else:
                     self.errors.append(err)
