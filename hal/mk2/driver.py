@@ -35,8 +35,7 @@ from hal.mk2.tagged_exchange import exchange_tagged
 from mk2spec import protocol as wire
 from mk2spec import tagged
 
-RECOVER_ATTEMPTS = 3  # a recovery's set-up, tried again whole when a line of it went unanswered
-SETUP_ATTEMPTS = 3  # the handshake, tried again whole when a line of it was lost or garbled
+SETUP_ATTEMPTS = 3  # the set-up (and a recovery's), tried again whole when a line of it was lost or garbled
 
 
 class Mk2SerialHardware(LinkEvents, Hardware):
@@ -189,12 +188,18 @@ class Mk2SerialHardware(LinkEvents, Hardware):
         self._line_number = (self._line_number + 1) & 0xFF
         return self._line_number
 
-    def _set_up(self) -> None:
-        """The handshake, tried again whole (each step is harmless to repeat) when noise cost a line
-        of it: a timeout, or a refusal (a numbered controller that misread `LINES 1` refuses NOECHO)."""
+    def _set_up(self, recovering: bool = False) -> None:
+        """The handshake (recovering: the stream left, then RESET and the mode's start), tried again
+        whole (each step is harmless to repeat) when noise cost a line of it: a timeout, or a refusal
+        (a numbered controller that misread `LINES 1` refuses NOECHO). A recovery's only loop."""
         for attempt in range(1, SETUP_ATTEMPTS + 1):
             try:
+                if recovering:
+                    self._leave_stream()
                 self._handshake()
+                if recovering:
+                    self.command("RESET")
+                    self._start()
                 return
             except HardwareError as exc:
                 if self.link.port is None or attempt == SETUP_ATTEMPTS:
@@ -374,24 +379,19 @@ class Mk2SerialHardware(LinkEvents, Hardware):
         if not self.link.wait_reopened(10.0):
             return False
         self.link.error = None
-        # The set-up goes on unnumbered lines until LINES 2, where a line lost on a noisy link is
-        # a timeout: every step of it is harmless to repeat, so a failed one is tried again whole.
-        for attempt in range(1, RECOVER_ATTEMPTS + 1):
-            try:
-                try:
-                    self._send(wire.ExitStream().encode())  # if the controller still streams
-                    time.sleep(0.05)
-                except HardwareError:
-                    pass
-                self._set_up()
-                self.command("RESET")
-                self._start()
-                return True
-            except HardwareError as exc:
-                self._report("recover_failed", error=str(exc), attempt=attempt)
-                if self.link.port is None or isinstance(exc, ControllerRefused):
-                    return False  # the link gone again, or the controller said no
-        return False
+        try:
+            self._set_up(recovering=True)
+        except HardwareError as exc:
+            self._report("recover_failed", error=str(exc))
+            return False  # the link gone again, or SETUP_ATTEMPTS set-ups failed
+        return True
+
+    def _leave_stream(self) -> None:  # a recovery's first line, if the controller still streams
+        try:
+            self._send(wire.ExitStream().encode())
+            time.sleep(0.05)
+        except HardwareError:
+            pass
 
     def _on_shutdown(self) -> None:
         self.link.stop()
