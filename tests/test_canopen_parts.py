@@ -122,6 +122,24 @@ def test_liveness_counts_from_the_hosts_stall_and_tells_a_silent_bus_from_one_lo
     assert d.counts["bus_silent"] == 1 and d.counts["heartbeats_lost"] == 1
 
 
+def test_a_bus_off_is_the_bus_even_when_the_first_axis_times_out_before_the_last_frame_is_old():
+    """The TPDOs of one SYNC arrive over a few ms (in bursts on a loaded host): at the instant the
+    first axis passes the reply timeout the others' last frames are younger, yet none answered a
+    later SYNC than it did. That is the bus, not node 1; a node silent alone is node 1."""
+    d = _diagnosis()
+    now, last_sync = 100.0, 40
+    axes = [_node(f"node {i} (joint {i})", 0, t=now - 0.101 + 0.003 * (i - 1), heartbeat_t=now) for i in range(1, 4)]
+    for i, ax in enumerate(axes):
+        ax.sync = last_sync - (i == 2)  # the last axis's TPDO of that SYNC was lost with the bus
+    with pytest.raises(HardwareError, match=r"bus silent: no frame from any node for 0.095 s"):
+        d.check_alive(now, axes, axes, since=0.0, reply_timeout_s=0.1, heartbeat_timeout_s=0.15)
+    for ax in axes[1:]:  # node 1 fell silent alone: the others answered 25 SYNCs after its last
+        ax.sync, ax.t = last_sync + 25, now - 0.002
+    with pytest.raises(HardwareError, match=r"no TPDO from node 1 \(joint 1\) for 0.101 s \(timeout 0.1 s\)"):
+        d.check_alive(now, axes, axes, since=0.0, reply_timeout_s=0.1, heartbeat_timeout_s=0.15)
+    assert d.counts["bus_silent"] == 1 and d.counts["timeouts"] == 1
+
+
 def test_a_keeper_started_again_leaves_one_running_and_a_stopped_one_sends_no_more():
     sent: list[int] = []
     lock = threading.Lock()

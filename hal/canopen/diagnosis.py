@@ -76,15 +76,21 @@ class Diagnosis:
     ) -> None:
         """A node's heartbeat older than the consumer time, or an axis's TPDOs older than the
         reply timeout, each counted from `since` at the earliest (the end of the host's last
-        stall); when no axis has answered for the reply time either, the bus itself is silent
-        (bus-off, the adapter gone), not one node."""
+        stall); when no axis has answered for the reply time either, or none answered a SYNC more
+        than one after the stale axis's last, the bus itself is silent (bus-off, the adapter
+        gone), not one node."""
         lost = [n for n in nodes if now - max(n.heartbeat_t, since) > heartbeat_timeout_s]
         stale = [ax for ax in axes if now - max(ax.t, since) > reply_timeout_s]
         if not (lost or stale):
             return
-        # Judged by the clock, not by the SYNC counter: every TPDO comes a transport's latency after
-        # its SYNC, and beside four hogs that lag passed 3 SYNCs (docs/reliability.md).
-        if now - max(max(ax.t, since) for ax in axes) > reply_timeout_s:
+        # Staleness is judged by the clock, not by the SYNC counter: every TPDO comes a transport's
+        # latency after its SYNC, and beside four hogs that lag passed 3 SYNCs (docs/reliability.md).
+        # One node or the bus, by the SYNCs answered: a node silent alone leaves the others
+        # answering the SYNCs after its last; a bus-off silences all within one SYNC, whose TPDOs
+        # came over a few ms (read in bursts on a loaded host), so the first axis past the timeout
+        # is not yet "every node silent" by the clock.
+        together = bool(stale) and max(ax.sync for ax in axes) - min(ax.sync for ax in stale) <= 1
+        if together or now - max(max(ax.t, since) for ax in axes) > reply_timeout_s:
             self.counts["bus_silent"] += 1
             raise HardwareError(
                 f"canopen: bus silent: no frame from any node for {now - max(ax.t for ax in axes):.3f} s "
