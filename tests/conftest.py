@@ -10,6 +10,12 @@ from daemon.core.scene import default_scene
 from mk2spec.robot import default_profile
 
 
+def pytest_collection_modifyitems(config, items):
+    """The long tests first (a stable sort: the rest in their order): xdist's work stealing then
+    leaves only short tests for the end, and the two workers finish within one short test."""
+    items.sort(key=lambda item: item.get_closest_marker("long") is None)
+
+
 @pytest.fixture(scope="session")
 def profile():
     return default_profile()

@@ -44,6 +44,7 @@ ERROR_CODES = {
 }
 
 
+@pytest.mark.long
 def test_ten_thousand_hostile_requests_get_well_formed_replies_and_pickd_keeps_serving(tmp_path):
     rng = random.Random(16)
     d = DaemonProcess(tmp_path)

@@ -68,6 +68,7 @@ def test_the_default_pick_over_slcan_takes_its_computed_time(tmp_path):
     assert link.get("emcy", 0) == 0 and link.get("timeouts", 0) == 0
 
 
+@pytest.mark.long
 def test_the_pick_cycle_over_slcan_with_the_gripper_node_and_cpu_hogs(tmp_path):
     """Every default fruit picked through the CANopen gripper (node 6), two CPU hogs beside it."""
     with cpu_hogs(2, seconds=300), _pickd_on_can(tmp_path) as (fw, d):
@@ -116,6 +117,7 @@ def test_a_can_fault_mid_move_ends_at_rest_in_fault_with_a_readable_record(tmp_p
         assert r.returncode == 0 and json.loads(r.stdout)["outcome"] == "done", r.stdout + r.stderr
 
 
+@pytest.mark.long
 def test_the_adapter_vanishing_mid_move_then_coming_back(tmp_path):
     """The simulated adapter's process exits mid-move (a USB plug pulled): FAULT, the bus is reopened
     with back-off on the same device name once it is back, motion only after the reset."""

@@ -230,6 +230,7 @@ def test_pickctl_reports_refusals_with_exit_codes(daemon):
     assert r.returncode == 1 and "no pickd is listening on" in r.stderr
 
 
+@pytest.mark.long
 def test_pick_all_end_to_end(daemon):
     """The pick cycle's acceptance in the sim backend: every fruit picked and released at the
     drop, measured within 3% of computed (or less by its stops: the drive's buffer lets the arm

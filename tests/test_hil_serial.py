@@ -454,6 +454,7 @@ def test_a_stop_during_the_upload_keeps_the_arm_where_it_is(tmp_path):
         assert np.allclose(st["position_deg"], [0, -90, 90, 90, 0], atol=0.01) and not st["hal"]["link"].get("uploads")
 
 
+@pytest.mark.long
 def test_pick_all_in_program_mode_over_the_pty(tmp_path):
     """The pick cycle at 9600 baud: motions uploaded (every one to come staged while one runs), the
     gripper's OPEN/CLOSE and its state in the polls; measured by the controller's stamps."""
@@ -477,6 +478,7 @@ def test_pick_all_in_program_mode_over_the_pty(tmp_path):
             assert closes and all(abs(t - 0.25) < 0.02 for t in closes), f["steps"]
 
 
+@pytest.mark.long
 @pytest.mark.parametrize(
     ("seed", "picked", "attempts"),
     [
@@ -512,6 +514,7 @@ def test_a_missed_grasp_halts_the_controllers_queue_and_the_cycle_goes_on(tmp_pa
         assert len(dropped) == 3 * sum(a > 1 for a in attempts), dropped
 
 
+@pytest.mark.long
 def test_the_chained_cycle_through_line_noise_both_ways_and_cpu_hogs(tmp_path):
     """The chained cycle on a noisy line (2% of the controller's frames garbled, 2% of the host's
     lines refused for their checksum: points, MOVES, QGRIP and MSTAT sent again) on a busy
@@ -533,6 +536,7 @@ def test_the_chained_cycle_through_line_noise_both_ways_and_cpu_hogs(tmp_path):
         assert link["checksum_retries"] > 0 and link["garbled"] > 0 and link["queued_uploads"] >= 12, link
 
 
+@pytest.mark.long
 @pytest.mark.parametrize("muted", ["QGRIP CLOSE", "ID 01"])
 def test_a_queued_item_whose_every_answer_is_lost_is_looked_up_by_its_id_and_the_cycle_goes_on(tmp_path, muted):
     """Numbered lines with queue ids: a fruit's queued close (QGRIP CLOSE), or its queued approach
@@ -557,6 +561,7 @@ def test_a_queued_item_whose_every_answer_is_lost_is_looked_up_by_its_id_and_the
     assert len(checked) == 1 and checked[0]["state"] in ("Q", "R", "D"), checked
 
 
+@pytest.mark.long
 def test_a_stop_mid_cycle_drops_what_was_queued_on_the_controller(tmp_path):
     """Chained: a stop while the first fruit's retreat runs (its to-drop, open and maybe the next
     fruit queued behind it on the controller) stops the arm on its path, and nothing queued runs

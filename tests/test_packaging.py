@@ -17,6 +17,7 @@ pytestmark = pytest.mark.packaging
 REPO = Path(__file__).resolve().parent.parent
 
 
+@pytest.mark.long
 def test_a_wheel_installs_and_plans_on_its_own(tmp_path):
     src = tmp_path / "src"  # a copy: setuptools writes build/ beside the sources it builds
     shutil.copytree(

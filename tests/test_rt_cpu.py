@@ -107,6 +107,7 @@ def test_cpu_none_leaves_the_placement_to_the_kernel(tmp_path):
         d.stop()
 
 
+@pytest.mark.long
 @pytest.mark.skipif(len(CPUS) < 2, reason="needs two CPUs")
 def test_a_pickd_started_and_stopped_beside_a_running_one_never_faults_it(tmp_path):
     """Two pickds (sim backend) on one machine: both real-time processes and both simulated

@@ -13,6 +13,7 @@ pytestmark = pytest.mark.soak
 
 # One round of faults per mode (fault_every 2: each kind once, a clean pick between); the rounds
 # after the first repeat the same kinds in another order, which bench.soak's campaign does.
+@pytest.mark.long
 @pytest.mark.parametrize("mode, picks", [("sim", 14), ("program", 16)])
 def test_a_short_soak_with_every_kind_of_fault(tmp_path, mode, picks):
     r = run(picks, mode, seed=7, fault_every=2, work=tmp_path / mode)
