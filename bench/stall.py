@@ -9,7 +9,8 @@ instant of it, then home. Printed per duration: how the runs ended (done, or the
 measured over computed, and how far the arm's measured joint states strayed from the unstalled
 run's at the same instant of the motion (hardware time from the motion's onset, interpolated):
 what a stall within the span must leave unchanged (0.05 deg), and where a stop beyond it ended
-relative to the path (the nearest sample of the unstalled run). After a fault: a reset and the next
+relative to the path (the nearest sample of the unstalled run); a second unstalled run against the
+first is the comparison's floor (a backend's run-to-run spread). After a fault: a reset and the next
 run. `--idle`: the same stalls with the arm at rest (no fault may follow).
 """
 
@@ -176,6 +177,10 @@ def main() -> int:
                 base = one_run(d, 0.0, rng, False)
                 ref = _states(base["record"])
                 print(f"unstalled: {base['outcome']}, measured/computed {base.get('ratio', float('nan')):.4f}")
+                # The comparison's own floor: a second run without a stall, against the first.
+                again = one_run(d, 0.0, rng, False)
+                floor = _deviation_deg(_states(again["record"]), ref) if again["outcome"] == "done" else float("nan")
+                print(f"unstalled again: {again['outcome']}, states off the first run {floor:.3f} deg (the floor)")
             for stall_s in durations:
                 runs = [one_run(d, stall_s, rng, args.idle) for _ in range(args.runs)]
                 tally: dict[str, int] = {}
