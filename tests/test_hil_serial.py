@@ -479,18 +479,13 @@ def test_pick_all_in_program_mode_over_the_pty(tmp_path):
 
 
 @pytest.mark.long
-@pytest.mark.parametrize(
-    ("seed", "picked", "attempts"),
-    [
-        (1, 3, [2, 1, 2]),  # grasps: miss, hold | hold | miss, hold
-        (22, 2, [1, 2, 1]),  # hold | miss, miss: skipped | hold
-    ],
-)
-def test_a_missed_grasp_halts_the_controllers_queue_and_the_cycle_goes_on(tmp_path, seed, picked, attempts):
+def test_a_missed_grasp_halts_the_controllers_queue_and_the_cycle_goes_on(tmp_path):
     """Chained: a queued close that ends empty halts the controller's queue (the retreat must not
     start); the cycle opens and closes again, then queues the rest, or skips the fruit after the
-    second miss and goes on with the others."""
-    flags = ("--gripper-miss", "0.3", "--seed", str(seed))
+    second miss and goes on with the others. Seed 239's first six closes (p = 0.3): miss, hold |
+    miss, miss: skipped | miss, hold: a miss on the cycle's first fruit, its middle and its last."""
+    picked, attempts = 2, [2, 2, 2]
+    flags = ("--gripper-miss", "0.3", "--seed", "239")
     with _pickd_on_pty(tmp_path, fw_flags=flags, mode="program") as (fw, d):
         r = d.pickctl("pick", "--all", "--json", timeout=300)
         assert r.returncode == 0, r.stderr + d.log_path.read_text()[-3000:]
@@ -595,10 +590,11 @@ def test_a_stop_mid_cycle_drops_what_was_queued_on_the_controller(tmp_path):
         # The next cycle starts with the fruit still held: it opens the gripper first (a queued
         # close from closed never moved the fingers, and timed out in every cycle after).
         assert st["gripper"] == "holding", st
-        r = d.pickctl("pick", "--all", "--json", timeout=300)
+        after = st["cycle"]["order"][1]  # one fruit is enough to see how the next cycle starts
+        r = d.pickctl("pick", after, "--json", timeout=300)
         assert r.returncode == 0, r.stderr + d.log_path.read_text()[-3000:]
         again = json.loads(r.stdout)
-        assert again["state"] == "done" and again["picked"] >= 2, again  # the stopped fruit is gone
+        assert again["state"] == "done" and again["picked"] == 1 and again["order"] == [after], again
         opened = [e for e in d.log_events() if e.get("event") == "gripper_opened_at_start"]
         assert [(e["was"], e["outcome"]) for e in opened] == [("holding", "open")], opened
 
