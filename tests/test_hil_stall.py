@@ -30,6 +30,8 @@ CONFIGS = {
     ),
 }
 
+PROGRAM_CONFIG = '[hal]\nbackend = "mk2"\n[hal.mk2]\nurl = "{dev}"\nbaud = 9600\nmode = "program"\n'
+
 # A stall from a motion's first ticks: the drive holds what the start's lead put there (the table's
 # lead_rows: for a stall of the span from the start, the braking the arm needs when it ends too).
 START_STALL_S = 0.15
@@ -165,3 +167,27 @@ def test_a_stall_twice_the_span_is_ridden_through_or_an_underrun_never_a_followi
             assert st["last_result"]["outcome"] == "done", st["last_result"]
         else:
             assert "UNDERRUN" in st["fault"], st["fault"]
+
+
+def test_a_stall_in_program_mode_is_no_silence_of_the_controller(tmp_path):
+    """Program mode at 9600 baud: the controller runs the uploaded motion on its own, so a 400 ms
+    stall of the host mid-motion changes nothing the arm does. The host's own poller stood still
+    with it: the answers' silence counts from the stall's end (it counted the stall itself, and
+    4 of 20 such stalls ended in 'no answer to polls for 0.46 s' with the controller answering)."""
+    fw = FirmwareProcess("--pty", "PTY", "--baud", "9600")
+    try:
+        d = DaemonProcess(tmp_path, config=PROGRAM_CONFIG.format(dev=fw.device))
+        try:
+            with d.client() as c:
+                _wait(c, lambda s: s["state"] == "IDLE")
+                plan = c.call("execute", to_fruit="tomato-1")
+                st = _stall_at(d, c, plan, 0.5 * plan["motion_time_s"], 0.4)
+                result, link = st["last_result"], st["hal"]["link"]
+                assert st["state"] == "IDLE" and result["outcome"] == "done", (st.get("fault"), result)
+                # measured by the controller's own stamps: the stall is not in it
+                assert abs(result["measured_s"] / result["computed_s"] - 1) <= 0.03, result
+                assert link["host_stalls"] >= 1 and link.get("timeouts", 0) == 0, link
+        finally:
+            d.stop()
+    finally:
+        fw.stop()

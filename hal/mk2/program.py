@@ -44,6 +44,8 @@ from hal.parts import TrajectoryQueue
 from mk2spec import protocol as wire
 from mk2spec.tagged import Tagged
 
+HOST_STALL_S = 0.05  # a gap between the tick's reads this long: this process stood still, not the line
+
 
 def _check_settings(
     point_interval_s: float, max_point_interval_s: float, point_tolerance_deg: float, stream_lead_s: float
@@ -108,6 +110,8 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         self._pstate_t = 0.0
         self._job_error: str | None = None
         self._alive_t = 0.0  # the last prompt (a command's reply)
+        self._last_read_t: float | None = None  # the tick's last read, to see this process stand still
+        self._listen_from = 0.0  # the end of this process's last stall: silence counts from there
         self._clock = ControllerClock()
         self._follower = ProgramFollower(self._mirror, self._clock)
         self._uploader = ProgramUploader(self)
@@ -416,7 +420,12 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         ps, t_recv = self._pstate, self._pstate_t
         if ps is None:
             raise HardwareError("mk2: no program-mode state yet")
-        age = time.monotonic() - max(t_recv, self._alive_t)
+        now = time.monotonic()
+        if self._last_read_t is not None and now - self._last_read_t > HOST_STALL_S:
+            self._listen_from = now  # this process stood still (its poller too): no silence of the controller's
+            self.counts["host_stalls"] += 1
+        self._last_read_t = now
+        age = now - max(t_recv, self._alive_t, self._listen_from)
         if age > self.poll_timeout_s:
             self.counts["timeouts"] += 1
             raise HardwareError(f"mk2: no answer to polls for {age:.3f} s (timeout {self.poll_timeout_s:.3f} s)")
