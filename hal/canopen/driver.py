@@ -45,6 +45,7 @@ from hal.canopen.setup import NodeLink, NodeSetup
 from hal.canopen.sync_ledger import SyncLedger
 from hal.link_events import LinkEvents
 from hal.parts import SetpointSink
+from hal.process_stalls import ProcessStalls
 from hal.record_queue import RecordQueue
 from hal.row_feed import RowFeed
 from mk2spec import canopen as co
@@ -99,8 +100,7 @@ class CanopenHardware(LinkEvents, Hardware):
         )
         self._feed = RowFeed()
         self._records = RecordQueue(r, int(round(1e9 / self.s.rate_hz)), profile.dof)
-        self._last_read_t: float | None = None
-        self._listen_from = 0.0  # the end of the host's last stall: liveness counts from here
+        self._stalls = ProcessStalls(HOST_STALL_PERIODS / self.s.rate_hz)  # liveness counts from its end
 
     def _label(self, node_id: int) -> str:
         if node_id in self.s.node_ids:
@@ -292,10 +292,8 @@ class CanopenHardware(LinkEvents, Hardware):
         if self._link.error:
             raise HardwareError(f"canopen: {self._link.error}")
         now = time.monotonic()
-        if self._last_read_t is not None and now - self._last_read_t > HOST_STALL_PERIODS / self.s.rate_hz:
-            self._listen_from = now  # this process stood still: what the nodes sent is still to be read
+        if self._stalls.read(now):  # this process stood still: what the nodes sent is still to be read
             self.counts["host_stalls"] += 1
-        self._last_read_t = now
         if self._streaming:
             if self._diagnosis.has_cause:
                 self._diagnose([])  # a node's own EMCY names the fault before any silence it causes
@@ -360,7 +358,7 @@ class CanopenHardware(LinkEvents, Hardware):
         """Heartbeats, TPDOs and the bus itself alive, counted from the host's last stall (Diagnosis)."""
         s = self.s
         self._diagnosis.check_alive(
-            now, self.axes, self._nodes(), self._listen_from, s.reply_timeout_s, s.heartbeat_timeout_s
+            now, self.axes, self._nodes(), self._stalls.since, s.reply_timeout_s, s.heartbeat_timeout_s
         )
 
     def _on_error(self, reason: str) -> None:

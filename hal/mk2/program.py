@@ -41,6 +41,7 @@ from hal.mk2.upload import line as _line
 from hal.mk2.uploader import UPLOAD_WINDOW, ProgramUploader
 from hal.mk2.worker import ProgramWorker
 from hal.parts import TrajectoryQueue
+from hal.process_stalls import ProcessStalls
 from mk2spec import protocol as wire
 from mk2spec.tagged import Tagged
 
@@ -110,8 +111,7 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         self._pstate_t = 0.0
         self._job_error: str | None = None
         self._alive_t = 0.0  # the last prompt (a command's reply)
-        self._last_read_t: float | None = None  # the tick's last read, to see this process stand still
-        self._listen_from = 0.0  # the end of this process's last stall: silence counts from there
+        self._stalls = ProcessStalls(HOST_STALL_S)  # the polls' silence counts from the last one's end
         self._clock = ControllerClock()
         self._follower = ProgramFollower(self._mirror, self._clock)
         self._uploader = ProgramUploader(self)
@@ -421,11 +421,9 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         if ps is None:
             raise HardwareError("mk2: no program-mode state yet")
         now = time.monotonic()
-        if self._last_read_t is not None and now - self._last_read_t > HOST_STALL_S:
-            self._listen_from = now  # this process stood still (its poller too): no silence of the controller's
+        if self._stalls.read(now):  # this process stood still (its poller too): no silence of the controller's
             self.counts["host_stalls"] += 1
-        self._last_read_t = now
-        age = now - max(t_recv, self._alive_t, self._listen_from)
+        age = now - max(t_recv, self._alive_t, self._stalls.since)
         if age > self.poll_timeout_s:
             self.counts["timeouts"] += 1
             raise HardwareError(f"mk2: no answer to polls for {age:.3f} s (timeout {self.poll_timeout_s:.3f} s)")
