@@ -17,7 +17,7 @@ from tests.support.hogs import cpu_hogs
 from tests.support.processes import BIN, DaemonProcess, FirmwareProcess
 from tests.support.settle import settled
 
-pytestmark = pytest.mark.hil
+pytestmark = [pytest.mark.hil, pytest.mark.can]
 
 
 class CanFirmware(FirmwareProcess):

@@ -30,6 +30,8 @@ CONFIGS = {
     ),
 }
 
+# A CAN rig (firmware_sim --can-slcan and its master) takes ~1.3 CPUs here: marked `can`, one at a time.
+BACKENDS = [pytest.param("canopen", marks=pytest.mark.can), "mk2-stream"]
 PROGRAM_CONFIG = '[hal]\nbackend = "mk2"\n[hal.mk2]\nurl = "{dev}"\nbaud = 9600\nmode = "program"\n'
 
 # A stall from a motion's first ticks: the drive holds what the start's lead put there (the table's
@@ -73,7 +75,7 @@ def _stall_at(d, c, plan, at_s: float, stall_s: float) -> dict:
 
 
 @pytest.mark.parametrize("at", ["mid-motion", "start"])
-@pytest.mark.parametrize("backend", sorted(CONFIGS))
+@pytest.mark.parametrize("backend", BACKENDS)
 def test_a_stall_within_the_span_leaves_the_motion_done_on_its_computed_time(tmp_path, backend, at):
     """`start`: the stall from the motion's first ticks, when the drive holds only what the link put
     there during the start's lead (status loop.start_lead_s: the span's records at the link's rate)."""
@@ -153,7 +155,7 @@ def test_a_stall_past_the_dead_loop_limit_ends_in_fault_with_the_arm_at_rest_in_
     assert last["t_ns"] > fault_ns  # a state read after the stall, not the last one before it
 
 
-@pytest.mark.parametrize("backend", sorted(CONFIGS))
+@pytest.mark.parametrize("backend", BACKENDS)
 def test_a_stall_twice_the_span_is_ridden_through_or_an_underrun_never_a_following_error(tmp_path, backend):
     """400 ms mid-motion: the drive runs the span and the braking rows beyond it, and stops on the
     path only where the rows left are fewer than a stop needs (UNDERRUN). The host's late tick
