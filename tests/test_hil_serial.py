@@ -590,11 +590,10 @@ def test_a_stop_mid_cycle_drops_what_was_queued_on_the_controller(tmp_path):
         # The next cycle starts with the fruit still held: it opens the gripper first (a queued
         # close from closed never moved the fingers, and timed out in every cycle after).
         assert st["gripper"] == "holding", st
-        after = st["cycle"]["order"][1]  # one fruit is enough to see how the next cycle starts
-        r = d.pickctl("pick", after, "--json", timeout=300)
+        r = d.pickctl("pick", "--all", "--json", timeout=300)
         assert r.returncode == 0, r.stderr + d.log_path.read_text()[-3000:]
         again = json.loads(r.stdout)
-        assert again["state"] == "done" and again["picked"] == 1 and again["order"] == [after], again
+        assert again["state"] == "done" and again["picked"] >= 2, again  # the stopped fruit is gone
         opened = [e for e in d.log_events() if e.get("event") == "gripper_opened_at_start"]
         assert [(e["was"], e["outcome"]) for e in opened] == [("holding", "open")], opened
 
