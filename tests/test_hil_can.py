@@ -14,7 +14,7 @@ import pytest
 
 from tests.support.cycle_time import check_cycle_time
 from tests.support.hogs import cpu_hogs
-from tests.support.processes import BIN, DaemonProcess, FirmwareProcess
+from tests.support.processes import BIN, DaemonProcess, FirmwareProcess, point_link
 from tests.support.settle import settled
 
 pytestmark = [pytest.mark.hil, pytest.mark.can]
@@ -123,7 +123,7 @@ def test_the_adapter_vanishing_mid_move_then_coming_back(tmp_path):
     with back-off on the same device name once it is back, motion only after the reset."""
     link = tmp_path / "ttyCAN"  # a stable name, as udev's /dev/serial/by-id gives
     fw = CanFirmware("--exit-after", "0.3")
-    link.symlink_to(fw.device)
+    point_link(link, fw.device)
     d = DaemonProcess(tmp_path, config=_config(link, "reconnect_max_s = 0.5\n"))
     fw2 = None
     try:
@@ -132,10 +132,11 @@ def test_the_adapter_vanishing_mid_move_then_coming_back(tmp_path):
         result = json.loads(r.stdout)
         assert result["outcome"] == "fault", result
         assert any(s in result["fault"] for s in ("link lost", "bus silent")), result["fault"]
+        point_link(link, None)  # the adapter gone: its name with it (this test runs alone, so no
+        # other pty can take the freed number before)
         with d.client() as c:
             fw2 = CanFirmware()
-            link.unlink()
-            link.symlink_to(fw2.device)
+            point_link(link, fw2.device)
             deadline = time.monotonic() + 20
             while (reply := c.request("reset"))["ok"] is not True:
                 assert time.monotonic() < deadline, reply

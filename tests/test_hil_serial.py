@@ -18,7 +18,7 @@ import serial
 from mk2spec import protocol as wire
 from mk2spec.robot import default_profile as d_profile
 from tests.support.hogs import cpu_hogs
-from tests.support.processes import DaemonProcess, FirmwareProcess
+from tests.support.processes import DaemonProcess, FirmwareProcess, point_link
 from tests.support.settle import settled
 
 pytestmark = pytest.mark.hil
@@ -354,7 +354,7 @@ def _wait_moving(d, away_deg: float = 10.0) -> None:
 def test_reconnect_when_the_controller_is_back_and_move_only_after_reset(tmp_path, mode):
     link = tmp_path / "ttyMK2"  # a stable name for the port, as udev's /dev/serial/by-id gives
     fw = Firmware()
-    link.symlink_to(fw.device)
+    point_link(link, fw.device)
     baud = 115200 if mode == "stream" else 9600
     config = (
         f'[hal]\nbackend = "mk2"\n[hal.mk2]\nurl = "{link}"\nbaud = {baud}\nmode = "{mode}"\n'
@@ -365,12 +365,12 @@ def test_reconnect_when_the_controller_is_back_and_move_only_after_reset(tmp_pat
     try:
         assert d.pickctl("execute", "--to", "100,-60,60,90,0", "--no-wait").returncode == 0
         _wait_moving(d)
+        point_link(link, None)  # unplugged: the name goes with the device
         fw.stop()  # killed mid-move
         with d.client() as c:
             _wait_fault(c)
             fw2 = Firmware()  # the controller is back, on another pty
-            link.unlink()
-            link.symlink_to(fw2.device)
+            point_link(link, fw2.device)
             deadline = time.monotonic() + 10
             while c.call("status")["hal"]["link"].get("reconnects", 0) < 1 and time.monotonic() < deadline:
                 time.sleep(0.05)
@@ -628,7 +628,7 @@ def test_an_upload_cut_by_a_new_controller_does_not_outlive_the_recovery(tmp_pat
     profile = d_profile()
     link = tmp_path / "ttyMK2"
     fw = Firmware()
-    link.symlink_to(fw.device)
+    point_link(link, fw.device)
     hw = Mk2ProgramHardware(
         profile,
         url=str(link),
@@ -655,10 +655,10 @@ def test_an_upload_cut_by_a_new_controller_does_not_outlive_the_recovery(tmp_pat
         time.sleep(0.3)
         hw.trajectory_queue.run(far, math.radians(0.05), key="far")
         time.sleep(0.5)
+        point_link(link, None)  # unplugged: the name goes with the device
         fw.stop()  # mid-upload, the arm still at rest
         fw2 = Firmware()
-        link.unlink()
-        link.symlink_to(fw2.device)
+        point_link(link, fw2.device)
         hw.on_error("the controller went away")
         deadline = time.monotonic() + 15
         while not hw.recover() and time.monotonic() < deadline:

@@ -90,6 +90,20 @@ class DaemonProcess:
         return self.proc.returncode
 
 
+def point_link(link: Path, device: str | None) -> None:
+    """A stable device name, as udev's /dev/serial/by-id gives: `link` made to point at `device`
+    in one step (a rename over it), or removed (None) as udev removes it with its device. Never a
+    name left pointing at a freed /dev/pts/N: the next pty opened anywhere on the machine (a test
+    on the other worker) takes that number, and a host reopening the stale name would talk to it."""
+    if device is None:
+        link.unlink(missing_ok=True)
+        return
+    fresh = link.with_name(link.name + ".new")
+    fresh.unlink(missing_ok=True)
+    fresh.symlink_to(device)
+    os.replace(fresh, link)
+
+
 class FirmwareProcess:
     """`python -m firmware_sim TRANSPORT FLAGS...` as a real process; `device` is the path it prints
     on its first line (`PTY /dev/pts/N`, `SLCAN /dev/pts/N`)."""
