@@ -104,6 +104,7 @@ class Mk2Controller:
         self.homed = False
         self.stream: StreamInterpolator | None = None
         self.ring: RecordRing | None = None  # the buffered stream's records (STREAM rate BUFFER n)
+        self._slip_reported = 0  # the start's gate: the slip the last D frame said (ticks)
         self.last_seq: int | None = None
         self.stream_started_s: float | None = None
         self._out: list[tuple[float, bytes]] = []  # (release time, bytes)
@@ -328,11 +329,16 @@ class Mk2Controller:
         self.last_seq = msg.tick
         tick = ring.clock.on_tick(msg.tick, t)
         if self.servo:
-            ring.commit(t, m.write_rows)
+            ring.commit(t, m.write_rows, m.buffer if m.buffered and m.buffer.start_need_s else None)
         lag = max(0.0, t - ring.clock.time_of(tick))  # read late (this process not scheduled): the tick's sample
         counts = tuple(int(c) for c in m.counts_at(m.t - lag))
         bits, code = self._status()
-        state = bs.BufferedState(msg.tick, counts, bits, code, m.gripper.code, ring.fill_records(t))
+        state = bs.BufferedState(msg.tick, counts, bits, code, m.gripper.code, ring.fill_records(t - m.buffer.slip_s))
+        # The slip before the state it applies to: the host reads the state against the row it ran.
+        slip = m.buffer.slip_steps if m.buffered else 0
+        if slip != self._slip_reported or slip and msg.tick % bs.SLIP_REPORT_TICKS == 0:
+            self._emit(now_s, bs.SlipFrame(msg.tick, slip).encode(), frame=True)
+            self._slip_reported = slip
         self._emit(now_s, state.encode(), frame=True)
 
     def _stream_line(self, msg, now_s: float) -> None:
@@ -463,16 +469,23 @@ class Mk2Controller:
                 self._reply(now_s, "*** NOT HOMED")
                 return
             self.ring = None
+            self.model.buffer.start_need_s = 0.0
             if len(args) >= 3 and args[1].upper() == "BUFFER":
                 ticks = int(args[2]) if args[2].isdigit() else 0
                 if not 1 <= ticks <= 16 or bs.TICK_MODULUS % ticks:
                     self._reply(now_s, "*** BAD BUFFER (records every 1 to 16 ticks, dividing 256)")
+                    return
+                gate = args[4] if len(args) >= 5 and args[3].upper() == "START" else "0"
+                if not gate.isdigit() or int(gate) > bs.TICK_MODULUS - bs.RECORD_BEHIND_TICKS:
+                    self._reply(now_s, f"*** BAD START (0 to {bs.TICK_MODULUS - bs.RECORD_BEHIND_TICKS} ticks)")
                     return
                 m = self.model
                 self.ring = RecordRing(
                     m.profile.dof, 1.0 / rate, ticks, m.rad_per_count, bs.TICK_MODULUS, 0, bs.RECORD_BEHIND_TICKS
                 )
                 self.ring.enabled = [True] * m.profile.dof
+                m.buffer.start_need_s = int(gate) / rate  # the start's gate (mk2spec.row_buffer)
+                self._slip_reported = 0
                 m.set_setpoint(m.counts * m.rad_per_count, stamp_s=self._model_time(now_s))  # hold until rows come
             self.stream = StreamInterpolator(1.0 / rate)
             self.mode, self.last_seq, self.stream_started_s = "stream", None, now_s

@@ -12,6 +12,14 @@ mind. Records are staged as they arrive and committed at the next tick, as synch
 so the axes' records of one burst take effect together. A record lost on the way, alone between two
 that came, is bridged by the mean of its neighbours; more missing ends the rows there.
 
+With the start's gate (the serial controller's `STREAM ... START`: `commit(..., gate=buffer)`),
+the ring runs on the row buffer's own time, the clock less its slip (mk2spec.row_buffer): a record
+is late, pruned or rewritten by that time. And a motion the controller missed the start of (the
+host stalled before its moving records were up, the arm resting on the tail at rest it held) is not
+refused as late: when the records that come go on from the grid tick after that tail, the buffer's
+time slips back to the tail's first record, and the motion runs from there, late by the stall (up
+to MAX_LATE_START_TICKS). A ring keeps its last two records for that, however old.
+
 The axes share one clock (mk2spec.tick_clock, locked to the host's ticks) and one row buffer
 (mk2spec.row_buffer, in the model), as one multi-axis controller's do: the arm's rows advance on
 that clock when the host stalls, and a buffer that runs dry brakes the arm along its rows
@@ -27,6 +35,7 @@ from mk2spec.records import rows_from_records
 from mk2spec.tick_clock import TickClock
 
 PHASE_RESTAMP_S = 20e-6  # the buffer's rows follow the clock's phase once it has moved this far
+MAX_LATE_START_TICKS = 80  # the furthest back a missed start may slip the buffer's time (0.4 s at 200 Hz)
 
 
 class RecordRing:
@@ -75,11 +84,36 @@ class RecordRing:
     def _tick(self, counter: int, now_s: float) -> int:
         return self.clock.unwrap(counter, now_s, behind=self.behind)
 
-    def commit(self, now_s: float, write_rows) -> None:
+    def _late_start(self, gate, now_s: float) -> float:
+        """The slip (s) that makes a missed start's records current: every axis's ring ends in a
+        tail at rest where the arm rests (its last two records equal), and the records staged go
+        on from the grid tick after it, behind the buffer's time. 0: not such a start."""
+        rest, r = gate.resting_at(now_s), self.record_ticks
+        if rest is None or not all(self._staged):
+            return 0.0
+        ends = {max(ring) if ring else None for ring in self._records}
+        end = ends.pop() if len(ends) == 1 else None
+        now = int(np.floor(self.clock.tick_at(now_s - gate.slip_s) + 1e-9))
+        if end is None or not now - MAX_LATE_START_TICKS <= end + r < now - 2 * r:
+            return 0.0
+        t_end = self.clock.time_of(end)
+        for axis, staged in enumerate(self._staged):
+            ring, rpc = self._records[axis], self.rad_per_count[axis]
+            if ring.get(end - r) != ring[end] or abs(ring[end] * rpc - rest[axis]) > 0.5 * rpc:
+                return 0.0
+            if min(self.clock.unwrap(c, t_end, behind=0) for c, _ in staged) != end + r:
+                return 0.0
+        return (now - (end - r)) * self.period_s
+
+    def commit(self, now_s: float, write_rows, gate=None) -> None:
         """At a SYNC: the staged records into the axes' rings, the rows they change to
-        `write_rows(first_stamp_s, step_s, rows)` on the drive's clock."""
+        `write_rows(first_stamp_s, step_s, rows)` on the drive's clock. `gate`: the row buffer
+        whose start's gate slips its time behind the clock (the ring then runs on that time)."""
         if not self.clock.locked:
             return
+        if gate is not None:
+            gate.slip_s += self._late_start(gate, now_s)
+            now_s -= gate.slip_s
         now = int(np.floor(self.clock.tick_at(now_s)))
         r = self.record_ticks
         changed = None
@@ -99,7 +133,8 @@ class RecordRing:
                     self.counters["records"] += 1
                     changed = tick if changed is None else min(changed, tick)
             staged.clear()
-            for k in [k for k in ring if k < now - 4 * r]:
+            last_two = sorted(ring)[-2:]  # kept: the tail a missed start goes on from
+            for k in [k for k in ring if k < now - 4 * r and k not in last_two]:
                 del ring[k]
         if changed is None:
             return

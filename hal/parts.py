@@ -33,10 +33,13 @@ class SetpointSink:
     """A controller that follows a setpoint every tick and holds up to `span_s` of the rows after it
     (its buffer's capacity: the tick hands it at most that much). `rows_per_tick`: how many rows of
     future the link puts in the buffer a tick (a record stands for the rows it spans; inf: any
-    window in one write); `fill_ticks(n)`: how long a wait at rest fills n rows beyond it."""
+    window in one write); `fill_ticks(n)`: how long a wait at rest fills n rows beyond it.
+    `lag_rows`: the rows the drive makes its own later than they arrive (records are interpolated
+    through the next ones: the last record's rows come with the one after it)."""
 
     span_s: float = 0.0
     rows_per_tick: float = math.inf
+    lag_rows: int = 0
 
     @property
     def takes_ahead(self) -> bool:
@@ -51,7 +54,7 @@ class SetpointSink:
         gain = self.rows_per_tick - 1
         if rows <= 0 or math.isinf(gain) or gain <= 0:
             return 0
-        return math.ceil(rows / gain) + 1
+        return math.ceil((rows + self.lag_rows) / gain) + 1
 
 
 class TrajectoryQueue:

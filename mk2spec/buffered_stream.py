@@ -6,9 +6,15 @@ arm. Frames, as the plain stream's: ASCII, fixed length, checksum = XOR of the b
     host -> controller   B qq pppppp x5 *hh \\r              37 bytes: a record, the axes' counts at tick qq
     controller -> host   W qq pppppp x5 ss ff gg ll *hh \\r\\n 46 bytes: the state at tick qq, and the
                                                             records ll (hex) held beyond it
+    controller -> host   D qq dd *hh \\r\\n                   10 bytes: at tick qq the arm runs the rows
+                                                            dd ticks behind it (the start's gate)
 
-Started by `STREAM <rate_hz> BUFFER <record_ticks>`: records lie on every record_ticks-th tick of
-the host's numbering; a record replaces the controller's records from its tick on. A tick frame is
+Started by `STREAM <rate_hz> BUFFER <record_ticks> [START <ticks>]`: records lie on every
+record_ticks-th tick of the host's numbering; a record replaces the controller's records from its
+tick on. START: a motion from rest waits at its last row at rest until the controller holds that
+many ticks beyond it (mk2spec.row_buffer, the start's gate); the D frame says by how much its rows
+then run behind the host's ticks, after the W frame of a tick whose slip changed and of every
+SLIP_REPORT_TICKS-th tick while it is not 0, and once more when it is back to 0. A tick frame is
 the clock (the controller locks its own to them, mk2spec.tick_clock) and asks for the state,
 sampled at the tick; G (gripper) and X (leave) are the plain stream's, and a line refused for its
 checksum is answered N with the last tick heard (the host then sends its window again).
@@ -27,6 +33,8 @@ _KIND = LineKind.BUFFERED_FRAME
 TICK_BYTES = 1 + 2 + 3 + 1  # 7
 RECORD_BYTES = 1 + 2 + 6 * AXES + 3 + 1  # 37
 BUFFERED_STATE_BYTES = 1 + 2 + 6 * AXES + 2 + 2 + 2 + 2 + 3 + 2  # 46
+SLIP_BYTES = 1 + 2 + 2 + 3 + 2  # 10
+SLIP_REPORT_TICKS = 4  # while the rows run behind: a D frame every 4th tick (500 bytes/s at 200 Hz)
 TICK_MODULUS = 256  # a frame's tick: two hex digits
 FILL_MAX = 0xFF
 # A record's tick is read within [now - RECORD_BEHIND_TICKS, now - RECORD_BEHIND_TICKS + 256) of the
@@ -35,6 +43,7 @@ RECORD_BEHIND_TICKS = 40
 
 _RECORD = re.compile(rb"B([0-9A-F]{2})([0-9A-F]{30})\*([0-9A-F]{2})")
 _TICK = re.compile(rb"T([0-9A-F]{2})\*([0-9A-F]{2})")
+_SLIP = re.compile(rb"D([0-9A-F]{2})([0-9A-F]{2})\*([0-9A-F]{2})")
 _STATE = re.compile(rb"W([0-9A-F]{2})([0-9A-F]{30})([0-9A-F]{2})([0-9A-F]{2})([0-9A-F]{2})([0-9A-F]{2})\*([0-9A-F]{2})")
 
 
@@ -89,6 +98,15 @@ class BufferedState:
         return _framed(b"W%02X" % (self.tick & 0xFF) + _counts_hex(self.counts) + tail, b"\r\n")
 
 
+@dataclass(frozen=True)
+class SlipFrame:
+    tick: int
+    slip_ticks: int  # the rows the arm runs are this many ticks behind `tick`
+
+    def encode(self) -> bytes:
+        return _framed(b"D%02X%02X" % (self.tick & 0xFF, min(self.slip_ticks, 0xFF)), b"\r\n")
+
+
 def parse_buffered_host_line(line: bytes) -> TickFrame | RecordFrame | Garbled | None:
     """A tick or record frame (without its CR); None: not one of them (the plain stream's parser
     takes it); Garbled: one of them whose checksum or length fails."""
@@ -108,8 +126,16 @@ def parse_buffered_host_line(line: bytes) -> TickFrame | RecordFrame | Garbled |
     return None
 
 
-def parse_buffered_state(line: bytes) -> BufferedState | Garbled | None:
-    """A W frame (without its CR LF); None: not one."""
+def parse_buffered_state(line: bytes) -> BufferedState | SlipFrame | Garbled | None:
+    """A W or D frame (without its CR LF); None: neither (a D line of another length is a reply:
+    "Done.")."""
+    if line[:1] == b"D" and len(line) == SLIP_BYTES - 2:
+        m = _SLIP.fullmatch(line)
+        if m is None:
+            return Garbled("slip frame: malformed", line, _KIND)
+        if _xor_bytes(line[:-3]) != int(m[3], 16):
+            return Garbled("slip frame: bad checksum", line, _KIND, True)
+        return SlipFrame(int(m[1], 16), int(m[2], 16))
     if line[:1] != b"W":
         return None
     m = _STATE.fullmatch(line)

@@ -27,6 +27,15 @@ UNDERRUN. A tail at rest (the motion's end) never runs dry: the reference holds 
 `brake_rows`: how many rows beyond each row a stop from the planned speed needs (the forward
 pass), so the host can send that much more than the stall it means to ride through (the span),
 and fill that much before a motion's start (the start's lead).
+
+The start's gate (`start_need_s` > 0; the MK2's buffered stream, `STREAM ... START m`). A host that
+stalls within a motion's lead leaves the drive holding the motion's first rows only: started on
+time, it would run dry at low speed (UNDERRUN). So at the last row at rest before rows that move,
+the drive waits while it holds less than `start_need_s` beyond it: its own time slips behind the
+clock (`slip_s`, whole steps), the rows keep their stamps, and the motion runs that much later
+(a stall before the start delays it, as the drive paused). The slip is taken back at rest, where
+every row from the buffer's time up to the clock's is the same rest: the rows between change
+nothing the arm does, so the next motion runs on the host's time again.
 """
 
 from __future__ import annotations
@@ -36,6 +45,7 @@ import math
 import numpy as np
 
 REST_RAD_S = 1e-9  # a row slower than this is at rest
+REST_RAD_S2 = 1e-9  # and at rest only while its acceleration is below this (a start's first row is not)
 
 
 def rate_terms(rows: np.ndarray, amax_rad_s2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -120,6 +130,9 @@ class RowBuffer:
         self._sigma_s = 0.0
         self._sigma_rate = 1.0
         self._braked: tuple[float, tuple] | None = None  # the brake's last (time, reference)
+        self.start_need_s = 0.0  # the start's gate: what a start from rest must hold (0: none)
+        self.slip_s = 0.0  # the buffer's time behind the clock: the starts the gate held back
+        self.start_holds = 0  # starts the gate held back
 
     # --- the host's side ------------------------------------------------------------------------
     def write(self, first_stamp_s: float, step_s: float, rows: np.ndarray, now_s: float) -> None:
@@ -134,7 +147,7 @@ class RowBuffer:
             if held:
                 self.restarts += 1
             self.t0_s, self.step_s, merged = float(first_stamp_s), float(step_s), rows
-        past = int((now_s - self.t0_s) / self.step_s) if merged.shape[0] else 0
+        past = int((now_s - self.slip_s - self.t0_s) / self.step_s) if merged.shape[0] else 0
         past = min(max(past, 0), max(merged.shape[0] - 1, 0))
         if past:
             merged = merged[past:]
@@ -152,8 +165,8 @@ class RowBuffer:
         return self.t0_s + (self.rows.shape[0] - 1) * self.step_s
 
     def fill_s(self, now_s: float) -> float:
-        """The future held (s): 0 when the last row is at or before now."""
-        return max(self.end_s - now_s, 0.0) if self.rows.shape[0] else 0.0
+        """The future held (s) beyond the buffer's own time: 0 when the last row is at or before it."""
+        return max(self.end_s - (now_s - self.slip_s), 0.0) if self.rows.shape[0] else 0.0
 
     def clear(self) -> None:
         self.rows = np.zeros((0, 3 * self.dof))
@@ -161,13 +174,83 @@ class RowBuffer:
         self._room2 = np.zeros(0)
         self.braking = False
         self._braked = None
+        self.slip_s = 0.0
+
+    @property
+    def slip_steps(self) -> int:
+        """The slip in whole steps (ticks): how far behind the host's tick the rows run."""
+        return round(self.slip_s / self.step_s) if self.step_s else 0
+
+    def resting_at(self, now_s: float) -> np.ndarray | None:
+        """Where the arm rests on a tail at rest at the clock's time (the rows from the buffer's
+        time to their end all at rest): the position, else None (moving, braking, or rows ahead
+        that move)."""
+        if self.braking or not self.rows.shape[0] or self._room2[0] < np.inf:
+            return None
+        k = self._index(now_s - self.slip_s)
+        d = self.dof
+        if not np.all(np.abs(self.rows[k:, d:]) <= REST_RAD_S):
+            return None
+        return self.rows[k, :d].copy()
+
+    def _resting(self, k: int) -> bool:
+        d = self.dof
+        row = self.rows[k]
+        return bool(np.all(np.abs(row[d : 2 * d]) <= REST_RAD_S) and np.all(np.abs(row[2 * d :]) <= REST_RAD_S2))
+
+    def _short_start(self, k: int, t_s: float) -> bool:
+        """At the buffer's time t in row k: the last row at rest before rows that move, where a
+        stall of start_need_s from now would run the rows dry: the row that far ahead is not held,
+        or the planned speed there could not stop on the rows beyond it (x_max < 1)."""
+        if self.start_need_s <= 0 or k + 1 >= self.rows.shape[0] or not self._resting(k):
+            return False
+        if self._resting(k + 1):
+            return False
+        ahead = int(math.floor((t_s + self.start_need_s - self.t0_s) / self.step_s + 1e-9))
+        return ahead >= self.rows.shape[0] - 1 or self._room2[ahead] < 1.0
+
+    def _hold(self, k: int, t_s: float, dt_s: float) -> bool:
+        """The start's gate for the next dt: whether it holds the arm at rest in row k, the slip
+        grown by it. Once it has held, it goes on to whole steps (the host's ticks name rows)."""
+        short = self._short_start(k, t_s)
+        steps = self.slip_s / self.step_s if self.step_s else 0.0
+        whole = math.ceil(steps - 1e-6)
+        if not short and (steps >= whole - 1e-6 or not self._resting(k)):
+            return False
+        if self.slip_s == 0.0:
+            self.start_holds += 1
+        slip = self.slip_s + dt_s
+        if not short:
+            slip = min(slip, whole * self.step_s)
+        if abs(slip / self.step_s - round(slip / self.step_s)) <= 1e-6:
+            slip = round(slip / self.step_s) * self.step_s
+        self.slip_s = slip
+        return True
+
+    def _take_back_slip(self, k: int, now_s: float) -> None:
+        """At rest with a slip: every row from here to the clock's the same rest, so none of them
+        moves the arm; the buffer's time rejoins the clock."""
+        last = min(self._index(now_s), self.rows.shape[0] - 1)
+        if not self._resting(k):
+            return
+        d = self.dof
+        span = self.rows[k : last + 1]
+        if np.all(np.abs(span[:, d:]) <= REST_RAD_S) and np.all(span[:, :d] == self.rows[k, :d]):
+            self.slip_s = 0.0
 
     # --- the drive's side -----------------------------------------------------------------------
     def reference(self, now_s: float, dt_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(q, q', q'') at the drive's time `now_s`; `dt_s` since the last call (a brake steps on
         it). Starts the UNDERRUN brake when the rows left are fewer than a stop needs."""
         if not self.braking:
-            k = self._index(now_s)
+            t_s = now_s - self.slip_s
+            k = self._index(t_s)
+            if self._hold(k, t_s, dt_s):  # the buffer's time stands at rest while the clock runs
+                return self._at(t_s, 1.0, 0.0)
+            if self.slip_s > 0.0:
+                self._take_back_slip(k, now_s)
+                k = self._index(t_s := now_s - self.slip_s)
+            now_s = t_s
             # The room left from now (room2 at this row less what the part of it already run gave):
             # the brake begins while sigma' = 1 is still within reach of the rows left. (Judged a
             # row early instead, a moving tail one row ahead was a stop even from a crawl: a

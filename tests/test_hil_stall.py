@@ -82,7 +82,8 @@ def test_a_stall_within_the_span_leaves_the_motion_done_on_its_computed_time(tmp
     with _pickd(tmp_path, backend) as (d, c):
         loop = c.call("status")["loop"]
         assert loop["span_s"] == 0.2  # the shipped default
-        assert 0 < loop["start_lead_s"] <= 0.08, loop  # the span's alone: 0.075 s on the MK2 stream, 0.02 on CAN
+        # the span's alone: 0.085 s on the MK2 stream (its rows come a record after their record), 0.02 on CAN
+        assert 0 < loop["start_lead_s"] <= 0.09, loop
         plan = c.call("execute", to_fruit="tomato-1")
         # mid-motion at speed, or just after the lead (the reply comes as the tick accepts it)
         if at == "mid-motion":
@@ -98,6 +99,24 @@ def test_a_stall_within_the_span_leaves_the_motion_done_on_its_computed_time(tmp
         # status shows the drive's buffer; at rest it holds its tail at rest, 0 to 2 records beyond
         # the tick (a fill > 0 was asserted here, and was 0 in 2 runs of ~40: a report between them)
         assert 0 <= st["hal"]["link"]["buffer_fill_s"] <= 2 * 4 / 200 + 1e-9, st["hal"]["link"]
+
+
+def test_a_stall_within_the_start_lead_delays_the_start_on_the_mk2_stream(tmp_path):
+    """The stall from a third of the motion's lead, when the controller holds the motion's first
+    records only: started on time it ran dry at low speed (UNDERRUN in 4 of 6 runs before the
+    start's gate, mk2spec.row_buffer). Now it waits at rest, the start as late as the stall: done,
+    measured within 1% of computed plus the stall and the refill, and status counts the hold."""
+    stall_s = 0.2  # the span: the longest stall the acceptance asks to ride through
+    with _pickd(tmp_path, "mk2-stream") as (d, c):
+        plan = c.call("execute", to_fruit="tomato-1")
+        lead_s = max(-c.call("status")["motion"]["elapsed_s"], 0.0)
+        st = _stall_at(d, c, plan, lead_s / 3, stall_s)
+        result = st["last_result"]
+        assert st["state"] == "IDLE" and result["outcome"] == "done", (st.get("fault"), result)
+        assert settled(result["final_error_counts"]), result
+        assert result["measured_s"] <= result["computed_s"] * 1.01 + stall_s + 0.05, result
+        link = st["hal"]["link"]
+        assert link.get("start_holds", 0) == 1 and link["slip_s"] == 0.0, link  # taken back at rest
 
 
 @pytest.mark.parametrize("at_fraction", [0.4, 0.9])

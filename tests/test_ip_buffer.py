@@ -168,3 +168,35 @@ def test_records_of_an_axis_whose_buffer_is_cleared_are_refused():
     with pytest.raises(ValueError, match="7 ticks a record does not divide the counter's 240"):
         RecordRing(1, 0.004, 7, np.array([1e-4]))
     assert co.IP_AHEAD_TICKS + co.IP_BEHIND_TICKS == co.SYNC_COUNTER_MAX and math.isclose(H, 4 * 0.004)
+
+
+def test_a_start_the_host_stalled_through_runs_late_from_the_tail_at_rest_it_went_on_from():
+    """The serial controller's ring with the start's gate (mk2spec.row_buffer): the arm rests on a
+    tail at rest (records 0..8 equal), the host stalls through the motion's start and then sends the
+    records after that tail, 40 ticks late. They are not refused: the buffer's time slips back to
+    the tail's first record, and the motion's rows run from there; a record that does not go on
+    from the tail (a gap) is late as before."""
+    from mk2spec.row_buffer import RowBuffer
+
+    rpc = np.array([1e-4])
+    for gap in (False, True):
+        ring = RecordRing(1, 0.005, 4, rpc, 256, 0, 40)
+        ring.enabled = [True]
+        buf = RowBuffer(np.array([5.0]))
+        buf.start_need_s = 0.2
+        ring.clock.on_tick(0, 100.0)
+        for k in (0, 4, 8):
+            ring.stage(0, k, 50)
+        ring.commit(100.0, lambda first, step, rows, b=buf: b.write(first, step, rows, 100.0), buf)
+        buf.reference(100.0, 0.0)
+        assert buf.resting_at(100.3) is not None
+        now = 100.0 + 60 * 0.005  # tick 60: the motion's records from tick 12 (or 16) arrive only now
+        ring.clock.on_tick(60, now)
+        for k in range(16 if gap else 12, 48, 4):
+            ring.stage(0, k, 50 + (k - 8) ** 2)
+        ring.commit(now, lambda first, step, rows, b=buf, t=now: b.write(first, step, rows, t), buf)
+        if gap:
+            assert buf.slip_s == 0.0 and ring.counters["records_late"] > 0
+        else:
+            assert buf.slip_s == pytest.approx((60 - 4) * 0.005) and ring.counters["records_late"] == 0
+            assert buf.fill_s(now) == pytest.approx((44 - 4) * 0.005, abs=0.005)  # to its last record

@@ -61,3 +61,17 @@ def test_arbitrary_bytes_never_raise_and_frames_always_check(raw):
             assert raw[-3:-2] == b"*" and wire.checksum(raw[:-3]).encode() == raw[-2:]
         else:
             assert msg is None or isinstance(msg, wire.Garbled)
+
+
+def test_the_slip_frame_is_as_documented_and_no_reply_reads_as_one():
+    """D qq dd: at tick qq the arm runs the rows dd ticks behind (the start's gate); the replies a
+    streaming host may still get ("Done." to the leave) are not slip frames."""
+    d = bs.SlipFrame(0x3F, 40).encode()
+    assert d == b"D3F28*3B\r\n" and len(d) == bs.SLIP_BYTES == 10
+    assert bs.parse_buffered_state(d[:-2]) == bs.SlipFrame(0x3F, 40)
+    assert bs.parse_buffered_state(b"Done.") is None
+    flipped = bytearray(d[:-2])
+    flipped[4] ^= 0x01
+    assert isinstance(bs.parse_buffered_state(bytes(flipped)), wire.Garbled)
+    # 500 bytes/s while the rows run behind, beside the W frames' 9 200: within the downlink
+    assert bs.SLIP_BYTES * 200 / bs.SLIP_REPORT_TICKS + bs.BUFFERED_STATE_BYTES * 200 < 0.9 * 11520

@@ -160,3 +160,68 @@ def test_the_drive_holds_its_rows_through_a_stall_of_what_the_host_said_a_stop_n
         assert stop_room(held, STEP, AMAX)[k] >= 1.0 - 1e-9, k
         short = rows[: k + need[k] - 2]
         assert stop_room(short, STEP, AMAX)[k] < 1.0, k
+
+
+def _start_rows(rest_s, accel_s, a_deg_s2=200.0):
+    """At rest for rest_s, then joint 1 accelerating at a from rest for accel_s, STEP apart."""
+    n_rest, n_acc = int(round(rest_s / STEP)), int(round(accel_s / STEP))
+    a = math.radians(a_deg_s2)
+    rows = np.zeros((n_rest + n_acc, 15))
+    tau = np.arange(n_acc) * STEP
+    rows[n_rest:, 0], rows[n_rest:, 5], rows[n_rest:, 10] = 0.5 * a * tau**2, a * tau, a
+    return rows
+
+
+def test_the_start_gate_holds_a_start_whose_rows_a_stall_would_run_dry_then_runs_it_late():
+    """The host stalled in the start's lead: rows at rest for 0.05 s, then only 0.06 s of the
+    motion. Ungated, the arm starts on time and runs dry (UNDERRUN); gated for a 0.2 s stall, it
+    waits at its last row at rest, the buffer's time slipping in whole steps, and once the host
+    sends the rest it runs the same rows that much later, never braking."""
+    rows = _start_rows(0.05, 0.6)
+    short = int(round(0.11 / STEP))
+    ungated = RowBuffer(AMAX)
+    ungated.write(0.0, STEP, rows[:short], 0.0)
+    _run(ungated, 0.3)
+    assert ungated.braking  # the old start: dry at low speed
+
+    buf = RowBuffer(AMAX)
+    buf.start_need_s = 0.2
+    buf.write(0.0, STEP, rows[:short], 0.0)
+    held = _run(buf, 0.3)
+    assert not buf.braking and buf.start_holds == 1
+    assert all(np.all(q == 0.0) and np.all(v == 0.0) for _, q, v, _ in held)  # at rest all along
+    assert buf.slip_s == pytest.approx(0.3 - 0.05 + STEP, abs=STEP)  # since the last row at rest
+    buf.write(short * STEP, STEP, rows[short:], 0.3)  # the host is back: the rest of the motion
+    slip, t = buf.slip_s, 0.3
+    while t < 0.6:
+        t += 0.001
+        q, v, _ = buf.reference(t, 0.001)
+    assert not buf.braking and buf.slip_s >= slip and buf.slip_s == buf.slip_steps * STEP  # whole steps
+    slip = buf.slip_s  # ran as planned, late by the slip
+    k = int(math.floor((t - slip) / STEP + 1e-9))
+    tau = t - slip - k * STEP
+    assert q[0] == pytest.approx(rows[k, 0] + rows[k, 5] * tau + 0.5 * rows[k, 10] * tau**2, abs=1e-12)
+
+
+def test_a_start_with_the_span_held_is_not_gated_and_the_slip_is_taken_back_at_rest():
+    """A start whose rows cover the stall and the stop is not held (no cost without a stall); a
+    slipped motion that ends at rest rejoins the clock once the rows up to it are the same rest."""
+    rows = _start_rows(0.05, 0.3)
+    buf = RowBuffer(AMAX)
+    buf.start_need_s = 0.2
+    whole = np.vstack((rows, np.tile(np.concatenate((rows[-1, :5], np.zeros(10))), (10, 1))))  # then at rest
+    buf.write(0.0, STEP, whole, 0.0)
+    _run(buf, 0.2)
+    assert buf.start_holds == 0 and buf.slip_s == 0.0
+
+    late = RowBuffer(AMAX)
+    late.start_need_s = 0.2
+    late.write(0.0, STEP, whole[:20], 0.0)
+    _run(late, 0.1)
+    assert late.slip_s > 0.0
+    late.write(20 * STEP, STEP, whole[20:], 0.1)
+    t = 0.1
+    while t < 0.6:
+        t += 0.001
+        q, v, _ = late.reference(t, 0.001)
+    assert late.slip_s == 0.0 and np.all(v == 0.0) and q[0] == pytest.approx(whole[-1, 0])

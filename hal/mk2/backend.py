@@ -18,7 +18,7 @@ def open_mk2(profile, mode: str = "stream", **settings):
     if mode not in classes:
         raise ValueError(f"hal.mk2.mode: {mode!r} is not 'stream' or 'program'")
     if mode == "stream" and not buffered:
-        settings = {k: v for k, v in settings.items() if k not in ("buffer", "record_ticks")}
+        settings = {k: v for k, v in settings.items() if k not in ("buffer", "record_ticks", "start_span_s")}
     known = {
         name
         for cls in classes[mode]

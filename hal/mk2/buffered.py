@@ -11,6 +11,13 @@ followed it there: no period of latency), and the records it holds (`buffer_fill
 A line the controller refused for its checksum (N) may have been a record: the host then forgets
 what the controller holds and sends its window again, from its head. Running dry while moving is
 the controller's UNDERRUN: a stop along the rows' path, reported in the state frames.
+
+The start's gate (`start_span_s`, loop.span_s's 0.2 s; sent as `STREAM ... START ticks`): a motion
+from rest leaves its last row at rest only once a stall that long from there would still end with
+the arm stopped on the rows the controller holds, so a stall of pickd within the start's lead
+delays the start instead of running the arm dry at low speed. The controller's
+rows then run behind the host's ticks by the D frames' slip; a state's reference is the row sent
+that many ticks before its own tick (it follows that row), and the slip is taken back at rest.
 """
 
 from __future__ import annotations
@@ -27,39 +34,60 @@ from mk2spec import protocol as wire
 
 
 class Mk2BufferedStream(Mk2SerialHardware):
-    def __init__(self, profile, record_ticks: int = 4, buffer: bool = True, **settings):
+    def __init__(self, profile, record_ticks: int = 4, buffer: bool = True, start_span_s: float = 0.2, **settings):
         if not buffer:
             raise ValueError("hal.mk2.buffer: the buffered stream is this class (open_mk2 picks the plain one)")
         if not 1 <= record_ticks <= 16 or bs.TICK_MODULUS % record_ticks:
             raise ValueError(f"hal.mk2.record_ticks: expected 1..16 dividing 256, got {record_ticks}")
-        self.record_ticks = record_ticks
+        if not 0.0 <= start_span_s <= 0.5:
+            raise ValueError(f"hal.mk2.start_span_s: expected 0 to 0.5 s, got {start_span_s}")
+        self.record_ticks, self.start_span_s = record_ticks, start_span_s
         super().__init__(profile, **settings)
         span_s = (bs.TICK_MODULUS - bs.RECORD_BEHIND_TICKS - 3 * record_ticks) / self.rate_hz
         self._records_per_tick = bs.records_per_tick(self.baud, self.rate_hz)
-        self.setpoint_sink = SetpointSink(span_s=span_s, rows_per_tick=self._records_per_tick * record_ticks)
+        # the controller's rows end a record before its last record (the interpolation's next point),
+        # and a burst takes effect at the next tick frame
+        lag = 2 * record_ticks if start_span_s else 0
+        self.setpoint_sink = SetpointSink(span_s, self._records_per_tick * record_ticks, lag)
         self._feed_rows = RowFeed()
         self._records = RecordQueue(record_ticks, int(round(1e9 / self.rate_hz)), profile.dof)
         self._fill_records = 0
         self._tick_stamps: dict[int, int] = {}  # a tick's number mod 256 -> its stamp (ns)
+        self._slip_ticks = 0  # the start's gate: the controller's rows this many ticks behind ours
+        self._planned: dict[int, np.ndarray] = {}  # a tick mod 256 -> the position its row holds
 
     def _check_rate(self) -> None:
         self._refuse_rate_over(bs.max_buffered_rate_hz(self.baud), bs.BUFFERED_STATE_BYTES)
 
     def _stream_command(self) -> str:
-        return f"STREAM {self.rate_hz:g} BUFFER {self.record_ticks}"
+        gate = "" if not self.start_span_s else f" START {round(self.start_span_s * self.rate_hz)}"
+        return f"STREAM {self.rate_hz:g} BUFFER {self.record_ticks}{gate}"
 
     def _stream_started(self) -> None:
         self._feed_rows.forget()  # the controller's ring starts empty
         self._records.clear()
+        self._slip_ticks = 0
 
     def _on_line(self, line: bytes) -> None:
         state = bs.parse_buffered_state(line) if self._streaming else None
+        if isinstance(state, bs.SlipFrame):
+            if state.slip_ticks and not self._slip_ticks:
+                self.counts["start_holds"] += 1
+                self._report("start_holds", level="info", tick=state.tick)
+            self._slip_ticks = state.slip_ticks
+            return
         if isinstance(state, bs.BufferedState):
             self._fill_records = state.fill_records
             state = wire.StateFrame(state.tick, state.counts, state.status, state.fault, state.gripper)
         self._dispatch(state if state is not None else self._parse(line))
 
     def _dispatch(self, msg) -> None:
+        if isinstance(msg, wire.StateFrame) and self._slip_ticks and msg.seq in self._sent:
+            # Behind by the slip, the arm follows the row of an earlier tick (perhaps one the host
+            # stalled through: the window before the stall planned it): that row is the reference.
+            ran = self._planned.get((msg.seq - self._slip_ticks) & 0xFF)
+            if ran is not None:
+                self._sent[msg.seq] = (ran, msg.seq)
         if isinstance(msg, wire.Nak) and self._streaming:
             # The refused line may have been a record: whatever the controller holds, send it again.
             self._feed_rows.forget()
@@ -73,6 +101,9 @@ class Mk2BufferedStream(Mk2SerialHardware):
             self._stamp0_ns = cmd.stamp_ns
         tick = round((cmd.stamp_ns - self._stamp0_ns) * self.rate_hz * 1e-9)
         update = self._feed_rows.update(cmd)
+        first = round((update.first_stamp_ns - self._stamp0_ns) * self.rate_hz * 1e-9)
+        for i, row in enumerate(update.rows):  # one tick apart (the loop's windows)
+            self._planned[(first + i) & 0xFF] = row[: self.profile.dof]
         self._records.put(update, self._stamp0_ns, whole=update.first_stamp_ns == cmd.stamp_ns)
         rpc = self._rpc
         frames = [
@@ -88,4 +119,5 @@ class Mk2BufferedStream(Mk2SerialHardware):
         self._tick_stamps[seq] = cmd.stamp_ns
 
     def stats(self) -> dict[str, int | float]:
-        return {**super().stats(), "buffer_fill_s": round(self._fill_records * self.record_ticks / self.rate_hz, 3)}
+        fill_s = round(self._fill_records * self.record_ticks / self.rate_hz, 3)
+        return {**super().stats(), "buffer_fill_s": fill_s, "slip_s": round(self._slip_ticks / self.rate_hz, 3)}
