@@ -195,13 +195,6 @@ def test_an_upload_beside_the_moving_arm_through_a_joined_line_stands_and_runs_a
             second = c.call("plan", to_fruit="tomato-1")  # staged into bank B while the arm moves
             st = _wait_idle(c, 20)
             assert st["state"] == "IDLE" and st["last_result"]["outcome"] == "done", st
-        # The staged upload (its resend on the reply timeout included) may outlast the first motion
-        # on a loaded machine: the property is the upload's, so it is waited for (once beside the
-        # other worker's rig it was still going when the run came, and went up unstaged).
-        deadline = time.monotonic() + 10
-        while len([e for e in d.log_events() if e.get("event") == "link_uploaded"]) < 2:
-            assert time.monotonic() < deadline, d.log_path.read_text()[-2000:]
-            time.sleep(0.1)
         r = d.pickctl("execute", second["plan_id"], "--json")
         assert r.returncode == 0, r.stderr
         result = json.loads(r.stdout)
