@@ -16,9 +16,10 @@ With the start's gate (the serial controller's `STREAM ... START`: `commit(..., 
 the ring runs on the row buffer's own time, the clock less its slip (mk2spec.row_buffer): a record
 is late, pruned or rewritten by that time. And a motion the controller missed the start of (the
 host stalled before its moving records were up, the arm resting on the tail at rest it held) is not
-refused as late: when the records that come go on from the grid tick after that tail, the buffer's
-time slips back to the tail's first record, and the motion runs from there, late by the stall (up
-to MAX_LATE_START_TICKS). A ring keeps its last two records for that, however old.
+refused as late: when the records that come go on from the grid tick after that tail and move, the
+buffer's time slips back to the tail's first record, and the motion runs from there, late by the
+stall (up to MAX_LATE_START_TICKS); late records of the same rest (the hold after a stall over a
+motion's end) are refused as before. A ring keeps its last two records for that, however old.
 
 The axes share one clock (mk2spec.tick_clock, locked to the host's ticks) and one row buffer
 (mk2spec.row_buffer, in the model), as one multi-axis controller's do: the arm's rows advance on
@@ -97,13 +98,17 @@ class RecordRing:
         if end is None or not now - MAX_LATE_START_TICKS <= end + r < now - 2 * r:
             return 0.0
         t_end = self.clock.time_of(end)
+        moves = False
         for axis, staged in enumerate(self._staged):
             ring, rpc = self._records[axis], self.rad_per_count[axis]
             if ring.get(end - r) != ring[end] or abs(ring[end] * rpc - rest[axis]) > 0.5 * rpc:
                 return 0.0
             if min(self.clock.unwrap(c, t_end, behind=0) for c, _ in staged) != end + r:
                 return 0.0
-        return (now - (end - r)) * self.period_s
+            moves = moves or any(counts != ring[end] for _, counts in staged)
+        # Late records of the same rest (the host's hold, after a stall at a motion's end) change
+        # nothing: refused as late, as before. Only a motion is worth running late.
+        return (now - (end - r)) * self.period_s if moves else 0.0
 
     def commit(self, now_s: float, write_rows, gate=None) -> None:
         """At a SYNC: the staged records into the axes' rings, the rows they change to

@@ -82,8 +82,9 @@ def test_a_stall_within_the_span_leaves_the_motion_done_on_its_computed_time(tmp
     with _pickd(tmp_path, backend) as (d, c):
         loop = c.call("status")["loop"]
         assert loop["span_s"] == 0.2  # the shipped default
-        # the span's alone: 0.085 s on the MK2 stream (its rows come a record after their record), 0.02 on CAN
-        assert 0 < loop["start_lead_s"] <= 0.09, loop
+        # the span's alone: 0.095 s on the MK2 stream (three records more: a record's rows come with
+        # the next one, and the start's gate must not hold a start without a stall), 0.02 on CAN
+        assert 0 < loop["start_lead_s"] <= 0.1, loop
         plan = c.call("execute", to_fruit="tomato-1")
         # mid-motion at speed, or just after the lead (the reply comes as the tick accepts it)
         if at == "mid-motion":
@@ -99,6 +100,8 @@ def test_a_stall_within_the_span_leaves_the_motion_done_on_its_computed_time(tmp
         # status shows the drive's buffer; at rest it holds its tail at rest, 0 to 2 records beyond
         # the tick (a fill > 0 was asserted here, and was 0 in 2 runs of ~40: a report between them)
         assert 0 <= st["hal"]["link"]["buffer_fill_s"] <= 2 * 4 / 200 + 1e-9, st["hal"]["link"]
+        if at == "mid-motion":  # the lead filled the gate's need: no start was held (not a tick late)
+            assert st["hal"]["link"].get("start_holds", 0) == 0, st["hal"]["link"]
 
 
 def test_a_stall_within_the_start_lead_delays_the_start_on_the_mk2_stream(tmp_path):

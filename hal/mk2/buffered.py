@@ -46,8 +46,9 @@ class Mk2BufferedStream(Mk2SerialHardware):
         span_s = (bs.TICK_MODULUS - bs.RECORD_BEHIND_TICKS - 3 * record_ticks) / self.rate_hz
         self._records_per_tick = bs.records_per_tick(self.baud, self.rate_hz)
         # the controller's rows end a record before its last record (the interpolation's next point),
-        # and a burst takes effect at the next tick frame
-        lag = 2 * record_ticks if start_span_s else 0
+        # a burst takes effect at the next tick frame, and one record more so that a start without a
+        # stall always finds the gate open (with two, 3 of 8 were held a tick)
+        lag = 3 * record_ticks if start_span_s else 0
         self.setpoint_sink = SetpointSink(span_s, self._records_per_tick * record_ticks, lag)
         self._feed_rows = RowFeed()
         self._records = RecordQueue(record_ticks, int(round(1e9 / self.rate_hz)), profile.dof)
