@@ -18,8 +18,10 @@ is late, pruned or rewritten by that time. And a motion the controller missed th
 host stalled before its moving records were up, the arm resting on the tail at rest it held) is not
 refused as late: when the records that come go on from the grid tick after that tail and move, the
 buffer's time slips back to the tail's first record, and the motion runs from there, late by the
-stall (up to MAX_LATE_START_TICKS); late records of the same rest (the hold after a stall over a
-motion's end) are refused as before. A ring keeps its last two records for that, however old.
+stall (up to MAX_LATE_START_TICKS). Late records of the same rest that go on from that tail (the
+hold after a stall over a motion's end, a lead's rows at rest) extend it and slip nothing, so the
+motion's records after them still go on from the tail. A ring keeps its last two records for
+that, however old.
 
 The axes share one clock (mk2spec.tick_clock, locked to the host's ticks) and one row buffer
 (mk2spec.row_buffer, in the model), as one multi-axis controller's do: the arm's rows advance on
@@ -110,6 +112,18 @@ class RecordRing:
         # nothing: refused as late, as before. Only a motion is worth running late.
         return (now - (end - r)) * self.period_s if moves else 0.0
 
+    def _rest_after_tail(self, ring: dict[int, int], counter: int, counts: int) -> int | None:
+        """The grid tick after a tail at rest (its last two records equal), when `counter` names it
+        and holds the same rest: the host's hold, or a lead's rows at rest, sent before a stall's
+        end; else None."""
+        if len(ring) < 2:
+            return None
+        end = max(ring)
+        if ring.get(end - self.record_ticks) != ring[end] or counts != ring[end]:
+            return None
+        tick = self.clock.unwrap(counter, self.clock.time_of(end), behind=0)
+        return tick if tick == end + self.record_ticks else None
+
     def commit(self, now_s: float, write_rows, gate=None) -> None:
         """At a SYNC: the staged records into the axes' rings, the rows they change to
         `write_rows(first_stamp_s, step_s, rows)` on the drive's clock. `gate`: the row buffer
@@ -117,7 +131,8 @@ class RecordRing:
         if not self.clock.locked:
             return
         if gate is not None:
-            gate.slip_s += self._late_start(gate, now_s)
+            if late := self._late_start(gate, now_s):
+                gate.slip_back(late)
             now_s -= gate.slip_s
         now = int(np.floor(self.clock.tick_at(now_s)))
         r = self.record_ticks
@@ -126,7 +141,12 @@ class RecordRing:
             ring = self._records[axis]
             for counter, counts in staged:
                 tick = self._tick(counter, now_s)
-                if tick % r:
+                late = tick < now - 2 * r or (ring and tick > max(ring) + r)  # behind, or read as far ahead
+                rest = self._rest_after_tail(ring, counter, counts) if gate is not None and late else None
+                if rest is not None:  # the same rest, late: the tail goes on (a missed start may follow)
+                    ring[rest] = counts
+                    self.counters["records"] += 1
+                elif tick % r:
                     self.counters["records_off_grid"] += 1
                 elif tick < now - 2 * r:  # behind the segment the drive runs in: too late to use
                     self.counters["records_late"] += 1

@@ -31,11 +31,12 @@ and fill that much before a motion's start (the start's lead).
 The start's gate (`start_need_s` > 0; the MK2's buffered stream, `STREAM ... START m`). A host that
 stalls within a motion's lead leaves the drive holding the motion's first rows only: started on
 time, it would run dry at low speed (UNDERRUN). So at the last row at rest before rows that move,
-the drive waits while it holds less than `start_need_s` beyond it: its own time slips behind the
-clock (`slip_s`, whole steps), the rows keep their stamps, and the motion runs that much later
+the drive waits while a stall of `start_need_s` from there would run its rows dry (the row that far
+ahead not held, or its planned speed unable to stop before the last row): its own time slips
+behind the clock (`slip_s`, whole steps), the rows keep their stamps, and the motion runs that much later
 (a stall before the start delays it, as the drive paused). The slip is taken back at rest, where
-every row from the buffer's time up to the clock's is the same rest: the rows between change
-nothing the arm does, so the next motion runs on the host's time again.
+every row from the buffer's time on is the same rest (and a late start's motion, `slip_back`, is
+in): the rows between change nothing the arm does, so the next motion runs on the host's time again.
 """
 
 from __future__ import annotations
@@ -133,6 +134,7 @@ class RowBuffer:
         self.start_need_s = 0.0  # the start's gate: what a start from rest must hold (0: none)
         self.slip_s = 0.0  # the buffer's time behind the clock: the starts the gate held back
         self.start_holds = 0  # starts the gate held back
+        self._late_start = False  # slipped back for a late start whose moving rows are not in yet
 
     # --- the host's side ------------------------------------------------------------------------
     def write(self, first_stamp_s: float, step_s: float, rows: np.ndarray, now_s: float) -> None:
@@ -156,6 +158,8 @@ class RowBuffer:
             self.overflows += merged.shape[0] - self.capacity
             merged = merged[: self.capacity]
         self.rows = merged
+        if self._late_start and not np.all(np.abs(rows[:, self.dof :]) <= REST_RAD_S):
+            self._late_start = False  # the late start's motion is in
         self._terms = rate_terms(merged, self.amax)
         self._room2 = stop_room(merged, self.step_s, self.amax)
 
@@ -175,6 +179,7 @@ class RowBuffer:
         self.braking = False
         self._braked = None
         self.slip_s = 0.0
+        self._late_start = False
 
     @property
     def slip_steps(self) -> int:
@@ -227,14 +232,20 @@ class RowBuffer:
         self.slip_s = slip
         return True
 
-    def _take_back_slip(self, k: int, now_s: float) -> None:
-        """At rest with a slip: every row from here to the clock's the same rest, so none of them
-        moves the arm; the buffer's time rejoins the clock."""
-        last = min(self._index(now_s), self.rows.shape[0] - 1)
-        if not self._resting(k):
+    def slip_back(self, seconds: float) -> None:
+        """A start that came late (firmware_sim.record_ring): the buffer's time goes back by
+        `seconds`, and stays there until the start's moving rows are in."""
+        self.slip_s += seconds
+        self._late_start = True
+
+    def _take_back_slip(self, k: int) -> None:
+        """At rest with a slip: every row from here on the same rest (the tail the arm holds), so
+        none of them moves the arm; the buffer's time rejoins the clock. Not while a late start's
+        moving rows are still coming in (its records arrive one a tick)."""
+        if self._late_start or not self._resting(k):
             return
         d = self.dof
-        span = self.rows[k : last + 1]
+        span = self.rows[k:]
         if np.all(np.abs(span[:, d:]) <= REST_RAD_S) and np.all(span[:, :d] == self.rows[k, :d]):
             self.slip_s = 0.0
 
@@ -248,7 +259,7 @@ class RowBuffer:
             if self._hold(k, t_s, dt_s):  # the buffer's time stands at rest while the clock runs
                 return self._at(t_s, 1.0, 0.0)
             if self.slip_s > 0.0:
-                self._take_back_slip(k, now_s)
+                self._take_back_slip(k)
                 k = self._index(t_s := now_s - self.slip_s)
             now_s = t_s
             # The room left from now (room2 at this row less what the part of it already run gave):

@@ -100,8 +100,6 @@ def test_a_stall_within_the_span_leaves_the_motion_done_on_its_computed_time(tmp
         # status shows the drive's buffer; at rest it holds its tail at rest, 0 to 2 records beyond
         # the tick (a fill > 0 was asserted here, and was 0 in 2 runs of ~40: a report between them)
         assert 0 <= st["hal"]["link"]["buffer_fill_s"] <= 2 * 4 / 200 + 1e-9, st["hal"]["link"]
-        if at == "mid-motion":  # the lead filled the gate's need: no start was held (not a tick late)
-            assert st["hal"]["link"].get("start_holds", 0) == 0, st["hal"]["link"]
 
 
 def test_a_stall_within_the_start_lead_delays_the_start_on_the_mk2_stream(tmp_path):

@@ -175,13 +175,19 @@ def test_a_start_the_host_stalled_through_runs_late_from_the_tail_at_rest_it_wen
     tail at rest (records 0..8 equal), the host stalls through the motion's start and then sends the
     records after that tail, 40 ticks late. They are not refused: the buffer's time slips back to
     the tail's first record, and the motion's rows run from there; a record that does not go on
-    from the tail (a gap), or that holds the same rest (the host's hold after a stall over a
-    motion's end: slipped, the host read its states against the motion's rows, 25 deg off), is
-    late as before."""
+    from the tail (a gap) is late as before; records of the same rest (the host's hold after a
+    stall over a motion's end: slipped, the host read its states against the motion's rows, 25 deg
+    off) extend the tail and slip nothing, and a motion that comes after them, one record a tick
+    as the line carries them, still runs late from the tail."""
     from mk2spec.row_buffer import RowBuffer
 
     rpc = np.array([1e-4])
-    for gap, rest in ((False, False), (True, False), (False, True)):
+    for gap, rest, one_by_one in (
+        (False, False, False),
+        (True, False, False),
+        (False, True, False),
+        (False, False, True),
+    ):
         ring = RecordRing(1, 0.005, 4, rpc, 256, 0, 40)
         ring.enabled = [True]
         buf = RowBuffer(np.array([5.0]))
@@ -195,9 +201,15 @@ def test_a_start_the_host_stalled_through_runs_late_from_the_tail_at_rest_it_wen
         now = 100.0 + 60 * 0.005  # tick 60: the motion's records from tick 12 (or 16) arrive only now
         ring.clock.on_tick(60, now)
         for k in range(16 if gap else 12, 48, 4):
-            ring.stage(0, k, 50 if rest else 50 + (k - 8) ** 2)
+            ring.stage(0, k, 50 if rest or (one_by_one and k < 20) else 50 + (k - 8) ** 2)
+            if one_by_one:  # the lead's rows at rest first (12, 16), then the motion's
+                ring.commit(now, lambda first, step, rows, b=buf, t=now: b.write(first, step, rows, t), buf)
         ring.commit(now, lambda first, step, rows, b=buf, t=now: b.write(first, step, rows, t), buf)
-        if gap or rest:
+        if one_by_one:
+            assert buf.slip_s == pytest.approx((60 - 12) * 0.005) and ring.counters["records_late"] == 0
+        elif rest:
+            assert buf.slip_s == 0.0 and ring.counters["records_late"] == 0
+        elif gap:
             assert buf.slip_s == 0.0 and ring.counters["records_late"] > 0
         else:
             assert buf.slip_s == pytest.approx((60 - 4) * 0.005) and ring.counters["records_late"] == 0
