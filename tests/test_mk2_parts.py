@@ -188,3 +188,25 @@ def test_the_lines_rate_is_the_worst_of_the_last_whole_uploads_and_never_above_t
     for _ in range(5):  # the 1.5 upload is no longer one of the last five
         rate.note(line_bytes, [i * wire_s * 0.8 for i in range(SAMPLE_LINES)])
     assert rate.factor == 1.0  # replies read in one chunk: closer than the line can carry, taken as 1
+
+
+def test_a_streamed_start_leads_by_one_resend_more_on_a_line_that_faltered_lately(monkeypatch):
+    """hal.mk2.uploader: the lead of a streamed start's points is the setting on a clean line; on
+    one that refused or lost a line within FALTER_MEMORY_S, one resend more (its reply timeout and
+    the window again at the line's rate), and the setting again once the line has been clean."""
+    from collections import Counter
+    from types import SimpleNamespace
+
+    from hal.mk2 import uploader as up
+
+    clock = [1000.0]
+    monkeypatch.setattr(up.time, "monotonic", lambda: clock[0])
+    hw = SimpleNamespace(counts=Counter(), stream_lead_s=0.2, reply_timeout_s=0.1, line_factor=1.25, baud=9600)
+    u = up.ProgramUploader(hw)
+    assert u.stream_lead_s(40) == 0.2
+    hw.counts["line_resends"] += 1  # the noise cost a line
+    clock[0] += 1.0
+    resend_s = 0.1 + up.UPLOAD_WINDOW * 10.0 * 1.25 * 40 / 9600
+    assert u.stream_lead_s(40) == pytest.approx(0.2 + resend_s)  # 0.51 s
+    clock[0] += up.FALTER_MEMORY_S + 1.0
+    assert u.stream_lead_s(40) == 0.2

@@ -20,11 +20,28 @@ if TYPE_CHECKING:
     from hal.mk2.program import Mk2ProgramHardware
 
 UPLOAD_WINDOW = 4  # program-mode commands in flight: ~160 bytes, within an ACL controller's input buffer
+FALTER_MEMORY_S = 30.0  # a line that refused or lost a line this recently may do it again mid-stream
 
 
 class ProgramUploader:
     def __init__(self, hw: Mk2ProgramHardware):
         self._hw = hw
+        self._falters = (0, -1e9)  # the line's refusals and resends so far, and when they last grew
+
+    def stream_lead_s(self, line_bytes: int) -> float:
+        """How long before the controller needs it each streamed point is due: the setting, and,
+        on a line that faltered within FALTER_MEMORY_S, one resend more (its reply timeout and
+        the window again: a streamed start's points went up late on a noisy line, `LATE POINT` in
+        the short program soak, docs/reliability.md). A clean line pays nothing."""
+        hw = self._hw
+        seen = hw.counts["line_resends"] + hw.counts["checksum_retries"] + hw.counts["timeouts"]
+        now = time.monotonic()
+        if seen != self._falters[0]:
+            self._falters = (seen, now)
+        if now - self._falters[1] > FALTER_MEMORY_S:
+            return hw.stream_lead_s
+        resend_s = hw.reply_timeout_s + UPLOAD_WINDOW * 10.0 * hw.line_factor * line_bytes / hw.baud
+        return hw.stream_lead_s + resend_s
 
     def send_points(
         self,
@@ -149,11 +166,12 @@ class ProgramUploader:
         moves_s = 10.0 * hw.line_bytes(sg.moves(stream=True)) / hw.baud  # the MOVES' own line
         # alone: its answer ("Done.", the prompt) too, maybe behind a P frame (and the ARRIVAL behind it)
         reply_s = moves_s if among else moves_s + hw.frame_s + 100.0 / hw.baud
+        lines = [hw.line_bytes(text) for text in sg.setpv]
         return stream_prefix(
-            [0] * sg.preset + [hw.line_bytes(text) for text in sg.setpv],
+            [0] * sg.preset + lines,
             sg.duration_ms / 1000.0 / (sg.points - 1),
             10.0 * hw.line_factor / hw.baud,
-            hw.stream_lead_s,
+            self.stream_lead_s(max(lines, default=0)),
             reply_s=reply_s + sum(10.0 * hw.line_bytes(text) / hw.baud for text in extra),
             earliest_s=max(0.0, (hw._mirror.queue_free_s or 0.0) - time.monotonic()),
         )
