@@ -203,7 +203,16 @@ def test_a_stall_in_program_mode_is_no_silence_of_the_controller(tmp_path):
             with d.client() as c:
                 _wait(c, lambda s: s["state"] == "IDLE")
                 plan = c.call("execute", to_fruit="tomato-1")
-                st = _stall_at(d, c, plan, 0.5 * plan["motion_time_s"], 0.4)
+                # Once its points are all up (the first motion streams its start: a stall longer
+                # than the stream's lead while points still go up is a LATE POINT, beyond what the
+                # controller holds; a959aec's CI run stalled it there at half the motion, beside
+                # another test's rig), and at half the motion at the earliest.
+                t0, deadline = time.monotonic(), time.monotonic() + 5
+                while not [e for e in d.log_events() if e.get("event") == "link_uploaded"]:
+                    assert time.monotonic() < deadline, d.log_path.read_text()[-2000:]
+                    time.sleep(0.01)
+                at_s = max(0.0, 0.5 * plan["motion_time_s"] - (time.monotonic() - t0))
+                st = _stall_at(d, c, plan, at_s, 0.4)
                 result, link = st["last_result"], st["hal"]["link"]
                 assert st["state"] == "IDLE" and result["outcome"] == "done", (st.get("fault"), result)
                 # measured by the controller's own stamps: the stall is not in it
