@@ -108,8 +108,9 @@ class RecordRing:
             if min(self.clock.unwrap(c, t_end, behind=0) for c, _ in staged) != end + r:
                 return 0.0
             moves = moves or any(counts != ring[end] for _, counts in staged)
-        # Late records of the same rest (the host's hold, after a stall at a motion's end) change
-        # nothing: refused as late, as before. Only a motion is worth running late.
+        # Late records of the same rest (the host's hold after a stall over a motion's end, a
+        # lead's rows at rest) change nothing: they extend the tail (commit), never slip it. Only a
+        # motion is worth running late.
         return (now - (end - r)) * self.period_s if moves else 0.0
 
     def _rest_after_tail(self, ring: dict[int, int], counter: int, counts: int) -> int | None:
