@@ -97,12 +97,16 @@ class Mk2BufferedStream(Mk2SerialHardware):
         if isinstance(msg, wire.StateFrame) and (stamp := self._tick_stamps.get(msg.seq)) is not None:
             self._state_t = stamp * 1e-9  # sampled at its tick (the controller's clock is locked to them)
 
+    def _tick_of(self, stamp_ns: int) -> int:
+        """The host's tick a stamp falls on, counted from the stream's first setpoint."""
+        return round((stamp_ns - self._stamp0_ns) * self.rate_hz * 1e-9)
+
     def _on_write(self, cmd: JointCommand) -> None:
         if self._stamp0_ns is None:
             self._stamp0_ns = cmd.stamp_ns
-        tick = round((cmd.stamp_ns - self._stamp0_ns) * self.rate_hz * 1e-9)
+        tick = self._tick_of(cmd.stamp_ns)
         update = self._feed_rows.update(cmd)
-        first = round((update.first_stamp_ns - self._stamp0_ns) * self.rate_hz * 1e-9)
+        first = self._tick_of(update.first_stamp_ns)
         for i, row in enumerate(update.rows):  # one tick apart (the loop's windows)
             self._planned[(first + i) & 0xFF] = row[: self.profile.dof]
         self._records.put(update, self._stamp0_ns, whole=update.first_stamp_ns == cmd.stamp_ns)
