@@ -6,6 +6,9 @@ polls)."""
 
 from __future__ import annotations
 
+import queue
+import time
+
 
 class ProcessStalls:
     def __init__(self, gap_s: float) -> None:
@@ -20,3 +23,23 @@ class ProcessStalls:
             self.since = now_s
         self._last_read_s = now_s
         return stalled
+
+
+# A wait that woke this much later than it asked: this process stood still (a thread's wake-up
+# on a busy 2-core VM is late by a few ms, its p99 ~3 ms).
+OVERSLEPT_S = 0.05
+
+
+def get_across_stalls(lines: queue.Queue, timeout_s: float, gap_s: float = OVERSLEPT_S):
+    """`lines.get(timeout=timeout_s)`, but a wait this process overslept by more than `gap_s`
+    (it stood still, and its reader thread with it) waits once more: what the other end sent
+    meanwhile is still in the OS's buffer, to be read. A 0.4 s stall in program mode timed a
+    poll's answer out that sat in the pty all along (1 of CI's runs: a resend for nothing, and a
+    timeout counted that the line never had). Raises queue.Empty as `get` does."""
+    start_s = time.monotonic()
+    try:
+        return lines.get(timeout=timeout_s)
+    except queue.Empty:
+        if time.monotonic() - start_s - timeout_s <= gap_s:
+            raise
+    return lines.get(timeout=timeout_s)

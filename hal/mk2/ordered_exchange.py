@@ -12,6 +12,7 @@ from typing import TYPE_CHECKING
 
 from hal.base import HardwareError
 from hal.mk2.errors import ControllerRefused
+from hal.process_stalls import get_across_stalls
 from mk2spec import protocol as wire
 
 if TYPE_CHECKING:
@@ -47,7 +48,7 @@ def exchange_ordered(
             replies[i] = []
             in_flight.append([i, None])
         try:
-            msg = hw._lines.get(timeout=timeout_s)
+            msg = get_across_stalls(hw._lines, timeout_s)
         except queue.Empty:
             hw.counts["timeouts"] += 1
             hw._late_replies = len(in_flight)

@@ -29,6 +29,7 @@ from typing import TYPE_CHECKING
 
 from hal.base import HardwareError
 from hal.mk2.errors import ControllerRefused
+from hal.process_stalls import get_across_stalls
 from mk2spec import protocol as wire
 from mk2spec.tagged import TAG_BYTES, Tagged, tag_line
 
@@ -109,7 +110,7 @@ class _Exchange:
                 self.in_flight[seq] = _Pending(i)
                 self._send(seq, self.in_flight[seq])
             try:
-                msg = self.hw._lines.get(timeout=wait_s)
+                msg = get_across_stalls(self.hw._lines, wait_s)
             except queue.Empty:
                 self._timed_out(wait_s)
                 continue
