@@ -89,7 +89,7 @@ class Mk2Controller:
         profile: RobotProfile,
         params: SimParams = SimParams(),
         faults: LinkFaults | None = None,
-        host_timeout_s: float = 0.5,
+        host_timeout_s: float = wire.HOST_WATCHDOG_S,
     ):
         self.profile = profile
         self.host_timeout_s = host_timeout_s  # program mode: host silent this long while moving -> stop
@@ -427,6 +427,14 @@ class Mk2Controller:
             period_ms = int(args[0])
             self.report_period_s = period_ms / 1000.0 if period_ms else None
             self._next_report_s = now_s
+            self._reply(now_s, "Done.")
+        elif verb == "HOSTWD":  # the host watchdog's patience (program mode, while motions are queued)
+            ms = int(args[0]) if len(args) == 1 and args[0].isdigit() else None
+            lo_ms, hi_ms = wire.HOST_WATCHDOG_MS
+            if ms is None or not lo_ms <= ms <= hi_ms:
+                self._reply(now_s, f"*** SYNTAX: HOSTWD ms ({lo_ms} to {hi_ms})")
+                return
+            self.host_timeout_s = ms / 1000.0
             self._reply(now_s, "Done.")
         elif verb == "MSTAT":  # a queued item's stamps, for a host whose polls missed them
             self._reply(now_s, *self._mstat(args, now_s))

@@ -63,6 +63,10 @@ POLL_BYTES = 5  # "Q*51\r"
 PROGRAM_STATE_BYTES = 1 + 2 + 3 * 6 + 6 * AXES + 2 + 2 + 2 + 6 + 3 + 2  # 68
 MS_WRAP = 1 << 24  # controller milliseconds on the wire: 24 bits, about 4.7 hours
 NO_TIME = MS_WRAP - 1  # "not yet" (not started, not arrived)
+# Program mode's host watchdog: a host silent this long while motions are queued stops the arm.
+# 0.5 s until the host says otherwise (`HOSTWD ms`, within these bounds).
+HOST_WATCHDOG_S = 0.5
+HOST_WATCHDOG_MS = (100, 5000)
 
 
 def _xor_bytes(body: bytes) -> int:

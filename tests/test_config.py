@@ -115,6 +115,7 @@ def test_a_missing_serial_device_is_an_error_before_anything_moves(tmp_path):
             'mode = "program"\nbaud = 9600\npoll_hz = 50',
             "hal.mk2.poll_hz: 50 Hz needs more than 9600 baud carries (7.1 Hz",
         ),
+        ('mode = "program"\nhost_watchdog_s = 0.05', "hal.mk2.host_watchdog_s: expected 0.1 to 5.0 s, got 0.05"),
     ],
 )
 def test_serial_settings_are_checked_by_mode(tmp_path, settings, message):

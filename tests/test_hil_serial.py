@@ -119,9 +119,12 @@ def test_host_silence_stops_the_arm_on_the_controller_side(tmp_path, mode):
     buffer: the controller stops the arm short of the goal by itself and latches why (asked over the
     pty afterwards, as a service technician would): in program mode its host watchdog (WATCHDOG), on
     the buffered stream its rows running dry (UNDERRUN, a stop along their path); pickd sees its
-    loop stop ticking and faults."""
+    loop stop ticking and faults. Program mode's host watchdog at 0.5 s here, half the shipped 1.0 s
+    (HOST_WATCHDOG_S): this 0.8 s motion would end before 1.0 s of silence; a shorter patience is
+    stricter, not wider."""
     goal_deg = 100.0
-    with _pickd_on_pty(tmp_path, mode=mode) as (fw, d):
+    mk2 = "host_watchdog_s = 0.5\n" if mode == "program" else ""
+    with _pickd_on_pty(tmp_path, mode=mode, mk2=mk2) as (fw, d):
         rt = d.rt_pid()
         assert d.pickctl("execute", "--to", f"{goal_deg:g},-60,60,90,0", "--no-wait").returncode == 0
         _wait_moving(d)

@@ -174,6 +174,30 @@ def test_host_silence_stops_a_programmed_motion_and_latches_the_watchdog():
     assert err.text == "WATCHDOG: FAULT LATCHED, RESET FIRST"
 
 
+@pytest.mark.parametrize("silent_s, stopped", [(0.55, False), (0.7, True)])
+def test_the_host_sets_the_host_watchdogs_patience(silent_s, stopped):
+    """`HOSTWD 600`: a host silent 0.55 s mid-motion (a stalled host, longer than the 0.5 s it
+    had) leaves the motion running to its end; 0.7 s stops it. Out of bounds, or no number:
+    refused, the patience kept."""
+    bench = Bench()
+    assert bench.ctl.host_timeout_s == wire.HOST_WATCHDOG_S == 0.5  # a terminal's, until told
+    for bad in ("HOSTWD 99", "HOSTWD 5001", "HOSTWD", "HOSTWD 1s"):
+        (err,) = bench.cmd(bad)
+        assert err.text == "SYNTAX: HOSTWD ms (100 to 5000)", bad
+    assert bench.cmd("HOSTWD 600") == [wire.Done()] and bench.ctl.host_timeout_s == 0.6
+    seg = _path(bench.profile, [40, -60, 70, 90, 0]).segments[0]
+    ms = bench.upload("A", seg, 16)
+    bench.cmd(f"MOVES A 1 16 {ms}")
+    bench.run(0.1, poll_every_s=0.05)
+    bench.poll()
+    bench.run(silent_s)  # the host stands still (the motion takes 0.74 s: it trips within it)
+    bench.poll()
+    bench.run(seg.duration_s, poll_every_s=0.1)
+    st = bench.poll()
+    assert bool(st.status & wire.ST_FAULT) is stopped and (st.fault_name == "WATCHDOG") is stopped
+    assert (st.arrived_ms == wire.NO_TIME) is stopped
+
+
 def test_stream_silence_stops_the_arm_and_latches_the_watchdog(bench):
     p = bench.profile
     assert bench.cmd("STREAM 200") == [wire.Done()]

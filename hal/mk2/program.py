@@ -35,6 +35,7 @@ from hal.mk2.driver import Mk2SerialHardware
 from hal.mk2.follow import Frame, ProgramFollower
 from hal.mk2.idle_setup import IdleSetup
 from hal.mk2.line_rate import LineRate
+from hal.mk2.program_settings import HOST_WATCHDOG_S, check_settings
 from hal.mk2.queue_mirror import Program, QueuedGrip, QueueMirror
 from hal.mk2.upload import PointSettings
 from hal.mk2.upload import line as _line
@@ -46,23 +47,6 @@ from mk2spec import protocol as wire
 from mk2spec.tagged import Tagged
 
 HOST_STALL_S = 0.05  # a gap between the tick's reads this long: this process stood still, not the line
-
-
-def _check_settings(
-    point_interval_s: float, max_point_interval_s: float, point_tolerance_deg: float, stream_lead_s: float
-) -> None:
-    """ValueError naming the setting, its value and its range."""
-    if not point_interval_s > 0:
-        raise ValueError(f"hal.mk2.point_interval_s: expected > 0 s, got {point_interval_s}")
-    if not point_interval_s <= max_point_interval_s <= 1.0:
-        raise ValueError(
-            f"hal.mk2.max_point_interval_s: expected {point_interval_s} (point_interval_s) to 1.0 s, "
-            f"got {max_point_interval_s}"
-        )
-    if not 0 < point_tolerance_deg <= 1.0:
-        raise ValueError(f"hal.mk2.point_tolerance_deg: expected (0, 1] deg, got {point_tolerance_deg}")
-    if not 0.05 <= stream_lead_s <= 2.0:
-        raise ValueError(f"hal.mk2.stream_lead_s: expected 0.05 to 2.0 s, got {stream_lead_s}")
 
 
 class Mk2ProgramHardware(Mk2SerialHardware):
@@ -82,6 +66,7 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         reports: bool = True,
         streamed_start: bool = True,
         stream_lead_s: float = 0.2,
+        host_watchdog_s: float = HOST_WATCHDOG_S,
         **kw,
     ):
         # Default: as fast as half the downlink carries (8 Hz at 9600 baud), at most 20 Hz.
@@ -97,12 +82,13 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         # (the controller latches LATE POINT). Needs the reports: the arm moves while the line uploads.
         self.streamed_start = bool(streamed_start)
         self.stream_lead_s = stream_lead_s
+        self.host_watchdog_s = host_watchdog_s
         self._last_line_s = 0.0
         self._mirror = QueueMirror()
         self._abort_answered_s = 0.0  # the last A's answer (inf: an A on its way)
         super().__init__(profile, url=url, baud=baud, mode=mode, **kw)
         self.trajectory_queue = TrajectoryQueue(self)
-        _check_settings(point_interval_s, max_point_interval_s, point_tolerance_deg, stream_lead_s)
+        check_settings(point_interval_s, max_point_interval_s, point_tolerance_deg, stream_lead_s, host_watchdog_s)
         self._point_settings = PointSettings(point_interval_s, max_point_interval_s, math.radians(point_tolerance_deg))
         self.worker = ProgramWorker(self)  # the link's jobs, urgent items and polls, in its thread
         self._program: Program | None = None
@@ -283,6 +269,7 @@ class Mk2ProgramHardware(Mk2SerialHardware):
     def _start(self) -> None:
         self.command("CLRBUF")
         self.command(f"REPORT {round(1000.0 / self.poll_hz) if self.reports else 0}")
+        self.command(f"HOSTWD {round(1000.0 * self.host_watchdog_s)}")
         self._program, self._job_error = None, None
         self.banks.forget()  # a new controller has no vectors
         self._on_drop_queued()  # nor a queue
