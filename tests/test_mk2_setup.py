@@ -45,3 +45,20 @@ def test_a_restarted_host_sets_up_on_numbered_lines_through_a_garbled_or_lost_li
     finally:
         hal.shutdown()
         fw.stop()
+
+
+def test_a_clean_set_up_counts_no_line_noise(profile):
+    """The controller echoes lines until NOECHO, NOECHO's own too: its echo `NOECHO*hh` looks like
+    a NAK frame of 9 bytes and was counted garbled by every driver's set-up ('nak: frame of 9 bytes,
+    expected 6'). On a clean line a set-up and a stream's start count no noise at all."""
+    fw = FirmwareProcess("--pty", "PTY")
+    hal = Mk2SerialHardware(profile, url=fw.device, baud=115200, rate_hz=200)
+    try:
+        hal.configure()
+        stats = hal.stats()
+        noise = {k: stats.get(k, 0) for k in ("garbled", "bad_checksum", "naks", "checksum_retries")}
+        assert noise == dict.fromkeys(noise, 0), stats
+        assert hal.command("VER")[0].startswith("MK2")
+    finally:
+        hal.shutdown()
+        fw.stop()

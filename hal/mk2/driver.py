@@ -66,11 +66,8 @@ class Mk2SerialHardware(LinkEvents, Hardware):
         self.url, self.baud, self.rate_hz = url, baud, rate_hz
         self._check_rate()
         self.reader_priority = reader_priority
-        self.reply_timeout_s, self.command_timeout_s, self.reconnect_max_s = (
-            reply_timeout_s,
-            command_timeout_s,
-            reconnect_max_s,
-        )
+        self.reply_timeout_s, self.command_timeout_s = reply_timeout_s, command_timeout_s
+        self.reconnect_max_s = reconnect_max_s
         self._init_link_events()
         # the port, its reader, the input handed to the tick, the writes
         self.link = SerialLink(url, baud, reconnect_max_s, self.counts, self._report, self._realtime, self._on_line)
@@ -127,6 +124,8 @@ class Mk2SerialHardware(LinkEvents, Hardware):
             self.counts["naks"] += 1
             self._report("naks", last_good_seq=msg.seq)
         elif isinstance(msg, wire.Garbled):
+            if msg.raw + b"\r" == self.link.last_line:
+                return  # the echo of the line just sent (NOECHO's own, "NOECHO*hh"): no noise
             key = "bad_checksum" if msg.bad_checksum else "garbled"
             self.counts[key] += 1
             self._report(key, reason=msg.reason)

@@ -54,6 +54,7 @@ class SerialLink:
         self._reader_wake = threading.Event()
         self._write_lock = threading.Lock()
         self.out_backlog = b""  # bytes of a tick's frame the port's buffer did not take yet
+        self.last_line = b""  # the last line `send` wrote
 
     # --- opening, the reader, closing ----------------------------------------------------------
     def open(self) -> None:
@@ -194,6 +195,7 @@ class SerialLink:
     # --- writes --------------------------------------------------------------------------------
     def send(self, data: bytes) -> None:
         """Outside the tick: pyserial's write (it waits up to its write timeout for the port)."""
+        self.last_line = data  # (its echo, while the controller echoes, is no noise)
         port = self.port
         if port is None or self.error:
             raise HardwareError(f"mk2: {self.error or 'port not open'}")
