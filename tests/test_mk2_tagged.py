@@ -189,3 +189,42 @@ def test_unnumbered_lines_pair_by_order_and_a_line_refused_for_its_checksum_goes
     assert replies[0] == replies[2] and "MK2" in replies[0][0]
     assert replies[1] and replies[1] != replies[0]
     assert line.counts["checksum_retries"] == 1 and sum(d.startswith(b"STAT") for d in line.sent) == 2
+
+
+def _lost_times(prefix: bytes, times: int):
+    """A downlink that loses the first `times` reply lines starting with `prefix`."""
+    lost = [0]
+
+    def downlink(line: bytes):
+        if line.startswith(prefix) and lost[0] < times:
+            lost[0] += 1
+            return []
+        return [(0.0, line)]
+
+    return downlink
+
+
+def test_a_line_uploaded_beside_the_moving_arm_goes_again_until_the_commands_timeout():
+    """hal.mk2.uploader.beside_timeout_s: on numbered lines, with the controller reporting on its
+    own, a line uploaded beside the moving arm has the command's whole timeout (2 s), sent again
+    every reply time: its answer lost 5 times in a row, the 6th sending is answered, the line run
+    once. Given up after 3 resends within a line and a reply (0.15 s), as unnumbered lines still
+    are, it was a fault of the motion: 3 of 30 noisy cycles (bench.noisy_cycles, seed 1)."""
+    from types import SimpleNamespace
+
+    from hal.mk2.uploader import ProgramUploader
+
+    line_s = 0.05
+    numbered = ProgramUploader(SimpleNamespace(reports=True, line_version=2, reply_timeout_s=0.1))
+    assert numbered.beside_timeout_s(line_s) is None  # the exchange's default: the command timeout
+    line = SimulatedLine(_lost_times(b"#00 ", 5))
+    line.reply_timeout_s = 0.1
+    assert line.exchange(["QGRIP CLOSE"], timeout_s=2.0) == [["Done."]]
+    assert _queued_grips(line) == 1 and line.counts["line_resends"] == 5
+    unnumbered = ProgramUploader(SimpleNamespace(reports=True, line_version=1, reply_timeout_s=0.1))
+    short_s = unnumbered.beside_timeout_s(line_s)
+    assert short_s == pytest.approx(0.15)
+    line = SimulatedLine(_lost_times(b"#00 ", 5))
+    line.reply_timeout_s = 0.1
+    with pytest.raises(HardwareError, match=r"no whole reply to 'QGRIP CLOSE' \(no reply within 0.1 s, 3 times\)"):
+        line.exchange(["QGRIP CLOSE"], timeout_s=short_s)

@@ -139,7 +139,7 @@ class ProgramUploader:
                 try:
                     hw._upload(
                         setpv[:held] + [line] + extra + setpv[held:],
-                        hw.reply_timeout_s + line_s,
+                        self.beside_timeout_s(line_s),
                         taken,
                         dropped=lambda: program.aborted,
                     )
@@ -184,6 +184,18 @@ class ProgramUploader:
             running is not None and running is not program and running.live_after_s
         )
 
+    def beside_timeout_s(self, line_s: float) -> float | None:
+        """How long a line uploaded beside the moving arm goes again before the motion faults. On
+        numbered lines with the controller reporting on its own, the command's whole timeout (None),
+        the line sent again every reply time: nothing waits on it (the states come unasked, a stop
+        goes between two lines), and a point given up stops the arm where a late one would only
+        latch LATE POINT if it were needed by then. Given up after 3 resends within a line and a
+        reply, 1 cycle in 10 faulted through 5% corrupted and 2% lost lines both ways
+        (bench.noisy_cycles, seed 1). Else a line and a reply: unnumbered lines hold the polls while
+        one awaits its reply."""
+        hw = self._hw
+        return None if hw.reports and hw.line_version == 2 else hw.reply_timeout_s + line_s
+
     def send_lines(
         self, program: Program, lines: list[str], for_run: bool, line_s: float, window: int = UPLOAD_WINDOW
     ) -> None:
@@ -199,7 +211,7 @@ class ProgramUploader:
                 return
             hw.worker.run_urgent()  # a run asked for meanwhile may have started the arm
             beside = self.watched(program)
-            timeout_s = hw.reply_timeout_s + line_s if beside else None
+            timeout_s = self.beside_timeout_s(line_s) if beside else None
             if hw.reports and window > 1:
                 hw._upload(lines[i : i + chunk], timeout_s)
             else:
