@@ -120,6 +120,34 @@ def test_the_follower_reports_the_reference_at_the_frames_instant_and_the_stamps
     assert not out.progress.finished and not out.idle and out.progress.arrived_ns is None
 
 
+def test_a_queued_gripper_action_holds_the_reference_at_the_end_of_the_motion_before_it():
+    """The host still follows the transfer (its end not yet seen: its MSTAT answers lost) while the
+    controller runs the queued approach, then the queued close: the reference is the approach's
+    at the frame's instant, then the approach's end, never the transfer's goal (the noisy cycles'
+    following error of 17.5 deg). A queued motion not yet started holds the one before it."""
+    clock = ControllerClock()
+    clock.observe(0, 0.0, 0.0)
+    mirror = QueueMirror()
+    follower = ProgramFollower(mirror, clock)
+
+    def line(a_deg, b_deg):
+        return np.radians(np.linspace(a_deg, b_deg, 5))[:, None] * np.ones((1, 5))
+
+    transfer = Program(motions=[SplineMotion(line(0, 10), 1.0)], live_after_s=0.0, first_index=0)
+    transfer.started_ns = 1
+    approach = Program(motions=[SplineMotion(line(10, 20), 1.0), SplineMotion(line(20, 30), 1.0)], first_index=1)
+    mirror.chain["approach"] = approach  # items 1, 2; the close is item 3
+    moving = wire.ST_SERVO_ON | wire.ST_MOVING
+    for item, started_ms, clock_ms, want_deg in (
+        (1, 2_000, 2_500, 15.0),  # the approach's first motion, half-way
+        (2, wire.NO_TIME, 3_100, 20.0),  # its second not yet started: the first one's end
+        (3, 5_200, 5_300, 30.0),  # the close: the approach's end
+    ):
+        ps = wire.ProgramState(item, clock_ms, started_ms, wire.NO_TIME, (0,) * 5, moving, 0)
+        out = follower.follow(transfer, _frame(ps), 0.0)
+        np.testing.assert_allclose(np.degrees(out.reference_rad), want_deg, atol=1e-6, err_msg=str(item))
+
+
 def test_the_upload_skips_a_preset_point_and_defines_only_the_vectors_the_controller_lacks(profile):
     home = profile.home_rad
     traj = time_path(

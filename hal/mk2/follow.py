@@ -16,6 +16,7 @@ from hal.mk2.clock import ControllerClock
 from hal.mk2.clock import stamp_s as frame_stamp_s
 from hal.mk2.queue_mirror import Program, QueueMirror
 from mk2spec import protocol as wire
+from mk2spec.spline import SplineMotion
 
 
 @dataclass(frozen=True)
@@ -58,7 +59,7 @@ class ProgramFollower:
             # The controller is past it (a queued item runs): its stamps come by MSTAT, and the
             # reference is that of the item running now.
             self._stamps_passed(program, f)
-            ref = self._queued_reference(f)
+            ref = self._queued_reference(program, f)
         if program.waited_s is None and program.after_id is not None and live and local is not None and local >= 0:
             self._note_wait(program, f, local)
         finished = live and self._finished(program, f, started_s, local, abort_answered_s)
@@ -154,16 +155,27 @@ class ProgramFollower:
             and at_rest
         )
 
-    def _queued_reference(self, f: Frame) -> np.ndarray | None:
-        """The reference of the queued motion the controller runs now (None in a gripper action:
-        the arm holds the end of the motion before it)."""
-        if f.ps.started_ms == wire.NO_TIME:
+    def _queued_reference(self, program: Program, f: Frame) -> np.ndarray | None:
+        """The reference of the queued item the controller is on: a motion of the chain, at the
+        frame's instant; a gripper action or a motion not yet started, the end of the last motion
+        before it (the arm holds there). None only where no motion before it is known. (None for a
+        gripper action held the arm's reference at the end of the program the host still followed:
+        with that program's end not yet seen, a queued close after the approach was a following
+        error of 17.5 deg, the transfer's goal against the approach's; bench.noisy_cycles.)"""
+        before: tuple[int, SplineMotion] | None = None  # the last motion queued before the item
+        for prog in (program, *self._mirror.chain.values()):
+            if prog.first_index is None:
+                continue
+            local = f.full - prog.first_index
+            if 0 <= local < len(prog.motions) and f.ps.started_ms != wire.NO_TIME:
+                return prog.motions[local].sample(f.clock_s - f.stamp_s(f.ps.started_ms))[0]
+            last = min(local, len(prog.motions)) - 1
+            if last >= 0 and (before is None or prog.first_index + last > before[0]):
+                before = (prog.first_index + last, prog.motions[last])
+        if before is None:
             return None
-        for program in self._mirror.chain.values():
-            if program.first_index is not None and 0 <= f.full - program.first_index < len(program.motions):
-                started_s = f.stamp_s(f.ps.started_ms)
-                return program.motions[f.full - program.first_index].sample(f.clock_s - started_s)[0]
-        return None
+        motion = before[1]
+        return motion.sample(motion.duration_s)[0]
 
     def gripper_stamps(self, ee, f: Frame) -> None:
         """The gripper's own stamps, for its measured times; a queued action's start from its
