@@ -189,6 +189,25 @@ def test_a_bank_is_taken_from_the_free_ones_and_with_none_free_the_oldest_staged
         banks.take(every)
 
 
+@pytest.mark.parametrize(
+    "how, defined_again",
+    [("ran", False), ("aborted", True), ("failed", True), ("never ran", True)],
+)
+def test_a_bank_whose_last_program_never_ran_is_defined_again(how, defined_again):
+    """VectorBanks.usable: the bank's vectors as they are, but not those its last program filled
+    and never ran (dropped, its upload failed, its MOVES never taken): a streamed MOVES there would
+    take their points (tests/test_mk2_streamed_start.py)."""
+    banks = VectorBanks()
+    banks.points.update({"C1": 48, "C2": 48, "D1": 48})
+    prev = Program(bank="C", motions=[SplineMotion(np.zeros((4, 5)), 1.0)] * 2)
+    assert banks.usable(prev) == {"C1": 48, "C2": 48, "D1": 48}  # the first to use it
+    prev.live_after_s = None if how == "never ran" else 1.0
+    prev.aborted, prev.error = how == "aborted", "mk2: no whole reply" if how == "failed" else None
+    later = Program(bank="C")
+    assert banks.usable(later) == ({"D1": 48} if defined_again else {"C1": 48, "C2": 48, "D1": 48})
+    assert banks.usable(later) == {"C1": 48, "C2": 48, "D1": 48}  # its own upload again: as they are
+
+
 def test_a_vector_defined_again_loses_its_preset_point_and_a_new_controller_forgets_them_all():
     banks = VectorBanks()
     banks.defined("A1", 40)

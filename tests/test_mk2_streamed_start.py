@@ -180,3 +180,24 @@ def test_a_streamed_moves_checks_the_velocity_of_the_points_it_holds(seg):
     assert isinstance(err, wire.ErrorLine) and err.text.startswith("TOO FAST: axis 3 needs "), err
     needs = float(err.text.split("needs ")[1].split(" deg/s")[0])
     assert math.isfinite(needs) and needs > 150.0, err.text
+
+
+def test_points_left_by_a_motion_that_never_ran_are_taken_by_the_next_streamed_one_until_a_dimp(seg):
+    """A vector filled for a motion whose MOVES never went (the host dropped it: a fault, a staged
+    motion given up): its points are set since the vector's last MOVES, so a streamed MOVES there
+    runs from them (the new motion's first points, then the old one's: refused TOO FAST in the
+    noisy cycles). DIMP clears them: the host defines such a vector again (VectorBanks.usable)."""
+    bench = Bench()
+    stale = _points(bench, seg)[::-1]  # the dropped motion's: the way back
+    ms = math.ceil(seg.duration_s * 1000)
+    assert bench.cmd(f"DIMP A {N}") == [wire.Done()]
+    for i, c in enumerate(stale):
+        assert _setpv(bench, i, c) == [wire.Done()]
+    pts = _points(bench, seg)
+    for i in range(3):  # the new motion's first three, then its MOVES ... STREAM
+        assert _setpv(bench, i, pts[i]) == [wire.Done()]
+    (err,) = bench.cmd(_strip(wire.moves("A", 1, N, ms, stream=True)))
+    assert isinstance(err, wire.ErrorLine) and err.text.startswith("TOO FAST"), err
+    pts, _ = _start(bench, seg, held=3)  # DIMP first: only its own points are there
+    spline = bench.ctl.queue.motions[-1].spline
+    assert spline.held == 3 and np.isnan(spline.points_rad[3:, 0]).all()

@@ -23,12 +23,27 @@ class VectorBanks:
         # not used or redefined since): that motion need not send it.
         self.preset: dict[str, tuple[int, ...]] = {}
         self.staged: dict[str, Program] = {}  # plan key -> its points, uploaded ahead of its run
+        self._last: dict[str, Program] = {}  # bank -> the program that uploaded into it last
 
     def forget(self) -> None:
         """A new controller: it has no vectors, and nothing is staged on it."""
         self.points.clear()
         self.preset.clear()
         self.staged = {}
+        self._last.clear()
+
+    def usable(self, program: Program) -> dict[str, int]:
+        """The vectors (and sizes) an upload of `program` into its bank may use as they are. Not
+        those where the bank's last program left points its MOVES never took (dropped, its upload
+        failed): the controller takes the points set since a vector's last MOVES for a streamed
+        one, so it would run from those (a streamed detach refused `TOO FAST: axis 1 needs 352.9
+        deg/s` after a fault dropped the to-drop that had filled its vector; bench.noisy_cycles).
+        The upload defines them again (DIMP clears a vector's points)."""
+        prev, self._last[program.bank] = self._last.get(program.bank), program
+        if prev is None or prev is program or not (prev.aborted or prev.error or prev.live_after_s is None):
+            return dict(self.points)
+        left = {f"{program.bank}{k + 1}" for k in range(len(prev.motions))}
+        return {name: n for name, n in self.points.items() if name not in left}
 
     def defined(self, name: str, points: int) -> None:
         """`name` defined (DIMP) with `points` points: none of them set."""

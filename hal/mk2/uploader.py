@@ -75,16 +75,15 @@ class ProgramUploader:
         try:
             started = time.monotonic()
             segments, defined = plan_upload(
-                trajectory, program.bank, hw.profile, hw._point_settings, hw.banks.points, hw.banks.preset
+                trajectory, program.bank, hw.profile, hw._point_settings, hw.banks.usable(program), hw.banks.preset
             )
             for sg in segments:
                 hw.banks.preset.pop(sg.vector, None)  # used now, or overwritten
                 program.motions.append(sg.motion)
                 if start is None:
                     program.moves.append(sg.moves())
-            # Beside a moving arm a reply is awaited no longer than a poll answer: a reply lost or
-            # late must not keep the host silent past the controller's host watchdog. The upload
-            # fails then, and goes again when its motion runs (once the arm moves: the arm stops).
+            # Beside a moving arm: see beside_timeout_s. A failed upload goes again when its motion
+            # runs (once the arm moves: the arm stops).
             line_s = 10.0 * max(len(sg.setpv[0]) for sg in segments) / hw.baud
             extra = [] if band is None else [band]  # with the first segment's points
             for sg in segments:
