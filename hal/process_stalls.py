@@ -33,9 +33,8 @@ OVERSLEPT_S = 0.05
 def get_across_stalls(lines: queue.Queue, timeout_s: float, gap_s: float = OVERSLEPT_S):
     """`lines.get(timeout=timeout_s)`, but a wait this process overslept by more than `gap_s`
     (it stood still, and its reader thread with it) waits once more: what the other end sent
-    meanwhile is still in the OS's buffer, to be read. A 0.4 s stall in program mode timed a
-    poll's answer out that sat in the pty all along (1 of CI's runs: a resend for nothing, and a
-    timeout counted that the line never had). Raises queue.Empty as `get` does."""
+    meanwhile is still in the OS's buffer, to be read, and no timeout is counted that the line
+    never had (docs/reliability.md). Raises queue.Empty as `get` does."""
     start_s = time.monotonic()
     try:
         return lines.get(timeout=timeout_s)

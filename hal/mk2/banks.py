@@ -35,10 +35,9 @@ class VectorBanks:
     def usable(self, program: Program) -> dict[str, int]:
         """The vectors (and sizes) an upload of `program` into its bank may use as they are. Not
         those where the bank's last program left points its MOVES never took (dropped, its upload
-        failed): the controller takes the points set since a vector's last MOVES for a streamed
-        one, so it would run from those (a streamed detach refused `TOO FAST: axis 1 needs 352.9
-        deg/s` after a fault dropped the to-drop that had filled its vector; bench.noisy_cycles).
-        The upload defines them again (DIMP clears a vector's points)."""
+        failed): a streamed MOVES takes the points set since the vector's last MOVES, so it would
+        run into those. The upload defines them again (DIMP clears a vector's points;
+        docs/reliability.md)."""
         prev, self._last[program.bank] = self._last.get(program.bank), program
         if prev is None or prev is program or not (prev.aborted or prev.error or prev.live_after_s is None):
             return dict(self.points)

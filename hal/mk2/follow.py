@@ -158,10 +158,9 @@ class ProgramFollower:
     def _queued_reference(self, program: Program, f: Frame) -> np.ndarray | None:
         """The reference of the queued item the controller is on: a motion of the chain, at the
         frame's instant; a gripper action or a motion not yet started, the end of the last motion
-        before it (the arm holds there). None only where no motion before it is known. (None for a
-        gripper action held the arm's reference at the end of the program the host still followed:
-        with that program's end not yet seen, a queued close after the approach was a following
-        error of 17.5 deg, the transfer's goal against the approach's; bench.noisy_cycles.)"""
+        queued before it (the arm holds there), whatever the host still follows (an earlier
+        motion whose end it has not read yet: docs/reliability.md). None only where no motion
+        before it is known."""
         before: tuple[int, SplineMotion] | None = None  # the last motion queued before the item
         for prog in (program, *self._mirror.chain.values()):
             if prog.first_index is None:

@@ -5,11 +5,10 @@ from __future__ import annotations
 
 from mk2spec import protocol as wire
 
-# The controller's host watchdog (`HOSTWD`): longer than a host stall the controller's own motion
-# rides through plus the keep-alive's gap (a line at least every 0.2 s, ProgramWorker.maybe_poll).
-# At the controller's 0.5 s, a 0.4 s stall beside two CPU hogs stopped the arm (WATCHDOG) 1 of 5
-# times: 0.2 + 0.4 > 0.5. At 1.0 s a stall up to ~0.7 s rides through; a host that died leaves
-# the arm on its certified, queued motion 1 s at most before the controller stops it.
+# The controller's host watchdog (`HOSTWD`): a host stall rides through up to it less the
+# keep-alive's gap (a line at least every 0.2 s, ProgramWorker.maybe_poll): ~0.7 s at 1.0 s. A host
+# that died leaves the arm on its certified, queued motion 1 s at most before the controller stops
+# it (docs/mk2-protocol.md, "Host watchdog").
 HOST_WATCHDOG_S = 1.0
 
 

@@ -188,10 +188,8 @@ class ProgramUploader:
         numbered lines with the controller reporting on its own, the command's whole timeout (None),
         the line sent again every reply time: nothing waits on it (the states come unasked, a stop
         goes between two lines), and a point given up stops the arm where a late one would only
-        latch LATE POINT if it were needed by then. Given up after 3 resends within a line and a
-        reply, 1 cycle in 10 faulted through 5% corrupted and 2% lost lines both ways
-        (bench.noisy_cycles, seed 1). Else a line and a reply: unnumbered lines hold the polls while
-        one awaits its reply."""
+        latch LATE POINT if it were needed by then (docs/mk2-protocol.md). Else a line and a reply:
+        unnumbered lines hold the polls while one awaits its reply."""
         hw = self._hw
         return None if hw.reports and hw.line_version == 2 else hw.reply_timeout_s + line_s
 
