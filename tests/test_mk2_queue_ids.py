@@ -109,6 +109,9 @@ def test_the_mirror_asks_again_for_an_item_mstat_showed_queued_or_running_and_no
     assert mirror.note_stamps(2, ["MSTAT 07 D 000001 000002 000003"]) is None  # another item's answer
     assert mirror.watch(3) and list(mirror.asks) == [1]  # queued is asked again, never taken as dropped
     assert mirror.passed == 1
+    mirror.asks.clear()
+    assert mirror.note_stamps(1, ["Done."]) is None  # an answer with no MSTAT line of it
+    assert mirror.watch(3) and list(mirror.asks) == [1]  # asked again, not left asked for ever
 
 
 def test_with_ids_a_frame_naming_the_programs_item_is_followed_before_its_moves_answer_came():

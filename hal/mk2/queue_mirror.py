@@ -175,11 +175,15 @@ class QueueMirror:
         return base + ((kk - base + 128) % 256) - 128
 
     def note_stamps(self, index: int, reply: list[str]) -> wire.ItemReport | None:
+        """Item `index`'s report from an MSTAT answer; None when the answer names none of it (no
+        MSTAT line of that item in it): then it is asked again at the next frame, never left asked
+        and unanswered (the host would not read that item's end)."""
         for line in reply:
             got = wire.parse_mstat(line)
             if got is not None and got.item == index & 0xFF:
                 self.stamps[index], self.reports[index] = got.stamps, got
                 return got
+        self.asked.discard(index)
         return None
 
     def watch(self, current: int) -> bool:
