@@ -56,10 +56,6 @@ SCHEDULE_RESTART_PERIODS = 12
 class _SimNetwork(canopen.Network):
     """A canopen Network whose frames pass the arm's filter: bus-off, silent nodes, lost PDOs."""
 
-    # Its notifier's wait for a frame, which a close waits out (canopen's default is 1 s); a frame
-    # ends it at once.
-    NOTIFIER_CYCLE = 0.05
-
     def __init__(self, bus, arm: SimulatedCanopenArm):
         super().__init__(bus)
         self.arm = arm
