@@ -6,10 +6,13 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import pytest
 
 from hal.process_stalls import ProcessStalls
+
+ROOT = Path(__file__).resolve().parents[1]
 
 CHILD = r"""
 import queue, sys, threading, time
@@ -32,7 +35,7 @@ def _waiter(timeout_s: float) -> subprocess.Popen:
         stdin=subprocess.PIPE,
         stdout=subprocess.PIPE,
         text=True,
-        env={**os.environ, "PYTHONPATH": os.getcwd()},
+        env={**os.environ, "PYTHONPATH": str(ROOT)},
     )
     assert p.stdout.readline().strip() == "ready"
     time.sleep(0.05)  # into its wait (a stop before the wait began is no stall of it)
