@@ -25,12 +25,12 @@ class ProcessStalls:
         return stalled
 
 
-# A wait that woke this much later than it asked: this process stood still (a thread's wake-up
-# on a busy 2-core VM is late by a few ms, its p99 ~3 ms).
-OVERSLEPT_S = 0.05
+# A gap this long (between the tick's reads, or a wait's wake-up past its timeout): this process
+# stood still, not the line (a thread's wake-up on a busy 2-core VM is late by a few ms, p99 ~3 ms).
+STOOD_STILL_S = 0.05
 
 
-def get_across_stalls(lines: queue.Queue, timeout_s: float, gap_s: float = OVERSLEPT_S):
+def get_across_stalls(lines: queue.Queue, timeout_s: float, gap_s: float = STOOD_STILL_S):
     """`lines.get(timeout=timeout_s)`, but a wait this process overslept by more than `gap_s`
     (it stood still, and its reader thread with it) waits once more: what the other end sent
     meanwhile is still in the OS's buffer, to be read, and no timeout is counted that the line

@@ -42,11 +42,9 @@ from hal.mk2.upload import line as _line
 from hal.mk2.uploader import UPLOAD_WINDOW, ProgramUploader
 from hal.mk2.worker import ProgramWorker
 from hal.parts import TrajectoryQueue
-from hal.process_stalls import ProcessStalls
+from hal.process_stalls import STOOD_STILL_S, ProcessStalls
 from mk2spec import protocol as wire
 from mk2spec.tagged import Tagged
-
-HOST_STALL_S = 0.05  # a gap between the tick's reads this long: this process stood still, not the line
 
 
 class Mk2ProgramHardware(Mk2SerialHardware):
@@ -97,7 +95,7 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         self._pstate_t = 0.0
         self._job_error: str | None = None
         self._alive_t = 0.0  # the last prompt (a command's reply)
-        self._stalls = ProcessStalls(HOST_STALL_S)  # the polls' silence counts from the last one's end
+        self._stalls = ProcessStalls(STOOD_STILL_S)  # the polls' silence counts from the last one's end
         self._clock = ControllerClock()
         self._follower = ProgramFollower(self._mirror, self._clock)
         self._uploader = ProgramUploader(self)
