@@ -531,7 +531,10 @@ def test_the_chained_cycle_through_line_noise_both_ways_and_cpu_hogs(tmp_path):
         assert abs(cyc["measured_s"] / cyc["computed_s"] - 1) <= 0.03, cyc
         with d.client() as c:
             link = c.call("status")["hal"]["link"]
-        assert link["checksum_retries"] > 0 and link["garbled"] > 0 and link["queued_uploads"] >= 12, link
+        # the 40th frame hit: counted garbled or as a bad checksum, as the flipped byte fell (the
+        # driver's own NOECHO echo counted one garbled line in every run until 880a6d9's parent)
+        hit = link.get("garbled", 0) + link.get("bad_checksum", 0)
+        assert link["checksum_retries"] > 0 and hit > 0 and link["queued_uploads"] >= 12, link
 
 
 @pytest.mark.long
