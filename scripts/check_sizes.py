@@ -14,11 +14,6 @@ ROOTS = ("daemon/rt", "hal", "daemon/runtime")
 # path (or path::function) -> why it is over, for now. Each is a split still to make (issue #28's
 # note says which and why they were left); a new file or function over the limits fails.
 EXCEPTIONS: dict[str, str] = {
-    "hal/mk2/program.py": "program mode's HAL class: the trajectory_queue hooks (run, queue, stage, follow, drop, "
-    "stop), the queued gripper steps, the recovery and the reading; its parts (worker.py, idle_setup.py, "
-    "uploader.py, banks.py, queue_mirror.py, follow.py, clock.py, line_rate.py) are split out; what is left "
-    "inherits the stream driver (Mk2SerialHardware: its link part, the handshake, the exchanges); composing "
-    "the two modes from the link instead of inheriting is still to be done",
     "daemon/runtime/foxglove_msgs.py::scene_update": "one Foxglove SceneUpdate message built field by field",
 }
 

@@ -39,7 +39,7 @@ class IdleSetup:
             self.prepare()
         elif self.band_stale():
             self.send_expected_band()
-        elif self._hw._line_rate.measured:
+        elif self._hw.windowed.rate.measured:
             return
         self.measure_line()  # at once when measured (or nothing to measure with)
 
@@ -62,7 +62,7 @@ class IdleSetup:
     def clear_queue(self) -> None:
         """CLRBUF and the arrival band: the controller numbers its queue from 0 again."""
         hw = self._hw
-        hw._batch(["CLRBUF"] + ([self.band] if self.band else []))
+        hw.windowed.batch(["CLRBUF"] + ([self.band] if self.band else []))
         hw._mirror.cleared()
 
     def band_for_run(self, arrival_tolerance_rad: float) -> str | None:
@@ -145,7 +145,7 @@ class IdleSetup:
         vector, so that the first streamed start plans with the line as it is."""
         hw = self._hw
         ps = hw._pstate
-        if hw._line_rate.measured or ps is None or hw.link.port is None or hw.link.error:
+        if hw.windowed.rate.measured or ps is None or hw.link.port is None or hw.link.error:
             return
         try:
             if hw.banks.points.get(SCRATCH_VECTOR, 0) < SAMPLE_LINES:
@@ -160,6 +160,6 @@ class IdleSetup:
                     stop_when=lambda: bool(hw.worker.urgent) or self.band_stale(),
                     prompt_times=prompts,
                 )
-            hw._note_line_rate(lines, prompts)
+            hw.windowed.note_rate(lines, prompts)
         except HardwareError:
             pass  # the first streamed start plans with line_rate.UNMEASURED_FACTOR

@@ -34,12 +34,11 @@ from hal.mk2.clock import ControllerClock, FrameVelocity
 from hal.mk2.driver import Mk2SerialHardware
 from hal.mk2.follow import Frame, ProgramFollower
 from hal.mk2.idle_setup import IdleSetup
-from hal.mk2.line_rate import LineRate
 from hal.mk2.program_settings import HOST_WATCHDOG_S, check_settings
 from hal.mk2.queue_mirror import Program, QueuedGrip, QueueMirror
 from hal.mk2.upload import PointSettings
-from hal.mk2.upload import line as _line
-from hal.mk2.uploader import UPLOAD_WINDOW, ProgramUploader
+from hal.mk2.uploader import ProgramUploader
+from hal.mk2.windowed import WindowedLines
 from hal.mk2.worker import ProgramWorker
 from hal.parts import TrajectoryQueue
 from hal.process_stalls import STOOD_STILL_S, ProcessStalls
@@ -99,7 +98,7 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         self._clock = ControllerClock()
         self._follower = ProgramFollower(self._mirror, self._clock)
         self._uploader = ProgramUploader(self)
-        self._line_rate = LineRate(baud)
+        self.windowed = WindowedLines(self, baud)  # the lines with several in flight, the MSTAT asks
         self._frame_velocity = FrameVelocity(profile.dof)
         self.frame_s = 10.0 * wire.PROGRAM_STATE_BYTES / baud
         self.upload_s: float | None = None
@@ -151,68 +150,11 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         super()._send(data)
         self._last_line_s = time.monotonic()  # any line feeds the controller's host watchdog
 
-    def _batch(self, lines: list[str], window: int = UPLOAD_WINDOW, timeout_s: float | None = None) -> None:
-        """Commands that each answer Done., UPLOAD_WINDOW in flight (lockstep would idle the line
-        for every reply). No poll goes out meanwhile (its answer would not pair up); the replies
-        themselves show the link lives."""
-        with self._command_lock:
-            self._exchange(lines, window, timeout_s)
-
-    def _upload(self, lines: list[str], timeout_s: float | None, answered=None, dropped=None) -> None:
-        """SETPV lines with the window kept full (the controller reports on its own: no poll goes
-        between them). A run or a stop asked for meanwhile (urgent) goes between two lines; the
-        stamps asked for (MSTAT: read only, so it may share the window) go along with the points.
-        `answered`: as for _exchange (a streamed MOVES among the points); `dropped()`: true once a
-        stop went out between two lines, the rest does not (a MOVES among them must not run)."""
-        rest, prompts, first = list(lines), [], True
-        while rest:
-            self.worker.run_urgent()
-            if self.worker.recovering or (dropped is not None and dropped()):
-                return
-            asks = list(self._mirror.asks)
-            self._mirror.asks.clear()
-            batch = [_line(wire.mstat(k)) for k in asks] + rest
-            with self._command_lock:
-                replies = self._exchange(
-                    batch,
-                    UPLOAD_WINDOW,
-                    timeout_s,
-                    stop_when=lambda: bool(self.worker.urgent) or bool(self._mirror.asks) or self.worker.recovering,
-                    prompt_times=prompts if first and not asks else None,
-                    answered=answered,
-                )
-            first = False
-            for k, reply in zip(asks, replies[: len(asks)], strict=True):
-                if reply is None:
-                    self._mirror.asks.append(k)  # not sent: next time
-                else:
-                    self._mirror.note_stamps(k, reply)
-            rest = [line for line, reply in zip(rest, replies[len(asks) :], strict=True) if reply is None]
-        self._note_line_rate(lines, prompts)
-
-    def _note_line_rate(self, lines: list[str], prompts: list[float]) -> None:
-        self._line_rate.note([self.line_bytes(line) for line in lines], prompts)
-
     @property
     def line_factor(self) -> float:
         """How much longer points take to go up than the baud rate says (hal/mk2/line_rate.py),
         the first measured while idle (IdleSetup.measure_line); a streamed start plans with it."""
-        return self._line_rate.factor
-
-    def _run_asks(self) -> None:
-        """The stamps asked for, when nothing is uploading."""
-        if not self._mirror.asks:
-            return
-        asks = list(self._mirror.asks)
-        self._mirror.asks.clear()
-        try:
-            with self._command_lock:
-                replies = self._exchange([_line(wire.mstat(k)) for k in asks], UPLOAD_WINDOW)
-        except HardwareError as exc:
-            self._job_error = str(exc)
-            return
-        for k, reply in zip(asks, replies, strict=True):
-            self._mirror.note_stamps(k, reply)
+        return self.windowed.rate.factor
 
     def expect_arrival_tolerance(self, arrival_tolerance_rad: float) -> None:
         super().expect_arrival_tolerance(arrival_tolerance_rad)
@@ -453,6 +395,6 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         out = super().stats()
         if self.upload_s is not None:
             out["last_upload_s"] = round(self.upload_s, 3)
-        if self._line_rate.measured:
+        if self.windowed.rate.measured:
             out["line_factor"] = round(self.line_factor, 3)
         return out

@@ -136,7 +136,7 @@ class ProgramUploader:
                 sent_s, (line,) = hw._mirror.moves_going(program, [streamed])
                 taken = {line: lambda: hw._mirror.moves_taken(program, [streamed], sent_s)}
                 try:
-                    hw._upload(
+                    hw.windowed.upload(
                         setpv[:held] + [line] + extra + setpv[held:],
                         self.beside_timeout_s(line_s),
                         taken,
@@ -210,9 +210,9 @@ class ProgramUploader:
             beside = self.watched(program)
             timeout_s = self.beside_timeout_s(line_s) if beside else None
             if hw.reports and window > 1:
-                hw._upload(lines[i : i + chunk], timeout_s)
+                hw.windowed.upload(lines[i : i + chunk], timeout_s)
             else:
-                hw._batch(lines[i : i + chunk], window, timeout_s)
+                hw.windowed.batch(lines[i : i + chunk], window, timeout_s)
             if beside and not hw.reports:  # the arm stays watched: a poll between the chunks
                 hw.worker.next_poll = min(hw.worker.next_poll, time.monotonic())
                 hw.worker.maybe_poll()
@@ -225,7 +225,7 @@ class ProgramUploader:
         first = program.first_index + program.moves.index(lines[0])
         for i, line in enumerate(going):
             try:
-                hw._batch([line], window=1)
+                hw.windowed.batch([line], window=1)
             except HardwareError as exc:
                 if self.halted(program, exc, queued):
                     return False
@@ -270,7 +270,7 @@ class ProgramUploader:
         hw.idle_setup.prepared = False
         start = None
         if band_line is not None and staged:
-            hw._batch([band_line])
+            hw.windowed.batch([band_line])
         if not staged:
             # Streamed: from rest (the arm would wait for the whole upload), or queued behind
             # motions whose earliest end is known (the line may not be through by then).

@@ -83,7 +83,7 @@ class ProgramWorker:
             except HardwareError as exc:
                 self.job_failed(exc)
         self.run_urgent()
-        hw._run_asks()
+        hw.windowed.run_asks()
         if hw._idle and self.jobs.empty() and not self.urgent:
             hw.idle_setup.turn()
 
