@@ -71,7 +71,11 @@ class GripperWatch:
         if grip is None:
             return
         done = state in COMPLETES[grip.action]
-        if done and grip.queued:  # the controller's own movement, not a state from before it began
+        grip.apart = grip.apart or not done
+        if done and grip.queued and not grip.apart:
+            # The controller's own movement, not a state from before it began: its stamps show it
+            # (a noisy line may lose every frame that carried them; the state seen apart from the
+            # goal since the grip began shows it too).
             done = ee.moved_ns is not None and ee.moved_ns >= grip.start_ns and (ee.changed_ns or 0) >= ee.moved_ns
         if done or state == GripperState.FAULT or now_ns > grip.deadline_ns:
             self._end(grip, state, done, now_ns)

@@ -35,6 +35,9 @@ class RtGrip:
     start_ns: int
     deadline_ns: int
     queued: bool = False  # on the controller's queue: it starts there when the step before it is done
+    # A state outside the action's goal read since it became current: the gripper moved after it
+    # began (its goal read later is its own doing, stamped or not; daemon/rt/gripper_watch.py).
+    apart: bool = False
 
 
 @dataclass
