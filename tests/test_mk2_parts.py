@@ -4,7 +4,8 @@ the line's measured rate."""
 
 from __future__ import annotations
 
-from collections import deque
+import time
+from collections import Counter, deque
 
 import numpy as np
 import pytest
@@ -15,6 +16,7 @@ from hal.mk2.banks import STAGE_BANKS, VectorBanks
 from hal.mk2.clock import ControllerClock, FrameVelocity, stamp_s
 from hal.mk2.follow import Frame, ProgramFollower
 from hal.mk2.line_rate import SAMPLE_LINES, UNMEASURED_FACTOR, LineRate
+from hal.mk2.liveness import ControllerLiveness
 from hal.mk2.queue_mirror import Program, QueuedGrip, QueueMirror
 from hal.mk2.upload import VECTOR_POINTS, PointSettings, plan_upload
 from mk2spec import protocol as wire
@@ -257,3 +259,60 @@ def test_a_streamed_start_leads_by_one_resend_more_on_a_line_that_faltered_latel
     assert u.stream_lead_s(40) == pytest.approx(0.2 + resend_s)  # 0.51 s
     clock[0] += up.FALTER_MEMORY_S + 1.0
     assert u.stream_lead_s(40) == 0.2
+
+
+# --- liveness: a lost link, or a line that garbles every report --------------------------------
+def _read_every_tick(lv: ControllerLiveness, t0: float, t1: float, heard_every_s: float | None, counts: Counter):
+    """The tick's reads every 4 ms from t0 to t1, a line heard (no readable state) every
+    heard_every_s: the first HardwareError, or None."""
+    n, next_heard = int(round((t1 - t0) / 0.004)), t0
+    for k in range(1, n + 1):
+        t = t0 + 0.004 * k
+        if heard_every_s is not None and t >= next_heard + heard_every_s:
+            next_heard = t
+            lv.heard(t)
+        try:
+            lv.check(t, counts)
+        except HardwareError as exc:
+            return t - t0, exc
+    return None
+
+
+def test_garbled_reports_keep_the_link_alive_but_not_past_the_unread_limit():
+    lv = ControllerLiveness(reply_timeout_s=0.1, poll_hz=7.0, frame_s=0.07, reports=True)
+    assert lv.silent_s == pytest.approx(0.1 + 3 / 7 + 0.07) and lv.unread_s == pytest.approx(0.1 + 6 / 7 + 0.07)
+    t0, counts = time.monotonic(), Counter()
+    lv.read_state(t0)
+    at_s, exc = _read_every_tick(lv, t0, t0 + 2.0, 1 / 7, counts)  # a garbled report every period
+    assert at_s == pytest.approx(lv.unread_s, abs=0.005) and counts["timeouts"] == 1
+    assert str(exc) == (
+        f"mk2: no readable state for {at_s:.3f} s (limit 1.027 s); the controller speaks, the line garbles its reports"
+    )
+
+
+def test_nothing_from_the_controller_past_the_silent_limit_is_a_lost_link():
+    lv = ControllerLiveness(reply_timeout_s=0.1, poll_hz=7.0, frame_s=0.07, reports=True)
+    t0 = time.monotonic()
+    lv.read_state(t0)
+    at_s, exc = _read_every_tick(lv, t0, t0 + 2.0, None, Counter())
+    assert at_s == pytest.approx(0.1 + 3 / 7 + 0.07, abs=0.005)  # three reports lost in a row ride through
+    assert str(exc) == f"mk2: no answer to polls for {at_s:.3f} s (timeout 0.599 s)"
+
+
+def test_polled_without_reports_no_state_is_owed_while_the_replies_come():
+    """No reports: an upload's replies show the link lives while no poll goes out between them."""
+    lv = ControllerLiveness(reply_timeout_s=0.1, poll_hz=7.0, frame_s=0.07, reports=False)
+    t0 = time.monotonic()
+    lv.read_state(t0)
+    assert lv.unread_s is None and _read_every_tick(lv, t0, t0 + 3.0, 0.2, Counter()) is None
+
+
+def test_time_this_process_stood_still_is_no_silence_of_the_controller():
+    lv = ControllerLiveness(reply_timeout_s=0.1, poll_hz=7.0, frame_s=0.07, reports=True)
+    t0, counts = time.monotonic(), Counter()
+    lv.read_state(t0)
+    lv.check(t0 + 0.004, counts)
+    lv.check(t0 + 0.9, counts)  # the tick stood still 0.9 s: the silence counts from its end
+    assert counts["host_stalls"] == 1 and counts["timeouts"] == 0
+    at_s, _ = _read_every_tick(lv, t0 + 0.9, t0 + 3.0, None, counts)
+    assert at_s == pytest.approx(lv.silent_s, abs=0.005)

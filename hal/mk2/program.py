@@ -34,6 +34,7 @@ from hal.mk2.clock import ControllerClock, FrameVelocity
 from hal.mk2.driver import Mk2SerialHardware
 from hal.mk2.follow import Frame, ProgramFollower
 from hal.mk2.idle_setup import IdleSetup
+from hal.mk2.liveness import ControllerLiveness
 from hal.mk2.program_settings import HOST_WATCHDOG_S, check_settings
 from hal.mk2.queue_mirror import Program, QueuedGrip, QueueMirror
 from hal.mk2.upload import PointSettings
@@ -41,7 +42,6 @@ from hal.mk2.uploader import ProgramUploader
 from hal.mk2.windowed import WindowedLines
 from hal.mk2.worker import ProgramWorker
 from hal.parts import TrajectoryQueue
-from hal.process_stalls import STOOD_STILL_S, ProcessStalls
 from mk2spec import protocol as wire
 from mk2spec.tagged import Tagged
 
@@ -91,16 +91,14 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         self._program: Program | None = None
         self.banks = VectorBanks()
         self._pstate: wire.ProgramState | None = None
-        self._pstate_t = 0.0
         self._job_error: str | None = None
-        self._alive_t = 0.0  # the last prompt (a command's reply)
-        self._stalls = ProcessStalls(STOOD_STILL_S)  # the polls' silence counts from the last one's end
         self._clock = ControllerClock()
         self._follower = ProgramFollower(self._mirror, self._clock)
         self._uploader = ProgramUploader(self)
         self.windowed = WindowedLines(self, baud)  # the lines with several in flight, the MSTAT asks
         self._frame_velocity = FrameVelocity(profile.dof)
         self.frame_s = 10.0 * wire.PROGRAM_STATE_BYTES / baud
+        self.liveness = ControllerLiveness(self.reply_timeout_s, self.poll_hz, self.frame_s, self.reports)
         self.upload_s: float | None = None
         self._idle = False  # the controller has nothing to run (the followed program finished, none queued)
         self.idle_setup = IdleSetup(self)  # what the controller is told while the arm rests
@@ -113,22 +111,17 @@ class Mk2ProgramHardware(Mk2SerialHardware):
                 f"({limit:.1f} Hz at most: {wire.PROGRAM_STATE_BYTES}-byte answers on half the line)"
             )
 
-    @property
-    def poll_timeout_s(self) -> float:
-        """No answer to polls for this long is a lost link: the reply timeout on top of two poll
-        periods (one may wait behind an upload command) and the answer's own time on the wire."""
-        return self.reply_timeout_s + 2.0 / self.poll_hz + self.frame_s
-
     # --- the reader's side ---------------------------------------------------------------------
     def _dispatch(self, msg) -> None:
         if isinstance(msg, wire.ProgramState):
             self.counts["states"] += 1
-            self._pstate, self._pstate_t = msg, time.monotonic()
+            self._pstate = msg
+            self.liveness.read_state(time.monotonic())
             self.worker.poll_sent_t = None
             self._late_replies = 0  # the controller answers in order: whatever was owed came before this
             return
         if isinstance(msg, wire.Prompt) or (isinstance(msg, Tagged) and isinstance(msg.msg, wire.Prompt)):
-            self._alive_t = time.monotonic()  # an upload's replies show the link lives too
+            self.liveness.heard()  # an upload's replies show the link lives too
         super()._dispatch(msg)
         # The poll's answer came but was not readable (a state frame the noise garbled), or the poll
         # itself was refused for its checksum (a prompt no command owes; its lines are drained
@@ -137,6 +130,7 @@ class Mk2ProgramHardware(Mk2SerialHardware):
         # would count on top of the upload's own.
         if isinstance(msg, wire.Garbled) and msg.looks_like is wire.LineKind.PROGRAM_STATE:
             self.worker.poll_sent_t, self._late_replies = None, 0
+            self.liveness.heard()  # the controller spoke: the line lives, its state is unread
         elif isinstance(msg, wire.Prompt):
             if self._late_replies:
                 self._late_replies -= 1  # a reply to a command that timed out, come late
@@ -344,16 +338,10 @@ class Mk2ProgramHardware(Mk2SerialHardware):
             raise HardwareError(f"mk2: {self.link.error}")
         if self._job_error:
             raise HardwareError(f"mk2: {self._job_error}")
-        ps, t_recv = self._pstate, self._pstate_t
+        ps, t_recv = self._pstate, self.liveness.state_t
         if ps is None:
             raise HardwareError("mk2: no program-mode state yet")
-        now = time.monotonic()
-        if self._stalls.read(now):  # this process stood still (its poller too): no silence of the controller's
-            self.counts["host_stalls"] += 1
-        age = now - max(t_recv, self._alive_t, self._stalls.since)
-        if age > self.poll_timeout_s:
-            self.counts["timeouts"] += 1
-            raise HardwareError(f"mk2: no answer to polls for {age:.3f} s (timeout {self.poll_timeout_s:.3f} s)")
+        self.liveness.check(time.monotonic(), self.counts)
         clock_s = self._clock.observe(ps.clock_ms, t_recv, self.frame_s)
         q = np.array(ps.counts, dtype=float) * self.profile.rad_per_count
         velocity = self._frame_velocity.update(clock_s, q)

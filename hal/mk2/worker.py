@@ -112,7 +112,7 @@ class ProgramWorker:
             # (A run or a stop asked for goes first: a poll's answer, 49 bytes on the downlink,
             # would hold its first command back ~80 ms at 9600 baud.)
             return
-        if hw.reports and now - hw._pstate_t < 1.5 / hw.poll_hz and now - hw._last_line_s < 0.2:
+        if hw.reports and now - hw.liveness.state_t < 1.5 / hw.poll_hz and now - hw._last_line_s < 0.2:
             # The controller reports on its own and heard the host lately (its host watchdog, and
             # its reports, which stop after 0.5 s of silence): no poll. Any line counts (an upload's
             # too: a keep-alive poll right after one held the next run's first line back).
