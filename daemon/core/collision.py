@@ -21,6 +21,7 @@ from dataclasses import dataclass, replace
 import fcl
 import numpy as np
 
+from daemon.core.occupancy import OccupancyField, octree_data
 from daemon.core.scene import Box, Fruit, Prism, Scene
 from mk2spec.errors import InputError, InvalidConfigurationError
 from mk2spec.robot.bounds import displacement_radii
@@ -50,6 +51,12 @@ def _box_object(box: Box) -> fcl.CollisionObject:
 
 def _sphere_object(fruit: Fruit) -> fcl.CollisionObject:
     return fcl.CollisionObject(fcl.Sphere(fruit.radius_m), fcl.Transform(np.array(fruit.position_m, dtype=float)))
+
+
+def _octree_object(cloud: OccupancyField) -> fcl.CollisionObject:
+    """A cloud's occupied voxels as fcl's OcTree (octomap's leaves are exactly its voxels)."""
+    data = np.frombuffer(octree_data(cloud), dtype=np.int8).tolist()  # fcl reads a vector of (signed) char
+    return fcl.CollisionObject(fcl.OcTree(cloud.resolution_m, data), fcl.Transform())
 
 
 def with_attached(profile: RobotProfile, fruit: Fruit) -> RobotProfile:
@@ -118,10 +125,13 @@ class CollisionWorld:
         self.margin_m = float(margin_m)
         self.kin = Kinematics(profile)
         self.fruit_obstacles = tuple(fruit_obstacles)
-        self.obstacle_names = scene.obstacle_names + tuple(f"fruit {f.name}" for f in fruit_obstacles)
+        self.obstacle_names = (
+            scene.obstacle_names + tuple(f"fruit {f.name}" for f in fruit_obstacles) + scene.cloud_names
+        )
         self._obstacles = [fcl.CollisionObject(_prism_geometry(p), fcl.Transform()) for p in scene.prisms]
         self._obstacles += [_box_object(b) for b in scene.boxes]
         self._obstacles += [_sphere_object(f) for f in fruit_obstacles]
+        self._obstacles += [_octree_object(c) for c in scene.clouds]  # last: the kernel's kind 3
 
         caps = profile.capsules
         self.capsule_names = tuple(c.name for c in caps)

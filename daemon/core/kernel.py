@@ -1,5 +1,6 @@
 """The certified distance kernel: the robot's capsules against the scene's convex obstacles,
-spheres and each other, for many configurations per call (compiled with numba).
+spheres, clouds' occupied voxels (daemon.core.field_kernel) and each other, for many
+configurations per call (compiled with numba).
 
 Every distance it reports is a lower bound of the true one (never above python-fcl's), and it is
 exact wherever it matters: between a segment (a capsule's axis) and a convex polytope the
@@ -22,6 +23,8 @@ import math
 
 import numpy as np
 from numba import njit
+
+from daemon.core.field_kernel import flatten_fields, segment_field
 
 _EPS = 1e-12
 
@@ -114,12 +117,15 @@ def _segment_polytope(a, b, verts, v0, v1, planes, f0, f1, edges, e0, e1, exact_
 
 @njit(cache=True)
 def _constraint_distance(m, a_all, b_all, geometry, exact_beyond, d0, d1) -> float:
-    """The distance of constraint m (kind 0 capsule-polytope, 1 capsule-sphere, 2 capsule-capsule)
-    for one configuration's capsule axes a_all, b_all (capsules, 3); d0, d1 scratch (3,)."""
-    cap_r, kind, cap, other, verts, vrange, planes, frange, edges, erange, spheres = geometry
+    """The distance of constraint m (kind 0 capsule-polytope, 1 capsule-sphere, 2 capsule-capsule,
+    3 capsule-cloud) for one configuration's capsule axes a_all, b_all (capsules, 3); d0, d1
+    scratch (3,)."""
+    cap_r, kind, cap, other, verts, vrange, planes, frange, edges, erange, spheres, field_flat, field_meta = geometry
     k = cap[m]
     a = a_all[k]
     b = b_all[k]
+    if kind[m] == 3:
+        return segment_field(a, b, field_flat, field_meta, other[m], exact_beyond + cap_r[k]) - cap_r[k] - 1e-12
     if kind[m] == 0:
         o = other[m]
         dist = _segment_polytope(
@@ -377,6 +383,8 @@ class KernelScene:
         self.erange = np.array(erange, dtype=np.int64).reshape(-1, 2)
         n_poly = len(polys)
         fruits = world.fruit_obstacles
+        n_spheres = len(fruits)
+        self.field_flat, self.field_meta = flatten_fields(world.scene.clouds)
         self.spheres = (
             np.array([[*f.position_m, f.radius_m] for f in fruits], dtype=float) if fruits else np.zeros((0, 4))
         )
@@ -389,9 +397,12 @@ class KernelScene:
             elif c.other < n_poly:
                 kind.append(0)
                 other.append(c.other)
-            else:
+            elif c.other < n_poly + n_spheres:
                 kind.append(1)
                 other.append(c.other - n_poly)
+            else:
+                kind.append(3)
+                other.append(c.other - n_poly - n_spheres)
         self.kind = np.array(kind, dtype=np.int64)
         self.cap = np.array(cap, dtype=np.int64)
         self.other = np.array(other, dtype=np.int64)
@@ -415,6 +426,8 @@ class KernelScene:
             self.edges,
             self.erange,
             self.spheres,
+            self.field_flat,
+            self.field_meta,
         )
         # The certifier's buffers: a line halved down to 1/4096 everywhere has 4097 samples.
         self._lams = np.empty(4097)

@@ -24,6 +24,11 @@ File format (TOML shown; JSON has the same keys):
     [drop]                               # optional: where the gripper opens over the crate
     position = [0.0, -0.42, 0.05]        # TCP, m
     approach = [0.0, 0.0, -1.0]          # optional, default pointing down
+    [[cloud]]                            # a depth camera's points, metres, base frame
+    name = "plant-b"
+    file = "plant-b.npy"                 # .npy (N x 3), .ply or .pcd, relative to this file;
+                                         # or points = [[x, y, z], ...]
+    resolution_m = 0.015                 # optional: the voxel size (daemon.core.occupancy)
 
 Fruits are spheres: in the pick cycle (daemon.core.cycle) every fruit not being picked is an
 obstacle, and a grasped fruit travels with the gripper until it is released at the drop.
@@ -34,13 +39,15 @@ from __future__ import annotations
 import json
 import math
 import tomllib
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from importlib import resources
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from daemon.core.cloud_io import read_cloud
+from daemon.core.occupancy import DEFAULT_CLOUD_RESOLUTION_M, OccupancyField, occupancy_from_points
 from mk2spec.errors import InputError
 
 # A coordinate beyond this is almost surely in mm (or cm), not m: the arm reaches under 1 m.
@@ -109,6 +116,7 @@ class Scene:
     fruits: tuple[Fruit, ...] = ()
     source: str = field(default="<memory>", compare=False)
     drop: Drop | None = None
+    clouds: tuple[OccupancyField, ...] = ()  # point clouds' occupied voxels (daemon.core.occupancy)
 
     def fruit(self, name: str) -> Fruit:
         for f in self.fruits:
@@ -135,6 +143,10 @@ class Scene:
     def obstacle_names(self) -> tuple[str, ...]:
         return tuple(p.name for p in self.prisms) + tuple(b.name for b in self.boxes)
 
+    @property
+    def cloud_names(self) -> tuple[str, ...]:
+        return tuple(f"cloud {c.name}" for c in self.clouds)
+
     def to_dict(self) -> dict[str, Any]:
         """The file format as a mapping (round-trips through parse_scene)."""
         out: dict[str, Any] = {"name": self.name}
@@ -154,15 +166,21 @@ class Scene:
             out["fruit"].append(item)
         if self.drop is not None:
             out["drop"] = {"position": list(self.drop.position_m), "approach": list(self.drop.approach)}
+        if self.clouds:  # as the occupied voxels' centres: the same voxels again at the same resolution
+            out["cloud"] = [
+                {"name": c.name, "resolution_m": c.resolution_m, "points": c.occupied_centres_m().tolist()}
+                for c in self.clouds
+            ]
         return out
 
 
-_TOP_KEYS = {"name", "description", "obstacle", "box", "fruit", "drop"}
+_TOP_KEYS = {"name", "description", "obstacle", "box", "fruit", "drop", "cloud"}
 _OBSTACLE_KEYS = {"name", "polygon", "z"}
 _BOX_KEYS = {"name", "center", "size", "yaw_deg"}
 _FRUIT_KEYS = {"name", "position", "radius", "approach"}
 _DROP_KEYS = {"position", "approach"}
-_OPTIONAL_KEYS = {"yaw_deg", "radius", "approach"}
+_CLOUD_KEYS = {"name", "file", "points", "resolution_m"}
+_OPTIONAL_KEYS = {"yaw_deg", "radius", "approach", "file", "points", "resolution_m"}
 
 
 def _is_number(v: Any) -> bool:
@@ -275,11 +293,31 @@ def parse_scene(data: Any, source: str = "scene") -> Scene:
             raise InputError(f"{label}.radius: expected a radius in m in (0, {MAX_FRUIT_RADIUS_M}], got {radius!r}")
         approach = _direction(item["approach"], f"{label}.approach") if "approach" in item else None
         fruits.append(Fruit(item["name"], _coords(item["position"], 3, f"{label}.position"), float(radius), approach))
+    clouds = []
+    for label, item in _items(data, "cloud", _CLOUD_KEYS, source):
+        unique(item["name"], label)
+        clouds.append(_cloud(item, label, source))
     drop = _drop(data["drop"], f"{source}.drop") if "drop" in data else None
     name = data.get("name", Path(source).stem)
     if not isinstance(name, str):
         raise InputError(f"{source}.name: expected a string, got {name!r}")
-    return Scene(name, tuple(prisms), tuple(boxes), tuple(fruits), source, drop)
+    return Scene(name, tuple(prisms), tuple(boxes), tuple(fruits), source, drop, tuple(clouds))
+
+
+def _cloud(item: dict, label: str, source: str) -> OccupancyField:
+    """A [[cloud]]: `file` (relative to the scene file) or inline `points`, in the base frame."""
+    if ("file" in item) == ("points" in item):
+        raise InputError(f"{label}: give exactly one of 'file' (a .npy, .ply or .pcd) or 'points'")
+    resolution = item.get("resolution_m", DEFAULT_CLOUD_RESOLUTION_M)
+    if not _is_number(resolution):
+        raise InputError(f"{label}.resolution_m: expected a number in m, got {resolution!r}")
+    if "file" in item:
+        if not isinstance(item["file"], str):
+            raise InputError(f"{label}.file: expected a path, got {item['file']!r}")
+        points = read_cloud(Path(source).parent / item["file"])
+    else:
+        points = item["points"]
+    return replace(occupancy_from_points(points, float(resolution), label), name=item["name"])
 
 
 def _direction(value: Any, where: str) -> tuple[float, float, float]:

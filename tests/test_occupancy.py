@@ -1,0 +1,183 @@
+"""Clouds as obstacles (issue #31): the occupied voxels, the distance field's bound (never above
+the true distance to the voxels' cubes), fcl's OcTree of the same voxels (the reference), the
+kernel's capsule bound against fcl, the scene file's [[cloud]] and its readers, and a plan among
+a plant given only as points, re-certified by fcl's OcTree."""
+
+from __future__ import annotations
+
+import math
+
+import fcl
+import numpy as np
+import pytest
+
+from daemon.core.cloud_io import read_cloud
+from daemon.core.collision import CollisionWorld, _octree_object
+from daemon.core.field_kernel import flatten_fields, segment_field
+from daemon.core.occupancy import occupancy_from_points
+from daemon.core.pick import FruitTarget, PickPlanner
+from daemon.core.scene import Scene, default_scene, parse_scene
+from mk2spec.errors import InputError
+from tests.conftest import dense_min_distance
+
+
+def _true_distance(field, x):
+    """Exact distance from points (N, 3) to the union of the occupied cubes (brute force)."""
+    c, h = field.occupied_centres_m(), field.resolution_m
+    out = []
+    for p in np.atleast_2d(x):
+        gap = np.maximum(np.abs(p - c) - 0.5 * h, 0.0)
+        out.append(np.sqrt((gap * gap).sum(axis=1)).min())
+    return np.array(out)
+
+
+def _blob(seed: int, n: int = 3000):
+    rng = np.random.default_rng(seed)
+    centre = rng.uniform([0.3, -0.3, 0.2], [0.6, 0.3, 0.6])
+    return centre + rng.normal(0.0, 0.05, (n, 3))
+
+
+@pytest.mark.parametrize("resolution_m", [0.01, 0.02])
+def test_the_bound_is_never_above_the_true_distance_and_within_a_voxel_of_it(resolution_m):
+    for seed in range(3):
+        field = occupancy_from_points(_blob(seed), resolution_m)
+        rng = np.random.default_rng(10 + seed)
+        x = field.origin_m + rng.uniform(-0.1, 1.1, (400, 3)) * (field.upper_m - field.origin_m)
+        lb, true = field.lower_bound_m(x), _true_distance(field, x)
+        assert np.all(lb <= true + 1e-9)
+        # Within the grid (the cloud and 5 cm around it) within a voxel's diagonal of it.
+        near = (true > 0) & np.all((x >= field.origin_m) & (x <= field.upper_m), axis=1)
+        assert near.sum() > 200
+        assert np.all(true[near] - lb[near] <= math.sqrt(3.0) * resolution_m + 1e-9)
+
+
+def test_fcl_octree_of_the_voxels_measures_the_true_distance():
+    field = occupancy_from_points(_blob(4), 0.015)
+    tree = _octree_object(field)
+    req = fcl.DistanceRequest()
+    rng = np.random.default_rng(4)
+    x = field.origin_m + rng.uniform(-0.3, 1.3, (150, 3)) * (field.upper_m - field.origin_m)
+    true = _true_distance(field, x)
+    for p, t in zip(x, true, strict=True):
+        if t <= 1e-3:
+            continue  # inside or touching: fcl reports a collision, not a distance
+        ball = fcl.CollisionObject(fcl.Sphere(1e-4), fcl.Transform(p))
+        assert fcl.distance(ball, tree, req, fcl.DistanceResult()) + 1e-4 == pytest.approx(t, abs=1e-6)
+
+
+def test_the_kernels_axis_bound_is_never_above_fcls_distance_of_the_segment():
+    field = occupancy_from_points(_blob(5), 0.015)
+    flat, meta = flatten_fields([field])
+    tree = _octree_object(field)
+    req = fcl.DistanceRequest()
+    rng = np.random.default_rng(5)
+    lo, hi = field.origin_m - 0.15, field.upper_m + 0.15
+    checked = 0
+    for _ in range(300):
+        a, b = rng.uniform(lo, hi), rng.uniform(lo, hi)
+        length = float(np.linalg.norm(b - a))
+        if length < 1e-3:
+            continue
+        lb = segment_field(a, b, flat, meta, 0, 0.05)
+        z = (b - a) / length
+        helper = np.array([1.0, 0.0, 0.0]) if abs(z[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+        xa = np.cross(helper, z)
+        xa /= np.linalg.norm(xa)
+        rot = np.column_stack([xa, np.cross(z, xa), z])
+        rod = fcl.CollisionObject(fcl.Capsule(1e-4, length), fcl.Transform(rot, 0.5 * (a + b)))
+        d = fcl.distance(rod, tree, req, fcl.DistanceResult())
+        if d <= 0:
+            assert lb < 1e-9  # in contact: the bound must not say free
+            continue
+        checked += 1
+        assert lb <= d + 1e-4 + 1e-9
+        if d < 0.05:  # near: within a voxel and a sample's spacing of it
+            assert d - lb <= (math.sqrt(3.0) + 0.5) * field.resolution_m + 1e-4
+    assert checked > 100
+
+
+def test_bad_clouds_are_refused_naming_the_field_the_value_and_the_limit():
+    with pytest.raises(InputError, match=r"plant: resolution_m 0\.2 outside 0\.005\.\.0\.05 m"):
+        occupancy_from_points(_blob(0), 0.2, "plant")
+    bad = _blob(0, 10)
+    bad[3, 1] = np.nan
+    with pytest.raises(InputError, match=r"plant: point 3 is not finite"):
+        occupancy_from_points(bad, 0.01, "plant")
+    with pytest.raises(InputError, match=r"plant: expected N x 3 points in metres, got an array of shape \(4, 2\)"):
+        occupancy_from_points(np.zeros((4, 2)), 0.01, "plant")
+    with pytest.raises(InputError, match=r"plant: the cloud spans .* voxels at 5 mm \(limit 32000000\); crop it"):
+        occupancy_from_points(np.array([[0.0, 0.0, 0.0], [2.0, 2.0, 2.0]]), 0.005, "plant")
+
+
+def _prism_surface(prism, spacing_m: float) -> np.ndarray:
+    """Points on a prism's side walls and its top and bottom, no farther apart than spacing_m."""
+    ring = np.array(prism.polygon_m)
+    zs = np.arange(prism.z_min_m, prism.z_max_m + 1e-9, spacing_m)
+    pts = []
+    for p, q in zip(ring, np.roll(ring, -1, axis=0), strict=True):
+        n = max(2, int(math.ceil(np.linalg.norm(q - p) / spacing_m)) + 1)
+        for s in np.linspace(0.0, 1.0, n):
+            xy = p + s * (q - p)
+            pts += [(xy[0], xy[1], z) for z in zs]
+    lo, hi = ring.min(axis=0), ring.max(axis=0)
+    gx, gy = np.meshgrid(np.arange(lo[0], hi[0], spacing_m), np.arange(lo[1], hi[1], spacing_m))
+    inside = np.column_stack([gx.ravel(), gy.ravel()])
+    left = [
+        (q[0] - p[0]) * (inside[:, 1] - p[1]) - (q[1] - p[1]) * (inside[:, 0] - p[0])
+        for p, q in zip(ring, np.roll(ring, -1, axis=0), strict=True)
+    ]
+    inside = inside[np.all(np.array(left) >= 0, axis=0)]  # left of every edge of the ccw ring
+    for z in (prism.z_min_m, prism.z_max_m):
+        pts += [(x, y, z) for x, y in inside]
+    return np.array(pts)
+
+
+def test_a_pick_among_plants_given_only_as_points_is_certified_by_fcls_octree(profile, tmp_path):
+    """The default scene's plants as clouds of their surfaces (an .npy file beside the scene), no
+    prisms: the planner reaches a fruit and its own re-certification with fcl's OcTree passes; the
+    path densely sampled with fcl keeps the margin."""
+    base = default_scene()
+    cloud = np.vstack([_prism_surface(p, 0.006) for p in base.prisms])
+    np.save(tmp_path / "plants.npy", cloud)
+    data = base.to_dict()
+    data["obstacle"] = []
+    data["cloud"] = [{"name": "plants", "file": "plants.npy", "resolution_m": 0.01}]
+    scene = parse_scene(data, str(tmp_path / "scene.toml"))
+    assert len(scene.clouds) == 1 and scene.prisms == () and scene.clouds[0].points == len(cloud)
+    planner = PickPlanner(profile, scene)
+    plan = planner.plan(profile.home_rad, FruitTarget("tomato-2"), seed=0)
+    world = CollisionWorld(profile, scene)
+    d, where = dense_min_distance(world, plan.trajectory.waypoints_rad, step_deg=0.25)
+    assert d >= world.margin_m - 1e-9, where
+
+
+def test_a_scene_with_a_cloud_round_trips_through_its_dict_to_the_same_voxels():
+    field_scene = parse_scene({"name": "s", "cloud": [{"name": "leaf", "points": _blob(6).tolist()}]}, "s.toml")
+    again = parse_scene(field_scene.to_dict(), "again.toml")
+    a, b = field_scene.clouds[0], again.clouds[0]
+    assert a.name == b.name == "leaf" and a.resolution_m == b.resolution_m == 0.015
+    assert np.array_equal(a.origin_m, b.origin_m) and np.array_equal(a.occupied, b.occupied)
+    assert again.cloud_names == ("cloud leaf",)
+    with pytest.raises(InputError, match=r"cloud\[0\] \(leaf\): give exactly one of 'file'"):
+        parse_scene({"cloud": [{"name": "leaf"}]}, "s.toml")
+    assert Scene().clouds == ()
+
+
+def test_ply_and_pcd_files_in_ascii_and_binary_give_their_points(tmp_path):
+    pts = np.random.default_rng(7).uniform(-1, 1, (50, 3)).astype(np.float32)
+    head = "ply\nformat {} 1.0\nelement vertex 50\nproperty float x\nproperty float y\nproperty float z\n"
+    head += "property uchar red\nend_header\n"
+    (tmp_path / "a.ply").write_text(head.format("ascii") + "".join(f"{x} {y} {z} 7\n" for x, y, z in pts))
+    rows = np.zeros(50, dtype=[("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("red", "u1")])
+    rows["x"], rows["y"], rows["z"] = pts.T
+    (tmp_path / "b.ply").write_bytes(head.format("binary_little_endian").encode() + rows.tobytes())
+    pcd = "VERSION .7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\nWIDTH 50\nHEIGHT 1\nPOINTS 50\nDATA {}\n"
+    (tmp_path / "c.pcd").write_text(pcd.format("ascii") + "".join(f"{x} {y} {z}\n" for x, y, z in pts))
+    (tmp_path / "d.pcd").write_bytes(pcd.format("binary").encode() + pts.astype("<f4").tobytes())
+    for name in ("a.ply", "b.ply", "c.pcd", "d.pcd"):
+        assert np.allclose(read_cloud(tmp_path / name), pts, atol=1e-6), name
+    (tmp_path / "e.xyz").write_text("0 0 0\n")
+    with pytest.raises(InputError, match=r"e\.xyz: unknown format '\.xyz' \(\.npy, \.ply or \.pcd\)"):
+        read_cloud(tmp_path / "e.xyz")
+    with pytest.raises(InputError, match=r"missing\.npy: file not found"):
+        read_cloud(tmp_path / "missing.npy")
