@@ -5,7 +5,10 @@ a plant given only as points, re-certified by fcl's OcTree."""
 
 from __future__ import annotations
 
+import json
 import math
+import subprocess
+import sys
 
 import fcl
 import numpy as np
@@ -14,9 +17,11 @@ import pytest
 from daemon.core.cloud_io import read_cloud
 from daemon.core.collision import CollisionWorld, _octree_object
 from daemon.core.field_kernel import flatten_fields, segment_field
+from daemon.core.meshes import scene_triangles
 from daemon.core.occupancy import occupancy_from_points
 from daemon.core.pick import FruitTarget, PickPlanner
 from daemon.core.scene import Scene, default_scene, parse_scene
+from firmware_sim.camera import DepthCamera, camera_pose, depth_to_points, render_depth, sensor_effects
 from mk2spec.errors import InputError
 from tests.conftest import dense_min_distance
 
@@ -181,3 +186,54 @@ def test_ply_and_pcd_files_in_ascii_and_binary_give_their_points(tmp_path):
         read_cloud(tmp_path / "e.xyz")
     with pytest.raises(InputError, match=r"missing\.npy: file not found"):
         read_cloud(tmp_path / "missing.npy")
+
+
+def test_pickctl_plans_a_cycle_among_a_cloud_file_as_among_prisms(tmp_path):
+    """`pickctl plan --cycle --scene S --cloud C --json`: the scene's plants given only as a cloud
+    file (the fruit that clears the voxels by the margin), the same JSON as a prism scene's
+    cycle; a cloud that is not there is a one-line error, exit 2; --daemon refuses --cloud."""
+    base = default_scene()
+    np.save(tmp_path / "plants.npy", np.vstack([_prism_surface(p, 0.006) for p in base.prisms]))
+    fruit = base.fruit("tomato-2")
+    (tmp_path / "row.toml").write_text(
+        'name = "row"\n[[fruit]]\nname = "tomato-2"\n'
+        f"position = {list(fruit.position_m)}\nradius = {fruit.radius_m}\n"
+        f"[drop]\nposition = {list(base.drop.position_m)}\n"
+    )
+    cli = [sys.executable, "-m", "daemon.cli.main", "plan", "--cycle", "--json", "--scene", str(tmp_path / "row.toml")]
+    run = subprocess.run([*cli, "--cloud", str(tmp_path / "plants.npy")], capture_output=True, text=True, timeout=120)
+    assert run.returncode == 0, run.stderr
+    d = json.loads(run.stdout)
+    prisms = subprocess.run(
+        [sys.executable, "-m", "daemon.cli.main", "plan", "--cycle", "--json"], capture_output=True, text=True
+    )
+    assert set(d) == set(json.loads(prisms.stdout)) and d["sequence"] == ["tomato-2"]
+    assert d["seconds_per_fruit"] == pytest.approx(d["cycle_time_s"])
+    missing = subprocess.run([*cli, "--cloud", str(tmp_path / "nope.npy")], capture_output=True, text=True)
+    assert missing.returncode == 2 and missing.stderr.strip().endswith("nope.npy: file not found")
+    assert len(missing.stderr.strip().splitlines()) == 1
+    daemon = subprocess.run(
+        [sys.executable, "-m", "daemon.cli.main", "plan", "--to-fruit", "x", "--daemon", "--cloud", "c.npy"],
+        capture_output=True,
+        text=True,
+    )
+    assert daemon.returncode == 2 and "--cloud --daemon" in daemon.stderr
+
+
+def test_a_pick_planned_on_what_the_camera_saw_clears_the_true_plants(profile):
+    """The default scene's plants rendered by the simulated depth camera (noise growing with z^2,
+    dropouts) from the cart, looking down at them; the cloud it returns, not the prisms, is the
+    obstacle; the returned motion, densely sampled with fcl against the true prisms (the mesh
+    the camera rendered), keeps the margin."""
+    base = default_scene()
+    cam = DepthCamera()
+    pose = camera_pose(0.05, 0.0, 0.55, pitch_deg=30.0)
+    ideal = render_depth(cam, pose, scene_triangles(Scene("plants", base.prisms)))
+    depth = sensor_effects(cam, ideal, np.random.default_rng(3))
+    cloud = depth_to_points(cam, pose, depth)
+    assert len(cloud) > 50_000
+    seen = Scene("seen", (), base.boxes, base.fruits, drop=base.drop, clouds=(occupancy_from_points(cloud, 0.01),))
+    plan = PickPlanner(profile, seen).plan(profile.home_rad, FruitTarget("tomato-2"), seed=0)
+    truth = CollisionWorld(profile, Scene("truth", base.prisms, base.boxes))
+    d, where = dense_min_distance(truth, plan.trajectory.waypoints_rad, step_deg=0.25)
+    assert d >= truth.margin_m, where

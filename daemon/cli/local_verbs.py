@@ -19,7 +19,7 @@ from daemon.core.pick import (
     PickPlanner,
 )
 from daemon.core.plan import AcaSettings
-from daemon.core.scene import default_scene, load_scene
+from daemon.core.scene import Scene, default_scene, load_scene
 from daemon.core.wire import plan_to_dict
 from mk2spec.errors import InputError
 from mk2spec.motion import MotionKind
@@ -83,11 +83,17 @@ def _print_plan(plan: PickPlan, label: str, out) -> None:
         print(f"note: {note}", file=out)
 
 
+def _scene(args) -> Scene:
+    """--scene (default: the shipped one) with the --cloud files added."""
+    scene = load_scene(args.scene) if args.scene else default_scene()
+    return scene.with_cloud_files(args.cloud, args.cloud_resolution) if args.cloud else scene
+
+
 def cmd_plan(args) -> int:
     if args.daemon:
         return _plan_in_daemon(args)
     profile = load_profile(args.profile) if args.profile else default_profile()
-    scene = load_scene(args.scene) if args.scene else default_scene()
+    scene = _scene(args)
     if args.budget is None:
         args.budget = AcaSettings.time_budget_s
     if args.optimize_rounds is None:
@@ -154,6 +160,8 @@ def _plan_in_daemon(args) -> int:
     from daemon.cli.client import Client
     from daemon.cli.daemon_verbs import socket_path, target_fields
 
+    if args.cloud:
+        raise InputError("--cloud --daemon: pickd plans in its own scene (the clouds go to it with the scene)")
     fields = target_fields(args)
     if args.start:
         fields["from_deg"] = _floats(args.start, None, "--from")
@@ -221,7 +229,7 @@ def cmd_scene(args) -> int:
     from daemon.cli import scene_picture
 
     profile = load_profile(args.profile) if args.profile else default_profile()
-    scene = load_scene(args.scene) if args.scene else default_scene()
+    scene = _scene(args)
     start = np.radians(_floats(args.start, profile.dof, "--from")) if args.start else profile.home_rad
     violations = profile.limit_violations(start, "--from")
     if violations:

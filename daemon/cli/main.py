@@ -1,16 +1,16 @@
 """pickctl: the command-line interface of pickd.
 
-    pickctl plan [--scene FILE] [--from DEG,...] (--to DEG,... | --to-fruit NAME | --to-xyz X,Y,Z | --cycle)
-                 [--approach X,Y,Z] [--roll DEG] [--seed N] [--budget S] [--margin M] [--optimize-rounds N]
-                 [--json] [--daemon]
+    pickctl plan [--scene FILE] [--cloud FILE ...] [--from DEG,...]
+                 (--to DEG,... | --to-fruit NAME | --to-xyz X,Y,Z | --cycle) [--approach X,Y,Z] [--roll DEG]
+                 [--seed N] [--budget S] [--margin M] [--optimize-rounds N] [--json] [--daemon]
     pickctl execute [PLAN_ID | --to ... | --to-fruit NAME | --to-xyz X,Y,Z] [--no-wait] [--json]
     pickctl pick (--all | NAME ...) [--json]
     pickctl status | stop | reset | home [--json]
     pickctl demo
     pickctl log summary FILE | pickctl log plot FILE -o out.png
     pickctl robot urdf [--profile FILE] [-o FILE]
-    pickctl scene show [--scene FILE] [--from DEG,...] [--to ... | --to-fruit NAME | --to-xyz X,Y,Z | --cycle |
-                        --plan FILE] -o scene.png
+    pickctl scene show [--scene FILE] [--cloud FILE ...] [--from DEG,...]
+                       [--to ... | --to-fruit NAME | --to-xyz X,Y,Z | --cycle | --plan FILE] -o scene.png
 
 `plan` works standalone (no daemon) unless --daemon; the others talk to pickd over its control
 socket (--socket, else $PICKD_SOCKET, else the default path).
@@ -37,6 +37,7 @@ def _parser() -> argparse.ArgumentParser:
     plan = sub.add_parser("plan", help="plan a collision-free near minimum-time motion (no daemon needed)")
     plan.add_argument("--scene", help="scene file (TOML or JSON); default: the shipped greenhouse scene")
     plan.add_argument("--profile", help="robot profile (TOML); default: the shipped MK2 profile")
+    _cloud_args(plan)
     plan.add_argument("--from", dest="start", metavar="DEG,...", help="start joint angles in deg; default: home")
     target = plan.add_mutually_exclusive_group(required=True)
     target.add_argument("--to", metavar="DEG,...", help="goal joint angles in deg")
@@ -144,6 +145,7 @@ def _parser() -> argparse.ArgumentParser:
     )
     show.add_argument("--scene", help="scene file (TOML or JSON); default: the shipped greenhouse scene")
     show.add_argument("--profile", help="robot profile (TOML); default: the shipped MK2 profile")
+    _cloud_args(show)
     show.add_argument("--from", dest="start", metavar="DEG,...", help="start joint angles in deg; default: home")
     shown = show.add_mutually_exclusive_group()
     shown.add_argument("--to", metavar="DEG,...", help="plan to these joint angles and draw the motion")
@@ -159,6 +161,24 @@ def _parser() -> argparse.ArgumentParser:
     show.add_argument("--motion", choices=("smooth", "stops"), default="smooth")
     show.add_argument("-o", "--output", required=True, help="output PNG")
     return parser
+
+
+def _cloud_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--cloud",
+        action="append",
+        default=[],
+        metavar="FILE",
+        help="a point cloud (.npy N x 3, .ply or .pcd; metres, base frame) added to the scene as an obstacle; "
+        "repeatable",
+    )
+    p.add_argument(
+        "--cloud-resolution",
+        type=float,
+        default=0.015,
+        metavar="M",
+        help="--cloud: the voxel size in m (0.005..0.05)",
+    )
 
 
 def _socket_option(p: argparse.ArgumentParser) -> None:

@@ -1,8 +1,9 @@
 """`pickctl scene show`: a 3D picture of a scene like the paper's Fig. 3.
 
-Plants (convex prisms) in green, boxes in grey, fruits as red spheres, the crate (the drop point)
-as a brown box under it, the arm's capsules at the start (blue) and at the goal (orange), and the
-tool centre point's path of the planned motions (black). Matplotlib, off screen (Agg).
+Plants (convex prisms) in green, clouds as green dots (their occupied voxels, subsampled), boxes
+in grey, fruits as red spheres, the crate (the drop point) as a brown box under it, the arm's
+capsules at the start (blue) and at the goal (orange), and the tool centre point's path of the
+planned motions (black). Matplotlib, off screen (Agg).
 """
 
 from __future__ import annotations
@@ -15,6 +16,8 @@ import numpy as np
 from daemon.core.scene import Prism, Scene
 from mk2spec.robot.kinematics import Kinematics
 from mk2spec.robot.profile import RobotProfile
+
+MAX_CLOUD_DOTS = 4000
 
 
 def _prism_faces(p: Prism) -> list[np.ndarray]:
@@ -99,6 +102,10 @@ def draw(
     for p in scene.prisms:
         faces = clip(_prism_faces(p))
         ax.add_collection3d(Poly3DCollection(faces, facecolor="tab:green", edgecolor="darkgreen", alpha=0.25))
+    for c in scene.clouds:  # the occupied voxels' centres, at most MAX_CLOUD_DOTS of them
+        pts = c.occupied_centres_m()
+        pts = pts[:: max(1, len(pts) // MAX_CLOUD_DOTS)]
+        ax.scatter(*pts.T, color="tab:green", s=1, alpha=0.3, depthshade=False)
     for b in scene.boxes:
         faces = clip(_box_faces(b.center_m, b.size_m, b.yaw_deg))
         ax.add_collection3d(Poly3DCollection(faces, facecolor="0.6", edgecolor="0.3", alpha=0.3))

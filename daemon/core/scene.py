@@ -147,6 +147,18 @@ class Scene:
     def cloud_names(self) -> tuple[str, ...]:
         return tuple(f"cloud {c.name}" for c in self.clouds)
 
+    def with_cloud_files(self, paths, resolution_m: float = DEFAULT_CLOUD_RESOLUTION_M) -> Scene:
+        """The scene with each file's cloud added (named by the file's stem; `pickctl --cloud`)."""
+        names = set(self.obstacle_names) | {f.name for f in self.fruits} | {c.name for c in self.clouds}
+        clouds = list(self.clouds)
+        for path in paths:
+            name = Path(path).stem
+            if name in names:
+                raise InputError(f"--cloud {path}: the name {name!r} is already used in scene {self.name!r}")
+            names.add(name)
+            clouds.append(replace(occupancy_from_points(read_cloud(path), resolution_m, f"--cloud {path}"), name=name))
+        return replace(self, clouds=tuple(clouds))
+
     def to_dict(self) -> dict[str, Any]:
         """The file format as a mapping (round-trips through parse_scene)."""
         out: dict[str, Any] = {"name": self.name}
