@@ -8,7 +8,6 @@ import math
 import subprocess
 import sys
 
-import fcl
 import numpy as np
 import pytest
 
@@ -97,6 +96,7 @@ def test_a_generated_plants_fruit_is_picked_on_the_cameras_cloud_clear_of_the_tr
     cloud, not the plant, is the obstacle; each fruit the planner reaches is reached on a motion
     that, densely sampled with fcl against the true stems and leaves, keeps the margin from them."""
     from daemon.core.collision import CollisionWorld
+    from daemon.core.meshes import mesh_clearance, mesh_object
     from daemon.core.occupancy import occupancy_from_points
     from daemon.core.pick import FruitTarget, PickPlanner
     from daemon.core.plantgen import tomato_plant
@@ -113,12 +113,7 @@ def test_a_generated_plants_fruit_is_picked_on_the_cameras_cloud_clear_of_the_tr
     scene = Scene("seen", fruits=plant.fruits, clouds=(occupancy_from_points(cloud, 0.01, "plant"),))
     planner = PickPlanner(profile, scene)
     world = CollisionWorld(profile, Scene("empty"))
-    mesh = fcl.BVHModel()
-    verts = plant.triangles_m.reshape(-1, 3)
-    mesh.beginModel(len(verts), len(plant.triangles_m))
-    mesh.addSubModel(verts, np.arange(len(verts)).reshape(-1, 3))
-    mesh.endModel()
-    truth = fcl.CollisionObject(mesh, fcl.Transform())
+    truth = mesh_object(plant.triangles_m)
     reached = 0
     for f in plant.fruits:
         try:
@@ -126,26 +121,6 @@ def test_a_generated_plants_fruit_is_picked_on_the_cameras_cloud_clear_of_the_tr
         except PickdError:
             continue
         reached += 1
-        clearance = _mesh_clearance(world, truth, plan.trajectory.waypoints_rad)
+        clearance = mesh_clearance(world, truth, plan.trajectory.waypoints_rad)
         assert clearance >= world.margin_m, (f.name, clearance)
     assert reached == len(plant.fruits) >= 2
-
-
-def _mesh_clearance(world, mesh_obj, path_rad, step_deg: float = 0.5) -> float:
-    """The smallest distance from the arm's capsules to a mesh along a path (fcl, dense)."""
-    caps = [
-        fcl.CollisionObject(fcl.Capsule(c.radius_m, max(float(np.linalg.norm(c.to_m - c.from_m)), 1e-6)))
-        for c in world.profile.capsules
-    ]
-    req, best = fcl.DistanceRequest(), math.inf
-    for a, b in zip(path_rad[:-1], path_rad[1:], strict=True):
-        n = max(2, int(math.ceil(np.max(np.abs(b - a)) / math.radians(step_deg))) + 1)
-        rot, centre = world.capsule_poses(a + np.linspace(0.0, 1.0, n)[:, None] * (b - a))
-        for k in range(n):
-            for c, obj in enumerate(caps):
-                if world.profile.capsules[c].frame == 0:
-                    continue
-                obj.setRotation(rot[k, c])
-                obj.setTranslation(centre[k, c])
-                best = min(best, fcl.distance(obj, mesh_obj, req, fcl.DistanceResult()))
-    return best

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 
+import fcl
 import numpy as np
 
 from daemon.core.scene import Box, Fruit, Prism, Scene
@@ -80,3 +81,35 @@ def scene_triangles(scene: Scene, fruits: bool = True) -> np.ndarray:
     if fruits:
         parts += [sphere_triangles(f) for f in scene.fruits]
     return np.vstack(parts) if parts else np.zeros((0, 3, 3))
+
+
+def mesh_object(triangles_m: np.ndarray):
+    """The triangles as one fcl collision object (a BVH): the truth a path is checked against."""
+    verts = np.asarray(triangles_m, dtype=float).reshape(-1, 3)
+    mesh = fcl.BVHModel()
+    mesh.beginModel(len(verts), len(verts) // 3)
+    mesh.addSubModel(verts, np.arange(len(verts)).reshape(-1, 3))
+    mesh.endModel()
+    return fcl.CollisionObject(mesh, fcl.Transform())
+
+
+def mesh_clearance(world, mesh_obj, path_rad: np.ndarray, step_deg: float = 0.5) -> float:
+    """The smallest distance (m; <= 0 in contact) from the arm's moving capsules to a mesh along a
+    path of joint-space lines, sampled so that no joint moves more than step_deg between samples
+    (fcl; `world` a CollisionWorld, for its kinematics and capsules)."""
+    caps = world.profile.capsules
+    objs = [
+        fcl.CollisionObject(fcl.Capsule(c.radius_m, max(float(np.linalg.norm(c.to_m - c.from_m)), 1e-6))) for c in caps
+    ]
+    req, best = fcl.DistanceRequest(), math.inf
+    for a, b in zip(path_rad[:-1], path_rad[1:], strict=True):
+        n = max(2, int(math.ceil(np.max(np.abs(b - a)) / math.radians(step_deg))) + 1)
+        rot, centre = world.capsule_poses(a + np.linspace(0.0, 1.0, n)[:, None] * (b - a))
+        for k in range(n):
+            for c, obj in enumerate(objs):
+                if caps[c].frame == 0:
+                    continue
+                obj.setRotation(rot[k, c])
+                obj.setTranslation(centre[k, c])
+                best = min(best, fcl.distance(obj, mesh_obj, req, fcl.DistanceResult()))
+    return best

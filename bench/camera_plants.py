@@ -1,0 +1,95 @@
+"""Plans on what a depth camera saw (issue #31): generated plants of stems and leaves
+(daemon.core.plantgen) rendered by the simulated camera (firmware_sim.camera), the cloud the
+only obstacle, every fruit planned from home; each returned motion (already re-certified by fcl's
+OcTree of the cloud, as every plan is) checked against the true stems and leaves with fcl, densely.
+
+    python -m bench.camera_plants [--scenes 50] [--resolution 0.01]
+
+Prints per scene the points, the model's build time, the fruits reached of those there, the
+first-answer planning times and the smallest clearance to the true mesh; then the medians, the
+p95 and the worst clearance. Pinned to one core.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import numpy as np  # noqa: E402
+
+from daemon.core.collision import CollisionWorld  # noqa: E402
+from daemon.core.meshes import mesh_clearance, mesh_object  # noqa: E402
+from daemon.core.occupancy import occupancy_from_points  # noqa: E402
+from daemon.core.pick import FruitTarget, PickPlanner  # noqa: E402
+from daemon.core.plantgen import tomato_plant  # noqa: E402
+from daemon.core.scene import Scene  # noqa: E402
+from firmware_sim.camera import DepthCamera, camera_pose, depth_to_points, render_depth, sensor_effects  # noqa: E402
+from mk2spec.errors import PickdError  # noqa: E402
+from mk2spec.robot import default_profile  # noqa: E402
+
+CAMERA_POSE = camera_pose(0.05, 0.0, 0.55, pitch_deg=30.0)  # on the cart, looking down at the plant
+
+
+def seen_cloud(plant, camera: DepthCamera, seed: int) -> np.ndarray:
+    """The plant as the camera sees it, its fruits hiding what is behind them but taken out."""
+    seen = render_depth(camera, CAMERA_POSE, np.vstack([plant.triangles_m, plant.fruit_triangles_m()]))
+    fruit_px = render_depth(camera, CAMERA_POSE, plant.fruit_triangles_m())
+    seen[(fruit_px > 0) & (np.abs(seen - fruit_px) < 1e-9)] = 0.0
+    return depth_to_points(camera, CAMERA_POSE, sensor_effects(camera, seen, np.random.default_rng(seed)))
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m bench.camera_plants")
+    ap.add_argument("--scenes", type=int, default=50)
+    ap.add_argument("--resolution", type=float, default=0.01)
+    args = ap.parse_args(argv)
+    try:
+        os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[-1]})
+    except OSError:
+        pass
+    profile, camera = default_profile(), DepthCamera()
+    world = CollisionWorld(profile, Scene("empty"))
+    builds, plans, clearances, reached, fruits = [], [], [], 0, 0
+    why: dict[str, int] = {}  # the refusals, by kind
+    for seed in range(args.scenes):
+        rng = np.random.default_rng(seed)
+        plant = tomato_plant(seed, (rng.uniform(0.60, 0.68), rng.uniform(-0.08, 0.08)))
+        cloud = seen_cloud(plant, camera, seed)
+        t0 = time.perf_counter()
+        field = occupancy_from_points(cloud, args.resolution, "plant")
+        builds.append(time.perf_counter() - t0)
+        planner = PickPlanner(profile, Scene(f"plant-{seed}", fruits=plant.fruits, clouds=(field,)))
+        truth = mesh_object(plant.triangles_m)
+        here, worst = 0, np.inf
+        for f in plant.fruits:
+            fruits += 1
+            t0 = time.perf_counter()
+            try:
+                plan = planner.plan(profile.home_rad, FruitTarget(f.name), seed=0)
+            except PickdError as exc:
+                why[type(exc).__name__] = why.get(type(exc).__name__, 0) + 1
+                continue
+            plans.append(time.perf_counter() - t0)
+            here += 1
+            worst = min(worst, mesh_clearance(world, truth, plan.trajectory.waypoints_rad))
+        reached += here
+        clearances.append(worst)
+        print(
+            f"scene {seed:2d}: {len(cloud):6d} points, model {builds[-1] * 1e3:5.1f} ms, "
+            f"{here} of {len(plant.fruits)} fruits, clearance to the true plant {worst * 1e3:6.1f} mm"
+        )
+    ms = np.array(plans) * 1e3
+    print(
+        f"{reached} of {fruits} fruits reached in {args.scenes} scenes; planning median {np.median(ms):.0f} ms, "
+        f"p95 {np.percentile(ms, 95):.0f} ms; model median {np.median(builds) * 1e3:.1f} ms; "
+        f"smallest clearance to the true plants {min(clearances) * 1e3:.1f} mm"
+    )
+    print("not reached: " + (", ".join(f"{k} {v}" for k, v in sorted(why.items())) or "none"))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
