@@ -166,6 +166,8 @@ def test_a_scene_with_a_cloud_round_trips_through_its_dict_to_the_same_voxels():
     with pytest.raises(InputError, match=r"cloud\[0\] \(leaf\): give exactly one of 'file'"):
         parse_scene({"cloud": [{"name": "leaf"}]}, "s.toml")
     assert Scene().clouds == ()
+    with pytest.raises(InputError, match=r"cloud\[0\] \(leaf\)\.file: a scene sent to pickd carries its clouds"):
+        parse_scene({"cloud": [{"name": "leaf", "file": "/etc/passwd.npy"}]}, "scene", files=False)
 
 
 def test_ply_and_pcd_files_in_ascii_and_binary_give_their_points(tmp_path):

@@ -261,8 +261,10 @@ def convex_ccw(points: list[tuple[float, float]], where: str) -> tuple[tuple[flo
     return tuple((float(x), float(y)) for x, y in pts)
 
 
-def parse_scene(data: Any, source: str = "scene") -> Scene:
-    """Build a Scene from a parsed TOML/JSON mapping; every error names the item and field."""
+def parse_scene(data: Any, source: str = "scene", files: bool = True) -> Scene:
+    """Build a Scene from a parsed TOML/JSON mapping; every error names the item and field.
+    `files`: a cloud may name a file (relative to `source`); False for a scene that came over the
+    control socket (the daemon reads no file a client names)."""
     if not isinstance(data, dict):
         raise InputError(f"{source}: expected a table/object at the top level")
     unknown = sorted(set(data) - _TOP_KEYS)
@@ -308,6 +310,8 @@ def parse_scene(data: Any, source: str = "scene") -> Scene:
     clouds = []
     for label, item in _items(data, "cloud", _CLOUD_KEYS, source):
         unique(item["name"], label)
+        if "file" in item and not files:
+            raise InputError(f"{label}.file: a scene sent to pickd carries its clouds' points ('points'), not a file")
         clouds.append(_cloud(item, label, source))
     drop = _drop(data["drop"], f"{source}.drop") if "drop" in data else None
     name = data.get("name", Path(source).stem)

@@ -140,7 +140,7 @@ class ControlApi:
     def _scene_set(self, req: dict) -> dict:
         if "scene" not in req:
             raise InputError("scene.set: missing field 'scene' (the scene file's keys as an object)")
-        scene = parse_scene(req["scene"], "scene")
+        scene = parse_scene(req["scene"], "scene", files=False)
         return self.sup.set_scene(scene, req["scene"])
 
     def _motion(self, req: dict) -> str:
