@@ -33,8 +33,7 @@ def record(tmp_path_factory):
     try:
         stored = rig.sup.plan(FruitTarget("tomato-1"))
         rig.sup.execute(stored.plan_id)
-        rig.wait(lambda: rig.sup.run is None)
-        path = Path(rig.sup.last_result.record)
+        path = Path(rig.wait_result().record)
         rig.wait(lambda: read_records(path)[1])
         return path, rig.sup.last_result
     finally:

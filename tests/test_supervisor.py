@@ -63,8 +63,7 @@ def test_stop_mid_motion_comes_to_rest_within_bounds_and_is_logged(paced_rig, pr
     rig.sup.execute(stored.plan_id)
     rig.wait_sim(0.4)
     rig.sup.stop()
-    rig.wait(lambda: rig.sup.run is None)
-    result = rig.sup.last_result
+    result = rig.wait_result()
     assert result.outcome == "stopped" and rig.sup.state == State.IDLE
     rig.wait(lambda: read_records(result.record)[1])
     records, _ = read_records(result.record)
@@ -93,8 +92,7 @@ def test_blocked_joint_trips_the_following_error(rig):
         rig.sup.execute(stored.plan_id)
     with pytest.raises(RequestError, match="reset refused: the arm is not at rest"):
         rig.sup.reset()  # still decelerating along the line
-    rig.wait(lambda: rig.sup.run is None)
-    assert rig.sup.last_result.outcome == "fault"
+    assert rig.wait_result().outcome == "fault"
     rig.hal.inject.blocked.clear()  # the freed joint now catches up with its setpoint, then rests
     rig.wait(lambda: rig.sup.at_rest and rig.sup.last_state.in_position)
     assert rig.sup.reset()["reset"] is True and rig.sup.state == State.IDLE
@@ -181,10 +179,10 @@ def _plan_next_while_moving(rig):
     assert np.allclose(nxt.plan.start_rad, first.plan.goal_rad)
     with pytest.raises(RequestError, match="execute refused: the supervisor is MOVING"):
         rig.sup.execute(nxt.plan_id)
-    rig.wait(lambda: rig.sup.run is None)
+    first = rig.wait_result()
     rig.sup.execute(nxt.plan_id)
-    rig.wait(lambda: rig.sup.run is None)
-    assert rig.sup.last_result.plan_id == nxt.plan_id and rig.sup.last_result.outcome == "done"
+    second = rig.wait_result(first)
+    assert second.plan_id == nxt.plan_id and second.outcome == "done"
 
 
 def _fault_after(rig, goal_deg, inject) -> str:
@@ -220,9 +218,8 @@ def test_late_ticks_are_recorded_not_a_fault(tmp_path):
         rig.wait_sim(0.05)
         tick = rig.loop.tick
         rig.loop.tick = lambda now: (tick(now), rig.clock.advance(6_000_000))  # every tick now takes 6 ms
-        rig.wait(lambda: rig.sup.run is None)
+        result = rig.wait_result()
         rig.loop.tick = tick
-        result = rig.sup.last_result
         assert result.outcome == "done" and rig.sup.state == State.IDLE, result
         figures = rig.sup.loop_figures()
         assert figures.overruns >= 100 and figures.missed_deadlines >= figures.overruns

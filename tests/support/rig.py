@@ -65,6 +65,14 @@ class SimRig:
                 )
             time.sleep(0.001)
 
+    def wait_result(self, after=None):
+        """Until a run's result other than `after` is published, and that result. The supervisor
+        publishes it last when a run ends (daemon/runtime/follow.py), after clearing the run and
+        setting the state it left: a wait for `sup.run is None` alone can wake between the two
+        and read no result yet (seen once in CI: `last_result` None)."""
+        self.wait(lambda: self.sup.last_result is not None and self.sup.last_result is not after)
+        return self.sup.last_result
+
     def wait_sim(self, seconds: float) -> None:
         end = self.sim_time_s + seconds
         self.wait(lambda: self.sim_time_s >= end)
