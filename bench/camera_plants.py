@@ -20,6 +20,7 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
 
+from bench.docs import pin_to_one_core  # noqa: E402
 from daemon.core.collision import CollisionWorld  # noqa: E402
 from daemon.core.meshes import mesh_clearance, mesh_object  # noqa: E402
 from daemon.core.occupancy import occupancy_from_points  # noqa: E402
@@ -46,10 +47,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--scenes", type=int, default=50)
     ap.add_argument("--resolution", type=float, default=0.01)
     args = ap.parse_args(argv)
-    try:
-        os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[-1]})
-    except OSError:
-        pass
+    pin_to_one_core()
     profile, camera = default_profile(), DepthCamera()
     world = CollisionWorld(profile, Scene("empty"))
     builds, plans, clearances, reached, fruits = [], [], [], 0, 0

@@ -21,6 +21,7 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
 
+from bench.docs import pin_to_one_core  # noqa: E402
 from daemon.core.collision import CollisionWorld  # noqa: E402
 from daemon.core.occupancy import occupancy_from_points  # noqa: E402
 from daemon.core.scene import Scene, default_scene  # noqa: E402
@@ -54,10 +55,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--resolution", type=float, default=0.015)
     ap.add_argument("--repeats", type=int, default=30)
     args = ap.parse_args(argv)
-    try:
-        os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[-1]})
-    except OSError:
-        pass
+    pin_to_one_core()
     pts = plant_points(args.points)
     occupancy_from_points(pts, args.resolution)  # imports and caches warm
     build = []

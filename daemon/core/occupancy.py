@@ -27,7 +27,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.ndimage import distance_transform_edt
 
 from mk2spec.errors import InputError
 
@@ -127,6 +126,8 @@ def occupancy_from_points(
             f"{name}: the cloud spans {extent} m, {n_voxels} voxels at {h * 1000:.0f} mm (limit {MAX_VOXELS}); "
             "crop it or coarsen resolution_m"
         )
+    from scipy.ndimage import distance_transform_edt  # here: a scene without clouds never loads scipy
+
     occupied = np.zeros(shape, dtype=bool)
     rel = keys - lo
     occupied[rel[:, 0], rel[:, 1], rel[:, 2]] = True
