@@ -42,16 +42,10 @@ def flatten_fields(fields) -> tuple[np.ndarray, np.ndarray]:
 def _box_distance(x, y, z, meta, fi) -> tuple[float, float, float, float]:
     """The point's distance to field fi's grid box, and the box point nearest it."""
     h = meta[fi, 3]
-    out = 0.0
-    p = (x, y, z)
-    c = [0.0, 0.0, 0.0]
-    for k in range(3):
-        lo = meta[fi, k]
-        hi = lo + meta[fi, 4 + k] * h
-        v = min(max(p[k], lo), hi)
-        c[k] = v
-        out += (p[k] - v) * (p[k] - v)
-    return math.sqrt(out), c[0], c[1], c[2]
+    cx = min(max(x, meta[fi, 0]), meta[fi, 0] + meta[fi, 4] * h)
+    cy = min(max(y, meta[fi, 1]), meta[fi, 1] + meta[fi, 5] * h)
+    cz = min(max(z, meta[fi, 2]), meta[fi, 2] + meta[fi, 6] * h)
+    return math.sqrt((x - cx) ** 2 + (y - cy) ** 2 + (z - cz) ** 2), cx, cy, cz
 
 
 @njit(cache=True)
