@@ -46,6 +46,7 @@ class IpBench(Bench):
         super().__init__(profile, **kw)
         self.duration_s = 2 * math.sqrt(float(np.linalg.norm(DELTA)) / ACCEL)
         self.fills: list[float] = []
+        self.machine_stall_s = 0.0  # the longest the loop stood still that run() did not ask for
 
     def ahead_s(self, span_s: float) -> float:
         """The span and the stop along the rows beyond it, as pickd's setpoint table sizes its
@@ -67,14 +68,20 @@ class IpBench(Bench):
         table = np.array([self.row(j, start_after) for j in range(end + ahead + 1)])
         d = self.profile.dof
         self.t0_ns, out, k, stalled = time.monotonic_ns(), [], 0, False
+        self.machine_stall_s, woke_ns = 0.0, self.t0_ns
         while k < end:
             k = max(k + 1, (time.monotonic_ns() - self.t0_ns) // PERIOD_NS)  # skip what was overrun
             deadline = self.t0_ns + k * PERIOD_NS
             while time.monotonic_ns() < deadline:
                 time.sleep(0.0003)
+            now_ns = time.monotonic_ns()
+            self.machine_stall_s = max(self.machine_stall_s, (now_ns - woke_ns) * 1e-9 - 1.0 / RATE_HZ)
+            woke_ns = now_ns
             if stall_at_s is not None and not stalled and (k - start_after) / RATE_HZ >= stall_at_s:
                 stalled = True
                 time.sleep(stall_s)
+                woke_ns = time.monotonic_ns()  # the stall asked for is not the machine's
+                self.stall_taken_s = (woke_ns - now_ns) * 1e-9  # what the machine made of it
                 continue
             head = table[k]
             try:
@@ -147,8 +154,27 @@ def _following(out, after_k=0):
     return max(errs)
 
 
+def _assert_an_underrun_stop_on_the_line(bench, out) -> None:
+    """The end a stall past the span must have: EMCY 0xFF10, the arm at rest short of the goal on
+    the line it was following."""
+    err = out[-1][1]
+    assert isinstance(err, HardwareError), out[-1]
+    assert "EMCY from node 1 (joint 1): 0xFF10 UNDERRUN" in str(err)
+    bench.hw.on_error(str(err))
+    bench.wait_at_rest()
+    moved = bench.arm.model.theta - bench.q0
+    assert 0 < moved[0] < DELTA[0]  # stopped short of the goal
+    assert moved[1] / moved[0] == pytest.approx(DELTA[1] / DELTA[0], abs=0.01)  # on the line
+
+
 def test_a_motion_follows_the_drives_buffer_and_settles_to_a_count(ip_bench):
     out = ip_bench.run()
+    if ip_bench.machine_stall_s > 0.2:
+        # This machine stood the whole process (the host and the in-process drives) still past the
+        # shipped span: 0.236 s once in ~20 fresh-clone runs (b999b67). The end the design gives
+        # that is the stall test's below; it is the one asserted, not a motion no stall touched.
+        _assert_an_underrun_stop_on_the_line(ip_bench, out)
+        return
     assert not any(isinstance(st, Exception) for _, st in out), out[-1]
     assert np.max(np.abs(out[-1][1].counts - _goal_counts(ip_bench))) <= 1
     assert _following(out) < 0.2
@@ -165,7 +191,8 @@ def test_a_host_stall_within_the_span_leaves_the_motion_as_planned(ip_bench):
     """The loop stands still 150 ms mid-motion: no SYNC, no record, no read. The drives run on
     their buffer; after the stall the arm is where the plan says, and it arrives on time."""
     out = ip_bench.run(span_s=0.2, stall_at_s=0.25, stall_s=0.15)
-    assert not any(isinstance(st, Exception) for _, st in out), out[-1]
+    took = (ip_bench.stall_taken_s, ip_bench.machine_stall_s)
+    assert not any(isinstance(st, Exception) for _, st in out), (out[-1], "stall taken, machine's", took)
     assert ip_bench.hw.stats()["host_stalls"] >= 1
     resumed = next(k for k, _ in out if k > 25 + int(0.3 * RATE_HZ))
     assert _following(out, after_k=resumed) < 0.2
@@ -176,14 +203,7 @@ def test_a_host_stall_within_the_span_leaves_the_motion_as_planned(ip_bench):
 
 def test_a_stall_past_the_span_is_an_underrun_stop_on_the_path_and_a_reset_moves_again(ip_bench):
     out = ip_bench.run(span_s=0.2, stall_at_s=0.2, stall_s=0.8)
-    err = out[-1][1]
-    assert isinstance(err, HardwareError), out[-1]
-    assert "EMCY from node 1 (joint 1): 0xFF10 UNDERRUN" in str(err)
-    ip_bench.hw.on_error(str(err))
-    ip_bench.wait_at_rest()
-    moved = ip_bench.arm.model.theta - ip_bench.q0
-    assert 0 < moved[0] < DELTA[0]  # stopped short of the goal
-    assert moved[1] / moved[0] == pytest.approx(DELTA[1] / DELTA[0], abs=0.01)  # on the line
+    _assert_an_underrun_stop_on_the_line(ip_bench, out)
     assert ip_bench.hw.recover()
     assert all(ax.state == "OPERATION ENABLED" for ax in ip_bench.arm.axes)
     ip_bench.q0 = ip_bench.hw.read(time.monotonic_ns()).position_rad.copy()

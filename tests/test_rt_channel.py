@@ -103,9 +103,11 @@ def test_send_frame_writes_whole_frames_through_a_slow_reader(pipe):
 
 
 def test_the_simulated_controller_is_hardware_of_its_own(profile):
-    """The fieldbus HAL against a real firmware_sim.fieldbus process: setpoints move the arm on the
-    controller's own clock; a controller that stops answering is a lost link, named; one that gets
-    no setpoints stops the arm (WATCHDOG) and needs a reset."""
+    """The fieldbus HAL against a real firmware_sim.fieldbus process: setpoints with their look-ahead
+    move the arm on the controller's own clock (a host that stalls within the look-ahead changes
+    nothing: this machine stalls a test 50-240 ms now and then); a controller that stops answering
+    is a lost link, named; a lone setpoint while moving, then silence, stops the arm (WATCHDOG)
+    and needs a reset."""
     sim = SimulatedController(None, {})
     hal = open_hardware("sim-fieldbus", profile, sim.hal_settings)
     try:
@@ -115,14 +117,29 @@ def test_the_simulated_controller_is_hardware_of_its_own(profile):
         assert np.allclose(start, profile.home_rad, atol=1e-3)
         v = np.zeros(5)
         v[0] = 0.2
+        step_ns, ahead = 4_000_000, 75  # 250 Hz, 0.3 s ahead of each tick, as pickd's table sends
+
+        def row(j):
+            return np.concatenate((start + v * (j * 0.004), v, np.zeros(5)))
+
         t0 = time.monotonic_ns()
-        for k in range(50):  # 0.2 rad/s on joint 1 for 0.2 s, at 250 Hz
-            now = t0 + k * 4_000_000
+        for k in range(50):  # 0.2 rad/s on joint 1 for 0.2 s
+            now = t0 + k * step_ns
             time.sleep(max(0.0, (now - time.monotonic_ns()) * 1e-9))
-            hal.write(JointCommand(start + v * (k * 0.004), v, np.zeros(5), now))
+            rows = np.array([row(j) for j in range(k + 1, k + 1 + ahead)])
+            hal.write(JointCommand(start + v * (k * 0.004), v, np.zeros(5), now, rows, step_ns))
         st = hal.read(time.monotonic_ns())
-        assert st.moving and 0.03 < st.position_rad[0] - start[0] < 0.05 and not st.faults
-        time.sleep(0.3)  # no setpoint for 300 ms while moving: the controller's watchdog
+        elapsed_s = (time.monotonic_ns() - t0) * 1e-9
+        # behind the reference by the PID's lag (~50 ms at 0.2 rad/s), never ahead of it
+        assert not st.faults and st.moving, st.faults
+        assert 0.03 < st.position_rad[0] - start[0] < 0.2 * elapsed_s + 1e-3, (st.position_rad[0], elapsed_s)
+        # the rows run out while moving: the stop on their path, braking within the bounds
+        assert _until(lambda: not hal.read(time.monotonic_ns()).moving)
+        assert "UNDERRUN" in hal.read(time.monotonic_ns()).faults
+        assert hal.recover() is True and _until(lambda: not hal.read(time.monotonic_ns()).faults)
+        here = hal.read(time.monotonic_ns()).position_rad
+        hal.write(JointCommand(here, v, np.zeros(5), time.monotonic_ns()))  # moving, then nothing more
+        time.sleep(0.3)  # no setpoint for 300 ms (the watchdog is 50 ms)
         st = hal.read(time.monotonic_ns())
         assert "WATCHDOG" in st.faults and not st.moving
         assert hal.recover() is True  # at rest: the controller clears its fault
