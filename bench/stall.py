@@ -10,7 +10,10 @@ measured over computed, and how far the arm's measured joint states strayed from
 run's at the same instant of the motion (hardware time from the motion's onset, interpolated):
 what a stall within the span must leave unchanged (0.05 deg), and where a stop beyond it ended
 relative to the path (the nearest sample of the unstalled run); a second unstalled run against the
-first is the comparison's floor (a backend's run-to-run spread). After a fault: a reset and the next
+first is the comparison's floor (a backend's run-to-run spread). Where the arm is firmware_sim's
+(every backend but sim), the same comparison on the arm's own angles, each physics step
+(firmware_sim/trace.py): what the links did, not when the host's samples say they did it (the
+CAN and MK2 stream states are dated by the tick they answer). After a fault: a reset and the next
 run. `--idle`: the same stalls with the arm at rest (no fault may follow).
 """
 
@@ -29,6 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from daemon.runtime.record import iter_topic, read_records
+from firmware_sim.trace import BLOCK_ROWS, read_trace
 from tests.support.processes import DaemonProcess, FirmwareProcess
 
 FRUIT = "tomato-1"
@@ -45,12 +49,19 @@ def _config(backend: str, fw: FirmwareProcess | None) -> str | None:
     return f'[hal]\nbackend = "canopen"\n[hal.canopen]\ninterface = "slcan"\nchannel = "{fw.device}"\n'
 
 
-def _firmware(backend: str) -> FirmwareProcess | None:
+def _firmware(backend: str, trace: Path) -> FirmwareProcess | None:
     if backend == "sim":
         return None
     if backend == "canopen":
-        return FirmwareProcess("--can-slcan", "SLCAN")
-    return FirmwareProcess("--pty", "PTY", *(("--baud", "9600") if backend == "mk2-program" else ()))
+        return FirmwareProcess("--can-slcan", "SLCAN", "--trace", str(trace))
+    baud = ("--baud", "9600") if backend == "mk2-program" else ()
+    return FirmwareProcess("--pty", "PTY", *baud, "--trace", str(trace))
+
+
+def _from_onset(t: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Times from the motion's onset (the first sample 0.02 deg from the first), and q."""
+    moved = np.flatnonzero(np.abs(q - q[0]).max(axis=1) > 0.02)
+    return t - (t[moved[0]] if len(moved) else t[0]), q
 
 
 def _states(record_path: str) -> tuple[np.ndarray, np.ndarray]:
@@ -60,10 +71,15 @@ def _states(record_path: str) -> tuple[np.ndarray, np.ndarray]:
         time.sleep(0.05)
     states = list(iter_topic(got[0], "/joint_states"))
     t = np.array([s["hardware_time_s"] for s in states])
-    q = np.array([s["position_deg"] for s in states])
-    moved = np.flatnonzero(np.abs(q - q[0]).max(axis=1) > 0.02)
-    t0 = t[moved[0]] if len(moved) else t[0]
-    return t - t0, q
+    return _from_onset(t, np.array([s["position_deg"] for s in states]))
+
+
+def _arm(trace: Path | None, run: dict) -> tuple[np.ndarray, np.ndarray] | None:
+    """(time from the motion's onset (s), the links' own angles (deg)) over a run's window."""
+    if trace is None or "window" not in run:
+        return None
+    rows = read_trace(str(trace), 5, *run["window"])
+    return _from_onset(rows[:, 0], np.degrees(rows[:, 1:])) if len(rows) > 10 else None
 
 
 def _deviation_deg(run: tuple, ref: tuple) -> float:
@@ -119,6 +135,7 @@ def one_run(d: DaemonProcess, stall_s: float, rng: random.Random, idle: bool) ->
             time.sleep(0.3)
             st = c.call("status")
             return {"outcome": "idle held" if st["state"] == "IDLE" else st["state"], "fault": st.get("fault")}
+        began_s = time.monotonic()
         plan = c.call("execute", to_fruit=FRUIT)
         at_s = rng.uniform(0.0, plan["motion_time_s"]) if stall_s else None
         if stall_s:
@@ -132,12 +149,15 @@ def one_run(d: DaemonProcess, stall_s: float, rng: random.Random, idle: bool) ->
                 break
             time.sleep(0.02)
         result = st.get("last_result") or {}
+        time.sleep(2 * BLOCK_ROWS * 1e-3)  # the arm's trace writes its last steps
+        window = (began_s, time.monotonic())
         out = {"outcome": result.get("outcome", st["state"]), "fault": st.get("fault") or result.get("fault")}
         if at_s is not None:
             out["stall_at_s"] = round(at_s, 3)  # after the execute reply (the start's lead included)
         if result.get("computed_s") and result.get("measured_s"):
             out["ratio"] = result["measured_s"] / result["computed_s"]
         out["record"] = result.get("record")
+        out["window"] = window
         if st["state"] == "FAULT":
             deadline = time.monotonic() + 10.0  # a stop along the path may take a while to rest
             while (reply := c.request("reset"))["ok"] is not True and time.monotonic() < deadline:
@@ -163,8 +183,9 @@ def main() -> int:
     args = ap.parse_args()
     rng = random.Random(args.seed)
     durations = [float(v) * 1e-3 for v in args.durations_ms.split(",")]
-    fw = _firmware(args.backend)
     work = Path(tempfile.mkdtemp(prefix="bench-stall-"))
+    trace = None if args.backend == "sim" else work / "arm.f64"
+    fw = _firmware(args.backend, trace)
     try:
         d = DaemonProcess(work, config=_config(args.backend, fw))
         try:
@@ -172,15 +193,18 @@ def main() -> int:
                 _wait_idle(c)
                 span_s = c.call("status").get("loop", {}).get("span_s")
             print(f"backend {args.backend}, span {span_s} s, {args.runs} runs per duration")
-            ref = None
+            ref = arm_ref = None
             if not args.idle:
                 base = one_run(d, 0.0, rng, False)
-                ref = _states(base["record"])
+                ref, arm_ref = _states(base["record"]), _arm(trace, base)
                 print(f"unstalled: {base['outcome']}, measured/computed {base.get('ratio', float('nan')):.4f}")
                 # The comparison's own floor: a second run without a stall, against the first.
                 again = one_run(d, 0.0, rng, False)
                 floor = _deviation_deg(_states(again["record"]), ref) if again["outcome"] == "done" else float("nan")
-                print(f"unstalled again: {again['outcome']}, states off the first run {floor:.3f} deg (the floor)")
+                line = f"unstalled again: {again['outcome']}, states off the first run {floor:.3f} deg"
+                if arm_ref is not None and (arm := _arm(trace, again)) is not None:
+                    line += f", the arm's own angles {_deviation_deg(arm, arm_ref):.4f} deg"
+                print(line + " (the floor)")
             for stall_s in durations:
                 runs = [one_run(d, stall_s, rng, args.idle) for _ in range(args.runs)]
                 tally: dict[str, int] = {}
@@ -196,6 +220,10 @@ def main() -> int:
                     devs = [_deviation_deg(_states(r["record"]), ref) for r in runs if r["outcome"] == "done"]
                     if devs:
                         line += f", states off the unstalled run max {max(devs):.3f} deg"
+                    arms = [_arm(trace, r) for r in runs if r["outcome"] == "done"] if arm_ref is not None else []
+                    arms = [_deviation_deg(a, arm_ref) for a in arms if a is not None]
+                    if arms:
+                        line += f", the arm's own angles max {max(arms):.4f} deg"
                     ends = [_off_path_deg(_states(r["record"]), ref) for r in runs if r["outcome"] == "fault"]
                     if ends:
                         line += f" | faults: at rest {max(ends):.3f} deg from the path at most"
@@ -206,7 +234,7 @@ def main() -> int:
                     json.dumps(
                         {
                             "stall_ms": stall_s * 1e3,
-                            "runs": [{k: v for k, v in r.items() if k != "record"} for r in runs],
+                            "runs": [{k: v for k, v in r.items() if k not in ("record", "window")} for r in runs],
                         }
                     )
                 )

@@ -92,6 +92,11 @@ def main(argv: list[str] | None = None) -> int:
         action="store_true",
         help="drives without interpolated position mode (0x6502 says CSP alone): pickd falls back to CSP",
     )
+    ap.add_argument(
+        "--trace",
+        metavar="FILE",
+        help="append the links' own angles each physics step (firmware_sim/trace.py; for benchmarks)",
+    )
     ap.add_argument("--gripper-miss", type=float, default=0.0, help="fraction of grasps that close on nothing (seeded)")
     ap.add_argument("--gripper-close", type=float, default=SimParams.gripper_close_s, help="gripper closing time, s")
     ap.add_argument("--gripper-open", type=float, default=SimParams.gripper_open_s, help="gripper opening time, s")
@@ -134,6 +139,7 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as exc:
         print(f"firmware_sim: error: {exc}", file=sys.stderr)
         return 2
+    trace = _trace(args, controller.model, lambda: controller.clock_origin_s)
     take_realtime(args.realtime_priority)
     try:
         if args.pty:
@@ -144,7 +150,18 @@ def main(argv: list[str] | None = None) -> int:
         pass
     finally:
         drop_realtime()
+        if trace is not None:
+            trace.close()
     return 0
+
+
+def _trace(args, model, origin_s):
+    if not args.trace:
+        return None
+    from firmware_sim.trace import ArmTrace
+
+    model.trace = ArmTrace(args.trace, model.profile.dof, origin_s)
+    return model.trace
 
 
 def _serve_can(args, profile, params) -> int:
@@ -178,6 +195,7 @@ def _serve_can(args, profile, params) -> int:
         ip_supported=not args.can_csp_only,
     )
     bridge = SlcanBridge(can.Bus(interface="virtual", channel=channel), args.bitrate, bus_off=arm.is_bus_off)
+    trace = _trace(args, arm.model, lambda: arm.clock_origin_s)
     take_realtime(args.realtime_priority)  # the drives' threads too, started above
 
     def vanish() -> bool:
@@ -190,6 +208,9 @@ def _serve_can(args, profile, params) -> int:
         pass
     finally:
         drop_realtime()
+        if trace is not None:
+            with arm.lock:  # the physics thread appends under it
+                trace.close()
     return 0
 
 

@@ -128,6 +128,11 @@ class Mk2Controller:
         self._answer: list[str] = []
 
     # --- time ----------------------------------------------------------------------------------
+    @property
+    def clock_origin_s(self) -> float | None:
+        """The host clock's time of the model's t = 0 (None before the first tick)."""
+        return self._t0
+
     def _model_time(self, now_s: float) -> float:
         if self._t0 is None:
             self._t0 = now_s

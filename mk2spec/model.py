@@ -200,6 +200,9 @@ class Mk2Model:
         # The controller's own interpolator (program mode): t -> (p, v, a) or None, asked at every
         # physics step, so the reference does not depend on how often the I/O side gets to run.
         self.reference_source = None
+        # A benchmark's record of the links' own angles: .add(t_s, theta_rad) every step
+        # (firmware_sim.trace.ArmTrace), None for none.
+        self.trace = None
 
     # --- the setpoint side --------------------------------------------------------------------
     def set_setpoint(
@@ -383,6 +386,8 @@ class Mk2Model:
         self.vel_est += self._alpha * ((fresh - old) * self._count_rate - self.vel_est)
         self.t += dt
         self._history.append((self.t, fresh))
+        if self.trace is not None:
+            self.trace.add(self.t, self.theta)
 
     def counts_at(self, t_s: float) -> np.ndarray:
         """The encoder as it read at model time t_s (the step at or before it), within the last

@@ -129,6 +129,11 @@ class SimulatedCanopenArm:
         self._physics = threading.Thread(target=self._run_physics, name="canopen-sim-physics", daemon=True)
         self._physics.start()
 
+    @property
+    def clock_origin_s(self) -> float:
+        """The clock's time of the model's t = 0."""
+        return self._t0
+
     # --- the filter ------------------------------------------------------------------------------
     def _passes(self, can_id: int, incoming: bool) -> bool:
         now = self.clock()
