@@ -35,11 +35,14 @@ class SetpointSink:
     future the link puts in the buffer a tick (a record stands for the rows it spans; inf: any
     window in one write); `fill_ticks(n)`: how long a wait at rest fills n rows beyond it.
     `lag_rows`: the rows the drive makes its own later than they arrive (records are interpolated
-    through the next ones: the last record's rows come with the one after it)."""
+    through the next ones: the last record's rows come with the one after it). `start_ticks`: the
+    ticks a motion from rest waits beyond the fill, at rest (a drive that runs its buffer on its
+    own clock without a start gate: a stall during the fill then ends before the arm moves)."""
 
     span_s: float = 0.0
     rows_per_tick: float = math.inf
     lag_rows: int = 0
+    start_ticks: int = 0
 
     @property
     def takes_ahead(self) -> bool:
@@ -54,7 +57,7 @@ class SetpointSink:
         gain = self.rows_per_tick - 1
         if rows <= 0 or math.isinf(gain) or gain <= 0:
             return 0
-        return math.ceil((rows + self.lag_rows) / gain) + 1
+        return math.ceil((rows + self.lag_rows) / gain) + 1 + self.start_ticks
 
 
 class TrajectoryQueue:

@@ -180,3 +180,5 @@ def test_a_sink_says_how_many_ticks_its_link_needs_to_fill_a_span():
     assert SetpointSink(span_s=0.2).fill_ticks(50) == 0
     assert SetpointSink(span_s=1.0, rows_per_tick=1).fill_ticks(40) == 0
     assert SetpointSink(span_s=1.0, rows_per_tick=4).fill_ticks(0) == 0
+    # a drive without a start gate (CAN): the start waits its start span beyond the fill, at rest
+    assert SetpointSink(span_s=0.75, rows_per_tick=16, start_ticks=50).fill_ticks(50) == 55

@@ -83,8 +83,10 @@ def test_a_stall_within_the_span_leaves_the_motion_done_on_its_computed_time(tmp
         loop = c.call("status")["loop"]
         assert loop["span_s"] == 0.2  # the shipped default
         # the span's alone: 0.095 s on the MK2 stream (three records more: a record's rows come with
-        # the next one, and the start's gate must not hold a start without a stall), 0.02 on CAN
-        assert 0 < loop["start_lead_s"] <= 0.1, loop
+        # the next one, and the start's gate must not hold a start without a stall); on CAN the
+        # fill's 0.02 and hal.canopen.start_span_s's 0.2 (the drives have no gate)
+        low, high = (0.0, 0.1) if backend == "mk2-stream" else (0.2, 0.25)
+        assert low < loop["start_lead_s"] <= high, loop
         plan = c.call("execute", to_fruit="tomato-1")
         # mid-motion at speed, or just after the lead (the reply comes as the tick accepts it)
         if at == "mid-motion":
@@ -118,6 +120,24 @@ def test_a_stall_within_the_start_lead_delays_the_start_on_the_mk2_stream(tmp_pa
         assert result["measured_s"] <= result["computed_s"] * 1.01 + stall_s + 0.05, result
         link = st["hal"]["link"]
         assert link.get("start_holds", 0) == 1 and link["slip_s"] == 0.0, link  # taken back at rest
+
+
+@pytest.mark.can
+def test_a_stall_while_the_link_fills_the_can_drives_ends_before_the_arm_moves(tmp_path):
+    """The stall of the span from the lead's second tick, when the drives hold the motion's first
+    records only (1 of 20 such runs of bench.stall was an UNDERRUN before the start waited
+    hal.canopen.start_span_s beyond the fill): the drives still hold the arm at rest when it ends,
+    and the motion starts on time, done within 1% of computed."""
+    stall_s = 0.2  # the span: the longest stall the acceptance asks to ride through
+    with _pickd(tmp_path, "canopen") as (d, c):
+        plan = c.call("execute", to_fruit="tomato-1")
+        lead_s = -c.call("status")["motion"]["elapsed_s"]
+        assert lead_s > stall_s, lead_s  # the status came within the lead
+        st = _stall_at(d, c, plan, 0.004, stall_s)
+        result = st["last_result"]
+        assert st["state"] == "IDLE" and result["outcome"] == "done", (st.get("fault"), result)
+        assert settled(result["final_error_counts"]), result
+        assert abs(result["measured_s"] / result["computed_s"] - 1) <= 0.01, result
 
 
 @pytest.mark.parametrize("at_fraction", [0.4, 0.9])

@@ -95,9 +95,8 @@ class CanopenHardware(LinkEvents, Hardware):
         self.ip_mode = False
         span_s = (co.IP_AHEAD_TICKS - 3 * r) / self.s.rate_hz
         self._records_per_tick = self.s.ip_records_per_tick()
-        self.setpoint_sink = SetpointSink(
-            span_s=0.0 if self.s.mode == "csp" else span_s, rows_per_tick=self._records_per_tick * r
-        )
+        span_s = 0.0 if self.s.mode == "csp" else span_s
+        self.setpoint_sink = SetpointSink(span_s, self._records_per_tick * r, start_ticks=self.s.start_ticks())
         self._feed = RowFeed()
         self._records = RecordQueue(r, int(round(1e9 / self.s.rate_hz)), profile.dof)
         self._stalls = ProcessStalls(HOST_STALL_PERIODS / self.s.rate_hz)  # liveness counts from its end

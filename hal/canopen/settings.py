@@ -3,6 +3,7 @@ and the limit."""
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, fields
 
 from mk2spec import canopen as co
@@ -53,6 +54,11 @@ class CanopenSettings:
     open_delay_s: float = 0.0  # slcan: wait after opening the port (2.0 for adapters that reset on open)
     mode: str = "auto"  # auto: interpolated position where every axis offers it (0x6502), else CSP
     ip_record_ticks: int = 4  # interpolated position: a record every this many SYNC periods (0x60C2)
+    # Interpolated position: the stall a motion's start rides through. A drive consumes its buffer
+    # on its clock from the moment the host queues a motion, and a stall while the link is still
+    # filling it would find it short: the start waits this long after the fill, at rest, so that
+    # such a stall ends before the arm moves (docs/can.md, "The start's lead"). 0: the fill alone.
+    start_span_s: float = 0.2
 
     @classmethod
     def from_settings(cls, settings: dict, dof: int) -> CanopenSettings:
@@ -115,6 +121,8 @@ class CanopenSettings:
                 f"hal.canopen.ip_record_ticks: expected 1..12 dividing the SYNC counter's 240, "
                 f"got {self.ip_record_ticks}"
             )
+        if not 0.0 <= self.start_span_s <= 0.5:
+            raise ValueError(f"hal.canopen.start_span_s: expected 0 to 0.5 s, got {self.start_span_s:g}")
         load = self.bus_load()
         if load > MAX_BUS_LOAD:
             raise ValueError(
@@ -122,6 +130,10 @@ class CanopenSettings:
                 f"(limit {100 * MAX_BUS_LOAD:.0f}%: {cycle_bits(len(self.node_ids), bool(self.gripper_node))} bits "
                 f"per SYNC period)"
             )
+
+    def start_ticks(self) -> int:
+        """start_span_s in SYNC periods (hal.parts.SetpointSink.start_ticks)."""
+        return math.ceil(self.start_span_s * self.rate_hz - 1e-9)
 
     def ip_records_per_tick(self) -> int:
         """Records per axis a tick may send (the nearest first) while the future goes out: what the
