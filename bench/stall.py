@@ -5,7 +5,7 @@ for each duration, N times, on one backend; every run compared with the same mot
                           [--durations-ms 20,50,100,150,200,400] [--idle] [--seed 0]
 
 Each run: `execute --to-fruit tomato-1` (the default scene's smooth motion), the stall at a random
-instant of it, then home. Printed per duration: how the runs ended (done, or the fault's reason),
+instant of its start's lead and the motion, then home. Printed per duration: how the runs ended (done, or the fault's reason),
 measured over computed, and how far the arm's measured joint states strayed from the unstalled
 run's at the same instant of the motion (hardware time from the motion's onset, interpolated):
 what a stall within the span must leave unchanged (0.05 deg), and where a stop beyond it ended
@@ -137,7 +137,11 @@ def one_run(d: DaemonProcess, stall_s: float, rng: random.Random, idle: bool) ->
             return {"outcome": "idle held" if st["state"] == "IDLE" else st["state"], "fault": st.get("fault")}
         began_s = time.monotonic()
         plan = c.call("execute", to_fruit=FRUIT)
-        at_s = rng.uniform(0.0, plan["motion_time_s"]) if stall_s else None
+        # The start lies ahead of the status's clock by this motion's lead (its start's wait): the
+        # stall's instant is uniform over the lead and the motion, from the reply on.
+        motion = c.call("status").get("motion") or {}
+        lead_s = max(-motion.get("elapsed_s", 0.0), 0.0) if motion.get("plan_id") == plan["plan_id"] else 0.0
+        at_s = rng.uniform(0.0, lead_s + plan["motion_time_s"]) if stall_s else None
         if stall_s:
             time.sleep(at_s)
             _stall(rt, stall_s)
