@@ -5,16 +5,18 @@ for each duration, N times, on one backend; every run compared with the same mot
                           [--durations-ms 20,50,100,150,200,400] [--idle] [--seed 0]
 
 Each run: `execute --to-fruit tomato-1` (the default scene's smooth motion), the stall at a random
-instant of its start's lead and the motion, then home. Printed per duration: how the runs ended (done, or the fault's reason),
-measured over computed, and how far the arm's measured joint states strayed from the unstalled
-run's at the same instant of the motion (hardware time from the motion's onset, interpolated):
-what a stall within the span must leave unchanged (0.05 deg), and where a stop beyond it ended
-relative to the path (the nearest sample of the unstalled run); a second unstalled run against the
-first is the comparison's floor (a backend's run-to-run spread). Where the arm is firmware_sim's
-(every backend but sim), the same comparison on the arm's own angles, each physics step
-(firmware_sim/trace.py): what the links did, not when the host's samples say they did it (the
-CAN and MK2 stream states are dated by the tick they answer). After a fault: a reset and the next
-run. `--idle`: the same stalls with the arm at rest (no fault may follow).
+instant of its start's lead and the motion, then home. Printed per duration: how the runs ended
+(done, or the fault's reason), measured over computed, and how far the arm's measured joint
+states strayed from the unstalled run's at the same instant of the motion (hardware time from the
+motion's onset, interpolated): what a stall within the span must leave unchanged (0.05 deg), and
+where a stop beyond it ended relative to the path (the nearest sample of the unstalled run); a
+second unstalled run against the first is the comparison's floor (a backend's run-to-run spread).
+Where the arm is firmware_sim's (every backend but sim), the same comparison on the arm's own
+angles, each physics step (firmware_sim/trace.py): what the links did, not when the host's samples
+say they did it (the CAN and MK2 stream states are dated by the tick they answer); and the arm's
+own motion time (onset to arrival) over the unstalled run's: a drive that paused shows there, a
+late sample does not. After a fault: a reset and the next run. `--idle`: the same stalls with the
+arm at rest (no fault may follow).
 """
 
 from __future__ import annotations
@@ -79,7 +81,14 @@ def _arm(trace: Path | None, run: dict) -> tuple[np.ndarray, np.ndarray] | None:
     if trace is None or "window" not in run:
         return None
     rows = read_trace(str(trace), 5, *run["window"])
-    return _from_onset(rows[:, 0], np.degrees(rows[:, 1:])) if len(rows) > 10 else None
+    if len(rows) < 10:
+        return None
+    q = np.degrees(rows[:, 1:])
+    # to 0.1 s after the last step away from where it ended: the window's rest before and after
+    # the motion varies with the stall, and the comparison wants the instants both runs cover
+    moving = np.flatnonzero(np.abs(q - q[-1]).max(axis=1) > 0.02)
+    end = min(len(q), moving[-1] + 100) if len(moving) else len(q)
+    return _from_onset(rows[:end, 0], q[:end])
 
 
 def _deviation_deg(run: tuple, ref: tuple) -> float:
@@ -100,6 +109,13 @@ def _deviation_deg(run: tuple, ref: tuple) -> float:
 
     coarse = min(np.arange(-0.3, 0.3, 0.001), key=worst)
     return min(worst(o) for o in np.arange(coarse - 0.001, coarse + 0.001, 0.00005))
+
+
+def _motion_time_s(run: tuple) -> float:
+    """From the onset to the last sample 0.02 deg from where the arm ended (s)."""
+    t, q = run
+    moving = np.flatnonzero(np.abs(q - q[-1]).max(axis=1) > 0.02)
+    return float(t[moving[-1]]) if len(moving) else 0.0
 
 
 def _off_path_deg(run: tuple, ref: tuple) -> float:
@@ -162,6 +178,7 @@ def one_run(d: DaemonProcess, stall_s: float, rng: random.Random, idle: bool) ->
             out["ratio"] = result["measured_s"] / result["computed_s"]
         out["record"] = result.get("record")
         out["window"] = window
+        out["motion_time_s"] = plan["motion_time_s"]
         if st["state"] == "FAULT":
             deadline = time.monotonic() + 10.0  # a stop along the path may take a while to rest
             while (reply := c.request("reset"))["ok"] is not True and time.monotonic() < deadline:
@@ -221,13 +238,25 @@ def main() -> int:
                 if ratios:
                     line += f"  | done: measured/computed median {statistics.median(ratios):.4f} max {max(ratios):.4f}"
                 if ref is not None:
-                    devs = [_deviation_deg(_states(r["record"]), ref) for r in runs if r["outcome"] == "done"]
+                    # Like with like: a run planned from where a stop left the arm (after a reset,
+                    # home is within the settle's counts) may be another motion of the same fruit.
+                    same = [
+                        r
+                        for r in runs
+                        if r["outcome"] == "done" and abs(r["motion_time_s"] - base["motion_time_s"]) < 1e-6
+                    ]
+                    done = sum(r["outcome"] == "done" for r in runs)
+                    if len(same) < done:
+                        line += f" | compared: {len(same)} of {done} done (the others planned another motion)"
+                    devs = [_deviation_deg(_states(r["record"]), ref) for r in same]
                     if devs:
                         line += f", states off the unstalled run max {max(devs):.3f} deg"
-                    arms = [_arm(trace, r) for r in runs if r["outcome"] == "done"] if arm_ref is not None else []
-                    arms = [_deviation_deg(a, arm_ref) for a in arms if a is not None]
+                    arms = [_arm(trace, r) for r in same] if arm_ref is not None else []
+                    arms = [a for a in arms if a is not None]
                     if arms:
-                        line += f", the arm's own angles max {max(arms):.4f} deg"
+                        line += f", the arm's own angles max {max(_deviation_deg(a, arm_ref) for a in arms):.4f} deg"
+                        took = [_motion_time_s(a) / _motion_time_s(arm_ref) for a in arms]
+                        line += f" and its own motion time over the unstalled max {max(took):.4f}"
                     ends = [_off_path_deg(_states(r["record"]), ref) for r in runs if r["outcome"] == "fault"]
                     if ends:
                         line += f" | faults: at rest {max(ends):.3f} deg from the path at most"
