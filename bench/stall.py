@@ -61,9 +61,12 @@ def _firmware(backend: str, trace: Path) -> FirmwareProcess | None:
 
 
 def _from_onset(t: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Times from the motion's onset (the first sample 0.02 deg from the first), and q."""
+    """Times from the motion's onset (the first sample 0.02 deg from the first), and q, from
+    0.05 s before it (the wait before a start varies with a stall in it: an upload, a lead)."""
     moved = np.flatnonzero(np.abs(q - q[0]).max(axis=1) > 0.02)
-    return t - (t[moved[0]] if len(moved) else t[0]), q
+    t = t - (t[moved[0]] if len(moved) else t[0])
+    keep = t >= -0.05
+    return t[keep], q[keep]
 
 
 def _states(record_path: str) -> tuple[np.ndarray, np.ndarray]:
