@@ -5,10 +5,12 @@ daemon.core.occupancy), and the kernel's capsule bound against it.
 
 The cloud: the default scene's plants as points on their surfaces, `--points` of them, with 2 mm
 of noise (a depth camera's plant, not a typed one). Pinned to one core (the target is per core):
-build time median and p99 over the repeats; then the same cloud with 10% of its points moved
-(a plant pushed by the arm) built again (the model has no incremental update yet: that is the
-figure to compare with the 10 ms target); then the kernel's distances for 10^4 configurations
-with the cloud against the same scene's prisms.
+build time median and p99 over the repeats; then the cloud's next frame with 10% of its points
+changed, as an update on the model's grid (`update_occupancy`): a leaf pushed (the highest tenth
+of one plant's points moved 2 cm sideways, on the grid) and a tenth of the points at random
+moved by 2 cm of noise (some leave the grid: then the update is a build), with what the update
+gives away against a build from the same frame; then the kernel's distances for 10^4
+configurations with the cloud against the same scene's prisms.
 """
 
 from __future__ import annotations
@@ -23,7 +25,7 @@ import numpy as np  # noqa: E402
 
 from bench.docs import pin_to_one_core  # noqa: E402
 from daemon.core.collision import CollisionWorld  # noqa: E402
-from daemon.core.occupancy import occupancy_from_points  # noqa: E402
+from daemon.core.occupancy import occupancy_from_points, update_occupancy  # noqa: E402
 from daemon.core.scene import Scene, default_scene  # noqa: E402
 from mk2spec.robot import default_profile  # noqa: E402
 
@@ -68,16 +70,31 @@ def main(argv: list[str] | None = None) -> int:
         f"at {args.resolution * 1000:.0f} mm"
     )
     print(f"build: {_stats(build)}")
-    moved = pts.copy()
     rng = np.random.default_rng(1)
+    pushed = pts.copy()
+    first = np.flatnonzero(np.arange(len(pts)) < len(pts) // len(default_scene().prisms))  # one plant's points
+    top = first[np.argsort(-pts[first, 2])[: len(pts) // 10]]
+    pushed[top, 1] += 0.02
+    noisy = pts.copy()
     k = rng.choice(len(pts), len(pts) // 10, replace=False)
-    moved[k] += rng.normal(0.0, 0.02, (len(k), 3))
-    rebuild = []
-    for _ in range(args.repeats):
-        t0 = time.perf_counter()
-        occupancy_from_points(moved, args.resolution, "plants")
-        rebuild.append(time.perf_counter() - t0)
-    print(f"10% of the points moved, built again: {_stats(rebuild)}")
+    noisy[k] += rng.normal(0.0, 0.02, (len(k), 3))
+    for label, frame in (("a leaf pushed 2 cm", pushed), ("10% of the points at random, 2 cm noise", noisy)):
+        update_occupancy(field, frame)  # compiled
+        times = []
+        for _ in range(args.repeats):
+            t0 = time.perf_counter()
+            upd = update_occupancy(field, frame)
+            times.append(time.perf_counter() - t0)
+        added = int((upd.occupied & ~field.occupied).sum()) if upd.shape == field.shape else None
+        built = occupancy_from_points(frame, args.resolution, "plants")
+        how = "built (a point left the grid)" if added is None else f"updated, {added} voxels added"
+        print(f"update, {label}: {_stats(times)}; {how}")
+        if added is not None and built.shape == upd.shape:
+            loss_mm = (built.distance_m - upd.distance_m) * 1e3
+            print(
+                f"  against a build from the frame: the field lower by {loss_mm.mean():.2f} mm on average, "
+                f"max {loss_mm.max():.1f} mm"
+            )
     profile = default_profile()
     base = default_scene()
     q = np.random.default_rng(2).uniform(profile.position_min_rad, profile.position_max_rad, (10_000, profile.dof))

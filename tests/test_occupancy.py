@@ -16,9 +16,10 @@ import pytest
 
 from daemon.core.cloud_io import read_cloud
 from daemon.core.collision import CollisionWorld, _octree_object
+from daemon.core.edt_kernel import squared_edt
 from daemon.core.field_kernel import flatten_fields, segment_field
 from daemon.core.meshes import scene_triangles
-from daemon.core.occupancy import occupancy_from_points
+from daemon.core.occupancy import UPDATE_BRUSH_VOXELS, occupancy_from_points, update_occupancy
 from daemon.core.pick import FruitTarget, PickPlanner
 from daemon.core.scene import Scene, default_scene, parse_scene
 from firmware_sim.camera import DepthCamera, camera_pose, depth_to_points, render_depth, sensor_effects
@@ -54,6 +55,74 @@ def test_the_bound_is_never_above_the_true_distance_and_within_a_voxel_of_it(res
         near = (true > 0) & np.all((x >= field.origin_m) & (x <= field.upper_m), axis=1)
         assert near.sum() > 200
         assert np.all(true[near] - lb[near] <= math.sqrt(3.0) * resolution_m + 1e-9)
+
+
+def test_the_compiled_transform_is_scipys_exactly():
+    """Squared distances in voxels are integers: ours equals scipy's `distance_transform_edt`
+    (squared and rounded) on grids with empty rows, single voxels, sparse and dense ones."""
+    from scipy.ndimage import distance_transform_edt
+
+    rng = np.random.default_rng(0)
+    for shape in [(1, 1, 1), (5, 1, 7), (13, 17, 11), (30, 20, 25), (2, 40, 3)]:
+        for p in (0.0, 0.002, 0.05, 0.6):
+            occ = rng.random(shape) < p
+            occ[tuple(s // 2 for s in shape)] |= not occ.any()  # one voxel alone (scipy's needs one)
+            assert np.array_equal(squared_edt(occ), np.round(distance_transform_edt(~occ) ** 2)), (shape, p)
+
+
+def _overlap(f, g) -> tuple[tuple[slice, ...], tuple[slice, ...]]:
+    """The index slices of the voxels two grids of one resolution both hold, in each."""
+    lo = np.maximum(f.origin_m, g.origin_m)
+    hi = np.minimum(f.upper_m, g.upper_m)
+    n = np.round((hi - lo) / f.resolution_m).astype(int)
+    fo, go = (np.round((lo - x.origin_m) / f.resolution_m).astype(int) for x in (f, g))
+    return tuple(slice(o, o + k) for o, k in zip(fo, n, strict=True)), tuple(
+        slice(o, o + k) for o, k in zip(go, n, strict=True)
+    )
+
+
+def _pushed(points: np.ndarray, fraction: float, shift_m) -> np.ndarray:
+    """A leaf pushed: the highest `fraction` of the points moved by `shift_m`."""
+    out = points.copy()
+    top = np.argsort(-points[:, 2])[: int(len(points) * fraction)]
+    out[top] += shift_m
+    return out
+
+
+def test_an_update_is_never_above_a_builds_field_and_equals_it_near_what_changed():
+    """A frame with a tenth of the cloud pushed 2 cm (voxels added and freed) on the same grid:
+    the same occupied voxels as a build from it, the field nowhere above the build's (the true
+    distance), equal to it within the brush around each added voxel where the build's nearest
+    voxel is that close (or to the old field, where that is lower); an unchanged frame leaves the
+    field exact; a point outside the grid makes it a build."""
+    h = 0.01
+    cloud = _blob(8, 6000)
+    field = occupancy_from_points(cloud, h, "leaf")
+    frame = _pushed(cloud, 0.1, [0.0, 0.02, 0.0])
+    upd, built = update_occupancy(field, frame), occupancy_from_points(frame, h, "leaf")
+    assert upd.shape == field.shape and np.array_equal(upd.origin_m, field.origin_m)
+    added = upd.occupied & ~field.occupied
+    assert added.sum() > 50 and (field.occupied & ~upd.occupied).sum() > 0 and not upd.exact
+    # the build's grid is the new cloud's box and its pad: compare on the voxels both grids hold
+    a, b = _overlap(upd, built)
+    assert np.array_equal(upd.occupied[a], built.occupied[b]) and upd.occupied_count == built.occupied_count
+    assert np.all(upd.distance_m[a] <= built.distance_m[b])
+    r = UPDATE_BRUSH_VOXELS
+    near = np.zeros(field.shape, dtype=bool)
+    for i, j, k in np.argwhere(added):
+        near[max(0, i - r) : i + r + 1, max(0, j - r) : j + r + 1, max(0, k - r) : k + r + 1] = True
+    # Near an added voxel the update is the build's field where the old one is not lower (a
+    # freed voxel's old distances stay: a bound still, and the next build lifts them).
+    true = built.distance_m[b]
+    close = near[a] & (true <= r * h * (1 - 1e-6))
+    kept = np.minimum(field.distance_m[a], true)
+    assert close.sum() > 500 and np.array_equal(upd.distance_m[a][close], kept[close])
+    x = upd.origin_m + np.random.default_rng(8).uniform(0, 1, (300, 3)) * (upd.upper_m - upd.origin_m)
+    assert np.all(upd.lower_bound_m(x) <= _true_distance(upd, x) + 1e-9)
+    same = update_occupancy(field, cloud)
+    assert same.exact and np.array_equal(same.distance_m, field.distance_m)
+    far = update_occupancy(field, np.vstack([cloud, [[2.0, 0.0, 0.5]]]))
+    assert far.exact and far.shape != field.shape and far.occupied_count == field.occupied_count + 1
 
 
 def test_fcl_octree_of_the_voxels_measures_the_true_distance():

@@ -8,7 +8,7 @@ robot's base frame, so that its voxels are exactly an octree's leaves (fcl's `Oc
 independent reference every path is re-certified with, `octree_data`).
 
 The distance field D(v) is, for every voxel v of the grid, the exact Euclidean distance between
-its centre and the nearest occupied voxel's centre (scipy's `distance_transform_edt`). For a point
+its centre and the nearest occupied voxel's centre (daemon.core.edt_kernel). For a point
 x in voxel v, and any y in an occupied cube o,
 
     |x - y| >= |c(v) - c(o)| - |x - c(v)| - |y - c(o)| >= D(v) - |x - c(v)| - (sqrt 3 / 2) h,
@@ -16,9 +16,14 @@ x in voxel v, and any y in an occupied cube o,
 a point outside the grid at least its box point's bound less its distance to that point; and
 any point is at least its distance to the occupied cubes' bounding box from S: `lower_bound_m`
 is the larger of the two, never above the true distance to S. Within the grid (the cloud and
-PAD_M around it) it is within a voxel's diagonal, sqrt 3 h, of the true distance. Everything
-here is numpy; the kernel's compiled copy of the same bound is
-`daemon.core.field_kernel._field_bound`.
+PAD_M around it) it is within a voxel's diagonal, sqrt 3 h, of the true distance. The kernel's
+compiled copy of the same bound is `daemon.core.field_kernel._field_bound`.
+
+A cloud's next frame on the same grid (`update_occupancy`: a camera's view of the same plants, a
+leaf pushed) lowers the field where voxels became occupied and leaves it where they became free:
+a bound still, never above the true distance, exact near the new voxels and looser far from
+them (`exact` False) until a build from a frame makes it exact again. A frame with a point
+outside the grid, or more new voxels than the field had, is built instead.
 """
 
 from __future__ import annotations
@@ -39,6 +44,10 @@ MAX_POINTS = 2_000_000
 MAX_VOXELS = 32_000_000  # the grid, occupied or not (float32 field: 128 MB at most)
 OCTREE_DEPTH = 16  # octomap's: keys 0..65535, the origin at key 32768
 _KEY_ORIGIN = 1 << (OCTREE_DEPTH - 1)
+UPDATE_BRUSH_VOXELS = 3  # an update's exact reach around each new voxel (daemon.core.edt_kernel)
+# In voxels, then metres shrunk by 1e-6: float32's rounding (6e-8 relative) never lifts a distance
+# above the true one.
+_SHRINK = 1.0 - 1e-6
 
 
 @dataclass(frozen=True, eq=False)  # equal only to itself: two clouds are told apart by identity
@@ -48,8 +57,10 @@ class OccupancyField:
     origin_m: np.ndarray  # (3,) the grid's lowest corner, a multiple of the resolution
     occupied: np.ndarray  # (nx, ny, nz) bool
     distance_m: np.ndarray  # (nx, ny, nz) float32: centre to the nearest occupied centre
-    points: int  # in the cloud it was built from
-    pad_voxels: int  # the grid's voxels beyond the occupied ones' box, each side
+    points: int  # in the cloud it was built (or last updated) from
+    box_lo_m: np.ndarray  # (3,) the occupied cubes' bounding box
+    box_hi_m: np.ndarray
+    exact: bool = True  # False after an update: a lower bound still, looser far from what changed
 
     @property
     def shape(self) -> tuple[int, int, int]:
@@ -83,9 +94,8 @@ class OccupancyField:
 
     @property
     def occupied_box_m(self) -> tuple[np.ndarray, np.ndarray]:
-        """The occupied cubes' bounding box (the grid less its padding)."""
-        pad = self.pad_voxels * self.resolution_m
-        return self.origin_m + pad, self.upper_m - pad
+        """The occupied cubes' bounding box (at a build, the grid less its padding)."""
+        return self.box_lo_m, self.box_hi_m
 
 
 def check_points(points_m, what: str = "cloud") -> np.ndarray:
@@ -97,9 +107,8 @@ def check_points(points_m, what: str = "cloud") -> np.ndarray:
         raise InputError(f"{what}: no points")
     if len(pts) > MAX_POINTS:
         raise InputError(f"{what}: {len(pts)} points, more than the {MAX_POINTS} allowed")
-    bad = ~np.isfinite(pts).all(axis=1)
-    if bad.any():
-        i = int(np.argmax(bad))
+    if not np.isfinite(pts).all():
+        i = int(np.argmax(~np.isfinite(pts).all(axis=1)))
         raise InputError(f"{what}: point {i} is not finite: {pts[i].tolist()}")
     return pts
 
@@ -113,9 +122,11 @@ def occupancy_from_points(
         raise InputError(f"{name}: resolution_m {resolution_m!r} outside {lo_r}..{hi_r} m")
     pts = check_points(points_m, name)
     h = float(resolution_m)
-    keys = np.floor(pts / h).astype(np.int64)
+    from daemon.core.edt_kernel import distance_field, mark_voxels, voxel_keys  # compiled: with the first cloud
+
+    keys, key_lo, key_hi = voxel_keys(pts, h)
     pad = int(math.ceil(PAD_M / h))
-    lo, hi = keys.min(axis=0) - pad, keys.max(axis=0) + pad
+    lo, hi = key_lo - pad, key_hi + pad
     if (np.abs(np.concatenate([lo, hi])) >= _KEY_ORIGIN).any():
         raise InputError(f"{name}: points beyond {_KEY_ORIGIN * h:.0f} m of the base (an octree's reach)")
     shape = tuple(int(v) for v in hi - lo + 1)
@@ -126,19 +137,42 @@ def occupancy_from_points(
             f"{name}: the cloud spans {extent} m, {n_voxels} voxels at {h * 1000:.0f} mm (limit {MAX_VOXELS}); "
             "crop it or coarsen resolution_m"
         )
-    from scipy.ndimage import distance_transform_edt  # here: a scene without clouds never loads scipy
-
     occupied = np.zeros(shape, dtype=bool)
-    rel = keys - lo
-    occupied[rel[:, 0], rel[:, 1], rel[:, 2]] = True
-    # In voxels (faster than with `sampling`), then metres shrunk by 1e-6: float32's rounding (6e-8
-    # relative) never lifts a distance above the true one.
-    distance = distance_transform_edt(~occupied).astype(np.float32)
-    distance *= np.float32(h * (1.0 - 1e-6))
-    origin = lo.astype(float) * h
-    for a in (origin, distance, occupied):
+    mark_voxels(occupied, keys, lo)
+    distance = distance_field(occupied, h * _SHRINK)
+    return _field(name, h, lo, occupied, distance, len(pts), (key_lo, key_hi), exact=True)
+
+
+def update_occupancy(field: OccupancyField, points_m) -> OccupancyField:
+    """The same cloud's next frame `points_m` on `field`'s grid: its voxels, and the field lowered
+    where voxels became occupied (module docstring). Built afresh instead (exact again) when a
+    point falls outside the grid or the frame adds more voxels than the field had occupied."""
+    pts = check_points(points_m, field.name)
+    h = field.resolution_m
+    from daemon.core.edt_kernel import lower_field, mark_voxels, voxel_keys
+
+    keys, key_lo, key_hi = voxel_keys(pts, h)
+    lo = np.round(field.origin_m / h).astype(np.int64)
+    if (key_lo < lo).any() or (key_hi >= lo + np.array(field.shape)).any():
+        return occupancy_from_points(pts, h, field.name)
+    occupied = np.zeros(field.shape, dtype=bool)
+    mark_voxels(occupied, keys, lo)
+    added = occupied & ~field.occupied
+    if np.count_nonzero(added) > field.occupied_count:
+        return occupancy_from_points(pts, h, field.name)
+    distance = field.distance_m.copy()
+    lower_field(distance, added, UPDATE_BRUSH_VOXELS, h * _SHRINK)
+    exact = field.exact and not added.any() and not (field.occupied & ~occupied).any()
+    return _field(field.name, h, lo, occupied, distance, len(pts), (key_lo, key_hi), exact=exact)
+
+
+def _field(name, h, grid_lo, occupied, distance, points, key_box, exact) -> OccupancyField:
+    """The value, its arrays read-only; the grid's origin and the occupied box from their keys."""
+    origin = grid_lo.astype(float) * h
+    box_lo, box_hi = key_box[0].astype(float) * h, (key_box[1] + 1).astype(float) * h
+    for a in (origin, distance, occupied, box_lo, box_hi):
         a.flags.writeable = False
-    return OccupancyField(name, h, origin, occupied, distance, len(pts), pad)
+    return OccupancyField(name, h, origin, occupied, distance, points, box_lo, box_hi, exact)
 
 
 def octree_data(field: OccupancyField) -> bytes:
