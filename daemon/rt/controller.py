@@ -176,7 +176,7 @@ class RtController:
             run.stop_requested = True
             run.executor.stop(now_ns * 1e-9)
             self._stop_program()
-            self.event("stopping", run_id=run.run_id)
+            self.event("stopping", run_id=run.run_id, at_ns=now_ns)
         elif run is None and self.steps:
             self._stop_program()  # a gripper action runs: the steps after it must not
         self.steps.drop("stopped")

@@ -91,7 +91,7 @@ class RtFollower:
             if ev.name == "stopping":
                 if self.run is not None:
                     self.run.stop_requested = True
-                    self.record_event("stop", t_ns=ev.t_ns, plan_id=self.run.plan.plan_id)
+                    self.record_event("stop", t_ns=ev.t_ns, plan_id=self.run.plan.plan_id, at_ns=f.get("at_ns"))
                 if self.state == State.MOVING:
                     self._set_state(State.STOPPING)
                 return

@@ -34,6 +34,7 @@ from daemon.rt.link import RtGone
 from daemon.rt.outcomes import Refusal
 from daemon.rt.stats import TickStats
 from daemon.rt.table import build_table
+from daemon.runtime import scene_update
 from daemon.runtime.cycle import CycleRunner, CycleRunSettings
 from daemon.runtime.follow import RtFollower
 from daemon.runtime.plans import PlanStore, check_start
@@ -162,30 +163,11 @@ class Supervisor(RtFollower):
             out = arm_status(self)
         return with_cycle_and_loop(self, out)
 
-    def set_scene(self, scene: Scene, scene_dict: dict) -> dict[str, Any]:
-        """Replace the scene (from a vision system); plans made for the old one go stale."""
-        from daemon.core.collision import CollisionWorld
-
-        world = CollisionWorld(self.profile, scene)  # raises InputError for a scene the robot cannot stand in
-        with self._lock:
-            if self.state in (State.MOVING, State.STOPPING):
-                raise RequestError("busy", f"scene.set refused: the arm is {self.state.value}")
-            self.scene, self.scene_dict = scene, scene_dict
-            self.scene_version += 1
-            self.picked_fruits.clear()  # the new scene is the plant as it is now
-            self.record_event(
-                "scene",
-                name=scene.name,
-                version=self.scene_version,
-                obstacles=len(scene.obstacle_names),
-                fruits=len(scene.fruits),
-            )
-            warning = None
-            if self.hold_rad is not None:
-                contact = world.contact(self.hold_rad)
-                if contact is not None:
-                    warning = f"the arm's current configuration violates the new scene: {contact.describe()}"
-            return {"name": scene.name, "version": self.scene_version, "warning": warning}
+    def set_scene(self, scene: Scene, scene_dict: dict, received_ns: int | None = None) -> dict[str, Any]:
+        """Replace the scene (from a vision system): plans made for the old one go stale; a motion
+        under way goes on, or stops on its path and is planned again where its path ahead no
+        longer certifies (daemon/runtime/scene_update.py)."""
+        return scene_update.set_scene(self, scene, scene_dict, received_ns)
 
     def current_start(self) -> np.ndarray:
         """Where the next motion will start: the goal of the motion under way (so the next pick

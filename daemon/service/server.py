@@ -18,6 +18,7 @@ import socket
 import socketserver
 import struct
 import threading
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -111,6 +112,7 @@ class ControlApi:
         self.sup = supervisor
         self.log = log
         self.policy = policy
+        self._arrival = threading.local()  # .ns: when the request being handled was read (its thread's)
         self.ops: dict[str, Callable[[dict], Any]] = {
             "status": lambda r: self.sup.status(),
             "scene.set": self._scene_set,
@@ -140,8 +142,9 @@ class ControlApi:
     def _scene_set(self, req: dict) -> dict:
         if "scene" not in req:
             raise InputError("scene.set: missing field 'scene' (the scene file's keys as an object)")
+        received_ns = getattr(self._arrival, "ns", None)
         scene = parse_scene(req["scene"], "scene", files=False)
-        return self.sup.set_scene(scene, req["scene"])
+        return self.sup.set_scene(scene, req["scene"], received_ns)
 
     def _motion(self, req: dict) -> str:
         motion = req.get("motion", "smooth")
@@ -182,6 +185,7 @@ class ControlApi:
 
     def handle_line(self, line: bytes, peer: Peer | None = None) -> dict:
         """One request line to one reply object; never raises."""
+        self._arrival.ns = time.monotonic_ns()
         rid = None
         try:
             try:
