@@ -177,6 +177,9 @@ def test_bad_clouds_are_refused_naming_the_field_the_value_and_the_limit():
     bad[3, 1] = np.nan
     with pytest.raises(InputError, match=r"plant: point 3 is not finite"):
         occupancy_from_points(bad, 0.01, "plant")
+    bad[3, 1] = 1e30
+    with pytest.raises(InputError, match=r"plant: point 3 \[.*1e\+30.*\] is beyond 1000 m of the base"):
+        occupancy_from_points(bad, 0.01, "plant")
     with pytest.raises(InputError, match=r"plant: expected N x 3 points in metres, got an array of shape \(4, 2\)"):
         occupancy_from_points(np.zeros((4, 2)), 0.01, "plant")
     with pytest.raises(InputError, match=r"plant: the cloud spans .* voxels at 5 mm \(limit 32000000\); crop it"):

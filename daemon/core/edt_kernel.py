@@ -6,10 +6,10 @@ Theory of Computing 8, 2012): separable, one pass per axis. Along the grid's las
 voxel's squared distance to the nearest occupied voxel of its row (two scans); then along each of
 the other two axes the lower envelope of the parabolas (q - p)^2 + f(p) over the row's finite f,
 read at every q. Every value is an integer sum of squares in voxels, exact in float64, and the
-field is its square root scaled to metres and shrunk by `shrink` (float32's rounding never lifts a
-distance above the true one). It is the same field as scipy's `distance_transform_edt`, which a
-test compares it with; ours because an update needs the pieces (below), and at the grids here it
-takes a third of scipy's time.
+field is its square root times `scale` (a voxel's metres, shrunk so that float32's rounding never
+lifts a distance above the true one). It is the same field as scipy's `distance_transform_edt`,
+which a test compares it with; ours because an update needs the pieces (below), and it is several
+times faster at the grids here (docs/perception.md).
 
 The update (`lower_field`) is for a cloud's next frame on the same grid: voxels that became
 occupied can only lower distances, voxels that became free can only raise them. A free voxel

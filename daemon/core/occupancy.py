@@ -41,6 +41,7 @@ DEFAULT_CLOUD_RESOLUTION_M = 0.015
 # the true distance; beyond it (where the kernel needs no exact value) it may be looser.
 PAD_M = 0.05
 MAX_POINTS = 2_000_000
+MAX_COORDINATE_M = 1000.0  # no point of a plant is farther from the base (and voxel keys stay far from overflow)
 MAX_VOXELS = 32_000_000  # the grid, occupied or not (float32 field: 128 MB at most)
 OCTREE_DEPTH = 16  # octomap's: keys 0..65535, the origin at key 32768
 _KEY_ORIGIN = 1 << (OCTREE_DEPTH - 1)
@@ -110,6 +111,9 @@ def check_points(points_m, what: str = "cloud") -> np.ndarray:
     if not np.isfinite(pts).all():
         i = int(np.argmax(~np.isfinite(pts).all(axis=1)))
         raise InputError(f"{what}: point {i} is not finite: {pts[i].tolist()}")
+    if np.abs(pts).max() > MAX_COORDINATE_M:
+        i = int(np.argmax(np.abs(pts).max(axis=1) > MAX_COORDINATE_M))
+        raise InputError(f"{what}: point {i} {pts[i].tolist()} is beyond {MAX_COORDINATE_M:.0f} m of the base")
     return pts
 
 
