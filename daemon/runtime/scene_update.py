@@ -101,7 +101,10 @@ def _plan_again(sup: Supervisor, run: MotionRun) -> None:
         motion = "smooth" if was.plan.trajectory.kind is MotionKind.SMOOTH else "stops"
         stored = sup.plan(JointTarget(run.goal_rad.copy()), label=f"{was.label or 'motion'} (replanned)", motion=motion)
         sup.execute(stored.plan_id)
-    except PickdError as exc:  # RequestError, NoPathError, InputError: said, and the arm stays at rest
+    except (PickdError, TimeoutError) as exc:  # refused, no path, the worker late: said; the arm stays at rest
         sup.record_event("replan_failed", level="warning", plan_id=was.plan_id, reason=str(exc))
+        return
+    except Exception as exc:  # noqa: BLE001 - a bug: logged as one (as the server logs request_failed), at rest
+        sup.record_event("replan_failed", level="error", plan_id=was.plan_id, reason=repr(exc))
         return
     sup.record_event("replanned", plan_id=was.plan_id, new_plan_id=stored.plan_id)
