@@ -65,7 +65,7 @@ def test_an_obstacle_dropped_on_the_path_ahead_stops_the_arm_on_it_and_it_goes_a
         time.sleep(0.15 * plan["motion_time_s"])
         reply = c.call("scene.set", scene=data)
         assert reply["path"] == "blocked" and reply["replan"] == "under way", reply
-        st = _wait(c, lambda s: s.get("last_result", {}).get("plan_id") == plan["plan_id"])
+        st = _wait(c, lambda s: (s.get("last_result") or {}).get("plan_id") == plan["plan_id"])
         assert st["last_result"]["outcome"] == "stopped", st["last_result"]
         record = st["last_result"]["record"]
         events = d.log_events()
@@ -74,7 +74,7 @@ def test_an_obstacle_dropped_on_the_path_ahead_stops_the_arm_on_it_and_it_goes_a
         took_s = (stop["at_ns"] - blocked["received_ns"]) * 1e-9
         assert 0 < took_s <= STOP_WITHIN_S, (took_s, blocked, stop)
         # at rest on its path, then planned again around the box and run to the goal
-        st = _wait(c, lambda s: s["state"] == "IDLE" and s.get("last_result", {}).get("plan_id") != plan["plan_id"])
+        st = _wait(c, lambda s: s["state"] == "IDLE" and (s.get("last_result") or {}).get("plan_id") != plan["plan_id"])
         again = st["last_result"]
         assert again["outcome"] == "done" and again["label"].endswith("(replanned)"), again
         assert np.max(np.abs(np.array(st["position_deg"]) - path_deg[-1])) < 0.05, st["position_deg"]
