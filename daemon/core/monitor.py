@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from daemon.core.collision import Contact
+from daemon.core.collision import CollisionWorld, Contact
 from daemon.core.line_validator import Curve, MotionValidator
 from mk2spec.motion import Motion, MotionKind
 
@@ -69,3 +69,13 @@ def first_blocked(validator: MotionValidator, curves: list[tuple[str, Curve]]) -
         if not check.free:
             return Blocked(what, check.contact)
     return None
+
+
+def warm_up(profile) -> None:
+    """The certificate's compiled kernel loaded (or compiled) in this process now: a scene that
+    arrives while the arm moves is checked on its request's thread, and the kernel's first call in
+    a process costs ~0.5 s here (numba's cache), forty times the stop's budget."""
+    from daemon.core.scene import Scene
+
+    validator = MotionValidator(CollisionWorld(profile, Scene("warm-up")))
+    validator.check_curve(Curve.line(profile.home_rad, profile.home_rad))

@@ -28,6 +28,7 @@ from dataclasses import replace
 from pathlib import Path
 
 from daemon.core.cycle import CycleSettings
+from daemon.core.monitor import warm_up as warm_monitor
 from daemon.core.scene import default_scene, load_scene
 from daemon.rt import messages as m
 from daemon.rt.cpus import keep_off, real_time_cpu
@@ -253,10 +254,12 @@ class Daemon:
         )
         self.supervisor.rt = self.rt
         self.rt.start()
-        # The planning worker's kernels load in its process while this one loads the tables'
-        # (side by side: each ~1-2 s on a slow machine's cold start, none charged to a plan).
+        # The planning worker's kernels load in its process while this one loads the tables' and
+        # the path monitor's (side by side: each ~1-2 s on a slow machine's cold start, none
+        # charged to a plan or to a stop for a scene that blocks the path ahead).
         warming = self.worker.start_warm_up()
         warm_tables()
+        warm_monitor(self.profile)
         warming.result(timeout=60.0)
         if not self._ready.wait(30.0) or self._start_error:
             raise HardwareError(self._start_error or "the real-time process did not start")
