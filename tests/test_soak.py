@@ -8,16 +8,16 @@ import pytest
 
 from tests.support.soak import FAULTS, run
 
-pytestmark = pytest.mark.soak
+# Alone (after the two-worker run): the program soak's line noise beside another rig once ended a
+# clean pick in LATE POINT (docs/reliability.md); the sim soak on the two workers took 66 s instead
+# of 33 s (CI at 1654349), the whole run no shorter.
+pytestmark = [pytest.mark.soak, pytest.mark.alone]
 
 
 # One round of faults per mode (fault_every 2: each kind once, a clean pick between); the rounds
 # after the first repeat the same kinds in another order, which bench.soak's campaign does.
 @pytest.mark.long
-# The program soak runs alone (marker `alone`, after the two-worker run): its line noise beside
-# another rig once ended a clean pick in LATE POINT (docs/reliability.md); the sim soak's drive
-# rides out the other worker's load on its buffer, like any HIL test beside another.
-@pytest.mark.parametrize("mode, picks", [("sim", 14), pytest.param("program", 16, marks=pytest.mark.alone)])
+@pytest.mark.parametrize("mode, picks", [("sim", 14), ("program", 16)])
 def test_a_short_soak_with_every_kind_of_fault(tmp_path, mode, picks):
     r = run(picks, mode, seed=7, fault_every=2, work=tmp_path / mode)
     assert r["violations"] == [], r["violations"]

@@ -12,7 +12,11 @@ real-time CPU to pickd alone (CPUAffinity=, or isolcpus on the kernel's command 
 
 from __future__ import annotations
 
+import contextlib
 import os
+
+# Below the real-time loop's (loop.realtime_priority, 50 by default; on a CPU of its own anyway).
+URGENT_PRIORITY = 10
 
 AUTO, NONE = "auto", "none"
 
@@ -51,6 +55,25 @@ def keep_off(cpu: int) -> set[int]:
 def run_on(cpu: int) -> None:
     """This process (all its threads, and those it starts later) on `cpu` only."""
     _place_every_thread({cpu})
+
+
+@contextlib.contextmanager
+def urgent(priority: int = URGENT_PRIORITY):
+    """The calling thread at SCHED_FIFO `priority` for the block, when permitted (root,
+    CAP_SYS_NICE, LimitRTPRIO), then back to normal; yields whether it got it. For a short piece
+    of work with a deadline off the real-time process (a scene that may block the path ahead: its
+    check and the stop within 20 ms), which beside CPU-bound processes at normal priority took
+    ~35 ms instead of ~6 ms (CFS shares their CPU with them)."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        got = True
+    except OSError:
+        got = False
+    try:
+        yield got
+    finally:
+        if got:
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
 
 
 def drop_realtime() -> None:

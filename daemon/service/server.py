@@ -26,6 +26,7 @@ from typing import Any
 
 from daemon.core.scene import parse_scene
 from daemon.core.wire import plan_to_dict, target_from_request
+from daemon.rt.cpus import urgent
 from daemon.runtime.supervisor import RequestError, Supervisor
 from mk2spec.errors import (
     InputError,
@@ -143,8 +144,9 @@ class ControlApi:
         if "scene" not in req:
             raise InputError("scene.set: missing field 'scene' (the scene file's keys as an object)")
         received_ns = getattr(self._arrival, "ns", None)
-        scene = parse_scene(req["scene"], "scene", files=False)
-        return self.sup.set_scene(scene, req["scene"], received_ns)
+        with urgent():  # the path ahead is checked, and the arm stopped, within 20 ms of the arrival
+            scene = parse_scene(req["scene"], "scene", files=False)
+            return self.sup.set_scene(scene, req["scene"], received_ns)
 
     def _motion(self, req: dict) -> str:
         motion = req.get("motion", "smooth")
