@@ -10,13 +10,10 @@ import time
 
 import pytest
 
-from tests.support.processes import DaemonProcess, FirmwareProcess
-from tests.test_hil_scene_update import GOAL_DEG, MK2_STREAM, _wait
+from tests.support.processes import pickd_on, wait_status
+from tests.test_scene_update import GOAL_DEG
 
 pytestmark = pytest.mark.hil
-
-CAN = '[hal]\nbackend = "canopen"\n[hal.canopen]\ninterface = "slcan"\nchannel = "{dev}"\n'
-RIGS = {"mk2-stream": ("--pty", "PTY", MK2_STREAM), "canopen": ("--can-slcan", "SLCAN", CAN)}
 
 
 @pytest.mark.xfail(
@@ -24,20 +21,10 @@ RIGS = {"mk2-stream": ("--pty", "PTY", MK2_STREAM), "canopen": ("--can-slcan", "
 )
 @pytest.mark.parametrize("backend", ["mk2-stream", pytest.param("canopen", marks=pytest.mark.can)])
 def test_a_stop_mid_motion_on_a_buffered_drive_ends_stopped_without_a_fault(tmp_path, backend):
-    transport, kind, config = RIGS[backend]
-    fw = FirmwareProcess(transport, kind)
-    try:
-        d = DaemonProcess(tmp_path, config=config.format(dev=fw.device))
-        try:
-            with d.client() as c:
-                _wait(c, lambda s: s["state"] == "IDLE")
-                plan = c.call("execute", to_deg=GOAL_DEG, motion="stops")
-                time.sleep(0.35)
-                c.call("stop")
-                st = _wait(c, lambda s: (s.get("last_result") or {}).get("plan_id") == plan["plan_id"])
-                assert st["last_result"]["outcome"] == "stopped", st["last_result"]
-                assert st["state"] == "IDLE", st.get("fault")
-        finally:
-            d.stop()
-    finally:
-        fw.stop()
+    with pickd_on(tmp_path, backend) as (d, c):
+        plan = c.call("execute", to_deg=GOAL_DEG, motion="stops")
+        time.sleep(0.35)
+        c.call("stop")
+        st = wait_status(c, lambda s: (s.get("last_result") or {}).get("plan_id") == plan["plan_id"])
+        assert st["last_result"]["outcome"] == "stopped", st["last_result"]
+        assert st["state"] == "IDLE", st.get("fault")

@@ -14,7 +14,7 @@ import pytest
 
 from tests.support.cycle_time import check_cycle_time
 from tests.support.hogs import cpu_hogs
-from tests.support.processes import BIN, DaemonProcess, FirmwareProcess, point_link
+from tests.support.processes import BIN, DaemonProcess, FirmwareProcess, point_link, wait_status
 from tests.support.settle import settled
 
 pytestmark = [pytest.mark.hil, pytest.mark.can]
@@ -43,14 +43,6 @@ def _pickd_on_can(tmp_path, fw_flags=(), extra: str = ""):
             d.stop()
     finally:
         fw.stop()
-
-
-def _wait(c, predicate, timeout_s: float = 10.0) -> dict:
-    deadline = time.monotonic() + timeout_s
-    while not predicate(st := c.call("status")):
-        assert time.monotonic() < deadline, st
-        time.sleep(0.05)
-    return st
 
 
 def test_the_default_pick_over_slcan_takes_its_computed_time(tmp_path):
@@ -95,7 +87,7 @@ def test_a_can_fault_mid_move_ends_at_rest_in_fault_with_a_readable_record(tmp_p
         result = json.loads(r.stdout)
         assert result["outcome"] == "fault" and reason in result["fault"], result
         with d.client() as c:
-            st = _wait(c, lambda s: s["state"] == "FAULT")
+            st = wait_status(c, lambda s: s["state"] == "FAULT")
             assert reason in st["fault"]
             time.sleep(0.5)  # the quick stop takes at most ~0.4 s from full speed
             first = np.array(c.call("status")["position_deg"])

@@ -1,14 +1,13 @@
 """An obstacle dropped onto the remaining path mid-motion, end to end (issue #31): pickd on the
 simulated MK2 (its own process), shipped defaults. (Not yet on the MK2 stream: a stop mid-motion
 there ends in the controller's UNDERRUN, docs/reliability.md, "Known limits"; the rig for it is
-here, `_pickd(tmp_path, "mk2-stream")`.)
+here, `pickd_on(tmp_path, "mk2-stream")`.)
 `scene.set` with a box on the path ahead: the stop starts within 20 ms of the request's arrival
 (the real-time process's stop against the server's arrival stamp, one clock), the arm comes to
 rest on its path, and the motion is planned again around the box and runs to its goal."""
 
 from __future__ import annotations
 
-import contextlib
 import time
 
 import numpy as np
@@ -18,44 +17,18 @@ from daemon.core.collision import CollisionWorld
 from daemon.runtime.record import iter_topic, read_records
 from mk2spec.robot import default_profile
 from mk2spec.robot.kinematics import Kinematics
-from tests.support.processes import DaemonProcess, FirmwareProcess
+from tests.support.processes import pickd_on, wait_status
 from tests.test_scene_update import GOAL_DEG, off_polygon_deg, scene_with_box
 
 pytestmark = pytest.mark.hil
 
 STOP_WITHIN_S = 0.020  # the acceptance's: from the update's arrival to the stop's start
-MK2_STREAM = '[hal]\nbackend = "mk2"\n[hal.mk2]\nurl = "{dev}"\nbaud = 115200\n[loop]\nrate_hz = 200\n'
-
-
-def _wait(c, done, timeout_s=30.0):
-    deadline = time.monotonic() + timeout_s
-    while not done(st := c.call("status")):
-        assert time.monotonic() < deadline, st
-        time.sleep(0.02)
-    return st
-
-
-@contextlib.contextmanager
-def _pickd(tmp_path, backend: str):
-    fw = FirmwareProcess("--pty", "PTY") if backend == "mk2-stream" else None
-    try:
-        config = MK2_STREAM.format(dev=fw.device) if fw is not None else None
-        d = DaemonProcess(tmp_path, config=config)
-        try:
-            with d.client() as c:
-                _wait(c, lambda s: s["state"] == "IDLE")
-                yield d, c
-        finally:
-            d.stop()
-    finally:
-        if fw is not None:
-            fw.stop()
 
 
 @pytest.mark.parametrize("backend", ["sim"])
 def test_an_obstacle_dropped_on_the_path_ahead_stops_the_arm_on_it_and_it_goes_around(tmp_path, backend):
     profile = default_profile()
-    with _pickd(tmp_path, backend) as (d, c):
+    with pickd_on(tmp_path, backend) as (d, c):
         plan = c.call("plan", to_deg=GOAL_DEG, motion="stops")
         path_deg = np.array(plan["trajectory"]["positions_deg"])
         ahead = np.radians(path_deg[int(0.8 * (len(path_deg) - 1))])
@@ -63,11 +36,11 @@ def test_an_obstacle_dropped_on_the_path_ahead_stops_the_arm_on_it_and_it_goes_a
         world = CollisionWorld(profile, scene)
         assert world.contact(np.radians(path_deg[-1])) is None  # the goal is still reachable
         c.call("execute", plan_id=plan["plan_id"])
-        _wait(c, lambda s: s["state"] == "MOVING")
+        wait_status(c, lambda s: s["state"] == "MOVING")
         time.sleep(0.15 * plan["motion_time_s"])
         reply = c.call("scene.set", scene=data)
         assert reply["path"] == "blocked" and reply["replan"] == "under way", reply
-        st = _wait(c, lambda s: (s.get("last_result") or {}).get("plan_id") == plan["plan_id"])
+        st = wait_status(c, lambda s: (s.get("last_result") or {}).get("plan_id") == plan["plan_id"])
         assert st["last_result"]["outcome"] == "stopped", st["last_result"]
         record = st["last_result"]["record"]
         events = d.log_events()
@@ -76,7 +49,9 @@ def test_an_obstacle_dropped_on_the_path_ahead_stops_the_arm_on_it_and_it_goes_a
         took_s = (stop["at_ns"] - blocked["received_ns"]) * 1e-9
         assert 0 < took_s <= STOP_WITHIN_S, (took_s, blocked, stop)
         # at rest on its path, then planned again around the box and run to the goal
-        st = _wait(c, lambda s: s["state"] == "IDLE" and (s.get("last_result") or {}).get("plan_id") != plan["plan_id"])
+        st = wait_status(
+            c, lambda s: s["state"] == "IDLE" and (s.get("last_result") or {}).get("plan_id") != plan["plan_id"]
+        )
         again = st["last_result"]
         assert again["outcome"] == "done" and again["label"].endswith("(replanned)"), again
         assert np.max(np.abs(np.array(st["position_deg"]) - path_deg[-1])) < 0.05, st["position_deg"]

@@ -5,30 +5,16 @@ duration, 20 times each (docs/benchmarks.md)."""
 
 from __future__ import annotations
 
-import contextlib
 import os
 import signal
 import time
 
 import pytest
 
-from tests.support.processes import DaemonProcess, FirmwareProcess
+from tests.support.processes import DaemonProcess, FirmwareProcess, pickd_on, wait_status
 from tests.support.settle import settled
 
 pytestmark = pytest.mark.hil
-
-CONFIGS = {
-    "mk2-stream": (
-        "--pty",
-        "PTY",
-        '[hal]\nbackend = "mk2"\n[hal.mk2]\nurl = "{dev}"\nbaud = 115200\n[loop]\nrate_hz = 200\n',
-    ),
-    "canopen": (
-        "--can-slcan",
-        "SLCAN",
-        '[hal]\nbackend = "canopen"\n[hal.canopen]\ninterface = "slcan"\nchannel = "{dev}"\n',
-    ),
-}
 
 # A CAN rig (firmware_sim --can-slcan and its master) takes ~1.3 CPUs here: marked `can`, one at a time.
 BACKENDS = [pytest.param("canopen", marks=pytest.mark.can), "mk2-stream"]
@@ -39,31 +25,6 @@ PROGRAM_CONFIG = '[hal]\nbackend = "mk2"\n[hal.mk2]\nurl = "{dev}"\nbaud = 9600\
 START_STALL_S = 0.15
 
 
-def _wait(c, done, timeout_s=20.0):
-    deadline = time.monotonic() + timeout_s
-    while not done(st := c.call("status")):
-        assert time.monotonic() < deadline, st
-        time.sleep(0.02)
-    return st
-
-
-@contextlib.contextmanager
-def _pickd(tmp_path, backend: str):
-    """pickd on the backend's simulated firmware, shipped defaults, IDLE: (the daemon, a client)."""
-    transport, kind, config = CONFIGS[backend]
-    fw = FirmwareProcess(transport, kind)
-    try:
-        d = DaemonProcess(tmp_path, config=config.format(dev=fw.device))
-        try:
-            with d.client() as c:
-                _wait(c, lambda s: s["state"] == "IDLE")
-                yield d, c
-        finally:
-            d.stop()
-    finally:
-        fw.stop()
-
-
 def _stall_at(d, c, plan, at_s: float, stall_s: float) -> dict:
     """The real-time process SIGSTOPped `stall_s` from `at_s` after the execute reply; the status
     once this motion has ended (a stall from its first ticks may hold back its start's event)."""
@@ -71,7 +32,7 @@ def _stall_at(d, c, plan, at_s: float, stall_s: float) -> dict:
     os.kill(d.rt_pid(), signal.SIGSTOP)
     time.sleep(stall_s)
     os.kill(d.rt_pid(), signal.SIGCONT)
-    return _wait(c, lambda s: s.get("last_result", {}).get("plan_id") == plan["plan_id"])
+    return wait_status(c, lambda s: s.get("last_result", {}).get("plan_id") == plan["plan_id"])
 
 
 @pytest.mark.parametrize("at", ["mid-motion", "start"])
@@ -79,7 +40,7 @@ def _stall_at(d, c, plan, at_s: float, stall_s: float) -> dict:
 def test_a_stall_within_the_span_leaves_the_motion_done_on_its_computed_time(tmp_path, backend, at):
     """`start`: the stall from the motion's first ticks, when the drive holds only what the link put
     there during the start's lead (status loop.start_lead_s: the span's records at the link's rate)."""
-    with _pickd(tmp_path, backend) as (d, c):
+    with pickd_on(tmp_path, backend) as (d, c):
         loop = c.call("status")["loop"]
         assert loop["span_s"] == 0.2  # the shipped default
         # the span's alone: 0.095 s on the MK2 stream (three records more: a record's rows come with
@@ -110,7 +71,7 @@ def test_a_stall_within_the_start_lead_delays_the_start_on_the_mk2_stream(tmp_pa
     start's gate, mk2spec.row_buffer). Now it waits at rest, the start as late as the stall: done,
     measured within 1% of computed plus the stall and the refill, and status counts the hold."""
     stall_s = 0.2  # the span: the longest stall the acceptance asks to ride through
-    with _pickd(tmp_path, "mk2-stream") as (d, c):
+    with pickd_on(tmp_path, "mk2-stream") as (d, c):
         plan = c.call("execute", to_fruit="tomato-1")
         lead_s = max(-c.call("status")["motion"]["elapsed_s"], 0.0)
         st = _stall_at(d, c, plan, lead_s / 3, stall_s)
@@ -129,7 +90,7 @@ def test_a_stall_while_the_link_fills_the_can_drives_ends_before_the_arm_moves(t
     hal.canopen.start_span_s beyond the fill): the drives still hold the arm at rest when it ends,
     and the motion starts on time, done within 1% of computed."""
     stall_s = 0.2  # the span: the longest stall the acceptance asks to ride through
-    with _pickd(tmp_path, "canopen") as (d, c):
+    with pickd_on(tmp_path, "canopen") as (d, c):
         plan = c.call("execute", to_fruit="tomato-1")
         lead_s = -c.call("status")["motion"]["elapsed_s"]
         assert lead_s > stall_s, lead_s  # the status came within the lead
@@ -149,7 +110,7 @@ def test_a_stall_on_the_sim_backend_changes_neither_the_motion_nor_its_measured_
     d = DaemonProcess(tmp_path)
     try:
         with d.client() as c:
-            _wait(c, lambda s: s["state"] == "IDLE")
+            wait_status(c, lambda s: s["state"] == "IDLE")
             plan = c.call("execute", to_fruit="tomato-1")
             st = _stall_at(d, c, plan, at_fraction * plan["motion_time_s"], 0.15)
             result = st["last_result"]
@@ -172,13 +133,13 @@ def test_a_stall_past_the_dead_loop_limit_ends_in_fault_with_the_arm_at_rest_in_
     d = DaemonProcess(tmp_path)
     try:
         with d.client() as c:
-            _wait(c, lambda s: s["state"] == "IDLE")
+            wait_status(c, lambda s: s["state"] == "IDLE")
             plan = c.call("execute", to_fruit="tomato-1")
             time.sleep(0.2)
             os.kill(d.rt_pid(), signal.SIGSTOP)
             time.sleep(max(0.7, plan["motion_time_s"]))
             os.kill(d.rt_pid(), signal.SIGCONT)
-            st = _wait(c, lambda s: s["state"] == "FAULT" and s.get("last_result"))
+            st = wait_status(c, lambda s: s["state"] == "FAULT" and s.get("last_result"))
             assert "has not ticked" in st["fault"], st["fault"]
             # the first tick after the stall read a live state: the link was never taken for lost
             assert st["hal"]["link"]["timeouts"] == 0, st["hal"]["link"]
@@ -202,7 +163,7 @@ def test_a_stall_twice_the_span_is_ridden_through_or_an_underrun_never_a_followi
     after the stall asks for its slot's sample: the drive answers from its encoder history (1 s
     kept; with 256 ms it answered with a position from mid-stall and the host saw a following
     error of 5-11 deg that the arm never had)."""
-    with _pickd(tmp_path, backend) as (d, c):
+    with pickd_on(tmp_path, backend) as (d, c):
         plan = c.call("execute", to_fruit="tomato-1")
         st = _stall_at(d, c, plan, 0.35 * plan["motion_time_s"], 0.4)
         if st["state"] == "IDLE":
@@ -221,7 +182,7 @@ def test_a_stall_in_program_mode_is_no_silence_of_the_controller(tmp_path):
         d = DaemonProcess(tmp_path, config=PROGRAM_CONFIG.format(dev=fw.device))
         try:
             with d.client() as c:
-                _wait(c, lambda s: s["state"] == "IDLE")
+                wait_status(c, lambda s: s["state"] == "IDLE")
                 plan = c.call("execute", to_fruit="tomato-1")
                 # Once its points are all up (the first motion streams its start: a stall longer
                 # than the stream's lead while points still go up is a LATE POINT, beyond what the

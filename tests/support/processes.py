@@ -3,6 +3,7 @@ reliability campaign (bench/soak.py) run them."""
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import signal
@@ -130,3 +131,37 @@ class FirmwareProcess:
         self.proc.wait()
         self._err.close()
         self.stderr_path.unlink(missing_ok=True)
+
+
+def wait_status(client, done, timeout_s: float = 20.0) -> dict:
+    """pickd's status once `done(status)` holds (asserted within `timeout_s`)."""
+    deadline = time.monotonic() + timeout_s
+    while not done(st := client.call("status")):
+        assert time.monotonic() < deadline, st
+        time.sleep(0.02)
+    return st
+
+
+# The simulated firmware's transports with pickd's configuration for each (shipped defaults).
+MK2_STREAM_CONFIG = '[hal]\nbackend = "mk2"\n[hal.mk2]\nurl = "{dev}"\nbaud = 115200\n[loop]\nrate_hz = 200\n'
+CANOPEN_CONFIG = '[hal]\nbackend = "canopen"\n[hal.canopen]\ninterface = "slcan"\nchannel = "{dev}"\n'
+RIGS = {"mk2-stream": ("--pty", "PTY", MK2_STREAM_CONFIG), "canopen": ("--can-slcan", "SLCAN", CANOPEN_CONFIG)}
+
+
+@contextlib.contextmanager
+def pickd_on(tmp_path: Path, backend: str):
+    """pickd on `backend` ("sim": its own simulated MK2; else a RIGS entry on firmware_sim),
+    IDLE: (the daemon, a client)."""
+    fw = None if backend == "sim" else FirmwareProcess(*RIGS[backend][:2])
+    try:
+        config = None if fw is None else RIGS[backend][2].format(dev=fw.device)
+        d = DaemonProcess(tmp_path, config=config)
+        try:
+            with d.client() as c:
+                wait_status(c, lambda s: s["state"] == "IDLE")
+                yield d, c
+        finally:
+            d.stop()
+    finally:
+        if fw is not None:
+            fw.stop()
