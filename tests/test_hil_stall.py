@@ -58,8 +58,14 @@ def test_a_stall_within_the_span_leaves_the_motion_done_on_its_computed_time(tmp
         result = st["last_result"]
         assert st["state"] == "IDLE" and result["outcome"] == "done", (st.get("fault"), result)
         assert settled(result["final_error_counts"]), result
-        # the arm did not pause: the motion took its time, but where the stall hid its arrival
-        assert result["measured_s"] <= result["computed_s"] * 1.03 + 0.15, result
+        # the arm did not pause: the motion took its time, but where the stall hid its arrival;
+        # or, on the MK2 stream, a stall that still fell in the lead (the status's elapsed time is
+        # its last sample's; once, in the fresh-clone run at 7ced746: 0.935 s for 0.727 s) held
+        # the start at the gate, as late as the stall and the lead's refill
+        # (test_a_stall_within_the_start_lead_delays_the_start_on_the_mk2_stream)
+        held = st["hal"]["link"].get("start_holds", 0)
+        late_s = START_STALL_S + loop["start_lead_s"] if held else 0.0
+        assert result["measured_s"] <= result["computed_s"] * 1.03 + 0.15 + late_s, (result, held)
         # status shows the drive's buffer; at rest it holds its tail at rest, 0 to 2 records beyond
         # the tick (a fill > 0 was asserted here, and was 0 in 2 runs of ~40: a report between them)
         assert 0 <= st["hal"]["link"]["buffer_fill_s"] <= 2 * 4 / 200 + 1e-9, st["hal"]["link"]

@@ -116,19 +116,6 @@ def _envelope(f, out, v, z) -> None:
 
 
 @njit(cache=True)
-def _envelope_pass(sq, f, g, v, z) -> None:
-    """`_envelope` along the middle axis of `sq` (in place; a transposed view for another axis)."""
-    a, n, c = sq.shape
-    for i in range(a):
-        for k in range(c):
-            for j in range(n):
-                f[j] = sq[i, j, k]
-            _envelope(f[:n], g[:n], v, z)
-            for j in range(n):
-                sq[i, j, k] = g[j]
-
-
-@njit(cache=True)
 def squared_edt(occupied):
     """(nx, ny, nz) float64: each voxel's squared distance in voxels to the nearest occupied one
     (inf where none is)."""
@@ -140,8 +127,20 @@ def squared_edt(occupied):
     m = max(nx, ny)
     f, g = np.empty(m), np.empty(m)
     v, z = np.empty(m + 1, dtype=np.int64), np.empty(m + 1)
-    _envelope_pass(sq, f, g, v, z)  # along y
-    _envelope_pass(sq.transpose(1, 0, 2), f, g, v, z)  # along x
+    for i in range(nx):
+        for k in range(nz):
+            for j in range(ny):
+                f[j] = sq[i, j, k]
+            _envelope(f[:ny], g[:ny], v, z)
+            for j in range(ny):
+                sq[i, j, k] = g[j]
+    for j in range(ny):
+        for k in range(nz):
+            for i in range(nx):
+                f[i] = sq[i, j, k]
+            _envelope(f[:nx], g[:nx], v, z)
+            for i in range(nx):
+                sq[i, j, k] = g[i]
     return sq
 
 
