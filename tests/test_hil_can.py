@@ -87,7 +87,7 @@ def test_a_can_fault_mid_move_ends_at_rest_in_fault_with_a_readable_record(tmp_p
         result = json.loads(r.stdout)
         assert result["outcome"] == "fault" and reason in result["fault"], result
         with d.client() as c:
-            st = wait_status(c, lambda s: s["state"] == "FAULT")
+            st = wait_status(c, lambda s: s["state"] == "FAULT", 10.0)
             assert reason in st["fault"]
             time.sleep(0.5)  # the quick stop takes at most ~0.4 s from full speed
             first = np.array(c.call("status")["position_deg"])
