@@ -17,6 +17,7 @@ import numpy as np
 
 from daemon.core.collision import DEFAULT_MARGIN_M, CollisionWorld
 from daemon.core.line_validator import Curve, MotionValidator
+from daemon.core.monitor import curves_ahead
 from daemon.core.plan import (
     AcaSettings,
     AriadnesClew,
@@ -32,7 +33,6 @@ from daemon.core.smooth import SmoothTrajectory, blend_corners, build_path, time
 from daemon.core.timing import Trajectory, direct_lower_bound_s, time_path
 from daemon.core.topp import parameterize
 from mk2spec.errors import InputError, InvalidConfigurationError, NoPathError
-from mk2spec.motion import MotionKind
 from mk2spec.robot.kinematics import PickerIk
 from mk2spec.robot.profile import RobotProfile
 
@@ -234,16 +234,9 @@ class PickPlanner:
         the constraints evaluated at each) checked with fcl's distances. The kernel's distances
         are lower bounds, so what it certifies, fcl certifies too; a failure here is a bug, and
         no path leaves with it."""
-        wp = trajectory.waypoints_rad
         # A blended path's straight pieces are parts of the polygon's lines: the whole lines are
         # what the planner certified (a part's ends need not keep the full margin, the line's do).
-        curves = [(f"line {k + 1}", Curve.line(wp[k], wp[k + 1])) for k in range(len(wp) - 1)]
-        if trajectory.kind is MotionKind.SMOOTH:
-            path = trajectory.segments[0].path
-            blended = [k for k in range(1, len(wp) - 1) if path.radii[k] > 0]  # in the order of the blends
-            blends = [piece for piece in path.pieces if piece.blend]
-            curves += [(f"the blend at via point {k}", Curve.of_piece(b)) for k, b in zip(blended, blends, strict=True)]
-        for what, curve in curves:
+        for what, curve in curves_ahead(trajectory):
             check, lams, used = self.validator.certificate(curve)
             if check.free:
                 check = self.reference.confirm(curve, lams, used)
