@@ -281,6 +281,7 @@ class Mk2Controller:
         bits = (wire.ST_SERVO_ON if self.servo else 0) | (wire.ST_HOMED if self.homed else 0)
         bits |= (wire.ST_MOVING if st.moving else 0) | (wire.ST_IN_POSITION if st.in_position else 0)
         bits |= wire.ST_PROTECTIVE_STOP if st.protective_stop else 0
+        bits |= wire.ST_HALT if self.model.halting else 0
         code = 0
         if st.faults:
             bits |= wire.ST_FAULT
@@ -329,11 +330,18 @@ class Mk2Controller:
             self._emit(now_s, wire.Nak(self.last_seq if self.last_seq is not None else 0).encode(), frame=True)
             return
         self.counters.frames += 1
+        if isinstance(msg, bs.HaltFrame):  # the host's stop: the brake along the rows held, no fault
+            m.halt_on_path(ring.halt_time(msg.tick, t))
+            return
         if self.last_seq is not None and (msg.tick - self.last_seq) & 0xFF > 1:
             self.counters.sequence_gaps += 1
         self.last_seq = msg.tick
         tick = ring.clock.on_tick(msg.tick, t)
-        if self.servo:
+        if m.buffer.take_halt_end():  # at rest on the path: the rows beyond it were never run
+            ring.rest_at(t - m.buffer.slip_s, np.rint(m.buffer.rows[0, : m.profile.dof] / m.rad_per_count))
+        if m.halting:
+            ring.drop_staged()
+        elif self.servo:
             ring.commit(t, m.write_rows, m.buffer if m.buffered and m.buffer.start_need_s else None)
         lag = max(0.0, t - ring.clock.time_of(tick))  # read late (this process not scheduled): the tick's sample
         counts = tuple(int(c) for c in m.counts_at(m.t - lag))

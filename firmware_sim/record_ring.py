@@ -66,7 +66,7 @@ class RecordRing:
         self.enabled = [False] * axes  # 0x60C4 sub 6 per axis: 1 takes records, 0 clears and refuses them
         # A record's tick is read from its counter within [now - behind, now - behind + modulus): one
         # stamped further ahead reads as one far behind, and is refused as late.
-        self.counters = {"records": 0, "records_late": 0, "records_off_grid": 0}
+        self.counters = {"records": 0, "records_late": 0, "records_off_grid": 0, "records_in_halt": 0}
 
     def clear(self, axis: int | None = None) -> None:
         for a in range(self.axes) if axis is None else (axis,):
@@ -83,6 +83,30 @@ class RecordRing:
         """An RPDO's record (from the receive side): taken at the next SYNC."""
         if self.enabled[axis]:
             self._staged[axis].append((counter, counts))
+
+    def halt_time(self, counter: int, now_s: float) -> float:
+        """The host's halt (CiA 402 controlword bit 8; the buffered stream's H frame): the stamp of
+        the row of the tick `counter` names, where the brake begins (mk2spec.row_buffer)."""
+        return self.clock.time_of(self._tick(counter, now_s))
+
+    def drop_staged(self) -> int:
+        """Records that came while a halt's brake ran (or its bit is held): never used. How many
+        (the arm's: the most any axis had staged)."""
+        dropped = max((len(staged) for staged in self._staged), default=0)
+        for staged in self._staged:
+            staged.clear()
+        self.counters["records_in_halt"] += dropped
+        return dropped
+
+    def rest_at(self, now_s: float, counts) -> None:
+        """A halt came to rest at `counts` (per axis) by buffer time `now_s`: the records beyond
+        were never run, so the rings end in a tail at rest there (the last two grid records equal),
+        and the host's next records go on from the arm as it stands."""
+        r = self.record_ticks
+        g = int(np.floor(self.clock.tick_at(now_s) + 1e-9)) // r * r
+        for axis, ring in enumerate(self._records):
+            ring.clear()
+            ring[g - r] = ring[g] = int(counts[axis])
 
     def _tick(self, counter: int, now_s: float) -> int:
         return self.clock.unwrap(counter, now_s, behind=self.behind)

@@ -47,6 +47,16 @@ class JointCommand:
     # each [q, q', q''] (daemon.rt.table): a backend with a buffer sends them; checked like the rest
     ahead: np.ndarray | None = None
     ahead_step_ns: int = 0
+    # The host is stopping the motion (daemon.rt.executor's stop): a backend whose controller holds
+    # the future (a buffer) asks it to brake along the rows it holds, to rest, with no fault (CiA
+    # 402's halt), and sends no rows meanwhile; the setpoint is the host's own stop, its reference.
+    # A backend that follows every setpoint follows it.
+    halt: bool = False
+
+    @property
+    def is_hold(self) -> bool:
+        """A setpoint alone at rest: the controller holds (after a halt: where it stopped)."""
+        return (self.ahead is None or not len(self.ahead)) and not np.any(self.velocity_rad_s)
 
 
 @dataclass(frozen=True)

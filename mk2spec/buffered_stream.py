@@ -4,6 +4,8 @@ arm. Frames, as the plain stream's: ASCII, fixed length, checksum = XOR of the b
 
     host -> controller   T qq *hh \\r                        7 bytes: the host's tick qq (mod 256)
     host -> controller   B qq pppppp x5 *hh \\r              37 bytes: a record, the axes' counts at tick qq
+    host -> controller   H qq *hh \\r                        7 bytes: halt: brake along the rows held from
+                                                            tick qq's row on, to rest, and hold (no fault)
     controller -> host   W qq pppppp x5 ss ff gg ll *hh \\r\\n 46 bytes: the state at tick qq, and the
                                                             records ll (hex) held beyond it
     controller -> host   D qq dd *hh \\r\\n                   10 bytes: at tick qq the arm runs the rows
@@ -14,7 +16,11 @@ record_ticks-th tick of the host's numbering; a record replaces the controller's
 tick on. START: a motion from rest waits at its last row at rest until the controller holds that
 many ticks beyond it (mk2spec.row_buffer, the start's gate); the D frame says by how much its rows
 then run behind the host's ticks, after the W frame of a tick whose slip changed and of every
-SLIP_REPORT_TICKS-th tick while it is not 0, and once more when it is back to 0. A tick frame is
+SLIP_REPORT_TICKS-th tick while it is not 0, and once more when it is back to 0. The halt (an
+operator's stop: mk2spec.row_buffer's `halt`) needs no more of the line than its 7 bytes: the
+controller holds the future it brakes along. Records that come while it brakes are dropped; the W
+frames carry ST_HALT (mk2spec.protocol) from the H frame until the arm is at rest on the path, where the controller
+holds and takes records again. A tick frame is
 the clock (the controller locks its own to them, mk2spec.tick_clock) and asks for the state,
 sampled at the tick; G (gripper) and X (leave) are the plain stream's, and a line refused for its
 checksum is answered N with the last tick heard (the host then sends its window again).
@@ -31,6 +37,7 @@ from mk2spec.protocol import AXES, COUNT_MAX, COUNT_MIN, Garbled, LineKind, _sig
 _KIND = LineKind.BUFFERED_FRAME
 
 TICK_BYTES = 1 + 2 + 3 + 1  # 7
+HALT_BYTES = TICK_BYTES  # H qq *hh CR
 RECORD_BYTES = 1 + 2 + 6 * AXES + 3 + 1  # 37
 BUFFERED_STATE_BYTES = 1 + 2 + 6 * AXES + 2 + 2 + 2 + 2 + 3 + 2  # 46
 SLIP_BYTES = 1 + 2 + 2 + 3 + 2  # 10
@@ -43,6 +50,7 @@ RECORD_BEHIND_TICKS = 40
 
 _RECORD = re.compile(rb"B([0-9A-F]{2})([0-9A-F]{30})\*([0-9A-F]{2})")
 _TICK = re.compile(rb"T([0-9A-F]{2})\*([0-9A-F]{2})")
+_HALT = re.compile(rb"H([0-9A-F]{2})\*([0-9A-F]{2})")
 _SLIP = re.compile(rb"D([0-9A-F]{2})([0-9A-F]{2})\*([0-9A-F]{2})")
 _STATE = re.compile(rb"W([0-9A-F]{2})([0-9A-F]{30})([0-9A-F]{2})([0-9A-F]{2})([0-9A-F]{2})([0-9A-F]{2})\*([0-9A-F]{2})")
 
@@ -68,6 +76,14 @@ class TickFrame:
 
     def encode(self) -> bytes:
         return _framed(b"T%02X" % (self.tick & 0xFF), b"\r")
+
+
+@dataclass(frozen=True)
+class HaltFrame:
+    tick: int  # the host's tick whose row the brake begins at
+
+    def encode(self) -> bytes:
+        return _framed(b"H%02X" % (self.tick & 0xFF), b"\r")
 
 
 @dataclass(frozen=True)
@@ -107,12 +123,19 @@ class SlipFrame:
         return _framed(b"D%02X%02X" % (self.tick & 0xFF, min(self.slip_ticks, 0xFF)), b"\r\n")
 
 
-def parse_buffered_host_line(line: bytes) -> TickFrame | RecordFrame | Garbled | None:
-    """A tick or record frame (without its CR); None: not one of them (the plain stream's parser
-    takes it); Garbled: one of them whose checksum or length fails."""
+def parse_buffered_host_line(line: bytes) -> TickFrame | RecordFrame | HaltFrame | Garbled | None:
+    """A tick, record or halt frame (without its CR); None: not one of them (the plain stream's
+    parser takes it); Garbled: one of them whose checksum or length fails."""
     head = line[:1]
-    if head not in (b"T", b"B") or b" " in line:
+    if head not in (b"T", b"B", b"H") or b" " in line:
         return None
+    if head == b"H":
+        m = _HALT.fullmatch(line)
+        if m is None:
+            return Garbled("halt frame: malformed", line, _KIND, True) if len(line) == HALT_BYTES - 1 else None
+        if _xor_bytes(line[:-3]) != int(m[2], 16):
+            return Garbled("halt frame: bad checksum", line, _KIND, True)
+        return HaltFrame(int(m[1], 16))
     if head == b"T" and (m := _TICK.fullmatch(line)) is not None:
         if _xor_bytes(line[:-3]) == int(m[2], 16):
             return TickFrame(int(m[1], 16))

@@ -51,6 +51,7 @@ POSITION_ACTUAL = 0x6064
 TARGET_POSITION = 0x607A
 SOFTWARE_POSITION_LIMIT = 0x607D
 IP_SUBMODE = 0x60C0  # interpolation sub-mode select
+HALT_OPTION = 0x605D  # halt option code: what controlword bit 8 does
 IP_DATA_RECORD = 0x60C1  # interpolation data record: sub 1, the target position (counts)
 IP_TIME_PERIOD = 0x60C2  # interpolation time period: sub 1 value, sub 2 index (value x 10^index s)
 IP_DATA_CONFIG = 0x60C4  # interpolation data configuration (subs below)
@@ -63,6 +64,10 @@ MODE_CSP = 8
 SUPPORTS_PP, SUPPORTS_IP, SUPPORTS_CSP = 1 << 0, 1 << 6, 1 << 7  # bits of 0x6502
 # Sub-mode (manufacturer, negative): Catmull-Rom through the records, exact on quadratic pieces.
 IP_SUBMODE_CATMULL_ROM = -1
+# 0x605D, manufacturer-specific (negative): in interpolated position mode, brake along the buffer's
+# own path at the arm's bound, to rest, and hold while bit 8 stays set (mk2spec.row_buffer's halt);
+# statusword bit 10 (target reached) once at rest. The operator's stop on a drive holding the future.
+HALT_ON_PATH = -1
 IP_ORGANISATION_RING = 1  # records written at their tick's place (0x2004), the future replaced from there
 SYNC_COUNTER_MAX = 240  # 0x1019: the counter counts 1..240
 # A record's tick is read from its SYNC counter within [now - behind, now - behind + 240): records
@@ -78,6 +83,7 @@ CW_SWITCH_ON = 0x0007
 CW_ENABLE_OPERATION = 0x000F
 CW_FAULT_RESET = 0x0080
 CW_ENABLE_IP = 0x0010  # interpolated position: 1 = follow the buffer (0: hold)
+CW_HALT = 0x0100  # bit 8: halt. Interpolated position (0x605D = HALT_ON_PATH): brake along the buffer
 CW_NEW_SET_POINT = 0x0010  # profile position: a rising edge takes the new target
 CW_CHANGE_IMMEDIATELY = 0x0020  # profile position: the new target replaces the running one
 

@@ -41,7 +41,8 @@ The controller's own watchdog (setpoints without look-ahead): when they stop arr
 `watchdog_s` while the arm moves, it decelerates the reference to rest (a protective stop) and
 reports the fault WATCHDOG until reset. With a buffer, its rows are what the host commanded: the
 watchdog counts from the last of them, and running out of them while moving is the UNDERRUN stop,
-which brakes along the rows' own path (a smooth motion's curve too) within the joint bounds. A protective
+which brakes along the rows' own path (a smooth motion's curve too) within the joint bounds; the
+host's halt (`halt_on_path`: an operator's stop) is that brake asked for, with no fault. A protective
 stop is synchronised: every link decelerates for the same time, the first to reach its
 acceleration bound setting it (as eq. 13 sets a segment's time), so the velocity keeps its
 direction and an arm moving along a straight line stops on that line, which the planner proved
@@ -247,6 +248,20 @@ class Mk2Model:
             self._buffer_ref = None
         return True
 
+    def halt_on_path(self, at_s: float) -> bool:
+        """The host's halt (mk2spec.row_buffer, `RowBuffer.halt`): brake along the buffer's rows
+        from buffer time `at_s` to rest, and hold there, with no fault. False where the drive is
+        not following a buffer, or is already stopping."""
+        if not self.buffered or self.protective_stop:
+            return False
+        self._buffer_ref = None
+        return self.buffer.halt(at_s)
+
+    @property
+    def halting(self) -> bool:
+        """A host's halt not yet at rest."""
+        return self.buffered and self.buffer.halting
+
     @property
     def buffer_fill_s(self) -> float:
         """The future the drive holds (s), 0 without a buffer."""
@@ -326,7 +341,7 @@ class Mk2Model:
         # out of them while moving is the UNDERRUN stop on their path.
         if self.buffered and not self.protective_stop:
             self._buffer_ref = self.buffer.reference(self.t + dt, dt)
-            if self.buffer.braking:
+            if self.buffer.braking and not self.buffer.halting:
                 self._start_underrun()
         elif (
             not self.protective_stop

@@ -41,6 +41,7 @@ ST_MOVING = 0x04
 ST_IN_POSITION = 0x08
 ST_PROTECTIVE_STOP = 0x10
 ST_FAULT = 0x20
+ST_HALT = 0x40  # the buffered stream's W frames: the host's halt, from its H frame until at rest on the path
 
 # Fault codes of an R frame (and the *** lines of program mode).
 FAULTS = {

@@ -24,6 +24,15 @@ planned; when a moving tail comes closer than that (the host stalled longer than
 the drive brakes along the rows at A_k(x), at rest by the last row at the latest, and reports
 UNDERRUN. A tail at rest (the motion's end) never runs dry: the reference holds it.
 
+The host's halt (`halt`: CiA 402's controlword bit 8 in interpolated position mode, the buffered
+stream's H frame) is the same brake, asked for: from the row of the tick it names (or now, where
+that row is past), at the greatest deceleration A_k(x) the bounds admit, on the rows' own path,
+and no fault: at rest the buffer holds there (one row at rest) and takes rows again. An operator's
+stop then lives in the drive, as the future does: the host's stop rows would need the link to
+carry a whole new future at once (a record replaces the drive's rows from its tick on, and one
+record alone ahead of a moving tail is a stop with no room), the drive holds it already. Rows
+written while the brake runs are dropped and counted (`writes_in_halt`).
+
 `brake_rows`: how many rows beyond each row a stop from the planned speed needs (the forward
 pass), so the host can send that much more than the stall it means to ride through (the span),
 and fill that much before a motion's start (the start's lead).
@@ -135,12 +144,20 @@ class RowBuffer:
         self.slip_s = 0.0  # the buffer's time behind the clock: the starts the gate held back
         self.start_holds = 0  # starts the gate held back
         self._late_start = False  # slipped back for a late start whose moving rows are not in yet
+        self._halt_at_s: float | None = None  # the host's halt: the brake begins at this buffer time
+        self.halting = False  # the host's halt, from its request until the brake is at rest
+        self.halts = 0  # halts that braked the arm to rest
+        self.writes_in_halt = 0  # writes dropped while a halt's brake ran
+        self.halt_ended = False  # a halt came to rest since the owner last asked (take_halt_end)
 
     # --- the host's side ------------------------------------------------------------------------
     def write(self, first_stamp_s: float, step_s: float, rows: np.ndarray, now_s: float) -> None:
         """Replace the rows from `first_stamp_s` on with `rows`, `step_s` apart. Rows before now
         (but the one now is in) are dropped; beyond the capacity refused and counted."""
         rows = np.asarray(rows, dtype=float).reshape(-1, 3 * self.dof)
+        if self.halting:
+            self.writes_in_halt += 1
+            return
         held = self.rows.shape[0]
         k = round((first_stamp_s - self.t0_s) / step_s) if held and step_s == self.step_s else -1
         if held and 0 <= k <= held and abs(self.t0_s + k * step_s - first_stamp_s) < 1e-6:
@@ -180,6 +197,40 @@ class RowBuffer:
         self._braked = None
         self.slip_s = 0.0
         self._late_start = False
+        self._halt_at_s = None
+        self.halting = False
+
+    # --- the host's halt ------------------------------------------------------------------------
+    def halt(self, at_s: float) -> bool:
+        """Brake along the rows from buffer time `at_s` on (a stamp of the rows: the row of the
+        host's tick that asked), at the bound, to rest, and hold there; no fault. False (nothing
+        done) where there is nothing to brake: no rows, or a brake already running (an UNDERRUN,
+        or a halt before)."""
+        if not self.rows.shape[0] or self.braking or self.halting:
+            return False
+        self.halting, self._halt_at_s = True, float(at_s)
+        return True
+
+    def take_halt_end(self) -> bool:
+        """Whether a halt came to rest since the last call (its owner then tells its record ring
+        that the arm rests here: the rows beyond were never run)."""
+        ended, self.halt_ended = self.halt_ended, False
+        return ended
+
+    def _rest_here(self, sigma_s: float) -> None:
+        """The halt's brake at rest: the buffer becomes the one row where the arm stands, on the
+        step grid of the rows it held, so the host's next rows join it."""
+        k = self._index(sigma_s)
+        q = self._at(sigma_s, 0.0, 0.0)[0]
+        d = self.dof
+        row = np.concatenate((q, np.zeros(2 * d)))[None, :]
+        self.t0_s += k * self.step_s
+        self.rows = row
+        self._terms = rate_terms(row, self.amax)
+        self._room2 = np.full(1, np.inf)
+        self.braking, self.halting, self._halt_at_s, self._braked = False, False, None, None
+        self.halts += 1
+        self.halt_ended = True
 
     @property
     def slip_steps(self) -> int:
@@ -252,7 +303,18 @@ class RowBuffer:
     # --- the drive's side -----------------------------------------------------------------------
     def reference(self, now_s: float, dt_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(q, q', q'') at the drive's time `now_s`; `dt_s` since the last call (a brake steps on
-        it). Starts the UNDERRUN brake when the rows left are fewer than a stop needs."""
+        it). Starts the UNDERRUN brake when the rows left are fewer than a stop needs, and the
+        host's halt's brake at its row."""
+        if self.halting and not self.braking:
+            t_s = now_s - self.slip_s
+            k = self._index(t_s)
+            if self._resting(k):  # a halt at rest (a via point, the start's gate): it stays here
+                self._rest_here(t_s)
+                return self._at(t_s, 1.0, 0.0)
+            if t_s >= self._halt_at_s:  # the halt's row reached (or passed: the brake begins now)
+                self.braking, self._sigma_rate = True, 1.0
+                self._sigma_s = max(self._halt_at_s, t_s - dt_s)
+                now_s, dt_s = t_s, t_s - self._sigma_s  # this step brakes from the halt's row on
         if not self.braking:
             t_s = now_s - self.slip_s
             k = self._index(t_s)
@@ -288,6 +350,8 @@ class RowBuffer:
         self._sigma_s, self._sigma_rate = sigma, rate
         ref = self._at(sigma, rate, accel)
         self._braked = (now_s, ref)
+        if rate == 0.0 and self.halting:
+            self._rest_here(sigma)
         return ref
 
     def _index(self, t_s: float) -> int:

@@ -1,7 +1,6 @@
 """An obstacle dropped onto the remaining path mid-motion, end to end (issue #31): pickd on the
-simulated MK2 (its own process), shipped defaults. (Not yet on the MK2 stream: a stop mid-motion
-there ends in the controller's UNDERRUN, docs/reliability.md, "Known limits"; the rig for it is
-here, `pickd_on(tmp_path, "mk2-stream")`.)
+simulated MK2 (its own process) and on the MK2 stream (firmware_sim over a pty: the stop is the
+controller's halt along the rows it holds), shipped defaults.
 `scene.set` with a box on the path ahead: the stop starts within 20 ms of the request's arrival
 (the real-time process's stop against the server's arrival stamp, one clock), the arm comes to
 rest on its path, and the motion is planned again around the box and runs to its goal."""
@@ -25,7 +24,7 @@ pytestmark = pytest.mark.hil
 STOP_WITHIN_S = 0.020  # the acceptance's: from the update's arrival to the stop's start
 
 
-@pytest.mark.parametrize("backend", ["sim"])
+@pytest.mark.parametrize("backend", ["sim", "mk2-stream"])
 def test_an_obstacle_dropped_on_the_path_ahead_stops_the_arm_on_it_and_it_goes_around(tmp_path, backend):
     profile = default_profile()
     with pickd_on(tmp_path, backend) as (d, c):

@@ -15,6 +15,9 @@ counts = st.tuples(*[st.integers(wire.COUNT_MIN, wire.COUNT_MAX)] * wire.AXES)
 def test_frame_bytes_are_as_documented():
     t = bs.TickFrame(0x3F).encode()
     assert t == b"T3F*21\r" and len(t) == bs.TICK_BYTES == 7
+    h = bs.HaltFrame(0x13F).encode()  # the tick goes mod 256
+    assert h == b"H3F*3D\r" and len(h) == bs.HALT_BYTES == 7
+    assert wire.ST_HALT == 0x40  # a W frame's status while the controller brakes on it
     b = bs.RecordFrame(0x104, (1, -1, 203333, -640000, 0)).encode()  # the tick goes mod 256
     assert b == b"B04000001FFFFFF031A45F63C00000000*35\r" and len(b) == bs.RECORD_BYTES == 37
     w = bs.BufferedState(255, (1, 2, 3, 4, -5), wire.ST_SERVO_ON | wire.ST_IN_POSITION, 8, 2, 300).encode()
@@ -30,6 +33,7 @@ def test_records_and_ticks_round_trip(tick, c):
     rec = bs.RecordFrame(tick, c)
     assert bs.parse_buffered_host_line(rec.encode()[:-1]) == rec
     assert bs.parse_buffered_host_line(bs.TickFrame(tick).encode()[:-1]) == bs.TickFrame(tick)
+    assert bs.parse_buffered_host_line(bs.HaltFrame(tick).encode()[:-1]) == bs.HaltFrame(tick)
 
 
 @given(st.integers(0, 255), counts, st.integers(0, 255), st.integers(0, 8), st.integers(0, 5), st.integers(0, 255))
@@ -40,10 +44,11 @@ def test_states_round_trip(tick, c, status, fault, gripper, fill):
 
 @settings(max_examples=500)
 @given(st.integers(0, 255), counts, st.data())
-def test_a_flipped_byte_is_never_a_record_a_tick_or_a_state(tick, c, data):
+def test_a_flipped_byte_is_never_a_record_a_tick_a_halt_or_a_state(tick, c, data):
     for raw, parse, kind in (
         (bs.RecordFrame(tick, c).encode()[:-1], bs.parse_buffered_host_line, bs.RecordFrame),
         (bs.TickFrame(tick).encode()[:-1], bs.parse_buffered_host_line, bs.TickFrame),
+        (bs.HaltFrame(tick).encode()[:-1], bs.parse_buffered_host_line, bs.HaltFrame),
         (bs.BufferedState(tick, c, 1, 0, 0, 7).encode()[:-2], bs.parse_buffered_state, bs.BufferedState),
     ):
         raw = bytearray(raw)
@@ -57,7 +62,7 @@ def test_a_flipped_byte_is_never_a_record_a_tick_or_a_state(tick, c, data):
 def test_arbitrary_bytes_never_raise_and_frames_always_check(raw):
     for parse in (bs.parse_buffered_host_line, bs.parse_buffered_state):
         msg = parse(raw)
-        if isinstance(msg, (bs.RecordFrame, bs.TickFrame, bs.BufferedState)):
+        if isinstance(msg, (bs.RecordFrame, bs.TickFrame, bs.HaltFrame, bs.BufferedState)):
             assert raw[-3:-2] == b"*" and wire.checksum(raw[:-3]).encode() == raw[-2:]
         else:
             assert msg is None or isinstance(msg, wire.Garbled)

@@ -225,3 +225,76 @@ def test_a_start_with_the_span_held_is_not_gated_and_the_slip_is_taken_back_at_r
         t += 0.001
         q, v, _ = late.reference(t, 0.001)
     assert late.slip_s == 0.0 and np.all(v == 0.0) and q[0] == pytest.approx(whole[-1, 0])
+
+
+def _halted(rows, halt_at_s, until_s, writes=()):
+    """Rows written whole, the host's halt asked for at `halt_at_s` (the buffer time of its tick,
+    asked for one tick of 4 ms earlier): (t, q, q') of every 1 ms sample, and the buffer."""
+    buf = RowBuffer(AMAX)
+    buf.write(0.0, STEP, rows, now_s=0.0)
+    out, t = [], 0.0
+    while t <= until_s + 1e-12:
+        if abs(t - (halt_at_s - STEP)) < 5e-4:
+            assert buf.halt(halt_at_s)
+        for at, w in writes:
+            if abs(t - at) < 5e-4:
+                buf.write(at, STEP, w, now_s=t)
+        out.append((t, *buf.reference(t, 0.001)))
+        t += 0.001
+    return (*(np.array([s[i] for s in out]) for i in range(3)), buf)
+
+
+def test_a_halt_brakes_along_a_line_from_its_row_at_the_bound_and_holds_without_a_fault():
+    """The operator's stop on a drive with a buffer: the brake begins at the row the host named
+    (the path as planned up to there), slows along the line (every joint in proportion) with the
+    limiting joint at its bound, comes to rest well before the rows held run out, and then holds:
+    the buffer is one row at rest, and takes the host's rows again."""
+    v = np.array([120.0, -60.0, 100.0, 50.0, 30.0])
+    rows = _line_rows(v, 0.8)
+    t, q, qd, buf = _halted(rows, 0.1, 0.6)
+    direction = np.radians(v) / np.linalg.norm(np.radians(v))
+    assert np.abs(q - np.outer(q @ direction, direction)).max() < 1e-9
+    assert np.allclose(qd[t < 0.1 - 1e-9], np.radians(v))  # as planned up to the halt's row
+    acc = np.diff(qd, axis=0) / 0.001
+    assert np.all(np.abs(acc) <= AMAX * 1.001 + 1e-9)
+    limiting = np.argmax(np.radians(np.abs(v)) / AMAX)
+    assert np.abs(acc[:, limiting]).max() == pytest.approx(AMAX[limiting], rel=1e-3)
+    stop_s = np.max(np.radians(np.abs(v)) / AMAX)  # the limiting joint's own stop from its speed
+    at_rest = t[np.argmax(~np.any(qd, axis=1))]
+    assert at_rest == pytest.approx(0.1 + stop_s, abs=0.002)
+    expected = rows[0, :5] + np.radians(v) * (0.1 + 0.5 * stop_s)  # the line's stop from v at the bound
+    assert np.allclose(q[-1], expected, atol=np.radians(0.01))
+    assert not buf.braking and not buf.halting and buf.halts == 1 and buf.take_halt_end()
+    assert not buf.take_halt_end()  # told once
+    assert buf.rows.shape[0] == 1 and buf.resting_at(0.6) is not None
+    hold = np.concatenate((q[-1], np.zeros(10)))
+    buf.write(buf.t0_s + STEP, STEP, np.tile(hold, (3, 1)), now_s=0.6)  # the host's hold joins it
+    assert buf.restarts == 0 and np.allclose(buf.reference(0.61, 0.001)[0], q[-1])
+
+
+def test_a_halt_on_a_curve_stays_on_the_curve_and_drops_the_rows_written_meanwhile():
+    rows = _arc_rows(1.0)
+    replaced = _arc_rows(1.0, radius_rad=0.3)  # written while the brake runs: dropped, counted
+    t, q, qd, buf = _halted(rows, 0.2, 0.8, writes=[(0.22, replaced[60:])])
+    assert np.abs(np.hypot(q[:, 0], q[:, 1]) - 0.6).max() < 1e-3
+    acc = np.diff(qd, axis=0) / 0.001
+    assert np.all(np.abs(acc[:, :2]) <= AMAX[:2] * 1.05)
+    assert buf.writes_in_halt == 1 and buf.halts == 1 and not np.any(qd[-1])
+
+
+def test_a_halt_at_rest_keeps_the_arm_there_and_drops_the_motion_ahead():
+    """Asked for while the arm rests before a motion's first moving row (the start's gate, a via
+    point): nothing moves, the motion ahead is gone."""
+    rest = np.zeros((30, 15))
+    rows = np.vstack((rest, _line_rows([50, 0, 0, 0, 0], 0.3)))
+    t, q, qd, buf = _halted(rows, 0.05, 0.4)
+    assert not np.any(qd) and np.allclose(q, 0.0) and buf.halts == 1 and buf.rows.shape[0] == 1
+
+
+def test_a_halt_is_refused_while_a_brake_runs_and_with_no_rows():
+    assert not RowBuffer(AMAX).halt(0.0)
+    t, q, qd = _run_dry(_line_rows([100, 0, 0, 0, 0], 0.2), 0.5)
+    buf = RowBuffer(AMAX)
+    buf.write(0.0, STEP, _line_rows([100, 0, 0, 0, 0], 0.2), now_s=0.0)
+    _run(buf, 0.3)
+    assert buf.braking and not buf.halt(0.3)  # an UNDERRUN's brake: not a halt, its fault stays

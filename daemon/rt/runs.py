@@ -74,8 +74,12 @@ class StreamingRuns:
             return
         try:
             ahead = sp.ahead[: self._ahead_max] if self._takes_ahead and sp.ahead is not None else None
+            # A stop on a drive that holds the future: the drive brakes along it (JointCommand.halt)
+            halt = self._takes_ahead and sp.phase == Phase.STOPPING
             ctrl.hal.write(
-                JointCommand(sp.position_rad, sp.velocity_rad_s, sp.acceleration_rad_s2, now_ns, ahead, self._period_ns)
+                JointCommand(
+                    sp.position_rad, sp.velocity_rad_s, sp.acceleration_rad_s2, now_ns, ahead, self._period_ns, halt
+                )
             )
             ctrl.last_setpoint = sp
             ctrl.hold_rad = sp.position_rad

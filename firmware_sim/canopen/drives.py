@@ -93,6 +93,7 @@ class SimulatedCanopenArm:
         self.ip: RecordRing | None = None  # the interpolated position mode buffer, from its first enable
         self._ip_was_active = False
         self._underrun_told = False
+        self._halt_asked = False  # the axes' controlword bit 8 at the last SYNC
         self.model = Mk2Model(profile, params)
         self.clock = clock
         self._t0 = clock()
@@ -227,7 +228,16 @@ class SimulatedCanopenArm:
         lag = t - ip.clock.time_of(tick) if tick is not None else 0.0
         self._transmit_tpdos(lag)
         active = all(ax.ip_active for ax in self.axes)
-        if active:
+        halt = active and any(ax.controlword & co.CW_HALT for ax in self.axes)
+        if halt and not self._halt_asked and counter is not None:
+            self.model.halt_on_path(ip.halt_time(counter, t))  # from this SYNC's row: the stop on the path
+        self._halt_asked = halt
+        m = self.model
+        if m.buffer.take_halt_end():  # at rest on the path: the records beyond were never run
+            ip.rest_at(t, np.rint(m.buffer.rows[0, : m.profile.dof] / m.rad_per_count))
+        if active and (halt or m.halting):
+            ip.drop_staged()
+        elif active:
             if self.motion_started_s is None and self.moving():
                 self.motion_started_s = self.clock()
             ip.commit(t, self.model.write_rows)
@@ -295,6 +305,11 @@ class SimulatedCanopenArm:
                     self._reboot(d)
 
     # --- the arm ----------------------------------------------------------------------------------
+    @property
+    def halt_taken(self) -> bool:
+        """The axes' halt bit taken at a SYNC (its TPDOs go out before it is: bit 10 waits a SYNC)."""
+        return self._halt_asked
+
     def moving(self) -> bool:
         return bool(np.any(np.abs(self.model.omega) > MOVING_RAD_S))
 

@@ -236,6 +236,8 @@ class AxisDrive(_Drive):
                 raise SdoAbortedError(SDO_ABORT_VALUE_RANGE)
         elif index == co.IP_SUBMODE and struct.unpack("<h", data)[0] != co.IP_SUBMODE_CATMULL_ROM:
             raise SdoAbortedError(SDO_ABORT_VALUE_RANGE)
+        elif index == co.HALT_OPTION and struct.unpack("<h", data)[0] != co.HALT_ON_PATH:
+            raise SdoAbortedError(SDO_ABORT_VALUE_RANGE)  # only the stop on the buffer's path
         super()._on_write(index, subindex, od, data)
 
     def _on_rpdo(self, pdo) -> None:
@@ -248,7 +250,8 @@ class AxisDrive(_Drive):
             self.rpdo_seen = True
             if co.CONTROLWORD in values:
                 self.apply_controlword(int(values[co.CONTROLWORD]))
-            if self.ip_active and co.IP_DATA_RECORD in values and co.IP_RECORD_SYNC in values:
+            halted = bool(self.controlword & co.CW_HALT)  # a halt: the buffer's brake; records unused
+            if self.ip_active and not halted and co.IP_DATA_RECORD in values and co.IP_RECORD_SYNC in values:
                 lo, hi = self._limits()
                 record = int(values[co.IP_DATA_RECORD])
                 self.limited = not lo <= record <= hi  # held at the limit, as a CSP target is
@@ -284,6 +287,8 @@ class AxisDrive(_Drive):
         sw = super().statusword()
         if self.mode == co.MODE_IP:
             sw |= co.SW_IP_ACTIVE if self.ip_active else 0
+            if self.controlword & co.CW_HALT and self.arm.halt_taken and not self.arm.model.halting:
+                sw |= co.SW_TARGET_REACHED  # halted: at rest on the path
         elif self.state == "OPERATION ENABLED":
             sw |= co.SW_TARGET_IGNORED  # in CSP: 1 = following the targets
         if self.limited:

@@ -39,6 +39,8 @@ from hal.base import Hardware, HardwareError, JointCommand, JointState
 from hal.canopen.bus_link import BusLink
 from hal.canopen.diagnosis import Diagnosis
 from hal.canopen.gripper import CanopenGripper
+from hal.canopen.halt import HaltStep
+from hal.canopen.ip_feed import IpFeed
 from hal.canopen.keeper import CycleKeeper
 from hal.canopen.settings import CanopenSettings
 from hal.canopen.setup import NodeLink, NodeSetup
@@ -46,14 +48,11 @@ from hal.canopen.sync_ledger import SyncLedger
 from hal.link_events import LinkEvents
 from hal.parts import SetpointSink
 from hal.process_stalls import ProcessStalls
-from hal.record_queue import RecordQueue
-from hal.row_feed import RowFeed
 from mk2spec import canopen as co
 
 SYNC_COUNTER_OVERFLOW = co.SYNC_COUNTER_MAX
 # An interpolated position record as RPDO1 carries it: controlword, 0x60C1 sub 1, 0x2004.
 _RECORD = struct.Struct("<HiB")
-CW_FOLLOW_BUFFER = co.CW_ENABLE_OPERATION | co.CW_ENABLE_IP
 # A tick this much later than the one before is the host's own stall: the liveness checks count
 # from the end of it (the receive thread stood still too, and must first read what came).
 HOST_STALL_PERIODS = 5
@@ -97,8 +96,7 @@ class CanopenHardware(LinkEvents, Hardware):
         self._records_per_tick = self.s.ip_records_per_tick()
         span_s = 0.0 if self.s.mode == "csp" else span_s
         self.setpoint_sink = SetpointSink(span_s, self._records_per_tick * r, start_ticks=self.s.start_ticks())
-        self._feed = RowFeed()
-        self._records = RecordQueue(r, int(round(1e9 / self.s.rate_hz)), profile.dof)
+        self._ip = IpFeed(r, int(round(1e9 / self.s.rate_hz)), profile.dof, self._records_per_tick, self._rpc)
         self._stalls = ProcessStalls(HOST_STALL_PERIODS / self.s.rate_hz)  # liveness counts from its end
 
     def _label(self, node_id: int) -> str:
@@ -219,8 +217,7 @@ class CanopenHardware(LinkEvents, Hardware):
         for ax in self.axes:
             ax.t = max(ax.t, now)
         self._tick0_ns = None
-        self._feed.forget()  # the drives' buffers were cleared (0x60C4 sub 6)
-        self._records.clear()
+        self._ip.forget()  # the drives' buffers were cleared (0x60C4 sub 6)
         self._streaming = True
 
     # --- lifecycle hooks ----------------------------------------------------------------------------
@@ -273,16 +270,14 @@ class CanopenHardware(LinkEvents, Hardware):
         self.counts["syncs"] += 1
 
     def _send_records(self, cmd: JointCommand, counter: int) -> None:
-        """Interpolated position: the window's new rows as records (hal.record_queue), the nearest
-        first and no more than the bus carries in a tick, then the gripper's RPDO and the SYNC."""
-        update = self._feed.update(cmd)
-        self._records.put(update, self._tick0_ns, whole=update.first_stamp_ns == cmd.stamp_ns)
+        """Interpolated position: the tick's records, or the halt while the host stops the motion
+        (hal.canopen.ip_feed), then the gripper's RPDO and the SYNC."""
+        frames = self._ip.frames(cmd, counter, self.axes, self._tick0_ns, self.counts)
+        if self._ip.step is HaltStep.BEGIN:
+            self._report("halt", level="info", counter=counter)
         with self._send_lock, self._link.batch():
-            for tick, q in self._records.take(self._records_per_tick):
-                c = tick % SYNC_COUNTER_OVERFLOW + 1
-                for ax, counts in zip(self.axes, np.rint(q / self._rpc).astype(np.int64).tolist(), strict=True):
-                    self.network.send_message(ax.node.rpdo[1].cob_id, _RECORD.pack(CW_FOLLOW_BUFFER, counts, c))
-                self.counts["records"] += 1
+            for ax, cw, n, c in frames:
+                self.network.send_message(ax.node.rpdo[1].cob_id, _RECORD.pack(cw, n, c))
             if self.gripper_node is not None:
                 self.gripper_node.node.rpdo[1].transmit()
             self.network.sync.transmit(counter)

@@ -114,8 +114,10 @@ class NodeSetup:
 
     def set_up_ip(self, sdo) -> None:
         """The interpolation buffer: Catmull-Rom records every ip_record_ticks SYNC periods, the ring
-        organisation (records at their ticks' places), cleared, then taking records."""
+        organisation (records at their ticks' places), cleared, then taking records; a halt
+        (controlword bit 8: the operator's stop) brakes along the buffer's path."""
         sdo[co.IP_SUBMODE].raw = co.IP_SUBMODE_CATMULL_ROM
+        sdo[co.HALT_OPTION].raw = co.HALT_ON_PATH
         record_us = round(1e6 * self.s.ip_record_ticks / self.s.rate_hz)
         whole_ms = record_us % 1000 == 0 and record_us < 256_000
         value, index = (record_us // 1000, -3) if whole_ms else (record_us // 100, -4)

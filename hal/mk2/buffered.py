@@ -12,6 +12,19 @@ A line the controller refused for its checksum (N) may have been a record: the h
 what the controller holds and sends its window again, from its head. Running dry while moving is
 the controller's UNDERRUN: a stop along the rows' path, reported in the state frames.
 
+A stop (`JointCommand.halt`, the executor's stop) is the controller's: the H frame of the stop's
+first tick asks it to brake along the rows it holds from that tick's row on (mk2spec.row_buffer's
+halt: at the bound, on the path, no fault). Until a state frame at or after that tick shows the
+controller at rest again (no ST_HALT), and after that while the host holds (the run's end, at
+rest, holds the arm where it is measured), each tick sends its tick frame alone (records would be
+dropped; the controller holds the one row where it stopped), and the tick's setpoint (the host's
+own stop, then its hold) is the reference the state is read against. The host's stop is the same
+brake at most a few tenths of a degree apart (its law is the plan's, 97% of the bound on a curve),
+so a hold sent at the host's stop point could be a step of that much: the controller's own rest is
+kept instead. The next motion (planned from the arm as measured) goes out whole from there. An H
+frame that did not arrive (refused for its checksum, or a state after it moving without ST_HALT)
+is sent again.
+
 The start's gate (`start_span_s`, loop.span_s's 0.2 s; sent as `STREAM ... START ticks`): a motion
 from rest leaves its last row at rest only once a stall that long from there would still end with
 the arm stopped on the rows the controller holds, so a stall of pickd within the start's lead
@@ -56,6 +69,9 @@ class Mk2BufferedStream(Mk2SerialHardware):
         self._tick_stamps: dict[int, int] = {}  # a tick's number mod 256 -> its stamp (ns)
         self._slip_ticks = 0  # the start's gate: the controller's rows this many ticks behind ours
         self._planned: dict[int, np.ndarray] = {}  # a tick mod 256 -> the position its row holds
+        self._halt_tick: int | None = None  # the tick the halt's H frame was sent at, until it is over
+        self._halt_seen = False  # a state frame showed the controller braking on it
+        self._halt_over = False  # a state frame at or after its tick showed it at rest again
 
     def _check_rate(self) -> None:
         self._refuse_rate_over(bs.max_buffered_rate_hz(self.baud), bs.BUFFERED_STATE_BYTES)
@@ -68,6 +84,7 @@ class Mk2BufferedStream(Mk2SerialHardware):
         self._feed_rows.forget()  # the controller's ring starts empty
         self._records.clear()
         self._slip_ticks = 0
+        self._halt_tick, self._halt_seen, self._halt_over = None, False, False
 
     def _on_line(self, line: bytes) -> None:
         state = bs.parse_buffered_state(line) if self._streaming else None
@@ -79,6 +96,14 @@ class Mk2BufferedStream(Mk2SerialHardware):
             return
         if isinstance(state, bs.BufferedState):
             self._fill_records = state.fill_records
+            if self._halt_tick is not None and self._halt_tick >= 0 and (state.tick - self._halt_tick) & 0xFF < 0x80:
+                # At or after the halt's tick (its H frame went before that tick's T frame).
+                halting, moving = bool(state.status & wire.ST_HALT), bool(state.status & wire.ST_MOVING)
+                self._halt_seen |= halting
+                if not halting and (self._halt_seen or not moving):
+                    self._halt_over = True  # at rest on the path (or there was nothing to brake)
+                elif not halting:
+                    self._halt_tick = -1  # moving, and the H frame never arrived: sent again
             state = wire.StateFrame(state.tick, state.counts, state.status, state.fault, state.gripper)
         self._dispatch(state if state is not None else self._parse(line))
 
@@ -93,6 +118,8 @@ class Mk2BufferedStream(Mk2SerialHardware):
             # The refused line may have been a record: whatever the controller holds, send it again.
             self._feed_rows.forget()
             self._records.clear()
+            if self._halt_tick is not None and not self._halt_seen:
+                self._halt_tick = -1  # or the halt: sent again with the next tick
         super()._dispatch(msg)
         if isinstance(msg, wire.StateFrame) and (stamp := self._tick_stamps.get(msg.seq)) is not None:
             self._state_t = stamp * 1e-9  # sampled at its tick (the controller's clock is locked to them)
@@ -105,6 +132,15 @@ class Mk2BufferedStream(Mk2SerialHardware):
         if self._stamp0_ns is None:
             self._stamp0_ns = cmd.stamp_ns
         tick = self._tick_of(cmd.stamp_ns)
+        if self._halt_tick is not None and self._halt_over and not cmd.halt and not cmd.is_hold:
+            # The controller at rest where it stopped, holding that one row, and a motion to come
+            # (planned from the arm as it stands): its window goes whole.
+            self._halt_tick, self._halt_seen, self._halt_over = None, False, False
+            self._feed_rows.forget()
+            self._records.clear()
+        if cmd.halt or self._halt_tick is not None:
+            self._write_halting(cmd, tick)
+            return
         update = self._feed_rows.update(cmd)
         first = self._tick_of(update.first_stamp_ns)
         for i, row in enumerate(update.rows):  # one tick apart (the loop's windows)
@@ -120,6 +156,20 @@ class Mk2BufferedStream(Mk2SerialHardware):
         self.counts["records"] += len(frames)
         # The W frame of this tick answers it with the state at this tick: its reference is this
         # tick's own row (no period of latency, as the plain stream has).
+        self._note_sent(seq, cmd.position_rad, seq)
+        self._tick_stamps[seq] = cmd.stamp_ns
+
+    def _write_halting(self, cmd: JointCommand, tick: int) -> None:
+        """A tick of the controller's stop: its H frame first (once), then the tick frame alone."""
+        seq = tick & 0xFF
+        halt = b""
+        if self._halt_tick is None or self._halt_tick < 0:
+            self._halt_tick = tick
+            halt = bs.HaltFrame(tick).encode()
+            self.counts["halts"] += 1
+            self._report("halt", level="info", tick=tick)
+        self._planned[seq] = cmd.position_rad
+        self._send_from_tick(halt + bs.TickFrame(tick).encode())
         self._note_sent(seq, cmd.position_rad, seq)
         self._tick_stamps[seq] = cmd.stamp_ns
 
