@@ -45,6 +45,8 @@ from hal.row_feed import RowFeed
 from mk2spec import buffered_stream as bs
 from mk2spec import protocol as wire
 
+PLANNED_LOOKBACK_TICKS = 16  # a hold's ticks skipped in a row that still name its row (80 ms)
+
 
 class Mk2BufferedStream(Mk2SerialHardware):
     def __init__(self, profile, record_ticks: int = 4, buffer: bool = True, start_span_s: float = 0.2, **settings):
@@ -68,7 +70,9 @@ class Mk2BufferedStream(Mk2SerialHardware):
         self._fill_records = 0
         self._tick_stamps: dict[int, int] = {}  # a tick's number mod 256 -> its stamp (ns)
         self._slip_ticks = 0  # the start's gate: the controller's rows this many ticks behind ours
-        self._planned: dict[int, np.ndarray] = {}  # a tick mod 256 -> the position its row holds
+        # a tick mod 256 -> (the tick, the position its row holds): a skipped tick of a hold leaves
+        # the entry of 256 ticks before, which is no row of now (a 16.8 deg reference once)
+        self._planned: dict[int, tuple[int, np.ndarray]] = {}
         self._halt_tick: int | None = None  # the tick the halt's H frame was sent at, until it is over
         self._halt_seen = False  # a state frame showed the controller braking on it
         self._halt_over = False  # a state frame at or after its tick showed it at rest again
@@ -111,7 +115,7 @@ class Mk2BufferedStream(Mk2SerialHardware):
         if isinstance(msg, wire.StateFrame) and self._slip_ticks and msg.seq in self._sent:
             # Behind by the slip, the arm follows the row of an earlier tick (perhaps one the host
             # stalled through: the window before the stall planned it): that row is the reference.
-            ran = self._planned.get((msg.seq - self._slip_ticks) & 0xFF)
+            ran = self._planned_row(msg.seq)
             if ran is not None:
                 self._sent[msg.seq] = (ran, msg.seq)
         if isinstance(msg, wire.Nak) and self._streaming:
@@ -123,6 +127,20 @@ class Mk2BufferedStream(Mk2SerialHardware):
         super()._dispatch(msg)
         if isinstance(msg, wire.StateFrame) and (stamp := self._tick_stamps.get(msg.seq)) is not None:
             self._state_t = stamp * 1e-9  # sampled at its tick (the controller's clock is locked to them)
+
+    def _planned_row(self, seq: int) -> np.ndarray | None:
+        """The row the arm ran at the state of tick `seq`, `_slip_ticks` behind it: the one planned
+        for that tick, or for the last tick before it that planned one (a tick the host skipped
+        planned none: a motion's windows planned it ahead, a hold's did not and holds the same)."""
+        stamp = self._tick_stamps.get(seq)
+        if stamp is None:
+            return None
+        target = self._tick_of(stamp) - self._slip_ticks
+        for tick in range(target, target - PLANNED_LOOKBACK_TICKS, -1):
+            entry = self._planned.get(tick & 0xFF)
+            if entry is not None and entry[0] == tick:
+                return entry[1]
+        return None
 
     def _tick_of(self, stamp_ns: int) -> int:
         """The host's tick a stamp falls on, counted from the stream's first setpoint."""
@@ -144,7 +162,7 @@ class Mk2BufferedStream(Mk2SerialHardware):
         update = self._feed_rows.update(cmd)
         first = self._tick_of(update.first_stamp_ns)
         for i, row in enumerate(update.rows):  # one tick apart (the loop's windows)
-            self._planned[(first + i) & 0xFF] = row[: self.profile.dof]
+            self._planned[(first + i) & 0xFF] = (first + i, row[: self.profile.dof])
         self._records.put(update, self._stamp0_ns, whole=update.first_stamp_ns == cmd.stamp_ns)
         rpc = self._rpc
         frames = [
@@ -168,7 +186,7 @@ class Mk2BufferedStream(Mk2SerialHardware):
             halt = bs.HaltFrame(tick).encode()
             self.counts["halts"] += 1
             self._report("halt", level="info", tick=tick)
-        self._planned[seq] = cmd.position_rad
+        self._planned[seq] = (tick, cmd.position_rad)
         self._send_from_tick(halt + bs.TickFrame(tick).encode())
         self._note_sent(seq, cmd.position_rad, seq)
         self._tick_stamps[seq] = cmd.stamp_ns
