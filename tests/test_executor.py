@@ -152,6 +152,48 @@ def test_the_ticks_of_a_start_lead_hold_the_first_row_and_hand_on_the_motion_to_
     ex.stop(2 * period)
     sp = ex.step(2 * period, False)
     assert ex.done and np.array_equal(sp.position_rad, seg.start_rad)
+    assert sp.phase == Phase.STOPPING  # one tick of the stop: a drive holding the line drops it (halt)
+    assert ex.step(3 * period, False).phase == Phase.DONE
+
+
+def test_a_via_point_on_a_slowly_filled_drive_is_a_dwell_that_hands_on_the_next_line(traj):
+    """`via_dwell_s` (the MK2 stream, CAN in IP mode): at a via point the arm rests for the dwell
+    on the plan's clock, each tick's rows ahead are that rest up to the next line's start, then the
+    line's own rows, and the line starts at the dwell's end whether or not the arm reported in
+    position (the drive runs it on its own clock); a stop in the dwell is one halt tick at rest."""
+    period = 0.004
+    table = build_table(traj, period, ahead_s=0.040)
+    first, second, n = table.segments[0], table.segments[1], table.ahead_rows
+    dwell_ticks = round(traj.settle_s / period)
+    ex = Executor(traj, table=table, via_dwell_s=traj.settle_s)
+    ex.start(0.0)
+    end = first.rows  # the first tick past the first line
+    for tick in range(end, end + dwell_ticks):
+        sp = ex.step(tick * period, in_position=True)  # in position early: the dwell goes on
+        wait = end + dwell_ticks - tick - 1
+        assert sp.phase == Phase.SETTLE and sp.segment == 0 and np.array_equal(sp.position_rad, first.end_rad)
+        assert sp.ahead.shape == (n, 15) and not sp.ahead[:wait, 5:].any()
+        assert np.array_equal(sp.ahead[:wait, :5], np.repeat(second.position_rad[:1], wait, axis=0))
+        assert np.array_equal(sp.ahead[wait:], second.packed[: n - wait]), tick
+    sp = ex.step((end + dwell_ticks) * period, in_position=False)  # not in position: it starts anyway
+    assert sp.phase == Phase.SEGMENT and sp.segment == 1 and np.array_equal(sp.ahead, second.packed[1 : 1 + n])
+    assert ex.segment_start_s == pytest.approx((end + dwell_ticks) * period)
+    # the plan's clock: the second line starts where the computed trajectory says, to the tick
+    assert abs(ex.segment_start_s - traj.start_times_s[1]) < period
+    # a stop in the dwell: one halt tick at the via point, then done there
+    ex = Executor(traj, table=table, via_dwell_s=traj.settle_s)
+    ex.start(0.0)
+    ex.step(end * period, False)
+    ex.stop((end + 3) * period)
+    sp = ex.step((end + 3) * period, False)
+    assert sp.phase == Phase.STOPPING and np.array_equal(sp.position_rad, first.end_rad) and sp.ahead is None
+    sp = ex.step((end + 4) * period, False)
+    assert ex.done and np.array_equal(sp.position_rad, first.end_rad)
+    # without a dwell (a drive that takes any window at once) the via point waits for in position
+    ex = Executor(traj, table=table)
+    ex.start(0.0)
+    ex.step(end * period, False)
+    assert ex.step((end + dwell_ticks + 5) * period, False).phase == Phase.SETTLE
 
 
 def test_stop_decelerates_along_the_line_within_bounds(traj, profile):

@@ -2,6 +2,15 @@
 via point until the controller reports in-position (the settle the paper measured as ~0.2 s),
 and a stop that decelerates along the current line within the profile's bounds.
 
+On a drive that holds the future behind a link that fills it slowly (the MK2 stream, CAN in
+interpolated position mode: `via_dwell_s`), a via point is a dwell of that long on the plan's
+clock instead (the paper's 0.2 s, the trajectory's `settle_s`, or the start's lead if longer): the
+next line's rows go out while the arm rests there, behind rows at rest, so the drive holds them
+before the line starts, as a run's start does (StreamingRuns.lead_ticks). Started when the arm
+came in position, a line's first record replaced the hold two ticks ahead of the drive, and a
+host late by a few ticks ran it dry (an UNDERRUN, docs/reliability.md). The drive then starts the
+line on its own clock: in position or not, the host follows it (the following-error check stands).
+
 Pure logic, no I/O: the loop gives it the time and the in-position flag, it gives back setpoints.
 The setpoints of each line come from its SetpointTable (daemon.rt.table), computed when the plan
 was made: a tick only looks up row round(tau / period).
@@ -70,6 +79,7 @@ class Executor(_Execution):
         settle_timeout_s: float = 2.0,
         table: SetpointTable | None = None,
         period_s: float = 0.004,
+        via_dwell_s: float | None = None,
     ):
         super().__init__(trajectory, settle_timeout_s)
         self.table = table if table is not None else build_table(trajectory, period_s)
@@ -83,6 +93,9 @@ class Executor(_Execution):
         self.settle_start_s = 0.0
         self._stop: tuple[float, float, float, float] | None = None  # t0, s0, sd0, A
         self._stopped_at: np.ndarray | None = None  # where a stop on a curve came to rest
+        self._via_dwell_s = via_dwell_s if via_dwell_s and self.table.ahead_rows else None
+        self._next_start_s: float | None = None  # the dwell's end: the next line's start
+        self._halt_at_rest: np.ndarray | None = None  # a stop at rest with moving rows handed on
 
     def start(self, now_s: float) -> None:
         self.segment_start_s = now_s
@@ -135,7 +148,18 @@ class Executor(_Execution):
                     ahead,
                 )
             self.phase, self.settle_start_s = Phase.SETTLE, now_s
+            if self._via_dwell_s is not None and self.segment + 1 < len(self.traj.segments):
+                ticks = max(1, round(self._via_dwell_s / self._period_s))
+                self._next_start_s = now_s + ticks * self._period_s
+                return self.step(now_s, in_position)
             return self._hold(seg.end_rad)
+        if self.phase == Phase.SETTLE and self._next_start_s is not None:
+            ticks = round((self._next_start_s - now_s) / self._period_s)
+            if ticks > 0:  # the dwell: at rest, the next line's rows handed on behind it
+                return self._waiting(self.table.segments[self.segment + 1], ticks)
+            self.segment += 1
+            self.phase, self.segment_start_s, self._next_start_s = Phase.SEGMENT, self._next_start_s, None
+            return self.step(now_s, in_position)
         if self.phase == Phase.SETTLE:
             if in_position:
                 if self.segment + 1 == len(self.traj.segments):
@@ -150,6 +174,9 @@ class Executor(_Execution):
                     f"{self.settle_timeout_s:.1f} s"
                 )
             return self._hold(seg.end_rad)
+        if self.phase == Phase.STOPPING and self._halt_at_rest is not None:
+            self.phase = Phase.DONE  # one tick of the stop: the drive drops the rows it was handed
+            return Setpoint(self._halt_at_rest, self._zero, self._zero, self.segment, Phase.STOPPING)
         if self.phase == Phase.STOPPING and seg.curve is not None:
             return self._curve_stop(seg, now_s)
         if self.phase == Phase.STOPPING:
@@ -203,12 +230,17 @@ class Executor(_Execution):
             if k >= seg.rows:  # reached the end of the line
                 self.phase = Phase.DONE
                 return
+            if k < 0 and self.table.ahead_rows:  # the start's lead: the drive holds the line ahead
+                self._halt_at_rest = seg.start_rad
             k = max(k, 0)
             s, sd = float(seg.s[k]), float(seg.sd_1_s[k])
             self._stop = (now_s, s, sd, seg.path_acceleration_1_s2)
             if seg.curve is not None:  # a smooth motion: its own path, from this tick's s and s'
                 self._stop = (now_s, s, sd, seg.curve.deceleration(s, sd * sd))
-            self.phase = Phase.STOPPING if sd > 1e-12 else Phase.DONE
+            self.phase = Phase.STOPPING if sd > 1e-12 or self._halt_at_rest is not None else Phase.DONE
+        elif self.phase == Phase.SETTLE and self._next_start_s is not None:
+            self._halt_at_rest = self.table.segments[self.segment].end_rad  # in a dwell: the next line ahead
+            self.phase, self._next_start_s = Phase.STOPPING, None
         elif self.phase == Phase.SETTLE:
             self.phase = Phase.DONE
 
