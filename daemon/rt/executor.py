@@ -2,14 +2,15 @@
 via point until the controller reports in-position (the settle the paper measured as ~0.2 s),
 and a stop that decelerates along the current line within the profile's bounds.
 
-On a drive that holds the future behind a link that fills it slowly (the MK2 stream, CAN in
-interpolated position mode: `via_dwell_s`), a via point is a dwell of that long on the plan's
-clock instead (the paper's 0.2 s, the trajectory's `settle_s`, or the start's lead if longer): the
-next line's rows go out while the arm rests there, behind rows at rest, so the drive holds them
-before the line starts, as a run's start does (StreamingRuns.lead_ticks). Started when the arm
-came in position, a line's first record replaced the hold two ticks ahead of the drive, and a
-host late by a few ticks ran it dry (an UNDERRUN, docs/reliability.md). The drive then starts the
-line on its own clock: in position or not, the host follows it (the following-error check stands).
+On a drive that holds the future (`via_dwell_s`: the simulated MK2's buffer, the MK2 stream, CAN
+in interpolated position mode), a via point is a dwell of that long on the plan's clock instead
+(the paper's 0.2 s, the trajectory's `settle_s`, or the start's lead if longer): the next line's
+rows go out while the arm rests there, behind rows at rest, so the drive holds them before the
+line starts, as a run's start does (StreamingRuns.lead_ticks). Started when the arm came in
+position, a line's first record replaced the hold two ticks ahead of a drive behind a slow link,
+and a host late by a few ticks ran it dry (an UNDERRUN, docs/reliability.md). The drive then
+starts the line on its own clock: in position or not, the host follows it (the following-error
+check stands), and the time at a via point is the plan's.
 
 Pure logic, no I/O: the loop gives it the time and the in-position flag, it gives back setpoints.
 The setpoints of each line come from its SetpointTable (daemon.rt.table), computed when the plan

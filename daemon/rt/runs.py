@@ -50,9 +50,11 @@ class StreamingRuns:
 
     def make(self, cmd: m.Execute, now_ns: int) -> RtRun:
         ctrl = self._ctrl
-        lead = self.lead_ticks(cmd.table.lead_rows) if cmd.table is not None and cmd.table.ahead_rows else 0
-        # A link that fills the drive slowly: each via point a dwell, the next line handed on in it
-        dwell = max(cmd.trajectory.settle_s, lead * ctrl.settings.period_s) if lead else None
+        buffered = cmd.table is not None and cmd.table.ahead_rows > 0
+        lead = self.lead_ticks(cmd.table.lead_rows) if buffered else 0
+        # A drive that holds the future: each via point a dwell on the plan's clock, the next line
+        # handed on during it (daemon/rt/executor.py)
+        dwell = max(cmd.trajectory.settle_s, lead * ctrl.settings.period_s) if buffered else None
         ex = Executor(cmd.trajectory, ctrl.settings.settle_timeout_s, table=cmd.table, via_dwell_s=dwell)
         start_ns = now_ns + lead * self._period_ns
         ex.start(start_ns * 1e-9)
