@@ -337,11 +337,7 @@ class Mk2Controller:
             self.counters.sequence_gaps += 1
         self.last_seq = msg.tick
         tick = ring.clock.on_tick(msg.tick, t)
-        if m.buffer.take_halt_end():  # at rest on the path: the rows beyond it were never run
-            ring.rest_at(t - m.buffer.slip_s, np.rint(m.buffer.rows[0, : m.profile.dof] / m.rad_per_count))
-        if m.halting:
-            ring.drop_staged()
-        elif self.servo:
+        if ring.through_halt(m, t - m.buffer.slip_s) and self.servo:
             ring.commit(t, m.write_rows, m.buffer if m.buffered and m.buffer.start_need_s else None)
         lag = max(0.0, t - ring.clock.time_of(tick))  # read late (this process not scheduled): the tick's sample
         counts = tuple(int(c) for c in m.counts_at(m.t - lag))

@@ -108,6 +108,17 @@ class RecordRing:
             ring.clear()
             ring[g - r] = ring[g] = int(counts[axis])
 
+    def through_halt(self, model, now_s: float, held: bool = False) -> bool:
+        """The host's halt on `model` (mk2spec.model), at a tick: once it has come to rest the rings
+        end where the arm stopped (rest_at); while it brakes, or while `held` (CAN's bit stays
+        set), the records staged are dropped. True: the tick commits its records as usual."""
+        if model.buffer.take_halt_end():  # at rest on the path: the records beyond were never run
+            self.rest_at(now_s, np.rint(model.buffer.rows[0, : model.profile.dof] / model.rad_per_count))
+        if held or model.halting:
+            self.drop_staged()
+            return False
+        return True
+
     def _tick(self, counter: int, now_s: float) -> int:
         return self.clock.unwrap(counter, now_s, behind=self.behind)
 

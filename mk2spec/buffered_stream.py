@@ -18,12 +18,12 @@ many ticks beyond it (mk2spec.row_buffer, the start's gate); the D frame says by
 then run behind the host's ticks, after the W frame of a tick whose slip changed and of every
 SLIP_REPORT_TICKS-th tick while it is not 0, and once more when it is back to 0. The halt (an
 operator's stop: mk2spec.row_buffer's `halt`) needs no more of the line than its 7 bytes: the
-controller holds the future it brakes along. Records that come while it brakes are dropped; the W
-frames carry ST_HALT (mk2spec.protocol) from the H frame until the arm is at rest on the path, where the controller
-holds and takes records again. A tick frame is
-the clock (the controller locks its own to them, mk2spec.tick_clock) and asks for the state,
-sampled at the tick; G (gripper) and X (leave) are the plain stream's, and a line refused for its
-checksum is answered N with the last tick heard (the host then sends its window again).
+controller holds the future it brakes along. Records that come while it brakes are dropped; the
+W frames carry ST_HALT (mk2spec.protocol) from the H frame until the arm is at rest on the path,
+where the controller holds and takes records again. A tick frame is the clock (the controller
+locks its own to them, mk2spec.tick_clock) and asks for the state, sampled at the tick; G
+(gripper) and X (leave) are the plain stream's, and a line refused for its checksum is answered N
+with the last tick heard (the host then sends its window again).
 Everything here is pure: bytes in, values out; the parser never raises.
 """
 

@@ -199,6 +199,7 @@ class RowBuffer:
         self._late_start = False
         self._halt_at_s = None
         self.halting = False
+        self.halt_ended = False
 
     # --- the host's halt ------------------------------------------------------------------------
     def halt(self, at_s: float) -> bool:

@@ -232,15 +232,12 @@ class SimulatedCanopenArm:
         if halt and not self._halt_asked and counter is not None:
             self.model.halt_on_path(ip.halt_time(counter, t))  # from this SYNC's row: the stop on the path
         self._halt_asked = halt
-        m = self.model
-        if m.buffer.take_halt_end():  # at rest on the path: the records beyond were never run
-            ip.rest_at(t, np.rint(m.buffer.rows[0, : m.profile.dof] / m.rad_per_count))
-        if active and (halt or m.halting):
-            ip.drop_staged()
-        elif active:
+        takes_records = ip.through_halt(self.model, t, held=halt)
+        if active:
             if self.motion_started_s is None and self.moving():
                 self.motion_started_s = self.clock()
-            ip.commit(t, self.model.write_rows)
+            if takes_records:
+                ip.commit(t, self.model.write_rows)
         elif self._ip_was_active or not self.model.buffered:
             # Not following the buffer (yet, or any more): hold where the arm is.
             for ax in self.axes:

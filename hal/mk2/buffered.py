@@ -75,6 +75,7 @@ class Mk2BufferedStream(Mk2SerialHardware):
         self._planned: dict[int, tuple[int, np.ndarray]] = {}
         self._halt_tick: int | None = None  # the tick the halt's H frame was sent at, until it is over
         self._halt_seen = False  # a state frame showed the controller braking on it
+        self._halt_resend = False  # the H frame did not arrive: sent again with the next tick
         self._halt_over = False  # a state frame at or after its tick showed it at rest again
 
     def _check_rate(self) -> None:
@@ -88,7 +89,7 @@ class Mk2BufferedStream(Mk2SerialHardware):
         self._feed_rows.forget()  # the controller's ring starts empty
         self._records.clear()
         self._slip_ticks = 0
-        self._halt_tick, self._halt_seen, self._halt_over = None, False, False
+        self._halt_tick, self._halt_seen, self._halt_over, self._halt_resend = None, False, False, False
 
     def _on_line(self, line: bytes) -> None:
         state = bs.parse_buffered_state(line) if self._streaming else None
@@ -100,14 +101,14 @@ class Mk2BufferedStream(Mk2SerialHardware):
             return
         if isinstance(state, bs.BufferedState):
             self._fill_records = state.fill_records
-            if self._halt_tick is not None and self._halt_tick >= 0 and (state.tick - self._halt_tick) & 0xFF < 0x80:
+            if self._halt_tick is not None and (state.tick - self._halt_tick) & 0xFF < 0x80:
                 # At or after the halt's tick (its H frame went before that tick's T frame).
                 halting, moving = bool(state.status & wire.ST_HALT), bool(state.status & wire.ST_MOVING)
                 self._halt_seen |= halting
                 if not halting and (self._halt_seen or not moving):
                     self._halt_over = True  # at rest on the path (or there was nothing to brake)
                 elif not halting:
-                    self._halt_tick = -1  # moving, and the H frame never arrived: sent again
+                    self._halt_resend = True  # moving, and the H frame never arrived
             state = wire.StateFrame(state.tick, state.counts, state.status, state.fault, state.gripper)
         self._dispatch(state if state is not None else self._parse(line))
 
@@ -123,7 +124,7 @@ class Mk2BufferedStream(Mk2SerialHardware):
             self._feed_rows.forget()
             self._records.clear()
             if self._halt_tick is not None and not self._halt_seen:
-                self._halt_tick = -1  # or the halt: sent again with the next tick
+                self._halt_resend = True  # or the halt
         super()._dispatch(msg)
         if isinstance(msg, wire.StateFrame) and (stamp := self._tick_stamps.get(msg.seq)) is not None:
             self._state_t = stamp * 1e-9  # sampled at its tick (the controller's clock is locked to them)
@@ -153,7 +154,7 @@ class Mk2BufferedStream(Mk2SerialHardware):
         if self._halt_tick is not None and self._halt_over and not cmd.halt and not cmd.is_hold:
             # The controller at rest where it stopped, holding that one row, and a motion to come
             # (planned from the arm as it stands): its window goes whole.
-            self._halt_tick, self._halt_seen, self._halt_over = None, False, False
+            self._halt_tick, self._halt_seen, self._halt_over, self._halt_resend = None, False, False, False
             self._feed_rows.forget()
             self._records.clear()
         if cmd.halt or self._halt_tick is not None:
@@ -181,8 +182,8 @@ class Mk2BufferedStream(Mk2SerialHardware):
         """A tick of the controller's stop: its H frame first (once), then the tick frame alone."""
         seq = tick & 0xFF
         halt = b""
-        if self._halt_tick is None or self._halt_tick < 0:
-            self._halt_tick = tick
+        if self._halt_tick is None or self._halt_resend:
+            self._halt_tick, self._halt_resend = tick, False
             halt = bs.HaltFrame(tick).encode()
             self.counts["halts"] += 1
             self._report("halt", level="info", tick=tick)
