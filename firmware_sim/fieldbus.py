@@ -27,7 +27,7 @@ import time
 import numpy as np
 
 from firmware_sim.realtime import drop_realtime, take_realtime
-from mk2spec.fieldbus import SETPOINT_HEAD, SETPOINT_ROW_BYTES, pack_state
+from mk2spec.fieldbus import HALT_STEP_NS, SETPOINT_HEAD, SETPOINT_ROW_BYTES, pack_state
 from mk2spec.model import Mk2Model, SimParams
 from mk2spec.robot import default_profile, load_profile
 
@@ -115,7 +115,10 @@ def serve(model: Mk2Model, setpoint_fd: int, state_fd: int, control: socket.sock
             # process may have been starved: catch the physics up to each record's tick first,
             # so neither the motion nor the watchdog sees a gap the host did not leave.
             model.advance_to((deadline_ns - t0) * 1e-9)
-            if row_step_ns:
+            if row_step_ns == HALT_STEP_NS:
+                model.write_rows((first_ns - t0) * 1e-9, model.dt, rows[:0])  # the host is alive
+                model.halt_on_path((first_ns - t0) * 1e-9)
+            elif row_step_ns:
                 model.write_rows((first_ns - t0) * 1e-9, row_step_ns * 1e-9, rows)
             elif n:
                 model.set_setpoint(rows[0, :d], rows[0, d : 2 * d], rows[0, 2 * d :], stamp_s=(first_ns - t0) * 1e-9)

@@ -124,7 +124,10 @@ class LimitGuard:
         last, last_q = self._last, self._last_q
         ok = type(q) is list and len(q) == n and type(v) is list and len(v) == n
         if ok:
-            dt = (cmd.stamp_ns - last.stamp_ns) * 1e-9 if last is not None and cmd.stamp_ns > last.stamp_ns else 0.0
+            # From a halt no jump is implied: the drive braked along its own rows and holds where it
+            # came to rest (the host's position then was its own estimate, never sent as a setpoint)
+            taken = last is not None and not last.halt
+            dt = (cmd.stamp_ns - last.stamp_ns) * 1e-9 if taken and cmd.stamp_ns > last.stamp_ns else 0.0
             for i in range(n):
                 # a NaN fails every comparison, so it fails here too
                 if not (lo[i] <= q[i] <= hi[i] and -vmax[i] <= v[i] <= vmax[i]) or (

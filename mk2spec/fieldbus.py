@@ -6,7 +6,10 @@ rows, their number n), then n rows of 3 DOF little-endian doubles [q, q', q'']. 
 rows go into the controller's interpolation buffer (mk2spec.row_buffer), replacing what it held
 from the first stamp on (hal.row_feed sends only what is new; n = 0: nothing new, the host is
 alive). Without one (step 0, n = 1), the row is a setpoint alone, valid at the deadline, which the
-controller extrapolates until the next (its watchdog counting)."""
+controller extrapolates until the next (its watchdog counting). With step HALT_STEP_NS (n = 0),
+the host's halt (an operator's stop, a pause): the controller brakes along the rows it holds from
+the row stamped first_stamp on, to rest, and holds there (RowBuffer.halt); the host sends it once
+and then records with no rows (alive) until its next motion."""
 
 from __future__ import annotations
 
@@ -16,6 +19,7 @@ DOF = 5
 SETPOINT_HEAD = struct.Struct("<qqqH")  # deadline_ns, first_stamp_ns, step_ns, rows (the rows: numpy)
 SETPOINT_ROW_BYTES = 3 * DOF * 8
 RECORD_ROWS_MAX = 64  # rows in one record; more go in the records after it
+HALT_STEP_NS = -1  # a record's step that asks for the halt (no rows)
 # sent_ns, t_s, q, v, the reference the controller followed at t_s, counts, flags, fault bits,
 # the gripper's state (mk2spec.gripper code)
 STATE = struct.Struct(f"<qd{3 * DOF}d{DOF}qBBB")

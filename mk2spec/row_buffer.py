@@ -76,6 +76,34 @@ def brake_rate(p: np.ndarray, r: np.ndarray, x: float) -> float:
     return max(float(np.min(p + r * x)), 0.0)
 
 
+def brake_step(
+    p: np.ndarray, r: np.ndarray, sigma_s: float, rate: float, dt_s: float, end_s: float
+) -> tuple[float, float, float]:
+    """One step of the brake along the rows: from buffer time sigma at sigma' = rate, dt later at
+    the greatest deceleration row k's terms (p, r) admit; (sigma, sigma', sigma'') after it."""
+    accel = -min(brake_rate(p, r, rate * rate), 1e6)
+    after = max(rate + accel * dt_s, 0.0)
+    if after == 0.0 and dt_s > 0:
+        accel = -rate / dt_s
+    return min(sigma_s + 0.5 * (rate + after) * dt_s, end_s), after, accel
+
+
+def brake_time_s(rows: np.ndarray, step_s: float, amax_rad_s2: np.ndarray, k: int, dt_s: float = 0.001) -> float:
+    """How long the brake along `rows` (the drive's halt, RowBuffer.halt) takes from row k at the
+    planned speed to rest, stepped as a drive steps it every `dt_s`: the host's figure of a pause's
+    braking time (daemon/runtime/pause.py). The brake's path is the rows' own, so it is at rest by
+    the last row at the latest."""
+    p, r = rate_terms(rows, amax_rad_s2)
+    sigma, rate, end_s, t = k * step_s, 1.0, (rows.shape[0] - 1) * step_s, 0.0
+    while rate > 0.0:
+        i = min(int(math.floor(sigma / step_s + 1e-9)), rows.shape[0] - 1)
+        sigma, rate, _ = brake_step(p[i], r[i], sigma, rate, dt_s, end_s)
+        t += dt_s
+        if sigma >= end_s:
+            break
+    return t
+
+
 def stop_room(rows: np.ndarray, step_s: float, amax_rad_s2: np.ndarray) -> np.ndarray:
     """x_max per row: the greatest sigma'^2 from which a brake along the rows stops by the last
     one (inf everywhere when the last row is at rest; capped once it reaches 1, since only
@@ -343,11 +371,7 @@ class RowBuffer:
         # at rest by the last row at the latest, sooner where the rows leave more room.
         k = self._index(self._sigma_s)
         p, r = self._terms
-        accel = -min(brake_rate(p[k], r[k], self._sigma_rate**2), 1e6)
-        rate = max(self._sigma_rate + accel * dt_s, 0.0)
-        if rate == 0.0 and dt_s > 0:
-            accel = -self._sigma_rate / dt_s
-        sigma = min(self._sigma_s + 0.5 * (self._sigma_rate + rate) * dt_s, self.end_s)
+        sigma, rate, accel = brake_step(p[k], r[k], self._sigma_s, self._sigma_rate, dt_s, self.end_s)
         self._sigma_s, self._sigma_rate = sigma, rate
         ref = self._at(sigma, rate, accel)
         self._braked = (now_s, ref)

@@ -153,7 +153,7 @@ def cmd_simple(args) -> int:
             result = wait_for_motion(c, plan["plan_id"], out=sys.stderr if args.json else sys.stdout)
             print(json.dumps(result) if args.json else format_result(result))
             return 0 if result["outcome"] == "done" else EXIT_MOTION_FAILED
-        result = c.call(args.command)
+        result = c.call("speed", override=args.override) if args.command == "speed" else c.call(args.command)
         print(json.dumps(result) if args.json else f"{args.command}: {result}")
         return 0
 

@@ -105,12 +105,19 @@ def _parser() -> argparse.ArgumentParser:
     for name, text in (
         ("status", "the daemon's state, position and last result"),
         ("stop", "stop the arm along its path"),
+        ("pause", "stop the motion on its path, to be resumed"),
+        ("resume", "go on with the paused motion from where the arm stands"),
         ("reset", "clear a fault (only at rest)"),
         ("home", "move to the home pose"),
     ):
         p = sub.add_parser(name, help=text)
         p.add_argument("--json", action="store_true")
         _socket_option(p)
+
+    speed = sub.add_parser("speed", help="the speed override for every plan to come (0.05-1.0)")
+    speed.add_argument("override", type=float, metavar="F")
+    speed.add_argument("--json", action="store_true")
+    _socket_option(speed)
 
     pick = sub.add_parser("pick", help="pick fruits with the running pickd: approach, grasp, detach, drop")
     which = pick.add_mutually_exclusive_group(required=True)
@@ -220,7 +227,7 @@ def main(argv: list[str] | None = None) -> int:
             return local.cmd_plan(args)
         if args.command == "execute":
             return cli_daemon.cmd_execute(args)
-        if args.command in ("status", "stop", "reset", "home"):
+        if args.command in ("status", "stop", "reset", "home", "pause", "resume", "speed"):
             return cli_daemon.cmd_simple(args)
         if args.command == "pick":
             return cli_daemon.cmd_pick(args)

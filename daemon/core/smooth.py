@@ -77,6 +77,30 @@ class BlendedPath:
             q[m], dq[m] = self.pieces[k].at(s[m])
         return q, dq
 
+    def tail(self, s: float) -> BlendedPath:
+        """The path from parameter s on, re-based to start at 0 (what is left of a motion that
+        stopped or is re-timed there): the piece under s cut there, the corners whose blends have
+        not begun kept as its via points (a blend already entered is a piece, not a corner)."""
+        s = float(np.clip(s, 0.0, self.length))
+        wp, r = self.waypoints_rad, self.radii
+        at = np.concatenate(([0.0], np.cumsum(np.linalg.norm(np.diff(wp, axis=0), axis=1))))
+        pieces = []
+        for p in self.pieces:
+            if p.s1 <= s + 1e-12:
+                continue
+            if p.s0 < s:
+                q, dq = p.at(np.array([s]))
+                pieces.append(Piece(0.0, p.s1 - s, q[0], dq[0], p.ddq, p.blend))
+            else:
+                pieces.append(Piece(p.s0 - s, p.s1 - s, p.q0, p.dq0, p.ddq, p.blend))
+        if not pieces:
+            raise ValueError(f"the path ends at s = {self.length:.6g}: nothing is left after s = {s:.6g}")
+        keep = [k for k in range(1, len(wp) - 1) if at[k] - r[k] > s + 1e-9] + [len(wp) - 1]
+        here = pieces[0].q0
+        radii = np.concatenate(([0.0], r[keep]))
+        radii[-1] = 0.0
+        return BlendedPath(np.vstack([here, wp[keep]]), radii, tuple(pieces))
+
     def second_derivative(self, s) -> np.ndarray:
         _, idx = self._index(s)
         return np.stack([self.pieces[k].ddq for k in idx])
@@ -226,14 +250,25 @@ class SmoothTrajectory:
         return q, qd, qdd
 
 
-def time_smooth(path: BlendedPath, velocity_max, acceleration_max, settle_s: float, step: float = 0.01, arrival=None):
+def time_smooth(
+    path: BlendedPath,
+    velocity_max,
+    acceleration_max,
+    settle_s: float,
+    step: float = 0.01,
+    arrival=None,
+    x0: float = 0.0,
+    brake_amax=None,
+):
     """The time-optimal parameterisation of a blended path (daemon.core.topp) as a trajectory;
-    with `arrival` (the robot profile's) its end at the drive's arrival bounds."""
+    with `arrival` (the robot profile's) its end at the drive's arrival bounds. From rest, or
+    from s'^2 = `x0` (a motion under way, re-timed: daemon.core.retime), braking at `brake_amax`
+    (the joints' own bounds, also the stop's on this path) where it is faster than these allow."""
     from daemon.core.timing import joint_minimum_times
     from daemon.core.topp import parameterize
 
     grid = path.grid(step)
-    timing = parameterize(grid, velocity_max, acceleration_max, arrival)
+    timing = parameterize(grid, velocity_max, acceleration_max, arrival, x0, brake_amax)
     # Peaks per joint: on each interval velocity and acceleration are extreme at its ends (topp).
     sq, u = np.sqrt(timing.x), timing.u[:, None]
     v = np.maximum(np.abs(grid.dq_start) * sq[:-1, None], np.abs(grid.dq_end) * sq[1:, None]).max(axis=0)
@@ -242,5 +277,6 @@ def time_smooth(path: BlendedPath, velocity_max, acceleration_max, settle_s: flo
     a = np.maximum(np.abs(a_start), np.abs(a_end)).max(axis=0)
     wp = path.waypoints_rad
     bound = float(joint_minimum_times(wp[-1] - wp[0], velocity_max, acceleration_max).final_s.max())
-    seg = CurveSegment(path, timing, bound, v, a, np.asarray(acceleration_max, dtype=float))
+    bounds = np.asarray(acceleration_max if brake_amax is None else brake_amax, dtype=float)
+    seg = CurveSegment(path, timing, bound, v, a, bounds)
     return SmoothTrajectory(wp, (seg,), float(settle_s), np.zeros(1))

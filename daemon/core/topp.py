@@ -63,12 +63,13 @@ class PathTiming:
         return np.minimum(s, self.s[-1]), sd, np.where(t >= self.duration_s, 0.0, u)
 
 
-def _solve_py(cap, ds, dq0, dq1, ddq, amax):
-    """x = s'^2 at the grid points (compiled): per interval the bounds that do not depend on the
-    next set (the velocity cap, the pure-x rows, every lower row below every upper row, some
-    admissible u keeping x >= 0); TOPP-RA's backward pass, x_max_i = min(static_i, min over the
-    lower rows of x with x + 2 ds u_lower(x) <= x_max_{i+1}); then the forward pass from rest, the
-    greatest admissible u that stays controllable.
+def _solve_py(cap, ds, dq0, dq1, ddq, amax, x0):
+    """x = s'^2 at the grid points, and the controllable set's tops (compiled): per interval the
+    bounds that do not depend on the next set (the velocity cap, the pure-x rows, every lower row
+    below every upper row, some admissible u keeping x >= 0); TOPP-RA's backward pass, x_max_i =
+    min(static_i, min over the lower rows of x with x + 2 ds u_lower(x) <= x_max_{i+1}); then the
+    forward pass from x0 (0: rest; a caller starting above x_max_0 brakes onto the set first,
+    `parameterize`), the greatest admissible u that stays controllable.
 
     Interval i's 4 dof acceleration rows a u + b x <= c, at its start and at its end:
 
@@ -122,6 +123,7 @@ def _solve_py(cap, ds, dq0, dq1, ddq, amax):
                     h = min(h, (hi[i + 1] - d2 * li[i, r]) / q)
         hi[i] = h if h > 0.0 else 0.0
     x = np.zeros(n + 1)
+    x[0] = min(x0, hi[0])
     for i in range(n):
         xi = x[i]
         d2 = 2.0 * ds[i]
@@ -137,7 +139,7 @@ def _solve_py(cap, ds, dq0, dq1, ddq, amax):
         if u_best < floor:  # round-off only: the backward pass made the set controllable
             u_best = floor
         x[i + 1] = min(max(xi + d2 * u_best, 0.0), hi[i + 1])
-    return x
+    return x, hi
 
 
 _COMPILED = []
@@ -158,22 +160,32 @@ def parameterize(
     velocity_max: np.ndarray,
     acceleration_max: np.ndarray,
     arrival: tuple[np.ndarray, float] | None = None,
+    x0: float = 0.0,
+    brake_amax: np.ndarray | None = None,
 ) -> PathTiming:
-    """The time-optimal x(s) from rest to rest on the grid (TOPP-RA: backward then forward).
+    """The time-optimal x(s) to rest at the grid's end (TOPP-RA: backward then forward), from rest
+    or, with `x0` > 0, from s' = sqrt(x0) at its start (a motion in progress, re-timed along its
+    path: daemon.core.retime). Where x0 lies above the controllable set of these bounds (a speed
+    override slowed them), the arm first brakes along the path at `brake_amax` (the joints' own
+    bounds) until it is on the set, then goes on at these.
 
     With `arrival` (per-joint bounds, seconds: the robot profile's drive arrival, as
     daemon.core.timing) the intervals of the last z seconds of the optimum are solved again with
     the arrival bounds; the end is then slower, so they cover at least those z seconds."""
-    timing = _parameterize(grid, velocity_max, np.asarray(acceleration_max, dtype=float))
+    amax = np.asarray(acceleration_max, dtype=float)
+    brake = amax if brake_amax is None else np.asarray(brake_amax, dtype=float)
+    timing = _parameterize(grid, velocity_max, amax, x0, brake)
     if arrival is None or arrival[1] <= 0 or np.all(np.asarray(arrival[0]) >= acceleration_max):
         return timing
-    amax = np.repeat(np.asarray(acceleration_max, dtype=float)[None, :], len(grid.s) - 1, axis=0)
+    per_interval = np.repeat(amax[None, :], len(grid.s) - 1, axis=0)
     first = max(int(np.searchsorted(timing.t, timing.duration_s - arrival[1], side="right")) - 1, 0)
-    amax[first:] = np.minimum(amax[first:], np.asarray(arrival[0], dtype=float))
-    return _parameterize(grid, velocity_max, amax)
+    per_interval[first:] = np.minimum(per_interval[first:], np.asarray(arrival[0], dtype=float))
+    return _parameterize(grid, velocity_max, per_interval, x0, brake)
 
 
-def _parameterize(grid: PathGrid, velocity_max: np.ndarray, acceleration_max: np.ndarray) -> PathTiming:
+def _parameterize(
+    grid: PathGrid, velocity_max: np.ndarray, acceleration_max: np.ndarray, x0: float, brake_amax: np.ndarray
+) -> PathTiming:
     s, dq0, dq1 = grid.s, grid.dq_start, grid.dq_end
     n = len(s) - 1
     vmax = np.asarray(velocity_max, dtype=float)
@@ -188,14 +200,47 @@ def _parameterize(grid: PathGrid, velocity_max: np.ndarray, acceleration_max: np
     moving = speed > 1e-12
     ratio = np.divide(vmax, speed, out=np.full_like(speed, np.inf), where=moving)
     cap = np.min(ratio * ratio, axis=1)
-    cap[0] = cap[-1] = 0.0  # at rest at both ends
-    cap[np.asarray(grid.rest, dtype=bool)] = 0.0
-
-    # One argument type for the compiled pass (float64, C order, writable: a read-only array is a
-    # type of its own, compiled again, inside a plan's budget): daemon.core.kernel._arg.
-    xa = _solve()(*(np.require(a, dtype=float, requirements=("C", "W")) for a in (cap, ds, dq0, dq1, grid.ddq, amax)))
+    rest = np.asarray(grid.rest, dtype=bool).copy()
+    rest[0] = x0 <= 0.0  # at rest at the start unless the motion is under way
+    rest[-1] = True  # and at the end
+    cap[rest] = 0.0
+    args = [cap, ds, dq0, dq1, grid.ddq, amax]
+    xa, top = _solve_kernel(args, x0)
+    if x0 > top[0] * (1.0 + 1e-9) + 1e-15:
+        braked, i = _brake_onto(grid, top, brake_amax, x0)
+        xa = np.concatenate((braked[:-1], _solve_kernel([a[i:] for a in args], float(braked[-1]))[0]))
     u = (xa[1:] - xa[:-1]) / (2.0 * ds)
     sq = np.sqrt(xa)
     denom = sq[:-1] + sq[1:]
     dt = np.divide(2.0 * ds, denom, out=np.zeros_like(ds), where=denom > 0)
     return PathTiming(s.copy(), xa, u, np.concatenate([[0.0], np.cumsum(dt)]))
+
+
+def _solve_kernel(args: list[np.ndarray], x0: float) -> tuple[np.ndarray, np.ndarray]:
+    """The compiled passes on (cap, ds, dq0, dq1, ddq, amax): x from x0, and the set's tops. One
+    argument type (float64, C order, writable: a read-only array is a type of its own, compiled
+    again, inside a plan's budget): daemon.core.kernel._arg."""
+    return _solve()(*(np.require(a, dtype=float, requirements=("C", "W")) for a in args), float(x0))
+
+
+def _brake_onto(grid: PathGrid, top: np.ndarray, amax: np.ndarray, x0: float) -> tuple[np.ndarray, int]:
+    """From x0 above the controllable set's tops `top`, braking along the path at the bounds
+    `amax`, interval by interval, no harder than lands on the set: x at the grid points braked
+    through, and the index of the first point on the set. Every joint's acceleration on an
+    interval is linear in (u, x) at its two ends (the module docstring): each row bounds u."""
+    x, xs = x0, [x0]
+    a = np.concatenate((amax, amax))
+    for i in range(len(grid.s) - 1):
+        if x <= top[i] * (1.0 + 1e-9) + 1e-15:
+            return np.array(xs), i
+        d2 = 2.0 * (grid.s[i + 1] - grid.s[i])
+        c = np.concatenate((grid.dq_start[i], grid.dq_end[i] + d2 * grid.ddq[i]))
+        b = np.concatenate((grid.ddq[i], grid.ddq[i])) * x
+        rows = np.abs(c) > 1e-12
+        ends = np.stack(((-a[rows] - b[rows]) / c[rows], (a[rows] - b[rows]) / c[rows]))
+        u_lo = max(float(ends.min(axis=0).max(initial=-np.inf)), -x / d2)
+        u_hi = float(ends.max(axis=0).min(initial=np.inf))
+        u = max(min((top[i + 1] - x) / d2, u_hi), u_lo)
+        x = max(x + d2 * u, 0.0)
+        xs.append(x)
+    raise ValueError(f"time-optimal re-timing: from s'^2 = {x0:.6g} the path's end cannot be reached at rest")

@@ -176,7 +176,9 @@ class RtController:
             run.stop_requested = True
             run.executor.stop(now_ns * 1e-9)
             self._stop_program()
-            self.event("stopping", run_id=run.run_id, at_ns=now_ns)
+            ex = run.executor
+            # where on its path the stop began (its table's row): the supervisor's pause resumes there
+            self.event("stopping", run_id=run.run_id, at_ns=now_ns, segment=ex.segment, row=ex.stop_row)
         elif run is None and self.steps:
             self._stop_program()  # a gripper action runs: the steps after it must not
         self.steps.drop("stopped")
@@ -342,6 +344,8 @@ class RtController:
                 lifecycle=seen[0],
                 error=seen[1],
                 streams=hal.setpoint_sink is not None,
+                # the drive holds the future: a stop is its brake along the rows (RowBuffer.halt)
+                holds_future=hal.setpoint_sink is not None and hal.setpoint_sink.takes_ahead,
                 queues=hal.trajectory_queue is not None,
                 link=hal.stats(),
             )

@@ -54,6 +54,8 @@ class SettleTimeout(Exception):
 class _Execution:
     """What both executors share: the trajectory, where in it the motion is, and its goal."""
 
+    stop_row: int | None = None  # the row of the line a stop began from (None: at rest, or not known)
+
     def __init__(self, trajectory: Trajectory, settle_timeout_s: float = 2.0):
         if not trajectory.segments:
             raise ValueError("executor: the trajectory has no segment to execute")
@@ -234,6 +236,7 @@ class Executor(_Execution):
             if k < 0 and self.table.ahead_rows:  # the start's lead: the drive holds the line ahead
                 self._halt_at_rest = seg.start_rad
             k = max(k, 0)
+            self.stop_row = k
             s, sd = float(seg.s[k]), float(seg.sd_1_s[k])
             self._stop = (now_s, s, sd, seg.path_acceleration_1_s2)
             if seg.curve is not None:  # a smooth motion: its own path, from this tick's s and s'

@@ -78,8 +78,12 @@ class StreamingRuns:
             return
         try:
             ahead = sp.ahead[: self._ahead_max] if self._takes_ahead and sp.ahead is not None else None
-            # A stop on a drive that holds the future: the drive brakes along it (JointCommand.halt)
-            halt = self._takes_ahead and sp.phase == Phase.STOPPING
+            # A stop on a drive that holds the future: the drive brakes along it (JointCommand.halt),
+            # and holds where it came to rest until the run is over (the host's own stop is its
+            # estimate: on a curve a few degrees from the drive's brake at the bound)
+            halt = self._takes_ahead and (
+                sp.phase == Phase.STOPPING or (run is not None and run.executor.stopped and sp.phase == Phase.DONE)
+            )
             ctrl.hal.write(
                 JointCommand(
                     sp.position_rad, sp.velocity_rad_s, sp.acceleration_rad_s2, now_ns, ahead, self._period_ns, halt

@@ -37,9 +37,10 @@ from typing import Any
 
 from daemon.core.cycle import FruitCycle
 from daemon.rt.outcomes import Refusal
+from daemon.runtime import pause
 from daemon.runtime.cycle_chain import Chained
 from daemon.runtime.cycle_gripper import open_first
-from daemon.runtime.cycle_report import CycleCancelled, CycleRunSettings, EarlyTransfer, FruitReport
+from daemon.runtime.cycle_report import CycleCancelled, CycleRunSettings, EarlyTransfer, FruitReport, progress
 from daemon.runtime.cycle_steps import StepByStep
 from daemon.runtime.record import RunRecorder
 from daemon.runtime.state import RequestError
@@ -109,33 +110,8 @@ class CycleRunner:
         return self._done.is_set()
 
     def progress(self) -> dict[str, Any]:
-        picked = [r for r in self.reports.values() if r.outcome == "picked"]
-        elapsed = (self.ended_s or time.monotonic()) - self.started_s
-        out: dict[str, Any] = {
-            "cycle_id": self.cycle_id,
-            "state": self.state,
-            "reason": self.reason,
-            "order": list(self.order),
-            "current": None if self.current is None else {"fruit": self.current[0], "step": self.current[1]},
-            "picked": len(picked),
-            "skipped": [
-                {"fruit": r.fruit, "reason": r.reason} for r in self.reports.values() if r.outcome == "skipped"
-            ],
-            "fruits": [self.reports[n].to_dict() for n in (self.order or self.names) if n in self.reports],
-            "elapsed_s": elapsed,
-            "estimate_s": self.estimate_s,
-        }
-        if picked:
-            measured = sum(r.measured_s for r in picked)
-            out["seconds_per_fruit"] = measured / len(picked)
-            out["fruits_per_hour"] = 3600.0 * len(picked) / measured if measured > 0 else None
-            out["computed_s"] = sum(r.computed_s for r in picked)
-            out["measured_s"] = measured
-            # what the cart really spends: planning, uploads and link latency the arm waited for included
-            out["wall_seconds_per_fruit"] = elapsed / len(picked)
-            out["exposed_planning_s"] = sum(r.exposed_planning_s for r in self.reports.values())
-            out["exposed_upload_s"] = sum(r.exposed_upload_s for r in self.reports.values())
-        return out
+        """The cycle so far, as `status` shows it (cycle_report.progress)."""
+        return progress(self)
 
     # --- the cycle -----------------------------------------------------------------------------
     def record(self, event: str, **fields: Any) -> None:
@@ -192,7 +168,7 @@ class CycleRunner:
         stored = sup.store_plan(begun.transfer, sup.scene_key, f"{name} transfer")
         try:
             asked_s = time.monotonic()
-            sup.execute(stored.plan_id, queued=self.settings.chain and sup.queues_steps)  # as the picking will
+            self.unpaused(lambda: sup.execute(stored.plan_id, queued=self.settings.chain and sup.queues_steps))
             early = EarlyTransfer(begun.transfer, stored, asked_s)
         except RequestError as exc:
             if exc.code != "nothing_to_do":  # a zero-length transfer (the arm is there already)
@@ -231,7 +207,9 @@ class CycleRunner:
             for r in self.reports.values():
                 if r.outcome in ("pending", "picking") and self.state != "done":
                     r.outcome, r.reason = ("fault" if r.outcome == "picking" else "pending"), self.reason
-            self.record("cycle_end", state=self.state, reason=self.reason, progress=self.progress())
+            self.record(
+                "cycle_end", state=self.state, reason=self.reason, progress={**self.progress(), "state": self.state}
+            )
             if self.recorder is not None:
                 self.recording = False
                 self.recorder.close()
@@ -325,6 +303,12 @@ class CycleRunner:
             except RequestError as exc:
                 if exc.code != "timeout" or time.monotonic() > deadline:
                     raise
+            if self.sup.paused is not None or self.sup.pausing is not None:  # a pause stops the clock
+                deadline = time.monotonic() + self.settings.motion_timeout_s
+
+    def unpaused(self, call):
+        """call() once no pause holds the cycle between its steps (daemon/runtime/pause.py)."""
+        return pause.when_unpaused(self.sup, lambda: bool(self._cancel), self.check, call)
 
     def note_motion(self, step, stored, report: FruitReport, result) -> None:
         """A motion's result into the fruit's report (None: a zero-length step, nothing ran); the
@@ -366,7 +350,7 @@ class CycleRunner:
         deadline = time.monotonic() + self.settings.rest_wait_s
         while True:
             try:
-                result = self.sup.grip(action, self.settings.gripper_timeout_s)
+                result = self.unpaused(lambda: self.sup.grip(action, self.settings.gripper_timeout_s))
                 break
             except RequestError as exc:
                 # A run ends at rest, but the velocity estimate dithers by a count: the tick may

@@ -3,6 +3,7 @@ and the cancellation that ends it."""
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -65,3 +66,33 @@ class EarlyTransfer:
             return 0.0
         ended_s = self.asked_s + (result.start_latency_s or 0.0) + self.plan.trajectory.motion_time_s
         return max(0.0, self.rest_ready_s - ended_s)
+
+
+def progress(runner) -> dict[str, Any]:
+    """A cycle's progress (CycleRunner): its state, order, fruits and figures so far."""
+    picked = [r for r in runner.reports.values() if r.outcome == "picked"]
+    elapsed = (runner.ended_s or time.monotonic()) - runner.started_s
+    out: dict[str, Any] = {
+        "cycle_id": runner.cycle_id,
+        # its end once it is over (its record closed): a "done" seen before was refused the next pick
+        "state": runner.state if runner.finished or runner.state in ("planning", "running") else "running",
+        "reason": runner.reason,
+        "order": list(runner.order),
+        "current": None if runner.current is None else {"fruit": runner.current[0], "step": runner.current[1]},
+        "picked": len(picked),
+        "skipped": [{"fruit": r.fruit, "reason": r.reason} for r in runner.reports.values() if r.outcome == "skipped"],
+        "fruits": [runner.reports[n].to_dict() for n in (runner.order or runner.names) if n in runner.reports],
+        "elapsed_s": elapsed,
+        "estimate_s": runner.estimate_s,
+    }
+    if picked:
+        measured = sum(r.measured_s for r in picked)
+        out["seconds_per_fruit"] = measured / len(picked)
+        out["fruits_per_hour"] = 3600.0 * len(picked) / measured if measured > 0 else None
+        out["computed_s"] = sum(r.computed_s for r in picked)
+        out["measured_s"] = measured
+        # what the cart really spends: planning, uploads and link latency the arm waited for included
+        out["wall_seconds_per_fruit"] = elapsed / len(picked)
+        out["exposed_planning_s"] = sum(r.exposed_planning_s for r in runner.reports.values())
+        out["exposed_upload_s"] = sum(r.exposed_upload_s for r in runner.reports.values())
+    return out

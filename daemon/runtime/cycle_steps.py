@@ -110,7 +110,7 @@ class StepByStep:
         result = None
         try:
             if not r.is_early(stored):
-                sup.execute(stored.plan_id)
+                r.unpaused(lambda: sup.execute(stored.plan_id))
             for nxt in ahead:
                 sup.stage(nxt)
             result = sup.wait_result(stored.plan_id, r.settings.motion_timeout_s)

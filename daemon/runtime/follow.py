@@ -13,6 +13,7 @@ from dataclasses import replace
 from daemon.rt import messages as m
 from daemon.rt.executor import Phase, Setpoint
 from daemon.rt.stats import LoopFigures
+from daemon.runtime import pause
 from daemon.runtime.runs import close_in_background, result_of
 from daemon.runtime.state import RequestError, State
 from hal import JointState
@@ -92,6 +93,7 @@ class RtFollower:
                 if self.run is not None:
                     self.run.stop_requested = True
                     self.record_event("stop", t_ns=ev.t_ns, plan_id=self.run.plan.plan_id, at_ns=f.get("at_ns"))
+                    pause.on_stopping(self, self.run, f, ev.t_ns)
                 if self.state == State.MOVING:
                     self._set_state(State.STOPPING)
                 return
@@ -113,6 +115,7 @@ class RtFollower:
                     "link": f.get("link"),
                     "streams": f.get("streams", True),
                     "queues": f.get("queues", False),
+                    "holds_future": f.get("holds_future", False),
                 }
                 return
             if ev.name == "controller_faults":
@@ -131,6 +134,7 @@ class RtFollower:
         if self.run is not None:
             self.run.fault = reason
         self.record_event("fault", level="error", t_ns=t_ns, reason=reason)
+        pause.end_paused(self, "fault", reason)
         self._set_state(State.FAULT, reason=reason)
 
     def fault(self, reason: str) -> None:
@@ -165,21 +169,29 @@ class RtFollower:
         if run is None or run.run_id != f["run_id"]:
             return
         result = result_of(run, f)
-        self.record_event("motion_end", record_of=run, **{k: v for k, v in result.to_dict().items() if k != "record"})
         if queued is not None:
             self.queued_runs.remove(run)
         else:
             self.run = None
+        paused = queued is None and pause.on_run_end(self, run, f)
+        if not paused:
+            self.record_event(
+                "motion_end", record_of=run, **{k: v for k, v in result.to_dict().items() if k != "record"}
+            )
         if self.state in (State.MOVING, State.STOPPING) and self.run is None and not self.queued_runs:
             self._set_state(State.IDLE)
-        # the result is published last: whoever sees it (a waiter, a reader without the lock) sees
-        # the state it left behind, never MOVING with no run
-        self.results.append(result)
-        self.last_result = result
-        self._run_ended.notify_all()
+        if not paused:
+            self.publish_result(result)
         if run.recorder is not None:
             t = close_in_background(run.recorder, self.on_record_closed)
             self._closing = [c for c in self._closing if c.is_alive()] + [t]
+
+    def publish_result(self, result) -> None:
+        """A motion's result, for its waiters. Published last: whoever sees it (a waiter, a reader
+        without the lock) sees the state it left behind, never MOVING with no run."""
+        self.results.append(result)
+        self.last_result = result
+        self._run_ended.notify_all()
 
     def loop_figures(self) -> LoopFigures:
         with self._lock:

@@ -110,10 +110,11 @@ def _deg(values) -> list[float]:
 
 
 def json_message(t_ns: int, body: dict) -> bytes:
-    """A JSON channel's message: `t_ns` first, angles (given in rad under *_deg keys) in deg."""
+    """A JSON channel's message: `t_ns` first, angles (given in rad under *_deg keys as arrays) in
+    deg; lists and plain numbers under those keys are in deg already."""
     out = {"t_ns": t_ns}
     for k, v in body.items():
-        if k.endswith(("_deg", "_deg_s", "_deg_s2")) and not isinstance(v, list):
+        if k.endswith(("_deg", "_deg_s", "_deg_s2")) and not isinstance(v, (list, int, float, type(None))):
             out[k] = _deg(v)
         elif k == "counts":
             out[k] = [int(c) for c in v]

@@ -42,6 +42,7 @@ class MotionRun:
     stop_requested: bool = False
     fault: str | None = None
     requested_ns: int = 0  # when execute asked for it (start_ns: when it started)
+    resumed: Any = None  # daemon.runtime.pause.Paused: this run is the rest of a paused motion
 
     def __post_init__(self) -> None:
         self.requested_ns = self.requested_ns or self.start_ns
@@ -64,6 +65,7 @@ class MotionResult:
     segments: int
     start_latency_s: float | None = None  # from the execute request to the motion's start (program mode: the upload)
     settled_s: float | None = None  # from the arrival to the end of the run (the arm at rest)
+    pauses: int = 0  # paused and resumed this often (the times are the last rest's)
 
     def to_dict(self) -> dict[str, Any]:
         return dict(self.__dict__)
@@ -121,6 +123,7 @@ def result_of(run: MotionRun, ended: dict[str, Any]) -> MotionResult:
         if ended.get("start_ns")
         else None,
         (ended["end_ns"] - ended["arrival_ns"]) * 1e-9 if ended.get("end_ns") and ended.get("arrival_ns") else None,
+        run.resumed.pauses if run.resumed is not None else 0,
     )
 
 

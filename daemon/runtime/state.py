@@ -17,6 +17,7 @@ class State(StrEnum):
     PLANNING = "PLANNING"
     MOVING = "MOVING"
     STOPPING = "STOPPING"
+    PAUSED = "PAUSED"  # at rest on a motion's path, its rest kept for `resume` (daemon/runtime/pause.py)
     FAULT = "FAULT"
 
 
@@ -63,4 +64,5 @@ HAL_NOT_REPORTED = {
     "link": None,
     "streams": True,
     "queues": False,
+    "holds_future": False,
 }

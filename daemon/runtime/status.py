@@ -34,7 +34,12 @@ def arm_status(sup: Supervisor) -> dict[str, Any]:
         },
         "at_rest": sup.at_rest,
         "plans": sup.plans.newest(10),
+        "speed_override": sup.speed_override,
     }
+    if sup.paused is not None:
+        out["paused"] = sup.paused.to_dict()
+    elif sup.pausing is not None:
+        out["pausing"] = {"braking_computed_s": sup.pausing.braking_s}
     if st is not None:
         out["position_deg"] = deg(st.position_rad)
         out["velocity_deg_s"] = deg(st.velocity_rad_s)

@@ -1,9 +1,10 @@
 """The supervisor: pickd's state machine, on the far side of the real-time hand-off.
 
-States: IDLE, PLANNING (a plan is being computed while idle), MOVING, STOPPING, FAULT.
+States: IDLE, PLANNING (a plan is being computed while idle), MOVING, STOPPING, PAUSED, FAULT.
 
     IDLE --plan--> PLANNING --done--> IDLE --execute--> MOVING --at goal, settled--> IDLE
     MOVING --stop--> STOPPING --at rest--> IDLE
+    MOVING --pause--> STOPPING --at rest--> PAUSED --resume--> MOVING (daemon/runtime/pause.py)
     any --fault--> FAULT (the arm decelerates along its line) --reset, at rest--> IDLE
 
 The tick itself (setpoint table -> HAL -> state -> checks, protective stops, the run's end) runs
@@ -22,11 +23,13 @@ import threading
 import time
 from collections import deque
 from concurrent.futures import Future
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
 
 from daemon.core.pick import JointTarget, PickPlan, Target
+from daemon.core.retime import Bounds, check_override, retime_plan
 from daemon.core.scene import Scene
 from daemon.rt import messages as m
 from daemon.rt.executor import Setpoint
@@ -34,12 +37,12 @@ from daemon.rt.link import RtGone
 from daemon.rt.outcomes import Refusal
 from daemon.rt.stats import TickStats
 from daemon.rt.table import build_table
-from daemon.runtime import scene_update
+from daemon.runtime import execute, pause, scene_update
 from daemon.runtime.cycle import CycleRunner, CycleRunSettings
 from daemon.runtime.follow import RtFollower
-from daemon.runtime.plans import PlanStore, check_start
+from daemon.runtime.plans import PlanStore
 from daemon.runtime.requests import GripEndings, TickRequests
-from daemon.runtime.runs import MotionResult, MotionRun, StoredPlan, open_record
+from daemon.runtime.runs import MotionResult, MotionRun, StoredPlan
 from daemon.runtime.state import HAL_NOT_REPORTED, MotionSettings, RequestError, State
 from daemon.runtime.status import arm_status, with_cycle_and_loop
 from hal import JointState
@@ -99,6 +102,10 @@ class Supervisor(RtFollower):
         # and .event(t_ns, event, level, fields), both cheap and never blocking.
         self.observer = None
         self._closing: list[threading.Thread] = []
+        self.pausing: pause.Pausing | None = None  # a pause asked for, the arm braking
+        self.paused: pause.Paused | None = None  # PAUSED: what resume runs
+        self.unpaused = threading.Condition(self._lock)  # notified when a pause ends (resume, stop)
+        self.speed_override = 1.0  # every plan is timed at it (daemon.core.retime)
         if start_in_fault:
             self.state, self.fault_reason = State.FAULT, start_in_fault
 
@@ -208,7 +215,10 @@ class Supervisor(RtFollower):
         return stored
 
     def store_plan(self, plan: PickPlan, scene_key: tuple[str, int], label: str = "") -> StoredPlan:
-        """Keep a plan (with its setpoint table) under a new id, for execute."""
+        """Keep a plan (with its setpoint table) under a new id, for execute; timed at the speed
+        override, where one is set (the same path, daemon.core.retime)."""
+        if self.speed_override != 1.0:
+            plan = replace(plan, trajectory=retime_plan(plan.trajectory, Bounds.of(self.profile, self.speed_override)))
         table = build_table(plan.trajectory, 1.0 / self.settings.rate_hz, self.settings.span_s)
         return self.plans.add(plan, scene_key, label, table)
 
@@ -237,7 +247,10 @@ class Supervisor(RtFollower):
                 left = deadline - time.monotonic()
                 if left <= 0:
                     raise RequestError("timeout", f"motion {plan_id} did not end within {timeout_s:.1f} s")
+                waited = time.monotonic()
                 self._run_ended.wait(min(left, 0.5))
+                if self.paused is not None or self.pausing is not None:
+                    deadline += time.monotonic() - waited  # a pause stops the clock of the motion's end
 
     def grip(self, action: str, timeout_s: float = 5.0) -> dict[str, Any]:
         """Open or close the gripper and wait for the outcome: {"outcome": holding | empty | open |
@@ -250,6 +263,8 @@ class Supervisor(RtFollower):
         with self._lock:
             if self.state == State.FAULT:
                 raise RequestError("fault", f"gripper {action} refused: in FAULT ({self.fault_reason}); reset first")
+            if self.state == State.PAUSED:
+                raise RequestError("paused", f"gripper {action} refused: PAUSED; resume or stop first")
         reply = self.requests.ask(lambda rid: m.Grip(rid, action, queued), 2.0, f"accept the gripper's {action}")
         if not reply.get("accepted"):
             raise RequestError("busy", f"gripper {action} refused: {reply.get('reason')}", reply.get("code"))
@@ -272,65 +287,24 @@ class Supervisor(RtFollower):
         """Start a stored plan; refused for another scene, another start, or when not idle.
         `queued` (a HAL whose controller queues steps): behind the motion running or queued, from
         where that one ends; the controller starts it the moment the step before it is done."""
-        with self._lock:
-            stored = self.plans.get(plan_id)
-            behind = None
-            if queued and (self.run is not None or self.queued_runs):
-                behind = self.queued_runs[-1] if self.queued_runs else self.run
-            if behind is not None and self.state == State.FAULT:
-                raise RequestError("fault", f"execute refused: in FAULT ({self.fault_reason}); reset first")
-            if behind is None and (self.state != State.IDLE or self.run is not None):
-                raise RequestError(
-                    "busy" if self.state != State.FAULT else "fault",
-                    f"execute refused: the supervisor is {self.state.value}"
-                    + (f" ({self.fault_reason}); reset first" if self.state == State.FAULT else ""),
-                )
-            here = self.hold_rad if behind is None else behind.plan.plan.waypoints_rad[-1]
-            check_start(stored, self.scene_key, here, self.settings.start_tolerance_deg)
-            run_id = self._next_run
-            self._next_run += 1
-            recorder = open_record(
-                stored, self.settings.record_dir, self.profile, self.scene, self.settings.rate_hz, self.now_ns
-            )
-            run = MotionRun(stored, run_id, recorder, self.now_ns())
-            if behind is None:
-                self.run = run
-            else:
-                self.queued_runs.append(run)
-        try:
-            reply = self.requests.ask(
-                lambda rid: m.Execute(rid, run_id, plan_id, stored.plan.trajectory, stored.table, behind is not None),
-                wait_s,
-                "accept the motion",
-            )
-        except RequestError:
-            self._drop_run(run_id, "not accepted")
-            raise
-        if not reply.get("started"):
-            self._drop_run(run_id, reply.get("reason") or "refused")
-            raise RequestError("busy", f"execute refused: {reply.get('reason') or 'another motion started first'}")
-        return stored
+        return self.execute_stored(self.plans.get(plan_id), wait_s, queued)
 
-    def _drop_run(self, run_id: int, reason: str) -> None:
-        """A run the tick did not start: no result, its record finished with the reason."""
-        with self._lock:
-            run = self.run
-            queued = self._queued_run(run_id)
-            if queued is not None:
-                run = queued
-                self.queued_runs.remove(run)
-            elif run is None or run.run_id != run_id:
-                return
-            else:
-                self.run = None
-        if run.recorder is not None:
-            run.recorder.event(time.monotonic_ns(), "not_started", "warning", reason=reason)
-            run.recorder.close()
+    def execute_stored(
+        self, stored: StoredPlan, wait_s: float = 2.0, queued: bool = False, resuming=None
+    ) -> StoredPlan:
+        """execute's work on a plan at hand (daemon/runtime/execute.py); `resuming` (pause.Paused):
+        the rest of that paused motion, the one execute PAUSED takes."""
+        return execute.execute_stored(self, stored, wait_s, queued, resuming)
 
     def stop(self) -> dict[str, Any]:
         cycle = self.cycle
         if cycle is not None:
             cycle.cancel("stopped by the operator")
+        with self._lock:
+            self.pausing = None  # a pause under way becomes this stop
+            if self.paused is not None:
+                pause.end_paused(self, "stopped", "stopped while paused")
+                self._set_state(State.IDLE, stopped_while_paused=True)
         try:
             self._send(m.Stop())
         except RequestError:
@@ -369,6 +343,31 @@ class Supervisor(RtFollower):
     def home(self, seed: int = 0) -> StoredPlan:
         stored = self.plan(JointTarget(self.profile.home_rad.copy()), seed=seed, label="home")
         return self.execute(stored.plan_id)
+
+    def pause(self) -> dict[str, Any]:
+        """Stop the motion on its path, to be resumed (daemon/runtime/pause.py)."""
+        return pause.pause(self)
+
+    def resume(self) -> dict[str, Any]:
+        """The paused motion's rest, from where the arm stands, timed again and run."""
+        return pause.resume(self)
+
+    def wait_unpaused(self, cancelled) -> None:
+        """Block while PAUSED (a pick cycle between its steps); `cancelled()` ends the wait."""
+        with self._lock:
+            while self.paused is not None and not cancelled():
+                self.unpaused.wait(0.2)
+
+    def set_speed(self, override: float) -> dict[str, Any]:
+        """The speed override for every plan to come (and a resume's rest): the same paths, timed
+        with the velocity bounds times F and the accelerations times F^2 (daemon.core.retime)."""
+        value = check_override(override)
+        with self._lock:
+            if self.state == State.FAULT:
+                raise RequestError("fault", f"speed refused: in FAULT ({self.fault_reason}); reset first")
+            was, self.speed_override = self.speed_override, value
+            self.record_event("speed", override=value, was=was)
+            return {"speed_override": value, "was": was}
 
     def configure(self, settings: MotionSettings) -> None:
         """New motion settings (SIGHUP); the tick gets its part."""

@@ -39,7 +39,8 @@ from mk2spec.errors import (
 MAX_REQUEST_BYTES = 1 << 20  # a scene from a vision system fits comfortably
 # Operations that move the arm or change what it will do: only for permitted peers. `stop` is
 # not among them: whoever may reach the socket may stop the arm.
-MOTION_OPS = frozenset({"execute", "home", "reset", "scene.set", "pick"})
+# `pause` neither: it stops the arm on its path too, to be resumed.
+MOTION_OPS = frozenset({"execute", "home", "reset", "scene.set", "pick", "resume", "speed"})
 
 
 @dataclass(frozen=True)
@@ -120,6 +121,9 @@ class ControlApi:
             "plan": self._plan,
             "execute": self._execute,
             "stop": lambda r: self.sup.stop(),
+            "pause": lambda r: self.sup.pause(),
+            "resume": lambda r: self.sup.resume(),
+            "speed": self._speed,
             "reset": lambda r: self.sup.reset(),
             "home": self._home,
             "pick": self._pick,
@@ -180,6 +184,12 @@ class ControlApi:
             raise InputError(f'fruits: expected "all" or a list of fruit names, got {fruits!r}')
         runner = self.sup.pick(names)
         return {"cycle_id": runner.cycle_id, "fruits": list(runner.names)}
+
+    def _speed(self, req: dict) -> dict:
+        """{"op": "speed", "override": 0.5}: the speed override for every plan to come."""
+        if "override" not in req:
+            raise InputError("speed: missing field 'override' (a number in [0.05, 1.0])")
+        return self.sup.set_speed(req["override"])
 
     def _home(self, req: dict) -> dict:
         stored = self.sup.home(self._seed(req))

@@ -41,6 +41,7 @@ from hal.row_feed import RowFeed
 from hal.sim import sim_params
 from mk2spec.fieldbus import (
     DOF,
+    HALT_STEP_NS,
     RECORD_ROWS_MAX,
     SETPOINT_HEAD,
     ST_IN_POSITION,
@@ -106,6 +107,8 @@ class SimFieldbusHardware(Hardware):
         self._state: tuple | None = None
         self.counts = {"setpoints": 0, "states": 0, "timeouts": 0}
         self._feed = RowFeed()  # what the controller's buffer holds
+        self._halting = False  # the halt was sent: the drive brakes, then holds (JointCommand.halt)
+        self._feed_step_ns = 0  # the rows' step (a halt's keep-alive records carry it)
         self.end_effector = FieldbusGripper(self)
 
     def _request(self, *msg, timeout_s: float | None = None):
@@ -204,13 +207,21 @@ class SimFieldbusHardware(Hardware):
         )
 
     def _on_write(self, cmd: JointCommand) -> None:
-        update = self._feed.update(cmd)
-        rows = update.rows.astype("<f8", copy=False)
-        data = b""
-        for i in range(0, max(len(rows), 1), RECORD_ROWS_MAX):  # n = 0: one record, nothing new
-            chunk = rows[i : i + RECORD_ROWS_MAX]
-            first_ns = update.first_stamp_ns + i * update.step_ns
-            data += SETPOINT_HEAD.pack(cmd.stamp_ns, first_ns, update.step_ns, len(chunk)) + chunk.tobytes()
+        if cmd.halt:  # the drive brakes along its rows from this tick's (once), then holds there
+            step = HALT_STEP_NS if not self._halting else self._feed_step_ns or 1
+            self._halting = True
+            self._feed.forget()  # the drive's rows end where it stops: the next window goes whole
+            data = SETPOINT_HEAD.pack(cmd.stamp_ns, cmd.stamp_ns, step, 0)
+        else:
+            self._halting = False
+            update = self._feed.update(cmd)
+            self._feed_step_ns = update.step_ns or self._feed_step_ns
+            rows = update.rows.astype("<f8", copy=False)
+            data = b""
+            for i in range(0, max(len(rows), 1), RECORD_ROWS_MAX):  # n = 0: one record, nothing new
+                chunk = rows[i : i + RECORD_ROWS_MAX]
+                first_ns = update.first_stamp_ns + i * update.step_ns
+                data += SETPOINT_HEAD.pack(cmd.stamp_ns, first_ns, update.step_ns, len(chunk)) + chunk.tobytes()
         try:
             os.write(self.setpoint_fd, data)
         except BlockingIOError:

@@ -1,0 +1,85 @@
+"""Pause and resume on every streamed backend (issue #32): a pause mid-motion brings the arm to
+rest on its path within the braking time computed, PAUSED holds it there, and resume runs the
+rest of the same path to the goal, re-timed from rest; the motion's time is the pause's and the
+rest's computed times. Refusals while nothing is paused or while paused are the API's."""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+import pytest
+
+from daemon.cli.client import DaemonError
+from daemon.runtime.record import iter_topic, read_records
+from tests.support.processes import pickd_on, wait_status
+from tests.test_scene_update import GOAL_DEG
+
+pytestmark = pytest.mark.hil
+
+AT_REST_DEG_S = math.degrees(0.01)  # the tick's own judgement (motion.at_rest_rad_s)
+PERIOD_S = {"sim": 0.004, "mk2-stream": 0.005, "canopen": 0.004}
+
+
+def _rest_after(states: list[dict], t_ns: int) -> int:
+    """The first state after t_ns from which the arm stays at rest (every joint below the tick's
+    at-rest speed): when the brake really ended, as the drive measured it."""
+    later = [s for s in states if s["t_ns"] >= t_ns]
+    rest = None
+    for s in later:
+        if max(abs(v) for v in s["velocity_deg_s"]) <= AT_REST_DEG_S:
+            rest = rest or s["t_ns"]
+        else:
+            rest = None
+    assert rest is not None, "the arm never came to rest in the record"
+    return rest
+
+
+@pytest.mark.parametrize("backend", ["sim", "mk2-stream", pytest.param("canopen", marks=pytest.mark.can)])
+@pytest.mark.parametrize("motion", ["smooth", "stops"])
+def test_a_pause_mid_motion_rests_on_the_path_in_the_braking_time_and_resume_ends_at_the_goal(
+    tmp_path, backend, motion
+):
+    with pickd_on(tmp_path, backend) as (d, c):
+        with pytest.raises(DaemonError, match=r"pause refused: nothing moves \(the supervisor is IDLE\)"):
+            c.call("pause")
+        with pytest.raises(DaemonError, match=r"resume refused: nothing is paused"):
+            c.call("resume")
+        plan = c.call("execute", to_deg=GOAL_DEG, motion=motion)
+        time.sleep(0.45)  # at speed on the first line (the motion takes ~1.7-2.2 s)
+        assert c.call("pause")["plan_id"] == plan["plan_id"]
+        st = wait_status(c, lambda s: s["state"] == "PAUSED")
+        paused = st["paused"]
+        assert paused["plan_id"] == plan["plan_id"] and paused["braking_computed_s"] > 0.05, paused
+        assert (st.get("last_result") or {}).get("plan_id") != plan["plan_id"]  # not over: no result
+        with pytest.raises(DaemonError, match=r"execute refused: PAUSED \(p1\); resume or stop first"):
+            c.call("execute", to_deg=plan["start_deg"])
+        with pytest.raises(DaemonError, match="pause refused: already paused"):
+            c.call("pause")
+        time.sleep(0.3)  # held
+        held = c.call("status")
+        assert held["state"] == "PAUSED"
+        assert np.abs(np.subtract(held["position_deg"], paused["at_deg"])).max() < 0.05  # the arrival band
+        rest = c.call("resume")
+        st = wait_status(c, lambda s: (s.get("last_result") or {}).get("plan_id") == plan["plan_id"])
+        result = st["last_result"]
+        assert result["outcome"] == "done" and result["pauses"] == 1, result
+        assert st["state"] == "IDLE"
+        assert np.abs(np.subtract(st["position_deg"], GOAL_DEG)).max() < 0.05
+        time.sleep(0.5)  # the records are closed in the background
+    first, second = sorted(d.records.glob("*.mcap"))
+    records, complete = read_records(first)
+    assert complete
+    pause_ev = next(e for e in iter_topic(records, "/events") if e["event"] == "pause")
+    states = list(iter_topic(records, "/joint_states"))
+    rest_ns = _rest_after(states, pause_ev["at_ns"])
+    braked_s = (rest_ns - pause_ev["at_ns"]) * 1e-9
+    tick_s = PERIOD_S[backend]
+    assert abs(braked_s - pause_ev["braking_s"]) <= 2 * tick_s, (braked_s, pause_ev["braking_s"])
+    # The motion's time: to the pause, its brake, and the rest from rest, each as computed.
+    computed = (pause_ev["at_ns"] - pause_ev["start_ns"]) * 1e-9 + pause_ev["braking_s"] + rest["computed_s"]
+    measured = (rest_ns - pause_ev["start_ns"]) * 1e-9 + result["measured_s"]
+    assert abs(measured / computed - 1.0) < 0.01, (measured, computed)
+    records, complete = read_records(second)
+    assert complete and any(e["event"] == "resume" for e in iter_topic(records, "/events"))
