@@ -54,6 +54,14 @@ def _reset(c: Client, patience_s: float = 20.0) -> None:
         time.sleep(0.3)
 
 
+def _wait_idle(c: Client, patience_s: float = 20.0) -> None:
+    deadline = time.monotonic() + patience_s
+    while (state := c.call("status")["state"]) != "IDLE":
+        if time.monotonic() > deadline:
+            raise RuntimeError(f"pickd not IDLE {patience_s:g} s after a faulted cycle: {state}")
+        time.sleep(0.2)
+
+
 def campaign(cycles: int, corrupt: float, drop: float, hogs: int, seed: int, keep: Path | None = None) -> dict:
     faults: list[str] = []
     done = 0
@@ -78,6 +86,7 @@ def campaign(cycles: int, corrupt: float, drop: float, hogs: int, seed: int, kee
                     print(faults[-1], file=sys.stderr, flush=True)
                     if c.call("status")["state"] == "FAULT":
                         _reset(c)
+                    _wait_idle(c)  # a faulted cycle's stop may still be braking
                 if (k + 1) % 10 == 0:
                     print(f"{k + 1} cycles, {len(faults)} faulted, {time.monotonic() - started:.0f} s", file=sys.stderr)
             link = c.call("status")["hal"].get("link") or {}

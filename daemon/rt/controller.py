@@ -134,6 +134,8 @@ class RtController:
             self._execute(cmd, now_ns)
         elif isinstance(cmd, m.Stop):
             self._stop(now_ns)
+        elif isinstance(cmd, m.HandOver):
+            self._hand_over(cmd, now_ns)
         elif isinstance(cmd, m.Grip):
             self.gripper.start(cmd, now_ns)
         elif isinstance(cmd, m.Reset):
@@ -169,6 +171,14 @@ class RtController:
             **answer_fields(refused),
             **({"queued": True} if queued else {}),
         )
+
+    def _hand_over(self, cmd: m.HandOver, now_ns: int) -> None:
+        run = self.run
+        if run is None or run.run_id != cmd.run_id or run.fault is not None:
+            reason = f"motion run {cmd.run_id} is over"
+        else:
+            reason = run.executor.hand_over(cmd.segment, cmd.row, cmd.trajectory, cmd.table, now_ns * 1e-9)
+        self.event("accepted", request_id=cmd.request_id, started=reason is None, reason=reason, code=None)
 
     def _stop(self, now_ns: int) -> None:
         run = self.run

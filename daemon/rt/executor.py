@@ -74,6 +74,12 @@ class _Execution:
     def goal_rad(self) -> np.ndarray:
         return self.traj.waypoints_rad[-1]
 
+    handed_over_s: float | None = None
+
+    def hand_over(self, segment: int, row: int, trajectory, table, now_s: float) -> str | None:
+        """Why the motion cannot go on with another timing (Executor can)."""
+        return "the controller runs the motion as it was uploaded (program mode)"
+
 
 class Executor(_Execution):
     def __init__(
@@ -99,6 +105,8 @@ class Executor(_Execution):
         self._via_dwell_s = via_dwell_s if via_dwell_s and self.table.ahead_rows else None
         self._next_start_s: float | None = None  # the dwell's end: the next line's start
         self._halt_at_rest: np.ndarray | None = None  # a stop at rest with moving rows handed on
+        self._next: tuple[int, int, Trajectory, SetpointTable] | None = None  # hand_over's: segment, row, motion
+        self.handed_over_s = None  # when the motion went on with a new timing
 
     def start(self, now_s: float) -> None:
         self.segment_start_s = now_s
@@ -134,22 +142,53 @@ class Executor(_Execution):
         """The table row of this tick: elapsed whole periods since the line started."""
         return int(round((now_s - self.segment_start_s) / self._period_s))
 
+    def hand_over(self, segment: int, row: int, trajectory, table: SetpointTable, now_s: float) -> str | None:
+        """Go on with `trajectory` (its table `table`) from row `row` of line `segment`, whose state
+        its first row is (daemon.core.retime.retime_under_way: the same path, timed again from
+        there); until then the rows handed on ahead are this line's up to that row, then its.
+        None, or why it cannot be done (a stop, another line, that row already streamed)."""
+        if self.stopped or self.phase != Phase.SEGMENT:
+            return f"the motion is {'stopping' if self.stopped else self.phase.value}"
+        if segment != self.segment:
+            return f"the motion is on line {self.segment + 1}, not {segment + 1}"
+        k = self._row(now_s)
+        if not k < row < self.table.segments[segment].rows:
+            return f"row {row} of line {segment + 1} is past (at row {k} of {self.table.segments[segment].rows})"
+        if len(table.segments) != len(trajectory.segments):
+            raise ValueError("executor: the hand-over's table does not match its trajectory")
+        self._next = (segment, row, trajectory, table)
+        return None
+
+    def _take_over(self, k: int) -> int:
+        """At the hand-over's row: the new motion from its row 0; the row of this tick in it."""
+        _, row, trajectory, table = self._next
+        self.handed_over_s = self.segment_start_s + row * self._period_s
+        self.traj, self.table, self._next = trajectory, table, None
+        self.segment, self.segment_start_s = 0, self.handed_over_s
+        return k - row
+
+    def _window(self, seg, k: int) -> np.ndarray | None:
+        """The rows after row k handed on: this line's, and the hand-over's motion's after its row."""
+        n = self.table.ahead_rows
+        if not n:
+            return None
+        if self._next is None or self._next[0] != self.segment:
+            return seg.packed[k + 1 : k + 1 + n]
+        row, new = self._next[1], self._next[3].segments[0].packed
+        mine = seg.packed[k + 1 : row]
+        return np.concatenate((mine, new[: n - len(mine)]))
+
     def step(self, now_s: float, in_position: bool) -> Setpoint:
         seg = self.table.segments[self.segment]
         if self.phase == Phase.SEGMENT:
             k = self._row(now_s)
+            if self._next is not None and self._next[0] == self.segment and k >= self._next[1]:
+                k, seg = self._take_over(k), self.table.segments[0]
             if k < 0:  # the start's lead (StreamingRuns.lead_ticks): at rest on row 0 until the start
                 return self._waiting(seg, -k)
             if k < seg.rows:
-                ahead = seg.packed[k + 1 : k + 1 + self.table.ahead_rows] if self.table.ahead_rows else None
-                return Setpoint(
-                    seg.position_rad[k],
-                    seg.velocity_rad_s[k],
-                    seg.acceleration_rad_s2[k],
-                    self.segment,
-                    self.phase,
-                    ahead,
-                )
+                q, qd, qdd = seg.position_rad[k], seg.velocity_rad_s[k], seg.acceleration_rad_s2[k]
+                return Setpoint(q, qd, qdd, self.segment, self.phase, self._window(seg, k))
             self.phase, self.settle_start_s = Phase.SETTLE, now_s
             if self._via_dwell_s is not None and self.segment + 1 < len(self.traj.segments):
                 ticks = max(1, round(self._via_dwell_s / self._period_s))
@@ -225,8 +264,9 @@ class Executor(_Execution):
 
     def stop(self, now_s: float) -> None:
         """Decelerate along the current line at its path acceleration (within every joint's bound,
-        eq. 23) and hold where the arm comes to rest. At a via point the arm is already at rest."""
-        self.stopped = True
+        eq. 23) and hold where the arm comes to rest. At a via point the arm is already at rest.
+        A hand-over not yet reached is dropped (the drive's rows beyond it are the same path)."""
+        self.stopped, self._next = True, None
         if self.phase == Phase.SEGMENT:
             seg = self.table.segments[self.segment]
             k = self._row(now_s)  # the row this tick streamed (the stop starts from its s, s')

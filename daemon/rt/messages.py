@@ -101,6 +101,20 @@ class Stop:
 
 
 @dataclass(frozen=True)
+class HandOver:
+    """The running motion goes on with `trajectory` from row `row` of its line `segment` (the same
+    path timed again from that row's state: a speed change, daemon.core.retime); answered by the
+    event "accepted" (started: taken, else the reason), then "handed_over" at the row."""
+
+    request_id: int
+    run_id: int
+    segment: int
+    row: int
+    trajectory: Any
+    table: Any
+
+
+@dataclass(frozen=True)
 class Grip:
     """Open or close the gripper (only with the arm at rest and no motion running); answered by
     the event "grip" (accepted or not), then "grip_end" with the state it ended in."""

@@ -36,6 +36,7 @@ class StreamingRuns:
         # no more rows than the controller's buffer holds (a table's span and stop beyond it)
         self._ahead_max = int(sink.span_s / ctrl.settings.period_s) if self._takes_ahead else 0
         self._sink = sink
+        self._line: tuple | None = None  # the run, line and start of the line last reported
 
     def lead_ticks(self, rows: int) -> int:
         """How long a motion from rest waits at its start while the link fills the drive's buffer
@@ -66,11 +67,21 @@ class StreamingRuns:
     def setpoint(self, run: RtRun, now_ns: int) -> Setpoint:
         ctrl = self._ctrl
         in_position = ctrl.last_state.in_position if ctrl.last_state else False
+        ex = run.executor
         try:
-            return run.executor.step(now_ns * 1e-9, in_position)
+            sp = ex.step(now_ns * 1e-9, in_position)
         except SettleTimeout as exc:
             ctrl.fault(str(exc))
-            return run.executor.step(now_ns * 1e-9, False)
+            sp = ex.step(now_ns * 1e-9, False)
+        line = (run.run_id, ex.segment, ex.segment_start_s)
+        if line != self._line:  # where each line starts on the tick's clock (a hand-over's row is counted from it)
+            self._line = line
+            if ex.handed_over_s is not None and ex.handed_over_s == ex.segment_start_s:
+                ctrl.event("handed_over", run_id=run.run_id, at_ns=int(round(ex.handed_over_s * 1e9)))
+            ctrl.event(
+                "line_started", run_id=run.run_id, segment=ex.segment, start_ns=int(round(ex.segment_start_s * 1e9))
+            )
+        return sp
 
     def write(self, run: RtRun | None, sp: Setpoint, now_ns: int) -> None:
         ctrl = self._ctrl

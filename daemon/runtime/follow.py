@@ -100,6 +100,8 @@ class RtFollower:
             if ev.name == "fault":
                 self._fault(f["reason"], ev.t_ns)
                 return
+            if ev.name == "line_started" and self.run is not None and self.run.run_id == f["run_id"]:
+                self.run.line_start_ns = f["start_ns"]
             if ev.name == "grip_end":
                 self.grip_endings.end(f["request_id"], f)
             elif ev.name == "gripper":

@@ -43,6 +43,8 @@ class MotionRun:
     fault: str | None = None
     requested_ns: int = 0  # when execute asked for it (start_ns: when it started)
     resumed: Any = None  # daemon.runtime.pause.Paused: this run is the rest of a paused motion
+    line_start_ns: int = 0  # when the line under way started, on the tick's clock (its rows count from it)
+    computed_s: float | None = None  # after a hand-over: to it as planned, then the new timing's
 
     def __post_init__(self) -> None:
         self.requested_ns = self.requested_ns or self.start_ns
@@ -108,7 +110,7 @@ def result_of(run: MotionRun, ended: dict[str, Any]) -> MotionResult:
     return MotionResult(
         run.plan.plan_id,
         run.plan.label,
-        traj.motion_time_s,
+        traj.motion_time_s if run.computed_s is None else run.computed_s,
         ended["measured_s"],
         list(ended["final_error_counts"]),
         ended["outcome"],

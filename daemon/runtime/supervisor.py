@@ -37,7 +37,7 @@ from daemon.rt.link import RtGone
 from daemon.rt.outcomes import Refusal
 from daemon.rt.stats import TickStats
 from daemon.rt.table import build_table
-from daemon.runtime import execute, pause, scene_update
+from daemon.runtime import execute, pause, retiming, scene_update
 from daemon.runtime.cycle import CycleRunner, CycleRunSettings
 from daemon.runtime.follow import RtFollower
 from daemon.runtime.plans import PlanStore
@@ -301,6 +301,8 @@ class Supervisor(RtFollower):
         if cycle is not None:
             cycle.cancel("stopped by the operator")
         with self._lock:
+            if self.run is not None:
+                self.run.stop_requested = True  # as the tick will say: nothing more is asked of this run
             self.pausing = None  # a pause under way becomes this stop
             if self.paused is not None:
                 pause.end_paused(self, "stopped", "stopped while paused")
@@ -359,15 +361,25 @@ class Supervisor(RtFollower):
                 self.unpaused.wait(0.2)
 
     def set_speed(self, override: float) -> dict[str, Any]:
-        """The speed override for every plan to come (and a resume's rest): the same paths, timed
-        with the velocity bounds times F and the accelerations times F^2 (daemon.core.retime)."""
+        """The speed override: the same paths timed with the velocity bounds times F and the
+        accelerations times F^2 (daemon.core.retime), for every plan to come and a resume's rest,
+        and for the motion under way from a row a little ahead (daemon/runtime/retiming.py).
+        Refused in FAULT, while stopping, and where the motion under way cannot take it: then
+        nothing changes."""
         value = check_override(override)
         with self._lock:
             if self.state == State.FAULT:
                 raise RequestError("fault", f"speed refused: in FAULT ({self.fault_reason}); reset first")
-            was, self.speed_override = self.speed_override, value
-            self.record_event("speed", override=value, was=was)
-            return {"speed_override": value, "was": was}
+            if self.state == State.STOPPING or self.pausing is not None or (self.run and self.run.stop_requested):
+                raise RequestError("busy", "speed refused: the motion is stopping")
+            moving = self.state == State.MOVING
+        reply: dict[str, Any] = {"speed_override": value, "was": self.speed_override}
+        if moving:
+            reply.update(retiming.retime_running(self, Bounds.of(self.profile, value)))
+        with self._lock:
+            self.speed_override = value
+            self.record_event("speed", override=value, was=reply["was"])
+        return reply
 
     def configure(self, settings: MotionSettings) -> None:
         """New motion settings (SIGHUP); the tick gets its part."""

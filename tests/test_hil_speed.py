@@ -1,0 +1,77 @@
+"""The speed override on a running motion (issue #32), on every streamed backend: the motion goes
+on from a row ahead at the new bounds, with no stop, and the rest of it takes its re-timed
+duration; every setpoint the tick sent (the record, at the loop rate) within the joints' bounds,
+and, once the brake onto them is over, within the override's. Refusals name the reason and change
+nothing."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+from daemon.cli.client import DaemonError
+from daemon.runtime.record import iter_topic, read_records
+from mk2spec.robot import default_profile
+from tests.support.processes import pickd_on, wait_status
+from tests.test_scene_update import GOAL_DEG
+
+pytestmark = pytest.mark.hil
+
+SLACK = 1.02  # the limit guard's own rounding between samples of a bound-hitting profile
+
+
+@pytest.mark.parametrize("backend", ["sim", "mk2-stream", pytest.param("canopen", marks=pytest.mark.can)])
+def test_speed_half_mid_motion_runs_the_rest_in_its_re_timed_duration_within_the_bounds(tmp_path, backend):
+    profile = default_profile()
+    vmax, amax = np.degrees(profile.velocity_max_rad_s), np.degrees(profile.acceleration_max_rad_s2)
+    with pickd_on(tmp_path, backend) as (d, c):
+        with pytest.raises(DaemonError, match=r"speed override: 1.5 is outside \[0.05, 1.0\]"):
+            c.call("speed", override=1.5)
+        plan = c.call("execute", to_deg=GOAL_DEG, motion="smooth")
+        time.sleep(0.15)
+        reply = c.call("speed", override=0.5)
+        assert reply["running"] == "timed again" and reply["was"] == 1.0, reply
+        st = wait_status(c, lambda s: (s.get("last_result") or {}).get("plan_id") == plan["plan_id"])
+        result = st["last_result"]
+        assert result["outcome"] == "done", result
+        assert st["speed_override"] == 0.5
+        assert np.abs(np.subtract(st["position_deg"], GOAL_DEG)).max() < 0.05
+        time.sleep(0.5)  # the record is closed in the background
+    (path,) = sorted(d.records.glob("*.mcap"))
+    records, complete = read_records(path)
+    assert complete
+    ev = next(e for e in iter_topic(records, "/events") if e["event"] == "retimed")
+    rest_measured_s = (ev["start_ns"] - ev["at_ns"]) * 1e-9 + result["measured_s"]
+    assert abs(rest_measured_s / ev["rest_computed_s"] - 1.0) < 0.01, (rest_measured_s, ev["rest_computed_s"])
+    sps = [s for s in iter_topic(records, "/setpoints") if s["phase"] == "segment"]
+    t = np.array([s["t_ns"] for s in sps])
+    v = np.abs([s["velocity_deg_s"] for s in sps])
+    a = np.abs([s["acceleration_deg_s2"] for s in sps])
+    assert (v <= vmax * SLACK).all() and (a <= amax * SLACK).all()
+    # no instant at rest between the start and the goal: the hand-over does not stop the arm
+    going = t[v.max(axis=1) > 0]  # after the start's lead (the drive's buffer filled at rest)
+    moving = (t > going[0] + 0.1e9) & (t < going[-1] - 0.1e9)
+    assert v[moving].max(axis=1).min() > 1.0
+    # the brake onto the slower bounds is over within half the rest: then within the override's
+    late = t > ev["at_ns"] + 0.5 * ev["rest_computed_s"] * 1e9
+    assert (v[late] <= 0.5 * vmax * SLACK).all() and (a[late] <= 0.25 * amax * SLACK).all()
+
+
+def test_speed_is_refused_in_fault_while_stopping_and_where_the_line_ends_too_soon_changing_nothing(tmp_path):
+    with pickd_on(tmp_path, "sim") as (d, c):
+        plan = c.call("execute", to_deg=GOAL_DEG, motion="stops")
+        time.sleep(0.5)  # the first line ends within the hand-over's reach
+        with pytest.raises(DaemonError, match=r"speed refused: motion p1's line ends within [0-9.]+ s") as exc:
+            c.call("speed", override=0.5)
+        assert exc.value.exit_code == 4
+        c.call("stop")
+        with pytest.raises(DaemonError, match="speed refused: the motion is stopping"):
+            c.call("speed", override=0.5)
+        st = wait_status(c, lambda s: (s.get("last_result") or {}).get("plan_id") == plan["plan_id"])
+        assert st["speed_override"] == 1.0  # nothing changed
+        assert c.call("speed", override=0.25)["speed_override"] == 0.25  # idle: for the plans to come
+        slow = c.call("plan", to_deg=plan["start_deg"], motion="stops")
+        assert c.call("status")["speed_override"] == 0.25
+        assert slow["motion_time_s"] > 3.0 * plan["motion_time_s"] * 0.5  # timed at a quarter of the speed
