@@ -93,3 +93,23 @@ def test_a_pause_mid_motion_rests_on_the_path_in_the_braking_time_and_resume_end
     assert abs(measured / computed - 1.0) < 0.01, (measured, computed)
     records, complete = read_records(second)
     assert complete and any(e["event"] == "resume" for e in iter_topic(records, "/events"))
+
+
+def test_program_mode_pauses_with_the_controllers_abort_and_resumes_with_an_upload_of_the_rest(tmp_path):
+    """At 9600 baud the controller runs the motion: the pause is its abort along the line, and the
+    rest goes up as a new program when resumed (its upload is the resume's start latency)."""
+    with pickd_on(tmp_path, "mk2-program") as (d, c):
+        plan = c.call("execute", to_deg=GOAL_DEG, motion="stops")
+        wait_status(c, lambda s: s["state"] == "MOVING")
+        time.sleep(0.4)
+        c.call("pause")
+        st = wait_status(c, lambda s: s["state"] == "PAUSED")
+        assert st["paused"]["plan_id"] == plan["plan_id"]
+        here = st["position_deg"]
+        assert np.abs(np.subtract(here, plan["start_deg"])).max() > 1.0  # it had moved
+        c.call("resume")
+        st = wait_status(c, lambda s: (s.get("last_result") or {}).get("plan_id") == plan["plan_id"])
+        result = st["last_result"]
+        assert result["outcome"] == "done" and result["pauses"] == 1, result
+        assert np.abs(np.subtract(st["position_deg"], GOAL_DEG)).max() < 0.05
+        assert result["start_latency_s"] > 0.3  # the rest's points went up the 9600 baud line first

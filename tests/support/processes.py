@@ -145,7 +145,12 @@ def wait_status(client, done, timeout_s: float = 20.0) -> dict:
 # The simulated firmware's transports with pickd's configuration for each (shipped defaults).
 MK2_STREAM_CONFIG = '[hal]\nbackend = "mk2"\n[hal.mk2]\nurl = "{dev}"\nbaud = 115200\n[loop]\nrate_hz = 200\n'
 CANOPEN_CONFIG = '[hal]\nbackend = "canopen"\n[hal.canopen]\ninterface = "slcan"\nchannel = "{dev}"\n'
-RIGS = {"mk2-stream": ("--pty", "PTY", MK2_STREAM_CONFIG), "canopen": ("--can-slcan", "SLCAN", CANOPEN_CONFIG)}
+MK2_PROGRAM_CONFIG = '[hal]\nbackend = "mk2"\n[hal.mk2]\nurl = "{dev}"\nbaud = 9600\nmode = "program"\n'
+RIGS = {
+    "mk2-stream": ("--pty", "PTY", MK2_STREAM_CONFIG),
+    "canopen": ("--can-slcan", "SLCAN", CANOPEN_CONFIG),
+    "mk2-program": ("--pty", "PTY", MK2_PROGRAM_CONFIG),
+}
 
 
 @contextlib.contextmanager
