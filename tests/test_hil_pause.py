@@ -100,8 +100,8 @@ def test_program_mode_pauses_with_the_controllers_abort_and_resumes_with_an_uplo
     rest goes up as a new program when resumed (its upload is the resume's start latency)."""
     with pickd_on(tmp_path, "mk2-program") as (d, c):
         plan = c.call("execute", to_deg=GOAL_DEG, motion="stops")
-        wait_status(c, lambda s: s["state"] == "MOVING")
-        time.sleep(0.4)
+        # MOVING from the start of the upload: the arm moves once the controller has the points
+        wait_status(c, lambda s: np.abs(np.subtract(s["position_deg"], plan["start_deg"])).max() > 5.0)
         c.call("pause")
         st = wait_status(c, lambda s: s["state"] == "PAUSED")
         assert st["paused"]["plan_id"] == plan["plan_id"]
