@@ -75,3 +75,36 @@ def test_speed_is_refused_in_fault_while_stopping_and_where_the_line_ends_too_so
         slow = c.call("plan", to_deg=plan["start_deg"], motion="stops")
         assert c.call("status")["speed_override"] == 0.25
         assert slow["motion_time_s"] > 3.0 * plan["motion_time_s"] * 0.5  # timed at a quarter of the speed
+
+
+NEW_GOAL_DEG = [60.0, -70.0, 70.0, 60.0, 20.0]
+
+
+@pytest.mark.parametrize("backend", ["sim", "mk2-stream", pytest.param("canopen", marks=pytest.mark.can)])
+def test_a_new_goal_mid_transfer_is_handed_over_without_stopping_and_reached(tmp_path, backend):
+    with pickd_on(tmp_path, backend) as (d, c):
+        with pytest.raises(DaemonError, match="replace refused: no motion under way to time again") as exc:
+            c.call("execute", to_deg=NEW_GOAL_DEG, replace=True)
+        assert exc.value.exit_code == 4
+        plan = c.call("execute", to_deg=GOAL_DEG, motion="smooth")
+        time.sleep(0.1)
+        new = c.call("execute", to_deg=NEW_GOAL_DEG, replace=True)
+        assert new["plan_id"] == plan["plan_id"] and new["replaced"], new
+        st = wait_status(c, lambda s: (s.get("last_result") or {}).get("plan_id") == plan["plan_id"])
+        result = st["last_result"]
+        assert result["outcome"] == "done", result
+        assert np.abs(np.subtract(st["position_deg"], NEW_GOAL_DEG)).max() < 0.05
+        time.sleep(0.5)  # the record is closed in the background
+    (path,) = sorted(d.records.glob("*.mcap"))
+    records, complete = read_records(path)
+    assert complete
+    ev = next(e for e in iter_topic(records, "/events") if e["event"] == "replaced")
+    rest_measured_s = (ev["start_ns"] - ev["at_ns"]) * 1e-9 + result["measured_s"]
+    assert abs(rest_measured_s / ev["rest_computed_s"] - 1.0) < 0.01, (rest_measured_s, ev["rest_computed_s"])
+    sps = [s for s in iter_topic(records, "/setpoints") if s["phase"] == "segment"]
+    t = np.array([s["t_ns"] for s in sps])
+    v = np.abs([s["velocity_deg_s"] for s in sps])
+    going = t[v.max(axis=1) > 0]
+    moving = (t > going[0] + 0.1e9) & (t < going[-1] - 0.1e9)
+    assert v[moving].max(axis=1).min() > 1.0  # no instant at rest between the start and the new goal
+    assert moving[np.searchsorted(t, ev["at_ns"])]  # the hand-over was inside that stretch

@@ -134,3 +134,32 @@ def test_the_executor_hands_over_at_its_row_with_the_rows_ahead_composed(profile
     done_s = row * period + rest_table.segments[0].rows * period
     assert ex.step(done_s, True).phase == Phase.SETTLE and ex.reference_at_goal
     assert np.allclose(ex.goal_rad, smooth.waypoints_rad[-1])
+
+
+def test_a_hand_over_plan_leaves_along_the_motion_and_is_free_under_dense_sampling(profile):
+    """daemon.core.handover: from a moving state the new path starts with the motion's own
+    velocity, reaches the new goal at rest, keeps the bounds, and every sample of it is free of
+    the scene (python-fcl's contact at 2000 configurations)."""
+    from pathlib import Path
+
+    import daemon.core.scenes as scenes
+    from daemon.core.handover import plan_handover
+    from daemon.core.pick import JointTarget, PickPlanner
+    from daemon.core.scene import load_scene
+
+    planner = PickPlanner(profile, load_scene(Path(scenes.__file__).parent / "greenhouse.toml"))
+    first = planner.plan(np.radians([0, -90, 90, 90, 0]), JointTarget(np.radians([100, -60, 60, 90, 0]))).trajectory
+    q, qd, _ = first.sample([0.55])
+    speed = float(np.linalg.norm(qd[0]))
+    new_goal = np.radians([60.0, -70.0, 70.0, 60.0, 20.0])
+    plan = plan_handover(planner, q[0], qd[0] / speed, speed * speed, JointTarget(new_goal), Bounds.of(profile))
+    traj = plan.trajectory
+    q1, v1, _ = traj.sample([0.0])
+    assert np.abs(q1[0] - q[0]).max() < 1e-12 and np.abs(v1[0] - qd[0]).max() < 1e-9
+    t = np.linspace(0.0, traj.motion_time_s, 2000)
+    qs, vs, acc = traj.sample(t)
+    assert np.abs(qs[-1] - new_goal).max() < 1e-9
+    assert (np.abs(vs) <= profile.velocity_max_rad_s * 1.001).all()
+    assert (np.abs(acc) <= profile.acceleration_max_rad_s2 * 1.001).all()
+    assert np.linalg.norm(vs[5:-5], axis=1).min() > 0.0  # it flows: no stop on the way
+    assert all(planner.world.contact(qq) is None for qq in qs)

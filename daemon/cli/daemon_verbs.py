@@ -106,10 +106,11 @@ def cmd_execute(args) -> int:
             if args.to is None and args.to_fruit is None and args.to_xyz is None:
                 print("pickctl execute: error: give a plan id or one of --to, --to-fruit, --to-xyz", file=sys.stderr)
                 return 2
-            plan = c.call("execute", **target_fields(args))
+            plan = c.call("execute", **target_fields(args), **({"replace": True} if args.replace else {}))
         if not args.json:
             print(
-                f"executing {plan['plan_id']}: {len(plan['segments'])} segment(s), computed "
+                f"{'replacing the goal of' if plan.get('replaced') else 'executing'} {plan['plan_id']}: "
+                f"{len(plan['segments'])} segment(s), computed "
                 f"{plan['motion_time_s']:.3f} s, planned in {plan['planning_time_s'] * 1000:.1f} ms"
             )
         if args.no_wait:

@@ -100,6 +100,9 @@ def _parser() -> argparse.ArgumentParser:
     ex.add_argument("--seed", type=int, default=0)
     ex.add_argument("--motion", choices=("smooth", "stops"), default="smooth")
     ex.add_argument("--no-wait", action="store_true", help="return once the motion has started")
+    ex.add_argument(
+        "--replace", action="store_true", help="a new goal for the motion under way, handed over without stopping"
+    )
     ex.add_argument("--json", action="store_true", help="print the motion result as JSON")
     _socket_option(ex)
     for name, text in (

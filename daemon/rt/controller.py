@@ -40,7 +40,7 @@ from daemon.rt.refusal import refusal
 from daemon.rt.reset import Reset
 from daemon.rt.runs import ProgramRuns, StreamingRuns
 from daemon.rt.sample import TickSample
-from daemon.rt.steps import RtGrip, RtRun, StepQueue
+from daemon.rt.steps import RtGrip, RtRun, StepQueue, goal_counts
 from hal import Hardware, HardwareError, JointState, Lifecycle
 
 
@@ -178,6 +178,8 @@ class RtController:
             reason = f"motion run {cmd.run_id} is over"
         else:
             reason = run.executor.hand_over(cmd.segment, cmd.row, cmd.trajectory, cmd.table, now_ns * 1e-9)
+            if reason is None:
+                run.goal_counts = goal_counts(self.profile, cmd.trajectory)  # a new goal's, where it has one
         self.event("accepted", request_id=cmd.request_id, started=reason is None, reason=reason, code=None)
 
     def _stop(self, now_ns: int) -> None:

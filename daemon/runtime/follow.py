@@ -100,8 +100,7 @@ class RtFollower:
             if ev.name == "fault":
                 self._fault(f["reason"], ev.t_ns)
                 return
-            if ev.name == "line_started" and self.run is not None and self.run.run_id == f["run_id"]:
-                self.run.line_start_ns = f["start_ns"]
+            self._follow_line(ev.name, f)
             if ev.name == "grip_end":
                 self.grip_endings.end(f["request_id"], f)
             elif ev.name == "gripper":
@@ -128,6 +127,17 @@ class RtFollower:
                 self.rt_info = dict(f)
             fields = {k: v for k, v in f.items() if k != "level"}
             self.record_event(ev.name, level=f.get("level", "info"), t_ns=ev.t_ns, **fields)
+
+    def _follow_line(self, name: str, f: dict) -> None:
+        """Where the run's line started (a hand-over's row counts from it), and the run's plan
+        once a hand-over took place (recorded as events too)."""
+        run = self.run
+        if run is None or f.get("run_id") != run.run_id:
+            return
+        if name == "line_started":
+            run.line_start_ns = f["start_ns"]
+        elif name == "handed_over":
+            run.plan, run.handing_over = run.handing_over or run.plan, None
 
     def _fault(self, reason: str, t_ns: int | None = None) -> None:
         if self.state == State.FAULT and self.fault_reason:

@@ -106,6 +106,17 @@ def _aca_settings():
 
 
 def _plan(scene_key: tuple[str, int], scene_dict: dict, start_rad: np.ndarray, target, seed: int, motion="smooth"):
+    return _planner(scene_key, scene_dict).plan(start_rad, target, seed, motion)
+
+
+def _plan_handover(scene_key: tuple[str, int], scene_dict: dict, here, tangent, x0: float, target, bounds, seed: int):
+    from daemon.core.handover import plan_handover
+
+    return plan_handover(_planner(scene_key, scene_dict), here, tangent, x0, target, bounds, seed)
+
+
+def _planner(scene_key: tuple[str, int], scene_dict: dict):
+    """The scene's PickPlanner (one scene at a time: the newest)."""
     from daemon.core.pick import PickPlanner
     from daemon.core.scene import parse_scene
 
@@ -119,7 +130,7 @@ def _plan(scene_key: tuple[str, int], scene_dict: dict, start_rad: np.ndarray, t
             _aca_settings(),
         )
         _PLANNERS[scene_key] = planner
-    return planner.plan(start_rad, target, seed, motion)
+    return planner
 
 
 _CYCLE_PLANNERS: dict = {}
@@ -251,6 +262,10 @@ class PlanningWorker:
     def submit(self, scene_key, scene_dict, start_rad, target, seed: int, motion: str = "smooth") -> Future:
         return self._submit(_plan, scene_key, scene_dict, np.asarray(start_rad, dtype=float), target, seed, motion)
 
+    def submit_handover(self, scene_key, scene_dict, here, tangent, x0, target, bounds, seed: int = 0) -> Future:
+        """A plan from a running motion's hand-over state (daemon.core.handover)."""
+        return self._submit(_plan_handover, scene_key, scene_dict, here, tangent, x0, target, bounds, seed)
+
     def submit_order(self, scene_key, scene_dict, cycle, start_rad, names) -> Future:
         """The pick cycle's order: (names in order, skipped, estimate_s) (daemon.core.cycle)."""
         return self._submit(_cycle_order, scene_key, scene_dict, cycle, np.asarray(start_rad, float), names)
@@ -305,6 +320,9 @@ class InlinePlanningWorker:
 
     def submit(self, scene_key, scene_dict, start_rad, target, seed, motion: str = "smooth") -> Future:
         return self._call(_plan, scene_key, scene_dict, np.asarray(start_rad, dtype=float), target, seed, motion)
+
+    def submit_handover(self, scene_key, scene_dict, here, tangent, x0, target, bounds, seed: int = 0) -> Future:
+        return self._call(_plan_handover, scene_key, scene_dict, here, tangent, x0, target, bounds, seed)
 
     def submit_order(self, scene_key, scene_dict, cycle, start_rad, names) -> Future:
         return self._call(_cycle_order, scene_key, scene_dict, cycle, np.asarray(start_rad, float), names)

@@ -45,6 +45,7 @@ class MotionRun:
     resumed: Any = None  # daemon.runtime.pause.Paused: this run is the rest of a paused motion
     line_start_ns: int = 0  # when the line under way started, on the tick's clock (its rows count from it)
     computed_s: float | None = None  # after a hand-over: to it as planned, then the new timing's
+    handing_over: StoredPlan | None = None  # the run's plan once the tick reports the hand-over
 
     def __post_init__(self) -> None:
         self.requested_ns = self.requested_ns or self.start_ns

@@ -381,6 +381,13 @@ class Supervisor(RtFollower):
             self.record_event("speed", override=value, was=reply["was"])
         return reply
 
+    def replace(self, target: Target, seed: int = 0) -> dict[str, Any]:
+        """A new goal for the motion under way, handed over without stopping (retiming.py)."""
+        with self._lock:
+            if self.state == State.FAULT:
+                raise RequestError("fault", f"replace refused: in FAULT ({self.fault_reason}); reset first")
+        return retiming.replace_running(self, target, seed, Bounds.of(self.profile, self.speed_override))
+
     def configure(self, settings: MotionSettings) -> None:
         """New motion settings (SIGHUP); the tick gets its part."""
         self.settings = settings

@@ -168,6 +168,16 @@ class ControlApi:
             if not isinstance(req["plan_id"], str):
                 raise InputError(f"plan_id: expected a string, got {req['plan_id']!r}")
             stored = self.sup.execute(req["plan_id"])
+        elif req.get("replace", False) is not False:
+            if req["replace"] is not True:
+                raise InputError(f"replace: expected true or false, got {req['replace']!r}")
+            out = self.sup.replace(target_from_request(req, self.sup.profile.dof), self._seed(req))
+            return {
+                "plan_id": out["plan_id"],
+                "replaced": True,
+                "hand_over_in_s": out["hand_over_in_s"],
+                **plan_to_dict(out["plan"]),
+            }
         else:
             target = target_from_request(req, self.sup.profile.dof)
             stored = self.sup.execute(self.sup.plan(target, None, self._seed(req), motion=self._motion(req)).plan_id)
