@@ -13,6 +13,7 @@ import pytest
 
 from daemon.cli.client import DaemonError
 from daemon.runtime.record import iter_topic, read_records
+from tests.support.bounds import assert_setpoints_within_bounds
 from tests.support.processes import pickd_on, wait_status
 from tests.test_scene_update import GOAL_DEG
 
@@ -91,8 +92,10 @@ def test_a_pause_mid_motion_rests_on_the_path_in_the_braking_time_and_resume_end
     computed = (pause_ev["at_ns"] - pause_ev["start_ns"]) * 1e-9 + pause_ev["braking_s"] + rest["computed_s"]
     measured = (rest_ns - pause_ev["start_ns"]) * 1e-9 + result["measured_s"]
     assert abs(measured / computed - 1.0) < 0.01, (measured, computed)
+    assert_setpoints_within_bounds(records)
     records, complete = read_records(second)
     assert complete and any(e["event"] == "resume" for e in iter_topic(records, "/events"))
+    assert_setpoints_within_bounds(records)
 
 
 def test_program_mode_pauses_with_the_controllers_abort_and_resumes_with_an_upload_of_the_rest(tmp_path):
@@ -113,3 +116,62 @@ def test_program_mode_pauses_with_the_controllers_abort_and_resumes_with_an_uplo
         assert result["outcome"] == "done" and result["pauses"] == 1, result
         assert np.abs(np.subtract(st["position_deg"], GOAL_DEG)).max() < 0.05
         assert result["start_latency_s"] > 0.3  # the rest's points went up the 9600 baud line first
+
+
+def _cycle_at(c, want) -> dict:
+    """The status once `want(status, the cycle's current step)` holds while the cycle runs."""
+
+    def at(s):
+        cyc = s.get("cycle") or {}
+        return cyc.get("state") == "running" and cyc.get("current") is not None and want(s, cyc["current"]["step"])
+
+    return wait_status(c, at)
+
+
+def test_a_pick_cycle_paused_within_a_motion_and_between_steps_resumes_where_it_was(tmp_path):
+    """Within a motion: the arm rests on its path, the cycle waits (no timeout, no fault), and
+    the motion's rest runs on resume; between steps (the gripper closing): the step finishes, the
+    cycle holds before its next one, the fruit held. Every fruit is picked."""
+    with pickd_on(tmp_path, "sim") as (d, c):
+        cycle_id = c.call("pick", fruits="all")["cycle_id"]
+        _cycle_at(c, lambda s, step: s["state"] == "MOVING" and step == "transfer")
+        time.sleep(0.3)
+        c.call("pause")
+        st = wait_status(c, lambda s: s["state"] == "PAUSED")
+        time.sleep(1.0)  # paused: the cycle waits
+        st = c.call("status")
+        assert st["state"] == "PAUSED" and st["cycle"]["state"] == "running", st.get("cycle")
+        c.call("resume")
+        st = _cycle_at(c, lambda s, step: s["state"] == "IDLE" and step == "close")
+        reply = c.call("pause")
+        assert reply["between_steps"] and reply["cycle_id"] == cycle_id
+        time.sleep(1.0)  # the close ends; the retreat waits for the resume
+        st = c.call("status")
+        assert st["state"] == "PAUSED" and st["gripper"] == "holding", (st["state"], st.get("gripper"))
+        assert st["at_rest"]
+        c.call("resume")
+        st = wait_status(c, lambda s: (s.get("cycle") or {}).get("state") == "done", timeout_s=60)
+        cyc = st["cycle"]
+        assert cyc["picked"] == len(st["scene"]["fruits"]), cyc
+
+
+def test_pause_resume_speed_and_replace_are_refused_in_fault_with_the_reason_and_change_nothing(tmp_path):
+    import os
+    import signal
+
+    with pickd_on(tmp_path, "sim") as (d, c):
+        os.kill(d.rt_pid(), signal.SIGSTOP)  # a dead loop: FAULT
+        time.sleep(0.8)
+        os.kill(d.rt_pid(), signal.SIGCONT)
+        wait_status(c, lambda s: s["state"] == "FAULT")
+        for op, fields in (
+            ("pause", {}),
+            ("resume", {}),
+            ("speed", {"override": 0.5}),
+            ("execute", {"to_deg": GOAL_DEG, "replace": True}),
+        ):
+            with pytest.raises(DaemonError, match=r"refused: in FAULT \(.*\); reset first") as exc:
+                c.call(op, **fields)
+            assert exc.value.exit_code == 4, op
+        st = c.call("status")
+        assert st["speed_override"] == 1.0 and "paused" not in st and st["state"] == "FAULT"

@@ -13,19 +13,15 @@ import pytest
 
 from daemon.cli.client import DaemonError
 from daemon.runtime.record import iter_topic, read_records
-from mk2spec.robot import default_profile
+from tests.support.bounds import assert_setpoints_within_bounds
 from tests.support.processes import pickd_on, wait_status
 from tests.test_scene_update import GOAL_DEG
 
 pytestmark = pytest.mark.hil
 
-SLACK = 1.02  # the limit guard's own rounding between samples of a bound-hitting profile
-
 
 @pytest.mark.parametrize("backend", ["sim", "mk2-stream", pytest.param("canopen", marks=pytest.mark.can)])
 def test_speed_half_mid_motion_runs_the_rest_in_its_re_timed_duration_within_the_bounds(tmp_path, backend):
-    profile = default_profile()
-    vmax, amax = np.degrees(profile.velocity_max_rad_s), np.degrees(profile.acceleration_max_rad_s2)
     with pickd_on(tmp_path, backend) as (d, c):
         with pytest.raises(DaemonError, match=r"speed override: 1.5 is outside \[0.05, 1.0\]"):
             c.call("speed", override=1.5)
@@ -45,18 +41,16 @@ def test_speed_half_mid_motion_runs_the_rest_in_its_re_timed_duration_within_the
     ev = next(e for e in iter_topic(records, "/events") if e["event"] == "retimed")
     rest_measured_s = (ev["start_ns"] - ev["at_ns"]) * 1e-9 + result["measured_s"]
     assert abs(rest_measured_s / ev["rest_computed_s"] - 1.0) < 0.01, (rest_measured_s, ev["rest_computed_s"])
+    assert assert_setpoints_within_bounds(records) > 300
     sps = [s for s in iter_topic(records, "/setpoints") if s["phase"] == "segment"]
     t = np.array([s["t_ns"] for s in sps])
     v = np.abs([s["velocity_deg_s"] for s in sps])
-    a = np.abs([s["acceleration_deg_s2"] for s in sps])
-    assert (v <= vmax * SLACK).all() and (a <= amax * SLACK).all()
     # no instant at rest between the start and the goal: the hand-over does not stop the arm
     going = t[v.max(axis=1) > 0]  # after the start's lead (the drive's buffer filled at rest)
     moving = (t > going[0] + 0.1e9) & (t < going[-1] - 0.1e9)
     assert v[moving].max(axis=1).min() > 1.0
     # the brake onto the slower bounds is over within half the rest: then within the override's
-    late = t > ev["at_ns"] + 0.5 * ev["rest_computed_s"] * 1e9
-    assert (v[late] <= 0.5 * vmax * SLACK).all() and (a[late] <= 0.25 * amax * SLACK).all()
+    assert assert_setpoints_within_bounds(records, 0.5, ev["at_ns"] + int(0.5 * ev["rest_computed_s"] * 1e9)) > 100
 
 
 def test_speed_is_refused_in_fault_while_stopping_and_where_the_line_ends_too_soon_changing_nothing(tmp_path):
@@ -101,6 +95,7 @@ def test_a_new_goal_mid_transfer_is_handed_over_without_stopping_and_reached(tmp
     ev = next(e for e in iter_topic(records, "/events") if e["event"] == "replaced")
     rest_measured_s = (ev["start_ns"] - ev["at_ns"]) * 1e-9 + result["measured_s"]
     assert abs(rest_measured_s / ev["rest_computed_s"] - 1.0) < 0.01, (rest_measured_s, ev["rest_computed_s"])
+    assert assert_setpoints_within_bounds(records) > 300
     sps = [s for s in iter_topic(records, "/setpoints") if s["phase"] == "segment"]
     t = np.array([s["t_ns"] for s in sps])
     v = np.abs([s["velocity_deg_s"] for s in sps])

@@ -207,9 +207,14 @@ def resume(sup: Supervisor) -> dict[str, Any]:
             sup._set_state(State.IDLE, resumed=True)
             sup.unpaused.notify_all()
             return {"state": sup.visible_state.value, "resumed": p.plan_id}
+        traj = p.stored.plan.trajectory
+        if np.abs(p.at_rad - traj.waypoints_rad[-1]).max() <= math.radians(sup.settings.arrival_tolerance_deg):
+            end_paused(sup, "done", None)  # it stopped at its goal: nothing is left to run
+            sup._set_state(State.IDLE, resumed=True)
+            return {"state": sup.visible_state.value, "resumed": p.plan_id, "at_goal": True}
         bounds = Bounds.of(sup.profile, sup.speed_override)
         scene_key, scene = sup.scene_key, sup.scene
-    rest = resume_trajectory(p.stored.plan.trajectory, p.point, bounds)
+    rest = resume_trajectory(traj, p.point, bounds)
     if p.stored.scene_key != scene_key:  # the scene changed while paused: the rest certified in it
         from daemon.core.collision import CollisionWorld
 
