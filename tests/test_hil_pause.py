@@ -21,6 +21,10 @@ pytestmark = pytest.mark.hil
 
 AT_REST_DEG_S = math.degrees(0.01)  # the tick's own judgement (motion.at_rest_rad_s)
 PERIOD_S = {"sim": 0.004, "mk2-stream": 0.005, "canopen": 0.004}
+# The MK2 stream's drive makes each tick's row its own a period later than the tick (its one-period
+# interpolation, hal/mk2/driver.py), so its arm comes to rest a tick after the brake's computed end
+# (measured here 9-14 ms after it, 11 runs; the sim 4 ms, CAN 0-4 ms).
+APPLIED_LATER_TICKS = {"sim": 0, "mk2-stream": 1, "canopen": 0}
 
 
 def _rest_after(states: list[dict], t_ns: int) -> int:
@@ -87,7 +91,8 @@ def test_a_pause_mid_motion_rests_on_the_path_in_the_braking_time_and_resume_end
     rest_ns = _rest_after(states, pause_ev["at_ns"])
     braked_s = (rest_ns - pause_ev["at_ns"]) * 1e-9
     tick_s = PERIOD_S[backend]
-    assert abs(braked_s - pause_ev["braking_s"]) <= 2 * tick_s, (braked_s, pause_ev["braking_s"])
+    expected_s = pause_ev["braking_s"] + APPLIED_LATER_TICKS[backend] * tick_s
+    assert abs(braked_s - expected_s) <= 2 * tick_s, (braked_s, pause_ev["braking_s"])
     # The motion's time: to the pause, its brake, and the rest from rest, each as computed.
     computed = (pause_ev["at_ns"] - pause_ev["start_ns"]) * 1e-9 + pause_ev["braking_s"] + rest["computed_s"]
     measured = (rest_ns - pause_ev["start_ns"]) * 1e-9 + result["measured_s"]
