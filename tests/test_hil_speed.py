@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from daemon.cli.client import DaemonError
+from daemon.cli.logtools import plot, summarize
 from daemon.runtime.record import iter_topic, read_records
 from tests.support.bounds import assert_setpoints_within_bounds
 from tests.support.processes import pickd_on, wait_status
@@ -41,6 +42,11 @@ def test_speed_half_mid_motion_runs_the_rest_in_its_re_timed_duration_within_the
     ev = next(e for e in iter_topic(records, "/events") if e["event"] == "retimed")
     rest_measured_s = (ev["start_ns"] - ev["at_ns"]) * 1e-9 + result["measured_s"]
     assert abs(rest_measured_s / ev["rest_computed_s"] - 1.0) < 0.01, (rest_measured_s, ev["rest_computed_s"])
+    # pickctl log: the motion's computed time as it ended, the change said, the plot marks it
+    summary = summarize(path)
+    assert summary["computed_s"] == pytest.approx(result["computed_s"])
+    assert any(line.startswith("speed 0.5: the rest timed again") for line in summary["operator"]), summary
+    assert plot(path, tmp_path / "motion.png").stat().st_size > 10_000
     assert assert_setpoints_within_bounds(records) > 300
     sps = [s for s in iter_topic(records, "/setpoints") if s["phase"] == "segment"]
     t = np.array([s["t_ns"] for s in sps])

@@ -27,11 +27,29 @@ def summarize(path: str | Path) -> dict[str, Any]:
         "duration_s": (max(stamps) - min(stamps)) * 1e-9 if stamps else 0.0,
         "faults": faults,
         "plan_id": plan.get("plan_id") if plan else None,
-        "computed_s": plan.get("motion_time_s") if plan else None,
+        # the motion's own figure where it ended (a speed change or a new goal timed its rest again)
+        "computed_s": result.get("computed_s") if result else plan.get("motion_time_s") if plan else None,
         "motion": plan.get("motion", "stops") if plan else None,  # records before smooth motions: stops
         "measured_s": result.get("measured_s") if result else None,
         "outcome": result.get("outcome") if result else None,
+        # the operator's hand (docs/execution.md): pauses, speed changes and new goals, in order
+        "operator": [_operator_line(e) for e in events if e.get("event") in OPERATOR_EVENTS],
     }
+
+
+OPERATOR_EVENTS = ("pause", "paused", "resume", "retimed", "replaced")
+
+
+def _operator_line(e: dict) -> str:
+    if e["event"] == "retimed":
+        return f"speed {e['override']:g}: the rest timed again, {e['rest_computed_s']:.3f} s from the hand-over"
+    if e["event"] == "replaced":
+        return f"a new goal {e['goal_deg']} deg, {e['rest_computed_s']:.3f} s from the hand-over"
+    if e["event"] == "pause":
+        return f"pause: braking computed {e.get('braking_s')} s"
+    if e["event"] == "paused":
+        return f"paused at {e.get('at_deg')} deg"
+    return f"resumed: the rest computed {e.get('computed_s')} s"
 
 
 def format_summary(s: dict[str, Any]) -> str:
@@ -47,6 +65,7 @@ def format_summary(s: dict[str, Any]) -> str:
             f"  plan {s['plan_id']} ({s['motion']}): computed {s['computed_s']:.3f} s, measured {measured}, "
             f"outcome {s['outcome'] or 'unfinished'}"
         )
+    lines.extend(f"  {line}" for line in s["operator"])
     lines.append("  faults: " + ("; ".join(s["faults"]) if s["faults"] else "none"))
     return "\n".join(lines)
 
@@ -80,6 +99,12 @@ def plot(path: str | Path, output: str | Path) -> Path:
     axes[0].set_ylabel("joint angle (deg)")
     axes[1].set_ylabel("joint velocity (deg/s)")
     axes[1].set_xlabel("time (s)")
+    for e in iter_topic(records, "/events"):  # where the operator's hand changed the timing
+        if e.get("event") in ("pause", "retimed", "replaced") and e.get("at_ns"):
+            for ax in axes:
+                ax.axvline((e["at_ns"] - t0) * 1e-9, color="0.5", linestyle="--", linewidth=0.8)
+            label = {"pause": "pause", "retimed": f"speed {e.get('override', '')}", "replaced": "new goal"}[e["event"]]
+            axes[0].annotate(label, ((e["at_ns"] - t0) * 1e-9, 1.0), xycoords=("data", "axes fraction"), fontsize=7)
     axes[0].legend(loc="best", fontsize=8)
     plan = next(iter_topic(records, "/plan"), None)
     kind = f", {plan.get('motion', 'stops')} motion" if plan else ""
