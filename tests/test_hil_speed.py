@@ -21,6 +21,38 @@ from tests.test_scene_update import GOAL_DEG
 pytestmark = pytest.mark.hil
 
 
+def _result_and_record(c, d, plan_id: str, goal_deg) -> tuple[dict, object, list]:
+    """The motion's result once it ended at `goal_deg`, and its record (path, messages)."""
+    st = wait_status(c, lambda s: (s.get("last_result") or {}).get("plan_id") == plan_id)
+    result = st["last_result"]
+    assert result["outcome"] == "done", result
+    assert np.abs(np.subtract(st["position_deg"], goal_deg)).max() < 0.05
+    time.sleep(0.5)  # the record is closed in the background
+    (path,) = sorted(d.records.glob("*.mcap"))
+    records, complete = read_records(path)
+    assert complete
+    return result, path, records
+
+
+def _rest_on_time(records, result: dict, event: str) -> dict:
+    """The hand-over's event; the motion's rest after it took its computed time within 1%."""
+    ev = next(e for e in iter_topic(records, "/events") if e["event"] == event)
+    rest_measured_s = (ev["start_ns"] - ev["at_ns"]) * 1e-9 + result["measured_s"]
+    assert abs(rest_measured_s / ev["rest_computed_s"] - 1.0) < 0.01, (rest_measured_s, ev["rest_computed_s"])
+    return ev
+
+
+def _never_at_rest_between(records, at_ns: int) -> None:
+    """No instant at rest between the start (after its lead) and the goal, the hand-over inside."""
+    sps = [s for s in iter_topic(records, "/setpoints") if s["phase"] == "segment"]
+    t = np.array([s["t_ns"] for s in sps])
+    v = np.abs([s["velocity_deg_s"] for s in sps])
+    going = t[v.max(axis=1) > 0]  # after the start's lead (the drive's buffer filled at rest)
+    moving = (t > going[0] + 0.1e9) & (t < going[-1] - 0.1e9)
+    assert v[moving].max(axis=1).min() > 1.0
+    assert moving[np.searchsorted(t, at_ns)]
+
+
 @pytest.mark.parametrize("backend", ["sim", "mk2-stream", pytest.param("canopen", marks=pytest.mark.can)])
 def test_speed_half_mid_motion_runs_the_rest_in_its_re_timed_duration_within_the_bounds(tmp_path, backend):
     with pickd_on(tmp_path, backend) as (d, c):
@@ -30,31 +62,16 @@ def test_speed_half_mid_motion_runs_the_rest_in_its_re_timed_duration_within_the
         time.sleep(0.15)
         reply = c.call("speed", override=0.5)
         assert reply["running"] == "timed again" and reply["was"] == 1.0, reply
-        st = wait_status(c, lambda s: (s.get("last_result") or {}).get("plan_id") == plan["plan_id"])
-        result = st["last_result"]
-        assert result["outcome"] == "done", result
-        assert st["speed_override"] == 0.5
-        assert np.abs(np.subtract(st["position_deg"], GOAL_DEG)).max() < 0.05
-        time.sleep(0.5)  # the record is closed in the background
-    (path,) = sorted(d.records.glob("*.mcap"))
-    records, complete = read_records(path)
-    assert complete
-    ev = next(e for e in iter_topic(records, "/events") if e["event"] == "retimed")
-    rest_measured_s = (ev["start_ns"] - ev["at_ns"]) * 1e-9 + result["measured_s"]
-    assert abs(rest_measured_s / ev["rest_computed_s"] - 1.0) < 0.01, (rest_measured_s, ev["rest_computed_s"])
+        result, path, records = _result_and_record(c, d, plan["plan_id"], GOAL_DEG)
+        assert c.call("status")["speed_override"] == 0.5
+    ev = _rest_on_time(records, result, "retimed")
     # pickctl log: the motion's computed time as it ended, the change said, the plot marks it
     summary = summarize(path)
     assert summary["computed_s"] == pytest.approx(result["computed_s"])
     assert any(line.startswith("speed 0.5: the rest timed again") for line in summary["operator"]), summary
     assert plot(path, tmp_path / "motion.png").stat().st_size > 10_000
     assert assert_setpoints_within_bounds(records) > 300
-    sps = [s for s in iter_topic(records, "/setpoints") if s["phase"] == "segment"]
-    t = np.array([s["t_ns"] for s in sps])
-    v = np.abs([s["velocity_deg_s"] for s in sps])
-    # no instant at rest between the start and the goal: the hand-over does not stop the arm
-    going = t[v.max(axis=1) > 0]  # after the start's lead (the drive's buffer filled at rest)
-    moving = (t > going[0] + 0.1e9) & (t < going[-1] - 0.1e9)
-    assert v[moving].max(axis=1).min() > 1.0
+    _never_at_rest_between(records, ev["at_ns"])  # the hand-over does not stop the arm
     # the brake onto the slower bounds is over within half the rest: then within the override's
     assert assert_setpoints_within_bounds(records, 0.5, ev["at_ns"] + int(0.5 * ev["rest_computed_s"] * 1e9)) > 100
 
@@ -90,22 +107,7 @@ def test_a_new_goal_mid_transfer_is_handed_over_without_stopping_and_reached(tmp
         time.sleep(0.1)
         new = c.call("execute", to_deg=NEW_GOAL_DEG, replace=True)
         assert new["plan_id"] == plan["plan_id"] and new["replaced"], new
-        st = wait_status(c, lambda s: (s.get("last_result") or {}).get("plan_id") == plan["plan_id"])
-        result = st["last_result"]
-        assert result["outcome"] == "done", result
-        assert np.abs(np.subtract(st["position_deg"], NEW_GOAL_DEG)).max() < 0.05
-        time.sleep(0.5)  # the record is closed in the background
-    (path,) = sorted(d.records.glob("*.mcap"))
-    records, complete = read_records(path)
-    assert complete
-    ev = next(e for e in iter_topic(records, "/events") if e["event"] == "replaced")
-    rest_measured_s = (ev["start_ns"] - ev["at_ns"]) * 1e-9 + result["measured_s"]
-    assert abs(rest_measured_s / ev["rest_computed_s"] - 1.0) < 0.01, (rest_measured_s, ev["rest_computed_s"])
+        result, path, records = _result_and_record(c, d, plan["plan_id"], NEW_GOAL_DEG)
+    ev = _rest_on_time(records, result, "replaced")
     assert assert_setpoints_within_bounds(records) > 300
-    sps = [s for s in iter_topic(records, "/setpoints") if s["phase"] == "segment"]
-    t = np.array([s["t_ns"] for s in sps])
-    v = np.abs([s["velocity_deg_s"] for s in sps])
-    going = t[v.max(axis=1) > 0]
-    moving = (t > going[0] + 0.1e9) & (t < going[-1] - 0.1e9)
-    assert v[moving].max(axis=1).min() > 1.0  # no instant at rest between the start and the new goal
-    assert moving[np.searchsorted(t, ev["at_ns"])]  # the hand-over was inside that stretch
+    _never_at_rest_between(records, ev["at_ns"])
