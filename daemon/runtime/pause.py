@@ -22,6 +22,7 @@ and the rest goes up as a new program.
 from __future__ import annotations
 
 import math
+import threading
 from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING, Any
 
@@ -34,6 +35,7 @@ from daemon.rt import messages as m
 from daemon.rt.table import build_table
 from daemon.runtime.runs import MotionResult, StoredPlan
 from daemon.runtime.state import RequestError, State
+from mk2spec.errors import PickdError
 from mk2spec.row_buffer import brake_time_s
 
 if TYPE_CHECKING:
@@ -51,6 +53,8 @@ class Pausing:
     stop_ns: int | None = None  # the tick the stop began on
     segment: int = 0  # where on the path it began (the table's segment and row; row None: at rest)
     row: int | None = None
+    # A speed change in program mode: at rest, the rest goes up at once at this override
+    then_resume_at: float | None = None
 
 
 @dataclass(frozen=True)
@@ -78,35 +82,35 @@ class Paused:
         }
 
 
-def pause(sup: Supervisor) -> dict[str, Any]:
+def pause(sup: Supervisor, then_resume_at: float | None = None, what: str = "pause") -> dict[str, Any]:
     """Ask the tick to stop the motion on its path, to be resumed; refused (RequestError, its
     reason) in FAULT, while idle, stopping or already paused, and with steps queued behind the
     motion on a program-mode controller (a chained cycle: its queue cannot be held, stop it)."""
     with sup._lock:
         state, run, cycle = sup.state, sup.run, sup.cycle
         if state == State.FAULT:
-            raise RequestError("fault", f"pause refused: in FAULT ({sup.fault_reason}); reset first")
+            raise RequestError("fault", f"{what} refused: in FAULT ({sup.fault_reason}); reset first")
         if state == State.PAUSED or sup.pausing is not None:
             raise RequestError(
                 "busy",
-                "pause refused: already paused" if state == State.PAUSED else "pause refused: a pause is under way",
+                f"{what} refused: already paused" if state == State.PAUSED else f"{what} refused: a pause is under way",
             )
         cycle_running = cycle is not None and not cycle.finished
         if run is None and not cycle_running:
-            raise RequestError("busy", f"pause refused: nothing moves (the supervisor is {sup.visible_state.value})")
+            raise RequestError("busy", f"{what} refused: nothing moves (the supervisor is {sup.visible_state.value})")
         if run is not None and (state == State.STOPPING or run.stop_requested or run.fault is not None):
-            raise RequestError("busy", f"pause refused: motion {run.plan.plan_id} is stopping")
+            raise RequestError("busy", f"{what} refused: motion {run.plan.plan_id} is stopping")
         if sup.queued_runs:
             raise RequestError(
                 "busy",
-                f"pause refused: {len(sup.queued_runs)} motion(s) are queued on the controller behind "
+                f"{what} refused: {len(sup.queued_runs)} motion(s) are queued on the controller behind "
                 f"{run.plan.plan_id} (a chained cycle in program mode cannot be held); stop it instead",
             )
         if run is None:  # a cycle between steps: held before its next one
             sup.paused = Paused(f"cycle {cycle.cycle_id}", "between steps", None, None, None, 1)
             sup._set_state(State.PAUSED, cycle_id=cycle.cycle_id, between_steps=True)
             return {"state": sup.visible_state.value, "cycle_id": cycle.cycle_id, "between_steps": True}
-        sup.pausing = Pausing(run.run_id, sup.now_ns())
+        sup.pausing = Pausing(run.run_id, sup.now_ns(), then_resume_at=then_resume_at)
     try:
         sup._send(m.Stop())
     except RequestError:
@@ -187,10 +191,19 @@ def on_run_end(sup: Supervisor, run: MotionRun, f: dict) -> bool:
     off_deg = math.degrees(float(np.max(np.abs(point_rad(traj, point) - sup.hold_rad))))
     sup.record_event("paused", record_of=run, **sup.paused.to_dict(), off_path_deg=round(off_deg, 5))
     sup._set_state(State.PAUSED, plan_id=plan_id)
+    if pausing.then_resume_at is not None:  # not on this thread: it follows the tick, resume waits for it
+        threading.Thread(target=_resume_logged, args=(sup, pausing.then_resume_at), name="resume", daemon=True).start()
     return True
 
 
-def resume(sup: Supervisor) -> dict[str, Any]:
+def _resume_logged(sup: Supervisor, override: float) -> None:
+    try:
+        resume(sup, override)
+    except PickdError as exc:  # refused (a fault meanwhile, the scene): said; the arm stays at rest
+        sup.record_event("resume_failed", level="warning", reason=str(exc))
+
+
+def resume(sup: Supervisor, override: float | None = None) -> dict[str, Any]:
     """The rest of the paused motion from where the arm rests, timed again (at the speed override
     now), certified again where the scene changed meanwhile, and run; or the cycle held between
     steps let go. Refused (RequestError) when not PAUSED."""
@@ -212,7 +225,7 @@ def resume(sup: Supervisor) -> dict[str, Any]:
             end_paused(sup, "done", None)  # it stopped at its goal: nothing is left to run
             sup._set_state(State.IDLE, resumed=True)
             return {"state": sup.visible_state.value, "resumed": p.plan_id, "at_goal": True}
-        bounds = Bounds.of(sup.profile, sup.speed_override)
+        bounds = Bounds.of(sup.profile, sup.speed_override if override is None else override)
         scene_key, scene = sup.scene_key, sup.scene
     rest = resume_trajectory(traj, p.point, bounds)
     if p.stored.scene_key != scene_key:  # the scene changed while paused: the rest certified in it

@@ -25,6 +25,7 @@ import numpy as np
 from daemon.core.retime import Bounds, PathPoint, retime_under_way
 from daemon.rt import messages as m
 from daemon.rt.table import build_table
+from daemon.runtime import pause
 from daemon.runtime.state import RequestError, State
 
 if TYPE_CHECKING:
@@ -49,8 +50,6 @@ def _hand_over_row(sup: Supervisor, margin_s: float, what: str):
         run = sup.run
         if run is None or sup.state != State.MOVING or run.stop_requested or sup.pausing is not None:
             raise _refused("no motion under way to time again", what)
-        if not sup.hal_status.get("streams", True):
-            raise _refused("the controller runs the motion as it was uploaded (program mode); set it while idle", what)
         table, segment = run.plan.table, run.segment
         line_start_ns = run.line_start_ns or run.start_ns
     seg = table.segments[segment]
@@ -82,9 +81,18 @@ def _hand_over(sup: Supervisor, run, segment: int, row: int, line_start_ns: int,
     return at_ns
 
 
+def _program_mode(sup: Supervisor) -> bool:
+    return not sup.hal_status.get("streams", True)
+
+
 def retime_running(sup: Supervisor, bounds: Bounds) -> dict[str, Any]:
     """The motion under way timed again at `bounds` from a row ahead (what was done), or
-    RequestError with the reason it cannot be, nothing changed."""
+    RequestError with the reason it cannot be, nothing changed. In program mode the controller
+    runs the motion as it was uploaded: it stops on its path (its abort) and the rest goes up
+    timed at the new override (a pause and its resume; the upload is ~1.5 s at 9600 baud)."""
+    if _program_mode(sup):
+        pause.pause(sup, then_resume_at=bounds.override, what="speed")
+        return {"running": "stopped on its path; its rest goes up at the new speed (program mode)"}
     run, segment, row, line_start_ns, now_ns = _hand_over_row(sup, HAND_OVER_MARGIN_S, "speed")
     seg = run.plan.table.segments[segment]
     at = PathPoint(segment, float(seg.s[row]))
@@ -112,7 +120,13 @@ def retime_running(sup: Supervisor, bounds: Bounds) -> dict[str, Any]:
 def replace_running(sup: Supervisor, target, seed: int, bounds: Bounds) -> dict[str, Any]:
     """A new goal for the motion under way, without stopping (daemon.core.handover): planned from
     its state at a row ahead, certified, and handed over there; RequestError with the reason (the
-    plan's own, or too late for the hand-over) while the motion goes on unchanged."""
+    plan's own, or too late for the hand-over) while the motion goes on unchanged. In program
+    mode the motion stops on its path and the new one, planned from there, goes up (`program`)."""
+    with sup._lock:
+        if sup.cycle is not None and not sup.cycle.finished:
+            raise _refused(f"pick cycle {sup.cycle.cycle_id} runs its own motions; stop it first", "replace")
+    if _program_mode(sup):
+        return _replace_in_program_mode(sup, target, seed)
     run, segment, row, line_start_ns, now_ns = _hand_over_row(sup, HAND_OVER_MARGIN_S + REPLACE_PLANNING_S, "replace")
     seg = run.plan.table.segments[segment]
     here, velocity = seg.position_rad[row], seg.velocity_rad_s[row]
@@ -145,4 +159,27 @@ def replace_running(sup: Supervisor, target, seed: int, bounds: Bounds) -> dict[
         "replaced": True,
         "hand_over_in_s": round((at_ns - now_ns) * 1e-9, 3),
         "plan": plan,
+    }
+
+
+def _replace_in_program_mode(sup: Supervisor, target, seed: int) -> dict[str, Any]:
+    """The controller's queue cannot take a new motion in the middle of one: the motion stops on
+    its path (its abort, `stopped`), the new one is planned from there and uploaded (its upload
+    is its start latency, ~1-1.5 s at 9600 baud)."""
+    with sup._lock:
+        run = sup.run
+        if run is None or sup.state != State.MOVING or run.stop_requested:
+            raise _refused("no motion under way to replace", "replace")
+        was = run.plan.plan_id
+    sup.stop()
+    sup.wait_result(was, 30.0)
+    stored = sup.plan(target, seed=seed, label=f"{was} replaced")
+    sup.execute(stored.plan_id)
+    sup.record_event("replaced", plan_id=was, new_plan_id=stored.plan_id, stopped_first=True)
+    return {
+        "plan_id": stored.plan_id,
+        "replaced": True,
+        "stopped_first": True,
+        "hand_over_in_s": None,
+        "plan": stored.plan,
     }

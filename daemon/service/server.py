@@ -176,6 +176,7 @@ class ControlApi:
                 "plan_id": out["plan_id"],
                 "replaced": True,
                 "hand_over_in_s": out["hand_over_in_s"],
+                "stopped_first": out.get("stopped_first", False),  # program mode: a stop, then the new motion
                 **plan_to_dict(out["plan"]),
             }
         else:
