@@ -113,25 +113,18 @@ def test_a_new_goal_mid_transfer_is_handed_over_without_stopping_and_reached(tmp
     _never_at_rest_between(records, ev["at_ns"])
 
 
-def test_program_mode_takes_a_speed_change_and_a_new_goal_as_a_stop_and_an_upload(tmp_path):
-    """At 9600 baud the controller runs each motion as it was uploaded: a speed change stops it on
-    its path (its abort) and the rest goes up timed at the new speed, measured within 1% of it; a
-    new goal stops it and the new motion, planned from there, goes up (docs/execution.md)."""
+def test_program_mode_refuses_a_live_speed_change_and_takes_a_new_goal_as_a_stop_and_an_upload(tmp_path):
+    """At 9600 baud the controller runs each motion as it was uploaded: a speed change while it
+    moves is refused (nothing changed); a new goal stops it on its path and the new motion,
+    planned from there, goes up (docs/execution.md)."""
     with pickd_on(tmp_path, "mk2-program") as (d, c):
-        # smooth: no via point whose settle is the controller's own (shorter than the plan's 0.2 s)
         plan = c.call("execute", to_deg=GOAL_DEG, motion="smooth")
         wait_status(c, lambda s: np.abs(np.subtract(s["position_deg"], plan["start_deg"])).max() > 5.0)
-        reply = c.call("speed", override=0.5)
-        assert "program mode" in reply["running"], reply
-        st = wait_status(c, lambda s: (s.get("last_result") or {}).get("plan_id") == plan["plan_id"], timeout_s=60)
-        result = st["last_result"]
-        assert result["outcome"] == "done" and result["pauses"] == 1, result
-        assert abs(result["measured_s"] / result["computed_s"] - 1.0) < 0.01, result
-        assert np.abs(np.subtract(st["position_deg"], GOAL_DEG)).max() < 0.05
-        back = c.call("execute", to_deg=plan["start_deg"], motion="stops")
-        wait_status(c, lambda s: np.abs(np.subtract(s["position_deg"], GOAL_DEG)).max() > 5.0)
+        with pytest.raises(DaemonError, match=r"speed refused: the controller runs the motion as it was uploaded"):
+            c.call("speed", override=0.5)
         new = c.call("execute", to_deg=NEW_GOAL_DEG, replace=True)
-        assert new["stopped_first"] and new["plan_id"] != back["plan_id"], new
+        assert new["stopped_first"] and new["plan_id"] != plan["plan_id"], new
         st = wait_status(c, lambda s: (s.get("last_result") or {}).get("plan_id") == new["plan_id"], timeout_s=60)
-        assert st["last_result"]["outcome"] == "done", st["last_result"]
+        assert st["last_result"]["outcome"] == "done", st["last_result"]["fault"]
         assert np.abs(np.subtract(st["position_deg"], NEW_GOAL_DEG)).max() < 0.05
+        assert st["speed_override"] == 1.0

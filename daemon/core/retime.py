@@ -121,19 +121,27 @@ def remaining_waypoints(traj: Trajectory, at: PathPoint) -> np.ndarray:
     return np.vstack([here, after])
 
 
-def resume_trajectory(traj, at: PathPoint, bounds: Bounds) -> Trajectory | SmoothTrajectory:
-    """From rest at `at` to the goal along the same path, in minimum time at `bounds`."""
+def resume_trajectory(
+    traj, at: PathPoint, bounds: Bounds, from_rad: np.ndarray | None = None
+) -> Trajectory | SmoothTrajectory:
+    """From rest at `at` to the goal along the same path, in minimum time at `bounds`; with
+    `from_rad` (where the arm stands, a few counts off the path: a program-mode controller stops
+    along its own segments) from exactly there, a straight run onto the path first."""
     if traj.kind is MotionKind.SMOOTH:
+        tail = _curve(traj).tail(at.s)
         return time_smooth(
-            _curve(traj).tail(at.s),
+            tail if from_rad is None else tail.from_point(from_rad),
             bounds.velocity_max_rad_s,
             bounds.acceleration_max_rad_s2,
             traj.settle_s,
             arrival=bounds.arrival,
             brake_amax=bounds.brake_rad_s2,
         )
+    waypoints = remaining_waypoints(traj, at)
+    if from_rad is not None:
+        waypoints[0] = from_rad
     return time_path(
-        remaining_waypoints(traj, at),
+        waypoints,
         bounds.velocity_max_rad_s,
         bounds.acceleration_max_rad_s2,
         traj.settle_s,

@@ -77,6 +77,17 @@ class BlendedPath:
             q[m], dq[m] = self.pieces[k].at(s[m])
         return q, dq
 
+    def from_point(self, q_rad: np.ndarray) -> BlendedPath:
+        """The path with a straight run from `q_rad` to its start put first (the arm a few counts
+        off the path where a controller's own stop left it); the junction is a corner, at rest."""
+        q = np.asarray(q_rad, dtype=float)
+        length = float(np.linalg.norm(self.pieces[0].q0 - q))
+        if length <= 1e-12:
+            return self
+        run = Piece(0.0, length, q, (self.pieces[0].q0 - q) / length, np.zeros_like(q), False)
+        moved = tuple(Piece(p.s0 + length, p.s1 + length, p.q0, p.dq0, p.ddq, p.blend) for p in self.pieces)
+        return BlendedPath(np.vstack([q, self.waypoints_rad]), np.concatenate(([0.0], self.radii)), (run, *moved))
+
     def tail(self, s: float) -> BlendedPath:
         """The path from parameter s on, re-based to start at 0 (what is left of a motion that
         stopped or is re-timed there): the piece under s cut there, the corners whose blends have
@@ -114,8 +125,8 @@ class BlendedPath:
             ss = np.linspace(p.s0, p.s1, n + 1)
             ss[0] = s_pts[-1][-1]  # the shared point, exactly
             _, dq = p.at(ss)
-            if k > 0 and not (self.pieces[k - 1].blend or p.blend):
-                rest[-1][-1] = True  # two lines meet: a corner, at rest
+            if k > 0 and (not (self.pieces[k - 1].blend or p.blend) or not _tangent(self.pieces[k - 1], p)):
+                rest[-1][-1] = True  # two lines meet, or any kink: a corner, at rest
             s_pts.append(ss[1:])
             dq0.append(dq[:-1])
             dq1.append(dq[1:])
@@ -125,6 +136,12 @@ class BlendedPath:
         return PathGrid(
             np.concatenate(s_pts), np.concatenate(dq0), np.concatenate(dq1), np.concatenate(ddq), np.concatenate(rest)
         )
+
+
+def _tangent(a: Piece, b: Piece) -> bool:
+    """Whether piece b leaves where piece a ends in a's direction (no kink between them)."""
+    end = a.dq0 + a.ddq * (a.s1 - a.s0)
+    return bool(np.abs(end - b.dq0).max() <= 1e-6)
 
 
 def build_path(waypoints_rad: np.ndarray, radii: np.ndarray) -> BlendedPath:

@@ -22,7 +22,7 @@ and the rest goes up as a new program.
 from __future__ import annotations
 
 import math
-import threading
+import time
 from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING, Any
 
@@ -35,7 +35,7 @@ from daemon.rt import messages as m
 from daemon.rt.table import build_table
 from daemon.runtime.runs import MotionResult, StoredPlan
 from daemon.runtime.state import RequestError, State
-from mk2spec.errors import PickdError
+from mk2spec.motion import MotionKind
 from mk2spec.row_buffer import brake_time_s
 
 if TYPE_CHECKING:
@@ -53,8 +53,6 @@ class Pausing:
     stop_ns: int | None = None  # the tick the stop began on
     segment: int = 0  # where on the path it began (the table's segment and row; row None: at rest)
     row: int | None = None
-    # A speed change in program mode: at rest, the rest goes up at once at this override
-    then_resume_at: float | None = None
 
 
 @dataclass(frozen=True)
@@ -82,7 +80,7 @@ class Paused:
         }
 
 
-def pause(sup: Supervisor, then_resume_at: float | None = None, what: str = "pause") -> dict[str, Any]:
+def pause(sup: Supervisor, what: str = "pause") -> dict[str, Any]:
     """Ask the tick to stop the motion on its path, to be resumed; refused (RequestError, its
     reason) in FAULT, while idle, stopping or already paused, and with steps queued behind the
     motion on a program-mode controller (a chained cycle: its queue cannot be held, stop it)."""
@@ -110,7 +108,7 @@ def pause(sup: Supervisor, then_resume_at: float | None = None, what: str = "pau
             sup.paused = Paused(f"cycle {cycle.cycle_id}", "between steps", None, None, None, 1)
             sup._set_state(State.PAUSED, cycle_id=cycle.cycle_id, between_steps=True)
             return {"state": sup.visible_state.value, "cycle_id": cycle.cycle_id, "between_steps": True}
-        sup.pausing = Pausing(run.run_id, sup.now_ns(), then_resume_at=then_resume_at)
+        sup.pausing = Pausing(run.run_id, sup.now_ns())
     try:
         sup._send(m.Stop())
     except RequestError:
@@ -191,22 +189,33 @@ def on_run_end(sup: Supervisor, run: MotionRun, f: dict) -> bool:
     off_deg = math.degrees(float(np.max(np.abs(point_rad(traj, point) - sup.hold_rad))))
     sup.record_event("paused", record_of=run, **sup.paused.to_dict(), off_path_deg=round(off_deg, 5))
     sup._set_state(State.PAUSED, plan_id=plan_id)
-    if pausing.then_resume_at is not None:  # not on this thread: it follows the tick, resume waits for it
-        threading.Thread(target=_resume_logged, args=(sup, pausing.then_resume_at), name="resume", daemon=True).start()
     return True
 
 
-def _resume_logged(sup: Supervisor, override: float) -> None:
-    try:
-        resume(sup, override)
-    except PickdError as exc:  # refused (a fault meanwhile, the scene): said; the arm stays at rest
-        sup.record_event("resume_failed", level="warning", reason=str(exc))
+def _wait_still(sup: Supervisor, patience_s: float = 1.5) -> None:
+    """Until two readings one after the other show the same encoder counts (a program-mode
+    controller is polled at a few Hz: the state the run ended on may be from before the last of
+    its abort's creep, and the rest must start where the arm is, within the controller's 10
+    counts), or `patience_s`."""
+    deadline = time.monotonic() + patience_s
+    seen = None
+    while time.monotonic() < deadline:
+        with sup._lock:
+            st = sup.last_state
+        if st is not None:  # a new reading: the controller's own clock moved (a tick repeats a poll)
+            if seen is not None and st.hardware_time_s != seen.hardware_time_s:
+                if np.array_equal(st.counts, seen.counts):
+                    return
+            if seen is None or st.hardware_time_s != seen.hardware_time_s:
+                seen = st
+        time.sleep(0.02)
 
 
-def resume(sup: Supervisor, override: float | None = None) -> dict[str, Any]:
+def resume(sup: Supervisor) -> dict[str, Any]:
     """The rest of the paused motion from where the arm rests, timed again (at the speed override
     now), certified again where the scene changed meanwhile, and run; or the cycle held between
     steps let go. Refused (RequestError) when not PAUSED."""
+    _wait_still(sup)
     with sup._lock:
         p = sup.paused
         if sup.state == State.FAULT:
@@ -225,9 +234,17 @@ def resume(sup: Supervisor, override: float | None = None) -> dict[str, Any]:
             end_paused(sup, "done", None)  # it stopped at its goal: nothing is left to run
             sup._set_state(State.IDLE, resumed=True)
             return {"state": sup.visible_state.value, "resumed": p.plan_id, "at_goal": True}
-        bounds = Bounds.of(sup.profile, sup.speed_override if override is None else override)
+        bounds = Bounds.of(sup.profile, sup.speed_override)
         scene_key, scene = sup.scene_key, sup.scene
-    rest = resume_trajectory(traj, p.point, bounds)
+        # the arm as last read (after _wait_still): the hold set at the run's end may be from a
+        # reading before the last of its stop (program mode: 16-43 counts before, beside two hogs)
+        here = (sup.last_state.position_rad if sup.last_state is not None else sup.hold_rad).copy()
+    point = p.point
+    if np.abs(here - p.at_rad).max() > 1e-9:  # the arm crept on after the pause's last state
+        within = None if traj.kind is not MotionKind.SMOOTH else (point.s - 0.05, math.inf)
+        point = locate(traj, point.segment, here, within)
+    # from exactly where the arm stands (a program-mode controller's check allows 10 counts)
+    rest = resume_trajectory(traj, point, bounds, from_rad=here)
     if p.stored.scene_key != scene_key:  # the scene changed while paused: the rest certified in it
         from daemon.core.collision import CollisionWorld
 

@@ -25,7 +25,6 @@ import numpy as np
 from daemon.core.retime import Bounds, PathPoint, retime_under_way
 from daemon.rt import messages as m
 from daemon.rt.table import build_table
-from daemon.runtime import pause
 from daemon.runtime.state import RequestError, State
 
 if TYPE_CHECKING:
@@ -87,12 +86,13 @@ def _program_mode(sup: Supervisor) -> bool:
 
 def retime_running(sup: Supervisor, bounds: Bounds) -> dict[str, Any]:
     """The motion under way timed again at `bounds` from a row ahead (what was done), or
-    RequestError with the reason it cannot be, nothing changed. In program mode the controller
-    runs the motion as it was uploaded: it stops on its path (its abort) and the rest goes up
-    timed at the new override (a pause and its resume; the upload is ~1.5 s at 9600 baud)."""
+    RequestError with the reason it cannot be, nothing changed (program mode among them: the
+    controller runs the motion as it was uploaded)."""
     if _program_mode(sup):
-        pause.pause(sup, then_resume_at=bounds.override, what="speed")
-        return {"running": "stopped on its path; its rest goes up at the new speed (program mode)"}
+        # A pause and an immediate resume at the new speed was tried (2026-12-25): beside two hogs
+        # the rest's first point was 16-43 counts from the arm in 4 of 6 runs and the controller
+        # refused it NOT AT START (10 allowed); the cause was not found. Refused until it is.
+        raise _refused("the controller runs the motion as it was uploaded (program mode); set it while idle")
     run, segment, row, line_start_ns, now_ns = _hand_over_row(sup, HAND_OVER_MARGIN_S, "speed")
     seg = run.plan.table.segments[segment]
     at = PathPoint(segment, float(seg.s[row]))
