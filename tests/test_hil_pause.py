@@ -93,8 +93,9 @@ def test_a_pause_mid_motion_rests_on_the_path_in_the_braking_time_and_resume_end
     tick_s = PERIOD_S[backend]
     expected_s = pause_ev["braking_s"] + APPLIED_LATER_TICKS[backend] * tick_s
     assert abs(braked_s - expected_s) <= 2 * tick_s, (braked_s, pause_ev["braking_s"])
-    # The motion's time: to the pause, its brake, and the rest from rest, each as computed.
-    computed = (pause_ev["at_ns"] - pause_ev["start_ns"]) * 1e-9 + pause_ev["braking_s"] + rest["computed_s"]
+    # The motion's time: to the pause, its brake, and the rest from rest, each as computed (the
+    # brake's end as the drive makes it, a period late on the MK2 stream, as above).
+    computed = (pause_ev["at_ns"] - pause_ev["start_ns"]) * 1e-9 + expected_s + rest["computed_s"]
     measured = (rest_ns - pause_ev["start_ns"]) * 1e-9 + result["measured_s"]
     assert abs(measured / computed - 1.0) < 0.01, (measured, computed)
     assert_setpoints_within_bounds(records)
