@@ -189,3 +189,22 @@ def test_log_summary_and_plot(record, tmp_path):
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and img.shape[0] > 400 and img.shape[1] > 600
     r = subprocess.run([PICKCTL, "log", "summary", str(tmp_path / "missing.mcap")], capture_output=True, text=True)
     assert r.returncode == 2 and "no such file" in r.stderr
+
+
+def test_a_message_that_cannot_be_encoded_is_an_error_in_the_record_which_goes_on(tmp_path):
+    """A bug's event (a value JSON cannot hold) once killed the writer's thread and the rest of
+    the run's record with it; now it is a record_error event and the messages after it are kept."""
+    from daemon.runtime.record import RunRecorder
+
+    rec = RunRecorder(tmp_path / "r.mcap", {"plan_id": "p1"})
+    rec.event(1_000, "fine", "info", n=1)
+    rec.event(2_000, "broken", "info", what={1, 2})  # a set: not JSON
+    rec.event(3_000, "after", "info", n=3)
+    rec.close()
+    records, complete = read_records(tmp_path / "r.mcap")
+    assert complete
+    events = [m["event"] for m in iter_topic(records, "/events")]
+    assert events == ["fine", "record_error", "after"], events
+    error = next(m for m in iter_topic(records, "/events") if m["event"] == "record_error")
+    assert error["topic"] == "/events" and "not JSON serializable" in error["error"]
+    assert rec.unwritable == 1

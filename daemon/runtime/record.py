@@ -157,6 +157,7 @@ class RunRecorder:
     scene: Scene | None = None
     now_ns: Any = time.monotonic_ns  # the clock of the stamps given (a test rig's simulated one)
     counts: dict[str, int] = field(default_factory=dict, init=False)
+    unwritable: int = field(default=0, init=False)  # messages that could not be encoded (record_error events)
 
     def __post_init__(self) -> None:
         self.path = Path(self.path)
@@ -243,27 +244,30 @@ class RunRecorder:
             if item is None:
                 break
             if item:
-                topic, t_ns, body = item
-                fox = self._fox
-                if topic == "/scene":
-                    self._add("/scene", t_ns, fox.scene_update(self.scene, self.profile, self._epoch(t_ns)).encode())
-                else:
-                    self._add(topic, t_ns, json_message(t_ns, body))
-                if fox is not None and topic == "/joint_states":
-                    q_rad = body["position_deg"]  # still in rad: json_message converts a copy
-                    self._add(
-                        "/tf",
-                        t_ns,
-                        fox.frame_transforms(self.profile, q_rad, self._epoch(t_ns), self._origins).encode(),
-                    )
-                elif fox is not None and topic == "/events":
-                    fields = {k: v for k, v in body.items() if k not in ("event", "level")}
-                    msg = fox.log(self._epoch(t_ns), body["event"], body.get("level", "info"), **fields)
-                    self._add("/log", t_ns, msg.encode())
+                try:
+                    self._write(*item)
+                except (TypeError, ValueError) as exc:  # a message that cannot be encoded: the record goes on
+                    self.unwritable += 1
+                    error = {"event": "record_error", "level": "error", "topic": item[0], "error": repr(exc)}
+                    self._add("/events", item[1], json_message(item[1], error))
             if time.monotonic() - last_flush >= self.flush_interval_s:
                 self._file.flush()
                 last_flush = time.monotonic()
         self._file.flush()
+
+    def _write(self, topic: str, t_ns: int, body) -> None:
+        fox = self._fox
+        if topic == "/scene":
+            self._add("/scene", t_ns, fox.scene_update(self.scene, self.profile, self._epoch(t_ns)).encode())
+        else:
+            self._add(topic, t_ns, json_message(t_ns, body))
+        if fox is not None and topic == "/joint_states":
+            q_rad = body["position_deg"]  # still in rad: json_message converts a copy
+            self._add("/tf", t_ns, fox.frame_transforms(self.profile, q_rad, self._epoch(t_ns), self._origins).encode())
+        elif fox is not None and topic == "/events":
+            fields = {k: v for k, v in body.items() if k not in ("event", "level")}
+            msg = fox.log(self._epoch(t_ns), body["event"], body.get("level", "info"), **fields)
+            self._add("/log", t_ns, msg.encode())
 
 
 @dataclass(frozen=True)
