@@ -80,28 +80,28 @@ class Paused:
         }
 
 
-def pause(sup: Supervisor, what: str = "pause") -> dict[str, Any]:
+def pause(sup: Supervisor) -> dict[str, Any]:
     """Ask the tick to stop the motion on its path, to be resumed; refused (RequestError, its
     reason) in FAULT, while idle, stopping or already paused, and with steps queued behind the
     motion on a program-mode controller (a chained cycle: its queue cannot be held, stop it)."""
     with sup._lock:
         state, run, cycle = sup.state, sup.run, sup.cycle
         if state == State.FAULT:
-            raise RequestError("fault", f"{what} refused: in FAULT ({sup.fault_reason}); reset first")
+            raise RequestError("fault", f"pause refused: in FAULT ({sup.fault_reason}); reset first")
         if state == State.PAUSED or sup.pausing is not None:
             raise RequestError(
                 "busy",
-                f"{what} refused: already paused" if state == State.PAUSED else f"{what} refused: a pause is under way",
+                "pause refused: already paused" if state == State.PAUSED else "pause refused: a pause is under way",
             )
         cycle_running = cycle is not None and not cycle.finished
         if run is None and not cycle_running:
-            raise RequestError("busy", f"{what} refused: nothing moves (the supervisor is {sup.visible_state.value})")
+            raise RequestError("busy", f"pause refused: nothing moves (the supervisor is {sup.visible_state.value})")
         if run is not None and (state == State.STOPPING or run.stop_requested or run.fault is not None):
-            raise RequestError("busy", f"{what} refused: motion {run.plan.plan_id} is stopping")
+            raise RequestError("busy", f"pause refused: motion {run.plan.plan_id} is stopping")
         if sup.queued_runs:
             raise RequestError(
                 "busy",
-                f"{what} refused: {len(sup.queued_runs)} motion(s) are queued on the controller behind "
+                f"pause refused: {len(sup.queued_runs)} motion(s) are queued on the controller behind "
                 f"{run.plan.plan_id} (a chained cycle in program mode cannot be held); stop it instead",
             )
         if run is None:  # a cycle between steps: held before its next one
