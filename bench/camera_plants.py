@@ -2,12 +2,15 @@
 (daemon.core.plantgen) rendered by the simulated camera (firmware_sim.camera), the cloud the
 only obstacle, every fruit planned from home; each returned motion (already re-certified by fcl's
 OcTree of the cloud, as every plan is) checked against the true stems and leaves with fcl, densely.
+The reference: the same planner on the plant's true geometry (its stems and leaves as convex
+extrusions, no cloud), which fruits it reaches and in what planning time.
 
     python -m bench.camera_plants [--scenes 50] [--resolution 0.01]
 
-Prints per scene the points, the model's build time, the fruits reached of those there, the
-first-answer planning times and the smallest clearance to the true mesh; then the medians, the
-p95 and the worst clearance. Pinned to one core.
+Prints per scene the points, the model's build time, the fruits reached on the cloud and on the
+truth, and the smallest clearance to the true mesh; then the fruits the truth reaches that the
+cloud does not, the first-answer planning medians and p95 of both (on the fruits both reach) and
+their ratio, and the worst clearance. Pinned to one core.
 """
 
 from __future__ import annotations
@@ -51,7 +54,10 @@ def main(argv: list[str] | None = None) -> int:
     profile, camera = default_profile(), DepthCamera()
     world = CollisionWorld(profile, Scene("empty"))
     builds, plans, clearances, reached, fruits = [], [], [], 0, 0
-    why: dict[str, int] = {}  # the refusals, by kind
+    paired: list[tuple[float, float]] = []  # (cloud, truth) planning times of the fruits both reach
+    missed: list[str] = []  # fruits the truth reaches and the cloud does not
+    truth_reached = 0
+    why: dict[str, int] = {}  # the cloud planner's refusals, by kind
     for seed in range(args.scenes):
         rng = np.random.default_rng(seed)
         plant = tomato_plant(seed, (rng.uniform(0.60, 0.68), rng.uniform(-0.08, 0.08)))
@@ -60,33 +66,62 @@ def main(argv: list[str] | None = None) -> int:
         field = occupancy_from_points(cloud, args.resolution, "plant")
         builds.append(time.perf_counter() - t0)
         planner = PickPlanner(profile, Scene(f"plant-{seed}", fruits=plant.fruits, clouds=(field,)))
+        reference = PickPlanner(profile, plant.true_scene(f"plant-{seed}"))
         truth = mesh_object(plant.triangles_m)
-        here, worst = 0, np.inf
+        here = there = 0
+        worst = np.inf
         for f in plant.fruits:
             fruits += 1
-            t0 = time.perf_counter()
-            try:
-                plan = planner.plan(profile.home_rad, FruitTarget(f.name), seed=0)
-            except PickdError as exc:
-                why[type(exc).__name__] = why.get(type(exc).__name__, 0) + 1
-                continue
-            plans.append(time.perf_counter() - t0)
-            here += 1
-            worst = min(worst, mesh_clearance(world, truth, plan.trajectory.waypoints_rad))
+            plan, t_cloud, refused = _timed_plan(planner, profile, f.name)
+            if refused is not None:
+                why[refused] = why.get(refused, 0) + 1
+            else:
+                plans.append(t_cloud)
+                here += 1
+                worst = min(worst, mesh_clearance(world, truth, plan.trajectory.waypoints_rad))
+            ref, t_truth, _ = _timed_plan(reference, profile, f.name)
+            if ref is not None:
+                there += 1
+                if plan is None:
+                    missed.append(f"{f.name} (scene {seed}: {refused})")
+                else:
+                    paired.append((t_cloud, t_truth))
         reached += here
+        truth_reached += there
         clearances.append(worst)
         print(
             f"scene {seed:2d}: {len(cloud):6d} points, model {builds[-1] * 1e3:5.1f} ms, "
-            f"{here} of {len(plant.fruits)} fruits, clearance to the true plant {worst * 1e3:6.1f} mm"
+            f"{here} of {len(plant.fruits)} fruits on the cloud, {there} on the truth, "
+            f"clearance to the true plant {worst * 1e3:6.1f} mm"
         )
     ms = np.array(plans) * 1e3
+    both = np.array(paired) * 1e3
     print(
-        f"{reached} of {fruits} fruits reached in {args.scenes} scenes; planning median {np.median(ms):.0f} ms, "
-        f"p95 {np.percentile(ms, 95):.0f} ms; model median {np.median(builds) * 1e3:.1f} ms; "
-        f"smallest clearance to the true plants {min(clearances) * 1e3:.1f} mm"
+        f"{reached} of {fruits} fruits reached on the cloud, {truth_reached} on the true geometry, in "
+        f"{args.scenes} scenes; {len(missed)} the truth reaches and the cloud does not"
     )
-    print("not reached: " + (", ".join(f"{k} {v}" for k, v in sorted(why.items())) or "none"))
+    print(
+        f"planning on the cloud: median {np.median(ms):.0f} ms, p95 {np.percentile(ms, 95):.0f} ms; on the "
+        f"{len(both)} fruits both reach: cloud median {np.median(both[:, 0]):.1f} ms, truth median "
+        f"{np.median(both[:, 1]):.1f} ms, ratio {np.median(both[:, 0]) / np.median(both[:, 1]):.2f}"
+    )
+    print(
+        f"model median {np.median(builds) * 1e3:.1f} ms; smallest clearance to the true plants "
+        f"{min(clearances) * 1e3:.1f} mm"
+    )
+    print("not reached on the cloud: " + (", ".join(f"{k} {v}" for k, v in sorted(why.items())) or "none"))
+    print("reached on the truth only: " + (", ".join(missed) or "none"))
     return 0
+
+
+def _timed_plan(planner, profile, fruit: str):
+    """(the plan or None, the first answer's seconds, the refusal's kind or None)."""
+    t0 = time.perf_counter()
+    try:
+        plan = planner.plan(profile.home_rad, FruitTarget(fruit), seed=0)
+    except PickdError as exc:
+        return None, time.perf_counter() - t0, type(exc).__name__
+    return plan, time.perf_counter() - t0, None
 
 
 if __name__ == "__main__":

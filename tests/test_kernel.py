@@ -173,3 +173,31 @@ def test_a_certificate_with_too_few_samples_or_too_little_clearance_is_refused(p
     strict = MotionValidator(CollisionWorld(profile, default_scene(), margin_m=0.5), "fcl")
     res = strict.confirm(curve, lams, used)
     assert not res.free and "inside the 500 mm safety margin" in res.contact.describe()
+
+
+def test_extrusions_a_generated_plants_true_stems_and_leaves_are_bounded_by_fcls_distances(profile):
+    """A generated plant as its true parts (daemon.core.plantgen: tilted hexagonal tubes and 1 mm
+    leaves): 3000 random configurations, every kernel distance at most fcl's, within 1 mm of it for
+    99% of the pairs closer than 5 cm; and a prism given as an extrusion reads the same distances."""
+    from daemon.core.plantgen import tomato_plant
+    from daemon.core.scene import Extrusion, Scene
+
+    world = CollisionWorld(profile, tomato_plant(4, (0.62, 0.02)).true_scene())
+    q = _random_configs(profile, 3000, 7)
+    k = world.kernel_distances(q)
+    f = np.array([world.distances(x) for x in q])
+    hit = f < 0
+    assert np.all(k[hit] < 1e-9) and np.all(k[~hit] <= f[~hit] + 1e-9)
+    close = ~hit & (f < 0.05)
+    assert close.sum() > 500 and (np.abs(k[close] - f[close]) <= 1e-3).mean() >= 0.99
+    prisms = default_scene()
+    as_extrusions = Scene(
+        "same",
+        extrusions=tuple(
+            Extrusion(p.name, tuple(map(tuple, p.ring_m())), tuple(p.sweep_vector_m())) for p in prisms.prisms
+        ),
+    )
+    q = _random_configs(profile, 500, 8)
+    a = CollisionWorld(profile, Scene("prisms", prisms.prisms)).kernel_distances(q)
+    b = CollisionWorld(profile, as_extrusions).kernel_distances(q)
+    assert np.allclose(a, b, rtol=0, atol=1e-12)

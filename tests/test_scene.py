@@ -1,5 +1,6 @@
 import json
 
+import numpy as np
 import pytest
 
 from daemon.core.scene import load_scene, parse_scene, scene_from_text
@@ -117,3 +118,50 @@ def test_fruit_approach_is_normalised_and_drop_defaults_to_pointing_down():
 def test_bad_drop_tables_name_the_field(drop, message):
     with pytest.raises(InputError, match=message):
         parse_scene({"drop": drop})
+
+
+STAKE = {"name": "stake", "polygon": [[0.6, 0.3, -0.4], [0.62, 0.3, -0.4], [0.61, 0.32, -0.4]], "sweep": [0.05, 0, 1.2]}
+
+
+def test_an_extrusion_turns_counter_clockwise_about_its_sweep_and_round_trips():
+    """Given clockwise about its sweep, the polygon is turned; the scene's dict reads back the same;
+    the solid's planes hold its vertices and face outward (the centroid inside every one)."""
+    from daemon.core.swept import swept_planes
+
+    s = parse_scene({"extrusion": [{**STAKE, "polygon": STAKE["polygon"][::-1]}]})
+    e = s.extrusions[0]
+    assert e.polygon_m == tuple(tuple(v) for v in STAKE["polygon"]) and e.sweep_m == (0.05, 0.0, 1.2)
+    down = parse_scene({"extrusion": [{**STAKE, "sweep": [0.0, 0.0, -0.1]}]}).extrusions[0]
+    assert down.polygon_m == tuple(tuple(v) for v in STAKE["polygon"][::-1])  # counter-clockwise seen from below
+    assert s.obstacle_names == ("stake",) and s.solids == (e,)
+    assert parse_scene(json.loads(json.dumps(s.to_dict()))).extrusions == s.extrusions
+    planes = swept_planes(e.ring_m(), e.sweep_vector_m())
+    verts = e.vertices_m()
+    assert np.all(verts @ planes[:, :3].T - planes[:, 3] <= 1e-12)
+    assert np.all(verts.mean(axis=0) @ planes[:, :3].T - planes[:, 3] < -1e-3)
+
+
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        (
+            {"polygon": [[0.6, 0.3, -0.4], [0.62, 0.3, -0.4], [0.62, 0.32, -0.4], [0.6, 0.32, -0.39]]},
+            r"extrusion\[0\] \(stake\)\.polygon\[\d\]: \[[-0-9., ]+\] is \d\.\d{3} mm off the polygon's plane "
+            r"\(at most 0\.01 mm\)",
+        ),
+        (
+            {"sweep": [0.05, 0.0, 0.0]},
+            r"\(stake\)\.sweep: \[0\.05, 0\.0, 0\.0\] crosses the polygon's plane by 0\.000 mm",
+        ),
+        (
+            {"polygon": [[0.6, 0.3, 0.0], [0.7, 0.3, 0.0], [0.65, 0.31, 0.0], [0.7, 0.4, 0.0], [0.6, 0.4, 0.0]]},
+            r"\(stake\)\.polygon: vertex \[0\.65, 0\.31, 0\.0\] is reflex",
+        ),
+        ({"polygon": [[0.6, 0.3, 0.0], [0.7, 0.3, 0.0]]}, r"\(stake\)\.polygon: a polygon needs at least 3 vertices"),
+        ({"polygon": [[0.6, 0.3], [0.7, 0.3], [0.7, 0.4]]}, r"\(stake\)\.polygon\[0\]: expected 3 finite numbers"),
+        ({"z": [0, 1]}, r"\(stake\): unknown key\(s\) z \(allowed: name, polygon, sweep\)"),
+    ],
+)
+def test_bad_extrusions_name_the_item_and_field(change, message):
+    with pytest.raises(InputError, match=message):
+        parse_scene({"extrusion": [{**STAKE, **change}]})

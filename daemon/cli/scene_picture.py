@@ -1,6 +1,6 @@
 """`pickctl scene show`: a 3D picture of a scene like the paper's Fig. 3.
 
-Plants (convex prisms) in green, clouds as green dots (their occupied voxels, subsampled), boxes
+Plants (convex prisms and extrusions) in green, clouds as green dots (their occupied voxels, subsampled), boxes
 in grey, fruits as red spheres, the crate (the drop point) as a brown box under it, the arm's
 capsules at the start (blue) and at the goal (orange), and the tool centre point's path of the
 planned motions (black). Matplotlib, off screen (Agg).
@@ -13,19 +13,17 @@ from pathlib import Path
 
 import numpy as np
 
-from daemon.core.scene import Prism, Scene
+from daemon.core.scene import Extrusion, Prism, Scene
+from daemon.core.swept import swept_faces
 from mk2spec.robot.kinematics import Kinematics
 from mk2spec.robot.profile import RobotProfile
 
 MAX_CLOUD_DOTS = 4000
 
 
-def _prism_faces(p: Prism) -> list[np.ndarray]:
-    poly = np.asarray(p.polygon_m, dtype=float)
-    bottom = np.column_stack([poly, np.full(len(poly), p.z_min_m)])
-    top = np.column_stack([poly, np.full(len(poly), p.z_max_m)])
-    sides = [np.array([bottom[i], bottom[i - 1], top[i - 1], top[i]]) for i in range(len(poly))]
-    return [bottom, top, *sides]
+def _solid_faces(p: Prism | Extrusion) -> list[np.ndarray]:
+    verts = p.vertices_m()
+    return [verts[face] for face in swept_faces(len(p.polygon_m))]
 
 
 def _box_faces(center, size, yaw_deg: float = 0.0) -> list[np.ndarray]:
@@ -99,8 +97,8 @@ def draw(
 
     fig = plt.figure(figsize=(9, 8))
     ax = fig.add_subplot(projection="3d")
-    for p in scene.prisms:
-        faces = clip(_prism_faces(p))
+    for p in scene.solids:
+        faces = clip(_solid_faces(p))
         ax.add_collection3d(Poly3DCollection(faces, facecolor="tab:green", edgecolor="darkgreen", alpha=0.25))
     for c in scene.clouds:  # the occupied voxels' centres, at most MAX_CLOUD_DOTS of them
         pts = c.occupied_centres_m()

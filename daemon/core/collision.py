@@ -22,7 +22,8 @@ import fcl
 import numpy as np
 
 from daemon.core.occupancy import OccupancyField, octree_data
-from daemon.core.scene import Box, Fruit, Prism, Scene
+from daemon.core.scene import Box, Extrusion, Fruit, Prism, Scene
+from daemon.core.swept import swept_faces
 from mk2spec.errors import InputError, InvalidConfigurationError
 from mk2spec.robot.bounds import displacement_radii
 from mk2spec.robot.kinematics import Kinematics
@@ -31,15 +32,11 @@ from mk2spec.robot.profile import Capsule, RobotProfile
 DEFAULT_MARGIN_M = 0.01
 
 
-def _prism_geometry(prism: Prism) -> fcl.Convex:
-    verts = prism.vertices_m()
-    n = len(prism.polygon_m)
-    faces = [n, *range(n - 1, -1, -1)]  # bottom, seen from below: clockwise from above
-    faces += [n, *range(n, 2 * n)]  # top, counter-clockwise from above
-    for i in range(n):
-        j = (i + 1) % n
-        faces += [4, i, j, n + j, n + i]
-    return fcl.Convex(verts, n + 2, np.array(faces, dtype=np.int64))
+def _solid_geometry(solid: Prism | Extrusion) -> fcl.Convex:
+    """A swept convex polygon as fcl's Convex: its faces counter-clockwise seen from outside."""
+    faces = swept_faces(len(solid.polygon_m))
+    flat = [k for face in faces for k in (len(face), *face)]
+    return fcl.Convex(solid.vertices_m(), len(faces), np.array(flat, dtype=np.int64))
 
 
 def _box_object(box: Box) -> fcl.CollisionObject:
@@ -128,7 +125,7 @@ class CollisionWorld:
         self.obstacle_names = (
             scene.obstacle_names + tuple(f"fruit {f.name}" for f in fruit_obstacles) + scene.cloud_names
         )
-        self._obstacles = [fcl.CollisionObject(_prism_geometry(p), fcl.Transform()) for p in scene.prisms]
+        self._obstacles = [fcl.CollisionObject(_solid_geometry(p), fcl.Transform()) for p in scene.solids]
         self._obstacles += [_box_object(b) for b in scene.boxes]
         self._obstacles += [_sphere_object(f) for f in fruit_obstacles]
         self._obstacles += [_octree_object(c) for c in scene.clouds]  # last: the kernel's kind 3

@@ -25,6 +25,7 @@ import numpy as np
 from numba import njit
 
 from daemon.core.field_kernel import flatten_fields, segment_field
+from daemon.core.swept import swept_edges, swept_planes, swept_vertices
 
 _EPS = 1e-12
 
@@ -320,20 +321,10 @@ def _segments(q, rx, offset, cap_frame, cap_from, cap_to, seg_a, seg_b):
                 )
 
 
-def _polytope_of_prism(prism) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    ring = np.array(prism.polygon_m, dtype=float)  # counter-clockwise
-    n = len(ring)
-    verts = np.vstack(
-        [np.column_stack([ring, np.full(n, prism.z_min_m)]), np.column_stack([ring, np.full(n, prism.z_max_m)])]
-    )
-    planes = [np.array([0.0, 0.0, -1.0, -prism.z_min_m]), np.array([0.0, 0.0, 1.0, prism.z_max_m])]
-    for i in range(n):
-        e = ring[(i + 1) % n] - ring[i]
-        normal = np.array([e[1], -e[0], 0.0]) / np.hypot(e[0], e[1])  # outward for a CCW ring
-        planes.append(np.append(normal, normal[:2] @ ring[i]))
-    edges = [(i, (i + 1) % n) for i in range(n)] + [(n + i, n + (i + 1) % n) for i in range(n)]
-    edges += [(i, n + i) for i in range(n)]
-    return verts, np.array(planes), np.array(edges, dtype=np.int64)
+def _polytope_of_solid(solid) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A swept convex polygon (a Prism or an Extrusion) as vertices, outward planes and edges."""
+    ring, sweep = solid.ring_m(), solid.sweep_vector_m()
+    return swept_vertices(ring, sweep), swept_planes(ring, sweep), swept_edges(len(ring))
 
 
 def _polytope_of_box(box) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -363,7 +354,7 @@ class KernelScene:
     """A collision world's obstacles and constraints as the kernel's flat arrays."""
 
     def __init__(self, world, exact_beyond_m: float = 0.05):
-        polys = [_polytope_of_prism(p) for p in world.scene.prisms] + [_polytope_of_box(b) for b in world.scene.boxes]
+        polys = [_polytope_of_solid(p) for p in world.scene.solids] + [_polytope_of_box(b) for b in world.scene.boxes]
         self.exact_beyond_m = float(exact_beyond_m)
         verts, planes, edges, vrange, frange, erange = [], [], [], [], [], []
         nv = nf = ne = 0

@@ -1,7 +1,7 @@
 """A scene's geometry as triangles (T, 3, 3), metres, base frame: what a simulated camera renders
 (firmware_sim/camera.py) and what a path is checked against as the truth (fcl's BVH of them).
 
-Prisms and boxes exactly (their faces split into triangles), fruits as icospheres (their
+Prisms, extrusions and boxes exactly (their faces split into triangles), fruits as icospheres (their
 vertices on the sphere: the mesh lies inside it, never farther out)."""
 
 from __future__ import annotations
@@ -11,20 +11,13 @@ import math
 import fcl
 import numpy as np
 
-from daemon.core.scene import Box, Fruit, Prism, Scene
+from daemon.core.scene import Box, Extrusion, Fruit, Prism, Scene
+from daemon.core.swept import swept_triangles
 
 
-def prism_triangles(p: Prism) -> np.ndarray:
-    ring = np.asarray(p.polygon_m, dtype=float)
-    n = len(ring)
-    bottom = np.column_stack([ring, np.full(n, p.z_min_m)])
-    top = np.column_stack([ring, np.full(n, p.z_max_m)])
-    tris = [[bottom[0], bottom[i + 1], bottom[i]] for i in range(1, n - 1)]  # a fan, seen from below
-    tris += [[top[0], top[i], top[i + 1]] for i in range(1, n - 1)]
-    for i in range(n):
-        j = (i + 1) % n
-        tris += [[bottom[i], bottom[j], top[j]], [bottom[i], top[j], top[i]]]
-    return np.array(tris)
+def solid_triangles(p: Prism | Extrusion) -> np.ndarray:
+    """A prism or an extrusion, its faces as fans counter-clockwise seen from outside."""
+    return swept_triangles(p.ring_m(), p.sweep_vector_m())
 
 
 def box_triangles(b: Box) -> np.ndarray:
@@ -76,8 +69,8 @@ def sphere_triangles(f: Fruit) -> np.ndarray:
 
 
 def scene_triangles(scene: Scene, fruits: bool = True) -> np.ndarray:
-    """Every prism, box (and fruit) of the scene as triangles."""
-    parts = [prism_triangles(p) for p in scene.prisms] + [box_triangles(b) for b in scene.boxes]
+    """Every prism, extrusion, box (and fruit) of the scene as triangles."""
+    parts = [solid_triangles(p) for p in scene.solids] + [box_triangles(b) for b in scene.boxes]
     if fruits:
         parts += [sphere_triangles(f) for f in scene.fruits]
     return np.vstack(parts) if parts else np.zeros((0, 3, 3))

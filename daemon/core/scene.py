@@ -10,6 +10,10 @@ File format (TOML shown; JSON has the same keys):
     name = "plant-a"
     polygon = [[0.55, -0.35], [0.75, -0.35], [0.75, -0.05], [0.55, -0.05]]
     z = [-0.45, 1.2]                     # [bottom, top]
+    [[extrusion]]                        # a planar convex polygon swept along a vector: a stem,
+    name = "stake"                       # a leaf or a stake at any angle
+    polygon = [[0.6, 0.3, -0.4], [0.62, 0.3, -0.4], [0.61, 0.32, -0.4]]
+    sweep = [0.05, 0.0, 1.2]             # m; the solid is every corner + t sweep, 0 <= t <= 1
     [[box]]
     name = "floor"
     center = [0.0, 0.0, -0.5]
@@ -48,6 +52,7 @@ import numpy as np
 
 from daemon.core.cloud_io import read_cloud
 from daemon.core.occupancy import DEFAULT_CLOUD_RESOLUTION_M, OccupancyField, occupancy_from_points
+from daemon.core.swept import ring_normal, swept_vertices
 from mk2spec.errors import InputError
 
 # A coordinate beyond this is almost surely in mm (or cm), not m: the arm reaches under 1 m.
@@ -63,13 +68,38 @@ class Prism:
     z_min_m: float
     z_max_m: float
 
+    def ring_m(self) -> np.ndarray:
+        """(n, 3): the bottom face's corners, counter-clockwise seen from above."""
+        ring = np.array(self.polygon_m, dtype=float)
+        return np.column_stack([ring, np.full(len(ring), self.z_min_m)])
+
+    def sweep_vector_m(self) -> np.ndarray:
+        return np.array([0.0, 0.0, self.z_max_m - self.z_min_m])
+
     def vertices_m(self) -> np.ndarray:
         """(2n, 3): the bottom ring then the top ring."""
-        ring = np.array(self.polygon_m, dtype=float)
-        n = ring.shape[0]
-        bottom = np.column_stack([ring, np.full(n, self.z_min_m)])
-        top = np.column_stack([ring, np.full(n, self.z_max_m)])
-        return np.vstack([bottom, top])
+        return swept_vertices(self.ring_m(), self.sweep_vector_m())
+
+
+@dataclass(frozen=True)
+class Extrusion:
+    """A planar convex polygon swept along a vector (daemon.core.swept): a stem, shoot or leaf at
+    any angle, a tilted stake. `polygon_m` turns counter-clockwise about its plane's normal on the
+    side the sweep points to; the solid is every p + t sweep_m, p in the polygon, 0 <= t <= 1. A
+    Prism is the one whose sweep is vertical."""
+
+    name: str
+    polygon_m: tuple[tuple[float, float, float], ...]
+    sweep_m: tuple[float, float, float]
+
+    def ring_m(self) -> np.ndarray:
+        return np.array(self.polygon_m, dtype=float)
+
+    def sweep_vector_m(self) -> np.ndarray:
+        return np.array(self.sweep_m, dtype=float)
+
+    def vertices_m(self) -> np.ndarray:
+        return swept_vertices(self.ring_m(), self.sweep_vector_m())
 
 
 @dataclass(frozen=True)
@@ -117,6 +147,12 @@ class Scene:
     source: str = field(default="<memory>", compare=False)
     drop: Drop | None = None
     clouds: tuple[OccupancyField, ...] = ()  # point clouds' occupied voxels (daemon.core.occupancy)
+    extrusions: tuple[Extrusion, ...] = ()
+
+    @property
+    def solids(self) -> tuple[Prism | Extrusion, ...]:
+        """The swept polygons, in the order of obstacle_names: the prisms, then the extrusions."""
+        return (*self.prisms, *self.extrusions)
 
     def fruit(self, name: str) -> Fruit:
         for f in self.fruits:
@@ -141,7 +177,7 @@ class Scene:
 
     @property
     def obstacle_names(self) -> tuple[str, ...]:
-        return tuple(p.name for p in self.prisms) + tuple(b.name for b in self.boxes)
+        return tuple(p.name for p in self.solids) + tuple(b.name for b in self.boxes)
 
     @property
     def cloud_names(self) -> tuple[str, ...]:
@@ -166,6 +202,10 @@ class Scene:
             {"name": p.name, "polygon": [list(v) for v in p.polygon_m], "z": [p.z_min_m, p.z_max_m]}
             for p in self.prisms
         ]
+        out["extrusion"] = [
+            {"name": e.name, "polygon": [list(v) for v in e.polygon_m], "sweep": list(e.sweep_m)}
+            for e in self.extrusions
+        ]
         out["box"] = [
             {"name": b.name, "center": list(b.center_m), "size": list(b.size_m), "yaw_deg": b.yaw_deg}
             for b in self.boxes
@@ -186,8 +226,9 @@ class Scene:
         return out
 
 
-_TOP_KEYS = {"name", "description", "obstacle", "box", "fruit", "drop", "cloud"}
+_TOP_KEYS = {"name", "description", "obstacle", "extrusion", "box", "fruit", "drop", "cloud"}
 _OBSTACLE_KEYS = {"name", "polygon", "z"}
+_EXTRUSION_KEYS = {"name", "polygon", "sweep"}
 _BOX_KEYS = {"name", "center", "size", "yaw_deg"}
 _FRUIT_KEYS = {"name", "position", "radius", "approach"}
 _DROP_KEYS = {"position", "approach"}
@@ -235,30 +276,82 @@ def _items(data: dict, key: str, allowed: set[str], where: str) -> list[tuple[st
 
 def convex_ccw(points: list[tuple[float, float]], where: str) -> tuple[tuple[float, float], ...]:
     """Validate a convex polygon and return it counter-clockwise; errors name the bad vertex."""
+    order = convex_order(points, where)
+    return tuple((float(points[i][0]), float(points[i][1])) for i in order)
+
+
+def convex_order(points, where: str, shown=None) -> list[int]:
+    """The indices of a strictly convex polygon's vertices (x, y) counter-clockwise; InputError
+    naming the bad vertex as `shown` gives it (default: as given)."""
+    shown = points if shown is None else shown
     if len(points) < 3:
         raise InputError(f"{where}.polygon: a polygon needs at least 3 vertices, got {len(points)}")
     pts = np.array(points, dtype=float)
     area2 = float(np.sum(pts[:, 0] * np.roll(pts[:, 1], -1) - np.roll(pts[:, 0], -1) * pts[:, 1]))
     if abs(area2) < 1e-8:
         raise InputError(f"{where}.polygon: degenerate polygon (zero area)")
-    if area2 < 0:
-        pts = pts[::-1]
+    order = list(range(len(pts)))[:: 1 if area2 > 0 else -1]
+    pts = pts[order]
     n = len(pts)
     for i in range(n):
         a, b, c = pts[i - 1], pts[i], pts[(i + 1) % n]
         if np.linalg.norm(b - a) < 1e-6:
-            raise InputError(f"{where}.polygon: repeated vertex {b.tolist()}")
+            raise InputError(f"{where}.polygon: repeated vertex {list(shown[order[i]])}")
         cross = (b[0] - a[0]) * (c[1] - b[1]) - (b[1] - a[1]) * (c[0] - b[0])
         if cross <= 1e-10:
             kind = "collinear" if abs(cross) <= 1e-10 else "reflex (the polygon is not convex)"
-            raise InputError(f"{where}.polygon: vertex {b.tolist()} is {kind}; polygons must be strictly convex")
+            raise InputError(
+                f"{where}.polygon: vertex {list(shown[order[i]])} is {kind}; polygons must be strictly convex"
+            )
     # A strictly left-turning closed ring can still wind twice (a pentagram): total turning must be 2 pi.
     edges = np.roll(pts, -1, axis=0) - pts
     ang = np.arctan2(edges[:, 1], edges[:, 0])
     turning = np.sum(np.mod(np.diff(np.append(ang, ang[0])), 2 * math.pi))
     if abs(turning - 2 * math.pi) > 1e-6:
         raise InputError(f"{where}.polygon: the polygon winds more than once (self-intersecting)")
-    return tuple((float(x), float(y)) for x, y in pts)
+    return order
+
+
+# A corner farther than this from its polygon's plane is an error; a sweep shorter than this
+# across the plane too (a leaf is ~0.3 mm thick: model it thicker).
+PLANE_TOLERANCE_M = 1e-5
+MIN_THICKNESS_M = 1e-4
+
+
+def _extrusion(item: dict, label: str) -> Extrusion:
+    """An [[extrusion]]: `polygon` (planar, convex, [x, y, z] in m) swept along `sweep`."""
+    poly = item["polygon"]
+    if not isinstance(poly, list):
+        raise InputError(f"{label}.polygon: expected a list of [x, y, z] in m, got {poly!r}")
+    corners = [_coords(v, 3, f"{label}.polygon[{j}]") for j, v in enumerate(poly)]
+    sweep = np.array(_coords(item["sweep"], 3, f"{label}.sweep"))
+    if len(corners) < 3:
+        raise InputError(f"{label}.polygon: a polygon needs at least 3 vertices, got {len(corners)}")
+    pts = np.array(corners)
+    normal = ring_normal(pts)
+    if not normal.any():
+        raise InputError(f"{label}.polygon: degenerate polygon (zero area)")
+    centre = pts.mean(axis=0)
+    off = np.abs((pts - centre) @ normal)
+    if off.max() > PLANE_TOLERANCE_M:
+        j = int(np.argmax(off))
+        raise InputError(
+            f"{label}.polygon[{j}]: {list(corners[j])} is {off[j] * 1e3:.3f} mm off the polygon's plane "
+            f"(at most {PLANE_TOLERANCE_M * 1e3:.2f} mm)"
+        )
+    thickness = float(sweep @ normal)
+    if abs(thickness) < MIN_THICKNESS_M:
+        raise InputError(
+            f"{label}.sweep: {sweep.tolist()} crosses the polygon's plane by {abs(thickness) * 1e3:.3f} mm "
+            f"(at least {MIN_THICKNESS_M * 1e3:.1f} mm: a sweep along the plane makes no solid)"
+        )
+    if thickness < 0:
+        normal = -normal
+    u = np.cross(normal, [1.0, 0.0, 0.0] if abs(normal[0]) < 0.9 else [0.0, 1.0, 0.0])
+    u /= np.linalg.norm(u)
+    flat = np.column_stack([(pts - centre) @ u, (pts - centre) @ np.cross(normal, u)])
+    order = convex_order(flat.tolist(), label, shown=corners)
+    return Extrusion(item["name"], tuple(corners[i] for i in order), tuple(float(v) for v in sweep))
 
 
 def parse_scene(data: Any, source: str = "scene", files: bool = True) -> Scene:
@@ -288,6 +381,10 @@ def parse_scene(data: Any, source: str = "scene", files: bool = True) -> Scene:
         if not z[0] < z[1]:
             raise InputError(f"{label}.z: bottom {z[0]} m must be below top {z[1]} m")
         prisms.append(Prism(item["name"], convex_ccw(pts, label), z[0], z[1]))
+    extrusions = []
+    for label, item in _items(data, "extrusion", _EXTRUSION_KEYS, source):
+        unique(item["name"], label)
+        extrusions.append(_extrusion(item, label))
     boxes = []
     for label, item in _items(data, "box", _BOX_KEYS, source):
         unique(item["name"], label)
@@ -317,7 +414,7 @@ def parse_scene(data: Any, source: str = "scene", files: bool = True) -> Scene:
     name = data.get("name", Path(source).stem)
     if not isinstance(name, str):
         raise InputError(f"{source}.name: expected a string, got {name!r}")
-    return Scene(name, tuple(prisms), tuple(boxes), tuple(fruits), source, drop, tuple(clouds))
+    return Scene(name, tuple(prisms), tuple(boxes), tuple(fruits), source, drop, tuple(clouds), tuple(extrusions))
 
 
 def _cloud(item: dict, label: str, source: str) -> OccupancyField:

@@ -2,7 +2,7 @@
 
 - `frame_transforms`: foxglove.FrameTransforms, every link frame of one joint state
   (mk2spec.robot.frames: base_link -> link1 .. link5 -> tcp), for Foxglove's 3D panel.
-- `scene_update`: foxglove.SceneUpdate, the scene's plants (triangle lists: convex prisms), boxes
+- `scene_update`: foxglove.SceneUpdate, the scene's plants (triangle lists: convex prisms and extrusions), boxes
   (cubes), fruits (spheres), the crate under the drop point, and the arm's capsules (a cylinder
   and two spheres each, frame-locked to their link, so they move with /tf).
 - `log`: foxglove.Log, one event (structlog style: the event name, then key=value fields).
@@ -17,6 +17,7 @@ import math
 import numpy as np
 from foxglove import messages as fm
 
+from daemon.core.meshes import solid_triangles
 from daemon.core.scene import Scene
 from mk2spec.robot.frames import BASE_FRAME, JointOrigin, link_name, link_transforms
 from mk2spec.robot.profile import RobotProfile
@@ -74,16 +75,9 @@ def _pose(position, xyzw=(0.0, 0.0, 0.0, 1.0)) -> fm.Pose:
     return fm.Pose(position=_v(position), orientation=_q(xyzw))
 
 
-def _prism_triangles(polygon_m, z_min: float, z_max: float) -> list[fm.Point3]:
-    poly = [(float(x), float(y)) for x, y in polygon_m]
-    tri = []
-    for i in range(1, len(poly) - 1):  # convex: fans for the caps
-        tri += [(poly[0], z_min), (poly[i + 1], z_min), (poly[i], z_min)]
-        tri += [(poly[0], z_max), (poly[i], z_max), (poly[i + 1], z_max)]
-    for i in range(len(poly)):
-        a, b = poly[i], poly[(i + 1) % len(poly)]
-        tri += [(a, z_min), (b, z_min), (b, z_max), (a, z_min), (b, z_max), (a, z_max)]
-    return [fm.Point3(x=p[0], y=p[1], z=z) for p, z in tri]
+def _solid_triangles(solid) -> list[fm.Point3]:
+    """A prism or extrusion's faces as a triangle list (daemon.core.swept)."""
+    return [fm.Point3(x=float(x), y=float(y), z=float(z)) for x, y, z in solid_triangles(solid).reshape(-1, 3)]
 
 
 def scene_update(scene: Scene, profile: RobotProfile, t_epoch_ns: int) -> fm.SceneUpdate:
@@ -94,14 +88,10 @@ def scene_update(scene: Scene, profile: RobotProfile, t_epoch_ns: int) -> fm.Sce
         entities.append(fm.SceneEntity(timestamp=ts, frame_id=frame, id=eid, frame_locked=locked, **primitives))
 
     green = _color(0.2, 0.6, 0.2, 0.4)
-    for p in scene.prisms:
+    for p in scene.solids:
         entity(
             f"plant/{p.name}",
-            triangles=[
-                fm.TriangleListPrimitive(
-                    pose=_pose((0, 0, 0)), points=_prism_triangles(p.polygon_m, p.z_min_m, p.z_max_m), color=green
-                )
-            ],
+            triangles=[fm.TriangleListPrimitive(pose=_pose((0, 0, 0)), points=_solid_triangles(p), color=green)],
         )
     for b in scene.boxes:
         yaw = math.radians(b.yaw_deg)
