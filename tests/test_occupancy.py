@@ -17,7 +17,7 @@ import pytest
 from daemon.core.cloud_io import read_cloud
 from daemon.core.collision import CollisionWorld, _octree_object
 from daemon.core.edt_kernel import squared_edt
-from daemon.core.field_kernel import flatten_fields, segment_field
+from daemon.core.field_kernel import flatten_fields, segment_cubes, segment_field
 from daemon.core.meshes import scene_triangles
 from daemon.core.occupancy import UPDATE_BRUSH_VOXELS, occupancy_from_points, update_occupancy
 from daemon.core.pick import FruitTarget, PickPlanner
@@ -139,9 +139,58 @@ def test_fcl_octree_of_the_voxels_measures_the_true_distance():
         assert fcl.distance(ball, tree, req, fcl.DistanceResult()) + 1e-4 == pytest.approx(t, abs=1e-6)
 
 
+def _rod(a, b):
+    """The segment a -> b as fcl's capsule of radius 0.1 mm (and its length)."""
+    length = float(np.linalg.norm(b - a))
+    z = (b - a) / length
+    helper = np.array([1.0, 0.0, 0.0]) if abs(z[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    xa = np.cross(helper, z)
+    xa /= np.linalg.norm(xa)
+    rot = np.column_stack([xa, np.cross(z, xa), z])
+    return fcl.CollisionObject(fcl.Capsule(1e-4, length), fcl.Transform(rot, 0.5 * (a + b)))
+
+
+def test_the_cubes_exact_distance_from_a_segment_is_exact_and_capped():
+    """segment_cubes (what the kernel reads where the field's bound is inside the margin): 300
+    segments near and through a cloud. Near ones: never above the distance to the cubes sampled
+    along the segment at 4001 points, and within half that spacing below it; never above fcl's
+    OcTree distance (the reference: its GJK reads up to ~8 um more here) and within 10 um of it.
+    Farther than the cap: the cap. In contact: 0. Never below the field's bound."""
+    field = occupancy_from_points(_blob(6), 0.01)
+    flat, occ, meta = flatten_fields([field])
+    tree = _octree_object(field)
+    req = fcl.DistanceRequest()
+    rng = np.random.default_rng(6)
+    lo, hi = field.origin_m - 0.05, field.upper_m + 0.05
+    centres, half = field.occupied_centres_m(), 0.5 * field.resolution_m
+    near = capped = 0
+    for _ in range(300):
+        a = rng.uniform(lo, hi)
+        b = a + rng.normal(0.0, 0.06, 3)
+        exact = segment_cubes(a, b, occ, meta, 0, 0.03)
+        d = fcl.distance(_rod(a, b), tree, req, fcl.DistanceResult()) + 1e-4
+        if d <= 1e-4:
+            assert exact < 1e-6
+            continue
+        assert exact >= segment_field(a, b, flat, meta, 0, 0.05) - 1e-9 or exact == 0.03
+        if d >= 0.03 + 1e-5:
+            capped += 1
+            assert exact == 0.03
+            continue
+        near += 1
+        pts = a + np.linspace(0.0, 1.0, 4001)[:, None] * (b - a)
+        close = centres[np.linalg.norm(centres - 0.5 * (a + b), axis=1) < 0.5 * np.linalg.norm(b - a) + 0.05]
+        gaps = np.maximum(np.abs(pts[:, None, :] - close[None, :, :]) - half, 0.0)
+        sampled = float(np.sqrt((gaps * gaps).sum(axis=2)).min())
+        spacing = float(np.linalg.norm(b - a)) / 4000
+        assert exact <= sampled + 1e-9 and sampled - exact <= 0.5 * spacing + 1e-9
+        assert exact <= d + 1e-9 and d - exact <= 1e-5
+    assert near > 50 and capped > 50, (near, capped)
+
+
 def test_the_kernels_axis_bound_is_never_above_fcls_distance_of_the_segment():
     field = occupancy_from_points(_blob(5), 0.015)
-    flat, meta = flatten_fields([field])
+    flat, _, meta = flatten_fields([field])
     tree = _octree_object(field)
     req = fcl.DistanceRequest()
     rng = np.random.default_rng(5)
@@ -153,13 +202,7 @@ def test_the_kernels_axis_bound_is_never_above_fcls_distance_of_the_segment():
         if length < 1e-3:
             continue
         lb = segment_field(a, b, flat, meta, 0, 0.05)
-        z = (b - a) / length
-        helper = np.array([1.0, 0.0, 0.0]) if abs(z[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-        xa = np.cross(helper, z)
-        xa /= np.linalg.norm(xa)
-        rot = np.column_stack([xa, np.cross(z, xa), z])
-        rod = fcl.CollisionObject(fcl.Capsule(1e-4, length), fcl.Transform(rot, 0.5 * (a + b)))
-        d = fcl.distance(rod, tree, req, fcl.DistanceResult())
+        d = fcl.distance(_rod(a, b), tree, req, fcl.DistanceResult())
         if d <= 0:
             assert lb < 1e-9  # in contact: the bound must not say free
             continue

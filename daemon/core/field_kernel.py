@@ -11,6 +11,15 @@ l_k+1 - (t_k+1 - s)) from the voxels (the distance is 1-Lipschitz), so at least
 (l_k + l_k+1 - delta) / 2: the minimum of that over the intervals bounds the whole axis. A field
 whose occupied cubes' box is farther than `exact_beyond` from the whole axis needs no samples:
 that box's distance from the axis's midpoint less half the axis's length bounds it.
+
+That bound is within ~3 voxels of the true distance to the cubes (the voxel's centre stands in
+for the point, twice, and the nearest centre for the nearest cube). Where it says a capsule is
+inside the margin, `segment_cubes` answers exactly instead: the distance from the axis to every
+occupied cube near it, each cube's box in closed form (the distance along a segment to a box is
+convex and piecewise quadratic between the points where the segment crosses the box's slabs).
+A capsule the field bound puts inside the margin while its true clearance to the cubes keeps
+it (a start beside a plant: up to ~3 voxels' worth of clearance the bound gives away) is then
+free, as fcl's OcTree, the reference, finds it.
 """
 
 from __future__ import annotations
@@ -24,18 +33,21 @@ FIELD_META = 14  # columns of a field's row
 _HALF_DIAGONAL = 0.5 * math.sqrt(3.0)
 
 
-def flatten_fields(fields) -> tuple[np.ndarray, np.ndarray]:
-    """(flat distances float32, meta (n, FIELD_META) float64) for the kernel."""
+def flatten_fields(fields) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(flat distances float32, flat occupancy uint8, meta (n, FIELD_META) float64) for the
+    kernel: both grids raveled in the same order, at the same offsets."""
     meta = np.zeros((len(fields), FIELD_META))
-    flats, offset = [], 0
+    flats, occupied, offset = [], [], 0
     for i, f in enumerate(fields):
         nx, ny, nz = f.shape
         lo, hi = f.occupied_box_m
         meta[i] = (*f.origin_m, f.resolution_m, nx, ny, nz, offset, *lo, *hi)
         flats.append(np.ascontiguousarray(f.distance_m, dtype=np.float32).ravel())
+        occupied.append(np.ascontiguousarray(f.occupied, dtype=np.uint8).ravel())
         offset += nx * ny * nz
     flat = np.concatenate(flats) if flats else np.zeros(0, dtype=np.float32)
-    return flat, meta
+    occ = np.concatenate(occupied) if occupied else np.zeros(0, dtype=np.uint8)
+    return flat, occ, meta
 
 
 @njit(cache=True)
@@ -94,3 +106,101 @@ def segment_field(a, b, flat, meta, fi, exact_beyond) -> float:
         best = min(best, 0.5 * (prev + cur - delta))
         prev = cur
     return max(best, far)
+
+
+@njit(cache=True)
+def _gap(p, lo, hi) -> float:
+    return lo - p if p < lo else (p - hi if p > hi else 0.0)
+
+
+@njit(cache=True)
+def _box_sq(a, d, t, lo, hi) -> float:
+    """The squared distance from a + t d to the box [lo, hi] (3-vectors)."""
+    out = 0.0
+    for i in range(3):
+        g = _gap(a[i] + t * d[i], lo[i], hi[i])
+        out += g * g
+    return out
+
+
+@njit(cache=True)
+def segment_box_sq(a, d, lo, hi, ts) -> float:
+    """The squared distance from the segment a + t d, 0 <= t <= 1, to the box [lo, hi]: the least
+    of the ends, the slab crossings and each piece's own minimum (on a piece every axis's gap is
+    one linear expression, so the squared distance is a quadratic). ts: scratch of 8."""
+    n = 2
+    ts[0], ts[1] = 0.0, 1.0
+    for i in range(3):
+        if d[i] != 0.0:
+            for edge in (lo[i], hi[i]):
+                t = (edge - a[i]) / d[i]
+                if 0.0 < t < 1.0:
+                    ts[n] = t
+                    n += 1
+    ts[:n].sort()
+    best = np.inf
+    for k in range(n):
+        best = min(best, _box_sq(a, d, ts[k], lo, hi))
+    for k in range(n - 1):
+        mid = 0.5 * (ts[k] + ts[k + 1])
+        num = den = 0.0
+        for i in range(3):
+            p = a[i] + mid * d[i]
+            if p < lo[i] or p > hi[i]:
+                edge = lo[i] if p < lo[i] else hi[i]
+                num += d[i] * (a[i] - edge)
+                den += d[i] * d[i]
+        if den > 0.0:
+            t = -num / den
+            if ts[k] < t < ts[k + 1]:
+                best = min(best, _box_sq(a, d, t, lo, hi))
+    return best
+
+
+@njit(cache=True)
+def segment_cubes(a, b, occ, meta, fi, cap) -> float:
+    """The distance from the segment a -> b to field fi's occupied cubes, exactly, or `cap` when
+    every cube is at least that far: the cubes within cap of the segment's box are looked at, each
+    first against its centre (a cube is no nearer than its centre less half its diagonal)."""
+    h = meta[fi, 3]
+    nx, ny, nz, off = int(meta[fi, 4]), int(meta[fi, 5]), int(meta[fi, 6]), int(meta[fi, 7])
+    d = np.empty(3)
+    lo = np.empty(3)
+    hi = np.empty(3)
+    c = np.empty(3)
+    ts = np.empty(8)
+    rng = np.empty(6, dtype=np.int64)
+    dims = (nx, ny, nz)
+    for i in range(3):
+        d[i] = b[i] - a[i]
+        first = int(math.floor((min(a[i], b[i]) - cap - meta[fi, i]) / h))
+        last = int(math.floor((max(a[i], b[i]) + cap - meta[fi, i]) / h))
+        rng[2 * i] = max(first, 0)
+        rng[2 * i + 1] = min(last, dims[i] - 1)
+    dd = d[0] * d[0] + d[1] * d[1] + d[2] * d[2]
+    best = cap
+    best_sq = cap * cap
+    for i in range(rng[0], rng[1] + 1):
+        for j in range(rng[2], rng[3] + 1):
+            row = off + (i * ny + j) * nz
+            for k in range(rng[4], rng[5] + 1):
+                if occ[row + k] == 0:
+                    continue
+                c[0] = meta[fi, 0] + (i + 0.5) * h
+                c[1] = meta[fi, 1] + (j + 0.5) * h
+                c[2] = meta[fi, 2] + (k + 0.5) * h
+                t = 0.0
+                if dd > 0.0:
+                    t = ((c[0] - a[0]) * d[0] + (c[1] - a[1]) * d[1] + (c[2] - a[2]) * d[2]) / dd
+                    t = min(max(t, 0.0), 1.0)
+                ex, ey, ez = a[0] + t * d[0] - c[0], a[1] + t * d[1] - c[1], a[2] + t * d[2] - c[2]
+                if math.sqrt(ex * ex + ey * ey + ez * ez) - _HALF_DIAGONAL * h >= best:
+                    continue
+                for q in range(3):
+                    lo[q] = c[q] - 0.5 * h
+                    hi[q] = c[q] + 0.5 * h
+                s = segment_box_sq(a, d, lo, hi, ts)
+                if s < best_sq:
+                    best_sq = s
+                    best = math.sqrt(s)
+    return best

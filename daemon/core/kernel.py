@@ -24,10 +24,13 @@ import math
 import numpy as np
 from numba import njit
 
-from daemon.core.field_kernel import flatten_fields, segment_field
+from daemon.core.field_kernel import flatten_fields, segment_cubes, segment_field
 from daemon.core.swept import swept_edges, swept_planes, swept_vertices
 
 _EPS = 1e-12
+# A cloud constraint read exactly (field_kernel.segment_cubes) is lowered by this: fcl's GJK, the
+# reference that re-certifies every path, is about a micrometre either way at the margin's edge.
+CUBES_TOLERANCE_M = 2e-6
 
 
 @njit(cache=True, fastmath=False)
@@ -121,12 +124,23 @@ def _constraint_distance(m, a_all, b_all, geometry, exact_beyond, d0, d1) -> flo
     """The distance of constraint m (kind 0 capsule-polytope, 1 capsule-sphere, 2 capsule-capsule,
     3 capsule-cloud) for one configuration's capsule axes a_all, b_all (capsules, 3); d0, d1
     scratch (3,)."""
-    cap_r, kind, cap, other, verts, vrange, planes, frange, edges, erange, spheres, field_flat, field_meta = geometry
+    cap_r, kind, cap, other, verts, vrange, planes, frange, edges, erange, spheres = geometry[:11]
+    field_flat, field_occ, field_meta, exact_below = geometry[11:]
     k = cap[m]
     a = a_all[k]
     b = b_all[k]
     if kind[m] == 3:
-        return segment_field(a, b, field_flat, field_meta, other[m], exact_beyond + cap_r[k]) - cap_r[k] - 1e-12
+        bound = segment_field(a, b, field_flat, field_meta, other[m], exact_beyond + cap_r[k]) - cap_r[k] - 1e-12
+        if bound >= exact_below:
+            return bound
+        # Inside the margin by the field's bound: the cubes' own distance (less fcl's precision,
+        # so that the reference that re-certifies never reads less than the certificate).
+        exact = (
+            segment_cubes(a, b, field_occ, field_meta, other[m], 2.0 * exact_below + cap_r[k])
+            - cap_r[k]
+            - CUBES_TOLERANCE_M
+        )
+        return max(bound, exact)
     if kind[m] == 0:
         o = other[m]
         dist = _segment_polytope(
@@ -375,7 +389,7 @@ class KernelScene:
         n_poly = len(polys)
         fruits = world.fruit_obstacles
         n_spheres = len(fruits)
-        self.field_flat, self.field_meta = flatten_fields(world.scene.clouds)
+        self.field_flat, self.field_occ, self.field_meta = flatten_fields(world.scene.clouds)
         self.spheres = (
             np.array([[*f.position_m, f.radius_m] for f in fruits], dtype=float) if fruits else np.zeros((0, 4))
         )
@@ -418,7 +432,9 @@ class KernelScene:
             self.erange,
             self.spheres,
             self.field_flat,
+            self.field_occ,
             self.field_meta,
+            float(world.margin_m),  # below it, a cloud's distance is the cubes' exact one
         )
         # The certifier's buffers: a line halved down to 1/4096 everywhere has 4097 samples.
         self._lams = np.empty(4097)
