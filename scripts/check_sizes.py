@@ -13,9 +13,7 @@ MAX_FUNCTION_LINES = 60
 ROOTS = ("daemon/rt", "hal", "daemon/runtime")
 # path (or path::function) -> why it is over, for now. Each is a split still to make (issue #28's
 # note says which and why they were left); a new file or function over the limits fails.
-EXCEPTIONS: dict[str, str] = {
-    "daemon/runtime/foxglove_msgs.py::scene_update": "one Foxglove SceneUpdate message built field by field",
-}
+EXCEPTIONS: dict[str, str] = {}
 
 
 def oversized(root: Path) -> list[str]:
