@@ -165,3 +165,25 @@ def test_an_extrusion_turns_counter_clockwise_about_its_sweep_and_round_trips():
 def test_bad_extrusions_name_the_item_and_field(change, message):
     with pytest.raises(InputError, match=message):
         parse_scene({"extrusion": [{**STAKE, **change}]})
+
+
+def test_a_generated_plants_extrusions_are_drawn_on_their_own_faces():
+    """Foxglove's scene (the records and the live view) draws each extrusion of a generated plant
+    as 4n - 4 triangles, every corner on the solid's boundary: inside every plane, on one of them."""
+    from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
+
+    from daemon.core.plantgen import tomato_plant
+    from daemon.core.swept import swept_planes
+    from daemon.runtime.foxglove_msgs import scene_update
+    from mk2spec.robot import default_profile
+
+    plant = tomato_plant(2, (0.62, 0.0))
+    update = SceneUpdate.FromString(scene_update(plant.true_scene(), default_profile(), 0).encode())
+    ids = {e.id: e for e in update.entities}
+    assert len(plant.parts) > 10 and {f"plant/{p.name}" for p in plant.parts} <= set(ids)
+    for part in plant.parts:
+        pts = np.array([[v.x, v.y, v.z] for v in ids[f"plant/{part.name}"].triangles[0].points])
+        assert len(pts) == 3 * (4 * len(part.polygon_m) - 4)
+        planes = swept_planes(part.ring_m(), part.sweep_vector_m())
+        side = pts @ planes[:, :3].T - planes[:, 3]
+        assert side.max() < 1e-12 and np.all(np.abs(side).min(axis=1) < 1e-12)
