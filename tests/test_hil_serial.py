@@ -193,6 +193,10 @@ def test_an_upload_beside_the_moving_arm_through_a_joined_line_stands_and_runs_a
     (Unnumbered, the upload failed and went again, whole, when its motion ran.)"""
     with _pickd_on_pty(tmp_path, fw_flags=("--join-line", "SETPV B1[3] "), mode="program") as (fw, d):
         with d.client() as c:
+            # At full speed the first motion lasts 0.93 s, and in a CI run (two workers) the plan
+            # below once returned after it had ended: its points then went up with the arm at
+            # rest, not beside it (what this test is about). At half speed it lasts ~1.9 s.
+            c.call("speed", override=0.5)
             c.call("execute", to_fruit="tomato-2")  # its points go into bank A
             _wait_moving(d, 5.0)
             second = c.call("plan", to_fruit="tomato-1")  # staged into bank B while the arm moves

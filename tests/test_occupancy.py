@@ -139,6 +139,21 @@ def test_fcl_octree_of_the_voxels_measures_the_true_distance():
         assert fcl.distance(ball, tree, req, fcl.DistanceResult()) + 1e-4 == pytest.approx(t, abs=1e-6)
 
 
+def _segments_beside(seed: int, resolution_m: float, pad_m: float):
+    """A blob's field, its flat arrays for the kernel, fcl's OcTree of it, a generator, and the
+    box (the grid and pad_m around it) segments are drawn in."""
+    field = occupancy_from_points(_blob(seed), resolution_m)
+    flat, occ, meta = flatten_fields([field])
+    return (
+        field,
+        (flat, occ, meta),
+        _octree_object(field),
+        np.random.default_rng(seed),
+        field.origin_m - pad_m,
+        field.upper_m + pad_m,
+    )
+
+
 def _rod(a, b):
     """The segment a -> b as fcl's capsule of radius 0.1 mm (and its length)."""
     length = float(np.linalg.norm(b - a))
@@ -156,12 +171,8 @@ def test_the_cubes_exact_distance_from_a_segment_is_exact_and_capped():
     along the segment at 4001 points, and within half that spacing below it; never above fcl's
     OcTree distance (the reference: its GJK reads up to ~8 um more here) and within 10 um of it.
     Farther than the cap: the cap. In contact: 0. Never below the field's bound."""
-    field = occupancy_from_points(_blob(6), 0.01)
-    flat, occ, meta = flatten_fields([field])
-    tree = _octree_object(field)
+    field, (flat, occ, meta), tree, rng, lo, hi = _segments_beside(6, 0.01, 0.05)
     req = fcl.DistanceRequest()
-    rng = np.random.default_rng(6)
-    lo, hi = field.origin_m - 0.05, field.upper_m + 0.05
     centres, half = field.occupied_centres_m(), 0.5 * field.resolution_m
     near = capped = 0
     for _ in range(300):
@@ -189,12 +200,8 @@ def test_the_cubes_exact_distance_from_a_segment_is_exact_and_capped():
 
 
 def test_the_kernels_axis_bound_is_never_above_fcls_distance_of_the_segment():
-    field = occupancy_from_points(_blob(5), 0.015)
-    flat, _, meta = flatten_fields([field])
-    tree = _octree_object(field)
+    field, (flat, _, meta), tree, rng, lo, hi = _segments_beside(5, 0.015, 0.15)
     req = fcl.DistanceRequest()
-    rng = np.random.default_rng(5)
-    lo, hi = field.origin_m - 0.15, field.upper_m + 0.15
     checked = 0
     for _ in range(300):
         a, b = rng.uniform(lo, hi), rng.uniform(lo, hi)
