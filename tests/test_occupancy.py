@@ -361,3 +361,64 @@ def test_a_pick_planned_on_what_the_camera_saw_clears_the_true_plants(profile):
     truth = CollisionWorld(profile, Scene("truth", base.prisms, base.boxes))
     d, where = dense_min_distance(truth, plan.trajectory.waypoints_rad, step_deg=0.25)
     assert d >= truth.margin_m, where
+
+
+def _plants_as_points(profile) -> tuple[Scene, CollisionWorld]:
+    """The default scene's plants as one cloud of their surfaces (10 mm voxels), its fruits."""
+    base = default_scene()
+    field = occupancy_from_points(np.vstack([_prism_surface(p, 0.006) for p in base.prisms]), 0.01, "plants")
+    scene = Scene("points", fruits=base.fruits, clouds=(field,))
+    return scene, CollisionWorld(profile, scene)
+
+
+def test_a_swollen_capsules_collision_tells_fcls_distance_from_a_claim(profile):
+    """clear_at_placed (what re-certification asks of a cloud): at 500 random configurations, near the
+    plants, 'farther than t' is fcl's OcTree distance > t, for t 1 mm either side of it."""
+    _, world = _plants_as_points(profile)
+    rng = np.random.default_rng(11)
+    cloud = np.flatnonzero(world.cloud_constraints)
+    asked = 0
+    for _ in range(500):
+        q = rng.uniform(profile.position_min_rad, profile.position_max_rad)
+        d = world.distances(q, cloud)
+        near = cloud[(d > 0.002) & (d < 0.1)]
+        if near.size == 0:
+            continue
+        dn = d[(d > 0.002) & (d < 0.1)]
+        assert world.clear_at_placed(near, dn - 1e-3) == [True] * len(near)
+        assert world.clear_at_placed(near, dn + 1e-3) == [False] * len(near)
+        asked += len(near)
+    assert asked > 80
+
+
+def test_re_certification_on_a_cloud_checks_the_kernels_claims_by_collision_and_catches_a_false_one(profile):
+    """The pick's motions on the plants as points: every certificate confirmed with the kernel's
+    claims as with fcl's own distances, the claims' way with a tenth of fcl's distance queries or
+    fewer (against the OcTree). A line through a plant with a certificate of its two ends and claims of 1 m: fcl's
+    collision refutes the claims, its distances put the line inside the margin."""
+    from daemon.core.line_validator import Curve
+    from daemon.core.monitor import curves_ahead
+
+    scene, world = _plants_as_points(profile)
+    planner = PickPlanner(profile, scene)
+    plan = planner.plan(profile.home_rad, FruitTarget("tomato-2"), seed=0)
+    ref = planner.reference
+    by_claims = by_distances = 0  # fcl's distance queries against the OcTree
+    for _, curve in curves_ahead(plan.trajectory):
+        check, lams, used, claimed = planner.validator.claimed_certificate(curve)
+        assert check.free
+        others = int(used[:, ~ref.world.cloud_constraints].sum())  # the capsule pairs: distances both ways
+        before = ref.world.n_distance_calls
+        assert ref.confirm(curve, lams, used, claimed).free
+        by_claims += ref.world.n_distance_calls - before - others
+        before = ref.world.n_distance_calls
+        assert ref.confirm(curve, lams, used).free
+        by_distances += ref.world.n_distance_calls - before - others
+    assert by_distances > 10 and by_claims <= 0.1 * by_distances, (by_claims, by_distances)
+    a = profile.home_rad
+    through = np.array(plan.trajectory.waypoints_rad[-1])  # the grasp of tomato-2, among the plants
+    curve = Curve.line(a, a + 2.0 * (through - a))
+    ends = np.array([0.0, 1.0])
+    used = np.ones((2, len(world.constraints)), dtype=bool)
+    refuted = ref.confirm(curve, ends, used, np.ones((2, len(world.constraints))))
+    assert not refuted.free and "cloud plants" in refuted.contact.describe()

@@ -148,7 +148,9 @@ class CollisionWorld:
         self._half_length = np.array(half)
         self._kernel = None
         self._req = fcl.DistanceRequest()
+        self._collision_req = fcl.CollisionRequest()
         self.n_distance_calls = 0
+        self.n_collide_calls = 0
 
         # Static capsules (frame 0) never move: check them against the obstacles once, here.
         moving = [k for k, c in enumerate(caps) if c.frame > 0]
@@ -188,6 +190,9 @@ class CollisionWorld:
             for c in constraints
         ]
         self._moves = [(c.capsule, c.other) if c.self_pair else (c.capsule,) for c in constraints]
+        first_cloud = len(self._obstacles) - len(scene.clouds)
+        # Per constraint: against a cloud's OcTree (where fcl's distance is dear: clear_at_placed).
+        self.cloud_constraints = np.array([not c.self_pair and c.other >= first_cloud for c in constraints], dtype=bool)
 
     # --- low level -------------------------------------------------------------------------
     def _distance(self, a: fcl.CollisionObject, b: fcl.CollisionObject) -> float:
@@ -247,6 +252,24 @@ class CollisionWorld:
         req, pairs, dist, result = self._req, self._pairs, fcl.distance, fcl.DistanceResult
         self.n_distance_calls += len(which)
         return [dist(pairs[i][0], pairs[i][1], req, result()) for i in which]
+
+    def clear_at_placed(self, which, at_least_m) -> list[bool]:
+        """For each constraint of `which` (a capsule and an obstacle), whether they are farther
+        than at_least_m (> 0, one per constraint) apart, the capsules as last placed: no contact
+        of fcl's capsule swollen by that much (its axis's at_least_m + radius neighbourhood, so
+        exactly distance > at_least_m) with the obstacle."""
+        out = []
+        req, collide, result = self._collision_req, fcl.collide, fcl.CollisionResult
+        for i, grow in zip(which, at_least_m, strict=True):
+            c = self.constraints[i]
+            placed = self._cap_objects[c.capsule]
+            radius = self.profile.capsules[c.capsule].radius_m + float(grow)
+            length = 2.0 * self._half_length[c.capsule]
+            shape = fcl.Capsule(radius, length) if length > 1e-12 else fcl.Sphere(radius)
+            swollen = fcl.CollisionObject(shape, placed.getTransform())
+            self.n_collide_calls += 1
+            out.append(collide(swollen, self._obstacles[c.other], req, result()) == 0)
+        return out
 
     def capsules_of(self, which) -> set[int]:
         """The capsules that constraints `which` read."""

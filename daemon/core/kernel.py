@@ -458,6 +458,11 @@ class KernelScene:
         out = np.empty((seg_a.shape[0], self.kind.shape[0]))
         return _distances(_arg(seg_a), _arg(seg_b), self._geometry, self.exact_beyond_m, out)
 
+    def last_distances(self, n: int) -> np.ndarray:
+        """The distances the last `certify` read, (n samples, constraints), in its samples' order
+        (meaningful where its `used` is set); a view the next call overwrites."""
+        return self._dists[:n]
+
     def certify(self, c0, c1, c2, beta, margin_m: float, need_m: float, min_step: float, early: bool = False):
         """The certificate of q(lam) = c0 + c1 lam + c2 lam^2 (`_certify`): (free, lambda_free,
         lambda_contact, contact constraint, its distance, lams, used, dists); the last three are

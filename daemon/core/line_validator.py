@@ -47,6 +47,9 @@ assert _REFRESH_AHEAD > 1.0 / _GRID_STEPS
 # The grid check halves intervals down to this width of lambda (a line that still does not
 # certify there counts as blocked at the interval's start).
 _MIN_STEP = 1.0 / 4096
+# A claimed distance is checked (MotionValidator.confirm) as "farther than the claim less this":
+# fcl's collision at the boundary is about as precise as its distance (micrometres).
+CLAIM_TOLERANCE_M = 2e-6
 
 
 @dataclass(frozen=True)
@@ -164,6 +167,13 @@ class MotionValidator:
         check, lams, used = self._kernel_check(curve, early=False)
         return check, lams.copy(), used.copy()
 
+    def claimed_certificate(self, curve: Curve) -> tuple[SegmentCheck, np.ndarray, np.ndarray, np.ndarray]:
+        """`certificate` and the distance the kernel read at each (sample, constraint) it used:
+        what `confirm` may check as a yes or no (fcl's collision of the swollen capsule) instead
+        of reading fcl's own distance, where that is dear (a cloud's OcTree)."""
+        check, lams, used = self.certificate(curve)
+        return check, lams, used, self.world.kernel.last_distances(len(lams)).copy()
+
     def _kernel_check(self, curve: Curve, early: bool) -> tuple[SegmentCheck, np.ndarray, np.ndarray]:
         """The compiled certificate; lams and used are views the next call overwrites."""
         beta = self.world.rho @ np.asarray(curve.speed, dtype=float)
@@ -174,14 +184,25 @@ class MotionValidator:
         check = SegmentCheck(bool(free), float(lam_free), contact, float(lam_contact), len(lams))
         return check, lams, used
 
-    def confirm(self, curve: Curve, lams: np.ndarray, used: np.ndarray) -> SegmentCheck:
+    def confirm(
+        self, curve: Curve, lams: np.ndarray, used: np.ndarray, claimed: np.ndarray | None = None
+    ) -> SegmentCheck:
         """Check another engine's certificate of `curve` with this engine's distances: every
         evaluated (sample, constraint) keeps the margin, and for every constraint the intervals
         between consecutive samples where it was evaluated satisfy the bound. Only those
-        distances are computed (the certificate's own, nothing more)."""
+        distances are computed (the certificate's own, nothing more).
+
+        `claimed` (the certificate's own distances, `claimed_certificate`): a cloud's constraint
+        is then asked only whether fcl finds the capsule farther than claimed (less
+        CLAIM_TOLERANCE_M) from the OcTree, by the collision of the capsule swollen by that much
+        (`CollisionWorld.clear_at_placed`: a distance > t is exactly no contact of the capsule
+        grown by t), and takes that as its distance; where fcl finds contact, its distance. The
+        same claims are checked; an OcTree's distance query costs ~0.5 ms, its collision far less."""
         world = self.world
         order = np.argsort(lams, kind="stable")
         lams, used = lams[order], used[order]
+        if claimed is not None:  # (where a constraint was not used there, the buffer's leftovers: 0)
+            claimed = np.where(used, claimed[order], 0.0) - CLAIM_TOLERANCE_M
         if len(lams) < 2 or lams[0] != 0.0 or lams[-1] != 1.0 or not (used[0].all() and used[-1].all()):
             raise ValueError("confirm: a certificate starts and ends with every constraint evaluated")
         rot, center = world.capsule_poses(curve.points(lams))
@@ -189,6 +210,11 @@ class MotionValidator:
         for k in range(len(lams)):
             which = np.nonzero(used[k])[0]
             world.place_poses(rot[k], center[k], world.capsules_of(which))
+            if claimed is not None:
+                asked = which[world.cloud_constraints[which] & (claimed[k, which] > 0.0)]
+                clear = np.array(world.clear_at_placed(asked, claimed[k, asked]), dtype=bool)
+                dist[k, asked[clear]] = claimed[k, asked[clear]]
+                which = np.setdiff1d(which, asked[clear], assume_unique=True)
             dist[k, which] = world.distances_at_placed(which)
         low = used & (dist < self.margin_m)
         if low.any():

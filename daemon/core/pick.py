@@ -231,15 +231,16 @@ class PickPlanner:
     def _recertify(self, trajectory) -> None:
         """Every line and blend of a returned motion proved free again with python-fcl, the
         reference the kernel is tested against: the kernel's certificate of each (its samples and
-        the constraints evaluated at each) checked with fcl's distances. The kernel's distances
-        are lower bounds, so what it certifies, fcl certifies too; a failure here is a bug, and
-        no path leaves with it."""
+        the constraints evaluated at each) checked with fcl's distances (against a cloud's OcTree:
+        that each distance the kernel claimed is kept, fcl's collision of the swollen capsule).
+        The kernel's distances are lower bounds, so what it certifies, fcl certifies too; a
+        failure here is a bug, and no path leaves with it."""
         # A blended path's straight pieces are parts of the polygon's lines: the whole lines are
         # what the planner certified (a part's ends need not keep the full margin, the line's do).
         for what, curve in curves_ahead(trajectory):
-            check, lams, used = self.validator.certificate(curve)
+            check, lams, used, claimed = self.validator.claimed_certificate(curve)
             if check.free:
-                check = self.reference.confirm(curve, lams, used)
+                check = self.reference.confirm(curve, lams, used, claimed)
             if not check.free:
                 raise NoPathError(f"re-certification with fcl failed on {what}: {check.contact.describe()}")
 
