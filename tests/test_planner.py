@@ -4,8 +4,10 @@ import re
 import numpy as np
 import pytest
 
+from daemon.core.collision import CollisionWorld
 from daemon.core.pick import CartesianTarget, FruitTarget, JointTarget, PickPlanner
 from daemon.core.plan import AcaSettings, remove_waypoints
+from daemon.core.scene import Box, Scene
 from daemon.core.scenegen import aisle_scene, greenhouse_scene
 from mk2spec.errors import InputError, InvalidConfigurationError, NoPathError
 from tests.conftest import dense_min_distance
@@ -251,3 +253,39 @@ def test_a_plan_compiles_nothing_once_the_planner_is_built(profile, scene):
     planner.plan(home, FruitTarget("tomato-1"), seed=0)
     planner.plan(home.copy(), FruitTarget("tomato-2"), seed=0)
     assert [len(f.signatures) for f in compiled] == [1, 1, 1, 1]
+
+
+def _box_beside_the_gripper(profile, q_rad, gap_m: float) -> Box:
+    """A 4 cm cube under the outer half of the gripper's capsule (horizontal at q), its top face
+    gap_m below the capsule."""
+    world = CollisionWorld(profile, Scene("empty"))
+    a, b = world.segments(q_rad[None])
+    k = world.capsule_names.index("gripper")
+    under = 0.25 * a[0, k] + 0.75 * b[0, k]
+    z = min(a[0, k][2], b[0, k][2]) - profile.capsules[k].radius_m - gap_m - 0.02
+    return Box("leaf", (float(under[0]), float(under[1]), float(z)), (0.04, 0.04, 0.04))
+
+
+def test_a_start_inside_the_margin_escapes_on_a_line_certified_to_its_own_clearance(profile, scene):
+    """A start 4 mm from an obstacle (inside the 10 mm margin, in contact with nothing) plans out:
+    the path's first line ends where the full margin holds, and keeps, densely sampled with fcl,
+    at least half the start's clearance; the rest of the path the full margin; the note says so.
+    A start in contact stays refused."""
+    start = profile.home_rad
+    leaf = _box_beside_the_gripper(profile, start, 0.004)
+    s = Scene("leaf", scene.prisms, (*scene.boxes, leaf), scene.fruits)
+    planner = PickPlanner(profile, s)
+    d0 = planner.world.distances(start).min()
+    assert 0.0035 < d0 < 0.0045
+    plan = planner.plan(start, FruitTarget("tomato-1"), seed=0)
+    wp = plan.trajectory.waypoints_rad
+    assert np.allclose(wp[0], start) and any(n.startswith("escape: the start is inside the margin") for n in plan.notes)
+    assert planner.world.distances(wp[1]).min() >= planner.world.margin_m
+    escape_d, _ = dense_min_distance(planner.world, wp[:2], step_deg=0.05)
+    rest_d, where = dense_min_distance(planner.world, wp[1:], step_deg=0.25)
+    assert escape_d >= 0.5 * d0 - 1e-6 and rest_d >= planner.world.margin_m - 1e-9, (escape_d, rest_d, where)
+    inside = Scene("leaf", scene.prisms, (*scene.boxes, _box_beside_the_gripper(profile, start, -0.002)), scene.fruits)
+    with pytest.raises(
+        InvalidConfigurationError, match=r"start \[.*\] deg is in collision: gripper collides with obstacle 'leaf'"
+    ):
+        PickPlanner(profile, inside).plan(start, FruitTarget("tomato-1"))

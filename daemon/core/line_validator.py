@@ -94,12 +94,21 @@ class Curve:
 class MotionValidator:
     """Certifies straight joint-space lines against a CollisionWorld."""
 
-    def __init__(self, world: CollisionWorld, engine: str = "kernel", method: str = "grid", tolerance_m: float = 0.0):
+    def __init__(
+        self,
+        world: CollisionWorld,
+        engine: str = "kernel",
+        method: str = "grid",
+        tolerance_m: float = 0.0,
+        margin_m: float | None = None,
+    ):
         """`engine`: the distances, "kernel" (daemon.core.kernel, batched and compiled: the
         planner's hot path) or "fcl" (python-fcl, the reference that re-certifies every path the
         planner returns). `method`: "grid" (the whole line's samples at once, halving where the
         certificate needs it) or "walk" (conservative advancement, fcl only: each step as long as
-        the distances allow, every checked point keeping the full margin)."""
+        the distances allow, every checked point keeping the full margin). `margin_m`: the margin
+        certified to, the world's by default (an escape from a start inside it is certified to
+        the start's own clearance: daemon.core.escape)."""
         if engine not in ("kernel", "fcl"):
             raise ValueError(f"engine: {engine!r} is not kernel or fcl")
         if method not in ("grid", "walk") or (method == "walk" and engine != "fcl"):
@@ -110,8 +119,9 @@ class MotionValidator:
         self._distances = world.kernel_distances if engine == "kernel" else world.distances_batch
         self.world = world
         self.profile = world.profile
-        self.margin_m = world.margin_m - tolerance_m
-        self.certified_m = world.margin_m / 2.0 - tolerance_m
+        margin = world.margin_m if margin_m is None else float(margin_m)
+        self.margin_m = margin - tolerance_m
+        self.certified_m = margin / 2.0 - tolerance_m
         self._grid = np.linspace(0.0, 1.0, _GRID_STEPS + 1)
         self._all = np.arange(len(world.constraints))
 

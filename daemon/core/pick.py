@@ -16,6 +16,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from daemon.core.collision import DEFAULT_MARGIN_M, CollisionWorld
+from daemon.core.escape import Escape, find_escape
 from daemon.core.line_validator import Curve, MotionValidator
 from daemon.core.monitor import curves_ahead
 from daemon.core.plan import (
@@ -228,7 +229,20 @@ class PickPlanner:
             build_path(path, radii).grid(0.02), p.velocity_max_rad_s, p.acceleration_max_rad_s2
         ).duration_s
 
-    def _recertify(self, trajectory) -> None:
+    def _escaped(self, start: np.ndarray, escape: Escape, cand: _Candidate, motion: str) -> _Candidate:
+        """The candidate from the escape's end with the escape line before it, timed again."""
+        path = np.vstack([start, cand.path])
+        if motion == "smooth":
+            trajectory, kind, notes = self.smooth(path)
+        else:
+            trajectory, kind, notes = self._time(path), "stops", []
+        mm = escape.clearance_m * 1e3
+        note = (
+            f"escape: the start is inside the margin ({escape.nearest}); line 1 leads out, certified to its {mm:.1f} mm"
+        )
+        return replace(cand, path=path, trajectory=trajectory, motion=kind, notes=(note, *notes))
+
+    def _recertify(self, trajectory, escape: Escape | None = None) -> None:
         """Every line and blend of a returned motion proved free again with python-fcl, the
         reference the kernel is tested against: the kernel's certificate of each (its samples and
         the constraints evaluated at each) checked with fcl's distances (against a cloud's OcTree:
@@ -237,10 +251,15 @@ class PickPlanner:
         failure here is a bug, and no path leaves with it."""
         # A blended path's straight pieces are parts of the polygon's lines: the whole lines are
         # what the planner certified (a part's ends need not keep the full margin, the line's do).
+        validator, reference = self.validator, self.reference
         for what, curve in curves_ahead(trajectory):
-            check, lams, used, claimed = self.validator.claimed_certificate(curve)
+            if escape is not None and what == "line 1":  # to the start's own clearance (daemon.core.escape)
+                validator = MotionValidator(self.world, margin_m=escape.clearance_m)
+                reference = MotionValidator(self.world, "fcl", tolerance_m=1e-5, margin_m=escape.clearance_m)
+            check, lams, used, claimed = validator.claimed_certificate(curve)
             if check.free:
-                check = self.reference.confirm(curve, lams, used, claimed)
+                check = reference.confirm(curve, lams, used, claimed)
+            validator, reference = self.validator, self.reference
             if not check.free:
                 raise NoPathError(f"re-certification with fcl failed on {what}: {check.contact.describe()}")
 
@@ -352,19 +371,23 @@ class PickPlanner:
         start = np.asarray(start_rad, dtype=float)
         if start.shape != (self.profile.dof,) or not np.all(np.isfinite(start)):
             raise InputError(f"start: expected {self.profile.dof} finite joint values, got {start.tolist()}")
-        self.world.require_valid(start, "start")
-        goal = self.goal_for(start, target)
-        first = self._candidate(start, goal, seed, motion, self.settings, reuse=True)
+        escape = find_escape(self.world, self.validator, start)  # None: the start keeps the margin
+        origin = start if escape is None else escape.end_rad
+        goal = self.goal_for(origin, target)
+        first = self._candidate(origin, goal, seed, motion, self.settings, reuse=True)
         self._recertify(first.trajectory)
         first_s = time.perf_counter() - t0
         best, rounds, history = first, 0, [first.trajectory.motion_time_s]
         if len(first.path) > 2 and self.settings.optimize_rounds > 0:  # a single line is already the fastest
             c1 = time.thread_time()
-            best, rounds, history = self._optimize(start, goal, seed, motion, first, c1, t0)
+            best, rounds, history = self._optimize(origin, goal, seed, motion, first, c1, t0)
             if best is not first:
                 self._recertify(best.trajectory)
         if self.experience is not None:
             self.experience.add_path(best.path)  # certified (and re-certified with fcl): later queries may use it
+        if escape is not None:  # the escape line first (not in the experience: not the full margin)
+            best = self._escaped(start, escape, best, motion)
+            self._recertify(best.trajectory, escape)
         notes = list(best.notes)
         for k, seg in enumerate(best.trajectory.segments):
             if seg.line_cost_s > 1e-9:
