@@ -12,8 +12,9 @@ from daemon.core.collision import CollisionWorld
 from daemon.core.line_validator import MotionValidator
 from daemon.core.monitor import current_line, curves_ahead, first_blocked
 from daemon.core.pick import FruitTarget, JointTarget
-from daemon.core.scene import default_scene, parse_scene
+from daemon.core.scene import default_scene, parse_scene, points_b64
 from daemon.runtime.supervisor import RequestError, State
+from mk2spec.errors import InputError
 from mk2spec.robot.kinematics import Kinematics
 from tests.conftest import dense_min_distance
 from tests.support.rig import SimRig
@@ -120,3 +121,70 @@ def test_a_scene_during_a_pick_cycle_is_refused(rig):
         rig.sup.set_scene(default_scene(), default_scene().to_dict())
     rig.sup.stop()
     rig.wait(lambda: rig.sup.cycle.finished and rig.sup.state == State.IDLE)
+
+
+def cube_points(centre_m, size_m: float = 0.05, spacing_m: float = 0.005) -> np.ndarray:
+    """A cube's volume as points (a cloud of it)."""
+    g = np.arange(-0.5 * size_m, 0.5 * size_m + 1e-9, spacing_m)
+    return np.stack(np.meshgrid(g, g, g), axis=-1).reshape(-1, 3) + np.asarray(centre_m, dtype=float)
+
+
+def test_scene_update_puts_and_removes_items_by_name_and_a_clouds_next_frame_updates_its_field(rig):
+    """A cloud added as base64 float32; the same name again is its next frame (the field updated
+    on its grid, not built: `exact` False); another item put leaves the cloud's field as it was
+    and the picked fruits picked; removal by name; bad updates named and nothing changed."""
+    sup = rig.sup
+    pts = cube_points([-0.4, -0.5, 0.3])
+    cloud = {"name": "leaf", "points_b64": points_b64(pts), "resolution_m": 0.01}
+    reply = sup.update_scene({"cloud": [cloud]}, None)
+    assert reply["added"] == ["leaf"] and reply["version"] == 2 and reply["replaced"] == [], reply
+    first = sup.scene.clouds[0]
+    assert first.name == "leaf" and first.exact and first.occupied_count == 6**3
+    reply = sup.update_scene({"cloud": [{**cloud, "points_b64": points_b64(pts + [0.01, 0.0, 0.0])}]}, None)
+    moved = sup.scene.clouds[0]
+    assert reply["replaced"] == ["leaf"] and not moved.exact and moved.shape == first.shape
+    assert np.array_equal(np.argwhere(moved.occupied), np.argwhere(first.occupied) + [1, 0, 0])
+    sup.picked_fruits.add("tomato-1")
+    stake = {"name": "stake", "center": [-0.4, 0.5, 0.3], "size": [0.02, 0.02, 0.5]}
+    reply = sup.update_scene({"box": [stake]}, None)
+    assert reply["added"] == ["stake"] and sup.scene.clouds[0] is moved and "tomato-1" in sup.picked_fruits
+    reply = sup.update_scene(None, ["leaf", "stake"])
+    assert reply["removed"] == ["leaf", "stake"] and sup.scene.clouds == () and "stake" not in sup.scene.obstacle_names
+    version = sup.scene_version
+    bad = [
+        ((None, ["kiwi"]), r"scene\.update\.remove: no item named 'kiwi' in scene 'greenhouse' \(items: "),
+        (
+            ({"cloud": [{**cloud, "points_b64": "QUJDREVGR0hJSktMTU5PUA=="}]}, None),
+            r"points_b64: 16 bytes is not a whole",
+        ),
+        (({"cloud": [{**cloud, "points_b64": "@@@"}]}, None), r"cloud\[0\] \(leaf\)\.points_b64: not base64"),
+        (({"plant": []}, None), r"scene\.update\.set: expected lists of items under obstacle, .*got \['plant'\]"),
+        (({"box": [{"center": [0, 0, 0]}]}, None), r"scene\.update\.set\.box\[0\]: expected an item with a 'name'"),
+    ]
+    for (put, remove), message in bad:
+        with pytest.raises(InputError, match=message):
+            sup.update_scene(put, remove)
+    assert sup.scene_version == version
+
+
+def test_a_cloud_put_on_the_path_ahead_stops_the_arm_and_the_motion_is_planned_around(rig, profile):
+    """scene.update's cloud is checked against the path ahead as scene.set's box is."""
+    sup = rig.sup
+    stored = sup.plan(JointTarget(np.radians(GOAL_DEG)), motion="stops")
+    traj = stored.plan.trajectory
+    leaf = {"name": "leaf", "points_b64": points_b64(cube_points(box_ahead(profile, traj, 0.8))), "resolution_m": 0.01}
+    sup.execute(stored.plan_id)
+    rig.wait(lambda: sup.state == State.MOVING)
+    rig.wait_sim(0.15 * traj.motion_time_s)
+    reply = sup.update_scene({"cloud": [leaf]}, None)
+    assert reply["path"] == "blocked" and "cloud leaf" in reply["blocked"] and reply["added"] == ["leaf"], reply
+    stopped = rig.wait_result()
+    assert (
+        stopped.outcome == "stopped"
+        and off_polygon_deg(np.degrees(traj.waypoints_rad), np.degrees(sup.hold_rad)) < 0.05
+    )
+    again = rig.wait_result(after=stopped)
+    assert again.outcome == "done" and again.label.endswith("(replanned)"), again
+    world = CollisionWorld(profile, sup.scene)
+    d, where = dense_min_distance(world, sup.plans.get(again.plan_id).plan.trajectory.waypoints_rad, step_deg=0.25)
+    assert d >= world.margin_m - 1e-9, where

@@ -11,6 +11,8 @@
     pickctl robot urdf [--profile FILE] [-o FILE]
     pickctl scene show [--scene FILE] [--cloud FILE ...] [--from DEG,...]
                        [--to ... | --to-fruit NAME | --to-xyz X,Y,Z | --cycle | --plan FILE] -o scene.png
+    pickctl scene set FILE [--cloud FILE ...]                       (to pickd)
+    pickctl scene update [--put FILE] [--cloud FILE ...] [--remove NAME ...]
 
 `plan` works standalone (no daemon) unless --daemon; the others talk to pickd over its control
 socket (--socket, else $PICKD_SOCKET, else the default path).
@@ -170,6 +172,17 @@ def _parser() -> argparse.ArgumentParser:
     show.add_argument("--seed", type=int, default=0, help="planner seed")
     show.add_argument("--motion", choices=("smooth", "stops"), default="smooth")
     show.add_argument("-o", "--output", required=True, help="output PNG")
+    send = scenesub.add_parser("set", help="send a scene to pickd (its clouds' files read here, sent as base64)")
+    send.add_argument("file", help="scene file (TOML or JSON)")
+    update = scenesub.add_parser(
+        "update", help="put items into pickd's scene (added, or in place of the same name) and remove others"
+    )
+    update.add_argument("--put", metavar="FILE", help="a scene file whose items are put (by name)")
+    update.add_argument("--remove", action="append", default=[], metavar="NAME", help="an item to remove; repeatable")
+    for p in (send, update):
+        _cloud_args(p)
+        p.add_argument("--json", action="store_true")
+        _socket_option(p)
     return parser
 
 
@@ -240,6 +253,10 @@ def main(argv: list[str] | None = None) -> int:
             return local.cmd_log(args)
         if args.command == "robot":
             return local.cmd_robot(args)
+        if args.command == "scene" and args.scene_command in ("set", "update"):
+            from daemon.cli.scene_verbs import cmd_scene_send
+
+            return cmd_scene_send(args)
         if args.command == "scene":
             return local.cmd_scene(args)
     except (PickdError, DaemonError, DaemonUnreachable) as exc:

@@ -74,8 +74,13 @@ def first_blocked(validator: MotionValidator, curves: list[tuple[str, Curve]]) -
 def warm_up(profile) -> None:
     """The certificate's compiled kernel loaded (or compiled) in this process now: a scene that
     arrives while the arm moves is checked on its request's thread, and the kernel's first call in
-    a process costs ~0.5 s here (numba's cache), forty times the stop's budget."""
+    a process costs ~0.5 s here (numba's cache), forty times the stop's budget. A cloud's too: its
+    voxels and field (daemon.core.occupancy's kernels, and an update's) for a scene.update's
+    cloud, ~15 ms on their first use in a process."""
+    from daemon.core.occupancy import occupancy_from_points, update_occupancy
     from daemon.core.scene import Scene
 
-    validator = MotionValidator(CollisionWorld(profile, Scene("warm-up")))
+    points = np.array([[2.0, 2.0, 2.0], [2.02, 2.0, 2.0]])  # far from the arm
+    cloud = update_occupancy(occupancy_from_points(points, 0.01, "warm-up"), points + [0.01, 0.0, 0.0])
+    validator = MotionValidator(CollisionWorld(profile, Scene("warm-up", clouds=(cloud,))))
     validator.check_curve(Curve.line(profile.home_rad, profile.home_rad))

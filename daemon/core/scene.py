@@ -31,7 +31,8 @@ File format (TOML shown; JSON has the same keys):
     [[cloud]]                            # a depth camera's points, metres, base frame
     name = "plant-b"
     file = "plant-b.npy"                 # .npy (N x 3), .ply or .pcd, relative to this file;
-                                         # or points = [[x, y, z], ...]
+                                         # or points = [[x, y, z], ...], or points_b64 = "..."
+                                         # (base64 of float32 x, y, z: scene.points_b64)
     resolution_m = 0.015                 # optional: the voxel size (daemon.core.occupancy)
 
 Fruits are spheres: in the pick cycle (daemon.core.cycle) every fruit not being picked is an
@@ -40,6 +41,8 @@ obstacle, and a grasped fruit travels with the gripper until it is released at t
 
 from __future__ import annotations
 
+import base64
+import binascii
 import json
 import math
 import tomllib
@@ -232,8 +235,9 @@ _EXTRUSION_KEYS = {"name", "polygon", "sweep"}
 _BOX_KEYS = {"name", "center", "size", "yaw_deg"}
 _FRUIT_KEYS = {"name", "position", "radius", "approach"}
 _DROP_KEYS = {"position", "approach"}
-_CLOUD_KEYS = {"name", "file", "points", "resolution_m"}
-_OPTIONAL_KEYS = {"yaw_deg", "radius", "approach", "file", "points", "resolution_m"}
+_CLOUD_KEYS = {"name", "file", "points", "points_b64", "resolution_m"}
+_OPTIONAL_KEYS = {"yaw_deg", "radius", "approach", "file", "points", "points_b64", "resolution_m"}
+_CLOUD_SOURCES = ("file", "points", "points_b64")
 
 
 def _is_number(v: Any) -> bool:
@@ -354,10 +358,13 @@ def _extrusion(item: dict, label: str) -> Extrusion:
     return Extrusion(item["name"], tuple(corners[i] for i in order), tuple(float(v) for v in sweep))
 
 
-def parse_scene(data: Any, source: str = "scene", files: bool = True) -> Scene:
+def parse_scene(data: Any, source: str = "scene", files: bool = True, cloud_builder=None) -> Scene:
     """Build a Scene from a parsed TOML/JSON mapping; every error names the item and field.
     `files`: a cloud may name a file (relative to `source`); False for a scene that came over the
-    control socket (the daemon reads no file a client names)."""
+    control socket (the daemon reads no file a client names). `cloud_builder(item, label, source)`:
+    builds a cloud's field instead of a build from its points (daemon.core.scene_edit: the
+    fields of clouds a scene.update leaves alone, the next frame of one it replaces)."""
+    build = _cloud if cloud_builder is None else cloud_builder
     if not isinstance(data, dict):
         raise InputError(f"{source}: expected a table/object at the top level")
     unknown = sorted(set(data) - _TOP_KEYS)
@@ -409,7 +416,7 @@ def parse_scene(data: Any, source: str = "scene", files: bool = True) -> Scene:
         unique(item["name"], label)
         if "file" in item and not files:
             raise InputError(f"{label}.file: a scene sent to pickd carries its clouds' points ('points'), not a file")
-        clouds.append(_cloud(item, label, source))
+        clouds.append(build(item, label, source))
     drop = _drop(data["drop"], f"{source}.drop") if "drop" in data else None
     name = data.get("name", Path(source).stem)
     if not isinstance(name, str):
@@ -417,10 +424,39 @@ def parse_scene(data: Any, source: str = "scene", files: bool = True) -> Scene:
     return Scene(name, tuple(prisms), tuple(boxes), tuple(fruits), source, drop, tuple(clouds), tuple(extrusions))
 
 
+def points_b64(points_m) -> str:
+    """N x 3 points (m) as a cloud's `points_b64`: base64 of little-endian float32 x, y, z, 12
+    bytes a point (a third of the points as JSON numbers take, in a request's 1 MB)."""
+    return base64.b64encode(np.ascontiguousarray(points_m, dtype="<f4").tobytes()).decode("ascii")
+
+
+def _points_from_b64(value: Any, where: str) -> np.ndarray:
+    if not isinstance(value, str):
+        raise InputError(f"{where}: expected base64 text of float32 x, y, z, got {type(value).__name__}")
+    try:
+        raw = base64.b64decode(value, validate=True)
+    except (binascii.Error, ValueError) as exc:
+        raise InputError(f"{where}: not base64 ({exc})") from None
+    if len(raw) % 12:
+        raise InputError(f"{where}: {len(raw)} bytes is not a whole number of points (12 bytes each: float32 x, y, z)")
+    return np.frombuffer(raw, dtype="<f4").reshape(-1, 3).astype(float)
+
+
 def _cloud(item: dict, label: str, source: str) -> OccupancyField:
-    """A [[cloud]]: `file` (relative to the scene file) or inline `points`, in the base frame."""
-    if ("file" in item) == ("points" in item):
-        raise InputError(f"{label}: give exactly one of 'file' (a .npy, .ply or .pcd) or 'points'")
+    """A [[cloud]]: `file` (relative to the scene file), inline `points` or `points_b64`, in the
+    base frame."""
+    points, resolution = cloud_item_points(item, label, source)
+    return replace(occupancy_from_points(points, resolution, label), name=item["name"])
+
+
+def cloud_item_points(item: dict, label: str, source: str = "scene") -> tuple[Any, float]:
+    """A [[cloud]] item's points (not yet checked: occupancy does) and its resolution."""
+    given = [k for k in _CLOUD_SOURCES if k in item]
+    if len(given) != 1:
+        raise InputError(
+            f"{label}: give exactly one of 'file' (a .npy, .ply or .pcd), 'points' or 'points_b64' "
+            f"(got {', '.join(given) or 'none'})"
+        )
     resolution = item.get("resolution_m", DEFAULT_CLOUD_RESOLUTION_M)
     if not _is_number(resolution):
         raise InputError(f"{label}.resolution_m: expected a number in m, got {resolution!r}")
@@ -428,9 +464,11 @@ def _cloud(item: dict, label: str, source: str) -> OccupancyField:
         if not isinstance(item["file"], str):
             raise InputError(f"{label}.file: expected a path, got {item['file']!r}")
         points = read_cloud(Path(source).parent / item["file"])
+    elif "points_b64" in item:
+        points = _points_from_b64(item["points_b64"], f"{label}.points_b64")
     else:
         points = item["points"]
-    return replace(occupancy_from_points(points, float(resolution), label), name=item["name"])
+    return points, float(resolution)
 
 
 def _direction(value: Any, where: str) -> tuple[float, float, float]:

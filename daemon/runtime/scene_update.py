@@ -21,6 +21,7 @@ from daemon.core.line_validator import MotionValidator
 from daemon.core.monitor import Blocked, current_line, curves_ahead, first_blocked
 from daemon.core.pick import JointTarget
 from daemon.core.scene import Scene
+from daemon.core.scene_edit import edit_scene
 from daemon.runtime.state import RequestError, State
 from mk2spec.errors import PickdError
 from mk2spec.motion import MotionKind
@@ -45,13 +46,34 @@ def blocked_ahead(world: CollisionWorld, runs: list[MotionRun], now_ns: int) -> 
     return None
 
 
-def set_scene(sup: Supervisor, scene: Scene, scene_dict: dict, received_ns: int | None = None) -> dict[str, Any]:
-    """The supervisor's `scene.set` (module docstring); `received_ns` when the request arrived."""
+def update_scene(sup: Supervisor, put, remove, received_ns: int | None = None) -> dict[str, Any]:
+    """The supervisor's `scene.update`: the scene with `put`'s items (added, or in place of the
+    same name) and without `remove`'s (daemon.core.scene_edit), then as `scene.set`; the fruits
+    picked since the scene was set stay picked. The reply adds `added`, `replaced`, `removed`."""
+    received_ns = received_ns or time.monotonic_ns()
+    with sup.scene_edits:
+        with sup._lock:
+            scene, scene_dict = sup.scene, sup.scene_dict
+        new, new_dict, done = edit_scene(scene, scene_dict, put, remove)
+        reply = set_scene(sup, new, new_dict, received_ns, keep_picked=True, op="scene.update")
+    return {**reply, **done}
+
+
+def set_scene(
+    sup: Supervisor,
+    scene: Scene,
+    scene_dict: dict,
+    received_ns: int | None = None,
+    keep_picked: bool = False,
+    op: str = "scene.set",
+) -> dict[str, Any]:
+    """The supervisor's `scene.set` (module docstring); `received_ns` when the request arrived;
+    `keep_picked`: the fruits picked since the last scene.set stay off the plant (an update)."""
     received_ns = received_ns or time.monotonic_ns()
     world = CollisionWorld(sup.profile, scene)  # raises InputError for a scene the robot cannot stand in
     with sup._lock:
         if sup.cycle is not None and not sup.cycle.finished:
-            raise RequestError("busy", f"scene.set refused: pick cycle {sup.cycle.cycle_id} is running; stop it first")
+            raise RequestError("busy", f"{op} refused: pick cycle {sup.cycle.cycle_id} is running; stop it first")
         moving = sup.run is not None and sup.state == State.MOVING and not sup.run.stop_requested
         runs = [sup.run, *sup.queued_runs] if moving else []
         blocked = blocked_ahead(world, runs, sup.now_ns()) if runs else None
@@ -61,7 +83,8 @@ def set_scene(sup: Supervisor, scene: Scene, scene_dict: dict, received_ns: int 
     with sup._lock:
         sup.scene, sup.scene_dict = scene, scene_dict
         sup.scene_version += 1
-        sup.picked_fruits.clear()  # the new scene is the plant as it is now
+        if not keep_picked:
+            sup.picked_fruits.clear()  # the new scene is the plant as it is now
         sup.record_event(
             "scene",
             name=scene.name,

@@ -72,6 +72,7 @@ class Supervisor(RtFollower):
         self.scene = scene
         self.scene_dict = scene_dict if scene_dict is not None else scene.to_dict()
         self.scene_version = 1
+        self.scene_edits = threading.Lock()  # one scene.update at a time: each edits the one before
         self.plans = PlanStore()
         self._next_run = 1
         self._planning = 0
@@ -171,10 +172,12 @@ class Supervisor(RtFollower):
         return with_cycle_and_loop(self, out)
 
     def set_scene(self, scene: Scene, scene_dict: dict, received_ns: int | None = None) -> dict[str, Any]:
-        """Replace the scene (from a vision system): plans made for the old one go stale; a motion
-        under way goes on, or stops on its path and is planned again where its path ahead no
-        longer certifies (daemon/runtime/scene_update.py)."""
+        """Replace the scene (a vision system's): the motion under way goes on, or stops on its path
+        and is planned again where its path ahead no longer certifies (runtime/scene_update.py)."""
         return scene_update.set_scene(self, scene, scene_dict, received_ns)
+
+    def update_scene(self, put, remove, received_ns: int | None = None) -> dict[str, Any]:
+        return scene_update.update_scene(self, put, remove, received_ns)  # scene.update: items put, removed
 
     def current_start(self) -> np.ndarray:
         """Where the next motion will start: the goal of the motion under way (so the next pick

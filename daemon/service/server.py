@@ -40,7 +40,7 @@ MAX_REQUEST_BYTES = 1 << 20  # a scene from a vision system fits comfortably
 # Operations that move the arm or change what it will do: only for permitted peers. `stop` is
 # not among them: whoever may reach the socket may stop the arm.
 # `pause` neither: it stops the arm on its path too, to be resumed.
-MOTION_OPS = frozenset({"execute", "home", "reset", "scene.set", "pick", "resume", "speed"})
+MOTION_OPS = frozenset({"execute", "home", "reset", "scene.set", "scene.update", "pick", "resume", "speed"})
 
 
 @dataclass(frozen=True)
@@ -118,6 +118,7 @@ class ControlApi:
         self.ops: dict[str, Callable[[dict], Any]] = {
             "status": lambda r: self.sup.status(),
             "scene.set": self._scene_set,
+            "scene.update": self._scene_update,
             "plan": self._plan,
             "execute": self._execute,
             "stop": lambda r: self.sup.stop(),
@@ -151,6 +152,13 @@ class ControlApi:
         with urgent():  # the path ahead is checked, and the arm stopped, within 20 ms of the arrival
             scene = parse_scene(req["scene"], "scene", files=False)
             return self.sup.set_scene(scene, req["scene"], received_ns)
+
+    def _scene_update(self, req: dict) -> dict:
+        if "set" not in req and "remove" not in req:
+            raise InputError("scene.update: give 'set' (items by kind, as in a scene file) and/or 'remove' (names)")
+        received_ns = getattr(self._arrival, "ns", None)
+        with urgent():  # as scene.set: the path ahead checked within 20 ms of the arrival
+            return self.sup.update_scene(req.get("set"), req.get("remove"), received_ns)
 
     def _motion(self, req: dict) -> str:
         motion = req.get("motion", "smooth")
