@@ -12,6 +12,7 @@ import time
 
 import numpy as np
 import pytest
+from foxglove_schemas_protobuf.PointCloud_pb2 import PointCloud
 
 from daemon.core.collision import CollisionWorld
 from daemon.core.scene import points_b64
@@ -88,6 +89,14 @@ def test_a_cloud_sent_as_base64_onto_the_path_ahead_stops_the_arm_within_20_ms(t
         stop = next(e for e in events if e.get("event") == "stop" and e.get("plan_id") == plan["plan_id"])
         took_s = (stop["at_ns"] - blocked["received_ns"]) * 1e-9
         assert 0 < took_s <= STOP_WITHIN_S and "cloud leaf" in blocked["where"], (took_s, blocked)
+        # the stopped run's record: the scene again at the change, the cloud as Foxglove's point cloud
+        records, _ = read_records(st["last_result"]["record"])
+        voxels = next(e for e in iter_topic(records, "/events") if e["event"] == "scene")["clouds"]["leaf"]["voxels"]
+        clouds = [PointCloud.FromString(r.data) for r in records if r.topic == "/cloud"]
+        assert sum(r.topic == "/scene" for r in records) == 2 and len(clouds) == 1, [r.topic for r in records[:5]]
+        xyz = np.frombuffer(clouds[0].data, dtype="<f4").reshape(-1, 3)
+        assert clouds[0].point_stride == 12 and len(xyz) == voxels and clouds[0].frame_id == "base_link"
+        assert np.max(np.abs(xyz.mean(axis=0) - leaf.mean(axis=0))) < 0.01  # where the cube is
         st = wait_status(
             c, lambda s: s["state"] == "IDLE" and (s.get("last_result") or {}).get("plan_id") != plan["plan_id"]
         )

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
 from foxglove_schemas_protobuf.Log_pb2 import Log
+from foxglove_schemas_protobuf.PointCloud_pb2 import PointCloud
 from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 from mcap.reader import make_reader
 from mcap.writer import Writer
@@ -22,7 +23,7 @@ from tests.support.rig import SimRig
 from tests.support.tf_chain import chain
 
 PROFILE = default_profile()
-FOXGLOVE = {"/tf": FrameTransforms, "/scene": SceneUpdate, "/log": Log}
+FOXGLOVE = {"/tf": FrameTransforms, "/scene": SceneUpdate, "/cloud": PointCloud, "/log": Log}
 
 PICKCTL = str(Path(sys.executable).with_name("pickctl"))
 
@@ -59,7 +60,7 @@ def test_channels_schemas_and_counts_through_the_mcap_index(record):
         first = next(reader.iter_messages(topics=["/joint_states"]))
         offset = int(next(m for m in reader.iter_metadata() if m.name == "pickd").metadata["epoch_offset_ns"])
     assert counts["/setpoints"] == counts["/joint_states"] == counts["/tf"] and counts["/plan"] == 1
-    assert counts["/scene"] == 1 and counts["/log"] == counts["/events"] > 0
+    assert counts["/scene"] == 1 and counts["/cloud"] == 0 and counts["/log"] == counts["/events"] > 0  # no clouds
     msg = json.loads(first[2].data)
     assert set(msg) >= {"t_ns", "position_deg", "velocity_deg_s", "counts", "in_position"}
     # log_time is the epoch clock: the monotonic stamp plus the record's one offset

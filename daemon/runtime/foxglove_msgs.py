@@ -5,6 +5,9 @@
 - `scene_update`: foxglove.SceneUpdate, the scene's plants (triangle lists: convex prisms and extrusions), boxes
   (cubes), fruits (spheres), the crate under the drop point, and the arm's capsules (a cylinder
   and two spheres each, frame-locked to their link, so they move with /tf).
+- `point_cloud`: foxglove.PointCloud, one cloud of the scene as the planner holds it: its
+  occupied voxels' centres (float32 x, y, z in base_link; the voxel size in the frame's name is
+  not Foxglove's: the record's `scene` event says it).
 - `log`: foxglove.Log, one event (structlog style: the event name, then key=value fields).
 
 Timestamps are epoch ns (what Foxglove shows as the time of day).
@@ -78,6 +81,25 @@ def _pose(position, xyzw=(0.0, 0.0, 0.0, 1.0)) -> fm.Pose:
 def _solid_triangles(solid) -> list[fm.Point3]:
     """A prism or extrusion's faces as a triangle list (daemon.core.swept)."""
     return [fm.Point3(x=float(x), y=float(y), z=float(z)) for x, y, z in solid_triangles(solid).reshape(-1, 3)]
+
+
+_XYZ = [
+    fm.PackedElementField(name=n, offset=4 * i, type=fm.PackedElementFieldNumericType.Float32)
+    for i, n in enumerate("xyz")
+]
+
+
+def point_cloud(cloud, t_epoch_ns: int) -> fm.PointCloud:
+    """A cloud's occupied voxels' centres (daemon.core.occupancy.OccupancyField) as Foxglove's."""
+    centres = np.ascontiguousarray(cloud.occupied_centres_m(), dtype="<f4")
+    return fm.PointCloud(
+        timestamp=stamp(t_epoch_ns),
+        frame_id=BASE_FRAME,
+        pose=_pose((0, 0, 0)),
+        point_stride=12,
+        fields=_XYZ,
+        data=centres.tobytes(),
+    )
 
 
 def scene_update(scene: Scene, profile: RobotProfile, t_epoch_ns: int) -> fm.SceneUpdate:

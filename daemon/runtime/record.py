@@ -13,7 +13,9 @@ and, in Foxglove's well-known schemas (protobuf, from foxglove-sdk; daemon.runti
 when the recorder knows the robot and the scene:
 
     /tf            foxglove.FrameTransforms: every link frame of every joint state
-    /scene         foxglove.SceneUpdate, once at the start: plants, boxes, fruits, crate, the arm's capsules
+    /scene         foxglove.SceneUpdate, at the start and at every scene change while the run records:
+                   plants, boxes, fruits, crate, the arm's capsules
+    /cloud         foxglove.PointCloud, each cloud of that scene: its occupied voxels' centres
     /log           foxglove.Log: every event, for Foxglove's Log panel
 
 Every message's log_time is the epoch clock (ns): the daemon's monotonic clock
@@ -177,7 +179,8 @@ class RunRecorder:
         if self.profile is not None:
             self._fox = foxglove_msgs
             self._origins = joint_origins(self.profile)
-            kinds = {"/tf": "FrameTransforms", "/log": "Log"} | ({"/scene": "SceneUpdate"} if self.scene else {})
+            kinds = {"/tf": "FrameTransforms", "/log": "Log"}
+            kinds |= {"/scene": "SceneUpdate", "/cloud": "PointCloud"} if self.scene else {}
             for topic, kind in kinds.items():
                 schema = getattr(foxglove_msgs.fm, kind).get_schema()
                 sid = self._writer.register_schema(name=schema.name, encoding=schema.encoding, data=schema.data)
@@ -198,7 +201,12 @@ class RunRecorder:
         self._closed = False
         self._thread.start()
         if self._fox is not None and self.scene is not None:
-            self._queue.put(("/scene", self.now_ns(), None))
+            self._queue.put(("/scene", self.now_ns(), self.scene))
+
+    def scene_changed(self, t_ns: int, scene: Scene) -> None:
+        """A scene.set or scene.update while this run records: /scene again, and /cloud per cloud."""
+        if self._fox is not None and self.scene is not None:
+            self._queue.put(("/scene", t_ns, scene))
 
     # --- called by the supervisor: enqueue only -------------------------------------------------
     def setpoint(self, t_ns: int, seq: int, sp, **timing: float) -> None:
@@ -257,8 +265,10 @@ class RunRecorder:
 
     def _write(self, topic: str, t_ns: int, body) -> None:
         fox = self._fox
-        if topic == "/scene":
-            self._add("/scene", t_ns, fox.scene_update(self.scene, self.profile, self._epoch(t_ns)).encode())
+        if topic == "/scene":  # body: the scene, its clouds as point clouds beside it
+            self._add("/scene", t_ns, fox.scene_update(body, self.profile, self._epoch(t_ns)).encode())
+            for cloud in body.clouds:
+                self._add("/cloud", t_ns, fox.point_cloud(cloud, self._epoch(t_ns)).encode())
         else:
             self._add(topic, t_ns, json_message(t_ns, body))
         if fox is not None and topic == "/joint_states":

@@ -91,7 +91,11 @@ def set_scene(
             version=sup.scene_version,
             obstacles=len(scene.obstacle_names),
             fruits=len(scene.fruits),
+            clouds={c.name: {"voxels": c.occupied_count, "resolution_m": c.resolution_m} for c in scene.clouds},
         )
+        for run in runs[:1]:  # the run recording now: what the planner sees from here on
+            if run.recorder is not None:
+                run.recorder.scene_changed(sup.now_ns(), scene)
         reply: dict[str, Any] = {"name": scene.name, "version": sup.scene_version, "warning": None}
         if sup.hold_rad is not None and not runs:
             contact = world.contact(sup.hold_rad)
