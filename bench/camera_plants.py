@@ -5,7 +5,7 @@ OcTree of the cloud, as every plan is) checked against the true stems and leaves
 The reference: the same planner on the plant's true geometry (its stems and leaves as convex
 extrusions, no cloud), which fruits it reaches and in what planning time.
 
-    python -m bench.camera_plants [--scenes 50] [--resolution 0.01]
+    python -m bench.camera_plants [--scenes 50] [--resolution 0.01] [--fruit-points]
 
 Prints per scene the points, the model's build time, the fruits reached on the cloud and on the
 truth, and the smallest clearance to the true mesh; then the fruits the truth reaches that the
@@ -26,7 +26,7 @@ import numpy as np  # noqa: E402
 from bench.docs import pin_to_one_core  # noqa: E402
 from daemon.core.collision import CollisionWorld  # noqa: E402
 from daemon.core.meshes import mesh_clearance, mesh_object  # noqa: E402
-from daemon.core.occupancy import occupancy_from_points  # noqa: E402
+from daemon.core.occupancy import occupancy_from_points, without_fruits  # noqa: E402
 from daemon.core.pick import FruitTarget, PickPlanner  # noqa: E402
 from daemon.core.plantgen import tomato_plant  # noqa: E402
 from daemon.core.scene import Scene  # noqa: E402
@@ -37,11 +37,14 @@ from mk2spec.robot import default_profile  # noqa: E402
 CAMERA_POSE = camera_pose(0.05, 0.0, 0.55, pitch_deg=30.0)  # on the cart, looking down at the plant
 
 
-def seen_cloud(plant, camera: DepthCamera, seed: int) -> np.ndarray:
-    """The plant as the camera sees it, its fruits hiding what is behind them but taken out."""
+def seen_cloud(plant, camera: DepthCamera, seed: int, fruit_points: bool = False) -> np.ndarray:
+    """The plant as the camera sees it, its fruits hiding what is behind them and taken out (a
+    detector's segmentation), or left in (`fruit_points`: the scene takes them out, by the
+    fruits' detections: daemon.core.occupancy.without_fruits)."""
     seen = render_depth(camera, CAMERA_POSE, np.vstack([plant.triangles_m, plant.fruit_triangles_m()]))
-    fruit_px = render_depth(camera, CAMERA_POSE, plant.fruit_triangles_m())
-    seen[(fruit_px > 0) & (np.abs(seen - fruit_px) < 1e-9)] = 0.0
+    if not fruit_points:
+        fruit_px = render_depth(camera, CAMERA_POSE, plant.fruit_triangles_m())
+        seen[(fruit_px > 0) & (np.abs(seen - fruit_px) < 1e-9)] = 0.0
     return depth_to_points(camera, CAMERA_POSE, sensor_effects(camera, seen, np.random.default_rng(seed)))
 
 
@@ -49,6 +52,11 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m bench.camera_plants")
     ap.add_argument("--scenes", type=int, default=50)
     ap.add_argument("--resolution", type=float, default=0.01)
+    ap.add_argument(
+        "--fruit-points",
+        action="store_true",
+        help="the fruits' own pixels left in the cloud (the scene takes them out)",
+    )
     args = ap.parse_args(argv)
     pin_to_one_core()
     profile, camera = default_profile(), DepthCamera()
@@ -61,9 +69,9 @@ def main(argv: list[str] | None = None) -> int:
     for seed in range(args.scenes):
         rng = np.random.default_rng(seed)
         plant = tomato_plant(seed, (rng.uniform(0.60, 0.68), rng.uniform(-0.08, 0.08)))
-        cloud = seen_cloud(plant, camera, seed)
+        cloud = seen_cloud(plant, camera, seed, args.fruit_points)
         t0 = time.perf_counter()
-        field = occupancy_from_points(cloud, args.resolution, "plant")
+        field = without_fruits(occupancy_from_points(cloud, args.resolution, "plant"), plant.fruits)
         builds.append(time.perf_counter() - t0)
         planner = PickPlanner(profile, Scene(f"plant-{seed}", fruits=plant.fruits, clouds=(field,)))
         reference = PickPlanner(profile, plant.true_scene(f"plant-{seed}"))

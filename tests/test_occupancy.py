@@ -19,11 +19,11 @@ from daemon.core.collision import CollisionWorld, _octree_object
 from daemon.core.edt_kernel import squared_edt
 from daemon.core.field_kernel import flatten_fields, segment_cubes, segment_field
 from daemon.core.meshes import scene_triangles
-from daemon.core.occupancy import UPDATE_BRUSH_VOXELS, occupancy_from_points, update_occupancy
+from daemon.core.occupancy import FRUIT_SURFACE_M, UPDATE_BRUSH_VOXELS, occupancy_from_points, update_occupancy
 from daemon.core.pick import FruitTarget, PickPlanner
 from daemon.core.scene import Scene, default_scene, parse_scene
 from firmware_sim.camera import DepthCamera, camera_pose, depth_to_points, render_depth, sensor_effects
-from mk2spec.errors import InputError
+from mk2spec.errors import InputError, InvalidConfigurationError
 from tests.conftest import dense_min_distance
 
 
@@ -422,3 +422,33 @@ def test_re_certification_on_a_cloud_checks_the_kernels_claims_by_collision_and_
     used = np.ones((2, len(world.constraints)), dtype=bool)
     refuted = ref.confirm(curve, ends, used, np.ones((2, len(world.constraints))))
     assert not refuted.free and "cloud plants" in refuted.contact.describe()
+
+
+def _sphere_surface(centre_m, radius_m: float, n: int = 2000) -> np.ndarray:
+    u = np.random.default_rng(3).normal(size=(n, 3))
+    return np.asarray(centre_m) + radius_m * u / np.linalg.norm(u, axis=1, keepdims=True)
+
+
+def test_a_clouds_fruit_voxels_are_no_obstacle_to_the_fruits_own_grasp(profile):
+    """The default scene's plants and tomato-2 itself as points (a camera that saw the fruit):
+    the scene takes the voxels a point of the fruit's surface can fall in out of the cloud (none
+    left within its radius, 5 mm and half a voxel's diagonal, the plants' voxels beyond kept), so
+    the grasp plans; the cloud as the camera gave it, fruit and all, puts the grasp in collision."""
+    base = default_scene()
+    fruit = base.fruit("tomato-2")
+    pts = np.vstack(
+        [*(_prism_surface(p, 0.006) for p in base.prisms), _sphere_surface(fruit.position_m, fruit.radius_m)]
+    )
+    data = {**base.to_dict(), "obstacle": [], "cloud": [{"name": "seen", "points": pts.tolist(), "resolution_m": 0.01}]}
+    scene = parse_scene(data, "seen.toml")
+    field, raw = scene.clouds[0], occupancy_from_points(pts, 0.01, "seen")
+    reach = fruit.radius_m + FRUIT_SURFACE_M + 0.5 * math.sqrt(3.0) * 0.01
+    near = lambda f: np.linalg.norm(f.occupied_centres_m() - fruit.position_m, axis=1)  # noqa: E731
+    assert near(raw).min() < fruit.radius_m and near(field).min() > reach
+    assert field.occupied_count == raw.occupied_count - int((near(raw) <= reach).sum()) and field.points == len(pts)
+    plan = PickPlanner(profile, scene).plan(profile.home_rad, FruitTarget("tomato-2"), seed=0)
+    assert plan.trajectory.motion_time_s > 0
+    with pytest.raises(InvalidConfigurationError, match=r"cloud seen"):
+        PickPlanner(profile, Scene("raw", fruits=base.fruits, clouds=(raw,))).plan(
+            profile.home_rad, FruitTarget("tomato-2")
+        )

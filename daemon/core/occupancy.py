@@ -29,7 +29,7 @@ outside the grid, or more new voxels than the field had, is built instead.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -45,6 +45,9 @@ MAX_COORDINATE_M = 1000.0  # no point of a plant is farther from the base (and v
 MAX_VOXELS = 32_000_000  # the grid, occupied or not (float32 field: 128 MB at most)
 OCTREE_DEPTH = 16  # octomap's: keys 0..65535, the origin at key 32768
 _KEY_ORIGIN = 1 << (OCTREE_DEPTH - 1)
+# A fruit's own points lie within this of its detected sphere (a RealSense-class sensor's noise at
+# ~0.7 m, 3 sigma ~3 mm, and a detection's position error): daemon.core.occupancy.without_fruits.
+FRUIT_SURFACE_M = 0.005
 UPDATE_BRUSH_VOXELS = 3  # an update's exact reach around each new voxel (daemon.core.edt_kernel)
 # In voxels, then metres shrunk by 1e-6: float32's rounding (6e-8 relative) never lifts a distance
 # above the true one.
@@ -145,6 +148,27 @@ def occupancy_from_points(
     mark_voxels(occupied, keys, lo)
     distance = distance_field(occupied, h * _SHRINK)
     return _field(name, h, lo, occupied, distance, len(pts), (key_lo, key_hi), exact=True)
+
+
+def without_fruits(field: OccupancyField, fruits) -> OccupancyField:
+    """The cloud less its fruits' voxels (issue #31: a camera that sees a fruit puts it in the
+    cloud, yet it is no obstacle to its own grasp, and as a scene's fruit it is already one, its
+    sphere, to every other motion): every occupied voxel whose centre is within a fruit's radius,
+    FRUIT_SURFACE_M and half a voxel's diagonal of the fruit's centre (any voxel a point of its
+    surface can fall in, the sensor's noise and the detection's error allowed for). That shell may
+    hold a leaf's or the truss's voxels too, up to a voxel's diagonal and FRUIT_SURFACE_M beyond
+    the fruit: they go with it. The same field when no voxel is a fruit's."""
+    h = field.resolution_m
+    centres = field.occupied_centres_m()
+    keep = np.ones(len(centres), dtype=bool)
+    for f in fruits:
+        reach = f.radius_m + FRUIT_SURFACE_M + 0.5 * math.sqrt(3.0) * h
+        keep &= np.linalg.norm(centres - np.asarray(f.position_m), axis=1) > reach
+    if keep.all():
+        return field
+    if not keep.any():
+        raise InputError(f"cloud {field.name}: every one of its {len(centres)} voxels is a fruit's")
+    return replace(occupancy_from_points(centres[keep], h, field.name), points=field.points)
 
 
 def update_occupancy(field: OccupancyField, points_m) -> OccupancyField:

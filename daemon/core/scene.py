@@ -54,7 +54,7 @@ from typing import Any
 import numpy as np
 
 from daemon.core.cloud_io import read_cloud
-from daemon.core.occupancy import DEFAULT_CLOUD_RESOLUTION_M, OccupancyField, occupancy_from_points
+from daemon.core.occupancy import DEFAULT_CLOUD_RESOLUTION_M, OccupancyField, occupancy_from_points, without_fruits
 from daemon.core.swept import ring_normal, swept_vertices
 from mk2spec.errors import InputError
 
@@ -195,7 +195,8 @@ class Scene:
             if name in names:
                 raise InputError(f"--cloud {path}: the name {name!r} is already used in scene {self.name!r}")
             names.add(name)
-            clouds.append(replace(occupancy_from_points(read_cloud(path), resolution_m, f"--cloud {path}"), name=name))
+            field = occupancy_from_points(read_cloud(path), resolution_m, f"--cloud {path}")
+            clouds.append(without_fruits(replace(field, name=name), self.fruits))
         return replace(self, clouds=tuple(clouds))
 
     def to_dict(self) -> dict[str, Any]:
@@ -421,6 +422,7 @@ def parse_scene(data: Any, source: str = "scene", files: bool = True, cloud_buil
     name = data.get("name", Path(source).stem)
     if not isinstance(name, str):
         raise InputError(f"{source}.name: expected a string, got {name!r}")
+    clouds = [without_fruits(c, fruits) for c in clouds]  # a fruit's own points: no obstacle to its grasp
     return Scene(name, tuple(prisms), tuple(boxes), tuple(fruits), source, drop, tuple(clouds), tuple(extrusions))
 
 
