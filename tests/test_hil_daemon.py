@@ -44,9 +44,12 @@ def test_default_pick_end_to_end(daemon):
         }
         schemas = {ch.topic: summary.schemas[ch.schema_id].encoding for ch in summary.channels.values()}
         meta = list(reader.iter_metadata())
-    assert set(counts) == {"/setpoints", "/joint_states", "/plan", "/events", "/tf", "/scene", "/log"}
+    assert set(counts) == {"/setpoints", "/joint_states", "/plan", "/events", "/tf", "/scene", "/cloud", "/log"}
+    assert counts["/scene"] == 1 and counts["/cloud"] == 0  # the default scene has no clouds
     assert {schemas[t] for t in ("/setpoints", "/joint_states", "/plan", "/events")} == {"jsonschema"}
-    assert {schemas[t] for t in ("/tf", "/scene", "/log")} == {"protobuf"}  # Foxglove's schemas (docs/records.md)
+    assert {schemas[t] for t in ("/tf", "/scene", "/cloud", "/log")} == {
+        "protobuf"
+    }  # Foxglove's schemas (docs/records.md)
     assert counts["/setpoints"] == counts["/joint_states"] == counts["/tf"] > 200  # one of each per 4 ms tick
     assert counts["/scene"] == 1 and counts["/log"] == counts["/events"]
     assert counts["/plan"] == 1 and counts["/events"] >= 2
