@@ -75,8 +75,11 @@ class GripperWatch:
         if done and grip.queued and not grip.apart:
             # The controller's own movement, not a state from before it began: its stamps show it
             # (a noisy line may lose every frame that carried them; the state seen apart from the
-            # goal since the grip began shows it too).
-            done = ee.moved_ns is not None and ee.moved_ns >= grip.start_ns and (ee.changed_ns or 0) >= ee.moved_ns
+            # goal since the grip began shows it too), or the gripper's own stamp of its change
+            # into this goal state after the grip began (the movement's start, its frames lost,
+            # stamped before the step it follows ended: issue #30's campaign, seed 7).
+            moved = ee.moved_ns is not None and ee.moved_ns >= grip.start_ns and (ee.changed_ns or 0) >= ee.moved_ns
+            done = moved or (ee.changed_ns is not None and ee.changed_ns >= grip.start_ns)
         if done or state == GripperState.FAULT or now_ns > grip.deadline_ns:
             self._end(grip, state, done, now_ns)
 
