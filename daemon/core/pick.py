@@ -251,15 +251,14 @@ class PickPlanner:
         failure here is a bug, and no path leaves with it."""
         # A blended path's straight pieces are parts of the polygon's lines: the whole lines are
         # what the planner certified (a part's ends need not keep the full margin, the line's do).
-        validator, reference = self.validator, self.reference
         for what, curve in curves_ahead(trajectory):
+            validator, reference = self.validator, self.reference
             if escape is not None and what == "line 1":  # to the start's own clearance (daemon.core.escape)
                 validator = MotionValidator(self.world, margin_m=escape.clearance_m)
                 reference = MotionValidator(self.world, "fcl", tolerance_m=1e-5, margin_m=escape.clearance_m)
             check, lams, used, claimed = validator.claimed_certificate(curve)
             if check.free:
                 check = reference.confirm(curve, lams, used, claimed)
-            validator, reference = self.validator, self.reference
             if not check.free:
                 raise NoPathError(f"re-certification with fcl failed on {what}: {check.contact.describe()}")
 
