@@ -82,6 +82,10 @@ def test_the_default_pick_over_the_pty_takes_its_computed_time(tmp_path, mode):
             # CI run): the points took the line's time (35 bytes a point at least), the run waited less.
             assert up["points"] == link["points_uploaded"] and 0 < up["waited_s"] < 5
             assert up["points_s"] >= 0.9 * up["points"] * 35 * 10 / 9600
+    # A shutdown (SIGTERM) ends the loop's ticks on purpose: no stall, no fault in the log (program
+    # mode's shutdown outlasted dead_after_s, and every stop of it logged 'rt_stalled' and a FAULT).
+    events = [e.get("event") for e in d.log_events()]
+    assert events[-1] == "stopped" and "fault" not in events and "rt_stalled" not in events, events[-8:]
 
 
 def test_a_stream_pick_over_the_pty_with_cpu_hogs_beside_it(tmp_path):

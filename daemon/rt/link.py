@@ -150,9 +150,12 @@ class ProcessRt:
             if reader.eof:
                 break
             # Only after the pipe was drained: a pump that was itself starved sees the ticks it missed.
+            # Not once asked to shut down: the loop ends its ticks then on purpose (the HAL shuts
+            # down in order: program mode's takes longer than dead_after_s on its 9600-baud line).
             age = (time.monotonic_ns() - self.last_wake_ns) * 1e-9
             if (
                 not frames
+                and not self._closing
                 and not stalled
                 and self.last_wake_ns
                 and age > self.dead_after_s
