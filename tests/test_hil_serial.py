@@ -197,13 +197,16 @@ def test_an_upload_beside_the_moving_arm_through_a_joined_line_stands_and_runs_a
     (Unnumbered, the upload failed and went again, whole, when its motion ran.)"""
     with _pickd_on_pty(tmp_path, fw_flags=("--join-line", "SETPV B1[3] "), mode="program") as (fw, d):
         with d.client() as c:
-            # At full speed the first motion lasts 0.93 s, and in a CI run (two workers) the plan
+            # At full speed the first motion lasts 0.6 s, and in a CI run (two workers) the plan
             # below once returned after it had ended: its points then went up with the arm at
-            # rest, not beside it (what this test is about). At half speed it lasts ~1.9 s.
+            # rest, not beside it (what this test is about). At half speed it lasts 1.2 s, behind
+            # its own upload's 0.6 s; and the plan is asked for at once (not once the arm moved:
+            # a CI run's plan then came back too late again, at half speed). Its staged upload
+            # goes behind the run's points, as the arm starts.
             c.call("speed", override=0.5)
             c.call("execute", to_fruit="tomato-2")  # its points go into bank A
-            _wait_moving(d, 5.0)
-            second = c.call("plan", to_fruit="tomato-1")  # staged into bank B while the arm moves
+            second = c.call("plan", to_fruit="tomato-1")  # staged into bank B
+            assert c.call("status")["state"] == "MOVING"  # beside the motion, before its end
             st = _wait_idle(c, 20)
             assert st["state"] == "IDLE" and st["last_result"]["outcome"] == "done", st
         r = d.pickctl("execute", second["plan_id"], "--json")
