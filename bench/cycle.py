@@ -2,7 +2,12 @@
 pickd, on the default scene and on generated plant scenes with 4-8 fruits and a crate, in the sim
 backend and in program mode over the simulated MK2 on a pty (9600 baud).
 
-    python -m bench.cycle [--scenes 20] [--program-scenes 5] [--write-docs]
+    python -m bench.cycle [--scenes 20] [--program-scenes 5] [--planned-only] [--write-docs]
+
+First, planned alone (no pickd): every scene's cycle with the motions that each stop (`[cycle]
+flow = false`, the paper's way) and flowing (the default: the arm still only where the gripper
+acts), seconds per fruit of each, and the flowing cycle over its lower bound (`lower_bound_s`:
+eq. 13 between the poses where the arm must be still, their settles, the gripper's times).
 
 Per scene: fruits picked and skipped, seconds per fruit (computed, measured by the arm's and the
 gripper's own clocks, and the wall clock), what the arm waited for (exposed planning and upload,
@@ -66,6 +71,51 @@ def _wait_idle_setup(c, timeout_s: float = 15.0) -> None:
         time.sleep(0.1)
 
 
+def planned_table(scenes) -> str:
+    """Seconds per fruit stopping and flowing, planned from home in one run, and the flowing
+    cycle over its lower bound; medians below."""
+    from daemon.core.cycle import CyclePlanner, CycleSettings
+    from mk2spec.robot.profile import default_profile
+
+    profile = default_profile()
+    lines = [
+        "| scene | fruits | picked (stopping / flowing) | stopping (s/fruit) | flowing (s/fruit) | saved "
+        "| lower bound (s/fruit) | flowing / lower bound |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    med: dict[str, list[float]] = {k: [] for k in ("stop", "flow", "saved", "lb", "ratio")}
+    for scene in scenes:
+        stop, flow = (
+            CyclePlanner(profile, scene, cycle=CycleSettings(flow=f)).plan_cycle(profile.home_rad)
+            for f in (False, True)
+        )
+        if not flow.fruits or not stop.fruits:
+            lines.append(f"| {scene.name} | {len(scene.fruits)} | {len(stop.fruits)} / {len(flow.fruits)} | - | - |")
+            continue
+        n = len(flow.fruits)
+        row = (
+            stop.seconds_per_fruit,
+            flow.seconds_per_fruit,
+            100.0 * (1 - flow.seconds_per_fruit / stop.seconds_per_fruit),
+            flow.lower_bound_s / n,
+            flow.cycle_time_s / flow.lower_bound_s,
+        )
+        for k, v in zip(med, row, strict=True):
+            med[k].append(v)
+        lines.append(
+            f"| {scene.name} | {len(scene.fruits)} | {len(stop.fruits)} / {n} | {row[0]:.2f} | {row[1]:.2f} "
+            f"| {row[2]:.0f}% | {row[3]:.2f} | {row[4]:.3f} |"
+        )
+        print(f"  planned {scene.name}: {row[0]:.2f} -> {row[1]:.2f} s/fruit, {row[4]:.3f}x its bound", file=sys.stderr)
+    if med["flow"]:
+        m = {k: statistics.median(v) for k, v in med.items()}
+        lines.append(
+            f"| **median** | | | {m['stop']:.2f} | {m['flow']:.2f} | {m['saved']:.0f}% | {m['lb']:.2f} "
+            f"| {m['ratio']:.3f} |"
+        )
+    return "\n".join(lines)
+
+
 def table(rows: list[tuple[str, dict]]) -> str:
     lines = [
         "| scene | cycle | fruits | picked | skipped | computed (s/fruit) | measured (s/fruit) | diff | wall (s/fruit) "
@@ -105,9 +155,20 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenes", type=int, default=20, help="generated plant scenes (seeds 0..N-1)")
     ap.add_argument("--program-scenes", type=int, default=5, help="of them, also run in program mode at 9600 baud")
+    ap.add_argument("--planned-only", action="store_true", help="the planned comparison alone (no pickd)")
     ap.add_argument("--write-docs", action="store_true")
     args = ap.parse_args()
     scenes = [default_scene()] + [plant_scene(s) for s in range(args.scenes)]
+    from bench.docs import publish
+
+    publish(
+        "cycle-planned",
+        f"python -m bench.cycle --scenes {args.scenes} --planned-only --write-docs",
+        planned_table(scenes),
+        args.write_docs,
+    )
+    if args.planned_only:
+        return
     sections = []
     for backend, subset in (("sim", scenes), ("program", scenes[: args.program_scenes + 1])):
         rows = []
@@ -127,7 +188,6 @@ def main() -> None:
             )
         title = "sim backend (pickd, simulated MK2 process)" if backend == "sim" else "program mode, 9600 baud, pty"
         sections.append(f"#### {title}\n\n{table(rows)}\n")
-    from bench.docs import publish
 
     publish(
         "cycle",

@@ -4,6 +4,7 @@ skipped fruits and the pick order."""
 import itertools
 import json
 import math
+import re
 import subprocess
 import sys
 
@@ -35,25 +36,58 @@ def _segment_distance(p, a, b):
     return np.linalg.norm(p - (a + u[:, None] * ab), axis=1)
 
 
-def test_the_default_scene_is_picked_whole(default_cycle, scene):
-    assert sorted(default_cycle.sequence) == sorted(f.name for f in scene.fruits)
-    assert default_cycle.skipped == ()
-    for fc in default_cycle.fruits:
-        assert [s.kind for s in fc.steps] == ["transfer", "approach", "close", "detach", "retreat", "to-drop", "open"]
+@pytest.fixture(scope="module")
+def stopping_cycle(profile, scene):
+    """The cycle of motions that each stop at their end (the paper's way, `flow = false`)."""
+    return CyclePlanner(profile, scene, cycle=CycleSettings(flow=False)).plan_cycle(profile.home_rad)
+
+
+FLOWING = ["transfer+approach", "close", "detach+retreat+to-drop", "open"]
+STOPPING = ["transfer", "approach", "close", "detach", "retreat", "to-drop", "open"]
+
+
+def _attached(kind: str) -> bool:
+    """Whether the fruit is in the gripper during a step of this kind."""
+    return any(part in ("detach", "retreat", "to-drop") for part in kind.split("+"))
+
+
+@pytest.mark.parametrize("flow", [True, False])
+def test_the_default_scene_is_picked_whole(default_cycle, stopping_cycle, scene, flow):
+    cycle = default_cycle if flow else stopping_cycle
+    assert sorted(cycle.sequence) == sorted(f.name for f in scene.fruits)
+    assert cycle.skipped == ()
+    for fc in cycle.fruits:
+        assert [s.kind for s in fc.steps] == (FLOWING if flow else STOPPING)
         # consecutive motions join up: each starts where the one before ended
         plans = [s.plan for s in fc.steps if s.plan is not None]
         for a, b in itertools.pairwise(plans):
             np.testing.assert_allclose(a.goal_rad, b.start_rad, atol=1e-12)
-    for a, b in itertools.pairwise(default_cycle.fruits):
+        assert fc.time_s >= fc.lower_bound_s > 0
+    for a, b in itertools.pairwise(cycle.fruits):
         np.testing.assert_allclose(a.end_rad, b.start_rad, atol=1e-12)
-    total = sum(s.duration_s for fc in default_cycle.fruits for s in fc.steps)
-    assert default_cycle.cycle_time_s == pytest.approx(total)
+    total = sum(s.duration_s for fc in cycle.fruits for s in fc.steps)
+    assert cycle.cycle_time_s == pytest.approx(total)
     # the computed cycle is no shorter than its lower-bound estimate
-    assert default_cycle.cycle_time_s >= default_cycle.estimate_s
+    assert cycle.cycle_time_s >= cycle.estimate_s
 
 
+def test_the_flowing_cycle_stops_only_where_the_gripper_acts(default_cycle, stopping_cycle):
+    """Fewer motions, each blended through its corners (at rest only at its end), a shorter
+    cycle than the stopping one of the same fruits in the same order, and the same lower bound."""
+    assert default_cycle.sequence == stopping_cycle.sequence
+    for fc in default_cycle.fruits:
+        for m in fc.motions:
+            assert m.plan.motion == "smooth" and m.plan.trajectory.stops == (), (fc.fruit, m.kind, m.plan.notes)
+            t = np.linspace(0.0, m.plan.trajectory.motion_time_s, 400)[1:-1]
+            _, qd, _ = m.plan.trajectory.sample(t)
+            assert np.min(np.max(np.abs(qd), axis=1)) > 1e-3, (fc.fruit, m.kind)  # never at rest on the way
+    assert default_cycle.cycle_time_s < 0.8 * stopping_cycle.cycle_time_s
+    assert default_cycle.lower_bound_s == pytest.approx(stopping_cycle.lower_bound_s, rel=1e-9)
+
+
+@pytest.mark.parametrize("flow", [True, False])
 @pytest.mark.parametrize("seed", [None, 6])  # the default scene; a plant whose transfer and to-drop search
-def test_a_fruit_planned_in_two_parts_is_the_fruit_planned_whole(profile, scene, seed):
+def test_a_fruit_planned_in_two_parts_is_the_fruit_planned_whole(profile, scene, seed, flow):
     """plan_fruit_start (every step up to the retreat) and finish_fruit (the to-drop) give the
     FruitCycle plan_fruit does: the same grasp, the same motions (two planners, fresh each: a
     planner's earlier answers shape its later ones)."""
@@ -61,13 +95,15 @@ def test_a_fruit_planned_in_two_parts_is_the_fruit_planned_whole(profile, scene,
 
     world = scene if seed is None else plant_scene(seed)
     names = tuple(f.name for f in world.fruits)
-    order, _, _ = CyclePlanner(profile, world).estimate(profile.home_rad, names)
+    settings = CycleSettings(flow=flow)
+    order, _, _ = CyclePlanner(profile, world, cycle=settings).estimate(profile.home_rad, names)
     left = tuple(n for n in names if n != order[0])
-    whole = CyclePlanner(profile, world).plan_fruit(profile.home_rad, order[0], left, 3)
-    parts = CyclePlanner(profile, world)
+    whole = CyclePlanner(profile, world, cycle=settings).plan_fruit(profile.home_rad, order[0], left, 3)
+    parts = CyclePlanner(profile, world, cycle=settings)
     begun = parts.plan_fruit_start(profile.home_rad, order[0], left, 3)
     split = parts.finish_fruit(begun, left)
-    np.testing.assert_allclose(split.steps[5].plan.start_rad, begun.retreat.goal_rad, atol=1e-12)  # the to-drop
+    out = next(s for s in split.steps if s.kind.endswith("to-drop"))  # from the grasp when flowing
+    np.testing.assert_allclose(out.plan.start_rad, begun.retreat.start_rad if flow else begun.retreat.goal_rad)
     assert [s.kind for s in split.steps] == [s.kind for s in whole.steps]
     for a, b in zip(whole.steps, split.steps, strict=True):
         assert a.duration_s == pytest.approx(b.duration_s, abs=1e-12), a.kind
@@ -86,7 +122,7 @@ def test_every_motion_is_free_in_its_world(default_cycle, cycle_planner, profile
         for step in fc.steps:
             if step.plan is None:
                 continue
-            attached = fc.fruit if step.kind in ("detach", "retreat", "to-drop") else None
+            attached = fc.fruit if _attached(step.kind) else None
             world = cycle_planner.planner(others, attached).world
             traj = step.plan.trajectory  # its samples: a smooth motion leaves the polygon at its corners
             q, _, _ = traj.sample(np.linspace(0.0, traj.motion_time_s, 300))
@@ -95,10 +131,10 @@ def test_every_motion_is_free_in_its_world(default_cycle, cycle_planner, profile
         left.remove(fc.fruit)
 
 
-def test_the_approach_keeps_the_tcp_on_the_cartesian_line(default_cycle, cycle_planner, scene):
+def test_the_approach_keeps_the_tcp_on_the_cartesian_line(stopping_cycle, cycle_planner, scene):
     kin = cycle_planner.kin
     tol = CycleSettings().tcp_tolerance_m
-    for fc in default_cycle.fruits:
+    for fc in stopping_cycle.fruits:
         fruit = np.array(scene.fruit(fc.fruit).position_m)
         for step in fc.steps:
             if step.kind not in ("approach", "retreat"):
@@ -117,9 +153,33 @@ def test_the_approach_keeps_the_tcp_on_the_cartesian_line(default_cycle, cycle_p
             assert far == pytest.approx(CycleSettings().standoff_m, abs=1e-6)
 
 
+@pytest.mark.parametrize("tolerance_m", [None, 0.0005])  # the default; one that splits the lines
+def test_a_flowing_motion_keeps_its_straight_stretch(profile, scene, tolerance_m):
+    """Every sample of the approach within straight_m of the grasp (the last of the transfer's
+    flow into it), and of the retreat, lies within the tolerance of the Cartesian line, within
+    the proved bound; the stretch reaches straight_m out (its blend did not eat it)."""
+    settings = CycleSettings() if tolerance_m is None else CycleSettings(tcp_tolerance_m=tolerance_m)
+    planner = CyclePlanner(profile, scene, cycle=settings)
+    fc = planner.plan_fruit(profile.home_rad, "tomato-1", ())
+    assert [s.kind for s in fc.steps] == FLOWING
+    for step in fc.motions:
+        st = step.stretch
+        traj = step.plan.trajectory
+        q, _, _ = traj.sample(np.linspace(0.0, traj.motion_time_s, 4000))
+        tcp, _ = planner.kin.tcp(q)
+        near = np.linalg.norm(tcp - st.grasp_m, axis=1) <= settings.straight_m
+        # the stretch is the run of samples next to the grasp (the motion's end, or its start)
+        run = np.flatnonzero(~near)
+        part = tcp[run[-1] + 1 :] if step.kind == "transfer+approach" else tcp[: run[0]]
+        dev = _segment_distance(part, st.from_m, st.to_m)
+        assert len(part) > 100 and dev.max() <= settings.tcp_tolerance_m, (step.kind, dev.max())
+        assert dev.max() <= fc.max_tcp_deviation_m
+        assert st.last - st.first >= (1 if tolerance_m is None else 2)  # the tight one: split lines
+
+
 def test_a_tight_tolerance_splits_the_approach(profile, scene):
-    loose = CyclePlanner(profile, scene).plan_fruit(profile.home_rad, "tomato-1", ())
-    tight = CyclePlanner(profile, scene, cycle=CycleSettings(tcp_tolerance_m=0.0005)).plan_fruit(
+    loose = CyclePlanner(profile, scene, cycle=CycleSettings(flow=False)).plan_fruit(profile.home_rad, "tomato-1", ())
+    tight = CyclePlanner(profile, scene, cycle=CycleSettings(tcp_tolerance_m=0.0005, flow=False)).plan_fruit(
         profile.home_rad, "tomato-1", ()
     )
     assert len(tight.motions[1].plan.waypoints_rad) > len(loose.motions[1].plan.waypoints_rad)
@@ -167,7 +227,8 @@ def test_a_retreat_that_would_drag_the_fruit_through_an_obstacle_is_refused(prof
     big = CyclePlanner(profile, _board_scene(0.045)).plan_cycle(profile.home_rad)
     assert big.sequence == ()
     (skip,) = big.skipped
-    assert skip.fruit == "f" and "attached f is 8.9 mm from obstacle 'board'" in skip.reason
+    # (flowing, the retreat's own end is where it fails: 6.0 mm; stopping, the pull's line, 8.9 mm)
+    assert skip.fruit == "f" and re.search(r"attached f is \d+\.\d mm from obstacle 'board'", skip.reason), skip
 
 
 def test_unpickable_fruits_are_skipped_with_their_reason_and_the_others_picked(profile, scene):
@@ -213,11 +274,18 @@ def test_the_heuristic_orders_many_fruits_and_beats_nearest_neighbour():
     assert t_x <= t_h + 1e-12 and t_h <= 1.25 * t_x
 
 
-def test_cycle_json_carries_every_sample(default_cycle):
-    d = cycle_to_dict(default_cycle, 0.004)
-    assert d["sequence"] == list(default_cycle.sequence)
-    assert [m["kind"] for m in d["motions"][:4]] == ["transfer", "approach", "retreat", "to-drop"]
-    assert [a["kind"] for a in d["actions"][:3]] == ["close", "detach", "open"]
+@pytest.mark.parametrize("flow", [True, False])
+def test_cycle_json_carries_every_sample(default_cycle, stopping_cycle, flow):
+    cycle = default_cycle if flow else stopping_cycle
+    d = cycle_to_dict(cycle, 0.004)
+    assert d["sequence"] == list(cycle.sequence)
+    kinds = FLOWING if flow else STOPPING
+    motions = [k for k in kinds if k not in ("close", "detach", "open")]
+    actions = [k for k in kinds if k in ("close", "detach", "open")]
+    assert [m["kind"] for m in d["motions"][: len(motions)]] == motions
+    assert [a["kind"] for a in d["actions"][: len(actions)]] == actions
+    assert d["lower_bound_s"] == pytest.approx(cycle.lower_bound_s) and d["lower_bound_ratio"] > 1
+    assert sum(f["lower_bound_s"] for f in d["fruits"]) == pytest.approx(d["lower_bound_s"])
     assert all(m["settle_s"] == pytest.approx(0.2) for m in d["motions"])  # every motion ends in a stop
     total = sum(m["motion_time_s"] + m["settle_s"] for m in d["motions"]) + sum(a["duration_s"] for a in d["actions"])
     assert d["cycle_time_s"] == pytest.approx(total)

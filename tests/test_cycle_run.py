@@ -29,13 +29,19 @@ def _steps(fruit: dict) -> list[str]:
     return [s["step"] for s in fruit["steps"]]
 
 
+def _in_step(runner, part: str) -> bool:
+    """Whether the cycle runs the step `part` now (alone, or flowing with others: "a+b")."""
+    return runner.current is not None and part in runner.current[1].split("+")
+
+
 def test_the_default_scene_is_picked_and_measured_within_3_percent(rig):
     p = _run(rig)
     assert p["state"] == "done" and p["picked"] == 3 and p["skipped"] == []
     assert sorted(p["order"]) == ["tomato-1", "tomato-2", "tomato-3"]
     for f in p["fruits"]:
         assert f["outcome"] == "picked" and f["attempts"] == 1
-        assert _steps(f) == ["transfer", "approach", "close", "detach", "retreat", "to-drop", "open"]
+        # flowing: the arm stops only at the grasp and at the drop (daemon.core.cycle_flow)
+        assert _steps(f) == ["transfer+approach", "close", "detach+retreat+to-drop", "open"]
         assert abs(f["measured_s"] / f["computed_s"] - 1) <= 0.03, f
     assert abs(p["measured_s"] / p["computed_s"] - 1) <= 0.03
     # the gripper's times are the simulated gripper's (0.25 s close, 0.15 s open), to a tick
@@ -53,7 +59,7 @@ def test_a_missed_grasp_is_retried(rig):
     p = _run(rig, ["tomato-1"])
     (f,) = p["fruits"]
     assert f["outcome"] == "picked" and f["attempts"] == 2
-    assert _steps(f)[:5] == ["transfer", "approach", "close", "open", "close"]
+    assert _steps(f)[:4] == ["transfer+approach", "close", "open", "close"]
 
 
 def test_a_fruit_missed_twice_is_skipped_and_the_others_picked(rig):
@@ -64,14 +70,14 @@ def test_a_fruit_missed_twice_is_skipped_and_the_others_picked(rig):
     assert skip["fruit"] == p["order"][0] and skip["reason"] == "missed 2 time(s): the gripper closed empty"
     missed = p["fruits"][0]
     # it backs out and goes to the drop without opening (it is open): the next plan starts there
-    assert _steps(missed) == ["transfer", "approach", "close", "open", "close", "open", "detach", "retreat", "to-drop"]
+    assert _steps(missed) == ["transfer+approach", "close", "open", "close", "open", "detach+retreat+to-drop"]
     assert [f["outcome"] for f in p["fruits"][1:]] == ["picked", "picked"]
 
 
 def test_a_gripper_fault_is_a_fault_like_any_other(rig):
     model = rig.hal.model
     runner = rig.sup.pick(["tomato-2"])
-    rig.wait(lambda: runner.current is not None and runner.current[1] == "approach")
+    rig.wait(lambda: _in_step(runner, "approach"))
     model.gripper.inject_fault("GRIPPER", model.t)
     assert runner.wait(60)
     p = runner.progress()
@@ -114,7 +120,7 @@ def test_pick_refuses_bad_requests_with_the_reason(rig):
 def test_a_fruit_that_slips_out_on_the_way_is_not_counted_as_picked(rig):
     model = rig.hal.model
     runner = rig.sup.pick(["tomato-1", "tomato-2"])
-    rig.wait(lambda: runner.current is not None and runner.current[1] == "to-drop")
+    rig.wait(lambda: _in_step(runner, "to-drop"))
     model.gripper.state = "empty"  # the fruit falls out of the closed fingers
     assert runner.wait(60)
     p = runner.progress()

@@ -140,7 +140,7 @@ def test_a_pick_cycle_paused_within_a_motion_and_between_steps_resumes_where_it_
     cycle holds before its next one, the fruit held. Every fruit is picked."""
     with pickd_on(tmp_path, "sim") as (d, c):
         cycle_id = c.call("pick", fruits="all")["cycle_id"]
-        _cycle_at(c, lambda s, step: s["state"] == "MOVING" and step == "transfer")
+        _cycle_at(c, lambda s, step: s["state"] == "MOVING" and "transfer" in step.split("+"))
         time.sleep(0.3)
         c.call("pause")
         st = wait_status(c, lambda s: s["state"] == "PAUSED")

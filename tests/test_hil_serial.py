@@ -510,17 +510,19 @@ def test_a_missed_grasp_halts_the_controllers_queue_and_the_cycle_goes_on(tmp_pa
             kinds = [s["step"] for s in f["steps"]]
             # After every miss the gripper opened before the next close; the motions after a
             # missed close ran once, after the grasp (or, skipped, without the open at the drop).
-            assert kinds.count("close") == f["attempts"] and kinds.count("retreat") == 1, kinds
+            retreats = [k for k in kinds if "retreat" in k.split("+")]
+            assert kinds.count("close") == f["attempts"] and len(retreats) == 1, kinds
             if f["outcome"] == "skipped":
-                assert f["reason"] == "missed 2 time(s): the gripper closed empty" and kinds[-1] == "to-drop"
+                assert f["reason"] == "missed 2 time(s): the gripper closed empty"
+                assert kinds[-1] == "detach+retreat+to-drop", kinds
             else:
                 assert f["outcome"] == "picked" and kinds[-1] == "open"
             # the motions as the controller stamped them (the retries' gripper time is on top of the plan)
             assert abs(f["motions_measured_s"] / f["motions_computed_s"] - 1) <= 0.03, f
         dropped = [e for e in d.log_events() if e.get("event") == "motion_end" and e.get("outcome") == "dropped"]
-        # Each first close that missed dropped the three motions queued behind it (detach,
-        # retreat, to-drop); a second close goes with the arm at rest, nothing behind it.
-        assert len(dropped) == 3 * sum(a > 1 for a in attempts), dropped
+        # Each first close that missed dropped the motion queued behind it (the detach, retreat
+        # and to-drop, flowing as one); a second close goes with the arm at rest, nothing behind it.
+        assert len(dropped) == sum(a > 1 for a in attempts), dropped
 
 
 @pytest.mark.long
@@ -561,7 +563,7 @@ def test_a_queued_item_whose_every_answer_is_lost_is_looked_up_by_its_id_and_the
         assert r.returncode == 0, r.stderr + d.log_path.read_text()[-3000:]
         cyc = json.loads(r.stdout)
         assert cyc["state"] == "done" and cyc["picked"] == 1, cyc
-        assert [s["step"] for s in cyc["fruits"][0]["steps"]][-2:] == ["to-drop", "open"], cyc
+        assert [s["step"] for s in cyc["fruits"][0]["steps"]][-2:] == ["detach+retreat+to-drop", "open"], cyc
         # The host waits out the command's timeout (2 s, the shipped default) for the answer
         # before it asks; what is queued behind the item waits with it, and the arm may too.
         assert cyc["computed_s"] * 0.97 <= cyc["measured_s"] <= cyc["computed_s"] * 1.03 + COMMAND_TIMEOUT_S, cyc
@@ -584,10 +586,10 @@ def test_a_stop_mid_cycle_drops_what_was_queued_on_the_controller(tmp_path):
             deadline = time.monotonic() + 60
             while time.monotonic() < deadline:
                 cur = (c.call("status").get("cycle") or {}).get("current") or {}
-                if cur.get("step") == "retreat":
+                if "retreat" in cur.get("step", "").split("+"):
                     break
                 time.sleep(0.02)
-            assert cur.get("step") == "retreat", cur
+            assert "retreat" in cur.get("step", "").split("+"), cur
             c.call("stop")
             st = _wait_idle(c, 15)
             assert st["state"] == "IDLE" and st["cycle"]["cycle_id"] == cycle_id, st

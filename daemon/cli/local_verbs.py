@@ -132,7 +132,11 @@ def _plan_cycle(args, profile, scene, start) -> int:
     if not (args.rate > 0 and math.isfinite(args.rate)):
         raise InputError(f"--rate: expected a rate > 0 Hz, got {args.rate}")
     planner = CyclePlanner(
-        profile, scene, args.margin, AcaSettings(time_budget_s=args.budget), CycleSettings(detach=args.detach)
+        profile,
+        scene,
+        args.margin,
+        AcaSettings(time_budget_s=args.budget),
+        CycleSettings(detach=args.detach, flow=not args.stops),
     )
     if scene.drop is None:
         raise InputError(f"scene {scene.name!r}: --cycle needs a [drop] table (where the gripper opens over the crate)")
@@ -150,6 +154,10 @@ def _plan_cycle(args, profile, scene, start) -> int:
         print(
             f"cycle {cycle.cycle_time_s:.2f} s, {cycle.seconds_per_fruit:.2f} s per fruit, "
             f"{3600.0 / cycle.seconds_per_fruit:.0f} fruits per hour; planning {cycle.planning_time_s * 1000:.0f} ms"
+        )
+        print(
+            f"lower bound {cycle.lower_bound_s:.2f} s (the arm's limit for these fruits, obstacles ignored): "
+            f"the cycle takes {cycle.cycle_time_s / cycle.lower_bound_s:.2f}x that"
         )
         return 0
     print("no fruit can be picked")

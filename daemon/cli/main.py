@@ -52,6 +52,12 @@ def _parser() -> argparse.ArgumentParser:
         "--detach", choices=("pull", "twist"), default="pull", help="--cycle: how the gripper detaches a fruit"
     )
     plan.add_argument(
+        "--stops",
+        action="store_true",
+        help="--cycle: every motion of its own, stopping at its end (the paper's way), not flowing "
+        "through to the grasp and the drop",
+    )
+    plan.add_argument(
         "--rate",
         type=float,
         default=250.0,

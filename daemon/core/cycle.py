@@ -33,11 +33,12 @@ from __future__ import annotations
 import math
 import time
 from collections import OrderedDict
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from daemon.core.collision import DEFAULT_MARGIN_M, with_attached
+from daemon.core.cycle_flow import Stretch, StretchCorners, join, line_deviation_m
 from daemon.core.ordering import best_order
 from daemon.core.pick import CartesianTarget, JointTarget, PickPlan, PickPlanner
 from daemon.core.plan import AcaSettings
@@ -50,7 +51,6 @@ MOTION_KINDS = ("transfer", "approach", "retreat", "to-drop")
 ACTION_KINDS = ("close", "detach", "open")
 DETACH_MODES = ("twist", "pull")
 _SPLIT_DEPTH = 6  # a Cartesian line is split at most this deep (64 pieces)
-_GRID = 32  # points per joint-space line in the deviation bound
 
 
 @dataclass(frozen=True)
@@ -64,6 +64,11 @@ class CycleSettings:
     pull_m: float = 0.03
     close_time_s: float = 0.25  # the gripper's, for the computed cycle (the HAL reports the real one)
     open_time_s: float = 0.15
+    # Flow (daemon.core.cycle_flow): the arm stops only at the grasp and at the drop; the approach's
+    # last straight_m (and the retreat's first) stays a straight line. False: every motion of its
+    # own, stopping at its end (the paper's way).
+    flow: bool = True
+    straight_m: float = 0.05
 
     def __post_init__(self) -> None:
         positive = {
@@ -73,6 +78,7 @@ class CycleSettings:
             "pull_m": (self.pull_m, 0.2),
             "close_time_s": (self.close_time_s, 10.0),
             "open_time_s": (self.open_time_s, 10.0),
+            "straight_m": (self.straight_m, 0.5),
         }
         for name, (value, limit) in positive.items():
             if not (isinstance(value, (int, float)) and math.isfinite(value) and 0 < value <= limit):
@@ -81,6 +87,10 @@ class CycleSettings:
             raise InputError(f"cycle.detach: {self.detach!r} is not one of {', '.join(DETACH_MODES)}")
         if self.detach == "pull" and self.pull_m >= self.standoff_m:
             raise InputError(f"cycle.pull_m: {self.pull_m} m must be less than standoff_m {self.standoff_m} m")
+        if self.straight_m > self.standoff_m:
+            raise InputError(f"cycle.straight_m: {self.straight_m} m must be at most standoff_m {self.standoff_m} m")
+        if not isinstance(self.flow, bool):
+            raise InputError(f"cycle.flow: expected true or false, got {self.flow!r}")
 
 
 @dataclass(frozen=True)
@@ -89,8 +99,11 @@ class CycleMotion:
     (the paper's ~0.2 s, section 3) before the next step: its duration counts that settle."""
 
     fruit: str
-    kind: str  # MOTION_KINDS
+    kind: str  # MOTION_KINDS, or flowing ones joined by "+" ("transfer+approach")
     plan: PickPlan
+    # The straight Cartesian stretch it contains (a flowing motion's approach or retreat), for
+    # whoever checks the promise (the tests, `pickctl plan --cycle --json`).
+    stretch: Stretch | None = None
 
     @property
     def duration_s(self) -> float:
@@ -118,6 +131,10 @@ class FruitCycle:
     steps: tuple[Step, ...]
     planning_time_s: float
     max_tcp_deviation_m: float  # the proved bound over the approach and the retreat
+    # No faster cycle of this fruit exists (obstacles ignored): eq. 13's direct bound between the
+    # poses where the arm must be still (its start, the grasp, a twist's end, the drop), the
+    # gripper's times and the settles at the grasp and at the drop.
+    lower_bound_s: float = 0.0
 
     @property
     def end_rad(self) -> np.ndarray:
@@ -160,8 +177,23 @@ class CyclePlan:
         return float(sum(f.time_s for f in self.fruits))
 
     @property
+    def lower_bound_s(self) -> float:
+        return float(sum(f.lower_bound_s for f in self.fruits))
+
+    @property
     def seconds_per_fruit(self) -> float | None:
         return self.cycle_time_s / len(self.fruits) if self.fruits else None
+
+
+def _stopping_s(plan: PickPlan) -> float:
+    """A motion's time with its settle (the arm still at its end)."""
+    return plan.trajectory.motion_time_s + plan.trajectory.settle_s
+
+
+def _escaped(plan: PickPlan) -> bool:
+    """Whether the motion leads out of the margin first (daemon.core.escape): its first line keeps
+    only the start's clearance, which a joined motion's re-certification would not grant."""
+    return any(n.startswith("escape:") for n in plan.notes)
 
 
 class CycleError(PickdError):
@@ -176,13 +208,16 @@ class FruitStart:
 
     fruit: str
     start_rad: np.ndarray
-    transfer: PickPlan
-    approach: PickPlan
-    detach: PickPlan
-    retreat: PickPlan
+    transfer: PickPlan  # flowing: the transfer and the approach as one motion
+    approach: PickPlan | None  # None when flowing
+    detach: PickPlan | None  # flowing: the twist only (the pull is the retreat's first part)
+    retreat: PickPlan  # flowing: its lines, joined with the to-drop's by finish_fruit
     max_tcp_deviation_m: float
     planning_time_s: float
     seed: int
+    grasp_rad: np.ndarray | None = None
+    in_stretch: Stretch | None = None  # the approach's, in the flowing transfer
+    out_stretch: Stretch | None = None  # the retreat's (indices in its own polygon)
 
 
 @dataclass(frozen=True)
@@ -232,13 +267,11 @@ class CyclePlanner:
     # --- geometry ----------------------------------------------------------------------------
     def tcp_deviation_m(self, qa: np.ndarray, qb: np.ndarray, pa: np.ndarray, pb: np.ndarray) -> float:
         """A proved upper bound on the TCP's distance from segment pa-pb along the joint line qa-qb."""
-        s = np.linspace(0.0, 1.0, _GRID + 1)
-        tcp, _ = self.kin.tcp(qa + s[:, None] * (qb - qa))
-        seg = pb - pa
-        length2 = float(seg @ seg)
-        u = np.clip(((tcp - pa) @ seg) / length2, 0.0, 1.0) if length2 > 0 else np.zeros(len(s))
-        worst = float(np.max(np.linalg.norm(tcp - (pa + u[:, None] * seg), axis=1)))
-        return worst + float(self._rho_tcp @ np.abs(qb - qa)) / (2 * _GRID)
+        return line_deviation_m(self.kin, self._rho_tcp, qa, qb, pa, pb)
+
+    def stretch_corners(self, stretch: Stretch) -> StretchCorners:
+        c = self.cycle
+        return StretchCorners(self.kin, self._rho_tcp, stretch, c.tcp_tolerance_m, c.straight_m)
 
     def _ik_near(self, p: np.ndarray, approach: np.ndarray, near_rad: np.ndarray, branch: str | None) -> np.ndarray:
         sols = self.ik.solve(p, approach, float(near_rad[-1]))
@@ -364,37 +397,83 @@ class CyclePlanner:
         )
         approach = free.plan_lines(path)
         detached = self._detach(grasp, fruit)
-        detach = carry.plan_lines(np.stack([grasp.grasp_rad, detached]))
+        pre_out = self._ik_near(p_pre, grasp.approach, grasp.pregrasp_rad, grasp.branch)
+        flow = c.flow
         if c.detach == "twist":
             back = path[::-1].copy()
             back[:, -1] += detached[-1] - grasp.grasp_rad[-1]
-            dev_out = dev_in
+            dev_out, p_from = dev_in, p_grasp
+        elif flow:  # the pull is the retreat's first part
+            back, dev_out = self.cartesian_line(grasp.grasp_rad, pre_out, p_grasp, p_pre, grasp.approach, grasp.branch)
+            p_from = p_grasp
         else:
-            p_pull = p_grasp - c.pull_m * grasp.approach
-            pre_out = self._ik_near(p_pre, grasp.approach, grasp.pregrasp_rad, grasp.branch)
-            back, dev_out = self.cartesian_line(detached, pre_out, p_pull, p_pre, grasp.approach, grasp.branch)
+            p_from = p_grasp - c.pull_m * grasp.approach
+            back, dev_out = self.cartesian_line(detached, pre_out, p_from, p_pre, grasp.approach, grasp.branch)
+        detach = None if flow and c.detach == "pull" else carry.plan_lines(np.stack([grasp.grasp_rad, detached]))
         retreat = carry.plan_lines(back)
         transfer = free.plan(start, JointTarget(grasp.pregrasp_rad), seed)
+        in_stretch = out_stretch = None
+        if flow and not _escaped(transfer):  # an escape line keeps only the start's clearance: not joined
+            polygon, (_, at) = join(transfer.waypoints_rad, path)
+            in_stretch = Stretch(at, len(polygon) - 1, p_pre, p_grasp, p_grasp)
+            corners = self.stretch_corners(in_stretch)
+            transfer = free.flow(polygon, corners)
+            dev_in = max(dev_in, corners.max_deviation_m)
+            approach = None
+        if flow:
+            out_stretch = Stretch(0, len(back) - 1, p_from, p_pre, p_grasp)
         dev = max(dev_in, dev_out)
-        return FruitStart(fruit.name, start, transfer, approach, detach, retreat, dev, time.perf_counter() - t0, seed)
+        return FruitStart(
+            fruit.name,
+            start,
+            transfer,
+            approach,
+            detach,
+            retreat,
+            dev,
+            time.perf_counter() - t0,
+            seed,
+            grasp.grasp_rad,
+            in_stretch,
+            out_stretch,
+        )
 
     def _finish(self, begun: FruitStart, others: tuple[str, ...]) -> FruitCycle:
         t0 = time.perf_counter()
         c, n = self.cycle, begun.fruit
+        carry = self.planner(others, n)
         drop = self.drop_rad(begun.retreat.goal_rad, n, others)
-        to_drop = self.planner(others, n).plan(begun.retreat.goal_rad, JointTarget(drop), begun.seed + 1)
-        detach = begun.detach
-        steps = (
-            CycleMotion(n, "transfer", begun.transfer),
-            CycleMotion(n, "approach", begun.approach),
-            CycleAction(n, "close", c.close_time_s),
-            CycleAction(n, "detach", detach.trajectory.motion_time_s + detach.trajectory.settle_s, detach),
-            CycleMotion(n, "retreat", begun.retreat),
-            CycleMotion(n, "to-drop", to_drop),
-            CycleAction(n, "open", c.open_time_s),
-        )
+        to_drop = carry.plan(begun.retreat.goal_rad, JointTarget(drop), begun.seed + 1)
+        detach, dev = begun.detach, begun.max_tcp_deviation_m
+        inn = CycleMotion(n, "transfer", begun.transfer, begun.in_stretch)
+        if begun.approach is not None:  # not flowing (or the transfer escaped from the margin)
+            inn = (inn, CycleMotion(n, "approach", begun.approach))
+        else:
+            inn = (replace(inn, kind="transfer+approach"),)
+        twist = () if detach is None else (CycleAction(n, "detach", _stopping_s(detach), detach),)
+        if begun.out_stretch is not None and not _escaped(to_drop):
+            polygon, _ = join(begun.retreat.waypoints_rad, to_drop.waypoints_rad)
+            corners = self.stretch_corners(begun.out_stretch)
+            kind = "retreat+to-drop" if detach is not None else "detach+retreat+to-drop"
+            out = (CycleMotion(n, kind, carry.flow(polygon, corners), begun.out_stretch),)
+            dev = max(dev, corners.max_deviation_m)
+        else:
+            out = (CycleMotion(n, "retreat", begun.retreat, begun.out_stretch), CycleMotion(n, "to-drop", to_drop))
+        steps = (*inn, CycleAction(n, "close", c.close_time_s), *twist, *out, CycleAction(n, "open", c.open_time_s))
         planning_s = begun.planning_time_s + time.perf_counter() - t0
-        return FruitCycle(n, begun.start_rad, steps, planning_s, begun.max_tcp_deviation_m)
+        rests = [begun.start_rad, begun.approach.goal_rad if begun.approach else begun.transfer.goal_rad]
+        rests += [] if detach is None or c.detach != "twist" else [detach.goal_rad]
+        rests.append(drop)
+        return FruitCycle(n, begun.start_rad, steps, planning_s, dev, self._lower_bound_s(rests))
+
+    def _lower_bound_s(self, rests: list[np.ndarray]) -> float:
+        """The fruit's cycle can be no faster (FruitCycle.lower_bound_s): eq. 13 between the poses
+        where the arm is still, each junction's settle (the grasp, a twist's end, the drop), the
+        gripper's times."""
+        lb = self.planner((), None).direct_time_s
+        motions = sum(float(lb(a, b[None])[0]) for a, b in zip(rests, rests[1:], strict=False))
+        c = self.cycle
+        return motions + (len(rests) - 1) * self.profile.settle_time_s + c.close_time_s + c.open_time_s
 
     # --- many fruits -------------------------------------------------------------------------
     def estimate(self, start_rad, names: tuple[str, ...]) -> tuple[list[str], list[Skipped], float]:

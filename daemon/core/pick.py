@@ -219,6 +219,32 @@ class PickPlanner:
             wp[0], wp[-1], trajectory, planning, time.perf_counter() - t1, 0, len(wp) - 1, len(wp), self.scene.name
         )
 
+    def flow(self, waypoints_rad: np.ndarray, corner_ok=None) -> PickPlan:
+        """A given polygon of lines certified in this world (the pick cycle's motions put end to
+        end: daemon.core.cycle_flow) with its corners blended where the blends certify and
+        `corner_ok(k, piece)` allows, timed in minimum time along it (daemon.core.topp, eqs. 4-8
+        on the path) and re-certified with fcl: the arm stops at its end only (and at a corner
+        no blend certified)."""
+        t0 = time.perf_counter()
+        wp = np.atleast_2d(np.asarray(waypoints_rad, dtype=float))
+        p = self.profile
+        blended = blend_corners(wp, lambda piece: self.validator.curve_is_free(Curve.of_piece(piece)), corner_ok)
+        t1 = time.perf_counter()
+        trajectory = time_smooth(
+            blended, p.velocity_max_rad_s, p.acceleration_max_rad_s2, p.settle_time_s, arrival=p.arrival
+        )
+        timing = time.perf_counter() - t1
+        self._recertify(trajectory)
+        notes = []
+        if blended.stops:
+            where = ", ".join(str(k + 1) for k in blended.stops)
+            notes.append(f"no blend certified at via point(s) {where}: the arm stops there")
+        planning = time.perf_counter() - t0 - timing
+        n = len(wp)
+        return PickPlan(
+            wp[0], wp[-1], trajectory, planning, timing, 0, n - 1, n, self.scene.name, tuple(notes), "smooth"
+        )
+
     def _smooth_time_estimate(self, path: np.ndarray) -> float:
         """The smooth motion time with the widest blends (not certified) on a coarse grid: a
         cost for placing via points (the final motion is certified and timed finely)."""

@@ -180,8 +180,10 @@ def blend_piece(waypoints_rad: np.ndarray, k: int, r: float) -> Piece:
     return _blend(wp[k], d0, d1, r, 0.0)
 
 
-def blend_corners(waypoints_rad: np.ndarray, certify) -> BlendedPath:
-    """The largest blends that certify (`certify(piece) -> bool`), halving each until it does."""
+def blend_corners(waypoints_rad: np.ndarray, certify, corner_ok=None) -> BlendedPath:
+    """The largest blends that certify (`certify(piece) -> bool`), halving each until it does.
+    `corner_ok(k, piece) -> bool`, when given, is asked first at via point k (the pick cycle's
+    Cartesian stretches: daemon.core.cycle_flow): a blend it refuses is halved too."""
     wp = np.atleast_2d(np.asarray(waypoints_rad, dtype=float))
     n = len(wp)
     lengths = np.linalg.norm(np.diff(wp, axis=0), axis=1)
@@ -192,7 +194,8 @@ def blend_corners(waypoints_rad: np.ndarray, certify) -> BlendedPath:
             if r < _MIN_RADIUS:
                 r = 0.0
                 break
-            if certify(blend_piece(wp, k, r)):
+            piece = blend_piece(wp, k, r)
+            if (corner_ok is None or corner_ok(k, piece)) and certify(piece):
                 break
             r *= 0.5
         else:

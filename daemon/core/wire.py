@@ -7,6 +7,7 @@ from typing import Any
 
 import numpy as np
 
+from daemon.core.cycle import CycleAction
 from daemon.core.pick import (
     CartesianTarget,
     FruitTarget,
@@ -105,7 +106,7 @@ def cycle_to_dict(cycle, dt_s: float) -> dict[str, Any]:
     motions, actions = [], []
     for fc in cycle.fruits:
         for step in fc.steps:
-            if step.kind in ("close", "detach", "open"):
+            if isinstance(step, CycleAction):
                 action = {"fruit": step.fruit, "kind": step.kind, "duration_s": step.duration_s}
                 if step.plan is not None:  # the detach's own motion (pull or twist)
                     action["waypoints_deg"] = [degrees(w) for w in step.plan.waypoints_rad]
@@ -132,11 +133,16 @@ def cycle_to_dict(cycle, dt_s: float) -> dict[str, Any]:
         "seconds_per_fruit": cycle.seconds_per_fruit,
         "fruits_per_hour": 3600.0 / cycle.seconds_per_fruit if cycle.seconds_per_fruit else 0.0,
         "estimate_s": cycle.estimate_s,
+        # No cycle of these fruits is faster (daemon.core.cycle.FruitCycle.lower_bound_s), and how
+        # far this one is from it.
+        "lower_bound_s": cycle.lower_bound_s,
+        "lower_bound_ratio": cycle.cycle_time_s / cycle.lower_bound_s if cycle.lower_bound_s > 0 else None,
         "planning_time_s": cycle.planning_time_s,
         "fruits": [
             {
                 "fruit": fc.fruit,
                 "time_s": fc.time_s,
+                "lower_bound_s": fc.lower_bound_s,
                 "planning_time_s": fc.planning_time_s,
                 "max_tcp_deviation_m": fc.max_tcp_deviation_m,
             }

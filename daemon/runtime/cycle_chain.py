@@ -148,7 +148,7 @@ class Chained:
                 r.note_grip(report, "open", result, r.settings.cycle.open_time_s)
             else:
                 r.note_motion(step, q.handle, report, result)
-                if step.kind == "to-drop" and grasped and sup.gripper_state == "empty":
+                if step.kind.endswith("to-drop") and grasped and sup.gripper_state == "empty":
                     fruit.missed = True  # it slipped out on the way (the tick reported it)
                     report.outcome = "skipped"
                     report.reason = "lost on the way to the drop: the gripper was empty there"

@@ -138,6 +138,8 @@ _SCHEMA: dict[str, dict[str, tuple[type, ...]]] = {
         "detach": (str,),
         "pull_m": (int, float),
         "twist_deg": (int, float),
+        "flow": (bool,),
+        "straight_m": (int, float),
         "grasp_attempts": (int,),
         "gripper_timeout_s": (int, float),
     },
