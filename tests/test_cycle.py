@@ -104,6 +104,13 @@ def test_a_fruit_planned_in_two_parts_is_the_fruit_planned_whole(profile, scene,
     split = parts.finish_fruit(begun, left)
     out = next(s for s in split.steps if s.kind.endswith("to-drop"))  # from the grasp when flowing
     np.testing.assert_allclose(out.plan.start_rad, begun.retreat.start_rad if flow else begun.retreat.goal_rad)
+    if flow:  # the way back out of an early transfer whose to-drop does not plan: the approach reversed
+        np.testing.assert_allclose(begun.back_out.start_rad, begun.transfer.goal_rad, atol=1e-12)
+        np.testing.assert_allclose(
+            begun.back_out.goal_rad, begun.transfer.waypoints_rad[begun.in_stretch.first], atol=1e-12
+        )
+    else:
+        assert begun.back_out is None
     assert [s.kind for s in split.steps] == [s.kind for s in whole.steps]
     for a, b in zip(whole.steps, split.steps, strict=True):
         assert a.duration_s == pytest.approx(b.duration_s, abs=1e-12), a.kind

@@ -264,9 +264,9 @@ def test_pick_all_end_to_end(daemon):
     assert names.count("fruit_picked") == 3 and names[-1] == "cycle_end"
     grips = [(e["action"], e["outcome"]) for e in events if e["event"] == "grip_end"]
     assert grips == [("close", "holding"), ("open", "open")] * 3
-    # and every motion its own record, complete
+    # and every motion its own record, complete (flowing: two a fruit, into the grasp and out to the drop)
     motions = [p for p in daemon.records.glob("*.mcap") if "cycle" not in p.name]
-    assert len(motions) == 15 and all(read_records(p)[1] for p in motions)
+    assert len(motions) == 6 and all(read_records(p)[1] for p in motions)
 
 
 def test_a_smooth_multi_segment_pick_takes_its_computed_time(daemon):

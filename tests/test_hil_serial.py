@@ -483,10 +483,11 @@ def test_pick_all_in_program_mode_over_the_pty(tmp_path):
             while (link := c.call("status")["hal"]["link"])["gripper_commands"] < 6 and time.monotonic() < deadline:
                 time.sleep(0.1)
         # Chained: every motion after the cycle's first one went onto the controller's queue behind
-        # the step before it, the gripper actions too (docs/mk2-protocol.md, "Chaining").
-        assert link["gripper_commands"] == 6 and link["uploads"] == 15 and link["queued_uploads"] == 14, link
+        # the step before it, the gripper actions too (docs/mk2-protocol.md, "Chaining"). Flowing,
+        # a fruit is two motions: the transfer into the grasp, the way out to the drop.
+        assert link["gripper_commands"] == 6 and link["uploads"] == 6 and link["queued_uploads"] == 5, link
         waits = [s["start_latency_s"] for f in cyc["fruits"] for s in f["steps"] if "plan_id" in s]
-        assert len(waits) == 15 and all(w is not None and w >= 0 for w in waits), waits
+        assert len(waits) == 6 and all(w is not None and w >= 0 for w in waits), waits
         for f in cyc["fruits"]:
             closes = [s["duration_s"] for s in f["steps"] if s["step"] == "close"]
             assert closes and all(abs(t - 0.25) < 0.02 for t in closes), f["steps"]
@@ -547,7 +548,7 @@ def test_the_chained_cycle_through_line_noise_both_ways_and_cpu_hogs(tmp_path):
         # the 40th frame hit: counted garbled or as a bad checksum, as the flipped byte fell (the
         # driver's own NOECHO echo counted one garbled line in every run before 23e81a8)
         hit = link.get("garbled", 0) + link.get("bad_checksum", 0)
-        assert link["checksum_retries"] > 0 and hit > 0 and link["queued_uploads"] >= 12, link
+        assert link["checksum_retries"] > 0 and hit > 0 and link["queued_uploads"] == 5, link
 
 
 @pytest.mark.long
@@ -605,7 +606,11 @@ def test_a_stop_mid_cycle_drops_what_was_queued_on_the_controller(tmp_path):
         ends = [e for e in d.log_events() if e.get("event") == "motion_end"]
         outcomes = {e["label"]: e["outcome"] for e in ends}
         first = st["cycle"]["order"][0]
-        assert outcomes[f"{first} retreat"] == "stopped" and outcomes[f"{first} to-drop"] == "dropped", outcomes
+        # Flowing, the way out is one motion: stopped; whatever was queued behind it (the next
+        # fruit's transfer, queued as this fruit's way out began) dropped, none run.
+        assert outcomes[f"{first} detach+retreat+to-drop"] == "stopped", outcomes
+        ran = {label for label, o in outcomes.items() if o not in ("stopped", "dropped")}
+        assert ran == {f"{first} transfer+approach"} and list(outcomes.values()).count("stopped") == 1, outcomes
         # The next cycle starts with the fruit still held: it opens the gripper first (a queued
         # close from closed never moved the fingers, and timed out in every cycle after).
         assert st["gripper"] == "holding", st

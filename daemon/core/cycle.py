@@ -218,6 +218,10 @@ class FruitStart:
     grasp_rad: np.ndarray | None = None
     in_stretch: Stretch | None = None  # the approach's, in the flowing transfer
     out_stretch: Stretch | None = None  # the retreat's (indices in its own polygon)
+    # Flowing: the approach backwards, the gripper open (the fruit no obstacle, as for the
+    # approach): how an arm that went to the grasp before the to-drop planned gets back out to
+    # the pre-grasp when the to-drop does not plan (daemon.runtime.cycle).
+    back_out: PickPlan | None = None
 
 
 @dataclass(frozen=True)
@@ -412,14 +416,14 @@ class CyclePlanner:
         detach = None if flow and c.detach == "pull" else carry.plan_lines(np.stack([grasp.grasp_rad, detached]))
         retreat = carry.plan_lines(back)
         transfer = free.plan(start, JointTarget(grasp.pregrasp_rad), seed)
-        in_stretch = out_stretch = None
+        in_stretch = out_stretch = back_out = None
         if flow and not _escaped(transfer):  # an escape line keeps only the start's clearance: not joined
             polygon, (_, at) = join(transfer.waypoints_rad, path)
             in_stretch = Stretch(at, len(polygon) - 1, p_pre, p_grasp, p_grasp)
             corners = self.stretch_corners(in_stretch)
             transfer = free.flow(polygon, corners)
             dev_in = max(dev_in, corners.max_deviation_m)
-            approach = None
+            approach, back_out = None, free.plan_lines(path[::-1])
         if flow:
             out_stretch = Stretch(0, len(back) - 1, p_from, p_pre, p_grasp)
         dev = max(dev_in, dev_out)
@@ -436,6 +440,7 @@ class CyclePlanner:
             grasp.grasp_rad,
             in_stretch,
             out_stretch,
+            back_out,
         )
 
     def _finish(self, begun: FruitStart, others: tuple[str, ...]) -> FruitCycle:

@@ -165,7 +165,8 @@ class CycleRunner:
             return None, here
         rest = sup.worker.submit_fruit_finish(sup.scene_key, sup.scene_dict, cycle, begun, tuple(others))
         early = None
-        stored = sup.store_plan(begun.transfer, sup.scene_key, f"{name} transfer")
+        kind = "transfer" if begun.approach is not None else "transfer+approach"
+        stored = sup.store_plan(begun.transfer, sup.scene_key, f"{name} {kind}")
         try:
             asked_s = time.monotonic()
             self.unpaused(lambda: sup.execute(stored.plan_id, queued=self.settings.chain and sup.queues_steps))
@@ -178,14 +179,24 @@ class CycleRunner:
             return fc, here
         early.rest_ready_s = time.monotonic()
         if fc is None:  # the fruit waits (or is skipped): the transfer still ends, at its pre-grasp
-            result = self.waiting(lambda t: sup.wait_result(stored.plan_id, t))
-            if result.outcome != "done":
-                raise RequestError("fault", f"{name} transfer: the motion ended {result.outcome} ({result.fault})")
+            self._ended(stored, f"{name} {kind}")
             self.record("transfer_without_fruit", fruit=name, plan_id=stored.plan_id, reason=report.reason)
-            return None, begun.transfer.goal_rad
+            if begun.back_out is None:
+                return None, begun.transfer.goal_rad
+            # Flowing, the transfer went on to the grasp: back out along the approach, gripper open.
+            back = sup.store_plan(begun.back_out, sup.scene_key, f"{name} back out")
+            self.unpaused(lambda: sup.execute(back.plan_id))
+            self._ended(back, f"{name} back out")
+            return None, begun.back_out.goal_rad
         # The worker's FruitCycle holds a copy of the transfer: the step is the plan that runs.
         self._early = early
         return replace(fc, steps=(replace(fc.steps[0], plan=begun.transfer), *fc.steps[1:])), here
+
+    def _ended(self, stored, what: str) -> None:
+        """Wait for a motion the cycle started to end; anything but done is the cycle's fault."""
+        result = self.waiting(lambda t: self.sup.wait_result(stored.plan_id, t))
+        if result.outcome != "done":
+            raise RequestError("fault", f"{what}: the motion ended {result.outcome} ({result.fault})")
 
     def _run(self) -> None:
         try:

@@ -25,6 +25,7 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
 from daemon.core.cycle import FruitCycle
+from daemon.rt.outcomes import Refusal
 from daemon.runtime.runs import StoredPlan
 from daemon.runtime.state import RequestError
 
@@ -221,6 +222,14 @@ class Chained:
                 return
             report = r.reports[fc.fruit]
             r.fruit_start(fc, report)
-            self._ahead = self._queue_fruit(fc, report)
+            try:
+                self._ahead = self._queue_fruit(fc, report)
+            except RequestError as exc:
+                if exc.refusal is not Refusal.MOTION_STOPPING:
+                    raise
+                # A stop came while this fruit went onto the controller's queue (flowing, that is
+                # as this fruit's way out begins): what of it went is dropped with the rest, and
+                # this fruit's own stopped motion ends the cycle.
+                r.record("fruit_not_queued", fruit=fc.fruit, reason=str(exc))
 
         return queue_next

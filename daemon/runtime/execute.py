@@ -65,7 +65,9 @@ def execute_stored(
         raise
     if not reply.get("started"):
         drop_run(sup, run_id, reply.get("reason") or "refused", resuming)
-        raise RequestError("busy", f"execute refused: {reply.get('reason') or 'another motion started first'}")
+        raise RequestError(
+            "busy", f"execute refused: {reply.get('reason') or 'another motion started first'}", reply.get("code")
+        )
     return stored
 
 
