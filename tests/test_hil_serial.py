@@ -557,9 +557,10 @@ def test_the_chained_cycle_through_line_noise_both_ways_and_cpu_hogs(tmp_path):
 @pytest.mark.parametrize("muted", ["QGRIP CLOSE"])
 def test_a_queued_item_whose_every_answer_is_lost_is_looked_up_by_its_id_and_the_cycle_goes_on(tmp_path, muted):
     """Numbered lines with queue ids: a fruit's queued close (QGRIP CLOSE, item 01) runs on the
-    controller, but no answer to it, nor to any copy sent again, comes back. The driver asks the controller for that id (MSTAT), finds it taken, and
-    the cycle goes on: the fruit picked, its drop and open after, nothing queued twice. (One
-    fruit: the first one's items are the ones muted, the cycle's chaining is the same for each.)"""
+    controller, but no answer to it, nor to any copy sent again, comes back. The driver asks the
+    controller for that id (MSTAT), finds it taken, and the cycle goes on: the fruit picked, its
+    drop and open after, nothing queued twice. (One fruit: the first one's items are the ones
+    muted, the cycle's chaining is the same for each.)"""
     with _pickd_on_pty(tmp_path, fw_flags=("--mute-line", muted), mode="program") as (fw, d):
         r = d.pickctl("pick", "tomato-1", "--json", timeout=300)
         assert r.returncode == 0, r.stderr + d.log_path.read_text()[-3000:]
