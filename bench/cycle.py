@@ -71,24 +71,58 @@ def _wait_idle_setup(c, timeout_s: float = 15.0) -> None:
         time.sleep(0.1)
 
 
+def _checked(planner, cycle, scene, dt_s: float = 0.004) -> tuple[float, float, float, float]:
+    """Every flowing motion of the cycle sampled at the loop period (250 Hz): the smallest
+    clearance in its world under dense sampling (m; every 0.5 deg between samples), the largest
+    velocity and acceleration over the joints' bounds, the largest TCP distance from the
+    Cartesian line over the approach's last and the retreat's first straight_m (m)."""
+    import numpy as np
+
+    from tests.conftest import dense_min_distance
+
+    p = planner.profile
+    left = [f.name for f in scene.fruits]
+    clear, v_ratio, a_ratio, dev = np.inf, 0.0, 0.0, 0.0
+    for fc in cycle.fruits:
+        others = tuple(n for n in left if n != fc.fruit)
+        for m in fc.motions:
+            carried = any(k in ("detach", "retreat", "to-drop") for k in m.kind.split("+"))
+            world = planner.planner(others, fc.fruit if carried else None).world
+            traj = m.plan.trajectory
+            t = np.append(np.arange(0.0, traj.motion_time_s, dt_s), traj.motion_time_s)
+            q, qd, qdd = traj.sample(t)
+            clear = min(clear, dense_min_distance(world, q, step_deg=0.5)[0])
+            v_ratio = max(v_ratio, float(np.max(np.abs(qd) / p.velocity_max_rad_s)))
+            a_ratio = max(a_ratio, float(np.max(np.abs(qdd) / p.acceleration_max_rad_s2)))
+            st = m.stretch
+            if st is not None:
+                tcp, _ = planner.kin.tcp(q)
+                near = np.linalg.norm(tcp - st.grasp_m, axis=1) <= planner.cycle.straight_m
+                ab = st.to_m - st.from_m
+                u = np.clip((tcp[near] - st.from_m) @ ab / (ab @ ab), 0.0, 1.0)
+                d = np.linalg.norm(tcp[near] - (st.from_m + u[:, None] * ab), axis=1)
+                dev = max(dev, float(d.max(initial=0.0)))
+        left.remove(fc.fruit)
+    return clear, v_ratio, a_ratio, dev
+
+
 def planned_table(scenes) -> str:
     """Seconds per fruit stopping and flowing, planned from home in one run, and the flowing
-    cycle over its lower bound; medians below."""
+    cycle over its lower bound, each flowing motion checked at the loop rate; medians below."""
     from daemon.core.cycle import CyclePlanner, CycleSettings
     from mk2spec.robot.profile import default_profile
 
     profile = default_profile()
     lines = [
         "| scene | fruits | picked (stopping / flowing) | stopping (s/fruit) | flowing (s/fruit) | saved "
-        "| lower bound (s/fruit) | flowing / lower bound |",
-        "|---|---|---|---|---|---|---|---|",
+        "| lower bound (s/fruit) | flowing / lower bound | min clearance (mm) | max v / vmax | max a / amax "
+        "| straight stretch (mm) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     med: dict[str, list[float]] = {k: [] for k in ("stop", "flow", "saved", "lb", "ratio")}
     for scene in scenes:
-        stop, flow = (
-            CyclePlanner(profile, scene, cycle=CycleSettings(flow=f)).plan_cycle(profile.home_rad)
-            for f in (False, True)
-        )
+        planners = [CyclePlanner(profile, scene, cycle=CycleSettings(flow=f)) for f in (False, True)]
+        stop, flow = (pl.plan_cycle(profile.home_rad) for pl in planners)
         if not flow.fruits or not stop.fruits:
             lines.append(f"| {scene.name} | {len(scene.fruits)} | {len(stop.fruits)} / {len(flow.fruits)} | - | - |")
             continue
@@ -102,16 +136,18 @@ def planned_table(scenes) -> str:
         )
         for k, v in zip(med, row, strict=True):
             med[k].append(v)
+        clear, v, a, dev = _checked(planners[1], flow, scene)
         lines.append(
             f"| {scene.name} | {len(scene.fruits)} | {len(stop.fruits)} / {n} | {row[0]:.2f} | {row[1]:.2f} "
-            f"| {row[2]:.0f}% | {row[3]:.2f} | {row[4]:.3f} |"
+            f"| {row[2]:.0f}% | {row[3]:.2f} | {row[4]:.3f} | {clear * 1000:.1f} | {v:.4f} | {a:.4f} "
+            f"| {dev * 1000:.2f} |"
         )
         print(f"  planned {scene.name}: {row[0]:.2f} -> {row[1]:.2f} s/fruit, {row[4]:.3f}x its bound", file=sys.stderr)
     if med["flow"]:
         m = {k: statistics.median(v) for k, v in med.items()}
         lines.append(
             f"| **median** | | | {m['stop']:.2f} | {m['flow']:.2f} | {m['saved']:.0f}% | {m['lb']:.2f} "
-            f"| {m['ratio']:.3f} |"
+            f"| {m['ratio']:.3f} | | | | |"
         )
     return "\n".join(lines)
 
