@@ -215,7 +215,6 @@ class FruitStart:
     max_tcp_deviation_m: float
     planning_time_s: float
     seed: int
-    grasp_rad: np.ndarray | None = None
     in_stretch: Stretch | None = None  # the approach's, in the flowing transfer
     out_stretch: Stretch | None = None  # the retreat's (indices in its own polygon)
     # Flowing: the approach backwards, the gripper open (the fruit no obstacle, as for the
@@ -437,7 +436,6 @@ class CyclePlanner:
             dev,
             time.perf_counter() - t0,
             seed,
-            grasp.grasp_rad,
             in_stretch,
             out_stretch,
             back_out,
