@@ -133,6 +133,9 @@ def test_serial_settings_are_checked_by_mode(tmp_path, settings, message):
         ({"grasp_attempts": 0}, r"t\.toml: cycle\.grasp_attempts: expected a value > 0, got 0"),
         ({"pull_m": 0.1}, r"t\.toml: cycle\.pull_m: 0\.1 m must be less than standoff_m 0\.08 m"),
         ({"reach_m": 1}, r"t\.toml: cycle\.reach_m: unknown key \(known: standoff_m, tcp_tolerance_m, detach"),
+        ({"straight_m": 0.1}, r"t\.toml: cycle\.straight_m: 0\.1 m must be at most standoff_m 0\.08 m"),
+        ({"straight_m": 0}, r"t\.toml: cycle\.straight_m: expected a number in \(0, 0\.5\], got 0"),
+        ({"flow": "yes"}, r"t\.toml: cycle\.flow: "),
     ],
 )
 def test_bad_cycle_settings_name_the_key(cycle, message):
@@ -143,3 +146,5 @@ def test_bad_cycle_settings_name_the_key(cycle, message):
 def test_cycle_settings_reach_the_cycle():
     cfg = parse_config({"cycle": {"standoff_m": 0.1, "detach": "twist", "grasp_attempts": 3}}, "t.toml")
     assert cfg.cycle == {"standoff_m": 0.1, "detach": "twist"} and cfg.grasp_attempts == 3
+    stopping = parse_config({"cycle": {"flow": False, "straight_m": 0.04}}, "t.toml")
+    assert stopping.cycle == {"flow": False, "straight_m": 0.04}
