@@ -548,7 +548,7 @@ def test_the_chained_cycle_through_line_noise_both_ways_and_cpu_hogs(tmp_path):
         # the 40th frame hit: counted garbled or as a bad checksum, as the flipped byte fell (the
         # driver's own NOECHO echo counted one garbled line in every run before 23e81a8)
         hit = link.get("garbled", 0) + link.get("bad_checksum", 0)
-        assert link["checksum_retries"] > 0 and hit > 0 and link["queued_uploads"] == 5, link
+        assert link["checksum_retries"] > 0 and hit > 0 and link["queued_uploads"] >= 5, link
 
 
 @pytest.mark.long

@@ -143,6 +143,7 @@ class Mk2ProgramHardware(Mk2SerialHardware):
     def _send(self, data: bytes) -> None:
         super()._send(data)
         self._last_line_s = time.monotonic()  # any line feeds the controller's host watchdog
+        self.counts["lines_sent"] += 1  # what the line's falters are counted against (line_noise)
 
     @property
     def line_factor(self) -> float:

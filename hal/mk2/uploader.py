@@ -10,6 +10,7 @@ from typing import TYPE_CHECKING
 
 from hal.base import HardwareError
 from hal.mk2.errors import ControllerRefused
+from hal.mk2.line_noise import LineNoise
 from hal.mk2.queue_mirror import Program, QueuedGrip
 from hal.mk2.upload import SegmentUpload, plan_upload
 from hal.mk2.upload import line as _line
@@ -27,6 +28,7 @@ class ProgramUploader:
     def __init__(self, hw: Mk2ProgramHardware):
         self._hw = hw
         self._falters = (0, -1e9)  # the line's refusals and resends so far, and when they last grew
+        self.noise = LineNoise(FALTER_MEMORY_S)  # what the line's falters cost a streamed start
 
     def stream_lead_s(self, line_bytes: int) -> float:
         """How long before the controller needs it each streamed point is due: the setting, and,
@@ -166,10 +168,15 @@ class ProgramUploader:
         # alone: its answer ("Done.", the prompt) too, maybe behind a P frame (and the ARRIVAL behind it)
         reply_s = moves_s if among else moves_s + hw.frame_s + 100.0 / hw.baud
         lines = [hw.line_bytes(text) for text in sg.setpv]
+        # The line's time per byte, stretched by what its falters lately cost (hal/mk2/line_noise.py).
+        byte_s = 10.0 * hw.line_factor / hw.baud
+        c = hw.counts
+        self.noise.note(time.monotonic(), c["lines_sent"], c["line_resends"] + c["checksum_retries"], c["timeouts"])
+        byte_s *= self.noise.factor(byte_s * max(lines, default=0), hw.reply_timeout_s)
         return stream_prefix(
             [0] * sg.preset + lines,
             sg.duration_ms / 1000.0 / (sg.points - 1),
-            10.0 * hw.line_factor / hw.baud,
+            byte_s,
             self.stream_lead_s(max(lines, default=0)),
             reply_s=reply_s + sum(10.0 * hw.line_bytes(text) / hw.baud for text in extra),
             earliest_s=max(0.0, (hw._mirror.queue_free_s or 0.0) - time.monotonic()),
