@@ -112,6 +112,12 @@ def test_the_mirror_asks_again_for_an_item_mstat_showed_queued_or_running_and_no
     mirror.asks.clear()
     assert mirror.note_stamps(1, ["Done."]) is None  # an answer with no MSTAT line of it
     assert mirror.watch(3) and list(mirror.asks) == [1]  # asked again, not left asked for ever
+    # An exchange that failed before the answer was read (the worker's error path): asked again
+    # at the next frame, not left marked asked (the host would never read the item's end).
+    mirror.asks.clear()
+    assert not mirror.watch(3)  # asked, unanswered: not asked twice meanwhile
+    mirror.unasked([1])
+    assert mirror.watch(3) and list(mirror.asks) == [1]
 
 
 def test_with_ids_a_frame_naming_the_programs_item_is_followed_before_its_moves_answer_came():

@@ -186,6 +186,13 @@ class QueueMirror:
         self.asked.discard(index)
         return None
 
+    def unasked(self, items: list[int]) -> None:
+        """Asks whose exchange failed before their answers were read: asked again at the next
+        frame (an item left marked asked and unanswered is never asked again, and the host never
+        reads that item's end)."""
+        for k in items:
+            self.asked.discard(k)
+
     def watch(self, current: int) -> bool:
         """Ask for the stamps of every item the controller is past, all at once (the worker sends
         them between, or along with, the upload's lines); True when one was asked for."""

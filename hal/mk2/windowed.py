@@ -54,15 +54,19 @@ class WindowedLines:
             asks = list(mirror.asks)
             mirror.asks.clear()
             batch = [_line(wire.mstat(k)) for k in asks] + rest
-            with hw._command_lock:
-                replies = hw._exchange(
-                    batch,
-                    UPLOAD_WINDOW,
-                    timeout_s,
-                    stop_when=lambda: bool(worker.urgent) or bool(mirror.asks) or worker.recovering,
-                    prompt_times=prompts if first and not asks else None,
-                    answered=answered,
-                )
+            try:
+                with hw._command_lock:
+                    replies = hw._exchange(
+                        batch,
+                        UPLOAD_WINDOW,
+                        timeout_s,
+                        stop_when=lambda: bool(worker.urgent) or bool(mirror.asks) or worker.recovering,
+                        prompt_times=prompts if first and not asks else None,
+                        answered=answered,
+                    )
+            except HardwareError:
+                mirror.unasked(asks)
+                raise
             first = False
             for k, reply in zip(asks, replies[: len(asks)], strict=True):
                 if reply is None:
@@ -84,6 +88,7 @@ class WindowedLines:
             with hw._command_lock:
                 replies = hw._exchange([_line(wire.mstat(k)) for k in asks], UPLOAD_WINDOW)
         except HardwareError as exc:
+            mirror.unasked(asks)
             hw._job_error = str(exc)
             return
         for k, reply in zip(asks, replies, strict=True):
