@@ -6,7 +6,7 @@ checksum goes up once more, and a lost answer that no later one reveals waits ou
 first (a timeout). A streamed start plans its points against the line's rate
 (mk2spec.spline.stream_prefix); on a line that faltered lately the points behind its `MOVES`
 then came late and the controller stopped on the path, `LATE POINT` (the flowing cycle's long
-ways out through bench.noisy_cycles' 5% garbled and 2% lost frames: 1 cycle in 20,
+ways out through bench.noisy_cycles' 5% garbled and 2% lost frames: 1 cycle in 57,
 docs/reliability.md). The factor here stretches the line's time per byte by what the falters of
 the last `memory_s` cost per line sent, so the prefix grows with the noise and a clean line pays
 nothing.
@@ -39,7 +39,7 @@ class LineNoise:
         """How much longer a line takes than its rate says, over the memory (1 on a clean line)."""
         if len(self._samples) < 2:
             return 1.0
-        t0, l0, a0, w0 = self._samples[0]
+        _, l0, a0, w0 = self._samples[0]
         _, l1, a1, w1 = self._samples[-1]
         lines = l1 - l0
         if lines < MIN_LINES or line_s <= 0:
